@@ -1,0 +1,1 @@
+"""Cross-package pieces of the MSBS workspace."""

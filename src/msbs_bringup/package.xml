@@ -1,0 +1,33 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>msbs_bringup</name>
+  <version>0.1.0</version>
+  <description>Cross-package pieces of the MSBS workspace: launch files, parameter YAML, runner CLI, bag recorder and reports.</description>
+  <maintainer email="msbs@example.com">msbs maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <depend>rclpy</depend>
+  <depend>std_msgs</depend>
+  <depend>diagnostic_msgs</depend>
+  <depend>std_srvs</depend>
+  <depend>rosgraph_msgs</depend>
+  <depend>msbs_interfaces</depend>
+  <depend>msbs_plant</depend>
+  <depend>msbs_estimator</depend>
+  <depend>msbs_controller</depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- rosbags (bag writing/reading) has no rosdep key: it comes from PyPI,
+       pinned in the workspace requirements.txt. -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,24 @@
+from setuptools import find_packages, setup
+
+PACKAGE = "msbs_estimator"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "tests"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="msbs maintainers",
+    maintainer_email="msbs@example.com",
+    description="Disturbance estimator of the MSBS axial axis (tracking differentiator of the paper, or an extended state observer).",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "disturbance_estimator = msbs_estimator.estimator_node:main",
+        ],
+    },
+)

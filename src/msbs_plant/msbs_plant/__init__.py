@@ -1,0 +1,1 @@
+"""Plant of the MSBS axial axis."""

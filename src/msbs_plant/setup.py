@@ -1,0 +1,27 @@
+from setuptools import find_packages, setup
+
+PACKAGE = "msbs_plant"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "tests"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="msbs maintainers",
+    maintainer_email="msbs@example.com",
+    description="Plant of the MSBS axial axis: coil and rod simulator, CCD sensor model, hardware bridge and rig emulator.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "plant_sim = msbs_plant.plant_node:main",
+            "ccd_sensor = msbs_plant.ccd_node:main",
+            "hardware_bridge = msbs_plant.bridge_node:main",
+            "rig_emulator = msbs_plant.rig_emulator:main",
+        ],
+    },
+)
