@@ -1,0 +1,122 @@
+"""Offline closed loop: plant, CCD, current sensor, estimator and controller at T_s.
+
+The timing is the ROS graph's: at step k the sensors sample the plant, the controller
+computes u(k) from y(k), I(k) and the freshest estimate it has (computed from sample
+k-1: it never waits for the estimator), the estimator then takes sample k, and the plant
+holds u(k) over the period. A lockstep ROS run therefore reproduces this loop exactly.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from msbs_controller.dfcf import DfcfController
+from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
+from msbs_controller.stability import spectral_radius
+from msbs_estimator.estimators import make_estimator
+from msbs_estimator.params import ESTIMATOR_PARAMS
+from msbs_plant.disturbance import SCENARIOS, make_profile
+from msbs_plant.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamError,
+                               ParamTable, check_preset)
+from msbs_plant.plant import Plant
+from msbs_plant.sensors import CcdSensor, CurrentSensor
+
+from msbs_bringup import metrics
+
+ALL_PARAMS = ParamTable.union(PLANT_PARAMS, SENSOR_PARAMS, DISTURBANCE_PARAMS,
+                              ESTIMATOR_PARAMS, CONTROLLER_PARAMS)
+
+
+def settings(preset: str = "paper-sim", scenario: str = "none", controller: str = "pid",
+             overrides: Mapping[str, object] | None = None) -> dict[str, object]:
+    """Every parameter's value for one run: preset, then scenario and controller, then
+    the user's overrides, each validated against its spec."""
+    check_preset(preset)
+    if scenario not in SCENARIOS:
+        raise ParamError(f"scenario={scenario!r} is unknown: allowed {', '.join(SCENARIOS)}")
+    if controller not in CONTROLLER_MODES:
+        raise ParamError(
+            f"controller={controller!r} is unknown: allowed {', '.join(CONTROLLER_MODES)}")
+    chosen: dict[str, object] = {**SCENARIOS[scenario], **CONTROLLER_MODES[controller]}
+    chosen = {k: v[preset] if isinstance(v, Mapping) else v for k, v in chosen.items()}
+    chosen.update(overrides or {})
+    values = ALL_PARAMS.resolve(preset, chosen)
+    values["preset"] = preset
+    values["scenario"] = scenario
+    values["controller"] = controller
+    return values
+
+
+@dataclass
+class SimResult:
+    settings: dict[str, object]
+    t: list[float] = field(default_factory=list)
+    x: list[float] = field(default_factory=list)
+    y: list[float] = field(default_factory=list)
+    current: list[float] = field(default_factory=list)
+    voltage: list[float] = field(default_factory=list)
+    f_d: list[float] = field(default_factory=list)
+    f_hat: list[float] = field(default_factory=list)
+    stable: bool = True
+    spectral_radius: float = 0.0
+    wall_s: float = 0.0
+
+    def metrics(self) -> dict[str, object]:
+        s = self.settings
+        est = None if s["compensation"] == "none" else self.f_hat
+        out = metrics.compute(self.t, self.x, float(s["target"]), self.f_d, est,  # type: ignore[arg-type]
+                              self.stable)
+        out["sim_s"] = len(self.t) * float(s["control_period"])  # type: ignore[arg-type]
+        out["spectral_radius"] = self.spectral_radius
+        out["wall_s"] = self.wall_s
+        return out
+
+
+def simulate(values: Mapping[str, object], duration: float) -> SimResult:
+    if not (duration > 0.0 and math.isfinite(duration)):
+        raise ParamError(f"duration={duration!r} must be a positive number of seconds")
+    dt = float(values["control_period"])  # type: ignore[arg-type]
+    plant = Plant(values)
+    ccd = CcdSensor(values)
+    amp = CurrentSensor(values)
+    est = make_estimator(values)
+    ctl = DfcfController(values)
+    profile = make_profile(values)
+    res = SimResult(dict(values))
+    t_l, x_l, y_l, i_l, u_l, f_l, fh_l = (res.t, res.x, res.y, res.current, res.voltage,
+                                          res.f_d, res.f_hat)
+    u_max = plant.u_max
+    pinned = 0
+    f_hat = 0.0
+    start = time.perf_counter()
+    for k in range(int(round(duration / dt))):
+        t = k * dt
+        f_d = profile(t)
+        y, y_ok = ccd.sample(plant.x)
+        i_m, i_ok = amp.sample(plant.i)
+        u = ctl.update(y, y_ok, i_m, i_ok, f_hat).voltage
+        f_hat = est.update(y, i_m, y_ok and i_ok)
+        t_l.append(t)
+        x_l.append(plant.x)
+        y_l.append(y)
+        i_l.append(plant.i)
+        u_l.append(u)
+        f_l.append(f_d)
+        fh_l.append(f_hat)
+        plant.step(u, f_d)
+        if not plant.in_gap:
+            break
+        # Pinned at the chopper limit for 0.25 s: the loop has lost authority for good.
+        pinned = pinned + 1 if abs(u) >= u_max else 0
+        if pinned * dt >= 0.25:
+            break
+    # A linearly unstable loop may only limit-cycle on the chopper limit inside the gap
+    # (the paper's Fig. 8 at k_m = 105): the core's small-signal check names it unstable.
+    res.spectral_radius = spectral_radius(values)
+    res.stable = (plant.in_gap and pinned * dt < 0.25 and math.isfinite(plant.x)
+                  and res.spectral_radius < 1.0)
+    res.wall_s = time.perf_counter() - start
+    return res

@@ -1,0 +1,41 @@
+"""Parameters of the double-loop controller and the DFCF (paper Sections 3 and 5).
+
+Gains of the `paper-sim` preset are tuned so that the PID baseline reproduces Fig. 4
+(see README, "Tuning"); the `rig` preset scales them to the rig's coil and mass.
+"""
+
+from __future__ import annotations
+
+from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
+
+CONTROLLER_PARAMS = ParamTable((
+    spec("target", "m", {"paper-sim": 0.12, "rig": 0.156}, 0.0, 5.0, "target position r"),
+    spec("k_p", "A/m", {"paper-sim": 500.0, "rig": 530.0}, 0.0, 1e5,
+         "position-loop proportional gain"),
+    spec("k_i", "A/(m s)", {"paper-sim": 150.0, "rig": 50.0}, 0.0, 1e6,
+         "position-loop integral gain"),
+    spec("k_d", "A s/m", {"paper-sim": 50.0, "rig": 29.0}, 0.0, 1e4,
+         "position-loop derivative gain (on the measured velocity)"),
+    spec("k_c", "V/A", {"paper-sim": 4.5, "rig": 1.0}, 0.0, 1e3, "current-loop gain"),
+    spec("r_hat", "ohm", 0.5, 0.0, 100.0, "coil resistance fed forward (0 = off)"),
+    spec("d_cutoff", "Hz", 100.0, 1.0, 5000.0, "low-pass cutoff of the velocity estimate"),
+    spec("i_ref_limit", "A", 50.0, 0.1, 500.0, "current reference limit"),
+    spec("compensation", "", "none", None, None,
+         "disturbance compensation: none (PID), voltage (paper Eq. 25), current (i_ref)",
+         ("none", "voltage", "current")),
+    spec("k_m", "V/N", {"paper-sim": 90.0, "rig": 22.0}, 0.0, 1000.0, "DFCF gain of Eq. 25: u = u_PID - k_m f_d_hat"),
+    spec("k_m_current", "", 1.0, 0.0, 2.0,
+         "current-domain gain: i_ref += k_m_current f_d_hat / g(y); 1 = full cancellation"),
+)) + PLANT_PARAMS.subset(("control_period", "u_max")) + MODEL_PARAMS
+
+# What `--controller NAME` means (msbs sim, msbs run): estimator and compensation mode.
+# `leso` is the beyond-the-paper design: the LESO, current-domain compensation and a
+# current loop at about 100 Hz (k_c / L ~ 600 rad/s) so the compensation is not held up
+# by the paper's slow 15 Hz current loop. Values may be per preset.
+CONTROLLER_MODES: dict[str, dict[str, object]] = {
+    "pid": {"estimator": "td", "compensation": "none"},
+    "dfcf": {"estimator": "td", "compensation": "voltage"},
+    "dfcf-current": {"estimator": "td", "compensation": "current"},
+    "leso": {"estimator": "leso", "compensation": "current", "leso_bandwidth": 1000.0,
+             "k_c": {"paper-sim": 30.0, "rig": 6.0}},
+}

@@ -1,0 +1,120 @@
+"""Disturbance estimators: the paper's TD chain (Eqs. 21-24) and a linear ESO (Gao).
+
+Both take the measured position y(k) and coil current I(k) and estimate f_d in
+m x'' = g(x) I - f_d. Invalid or non-finite inputs leave the state untouched and mark
+the estimate invalid, so one bad sample never poisons the filters.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from msbs_estimator.filters import LowPass
+from msbs_estimator.td import TrackingDifferentiator
+from msbs_plant.force import ForceLaw
+
+
+class Estimator:
+    """Common outputs; subclasses implement `_update`."""
+
+    name = ""
+
+    def __init__(self, p: Mapping[str, object]) -> None:
+        self.law = ForceLaw(p)
+        self.m = float(p["mass"])  # type: ignore[arg-type]
+        self.position = math.nan
+        self.velocity = math.nan
+        self.acceleration = math.nan
+        self.em_force = math.nan
+        self.disturbance = 0.0
+        self.valid = False
+
+    def update(self, y: float, current: float, valid: bool = True) -> float:
+        """Take one sample; returns the disturbance estimate f_d_hat [N]."""
+        if not (valid and math.isfinite(y) and math.isfinite(current)):
+            self.valid = False
+            return self.disturbance
+        self._update(y, current)
+        self.valid = True
+        return self.disturbance
+
+    def _update(self, y: float, current: float) -> None:
+        raise NotImplementedError
+
+
+class TdEstimator(Estimator):
+    """Paper Section 4: TD velocity, its derivative low-passed (Eq. 21), then Eq. 24.
+
+    Differencing x2_hat once more gives exactly fh, so `accel_cutoff` is the whole
+    choice between "fh as acceleration" (a high cutoff) and the paper's filtered chain.
+    """
+
+    name = "td"
+
+    def __init__(self, p: Mapping[str, object]) -> None:
+        super().__init__(p)
+        h = float(p["h"])  # type: ignore[arg-type]
+        self.td = TrackingDifferentiator(float(p["r0"]), h, h * float(p["h0_factor"]))  # type: ignore[arg-type]
+        self.accel = LowPass(float(p["accel_cutoff"]), float(p["control_period"]))  # type: ignore[arg-type]
+
+    def _update(self, y: float, current: float) -> None:
+        td = self.td
+        a = self.accel.update(td.update(y))
+        self.position = td.x1
+        self.velocity = td.x2
+        self.acceleration = a
+        self.em_force = self.law.gain(td.x1) * current  # Eq. 23
+        self.disturbance = self.em_force - self.m * a  # Eq. 24: f_d = F_em - m x''
+
+
+class LesoEstimator(Estimator):
+    """Third-order linear ESO for x'' = b0 I + f, b0 = g(y)/m, all poles at -w_o.
+
+    Discretised as a current (predict-correct) observer with the exact double-integrator
+    transition and poles at beta = exp(-w_o T_s) (Miklosovic, Radke, Gao 2006), which
+    stays exact for any w_o T_s instead of degrading like forward Euler. f_d_hat = -m z3.
+    """
+
+    name = "leso"
+
+    def __init__(self, p: Mapping[str, object]) -> None:
+        super().__init__(p)
+        h = float(p["control_period"])  # type: ignore[arg-type]
+        beta = math.exp(-float(p["leso_bandwidth"]) * h)  # type: ignore[arg-type]
+        self.h = h
+        self.l1 = 1.0 - beta ** 3
+        self.l2 = 1.5 * (1.0 - beta) ** 2 * (1.0 + beta) / h
+        self.l3 = (1.0 - beta) ** 3 / (h * h)
+        self.z1 = self.z2 = self.z3 = 0.0
+        self.bu = 0.0  # b0 I held over the last period
+        self.primed = False
+
+    def _update(self, y: float, current: float) -> None:
+        h = self.h
+        if not self.primed:
+            self.z1, self.z2, self.z3 = y, 0.0, 0.0
+            self.primed = True
+        acc = self.z3 + self.bu
+        p1 = self.z1 + h * self.z2 + 0.5 * h * h * acc
+        p2 = self.z2 + h * acc
+        e = y - p1
+        self.z1 = p1 + self.l1 * e
+        self.z2 = p2 + self.l2 * e
+        self.z3 = self.z3 + self.l3 * e
+        g = self.law.gain(self.z1)
+        self.bu = g * current / self.m
+        self.position = self.z1
+        self.velocity = self.z2
+        self.acceleration = self.z3 + self.bu
+        self.em_force = g * current
+        self.disturbance = -self.m * self.z3
+
+
+def make_estimator(p: Mapping[str, object]) -> Estimator:
+    kind = p["estimator"]
+    if kind == "td":
+        return TdEstimator(p)
+    if kind == "leso":
+        return LesoEstimator(p)
+    raise ValueError(f"estimator={kind!r} is unknown: allowed td, leso")

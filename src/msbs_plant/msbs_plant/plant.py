@@ -1,0 +1,120 @@
+"""Coil circuit and rigid body of the x axis (Eqs. 10-14), with the rig's saturations.
+
+State: position x [m], velocity v [m/s], coil current I [A].
+
+    x' = v,   v' = (g(x) I - f_d) / m,   I' = (u - R I) / L
+
+The voltage is held constant over a control period (zero-order hold, as the chopper
+applies it). The step uses classical RK4 with `substeps` substeps: the fastest mode is
+the closed current loop (k_c / L, about 100 rad/s in the presets), so at T_s = 0.5 ms
+even one substep keeps the local error near (w h)^5 / 120 ~ 1e-10; two give margin for
+stiffer user gains and the nonlinear g(x). The chopper clamps |u| <= u_max and the
+current limit stops dI/dt from pushing |I| beyond i_max.
+
+If the rod leaves the gap between the coil planes it rests on the stop there (v = 0) and
+`in_gap` goes false for good, so a simulator never integrates a lost model to infinity.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from msbs_plant.force import ForceLaw
+
+
+class Plant:
+    __slots__ = ("law", "m", "L", "R", "u_max", "i_max", "dt", "h", "n", "x", "v", "i",
+                 "u", "f_d", "k", "in_gap", "x_lo", "x_hi")
+
+    def __init__(self, p: Mapping[str, object]) -> None:
+        self.law = ForceLaw(p)
+        self.m = float(p["mass"])
+        self.L = float(p["inductance"])
+        self.R = float(p["resistance"])
+        self.u_max = float(p["u_max"])
+        self.i_max = float(p["i_max"])
+        self.dt = float(p["control_period"])
+        self.n = int(p["substeps"])  # type: ignore[call-overload]
+        self.h = self.dt / self.n
+        self.x_lo = 0.0
+        self.x_hi = self.law.d
+        self.reset(float(p["x0"]))
+
+    def reset(self, x0: float) -> None:
+        self.x = x0
+        self.v = 0.0
+        self.i = 0.0
+        self.u = 0.0
+        self.f_d = 0.0
+        self.k = 0
+        self.in_gap = self.x_lo < x0 < self.x_hi
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    @property
+    def em_force(self) -> float:
+        return self.law.gain(self.x) * self.i
+
+    @property
+    def current_limited(self) -> bool:
+        return abs(self.i) >= self.i_max * (1.0 - 1e-9)
+
+    def step(self, u: float, f_d: float) -> None:
+        """Advance one control period with coil voltage `u` held and disturbance `f_d`."""
+        if not math.isfinite(u):
+            raise ValueError(f"coil voltage must be finite, got {u!r}")
+        if not math.isfinite(f_d):
+            raise ValueError(f"disturbance force must be finite, got {f_d!r}")
+        um = self.u_max
+        u = um if u > um else -um if u < -um else u
+        self.u = u
+        self.f_d = f_d
+        self.k += 1
+        if not self.in_gap:
+            self.i = self._current_only(u)
+            return
+        gain = self.law.gain
+        inv_m = 1.0 / self.m
+        inv_l = 1.0 / self.L
+        r = self.R
+        imax = self.i_max
+        h = self.h
+        h2 = 0.5 * h
+        x, v, i = self.x, self.v, self.i
+
+        def di(i_: float) -> float:
+            d = (u - r * i_) * inv_l
+            if (i_ >= imax and d > 0.0) or (i_ <= -imax and d < 0.0):
+                return 0.0
+            return d
+
+        for _ in range(self.n):
+            a1 = (gain(x) * i - f_d) * inv_m
+            c1 = di(i)
+            x2, v2, i2 = x + h2 * v, v + h2 * a1, i + h2 * c1
+            a2 = (gain(x2) * i2 - f_d) * inv_m
+            c2 = di(i2)
+            x3, v3, i3 = x + h2 * v2, v + h2 * a2, i + h2 * c2
+            a3 = (gain(x3) * i3 - f_d) * inv_m
+            c3 = di(i3)
+            x4, v4, i4 = x + h * v3, v + h * a3, i + h * c3
+            a4 = (gain(x4) * i4 - f_d) * inv_m
+            c4 = di(i4)
+            x += h * (v + 2.0 * v2 + 2.0 * v3 + v4) / 6.0
+            v += h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0
+            i += h * (c1 + 2.0 * c2 + 2.0 * c3 + c4) / 6.0
+            i = imax if i > imax else -imax if i < -imax else i
+        if not (self.x_lo < x < self.x_hi) or not math.isfinite(x):
+            self.in_gap = False
+            x = self.x_lo if x <= self.x_lo or not math.isfinite(x) else self.x_hi
+            v = 0.0
+        self.x, self.v, self.i = x, v, i
+
+    def _current_only(self, u: float) -> float:
+        """Exact RL response over one period (the rod rests on a stop)."""
+        i_inf = u / self.R
+        i = i_inf + (self.i - i_inf) * math.exp(-self.R * self.dt / self.L)
+        return max(-self.i_max, min(self.i_max, i))
