@@ -109,7 +109,7 @@ setup_venv() {
     "$PYTHON" -m venv --clear "$VENV"
   fi
   say "installing the pinned requirements (requirements.txt, constraints.txt)"
-  "$VENV/bin/python" -m pip install --disable-pip-version-check \
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check \
     -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt"
   "$VENV/bin/python" "$ROOT/scripts/repair_cmake.py" "$VENV"
   write_prefix_setup

@@ -18,7 +18,10 @@ setup(
     zip_safe=True,
     maintainer="msbs maintainers",
     maintainer_email="msbs@example.com",
-    description="Cross-package pieces of the MSBS workspace: launch files, parameter YAML, runner CLI, bag recorder and reports.",
+    description=(
+        "Cross-package pieces of the MSBS workspace: launch files, parameter YAML, runner "
+        "CLI, bag recorder and reports."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

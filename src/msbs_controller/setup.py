@@ -14,7 +14,10 @@ setup(
     zip_safe=True,
     maintainer="msbs maintainers",
     maintainer_email="msbs@example.com",
-    description="Disturbance-feedback compensation (DFCF) position controller of the MSBS axial axis.",
+    description=(
+        "Disturbance-feedback compensation (DFCF) position controller of the MSBS axial "
+        "axis."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -14,7 +14,10 @@ setup(
     zip_safe=True,
     maintainer="msbs maintainers",
     maintainer_email="msbs@example.com",
-    description="Disturbance estimator of the MSBS axial axis (tracking differentiator of the paper, or an extended state observer).",
+    description=(
+        "Disturbance estimator of the MSBS axial axis (tracking differentiator of the "
+        "paper, or an extended state observer)."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -14,7 +14,10 @@ setup(
     zip_safe=True,
     maintainer="msbs maintainers",
     maintainer_email="msbs@example.com",
-    description="Plant of the MSBS axial axis: coil and rod simulator, CCD sensor model, hardware bridge and rig emulator.",
+    description=(
+        "Plant of the MSBS axial axis: coil and rod simulator, CCD sensor model, hardware "
+        "bridge and rig emulator."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -1,1 +1,1 @@
-"""Cross-package pieces of the MSBS workspace."""
+"""Cross-package pieces of the MSBS workspace: runner, recorder, reports, YAML."""

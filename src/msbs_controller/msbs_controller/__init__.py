@@ -1,1 +1,1 @@
-"""Disturbance-feedback compensation (DFCF) position controller of the MSBS axial axis."""
+"""DFCF position controller of the MSBS axial axis."""

@@ -1,1 +1,1 @@
-"""Plant of the MSBS axial axis."""
+"""Plant of the MSBS axial axis: simulator, sensors, hardware bridge, rig emulator."""

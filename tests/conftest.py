@@ -1,0 +1,122 @@
+"""Shared fixtures of the workspace tests: an isolated in-process ROS 2 graph.
+
+Each test gets its own rclpy Context on a DDS domain private to this pytest run,
+with discovery kept on localhost, so concurrent runs on one machine (other
+checkouts, CI) do not see each other's topics. rclpy is imported inside the
+fixtures: tests of the pure-Python cores can use this conftest without ROS.
+
+Fixtures:
+  ros_domain_id  -> int, the run's domain (MSBS_TEST_DOMAIN_ID overrides it)
+  ros_context    -> rclpy Context, initialised on that domain, shut down after
+  ros_executor   -> SingleThreadedExecutor on ros_context, shut down after
+  make_node      -> make_node(name, **node_kwargs) creates a Node in ros_context,
+                    adds it to ros_executor and destroys it after the test
+  spin_until     -> spin_until(predicate, timeout_sec=10.0) spins ros_executor
+                    until predicate() is true; returns whether it became true
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+WORKSPACE = Path(__file__).resolve().parent.parent
+
+# Fast DDS on Linux has valid default-port domains 0..101; 0 is everyone's default.
+_DOMAIN_MIN, _DOMAIN_MAX = 1, 101
+
+
+def _domain_id() -> int:
+    override = os.environ.get("MSBS_TEST_DOMAIN_ID")
+    if override is not None:
+        try:
+            value = int(override)
+        except ValueError:
+            raise pytest.UsageError(
+                f"MSBS_TEST_DOMAIN_ID must be an integer, got {override!r}"
+            ) from None
+        if not 0 <= value <= 232:
+            raise pytest.UsageError(f"MSBS_TEST_DOMAIN_ID must be in 0..232, got {value}")
+        return value
+    return _DOMAIN_MIN + os.getpid() % (_DOMAIN_MAX - _DOMAIN_MIN + 1)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # Read by the RMW when a participant is created: set before any test runs,
+    # and inherited by node processes that tests start.
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["ROS_DOMAIN_ID"] = str(_domain_id())
+
+
+@pytest.fixture(scope="session")
+def workspace() -> Path:
+    """The workspace root (the directory holding src/, install/, tests/)."""
+    return WORKSPACE
+
+
+@pytest.fixture(scope="session")
+def ros_domain_id() -> int:
+    return int(os.environ["ROS_DOMAIN_ID"])
+
+
+@pytest.fixture
+def ros_context(ros_domain_id: int) -> Iterator[Any]:
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    try:
+        yield context
+    finally:
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+@pytest.fixture
+def ros_executor(ros_context: Any) -> Iterator[Any]:
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=ros_context)
+    try:
+        yield executor
+    finally:
+        executor.shutdown()
+
+
+@pytest.fixture
+def make_node(ros_context: Any, ros_executor: Any) -> Iterator[Callable[..., Any]]:
+    from rclpy.node import Node
+
+    nodes: list[Node] = []
+
+    def factory(name: str, **node_kwargs: Any) -> Node:
+        node = Node(name, context=ros_context, **node_kwargs)
+        nodes.append(node)
+        ros_executor.add_node(node)
+        return node
+
+    yield factory
+    for node in reversed(nodes):
+        ros_executor.remove_node(node)
+        node.destroy_node()
+
+
+@pytest.fixture
+def spin_until(ros_executor: Any) -> Callable[..., bool]:
+    def spin(predicate: Callable[[], bool], timeout_sec: float = 10.0) -> bool:
+        if timeout_sec <= 0:
+            raise ValueError(f"timeout_sec must be positive, got {timeout_sec}")
+        deadline = time.monotonic() + timeout_sec
+        while not predicate():
+            if time.monotonic() >= deadline:
+                return False
+            ros_executor.spin_once(timeout_sec=0.02)
+        return True
+
+    return spin
