@@ -1,0 +1,770 @@
+"""Rig side of the UDP protocol on top of the core plant model (no ROS needed).
+
+`rig_emulator` stands in for the rig's real-time I/O computer: it samples the CCD and
+current sensor models, sends SAMPLE datagrams to the host, applies the newest valid
+COMMAND to the coil (zero-order hold) and steps `Plant`. It is as strict as a rig must
+be: no valid command within `watchdog` -> 0 V and the watchdog bit; |u| <= u_max; an
+e-stop latches until a REARM; commands from any other address are rejected.
+
+Two timing modes:
+- realtime: a 2 kHz steady-clock loop. Period k: sample, send SAMPLE k, apply the
+  newest valid command (normally the answer to k-1, one period of transport delay, as
+  on the rig), step. Late periods are counted as overruns and the clock re-synced.
+- lockstep: deterministic. Send SAMPLE k, wait for the COMMAND answering k, apply it
+  for period k, step. If it does not come within `lockstep_timeout` (wall clock) the
+  period is stepped with 0 V and the watchdog bit, and the timeout is reported.
+
+Fault injection (drop, duplicate, reorder, corrupt, truncate, oversize, delay, silence;
+seeded) applies to what the rig sends (tx), what it receives (rx) or both, set from the
+command line or at run time by a FAULT datagram (`rig_emulator --inject ...`).
+It prints one line per state change and a summary at exit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import math
+import os
+import random
+import select
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields, replace
+
+from msbs_plant import rig_protocol as rp
+from msbs_plant.disturbance import SCENARIOS, make_profile
+from msbs_plant.params import (
+    DEFAULT_PRESET,
+    DISTURBANCE_PARAMS,
+    PLANT_PARAMS,
+    PRESETS,
+    SENSOR_PARAMS,
+    ParamError,
+    check_preset,
+    parse_assignment,
+)
+from msbs_plant.plant import Plant
+from msbs_plant.rig_link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
+from msbs_plant.sensors import CcdSensor, CurrentSensor
+
+TABLE = PLANT_PARAMS + SENSOR_PARAMS + DISTURBANCE_PARAMS
+MODES = ("realtime", "lockstep")
+DIRECTIONS = {"tx": rp.DIR_TX, "rx": rp.DIR_RX, "both": rp.DIR_TX | rp.DIR_RX}
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """Fault-injection settings; the same fields as the FAULT message."""
+
+    drop: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    corrupt: float = 0.0
+    truncate: float = 0.0
+    oversize: float = 0.0
+    delay_ms: float = 0.0
+    silence_s: float = 0.0
+    seed: int = 1
+    direction: int = rp.DIR_TX
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.seed <= rp.U32:
+            raise ValueError(f"fault seed={self.seed!r} is out of range: allowed [0, 2^32 - 1]")
+        try:
+            rp.check(self.to_message())
+        except rp.BadValue as e:
+            raise ValueError(str(e).removeprefix("FAULT: ")) from None
+
+    def to_message(self, seq: int = 0, stamp_ns: int = 0) -> rp.Fault:
+        return rp.Fault(*(getattr(self, f.name) for f in fields(self)), seq, stamp_ns)
+
+    @classmethod
+    def from_message(cls, m: rp.Fault) -> FaultConfig:
+        return cls(*m[:10])
+
+    @property
+    def active(self) -> bool:
+        return any(getattr(self, f.name) for f in fields(self)[:8])
+
+    def describe(self) -> str:
+        if not self.active:
+            return "none"
+        on = [f"{f.name}={getattr(self, f.name):g}" for f in fields(self)[:8]
+              if getattr(self, f.name)]
+        dirs = [k for k, v in DIRECTIONS.items() if v == self.direction]
+        return " ".join(on) + f" seed={self.seed} ({dirs[0]})"
+
+
+class FaultInjector:
+    """Turns one outgoing (or incoming) datagram into zero or more (due_ns, bytes).
+
+    The random draws come from `seed`, so the same traffic gets the same faults. A
+    reordered datagram is held back and released right after the next one, or after
+    MAX_HOLD_NS if no next one comes.
+    """
+
+    MAX_HOLD_NS = 10_000_000
+
+    def __init__(self, cfg: FaultConfig, now_ns: int, silence_from_ns: int | None = None) -> None:
+        self.faulted = 0
+        self.held: tuple[int, list[tuple[int, bytes]]] | None = None
+        self.configure(cfg, now_ns, silence_from_ns)
+
+    def configure(self, cfg: FaultConfig, now_ns: int, silence_from_ns: int | None = None) -> None:
+        self.cfg = cfg
+        self.rng = random.Random(cfg.seed)
+        self.delay_ns = round(cfg.delay_ms * 1e6)
+        start = now_ns if silence_from_ns is None else silence_from_ns
+        self.silence_from = start
+        self.silence_until = start + round(cfg.silence_s * 1e9)
+
+    def silent(self, now_ns: int) -> bool:
+        return self.silence_from <= now_ns < self.silence_until
+
+    def process(self, data: bytes, now_ns: int) -> list[tuple[int, bytes]]:
+        cfg = self.cfg
+        if self.silent(now_ns):
+            self.faulted += 1
+            return []
+        r = self.rng.random
+        if cfg.drop and r() < cfg.drop:
+            self.faulted += 1
+            return []
+        altered = False
+        if cfg.corrupt and r() < cfg.corrupt:
+            buf = bytearray(data)
+            for _ in range(self.rng.randint(1, 3)):
+                buf[self.rng.randrange(len(buf))] ^= self.rng.randint(1, 255)
+            data, altered = bytes(buf), True
+        if cfg.truncate and r() < cfg.truncate:
+            data, altered = data[: self.rng.randrange(len(data))], True
+        if cfg.oversize and r() < cfg.oversize:
+            data, altered = data + self.rng.randbytes(self.rng.randint(1, 64)), True
+        copies = 1
+        if cfg.duplicate and r() < cfg.duplicate:
+            copies, altered = 2, True
+        out = [(now_ns + self.delay_ns, data)] * copies
+        if cfg.reorder and self.held is None and r() < cfg.reorder:
+            self.held = (now_ns, out)
+            self.faulted += 1
+            return []
+        if altered:
+            self.faulted += 1
+        if self.held is not None:
+            out = out + [(now_ns + self.delay_ns, d) for _, d in self.held[1]]
+            self.held = None
+        return out
+
+    def flush(self, now_ns: int) -> list[tuple[int, bytes]]:
+        """Release a held datagram that waited MAX_HOLD_NS for a successor."""
+        if self.held is not None and now_ns - self.held[0] >= self.MAX_HOLD_NS:
+            out = [(now_ns + self.delay_ns, d) for _, d in self.held[1]]
+            self.held = None
+            return out
+        return []
+
+
+@dataclass
+class RigCounters:
+    samples_sent: int = 0
+    datagrams_sent: int = 0  # after fault injection
+    commands_accepted: int = 0
+    commands_rejected: int = 0  # bad datagram, wrong address, wrong type, future step
+    duplicates: int = 0
+    out_of_order: int = 0
+    late_commands: int = 0  # lockstep: valid command answering an older step
+    watchdog_trips: int = 0  # transitions into the watchdog state
+    watchdog_periods: int = 0  # periods stepped with 0 V for lack of a command
+    lockstep_timeouts: int = 0
+    clamped: int = 0
+    overruns: int = 0
+    fault_messages: int = 0
+    resyncs: int = 0
+    send_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass
+class EmulatorConfig:
+    preset: str = DEFAULT_PRESET
+    scenario: str | None = None
+    overrides: dict[str, object] = field(default_factory=dict)
+    bind: str = "127.0.0.1"
+    port: int = DEFAULT_RIG_PORT  # 0: any free port (tests)
+    host_address: str = "127.0.0.1"
+    host_port: int = DEFAULT_HOST_PORT
+    mode: str = "realtime"
+    watchdog: float | None = None  # [s], None: 2 control periods
+    lockstep_timeout: float = 0.1  # [s] wall clock
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    silence_at: float = 0.0  # [s] after start, for faults.silence_s
+    status_interval: float = 0.1  # [s]
+    hello_interval: float = 1.0  # [s]
+    session: int | None = None
+
+    def params(self) -> dict[str, object]:
+        """Preset defaults, then the scenario, then the overrides, all validated."""
+        check_preset(self.preset)
+        merged: dict[str, object] = {}
+        if self.scenario is not None:
+            if self.scenario not in SCENARIOS:
+                raise ParamError(f"scenario={self.scenario!r} is unknown: allowed one of "
+                                 + ", ".join(SCENARIOS))
+            merged.update(SCENARIOS[self.scenario])
+        merged.update(self.overrides)
+        return TABLE.resolve(self.preset, merged)  # type: ignore[return-value]
+
+    def check(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode={self.mode!r} is unknown: allowed one of {', '.join(MODES)}")
+        for name, lo, hi in (("watchdog", 1e-4, 10.0), ("lockstep_timeout", 1e-3, 600.0),
+                             ("silence_at", 0.0, 1e6), ("status_interval", 1e-3, 60.0),
+                             ("hello_interval", 1e-3, 60.0)):
+            v = getattr(self, name)
+            if v is None and name == "watchdog":
+                continue
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"{name}={v!r} is out of range: allowed [{lo:g}, {hi:g}] s")
+        for name in ("port", "host_port"):
+            v = getattr(self, name)
+            if not 0 <= v <= 65535:
+                raise ValueError(f"{name}={v!r} is out of range: allowed [0, 65535]")
+
+
+def _resolve(address: str, port: int) -> tuple[str, int]:
+    info = socket.getaddrinfo(address, port, socket.AF_INET, socket.SOCK_DGRAM)
+    return info[0][4][0], port
+
+
+class RigEmulator:
+    """The emulated rig. `run()` blocks (run it in a thread in tests); `stop()` ends it."""
+
+    def __init__(self, config: EmulatorConfig | None = None,
+                 log: Callable[[str], None] | None = None) -> None:
+        self.config = cfg = config or EmulatorConfig()
+        cfg.check()
+        self.p = p = cfg.params()
+        self.log = log or (lambda line: print(line, flush=True))
+        self.plant = Plant(p)
+        self.ccd = CcdSensor(p)
+        self.current_sensor = CurrentSensor(p)
+        self.profile = make_profile(p)
+        self.period_ns = round(float(p["control_period"]) * 1e9)  # type: ignore[arg-type]
+        wd = cfg.watchdog if cfg.watchdog is not None else 2 * float(p["control_period"])  # type: ignore[arg-type]
+        self.watchdog_ns = round(wd * 1e9)
+        self.lockstep = cfg.mode == "lockstep"
+        self.session = cfg.session or (int.from_bytes(os.urandom(4), "little") | 1)
+        self.counters = RigCounters()
+        self.host = _resolve(cfg.host_address, cfg.host_port)
+        self._stop = threading.Event()
+        self._filter = rp.SequenceFilter()
+        self._host_session = 0
+        self._tx_seq = 0
+        self._tx_pending: list[tuple[int, int, bytes]] = []
+        self._rx_pending: list[tuple[int, int, bytes, tuple[str, int]]] = []
+        self._order = 0
+        self._buf = bytearray(rp.RECV_BUFFER)
+        self._t0 = time.monotonic_ns()
+        now = self._t0
+        self.tx_faults = FaultInjector(FaultConfig(), now)
+        self.rx_faults = FaultInjector(FaultConfig(), now)
+        self._set_faults(cfg.faults, now, now + round(cfg.silence_at * 1e9), announce=False)
+        self.cmd: rp.Command | None = None  # newest accepted command
+        self.cmd_rx_ns = 0
+        self.step_cmd: rp.Command | None = None  # lockstep: the command answering step k
+        self.estop = False
+        self.last_voltage = 0.0
+        self.last_cmd_step = rp.NO_STEP
+        self._app_bits = rp.ST_WATCHDOG  # application bits of the previous period
+        self._states: dict[str, str] = {"command": "waiting"}
+        self._log_at: dict[str, int] = {}
+        self._held_log: dict[str, tuple[int, str]] = {}
+        self.status_word = 0
+        self._next_status = now
+        self._next_hello = now
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setblocking(False)
+            self.sock.bind(_resolve(cfg.bind, cfg.port))
+        except OSError:
+            self.sock.close()
+            raise
+
+    # -- public -----------------------------------------------------------------------
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()  # type: ignore[no-any-return]
+
+    def set_host(self, address: str, port: int) -> None:
+        """Where samples go and the only source commands are accepted from."""
+        self.host = _resolve(address, port)
+
+    def stop(self) -> None:
+        """Ask `run()` to return at the next period (safe from a signal handler or thread)."""
+        self._stop.set()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    @property
+    def faults_active(self) -> bool:
+        now = time.monotonic_ns()
+        return (self.tx_faults.cfg.active or self.rx_faults.cfg.active
+                or self.tx_faults.silent(now) or self.rx_faults.silent(now))
+
+    def run(self, duration: float | None = None) -> RigCounters:
+        """Run until stop() or for `duration` seconds of plant time; returns the counters."""
+        steps = None if duration is None else self.plant.k + round(duration * 1e9 / self.period_ns)
+        cfg = self.config
+        me, host = self.address, self.host
+        self.log(f"[rig] {cfg.mode} mode, preset {cfg.preset}, scenario {cfg.scenario or 'none'},"
+                 f" listening on {me[0]}:{me[1]}, host {host[0]}:{host[1]},"
+                 + (f" lockstep timeout {cfg.lockstep_timeout:g} s" if self.lockstep
+                    else f" watchdog {self.watchdog_ns / 1e6:g} ms"))
+        if self.tx_faults.cfg.active or self.rx_faults.cfg.active:
+            self.log(f"[rig] faults: {self._faults_text()}")
+        self._send_hello(time.monotonic_ns())
+        try:
+            if self.lockstep:
+                self._run_lockstep(steps)
+            else:
+                self._run_realtime(steps)
+        finally:
+            self._flush_tx(time.monotonic_ns() + 10 * self.FLUSH_NS)
+            self._flush_log(time.monotonic_ns() + self.LOG_HOLD_NS)
+            c = self.counters
+            self.log(f"[rig] stopped at step {self.plant.k} (t={self.plant.t:.4f} s): "
+                     + " ".join(f"{k}={v}" for k, v in c.as_dict().items() if v))
+        return self.counters
+
+    FLUSH_NS = 1_000_000
+
+    # -- loops ------------------------------------------------------------------------
+    def _run_realtime(self, steps: int | None) -> None:
+        period = self.period_ns
+        next_t = time.monotonic_ns()
+        while not self._stop.is_set() and (steps is None or self.plant.k < steps):
+            self._pump(next_t)
+            if self._stop.is_set():
+                break
+            now = time.monotonic_ns()
+            if now - next_t > 5 * period:
+                self.counters.overruns += 1
+                self._state("timing", "overrun", f"overrun: {(now - next_t) / 1e6:.2f} ms late,"
+                            " clock re-synced")
+                next_t = now
+            else:
+                self._state("timing", "ok", "")
+            self._send_sample(now - self._t0, now)
+            cmd = self.cmd
+            fresh = cmd is not None and now - self.cmd_rx_ns <= self.watchdog_ns
+            self._advance(cmd if fresh else None)
+            self._periodic(now)
+            next_t += period
+
+    def _run_lockstep(self, steps: int | None) -> None:
+        timeout = round(self.config.lockstep_timeout * 1e9)
+        while not self._stop.is_set() and (steps is None or self.plant.k < steps):
+            k = self.plant.k
+            self.step_cmd = None
+            now = time.monotonic_ns()
+            self._send_sample(k * self.period_ns, now)
+            got = self._pump(now + timeout, lockstep=True)
+            if self._stop.is_set():
+                break
+            if not got and self.cmd is None:
+                # No host yet: hold the plant and offer the sample again, so the run does
+                # not depend on which process started first.
+                self._state("lockstep", "waiting", f"lockstep: waiting for the host at"
+                            f" {self.host[0]}:{self.host[1]}")
+                self._periodic(time.monotonic_ns())
+                continue
+            if got:
+                self._state("lockstep", "ok", f"lockstep: command for step {k} arrived, running")
+            else:
+                self.counters.lockstep_timeouts += 1
+                self._state("lockstep", "timeout",
+                            f"lockstep: no command for step {k} within"
+                            f" {self.config.lockstep_timeout:g} s, stepping with 0 V")
+            self._advance(self.step_cmd if got else None)
+            self._periodic(time.monotonic_ns())
+
+    def _pump(self, deadline: int, lockstep: bool = False) -> bool:
+        """Receive, apply and send due datagrams until `deadline` (or the lockstep command)."""
+        sock = self.sock
+        while True:
+            now = time.monotonic_ns()
+            self._drain(now)
+            self._flush_rx(now)
+            self._flush_tx(now)
+            if lockstep and self.step_cmd is not None:
+                return True
+            if self._stop.is_set() or now >= deadline:
+                return False
+            wake = deadline
+            if self._tx_pending:
+                wake = min(wake, self._tx_pending[0][0])
+            if self._rx_pending:
+                wake = min(wake, self._rx_pending[0][0])
+            if self.tx_faults.held is not None or self.rx_faults.held is not None:
+                wake = min(wake, now + self.FLUSH_NS)
+            wait = min(max(wake - now, 0), 50_000_000) / 1e9
+            select.select([sock], [], [], wait)
+
+    # -- receive ----------------------------------------------------------------------
+    def _drain(self, now: int) -> None:
+        buf = self._buf
+        for _ in range(1024):
+            try:
+                n, src = self.sock.recvfrom_into(buf)
+            except BlockingIOError:
+                return
+            except OSError:
+                self.counters.commands_rejected += 1
+                return
+            data = bytes(buf[:n])
+            if n >= rp.MIN_SIZE and data[5] == rp.FAULT:
+                self._on_fault_datagram(data, now)
+            elif self._injecting(self.rx_faults, now):
+                for due, d in self.rx_faults.process(data, now):
+                    self._order += 1
+                    heapq.heappush(self._rx_pending, (due, self._order, d, src))
+            else:
+                self._on_datagram(data, src, now)
+
+    def _flush_rx(self, now: int) -> None:
+        for due, d in self.rx_faults.flush(now):
+            self._order += 1
+            heapq.heappush(self._rx_pending, (due, self._order, d, self.host))
+        pending = self._rx_pending
+        while pending and pending[0][0] <= now:
+            _, _, data, src = heapq.heappop(pending)
+            self._on_datagram(data, src, now)
+
+    def _on_fault_datagram(self, data: bytes, now: int) -> None:
+        try:
+            msg = rp.decode(data)
+        except rp.ProtocolError as e:
+            self.counters.commands_rejected += 1
+            self._state("rx", f"bad:{type(e).__name__}", f"rejected FAULT datagram: {e}")
+            return
+        self.counters.fault_messages += 1
+        self._set_faults(FaultConfig.from_message(msg), now, None, announce=True)  # type: ignore[arg-type]
+
+    def _on_datagram(self, data: bytes, src: tuple[str, int], now: int) -> None:
+        c = self.counters
+        if src != self.host:
+            c.commands_rejected += 1
+            return
+        try:
+            msg = rp.decode(data)
+        except rp.ProtocolError:
+            c.commands_rejected += 1
+            return
+        kind = type(msg)
+        if kind is rp.Hello and msg.role == rp.ROLE_HOST:
+            if msg.session != self._host_session:
+                if self._host_session:
+                    c.resyncs += 1
+                    self._state("host", str(msg.session),
+                                f"host restarted (session {msg.session:#x}), sequence check reset")
+                self._host_session = msg.session
+                self._filter.reset()
+        elif kind is not rp.Command:
+            c.commands_rejected += 1
+            return
+        verdict = self._filter.check(msg.seq)
+        if verdict == rp.SequenceFilter.DUPLICATE:
+            c.duplicates += 1
+            return
+        if verdict == rp.SequenceFilter.OUT_OF_ORDER:
+            c.out_of_order += 1
+            return
+        if kind is rp.Hello:
+            return
+        cmd: rp.Command = msg  # type: ignore[assignment]
+        k = self.plant.k
+        if cmd.step > k:
+            c.commands_rejected += 1
+            return
+        c.commands_accepted += 1
+        if cmd.flags & rp.CMD_ESTOP:
+            if not self.estop:
+                self.estop = True
+                self._state("estop", "latched",
+                            f"e-stop latched by host at step {k}: 0 V until re-armed")
+        elif cmd.flags & rp.CMD_REARM and self.estop:
+            self.estop = False
+            self._state("estop", "clear", f"e-stop cleared by host at step {k}")
+        self.cmd = cmd
+        self.cmd_rx_ns = now
+        if cmd.step == k:
+            self.step_cmd = cmd
+        elif self.lockstep:
+            c.late_commands += 1
+
+    # -- send -------------------------------------------------------------------------
+    def _tx(self, msg: rp.Message, now: int) -> None:
+        seq = self._tx_seq
+        self._tx_seq = (seq + 1) & rp.U32
+        data = rp.encode(msg._replace(seq=seq))
+        inj = self.tx_faults
+        if not self._injecting(inj, now):
+            self._sendto(data)
+            return
+        for due, d in inj.process(data, now):
+            if due <= now:
+                self._sendto(d)
+            else:
+                self._order += 1
+                heapq.heappush(self._tx_pending, (due, self._order, d))
+
+    @staticmethod
+    def _injecting(inj: FaultInjector, now: int) -> bool:
+        return inj.cfg.active or inj.held is not None or inj.silent(now)
+
+    def _flush_tx(self, now: int) -> None:
+        for due, d in self.tx_faults.flush(now):
+            self._order += 1
+            heapq.heappush(self._tx_pending, (due, self._order, d))
+        pending = self._tx_pending
+        while pending and pending[0][0] <= now:
+            self._sendto(heapq.heappop(pending)[2])
+
+    def _sendto(self, data: bytes) -> None:
+        try:
+            self.sock.sendto(data, self.host)
+            self.counters.datagrams_sent += 1
+        except OSError:
+            self.counters.send_errors += 1
+
+    def _send_sample(self, stamp_ns: int, now: int) -> None:
+        plant = self.plant
+        y, y_ok = self.ccd.sample(plant.x)
+        i, i_ok = self.current_sensor.sample(plant.i)
+        status = self._app_bits
+        if not y_ok:
+            status |= rp.ST_CCD_INVALID
+        if not i_ok:
+            status |= rp.ST_CURRENT_INVALID
+        if self.estop:
+            status |= rp.ST_ESTOP
+        if plant.current_limited:
+            status |= rp.ST_CURRENT_LIMITED
+        if not plant.in_gap:
+            status |= rp.ST_OUT_OF_GAP
+        if self.faults_active:
+            status |= rp.ST_FAULT_INJECTION
+        self.status_word = status
+        self._tx(rp.Sample(plant.k, y if y_ok else 0.0, i if i_ok else 0.0, self.last_voltage,
+                           self.last_cmd_step, status, 0, stamp_ns), now)
+        self.counters.samples_sent += 1
+
+    def _send_hello(self, now: int) -> None:
+        self._next_hello = now + round(self.config.hello_interval * 1e9)
+        p = self.plant
+        wd = round(self.config.lockstep_timeout * 1e9) if self.lockstep else self.watchdog_ns
+        self._tx(rp.Hello(self.session, rp.ROLE_RIG, int(self.lockstep), self.period_ns, wd,
+                          p.u_max, p.i_max, p.x_lo, p.x_hi, 0, now - self._t0), now)
+
+    def _periodic(self, now: int) -> None:
+        if self._held_log:
+            self._flush_log(now)
+        if now >= self._next_hello:
+            self._send_hello(now)
+        if now >= self._next_status:
+            self._next_status = now + round(self.config.status_interval * 1e9)
+            c = self.counters
+            vals = (c.commands_accepted, c.commands_rejected, c.duplicates, c.out_of_order,
+                    c.watchdog_trips, c.lockstep_timeouts,
+                    self.tx_faults.faulted + self.rx_faults.faulted)
+            self._tx(rp.Status(self.status_word, *(v & rp.U32 for v in vals), 0,
+                               now - self._t0), now)
+        for name, inj in (("tx", self.tx_faults), ("rx", self.rx_faults)):
+            if inj.silent(now):
+                self._state(f"silence_{name}", "on",
+                            f"silence ({name}) for {inj.cfg.silence_s:g} s")
+            elif self._states.get(f"silence_{name}") == "on":
+                self._state(f"silence_{name}", "off", f"silence ({name}) over")
+
+    # -- plant ------------------------------------------------------------------------
+    def _advance(self, cmd: rp.Command | None) -> None:
+        """Apply `cmd` (None: watchdog) for one period and step the plant."""
+        plant = self.plant
+        bits = 0
+        v = 0.0
+        if cmd is None:
+            bits |= rp.ST_WATCHDOG
+            self.counters.watchdog_periods += 1
+            if self._states["command"] == "ok":
+                self.counters.watchdog_trips += 1
+                self._state("command", "watchdog",
+                            "watchdog: no valid command in time, applying 0 V")
+        else:
+            self._state("command", "ok", f"commands arriving from {self.host[0]}:{self.host[1]}")
+            if not cmd.flags & rp.CMD_ENABLE:
+                bits |= rp.ST_DISARMED
+                self._state("armed", "no", "disarmed: host sends commands without ENABLE, 0 V")
+            else:
+                self._state("armed", "yes", "armed")
+                if not self.estop:
+                    v = cmd.voltage
+                    um = plant.u_max
+                    if v > um or v < -um:
+                        v = um if v > 0 else -um
+                        bits |= rp.ST_VOLTAGE_LIMITED
+                        self.counters.clamped += 1
+        f_d = self.profile(plant.t)
+        plant.step(v, f_d)
+        if not plant.in_gap:
+            self._state("gap", "out", f"rod left the gap at step {plant.k}, x={plant.x:.4f} m")
+        self._app_bits = bits
+        self.last_voltage = plant.u
+        self.last_cmd_step = cmd.step if cmd is not None else rp.NO_STEP
+
+    # -- reporting ----------------------------------------------------------------------
+    LOG_HOLD_NS = 1_000_000_000
+
+    def _state(self, key: str, value: str, text: str) -> bool:
+        """Record a state; print `text` when it changed. True if it changed.
+
+        A state that flaps (watchdog on a loaded machine) prints at most one line per
+        second per key; the suppressed changes are counted in the next line.
+        """
+        if self._states.get(key) == value:
+            return False
+        first = key not in self._states
+        self._states[key] = value
+        if not text or (first and value in ("ok", "yes", "clear")):
+            return True
+        now = time.monotonic_ns()
+        if now - self._log_at.get(key, -self.LOG_HOLD_NS) < self.LOG_HOLD_NS:
+            self._held_log[key] = (self._held_log.get(key, (0, ""))[0] + 1, text)
+            return True
+        self._log_at[key] = now
+        n = self._held_log.pop(key, (0, ""))[0]
+        more = f" ({n} more changes of this state in the last second)" if n else ""
+        self.log(f"[rig {self.plant.t:9.4f} s] {text}{more}")
+        return True
+
+    def _flush_log(self, now: int) -> None:
+        for key, (n, text) in list(self._held_log.items()):
+            if now - self._log_at[key] >= self.LOG_HOLD_NS:
+                del self._held_log[key]
+                self._log_at[key] = now
+                self.log(f"[rig {self.plant.t:9.4f} s] {text} (latest of {n} changes in the last"
+                         " second)")
+
+    def _faults_text(self) -> str:
+        parts = []
+        if self.tx_faults.cfg.active:
+            parts.append("tx " + self.tx_faults.cfg.describe())
+        if self.rx_faults.cfg.active:
+            parts.append("rx " + self.rx_faults.cfg.describe())
+        return "; ".join(parts) or "none"
+
+    def _set_faults(self, cfg: FaultConfig, now: int, silence_from: int | None,
+                    announce: bool) -> None:
+        off = FaultConfig()
+        self.tx_faults.configure(cfg if cfg.direction & rp.DIR_TX else off, now, silence_from)
+        rx = cfg if cfg.direction & rp.DIR_RX else off
+        self.rx_faults.configure(replace(rx, seed=(rx.seed + 1) & rp.U32), now, silence_from)
+        if announce:
+            self.log(f"[rig {self.plant.t:9.4f} s] faults set: {self._faults_text()}")
+
+
+# -- command line -------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="rig_emulator",
+        description="Emulated MSBS rig: the rig side of the UDP protocol (docs/rig-protocol.md) on "
+                    "the core plant model. Prints one line per state change.")
+    ap.add_argument("--preset", default=DEFAULT_PRESET, choices=PRESETS, help="parameter preset")
+    ap.add_argument("--scenario", choices=list(SCENARIOS), help="disturbance scenario")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a plant, sensor or disturbance parameter (repeatable)")
+    ap.add_argument("--bind", default="127.0.0.1", help="address to listen on (default loopback)")
+    ap.add_argument("--port", type=int, default=DEFAULT_RIG_PORT, help="UDP port to listen on")
+    ap.add_argument("--host-address", default="127.0.0.1", help="where the host (bridge) listens")
+    ap.add_argument("--host-port", type=int, default=DEFAULT_HOST_PORT)
+    ap.add_argument("--mode", choices=MODES, default="realtime")
+    ap.add_argument("--watchdog", type=float,
+                    help="command watchdog [s] (default 2 control periods)")
+    ap.add_argument("--lockstep-timeout", type=float, default=0.1, help="[s] wall clock")
+    ap.add_argument("--duration", type=float, help="run for this much plant time [s], then exit")
+    g = ap.add_argument_group("fault injection (also at run time with --inject)")
+    for name in ("drop", "duplicate", "reorder", "corrupt", "truncate", "oversize"):
+        g.add_argument(f"--{name}", type=float, default=0.0, metavar="P",
+                       help=f"probability to {name} a datagram")
+    g.add_argument("--delay", type=float, default=0.0, metavar="MS", help="delay every datagram")
+    g.add_argument("--silence", type=float, default=0.0, metavar="S", help="send nothing for S s")
+    g.add_argument("--silence-at", type=float, default=0.0, metavar="T",
+                   help="start the silence T s after start (with --inject: on arrival)")
+    g.add_argument("--fault-seed", type=int, default=1)
+    g.add_argument("--fault-direction", choices=list(DIRECTIONS), default="tx",
+                   help="tx: what the rig sends, rx: what it receives")
+    g.add_argument("--inject", action="store_true",
+                   help="send these fault settings to the emulator at --bind:--port and exit")
+    return ap
+
+
+def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
+    overrides: dict[str, object] = {}
+    for text in args.set:
+        name, value = parse_assignment(text)
+        TABLE[name]  # unknown names fail here with the list of known ones
+        overrides[name] = value
+    faults = FaultConfig(args.drop, args.duplicate, args.reorder, args.corrupt, args.truncate,
+                         args.oversize, args.delay, args.silence, args.fault_seed,
+                         DIRECTIONS[args.fault_direction])
+    cfg = EmulatorConfig(args.preset, args.scenario, overrides, args.bind, args.port,
+                         args.host_address, args.host_port, args.mode, args.watchdog,
+                         args.lockstep_timeout, faults, args.silence_at)
+    cfg.check()
+    cfg.params()
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"duration={args.duration!r} must be a positive number of seconds")
+    return cfg
+
+
+def send_fault(cfg: FaultConfig, address: str, port: int) -> bytes:
+    data = rp.encode(cfg.to_message(0, time.monotonic_ns()))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(data, _resolve(address, port))
+    return data
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        cfg = config_from_args(args)
+    except (ParamError, ValueError) as e:
+        ap.error(str(e))
+    if args.inject:
+        send_fault(cfg.faults, args.bind, args.port)
+        print(f"sent FAULT to {args.bind}:{args.port}: {cfg.faults.describe()}")
+        return 0
+    try:
+        emu = RigEmulator(cfg)
+    except OSError as e:
+        print(f"rig_emulator: cannot bind {args.bind}:{args.port}: {e.strerror}", file=sys.stderr)
+        return 1
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: emu.stop())
+    try:
+        emu.run(args.duration)
+    finally:
+        emu.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

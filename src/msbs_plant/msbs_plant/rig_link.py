@@ -1,0 +1,389 @@
+"""Host side of the rig link: UDP socket, validation, staleness and e-stop (no rclpy).
+
+The `hardware_bridge` node is a thin wrapper over `RigLink`: it calls `poll()` from a
+fast timer and publishes the samples it returns, forwards each controller command with
+`send_command(step, voltage)`, and maps `state`, `estopped` and `diagnostics()` onto its
+status fields and /diagnostics. Everything that decides whether a datagram is trusted
+or what voltage leaves the host lives here, so it is tested without ROS.
+
+Safety rules enforced here, not left to the caller:
+- a datagram that fails to decode, comes from another address, repeats a sequence
+  number or is older than the newest accepted is counted by reason and dropped;
+- no accepted SAMPLE for `sample_timeout` -> state STALE, and every command sent while
+  not OK is 0 V with ENABLE cleared; back to OK on the next accepted sample;
+- `estop()` latches 0 V (and the rig's own latch) until `rearm()`; an e-stop the rig
+  reports by itself latches the host too;
+- a command is clamped to the smaller of the configured and the rig-announced u_max; a
+  non-finite command is replaced by 0 V and counted.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import NamedTuple
+
+from msbs_plant import rig_protocol as rp
+
+DEFAULT_RIG_PORT = 47100
+DEFAULT_HOST_PORT = 47101
+CONTROL_PERIOD = 0.0005
+
+
+class LinkState(enum.Enum):
+    WAITING = "waiting"  # no sample accepted yet
+    OK = "ok"
+    STALE = "stale"  # no sample accepted for sample_timeout
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    bind_address: str = "127.0.0.1"
+    bind_port: int = DEFAULT_HOST_PORT  # 0: any free port (tests)
+    rig_address: str = "127.0.0.1"
+    rig_port: int = DEFAULT_RIG_PORT
+    sample_timeout: float = 2 * CONTROL_PERIOD  # [s]
+    u_max: float = 110.0  # [V], host-side limit; the rig's HELLO can only lower it
+    hello_interval: float = 1.0  # [s]
+    max_batch: int = 256  # datagrams read per poll, so a flood cannot starve the caller
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("bind_port", 0 <= self.bind_port <= 65535, "[0, 65535]"),
+            ("rig_port", 1 <= self.rig_port <= 65535, "[1, 65535]"),
+            ("sample_timeout", math.isfinite(self.sample_timeout) and 0 < self.sample_timeout <= 10,
+             "(0, 10] s"),
+            ("u_max", math.isfinite(self.u_max) and 0 < self.u_max <= 1000, "(0, 1000] V"),
+            ("hello_interval", math.isfinite(self.hello_interval) and 0 < self.hello_interval <= 60,
+             "(0, 60] s"),
+            ("max_batch", 1 <= self.max_batch <= 100000, "[1, 100000]"),
+        )
+        for name, ok, allowed in checks:
+            if not ok:
+                value = getattr(self, name)
+                raise ValueError(f"{name}={value!r} is out of range: allowed {allowed}")
+
+
+# Drop reasons, one counter each; decode errors map by exception class.
+_DECODE_REASON: dict[type, str] = {
+    rp.Truncated: "truncated",
+    rp.Oversized: "oversized",
+    rp.BadMagic: "bad_magic",
+    rp.BadVersion: "bad_version",
+    rp.BadType: "bad_type",
+    rp.BadChecksum: "bad_checksum",
+    rp.BadValue: "bad_value",
+}
+DROP_REASONS: tuple[str, ...] = ("wrong_source", *_DECODE_REASON.values(), "duplicate",
+                                 "out_of_order", "unexpected_type")
+
+
+@dataclass
+class LinkCounters:
+    """received == accepted + sum of the drop counters, always (see `consistent`)."""
+
+    received: int = 0
+    accepted: int = 0
+    samples: int = 0
+    hellos: int = 0
+    statuses: int = 0
+    wrong_source: int = 0
+    truncated: int = 0
+    oversized: int = 0
+    bad_magic: int = 0
+    bad_version: int = 0
+    bad_type: int = 0
+    bad_checksum: int = 0
+    bad_value: int = 0
+    duplicate: int = 0
+    out_of_order: int = 0
+    unexpected_type: int = 0
+    recv_errors: int = 0  # socket errors (not datagrams)
+    resyncs: int = 0  # rig announced a new session
+    stale_events: int = 0
+    recoveries: int = 0
+    commands_sent: int = 0
+    commands_clamped: int = 0
+    commands_nonfinite: int = 0
+    commands_zeroed: int = 0  # sent as 0 V because of STALE/WAITING or e-stop
+    send_errors: int = 0
+    estops: int = 0
+    rig_estops: int = 0  # e-stops the rig reported without the host asking
+
+    @property
+    def dropped(self) -> int:
+        return sum(getattr(self, r) for r in DROP_REASONS)
+
+    def consistent(self) -> bool:
+        return self.received == self.accepted + self.dropped
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class Sent(NamedTuple):
+    """What `send_command` actually put on the wire."""
+
+    voltage: float
+    flags: int
+    reason: str  # ok, clamped, nonfinite, waiting, stale, estop
+    seq: int
+
+
+def _resolve(address: str, port: int) -> tuple[str, int]:
+    info = socket.getaddrinfo(address, port, socket.AF_INET, socket.SOCK_DGRAM)
+    return info[0][4][0], port
+
+
+class RigLink:
+    """One UDP socket to one rig. Not thread-safe: call it from one executor thread."""
+
+    def __init__(self, config: LinkConfig | None = None,
+                 clock: Callable[[], int] = time.monotonic_ns,
+                 on_state: Callable[[LinkState, LinkState], None] | None = None,
+                 session: int | None = None) -> None:
+        self.config = cfg = config or LinkConfig()
+        self.clock = clock
+        self.on_state = on_state
+        self.session = session or (int.from_bytes(os.urandom(4), "little") | 1)
+        self.counters = LinkCounters()
+        self.rig = _resolve(cfg.rig_address, cfg.rig_port)
+        self.timeout_ns = round(cfg.sample_timeout * 1e9)
+        self.hello_ns = round(cfg.hello_interval * 1e9)
+        self.state = LinkState.WAITING
+        self.estopped = False
+        self.estop_reason = ""
+        self.rearm_pending = False
+        self._rearm_step = -1
+        self.last_sample: rp.Sample | None = None
+        self.last_sample_ns = 0  # host clock at its arrival
+        self.rig_hello: rp.Hello | None = None
+        self.rig_status: rp.Status | None = None
+        self._rig_session = 0
+        self._filter = rp.SequenceFilter()
+        self._tx_seq = 0
+        self._next_hello_ns = 0
+        self._buf = bytearray(rp.RECV_BUFFER)
+        self._view = memoryview(self._buf)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setblocking(False)
+            self.sock.bind(_resolve(cfg.bind_address, cfg.bind_port))
+        except OSError:
+            self.sock.close()
+            raise
+        self._send_hello(self.clock())
+
+    # -- socket ---------------------------------------------------------------------
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound (address, port); port is the real one when bind_port was 0."""
+        return self.sock.getsockname()  # type: ignore[no-any-return]
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> RigLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def u_max(self) -> float:
+        """Effective chopper limit: the configured one, lowered by the rig's HELLO."""
+        if self.rig_hello is not None:
+            return min(self.config.u_max, self.rig_hello.u_max)
+        return self.config.u_max
+
+    @property
+    def last_step(self) -> int:
+        return self.last_sample.step if self.last_sample is not None else 0
+
+    # -- receive --------------------------------------------------------------------
+    def poll(self) -> list[rp.Sample]:
+        """Read every pending datagram (up to max_batch); return accepted samples in order."""
+        out: list[rp.Sample] = []
+        c = self.counters
+        sock, buf, view, rig = self.sock, self._buf, self._view, self.rig
+        for _ in range(self.config.max_batch):
+            try:
+                n, src = sock.recvfrom_into(buf)
+            except BlockingIOError:
+                break
+            except OSError:
+                c.recv_errors += 1
+                break
+            c.received += 1
+            if src != rig:
+                c.wrong_source += 1
+                continue
+            try:
+                msg = rp.decode(view[:n])
+            except rp.ProtocolError as e:
+                reason = _DECODE_REASON[type(e)]
+                setattr(c, reason, getattr(c, reason) + 1)
+                continue
+            kind = type(msg)
+            if kind is rp.Hello and msg.role == rp.ROLE_RIG and msg.session != self._rig_session:
+                if self._rig_session:
+                    c.resyncs += 1
+                self._rig_session = msg.session
+                self._filter.reset()
+            elif kind not in (rp.Sample, rp.Status, rp.Hello) or (
+                    kind is rp.Hello and msg.role != rp.ROLE_RIG):
+                c.unexpected_type += 1
+                continue
+            verdict = self._filter.check(msg.seq)
+            if verdict == rp.SequenceFilter.DUPLICATE:
+                c.duplicate += 1
+                continue
+            if verdict == rp.SequenceFilter.OUT_OF_ORDER:
+                c.out_of_order += 1
+                continue
+            c.accepted += 1
+            if kind is rp.Sample:
+                c.samples += 1
+                self._on_sample(msg)  # type: ignore[arg-type]
+                out.append(msg)  # type: ignore[arg-type]
+            elif kind is rp.Hello:
+                c.hellos += 1
+                self.rig_hello = msg  # type: ignore[assignment]
+            else:
+                c.statuses += 1
+                self.rig_status = msg  # type: ignore[assignment]
+        now = self.clock()
+        if out:
+            self.last_sample_ns = now
+        self.update(now)
+        return out
+
+    def _on_sample(self, s: rp.Sample) -> None:
+        self.last_sample = s
+        rig_estop = bool(s.status & rp.ST_ESTOP)
+        if self.rearm_pending:
+            # Cleared only once the rig has applied a command sent after rearm().
+            applied = s.command_step != rp.NO_STEP and s.command_step >= self._rearm_step >= 0
+            if applied and not rig_estop:
+                self.rearm_pending = False
+        elif rig_estop and not self.estopped:
+            self.estopped = True
+            self.estop_reason = "rig reported e-stop"
+            self.counters.rig_estops += 1
+
+    def update(self, now: int | None = None) -> LinkState:
+        """Re-evaluate staleness at `now` (host clock ns); poll() calls it."""
+        now = self.clock() if now is None else now
+        old = self.state
+        if self.last_sample is None:
+            new = LinkState.WAITING
+        elif now - self.last_sample_ns > self.timeout_ns:
+            new = LinkState.STALE
+        else:
+            new = LinkState.OK
+        if new is not old:
+            self.state = new
+            if new is LinkState.STALE:
+                self.counters.stale_events += 1
+            elif old is LinkState.STALE:
+                self.counters.recoveries += 1
+            if self.on_state is not None:
+                self.on_state(old, new)
+        if now >= self._next_hello_ns:
+            self._send_hello(now)
+        return new
+
+    # -- send -----------------------------------------------------------------------
+    def send_command(self, step: int, voltage: float) -> Sent:
+        """Send the voltage answering sample `step`; returns what was actually sent."""
+        if not 0 <= step <= rp.NO_STEP - 1:
+            raise ValueError(f"step={step!r} is out of range: allowed [0, 2^64 - 2]")
+        c = self.counters
+        now = self.clock()
+        self.update(now)
+        finite = isinstance(voltage, (int, float)) and math.isfinite(voltage)
+        if not finite:
+            c.commands_nonfinite += 1
+        flags = 0
+        if self.estopped:
+            v, reason, flags = 0.0, "estop", rp.CMD_ESTOP
+        elif self.state is not LinkState.OK:
+            v, reason = 0.0, self.state.value
+        elif not finite:
+            v, reason = 0.0, "nonfinite"
+        else:
+            um = self.u_max
+            v = float(voltage)
+            reason = "ok"
+            if v > um or v < -um:
+                v = um if v > 0 else -um
+                reason = "clamped"
+                c.commands_clamped += 1
+            flags = rp.CMD_ENABLE
+        if reason in ("estop", "waiting", "stale"):
+            c.commands_zeroed += 1
+        if self.rearm_pending and not self.estopped:
+            flags |= rp.CMD_REARM
+            if self._rearm_step < 0:
+                self._rearm_step = step
+        seq = self._send(rp.Command(step, v, 0, now, flags))
+        c.commands_sent += 1
+        return Sent(v, flags, reason, seq)
+
+    def estop(self, reason: str = "requested") -> None:
+        """Latch 0 V here and in the rig until `rearm()`; sends the e-stop at once."""
+        if not self.estopped:
+            self.counters.estops += 1
+        self.estopped = True
+        self.estop_reason = reason
+        self.rearm_pending = False
+        self._rearm_step = -1
+        self.send_command(self.last_step, 0.0)
+
+    def rearm(self) -> bool:
+        """Clear the e-stop latch; the next commands carry REARM until the rig confirms.
+
+        Returns False (and changes nothing) when no e-stop was latched.
+        """
+        if not self.estopped:
+            return False
+        self.estopped = False
+        self.estop_reason = ""
+        self.rearm_pending = True
+        self._rearm_step = -1
+        return True
+
+    def _send(self, msg: rp.Command | rp.Hello) -> int:
+        seq = self._tx_seq
+        self._tx_seq = (seq + 1) & rp.U32
+        try:
+            self.sock.sendto(rp.encode(msg._replace(seq=seq)), self.rig)
+        except OSError:
+            self.counters.send_errors += 1
+        return seq
+
+    def _send_hello(self, now: int) -> None:
+        cfg = self.config
+        self._next_hello_ns = now + self.hello_ns
+        self._send(rp.Hello(self.session, rp.ROLE_HOST, 0, round(CONTROL_PERIOD * 1e9),
+                            self.timeout_ns, cfg.u_max, 0.0, 0.0, 0.0, 0, now))
+
+    # -- reporting ------------------------------------------------------------------
+    def diagnostics(self) -> dict[str, str]:
+        """Flat key/value view for diagnostic_msgs/KeyValue."""
+        d = {"state": self.state.value, "estopped": str(self.estopped).lower(),
+             "estop_reason": self.estop_reason, "u_max": f"{self.u_max:g}",
+             "rig": f"{self.rig[0]}:{self.rig[1]}"}
+        if self.last_sample is not None:
+            d["last_step"] = str(self.last_sample.step)
+            d["rig_status"] = ",".join(rp.status_names(self.last_sample.status)) or "none"
+        d.update({k: str(v) for k, v in self.counters.as_dict().items()})
+        return d
