@@ -51,6 +51,8 @@ STORAGES = ("mcap", "sqlite3")
 DEFAULT_STORAGE = "mcap"
 DEFAULT_FLUSH_PERIOD_S = 1.0
 INTERFACES_PACKAGE = "msbs_interfaces"
+_TIME = "builtin_interfaces/msg/Time"
+_HEADER = "std_msgs/msg/Header"
 
 _PLUGINS = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 _SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3"}
@@ -354,6 +356,57 @@ class BagWriter:
         raise BagWriteError(msg) from exc
 
 
+def stamped_types(store: Typestore | None = None) -> set[str]:
+    """Types whose CDR starts with a Time (a Header's stamp, or Clock's clock)."""
+    store = store if store is not None else typestore()
+    out = set()
+    for name, (_, fields) in store.fielddefs.items():
+        if fields and fields[0][1][0] == Nodetype.NAME and fields[0][1][1] in (_HEADER, _TIME):
+            out.add(name)
+    return out
+
+
+def cdr_stamp_ns(raw: bytes | memoryview) -> int:
+    """The leading builtin_interfaces/Time of a CDR message (see stamped_types), in ns."""
+    if len(raw) < 12:
+        raise ValueError(f"CDR message of {len(raw)} bytes is too short to hold a time stamp")
+    order = "<" if raw[1] & 1 else ">"  # encapsulation id: 0x0001 CDR_LE, 0x0000 CDR_BE
+    sec, nanosec = struct.unpack_from(order + "iI", raw, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def recordable_topics(
+    graph: Iterable[tuple[str, Sequence[str]]],
+    wanted: Sequence[str] = (),
+    *,
+    prefix: str = "/msbs/",
+    extra: Sequence[str] = (),
+    store: Typestore | None = None,
+) -> tuple[dict[str, str], dict[str, str]]:
+    """Split the graph's (topic, types) into ({topic: type} to record, {topic: why not}).
+
+    With `wanted` empty, every topic under `prefix` plus `extra` is chosen;
+    otherwise exactly the wanted ones that exist. A topic is skipped (with the
+    reason) if it has several types or a type the typestore lacks.
+    """
+    store = store if store is not None else typestore()
+    chosen: dict[str, str] = {}
+    skipped: dict[str, str] = {}
+    for topic, types in graph:
+        if wanted:
+            if topic not in wanted:
+                continue
+        elif not (topic.startswith(prefix) or topic in extra):
+            continue
+        if len(types) != 1:
+            skipped[topic] = f"has {len(types)} types ({', '.join(types)})"
+        elif types[0] not in store.fielddefs:
+            skipped[topic] = f"type {types[0]} is not in the typestore"
+        else:
+            chosen[topic] = types[0]
+    return chosen, skipped
+
+
 def write_messages(
     path: str | Path,
     messages: Iterable[tuple[str, int, object]],
@@ -603,8 +656,6 @@ _DTYPES = {
     "int32": np.int32, "uint32": np.uint32, "int64": np.int64, "uint64": np.uint64,
     "float32": np.float32, "float64": np.float64, "string": np.str_, "wstring": np.str_,
 }  # fmt: skip
-_TIME = "builtin_interfaces/msg/Time"
-_HEADER = "std_msgs/msg/Header"
 
 
 def _columns(

@@ -1,0 +1,306 @@
+"""`recorder` node: records MSBS topics to a rosbag2 bag (msbs_bringup.bag).
+
+Subscriptions take the serialized bytes (raw=True), so nothing is
+deserialized on the way to the bag. Each message is stored with its receive
+time on the node's clock; with use_sim_time, messages that carry a stamp
+(every msbs message's header, /clock's value) are stored at that stamp, since
+the sim clock only advances in /clock steps and would lump messages together.
+
+Stopping (Ctrl-C, SIGTERM, or stop()) first drains what is already queued,
+then closes the bag, so it is complete and readable; totals are logged.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+from rclpy.signals import SignalHandlerOptions
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+
+from msbs_bringup import bag
+
+QUEUE_DEPTH = 1000  # publishers keep a few hundred; the recorder must not be the bottleneck
+CLOCK_TOPIC = "/clock"
+
+
+def default_output(now: datetime | None = None) -> Path:
+    return Path("bags") / (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
+
+
+def message_class(msgtype: str) -> Any:
+    """Python class of 'pkg/msg/Name' from its generated module."""
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def _bag_qos(profile: QoSProfile) -> Qos:
+    """A publisher's offered QoS as stored in the bag metadata (durations: default)."""
+    zero = QosTime(0, 0)
+    return Qos(
+        history=QosHistory(int(profile.history)),
+        depth=int(profile.depth),
+        reliability=QosReliability(int(profile.reliability)),
+        durability=QosDurability(int(profile.durability)),
+        deadline=zero,
+        lifespan=zero,
+        liveliness=QosLiveliness(int(profile.liveliness)),
+        liveliness_lease_duration=zero,
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+class Recorder(Node):
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__("recorder", **node_kwargs)
+        self.declare_parameter(
+            "topics",
+            Parameter.Type.STRING_ARRAY,
+            ParameterDescriptor(
+                description="Topics to record (absolute names). Unset or empty: every topic "
+                "under /msbs/, plus /clock when use_sim_time; re-discovered every "
+                "discovery_period s so topics that appear later are recorded too."
+            ),
+        )
+        self.declare_parameter(
+            "output",
+            "",
+            ParameterDescriptor(
+                description="Bag directory to create (must not exist; its parent must). "
+                "Empty: bags/<YYYYmmdd-HHMMSS> under the working directory."
+            ),
+        )
+        self.declare_parameter(
+            "storage",
+            bag.DEFAULT_STORAGE,
+            ParameterDescriptor(description="Bag storage: mcap (Jazzy's default) or sqlite3."),
+        )
+        self.declare_parameter(
+            "flush_period",
+            bag.DEFAULT_FLUSH_PERIOD_S,
+            ParameterDescriptor(
+                description="Seconds between flushes; after a crash (SIGKILL) everything "
+                "written before the last flush is readable."
+            ),
+        )
+        self.declare_parameter(
+            "discovery_period",
+            1.0,
+            ParameterDescriptor(description="Seconds between looks for new topics to record."),
+        )
+        try:
+            wanted = list(self.get_parameter("topics").value)
+        except ParameterUninitializedException:
+            wanted = []
+        if bad := [t for t in wanted if not t.startswith("/")]:
+            raise ValueError(f"recorder: topics must be absolute names, got {bad}")
+        self.wanted = wanted
+        output = str(self.get_parameter("output").value)
+        storage = str(self.get_parameter("storage").value)
+        flush_period = float(self.get_parameter("flush_period").value)
+        discovery_period = float(self.get_parameter("discovery_period").value)
+        if not discovery_period > 0:
+            raise ValueError(f"recorder: discovery_period must be > 0 s, got {discovery_period}")
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
+
+        if output:
+            path = Path(output)
+        else:
+            path = default_output()
+            path.parent.mkdir(exist_ok=True)  # the default's parent is ours to create
+        self.writer = bag.BagWriter(path, storage=storage, flush_period=flush_period)
+        self.writer.open()  # raises a bag.BagError naming the path if it cannot be created
+        self.path = path
+        self.failed: bag.BagError | None = None
+        self.stop_requested = False
+        self._stamped = bag.stamped_types() if self.sim_time else set()
+        self._subs: dict[str, Any] = {}
+        self._skipped: dict[str, str] = {}
+        self.get_logger().info(
+            f"recording to {path} ({storage}, flush every {flush_period:g} s, "
+            f"{'header stamps (sim time)' if self.sim_time else 'receive time'}); topics: "
+            f"{', '.join(wanted) if wanted else 'every /msbs/ topic'}"
+        )
+        self._discover()
+        # Steady clock: with use_sim_time a ROS-time timer would stall while /clock does.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._discovery_timer = self.create_timer(discovery_period, self._discover, clock=steady)
+        self._flush_timer = self.create_timer(flush_period, self._flush, clock=steady)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return dict(self.writer.counts)
+
+    def _discover(self) -> None:
+        if self.failed is not None or not self.writer.is_open:
+            return
+        graph = [(t, ts) for t, ts in self.get_topic_names_and_types() if t not in self._subs]
+        extra = [CLOCK_TOPIC] if self.sim_time else []
+        chosen, skipped = bag.recordable_topics(graph, self.wanted, extra=extra)
+        for topic, why in skipped.items():
+            if self._skipped.get(topic) != why:
+                self.get_logger().warning(f"not recording {topic}: {why}")
+                self._skipped[topic] = why
+        for topic, msgtype in chosen.items():
+            self._subscribe(topic, msgtype)
+
+    def _subscribe(self, topic: str, msgtype: str) -> None:
+        offered = [i.qos_profile for i in self.get_publishers_info_by_topic(topic)]
+        if not offered:
+            return  # publisher gone again: wait for the next discovery
+        # A reliable reader does not match a best-effort writer: follow the publishers.
+        best_effort = any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=QUEUE_DEPTH,
+            reliability=ReliabilityPolicy.BEST_EFFORT
+            if best_effort
+            else ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        )
+        try:
+            cls = message_class(msgtype)
+        except (ImportError, AttributeError, ValueError) as exc:
+            self.get_logger().warning(f"not recording {topic}: cannot import {msgtype}: {exc}")
+            self._skipped[topic] = "no message class"
+            return
+        self.writer.add_topic(topic, msgtype, [_bag_qos(q) for q in offered])
+        stamped = msgtype in self._stamped
+        self._subs[topic] = self.create_subscription(
+            cls, topic, lambda raw, t=topic, s=stamped: self._on_message(t, s, raw), qos, raw=True
+        )
+        self._skipped.pop(topic, None)
+        self.get_logger().info(
+            f"recording {topic} [{msgtype}]"
+            + (
+                " best effort: the publisher offers no more, messages may be lost"
+                if best_effort
+                else ""
+            )
+        )
+
+    def _on_message(self, topic: str, stamped: bool, raw: bytes) -> None:
+        if self.failed is not None or not self.writer.is_open:
+            return
+        try:
+            stamp = bag.cdr_stamp_ns(raw) if stamped else self.get_clock().now().nanoseconds
+            self.writer.write(topic, stamp, raw)
+        except (bag.BagError, ValueError) as exc:
+            self._fail(exc)
+
+    def _flush(self) -> None:
+        if self.writer.is_open:
+            try:
+                self.writer.flush()
+            except bag.BagError as exc:
+                self._fail(exc)
+
+    def _fail(self, exc: Exception) -> None:
+        self.failed = exc if isinstance(exc, bag.BagError) else bag.BagWriteError(str(exc))
+        self.get_logger().error(f"recording stopped: {exc}")
+        self.writer.abort()
+        self.stop_requested = True
+
+    def stop(self) -> None:
+        """Close the bag (idempotent) and log what it holds."""
+        for sub in self._subs.values():
+            self.destroy_subscription(sub)
+        self._subs.clear()
+        self._discovery_timer.cancel()
+        self._flush_timer.cancel()
+        counts = self.counts
+        if self.writer.is_open:
+            try:
+                self.writer.close()
+            except bag.BagError as exc:
+                self.failed = exc
+                self.get_logger().error(f"closing the bag failed: {exc}")
+        if self.failed is None:
+            state = "complete"
+        else:
+            kept = sum(self.writer.flushed_counts.values())
+            state = f"INCOMPLETE ({kept} messages flushed before the error are readable)"
+        totals = ", ".join(f"{t}={n}" for t, n in sorted(counts.items())) or "no topics"
+        self.get_logger().info(
+            f"bag {self.path} {state}: {sum(counts.values())} messages; {totals}"
+        )
+
+
+def drain(executor: SingleThreadedExecutor, node: Recorder, idle_sec: float = 0.2,
+          limit_sec: float = 5.0) -> None:  # fmt: skip
+    """Spin until no message has arrived for idle_sec (at most limit_sec)."""
+    now = time.monotonic()
+    end, idle_until = now + limit_sec, now + idle_sec
+    seen = sum(node.writer.counts.values())
+    while time.monotonic() < min(end, idle_until) and not node.stop_requested:
+        executor.spin_once(timeout_sec=idle_sec / 4)
+        if (total := sum(node.writer.counts.values())) != seen:
+            seen, idle_until = total, time.monotonic() + idle_sec
+
+
+def main(args: list[str] | None = None) -> int:
+    # Own signal handling: a signal only asks to stop, so queued messages are
+    # drained and the bag is closed before the context goes down.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = {"signal": None}
+
+    def request_stop(signum: int, _frame: FrameType | None) -> None:
+        stop["signal"] = signum
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    try:
+        try:
+            node = Recorder()
+        except (bag.BagError, ValueError) as exc:
+            print(f"recorder: {exc}", file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            while stop["signal"] is None and not node.stop_requested:
+                executor.spin_once(timeout_sec=0.1)
+            if stop["signal"] is not None:
+                node.get_logger().info(
+                    f"{signal.Signals(stop['signal']).name}: draining the queues, closing the bag"
+                )
+                drain(executor, node)
+        except ExternalShutdownException:
+            pass
+        finally:
+            node.stop()
+            executor.remove_node(node)
+            node.destroy_node()
+        return 1 if node.failed is not None else 0
+    finally:
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
