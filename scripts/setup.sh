@@ -34,10 +34,11 @@ need() { missing+=("$1"); }
 # --- 0. what the machine must provide, checked before anything runs ----------
 check_machine() {
   if ! command -v "$PYTHON" >/dev/null 2>&1; then
-    need "python3 (not found on PATH; set PYTHON=/path/to/python3.11)"
+    need "$PYTHON, a CPython 3.11 (not found on PATH; set PYTHON=/path/to/python3.11)"
   else
     local ver
-    ver="$("$PYTHON" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null || echo '?')"
+    ver="$("$PYTHON" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null ||
+      echo 'not runnable')"
     if [ "$ver" != "3.11" ]; then
       need "CPython 3.11 ($PYTHON is $ver; the ROS 2 Jazzy wheels on PyPI are cp311 only; set PYTHON=python3.11)"
     else
@@ -140,6 +141,11 @@ build_workspace() {
 }
 
 check_machine
+# One setup at a time per checkout: several engineers' `make test` may start together.
+if command -v flock >/dev/null 2>&1; then
+  exec 9>"$ROOT/.setup.lock"
+  flock 9
+fi
 setup_venv
 build_workspace
 say "done; run commands in the environment with scripts/in-env <cmd>"
