@@ -23,6 +23,7 @@ STATUS_OK = 0
 STATUS_STALE_INPUT = 1
 STATUS_INVALID_INPUT = 2
 STATUS_ESTOP = 3
+MODES = {"none": 0, "voltage": 1, "current": 2}  # CoilCommand MODE_*
 
 
 @dataclass(slots=True)
