@@ -23,7 +23,8 @@ CONTROLLER_PARAMS = ParamTable((
     spec("compensation", "", "none", None, None,
          "disturbance compensation: none (PID), voltage (paper Eq. 25), current (i_ref)",
          ("none", "voltage", "current")),
-    spec("k_m", "V/N", {"paper-sim": 90.0, "rig": 22.0}, 0.0, 1000.0, "DFCF gain of Eq. 25: u = u_PID - k_m f_d_hat"),
+    spec("k_m", "V/N", {"paper-sim": 90.0, "rig": 22.0}, 0.0, 1000.0,
+         "DFCF gain of Eq. 25: u = u_PID - k_m f_d_hat"),
     spec("k_m_current", "", 1.0, 0.0, 2.0,
          "current-domain gain: i_ref += k_m_current f_d_hat / g(y); 1 = full cancellation"),
 )) + PLANT_PARAMS.subset(("control_period", "u_max")) + MODEL_PARAMS

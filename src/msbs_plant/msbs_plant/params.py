@@ -115,7 +115,8 @@ class ParamTable:
     def defaults(self, preset: str) -> dict[str, Value]:
         return {s.name: s.default_for(preset) for s in self.specs}
 
-    def resolve(self, preset: str, overrides: Mapping[str, object] | None = None) -> dict[str, Value]:
+    def resolve(self, preset: str, overrides: Mapping[str, object] | None = None
+                ) -> dict[str, Value]:
         """Defaults of `preset` with validated overrides applied."""
         values = self.defaults(preset)
         for name, value in (overrides or {}).items():
