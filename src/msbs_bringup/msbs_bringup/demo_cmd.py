@@ -1,0 +1,184 @@
+"""The main job: run the ROS graph for the paper's scenarios, record bags, write reports.
+
+Every case is a `msbs run` of the four nodes as separate processes in lockstep (so the
+numbers do not depend on the machine's load), recorded to bags/<session>/<case>; the
+figures and the comparison table with the paper's numbers go to --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from msbs_bringup.metrics import reduction
+from msbs_bringup.report import Run, load_run
+
+HELP = "paper scenarios on the ROS graph: bags, figures, comparison table"
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    preset: str
+    scenario: str
+    controller: str
+    duration: float
+    sets: tuple[str, ...] = ()
+
+
+CASES = (
+    Case("fig4-pid-calm", "paper-sim", "none", "pid", 4.0),
+    *(Case(f"{s}-{c}", "paper-sim", s, c, 6.0)
+      for s in ("square", "random") for c in ("pid", "dfcf", "leso")),
+    *(Case(f"fig8-km{km}", "paper-sim", "square", "dfcf", 6.0, (f"k_m={km}",))
+      for km in (0, 100, 105)),
+    *(Case(f"rig-step-{c}", "rig", "step", c, 4.0) for c in ("pid", "dfcf", "leso")),
+)
+
+# The paper's figures (mm, max - min of x), model page Section 6.
+PAPER = {
+    "square": {"pid": 22.0, "dfcf": 10.0},
+    "random": {"pid": 7.0, "dfcf": 4.0},
+    "rig-step": {"pid": 5.63, "dfcf": 4.7},  # transient deviation, Section 6
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="reports", help="figures and tables (default: reports)")
+    p.add_argument("--bags", default="bags", help="parent of the session's bag folder")
+    p.add_argument("--only", nargs="*", help="run only these case names")
+
+
+def record(case: Case, bag: Path) -> None:
+    cmd = [sys.executable, "-m", "msbs_bringup.cli", "run", "--lockstep",
+           "--preset", case.preset, "--scenario", case.scenario,
+           "--controller", case.controller, "--duration", str(case.duration),
+           "--bag", str(bag)]
+    for s in case.sets:
+        cmd += ["--set", s]
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"case {case.name} failed (exit {proc.returncode}):\n"
+                           f"{proc.stdout[-2000:]}{proc.stderr[-2000:]}")
+    print(f"  {case.name:<18} {case.duration:4.1f} s simulated in "
+          f"{time.monotonic() - t0:5.1f} s -> {bag}")
+
+
+def figures(runs: dict[str, Run], out: Path) -> list[Path]:
+    from msbs_bringup import plots  # matplotlib only when drawing
+
+    def pick(*names: str) -> list[Run]:
+        return [runs[n] for n in names if n in runs]
+
+    made = []
+    jobs = [
+        ("fig4_pid_position.png", plots.position,
+         pick("fig4-pid-calm", "square-pid"), "Fig. 4: PID without and with the square load"),
+        ("fig5_td_estimate.png", plots.disturbance,
+         pick("square-dfcf"), "Fig. 5: TD disturbance estimate, 0.3 N / 2 s square"),
+        ("fig7_square_position.png", plots.position,
+         pick("square-pid", "square-dfcf", "square-leso"), "Fig. 7: square load"),
+        ("fig8_km_estimates.png", plots.disturbance,
+         pick("fig8-km0", "square-dfcf", "fig8-km100", "fig8-km105"),
+         "Fig. 8: disturbance estimate against k_m (0, 90, 100, 105 V/N)"),
+        ("fig9_random_position.png", plots.position,
+         pick("random-pid", "random-dfcf", "random-leso"), "Fig. 9: random load (0.4 N)"),
+        ("fig11_rig_step_position.png", plots.position,
+         pick("rig-step-pid", "rig-step-dfcf", "rig-step-leso"),
+         "Section 6: rig preset, 0.098 N step"),
+    ]
+    for file, draw, rs, title in jobs:
+        if rs:
+            made.append(draw(rs, out / file, title))
+    if rs := pick("square-pid", "square-dfcf", "square-leso"):
+        made.append(plots.coil(rs, out / "square_coil.png"))
+    return made
+
+
+def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
+    rows: list[dict[str, object]] = []
+    for group, metric in (("square", "swing_mm"), ("random", "swing_mm"),
+                          ("rig-step", "max_dev_mm")):
+        base = runs.get(f"{group}-pid")
+        base_mm = base.metrics()[metric] if base else None
+        for c in ("pid", "dfcf", "leso"):
+            run = runs.get(f"{group}-{c}")
+            if run is None:
+                continue
+            m = run.metrics()
+            ours = m[metric]
+            paper = PAPER[group].get(c)
+            paper_pid = PAPER[group]["pid"]
+            rows.append({
+                "case": f"{group}-{c}", "metric": metric, "ours_mm": ours,
+                "paper_mm": paper, "stable": m["stable"],
+                "ours_vs_pid": None if c == "pid" or not base_mm else reduction(base_mm, ours),
+                "paper_vs_pid": None if c == "pid" or paper is None
+                else reduction(paper_pid, paper),
+            })
+    for km in (0, 100, 105):
+        run = runs.get(f"fig8-km{km}")
+        if run is not None:
+            m = run.metrics()
+            rows.append({"case": f"fig8-km{km}", "metric": "swing_mm", "ours_mm": m["swing_mm"],
+                         "paper_mm": None, "stable": m["stable"], "ours_vs_pid": None,
+                         "paper_vs_pid": None,
+                         "estimate_rms_err_N": m["disturbance_est_rms_N"]})
+
+    def pct(v: object) -> str:
+        return "" if v is None else f"{100 * float(v):.0f} %"  # type: ignore[arg-type]
+
+    def mm(v: object) -> str:
+        return "" if v is None else f"{float(v):.2f}"  # type: ignore[arg-type]
+
+    lines = ["| case | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID | stable |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['case']} | {r['metric']} | {mm(r['ours_mm'])} | {mm(r['paper_mm'])}"
+                     f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} | {r['stable']} |")
+    return "\n".join(lines), rows
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    session = Path(args.bags) / time.strftime("demo-%Y%m%d-%H%M%S")
+    if session.exists():
+        print(f"msbs demo: {session} exists; refusing to overwrite it", file=sys.stderr)
+        return 2
+    cases = [c for c in CASES if not args.only or c.name in args.only]
+    print(f"msbs demo: {len(cases)} lockstep runs of the ROS graph (separate processes), "
+          f"bags in {session}/")
+    session.mkdir(parents=True)
+    t0 = time.monotonic()
+    runs: dict[str, Run] = {}
+    for case in cases:
+        bag = session / case.name
+        try:
+            record(case, bag)
+        except RuntimeError as exc:
+            print(f"msbs demo: {exc}", file=sys.stderr)
+            return 1
+        runs[case.name] = load_run(bag, case.name)
+    out.mkdir(parents=True, exist_ok=True)
+    made = figures(runs, out)
+    text, rows = table(runs)
+    (out / "summary.md").write_text("# msbs demo: the ROS graph against the paper\n\n"
+                                    f"Bags: `{session}`. Lockstep, separate processes.\n\n"
+                                    + text + "\n")
+    (out / "summary.json").write_text(json.dumps(
+        {"bags": str(session), "rows": rows,
+         "metrics": {n: r.metrics() for n, r in runs.items()}}, indent=2) + "\n")
+    print()
+    print(text)
+    print()
+    for p in made:
+        print(f"figure: {p}")
+    print(f"table:  {out / 'summary.md'} (and summary.json)")
+    print(f"msbs demo: done in {time.monotonic() - t0:.0f} s")
+    return 0
