@@ -12,6 +12,7 @@ from msbs_plant.params import ParamError
 COMMANDS = {
     "sim": "msbs_bringup.sim_cmd",
     "report": "msbs_bringup.report_cmd",
+    "demo": "msbs_bringup.demo_cmd",
 }
 
 
