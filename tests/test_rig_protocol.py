@@ -195,13 +195,16 @@ mutations = st.builds(
     st.lists(st.binary(max_size=200), max_size=4), st.integers(0, 255), st.binary(max_size=100))
 
 
-def mutants(m: Mutations) -> list[bytes]:
+def mutants(m: Mutations, seq: int | None = None) -> list[bytes]:
     """The valid datagram, and every single-position mutation of it of each kind.
 
     Drawing the kind and position per datagram through hypothesis costs ~2 ms each;
     sweeping positions keeps 10^4 datagrams within seconds and still covers every byte.
+    With `seq`, the message carries that sequence number and no mutation behind a valid
+    CRC touches it, so a live receiver sees a plausible stream.
     """
-    data = rp.encode(m.msg)
+    msg = m.msg if seq is None else m.msg._replace(seq=seq)
+    data = rp.encode(msg)
     n = len(data)
     out = [data, data + m.tail, *m.raw]
     for pos in range(n):
@@ -210,6 +213,8 @@ def mutants(m: Mutations) -> list[bytes]:
         out.append(bytes(flipped))  # caught by a header check or the CRC
         out.append(data[:pos])  # every truncation
     for pos in range(4, n - 4):  # any byte behind a valid CRC: reaches the field checks
+        if seq is not None and 8 <= pos < 12:
+            continue
         buf = bytearray(data)
         buf[pos] = m.byte
         out.append(_recrc(buf))

@@ -570,8 +570,8 @@ class RigEmulator:
     def _send_hello(self, now: int) -> None:
         self._next_hello = now + round(self.config.hello_interval * 1e9)
         p = self.plant
-        wd = round(self.config.lockstep_timeout * 1e9) if self.lockstep else self.watchdog_ns
-        self._tx(rp.Hello(self.session, rp.ROLE_RIG, int(self.lockstep), self.period_ns, wd,
+        wd = self.config.lockstep_timeout * 1e6 if self.lockstep else self.watchdog_ns / 1e3
+        self._tx(rp.Hello(self.session, rp.ROLE_RIG, int(self.lockstep), self.period_ns, round(wd),
                           p.u_max, p.i_max, p.x_lo, p.x_hi, 0, now - self._t0), now)
 
     def _periodic(self, now: int) -> None:

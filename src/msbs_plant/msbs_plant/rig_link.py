@@ -374,7 +374,7 @@ class RigLink:
         cfg = self.config
         self._next_hello_ns = now + self.hello_ns
         self._send(rp.Hello(self.session, rp.ROLE_HOST, 0, round(CONTROL_PERIOD * 1e9),
-                            self.timeout_ns, cfg.u_max, 0.0, 0.0, 0.0, 0, now))
+                            self.timeout_ns // 1000, cfg.u_max, 0.0, 0.0, 0.0, 0, now))
 
     # -- reporting ------------------------------------------------------------------
     def diagnostics(self) -> dict[str, str]:

@@ -162,7 +162,7 @@ class Hello(NamedTuple):
     role: int  # ROLE_RIG or ROLE_HOST
     mode: int  # MODE_REALTIME or MODE_LOCKSTEP (rig); 0 from the host
     control_period_ns: int
-    watchdog_ns: int  # rig: command watchdog / lockstep timeout; host: sample timeout
+    timeout_us: int  # rig: command watchdog or lockstep timeout; host: sample timeout
     u_max: float  # [V]
     i_max: float  # [A]
     x_lo: float  # coil gap [m]
