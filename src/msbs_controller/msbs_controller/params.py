@@ -36,7 +36,9 @@ CONTROLLER_PARAMS = ParamTable((
 CONTROLLER_MODES: dict[str, dict[str, object]] = {
     "pid": {"estimator": "td", "compensation": "none"},
     "dfcf": {"estimator": "td", "compensation": "voltage"},
-    "dfcf-current": {"estimator": "td", "compensation": "current"},
+    # 0.9 of full cancellation, as the paper's k_m = 90 V/N is of k_c / |g| = 99 V/N: with
+    # the TD's 5 Hz acceleration filter, full cancellation sits on the Fig. 8 threshold.
+    "dfcf-current": {"estimator": "td", "compensation": "current", "k_m_current": 0.9},
     "leso": {"estimator": "leso", "compensation": "current", "leso_bandwidth": 1000.0,
              "k_c": {"paper-sim": 30.0, "rig": 6.0}},
 }
