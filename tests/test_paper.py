@@ -82,3 +82,6 @@ def test_leso_beyond_the_paper(swings: dict) -> None:
     # The broadband random load is noise-limited: measured 84.8 %, short of the 90 %
     # target (README, "Results"). Guard what we have.
     assert reduction(swings["random", "pid"], swings["random", "leso"]) >= 0.80
+    # ... and the chopper limit is what holds it back: a 1 kV supply gets within 1 % of it.
+    strong = run("random", "leso", u_max=1000.0).metrics()["swing_mm"]
+    assert reduction(swings["random", "pid"], strong) >= 0.88
