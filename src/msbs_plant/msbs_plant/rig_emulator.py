@@ -112,6 +112,7 @@ class FaultInjector:
 
     def __init__(self, cfg: FaultConfig, now_ns: int, silence_from_ns: int | None = None) -> None:
         self.faulted = 0
+        self.flushed = 0  # reordered datagrams released late but not overtaken
         self.held: tuple[int, list[tuple[int, bytes]]] | None = None
         self.configure(cfg, now_ns, silence_from_ns)
 
@@ -165,6 +166,7 @@ class FaultInjector:
         if self.held is not None and now_ns - self.held[0] >= self.MAX_HOLD_NS:
             out = [(now_ns + self.delay_ns, d) for _, d in self.held[1]]
             self.held = None
+            self.flushed += 1
             return out
         return []
 
@@ -284,9 +286,10 @@ class RigEmulator:
         self.last_cmd_step = rp.NO_STEP
         self._app_bits = rp.ST_WATCHDOG  # application bits of the previous period
         self._states: dict[str, str] = {"command": "waiting"}
-        self._log_at: dict[str, int] = {}
+        self._log_window: dict[str, tuple[int, int]] = {}
         self._held_log: dict[str, tuple[int, str]] = {}
         self.status_word = 0
+        self._measured: tuple[int, float, bool, float, bool] = (-1, 0.0, False, 0.0, False)
         self._next_status = now
         self._next_hello = now
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -330,7 +333,10 @@ class RigEmulator:
                     else f" watchdog {self.watchdog_ns / 1e6:g} ms"))
         if self.tx_faults.cfg.active or self.rx_faults.cfg.active:
             self.log(f"[rig] faults: {self._faults_text()}")
-        self._send_hello(time.monotonic_ns())
+        now = time.monotonic_ns()
+        if cfg.faults.silence_s:  # the configured silence counts from the start of the run
+            self._set_faults(cfg.faults, now, now + round(cfg.silence_at * 1e9), announce=False)
+        self._send_hello(now)
         try:
             if self.lockstep:
                 self._run_lockstep(steps)
@@ -506,7 +512,11 @@ class RigEmulator:
         self.cmd = cmd
         self.cmd_rx_ns = now
         if cmd.step == k:
-            self.step_cmd = cmd
+            # Lockstep applies the first answer: a later one for the same step (a
+            # stale host's 0 V) must not make the run depend on timing. Its e-stop
+            # flag still latched above.
+            if self.step_cmd is None:
+                self.step_cmd = cmd
         elif self.lockstep:
             c.late_commands += 1
 
@@ -547,8 +557,12 @@ class RigEmulator:
 
     def _send_sample(self, stamp_ns: int, now: int) -> None:
         plant = self.plant
-        y, y_ok = self.ccd.sample(plant.x)
-        i, i_ok = self.current_sensor.sample(plant.i)
+        if self._measured[0] != plant.k:
+            # One measurement per step: a lockstep resend repeats it, so the noise
+            # sequence (and the run) does not depend on when the host came up.
+            self._measured = (plant.k, *self.ccd.sample(plant.x),
+                              *self.current_sensor.sample(plant.i))
+        _, y, y_ok, i, i_ok = self._measured
         status = self._app_bits
         if not y_ok:
             status |= rp.ST_CCD_INVALID
@@ -631,12 +645,14 @@ class RigEmulator:
 
     # -- reporting ----------------------------------------------------------------------
     LOG_HOLD_NS = 1_000_000_000
+    LOG_BURST = 4
 
     def _state(self, key: str, value: str, text: str) -> bool:
         """Record a state; print `text` when it changed. True if it changed.
 
-        A state that flaps (watchdog on a loaded machine) prints at most one line per
-        second per key; the suppressed changes are counted in the next line.
+        A state that flaps (the watchdog on a loaded machine) prints at most LOG_BURST
+        lines per second per key; the rest are counted and the latest is printed with
+        the count when the second is over.
         """
         if self._states.get(key) == value:
             return False
@@ -645,22 +661,24 @@ class RigEmulator:
         if not text or (first and value in ("ok", "yes", "clear")):
             return True
         now = time.monotonic_ns()
-        if now - self._log_at.get(key, -self.LOG_HOLD_NS) < self.LOG_HOLD_NS:
-            self._held_log[key] = (self._held_log.get(key, (0, ""))[0] + 1, text)
-            return True
-        self._log_at[key] = now
-        n = self._held_log.pop(key, (0, ""))[0]
-        more = f" ({n} more changes of this state in the last second)" if n else ""
-        self.log(f"[rig {self.plant.t:9.4f} s] {text}{more}")
+        start, count = self._log_window.get(key, (now, 0))
+        if now - start >= self.LOG_HOLD_NS:
+            self._flush_log(now)
+            start, count = now, 0
+        if count < self.LOG_BURST:
+            self.log(f"[rig {self.plant.t:9.4f} s] {text}")
+        else:
+            n = self._held_log.get(key, (0, ""))[0]
+            self._held_log[key] = (n + 1, text)
+        self._log_window[key] = (start, count + 1)
         return True
 
     def _flush_log(self, now: int) -> None:
         for key, (n, text) in list(self._held_log.items()):
-            if now - self._log_at[key] >= self.LOG_HOLD_NS:
+            if now - self._log_window[key][0] >= self.LOG_HOLD_NS:
                 del self._held_log[key]
-                self._log_at[key] = now
-                self.log(f"[rig {self.plant.t:9.4f} s] {text} (latest of {n} changes in the last"
-                         " second)")
+                self.log(f"[rig {self.plant.t:9.4f} s] {text} (latest of {n} more changes"
+                         " in the last second)")
 
     def _faults_text(self) -> str:
         parts = []

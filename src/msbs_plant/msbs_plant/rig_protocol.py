@@ -209,24 +209,25 @@ class Fault(NamedTuple):
 Message = Sample | Command | Hello | Status | Fault
 
 
-def _finite(name: str, *values: float) -> None:
-    for v in values:
+def _finite(msg: Message, *names: str) -> None:
+    for name in names:
+        v = getattr(msg, name)
         if not math.isfinite(v):
-            raise BadValue(f"{name}: non-finite value {v!r} in the payload")
+            raise BadValue(f"{type(msg).__name__.upper()}: non-finite {name}={v!r} in the payload")
 
 
 def _check_sample(m: Sample) -> None:
-    _finite("SAMPLE", m.position, m.current, m.voltage)
+    _finite(m, "position", "current", "voltage")
     if m.status & ~STATUS_MASK:
         raise BadValue(f"SAMPLE: reserved status bits set: {m.status:#x}")
 
 
 def _check_command(m: Command) -> None:
-    _finite("COMMAND", m.voltage)
+    _finite(m, "voltage")
 
 
 def _check_hello(m: Hello) -> None:
-    _finite("HELLO", m.u_max, m.i_max, m.x_lo, m.x_hi)
+    _finite(m, "u_max", "i_max", "x_lo", "x_hi")
     if m.session == 0:
         raise BadValue("HELLO: session must be non-zero")
     if m.role not in (ROLE_RIG, ROLE_HOST):
@@ -246,7 +247,7 @@ _FAULT_PROBS = ("drop", "duplicate", "reorder", "corrupt", "truncate", "oversize
 
 
 def _check_fault(m: Fault) -> None:
-    _finite("FAULT", *m[:8])
+    _finite(m, *m._fields[:8])
     for name in _FAULT_PROBS:
         p = getattr(m, name)
         if not 0.0 <= p <= 1.0:

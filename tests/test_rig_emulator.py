@@ -1,0 +1,476 @@
+"""Rig emulator against RigLink on loopback: closed loop, determinism, each fault, CLI."""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msbs_plant
+import pytest
+from msbs_plant import rig_protocol as rp
+from msbs_plant.disturbance import make_profile
+from msbs_plant.force import ForceLaw
+from msbs_plant.plant import Plant
+from msbs_plant.rig_emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
+from msbs_plant.rig_link import LinkConfig, LinkState, RigLink
+from msbs_plant.sensors import CcdSensor, CurrentSensor
+
+
+class PdLoop:
+    """Test controller: PD on position -> force -> current reference, inner current loop.
+
+    g(x) < 0 across the gap (a positive current pushes the rod towards coil 0), so the
+    current reference is the wanted force divided by g(y), which carries the sign.
+    """
+
+    def __init__(self, p: dict, wn: float = 40.0, zeta: float = 0.9, kc: float | None = None):
+        self.law = ForceLaw(p)
+        self.m = float(p["mass"])
+        self.r_hat = float(p["resistance"])
+        self.dt = float(p["control_period"])
+        self.ref = float(p["coil_distance"]) / 2.0
+        self.wn, self.zeta = wn, zeta
+        self.kc = kc if kc is not None else 2000.0 * float(p["inductance"])  # 2000 rad/s
+        self.prev: float | None = None
+        self.vel = 0.0
+
+    def __call__(self, y: float, i: float) -> float:
+        if self.prev is not None:  # filtered backward difference, ~170 Hz corner
+            self.vel += 0.3 * ((y - self.prev) / self.dt - self.vel)
+        self.prev = y
+        force = self.m * (self.wn ** 2 * (self.ref - y) - 2 * self.zeta * self.wn * self.vel)
+        i_ref = force / self.law.gain(y)
+        return self.kc * (i_ref - i) + self.r_hat * i
+
+
+def direct_run(p: dict, steps: int) -> list[float]:
+    """The same plant, sensors, disturbance and controller with no network in between."""
+    plant, ccd, cur, profile = Plant(p), CcdSensor(p), CurrentSensor(p), make_profile(p)
+    ctl = PdLoop(p)
+    um = float(p["u_max"])
+    ys = []
+    for _ in range(steps):
+        y, _ = ccd.sample(plant.x)
+        i, _ = cur.sample(plant.i)
+        ys.append(y)
+        u = ctl(y, i)
+        plant.step(max(-um, min(um, u)), profile(plant.t))
+    return ys
+
+
+@dataclass
+class Run:
+    emu: RigEmulator
+    link: RigLink
+    lines: list[str]
+    samples: list[rp.Sample] = field(default_factory=list)
+    sent: list[tuple[int, float, str]] = field(default_factory=list)
+
+
+@pytest.fixture
+def fast_thread_switch() -> Iterator[None]:
+    """Real-time tests run rig and host in one process: switch threads every 0.1 ms."""
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-4)
+    yield
+    sys.setswitchinterval(old)
+
+
+@contextmanager
+def rig_and_host(link_kw: dict | None = None, **emu_kw: object) -> Iterator[Run]:
+    emu_kw.setdefault("preset", "rig")
+    emu_kw.setdefault("mode", "lockstep")
+    lines: list[str] = []
+    emu = RigEmulator(EmulatorConfig(port=0, host_port=9, **emu_kw), log=lines.append)
+    link = RigLink(LinkConfig(bind_port=0, rig_port=emu.address[1], **(link_kw or {})))
+    emu.set_host(*link.address)
+    try:
+        yield Run(emu, link, lines)
+    finally:
+        link.close()
+        emu.close()
+
+
+def drive(run: Run, duration: float, hook: Callable[[Run, rp.Sample], bool] | None = None,
+          idle_zero: bool = True, host_delay: float = 0.0) -> None:
+    """Run the emulator for `duration` s of plant time in a thread and close the loop.
+
+    Like the bridge node: every accepted sample goes to the controller and its answer
+    to send_command; while the link is not OK, 0 V goes out at the poll rate. `hook` may
+    act on a sample first and return False to leave it unanswered.
+    """
+    ctl = PdLoop(run.emu.p)
+    t = threading.Thread(target=run.emu.run, kwargs={"duration": duration})
+    t.start()
+    time.sleep(host_delay)
+    try:
+        while t.is_alive():
+            select.select([run.link], [], [], 0.0005)
+            for s in run.link.poll():
+                run.samples.append(s)
+                if hook is not None and not hook(run, s):
+                    continue
+                u = ctl(s.measured_position, s.measured_current)
+                sent = run.link.send_command(s.step, u)
+                run.sent.append((s.step, sent.voltage, sent.reason))
+            if idle_zero and run.link.state is not LinkState.OK and run.link.last_sample:
+                sent = run.link.send_command(run.link.last_step, 0.0)
+                run.sent.append((run.link.last_step, sent.voltage, sent.reason))
+    finally:
+        run.emu.stop()
+        t.join(10)
+    while select.select([run.link], [], [], 0.05)[0]:
+        run.samples += run.link.poll()
+    assert run.link.counters.consistent()
+
+
+def in_gap(run: Run) -> bool:
+    lo, hi = run.emu.plant.x_lo, run.emu.plant.x_hi
+    return run.emu.plant.in_gap and all(lo < s.position < hi for s in run.samples
+                                        if s.position_valid)
+
+
+# -- closed loop and determinism -------------------------------------------------------------
+@pytest.mark.parametrize("preset", ["rig", "paper-sim"])
+def test_lockstep_pd_keeps_the_rod_in_the_gap_and_matches_the_direct_run(preset: str) -> None:
+    with rig_and_host(preset=preset, scenario="square", lockstep_timeout=2.0) as run:
+        drive(run, 2.5)
+    n = round(2.5 / 0.0005)
+    assert [s.step for s in run.samples] == list(range(n))
+    assert in_gap(run)
+    ys = [s.position for s in run.samples]
+    assert ys == direct_run(run.emu.p, n)  # bit for bit: lockstep adds nothing
+    loaded = ys[round(1.0 / 0.0005):]
+    swing = max(loaded) - min(loaded)
+    assert 1e-4 < swing < 0.01  # the 0.3 N square load moves the rod, the loop holds it
+    assert run.emu.counters.lockstep_timeouts == 0 and run.emu.counters.watchdog_periods == 0
+    assert all(s.status == 0 for s in run.samples[1:])
+    assert not any("watchdog:" in line or "no command for step" in line for line in run.lines)
+
+
+def test_lockstep_does_not_depend_on_who_starts_first() -> None:
+    with rig_and_host(scenario="square", lockstep_timeout=0.01) as run:
+        t = threading.Thread(target=run.emu.run, kwargs={"duration": 0.05})
+        t.start()
+        time.sleep(0.1)  # the rig offers sample 0 several times before the host answers
+        t.join(0)
+        run.emu.stop()
+        t.join(5)
+    assert any("waiting for the host" in line for line in run.lines)
+    assert run.emu.plant.k == 0  # held, not stepped with 0 V
+    with rig_and_host(scenario="square", lockstep_timeout=0.01) as late:
+        drive(late, 0.2, host_delay=0.1)
+    first: dict[int, float] = {}
+    for s in late.samples:  # sample 0 arrived several times (offered again, same values)
+        first.setdefault(s.step, s.position)
+    assert len(late.samples) > 400
+    assert list(first.values()) == direct_run(late.emu.p, 400)
+
+
+def test_delay_in_lockstep_changes_nothing_but_latency() -> None:
+    faults = FaultConfig(delay_ms=2.0, direction=rp.DIR_TX | rp.DIR_RX)
+    with rig_and_host(scenario="step", faults=faults, lockstep_timeout=2.0) as run:
+        drive(run, 0.1)
+    assert [s.position for s in run.samples] == direct_run(run.emu.p, 200)
+    assert all(s.status == rp.ST_FAULT_INJECTION for s in run.samples[1:])
+    assert run.emu.counters.lockstep_timeouts == 0
+
+
+def test_duplicates_are_dropped_on_both_sides_without_effect() -> None:
+    faults = FaultConfig(duplicate=0.2, seed=3, direction=rp.DIR_TX | rp.DIR_RX)
+    with rig_and_host(scenario="square", faults=faults, lockstep_timeout=2.0) as run:
+        drive(run, 0.3)
+    assert [s.position for s in run.samples] == direct_run(run.emu.p, 600)
+    assert run.link.counters.duplicate == run.emu.tx_faults.faulted > 50
+    assert run.emu.counters.duplicates == run.emu.rx_faults.faulted > 50
+
+
+# -- faults that lose datagrams ----------------------------------------------------------------
+def check_lost_steps_were_zero_volt(run: Run) -> int:
+    """A sample that never reached the host got no answer: the rig stepped it with 0 V."""
+    steps = [s.step for s in run.samples]
+    assert steps == sorted(set(steps))  # in order, once each
+    by_step = {s.step: s for s in run.samples}
+    lost = [k for k in range(steps[-1]) if k not in by_step]
+    for k in lost:
+        nxt = by_step.get(k + 1)
+        if nxt is not None:
+            assert nxt.status & rp.ST_WATCHDOG
+            assert nxt.voltage == 0.0 and nxt.command_step == rp.NO_STEP
+    return len(lost)
+
+
+@pytest.mark.parametrize(("kind", "counters"), [
+    ("drop", ()),
+    ("truncate", ("truncated",)),
+    ("oversize", ("oversized",)),
+    ("corrupt", ("bad_magic", "bad_version", "bad_type", "bad_checksum", "bad_value",
+                 "truncated", "oversized")),
+])
+def test_lost_samples_are_counted_and_the_rig_steps_with_zero_volt(
+        kind: str, counters: tuple[str, ...]) -> None:
+    faults = FaultConfig(**{kind: 0.03}, seed=11)
+    with rig_and_host(scenario="square", faults=faults, lockstep_timeout=0.02) as run:
+        drive(run, 0.2)
+    faulted = run.emu.tx_faults.faulted
+    assert faulted > 3
+    if counters:  # every altered datagram is caught, by the check its kind reaches
+        assert sum(getattr(run.link.counters, c) for c in counters) == faulted
+        assert run.link.counters.dropped == faulted
+    else:
+        assert run.link.counters.received == run.emu.counters.datagrams_sent
+    lost = check_lost_steps_were_zero_volt(run)
+    assert 1 <= lost <= faulted
+    assert run.emu.counters.lockstep_timeouts >= lost
+    assert any("lockstep: no command for step" in line for line in run.lines)
+    assert in_gap(run)
+
+
+def test_lost_commands_trip_the_rig_watchdog() -> None:
+    faults = FaultConfig(drop=0.03, seed=5, direction=rp.DIR_RX)
+    with rig_and_host(scenario="square", faults=faults, lockstep_timeout=0.02) as run:
+        drive(run, 0.2, idle_zero=False)  # the host sends nothing but answers
+    rig = run.emu.counters
+    assert rig.lockstep_timeouts >= 1 and run.emu.rx_faults.faulted >= rig.lockstep_timeouts - 2
+    tripped = [s for s in run.samples[1:] if s.status & rp.ST_WATCHDOG]
+    assert len(tripped) == rig.watchdog_periods
+    assert all(s.voltage == 0.0 and s.command_step == rp.NO_STEP for s in tripped)
+    assert run.link.counters.dropped == 0 and in_gap(run)
+
+
+def test_rx_corruption_is_rejected_by_the_rig() -> None:
+    faults = FaultConfig(corrupt=0.05, truncate=0.02, seed=2, direction=rp.DIR_RX)
+    with rig_and_host(scenario="none", faults=faults, lockstep_timeout=0.02) as run:
+        drive(run, 0.2, idle_zero=False)
+    assert run.emu.counters.commands_rejected == run.emu.rx_faults.faulted > 5
+    assert run.emu.counters.lockstep_timeouts >= 1 and in_gap(run)
+
+
+def test_reorder_in_realtime_is_counted_as_out_of_order(fast_thread_switch: None) -> None:
+    with rig_and_host(mode="realtime", faults=FaultConfig(reorder=0.05, seed=4)) as run:
+        drive(run, 0.4)
+    c = run.link.counters
+    inj = run.emu.tx_faults  # held datagrams are overtaken unless the rig stalled 10 ms
+    assert c.out_of_order == inj.faulted - inj.flushed and inj.faulted > 10
+    steps = [s.step for s in run.samples]
+    assert steps == sorted(steps) and c.consistent()
+
+
+def test_silence_makes_the_host_stale_then_it_recovers(fast_thread_switch: None) -> None:
+    faults = FaultConfig(silence_s=0.05)
+    with rig_and_host(mode="realtime", faults=faults, silence_at=0.1) as run:
+        drive(run, 0.4)
+    c = run.link.counters
+    assert c.stale_events >= 1 and c.recoveries >= 1
+    assert any(reason == "stale" and v == 0.0 for _, v, reason in run.sent)
+    assert any("silence (tx) for 0.05 s" in line for line in run.lines)
+    assert any("silence (tx) over" in line for line in run.lines)
+    # the gap in the steps the host saw is the silence, 100 periods
+    steps = [s.step for s in run.samples]
+    gap = max(b - a for a, b in zip(steps, steps[1:], strict=False))
+    assert 50 <= gap <= 110  # fewer if the loop overran and re-synced its clock
+    after = run.samples[steps.index(next(b for a, b in zip(steps, steps[1:], strict=False)
+                                         if b - a == gap))]
+    assert after.voltage == 0.0  # what the rig applied while the host held 0 V or nothing
+    assert after.status & (rp.ST_DISARMED | rp.ST_WATCHDOG)
+    assert in_gap(run)
+
+
+def test_realtime_watchdog_applies_zero_volt(fast_thread_switch: None) -> None:
+    def pause(run: Run, s: rp.Sample) -> bool:
+        return not 200 <= s.step < 300  # the host goes quiet for 50 ms
+
+    with rig_and_host(mode="realtime") as run:
+        drive(run, 0.3, hook=pause, idle_zero=False)
+    assert run.emu.counters.watchdog_trips >= 1
+    quiet = [s for s in run.samples if 210 <= s.step < 300]
+    assert quiet and all(s.status & rp.ST_WATCHDOG and s.voltage == 0.0 for s in quiet)
+    assert any("watchdog: no valid command in time, applying 0 V" in line for line in run.lines)
+    assert any(not s.status & rp.ST_WATCHDOG for s in run.samples if s.step > 320)
+
+
+# -- e-stop, limits, control message -----------------------------------------------------------
+def test_estop_through_the_link_latches_the_rig_until_rearmed() -> None:
+    def operator(run: Run, s: rp.Sample) -> bool:
+        if s.step == 100:
+            run.link.estop()
+        if s.step == 200:
+            assert run.link.rearm()
+        return True
+
+    with rig_and_host(scenario="none", lockstep_timeout=2.0) as run:
+        drive(run, 0.3, hook=operator)
+    by = {s.step: s for s in run.samples}
+    assert all(by[k].status & rp.ST_ESTOP and by[k].voltage == 0.0 for k in range(102, 201))
+    assert not by[100].status & rp.ST_ESTOP and not any(by[k].status & rp.ST_ESTOP
+                                                         for k in range(205, 600))
+    assert any(by[k].voltage != 0.0 for k in range(205, 600))
+    assert any("e-stop latched by host" in line for line in run.lines)
+    assert any("e-stop cleared by host" in line for line in run.lines)
+    assert not run.link.estopped and not run.link.rearm_pending and in_gap(run)
+
+
+def test_rig_clamps_and_needs_enable_and_the_right_sender() -> None:
+    lines: list[str] = []
+    emu = RigEmulator(EmulatorConfig(preset="rig", mode="lockstep", port=0, host_port=9,
+                                     lockstep_timeout=0.05), log=lines.append)
+    host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    host.bind(("127.0.0.1", 0))
+    host.settimeout(5)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    emu.set_host(*host.getsockname())
+    t = threading.Thread(target=emu.run, kwargs={"duration": 0.003})
+    t.start()
+    answers = [(500.0, rp.CMD_ENABLE), (-1e6, rp.CMD_ENABLE), (50.0, 0), (12.0, rp.CMD_ENABLE),
+               None, (0.0, rp.CMD_ENABLE)]
+    samples = []
+    seq = 0
+    try:
+        while len(samples) < 6:
+            msg = rp.decode(host.recv(2048))
+            if not isinstance(msg, rp.Sample):
+                continue
+            samples.append(msg)
+            answer = answers[msg.step]
+            if answer is None:  # from a stranger: rejected, so this step times out
+                stranger.sendto(rp.encode(rp.Command(msg.step, 10.0, seq, 0, rp.CMD_ENABLE)),
+                                emu.address)
+            else:
+                host.sendto(rp.encode(rp.Command(msg.step, answer[0], seq, 0, answer[1])),
+                            emu.address)
+            seq += 1
+    finally:
+        t.join(5)
+        host.close()
+        stranger.close()
+        emu.close()
+    got = [(s.voltage, s.status & (rp.ST_VOLTAGE_LIMITED | rp.ST_DISARMED | rp.ST_WATCHDOG))
+           for s in samples[1:]]
+    assert got == [(110.0, rp.ST_VOLTAGE_LIMITED), (-110.0, rp.ST_VOLTAGE_LIMITED),
+                   (0.0, rp.ST_DISARMED), (12.0, 0), (0.0, rp.ST_WATCHDOG)]
+    assert emu.counters.commands_rejected == 1 and emu.counters.clamped == 2
+
+
+def test_fault_control_message_at_run_time() -> None:
+    def operator(run: Run, s: rp.Sample) -> bool:
+        if s.step == 100:
+            send_fault(FaultConfig(duplicate=1.0), *run.emu.address)
+        if s.step == 300:
+            send_fault(FaultConfig(), *run.emu.address)
+        return True
+
+    with rig_and_host(scenario="none", lockstep_timeout=2.0) as run:
+        drive(run, 0.25, hook=operator)
+    assert run.emu.counters.fault_messages == 2
+    assert any("faults set: tx duplicate=1 seed=1 (tx)" in line for line in run.lines)
+    assert any("faults set: none" in line for line in run.lines)
+    assert 150 <= run.link.counters.duplicate <= 250
+    flagged = [s.step for s in run.samples if s.status & rp.ST_FAULT_INJECTION]
+    assert flagged and 100 <= min(flagged) and max(flagged) <= 302
+
+
+def test_fault_settings_are_validated() -> None:
+    with pytest.raises(ValueError, match=r"drop=1.5 is out of range \[0, 1\]"):
+        FaultConfig(drop=1.5)
+    with pytest.raises(ValueError, match="delay_ms"):
+        FaultConfig(delay_ms=math.inf)
+    with pytest.raises(ValueError, match="mode='fast' is unknown"):
+        RigEmulator(EmulatorConfig(mode="fast", port=0))
+    with pytest.raises(ValueError, match="mass=50.0 is out of range"):
+        RigEmulator(EmulatorConfig(overrides={"mass": 50.0}, port=0))
+
+
+# -- command line ---------------------------------------------------------------------------
+def emulator_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "msbs_plant.rig_emulator", *args]
+
+
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(
+    [str(Path(msbs_plant.__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")])}
+
+
+def cli(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(emulator_cmd(*args), capture_output=True, text=True, env=ENV,
+                          timeout=timeout)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_cli_help() -> None:
+    r = cli("--help")
+    assert r.returncode == 0
+    for flag in ("--preset", "--scenario", "--set", "--mode", "--inject", "--drop",
+                 "--silence", "--host-port", "--duration"):
+        assert flag in r.stdout
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--set", "mass=99"], "mass='99' is out of range: allowed [0.001, 10] kg"),
+    (["--set", "bogus=1"], "unknown parameter 'bogus'"),
+    (["--set", "mass"], "expected name=value, got 'mass'"),
+    (["--drop", "2"], "drop=2.0 is out of range [0, 1]"),
+    (["--scenario", "hurricane"], "invalid choice: 'hurricane'"),
+    (["--duration", "-1"], "duration=-1.0 must be a positive"),
+    (["--watchdog", "0"], "watchdog=0.0 is out of range"),
+])
+def test_cli_rejects_bad_settings_naming_them(args: list[str], message: str) -> None:
+    r = cli(*args)
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
+
+
+def test_cli_runs_for_duration_and_reports_a_busy_port() -> None:
+    port = free_port()
+    r = cli("--port", str(port), "--host-port", str(free_port()), "--duration", "0.1",
+            "--scenario", "step", "--set", "mass=0.08")
+    assert r.returncode == 0, r.stderr
+    out = r.stdout.splitlines()
+    assert out[0].startswith("[rig] realtime mode, preset paper-sim, scenario step")
+    assert out[-1].startswith("[rig] stopped at step 200 ")
+    assert len(out) < 20  # state changes, not cycles
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        r = cli("--port", str(busy.getsockname()[1]), "--duration", "0.1")
+    assert r.returncode == 1 and "cannot bind" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_cli_exits_cleanly_on_signal(sig: signal.Signals) -> None:
+    proc = subprocess.Popen(emulator_cmd("--port", str(free_port()), "--host-port",
+                                         str(free_port())),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    assert proc.stdout is not None
+    first = proc.stdout.readline()  # running
+    assert first.startswith("[rig] realtime mode")
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0 and "Traceback" not in err, err
+    assert "[rig] stopped at step" in out
+
+
+def test_cli_inject_reaches_a_running_emulator() -> None:
+    with rig_and_host(scenario="none", lockstep_timeout=2.0) as run:
+        def operator(run: Run, s: rp.Sample) -> bool:
+            if s.step == 50:
+                r = cli("--inject", "--duplicate", "1", "--fault-direction", "both",
+                        "--fault-seed", "9", "--port", str(run.emu.address[1]))
+                assert r.returncode == 0 and "sent FAULT" in r.stdout
+            return True
+
+        drive(run, 0.05, hook=operator)
+    assert any("faults set: tx duplicate=1 seed=9 (both); rx duplicate=1 seed=10 (both)" in line
+               for line in run.lines)
