@@ -770,15 +770,24 @@ def main(argv: list[str] | None = None) -> int:
         send_fault(cfg.faults, args.bind, args.port)
         print(f"sent FAULT to {args.bind}:{args.port}: {cfg.faults.describe()}")
         return 0
+    emu: RigEmulator | None = None
+    stop_early = threading.Event()
+
+    def on_signal(*_: object) -> None:
+        stop_early.set()
+        if emu is not None:
+            emu.stop()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
     try:
         emu = RigEmulator(cfg)
     except OSError as e:
         print(f"rig_emulator: cannot bind {args.bind}:{args.port}: {e.strerror}", file=sys.stderr)
         return 1
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: emu.stop())
     try:
-        emu.run(args.duration)
+        if not stop_early.is_set():
+            emu.run(args.duration)
     finally:
         emu.close()
     return 0

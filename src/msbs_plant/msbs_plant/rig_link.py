@@ -304,7 +304,7 @@ class RigLink:
     # -- send -----------------------------------------------------------------------
     def send_command(self, step: int, voltage: float) -> Sent:
         """Send the voltage answering sample `step`; returns what was actually sent."""
-        if not 0 <= step <= rp.NO_STEP - 1:
+        if not isinstance(step, int) or not 0 <= step <= rp.NO_STEP - 1:
             raise ValueError(f"step={step!r} is out of range: allowed [0, 2^64 - 2]")
         c = self.counters
         now = self.clock()
