@@ -81,7 +81,9 @@ class FaultConfig:
             raise ValueError(str(e).removeprefix("FAULT: ")) from None
 
     def to_message(self, seq: int = 0, stamp_ns: int = 0) -> rp.Fault:
-        return rp.Fault(*(getattr(self, f.name) for f in fields(self)), seq, stamp_ns)
+        return rp.Fault(self.drop, self.duplicate, self.reorder, self.corrupt, self.truncate,
+                        self.oversize, self.delay_ms, self.silence_s, self.seed, self.direction,
+                        seq, stamp_ns)
 
     @classmethod
     def from_message(cls, m: rp.Fault) -> FaultConfig:
@@ -242,7 +244,7 @@ class EmulatorConfig:
 
 def _resolve(address: str, port: int) -> tuple[str, int]:
     info = socket.getaddrinfo(address, port, socket.AF_INET, socket.SOCK_DGRAM)
-    return info[0][4][0], port
+    return str(info[0][4][0]), port
 
 
 class RigEmulator:
@@ -303,7 +305,7 @@ class RigEmulator:
     # -- public -----------------------------------------------------------------------
     @property
     def address(self) -> tuple[str, int]:
-        return self.sock.getsockname()  # type: ignore[no-any-return]
+        return self.sock.getsockname()
 
     def set_host(self, address: str, port: int) -> None:
         """Where samples go and the only source commands are accepted from."""
@@ -474,8 +476,7 @@ class RigEmulator:
         except rp.ProtocolError:
             c.commands_rejected += 1
             return
-        kind = type(msg)
-        if kind is rp.Hello and msg.role == rp.ROLE_HOST:
+        if isinstance(msg, rp.Hello) and msg.role == rp.ROLE_HOST:
             if msg.session != self._host_session:
                 if self._host_session:
                     c.resyncs += 1
@@ -483,7 +484,7 @@ class RigEmulator:
                                 f"host restarted (session {msg.session:#x}), sequence check reset")
                 self._host_session = msg.session
                 self._filter.reset()
-        elif kind is not rp.Command:
+        elif not isinstance(msg, rp.Command):
             c.commands_rejected += 1
             return
         verdict = self._filter.check(msg.seq)
@@ -493,9 +494,9 @@ class RigEmulator:
         if verdict == rp.SequenceFilter.OUT_OF_ORDER:
             c.out_of_order += 1
             return
-        if kind is rp.Hello:
+        if not isinstance(msg, rp.Command):
             return
-        cmd: rp.Command = msg  # type: ignore[assignment]
+        cmd = msg
         k = self.plant.k
         if cmd.step > k:
             c.commands_rejected += 1
@@ -596,10 +597,11 @@ class RigEmulator:
         if now >= self._next_status:
             self._next_status = now + round(self.config.status_interval * 1e9)
             c = self.counters
-            vals = (c.commands_accepted, c.commands_rejected, c.duplicates, c.out_of_order,
-                    c.watchdog_trips, c.lockstep_timeouts,
-                    self.tx_faults.faulted + self.rx_faults.faulted)
-            self._tx(rp.Status(self.status_word, *(v & rp.U32 for v in vals), 0,
+            w = rp.U32
+            self._tx(rp.Status(self.status_word, c.commands_accepted & w,
+                               c.commands_rejected & w, c.duplicates & w, c.out_of_order & w,
+                               c.watchdog_trips & w, c.lockstep_timeouts & w,
+                               (self.tx_faults.faulted + self.rx_faults.faulted) & w, 0,
                                now - self._t0), now)
         for name, inj in (("tx", self.tx_faults), ("rx", self.rx_faults)):
             if inj.silent(now):

@@ -137,7 +137,7 @@ class Sent(NamedTuple):
 
 def _resolve(address: str, port: int) -> tuple[str, int]:
     info = socket.getaddrinfo(address, port, socket.AF_INET, socket.SOCK_DGRAM)
-    return info[0][4][0], port
+    return str(info[0][4][0]), port
 
 
 class RigLink:
@@ -183,7 +183,7 @@ class RigLink:
     @property
     def address(self) -> tuple[str, int]:
         """The bound (address, port); port is the real one when bind_port was 0."""
-        return self.sock.getsockname()  # type: ignore[no-any-return]
+        return self.sock.getsockname()
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -232,14 +232,16 @@ class RigLink:
                 reason = _DECODE_REASON[type(e)]
                 setattr(c, reason, getattr(c, reason) + 1)
                 continue
-            kind = type(msg)
-            if kind is rp.Hello and msg.role == rp.ROLE_RIG and msg.session != self._rig_session:
-                if self._rig_session:
-                    c.resyncs += 1
-                self._rig_session = msg.session
-                self._filter.reset()
-            elif kind not in (rp.Sample, rp.Status, rp.Hello) or (
-                    kind is rp.Hello and msg.role != rp.ROLE_RIG):
+            if isinstance(msg, rp.Hello):
+                if msg.role != rp.ROLE_RIG:
+                    c.unexpected_type += 1
+                    continue
+                if msg.session != self._rig_session:
+                    if self._rig_session:
+                        c.resyncs += 1
+                    self._rig_session = msg.session
+                    self._filter.reset()
+            elif not isinstance(msg, (rp.Sample, rp.Status)):
                 c.unexpected_type += 1
                 continue
             verdict = self._filter.check(msg.seq)
@@ -250,16 +252,16 @@ class RigLink:
                 c.out_of_order += 1
                 continue
             c.accepted += 1
-            if kind is rp.Sample:
+            if isinstance(msg, rp.Sample):
                 c.samples += 1
-                self._on_sample(msg)  # type: ignore[arg-type]
-                out.append(msg)  # type: ignore[arg-type]
-            elif kind is rp.Hello:
+                self._on_sample(msg)
+                out.append(msg)
+            elif isinstance(msg, rp.Hello):
                 c.hellos += 1
-                self.rig_hello = msg  # type: ignore[assignment]
+                self.rig_hello = msg
             else:
                 c.statuses += 1
-                self.rig_status = msg  # type: ignore[assignment]
+                self.rig_status = msg
         now = self.clock()
         if out:
             self.last_sample_ns = now

@@ -307,8 +307,8 @@ def encode(msg: Message) -> bytes:
 def check(msg: Message) -> None:
     """Raise BadValue if `msg` has a field `decode` would refuse (what `encode` checks)."""
     spec = _BY_CLASS[type(msg)]
-    if msg.flags & ~spec.flag_mask:  # type: ignore[union-attr]
-        raise BadValue(f"{spec.name}: flags {msg.flags:#x} not allowed")  # type: ignore[union-attr]
+    if msg.flags & ~spec.flag_mask:
+        raise BadValue(f"{spec.name}: flags {msg.flags:#x} not allowed")
     spec.check(msg)  # type: ignore[operator]
 
 
@@ -340,7 +340,7 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
         raise BadValue(f"{spec.name}: flags {flags:#x} not allowed")
     msg = spec.cls(*spec.payload.unpack_from(data, HEADER_SIZE), seq, stamp, flags)
     spec.check(msg)  # type: ignore[operator]
-    return msg  # type: ignore[no-any-return]
+    return msg
 
 
 def status_names(status: int) -> list[str]:
