@@ -93,7 +93,12 @@ def rig_and_host(link_kw: dict | None = None, **emu_kw: object) -> Iterator[Run]
     emu_kw.setdefault("mode", "lockstep")
     lines: list[str] = []
     emu = RigEmulator(EmulatorConfig(port=0, host_port=9, **emu_kw), log=lines.append)
-    link = RigLink(LinkConfig(bind_port=0, rig_port=emu.address[1], **(link_kw or {})))
+    link_kw = dict(link_kw or {})
+    if emu_kw["mode"] == "lockstep":
+        # The rig waits for the host here, so a late sample means a slow host; the
+        # default 1 ms would zero answers whenever the test process is descheduled.
+        link_kw.setdefault("sample_timeout", 0.5)
+    link = RigLink(LinkConfig(bind_port=0, rig_port=emu.address[1], **link_kw))
     emu.set_host(*link.address)
     try:
         yield Run(emu, link, lines)

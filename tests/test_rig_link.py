@@ -335,7 +335,7 @@ def test_live_link_fuzz(rig: FakeRig) -> None:
         sent = 0
         accepted: list[rp.Sample] = []
 
-        @settings(max_examples=60, deadline=None, derandomize=True, database=None)
+        @settings(max_examples=80, deadline=None, derandomize=True, database=None)
         @given(mutations)
         def run(m: Mutations) -> None:
             nonlocal sent

@@ -242,7 +242,7 @@ def check_decode(data: bytes) -> str:
 def test_decoder_fuzz_no_exception_escapes_nothing_malformed_is_accepted() -> None:
     outcomes: dict[str, int] = {}
 
-    @settings(max_examples=80, deadline=None, derandomize=True, database=None)
+    @settings(max_examples=120, deadline=None, derandomize=True, database=None)
     @given(mutations)
     def run(m: Mutations) -> None:
         for data in mutants(m):
