@@ -206,7 +206,11 @@ class RigLink:
 
     @property
     def last_step(self) -> int:
-        return self.last_sample.step if self.last_sample is not None else 0
+        """Step of the newest sample, as a step a command can answer: a rig that sends
+        step 2^64-1 (the wire's "no step") gets 2^64-2, so estop() never raises."""
+        if self.last_sample is None:
+            return 0
+        return min(self.last_sample.step, rp.NO_STEP - 1)
 
     # -- receive --------------------------------------------------------------------
     def poll(self) -> list[rp.Sample]:
