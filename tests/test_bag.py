@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosbags.interfaces import Nodetype
 from ruamel.yaml import YAML
 
 from msbs_bringup import bag
@@ -34,28 +35,34 @@ def _header(store, k: int):
     return header(stamp=time(sec=100 + k, nanosec=500_000 * k), frame_id="rod")
 
 
+def field_value(kind: str, index: int, k: int) -> object:
+    """Known value of the index-th field of message number k (NaN at k == 2 for floats)."""
+    if kind.startswith("float"):
+        return math.nan if k == 2 else 0.125 * (index + 1) * k - index
+    if kind == "bool":
+        return (k + index) % 3 == 0
+    if kind == "string":
+        return ("td", "leso", "")[(k + index) % 3]
+    if kind in ("uint8", "byte", "char"):
+        return (k + index) % 4
+    return 1000 * index + k  # wider integers
+
+
 def make_message(store, msgtype: str, k: int):
-    """Message number k of msgtype, every field a known function of k."""
-    cls = store.types[msgtype]
-    h = _header(store, k)
-    if msgtype.endswith("PlantState"):
-        return cls(header=h, step=k, position=0.012 + 1e-5 * k, velocity=-0.5 * k, current=1.5 + k,
-                   voltage=-2.0 * k, em_force=0.1 * k, disturbance=0.3 * (-1) ** k,
-                   in_gap=k != 3, current_limited=k == 4)  # fmt: skip
-    if msgtype.endswith("PositionMeasurement"):
-        return cls(
-            header=h, sample_index=k, position=math.nan if k == 2 else 0.01 * k, valid=k != 2
-        )
-    if msgtype.endswith("CoilCurrent"):
-        return cls(header=h, sample_index=k, current=2.0 * k, valid=True)
-    if msgtype.endswith("DisturbanceEstimate"):
-        return cls(header=h, sample_index=k, estimator="td" if k % 2 else "leso",
-                   position_filtered=0.01 * k, velocity=0.1 * k, acceleration=-1.0 * k,
-                   em_force_estimate=0.2 * k, disturbance_estimate=0.05 * k,
-                   valid=k > 0)  # fmt: skip
-    return cls(header=h, sample_index=k, voltage=1.25 * k, current_reference=0.5 * k,
-               compensation=-0.1 * k, saturated=k == 5, safe_output=False,
-               status=cls.STATUS_ESTOP if k == 6 else cls.STATUS_OK)  # fmt: skip
+    """Message number k of msgtype, every scalar field a known function of k.
+
+    Built from the typestore's field list, so fields added to the .msg files
+    are covered without editing this test.
+    """
+    values: dict[str, object] = {}
+    for index, (name, (node, arg)) in enumerate(store.fielddefs[msgtype][1]):
+        if arg == "std_msgs/msg/Header":
+            values[name] = _header(store, k)
+        elif node == Nodetype.BASE:
+            values[name] = field_value(arg[0], index, k)
+        else:
+            raise AssertionError(f"test needs a value for {msgtype}.{name} ({arg})")
+    return store.types[msgtype](**values)
 
 
 def expected_column(store, msgtype: str, field: str, n: int) -> list:
@@ -122,12 +129,14 @@ def test_read_selected_topic_and_raw_messages(tmp_path: Path, storage: str) -> N
     write_all(path, storage)
     series = bag.read_series(path, topics=["/msbs/controller/command"])
     assert list(series) == ["/msbs/controller/command"]
-    assert series["/msbs/controller/command"]["status"].tolist() == [0] * 6 + [3]
+    command = TOPICS["/msbs/controller/command"]
+    want = expected_column(bag.typestore(), command, "status", N)
+    assert series["/msbs/controller/command"]["status"].tolist() == want
     raw = list(bag.read_messages(path, topics=["/msbs/sensors/current"]))
     assert [m[2] for m in raw] == [1_000_000 * (5 * k + 2) for k in range(N)]
     store = bag.typestore()
     msg = store.deserialize_cdr(raw[3][3], raw[3][1])
-    assert msg.current == 6.0
+    assert msg == make_message(store, TOPICS["/msbs/sensors/current"], 3)
     with pytest.raises(bag.BagReadError, match="no topic /nope"):
         bag.read_series(path, topics=["/nope"])
 
@@ -299,7 +308,10 @@ def test_full_disk_mcap(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
     assert not info.complete
     assert info.topics["/msbs/plant/state"].count == kept
     steps = bag.read_series(path)["/msbs/plant/state"]["step"]
-    assert steps.tolist() == [k % 7 for k in range(kept)]
+    msgtype = TOPICS["/msbs/plant/state"]
+    assert steps.tolist() == [
+        make_message(bag.typestore(), msgtype, k % 7).step for k in range(kept)
+    ]
 
 
 def test_full_disk_sqlite3(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -319,7 +331,10 @@ def test_full_disk_sqlite3(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     assert not info.complete and info.storage == "sqlite3"
     assert info.topics["/msbs/plant/state"].count == kept
     steps = bag.read_series(path)["/msbs/plant/state"]["step"]
-    assert steps.tolist() == [k % 7 for k in range(kept)]
+    msgtype = TOPICS["/msbs/plant/state"]
+    assert steps.tolist() == [
+        make_message(bag.typestore(), msgtype, k % 7).step for k in range(kept)
+    ]
 
 
 # -- flushing and SIGKILL ---------------------------------------------------

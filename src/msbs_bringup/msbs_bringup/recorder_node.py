@@ -1,10 +1,17 @@
 """`recorder` node: records MSBS topics to a rosbag2 bag (msbs_bringup.bag).
 
 Subscriptions take the serialized bytes (raw=True), so nothing is
-deserialized on the way to the bag. Each message is stored with its receive
-time on the node's clock; with use_sim_time, messages that carry a stamp
-(every msbs message's header, /clock's value) are stored at that stamp, since
-the sim clock only advances in /clock steps and would lump messages together.
+deserialized on the way to the bag. They are not run by the executor one
+callback per message (rclpy spends ~90 us on each, too slow for 2 kHz on
+several topics on this 2-core machine): a steady 10 ms timer takes every
+queued message of every subscription in one batch (~2 us each). The DDS
+reader queue (depth QUEUE_DEPTH) holds what arrives in between.
+
+Each message is stored at its DDS receive time (system clock, ns). With
+use_sim_time, messages that carry a stamp (every msbs message's header,
+/clock's value) are stored at that stamp instead, since the sim clock only
+advances in /clock steps and would lump messages together; others at the
+sim clock's time when taken.
 
 Stopping (Ctrl-C, SIGTERM, or stop()) first drains what is already queued,
 then closes the bag, so it is complete and readable; totals are logged.
@@ -23,6 +30,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -46,7 +54,10 @@ from rosbags.interfaces import (
 
 from msbs_bringup import bag
 
-QUEUE_DEPTH = 1000  # publishers keep a few hundred; the recorder must not be the bottleneck
+# Reader queue per topic: 2.5 s at 2 kHz. Fast DDS caps a reader's samples at
+# 5000 by default; a deeper KEEP_LAST queue stops acknowledging past that.
+QUEUE_DEPTH = 5000
+POLL_PERIOD_S = 0.01
 CLOCK_TOPIC = "/clock"
 
 
@@ -74,6 +85,23 @@ def _bag_qos(profile: QoSProfile) -> Qos:
         liveliness_lease_duration=zero,
         avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
     )
+
+
+class _Polled(CallbackGroup):
+    """Keeps the recorder's subscriptions out of the executor's wait set."""
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
+
+
+def _never_called(_msg: bytes) -> None:
+    raise AssertionError("recorder subscriptions are polled, not executed")
 
 
 class Recorder(Node):
@@ -140,7 +168,8 @@ class Recorder(Node):
         self.failed: bag.BagError | None = None
         self.stop_requested = False
         self._stamped = bag.stamped_types() if self.sim_time else set()
-        self._subs: dict[str, Any] = {}
+        self._subs: dict[str, tuple[Any, bool]] = {}  # topic -> (subscription, stamped)
+        self._polled = _Polled()
         self._skipped: dict[str, str] = {}
         self.get_logger().info(
             f"recording to {path} ({storage}, flush every {flush_period:g} s, "
@@ -152,6 +181,7 @@ class Recorder(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._discovery_timer = self.create_timer(discovery_period, self._discover, clock=steady)
         self._flush_timer = self.create_timer(flush_period, self._flush, clock=steady)
+        self._poll_timer = self.create_timer(POLL_PERIOD_S, self.poll, clock=steady)
 
     @property
     def counts(self) -> dict[str, int]:
@@ -191,10 +221,10 @@ class Recorder(Node):
             self._skipped[topic] = "no message class"
             return
         self.writer.add_topic(topic, msgtype, [_bag_qos(q) for q in offered])
-        stamped = msgtype in self._stamped
-        self._subs[topic] = self.create_subscription(
-            cls, topic, lambda raw, t=topic, s=stamped: self._on_message(t, s, raw), qos, raw=True
+        sub = self.create_subscription(
+            cls, topic, _never_called, qos, raw=True, callback_group=self._polled
         )
+        self._subs[topic] = (sub, msgtype in self._stamped)
         self._skipped.pop(topic, None)
         self.get_logger().info(
             f"recording {topic} [{msgtype}]"
@@ -205,14 +235,28 @@ class Recorder(Node):
             )
         )
 
-    def _on_message(self, topic: str, stamped: bool, raw: bytes) -> None:
+    def poll(self) -> int:
+        """Write every message queued on every subscription; returns how many."""
         if self.failed is not None or not self.writer.is_open:
-            return
+            return 0
+        taken = 0
         try:
-            stamp = bag.cdr_stamp_ns(raw) if stamped else self.get_clock().now().nanoseconds
-            self.writer.write(topic, stamp, raw)
+            for topic, (sub, stamped) in self._subs.items():
+                with sub.handle:
+                    take = sub.handle.take_message
+                    while (got := take(sub.msg_type, True)) is not None:
+                        raw, info = got
+                        if stamped:
+                            stamp = bag.cdr_stamp_ns(raw)
+                        elif self.sim_time:
+                            stamp = self.get_clock().now().nanoseconds
+                        else:
+                            stamp = info.get("received_timestamp") or time.time_ns()
+                        self.writer.write(topic, stamp, raw)
+                        taken += 1
         except (bag.BagError, ValueError) as exc:
             self._fail(exc)
+        return taken
 
     def _flush(self) -> None:
         if self.writer.is_open:
@@ -227,13 +271,25 @@ class Recorder(Node):
         self.writer.abort()
         self.stop_requested = True
 
+    def drain(self, idle_sec: float = 0.2, limit_sec: float = 5.0) -> None:
+        """Take queued messages until none has arrived for idle_sec (at most limit_sec)."""
+        now = time.monotonic()
+        end, idle_until = now + limit_sec, now + idle_sec
+        while time.monotonic() < min(end, idle_until) and self.writer.is_open:
+            if self.poll():
+                idle_until = time.monotonic() + idle_sec
+            else:
+                time.sleep(POLL_PERIOD_S)
+
     def stop(self) -> None:
-        """Close the bag (idempotent) and log what it holds."""
-        for sub in self._subs.values():
+        """Take what is queued, close the bag (idempotent) and log what it holds."""
+        if self.context.ok():
+            self.drain()
+        for sub, _ in self._subs.values():
             self.destroy_subscription(sub)
         self._subs.clear()
-        self._discovery_timer.cancel()
-        self._flush_timer.cancel()
+        for timer in (self._discovery_timer, self._flush_timer, self._poll_timer):
+            timer.cancel()
         counts = self.counts
         if self.writer.is_open:
             try:
@@ -250,18 +306,6 @@ class Recorder(Node):
         self.get_logger().info(
             f"bag {self.path} {state}: {sum(counts.values())} messages; {totals}"
         )
-
-
-def drain(executor: SingleThreadedExecutor, node: Recorder, idle_sec: float = 0.2,
-          limit_sec: float = 5.0) -> None:  # fmt: skip
-    """Spin until no message has arrived for idle_sec (at most limit_sec)."""
-    now = time.monotonic()
-    end, idle_until = now + limit_sec, now + idle_sec
-    seen = sum(node.writer.counts.values())
-    while time.monotonic() < min(end, idle_until) and not node.stop_requested:
-        executor.spin_once(timeout_sec=idle_sec / 4)
-        if (total := sum(node.writer.counts.values())) != seen:
-            seen, idle_until = total, time.monotonic() + idle_sec
 
 
 def main(args: list[str] | None = None) -> int:
@@ -287,10 +331,8 @@ def main(args: list[str] | None = None) -> int:
             while stop["signal"] is None and not node.stop_requested:
                 executor.spin_once(timeout_sec=0.1)
             if stop["signal"] is not None:
-                node.get_logger().info(
-                    f"{signal.Signals(stop['signal']).name}: draining the queues, closing the bag"
-                )
-                drain(executor, node)
+                name = signal.Signals(stop["signal"]).name
+                node.get_logger().info(f"{name}: taking the queued messages, closing the bag")
         except ExternalShutdownException:
             pass
         finally:
