@@ -227,3 +227,42 @@ def test_bad_output_exits_with_a_clear_error(tmp_path: Path) -> None:
     assert f"parent directory {tmp_path / 'missing'} does not exist" in out
     assert "Traceback" not in out
     assert os.listdir(tmp_path) == []
+
+
+def test_full_disk_stops_recording_and_keeps_what_was_flushed(
+    tmp_path: Path, ros_context: Any, ros_executor: Any, make_node: Any, spin_until: Any,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:  # fmt: skip
+    # A real SQLITE_FULL: the bag's database may not grow past 12 pages.
+    init = bag._Sqlite3Storage.__init__
+
+    def small_db(self: Any, *args: Any) -> None:
+        init(self, *args)
+        self.conn.execute("PRAGMA max_page_count = 12")
+
+    monkeypatch.setattr(bag._Sqlite3Storage, "__init__", small_db)
+    topic = "/msbs/plant/state"
+    pubs = make_publishers(make_node("fake_graph"), {topic: TOPICS[topic]})
+    path = tmp_path / "full"
+    recorder = start_recorder(
+        ros_context, ros_executor, output=str(path), storage="sqlite3", flush_period=0.01,
+        discovery_period=0.1,
+    )  # fmt: skip
+    try:
+        assert spin_until(lambda: pubs[topic].get_subscription_count() > 0)
+        for _ in range(20):  # publish in rounds until the database is full
+            publish_all(pubs, 100)
+            if spin_until(lambda: recorder.failed is not None, timeout_sec=1.0):
+                break
+        assert isinstance(recorder.failed, bag.BagDiskFullError), recorder.failed
+        assert recorder.stop_requested
+    finally:
+        stop_recorder(recorder, ros_executor)
+    kept = recorder.writer.flushed_counts[topic]
+    assert kept > 0
+    info = bag.bag_info(path)
+    assert not info.complete and info.topics[topic].count == kept
+    steps = bag.read_series(path)[topic]["step"].tolist()
+    assert steps == [
+        make_message(bag.typestore(), TOPICS[topic], k % 100).step for k in range(kept)
+    ]

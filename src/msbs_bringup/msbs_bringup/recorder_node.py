@@ -297,15 +297,16 @@ class Recorder(Node):
             except bag.BagError as exc:
                 self.failed = exc
                 self.get_logger().error(f"closing the bag failed: {exc}")
+        total = sum(counts.values())
+        totals = ", ".join(f"{t}={n}" for t, n in sorted(counts.items())) or "no topics"
         if self.failed is None:
-            state = "complete"
+            self.get_logger().info(f"bag {self.path} complete: {total} messages; {totals}")
         else:
             kept = sum(self.writer.flushed_counts.values())
-            state = f"INCOMPLETE ({kept} messages flushed before the error are readable)"
-        totals = ", ".join(f"{t}={n}" for t, n in sorted(counts.items())) or "no topics"
-        self.get_logger().info(
-            f"bag {self.path} {state}: {sum(counts.values())} messages; {totals}"
-        )
+            self.get_logger().error(
+                f"bag {self.path} INCOMPLETE: {total} messages received ({totals}), "
+                f"{kept} flushed before the error are readable"
+            )
 
 
 def main(args: list[str] | None = None) -> int:
