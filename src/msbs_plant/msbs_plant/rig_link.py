@@ -199,9 +199,13 @@ class RigLink:
 
     @property
     def u_max(self) -> float:
-        """Effective chopper limit: the configured one, lowered by the rig's HELLO."""
+        """Effective chopper limit: the configured one, lowered by the rig's HELLO.
+
+        Never negative: a HELLO announcing u_max <= 0 allows 0 V only (a negative limit
+        would otherwise turn the clamp into a sign flip to |u_max|).
+        """
         if self.rig_hello is not None:
-            return min(self.config.u_max, self.rig_hello.u_max)
+            return max(0.0, min(self.config.u_max, self.rig_hello.u_max))
         return self.config.u_max
 
     @property
