@@ -1,0 +1,248 @@
+"""dfcf_controller (node `controller`): double-loop PID + DFCF, with the safe output.
+
+One command per CCD sample, answering sample k with the coil voltage u(k):
+- real time: computed on arrival of position k with the freshest current and disturbance
+  estimate (it never waits for the estimator; that estimate comes from sample k-1, as in
+  the offline simulator), so the sensor-to-command path is one hop;
+- lockstep: computed once position k, current k and exactly the estimate of sample k-1
+  are all there, so the run is deterministic and equals `msbs sim`.
+
+Safety: a non-finite or out-of-gap position or an invalid current gives the safe output
+(0 V, safe_output, status) on that very sample, and so does a stale stream: the position
+(or the current) lagging the other by `stale_timeout` periods, checked on every sample of
+the other stream, plus a 100 Hz wall-clock watchdog for total silence in real time.
+`~/estop` latches 0 V until `~/rearm` (std_srvs/Trigger). Parameter changes are refused
+when the core's small-signal check finds the would-be loop unstable.
+"""
+
+from __future__ import annotations
+
+import time
+
+from msbs_estimator.params import ESTIMATOR_PARAMS
+from msbs_interfaces.msg import CoilCommand, CoilCurrent, DisturbanceEstimate, \
+    PositionMeasurement
+from msbs_plant.graph import COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK, POSITION, \
+    WARN, LoopNode, LoopStats, main_for
+from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, Value, spec
+from std_srvs.srv import Trigger
+
+from msbs_controller.dfcf import (STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK,
+                                  STATUS_STALE_INPUT, Command, DfcfController)
+from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
+from msbs_controller.stability import check_stable
+
+NODE_PARAMS = ParamTable((
+    spec("stale_timeout", "periods", 2.0, 1.0, 1000.0,
+         "safe output when no position (or current) sample came for this many control "
+         "periods"),
+))
+WATCHDOG_S = 0.01
+
+STATUS_TEXT = {
+    STATUS_OK: "controlling",
+    STATUS_STALE_INPUT: "stale input: safe output (0 V) until samples return",
+    STATUS_INVALID_INPUT: "invalid input (non-finite or out-of-gap position, or invalid "
+                          "current): safe output (0 V)",
+    STATUS_ESTOP: "e-stop latched: 0 V until ~/rearm",
+}
+
+
+class ControllerNode(LoopNode):
+    TABLE = ParamTable.union(GRAPH_PARAMS, NODE_PARAMS, CONTROLLER_PARAMS)
+    FIXED = ("control_period", "d_cutoff", *MODEL_PARAMS.names())
+
+    def __init__(self, node_name: str = "controller", **kwargs: object) -> None:
+        self.estimator_kind = "td"
+        super().__init__(node_name, **kwargs)
+        v = self.values
+        self.ctl = DfcfController(v)
+        self.dt = float(v["control_period"])  # type: ignore[arg-type]
+        self.stale = float(v["stale_timeout"])  # type: ignore[arg-type]
+        reason = self.check_params(dict(v), set(CONTROLLER_PARAMS.names()))
+        if reason:
+            self.get_logger().warning(f"start-up parameters: {reason}")
+        self.y = 0.0
+        self.y_ok = False
+        self.y_k = -1
+        self.y_wall = 0.0
+        self.i = 0.0
+        self.i_ok = False
+        self.i_k = -1
+        self.f_hat = 0.0
+        self.f_k = -1
+        self.answered_k = -1
+        self.stale_ref = -1  # last position index, for the staleness test on the current
+        self.stats = LoopStats(self.dt)
+        self.counts = {"stale_events": 0, "invalid_samples": 0, "saturated_cycles": 0,
+                       "safe_cycles": 0, "skipped_samples": 0}
+        self._window = dict(self.counts)
+        self.status = -1  # of the last command sent; a change is logged once
+        self.msg = CoilCommand()
+        self.out = self.outlet(CoilCommand, COMMAND)
+        self.current_in = self.inlet(CoilCurrent, CURRENT, self._on_current)
+        self.estimate_in = self.inlet(DisturbanceEstimate, ESTIMATE, self._on_estimate)
+        self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
+        self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
+        self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
+        self.watchdog = None
+        if not self.lockstep:
+            self.watchdog = self.create_timer(WATCHDOG_S, self._watch, clock=self.steady)
+
+    # ---------------------------------------------------------------- inputs
+    def _on_current(self, msg: CoilCurrent) -> None:
+        self.i = msg.current
+        self.i_ok = msg.valid
+        self.i_k = k = msg.sample_index
+        if self.lockstep:
+            self._try_lockstep()
+            return
+        if self.stale_ref < 0:
+            self.stale_ref = k - 1 if self.y_k < 0 else self.y_k
+        if k - self.stale_ref >= self.stale and k != self.answered_k:
+            self._send(self.ctl.safe(STATUS_STALE_INPUT), k, msg.header.stamp)
+
+    def _on_estimate(self, msg: DisturbanceEstimate) -> None:
+        self.f_hat = msg.disturbance_estimate
+        self.f_k = msg.sample_index
+        if msg.estimator != self.estimator_kind and msg.estimator in ("td", "leso"):
+            self.estimator_kind = msg.estimator
+        if self.lockstep:
+            self._try_lockstep()
+
+    def _on_position(self, msg: PositionMeasurement) -> None:
+        k = msg.sample_index
+        if self.lockstep and k == self.answered_k:  # a lockstep resend: repeat the answer
+            self.out.publish(self.msg)
+            return
+        self.y = msg.position
+        self.y_ok = msg.valid
+        self.y_k = self.stale_ref = k
+        self.y_wall = time.monotonic()
+        self.msg.header.stamp = msg.header.stamp
+        if self.lockstep:
+            self._try_lockstep()
+        elif k > self.answered_k:  # else a newer step was already answered (stale): drop it
+            self._control(k)
+
+    def _try_lockstep(self) -> None:
+        k = self.y_k
+        if k == self.answered_k or k != self.i_k or (k > 0 and self.f_k != k - 1):
+            return
+        self._control(k)
+
+    # ---------------------------------------------------------------- output
+    def _control(self, k: int) -> None:
+        if self.answered_k >= 0 and k > self.answered_k + 1:
+            self.counts["skipped_samples"] += k - self.answered_k - 1
+        self.stats.cycle()
+        if k - self.i_k >= self.stale:
+            cmd = self.ctl.safe(STATUS_STALE_INPUT)
+        else:
+            cmd = self.ctl.update(self.y, self.y_ok, self.i, self.i_ok, self.f_hat)
+        self._send(cmd, k, None)
+
+    def _send(self, c: Command, k: int, stamp: object) -> None:
+        m = self.msg
+        if stamp is not None:
+            m.header.stamp = stamp
+        m.sample_index = k
+        m.voltage = c.voltage
+        m.current_reference = c.current_reference
+        m.compensation = c.compensation
+        m.saturated = c.saturated
+        m.safe_output = c.safe_output
+        self.answered_k = k
+        counts = self.counts
+        if c.saturated:
+            counts["saturated_cycles"] += 1
+        if c.safe_output:
+            counts["safe_cycles"] += 1
+            if c.status == STATUS_INVALID_INPUT:
+                counts["invalid_samples"] += 1
+        if c.status != self.status:
+            if c.status == STATUS_STALE_INPUT:
+                counts["stale_events"] += 1
+            level = OK if c.status == STATUS_OK else ERROR if c.status == STATUS_ESTOP else WARN
+            self.note("status", c.status, f"{STATUS_TEXT[c.status]} (sample {k})", level)
+            self.status = c.status
+        m.status = c.status
+        self.out.publish(m)
+
+    def _watch(self) -> None:
+        if self.y_k < 0 or self.status == STATUS_STALE_INPUT or self.ctl.estopped:
+            return
+        if time.monotonic() - self.y_wall > self.stale * self.dt:
+            self._send(self.ctl.safe(STATUS_STALE_INPUT), self.answered_k, None)
+
+    def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.ctl.estop()
+        self._send(self.ctl.safe(STATUS_ESTOP), max(self.answered_k, 0), None)
+        response.success = True
+        response.message = STATUS_TEXT[STATUS_ESTOP]
+        return response
+
+    def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        was = self.ctl.estopped
+        self.ctl.rearm()
+        response.success = True
+        response.message = ("re-armed: control resumes with the next good sample" if was
+                            else "not e-stopped; nothing to re-arm")
+        if was:
+            self.get_logger().info(response.message)
+        return response
+
+    # ---------------------------------------------------------------- parameters
+    def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
+        """The core's stability check on the would-be values, with the preset's plant and
+        the estimator the estimator node reports (its other parameters at their values
+        for that estimator in CONTROLLER_MODES)."""
+        if not changed & set(CONTROLLER_PARAMS.names()):
+            return None
+        preset = self.params.preset
+        basis: dict[str, object] = {**PLANT_PARAMS.defaults(preset),
+                                    **ESTIMATOR_PARAMS.defaults(preset)}
+        basis["estimator"] = self.estimator_kind
+        for mode in CONTROLLER_MODES.values():
+            if mode.get("estimator") == self.estimator_kind:
+                basis.update({n: (v[preset] if isinstance(v, dict) else v)
+                              for n, v in mode.items()
+                              if n in ESTIMATOR_PARAMS and n not in CONTROLLER_PARAMS})
+                break
+        basis.update(new)
+        try:
+            return check_stable(basis)
+        except (ValueError, ArithmeticError) as exc:
+            return f"the stability check could not run: {exc}"
+
+    def apply_params(self, changed: set[str]) -> None:
+        self.ctl.configure(self.values)
+        self.stale = float(self.values["stale_timeout"])  # type: ignore[arg-type]
+
+    def report(self) -> tuple[bytes, str, dict[str, object]]:
+        c = self.counts
+        new = {k: c[k] - self._window[k] for k in c}
+        self._window = dict(c)
+        m = self.msg
+        fields: dict[str, object] = {
+            "rate_hz": self.stats.rate(), "sample": self.answered_k,
+            "deadline_misses": self.stats.misses, **c, "status": int(m.status),
+            "safe_output": m.safe_output, "estopped": self.ctl.estopped,
+            "voltage": m.voltage, "compensation": self.values["compensation"],
+            "estimator": self.estimator_kind}
+        if self.ctl.estopped:
+            return ERROR, "e-stopped", fields
+        if m.safe_output or new["stale_events"] or new["invalid_samples"]:
+            return WARN, STATUS_TEXT[m.status] if m.safe_output else "safe output this window", \
+                fields
+        if new["saturated_cycles"]:
+            return WARN, f"saturated {new['saturated_cycles']} cycles", fields
+        return OK, "controlling" if self.answered_k >= 0 else "waiting for samples", fields
+
+
+def main(args: list[str] | None = None) -> int:
+    return main_for(ControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,108 @@
+"""disturbance_estimator (node `disturbance_estimator`): TD or LESO estimate of f_d.
+
+Takes each CCD sample y(k) with the coil current I(k) and publishes the estimate computed
+from sample k. Real time: triggered by the position sample, paired with the freshest
+current (which, one hop shorter, arrived first). Lockstep: waits until the position and
+current of the same step are both there. A change of any estimator parameter rebuilds the
+estimator, which re-primes on the next sample (a short transient of f_d_hat).
+"""
+
+from __future__ import annotations
+
+from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
+from msbs_plant.graph import CURRENT, ESTIMATE, GRAPH_PARAMS, OK, POSITION, WARN, LoopNode, \
+    LoopStats, main_for
+from msbs_plant.params import ParamTable
+
+from msbs_estimator.estimators import make_estimator
+from msbs_estimator.params import ESTIMATOR_PARAMS
+
+
+class EstimatorNode(LoopNode):
+    TABLE = ParamTable.union(GRAPH_PARAMS, ESTIMATOR_PARAMS)
+    FIXED = ("control_period",)
+
+    def __init__(self, node_name: str = "disturbance_estimator", **kwargs: object) -> None:
+        super().__init__(node_name, **kwargs)
+        self.est = make_estimator(self.values)
+        self.msg = DisturbanceEstimate(estimator=self.est.name)
+        self.y = 0.0
+        self.y_ok = False
+        self.y_k = -1
+        self.i = 0.0
+        self.i_ok = False
+        self.i_k = -1
+        self.done_k = -1
+        self.skipped = 0
+        self.invalid = 0
+        self.stats = LoopStats(float(self.values["control_period"]))
+        self._window = (0, 0)
+        self.out = self.outlet(DisturbanceEstimate, ESTIMATE)
+        self.current_in = self.inlet(CoilCurrent, CURRENT, self._on_current)
+        self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
+
+    def _on_current(self, msg: CoilCurrent) -> None:
+        self.i = msg.current
+        self.i_ok = msg.valid
+        self.i_k = msg.sample_index
+        if self.lockstep and self.y_k == self.i_k and self.y_k != self.done_k:
+            self._estimate()
+
+    def _on_position(self, msg: PositionMeasurement) -> None:
+        k = msg.sample_index
+        if k == self.done_k:  # a lockstep resend: repeat the estimate of this sample
+            self.out.publish(self.msg)
+            return
+        self.y = msg.position
+        self.y_ok = msg.valid
+        self.y_k = k
+        self.msg.header.stamp = msg.header.stamp
+        if not self.lockstep or self.i_k == k:
+            self._estimate()
+
+    def _estimate(self) -> None:
+        k = self.y_k
+        if self.done_k >= 0 and k > self.done_k + 1:
+            self.skipped += k - self.done_k - 1
+        self.done_k = k
+        self.stats.cycle()
+        est = self.est
+        ok = self.y_ok and self.i_ok
+        f_hat = est.update(self.y, self.i, ok)
+        if not est.valid:
+            self.invalid += 1
+        m = self.msg
+        m.sample_index = k
+        m.position_filtered = est.position
+        m.velocity = est.velocity
+        m.acceleration = est.acceleration
+        m.em_force_estimate = est.em_force
+        m.disturbance_estimate = f_hat
+        m.valid = est.valid
+        self.out.publish(m)
+
+    def apply_params(self, changed: set[str]) -> None:
+        self.est = make_estimator(self.values)
+        self.msg.estimator = self.est.name
+
+    def report(self) -> tuple[bytes, str, dict[str, object]]:
+        skipped, invalid = self._window
+        self._window = (self.skipped, self.invalid)
+        est = self.est
+        fields: dict[str, object] = {
+            "estimator": est.name, "rate_hz": self.stats.rate(), "sample": self.done_k,
+            "deadline_misses": self.stats.misses, "skipped_samples": self.skipped,
+            "invalid_inputs": self.invalid, "disturbance_estimate": est.disturbance}
+        if self.skipped > skipped:
+            return WARN, f"{self.skipped - skipped} samples skipped", fields
+        if self.invalid > invalid:
+            return WARN, f"{self.invalid - invalid} invalid inputs held the estimate", fields
+        return OK, "estimating" if self.done_k >= 0 else "waiting for samples", fields
+
+
+def main(args: list[str] | None = None) -> int:
+    return main_for(EstimatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

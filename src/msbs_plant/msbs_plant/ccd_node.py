@@ -1,0 +1,84 @@
+"""ccd_sensor (node `ccd_sensor`): the CCD line sensor, one sample per plant step.
+
+The sensor is event-driven on the plant's state rather than on a second 2 kHz timer: two
+free-running timers beat against each other (a sample is taken twice or skipped whenever
+their phases cross, and the sensor-to-plant delay wanders over a whole period), while
+sampling each published state gives exactly one measurement of x(k) per step k, the
+offline simulator's timing, in real time and lockstep alike.
+"""
+
+from __future__ import annotations
+
+from msbs_interfaces.msg import PlantState, PositionMeasurement
+
+from msbs_plant.graph import GRAPH_PARAMS, OK, POSITION, STATE, WARN, LoopNode, LoopStats, \
+    main_for
+from msbs_plant.params import PLANT_PARAMS, SENSOR_PARAMS, ParamTable
+from msbs_plant.sensors import CcdSensor
+
+CCD_PARAMS = SENSOR_PARAMS.subset(
+    tuple(n for n in SENSOR_PARAMS.names() if n != "current_noise"))
+
+
+class CcdNode(LoopNode):
+    TABLE = ParamTable.union(GRAPH_PARAMS, CCD_PARAMS, PLANT_PARAMS.subset(("control_period",)))
+    FIXED = ("control_period",)
+
+    def __init__(self, node_name: str = "ccd_sensor", **kwargs: object) -> None:
+        super().__init__(node_name, **kwargs)
+        self.ccd = CcdSensor(self.values)
+        self.msg = PositionMeasurement()
+        self.last_k = -1
+        self.skipped = 0
+        self.invalid = 0
+        self.stats = LoopStats(float(self.values["control_period"]))
+        self._window = (0, 0)
+        self.out = self.outlet(PositionMeasurement, POSITION)
+        self.state_in = self.inlet(PlantState, STATE, self._on_state)
+
+    def _on_state(self, s: PlantState) -> None:
+        k = s.step
+        m = self.msg
+        if k == self.last_k:  # a lockstep resend: repeat the sample, never re-draw it
+            self.out.publish(m)
+            return
+        if self.last_k >= 0 and k > self.last_k + 1:
+            self.skipped += k - self.last_k - 1
+        self.last_k = k
+        self.stats.cycle()
+        y, ok = self.ccd.sample(s.position)
+        if not ok:
+            self.invalid += 1
+        m.header.stamp = s.header.stamp
+        m.sample_index = k
+        m.position = y
+        m.valid = ok
+        self.out.publish(m)
+
+    def apply_params(self, changed: set[str]) -> None:
+        ccd = CcdSensor(self.values)
+        if "sensor_seed" not in changed:
+            ccd.rng = self.ccd.rng  # keep the noise sequence going
+        ccd.pipe = self.ccd.pipe
+        self.ccd = ccd
+
+    def report(self) -> tuple[bytes, str, dict[str, object]]:
+        skipped, invalid = self._window
+        self._window = (self.skipped, self.invalid)
+        fields: dict[str, object] = {"rate_hz": self.stats.rate(), "sample": self.last_k,
+                                     "deadline_misses": self.stats.misses,
+                                     "skipped_samples": self.skipped,
+                                     "invalid_samples": self.invalid}
+        if self.skipped > skipped:
+            return WARN, f"{self.skipped - skipped} plant steps not sampled", fields
+        if self.invalid > invalid:
+            return WARN, f"{self.invalid - invalid} invalid samples", fields
+        return OK, "sampling" if self.last_k >= 0 else "waiting for the plant", fields
+
+
+def main(args: list[str] | None = None) -> int:
+    return main_for(CcdNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

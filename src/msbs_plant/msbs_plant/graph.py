@@ -1,0 +1,402 @@
+"""The rclpy side every msbs node shares: topic names, QoS, parameters declared from the
+core tables, diagnostics, executor choice and the process main().
+
+One piece of code per idea, so the plant, sensor, estimator and controller nodes (and the
+hardware bridge) cannot drift apart: a node subclasses `LoopNode`, names its ParamTable
+and fixed parameters, and gets validated run-time parameter changes, counted publishers,
+a 1 Hz /diagnostics report and a clean shutdown.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from msbs_plant.params import DEFAULT_PRESET, PRESETS, ParamError, ParamSpec, ParamTable, \
+    Value, check_preset, spec
+
+# Topics (absolute: a namespace or remap on one node must not silently split the loop).
+STATE = "/msbs/plant/state"
+CURRENT = "/msbs/coil/current"
+POSITION = "/msbs/ccd/position"
+ESTIMATE = "/msbs/estimator/disturbance"
+COMMAND = "/msbs/controller/command"
+DIAGNOSTICS = "/diagnostics"
+CLOCK = "/clock"
+
+# Publishers keep enough history that a RELIABLE recorder that stalls for ~0.1 s at 2 kHz
+# still gets every sample; subscribers on the control path decide freshness.
+PUBLISH_DEPTH = 200
+
+# Parameters of the graph itself (not of any model), on every loop node.
+GRAPH_PARAMS = ParamTable((
+    spec("lockstep", "", False, None, None,
+         "deterministic mode: the plant advances one period only when the command for the "
+         "current step has arrived; all nodes use /clock (sim time)"),
+    spec("executor", "", "events", None, None,
+         "events: rclpy.experimental.EventsExecutor (fast); single: SingleThreadedExecutor",
+         ("events", "single")),
+))
+
+
+def publisher_qos() -> QoSProfile:
+    """RELIABLE, KEEP_LAST(200): a reliable subscriber (recorder) loses nothing, a
+    best-effort one (control path) still matches."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISH_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def input_qos(lockstep: bool) -> QoSProfile:
+    """Control-path subscriptions. Real time: latest value (BEST_EFFORT, depth 1), since a
+    late sample is worth nothing and must not queue up behind the fresh one. Lockstep:
+    RELIABLE with history, since the handshake must never lose a step."""
+    if lockstep:
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISH_DEPTH,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+# ---------------------------------------------------------------------------- parameters
+
+def descriptor(s: ParamSpec, read_only: bool = False) -> ParameterDescriptor:
+    """A ParameterDescriptor from a core spec: description, unit, range, read-only."""
+    unit = f" [{s.unit}]" if s.unit else ""
+    d = ParameterDescriptor(
+        name=s.name,
+        description=f"{s.description}{unit}",
+        additional_constraints=("fixed after start-up; " if read_only else "")
+        + f"allowed {s.range_text()}",
+        read_only=read_only,
+    )
+    kind = s.kind
+    if kind is float and s.lo is not None and s.hi is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(s.lo),
+                                                     to_value=float(s.hi), step=0.0)]
+    elif kind is int and s.lo is not None and s.hi is not None:
+        d.integer_range = [IntegerRange(from_value=int(s.lo), to_value=int(s.hi), step=1)]
+    return d
+
+
+class NodeParameters:
+    """Declares `table` on `node` with the defaults of its `preset` parameter, keeps the
+    validated values in `values`, and handles run-time changes.
+
+    A change is validated in the on-set callback (each value by its spec, then the whole
+    would-be set by `check`, which returns a reason to refuse or None); a refused change
+    leaves every value unchanged and ros2 param set prints the reason. Accepted changes are
+    applied in the post-set callback through `apply(changed_names)`, between two cycles of
+    a single-threaded executor, so they take effect from the next cycle.
+    """
+
+    def __init__(self, node: Node, table: ParamTable, fixed: Iterable[str] = (),
+                 check: Callable[[dict[str, Value], set[str]], str | None] | None = None,
+                 apply: Callable[[set[str]], None] | None = None) -> None:
+        self.node = node
+        self.table = table
+        self.fixed = frozenset(fixed)
+        self.check = check
+        self.apply = apply
+        preset_spec = spec("preset", "", DEFAULT_PRESET, None, None,
+                           "parameter preset: picks every other parameter's default", PRESETS)
+        preset = str(self._declare(preset_spec, DEFAULT_PRESET, True))
+        check_preset(preset)
+        self.preset = preset
+        self.values: dict[str, Value] = {}
+        for s in table:
+            self.values[s.name] = self._declare(s, s.default_for(preset), s.name in self.fixed)
+        node.add_on_set_parameters_callback(self._validate)
+        node.add_post_set_parameters_callback(self._applied)
+
+    def _declare(self, s: ParamSpec, default: Value, read_only: bool) -> Value:
+        try:
+            p = self.node.declare_parameter(s.name, default, descriptor(s, read_only))
+        except InvalidParameterTypeException:
+            raise ParamError(f"{s.name}: wrong type of value, expected {s.kind.__name__} "
+                             f"({s.range_text()})") from None
+        except (InvalidParameterValueException, ParameterException):
+            raise ParamError(f"{s.name}: value is out of range: allowed {s.range_text()}"
+                             ) from None
+        return s.check(p.value)
+
+    def __getitem__(self, name: str) -> Value:
+        return self.values[name]
+
+    def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        new = dict(self.values)
+        changed: set[str] = set()
+        for p in params:
+            if p.name not in self.table:
+                continue
+            try:
+                new[p.name] = self.table[p.name].check(p.value)
+            except ParamError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            if new[p.name] != self.values[p.name]:
+                changed.add(p.name)
+        if changed and self.check is not None:
+            reason = self.check(new, changed)
+            if reason:
+                self.node.get_logger().warning(
+                    f"refused {', '.join(sorted(changed))}: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _applied(self, params: list[Parameter]) -> None:
+        changed: set[str] = set()
+        for p in params:
+            if p.name in self.table:
+                value = self.table[p.name].check(p.value)
+                if value != self.values[p.name]:
+                    self.values[p.name] = value
+                    changed.add(p.name)
+        if changed:
+            text = ", ".join(f"{n}={self.values[n]!r}" for n in sorted(changed))
+            self.node.get_logger().info(f"parameters changed: {text}")
+            if self.apply is not None:
+                self.apply(changed)
+
+
+def ros_value(value: Value) -> str:
+    """`value` as a `-p name:=value` literal rcl parses back to the same type."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)  # always has '.' or 'e': parsed as a double, never an integer
+    return str(value)
+
+
+def overrides(values: Mapping[str, Value]) -> list[Parameter]:
+    """`parameter_overrides` for building a node in-process from a settings dict."""
+    return [Parameter(name, value=value) for name, value in values.items()]
+
+
+# --------------------------------------------------------------------------- diagnostics
+
+class Outlet:
+    """A publisher that counts what it sent (compared against what a recorder stored)."""
+
+    __slots__ = ("pub", "topic", "sent")
+
+    def __init__(self, pub: object, topic: str) -> None:
+        self.pub = pub
+        self.topic = topic
+        self.sent = 0
+
+    def publish(self, msg: object) -> None:
+        self.pub.publish(msg)  # type: ignore[attr-defined]
+        self.sent += 1
+
+
+class LoopStats:
+    """Cycle count and deadline misses (a cycle more than 1.5 periods after the last)."""
+
+    __slots__ = ("period_ns", "late_ns", "cycles", "misses", "last_ns", "window_cycles",
+                 "window_start")
+
+    def __init__(self, period_s: float) -> None:
+        self.period_ns = int(period_s * 1e9)
+        self.late_ns = self.period_ns * 3 // 2
+        self.cycles = 0
+        self.misses = 0
+        self.last_ns = 0
+        self.window_cycles = 0
+        self.window_start = time.monotonic()
+
+    def cycle(self) -> None:
+        now = time.monotonic_ns()
+        if self.last_ns and now - self.last_ns > self.late_ns:
+            self.misses += 1
+        self.last_ns = now
+        self.cycles += 1
+
+    def rate(self) -> float:
+        """Cycles per second since the last call (the diagnostics window)."""
+        now = time.monotonic()
+        dt = now - self.window_start
+        rate = (self.cycles - self.window_cycles) / dt if dt > 0.0 else 0.0
+        self.window_start = now
+        self.window_cycles = self.cycles
+        return rate
+
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+
+
+class LoopNode(Node):
+    """Base of the msbs loop nodes: parameters from `TABLE`, counted outlets, diagnostics.
+
+    Subclasses set TABLE (a ParamTable including GRAPH_PARAMS), FIXED (names that cannot
+    change after start-up), and implement `check_params`, `apply_params` and `report`.
+    """
+
+    TABLE: ParamTable
+    FIXED: tuple[str, ...] = ()
+    DIAGNOSTICS_PERIOD = 1.0
+
+    def __init__(self, node_name: str, **kwargs: object) -> None:
+        super().__init__(node_name, **kwargs)  # type: ignore[arg-type]
+        fixed = set(self.FIXED) | set(GRAPH_PARAMS.names())
+        self.params = NodeParameters(self, self.TABLE, fixed, self.check_params,
+                                     self.apply_params)
+        self.values = self.params.values
+        self.lockstep = bool(self.values["lockstep"])
+        if self.lockstep and not self.get_parameter("use_sim_time").value:
+            self.set_parameters([Parameter("use_sim_time", value=True)])
+        self.outlets: list[Outlet] = []
+        self._states: dict[str, object] = {}
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._diag_msg = DiagnosticArray()
+        self._diag_status = DiagnosticStatus(name=self.get_fully_qualified_name().lstrip("/"),
+                                             hardware_id="msbs")
+        self._diag_msg.status = [self._diag_status]
+        self._diag_timer = self.create_timer(self.DIAGNOSTICS_PERIOD, self._diagnose,
+                                             clock=self.steady)
+
+    # Subclass hooks.
+    def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
+        return None
+
+    def apply_params(self, changed: set[str]) -> None:
+        raise NotImplementedError
+
+    def report(self) -> tuple[bytes, str, dict[str, object]]:
+        """(level, message, key values) for the diagnostics of this window."""
+        raise NotImplementedError
+
+    # Shared pieces.
+    def outlet(self, msg_type: type, topic: str) -> Outlet:
+        out = Outlet(self.create_publisher(msg_type, topic, publisher_qos()), topic)
+        self.outlets.append(out)
+        return out
+
+    def inlet(self, msg_type: type, topic: str, callback: Callable[[object], None]) -> object:
+        return self.create_subscription(msg_type, topic, callback, input_qos(self.lockstep))
+
+    def note(self, key: str, value: object, text: str, level: bytes = OK) -> bool:
+        """Log `text` once when the state `key` changes to `value` (never per cycle)."""
+        if self._states.get(key, None) == value:
+            return False
+        self._states[key] = value
+        log = self.get_logger()
+        # rclpy ties a severity to each call site: one call per severity.
+        if level == ERROR:
+            log.error(text)
+        elif level == WARN:
+            log.warning(text)
+        else:
+            log.info(text)
+        return True
+
+    def sent_text(self) -> str:
+        return " ".join(f"{o.topic}={o.sent}" for o in self.outlets)
+
+    def _diagnose(self) -> None:
+        level, message, fields = self.report()
+        st = self._diag_status
+        st.level = level
+        st.message = message
+        values = [KeyValue(key=k, value=_text(v)) for k, v in fields.items()]
+        values += [KeyValue(key="sent:" + o.topic, value=str(o.sent)) for o in self.outlets]
+        st.values = values
+        self._diag_msg.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(self._diag_msg)
+
+    def close(self) -> None:
+        """Final report: one log line with what each publisher sent."""
+        self.get_logger().info(f"shutting down; sent: {self.sent_text()}")
+
+
+def _text(v: object) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}" if math.isfinite(v) else str(v)
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return str(v)
+
+
+# ------------------------------------------------------------------------------ process
+
+def make_executor(kind: str, context: object, log: Callable[[str], None] | None = None
+                  ) -> object:
+    """EventsExecutor where it works (~16x the throughput here), else SingleThreaded.
+
+    rclpy 7.1's EventsExecutor ignores callback groups and cannot run async callbacks; the
+    msbs nodes use neither, so it serves them; `executor: single` is the fallback and the
+    benchmark baseline, and an EventsExecutor that fails to build falls back with a note.
+    """
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor(context=context)
+        except Exception as exc:  # noqa: BLE001 - any failure means: use the fallback
+            if log is not None:
+                log(f"EventsExecutor unavailable ({exc}); using SingleThreadedExecutor")
+    return SingleThreadedExecutor(context=context)
+
+
+def main_for(node_class: type[LoopNode], args: list[str] | None = None) -> int:
+    """Run one node in its own process until Ctrl-C/SIGTERM; exit 0 without a traceback,
+    2 with a one-line message when its parameters are refused at start-up.
+
+    The signals only set a flag, so the node can still log its final counts while its
+    context is valid (rclpy's own handlers would shut the context down first). The loop
+    spins with spin_once: EventsExecutor.spin() of rclpy 7.1 never returns here and runs
+    no timers, while spin_once serves the same events at the same rate.
+    """
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.append(signum)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    node: LoopNode | None = None
+    executor = None
+    code = 0
+    try:
+        node = node_class()
+        executor = make_executor(str(node.values["executor"]), node.context,
+                                 node.get_logger().warning)
+        executor.add_node(node)  # type: ignore[attr-defined]
+        context = node.context
+        while not stop and context.ok():
+            executor.spin_once(timeout_sec=0.1)  # type: ignore[attr-defined]
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ParamError as exc:
+        print(f"{os.path.basename(sys.argv[0])}: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.close()
+            if executor is not None:
+                executor.shutdown()  # type: ignore[attr-defined]
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

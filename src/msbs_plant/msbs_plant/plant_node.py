@@ -1,0 +1,238 @@
+"""plant_sim (node `plant`): the simulated axial axis, its disturbance and current sensor.
+
+Each step k it publishes the coil current sample I(k) and the true state x(k) (the CCD
+node samples that), then holds the latest coil voltage over the period (zero-order hold).
+Real time: a steady-clock timer at 1/T_s steps the plant with whatever command arrived
+last. Lockstep: the plant publishes /clock and advances only when the command answering
+step k has arrived, resending step k if none comes within `lockstep_timeout`. The plant
+starts (step 0) only once the whole loop is connected, so no node misses the first step.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState
+from rosgraph_msgs.msg import Clock
+
+from msbs_plant.disturbance import make_profile
+from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK,
+                              POSITION, STATE, WARN, LoopNode, LoopStats, main_for)
+from msbs_plant.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamTable,
+                               spec)
+from msbs_plant.plant import Plant
+from msbs_plant.sensors import CurrentSensor
+
+NODE_PARAMS = ParamTable((
+    spec("lockstep_timeout", "s", 0.5, 1e-3, 3600.0,
+         "lockstep: wall time to wait for the command of the current step before the plant "
+         "reports it and resends the step"),
+))
+CURRENT_SENSOR_PARAMS = SENSOR_PARAMS.subset(("current_noise", "sensor_seed"))
+
+# The loop the plant waits for before step 0: topic -> (publishers, subscribers) in the
+# graph. The current goes to the estimator and the controller, the position too.
+LOOP = {STATE: (1, 1), CURRENT: (1, 2), POSITION: (1, 2), ESTIMATE: (1, 1), COMMAND: (1, 1)}
+# Once the graph shows the loop, endpoints between the other nodes may still be matching.
+SETTLE_S = 0.25
+
+
+class PlantNode(LoopNode):
+    TABLE = ParamTable.union(GRAPH_PARAMS, NODE_PARAMS, PLANT_PARAMS, DISTURBANCE_PARAMS,
+                             CURRENT_SENSOR_PARAMS)
+    FIXED = ("control_period", "x0")
+
+    def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
+        super().__init__(node_name, **kwargs)
+        v = self.values
+        self.plant = Plant(v)
+        self.amp = CurrentSensor(v)
+        self.profile = make_profile(v)
+        self.dt = self.plant.dt
+        self.period_ns = round(self.dt * 1e9)
+        self.f_d = 0.0
+        self.u = 0.0  # real time: latest command voltage and the step it answers
+        self.cmd_k = -1
+        self.late = 0
+        self.timeouts = 0
+        self.bad_commands = 0
+        self.running = False
+        self.stats = LoopStats(self.dt)
+        self._window = (0, 0, 0)
+        self._progress_at = 0
+        self._ready_since: float | None = None
+        self.state_msg = PlantState()
+        self.current_msg = CoilCurrent()
+        self.clock_msg = Clock()
+        self.clock_out = self.outlet(Clock, CLOCK) if self.lockstep else None
+        self.current_out = self.outlet(CoilCurrent, CURRENT)
+        self.state_out = self.outlet(PlantState, STATE)
+        self.command_in = self.inlet(CoilCommand, COMMAND, self._on_command)
+        self._tick_timer = None
+        self._timeout_timer = None
+        self._start_timer = self.create_timer(0.02, self._wait_for_loop, clock=self.steady)
+
+    # ---------------------------------------------------------------- start-up
+    def _loop_missing(self) -> list[str]:
+        missing = [t for t, (n_pub, n_sub) in LOOP.items()
+                   if self.count_publishers(t) < n_pub or self.count_subscribers(t) < n_sub]
+        if self.state_out.pub.get_subscription_count() < LOOP[STATE][1]:
+            missing.append(STATE + " (matching)")
+        if self.current_out.pub.get_subscription_count() < LOOP[CURRENT][1]:
+            missing.append(CURRENT + " (matching)")
+        if self.command_in.get_publisher_count() < 1:
+            missing.append(COMMAND + " (matching)")
+        return missing
+
+    def _wait_for_loop(self) -> None:
+        missing = self._loop_missing()
+        if missing:
+            self._ready_since = None
+            self.note("loop", "waiting", "waiting for the loop: " + ", ".join(sorted(set(missing))))
+            return
+        now = time.monotonic()
+        if self._ready_since is None:
+            self._ready_since = now
+        if now - self._ready_since < SETTLE_S:
+            return
+        self._start_timer.cancel()
+        self.running = True
+        mode = "lockstep" if self.lockstep else "real time"
+        self.note("loop", "running", f"loop complete: starting at step 0 ({mode}, "
+                                     f"{1.0 / self.dt:g} Hz)")
+        self._publish()
+        if self.lockstep:
+            self._arm_timeout()
+        else:
+            self._tick_timer = self.create_timer(self.dt, self._tick, clock=self.steady)
+
+    def _arm_timeout(self) -> None:
+        if self._timeout_timer is not None:
+            self.destroy_timer(self._timeout_timer)
+        self._timeout_timer = self.create_timer(float(self.values["lockstep_timeout"]),
+                                                self._check_progress, clock=self.steady)
+
+    # ---------------------------------------------------------------- the loop
+    def _publish(self) -> None:
+        """Publish step k: /clock (lockstep), the current sample, then the true state."""
+        p = self.plant
+        k = p.k
+        self.f_d = f_d = self.profile(k * self.dt)
+        ns = k * self.period_ns if self.lockstep else time.time_ns()
+        sec, nsec = divmod(ns, 1_000_000_000)
+        if self.clock_out is not None:
+            c = self.clock_msg.clock
+            c.sec, c.nanosec = sec, nsec
+            self.clock_out.publish(self.clock_msg)
+        i_m, i_ok = self.amp.sample(p.i)
+        cm = self.current_msg
+        cm.header.stamp.sec, cm.header.stamp.nanosec = sec, nsec
+        cm.sample_index = k
+        cm.current = i_m
+        cm.valid = i_ok
+        self.current_out.publish(cm)
+        s = self.state_msg
+        s.header.stamp.sec, s.header.stamp.nanosec = sec, nsec
+        s.step = k
+        s.position = p.x
+        s.velocity = p.v
+        s.current = p.i
+        s.voltage = p.u
+        s.em_force = p.em_force
+        s.disturbance = f_d
+        s.in_gap = p.in_gap
+        s.current_limited = p.current_limited
+        self.state_out.publish(s)
+
+    def _advance(self, u: float) -> None:
+        self.stats.cycle()
+        self.plant.step(u, self.f_d)
+        self._publish()
+        if not self.plant.in_gap:
+            self.note("in_gap", False, f"the rod left the coil gap at step {self.plant.k} "
+                                       f"(x = {self.plant.x:.4f} m); it rests on the stop", ERROR)
+
+    def _tick(self) -> None:
+        if self.cmd_k != self.plant.k:
+            self.late += 1  # the command answering this step did not arrive within T_s
+        self._advance(self.u)
+
+    def _on_command(self, msg: CoilCommand) -> None:
+        u = msg.voltage
+        if not math.isfinite(u):
+            self.bad_commands += 1
+            self.note("bad_command", True, f"non-finite coil voltage {u!r} commanded; "
+                                           "applying 0 V instead", WARN)
+            u = 0.0
+        if not self.lockstep:
+            self.u = u
+            self.cmd_k = msg.sample_index
+        elif self.running and msg.sample_index == self.plant.k:
+            self._advance(u)
+
+    def _check_progress(self) -> None:
+        cycles = self.stats.cycles
+        k = self.plant.k
+        if cycles != self._progress_at:
+            self._progress_at = cycles
+            self.note("lockstep_wait", None, f"lockstep: running again at step {k}")
+            return
+        self.timeouts += 1
+        self.note("lockstep_wait", k, f"lockstep: no command for step {k} within "
+                                      f"{self.values['lockstep_timeout']} s; resending step {k}",
+                  WARN)
+        if self.clock_out is not None:
+            self.clock_out.publish(self.clock_msg)
+        self.current_out.publish(self.current_msg)
+        self.state_out.publish(self.state_msg)
+
+    # ---------------------------------------------------------------- parameters
+    def apply_params(self, changed: set[str]) -> None:
+        v = self.values
+        if changed & set(DISTURBANCE_PARAMS.names()):
+            self.profile = make_profile(v)
+        if changed & set(CURRENT_SENSOR_PARAMS.names()):
+            amp = CurrentSensor(v)
+            if "sensor_seed" not in changed:
+                amp.rng = self.amp.rng  # keep the noise sequence going
+            self.amp = amp
+        if changed & set(PLANT_PARAMS.names()):
+            old, new = self.plant, Plant(v)
+            new.x, new.v, new.i, new.u, new.f_d, new.k, new.in_gap = (
+                old.x, old.v, old.i, old.u, old.f_d, old.k, old.in_gap)
+            self.plant = new
+        if "lockstep_timeout" in changed and self._timeout_timer is not None:
+            self._arm_timeout()
+
+    def report(self) -> tuple[bytes, str, dict[str, object]]:
+        p = self.plant
+        misses, late, timeouts = self._window
+        new_misses = self.stats.misses - misses
+        new_late = self.late - late
+        new_timeouts = self.timeouts - timeouts
+        self._window = (self.stats.misses, self.late, self.timeouts)
+        fields: dict[str, object] = {
+            "mode": "lockstep" if self.lockstep else "real time",
+            "running": self.running, "step": p.k, "sim_time_s": p.k * self.dt,
+            "rate_hz": self.stats.rate(), "deadline_misses": self.stats.misses,
+            "late_commands": self.late, "lockstep_timeouts": self.timeouts,
+            "bad_commands": self.bad_commands, "in_gap": p.in_gap,
+            "current_limited": p.current_limited, "voltage": p.u, "position": p.x}
+        if not p.in_gap:
+            return ERROR, "the rod left the coil gap", fields
+        if not self.running:
+            return WARN, "waiting for the loop", fields
+        if new_timeouts:
+            return WARN, f"{new_timeouts} lockstep timeouts", fields
+        if new_misses or new_late:
+            return WARN, f"{new_misses} deadline misses, {new_late} late commands", fields
+        return OK, "running", fields
+
+
+def main(args: list[str] | None = None) -> int:
+    return main_for(PlantNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
