@@ -11,6 +11,7 @@ from msbs_plant.params import ParamError
 # Subcommand name -> module with add_arguments(parser) and run(args) -> exit code.
 COMMANDS = {
     "sim": "msbs_bringup.sim_cmd",
+    "run": "msbs_bringup.run_cmd",
     "report": "msbs_bringup.report_cmd",
     "demo": "msbs_bringup.demo_cmd",
 }

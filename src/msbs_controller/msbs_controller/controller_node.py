@@ -8,16 +8,18 @@ One command per CCD sample, answering sample k with the coil voltage u(k):
   are all there, so the run is deterministic and equals `msbs sim`.
 
 Safety: a non-finite or out-of-gap position or an invalid current gives the safe output
-(0 V, safe_output, status) on that very sample, and so does a stale stream: the position
-(or the current) lagging the other by `stale_timeout` periods, checked on every sample of
-the other stream, plus a 100 Hz wall-clock watchdog for total silence in real time.
+(0 V, safe_output, status) on that very sample. A stale current (its step `stale_timeout`
+periods behind the position's) does too. A stale position stream is caught by a
+steady-clock watchdog of `stale_timeout` periods that every position sample re-arms, so
+it costs nothing while samples flow and fires within `stale_timeout` periods of the last
+one; it then repeats the safe output every `stale_timeout` periods until samples return.
+(Lockstep has no stale inputs: the plant waits, and reports a timeout.)
 `~/estop` latches 0 V until `~/rearm` (std_srvs/Trigger). Parameter changes are refused
 when the core's small-signal check finds the would-be loop unstable.
 """
 
 from __future__ import annotations
 
-import time
 
 from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, DisturbanceEstimate, \
@@ -37,7 +39,7 @@ NODE_PARAMS = ParamTable((
          "safe output when no position (or current) sample came for this many control "
          "periods"),
 ))
-WATCHDOG_S = 0.01
+RING = 8  # lockstep: estimates of the last RING samples (estimate k may overtake position k)
 
 STATUS_TEXT = {
     STATUS_OK: "controlling",
@@ -65,46 +67,55 @@ class ControllerNode(LoopNode):
         self.y = 0.0
         self.y_ok = False
         self.y_k = -1
-        self.y_wall = 0.0
         self.i = 0.0
         self.i_ok = False
         self.i_k = -1
-        self.f_hat = 0.0
-        self.f_k = -1
+        self.f_hat = 0.0  # the freshest estimate (real time)
+        self.est_k = [-1] * RING  # lockstep: estimates by sample index, at index % RING
+        self.est_f = [0.0] * RING
         self.answered_k = -1
-        self.stale_ref = -1  # last position index, for the staleness test on the current
-        self.stats = LoopStats(self.dt)
+        self.stats = LoopStats(self.dt, deadlines=not self.lockstep)
         self.counts = {"stale_events": 0, "invalid_samples": 0, "saturated_cycles": 0,
                        "safe_cycles": 0, "skipped_samples": 0}
         self._window = dict(self.counts)
         self.status = -1  # of the last command sent; a change is logged once
         self.msg = CoilCommand()
         self.out = self.outlet(CoilCommand, COMMAND)
-        self.current_in = self.inlet(CoilCurrent, CURRENT, self._on_current)
-        self.estimate_in = self.inlet(DisturbanceEstimate, ESTIMATE, self._on_estimate)
+        # Lockstep: every input is executed in order. Real time: only the position is; the
+        # freshest current and estimate are taken when it arrives (a dispatch per message
+        # is the main cost at 2 kHz).
+        if self.lockstep:
+            self.current_in = self.inlet(CoilCurrent, CURRENT, self._on_current)
+            self.estimate_in = self.inlet(DisturbanceEstimate, ESTIMATE, self._on_estimate)
+        else:
+            self.current_in = self.polled(CoilCurrent, CURRENT)
+            self.estimate_in = self.polled(DisturbanceEstimate, ESTIMATE)
         self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
         self.watchdog = None
-        if not self.lockstep:
-            self.watchdog = self.create_timer(WATCHDOG_S, self._watch, clock=self.steady)
+        self._arm_watchdog()
+
+    def _arm_watchdog(self) -> None:
+        if self.lockstep:
+            return
+        if self.watchdog is not None:
+            self.destroy_timer(self.watchdog)
+        self.watchdog = self.create_timer(self.stale * self.dt, self._watch, clock=self.steady)
 
     # ---------------------------------------------------------------- inputs
     def _on_current(self, msg: CoilCurrent) -> None:
         self.i = msg.current
         self.i_ok = msg.valid
-        self.i_k = k = msg.sample_index
+        self.i_k = msg.sample_index
         if self.lockstep:
             self._try_lockstep()
-            return
-        if self.stale_ref < 0:
-            self.stale_ref = k - 1 if self.y_k < 0 else self.y_k
-        if k - self.stale_ref >= self.stale and k != self.answered_k:
-            self._send(self.ctl.safe(STATUS_STALE_INPUT), k, msg.header.stamp)
 
     def _on_estimate(self, msg: DisturbanceEstimate) -> None:
-        self.f_hat = msg.disturbance_estimate
-        self.f_k = msg.sample_index
+        self.f_hat = f = msg.disturbance_estimate
+        k = msg.sample_index
+        self.est_k[k % RING] = k
+        self.est_f[k % RING] = f
         if msg.estimator != self.estimator_kind and msg.estimator in ("td", "leso"):
             self.estimator_kind = msg.estimator
         if self.lockstep:
@@ -117,18 +128,30 @@ class ControllerNode(LoopNode):
             return
         self.y = msg.position
         self.y_ok = msg.valid
-        self.y_k = self.stale_ref = k
-        self.y_wall = time.monotonic()
+        self.y_k = k
         self.msg.header.stamp = msg.header.stamp
         if self.lockstep:
             self._try_lockstep()
-        elif k > self.answered_k:  # else a newer step was already answered (stale): drop it
+            return
+        self.watchdog.reset()  # type: ignore[union-attr]
+        c = self.current_in.latest()  # type: ignore[attr-defined]
+        if c is not None:
+            self._on_current(c)
+        e = self.estimate_in.latest()  # type: ignore[attr-defined]
+        if e is not None:
+            self._on_estimate(e)
+        if k > self.answered_k:  # else a newer step was already answered (stale): drop it
             self._control(k)
 
     def _try_lockstep(self) -> None:
         k = self.y_k
-        if k == self.answered_k or k != self.i_k or (k > 0 and self.f_k != k - 1):
+        if k == self.answered_k or k != self.i_k:
             return
+        if k > 0:
+            j = (k - 1) % RING
+            if self.est_k[j] != k - 1:
+                return
+            self.f_hat = self.est_f[j]  # exactly the estimate of sample k-1
         self._control(k)
 
     # ---------------------------------------------------------------- output
@@ -170,10 +193,13 @@ class ControllerNode(LoopNode):
         self.out.publish(m)
 
     def _watch(self) -> None:
-        if self.y_k < 0 or self.status == STATUS_STALE_INPUT or self.ctl.estopped:
-            return
-        if time.monotonic() - self.y_wall > self.stale * self.dt:
-            self._send(self.ctl.safe(STATUS_STALE_INPUT), self.answered_k, None)
+        """No position sample for `stale_timeout` periods (real time)."""
+        if self.y_k < 0 or self.ctl.estopped:
+            return  # nothing sent yet (the plant holds 0 V), or e-stopped already
+        c = self.current_in.latest()  # type: ignore[attr-defined]
+        if c is not None:
+            self._on_current(c)
+        self._send(self.ctl.safe(STATUS_STALE_INPUT), max(self.i_k, self.answered_k), None)
 
     def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.ctl.estop()
@@ -217,7 +243,9 @@ class ControllerNode(LoopNode):
 
     def apply_params(self, changed: set[str]) -> None:
         self.ctl.configure(self.values)
-        self.stale = float(self.values["stale_timeout"])  # type: ignore[arg-type]
+        if "stale_timeout" in changed:
+            self.stale = float(self.values["stale_timeout"])  # type: ignore[arg-type]
+            self._arm_watchdog()
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         c = self.counts
@@ -225,8 +253,7 @@ class ControllerNode(LoopNode):
         self._window = dict(c)
         m = self.msg
         fields: dict[str, object] = {
-            "rate_hz": self.stats.rate(), "sample": self.answered_k,
-            "deadline_misses": self.stats.misses, **c, "status": int(m.status),
+            **self.stats.fields(), "sample": self.answered_k, **c, "status": int(m.status),
             "safe_output": m.safe_output, "estopped": self.ctl.estopped,
             "voltage": m.voltage, "compensation": self.values["compensation"],
             "estimator": self.estimator_kind}

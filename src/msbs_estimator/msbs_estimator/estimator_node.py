@@ -1,10 +1,12 @@
 """disturbance_estimator (node `disturbance_estimator`): TD or LESO estimate of f_d.
 
-Takes each CCD sample y(k) with the coil current I(k) and publishes the estimate computed
-from sample k. Real time: triggered by the position sample, paired with the freshest
-current (which, one hop shorter, arrived first). Lockstep: waits until the position and
-current of the same step are both there. A change of any estimator parameter rebuilds the
-estimator, which re-primes on the next sample (a short transient of f_d_hat).
+Takes each CCD sample y(k) with the coil current I(k) of the same step and publishes the
+estimate computed from sample k. The currents of the last few steps are kept, since the
+current (one hop shorter) arrives first and, in lockstep, the plant may already be a step
+ahead of a slow estimator. Real time: triggered by the position sample, with the freshest
+current if that step's is missing. Lockstep: waits until both of the same step are there.
+A change of any estimator parameter rebuilds the estimator, which re-primes on the next
+sample (a short transient of f_d_hat).
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from msbs_plant.params import ParamTable
 
 from msbs_estimator.estimators import make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS
+
+RING = 8  # steps of current samples kept for pairing with a later position
 
 
 class EstimatorNode(LoopNode):
@@ -29,23 +33,31 @@ class EstimatorNode(LoopNode):
         self.y = 0.0
         self.y_ok = False
         self.y_k = -1
-        self.i = 0.0
-        self.i_ok = False
+        # Current samples of the last RING steps, at step % RING: step, value, valid.
+        self.cur_k = [-1] * RING
+        self.cur_i = [0.0] * RING
+        self.cur_ok = [False] * RING
         self.i_k = -1
         self.done_k = -1
         self.skipped = 0
         self.invalid = 0
-        self.stats = LoopStats(float(self.values["control_period"]))
+        self.stats = LoopStats(float(self.values["control_period"]),  # type: ignore[arg-type]
+                               deadlines=not self.lockstep)
         self._window = (0, 0)
         self.out = self.outlet(DisturbanceEstimate, ESTIMATE)
-        self.current_in = self.inlet(CoilCurrent, CURRENT, self._on_current)
+        # Real time: the current is taken when a position arrives (no dispatch).
+        self.current_in = (self.inlet(CoilCurrent, CURRENT, self._on_current) if self.lockstep
+                           else self.polled(CoilCurrent, CURRENT))
         self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
 
     def _on_current(self, msg: CoilCurrent) -> None:
-        self.i = msg.current
-        self.i_ok = msg.valid
-        self.i_k = msg.sample_index
-        if self.lockstep and self.y_k == self.i_k and self.y_k != self.done_k:
+        k = msg.sample_index
+        j = k % RING
+        self.cur_k[j] = k
+        self.cur_i[j] = msg.current
+        self.cur_ok[j] = msg.valid
+        self.i_k = max(self.i_k, k)
+        if self.lockstep and self.y_k == k and k != self.done_k:
             self._estimate()
 
     def _on_position(self, msg: PositionMeasurement) -> None:
@@ -57,7 +69,12 @@ class EstimatorNode(LoopNode):
         self.y_ok = msg.valid
         self.y_k = k
         self.msg.header.stamp = msg.header.stamp
-        if not self.lockstep or self.i_k == k:
+        if not self.lockstep:
+            c = self.current_in.latest()  # type: ignore[union-attr]
+            if c is not None:
+                self._on_current(c)
+            self._estimate()
+        elif self.cur_k[k % RING] == k:
             self._estimate()
 
     def _estimate(self) -> None:
@@ -66,9 +83,11 @@ class EstimatorNode(LoopNode):
             self.skipped += k - self.done_k - 1
         self.done_k = k
         self.stats.cycle()
+        j = k % RING
+        if self.cur_k[j] != k:  # real time, current k not here (yet): the freshest one
+            j = self.i_k % RING
         est = self.est
-        ok = self.y_ok and self.i_ok
-        f_hat = est.update(self.y, self.i, ok)
+        f_hat = est.update(self.y, self.cur_i[j], self.y_ok and self.cur_ok[j])
         if not est.valid:
             self.invalid += 1
         m = self.msg
@@ -90,8 +109,8 @@ class EstimatorNode(LoopNode):
         self._window = (self.skipped, self.invalid)
         est = self.est
         fields: dict[str, object] = {
-            "estimator": est.name, "rate_hz": self.stats.rate(), "sample": self.done_k,
-            "deadline_misses": self.stats.misses, "skipped_samples": self.skipped,
+            "estimator": est.name, **self.stats.fields(), "sample": self.done_k,
+            "skipped_samples": self.skipped,
             "invalid_inputs": self.invalid, "disturbance_estimate": est.disturbance}
         if self.skipped > skipped:
             return WARN, f"{self.skipped - skipped} samples skipped", fields

@@ -31,7 +31,8 @@ class CcdNode(LoopNode):
         self.last_k = -1
         self.skipped = 0
         self.invalid = 0
-        self.stats = LoopStats(float(self.values["control_period"]))
+        self.stats = LoopStats(float(self.values["control_period"]),  # type: ignore[arg-type]
+                               deadlines=not self.lockstep)
         self._window = (0, 0)
         self.out = self.outlet(PositionMeasurement, POSITION)
         self.state_in = self.inlet(PlantState, STATE, self._on_state)
@@ -65,8 +66,7 @@ class CcdNode(LoopNode):
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         skipped, invalid = self._window
         self._window = (self.skipped, self.invalid)
-        fields: dict[str, object] = {"rate_hz": self.stats.rate(), "sample": self.last_k,
-                                     "deadline_misses": self.stats.misses,
+        fields: dict[str, object] = {**self.stats.fields(), "sample": self.last_k,
                                      "skipped_samples": self.skipped,
                                      "invalid_samples": self.invalid}
         if self.skipped > skipped:

@@ -209,24 +209,28 @@ class Outlet:
 
 
 class LoopStats:
-    """Cycle count and deadline misses (a cycle more than 1.5 periods after the last)."""
+    """Cycle count, rates and deadline misses: in real time, a cycle that starts more than
+    1.5 periods after the previous one (lockstep has no deadlines)."""
 
-    __slots__ = ("period_ns", "late_ns", "cycles", "misses", "last_ns", "window_cycles",
+    __slots__ = ("late_ns", "cycles", "misses", "last_ns", "first_ns", "window_cycles",
                  "window_start")
 
-    def __init__(self, period_s: float) -> None:
-        self.period_ns = int(period_s * 1e9)
-        self.late_ns = self.period_ns * 3 // 2
+    def __init__(self, period_s: float, deadlines: bool = True) -> None:
+        self.late_ns = int(period_s * 1.5e9) if deadlines else 1 << 62
         self.cycles = 0
         self.misses = 0
         self.last_ns = 0
+        self.first_ns = 0
         self.window_cycles = 0
         self.window_start = time.monotonic()
 
     def cycle(self) -> None:
         now = time.monotonic_ns()
-        if self.last_ns and now - self.last_ns > self.late_ns:
-            self.misses += 1
+        if self.last_ns:
+            if now - self.last_ns > self.late_ns:
+                self.misses += 1
+        else:
+            self.first_ns = now
         self.last_ns = now
         self.cycles += 1
 
@@ -239,6 +243,56 @@ class LoopStats:
         self.window_cycles = self.cycles
         return rate
 
+    def mean_rate(self) -> float:
+        """Cycles per second from the first cycle to the last."""
+        span = (self.last_ns - self.first_ns) * 1e-9
+        return (self.cycles - 1) / span if span > 0.0 else 0.0
+
+    def fields(self) -> dict[str, object]:
+        return {"rate_hz": self.rate(), "mean_rate_hz": self.mean_rate(),
+                "cycles": self.cycles, "deadline_misses": self.misses}
+
+
+class Polled:
+    """A subscription whose messages are taken on demand instead of dispatched.
+
+    At 2 kHz the executor's dispatch of a callback is the main cost of an input; a
+    latest-value input (the plant's command at its tick, the controller's estimate and
+    the estimator's current when a position arrives) only needs the newest message at
+    the moment it is used, so it is taken then, without a callback.
+    """
+
+    __slots__ = ("sub", "msg_type")
+
+    def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile) -> None:
+        self.sub = node.create_subscription(msg_type, topic, _not_executed, qos)
+        self.msg_type = msg_type
+
+    def take(self) -> object | None:
+        """The oldest message not taken yet, or None."""
+        handle = self.sub.handle
+        with handle:
+            got = handle.take_message(self.msg_type, False)
+        return None if got is None else got[0]
+
+    def latest(self) -> object | None:
+        """The newest message not taken yet (older ones are dropped), or None."""
+        last = None
+        while (m := self.take()) is not None:
+            last = m
+        return last
+
+    def get_publisher_count(self) -> int:
+        return self.sub.get_publisher_count()
+
+
+def _not_executed(_msg: object) -> None:
+    raise AssertionError("a polled subscription is taken, not executed")
+
+
+# A state that changes more often than this is logged once per window.
+NOTE_BURST = 4
+NOTE_WINDOW_S = 1.0
 
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
@@ -267,6 +321,8 @@ class LoopNode(Node):
             self.set_parameters([Parameter("use_sim_time", value=True)])
         self.outlets: list[Outlet] = []
         self._states: dict[str, object] = {}
+        self._flaps: dict[str, tuple[float, int, int, str, bytes]] = {}
+        self._passive: Node | None = None
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self._diag_msg = DiagnosticArray()
@@ -294,13 +350,54 @@ class LoopNode(Node):
         return out
 
     def inlet(self, msg_type: type, topic: str, callback: Callable[[object], None]) -> object:
+        """An executed input: `callback` runs for every message."""
         return self.create_subscription(msg_type, topic, callback, input_qos(self.lockstep))
 
+    def polled(self, msg_type: type, topic: str, qos: QoSProfile | None = None) -> Polled:
+        """An input read with take() when the node needs it, never executed."""
+        if self._passive is None:
+            # A hidden node that no executor spins: its readers fill, nothing dispatches.
+            self._passive = Node(f"_{self.get_name()}_inputs", context=self.context,
+                                 namespace=self.get_namespace(), enable_rosout=False,
+                                 start_parameter_services=False)
+        return Polled(self._passive, msg_type, topic,
+                      qos if qos is not None else input_qos(self.lockstep))
+
+    def destroy_node(self) -> None:
+        if self._passive is not None:
+            self._passive.destroy_node()
+            self._passive = None
+        super().destroy_node()
+
     def note(self, key: str, value: object, text: str, level: bytes = OK) -> bool:
-        """Log `text` once when the state `key` changes to `value` (never per cycle)."""
+        """Log `text` once when the state `key` changes to `value` (never per cycle).
+
+        A state that flaps (more than NOTE_BURST changes within NOTE_WINDOW_S) is not
+        logged for the rest of the window; the diagnostics timer then logs where it ended
+        and how many changes were left out."""
         if self._states.get(key, None) == value:
             return False
         self._states[key] = value
+        now = time.monotonic()
+        start, n, hidden, _t, _l = self._flaps.get(key, (now, 0, 0, "", OK))
+        if now - start > NOTE_WINDOW_S:
+            start, n = now, 0
+        n += 1
+        if n > NOTE_BURST:
+            self._flaps[key] = (start, n, hidden + 1, text, level)
+            return True
+        self._flaps[key] = (start, n, 0, text, level)
+        self._log(level, text + (f" ({hidden} changes of {key} not logged)" if hidden else ""))
+        return True
+
+    def _flush_notes(self) -> None:
+        now = time.monotonic()
+        for key, (start, _n, hidden, text, level) in list(self._flaps.items()):
+            if hidden and now - start > NOTE_WINDOW_S:
+                self._flaps[key] = (now, 0, 0, text, level)
+                self._log(level, f"{text} ({hidden} changes of {key} not logged)")
+
+    def _log(self, level: bytes, text: str) -> None:
         log = self.get_logger()
         # rclpy ties a severity to each call site: one call per severity.
         if level == ERROR:
@@ -309,12 +406,12 @@ class LoopNode(Node):
             log.warning(text)
         else:
             log.info(text)
-        return True
 
     def sent_text(self) -> str:
         return " ".join(f"{o.topic}={o.sent}" for o in self.outlets)
 
     def _diagnose(self) -> None:
+        self._flush_notes()
         level, message, fields = self.report()
         st = self._diag_status
         st.level = level
@@ -326,7 +423,10 @@ class LoopNode(Node):
         self._diag_pub.publish(self._diag_msg)
 
     def close(self) -> None:
-        """Final report: one log line with what each publisher sent."""
+        """Final report (a last /diagnostics message and one log line) with what each
+        publisher sent, while the context is still valid."""
+        if self.context.ok():
+            self._diagnose()
         self.get_logger().info(f"shutting down; sent: {self.sent_text()}")
 
 

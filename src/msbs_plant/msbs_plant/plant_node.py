@@ -28,6 +28,11 @@ NODE_PARAMS = ParamTable((
     spec("lockstep_timeout", "s", 0.5, 1e-3, 3600.0,
          "lockstep: wall time to wait for the command of the current step before the plant "
          "reports it and resends the step"),
+    spec("duration", "s", 0.0, 0.0, 1e6,
+         "stop stepping after this much simulated time (the last state is step "
+         "round(duration / T_s) - 1); 0: run until stopped"),
+    spec("wait_monitors", "", 0, 0, 100,
+         "subscribers of the state besides the CCD (recorder, monitors) that step 0 waits for"),
 ))
 CURRENT_SENSOR_PARAMS = SENSOR_PARAMS.subset(("current_noise", "sensor_seed"))
 
@@ -58,7 +63,9 @@ class PlantNode(LoopNode):
         self.timeouts = 0
         self.bad_commands = 0
         self.running = False
-        self.stats = LoopStats(self.dt)
+        self.complete = False
+        self._set_last_step()
+        self.stats = LoopStats(self.dt, deadlines=not self.lockstep)
         self._window = (0, 0, 0)
         self._progress_at = 0
         self._ready_since: float | None = None
@@ -68,7 +75,10 @@ class PlantNode(LoopNode):
         self.clock_out = self.outlet(Clock, CLOCK) if self.lockstep else None
         self.current_out = self.outlet(CoilCurrent, CURRENT)
         self.state_out = self.outlet(PlantState, STATE)
-        self.command_in = self.inlet(CoilCommand, COMMAND, self._on_command)
+        # Real time: the command is only needed at the tick, so it is taken then (the
+        # newest one) rather than dispatched 2000 times a second.
+        self.command_in = (self.inlet(CoilCommand, COMMAND, self._on_command) if self.lockstep
+                           else self.polled(CoilCommand, COMMAND))
         self._tick_timer = None
         self._timeout_timer = None
         self._start_timer = self.create_timer(0.02, self._wait_for_loop, clock=self.steady)
@@ -77,7 +87,10 @@ class PlantNode(LoopNode):
     def _loop_missing(self) -> list[str]:
         missing = [t for t, (n_pub, n_sub) in LOOP.items()
                    if self.count_publishers(t) < n_pub or self.count_subscribers(t) < n_sub]
-        if self.state_out.pub.get_subscription_count() < LOOP[STATE][1]:
+        n_state = LOOP[STATE][1] + int(self.values["wait_monitors"])  # type: ignore[call-overload]
+        if self.count_subscribers(STATE) < n_state:
+            missing.append(STATE + f" ({n_state} subscribers)")
+        if self.state_out.pub.get_subscription_count() < n_state:
             missing.append(STATE + " (matching)")
         if self.current_out.pub.get_subscription_count() < LOOP[CURRENT][1]:
             missing.append(CURRENT + " (matching)")
@@ -106,6 +119,7 @@ class PlantNode(LoopNode):
             self._arm_timeout()
         else:
             self._tick_timer = self.create_timer(self.dt, self._tick, clock=self.steady)
+        self._check_complete()
 
     def _arm_timeout(self) -> None:
         if self._timeout_timer is not None:
@@ -146,14 +160,34 @@ class PlantNode(LoopNode):
         self.state_out.publish(s)
 
     def _advance(self, u: float) -> None:
+        if self.complete:
+            return
         self.stats.cycle()
         self.plant.step(u, self.f_d)
         self._publish()
+        self._check_complete()
         if not self.plant.in_gap:
             self.note("in_gap", False, f"the rod left the coil gap at step {self.plant.k} "
                                        f"(x = {self.plant.x:.4f} m); it rests on the stop", ERROR)
 
+    def _set_last_step(self) -> None:
+        duration = float(self.values["duration"])  # type: ignore[arg-type]
+        self.last_step = round(duration / self.dt) - 1 if duration > 0.0 else -1
+
+    def _check_complete(self) -> None:
+        if 0 <= self.last_step <= self.plant.k:
+            self.complete = True
+            if self._tick_timer is not None:
+                self._tick_timer.cancel()
+            if self._timeout_timer is not None:
+                self._timeout_timer.cancel()
+            self.note("complete", True, f"run complete: {self.plant.k + 1} steps "
+                                        f"({(self.plant.k + 1) * self.dt:g} s simulated)")
+
     def _tick(self) -> None:
+        m = self.command_in.latest()  # type: ignore[union-attr]
+        if m is not None:
+            self._on_command(m)
         if self.cmd_k != self.plant.k:
             self.late += 1  # the command answering this step did not arrive within T_s
         self._advance(self.u)
@@ -202,7 +236,10 @@ class PlantNode(LoopNode):
             new.x, new.v, new.i, new.u, new.f_d, new.k, new.in_gap = (
                 old.x, old.v, old.i, old.u, old.f_d, old.k, old.in_gap)
             self.plant = new
-        if "lockstep_timeout" in changed and self._timeout_timer is not None:
+        if "duration" in changed:
+            self._set_last_step()
+        if "lockstep_timeout" in changed and self._timeout_timer is not None \
+                and not self.complete:
             self._arm_timeout()
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
@@ -214,8 +251,9 @@ class PlantNode(LoopNode):
         self._window = (self.stats.misses, self.late, self.timeouts)
         fields: dict[str, object] = {
             "mode": "lockstep" if self.lockstep else "real time",
-            "running": self.running, "step": p.k, "sim_time_s": p.k * self.dt,
-            "rate_hz": self.stats.rate(), "deadline_misses": self.stats.misses,
+            "running": self.running, "complete": self.complete, "step": p.k,
+            "sim_time_s": p.k * self.dt,
+            **self.stats.fields(),
             "late_commands": self.late, "lockstep_timeouts": self.timeouts,
             "bad_commands": self.bad_commands, "in_gap": p.in_gap,
             "current_limited": p.current_limited, "voltage": p.u, "position": p.x}
@@ -223,6 +261,8 @@ class PlantNode(LoopNode):
             return ERROR, "the rod left the coil gap", fields
         if not self.running:
             return WARN, "waiting for the loop", fields
+        if self.complete:
+            return OK, "run complete", fields
         if new_timeouts:
             return WARN, f"{new_timeouts} lockstep timeouts", fields
         if new_misses or new_late:

@@ -1,0 +1,91 @@
+"""Start ROS executables as separate processes, as `ros2 run` does, and stop them cleanly."""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+from typing import IO
+
+_PR_SET_PDEATHSIG = 1
+
+
+class RunError(RuntimeError):
+    """An executable that cannot be found or started; the message says which and why."""
+
+
+def executable(package: str, name: str) -> Path:
+    """`<prefix>/lib/<package>/<name>` from the ament index, where `ros2 run` looks."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+    try:
+        prefix = get_package_prefix(package)
+    except PackageNotFoundError:
+        raise RunError(f"package {package!r} is not installed (is install/setup.bash "
+                       "sourced? try scripts/in-env)") from None
+    path = Path(prefix) / "lib" / package / name
+    if not os.access(path, os.X_OK):
+        raise RunError(f"{path} is missing: {package} has no executable {name!r} "
+                       "(rebuild with make build)")
+    return path
+
+
+def _die_with_parent() -> None:
+    # A runner killed without a chance to clean up must not leave 2 kHz nodes behind.
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+class NodeProcess:
+    """One executable in its own session (a terminal's Ctrl-C reaches the runner only, which
+    then stops the nodes in order), dying with the runner."""
+
+    def __init__(self, name: str, argv: list[str], output: IO[str] | None = None) -> None:
+        self.name = name
+        self.argv = argv
+        self.output = output
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        try:
+            self.proc = subprocess.Popen(self.argv, stdout=self.output, stderr=self.output,
+                                         stdin=subprocess.DEVNULL, start_new_session=True,
+                                         preexec_fn=_die_with_parent)
+        except OSError as exc:
+            raise RunError(f"cannot start {self.name} ({self.argv[0]}): {exc}") from None
+
+    def poll(self) -> int | None:
+        return None if self.proc is None else self.proc.poll()
+
+    def signal(self, sig: int) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(sig)
+
+    @property
+    def returncode(self) -> int | None:
+        return None if self.proc is None else self.proc.returncode
+
+
+def stop_all(procs: list[NodeProcess], grace_s: float = 5.0, term_s: float = 3.0,
+             idle: object = None) -> None:
+    """SIGINT, then SIGTERM after `grace_s`, then SIGKILL after `term_s` more.
+
+    `idle(seconds)` is called while waiting (the runner keeps spinning its monitor so it
+    receives the nodes' final diagnostics); by default the wait sleeps.
+    """
+    wait = idle if callable(idle) else time.sleep
+    for sig, limit in ((signal.SIGINT, grace_s), (signal.SIGTERM, term_s),
+                       (signal.SIGKILL, 5.0)):
+        alive = [p for p in procs if p.poll() is None]
+        if not alive:
+            return
+        for p in alive:
+            p.signal(sig)
+        deadline = time.monotonic() + limit
+        while time.monotonic() < deadline and any(p.poll() is None for p in alive):
+            wait(0.05)

@@ -1,0 +1,395 @@
+"""Run the ROS node graph, one process per node exactly as `ros2 run` starts them
+(install/lib/<pkg>/<exe> --ros-args -p name:=value ...), for a given time; then stop the
+nodes (SIGINT, then SIGTERM/SIGKILL after a grace period) and summarise the run.
+
+The plant stops stepping after --duration of simulated time; in real time that takes
+about --duration of wall time, in lockstep as long as the machine needs. The runner
+watches the graph with its own subscriber (every plant state, every CCD sample, the
+estimates and the nodes' /diagnostics) and computes the same metrics as `msbs sim`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from msbs_controller.params import CONTROLLER_MODES
+from msbs_plant.disturbance import SCENARIOS
+from msbs_plant.params import PRESETS, ParamError, ParamTable, Value, parse_assignment
+
+from msbs_bringup import metrics
+from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
+from msbs_bringup.simulator import ALL_PARAMS, settings
+
+HELP = "run the ROS node graph as separate processes (real time or lockstep)"
+
+# (package, executable, node name, module:class) of the loop, in start order.
+NODES = (
+    ("msbs_plant", "plant_sim", "plant", "msbs_plant.plant_node:PlantNode"),
+    ("msbs_plant", "ccd_sensor", "ccd_sensor", "msbs_plant.ccd_node:CcdNode"),
+    ("msbs_estimator", "disturbance_estimator", "disturbance_estimator",
+     "msbs_estimator.estimator_node:EstimatorNode"),
+    ("msbs_controller", "dfcf_controller", "controller",
+     "msbs_controller.controller_node:ControllerNode"),
+)
+START_TIMEOUT_S = 60.0  # until the plant publishes step 0
+GRACE_S = 5.0
+
+
+def node_tables() -> dict[str, ParamTable]:
+    """Node name -> the parameter table its node class declares (imports rclpy)."""
+    import importlib
+
+    out = {}
+    for _pkg, _exe, name, target in NODES:
+        module, cls = target.split(":")
+        out[name] = getattr(importlib.import_module(module), cls).TABLE
+    return out
+
+
+def node_parameters(values: dict[str, object], extra: dict[str, object] | None = None
+                    ) -> dict[str, dict[str, Value]]:
+    """Per node, the parameters that differ from the node's preset defaults (plus the
+    preset): what `--ros-args -p` gets, or `parameter_overrides` in-process.
+
+    `values` is a `simulator.settings()` dict; `extra` holds node-only parameters
+    (lockstep, executor, stale_timeout, ...), each validated by the spec of a node that
+    declares it."""
+    tables = node_tables()
+    preset = str(values["preset"])
+    extra = dict(extra or {})
+    for name in extra:
+        if not any(name in t for t in tables.values()):
+            known = sorted({n for t in tables.values() for n in t.names()}
+                           - set(ALL_PARAMS.names()))
+            raise ParamError(f"unknown parameter {name!r}; besides the model's, the nodes "
+                             f"take: {', '.join(known)}")
+    out: dict[str, dict[str, Value]] = {}
+    for node, table in tables.items():
+        params: dict[str, Value] = {"preset": preset}
+        for s in table:
+            if s.name in extra:
+                v = s.check(extra[s.name])
+            elif s.name in values:
+                v = s.check(values[s.name])
+            else:
+                continue
+            if v != s.default_for(preset):
+                params[s.name] = v
+        out[node] = params
+    return out
+
+
+def commands(params: dict[str, dict[str, Value]]) -> list[tuple[str, list[str]]]:
+    """(node, argv) for each node, as `ros2 run <pkg> <exe> --ros-args -p ...`."""
+    from msbs_plant.graph import ros_value
+
+    out = []
+    for pkg, exe, name, _target in NODES:
+        argv = [str(executable(pkg, exe)), "--ros-args"]
+        for k, v in params[name].items():
+            argv += ["-p", f"{k}:={ros_value(v)}"]
+        out.append((name, argv))
+    return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="paper-sim", choices=PRESETS)
+    p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS))
+    p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES))
+    p.add_argument("--duration", type=float, default=5.0, help="simulated seconds")
+    p.add_argument("--lockstep", action="store_true",
+                   help="deterministic: the plant waits for each command (sim time)")
+    p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="any model or node parameter (repeatable)")
+    p.add_argument("--executor", choices=("events", "single"), default="events",
+                   help="executor of every node (single: SingleThreadedExecutor)")
+    p.add_argument("--bag", metavar="DIR", help="record every /msbs topic to this bag")
+    p.add_argument("--storage", choices=("mcap", "sqlite3"), help="bag storage")
+    p.add_argument("--timeout", type=float,
+                   help="wall seconds after step 0 before giving up (default: 30 + 20 x "
+                        "duration)")
+    p.add_argument("--quiet", action="store_true", help="node logs to log/msbs-run/*.log")
+    p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def split_overrides(args: argparse.Namespace) -> tuple[dict[str, object], dict[str, object]]:
+    """(model overrides for settings(), node-only parameters)."""
+    model: dict[str, object] = {}
+    extra: dict[str, object] = {"lockstep": bool(args.lockstep), "executor": args.executor,
+                                "duration": args.duration}
+    for text in args.set:
+        name, value = parse_assignment(text)
+        (model if name in ALL_PARAMS else extra)[name] = value
+    if args.seed is not None:
+        model.setdefault("sensor_seed", args.seed)
+        model.setdefault("disturbance_seed", args.seed)
+    return model, extra
+
+
+class Monitor:
+    """The runner's own view of the run: every state (and estimate, when the metrics use
+    it), taken in batches (a callback per message at 2 kHz would load the machine the loop
+    runs on), and the nodes' /diagnostics, which give the CCD stream's counts and rates."""
+
+    def __init__(self, context: Any, dt: float, estimates: bool) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from msbs_interfaces.msg import DisturbanceEstimate, PlantState
+        from msbs_plant import graph
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        self.node = rclpy.create_node("msbs_run_monitor", context=context,
+                                      enable_rosout=False, start_parameter_services=False)
+        self.passive = rclpy.create_node("_msbs_run_monitor_inputs", context=context,
+                                         enable_rosout=False, start_parameter_services=False)
+        self.dt = dt
+        self.x: dict[int, float] = {}
+        self.f_d: dict[int, float] = {}
+        self.in_gap = True
+        self.f_hat: dict[int, float] = {}
+        self.first_wall: float | None = None
+        self.last_wall = 0.0
+        self.last_step = -1
+        self.diagnostics: dict[str, dict[str, str]] = {}
+        # 2.5 s of samples at 2 kHz between two polls is more than the runner ever waits.
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        self.inputs = [(graph.Polled(self.passive, PlantState, graph.STATE, qos), self._state)]
+        if estimates:
+            self.inputs.append((graph.Polled(self.passive, DisturbanceEstimate, graph.ESTIMATE,
+                                             qos), self._estimate))
+        self.node.create_subscription(DiagnosticArray, graph.DIAGNOSTICS, self._diag, 50)
+
+    def poll(self) -> None:
+        for sub, handle in self.inputs:
+            while (m := sub.take()) is not None:
+                handle(m)
+
+    def close(self) -> None:
+        self.passive.destroy_node()
+        self.node.destroy_node()
+
+    def _state(self, m: Any) -> None:
+        now = time.monotonic()
+        if self.first_wall is None:
+            self.first_wall = now
+        self.last_wall = now
+        self.x[m.step] = m.position
+        self.f_d[m.step] = m.disturbance
+        self.in_gap = self.in_gap and m.in_gap
+        self.last_step = max(self.last_step, m.step)
+
+    def _estimate(self, m: Any) -> None:
+        self.f_hat[m.sample_index] = m.disturbance_estimate
+
+    def _diag(self, m: Any) -> None:
+        for st in m.status:
+            self.diagnostics[st.name] = {kv.key: kv.value for kv in st.values}
+
+    def summary(self, values: dict[str, object]) -> dict[str, object]:
+        steps = sorted(self.x)
+        t = [k * self.dt for k in steps]
+        x = [self.x[k] for k in steps]
+        f_d = [self.f_d[k] for k in steps]
+        complete = bool(steps) and len(steps) == steps[-1] + 1
+        f_hat = None  # as SimResult.metrics: the estimate error only where it is used
+        if values["compensation"] != "none":
+            f_hat = [self.f_hat.get(k, math.nan) for k in steps]
+        out = metrics.compute(t, x, float(values["target"]), f_d, f_hat,  # type: ignore[arg-type]
+                              self.in_gap and complete)
+        wall = self.last_wall - self.first_wall if self.first_wall is not None else 0.0
+        out.update(steps=len(steps), complete=complete, in_gap=self.in_gap,
+                   x_min_m=min(x) if x else None, x_max_m=max(x) if x else None,
+                   sim_s=len(steps) * self.dt, wall_s=wall,
+                   steps_per_s=(len(steps) - 1) / wall if wall > 0 else None)
+        # The CCD stream, from the nodes' own counts: sent by the CCD, taken by the
+        # controller (its rate is the stream's arrival rate at the controller).
+        ccd = self._diag_of("ccd_sensor")
+        ctl = self._diag_of("controller")
+        out.update(positions_sent=_num(ccd.get("sent:/msbs/ccd/position")),
+                   positions_controlled=_num(ctl.get("cycles")),
+                   position_rate_hz=_num(ctl.get("mean_rate_hz")))
+        return out
+
+    def _diag_of(self, node: str) -> dict[str, str]:
+        for name, kv in self.diagnostics.items():
+            if name.rsplit("/", 1)[-1] == node:
+                return kv
+        return {}
+
+
+def _num(text: str | None) -> float | int | None:
+    if text is None:
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)
+
+
+def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
+    keep = ("mean_rate_hz", "deadline_misses", "late_commands", "lockstep_timeouts",
+            "skipped_samples", "stale_events", "invalid_samples", "saturated_cycles",
+            "safe_cycles")
+    out = {}
+    for name, kv in sorted(diag.items()):
+        out[name] = {k: v for k, v in kv.items() if k in keep or k.startswith("sent:")}
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    model, extra = split_overrides(args)
+    values = settings(args.preset, args.scenario, args.controller, model)
+    if args.bag:
+        extra["wait_monitors"] = 2  # the runner's monitor and the recorder
+    else:
+        extra["wait_monitors"] = 1
+    params = node_parameters(values, extra)
+    try:
+        cmds = commands(params)
+        recorder = None
+        if args.bag:
+            recorder = _recorder_argv(args)
+    except RunError as exc:
+        print(f"msbs run: {exc}", file=sys.stderr)
+        return 2
+    if args.dry_run:
+        for _name, argv in ([("recorder", recorder)] if recorder else []) + cmds:
+            print(" ".join(argv))
+        return 0
+    return _run(args, values, cmds, recorder)
+
+
+def _recorder_argv(args: argparse.Namespace) -> list[str]:
+    try:
+        import msbs_bringup.recorder_node  # noqa: F401 - it must exist to be started
+    except ImportError:
+        raise RunError("--bag needs the recorder (msbs_bringup.recorder_node), which is not "
+                       "installed yet") from None
+    bag = Path(args.bag)
+    if bag.exists():
+        raise RunError(f"--bag {bag}: exists already; choose a new directory")
+    if not bag.parent.is_dir():
+        raise RunError(f"--bag {bag}: its parent directory {bag.parent} does not exist")
+    argv = [str(executable("msbs_bringup", "recorder")), "--ros-args",
+            "-p", f"output:={bag}", "-p", "discovery_period:=0.2"]
+    if args.storage:
+        argv += ["-p", f"storage:={args.storage}"]
+    if args.lockstep:
+        argv += ["-p", "use_sim_time:=true"]
+    return argv
+
+
+def _run(args: argparse.Namespace, values: dict[str, object],
+         cmds: list[tuple[str, list[str]]], recorder: list[str] | None) -> int:
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    from msbs_plant.graph import make_executor
+
+    dt = float(values["control_period"])  # type: ignore[arg-type]
+    last_step = round(args.duration / dt) - 1
+    stop: list[int] = []
+    old = {s: signal.signal(s, lambda n, _f: stop.append(n))
+           for s in (signal.SIGINT, signal.SIGTERM)}
+    logs = None
+    if args.quiet:
+        logs = Path("log") / "msbs-run"
+        logs.mkdir(parents=True, exist_ok=True)
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    monitor = Monitor(context, dt, values["compensation"] != "none")
+    executor = make_executor("events", context)
+    executor.add_node(monitor.node)  # type: ignore[attr-defined]
+
+    def spin(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            executor.spin_once(timeout_sec=min(left, 0.02))  # type: ignore[attr-defined]
+            monitor.poll()
+
+    def out(name: str) -> Any:
+        return None if logs is None else open(logs / f"{name}.log", "w")  # noqa: SIM115
+
+    nodes = [NodeProcess(name, argv, out(name)) for name, argv in cmds]
+    rec = NodeProcess("recorder", recorder, out("recorder")) if recorder else None
+    failure = ""
+    try:
+        if rec is not None:
+            rec.start()
+        for p in nodes:
+            p.start()
+        started = time.monotonic()
+        limit = args.timeout if args.timeout else 30.0 + 20.0 * args.duration
+        while not stop:
+            spin(0.05)
+            dead = [p for p in nodes + ([rec] if rec else []) if p.poll() is not None]
+            if dead:
+                failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in dead)
+                break
+            if monitor.last_step >= last_step:
+                spin(0.2)  # the last command, estimate and diagnostics
+                break
+            if monitor.first_wall is None:
+                if time.monotonic() - started > START_TIMEOUT_S:
+                    failure = f"the plant did not start within {START_TIMEOUT_S:g} s"
+                    break
+            elif time.monotonic() - monitor.first_wall > limit:
+                failure = f"step {last_step} not reached within {limit:g} s"
+                break
+    except RunError as exc:
+        failure = str(exc)
+    finally:
+        stop_all(nodes, GRACE_S, idle=spin)
+        if rec is not None:
+            stop_all([rec], 2 * GRACE_S, idle=spin)
+        for s, h in old.items():
+            signal.signal(s, h)
+        monitor.poll()
+        summary = monitor.summary(values)
+        executor.shutdown()  # type: ignore[attr-defined]
+        monitor.close()
+        rclpy.try_shutdown(context=context)
+    bad = [p for p in nodes + ([rec] if rec else []) if p.returncode not in (0, None)]
+    if bad and not failure:
+        failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in bad)
+    summary.update(mode="lockstep" if args.lockstep else "real time",
+                   preset=args.preset, scenario=args.scenario, controller=args.controller,
+                   nodes=_node_lines(monitor.diagnostics),
+                   exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
+                   failure=failure or None, bag=args.bag)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print(summary)
+    if stop and not failure:
+        return 130
+    if failure:
+        print(f"msbs run: {failure}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _print(s: dict[str, object]) -> None:
+    def fmt(v: object) -> str:
+        return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+    for k in ("mode", "steps", "complete", "in_gap", "swing_mm", "max_dev_mm", "rms_dev_mm",
+              "disturbance_est_rms_N", "stable", "sim_s", "wall_s", "steps_per_s",
+              "positions_sent", "positions_controlled", "position_rate_hz", "bag"):
+        print(f"{k:>22}: {fmt(s.get(k))}")
+    for name, kv in s["nodes"].items():  # type: ignore[attr-defined]
+        print(f"{name:>22}: " + " ".join(f"{k}={v}" for k, v in kv.items()))
