@@ -42,21 +42,27 @@ START_TIMEOUT_S = 60.0  # until the plant publishes step 0
 GRACE_S = 5.0
 
 
-def node_tables() -> dict[str, ParamTable]:
-    """Node name -> the parameter table its node class declares (imports rclpy)."""
+def node_classes() -> dict[str, Any]:
+    """Node name -> its node class (imports rclpy), to build the graph in-process."""
     import importlib
 
     out = {}
     for _pkg, _exe, name, target in NODES:
         module, cls = target.split(":")
-        out[name] = getattr(importlib.import_module(module), cls).TABLE
+        out[name] = getattr(importlib.import_module(module), cls)
     return out
 
 
-def node_parameters(values: dict[str, object], extra: dict[str, object] | None = None
-                    ) -> dict[str, dict[str, Value]]:
+def node_tables() -> dict[str, ParamTable]:
+    """Node name -> the parameter table its node class declares."""
+    return {name: cls.TABLE for name, cls in node_classes().items()}
+
+
+def node_parameters(values: dict[str, object], extra: dict[str, object] | None = None,
+                    full: bool = False) -> dict[str, dict[str, Value]]:
     """Per node, the parameters that differ from the node's preset defaults (plus the
-    preset): what `--ros-args -p` gets, or `parameter_overrides` in-process.
+    preset; every parameter if `full`): what `--ros-args -p` gets, or
+    `parameter_overrides` in-process.
 
     `values` is a `simulator.settings()` dict; `extra` holds node-only parameters
     (lockstep, executor, stale_timeout, ...), each validated by the spec of a node that
@@ -78,12 +84,24 @@ def node_parameters(values: dict[str, object], extra: dict[str, object] | None =
                 v = s.check(extra[s.name])
             elif s.name in values:
                 v = s.check(values[s.name])
+            elif full:
+                v = s.default_for(preset)
             else:
                 continue
-            if v != s.default_for(preset):
+            if full or v != s.default_for(preset):
                 params[s.name] = v
         out[node] = params
     return out
+
+
+def params_yaml(params: dict[str, dict[str, Value]], title: str) -> str:
+    """A `--params-file` document with one section per node."""
+    import yaml
+
+    doc = {node: {"ros__parameters": p} for node, p in params.items()}
+    return (f"# {title}\n# Written by msbs run --write-params (tests/test_nodes.py checks the "
+            "shipped files\n# in msbs_bringup/config against the core tables).\n"
+            + yaml.safe_dump(doc, sort_keys=False, default_flow_style=False))
 
 
 def commands(params: dict[str, dict[str, Value]]) -> list[tuple[str, list[str]]]:
@@ -118,6 +136,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "duration)")
     p.add_argument("--quiet", action="store_true", help="node logs to log/msbs-run/*.log")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
+    p.add_argument("--write-params", metavar="YAML",
+                   help="write every node's parameters for these settings as a ros2 "
+                        "--params-file and exit")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
@@ -253,6 +274,13 @@ def run(args: argparse.Namespace) -> int:
         extra["wait_monitors"] = 2  # the runner's monitor and the recorder
     else:
         extra["wait_monitors"] = 1
+    if args.write_params:
+        full = node_parameters(values, {k: v for k, v in extra.items()
+                                        if k not in ("wait_monitors", "duration")}, full=True)
+        title = (f"msbs parameters: preset {args.preset}, scenario {args.scenario}, "
+                 f"controller {args.controller}" + (", lockstep" if args.lockstep else ""))
+        Path(args.write_params).write_text(params_yaml(full, title))
+        return 0
     params = node_parameters(values, extra)
     try:
         cmds = commands(params)

@@ -41,6 +41,9 @@ NODE_PARAMS = ParamTable((
 ))
 RING = 8  # lockstep: estimates of the last RING samples (estimate k may overtake position k)
 
+MODES = {"none": CoilCommand.MODE_NONE, "voltage": CoilCommand.MODE_VOLTAGE,
+         "current": CoilCommand.MODE_CURRENT}
+
 STATUS_TEXT = {
     STATUS_OK: "controlling",
     STATUS_STALE_INPUT: "stale input: safe output (0 V) until samples return",
@@ -80,6 +83,7 @@ class ControllerNode(LoopNode):
         self._window = dict(self.counts)
         self.status = -1  # of the last command sent; a change is logged once
         self.msg = CoilCommand()
+        self._describe_mode()
         self.out = self.outlet(CoilCommand, COMMAND)
         # Lockstep: every input is executed in order. Real time: only the position is; the
         # freshest current and estimate are taken when it arrives (a dispatch per message
@@ -241,8 +245,14 @@ class ControllerNode(LoopNode):
         except (ValueError, ArithmeticError) as exc:
             return f"the stability check could not run: {exc}"
 
+    def _describe_mode(self) -> None:
+        """The command's target and compensation mode: set when they change, not per cycle."""
+        self.msg.target = float(self.values["target"])  # type: ignore[arg-type]
+        self.msg.compensation_mode = MODES[str(self.values["compensation"])]
+
     def apply_params(self, changed: set[str]) -> None:
         self.ctl.configure(self.values)
+        self._describe_mode()
         if "stale_timeout" in changed:
             self.stale = float(self.values["stale_timeout"])  # type: ignore[arg-type]
             self._arm_watchdog()

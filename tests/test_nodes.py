@@ -1,0 +1,403 @@
+"""The node graph in one process (launch-free): lockstep equals the offline simulator,
+run-time parameters, refusals, and the controller's safe output and e-stop.
+
+The four nodes are built from the same settings as `msbs sim` (run_cmd.node_parameters)
+on one EventsExecutor in the test's own Context (tests/conftest.py: isolated domain,
+localhost-only discovery).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+import yaml  # noqa: E402
+from msbs_bringup import metrics  # noqa: E402
+from msbs_bringup.run_cmd import Monitor, node_classes, node_parameters  # noqa: E402
+from msbs_bringup.simulator import settings, simulate  # noqa: E402
+from msbs_controller.dfcf import STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK, \
+    STATUS_STALE_INPUT  # noqa: E402
+from msbs_plant import graph  # noqa: E402
+from msbs_plant.params import PRESETS  # noqa: E402
+
+DT = 0.0005
+
+
+@pytest.fixture
+def executor(ros_context: Any) -> Iterator[Any]:
+    ex = graph.make_executor("events", ros_context)
+    yield ex
+    ex.shutdown()
+
+
+class Graph:
+    """The four loop nodes plus the runner's monitor on one executor."""
+
+    def __init__(self, context: Any, executor: Any, values: dict[str, object],
+                 extra: dict[str, object]) -> None:
+        self.executor = executor
+        self.values = values
+        params = node_parameters(values, {"wait_monitors": 1, **extra})
+        self.nodes = {name: cls(context=context, parameter_overrides=graph.overrides(params[name]))
+                      for name, cls in node_classes().items()}
+        self.monitor = Monitor(context, DT, estimates=True)
+        for n in [*self.nodes.values(), self.monitor.node]:
+            executor.add_node(n)
+
+    def spin_until(self, predicate: Callable[[], bool], timeout_s: float = 60.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+            self.monitor.poll()
+        return True
+
+    def run_to(self, step: int) -> None:
+        assert self.spin_until(lambda: self.monitor.last_step >= step), \
+            f"step {step} not reached (at {self.monitor.last_step})"
+
+    def x(self) -> list[float]:
+        return [self.monitor.x[k] for k in sorted(self.monitor.x)]
+
+    def close(self) -> None:
+        for n in self.nodes.values():
+            self.executor.remove_node(n)
+            n.destroy_node()
+        self.executor.remove_node(self.monitor.node)
+        self.monitor.close()
+
+
+@pytest.fixture
+def make_graph(ros_context: Any, executor: Any) -> Iterator[Callable[..., Graph]]:
+    made: list[Graph] = []
+
+    def factory(values: dict[str, object], **extra: object) -> Graph:
+        g = Graph(ros_context, executor, values, extra)
+        made.append(g)
+        return g
+
+    yield factory
+    for g in made:
+        g.close()
+
+
+def swing(x: list[float]) -> float:
+    t = [k * DT for k in range(len(x))]
+    return float(metrics.compute(t, x, 0.12, [0.0] * len(x), None, True)["swing_mm"])
+
+
+def test_lockstep_square_dfcf_equals_the_simulator(make_graph: Callable[..., Graph]) -> None:
+    values = settings("paper-sim", "square", "dfcf")
+    duration = 2.5
+    n = round(duration / DT)
+    g = make_graph(values, lockstep=True, duration=duration)
+    t0 = time.monotonic()
+    g.run_to(n - 1)
+    wall = time.monotonic() - t0
+    diag = g.monitor.diagnostics
+    assert g.spin_until(lambda: diag.get("controller", {}).get("cycles") == str(n)
+                        and diag.get("plant", {}).get("sent:/msbs/plant/state") == str(n), 10.0)
+    sim = simulate(values, duration)
+    x = g.x()
+    print(f"lockstep in-process: {n} steps in {wall:.2f} s = {n / wall:.0f} steps/s")
+    assert len(x) == n
+    assert swing(x) == pytest.approx(sim.metrics()["swing_mm"], rel=0.01)
+    assert x == sim.x  # same timing and seeds: the very same numbers
+    fhat = [g.monitor.f_hat[k] for k in range(n)]
+    assert fhat == sim.f_hat
+    plant = g.nodes["plant"]
+    assert plant.timeouts == 0 and plant.complete
+    # Every publisher counted what it sent (the diagnostics report it, above).
+    assert g.nodes["ccd_sensor"].out.sent == n
+    assert g.nodes["controller"].out.sent == n
+
+
+def test_k_m_change_mid_run_changes_the_behaviour(make_graph: Callable[..., Graph]) -> None:
+    values = settings("paper-sim", "square", "dfcf")
+    g = make_graph(values, lockstep=True, duration=2.0)
+    g.run_to(2400)  # square on since 1.0 s
+    ctl = g.nodes["controller"]
+    result = ctl.set_parameters([graph.Parameter("k_m", value=0.0)])[0]
+    assert result.successful, result.reason
+    changed_at = g.monitor.last_step
+    g.run_to(3999)
+    assert ctl.ctl.k_m == 0.0 and ctl.get_parameter("k_m").value == 0.0
+    assert ctl.msg.compensation_mode == ctl.msg.MODE_VOLTAGE and ctl.msg.target == 0.12
+    x = g.x()
+    same = simulate(values, 2.0).x
+    assert x[:changed_at] == same[:changed_at]  # before the change: the k_m = 90 run
+    after = slice(changed_at + 1, 4000)
+
+    def worst(xs: list[float]) -> float:
+        return max(abs(v - 0.12) for v in xs[after])
+
+    # Without the compensation the load pushes the rod much further off the target.
+    print(f"k_m 90 -> 0 at step {changed_at}: max deviation after {worst(x) * 1e3:.2f} mm, "
+          f"unchanged {worst(same) * 1e3:.2f} mm")
+    assert worst(x) > 2 * worst(same)
+
+
+def _param_client(ctl: Any) -> Any:
+    from rclpy.parameter_client import AsyncParameterClient
+
+    return AsyncParameterClient(ctl, "controller")
+
+
+def _set_remote(g: Graph, name: str, value: object) -> Any:
+    """Set a controller parameter through its parameter service (what ros2 param set does)."""
+    client = _param_client(g.nodes["controller"])
+    assert g.spin_until(lambda: client.services_are_ready(), 10.0)
+    future = client.set_parameters([graph.Parameter(name, value=value)])
+    assert g.spin_until(future.done, 10.0)
+    return future.result().results[0]
+
+
+def test_out_of_range_and_bad_values_are_refused_with_a_reason(
+        make_graph: Callable[..., Graph]) -> None:
+    g = make_graph(settings("paper-sim", "none", "pid"))
+    ctl = g.nodes["controller"]
+    result = _set_remote(g, "k_p", -5.0)
+    assert not result.successful
+    assert "k_p" in result.reason and "range" in result.reason
+    assert ctl.get_parameter("k_p").value == 500.0 and ctl.ctl.loop.k_p == 500.0
+    result = _set_remote(g, "compensation", "sideways")
+    assert not result.successful and "compensation" in result.reason
+    assert "none, voltage, current" in result.reason
+    assert ctl.values["compensation"] == "none"
+    result = _set_remote(g, "mass", 0.08)  # the controller's model is fixed at start-up
+    assert not result.successful and "read-only" in result.reason
+    result = _set_remote(g, "k_p", 600.0)
+    assert result.successful
+    assert ctl.get_parameter("k_p").value == 600.0 and ctl.ctl.loop.k_p == 600.0
+
+
+def test_a_k_m_above_the_stability_threshold_is_refused(
+        make_graph: Callable[..., Graph]) -> None:
+    g = make_graph(settings("paper-sim", "square", "dfcf"))
+    ctl = g.nodes["controller"]
+    result = _set_remote(g, "k_m", 105.0)  # paper Fig. 8: diverges above ~101 V/N
+    assert not result.successful
+    assert "unstable" in result.reason and "spectral radius" in result.reason
+    assert ctl.ctl.k_m == 90.0 and ctl.get_parameter("k_m").value == 90.0
+    result = _set_remote(g, "k_m", 98.0)
+    assert result.successful, result.reason
+    assert ctl.ctl.k_m == 98.0
+
+
+def test_plant_and_estimator_parameters_apply_at_run_time(
+        make_graph: Callable[..., Graph]) -> None:
+    g = make_graph(settings("paper-sim", "none", "dfcf"), lockstep=True, duration=1.0)
+    g.run_to(200)
+    plant, est = g.nodes["plant"], g.nodes["disturbance_estimator"]
+    assert plant.set_parameters([graph.Parameter("disturbance", value="step")])[0].successful
+    assert plant.profile(5.0) == pytest.approx(0.3)
+    r = est.set_parameters([graph.Parameter("r0", value=5000.0)])[0]
+    assert r.successful and est.est.td.r0 == 5000.0
+    bad = plant.set_parameters([graph.Parameter("control_period", value=0.001)])[0]
+    assert not bad.successful  # the period is fixed at start-up
+    g.run_to(1999)
+    assert plant.plant.in_gap
+
+
+# ---------------------------------------------------------------------------- safety
+
+class Harness:
+    """The controller alone (real time), fed by the test through its topics."""
+
+    def __init__(self, context: Any, executor: Any, **params: object) -> None:
+        # The test feeds a sample every few ms, far slower than 2 kHz: the watchdog must
+        # not take that for a stale stream (except where a test sets stale_timeout).
+        params.setdefault("stale_timeout", 1000.0)
+        from msbs_controller.controller_node import ControllerNode
+        from msbs_interfaces.msg import CoilCommand, CoilCurrent, PositionMeasurement
+        from rclpy.node import Node
+
+        self.executor = executor
+        self.ctl = ControllerNode(context=context, parameter_overrides=graph.overrides(
+            {"preset": "paper-sim", **params}))
+        self.node = Node("safety_harness", context=context)
+        qos = graph.publisher_qos()
+        self.pos_pub = self.node.create_publisher(PositionMeasurement, graph.POSITION, qos)
+        self.cur_pub = self.node.create_publisher(CoilCurrent, graph.CURRENT, qos)
+        self.commands: list[Any] = []
+        self.node.create_subscription(CoilCommand, graph.COMMAND, self.commands.append,
+                                      graph.input_qos(lockstep=True))
+        self.pos = PositionMeasurement()
+        self.cur = CoilCurrent()
+        executor.add_node(self.ctl)
+        executor.add_node(self.node)
+        assert self.spin_until(lambda: self.pos_pub.get_subscription_count() >= 1
+                               and self.ctl.out.pub.get_subscription_count() >= 1)
+        self.k = 0
+
+    def spin_until(self, predicate: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.01)
+        return True
+
+    def sample(self, y: float = 0.12, valid: bool = True, current: float = 0.0,
+               current_valid: bool = True) -> Any:
+        """Publish step k's current and position; return the command answering it."""
+        k = self.k
+        self.k += 1
+        self.cur.sample_index = self.pos.sample_index = k
+        self.cur.current, self.cur.valid = current, current_valid
+        self.pos.position, self.pos.valid = y, valid
+        self.cur_pub.publish(self.cur)
+        self.spin_until(lambda: False, 0.002)  # the current is taken with the position
+        self.pos_pub.publish(self.pos)
+        assert self.spin_until(lambda: any(c.sample_index == k for c in self.commands)), \
+            f"no command for sample {k}"
+        return next(c for c in reversed(self.commands) if c.sample_index == k)
+
+    def close(self) -> None:
+        for n in (self.ctl, self.node):
+            self.executor.remove_node(n)
+            n.destroy_node()
+
+
+@pytest.fixture
+def harness(ros_context: Any, executor: Any) -> Iterator[Callable[..., Harness]]:
+    made: list[Harness] = []
+
+    def factory(**params: object) -> Harness:
+        h = Harness(ros_context, executor, **params)
+        made.append(h)
+        return h
+
+    yield factory
+    for h in made:
+        h.close()
+
+
+def _ok(c: Any) -> bool:
+    return not c.safe_output and c.status == STATUS_OK
+
+
+def _safe(c: Any, status: int) -> bool:
+    return c.safe_output and c.status == status and c.voltage == 0.0
+
+
+def test_non_finite_out_of_gap_and_invalid_inputs_give_the_safe_output_at_once(
+        harness: Callable[..., Harness]) -> None:
+    h = harness()
+    for _ in range(5):
+        assert _ok(h.sample())
+    for bad in ({"y": math.nan}, {"y": math.inf}, {"y": -0.01}, {"y": 0.5}, {"valid": False},
+                {"current": math.nan}, {"current_valid": False}):
+        assert _safe(h.sample(**bad), STATUS_INVALID_INPUT), bad  # on that very sample
+        assert _ok(h.sample()), f"no recovery after {bad}"
+    assert h.ctl.counts["invalid_samples"] == 7
+    # Bad samples never reach the integrator: it holds what the good ones gave.
+    integral = h.ctl.ctl.loop.integral
+    h.sample(y=math.nan)
+    assert h.ctl.ctl.loop.integral == integral
+
+
+def test_a_stale_position_gives_the_safe_output_and_recovers(
+        harness: Callable[..., Harness]) -> None:
+    h = harness(stale_timeout=200.0)  # 0.1 s: longer than the test takes per sample
+    for _ in range(5):
+        assert _ok(h.sample())
+    n = len(h.commands)
+    # Positions stop: the watchdog (stale_timeout periods, re-armed by each sample)
+    # commands 0 V; nothing else is sent in between.
+    assert h.spin_until(lambda: len(h.commands) > n)
+    assert _safe(h.commands[n], STATUS_STALE_INPUT)
+    assert h.ctl.counts["stale_events"] == 1
+    assert h.spin_until(lambda: len(h.commands) > n + 3)  # and holds it while stale
+    assert all(_safe(c, STATUS_STALE_INPUT) for c in h.commands[n:])
+    assert _ok(h.sample())  # good data again: control resumes on that sample
+
+
+def test_a_stale_current_gives_the_safe_output(harness: Callable[..., Harness]) -> None:
+    h = harness(stale_timeout=2.0)
+    assert h.sample().sample_index == 0
+    # Positions keep coming but the current stream stops at step 0: from position 2 on
+    # the current is two periods old, and each answer is the safe output.
+    pos = h.pos
+    for k in range(1, 6):
+        n = len(h.commands)
+        pos.sample_index, pos.position, pos.valid = k, 0.12, True
+        h.pos_pub.publish(pos)
+        assert h.spin_until(lambda kk=k, nn=n: any(c.sample_index == kk
+                                                  for c in h.commands[nn:]))
+        c = next(c for c in h.commands[n:] if c.sample_index == k)
+        assert _safe(c, STATUS_STALE_INPUT) if k >= 2 else _ok(c), (k, c)
+
+
+def test_estop_holds_zero_volts_until_rearmed(harness: Callable[..., Harness]) -> None:
+    from std_srvs.srv import Trigger
+
+    h = harness()
+    assert _ok(h.sample(y=0.115))
+    estop = h.node.create_client(Trigger, "/controller/estop")
+    rearm = h.node.create_client(Trigger, "/controller/rearm")
+    assert h.spin_until(lambda: estop.service_is_ready() and rearm.service_is_ready())
+
+    def call(client: Any) -> Any:
+        f = client.call_async(Trigger.Request())
+        assert h.spin_until(f.done)
+        return f.result()
+
+    r = call(estop)
+    assert r.success and "e-stop" in r.message
+    assert _safe(h.commands[-1], STATUS_ESTOP)  # sent at once, not at the next sample
+    for _ in range(3):
+        assert _safe(h.sample(y=0.115), STATUS_ESTOP)  # good data: still 0 V
+    r = call(rearm)
+    assert r.success and "re-armed" in r.message
+    assert _ok(h.sample(y=0.115))
+
+
+def test_the_voltage_never_exceeds_u_max(harness: Callable[..., Harness]) -> None:
+    h = harness(k_p=1e5, u_max=20.0)
+    for y in (0.01, 0.2, 0.01):
+        c = h.sample(y=y)
+        assert c.saturated and abs(c.voltage) == 20.0
+
+
+def test_unstable_start_up_parameters_are_reported(harness: Callable[..., Harness]) -> None:
+    # Accepted (a run may reproduce the paper's divergence) but named in the log.
+    h = harness(compensation="voltage", k_m=105.0)
+    assert h.ctl.ctl.k_m == 105.0
+    assert "unstable" in h.ctl.check_params(dict(h.ctl.values), {"k_m"})
+
+
+# ------------------------------------------------------------------------ params files
+
+CONFIG = Path(__file__).resolve().parent.parent / "src" / "msbs_bringup" / "config"
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_params_files_hold_every_parameter_at_the_preset_defaults(preset: str) -> None:
+    doc = yaml.safe_load((CONFIG / f"{preset}.yaml").read_text())
+    for name, cls in node_classes().items():
+        params = doc[name]["ros__parameters"]
+        expected = {"preset": preset, **cls.TABLE.defaults(preset)}
+        assert params == expected, name
+        for k, v in params.items():  # floats stay floats, so rcl parses them as doubles
+            assert type(v) is type(expected[k]), (name, k)
+
+
+def test_a_node_reads_its_params_file(ros_context: Any) -> None:
+    from msbs_plant.plant_node import PlantNode
+
+    node = PlantNode(context=ros_context,
+                     cli_args=["--ros-args", "--params-file", str(CONFIG / "rig.yaml")])
+    try:
+        assert node.params.preset == "rig"
+        assert node.plant.L == 0.010 and node.values["coil_distance"] == 0.312
+    finally:
+        node.destroy_node()
