@@ -1,0 +1,96 @@
+"""The node graph as separate processes, started by `msbs run` exactly as `ros2 run`
+starts them (install/lib/<pkg>/<exe> --ros-args -p ...), without ros2cli or launch."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from msbs_bringup.simulator import settings, simulate  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+
+def msbs_run(*args: str, timeout: float = 240.0) -> tuple[int, dict[str, Any], str]:
+    proc = subprocess.run([sys.executable, "-m", "msbs_bringup.cli", "run", "--json", *args],
+                          capture_output=True, text=True, timeout=timeout)
+    summary = json.loads(proc.stdout) if proc.stdout.strip() else {}
+    return proc.returncode, summary, proc.stderr
+
+
+def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
+    duration = 3.0
+    code, s, err = msbs_run("--scenario", "square", "--controller", "dfcf",
+                            "--duration", str(duration))
+    assert code == 0, err[-3000:]
+    steps = round(duration / 0.0005)
+    nodes = s["nodes"]
+    print(f"real time, separate processes: plant {nodes['plant']['mean_rate_hz']} Hz, "
+          f"CCD stream at the controller {s['position_rate_hz']} Hz, "
+          f"deadline misses {nodes['plant']['deadline_misses']}, late commands "
+          f"{nodes['plant']['late_commands']}, swing {s['swing_mm']:.2f} mm")
+    assert s["complete"] and s["steps"] == steps  # the runner saw every state
+    assert s["in_gap"] and 0.0 < s["x_min_m"] < s["x_max_m"] < 0.24
+    # The sensor stream: one sample per plant step, except steps it was too busy to see.
+    ccd = nodes["ccd_sensor"]
+    assert int(ccd["sent:/msbs/ccd/position"]) + int(ccd["skipped_samples"]) <= steps
+    assert int(ccd["sent:/msbs/ccd/position"]) > steps // 2
+    assert s["positions_controlled"] > steps // 2
+    assert int(nodes["plant"]["sent:/msbs/plant/state"]) == steps
+    assert all(c == 0 for c in s["exit_codes"].values())
+
+
+def test_lockstep_processes_equal_the_simulator() -> None:
+    code, s, err = msbs_run("--lockstep", "--scenario", "square", "--controller", "dfcf",
+                            "--duration", "2.0")
+    assert code == 0, err[-3000:]
+    sim = simulate(settings("paper-sim", "square", "dfcf"), 2.0).metrics()
+    print(f"lockstep, separate processes: {s['steps_per_s']:.0f} steps/s")
+    assert s["complete"] and s["steps"] == 4000
+    assert s["swing_mm"] == pytest.approx(sim["swing_mm"], rel=1e-9)
+    assert s["disturbance_est_rms_N"] == pytest.approx(sim["disturbance_est_rms_N"], rel=1e-9)
+    assert s["nodes"]["plant"]["lockstep_timeouts"] == "0"
+
+
+def test_bad_settings_fail_before_anything_starts() -> None:
+    code, _s, err = msbs_run("--set", "k_p=-1", "--duration", "1")
+    assert code == 2 and "k_p" in err and "range" in err
+    code, _s, err = msbs_run("--set", "no_such=1", "--duration", "1")
+    assert code == 2 and "no_such" in err
+
+
+def test_each_executable_runs_alone_and_stops_cleanly_on_sigint_and_sigterm(
+        workspace: Path) -> None:
+    for pkg, exe, sig in (("msbs_plant", "plant_sim", signal.SIGINT),
+                          ("msbs_plant", "ccd_sensor", signal.SIGTERM),
+                          ("msbs_estimator", "disturbance_estimator", signal.SIGINT),
+                          ("msbs_controller", "dfcf_controller", signal.SIGTERM)):
+        path = workspace / "install" / "lib" / pkg / exe
+        proc = subprocess.Popen([str(path), "--ros-args", "-p", "preset:=rig"],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        time.sleep(2.0)
+        assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=15)
+        assert proc.returncode == 0, out
+        assert "Traceback" not in out, out
+        assert "shutting down; sent:" in out, out
+
+
+def test_a_refused_start_up_parameter_exits_with_a_message(workspace: Path) -> None:
+    path = workspace / "install" / "lib" / "msbs_controller" / "dfcf_controller"
+    proc = subprocess.run([str(path), "--ros-args", "-p", "compensation:=sideways"],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2
+    assert "compensation" in proc.stderr and "Traceback" not in proc.stderr
