@@ -401,3 +401,10 @@ def test_a_node_reads_its_params_file(ros_context: Any) -> None:
         assert node.plant.L == 0.010 and node.values["coil_distance"] == 0.312
     finally:
         node.destroy_node()
+
+
+def test_docs_list_every_node_parameter() -> None:
+    text = (CONFIG.parent.parent.parent / "docs" / "graph.md").read_text()
+    for name, cls in node_classes().items():
+        missing = [s.name for s in cls.TABLE if f"`{s.name}`" not in text]
+        assert not missing, f"docs/graph.md lacks {name}'s {missing}"
