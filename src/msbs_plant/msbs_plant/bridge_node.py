@@ -1,0 +1,431 @@
+"""hardware_bridge (node `plant`): the ROS side of a real rig, a drop-in for plant_sim.
+
+It wraps `RigLink` (rig_link.py: the UDP socket, validation, staleness, e-stop and
+clamping, all tested without ROS) and maps it onto the graph's topics:
+- every accepted SAMPLE k -> /clock (lockstep only, t = k T_s), CoilCurrent k,
+  PositionMeasurement k and PlantState k. On a rig the CCD arrives through the bridge,
+  so no `ccd_sensor` node runs: the bridge is the only publisher of /msbs/ccd/position;
+- every CoilCommand -> a COMMAND answering its sample_index (RigLink clamps to u_max and
+  sends 0 V itself while the link is not OK or e-stopped);
+- link state, counters and e-stop -> /diagnostics (at once on each change, then 1 Hz);
+- `~/estop` and `~/rearm` (std_srvs/Trigger).
+docs/bridge.md has the field mapping and the behaviour under faults.
+
+Threading: a reader thread blocks in select() on the socket and publishes each sample as
+soon as it arrives; the executor thread handles commands, services and diagnostics. One
+re-entrant lock serialises every RigLink call. A control-rate rclpy timer would add up
+to one period (0.5 ms, the rig's whole budget) of transport delay to every sample and
+cost 2000 executor wake-ups a second even when idle; select() wakes on the datagram.
+The select() timeout (one control period in real time) is the staleness clock: while
+STALE the thread sends 0 V for the last step at that rate. In lockstep the same thread
+holds the samples back until the estimator and controller are connected (the rig
+re-offers step 0 until the first command), so no node misses step 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import ipaddress
+import math
+import select
+import socket
+import threading
+import time
+
+from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement
+from rosgraph_msgs.msg import Clock
+from std_srvs.srv import Trigger
+
+from msbs_plant import rig_protocol as rp
+from msbs_plant.force import ForceLaw
+from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK,
+                              POSITION, STATE, WARN, LoopNode, main_for)
+from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamError, ParamSpec, \
+    ParamTable, Value, spec
+from msbs_plant.rig_link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, \
+    LinkState, RigLink
+
+# sample_timeout = 0 picks these: the rig waits for the host in lockstep, so there a late
+# sample means a slow host, not a lost rig; real time gets the issue's 2 control periods.
+AUTO_TIMEOUT_PERIODS = 2
+AUTO_TIMEOUT_LOCKSTEP = 0.5  # [s], above the emulator's 0.1 s lockstep timeout
+LOCKSTEP_TICK = 0.01  # [s] reader wake-up when no datagram comes, lockstep
+
+# The loop the bridge waits for (lockstep) before it forwards sample 0: the current and
+# the position go to the estimator and the controller. Without a ccd_sensor node nobody
+# needs /msbs/plant/state, so it is not part of the loop.
+LOOP = {CURRENT: (1, 2), POSITION: (1, 2), ESTIMATE: (1, 1), COMMAND: (1, 1)}
+SETTLE_S = 0.25  # as plant_sim: endpoints between the other nodes may still be matching
+LOOP_CHECK_S = 0.02
+
+
+@dataclasses.dataclass(frozen=True)
+class AddressSpec(ParamSpec):
+    """An IPv4 address or host name, checked by resolving it."""
+
+    def range_text(self) -> str:
+        return "an IPv4 address or a resolvable host name"
+
+    def check(self, value: object) -> Value:
+        bad = ParamError(f"{self.name}={value!r} is not valid: allowed {self.range_text()}")
+        if not isinstance(value, str) or not value.strip():
+            raise bad
+        try:
+            ipaddress.IPv4Address(value)
+        except ValueError:
+            try:
+                socket.getaddrinfo(value, None, socket.AF_INET, socket.SOCK_DGRAM)
+            except (OSError, UnicodeError):
+                raise bad from None
+        return value
+
+
+def _address(name: str, default: str, description: str) -> AddressSpec:
+    return AddressSpec(name, "", description, default)
+
+
+BRIDGE_PARAMS = ParamTable((
+    _address("bind_address", "127.0.0.1",
+             "address the bridge listens on (loopback by default: a rig needs it set)"),
+    spec("bind_port", "", DEFAULT_HOST_PORT, 0, 65535,
+         "UDP port the bridge listens on (0: any free port)"),
+    _address("rig_address", "127.0.0.1",
+             "the rig's address: commands go there, and only datagrams from it and "
+             "rig_port are accepted"),
+    spec("rig_port", "", DEFAULT_RIG_PORT, 1, 65535, "the rig's UDP port"),
+    spec("sample_timeout", "s", 0.0, 0.0, 10.0,
+         "no accepted sample for this long: 0 V out, link stale; 0 = auto: 2 control "
+         "periods in real time, 0.5 s in lockstep"),
+    spec("hello_interval", "s", 1.0, 0.01, 60.0, "period of the HELLO to the rig"),
+    spec("max_batch", "", 256, 1, 100000,
+         "datagrams read per wake-up, so a flood cannot starve the command path"),
+))
+LINK_PARAMS = ("sample_timeout", "hello_interval", "u_max", "max_batch")
+
+
+class BridgeNode(LoopNode):
+    TABLE = ParamTable.union(GRAPH_PARAMS, BRIDGE_PARAMS,
+                             PLANT_PARAMS.subset(("control_period", "u_max")), MODEL_PARAMS)
+    FIXED = ("control_period", "bind_address", "bind_port", "rig_address", "rig_port")
+
+    def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
+        super().__init__(node_name, **kwargs)
+        v = self.values
+        self.dt = float(v["control_period"])  # type: ignore[arg-type]
+        self.period_ns = round(self.dt * 1e9)
+        self.law = ForceLaw(v)
+        self.lock = threading.RLock()
+        self.running = not self.lockstep  # lockstep: forward samples once the loop is up
+        self.bad_commands = 0
+        self.loop_errors = 0
+        self.forwarded = 0  # accepted samples published
+        self.held = 0  # accepted before the loop was up (lockstep), not published
+        self.markers = 0  # invalid samples published when the link went stale
+        self.last_reason = "none"
+        self._stale_sent_ns = 0
+        self._ready_since: float | None = None
+        self.state_msg = PlantState()
+        self.current_msg = CoilCurrent()
+        self.position_msg = PositionMeasurement()
+        self.clock_msg = Clock()
+        self.clock_out = self.outlet(Clock, CLOCK) if self.lockstep else None
+        self.current_out = self.outlet(CoilCurrent, CURRENT)
+        self.position_out = self.outlet(PositionMeasurement, POSITION)
+        self.state_out = self.outlet(PlantState, STATE)
+        try:
+            self.link = RigLink(self._link_config(), on_state=self._on_link_state)
+        except OSError as exc:
+            raise ParamError(f"bind_address:bind_port={v['bind_address']}:{v['bind_port']} "
+                             f"cannot be bound: {exc.strerror or exc}") from None
+        host, port = self.link.address
+        self.get_logger().info(
+            f"listening on {host}:{port}, rig {v['rig_address']}:{v['rig_port']}, "
+            f"{'lockstep' if self.lockstep else 'real time'}, sample timeout "
+            f"{self.link.config.sample_timeout * 1e3:g} ms, u_max {self.link.u_max:g} V")
+        self.command_in = self.inlet(CoilCommand, COMMAND, self._on_command)
+        self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
+        self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
+        self._loop_checked = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, name="rig-reader", daemon=True)
+        self._thread.start()
+
+    def _link_config(self) -> LinkConfig:
+        v = self.values
+        timeout = float(v["sample_timeout"])  # type: ignore[arg-type]
+        if timeout == 0.0:
+            timeout = AUTO_TIMEOUT_LOCKSTEP if self.lockstep else AUTO_TIMEOUT_PERIODS * self.dt
+        return LinkConfig(bind_address=str(v["bind_address"]), bind_port=int(v["bind_port"]),  # type: ignore[arg-type]
+                          rig_address=str(v["rig_address"]), rig_port=int(v["rig_port"]),  # type: ignore[arg-type]
+                          sample_timeout=timeout, u_max=float(v["u_max"]),  # type: ignore[arg-type]
+                          hello_interval=float(v["hello_interval"]),  # type: ignore[arg-type]
+                          max_batch=int(v["max_batch"]))  # type: ignore[arg-type]
+
+    # ---------------------------------------------------------------- start-up (lockstep)
+    def _loop_missing(self) -> list[str]:
+        missing = [t for t, (n_pub, n_sub) in LOOP.items()
+                   if self.count_publishers(t) < n_pub or self.count_subscribers(t) < n_sub]
+        for out in (self.current_out, self.position_out):
+            if out.pub.get_subscription_count() < LOOP[out.topic][1]:
+                missing.append(out.topic + " (matching)")
+        if self.command_in.get_publisher_count() < 1:
+            missing.append(COMMAND + " (matching)")
+        return missing
+
+    def _wait_for_loop(self) -> None:
+        """Lockstep: start forwarding once the loop is up (the reader calls this)."""
+        now = time.monotonic()
+        if now - self._loop_checked < LOOP_CHECK_S:
+            return
+        self._loop_checked = now
+        missing = self._loop_missing()
+        if missing:
+            self._ready_since = None
+            self.note("loop", "waiting", "waiting for the loop: " + ", ".join(sorted(set(missing))))
+            return
+        if self._ready_since is None:
+            self._ready_since = now
+        if now - self._ready_since < SETTLE_S:
+            return
+        self.running = True
+        self.note("loop", "running", "loop complete: forwarding rig samples")
+        # The rig holds step 0 until the first command: answer the latest offer now.
+        if self.link.last_sample is not None:
+            self.held -= 1
+            self._publish(self.link.last_sample)
+
+    # ---------------------------------------------------------------- samples in
+    def _read(self) -> None:
+        tick = LOCKSTEP_TICK if self.lockstep else self.dt
+        link = self.link
+        while not self._stop.is_set():
+            try:
+                select.select([link], [], [], tick)
+                with self.lock:
+                    if self._stop.is_set():
+                        break
+                    self._cycle()
+            except Exception as exc:  # noqa: BLE001 - the reader must outlive any one bug
+                if self._stop.is_set() or not self.context.ok():
+                    break
+                self.loop_errors += 1
+                self.note("reader_error", type(exc).__name__,
+                          f"reader error, continuing: {exc!r}", ERROR)
+
+    def _cycle(self) -> None:
+        link = self.link
+        if not self.running:
+            self._wait_for_loop()
+        for s in link.poll():
+            if self.running:
+                self._publish(s)
+            else:
+                self.held += 1
+            self._watch_status(s)
+        if link.state is LinkState.STALE:
+            now = time.monotonic_ns()
+            if now - self._stale_sent_ns >= self.period_ns:
+                self._stale_sent_ns = now
+                self._sent(link.send_command(link.last_step, 0.0))
+        hello = link.rig_hello
+        if hello is not None:
+            self._check_hello(hello)
+
+    def _stamp(self, step: int) -> tuple[int, int]:
+        ns = step * self.period_ns if self.lockstep else time.time_ns()
+        return divmod(ns, 1_000_000_000)
+
+    def _publish(self, s: rp.Sample) -> None:
+        """Sample k -> /clock (lockstep), current, position, then the state."""
+        sec, nsec = self._stamp(s.step)
+        if self.clock_out is not None:
+            c = self.clock_msg.clock
+            c.sec, c.nanosec = sec, nsec
+            self.clock_out.publish(self.clock_msg)
+        x = s.measured_position
+        i = s.measured_current
+        cm = self.current_msg
+        cm.header.stamp.sec, cm.header.stamp.nanosec = sec, nsec
+        cm.sample_index = s.step
+        cm.current = i
+        cm.valid = s.current_valid
+        self.current_out.publish(cm)
+        pm = self.position_msg
+        pm.header.stamp.sec, pm.header.stamp.nanosec = sec, nsec
+        pm.sample_index = s.step
+        pm.position = x
+        pm.valid = s.position_valid
+        self.position_out.publish(pm)
+        st = self.state_msg
+        st.header.stamp.sec, st.header.stamp.nanosec = sec, nsec
+        st.step = s.step
+        st.position = x
+        st.velocity = math.nan  # the rig measures no velocity (the estimator's x2_hat does)
+        st.current = i
+        st.voltage = s.voltage
+        st.em_force = self.law.force(x, i) if math.isfinite(x) and math.isfinite(i) else math.nan
+        st.disturbance = math.nan  # unknown on a rig: that is what the estimator is for
+        st.in_gap = not s.status & rp.ST_OUT_OF_GAP
+        st.current_limited = bool(s.status & rp.ST_CURRENT_LIMITED)
+        self.state_out.publish(st)
+        self.forwarded += 1
+
+    def _publish_marker(self, step: int) -> None:
+        """The sample that did not come: current and position of `step`, valid=false."""
+        sec, nsec = self._stamp(step)
+        cm = self.current_msg
+        cm.header.stamp.sec, cm.header.stamp.nanosec = sec, nsec
+        cm.sample_index, cm.current, cm.valid = step, math.nan, False
+        self.current_out.publish(cm)
+        pm = self.position_msg
+        pm.header.stamp.sec, pm.header.stamp.nanosec = sec, nsec
+        pm.sample_index, pm.position, pm.valid = step, math.nan, False
+        self.position_out.publish(pm)
+        self.markers += 1
+
+    def _watch_status(self, s: rp.Sample) -> None:
+        st = s.status
+        self.note("in_gap", not st & rp.ST_OUT_OF_GAP,
+                  f"rig: rod out of the gap at step {s.step}" if st & rp.ST_OUT_OF_GAP
+                  else f"rig: rod in the gap (step {s.step})",
+                  ERROR if st & rp.ST_OUT_OF_GAP else OK)
+        if st & rp.ST_ESTOP and self.link.estopped:
+            self.note("estop", "latched", f"e-stop latched ({self.link.estop_reason}): "
+                                          "0 V until ~/rearm", ERROR)
+
+    def _check_hello(self, h: rp.Hello) -> None:
+        problems = []
+        if bool(h.mode == rp.MODE_LOCKSTEP) != self.lockstep:
+            problems.append(f"rig runs {'lockstep' if h.mode else 'real time'}, the bridge "
+                            f"{'lockstep' if self.lockstep else 'real time'}")
+        if h.control_period_ns != self.period_ns:
+            problems.append(f"rig period {h.control_period_ns} ns, control_period "
+                            f"{self.period_ns} ns")
+        text = "; ".join(problems)
+        self.note("hello", text, f"rig HELLO: {text}" if text else
+                  f"rig HELLO: session {h.session:#x}, u_max {h.u_max:g} V, gap "
+                  f"[{h.x_lo:g}, {h.x_hi:g}] m", WARN if text else OK)
+
+    def _on_link_state(self, old: LinkState, new: LinkState) -> None:
+        # Called by RigLink under self.lock, from either thread.
+        if new is LinkState.STALE:
+            self.note("link", new.value,
+                      f"link stale: no valid sample for {self.link.config.sample_timeout * 1e3:g}"
+                      f" ms after step {self.link.last_step}; commanding 0 V", WARN)
+            if self.running:
+                self._publish_marker(self.link.last_step + 1)
+        elif new is LinkState.OK:
+            self.note("link", new.value, f"link ok: samples from the rig (step "
+                                         f"{self.link.last_step})"
+                      + (" after a stale period" if old is LinkState.STALE else ""))
+        self._diagnose()  # at once: the 1 Hz report would hide a short stale period
+
+    # ---------------------------------------------------------------- commands out
+    def _on_command(self, msg: CoilCommand) -> None:
+        with self.lock:
+            step = msg.sample_index
+            if step >= rp.NO_STEP:
+                self.bad_commands += 1
+                self.note("bad_command", True, f"command for step {step} is out of range; "
+                                               "sending 0 V for the last step", WARN)
+                step, voltage = self.link.last_step, 0.0
+            else:
+                voltage = msg.voltage
+            self._sent(self.link.send_command(step, voltage))
+
+    def _sent(self, sent: object) -> None:
+        reason = sent.reason  # type: ignore[attr-defined]
+        if reason == "nonfinite":
+            self.note("nonfinite", True, "non-finite coil voltage commanded: sent 0 V", WARN)
+        self.last_reason = reason
+
+    def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self.lock:
+            self.link.estop(reason="~/estop service")
+            self.note("estop", "latched", "e-stop latched by ~/estop: 0 V until ~/rearm", ERROR)
+            self._diagnose()
+        response.success = True
+        response.message = "e-stop latched: 0 V until ~/rearm"
+        return response
+
+    def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self.lock:
+            was = self.link.rearm()
+            if was:
+                self.note("estop", "clear", "re-armed: commands pass again once the rig "
+                                            "confirms")
+                self._diagnose()
+        response.success = True
+        response.message = ("re-armed: commands pass again once the rig confirms" if was
+                            else "not e-stopped; nothing to re-arm")
+        return response
+
+    # ---------------------------------------------------------------- parameters
+    def apply_params(self, changed: set[str]) -> None:
+        with self.lock:
+            if changed & set(MODEL_PARAMS.names()):
+                self.law = ForceLaw(self.values)
+            if changed & set(LINK_PARAMS):
+                link = self.link
+                cfg = self._link_config()
+                link.config = dataclasses.replace(link.config, sample_timeout=cfg.sample_timeout,
+                                                  hello_interval=cfg.hello_interval,
+                                                  u_max=cfg.u_max, max_batch=cfg.max_batch)
+                link.timeout_ns = round(cfg.sample_timeout * 1e9)
+                link.hello_ns = round(cfg.hello_interval * 1e9)
+
+    def report(self) -> tuple[bytes, str, dict[str, object]]:
+        with self.lock:
+            link = self.link
+            fields: dict[str, object] = {
+                "mode": "lockstep" if self.lockstep else "real time", "running": self.running,
+                "sample_timeout_s": link.config.sample_timeout, "last_command": self.last_reason,
+                "forwarded": self.forwarded, "held": self.held,
+                "bad_commands": self.bad_commands, "stale_markers": self.markers,
+                "reader_errors": self.loop_errors, **link.diagnostics()}
+            last = link.last_sample
+            if link.estopped:
+                return ERROR, f"e-stopped ({link.estop_reason}): 0 V until ~/rearm", fields
+            if last is not None and last.status & rp.ST_OUT_OF_GAP:
+                return ERROR, "the rod left the coil gap", fields
+            if link.state is LinkState.STALE:
+                return WARN, "link stale: no valid sample, commanding 0 V", fields
+            if link.state is LinkState.WAITING:
+                return WARN, f"waiting for the rig at {link.rig[0]}:{link.rig[1]}", fields
+            if not self.running:
+                return WARN, "waiting for the loop", fields
+            if self._states.get("hello"):
+                return WARN, f"rig mismatch: {self._states['hello']}", fields
+            return OK, "link ok", fields
+
+    # ---------------------------------------------------------------- shutdown
+    def stop_link(self) -> None:
+        """Stop the reader, send 0 V for the last step, close the socket (idempotent)."""
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(2.0)
+        with self.lock:
+            if self.link.sock.fileno() < 0:
+                return
+            sent = self.link.send_command(self.link.last_step, 0.0)
+            self.get_logger().info(
+                f"sent {sent.voltage:g} V for step {self.link.last_step} on the way out; "
+                "link counters: " + " ".join(f"{k}={v}" for k, v in
+                                             self.link.counters.as_dict().items() if v))
+            self.link.close()
+
+    def close(self) -> None:
+        self.stop_link()
+        super().close()
+
+    def destroy_node(self) -> None:
+        self.stop_link()  # the reader must not publish on destroyed publishers
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return main_for(BridgeNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,553 @@
+"""hardware_bridge: the graph against the rig emulator, each injected fault, e-stop,
+parameters, shutdown, and a live fuzz of its UDP port.
+
+Everything runs in-process on the conftest's private ROS domain: the emulator in a
+thread, the bridge (with its reader thread), estimator and controller on one executor
+spun by the test. Only the signal test starts the node as a process.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msbs_plant
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from hypothesis import given, settings
+from msbs_bringup import metrics
+from msbs_bringup.simulator import settings as sim_settings
+from msbs_bringup.simulator import simulate
+from msbs_controller.controller_node import ControllerNode
+from msbs_estimator.estimator_node import EstimatorNode
+from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement
+from msbs_plant import rig_protocol as rp
+from msbs_plant.bridge_node import BridgeNode
+from msbs_plant.graph import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE, overrides
+from msbs_plant.params import ParamError
+from msbs_plant.plant import Plant
+from msbs_plant.rig_emulator import TABLE as RIG_TABLE
+from msbs_plant.rig_emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
+from msbs_plant.rig_link import DROP_REASONS, LinkState
+from msbs_plant.sensors import CcdSensor
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
+from test_rig_link import FakeRig, ReferenceModel
+from test_rig_protocol import Mutations, mutants, mutations
+
+DECODE_REASONS = ("truncated", "oversized", "bad_magic", "bad_version", "bad_type",
+                  "bad_checksum", "bad_value")
+
+
+# -- the rig side, instrumented -------------------------------------------------------------
+class RecordingPlant(Plant):
+    """The emulator's plant, keeping the true x(k) of every step (as simulate() does)."""
+
+    def __init__(self, p: dict) -> None:
+        super().__init__(p)
+        self.xs: list[float] = []
+
+    def step(self, u: float, f_d: float) -> None:
+        self.xs.append(self.x)
+        super().step(u, f_d)
+
+
+class RecordingCcd(CcdSensor):
+    """The emulator's CCD, keeping every measurement it sent (one per step)."""
+
+    def __init__(self, p: dict) -> None:
+        super().__init__(p)
+        self.ys: list[float] = []
+
+    def sample(self, x: float) -> tuple[float, bool]:
+        y, ok = super().sample(x)
+        self.ys.append(y)
+        return y, ok
+
+
+def rig(values: dict, **kw: Any) -> tuple[RigEmulator, list[str]]:
+    lines: list[str] = []
+    cfg = EmulatorConfig(preset=str(values["preset"]), port=0, host_port=9,
+                         overrides={k: v for k, v in values.items() if k in RIG_TABLE}, **kw)
+    emu = RigEmulator(cfg, log=lines.append)
+    emu.plant = RecordingPlant(emu.p)
+    emu.ccd = RecordingCcd(emu.p)
+    return emu, lines
+
+
+# -- the ROS side ----------------------------------------------------------------------------
+def params_for(cls: type, values: dict, **extra: object) -> dict:
+    names = set(cls.TABLE.names()) | {"preset"}
+    return {**{k: v for k, v in values.items() if k in names}, **extra}
+
+
+@pytest.fixture
+def add_node(ros_context: Any, ros_executor: Any) -> Iterator[Callable[..., Any]]:
+    """add_node(cls, **params): an msbs node in the test's context and executor."""
+    nodes: list[Any] = []
+
+    def factory(cls: type, **params: object) -> Any:
+        node = cls(context=ros_context, parameter_overrides=overrides(params))
+        nodes.append(node)
+        ros_executor.add_node(node)
+        return node
+
+    yield factory
+    for node in reversed(nodes):
+        ros_executor.remove_node(node)
+        node.destroy_node()
+
+
+@dataclass
+class Listener:
+    """What reaches the topics: sample_index and payload of every message, diagnostics."""
+
+    position: list[tuple[int, float, bool]] = field(default_factory=list)
+    current: list[tuple[int, float, bool]] = field(default_factory=list)
+    state: list[PlantState] = field(default_factory=list)
+    command: list[CoilCommand] = field(default_factory=list)
+    diagnostics: list[tuple[int, str, dict[str, str]]] = field(default_factory=list)
+    node: Any = None
+
+    def diag(self) -> dict[str, str]:
+        return self.diagnostics[-1][2] if self.diagnostics else {}
+
+    def call(self, spin_until: Callable[..., bool], service: str) -> Trigger.Response:
+        client = self.node.create_client(Trigger, service)
+        assert client.wait_for_service(timeout_sec=5.0), service
+        future = client.call_async(Trigger.Request())
+        assert spin_until(future.done, 5.0), f"{service} did not answer"
+        return future.result()
+
+
+@pytest.fixture
+def listen(make_node: Callable[..., Any]) -> Callable[..., Listener]:
+    def factory(*topics: str) -> Listener:
+        out = Listener()
+        node = out.node = make_node("listener")
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100000,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        if POSITION in topics:
+            node.create_subscription(PositionMeasurement, POSITION, lambda m: out.position.append(
+                (m.sample_index, m.position, m.valid)), qos)
+        if CURRENT in topics:
+            node.create_subscription(CoilCurrent, CURRENT, lambda m: out.current.append(
+                (m.sample_index, m.current, m.valid)), qos)
+        if STATE in topics:
+            node.create_subscription(PlantState, STATE, out.state.append, qos)
+        if COMMAND in topics:
+            node.create_subscription(CoilCommand, COMMAND, out.command.append, qos)
+
+        def on_diag(msg: DiagnosticArray) -> None:
+            for st in msg.status:
+                if st.name == "plant":
+                    out.diagnostics.append((st.level[0] if isinstance(st.level, bytes)
+                                            else int(st.level), st.message,
+                                            {kv.key: kv.value for kv in st.values}))
+
+        node.create_subscription(DiagnosticArray, DIAGNOSTICS, on_diag, 100)
+        return out
+
+    return factory
+
+
+@dataclass
+class Graph:
+    emu: RigEmulator
+    lines: list[str]
+    bridge: BridgeNode
+    thread: threading.Thread
+
+    def stop(self) -> None:
+        self.emu.stop()
+        self.thread.join(10)
+        self.emu.close()
+
+
+@pytest.fixture
+def graph(add_node: Callable[..., Any]) -> Iterator[Callable[..., Graph]]:
+    """graph(values, duration=None, **emulator): lockstep rig emulator (thread) + bridge +
+    estimator + controller, running; stopped after the test."""
+    running: list[Graph] = []
+
+    def factory(values: dict, duration: float | None = None, **emu_kw: Any) -> Graph:
+        emu, lines = rig(values, mode="lockstep", **emu_kw)
+        bridge = add_node(BridgeNode, **params_for(BridgeNode, values, lockstep=True,
+                                                   bind_port=0, rig_port=emu.address[1]))
+        emu.set_host(*bridge.link.address)
+        add_node(EstimatorNode, **params_for(EstimatorNode, values, lockstep=True))
+        add_node(ControllerNode, **params_for(ControllerNode, values, lockstep=True))
+        t = threading.Thread(target=emu.run, kwargs={"duration": duration}, daemon=True)
+        g = Graph(emu, lines, bridge, t)
+        running.append(g)
+        t.start()
+        return g
+
+    yield factory
+    for g in running:
+        g.stop()
+
+
+def steps_of(items: list[tuple[int, float, bool]]) -> list[int]:
+    return [k for k, _, _ in items]
+
+
+# -- closed loop ----------------------------------------------------------------------------
+def test_graph_against_the_emulator_holds_the_rod_and_matches_the_simulator(
+        graph: Callable[..., Graph], spin_until: Callable[..., bool]) -> None:
+    """bridge + rig_emulator (lockstep) + estimator + controller under the square load:
+    the rod stays in the gap and its swing is the offline simulator's, within 10 %."""
+    values = sim_settings("paper-sim", "square", "dfcf")
+    duration = 2.0  # the load switches on at 1 s: one whole "on" half of the square wave
+    g = graph(values, duration)
+    start = time.perf_counter()
+    assert spin_until(lambda: not g.thread.is_alive(), 120.0)
+    wall = time.perf_counter() - start
+    plant = g.emu.plant
+    assert isinstance(plant, RecordingPlant)
+    steps = round(duration / float(values["control_period"]))
+    assert len(plant.xs) == steps
+    assert plant.in_gap and all(plant.x_lo < x < plant.x_hi for x in plant.xs)
+    dt = float(values["control_period"])
+    t = [k * dt for k in range(steps)]
+    ours = metrics.compute(t, plant.xs, float(values["target"]), [0.0] * steps, None, True)
+    sim = simulate(values, duration).metrics()
+    swing, ref = float(ours["swing_mm"]), float(sim["swing_mm"])  # type: ignore[arg-type]
+    rig_c = g.emu.counters
+    print(f"bridge graph: swing {swing:.4f} mm vs simulator {ref:.4f} mm "
+          f"({(swing / ref - 1) * 100:+.2f} %), {steps} steps in {wall:.1f} s wall, "
+          f"lockstep timeouts {rig_c.lockstep_timeouts}")
+    assert abs(swing / ref - 1.0) < 0.10
+    c = g.bridge.link.counters
+    assert c.consistent() and c.dropped == 0 and c.stale_events == 0
+    assert g.bridge.forwarded + g.bridge.held == c.samples
+    assert g.bridge.loop_errors == 0
+
+
+# -- faults ---------------------------------------------------------------------------------
+def test_silence_commands_zero_flags_stale_then_recovers(
+        graph: Callable[..., Graph], listen: Callable[..., Listener],
+        spin_until: Callable[..., bool]) -> None:
+    values = sim_settings("paper-sim", "square", "dfcf")
+    seen = listen(POSITION, COMMAND)
+    g = graph(values)
+    emu, bridge = g.emu, g.bridge
+    assert spin_until(lambda: len(seen.position) >= 200, 30.0)
+    send_fault(FaultConfig(silence_s=1.0), "127.0.0.1", emu.address[1])
+
+    # Within sample_timeout (auto in lockstep: 0.5 s) the link is stale, flagged on
+    # /diagnostics at once, and every command the rig gets is 0 V without ENABLE.
+    assert spin_until(lambda: seen.diag().get("state") == "stale", 5.0)
+    level, message, _ = seen.diagnostics[-1]
+    assert level == 1 and "stale" in message
+    assert spin_until(lambda: emu.cmd is not None and emu.cmd.voltage == 0.0
+                      and not emu.cmd.flags & rp.CMD_ENABLE, 2.0)
+    # The sample that did not come is published invalid, and the controller answers it
+    # with its safe output.
+    marker = next(p for p in seen.position if not p[2])
+    i_marker = seen.position.index(marker)
+    assert math.isnan(marker[1]) and marker[0] == seen.position[i_marker - 1][0] + 1
+
+    # Traffic returns: the link recovers and enabled commands reach the rig again.
+    assert spin_until(lambda: seen.diag().get("state") == "ok", 5.0)
+    assert spin_until(lambda: len(seen.position) > i_marker + 100, 30.0)
+    assert emu.cmd is not None and emu.cmd.flags & rp.CMD_ENABLE
+    after = seen.position[i_marker + 1:]
+    # The controller answers the invalid sample, if at all, with its safe output.
+    assert all(c.safe_output for c in seen.command if c.sample_index == marker[0])
+    assert all(p[2] and math.isfinite(p[1]) for p in after)
+    assert after[0][0] > marker[0]  # the rig kept stepping (with 0 V) during the silence
+    c = bridge.link.counters
+    assert (c.stale_events, c.recoveries) == (1, 1) and bridge.markers == 1
+    assert c.commands_zeroed > 0 and emu.plant.in_gap
+    assert seen.diagnostics[-1][0] == 0, seen.diagnostics[-1]
+
+
+def test_estop_service_holds_zero_volt_until_rearm(
+        graph: Callable[..., Graph], listen: Callable[..., Listener],
+        spin_until: Callable[..., bool]) -> None:
+    values = sim_settings("paper-sim", "square", "dfcf")
+    seen = listen(STATE)
+    g = graph(values)
+    emu = g.emu
+    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
+    assert any(s.voltage != 0.0 for s in seen.state)
+    r = seen.call(spin_until, "/plant/estop")
+    assert r.success and "0 V until ~/rearm" in r.message
+    k_estop = g.bridge.link.last_step + 1  # the rig applies the e-stop from this step on
+    assert spin_until(lambda: seen.state[-1].step >= k_estop + 200, 30.0)
+    held = [s for s in seen.state if s.step > k_estop + 2]
+    assert held and all(s.voltage == 0.0 for s in held)  # what the rig applied
+    assert emu.estop and emu.cmd is not None and emu.cmd.flags & rp.CMD_ESTOP
+    assert spin_until(lambda: "estop" in seen.diag().get("rig_status", ""), 3.0)
+    assert seen.diag()["estopped"] == "true"
+    assert seen.diagnostics[-1][0] == 2 and "e-stopped" in seen.diagnostics[-1][1]
+
+    r = seen.call(spin_until, "/plant/rearm")
+    assert r.success and r.message.startswith("re-armed")
+    k_rearm = g.bridge.link.last_step
+    assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k_rearm),
+                      10.0)
+    assert not emu.estop and not g.bridge.link.estopped
+    r = seen.call(spin_until, "/plant/rearm")
+    assert r.success and "nothing to re-arm" in r.message
+    assert g.bridge.link.counters.estops == 1
+
+
+@pytest.mark.parametrize("kind", ["duplicate", "reorder", "corrupt", "truncate", "oversize",
+                                  "drop"])
+def test_each_injected_fault_is_counted_and_never_published(
+        kind: str, add_node: Callable[..., Any], listen: Callable[..., Listener],
+        spin_until: Callable[..., bool]) -> None:
+    """Real-time rig (500 Hz, so the in-process listener keeps up) with one fault at
+    p = 0.2 on what it sends. Whatever the bridge publishes is exactly what the rig
+    measured, once, in order; what the fault altered is counted by its reason."""
+    period = 0.002
+    values = {**sim_settings("paper-sim", "none", "pid"), "control_period": period}
+    faults = FaultConfig(**{kind: 0.2}, seed=3)
+    emu, _ = rig(values, mode="realtime", faults=faults)
+    bridge = add_node(BridgeNode, **params_for(BridgeNode, values, bind_port=0,
+                                               rig_port=emu.address[1], sample_timeout=2.0))
+    emu.set_host(*bridge.link.address)
+    seen = listen(POSITION)
+    assert spin_until(lambda: bridge.position_out.pub.get_subscription_count() >= 1, 5.0)
+    t = threading.Thread(target=emu.run, kwargs={"duration": 0.5}, daemon=True)
+    t.start()
+    try:
+        assert spin_until(lambda: not t.is_alive(), 30.0)
+        c = bridge.link.counters
+        sent = emu.counters.datagrams_sent
+        assert spin_until(lambda: c.received == sent
+                          and len(seen.position) == bridge.forwarded, 5.0), (c, sent)
+    finally:
+        emu.stop()
+        t.join(5)
+        emu.close()
+    inj = emu.tx_faults
+    assert c.consistent() and c.wrong_source == 0 and inj.faulted > 10
+    assert bridge.forwarded == c.samples and bridge.markers == 0 and bridge.loop_errors == 0
+    steps = steps_of(seen.position)
+    assert steps == sorted(set(steps))  # once each, in order
+    ys = emu.ccd.ys  # type: ignore[attr-defined]
+    assert all(y == ys[k] and ok for k, y, ok in seen.position)  # unaltered
+    others = {r: getattr(c, r) for r in DROP_REASONS}
+    if kind == "duplicate":
+        assert others.pop("duplicate") == inj.faulted
+    elif kind == "reorder":
+        assert others.pop("out_of_order") == inj.faulted - inj.flushed > 0
+    elif kind == "corrupt":
+        assert sum(others.pop(r) for r in DECODE_REASONS) == inj.faulted
+    elif kind in ("truncate", "oversize"):
+        assert others.pop(kind + "d") == inj.faulted
+    else:  # dropped datagrams never arrive: gaps in the steps, nothing counted
+        missing = steps[-1] - steps[0] + 1 - len(steps)
+        assert 0 < missing <= inj.faulted
+    assert not any(others.values()), others
+    print(f"{kind}: rig sent {sent} datagrams, {inj.faulted} faulted; bridge "
+          f"published {len(steps)} samples; counters "
+          + " ".join(f"{r}={getattr(c, r)}" for r in DROP_REASONS if getattr(c, r)))
+
+
+# -- commands, parameters, shutdown ---------------------------------------------------------
+def commands_for(r: FakeRig, seconds: float) -> list[rp.Command]:
+    """The COMMANDs that reach the fake rig within `seconds` (a stale bridge never stops)."""
+    out: list[rp.Command] = []
+    end = time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0 and select.select([r.sock], [], [], left)[0]:
+        msg = rp.decode(r.sock.recv(2048))
+        if isinstance(msg, rp.Command):
+            out.append(msg)
+    return out
+
+
+@pytest.fixture
+def fake_rig() -> Iterator[FakeRig]:
+    r = FakeRig()
+    yield r
+    r.sock.close()
+
+
+def test_commands_never_exceed_u_max_and_bad_ones_go_out_as_zero(
+        add_node: Callable[..., Any], make_node: Callable[..., Any], fake_rig: FakeRig,
+        spin_until: Callable[..., bool]) -> None:
+    bridge = add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0)
+    fake_rig.host = bridge.link.address
+    pub = make_node("commander").create_publisher(CoilCommand, COMMAND, 10)
+    assert spin_until(lambda: pub.get_subscription_count() >= 1, 5.0)
+    fake_rig.sample(7)
+    assert spin_until(lambda: bridge.link.state is LinkState.OK, 5.0)
+
+    def sent(voltage: float, step: int = 7) -> rp.Command:
+        """The one COMMAND that reaches the rig for a CoilCommand."""
+        pub.publish(CoilCommand(sample_index=step, voltage=voltage))
+        got: list[rp.Command] = []
+        assert spin_until(lambda: bool(got.extend(commands_for(fake_rig, 0.01)) or got), 5.0)
+        assert len(got) == 1, got
+        return got[0]
+
+    assert sent(50.0).voltage == 50.0
+    assert sent(1e9).voltage == 110.0 and sent(-1e9).voltage == -110.0
+    c = sent(math.nan)
+    assert c.voltage == 0.0 and not c.flags & rp.CMD_ENABLE
+    c = sent(5.0, step=2**64 - 1)  # not a step: 0 V for the last one, counted
+    assert (c.step, c.voltage) == (7, 0.0) and bridge.bad_commands == 1
+
+    # u_max can be lowered at run time; a value outside its range is refused with why.
+    ok = bridge.set_parameters([Parameter("u_max", value=20.0)])[0]
+    assert ok.successful and sent(100.0).voltage == 20.0
+    bad = bridge.set_parameters([Parameter("u_max", value=5000.0)])[0]
+    assert not bad.successful and "u_max out of range" in bad.reason
+    fixed = bridge.set_parameters([Parameter("rig_port", value=1234)])[0]
+    assert not fixed.successful
+    assert sent(-100.0).voltage == -20.0
+    c = bridge.link.counters
+    assert (c.commands_clamped, c.commands_nonfinite) == (4, 1)
+
+    # The rig's HELLO can only lower the limit, and a nonsense one allows 0 V, never more.
+    bridge.set_parameters([Parameter("u_max", value=110.0)])
+    fake_rig.hello(0x51, u_max=30.0)
+    assert spin_until(lambda: bridge.link.u_max == 30.0, 5.0)
+    assert sent(100.0).voltage == 30.0
+    fake_rig.hello(0x52, u_max=-50.0)
+    assert spin_until(lambda: bridge.link.rig_hello.session == 0x52, 5.0)
+    assert sent(10.0).voltage == 0.0 and sent(-10.0).voltage == 0.0
+
+
+def test_bad_start_up_parameters_are_refused_naming_them(
+        add_node: Callable[..., Any]) -> None:
+    with pytest.raises(ParamError, match="bind_address='nowhere..' is not valid"):
+        add_node(BridgeNode, bind_address="nowhere..", bind_port=0)
+    with pytest.raises(ParamError, match=r"rig_port"):
+        add_node(BridgeNode, rig_port=0, bind_port=0)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        with pytest.raises(ParamError, match="cannot be bound"):
+            add_node(BridgeNode, bind_port=busy.getsockname()[1])
+
+
+def test_a_rig_step_of_all_ones_cannot_break_the_estop(
+        add_node: Callable[..., Any], make_node: Callable[..., Any], fake_rig: FakeRig,
+        spin_until: Callable[..., bool]) -> None:
+    """A well-formed SAMPLE with step 2^64-1 (the wire's "no step"): published, and the
+    e-stop and the stale 0 V still go out (regression: RigLink.last_step)."""
+    bridge = add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port, sample_timeout=0.05)
+    fake_rig.host = bridge.link.address
+    fake_rig.sample(rp.NO_STEP)
+    assert spin_until(lambda: bridge.link.counters.stale_events == 1, 5.0)
+    node = make_node("caller")
+    client = node.create_client(Trigger, "/plant/estop")
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    assert spin_until(future.done, 5.0) and future.result().success
+    cmds = commands_for(fake_rig, 0.1)
+    assert cmds and all(c.voltage == 0.0 and c.step == rp.NO_STEP - 1 for c in cmds)
+    assert cmds[-1].flags & rp.CMD_ESTOP and bridge.loop_errors == 0
+
+
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(
+    [str(Path(msbs_plant.__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")])}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_process_sends_zero_volt_and_exits_cleanly_on_signal(sig: signal.Signals,
+                                                             fake_rig: FakeRig) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "msbs_plant.bridge_node", "--ros-args", "-p", "bind_port:=0",
+         "-p", f"rig_port:={fake_rig.port}", "-p", "sample_timeout:=5.0",
+         "-p", "executor:=single"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    try:
+        fake_rig.sock.settimeout(20.0)
+        data, fake_rig.host = fake_rig.sock.recvfrom(2048)  # the bridge's first HELLO
+        assert isinstance(rp.decode(data), rp.Hello)
+        for k in range(3):
+            fake_rig.sample(40 + k)
+        time.sleep(0.3)
+        assert commands_for(fake_rig, 0.05) == []  # no controller: nothing but HELLOs
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=15)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0 and "Traceback" not in err, err
+    cmds = commands_for(fake_rig, 0.5)
+    assert [(c.step, c.voltage) for c in cmds] == [(42, 0.0)]
+    logs = out + err
+    assert "sent 0 V for step 42 on the way out" in logs and "samples=3" in logs
+    assert logs.count("link ok") == 1  # one line per state change, not per sample
+
+
+# -- live fuzz ------------------------------------------------------------------------------
+def test_live_bridge_fuzz(add_node: Callable[..., Any], listen: Callable[..., Listener],
+                          fake_rig: FakeRig, spin_until: Callable[..., bool]) -> None:
+    """Random and mutated datagrams (hypothesis) at the running bridge's UDP port, from
+    the rig's address, with genuine samples mixed in. No exception escapes, the counters
+    add up, and the topics carry exactly the samples a reference model of the protocol
+    rules accepts: nothing malformed, nothing twice, nothing stale."""
+    bridge = add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0)
+    fake_rig.host = bridge.link.address
+    seen = listen(POSITION, CURRENT, STATE)
+    assert spin_until(lambda: all(o.pub.get_subscription_count() >= 1
+                                  for o in bridge.outlets), 5.0)
+    model = ReferenceModel()
+    c = bridge.link.counters
+    sent = 0
+    start = time.perf_counter()
+
+    @settings(max_examples=50, deadline=None, derandomize=True, database=None)
+    @given(mutations)
+    def run(m: Mutations) -> None:
+        nonlocal sent
+        batch = mutants(m, seq=fake_rig.seq)
+        fake_rig.seq += 1
+        for i in range(0, len(batch), 32):  # stay well inside the socket buffer
+            chunk = batch[i:i + 32]
+            chunk.append(rp.encode(rp.Sample(fake_rig.seq, 0.15, 1.0, 0.0, rp.NO_STEP, 0,
+                                             fake_rig.seq)))  # a genuine sample
+            chunk.append(rp.encode(rp.Sample(0, 0.15, 1.0, 0.0, rp.NO_STEP, 0,
+                                             (fake_rig.seq - 2**20) & rp.U32)))  # a replay
+            fake_rig.seq += 1
+            for data in chunk:
+                fake_rig.send_raw(data)
+                model.feed(data)
+            sent += len(chunk)
+            deadline = time.monotonic() + 5.0
+            while c.received < sent and time.monotonic() < deadline:
+                time.sleep(0.0005)
+            assert c.received == sent
+
+    run()
+    assert spin_until(lambda: len(seen.state) == bridge.forwarded == c.samples, 10.0)
+    wall = time.perf_counter() - start
+    assert bridge.loop_errors == 0 and bridge._thread.is_alive()  # nothing escaped
+    bridge.stop_link()  # its last 0 V: under whatever limit the fuzzed HELLOs announced
+    last = commands_for(fake_rig, 0.2)
+    assert last and all(abs(cmd.voltage) <= 110.0 for cmd in last)
+    print(f"live bridge fuzz: {sent} datagrams in {wall:.1f} s, published {len(seen.state)} "
+          f"samples, dropped {c.dropped}: "
+          + ", ".join(f"{r}={getattr(c, r)}" for r in DROP_REASONS if getattr(c, r)))
+    assert sent >= 10_000 and c.received == sent and c.consistent()
+    assert bridge.markers == 0 and len(model.samples) > 300
+
+    def same(a: float, b: float) -> bool:
+        return a == b or (math.isnan(a) and math.isnan(b))
+
+    want = model.samples
+    assert len(seen.position) == len(seen.current) == len(seen.state) == len(want)
+    for s, p, i, st in zip(want, seen.position, seen.current, seen.state, strict=True):
+        assert p[0] == i[0] == st.step == s.step
+        assert same(p[1], s.measured_position) and p[2] == s.position_valid
+        assert same(i[1], s.measured_current) and i[2] == s.current_valid
+        assert same(st.position, s.measured_position) and st.voltage == s.voltage
+        assert st.in_gap == (not s.status & rp.ST_OUT_OF_GAP)
