@@ -2,8 +2,8 @@
 parameters, shutdown, and a live fuzz of its UDP port.
 
 Everything runs in-process on the conftest's private ROS domain: the emulator in a
-thread, the bridge (with its reader thread), estimator and controller on one executor
-spun by the test. Only the signal test starts the node as a process.
+thread, the bridge (with its reader thread), estimator and controller on one
+EventsExecutor spun by the test. Only the signal test starts the node as a process.
 """
 
 from __future__ import annotations
@@ -34,13 +34,15 @@ from msbs_estimator.estimator_node import EstimatorNode
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement
 from msbs_plant import rig_protocol as rp
 from msbs_plant.bridge_node import BridgeNode
-from msbs_plant.graph import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE, overrides
+from msbs_plant.graph import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE, make_executor, \
+    overrides
 from msbs_plant.params import ParamError
 from msbs_plant.plant import Plant
 from msbs_plant.rig_emulator import TABLE as RIG_TABLE
 from msbs_plant.rig_emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
 from msbs_plant.rig_link import DROP_REASONS, LinkState
 from msbs_plant.sensors import CcdSensor
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -94,20 +96,46 @@ def params_for(cls: type, values: dict, **extra: object) -> dict:
 
 
 @pytest.fixture
-def add_node(ros_context: Any, ros_executor: Any) -> Iterator[Callable[..., Any]]:
-    """add_node(cls, **params): an msbs node in the test's context and executor."""
+def executor(ros_context: Any) -> Iterator[Any]:
+    """The graph's own executor choice (EventsExecutor, served with spin_once)."""
+    ex = make_executor("events", ros_context)
+    yield ex
+    ex.shutdown()
+
+
+@pytest.fixture
+def add_node(ros_context: Any, executor: Any) -> Iterator[Callable[..., Any]]:
+    """add_node(cls, **params): an msbs node (or, for a name, a plain Node) in the test's
+    context and executor; destroyed after the test."""
     nodes: list[Any] = []
 
-    def factory(cls: type, **params: object) -> Any:
-        node = cls(context=ros_context, parameter_overrides=overrides(params))
+    def factory(cls: type | str, **params: object) -> Any:
+        if isinstance(cls, str):
+            node = Node(cls, context=ros_context)
+        else:
+            node = cls(context=ros_context, parameter_overrides=overrides(params))
         nodes.append(node)
-        ros_executor.add_node(node)
+        executor.add_node(node)
         return node
 
     yield factory
     for node in reversed(nodes):
-        ros_executor.remove_node(node)
+        executor.remove_node(node)
         node.destroy_node()
+
+
+@pytest.fixture
+def spin_until(executor: Any) -> Callable[..., bool]:
+    """spin_until(predicate, timeout_sec): spin the test's executor until it holds."""
+    def spin(predicate: Callable[[], bool], timeout_sec: float = 10.0) -> bool:
+        deadline = time.monotonic() + timeout_sec
+        while not predicate():
+            if time.monotonic() >= deadline:
+                return False
+            executor.spin_once(timeout_sec=0.02)
+        return True
+
+    return spin
 
 
 @dataclass
@@ -133,10 +161,10 @@ class Listener:
 
 
 @pytest.fixture
-def listen(make_node: Callable[..., Any]) -> Callable[..., Listener]:
+def listen(add_node: Callable[..., Any]) -> Callable[..., Listener]:
     def factory(*topics: str) -> Listener:
         out = Listener()
-        node = out.node = make_node("listener")
+        node = out.node = add_node("listener")
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100000,
                          reliability=ReliabilityPolicy.RELIABLE)
         if POSITION in topics:
@@ -210,7 +238,7 @@ def test_graph_against_the_emulator_holds_the_rod_and_matches_the_simulator(
     """bridge + rig_emulator (lockstep) + estimator + controller under the square load:
     the rod stays in the gap and its swing is the offline simulator's, within 10 %."""
     values = sim_settings("paper-sim", "square", "dfcf")
-    duration = 2.0  # the load switches on at 1 s: one whole "on" half of the square wave
+    duration = 3.0  # one whole period of the square load: on at 1 s, off at 2 s
     g = graph(values, duration)
     start = time.perf_counter()
     assert spin_until(lambda: not g.thread.is_alive(), 120.0)
@@ -380,11 +408,11 @@ def fake_rig() -> Iterator[FakeRig]:
 
 
 def test_commands_never_exceed_u_max_and_bad_ones_go_out_as_zero(
-        add_node: Callable[..., Any], make_node: Callable[..., Any], fake_rig: FakeRig,
+        add_node: Callable[..., Any], fake_rig: FakeRig,
         spin_until: Callable[..., bool]) -> None:
     bridge = add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0)
     fake_rig.host = bridge.link.address
-    pub = make_node("commander").create_publisher(CoilCommand, COMMAND, 10)
+    pub = add_node("commander").create_publisher(CoilCommand, COMMAND, 10)
     assert spin_until(lambda: pub.get_subscription_count() >= 1, 5.0)
     fake_rig.sample(7)
     assert spin_until(lambda: bridge.link.state is LinkState.OK, 5.0)
@@ -438,7 +466,7 @@ def test_bad_start_up_parameters_are_refused_naming_them(
 
 
 def test_a_rig_step_of_all_ones_cannot_break_the_estop(
-        add_node: Callable[..., Any], make_node: Callable[..., Any], fake_rig: FakeRig,
+        add_node: Callable[..., Any], fake_rig: FakeRig,
         spin_until: Callable[..., bool]) -> None:
     """A well-formed SAMPLE with step 2^64-1 (the wire's "no step"): published, and the
     e-stop and the stale 0 V still go out (regression: RigLink.last_step)."""
@@ -446,7 +474,7 @@ def test_a_rig_step_of_all_ones_cannot_break_the_estop(
     fake_rig.host = bridge.link.address
     fake_rig.sample(rp.NO_STEP)
     assert spin_until(lambda: bridge.link.counters.stale_events == 1, 5.0)
-    node = make_node("caller")
+    node = add_node("caller")
     client = node.create_client(Trigger, "/plant/estop")
     assert client.wait_for_service(timeout_sec=5.0)
     future = client.call_async(Trigger.Request())
@@ -465,8 +493,7 @@ def test_process_sends_zero_volt_and_exits_cleanly_on_signal(sig: signal.Signals
                                                              fake_rig: FakeRig) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "msbs_plant.bridge_node", "--ros-args", "-p", "bind_port:=0",
-         "-p", f"rig_port:={fake_rig.port}", "-p", "sample_timeout:=5.0",
-         "-p", "executor:=single"],
+         "-p", f"rig_port:={fake_rig.port}", "-p", "sample_timeout:=5.0"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     try:
         fake_rig.sock.settimeout(20.0)
