@@ -578,3 +578,19 @@ def test_live_bridge_fuzz(add_node: Callable[..., Any], listen: Callable[..., Li
         assert same(i[1], s.measured_current) and i[2] == s.current_valid
         assert same(st.position, s.measured_position) and st.voltage == s.voltage
         assert st.in_gap == (not s.status & rp.ST_OUT_OF_GAP)
+
+
+def test_a_second_position_publisher_is_flagged(add_node: Callable[..., Any],
+                                                listen: Callable[..., Listener],
+                                                fake_rig: FakeRig,
+                                                spin_until: Callable[..., bool]) -> None:
+    """On a rig the bridge is the CCD: a ccd_sensor (or anything) also publishing the
+    position would feed the loop a second stream, and the diagnostics say so."""
+    add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port)
+    seen = listen()
+    assert spin_until(lambda: bool(seen.diagnostics), 3.0)
+    assert seen.diag()["position_publishers"] == "1"
+    add_node("ccd_sensor").create_publisher(PositionMeasurement, POSITION, 10)
+    assert spin_until(lambda: seen.diag().get("position_publishers") == "2", 5.0)
+    level, message, _ = seen.diagnostics[-1]
+    assert level == 1 and "do not run ccd_sensor with the bridge" in message

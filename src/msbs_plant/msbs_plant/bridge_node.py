@@ -383,11 +383,22 @@ class BridgeNode(LoopNode):
                 "forwarded": self.forwarded, "held": self.held,
                 "bad_commands": self.bad_commands, "stale_markers": self.markers,
                 "reader_errors": self.loop_errors, **link.diagnostics()}
+            # On a rig the bridge is the CCD: a second publisher (a ccd_sensor started
+            # by habit) would feed the loop simulated positions.
+            n_pos = self.count_publishers(POSITION)
+            fields["position_publishers"] = n_pos
+            extra = (f"{n_pos - 1} other node(s) publish {POSITION}: do not run ccd_sensor "
+                     "with the bridge") if n_pos > 1 else ""
+            if extra or self._states.get("position_publishers"):
+                self.note("position_publishers", extra, extra or f"only the bridge publishes "
+                          f"{POSITION} again", WARN if extra else OK)
             last = link.last_sample
             if link.estopped:
                 return ERROR, f"e-stopped ({link.estop_reason}): 0 V until ~/rearm", fields
             if last is not None and last.status & rp.ST_OUT_OF_GAP:
                 return ERROR, "the rod left the coil gap", fields
+            if extra:
+                return WARN, extra, fields
             if link.state is LinkState.STALE:
                 return WARN, "link stale: no valid sample, commanding 0 V", fields
             if link.state is LinkState.WAITING:
