@@ -28,13 +28,10 @@ test: setup
 lint: setup
 	@$(IN_ENV) ruff check .
 
-# Until the demo lands: the smallest simulation the CLI offers, if it exists yet.
+# The main job: the paper's scenarios on the ROS graph (lockstep, separate processes),
+# bags in bags/demo-<time>/, figures and the comparison table in reports/ (~3 min).
 demo: setup
-	@if $(IN_ENV) python -c 'import msbs_bringup.cli' 2>/dev/null; then \
-		$(IN_ENV) msbs sim; \
-	else \
-		echo "demo: msbs_bringup.cli is not there yet; the workspace is set up (make test)"; \
-	fi
+	@$(IN_ENV) msbs demo --out reports
 
 bench: setup
 	@shopt -s nullglob; scripts=(bench/*.py); \

@@ -31,13 +31,16 @@ class Case:
     sets: tuple[str, ...] = ()
 
 
+# Durations keep the whole demo near 3 minutes on a 2-core machine (lockstep across
+# processes runs ~700 steps/s there). k_m = 0 of Fig. 8 is the PID run: DFCF with k_m = 0
+# is the PID, and its estimator runs all the same.
 CASES = (
-    Case("fig4-pid-calm", "paper-sim", "none", "pid", 4.0),
-    *(Case(f"{s}-{c}", "paper-sim", s, c, 6.0)
-      for s in ("square", "random") for c in ("pid", "dfcf", "leso")),
-    *(Case(f"fig8-km{km}", "paper-sim", "square", "dfcf", 6.0, (f"k_m={km}",))
-      for km in (0, 100, 105)),
-    *(Case(f"rig-step-{c}", "rig", "step", c, 4.0) for c in ("pid", "dfcf", "leso")),
+    Case("fig4-pid-calm", "paper-sim", "none", "pid", 3.0),
+    *(Case(f"square-{c}", "paper-sim", "square", c, 6.0) for c in ("pid", "dfcf", "leso")),
+    *(Case(f"random-{c}", "paper-sim", "random", c, 4.0) for c in ("pid", "dfcf", "leso")),
+    *(Case(f"fig8-km{km}", "paper-sim", "square", "dfcf", 4.0, (f"k_m={km}",))
+      for km in (100, 105)),
+    *(Case(f"rig-step-{c}", "rig", "step", c, 3.0) for c in ("pid", "dfcf", "leso")),
 )
 
 # The paper's figures (mm, max - min of x), model page Section 6.
@@ -85,8 +88,8 @@ def figures(runs: dict[str, Run], out: Path) -> list[Path]:
         ("fig7_square_position.png", plots.position,
          pick("square-pid", "square-dfcf", "square-leso"), "Fig. 7: square load"),
         ("fig8_km_estimates.png", plots.disturbance,
-         pick("fig8-km0", "square-dfcf", "fig8-km100", "fig8-km105"),
-         "Fig. 8: disturbance estimate against k_m (0, 90, 100, 105 V/N)"),
+         pick("square-pid", "square-dfcf", "fig8-km100", "fig8-km105"),
+         "Fig. 8: disturbance estimate against k_m (PID = 0, 90, 100, 105 V/N)"),
         ("fig9_random_position.png", plots.position,
          pick("random-pid", "random-dfcf", "random-leso"), "Fig. 9: random load (0.4 N)"),
         ("fig11_rig_step_position.png", plots.position,
@@ -101,7 +104,24 @@ def figures(runs: dict[str, Run], out: Path) -> list[Path]:
     return made
 
 
+def linear_stable(case: Case) -> bool:
+    """The core's small-signal check for the case's settings (a loop past the Fig. 8
+    threshold limit-cycles inside the gap, so the run alone does not flag it)."""
+    from msbs_controller.stability import spectral_radius
+    from msbs_plant.params import parse_assignment
+
+    from msbs_bringup.simulator import settings
+
+    over = dict(parse_assignment(s) for s in case.sets)
+    return spectral_radius(settings(case.preset, case.scenario, case.controller, over)) < 1.0
+
+
 def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
+    cases = {c.name: c for c in CASES}
+
+    def stable(name: str, m: dict[str, object]) -> bool:
+        return bool(m["stable"]) and linear_stable(cases[name])
+
     rows: list[dict[str, object]] = []
     for group, metric in (("square", "swing_mm"), ("random", "swing_mm"),
                           ("rig-step", "max_dev_mm")):
@@ -117,18 +137,18 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
             paper_pid = PAPER[group]["pid"]
             rows.append({
                 "case": f"{group}-{c}", "metric": metric, "ours_mm": ours,
-                "paper_mm": paper, "stable": m["stable"],
+                "paper_mm": paper, "stable": stable(f"{group}-{c}", m),
                 "ours_vs_pid": None if c == "pid" or not base_mm else reduction(base_mm, ours),
                 "paper_vs_pid": None if c == "pid" or paper is None
                 else reduction(paper_pid, paper),
             })
-    for km in (0, 100, 105):
+    for km in (100, 105):
         run = runs.get(f"fig8-km{km}")
         if run is not None:
             m = run.metrics()
             rows.append({"case": f"fig8-km{km}", "metric": "swing_mm", "ours_mm": m["swing_mm"],
-                         "paper_mm": None, "stable": m["stable"], "ours_vs_pid": None,
-                         "paper_vs_pid": None,
+                         "paper_mm": None, "stable": stable(f"fig8-km{km}", m),
+                         "ours_vs_pid": None, "paper_vs_pid": None,
                          "estimate_rms_err_N": m["disturbance_est_rms_N"]})
 
     def pct(v: object) -> str:
@@ -137,11 +157,16 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
     def mm(v: object) -> str:
         return "" if v is None else f"{float(v):.2f}"  # type: ignore[arg-type]
 
-    lines = ["| case | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID | stable |",
-             "|---|---|---|---|---|---|---|"]
+    def note(r: dict[str, object]) -> str:
+        err = r.get("estimate_rms_err_N")
+        return "" if err is None else f"estimate error {float(err):.2f} N rms"  # type: ignore[arg-type]
+
+    lines = ["| case | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID | stable "
+             "| note |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['case']} | {r['metric']} | {mm(r['ours_mm'])} | {mm(r['paper_mm'])}"
-                     f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} | {r['stable']} |")
+                     f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} | {r['stable']} "
+                     f"| {note(r)} |")
     return "\n".join(lines), rows
 
 

@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -21,8 +22,9 @@ def position(runs: Sequence[Run], path: Path, title: str = "Position") -> Path:
     ax.set_xlabel("time [s]")
     ax.set_ylabel("x [mm]")
     ax.set_title(title)
+    loaded = max(runs, key=lambda r: float(np.ptp(r.f_d)) if len(r.f_d) else 0.0)
     twin = ax.twinx()
-    twin.plot(runs[0].t, runs[0].f_d, color="0.6", lw=0.7, label="disturbance")
+    twin.plot(loaded.t, loaded.f_d, color="0.6", lw=0.7, label="disturbance")
     twin.set_ylabel("f_d [N]", color="0.4")
     ax.legend(loc="upper right", fontsize=8)
     return _save(fig, path)

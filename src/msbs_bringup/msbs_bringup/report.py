@@ -26,14 +26,17 @@ class Run:
     x: np.ndarray
     target: np.ndarray
     f_d: np.ndarray
-    f_hat: np.ndarray | None  # None when the controller did not compensate (PID)
+    f_hat: np.ndarray | None  # None when the bag has no estimates
     current: np.ndarray
     voltage: np.ndarray
     in_gap: np.ndarray
+    compensating: bool  # the controller used the estimate (not the PID baseline)
 
     def metrics(self) -> dict[str, object]:
         stable = bool(np.all(self.in_gap) and np.all(np.isfinite(self.x)))
-        out = metrics.compute(self.t, self.x, self.target, self.f_d, self.f_hat, stable)
+        # As `msbs sim`: the estimate error counts only where the estimate is used.
+        f_hat = self.f_hat if self.compensating else None
+        out = metrics.compute(self.t, self.x, self.target, self.f_d, f_hat, stable)
         out["sim_s"] = float(len(self.t) * (self.t[1] - self.t[0])) if len(self.t) > 1 else 0.0
         return out
 
@@ -70,21 +73,23 @@ def load_run(path: str | Path, name: str | None = None) -> Run:
     t = steps.astype(float) * dt  # the plant's step 0 is t = 0, as in `msbs sim`
     target = np.full(len(steps), np.nan)
     f_hat = None
+    compensating = False
     if COMMAND in series:
         cmd = series[COMMAND]
         if "target" in cmd:
             target = _by_step(steps, cmd["sample_index"], cmd["target"])
-        compensating = ("compensation_mode" in cmd and np.any(cmd["compensation_mode"] != 0))
-        if compensating and ESTIMATE in series:
-            est = series[ESTIMATE]
-            f_hat = _by_step(steps, est["sample_index"], est["disturbance_estimate"])
+        compensating = bool("compensation_mode" in cmd and np.any(cmd["compensation_mode"] != 0))
+    if ESTIMATE in series:
+        est = series[ESTIMATE]
+        f_hat = _by_step(steps, est["sample_index"], est["disturbance_estimate"])
     if np.all(np.isnan(target)):
         raise bag.BagReadError(f"bag {path}: no controller target in {COMMAND}")
     target = _fill(target)
     if f_hat is not None:
         f_hat = _fill(f_hat)
     return Run(name or path.name, t, st["position"][order], target, st["disturbance"][order],
-               f_hat, st["current"][order], st["voltage"][order], st["in_gap"][order])
+               f_hat, st["current"][order], st["voltage"][order], st["in_gap"][order],
+               compensating)
 
 
 def _fill(a: np.ndarray) -> np.ndarray:
