@@ -1,0 +1,87 @@
+"""Shared by the bench scripts: the machine, per-process CPU/RSS sampling, JSON output."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def machine() -> dict[str, object]:
+    return {"platform": platform.platform(), "python": platform.python_version(),
+            "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M")}
+
+
+def write(name: str, data: dict[str, object]) -> Path:
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / f"{name}.json"
+    path.write_text(json.dumps({"machine": machine(), **data}, indent=2) + "\n")
+    print(f"wrote {path}")
+    return path
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def _sample(pid: int) -> tuple[str, float, int] | None:
+    """(executable name, CPU seconds, peak RSS kB) of a live process."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            argv = f.read().split(b"\0")
+        with open(f"/proc/{pid}/status") as f:
+            hwm = next(int(line.split()[1]) for line in f if line.startswith("VmHWM"))
+    except (OSError, StopIteration):
+        return None
+    exe = next((Path(a.decode()).name for a in argv[1:2] if a), Path(argv[0].decode()).name)
+    cpu = (int(fields[11]) + int(fields[12])) / TICK
+    return exe, cpu, hwm
+
+
+def run_sampled(argv: list[str], timeout: float) -> tuple[subprocess.CompletedProcess, dict]:
+    """Run `argv`, sampling its child processes every 0.25 s: per executable the CPU
+    seconds, peak RSS and lifetime (the last sample before each exits)."""
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen: dict[int, dict[str, object]] = {}
+    end = time.monotonic() + timeout
+    while proc.poll() is None and time.monotonic() < end:
+        for pid in _children(proc.pid):
+            s = _sample(pid)
+            if s is None:
+                continue
+            rec = seen.setdefault(pid, {"exe": s[0], "first": time.monotonic()})
+            rec.update(cpu_s=s[1], rss_peak_kb=s[2], last=time.monotonic())
+        time.sleep(0.25)
+    if proc.poll() is None:
+        proc.kill()
+    out, err = proc.communicate()
+    per: dict[str, dict[str, float]] = {}
+    for rec in seen.values():
+        life = max(float(rec["last"]) - float(rec["first"]), 1e-9)  # type: ignore[arg-type]
+        per[str(rec["exe"])] = {"cpu_s": float(rec["cpu_s"]),  # type: ignore[arg-type]
+                                "cpu_pct": 100.0 * float(rec["cpu_s"]) / life,  # type: ignore[arg-type]
+                                "rss_peak_mb": int(rec["rss_peak_kb"]) / 1024.0}  # type: ignore[call-overload]
+    return subprocess.CompletedProcess(argv, proc.returncode, out, err), per
+
+
+def msbs(*args: str) -> list[str]:
+    return [sys.executable, "-m", "msbs_bringup.cli", *args]
