@@ -532,7 +532,7 @@ def test_live_bridge_fuzz(add_node: Callable[..., Any], listen: Callable[..., Li
     sent = 0
     start = time.perf_counter()
 
-    @settings(max_examples=50, deadline=None, derandomize=True, database=None)
+    @settings(max_examples=90, deadline=None, derandomize=True, database=None)
     @given(mutations)
     def run(m: Mutations) -> None:
         nonlocal sent
@@ -555,7 +555,8 @@ def test_live_bridge_fuzz(add_node: Callable[..., Any], listen: Callable[..., Li
             assert c.received == sent
 
     run()
-    assert spin_until(lambda: len(seen.state) == bridge.forwarded == c.samples, 10.0)
+    assert spin_until(lambda: len(seen.position) == len(seen.current) == len(seen.state)
+                      == bridge.forwarded == c.samples, 10.0)
     wall = time.perf_counter() - start
     assert bridge.loop_errors == 0 and bridge._thread.is_alive()  # nothing escaped
     bridge.stop_link()  # its last 0 V: under whatever limit the fuzzed HELLOs announced
