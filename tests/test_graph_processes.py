@@ -14,7 +14,6 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("rclpy")
 
 from msbs_bringup.simulator import settings, simulate  # noqa: E402
 

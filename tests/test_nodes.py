@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("rclpy")
+import rclpy  # noqa: F401,E402 - the node graph needs it; a missing rclpy fails, never skips
 
 import yaml  # noqa: E402
 from msbs_bringup import metrics  # noqa: E402
