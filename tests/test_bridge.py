@@ -206,14 +206,16 @@ class Graph:
 
 @pytest.fixture
 def graph(add_node: Callable[..., Any]) -> Iterator[Callable[..., Graph]]:
-    """graph(values, duration=None, **emulator): lockstep rig emulator (thread) + bridge +
-    estimator + controller, running; stopped after the test."""
+    """graph(values, duration=None, bridge_params=None, **emulator): lockstep rig emulator
+    (thread) + bridge + estimator + controller, running; stopped after the test."""
     running: list[Graph] = []
 
-    def factory(values: dict, duration: float | None = None, **emu_kw: Any) -> Graph:
+    def factory(values: dict, duration: float | None = None,
+                bridge_params: dict | None = None, **emu_kw: Any) -> Graph:
         emu, lines = rig(values, mode="lockstep", **emu_kw)
         bridge = add_node(BridgeNode, **params_for(BridgeNode, values, lockstep=True,
-                                                   bind_port=0, rig_port=emu.address[1]))
+                                                   bind_port=0, rig_port=emu.address[1],
+                                                   **(bridge_params or {})))
         emu.set_host(*bridge.link.address)
         add_node(EstimatorNode, **params_for(EstimatorNode, values, lockstep=True))
         add_node(ControllerNode, **params_for(ControllerNode, values, lockstep=True))
@@ -239,7 +241,9 @@ def test_graph_against_the_emulator_holds_the_rod_and_matches_the_simulator(
     the rod stays in the gap and its swing is the offline simulator's, within 10 %."""
     values = sim_settings("paper-sim", "square", "dfcf")
     duration = 3.0  # one whole period of the square load: on at 1 s, off at 2 s
-    g = graph(values, duration)
+    # Generous timeouts: a descheduled test process must not turn into 0 V steps that
+    # the offline loop does not have.
+    g = graph(values, duration, {"sample_timeout": 5.0}, lockstep_timeout=2.0)
     start = time.perf_counter()
     assert spin_until(lambda: not g.thread.is_alive(), 120.0)
     wall = time.perf_counter() - start
@@ -284,6 +288,7 @@ def test_silence_commands_zero_flags_stale_then_recovers(
                       and not emu.cmd.flags & rp.CMD_ENABLE, 2.0)
     # The sample that did not come is published invalid, and the controller answers it
     # with its safe output.
+    assert spin_until(lambda: any(not p[2] for p in seen.position), 2.0)
     marker = next(p for p in seen.position if not p[2])
     i_marker = seen.position.index(marker)
     assert math.isnan(marker[1]) and marker[0] == seen.position[i_marker - 1][0] + 1
@@ -376,7 +381,9 @@ def test_each_injected_fault_is_counted_and_never_published(
     elif kind == "reorder":
         assert others.pop("out_of_order") == inj.faulted - inj.flushed > 0
     elif kind == "corrupt":
-        assert sum(others.pop(r) for r in DECODE_REASONS) == inj.faulted
+        # Two of the 1-3 flips can hit one byte and cancel (~1e-4 per datagram): such a
+        # datagram is intact and rightly accepted.
+        assert 0 <= inj.faulted - sum(others.pop(r) for r in DECODE_REASONS) <= 1
     elif kind in ("truncate", "oversize"):
         assert others.pop(kind + "d") == inj.faulted
     else:  # dropped datagrams never arrive: gaps in the steps, nothing counted
