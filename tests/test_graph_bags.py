@@ -30,6 +30,11 @@ def msbs(*args: str, timeout: float = 400.0) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=timeout)
 
 
+# A loaded machine can stall a step past the plant's 0.5 s lockstep timeout, and the plant
+# then resends the step (a documented duplicate); these tests want exact counts.
+LOCKSTEP = ("--lockstep", "--set", "lockstep_timeout=60")
+
+
 def record(path: Path, *extra: str, duration: float = 2.0) -> dict[str, Any]:
     proc = msbs("run", "--json", "--quiet", "--scenario", "square", "--controller", "dfcf",
                 "--duration", str(duration), "--bag", str(path), *extra)
@@ -41,7 +46,7 @@ def record(path: Path, *extra: str, duration: float = 2.0) -> dict[str, Any]:
 def test_lockstep_bag_holds_every_step_with_the_right_types_and_values(
         tmp_path: Path, storage: str) -> None:
     path = tmp_path / "run"
-    record(path, "--lockstep", "--storage", storage)
+    record(path, *LOCKSTEP, "--storage", storage)
     info = bag.bag_info(path)
     assert info.complete and info.storage == storage
     steps = 4000
@@ -66,7 +71,7 @@ def test_lockstep_bag_holds_every_step_with_the_right_types_and_values(
 
 def test_report_writes_plots_and_metrics_equal_to_msbs_sim(tmp_path: Path) -> None:
     path = tmp_path / "square-dfcf"
-    record(path, "--lockstep", duration=3.0)
+    record(path, *LOCKSTEP, duration=3.0)
     out = tmp_path / "report"
     proc = msbs("report", str(path), "--out", str(out))
     assert proc.returncode == 0, proc.stderr
