@@ -67,7 +67,9 @@ def load_run(path: str | Path, name: str | None = None) -> Run:
     if STATE not in series:
         raise bag.BagReadError(f"bag {path}: no {STATE} messages, nothing to report")
     st = series[STATE]
-    order = np.argsort(st["step"], kind="stable")
+    # One row per step: a lockstep plant resends a step after its timeout (same values).
+    _, first = np.unique(st["step"], return_index=True)
+    order = first[np.argsort(st["step"][first], kind="stable")]
     steps = st["step"][order]
     dt = _period(st["stamp_ns"][order], steps)
     t = steps.astype(float) * dt  # the plant's step 0 is t = 0, as in `msbs sim`
