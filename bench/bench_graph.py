@@ -35,7 +35,16 @@ def latencies(path: Path) -> dict[str, float]:
     pos_rx = dict(zip(pos["sample_index"].tolist(), pos["log_time_ns"].tolist(), strict=True))
     tick = dict(zip(st["step"].tolist(), st["stamp_ns"].tolist(), strict=True))
     sample_to_cmd, tick_to_cmd = [], []
+    answered: set[int] = set()
+    repeats = 0
     for k, rx in zip(cmd["sample_index"].tolist(), cmd["log_time_ns"].tolist(), strict=True):
+        # Only the first command naming sample k answers it: the controller's stale-input
+        # watchdog repeats the last index every stale_timeout periods (all the more once
+        # the plant has stopped), and those repeats would count as ever longer latencies.
+        if k in answered:
+            repeats += 1
+            continue
+        answered.add(k)
         if k in pos_rx:
             sample_to_cmd.append(rx - pos_rx[k])
         if k in tick:
@@ -47,7 +56,9 @@ def latencies(path: Path) -> dict[str, float]:
     return {"sample_to_command_us_p50": pct(a, 50), "sample_to_command_us_p99": pct(a, 99),
             "sample_to_command_us_max": float(a.max()) if a.size else float("nan"),
             "tick_to_command_us_p50": pct(b, 50), "tick_to_command_us_p99": pct(b, 99),
-            "tick_jitter_us_p99": pct(jitter, 99), "commands_recorded": int(a.size)}
+            "tick_jitter_us_p99": pct(jitter, 99), "commands_recorded": int(a.size),
+            "repeated_commands": repeats,
+            "safe_output_commands": int(np.count_nonzero(cmd["safe_output"]))}
 
 
 def real_time(executor: str, duration: float, controller: str) -> dict[str, object]:
@@ -94,7 +105,8 @@ def show_rt(r: dict[str, object]) -> None:
           f"{r['sample_to_command_us_p50']:.0f}/{r['sample_to_command_us_p99']:.0f}/"
           f"{r['sample_to_command_us_max']:.0f} us (target p99 < 500), tick->command p50/p99 "
           f"{r['tick_to_command_us_p50']:.0f}/{r['tick_to_command_us_p99']:.0f} us, tick "
-          f"jitter p99 {r['tick_jitter_us_p99']:.0f} us, swing {r['swing_mm']:.2f} mm")
+          f"jitter p99 {r['tick_jitter_us_p99']:.0f} us, swing {r['swing_mm']:.2f} mm, "
+          f"{r['safe_output_commands']} safe-output commands")
     for exe, p in sorted(r["processes"].items()):  # type: ignore[union-attr]
         print(f"      {exe:<22} CPU {p['cpu_pct']:5.1f} %  peak RSS {p['rss_peak_mb']:6.1f} MB")
 

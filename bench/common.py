@@ -68,8 +68,10 @@ def run_sampled(argv: list[str], timeout: float) -> tuple[subprocess.CompletedPr
             s = _sample(pid)
             if s is None:
                 continue
-            rec = seen.setdefault(pid, {"exe": s[0], "first": time.monotonic()})
-            rec.update(cpu_s=s[1], rss_peak_kb=s[2], last=time.monotonic())
+            rec = seen.setdefault(pid, {"first": time.monotonic()})
+            # The name from the latest sample: one taken between fork and exec shows the
+            # runner's own argv (`-m`), which would hide that node under the wrong name.
+            rec.update(exe=s[0], cpu_s=s[1], rss_peak_kb=s[2], last=time.monotonic())
         time.sleep(0.25)
     if proc.poll() is None:
         proc.kill()

@@ -263,11 +263,13 @@ class Polled:
     the moment it is used, so it is taken then, without a callback.
     """
 
-    __slots__ = ("sub", "msg_type")
+    __slots__ = ("sub", "msg_type", "single")
 
     def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile) -> None:
         self.sub = node.create_subscription(msg_type, topic, _not_executed, qos)
         self.msg_type = msg_type
+        # KEEP_LAST(1) holds at most the newest message: one take is the whole of latest().
+        self.single = qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1
 
     def take(self) -> object | None:
         """The oldest message not taken yet, or None."""
@@ -278,6 +280,8 @@ class Polled:
 
     def latest(self) -> object | None:
         """The newest message not taken yet (older ones are dropped), or None."""
+        if self.single:
+            return self.take()
         last = None
         while (m := self.take()) is not None:
             last = m

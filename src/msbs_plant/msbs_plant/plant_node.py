@@ -129,16 +129,16 @@ class PlantNode(LoopNode):
 
     # ---------------------------------------------------------------- the loop
     def _publish(self) -> None:
-        """Publish step k: /clock (lockstep), the current sample, then the true state."""
+        """Publish step k: the current sample, the true state, then /clock (lockstep).
+
+        /clock goes last: it only moves the nodes' sim clocks (their diagnostics stamps),
+        while the state starts the CCD -> controller -> plant chain, which would otherwise
+        wait behind one /clock publish here and one /clock dispatch in the CCD node."""
         p = self.plant
         k = p.k
         self.f_d = f_d = self.profile(k * self.dt)
         ns = k * self.period_ns if self.lockstep else time.time_ns()
         sec, nsec = divmod(ns, 1_000_000_000)
-        if self.clock_out is not None:
-            c = self.clock_msg.clock
-            c.sec, c.nanosec = sec, nsec
-            self.clock_out.publish(self.clock_msg)
         i_m, i_ok = self.amp.sample(p.i)
         cm = self.current_msg
         cm.header.stamp.sec, cm.header.stamp.nanosec = sec, nsec
@@ -158,6 +158,10 @@ class PlantNode(LoopNode):
         s.in_gap = p.in_gap
         s.current_limited = p.current_limited
         self.state_out.publish(s)
+        if self.clock_out is not None:
+            c = self.clock_msg.clock
+            c.sec, c.nanosec = sec, nsec
+            self.clock_out.publish(self.clock_msg)
 
     def _advance(self, u: float) -> None:
         if self.complete:
@@ -216,10 +220,10 @@ class PlantNode(LoopNode):
         self.note("lockstep_wait", k, f"lockstep: no command for step {k} within "
                                       f"{self.values['lockstep_timeout']} s; resending step {k}",
                   WARN)
-        if self.clock_out is not None:
-            self.clock_out.publish(self.clock_msg)
         self.current_out.publish(self.current_msg)
         self.state_out.publish(self.state_msg)
+        if self.clock_out is not None:
+            self.clock_out.publish(self.clock_msg)
 
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
