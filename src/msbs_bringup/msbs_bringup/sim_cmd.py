@@ -42,7 +42,7 @@ def run_one(args: argparse.Namespace, extra: dict[str, object]) -> dict[str, obj
 
 
 def _fmt(v: object) -> str:
-    return f"{v:.3f}" if isinstance(v, float) else str(v)
+    return f"{v:.6g}" if isinstance(v, float) else str(v)  # 0.99985 must not print as 1.000
 
 
 def run(args: argparse.Namespace) -> int:

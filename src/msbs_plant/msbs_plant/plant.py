@@ -84,25 +84,18 @@ class Plant:
         h = self.h
         h2 = 0.5 * h
         x, v, i = self.x, self.v, self.i
-
-        def di(i_: float) -> float:
-            d = (u - r * i_) * inv_l
-            if (i_ >= imax and d > 0.0) or (i_ <= -imax and d < 0.0):
-                return 0.0
-            return d
-
         for _ in range(self.n):
             a1 = (gain(x) * i - f_d) * inv_m
-            c1 = di(i)
+            c1 = _di(u, r, inv_l, imax, i)
             x2, v2, i2 = x + h2 * v, v + h2 * a1, i + h2 * c1
             a2 = (gain(x2) * i2 - f_d) * inv_m
-            c2 = di(i2)
+            c2 = _di(u, r, inv_l, imax, i2)
             x3, v3, i3 = x + h2 * v2, v + h2 * a2, i + h2 * c2
             a3 = (gain(x3) * i3 - f_d) * inv_m
-            c3 = di(i3)
+            c3 = _di(u, r, inv_l, imax, i3)
             x4, v4, i4 = x + h * v3, v + h * a3, i + h * c3
             a4 = (gain(x4) * i4 - f_d) * inv_m
-            c4 = di(i4)
+            c4 = _di(u, r, inv_l, imax, i4)
             x += h * (v + 2.0 * v2 + 2.0 * v3 + v4) / 6.0
             v += h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0
             i += h * (c1 + 2.0 * c2 + 2.0 * c3 + c4) / 6.0
@@ -118,3 +111,11 @@ class Plant:
         i_inf = u / self.R
         i = i_inf + (self.i - i_inf) * math.exp(-self.R * self.dt / self.L)
         return max(-self.i_max, min(self.i_max, i))
+
+
+def _di(u: float, r: float, inv_l: float, imax: float, i: float) -> float:
+    """dI/dt of the coil; the chopper's current limit stops it pushing |I| past i_max."""
+    d = (u - r * i) * inv_l
+    if (i >= imax and d > 0.0) or (i <= -imax and d < 0.0):
+        return 0.0
+    return d
