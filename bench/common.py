@@ -53,6 +53,8 @@ def _sample(pid: int) -> tuple[str, float, int] | None:
     except (OSError, StopIteration):
         return None
     exe = next((Path(a.decode()).name for a in argv[1:2] if a), Path(argv[0].decode()).name)
+    if b"--nodes" in argv[:-1]:  # a loop_container: name it by its nodes
+        exe += "[" + argv[argv.index(b"--nodes") + 1].decode() + "]"
     cpu = (int(fields[11]) + int(fields[12])) / TICK
     return exe, cpu, hwm
 

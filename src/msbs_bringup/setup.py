@@ -27,6 +27,7 @@ setup(
         "console_scripts": [
             "msbs = msbs_bringup.cli:main",
             "recorder = msbs_bringup.recorder_node:main",
+            "loop_container = msbs_bringup.container:main",
         ],
     },
 )

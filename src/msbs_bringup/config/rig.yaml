@@ -6,6 +6,8 @@ plant:
     preset: rig
     lockstep: false
     executor: events
+    thread_priority: 0
+    lock_memory: false
     lockstep_timeout: 0.5
     duration: 0.0
     wait_monitors: 0
@@ -41,6 +43,8 @@ ccd_sensor:
     preset: rig
     lockstep: false
     executor: events
+    thread_priority: 0
+    lock_memory: false
     ccd_noise: 2.0e-06
     ccd_resolution: 2.5e-06
     ccd_latency: 0
@@ -52,6 +56,8 @@ disturbance_estimator:
     preset: rig
     lockstep: false
     executor: events
+    thread_priority: 0
+    lock_memory: false
     estimator: td
     r0: 2000.0
     h: 0.0005
@@ -72,6 +78,8 @@ controller:
     preset: rig
     lockstep: false
     executor: events
+    thread_priority: 0
+    lock_memory: false
     stale_timeout: 2.0
     target: 0.156
     k_p: 530.0

@@ -38,6 +38,14 @@ NODES = (
     ("msbs_controller", "dfcf_controller", "controller",
      "msbs_controller.controller_node:ControllerNode"),
 )
+# --compose: the node names of each process. "pairs" is the rig split: the plant side
+# (plant + CCD; on a rig, the hardware bridge) and the control side (estimator +
+# controller), one process hop per direction; "all" is the whole loop in one process.
+LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
+    "none": (("plant",), ("ccd_sensor",), ("disturbance_estimator",), ("controller",)),
+    "pairs": (("plant", "ccd_sensor"), ("disturbance_estimator", "controller")),
+    "all": (("plant", "ccd_sensor", "disturbance_estimator", "controller"),),
+}
 START_TIMEOUT_S = 60.0  # until the plant publishes step 0
 GRACE_S = 5.0
 
@@ -104,16 +112,31 @@ def params_yaml(params: dict[str, dict[str, Value]], title: str) -> str:
             + yaml.safe_dump(doc, sort_keys=False, default_flow_style=False))
 
 
-def commands(params: dict[str, dict[str, Value]]) -> list[tuple[str, list[str]]]:
-    """(node, argv) for each node, as `ros2 run <pkg> <exe> --ros-args -p ...`."""
+def commands(params: dict[str, dict[str, Value]], compose: str = "none"
+             ) -> list[tuple[str, list[str]]]:
+    """(process, argv) for each process of the `compose` layout: a node alone as
+    `ros2 run <pkg> <exe> --ros-args -p ...`, several as `ros2 run msbs_bringup
+    loop_container --nodes a,b --ros-args -p ...` with the union of their parameters
+    (the nodes agree on every name they share)."""
     from msbs_plant.graph import ros_value
 
+    where = {name: (pkg, exe) for pkg, exe, name, _target in NODES}
     out = []
-    for pkg, exe, name, _target in NODES:
-        argv = [str(executable(pkg, exe)), "--ros-args"]
-        for k, v in params[name].items():
+    for group in LAYOUTS[compose]:
+        if len(group) == 1:
+            argv = [str(executable(*where[group[0]])), "--ros-args"]
+        else:
+            argv = [str(executable("msbs_bringup", "loop_container")), "--nodes",
+                    ",".join(group), "--ros-args"]
+        merged: dict[str, Value] = {}
+        for name in group:
+            for k, v in params[name].items():
+                if merged.setdefault(k, v) != v:
+                    raise RunError(f"{'+'.join(group)}: nodes disagree on {k} "
+                                   f"({merged[k]!r} vs {v!r}); run them apart")
+        for k, v in merged.items():
             argv += ["-p", f"{k}:={ros_value(v)}"]
-        out.append((name, argv))
+        out.append(("+".join(group), argv))
     return out
 
 
@@ -127,6 +150,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="any model or node parameter (repeatable)")
+    p.add_argument("--compose", choices=tuple(LAYOUTS), default="none",
+                   help="none: one process per node (as ros2 run); pairs: plant+CCD and "
+                        "estimator+controller, two processes; all: the loop in one process")
     p.add_argument("--executor", choices=("events", "single"), default="events",
                    help="executor of every node (single: SingleThreadedExecutor)")
     p.add_argument("--bag", metavar="DIR", help="record every /msbs topic to this bag")
@@ -260,10 +286,11 @@ def _num(text: str | None) -> float | int | None:
 def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
     keep = ("mean_rate_hz", "deadline_misses", "late_commands", "lockstep_timeouts",
             "skipped_samples", "stale_events", "invalid_samples", "saturated_cycles",
-            "safe_cycles")
+            "safe_cycles", "scheduling")
     out = {}
     for name, kv in sorted(diag.items()):
-        out[name] = {k: v for k, v in kv.items() if k in keep or k.startswith("sent:")}
+        out[name] = {k: v for k, v in kv.items()
+                     if k in keep or k.startswith(("sent:", "loop_", "sample_to_command_"))}
     return out
 
 
@@ -283,7 +310,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     params = node_parameters(values, extra)
     try:
-        cmds = commands(params)
+        cmds = commands(params, args.compose)
         recorder = None
         if args.bag:
             recorder = _recorder_argv(args)
@@ -394,7 +421,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     bad = [p for p in nodes + ([rec] if rec else []) if p.returncode not in (0, None)]
     if bad and not failure:
         failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in bad)
-    summary.update(mode="lockstep" if args.lockstep else "real time",
+    summary.update(mode="lockstep" if args.lockstep else "real time", compose=args.compose,
                    preset=args.preset, scenario=args.scenario, controller=args.controller,
                    nodes=_node_lines(monitor.diagnostics),
                    exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},

@@ -20,12 +20,13 @@ when the core's small-signal check finds the would-be loop unstable.
 
 from __future__ import annotations
 
+import time
 
 from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, DisturbanceEstimate, \
     PositionMeasurement
 from msbs_plant.graph import COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK, POSITION, \
-    WARN, LoopNode, LoopStats, main_for
+    WARN, Latency, LoopNode, LoopStats, main_for
 from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, Value, spec
 from std_srvs.srv import Trigger
 
@@ -78,6 +79,10 @@ class ControllerNode(LoopNode):
         self.est_f = [0.0] * RING
         self.answered_k = -1
         self.stats = LoopStats(self.dt, deadlines=not self.lockstep)
+        # Real time: sample stamp (the instant x(k) held) -> command handed to DDS.
+        self.latency = Latency()
+        self.y_stamp_ns = 0
+        self.y_rx_ns = 0  # steady clock, of the last position sample
         self.counts = {"stale_events": 0, "invalid_samples": 0, "saturated_cycles": 0,
                        "safe_cycles": 0, "skipped_samples": 0}
         self._window = dict(self.counts)
@@ -138,6 +143,9 @@ class ControllerNode(LoopNode):
             self._try_lockstep()
             return
         self.watchdog.reset()  # type: ignore[union-attr]
+        st = msg.header.stamp
+        self.y_stamp_ns = st.sec * 1_000_000_000 + st.nanosec
+        self.y_rx_ns = time.monotonic_ns()
         c = self.current_in.latest()  # type: ignore[attr-defined]
         if c is not None:
             self._on_current(c)
@@ -167,6 +175,8 @@ class ControllerNode(LoopNode):
             cmd = self.ctl.safe(STATUS_STALE_INPUT)
         else:
             cmd = self.ctl.update(self.y, self.y_ok, self.i, self.i_ok, self.f_hat)
+        if not self.lockstep:
+            self.latency.add(time.time_ns() - self.y_stamp_ns)
         self._send(cmd, k, None)
 
     def _send(self, c: Command, k: int, stamp: object) -> None:
@@ -200,6 +210,8 @@ class ControllerNode(LoopNode):
         """No position sample for `stale_timeout` periods (real time)."""
         if self.y_k < 0 or self.ctl.estopped:
             return  # nothing sent yet (the plant holds 0 V), or e-stopped already
+        if time.monotonic_ns() - self.y_rx_ns < self.stale * self.dt * 1e9:
+            return  # a timer event queued just before a sample re-armed the watchdog
         c = self.current_in.latest()  # type: ignore[attr-defined]
         if c is not None:
             self._on_current(c)
@@ -263,7 +275,8 @@ class ControllerNode(LoopNode):
         self._window = dict(c)
         m = self.msg
         fields: dict[str, object] = {
-            **self.stats.fields(), "sample": self.answered_k, **c, "status": int(m.status),
+            **self.stats.fields(), **self.latency.fields("sample_to_command"),
+            "sample": self.answered_k, **c, "status": int(m.status),
             "safe_output": m.safe_output, "estopped": self.ctl.estopped,
             "voltage": m.voltage, "compensation": self.values["compensation"],
             "estimator": self.estimator_kind}

@@ -29,6 +29,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from msbs_plant import realtime
 from msbs_plant.params import DEFAULT_PRESET, PRESETS, ParamError, ParamSpec, ParamTable, \
     Value, check_preset, spec
 
@@ -54,6 +55,11 @@ GRAPH_PARAMS = ParamTable((
     spec("executor", "", "events", None, None,
          "events: rclpy.experimental.EventsExecutor (fast); single: SingleThreadedExecutor",
          ("events", "single")),
+    spec("thread_priority", "", 0, 0, 99,
+         "0: normal scheduling; 1-99: SCHED_FIFO at this priority for every thread of the "
+         "node's process (a real-time rig; needs root or CAP_SYS_NICE, else a warning)"),
+    spec("lock_memory", "", False, None, None,
+         "mlockall the node's process, so the loop never waits for a page fault"),
 ))
 
 
@@ -254,6 +260,47 @@ class LoopStats:
                 "cycles": self.cycles, "deadline_misses": self.misses}
 
 
+class Latency:
+    """Latencies in a histogram (10 us bins up to 100 ms; longer ones in the last bin):
+    O(1) and allocation-free per sample at 2 kHz, p50 / p99 / max since the start."""
+
+    BIN_NS = 10_000
+    BINS = 10_000
+
+    __slots__ = ("counts", "n", "max_ns")
+
+    def __init__(self) -> None:
+        self.counts = [0] * (self.BINS + 1)
+        self.n = 0
+        self.max_ns = 0
+
+    def add(self, ns: int) -> None:
+        if ns < 0:
+            ns = 0  # clocks of two processes a few us apart
+        self.counts[min(ns // self.BIN_NS, self.BINS)] += 1
+        self.n += 1
+        if ns > self.max_ns:
+            self.max_ns = ns
+
+    def percentile_us(self, q: float) -> float:
+        """Upper edge of the bin holding the q-th percentile (NaN with no samples)."""
+        if not self.n:
+            return math.nan
+        rank = q / 100.0 * self.n
+        seen = 0
+        for i, c in enumerate(self.counts):
+            seen += c
+            if seen >= rank and c:
+                return (i + 1) * self.BIN_NS / 1e3 if i < self.BINS else self.max_ns / 1e3
+        return self.max_ns / 1e3
+
+    def fields(self, name: str) -> dict[str, object]:
+        return {f"{name}_p50_us": self.percentile_us(50.0),
+                f"{name}_p99_us": self.percentile_us(99.0),
+                f"{name}_max_us": self.max_ns / 1e3 if self.n else math.nan,
+                f"{name}_samples": self.n}
+
+
 class Polled:
     """A subscription whose messages are taken on demand instead of dispatched.
 
@@ -263,20 +310,24 @@ class Polled:
     the moment it is used, so it is taken then, without a callback.
     """
 
-    __slots__ = ("sub", "msg_type", "single")
+    __slots__ = ("sub", "msg_type", "single", "received_ns")
 
     def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile) -> None:
         self.sub = node.create_subscription(msg_type, topic, _not_executed, qos)
         self.msg_type = msg_type
         # KEEP_LAST(1) holds at most the newest message: one take is the whole of latest().
         self.single = qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1
+        self.received_ns = 0  # when DDS received the message last taken (system clock)
 
     def take(self) -> object | None:
         """The oldest message not taken yet, or None."""
         handle = self.sub.handle
         with handle:
             got = handle.take_message(self.msg_type, False)
-        return None if got is None else got[0]
+        if got is None:
+            return None
+        self.received_ns = got[1]["received_timestamp"]
+        return got[0]
 
     def latest(self) -> object | None:
         """The newest message not taken yet (older ones are dropped), or None."""
@@ -329,6 +380,7 @@ class LoopNode(Node):
         self._flaps: dict[str, tuple[float, int, int, str, bytes]] = {}
         self._passive: Node | None = None
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.scheduling = "other"  # set by spin_nodes once the process is configured
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self._diag_msg = DiagnosticArray()
         self._diag_status = DiagnosticStatus(name=self.get_fully_qualified_name().lstrip("/"),
@@ -422,6 +474,7 @@ class LoopNode(Node):
         st.level = level
         st.message = message
         values = [KeyValue(key=k, value=_text(v)) for k, v in fields.items()]
+        values.append(KeyValue(key="scheduling", value=self.scheduling))
         values += [KeyValue(key="sent:" + o.topic, value=str(o.sent)) for o in self.outlets]
         st.values = values
         self._diag_msg.header.stamp = self.get_clock().now().to_msg()
@@ -463,14 +516,43 @@ def make_executor(kind: str, context: object, log: Callable[[str], None] | None 
     return SingleThreadedExecutor(context=context)
 
 
-def main_for(node_class: type[LoopNode], args: list[str] | None = None) -> int:
-    """Run one node in its own process until Ctrl-C/SIGTERM; exit 0 without a traceback,
-    2 with a one-line message when its parameters are refused at start-up.
+def configure_process(nodes: list[LoopNode]) -> None:
+    """Scheduling and memory locking for the process, from its nodes' `thread_priority`
+    (the highest) and `lock_memory` (any); a refusal is a warning, not a failure, so the
+    same command runs on a laptop and on the rig."""
+    log = nodes[0].get_logger()
+    priority = max(int(n.values["thread_priority"]) for n in nodes)  # type: ignore[call-overload]
+    if any(bool(n.values["lock_memory"]) for n in nodes):
+        why = realtime.lock_memory()
+        if why:
+            log.warning(why)
+    if priority:
+        why = realtime.set_fifo_priority(priority)
+        if why:
+            log.warning(f"{why}: running with normal scheduling")
+    policy, prio = realtime.scheduling()
+    text = f"{policy} {prio}" if prio else policy
+    for n in nodes:
+        n.scheduling = text
 
-    The signals only set a flag, so the node can still log its final counts while its
-    context is valid (rclpy's own handlers would shut the context down first). The loop
-    spins with spin_once: EventsExecutor.spin() of rclpy 7.1 never returns here and runs
-    no timers, while spin_once serves the same events at the same rate.
+
+def main_for(node_class: type[LoopNode], args: list[str] | None = None) -> int:
+    """Run one node in its own process (see spin_nodes)."""
+    return spin_nodes((node_class,), args)
+
+
+def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = None
+               ) -> int:
+    """Run nodes on one executor in this process until Ctrl-C/SIGTERM; exit 0 without a
+    traceback, 2 with a one-line message when their parameters are refused at start-up.
+
+    Several nodes in one process (a composed graph) exchange messages inside one DDS
+    participant, without a process hop; each still has its own name, parameters,
+    services and diagnostics. The signals only set a flag, so the nodes can still log
+    their final counts while the context is valid (rclpy's own handlers would shut the
+    context down first). The loop spins with spin_once: EventsExecutor.spin() of rclpy
+    7.1 never returns here and runs no timers, while spin_once serves the same events at
+    the same rate.
     """
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
@@ -481,15 +563,19 @@ def main_for(node_class: type[LoopNode], args: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    node: LoopNode | None = None
+    nodes: list[LoopNode] = []
     executor = None
     code = 0
     try:
-        node = node_class()
-        executor = make_executor(str(node.values["executor"]), node.context,
-                                 node.get_logger().warning)
-        executor.add_node(node)  # type: ignore[attr-defined]
-        context = node.context
+        for cls in node_classes:
+            nodes.append(cls())  # type: ignore[call-arg]
+        kinds = {str(n.values["executor"]) for n in nodes}
+        executor = make_executor("events" if kinds == {"events"} else "single",
+                                 nodes[0].context, nodes[0].get_logger().warning)
+        for n in nodes:
+            executor.add_node(n)  # type: ignore[attr-defined]
+        configure_process(nodes)
+        context = nodes[0].context
         while not stop and context.ok():
             executor.spin_once(timeout_sec=0.1)  # type: ignore[attr-defined]
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -498,10 +584,11 @@ def main_for(node_class: type[LoopNode], args: list[str] | None = None) -> int:
         print(f"{os.path.basename(sys.argv[0])}: {exc}", file=sys.stderr)
         code = 2
     finally:
-        if node is not None:
-            node.close()
-            if executor is not None:
-                executor.shutdown()  # type: ignore[attr-defined]
-            node.destroy_node()
+        for n in nodes:
+            n.close()
+        if executor is not None:
+            executor.shutdown()  # type: ignore[attr-defined]
+        for n in nodes:
+            n.destroy_node()
         rclpy.try_shutdown()
     return code

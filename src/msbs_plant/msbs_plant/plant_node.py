@@ -18,7 +18,8 @@ from rosgraph_msgs.msg import Clock
 
 from msbs_plant.disturbance import make_profile
 from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK,
-                              POSITION, STATE, WARN, LoopNode, LoopStats, main_for)
+                              POSITION, STATE, WARN, Latency, LoopNode, LoopStats,
+                              main_for)
 from msbs_plant.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamTable,
                                spec)
 from msbs_plant.plant import Plant
@@ -39,6 +40,7 @@ CURRENT_SENSOR_PARAMS = SENSOR_PARAMS.subset(("current_noise", "sensor_seed"))
 # The loop the plant waits for before step 0: topic -> (publishers, subscribers) in the
 # graph. The current goes to the estimator and the controller, the position too.
 LOOP = {STATE: (1, 1), CURRENT: (1, 2), POSITION: (1, 2), ESTIMATE: (1, 1), COMMAND: (1, 1)}
+TICK_RING = 16  # real time: publish times of the last steps, for the loop latency
 # Once the graph shows the loop, endpoints between the other nodes may still be matching.
 SETTLE_S = 0.25
 
@@ -66,6 +68,10 @@ class PlantNode(LoopNode):
         self.complete = False
         self._set_last_step()
         self.stats = LoopStats(self.dt, deadlines=not self.lockstep)
+        # Real time: the tick that published state k -> the command answering k received
+        # here (the whole loop: plant -> CCD -> controller -> plant).
+        self.loop_latency = Latency()
+        self.tick_ns = [0] * TICK_RING
         self._window = (0, 0, 0)
         self._progress_at = 0
         self._ready_since: float | None = None
@@ -138,6 +144,7 @@ class PlantNode(LoopNode):
         k = p.k
         self.f_d = f_d = self.profile(k * self.dt)
         ns = k * self.period_ns if self.lockstep else time.time_ns()
+        self.tick_ns[k % TICK_RING] = ns
         sec, nsec = divmod(ns, 1_000_000_000)
         i_m, i_ok = self.amp.sample(p.i)
         cm = self.current_msg
@@ -189,9 +196,14 @@ class PlantNode(LoopNode):
                                         f"({(self.plant.k + 1) * self.dt:g} s simulated)")
 
     def _tick(self) -> None:
-        m = self.command_in.latest()  # type: ignore[union-attr]
+        polled = self.command_in
+        m = polled.latest()  # type: ignore[union-attr]
         if m is not None:
             self._on_command(m)
+            age = self.plant.k - m.sample_index
+            if 0 <= age < TICK_RING:
+                self.loop_latency.add(polled.received_ns  # type: ignore[union-attr]
+                                      - self.tick_ns[m.sample_index % TICK_RING])
         if self.cmd_k != self.plant.k:
             self.late += 1  # the command answering this step did not arrive within T_s
         self._advance(self.u)
@@ -257,7 +269,7 @@ class PlantNode(LoopNode):
             "mode": "lockstep" if self.lockstep else "real time",
             "running": self.running, "complete": self.complete, "step": p.k,
             "sim_time_s": p.k * self.dt,
-            **self.stats.fields(),
+            **self.stats.fields(), **self.loop_latency.fields("loop"),
             "late_commands": self.late, "lockstep_timeouts": self.timeouts,
             "bad_commands": self.bad_commands, "in_gap": p.in_gap,
             "current_limited": p.current_limited, "voltage": p.u, "position": p.x}
