@@ -26,6 +26,7 @@ from msbs_controller.dfcf import STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK, 
     STATUS_STALE_INPUT  # noqa: E402
 from msbs_plant import graph  # noqa: E402
 from msbs_plant.params import PRESETS  # noqa: E402
+from msbs_interfaces.msg import CoilCommand  # noqa: E402
 
 DT = 0.0005
 
@@ -130,7 +131,7 @@ def test_k_m_change_mid_run_changes_the_behaviour(make_graph: Callable[..., Grap
     changed_at = g.monitor.last_step
     g.run_to(3999)
     assert ctl.ctl.k_m == 0.0 and ctl.get_parameter("k_m").value == 0.0
-    assert ctl.msg.compensation_mode == ctl.msg.MODE_VOLTAGE and ctl.msg.target == 0.12
+    assert ctl.mode == CoilCommand.MODE_VOLTAGE and ctl.target == 0.12
     x = g.x()
     same = simulate(values, 2.0).x
     assert x[:changed_at] == same[:changed_at]  # before the change: the k_m = 90 run

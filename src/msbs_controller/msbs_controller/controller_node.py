@@ -21,12 +21,14 @@ when the core's small-signal check finds the would-be loop unstable.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, DisturbanceEstimate, \
     PositionMeasurement
 from msbs_plant.graph import COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK, POSITION, \
     WARN, Latency, LoopNode, LoopStats, main_for
+from msbs_plant import wire
 from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, Value, spec
 from std_srvs.srv import Trigger
 
@@ -40,6 +42,7 @@ NODE_PARAMS = ParamTable((
          "safe output when no position (or current) sample came for this many control "
          "periods"),
 ))
+PACK_COMMAND = wire.codec(CoilCommand).pack
 RING = 8  # lockstep: estimates of the last RING samples (estimate k may overtake position k)
 
 MODES = {"none": CoilCommand.MODE_NONE, "voltage": CoilCommand.MODE_VOLTAGE,
@@ -82,12 +85,16 @@ class ControllerNode(LoopNode):
         # Real time: sample stamp (the instant x(k) held) -> command handed to DDS.
         self.latency = Latency()
         self.y_stamp_ns = 0
+        self.stamp = (0, 0)  # of the last position sample: every command carries it
         self.y_rx_ns = 0  # steady clock, of the last position sample
         self.counts = {"stale_events": 0, "invalid_samples": 0, "saturated_cycles": 0,
                        "safe_cycles": 0, "skipped_samples": 0}
         self._window = dict(self.counts)
         self.status = -1  # of the last command sent; a change is logged once
-        self.msg = CoilCommand()
+        self.last = Command(safe_output=False)  # the last command sent
+        self.raw = b""  # ... as published (a lockstep resend repeats it)
+        self.target = 0.0
+        self.mode = CoilCommand.MODE_NONE
         self._describe_mode()
         self.out = self.outlet(CoilCommand, COMMAND)
         # Lockstep: every input is executed in order. Real time: only the position is; the
@@ -113,14 +120,14 @@ class ControllerNode(LoopNode):
         self.watchdog = self.create_timer(self.stale * self.dt, self._watch, clock=self.steady)
 
     # ---------------------------------------------------------------- inputs
-    def _on_current(self, msg: CoilCurrent) -> None:
+    def _on_current(self, msg: Any) -> None:
         self.i = msg.current
         self.i_ok = msg.valid
         self.i_k = msg.sample_index
         if self.lockstep:
             self._try_lockstep()
 
-    def _on_estimate(self, msg: DisturbanceEstimate) -> None:
+    def _on_estimate(self, msg: Any) -> None:
         self.f_hat = f = msg.disturbance_estimate
         k = msg.sample_index
         self.est_k[k % RING] = k
@@ -130,21 +137,20 @@ class ControllerNode(LoopNode):
         if self.lockstep:
             self._try_lockstep()
 
-    def _on_position(self, msg: PositionMeasurement) -> None:
+    def _on_position(self, msg: Any) -> None:
         k = msg.sample_index
         if self.lockstep and k == self.answered_k:  # a lockstep resend: repeat the answer
-            self.out.publish(self.msg)
+            self.out.publish(self.raw)
             return
         self.y = msg.position
         self.y_ok = msg.valid
         self.y_k = k
-        self.msg.header.stamp = msg.header.stamp
+        self.stamp = (msg.stamp_sec, msg.stamp_nanosec)
         if self.lockstep:
             self._try_lockstep()
             return
         self.watchdog.reset()  # type: ignore[union-attr]
-        st = msg.header.stamp
-        self.y_stamp_ns = st.sec * 1_000_000_000 + st.nanosec
+        self.y_stamp_ns = msg.stamp_sec * 1_000_000_000 + msg.stamp_nanosec
         self.y_rx_ns = time.monotonic_ns()
         c = self.current_in.latest()  # type: ignore[attr-defined]
         if c is not None:
@@ -177,18 +183,9 @@ class ControllerNode(LoopNode):
             cmd = self.ctl.update(self.y, self.y_ok, self.i, self.i_ok, self.f_hat)
         if not self.lockstep:
             self.latency.add(time.time_ns() - self.y_stamp_ns)
-        self._send(cmd, k, None)
+        self._send(cmd, k)
 
-    def _send(self, c: Command, k: int, stamp: object) -> None:
-        m = self.msg
-        if stamp is not None:
-            m.header.stamp = stamp
-        m.sample_index = k
-        m.voltage = c.voltage
-        m.current_reference = c.current_reference
-        m.compensation = c.compensation
-        m.saturated = c.saturated
-        m.safe_output = c.safe_output
+    def _send(self, c: Command, k: int) -> None:
         self.answered_k = k
         counts = self.counts
         if c.saturated:
@@ -203,8 +200,11 @@ class ControllerNode(LoopNode):
             level = OK if c.status == STATUS_OK else ERROR if c.status == STATUS_ESTOP else WARN
             self.note("status", c.status, f"{STATUS_TEXT[c.status]} (sample {k})", level)
             self.status = c.status
-        m.status = c.status
-        self.out.publish(m)
+        self.last = c
+        self.raw = raw = PACK_COMMAND(*self.stamp, "", k, c.voltage, c.current_reference,
+                                      c.compensation, c.saturated, c.safe_output, c.status,
+                                      self.target, self.mode)
+        self.out.publish(raw)
 
     def _watch(self) -> None:
         """No position sample for `stale_timeout` periods (real time)."""
@@ -215,11 +215,11 @@ class ControllerNode(LoopNode):
         c = self.current_in.latest()  # type: ignore[attr-defined]
         if c is not None:
             self._on_current(c)
-        self._send(self.ctl.safe(STATUS_STALE_INPUT), max(self.i_k, self.answered_k), None)
+        self._send(self.ctl.safe(STATUS_STALE_INPUT), max(self.i_k, self.answered_k))
 
     def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.ctl.estop()
-        self._send(self.ctl.safe(STATUS_ESTOP), max(self.answered_k, 0), None)
+        self._send(self.ctl.safe(STATUS_ESTOP), max(self.answered_k, 0))
         response.success = True
         response.message = STATUS_TEXT[STATUS_ESTOP]
         return response
@@ -259,8 +259,8 @@ class ControllerNode(LoopNode):
 
     def _describe_mode(self) -> None:
         """The command's target and compensation mode: set when they change, not per cycle."""
-        self.msg.target = float(self.values["target"])  # type: ignore[arg-type]
-        self.msg.compensation_mode = MODES[str(self.values["compensation"])]
+        self.target = float(self.values["target"])  # type: ignore[arg-type]
+        self.mode = MODES[str(self.values["compensation"])]
 
     def apply_params(self, changed: set[str]) -> None:
         self.ctl.configure(self.values)
@@ -273,7 +273,7 @@ class ControllerNode(LoopNode):
         c = self.counts
         new = {k: c[k] - self._window[k] for k in c}
         self._window = dict(c)
-        m = self.msg
+        m = self.last
         fields: dict[str, object] = {
             **self.stats.fields(), **self.latency.fields("sample_to_command"),
             "sample": self.answered_k, **c, "status": int(m.status),

@@ -11,7 +11,10 @@ sample (a short transient of f_d_hat).
 
 from __future__ import annotations
 
+from typing import Any
+
 from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
+from msbs_plant import wire
 from msbs_plant.graph import CURRENT, ESTIMATE, GRAPH_PARAMS, OK, POSITION, WARN, LoopNode, \
     LoopStats, main_for
 from msbs_plant.params import ParamTable
@@ -19,6 +22,7 @@ from msbs_plant.params import ParamTable
 from msbs_estimator.estimators import make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS
 
+PACK_ESTIMATE = wire.codec(DisturbanceEstimate).pack
 RING = 8  # steps of current samples kept for pairing with a later position
 
 
@@ -29,7 +33,8 @@ class EstimatorNode(LoopNode):
     def __init__(self, node_name: str = "disturbance_estimator", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
         self.est = make_estimator(self.values)
-        self.msg = DisturbanceEstimate(estimator=self.est.name)
+        self.raw = b""  # the last estimate as published
+        self.stamp = (0, 0)  # of the position sample being estimated from
         self.y = 0.0
         self.y_ok = False
         self.y_k = -1
@@ -50,7 +55,7 @@ class EstimatorNode(LoopNode):
                            else self.polled(CoilCurrent, CURRENT))
         self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
 
-    def _on_current(self, msg: CoilCurrent) -> None:
+    def _on_current(self, msg: Any) -> None:
         k = msg.sample_index
         j = k % RING
         self.cur_k[j] = k
@@ -60,15 +65,15 @@ class EstimatorNode(LoopNode):
         if self.lockstep and self.y_k == k and k != self.done_k:
             self._estimate()
 
-    def _on_position(self, msg: PositionMeasurement) -> None:
+    def _on_position(self, msg: Any) -> None:
         k = msg.sample_index
         if k == self.done_k:  # a lockstep resend: repeat the estimate of this sample
-            self.out.publish(self.msg)
+            self.out.publish(self.raw)
             return
         self.y = msg.position
         self.y_ok = msg.valid
         self.y_k = k
-        self.msg.header.stamp = msg.header.stamp
+        self.stamp = (msg.stamp_sec, msg.stamp_nanosec)
         if not self.lockstep:
             c = self.current_in.latest()  # type: ignore[union-attr]
             if c is not None:
@@ -90,19 +95,13 @@ class EstimatorNode(LoopNode):
         f_hat = est.update(self.y, self.cur_i[j], self.y_ok and self.cur_ok[j])
         if not est.valid:
             self.invalid += 1
-        m = self.msg
-        m.sample_index = k
-        m.position_filtered = est.position
-        m.velocity = est.velocity
-        m.acceleration = est.acceleration
-        m.em_force_estimate = est.em_force
-        m.disturbance_estimate = f_hat
-        m.valid = est.valid
-        self.out.publish(m)
+        self.raw = raw = PACK_ESTIMATE(*self.stamp, "", k, est.name, est.position,
+                                       est.velocity, est.acceleration, est.em_force, f_hat,
+                                       est.valid)
+        self.out.publish(raw)
 
     def apply_params(self, changed: set[str]) -> None:
         self.est = make_estimator(self.values)
-        self.msg.estimator = self.est.name
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         skipped, invalid = self._window

@@ -9,13 +9,17 @@ offline simulator's timing, in real time and lockstep alike.
 
 from __future__ import annotations
 
+from typing import Any
+
 from msbs_interfaces.msg import PlantState, PositionMeasurement
 
 from msbs_plant.graph import GRAPH_PARAMS, OK, POSITION, STATE, WARN, LoopNode, LoopStats, \
     main_for
+from msbs_plant import wire
 from msbs_plant.params import PLANT_PARAMS, SENSOR_PARAMS, ParamTable
 from msbs_plant.sensors import CcdSensor
 
+PACK_POSITION = wire.codec(PositionMeasurement).pack
 CCD_PARAMS = SENSOR_PARAMS.subset(
     tuple(n for n in SENSOR_PARAMS.names() if n != "current_noise"))
 
@@ -27,7 +31,7 @@ class CcdNode(LoopNode):
     def __init__(self, node_name: str = "ccd_sensor", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
         self.ccd = CcdSensor(self.values)
-        self.msg = PositionMeasurement()
+        self.raw = b""  # the last sample as published
         self.last_k = -1
         self.skipped = 0
         self.invalid = 0
@@ -37,11 +41,10 @@ class CcdNode(LoopNode):
         self.out = self.outlet(PositionMeasurement, POSITION)
         self.state_in = self.inlet(PlantState, STATE, self._on_state)
 
-    def _on_state(self, s: PlantState) -> None:
+    def _on_state(self, s: Any) -> None:
         k = s.step
-        m = self.msg
         if k == self.last_k:  # a lockstep resend: repeat the sample, never re-draw it
-            self.out.publish(m)
+            self.out.publish(self.raw)
             return
         if self.last_k >= 0 and k > self.last_k + 1:
             self.skipped += k - self.last_k - 1
@@ -50,11 +53,9 @@ class CcdNode(LoopNode):
         y, ok = self.ccd.sample(s.position)
         if not ok:
             self.invalid += 1
-        m.header.stamp = s.header.stamp
-        m.sample_index = k
-        m.position = y
-        m.valid = ok
-        self.out.publish(m)
+        # Stamped with the plant's tick: the instant x(k) held, which the sample measures.
+        self.raw = raw = PACK_POSITION(s.stamp_sec, s.stamp_nanosec, "", k, y, ok)
+        self.out.publish(raw)
 
     def apply_params(self, changed: set[str]) -> None:
         ccd = CcdSensor(self.values)

@@ -15,6 +15,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
+from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -29,7 +30,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from msbs_plant import realtime
+from msbs_plant import realtime, wire
 from msbs_plant.params import DEFAULT_PRESET, PRESETS, ParamError, ParamSpec, ParamTable, \
     Value, check_preset, spec
 
@@ -201,7 +202,8 @@ def overrides(values: Mapping[str, Value]) -> list[Parameter]:
 # --------------------------------------------------------------------------- diagnostics
 
 class Outlet:
-    """A publisher that counts what it sent (compared against what a recorder stored)."""
+    """A publisher that counts what it sent (compared against what a recorder stored).
+    `publish` takes a message or its serialized bytes (a wire codec's `pack`)."""
 
     __slots__ = ("pub", "topic", "sent")
 
@@ -307,29 +309,44 @@ class Polled:
     At 2 kHz the executor's dispatch of a callback is the main cost of an input; a
     latest-value input (the plant's command at its tick, the controller's estimate and
     the estimator's current when a position arrives) only needs the newest message at
-    the moment it is used, so it is taken then, without a callback.
+    the moment it is used, so it is taken then, without a callback. Messages are taken
+    serialized and unpacked by the wire codec (a record with the message's flat fields);
+    a malformed one is counted in `malformed`, passed to `on_error`, and skipped.
     """
 
-    __slots__ = ("sub", "msg_type", "single", "received_ns")
+    __slots__ = ("sub", "msg_type", "single", "received_ns", "unpack", "malformed",
+                 "on_error")
 
-    def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile) -> None:
-        self.sub = node.create_subscription(msg_type, topic, _not_executed, qos)
+    def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile,
+                 on_error: Callable[[str, Exception], None] | None = None) -> None:
+        self.sub = node.create_subscription(msg_type, topic, _not_executed, qos, raw=True)
         self.msg_type = msg_type
         # KEEP_LAST(1) holds at most the newest message: one take is the whole of latest().
         self.single = qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1
         self.received_ns = 0  # when DDS received the message last taken (system clock)
+        self.unpack = wire.codec(msg_type).unpack
+        self.malformed = 0
+        self.on_error = on_error
 
-    def take(self) -> object | None:
+    def take(self) -> Any:
         """The oldest message not taken yet, or None."""
         handle = self.sub.handle
-        with handle:
-            got = handle.take_message(self.msg_type, False)
-        if got is None:
-            return None
-        self.received_ns = got[1]["received_timestamp"]
-        return got[0]
+        while True:
+            with handle:
+                got = handle.take_message(self.msg_type, True)
+            if got is None:
+                return None
+            try:
+                rec = self.unpack(got[0])
+            except wire.WireError as exc:
+                self.malformed += 1
+                if self.on_error is not None:
+                    self.on_error(self.sub.topic_name, exc)
+                continue
+            self.received_ns = got[1]["received_timestamp"]
+            return rec
 
-    def latest(self) -> object | None:
+    def latest(self) -> Any:
         """The newest message not taken yet (older ones are dropped), or None."""
         if self.single:
             return self.take()
@@ -376,6 +393,7 @@ class LoopNode(Node):
         if self.lockstep and not self.get_parameter("use_sim_time").value:
             self.set_parameters([Parameter("use_sim_time", value=True)])
         self.outlets: list[Outlet] = []
+        self.malformed = 0  # messages on any input that did not unpack (dropped)
         self._states: dict[str, object] = {}
         self._flaps: dict[str, tuple[float, int, int, str, bytes]] = {}
         self._passive: Node | None = None
@@ -406,9 +424,22 @@ class LoopNode(Node):
         self.outlets.append(out)
         return out
 
-    def inlet(self, msg_type: type, topic: str, callback: Callable[[object], None]) -> object:
-        """An executed input: `callback` runs for every message."""
-        return self.create_subscription(msg_type, topic, callback, input_qos(self.lockstep))
+    def inlet(self, msg_type: type, topic: str, callback: Callable[[Any], None]) -> object:
+        """An executed input: `callback` runs for every message, given as its wire record
+        (taken serialized and unpacked: see msbs_plant.wire); a malformed one is counted
+        and logged, never passed on."""
+        unpack = wire.codec(msg_type).unpack
+
+        def on_raw(raw: bytes) -> None:
+            try:
+                rec = unpack(raw)
+            except wire.WireError as exc:
+                self._malformed(topic, exc)
+                return
+            callback(rec)
+
+        return self.create_subscription(msg_type, topic, on_raw, input_qos(self.lockstep),
+                                        raw=True)
 
     def polled(self, msg_type: type, topic: str, qos: QoSProfile | None = None) -> Polled:
         """An input read with take() when the node needs it, never executed."""
@@ -418,7 +449,12 @@ class LoopNode(Node):
                                  namespace=self.get_namespace(), enable_rosout=False,
                                  start_parameter_services=False)
         return Polled(self._passive, msg_type, topic,
-                      qos if qos is not None else input_qos(self.lockstep))
+                      qos if qos is not None else input_qos(self.lockstep), self._malformed)
+
+    def _malformed(self, topic: str, exc: Exception) -> None:
+        self.malformed += 1
+        self.note("malformed", str(exc), f"dropped a malformed message on {topic}: {exc}",
+                  WARN)
 
     def destroy_node(self) -> None:
         if self._passive is not None:
@@ -475,6 +511,7 @@ class LoopNode(Node):
         st.message = message
         values = [KeyValue(key=k, value=_text(v)) for k, v in fields.items()]
         values.append(KeyValue(key="scheduling", value=self.scheduling))
+        values.append(KeyValue(key="malformed_messages", value=str(self.malformed)))
         values += [KeyValue(key="sent:" + o.topic, value=str(o.sent)) for o in self.outlets]
         st.values = values
         self._diag_msg.header.stamp = self.get_clock().now().to_msg()

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState
 from rosgraph_msgs.msg import Clock
 
+from msbs_plant import wire
 from msbs_plant.disturbance import make_profile
 from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK,
                               POSITION, STATE, WARN, Latency, LoopNode, LoopStats,
@@ -40,6 +42,8 @@ CURRENT_SENSOR_PARAMS = SENSOR_PARAMS.subset(("current_noise", "sensor_seed"))
 # The loop the plant waits for before step 0: topic -> (publishers, subscribers) in the
 # graph. The current goes to the estimator and the controller, the position too.
 LOOP = {STATE: (1, 1), CURRENT: (1, 2), POSITION: (1, 2), ESTIMATE: (1, 1), COMMAND: (1, 1)}
+PACK_CURRENT = wire.codec(CoilCurrent).pack
+PACK_STATE = wire.codec(PlantState).pack
 TICK_RING = 16  # real time: publish times of the last steps, for the loop latency
 # Once the graph shows the loop, endpoints between the other nodes may still be matching.
 SETTLE_S = 0.25
@@ -75,8 +79,8 @@ class PlantNode(LoopNode):
         self._window = (0, 0, 0)
         self._progress_at = 0
         self._ready_since: float | None = None
-        self.state_msg = PlantState()
-        self.current_msg = CoilCurrent()
+        self.state_raw = b""  # step k as published (a lockstep resend repeats it)
+        self.current_raw = b""
         self.clock_msg = Clock()
         self.clock_out = self.outlet(Clock, CLOCK) if self.lockstep else None
         self.current_out = self.outlet(CoilCurrent, CURRENT)
@@ -147,24 +151,11 @@ class PlantNode(LoopNode):
         self.tick_ns[k % TICK_RING] = ns
         sec, nsec = divmod(ns, 1_000_000_000)
         i_m, i_ok = self.amp.sample(p.i)
-        cm = self.current_msg
-        cm.header.stamp.sec, cm.header.stamp.nanosec = sec, nsec
-        cm.sample_index = k
-        cm.current = i_m
-        cm.valid = i_ok
-        self.current_out.publish(cm)
-        s = self.state_msg
-        s.header.stamp.sec, s.header.stamp.nanosec = sec, nsec
-        s.step = k
-        s.position = p.x
-        s.velocity = p.v
-        s.current = p.i
-        s.voltage = p.u
-        s.em_force = p.em_force
-        s.disturbance = f_d
-        s.in_gap = p.in_gap
-        s.current_limited = p.current_limited
-        self.state_out.publish(s)
+        self.current_raw = raw = PACK_CURRENT(sec, nsec, "", k, i_m, i_ok)
+        self.current_out.publish(raw)
+        self.state_raw = raw = PACK_STATE(sec, nsec, "", k, p.x, p.v, p.i, p.u, p.em_force,
+                                          f_d, p.in_gap, p.current_limited)
+        self.state_out.publish(raw)
         if self.clock_out is not None:
             c = self.clock_msg.clock
             c.sec, c.nanosec = sec, nsec
@@ -208,7 +199,7 @@ class PlantNode(LoopNode):
             self.late += 1  # the command answering this step did not arrive within T_s
         self._advance(self.u)
 
-    def _on_command(self, msg: CoilCommand) -> None:
+    def _on_command(self, msg: Any) -> None:
         u = msg.voltage
         if not math.isfinite(u):
             self.bad_commands += 1
@@ -232,8 +223,8 @@ class PlantNode(LoopNode):
         self.note("lockstep_wait", k, f"lockstep: no command for step {k} within "
                                       f"{self.values['lockstep_timeout']} s; resending step {k}",
                   WARN)
-        self.current_out.publish(self.current_msg)
-        self.state_out.publish(self.state_msg)
+        self.current_out.publish(self.current_raw)
+        self.state_out.publish(self.state_raw)
         if self.clock_out is not None:
             self.clock_out.publish(self.clock_msg)
 

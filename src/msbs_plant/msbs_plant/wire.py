@@ -1,0 +1,160 @@
+"""The loop's messages as CDR bytes, packed and unpacked with precompiled structs.
+
+At 2 kHz rclpy's conversion between a Python message and its C form is the largest
+single cost of a hop: a take builds the message, its Header and Time through their
+Python constructors and sets every field through a property (17 % of the loop process's
+CPU in a py-spy profile), a publish reads them all back (10 %). The loop nodes therefore
+publish and take serialized messages (rclpy `publish(bytes)`, `raw=True`
+subscriptions) through a codec built from the message type's own field list, so the
+topics still carry the standard msbs_interfaces types: `ros2 topic echo`, bags and any
+typed node see no difference. tests/test_wire.py checks every codec byte for byte
+against rclpy.serialization.
+
+A message is a flat named tuple (the Header's fields as stamp_sec, stamp_nanosec,
+frame_id, then the message's own fields in order). XCDR1 (plain CDR), as Fast DDS and
+rclpy write it: a 4-byte encapsulation header (CDR little- or big-endian), each
+primitive aligned to its size (8 at most) from the end of that header, a string as a
+uint32 length including its NUL, the bytes and the NUL.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import struct
+from collections import namedtuple
+from typing import Any
+
+_PRIMITIVES = {
+    "boolean": "?", "byte": "B", "octet": "B", "char": "B", "uint8": "B", "int8": "b",
+    "uint16": "H", "int16": "h", "uint32": "I", "int32": "i", "uint64": "Q", "int64": "q",
+    "float": "f", "double": "d",
+}
+_LE = b"\x00\x01\x00\x00"  # CDR_LE encapsulation, options 0
+_STRING = "string"
+
+
+class WireError(ValueError):
+    """Bytes that are not a well-formed message of the codec's type (or values that do
+    not fit it); the message says which type and what was wrong."""
+
+
+def _flatten(type_name: str, prefix: str = "") -> list[tuple[str, str]]:
+    """[(flat name, primitive or 'string')] of a 'pkg/Type' message, nested types inlined."""
+    pkg, name = type_name.split("/")
+    cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
+    out: list[tuple[str, str]] = []
+    for field, kind in cls.get_fields_and_field_types().items():
+        flat = f"{prefix}{field}" if prefix or field != "header" else ""
+        if kind in _PRIMITIVES or kind == _STRING:
+            out.append((flat or field, kind))
+        elif "/" in kind and "[" not in kind and "<" not in kind:
+            out += _flatten(kind, f"{flat}_" if flat else "")
+        else:
+            raise TypeError(f"{type_name}.{field}: {kind} has no wire codec (sequences and "
+                            "bounded strings are not used by the loop messages)")
+    return out
+
+
+class Codec:
+    """Pack and unpack one message type: `pack(*fields) -> bytes`, `unpack(raw) -> Record`.
+
+    The fields between two strings form a segment, whose struct depends only on the
+    alignment it starts at (offset % 8), so each is compiled once per alignment seen.
+    """
+
+    def __init__(self, msg_type: type) -> None:
+        self.msg_type = msg_type
+        self.name = msg_type.__name__
+        module = msg_type.__module__.split(".")[0]
+        flat = _flatten(f"{module}/{self.name}")
+        self.fields = tuple(n for n, _ in flat)
+        self.record = namedtuple(self.name, self.fields)  # type: ignore[misc]
+        # Segments: a tuple of struct codes (fixed run) or None (a string).
+        self._segments: list[tuple[str, ...] | None] = []
+        run: list[str] = []
+        for _n, kind in flat:
+            if kind == _STRING:
+                if run:
+                    self._segments.append(tuple(run))
+                    run = []
+                self._segments.append(None)
+            else:
+                run.append(_PRIMITIVES[kind])
+        if run:
+            self._segments.append(tuple(run))
+        self._structs: dict[tuple[int, int, str], struct.Struct] = {}
+
+    def _struct(self, seg: int, align: int, order: str) -> struct.Struct:
+        key = (seg, align, order)
+        st = self._structs.get(key)
+        if st is None:
+            fmt = [order]
+            off = align
+            for code in self._segments[seg]:  # type: ignore[union-attr]
+                size = struct.calcsize(order + code)
+                pad = -off % size
+                fmt.append("x" * pad + code)
+                off += pad + size
+            st = self._structs[key] = struct.Struct("".join(fmt))
+        return st
+
+    def pack(self, *values: Any) -> bytes:
+        """The CDR bytes (little-endian) of a message with these flat field values."""
+        if len(values) != len(self.fields):
+            raise WireError(f"{self.name}: {len(values)} values for {len(self.fields)} "
+                            f"fields ({', '.join(self.fields)})")
+        parts = [_LE]
+        off = 0
+        i = 0
+        try:
+            for seg, codes in enumerate(self._segments):
+                if codes is None:
+                    text = values[i].encode("utf-8") + b"\x00"
+                    pad = -off % 4
+                    parts.append(b"\x00" * pad + struct.pack("<I", len(text)) + text)
+                    off += pad + 4 + len(text)
+                    i += 1
+                else:
+                    st = self._struct(seg, off % 8, "<")
+                    parts.append(st.pack(*values[i:i + len(codes)]))
+                    off += st.size
+                    i += len(codes)
+        except (struct.error, AttributeError, TypeError) as exc:
+            raise WireError(f"{self.name}: value {values[i]!r} for {self.fields[i]} does "
+                            f"not fit ({exc})") from None
+        return b"".join(parts)
+
+    def unpack(self, raw: bytes) -> Any:
+        """The record of serialized message `raw` (either CDR byte order)."""
+        if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
+            raise WireError(f"{self.name}: not a CDR message (encapsulation "
+                            f"{raw[:4].hex() or 'missing'})")
+        order = "<" if raw[1] == 1 else ">"
+        values: list[Any] = []
+        off = 0
+        try:
+            for seg, codes in enumerate(self._segments):
+                if codes is None:
+                    off += -off % 4
+                    (n,) = struct.unpack_from(order + "I", raw, 4 + off)
+                    start = 8 + off
+                    if n < 1 or start + n > len(raw) or raw[start + n - 1] != 0:
+                        raise WireError(f"{self.name}: string field {self.fields[len(values)]}"
+                                        f" of length {n} overruns or lacks its NUL")
+                    values.append(raw[start:start + n - 1].decode("utf-8"))
+                    off += 4 + n
+                else:
+                    st = self._struct(seg, off % 8, order)
+                    values += st.unpack_from(raw, 4 + off)
+                    off += st.size
+        except (struct.error, UnicodeDecodeError) as exc:
+            raise WireError(f"{self.name}: malformed message of {len(raw)} bytes ({exc})"
+                            ) from None
+        return self.record._make(values)
+
+
+@functools.cache
+def codec(msg_type: type) -> Codec:
+    """The one codec of `msg_type` (compiled once per process)."""
+    return Codec(msg_type)
