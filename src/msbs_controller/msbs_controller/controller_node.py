@@ -85,7 +85,6 @@ class ControllerNode(LoopNode):
         # Real time: sample stamp (the instant x(k) held) -> command handed to DDS.
         self.latency = Latency()
         self.y_stamp_ns = 0
-        self.stamp = (0, 0)  # of the last position sample: every command carries it
         self.y_rx_ns = 0  # steady clock, of the last position sample
         self.counts = {"stale_events": 0, "invalid_samples": 0, "saturated_cycles": 0,
                        "safe_cycles": 0, "skipped_samples": 0}

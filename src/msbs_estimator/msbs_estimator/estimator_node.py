@@ -34,7 +34,6 @@ class EstimatorNode(LoopNode):
         super().__init__(node_name, **kwargs)
         self.est = make_estimator(self.values)
         self.raw = b""  # the last estimate as published
-        self.stamp = (0, 0)  # of the position sample being estimated from
         self.y = 0.0
         self.y_ok = False
         self.y_k = -1

@@ -237,7 +237,7 @@ class BridgeNode(LoopNode):
 
     def _publish(self, s: rp.Sample) -> None:
         """Sample k -> /clock (lockstep), current, position, then the state."""
-        sec, nsec = self._stamp(s.step)
+        self.stamp = sec, nsec = self._stamp(s.step)
         if self.clock_out is not None:
             c = self.clock_msg.clock
             c.sec, c.nanosec = sec, nsec

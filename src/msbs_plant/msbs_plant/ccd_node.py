@@ -54,7 +54,8 @@ class CcdNode(LoopNode):
         if not ok:
             self.invalid += 1
         # Stamped with the plant's tick: the instant x(k) held, which the sample measures.
-        self.raw = raw = PACK_POSITION(s.stamp_sec, s.stamp_nanosec, "", k, y, ok)
+        self.stamp = stamp = (s.stamp_sec, s.stamp_nanosec)
+        self.raw = raw = PACK_POSITION(*stamp, "", k, y, ok)
         self.out.publish(raw)
 
     def apply_params(self, changed: set[str]) -> None:

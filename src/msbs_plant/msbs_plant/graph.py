@@ -52,7 +52,8 @@ PUBLISH_DEPTH = 1000
 GRAPH_PARAMS = ParamTable((
     spec("lockstep", "", False, None, None,
          "deterministic mode: the plant advances one period only when the command for the "
-         "current step has arrived; all nodes use /clock (sim time)"),
+         "current step has arrived; the plant publishes /clock (sim time) and every "
+         "message and diagnostic is stamped with the sim time of its step"),
     spec("executor", "", "events", None, None,
          "events: rclpy.experimental.EventsExecutor (fast); single: SingleThreadedExecutor",
          ("events", "single")),
@@ -218,13 +219,15 @@ class Outlet:
 
 
 class LoopStats:
-    """Cycle count, rates and deadline misses: in real time, a cycle that starts more than
-    1.5 periods after the previous one (lockstep has no deadlines)."""
+    """Cycle count, rates, deadline misses (in real time, a cycle that starts more than
+    1.5 periods after the previous one; lockstep has no deadlines) and, in real time, the
+    jitter of the cycle interval (|interval - period|)."""
 
-    __slots__ = ("late_ns", "cycles", "misses", "last_ns", "first_ns", "window_cycles",
-                 "window_start")
+    __slots__ = ("period_ns", "late_ns", "cycles", "misses", "last_ns", "first_ns",
+                 "window_cycles", "window_start", "jitter")
 
     def __init__(self, period_s: float, deadlines: bool = True) -> None:
+        self.period_ns = int(period_s * 1e9)
         self.late_ns = int(period_s * 1.5e9) if deadlines else 1 << 62
         self.cycles = 0
         self.misses = 0
@@ -232,12 +235,16 @@ class LoopStats:
         self.first_ns = 0
         self.window_cycles = 0
         self.window_start = time.monotonic()
+        self.jitter = Latency() if deadlines else None
 
     def cycle(self) -> None:
         now = time.monotonic_ns()
         if self.last_ns:
-            if now - self.last_ns > self.late_ns:
+            interval = now - self.last_ns
+            if interval > self.late_ns:
                 self.misses += 1
+            if self.jitter is not None:
+                self.jitter.add(abs(interval - self.period_ns))
         else:
             self.first_ns = now
         self.last_ns = now
@@ -258,8 +265,12 @@ class LoopStats:
         return (self.cycles - 1) / span if span > 0.0 else 0.0
 
     def fields(self) -> dict[str, object]:
-        return {"rate_hz": self.rate(), "mean_rate_hz": self.mean_rate(),
-                "cycles": self.cycles, "deadline_misses": self.misses}
+        out: dict[str, object] = {"rate_hz": self.rate(), "mean_rate_hz": self.mean_rate(),
+                                  "cycles": self.cycles, "deadline_misses": self.misses}
+        if self.jitter is not None:
+            out["jitter_p99_us"] = self.jitter.percentile_us(99.0)
+            out["jitter_max_us"] = self.jitter.max_ns / 1e3 if self.jitter.n else math.nan
+        return out
 
 
 class Latency:
@@ -390,8 +401,11 @@ class LoopNode(Node):
                                      self.apply_params)
         self.values = self.params.values
         self.lockstep = bool(self.values["lockstep"])
-        if self.lockstep and not self.get_parameter("use_sim_time").value:
-            self.set_parameters([Parameter("use_sim_time", value=True)])
+        # Lockstep time is the plant's step: each node stamps what it publishes (and its
+        # diagnostics) with the header stamp of the step it handles, `stamp`, rather than
+        # subscribing to /clock, which would cost every node a dispatch per step
+        # (lockstep across processes 0.66x -> 0.79x real time). use_sim_time:=true works.
+        self.stamp = (0, 0)
         self.outlets: list[Outlet] = []
         self.malformed = 0  # messages on any input that did not unpack (dropped)
         self._states: dict[str, object] = {}
@@ -514,7 +528,11 @@ class LoopNode(Node):
         values.append(KeyValue(key="malformed_messages", value=str(self.malformed)))
         values += [KeyValue(key="sent:" + o.topic, value=str(o.sent)) for o in self.outlets]
         st.values = values
-        self._diag_msg.header.stamp = self.get_clock().now().to_msg()
+        stamp = self._diag_msg.header.stamp
+        if self.lockstep and not self.get_parameter("use_sim_time").value:
+            stamp.sec, stamp.nanosec = self.stamp
+        else:
+            stamp.sec, stamp.nanosec = self.get_clock().now().seconds_nanoseconds()
         self._diag_pub.publish(self._diag_msg)
 
     def close(self) -> None:

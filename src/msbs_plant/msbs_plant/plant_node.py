@@ -149,7 +149,7 @@ class PlantNode(LoopNode):
         self.f_d = f_d = self.profile(k * self.dt)
         ns = k * self.period_ns if self.lockstep else time.time_ns()
         self.tick_ns[k % TICK_RING] = ns
-        sec, nsec = divmod(ns, 1_000_000_000)
+        self.stamp = sec, nsec = divmod(ns, 1_000_000_000)
         i_m, i_ok = self.amp.sample(p.i)
         self.current_raw = raw = PACK_CURRENT(sec, nsec, "", k, i_m, i_ok)
         self.current_out.publish(raw)
