@@ -1,11 +1,13 @@
-"""The 2 kHz graph as separate processes (as `msbs run`), EventsExecutor against the
-SingleThreadedExecutor baseline, in one run of this script.
+"""The 2 kHz graph as `msbs run` starts it, in each process layout, EventsExecutor against
+the SingleThreadedExecutor baseline, in one run of this script.
 
-Real time (default 60 s each): fraction of control periods whose command reached the
-plant in time, sample-to-command latency (CCD sample -> command, both as received by the
-recorder, and plant tick -> command), plant timer jitter, CPU and peak RSS per node.
-Lockstep: simulated seconds per wall second. Targets: >= 99.5 % commands in time, p99
-latency < 500 us, lockstep >= 1x across processes.
+Real time: fraction of control periods whose command reached the plant in time, sample
+-> command latency (controller: stamp of CCD sample k, the instant x(k) held, to its
+command) and the loop latency (plant: publish of state k to the reception of the command
+answering k), plant period jitter, CPU and peak RSS per process. All timing comes from
+the nodes' own histograms (their final /diagnostics), so no extra subscriber loads the
+loop. Lockstep: simulated seconds per wall second. Targets (issue 7): >= 99.5 % commands
+in time, p99 sample -> command < 500 us, lockstep >= 1x across processes.
 """
 
 from __future__ import annotations
@@ -16,129 +18,130 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import numpy as np
 from common import msbs, run_sampled, write
 
-from msbs_bringup import bag
-
-DT = 0.0005
-
-
-def pct(a: np.ndarray, q: float) -> float:
-    return float(np.percentile(a, q)) if a.size else float("nan")
-
-
-def latencies(path: Path) -> dict[str, float]:
-    s = bag.read_series(path, topics=["/msbs/plant/state", "/msbs/ccd/position",
-                                      "/msbs/controller/command"])
-    st, pos, cmd = s["/msbs/plant/state"], s["/msbs/ccd/position"], s["/msbs/controller/command"]
-    pos_rx = dict(zip(pos["sample_index"].tolist(), pos["log_time_ns"].tolist(), strict=True))
-    tick = dict(zip(st["step"].tolist(), st["stamp_ns"].tolist(), strict=True))
-    sample_to_cmd, tick_to_cmd = [], []
-    answered: set[int] = set()
-    repeats = 0
-    for k, rx in zip(cmd["sample_index"].tolist(), cmd["log_time_ns"].tolist(), strict=True):
-        # Only the first command naming sample k answers it: the controller's stale-input
-        # watchdog repeats the last index every stale_timeout periods (all the more once
-        # the plant has stopped), and those repeats would count as ever longer latencies.
-        if k in answered:
-            repeats += 1
-            continue
-        answered.add(k)
-        if k in pos_rx:
-            sample_to_cmd.append(rx - pos_rx[k])
-        if k in tick:
-            tick_to_cmd.append(rx - tick[k])
-    a = np.array(sample_to_cmd) / 1e3
-    b = np.array(tick_to_cmd) / 1e3
-    ticks = np.sort(st["stamp_ns"]) / 1e3
-    jitter = np.abs(np.diff(ticks) - DT * 1e6)
-    return {"sample_to_command_us_p50": pct(a, 50), "sample_to_command_us_p99": pct(a, 99),
-            "sample_to_command_us_max": float(a.max()) if a.size else float("nan"),
-            "tick_to_command_us_p50": pct(b, 50), "tick_to_command_us_p99": pct(b, 99),
-            "tick_jitter_us_p99": pct(jitter, 99), "commands_recorded": int(a.size),
-            "repeated_commands": repeats,
-            "safe_output_commands": int(np.count_nonzero(cmd["safe_output"]))}
+# (label, --compose, executor, thread_priority, bag, long run): real time, in this order.
+REAL_TIME = (
+    ("processes", "none", "events", 0, False, True),
+    ("processes", "none", "single", 0, False, True),
+    ("processes fifo", "none", "events", 80, False, False),
+    ("pairs fifo", "pairs", "events", 80, False, False),
+    ("all fifo", "all", "events", 80, False, True),
+    ("all fifo + bag", "all", "events", 80, True, False),
+)
+LOCKSTEP = (("none", "events"), ("none", "single"), ("pairs", "events"), ("all", "events"))
 
 
-def real_time(executor: str, duration: float, controller: str) -> dict[str, object]:
+def _mm(v: object) -> str:
+    return f"{v:.3f}" if isinstance(v, float) else str(v)  # None: run too short for metrics
+
+
+def _f(kv: dict[str, str], key: str) -> float:
+    try:
+        return float(kv[key])
+    except (KeyError, ValueError):
+        return float("nan")
+
+
+def real_time(compose: str, executor: str, priority: int, bag: bool, duration: float,
+              controller: str) -> dict[str, object]:
     tmp = Path(tempfile.mkdtemp(prefix="msbs-bench-"))
     try:
-        path = tmp / "bag"
+        extra = ["--bag", str(tmp / "bag")] if bag else []
         proc, per = run_sampled(msbs("run", "--json", "--quiet", "--executor", executor,
-                                     "--scenario", "square", "--controller", controller,
-                                     "--duration", str(duration), "--bag", str(path)),
+                                     "--compose", compose, "--scenario", "square",
+                                     "--controller", controller, "--duration", str(duration),
+                                     "--set", f"thread_priority={priority}", *extra),
                                 timeout=60 + 4 * duration)
-        if proc.returncode != 0:
-            raise SystemExit(f"msbs run failed: {proc.stderr[-2000:]}")
-        s = json.loads(proc.stdout)
-        plant = s["nodes"]["plant"]
-        steps = int(plant["sent:/msbs/plant/state"])
-        late = int(plant["late_commands"])
-        out: dict[str, object] = {
-            "executor": executor, "duration_s": duration, "steps": steps,
-            "plant_rate_hz": float(plant["mean_rate_hz"]),
-            "deadline_misses": int(plant["deadline_misses"]),
-            "commands_in_time_pct": 100.0 * (steps - late) / steps,
-            "ccd_rate_at_controller_hz": s["position_rate_hz"], "swing_mm": s["swing_mm"],
-            **latencies(path), "processes": per}
-        return out
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-
-
-def lockstep(executor: str, duration: float) -> dict[str, object]:
-    proc, per = run_sampled(msbs("run", "--json", "--quiet", "--lockstep", "--executor",
-                                 executor, "--scenario", "square", "--controller", "dfcf",
-                                 "--duration", str(duration)), timeout=600)
     if proc.returncode != 0:
         raise SystemExit(f"msbs run failed: {proc.stderr[-2000:]}")
     s = json.loads(proc.stdout)
-    return {"executor": executor, "duration_s": duration, "wall_s": s["wall_s"],
-            "real_time_factor": duration / s["wall_s"], "steps_per_s": s["steps_per_s"],
-            "swing_mm": s["swing_mm"], "processes": per}
+    plant, ctl = s["nodes"]["plant"], s["nodes"]["controller"]
+    steps = int(plant["sent:/msbs/plant/state"])
+    late = int(plant["late_commands"])
+    rate = _f(plant, "mean_rate_hz")
+    for p in per.values():
+        p["cpu_us_per_cycle"] = 1e4 * p["cpu_pct"] / rate
+    return {
+        "compose": compose, "executor": executor, "thread_priority": priority,
+        "scheduling": plant.get("scheduling"), "bag": bag, "duration_s": duration,
+        "steps": steps, "plant_rate_hz": rate, "deadline_misses": int(plant["deadline_misses"]),
+        "commands_in_time_pct": 100.0 * (steps - late) / steps,
+        "sample_to_command_us_p50": _f(ctl, "sample_to_command_p50_us"),
+        "sample_to_command_us_p99": _f(ctl, "sample_to_command_p99_us"),
+        "sample_to_command_us_max": _f(ctl, "sample_to_command_max_us"),
+        "loop_us_p50": _f(plant, "loop_p50_us"), "loop_us_p99": _f(plant, "loop_p99_us"),
+        "loop_us_max": _f(plant, "loop_max_us"),
+        "tick_jitter_us_p99": _f(plant, "jitter_p99_us"),
+        # Includes the watchdog's safe output after the plant stops, until the nodes do.
+        "safe_output_cycles": int(ctl["safe_cycles"]), "swing_mm": s["swing_mm"],
+        "processes": per}
 
 
-def show_rt(r: dict[str, object]) -> None:
-    print(f"  real time [{r['executor']:>6}] plant {r['plant_rate_hz']:.0f} Hz, commands in "
-          f"time {r['commands_in_time_pct']:.1f} % (target 99.5), sample->command p50/p99/max "
-          f"{r['sample_to_command_us_p50']:.0f}/{r['sample_to_command_us_p99']:.0f}/"
-          f"{r['sample_to_command_us_max']:.0f} us (target p99 < 500), tick->command p50/p99 "
-          f"{r['tick_to_command_us_p50']:.0f}/{r['tick_to_command_us_p99']:.0f} us, tick "
-          f"jitter p99 {r['tick_jitter_us_p99']:.0f} us, swing {r['swing_mm']:.2f} mm, "
-          f"{r['safe_output_commands']} safe-output commands")
+def lockstep(compose: str, executor: str, duration: float) -> dict[str, object]:
+    proc, per = run_sampled(msbs("run", "--json", "--quiet", "--lockstep", "--executor",
+                                 executor, "--compose", compose, "--scenario", "square",
+                                 "--controller", "dfcf", "--duration", str(duration)),
+                            timeout=600)
+    if proc.returncode != 0:
+        raise SystemExit(f"msbs run failed: {proc.stderr[-2000:]}")
+    s = json.loads(proc.stdout)
+    return {"compose": compose, "executor": executor, "duration_s": duration,
+            "wall_s": s["wall_s"], "real_time_factor": duration / s["wall_s"],
+            "steps_per_s": s["steps_per_s"], "swing_mm": s["swing_mm"], "processes": per}
+
+
+def show_rt(label: str, r: dict[str, object]) -> None:
+    print(f"  real time [{label:>14}, {r['executor']:>6}, {r['scheduling']}] plant "
+          f"{r['plant_rate_hz']:.0f} Hz, commands in time {r['commands_in_time_pct']:.2f} % "
+          f"(target 99.5), sample->command p50/p99/max {r['sample_to_command_us_p50']:.0f}/"
+          f"{r['sample_to_command_us_p99']:.0f}/{r['sample_to_command_us_max']:.0f} us "
+          f"(target p99 < 500), loop p50/p99 {r['loop_us_p50']:.0f}/{r['loop_us_p99']:.0f} us,"
+          f" jitter p99 {r['tick_jitter_us_p99']:.0f} us, swing {_mm(r['swing_mm'])} mm")
     for exe, p in sorted(r["processes"].items()):  # type: ignore[union-attr]
-        print(f"      {exe:<22} CPU {p['cpu_pct']:5.1f} %  peak RSS {p['rss_peak_mb']:6.1f} MB")
+        print(f"      {exe:<66} CPU {p['cpu_pct']:5.1f} % ({p['cpu_us_per_cycle']:4.0f} us/cycle)"
+              f"  peak RSS {p['rss_peak_mb']:5.1f} MB")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--duration", type=float, default=60.0, help="real-time seconds per run")
-    ap.add_argument("--lockstep-duration", type=float, default=4.0)
+    ap.add_argument("--duration", type=float, default=60.0,
+                    help="real-time seconds of the main runs (processes, both executors; "
+                         "all fifo)")
+    ap.add_argument("--short", type=float, default=15.0,
+                    help="real-time seconds of the other layouts")
+    ap.add_argument("--lockstep-duration", type=float, default=3.0)
     ap.add_argument("--controller", default="pid")
     args = ap.parse_args()
     results: dict[str, object] = {"real_time": {}, "lockstep": {}}
-    print(f"graph as separate processes, square load, controller {args.controller}")
-    for ex in ("events", "single"):
-        r = real_time(ex, args.duration, args.controller)
-        results["real_time"][ex] = r  # type: ignore[index]
-        show_rt(r)
-    for ex in ("events", "single"):
-        r = lockstep(ex, args.lockstep_duration)
-        results["lockstep"][ex] = r  # type: ignore[index]
-        print(f"  lockstep  [{ex:>6}] {r['real_time_factor']:.2f}x real time "
-              f"({r['steps_per_s']:.0f} steps/s; target >= 1x), swing {r['swing_mm']:.3f} mm")
+    print(f"graph as msbs run starts it, square load, controller {args.controller}")
+    for label, compose, ex, prio, bag, long in REAL_TIME:
+        r = real_time(compose, ex, prio, bag, args.duration if long else args.short,
+                      args.controller)
+        results["real_time"][f"{label} [{ex}]"] = r  # type: ignore[index]
+        show_rt(label, r)
+    for compose, ex in LOCKSTEP:
+        r = lockstep(compose, ex, args.lockstep_duration)
+        results["lockstep"][f"{compose} [{ex}]"] = r  # type: ignore[index]
+        print(f"  lockstep  [compose {compose:>5}, {ex:>6}] {r['real_time_factor']:.2f}x real "
+              f"time ({r['steps_per_s']:.0f} steps/s; target >= 1x), swing "
+              f"{_mm(r['swing_mm'])} mm")
     rt, ls = results["real_time"], results["lockstep"]
+    ev, si = rt["processes [events]"], rt["processes [single]"]  # type: ignore[index]
     ratios = {
-        "rt_sample_to_command_p99": rt["single"]["sample_to_command_us_p99"]  # type: ignore[index]
-        / rt["events"]["sample_to_command_us_p99"],  # type: ignore[index]
-        "lockstep_speed": ls["events"]["real_time_factor"]  # type: ignore[index]
-        / ls["single"]["real_time_factor"],  # type: ignore[index]
+        "rt_sample_to_command_p99": si["sample_to_command_us_p99"]
+        / ev["sample_to_command_us_p99"],
+        "rt_commands_in_time": ev["commands_in_time_pct"] / si["commands_in_time_pct"],
+        "lockstep_speed": ls["none [events]"]["real_time_factor"]  # type: ignore[index]
+        / ls["none [single]"]["real_time_factor"],  # type: ignore[index]
     }
     results["events_vs_single"] = ratios
-    print("  EventsExecutor vs SingleThreaded: p99 latency "
-          f"{ratios['rt_sample_to_command_p99']:.2f}x lower, lockstep "
-          f"{ratios['lockstep_speed']:.2f}x faster")
+    print("  EventsExecutor vs SingleThreaded (separate processes): p99 sample->command "
+          f"{ratios['rt_sample_to_command_p99']:.2f}x lower, commands in time "
+          f"{ratios['rt_commands_in_time']:.2f}x, lockstep {ratios['lockstep_speed']:.2f}x "
+          "faster")
     write("bench_graph", results)
 
 

@@ -27,6 +27,16 @@ def write(name: str, data: dict[str, object]) -> Path:
     return path
 
 
+def isolated_env() -> dict[str, str]:
+    """The environment with a DDS domain of this run's own (unless ROS_DOMAIN_ID is set):
+    a graph on the same domain (a test suite, another run) would mix its messages and
+    diagnostics into the figures. 215-232 is the upper range ROS 2 documents as safe; the
+    test suite uses 1-101."""
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(215 + os.getpid() % 18))
+    return env
+
+
 def _children(pid: int) -> list[int]:
     out = []
     for entry in os.listdir("/proc"):
@@ -62,7 +72,8 @@ def _sample(pid: int) -> tuple[str, float, int] | None:
 def run_sampled(argv: list[str], timeout: float) -> tuple[subprocess.CompletedProcess, dict]:
     """Run `argv`, sampling its child processes every 0.25 s: per executable the CPU
     seconds, peak RSS and lifetime (the last sample before each exits)."""
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=isolated_env())
     seen: dict[int, dict[str, object]] = {}
     end = time.monotonic() + timeout
     while proc.poll() is None and time.monotonic() < end:
