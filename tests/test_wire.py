@@ -548,9 +548,6 @@ def test_pack_misfit_raises_wire_error(name: str) -> None:
     assert checked or set(_kinds(name)) == {"boolean"}
 
 
-@pytest.mark.xfail(strict=True, reason="wire.py bug: pack() names the first field of the "
-                   "fixed-size run (struct segment) holding the misfit value, and that "
-                   "field's value, instead of the misfit field and value")
 def test_pack_misfit_names_the_field() -> None:
     wrong = []
     for name in ALL_TYPES:
@@ -569,26 +566,20 @@ def test_pack_negative_uint64_and_str_for_double() -> None:
     c = codec(_type("msbs_interfaces/PositionMeasurement"))
     with pytest.raises(WireError, match=r"^PositionMeasurement: value -1 for sample_index"):
         c.pack(0, 0, "", -1, 0.0, True)
-    with pytest.raises(WireError, match=r"^PositionMeasurement: .*does not fit"):
-        c.pack(0, 0, "", 0, "1.5", True)  # (names sample_index: see the xfail above)
+    with pytest.raises(WireError, match=r"^PositionMeasurement: value '1.5' for position"):
+        c.pack(0, 0, "", 0, "1.5", True)
     with pytest.raises(WireError, match=r"^PositionMeasurement: value None for frame_id"):
         c.pack(0, 0, None, 0, 0.0, True)
     with pytest.raises(WireError, match=r"^PositionMeasurement: value 2147483648 for stamp_sec"):
         c.pack(2**31, 0, "", 0, 0.0, True)
 
 
-@pytest.mark.xfail(strict=True, raises=UnicodeEncodeError,
-                   reason="wire.py bug: a str that is not UTF-8-encodable (lone surrogate) "
-                   "raises UnicodeEncodeError from pack(), not WireError")
 def test_pack_unencodable_string() -> None:
     c = codec(_type("msbs_interfaces/PositionMeasurement"))
     with pytest.raises(WireError, match=r"frame_id"):
         c.pack(0, 0, "\ud800", 0, 0.0, True)
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError,
-                   reason="wire.py bug: a double too large for a float32 field raises "
-                   "OverflowError from pack(), not WireError")
 def test_pack_float32_overflow() -> None:
     c = codec(_type("std_msgs/Float32"))
     with pytest.raises(WireError, match=r"^Float32: .*data"):

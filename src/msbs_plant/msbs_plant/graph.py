@@ -9,6 +9,9 @@ a 1 Hz /diagnostics report and a clean shutdown.
 
 from __future__ import annotations
 
+import bisect
+import gc
+import itertools
 import math
 import os
 import signal
@@ -274,11 +277,16 @@ class LoopStats:
 
 
 class Latency:
-    """Latencies in a histogram (10 us bins up to 100 ms; longer ones in the last bin):
-    O(1) and allocation-free per sample at 2 kHz, p50 / p99 / max since the start."""
+    """Latencies in a histogram: 10 us bins up to 5 ms, 1 ms bins up to 100 ms, longer
+    ones in the last bin. O(1) and allocation-free per sample at 2 kHz; p50 / p99 / max
+    since the start, computed in one C pass over 596 bins (the diagnostics run between
+    two 500 us cycles). A percentile beyond 100 ms is reported as the maximum."""
 
-    BIN_NS = 10_000
-    BINS = 10_000
+    FINE_NS = 10_000
+    FINE = 500  # bins of FINE_NS: up to 5 ms
+    COARSE_NS = 1_000_000
+    COARSE = 95  # then bins of COARSE_NS: up to 100 ms
+    BINS = FINE + COARSE
 
     __slots__ = ("counts", "n", "max_ns")
 
@@ -290,26 +298,38 @@ class Latency:
     def add(self, ns: int) -> None:
         if ns < 0:
             ns = 0  # clocks of two processes a few us apart
-        self.counts[min(ns // self.BIN_NS, self.BINS)] += 1
+        i = ns // self.FINE_NS
+        if i >= self.FINE:
+            i = min(self.FINE + (ns - self.FINE * self.FINE_NS) // self.COARSE_NS, self.BINS)
+        self.counts[i] += 1
         self.n += 1
         if ns > self.max_ns:
             self.max_ns = ns
 
-    def percentile_us(self, q: float) -> float:
-        """Upper edge of the bin holding the q-th percentile (NaN with no samples)."""
-        if not self.n:
-            return math.nan
-        rank = q / 100.0 * self.n
-        seen = 0
-        for i, c in enumerate(self.counts):
-            seen += c
-            if seen >= rank and c:
-                return (i + 1) * self.BIN_NS / 1e3 if i < self.BINS else self.max_ns / 1e3
+    def upper_us(self, i: int) -> float:
+        """Upper edge of bin i in us (the maximum for the last bin)."""
+        if i < self.FINE:
+            return (i + 1) * self.FINE_NS / 1e3
+        if i < self.BINS:
+            return (self.FINE * self.FINE_NS + (i - self.FINE + 1) * self.COARSE_NS) / 1e3
         return self.max_ns / 1e3
 
+    def percentiles_us(self, *qs: float) -> list[float]:
+        """Upper edge of the bin holding each q-th percentile (NaN with no samples),
+        never above the maximum."""
+        if not self.n:
+            return [math.nan] * len(qs)
+        cum = list(itertools.accumulate(self.counts))
+        top = self.max_ns / 1e3
+        return [min(self.upper_us(bisect.bisect_left(cum, max(q / 100.0 * self.n, 1e-9))), top)
+                for q in qs]
+
+    def percentile_us(self, q: float) -> float:
+        return self.percentiles_us(q)[0]
+
     def fields(self, name: str) -> dict[str, object]:
-        return {f"{name}_p50_us": self.percentile_us(50.0),
-                f"{name}_p99_us": self.percentile_us(99.0),
+        p50, p99 = self.percentiles_us(50.0, 99.0)
+        return {f"{name}_p50_us": p50, f"{name}_p99_us": p99,
                 f"{name}_max_us": self.max_ns / 1e3 if self.n else math.nan,
                 f"{name}_samples": self.n}
 
@@ -374,6 +394,38 @@ def _not_executed(_msg: object) -> None:
     raise AssertionError("a polled subscription is taken, not executed")
 
 
+class Ticker:
+    """A periodic callback that `spin_nodes` runs from its own loop at absolute steady-clock
+    deadlines (phase kept, missed periods skipped), as ros2_control's update loop does.
+
+    A ROS timer under the EventsExecutor fires from the executor's timer thread, which
+    wakes the executor thread in turn: two wake-ups per period and their scheduling
+    jitter, which at 2 kHz eats the budget of the command that must arrive before the
+    next tick. The loop here waits for events with the time left to the deadline as the
+    timeout, so the tick comes out of that one wait."""
+
+    __slots__ = ("period_ns", "next_ns", "callback", "active")
+
+    def __init__(self, period_s: float, callback: Callable[[], None]) -> None:
+        self.period_ns = round(period_s * 1e9)
+        self.next_ns = time.monotonic_ns() + self.period_ns
+        self.callback = callback
+        self.active = True
+
+    def cancel(self) -> None:
+        self.active = False
+
+    def run_due(self, now: int) -> int:
+        """Run the callback if its deadline has come; the ns left to the next deadline."""
+        if now >= self.next_ns:
+            self.next_ns += self.period_ns
+            if self.next_ns <= now:  # overran whole periods: skip them, keep the phase
+                self.next_ns += ((now - self.next_ns) // self.period_ns + 1) * self.period_ns
+            self.callback()
+            now = time.monotonic_ns()
+        return self.next_ns - now
+
+
 # A state that changes more often than this is logged once per window.
 NOTE_BURST = 4
 NOTE_WINDOW_S = 1.0
@@ -413,6 +465,7 @@ class LoopNode(Node):
         self._passive: Node | None = None
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.scheduling = "other"  # set by spin_nodes once the process is configured
+        self.tickers: list[Ticker] | None = None  # spin_nodes' list, when it runs this node
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self._diag_msg = DiagnosticArray()
         self._diag_status = DiagnosticStatus(name=self.get_fully_qualified_name().lstrip("/"),
@@ -433,6 +486,16 @@ class LoopNode(Node):
         raise NotImplementedError
 
     # Shared pieces.
+    def periodic(self, period_s: float, callback: Callable[[], None]) -> Any:
+        """A steady periodic callback with cancel(): a Ticker when spin_nodes runs this
+        node (precise deadlines), else a steady-clock ROS timer (a node built into
+        someone else's executor, as the tests do)."""
+        if self.tickers is None:
+            return self.create_timer(period_s, callback, clock=self.steady)
+        ticker = Ticker(period_s, callback)
+        self.tickers.append(ticker)
+        return ticker
+
     def outlet(self, msg_type: type, topic: str) -> Outlet:
         out = Outlet(self.create_publisher(msg_type, topic, publisher_qos()), topic)
         self.outlets.append(out)
@@ -627,12 +690,27 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
         kinds = {str(n.values["executor"]) for n in nodes}
         executor = make_executor("events" if kinds == {"events"} else "single",
                                  nodes[0].context, nodes[0].get_logger().warning)
+        tickers: list[Ticker] = []
         for n in nodes:
+            n.tickers = tickers
             executor.add_node(n)  # type: ignore[attr-defined]
         configure_process(nodes)
+        # Everything built so far lives as long as the process: out of the collector's
+        # sight, a full collection no longer walks rclpy, numpy and the nodes (ms-long
+        # pauses in a 500 us loop). The loop itself allocates no reference cycles.
+        gc.freeze()
         context = nodes[0].context
+        spin_once = executor.spin_once  # type: ignore[attr-defined]
         while not stop and context.ok():
-            executor.spin_once(timeout_sec=0.1)  # type: ignore[attr-defined]
+            timeout = 0.1
+            if tickers:
+                now = time.monotonic_ns()
+                for t in tickers:
+                    if t.active:
+                        timeout = min(timeout, max(t.run_due(now), 0) * 1e-9)
+                if not all(t.active for t in tickers):
+                    tickers[:] = [t for t in tickers if t.active]
+            spin_once(timeout_sec=timeout)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParamError as exc:

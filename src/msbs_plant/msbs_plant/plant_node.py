@@ -128,7 +128,7 @@ class PlantNode(LoopNode):
         if self.lockstep:
             self._arm_timeout()
         else:
-            self._tick_timer = self.create_timer(self.dt, self._tick, clock=self.steady)
+            self._tick_timer = self.periodic(self.dt, self._tick)
         self._check_complete()
 
     def _arm_timeout(self) -> None:

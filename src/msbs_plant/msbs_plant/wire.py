@@ -69,6 +69,7 @@ class Codec:
         module = msg_type.__module__.split(".")[0]
         flat = _flatten(f"{module}/{self.name}")
         self.fields = tuple(n for n, _ in flat)
+        self._codes = tuple(_PRIMITIVES.get(kind) for _n, kind in flat)  # None: a string
         self.record = namedtuple(self.name, self.fields)  # type: ignore[misc]
         # Segments: a tuple of struct codes (fixed run) or None (a string).
         self._segments: list[tuple[str, ...] | None] = []
@@ -120,10 +121,22 @@ class Codec:
                     parts.append(st.pack(*values[i:i + len(codes)]))
                     off += st.size
                     i += len(codes)
-        except (struct.error, AttributeError, TypeError) as exc:
-            raise WireError(f"{self.name}: value {values[i]!r} for {self.fields[i]} does "
-                            f"not fit ({exc})") from None
+        except (struct.error, AttributeError, TypeError, OverflowError, UnicodeError):
+            raise WireError(self._misfit(values)) from None
         return b"".join(parts)
+
+    def _misfit(self, values: tuple[Any, ...]) -> str:
+        """Which value does not fit its field (the error path only: one field at a time)."""
+        for name, code, v in zip(self.fields, self._codes, values, strict=True):
+            try:
+                if code is None:
+                    v.encode("utf-8")
+                else:
+                    struct.pack("<" + code, v)
+            except (struct.error, AttributeError, TypeError, OverflowError,
+                    UnicodeError) as exc:
+                return f"{self.name}: value {v!r} for {name} does not fit ({exc})"
+        return f"{self.name}: values do not fit"
 
     def unpack(self, raw: bytes) -> Any:
         """The record of serialized message `raw` (either CDR byte order)."""
