@@ -37,6 +37,7 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from msbs_plant import rig_protocol as rp
+from msbs_plant import wire
 from msbs_plant.force import ForceLaw
 from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK,
                               POSITION, STATE, WARN, LoopNode, main_for)
@@ -100,6 +101,9 @@ BRIDGE_PARAMS = ParamTable((
     spec("max_batch", "", 256, 1, 100000,
          "datagrams read per wake-up, so a flood cannot starve the command path"),
 ))
+PACK_CURRENT = wire.codec(CoilCurrent).pack
+PACK_POSITION = wire.codec(PositionMeasurement).pack
+PACK_STATE = wire.codec(PlantState).pack
 LINK_PARAMS = ("sample_timeout", "hello_interval", "u_max", "max_batch")
 
 
@@ -124,9 +128,6 @@ class BridgeNode(LoopNode):
         self.last_reason = "none"
         self._stale_sent_ns = 0
         self._ready_since: float | None = None
-        self.state_msg = PlantState()
-        self.current_msg = CoilCurrent()
-        self.position_msg = PositionMeasurement()
         self.clock_msg = Clock()
         self.clock_out = self.outlet(Clock, CLOCK) if self.lockstep else None
         self.current_out = self.outlet(CoilCurrent, CURRENT)
@@ -244,43 +245,22 @@ class BridgeNode(LoopNode):
             self.clock_out.publish(self.clock_msg)
         x = s.measured_position
         i = s.measured_current
-        cm = self.current_msg
-        cm.header.stamp.sec, cm.header.stamp.nanosec = sec, nsec
-        cm.sample_index = s.step
-        cm.current = i
-        cm.valid = s.current_valid
-        self.current_out.publish(cm)
-        pm = self.position_msg
-        pm.header.stamp.sec, pm.header.stamp.nanosec = sec, nsec
-        pm.sample_index = s.step
-        pm.position = x
-        pm.valid = s.position_valid
-        self.position_out.publish(pm)
-        st = self.state_msg
-        st.header.stamp.sec, st.header.stamp.nanosec = sec, nsec
-        st.step = s.step
-        st.position = x
-        st.velocity = math.nan  # the rig measures no velocity (the estimator's x2_hat does)
-        st.current = i
-        st.voltage = s.voltage
-        st.em_force = self.law.force(x, i) if math.isfinite(x) and math.isfinite(i) else math.nan
-        st.disturbance = math.nan  # unknown on a rig: that is what the estimator is for
-        st.in_gap = not s.status & rp.ST_OUT_OF_GAP
-        st.current_limited = bool(s.status & rp.ST_CURRENT_LIMITED)
-        self.state_out.publish(st)
+        k = s.step
+        self.current_out.publish(PACK_CURRENT(sec, nsec, "", k, i, s.current_valid))
+        self.position_out.publish(PACK_POSITION(sec, nsec, "", k, x, s.position_valid))
+        f_em = self.law.force(x, i) if math.isfinite(x) and math.isfinite(i) else math.nan
+        # The rig measures no velocity (the estimator's x2_hat does) and no disturbance
+        # (that is what the estimator is for): NaN.
+        self.state_out.publish(PACK_STATE(sec, nsec, "", k, x, math.nan, i, s.voltage, f_em,
+                                          math.nan, not s.status & rp.ST_OUT_OF_GAP,
+                                          bool(s.status & rp.ST_CURRENT_LIMITED)))
         self.forwarded += 1
 
     def _publish_marker(self, step: int) -> None:
         """The sample that did not come: current and position of `step`, valid=false."""
         sec, nsec = self._stamp(step)
-        cm = self.current_msg
-        cm.header.stamp.sec, cm.header.stamp.nanosec = sec, nsec
-        cm.sample_index, cm.current, cm.valid = step, math.nan, False
-        self.current_out.publish(cm)
-        pm = self.position_msg
-        pm.header.stamp.sec, pm.header.stamp.nanosec = sec, nsec
-        pm.sample_index, pm.position, pm.valid = step, math.nan, False
-        self.position_out.publish(pm)
+        self.current_out.publish(PACK_CURRENT(sec, nsec, "", step, math.nan, False))
+        self.position_out.publish(PACK_POSITION(sec, nsec, "", step, math.nan, False))
         self.markers += 1
 
     def _watch_status(self, s: rp.Sample) -> None:
