@@ -46,10 +46,10 @@ COMMAND = "/msbs/controller/command"
 DIAGNOSTICS = "/diagnostics"
 CLOCK = "/clock"
 
-# Publishers keep enough history that a RELIABLE recorder that stalls for ~0.5 s at 2 kHz
+# Publishers keep enough history that a RELIABLE recorder that stalls for ~2 s at 2 kHz
 # (a loaded 2-core machine) still gets every sample; subscribers on the control path
 # decide freshness.
-PUBLISH_DEPTH = 1000
+PUBLISH_DEPTH = 4000
 
 # Parameters of the graph itself (not of any model), on every loop node.
 GRAPH_PARAMS = ParamTable((
@@ -69,7 +69,7 @@ GRAPH_PARAMS = ParamTable((
 
 
 def publisher_qos() -> QoSProfile:
-    """RELIABLE, KEEP_LAST(1000): a reliable subscriber (recorder) loses nothing, a
+    """RELIABLE, KEEP_LAST(PUBLISH_DEPTH): a reliable subscriber (recorder) loses nothing, a
     best-effort one (control path) still matches."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISH_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE,
