@@ -169,6 +169,8 @@ class ControllerNode(LoopNode):
             if self.est_k[j] != k - 1:
                 return
             self.f_hat = self.est_f[j]  # exactly the estimate of sample k-1
+        else:
+            self.f_hat = 0.0  # none before sample 0 (estimate 0 may have come first)
         self._control(k)
 
     # ---------------------------------------------------------------- output
