@@ -57,10 +57,10 @@ def container(workspace: Path) -> Path:
 @pytest.mark.parametrize("nodes,problem", [
     ("foo", "unknown: foo"),
     ("plant,sensor", "unknown: sensor"),
-    ("plant,plant", "at most once"),
-    ("ccd_sensor,controller,ccd_sensor", "at most once"),
-    ("", "at most once"),
-    (",", "at most once"),
+    ("plant,plant", "given twice: plant"),
+    ("ccd_sensor,controller,ccd_sensor", "given twice: ccd_sensor"),
+    ("", "no node names"),
+    (",", "no node names"),
 ])
 def test_loop_container_refuses_bad_nodes(workspace: Path, ros_domain_id: int, nodes: str,
                                           problem: str) -> None:
@@ -268,15 +268,12 @@ def test_lockstep_equals_the_simulator_in_every_layout(
     for k in ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N"):
         assert s[k] == pytest.approx(sim_metrics[k], rel=1e-12, abs=0.0), k
     assert s["stable"] == sim_metrics["stable"]
-    # The nodes' diagnostics as the runner saw them. In a short --compose none run its
-    # monitor often has not discovered the last node process started (the controller)
-    # before the end: DDS discovery of near-simultaneous participants can take until
-    # the next 3 s announcement, and the runner does not wait for it. So this checks
-    # what arrived; the plant, which waits for the monitor before step 0, always does.
+    # The nodes' diagnostics as the runner saw them: every node's, since the runner's
+    # monitor subscribes to the state (which the plant waits for) only once it has matched
+    # every node's /diagnostics writer, and each node waits at shutdown for its last
+    # report to be acknowledged.
     nodes = s["nodes"]
-    assert "plant" in nodes and set(nodes) <= set(NODE_NAMES), nodes
-    if compose != "none":
-        assert set(nodes) == set(NODE_NAMES), nodes
+    assert set(nodes) == set(NODE_NAMES), nodes
     assert nodes["plant"]["lockstep_timeouts"] == "0"
     assert nodes["plant"]["loop_samples"] == "0"  # lockstep measures no loop latency
     sent = {"plant": "/msbs/plant/state", "ccd_sensor": "/msbs/ccd/position",
@@ -284,9 +281,8 @@ def test_lockstep_equals_the_simulator_in_every_layout(
             "disturbance_estimator": "/msbs/estimator/disturbance"}
     for name, kv in nodes.items():
         assert kv["scheduling"] == "other", (name, kv)
-        assert 0 < int(kv["sent:" + sent[name]]) <= n, (name, kv)
-    if "controller" in nodes:
-        assert nodes["controller"]["sample_to_command_samples"] == "0"
+        assert int(kv["sent:" + sent[name]]) == n, (name, kv)
+    assert nodes["controller"]["sample_to_command_samples"] == "0"
 
 
 @pytest.mark.slow

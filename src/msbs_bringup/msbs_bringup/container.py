@@ -34,9 +34,12 @@ def main(args: list[str] | None = None) -> int:
     ns = ap.parse_args(remove_ros_args(argv)[1:])
     names = [n.strip() for n in ns.nodes.split(",") if n.strip()]
     unknown = [n for n in names if n not in NODE_NAMES]
-    if unknown or not names or len(set(names)) != len(names):
-        ap.error(f"--nodes {ns.nodes!r}: give each of {', '.join(NODE_NAMES)} at most once"
-                 + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if unknown or not names or twice:
+        why = (f"unknown: {', '.join(unknown)}" if unknown else
+               f"given twice: {', '.join(twice)}" if twice else "no node names")
+        ap.error(f"--nodes {ns.nodes!r}: {why}; give each of {', '.join(NODE_NAMES)} at "
+                 "most once")
     classes = node_classes()
     return spin_nodes([classes[n] for n in names], argv)
 

@@ -208,15 +208,25 @@ class Monitor:
         self.last_step = -1
         self.diagnostics: dict[str, dict[str, str]] = {}
         # 2.5 s of samples at 2 kHz between two polls is more than the runner ever waits.
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
-                         reliability=ReliabilityPolicy.RELIABLE)
-        self.inputs = [(graph.Polled(self.passive, PlantState, graph.STATE, qos), self._state)]
+        self._qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                               reliability=ReliabilityPolicy.RELIABLE)
+        self._wanted = [(PlantState, graph.STATE, self._state)]
         if estimates:
-            self.inputs.append((graph.Polled(self.passive, DisturbanceEstimate, graph.ESTIMATE,
-                                             qos), self._estimate))
-        self.node.create_subscription(DiagnosticArray, graph.DIAGNOSTICS, self._diag, 50)
+            self._wanted.append((DisturbanceEstimate, graph.ESTIMATE, self._estimate))
+        self.inputs: list[tuple[Any, Any]] = []
+        self.diag_sub = self.node.create_subscription(DiagnosticArray, graph.DIAGNOSTICS,
+                                                      self._diag, graph.diagnostics_qos())
 
     def poll(self) -> None:
+        if not self.inputs and self.diag_sub.get_publisher_count() >= len(NODES):
+            # Subscribe to the state only once every loop node's /diagnostics writer is
+            # matched here: the plant starts when the state has its monitor subscriber, so
+            # no node's report can be lost to discovery that completes late (on a loaded
+            # machine the controller's endpoints were found seconds after the others').
+            from msbs_plant import graph
+
+            self.inputs = [(graph.Polled(self.passive, t, topic, self._qos), handle)
+                           for t, topic, handle in self._wanted]
         for sub, handle in self.inputs:
             while (m := sub.take()) is not None:
                 handle(m)

@@ -25,6 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -74,6 +75,15 @@ def publisher_qos() -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISH_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+
+
+def diagnostics_qos() -> QoSProfile:
+    """/diagnostics: RELIABLE, TRANSIENT_LOCAL, last 10. A monitor whose discovery of a
+    node completes late (processes started together on a loaded machine can take
+    seconds) still gets that node's latest reports; volatile subscribers (rqt) match."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def input_qos(lockstep: bool) -> QoSProfile:
@@ -426,6 +436,9 @@ class Ticker:
         return self.next_ns - now
 
 
+# At shutdown, how long a node waits for /diagnostics subscribers to take its last report.
+FINAL_REPORT_WAIT_S = 0.5
+
 # A state that changes more often than this is logged once per window.
 NOTE_BURST = 4
 NOTE_WINDOW_S = 1.0
@@ -466,7 +479,7 @@ class LoopNode(Node):
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.scheduling = "other"  # set by spin_nodes once the process is configured
         self.tickers: list[Ticker] | None = None  # spin_nodes' list, when it runs this node
-        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
         self._diag_msg = DiagnosticArray()
         self._diag_status = DiagnosticStatus(name=self.get_fully_qualified_name().lstrip("/"),
                                              hardware_id="msbs")
@@ -603,6 +616,13 @@ class LoopNode(Node):
         publisher sent, while the context is still valid."""
         if self.context.ok():
             self._diagnose()
+            # The last report is the one a runner sums up: give a subscriber that is
+            # still being discovered a moment, and let every matched one acknowledge it.
+            deadline = time.monotonic() + FINAL_REPORT_WAIT_S
+            while self._diag_pub.get_subscription_count() == 0 \
+                    and time.monotonic() < deadline:
+                time.sleep(0.01)
+            self._diag_pub.wait_for_all_acked(Duration(seconds=FINAL_REPORT_WAIT_S))
         self.get_logger().info(f"shutting down; sent: {self.sent_text()}")
 
 

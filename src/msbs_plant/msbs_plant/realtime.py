@@ -26,21 +26,22 @@ def set_fifo_priority(priority: int) -> str | None:
     if not 1 <= priority <= PRIORITY_MAX:
         raise ValueError(f"thread priority {priority} is outside 1..{PRIORITY_MAX}")
     tids = sorted(int(t) for t in os.listdir("/proc/self/task"))
-    done: list[int] = []
+    done: list[tuple[int, int, int]] = []  # tid, policy and priority it had before
     for tid in tids:
         try:
+            before = (tid, os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
         except ProcessLookupError:
             continue  # the thread ended meanwhile
         except OSError as exc:
-            for t in done:  # all or nothing: a half-real-time process is the worst case
+            for t, policy, prio in done:  # all or nothing: back to what each thread had
                 try:
-                    os.sched_setscheduler(t, os.SCHED_OTHER, os.sched_param(0))
+                    os.sched_setscheduler(t, policy, os.sched_param(prio))
                 except OSError:
                     pass
             return (f"SCHED_FIFO priority {priority} refused ({exc.strerror}); needs root, "
                     "CAP_SYS_NICE or an rtprio limit (ulimit -r)")
-        done.append(tid)
+        done.append(before)
     return None
 
 
