@@ -507,7 +507,7 @@ def test_configure_process_takes_the_highest_priority_and_any_lock_memory(
     calls: list[tuple[str, object]] = []
     monkeypatch.setattr(realtime, "lock_memory", lambda: calls.append(("lock", None)))
     monkeypatch.setattr(realtime, "set_fifo_priority",
-                        lambda p: calls.append(("fifo", p)))
+                        lambda p, caller=None: calls.append(("fifo", (p, caller))))
     monkeypatch.setattr(realtime, "scheduling", lambda: ("fifo", 30))
     est = EstimatorNode(context=ros_context, parameter_overrides=graph.overrides(
         {"thread_priority": 10, "lock_memory": True}))
@@ -515,14 +515,16 @@ def test_configure_process_takes_the_highest_priority_and_any_lock_memory(
         {"thread_priority": 30}))
     try:
         graph.configure_process([est, ctl])
-        assert calls == [("lock", None), ("fifo", 30)]
+        # The executor thread at the highest priority, the middleware's threads one below.
+        assert calls == [("lock", None), ("fifo", (29, 30))]
         assert est.scheduling == ctl.scheduling == "fifo 30"
 
         # Refused: a warning naming the reason, and the nodes report normal scheduling.
         calls.clear()
         warnings: list[str] = []
         monkeypatch.setattr(realtime, "set_fifo_priority",
-                            lambda p: f"SCHED_FIFO priority {p} refused (test)")
+                            lambda p, caller=None: f"SCHED_FIFO priority {caller} refused "
+                                                   "(test)")
         monkeypatch.setattr(realtime, "lock_memory", lambda: "mlockall refused (test)")
         monkeypatch.setattr(realtime, "scheduling", lambda: ("other", 0))
         monkeypatch.setattr(est.get_logger(), "warning", warnings.append)
@@ -623,3 +625,32 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
             executor.remove_node(n)
             n.destroy_node()
         executor.shutdown()
+
+
+def test_the_calling_thread_can_get_its_own_priority() -> None:
+    code = """
+import os, threading, time
+from msbs_plant import realtime
+stop = threading.Event()
+t = threading.Thread(target=stop.wait); t.start()
+why = realtime.set_fifo_priority(9, caller=10)
+me = threading.get_native_id()
+out = {int(x): (os.sched_getscheduler(int(x)), os.sched_getparam(int(x)).sched_priority)
+       for x in os.listdir('/proc/self/task')}
+stop.set(); t.join()
+print(repr((why, me, out)))
+"""
+    import ast
+
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=30, check=True)
+    why, me, out = ast.literal_eval(proc.stdout.strip())
+    if why is None:
+        assert out[me] == (os.SCHED_FIFO, 10)
+        others = [v for tid, v in out.items() if tid != me]
+        assert others and all(v == (os.SCHED_FIFO, 9) for v in others)
+    else:  # refused here: the reason names the highest priority asked for, nothing changed
+        assert "SCHED_FIFO priority 10 refused" in why
+        assert all(v[0] != os.SCHED_FIFO for v in out.values())
+    with pytest.raises(ValueError, match="100"):
+        realtime.set_fifo_priority(9, caller=100)

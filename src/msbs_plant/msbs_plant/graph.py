@@ -665,7 +665,10 @@ def configure_process(nodes: list[LoopNode]) -> None:
         if why:
             log.warning(why)
     if priority:
-        why = realtime.set_fifo_priority(priority)
+        # The executor thread (this one) one above the middleware's threads: at equal
+        # FIFO priority a Fast DDS thread that is running (an acknowledgement from a
+        # recorder) would hold the tick back until it blocks.
+        why = realtime.set_fifo_priority(max(priority - 1, 1), caller=priority)
         if why:
             log.warning(f"{why}: running with normal scheduling")
     policy, prio = realtime.scheduling()

@@ -13,24 +13,29 @@ from __future__ import annotations
 
 import ctypes
 import os
+import threading
 
 PRIORITY_MAX = 99
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
 
 
-def set_fifo_priority(priority: int) -> str | None:
-    """Put every thread of this process under SCHED_FIFO at `priority` (1..99); threads
-    they start later inherit it. Returns None, or why it could not (then nothing of the
-    process's scheduling changed)."""
-    if not 1 <= priority <= PRIORITY_MAX:
-        raise ValueError(f"thread priority {priority} is outside 1..{PRIORITY_MAX}")
+def set_fifo_priority(priority: int, caller: int | None = None) -> str | None:
+    """Put every thread of this process under SCHED_FIFO at `priority` (1..99), the
+    calling thread at `caller` if given; threads started later inherit their creator's.
+    Returns None, or why it could not (then nothing of the process's scheduling
+    changed)."""
+    for p in (priority, priority if caller is None else caller):
+        if not 1 <= p <= PRIORITY_MAX:
+            raise ValueError(f"thread priority {p} is outside 1..{PRIORITY_MAX}")
+    me = threading.get_native_id()
     tids = sorted(int(t) for t in os.listdir("/proc/self/task"))
     done: list[tuple[int, int, int]] = []  # tid, policy and priority it had before
     for tid in tids:
         try:
             before = (tid, os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            wanted = caller if caller is not None and tid == me else priority
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(wanted))
         except ProcessLookupError:
             continue  # the thread ended meanwhile
         except OSError as exc:
@@ -39,7 +44,8 @@ def set_fifo_priority(priority: int) -> str | None:
                     os.sched_setscheduler(t, policy, os.sched_param(prio))
                 except OSError:
                     pass
-            return (f"SCHED_FIFO priority {priority} refused ({exc.strerror}); needs root, "
+            top = max(priority, caller or 0)
+            return (f"SCHED_FIFO priority {top} refused ({exc.strerror}); needs root, "
                     "CAP_SYS_NICE or an rtprio limit (ulimit -r)")
         done.append(before)
     return None
