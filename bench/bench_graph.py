@@ -26,7 +26,7 @@ REAL_TIME = (
     ("processes", "none", "single", 0, False, True),
     ("processes fifo", "none", "events", 80, False, False),
     ("pairs fifo", "pairs", "events", 80, False, False),
-    ("all fifo", "all", "events", 80, False, True),
+    ("all fifo", "all", "events", 80, False, False),
     ("all fifo + bag", "all", "events", 80, True, False),
 )
 LOCKSTEP = (("none", "events"), ("none", "single"), ("pairs", "events"), ("all", "events"))
@@ -108,20 +108,28 @@ def show_rt(label: str, r: dict[str, object]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--duration", type=float, default=60.0,
-                    help="real-time seconds of the main runs (processes, both executors; "
-                         "all fifo)")
+                    help="real-time seconds of the main runs (separate processes, both "
+                         "executors: issue 7's 60 s)")
     ap.add_argument("--short", type=float, default=15.0,
-                    help="real-time seconds of the other layouts")
+                    help="real-time seconds of the other runs (fifo, composed, bag), so "
+                         "make bench stays under 5 minutes")
+    ap.add_argument("--only", help="run only the real-time runs whose label contains this "
+                                   "(e.g. 'all fifo'), at --duration, and no lockstep")
     ap.add_argument("--lockstep-duration", type=float, default=3.0)
     ap.add_argument("--controller", default="pid")
     args = ap.parse_args()
     results: dict[str, object] = {"real_time": {}, "lockstep": {}}
     print(f"graph as msbs run starts it, square load, controller {args.controller}")
     for label, compose, ex, prio, bag, long in REAL_TIME:
-        r = real_time(compose, ex, prio, bag, args.duration if long else args.short,
-                      args.controller)
+        if args.only and args.only not in label:
+            continue
+        r = real_time(compose, ex, prio, bag,
+                      args.duration if long or args.only else args.short, args.controller)
         results["real_time"][f"{label} [{ex}]"] = r  # type: ignore[index]
         show_rt(label, r)
+    if args.only:
+        write("bench_graph_" + args.only.replace(" ", "_").replace("+", "and"), results)
+        return
     for compose, ex in LOCKSTEP:
         r = lockstep(compose, ex, args.lockstep_duration)
         results["lockstep"][f"{compose} [{ex}]"] = r  # type: ignore[index]
