@@ -20,14 +20,16 @@ from pathlib import Path
 
 from common import msbs, run_sampled, write
 
-# (label, --compose, executor, thread_priority, bag, long run): real time, in this order.
+# (label, --compose, executor, thread_priority, cpu_dma_latency, bag, long run), in this
+# order; "rt" = SCHED_FIFO 80 and cpu_dma_latency 0 (docs/graph.md, Real-time scheduling).
 REAL_TIME = (
-    ("processes", "none", "events", 0, False, True),
-    ("processes", "none", "single", 0, False, True),
-    ("processes fifo", "none", "events", 80, False, False),
-    ("pairs fifo", "pairs", "events", 80, False, False),
-    ("all fifo", "all", "events", 80, False, False),
-    ("all fifo + bag", "all", "events", 80, True, False),
+    ("processes", "none", "events", 0, -1, False, True),
+    ("processes", "none", "single", 0, -1, False, True),
+    ("processes rt", "none", "events", 80, 0, False, False),
+    ("pairs rt", "pairs", "events", 80, 0, False, False),
+    ("all fifo", "all", "events", 80, -1, False, False),
+    ("all rt", "all", "events", 80, 0, False, False),
+    ("all rt + bag", "all", "events", 80, 0, True, False),
 )
 LOCKSTEP = (("none", "events"), ("none", "single"), ("pairs", "events"), ("all", "events"))
 
@@ -43,15 +45,16 @@ def _f(kv: dict[str, str], key: str) -> float:
         return float("nan")
 
 
-def real_time(compose: str, executor: str, priority: int, bag: bool, duration: float,
-              controller: str) -> dict[str, object]:
+def real_time(compose: str, executor: str, priority: int, latency: int, bag: bool,
+              duration: float, controller: str) -> dict[str, object]:
     tmp = Path(tempfile.mkdtemp(prefix="msbs-bench-"))
     try:
         extra = ["--bag", str(tmp / "bag")] if bag else []
         proc, per = run_sampled(msbs("run", "--json", "--quiet", "--executor", executor,
                                      "--compose", compose, "--scenario", "square",
                                      "--controller", controller, "--duration", str(duration),
-                                     "--set", f"thread_priority={priority}", *extra),
+                                     "--set", f"thread_priority={priority}",
+                                     "--set", f"cpu_dma_latency={latency}", *extra),
                                 timeout=60 + 4 * duration)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -66,7 +69,8 @@ def real_time(compose: str, executor: str, priority: int, bag: bool, duration: f
         p["cpu_us_per_cycle"] = 1e4 * p["cpu_pct"] / rate
     return {
         "compose": compose, "executor": executor, "thread_priority": priority,
-        "scheduling": plant.get("scheduling"), "bag": bag, "duration_s": duration,
+        "scheduling": plant.get("scheduling"), "cpu_dma_latency": plant.get("cpu_dma_latency"),
+        "bag": bag, "duration_s": duration,
         "steps": steps, "plant_rate_hz": rate, "deadline_misses": int(plant["deadline_misses"]),
         "commands_in_time_pct": 100.0 * (steps - late) / steps,
         "sample_to_command_us_p50": _f(ctl, "sample_to_command_p50_us"),
@@ -94,7 +98,8 @@ def lockstep(compose: str, executor: str, duration: float) -> dict[str, object]:
 
 
 def show_rt(label: str, r: dict[str, object]) -> None:
-    print(f"  real time [{label:>14}, {r['executor']:>6}, {r['scheduling']}] plant "
+    print(f"  real time [{label:>12}, {r['executor']:>6}, {r['scheduling']}, cpu latency "
+          f"{r['cpu_dma_latency']}] plant "
           f"{r['plant_rate_hz']:.0f} Hz, commands in time {r['commands_in_time_pct']:.2f} % "
           f"(target 99.5), sample->command p50/p99/max {r['sample_to_command_us_p50']:.0f}/"
           f"{r['sample_to_command_us_p99']:.0f}/{r['sample_to_command_us_max']:.0f} us "
@@ -120,10 +125,10 @@ def main() -> None:
     args = ap.parse_args()
     results: dict[str, object] = {"real_time": {}, "lockstep": {}}
     print(f"graph as msbs run starts it, square load, controller {args.controller}")
-    for label, compose, ex, prio, bag, long in REAL_TIME:
+    for label, compose, ex, prio, latency, bag, long in REAL_TIME:
         if args.only and args.only not in label:
             continue
-        r = real_time(compose, ex, prio, bag,
+        r = real_time(compose, ex, prio, latency, bag,
                       args.duration if long or args.only else args.short, args.controller)
         results["real_time"][f"{label} [{ex}]"] = r  # type: ignore[index]
         show_rt(label, r)

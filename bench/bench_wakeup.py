@@ -1,6 +1,8 @@
 """The machine's own floor for a 2 kHz loop, as cyclictest measures it: one thread that
-sleeps to absolute 500 us deadlines and records how late it wakes, with normal scheduling
-and under SCHED_FIFO (if this process may), no ROS, no Python work in the loop.
+sleeps to absolute 500 us deadlines and records how late it wakes, with normal scheduling,
+under SCHED_FIFO, and under SCHED_FIFO with /dev/cpu_dma_latency held at 0 (idle CPUs
+poll; msbs_plant.realtime.hold_cpu_latency), as far as this process may; no ROS, no
+Python work in the loop.
 
 Every figure of the ROS graph sits on top of this: a loop whose work plus wake-up must fit
 one period cannot be on time more often than the wake-up alone is. Prints p50/p99/p99.5/
@@ -51,20 +53,28 @@ def main() -> None:
     n = round(args.seconds * 1e9 / PERIOD_NS)
     results: dict[str, object] = {}
     print(f"wake-up latency at 2 kHz, {n} wakes per policy (no ROS)")
-    for policy in ("other", "fifo"):
+    from msbs_plant import realtime
+
+    for policy in ("other", "fifo", "fifo + cpu_dma_latency 0"):
         if policy == "fifo":
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.priority))
             except OSError as exc:
                 print(f"  fifo: not permitted here ({exc.strerror})")
                 results["fifo"] = {"refused": exc.strerror}
-                continue
+                break
+        elif policy != "other":
+            why = realtime.hold_cpu_latency(0)
+            if why:
+                print(f"  {policy}: {why}")
+                results[policy] = {"refused": why}
+                break
         r = summary(wake_latencies(n))
         results[policy] = r
-        print(f"  {policy:>5}: late by p50 {r['p50_us']:.0f} / p99 {r['p99_us']:.0f} / p99.5 "
-              f"{r['p99_5_us']:.0f} / p99.9 {r['p99_9_us']:.0f} / max {r['max_us']:.0f} us; "
-              f"{r['late_150us_pct']:.2f} % of wakes > 150 us, {r['late_250us_pct']:.2f} % "
-              "> 250 us")
+        print(f"  {policy:>24}: late by p50 {r['p50_us']:.0f} / p99 {r['p99_us']:.0f} / "
+              f"p99.5 {r['p99_5_us']:.0f} / p99.9 {r['p99_9_us']:.0f} / max {r['max_us']:.0f}"
+              f" us; {r['late_150us_pct']:.2f} % of wakes > 150 us, "
+              f"{r['late_250us_pct']:.2f} % > 250 us")
     write("bench_wakeup", results)
 
 

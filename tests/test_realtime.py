@@ -507,7 +507,7 @@ def test_configure_process_takes_the_highest_priority_and_any_lock_memory(
     calls: list[tuple[str, object]] = []
     monkeypatch.setattr(realtime, "lock_memory", lambda: calls.append(("lock", None)))
     monkeypatch.setattr(realtime, "set_fifo_priority",
-                        lambda p, caller=None: calls.append(("fifo", (p, caller))))
+                        lambda p: calls.append(("fifo", p)))
     monkeypatch.setattr(realtime, "scheduling", lambda: ("fifo", 30))
     est = EstimatorNode(context=ros_context, parameter_overrides=graph.overrides(
         {"thread_priority": 10, "lock_memory": True}))
@@ -515,16 +515,14 @@ def test_configure_process_takes_the_highest_priority_and_any_lock_memory(
         {"thread_priority": 30}))
     try:
         graph.configure_process([est, ctl])
-        # The executor thread at the highest priority, the middleware's threads one below.
-        assert calls == [("lock", None), ("fifo", (29, 30))]
+        assert calls == [("lock", None), ("fifo", 30)]
         assert est.scheduling == ctl.scheduling == "fifo 30"
 
         # Refused: a warning naming the reason, and the nodes report normal scheduling.
         calls.clear()
         warnings: list[str] = []
         monkeypatch.setattr(realtime, "set_fifo_priority",
-                            lambda p, caller=None: f"SCHED_FIFO priority {caller} refused "
-                                                   "(test)")
+                            lambda p: f"SCHED_FIFO priority {p} refused (test)")
         monkeypatch.setattr(realtime, "lock_memory", lambda: "mlockall refused (test)")
         monkeypatch.setattr(realtime, "scheduling", lambda: ("other", 0))
         monkeypatch.setattr(est.get_logger(), "warning", warnings.append)
@@ -627,30 +625,80 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
         executor.shutdown()
 
 
-def test_the_calling_thread_can_get_its_own_priority() -> None:
-    code = """
-import os, threading, time
-from msbs_plant import realtime
-stop = threading.Event()
-t = threading.Thread(target=stop.wait); t.start()
-why = realtime.set_fifo_priority(9, caller=10)
-me = threading.get_native_id()
-out = {int(x): (os.sched_getscheduler(int(x)), os.sched_getparam(int(x)).sched_priority)
-       for x in os.listdir('/proc/self/task')}
-stop.set(); t.join()
-print(repr((why, me, out)))
-"""
-    import ast
 
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=30, check=True)
-    why, me, out = ast.literal_eval(proc.stdout.strip())
-    if why is None:
-        assert out[me] == (os.SCHED_FIFO, 10)
-        others = [v for tid, v in out.items() if tid != me]
-        assert others and all(v == (os.SCHED_FIFO, 9) for v in others)
-    else:  # refused here: the reason names the highest priority asked for, nothing changed
-        assert "SCHED_FIFO priority 10 refused" in why
-        assert all(v[0] != os.SCHED_FIFO for v in out.values())
-    with pytest.raises(ValueError, match="100"):
-        realtime.set_fifo_priority(9, caller=100)
+# ----------------------------------------------------------- cpu_dma_latency (PM QoS)
+
+def test_hold_cpu_latency_writes_the_request_and_keeps_it_open(
+        tmp_path: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    import struct
+
+    monkeypatch.setattr(realtime, "_latency_fd", None)
+    path = tmp_path / "cpu_dma_latency"
+    path.write_bytes(b"")
+    assert realtime.hold_cpu_latency(0, str(path)) is None
+    first = realtime._latency_fd
+    assert first is not None and os.fstat(first).st_size == 4
+    assert struct.unpack("i", path.read_bytes()) == (0,)
+    # A second request replaces the first: the old descriptor is closed, the new one held.
+    assert realtime.hold_cpu_latency(25, str(path)) is None
+    assert realtime._latency_fd not in (None, first)
+    with pytest.raises(OSError):
+        os.fstat(first)
+    assert struct.unpack("i", path.read_bytes()[:4]) == (25,)
+    os.close(realtime._latency_fd)  # type: ignore[arg-type]
+
+
+def test_hold_cpu_latency_refusal_and_bad_value(tmp_path: Any,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(realtime, "_latency_fd", None)
+    missing = tmp_path / "no" / "cpu_dma_latency"
+    why = realtime.hold_cpu_latency(0, str(missing))
+    assert why is not None and str(missing) in why and "unchanged" in why
+    assert realtime._latency_fd is None
+    with pytest.raises(ValueError, match="-1"):
+        realtime.hold_cpu_latency(-1)
+
+
+def test_configure_process_holds_the_lowest_cpu_latency_asked_for(
+        ros_context: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    from msbs_controller.controller_node import ControllerNode
+    from msbs_estimator.estimator_node import EstimatorNode
+
+    held: list[int] = []
+    monkeypatch.setattr(realtime, "hold_cpu_latency", lambda us: held.append(us))
+    est = EstimatorNode(context=ros_context, parameter_overrides=graph.overrides(
+        {"cpu_dma_latency": 50}))
+    ctl = ControllerNode(context=ros_context, parameter_overrides=graph.overrides(
+        {"cpu_dma_latency": 0}))
+    try:
+        graph.configure_process([est, ctl])
+        assert held == [0] and est.cpu_latency == ctl.cpu_latency == "0 us"
+        held.clear()
+        graph.configure_process([est])
+        assert held == [50] and est.cpu_latency == "50 us"
+        warnings: list[str] = []
+        monkeypatch.setattr(realtime, "hold_cpu_latency", lambda us: "refused (test)")
+        monkeypatch.setattr(est.get_logger(), "warning", warnings.append)
+        graph.configure_process([est])
+        assert warnings == ["refused (test)"] and est.cpu_latency == "system"
+    finally:
+        est.destroy_node()
+        ctl.destroy_node()
+
+
+def test_cpu_dma_latency_default_leaves_the_system_alone_and_range_is_checked(
+        ros_context: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    from msbs_plant.ccd_node import CcdNode
+
+    called: list[int] = []
+    monkeypatch.setattr(realtime, "hold_cpu_latency", lambda us: called.append(us))
+    node = CcdNode(context=ros_context)
+    try:
+        assert node.values["cpu_dma_latency"] == -1
+        graph.configure_process([node])
+        assert called == [] and node.cpu_latency == "system"
+    finally:
+        node.destroy_node()
+    with pytest.raises(ParamError, match="cpu_dma_latency"):
+        CcdNode(context=ros_context, parameter_overrides=graph.overrides(
+            {"cpu_dma_latency": -2}))

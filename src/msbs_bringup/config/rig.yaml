@@ -8,6 +8,7 @@ plant:
     executor: events
     thread_priority: 0
     lock_memory: false
+    cpu_dma_latency: -1
     lockstep_timeout: 0.5
     duration: 0.0
     wait_monitors: 0
@@ -45,6 +46,7 @@ ccd_sensor:
     executor: events
     thread_priority: 0
     lock_memory: false
+    cpu_dma_latency: -1
     ccd_noise: 2.0e-06
     ccd_resolution: 2.5e-06
     ccd_latency: 0
@@ -58,6 +60,7 @@ disturbance_estimator:
     executor: events
     thread_priority: 0
     lock_memory: false
+    cpu_dma_latency: -1
     estimator: td
     r0: 2000.0
     h: 0.0005
@@ -80,6 +83,7 @@ controller:
     executor: events
     thread_priority: 0
     lock_memory: false
+    cpu_dma_latency: -1
     stale_timeout: 2.0
     target: 0.156
     k_p: 530.0

@@ -66,6 +66,11 @@ GRAPH_PARAMS = ParamTable((
          "node's process (a real-time rig; needs root or CAP_SYS_NICE, else a warning)"),
     spec("lock_memory", "", False, None, None,
          "mlockall the node's process, so the loop never waits for a page fault"),
+    spec("cpu_dma_latency", "us", -1, -1, 1_000_000,
+         "-1: leave the CPUs' idle states alone; >= 0: hold /dev/cpu_dma_latency at this "
+         "while the process runs (0: CPUs poll instead of sleeping when idle, so a woken "
+         "loop thread runs within ~25 us instead of ~130 us on a VM, at the cost of busy "
+         "idle CPUs; needs root)"),
 ))
 
 
@@ -478,6 +483,7 @@ class LoopNode(Node):
         self._passive: Node | None = None
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.scheduling = "other"  # set by spin_nodes once the process is configured
+        self.cpu_latency = "system"  # the cpu_dma_latency this process holds, if any
         self.tickers: list[Ticker] | None = None  # spin_nodes' list, when it runs this node
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
         self._diag_msg = DiagnosticArray()
@@ -601,6 +607,7 @@ class LoopNode(Node):
         st.message = message
         values = [KeyValue(key=k, value=_text(v)) for k, v in fields.items()]
         values.append(KeyValue(key="scheduling", value=self.scheduling))
+        values.append(KeyValue(key="cpu_dma_latency", value=self.cpu_latency))
         values.append(KeyValue(key="malformed_messages", value=str(self.malformed)))
         values += [KeyValue(key="sent:" + o.topic, value=str(o.sent)) for o in self.outlets]
         st.values = values
@@ -655,26 +662,37 @@ def make_executor(kind: str, context: object, log: Callable[[str], None] | None 
 
 
 def configure_process(nodes: list[LoopNode]) -> None:
-    """Scheduling and memory locking for the process, from its nodes' `thread_priority`
-    (the highest) and `lock_memory` (any); a refusal is a warning, not a failure, so the
-    same command runs on a laptop and on the rig."""
+    """Scheduling, memory locking and CPU idle latency for the process, from its nodes'
+    `thread_priority` (the highest), `lock_memory` (any) and `cpu_dma_latency` (the
+    lowest set); a refusal is a warning, not a failure, so the same command runs on a
+    laptop and on the rig."""
     log = nodes[0].get_logger()
     priority = max(int(n.values["thread_priority"]) for n in nodes)  # type: ignore[call-overload]
     if any(bool(n.values["lock_memory"]) for n in nodes):
         why = realtime.lock_memory()
         if why:
             log.warning(why)
+    wanted = [int(n.values["cpu_dma_latency"]) for n in nodes  # type: ignore[call-overload]
+              if int(n.values["cpu_dma_latency"]) >= 0]  # type: ignore[call-overload]
+    held = "system"
+    if wanted:
+        why = realtime.hold_cpu_latency(min(wanted))
+        if why:
+            log.warning(why)
+        else:
+            held = f"{min(wanted)} us"
     if priority:
-        # The executor thread (this one) one above the middleware's threads: at equal
-        # FIFO priority a Fast DDS thread that is running (an acknowledgement from a
-        # recorder) would hold the tick back until it blocks.
-        why = realtime.set_fifo_priority(max(priority - 1, 1), caller=priority)
+        # Every thread at one priority: between processes the middleware's listener
+        # threads are on the loop's path too (a hop waits for them), and below the other
+        # processes' executor threads they lost 10-25 points of commands in time.
+        why = realtime.set_fifo_priority(priority)
         if why:
             log.warning(f"{why}: running with normal scheduling")
     policy, prio = realtime.scheduling()
     text = f"{policy} {prio}" if prio else policy
     for n in nodes:
         n.scheduling = text
+        n.cpu_latency = held
 
 
 def main_for(node_class: type[LoopNode], args: list[str] | None = None) -> int:
