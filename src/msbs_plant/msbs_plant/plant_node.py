@@ -1,11 +1,11 @@
 """plant_sim (node `plant`): the simulated axial axis, its disturbance and current sensor.
 
-Each step k it publishes the coil current sample I(k) and the true state x(k) (the CCD
-node samples that), then holds the latest coil voltage over the period (zero-order hold).
-Real time: a steady-clock timer at 1/T_s steps the plant with whatever command arrived
-last. Lockstep: the plant publishes /clock and advances only when the command answering
-step k has arrived, resending step k if none comes within `lockstep_timeout`. The plant
-starts (step 0) only once the whole loop is connected, so no node misses the first step.
+Each step k it publishes the true state x(k) (the CCD node samples that) and the coil
+current sample I(k), then holds the latest coil voltage over the period (zero-order hold).
+Real time: a steady periodic tick at 1/T_s (graph.Ticker under spin_nodes) steps the
+plant with whatever command arrived last. Lockstep: the plant publishes /clock and
+advances only when the command answering step k has arrived, resending step k if none
+comes within `lockstep_timeout`. The plant starts (step 0) only once the whole loop is connected, so no node misses the first step.
 """
 
 from __future__ import annotations
@@ -139,11 +139,13 @@ class PlantNode(LoopNode):
 
     # ---------------------------------------------------------------- the loop
     def _publish(self) -> None:
-        """Publish step k: the current sample, the true state, then /clock (lockstep).
+        """Publish step k: the true state, the current sample, then /clock (lockstep).
 
-        /clock goes last: it only moves the nodes' sim clocks (their diagnostics stamps),
-        while the state starts the CCD -> controller -> plant chain, which would otherwise
-        wait behind one /clock publish here and one /clock dispatch in the CCD node."""
+        The state goes first: it starts the CCD -> controller -> plant chain, while the
+        current goes straight to the controller and the estimator (one hop, so it is still
+        there before position k; lockstep waits for both anyway). State first shortened
+        the real-time loop by 20-30 us (p50 290-320 -> 260-280 us, separate processes).
+        /clock only moves sim clocks of tools that use it (recorder, rqt)."""
         p = self.plant
         k = p.k
         self.f_d = f_d = self.profile(k * self.dt)
@@ -151,11 +153,11 @@ class PlantNode(LoopNode):
         self.tick_ns[k % TICK_RING] = ns
         self.stamp = sec, nsec = divmod(ns, 1_000_000_000)
         i_m, i_ok = self.amp.sample(p.i)
-        self.current_raw = raw = PACK_CURRENT(sec, nsec, "", k, i_m, i_ok)
-        self.current_out.publish(raw)
-        self.state_raw = raw = PACK_STATE(sec, nsec, "", k, p.x, p.v, p.i, p.u, p.em_force,
-                                          f_d, p.in_gap, p.current_limited)
-        self.state_out.publish(raw)
+        self.current_raw = PACK_CURRENT(sec, nsec, "", k, i_m, i_ok)
+        self.state_raw = PACK_STATE(sec, nsec, "", k, p.x, p.v, p.i, p.u, p.em_force, f_d,
+                                    p.in_gap, p.current_limited)
+        self.state_out.publish(self.state_raw)
+        self.current_out.publish(self.current_raw)
         if self.clock_out is not None:
             c = self.clock_msg.clock
             c.sec, c.nanosec = sec, nsec
