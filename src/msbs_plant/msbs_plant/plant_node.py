@@ -5,7 +5,8 @@ current sample I(k), then holds the latest coil voltage over the period (zero-or
 Real time: a steady periodic tick at 1/T_s (graph.Ticker under spin_nodes) steps the
 plant with whatever command arrived last. Lockstep: the plant publishes /clock and
 advances only when the command answering step k has arrived, resending step k if none
-comes within `lockstep_timeout`. The plant starts (step 0) only once the whole loop is connected, so no node misses the first step.
+comes within `lockstep_timeout`. The plant starts (step 0) only once the whole loop is
+connected, so no node misses the first step.
 """
 
 from __future__ import annotations
