@@ -115,7 +115,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0,
                     help="real-time seconds of the main runs (separate processes, both "
                          "executors: issue 7's 60 s)")
-    ap.add_argument("--short", type=float, default=15.0,
+    ap.add_argument("--short", type=float, default=12.0,
                     help="real-time seconds of the other runs (fifo, composed, bag), so "
                          "make bench stays under 5 minutes")
     ap.add_argument("--only", help="run only the real-time runs whose label contains this "
