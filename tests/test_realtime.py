@@ -702,3 +702,56 @@ def test_cpu_dma_latency_default_leaves_the_system_alone_and_range_is_checked(
     with pytest.raises(ParamError, match="cpu_dma_latency"):
         CcdNode(context=ros_context, parameter_overrides=graph.overrides(
             {"cpu_dma_latency": -2}))
+
+
+# ------------------------------------------------------------- Ticker, LoopStats jitter
+
+def test_ticker_runs_at_its_deadlines_keeps_the_phase_and_skips_missed_periods(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    clock = [1_000_000_000]
+    monkeypatch.setattr(graph.time, "monotonic_ns", lambda: clock[0])
+    ran: list[int] = []
+    t = graph.Ticker(0.0005, lambda: ran.append(clock[0]))
+    assert t.next_ns == 1_000_500_000
+    assert t.run_due(clock[0]) == 500_000 and not ran  # not due: the ns left
+    clock[0] = 1_000_500_010  # 10 ns late: runs, the next deadline keeps the phase
+    assert t.run_due(clock[0]) == 499_990 and ran == [1_000_500_010]
+    assert t.next_ns == 1_001_000_000
+    clock[0] = 1_002_700_000  # overran 3 whole periods: one run, the phase kept
+    left = t.run_due(clock[0])
+    assert len(ran) == 2 and t.next_ns == 1_003_000_000 and left == 300_000
+    t.cancel()
+    assert not t.active
+
+
+def test_loop_node_periodic_is_a_ticker_under_spin_nodes_else_a_ros_timer(
+        ros_context: Any) -> None:
+    from msbs_plant.ccd_node import CcdNode
+
+    node = CcdNode(context=ros_context)
+    try:
+        timer = node.periodic(0.001, lambda: None)
+        assert not isinstance(timer, graph.Ticker) and hasattr(timer, "cancel")
+        node.tickers = []
+        ticker = node.periodic(0.001, lambda: None)
+        assert isinstance(ticker, graph.Ticker) and node.tickers == [ticker]
+        node.destroy_timer(timer)
+    finally:
+        node.destroy_node()
+
+
+def test_loop_stats_jitter_is_the_distance_from_the_period(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    clock = [5_000_000_000]
+    monkeypatch.setattr(graph.time, "monotonic_ns", lambda: clock[0])
+    stats = graph.LoopStats(0.0005)
+    for interval in (0, 500_000, 530_000, 470_000, 900_000):  # the first sets the start
+        clock[0] += interval
+        stats.cycle()
+    assert stats.cycles == 5 and stats.misses == 1  # 900 us > 1.5 periods
+    assert stats.jitter is not None and stats.jitter.n == 4
+    assert stats.jitter.max_ns == 400_000
+    f = stats.fields()
+    assert f["jitter_max_us"] == 400.0 and f["jitter_p99_us"] == 400.0
+    lockstep = graph.LoopStats(0.0005, deadlines=False)
+    assert lockstep.jitter is None and "jitter_p99_us" not in lockstep.fields()
