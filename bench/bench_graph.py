@@ -31,7 +31,10 @@ REAL_TIME = (
     ("all rt", "all", "events", 80, 0, False, False),
     ("all rt + bag", "all", "events", 80, 0, True, False),
 )
-LOCKSTEP = (("none", "events"), ("none", "single"), ("pairs", "events"), ("all", "events"))
+# (--compose, executor, rt settings): lockstep.
+LOCKSTEP = (("none", "events", False), ("none", "single", False), ("none", "events", True),
+            ("pairs", "events", False), ("pairs", "events", True), ("all", "events", False))
+RT = ("--set", "thread_priority=80", "--set", "cpu_dma_latency=0")
 
 
 def _mm(v: object) -> str:
@@ -84,15 +87,16 @@ def real_time(compose: str, executor: str, priority: int, latency: int, bag: boo
         "processes": per}
 
 
-def lockstep(compose: str, executor: str, duration: float) -> dict[str, object]:
+def lockstep(compose: str, executor: str, rt: bool, duration: float) -> dict[str, object]:
     proc, per = run_sampled(msbs("run", "--json", "--quiet", "--lockstep", "--executor",
                                  executor, "--compose", compose, "--scenario", "square",
-                                 "--controller", "dfcf", "--duration", str(duration)),
+                                 "--controller", "dfcf", "--duration", str(duration),
+                                 *(RT if rt else ())),
                             timeout=600)
     if proc.returncode != 0:
         raise SystemExit(f"msbs run failed: {proc.stderr[-2000:]}")
     s = json.loads(proc.stdout)
-    return {"compose": compose, "executor": executor, "duration_s": duration,
+    return {"compose": compose, "executor": executor, "rt": rt, "duration_s": duration,
             "wall_s": s["wall_s"], "real_time_factor": duration / s["wall_s"],
             "steps_per_s": s["steps_per_s"], "swing_mm": s["swing_mm"], "processes": per}
 
@@ -120,7 +124,7 @@ def main() -> None:
                          "make bench stays under 5 minutes")
     ap.add_argument("--only", help="run only the real-time runs whose label contains this "
                                    "(e.g. 'all fifo'), at --duration, and no lockstep")
-    ap.add_argument("--lockstep-duration", type=float, default=3.0)
+    ap.add_argument("--lockstep-duration", type=float, default=2.0)
     ap.add_argument("--controller", default="pid")
     args = ap.parse_args()
     results: dict[str, object] = {"real_time": {}, "lockstep": {}}
@@ -135,10 +139,11 @@ def main() -> None:
     if args.only:
         write("bench_graph_" + args.only.replace(" ", "_").replace("+", "and"), results)
         return
-    for compose, ex in LOCKSTEP:
-        r = lockstep(compose, ex, args.lockstep_duration)
-        results["lockstep"][f"{compose} [{ex}]"] = r  # type: ignore[index]
-        print(f"  lockstep  [compose {compose:>5}, {ex:>6}] {r['real_time_factor']:.2f}x real "
+    for compose, ex, rt in LOCKSTEP:
+        r = lockstep(compose, ex, rt, args.lockstep_duration)
+        results["lockstep"][f"{compose}{' rt' if rt else ''} [{ex}]"] = r  # type: ignore[index]
+        print(f"  lockstep  [compose {compose:>5}{' rt' if rt else '   '}, {ex:>6}] "
+              f"{r['real_time_factor']:.2f}x real "
               f"time ({r['steps_per_s']:.0f} steps/s; target >= 1x), swing "
               f"{_mm(r['swing_mm'])} mm")
     rt, ls = results["real_time"], results["lockstep"]
