@@ -27,7 +27,6 @@ REAL_TIME = (
     ("processes", "none", "single", 0, -1, False, True),
     ("processes rt", "none", "events", 80, 0, False, False),
     ("pairs rt", "pairs", "events", 80, 0, False, False),
-    ("all fifo", "all", "events", 80, -1, False, False),
     ("all rt", "all", "events", 80, 0, False, False),
     ("all rt + bag", "all", "events", 80, 0, True, False),
 )
