@@ -1,6 +1,9 @@
-"""Run the ROS node graph, one process per node exactly as `ros2 run` starts them
-(install/lib/<pkg>/<exe> --ros-args -p name:=value ...), for a given time; then stop the
-nodes (SIGINT, then SIGTERM/SIGKILL after a grace period) and summarise the run.
+"""Run the ROS node graph, by default one process per node exactly as `ros2 run` starts
+them (install/lib/<pkg>/<exe> --ros-args -p name:=value ...), or composed into fewer
+processes (--compose pairs|all: `loop_container`), for a given time; then stop the nodes
+(SIGINT, then SIGTERM/SIGKILL after a grace period) and summarise the run. For a 2 kHz
+loop that holds its period: --compose all --set thread_priority=80 --set
+cpu_dma_latency=0 (docs/graph.md, "Real-time scheduling").
 
 The plant stops stepping after --duration of simulated time; in real time that takes
 about --duration of wall time, in lockstep as long as the machine needs. The runner
