@@ -25,7 +25,7 @@ import pytest
 
 import rclpy  # noqa: F401 - the node tests need it; a missing rclpy fails, never skips
 
-from msbs_plant import graph, realtime  # noqa: E402
+from msbs_plant import graph, realtime, timing  # noqa: E402
 from msbs_plant.params import ParamError  # noqa: E402
 
 PRIORITY = 10
@@ -244,12 +244,12 @@ print(json.dumps(out))
 
 # ------------------------------------------------------------------------- Latency
 
-L = graph.Latency
+L = timing.Latency
 
 
 def _bin_of(ns: int) -> int:
     """The bin a latency goes to: FINE_NS bins up to FINE, then COARSE_NS bins, then the
-    overflow bin (a reference for graph.Latency.add, written from its docstring)."""
+    overflow bin (a reference for timing.Latency.add, written from its docstring)."""
     ns = max(ns, 0)
     if ns < L.FINE * L.FINE_NS:
         return ns // L.FINE_NS
@@ -709,9 +709,9 @@ def test_cpu_dma_latency_default_leaves_the_system_alone_and_range_is_checked(
 def test_ticker_runs_at_its_deadlines_keeps_the_phase_and_skips_missed_periods(
         monkeypatch: pytest.MonkeyPatch) -> None:
     clock = [1_000_000_000]
-    monkeypatch.setattr(graph.time, "monotonic_ns", lambda: clock[0])
+    monkeypatch.setattr(timing.time, "monotonic_ns", lambda: clock[0])
     ran: list[int] = []
-    t = graph.Ticker(0.0005, lambda: ran.append(clock[0]))
+    t = timing.Ticker(0.0005, lambda: ran.append(clock[0]))
     assert t.next_ns == 1_000_500_000
     assert t.run_due(clock[0]) == 500_000 and not ran  # not due: the ns left
     clock[0] = 1_000_500_010  # 10 ns late: runs, the next deadline keeps the phase
@@ -731,10 +731,10 @@ def test_loop_node_periodic_is_a_ticker_under_spin_nodes_else_a_ros_timer(
     node = CcdNode(context=ros_context)
     try:
         timer = node.periodic(0.001, lambda: None)
-        assert not isinstance(timer, graph.Ticker) and hasattr(timer, "cancel")
+        assert not isinstance(timer, timing.Ticker) and hasattr(timer, "cancel")
         node.tickers = []
         ticker = node.periodic(0.001, lambda: None)
-        assert isinstance(ticker, graph.Ticker) and node.tickers == [ticker]
+        assert isinstance(ticker, timing.Ticker) and node.tickers == [ticker]
         node.destroy_timer(timer)
     finally:
         node.destroy_node()
@@ -743,8 +743,8 @@ def test_loop_node_periodic_is_a_ticker_under_spin_nodes_else_a_ros_timer(
 def test_loop_stats_jitter_is_the_distance_from_the_period(
         monkeypatch: pytest.MonkeyPatch) -> None:
     clock = [5_000_000_000]
-    monkeypatch.setattr(graph.time, "monotonic_ns", lambda: clock[0])
-    stats = graph.LoopStats(0.0005)
+    monkeypatch.setattr(timing.time, "monotonic_ns", lambda: clock[0])
+    stats = timing.LoopStats(0.0005)
     for interval in (0, 500_000, 530_000, 470_000, 900_000):  # the first sets the start
         clock[0] += interval
         stats.cycle()
@@ -753,5 +753,5 @@ def test_loop_stats_jitter_is_the_distance_from_the_period(
     assert stats.jitter.max_ns == 400_000
     f = stats.fields()
     assert f["jitter_max_us"] == 400.0 and f["jitter_p99_us"] == 400.0
-    lockstep = graph.LoopStats(0.0005, deadlines=False)
+    lockstep = timing.LoopStats(0.0005, deadlines=False)
     assert lockstep.jitter is None and "jitter_p99_us" not in lockstep.fields()

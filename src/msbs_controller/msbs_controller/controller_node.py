@@ -27,9 +27,10 @@ from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, DisturbanceEstimate, \
     PositionMeasurement
 from msbs_plant.graph import COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK, POSITION, \
-    WARN, Latency, LoopNode, LoopStats, main_for
+    WARN, LoopNode, main_for
 from msbs_plant import wire
 from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, Value, spec
+from msbs_plant.timing import Latency, LoopStats
 from std_srvs.srv import Trigger
 
 from msbs_controller.dfcf import (STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK,

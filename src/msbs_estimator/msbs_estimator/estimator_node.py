@@ -16,8 +16,9 @@ from typing import Any
 from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
 from msbs_plant import wire
 from msbs_plant.graph import CURRENT, ESTIMATE, GRAPH_PARAMS, OK, POSITION, WARN, LoopNode, \
-    LoopStats, main_for
+    main_for
 from msbs_plant.params import ParamTable
+from msbs_plant.timing import LoopStats
 
 from msbs_estimator.estimators import make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS

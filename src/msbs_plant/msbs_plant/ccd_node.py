@@ -13,11 +13,11 @@ from typing import Any
 
 from msbs_interfaces.msg import PlantState, PositionMeasurement
 
-from msbs_plant.graph import GRAPH_PARAMS, OK, POSITION, STATE, WARN, LoopNode, LoopStats, \
-    main_for
 from msbs_plant import wire
+from msbs_plant.graph import GRAPH_PARAMS, OK, POSITION, STATE, WARN, LoopNode, main_for
 from msbs_plant.params import PLANT_PARAMS, SENSOR_PARAMS, ParamTable
 from msbs_plant.sensors import CcdSensor
+from msbs_plant.timing import LoopStats
 
 PACK_POSITION = wire.codec(PositionMeasurement).pack
 CCD_PARAMS = SENSOR_PARAMS.subset(

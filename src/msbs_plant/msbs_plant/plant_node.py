@@ -2,7 +2,7 @@
 
 Each step k it publishes the true state x(k) (the CCD node samples that) and the coil
 current sample I(k), then holds the latest coil voltage over the period (zero-order hold).
-Real time: a steady periodic tick at 1/T_s (graph.Ticker under spin_nodes) steps the
+Real time: a steady periodic tick at 1/T_s (timing.Ticker under spin_nodes) steps the
 plant with whatever command arrived last. Lockstep: the plant publishes /clock and
 advances only when the command answering step k has arrived, resending step k if none
 comes within `lockstep_timeout`. The plant starts (step 0) only once the whole loop is
@@ -21,12 +21,12 @@ from rosgraph_msgs.msg import Clock
 from msbs_plant import wire
 from msbs_plant.disturbance import make_profile
 from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK,
-                              POSITION, STATE, WARN, Latency, LoopNode, LoopStats,
-                              main_for)
+                              POSITION, STATE, WARN, LoopNode, main_for)
 from msbs_plant.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamTable,
                                spec)
 from msbs_plant.plant import Plant
 from msbs_plant.sensors import CurrentSensor
+from msbs_plant.timing import Latency, LoopStats
 
 NODE_PARAMS = ParamTable((
     spec("lockstep_timeout", "s", 0.5, 1e-3, 3600.0,
