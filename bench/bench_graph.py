@@ -20,20 +20,24 @@ from pathlib import Path
 
 from common import msbs, run_sampled, write
 
+RT = (80, 0)  # thread_priority, cpu_dma_latency of the "rt" runs
 # (label, --compose, executor, thread_priority, cpu_dma_latency, bag, long run), in this
 # order; "rt" = SCHED_FIFO 80 and cpu_dma_latency 0 (docs/graph.md, Real-time scheduling).
 REAL_TIME = (
     ("processes", "none", "events", 0, -1, False, True),
     ("processes", "none", "single", 0, -1, False, True),
-    ("processes rt", "none", "events", 80, 0, False, False),
-    ("pairs rt", "pairs", "events", 80, 0, False, False),
-    ("all rt", "all", "events", 80, 0, False, False),
-    ("all rt + bag", "all", "events", 80, 0, True, False),
+    ("processes rt", "none", "events", *RT, False, False),
+    ("pairs rt", "pairs", "events", *RT, False, False),
+    ("all rt", "all", "events", *RT, False, False),
+    ("all rt + bag", "all", "events", *RT, True, False),
 )
 # (--compose, executor, rt settings): lockstep.
 LOCKSTEP = (("none", "events", False), ("none", "single", False), ("none", "events", True),
             ("pairs", "events", False), ("pairs", "events", True), ("all", "events", False))
-RT = ("--set", "thread_priority=80", "--set", "cpu_dma_latency=0")
+
+
+def scheduling_args(priority: int, latency: int) -> list[str]:
+    return ["--set", f"thread_priority={priority}", "--set", f"cpu_dma_latency={latency}"]
 
 
 def _mm(v: object) -> str:
@@ -55,8 +59,7 @@ def real_time(compose: str, executor: str, priority: int, latency: int, bag: boo
         proc, per = run_sampled(msbs("run", "--json", "--quiet", "--executor", executor,
                                      "--compose", compose, "--scenario", "square",
                                      "--controller", controller, "--duration", str(duration),
-                                     "--set", f"thread_priority={priority}",
-                                     "--set", f"cpu_dma_latency={latency}", *extra),
+                                     *scheduling_args(priority, latency), *extra),
                                 timeout=60 + 4 * duration)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -90,7 +93,7 @@ def lockstep(compose: str, executor: str, rt: bool, duration: float) -> dict[str
     proc, per = run_sampled(msbs("run", "--json", "--quiet", "--lockstep", "--executor",
                                  executor, "--compose", compose, "--scenario", "square",
                                  "--controller", "dfcf", "--duration", str(duration),
-                                 *(RT if rt else ())),
+                                 *(scheduling_args(*RT) if rt else ())),
                             timeout=600)
     if proc.returncode != 0:
         raise SystemExit(f"msbs run failed: {proc.stderr[-2000:]}")

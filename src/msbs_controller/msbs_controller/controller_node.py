@@ -85,7 +85,6 @@ class ControllerNode(LoopNode):
         self.stats = LoopStats(self.dt, deadlines=not self.lockstep)
         # Real time: sample stamp (the instant x(k) held) -> command handed to DDS.
         self.latency = Latency()
-        self.y_stamp_ns = 0
         self.y_rx_ns = 0  # steady clock, of the last position sample
         self.counts = {"stale_events": 0, "invalid_samples": 0, "saturated_cycles": 0,
                        "safe_cycles": 0, "skipped_samples": 0}
@@ -150,7 +149,6 @@ class ControllerNode(LoopNode):
             self._try_lockstep()
             return
         self.watchdog.reset()  # type: ignore[union-attr]
-        self.y_stamp_ns = msg.stamp_sec * 1_000_000_000 + msg.stamp_nanosec
         self.y_rx_ns = time.monotonic_ns()
         c = self.current_in.latest()  # type: ignore[attr-defined]
         if c is not None:
@@ -184,7 +182,8 @@ class ControllerNode(LoopNode):
         else:
             cmd = self.ctl.update(self.y, self.y_ok, self.i, self.i_ok, self.f_hat)
         if not self.lockstep:
-            self.latency.add(time.time_ns() - self.y_stamp_ns)
+            sec, nsec = self.stamp
+            self.latency.add(time.time_ns() - sec * 1_000_000_000 - nsec)
         self._send(cmd, k)
 
     def _send(self, c: Command, k: int) -> None:

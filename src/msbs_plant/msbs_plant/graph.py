@@ -295,8 +295,6 @@ def _not_executed(_msg: object) -> None:
     raise AssertionError("a polled subscription is taken, not executed")
 
 
-
-
 # At shutdown, how long a node waits for /diagnostics subscribers to take its last report.
 FINAL_REPORT_WAIT_S = 0.5
 
@@ -528,15 +526,15 @@ def configure_process(nodes: list[LoopNode]) -> None:
         why = realtime.lock_memory()
         if why:
             log.warning(why)
-    wanted = [int(n.values["cpu_dma_latency"]) for n in nodes  # type: ignore[call-overload]
-              if int(n.values["cpu_dma_latency"]) >= 0]  # type: ignore[call-overload]
+    asked = [int(n.values["cpu_dma_latency"]) for n in nodes]  # type: ignore[call-overload]
+    latency = min((us for us in asked if us >= 0), default=-1)
     held = "system"
-    if wanted:
-        why = realtime.hold_cpu_latency(min(wanted))
+    if latency >= 0:
+        why = realtime.hold_cpu_latency(latency)
         if why:
             log.warning(why)
         else:
-            held = f"{min(wanted)} us"
+            held = f"{latency} us"
     if priority:
         # Every thread at one priority: between processes the middleware's listener
         # threads are on the loop's path too (a hop waits for them), and below the other

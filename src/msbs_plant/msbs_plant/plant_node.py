@@ -226,8 +226,8 @@ class PlantNode(LoopNode):
         self.note("lockstep_wait", k, f"lockstep: no command for step {k} within "
                                       f"{self.values['lockstep_timeout']} s; resending step {k}",
                   WARN)
-        self.current_out.publish(self.current_raw)
         self.state_out.publish(self.state_raw)
+        self.current_out.publish(self.current_raw)
         if self.clock_out is not None:
             self.clock_out.publish(self.clock_msg)
 
