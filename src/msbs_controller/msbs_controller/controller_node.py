@@ -4,8 +4,10 @@ One command per CCD sample, answering sample k with the coil voltage u(k):
 - real time: computed on arrival of position k with the freshest current and disturbance
   estimate (it never waits for the estimator; that estimate comes from sample k-1, as in
   the offline simulator), so the sensor-to-command path is one hop;
-- lockstep: computed once position k, current k and exactly the estimate of sample k-1
-  are all there, so the run is deterministic and equals `msbs sim`.
+- lockstep: the inputs go through a Sequencer (msbs_plant.lockstep): command k is
+  computed once position k, current k and exactly the estimate of sample k-1 are all
+  there, strictly in order, so the run is deterministic and equals `msbs sim`; a
+  repeated input sends the cached command of its step again (a resend of the plant).
 
 Safety: a non-finite or out-of-gap position or an invalid current gives the safe output
 (0 V, safe_output, status) on that very sample. A stale current (its step `stale_timeout`
@@ -27,8 +29,8 @@ from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, DisturbanceEstimate, \
     PositionMeasurement
 from msbs_plant.graph import COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK, POSITION, \
-    WARN, LoopNode, main_for
-from msbs_plant import wire
+    WARN, LoopNode, main_for, sequence_fields
+from msbs_plant import lockstep, wire
 from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, Value, spec
 from msbs_plant.timing import Latency, LoopStats
 from std_srvs.srv import Trigger
@@ -44,7 +46,6 @@ NODE_PARAMS = ParamTable((
          "periods"),
 ))
 PACK_COMMAND = wire.codec(CoilCommand).pack
-RING = 8  # lockstep: estimates of the last RING samples (estimate k may overtake position k)
 
 MODES = {"none": CoilCommand.MODE_NONE, "voltage": CoilCommand.MODE_VOLTAGE,
          "current": CoilCommand.MODE_CURRENT}
@@ -79,8 +80,6 @@ class ControllerNode(LoopNode):
         self.i_ok = False
         self.i_k = -1
         self.f_hat = 0.0  # the freshest estimate (real time)
-        self.est_k = [-1] * RING  # lockstep: estimates by sample index, at index % RING
-        self.est_f = [0.0] * RING
         self.answered_k = -1
         self.stats = LoopStats(self.dt, deadlines=not self.lockstep)
         # Real time: sample stamp (the instant x(k) held) -> command handed to DDS.
@@ -99,13 +98,16 @@ class ControllerNode(LoopNode):
         # Lockstep: every input is executed in order. Real time: only the position is; the
         # freshest current and estimate are taken when it arrives (a dispatch per message
         # is the main cost at 2 kHz).
+        self.seq: lockstep.Sequencer | None = None
         if self.lockstep:
-            self.current_in = self.inlet(CoilCurrent, CURRENT, self._on_current)
-            self.estimate_in = self.inlet(DisturbanceEstimate, ESTIMATE, self._on_estimate)
+            self.seq = lockstep.Sequencer({"position": 0, "current": 0, "estimate": 1})
+            self.current_in = self.inlet(CoilCurrent, CURRENT, self._offer("current"))
+            self.estimate_in = self.inlet(DisturbanceEstimate, ESTIMATE, self._offer("estimate"))
+            self.position_in = self.inlet(PositionMeasurement, POSITION, self._offer("position"))
         else:
             self.current_in = self.polled(CoilCurrent, CURRENT)
             self.estimate_in = self.polled(DisturbanceEstimate, ESTIMATE)
-        self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
+            self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
         self.watchdog = None
@@ -118,36 +120,54 @@ class ControllerNode(LoopNode):
             self.destroy_timer(self.watchdog)
         self.watchdog = self.create_timer(self.stale * self.dt, self._watch, clock=self.steady)
 
-    # ---------------------------------------------------------------- inputs
+    # ---------------------------------------------------------------- lockstep
+    def _offer(self, channel: str) -> Any:
+        def offer(msg: Any) -> None:
+            self._run(self.seq.offer(channel, msg.sample_index, msg))  # type: ignore[union-attr]
+        return offer
+
+    def _run(self, actions: list[lockstep.Action]) -> None:
+        seq = self.seq
+        assert seq is not None
+        for kind, k, inputs in actions:
+            if kind == lockstep.COMPUTE:
+                assert inputs is not None
+                self._on_current(inputs["current"])
+                est = inputs["estimate"]
+                # Exactly the estimate of sample k-1; none before sample 0 (f_hat(-1) = 0).
+                self.f_hat = 0.0 if est is None else self._take_estimate(est)
+                self._take_position(inputs["position"])
+                self._control(k)
+                seq.store(k, self.raw)
+            elif kind == lockstep.REPUBLISH:
+                self.out.publish(seq.output(k))
+            else:  # a late joiner going back to step k: the loop starts afresh (e-stop kept)
+                estopped = self.ctl.estopped
+                self.ctl = DfcfController(self.values)
+                if estopped:
+                    self.ctl.estop()
+                self.answered_k = -1
+
+    # ---------------------------------------------------------------- real time
     def _on_current(self, msg: Any) -> None:
         self.i = msg.current
         self.i_ok = msg.valid
         self.i_k = msg.sample_index
-        if self.lockstep:
-            self._try_lockstep()
 
-    def _on_estimate(self, msg: Any) -> None:
-        self.f_hat = f = msg.disturbance_estimate
-        k = msg.sample_index
-        self.est_k[k % RING] = k
-        self.est_f[k % RING] = f
+    def _take_estimate(self, msg: Any) -> float:
         if msg.estimator != self.estimator_kind and msg.estimator in ("td", "leso"):
             self.estimator_kind = msg.estimator
-        if self.lockstep:
-            self._try_lockstep()
+        return msg.disturbance_estimate
+
+    def _take_position(self, msg: Any) -> None:
+        self.y = msg.position
+        self.y_ok = msg.valid
+        self.y_k = msg.sample_index
+        self.stamp = (msg.stamp_sec, msg.stamp_nanosec)
 
     def _on_position(self, msg: Any) -> None:
         k = msg.sample_index
-        if self.lockstep and k == self.answered_k:  # a lockstep resend: repeat the answer
-            self.out.publish(self.raw)
-            return
-        self.y = msg.position
-        self.y_ok = msg.valid
-        self.y_k = k
-        self.stamp = (msg.stamp_sec, msg.stamp_nanosec)
-        if self.lockstep:
-            self._try_lockstep()
-            return
+        self._take_position(msg)
         self.watchdog.reset()  # type: ignore[union-attr]
         self.y_rx_ns = time.monotonic_ns()
         c = self.current_in.latest()  # type: ignore[attr-defined]
@@ -155,22 +175,9 @@ class ControllerNode(LoopNode):
             self._on_current(c)
         e = self.estimate_in.latest()  # type: ignore[attr-defined]
         if e is not None:
-            self._on_estimate(e)
+            self.f_hat = self._take_estimate(e)
         if k > self.answered_k:  # else a newer step was already answered (stale): drop it
             self._control(k)
-
-    def _try_lockstep(self) -> None:
-        k = self.y_k
-        if k == self.answered_k or k != self.i_k:
-            return
-        if k > 0:
-            j = (k - 1) % RING
-            if self.est_k[j] != k - 1:
-                return
-            self.f_hat = self.est_f[j]  # exactly the estimate of sample k-1
-        else:
-            self.f_hat = 0.0  # none before sample 0 (estimate 0 may have come first)
-        self._control(k)
 
     # ---------------------------------------------------------------- output
     def _control(self, k: int) -> None:
@@ -280,7 +287,7 @@ class ControllerNode(LoopNode):
             "sample": self.answered_k, **c, "status": int(m.status),
             "safe_output": m.safe_output, "estopped": self.ctl.estopped,
             "voltage": m.voltage, "compensation": self.values["compensation"],
-            "estimator": self.estimator_kind}
+            "estimator": self.estimator_kind, **sequence_fields(self.seq)}
         if self.ctl.estopped:
             return ERROR, "e-stopped", fields
         if m.safe_output or new["stale_events"] or new["invalid_samples"]:

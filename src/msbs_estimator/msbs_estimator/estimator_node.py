@@ -1,10 +1,12 @@
 """disturbance_estimator (node `disturbance_estimator`): TD or LESO estimate of f_d.
 
 Takes each CCD sample y(k) with the coil current I(k) of the same step and publishes the
-estimate computed from sample k. The currents of the last few steps are kept, since the
-current (one hop shorter) arrives first and, in lockstep, the plant may already be a step
-ahead of a slow estimator. Real time: triggered by the position sample, with the freshest
-current if that step's is missing. Lockstep: waits until both of the same step are there.
+estimate computed from sample k. Real time: triggered by the position sample, with the
+current of that step if it is here (the current is one hop shorter, so it usually is;
+the last few are kept), else the freshest. Lockstep: the positions and currents go
+through a Sequencer (msbs_plant.lockstep): step k is computed once both of step k are
+there, strictly in order, whatever order they arrive in; a repeated input sends the
+cached estimate of its step again (a resend of the plant).
 A change of any estimator parameter rebuilds the estimator, which re-primes on the next
 sample (a short transient of f_d_hat).
 """
@@ -14,9 +16,9 @@ from __future__ import annotations
 from typing import Any
 
 from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
-from msbs_plant import wire
+from msbs_plant import lockstep, wire
 from msbs_plant.graph import CURRENT, ESTIMATE, GRAPH_PARAMS, OK, POSITION, WARN, LoopNode, \
-    main_for
+    main_for, sequence_fields
 from msbs_plant.params import ParamTable
 from msbs_plant.timing import LoopStats
 
@@ -50,11 +52,40 @@ class EstimatorNode(LoopNode):
                                deadlines=not self.lockstep)
         self._window = (0, 0)
         self.out = self.outlet(DisturbanceEstimate, ESTIMATE)
-        # Real time: the current is taken when a position arrives (no dispatch).
-        self.current_in = (self.inlet(CoilCurrent, CURRENT, self._on_current) if self.lockstep
-                           else self.polled(CoilCurrent, CURRENT))
-        self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
+        self.seq: lockstep.Sequencer | None = None
+        if self.lockstep:
+            self.seq = lockstep.Sequencer({"position": 0, "current": 0})
+            self.current_in = self.inlet(CoilCurrent, CURRENT, self._offer_current)
+            self.position_in = self.inlet(PositionMeasurement, POSITION, self._offer_position)
+        else:
+            # Real time: the current is taken when a position arrives (no dispatch).
+            self.current_in = self.polled(CoilCurrent, CURRENT)
+            self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
 
+    # ---------------------------------------------------------------- lockstep
+    def _offer_current(self, msg: Any) -> None:
+        self._run(self.seq.offer("current", msg.sample_index, msg))  # type: ignore[union-attr]
+
+    def _offer_position(self, msg: Any) -> None:
+        self._run(self.seq.offer("position", msg.sample_index, msg))  # type: ignore[union-attr]
+
+    def _run(self, actions: list[lockstep.Action]) -> None:
+        seq = self.seq
+        assert seq is not None
+        for kind, k, inputs in actions:
+            if kind == lockstep.COMPUTE:
+                assert inputs is not None
+                self._on_current(inputs["current"])
+                self._take_position(inputs["position"])
+                self._estimate()
+                seq.store(k, self.raw)
+            elif kind == lockstep.REPUBLISH:
+                self.out.publish(seq.output(k))
+            else:  # a late joiner going back to step k: the estimator starts afresh
+                self.est = make_estimator(self.values)
+                self.done_k = -1
+
+    # ---------------------------------------------------------------- real time
     def _on_current(self, msg: Any) -> None:
         k = msg.sample_index
         j = k % RING
@@ -62,25 +93,22 @@ class EstimatorNode(LoopNode):
         self.cur_i[j] = msg.current
         self.cur_ok[j] = msg.valid
         self.i_k = max(self.i_k, k)
-        if self.lockstep and self.y_k == k and k != self.done_k:
-            self._estimate()
 
-    def _on_position(self, msg: Any) -> None:
-        k = msg.sample_index
-        if k == self.done_k:  # a lockstep resend: repeat the estimate of this sample
-            self.out.publish(self.raw)
-            return
+    def _take_position(self, msg: Any) -> None:
         self.y = msg.position
         self.y_ok = msg.valid
-        self.y_k = k
+        self.y_k = msg.sample_index
         self.stamp = (msg.stamp_sec, msg.stamp_nanosec)
-        if not self.lockstep:
-            c = self.current_in.latest()  # type: ignore[union-attr]
-            if c is not None:
-                self._on_current(c)
-            self._estimate()
-        elif self.cur_k[k % RING] == k:
-            self._estimate()
+
+    def _on_position(self, msg: Any) -> None:
+        if msg.sample_index == self.done_k:  # the same sample again: repeat its estimate
+            self.out.publish(self.raw)
+            return
+        self._take_position(msg)
+        c = self.current_in.latest()  # type: ignore[attr-defined]
+        if c is not None:
+            self._on_current(c)
+        self._estimate()
 
     def _estimate(self) -> None:
         k = self.y_k
@@ -110,7 +138,8 @@ class EstimatorNode(LoopNode):
         fields: dict[str, object] = {
             "estimator": est.name, **self.stats.fields(), "sample": self.done_k,
             "skipped_samples": self.skipped,
-            "invalid_inputs": self.invalid, "disturbance_estimate": est.disturbance}
+            "invalid_inputs": self.invalid, "disturbance_estimate": est.disturbance,
+            **sequence_fields(self.seq)}
         if self.skipped > skipped:
             return WARN, f"{self.skipped - skipped} samples skipped", fields
         if self.invalid > invalid:

@@ -4,7 +4,9 @@ The sensor is event-driven on the plant's state rather than on a second 2 kHz ti
 free-running timers beat against each other (a sample is taken twice or skipped whenever
 their phases cross, and the sensor-to-plant delay wanders over a whole period), while
 sampling each published state gives exactly one measurement of x(k) per step k, the
-offline simulator's timing, in real time and lockstep alike.
+offline simulator's timing, in real time and lockstep alike. Lockstep: the states go
+through a Sequencer (msbs_plant.lockstep), so a resent or duplicated state gives the
+cached sample again and never draws the noise twice.
 """
 
 from __future__ import annotations
@@ -13,8 +15,9 @@ from typing import Any
 
 from msbs_interfaces.msg import PlantState, PositionMeasurement
 
-from msbs_plant import wire
-from msbs_plant.graph import GRAPH_PARAMS, OK, POSITION, STATE, WARN, LoopNode, main_for
+from msbs_plant import lockstep, wire
+from msbs_plant.graph import GRAPH_PARAMS, OK, POSITION, STATE, WARN, LoopNode, main_for, \
+    sequence_fields
 from msbs_plant.params import PLANT_PARAMS, SENSOR_PARAMS, ParamTable
 from msbs_plant.sensors import CcdSensor
 from msbs_plant.timing import LoopStats
@@ -38,8 +41,23 @@ class CcdNode(LoopNode):
         self.stats = LoopStats(float(self.values["control_period"]),  # type: ignore[arg-type]
                                deadlines=not self.lockstep)
         self._window = (0, 0)
+        self.seq = lockstep.Sequencer({"state": 0}) if self.lockstep else None
         self.out = self.outlet(PositionMeasurement, POSITION)
-        self.state_in = self.inlet(PlantState, STATE, self._on_state)
+        self.state_in = self.inlet(PlantState, STATE,
+                                   self._on_state_lockstep if self.lockstep else self._on_state)
+
+    def _on_state_lockstep(self, s: Any) -> None:
+        seq = self.seq
+        assert seq is not None
+        for kind, k, _inputs in seq.offer("state", s.step, s):
+            if kind == lockstep.COMPUTE:
+                self._on_state(_inputs["state"])  # type: ignore[index]
+                seq.store(k, self.raw)
+            elif kind == lockstep.REPUBLISH:
+                self.out.publish(seq.output(k))
+            else:  # a late joiner going back: the sensor starts afresh there
+                self.ccd = CcdSensor(self.values)
+                self.last_k = k - 1
 
     def _on_state(self, s: Any) -> None:
         k = s.step
@@ -70,7 +88,8 @@ class CcdNode(LoopNode):
         self._window = (self.skipped, self.invalid)
         fields: dict[str, object] = {**self.stats.fields(), "sample": self.last_k,
                                      "skipped_samples": self.skipped,
-                                     "invalid_samples": self.invalid}
+                                     "invalid_samples": self.invalid,
+                                     **sequence_fields(self.seq)}
         if self.skipped > skipped:
             return WARN, f"{self.skipped - skipped} plant steps not sampled", fields
         if self.invalid > invalid:

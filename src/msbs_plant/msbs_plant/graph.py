@@ -32,7 +32,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from msbs_plant import realtime, wire
+from msbs_plant import lockstep, realtime, wire
 from msbs_plant.timing import Ticker
 from msbs_plant.params import DEFAULT_PRESET, PRESETS, ParamError, ParamSpec, ParamTable, \
     Value, check_preset, spec
@@ -485,6 +485,20 @@ class LoopNode(Node):
                 time.sleep(0.01)
             self._diag_pub.wait_for_all_acked(Duration(seconds=FINAL_REPORT_WAIT_S))
         self.get_logger().info(f"shutting down; sent: {self.sent_text()}")
+
+
+def sequence_fields(seq: lockstep.Sequencer | None) -> dict[str, object]:
+    """A lockstep node's sequencing counts for its diagnostics (none in real time).
+
+    `joined_late` > 0 says the node started in the middle of a run (it was restarted):
+    the runner reports it, and the run no longer equals `msbs sim`."""
+    if seq is None:
+        return {}
+    c = seq.counts
+    return {"resent_outputs": c["republished"], "duplicate_inputs": c["duplicates"],
+            "stale_inputs": c["stale"], "dropped_ahead": c["ahead"],
+            "joined_late": c["joins_late"], "rejoin_resets": c["resets"],
+            "joined_at_step": seq.start if seq.joined_late else 0}
 
 
 def _text(v: object) -> str:

@@ -4,9 +4,10 @@ Each step k it publishes the true state x(k) (the CCD node samples that) and the
 current sample I(k), then holds the latest coil voltage over the period (zero-order hold).
 Real time: a steady periodic tick at 1/T_s (timing.Ticker under spin_nodes) steps the
 plant with whatever command arrived last. Lockstep: the plant publishes /clock and
-advances only when the command answering step k has arrived, resending step k if none
-comes within `lockstep_timeout`. The plant starts (step 0) only once the whole loop is
-connected, so no node misses the first step.
+advances only when the command answering step k has arrived; if none comes within
+`lockstep_timeout` it sends steps k-1 and k again, which carry every dependency of
+command k (msbs_plant.lockstep explains why that recovers any lost message). The plant
+starts (step 0) only once the whole loop is connected, so no node misses the first step.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Any
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState
 from rosgraph_msgs.msg import Clock
 
-from msbs_plant import wire
+from msbs_plant import lockstep, wire
 from msbs_plant.disturbance import make_profile
 from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK,
                               POSITION, STATE, WARN, LoopNode, main_for)
@@ -80,8 +81,9 @@ class PlantNode(LoopNode):
         self._window = (0, 0, 0)
         self._progress_at = 0
         self._ready_since: float | None = None
-        self.state_raw = b""  # step k as published (a lockstep resend repeats it)
-        self.current_raw = b""
+        self.stepper = lockstep.Stepper()
+        # Lockstep: steps k-1 and k as published (state, current, clock), for a resend.
+        self.sent: dict[int, tuple[bytes, bytes, tuple[int, int]]] = {}
         self.clock_msg = Clock()
         self.clock_out = self.outlet(Clock, CLOCK) if self.lockstep else None
         self.current_out = self.outlet(CoilCurrent, CURRENT)
@@ -154,14 +156,20 @@ class PlantNode(LoopNode):
         self.tick_ns[k % TICK_RING] = ns
         self.stamp = sec, nsec = divmod(ns, 1_000_000_000)
         i_m, i_ok = self.amp.sample(p.i)
-        self.current_raw = PACK_CURRENT(sec, nsec, "", k, i_m, i_ok)
-        self.state_raw = PACK_STATE(sec, nsec, "", k, p.x, p.v, p.i, p.u, p.em_force, f_d,
-                                    p.in_gap, p.current_limited)
-        self.state_out.publish(self.state_raw)
-        self.current_out.publish(self.current_raw)
+        current = PACK_CURRENT(sec, nsec, "", k, i_m, i_ok)
+        state = PACK_STATE(sec, nsec, "", k, p.x, p.v, p.i, p.u, p.em_force, f_d,
+                           p.in_gap, p.current_limited)
+        self._send(state, current, (sec, nsec))
+        if self.lockstep:
+            self.sent[k] = (state, current, (sec, nsec))
+            self.sent.pop(k - 2, None)
+
+    def _send(self, state: bytes, current: bytes, stamp: tuple[int, int]) -> None:
+        self.state_out.publish(state)
+        self.current_out.publish(current)
         if self.clock_out is not None:
             c = self.clock_msg.clock
-            c.sec, c.nanosec = sec, nsec
+            c.sec, c.nanosec = stamp
             self.clock_out.publish(self.clock_msg)
 
     def _advance(self, u: float) -> None:
@@ -169,6 +177,7 @@ class PlantNode(LoopNode):
             return
         self.stats.cycle()
         self.plant.step(u, self.f_d)
+        self.stepper.advance()
         self._publish()
         self._check_complete()
         if not self.plant.in_gap:
@@ -212,7 +221,7 @@ class PlantNode(LoopNode):
         if not self.lockstep:
             self.u = u
             self.cmd_k = msg.sample_index
-        elif self.running and msg.sample_index == self.plant.k:
+        elif self.running and self.stepper.answers(msg.sample_index):
             self._advance(u)
 
     def _check_progress(self) -> None:
@@ -223,13 +232,12 @@ class PlantNode(LoopNode):
             self.note("lockstep_wait", None, f"lockstep: running again at step {k}")
             return
         self.timeouts += 1
+        steps = self.stepper.resend_steps()
         self.note("lockstep_wait", k, f"lockstep: no command for step {k} within "
-                                      f"{self.values['lockstep_timeout']} s; resending step {k}",
-                  WARN)
-        self.state_out.publish(self.state_raw)
-        self.current_out.publish(self.current_raw)
-        if self.clock_out is not None:
-            self.clock_out.publish(self.clock_msg)
+                                      f"{self.values['lockstep_timeout']} s; resending steps "
+                                      f"{', '.join(map(str, steps))}", WARN)
+        for j in steps:
+            self._send(*self.sent[j])
 
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
