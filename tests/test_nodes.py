@@ -45,7 +45,7 @@ class Graph:
                  extra: dict[str, object]) -> None:
         self.executor = executor
         self.values = values
-        params = node_parameters(values, {"wait_monitors": 1, **extra})
+        params = node_parameters(values, {"wait_for": "msbs_run_monitor", **extra})
         self.nodes = {name: cls(context=context, parameter_overrides=graph.overrides(params[name]))
                       for name, cls in node_classes().items()}
         self.monitor = Monitor(context, DT, estimates=True)

@@ -11,7 +11,7 @@ plant:
     cpu_dma_latency: -1
     lockstep_timeout: 0.5
     duration: 0.0
-    wait_monitors: 0
+    wait_for: ''
     control_period: 0.0005
     mass: 0.071
     rod_length: 0.096

@@ -52,6 +52,9 @@ from rosbags.interfaces import (
     QosTime,
 )
 
+from msbs_plant.readiness import Readiness
+from msbs_plant.topics import LOOP_TOPICS, READINESS
+
 from msbs_bringup import bag
 
 # Reader queue per topic: 2.5 s at 2 kHz. Fast DDS caps a reader's samples at
@@ -176,6 +179,10 @@ class Recorder(Node):
             f"{'header stamps (sim time)' if self.sim_time else 'receive time'}); topics: "
             f"{', '.join(wanted) if wanted else 'every /msbs/ topic'}"
         )
+        # The loop topics it will record, reported as not matched until they are, so the
+        # plant's step 0 waits for this recorder (msbs_plant.topics).
+        self.expected = [t for t in LOOP_TOPICS if not wanted or t in wanted]
+        self.readiness = Readiness(self, self.readiness_counts)
         self._discover()
         # Steady clock: with use_sim_time a ROS-time timer would stall while /clock does.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -187,10 +194,24 @@ class Recorder(Node):
     def counts(self) -> dict[str, int]:
         return dict(self.writer.counts)
 
+    def readiness_counts(self) -> dict[str, int]:
+        """`in:` matched writers of each topic it records or expects, `taken:` messages
+        written of each (what the runner compares with what each publisher sent)."""
+        out = {"in:" + t: 0 for t in self.expected}
+        for topic, (sub, _stamped) in self._subs.items():
+            out["in:" + topic] = sub.get_publisher_count()
+        counts = self.writer.counts
+        for topic in list(out):
+            out["taken:" + topic[3:]] = counts.get(topic[3:], 0)
+        return out
+
     def _discover(self) -> None:
         if self.failed is not None or not self.writer.is_open:
             return
-        graph = [(t, ts) for t, ts in self.get_topic_names_and_types() if t not in self._subs]
+        # The readiness reports are the graph's own bookkeeping, not data: recorded only
+        # when asked for by name.
+        graph = [(t, ts) for t, ts in self.get_topic_names_and_types()
+                 if t not in self._subs and (t != READINESS or t in self.wanted)]
         extra = [CLOCK_TOPIC] if self.sim_time else []
         chosen, skipped = bag.recordable_topics(graph, self.wanted, extra=extra)
         for topic, why in skipped.items():

@@ -50,6 +50,9 @@ LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
     "all": (("plant", "ccd_sensor", "disturbance_estimator", "controller"),),
 }
 START_TIMEOUT_S = 60.0  # until the plant publishes step 0
+MONITOR = "msbs_run_monitor"  # the runner's own node
+DRAIN_TIMEOUT_S = 60.0  # for the recorder to take what the stopped nodes sent
+RECORDING_FILE = "msbs-recording.json"
 GRACE_S = 5.0
 
 
@@ -169,6 +172,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write every node's parameters for these settings as a ros2 "
                         "--params-file and exit")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--respawn", action="store_true",
+                   help="start a loop process that exits again (not the plant's), as "
+                        "launch's respawn=True; it rejoins the run (lockstep: the summary "
+                        "says where, and the run no longer equals msbs sim)")
 
 
 def split_overrides(args: argparse.Namespace) -> tuple[dict[str, object], dict[str, object]]:
@@ -197,7 +204,7 @@ class Monitor:
         from msbs_plant import graph
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-        self.node = rclpy.create_node("msbs_run_monitor", context=context,
+        self.node = rclpy.create_node(MONITOR, context=context,
                                       enable_rosout=False, start_parameter_services=False)
         self.passive = rclpy.create_node("_msbs_run_monitor_inputs", context=context,
                                          enable_rosout=False, start_parameter_services=False)
@@ -219,6 +226,19 @@ class Monitor:
         self.inputs: list[tuple[Any, Any]] = []
         self.diag_sub = self.node.create_subscription(DiagnosticArray, graph.DIAGNOSTICS,
                                                       self._diag, graph.diagnostics_qos())
+        from msbs_plant.readiness import Readiness, ReadinessBoard
+
+        self.taken: dict[str, int] = {topic: 0 for _t, topic, _h in self._wanted}
+        self.readiness = Readiness(self.node, self.readiness_counts)
+        self.board = ReadinessBoard(self.node)
+
+    def readiness_counts(self) -> dict[str, int]:
+        """What the plant's start and lockstep pace wait on (msbs_plant.topics): the
+        topics this monitor reads, matched or not yet, and how many it has taken."""
+        matched = {sub.sub.topic_name: sub.get_publisher_count() for sub, _h in self.inputs}
+        out = {"in:" + t: matched.get(t, 0) for t in self.taken}
+        out.update(("taken:" + t, n) for t, n in self.taken.items())
+        return out
 
     def poll(self) -> None:
         if not self.inputs and self.diag_sub.get_publisher_count() >= len(NODES):
@@ -231,8 +251,11 @@ class Monitor:
             self.inputs = [(graph.Polled(self.passive, t, topic, self._qos), handle)
                            for t, topic, handle in self._wanted]
         for sub, handle in self.inputs:
+            n = 0
             while (m := sub.take()) is not None:
                 handle(m)
+                n += 1
+            self.taken[sub.sub.topic_name] += n
 
     def close(self) -> None:
         self.passive.destroy_node()
@@ -300,7 +323,8 @@ def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
     keep = ("mean_rate_hz", "deadline_misses", "late_commands", "lockstep_timeouts",
             "skipped_samples", "stale_events", "invalid_samples", "saturated_cycles",
             "safe_cycles", "scheduling", "cpu_dma_latency", "jitter_p99_us", "jitter_max_us",
-            "malformed_messages")
+            "malformed_messages", "lockstep_resends", "monitor_waits", "resent_outputs",
+            "joined_late", "joined_at_step", "rejoin_resets")
     out = {}
     for name, kv in sorted(diag.items()):
         out[name] = {k: v for k, v in kv.items()
@@ -311,13 +335,11 @@ def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
 def run(args: argparse.Namespace) -> int:
     model, extra = split_overrides(args)
     values = settings(args.preset, args.scenario, args.controller, model)
-    if args.bag:
-        extra["wait_monitors"] = 2  # the runner's monitor and the recorder
-    else:
-        extra["wait_monitors"] = 1
+    # Step 0 waits for the runner's monitor and the recorder (msbs_plant.topics).
+    extra["wait_for"] = MONITOR + (",recorder" if args.bag else "")
     if args.write_params:
         full = node_parameters(values, {k: v for k, v in extra.items()
-                                        if k not in ("wait_monitors", "duration")}, full=True)
+                                        if k not in ("wait_for", "duration")}, full=True)
         title = (f"msbs parameters: preset {args.preset}, scenario {args.scenario}, "
                  f"controller {args.controller}" + (", lockstep" if args.lockstep else ""))
         Path(args.write_params).write_text(params_yaml(full, title))
@@ -396,6 +418,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     nodes = [NodeProcess(name, argv, out(name)) for name, argv in cmds]
     rec = NodeProcess("recorder", recorder, out("recorder")) if recorder else None
     failure = ""
+    restarts: dict[str, int] = {}
     try:
         if rec is not None:
             rec.start()
@@ -405,9 +428,8 @@ def _run(args: argparse.Namespace, values: dict[str, object],
         limit = args.timeout if args.timeout else 30.0 + 20.0 * args.duration
         while not stop:
             spin(0.05)
-            dead = [p for p in nodes + ([rec] if rec else []) if p.poll() is not None]
-            if dead:
-                failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in dead)
+            failure = _respawn(nodes, rec, args.respawn, restarts)
+            if failure:
                 break
             if monitor.last_step >= last_step:
                 spin(0.2)  # the last command, estimate and diagnostics
@@ -422,8 +444,14 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     except RunError as exc:
         failure = str(exc)
     finally:
-        stop_all(nodes, GRACE_S, idle=spin)
+        # The plant first (nothing new enters the loop), then the rest of the loop: each
+        # node waits for its readers to acknowledge everything before it exits; the
+        # recorder last, once it has taken what every node counted as sent.
+        stop_all(nodes[:1], GRACE_S, idle=spin)
+        stop_all(nodes[1:], GRACE_S, idle=spin)
+        recording = None
         if rec is not None:
+            recording = _drain_recorder(monitor, spin)
             stop_all([rec], 2 * GRACE_S, idle=spin)
         for s, h in old.items():
             signal.signal(s, h)
@@ -435,11 +463,25 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     bad = [p for p in nodes + ([rec] if rec else []) if p.returncode not in (0, None)]
     if bad and not failure:
         failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in bad)
+    rejoined = {name.rsplit("/", 1)[-1]: int(kv["joined_at_step"])
+                for name, kv in monitor.diagnostics.items()
+                if kv.get("joined_late", "0") != "0"}
     summary.update(mode="lockstep" if args.lockstep else "real time", compose=args.compose,
                    preset=args.preset, scenario=args.scenario, controller=args.controller,
                    nodes=_node_lines(monitor.diagnostics),
                    exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
+                   restarts=restarts, rejoined_at_step=rejoined,
                    failure=failure or None, bag=args.bag)
+    if rejoined:
+        # A node that restarted lost its state: the run completed but is not `msbs sim`'s.
+        summary["note"] = ("restarted: " + ", ".join(f"{n} rejoined at step {k}"
+                                                    for n, k in rejoined.items()))
+    if recording is not None:
+        summary["recording"] = recording
+        _store_recording(Path(args.bag), recording)
+        if recording["lost"] and not failure:
+            failure = "the bag lost messages: " + ", ".join(
+                f"{t} {n} of {recording['sent'][t]}" for t, n in recording["lost"].items())
     if args.json:
         print(json.dumps(summary))
     else:
@@ -452,13 +494,65 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     return 0
 
 
+def _respawn(nodes: list[NodeProcess], rec: NodeProcess | None, respawn: bool,
+             restarts: dict[str, int]) -> str:
+    """A process that exited: with --respawn a loop process other than the plant's is
+    started again (as launch's respawn does) and rejoins; otherwise the run fails."""
+    for i, p in enumerate(nodes):
+        if p.poll() is None:
+            continue
+        if not respawn or i == 0:
+            return f"{p.name} exited with {p.returncode}"
+        restarts[p.name] = restarts.get(p.name, 0) + 1
+        print(f"msbs run: {p.name} exited with {p.returncode}; starting it again "
+              f"(restart {restarts[p.name]})", file=sys.stderr)
+        p.start()
+    if rec is not None and rec.poll() is not None:
+        return f"recorder exited with {rec.returncode}"
+    return ""
+
+
+def _drain_recorder(monitor: Monitor, spin: Any) -> dict[str, Any]:
+    """Wait until the recorder has taken everything the stopped nodes sent (their final
+    diagnostics count it), then say what was sent, recorded and lost, per topic."""
+    sent: dict[str, int] = {}
+    deadline = time.monotonic() + DRAIN_TIMEOUT_S
+    while True:
+        spin(0.05)
+        sent = {}
+        for kv in monitor.diagnostics.values():
+            for key, value in kv.items():
+                if key.startswith("sent:"):
+                    sent[key[5:]] = sent.get(key[5:], 0) + int(value)
+        taken = {k[6:]: n for k, n in monitor.board.reports.get("recorder", {}).items()
+                 if k.startswith("taken:")}
+        behind = {t: n - taken.get(t, 0) for t, n in sent.items() if n > taken.get(t, 0)}
+        if not behind or time.monotonic() > deadline:
+            break
+    return {"sent": sent, "recorded": {t: taken.get(t, 0) for t in sent},
+            "lost": behind}
+
+
+def _store_recording(bag_dir: Path, recording: dict[str, Any]) -> None:
+    """The sent/recorded/lost counts beside the bag (msbs-recording.json): a bag that
+    lost messages says so to whoever opens it later (msbs report reads it)."""
+    if bag_dir.is_dir():
+        (bag_dir / RECORDING_FILE).write_text(json.dumps(recording, indent=1) + "\n")
+
+
 def _print(s: dict[str, object]) -> None:
     def fmt(v: object) -> str:
         return f"{v:.3f}" if isinstance(v, float) else str(v)
 
     for k in ("mode", "steps", "complete", "in_gap", "swing_mm", "max_dev_mm", "rms_dev_mm",
               "disturbance_est_rms_N", "stable", "sim_s", "wall_s", "steps_per_s",
-              "positions_sent", "positions_controlled", "position_rate_hz", "bag"):
+              "positions_sent", "positions_controlled", "position_rate_hz", "bag", "note"):
         print(f"{k:>22}: {fmt(s.get(k))}")
     for name, kv in s["nodes"].items():  # type: ignore[attr-defined]
         print(f"{name:>22}: " + " ".join(f"{k}={v}" for k, v in kv.items()))
+    rec = s.get("recording")
+    if isinstance(rec, dict):
+        print(f"{'recorded':>22}: " + " ".join(
+            f"{t}={n}/{rec['sent'][t]}" for t, n in sorted(rec["recorded"].items())))
+        if rec["lost"]:
+            print(f"{'LOST':>22}: " + " ".join(f"{t}={n}" for t, n in rec["lost"].items()))

@@ -33,18 +33,13 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from msbs_plant import lockstep, realtime, wire
+from msbs_plant.readiness import Readiness
 from msbs_plant.timing import Ticker
+# Topic names live in msbs_plant.topics (no rclpy), re-exported here for the nodes.
+from msbs_plant.topics import (CLOCK, COMMAND, CURRENT, DIAGNOSTICS, ESTIMATE,  # noqa: F401
+                               POSITION, STATE)
 from msbs_plant.params import DEFAULT_PRESET, PRESETS, ParamError, ParamSpec, ParamTable, \
     Value, check_preset, spec
-
-# Topics (absolute: a namespace or remap on one node must not silently split the loop).
-STATE = "/msbs/plant/state"
-CURRENT = "/msbs/coil/current"
-POSITION = "/msbs/ccd/position"
-ESTIMATE = "/msbs/estimator/disturbance"
-COMMAND = "/msbs/controller/command"
-DIAGNOSTICS = "/diagnostics"
-CLOCK = "/clock"
 
 # Publishers keep enough history that a RELIABLE recorder that stalls for ~2 s at 2 kHz
 # (a loaded 2-core machine) still gets every sample; subscribers on the control path
@@ -297,6 +292,9 @@ def _not_executed(_msg: object) -> None:
 
 # At shutdown, how long a node waits for /diagnostics subscribers to take its last report.
 FINAL_REPORT_WAIT_S = 0.5
+# ... and for the readers of its outlets (a recorder) to acknowledge all it sent: what a
+# reliable reader has acknowledged stays in its queue after the writer is gone.
+FINAL_ACK_WAIT_S = 3.0
 
 # A state that changes more often than this is logged once per window.
 NOTE_BURST = 4
@@ -331,6 +329,7 @@ class LoopNode(Node):
         # (lockstep across processes 0.66x -> 0.79x real time). use_sim_time:=true works.
         self.stamp = (0, 0)
         self.outlets: list[Outlet] = []
+        self.inputs: list[tuple[str, Callable[[], int]]] = []  # topic, matched writers
         self.malformed = 0  # messages on any input that did not unpack (dropped)
         self._states: dict[str, object] = {}
         self._flaps: dict[str, tuple[float, int, int, str, bytes]] = {}
@@ -346,6 +345,7 @@ class LoopNode(Node):
         self._diag_msg.status = [self._diag_status]
         self._diag_timer = self.create_timer(self.DIAGNOSTICS_PERIOD, self._diagnose,
                                              clock=self.steady)
+        self.readiness = Readiness(self, self.readiness_counts)
 
     # Subclass hooks.
     def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
@@ -369,6 +369,14 @@ class LoopNode(Node):
         self.tickers.append(ticker)
         return ticker
 
+    def readiness_counts(self) -> dict[str, int]:
+        """Matched endpoints: writers of each input (`in:`), readers of each outlet
+        (`out:`), as the plant's start-up check reads them (msbs_plant.topics)."""
+        counts = {"in:" + topic: matched() for topic, matched in self.inputs}
+        for o in self.outlets:
+            counts["out:" + o.topic] = o.pub.get_subscription_count()  # type: ignore[attr-defined]
+        return counts
+
     def outlet(self, msg_type: type, topic: str) -> Outlet:
         out = Outlet(self.create_publisher(msg_type, topic, publisher_qos()), topic)
         self.outlets.append(out)
@@ -388,8 +396,10 @@ class LoopNode(Node):
                 return
             callback(rec)
 
-        return self.create_subscription(msg_type, topic, on_raw, input_qos(self.lockstep),
-                                        raw=True)
+        sub = self.create_subscription(msg_type, topic, on_raw, input_qos(self.lockstep),
+                                       raw=True)
+        self.inputs.append((topic, sub.get_publisher_count))
+        return sub
 
     def polled(self, msg_type: type, topic: str, qos: QoSProfile | None = None) -> Polled:
         """An input read with take() when the node needs it, never executed."""
@@ -398,8 +408,10 @@ class LoopNode(Node):
             self._passive = Node(f"_{self.get_name()}_inputs", context=self.context,
                                  namespace=self.get_namespace(), enable_rosout=False,
                                  start_parameter_services=False)
-        return Polled(self._passive, msg_type, topic,
-                      qos if qos is not None else input_qos(self.lockstep), self._malformed)
+        polled = Polled(self._passive, msg_type, topic,
+                        qos if qos is not None else input_qos(self.lockstep), self._malformed)
+        self.inputs.append((topic, polled.get_publisher_count))
+        return polled
 
     def _malformed(self, topic: str, exc: Exception) -> None:
         self.malformed += 1
@@ -476,6 +488,13 @@ class LoopNode(Node):
         """Final report (a last /diagnostics message and one log line) with what each
         publisher sent, while the context is still valid."""
         if self.context.ok():
+            unacked = [o.topic for o in self.outlets
+                       if not o.pub.wait_for_all_acked(  # type: ignore[attr-defined]
+                           Duration(seconds=FINAL_ACK_WAIT_S))]
+            if unacked:
+                self.get_logger().warning(
+                    f"readers of {', '.join(unacked)} had not acknowledged everything "
+                    f"within {FINAL_ACK_WAIT_S:g} s; a recorder may miss the last messages")
             self._diagnose()
             # The last report is the one a runner sums up: give a subscriber that is
             # still being discovered a moment, and let every matched one acknowledge it.

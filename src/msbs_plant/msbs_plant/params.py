@@ -51,6 +51,8 @@ class ParamSpec:
             return "one of " + ", ".join(self.choices)
         if self.kind is bool:
             return "true or false"
+        if self.kind is str:
+            return "any text"
         return f"[{self.lo:g}, {self.hi:g}] {self.unit}".rstrip()
 
     def check(self, value: object) -> Value:

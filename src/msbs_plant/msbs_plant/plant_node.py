@@ -19,13 +19,14 @@ from typing import Any
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState
 from rosgraph_msgs.msg import Clock
 
-from msbs_plant import lockstep, wire
+from msbs_plant import lockstep, topics, wire
 from msbs_plant.disturbance import make_profile
-from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK,
-                              POSITION, STATE, WARN, LoopNode, main_for)
+from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, GRAPH_PARAMS, OK,
+                              STATE, WARN, LoopNode, main_for)
 from msbs_plant.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamTable,
                                spec)
 from msbs_plant.plant import Plant
+from msbs_plant.readiness import ReadinessBoard
 from msbs_plant.sensors import CurrentSensor
 from msbs_plant.timing import Latency, LoopStats
 
@@ -36,19 +37,22 @@ NODE_PARAMS = ParamTable((
     spec("duration", "s", 0.0, 0.0, 1e6,
          "stop stepping after this much simulated time (the last state is step "
          "round(duration / T_s) - 1); 0: run until stopped"),
-    spec("wait_monitors", "", 0, 0, 100,
-         "subscribers of the state besides the CCD (recorder, monitors) that step 0 waits for"),
+    spec("wait_for", "", "", None, None,
+         "comma-separated names of recorders and monitors (besides the loop's nodes) whose "
+         "readiness reports step 0 waits for: every topic each of them reads must have "
+         "matched at both ends; lockstep also keeps their takes within "
+         "MAX_MONITOR_LAG messages of the publishers (no loss to a slow recorder)"),
 ))
 CURRENT_SENSOR_PARAMS = SENSOR_PARAMS.subset(("current_noise", "sensor_seed"))
 
-# The loop the plant waits for before step 0: topic -> (publishers, subscribers) in the
-# graph. The current goes to the estimator and the controller, the position too.
-LOOP = {STATE: (1, 1), CURRENT: (1, 2), POSITION: (1, 2), ESTIMATE: (1, 1), COMMAND: (1, 1)}
+# Lockstep: how far (messages per topic) a waited-for recorder may fall behind before the
+# plant waits for it. Well inside the publishers' history (graph.PUBLISH_DEPTH) and the
+# recorder's reader queue, so nothing it has not taken is ever overwritten.
+MAX_MONITOR_LAG = 1000
+FLOW_CHECK_STEPS = 100
 PACK_CURRENT = wire.codec(CoilCurrent).pack
 PACK_STATE = wire.codec(PlantState).pack
 TICK_RING = 16  # real time: publish times of the last steps, for the loop latency
-# Once the graph shows the loop, endpoints between the other nodes may still be matching.
-SETTLE_S = 0.25
 
 
 class PlantNode(LoopNode):
@@ -80,7 +84,11 @@ class PlantNode(LoopNode):
         self.tick_ns = [0] * TICK_RING
         self._window = (0, 0, 0)
         self._progress_at = 0
-        self._ready_since: float | None = None
+        self.monitors = [n.strip() for n in str(self.values["wait_for"]).split(",") if n.strip()]
+        self.board = ReadinessBoard(self)
+        self._held: float | None = None  # lockstep: a command held while a monitor catches up
+        self._hold_timer: Any = None
+        self.monitor_waits = 0
         self.stepper = lockstep.Stepper()
         # Lockstep: steps k-1 and k as published (state, current, clock), for a resend.
         self.sent: dict[int, tuple[bytes, bytes, tuple[int, int]]] = {}
@@ -98,29 +106,14 @@ class PlantNode(LoopNode):
 
     # ---------------------------------------------------------------- start-up
     def _loop_missing(self) -> list[str]:
-        missing = [t for t, (n_pub, n_sub) in LOOP.items()
-                   if self.count_publishers(t) < n_pub or self.count_subscribers(t) < n_sub]
-        n_state = LOOP[STATE][1] + int(self.values["wait_monitors"])  # type: ignore[call-overload]
-        if self.count_subscribers(STATE) < n_state:
-            missing.append(STATE + f" ({n_state} subscribers)")
-        if self.state_out.pub.get_subscription_count() < n_state:
-            missing.append(STATE + " (matching)")
-        if self.current_out.pub.get_subscription_count() < LOOP[CURRENT][1]:
-            missing.append(CURRENT + " (matching)")
-        if self.command_in.get_publisher_count() < 1:
-            missing.append(COMMAND + " (matching)")
-        return missing
+        reports = {**self.board.reports, self.get_name(): self.readiness_counts()}
+        reports["plant"] = reports[self.get_name()]
+        return topics.missing_links(reports, self.monitors)
 
     def _wait_for_loop(self) -> None:
         missing = self._loop_missing()
         if missing:
-            self._ready_since = None
-            self.note("loop", "waiting", "waiting for the loop: " + ", ".join(sorted(set(missing))))
-            return
-        now = time.monotonic()
-        if self._ready_since is None:
-            self._ready_since = now
-        if now - self._ready_since < SETTLE_S:
+            self.note("loop", "waiting", "waiting for the loop: " + ", ".join(missing))
             return
         self._start_timer.cancel()
         self.running = True
@@ -175,6 +168,13 @@ class PlantNode(LoopNode):
     def _advance(self, u: float) -> None:
         if self.complete:
             return
+        if self.lockstep and self.monitors and self.plant.k % FLOW_CHECK_STEPS == 0 \
+                and self._monitor_lag() > MAX_MONITOR_LAG:
+            self._hold(u)
+            return
+        self._step(u)
+
+    def _step(self, u: float) -> None:
         self.stats.cycle()
         self.plant.step(u, self.f_d)
         self.stepper.advance()
@@ -183,6 +183,26 @@ class PlantNode(LoopNode):
         if not self.plant.in_gap:
             self.note("in_gap", False, f"the rod left the coil gap at step {self.plant.k} "
                                        f"(x = {self.plant.x:.4f} m); it rests on the stop", ERROR)
+
+    def _monitor_lag(self) -> int:
+        return topics.recorder_lag(self.state_out.sent, self.board.reports, self.monitors)
+
+    def _hold(self, u: float) -> None:
+        """Lockstep: keep command k until every waited-for monitor has caught up."""
+        self._held = u
+        self.monitor_waits += 1
+        self.note("monitor_wait", True, f"lockstep: waiting at step {self.plant.k} for a "
+                                        f"monitor {self._monitor_lag()} messages behind", WARN)
+        self._hold_timer = self.create_timer(0.005, self._release, clock=self.steady)
+
+    def _release(self) -> None:
+        if self._monitor_lag() > MAX_MONITOR_LAG // 2:
+            return
+        self.destroy_timer(self._hold_timer)
+        self._hold_timer = None
+        u, self._held = self._held, None
+        self.note("monitor_wait", False, f"lockstep: monitors caught up at step {self.plant.k}")
+        self._step(u)  # type: ignore[arg-type]
 
     def _set_last_step(self) -> None:
         duration = float(self.values["duration"])  # type: ignore[arg-type]
@@ -221,13 +241,13 @@ class PlantNode(LoopNode):
         if not self.lockstep:
             self.u = u
             self.cmd_k = msg.sample_index
-        elif self.running and self.stepper.answers(msg.sample_index):
+        elif self.running and self._held is None and self.stepper.answers(msg.sample_index):
             self._advance(u)
 
     def _check_progress(self) -> None:
         cycles = self.stats.cycles
         k = self.plant.k
-        if cycles != self._progress_at:
+        if cycles != self._progress_at or self._held is not None:
             self._progress_at = cycles
             self.note("lockstep_wait", None, f"lockstep: running again at step {k}")
             return
@@ -273,6 +293,7 @@ class PlantNode(LoopNode):
             "sim_time_s": p.k * self.dt,
             **self.stats.fields(), **self.loop_latency.fields("loop"),
             "late_commands": self.late, "lockstep_timeouts": self.timeouts,
+            "lockstep_resends": self.stepper.resends, "monitor_waits": self.monitor_waits,
             "bad_commands": self.bad_commands, "in_gap": p.in_gap,
             "current_limited": p.current_limited, "voltage": p.u, "position": p.x}
         if not p.in_gap:

@@ -1,0 +1,62 @@
+"""Readiness reports on the ROS graph (the rclpy side of msbs_plant.topics).
+
+`Readiness` publishes one node's matched-endpoint counts on READINESS whenever they
+change (RELIABLE, TRANSIENT_LOCAL, last 1 per writer: a node that looks late still gets
+every writer's latest report); `ReadinessBoard` keeps the latest report of each node.
+The plant starts when the board shows every link matched (topics.missing_links); the
+runner waits on the recorder's `taken:` counts before it stops anything.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from msbs_plant.topics import READINESS, parse_report
+
+__all__ = ["ANNOUNCE_PERIOD_S", "Readiness", "ReadinessBoard", "readiness_qos"]
+
+ANNOUNCE_PERIOD_S = 0.05
+
+
+def readiness_qos(depth: int = 1) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class Readiness:
+    """Publishes `counts()` (key -> int) for `node` when it changes, every 50 ms at most."""
+
+    def __init__(self, node: Node, counts: Callable[[], dict[str, int]]) -> None:
+        self.node = node
+        self.counts = counts
+        self.pub = node.create_publisher(DiagnosticStatus, READINESS, readiness_qos())
+        self.msg = DiagnosticStatus(name=node.get_name(), hardware_id="msbs",
+                                    message="readiness")
+        self.last: dict[str, int] | None = None
+        self.timer = node.create_timer(ANNOUNCE_PERIOD_S, self.announce,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def announce(self) -> None:
+        counts = self.counts()
+        if counts != self.last:
+            self.last = counts
+            self.msg.values = [KeyValue(key=k, value=str(v)) for k, v in counts.items()]
+            self.pub.publish(self.msg)
+
+
+class ReadinessBoard:
+    """The latest readiness report of every node (by node name)."""
+
+    def __init__(self, node: Node) -> None:
+        self.reports: dict[str, dict[str, int]] = {}
+        self.sub = node.create_subscription(DiagnosticStatus, READINESS, self._on_report,
+                                            readiness_qos(depth=100))
+
+    def _on_report(self, msg: DiagnosticStatus) -> None:
+        self.reports[msg.name] = parse_report((kv.key, kv.value) for kv in msg.values)

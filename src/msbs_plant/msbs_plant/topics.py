@@ -1,0 +1,110 @@
+"""The loop's topics and links, and the start-up check on real matches; no rclpy.
+
+Step 0 must reach every node, and every recorder or monitor that was asked for, so the
+plant starts only once every link of the loop has matched at both ends. A DDS writer
+delivers to a reader only once it has matched that reader (the graph showing both names
+is not enough: endpoint matching completes seconds later on a loaded machine), and with
+volatile durability what it sent before is lost to that reader. So each node reports, on
+READINESS, how many readers each of its writers has matched (`out:<topic>`) and how many
+writers each of its readers has matched (`in:<topic>`); a recorder or monitor also lists
+the loop topics it will read with `in:<topic>` = 0 until it has matched them, and how
+many messages it has taken of each (`taken:<topic>`), which lockstep uses to keep a slow
+recorder from falling behind the publishers' history.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+__all__ = ["CLOCK", "COMMAND", "CURRENT", "DIAGNOSTICS", "ESTIMATE", "LOOP_LINKS",
+           "LOOP_TOPICS", "POSITION", "READINESS", "STATE", "missing_links",
+           "parse_report", "recorder_lag"]
+
+# Topics (absolute: a namespace or remap on one node must not silently split the loop).
+STATE = "/msbs/plant/state"
+CURRENT = "/msbs/coil/current"
+POSITION = "/msbs/ccd/position"
+ESTIMATE = "/msbs/estimator/disturbance"
+COMMAND = "/msbs/controller/command"
+DIAGNOSTICS = "/diagnostics"
+CLOCK = "/clock"
+READINESS = "/msbs/graph/readiness"
+
+LOOP_TOPICS = (STATE, CURRENT, POSITION, ESTIMATE, COMMAND)
+
+# (topic, writer node, reader node) of every link of the control loop.
+LOOP_LINKS: tuple[tuple[str, str, str], ...] = (
+    (STATE, "plant", "ccd_sensor"),
+    (CURRENT, "plant", "disturbance_estimator"),
+    (CURRENT, "plant", "controller"),
+    (POSITION, "ccd_sensor", "disturbance_estimator"),
+    (POSITION, "ccd_sensor", "controller"),
+    (ESTIMATE, "disturbance_estimator", "controller"),
+    (COMMAND, "controller", "plant"),
+)
+
+Report = Mapping[str, int]
+
+
+def parse_report(values: Iterable[tuple[str, str]]) -> dict[str, int]:
+    """A readiness report's key/value strings as counts (other keys are left out)."""
+    out = {}
+    for key, value in values:
+        if key.startswith(("in:", "out:", "taken:", "sent:")):
+            try:
+                out[key] = int(value)
+            except ValueError:
+                continue
+    return out
+
+
+def missing_links(reports: Mapping[str, Report], monitors: Iterable[str] = (),
+                  links: Iterable[tuple[str, str, str]] = LOOP_LINKS) -> list[str]:
+    """What still keeps the loop from starting, in words; empty when every link of
+    `links` and every input of each named monitor has matched at both ends.
+
+    `reports` maps a node name to its latest readiness report. A writer must have
+    matched as many readers as the loop and the monitors have on its topic."""
+    links = tuple(links)
+    missing: list[str] = []
+    readers: dict[str, int] = {}
+    writer_of: dict[str, str] = {}
+    for topic, writer, _reader in links:
+        readers[topic] = readers.get(topic, 0) + 1
+        writer_of[topic] = writer
+    for name in monitors:
+        report = reports.get(name)
+        if report is None:
+            missing.append(f"{name} (no readiness report yet)")
+            continue
+        for key, n in report.items():
+            topic = key[3:]
+            if key.startswith("in:") and topic in writer_of:
+                readers[topic] += 1
+                if n < 1:
+                    missing.append(f"{topic} -> {name}")
+    for topic, writer, reader in links:
+        w, r = reports.get(writer), reports.get(reader)
+        if w is None:
+            missing.append(f"{writer} (no readiness report yet)")
+        elif w.get("out:" + topic, 0) < readers[topic]:
+            missing.append(f"{topic}: {writer} matched {w.get('out:' + topic, 0)} of "
+                           f"{readers[topic]} readers")
+        if r is None:
+            missing.append(f"{reader} (no readiness report yet)")
+        elif r.get("in:" + topic, 0) < 1:
+            missing.append(f"{topic} -> {reader}")
+    return sorted(set(missing))
+
+
+def recorder_lag(sent: int, reports: Mapping[str, Report], monitors: Iterable[str]) -> int:
+    """How many messages per loop topic the slowest monitor is behind `sent` (the plant's
+    state count; every loop topic carries about one message per step)."""
+    lag = 0
+    for name in monitors:
+        report = reports.get(name, {})
+        taken = [report.get("taken:" + t) for t in LOOP_TOPICS if "in:" + t in report]
+        counts = [n for n in taken if n is not None]
+        if counts:
+            lag = max(lag, sent - min(counts))
+    return lag
