@@ -184,6 +184,8 @@ def test_a_k_m_above_the_stability_threshold_is_refused(
         make_graph: Callable[..., Graph]) -> None:
     g = make_graph(settings("paper-sim", "square", "dfcf"))
     ctl = g.nodes["controller"]
+    # The check uses the estimator's own values, once it has reported them.
+    assert g.spin_until(lambda: ctl.guard.state == "ok", 20.0), ctl.guard.state
     result = _set_remote(g, "k_m", 105.0)  # paper Fig. 8: diverges above ~101 V/N
     assert not result.successful
     assert "unstable" in result.reason and "spectral radius" in result.reason
@@ -215,8 +217,11 @@ class Harness:
 
     def __init__(self, context: Any, executor: Any, **params: object) -> None:
         # The test feeds a sample every few ms, far slower than 2 kHz: the watchdog must
-        # not take that for a stale stream (except where a test sets stale_timeout).
-        params.setdefault("stale_timeout", 1000.0)
+        # not take that for a stale stream (except where a test sets stale_timeout), so
+        # the harness runs at 100 Hz with the longest stale timeout (10 periods = 0.1 s).
+        if "stale_timeout" not in params:
+            params.setdefault("control_period", 0.01)
+            params["stale_timeout"] = 10.0
         from msbs_controller.controller_node import ControllerNode
         from msbs_interfaces.msg import CoilCommand, CoilCurrent, PositionMeasurement
         from rclpy.node import Node
@@ -257,10 +262,19 @@ class Harness:
         self.pos.position, self.pos.valid = y, valid
         self.cur_pub.publish(self.cur)
         self.spin_until(lambda: False, 0.002)  # the current is taken with the position
+        n = len(self.commands)
         self.pos_pub.publish(self.pos)
-        assert self.spin_until(lambda: any(c.sample_index == k for c in self.commands)), \
+        assert self.spin_until(lambda: any(c.sample_index == k for c in self.commands[n:])), \
             f"no command for sample {k}"
-        return next(c for c in reversed(self.commands) if c.sample_index == k)
+        return next(c for c in self.commands[n:] if c.sample_index == k)
+
+    def position(self, k: int, y: float = 0.12) -> list[Any]:
+        """Publish position k alone; the commands that came within 0.3 s."""
+        n = len(self.commands)
+        self.pos.sample_index, self.pos.position, self.pos.valid = k, y, True
+        self.pos_pub.publish(self.pos)
+        self.spin_until(lambda: False, 0.3)
+        return self.commands[n:]
 
     def close(self) -> None:
         for n in (self.ctl, self.node):
@@ -308,7 +322,7 @@ def test_non_finite_out_of_gap_and_invalid_inputs_give_the_safe_output_at_once(
 
 def test_a_stale_position_gives_the_safe_output_and_recovers(
         harness: Callable[..., Harness]) -> None:
-    h = harness(stale_timeout=200.0)  # 0.1 s: longer than the test takes per sample
+    h = harness()  # 10 periods of 10 ms: longer than the test takes per sample
     for _ in range(5):
         assert _ok(h.sample())
     n = len(h.commands)
@@ -363,17 +377,129 @@ def test_estop_holds_zero_volts_until_rearmed(harness: Callable[..., Harness]) -
 
 
 def test_the_voltage_never_exceeds_u_max(harness: Callable[..., Harness]) -> None:
-    h = harness(k_p=1e5, u_max=20.0)
-    for y in (0.01, 0.2, 0.01):
+    h = harness(u_max=20.0)
+    for y in (0.01, 0.2, 0.01):  # far off the target: i_ref at its limit, u beyond 20 V
         c = h.sample(y=y)
         assert c.saturated and abs(c.voltage) == 20.0
 
 
-def test_unstable_start_up_parameters_are_reported(harness: Callable[..., Harness]) -> None:
-    # Accepted (a run may reproduce the paper's divergence) but named in the log.
-    h = harness(compensation="voltage", k_m=105.0)
-    assert h.ctl.ctl.k_m == 105.0
-    assert "unstable" in h.ctl.check_params(dict(h.ctl.values), {"k_m"})
+def test_unstable_start_up_parameters_are_refused(ros_context: Any) -> None:
+    from msbs_controller.controller_node import ControllerNode
+    from msbs_plant.params import ParamError
+
+    # The PID alone is unstable without k_d: refused in the constructor (exit 2 in a
+    # process, see test_a_node_with_unstable_start_up_values_exits_2).
+    with pytest.raises(ParamError, match="unstable"):
+        ControllerNode(context=ros_context, parameter_overrides=graph.overrides(
+            {"preset": "paper-sim", "k_d": 0.0}))
+    with pytest.raises(ParamError, match="target=0.2399"):
+        ControllerNode(context=ros_context, parameter_overrides=graph.overrides(
+            {"preset": "paper-sim", "target": 0.2399}))
+
+
+# ------------------------------------------------------------- sample index (real time)
+
+def test_a_restart_of_the_sample_index_is_a_resync_that_is_answered(
+        harness: Callable[..., Harness]) -> None:
+    h = harness()
+    for _ in range(10):
+        assert _ok(h.sample())
+    h.k = 0  # the plant or rig restarts: indices from 0 again
+    for k in range(5):
+        c = h.sample()
+        assert c.sample_index == k and _ok(c), (k, c)
+    assert h.ctl.counts["index_resyncs"] == 1
+    assert h.ctl.report()[1] != "controlling"  # the window says so
+
+
+def test_a_far_future_index_is_rejected_and_does_not_mute_the_controller(
+        harness: Callable[..., Harness]) -> None:
+    h = harness()
+    for _ in range(3):
+        assert _ok(h.sample())
+    got = h.position(2 ** 64 - 1)
+    # At once the safe output; then (no accepted sample re-arms it) the watchdog's.
+    assert got and _safe(got[0], STATUS_INVALID_INPUT), got
+    assert all(c.safe_output and c.sample_index == 2 for c in got)  # the last trusted index
+    assert h.ctl.counts["invalid_indices"] == 1
+    for _ in range(3):  # later samples are answered as before
+        assert _ok(h.sample())
+
+
+def test_only_accepted_samples_re_arm_the_watchdog(harness: Callable[..., Harness]) -> None:
+    h = harness()
+    for _ in range(3):
+        assert _ok(h.sample())
+    # The same sample again and again (answered already): dropped, and no re-arm, so the
+    # watchdog gives the safe output after 10 periods (0.1 s) all the same.
+    n = len(h.commands)
+    deadline = time.monotonic() + 1.0
+    while time.monotonic() < deadline and not any(
+            _safe(c, STATUS_STALE_INPUT) for c in h.commands[n:]):
+        h.pos.sample_index = 2
+        h.pos_pub.publish(h.pos)
+        h.spin_until(lambda: False, 0.01)
+    assert any(_safe(c, STATUS_STALE_INPUT) for c in h.commands[n:]), h.commands[n:]
+    assert h.ctl.counts["duplicate_samples"] > 0
+
+
+# ------------------------------------------------------------- estimate freshness
+
+def _estimate(h: Harness, k: int, f: float, valid: bool = True) -> None:
+    from msbs_interfaces.msg import DisturbanceEstimate
+
+    if not hasattr(h, "est_pub"):
+        h.est_pub = h.node.create_publisher(DisturbanceEstimate, graph.ESTIMATE,
+                                            graph.publisher_qos())
+        assert h.spin_until(lambda: h.est_pub.get_subscription_count() >= 1)
+    h.est_pub.publish(DisturbanceEstimate(sample_index=k, estimator="td",
+                                          disturbance_estimate=f, valid=valid))
+    h.spin_until(lambda: False, 0.002)
+
+
+def _report_estimator(h: Harness) -> None:
+    """What a disturbance_estimator at the preset's values reports (loop_values)."""
+    from msbs_estimator.params import ESTIMATOR_PARAMS
+    from msbs_plant.loop_values import LoopValues
+
+    lv = LoopValues(h.node, "disturbance_estimator", None)
+    lv.publish({**ESTIMATOR_PARAMS.defaults("paper-sim"), "control_period": 0.01, "h": 0.01})
+    assert h.spin_until(lambda: h.ctl.guard.state == "ok"), h.ctl.guard.state
+
+
+def test_stale_or_invalid_estimates_give_no_compensation(
+        harness: Callable[..., Harness]) -> None:
+    h = harness(compensation="voltage", k_m=30.0)  # stable at the harness's 100 Hz
+    _report_estimator(h)
+    for _ in range(3):
+        assert _ok(h.sample())
+    k = h.k
+    _estimate(h, k - 1, 0.3)  # fresh: the estimate of the previous sample
+    c = h.sample()
+    assert c.compensation != 0.0 and h.ctl.estimate_use == "fresh"
+    _estimate(h, h.k - 1, 0.3, valid=False)  # marked invalid
+    c = h.sample()
+    assert c.compensation == 0.0 and _ok(c) and "invalid" in h.ctl.estimate_use
+    h.k += 90  # a gap in the samples (accepted: under one second of them)
+    h.sample()
+    _estimate(h, h.k - 1 - 50, -0.3)  # valid but 50 samples old (issue 12: 1999 gave -27 V)
+    c = h.sample()
+    assert c.compensation == 0.0 and "stale" in h.ctl.estimate_use
+    for _ in range(12):  # no newer estimate: the last good one ages out
+        c = h.sample()
+    assert c.compensation == 0.0
+    assert h.ctl.counts["estimate_unused_cycles"] >= 14
+    assert h.ctl.report()[1].startswith("compensation off")
+
+
+def test_no_compensation_before_the_estimators_values_are_checked(
+        harness: Callable[..., Harness]) -> None:
+    h = harness(compensation="voltage", k_m=30.0)
+    assert h.ctl.guard.state == "pending"
+    h.sample()
+    _estimate(h, h.k - 1, 0.3)
+    c = h.sample()
+    assert c.compensation == 0.0 and "whole-loop check" in h.ctl.estimate_use
 
 
 # ------------------------------------------------------------------------ params files

@@ -61,6 +61,7 @@ disturbance_estimator:
     thread_priority: 0
     lock_memory: false
     cpu_dma_latency: -1
+    stale_timeout: 2.0
     estimator: td
     r0: 2000.0
     h: 0.0005

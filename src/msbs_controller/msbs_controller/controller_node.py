@@ -11,13 +11,25 @@ One command per CCD sample, answering sample k with the coil voltage u(k):
 
 Safety: a non-finite or out-of-gap position or an invalid current gives the safe output
 (0 V, safe_output, status) on that very sample. A stale current (its step `stale_timeout`
-periods behind the position's) does too. A stale position stream is caught by a
-steady-clock watchdog of `stale_timeout` periods that every position sample re-arms, so
-it costs nothing while samples flow and fires within `stale_timeout` periods of the last
-one; it then repeats the safe output every `stale_timeout` periods until samples return.
-(Lockstep has no stale inputs: the plant waits, and reports a timeout.)
-`~/estop` latches 0 V until `~/rearm` (std_srvs/Trigger). Parameter changes are refused
-when the core's small-signal check finds the would-be loop unstable.
+periods behind the position's, or ahead of it) does too. A stale position stream is
+caught by a steady-clock watchdog of `stale_timeout` periods that every accepted
+position sample re-arms, so it costs nothing while samples flow and fires within
+`stale_timeout` periods of the last one; it then repeats the safe output every
+`stale_timeout` periods until samples return. (Lockstep has no stale inputs: the plant
+waits, and reports a timeout.)
+
+Real time, the sample index (msbs_plant.sample_index): a backward jump (a plant or rig
+restart) is a resync: logged, counted, the loop starts afresh and the sample is
+answered; an index more than one second of samples ahead is invalid (the safe output,
+counted; it never mutes later samples) unless the next sample confirms the jump; a
+duplicate is dropped. The disturbance estimate is used only when it is fresh: valid, of
+sample k-1 or at most `stale_timeout` periods older (the one-sample delay of the
+offline simulator is the newest it can be), and from an estimator whose parameters the
+whole-loop check has passed; otherwise the compensation is 0 and the diagnostics say why.
+
+`~/estop` latches 0 V until `~/rearm` (std_srvs/Trigger). Parameters: one whole-loop
+check (msbs_controller.loop_check) with the values the plant and estimator nodes report;
+a change that fails it is refused, start-up values that fail it end the node (exit 2).
 """
 
 from __future__ import annotations
@@ -25,26 +37,21 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, DisturbanceEstimate, \
     PositionMeasurement
 from msbs_plant.graph import COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK, POSITION, \
     WARN, LoopNode, main_for, sequence_fields
-from msbs_plant import lockstep, wire
-from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, Value, spec
+from msbs_plant import lockstep, sample_index, wire
+from msbs_plant.loop_values import LoopValues
+from msbs_plant.params import LOOP_PARAMS, MODEL_PARAMS, ParamError, ParamTable, Value
 from msbs_plant.timing import Latency, LoopStats
 from std_srvs.srv import Trigger
 
 from msbs_controller.dfcf import (STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK,
                                   STATUS_STALE_INPUT, Command, DfcfController)
-from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
-from msbs_controller.stability import check_stable
+from msbs_controller import loop_check
+from msbs_controller.params import CONTROLLER_PARAMS
 
-NODE_PARAMS = ParamTable((
-    spec("stale_timeout", "periods", 2.0, 1.0, 1000.0,
-         "safe output when no position (or current) sample came for this many control "
-         "periods"),
-))
 PACK_COMMAND = wire.codec(CoilCommand).pack
 
 MODES = {"none": CoilCommand.MODE_NONE, "voltage": CoilCommand.MODE_VOLTAGE,
@@ -53,26 +60,37 @@ MODES = {"none": CoilCommand.MODE_NONE, "voltage": CoilCommand.MODE_VOLTAGE,
 STATUS_TEXT = {
     STATUS_OK: "controlling",
     STATUS_STALE_INPUT: "stale input: safe output (0 V) until samples return",
-    STATUS_INVALID_INPUT: "invalid input (non-finite or out-of-gap position, or invalid "
-                          "current): safe output (0 V)",
+    STATUS_INVALID_INPUT: "invalid input (non-finite or out-of-gap position, invalid "
+                          "current or sample index): safe output (0 V)",
     STATUS_ESTOP: "e-stop latched: 0 V until ~/rearm",
 }
 
 
 class ControllerNode(LoopNode):
-    TABLE = ParamTable.union(GRAPH_PARAMS, NODE_PARAMS, CONTROLLER_PARAMS)
+    TABLE = ParamTable.union(GRAPH_PARAMS, LOOP_PARAMS, CONTROLLER_PARAMS)
     FIXED = ("control_period", "d_cutoff", *MODEL_PARAMS.names())
 
     def __init__(self, node_name: str = "controller", **kwargs: object) -> None:
         self.estimator_kind = "td"
+        self.guard: loop_check.LoopGuard | None = None
         super().__init__(node_name, **kwargs)
         v = self.values
         self.ctl = DfcfController(v)
         self.dt = float(v["control_period"])  # type: ignore[arg-type]
         self.stale = float(v["stale_timeout"])  # type: ignore[arg-type]
-        reason = self.check_params(dict(v), set(CONTROLLER_PARAMS.names()))
+        self.loop_values = LoopValues(self, loop_check.CONTROLLER, self._on_loop_report)
+        self.guard = loop_check.LoopGuard(self.params.preset, loop_check.CONTROLLER,
+                                          self.loop_values.started_ns)
+        reason = self.guard.start(v)
         if reason:
-            self.get_logger().warning(f"start-up parameters: {reason}")
+            raise ParamError(f"start-up parameters refused: {reason}")
+        self.loop_values.publish(v)
+        self.gate = sample_index.IndexGate(sample_index.jump_bound(self.dt))
+        # The freshest estimate (real time): its value, sample index and valid flag.
+        self.e_val = 0.0
+        self.e_k = -1
+        self.e_ok = False
+        self.estimate_use = "no estimate yet"  # why the compensation is off, or "fresh"
         self.y = 0.0
         self.y_ok = False
         self.y_k = -1
@@ -86,7 +104,9 @@ class ControllerNode(LoopNode):
         self.latency = Latency()
         self.y_rx_ns = 0  # steady clock, of the last position sample
         self.counts = {"stale_events": 0, "invalid_samples": 0, "saturated_cycles": 0,
-                       "safe_cycles": 0, "skipped_samples": 0}
+                       "safe_cycles": 0, "skipped_samples": 0, "index_resyncs": 0,
+                       "invalid_indices": 0, "duplicate_samples": 0,
+                       "estimate_unused_cycles": 0}
         self._window = dict(self.counts)
         self.status = -1  # of the last command sent; a change is logged once
         self.last = Command(safe_output=False)  # the last command sent
@@ -142,11 +162,17 @@ class ControllerNode(LoopNode):
             elif kind == lockstep.REPUBLISH:
                 self.out.publish(seq.output(k))
             else:  # a late joiner going back to step k: the loop starts afresh (e-stop kept)
-                estopped = self.ctl.estopped
-                self.ctl = DfcfController(self.values)
-                if estopped:
-                    self.ctl.estop()
-                self.answered_k = -1
+                self._restart()
+
+    def _restart(self) -> None:
+        """The loop starts afresh (a restart of the plant or rig); an e-stop is kept."""
+        estopped = self.ctl.estopped
+        self.ctl = DfcfController(self.values)
+        if estopped:
+            self.ctl.estop()
+        self.answered_k = -1
+        self.i_k = -1
+        self.e_k = -1
 
     # ---------------------------------------------------------------- real time
     def _on_current(self, msg: Any) -> None:
@@ -167,6 +193,26 @@ class ControllerNode(LoopNode):
 
     def _on_position(self, msg: Any) -> None:
         k = msg.sample_index
+        verdict = self.gate.offer(k)
+        counts = self.counts
+        if verdict is sample_index.DUPLICATE:  # answered already: no answer, no re-arm
+            counts["duplicate_samples"] += 1
+            return
+        if verdict is sample_index.REJECT:
+            counts["invalid_indices"] += 1
+            self.note("index", "rejected", f"rejected sample index {k}: more than "
+                      f"{self.gate.max_jump} samples ahead of {self.gate.last} (or beyond "
+                      f"{sample_index.MAX_INDEX}); safe output", WARN)
+            if not self.ctl.estopped:
+                # The rejected index is not trusted: the answer carries the last good one.
+                self._send(self.ctl.safe(STATUS_INVALID_INPUT), max(self.answered_k, 0))
+            return
+        if verdict is sample_index.RESYNC:
+            counts["index_resyncs"] += 1
+            self.note("index", ("resync", counts["index_resyncs"]),
+                      f"sample index went from {self.answered_k} to {k} (a plant or rig "
+                      f"restart): resync, the loop starts afresh", WARN)
+            self._restart()
         self._take_position(msg)
         self.watchdog.reset()  # type: ignore[union-attr]
         self.y_rx_ns = time.monotonic_ns()
@@ -175,16 +221,38 @@ class ControllerNode(LoopNode):
             self._on_current(c)
         e = self.estimate_in.latest()  # type: ignore[attr-defined]
         if e is not None:
-            self.f_hat = self._take_estimate(e)
-        if k > self.answered_k:  # else a newer step was already answered (stale): drop it
-            self._control(k)
+            self.e_val = self._take_estimate(e)
+            self.e_k = e.sample_index
+            self.e_ok = e.valid
+        self.f_hat = self._fresh_estimate(k)
+        self._control(k)
+
+    def _fresh_estimate(self, k: int) -> float:
+        """The estimate to compensate with at sample k (real time): 0 unless it is fresh."""
+        if self.guard is not None and self.guard.state != loop_check.OK:
+            use = "the whole-loop check has not passed with the estimator's values"
+        elif self.e_k < 0:
+            use = "no estimate yet"
+        elif not self.e_ok:
+            use = "the estimate is marked invalid"
+        elif not 0 <= k - self.e_k <= self.stale:
+            use = f"the estimate is stale (of sample {self.e_k})"
+        else:
+            use = "fresh"
+        if use != "fresh" and self.mode != CoilCommand.MODE_NONE:
+            self.counts["estimate_unused_cycles"] += 1
+            self.note("estimate", use, f"compensation off: {use}", WARN)
+        elif use == "fresh":
+            self.note("estimate", use, "compensation on: the estimate is fresh")
+        self.estimate_use = use
+        return self.e_val if use == "fresh" else 0.0
 
     # ---------------------------------------------------------------- output
     def _control(self, k: int) -> None:
         if self.answered_k >= 0 and k > self.answered_k + 1:
             self.counts["skipped_samples"] += k - self.answered_k - 1
         self.stats.cycle()
-        if k - self.i_k >= self.stale:
+        if not 0 <= k - self.i_k < self.stale:  # behind, or ahead (another run's): stale
             cmd = self.ctl.safe(STATUS_STALE_INPUT)
         else:
             cmd = self.ctl.update(self.y, self.y_ok, self.i, self.i_ok, self.f_hat)
@@ -244,26 +312,26 @@ class ControllerNode(LoopNode):
 
     # ---------------------------------------------------------------- parameters
     def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
-        """The core's stability check on the would-be values, with the preset's plant and
-        the estimator the estimator node reports (its other parameters at their values
-        for that estimator in CONTROLLER_MODES)."""
-        if not changed & set(CONTROLLER_PARAMS.names()):
+        """The whole-loop check (msbs_controller.loop_check) on the would-be values, with
+        the values the plant and estimator nodes last reported."""
+        if self.guard is None or not changed & loop_check.LOOP_NAMES:
             return None
-        preset = self.params.preset
-        basis: dict[str, object] = {**PLANT_PARAMS.defaults(preset),
-                                    **ESTIMATOR_PARAMS.defaults(preset)}
-        basis["estimator"] = self.estimator_kind
-        for mode in CONTROLLER_MODES.values():
-            if mode.get("estimator") == self.estimator_kind:
-                basis.update({n: (v[preset] if isinstance(v, dict) else v)
-                              for n, v in mode.items()
-                              if n in ESTIMATOR_PARAMS and n not in CONTROLLER_PARAMS})
-                break
-        basis.update(new)
-        try:
-            return check_stable(basis)
-        except (ValueError, ArithmeticError) as exc:
-            return f"the stability check could not run: {exc}"
+        return self.guard.check(new)
+
+    def _on_loop_report(self, role: str, values: dict[str, Value], started_ns: int) -> None:
+        """A peer's values: re-check the whole loop (docs/graph.md, start-up rule)."""
+        guard = self.guard
+        if guard is None or not guard.update(role, values, started_ns):
+            return
+        state = guard.review(self.values)
+        if state == loop_check.REFUSE:
+            self.refuse(f"start-up parameters: {guard.reason}")
+        elif state == loop_check.UNSAFE:
+            self.note("loop", guard.reason, f"the whole loop fails its check {guard.reason}; "
+                      "no estimate is used until it passes", ERROR)
+        else:
+            self.note("loop", state, f"whole-loop check: {state} (values of "
+                      f"{', '.join(guard.peers())})")
 
     def _describe_mode(self) -> None:
         """The command's target and compensation mode: set when they change, not per cycle."""
@@ -271,6 +339,9 @@ class ControllerNode(LoopNode):
         self.mode = MODES[str(self.values["compensation"])]
 
     def apply_params(self, changed: set[str]) -> None:
+        self.loop_values.publish(self.values)
+        if self.guard is not None:
+            self.guard.review(self.values)
         self.ctl.configure(self.values)
         self._describe_mode()
         if "stale_timeout" in changed:
@@ -287,12 +358,21 @@ class ControllerNode(LoopNode):
             "sample": self.answered_k, **c, "status": int(m.status),
             "safe_output": m.safe_output, "estopped": self.ctl.estopped,
             "voltage": m.voltage, "compensation": self.values["compensation"],
-            "estimator": self.estimator_kind, **sequence_fields(self.seq)}
+            "estimator": self.estimator_kind, "estimate_use": self.estimate_use,
+            "loop_check": self.guard.state if self.guard is not None else "",
+            "rejected_indices": self.gate.counts["rejected"], **sequence_fields(self.seq)}
         if self.ctl.estopped:
             return ERROR, "e-stopped", fields
         if m.safe_output or new["stale_events"] or new["invalid_samples"]:
             return WARN, STATUS_TEXT[m.status] if m.safe_output else "safe output this window", \
                 fields
+        if new["invalid_indices"] or new["index_resyncs"]:
+            return WARN, (f"{new['index_resyncs']} resyncs, {new['invalid_indices']} invalid "
+                          "sample indices"), fields
+        if self.guard is not None and self.guard.state == loop_check.UNSAFE:
+            return ERROR, f"whole-loop check fails {self.guard.reason}", fields
+        if new["estimate_unused_cycles"]:
+            return WARN, f"compensation off: {self.estimate_use}", fields
         if new["saturated_cycles"]:
             return WARN, f"saturated {new['saturated_cycles']} cycles", fields
         return OK, "controlling" if self.answered_k >= 0 else "waiting for samples", fields

@@ -71,7 +71,7 @@ def _state(refs: list[tuple[object, str]]) -> list[float]:
 
 
 def _restore(refs: list[tuple[object, str]], x: list[float]) -> None:
-    for (o, n), v in zip(refs, x):
+    for (o, n), v in zip(refs, x, strict=True):
         setattr(o, n, v)
 
 

@@ -9,6 +9,15 @@ there, strictly in order, whatever order they arrive in; a repeated input sends 
 cached estimate of its step again (a resend of the plant).
 A change of any estimator parameter rebuilds the estimator, which re-primes on the next
 sample (a short transient of f_d_hat).
+
+Real time, the inputs are checked as in the controller: the sample index goes through
+msbs_plant.sample_index (a backward jump is a resync: the estimator starts afresh; an
+index far ahead is dropped, counted; a duplicate repeats its estimate), and a position
+whose freshest current is `stale_timeout` periods behind it (or ahead: another run's)
+gives an invalid estimate (the estimator holds its state) instead of pairing the two.
+Parameters: the whole-loop check of msbs_controller.loop_check with the values the
+controller and plant report; a change that fails it is refused, start-up values that
+fail it end the node (exit 2; docs/graph.md has the rule).
 """
 
 from __future__ import annotations
@@ -16,10 +25,11 @@ from __future__ import annotations
 from typing import Any
 
 from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
-from msbs_plant import lockstep, wire
-from msbs_plant.graph import CURRENT, ESTIMATE, GRAPH_PARAMS, OK, POSITION, WARN, LoopNode, \
-    main_for, sequence_fields
-from msbs_plant.params import ParamTable
+from msbs_plant import lockstep, sample_index, wire
+from msbs_plant.graph import CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK, POSITION, WARN, \
+    LoopNode, main_for, sequence_fields
+from msbs_plant.loop_values import LoopValues
+from msbs_plant.params import LOOP_PARAMS, ParamError, ParamTable, Value
 from msbs_plant.timing import LoopStats
 
 from msbs_estimator.estimators import make_estimator
@@ -29,12 +39,33 @@ PACK_ESTIMATE = wire.codec(DisturbanceEstimate).pack
 RING = 8  # steps of current samples kept for pairing with a later position
 
 
+def _loop_check() -> Any:
+    # The whole-loop check needs the controller core too (msbs_controller depends on this
+    # package, so it is imported when the node runs, never at build time).
+    from msbs_controller import loop_check
+
+    return loop_check
+
+
 class EstimatorNode(LoopNode):
-    TABLE = ParamTable.union(GRAPH_PARAMS, ESTIMATOR_PARAMS)
+    TABLE = ParamTable.union(GRAPH_PARAMS, LOOP_PARAMS, ESTIMATOR_PARAMS)
     FIXED = ("control_period",)
 
     def __init__(self, node_name: str = "disturbance_estimator", **kwargs: object) -> None:
+        self.guard: Any = None
         super().__init__(node_name, **kwargs)
+        lc = self.lc = _loop_check()
+        self.loop_values = LoopValues(self, lc.ESTIMATOR, self._on_loop_report)
+        self.guard = lc.LoopGuard(self.params.preset, lc.ESTIMATOR,
+                                  self.loop_values.started_ns)
+        reason = self.guard.start(self.values)
+        if reason:
+            raise ParamError(f"start-up parameters refused: {reason}")
+        self.loop_values.publish(self.values)
+        self.stale = float(self.values["stale_timeout"])  # type: ignore[arg-type]
+        self.gate = sample_index.IndexGate(
+            sample_index.jump_bound(float(self.values["control_period"])))  # type: ignore[arg-type]
+        self.stale_currents = 0
         self.est = make_estimator(self.values)
         self.raw = b""  # the last estimate as published
         self.y = 0.0
@@ -82,8 +113,14 @@ class EstimatorNode(LoopNode):
             elif kind == lockstep.REPUBLISH:
                 self.out.publish(seq.output(k))
             else:  # a late joiner going back to step k: the estimator starts afresh
-                self.est = make_estimator(self.values)
-                self.done_k = -1
+                self._restart()
+
+    def _restart(self) -> None:
+        """The estimator starts afresh (a restart of the plant or rig)."""
+        self.est = make_estimator(self.values)
+        self.done_k = -1
+        self.i_k = -1
+        self.cur_k = [-1] * RING
 
     # ---------------------------------------------------------------- real time
     def _on_current(self, msg: Any) -> None:
@@ -92,7 +129,7 @@ class EstimatorNode(LoopNode):
         self.cur_k[j] = k
         self.cur_i[j] = msg.current
         self.cur_ok[j] = msg.valid
-        self.i_k = max(self.i_k, k)
+        self.i_k = k  # the newest by arrival (one writer): a forged far index does not stick
 
     def _take_position(self, msg: Any) -> None:
         self.y = msg.position
@@ -101,9 +138,20 @@ class EstimatorNode(LoopNode):
         self.stamp = (msg.stamp_sec, msg.stamp_nanosec)
 
     def _on_position(self, msg: Any) -> None:
-        if msg.sample_index == self.done_k:  # the same sample again: repeat its estimate
+        verdict = self.gate.offer(msg.sample_index)
+        if verdict is sample_index.DUPLICATE:  # the same sample again: repeat its estimate
             self.out.publish(self.raw)
             return
+        if verdict is sample_index.REJECT:  # not trusted: no estimate of it
+            self.note("index", "rejected", f"rejected sample index {msg.sample_index}: "
+                      f"more than {self.gate.max_jump} samples ahead of {self.gate.last}",
+                      WARN)
+            return
+        if verdict is sample_index.RESYNC:
+            self.note("index", ("resync", self.gate.counts["resyncs"]),
+                      f"sample index went from {self.done_k} to {msg.sample_index} (a plant "
+                      "or rig restart): resync, the estimator starts afresh", WARN)
+            self._restart()
         self._take_position(msg)
         c = self.current_in.latest()  # type: ignore[attr-defined]
         if c is not None:
@@ -117,10 +165,14 @@ class EstimatorNode(LoopNode):
         self.done_k = k
         self.stats.cycle()
         j = k % RING
+        fresh = True
         if self.cur_k[j] != k:  # real time, current k not here (yet): the freshest one
             j = self.i_k % RING
+            fresh = 0 <= k - self.i_k < self.stale  # else: no current of this step to pair
+            if not fresh:
+                self.stale_currents += 1
         est = self.est
-        f_hat = est.update(self.y, self.cur_i[j], self.y_ok and self.cur_ok[j])
+        f_hat = est.update(self.y, self.cur_i[j], fresh and self.y_ok and self.cur_ok[j])
         if not est.valid:
             self.invalid += 1
         self.raw = raw = PACK_ESTIMATE(*self.stamp, "", k, est.name, est.position,
@@ -128,7 +180,33 @@ class EstimatorNode(LoopNode):
                                        est.valid)
         self.out.publish(raw)
 
+    def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
+        """The whole-loop check on the would-be values, with the controller's and plant's
+        last reported values (nothing to judge until the controller has reported)."""
+        if self.guard is None or not changed & self.lc.LOOP_NAMES:
+            return None
+        return self.guard.check(new)  # type: ignore[no-any-return]
+
+    def _on_loop_report(self, role: str, values: dict[str, Value], started_ns: int) -> None:
+        guard = self.guard
+        if guard is None or not guard.update(role, values, started_ns):
+            return
+        state = guard.review(self.values)
+        if state == self.lc.REFUSE:
+            self.refuse(f"start-up parameters: {guard.reason}")
+        elif state == self.lc.UNSAFE:
+            self.note("loop", guard.reason, f"the whole loop fails its check {guard.reason}",
+                      ERROR)
+        else:
+            self.note("loop", state, f"whole-loop check: {state} (values of "
+                      f"{', '.join(guard.peers())})")
+
     def apply_params(self, changed: set[str]) -> None:
+        self.loop_values.publish(self.values)
+        if self.guard is not None:
+            self.guard.review(self.values)
+        if "stale_timeout" in changed:
+            self.stale = float(self.values["stale_timeout"])  # type: ignore[arg-type]
         self.est = make_estimator(self.values)
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
@@ -139,7 +217,13 @@ class EstimatorNode(LoopNode):
             "estimator": est.name, **self.stats.fields(), "sample": self.done_k,
             "skipped_samples": self.skipped,
             "invalid_inputs": self.invalid, "disturbance_estimate": est.disturbance,
+            "stale_currents": self.stale_currents, "index_resyncs": self.gate.counts["resyncs"],
+            "invalid_indices": self.gate.counts["rejected"],
+            "duplicate_samples": self.gate.counts["duplicates"],
+            "loop_check": self.guard.state if self.guard is not None else "",
             **sequence_fields(self.seq)}
+        if self.guard is not None and self.guard.state == self.lc.UNSAFE:
+            return ERROR, f"whole-loop check fails {self.guard.reason}", fields
         if self.skipped > skipped:
             return WARN, f"{self.skipped - skipped} samples skipped", fields
         if self.invalid > invalid:

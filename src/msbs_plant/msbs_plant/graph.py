@@ -338,6 +338,8 @@ class LoopNode(Node):
         self.scheduling = "other"  # set by spin_nodes once the process is configured
         self.cpu_latency = "system"  # the cpu_dma_latency this process holds, if any
         self.tickers: list[Ticker] | None = None  # spin_nodes' list, when it runs this node
+        # Set by `refuse`: spin_nodes then ends the process with exit code 2.
+        self.refusal: str | None = None
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
         self._diag_msg = DiagnosticArray()
         self._diag_status = DiagnosticStatus(name=self.get_fully_qualified_name().lstrip("/"),
@@ -359,6 +361,13 @@ class LoopNode(Node):
         raise NotImplementedError
 
     # Shared pieces.
+    def refuse(self, reason: str) -> None:
+        """Refuse to run, after start-up (a peer's report showed this node's start-up
+        parameters unsafe): logged, and spin_nodes exits 2 with `reason` as its line."""
+        if self.refusal is None:
+            self.refusal = reason
+            self.get_logger().error(f"refusing to run: {reason}")
+
     def periodic(self, period_s: float, callback: Callable[[], None]) -> Any:
         """A steady periodic callback with cancel(): a Ticker when spin_nodes runs this
         node (precise deadlines), else a steady-clock ROS timer (a node built into
@@ -590,7 +599,9 @@ def main_for(node_class: type[LoopNode], args: list[str] | None = None) -> int:
 def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = None
                ) -> int:
     """Run nodes on one executor in this process until Ctrl-C/SIGTERM; exit 0 without a
-    traceback, 2 with a one-line message when their parameters are refused at start-up.
+    traceback, 2 with a one-line message when their parameters are refused at start-up
+    (in a constructor, or later through LoopNode.refuse when a peer's report completes
+    the whole-loop check).
 
     Several nodes in one process (a composed graph) exchange messages inside one DDS
     participant, without a process hop; each still has its own name, parameters,
@@ -639,6 +650,12 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
                 if not all(t.active for t in tickers):
                     tickers[:] = [t for t in tickers if t.active]
             spin_once(timeout_sec=timeout)
+            refused = next((n for n in nodes if n.refusal), None)
+            if refused is not None:
+                print(f"{os.path.basename(sys.argv[0])}: {refused.get_name()}: "
+                      f"{refused.refusal}", file=sys.stderr)
+                code = 2
+                break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParamError as exc:

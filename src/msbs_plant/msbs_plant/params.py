@@ -178,7 +178,10 @@ PLANT_PARAMS = ParamTable((
           ("anti-series", "single")),
     spec("inductance", "H", {"paper-sim": 0.048, "rig": 0.010}, 1e-5, 10.0, "coil inductance L"),
     spec("resistance", "ohm", 0.5, 1e-3, 100.0, "coil resistance R"),
-    spec("u_max", "V", 110.0, 1.0, 1000.0, "chopper supply limit |u| <= u_max"),
+    # At most the chopper's 110 VDC supply (paper Section 6, model page Section 1): the
+    # amplifier cannot apply more, and a controller that believes it can winds up.
+    spec("u_max", "V", 110.0, 1.0, 110.0,
+         "chopper supply limit |u| <= u_max (at most the rig's 110 VDC chopper)"),
     spec("i_max", "A", 50.0, 0.1, 500.0, "coil current limit |I| <= i_max"),
     spec("x0", "m", {"paper-sim": 0.125, "rig": 0.161}, 0.0, 5.0, "initial rod position"),
     spec("substeps", "", 2, 1, 64, "RK4 substeps per control period"),
@@ -215,3 +218,14 @@ DISTURBANCE_PARAMS = ParamTable((
 # so a node's model of the plant is declared exactly like the plant's own parameters.
 MODEL_PARAMS = PLANT_PARAMS.subset(("mass", "rod_length", "rod_radius", "remanence", "turns",
                                     "coil_radius", "coil_distance", "coil_mode"))
+
+# Of the loop's inputs, read by the estimator and the controller alike (one definition).
+# A few periods only: the rig's own command watchdog zeroes the coil after 2 periods
+# (docs/rig-protocol.md), and every period of a stale input is a period the loop runs
+# open on old data; 10 periods is 5 ms at 2 kHz.
+LOOP_PARAMS = ParamTable((
+    spec("stale_timeout", "periods", 2.0, 1.0, 10.0,
+         "an input this many control periods behind the position sample is stale: the "
+         "controller gives the safe output (current, position stream) or no compensation "
+         "(estimate), the estimator marks its estimate invalid (current)"),
+))

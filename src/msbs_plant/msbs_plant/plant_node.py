@@ -23,6 +23,7 @@ from msbs_plant import lockstep, topics, wire
 from msbs_plant.disturbance import make_profile
 from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, GRAPH_PARAMS, OK,
                               STATE, WARN, LoopNode, main_for)
+from msbs_plant.loop_values import LoopValues
 from msbs_plant.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamTable,
                                spec)
 from msbs_plant.plant import Plant
@@ -64,6 +65,10 @@ class PlantNode(LoopNode):
         super().__init__(node_name, **kwargs)
         v = self.values
         self.plant = Plant(v)
+        # The plant's physics, for the estimator's and controller's whole-loop check (the
+        # plant checks nothing itself: a change of its physics is the experiment).
+        self.loop_values = LoopValues(self, "plant", None)
+        self.loop_values.publish(v)
         self.amp = CurrentSensor(v)
         self.profile = make_profile(v)
         self.dt = self.plant.dt
@@ -274,6 +279,7 @@ class PlantNode(LoopNode):
             new.x, new.v, new.i, new.u, new.f_d, new.k, new.in_gap = (
                 old.x, old.v, old.i, old.u, old.f_d, old.k, old.in_gap)
             self.plant = new
+            self.loop_values.publish(v)
         if "duration" in changed:
             self._set_last_step()
         if "lockstep_timeout" in changed and self._timeout_timer is not None \

@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 
 __all__ = ["CLOCK", "COMMAND", "CURRENT", "DIAGNOSTICS", "ESTIMATE", "LOOP_LINKS",
-           "LOOP_TOPICS", "POSITION", "READINESS", "STATE", "missing_links",
+           "LOOP_PARAMETERS", "LOOP_TOPICS", "POSITION", "READINESS", "STATE", "missing_links",
            "parse_report", "recorder_lag"]
 
 # Topics (absolute: a namespace or remap on one node must not silently split the loop).
@@ -29,6 +29,8 @@ COMMAND = "/msbs/controller/command"
 DIAGNOSTICS = "/diagnostics"
 CLOCK = "/clock"
 READINESS = "/msbs/graph/readiness"
+# Each loop node's current parameter values, latched (msbs_plant.loop_values).
+LOOP_PARAMETERS = "/msbs/graph/loop_parameters"
 
 LOOP_TOPICS = (STATE, CURRENT, POSITION, ESTIMATE, COMMAND)
 

@@ -1,0 +1,73 @@
+"""Which sample indices a real-time consumer acts on (pure; no rclpy).
+
+A real-time node answers the newest sample and drops what it has answered already, so
+the index decides what reaches the loop. Indices restart at 0 when the plant or the rig
+restarts, and one forged or corrupted index must not mute the node. `IndexGate.offer`
+classifies each index against the last accepted one:
+
+- ACCEPT: the next index, or a forward gap of at most `max_jump` (lost samples);
+- RESYNC: a backward jump (a restart): accepted; the caller logs it, counts it and
+  starts its loop afresh;
+- DUPLICATE: the index just accepted, again: not acted on (no answer, no watchdog);
+- REJECT: an index more than `max_jump` ahead, or beyond MAX_INDEX: invalid. It never
+  moves the last accepted index, so later samples are not silenced. A genuine forward
+  jump is confirmed by the sample after it: two consecutive indices beyond the bound
+  make the second a RESYNC.
+
+The nodes use `max_jump` = one second of samples (`jump_bound`): more than the graph
+ever loses in a row while it is alive, far less than a restart's distance.
+"""
+
+from __future__ import annotations
+
+ACCEPT = "accept"
+RESYNC = "resync"
+DUPLICATE = "duplicate"
+REJECT = "reject"
+
+# 2^53: every index up to it is exact as a float too; 142,000 years at 2 kHz.
+MAX_INDEX = 2 ** 53
+
+
+def jump_bound(control_period: float) -> int:
+    """The largest forward gap accepted without confirmation: one second of samples."""
+    return max(1, round(1.0 / control_period))
+
+
+class IndexGate:
+    """Classifies sample indices (see the module docstring); `last` is the last accepted."""
+
+    __slots__ = ("max_jump", "last", "pending", "counts")
+
+    def __init__(self, max_jump: int) -> None:
+        self.max_jump = max_jump
+        self.last = -1
+        self.pending = -1  # a far-future index waiting for its successor to confirm it
+        self.counts = {"resyncs": 0, "rejected": 0, "duplicates": 0, "skipped": 0}
+
+    def offer(self, k: int) -> str:
+        """ACCEPT, RESYNC, DUPLICATE or REJECT for sample index `k`."""
+        last = self.last
+        if not 0 <= k <= MAX_INDEX:
+            return self._reject(-1)  # never confirmable
+        if last < 0 or last < k <= last + self.max_jump:
+            if last >= 0:
+                self.counts["skipped"] += k - last - 1
+            return self._accept(k, ACCEPT)
+        if k == last:
+            self.counts["duplicates"] += 1
+            return DUPLICATE
+        if k < last or (self.pending >= 0 and k == self.pending + 1):
+            self.counts["resyncs"] += 1
+            return self._accept(k, RESYNC)
+        return self._reject(k)
+
+    def _accept(self, k: int, verdict: str) -> str:
+        self.last = k
+        self.pending = -1
+        return verdict
+
+    def _reject(self, k: int) -> str:
+        self.pending = k
+        self.counts["rejected"] += 1
+        return REJECT
