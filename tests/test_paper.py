@@ -83,5 +83,8 @@ def test_leso_beyond_the_paper(swings: dict) -> None:
     # target (README, "Results"). Guard what we have.
     assert reduction(swings["random", "pid"], swings["random", "leso"]) >= 0.80
     # ... and the chopper limit is what holds it back: a 1 kV supply gets within 1 % of it.
-    strong = run("random", "leso", u_max=1000.0).metrics()["swing_mm"]
+    # (A what-if beyond the hardware: u_max's range stops at the chopper's 110 V, so the
+    # value is put past the spec's check.)
+    what_if = {**settings("paper-sim", "random", "leso"), "u_max": 1000.0}
+    strong = simulate(what_if, 10.0).metrics()["swing_mm"]
     assert reduction(swings["random", "pid"], strong) >= 0.88

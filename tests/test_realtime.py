@@ -544,12 +544,12 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
     from msbs_interfaces.msg import CoilCommand, CoilCurrent, PositionMeasurement
     from rclpy.node import Node
 
-    # stale_timeout 1000 periods = 0.5 s: the controller's own watchdog timer cannot fire
+    # 10 periods of 10 ms = 0.1 s (the longest stale timeout): the own watchdog timer cannot fire
     # while the test runs a step (it is re-armed by every sample), so every watchdog event
     # below is the test calling _watch() itself, as the timer would.
     executor = graph.make_executor("events", ros_context)
     ctl = ControllerNode(context=ros_context, parameter_overrides=graph.overrides(
-        {"preset": "paper-sim", "stale_timeout": 1000.0}))
+        {"preset": "paper-sim", "stale_timeout": 10.0, "control_period": 0.01}))
     feeder = Node("watchdog_feeder", context=ros_context)
     try:
         qos = graph.publisher_qos()
