@@ -37,3 +37,15 @@ def compute(t: Sequence[float], x: Sequence[float], r: Sequence[float] | float,
 def reduction(baseline_mm: float, value_mm: float) -> float:
     """Fractional swing reduction against a baseline (0.55 = 55 % better)."""
     return 1.0 - value_mm / baseline_mm
+
+
+def oracle_ratios(m: dict[str, object], oracle: dict[str, object]) -> dict[str, object]:
+    """Swing and maximum deviation of a run as multiples of the oracle's for the same
+    settings (msbs_controller.oracle): 1.0 is the bound, None where either is missing."""
+    out: dict[str, object] = {}
+    for key, name in (("swing_mm", "swing"), ("max_dev_mm", "max_dev")):
+        o, v = oracle.get(key), m.get(key)
+        out[f"oracle_{key}"] = o
+        ok = isinstance(o, float) and isinstance(v, float) and o > 0.0
+        out[f"{name}_vs_oracle"] = v / o if ok else None  # type: ignore[operator]
+    return out

@@ -5,21 +5,25 @@ from __future__ import annotations
 import argparse
 import json
 
-from msbs_controller.params import CONTROLLER_MODES
+from msbs_controller.oracle import ORACLE
 from msbs_plant.disturbance import SCENARIOS
 from msbs_plant.params import PRESETS, ParamError, parse_assignment
 
-from msbs_bringup.simulator import settings, simulate
+from msbs_bringup.metrics import oracle_ratios
+from msbs_bringup.simulator import SIM_CONTROLLERS, settings, simulate
 
 HELP = "offline closed-loop simulation (no ROS)"
 METRICS = ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N", "stable",
-           "spectral_radius", "sim_s", "wall_s")
+           "spectral_radius", "swing_vs_oracle", "max_dev_vs_oracle", "sim_s", "wall_s")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="paper-sim", choices=PRESETS)
     p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS))
-    p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES))
+    p.add_argument("--controller", default="dfcf", choices=tuple(SIM_CONTROLLERS),
+                   help=f"{ORACLE}: the bound, given the true disturbance one sample late "
+                        "(msbs_controller/oracle.py); every run also reports its swing as "
+                        "a multiple of the oracle's for the same settings")
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
     p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -37,8 +41,14 @@ def overrides(args: argparse.Namespace) -> dict[str, object]:
 
 
 def run_one(args: argparse.Namespace, extra: dict[str, object]) -> dict[str, object]:
-    values = settings(args.preset, args.scenario, args.controller, {**overrides(args), **extra})
-    return simulate(values, args.duration).metrics()
+    """The run's metrics, and its swing against the oracle's with the same settings."""
+    over = {**overrides(args), **extra}
+    m = simulate(settings(args.preset, args.scenario, args.controller, over),
+                 args.duration).metrics()
+    oracle = m if args.controller == ORACLE else simulate(
+        settings(args.preset, args.scenario, ORACLE, over), args.duration).metrics()
+    m.update(oracle_ratios(m, oracle))
+    return m
 
 
 def _fmt(v: object) -> str:

@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from msbs_controller.dfcf import DfcfController
+from msbs_controller.oracle import ORACLE_MODES, OracleEstimator, is_oracle
 from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
 from msbs_controller.stability import spectral_radius
 from msbs_estimator.estimators import make_estimator
@@ -28,6 +29,8 @@ from msbs_bringup import metrics
 
 ALL_PARAMS = ParamTable.union(PLANT_PARAMS, SENSOR_PARAMS, DISTURBANCE_PARAMS,
                               ESTIMATOR_PARAMS, CONTROLLER_PARAMS)
+# Every `--controller NAME` of the offline loop: the graph's plus the oracle.
+SIM_CONTROLLERS: dict[str, dict[str, object]] = {**CONTROLLER_MODES, **ORACLE_MODES}
 
 
 def settings(preset: str = "paper-sim", scenario: str = "none", controller: str = "pid",
@@ -37,10 +40,10 @@ def settings(preset: str = "paper-sim", scenario: str = "none", controller: str 
     check_preset(preset)
     if scenario not in SCENARIOS:
         raise ParamError(f"scenario={scenario!r} is unknown: allowed {', '.join(SCENARIOS)}")
-    if controller not in CONTROLLER_MODES:
+    if controller not in SIM_CONTROLLERS:
         raise ParamError(
-            f"controller={controller!r} is unknown: allowed {', '.join(CONTROLLER_MODES)}")
-    chosen: dict[str, object] = {**SCENARIOS[scenario], **CONTROLLER_MODES[controller]}
+            f"controller={controller!r} is unknown: allowed {', '.join(SIM_CONTROLLERS)}")
+    chosen: dict[str, object] = {**SCENARIOS[scenario], **SIM_CONTROLLERS[controller]}
     chosen = {k: v[preset] if isinstance(v, Mapping) else v for k, v in chosen.items()}
     chosen.update(overrides or {})
     values = ALL_PARAMS.resolve(preset, chosen)
@@ -82,9 +85,9 @@ def simulate(values: Mapping[str, object], duration: float) -> SimResult:
     plant = Plant(values)
     ccd = CcdSensor(values)
     amp = CurrentSensor(values)
-    est = make_estimator(values)
-    ctl = DfcfController(values)
     profile = make_profile(values)
+    est = OracleEstimator(profile, dt) if is_oracle(values) else make_estimator(values)
+    ctl = DfcfController(values)
     res = SimResult(dict(values))
     t_l, x_l, y_l, i_l, u_l, f_l, fh_l = (res.t, res.x, res.y, res.current, res.voltage,
                                           res.f_d, res.f_hat)

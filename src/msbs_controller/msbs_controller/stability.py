@@ -7,20 +7,29 @@ stable when its spectral radius is below 1. Using the real step functions rather
 hand-derived model means the check can never drift from what runs (fhan is linear in
 the tiny perturbations used here). This is how the controller refuses, say, a k_m above
 the DFCF divergence threshold of the paper's Fig. 8 before it is applied.
+
+The same differences against the disturbance input give the loop's discrete state-space
+model x(k+1) = A x(k) + B f_d(k), position = C x(k), and so its disturbance-to-position
+frequency response C (zI - A)^-1 B at z = exp(j w T_s) (`frequency_response`, which
+`msbs analyze` sets against sine sweeps of the simulator).
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from msbs_controller.dfcf import DfcfController
+from msbs_controller.oracle import OracleEstimator, is_oracle
 from msbs_estimator.estimators import Estimator, LesoEstimator, TdEstimator, make_estimator
 from msbs_plant.plant import Plant
 
 _EPS = 1e-9
+# Input step of the disturbance differences [N]: 1e-9 N would move x by ~4e-15 m in a
+# step, near the rounding of x = 0.12 m; 1e-6 N is still deep in the linear range.
+_EPS_F = 1e-6
 
 
 class _Loop:
@@ -28,15 +37,21 @@ class _Loop:
         q = dict(p)
         q["x0"] = p["target"]
         self.plant = Plant(q)
-        self.est: Estimator = make_estimator(q)
+        self.f_in = 0.0  # the disturbance input of the next step
+        # The oracle's estimate is the true input (a bound method: deepcopy rebinds it).
+        self.est: Estimator | OracleEstimator = (
+            OracleEstimator(self._truth, self.plant.dt) if is_oracle(p) else make_estimator(q))
         self.ctl = DfcfController(q)
         self.f_hat = 0.0
+
+    def _truth(self, _t: float) -> float:
+        return self.f_in
 
     def step(self) -> None:
         y, i = self.plant.x, self.plant.i
         u = self.ctl.update(y, True, i, True, self.f_hat).voltage
         self.f_hat = self.est.update(y, i)
-        self.plant.step(u, 0.0)
+        self.plant.step(u, self.f_in)
 
     def refs(self) -> list[tuple[object, str]]:
         loop = self.ctl.loop
@@ -53,8 +68,9 @@ class _Loop:
         return np.array([getattr(o, n) for o, n in self.refs()], dtype=float)
 
 
-def spectral_radius(p: Mapping[str, object]) -> float:
-    """Largest |eigenvalue| of the loop linearised at the target (< 1: stable)."""
+def linearise(p: Mapping[str, object]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C) of the sampled loop at the target: x(k+1) = A x(k) + B f_d(k) with
+    f_d in N, the rod position x = C x(k) in m (C picks the plant's x state)."""
     base = _Loop(p)
     for _ in range(3):  # prime the filters at the equilibrium
         base.step()
@@ -70,7 +86,33 @@ def spectral_radius(p: Mapping[str, object]) -> float:
         setattr(obj, name, getattr(obj, name) + _EPS)
         pert.step()
         jac[:, j] = (pert.state() - f0) / _EPS
-    return float(np.max(np.abs(np.linalg.eigvals(jac))))
+    pert = copy.deepcopy(base)
+    pert.f_in = _EPS_F
+    pert.step()
+    b = ((pert.state() - f0) / _EPS_F).reshape(n, 1)
+    c = np.zeros((1, n))
+    c[0, 0] = 1.0  # refs() starts with the plant's x
+    return jac, b, c
+
+
+def spectral_radius(p: Mapping[str, object]) -> float:
+    """Largest |eigenvalue| of the loop linearised at the target (< 1: stable)."""
+    a, _, _ = linearise(p)
+    return float(np.max(np.abs(np.linalg.eigvals(a))))
+
+
+def frequency_response(p: Mapping[str, object], freqs_hz: Sequence[float]) -> np.ndarray:
+    """Complex disturbance-to-position response x/f_d [m/N] of the linearised loop at
+    each frequency: C (zI - A)^-1 B at z = exp(j 2 pi f T_s), for f_d held over each
+    period (as the plant applies it) and x sampled at the period's start."""
+    a, b, c = linearise(p)
+    dt = float(p["control_period"])  # type: ignore[arg-type]
+    eye = np.eye(a.shape[0])
+    out = np.empty(len(freqs_hz), dtype=complex)
+    for k, f in enumerate(freqs_hz):
+        z = np.exp(2j * np.pi * float(f) * dt)
+        out[k] = (c @ np.linalg.solve(z * eye - a, b))[0, 0]
+    return out
 
 
 def check_stable(p: Mapping[str, object]) -> str | None:
