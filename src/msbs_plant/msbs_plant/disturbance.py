@@ -58,6 +58,9 @@ def make_profile(p: Mapping[str, object]) -> Profile:
             phase = ((t - t0) / period) % 1.0
             return amp if phase < duty - 1e-12 else 0.0
         return square
+    if kind == "sine":  # the frequency sweeps of `msbs analyze`
+        w = 2.0 * math.pi / float(p["disturbance_period"])  # type: ignore[arg-type]
+        return lambda t: amp * math.sin(w * (t - t0)) if t >= t0 else 0.0
     seed = int(p["disturbance_seed"])  # type: ignore[call-overload]
     if kind == "random":
         hold = float(p["disturbance_hold"])  # type: ignore[arg-type]

@@ -196,11 +196,11 @@ SENSOR_PARAMS = ParamTable((
 # External (aerodynamic) disturbance f_d, positive along -x as in m x'' = F_em - f_d.
 DISTURBANCE_PARAMS = ParamTable((
     spec("disturbance", "", "none", None, None, "disturbance profile",
-          ("none", "step", "square", "random", "aero")),
+          ("none", "step", "square", "random", "aero", "sine")),
     spec("disturbance_amplitude", "N", 0.3, -20.0, 20.0,
-          "step/square height, random bound (+-), aero mean drag"),
+          "step/square height, random bound (+-), aero mean drag, sine amplitude"),
     spec("disturbance_start", "s", 1.0, 0.0, 1e6, "time the disturbance switches on"),
-    spec("disturbance_period", "s", 2.0, 1e-3, 1e3, "square-wave period"),
+    spec("disturbance_period", "s", 2.0, 1e-3, 1e3, "square-wave or sine period"),
     spec("disturbance_duty", "", 0.5, 0.0, 1.0, "square-wave duty cycle"),
     spec("disturbance_hold", "s", 0.005, 5e-4, 100.0, "random profile hold time per value"),
     spec("disturbance_seed", "", 7, 0, 2**31 - 1, "seed of the random and aero profiles"),
