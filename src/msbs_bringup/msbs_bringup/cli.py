@@ -15,6 +15,7 @@ COMMANDS = {
     "report": "msbs_bringup.report_cmd",
     "demo": "msbs_bringup.demo_cmd",
     "analyze": "msbs_bringup.analyze_cmd",
+    "replay": "msbs_bringup.replay_cmd",
 }
 
 
