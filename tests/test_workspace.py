@@ -114,6 +114,24 @@ def test_declared_executables_installed_for_ros2_run(package: str) -> None:
         assert os.access(interpreter, os.X_OK), f"{exe} runs missing interpreter {interpreter}"
 
 
+def test_documented_activation_puts_every_executable_on_path() -> None:
+    # The README's two lines, in a clean login-like environment (not scripts/in-env):
+    # each package's colcon.pkg hook puts its install/lib/<pkg>/ on PATH.
+    names = {n: p for p in PYTHON_PACKAGES for n in declared_console_scripts(SRC / p / "setup.py")}
+    script = ("set -e; cd \"$1\"; shift; source .venv/bin/activate; source install/setup.bash; "
+              "for n in \"$@\"; do printf '%s=%s\\n' \"$n\" \"$(command -v \"$n\")\"; done; "
+              "msbs --help")
+    env = {"HOME": os.environ.get("HOME", "/tmp"), "PATH": "/usr/bin:/bin"}
+    proc = subprocess.run(["bash", "-c", script, "bash", str(WORKSPACE), *names],
+                          capture_output=True, text=True, env=env, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    found = dict(line.split("=", 1) for line in proc.stdout.splitlines() if "=" in line
+                 and line.split("=", 1)[0] in names)
+    for name, package in names.items():
+        assert Path(found.get(name, "")) == INSTALL / "lib" / package / name, (name, found)
+    assert "usage: msbs" in proc.stdout
+
+
 def test_bringup_installs_its_config_and_launch_files() -> None:
     src, share = SRC / "msbs_bringup", INSTALL / "share" / "msbs_bringup"
     for sub, pattern in (("config", "*.yaml"), ("launch", "*.launch.py")):

@@ -11,6 +11,9 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
+        # colcon.pkg registers this hook: `source install/setup.bash` puts lib/<pkg>/ (the
+        # executables `ros2 run` starts) on PATH, as ros2cli is not on PyPI.
+        ("share/" + PACKAGE + "/hook", ["hook/executables.dsv"]),
         ("share/" + PACKAGE + "/config", sorted(glob("config/*.yaml"))),
         ("share/" + PACKAGE + "/launch", sorted(glob("launch/*.launch.py"))),
     ],
