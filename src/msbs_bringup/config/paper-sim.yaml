@@ -1,4 +1,4 @@
-# msbs parameters: preset paper-sim, scenario none, controller pid
+# msbs parameters: preset paper-sim, scenario none, controller dfcf
 # Written by msbs run --write-params (tests/test_nodes.py checks the shipped files
 # in msbs_bringup/config against the core tables).
 plant:
@@ -93,7 +93,7 @@ controller:
     r_hat: 0.5
     d_cutoff: 100.0
     i_ref_limit: 50.0
-    compensation: none
+    compensation: voltage
     k_m: 90.0
     k_m_current: 1.0
     control_period: 0.0005

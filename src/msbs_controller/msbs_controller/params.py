@@ -20,7 +20,9 @@ CONTROLLER_PARAMS = ParamTable((
     spec("r_hat", "ohm", 0.5, 0.0, 100.0, "coil resistance fed forward (0 = off)"),
     spec("d_cutoff", "Hz", 100.0, 1.0, 5000.0, "low-pass cutoff of the velocity estimate"),
     spec("i_ref_limit", "A", 50.0, 0.1, 500.0, "current reference limit"),
-    spec("compensation", "", "none", None, None,
+    # Default: the paper's DFCF, what the node `dfcf_controller` is named for; the PID
+    # baseline is `none` (msbs run --controller pid passes it explicitly).
+    spec("compensation", "", "voltage", None, None,
          "disturbance compensation: none (PID), voltage (paper Eq. 25), current (i_ref)",
          ("none", "voltage", "current")),
     spec("k_m", "V/N", {"paper-sim": 90.0, "rig": 22.0}, 0.0, 1000.0,
