@@ -116,6 +116,28 @@ def linear_stable(case: Case) -> bool:
     return spectral_radius(settings(case.preset, case.scenario, case.controller, over)) < 1.0
 
 
+def oracle_metrics(case: Case) -> dict[str, object]:
+    """The oracle's metrics for the case's preset, scenario, duration and settings,
+    offline: it needs the true disturbance, which only the simulator has, and a lockstep
+    run equals the simulator sample for sample (msbs_controller/oracle.py)."""
+    from msbs_plant.params import parse_assignment
+
+    from msbs_bringup.simulator import settings, simulate
+
+    over = dict(parse_assignment(s) for s in case.sets)
+    return simulate(settings(case.preset, case.scenario, "oracle", over),
+                    case.duration).metrics()
+
+
+ORACLE_CAPTION = ("vs oracle: our swing (max deviation for rig-step) as a multiple of the "
+                  "oracle's, the bound given the true disturbance one sample late with the "
+                  "leso controller's gains, limits and noise (msbs_controller/oracle.py); "
+                  "the oracle cannot run on the ROS graph (it needs the true disturbance), "
+                  "so its run is the offline simulator's (`msbs sim --controller oracle`) "
+                  "for the same preset, scenario, duration and seeds, which a lockstep run "
+                  "equals sample for sample.")
+
+
 def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
     cases = {c.name: c for c in CASES}
 
@@ -127,12 +149,15 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
                           ("rig-step", "max_dev_mm")):
         base = runs.get(f"{group}-pid")
         base_mm = base.metrics()[metric] if base else None
+        oracle_mm = None
         for c in ("pid", "dfcf", "leso"):
             run = runs.get(f"{group}-{c}")
             if run is None:
                 continue
             m = run.metrics()
             ours = m[metric]
+            if oracle_mm is None:
+                oracle_mm = oracle_metrics(cases[f"{group}-{c}"])[metric]
             paper = PAPER[group].get(c)
             paper_pid = PAPER[group]["pid"]
             rows.append({
@@ -141,6 +166,9 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
                 "ours_vs_pid": None if c == "pid" or not base_mm else reduction(base_mm, ours),
                 "paper_vs_pid": None if c == "pid" or paper is None
                 else reduction(paper_pid, paper),
+                "oracle_mm": oracle_mm,
+                "ours_vs_oracle": None if not oracle_mm or ours is None
+                else float(ours) / float(oracle_mm),  # type: ignore[arg-type]
             })
     for km in (100, 105):
         run = runs.get(f"fig8-km{km}")
@@ -161,12 +189,15 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
         err = r.get("estimate_rms_err_N")
         return "" if err is None else f"estimate error {float(err):.2f} N rms"  # type: ignore[arg-type]
 
-    lines = ["| case | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID | stable "
-             "| note |", "|---|---|---|---|---|---|---|---|"]
+    def times(v: object) -> str:
+        return "" if v is None else f"{float(v):.2f}x"  # type: ignore[arg-type]
+
+    lines = ["| case | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID "
+             "| vs oracle | stable | note |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['case']} | {r['metric']} | {mm(r['ours_mm'])} | {mm(r['paper_mm'])}"
-                     f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} | {r['stable']} "
-                     f"| {note(r)} |")
+                     f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} "
+                     f"| {times(r.get('ours_vs_oracle'))} | {r['stable']} | {note(r)} |")
     return "\n".join(lines), rows
 
 
@@ -195,12 +226,14 @@ def run(args: argparse.Namespace) -> int:
     text, rows = table(runs)
     (out / "summary.md").write_text("# msbs demo: the ROS graph against the paper\n\n"
                                     f"Bags: `{session}`. Lockstep, separate processes.\n\n"
-                                    + text + "\n")
+                                    + text + "\n\n" + ORACLE_CAPTION + "\n")
     (out / "summary.json").write_text(json.dumps(
         {"bags": str(session), "rows": rows,
          "metrics": {n: r.metrics() for n, r in runs.items()}}, indent=2) + "\n")
     print()
     print(text)
+    print()
+    print(ORACLE_CAPTION)
     print()
     for p in made:
         print(f"figure: {p}")
