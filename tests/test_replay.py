@@ -96,11 +96,17 @@ def test_replay_of_a_lockstep_bag_reproduces_its_commands_exactly(
         capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = tmp_path / "replay"
+    # The offline cores and, in lockstep, the estimator and controller nodes themselves.
     proc = subprocess.run([sys.executable, "-m", "msbs_bringup.cli", "replay", str(path),
-                           "--out", str(out), "--json"], capture_output=True, text=True,
-                          timeout=120)
+                           "--out", str(out), "--json", "--through-nodes", "lockstep"],
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads(proc.stdout)
+    nodes = summary["through_nodes"]
+    assert nodes["exit_codes"] == {"disturbance_estimator": 0, "controller": 0}
+    for key in ("voltage_V", "current_reference_A", "estimate_N"):
+        assert nodes["against_offline_replay"][key]["exact"] == 3000, key
+        assert nodes["against_recorded"][key]["exact"] == 3000, key
     assert summary["controller"] == controller and summary["warnings"] == []
     for key in ("voltage_V", "current_reference_A", "estimate_N"):
         assert summary[key]["compared"] == 3000, key

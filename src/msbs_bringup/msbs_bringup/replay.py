@@ -187,6 +187,22 @@ def replay_settings(rec: Recorded, preset: str | None, controller: str | None,
     return values, notes
 
 
+def _diff(a: np.ndarray, b: np.ndarray) -> dict[str, object]:
+    """Steps where both have a value, how many agree exactly, max and rms difference."""
+    both = ~np.isnan(a) & ~np.isnan(b)
+    d = np.abs(a[both] - b[both])
+    return {"compared": int(both.sum()), "exact": int(np.sum(d == 0.0)),
+            "max_abs_diff": float(d.max()) if d.size else None,
+            "rms_diff": float(np.sqrt(np.mean(d * d))) if d.size else None}
+
+
+def agreement(a: Replayed, b: Replayed) -> dict[str, object]:
+    """Two replays of the same samples (the nodes' against the cores'), output by output."""
+    return {"voltage_V": _diff(a.voltage, b.voltage),
+            "current_reference_A": _diff(a.current_reference, b.current_reference),
+            "estimate_N": _diff(a.estimate, b.estimate)}
+
+
 def gaps(rec: Recorded) -> list[str]:
     """What keeps a replay from matching the recording sample for sample, in words."""
     out = []
@@ -205,15 +221,10 @@ def gaps(rec: Recorded) -> list[str]:
 
 def compare(rec: Recorded, out: Replayed) -> dict[str, object]:
     """Side-by-side figures: per output, steps compared, exact matches, max |diff|."""
-    doc: dict[str, object] = {}
-    for name, a, b in (("voltage_V", out.voltage, rec.voltage),
-                       ("current_reference_A", out.current_reference, rec.current_reference),
-                       ("estimate_N", out.estimate, rec.estimate)):
-        both = ~np.isnan(b)
-        d = np.abs(a[both] - b[both])
-        doc[name] = {"compared": int(both.sum()), "exact": int(np.sum(d == 0.0)),
-                     "max_abs_diff": float(d.max()) if d.size else None,
-                     "rms_diff": float(np.sqrt(np.mean(d * d))) if d.size else None}
+    doc: dict[str, object] = {
+        "voltage_V": _diff(out.voltage, rec.voltage),
+        "current_reference_A": _diff(out.current_reference, rec.current_reference),
+        "estimate_N": _diff(out.estimate, rec.estimate)}
     true = ~np.isnan(rec.f_d)
     for name, f in (("replayed", out.estimate), ("recorded", rec.estimate)):
         ok = true & ~np.isnan(f)

@@ -5,6 +5,10 @@ and replay.png. Without --controller/--preset both are read off the bag.
 
 This is how a new estimator or new gains are tried on recorded (rig) data without the
 rig: `msbs replay bags/NAME --controller leso --set leso_bandwidth=1500`.
+
+--through-nodes runs the same samples through the `disturbance_estimator` and
+`dfcf_controller` nodes as well (msbs_bringup/replay_nodes.py): `lockstep` (deterministic,
+equal to the offline replay) or `recorded` (real time, at the pace the bag was logged).
 """
 
 from __future__ import annotations
@@ -20,8 +24,10 @@ from msbs_controller.params import CONTROLLER_MODES
 from msbs_plant.params import PRESETS, parse_assignment
 
 from msbs_bringup import bag
-from msbs_bringup.replay import (Recorded, Replayed, compare, gaps, load, replay,
+from msbs_bringup.processes import RunError
+from msbs_bringup.replay import (Recorded, Replayed, agreement, compare, gaps, load, replay,
                                  replay_settings)
+from msbs_bringup.replay_nodes import PACES, replay_nodes
 
 HELP = "replay a bag's sensor samples into an estimator and controller, offline"
 
@@ -34,6 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "compensation mode)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override any estimator or controller parameter (repeatable)")
+    p.add_argument("--through-nodes", choices=PACES, metavar="PACE",
+                   help="also publish the samples to the estimator and controller nodes: "
+                        "lockstep (deterministic) or recorded (real time, the bag's pace)")
     p.add_argument("--out", help="output directory (default: reports/replay-<bag name>)")
     p.add_argument("--no-plot", action="store_true", help="JSON only")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -89,13 +98,23 @@ def run(args: argparse.Namespace) -> int:
         print(f"msbs replay: --out {dest} exists and is not a directory", file=sys.stderr)
         return 2
     dest.mkdir(parents=True, exist_ok=True)
+    nodes: dict[str, object] | None = None
+    if args.through_nodes:
+        try:
+            through, info = replay_nodes(rec, values, args.through_nodes, logs=dest)
+        except RunError as exc:
+            print(f"msbs replay: through the nodes: {exc}", file=sys.stderr)
+            return 1
+        nodes = {**info, "against_recorded": compare(rec, through),
+                 "against_offline_replay": agreement(through, out)}
     summary = {"bag": str(rec.path), "preset": values["preset"],
                "controller": values["controller"], "estimator": values["estimator"],
                "overrides": over, "inferred": notes, "steps": int(len(rec.k)),
                "first_step": int(rec.k[0]), "last_step": int(rec.k[-1]),
                "steps_with_held_current": rec.current_held,
                "recorded_estimator": rec.estimator, "recorded_compensation": rec.mode,
-               "warnings": warnings, "wall_s": wall, **compare(rec, out)}
+               "warnings": warnings, "wall_s": wall, **compare(rec, out),
+               "through_nodes": nodes}
     doc = {**summary, "series": {
         "step": [int(v) for v in rec.k], "position": _series(rec.y),
         "current": _series(rec.current), "voltage_recorded": _series(rec.voltage),
@@ -129,6 +148,14 @@ def run(args: argparse.Namespace) -> int:
     for name in ("recorded", "replayed"):
         if (e := summary.get(f"estimate_error_rms_N_{name}")) is not None:
             print(f"  estimate error against the true f_d, {name}: {e:.4f} N rms")
+    if nodes is not None:
+        print(f"through the nodes ({args.through_nodes}), against the offline replay:")
+        for key, c in nodes["against_offline_replay"].items():  # type: ignore[attr-defined]
+            print(f"  {key:<20} {c['exact']}/{c['compared']} exact, "
+                  f"max |diff| {c['max_abs_diff']:.3g}")
+        if "send_late_p99_ms" in nodes:
+            print(f"  samples sent late by p50 {nodes['send_late_p50_ms']:.2f} ms, p99 "
+                  f"{nodes['send_late_p99_ms']:.2f} ms against the recorded pace")
     for m in made:
         print(f"wrote {m}")
     return 0

@@ -1,0 +1,164 @@
+"""Replay through the ROS nodes: the bag's CCD positions and coil currents published to a
+`disturbance_estimator` and a `dfcf_controller` started as processes (as `msbs run` and
+`ros2 run` start them), their estimates and commands collected by sample index.
+
+Two paces:
+- lockstep: the nodes run with lockstep:=true; sample k (current, then position) goes
+  out once the command for sample k-1 is back, so the result is deterministic and equals
+  the offline replay of the cores (msbs_bringup/replay.py) exactly;
+- recorded: the nodes run in real time and the samples go out at the pace the recorder
+  logged them (log time differences), so the controller takes whatever estimate and
+  current are freshest, as on the rig. On a loaded machine the pace slips; the summary
+  says by how much.
+
+Stand-in for `ros2 bag play`, which is not in this venv (ros2cli is not on PyPI).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from msbs_bringup.processes import NodeProcess, RunError, stop_all
+from msbs_bringup.replay import CURRENT, POSITION, Recorded, Replayed
+from msbs_bringup.report import COMMAND, ESTIMATE
+
+PACES = ("lockstep", "recorded")
+DISCOVERY_TIMEOUT_S = 60.0
+RESEND_S = 0.5  # lockstep: a sample without its command after this long goes out again
+STEP_TIMEOUT_S = 20.0
+
+
+def _node_argv(values: Mapping[str, object], lockstep: bool) -> list[tuple[str, list[str]]]:
+    from msbs_bringup.run_cmd import commands, node_parameters
+
+    params = node_parameters(dict(values), {"lockstep": lockstep})
+    return [(name, argv) for name, argv in commands(params)
+            if name in ("disturbance_estimator", "controller")]
+
+
+def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
+                 logs: Path | None = None) -> tuple[Replayed, dict[str, object]]:
+    """Publish the recorded samples to the two nodes; their outputs by recorded step."""
+    if pace not in PACES:
+        raise ValueError(f"pace={pace!r} is unknown: allowed {', '.join(PACES)}")
+    import rclpy
+    from msbs_interfaces.msg import (CoilCommand, CoilCurrent, DisturbanceEstimate,
+                                     PositionMeasurement)
+    from msbs_plant import graph
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    lockstep = pace == "lockstep"
+    procs = [NodeProcess(name, argv, None if logs is None else
+                         open(logs / f"{name}.log", "w"))  # noqa: SIM115 - closed with the process
+             for name, argv in _node_argv(values, lockstep)]
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("msbs_replay_player", context=context, enable_rosout=False,
+                             start_parameter_services=False)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    commands: dict[int, tuple[float, float, int]] = {}
+    estimates: dict[int, float] = {}
+
+    def on_command(m: Any) -> None:
+        commands.setdefault(int(m.sample_index), (m.voltage, m.current_reference, m.status))
+
+    def on_estimate(m: Any) -> None:
+        estimates.setdefault(int(m.sample_index), m.disturbance_estimate)
+
+    qos_in = graph.input_qos(lockstep=True)  # reliable and deep: nothing is missed here
+    node.create_subscription(CoilCommand, COMMAND, on_command, qos_in)
+    node.create_subscription(DisturbanceEstimate, ESTIMATE, on_estimate, qos_in)
+    pos_pub = node.create_publisher(PositionMeasurement, POSITION, graph.publisher_qos())
+    cur_pub = node.create_publisher(CoilCurrent, CURRENT, graph.publisher_qos())
+    pos, cur = PositionMeasurement(), CoilCurrent()
+    dt = float(values["control_period"])  # type: ignore[arg-type]
+
+    def send(j: int) -> None:
+        k = int(rec.k[j])
+        ns = int(round(k * dt * 1e9))
+        for msg in (cur, pos):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+            msg.sample_index = k
+        cur.current, cur.valid = float(rec.current[j]), bool(rec.i_ok[j])
+        pos.position, pos.valid = float(rec.y[j]), bool(rec.y_ok[j])
+        cur_pub.publish(cur)  # the current first, as the plant sends it
+        pos_pub.publish(pos)
+
+    def spin_for(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            executor.spin_once(timeout_sec=min(left, 0.01))
+
+    info: dict[str, object] = {"pace": pace}
+    try:
+        for p in procs:
+            p.start()
+        # Every endpoint of the little graph matched before sample 0 (a lockstep estimate
+        # lost to late discovery would stall the controller).
+        deadline = time.monotonic() + DISCOVERY_TIMEOUT_S
+        while not (node.count_subscribers(POSITION) >= 2 and node.count_subscribers(CURRENT) >= 2
+                   and node.count_subscribers(ESTIMATE) >= 2
+                   and node.count_publishers(COMMAND) >= 1
+                   and pos_pub.get_subscription_count() >= 2
+                   and cur_pub.get_subscription_count() >= 2):
+            if time.monotonic() > deadline:
+                raise RunError(f"the estimator and controller did not appear within "
+                               f"{DISCOVERY_TIMEOUT_S:g} s")
+            if dead := [p.name for p in procs if p.poll() is not None]:
+                raise RunError(f"{', '.join(dead)} exited during start-up")
+            spin_for(0.05)
+        spin_for(0.5)  # the nodes' own matches (estimator -> controller) settle
+        t0 = time.monotonic()
+        late = []
+        for j in range(len(rec.k)):
+            k = int(rec.k[j])
+            if lockstep:
+                send(j)
+                sent = step_start = time.monotonic()
+                while k not in commands:
+                    executor.spin_once(timeout_sec=0.01)
+                    now = time.monotonic()
+                    if now - sent > RESEND_S:
+                        send(j)
+                        sent = now
+                    if now - step_start > STEP_TIMEOUT_S:
+                        raise RunError(f"no command for sample {k} within {STEP_TIMEOUT_S:g} s")
+            else:
+                due = t0 + float(rec.log_time_s[j] - rec.log_time_s[0])
+                while (left := due - time.monotonic()) > 0:
+                    executor.spin_once(timeout_sec=min(left, 0.002))
+                late.append(time.monotonic() - due)
+                send(j)
+                executor.spin_once(timeout_sec=0.0)
+        spin_for(1.0)  # the last estimates and commands
+        wall = time.monotonic() - t0
+        info.update(wall_s=wall, recorded_s=float(rec.log_time_s[-1] - rec.log_time_s[0]))
+        if late:
+            arr = np.asarray(late) * 1e3
+            info.update(send_late_p50_ms=float(np.percentile(arr, 50)),
+                        send_late_p99_ms=float(np.percentile(arr, 99)),
+                        send_late_max_ms=float(arr.max()))
+    finally:
+        stop_all(procs, 5.0, idle=spin_for)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    info["exit_codes"] = {p.name: p.returncode for p in procs}
+    n = len(rec.k)
+    u, i_ref, f = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    status = np.full(n, -1, dtype=np.int64)
+    for j, k in enumerate(int(v) for v in rec.k):
+        if k in commands:
+            u[j], i_ref[j], status[j] = commands[k]
+        if k in estimates:
+            f[j] = estimates[k]
+    info.update(commands_received=len(commands), estimates_received=len(estimates))
+    return Replayed(dict(values), u, i_ref, f, status), info
