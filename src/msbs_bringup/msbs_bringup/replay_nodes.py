@@ -19,7 +19,6 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -49,9 +48,8 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
     import rclpy
     from msbs_interfaces.msg import (CoilCommand, CoilCurrent, DisturbanceEstimate,
                                      PositionMeasurement)
-    from msbs_plant import graph
+    from msbs_plant import graph, wire
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     lockstep = pace == "lockstep"
@@ -62,40 +60,40 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("msbs_replay_player", context=context, enable_rosout=False,
                              start_parameter_services=False)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
     commands: dict[int, tuple[float, float, int]] = {}
     estimates: dict[int, float] = {}
-
-    def on_command(m: Any) -> None:
-        commands.setdefault(int(m.sample_index), (m.voltage, m.current_reference, m.status))
-
-    def on_estimate(m: Any) -> None:
-        estimates.setdefault(int(m.sample_index), m.disturbance_estimate)
-
+    # As the runner's monitor: inputs taken in batches, serialized, no callback each (at
+    # 2 kHz the executor's dispatch would cost the player its pace).
     qos_in = graph.input_qos(lockstep=True)  # reliable and deep: nothing is missed here
-    node.create_subscription(CoilCommand, COMMAND, on_command, qos_in)
-    node.create_subscription(DisturbanceEstimate, ESTIMATE, on_estimate, qos_in)
+    cmd_in = graph.Polled(node, CoilCommand, COMMAND, qos_in)
+    est_in = graph.Polled(node, DisturbanceEstimate, ESTIMATE, qos_in)
     pos_pub = node.create_publisher(PositionMeasurement, POSITION, graph.publisher_qos())
     cur_pub = node.create_publisher(CoilCurrent, CURRENT, graph.publisher_qos())
-    pos, cur = PositionMeasurement(), CoilCurrent()
+    pack_pos = wire.codec(PositionMeasurement).pack
+    pack_cur = wire.codec(CoilCurrent).pack
     dt = float(values["control_period"])  # type: ignore[arg-type]
+    ks = [int(v) for v in rec.k]
+    ys, y_oks = [float(v) for v in rec.y], [bool(v) for v in rec.y_ok]
+    cs, c_oks = [float(v) for v in rec.current], [bool(v) for v in rec.i_ok]
 
     def send(j: int) -> None:
-        k = int(rec.k[j])
-        ns = int(round(k * dt * 1e9))
-        for msg in (cur, pos):
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
-            msg.sample_index = k
-        cur.current, cur.valid = float(rec.current[j]), bool(rec.i_ok[j])
-        pos.position, pos.valid = float(rec.y[j]), bool(rec.y_ok[j])
-        cur_pub.publish(cur)  # the current first, as the plant sends it
-        pos_pub.publish(pos)
+        k = ks[j]
+        sec, nsec = divmod(int(round(k * dt * 1e9)), 1_000_000_000)
+        cur_pub.publish(pack_cur(sec, nsec, "", k, cs[j], c_oks[j]))  # current first, as
+        pos_pub.publish(pack_pos(sec, nsec, "", k, ys[j], y_oks[j]))  # the plant sends it
+
+    def take() -> None:
+        while (m := cmd_in.take()) is not None:
+            commands.setdefault(int(m.sample_index), (m.voltage, m.current_reference,
+                                                      m.status))
+        while (m := est_in.take()) is not None:
+            estimates.setdefault(int(m.sample_index), m.disturbance_estimate)
 
     def spin_for(seconds: float) -> None:
         end = time.monotonic() + seconds
-        while (left := end - time.monotonic()) > 0:
-            executor.spin_once(timeout_sec=min(left, 0.01))
+        while time.monotonic() < end:
+            take()
+            time.sleep(0.002)
 
     info: dict[str, object] = {"pace": pace}
     try:
@@ -124,7 +122,8 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
                 send(j)
                 sent = step_start = time.monotonic()
                 while k not in commands:
-                    executor.spin_once(timeout_sec=0.01)
+                    time.sleep(0.0001)  # the nodes need the CPU more than this loop
+                    take()
                     now = time.monotonic()
                     if now - sent > RESEND_S:
                         send(j)
@@ -133,11 +132,12 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
                         raise RunError(f"no command for sample {k} within {STEP_TIMEOUT_S:g} s")
             else:
                 due = t0 + float(rec.log_time_s[j] - rec.log_time_s[0])
-                while (left := due - time.monotonic()) > 0:
-                    executor.spin_once(timeout_sec=min(left, 0.002))
+                if (left := due - time.monotonic()) > 0:
+                    time.sleep(left)
                 late.append(time.monotonic() - due)
                 send(j)
-                executor.spin_once(timeout_sec=0.0)
+                if j % 20 == 0:
+                    take()
         spin_for(1.0)  # the last estimates and commands
         wall = time.monotonic() - t0
         info.update(wall_s=wall, recorded_s=float(rec.log_time_s[-1] - rec.log_time_s[0]))
@@ -148,7 +148,6 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
                         send_late_max_ms=float(arr.max()))
     finally:
         stop_all(procs, 5.0, idle=spin_for)
-        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     info["exit_codes"] = {p.name: p.returncode for p in procs}
