@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     for w in warnings:
         print(f"warning: {w}")
     print(f"replayed {summary['steps']} steps ({summary['first_step']}..{summary['last_step']})"
-          f" through {values['controller']} in {wall:.2f} s")
+          f" through {values['controller']} (estimator {values['estimator']}) in {wall:.2f} s")
     for key in ("voltage_V", "current_reference_A", "estimate_N"):
         c = summary[key]
         if c["compared"]:  # type: ignore[index]

@@ -77,10 +77,12 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
     cs, c_oks = [float(v) for v in rec.current], [bool(v) for v in rec.i_ok]
 
     def send(j: int) -> None:
-        k = ks[j]
-        sec, nsec = divmod(int(round(k * dt * 1e9)), 1_000_000_000)
-        cur_pub.publish(pack_cur(sec, nsec, "", k, cs[j], c_oks[j]))  # current first, as
-        pos_pub.publish(pack_pos(sec, nsec, "", k, ys[j], y_oks[j]))  # the plant sends it
+        # Sample index j, not the recorded step: a bag that starts late or has a gap (a
+        # recorder that subscribed late) would stall the lockstep controller, which waits
+        # for the estimate of the step before; the offline replay runs them in a row too.
+        sec, nsec = divmod(int(round(ks[j] * dt * 1e9)), 1_000_000_000)
+        cur_pub.publish(pack_cur(sec, nsec, "", j, cs[j], c_oks[j]))  # current first, as
+        pos_pub.publish(pack_pos(sec, nsec, "", j, ys[j], y_oks[j]))  # the plant sends it
 
     def take() -> None:
         while (m := cmd_in.take()) is not None:
@@ -117,11 +119,10 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
         t0 = time.monotonic()
         late = []
         for j in range(len(rec.k)):
-            k = int(rec.k[j])
             if lockstep:
                 send(j)
                 sent = step_start = time.monotonic()
-                while k not in commands:
+                while j not in commands:
                     time.sleep(0.0001)  # the nodes need the CPU more than this loop
                     take()
                     now = time.monotonic()
@@ -129,7 +130,8 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
                         send(j)
                         sent = now
                     if now - step_start > STEP_TIMEOUT_S:
-                        raise RunError(f"no command for sample {k} within {STEP_TIMEOUT_S:g} s")
+                        raise RunError(f"no command for sample {j} (step {ks[j]}) within "
+                                       f"{STEP_TIMEOUT_S:g} s")
             else:
                 due = t0 + float(rec.log_time_s[j] - rec.log_time_s[0])
                 if (left := due - time.monotonic()) > 0:
@@ -154,10 +156,10 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
     n = len(rec.k)
     u, i_ref, f = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     status = np.full(n, -1, dtype=np.int64)
-    for j, k in enumerate(int(v) for v in rec.k):
-        if k in commands:
-            u[j], i_ref[j], status[j] = commands[k]
-        if k in estimates:
-            f[j] = estimates[k]
+    for j in range(n):
+        if j in commands:
+            u[j], i_ref[j], status[j] = commands[j]
+        if j in estimates:
+            f[j] = estimates[j]
     info.update(commands_received=len(commands), estimates_received=len(estimates))
     return Replayed(dict(values), u, i_ref, f, status), info
