@@ -92,8 +92,8 @@ def test_replay_of_a_lockstep_bag_reproduces_its_commands_exactly(
     proc = subprocess.run(
         [sys.executable, "-m", "msbs_bringup.cli", "run", "--lockstep", "--set",
          "lockstep_timeout=60", "--quiet", "--scenario", "square", "--controller",
-         controller, "--duration", "1.5", "--bag", str(path)],
-        capture_output=True, text=True, timeout=400)
+         controller, "--duration", "1.5", "--bag", str(path), "--timeout", "300"],
+        capture_output=True, text=True, timeout=400)  # a loaded machine: generous bounds
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = tmp_path / "replay"
     # The offline cores and, in lockstep, the estimator and controller nodes themselves.
