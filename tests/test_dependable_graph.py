@@ -282,6 +282,10 @@ def test_a_killed_node_restarts_rejoins_and_the_run_completes(tmp_path: Path,
                       "--controller", "dfcf", "--duration", "4")
     try:
         _wait_for(lambda: _started(tmp_path), 120.0, "the plant's step 0")
+        # Mid-run, not at steps 0-1 (a node killed there starts again at step 0): the run
+        # takes 4 s of sim time, 3-15 s of wall time here.
+        started = time.monotonic()
+        _wait_for(lambda: time.monotonic() - started > 1.0, 5.0, "1 s into the run")
         victim = [pid for pid, cmd in _children(proc.pid).items()
                   if f"/{node if node != 'controller' else 'dfcf_controller'} " in cmd]
         assert len(victim) == 1, _children(proc.pid)
@@ -297,18 +301,19 @@ def test_a_killed_node_restarts_rejoins_and_the_run_completes(tmp_path: Path,
 
 @pytest.mark.slow
 def test_a_stalled_recorder_loses_data_loudly(tmp_path: Path) -> None:
-    """Real time: a recorder stopped for 4 s falls out of the publishers' 2 s history;
-    the run says what it lost per topic, stores it with the bag, and exits 1."""
+    """Real time: a recorder stopped for 8 s falls out of the publishers' 2 s history and
+    its own 2.5 s queue; the run says what it lost per topic, stores it with the bag,
+    and exits 1."""
     path = tmp_path / "bag"
     proc = _start_run(tmp_path, "--scenario", "square", "--controller", "pid",
-                      "--duration", "7", "--bag", str(path))
+                      "--duration", "12", "--bag", str(path))
     try:
         _wait_for(lambda: _started(tmp_path), 120.0, "the plant's step 0")
         rec = [pid for pid, cmd in _children(proc.pid).items() if "/recorder " in cmd]
         assert len(rec) == 1
         os.kill(rec[0], signal.SIGSTOP)
         stopped = time.monotonic()
-        _wait_for(lambda: time.monotonic() - stopped > 4.0, 10.0, "4 s")
+        _wait_for(lambda: time.monotonic() - stopped > 8.0, 12.0, "8 s")
         os.kill(rec[0], signal.SIGCONT)
     finally:
         code, s, err = _finish(proc)

@@ -31,8 +31,11 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
     duration = 3.0
     # PID: on a loaded 2-core machine the commands often arrive a period late, which the
     # DFCF tuned for the paper's one-sample delay tolerates less well (docs/graph.md).
+    # SCHED_FIFO where the machine allows it (root or CAP_SYS_NICE; refused: a warning and
+    # normal scheduling), as a rig runs: with other work keeping both cores busy, normal
+    # scheduling does not hold 2 kHz across four processes (BENCHMARKS.md).
     code, s, err = msbs_run("--scenario", "square", "--controller", "pid",
-                            "--duration", str(duration))
+                            "--duration", str(duration), "--set", "thread_priority=50")
     assert code == 0, err[-3000:]
     steps = round(duration / 0.0005)
     nodes = s["nodes"]
