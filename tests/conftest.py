@@ -107,6 +107,30 @@ def make_node(ros_context: Any, ros_executor: Any) -> Iterator[Callable[..., Any
         node.destroy_node()
 
 
+def wait_for_line(proc: Any, text: str, timeout_s: float = 120.0) -> str:
+    """Read `proc`'s stdout (text mode) until a line contains `text`; returns what was
+    read. A process that ends first, or a timeout, fails with the output so far."""
+    import selectors
+
+    out: list[str] = []
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline:
+            if not sel.select(timeout=0.2):
+                continue
+            line = proc.stdout.readline()
+            if not line:
+                break
+            out.append(line)
+            if text in line:
+                return "".join(out)
+    finally:
+        sel.close()
+    raise AssertionError(f"no line with {text!r} within {timeout_s} s: {''.join(out)[-3000:]}")
+
+
 @pytest.fixture
 def spin_until(ros_executor: Any) -> Callable[..., bool]:
     def spin(predicate: Callable[[], bool], timeout_sec: float = 10.0) -> bool:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import wait_for_line
 
 from msbs_bringup.processes import RunError
 from msbs_bringup.run_cmd import LAYOUTS, NODES, commands
@@ -103,10 +104,10 @@ def test_loop_container_runs_its_nodes_and_stops_cleanly(workspace: Path,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=env_for(ros_domain_id))
     try:
-        time.sleep(2.5)
-        assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
+        first = wait_for_line(proc, "started (")  # up, signal handlers set
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=20)
+        out = first + out
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -101,7 +101,7 @@ def test_estimator_computes_every_sample_whatever_the_arrival_order(
             else:
                 cur.publish(CoilCurrent(sample_index=k, current=currents[k], valid=True))
             n = len(offered)  # each arrives before the next is sent: the order is ours
-            assert spin_until(lambda: len(offered) > n, 20.0)
+            assert spin_until(lambda n=n: len(offered) > n, 20.0)
         assert offered == [("position" if kind == "y" else "current", k) for kind, k in order]
         assert spin_until(lambda: len(got) == 4, 20.0), got
         ref = make_estimator(values)
@@ -149,7 +149,8 @@ def _dropping(cls: type, channel: str, drop: set[int], monkeypatch: pytest.Monke
     (PlantNode, "command", {0, 500}),
 ])
 def test_a_lost_message_is_recovered_and_the_run_equals_the_simulator(
-        make_graph: Callable[..., Graph], monkeypatch: pytest.MonkeyPatch, cls: type,
+        make_graph: Callable[..., Graph], monkeypatch: pytest.MonkeyPatch,  # noqa: F811
+        cls: type,
         channel: str, indices: set[int]) -> None:
     dropped: list[int] = []
     _dropping(cls, channel, set(indices), monkeypatch, dropped)
@@ -166,7 +167,7 @@ def test_a_lost_message_is_recovered_and_the_run_equals_the_simulator(
     assert g.nodes["plant"].stepper.resends >= len(indices)
 
 
-def test_the_plant_waits_for_an_awaited_recorder(ros_context: Any, executor: Any,
+def test_the_plant_waits_for_an_awaited_recorder(ros_context: Any, executor: Any,  # noqa: F811
                                                  tmp_path: Path) -> None:
     """wait_for names a recorder: step 0 waits until it has matched every loop topic, so
     the bag holds step 0 of every topic (today: no estimates before step 2)."""

@@ -8,11 +8,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import wait_for_line
 
 
 from msbs_bringup.simulator import settings, simulate  # noqa: E402
@@ -86,10 +86,10 @@ def test_each_executable_runs_alone_and_stops_cleanly_on_sigint_and_sigterm(
         proc = subprocess.Popen([str(path), "--ros-args", "-p", "preset:=rig"],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        time.sleep(2.0)
-        assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
+        first = wait_for_line(proc, "started (")  # up, signal handlers set
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=15)
+        out = first + out
         assert proc.returncode == 0, out
         assert "Traceback" not in out, out
         assert "shutting down; sent:" in out, out

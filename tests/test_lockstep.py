@@ -36,6 +36,7 @@ READERS = {
 }
 LAGS = {"ccd": {"state": 0}, "estimator": {"position": 0, "current": 0},
         "controller": {"position": 0, "current": 0, "estimate": 1}}
+LEADS = {"ccd": 1, "estimator": 2, "controller": 1}  # as the nodes set them
 OUT = {"ccd": "position", "estimator": "estimate", "controller": "command"}
 
 
@@ -46,7 +47,7 @@ class Node:
         self.name = name
         self.values = values
         self.world = world
-        self.seq = Sequencer(LAGS[name])
+        self.seq = Sequencer(LAGS[name], lead=LEADS[name])
         self.core = self._core()
         self.resets = 0
 
@@ -181,7 +182,7 @@ def values() -> dict[str, object]:
 
 
 def test_sequencer_computes_in_order_whatever_the_arrival_order() -> None:
-    seq = Sequencer({"position": 0, "current": 0, "estimate": 1})
+    seq = Sequencer({"position": 0, "current": 0, "estimate": 1}, lead=2)
     assert seq.offer("estimate", 0, 0.5) == []  # serves step 1; step 0 lacks y, I
     assert seq.offer("position", 1, "y1") == []
     assert seq.offer("current", 1, "i1") == []  # step 1 waits for step 0
@@ -192,8 +193,31 @@ def test_sequencer_computes_in_order_whatever_the_arrival_order() -> None:
     assert acts[1][2] == {"position": "y1", "current": "i1", "estimate": 0.5}
 
 
+def test_a_source_that_skips_steps_is_followed_and_the_gap_needs_no_estimate() -> None:
+    """A rig silent for steps 3..9: the controller (lead 1) sees step 10 while waiting
+    for step 3; those steps never come, so it goes on at 10 without an estimate of 9."""
+    seq = Sequencer({"position": 0, "current": 0, "estimate": 1})
+    for k in range(3):
+        for ch in ("position", "current"):
+            for kind, step, _i in seq.offer(ch, k, k):
+                if kind == COMPUTE:
+                    seq.store(step, k)
+        seq.offer("estimate", k, 0.1)
+    assert seq.next == 3
+    assert seq.offer("position", 10, "y10") == []
+    acts = seq.offer("current", 10, "i10")
+    assert [(a[0], a[1]) for a in acts] == [(COMPUTE, 10)]
+    assert acts[0][2] == {"position": "y10", "current": "i10", "estimate": None}
+    assert seq.counts["skipped"] == 7
+    seq.store(10, "u10")
+    seq.offer("estimate", 10, 0.2)
+    seq.offer("position", 11, "y11")
+    acts = seq.offer("current", 11, "i11")
+    assert acts[0][2] == {"position": "y11", "current": "i11", "estimate": 0.2}
+
+
 def test_sequencer_republishes_a_computed_step_and_counts_duplicates() -> None:
-    seq = Sequencer({"state": 0})
+    seq = Sequencer({"state": 0}, lead=3)
     (kind, step, _inputs), = seq.offer("state", 0, 1.0)
     seq.store(step, "y0")
     assert seq.offer("state", 0, 1.0) == [(REPUBLISH, 0, None)]

@@ -54,7 +54,7 @@ class EstimatorNode(LoopNode):
         self.out = self.outlet(DisturbanceEstimate, ESTIMATE)
         self.seq: lockstep.Sequencer | None = None
         if self.lockstep:
-            self.seq = lockstep.Sequencer({"position": 0, "current": 0})
+            self.seq = lockstep.Sequencer({"position": 0, "current": 0}, lead=2)
             self.current_in = self.inlet(CoilCurrent, CURRENT, self._offer_current)
             self.position_in = self.inlet(PositionMeasurement, POSITION, self._offer_position)
         else:

@@ -627,6 +627,11 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
         # sight, a full collection no longer walks rclpy, numpy and the nodes (ms-long
         # pauses in a 500 us loop). The loop itself allocates no reference cycles.
         gc.freeze()
+        for n in nodes:
+            # One line when the node is up (its signal handlers too): what a supervisor or
+            # test waits for before it signals the process.
+            n.get_logger().info(f"started ({'lockstep' if n.lockstep else 'real time'}, "
+                                f"{type(executor).__name__}, scheduling {n.scheduling})")
         context = nodes[0].context
         spin_once = executor.spin_once  # type: ignore[attr-defined]
         while not stop and context.ok():

@@ -22,6 +22,13 @@ rules, shared by every node through `Sequencer`:
    output of that step again (`REPUBLISH`): the resend flows down the loop, and a lost
    message on any link, at start-up or mid-run, is sent again by its writer.
 
+A source that skips steps (a rig that fell silent for a while and resumes further on)
+is seen as an input of a step at least `lead` steps past the next one: no lockstep plant
+can get there without this node's output, so those steps will never come. The node
+skips forward to that step (`skipped` counts the steps), and the first step after the
+gap needs no input of a lagged channel (the controller's first command after a gap uses
+no estimate, as at sample 0).
+
 A node that (re)starts in the middle of a run joins at the first step whose inputs are
 all there; if inputs of an earlier step arrive later (a resend, another topic's reader
 matched later), it starts again from that step (`RESET`), since the step it is missing
@@ -57,7 +64,10 @@ class Sequencer:
     `lags` names the node's input channels and, for each, how many steps later than its
     sample index an input is used: 0 for inputs of the same step, 1 for the controller's
     estimate (command k uses f_hat(k-1)). A step j needs, from each channel, the input
-    of index j - lag; none where that index is negative (f_hat(-1) is 0).
+    of index j - lag; none where that index is negative (f_hat(-1) is 0). `lead`: how
+    many steps past its next one a lockstep source can be while it waits for this node
+    (the estimator 2: the controller needs f_hat(k-1) only at step k; the others 1); an
+    input of a lag-0 channel that far ahead means the source skipped steps.
 
     `offer(channel, index, value)` returns the actions to take, in order:
     (COMPUTE, j, inputs) compute step j from `inputs` (channel -> value) and then call
@@ -65,18 +75,22 @@ class Sequencer:
     reset the node's state (a late joiner going back to step j, whose COMPUTE follows).
     """
 
-    def __init__(self, lags: Mapping[str, int], keep: int = KEEP) -> None:
+    def __init__(self, lags: Mapping[str, int], lead: int = 1, keep: int = KEEP) -> None:
         if not lags or any(lag < 0 for lag in lags.values()):
             raise ValueError(f"lags must name at least one channel, none negative: {lags}")
+        if lead < 1:
+            raise ValueError(f"lead must be at least 1, got {lead}")
         self.lags = dict(lags)
+        self.lead = lead
         self.keep = keep
+        self.floor = 0  # inputs of lower indices are not needed (none before sample 0)
         self.inputs: dict[str, dict[int, Any]] = {c: {} for c in lags}
         self.outputs: dict[int, Any] = {}
         self.next: int | None = None  # the next step to compute; None: not joined yet
         self.start = 0  # the first step computed since joining (or the last reset)
         self.joined_late = False
         self.counts = {"duplicates": 0, "republished": 0, "stale": 0, "ahead": 0,
-                       "joins_late": 0, "resets": 0}
+                       "joins_late": 0, "resets": 0, "skipped": 0}
 
     # ---------------------------------------------------------------- inputs
     def offer(self, channel: str, index: int, value: Any) -> list[Action]:
@@ -95,6 +109,10 @@ class Sequencer:
                 return []
             self.counts["stale"] += 1
             return []
+        if nxt is not None and step >= nxt + self.lead and self.lags[channel] == 0:
+            if index not in buf:
+                buf[index] = value
+            return self._skip_to(step)
         if nxt is not None and step >= nxt + MAX_AHEAD:
             self.counts["ahead"] += 1
             return []
@@ -118,9 +136,15 @@ class Sequencer:
     def _complete(self, step: int) -> bool:
         for channel, lag in self.lags.items():
             index = step - lag
-            if index >= 0 and index not in self.inputs[channel]:
+            if index >= self.floor and index not in self.inputs[channel]:
                 return False
         return True
+
+    def _skip_to(self, step: int) -> list[Action]:
+        assert self.next is not None
+        self.counts["skipped"] += step - self.next
+        self.next = self.floor = step
+        return self._run()
 
     def _join(self, index: int) -> bool:
         if index == 0:  # the start of the run: step 0, whatever else is missing
@@ -146,7 +170,8 @@ class Sequencer:
         j = self.next
         assert j is not None
         while self._complete(j):
-            actions.append((COMPUTE, j, {c: buf.get(j - self.lags[c])
+            actions.append((COMPUTE, j, {c: buf.get(j - self.lags[c]) if j - self.lags[c]
+                                         >= self.floor else None
                                          for c, buf in self.inputs.items()}))
             j += 1
         if j != self.next:
