@@ -3,8 +3,11 @@
 `rig_emulator` stands in for the rig's real-time I/O computer: it samples the CCD and
 current sensor models, sends SAMPLE datagrams to the host, applies the newest valid
 COMMAND to the coil (zero-order hold) and steps `Plant`. It is as strict as a rig must
-be: no valid command within `watchdog` -> 0 V and the watchdog bit; |u| <= u_max; an
-e-stop latches until a REARM; commands from any other address are rejected.
+be: every datagram authenticated with the pre-shared key and the session of the
+handshake (rig_session); no valid command within `watchdog` -> 0 V and the watchdog
+bit; |u| <= u_max; an e-stop latches until a REARM; its own (local) e-stop, pressed
+with `press_estop()` or SIGUSR1, is cleared only at the rig (`release_estop()`,
+SIGUSR2), never by a REARM; commands from any other address are rejected.
 
 Two timing modes:
 - realtime: a 2 kHz steady-clock loop. Period k: sample, send SAMPLE k, apply the
@@ -16,7 +19,8 @@ Two timing modes:
 
 Fault injection (drop, duplicate, reorder, corrupt, truncate, oversize, delay, silence;
 seeded) applies to what the rig sends (tx), what it receives (rx) or both, set from the
-command line or at run time by a FAULT datagram (`rig_emulator --inject ...`).
+command line or at run time by a FAULT datagram (`rig_emulator --inject ...`), which
+is accepted from a loopback address only, tagged with the key and freshly stamped.
 It prints one line per state change and a summary at exit.
 """
 
@@ -24,8 +28,8 @@ from __future__ import annotations
 
 import argparse
 import heapq
+import ipaddress
 import math
-import os
 import random
 import select
 import signal
@@ -37,6 +41,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 
 from msbs_plant import rig_protocol as rp
+from msbs_plant import rig_session as rs
 from msbs_plant.disturbance import SCENARIOS, make_profile
 from msbs_plant.params import (
     DEFAULT_PRESET,
@@ -49,12 +54,15 @@ from msbs_plant.params import (
     parse_assignment,
 )
 from msbs_plant.plant import Plant
-from msbs_plant.rig_link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
+from msbs_plant.rig_link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, HELLO_REPLY_MIN_NS
 from msbs_plant.sensors import CcdSensor, CurrentSensor
 
 TABLE = PLANT_PARAMS + SENSOR_PARAMS + DISTURBANCE_PARAMS
 MODES = ("realtime", "lockstep")
 DIRECTIONS = {"tx": rp.DIR_TX, "rx": rp.DIR_RX, "both": rp.DIR_TX | rp.DIR_RX}
+# The most datagrams per control period a host sends (command, stale 0 V, e-stop, hello).
+HOST_DATAGRAMS_PER_PERIOD = 4
+FAULT_MAX_AGE_NS = 10_000_000_000  # a FAULT stamped more than 10 s off the wall clock: refused
 
 
 @dataclass(frozen=True)
@@ -178,9 +186,15 @@ class RigCounters:
     samples_sent: int = 0
     datagrams_sent: int = 0  # after fault injection
     commands_accepted: int = 0
-    commands_rejected: int = 0  # bad datagram, wrong address, wrong type, future step
+    commands_rejected: int = 0  # bad datagram or tag, wrong address or type, future step
     duplicates: int = 0
     out_of_order: int = 0
+    out_of_window: int = 0  # sequence number further ahead than the host can have sent
+    hellos: int = 0
+    unbound_hellos: int = 0  # a host HELLO not echoing this rig's nonce: nothing bound
+    old_sessions: int = 0  # a HELLO binding a session of this run that is over: refused
+    faults_refused: int = 0  # FAULT from off the machine, badly tagged, stale or replayed
+    unsent: int = 0  # samples or statuses not sent: no session yet
     late_commands: int = 0  # lockstep: valid command answering an older step
     watchdog_trips: int = 0  # transitions into the watchdog state
     watchdog_periods: int = 0  # periods stepped with 0 V for lack of a command
@@ -211,7 +225,9 @@ class EmulatorConfig:
     silence_at: float = 0.0  # [s] after start, for faults.silence_s
     status_interval: float = 0.1  # [s]
     hello_interval: float = 1.0  # [s]
-    session: int | None = None
+    nonce: int | None = None
+    key: bytes | None = field(default=None, repr=False)  # else read from key_file
+    key_file: str | None = None  # None or "": rp.DEFAULT_KEY_FILE
 
     def params(self) -> dict[str, object]:
         """Preset defaults, then the scenario, then the overrides, all validated."""
@@ -264,12 +280,14 @@ class RigEmulator:
         wd = cfg.watchdog if cfg.watchdog is not None else 2 * float(p["control_period"])  # type: ignore[arg-type]
         self.watchdog_ns = round(wd * 1e9)
         self.lockstep = cfg.mode == "lockstep"
-        self.session = cfg.session or (int.from_bytes(os.urandom(4), "little") | 1)
+        self.keys = rp.Keys(cfg.key if cfg.key is not None else rp.load_key(cfg.key_file))
+        self.endpoint = rs.Endpoint(self.keys, rp.ROLE_RIG, (rp.Command,),
+                                    HOST_DATAGRAMS_PER_PERIOD * 1e9 / self.period_ns, cfg.nonce)
         self.counters = RigCounters()
         self.host = _resolve(cfg.host_address, cfg.host_port)
         self._stop = threading.Event()
-        self._filter = rp.SequenceFilter()
-        self._host_session = 0
+        self._last_hello = -HELLO_REPLY_MIN_NS
+        self._fault_stamp = 0  # wall-clock stamp of the last accepted FAULT
         self._tx_seq = 0
         self._tx_pending: list[tuple[int, int, bytes]] = []
         self._rx_pending: list[tuple[int, int, bytes, tuple[str, int]]] = []
@@ -283,7 +301,8 @@ class RigEmulator:
         self.cmd: rp.Command | None = None  # newest accepted command
         self.cmd_rx_ns = 0
         self.step_cmd: rp.Command | None = None  # lockstep: the command answering step k
-        self.estop = False
+        self.estop = False  # latched by the host's ESTOP, cleared by its REARM
+        self.local_estop = False  # the rig's own e-stop: cleared only at the rig
         self.last_voltage = 0.0
         self.last_cmd_step = rp.NO_STEP
         self._app_bits = rp.ST_WATCHDOG  # application bits of the previous period
@@ -314,6 +333,19 @@ class RigEmulator:
     def stop(self) -> None:
         """Ask `run()` to return at the next period (safe from a signal handler or thread)."""
         self._stop.set()
+
+    @property
+    def nonce(self) -> int:
+        return self.endpoint.nonce
+
+    def press_estop(self) -> None:
+        """The rig's own e-stop (button): 0 V, `local_estop` and `estop` in the status,
+        until `release_estop()` here and then a REARM from the host. Signal-safe."""
+        self.local_estop = True
+
+    def release_estop(self) -> None:
+        """Release the rig's own e-stop; the host latch (`estop`) stays until a REARM."""
+        self.local_estop = False
 
     def close(self) -> None:
         self.sock.close()
@@ -439,7 +471,7 @@ class RigEmulator:
                 return
             data = bytes(buf[:n])
             if n >= rp.MIN_SIZE and data[5] == rp.FAULT:
-                self._on_fault_datagram(data, now)
+                self._on_fault_datagram(data, src, now)
             elif self._injecting(self.rx_faults, now):
                 for due, d in self.rx_faults.process(data, now):
                     self._order += 1
@@ -456,13 +488,30 @@ class RigEmulator:
             _, _, data, src = heapq.heappop(pending)
             self._on_datagram(data, src, now)
 
-    def _on_fault_datagram(self, data: bytes, now: int) -> None:
+    def _on_fault_datagram(self, data: bytes, src: tuple[str, int], now: int) -> None:
+        """A FAULT: from this machine only, tagged with the key, stamped within
+        FAULT_MAX_AGE_NS of the wall clock and newer than the last one (no replay)."""
+        def refuse(why: str) -> None:
+            self.counters.faults_refused += 1
+            self._state("fault_rx", why, f"refused FAULT datagram from {src[0]}:{src[1]}: {why}")
+
         try:
-            msg = rp.decode(data)
-        except rp.ProtocolError as e:
-            self.counters.commands_rejected += 1
-            self._state("rx", f"bad:{type(e).__name__}", f"rejected FAULT datagram: {e}")
+            loopback = ipaddress.ip_address(src[0]).is_loopback
+        except ValueError:
+            loopback = False
+        if not loopback:
+            refuse("not from a loopback address")
             return
+        try:
+            msg = rp.decode(data, self.keys)
+        except rp.ProtocolError as e:
+            refuse(str(e))
+            return
+        wall = time.time_ns()
+        if abs(wall - msg.stamp_ns) > FAULT_MAX_AGE_NS or msg.stamp_ns <= self._fault_stamp:
+            refuse("stale or replayed (stamp not new and within 10 s of this clock)")
+            return
+        self._fault_stamp = msg.stamp_ns
         self.counters.fault_messages += 1
         self._set_faults(FaultConfig.from_message(msg), now, None, announce=True)  # type: ignore[arg-type]
 
@@ -471,30 +520,30 @@ class RigEmulator:
         if src != self.host:
             c.commands_rejected += 1
             return
+        ep = self.endpoint
         try:
-            msg = rp.decode(data)
+            msg = ep.decode(data)
         except rp.ProtocolError:
             c.commands_rejected += 1
             return
-        if isinstance(msg, rp.Hello) and msg.role == rp.ROLE_HOST:
-            if msg.session != self._host_session:
-                if self._host_session:
-                    c.resyncs += 1
-                    self._state("host", str(msg.session),
-                                f"host restarted (session {msg.session:#x}), sequence check reset")
-                self._host_session = msg.session
-                self._filter.reset()
-        elif not isinstance(msg, rp.Command):
-            c.commands_rejected += 1
+        verdict = ep.receive(msg, now)
+        if ep.reply_due and now - self._last_hello >= HELLO_REPLY_MIN_NS:
+            self._send_hello(now)
+        if verdict is rs.BOUND:
+            c.hellos += 1
+            if ep.sessions > 1:
+                c.resyncs += 1
+                self._state("host", str(ep.peer), f"host restarted (nonce {ep.peer:#x}): "
+                            "new session, sequence check reset")
             return
-        verdict = self._filter.check(msg.seq)
-        if verdict == rp.SequenceFilter.DUPLICATE:
-            c.duplicates += 1
-            return
-        if verdict == rp.SequenceFilter.OUT_OF_ORDER:
-            c.out_of_order += 1
+        if verdict is not rs.ACCEPTED:
+            counter = {rs.DUPLICATE: "duplicates", rs.OUT_OF_ORDER: "out_of_order",
+                       rs.OUT_OF_WINDOW: "out_of_window", rs.UNBOUND_HELLO: "unbound_hellos",
+                       rs.OLD_SESSION: "old_sessions"}.get(verdict, "commands_rejected")
+            setattr(c, counter, getattr(c, counter) + 1)
             return
         if not isinstance(msg, rp.Command):
+            c.hellos += 1
             return
         cmd = msg
         k = self.plant.k
@@ -508,8 +557,12 @@ class RigEmulator:
                 self._state("estop", "latched",
                             f"e-stop latched by host at step {k}: 0 V until re-armed")
         elif cmd.flags & rp.CMD_REARM and self.estop:
-            self.estop = False
-            self._state("estop", "clear", f"e-stop cleared by host at step {k}")
+            if self.local_estop:
+                self._state("estop", "local", f"REARM from the host ignored at step {k}: "
+                            "the rig's own e-stop is pressed")
+            else:
+                self.estop = False
+                self._state("estop", "clear", f"e-stop cleared by host at step {k}")
         self.cmd = cmd
         self.cmd_rx_ns = now
         if cmd.step == k:
@@ -522,20 +575,26 @@ class RigEmulator:
             c.late_commands += 1
 
     # -- send -------------------------------------------------------------------------
-    def _tx(self, msg: rp.Message, now: int) -> None:
+    def _tx(self, msg: rp.Message, now: int) -> bool:
+        """Tag and send `msg` (through the fault injector); False if it needs a session
+        key and the handshake has not given one yet."""
+        if not isinstance(msg, rp.Hello) and not self.endpoint.bound:
+            self.counters.unsent += 1
+            return False
         seq = self._tx_seq
         self._tx_seq = (seq + 1) & rp.U32
-        data = rp.encode(msg._replace(seq=seq))
+        data = self.endpoint.encode(msg._replace(seq=seq))
         inj = self.tx_faults
         if not self._injecting(inj, now):
             self._sendto(data)
-            return
+            return True
         for due, d in inj.process(data, now):
             if due <= now:
                 self._sendto(d)
             else:
                 self._order += 1
                 heapq.heappush(self._tx_pending, (due, self._order, d))
+        return True
 
     @staticmethod
     def _injecting(inj: FaultInjector, now: int) -> bool:
@@ -569,6 +628,15 @@ class RigEmulator:
             status |= rp.ST_CCD_INVALID
         if not i_ok:
             status |= rp.ST_CURRENT_INVALID
+        if self.local_estop:
+            status |= rp.ST_LOCAL_ESTOP
+            if not self.estop:
+                self.estop = True
+                self._state("estop", "pressed", f"local e-stop pressed at step {plant.k}: 0 V "
+                            "until released here and re-armed by the host")
+        elif self._states.get("estop") == "pressed":
+            self._state("estop", "released", f"local e-stop released at step {plant.k}: "
+                        "0 V until the host re-arms")
         if self.estop:
             status |= rp.ST_ESTOP
         if plant.current_limited:
@@ -578,21 +646,23 @@ class RigEmulator:
         if self.faults_active:
             status |= rp.ST_FAULT_INJECTION
         self.status_word = status
-        self._tx(rp.Sample(plant.k, y if y_ok else 0.0, i if i_ok else 0.0, self.last_voltage,
-                           self.last_cmd_step, status, 0, stamp_ns), now)
-        self.counters.samples_sent += 1
+        if self._tx(rp.Sample(plant.k, y if y_ok else 0.0, i if i_ok else 0.0,
+                              self.last_voltage, self.last_cmd_step, status, 0, stamp_ns), now):
+            self.counters.samples_sent += 1
 
     def _send_hello(self, now: int) -> None:
         self._next_hello = now + round(self.config.hello_interval * 1e9)
+        self._last_hello = now
         p = self.plant
         wd = self.config.lockstep_timeout * 1e6 if self.lockstep else self.watchdog_ns / 1e3
-        self._tx(rp.Hello(self.session, rp.ROLE_RIG, int(self.lockstep), self.period_ns, round(wd),
-                          p.u_max, p.i_max, p.x_lo, p.x_hi, 0, now - self._t0), now)
+        self._tx(self.endpoint.hello(int(self.lockstep), self.period_ns, round(wd), p.u_max,
+                                     p.i_max, p.x_lo, p.x_hi, stamp_ns=now - self._t0), now)
 
     def _periodic(self, now: int) -> None:
         if self._held_log:
             self._flush_log(now)
-        if now >= self._next_hello:
+        if now >= self._next_hello or (self.endpoint.reply_due
+                                       and now - self._last_hello >= HELLO_REPLY_MIN_NS):
             self._send_hello(now)
         if now >= self._next_status:
             self._next_status = now + round(self.config.status_interval * 1e9)
@@ -630,7 +700,7 @@ class RigEmulator:
                 self._state("armed", "no", "disarmed: host sends commands without ENABLE, 0 V")
             else:
                 self._state("armed", "yes", "armed")
-                if not self.estop:
+                if not self.estop and not self.local_estop:
                     v = cmd.voltage
                     um = plant.u_max
                     if v > um or v < -um:
@@ -731,7 +801,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--fault-direction", choices=list(DIRECTIONS), default="tx",
                    help="tx: what the rig sends, rx: what it receives")
     g.add_argument("--inject", action="store_true",
-                   help="send these fault settings to the emulator at --bind:--port and exit")
+                   help="send these fault settings to the emulator at --bind:--port and exit "
+                        "(it takes them from a loopback address only, tagged with the key)")
+    k = ap.add_argument_group("key (docs/rig-protocol.md, \"The key\")")
+    k.add_argument("--key-file", default="", metavar="PATH",
+                   help=f"the pre-shared rig key (default {rp.DEFAULT_KEY_FILE}); the bridge's "
+                        "key_file must be the same key")
+    k.add_argument("--make-key", metavar="PATH", nargs="?", const="",
+                   help=f"write a new random key to PATH (default {rp.DEFAULT_KEY_FILE}), "
+                        "mode 0600, and exit; never overwrites")
     return ap
 
 
@@ -746,7 +824,8 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
                          DIRECTIONS[args.fault_direction])
     cfg = EmulatorConfig(args.preset, args.scenario, overrides, args.bind, args.port,
                          args.host_address, args.host_port, args.mode, args.watchdog,
-                         args.lockstep_timeout, faults, args.silence_at)
+                         args.lockstep_timeout, faults, args.silence_at,
+                         key_file=args.key_file)
     cfg.check()
     cfg.params()
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
@@ -754,8 +833,10 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
     return cfg
 
 
-def send_fault(cfg: FaultConfig, address: str, port: int) -> bytes:
-    data = rp.encode(cfg.to_message(0, time.monotonic_ns()))
+def send_fault(cfg: FaultConfig, address: str, port: int, keys: rp.Keys) -> bytes:
+    """Send `cfg` as a FAULT to the emulator at address:port, tagged with `keys` and
+    stamped with the wall clock (the emulator refuses old or repeated stamps)."""
+    data = rp.encode(cfg.to_message(0, time.time_ns()), keys)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.sendto(data, _resolve(address, port))
     return data
@@ -768,8 +849,24 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_from_args(args)
     except (ParamError, ValueError) as e:
         ap.error(str(e))
+    if args.make_key is not None:
+        try:
+            path = rp.make_key(args.make_key)
+        except (rp.KeyFileError, OSError) as e:
+            print(f"rig_emulator: {e}", file=sys.stderr)
+            return 1
+        print(f"wrote a new rig key to {path} (mode 0600); give the bridge the same file: "
+              f"-p key_file:={path}")
+        return 0
+    try:
+        key = rp.load_key(args.key_file)
+    except rp.KeyFileError as e:
+        print(f"rig_emulator: {e}", file=sys.stderr)
+        return 2
+    keys = rp.Keys(key)
+    cfg = replace(cfg, key=key)
     if args.inject:
-        send_fault(cfg.faults, args.bind, args.port)
+        send_fault(cfg.faults, args.bind, args.port, keys)
         print(f"sent FAULT to {args.bind}:{args.port}: {cfg.faults.describe()}")
         return 0
     emu: RigEmulator | None = None
@@ -782,6 +879,9 @@ def main(argv: list[str] | None = None) -> int:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
+    # The rig's own e-stop button: SIGUSR1 presses it, SIGUSR2 releases it.
+    signal.signal(signal.SIGUSR1, lambda *_: emu.press_estop() if emu else None)
+    signal.signal(signal.SIGUSR2, lambda *_: emu.release_estop() if emu else None)
     try:
         emu = RigEmulator(cfg)
     except OSError as e:

@@ -7,12 +7,18 @@ status fields and /diagnostics. Everything that decides whether a datagram is tr
 or what voltage leaves the host lives here, so it is tested without ROS.
 
 Safety rules enforced here, not left to the caller:
-- a datagram that fails to decode, comes from another address, repeats a sequence
-  number or is older than the newest accepted is counted by reason and dropped;
+- every datagram is authenticated (rig_protocol: keyed BLAKE2s with the pre-shared key,
+  session keys from the handshake of rig_session); one that fails to decode or
+  authenticate, comes from another address, belongs to no or another session, repeats
+  a sequence number, is older than the newest accepted or further ahead than the rig
+  can have sent is counted by reason and dropped;
 - no accepted SAMPLE for `sample_timeout` -> state STALE, and every command sent while
   not OK is 0 V with ENABLE cleared; back to OK on the next accepted sample;
-- `estop()` latches 0 V (and the rig's own latch) until `rearm()`; an e-stop the rig
-  reports by itself latches the host too;
+- `estop()` latches 0 V (and the rig's latch) until `rearm()`; an e-stop the rig
+  reports by itself latches the host too. `rearm()` is refused while the link is not OK,
+  the last sample is invalid or the rig reports its own (local) e-stop; REARM is never
+  sent while the rig reports one, and a rig restart (new session) during a re-arm ends
+  it with the host latched again;
 - a command is clamped to the smaller of the configured and the rig-announced u_max; a
   non-finite command is replaced by 0 V and counted.
 """
@@ -21,7 +27,6 @@ from __future__ import annotations
 
 import enum
 import math
-import os
 import socket
 import time
 from collections.abc import Callable
@@ -29,6 +34,7 @@ from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 from msbs_plant import rig_protocol as rp
+from msbs_plant import rig_session as rs
 
 DEFAULT_RIG_PORT = 47100
 DEFAULT_HOST_PORT = 47101
@@ -51,6 +57,7 @@ class LinkConfig:
     u_max: float = 110.0  # [V], host-side limit; the rig's HELLO can only lower it
     hello_interval: float = 1.0  # [s]
     max_batch: int = 256  # datagrams read per poll, so a flood cannot starve the caller
+    control_period: float = CONTROL_PERIOD  # [s], the rig's T_s: paces the sequence window
 
     def __post_init__(self) -> None:
         checks = (
@@ -62,6 +69,8 @@ class LinkConfig:
             ("hello_interval", math.isfinite(self.hello_interval) and 0 < self.hello_interval <= 60,
              "(0, 60] s"),
             ("max_batch", 1 <= self.max_batch <= 100000, "[1, 100000]"),
+            ("control_period", math.isfinite(self.control_period)
+             and 1e-4 <= self.control_period <= 1e-2, "[0.0001, 0.01] s"),
         )
         for name, ok, allowed in checks:
             if not ok:
@@ -69,18 +78,25 @@ class LinkConfig:
                 raise ValueError(f"{name}={value!r} is out of range: allowed {allowed}")
 
 
-# Drop reasons, one counter each; decode errors map by exception class.
-_DECODE_REASON: dict[type, str] = {
+# Drop reasons, one counter each; decode errors map by exception class, the others are
+# rig_session's verdicts.
+DECODE_REASON: dict[type, str] = {
     rp.Truncated: "truncated",
     rp.Oversized: "oversized",
     rp.BadMagic: "bad_magic",
     rp.BadVersion: "bad_version",
     rp.BadType: "bad_type",
-    rp.BadChecksum: "bad_checksum",
+    rp.NoSession: "no_session",
+    rp.BadTag: "bad_tag",
     rp.BadValue: "bad_value",
 }
-DROP_REASONS: tuple[str, ...] = ("wrong_source", *_DECODE_REASON.values(), "duplicate",
-                                 "out_of_order", "unexpected_type")
+DROP_REASONS: tuple[str, ...] = ("wrong_source", *DECODE_REASON.values(), rs.UNBOUND_HELLO,
+                                 rs.OLD_SESSION, rs.DUPLICATE, rs.OUT_OF_ORDER,
+                                 rs.OUT_OF_WINDOW, rs.UNEXPECTED_TYPE)
+# The most datagrams per control period a rig sends (sample, status, hello, a duplicate):
+# the sequence window's pace.
+RIG_DATAGRAMS_PER_PERIOD = 4
+HELLO_REPLY_MIN_NS = 5_000_000  # a flood of HELLOs gets at most one answer per 5 ms
 
 
 @dataclass
@@ -98,16 +114,21 @@ class LinkCounters:
     bad_magic: int = 0
     bad_version: int = 0
     bad_type: int = 0
-    bad_checksum: int = 0
+    no_session: int = 0
+    bad_tag: int = 0
     bad_value: int = 0
+    unbound_hello: int = 0
+    old_session: int = 0
     duplicate: int = 0
     out_of_order: int = 0
+    out_of_window: int = 0
     unexpected_type: int = 0
     recv_errors: int = 0  # socket errors (not datagrams)
-    resyncs: int = 0  # rig announced a new session
+    resyncs: int = 0  # a new session with a restarted rig
     stale_events: int = 0
     recoveries: int = 0
     commands_sent: int = 0
+    commands_unsent: int = 0  # before the handshake: no session key to send them with
     commands_clamped: int = 0
     commands_nonfinite: int = 0
     commands_zeroed: int = 0  # sent as 0 V because of STALE/WAITING or e-stop
@@ -132,7 +153,7 @@ class Sent(NamedTuple):
     voltage: float
     flags: int
     reason: str  # ok, clamped, nonfinite, waiting, stale, estop
-    seq: int
+    seq: int  # -1: not sent (no session yet)
 
 
 def _resolve(address: str, port: int) -> tuple[str, int]:
@@ -143,14 +164,18 @@ def _resolve(address: str, port: int) -> tuple[str, int]:
 class RigLink:
     """One UDP socket to one rig. Not thread-safe: call it from one executor thread."""
 
-    def __init__(self, config: LinkConfig | None = None,
+    def __init__(self, config: LinkConfig | None = None, keys: rp.Keys | None = None,
                  clock: Callable[[], int] = time.monotonic_ns,
                  on_state: Callable[[LinkState, LinkState], None] | None = None,
-                 session: int | None = None) -> None:
+                 nonce: int | None = None) -> None:
+        """`keys`: from the pre-shared key (rp.Keys(rp.load_key(path))); required."""
+        if keys is None:
+            raise ValueError("RigLink needs the rig key: keys=rp.Keys(rp.load_key(path))")
         self.config = cfg = config or LinkConfig()
         self.clock = clock
         self.on_state = on_state
-        self.session = session or (int.from_bytes(os.urandom(4), "little") | 1)
+        self.endpoint = rs.Endpoint(keys, rp.ROLE_HOST, (rp.Sample, rp.Status),
+                                    RIG_DATAGRAMS_PER_PERIOD / cfg.control_period, nonce)
         self.counters = LinkCounters()
         self.rig = _resolve(cfg.rig_address, cfg.rig_port)
         self.timeout_ns = round(cfg.sample_timeout * 1e9)
@@ -164,10 +189,9 @@ class RigLink:
         self.last_sample_ns = 0  # host clock at its arrival
         self.rig_hello: rp.Hello | None = None
         self.rig_status: rp.Status | None = None
-        self._rig_session = 0
-        self._filter = rp.SequenceFilter()
         self._tx_seq = 0
         self._next_hello_ns = 0
+        self._last_hello_ns = -HELLO_REPLY_MIN_NS
         self._buf = bytearray(rp.RECV_BUFFER)
         self._view = memoryview(self._buf)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -178,6 +202,16 @@ class RigLink:
             self.sock.close()
             raise
         self._send_hello(self.clock())
+
+    @property
+    def nonce(self) -> int:
+        """This host run's handshake nonce."""
+        return self.endpoint.nonce
+
+    @property
+    def bound(self) -> bool:
+        """True once the handshake with the rig gave a session key."""
+        return self.endpoint.bound
 
     # -- socket ---------------------------------------------------------------------
     @property
@@ -221,7 +255,8 @@ class RigLink:
         """Read every pending datagram (up to max_batch); return accepted samples in order."""
         out: list[rp.Sample] = []
         c = self.counters
-        sock, buf, view, rig = self.sock, self._buf, self._view, self.rig
+        sock, buf, view, rig, ep = self.sock, self._buf, self._view, self.rig, self.endpoint
+        now = self.clock()
         for _ in range(self.config.max_batch):
             try:
                 n, src = sock.recvfrom_into(buf)
@@ -235,59 +270,69 @@ class RigLink:
                 c.wrong_source += 1
                 continue
             try:
-                msg = rp.decode(view[:n])
+                msg = ep.decode(view[:n])
             except rp.ProtocolError as e:
-                reason = _DECODE_REASON[type(e)]
+                reason = DECODE_REASON[type(e)]
                 setattr(c, reason, getattr(c, reason) + 1)
                 continue
-            if isinstance(msg, rp.Hello):
-                if msg.role != rp.ROLE_RIG:
-                    c.unexpected_type += 1
-                    continue
-                if msg.session != self._rig_session:
-                    if self._rig_session:
-                        c.resyncs += 1
-                    self._rig_session = msg.session
-                    self._filter.reset()
-            elif not isinstance(msg, (rp.Sample, rp.Status)):
-                c.unexpected_type += 1
-                continue
-            verdict = self._filter.check(msg.seq)
-            if verdict == rp.SequenceFilter.DUPLICATE:
-                c.duplicate += 1
-                continue
-            if verdict == rp.SequenceFilter.OUT_OF_ORDER:
-                c.out_of_order += 1
-                continue
-            c.accepted += 1
-            if isinstance(msg, rp.Sample):
-                c.samples += 1
-                self._on_sample(msg)
-                out.append(msg)
-            elif isinstance(msg, rp.Hello):
-                c.hellos += 1
-                self.rig_hello = msg
+            verdict = ep.receive(msg, now)
+            if verdict is rs.ACCEPTED or verdict is rs.BOUND:
+                c.accepted += 1
+                if isinstance(msg, rp.Sample):
+                    c.samples += 1
+                    self._on_sample(msg)
+                    out.append(msg)
+                elif isinstance(msg, rp.Hello):
+                    c.hellos += 1
+                    self.rig_hello = msg
+                    if verdict is rs.BOUND and ep.sessions > 1:
+                        self._on_resync()
+                else:
+                    c.statuses += 1
+                    self.rig_status = msg
             else:
-                c.statuses += 1
-                self.rig_status = msg
+                setattr(c, verdict, getattr(c, verdict) + 1)
         now = self.clock()
         if out:
             self.last_sample_ns = now
         self.update(now)
         return out
 
+    def _on_resync(self) -> None:
+        """The rig restarted (a new session): its step counter and its latch are new, so
+        a re-arm under way cannot be confirmed by it; the host latches again."""
+        self.counters.resyncs += 1
+        if self.rearm_pending:
+            self.rearm_pending = False
+            self._rearm_step = -1
+            self.estopped = True
+            self.estop_reason = "rig restarted during a re-arm: re-arm again"
+
     def _on_sample(self, s: rp.Sample) -> None:
         self.last_sample = s
-        rig_estop = bool(s.status & rp.ST_ESTOP)
-        if self.rearm_pending:
+        st = s.status
+        if st & rp.ST_LOCAL_ESTOP:
+            # The rig's own stop: never re-armed from here, and never answered with REARM.
+            if not self.estopped or self.rearm_pending:
+                self._latch("rig reports its own e-stop (local_estop)")
+        elif self.rearm_pending:
             # Cleared only once the rig has applied a command sent after rearm().
             applied = s.command_step != rp.NO_STEP and s.command_step >= self._rearm_step >= 0
-            if applied and not rig_estop:
-                self.rearm_pending = False
-        elif rig_estop and not self.estopped:
-            self.estopped = True
-            self.estop_reason = "rig reported e-stop"
-            self.counters.rig_estops += 1
+            if applied:
+                if st & rp.ST_ESTOP:
+                    self._latch("rig kept its e-stop after REARM")
+                else:
+                    self.rearm_pending = False
+        elif st & rp.ST_ESTOP and not self.estopped:
+            self._latch("rig reported e-stop")
+
+    def _latch(self, reason: str) -> None:
+        """An e-stop the rig reported without the host asking."""
+        self.estopped = True
+        self.estop_reason = reason
+        self.rearm_pending = False
+        self._rearm_step = -1
+        self.counters.rig_estops += 1
 
     def update(self, now: int | None = None) -> LinkState:
         """Re-evaluate staleness at `now` (host clock ns); poll() calls it."""
@@ -307,7 +352,8 @@ class RigLink:
                 self.counters.recoveries += 1
             if self.on_state is not None:
                 self.on_state(old, new)
-        if now >= self._next_hello_ns:
+        if now >= self._next_hello_ns or (
+                self.endpoint.reply_due and now - self._last_hello_ns >= HELLO_REPLY_MIN_NS):
             self._send_hello(now)
         return new
 
@@ -344,6 +390,9 @@ class RigLink:
             flags |= rp.CMD_REARM
             if self._rearm_step < 0:
                 self._rearm_step = step
+        if not self.endpoint.bound:
+            c.commands_unsent += 1
+            return Sent(v, flags, reason, -1)
         seq = self._send(rp.Command(step, v, 0, now, flags))
         c.commands_sent += 1
         return Sent(v, flags, reason, seq)
@@ -358,12 +407,28 @@ class RigLink:
         self._rearm_step = -1
         self.send_command(self.last_step, 0.0)
 
+    def rearm_refusal(self) -> str | None:
+        """Why a re-arm is refused now, or None: the rig's inputs must be valid and the
+        rig must not report its own e-stop (docs/bridge.md, "E-stop chain")."""
+        if not self.estopped:
+            return "not e-stopped; nothing to re-arm"
+        if self.state is not LinkState.OK:
+            return f"link {self.state.value}: no fresh valid sample from the rig"
+        s = self.last_sample
+        assert s is not None  # state OK
+        if s.status & rp.ST_LOCAL_ESTOP:
+            return "the rig reports its own e-stop (local_estop): clear it at the rig first"
+        bad = s.status & (rp.ST_CCD_INVALID | rp.ST_CURRENT_INVALID | rp.ST_OUT_OF_GAP)
+        if bad:
+            return "the rig's last sample is not valid: " + ",".join(rp.status_names(bad))
+        return None
+
     def rearm(self) -> bool:
         """Clear the e-stop latch; the next commands carry REARM until the rig confirms.
 
-        Returns False (and changes nothing) when no e-stop was latched.
+        Returns False (and changes nothing) when `rearm_refusal()` gives a reason.
         """
-        if not self.estopped:
+        if self.rearm_refusal() is not None:
             return False
         self.estopped = False
         self.estop_reason = ""
@@ -375,7 +440,7 @@ class RigLink:
         seq = self._tx_seq
         self._tx_seq = (seq + 1) & rp.U32
         try:
-            self.sock.sendto(rp.encode(msg._replace(seq=seq)), self.rig)
+            self.sock.sendto(self.endpoint.encode(msg._replace(seq=seq)), self.rig)
         except OSError:
             self.counters.send_errors += 1
         return seq
@@ -383,15 +448,19 @@ class RigLink:
     def _send_hello(self, now: int) -> None:
         cfg = self.config
         self._next_hello_ns = now + self.hello_ns
-        self._send(rp.Hello(self.session, rp.ROLE_HOST, 0, round(CONTROL_PERIOD * 1e9),
-                            self.timeout_ns // 1000, cfg.u_max, 0.0, 0.0, 0.0, 0, now))
+        self._last_hello_ns = now
+        self._send(self.endpoint.hello(0, round(cfg.control_period * 1e9),
+                                       max(1, self.timeout_ns // 1000), cfg.u_max,
+                                       stamp_ns=now))
 
     # -- reporting ------------------------------------------------------------------
     def diagnostics(self) -> dict[str, str]:
         """Flat key/value view for diagnostic_msgs/KeyValue."""
         d = {"state": self.state.value, "estopped": str(self.estopped).lower(),
              "estop_reason": self.estop_reason, "u_max": f"{self.u_max:g}",
-             "rig": f"{self.rig[0]}:{self.rig[1]}"}
+             "rig": f"{self.rig[0]}:{self.rig[1]}",
+             "session": "bound" if self.endpoint.bound else "handshake",
+             "rearm_pending": str(self.rearm_pending).lower()}
         if self.last_sample is not None:
             d["last_step"] = str(self.last_sample.step)
             d["rig_status"] = ",".join(rp.status_names(self.last_sample.status)) or "none"

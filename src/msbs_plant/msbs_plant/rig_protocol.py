@@ -1,9 +1,17 @@
 """Binary UDP protocol between the host (hardware bridge) and the rig I/O computer.
 
 Every datagram is one fixed-size message: a 20-byte header, a payload whose size the
-message type fixes, and a CRC-32 (zlib) over everything before it. Little-endian,
-no padding. docs/rig-protocol.md has the byte tables and the rules; this module is the
-only place that packs or unpacks the bytes.
+message type fixes, and a 16-byte authentication tag over everything before it.
+Little-endian, no padding. docs/rig-protocol.md has the byte tables and the rules; this
+module is the only place that packs, unpacks or authenticates the bytes.
+
+Authentication: both ends hold one 32-byte pre-shared key (`load_key`, `make_key`). The
+tag is keyed BLAKE2s truncated to 128 bits (RFC 7693 keyed mode: a MAC by design, half
+the cost of HMAC-SHA256 in CPython here, see bench/bench_rig_codec.py). HELLO and FAULT
+are tagged with keys derived from the pre-shared key alone; every other datagram with a
+per-session key derived from the key and both sides' random nonces (`Keys.session`), so
+nothing recorded in one session is accepted in another. Which HELLO binds a session is
+the link's business (rig_link.py, rig_emulator.py): the codec only authenticates.
 
 `decode` returns a typed message or raises a ProtocolError subclass naming what was
 wrong. The wire never carries a non-finite float: an invalid sensor value is sent as
@@ -13,18 +21,25 @@ All structs are compiled once at import: this runs at 2 kHz in Python.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
+import os
+import stat
 import struct
-import zlib
+from pathlib import Path
 from typing import NamedTuple
 
+from msbs_plant.params import PLANT_PARAMS
+
 MAGIC = 0x5342534D  # b"MSBS" read little-endian
-VERSION = 1
+VERSION = 2  # 1: CRC-32 only, no authentication (refused)
 
 HEADER = struct.Struct("<IBBHIQ")  # magic, version, type, flags, seq, stamp_ns
-CRC = struct.Struct("<I")
+TAG_SIZE = 16  # keyed BLAKE2s, 128 bits
+KEY_SIZE = 32
 HEADER_SIZE = HEADER.size  # 20
-MIN_SIZE = HEADER_SIZE + CRC.size
+MIN_SIZE = HEADER_SIZE + TAG_SIZE
 RECV_BUFFER = 2048  # larger than any message, so an oversized datagram is seen as such
 
 # Message types.
@@ -49,6 +64,7 @@ ST_OUT_OF_GAP = 1 << 5
 ST_WATCHDOG = 1 << 6
 ST_FAULT_INJECTION = 1 << 7
 ST_DISARMED = 1 << 8
+ST_LOCAL_ESTOP = 1 << 9  # the rig's own e-stop (button, interlock): a host REARM cannot clear it
 STATUS_BITS = {
     ST_CCD_INVALID: "ccd_invalid",
     ST_CURRENT_INVALID: "current_invalid",
@@ -59,6 +75,7 @@ STATUS_BITS = {
     ST_WATCHDOG: "watchdog",
     ST_FAULT_INJECTION: "fault_injection",
     ST_DISARMED: "disarmed",
+    ST_LOCAL_ESTOP: "local_estop",
 }
 STATUS_MASK = sum(STATUS_BITS)
 
@@ -102,8 +119,12 @@ class Oversized(BadLength):
     pass
 
 
-class BadChecksum(ProtocolError):
-    pass
+class BadTag(ProtocolError):
+    """The authentication tag does not match: another key, another session, or altered."""
+
+
+class NoSession(ProtocolError):
+    """A session-keyed message arrived before the handshake gave this side a session key."""
 
 
 class BadValue(ProtocolError):
@@ -152,13 +173,15 @@ class Command(NamedTuple):
 
 
 class Hello(NamedTuple):
-    """Either direction, at start and every second: announces a session and the limits.
+    """Either direction, at start, every second and when `peer_nonce` changes: the
+    handshake (nonces) and the limits.
 
-    A HELLO with a new `session` resets the receiver's sequence check, so a restarted
-    peer (whose sequence numbers start again at 0) is accepted again.
+    A HELLO binds a session only when its `peer_nonce` is the receiver's own nonce; the
+    session key then comes from both nonces (docs/rig-protocol.md, "Handshake").
     """
 
-    session: int  # random, non-zero, new at every start
+    nonce: int  # the sender's random u64, non-zero, new at every start
+    peer_nonce: int  # the last nonce the sender heard from its peer; 0 if none yet
     role: int  # ROLE_RIG or ROLE_HOST
     mode: int  # MODE_REALTIME or MODE_LOCKSTEP (rig); 0 from the host
     control_period_ns: int
@@ -226,16 +249,39 @@ def _check_command(m: Command) -> None:
     _finite(m, "voltage")
 
 
+# HELLO limits: the plant table's ranges (one definition), so a HELLO cannot announce what
+# no rig of this project may have: u_max 0 (a silenced coil), a 1e9 V chopper, no gap.
+_U_MAX = PLANT_PARAMS["u_max"]
+_I_MAX = PLANT_PARAMS["i_max"]
+_GAP = PLANT_PARAMS["coil_distance"]
+_PERIOD = PLANT_PARAMS["control_period"]
+MAX_TIMEOUT_US = 600_000_000  # 600 s: the longest lockstep timeout the emulator takes
+
+
+def _in(m: Hello, name: str, value: float, lo: float, hi: float, unit: str) -> None:
+    if not lo <= value <= hi:
+        raise BadValue(f"HELLO: {name}={value!r} is out of range [{lo:g}, {hi:g}] {unit}")
+
+
 def _check_hello(m: Hello) -> None:
     _finite(m, "u_max", "i_max", "x_lo", "x_hi")
-    if m.session == 0:
-        raise BadValue("HELLO: session must be non-zero")
+    if m.nonce == 0:
+        raise BadValue("HELLO: nonce must be non-zero")
     if m.role not in (ROLE_RIG, ROLE_HOST):
         raise BadValue(f"HELLO: role {m.role} is not 0 (rig) or 1 (host)")
     if m.mode not in (MODE_REALTIME, MODE_LOCKSTEP):
         raise BadValue(f"HELLO: mode {m.mode} is not 0 (realtime) or 1 (lockstep)")
-    if m.control_period_ns == 0:
-        raise BadValue("HELLO: control_period_ns must be positive")
+    _in(m, "control_period_ns", m.control_period_ns, _PERIOD.lo * 1e9, _PERIOD.hi * 1e9, "ns")
+    _in(m, "timeout_us", m.timeout_us, 1, MAX_TIMEOUT_US, "us")
+    _in(m, "u_max", m.u_max, _U_MAX.lo, _U_MAX.hi, "V")  # type: ignore[arg-type]
+    if m.role == ROLE_HOST:
+        if m.mode or m.i_max or m.x_lo or m.x_hi:
+            raise BadValue("HELLO: a host HELLO has mode, i_max, x_lo and x_hi 0")
+        return
+    _in(m, "i_max", m.i_max, _I_MAX.lo, _I_MAX.hi, "A")  # type: ignore[arg-type]
+    _in(m, "x_hi - x_lo", m.x_hi - m.x_lo, _GAP.lo, _GAP.hi, "m")  # type: ignore[arg-type]
+    if not -_GAP.hi <= m.x_lo <= _GAP.hi:  # type: ignore[operator]
+        raise BadValue(f"HELLO: x_lo={m.x_lo!r} is out of range [{-_GAP.hi:g}, {_GAP.hi:g}] m")
 
 
 def _check_status(m: Status) -> None:
@@ -260,6 +306,12 @@ def _check_fault(m: Fault) -> None:
         raise BadValue(f"FAULT: direction={m.direction} must be 1 (tx), 2 (rx) or 3 (both)")
 
 
+# Which key tags a type: the pre-shared key's HELLO or FAULT key, or the session key.
+KEY_HELLO = 0
+KEY_FAULT = 1
+KEY_SESSION = 2
+
+
 class _Spec(NamedTuple):
     type_id: int
     name: str
@@ -269,20 +321,22 @@ class _Spec(NamedTuple):
     size: int  # whole datagram
     flag_mask: int
     check: object  # callable(msg) -> None, raises BadValue
+    key: int  # KEY_*
 
 
-def _spec(type_id: int, name: str, cls: type, fmt: str, flag_mask: int, check: object) -> _Spec:
+def _spec(type_id: int, name: str, cls: type, fmt: str, flag_mask: int, check: object,
+          key: int = KEY_SESSION) -> _Spec:
     payload = struct.Struct("<" + fmt)
     body = struct.Struct(HEADER.format + fmt)
-    return _Spec(type_id, name, cls, payload, body, body.size + CRC.size, flag_mask, check)
+    return _Spec(type_id, name, cls, payload, body, body.size + TAG_SIZE, flag_mask, check, key)
 
 
 _SPECS: dict[int, _Spec] = {s.type_id: s for s in (
     _spec(SAMPLE, "SAMPLE", Sample, "QdddQI", 0, _check_sample),
     _spec(COMMAND, "COMMAND", Command, "Qd", CMD_ENABLE | CMD_ESTOP | CMD_REARM, _check_command),
-    _spec(HELLO, "HELLO", Hello, "IBBIIdddd", 0, _check_hello),
+    _spec(HELLO, "HELLO", Hello, "QQBBIIdddd", 0, _check_hello, KEY_HELLO),
     _spec(STATUS, "STATUS", Status, "IIIIIIII", 0, _check_status),
-    _spec(FAULT, "FAULT", Fault, "ddddddddIB", 0, _check_fault),
+    _spec(FAULT, "FAULT", Fault, "ddddddddIB", 0, _check_fault, KEY_FAULT),
 )}
 _BY_CLASS: dict[type, _Spec] = {s.cls: s for s in _SPECS.values()}
 SIZES: dict[str, int] = {s.name: s.size for s in _SPECS.values()}
@@ -290,18 +344,139 @@ MAX_SIZE = max(SIZES.values())
 TYPE_NAMES: dict[int, str] = {s.type_id: s.name for s in _SPECS.values()}
 
 
-def encode(msg: Message) -> bytes:
-    """Pack `msg` (its seq, stamp_ns and flags go into the header) and append the CRC.
+# -- keys ------------------------------------------------------------------------------------
+DEFAULT_KEY_FILE = "~/.config/msbs/rig.key"
 
-    Raises BadValue for anything `decode` would refuse, so no sender can put a
-    non-finite or out-of-range value on the wire; struct.error for integers that do
-    not fit their field.
+
+class KeyFileError(ValueError):
+    """A key file that cannot be used; the message says why and what to do."""
+
+
+def _mac(key: bytes, person: bytes) -> hashlib.blake2s:
+    return hashlib.blake2s(key=key, digest_size=TAG_SIZE, person=person)
+
+
+class Keys:
+    """The MAC states derived from one pre-shared key; `session` derives a session's.
+
+    Each purpose has its own BLAKE2s personalisation, so a tag made for one can never
+    pass as another (a HELLO tag as a FAULT tag, or one session's as another's).
+    Keyed states are built once and copied per datagram (0.3 us instead of 0.5 us).
+    """
+
+    __slots__ = ("_key", "hello", "fault")
+
+    def __init__(self, key: bytes) -> None:
+        if not isinstance(key, bytes) or len(key) != KEY_SIZE:
+            raise KeyFileError(f"a rig key is {KEY_SIZE} bytes, got "
+                            f"{len(key) if isinstance(key, bytes) else type(key).__name__}")
+        self._key = key
+        self.hello = _mac(key, b"msbsHELO")
+        self.fault = _mac(key, b"msbsFALT")
+
+    def session(self, rig_nonce: int, host_nonce: int) -> hashlib.blake2s:
+        """MAC state of the session of these two nonces (the same on both sides)."""
+        seed = struct.pack("<QQ", rig_nonce, host_nonce)
+        k = hashlib.blake2s(seed, key=self._key, digest_size=KEY_SIZE, person=b"msbsSESS")
+        return _mac(k.digest(), b"msbsDATA")
+
+
+def new_nonce() -> int:
+    """A random non-zero u64 from the OS, new at every start of a side."""
+    return int.from_bytes(os.urandom(8), "little") or 1
+
+
+def key_path(path: str | os.PathLike[str] | None) -> Path:
+    """The key file to use: `path`, or DEFAULT_KEY_FILE when it is empty or None."""
+    return Path(os.path.expanduser(str(path) if path else DEFAULT_KEY_FILE))
+
+
+def load_key(path: str | os.PathLike[str] | None) -> bytes:
+    """Read a key file: 64 hex digits (32 bytes), one line, readable by its owner only.
+
+    Refused with a message that says what to do: missing, not a regular file, readable
+    or writable by group or others (as ssh refuses such a private key), wrong length or
+    not hex.
+    """
+    p = key_path(path)
+    make = f"generate one with `rig_emulator --make-key {p}` and copy it to both ends"
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise KeyFileError(f"rig key file {p} does not exist: {make}") from None
+    except OSError as e:
+        raise KeyFileError(f"rig key file {p} cannot be read: {e.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise KeyFileError(f"rig key file {p} is not a regular file")
+    if st.st_mode & 0o077:
+        raise KeyFileError(f"rig key file {p} is accessible by group or others (mode "
+                        f"{stat.S_IMODE(st.st_mode):04o}): run `chmod 600 {p}`")
+    try:
+        text = p.read_text(encoding="ascii").strip()
+    except (OSError, UnicodeDecodeError) as e:
+        raise KeyFileError(f"rig key file {p} cannot be read as text: {e}") from None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise KeyFileError(f"rig key file {p} is not hex: expected {2 * KEY_SIZE} hex digits "
+                        f"on one line; {make}") from None
+    if len(key) != KEY_SIZE:
+        raise KeyFileError(f"rig key file {p} holds {len(key)} bytes, expected {KEY_SIZE} "
+                        f"({2 * KEY_SIZE} hex digits); {make}")
+    return key
+
+
+def make_key(path: str | os.PathLike[str] | None) -> Path:
+    """Write a new random key to `path` (mode 0600, parent made 0700); never overwrites."""
+    p = key_path(path)
+    p.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    try:
+        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        raise KeyFileError(f"rig key file {p} exists already: not overwritten") from None
+    with os.fdopen(fd, "w", encoding="ascii") as f:
+        f.write(os.urandom(KEY_SIZE).hex() + "\n")
+    return p
+
+
+# -- codec -----------------------------------------------------------------------------------
+def _mac_for(spec: _Spec, keys: Keys, session: hashlib.blake2s | None) -> hashlib.blake2s:
+    if spec.key == KEY_SESSION:
+        if session is None:
+            raise NoSession(f"{spec.name} before the handshake: no session key yet")
+        return session
+    return keys.hello if spec.key == KEY_HELLO else keys.fault
+
+
+def encode(msg: Message, keys: Keys, session: hashlib.blake2s | None = None) -> bytes:
+    """Pack `msg` (its seq, stamp_ns and flags go into the header) and append the tag.
+
+    HELLO and FAULT are tagged with `keys`, every other type with `session` (NoSession
+    without one). Raises BadValue for anything `decode` would refuse, so no sender can
+    put a non-finite or out-of-range value on the wire; struct.error for integers that
+    do not fit their field.
     """
     check(msg)
     spec = _BY_CLASS[type(msg)]
+    mac = _mac_for(spec, keys, session).copy()
     n = len(msg) - 3
     body = spec.body.pack(MAGIC, VERSION, spec.type_id, msg[-1], msg[-3] & U32, msg[-2], *msg[:n])
-    return body + CRC.pack(zlib.crc32(body))
+    mac.update(body)
+    return body + mac.digest()
+
+
+def seal(body: bytes | bytearray, keys: Keys, session: hashlib.blake2s | None = None) -> bytes:
+    """`body` (header and payload, no tag) with the tag of the type in its header byte 5.
+
+    For senders of raw bytes: test benches and fuzzers that need a datagram which
+    authenticates but carries fields `encode` would refuse. An unknown type gets the
+    HELLO key's tag (it fails the type check first anyway).
+    """
+    spec = _SPECS.get(body[5]) if len(body) > 5 else None
+    mac = keys.hello if spec is None else _mac_for(spec, keys, session)
+    mac = mac.copy()
+    mac.update(body)
+    return bytes(body) + mac.digest()
 
 
 def check(msg: Message) -> None:
@@ -312,11 +487,13 @@ def check(msg: Message) -> None:
     spec.check(msg)  # type: ignore[operator]
 
 
-def decode(data: bytes | bytearray | memoryview) -> Message:
-    """Parse one datagram; raises the ProtocolError subclass of the first failed check.
+def decode(data: bytes | bytearray | memoryview, keys: Keys,
+           session: hashlib.blake2s | None = None) -> Message:
+    """Parse and authenticate one datagram; raises the ProtocolError of the first failed check.
 
     Checks run in this order: minimum length, magic, version, type, exact length for
-    the type, CRC, flags, field values.
+    the type, a key for the type (NoSession), the tag (BadTag), flags, field values.
+    Nothing of an unauthenticated datagram is parsed beyond its header.
     """
     n = len(data)
     if n < MIN_SIZE:
@@ -332,10 +509,12 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
     if n != spec.size:
         kind = Truncated if n < spec.size else Oversized
         raise kind(f"{spec.name} of {n} bytes, expected {spec.size}")
-    (crc,) = CRC.unpack_from(data, n - 4)
-    actual = zlib.crc32(memoryview(data)[: n - 4])
-    if crc != actual:
-        raise BadChecksum(f"{spec.name}: CRC-32 {crc:#010x} does not match computed {actual:#010x}")
+    mac = _mac_for(spec, keys, session).copy()
+    view = memoryview(data)
+    mac.update(view[: n - TAG_SIZE])
+    if not hmac.compare_digest(mac.digest(), view[n - TAG_SIZE:]):
+        raise BadTag(f"{spec.name}: authentication tag does not match (another key or "
+                     "session, or altered in transit)")
     if flags & ~spec.flag_mask:
         raise BadValue(f"{spec.name}: flags {flags:#x} not allowed")
     msg = spec.cls(*spec.payload.unpack_from(data, HEADER_SIZE), seq, stamp, flags)
@@ -352,41 +531,56 @@ _WINDOW_MASK = (1 << 64) - 1
 
 
 class SequenceFilter:
-    """Accepts each sequence number at most once and never one older than the newest.
+    """Accepts each sequence number at most once, never one older than the newest, and
+    never one further ahead than the peer can have sent.
 
-    Sequence numbers are u32 and wrap; "newer" is serial-number arithmetic (RFC 1982):
-    up to 2^31 - 1 ahead. A 64-entry bitmap behind the newest tells a repeat
-    (duplicate / replay) from an old number never seen (out of order); anything
-    further behind is out of order. Both are rejected: the controller only wants the
-    newest sample. `reset` is for a peer that announced a new session.
+    Sequence numbers are u32 and wrap; "newer" is serial-number arithmetic (RFC 1982).
+    A 64-entry bitmap behind the newest tells a repeat (duplicate / replay) from an old
+    number never seen (out of order); anything further behind is out of order. Ahead,
+    the window is AHEAD_BASE plus `max_rate` per second since the newest was accepted:
+    a sender cannot have used more numbers than that, so a datagram with seq + 2^30
+    (which would make every later genuine one look old) is OUT_OF_WINDOW, while a peer
+    that was silent for hours is still accepted. `reset` is for a new session.
     """
 
     ACCEPT = 0
     DUPLICATE = 1
     OUT_OF_ORDER = 2
+    OUT_OF_WINDOW = 3
     WINDOW = 64
+    AHEAD_BASE = 4096
 
-    __slots__ = ("newest", "seen")
+    __slots__ = ("newest", "seen", "newest_ns", "rate_per_ns")
 
-    def __init__(self) -> None:
+    def __init__(self, max_rate: float) -> None:
+        """`max_rate`: the most datagrams per second the peer sends (all types)."""
+        if not (math.isfinite(max_rate) and max_rate > 0):
+            raise ValueError(f"max_rate={max_rate!r} must be a positive datagram rate")
+        self.rate_per_ns = max_rate / 1e9
         self.reset()
 
     def reset(self) -> None:
         self.newest = -1
         self.seen = 0  # bit b set: newest - b was accepted
+        self.newest_ns = 0
 
-    def check(self, seq: int) -> int:
-        """Classify `seq` and, if accepted, record it."""
+    def check(self, seq: int, now_ns: int) -> int:
+        """Classify `seq` arriving at `now_ns` (monotonic) and, if accepted, record it."""
         if self.newest < 0:
             self.newest = seq
             self.seen = 1
+            self.newest_ns = now_ns
             return self.ACCEPT
         ahead = (seq - self.newest) & U32
         if ahead == 0:
             return self.DUPLICATE
         if ahead < 0x80000000:
+            if ahead > self.AHEAD_BASE and \
+                    ahead > self.AHEAD_BASE + (now_ns - self.newest_ns) * self.rate_per_ns:
+                return self.OUT_OF_WINDOW
             self.seen = ((self.seen << ahead) | 1) & _WINDOW_MASK if ahead < self.WINDOW else 1
             self.newest = seq
+            self.newest_ns = now_ns
             return self.ACCEPT
         behind = 0x100000000 - ahead
         if behind < self.WINDOW and self.seen >> behind & 1:

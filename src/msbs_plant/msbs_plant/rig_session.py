@@ -1,0 +1,129 @@
+"""The handshake and the per-session receive rules, shared by both ends of the rig link.
+
+`Endpoint` is one side (the host's `RigLink` or the rig emulator): its random nonce, the
+last nonce it heard from the peer, the session it is bound to and that session's MAC
+key and sequence filter. The rules (docs/rig-protocol.md, "Handshake"):
+
+- every HELLO carries the sender's nonce and the last peer nonce it heard (0: none);
+- a HELLO that does not carry the receiver's own nonce only tells it the peer's nonce,
+  which it echoes in its next HELLO, sent at once (`reply_due`); nothing else of it is
+  used (`unbound_hello`). A recorded HELLO therefore carries a nonce of a run that is
+  over and binds nothing;
+- a HELLO that carries the receiver's nonce binds the session (rig nonce, host nonce):
+  both sides derive its key from the pre-shared key and both nonces, and reset the
+  sequence filter. A peer nonce bound before in this run is not bound again
+  (`old_session`), so a HELLO recorded in an earlier session of this run cannot bring
+  that session, and its recorded datagrams, back;
+- inside the session, every message goes through the sequence filter (duplicate, out
+  of order, out of window).
+
+No sockets, no clock of its own: the callers pass the time, so both ends and the tests
+run the same code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+from msbs_plant import rig_protocol as rp
+
+# Verdicts of `Endpoint.receive`; each but ACCEPTED and BOUND is a drop counter's name.
+ACCEPTED = "accepted"
+BOUND = "bound"  # accepted, and it bound a new session
+UNBOUND_HELLO = "unbound_hello"
+OLD_SESSION = "old_session"
+DUPLICATE = "duplicate"
+OUT_OF_ORDER = "out_of_order"
+OUT_OF_WINDOW = "out_of_window"
+UNEXPECTED_TYPE = "unexpected_type"
+SEQUENCE_VERDICTS = {rp.SequenceFilter.DUPLICATE: DUPLICATE,
+                     rp.SequenceFilter.OUT_OF_ORDER: OUT_OF_ORDER,
+                     rp.SequenceFilter.OUT_OF_WINDOW: OUT_OF_WINDOW}
+MAX_PAST_SESSIONS = 4096  # then the endpoint takes a new nonce (a fresh handshake)
+
+
+class Endpoint:
+    """One side of the link: nonce, handshake state, session key, sequence filter."""
+
+    __slots__ = ("keys", "role", "peer_role", "expected", "nonce", "heard", "peer", "mac",
+                 "filter", "past", "reply_due", "sessions")
+
+    def __init__(self, keys: rp.Keys, role: int, expected: tuple[type, ...], max_rate: float,
+                 nonce: int | None = None) -> None:
+        """`expected`: the message types the peer sends besides HELLO; `max_rate`: the
+        most datagrams per second it sends (the sequence window)."""
+        self.keys = keys
+        self.role = role
+        self.peer_role = rp.ROLE_HOST if role == rp.ROLE_RIG else rp.ROLE_RIG
+        self.expected = expected
+        self.nonce = nonce or rp.new_nonce()
+        self.heard = 0  # the peer's nonce from its last authentic HELLO: what we echo
+        self.peer = 0  # the peer nonce of the bound session; 0: not bound
+        self.mac: hashlib.blake2s | None = None
+        self.filter = rp.SequenceFilter(max_rate)
+        self.past: set[int] = set()  # peer nonces bound before in this run
+        self.reply_due = False  # our echo changed: send a HELLO now
+        self.sessions = 0  # sessions bound in this run
+
+    @property
+    def bound(self) -> bool:
+        return self.mac is not None
+
+    def decode(self, data: bytes | bytearray | memoryview) -> rp.Message:
+        """Authenticate and parse with this side's keys (ProtocolError if not valid)."""
+        return rp.decode(data, self.keys, self.mac)
+
+    def encode(self, msg: rp.Message) -> bytes:
+        """Tag with this side's keys; a session type before the handshake: NoSession."""
+        return rp.encode(msg, self.keys, self.mac)
+
+    def hello(self, mode: int, control_period_ns: int, timeout_us: int, u_max: float,
+              i_max: float = 0.0, x_lo: float = 0.0, x_hi: float = 0.0, seq: int = 0,
+              stamp_ns: int = 0) -> rp.Hello:
+        """This side's HELLO, echoing the last peer nonce heard."""
+        self.reply_due = False
+        return rp.Hello(self.nonce, self.heard, self.role, mode, control_period_ns, timeout_us,
+                        u_max, i_max, x_lo, x_hi, seq, stamp_ns)
+
+    def receive(self, msg: rp.Message, now_ns: int) -> str:
+        """The verdict on an authentic message (one `decode` returned) arriving at now_ns."""
+        if isinstance(msg, rp.Hello):
+            if msg.role != self.peer_role:
+                return UNEXPECTED_TYPE
+            if msg.nonce != self.heard:
+                self.heard = msg.nonce
+                self.reply_due = True
+            if msg.peer_nonce != self.nonce:
+                return UNBOUND_HELLO
+            if msg.nonce != self.peer:
+                if msg.nonce in self.past:
+                    return OLD_SESSION
+                if len(self.past) >= MAX_PAST_SESSIONS:
+                    self._start_over()
+                    return UNBOUND_HELLO
+                self._bind(msg.nonce)
+                self.filter.check(msg.seq, now_ns)
+                return BOUND
+        elif not isinstance(msg, self.expected):
+            return UNEXPECTED_TYPE
+        verdict = self.filter.check(msg.seq, now_ns)
+        return ACCEPTED if verdict == rp.SequenceFilter.ACCEPT else SEQUENCE_VERDICTS[verdict]
+
+    def _start_over(self) -> None:
+        """Bound the memory of past sessions: a fresh nonce makes every one of them
+        unbindable anyway (they were all bound to the old nonce); a new handshake follows."""
+        self.past.clear()
+        self.nonce = rp.new_nonce()
+        self.peer = 0
+        self.mac = None
+        self.reply_due = True
+
+    def _bind(self, peer: int) -> None:
+        if self.peer:
+            self.past.add(self.peer)
+        self.peer = peer
+        rig, host = (self.nonce, peer) if self.role == rp.ROLE_RIG else (peer, self.nonce)
+        self.mac = self.keys.session(rig, host)
+        self.filter.reset()
+        self.reply_due = True  # the peer may not have bound yet: it needs our echo
+        self.sessions += 1
