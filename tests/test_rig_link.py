@@ -1,20 +1,22 @@
-"""RigLink, the host side of the rig link: validation, staleness, e-stop, clamping, fuzz."""
+"""RigLink, the host side of the rig link: handshake and authentication, validation,
+staleness, e-stop and re-arm, clamping, fuzz."""
 
 from __future__ import annotations
 
 import math
 import select
 import socket
-import zlib
 from collections.abc import Iterator
 
 import pytest
 from hypothesis import given, settings
 from msbs_plant import rig_protocol as rp
+from msbs_plant import rig_session as rs
 from msbs_plant.rig_link import DROP_REASONS, LinkConfig, LinkState, RigLink
-from test_rig_protocol import Mutations, mutants, mutations
+from test_rig_protocol import KEYS, OTHER_KEYS, RATE, Mutations, mutants, mutations
 
 MS = 1_000_000
+RIG_NONCE = 0xABCDEF
 
 
 class Clock:
@@ -31,23 +33,32 @@ class Clock:
 
 
 class FakeRig:
-    """The rig end of the socket pair: sends raw datagrams, reads the link's commands."""
+    """The rig end of the socket pair: the rig's handshake, raw datagrams, the link's
+    commands. `restart()` is a rig reboot: a new nonce, sequence numbers from 0."""
 
-    def __init__(self) -> None:
+    def __init__(self, keys: rp.Keys = KEYS, nonce: int = RIG_NONCE) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.port = self.sock.getsockname()[1]
-        self.seq = 0
+        self.keys = keys
+        self.restart(nonce)
         self.host: tuple[str, int] | None = None
+
+    def restart(self, nonce: int) -> None:
+        self.ep = rs.Endpoint(self.keys, rp.ROLE_RIG, (rp.Command,), RATE, nonce)
+        self.seq = 0
 
     def send_raw(self, data: bytes) -> None:
         assert self.host is not None
         self.sock.sendto(data, self.host)
 
-    def send(self, msg: rp.Message, seq: int | None = None) -> bytes:
+    def encode(self, msg: rp.Message, seq: int | None = None) -> bytes:
         if seq is None:
             seq, self.seq = self.seq, self.seq + 1
-        data = rp.encode(msg._replace(seq=seq))
+        return self.ep.encode(msg._replace(seq=seq))
+
+    def send(self, msg: rp.Message, seq: int | None = None) -> bytes:
+        data = self.encode(msg, seq)
         self.send_raw(data)
         return data
 
@@ -55,17 +66,30 @@ class FakeRig:
                seq: int | None = None) -> bytes:
         return self.send(rp.Sample(step, 0.156, 1.0, 2.0, command_step, status), seq)
 
-    def hello(self, session: int, u_max: float = 110.0) -> bytes:
-        return self.send(rp.Hello(session, rp.ROLE_RIG, 0, 500_000, MS, u_max, 50.0, 0.0, 0.312))
+    def hello(self, u_max: float = 110.0, seq: int | None = None) -> bytes:
+        return self.send(self.ep.hello(0, 500_000, MS, u_max, 50.0, 0.0, 0.312), seq)
+
+    def handshake(self, host_nonce: int) -> bytes:
+        """Answer the host's HELLO (nonce `host_nonce`) with one echoing it, which binds
+        the host; bind this side as the host's reply would. Returns the HELLO sent."""
+        self.ep.receive(rp.Hello(host_nonce, 0, rp.ROLE_HOST, 0, 500_000, MS, 110.0, 0.0, 0.0,
+                                 0.0), 0)
+        sent = self.hello()
+        self.ep.receive(rp.Hello(host_nonce, self.ep.nonce, rp.ROLE_HOST, 0, 500_000, MS,
+                                 110.0, 0.0, 0.0, 0.0, 2**31), 0)
+        assert self.ep.bound
+        return sent
+
+    def datagrams(self, timeout: float = 0.2) -> list[rp.Message]:
+        """Everything the link sent so far, decoded with this rig's keys."""
+        out = []
+        while select.select([self.sock], [], [], timeout)[0]:
+            out.append(self.ep.decode(self.sock.recv(2048)))
+        return out
 
     def commands(self) -> list[rp.Command]:
         """Every COMMAND the link sent so far (HELLOs skipped)."""
-        out = []
-        while select.select([self.sock], [], [], 0.2)[0]:
-            msg = rp.decode(self.sock.recv(2048))
-            if isinstance(msg, rp.Command):
-                out.append(msg)
-        return out
+        return [m for m in self.datagrams() if isinstance(m, rp.Command)]
 
 
 @pytest.fixture
@@ -80,12 +104,27 @@ def rig() -> Iterator[FakeRig]:
     r.sock.close()
 
 
+def connect(link: RigLink, rig: FakeRig) -> None:
+    """The handshake: the link is bound to the fake rig's session afterwards."""
+    rig.host = link.address
+    rig.handshake(link.nonce)
+    receive(link, 1)
+    assert link.bound and link.counters.hellos == 1
+    rig.datagrams(0.05)  # the link's HELLOs so far
+
+
 @pytest.fixture
-def link(rig: FakeRig, clock: Clock) -> Iterator[RigLink]:
-    lk = RigLink(LinkConfig(bind_port=0, rig_port=rig.port), clock=clock, session=0x1234)
+def unbound(rig: FakeRig, clock: Clock) -> Iterator[RigLink]:
+    lk = RigLink(LinkConfig(bind_port=0, rig_port=rig.port), KEYS, clock=clock, nonce=0x1234)
     rig.host = lk.address
     yield lk
     lk.close()
+
+
+@pytest.fixture
+def link(unbound: RigLink, rig: FakeRig) -> RigLink:
+    connect(unbound, rig)
+    return unbound
 
 
 def receive(link: RigLink, expected: int) -> list[rp.Sample]:
@@ -99,14 +138,22 @@ def receive(link: RigLink, expected: int) -> list[rp.Sample]:
     return out
 
 
-def test_starts_waiting_and_sends_hello_and_zero(link: RigLink, rig: FakeRig) -> None:
-    assert link.state is LinkState.WAITING
+def test_starts_with_a_hello_and_sends_commands_only_once_bound(unbound: RigLink,
+                                                                 rig: FakeRig) -> None:
+    link = unbound
+    assert link.state is LinkState.WAITING and not link.bound
+    [hello] = rig.datagrams(0.05)
+    assert isinstance(hello, rp.Hello) and hello.role == rp.ROLE_HOST
+    assert (hello.nonce, hello.peer_nonce) == (0x1234, 0)  # heard no rig yet
+    sent = link.send_command(0, 5.0)  # no session key: nothing can go out
+    assert sent.seq == -1 and sent.voltage == 0.0 and link.counters.commands_unsent == 1
+    rig.handshake(link.nonce)
+    receive(link, 1)
+    assert link.bound and link.diagnostics()["session"] == "bound"
     sent = link.send_command(0, 5.0)
     assert sent.voltage == 0.0 and sent.reason == "waiting" and not sent.flags & rp.CMD_ENABLE
-    hello = rp.decode(rig.sock.recv(2048))
-    assert isinstance(hello, rp.Hello) and hello.role == rp.ROLE_HOST and hello.session == 0x1234
     [cmd] = rig.commands()
-    assert cmd.voltage == 0.0 and cmd.seq == 1
+    assert cmd.voltage == 0.0 and cmd.seq == sent.seq == 1
 
 
 def test_accepted_samples_in_order_then_commands_go_out(link: RigLink, rig: FakeRig) -> None:
@@ -119,14 +166,14 @@ def test_accepted_samples_in_order_then_commands_go_out(link: RigLink, rig: Fake
     assert sent == (12.5, rp.CMD_ENABLE, "ok", sent.seq)
     [cmd] = rig.commands()
     assert (cmd.step, cmd.voltage, cmd.flags) == (4, 12.5, rp.CMD_ENABLE)
-    assert link.counters.samples == link.counters.accepted == 5
+    assert link.counters.samples == link.counters.accepted - 1 == 5  # and the HELLO
 
 
 def test_staleness_and_recovery(rig: FakeRig, clock: Clock) -> None:
     changes: list[tuple[LinkState, LinkState]] = []
     cfg = LinkConfig(bind_port=0, rig_port=rig.port, sample_timeout=0.001)
-    with RigLink(cfg, clock=clock, on_state=lambda a, b: changes.append((a, b))) as link:
-        rig.host = link.address
+    with RigLink(cfg, KEYS, clock=clock, on_state=lambda a, b: changes.append((a, b))) as link:
+        connect(link, rig)
         rig.sample(0)
         receive(link, 1)
         assert link.state is LinkState.OK
@@ -159,32 +206,49 @@ def test_replayed_and_reordered_datagrams_are_dropped_and_counted(link: RigLink,
     samples = receive(link, 7)
     assert [s.seq for s in samples] == [10, 12, 13]
     c = link.counters
-    assert (c.received, c.accepted, c.duplicate, c.out_of_order) == (7, 3, 2, 2)
+    assert (c.received, c.accepted, c.duplicate, c.out_of_order) == (8, 4, 2, 2)
 
 
-def test_sequence_wraps_and_new_rig_session_resyncs(link: RigLink, rig: FakeRig) -> None:
-    rig.seq = rp.U32 - 2
-    rig.hello(0xAAAA)
-    for seq in (rp.U32 - 1, rp.U32, 0):
-        rig.sample(seq & 0xFF, seq=seq)
-    receive(link, 4)
-    assert link.counters.samples == 3
-    rig.seq = 0
-    rig.sample(50)  # restarted rig without a HELLO yet: sequence 0 again is a duplicate
+def test_sequence_wraps_and_a_restarted_rig_binds_a_new_session(unbound: RigLink,
+                                                                 rig: FakeRig) -> None:
+    link = unbound
+    rig.seq = rp.U32 - 2  # the handshake's HELLO is U32 - 2, the samples wrap through 0
+    connect(link, rig)
+    for k in range(3):
+        rig.sample(k)
+    assert [s.seq for s in receive(link, 3)] == [rp.U32 - 1, rp.U32, 0]
+    rig.seq = rp.U32
+    rig.sample(9)
     receive(link, 1)
     assert link.counters.duplicate == 1
-    rig.hello(0xBBBB)  # rig announces its new session
+    before = link.counters.samples
+    old_hello = rig.hello()  # recorded by an eavesdropper, replayed below
+    receive(link, 1)
+    # The rig reboots: new nonce, sequence 0 again. Its session datagrams cannot even be
+    # made before the handshake; old-session ones from it fail the tag.
+    old_session = rig.ep
+    rig.restart(0x5EED)
+    rig.hello()  # the restarted rig's first HELLO echoes nothing: binds nothing
+    receive(link, 1)
+    assert link.counters.unbound_hello == 1 and link.counters.resyncs == 0
+    rig.handshake(link.nonce)
     rig.sample(51)
     assert [s.step for s in receive(link, 2)] == [51]
-    assert link.counters.resyncs == 1 and link.rig_hello.session == 0xBBBB
+    assert link.counters.resyncs == 1 and link.rig_hello.nonce == 0x5EED
+    assert link.counters.samples == before + 1
+    # The recorded HELLO of the first session does not bring that session back, and a
+    # sample recorded in it fails the new session's tag.
+    rig.send_raw(old_hello)
+    rig.send_raw(old_session.encode(rp.Sample(40, 0.15, 1.0, 0.0, rp.NO_STEP, 0, 999)))
+    assert receive(link, 2) == []
+    assert (link.counters.old_session, link.counters.bad_tag) == (1, 1)
+    assert link.rig_hello.nonce == 0x5EED and link.counters.resyncs == 1
 
 
 def test_each_malformed_kind_has_its_own_counter(link: RigLink, rig: FakeRig) -> None:
-    good = rp.encode(rp.Sample(1, 0.1, 0.0, 0.0, rp.NO_STEP, 0))
-    bad_value = bytearray(good)
-    bad_value[28:36] = b"\x00\x00\x00\x00\x00\x00\xf8\x7f"  # NaN position
-    body = bytes(bad_value[:-4])
-    bad_value = body + zlib.crc32(body).to_bytes(4, "little")
+    good = rig.encode(rp.Sample(1, 0.1, 0.0, 0.0, rp.NO_STEP, 0))
+    bad_value = rp.seal(good[:28] + b"\x00\x00\x00\x00\x00\x00\xf8\x7f" + good[36:-16],
+                        KEYS, rig.ep.mac)  # NaN position, tagged by a key holder
     wrong_version = bytearray(good)
     wrong_version[4] = 9
     wrong_type = bytearray(good)
@@ -193,18 +257,63 @@ def test_each_malformed_kind_has_its_own_counter(link: RigLink, rig: FakeRig) ->
                  bytes(wrong_type), good[:-1] + b"\0", bad_value):
         rig.send_raw(data)
     rig.send(rp.Command(1, 1.0))  # a valid message of a host -> rig type
-    rig.send(rp.Hello(7, rp.ROLE_HOST, 0, 1, 1, 1.0, 1.0, 0.0, 1.0))
+    rig.send(rp.Hello(7, link.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0, 0.0, 0.0, 0.0))
+    rig.send_raw(rp.encode(rp.Sample(2, 0.1, 0.0, 0.0, rp.NO_STEP, 0, 50), OTHER_KEYS,
+                           OTHER_KEYS.session(rig.ep.nonce, link.nonce)))  # a forgery
+    rig.send(rp.Sample(3, 0.1, 0.0, 0.0, rp.NO_STEP, 0), seq=rig.seq + 2**30)  # far ahead
+    rig.send(rp.Hello(8, 0, rp.ROLE_RIG, 0, 500_000, 1, 1.0, 1.0, 0.0, 0.3))  # unbound
     other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     other.bind(("127.0.0.1", 0))
     other.sendto(good, link.address)  # right bytes, wrong sender
     other.close()
-    assert receive(link, 10) == []
+    assert receive(link, 13) == []
     c = link.counters
     got = {r: getattr(c, r) for r in DROP_REASONS}
     assert got == {"wrong_source": 1, "truncated": 1, "oversized": 1, "bad_magic": 1,
-                   "bad_version": 1, "bad_type": 1, "bad_checksum": 1, "bad_value": 1,
-                   "duplicate": 0, "out_of_order": 0, "unexpected_type": 2}
-    assert c.accepted == 0 and c.received == 10 and link.state is LinkState.WAITING
+                   "bad_version": 1, "bad_type": 1, "no_session": 0, "bad_tag": 2,
+                   "bad_value": 1, "unbound_hello": 1, "old_session": 0, "duplicate": 0,
+                   "out_of_order": 0, "out_of_window": 1, "unexpected_type": 2}
+    assert c.accepted == 1 and c.received == 14 and link.state is LinkState.WAITING
+
+
+def test_session_datagrams_before_the_handshake_are_no_session(unbound: RigLink,
+                                                               rig: FakeRig) -> None:
+    """A recorded sample, or one of a rig that has not shaken hands with this host run,
+    is refused before anything in it is looked at."""
+    other = rs.Endpoint(KEYS, rp.ROLE_RIG, (rp.Command,), RATE)
+    other.receive(rp.Hello(99, other.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0, 0.0, 0.0, 0.0), 0)
+    rig.send_raw(other.encode(rp.Sample(1, 0.1, 0.0, 0.0, rp.NO_STEP, 0)))
+    assert receive(unbound, 1) == [] and unbound.counters.no_session == 1
+
+
+def test_a_far_future_sequence_number_does_not_hijack_the_session(link: RigLink,
+                                                                  rig: FakeRig) -> None:
+    """Issue 12: from the rig's address one datagram with seq + 2^30 made the real rig
+    look out of order for days. Even a key holder's such datagram is out of window now."""
+    rig.sample(1)
+    rig.sample(2, seq=rig.seq + 2**30)
+    for k in range(3, 8):
+        rig.sample(k)
+    assert [s.step for s in receive(link, 7)] == [1, 3, 4, 5, 6, 7]
+    assert link.counters.out_of_window == 1 and link.counters.out_of_order == 0
+
+
+def test_a_hello_cannot_silence_the_coil_or_raise_the_limit(link: RigLink, rig: FakeRig) -> None:
+    """Issue 12: a HELLO with u_max 0 silenced the coil. Such a HELLO (even tagged by a
+    key holder) is refused by value; the limit stays what it was."""
+    rig.sample(0)
+    receive(link, 1)
+    hello = rig.ep.hello(0, 500_000, MS, 110.0, 50.0, 0.0, 0.312, seq=rig.seq)
+    rig.seq += 1
+    with pytest.raises(rp.BadValue, match="u_max=0.0 is out of range"):
+        rp.encode(hello._replace(u_max=0.0), KEYS)
+    for u in (0.0, -5.0, 1e9):
+        data = bytearray(rp.encode(hello, KEYS))
+        data[46:54] = rp.struct.pack("<d", u)
+        rig.send_raw(rp.seal(bytes(data[:-16]), KEYS))
+    receive(link, 3)
+    assert link.counters.bad_value == 3 and link.u_max == 110.0
+    assert link.send_command(0, 50.0).voltage == 50.0
 
 
 def test_commands_are_clamped_and_never_non_finite(link: RigLink, rig: FakeRig) -> None:
@@ -215,7 +324,7 @@ def test_commands_are_clamped_and_never_non_finite(link: RigLink, rig: FakeRig) 
     assert link.send_command(0, 110.0).reason == "ok"
     for bad in (math.nan, math.inf, -math.inf):
         assert link.send_command(0, bad)[:3] == (0.0, 0, "nonfinite")
-    rig.hello(0x99, u_max=40.0)  # the rig's chopper limit is lower
+    rig.hello(u_max=40.0)  # the rig's chopper limit is lower
     receive(link, 1)
     assert link.u_max == 40.0 and link.send_command(0, 100.0).voltage == 40.0
     volts = [c.voltage for c in rig.commands()]  # decoded, so all on the wire were valid
@@ -251,7 +360,7 @@ def test_estop_latches_until_rearm_and_rig_confirms(link: RigLink, rig: FakeRig)
 
 def test_estop_reported_by_the_rig_latches_the_host(link: RigLink, rig: FakeRig) -> None:
     rig.sample(0)
-    rig.sample(1, status=rp.ST_ESTOP)  # e.g. the rig's own e-stop button
+    rig.sample(1, status=rp.ST_ESTOP)  # e.g. latched by an earlier host run
     receive(link, 2)
     assert link.estopped and link.estop_reason == "rig reported e-stop"
     assert link.send_command(1, 10.0).voltage == 0.0
@@ -260,23 +369,104 @@ def test_estop_reported_by_the_rig_latches_the_host(link: RigLink, rig: FakeRig)
     assert link.estopped and link.counters.rig_estops == 1
 
 
+def test_rearm_is_refused_while_an_input_is_invalid_or_the_rig_holds_its_own_stop(
+        link: RigLink, rig: FakeRig, clock: Clock) -> None:
+    rig.sample(0)
+    receive(link, 1)
+    link.estop()
+    for status, why in ((rp.ST_ESTOP | rp.ST_CCD_INVALID, "not valid: ccd_invalid"),
+                        (rp.ST_ESTOP | rp.ST_OUT_OF_GAP, "not valid: out_of_gap"),
+                        (rp.ST_ESTOP | rp.ST_LOCAL_ESTOP, "its own e-stop (local_estop)")):
+        rig.sample(1, status=status)
+        receive(link, 1)
+        assert why in (link.rearm_refusal() or "") and link.rearm() is False
+        assert link.estopped
+    clock.advance(10)  # no sample for longer than the sample timeout
+    link.update()
+    assert link.rearm_refusal() == "link stale: no fresh valid sample from the rig"
+    rig.sample(2, status=rp.ST_ESTOP)
+    receive(link, 1)
+    assert link.rearm_refusal() is None and link.rearm() is True
+
+
+def test_the_rigs_own_estop_is_never_answered_with_rearm(link: RigLink, rig: FakeRig) -> None:
+    """The rig's e-stop button pressed while a host re-arm is under way: the host
+    latches again at once and its commands carry ESTOP, not REARM."""
+    rig.sample(0)
+    receive(link, 1)
+    link.estop()
+    rig.sample(1, status=rp.ST_ESTOP, command_step=0)
+    receive(link, 1)
+    assert link.rearm()
+    assert link.send_command(1, 5.0).flags & rp.CMD_REARM
+    rig.sample(2, status=rp.ST_ESTOP | rp.ST_LOCAL_ESTOP, command_step=0)  # button pressed
+    receive(link, 1)
+    assert link.estopped and not link.rearm_pending
+    assert link.estop_reason == "rig reports its own e-stop (local_estop)"
+    sent = link.send_command(2, 5.0)
+    assert sent.flags == rp.CMD_ESTOP and sent.voltage == 0.0
+    # The rig applied a REARM command and still reports its stop (a rig without the
+    # local bit): the host latches instead of insisting.
+    rig.sample(3, status=rp.ST_ESTOP)
+    receive(link, 1)
+    assert link.rearm() and link.send_command(3, 5.0).flags & rp.CMD_REARM
+    rig.sample(4, status=rp.ST_ESTOP, command_step=3)
+    receive(link, 1)
+    assert link.estopped and link.estop_reason == "rig kept its e-stop after REARM"
+    assert link.send_command(4, 5.0).flags == rp.CMD_ESTOP
+
+
+def test_a_rig_reboot_during_a_rearm_does_not_clear_the_rigs_estop(link: RigLink,
+                                                                    rig: FakeRig) -> None:
+    """Issue 12: the rebooted rig's steps start at 0, below the host's re-arm step, so
+    `rearm_pending` stayed set; the rig's own e-stop pressed next was ignored and the
+    next command carried ENABLE|REARM. Now the resync ends the re-arm with the host
+    latched, and no REARM goes out while the rig reports its own stop."""
+    for k in range(1000, 1003):
+        rig.sample(k, status=rp.ST_ESTOP if k > 1000 else 0, command_step=k - 1)
+        receive(link, 1)
+        if k == 1000:
+            link.estop()
+    assert link.rearm()
+    assert link.send_command(1002, 5.0).flags & rp.CMD_REARM  # re-arm step 1002
+    rig.datagrams(0.05)
+    rig.restart(0xB007)  # the rig reboots before it applied the REARM
+    rig.hello()
+    receive(link, 1)
+    rig.handshake(link.nonce)
+    receive(link, 1)
+    assert link.counters.resyncs == 1
+    assert link.estopped and not link.rearm_pending
+    assert link.estop_reason == "rig restarted during a re-arm: re-arm again"
+    rig.sample(0, status=rp.ST_ESTOP | rp.ST_LOCAL_ESTOP)  # the operator presses the rig's
+    receive(link, 1)  # e-stop
+    rig.datagrams(0.05)
+    for k in range(1, 4):
+        rig.sample(k, status=rp.ST_ESTOP | rp.ST_LOCAL_ESTOP, command_step=k - 1)
+        receive(link, 1)
+        assert link.send_command(k, 5.0).flags == rp.CMD_ESTOP
+    assert link.rearm() is False and "own e-stop" in (link.rearm_refusal() or "")
+    assert not any(c.flags & rp.CMD_REARM for c in rig.commands())
+
+
 def test_hello_every_interval_and_bounded_batches(rig: FakeRig, clock: Clock) -> None:
     cfg = LinkConfig(bind_port=0, rig_port=rig.port, hello_interval=0.5, max_batch=3)
-    with RigLink(cfg, clock=clock) as link:
-        rig.host = link.address
+    with RigLink(cfg, KEYS, clock=clock) as link:
+        connect(link, rig)
         for k in range(7):
             rig.sample(k)
         select.select([link], [], [], 2.0)
         assert len(link.poll()) == 3  # a flood cannot hold the caller
         assert len(receive(link, 4)) == 4
+        clock.advance(5)  # the answer to the handshake, held back by the 5 ms rate limit
+        link.update()
         clock.advance(499)
         link.update()
         clock.advance(1)
         link.update()
-        hellos = []
-        while select.select([rig.sock], [], [], 0.2)[0]:
-            hellos.append(rp.decode(rig.sock.recv(2048)))
+        hellos = rig.datagrams()
         assert [type(h) for h in hellos] == [rp.Hello, rp.Hello]
+        assert all(h.peer_nonce == rig.ep.nonce for h in hellos)  # echo the bound rig
 
 
 def test_config_and_step_errors_name_the_field(link: RigLink) -> None:
@@ -288,6 +478,8 @@ def test_config_and_step_errors_name_the_field(link: RigLink) -> None:
         LinkConfig(rig_port=0)
     with pytest.raises(ValueError, match="step=-1 is out of range"):
         link.send_command(-1, 0.0)
+    with pytest.raises(ValueError, match="RigLink needs the rig key"):
+        RigLink(LinkConfig(bind_port=0))
 
 
 def test_diagnostics_flatten_state_and_counters(link: RigLink, rig: FakeRig) -> None:
@@ -296,31 +488,30 @@ def test_diagnostics_flatten_state_and_counters(link: RigLink, rig: FakeRig) -> 
     d = link.diagnostics()
     assert d["state"] == "ok" and d["estopped"] == "false"
     assert d["rig_status"] == "watchdog,disarmed"
-    assert d["received"] == "1" and d["bad_checksum"] == "0"
+    assert d["received"] == "2" and d["bad_tag"] == "0" and d["session"] == "bound"
     assert all(isinstance(v, str) for v in d.values())
 
 
 class ReferenceModel:
-    """What the link must accept, from the documented rules alone."""
+    """What the link must accept: the same rules (rig_session.Endpoint, tested on its own
+    in test_rig_session.py) without the socket, counting and dispatch around them."""
 
-    def __init__(self) -> None:
-        self.filter = rp.SequenceFilter()
-        self.session = 0
+    def __init__(self, host_nonce: int) -> None:
+        self.ep = rs.Endpoint(KEYS, rp.ROLE_HOST, (rp.Sample, rp.Status), RATE, host_nonce)
         self.samples: list[rp.Sample] = []
 
     def feed(self, data: bytes) -> None:
         try:
-            msg = rp.decode(data)
+            msg = self.ep.decode(data)
         except rp.ProtocolError:
             return
-        if isinstance(msg, rp.Hello) and msg.role == rp.ROLE_RIG:
-            if msg.session != self.session:
-                self.session = msg.session
-                self.filter.reset()
-        elif not isinstance(msg, (rp.Sample, rp.Status)):
-            return
-        if self.filter.check(msg.seq) == rp.SequenceFilter.ACCEPT and isinstance(msg, rp.Sample):
+        verdict = self.ep.receive(msg, 0)
+        if verdict in (rs.ACCEPTED, rs.BOUND) and isinstance(msg, rp.Sample):
             self.samples.append(msg)
+
+
+# The nonces of test_rig_protocol.SESSION, so its mutants are tagged for this session.
+FUZZ_RIG_NONCE, FUZZ_HOST_NONCE = 0x1111, 0x2222
 
 
 def test_live_link_fuzz(rig: FakeRig) -> None:
@@ -329,10 +520,14 @@ def test_live_link_fuzz(rig: FakeRig) -> None:
     No exception escapes poll(), every datagram is counted once, and the samples the
     link hands on are exactly those a reference model of the rules accepts.
     """
-    model = ReferenceModel()
-    with RigLink(LinkConfig(bind_port=0, rig_port=rig.port, sample_timeout=5.0)) as link:
+    model = ReferenceModel(FUZZ_HOST_NONCE)
+    rig.restart(FUZZ_RIG_NONCE)
+    with RigLink(LinkConfig(bind_port=0, rig_port=rig.port, sample_timeout=5.0), KEYS,
+                 nonce=FUZZ_HOST_NONCE) as link:
         rig.host = link.address
-        sent = 0
+        model.feed(rig.handshake(link.nonce))
+        receive(link, 1)
+        sent = 1
         accepted: list[rp.Sample] = []
 
         @settings(max_examples=80, deadline=None, derandomize=True, database=None)
@@ -343,10 +538,10 @@ def test_live_link_fuzz(rig: FakeRig) -> None:
             rig.seq += 1
             for i in range(0, len(batch), 32):  # stay well inside the socket buffer
                 chunk = batch[i:i + 32]
-                chunk.append(rp.encode(rp.Sample(rig.seq, 0.15, 1.0, 0.0, rp.NO_STEP, 0,
-                                                 rig.seq)))  # a genuine sample
-                chunk.append(rp.encode(rp.Sample(0, 0.15, 1.0, 0.0, rp.NO_STEP, 0,
-                                                 (rig.seq - 2**20) & rp.U32)))  # a stale one
+                chunk.append(rig.encode(rp.Sample(rig.seq, 0.15, 1.0, 0.0, rp.NO_STEP, 0),
+                                        rig.seq))  # a genuine sample
+                chunk.append(rig.encode(rp.Sample(0, 0.15, 1.0, 0.0, rp.NO_STEP, 0),
+                                        (rig.seq - 2**20) & rp.U32))  # a stale one
                 rig.seq += 1
                 for data in chunk:
                     rig.send_raw(data)
@@ -363,5 +558,5 @@ def test_live_link_fuzz(rig: FakeRig) -> None:
         assert accepted == model.samples and c.samples == len(accepted)
         assert len(accepted) > 300  # the genuine stream gets through the noise
         for s in accepted:
-            assert rp.decode(rp.encode(s)) == s  # canonical: every field passed the checks
+            assert rig.ep.decode(rig.encode(s, s.seq)) == s  # canonical: passed every check
             assert all(math.isfinite(v) for v in (s.position, s.current, s.voltage))
