@@ -19,12 +19,14 @@ from pathlib import Path
 import msbs_plant
 import pytest
 from msbs_plant import rig_protocol as rp
+from msbs_plant import rig_session as rs
 from msbs_plant.disturbance import make_profile
 from msbs_plant.force import ForceLaw
 from msbs_plant.plant import Plant
 from msbs_plant.rig_emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
-from msbs_plant.rig_link import LinkConfig, LinkState, RigLink
+from msbs_plant.rig_link import DROP_REASONS, LinkConfig, LinkState, RigLink
 from msbs_plant.sensors import CcdSensor, CurrentSensor
+from test_rig_protocol import KEY, KEYS, OTHER_KEYS, RATE
 
 
 class PdLoop:
@@ -92,13 +94,13 @@ def rig_and_host(link_kw: dict | None = None, **emu_kw: object) -> Iterator[Run]
     emu_kw.setdefault("preset", "rig")
     emu_kw.setdefault("mode", "lockstep")
     lines: list[str] = []
-    emu = RigEmulator(EmulatorConfig(port=0, host_port=9, **emu_kw), log=lines.append)
+    emu = RigEmulator(EmulatorConfig(port=0, host_port=9, key=KEY, **emu_kw), log=lines.append)
     link_kw = dict(link_kw or {})
     if emu_kw["mode"] == "lockstep":
         # The rig waits for the host here, so a late sample means a slow host; the
         # default 1 ms would zero answers whenever the test process is descheduled.
         link_kw.setdefault("sample_timeout", 0.5)
-    link = RigLink(LinkConfig(bind_port=0, rig_port=emu.address[1], **link_kw))
+    link = RigLink(LinkConfig(bind_port=0, rig_port=emu.address[1], **link_kw), KEYS)
     emu.set_host(*link.address)
     try:
         yield Run(emu, link, lines)
@@ -179,7 +181,10 @@ def test_lockstep_does_not_depend_on_who_starts_first() -> None:
     first: dict[int, float] = {}
     for s in late.samples:  # sample 0 arrived several times (offered again, same values)
         first.setdefault(s.step, s.position)
-    assert len(late.samples) > 400
+    # The rig offered sample 0 again while it waited (before the handshake completed, an
+    # offer cannot be sent: no session key yet), and ran the same run once the host came.
+    assert len(late.samples) >= 400 and late.emu.counters.unsent >= 2
+    assert any("waiting for the host" in line for line in late.lines)
     assert list(first.values()) == direct_run(late.emu.p, 400)
 
 
@@ -220,7 +225,7 @@ def check_lost_steps_were_zero_volt(run: Run) -> int:
     ("drop", ()),
     ("truncate", ("truncated",)),
     ("oversize", ("oversized",)),
-    ("corrupt", ("bad_magic", "bad_version", "bad_type", "bad_checksum", "bad_value",
+    ("corrupt", ("bad_magic", "bad_version", "bad_type", "bad_tag", "bad_value",
                  "truncated", "oversized")),
 ])
 def test_lost_samples_are_counted_and_the_rig_steps_with_zero_volt(
@@ -251,7 +256,11 @@ def test_lost_commands_trip_the_rig_watchdog() -> None:
     tripped = [s for s in run.samples[1:] if s.status & rp.ST_WATCHDOG]
     assert len(tripped) == rig.watchdog_periods
     assert all(s.voltage == 0.0 and s.command_step == rp.NO_STEP for s in tripped)
-    assert run.link.counters.dropped == 0 and in_gap(run)
+    c = run.link.counters
+    # Nothing the rig sent was lost; its first HELLO may be unbound (echoing no host
+    # nonce) when the rx fault dropped the host's first HELLO.
+    assert c.dropped == c.unbound_hello <= 1, {r: getattr(c, r) for r in DROP_REASONS}
+    assert in_gap(run)
 
 
 def test_rx_corruption_is_rejected_by_the_rig() -> None:
@@ -326,35 +335,64 @@ def test_estop_through_the_link_latches_the_rig_until_rearmed() -> None:
     assert not run.link.estopped and not run.link.rearm_pending and in_gap(run)
 
 
+class RawHost:
+    """A host made of a socket and an Endpoint: answers the rig's handshake itself."""
+
+    def __init__(self, keys: rp.Keys = KEYS) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(5)
+        self.ep = rs.Endpoint(keys, rp.ROLE_HOST, (rp.Sample, rp.Status), RATE)
+        self.seq = 0
+        self.rig: tuple[str, int] | None = None
+
+    def send(self, msg: rp.Message, sock: socket.socket | None = None) -> bytes:
+        assert self.rig is not None
+        data = self.ep.encode(msg._replace(seq=self.seq))
+        self.seq += 1
+        (sock or self.sock).sendto(data, self.rig)
+        return data
+
+    def hello(self) -> bytes:
+        return self.send(self.ep.hello(0, 500_000, 1000, 110.0))
+
+    def next_sample(self) -> rp.Sample:
+        """The next SAMPLE from the rig, doing the handshake on the way."""
+        while True:
+            msg = self.ep.decode(self.sock.recv(2048))
+            self.ep.receive(msg, 0)
+            if self.ep.reply_due:
+                self.hello()
+            if isinstance(msg, rp.Sample):
+                return msg
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 def test_rig_clamps_and_needs_enable_and_the_right_sender() -> None:
     lines: list[str] = []
     emu = RigEmulator(EmulatorConfig(preset="rig", mode="lockstep", port=0, host_port=9,
-                                     lockstep_timeout=0.05), log=lines.append)
-    host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    host.bind(("127.0.0.1", 0))
-    host.settimeout(5)
+                                     lockstep_timeout=0.05, key=KEY), log=lines.append)
+    host = RawHost()
+    host.rig = emu.address
     stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    emu.set_host(*host.getsockname())
+    emu.set_host(*host.sock.getsockname())
+    host.hello()
     t = threading.Thread(target=emu.run, kwargs={"duration": 0.003})
     t.start()
     answers = [(500.0, rp.CMD_ENABLE), (-1e6, rp.CMD_ENABLE), (50.0, 0), (12.0, rp.CMD_ENABLE),
                None, (0.0, rp.CMD_ENABLE)]
     samples = []
-    seq = 0
     try:
         while len(samples) < 6:
-            msg = rp.decode(host.recv(2048))
-            if not isinstance(msg, rp.Sample):
-                continue
+            msg = host.next_sample()
             samples.append(msg)
             answer = answers[msg.step]
-            if answer is None:  # from a stranger: rejected, so this step times out
-                stranger.sendto(rp.encode(rp.Command(msg.step, 10.0, seq, 0, rp.CMD_ENABLE)),
-                                emu.address)
+            if answer is None:  # from a stranger (with the key!): rejected, the step times out
+                host.send(rp.Command(msg.step, 10.0, 0, 0, rp.CMD_ENABLE), stranger)
             else:
-                host.sendto(rp.encode(rp.Command(msg.step, answer[0], seq, 0, answer[1])),
-                            emu.address)
-            seq += 1
+                host.send(rp.Command(msg.step, answer[0], 0, 0, answer[1]))
     finally:
         t.join(5)
         host.close()
@@ -370,9 +408,9 @@ def test_rig_clamps_and_needs_enable_and_the_right_sender() -> None:
 def test_fault_control_message_at_run_time() -> None:
     def operator(run: Run, s: rp.Sample) -> bool:
         if s.step == 100:
-            send_fault(FaultConfig(duplicate=1.0), *run.emu.address)
+            send_fault(FaultConfig(duplicate=1.0), *run.emu.address, KEYS)
         if s.step == 300:
-            send_fault(FaultConfig(), *run.emu.address)
+            send_fault(FaultConfig(), *run.emu.address, KEYS)
         return True
 
     with rig_and_host(scenario="none", lockstep_timeout=2.0) as run:
@@ -416,6 +454,15 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.fixture(scope="module")
+def key_file(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """KEY in a key file as an operator keeps it (mode 0600)."""
+    path = tmp_path_factory.mktemp("key") / "rig.key"
+    path.write_text(KEY.hex() + "\n")
+    path.chmod(0o600)
+    return str(path)
+
+
 def test_cli_help() -> None:
     r = cli("--help")
     assert r.returncode == 0
@@ -438,10 +485,10 @@ def test_cli_rejects_bad_settings_naming_them(args: list[str], message: str) -> 
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
 
 
-def test_cli_runs_for_duration_and_reports_a_busy_port() -> None:
+def test_cli_runs_for_duration_and_reports_a_busy_port(key_file: str) -> None:
     port = free_port()
     r = cli("--port", str(port), "--host-port", str(free_port()), "--duration", "0.1",
-            "--scenario", "step", "--set", "mass=0.08")
+            "--scenario", "step", "--set", "mass=0.08", "--key-file", key_file)
     assert r.returncode == 0, r.stderr
     out = r.stdout.splitlines()
     assert out[0].startswith("[rig] realtime mode, preset paper-sim, scenario step")
@@ -449,14 +496,15 @@ def test_cli_runs_for_duration_and_reports_a_busy_port() -> None:
     assert len(out) < 20  # state changes, not cycles
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
-        r = cli("--port", str(busy.getsockname()[1]), "--duration", "0.1")
+        r = cli("--port", str(busy.getsockname()[1]), "--duration", "0.1", "--key-file",
+                key_file)
     assert r.returncode == 1 and "cannot bind" in r.stderr and "Traceback" not in r.stderr
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_cli_exits_cleanly_on_signal(sig: signal.Signals) -> None:
+def test_cli_exits_cleanly_on_signal(sig: signal.Signals, key_file: str) -> None:
     proc = subprocess.Popen(emulator_cmd("--port", str(free_port()), "--host-port",
-                                         str(free_port())),
+                                         str(free_port()), "--key-file", key_file),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     assert proc.stdout is not None
     first = proc.stdout.readline()  # running
@@ -467,15 +515,114 @@ def test_cli_exits_cleanly_on_signal(sig: signal.Signals) -> None:
     assert "[rig] stopped at step" in out
 
 
-def test_cli_inject_reaches_a_running_emulator() -> None:
+def test_cli_inject_reaches_a_running_emulator(key_file: str) -> None:
     with rig_and_host(scenario="none", lockstep_timeout=2.0) as run:
         def operator(run: Run, s: rp.Sample) -> bool:
             if s.step == 50:
                 r = cli("--inject", "--duplicate", "1", "--fault-direction", "both",
-                        "--fault-seed", "9", "--port", str(run.emu.address[1]))
+                        "--fault-seed", "9", "--port", str(run.emu.address[1]),
+                        "--key-file", key_file)
                 assert r.returncode == 0 and "sent FAULT" in r.stdout
             return True
 
         drive(run, 0.05, hook=operator)
     assert any("faults set: tx duplicate=1 seed=9 (both); rx duplicate=1 seed=10 (both)" in line
                for line in run.lines)
+
+
+def test_cli_makes_a_key_and_refuses_a_missing_or_unsafe_one(tmp_path: Path) -> None:
+    path = tmp_path / "keys" / "rig.key"
+    r = cli("--make-key", str(path))
+    assert r.returncode == 0 and f"wrote a new rig key to {path} (mode 0600)" in r.stdout
+    assert path.stat().st_mode & 0o777 == 0o600 and len(rp.load_key(path)) == 32
+    r = cli("--make-key", str(path))
+    assert r.returncode == 1 and "exists already: not overwritten" in r.stderr
+    r = cli("--key-file", str(tmp_path / "none.key"), "--duration", "0.01")
+    assert r.returncode == 2 and "does not exist: generate one with `rig_emulator --make-key" \
+        in r.stderr and "Traceback" not in r.stderr
+    path.chmod(0o644)
+    r = cli("--key-file", str(path), "--duration", "0.01")
+    assert r.returncode == 2 and "run `chmod 600" in r.stderr and "Traceback" not in r.stderr
+
+
+# -- authentication at the rig ---------------------------------------------------------------
+def test_fault_datagrams_need_loopback_the_key_and_a_fresh_stamp() -> None:
+    """Issue 12: the emulator took FAULT datagrams from any address. Now only from a
+    loopback address, tagged with the key, stamped within 10 s and newer than the last."""
+    lines: list[str] = []
+    emu = RigEmulator(EmulatorConfig(port=0, key=KEY), log=lines.append)
+    try:
+        def fault(cfg: FaultConfig, keys: rp.Keys = KEYS, stamp: int | None = None) -> bytes:
+            return rp.encode(cfg.to_message(0, time.time_ns() if stamp is None else stamp), keys)
+
+        now = time.monotonic_ns()
+        good = fault(FaultConfig(drop=0.5))
+        emu._on_fault_datagram(good, ("192.0.2.7", 40000), now)  # off the machine
+        emu._on_fault_datagram(fault(FaultConfig(drop=0.5), OTHER_KEYS), ("127.0.0.1", 1), now)
+        emu._on_fault_datagram(fault(FaultConfig(drop=0.5), stamp=time.time_ns() - 60 * 10**9),
+                               ("127.0.0.1", 1), now)
+        assert emu.counters.faults_refused == 3 and not emu.tx_faults.cfg.active
+        emu._on_fault_datagram(good, ("127.0.0.1", 1), now)
+        assert emu.counters.fault_messages == 1 and emu.tx_faults.cfg.drop == 0.5
+        emu._on_fault_datagram(fault(FaultConfig()), ("127.0.0.1", 1), now)
+        emu._on_fault_datagram(good, ("127.0.0.1", 1), now)  # replayed
+        assert emu.counters.faults_refused == 4 and not emu.tx_faults.cfg.active
+        assert any("not from a loopback address" in line for line in lines)
+        assert any("stale or replayed" in line for line in lines)
+    finally:
+        emu.close()
+
+
+def test_the_rig_takes_nothing_without_the_key_or_the_session() -> None:
+    """A host without the key gets no session, so no sample and no command; a host with
+    the key gets them. The stranger's datagrams are counted as rejected."""
+    emu = RigEmulator(EmulatorConfig(preset="rig", mode="lockstep", port=0, host_port=9,
+                                     lockstep_timeout=0.02, key=KEY), log=lambda _: None)
+    forger = RawHost(OTHER_KEYS)
+    forger.rig = emu.address
+    emu.set_host(*forger.sock.getsockname())
+    t = threading.Thread(target=emu.run, kwargs={"duration": 0.01})
+    t.start()
+    try:
+        forger.hello()
+        forger.sock.settimeout(0.3)
+        got = []
+        with pytest.raises(TimeoutError):
+            while True:  # only HELLOs come, and they fail the forger's tag check
+                data = forger.sock.recv(2048)
+                got.append(data[5])
+                with pytest.raises(rp.BadTag):
+                    forger.ep.decode(data)
+        assert got and set(got) == {rp.HELLO}
+        assert emu.counters.commands_rejected >= 1 and emu.counters.samples_sent == 0
+        assert emu.plant.k == 0 and not emu.endpoint.bound
+    finally:
+        emu.stop()
+        t.join(5)
+        forger.close()
+        emu.close()
+
+
+def test_the_rigs_own_estop_holds_until_released_there_and_rearmed() -> None:
+    """The rig's e-stop button: 0 V, `local_estop`; the host latches, its re-arm is
+    refused and no REARM reaches the rig; after the release at the rig, the host's
+    re-arm clears the rig's latch."""
+    def operator(run: Run, s: rp.Sample) -> bool:
+        if s.step == 100:
+            run.emu.press_estop()
+        if s.step == 200:
+            assert not run.link.rearm() and "own e-stop" in (run.link.rearm_refusal() or "")
+            run.emu.release_estop()
+        if s.step == 210:
+            assert run.link.rearm(), run.link.rearm_refusal()
+        return True
+
+    with rig_and_host(scenario="none", lockstep_timeout=2.0) as run:
+        drive(run, 0.3, hook=operator)
+    by = {s.step: s for s in run.samples}
+    assert all(by[k].status & rp.ST_LOCAL_ESTOP and by[k].voltage == 0.0 for k in range(102, 200))
+    assert all(by[k].status & rp.ST_ESTOP and by[k].voltage == 0.0 for k in range(102, 211))
+    assert not any(by[k].status & rp.ST_ESTOP for k in range(215, 600))
+    assert any("local e-stop pressed" in line for line in run.lines)
+    assert any("e-stop cleared by host" in line for line in run.lines)
+    assert run.link.counters.rig_estops == 1 and not run.link.estopped

@@ -370,7 +370,9 @@ class RigEmulator:
         now = time.monotonic_ns()
         if cfg.faults.silence_s:  # the configured silence counts from the start of the run
             self._set_faults(cfg.faults, now, now + round(cfg.silence_at * 1e9), announce=False)
-        self._send_hello(now)
+        self._drain(now)  # a host that is up already: answer its HELLO (binds it at once)
+        if self._last_hello < self._t0:
+            self._send_hello(now)
         try:
             if self.lockstep:
                 self._run_lockstep(steps)
