@@ -213,7 +213,8 @@ def test_make_key_writes_an_owner_only_key_that_loads(tmp_path: Path) -> None:
     assert stat.S_IMODE(path.parent.stat().st_mode) == 0o700
     key = rp.load_key(path)
     assert len(key) == 32 and rp.load_key(str(path)) == key
-    assert rp.make_key(tmp_path / "other.key") != path and rp.load_key(tmp_path / "other.key") != key
+    other = rp.make_key(tmp_path / "other.key")
+    assert other != path and rp.load_key(other) != key
     with pytest.raises(rp.KeyFileError, match="exists already: not overwritten"):
         rp.make_key(path)
     assert rp.load_key(path) == key

@@ -1,0 +1,236 @@
+"""The handshake and session rules (rig_session.Endpoint), and the 100,000-datagram fuzz:
+forged, replayed, reordered, truncated, altered and far-future datagrams between two
+endpoints across peer restarts, with the receiver's counters adding up."""
+
+from __future__ import annotations
+
+import random
+import time
+from collections import Counter
+
+import pytest
+from msbs_plant import rig_protocol as rp
+from msbs_plant import rig_session as rs
+from test_rig_protocol import KEYS, OTHER_KEYS, RATE
+
+HOST, RIG = 0x2222, 0x1111
+
+
+def host(nonce: int = HOST) -> rs.Endpoint:
+    return rs.Endpoint(KEYS, rp.ROLE_HOST, (rp.Sample, rp.Status), RATE, nonce)
+
+
+def rig(nonce: int = RIG) -> rs.Endpoint:
+    return rs.Endpoint(KEYS, rp.ROLE_RIG, (rp.Command,), RATE, nonce)
+
+
+class Wire:
+    """Sequence numbers per sender; encode with the sender, deliver to the receiver."""
+
+    def __init__(self) -> None:
+        self.seq: dict[int, int] = {}
+
+    def hello(self, ep: rs.Endpoint) -> bytes:
+        seq = self.seq.get(id(ep), 0)
+        self.seq[id(ep)] = seq + 1
+        if ep.role == rp.ROLE_RIG:
+            return ep.encode(ep.hello(0, 500_000, 1000, 110.0, 50.0, 0.0, 0.312, seq))
+        return ep.encode(ep.hello(0, 500_000, 1000, 110.0, seq=seq))
+
+    def sample(self, ep: rs.Endpoint, step: int, seq: int | None = None) -> bytes:
+        if seq is None:
+            seq = self.seq.get(id(ep), 0)
+            self.seq[id(ep)] = seq + 1
+        return ep.encode(rp.Sample(step, 0.15, 1.0, 2.0, rp.NO_STEP, 0, seq))
+
+
+def deliver(ep: rs.Endpoint, data: bytes, now: int = 0) -> str:
+    try:
+        return ep.receive(ep.decode(data), now)
+    except rp.ProtocolError as e:
+        return type(e).__name__
+
+
+def shake(h: rs.Endpoint, r: rs.Endpoint, w: Wire) -> list[str]:
+    """Both start: each HELLO answered while `reply_due`, until both are bound."""
+    out = [deliver(r, w.hello(h)), deliver(h, w.hello(r))]
+    while r.reply_due or h.reply_due:
+        if r.reply_due:
+            out.append(deliver(h, w.hello(r)))
+        if h.reply_due:
+            out.append(deliver(r, w.hello(h)))
+    return out
+
+
+def test_the_handshake_binds_both_sides_to_one_session_key() -> None:
+    h, r, w = host(), rig(), Wire()
+    verdicts = shake(h, r, w)
+    assert verdicts[:2] == [rs.UNBOUND_HELLO, rs.BOUND]  # the host heard the rig's echo
+    assert h.bound and r.bound and (h.peer, r.peer) == (RIG, HOST)
+    assert deliver(h, w.sample(r, 1)) == rs.ACCEPTED
+    cmd = r.encode(rp.Command(1, 2.0))  # a rig cannot send what only hosts send
+    assert deliver(h, cmd) == rs.UNEXPECTED_TYPE
+
+
+def test_a_recorded_hello_binds_nothing_in_a_new_run() -> None:
+    """Issue 12: a HELLO recorded from an earlier session reset the sequence filter and
+    an old sample was accepted. A new host run has a new nonce: the recorded HELLO
+    echoes the old one, and the recorded sample is not tagged for any session it has."""
+    h, r, w = host(), rig(), Wire()
+    shake(h, r, w)
+    recorded_hello = w.hello(r)
+    recorded_sample = w.sample(r, 7)
+    h2 = host(0x3333)  # the host restarts
+    assert deliver(h2, recorded_hello) == rs.UNBOUND_HELLO and not h2.bound
+    assert deliver(h2, recorded_sample) == "NoSession"
+    shake(h2, r, w)  # the real rig shakes hands with the new run
+    assert deliver(h2, recorded_hello) == rs.UNBOUND_HELLO  # echoes 0x2222, not 0x3333
+    assert deliver(h2, recorded_sample) == "BadTag"
+    assert deliver(h2, w.sample(r, 8)) == rs.ACCEPTED
+
+
+def test_an_old_session_of_this_run_cannot_come_back() -> None:
+    """The rig restarts; a HELLO recorded in its first session (echoing this host's
+    nonce, so bound-looking) must not switch the host back to that session, or that
+    session's recorded samples would authenticate again."""
+    h, r1, w = host(), rig(), Wire()
+    shake(h, r1, w)
+    recorded_hello, recorded_sample = w.hello(r1), w.sample(r1, 5)
+    r2 = rig(0x4444)
+    shake(h, r2, w)
+    assert h.peer == 0x4444 and h.sessions == 2
+    assert deliver(h, recorded_hello) == rs.OLD_SESSION
+    assert deliver(h, recorded_sample) == "BadTag" and h.peer == 0x4444
+
+
+def test_a_replayed_in_session_hello_is_a_duplicate_and_unbound_ones_change_nothing() -> None:
+    h, r, w = host(), rig(), Wire()
+    shake(h, r, w)
+    hello = w.hello(r)
+    assert deliver(h, hello) == rs.ACCEPTED and deliver(h, hello) == rs.DUPLICATE
+    stranger = rig(0x5555)  # a second rig (or a recording) announcing itself
+    assert deliver(h, w.hello(stranger)) == rs.UNBOUND_HELLO
+    assert h.reply_due and h.heard == 0x5555 and h.peer == RIG  # echoed, not bound
+    assert deliver(h, w.sample(r, 2)) == rs.ACCEPTED
+
+
+def test_memory_of_past_sessions_is_bounded(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(rs, "MAX_PAST_SESSIONS", 3)
+    h, w = host(), Wire()
+    for n in range(4):
+        shake(h, rig(0x100 + n), w)
+    assert h.bound and len(h.past) == 3
+    first = h.nonce
+    r = rig(0x200)
+    deliver(r, w.hello(h))
+    assert deliver(h, w.hello(r)) == rs.UNBOUND_HELLO  # full: a fresh nonce, a fresh start
+    assert h.nonce != first and not h.bound and not h.past
+    shake(h, r, w)
+    assert h.bound and h.peer == 0x200
+
+
+# -- the fuzz --------------------------------------------------------------------------------
+KINDS = ("genuine", "replay", "reorder", "truncate", "flip", "forged", "wrong_session",
+         "far_future", "random", "tail")
+WEIGHTS = (40, 10, 8, 8, 8, 8, 5, 5, 4, 4)
+
+
+def test_stream_fuzz_100k_nothing_without_the_key_is_accepted() -> None:
+    """110,000 datagrams at a host endpoint from a rig that restarts 5 times, mixed with
+    forged (another key), replayed (any earlier datagram, HELLOs of every session
+    included), reordered, truncated, altered, wrong-session, far-future (a key
+    holder's seq + 2^30), random and overlong datagrams. Every verdict is counted; an
+    accepted datagram is always a genuine one of the current session, accepted once,
+    in sequence order; nothing else ever is."""
+    rng = random.Random(20261216)
+    h, w = host(), Wire()
+    r = rig(rng.getrandbits(64) | 1)
+    shake(h, r, w)
+    hellos = [w.hello(r)]  # one HELLO per rig session, recorded for replay
+    counts: Counter[str] = Counter()
+    sent_by_kind: Counter[str] = Counter()
+    genuine: set[bytes] = set()  # what the rig made in the current session (sent or not)
+    accepted: set[bytes] = set()
+    recorded: list[bytes] = []  # everything the rig ever sent, every session
+    held: bytes | None = None
+    last_seq = -1
+    step = 0
+    now = 0
+    total = 110_000
+    start = time.perf_counter()
+    for i in range(total):
+        now += 125_000  # 8000 datagrams/s, the endpoint's own rate
+        if i and i % 20_000 == 0:  # the rig reboots: new nonce, seq from 0
+            r = rig(rng.getrandbits(64) | 1)
+            w.seq.pop(id(r), None)
+            shake(h, r, w)
+            hellos.append(w.hello(r))
+            recorded.extend(hellos)
+            genuine.clear()
+            last_seq = -1
+        kind = rng.choices(KINDS, WEIGHTS)[0]
+        step += 1
+        fresh = w.sample(r, step)
+        recorded.append(fresh)
+        genuine.add(fresh)
+        data: bytes
+        if kind == "genuine":
+            data = fresh
+        elif kind == "replay":
+            data = recorded[rng.randrange(max(1, len(recorded) - 1))]
+        elif kind == "reorder":
+            if held is None:
+                held = fresh
+                continue
+            data, held = held, None
+        elif kind == "truncate":
+            data = fresh[:rng.randrange(len(fresh))]
+        elif kind == "flip":
+            buf = bytearray(fresh)
+            buf[rng.randrange(len(buf))] ^= rng.randint(1, 255)
+            data = bytes(buf)
+        elif kind == "forged":
+            other = rs.Endpoint(OTHER_KEYS, rp.ROLE_RIG, (rp.Command,), RATE, r.nonce)
+            other.receive(rp.Hello(h.nonce, r.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0, 0.0,
+                                   0.0, 0.0), 0)
+            data = rng.choice([other.encode(rp.Sample(step, 0.1, 0.0, 0.0, 0, 0, i)),
+                               other.encode(other.hello(0, 500_000, 1, 110.0, 50.0, 0.0, 0.3))])
+        elif kind == "wrong_session":
+            mac = KEYS.session(r.nonce ^ 1, h.nonce)
+            data = rp.encode(rp.Sample(step, 0.1, 0.0, 0.0, 0, 0, i), KEYS, mac)
+        elif kind == "far_future":
+            data = w.sample(r, step, seq=(w.seq[id(r)] + 2**30) & rp.U32)
+        elif kind == "random":
+            data = rng.randbytes(rng.randrange(120))
+        else:
+            data = fresh + rng.randbytes(rng.randint(1, 64))
+        sent_by_kind[kind] += 1
+        try:
+            msg = h.decode(data)
+            verdict = h.receive(msg, now)
+        except rp.ProtocolError as e:
+            verdict = type(e).__name__
+        counts[verdict] += 1
+        if verdict in (rs.ACCEPTED, rs.BOUND):
+            assert data in genuine and data not in accepted, (kind, verdict)
+            assert isinstance(msg, rp.Sample) and msg.seq > last_seq
+            accepted.add(data)
+            last_seq = msg.seq
+    wall = time.perf_counter() - start
+    n = sum(counts.values())
+    print(f"stream fuzz: {n} datagrams in {wall:.2f} s, verdicts {dict(counts)}, "
+          f"sent {dict(sent_by_kind)}")
+    assert n == sum(sent_by_kind.values()) >= 100_000
+    assert counts[rs.ACCEPTED] == len(accepted)
+    # Forged, truncated, altered, wrong-session and random datagrams never pass the tag
+    # or the length checks; a key holder's far-future one is out of window.
+    assert counts[rs.OUT_OF_WINDOW] == sent_by_kind["far_future"]
+    assert counts["BadTag"] >= sent_by_kind["forged"] + sent_by_kind["wrong_session"]
+    # Accepted: genuine ones, released reordered ones and replays of genuine ones that
+    # had not arrived yet (a late first copy), never more.
+    assert counts[rs.ACCEPTED] <= (sent_by_kind["genuine"] + sent_by_kind["reorder"]
+                                   + sent_by_kind["replay"])
+    assert counts[rs.ACCEPTED] >= 0.9 * sent_by_kind["genuine"]
+    assert h.sessions == 6 and counts[rs.OLD_SESSION] > 0  # replayed HELLOs of old sessions
+    for verdict in (rs.DUPLICATE, rs.OUT_OF_ORDER, "Truncated", "Oversized", "BadMagic"):
+        assert counts[verdict] > 0, verdict
