@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CoilCurrent.msg"
   "msg/DisturbanceEstimate.msg"
   "msg/CoilCommand.msg"
+  "msg/SafetyState.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -14,7 +14,10 @@ steady-clock watchdog of `stale_timeout` periods that every position sample re-a
 it costs nothing while samples flow and fires within `stale_timeout` periods of the last
 one; it then repeats the safe output every `stale_timeout` periods until samples return.
 (Lockstep has no stale inputs: the plant waits, and reports a timeout.)
-`~/estop` latches 0 V until `~/rearm` (std_srvs/Trigger). Parameter changes are refused
+`~/estop` latches 0 V until `~/rearm` (std_srvs/Trigger). On a rig the hardware bridge's
+latch (/msbs/safety, TRANSIENT_LOCAL) is followed: a controller started while it is set
+comes up e-stopped, the bridge's re-arm clears it, and `~/rearm` is refused meanwhile
+(docs/bridge.md, "E-stop chain"). Parameter changes are refused
 when the core's small-signal check finds the would-be loop unstable.
 """
 
@@ -25,11 +28,12 @@ from typing import Any
 
 from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, DisturbanceEstimate, \
-    PositionMeasurement
+    PositionMeasurement, SafetyState
 from msbs_plant.graph import COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK, POSITION, \
     WARN, LoopNode, main_for
 from msbs_plant import wire
 from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, Value, spec
+from msbs_plant.safety import SAFETY, safety_qos
 from msbs_plant.timing import Latency, LoopStats
 from std_srvs.srv import Trigger
 
@@ -108,6 +112,9 @@ class ControllerNode(LoopNode):
         self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
+        self.bridge_estopped = False  # the hardware bridge's latch (e-stop chain)
+        self.safety_in = self.create_subscription(SafetyState, SAFETY, self._on_safety,
+                                                  safety_qos())
         self.watchdog = None
         self._arm_watchdog()
 
@@ -225,7 +232,24 @@ class ControllerNode(LoopNode):
         response.message = STATUS_TEXT[STATUS_ESTOP]
         return response
 
+    def _on_safety(self, msg: SafetyState) -> None:
+        """Follow the bridge's latch: latch with it, clear with its re-arm."""
+        if msg.estopped and not self.bridge_estopped:
+            self.bridge_estopped = True
+            self.ctl.estop()
+            self.note("bridge_estop", True, f"the bridge is e-stopped ({msg.reason}): 0 V "
+                                            "until /plant/rearm", ERROR)
+        elif not msg.estopped and self.bridge_estopped:
+            self.bridge_estopped = False
+            self.ctl.rearm()
+            self.note("bridge_estop", False, "the bridge re-armed: control resumes")
+
     def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.bridge_estopped:
+            response.success = False
+            response.message = ("re-arm refused: the bridge holds the e-stop; re-arm with "
+                                "/plant/rearm")
+            return response
         was = self.ctl.estopped
         self.ctl.rearm()
         response.success = True

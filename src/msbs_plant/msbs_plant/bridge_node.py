@@ -9,6 +9,16 @@ clamping, all tested without ROS) and maps it onto the graph's topics:
   sends 0 V itself while the link is not OK or e-stopped);
 - link state, counters and e-stop -> /diagnostics (at once on each change, then 1 Hz);
 - `~/estop` and `~/rearm` (std_srvs/Trigger).
+The link is authenticated with the pre-shared key in `key_file` (docs/rig-protocol.md).
+
+E-stop chain (docs/bridge.md): the bridge's latch is the one that reaches the coil. It
+latches on `~/estop`, on an e-stop the rig reports, on the controller's own e-stop (a
+command whose status turns ESTOP) and on an unexpected publisher of the command topic.
+While latched it answers every sample itself with 0 V and ESTOP, which the rig holds,
+forwards no controller command, and publishes the latch on /msbs/safety
+(TRANSIENT_LOCAL), so a controller started later comes up stopped. `~/rearm` is refused
+while an input is invalid: the link is not OK, the rig's sample is invalid or reports
+its own e-stop, no controller answers, or it reports invalid input.
 docs/bridge.md has the field mapping and the behaviour under faults.
 
 Threading: a reader thread blocks in select() on the socket and publishes each sample as
@@ -32,7 +42,8 @@ import socket
 import threading
 import time
 
-from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement
+from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement, \
+    SafetyState
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
@@ -45,6 +56,7 @@ from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamError, ParamSpec,
     ParamTable, Value, spec
 from msbs_plant.rig_link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, \
     LinkState, RigLink
+from msbs_plant.safety import SAFETY, fqn, publisher_problem, safety_qos
 
 # sample_timeout = 0 picks these: the rig waits for the host in lockstep, so there a late
 # sample means a slow host, not a lost rig; real time gets the issue's 2 control periods.
@@ -58,6 +70,9 @@ LOCKSTEP_TICK = 0.01  # [s] reader wake-up when no datagram comes, lockstep
 LOOP = {CURRENT: (1, 2), POSITION: (1, 2), ESTIMATE: (1, 1), COMMAND: (1, 1)}
 SETTLE_S = 0.25  # as plant_sim: endpoints between the other nodes may still be matching
 LOOP_CHECK_S = 0.02
+# A re-arm needs a controller answering: its last command no more than this many samples
+# behind the rig's newest.
+REARM_COMMAND_LAG = 20
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +115,12 @@ BRIDGE_PARAMS = ParamTable((
     spec("hello_interval", "s", 1.0, 0.01, 60.0, "period of the HELLO to the rig"),
     spec("max_batch", "", 256, 1, 100000,
          "datagrams read per wake-up, so a flood cannot starve the command path"),
+    spec("key_file", "", "", None, None,
+         f"the pre-shared rig key (64 hex digits, mode 0600; '' = {rp.DEFAULT_KEY_FILE}); "
+         "make one with `rig_emulator --make-key PATH`"),
+    spec("command_publisher", "", "/controller", None, None,
+         "the only node allowed to publish the command topic (fully qualified name); any "
+         "other publisher latches the e-stop; '' = no check"),
 ))
 PACK_CURRENT = wire.codec(CoilCurrent).pack
 PACK_POSITION = wire.codec(PositionMeasurement).pack
@@ -110,7 +131,8 @@ LINK_PARAMS = ("sample_timeout", "hello_interval", "u_max", "max_batch")
 class BridgeNode(LoopNode):
     TABLE = ParamTable.union(GRAPH_PARAMS, BRIDGE_PARAMS,
                              PLANT_PARAMS.subset(("control_period", "u_max")), MODEL_PARAMS)
-    FIXED = ("control_period", "bind_address", "bind_port", "rig_address", "rig_port")
+    FIXED = ("control_period", "bind_address", "bind_port", "rig_address", "rig_port",
+             "key_file", "command_publisher")
 
     def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
@@ -134,7 +156,20 @@ class BridgeNode(LoopNode):
         self.position_out = self.outlet(PositionMeasurement, POSITION)
         self.state_out = self.outlet(PlantState, STATE)
         try:
-            self.link = RigLink(self._link_config(), on_state=self._on_link_state)
+            keys = rp.Keys(rp.load_key(str(v["key_file"])))
+        except rp.KeyFileError as exc:
+            raise ParamError(f"key_file: {exc}") from None
+        # E-stop chain: the latch on /msbs/safety, and what the controller last said.
+        self.safety_out = self.create_publisher(SafetyState, SAFETY, safety_qos())
+        self._safety: tuple[object, ...] | None = None
+        self.cmd_step = -1  # sample_index of the last command from the controller
+        self.cmd_status = -1  # its status (CoilCommand.STATUS_*)
+        self.held_commands = 0  # not forwarded: e-stopped
+        self.foreign_commands = 0  # not forwarded: an unexpected publisher on the topic
+        self.foreign = ""  # publisher_problem() of the command topic
+        self._publishers = -1  # command publisher count at the last check
+        try:
+            self.link = RigLink(self._link_config(), keys, on_state=self._on_link_state)
         except OSError as exc:
             raise ParamError(f"bind_address:bind_port={v['bind_address']}:{v['bind_port']} "
                              f"cannot be bound: {exc.strerror or exc}") from None
@@ -144,6 +179,7 @@ class BridgeNode(LoopNode):
             f"{'lockstep' if self.lockstep else 'real time'}, sample timeout "
             f"{self.link.config.sample_timeout * 1e3:g} ms, u_max {self.link.u_max:g} V")
         self.command_in = self.inlet(CoilCommand, COMMAND, self._on_command)
+        self._publish_safety()
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
         self._loop_checked = 0.0
@@ -160,7 +196,8 @@ class BridgeNode(LoopNode):
                           rig_address=str(v["rig_address"]), rig_port=int(v["rig_port"]),  # type: ignore[arg-type]
                           sample_timeout=timeout, u_max=float(v["u_max"]),  # type: ignore[arg-type]
                           hello_interval=float(v["hello_interval"]),  # type: ignore[arg-type]
-                          max_batch=int(v["max_batch"]))  # type: ignore[arg-type]
+                          max_batch=int(v["max_batch"]),  # type: ignore[arg-type]
+                          control_period=self.dt)
 
     # ---------------------------------------------------------------- start-up (lockstep)
     def _loop_missing(self) -> list[str]:
@@ -220,9 +257,12 @@ class BridgeNode(LoopNode):
         for s in link.poll():
             if self.running:
                 self._publish(s)
+                if link.estopped:  # the bridge answers: 0 V and ESTOP, held by the rig
+                    self._sent(link.send_command(s.step, 0.0))
             else:
                 self.held += 1
             self._watch_status(s)
+        self._publish_safety()
         if link.state is LinkState.STALE:
             now = time.monotonic_ns()
             if now - self._stale_sent_ns >= self.period_ns:
@@ -303,6 +343,25 @@ class BridgeNode(LoopNode):
     # ---------------------------------------------------------------- commands out
     def _on_command(self, msg: CoilCommand) -> None:
         with self.lock:
+            link = self.link
+            self._check_publishers()
+            if self.foreign:
+                self.foreign_commands += 1
+                if not link.estopped:
+                    link.estop(self.foreign)
+                    self.note("estop", "latched", f"e-stop latched: {self.foreign}", ERROR)
+                self._publish_safety()
+                return
+            prev, self.cmd_status, self.cmd_step = self.cmd_status, msg.status, msg.sample_index
+            if msg.status == CoilCommand.STATUS_ESTOP and prev != CoilCommand.STATUS_ESTOP \
+                    and not link.estopped:
+                link.estop("the controller's e-stop")
+                self.note("estop", "latched", "e-stop latched by the controller's e-stop: 0 V "
+                                              "until /plant/rearm", ERROR)
+            if link.estopped:
+                self.held_commands += 1  # the reader answers the samples with ESTOP
+                self._publish_safety()
+                return
             step = msg.sample_index
             if step >= rp.NO_STEP:
                 self.bad_commands += 1
@@ -323,22 +382,84 @@ class BridgeNode(LoopNode):
         with self.lock:
             self.link.estop(reason="~/estop service")
             self.note("estop", "latched", "e-stop latched by ~/estop: 0 V until ~/rearm", ERROR)
+            self._publish_safety()
             self._diagnose()
         response.success = True
         response.message = "e-stop latched: 0 V until ~/rearm"
         return response
 
+    def rearm_refusal(self) -> str | None:
+        """Why `~/rearm` is refused now (None: allowed): RigLink's reasons (link not OK,
+        invalid sample, the rig's own e-stop), then the command path's."""
+        link = self.link
+        why = link.rearm_refusal()
+        if why:
+            return why
+        self._check_publishers()
+        if self.foreign:
+            return self.foreign
+        if self.cmd_step < 0:
+            return "no command from the controller yet: is it running?"
+        lag = link.last_step - self.cmd_step
+        if lag > REARM_COMMAND_LAG:
+            return (f"the controller's last command answers step {self.cmd_step}, {lag} "
+                    "samples behind the rig: is it running?")
+        if self.cmd_status in (CoilCommand.STATUS_STALE_INPUT, CoilCommand.STATUS_INVALID_INPUT):
+            return "the controller reports stale or invalid input (safe output)"
+        return None
+
     def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self.lock:
-            was = self.link.rearm()
-            if was:
-                self.note("estop", "clear", "re-armed: commands pass again once the rig "
-                                            "confirms")
-                self._diagnose()
-        response.success = True
-        response.message = ("re-armed: commands pass again once the rig confirms" if was
-                            else "not e-stopped; nothing to re-arm")
+            if not self.link.estopped:
+                response.success = True
+                response.message = "not e-stopped; nothing to re-arm"
+                return response
+            why = self.rearm_refusal()
+            if why is None and self.link.rearm():
+                response.success = True
+                response.message = "re-armed: commands pass again once the rig confirms"
+                self.note("estop", "clear", response.message)
+            else:
+                response.success = False
+                response.message = f"re-arm refused: {why}; still e-stopped " \
+                                   f"({self.link.estop_reason})"
+                self.note("rearm_refused", why, response.message, WARN)
+            self._publish_safety()
+            self._diagnose()
         return response
+
+    # ---------------------------------------------------------------- e-stop chain
+    def _check_publishers(self) -> None:
+        """Who publishes the command topic, checked when the matched count changes."""
+        expected = str(self.values["command_publisher"])
+        n = self.command_in.get_publisher_count()  # type: ignore[attr-defined]
+        if n == self._publishers or not expected:
+            return
+        names = [fqn(i.node_namespace, i.node_name)
+                 for i in self.get_publishers_info_by_topic(COMMAND)]
+        # Graph and matching can disagree for a moment: look again next time then.
+        self._publishers = n if len(names) == n else -1
+        problem = publisher_problem(names, expected)
+        if problem != self.foreign:
+            self.note("command_publishers", problem, problem or
+                      f"the command topic is published by {expected} only", ERROR if problem
+                      else OK)
+        self.foreign = problem
+
+    def _publish_safety(self) -> None:
+        """/msbs/safety on every change of the latch (called under the lock)."""
+        link = self.link
+        st = link.last_sample.status if link.last_sample is not None else 0
+        state = (link.estopped, link.rearm_pending, bool(st & rp.ST_ESTOP),
+                 bool(st & rp.ST_LOCAL_ESTOP), link.estop_reason)
+        if state == self._safety:
+            return
+        self._safety = state
+        msg = SafetyState(estopped=state[0], rearm_pending=state[1], rig_estop=state[2],
+                          rig_local_estop=state[3], reason=state[4])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = self.stamp
+        msg.header.frame_id = "plant"
+        self.safety_out.publish(msg)
 
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
@@ -362,7 +483,10 @@ class BridgeNode(LoopNode):
                 "sample_timeout_s": link.config.sample_timeout, "last_command": self.last_reason,
                 "forwarded": self.forwarded, "held": self.held,
                 "bad_commands": self.bad_commands, "stale_markers": self.markers,
-                "reader_errors": self.loop_errors, **link.diagnostics()}
+                "reader_errors": self.loop_errors, "held_commands": self.held_commands,
+                "foreign_commands": self.foreign_commands,
+                "command_publishers": self.foreign or "ok", **link.diagnostics()}
+            self._check_publishers()
             # On a rig the bridge is the CCD: a second publisher (a ccd_sensor started
             # by habit) would feed the loop simulated positions.
             n_pos = self.count_publishers(POSITION)

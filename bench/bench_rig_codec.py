@@ -1,0 +1,139 @@
+"""Cost per datagram of the authenticated rig protocol (version 2) against the 2 kHz budget.
+
+Times, in this process, with timeit (best of 7 repeats):
+- decode of a SAMPLE and encode of a COMMAND (rig_protocol, session key), and the host's
+  per-sample path without sockets: decode + Endpoint.receive (handshake and sequence
+  window) + encode of the answering COMMAND;
+- the tag primitives alone on an 80-byte datagram: keyed BLAKE2s-128 (the one used,
+  state copied per datagram), HMAC-SHA256 (hmac.digest, and with precomputed pads), and
+  zlib.crc32 (what version 1 checked);
+- with `--baseline FILE` (a version 1 rig_protocol.py, e.g.
+  `git show <commit>:src/msbs_plant/msbs_plant/rig_protocol.py > /tmp/rp1.py`): its
+  decode and encode on the same machine in the same run, for the before/after ratio.
+
+Prints microseconds per datagram, ratios, and the share of one 500 us control period the
+host's per-sample path takes; writes bench/results/bench_rig_codec.json. Under load
+(2 shared vCPUs here) only the ratios carry over; say the load with the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import hmac
+import importlib.util
+import os
+import sys
+import timeit
+import zlib
+from pathlib import Path
+from types import ModuleType
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import write  # noqa: E402
+
+from msbs_plant import rig_protocol as rp  # noqa: E402
+from msbs_plant import rig_session as rs  # noqa: E402
+
+PERIOD_US = 500.0
+
+
+def best_us(fn: object, number: int) -> float:
+    """Best of 7 repeats of `number` calls, in microseconds per call."""
+    return min(timeit.repeat(fn, number=number, repeat=7)) / number * 1e6  # type: ignore[arg-type]
+
+
+def load_baseline(path: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location("rig_protocol_v1", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--number", type=int, default=50_000, help="calls per repeat")
+    ap.add_argument("--baseline", help="a version 1 rig_protocol.py to compare with")
+    args = ap.parse_args()
+    n = args.number
+
+    keys = rp.Keys(os.urandom(rp.KEY_SIZE))
+    host = rs.Endpoint(keys, rp.ROLE_HOST, (rp.Sample, rp.Status), 8000.0, 0x2222)
+    rig = rs.Endpoint(keys, rp.ROLE_RIG, (rp.Command,), 8000.0, 0x1111)
+    rig.receive(rp.Hello(0x2222, 0, rp.ROLE_HOST, 0, 500_000, 1, 110.0, 0.0, 0.0, 0.0), 0)
+    host.receive(host.decode(rig.encode(rig.hello(0, 500_000, 1000, 110.0, 50.0, 0.0, 0.3))), 0)
+    rig.receive(rig.decode(host.encode(host.hello(0, 500_000, 1000, 110.0, seq=1))), 0)
+    assert host.bound and rig.bound
+    sample = rp.Sample(12, 0.156, -3.5, 42.0, 11, 0, 7, 123456789)
+    data = rig.encode(sample)
+    command = rp.Command(12, -9.5, 8, 555, rp.CMD_ENABLE)
+    mac = host.mac
+    assert mac is not None
+
+    r: dict[str, float] = {}
+    r["decode_sample_us"] = best_us(lambda: rp.decode(data, keys, mac), n)
+    r["encode_command_us"] = best_us(lambda: rp.encode(command, keys, mac), n)
+    seq = [100]
+
+    def per_sample() -> None:
+        seq[0] += 1
+        msg = host.decode(rig.encode(sample._replace(seq=seq[0])))
+        host.receive(msg, seq[0] * 125_000)
+        host.encode(command)
+
+    # Includes the rig's encode of the sample (to get a fresh sequence number): subtract it.
+    r["host_path_us"] = best_us(per_sample, n) - best_us(lambda: rig.encode(sample), n)
+
+    body = data[:-rp.TAG_SIZE]
+    key = os.urandom(32)
+    b2 = hashlib.blake2s(key=key, digest_size=16, person=b"msbsDATA")
+
+    def blake() -> bytes:
+        h = b2.copy()
+        h.update(body)
+        return h.digest()
+
+    ipad = hashlib.sha256(bytes(x ^ 0x36 for x in key.ljust(64, b"\0")))
+    opad = hashlib.sha256(bytes(x ^ 0x5C for x in key.ljust(64, b"\0")))
+
+    def hmac_pre() -> bytes:
+        i = ipad.copy()
+        i.update(body)
+        o = opad.copy()
+        o.update(i.digest())
+        return o.digest()[:16]
+
+    assert hmac_pre() == hmac.digest(key, body, "sha256")[:16]
+    r["tag_blake2s_us"] = best_us(blake, n)
+    r["tag_hmac_sha256_us"] = best_us(lambda: hmac.digest(key, body, "sha256"), n)
+    r["tag_hmac_sha256_precomputed_us"] = best_us(hmac_pre, n)
+    r["crc32_us"] = best_us(lambda: zlib.crc32(body), n)
+
+    if args.baseline:
+        v1 = load_baseline(args.baseline)
+        d1 = v1.encode(v1.Sample(12, 0.156, -3.5, 42.0, 11, 0, 7, 123456789))
+        c1 = v1.Command(12, -9.5, 8, 555, v1.CMD_ENABLE)
+        r["v1_decode_sample_us"] = best_us(lambda: v1.decode(d1), n)
+        r["v1_encode_command_us"] = best_us(lambda: v1.encode(c1), n)
+
+    print(f"rig codec, {n} calls x 7 repeats, best; load {os.getloadavg()[0]:.2f} "
+          f"on {os.cpu_count()} CPUs")
+    for k, v in r.items():
+        print(f"  {k:34s} {v:7.3f} us")
+    print(f"  tag: BLAKE2s / HMAC-SHA256 = {r['tag_blake2s_us'] / r['tag_hmac_sha256_us']:.2f}"
+          f" (precomputed pads {r['tag_blake2s_us'] / r['tag_hmac_sha256_precomputed_us']:.2f})"
+          f", BLAKE2s / CRC-32 = {r['tag_blake2s_us'] / r['crc32_us']:.1f}")
+    if args.baseline:
+        print(f"  v2 / v1: decode {r['decode_sample_us'] / r['v1_decode_sample_us']:.2f}x, "
+              f"encode {r['encode_command_us'] / r['v1_encode_command_us']:.2f}x")
+    share = r["host_path_us"] / PERIOD_US
+    print(f"  host per-sample path {r['host_path_us']:.2f} us = {share * 100:.2f} % of the "
+          f"{PERIOD_US:g} us period")
+    write("bench_rig_codec", {"number": n, "load": os.getloadavg()[0], "results_us": r,
+                              "period_share": share})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
