@@ -13,6 +13,7 @@ import os
 import select
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -47,10 +48,21 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 from test_rig_link import FakeRig, ReferenceModel
-from test_rig_protocol import Mutations, mutants, mutations
+from test_rig_protocol import KEY, KEYS, Mutations, mutants, mutations
 
 DECODE_REASONS = ("truncated", "oversized", "bad_magic", "bad_version", "bad_type",
-                  "bad_checksum", "bad_value")
+                  "no_session", "bad_tag", "bad_value")
+KEY_FILE = ""  # set by the key_file fixture: KEY as an operator keeps it
+
+
+@pytest.fixture(autouse=True, scope="module")
+def key_file(tmp_path_factory: pytest.TempPathFactory) -> str:
+    global KEY_FILE
+    path = tmp_path_factory.mktemp("key") / "rig.key"
+    path.write_text(KEY.hex() + "\n")
+    path.chmod(0o600)
+    KEY_FILE = str(path)
+    return KEY_FILE
 
 
 # -- the rig side, instrumented -------------------------------------------------------------
@@ -81,7 +93,7 @@ class RecordingCcd(CcdSensor):
 
 def rig(values: dict, **kw: Any) -> tuple[RigEmulator, list[str]]:
     lines: list[str] = []
-    cfg = EmulatorConfig(preset=str(values["preset"]), port=0, host_port=9,
+    cfg = EmulatorConfig(preset=str(values["preset"]), port=0, host_port=9, key=KEY,
                          overrides={k: v for k, v in values.items() if k in RIG_TABLE}, **kw)
     emu = RigEmulator(cfg, log=lines.append)
     emu.plant = RecordingPlant(emu.p)
@@ -213,7 +225,8 @@ def graph(add_node: Callable[..., Any]) -> Iterator[Callable[..., Graph]]:
     def factory(values: dict, duration: float | None = None,
                 bridge_params: dict | None = None, **emu_kw: Any) -> Graph:
         emu, lines = rig(values, mode="lockstep", **emu_kw)
-        bridge = add_node(BridgeNode, **params_for(BridgeNode, values, lockstep=True,
+        bridge = add_node(BridgeNode, key_file=KEY_FILE,
+                          **params_for(BridgeNode, values, lockstep=True,
                                                    bind_port=0, rig_port=emu.address[1],
                                                    **(bridge_params or {})))
         emu.set_host(*bridge.link.address)
@@ -277,7 +290,7 @@ def test_silence_commands_zero_flags_stale_then_recovers(
     g = graph(values)
     emu, bridge = g.emu, g.bridge
     assert spin_until(lambda: len(seen.position) >= 200, 30.0)
-    send_fault(FaultConfig(silence_s=1.0), "127.0.0.1", emu.address[1])
+    send_fault(FaultConfig(silence_s=1.0), "127.0.0.1", emu.address[1], KEYS)
 
     # Within sample_timeout (auto in lockstep: 0.5 s) the link is stale, flagged on
     # /diagnostics at once, and every command the rig gets is 0 V without ENABLE.
@@ -351,7 +364,7 @@ def test_each_injected_fault_is_counted_and_never_published(
     values = {**sim_settings("paper-sim", "none", "pid"), "control_period": period}
     faults = FaultConfig(**{kind: 0.2}, seed=3)
     emu, _ = rig(values, mode="realtime", faults=faults)
-    bridge = add_node(BridgeNode, **params_for(BridgeNode, values, bind_port=0,
+    bridge = add_node(BridgeNode, key_file=KEY_FILE, **params_for(BridgeNode, values, bind_port=0,
                                                rig_port=emu.address[1], sample_timeout=2.0))
     emu.set_host(*bridge.link.address)
     seen = listen(POSITION)
@@ -401,7 +414,7 @@ def commands_for(r: FakeRig, seconds: float) -> list[rp.Command]:
     out: list[rp.Command] = []
     end = time.monotonic() + seconds
     while (left := end - time.monotonic()) > 0 and select.select([r.sock], [], [], left)[0]:
-        msg = rp.decode(r.sock.recv(2048))
+        msg = r.ep.decode(r.sock.recv(2048))
         if isinstance(msg, rp.Command):
             out.append(msg)
     return out
@@ -414,12 +427,20 @@ def fake_rig() -> Iterator[FakeRig]:
     r.sock.close()
 
 
+def shake_hands(r: FakeRig, bridge: BridgeNode, spin_until: Callable[..., bool]) -> None:
+    """The fake rig's handshake with the bridge: bound on both sides afterwards."""
+    r.host = bridge.link.address
+    r.handshake(bridge.link.nonce)
+    assert spin_until(lambda: bridge.link.bound, 5.0)
+
+
 def test_commands_never_exceed_u_max_and_bad_ones_go_out_as_zero(
         add_node: Callable[..., Any], fake_rig: FakeRig,
         spin_until: Callable[..., bool]) -> None:
-    bridge = add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0)
-    fake_rig.host = bridge.link.address
-    pub = add_node("commander").create_publisher(CoilCommand, COMMAND, 10)
+    bridge = add_node(BridgeNode, key_file=KEY_FILE,
+                      bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0)
+    shake_hands(fake_rig, bridge, spin_until)
+    pub = add_node("controller").create_publisher(CoilCommand, COMMAND, 10)
     assert spin_until(lambda: pub.get_subscription_count() >= 1, 5.0)
     fake_rig.sample(7)
     assert spin_until(lambda: bridge.link.state is LinkState.OK, 5.0)
@@ -450,26 +471,29 @@ def test_commands_never_exceed_u_max_and_bad_ones_go_out_as_zero(
     c = bridge.link.counters
     assert (c.commands_clamped, c.commands_nonfinite) == (4, 1)
 
-    # The rig's HELLO can only lower the limit, and a nonsense one allows 0 V, never more.
+    # The rig's HELLO can only lower the limit; a nonsense one (u_max <= 0, which silenced
+    # the coil before) is refused by value, even from a key holder.
     bridge.set_parameters([Parameter("u_max", value=110.0)])
-    fake_rig.hello(0x51, u_max=30.0)
+    fake_rig.hello(u_max=30.0)
     assert spin_until(lambda: bridge.link.u_max == 30.0, 5.0)
     assert sent(100.0).voltage == 30.0
-    fake_rig.hello(0x52, u_max=-50.0)
-    assert spin_until(lambda: bridge.link.rig_hello.session == 0x52, 5.0)
-    assert sent(10.0).voltage == 0.0 and sent(-10.0).voltage == 0.0
+    hello = fake_rig.encode(fake_rig.ep.hello(0, 500_000, 1000, 30.0, 50.0, 0.0, 0.312))
+    for u in (0.0, -50.0):
+        fake_rig.send_raw(rp.seal(hello[:46] + struct.pack("<d", u) + hello[54:-16], KEYS))
+    assert spin_until(lambda: bridge.link.counters.bad_value == 2, 5.0)
+    assert bridge.link.u_max == 30.0 and sent(10.0).voltage == 10.0
 
 
 def test_bad_start_up_parameters_are_refused_naming_them(
         add_node: Callable[..., Any]) -> None:
     with pytest.raises(ParamError, match="bind_address='nowhere..' is not valid"):
-        add_node(BridgeNode, bind_address="nowhere..", bind_port=0)
+        add_node(BridgeNode, key_file=KEY_FILE, bind_address="nowhere..", bind_port=0)
     with pytest.raises(ParamError, match=r"rig_port"):
-        add_node(BridgeNode, rig_port=0, bind_port=0)
+        add_node(BridgeNode, key_file=KEY_FILE, rig_port=0, bind_port=0)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
         with pytest.raises(ParamError, match="cannot be bound"):
-            add_node(BridgeNode, bind_port=busy.getsockname()[1])
+            add_node(BridgeNode, key_file=KEY_FILE, bind_port=busy.getsockname()[1])
 
 
 def test_a_rig_step_of_all_ones_cannot_break_the_estop(
@@ -477,8 +501,9 @@ def test_a_rig_step_of_all_ones_cannot_break_the_estop(
         spin_until: Callable[..., bool]) -> None:
     """A well-formed SAMPLE with step 2^64-1 (the wire's "no step"): published, and the
     e-stop and the stale 0 V still go out (regression: RigLink.last_step)."""
-    bridge = add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port, sample_timeout=0.05)
-    fake_rig.host = bridge.link.address
+    bridge = add_node(BridgeNode, key_file=KEY_FILE,
+                      bind_port=0, rig_port=fake_rig.port, sample_timeout=0.05)
+    shake_hands(fake_rig, bridge, spin_until)
     fake_rig.sample(rp.NO_STEP)
     assert spin_until(lambda: bridge.link.counters.stale_events == 1, 5.0)
     node = add_node("caller")
@@ -500,12 +525,15 @@ def test_process_sends_zero_volt_and_exits_cleanly_on_signal(sig: signal.Signals
                                                              fake_rig: FakeRig) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "msbs_plant.bridge_node", "--ros-args", "-p", "bind_port:=0",
-         "-p", f"rig_port:={fake_rig.port}", "-p", "sample_timeout:=5.0"],
+         "-p", f"rig_port:={fake_rig.port}", "-p", "sample_timeout:=5.0",
+         "-p", f"key_file:={KEY_FILE}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     try:
         fake_rig.sock.settimeout(20.0)
         data, fake_rig.host = fake_rig.sock.recvfrom(2048)  # the bridge's first HELLO
-        assert isinstance(rp.decode(data), rp.Hello)
+        hello = rp.decode(data, KEYS)
+        assert isinstance(hello, rp.Hello)
+        fake_rig.handshake(hello.nonce)
         for k in range(3):
             fake_rig.sample(40 + k)
         time.sleep(0.3)
@@ -529,28 +557,33 @@ def test_live_bridge_fuzz(add_node: Callable[..., Any], listen: Callable[..., Li
     the rig's address, with genuine samples mixed in. No exception escapes, the counters
     add up, and the topics carry exactly the samples a reference model of the protocol
     rules accepts: nothing malformed, nothing twice, nothing stale."""
-    bridge = add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0)
-    fake_rig.host = bridge.link.address
+    bridge = add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port,
+                      sample_timeout=10.0)
     seen = listen(POSITION, CURRENT, STATE)
     assert spin_until(lambda: all(o.pub.get_subscription_count() >= 1
                                   for o in bridge.outlets), 5.0)
-    model = ReferenceModel()
+    model = ReferenceModel(bridge.link.nonce)
     c = bridge.link.counters
-    sent = 0
+    with bridge.lock:  # the handshake, also fed to the model
+        fake_rig.host = bridge.link.address
+        model.feed(fake_rig.handshake(bridge.link.nonce))
+    assert spin_until(lambda: bridge.link.bound, 5.0)
+    session = fake_rig.ep.mac
+    sent = 1
     start = time.perf_counter()
 
     @settings(max_examples=90, deadline=None, derandomize=True, database=None)
     @given(mutations)
     def run(m: Mutations) -> None:
         nonlocal sent
-        batch = mutants(m, seq=fake_rig.seq)
+        batch = mutants(m, seq=fake_rig.seq, session=session)
         fake_rig.seq += 1
         for i in range(0, len(batch), 32):  # stay well inside the socket buffer
             chunk = batch[i:i + 32]
-            chunk.append(rp.encode(rp.Sample(fake_rig.seq, 0.15, 1.0, 0.0, rp.NO_STEP, 0,
-                                             fake_rig.seq)))  # a genuine sample
-            chunk.append(rp.encode(rp.Sample(0, 0.15, 1.0, 0.0, rp.NO_STEP, 0,
-                                             (fake_rig.seq - 2**20) & rp.U32)))  # a replay
+            chunk.append(fake_rig.encode(rp.Sample(fake_rig.seq, 0.15, 1.0, 0.0, rp.NO_STEP,
+                                                   0), fake_rig.seq))  # a genuine sample
+            chunk.append(fake_rig.encode(rp.Sample(0, 0.15, 1.0, 0.0, rp.NO_STEP, 0),
+                                         (fake_rig.seq - 2**20) & rp.U32))  # a replay
             fake_rig.seq += 1
             for data in chunk:
                 fake_rig.send_raw(data)
@@ -594,7 +627,7 @@ def test_a_second_position_publisher_is_flagged(add_node: Callable[..., Any],
                                                 spin_until: Callable[..., bool]) -> None:
     """On a rig the bridge is the CCD: a ccd_sensor (or anything) also publishing the
     position would feed the loop a second stream, and the diagnostics say so."""
-    add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port)
+    add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port)
     seen = listen()
     assert spin_until(lambda: bool(seen.diagnostics), 3.0)
     assert seen.diag()["position_publishers"] == "1"

@@ -38,17 +38,18 @@ MESSAGES = [
 ]
 
 
-def encode(msg: rp.Message, keys: rp.Keys = KEYS) -> bytes:
-    return rp.encode(msg, keys, keys.session(0x1111, 0x2222))
+def encode(msg: rp.Message, keys: rp.Keys = KEYS, session: object = None) -> bytes:
+    """Tagged with `keys`, session types with `session` (default: SESSION's nonces)."""
+    return rp.encode(msg, keys, session or keys.session(0x1111, 0x2222))  # type: ignore[arg-type]
 
 
 def decode(data: bytes | bytearray | memoryview) -> rp.Message:
     return rp.decode(data, KEYS, SESSION)
 
 
-def _retag(data: bytes | bytearray) -> bytes:
+def _retag(data: bytes | bytearray, session: object = None) -> bytes:
     """Replace the trailing tag so a mutation authenticates (a key holder's mistake)."""
-    return rp.seal(bytes(data[:-rp.TAG_SIZE]), KEYS, SESSION)
+    return rp.seal(bytes(data[:-rp.TAG_SIZE]), KEYS, session or SESSION)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: type(m).__name__)
@@ -135,10 +136,11 @@ RIG_HELLO = encode(MESSAGES[4])
 HOST_HELLO = encode(MESSAGES[5])
 
 
-def _with(data: bytes, offset: int, fmt: str, value: object, fix_tag: bool = True) -> bytes:
+def _with(data: bytes, offset: int, fmt: str, value: object, fix_tag: bool = True,
+          session: object = None) -> bytes:
     buf = bytearray(data)
     struct.pack_into(fmt, buf, offset, value)
-    return _retag(buf) if fix_tag else bytes(buf)
+    return _retag(buf, session) if fix_tag else bytes(buf)
 
 
 @pytest.mark.parametrize(("data", "error", "text"), [
@@ -342,16 +344,17 @@ mutations = st.builds(
     st.lists(st.binary(max_size=200), max_size=4), st.integers(0, 255), st.binary(max_size=100))
 
 
-def mutants(m: Mutations, seq: int | None = None) -> list[bytes]:
+def mutants(m: Mutations, seq: int | None = None, session: object = None) -> list[bytes]:
     """The valid datagram, and every single-position mutation of it of each kind.
 
     Drawing the kind and position per datagram through hypothesis costs ~2 ms each;
     sweeping positions keeps 10^4 datagrams within seconds and still covers every byte.
     With `seq`, the message carries that sequence number and no mutation behind a valid
-    CRC touches it, so a live receiver sees a plausible stream.
+    tag touches it, so a live receiver sees a plausible stream; `session` is the session
+    MAC state to tag with (default SESSION).
     """
     msg = m.msg if seq is None else m.msg._replace(seq=seq)
-    data = encode(msg)
+    data = encode(msg, KEYS, session)
     n = len(data)
     out = [data, data + m.tail, *m.raw, encode(msg, OTHER_KEYS)]  # ..., a forgery
     for pos in range(n):
@@ -364,11 +367,11 @@ def mutants(m: Mutations, seq: int | None = None) -> list[bytes]:
             continue
         buf = bytearray(data)
         buf[pos] = m.byte
-        out.append(_retag(buf))
+        out.append(_retag(buf, session))
     for pos in range(rp.HEADER_SIZE, n - rp.TAG_SIZE - 7):  # a non-finite double anywhere
-        out.append(_with(data, pos, "<d", m.bad_float))
+        out.append(_with(data, pos, "<d", m.bad_float, session=session))
     body = rp.HEADER.pack(rp.MAGIC, rp.VERSION, m.header_type, 0, 0, 0)
-    out.append(rp.seal(body + m.header_payload, KEYS, SESSION))
+    out.append(rp.seal(body + m.header_payload, KEYS, session or SESSION))  # type: ignore[arg-type]
     return out
 
 

@@ -100,6 +100,14 @@ def _address(name: str, default: str, description: str) -> AddressSpec:
     return AddressSpec(name, "", description, default)
 
 
+@dataclasses.dataclass(frozen=True)
+class TextSpec(ParamSpec):
+    """Any string (a path, a node name): checked where it is used, with its own error."""
+
+    def range_text(self) -> str:
+        return "a string"
+
+
 BRIDGE_PARAMS = ParamTable((
     _address("bind_address", "127.0.0.1",
              "address the bridge listens on (loopback by default: a rig needs it set)"),
@@ -115,12 +123,12 @@ BRIDGE_PARAMS = ParamTable((
     spec("hello_interval", "s", 1.0, 0.01, 60.0, "period of the HELLO to the rig"),
     spec("max_batch", "", 256, 1, 100000,
          "datagrams read per wake-up, so a flood cannot starve the command path"),
-    spec("key_file", "", "", None, None,
-         f"the pre-shared rig key (64 hex digits, mode 0600; '' = {rp.DEFAULT_KEY_FILE}); "
-         "make one with `rig_emulator --make-key PATH`"),
-    spec("command_publisher", "", "/controller", None, None,
-         "the only node allowed to publish the command topic (fully qualified name); any "
-         "other publisher latches the e-stop; '' = no check"),
+    TextSpec("key_file", "",
+             f"the pre-shared rig key (64 hex digits, mode 0600; '' = {rp.DEFAULT_KEY_FILE});"
+             " make one with `rig_emulator --make-key PATH`", ""),
+    TextSpec("command_publisher", "",
+             "the only node allowed to publish the command topic (fully qualified name); "
+             "any other publisher latches the e-stop; '' = no check", "/controller"),
 ))
 PACK_CURRENT = wire.codec(CoilCurrent).pack
 PACK_POSITION = wire.codec(PositionMeasurement).pack
@@ -167,7 +175,7 @@ class BridgeNode(LoopNode):
         self.held_commands = 0  # not forwarded: e-stopped
         self.foreign_commands = 0  # not forwarded: an unexpected publisher on the topic
         self.foreign = ""  # publisher_problem() of the command topic
-        self._publishers = -1  # command publisher count at the last check
+        self._command_pubs = -1  # command publisher count at the last check
         try:
             self.link = RigLink(self._link_config(), keys, on_state=self._on_link_state)
         except OSError as exc:
@@ -323,7 +331,7 @@ class BridgeNode(LoopNode):
                             f"{self.period_ns} ns")
         text = "; ".join(problems)
         self.note("hello", text, f"rig HELLO: {text}" if text else
-                  f"rig HELLO: session {h.session:#x}, u_max {h.u_max:g} V, gap "
+                  f"rig HELLO: nonce {h.nonce:#x}, u_max {h.u_max:g} V, gap "
                   f"[{h.x_lo:g}, {h.x_hi:g}] m", WARN if text else OK)
 
     def _on_link_state(self, old: LinkState, new: LinkState) -> None:
@@ -433,12 +441,12 @@ class BridgeNode(LoopNode):
         """Who publishes the command topic, checked when the matched count changes."""
         expected = str(self.values["command_publisher"])
         n = self.command_in.get_publisher_count()  # type: ignore[attr-defined]
-        if n == self._publishers or not expected:
+        if n == self._command_pubs or not expected:
             return
         names = [fqn(i.node_namespace, i.node_name)
                  for i in self.get_publishers_info_by_topic(COMMAND)]
         # Graph and matching can disagree for a moment: look again next time then.
-        self._publishers = n if len(names) == n else -1
+        self._command_pubs = n if len(names) == n else -1
         problem = publisher_problem(names, expected)
         if problem != self.foreign:
             self.note("command_publishers", problem, problem or
