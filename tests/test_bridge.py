@@ -32,7 +32,8 @@ from msbs_bringup.simulator import settings as sim_settings
 from msbs_bringup.simulator import simulate
 from msbs_controller.controller_node import ControllerNode
 from msbs_estimator.estimator_node import EstimatorNode
-from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement
+from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement, \
+    SafetyState
 from msbs_plant import rig_protocol as rp
 from msbs_plant.bridge_node import BridgeNode
 from msbs_plant.graph import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE, make_executor, \
@@ -42,6 +43,7 @@ from msbs_plant.plant import Plant
 from msbs_plant.rig_emulator import TABLE as RIG_TABLE
 from msbs_plant.rig_emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
 from msbs_plant.rig_link import DROP_REASONS, LinkState
+from msbs_plant.safety import SAFETY, safety_qos
 from msbs_plant.sensors import CcdSensor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -130,6 +132,17 @@ def add_node(ros_context: Any, executor: Any) -> Iterator[Callable[..., Any]]:
         executor.add_node(node)
         return node
 
+    def remove(node: Any) -> None:
+        """Destroy one node now (a process that dies), not at the end of the test. The
+        EventsExecutor may still hold events of a removed node: spin them off first."""
+        nodes.remove(node)
+        executor.remove_node(node)
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        node.destroy_node()
+
+    factory.remove = remove  # type: ignore[attr-defined]
     yield factory
     for node in reversed(nodes):
         executor.remove_node(node)
@@ -482,6 +495,136 @@ def test_commands_never_exceed_u_max_and_bad_ones_go_out_as_zero(
         fake_rig.send_raw(rp.seal(hello[:46] + struct.pack("<d", u) + hello[54:-16], KEYS))
     assert spin_until(lambda: bridge.link.counters.bad_value == 2, 5.0)
     assert bridge.link.u_max == 30.0 and sent(10.0).voltage == 10.0
+
+
+def node_named(executor: Any, name: str) -> Any:
+    return next(n for n in executor.get_nodes() if n.get_name() == name)
+
+
+def test_a_restarted_controller_comes_up_stopped_while_the_bridge_is_stopped(
+        graph: Callable[..., Graph], add_node: Any, executor: Any,
+        listen: Callable[..., Listener], spin_until: Callable[..., bool]) -> None:
+    """Issue 12: the latch lived only in the controller process and was lost when it
+    restarted. Now the bridge holds it, the rig holds the stop, and a controller started
+    while the bridge is latched comes up e-stopped; only /plant/rearm clears the chain."""
+    values = sim_settings("paper-sim", "square", "dfcf")
+    seen = listen(STATE, COMMAND)
+    g = graph(values)
+    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
+    assert seen.call(spin_until, "/plant/estop").success
+    add_node.remove(node_named(executor, "controller"))  # the controller process dies
+    k_gone = g.bridge.link.last_step
+    # No controller: the bridge answers every sample itself, 0 V and ESTOP; the rig holds.
+    assert spin_until(lambda: g.bridge.link.last_step >= k_gone + 100, 30.0)
+    assert g.emu.estop and g.emu.cmd is not None and g.emu.cmd.flags & rp.CMD_ESTOP
+    ctl = add_node(ControllerNode, **params_for(ControllerNode, values, lockstep=True))
+    assert spin_until(lambda: ctl.bridge_estopped and ctl.ctl.estopped, 5.0)  # at once
+    n = len(seen.command)
+    assert spin_until(lambda: len(seen.command) >= n + 20, 30.0)
+    after = seen.command[n:]
+    assert all(c.status == CoilCommand.STATUS_ESTOP and c.voltage == 0.0 for c in after)
+    r = seen.call(spin_until, "/controller/rearm")
+    assert not r.success and "/plant/rearm" in r.message and ctl.ctl.estopped
+    r = seen.call(spin_until, "/plant/rearm")
+    assert r.success, r.message
+    k = g.bridge.link.last_step
+    assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k), 10.0)
+    assert not ctl.ctl.estopped and not g.emu.estop and not g.bridge.link.estopped
+
+
+def test_the_controllers_estop_reaches_the_rig_and_rearm_is_at_the_bridge(
+        graph: Callable[..., Graph], listen: Callable[..., Listener],
+        spin_until: Callable[..., bool]) -> None:
+    values = sim_settings("paper-sim", "square", "dfcf")
+    seen = listen(STATE)
+    g = graph(values)
+    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
+    assert seen.call(spin_until, "/controller/estop").success
+    assert spin_until(lambda: g.bridge.link.estopped and g.emu.estop, 5.0)
+    assert g.bridge.link.estop_reason == "the controller's e-stop"
+    safety: list[Any] = []
+    seen.node.create_subscription(SafetyState, SAFETY, safety.append, safety_qos())
+    assert spin_until(lambda: bool(safety) and safety[-1].estopped, 5.0)  # late: still got it
+    assert safety[-1].reason == "the controller's e-stop"
+    r = seen.call(spin_until, "/controller/rearm")
+    assert not r.success and "bridge holds the e-stop" in r.message
+    r = seen.call(spin_until, "/plant/rearm")
+    assert r.success, r.message
+    assert spin_until(lambda: not safety[-1].estopped, 5.0)
+    k = g.bridge.link.last_step
+    assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k), 10.0)
+    assert not g.emu.estop and not g.bridge.link.estopped
+
+
+def test_rearm_is_refused_while_an_input_is_invalid(
+        add_node: Callable[..., Any], fake_rig: FakeRig, listen: Callable[..., Listener],
+        spin_until: Callable[..., bool]) -> None:
+    """Refused, naming why, while no controller answers, while the rig reports its own
+    e-stop, while the link is stale; meanwhile each sample is answered with ESTOP."""
+    bridge = add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port,
+                      sample_timeout=0.3)
+    shake_hands(fake_rig, bridge, spin_until)
+    seen = listen()
+    fake_rig.sample(1)
+    assert spin_until(lambda: bridge.link.state is LinkState.OK, 5.0)
+    assert seen.call(spin_until, "/plant/estop").success
+    r = seen.call(spin_until, "/plant/rearm")
+    assert not r.success and "no command from the controller yet" in r.message
+    for k in range(2, 6):
+        fake_rig.sample(k, status=rp.ST_ESTOP | rp.ST_LOCAL_ESTOP)
+    cmds: list[rp.Command] = []
+    assert spin_until(lambda: bool(cmds.extend(commands_for(fake_rig, 0.01)))
+                      or {c.step for c in cmds} >= {2, 3, 4, 5}, 5.0)
+    assert all(c.flags == rp.CMD_ESTOP and c.voltage == 0.0 for c in cmds)
+    r = seen.call(spin_until, "/plant/rearm")
+    assert not r.success and "its own e-stop (local_estop)" in r.message
+    assert spin_until(lambda: bridge.link.state is LinkState.STALE, 5.0)
+    r = seen.call(spin_until, "/plant/rearm")
+    assert not r.success and "link stale" in r.message
+    assert bridge.link.estopped and bridge.link.counters.rig_estops == 0  # host asked first
+
+
+def test_a_command_from_an_unexpected_publisher_latches_and_is_not_forwarded(
+        add_node: Callable[..., Any], fake_rig: FakeRig, listen: Callable[..., Listener],
+        spin_until: Callable[..., bool]) -> None:
+    """Without DDS Security anyone on the domain can publish the command topic. The
+    bridge checks who publishes it (node names from discovery: a stray publisher, not a
+    determined one), latches and forwards nothing while someone else does."""
+    bridge = add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port,
+                      sample_timeout=10.0)
+    shake_hands(fake_rig, bridge, spin_until)
+    seen = listen()
+    fake_rig.sample(7)
+    assert spin_until(lambda: bridge.link.state is LinkState.OK, 5.0)
+    pub = add_node("intruder").create_publisher(CoilCommand, COMMAND, 10)
+    assert spin_until(lambda: pub.get_subscription_count() >= 1, 5.0)
+    cmds: list[rp.Command] = []
+
+    def published() -> bool:
+        pub.publish(CoilCommand(sample_index=7, voltage=80.0))
+        cmds.extend(commands_for(fake_rig, 0.01))
+        return bridge.foreign_commands > 0
+
+    assert spin_until(published, 5.0)
+    assert bridge.link.estopped and "unexpected publisher(s) on the command topic: /intruder" \
+        in bridge.link.estop_reason
+    cmds.extend(commands_for(fake_rig, 0.05))
+    assert cmds and all(c.voltage == 0.0 and c.flags == rp.CMD_ESTOP for c in cmds)
+    r = seen.call(spin_until, "/plant/rearm")
+    assert not r.success and "/intruder" in r.message
+    assert spin_until(lambda: seen.diag().get("command_publishers", "").startswith(
+        "unexpected publisher"), 5.0)
+
+
+def test_a_missing_or_unsafe_key_file_is_refused(add_node: Callable[..., Any],
+                                                 tmp_path: Path) -> None:
+    with pytest.raises(ParamError, match="key_file: rig key file .* does not exist: generate"):
+        add_node(BridgeNode, key_file=str(tmp_path / "none.key"), bind_port=0)
+    loose = tmp_path / "loose.key"
+    loose.write_text(KEY.hex())
+    loose.chmod(0o644)
+    with pytest.raises(ParamError, match="mode 0644.*chmod 600"):
+        add_node(BridgeNode, key_file=str(loose), bind_port=0)
 
 
 def test_bad_start_up_parameters_are_refused_naming_them(

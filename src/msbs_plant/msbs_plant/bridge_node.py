@@ -70,9 +70,10 @@ LOCKSTEP_TICK = 0.01  # [s] reader wake-up when no datagram comes, lockstep
 LOOP = {CURRENT: (1, 2), POSITION: (1, 2), ESTIMATE: (1, 1), COMMAND: (1, 1)}
 SETTLE_S = 0.25  # as plant_sim: endpoints between the other nodes may still be matching
 LOOP_CHECK_S = 0.02
-# A re-arm needs a controller answering: its last command no more than this many samples
-# behind the rig's newest.
-REARM_COMMAND_LAG = 20
+# A re-arm needs a controller answering: a command from it within this long (steady
+# clock). Wall time, not steps: in lockstep a latched bridge answers the rig itself, so
+# the rig runs ahead of a controller that is alive and well.
+REARM_COMMAND_AGE_S = 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,6 +172,7 @@ class BridgeNode(LoopNode):
         self.safety_out = self.create_publisher(SafetyState, SAFETY, safety_qos())
         self._safety: tuple[object, ...] | None = None
         self.cmd_step = -1  # sample_index of the last command from the controller
+        self.cmd_rx_ns = 0  # steady clock at its arrival
         self.cmd_status = -1  # its status (CoilCommand.STATUS_*)
         self.held_commands = 0  # not forwarded: e-stopped
         self.foreign_commands = 0  # not forwarded: an unexpected publisher on the topic
@@ -361,6 +363,7 @@ class BridgeNode(LoopNode):
                 self._publish_safety()
                 return
             prev, self.cmd_status, self.cmd_step = self.cmd_status, msg.status, msg.sample_index
+            self.cmd_rx_ns = time.monotonic_ns()
             if msg.status == CoilCommand.STATUS_ESTOP and prev != CoilCommand.STATUS_ESTOP \
                     and not link.estopped:
                 link.estop("the controller's e-stop")
@@ -408,10 +411,10 @@ class BridgeNode(LoopNode):
             return self.foreign
         if self.cmd_step < 0:
             return "no command from the controller yet: is it running?"
-        lag = link.last_step - self.cmd_step
-        if lag > REARM_COMMAND_LAG:
-            return (f"the controller's last command answers step {self.cmd_step}, {lag} "
-                    "samples behind the rig: is it running?")
+        age = (time.monotonic_ns() - self.cmd_rx_ns) / 1e9
+        if age > REARM_COMMAND_AGE_S:
+            return (f"no command from the controller for {age:.1f} s (last for step "
+                    f"{self.cmd_step}): is it running?")
         if self.cmd_status in (CoilCommand.STATUS_STALE_INPUT, CoilCommand.STATUS_INVALID_INPUT):
             return "the controller reports stale or invalid input (safe output)"
         return None
