@@ -514,15 +514,19 @@ def test_a_restarted_controller_comes_up_stopped_while_the_bridge_is_stopped(
     assert seen.call(spin_until, "/plant/estop").success
     add_node.remove(node_named(executor, "controller"))  # the controller process dies
     k_gone = g.bridge.link.last_step
-    # No controller: the bridge answers every sample itself, 0 V and ESTOP; the rig holds.
-    assert spin_until(lambda: g.bridge.link.last_step >= k_gone + 100, 30.0)
+    # No controller: the rig times out each lockstep step with 0 V; it holds its latch.
+    assert spin_until(lambda: g.bridge.link.last_step >= k_gone + 3, 30.0)
     assert g.emu.estop and g.emu.cmd is not None and g.emu.cmd.flags & rp.CMD_ESTOP
     ctl = add_node(ControllerNode, **params_for(ControllerNode, values, lockstep=True))
     assert spin_until(lambda: ctl.bridge_estopped and ctl.ctl.estopped, 5.0)  # at once
+    # Its very first answers may go out before the latched state reached it (discovery
+    # order); the bridge sends each as 0 V with ESTOP, and soon the controller itself
+    # commands nothing.
     n = len(seen.command)
-    assert spin_until(lambda: len(seen.command) >= n + 20, 30.0)
-    after = seen.command[n:]
+    assert spin_until(lambda: len(seen.command) >= n + 30, 30.0)
+    after = seen.command[-10:]
     assert all(c.status == CoilCommand.STATUS_ESTOP and c.voltage == 0.0 for c in after)
+    assert g.emu.estop and all(s.voltage == 0.0 for s in seen.state if s.step > k_gone + 2)
     r = seen.call(spin_until, "/controller/rearm")
     assert not r.success and "/plant/rearm" in r.message and ctl.ctl.estopped
     r = seen.call(spin_until, "/plant/rearm")

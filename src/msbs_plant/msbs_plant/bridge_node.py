@@ -14,8 +14,10 @@ The link is authenticated with the pre-shared key in `key_file` (docs/rig-protoc
 E-stop chain (docs/bridge.md): the bridge's latch is the one that reaches the coil. It
 latches on `~/estop`, on an e-stop the rig reports, on the controller's own e-stop (a
 command whose status turns ESTOP) and on an unexpected publisher of the command topic.
-While latched it answers every sample itself with 0 V and ESTOP, which the rig holds,
-forwards no controller command, and publishes the latch on /msbs/safety
+While latched every COMMAND is 0 V with ESTOP, which the rig latches and holds; in real
+time the bridge answers every sample itself and forwards no controller command (in
+lockstep the controller's commands, turned into ESTOP, pace the rig). It publishes the
+latch on /msbs/safety
 (TRANSIENT_LOCAL), so a controller started later comes up stopped. `~/rearm` is refused
 while an input is invalid: the link is not OK, the rig's sample is invalid or reports
 its own e-stop, no controller answers, or it reports invalid input.
@@ -267,7 +269,10 @@ class BridgeNode(LoopNode):
         for s in link.poll():
             if self.running:
                 self._publish(s)
-                if link.estopped:  # the bridge answers: 0 V and ESTOP, held by the rig
+                if link.estopped and not self.lockstep:
+                    # The bridge answers, 0 V and ESTOP, controller or not. (Lockstep: the
+                    # controller's commands, sent as ESTOP, pace the rig; without one the
+                    # rig times out each step with 0 V, and it holds its latch.)
                     self._sent(link.send_command(s.step, 0.0))
             else:
                 self.held += 1
@@ -369,7 +374,7 @@ class BridgeNode(LoopNode):
                 link.estop("the controller's e-stop")
                 self.note("estop", "latched", "e-stop latched by the controller's e-stop: 0 V "
                                               "until /plant/rearm", ERROR)
-            if link.estopped:
+            if link.estopped and not self.lockstep:
                 self.held_commands += 1  # the reader answers the samples with ESTOP
                 self._publish_safety()
                 return
