@@ -1,6 +1,7 @@
 """Cost per datagram of the authenticated rig protocol (version 2) against the 2 kHz budget.
 
-Times, in this process, with timeit (best of 7 repeats):
+Times, in this process, with timeit: every function once per round, 40 rounds, the best
+round of each (interleaved, so a load spike on a shared machine hits all alike):
 - decode of a SAMPLE and encode of a COMMAND (rig_protocol, session key), and the host's
   per-sample path without sockets: decode + Endpoint.receive (handshake and sequence
   window) + encode of the answering COMMAND;
@@ -38,9 +39,18 @@ from msbs_plant import rig_session as rs  # noqa: E402
 PERIOD_US = 500.0
 
 
-def best_us(fn: object, number: int) -> float:
-    """Best of 7 repeats of `number` calls, in microseconds per call."""
-    return min(timeit.repeat(fn, number=number, repeat=7)) / number * 1e6  # type: ignore[arg-type]
+ROUNDS = 40
+
+
+def best_us(funcs: dict[str, object], number: int) -> dict[str, float]:
+    """Microseconds per call of each function: the best of ROUNDS interleaved rounds of
+    `number` calls."""
+    best = dict.fromkeys(funcs, float("inf"))
+    for _ in range(ROUNDS):
+        for name, fn in funcs.items():
+            t = timeit.timeit(fn, number=number)  # type: ignore[arg-type]
+            best[name] = min(best[name], t / number * 1e6)
+    return best
 
 
 def load_baseline(path: str) -> ModuleType:
@@ -53,7 +63,7 @@ def load_baseline(path: str) -> ModuleType:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--number", type=int, default=50_000, help="calls per repeat")
+    ap.add_argument("--number", type=int, default=5_000, help="calls per round")
     ap.add_argument("--baseline", help="a version 1 rig_protocol.py to compare with")
     args = ap.parse_args()
     n = args.number
@@ -71,9 +81,10 @@ def main() -> int:
     mac = host.mac
     assert mac is not None
 
-    r: dict[str, float] = {}
-    r["decode_sample_us"] = best_us(lambda: rp.decode(data, keys, mac), n)
-    r["encode_command_us"] = best_us(lambda: rp.encode(command, keys, mac), n)
+    funcs: dict[str, object] = {
+        "decode_sample_us": lambda: rp.decode(data, keys, mac),
+        "encode_command_us": lambda: rp.encode(command, keys, mac),
+    }
     seq = [100]
 
     def per_sample() -> None:
@@ -82,8 +93,8 @@ def main() -> int:
         host.receive(msg, seq[0] * 125_000)
         host.encode(command)
 
-    # Includes the rig's encode of the sample (to get a fresh sequence number): subtract it.
-    r["host_path_us"] = best_us(per_sample, n) - best_us(lambda: rig.encode(sample), n)
+    funcs["_host_path_and_rig_encode"] = per_sample
+    funcs["_rig_encode"] = lambda: rig.encode(sample)
 
     body = data[:-rp.TAG_SIZE]
     key = os.urandom(32)
@@ -105,20 +116,24 @@ def main() -> int:
         return o.digest()[:16]
 
     assert hmac_pre() == hmac.digest(key, body, "sha256")[:16]
-    r["tag_blake2s_us"] = best_us(blake, n)
-    r["tag_hmac_sha256_us"] = best_us(lambda: hmac.digest(key, body, "sha256"), n)
-    r["tag_hmac_sha256_precomputed_us"] = best_us(hmac_pre, n)
-    r["crc32_us"] = best_us(lambda: zlib.crc32(body), n)
+    funcs["tag_blake2s_us"] = blake
+    funcs["tag_hmac_sha256_us"] = lambda: hmac.digest(key, body, "sha256")
+    funcs["tag_hmac_sha256_precomputed_us"] = hmac_pre
+    funcs["crc32_us"] = lambda: zlib.crc32(body)
 
     if args.baseline:
         v1 = load_baseline(args.baseline)
         d1 = v1.encode(v1.Sample(12, 0.156, -3.5, 42.0, 11, 0, 7, 123456789))
         c1 = v1.Command(12, -9.5, 8, 555, v1.CMD_ENABLE)
-        r["v1_decode_sample_us"] = best_us(lambda: v1.decode(d1), n)
-        r["v1_encode_command_us"] = best_us(lambda: v1.encode(c1), n)
+        funcs["v1_decode_sample_us"] = lambda: v1.decode(d1)
+        funcs["v1_encode_command_us"] = lambda: v1.encode(c1)
 
-    print(f"rig codec, {n} calls x 7 repeats, best; load {os.getloadavg()[0]:.2f} "
-          f"on {os.cpu_count()} CPUs")
+    load = os.getloadavg()[0]
+    r = best_us(funcs, n)
+    # The per-sample path includes the rig's encode (for a fresh sequence number).
+    r["host_path_us"] = r.pop("_host_path_and_rig_encode") - r.pop("_rig_encode")
+    print(f"rig codec, {n} calls x {ROUNDS} interleaved rounds, best; load {load:.2f} -> "
+          f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     for k, v in r.items():
         print(f"  {k:34s} {v:7.3f} us")
     print(f"  tag: BLAKE2s / HMAC-SHA256 = {r['tag_blake2s_us'] / r['tag_hmac_sha256_us']:.2f}"
@@ -130,7 +145,7 @@ def main() -> int:
     share = r["host_path_us"] / PERIOD_US
     print(f"  host per-sample path {r['host_path_us']:.2f} us = {share * 100:.2f} % of the "
           f"{PERIOD_US:g} us period")
-    write("bench_rig_codec", {"number": n, "load": os.getloadavg()[0], "results_us": r,
+    write("bench_rig_codec", {"number": n, "rounds": ROUNDS, "load": load, "results_us": r,
                               "period_share": share})
     return 0
 
