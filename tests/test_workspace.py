@@ -199,7 +199,11 @@ def test_message_round_trips_through_rclpy(name: str, make_node: Any, spin_until
     assert got == sent
 
 
-@pytest.mark.parametrize("name", MESSAGE_NAMES)
+# The messages that carry measurements or commands (floats); SafetyState carries none.
+FLOAT_MESSAGE_NAMES = [n for n in MESSAGE_NAMES if n != "SafetyState"]
+
+
+@pytest.mark.parametrize("name", FLOAT_MESSAGE_NAMES)
 def test_non_finite_floats_survive_the_wire(name: str, make_node: Any, spin_until: Any) -> None:
     # Invalid samples carry NaN (see the .msg comments): it must reach subscribers as NaN.
     msg_type = getattr(importlib.import_module("msbs_interfaces.msg"), name)
