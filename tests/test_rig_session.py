@@ -133,6 +133,7 @@ def test_memory_of_past_sessions_is_bounded(monkeypatch: pytest.MonkeyPatch) -> 
 KINDS = ("genuine", "replay", "reorder", "truncate", "flip", "forged", "wrong_session",
          "far_future", "random", "tail")
 WEIGHTS = (40, 10, 8, 8, 8, 8, 5, 5, 4, 4)
+CUM_WEIGHTS = tuple(sum(WEIGHTS[:i + 1]) for i in range(len(WEIGHTS)))
 
 
 def test_stream_fuzz_100k_nothing_without_the_key_is_accepted() -> None:
@@ -147,6 +148,8 @@ def test_stream_fuzz_100k_nothing_without_the_key_is_accepted() -> None:
     r = rig(rng.getrandbits(64) | 1)
     shake(h, r, w)
     hellos = [w.hello(r)]  # one HELLO per rig session, recorded for replay
+    forger = rs.Endpoint(OTHER_KEYS, rp.ROLE_RIG, (rp.Command,), RATE, 1)
+    wrong = KEYS.session(r.nonce ^ 1, h.nonce)
     counts: Counter[str] = Counter()
     sent_by_kind: Counter[str] = Counter()
     genuine: set[bytes] = set()  # what the rig made in the current session (sent or not)
@@ -168,7 +171,8 @@ def test_stream_fuzz_100k_nothing_without_the_key_is_accepted() -> None:
             recorded.extend(hellos)
             genuine.clear()
             last_seq = -1
-        kind = rng.choices(KINDS, WEIGHTS)[0]
+            wrong = KEYS.session(r.nonce ^ 1, h.nonce)
+        kind = rng.choices(KINDS, cum_weights=CUM_WEIGHTS)[0]
         step += 1
         fresh = w.sample(r, step)
         recorded.append(fresh)
@@ -189,15 +193,15 @@ def test_stream_fuzz_100k_nothing_without_the_key_is_accepted() -> None:
             buf = bytearray(fresh)
             buf[rng.randrange(len(buf))] ^= rng.randint(1, 255)
             data = bytes(buf)
-        elif kind == "forged":
-            other = rs.Endpoint(OTHER_KEYS, rp.ROLE_RIG, (rp.Command,), RATE, r.nonce)
-            other.receive(rp.Hello(h.nonce, r.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0, 0.0,
-                                   0.0, 0.0), 0)
-            data = rng.choice([other.encode(rp.Sample(step, 0.1, 0.0, 0.0, 0, 0, i)),
-                               other.encode(other.hello(0, 500_000, 1, 110.0, 50.0, 0.0, 0.3))])
-        elif kind == "wrong_session":
-            mac = KEYS.session(r.nonce ^ 1, h.nonce)
-            data = rp.encode(rp.Sample(step, 0.1, 0.0, 0.0, 0, 0, i), KEYS, mac)
+        elif kind == "forged":  # the same nonces, another key
+            if forger.nonce != r.nonce:
+                forger = rs.Endpoint(OTHER_KEYS, rp.ROLE_RIG, (rp.Command,), RATE, r.nonce)
+                forger.receive(rp.Hello(h.nonce, r.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0,
+                                        0.0, 0.0, 0.0), 0)
+            data = (forger.encode(rp.Sample(step, 0.1, 0.0, 0.0, 0, 0, i)) if i % 2 else
+                    forger.encode(forger.hello(0, 500_000, 1, 110.0, 50.0, 0.0, 0.3)))
+        elif kind == "wrong_session":  # the right key, a session that is not this one
+            data = rp.encode(rp.Sample(step, 0.1, 0.0, 0.0, 0, 0, i), KEYS, wrong)
         elif kind == "far_future":
             data = w.sample(r, step, seq=(w.seq[id(r)] + 2**30) & rp.U32)
         elif kind == "random":
