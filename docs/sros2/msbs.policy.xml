@@ -12,10 +12,11 @@
     <enclave path="/msbs/plant">
       <profiles>
         <profile ns="/" node="plant">
-          <!-- every rclpy node: logging, parameters, diagnostics -->
+          <!-- every rclpy node: logging, parameters, diagnostics, start-up readiness -->
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/diagnostics</topic>
+            <topic>/msbs/graph/readiness</topic>
           </topics>
           <topics publish="ALLOW" subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -48,10 +49,11 @@
     <enclave path="/msbs/disturbance_estimator">
       <profiles>
         <profile ns="/" node="disturbance_estimator">
-          <!-- every rclpy node: logging, parameters, diagnostics -->
+          <!-- every rclpy node: logging, parameters, diagnostics, start-up readiness -->
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/diagnostics</topic>
+            <topic>/msbs/graph/readiness</topic>
           </topics>
           <topics publish="ALLOW" subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -86,10 +88,11 @@
     <enclave path="/msbs/controller">
       <profiles>
         <profile ns="/" node="controller">
-          <!-- every rclpy node: logging, parameters, diagnostics -->
+          <!-- every rclpy node: logging, parameters, diagnostics, start-up readiness -->
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/diagnostics</topic>
+            <topic>/msbs/graph/readiness</topic>
           </topics>
           <topics publish="ALLOW" subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -131,10 +134,11 @@
     <enclave path="/msbs/recorder">
       <profiles>
         <profile ns="/" node="recorder">
-          <!-- every rclpy node: logging, parameters, diagnostics -->
+          <!-- every rclpy node: logging, parameters, diagnostics, start-up readiness -->
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/diagnostics</topic>
+            <topic>/msbs/graph/readiness</topic>
           </topics>
           <topics publish="ALLOW" subscribe="ALLOW">
             <topic>/parameter_events</topic>
