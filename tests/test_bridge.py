@@ -13,6 +13,7 @@ import os
 import select
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -31,7 +32,8 @@ from msbs_bringup.simulator import settings as sim_settings
 from msbs_bringup.simulator import simulate
 from msbs_controller.controller_node import ControllerNode
 from msbs_estimator.estimator_node import EstimatorNode
-from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement
+from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement, \
+    SafetyState
 from msbs_plant import rig_protocol as rp
 from msbs_plant.bridge_node import BridgeNode
 from msbs_plant.graph import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE, make_executor, \
@@ -41,16 +43,28 @@ from msbs_plant.plant import Plant
 from msbs_plant.rig_emulator import TABLE as RIG_TABLE
 from msbs_plant.rig_emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
 from msbs_plant.rig_link import DROP_REASONS, LinkState
+from msbs_plant.safety import SAFETY, safety_qos
 from msbs_plant.sensors import CcdSensor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 from test_rig_link import FakeRig, ReferenceModel
-from test_rig_protocol import Mutations, mutants, mutations
+from test_rig_protocol import KEY, KEYS, Mutations, mutants, mutations
 
 DECODE_REASONS = ("truncated", "oversized", "bad_magic", "bad_version", "bad_type",
-                  "bad_checksum", "bad_value")
+                  "no_session", "bad_tag", "bad_value")
+KEY_FILE = ""  # set by the key_file fixture: KEY as an operator keeps it
+
+
+@pytest.fixture(autouse=True, scope="module")
+def key_file(tmp_path_factory: pytest.TempPathFactory) -> str:
+    global KEY_FILE
+    path = tmp_path_factory.mktemp("key") / "rig.key"
+    path.write_text(KEY.hex() + "\n")
+    path.chmod(0o600)
+    KEY_FILE = str(path)
+    return KEY_FILE
 
 
 # -- the rig side, instrumented -------------------------------------------------------------
@@ -81,7 +95,7 @@ class RecordingCcd(CcdSensor):
 
 def rig(values: dict, **kw: Any) -> tuple[RigEmulator, list[str]]:
     lines: list[str] = []
-    cfg = EmulatorConfig(preset=str(values["preset"]), port=0, host_port=9,
+    cfg = EmulatorConfig(preset=str(values["preset"]), port=0, host_port=9, key=KEY,
                          overrides={k: v for k, v in values.items() if k in RIG_TABLE}, **kw)
     emu = RigEmulator(cfg, log=lines.append)
     emu.plant = RecordingPlant(emu.p)
@@ -118,6 +132,17 @@ def add_node(ros_context: Any, executor: Any) -> Iterator[Callable[..., Any]]:
         executor.add_node(node)
         return node
 
+    def remove(node: Any) -> None:
+        """Destroy one node now (a process that dies), not at the end of the test. The
+        EventsExecutor may still hold events of a removed node: spin them off first."""
+        nodes.remove(node)
+        executor.remove_node(node)
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        node.destroy_node()
+
+    factory.remove = remove  # type: ignore[attr-defined]
     yield factory
     for node in reversed(nodes):
         executor.remove_node(node)
@@ -213,7 +238,8 @@ def graph(add_node: Callable[..., Any]) -> Iterator[Callable[..., Graph]]:
     def factory(values: dict, duration: float | None = None,
                 bridge_params: dict | None = None, **emu_kw: Any) -> Graph:
         emu, lines = rig(values, mode="lockstep", **emu_kw)
-        bridge = add_node(BridgeNode, **params_for(BridgeNode, values, lockstep=True,
+        bridge = add_node(BridgeNode, key_file=KEY_FILE,
+                          **params_for(BridgeNode, values, lockstep=True,
                                                    bind_port=0, rig_port=emu.address[1],
                                                    **(bridge_params or {})))
         emu.set_host(*bridge.link.address)
@@ -277,7 +303,7 @@ def test_silence_commands_zero_flags_stale_then_recovers(
     g = graph(values)
     emu, bridge = g.emu, g.bridge
     assert spin_until(lambda: len(seen.position) >= 200, 30.0)
-    send_fault(FaultConfig(silence_s=1.0), "127.0.0.1", emu.address[1])
+    send_fault(FaultConfig(silence_s=1.0), "127.0.0.1", emu.address[1], KEYS)
 
     # Within sample_timeout (auto in lockstep: 0.5 s) the link is stale, flagged on
     # /diagnostics at once, and every command the rig gets is 0 V without ENABLE.
@@ -351,7 +377,7 @@ def test_each_injected_fault_is_counted_and_never_published(
     values = {**sim_settings("paper-sim", "none", "pid"), "control_period": period}
     faults = FaultConfig(**{kind: 0.2}, seed=3)
     emu, _ = rig(values, mode="realtime", faults=faults)
-    bridge = add_node(BridgeNode, **params_for(BridgeNode, values, bind_port=0,
+    bridge = add_node(BridgeNode, key_file=KEY_FILE, **params_for(BridgeNode, values, bind_port=0,
                                                rig_port=emu.address[1], sample_timeout=2.0))
     emu.set_host(*bridge.link.address)
     seen = listen(POSITION)
@@ -401,7 +427,7 @@ def commands_for(r: FakeRig, seconds: float) -> list[rp.Command]:
     out: list[rp.Command] = []
     end = time.monotonic() + seconds
     while (left := end - time.monotonic()) > 0 and select.select([r.sock], [], [], left)[0]:
-        msg = rp.decode(r.sock.recv(2048))
+        msg = r.ep.decode(r.sock.recv(2048))
         if isinstance(msg, rp.Command):
             out.append(msg)
     return out
@@ -414,12 +440,20 @@ def fake_rig() -> Iterator[FakeRig]:
     r.sock.close()
 
 
+def shake_hands(r: FakeRig, bridge: BridgeNode, spin_until: Callable[..., bool]) -> None:
+    """The fake rig's handshake with the bridge: bound on both sides afterwards."""
+    r.host = bridge.link.address
+    r.handshake(bridge.link.nonce)
+    assert spin_until(lambda: bridge.link.bound, 5.0)
+
+
 def test_commands_never_exceed_u_max_and_bad_ones_go_out_as_zero(
         add_node: Callable[..., Any], fake_rig: FakeRig,
         spin_until: Callable[..., bool]) -> None:
-    bridge = add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0)
-    fake_rig.host = bridge.link.address
-    pub = add_node("commander").create_publisher(CoilCommand, COMMAND, 10)
+    bridge = add_node(BridgeNode, key_file=KEY_FILE,
+                      bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0)
+    shake_hands(fake_rig, bridge, spin_until)
+    pub = add_node("controller").create_publisher(CoilCommand, COMMAND, 10)
     assert spin_until(lambda: pub.get_subscription_count() >= 1, 5.0)
     fake_rig.sample(7)
     assert spin_until(lambda: bridge.link.state is LinkState.OK, 5.0)
@@ -450,26 +484,163 @@ def test_commands_never_exceed_u_max_and_bad_ones_go_out_as_zero(
     c = bridge.link.counters
     assert (c.commands_clamped, c.commands_nonfinite) == (4, 1)
 
-    # The rig's HELLO can only lower the limit, and a nonsense one allows 0 V, never more.
+    # The rig's HELLO can only lower the limit; a nonsense one (u_max <= 0, which silenced
+    # the coil before) is refused by value, even from a key holder.
     bridge.set_parameters([Parameter("u_max", value=110.0)])
-    fake_rig.hello(0x51, u_max=30.0)
+    fake_rig.hello(u_max=30.0)
     assert spin_until(lambda: bridge.link.u_max == 30.0, 5.0)
     assert sent(100.0).voltage == 30.0
-    fake_rig.hello(0x52, u_max=-50.0)
-    assert spin_until(lambda: bridge.link.rig_hello.session == 0x52, 5.0)
-    assert sent(10.0).voltage == 0.0 and sent(-10.0).voltage == 0.0
+    hello = fake_rig.encode(fake_rig.ep.hello(0, 500_000, 1000, 30.0, 50.0, 0.0, 0.312))
+    for u in (0.0, -50.0):
+        fake_rig.send_raw(rp.seal(hello[:46] + struct.pack("<d", u) + hello[54:-16], KEYS))
+    assert spin_until(lambda: bridge.link.counters.bad_value == 2, 5.0)
+    assert bridge.link.u_max == 30.0 and sent(10.0).voltage == 10.0
+
+
+def node_named(executor: Any, name: str) -> Any:
+    return next(n for n in executor.get_nodes() if n.get_name() == name)
+
+
+def test_a_restarted_controller_comes_up_stopped_while_the_bridge_is_stopped(
+        graph: Callable[..., Graph], add_node: Any, executor: Any,
+        listen: Callable[..., Listener], spin_until: Callable[..., bool]) -> None:
+    """Issue 12: the latch lived only in the controller process and was lost when it
+    restarted. Now the bridge holds it, the rig holds the stop, and a controller started
+    while the bridge is latched comes up e-stopped; only /plant/rearm clears the chain."""
+    values = sim_settings("paper-sim", "square", "dfcf")
+    seen = listen(STATE, COMMAND)
+    g = graph(values)
+    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
+    assert seen.call(spin_until, "/plant/estop").success
+    add_node.remove(node_named(executor, "controller"))  # the controller process dies
+    k_gone = g.bridge.link.last_step
+    # No controller: the rig times out each lockstep step with 0 V; it holds its latch.
+    assert spin_until(lambda: g.bridge.link.last_step >= k_gone + 3, 30.0)
+    assert g.emu.estop and g.emu.cmd is not None and g.emu.cmd.flags & rp.CMD_ESTOP
+    ctl = add_node(ControllerNode, **params_for(ControllerNode, values, lockstep=True))
+    assert spin_until(lambda: ctl.bridge_estopped and ctl.ctl.estopped, 5.0)  # at once
+    # Its very first answers may go out before the latched state reached it (discovery
+    # order); the bridge sends each as 0 V with ESTOP, and soon the controller itself
+    # commands nothing.
+    n = len(seen.command)
+    assert spin_until(lambda: len(seen.command) >= n + 30, 30.0)
+    after = seen.command[-10:]
+    assert all(c.status == CoilCommand.STATUS_ESTOP and c.voltage == 0.0 for c in after)
+    assert g.emu.estop and all(s.voltage == 0.0 for s in seen.state if s.step > k_gone + 2)
+    r = seen.call(spin_until, "/controller/rearm")
+    assert not r.success and "/plant/rearm" in r.message and ctl.ctl.estopped
+    r = seen.call(spin_until, "/plant/rearm")
+    assert r.success, r.message
+    k = g.bridge.link.last_step
+    assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k), 10.0)
+    assert not ctl.ctl.estopped and not g.emu.estop and not g.bridge.link.estopped
+
+
+def test_the_controllers_estop_reaches_the_rig_and_rearm_is_at_the_bridge(
+        graph: Callable[..., Graph], listen: Callable[..., Listener],
+        spin_until: Callable[..., bool]) -> None:
+    values = sim_settings("paper-sim", "square", "dfcf")
+    seen = listen(STATE)
+    g = graph(values)
+    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
+    assert seen.call(spin_until, "/controller/estop").success
+    assert spin_until(lambda: g.bridge.link.estopped and g.emu.estop, 5.0)
+    assert g.bridge.link.estop_reason == "the controller's e-stop"
+    safety: list[Any] = []
+    seen.node.create_subscription(SafetyState, SAFETY, safety.append, safety_qos())
+    assert spin_until(lambda: bool(safety) and safety[-1].estopped, 5.0)  # late: still got it
+    assert safety[-1].reason == "the controller's e-stop"
+    r = seen.call(spin_until, "/controller/rearm")
+    assert not r.success and "bridge holds the e-stop" in r.message
+    r = seen.call(spin_until, "/plant/rearm")
+    assert r.success, r.message
+    assert spin_until(lambda: not safety[-1].estopped, 5.0)
+    k = g.bridge.link.last_step
+    assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k), 10.0)
+    assert not g.emu.estop and not g.bridge.link.estopped
+
+
+def test_rearm_is_refused_while_an_input_is_invalid(
+        add_node: Callable[..., Any], fake_rig: FakeRig, listen: Callable[..., Listener],
+        spin_until: Callable[..., bool]) -> None:
+    """Refused, naming why, while no controller answers, while the rig reports its own
+    e-stop, while the link is stale; meanwhile each sample is answered with ESTOP."""
+    bridge = add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port,
+                      sample_timeout=0.3)
+    shake_hands(fake_rig, bridge, spin_until)
+    seen = listen()
+    fake_rig.sample(1)
+    assert spin_until(lambda: bridge.link.state is LinkState.OK, 5.0)
+    assert seen.call(spin_until, "/plant/estop").success
+    r = seen.call(spin_until, "/plant/rearm")
+    assert not r.success and "no command from the controller yet" in r.message
+    for k in range(2, 6):
+        fake_rig.sample(k, status=rp.ST_ESTOP | rp.ST_LOCAL_ESTOP)
+    cmds: list[rp.Command] = []
+    assert spin_until(lambda: bool(cmds.extend(commands_for(fake_rig, 0.01)))
+                      or {c.step for c in cmds} >= {2, 3, 4, 5}, 5.0)
+    assert all(c.flags == rp.CMD_ESTOP and c.voltage == 0.0 for c in cmds)
+    r = seen.call(spin_until, "/plant/rearm")
+    assert not r.success and "its own e-stop (local_estop)" in r.message
+    assert spin_until(lambda: bridge.link.state is LinkState.STALE, 5.0)
+    r = seen.call(spin_until, "/plant/rearm")
+    assert not r.success and "link stale" in r.message
+    assert bridge.link.estopped and bridge.link.counters.rig_estops == 0  # host asked first
+
+
+def test_a_command_from_an_unexpected_publisher_latches_and_is_not_forwarded(
+        add_node: Callable[..., Any], fake_rig: FakeRig, listen: Callable[..., Listener],
+        spin_until: Callable[..., bool]) -> None:
+    """Without DDS Security anyone on the domain can publish the command topic. The
+    bridge checks who publishes it (node names from discovery: a stray publisher, not a
+    determined one), latches and forwards nothing while someone else does."""
+    bridge = add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port,
+                      sample_timeout=10.0)
+    shake_hands(fake_rig, bridge, spin_until)
+    seen = listen()
+    fake_rig.sample(7)
+    assert spin_until(lambda: bridge.link.state is LinkState.OK, 5.0)
+    pub = add_node("intruder").create_publisher(CoilCommand, COMMAND, 10)
+    assert spin_until(lambda: pub.get_subscription_count() >= 1, 5.0)
+    cmds: list[rp.Command] = []
+
+    def published() -> bool:
+        pub.publish(CoilCommand(sample_index=7, voltage=80.0))
+        cmds.extend(commands_for(fake_rig, 0.01))
+        return bridge.foreign_commands > 0
+
+    assert spin_until(published, 5.0)
+    assert bridge.link.estopped and "unexpected publisher(s) on the command topic: /intruder" \
+        in bridge.link.estop_reason
+    cmds.extend(commands_for(fake_rig, 0.05))
+    assert cmds and all(c.voltage == 0.0 and c.flags == rp.CMD_ESTOP for c in cmds)
+    r = seen.call(spin_until, "/plant/rearm")
+    assert not r.success and "/intruder" in r.message
+    assert spin_until(lambda: seen.diag().get("command_publishers", "").startswith(
+        "unexpected publisher"), 5.0)
+
+
+def test_a_missing_or_unsafe_key_file_is_refused(add_node: Callable[..., Any],
+                                                 tmp_path: Path) -> None:
+    with pytest.raises(ParamError, match="key_file: rig key file .* does not exist: generate"):
+        add_node(BridgeNode, key_file=str(tmp_path / "none.key"), bind_port=0)
+    loose = tmp_path / "loose.key"
+    loose.write_text(KEY.hex())
+    loose.chmod(0o644)
+    with pytest.raises(ParamError, match="mode 0644.*chmod 600"):
+        add_node(BridgeNode, key_file=str(loose), bind_port=0)
 
 
 def test_bad_start_up_parameters_are_refused_naming_them(
         add_node: Callable[..., Any]) -> None:
     with pytest.raises(ParamError, match="bind_address='nowhere..' is not valid"):
-        add_node(BridgeNode, bind_address="nowhere..", bind_port=0)
+        add_node(BridgeNode, key_file=KEY_FILE, bind_address="nowhere..", bind_port=0)
     with pytest.raises(ParamError, match=r"rig_port"):
-        add_node(BridgeNode, rig_port=0, bind_port=0)
+        add_node(BridgeNode, key_file=KEY_FILE, rig_port=0, bind_port=0)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
         with pytest.raises(ParamError, match="cannot be bound"):
-            add_node(BridgeNode, bind_port=busy.getsockname()[1])
+            add_node(BridgeNode, key_file=KEY_FILE, bind_port=busy.getsockname()[1])
 
 
 def test_a_rig_step_of_all_ones_cannot_break_the_estop(
@@ -477,8 +648,9 @@ def test_a_rig_step_of_all_ones_cannot_break_the_estop(
         spin_until: Callable[..., bool]) -> None:
     """A well-formed SAMPLE with step 2^64-1 (the wire's "no step"): published, and the
     e-stop and the stale 0 V still go out (regression: RigLink.last_step)."""
-    bridge = add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port, sample_timeout=0.05)
-    fake_rig.host = bridge.link.address
+    bridge = add_node(BridgeNode, key_file=KEY_FILE,
+                      bind_port=0, rig_port=fake_rig.port, sample_timeout=0.05)
+    shake_hands(fake_rig, bridge, spin_until)
     fake_rig.sample(rp.NO_STEP)
     assert spin_until(lambda: bridge.link.counters.stale_events == 1, 5.0)
     node = add_node("caller")
@@ -500,12 +672,15 @@ def test_process_sends_zero_volt_and_exits_cleanly_on_signal(sig: signal.Signals
                                                              fake_rig: FakeRig) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "msbs_plant.bridge_node", "--ros-args", "-p", "bind_port:=0",
-         "-p", f"rig_port:={fake_rig.port}", "-p", "sample_timeout:=5.0"],
+         "-p", f"rig_port:={fake_rig.port}", "-p", "sample_timeout:=5.0",
+         "-p", f"key_file:={KEY_FILE}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     try:
         fake_rig.sock.settimeout(20.0)
         data, fake_rig.host = fake_rig.sock.recvfrom(2048)  # the bridge's first HELLO
-        assert isinstance(rp.decode(data), rp.Hello)
+        hello = rp.decode(data, KEYS)
+        assert isinstance(hello, rp.Hello)
+        fake_rig.handshake(hello.nonce)
         for k in range(3):
             fake_rig.sample(40 + k)
         time.sleep(0.3)
@@ -529,28 +704,33 @@ def test_live_bridge_fuzz(add_node: Callable[..., Any], listen: Callable[..., Li
     the rig's address, with genuine samples mixed in. No exception escapes, the counters
     add up, and the topics carry exactly the samples a reference model of the protocol
     rules accepts: nothing malformed, nothing twice, nothing stale."""
-    bridge = add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0)
-    fake_rig.host = bridge.link.address
+    bridge = add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port,
+                      sample_timeout=10.0)
     seen = listen(POSITION, CURRENT, STATE)
     assert spin_until(lambda: all(o.pub.get_subscription_count() >= 1
                                   for o in bridge.outlets), 5.0)
-    model = ReferenceModel()
+    model = ReferenceModel(bridge.link.nonce)
     c = bridge.link.counters
-    sent = 0
+    with bridge.lock:  # the handshake, also fed to the model
+        fake_rig.host = bridge.link.address
+        model.feed(fake_rig.handshake(bridge.link.nonce))
+    assert spin_until(lambda: bridge.link.bound, 5.0)
+    session = fake_rig.ep.mac
+    sent = 1
     start = time.perf_counter()
 
     @settings(max_examples=90, deadline=None, derandomize=True, database=None)
     @given(mutations)
     def run(m: Mutations) -> None:
         nonlocal sent
-        batch = mutants(m, seq=fake_rig.seq)
+        batch = mutants(m, seq=fake_rig.seq, session=session)
         fake_rig.seq += 1
         for i in range(0, len(batch), 32):  # stay well inside the socket buffer
             chunk = batch[i:i + 32]
-            chunk.append(rp.encode(rp.Sample(fake_rig.seq, 0.15, 1.0, 0.0, rp.NO_STEP, 0,
-                                             fake_rig.seq)))  # a genuine sample
-            chunk.append(rp.encode(rp.Sample(0, 0.15, 1.0, 0.0, rp.NO_STEP, 0,
-                                             (fake_rig.seq - 2**20) & rp.U32)))  # a replay
+            chunk.append(fake_rig.encode(rp.Sample(fake_rig.seq, 0.15, 1.0, 0.0, rp.NO_STEP,
+                                                   0), fake_rig.seq))  # a genuine sample
+            chunk.append(fake_rig.encode(rp.Sample(0, 0.15, 1.0, 0.0, rp.NO_STEP, 0),
+                                         (fake_rig.seq - 2**20) & rp.U32))  # a replay
             fake_rig.seq += 1
             for data in chunk:
                 fake_rig.send_raw(data)
@@ -594,7 +774,7 @@ def test_a_second_position_publisher_is_flagged(add_node: Callable[..., Any],
                                                 spin_until: Callable[..., bool]) -> None:
     """On a rig the bridge is the CCD: a ccd_sensor (or anything) also publishing the
     position would feed the loop a second stream, and the diagnostics say so."""
-    add_node(BridgeNode, bind_port=0, rig_port=fake_rig.port)
+    add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port)
     seen = listen()
     assert spin_until(lambda: bool(seen.diagnostics), 3.0)
     assert seen.diag()["position_publishers"] == "1"
