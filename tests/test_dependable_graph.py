@@ -326,3 +326,19 @@ def test_a_stalled_recorder_loses_data_loudly(tmp_path: Path) -> None:
     assert stored["lost"] == lost
     for topic, n in lost.items():
         assert stored["recorded"][topic] + n == stored["sent"][topic]
+
+
+def test_the_bridge_gate_has_no_ccd_and_answers_for_the_positions() -> None:
+    """The hardware bridge stands in for plant and CCD: its gate (shared StartGate code)
+    checks the rig-side links without the state -> CCD one."""
+    links = topics.BRIDGE_LINKS
+    assert all(t != topics.STATE for t, _w, _r in links)
+    assert (topics.POSITION, "plant", "controller") in links
+    reports: dict[str, dict[str, int]] = {}
+    for topic, writer, reader in links:
+        reports.setdefault(writer, {})["out:" + topic] = \
+            reports.get(writer, {}).get("out:" + topic, 0) + 1
+        reports.setdefault(reader, {})["in:" + topic] = 1
+    assert topics.missing_links(reports, (), links) == []
+    assert topics.missing_links(reports, ["recorder"], links) == \
+        ["recorder (no readiness report yet)"]

@@ -52,12 +52,14 @@ from std_srvs.srv import Trigger
 from msbs_plant import rig_protocol as rp
 from msbs_plant import wire
 from msbs_plant.force import ForceLaw
-from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK,
+from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, GRAPH_PARAMS, OK,
                               POSITION, STATE, WARN, LoopNode, main_for)
-from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamError, ParamSpec, \
+from msbs_plant.params import GATE_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamError, ParamSpec, \
     ParamTable, Value, spec
+from msbs_plant.topics import BRIDGE_LINKS
 from msbs_plant.rig_link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, \
     LinkState, RigLink
+from msbs_plant.readiness import StartGate
 from msbs_plant.safety import SAFETY, fqn, publisher_problem, safety_qos
 
 # sample_timeout = 0 picks these: the rig waits for the host in lockstep, so there a late
@@ -69,8 +71,6 @@ LOCKSTEP_TICK = 0.01  # [s] reader wake-up when no datagram comes, lockstep
 # The loop the bridge waits for (lockstep) before it forwards sample 0: the current and
 # the position go to the estimator and the controller. Without a ccd_sensor node nobody
 # needs /msbs/plant/state, so it is not part of the loop.
-LOOP = {CURRENT: (1, 2), POSITION: (1, 2), ESTIMATE: (1, 1), COMMAND: (1, 1)}
-SETTLE_S = 0.25  # as plant_sim: endpoints between the other nodes may still be matching
 LOOP_CHECK_S = 0.02
 # A re-arm needs a controller answering: a command from it within this long (steady
 # clock). Wall time, not steps: in lockstep a latched bridge answers the rig itself, so
@@ -140,7 +140,7 @@ LINK_PARAMS = ("sample_timeout", "hello_interval", "u_max", "max_batch")
 
 
 class BridgeNode(LoopNode):
-    TABLE = ParamTable.union(GRAPH_PARAMS, BRIDGE_PARAMS,
+    TABLE = ParamTable.union(GRAPH_PARAMS, BRIDGE_PARAMS, GATE_PARAMS,
                              PLANT_PARAMS.subset(("control_period", "u_max")), MODEL_PARAMS)
     FIXED = ("control_period", "bind_address", "bind_port", "rig_address", "rig_port",
              "key_file", "command_publisher")
@@ -160,7 +160,7 @@ class BridgeNode(LoopNode):
         self.markers = 0  # invalid samples published when the link went stale
         self.last_reason = "none"
         self._stale_sent_ns = 0
-        self._ready_since: float | None = None
+        self.gate = StartGate(self, str(self.values["wait_for"]), BRIDGE_LINKS)
         self.clock_msg = Clock()
         self.clock_out = self.outlet(Clock, CLOCK) if self.lockstep else None
         self.current_out = self.outlet(CoilCurrent, CURRENT)
@@ -213,14 +213,7 @@ class BridgeNode(LoopNode):
 
     # ---------------------------------------------------------------- start-up (lockstep)
     def _loop_missing(self) -> list[str]:
-        missing = [t for t, (n_pub, n_sub) in LOOP.items()
-                   if self.count_publishers(t) < n_pub or self.count_subscribers(t) < n_sub]
-        for out in (self.current_out, self.position_out):
-            if out.pub.get_subscription_count() < LOOP[out.topic][1]:
-                missing.append(out.topic + " (matching)")
-        if self.command_in.get_publisher_count() < 1:
-            missing.append(COMMAND + " (matching)")
-        return missing
+        return self.gate.missing(self.readiness_counts())
 
     def _wait_for_loop(self) -> None:
         """Lockstep: start forwarding once the loop is up (the reader calls this)."""
@@ -230,12 +223,7 @@ class BridgeNode(LoopNode):
         self._loop_checked = now
         missing = self._loop_missing()
         if missing:
-            self._ready_since = None
-            self.note("loop", "waiting", "waiting for the loop: " + ", ".join(sorted(set(missing))))
-            return
-        if self._ready_since is None:
-            self._ready_since = now
-        if now - self._ready_since < SETTLE_S:
+            self.note("loop", "waiting", "waiting for the loop: " + ", ".join(missing))
             return
         self.running = True
         self.note("loop", "running", "loop complete: forwarding rig samples")

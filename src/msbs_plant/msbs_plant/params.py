@@ -215,3 +215,14 @@ DISTURBANCE_PARAMS = ParamTable((
 # so a node's model of the plant is declared exactly like the plant's own parameters.
 MODEL_PARAMS = PLANT_PARAMS.subset(("mass", "rod_length", "rod_radius", "remanence", "turns",
                                     "coil_radius", "coil_distance", "coil_mode"))
+
+
+# The plant's (or the hardware bridge's) start gate: who besides the loop step 0 waits for
+# (msbs_plant.topics.missing_links).
+GATE_PARAMS = ParamTable((
+    spec("wait_for", "", "", None, None,
+         "comma-separated names of recorders and monitors (besides the loop's nodes) whose "
+         "readiness reports step 0 waits for: every topic each of them reads must have "
+         "matched at both ends; lockstep also keeps their takes within 1000 messages of "
+         "the publishers (no loss to a slow recorder)"),
+))

@@ -23,10 +23,11 @@ from msbs_plant import lockstep, topics, wire
 from msbs_plant.disturbance import make_profile
 from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, GRAPH_PARAMS, OK,
                               STATE, WARN, LoopNode, main_for)
-from msbs_plant.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamTable,
+from msbs_plant.params import (DISTURBANCE_PARAMS, GATE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS,
+                               ParamTable,
                                spec)
 from msbs_plant.plant import Plant
-from msbs_plant.readiness import ReadinessBoard
+from msbs_plant.readiness import StartGate
 from msbs_plant.sensors import CurrentSensor
 from msbs_plant.timing import Latency, LoopStats
 
@@ -37,11 +38,6 @@ NODE_PARAMS = ParamTable((
     spec("duration", "s", 0.0, 0.0, 1e6,
          "stop stepping after this much simulated time (the last state is step "
          "round(duration / T_s) - 1); 0: run until stopped"),
-    spec("wait_for", "", "", None, None,
-         "comma-separated names of recorders and monitors (besides the loop's nodes) whose "
-         "readiness reports step 0 waits for: every topic each of them reads must have "
-         "matched at both ends; lockstep also keeps their takes within "
-         "MAX_MONITOR_LAG messages of the publishers (no loss to a slow recorder)"),
 ))
 CURRENT_SENSOR_PARAMS = SENSOR_PARAMS.subset(("current_noise", "sensor_seed"))
 
@@ -56,7 +52,8 @@ TICK_RING = 16  # real time: publish times of the last steps, for the loop laten
 
 
 class PlantNode(LoopNode):
-    TABLE = ParamTable.union(GRAPH_PARAMS, NODE_PARAMS, PLANT_PARAMS, DISTURBANCE_PARAMS,
+    TABLE = ParamTable.union(GRAPH_PARAMS, NODE_PARAMS, GATE_PARAMS, PLANT_PARAMS,
+                             DISTURBANCE_PARAMS,
                              CURRENT_SENSOR_PARAMS)
     FIXED = ("control_period", "x0")
 
@@ -84,8 +81,7 @@ class PlantNode(LoopNode):
         self.tick_ns = [0] * TICK_RING
         self._window = (0, 0, 0)
         self._progress_at = 0
-        self.monitors = [n.strip() for n in str(self.values["wait_for"]).split(",") if n.strip()]
-        self.board = ReadinessBoard(self)
+        self.gate = StartGate(self, str(self.values["wait_for"]))
         self._held: float | None = None  # lockstep: a command held while a monitor catches up
         self._hold_timer: Any = None
         self.monitor_waits = 0
@@ -106,9 +102,7 @@ class PlantNode(LoopNode):
 
     # ---------------------------------------------------------------- start-up
     def _loop_missing(self) -> list[str]:
-        reports = {**self.board.reports, self.get_name(): self.readiness_counts()}
-        reports["plant"] = reports[self.get_name()]
-        return topics.missing_links(reports, self.monitors)
+        return self.gate.missing(self.readiness_counts())
 
     def _wait_for_loop(self) -> None:
         missing = self._loop_missing()
@@ -168,7 +162,7 @@ class PlantNode(LoopNode):
     def _advance(self, u: float) -> None:
         if self.complete:
             return
-        if self.lockstep and self.monitors and self.plant.k % FLOW_CHECK_STEPS == 0 \
+        if self.lockstep and self.gate.monitors and self.plant.k % FLOW_CHECK_STEPS == 0 \
                 and self._monitor_lag() > MAX_MONITOR_LAG:
             self._hold(u)
             return
@@ -185,7 +179,8 @@ class PlantNode(LoopNode):
                                        f"(x = {self.plant.x:.4f} m); it rests on the stop", ERROR)
 
     def _monitor_lag(self) -> int:
-        return topics.recorder_lag(self.state_out.sent, self.board.reports, self.monitors)
+        return topics.recorder_lag(self.state_out.sent, self.gate.board.reports,
+                                   self.gate.monitors)
 
     def _hold(self, u: float) -> None:
         """Lockstep: keep command k until every waited-for monitor has caught up."""

@@ -16,9 +16,9 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from msbs_plant.topics import READINESS, parse_report
+from msbs_plant.topics import LOOP_LINKS, READINESS, missing_links, parse_report
 
-__all__ = ["ANNOUNCE_PERIOD_S", "Readiness", "ReadinessBoard", "readiness_qos"]
+__all__ = ["ANNOUNCE_PERIOD_S", "Readiness", "ReadinessBoard", "StartGate", "readiness_qos"]
 
 ANNOUNCE_PERIOD_S = 0.05
 
@@ -60,3 +60,21 @@ class ReadinessBoard:
 
     def _on_report(self, msg: DiagnosticStatus) -> None:
         self.reports[msg.name] = parse_report((kv.key, kv.value) for kv in msg.values)
+
+
+class StartGate:
+    """The plant's (or the bridge's) start-up check: the board of every node's readiness,
+    the monitors named by its `wait_for` parameter, and the links of its loop."""
+
+    def __init__(self, node: Node, wait_for: str,
+                 links: tuple[tuple[str, str, str], ...] = LOOP_LINKS) -> None:
+        self.node = node
+        self.links = links
+        self.monitors = [n.strip() for n in wait_for.split(",") if n.strip()]
+        self.board = ReadinessBoard(node)
+
+    def missing(self, own: dict[str, int]) -> list[str]:
+        """What keeps the loop from starting; `own` is the gating node's own counts
+        (it stands as `plant` in the links, whatever its name)."""
+        reports = {**self.board.reports, "plant": own}
+        return missing_links(reports, self.monitors, self.links)

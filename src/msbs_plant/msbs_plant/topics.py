@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 
 __all__ = ["CLOCK", "COMMAND", "CURRENT", "DIAGNOSTICS", "ESTIMATE", "LOOP_LINKS",
-           "LOOP_TOPICS", "POSITION", "READINESS", "STATE", "missing_links",
+           "LOOP_TOPICS", "BRIDGE_LINKS", "POSITION", "READINESS", "STATE", "missing_links",
            "parse_report", "recorder_lag"]
 
 # Topics (absolute: a namespace or remap on one node must not silently split the loop).
@@ -42,6 +42,10 @@ LOOP_LINKS: tuple[tuple[str, str, str], ...] = (
     (ESTIMATE, "disturbance_estimator", "controller"),
     (COMMAND, "controller", "plant"),
 )
+
+# The hardware bridge stands in for the plant and the CCD (the rig measures x itself).
+BRIDGE_LINKS: tuple[tuple[str, str, str], ...] = tuple(
+    (t, "plant" if w == "ccd_sensor" else w, r) for t, w, r in LOOP_LINKS if t != STATE)
 
 Report = Mapping[str, int]
 
