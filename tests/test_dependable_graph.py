@@ -83,11 +83,14 @@ def test_estimator_computes_every_sample_whatever_the_arrival_order(
         pos = node.create_publisher(PositionMeasurement, topics.POSITION, qos)
         cur = node.create_publisher(CoilCurrent, topics.CURRENT, qos)
         got: dict[int, float] = {}
-        node.create_subscription(DisturbanceEstimate, topics.ESTIMATE,
-                                 lambda m: got.setdefault(m.sample_index,
-                                                          m.disturbance_estimate), qos)
+        sub = node.create_subscription(DisturbanceEstimate, topics.ESTIMATE,
+                                       lambda m: got.setdefault(m.sample_index,
+                                                                m.disturbance_estimate), qos)
+        # Matched at both ends of every link (a writer alone matching is not enough).
         assert spin_until(lambda: pos.get_subscription_count() and cur.get_subscription_count()
-                          and est.out.pub.get_subscription_count(), 20.0)
+                          and est.out.pub.get_subscription_count()
+                          and sub.get_publisher_count()
+                          and all(m() for _t, m in est.inputs), 20.0)
         ys = [0.12 + 1e-5 * k for k in range(4)]
         currents = [0.5 + 0.01 * k for k in range(4)]
         order = [("y", 0), ("y", 1), ("i", 1), ("y", 2), ("i", 0), ("i", 3), ("y", 3),
