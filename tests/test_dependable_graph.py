@@ -93,8 +93,10 @@ def test_estimator_computes_every_sample_whatever_the_arrival_order(
                           and all(m() for _t, m in est.inputs), 20.0)
         ys = [0.12 + 1e-5 * k for k in range(4)]
         currents = [0.5 + 0.01 * k for k in range(4)]
-        order = [("y", 0), ("y", 1), ("i", 1), ("y", 2), ("i", 0), ("i", 3), ("y", 3),
-                 ("i", 2), ("i", 2), ("y", 1)]  # duplicates too
+        # Any order a lockstep graph can produce (position k+1 before current k; step 2
+        # only after estimate 0, which command 1 needs), with duplicates.
+        order = [("y", 0), ("y", 1), ("i", 1), ("i", 0), ("y", 2), ("i", 3), ("y", 3),
+                 ("i", 2), ("i", 2), ("y", 1)]
         offered = []
         offer = est.seq.offer
         est.seq.offer = lambda *a: offered.append(a[:2]) or offer(*a)  # type: ignore[method-assign]
