@@ -27,7 +27,10 @@ sample k-1 or at most `stale_timeout` periods older (the one-sample delay of the
 offline simulator is the newest it can be), and from an estimator whose parameters the
 whole-loop check has passed; otherwise the compensation is 0 and the diagnostics say why.
 
-`~/estop` latches 0 V until `~/rearm` (std_srvs/Trigger). Parameters: one whole-loop
+`~/estop` latches 0 V until `~/rearm` (std_srvs/Trigger). On a rig the hardware bridge's
+latch (/msbs/safety, TRANSIENT_LOCAL) is followed: a controller started while it is set
+comes up e-stopped, the bridge's re-arm clears it, and `~/rearm` is refused meanwhile
+(docs/bridge.md, "E-stop chain"). Parameters: one whole-loop
 check (msbs_controller.loop_check) with the values the plant and estimator nodes report;
 a change that fails it is refused, start-up values that fail it end the node (exit 2).
 """
@@ -38,12 +41,13 @@ import time
 from typing import Any
 
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, DisturbanceEstimate, \
-    PositionMeasurement
+    PositionMeasurement, SafetyState
 from msbs_plant.graph import COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK, POSITION, \
     WARN, LoopNode, main_for, sequence_fields
 from msbs_plant import lockstep, sample_index, wire
 from msbs_plant.loop_values import LoopValues
 from msbs_plant.params import LOOP_PARAMS, MODEL_PARAMS, ParamError, ParamTable, Value
+from msbs_plant.safety import SAFETY, safety_qos
 from msbs_plant.timing import Latency, LoopStats
 from std_srvs.srv import Trigger
 
@@ -130,6 +134,9 @@ class ControllerNode(LoopNode):
             self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
+        self.bridge_estopped = False  # the hardware bridge's latch (e-stop chain)
+        self.safety_in = self.create_subscription(SafetyState, SAFETY, self._on_safety,
+                                                  safety_qos())
         self.watchdog = None
         self._arm_watchdog()
 
@@ -300,7 +307,24 @@ class ControllerNode(LoopNode):
         response.message = STATUS_TEXT[STATUS_ESTOP]
         return response
 
+    def _on_safety(self, msg: SafetyState) -> None:
+        """Follow the bridge's latch: latch with it, clear with its re-arm."""
+        if msg.estopped and not self.bridge_estopped:
+            self.bridge_estopped = True
+            self.ctl.estop()
+            self.note("bridge_estop", True, f"the bridge is e-stopped ({msg.reason}): 0 V "
+                                            "until /plant/rearm", ERROR)
+        elif not msg.estopped and self.bridge_estopped:
+            self.bridge_estopped = False
+            self.ctl.rearm()
+            self.note("bridge_estop", False, "the bridge re-armed: control resumes")
+
     def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.bridge_estopped:
+            response.success = False
+            response.message = ("re-arm refused: the bridge holds the e-stop; re-arm with "
+                                "/plant/rearm")
+            return response
         was = self.ctl.estopped
         self.ctl.rearm()
         response.success = True
