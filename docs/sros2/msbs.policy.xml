@@ -17,6 +17,8 @@
             <topic>/rosout</topic>
             <topic>/diagnostics</topic>
             <topic>/msbs/graph/readiness</topic>
+            <!-- its values for the whole-loop check (docs/graph.md) -->
+            <topic>/msbs/graph/loop_parameters</topic>
           </topics>
           <topics publish="ALLOW" subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -57,6 +59,8 @@
           </topics>
           <topics publish="ALLOW" subscribe="ALLOW">
             <topic>/parameter_events</topic>
+            <!-- the loop nodes' values, for the whole-loop check (docs/graph.md) -->
+            <topic>/msbs/graph/loop_parameters</topic>
           </topics>
           <services reply="ALLOW">
             <service>~/describe_parameters</service>
@@ -96,6 +100,8 @@
           </topics>
           <topics publish="ALLOW" subscribe="ALLOW">
             <topic>/parameter_events</topic>
+            <!-- the loop nodes' values, for the whole-loop check (docs/graph.md) -->
+            <topic>/msbs/graph/loop_parameters</topic>
           </topics>
           <services reply="ALLOW">
             <service>~/describe_parameters</service>
