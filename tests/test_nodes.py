@@ -409,7 +409,7 @@ def test_a_restart_of_the_sample_index_is_a_resync_that_is_answered(
         c = h.sample()
         assert c.sample_index == k and _ok(c), (k, c)
     assert h.ctl.counts["index_resyncs"] == 1
-    assert h.ctl.report()[1] != "controlling"  # the window says so
+    assert h.ctl.report()[2]["index_resyncs"] == 1  # in the diagnostics
 
 
 def test_a_far_future_index_is_rejected_and_does_not_mute_the_controller(
@@ -489,7 +489,8 @@ def test_stale_or_invalid_estimates_give_no_compensation(
         c = h.sample()
     assert c.compensation == 0.0
     assert h.ctl.counts["estimate_unused_cycles"] >= 14
-    assert h.ctl.report()[1].startswith("compensation off")
+    fields = h.ctl.report()[2]
+    assert "stale" in fields["estimate_use"] and fields["estimate_unused_cycles"] >= 14
 
 
 def test_no_compensation_before_the_estimators_values_are_checked(
