@@ -14,6 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from msbs_plant import rig_protocol as rp
+from msbs_plant.params import PLANT_PARAMS
 
 # One pre-shared key for the rig tests (test_rig_link, test_rig_emulator and test_bridge
 # import these), a second one as the attacker's, and a session between two nonces.
@@ -168,7 +169,7 @@ def _with(data: bytes, offset: int, fmt: str, value: object, fix_tag: bool = Tru
     (_with(RIG_HELLO, 38, "<I", 0), rp.BadValue, "control_period_ns=0 is out of range"),
     (_with(RIG_HELLO, 42, "<I", 0), rp.BadValue, "timeout_us=0 is out of range"),
     # A HELLO that silences the coil or announces an absurd chopper, current or gap.
-    (_with(RIG_HELLO, 46, "<d", 0.0), rp.BadValue, "u_max=0.0 is out of range [1, 1000] V"),
+    (_with(RIG_HELLO, 46, "<d", 0.0), rp.BadValue, "u_max=0.0 is out of range [1, 110] V"),
     (_with(RIG_HELLO, 46, "<d", -50.0), rp.BadValue, "u_max=-50.0 is out of range"),
     (_with(RIG_HELLO, 46, "<d", 1e6), rp.BadValue, "u_max=1000000.0 is out of range"),
     (_with(RIG_HELLO, 54, "<d", 0.0), rp.BadValue, "i_max=0.0 is out of range"),
@@ -303,6 +304,7 @@ finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 u32 = st.integers(0, rp.U32)
 u64 = st.integers(0, 2**64 - 1)
 prob = st.floats(0.0, 1.0)
+U_MAX_HI = float(PLANT_PARAMS["u_max"].hi)  # type: ignore[arg-type] - HELLO follows the spec
 
 
 def valid_messages() -> st.SearchStrategy[rp.Message]:
@@ -313,11 +315,11 @@ def valid_messages() -> st.SearchStrategy[rp.Message]:
         st.builds(rp.Command, u64, finite, **{**hdr, "flags": st.integers(0, 7)}),
         st.builds(rp.Hello, u64.filter(bool), u64, st.just(rp.ROLE_RIG), st.integers(0, 1),
                   st.integers(100_000, 10_000_000), st.integers(1, rp.MAX_TIMEOUT_US),
-                  st.floats(1.0, 1000.0), st.floats(0.1, 500.0), st.just(0.0),
+                  st.floats(1.0, U_MAX_HI), st.floats(0.1, 500.0), st.just(0.0),
                   st.floats(0.01, 5.0), **hdr),
         st.builds(rp.Hello, u64.filter(bool), u64, st.just(rp.ROLE_HOST), st.just(0),
                   st.integers(100_000, 10_000_000), st.integers(1, rp.MAX_TIMEOUT_US),
-                  st.floats(1.0, 1000.0), st.just(0.0), st.just(0.0), st.just(0.0), **hdr),
+                  st.floats(1.0, U_MAX_HI), st.just(0.0), st.just(0.0), st.just(0.0), **hdr),
         st.builds(rp.Status, st.integers(0, rp.STATUS_MASK), u32, u32, u32, u32, u32, u32, u32,
                   **hdr),
         st.builds(rp.Fault, prob, prob, prob, prob, prob, prob, st.floats(0.0, 10000.0),
