@@ -243,12 +243,13 @@ class ControllerNode(LoopNode):
         elif not self.e_ok:
             use = "the estimate is marked invalid"
         elif not 0 <= k - self.e_k <= self.stale:
-            use = f"the estimate is stale (of sample {self.e_k})"
+            use = "the estimate is stale"
         else:
             use = "fresh"
         if use != "fresh" and self.mode != CoilCommand.MODE_NONE:
             self.counts["estimate_unused_cycles"] += 1
-            self.note("estimate", use, f"compensation off: {use}", WARN)
+            self.note("estimate", use, f"compensation off: {use} (the estimate of sample "
+                      f"{self.e_k} at sample {k})", WARN)  # logged on a change of `use`
         elif use == "fresh":
             self.note("estimate", use, "compensation on: the estimate is fresh")
         self.estimate_use = use
