@@ -22,18 +22,28 @@ def machine() -> dict[str, object]:
 def write(name: str, data: dict[str, object]) -> Path:
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / f"{name}.json"
-    path.write_text(json.dumps({"machine": machine(), **data}, indent=2) + "\n")
+    dds = {"dds": _DOMAIN.summary()} if _DOMAIN is not None else {}
+    path.write_text(json.dumps({"machine": machine(), **dds, **data}, indent=2) + "\n")
     print(f"wrote {path}")
     return path
 
 
+_DOMAIN = None
+
+
 def isolated_env() -> dict[str, str]:
-    """The environment with a DDS domain of this run's own (unless ROS_DOMAIN_ID is set):
-    a graph on the same domain (a test suite, another run) would mix its messages and
-    diagnostics into the figures. 215-232 is the upper range ROS 2 documents as safe; the
-    test suite uses 1-101."""
+    """The environment with a DDS domain of this bench's own (unless ROS_DOMAIN_ID is set)
+    and discovery on localhost: a graph on the same domain (a test suite, another run)
+    would mix its messages and diagnostics into the figures. The domain is claimed once
+    (msbs_bringup.domain: a lock held until the bench exits) and shared by its runs."""
+    global _DOMAIN
+    from msbs_bringup import domain
+
+    if _DOMAIN is None:
+        _DOMAIN = domain.claim()
+        print(f"bench: DDS domain {_DOMAIN.describe()}", file=sys.stderr)
     env = dict(os.environ)
-    env.setdefault("ROS_DOMAIN_ID", str(215 + os.getpid() % 18))
+    _DOMAIN.apply(env)
     return env
 
 

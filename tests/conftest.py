@@ -1,12 +1,16 @@
 """Shared fixtures of the workspace tests: an isolated in-process ROS 2 graph.
 
 Each test gets its own rclpy Context on a DDS domain private to this pytest run,
-with discovery kept on localhost, so concurrent runs on one machine (other
-checkouts, CI) do not see each other's topics. rclpy is imported inside the
-fixtures: tests of the pure-Python cores can use this conftest without ROS.
+with discovery kept on localhost (unless ROS_AUTOMATIC_DISCOVERY_RANGE is set), so
+concurrent runs on one machine (other checkouts, CI, `msbs run`) do not see each
+other's topics. The domain is MSBS_TEST_DOMAIN_ID if set, else the user's ROS_DOMAIN_ID
+if set, else one claimed for the session by msbs_bringup.domain (a lock held until
+pytest exits, on an id no socket on the machine uses); the header names it. rclpy is
+imported inside the fixtures: tests of the pure-Python cores can use this conftest
+without ROS.
 
 Fixtures:
-  ros_domain_id  -> int, the run's domain (MSBS_TEST_DOMAIN_ID overrides it)
+  ros_domain_id  -> int, the run's domain
   ros_context    -> rclpy Context, initialised on that domain, shut down after
   ros_executor   -> SingleThreadedExecutor on ros_context, shut down after
   make_node      -> make_node(name, **node_kwargs) creates a Node in ros_context,
@@ -27,11 +31,13 @@ import pytest
 
 WORKSPACE = Path(__file__).resolve().parent.parent
 
-# Fast DDS on Linux has valid default-port domains 0..101; 0 is everyone's default.
-_DOMAIN_MIN, _DOMAIN_MAX = 1, 101
+# The session's domain (its lock is held as long as this object lives).
+_DOMAIN: Any = None
 
 
-def _domain_id() -> int:
+def _claim_domain() -> Any:
+    from msbs_bringup import domain
+
     override = os.environ.get("MSBS_TEST_DOMAIN_ID")
     if override is not None:
         try:
@@ -40,17 +46,27 @@ def _domain_id() -> int:
             raise pytest.UsageError(
                 f"MSBS_TEST_DOMAIN_ID must be an integer, got {override!r}"
             ) from None
-        if not 0 <= value <= 232:
-            raise pytest.UsageError(f"MSBS_TEST_DOMAIN_ID must be in 0..232, got {value}")
-        return value
-    return _DOMAIN_MIN + os.getpid() % (_DOMAIN_MAX - _DOMAIN_MIN + 1)
+        if not 0 <= value <= domain.DOMAIN_MAX:
+            raise pytest.UsageError(
+                f"MSBS_TEST_DOMAIN_ID must be in 0..{domain.DOMAIN_MAX}, got {value}")
+        return domain.Domain(value, "MSBS_TEST_DOMAIN_ID",
+                             domain.discovery_range(os.environ))
+    try:
+        return domain.claim()
+    except domain.DomainError as exc:
+        raise pytest.UsageError(str(exc)) from None
 
 
 def pytest_configure(config: pytest.Config) -> None:
     # Read by the RMW when a participant is created: set before any test runs,
     # and inherited by node processes that tests start.
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["ROS_DOMAIN_ID"] = str(_domain_id())
+    global _DOMAIN
+    _DOMAIN = _claim_domain()
+    _DOMAIN.apply()
+
+
+def pytest_report_header(config: pytest.Config) -> str:
+    return f"ros domain: {_DOMAIN.describe()} (source {_DOMAIN.source})"
 
 
 @pytest.fixture(scope="session")

@@ -177,8 +177,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"msbs demo: {session} exists; refusing to overwrite it", file=sys.stderr)
         return 2
     cases = [c for c in CASES if not args.only or c.name in args.only]
+    # One DDS domain for the whole demo (or the user's ROS_DOMAIN_ID), held until it
+    # exits; each `msbs run` inherits it through ROS_DOMAIN_ID.
+    from msbs_bringup import domain
+
+    dds = domain.claim()
+    dds.apply()
     print(f"msbs demo: {len(cases)} lockstep runs of the ROS graph (separate processes), "
-          f"bags in {session}/")
+          f"bags in {session}/; DDS domain {dds.describe()}")
     session.mkdir(parents=True)
     t0 = time.monotonic()
     runs: dict[str, Run] = {}

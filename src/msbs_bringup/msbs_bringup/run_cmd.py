@@ -26,9 +26,9 @@ from msbs_controller.params import CONTROLLER_MODES
 from msbs_plant.disturbance import SCENARIOS
 from msbs_plant.params import PRESETS, ParamError, ParamTable, Value, parse_assignment
 
-from msbs_bringup import metrics
+from msbs_bringup import domain, metrics
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
-from msbs_bringup.simulator import ALL_PARAMS, settings
+from msbs_bringup.simulator import ALL_PARAMS, check_duration, settings
 
 HELP = "run the ROS node graph as separate processes (real time or lockstep)"
 
@@ -308,9 +308,26 @@ def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
     return out
 
 
+def check_arguments(args: argparse.Namespace, values: dict[str, object]) -> None:
+    """Refuse, with ParamError naming the option, a --duration, --timeout or
+    --write-params that the run could not use (before anything starts)."""
+    check_duration(args.duration, float(values["control_period"]))  # type: ignore[arg-type]
+    if args.timeout is not None and not (args.timeout > 0 and math.isfinite(args.timeout)):
+        raise ParamError(f"--timeout {args.timeout:g}: must be a positive number of wall "
+                         "seconds")
+    if args.write_params:
+        path = Path(args.write_params)
+        if path.is_dir():
+            raise ParamError(f"--write-params {path}: is a directory; give a file name")
+        if not path.parent.is_dir():
+            raise ParamError(f"--write-params {path}: its folder {path.parent} does not "
+                             "exist")
+
+
 def run(args: argparse.Namespace) -> int:
     model, extra = split_overrides(args)
     values = settings(args.preset, args.scenario, args.controller, model)
+    check_arguments(args, values)
     if args.bag:
         extra["wait_monitors"] = 2  # the runner's monitor and the recorder
     else:
@@ -320,7 +337,10 @@ def run(args: argparse.Namespace) -> int:
                                         if k not in ("wait_monitors", "duration")}, full=True)
         title = (f"msbs parameters: preset {args.preset}, scenario {args.scenario}, "
                  f"controller {args.controller}" + (", lockstep" if args.lockstep else ""))
-        Path(args.write_params).write_text(params_yaml(full, title))
+        try:
+            Path(args.write_params).write_text(params_yaml(full, title))
+        except OSError as exc:
+            raise ParamError(f"--write-params {args.write_params}: {exc.strerror}") from None
         return 0
     params = node_parameters(values, extra)
     try:
@@ -335,7 +355,13 @@ def run(args: argparse.Namespace) -> int:
         for _name, argv in ([("recorder", recorder)] if recorder else []) + cmds:
             print(" ".join(argv))
         return 0
-    return _run(args, values, cmds, recorder)
+    # The graph's own DDS domain (or the user's ROS_DOMAIN_ID), exported before the
+    # runner's context and the node processes exist; held until this process exits.
+    args.dds = domain.claim()
+    args.dds.apply()
+    print(f"msbs run: DDS domain {args.dds.describe()}", file=sys.stderr)
+    with args.dds:
+        return _run(args, values, cmds, recorder)
 
 
 def _recorder_argv(args: argparse.Namespace) -> list[str]:
@@ -439,7 +465,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
                    preset=args.preset, scenario=args.scenario, controller=args.controller,
                    nodes=_node_lines(monitor.diagnostics),
                    exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
-                   failure=failure or None, bag=args.bag)
+                   failure=failure or None, bag=args.bag, **args.dds.summary())
     if args.json:
         print(json.dumps(summary))
     else:
@@ -458,7 +484,8 @@ def _print(s: dict[str, object]) -> None:
 
     for k in ("mode", "steps", "complete", "in_gap", "swing_mm", "max_dev_mm", "rms_dev_mm",
               "disturbance_est_rms_N", "stable", "sim_s", "wall_s", "steps_per_s",
-              "positions_sent", "positions_controlled", "position_rate_hz", "bag"):
+              "positions_sent", "positions_controlled", "position_rate_hz", "bag",
+              "ros_domain_id", "discovery_range"):
         print(f"{k:>22}: {fmt(s.get(k))}")
     for name, kv in s["nodes"].items():  # type: ignore[attr-defined]
         print(f"{name:>22}: " + " ".join(f"{k}={v}" for k, v in kv.items()))

@@ -26,6 +26,12 @@ from msbs_plant.sensors import CcdSensor, CurrentSensor
 
 from msbs_bringup import metrics
 
+# The longest run `msbs sim` and `msbs run` take: every sample is kept for the metrics
+# (the simulator holds about 260 B per step, measured: 600 s at 2 kHz is 1.2 M steps,
+# ~320 MB and ~15 s of wall time), and a typo such as --duration 1e9 must be refused,
+# not start a run that never ends.
+MAX_DURATION_S = 600.0
+
 ALL_PARAMS = ParamTable.union(PLANT_PARAMS, SENSOR_PARAMS, DISTURBANCE_PARAMS,
                               ESTIMATOR_PARAMS, CONTROLLER_PARAMS)
 
@@ -75,10 +81,25 @@ class SimResult:
         return out
 
 
-def simulate(values: Mapping[str, object], duration: float) -> SimResult:
+def check_duration(duration: float, dt: float) -> int:
+    """The number of steps of a run of `duration` simulated seconds at period `dt`, or
+    ParamError naming what is wrong (not positive, not finite, under one period, over
+    MAX_DURATION_S)."""
     if not (duration > 0.0 and math.isfinite(duration)):
         raise ParamError(f"duration={duration!r} must be a positive number of seconds")
+    if duration > MAX_DURATION_S:
+        raise ParamError(f"duration={duration:g} s is too long: at most {MAX_DURATION_S:g} s "
+                         "(every sample is kept for the metrics)")
+    steps = int(round(duration / dt))
+    if steps < 1:
+        raise ParamError(f"duration={duration:g} s is shorter than one control period "
+                         f"({dt:g} s)")
+    return steps
+
+
+def simulate(values: Mapping[str, object], duration: float) -> SimResult:
     dt = float(values["control_period"])  # type: ignore[arg-type]
+    steps = check_duration(duration, dt)
     plant = Plant(values)
     ccd = CcdSensor(values)
     amp = CurrentSensor(values)
@@ -92,7 +113,7 @@ def simulate(values: Mapping[str, object], duration: float) -> SimResult:
     pinned = 0
     f_hat = 0.0
     start = time.perf_counter()
-    for k in range(int(round(duration / dt))):
+    for k in range(steps):
         t = k * dt
         f_d = profile(t)
         y, y_ok = ccd.sample(plant.x)
