@@ -35,7 +35,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from msbs_plant import realtime, wire
 from msbs_plant.timing import Ticker
 from msbs_plant.params import DEFAULT_PRESET, PRESETS, ParamError, ParamSpec, ParamTable, \
-    Value, check_preset, spec
+    Value, check_preset, did_you_mean, spec
 
 # Topics (absolute: a namespace or remap on one node must not silently split the loop).
 STATE = "/msbs/plant/state"
@@ -151,12 +151,21 @@ class NodeParameters:
         self.values: dict[str, Value] = {}
         for s in table:
             self.values[s.name] = self._declare(s, s.default_for(preset), s.name in self.fixed)
+        check_overrides(node)
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._applied)
 
     def _declare(self, s: ParamSpec, default: Value, read_only: bool) -> Value:
+        given = _overrides(self.node).get(s.name)
+        exact = False
+        if (s.kind is float and given is not None
+                and given.type_ == Parameter.Type.INTEGER):
+            # `k_p: 500` in a params file, `-p k_p:=500`: the number meant, as a double (rcl
+            # types it an integer, which a double parameter would refuse).
+            default, exact = float(given.value), True
         try:
-            p = self.node.declare_parameter(s.name, default, descriptor(s, read_only))
+            p = self.node.declare_parameter(s.name, default, descriptor(s, read_only),
+                                            ignore_override=exact)
         except InvalidParameterTypeException:
             raise ParamError(f"{s.name}: wrong type of value, expected {s.kind.__name__} "
                              f"({s.range_text()})") from None
@@ -201,6 +210,38 @@ class NodeParameters:
             self.node.get_logger().info(f"parameters changed: {text}")
             if self.apply is not None:
                 self.apply(changed)
+
+
+def _overrides(node: Node) -> Mapping[str, Parameter]:
+    # rclpy keeps a node's -p / --params-file / parameter_overrides values here and has
+    # no public accessor for them.
+    return getattr(node, "_parameter_overrides", {})
+
+
+def check_overrides(node: Node) -> None:
+    """Refuse, with ParamError naming it and the close declared names, a parameter given
+    to `node` (-p, --params-file, parameter_overrides) that neither it nor any other msbs
+    node class loaded in this process declares: rclpy would silently ignore it, and
+    `-p kp:=5.0` would run with the default k_p. Other loop nodes' names pass, since a
+    composed process (loop_container) gives its -p to every node it holds."""
+    given = set(_overrides(node))
+    unknown = sorted(n for n in given if not node.has_parameter(n)
+                     and not n.startswith("qos_overrides."))
+    if not unknown:
+        return
+    known = {"preset"}
+    classes = list(LoopNode.__subclasses__())
+    while classes:
+        cls = classes.pop()
+        classes += cls.__subclasses__()
+        if (table := getattr(cls, "TABLE", None)) is not None:
+            known.update(table.names())
+    if unknown := [n for n in unknown if n not in known]:
+        declared = [n for n in node.get_parameters_by_prefix("")
+                    if not n.startswith("qos_overrides.")]
+        raise ParamError("; ".join(
+            f"unknown parameter {n!r} for node {node.get_name()}{did_you_mean(n, declared)}"
+            for n in unknown))
 
 
 def ros_value(value: Value) -> str:

@@ -8,6 +8,7 @@ specs of its own block (plant and sensors here, estimator and controller in thei
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -72,14 +73,17 @@ class ParamSpec:
         try:
             num = float(value)  # type: ignore[arg-type]
         except (TypeError, ValueError):
-            raise bad from None
+            # Say what is wrong with the value itself, not that it is outside the range.
+            raise ParamError(f"{self.name}={value!r} is not a number: allowed "
+                             f"{self.range_text()}") from None
         if not math.isfinite(num):
             raise bad
         if self.lo is not None and num < self.lo or self.hi is not None and num > self.hi:
             raise bad
         if kind is int:
             if num != int(num):
-                raise bad
+                raise ParamError(f"{self.name}={value!r} is not a whole number: allowed "
+                                 f"{self.range_text()}")
             return int(num)
         return num
 
@@ -107,7 +111,8 @@ class ParamTable:
             return self._by_name[name]
         except KeyError:
             known = ", ".join(sorted(self._by_name))
-            raise ParamError(f"unknown parameter {name!r}; known: {known}") from None
+            raise ParamError(f"unknown parameter {name!r}{did_you_mean(name, self._by_name)}"
+                             f"; known: {known}") from None
 
     def names(self) -> list[str]:
         return [s.name for s in self.specs]
@@ -138,6 +143,13 @@ class ParamTable:
 
     def subset(self, names: Iterable[str]) -> ParamTable:
         return ParamTable(tuple(self[n] for n in names))
+
+
+def did_you_mean(name: str, known: Iterable[str]) -> str:
+    """The text ` (did you mean a or b?)` naming the known names close to a mistyped
+    `name`, or "" when none is close."""
+    close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.6)
+    return f" (did you mean {' or '.join(close)}?)" if close else ""
 
 
 def check_preset(preset: str) -> str:
