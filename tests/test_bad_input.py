@@ -32,7 +32,7 @@ from msbs_plant.params import ParamError
     (["run", "--write-params", "no/such/folder/p.yaml"],
      ["--write-params no/such/folder/p.yaml", "folder no/such/folder does not exist"]),
     (["run", "--write-params", "."], ["is a directory"]),
-])
+], ids=lambda v: " ".join(v) if isinstance(v, list) and v[0] in ("sim", "run") else "")
 def test_bad_command_lines_exit_2_naming_the_mistake(argv: list[str], words: list[str],
                                                     capsys: pytest.CaptureFixture) -> None:
     assert main(argv) == 2
