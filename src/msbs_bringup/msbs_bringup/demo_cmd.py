@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from msbs_bringup.bag import BagError
 from msbs_bringup.metrics import reduction
 from msbs_bringup.report import Run, load_run
 
@@ -192,10 +193,11 @@ def run(args: argparse.Namespace) -> int:
         bag = session / case.name
         try:
             record(case, bag)
-        except RuntimeError as exc:
+            # A bag short of any step of the case is refused, not reported on part of it.
+            runs[case.name] = load_run(bag, case.name, duration_s=case.duration)
+        except (RuntimeError, BagError) as exc:
             print(f"msbs demo: {exc}", file=sys.stderr)
             return 1
-        runs[case.name] = load_run(bag, case.name)
     out.mkdir(parents=True, exist_ok=True)
     made = figures(runs, out)
     text, rows = table(runs)

@@ -7,7 +7,7 @@ for sample with `msbs sim`; time is k * T_s with T_s taken from the stamps.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +17,21 @@ from msbs_bringup import bag, metrics
 STATE = "/msbs/plant/state"
 ESTIMATE = "/msbs/estimator/disturbance"
 COMMAND = "/msbs/controller/command"
+CURRENT = "/msbs/coil/current"
+POSITION = "/msbs/ccd/position"
+CLOCK = "/clock"
+# The loop topics and the field holding the control step k each message belongs to.
+STEP_FIELDS = {STATE: "step", CURRENT: "sample_index", POSITION: "sample_index",
+               COMMAND: "sample_index", ESTIMATE: "sample_index"}
+# Published for every step in either mode (a gap is a loss); the others only in lockstep,
+# since in real time the CCD skips the samples it was too busy to take (counted by the
+# node) and the controller and estimator answer only the samples they received.
+EVERY_STEP = (STATE, CURRENT)
+
+
+class IncompleteBagError(bag.BagReadError):
+    """A bag whose loop topics do not cover every step of the run; the message names
+    each topic, how many steps it holds and which are missing."""
 
 
 @dataclass
@@ -31,6 +46,8 @@ class Run:
     voltage: np.ndarray
     in_gap: np.ndarray
     compensating: bool  # the controller used the estimate (not the PID baseline)
+    gaps: list[str] = field(default_factory=list)  # steps missing (allow_incomplete only)
+    notes: list[str] = field(default_factory=list)  # a real-time bag's skipped samples
 
     def metrics(self) -> dict[str, object]:
         stable = bool(np.all(self.in_gap) and np.all(np.isfinite(self.x)))
@@ -61,7 +78,80 @@ def _by_step(steps: np.ndarray, index: np.ndarray, values: np.ndarray) -> np.nda
     return out
 
 
-def load_run(path: str | Path, name: str | None = None) -> Run:
+def _ranges(missing: np.ndarray, most: int = 4) -> str:
+    """'5610..5999, 6002' for sorted step numbers (the first `most` runs, then '...')."""
+    runs: list[str] = []
+    start = prev = int(missing[0])
+    for k in [int(v) for v in missing[1:]] + [None]:
+        if k is not None and k == prev + 1:
+            prev = k
+            continue
+        runs.append(f"{start}..{prev}" if prev > start else str(start))
+        if k is not None:
+            start = prev = k
+    more = len(runs) - most
+    return ", ".join(runs[:most]) + (f", ... ({more} more gaps)" if more > 0 else "")
+
+
+def step_gaps(series: dict[str, dict[str, np.ndarray]], expected_steps: int | None = None
+              ) -> tuple[list[str], list[str]]:
+    """(problems, notes): per loop topic that does not hold every step 0..N-1, a line
+    naming it, how many steps it holds and the missing ones. N is `expected_steps` (the
+    run's duration / T_s) or else one past the last step any loop topic holds.
+
+    A lockstep bag (it holds the plant's /clock) must be complete on every loop topic it
+    holds; a real-time one on the plant's state and current, and its other topics' gaps
+    are notes (the nodes count the samples they skip)."""
+    lockstep = CLOCK in series and len(series[CLOCK]["log_time_ns"]) > 0
+    held = {t: np.unique(series[t][f]) for t, f in STEP_FIELDS.items() if t in series}
+    n = max([int(k[-1]) + 1 for k in held.values() if len(k)] + [expected_steps or 0])
+    problems: list[str] = []
+    notes: list[str] = []
+    if n == 0:
+        return problems, notes  # nothing of the loop at all: load_run says so
+    for topic in STEP_FIELDS:
+        if topic not in held:
+            if topic in EVERY_STEP or (lockstep and topic != ESTIMATE):
+                problems.append(f"{topic}: no messages (expected steps 0..{n - 1})")
+            continue
+        missing = np.setdiff1d(np.arange(n), held[topic].astype(np.int64), assume_unique=True)
+        if missing.size == 0:
+            continue
+        line = (f"{topic}: {n - missing.size} of {n} steps, missing {missing.size}: "
+                f"{_ranges(missing)}")
+        (problems if lockstep or topic in EVERY_STEP else notes).append(line)
+    return problems, notes
+
+
+def incomplete_text(path: str | Path, problems: list[str]) -> str:
+    """The refusal of an incomplete bag: the bag, then one line per topic."""
+    return (f"bag {path}: incomplete, its metrics would cover part of the run only:\n  "
+            + "\n  ".join(problems))
+
+
+def run_names(paths: list[str | Path]) -> list[str]:
+    """A distinct name per bag for the table: the folder name, with as many parent
+    folders as it takes to tell bags apart (a/run and b/run stay two rows)."""
+    parts = [Path(p).resolve().parts for p in paths]
+    distinct = set(parts)
+    depth = 1
+    while (len({q[-depth:] for q in distinct}) < len(distinct)
+           and depth < max(len(q) for q in distinct)):
+        depth += 1
+    names = ["/".join(q[-depth:]) for q in parts]
+    seen: dict[str, int] = {}
+    out = []
+    for name in names:  # the same bag given twice: still one row each
+        seen[name] = seen.get(name, 0) + 1
+        out.append(name if seen[name] == 1 else f"{name} ({seen[name]})")
+    return out
+
+
+def load_run(path: str | Path, name: str | None = None, *, allow_incomplete: bool = False,
+             duration_s: float | None = None) -> Run:
+    """The run of a bag, refused (IncompleteBagError) when its steps are incomplete
+    (`step_gaps`), unless `allow_incomplete`: then the Run carries the gaps. A
+    `duration_s` (the run's simulated duration) also catches a bag that ends early."""
     path = Path(path)
     series = bag.read_series(path, topics=None)
     if STATE not in series:
@@ -72,6 +162,9 @@ def load_run(path: str | Path, name: str | None = None) -> Run:
     order = first[np.argsort(st["step"][first], kind="stable")]
     steps = st["step"][order]
     dt = _period(st["stamp_ns"][order], steps)
+    gaps, notes = step_gaps(series, None if duration_s is None else round(duration_s / dt))
+    if gaps and not allow_incomplete:
+        raise IncompleteBagError(incomplete_text(path, gaps))
     t = steps.astype(float) * dt  # the plant's step 0 is t = 0, as in `msbs sim`
     target = np.full(len(steps), np.nan)
     f_hat = None
@@ -91,7 +184,7 @@ def load_run(path: str | Path, name: str | None = None) -> Run:
         f_hat = _fill(f_hat)
     return Run(name or path.name, t, st["position"][order], target, st["disturbance"][order],
                f_hat, st["current"][order], st["voltage"][order], st["in_gap"][order],
-               compensating)
+               compensating, gaps, notes)
 
 
 def _fill(a: np.ndarray) -> np.ndarray:
@@ -106,6 +199,9 @@ def _fill(a: np.ndarray) -> np.ndarray:
 
 def write_metrics(runs: list[Run], out: Path) -> dict[str, dict[str, object]]:
     table = {r.name: r.metrics() for r in runs}
+    for r in runs:
+        if r.gaps:  # read with allow_incomplete: the figures cover part of the run only
+            table[r.name].update(complete=False, missing_steps=r.gaps)
     (out / "metrics.json").write_text(json.dumps(table, indent=2) + "\n")
     return table
 
@@ -116,5 +212,6 @@ def format_table(table: dict[str, dict[str, object]]) -> str:
     lines = [f"{'run':<{width}}  " + "  ".join(f"{c:>21}" for c in cols)]
     for name, m in table.items():
         cells = [f"{m[c]:.3f}" if isinstance(m[c], float) else str(m[c]) for c in cols]
-        lines.append(f"{name:<{width}}  " + "  ".join(f"{c:>21}" for c in cells))
+        flag = "  INCOMPLETE: steps missing" if m.get("complete") is False else ""
+        lines.append(f"{name:<{width}}  " + "  ".join(f"{c:>21}" for c in cells) + flag)
     return "\n".join(lines)
