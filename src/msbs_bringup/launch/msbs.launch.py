@@ -7,14 +7,21 @@
 params_file defaults to the preset's file in msbs_bringup/config (every parameter at the
 preset's defaults: no disturbance, PID). For a scenario and controller, write a file with
 `msbs run --scenario square --controller dfcf --write-params my.yaml` and pass it here.
+
+DDS domain and discovery as with `msbs run` (docs/graph.md, "Across hosts"): the user's
+ROS_DOMAIN_ID if set, else a private domain claimed for the life of `ros2 launch`
+(msbs_bringup.domain), which is logged (export it to reach the graph with `ros2 topic`);
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set.
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, LogInfo, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import FindPackageShare
+
+from msbs_bringup import domain
 
 NODES = (
     ("msbs_plant", "plant_sim", "plant"),
@@ -22,6 +29,8 @@ NODES = (
     ("msbs_estimator", "disturbance_estimator", "disturbance_estimator"),
     ("msbs_controller", "dfcf_controller", "controller"),
 )
+# The claimed domain: its lock lives as long as this (the launch) process.
+_DOMAINS: list[domain.Domain] = []
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -42,6 +51,11 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("duration", default_value="0.0",
                               description="plant: stop after this simulated time (0: never)"),
     ]
+    dds = domain.claim()
+    _DOMAINS.append(dds)
+    env = [SetEnvironmentVariable(domain.DOMAIN_VAR, str(dds.domain_id)),
+           SetEnvironmentVariable(domain.RANGE_VAR, dds.discovery_range),
+           LogInfo(msg=f"msbs: DDS domain {dds.describe()}")]
     nodes = []
     for package, executable, name in NODES:
         params = [params_file, {"lockstep": lockstep}]
@@ -49,4 +63,4 @@ def generate_launch_description() -> LaunchDescription:
             params.append({"duration": duration})
         nodes.append(Node(package=package, executable=executable, name=name,
                           parameters=params, output="screen", emulate_tty=True))
-    return LaunchDescription(args + nodes)
+    return LaunchDescription(args + env + nodes)

@@ -9,6 +9,10 @@ The plant stops stepping after --duration of simulated time; in real time that t
 about --duration of wall time, in lockstep as long as the machine needs. The runner
 watches the graph with its own subscriber (every plant state, every CCD sample, the
 estimates and the nodes' /diagnostics) and computes the same metrics as `msbs sim`.
+
+The graph runs on a DDS domain of its own, claimed for the run (so two runs on one
+machine never see each other), with discovery on localhost, unless ROS_DOMAIN_ID or
+ROS_AUTOMATIC_DISCOVERY_RANGE is set; the domain is printed (docs/graph.md, "Across hosts").
 """
 
 from __future__ import annotations
@@ -147,7 +151,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="paper-sim", choices=PRESETS)
     p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS))
     p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES))
-    p.add_argument("--duration", type=float, default=5.0, help="simulated seconds")
+    p.add_argument("--duration", type=float, default=5.0,
+                   help="simulated seconds, at most 600 (every sample is kept)")
     p.add_argument("--lockstep", action="store_true",
                    help="deterministic: the plant waits for each command (sim time)")
     p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
@@ -161,7 +166,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bag", metavar="DIR", help="record every /msbs topic to this bag")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), help="bag storage")
     p.add_argument("--timeout", type=float,
-                   help="wall seconds after step 0 before giving up (default: 30 + 20 x "
+                   help="wall seconds (> 0) after step 0 before giving up (default: 30 + 20 x "
                         "duration)")
     p.add_argument("--quiet", action="store_true", help="node logs to log/msbs-run/*.log")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")

@@ -20,7 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="paper-sim", choices=PRESETS)
     p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS))
     p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES))
-    p.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
+    p.add_argument("--duration", type=float, default=10.0,
+                   help="simulated seconds, at most 600 (every sample is kept)")
     p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override any parameter (repeatable)")
