@@ -103,7 +103,7 @@ def test_lockstep_loop_across_a_veth_link_equals_the_simulator(
     rig, ws = two_hosts
     values = settings("paper-sim", "square", "dfcf")
     params = node_parameters(values, {"lockstep": True, "duration": DURATION,
-                                      "wait_monitors": 1, "lockstep_timeout": 60.0})
+                                      "wait_for": "recorder", "lockstep_timeout": 60.0})
     (plant_side, plant_argv), (control_side, control_argv) = commands(params, "pairs")
     assert (plant_side, control_side) == ("plant+ccd_sensor",
                                           "disturbance_estimator+controller")
