@@ -83,15 +83,20 @@ def test_estimator_computes_every_sample_whatever_the_arrival_order(
         pos = node.create_publisher(PositionMeasurement, topics.POSITION, qos)
         cur = node.create_publisher(CoilCurrent, topics.CURRENT, qos)
         got: dict[int, float] = {}
-        node.create_subscription(DisturbanceEstimate, topics.ESTIMATE,
-                                 lambda m: got.setdefault(m.sample_index,
-                                                          m.disturbance_estimate), qos)
+        sub = node.create_subscription(DisturbanceEstimate, topics.ESTIMATE,
+                                       lambda m: got.setdefault(m.sample_index,
+                                                                m.disturbance_estimate), qos)
+        # Matched at both ends of every link (a writer alone matching is not enough).
         assert spin_until(lambda: pos.get_subscription_count() and cur.get_subscription_count()
-                          and est.out.pub.get_subscription_count(), 20.0)
+                          and est.out.pub.get_subscription_count()
+                          and sub.get_publisher_count()
+                          and all(m() for _t, m in est.inputs), 20.0)
         ys = [0.12 + 1e-5 * k for k in range(4)]
         currents = [0.5 + 0.01 * k for k in range(4)]
-        order = [("y", 0), ("y", 1), ("i", 1), ("y", 2), ("i", 0), ("i", 3), ("y", 3),
-                 ("i", 2), ("i", 2), ("y", 1)]  # duplicates too
+        # Any order a lockstep graph can produce (position k+1 before current k; step 2
+        # only after estimate 0, which command 1 needs), with duplicates.
+        order = [("y", 0), ("y", 1), ("i", 1), ("i", 0), ("y", 2), ("i", 3), ("y", 3),
+                 ("i", 2), ("i", 2), ("y", 1)]
         offered = []
         offer = est.seq.offer
         est.seq.offer = lambda *a: offered.append(a[:2]) or offer(*a)  # type: ignore[method-assign]
@@ -101,7 +106,7 @@ def test_estimator_computes_every_sample_whatever_the_arrival_order(
             else:
                 cur.publish(CoilCurrent(sample_index=k, current=currents[k], valid=True))
             n = len(offered)  # each arrives before the next is sent: the order is ours
-            assert spin_until(lambda: len(offered) > n, 20.0)
+            assert spin_until(lambda n=n: len(offered) > n, 20.0)
         assert offered == [("position" if kind == "y" else "current", k) for kind, k in order]
         assert spin_until(lambda: len(got) == 4, 20.0), got
         ref = make_estimator(values)
@@ -149,7 +154,8 @@ def _dropping(cls: type, channel: str, drop: set[int], monkeypatch: pytest.Monke
     (PlantNode, "command", {0, 500}),
 ])
 def test_a_lost_message_is_recovered_and_the_run_equals_the_simulator(
-        make_graph: Callable[..., Graph], monkeypatch: pytest.MonkeyPatch, cls: type,
+        make_graph: Callable[..., Graph], monkeypatch: pytest.MonkeyPatch,  # noqa: F811
+        cls: type,
         channel: str, indices: set[int]) -> None:
     dropped: list[int] = []
     _dropping(cls, channel, set(indices), monkeypatch, dropped)
@@ -166,7 +172,7 @@ def test_a_lost_message_is_recovered_and_the_run_equals_the_simulator(
     assert g.nodes["plant"].stepper.resends >= len(indices)
 
 
-def test_the_plant_waits_for_an_awaited_recorder(ros_context: Any, executor: Any,
+def test_the_plant_waits_for_an_awaited_recorder(ros_context: Any, executor: Any,  # noqa: F811
                                                  tmp_path: Path) -> None:
     """wait_for names a recorder: step 0 waits until it has matched every loop topic, so
     the bag holds step 0 of every topic (today: no estimates before step 2)."""
@@ -325,3 +331,19 @@ def test_a_stalled_recorder_loses_data_loudly(tmp_path: Path) -> None:
     assert stored["lost"] == lost
     for topic, n in lost.items():
         assert stored["recorded"][topic] + n == stored["sent"][topic]
+
+
+def test_the_bridge_gate_has_no_ccd_and_answers_for_the_positions() -> None:
+    """The hardware bridge stands in for plant and CCD: its gate (shared StartGate code)
+    checks the rig-side links without the state -> CCD one."""
+    links = topics.BRIDGE_LINKS
+    assert all(t != topics.STATE for t, _w, _r in links)
+    assert (topics.POSITION, "plant", "controller") in links
+    reports: dict[str, dict[str, int]] = {}
+    for topic, writer, reader in links:
+        reports.setdefault(writer, {})["out:" + topic] = \
+            reports.get(writer, {}).get("out:" + topic, 0) + 1
+        reports.setdefault(reader, {})["in:" + topic] = 1
+    assert topics.missing_links(reports, (), links) == []
+    assert topics.missing_links(reports, ["recorder"], links) == \
+        ["recorder (no readiness report yet)"]
