@@ -16,6 +16,7 @@
   <depend>msbs_plant</depend>
   <depend>msbs_estimator</depend>
   <depend>msbs_controller</depend>
+  <depend>msbs_balance</depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>

@@ -14,6 +14,7 @@ COMMANDS = {
     "run": "msbs_bringup.run_cmd",
     "report": "msbs_bringup.report_cmd",
     "demo": "msbs_bringup.demo_cmd",
+    "balance-accuracy": "msbs_bringup.balance_cmd",
 }
 
 

@@ -18,7 +18,7 @@ from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
 from msbs_controller.stability import spectral_radius
 from msbs_estimator.estimators import make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS
-from msbs_plant.disturbance import SCENARIOS, make_profile
+from msbs_plant.disturbance import SCENARIOS, Profile, make_profile
 from msbs_plant.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamError,
                                ParamTable, check_preset)
 from msbs_plant.plant import Plant
@@ -60,6 +60,7 @@ class SimResult:
     voltage: list[float] = field(default_factory=list)
     f_d: list[float] = field(default_factory=list)
     f_hat: list[float] = field(default_factory=list)
+    current_measured: list[float] = field(default_factory=list)  # the current sensor's I(k)
     stable: bool = True
     spectral_radius: float = 0.0
     wall_s: float = 0.0
@@ -75,19 +76,27 @@ class SimResult:
         return out
 
 
-def simulate(values: Mapping[str, object], duration: float) -> SimResult:
+def simulate(values: Mapping[str, object], duration: float, *,
+             plant_values: Mapping[str, object] | None = None,
+             profile: Profile | None = None) -> SimResult:
+    """Run the loop for `duration` s. `plant_values` (default `values`) builds the true
+    plant and its sensors, so a plant can differ from the model the estimator and the
+    controller carry (calibration, identification); `profile` replaces the disturbance
+    profile of `values` (known static loads, sine loads)."""
     if not (duration > 0.0 and math.isfinite(duration)):
         raise ParamError(f"duration={duration!r} must be a positive number of seconds")
     dt = float(values["control_period"])  # type: ignore[arg-type]
-    plant = Plant(values)
-    ccd = CcdSensor(values)
-    amp = CurrentSensor(values)
+    true = values if plant_values is None else plant_values
+    plant = Plant(true)
+    ccd = CcdSensor(true)
+    amp = CurrentSensor(true)
     est = make_estimator(values)
     ctl = DfcfController(values)
-    profile = make_profile(values)
+    profile = make_profile(values) if profile is None else profile
     res = SimResult(dict(values))
     t_l, x_l, y_l, i_l, u_l, f_l, fh_l = (res.t, res.x, res.y, res.current, res.voltage,
                                           res.f_d, res.f_hat)
+    im_l = res.current_measured
     u_max = plant.u_max
     pinned = 0
     f_hat = 0.0
@@ -106,6 +115,7 @@ def simulate(values: Mapping[str, object], duration: float) -> SimResult:
         u_l.append(u)
         f_l.append(f_d)
         fh_l.append(f_hat)
+        im_l.append(i_m)
         plant.step(u, f_d)
         if not plant.in_gap:
             break

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 
 from msbs_estimator.filters import LowPass
 from msbs_estimator.td import TrackingDifferentiator
-from msbs_plant.force import ForceLaw
+from msbs_plant.calibration import force_law
 
 
 class Estimator:
@@ -21,7 +21,7 @@ class Estimator:
     name = ""
 
     def __init__(self, p: Mapping[str, object]) -> None:
-        self.law = ForceLaw(p)
+        self.law = force_law(p)  # the calibrated g(x) when calibration_file is set
         self.m = float(p["mass"])  # type: ignore[arg-type]
         self.position = math.nan
         self.velocity = math.nan

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
+from msbs_plant.params import CALIBRATION_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
 
 ESTIMATOR_PARAMS = ParamTable((
     spec("estimator", "", "td", None, None,
@@ -14,4 +14,4 @@ ESTIMATOR_PARAMS = ParamTable((
     spec("accel_cutoff", "Hz", 5.0, 0.1, 5000.0,
           "low-pass cutoff on the TD acceleration (d x2_hat / dt, Eq. 21)"),
     spec("leso_bandwidth", "rad/s", 400.0, 1.0, 20000.0, "LESO observer bandwidth w_o"),
-)) + PLANT_PARAMS.subset(("control_period",)) + MODEL_PARAMS
+)) + PLANT_PARAMS.subset(("control_period",)) + MODEL_PARAMS + CALIBRATION_PARAMS

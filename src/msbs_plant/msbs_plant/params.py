@@ -51,6 +51,8 @@ class ParamSpec:
             return "one of " + ", ".join(self.choices)
         if self.kind is bool:
             return "true or false"
+        if self.kind is str:
+            return "a string"
         return f"[{self.lo:g}, {self.hi:g}] {self.unit}".rstrip()
 
     def check(self, value: object) -> Value:
@@ -213,3 +215,11 @@ DISTURBANCE_PARAMS = ParamTable((
 # so a node's model of the plant is declared exactly like the plant's own parameters.
 MODEL_PARAMS = PLANT_PARAMS.subset(("mass", "rod_length", "rod_radius", "remanence", "turns",
                                     "coil_radius", "coil_distance", "coil_mode"))
+
+# The force-law calibration (msbs calibrate) that the estimator and the balance load at
+# start-up (msbs_plant.calibration). Empty: the model's g(x) as it stands.
+CALIBRATION_PARAMS = ParamTable((
+    spec("calibration_file", "", "", None, None,
+          "calibration YAML written by msbs calibrate (g(x) fitted to known loads); "
+          "empty: the model's force law"),
+))

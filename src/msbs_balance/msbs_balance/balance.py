@@ -1,0 +1,206 @@
+"""The balance: the measured aerodynamic force from the disturbance estimate stream.
+
+The estimator's f_d_hat (Eq. 24 for the TD chain, -m z3 for the LESO) is the balance
+reading at the control rate. A tunnel records it at a lower rate, so it is low-passed by
+a linear-phase FIR (Kaiser window, `stopband_db` from half the output rate up, so
+nothing above the output's Nyquist frequency folds back) and decimated by evaluating that
+FIR only at the kept samples (a polyphase decimator). The FIR delays every frequency by
+the same (N - 1) / 2 samples: each output is stamped with the time it refers to, the
+newest sample's time minus that delay, so a recorded force lines up with the state.
+
+Outputs are taken at absolute sample indices that are multiples of the decimation
+factor, so a replay or a lockstep run decimates at the same instants. A sample index
+that repeats or goes back is dropped and counted; a jump fills the missing samples with
+the last value and marks them bad. An output whose filter span holds a bad sample (an
+invalid estimate, a model outside the coil gap, or a filled gap) is withheld, never
+published as a measurement; one whose span saw the coil voltage saturated is published
+and flagged, since the estimate then relies on the model beyond its authority.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from msbs_plant.calibration import Calibration, load
+from msbs_plant.params import ParamError
+
+
+@dataclass(frozen=True)
+class AntiAlias:
+    """The decimating FIR: `taps` at `fs`, keep every `factor`-th output."""
+
+    fs: float
+    factor: int
+    taps: np.ndarray
+    bandwidth: float
+
+    def response_db(self, f_hz: np.ndarray | float) -> np.ndarray:
+        """Gain of the FIR at `f_hz` [dB]."""
+        from scipy.signal import freqz
+
+        _, h = freqz(self.taps, worN=np.atleast_1d(np.asarray(f_hz, dtype=float)), fs=self.fs)
+        return 20.0 * np.log10(np.maximum(np.abs(h), 1e-300))
+
+    def minus_3db_hz(self) -> float:
+        """The -3 dB frequency of the FIR alone."""
+        f = np.linspace(0.0, self.fs / 2.0, 20001)
+        below = np.flatnonzero(self.response_db(f) < -3.0103)
+        return float(f[below[0]]) if below.size else self.fs / 2.0
+
+
+def design(control_period: float, output_rate: float, bandwidth: float,
+           stopband_db: float) -> AntiAlias:
+    """Kaiser-window FIR: pass band to `bandwidth`, stop band from output_rate / 2."""
+    from scipy.signal import firwin, kaiserord
+
+    fs = 1.0 / control_period
+    ratio = fs / output_rate
+    factor = int(round(ratio))
+    if factor < 1 or abs(ratio - factor) > 1e-6 * ratio:
+        raise ParamError(f"output_rate={output_rate:g} Hz must divide the control rate "
+                         f"{fs:g} Hz by a whole number (e.g. {fs / max(factor, 1):g} Hz)")
+    stop = min(output_rate, fs) / 2.0
+    if not bandwidth < stop:
+        raise ParamError(f"bandwidth={bandwidth:g} Hz must lie below half the output rate "
+                         f"({stop:g} Hz), or the decimation aliases")
+    numtaps, beta = kaiserord(stopband_db, (stop - bandwidth) / (fs / 2.0))
+    numtaps |= 1  # odd: a whole-sample delay, so each output refers to one sample's time
+    taps = firwin(numtaps, (bandwidth + stop) / 2.0, window=("kaiser", beta), fs=fs)
+    return AntiAlias(fs, factor, np.asarray(taps, dtype=float), bandwidth)
+
+
+@dataclass(slots=True)
+class Output:
+    """One balance reading."""
+
+    sample: int  # index of the newest input sample in the filter span
+    t_ref: float  # time the value refers to, relative to sample 0 [s]
+    force: float  # axial aerodynamic force, positive towards coil 0 (along f_d) [N]
+    valid: bool  # no bad sample in the span
+    saturated: bool  # the coil voltage saturated within the span
+    in_calibrated_range: bool  # the model stayed within the calibrated positions
+
+
+class Balance:
+    """Streaming anti-alias filter, decimator and quality counts (no rclpy)."""
+
+    def __init__(self, p: Mapping[str, object]) -> None:
+        self.dt = dt = float(p["control_period"])  # type: ignore[arg-type]
+        self.filter = design(dt, float(p["output_rate"]), float(p["bandwidth"]),  # type: ignore[arg-type]
+                             float(p["stopband_db"]))  # type: ignore[arg-type]
+        self.method = str(p["method"])
+        self.mass = float(p["mass"])  # type: ignore[arg-type]
+        self.full_scale = float(p["full_scale"])  # type: ignore[arg-type]
+        self.x_hi = float(p["coil_distance"]) if p["coil_mode"] != "single" else math.inf  # type: ignore[arg-type]
+        path = str(p.get("calibration_file", "") or "")
+        self.calibration: Calibration | None = load(path, p) if path else None
+        h = self.filter.taps
+        # Both terms through one FIR: the force taps padded by a zero each side, so they
+        # share the delay (N + 1) / 2 of the FIR's second difference (the acceleration).
+        self.delay_samples = (len(h) + 1) / 2.0
+        self._h = np.concatenate(([0.0], h, [0.0]))[::-1].copy()  # oldest sample first
+        self._d2 = (np.convolve(h, [1.0, -2.0, 1.0]) / (dt * dt))[::-1].copy()
+        n = self.n = len(self._h)
+        # Each sample is written twice, at i and i + n, so the span is one slice.
+        self._f = np.zeros(2 * n)  # f_d_hat or F_em_hat, by method
+        self._x = np.zeros(2 * n)  # estimator position
+        self._bad = np.zeros(2 * n, dtype=bool)
+        self._sat = np.zeros(2 * n, dtype=bool)
+        self._out = np.zeros(2 * n, dtype=bool)  # outside the calibrated range
+        self._i = 0
+        self.filled = 0  # samples in the buffer since the start
+        self.last_k = -1
+        self.last = (0.0, 0.0)
+        self.received = 0
+        self.dropped = 0  # repeated or out-of-order sample indices
+        self.gap_samples = 0  # missing samples filled in
+        self.bad_samples = 0  # invalid or out-of-gap estimates
+        self.saturated_samples = 0
+        self.outputs = 0
+        self.withheld = 0
+        self.recent: deque[float] = deque(maxlen=max(int(round(float(p["output_rate"]))), 2))  # type: ignore[arg-type]
+
+    @property
+    def delay_s(self) -> float:
+        """Age of the instant a reading refers to when it is computed [s]."""
+        return self.delay_samples * self.dt
+
+    def _put(self, f: float, x: float, bad: bool, sat: bool, outside: bool) -> None:
+        i, n = self._i, self.n
+        self._f[i] = self._f[i + n] = f
+        self._x[i] = self._x[i + n] = x
+        self._bad[i] = self._bad[i + n] = bad
+        self._sat[i] = self._sat[i + n] = sat
+        self._out[i] = self._out[i + n] = outside
+        self._i = (i + 1) % n
+        self.filled += 1
+
+    def push(self, k: int, f_hat: float, em_force: float, position: float, valid: bool,
+             saturated: bool = False) -> Output | None:
+        """Take estimate sample k (its f_d_hat, F_em_hat and position); returns a reading
+        when sample k is an output instant."""
+        if k <= self.last_k:
+            self.dropped += 1
+            return None
+        self.received += 1
+        if self.last_k >= 0 and k > self.last_k + 1:
+            missing = k - self.last_k - 1
+            self.gap_samples += missing
+            for _ in range(min(missing, self.n)):
+                self._put(*self.last, True, False, False)
+        f = em_force if self.method == "inverse" else f_hat
+        in_gap = 0.0 < position < self.x_hi
+        bad = not (valid and in_gap and math.isfinite(f) and math.isfinite(position))
+        if bad:
+            self.bad_samples += 1
+            f, position = self.last  # a non-finite value must never enter the filter
+        cal = self.calibration
+        outside = cal is not None and not (cal.x_range[0] <= position <= cal.x_range[1])
+        self.saturated_samples += saturated
+        self._put(f, position, bad, saturated, outside)
+        self.last_k = k
+        self.last = (f, position)
+        if k % self.filter.factor or self.filled < self.n:
+            return None
+        s = slice(self._i, self._i + self.n)
+        force = float(self._h @ self._f[s])
+        if self.method == "inverse":
+            force -= self.mass * float(self._d2 @ self._x[s])  # f_d = F_em - m x'' (Eq. 11)
+        ok = not self._bad[s].any()
+        out = Output(k, (k - self.delay_samples) * self.dt, force, ok,
+                     bool(self._sat[s].any()), not self._out[s].any())
+        if ok:
+            self.outputs += 1
+            self.recent.append(force)
+        else:
+            self.withheld += 1
+        return out
+
+    def noise_std(self) -> float:
+        """Standard deviation of the last second of readings [N]: the measurement noise
+        while the load is steady (wind off, or a static calibration load)."""
+        if len(self.recent) < 2:
+            return math.nan
+        return float(np.std(np.fromiter(self.recent, float)))
+
+
+def run(p: Mapping[str, object], f_hat: np.ndarray, em_force: np.ndarray,
+        position: np.ndarray, valid: np.ndarray | None = None,
+        saturated: np.ndarray | None = None) -> tuple[Balance, list[Output]]:
+    """The balance over a whole recorded estimate stream (samples 0..n-1)."""
+    bal = Balance(p)
+    n = len(f_hat)
+    ok = np.ones(n, dtype=bool) if valid is None else valid
+    sat = np.zeros(n, dtype=bool) if saturated is None else saturated
+    outs = []
+    for k in range(n):
+        o = bal.push(k, float(f_hat[k]), float(em_force[k]), float(position[k]),
+                     bool(ok[k]), bool(sat[k]))
+        if o is not None:
+            outs.append(o)
+    return bal, outs

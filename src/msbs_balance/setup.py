@@ -1,0 +1,27 @@
+from setuptools import find_packages, setup
+
+PACKAGE = "msbs_balance"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "tests"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="msbs maintainers",
+    maintainer_email="msbs@example.com",
+    description=(
+        "The balance of the MSBS: the measured axial aerodynamic force from the disturbance "
+        "estimate, anti-alias filtered and decimated, with its quality."
+    ),
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "balance = msbs_balance.balance_node:main",
+        ],
+    },
+)
