@@ -123,6 +123,9 @@ class Balance:
         self.saturated_samples = 0
         self.outputs = 0
         self.withheld = 0
+        self.in_gap = False  # of the newest sample
+        self.valid = False
+        self.calibration_ok = True  # the newest reading's span stayed in the calibrated range
         self.recent: deque[float] = deque(maxlen=max(int(round(float(p["output_rate"]))), 2))  # type: ignore[arg-type]
 
     @property
@@ -154,7 +157,8 @@ class Balance:
             for _ in range(min(missing, self.n)):
                 self._put(*self.last, True, False, False)
         f = em_force if self.method == "inverse" else f_hat
-        in_gap = 0.0 < position < self.x_hi
+        self.in_gap = in_gap = 0.0 < position < self.x_hi
+        self.valid = valid
         bad = not (valid and in_gap and math.isfinite(f) and math.isfinite(position))
         if bad:
             self.bad_samples += 1
@@ -174,6 +178,7 @@ class Balance:
         ok = not self._bad[s].any()
         out = Output(k, (k - self.delay_samples) * self.dt, force, ok,
                      bool(self._sat[s].any()), not self._out[s].any())
+        self.calibration_ok = out.in_calibrated_range
         if ok:
             self.outputs += 1
             self.recent.append(force)

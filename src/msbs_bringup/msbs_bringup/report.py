@@ -17,6 +17,7 @@ from msbs_bringup import bag, metrics
 STATE = "/msbs/plant/state"
 ESTIMATE = "/msbs/estimator/disturbance"
 COMMAND = "/msbs/controller/command"
+WRENCH = "/msbs/balance/wrench"  # msbs_balance.balance_node.WRENCH (no rclpy import here)
 
 
 @dataclass
@@ -31,6 +32,8 @@ class Run:
     voltage: np.ndarray
     in_gap: np.ndarray
     compensating: bool  # the controller used the estimate (not the PID baseline)
+    # Balance readings, if recorded: the true f_d at each reading's stamp, the reading.
+    balance: tuple[np.ndarray, np.ndarray] | None = None
 
     def metrics(self) -> dict[str, object]:
         stable = bool(np.all(self.in_gap) and np.all(np.isfinite(self.x)))
@@ -38,7 +41,32 @@ class Run:
         f_hat = self.f_hat if self.compensating else None
         out = metrics.compute(self.t, self.x, self.target, self.f_d, f_hat, stable)
         out["sim_s"] = float(len(self.t) * (self.t[1] - self.t[0])) if len(self.t) > 1 else 0.0
+        if self.balance is not None:
+            out.update(balance_metrics(*self.balance))
         return out
+
+
+def balance_metrics(truth: np.ndarray, force: np.ndarray) -> dict[str, object]:
+    """The balance readings against the true f_d at the instants they are stamped with."""
+    if len(force) == 0:
+        return {"balance_readings": 0}
+    e = force - truth
+    return {"balance_readings": int(len(force)),
+            "balance_rms_err_N": float(np.sqrt(np.mean(e * e))),
+            "balance_peak_err_N": float(np.max(np.abs(e))),
+            "balance_mean_err_N": float(np.mean(e))}
+
+
+def _balance(series: dict, state_stamps: np.ndarray, f_d: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(true f_d, reading) per balance reading: the state nearest each reading's stamp."""
+    if WRENCH not in series:
+        return None
+    w = series[WRENCH]
+    stamps = w["stamp_ns"].astype(np.int64)
+    j = np.clip(np.searchsorted(state_stamps, stamps), 1, len(state_stamps) - 1)
+    j -= (stamps - state_stamps[j - 1]) < (state_stamps[j] - stamps)
+    return f_d[j], np.asarray(w["wrench.force.x"], dtype=float)
 
 
 def _period(stamps_ns: np.ndarray, steps: np.ndarray) -> float:
@@ -91,7 +119,8 @@ def load_run(path: str | Path, name: str | None = None) -> Run:
         f_hat = _fill(f_hat)
     return Run(name or path.name, t, st["position"][order], target, st["disturbance"][order],
                f_hat, st["current"][order], st["voltage"][order], st["in_gap"][order],
-               compensating)
+               compensating, _balance(series, st["stamp_ns"][order].astype(np.int64),
+                                      st["disturbance"][order]))
 
 
 def _fill(a: np.ndarray) -> np.ndarray:
@@ -112,9 +141,12 @@ def write_metrics(runs: list[Run], out: Path) -> dict[str, dict[str, object]]:
 
 def format_table(table: dict[str, dict[str, object]]) -> str:
     cols = ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N", "stable")
+    if any("balance_rms_err_N" in m for m in table.values()):
+        cols += ("balance_rms_err_N",)
     width = max([len(n) for n in table] + [4])
     lines = [f"{'run':<{width}}  " + "  ".join(f"{c:>21}" for c in cols)]
     for name, m in table.items():
-        cells = [f"{m[c]:.3f}" if isinstance(m[c], float) else str(m[c]) for c in cols]
+        cells = [f"{m.get(c):.3f}" if isinstance(m.get(c), float) else str(m.get(c))
+                 for c in cols]
         lines.append(f"{name:<{width}}  " + "  ".join(f"{c:>21}" for c in cells))
     return "\n".join(lines)

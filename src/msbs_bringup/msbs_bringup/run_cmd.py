@@ -40,15 +40,19 @@ NODES = (
      "msbs_estimator.estimator_node:EstimatorNode"),
     ("msbs_controller", "dfcf_controller", "controller",
      "msbs_controller.controller_node:ControllerNode"),
+    # Not in the loop: reads the estimates, the plant never waits for it.
+    ("msbs_balance", "balance", "balance", "msbs_balance.balance_node:BalanceNode"),
 )
 # --compose: the node names of each process. "pairs" is the rig split: the plant side
 # (plant + CCD; on a rig, the hardware bridge) and the control side (estimator +
 # controller), one process hop per direction; "all" is the whole loop in one process.
 LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
-    "none": (("plant",), ("ccd_sensor",), ("disturbance_estimator",), ("controller",)),
-    "pairs": (("plant", "ccd_sensor"), ("disturbance_estimator", "controller")),
-    "all": (("plant", "ccd_sensor", "disturbance_estimator", "controller"),),
+    "none": (("plant",), ("ccd_sensor",), ("disturbance_estimator",), ("controller",),
+             ("balance",)),
+    "pairs": (("plant", "ccd_sensor"), ("disturbance_estimator", "controller"), ("balance",)),
+    "all": (("plant", "ccd_sensor", "disturbance_estimator", "controller"), ("balance",)),
 }
+# The balance has a process of its own in every layout: it never takes the loop's time.
 START_TIMEOUT_S = 60.0  # until the plant publishes step 0
 GRACE_S = 5.0
 

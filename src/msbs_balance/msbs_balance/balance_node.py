@@ -1,0 +1,125 @@
+"""balance (node `balance`): the measured aerodynamic force on /msbs/balance/wrench.
+
+Takes every disturbance estimate (and the controller's commands, for saturation) in
+batches from a 100 Hz steady timer, runs them through the balance core
+(msbs_balance.balance: anti-alias FIR and decimation at `output_rate`) and publishes
+each reading as geometry_msgs/WrenchStamped: force.x is the axial aerodynamic force in
+N, positive along f_d (towards coil 0, the flow direction), in frame `msbs_balance`;
+the other components are 0 (one axis). The stamp is the instant the reading refers to:
+the estimate's stamp minus the FIR's delay. Readings whose filter span holds an invalid
+estimate, a model out of the coil gap or a lost sample are withheld and counted.
+
+Not part of the loop: the plant never waits for it, and it never waits for the loop.
+Quality (noise, saturation, in gap, valid, calibration) in /diagnostics at 1 Hz.
+"""
+
+from __future__ import annotations
+
+
+from geometry_msgs.msg import WrenchStamped
+from msbs_interfaces.msg import CoilCommand, DisturbanceEstimate
+from msbs_plant import wire
+from msbs_plant.graph import COMMAND, ESTIMATE, GRAPH_PARAMS, OK, PUBLISH_DEPTH, WARN, \
+    LoopNode, main_for
+from msbs_plant.params import ParamError, ParamTable, Value
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from msbs_balance.balance import Balance
+from msbs_balance.params import BALANCE_PARAMS
+
+WRENCH = "/msbs/balance/wrench"
+FRAME = "msbs_balance"
+PACK_WRENCH = wire.codec(WrenchStamped).pack
+DRAIN_PERIOD_S = 0.01
+SAT_KEEP = 4000  # command indices remembered for the saturation flag
+
+
+def _every_message() -> QoSProfile:
+    """RELIABLE with the publishers' depth: a measurement takes every estimate."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISH_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+class BalanceNode(LoopNode):
+    TABLE = ParamTable.union(GRAPH_PARAMS, BALANCE_PARAMS)
+    FIXED = ("control_period",)
+
+    def __init__(self, node_name: str = "balance", **kwargs: object) -> None:
+        super().__init__(node_name, **kwargs)
+        self.core = Balance(self.values)
+        self.saturated: set[int] = set()
+        self._window = (0, 0, 0)
+        self.out = self.outlet(WrenchStamped, WRENCH)
+        self.estimates = self.polled(DisturbanceEstimate, ESTIMATE, _every_message())
+        self.commands = self.polled(CoilCommand, COMMAND, _every_message())
+        self.timer = self.periodic(DRAIN_PERIOD_S, self._drain)
+
+    def _drain(self) -> None:
+        sat = self.saturated
+        while (c := self.commands.take()) is not None:
+            if c.saturated:
+                sat.add(c.sample_index)
+        core = self.core
+        delay_ns = round(core.delay_s * 1e9)
+        while (m := self.estimates.take()) is not None:
+            k = m.sample_index
+            self.stamp = (m.stamp_sec, m.stamp_nanosec)
+            r = core.push(k, m.disturbance_estimate, m.em_force_estimate,
+                          m.position_filtered, m.valid, k in sat)
+            if r is None or not r.valid:
+                continue
+            ns = m.stamp_sec * 1_000_000_000 + m.stamp_nanosec - delay_ns
+            sec, nsec = divmod(max(ns, 0), 1_000_000_000)
+            self.out.publish(PACK_WRENCH(sec, nsec, FRAME, r.force, 0.0, 0.0, 0.0, 0.0, 0.0))
+        if len(sat) > SAT_KEEP:
+            old = core.last_k - SAT_KEEP
+            self.saturated = {i for i in sat if i > old}
+
+    def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
+        try:
+            Balance(new)
+        except ParamError as exc:
+            return str(exc)
+        return None
+
+    def apply_params(self, changed: set[str]) -> None:
+        self.core = Balance(self.values)  # re-primes: the next span's readings only
+
+    def report(self) -> tuple[bytes, str, dict[str, object]]:
+        c = self.core
+        withheld, sat, bad = self._window
+        self._window = (c.withheld, c.saturated_samples, c.bad_samples)
+        noise = c.noise_std()
+        cal = c.calibration
+        fields: dict[str, object] = {
+            "method": c.method, "output_rate_hz": float(self.values["output_rate"]),  # type: ignore[arg-type]
+            "bandwidth_3db_hz": c.filter.minus_3db_hz(), "delay_ms": c.delay_s * 1e3,
+            "readings": c.outputs, "withheld_readings": c.withheld,
+            "force_N": c.recent[-1] if c.recent else float("nan"),
+            "noise_std_N": noise, "noise_pct_fs": 100.0 * noise / c.full_scale,
+            "saturated_samples": c.saturated_samples, "invalid_samples": c.bad_samples,
+            "lost_samples": c.gap_samples, "dropped_samples": c.dropped,
+            "in_gap": c.in_gap, "estimate_valid": c.valid,
+            "calibration": self.values["calibration_file"] or "none (model g(x))",
+            "in_calibrated_range": cal is None or c.calibration_ok}
+        if c.withheld > withheld:
+            return WARN, (f"{c.withheld - withheld} readings withheld (invalid estimate, out "
+                          "of gap or lost samples)"), fields
+        if c.saturated_samples > sat:
+            return WARN, "coil voltage saturated: readings rely on the model", fields
+        if c.bad_samples > bad:
+            return WARN, "invalid estimates", fields
+        return OK, "measuring" if c.outputs else "waiting for estimates", fields
+
+    def close(self) -> None:
+        self._drain()
+        super().close()
+
+
+def main(args: list[str] | None = None) -> int:
+    return main_for(BalanceNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
