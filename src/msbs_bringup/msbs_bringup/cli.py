@@ -15,6 +15,7 @@ COMMANDS = {
     "report": "msbs_bringup.report_cmd",
     "demo": "msbs_bringup.demo_cmd",
     "balance-accuracy": "msbs_bringup.balance_cmd",
+    "calibrate": "msbs_bringup.calibrate_cmd",
 }
 
 
