@@ -16,6 +16,7 @@ COMMANDS = {
     "demo": "msbs_bringup.demo_cmd",
     "balance-accuracy": "msbs_bringup.balance_cmd",
     "calibrate": "msbs_bringup.calibrate_cmd",
+    "identify": "msbs_bringup.identify_cmd",
 }
 
 

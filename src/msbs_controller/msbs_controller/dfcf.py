@@ -13,6 +13,7 @@ give the safe output (0 V, flagged) and freeze the loop state.
 from __future__ import annotations
 
 import math
+import random
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -36,6 +37,37 @@ class Command:
     status: int = STATUS_OK
 
 
+class Excitation:
+    """The identification signal added to u (msbs identify): PRBS or chirp, off by default.
+
+    A function of the controller's own cycle count, so a run is reproducible."""
+
+    def __init__(self, p: Mapping[str, object]) -> None:
+        self.kind = str(p["excitation"])
+        self.amp = float(p["excitation_amplitude"])  # type: ignore[arg-type]
+        self.dt = float(p["control_period"])  # type: ignore[arg-type]
+        self.hold = max(int(round(float(p["excitation_hold"]) / self.dt)), 1)  # type: ignore[arg-type]
+        self.f1 = float(p["excitation_f1"])  # type: ignore[arg-type]
+        self.sweep = float(p["excitation_sweep"])  # type: ignore[arg-type]
+        self.rng = random.Random(int(p["excitation_seed"]))  # type: ignore[call-overload]
+        self.k = 0
+        self.level = 0.0
+
+    def next(self) -> float:
+        k = self.k
+        self.k += 1
+        if self.kind == "prbs":
+            if k % self.hold == 0:
+                self.level = self.amp if self.rng.random() < 0.5 else -self.amp
+            return self.level
+        if self.kind == "chirp":  # exponential sweep f0 -> f1 over `sweep` seconds
+            f0 = 0.1
+            t = (k * self.dt) % self.sweep
+            rate = math.log(self.f1 / f0) / self.sweep
+            return self.amp * math.sin(2.0 * math.pi * f0 * (math.exp(rate * t) - 1.0) / rate)
+        return 0.0
+
+
 class DfcfController:
     def __init__(self, p: Mapping[str, object]) -> None:
         self.loop = DoubleLoop(p)
@@ -50,6 +82,7 @@ class DfcfController:
         self.mode = str(p["compensation"])
         self.k_m = float(p["k_m"])  # type: ignore[arg-type]
         self.k_mc = float(p["k_m_current"])  # type: ignore[arg-type]
+        self.excitation = Excitation(p) if p["excitation"] != "none" else None
 
     def estop(self) -> None:
         self.estopped = True
@@ -82,15 +115,16 @@ class DfcfController:
         if not math.isfinite(f_hat):
             f_hat = 0.0
         comp = 0.0
+        ex = self.excitation.next() if self.excitation is not None else 0.0
         if self.mode == "voltage":
             comp = loop.sign * self.k_m * f_hat
-            u = loop.update(y, current, u_extra=comp)
+            u = loop.update(y, current, u_extra=comp + ex)
         elif self.mode == "current":
             g = loop.law.gain(y)
             comp = self.k_mc * f_hat / g
-            u = loop.update(y, current, i_extra=comp)
+            u = loop.update(y, current, i_extra=comp, u_extra=ex)
         else:
-            u = loop.update(y, current)
+            u = loop.update(y, current, u_extra=ex)
         c = self.cmd
         c.voltage = u
         c.current_reference = loop.i_ref

@@ -27,6 +27,16 @@ CONTROLLER_PARAMS = ParamTable((
          "DFCF gain of Eq. 25: u = u_PID - k_m f_d_hat"),
     spec("k_m_current", "", 1.0, 0.0, 2.0,
          "current-domain gain: i_ref += k_m_current f_d_hat / g(y); 1 = full cancellation"),
+    # Identification (msbs identify): a small known signal added to the coil voltage.
+    spec("excitation", "", "none", None, None,
+         "added to the coil voltage for identification: none, prbs (+-amplitude, a new "
+         "random sign every excitation_hold) or chirp (0.1 Hz to excitation_f1 over "
+         "excitation_sweep, repeated)", ("none", "prbs", "chirp")),
+    spec("excitation_amplitude", "V", 5.0, 0.0, 100.0, "excitation amplitude"),
+    spec("excitation_hold", "s", 0.005, 1e-4, 10.0, "PRBS bit time"),
+    spec("excitation_f1", "Hz", 50.0, 0.2, 1000.0, "chirp end frequency"),
+    spec("excitation_sweep", "s", 5.0, 0.1, 1e4, "chirp sweep time"),
+    spec("excitation_seed", "", 11, 0, 2**31 - 1, "seed of the PRBS"),
 )) + PLANT_PARAMS.subset(("control_period", "u_max")) + MODEL_PARAMS
 
 # What `--controller NAME` means (msbs sim, msbs run): estimator and compensation mode.

@@ -27,6 +27,7 @@ class _Loop:
     def __init__(self, p: Mapping[str, object]) -> None:
         q = dict(p)
         q["x0"] = p["target"]
+        q["excitation"] = "none"  # an added test signal is no part of the loop's dynamics
         self.plant = Plant(q)
         self.est: Estimator = make_estimator(q)
         self.ctl = DfcfController(q)
