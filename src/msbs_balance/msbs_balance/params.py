@@ -20,4 +20,4 @@ BALANCE_PARAMS = ParamTable((
          "anti-alias attenuation from half the output rate up (nothing aliases above it)"),
     spec("full_scale", "N", 0.4, 1e-3, 100.0,
          "balance full scale: the quality figures are given as a fraction of it"),
-)) + PLANT_PARAMS.subset(("control_period", "i_max")) + MODEL_PARAMS + CALIBRATION_PARAMS
+)) + PLANT_PARAMS.subset(("control_period",)) + MODEL_PARAMS + CALIBRATION_PARAMS

@@ -76,6 +76,7 @@ disturbance_estimator:
     coil_radius: 0.2
     coil_distance: 0.24
     coil_mode: anti-series
+    calibration_file: ''
 controller:
   ros__parameters:
     preset: paper-sim
@@ -96,6 +97,12 @@ controller:
     compensation: none
     k_m: 90.0
     k_m_current: 1.0
+    excitation: none
+    excitation_amplitude: 5.0
+    excitation_hold: 0.005
+    excitation_f1: 50.0
+    excitation_sweep: 5.0
+    excitation_seed: 11
     control_period: 0.0005
     u_max: 110.0
     mass: 0.071
@@ -106,3 +113,26 @@ controller:
     coil_radius: 0.2
     coil_distance: 0.24
     coil_mode: anti-series
+balance:
+  ros__parameters:
+    preset: paper-sim
+    lockstep: false
+    executor: events
+    thread_priority: 0
+    lock_memory: false
+    cpu_dma_latency: -1
+    method: inverse
+    output_rate: 200.0
+    bandwidth: 80.0
+    stopband_db: 60.0
+    full_scale: 0.4
+    control_period: 0.0005
+    mass: 0.071
+    rod_length: 0.096
+    rod_radius: 0.005
+    remanence: 0.6
+    turns: 250
+    coil_radius: 0.2
+    coil_distance: 0.24
+    coil_mode: anti-series
+    calibration_file: ''

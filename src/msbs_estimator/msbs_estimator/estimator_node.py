@@ -17,7 +17,7 @@ from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasur
 from msbs_plant import wire
 from msbs_plant.graph import CURRENT, ESTIMATE, GRAPH_PARAMS, OK, POSITION, WARN, LoopNode, \
     main_for
-from msbs_plant.params import ParamTable
+from msbs_plant.params import ParamError, ParamTable
 from msbs_plant.timing import LoopStats
 
 from msbs_estimator.estimators import make_estimator
@@ -99,6 +99,14 @@ class EstimatorNode(LoopNode):
                                        est.velocity, est.acceleration, est.em_force, f_hat,
                                        est.valid)
         self.out.publish(raw)
+
+    def check_params(self, new: dict[str, object], changed: set[str]) -> str | None:
+        if "calibration_file" in changed:  # a bad file is refused, never loaded mid-run
+            try:
+                make_estimator(new)
+            except ParamError as exc:
+                return str(exc)
+        return None
 
     def apply_params(self, changed: set[str]) -> None:
         self.est = make_estimator(self.values)

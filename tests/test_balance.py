@@ -1,0 +1,93 @@
+"""The balance core: anti-alias design, decimation, stamping, bad input; its accuracy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from msbs_balance.balance import Balance, design, run
+from msbs_balance.params import BALANCE_PARAMS
+from msbs_plant.params import ParamError
+
+from msbs_bringup.balance_accuracy import balance_values, load_accuracy, sine_gain
+from msbs_bringup.simulator import settings, simulate
+
+
+def params(**over: object) -> dict[str, object]:
+    return BALANCE_PARAMS.resolve("paper-sim", over)
+
+
+def test_filter_attenuates_above_output_nyquist_and_passes_the_band() -> None:
+    f = design(5e-4, 200.0, 80.0, 60.0)
+    assert f.factor == 10
+    assert len(f.taps) % 2 == 1
+    assert np.all(np.abs(f.response_db(np.linspace(0.0, 80.0, 50))) < 0.01)
+    assert np.all(f.response_db(np.linspace(100.0, 1000.0, 200)) < -59.0)
+
+
+def test_bad_rates_are_refused_by_name() -> None:
+    with pytest.raises(ParamError, match="output_rate=300"):
+        design(5e-4, 300.0, 80.0, 60.0)
+    with pytest.raises(ParamError, match="bandwidth=120"):
+        design(5e-4, 200.0, 120.0, 60.0)
+
+
+def test_static_load_is_read_exactly_and_stamped_with_the_delay() -> None:
+    p = params()
+    n = 4000
+    x = np.full(n, 0.12)
+    bal, outs = run(p, np.full(n, 0.3), np.full(n, 0.3), x)
+    assert outs and all(o.valid for o in outs)
+    assert max(abs(o.force - 0.3) for o in outs) < 1e-12
+    assert all(o.sample % 10 == 0 for o in outs)
+    o = outs[-1]
+    assert o.t_ref == pytest.approx((o.sample - bal.delay_samples) * 5e-4)
+
+
+def test_inverse_method_removes_the_inertial_force() -> None:
+    # A rod oscillating at 5 Hz under F_em = m x'' with no load: the reading is 0.
+    p = params()
+    m = float(p["mass"])
+    t = np.arange(6000) * 5e-4
+    w = 2 * math.pi * 5.0
+    x = 0.12 + 1e-3 * np.sin(w * t)
+    em = -m * 1e-3 * w * w * np.sin(w * t)
+    _bal, outs = run(p, np.zeros_like(t), em, x)
+    assert max(abs(o.force) for o in outs) < 1e-3 * m * w * w * 1e-3
+
+
+def test_repeats_gaps_and_invalid_samples_are_counted_and_withheld() -> None:
+    bal = Balance(params())
+    for k in range(800):
+        bal.push(k, 0.1, 0.1, 0.12, True)
+    assert bal.push(799, 0.1, 0.1, 0.12, True) is None  # repeat
+    assert bal.push(10, 0.1, 0.1, 0.12, True) is None  # back in time
+    assert bal.dropped == 2
+    bal.push(805, 0.1, 0.1, 0.12, True)  # 5 samples lost
+    assert bal.gap_samples == 5
+    outs = [bal.push(k, math.nan, math.nan, 0.12, False) for k in range(806, 900)]
+    assert bal.bad_samples == 94
+    assert all(not o.valid for o in outs if o is not None)
+    assert bal.withheld > 0
+    assert math.isfinite(bal.last[0])  # NaN never entered the filter
+    # Out of the gap: withheld too.
+    outs = [bal.push(k, 0.1, 0.1, 0.5, True) for k in range(900, 1000)]
+    assert all(not o.valid for o in outs if o is not None) and not bal.in_gap
+
+
+def test_accuracy_static_and_in_band_on_the_square_load_leso() -> None:
+    values = settings("paper-sim", "square", "leso")
+    res = simulate(values, 4.0)
+    acc = load_accuracy(values, res, balance_values(values))
+    # Measured (README, "The balance"): static 0.006 %, in-band rms 1.6 % of full scale.
+    assert acc["static_pct"] < 0.2
+    assert acc["rms_band_pct"] < 3.0
+    assert acc["readings"] > 600
+
+
+def test_sine_gain_within_3db_in_the_pass_band_and_cut_above() -> None:
+    values = settings("paper-sim", "none", "leso")
+    bal_p = balance_values(values, {"output_rate": 500.0, "bandwidth": 100.0})
+    assert abs(sine_gain(values, bal_p, 20.0)) < 0.5
+    assert sine_gain(values, bal_p, 240.0) < -20.0
