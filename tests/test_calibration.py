@@ -61,3 +61,28 @@ def test_wrong_or_missing_files_are_refused_by_name(tmp_path: Path) -> None:
     with pytest.raises(CalibrationError, match="no such file"):
         settings("paper-sim", "none", "leso", {"calibration_file": str(tmp_path / "x")})
         force_law({**model, "calibration_file": str(tmp_path / "x")})
+
+
+def test_calibration_from_a_recorded_run_and_its_loads_yaml(tmp_path: Path) -> None:
+    from msbs_plant.params import ParamError
+    from simbag import write_sim_bag
+
+    from msbs_bringup.calibrate_cmd import bag_points
+
+    over = {"disturbance_amplitude": 1.0}
+    model = settings("paper-sim", "step", "leso", over)
+    plant = settings("paper-sim", "step", "leso", {**over, "remanence": 0.66})
+    res = simulate(model, 3.0, plant_values=plant)
+    path = write_sim_bag(tmp_path / "cal-run", model, res)
+    loads = tmp_path / "loads.yaml"
+    loads.write_text("loads:\n  - {start_s: 0.6, end_s: 0.95, force_N: 0.0}\n"
+                     "  - {start_s: 2.0, end_s: 2.5, force_N: 1.0}\n"
+                     "  - {start_s: 2.5, end_s: 3.0, force_N: 1.0}\n")
+    cal = fit(bag_points(str(path), str(loads)), model)
+    assert cal.correction[0] == pytest.approx(1.1, abs=1e-3)
+    loads.write_text("loads:\n  - {start_s: 2.0, end_s: 1.0, force_N: 1.0}\n")
+    with pytest.raises(ParamError, match="load 0: need finite start_s < end_s"):
+        bag_points(str(path), str(loads))
+    loads.write_text("loads:\n  - {start_s: 20.0, end_s: 21.0, force_N: 1.0}\n")
+    with pytest.raises(ParamError, match="holds no valid position sample"):
+        bag_points(str(path), str(loads))

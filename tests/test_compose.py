@@ -157,6 +157,9 @@ def test_dry_run_prints_loop_container_commands_with_the_union_of_parameters(
     groups = LAYOUTS[compose]
     assert len(got) == len(groups)
     for argv, group in zip(got, groups, strict=True):
+        if group == ("balance",):  # not in the loop: a process of its own in every layout
+            assert Path(argv[0]).name == "balance" and _params(argv) == per_node["balance"]
+            continue
         assert argv[0].endswith("/install/lib/msbs_bringup/loop_container"), argv
         assert argv[1:3] == ["--nodes", ",".join(group)] and argv[3] == "--ros-args"
         union: dict[str, str] = {}
@@ -164,8 +167,8 @@ def test_dry_run_prints_loop_container_commands_with_the_union_of_parameters(
             union.update(per_node[name])
         assert _params(argv) == union, group
     if compose == "pairs":
-        assert [g for a in got for g in a[2:3]] == ["plant,ccd_sensor",
-                                                  "disturbance_estimator,controller"]
+        assert [g for a in got[:2] for g in a[2:3]] == ["plant,ccd_sensor",
+                                                      "disturbance_estimator,controller"]
         # A parameter of one node only goes to its own process.
         assert "stale_timeout" in _params(got[1]) and "stale_timeout" not in _params(got[0])
         assert "ccd_noise" in _params(got[0]) and "ccd_noise" not in _params(got[1])

@@ -48,3 +48,19 @@ def test_no_known_load_variation_is_refused() -> None:
     n = 4000
     with pytest.raises(ParamError, match="only g/m is identifiable"):
         fit_rod(np.full(n, 0.12), np.zeros(n), np.zeros(n), 5e-4, values)
+
+
+def test_identify_reads_a_recorded_run_on_the_rig_preset(tmp_path) -> None:  # noqa: ANN001
+    from msbs_bringup.identify_cmd import bag_data
+    from msbs_bringup.simulator import simulate
+    from simbag import write_sim_bag
+
+    values = settings("rig", "square", "pid", {"excitation": "prbs"})
+    res = simulate(values, 10.0)
+    path = write_sim_bag(tmp_path / "ident", values, res)
+    data = bag_data(str(path), float(values["u_max"]))
+    assert len(data["u"]) == len(res.t)
+    ident = identify(data, settings("rig", "none", "pid"))
+    assert ident["R"].value == pytest.approx(0.5, rel=0.02)
+    assert ident["L"].value == pytest.approx(0.010, rel=0.02)
+    assert ident["mass"].value == pytest.approx(0.078, rel=0.02)

@@ -149,7 +149,8 @@ def format_calibration(cal: Calibration, model: Mapping[str, object], x_table: f
                  f"{cal.x_ref:.4f}) + {c[2]:.4g} (+-{ci[2]:.2g}) (x - {cal.x_ref:.4f})^2; "
                  f"current term c = {cal.current_quadratic:.3g} +- "
                  f"{cal.current_quadratic_ci:.2g} N/A^2"
-                 + (" (not significant)" if abs(cal.current_quadratic)
+                 + (" (not fitted: too few load levels)" if not cal.current_fitted else
+                    " (not significant)" if abs(cal.current_quadratic)
                     <= cal.current_quadratic_ci else " (SIGNIFICANT: not applied)")
                  + f"; residual {cal.residual_rms * 1e3:.3f} mN rms")
     lines.append(f"Table 1 at x = {x_table:.4f} m: current [A] | calibrated [N] | model [N] | "

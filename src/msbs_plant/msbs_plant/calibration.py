@@ -46,6 +46,7 @@ class Calibration:
     correction_ci: list[float]  # 95 % half-widths
     current_quadratic: float  # c [N/A^2]
     current_quadratic_ci: float
+    current_fitted: bool  # False: too few load levels to tell a current term
     x_range: tuple[float, float]
     residual_rms: float  # [N]
     points: list[tuple[float, float, float]] = field(default_factory=list)  # x, I, F
@@ -83,14 +84,15 @@ def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, obj
                x_ref: float | None = None, degree: int | None = None) -> Calibration:
     """Least-squares fit of r(x) and c to (x [m], I [A], F [N]) static points.
 
-    `degree` of r(x) defaults to the number of distinct positions - 1, at most 2."""
+    `degree` of r(x) defaults to the number of distinct loaded positions - 1, at most 2."""
     arr = np.asarray(points, dtype=float)
     if arr.ndim != 2 or arr.shape[1] != 3 or len(arr) < 3:
         raise CalibrationError(f"calibration needs at least 3 (x, I, F) points, got {len(arr)}")
     if not np.all(np.isfinite(arr)):
         raise CalibrationError("calibration points contain a non-finite value")
     x, i, f = arr.T
-    n_pos = len(np.unique(np.round(x, 4)))
+    # Positions to the millimetre, of the points that carry a load (I = 0 tells nothing).
+    n_pos = len(np.unique(np.round(x[np.abs(i) >= 0.5], 3)))
     deg = min(2, n_pos - 1) if degree is None else degree
     if not 0 <= deg <= 2 or deg > n_pos - 1:
         raise CalibrationError(f"a degree-{deg} g(x) correction needs at least {deg + 1} "
@@ -98,8 +100,11 @@ def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, obj
     law = ForceLaw(p)
     xr = float(np.mean(x)) if x_ref is None else float(x_ref)
     gi = np.array([law.gain(v) for v in x]) * i
-    cols = [gi * (x - xr) ** k for k in range(deg + 1)] + [i * i]
-    a = np.column_stack(cols)
+    cols = [gi * (x - xr) ** k for k in range(deg + 1)]
+    # The current term needs two load levels besides zero; with fewer it is not fitted.
+    levels = np.unique(np.round(i[np.abs(i) >= 0.5] / 0.5))  # currents to 0.5 A
+    current_fitted = len(levels) >= 2
+    a = np.column_stack(cols + [i * i] if current_fitted else cols)
     coef, *_ = np.linalg.lstsq(a, f, rcond=None)
     resid = f - a @ coef
     dof = max(len(f) - a.shape[1], 1)
@@ -111,8 +116,10 @@ def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, obj
     corr = [float(v) for v in coef[:deg + 1]] + [0.0] * (2 - deg)
     corr_ci = [float(v) for v in half[:deg + 1]] + [0.0] * (2 - deg)
     return Calibration(model={n: p[n] for n in SHAPE_PARAMS}, x_ref=xr, correction=corr,
-                       correction_ci=corr_ci, current_quadratic=float(coef[-1]),
-                       current_quadratic_ci=float(half[-1]),
+                       correction_ci=corr_ci,
+                       current_quadratic=float(coef[-1]) if current_fitted else 0.0,
+                       current_quadratic_ci=float(half[-1]) if current_fitted else 0.0,
+                       current_fitted=bool(current_fitted),
                        x_range=(float(x.min()), float(x.max())),
                        residual_rms=math.sqrt(float(resid @ resid) / len(f)),
                        points=[(float(a_), float(b), float(c)) for a_, b, c in arr])
@@ -129,6 +136,7 @@ def save(cal: Calibration, path: str | Path) -> Path:
         "x_ref_m": cal.x_ref, "correction": cal.correction, "correction_ci95": cal.correction_ci,
         "current_quadratic_N_per_A2": cal.current_quadratic,
         "current_quadratic_ci95": cal.current_quadratic_ci,
+        "current_fitted": cal.current_fitted,
         "x_range_m": list(cal.x_range), "residual_rms_N": cal.residual_rms,
         "points": [{"x_m": x, "current_A": i, "force_N": f} for x, i, f in cal.points],
     }
@@ -183,6 +191,7 @@ def load(path: str | Path, p: Mapping[str, object] | None = None) -> Calibration
                       current_quadratic=float(doc["current_quadratic_N_per_A2"]),
                       current_quadratic_ci=number("current_quadratic_ci95",
                                                   doc.get("current_quadratic_ci95")),
+                      current_fitted=bool(doc.get("current_fitted", True)),
                       x_range=(lo, hi), residual_rms=float(doc["residual_rms_N"]),
                       source=str(doc.get("source", "")), preset=str(doc.get("preset", "")))
     if not lo <= hi:
