@@ -20,7 +20,7 @@ def test_readings_from_estimates(ros_context: Any, ros_executor: Any, make_node:
     from msbs_plant.graph import ESTIMATE, publisher_qos
 
     node = BalanceNode(context=ros_context, parameter_overrides=overrides(
-        {"output_rate": 500.0, "bandwidth": 100.0}))
+        {"output_rate": 500.0, "bandwidth": 100.0, "niceness": 0}))
     ros_executor.add_node(node)
     try:
         helper = make_node("balance_test")
@@ -52,4 +52,4 @@ def test_a_missing_calibration_file_is_refused(ros_context: Any, tmp_path: Path)
 
     with pytest.raises(ParamError, match="no such file"):
         BalanceNode(context=ros_context, parameter_overrides=overrides(
-            {"calibration_file": str(tmp_path / "missing.yaml")}))
+            {"calibration_file": str(tmp_path / "missing.yaml"), "niceness": 0}))

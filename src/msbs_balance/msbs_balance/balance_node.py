@@ -1,26 +1,33 @@
 """balance (node `balance`): the measured aerodynamic force on /msbs/balance/wrench.
 
-Takes every disturbance estimate (and the controller's commands, for saturation) in
-batches from a 100 Hz steady timer, runs them through the balance core
-(msbs_balance.balance: anti-alias FIR and decimation at `output_rate`) and publishes
-each reading as geometry_msgs/WrenchStamped: force.x is the axial aerodynamic force in
-N, positive along f_d (towards coil 0, the flow direction), in frame `msbs_balance`;
-the other components are 0 (one axis). The stamp is the instant the reading refers to:
-the estimate's stamp minus the FIR's delay. Readings whose filter span holds an invalid
-estimate, a model out of the coil gap or a lost sample are withheld and counted.
+Takes every disturbance estimate in batches from a 100 Hz steady timer, runs them
+through the balance core (msbs_balance.balance: anti-alias FIR and decimation at
+`output_rate`) and publishes each reading as geometry_msgs/WrenchStamped: force.x is the
+axial aerodynamic force in N, positive along f_d (towards coil 0, the flow direction),
+in frame `msbs_balance`; the other components are 0 (one axis). The stamp is the
+instant the reading refers to: the estimate's stamp minus the FIR's delay. Readings
+whose filter span holds an invalid estimate, a model out of the coil gap or a lost
+sample are withheld and counted.
 
-Not part of the loop: the plant never waits for it, and it never waits for the loop.
-Quality (noise, saturation, in gap, valid, calibration) in /diagnostics at 1 Hz.
+Not part of the loop: the plant never waits for it, and it takes as little of the
+machine as it can: one 2 kHz input (RELIABLE in lockstep, BEST_EFFORT with a deep
+history in real time, so the estimator's writer never serves its acknowledgements), the
+controller's saturation from its 1 Hz /diagnostics, and a process niced below the
+loop's (`niceness`). Quality (noise, saturation, in gap, valid, calibration) in
+/diagnostics at 1 Hz.
 """
 
 from __future__ import annotations
 
 
 from geometry_msgs.msg import WrenchStamped
-from msbs_interfaces.msg import CoilCommand, DisturbanceEstimate
+import os
+
+from diagnostic_msgs.msg import DiagnosticArray
+from msbs_interfaces.msg import DisturbanceEstimate
 from msbs_plant import wire
-from msbs_plant.graph import COMMAND, ESTIMATE, GRAPH_PARAMS, OK, PUBLISH_DEPTH, WARN, \
-    LoopNode, main_for
+from msbs_plant.graph import DIAGNOSTICS, ESTIMATE, GRAPH_PARAMS, OK, PUBLISH_DEPTH, WARN, \
+    LoopNode, diagnostics_qos, main_for
 from msbs_plant.params import ParamError, ParamTable, Value
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -31,13 +38,13 @@ WRENCH = "/msbs/balance/wrench"
 FRAME = "msbs_balance"
 PACK_WRENCH = wire.codec(WrenchStamped).pack
 DRAIN_PERIOD_S = 0.01
-SAT_KEEP = 4000  # command indices remembered for the saturation flag
 
 
-def _every_message() -> QoSProfile:
-    """RELIABLE with the publishers' depth: a measurement takes every estimate."""
+def _every_message(lockstep: bool) -> QoSProfile:
+    """The publishers' depth, so a batch never overflows; RELIABLE only in lockstep."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISH_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE,
+                      reliability=ReliabilityPolicy.RELIABLE if lockstep
+                      else ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)
 
 
@@ -48,33 +55,38 @@ class BalanceNode(LoopNode):
     def __init__(self, node_name: str = "balance", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
         self.core = Balance(self.values)
-        self.saturated: set[int] = set()
         self._window = (0, 0, 0)
+        self.ctl_saturated = 0  # the controller's saturated_cycles, from its diagnostics
+        # Under SCHED_FIFO (a rig's real-time settings) the nice value means nothing.
+        self.niced = (_nice(int(self.values["niceness"]))  # type: ignore[call-overload]
+                      if not self.values["thread_priority"] else os.nice(0))
         self.out = self.outlet(WrenchStamped, WRENCH)
-        self.estimates = self.polled(DisturbanceEstimate, ESTIMATE, _every_message())
-        self.commands = self.polled(CoilCommand, COMMAND, _every_message())
+        self.estimates = self.polled(DisturbanceEstimate, ESTIMATE,
+                                     _every_message(self.lockstep))
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics,
+                                 diagnostics_qos())
         self.timer = self.periodic(DRAIN_PERIOD_S, self._drain)
 
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.name.rsplit("/", 1)[-1] == "controller":
+                for kv in st.values:
+                    if kv.key == "saturated_cycles" and kv.value.isdigit():
+                        self.ctl_saturated = int(kv.value)
+
     def _drain(self) -> None:
-        sat = self.saturated
-        while (c := self.commands.take()) is not None:
-            if c.saturated:
-                sat.add(c.sample_index)
         core = self.core
         delay_ns = round(core.delay_s * 1e9)
         while (m := self.estimates.take()) is not None:
             k = m.sample_index
             self.stamp = (m.stamp_sec, m.stamp_nanosec)
             r = core.push(k, m.disturbance_estimate, m.em_force_estimate,
-                          m.position_filtered, m.valid, k in sat)
+                          m.position_filtered, m.valid)
             if r is None or not r.valid:
                 continue
             ns = m.stamp_sec * 1_000_000_000 + m.stamp_nanosec - delay_ns
             sec, nsec = divmod(max(ns, 0), 1_000_000_000)
             self.out.publish(PACK_WRENCH(sec, nsec, FRAME, r.force, 0.0, 0.0, 0.0, 0.0, 0.0))
-        if len(sat) > SAT_KEEP:
-            old = core.last_k - SAT_KEEP
-            self.saturated = {i for i in sat if i > old}
 
     def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
         try:
@@ -89,7 +101,7 @@ class BalanceNode(LoopNode):
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         c = self.core
         withheld, sat, bad = self._window
-        self._window = (c.withheld, c.saturated_samples, c.bad_samples)
+        self._window = (c.withheld, self.ctl_saturated, c.bad_samples)
         noise = c.noise_std()
         cal = c.calibration
         fields: dict[str, object] = {
@@ -98,16 +110,18 @@ class BalanceNode(LoopNode):
             "readings": c.outputs, "withheld_readings": c.withheld,
             "force_N": c.recent[-1] if c.recent else float("nan"),
             "noise_std_N": noise, "noise_pct_fs": 100.0 * noise / c.full_scale,
-            "saturated_samples": c.saturated_samples, "invalid_samples": c.bad_samples,
+            "controller_saturated_cycles": self.ctl_saturated,
+            "invalid_samples": c.bad_samples,
             "lost_samples": c.gap_samples, "dropped_samples": c.dropped,
             "in_gap": c.in_gap, "estimate_valid": c.valid,
             "calibration": self.values["calibration_file"] or "none (model g(x))",
-            "in_calibrated_range": cal is None or c.calibration_ok}
+            "in_calibrated_range": cal is None or c.calibration_ok, "niceness": self.niced}
         if c.withheld > withheld:
             return WARN, (f"{c.withheld - withheld} readings withheld (invalid estimate, out "
                           "of gap or lost samples)"), fields
-        if c.saturated_samples > sat:
-            return WARN, "coil voltage saturated: readings rely on the model", fields
+        if self.ctl_saturated > sat:
+            return WARN, (f"coil voltage saturated in {self.ctl_saturated - sat} cycles: "
+                          "readings rely on the model beyond its authority"), fields
         if c.bad_samples > bad:
             return WARN, "invalid estimates", fields
         return OK, "measuring" if c.outputs else "waiting for estimates", fields
@@ -115,6 +129,14 @@ class BalanceNode(LoopNode):
     def close(self) -> None:
         self._drain()
         super().close()
+
+
+def _nice(target: int) -> int:
+    """Lower this process's priority to `target` (never raise it); returns the value held."""
+    now = os.nice(0)
+    if target > now:
+        now = os.nice(target - now)
+    return now
 
 
 def main(args: list[str] | None = None) -> int:

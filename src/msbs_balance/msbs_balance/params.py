@@ -20,4 +20,7 @@ BALANCE_PARAMS = ParamTable((
          "anti-alias attenuation from half the output rate up (nothing aliases above it)"),
     spec("full_scale", "N", 0.4, 1e-3, 100.0,
          "balance full scale: the quality figures are given as a fraction of it"),
+    spec("niceness", "", 10, 0, 19,
+         "nice value of the balance's process: below the loop's processes, so a loaded "
+         "machine gives the loop the CPU first (ignored under thread_priority > 0)"),
 )) + PLANT_PARAMS.subset(("control_period",)) + MODEL_PARAMS + CALIBRATION_PARAMS
