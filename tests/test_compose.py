@@ -187,7 +187,7 @@ def _hand_params(**over: dict[str, object]) -> dict[str, dict[str, object]]:
 
 def test_commands_refuse_a_group_whose_nodes_disagree() -> None:
     params = _hand_params(ccd_sensor={"thread_priority": 20})
-    assert len(commands(params, "none")) == 4  # apart, each keeps its own value
+    assert len(commands(params, "none")) == len(NODES)  # apart, each keeps its own value
     for compose in ("pairs", "all"):
         with pytest.raises(RunError) as info:
             commands(params, compose)
@@ -208,14 +208,14 @@ def test_commands_merge_the_parameters_of_a_group() -> None:
     params = _hand_params(plant={"duration": 1.5}, controller={"stale_timeout": 3.0})
     out = commands(params, "pairs")
     assert [name for name, _argv in out] == ["plant+ccd_sensor",
-                                            "disturbance_estimator+controller"]
-    (_n0, a0), (_n1, a1) = out
+                                            "disturbance_estimator+controller", "balance"]
+    (_n0, a0), (_n1, a1), _balance = out
     assert a0[1:4] == ["--nodes", "plant,ccd_sensor", "--ros-args"]
     assert _params(a0) == {"preset": "paper-sim", "lockstep": "true",
                            "thread_priority": "10", "duration": "1.5"}
     assert _params(a1) == {"preset": "paper-sim", "lockstep": "true",
                            "thread_priority": "10", "stale_timeout": "3.0"}
-    (name, argv), = commands(params, "all")
+    (name, argv), _balance = commands(params, "all")
     assert name == LOOP and argv[2] == "plant,ccd_sensor,disturbance_estimator,controller"
     assert _params(argv)["duration"] == "1.5" and _params(argv)["stale_timeout"] == "3.0"
 
@@ -284,7 +284,11 @@ def test_lockstep_equals_the_simulator_in_every_layout(
             "disturbance_estimator": "/msbs/estimator/disturbance"}
     for name, kv in nodes.items():
         assert kv["scheduling"] == "other", (name, kv)
-        assert int(kv["sent:" + sent[name]]) == n, (name, kv)
+        if name in sent:
+            assert int(kv["sent:" + sent[name]]) == n, (name, kv)
+    # The balance reads from the first estimate it is matched with (never gating the
+    # loop): at most one reading per 10 samples once its 369-sample span is full.
+    assert 0 <= int(nodes["balance"]["sent:/msbs/balance/wrench"]) <= (n - 369) // 10 + 1
     assert nodes["controller"]["sample_to_command_samples"] == "0"
 
 
@@ -333,7 +337,7 @@ def test_real_time_composed_loop_under_fifo_reports_its_latency(
     s = json.loads(proc.stdout)
     n = round(duration / 0.0005)
     assert s["mode"] == "real time" and s["compose"] == "all" and s["failure"] is None
-    assert s["exit_codes"] == {LOOP: 0}
+    assert s["exit_codes"] == {LOOP: 0, "balance": 0}
     nodes = s["nodes"]
     assert set(nodes) == set(NODE_NAMES)
     plant, ctl = nodes["plant"], nodes["controller"]
@@ -348,8 +352,9 @@ def test_real_time_composed_loop_under_fifo_reports_its_latency(
     log = (tmp_path / "log" / "msbs-run" / f"{LOOP}.log").read_text()
     # One process: the same scheduling for every node, fifo 10 or (refused) other with
     # the reason in the log, once for the process.
-    sched = {v["scheduling"] for v in nodes.values()}
+    sched = {v["scheduling"] for k, v in nodes.items() if k != "balance"}
     assert len(sched) == 1, sched
+    assert nodes["balance"]["scheduling"] == "other"  # never the loop's priority
     if rights == "none":
         assert sched == {"other"}
     if sched == {"fifo 10"}:

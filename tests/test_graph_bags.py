@@ -103,7 +103,7 @@ def test_sixty_seconds_real_time_lose_nothing(tmp_path: Path) -> None:
         for key, value in node.items():
             if key.startswith("sent:/msbs/"):
                 sent[key[5:]] = int(value)
-    assert set(sent) == set(TYPES)
+    assert set(sent) == set(TYPES) | {"/msbs/balance/wrench"}  # the balance, by default
     print("60 s real time, sent vs recorded:", {t: (n, info.topics[t].count)
                                                for t, n in sent.items()})
     for topic, n in sent.items():

@@ -13,8 +13,8 @@ Not part of the loop: the plant never waits for it, and it takes as little of th
 machine as it can: one 2 kHz input (RELIABLE in lockstep, BEST_EFFORT with a deep
 history in real time, so the estimator's writer never serves its acknowledgements), the
 controller's saturation from its 1 Hz /diagnostics, and a process niced below the
-loop's (`niceness`). Quality (noise, saturation, in gap, valid, calibration) in
-/diagnostics at 1 Hz.
+loop's (`niceness`) that ignores the run's `thread_priority` and `lock_memory`.
+Quality (noise, saturation, in gap, valid, calibration) in /diagnostics at 1 Hz.
 """
 
 from __future__ import annotations
@@ -54,12 +54,19 @@ class BalanceNode(LoopNode):
 
     def __init__(self, node_name: str = "balance", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
+        # The real-time settings of a run are the loop's: under SCHED_FIFO at the loop's
+        # priority this process's 10 ms batches would delay a loop thread on its CPU, so
+        # it keeps normal scheduling (niced) and leaves memory locking to the loop.
+        self.rt_ignored = int(self.values["thread_priority"])  # type: ignore[call-overload]
+        self.values["thread_priority"] = 0
+        self.values["lock_memory"] = False
         self.core = Balance(self.values)
         self._window = (0, 0, 0)
         self.ctl_saturated = 0  # the controller's saturated_cycles, from its diagnostics
-        # Under SCHED_FIFO (a rig's real-time settings) the nice value means nothing.
-        self.niced = (_nice(int(self.values["niceness"]))  # type: ignore[call-overload]
-                      if not self.values["thread_priority"] else os.nice(0))
+        self.niced = _nice(int(self.values["niceness"]))  # type: ignore[call-overload]
+        if self.rt_ignored:
+            self.get_logger().info(f"thread_priority {self.rt_ignored} is the loop's: the "
+                                   f"balance runs with normal scheduling at nice {self.niced}")
         self.out = self.outlet(WrenchStamped, WRENCH)
         self.estimates = self.polled(DisturbanceEstimate, ESTIMATE,
                                      _every_message(self.lockstep))

@@ -22,5 +22,5 @@ BALANCE_PARAMS = ParamTable((
          "balance full scale: the quality figures are given as a fraction of it"),
     spec("niceness", "", 10, 0, 19,
          "nice value of the balance's process: below the loop's processes, so a loaded "
-         "machine gives the loop the CPU first (ignored under thread_priority > 0)"),
+         "machine gives the loop the CPU first (the balance never takes thread_priority)"),
 )) + PLANT_PARAMS.subset(("control_period",)) + MODEL_PARAMS + CALIBRATION_PARAMS

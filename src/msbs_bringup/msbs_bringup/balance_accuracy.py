@@ -137,16 +137,22 @@ def bandwidth(values: Mapping[str, object], bal_p: Mapping[str, object],
         points.append((f, g))
         if g < -3.0103:
             break
-    f3 = math.nan
-    for (f1, g1), (f2, g2) in zip(points, points[1:], strict=False):
-        if g1 >= -3.0103 > g2:  # interpolate in log frequency
-            a = (-3.0103 - g1) / (g2 - g1)
-            f3 = math.exp(math.log(f1) + a * (math.log(f2) - math.log(f1)))
-            break
-    else:
-        if points and points[-1][1] >= -3.0103:
-            f3 = math.inf  # still within 3 dB at the highest frequency measured
-    return f3, points
+    if not points or points[-1][1] >= -3.0103:
+        return math.inf, points  # still within 3 dB at the highest frequency measured
+    if len(points) == 1:
+        return math.nan, points  # below 3 dB at the lowest frequency measured
+    (f1, g1), (f2, g2) = points[-2], points[-1]
+    for _ in range(5):  # bisect the bracket in log frequency (to ~1 %)
+        fm = math.sqrt(f1 * f2)
+        gm = sine_gain(values, bal_p, fm)
+        points.append((fm, gm))
+        if gm >= -3.0103:
+            f1, g1 = fm, gm
+        else:
+            f2, g2 = fm, gm
+    a = (-3.0103 - g1) / (g2 - g1)
+    points.sort()
+    return math.exp(math.log(f1) + a * (math.log(f2) - math.log(f1))), points
 
 
 def table(preset: str = "paper-sim", estimators: Sequence[str] = ("td", "leso"),
