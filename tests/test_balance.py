@@ -45,6 +45,21 @@ def test_static_load_is_read_exactly_and_stamped_with_the_delay() -> None:
     assert o.t_ref == pytest.approx((o.sample - bal.delay_samples) * 5e-4)
 
 
+def test_skipped_samples_are_bridged_with_little_error() -> None:
+    # Every other sample lost (a real-time estimator on a loaded machine) of a 20 Hz
+    # load: the readings stay within 0.1 % of those from every sample.
+    p = params()
+    t = np.arange(8000) * 5e-4
+    f = 0.3 * np.sin(2 * math.pi * 20.0 * t)
+    x = np.full_like(t, 0.12)
+    _b, full = run(p, f, f, x)
+    bal = Balance(p)
+    half = [o for k in range(0, 8000, 2) if (o := bal.push(k, f[k], f[k], 0.12, True))]
+    assert half and all(o.valid for o in half)
+    ref = {o.sample: o.force for o in full}
+    assert max(abs(o.force - ref[o.sample]) for o in half) < 1e-3 * 0.3
+
+
 def test_inverse_method_removes_the_inertial_force() -> None:
     # A rod oscillating at 5 Hz under F_em = m x'' with no load: the reading is 0.
     p = params()
@@ -64,15 +79,19 @@ def test_repeats_gaps_and_invalid_samples_are_counted_and_withheld() -> None:
     assert bal.push(799, 0.1, 0.1, 0.12, True) is None  # repeat
     assert bal.push(10, 0.1, 0.1, 0.12, True) is None  # back in time
     assert bal.dropped == 2
-    bal.push(805, 0.1, 0.1, 0.12, True)  # 5 samples lost
-    assert bal.gap_samples == 5
-    outs = [bal.push(k, math.nan, math.nan, 0.12, False) for k in range(806, 900)]
+    bal.push(805, 0.1, 0.1, 0.12, True)  # 5 samples lost: bridged
+    assert bal.gap_samples == 5 and bal.long_gaps == 0
+    assert bal.push(810, 0.1, 0.1, 0.12, True).valid
+    bal.push(850, 0.1, 0.1, 0.12, True)  # 39 lost (19.5 ms): too long
+    assert bal.long_gaps == 1
+    assert not bal.push(860, 0.1, 0.1, 0.12, True).valid
+    outs = [bal.push(k, math.nan, math.nan, 0.12, False) for k in range(861, 955)]
     assert bal.bad_samples == 94
     assert all(not o.valid for o in outs if o is not None)
     assert bal.withheld > 0
     assert math.isfinite(bal.last[0])  # NaN never entered the filter
     # Out of the gap: withheld too.
-    outs = [bal.push(k, 0.1, 0.1, 0.5, True) for k in range(900, 1000)]
+    outs = [bal.push(k, 0.1, 0.1, 0.5, True) for k in range(955, 1055)]
     assert all(not o.valid for o in outs if o is not None) and not bal.in_gap
 
 

@@ -10,11 +10,13 @@ newest sample's time minus that delay, so a recorded force lines up with the sta
 
 Outputs are taken at absolute sample indices that are multiples of the decimation
 factor, so a replay or a lockstep run decimates at the same instants. A sample index
-that repeats or goes back is dropped and counted; a jump fills the missing samples with
-the last value and marks them bad. An output whose filter span holds a bad sample (an
-invalid estimate, a model outside the coil gap, or a filled gap) is withheld, never
-published as a measurement; one whose span saw the coil voltage saturated is published
-and flagged, since the estimate then relies on the model beyond its authority.
+that repeats or goes back is dropped and counted; a jump of up to `max_bridge` is
+bridged by a straight line to the new sample (a real-time estimator on a loaded machine
+skips samples), a longer one marks the missing samples bad. An output whose filter span
+holds a bad sample (an invalid estimate, a model outside the coil gap, an unbridged gap)
+is withheld, never published as a measurement; one whose span saw the coil voltage
+saturated is published and flagged, since the estimate then relies on the model beyond
+its authority.
 """
 
 from __future__ import annotations
@@ -118,7 +120,9 @@ class Balance:
         self.last = (0.0, 0.0)
         self.received = 0
         self.dropped = 0  # repeated or out-of-order sample indices
-        self.gap_samples = 0  # missing samples filled in
+        self.gap_samples = 0  # missing samples (bridged or not)
+        self.long_gaps = 0  # gaps too long to bridge
+        self.max_bridge = int(round(float(p["max_bridge"]) / dt))  # type: ignore[arg-type]
         self.bad_samples = 0  # invalid or out-of-gap estimates
         self.saturated_samples = 0
         self.outputs = 0
@@ -151,12 +155,22 @@ class Balance:
             self.dropped += 1
             return None
         self.received += 1
+        f = em_force if self.method == "inverse" else f_hat
         if self.last_k >= 0 and k > self.last_k + 1:
             missing = k - self.last_k - 1
             self.gap_samples += missing
-            for _ in range(min(missing, self.n)):
-                self._put(*self.last, True, False, False)
-        f = em_force if self.method == "inverse" else f_hat
+            long_gap = missing > self.max_bridge
+            if long_gap:
+                self.long_gaps += 1
+            usable = not long_gap and math.isfinite(f) and math.isfinite(position)
+            (f0, x0), n = self.last, missing + 1
+            for j in range(max(missing - self.n, 0) + 1, missing + 1):
+                if usable:  # a straight line from the last sample to this one
+                    a = j / n
+                    self._put(f0 + a * (f - f0), x0 + a * (position - x0), False, False,
+                              False)
+                else:
+                    self._put(f0, x0, True, False, False)
         self.in_gap = in_gap = 0.0 < position < self.x_hi
         self.valid = valid
         bad = not (valid and in_gap and math.isfinite(f) and math.isfinite(position))

@@ -5,9 +5,9 @@ through the balance core (msbs_balance.balance: anti-alias FIR and decimation at
 `output_rate`) and publishes each reading as geometry_msgs/WrenchStamped: force.x is the
 axial aerodynamic force in N, positive along f_d (towards coil 0, the flow direction),
 in frame `msbs_balance`; the other components are 0 (one axis). The stamp is the
-instant the reading refers to: the estimate's stamp minus the FIR's delay. Readings
-whose filter span holds an invalid estimate, a model out of the coil gap or a lost
-sample are withheld and counted.
+instant the reading refers to: the estimate's stamp minus the FIR's delay. Lost
+samples up to `max_bridge` are bridged; readings whose filter span holds an invalid
+estimate, a model out of the coil gap or a longer gap are withheld and counted.
 
 Not part of the loop: the plant never waits for it, and it takes as little of the
 machine as it can: one 2 kHz input (RELIABLE in lockstep, BEST_EFFORT with a deep
@@ -119,13 +119,14 @@ class BalanceNode(LoopNode):
             "noise_std_N": noise, "noise_pct_fs": 100.0 * noise / c.full_scale,
             "controller_saturated_cycles": self.ctl_saturated,
             "invalid_samples": c.bad_samples,
-            "lost_samples": c.gap_samples, "dropped_samples": c.dropped,
+            "lost_samples": c.gap_samples, "unbridged_gaps": c.long_gaps,
+            "dropped_samples": c.dropped,
             "in_gap": c.in_gap, "estimate_valid": c.valid,
             "calibration": self.values["calibration_file"] or "none (model g(x))",
             "in_calibrated_range": cal is None or c.calibration_ok, "niceness": self.niced}
         if c.withheld > withheld:
             return WARN, (f"{c.withheld - withheld} readings withheld (invalid estimate, out "
-                          "of gap or lost samples)"), fields
+                          "of gap or a gap too long to bridge)"), fields
         if self.ctl_saturated > sat:
             return WARN, (f"coil voltage saturated in {self.ctl_saturated - sat} cycles: "
                           "readings rely on the model beyond its authority"), fields

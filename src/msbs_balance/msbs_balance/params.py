@@ -20,6 +20,10 @@ BALANCE_PARAMS = ParamTable((
          "anti-alias attenuation from half the output rate up (nothing aliases above it)"),
     spec("full_scale", "N", 0.4, 1e-3, 100.0,
          "balance full scale: the quality figures are given as a fraction of it"),
+    spec("max_bridge", "s", 0.005, 0.0, 0.1,
+         "longest run of lost samples bridged by linear interpolation (below 100 Hz its "
+         "error is under (w T)^2 / 8 = 0.3 % of the signal at 5 ms); a longer gap "
+         "withholds every reading whose filter span holds it"),
     spec("niceness", "", 10, 0, 19,
          "nice value of the balance's process: below the loop's processes, so a loaded "
          "machine gives the loop the CPU first (the balance never takes thread_priority)"),

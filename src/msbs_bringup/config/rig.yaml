@@ -126,6 +126,7 @@ balance:
     bandwidth: 80.0
     stopband_db: 60.0
     full_scale: 0.4
+    max_bridge: 0.005
     niceness: 10
     control_period: 0.0005
     mass: 0.078
