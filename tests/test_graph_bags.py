@@ -107,5 +107,7 @@ def test_sixty_seconds_real_time_lose_nothing(tmp_path: Path) -> None:
     print("60 s real time, sent vs recorded:", {t: (n, info.topics[t].count)
                                                for t, n in sent.items()})
     for topic, n in sent.items():
-        assert n > 0
+        # The balance withholds every reading once the rod is out of the gap (a real-time
+        # loop can lose it on a loaded machine); what it sent is still all in the bag.
+        assert n > 0 or (topic == "/msbs/balance/wrench" and not s["in_gap"]), topic
         assert info.topics[topic].count == n, topic

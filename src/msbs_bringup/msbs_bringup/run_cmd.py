@@ -304,7 +304,9 @@ def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
     keep = ("mean_rate_hz", "deadline_misses", "late_commands", "lockstep_timeouts",
             "skipped_samples", "stale_events", "invalid_samples", "saturated_cycles",
             "safe_cycles", "scheduling", "cpu_dma_latency", "jitter_p99_us", "jitter_max_us",
-            "malformed_messages")
+            "malformed_messages",
+            # the balance's quality
+            "withheld_readings", "lost_samples", "unbridged_gaps", "noise_pct_fs")
     out = {}
     for name, kv in sorted(diag.items()):
         out[name] = {k: v for k, v in kv.items()
