@@ -1,7 +1,7 @@
 """`msbs calibrate`: fit the force coefficient g(x) to known static loads, as a tunnel does.
 
 In simulation: the loop (LESO controller, which holds any load at the target) is run once
-per (position, load) with a known step load; over the last `--average` seconds the rod
+per (position, load) with a known load ramped on over 0.3 s; over the last `--average` seconds the rod
 is at rest, so the mean measured position and current give one point F = g(x) I. The
 plant may differ from the model the estimator carries (`--plant-set NAME=VALUE`), which
 is what a calibration is for. From a rig bag: `--bag DIR --loads LOADS.yaml`, where the
@@ -35,6 +35,7 @@ from msbs_bringup.simulator import ALL_PARAMS, settings, simulate
 HELP = "fit g(x) to known static loads (simulation or a rig bag) and write a calibration file"
 TABLE1_A = (10.0, 20.0, 30.0, 40.0, 50.0)
 TABLE1_N = (0.42, 0.78, 1.1, 1.48, 2.1)  # the paper's Table 1, measured on the rig
+RAMP_S = 0.3  # a load is put on gently, as a weight is: a step of 2 N throws the rod
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -44,7 +45,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--positions", help="comma-separated positions [m] (default: target, "
                    "+-5 and +-10 mm)")
     p.add_argument("--loads", help="simulation: comma-separated static loads [N] (default "
-                   "+-0.4 ... +-2.0, Table 1's range); with --bag: the loads YAML")
+                   "+-20 ... 95 %% of i_max at the target, Table 1's 10-50 A); with --bag: "
+                   "the loads YAML")
     p.add_argument("--bag", help="read a rig run instead of simulating (needs --loads YAML)")
     p.add_argument("--settle", type=float, default=1.5, help="seconds from a load to rest")
     p.add_argument("--average", type=float, default=0.5, help="seconds averaged at rest")
@@ -71,18 +73,29 @@ def simulated_points(values: Mapping[str, object], plant_values: Mapping[str, ob
     """(mean measured x, mean measured I, applied load) per static load and position."""
     dt = float(values["control_period"])  # type: ignore[arg-type]
     n_avg = int(round(average / dt))
+    i_lim = 0.98 * float(plant_values["i_max"])  # type: ignore[arg-type]
+    m = float(plant_values["mass"])  # type: ignore[arg-type]
     points = []
     for x in positions:
         for f in loads:
             v = dict(values, target=x, x0=x)
             pv = dict(plant_values, target=x, x0=x)
             res = simulate(v, 0.1 + settle + average, plant_values=pv,
-                           profile=lambda t, f=f: f if t >= 0.1 else 0.0)
+                           profile=lambda t, f=f: f * min(max((t - 0.1) / RAMP_S, 0.0), 1.0))
             if not res.stable or len(res.t) < n_avg:
                 raise ParamError(f"calibration load {f:g} N at x = {x:g} m: the loop did not "
                                  "hold it (lower the load or move the position)")
             y = np.asarray(res.y[-n_avg:])
             i = np.asarray(res.current_measured[-n_avg:])
+            # F = g I needs x'' = 0: the inertial force of the window's fitted curvature
+            # under 1e-4 of the load (a slow drift at constant speed is harmless), and
+            # the mean current off its limit (a load the coil cannot hold).
+            inertia = m * abs(2.0 * np.polyfit(np.arange(n_avg) * dt, y, 2)[0])
+            if inertia > 1e-4 * max(abs(f), 0.01) or abs(np.mean(i)) >= i_lim:
+                raise ParamError(
+                    f"calibration load {f:g} N at x = {x:g} m: the rod is not at rest "
+                    f"(m x'' = {inertia * 1e3:.3g} mN, current {np.mean(i):.1f} A of "
+                    f"{plant_values['i_max']} A); lower the load or lengthen --settle")
             points.append((float(np.mean(y)), float(np.mean(i)), f))
     return points
 
@@ -184,8 +197,12 @@ def run(args: argparse.Namespace) -> int:
         plant_values = settings(args.preset, "none", "leso", {**model, **plant_over})
         positions = (_floats(args.positions, "--positions") if args.positions else
                      [target + d for d in (-0.01, -0.005, 0.0, 0.005, 0.01)])
+        # Default loads: the currents of Table 1 (10-50 A) as far as the coil can hold
+        # them, 20 to 95 % of i_max at the target, both signs.
+        full = float(plant_values["i_max"]) * abs(ForceLaw(values).gain(target))  # type: ignore[arg-type]
         loads = (_floats(args.loads, "--loads") if args.loads else
-                 [s * f for f in (0.4, 0.8, 1.2, 1.6, 2.0) for s in (1.0, -1.0)])
+                 [round(s * a * full, 3) for a in (0.2, 0.4, 0.6, 0.8, 0.95)
+                  for s in (1.0, -1.0)])
         points = simulated_points(values, plant_values, positions, loads, args.settle,
                                   args.average)
         source = "simulation" + (f", plant {', '.join(args.plant_set)}" if args.plant_set
