@@ -1,10 +1,10 @@
 """`msbs calibrate`: fit the force coefficient g(x) to known static loads, as a tunnel does.
 
-In simulation: the loop (LESO controller, which holds any load at the target) is run once
-per (position, load) with a known load ramped on over 0.3 s; over the last `--average` seconds the rod
-is at rest, so the mean measured position and current give one point F = g(x) I. The
-plant may differ from the model the estimator carries (`--plant-set NAME=VALUE`), which
-is what a calibration is for. From a rig bag: `--bag DIR --loads LOADS.yaml`, where the
+In simulation: the loop (LESO controller, which holds any load at the target) is run
+once per (position, load) with a known load ramped on over 0.3 s; over the last
+`--average` seconds the rod is at rest (checked), so the mean measured position and
+current give one point F = g(x) I. The plant may differ from the model the estimator
+carries (`--plant-set NAME=VALUE`), which is what a calibration is for. From a rig bag: `--bag DIR --loads LOADS.yaml`, where the
 YAML lists the load windows of the run:
 
     loads:                      # force_N > 0 pushes towards coil 0, as f_d
