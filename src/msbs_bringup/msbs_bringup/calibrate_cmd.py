@@ -4,8 +4,8 @@ In simulation: the loop (LESO controller, which holds any load at the target) is
 once per (position, load) with a known load ramped on over 0.3 s; over the last
 `--average` seconds the rod is at rest (checked), so the mean measured position and
 current give one point F = g(x) I. The plant may differ from the model the estimator
-carries (`--plant-set NAME=VALUE`), which is what a calibration is for. From a rig bag: `--bag DIR --loads LOADS.yaml`, where the
-YAML lists the load windows of the run:
+carries (`--plant-set NAME=VALUE`), which is what a calibration is for. From a rig
+bag: `--bag DIR --loads LOADS.yaml`, where the YAML lists the load windows of the run:
 
     loads:                      # force_N > 0 pushes towards coil 0, as f_d
       - {start_s: 2.0, end_s: 4.0, force_N: 0.49}
