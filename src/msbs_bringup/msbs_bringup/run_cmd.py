@@ -341,8 +341,8 @@ def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
 def run(args: argparse.Namespace) -> int:
     model, extra = split_overrides(args)
     values = settings(args.preset, args.scenario, args.controller, model)
-    # Step 0 waits for the runner's monitor and the recorder (msbs_plant.topics).
-    extra["wait_for"] = MONITOR + (",recorder" if args.bag else "")
+    # Step 0 waits for the runner's monitor, the balance and the recorder (msbs_plant.topics).
+    extra["wait_for"] = MONITOR + ",balance" + (",recorder" if args.bag else "")
     if args.write_params:
         full = node_parameters(values, {k: v for k, v in extra.items()
                                         if k not in ("wait_for", "duration")}, full=True)
