@@ -158,6 +158,9 @@ def test_dry_run_prints_loop_container_commands_with_the_union_of_parameters(
     groups = LAYOUTS[compose]
     assert len(got) == len(groups)
     for argv, group in zip(got, groups, strict=True):
+        if group == ("balance",):  # not in the loop: a process of its own in every layout
+            assert Path(argv[0]).name == "balance" and _params(argv) == per_node["balance"]
+            continue
         assert argv[0].endswith("/install/lib/msbs_bringup/loop_container"), argv
         assert argv[1:3] == ["--nodes", ",".join(group)] and argv[3] == "--ros-args"
         union: dict[str, str] = {}
@@ -165,8 +168,8 @@ def test_dry_run_prints_loop_container_commands_with_the_union_of_parameters(
             union.update(per_node[name])
         assert _params(argv) == union, group
     if compose == "pairs":
-        assert [g for a in got for g in a[2:3]] == ["plant,ccd_sensor",
-                                                  "disturbance_estimator,controller"]
+        assert [g for a in got[:2] for g in a[2:3]] == ["plant,ccd_sensor",
+                                                      "disturbance_estimator,controller"]
         # A parameter of one node only goes to its own process.
         assert "stale_timeout" in _params(got[1]) and "stale_timeout" not in _params(got[0])
         assert "ccd_noise" in _params(got[0]) and "ccd_noise" not in _params(got[1])
@@ -185,7 +188,7 @@ def _hand_params(**over: dict[str, object]) -> dict[str, dict[str, object]]:
 
 def test_commands_refuse_a_group_whose_nodes_disagree() -> None:
     params = _hand_params(ccd_sensor={"thread_priority": 20})
-    assert len(commands(params, "none")) == 4  # apart, each keeps its own value
+    assert len(commands(params, "none")) == len(NODES)  # apart, each keeps its own value
     for compose in ("pairs", "all"):
         with pytest.raises(RunError) as info:
             commands(params, compose)
@@ -206,14 +209,14 @@ def test_commands_merge_the_parameters_of_a_group() -> None:
     params = _hand_params(plant={"duration": 1.5}, controller={"stale_timeout": 3.0})
     out = commands(params, "pairs")
     assert [name for name, _argv in out] == ["plant+ccd_sensor",
-                                            "disturbance_estimator+controller"]
-    (_n0, a0), (_n1, a1) = out
+                                            "disturbance_estimator+controller", "balance"]
+    (_n0, a0), (_n1, a1), _balance = out
     assert a0[1:4] == ["--nodes", "plant,ccd_sensor", "--ros-args"]
     assert _params(a0) == {"preset": "paper-sim", "lockstep": "true",
                            "thread_priority": "10", "duration": "1.5"}
     assert _params(a1) == {"preset": "paper-sim", "lockstep": "true",
                            "thread_priority": "10", "stale_timeout": "3.0"}
-    (name, argv), = commands(params, "all")
+    (name, argv), _balance = commands(params, "all")
     assert name == LOOP and argv[2] == "plant,ccd_sensor,disturbance_estimator,controller"
     assert _params(argv)["duration"] == "1.5" and _params(argv)["stale_timeout"] == "3.0"
 
@@ -282,7 +285,11 @@ def test_lockstep_equals_the_simulator_in_every_layout(
             "disturbance_estimator": "/msbs/estimator/disturbance"}
     for name, kv in nodes.items():
         assert kv["scheduling"] == "other", (name, kv)
-        assert int(kv["sent:" + sent[name]]) == n, (name, kv)
+        if name in sent:
+            assert int(kv["sent:" + sent[name]]) == n, (name, kv)
+    # The balance reads from the first estimate it is matched with (never gating the
+    # loop): at most one reading per 10 samples once its 369-sample span is full.
+    assert 0 <= int(nodes["balance"]["sent:/msbs/balance/wrench"]) <= (n - 369) // 10 + 1
     assert nodes["controller"]["sample_to_command_samples"] == "0"
 
 
@@ -331,7 +338,7 @@ def test_real_time_composed_loop_under_fifo_reports_its_latency(
     s = json.loads(proc.stdout)
     n = round(duration / 0.0005)
     assert s["mode"] == "real time" and s["compose"] == "all" and s["failure"] is None
-    assert s["exit_codes"] == {LOOP: 0}
+    assert s["exit_codes"] == {LOOP: 0, "balance": 0}
     nodes = s["nodes"]
     assert set(nodes) == set(NODE_NAMES)
     plant, ctl = nodes["plant"], nodes["controller"]
@@ -346,8 +353,9 @@ def test_real_time_composed_loop_under_fifo_reports_its_latency(
     log = (tmp_path / "log" / "msbs-run" / f"{LOOP}.log").read_text()
     # One process: the same scheduling for every node, fifo 10 or (refused) other with
     # the reason in the log, once for the process.
-    sched = {v["scheduling"] for v in nodes.values()}
+    sched = {v["scheduling"] for k, v in nodes.items() if k != "balance"}
     assert len(sched) == 1, sched
+    assert nodes["balance"]["scheduling"] == "other"  # never the loop's priority
     if rights == "none":
         assert sched == {"other"}
     if sched == {"fifo 10"}:

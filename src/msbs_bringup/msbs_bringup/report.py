@@ -27,6 +27,7 @@ STEP_FIELDS = {STATE: "step", CURRENT: "sample_index", POSITION: "sample_index",
 # since in real time the CCD skips the samples it was too busy to take (counted by the
 # node) and the controller and estimator answer only the samples they received.
 EVERY_STEP = (STATE, CURRENT)
+WRENCH = "/msbs/balance/wrench"  # msbs_balance.balance_node.WRENCH (no rclpy import here)
 
 
 class IncompleteBagError(bag.BagReadError):
@@ -46,6 +47,8 @@ class Run:
     voltage: np.ndarray
     in_gap: np.ndarray
     compensating: bool  # the controller used the estimate (not the PID baseline)
+    # Balance readings, if recorded: the true f_d at each reading's stamp, the reading.
+    balance: tuple[np.ndarray, np.ndarray] | None = None
     gaps: list[str] = field(default_factory=list)  # steps missing (allow_incomplete only)
     notes: list[str] = field(default_factory=list)  # a real-time bag's skipped samples
 
@@ -55,7 +58,32 @@ class Run:
         f_hat = self.f_hat if self.compensating else None
         out = metrics.compute(self.t, self.x, self.target, self.f_d, f_hat, stable)
         out["sim_s"] = float(len(self.t) * (self.t[1] - self.t[0])) if len(self.t) > 1 else 0.0
+        if self.balance is not None:
+            out.update(balance_metrics(*self.balance))
         return out
+
+
+def balance_metrics(truth: np.ndarray, force: np.ndarray) -> dict[str, object]:
+    """The balance readings against the true f_d at the instants they are stamped with."""
+    if len(force) == 0:
+        return {"balance_readings": 0}
+    e = force - truth
+    return {"balance_readings": int(len(force)),
+            "balance_rms_err_N": float(np.sqrt(np.mean(e * e))),
+            "balance_peak_err_N": float(np.max(np.abs(e))),
+            "balance_mean_err_N": float(np.mean(e))}
+
+
+def _balance(series: dict, state_stamps: np.ndarray, f_d: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(true f_d, reading) per balance reading: the state nearest each reading's stamp."""
+    if WRENCH not in series:
+        return None
+    w = series[WRENCH]
+    stamps = w["stamp_ns"].astype(np.int64)
+    j = np.clip(np.searchsorted(state_stamps, stamps), 1, len(state_stamps) - 1)
+    j -= (stamps - state_stamps[j - 1]) < (state_stamps[j] - stamps)
+    return f_d[j], np.asarray(w["wrench.force.x"], dtype=float)
 
 
 def _period(stamps_ns: np.ndarray, steps: np.ndarray) -> float:
@@ -184,7 +212,8 @@ def load_run(path: str | Path, name: str | None = None, *, allow_incomplete: boo
         f_hat = _fill(f_hat)
     return Run(name or path.name, t, st["position"][order], target, st["disturbance"][order],
                f_hat, st["current"][order], st["voltage"][order], st["in_gap"][order],
-               compensating, gaps, notes)
+               compensating, _balance(series, st["stamp_ns"][order].astype(np.int64),
+                                      st["disturbance"][order]), gaps, notes)
 
 
 def _fill(a: np.ndarray) -> np.ndarray:
@@ -208,10 +237,13 @@ def write_metrics(runs: list[Run], out: Path) -> dict[str, dict[str, object]]:
 
 def format_table(table: dict[str, dict[str, object]]) -> str:
     cols = ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N", "stable")
+    if any("balance_rms_err_N" in m for m in table.values()):
+        cols += ("balance_rms_err_N",)
     width = max([len(n) for n in table] + [4])
     lines = [f"{'run':<{width}}  " + "  ".join(f"{c:>21}" for c in cols)]
     for name, m in table.items():
-        cells = [f"{m[c]:.3f}" if isinstance(m[c], float) else str(m[c]) for c in cols]
+        cells = [f"{m.get(c):.3f}" if isinstance(m.get(c), float) else str(m.get(c))
+                 for c in cols]
         flag = "  INCOMPLETE: steps missing" if m.get("complete") is False else ""
         lines.append(f"{name:<{width}}  " + "  ".join(f"{c:>21}" for c in cells) + flag)
     return "\n".join(lines)

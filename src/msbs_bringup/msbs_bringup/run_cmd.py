@@ -44,15 +44,19 @@ NODES = (
      "msbs_estimator.estimator_node:EstimatorNode"),
     ("msbs_controller", "dfcf_controller", "controller",
      "msbs_controller.controller_node:ControllerNode"),
+    # Not in the loop: reads the estimates, the plant never waits for it.
+    ("msbs_balance", "balance", "balance", "msbs_balance.balance_node:BalanceNode"),
 )
 # --compose: the node names of each process. "pairs" is the rig split: the plant side
 # (plant + CCD; on a rig, the hardware bridge) and the control side (estimator +
 # controller), one process hop per direction; "all" is the whole loop in one process.
 LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
-    "none": (("plant",), ("ccd_sensor",), ("disturbance_estimator",), ("controller",)),
-    "pairs": (("plant", "ccd_sensor"), ("disturbance_estimator", "controller")),
-    "all": (("plant", "ccd_sensor", "disturbance_estimator", "controller"),),
+    "none": (("plant",), ("ccd_sensor",), ("disturbance_estimator",), ("controller",),
+             ("balance",)),
+    "pairs": (("plant", "ccd_sensor"), ("disturbance_estimator", "controller"), ("balance",)),
+    "all": (("plant", "ccd_sensor", "disturbance_estimator", "controller"), ("balance",)),
 }
+# The balance has a process of its own in every layout: it never takes the loop's time.
 START_TIMEOUT_S = 60.0  # until the plant publishes step 0
 MONITOR = "msbs_run_monitor"  # the runner's own node
 DRAIN_TIMEOUT_S = 60.0  # for the recorder to take what the stopped nodes sent
@@ -329,7 +333,9 @@ def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
             "skipped_samples", "stale_events", "invalid_samples", "saturated_cycles",
             "safe_cycles", "scheduling", "cpu_dma_latency", "jitter_p99_us", "jitter_max_us",
             "malformed_messages", "lockstep_resends", "monitor_waits", "resent_outputs",
-            "joined_late", "joined_at_step", "rejoin_resets")
+            "joined_late", "joined_at_step", "rejoin_resets",
+            # the balance's quality
+            "withheld_readings", "lost_samples", "unbridged_gaps", "noise_pct_fs")
     out = {}
     for name, kv in sorted(diag.items()):
         out[name] = {k: v for k, v in kv.items()
@@ -357,8 +363,8 @@ def run(args: argparse.Namespace) -> int:
     model, extra = split_overrides(args)
     values = settings(args.preset, args.scenario, args.controller, model)
     check_arguments(args, values)
-    # Step 0 waits for the runner's monitor and the recorder (msbs_plant.topics).
-    extra["wait_for"] = MONITOR + (",recorder" if args.bag else "")
+    # Step 0 waits for the runner's monitor, the balance and the recorder (msbs_plant.topics).
+    extra["wait_for"] = MONITOR + ",balance" + (",recorder" if args.bag else "")
     if args.write_params:
         full = node_parameters(values, {k: v for k, v in extra.items()
                                         if k not in ("wait_for", "duration")}, full=True)

@@ -36,6 +36,7 @@ class _Loop:
     def __init__(self, p: Mapping[str, object]) -> None:
         q = dict(p)
         q["x0"] = p["target"]
+        q["excitation"] = "none"  # an added test signal is no part of the loop's dynamics
         self.plant = Plant(q)
         self.f_in = 0.0  # the disturbance input of the next step
         # The oracle's estimate is the true input (a bound method: deepcopy rebinds it).

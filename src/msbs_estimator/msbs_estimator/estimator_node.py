@@ -19,7 +19,7 @@ from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasur
 from msbs_plant import lockstep, wire
 from msbs_plant.graph import CURRENT, ESTIMATE, GRAPH_PARAMS, OK, POSITION, WARN, LoopNode, \
     main_for, sequence_fields
-from msbs_plant.params import ParamTable
+from msbs_plant.params import ParamError, ParamTable
 from msbs_plant.timing import LoopStats
 
 from msbs_estimator.estimators import make_estimator
@@ -127,6 +127,14 @@ class EstimatorNode(LoopNode):
                                        est.velocity, est.acceleration, est.em_force, f_hat,
                                        est.valid)
         self.out.publish(raw)
+
+    def check_params(self, new: dict[str, object], changed: set[str]) -> str | None:
+        if "calibration_file" in changed:  # a bad file is refused, never loaded mid-run
+            try:
+                make_estimator(new)
+            except ParamError as exc:
+                return str(exc)
+        return None
 
     def apply_params(self, changed: set[str]) -> None:
         self.est = make_estimator(self.values)

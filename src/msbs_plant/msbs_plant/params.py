@@ -228,7 +228,6 @@ DISTURBANCE_PARAMS = ParamTable((
 MODEL_PARAMS = PLANT_PARAMS.subset(("mass", "rod_length", "rod_radius", "remanence", "turns",
                                     "coil_radius", "coil_distance", "coil_mode"))
 
-
 # The plant's (or the hardware bridge's) start gate: who besides the loop step 0 waits for
 # (msbs_plant.topics.missing_links).
 GATE_PARAMS = ParamTable((
@@ -237,4 +236,12 @@ GATE_PARAMS = ParamTable((
          "readiness reports step 0 waits for: every topic each of them reads must have "
          "matched at both ends; lockstep also keeps their takes within 1000 messages of "
          "the publishers (no loss to a slow recorder)"),
+))
+
+# The force-law calibration (msbs calibrate) that the estimator and the balance load at
+# start-up (msbs_plant.calibration). Empty: the model's g(x) as it stands.
+CALIBRATION_PARAMS = ParamTable((
+    spec("calibration_file", "", "", None, None,
+         "calibration YAML written by msbs calibrate (g(x) fitted to known loads); "
+         "empty: the model's force law"),
 ))
