@@ -104,9 +104,11 @@ def test_lockstep_loop_across_a_veth_link_equals_the_simulator(
     values = settings("paper-sim", "square", "dfcf")
     params = node_parameters(values, {"lockstep": True, "duration": DURATION,
                                       "wait_for": "recorder", "lockstep_timeout": 60.0})
-    (plant_side, plant_argv), (control_side, control_argv) = commands(params, "pairs")
-    assert (plant_side, control_side) == ("plant+ccd_sensor",
-                                          "disturbance_estimator+controller")
+    # The two loop processes of the `pairs` layout (the balance, which the plant is not
+    # told to wait for here, is left out).
+    argvs = dict(commands(params, "pairs"))
+    plant_argv = argvs["plant+ccd_sensor"]
+    control_argv = argvs["disturbance_estimator+controller"]
     path = tmp_path / "across"
     recorder = [str(executable("msbs_bringup", "recorder")), "--ros-args", "-p",
                 f"output:={path}", "-p", "discovery_period:=0.2", "-p", "use_sim_time:=true"]
