@@ -120,31 +120,25 @@ def test_estimator_computes_every_sample_whatever_the_arrival_order(
 
 def _dropping(cls: type, channel: str, drop: set[int], monkeypatch: pytest.MonkeyPatch,
               dropped: list[int]) -> None:
-    """Make `cls` lose the messages of `channel` with these sample indices, once each."""
-    original = cls._offer if channel != "command" else None
+    """Make `cls` lose the messages of `channel` with these sample indices, once each:
+    its input on that topic drops them before anything else sees them."""
+    topic = {"estimate": topics.ESTIMATE, "position": topics.POSITION,
+             "current": topics.CURRENT, "command": topics.COMMAND}[channel]
+    inlet = graph.LoopNode.inlet
 
-    if cls is ControllerNode:
-        def _offer(self: Any, ch: str) -> Any:
-            inner = original(self, ch)  # type: ignore[misc]
+    def lossy_inlet(self: Any, msg_type: type, t: str, callback: Any) -> Any:
+        if t != topic:
+            return inlet(self, msg_type, t, callback)
 
-            def offer(msg: Any) -> None:
-                if ch == channel and msg.sample_index in drop:
-                    drop.discard(msg.sample_index)
-                    dropped.append(msg.sample_index)
-                    return
-                inner(msg)
-            return offer
-        monkeypatch.setattr(cls, "_offer", _offer)
-    else:
-        on_command = PlantNode._on_command
-
-        def _on_command(self: Any, msg: Any) -> None:
+        def lossy(msg: Any) -> None:
             if msg.sample_index in drop:
                 drop.discard(msg.sample_index)
                 dropped.append(msg.sample_index)
                 return
-            on_command(self, msg)
-        monkeypatch.setattr(PlantNode, "_on_command", _on_command)
+            callback(msg)
+        return inlet(self, msg_type, t, lossy)
+
+    monkeypatch.setattr(cls, "inlet", lossy_inlet)
 
 
 @pytest.mark.parametrize(("cls", "channel", "indices"), [

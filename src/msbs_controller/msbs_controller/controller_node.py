@@ -104,10 +104,10 @@ class ControllerNode(LoopNode):
         # is the main cost at 2 kHz).
         self.seq: lockstep.Sequencer | None = None
         if self.lockstep:
-            self.seq = lockstep.Sequencer({"position": 0, "current": 0, "estimate": 1})
-            self.current_in = self.inlet(CoilCurrent, CURRENT, self._offer("current"))
-            self.estimate_in = self.inlet(DisturbanceEstimate, ESTIMATE, self._offer("estimate"))
-            self.position_in = self.inlet(PositionMeasurement, POSITION, self._offer("position"))
+            self.seq = self.sequenced({"position": (PositionMeasurement, POSITION, 0),
+                                       "current": (CoilCurrent, CURRENT, 0),
+                                       "estimate": (DisturbanceEstimate, ESTIMATE, 1)},
+                                      self.out)
         else:
             self.current_in = self.polled(CoilCurrent, CURRENT)
             self.estimate_in = self.polled(DisturbanceEstimate, ESTIMATE)
@@ -128,32 +128,21 @@ class ControllerNode(LoopNode):
         self.watchdog = self.create_timer(self.stale * self.dt, self._watch, clock=self.steady)
 
     # ---------------------------------------------------------------- lockstep
-    def _offer(self, channel: str) -> Any:
-        def offer(msg: Any) -> None:
-            self._run(self.seq.offer(channel, msg.sample_index, msg))  # type: ignore[union-attr]
-        return offer
+    def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:
+        self._on_current(inputs["current"])
+        est = inputs["estimate"]
+        # Exactly the estimate of sample k-1; none before sample 0 (f_hat(-1) = 0).
+        self.f_hat = 0.0 if est is None else self._take_estimate(est)
+        self._take_position(inputs["position"])
+        self._control(k)
+        return self.raw
 
-    def _run(self, actions: list[lockstep.Action]) -> None:
-        seq = self.seq
-        assert seq is not None
-        for kind, k, inputs in actions:
-            if kind == lockstep.COMPUTE:
-                assert inputs is not None
-                self._on_current(inputs["current"])
-                est = inputs["estimate"]
-                # Exactly the estimate of sample k-1; none before sample 0 (f_hat(-1) = 0).
-                self.f_hat = 0.0 if est is None else self._take_estimate(est)
-                self._take_position(inputs["position"])
-                self._control(k)
-                seq.store(k, self.raw)
-            elif kind == lockstep.REPUBLISH:
-                self.out.publish(seq.output(k))
-            else:  # a late joiner going back to step k: the loop starts afresh (e-stop kept)
-                estopped = self.ctl.estopped
-                self.ctl = DfcfController(self.values)
-                if estopped:
-                    self.ctl.estop()
-                self.answered_k = -1
+    def lockstep_restart(self, k: int) -> None:
+        estopped = self.ctl.estopped  # the loop starts afresh, the e-stop stays
+        self.ctl = DfcfController(self.values)
+        if estopped:
+            self.ctl.estop()
+        self.answered_k = -1
 
     # ---------------------------------------------------------------- real time
     def _on_current(self, msg: Any) -> None:

@@ -54,36 +54,24 @@ class EstimatorNode(LoopNode):
         self.out = self.outlet(DisturbanceEstimate, ESTIMATE)
         self.seq: lockstep.Sequencer | None = None
         if self.lockstep:
-            self.seq = lockstep.Sequencer({"position": 0, "current": 0}, lead=2)
-            self.current_in = self.inlet(CoilCurrent, CURRENT, self._offer_current)
-            self.position_in = self.inlet(PositionMeasurement, POSITION, self._offer_position)
+            # lead 2: the controller needs f_hat(k) only at step k+1 (msbs_plant.lockstep).
+            self.seq = self.sequenced({"position": (PositionMeasurement, POSITION, 0),
+                                       "current": (CoilCurrent, CURRENT, 0)}, self.out, lead=2)
         else:
             # Real time: the current is taken when a position arrives (no dispatch).
             self.current_in = self.polled(CoilCurrent, CURRENT)
             self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
 
     # ---------------------------------------------------------------- lockstep
-    def _offer_current(self, msg: Any) -> None:
-        self._run(self.seq.offer("current", msg.sample_index, msg))  # type: ignore[union-attr]
+    def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:
+        self._on_current(inputs["current"])
+        self._take_position(inputs["position"])
+        self._estimate()
+        return self.raw
 
-    def _offer_position(self, msg: Any) -> None:
-        self._run(self.seq.offer("position", msg.sample_index, msg))  # type: ignore[union-attr]
-
-    def _run(self, actions: list[lockstep.Action]) -> None:
-        seq = self.seq
-        assert seq is not None
-        for kind, k, inputs in actions:
-            if kind == lockstep.COMPUTE:
-                assert inputs is not None
-                self._on_current(inputs["current"])
-                self._take_position(inputs["position"])
-                self._estimate()
-                seq.store(k, self.raw)
-            elif kind == lockstep.REPUBLISH:
-                self.out.publish(seq.output(k))
-            else:  # a late joiner going back to step k: the estimator starts afresh
-                self.est = make_estimator(self.values)
-                self.done_k = -1
+    def lockstep_restart(self, k: int) -> None:
+        self.est = make_estimator(self.values)
+        self.done_k = -1
 
     # ---------------------------------------------------------------- real time
     def _on_current(self, msg: Any) -> None:

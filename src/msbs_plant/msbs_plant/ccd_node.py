@@ -15,7 +15,7 @@ from typing import Any
 
 from msbs_interfaces.msg import PlantState, PositionMeasurement
 
-from msbs_plant import lockstep, wire
+from msbs_plant import wire
 from msbs_plant.graph import GRAPH_PARAMS, OK, POSITION, STATE, WARN, LoopNode, main_for, \
     sequence_fields
 from msbs_plant.params import PLANT_PARAMS, SENSOR_PARAMS, ParamTable
@@ -41,23 +41,20 @@ class CcdNode(LoopNode):
         self.stats = LoopStats(float(self.values["control_period"]),  # type: ignore[arg-type]
                                deadlines=not self.lockstep)
         self._window = (0, 0)
-        self.seq = lockstep.Sequencer({"state": 0}) if self.lockstep else None
         self.out = self.outlet(PositionMeasurement, POSITION)
-        self.state_in = self.inlet(PlantState, STATE,
-                                   self._on_state_lockstep if self.lockstep else self._on_state)
+        self.seq = None
+        if self.lockstep:
+            self.seq = self.sequenced({"state": (PlantState, STATE, 0)}, self.out)
+        else:
+            self.state_in = self.inlet(PlantState, STATE, self._on_state)
 
-    def _on_state_lockstep(self, s: Any) -> None:
-        seq = self.seq
-        assert seq is not None
-        for kind, k, _inputs in seq.offer("state", s.step, s):
-            if kind == lockstep.COMPUTE:
-                self._on_state(_inputs["state"])  # type: ignore[index]
-                seq.store(k, self.raw)
-            elif kind == lockstep.REPUBLISH:
-                self.out.publish(seq.output(k))
-            else:  # a late joiner going back: the sensor starts afresh there
-                self.ccd = CcdSensor(self.values)
-                self.last_k = k - 1
+    def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:
+        self._on_state(inputs["state"])
+        return self.raw
+
+    def lockstep_restart(self, k: int) -> None:
+        self.ccd = CcdSensor(self.values)
+        self.last_k = k - 1
 
     def _on_state(self, s: Any) -> None:
         k = s.step

@@ -401,6 +401,38 @@ class LoopNode(Node):
         self.inputs.append((topic, sub.get_publisher_count))
         return sub
 
+    def sequenced(self, inputs: Mapping[str, tuple[type, str, int]], out: Outlet,
+                  lead: int = 1) -> lockstep.Sequencer:
+        """Lockstep inputs through a Sequencer (msbs_plant.lockstep): `inputs` maps each
+        channel to (message type, topic, lag). Each step is handed to `lockstep_step(k,
+        inputs)` once all its inputs are here, in order; it publishes the step's output
+        and returns it packed, for the cache. A repeated input sends the cached output of
+        its step again on `out`; a late joiner going back calls `lockstep_restart(k)`."""
+        seq = lockstep.Sequencer({c: lag for c, (_t, _topic, lag) in inputs.items()},
+                                 lead=lead)
+
+        def run(channel: str, msg: Any) -> None:
+            index = msg.step if channel == "state" else msg.sample_index
+            for kind, k, got in seq.offer(channel, index, msg):
+                if kind == lockstep.COMPUTE:
+                    seq.store(k, self.lockstep_step(k, got))  # type: ignore[arg-type]
+                elif kind == lockstep.REPUBLISH:
+                    out.publish(seq.output(k))
+                else:
+                    self.lockstep_restart(k)
+
+        for channel, (msg_type, topic, _lag) in inputs.items():
+            self.inlet(msg_type, topic, lambda m, c=channel: run(c, m))
+        return seq
+
+    def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:
+        """Compute and publish lockstep step k from its inputs; return what was sent."""
+        raise NotImplementedError
+
+    def lockstep_restart(self, k: int) -> None:
+        """A late joiner goes back to step k: start the node's state afresh there."""
+        raise NotImplementedError
+
     def polled(self, msg_type: type, topic: str, qos: QoSProfile | None = None) -> Polled:
         """An input read with take() when the node needs it, never executed."""
         if self._passive is None:
