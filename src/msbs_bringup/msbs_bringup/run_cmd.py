@@ -61,6 +61,7 @@ START_TIMEOUT_S = 60.0  # until the plant publishes step 0
 MONITOR = "msbs_run_monitor"  # the runner's own node
 DRAIN_TIMEOUT_S = 60.0  # for the recorder to take what the stopped nodes sent
 RECORDING_FILE = "msbs-recording.json"
+STATE_TOPIC = "/msbs/plant/state"
 GRACE_S = 5.0
 
 
@@ -310,6 +311,11 @@ class Monitor:
         out.update(positions_sent=_num(ccd.get("sent:/msbs/ccd/position")),
                    positions_controlled=_num(ctl.get("cycles")),
                    position_rate_hz=_num(ctl.get("mean_rate_hz")))
+        # The metrics above are the monitor's view: say so when it missed states (a real-
+        # time runner starved of CPU), rather than report part of the run as all of it.
+        sent = _num(self._diag_of("plant").get("sent:" + STATE_TOPIC))
+        if isinstance(sent, int) and sent > len(steps):
+            out["monitor_missed_states"] = sent - len(steps)
         return out
 
     def _diag_of(self, node: str) -> dict[str, str]:
@@ -519,6 +525,10 @@ def _run(args: argparse.Namespace, values: dict[str, object],
         if recording["lost"] and not failure:
             failure = "the bag lost messages: " + ", ".join(
                 f"{t} {n} of {recording['sent'][t]}" for t, n in recording["lost"].items())
+    if summary.get("monitor_missed_states"):
+        print(f"msbs run: the runner's monitor missed {summary['monitor_missed_states']} of "
+              f"the plant's states; the metrics cover the {summary['steps']} it saw",
+              file=sys.stderr)
     if args.json:
         print(json.dumps(summary))
     else:
