@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from msbs_controller.params import CONTROLLER_MODES
+from msbs_plant import topics
 from msbs_plant.disturbance import SCENARIOS
 from msbs_plant.params import PRESETS, ParamError, ParamTable, Value, parse_assignment
 
@@ -61,7 +62,6 @@ START_TIMEOUT_S = 60.0  # until the plant publishes step 0
 MONITOR = "msbs_run_monitor"  # the runner's own node
 DRAIN_TIMEOUT_S = 60.0  # for the recorder to take what the stopped nodes sent
 RECORDING_FILE = "msbs-recording.json"
-STATE_TOPIC = "/msbs/plant/state"
 GRACE_S = 5.0
 
 
@@ -313,7 +313,7 @@ class Monitor:
                    position_rate_hz=_num(ctl.get("mean_rate_hz")))
         # The metrics above are the monitor's view: say so when it missed states (a real-
         # time runner starved of CPU), rather than report part of the run as all of it.
-        sent = _num(self._diag_of("plant").get("sent:" + STATE_TOPIC))
+        sent = _num(self._diag_of("plant").get("sent:" + topics.STATE))
         if isinstance(sent, int) and sent > len(steps):
             out["monitor_missed_states"] = sent - len(steps)
         return out
