@@ -16,6 +16,9 @@ COMMANDS = {
     "demo": "msbs_bringup.demo_cmd",
     "analyze": "msbs_bringup.analyze_cmd",
     "replay": "msbs_bringup.replay_cmd",
+    "balance-accuracy": "msbs_bringup.balance_cmd",
+    "calibrate": "msbs_bringup.calibrate_cmd",
+    "identify": "msbs_bringup.identify_cmd",
 }
 
 

@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from msbs_bringup.bag import BagError
 from msbs_bringup.metrics import reduction
 from msbs_bringup.report import Run, load_run
 
@@ -208,8 +209,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"msbs demo: {session} exists; refusing to overwrite it", file=sys.stderr)
         return 2
     cases = [c for c in CASES if not args.only or c.name in args.only]
+    # One DDS domain for the whole demo (or the user's ROS_DOMAIN_ID), held until it
+    # exits; each `msbs run` inherits it through ROS_DOMAIN_ID.
+    from msbs_bringup import domain
+
+    dds = domain.claim()
+    dds.apply()
     print(f"msbs demo: {len(cases)} lockstep runs of the ROS graph (separate processes), "
-          f"bags in {session}/")
+          f"bags in {session}/; DDS domain {dds.describe()}")
     session.mkdir(parents=True)
     t0 = time.monotonic()
     runs: dict[str, Run] = {}
@@ -217,10 +224,11 @@ def run(args: argparse.Namespace) -> int:
         bag = session / case.name
         try:
             record(case, bag)
-        except RuntimeError as exc:
+            # A bag short of any step of the case is refused, not reported on part of it.
+            runs[case.name] = load_run(bag, case.name, duration_s=case.duration)
+        except (RuntimeError, BagError) as exc:
             print(f"msbs demo: {exc}", file=sys.stderr)
             return 1
-        runs[case.name] = load_run(bag, case.name)
     out.mkdir(parents=True, exist_ok=True)
     made = figures(runs, out)
     text, rows = table(runs)

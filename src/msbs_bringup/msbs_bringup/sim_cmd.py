@@ -24,7 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"{ORACLE}: the bound, given the true disturbance one sample late "
                         "(msbs_controller/oracle.py); every run also reports its swing as "
                         "a multiple of the oracle's for the same settings")
-    p.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
+    p.add_argument("--duration", type=float, default=10.0,
+                   help="simulated seconds, at most 600 (every sample is kept)")
     p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override any parameter (repeatable)")

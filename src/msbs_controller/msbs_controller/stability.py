@@ -51,6 +51,7 @@ class _Loop:
     def __init__(self, plant: Params, estimator: Params, controller: Params) -> None:
         q = dict(plant)
         q["x0"] = controller["target"]
+        q["excitation"] = "none"  # an added test signal is no part of the loop's dynamics
         self.plant = Plant(q)
         self.f_in = 0.0  # the disturbance input of the next step
         # The oracle's estimate is the true input (stateless: nothing to restore).
