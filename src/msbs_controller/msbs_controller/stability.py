@@ -51,14 +51,14 @@ class _Loop:
     def __init__(self, plant: Params, estimator: Params, controller: Params) -> None:
         q = dict(plant)
         q["x0"] = controller["target"]
-        q["excitation"] = "none"  # an added test signal is no part of the loop's dynamics
         self.plant = Plant(q)
         self.f_in = 0.0  # the disturbance input of the next step
         # The oracle's estimate is the true input (stateless: nothing to restore).
         self.est: Estimator | OracleEstimator = (
             OracleEstimator(self._truth, self.plant.dt) if is_oracle(estimator)
             else make_estimator(estimator))
-        self.ctl = DfcfController(controller)
+        # An added test signal (the controller's excitation) is no part of the dynamics.
+        self.ctl = DfcfController({**controller, "excitation": "none"})
         self.f_hat = 0.0
 
     def _truth(self, _t: float) -> float:
