@@ -1,4 +1,5 @@
-"""`msbs`: the project's command line (sim, run, report, bench). One module per command."""
+"""`msbs`: the project's command line. One module per command (COMMANDS); `msbs <command>
+--help` gives each one's options with their defaults."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import sys
 
 from msbs_plant.params import ParamError
 
-# Subcommand name -> module with add_arguments(parser) and run(args) -> exit code.
+# Subcommand name -> module with HELP, add_arguments(parser) and run(args) -> exit code
+# (and optionally EPILOG, the help's closing text).
 COMMANDS = {
     "sim": "msbs_bringup.sim_cmd",
     "run": "msbs_bringup.run_cmd",
@@ -17,14 +19,31 @@ COMMANDS = {
 }
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the docstrings' line breaks and appends each option's default (when it has
+    one worth saying: not None, False or empty)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        d = action.default
+        if ("%(default)" in text or d in (None, False, [], argparse.SUPPRESS)
+                or not action.option_strings):
+            return text
+        return f"{text} (default: %(default)s)".lstrip()
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="msbs", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = argparse.ArgumentParser(prog="msbs", description=__doc__,
+                                     formatter_class=HelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True,
+                                metavar="{" + ",".join(COMMANDS) + "}")
     modules = {}
     for name, path in COMMANDS.items():
         mod = importlib.import_module(path)
         modules[name] = mod
-        mod.add_arguments(sub.add_parser(name, help=mod.HELP, description=mod.__doc__))
+        mod.add_arguments(sub.add_parser(name, help=mod.HELP, description=mod.__doc__,
+                                         epilog=getattr(mod, "EPILOG", None),
+                                         formatter_class=HelpFormatter))
     args = parser.parse_args(argv)
     try:
         return int(modules[args.command].run(args))

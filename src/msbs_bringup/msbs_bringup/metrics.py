@@ -1,4 +1,18 @@
-"""Figures of merit shared by `msbs sim`, `msbs report` and the tests (one definition)."""
+"""Figures of merit shared by `msbs sim`, `msbs run`, `msbs report`, `msbs demo` and the
+tests (one definition each).
+
+Deviation: swing (max - min of x), maximum and rms deviation from the target, over
+t >= SETTLE_S. Effort, over the same window, from the coil voltage the plant applied:
+its rms and peak, the fraction of periods at the chopper limit, and the rms of its part
+above CHATTER_HZ (the voltage the coil's ~15-100 Hz current loop cannot turn into a
+useful current: chatter, which heats the coils and shakes the structure).
+
+Verdicts have one meaning each and their own names (set by the callers):
+`small_signal_stable` (the linearised sampled loop's spectral radius < 1),
+`held_in_gap` (the rod stayed inside the coil gap and the voltage was not pinned at the
+limit) and, for runs of the graph, `complete` (every step from 0 to the last planned
+one was seen).
+"""
 
 from __future__ import annotations
 
@@ -8,30 +22,72 @@ from collections.abc import Sequence
 import numpy as np
 
 SETTLE_S = 1.0  # metrics start here: the paper's start-up transient (Fig. 4) is over
+CHATTER_HZ = 50.0  # voltage above this counts as chatter
+DEVIATION_KEYS = ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N")
+EFFORT_KEYS = ("voltage_rms_V", "voltage_peak_V", "saturated_fraction",
+               "voltage_rms_above_50Hz_V")
+KEYS = DEVIATION_KEYS + EFFORT_KEYS
 
 
 def compute(t: Sequence[float], x: Sequence[float], r: Sequence[float] | float,
-            f_d: Sequence[float], f_hat: Sequence[float] | None, stable: bool,
-            t_from: float = SETTLE_S) -> dict[str, object]:
+            f_d: Sequence[float], f_hat: Sequence[float] | None, *,
+            voltage: Sequence[float] | None = None, u_max: float | None = None,
+            dt: float | None = None, t_from: float = SETTLE_S) -> dict[str, object]:
+    """Deviation and (with `voltage`, `u_max`, `dt`) effort metrics of one run, keyed as
+    KEYS; None where a metric has no data.
+
+    `estimate_error_rms_N` is the rms of f_hat - f_d over the samples that have an
+    estimate (NaN in `f_hat` = none for that step), with `estimate_samples` saying how
+    many that was; None when `f_hat` is None (a run whose controller uses no estimate).
+    """
     t_a = np.asarray(t, dtype=float)
     sel = t_a >= t_from - 1e-12
     x_a = np.asarray(x, dtype=float)[sel]
     r_a = np.broadcast_to(np.asarray(r, dtype=float), t_a.shape)[sel]
-    out: dict[str, object] = {"stable": bool(stable)}
+    out: dict[str, object] = dict.fromkeys(KEYS)
+    if f_hat is not None:
+        out["estimate_samples"] = 0
     if x_a.size == 0 or not np.all(np.isfinite(x_a)):
-        out.update(swing_mm=None, max_dev_mm=None, rms_dev_mm=None, disturbance_est_rms_N=None)
-        out["stable"] = False
         return out
     dev = x_a - r_a
     out["swing_mm"] = float((x_a.max() - x_a.min()) * 1e3)
     out["max_dev_mm"] = float(np.abs(dev).max() * 1e3)
     out["rms_dev_mm"] = float(math.sqrt(float(np.mean(dev * dev))) * 1e3)
-    if f_hat is None:
-        out["disturbance_est_rms_N"] = None
-    else:
+    if f_hat is not None:
         err = np.asarray(f_hat, dtype=float)[sel] - np.asarray(f_d, dtype=float)[sel]
-        out["disturbance_est_rms_N"] = float(math.sqrt(float(np.mean(err * err))))
+        err = err[np.isfinite(err)]
+        out["estimate_samples"] = int(err.size)
+        if err.size:
+            out["estimate_error_rms_N"] = float(math.sqrt(float(np.mean(err * err))))
+    if voltage is not None and u_max is not None and dt is not None:
+        out.update(effort(np.asarray(voltage, dtype=float)[sel], u_max, dt))
     return out
+
+
+def effort(u: np.ndarray, u_max: float, dt: float) -> dict[str, float | None]:
+    """Effort of a voltage series sampled every `dt` (NaN = no sample: held over)."""
+    u = _hold(np.asarray(u, dtype=float))
+    if u.size == 0 or not np.all(np.isfinite(u)):
+        return dict.fromkeys(EFFORT_KEYS)
+    spec = np.fft.rfft(u)
+    spec[np.fft.rfftfreq(u.size, dt) <= CHATTER_HZ] = 0.0
+    high = np.fft.irfft(spec, u.size)
+    return {"voltage_rms_V": float(math.sqrt(float(np.mean(u * u)))),
+            "voltage_peak_V": float(np.abs(u).max()),
+            # The plant clips at u_max: a period at the limit is a saturated one.
+            "saturated_fraction": float(np.mean(np.abs(u) >= u_max * (1.0 - 1e-9))),
+            "voltage_rms_above_50Hz_V": float(math.sqrt(float(np.mean(high * high))))}
+
+
+def _hold(a: np.ndarray) -> np.ndarray:
+    """NaNs replaced by the last finite value before them (the first ones by the first)."""
+    good = np.isfinite(a)
+    if good.all() or not good.any():
+        return a
+    idx = np.where(good, np.arange(a.size), 0)
+    np.maximum.accumulate(idx, out=idx)
+    idx[: np.flatnonzero(good)[0]] = np.flatnonzero(good)[0]
+    return a[idx]
 
 
 def reduction(baseline_mm: float, value_mm: float) -> float:

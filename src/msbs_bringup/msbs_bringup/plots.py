@@ -1,8 +1,17 @@
-"""The paper-style figures, drawn headless (Agg) from runs; several runs overlay."""
+"""Figures a control engineer can read, drawn headless (Agg) from runs (report.Run).
+
+One figure per case: the deviation x - r of every run (with a zoomed panel when the
+swings differ by more than ZOOM_RATIO), the applied disturbance on top of the estimates
+of the runs that use one (a DISPLAY_S mean, thinned: the raw 2 kHz estimates hide the
+truth), and the coil voltage (effort; the largest drawn first so the smaller stay
+visible). Legends sit outside the axes and carry each run's swing and voltage rms; the
+title names the case. The sweep figure adds swing against voltage rms (the trade-off).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -13,49 +22,92 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from msbs_bringup.report import Run  # noqa: E402
 
+ZOOM_RATIO = 5.0  # swings further apart than this get a zoomed panel of the small ones
+DISPLAY_S = 0.005  # estimates are drawn as means over this window
 
-def position(runs: Sequence[Run], path: Path, title: str = "Position") -> Path:
-    fig, ax = plt.subplots(figsize=(9, 4.5))
+
+def case(runs: Sequence[Run], path: Path, title: str,
+         tradeoff: Sequence[tuple[str, float, float]] = ()) -> Path:
+    """Deviation (+ zoom), disturbance and estimates, voltage; with `tradeoff` rows
+    (label, voltage rms [V], swing [mm]) a fourth panel of swing against effort."""
+    runs = list(runs)
+    stats = {r.name: r.metrics() for r in runs}
+    swings = {n: float(m["swing_mm"] or 0.0) for n, m in stats.items()}
+    small = min(swings.values()) if swings else 0.0
+    zoomed = [r for r in runs if swings[r.name] <= 3.0 * max(small, 1e-9)]
+    zoom = len(runs) > 1 and small > 0 and max(swings.values()) > ZOOM_RATIO * small
+    estimated = [r for r in runs if r.compensating and r.f_hat is not None]
+    panels = ["dev"] + (["zoom"] if zoom else []) + ["dist", "volt"] + (
+        ["trade"] if tradeoff else [])
+    heights = {"dev": 3.0, "zoom": 2.2, "dist": 2.6, "volt": 2.6, "trade": 3.2}
+    fig, axes = plt.subplots(len(panels), 1, figsize=(11, sum(heights[p] for p in panels)),
+                             gridspec_kw={"height_ratios": [heights[p] for p in panels]})
+    ax = dict(zip(panels, np.atleast_1d(axes), strict=True))
+    colors = {r.name: f"C{j}" for j, r in enumerate(runs)}
+
+    def label(r: Run) -> str:
+        m = stats[r.name]
+        return (f"{r.name}: swing {swings[r.name]:.2f} mm, "
+                f"{float(m['voltage_rms_V'] or 0.0):.1f} V rms")
+
     for r in runs:
-        ax.plot(r.t, r.x * 1e3, lw=1.0, label=r.name)
-    ax.plot(runs[0].t, runs[0].target * 1e3, "k--", lw=0.8, label="target")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("x [mm]")
-    ax.set_title(title)
-    loaded = max(runs, key=lambda r: float(np.ptp(r.f_d)) if len(r.f_d) else 0.0)
-    twin = ax.twinx()
-    twin.plot(loaded.t, loaded.f_d, color="0.6", lw=0.7, label="disturbance")
-    twin.set_ylabel("f_d [N]", color="0.4")
-    ax.legend(loc="upper right", fontsize=8)
+        ax["dev"].plot(r.t, (r.x - r.target) * 1e3, lw=0.9, color=colors[r.name], label=label(r))
+    ax["dev"].set_ylabel("x - r [mm]")
+    ax["dev"].set_title("\n".join(textwrap.fill(t, 120) for t in title.splitlines()),
+                        fontsize=9)
+    if zoom:
+        for r in zoomed:
+            ax["zoom"].plot(r.t, (r.x - r.target) * 1e3, lw=0.9, color=colors[r.name],
+                            label=r.name)
+        ax["zoom"].set_ylabel("x - r [mm]")
+        ax["zoom"].set_title(f"zoom: the runs within 3x of the smallest swing "
+                             f"({small:.2f} mm)", fontsize=9)
+    a = ax["dist"]
+    for r in estimated:
+        t, f = _display(r.t, r.f_hat)  # type: ignore[arg-type]
+        a.plot(t, f, lw=0.9, color=colors[r.name], alpha=0.8,
+               label=f"{r.name} estimate ({DISPLAY_S * 1e3:g} ms mean)")
+    truth = max(runs, key=lambda r: float(np.ptp(r.f_d)) if len(r.f_d) else 0.0)
+    a.plot(truth.t, truth.f_d, color="k", lw=1.4, zorder=5, label="applied f_d (truth)")
+    a.set_ylabel("force [N]")
+    if not estimated:
+        a.set_title("no run here uses a disturbance estimate", fontsize=9)
+    a = ax["volt"]
+    for r in sorted(runs, key=lambda r: -float(stats[r.name]["voltage_rms_V"] or 0.0)):
+        m = stats[r.name]
+        a.plot(r.t, r.voltage, lw=0.5, color=colors[r.name],
+               label=f"{r.name}: {float(m['voltage_rms_V'] or 0):.1f} V rms, "
+                     f"{float(m['voltage_rms_above_50Hz_V'] or 0):.1f} V above 50 Hz, "
+                     f"{100 * float(m['saturated_fraction'] or 0):.1f} % saturated")
+    a.set_ylabel("coil voltage [V]")
+    a.set_xlabel("time [s]")
+    for p in ("dev", "zoom", "dist"):
+        if p in ax:
+            ax[p].sharex(ax["volt"])
+    if tradeoff:
+        a = ax["trade"]
+        for name, v_rms, swing in tradeoff:
+            a.plot(v_rms, swing, "o", color=colors.get(name, "k"))
+            a.annotate(name, (v_rms, swing), textcoords="offset points", xytext=(4, 4),
+                       fontsize=8)
+        a.set_xlabel("coil voltage rms [V] (t >= 1 s)")
+        a.set_ylabel("swing [mm]")
+        a.set_title("rejection against effort (lower left is better)", fontsize=9)
+    for a in ax.values():
+        a.grid(True, lw=0.3)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5,
+                     borderaxespad=0.0)
     return _save(fig, path)
 
 
-def disturbance(runs: Sequence[Run], path: Path, title: str = "Disturbance estimate") -> Path:
-    fig, ax = plt.subplots(figsize=(9, 4.5))
-    ax.plot(runs[0].t, runs[0].f_d, "k", lw=1.2, label="applied f_d")
-    for r in runs:
-        if r.f_hat is not None:
-            ax.plot(r.t, r.f_hat, lw=0.8, label=f"{r.name} estimate")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("force [N]")
-    ax.set_title(title)
-    ax.legend(loc="upper right", fontsize=8)
-    return _save(fig, path)
-
-
-def coil(runs: Sequence[Run], path: Path, u_max: float = 110.0, i_max: float = 50.0) -> Path:
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    for r in runs:
-        a1.plot(r.t, r.current, lw=0.8, label=r.name)
-        a2.plot(r.t, r.voltage, lw=0.6, label=r.name)
-    for a, lim, unit in ((a1, i_max, "A"), (a2, u_max, "V")):
-        a.axhline(lim, color="r", ls=":", lw=0.8)
-        a.axhline(-lim, color="r", ls=":", lw=0.8)
-        a.set_ylabel(f"{'current' if unit == 'A' else 'voltage'} [{unit}]")
-    a1.set_title("Coil current and voltage (limits dotted)")
-    a2.set_xlabel("time [s]")
-    a1.legend(loc="upper right", fontsize=8)
-    return _save(fig, path)
+def _display(t: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Means over DISPLAY_S windows, one point per window."""
+    if len(t) < 2:
+        return t, f
+    n = max(1, int(round(DISPLAY_S / float(t[1] - t[0]))))
+    m = len(t) // n * n
+    return t[:m].reshape(-1, n).mean(axis=1), f[:m].reshape(-1, n).mean(axis=1)
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:

@@ -1,4 +1,6 @@
-"""Metrics and plots from recorded bags (several bags overlay, as in the paper)."""
+"""Metrics table, what produced each bag, and plots: one figure per bag (<name>.png:
+deviation, disturbance and estimate, coil voltage) and, for several bags, compare.png
+with all of them (a zoomed panel where the swings differ by more than 5x)."""
 
 from __future__ import annotations
 
@@ -7,7 +9,7 @@ import sys
 from pathlib import Path
 
 from msbs_bringup import bag
-from msbs_bringup.report import format_table, load_run, write_metrics
+from msbs_bringup.report import format_meta, format_table, load_run, write_metrics
 
 HELP = "metrics table (JSON) and PNG plots from bags"
 
@@ -32,9 +34,24 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     table = write_metrics(runs, out)
     print(format_table(table))
-    for png in (plots.position(runs, out / "position.png"),
-                plots.disturbance(runs, out / "disturbance.png"),
-                plots.coil(runs, out / "coil.png")):
+    for r in runs:
+        print(format_meta(r))
+    pngs = [plots.case([r], out / f"{r.name}.png", f"{r.name} ({_what(r)})") for r in runs]
+    if len(runs) > 1:
+        pngs.append(plots.case(runs, out / "compare.png", ", ".join(r.name for r in runs)))
+    for png in pngs:
         print(f"wrote {png}")
     print(f"wrote {out / 'metrics.json'}")
     return 0
+
+
+def _what(r: object) -> str:
+    """The run's preset, scenario and controller as the bag stores them."""
+    from msbs_bringup.bag_meta import value
+
+    meta = r.meta  # type: ignore[attr-defined]
+    if not meta:
+        return "no stored parameters"
+    return (f"{value(meta, 'preset')}, {value(meta, 'disturbance')} load, "
+            f"{value(meta, 'estimator')} estimator, compensation "
+            f"{value(meta, 'compensation')}")

@@ -26,11 +26,13 @@ from msbs_controller.params import CONTROLLER_MODES
 from msbs_plant.disturbance import SCENARIOS
 from msbs_plant.params import PRESETS, ParamError, ParamTable, Value, parse_assignment
 
-from msbs_bringup import metrics
+from msbs_bringup import choices, metrics
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
+from msbs_bringup.progress import Progress
 from msbs_bringup.simulator import ALL_PARAMS, settings
 
 HELP = "run the ROS node graph as separate processes (real time or lockstep)"
+EPILOG = choices.epilog(SCENARIOS, CONTROLLER_MODES)
 
 # (package, executable, node name, module:class) of the loop, in start order.
 NODES = (
@@ -144,9 +146,12 @@ def commands(params: dict[str, dict[str, Value]], compose: str = "none"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="paper-sim", choices=PRESETS)
-    p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS))
-    p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES))
+    p.add_argument("--preset", default="paper-sim", choices=PRESETS,
+                   help="parameter set: paper-sim (the paper's simulation) or rig")
+    p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS),
+                   help="disturbance load (below)")
+    p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES),
+                   help="estimator and compensation (below)")
     p.add_argument("--duration", type=float, default=5.0, help="simulated seconds")
     p.add_argument("--lockstep", action="store_true",
                    help="deterministic: the plant waits for each command (sim time)")
@@ -163,7 +168,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float,
                    help="wall seconds after step 0 before giving up (default: 30 + 20 x "
                         "duration)")
-    p.add_argument("--quiet", action="store_true", help="node logs to log/msbs-run/*.log")
+    p.add_argument("--quiet", action="store_true",
+                   help="node logs to log/msbs-run/<node>.log (the path is printed)")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     p.add_argument("--write-params", metavar="YAML",
                    help="write every node's parameters for these settings as a ros2 "
@@ -204,6 +210,7 @@ class Monitor:
         self.dt = dt
         self.x: dict[int, float] = {}
         self.f_d: dict[int, float] = {}
+        self.u: dict[int, float] = {}
         self.in_gap = True
         self.f_hat: dict[int, float] = {}
         self.first_wall: float | None = None
@@ -245,6 +252,7 @@ class Monitor:
         self.last_wall = now
         self.x[m.step] = m.position
         self.f_d[m.step] = m.disturbance
+        self.u[m.step] = m.voltage
         self.in_gap = self.in_gap and m.in_gap
         self.last_step = max(self.last_step, m.step)
 
@@ -255,19 +263,28 @@ class Monitor:
         for st in m.status:
             self.diagnostics[st.name] = {kv.key: kv.value for kv in st.values}
 
-    def summary(self, values: dict[str, object]) -> dict[str, object]:
+    def summary(self, values: dict[str, object], last_step: int) -> dict[str, object]:
+        """The shared metrics and the run's verdicts: `held_in_gap` (every state in the
+        gap), `complete` (every step 0..last_step seen: a run stopped early is not),
+        `small_signal_stable` (the settings' linearised loop); in real time also the share
+        of commands that reached the plant in their period and the safe-output cycles."""
         steps = sorted(self.x)
         t = [k * self.dt for k in steps]
         x = [self.x[k] for k in steps]
         f_d = [self.f_d[k] for k in steps]
-        complete = bool(steps) and len(steps) == steps[-1] + 1
+        complete = bool(steps) and len(steps) == steps[-1] + 1 and steps[-1] >= last_step
         f_hat = None  # as SimResult.metrics: the estimate error only where it is used
         if values["compensation"] != "none":
             f_hat = [self.f_hat.get(k, math.nan) for k in steps]
         out = metrics.compute(t, x, float(values["target"]), f_d, f_hat,  # type: ignore[arg-type]
-                              self.in_gap and complete)
+                              voltage=[self.u[k] for k in steps],
+                              u_max=float(values["u_max"]), dt=self.dt)  # type: ignore[arg-type]
+        from msbs_controller.stability import spectral_radius
+
+        out["small_signal_stable"] = spectral_radius(values) < 1.0
         wall = self.last_wall - self.first_wall if self.first_wall is not None else 0.0
-        out.update(steps=len(steps), complete=complete, in_gap=self.in_gap,
+        out.update(steps=len(steps), planned_steps=last_step + 1, complete=complete,
+                   held_in_gap=self.in_gap,
                    x_min_m=min(x) if x else None, x_max_m=max(x) if x else None,
                    sim_s=len(steps) * self.dt, wall_s=wall,
                    steps_per_s=(len(steps) - 1) / wall if wall > 0 else None)
@@ -278,6 +295,11 @@ class Monitor:
         out.update(positions_sent=_num(ccd.get("sent:/msbs/ccd/position")),
                    positions_controlled=_num(ctl.get("cycles")),
                    position_rate_hz=_num(ctl.get("mean_rate_hz")))
+        late = _num(self._diag_of("plant").get("late_commands"))
+        out["commands_in_time_pct"] = (100.0 * (len(steps) - late) / len(steps)
+                                       if steps and late is not None else None)
+        # The controller's count: includes the watchdog's 0 V after the plant stopped.
+        out["safe_output_cycles"] = _num(ctl.get("safe_cycles"))
         return out
 
     def _diag_of(self, node: str) -> dict[str, str]:
@@ -321,6 +343,8 @@ def run(args: argparse.Namespace) -> int:
         title = (f"msbs parameters: preset {args.preset}, scenario {args.scenario}, "
                  f"controller {args.controller}" + (", lockstep" if args.lockstep else ""))
         Path(args.write_params).write_text(params_yaml(full, title))
+        print(f"msbs run: wrote {args.write_params}: {title}; "
+              + ", ".join(f"{n} ({len(p)} parameters)" for n, p in full.items()))
         return 0
     params = node_parameters(values, extra)
     try:
@@ -375,6 +399,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     if args.quiet:
         logs = Path("log") / "msbs-run"
         logs.mkdir(parents=True, exist_ok=True)
+        print(f"msbs run: node logs in {logs.resolve()}/<node>.log", file=sys.stderr)
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     monitor = Monitor(context, dt, values["compensation"] != "none")
@@ -396,6 +421,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     nodes = [NodeProcess(name, argv, out(name)) for name, argv in cmds]
     rec = NodeProcess("recorder", recorder, out("recorder")) if recorder else None
     failure = ""
+    progress = Progress(last_step + 1, dt)
     try:
         if rec is not None:
             rec.start()
@@ -405,6 +431,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
         limit = args.timeout if args.timeout else 30.0 + 20.0 * args.duration
         while not stop:
             spin(0.05)
+            progress.update(monitor.last_step)
             dead = [p for p in nodes + ([rec] if rec else []) if p.poll() is not None]
             if dead:
                 failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in dead)
@@ -422,13 +449,14 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     except RunError as exc:
         failure = str(exc)
     finally:
+        progress.done()
         stop_all(nodes, GRACE_S, idle=spin)
         if rec is not None:
             stop_all([rec], 2 * GRACE_S, idle=spin)
         for s, h in old.items():
             signal.signal(s, h)
         monitor.poll()
-        summary = monitor.summary(values)
+        summary = monitor.summary(values, last_step)
         executor.shutdown()  # type: ignore[attr-defined]
         monitor.close()
         rclpy.try_shutdown(context=context)
@@ -439,7 +467,9 @@ def _run(args: argparse.Namespace, values: dict[str, object],
                    preset=args.preset, scenario=args.scenario, controller=args.controller,
                    nodes=_node_lines(monitor.diagnostics),
                    exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
-                   failure=failure or None, bag=args.bag)
+                   failure=failure or None, bag=args.bag, dt=dt)
+    if rec is not None:
+        _stamp_bag(args, values, cmds)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -452,13 +482,36 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     return 0
 
 
+def _stamp_bag(args: argparse.Namespace, values: dict[str, object],
+               cmds: list[tuple[str, list[str]]]) -> None:
+    """Store every node's parameters and the msbs version in the bag (bag_meta)."""
+    from msbs_bringup import bag, bag_meta
+
+    _model, extra = split_overrides(args)
+    extra["wait_monitors"] = 2
+    params = node_parameters(values, extra, full=True)
+    what = choices.header(args.preset, args.scenario, args.controller, args.duration)
+    try:
+        bag_meta.stamp(args.bag, params, f"msbs run: {what}, "
+                       + ("lockstep" if args.lockstep else "real time")
+                       + f", --compose {args.compose}")
+    except (bag.BagError, OSError) as exc:
+        print(f"msbs run: {exc}", file=sys.stderr)
+
+
 def _print(s: dict[str, object]) -> None:
     def fmt(v: object) -> str:
         return f"{v:.3f}" if isinstance(v, float) else str(v)
 
-    for k in ("mode", "steps", "complete", "in_gap", "swing_mm", "max_dev_mm", "rms_dev_mm",
-              "disturbance_est_rms_N", "stable", "sim_s", "wall_s", "steps_per_s",
-              "positions_sent", "positions_controlled", "position_rate_hz", "bag"):
-        print(f"{k:>22}: {fmt(s.get(k))}")
+    what = choices.header(str(s["preset"]), str(s["scenario"]), str(s["controller"]),
+                          float(s["planned_steps"]) * float(s["dt"]))  # type: ignore[arg-type]
+    print(f"{'ran':>24}: {what}, {s['mode']}")
+    keys = ["steps", "planned_steps", "complete", "held_in_gap", "small_signal_stable",
+            *metrics.KEYS, "sim_s", "wall_s", "steps_per_s"]
+    if s["mode"] == "real time":
+        keys += ["commands_in_time_pct", "safe_output_cycles"]
+    keys += ["positions_sent", "positions_controlled", "position_rate_hz", "bag"]
+    for k in keys:
+        print(f"{k:>24}: {fmt(s.get(k))}")
     for name, kv in s["nodes"].items():  # type: ignore[attr-defined]
-        print(f"{name:>22}: " + " ".join(f"{k}={v}" for k, v in kv.items()))
+        print(f"{name:>24}: " + " ".join(f"{k}={v}" for k, v in kv.items()))

@@ -1,31 +1,56 @@
-"""Run plant, sensors, estimator and controller in one loop at T_s, without ROS."""
+"""Run plant, sensors, estimator and controller in one loop at T_s, without ROS.
+
+Prints what it ran, the swing and effort metrics (msbs_bringup.metrics) and the two
+verdicts: small_signal_stable (the linearised loop's spectral radius < 1) and
+held_in_gap (the rod stayed in the gap, the voltage not pinned at its limit).
+--sweep NAME=V1,V2,... runs once per value (one --sweep per command); --csv writes the
+time series, --plot a figure (for a sweep: every run and swing against voltage rms,
+e.g. the paper's Fig. 8 with --sweep k_m=0,90,100,105).
+"""
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
+import sys
+from pathlib import Path
 
 from msbs_controller.params import CONTROLLER_MODES
 from msbs_plant.disturbance import SCENARIOS
 from msbs_plant.params import PRESETS, ParamError, parse_assignment
 
-from msbs_bringup.simulator import settings, simulate
+from msbs_bringup import choices, metrics
+from msbs_bringup.simulator import SimResult, settings, simulate
 
 HELP = "offline closed-loop simulation (no ROS)"
-METRICS = ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N", "stable",
-           "spectral_radius", "sim_s", "wall_s")
+EPILOG = choices.epilog(SCENARIOS, CONTROLLER_MODES)
+METRICS = (*metrics.KEYS, "small_signal_stable", "held_in_gap", "spectral_radius", "sim_s",
+           "wall_s")
+SWEEP_COLUMNS = ("swing_mm", "max_dev_mm", "estimate_error_rms_N", "voltage_rms_V",
+                 "voltage_rms_above_50Hz_V", "saturated_fraction", "small_signal_stable",
+                 "held_in_gap", "spectral_radius")
+SERIES = ("t", "x", "y", "current", "voltage", "f_d", "f_hat")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="paper-sim", choices=PRESETS)
-    p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS))
-    p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES))
+    p.add_argument("--preset", default="paper-sim", choices=PRESETS,
+                   help="parameter set: paper-sim (the paper's simulation) or rig")
+    p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS),
+                   help="disturbance load (below)")
+    p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES),
+                   help="estimator and compensation (below)")
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
     p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override any parameter (repeatable)")
-    p.add_argument("--sweep", metavar="NAME=V1,V2,...", help="one run per value, one row each")
+    p.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
+                   help="one run per value, one row each (one --sweep per command)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--csv", metavar="FILE",
+                   help="write the time series (t, x, y, current, voltage, f_d, f_hat; SI "
+                        "units; a sweep adds a column for the swept value)")
+    p.add_argument("--plot", metavar="PNG", help="write a figure of the run(s)")
 
 
 def overrides(args: argparse.Namespace) -> dict[str, object]:
@@ -36,34 +61,93 @@ def overrides(args: argparse.Namespace) -> dict[str, object]:
     return out
 
 
-def run_one(args: argparse.Namespace, extra: dict[str, object]) -> dict[str, object]:
-    values = settings(args.preset, args.scenario, args.controller, {**overrides(args), **extra})
-    return simulate(values, args.duration).metrics()
+def run_one(args: argparse.Namespace, extra: dict[str, object],
+            controller: str | None = None) -> SimResult:
+    values = settings(args.preset, args.scenario, controller or args.controller,
+                      {**overrides(args), **extra})
+    return simulate(values, args.duration)
 
 
 def _fmt(v: object) -> str:
     return f"{v:.6g}" if isinstance(v, float) else str(v)  # 0.99985 must not print as 1.000
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    for opt, path in (("--csv", args.csv), ("--plot", args.plot)):
+        if path and not Path(path).parent.is_dir():
+            raise ParamError(f"{opt} {path}: its directory {Path(path).parent} does not exist")
+
+
 def run(args: argparse.Namespace) -> int:
+    if len(args.sweep) > 1:
+        raise ParamError(f"one --sweep per command, got {len(args.sweep)}: "
+                         f"{' and '.join(args.sweep)}; run them one after the other")
+    _check_outputs(args)
+    what = choices.header(args.preset, args.scenario, args.controller, args.duration)
     if args.sweep:
-        name, text = parse_assignment(args.sweep)
+        name, text = parse_assignment(args.sweep[0])
         values = [v for v in text.split(",") if v]
         if not values:
             raise ParamError(f"--sweep {name}= needs at least one value")
-        rows = [{name: v, **run_one(args, {name: v})} for v in values]
+        results = [(f"{name}={v}", run_one(args, {name: v})) for v in values]
+        rows = [{name: v, **res.metrics()} for v, (_n, res) in zip(values, results, strict=True)]
         if args.json:
-            print(json.dumps(rows))
+            print(json.dumps({"ran": what, "sweep": name, "rows": rows}))
         else:
-            cols = (name, *METRICS)
-            print("  ".join(f"{c:>12}" for c in cols))
+            print(f"msbs sim: {what}, sweeping {name}")
+            cols = (name, *SWEEP_COLUMNS)
+            w = max(len(c) for c in cols)
+            print("  ".join(f"{c:>{w}}" for c in cols))
             for row in rows:
-                print("  ".join(f"{_fmt(row[c]):>12}" for c in cols))
-        return 0
-    m = run_one(args, {})
-    if args.json:
-        print(json.dumps(m))
+                print("  ".join(f"{_fmt(row[c]):>{w}}" for c in cols))
     else:
-        for k in METRICS:
-            print(f"{k:>22}: {_fmt(m[k])}")
+        res = run_one(args, {})
+        results = [(args.controller, res)]
+        m = res.metrics()
+        if args.json:
+            print(json.dumps({"preset": args.preset, "scenario": args.scenario,
+                              "controller": args.controller, "duration_s": args.duration,
+                              "ran": what, **m}))
+        else:
+            print(f"msbs sim: {what}")
+            for k in METRICS:
+                print(f"{k:>26}: {_fmt(m[k])}")
+    if args.csv:
+        _write_csv(Path(args.csv), results, name if args.sweep else None)
+        print(f"wrote {args.csv}", file=sys.stderr)
+    if args.plot:
+        _plot(args, results, what)
+        print(f"wrote {args.plot}", file=sys.stderr)
     return 0
+
+
+def _write_csv(path: Path, results: list[tuple[str, SimResult]], swept: str | None) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(([swept] if swept else []) + list(SERIES))
+        for label, res in results:
+            cols = [getattr(res, c) for c in SERIES]
+            lead = [label.split("=", 1)[1]] if swept else []
+            for row in zip(*cols, strict=True):
+                w.writerow(lead + [repr(float(v)) for v in row])
+
+
+def _plot(args: argparse.Namespace, results: list[tuple[str, SimResult]], what: str) -> None:
+    from msbs_bringup import plots
+    from msbs_bringup.report import from_sim
+
+    runs = [from_sim(res, label) for label, res in results]
+    trade: list[tuple[str, float, float]] = []
+    if args.sweep:
+        # The effort floor to compare with: the PID on the same load and settings.
+        pid = run_one(args, {}, controller="pid").metrics()
+        trade.append(("pid", float(pid["voltage_rms_V"]), float(pid["swing_mm"])))  # type: ignore[arg-type]
+        for label, res in results:
+            m = res.metrics()
+            if m["swing_mm"] is not None:
+                trade.append((label, float(m["voltage_rms_V"]), float(m["swing_mm"])))  # type: ignore[arg-type]
+    title = (f"msbs sim --preset {args.preset} --scenario {args.scenario} --controller "
+             f"{args.controller} --duration {args.duration:g}"
+             + "".join(f" --set {s}" for s in args.set)
+             + (f" --sweep {args.sweep[0]}" if args.sweep else "") + f"\n{what}")
+    plots.case(runs, Path(args.plot), title, tradeoff=trade)

@@ -60,16 +60,20 @@ class SimResult:
     voltage: list[float] = field(default_factory=list)
     f_d: list[float] = field(default_factory=list)
     f_hat: list[float] = field(default_factory=list)
-    stable: bool = True
+    held_in_gap: bool = True  # in the gap, finite, not pinned at the chopper limit
     spectral_radius: float = 0.0
     wall_s: float = 0.0
 
     def metrics(self) -> dict[str, object]:
+        """The shared metrics (msbs_bringup.metrics) and this run's two verdicts."""
         s = self.settings
         est = None if s["compensation"] == "none" else self.f_hat
+        dt = float(s["control_period"])  # type: ignore[arg-type]
         out = metrics.compute(self.t, self.x, float(s["target"]), self.f_d, est,  # type: ignore[arg-type]
-                              self.stable)
-        out["sim_s"] = len(self.t) * float(s["control_period"])  # type: ignore[arg-type]
+                              voltage=self.voltage, u_max=float(s["u_max"]), dt=dt)  # type: ignore[arg-type]
+        out["small_signal_stable"] = self.spectral_radius < 1.0
+        out["held_in_gap"] = self.held_in_gap
+        out["sim_s"] = len(self.t) * dt
         out["spectral_radius"] = self.spectral_radius
         out["wall_s"] = self.wall_s
         return out
@@ -114,9 +118,9 @@ def simulate(values: Mapping[str, object], duration: float) -> SimResult:
         if pinned * dt >= 0.25:
             break
     # A linearly unstable loop may only limit-cycle on the chopper limit inside the gap
-    # (the paper's Fig. 8 at k_m = 105): the core's small-signal check names it unstable.
+    # (the paper's Fig. 8 at k_m = 105): the core's small-signal check names it unstable,
+    # a verdict of its own (SimResult.metrics: small_signal_stable).
     res.spectral_radius = spectral_radius(values)
-    res.stable = (plant.in_gap and pinned * dt < 0.25 and math.isfinite(plant.x)
-                  and res.spectral_radius < 1.0)
+    res.held_in_gap = plant.in_gap and pinned * dt < 0.25 and math.isfinite(plant.x)
     res.wall_s = time.perf_counter() - start
     return res

@@ -47,6 +47,7 @@ class _Loop:
             out += [(self.est.td, "x1"), (self.est.td, "x2"), (self.est.accel, "y")]
         elif isinstance(self.est, LesoEstimator):
             out += [(self.est, n) for n in ("z1", "z2", "z3", "bu")]
+            out += [(lp, "y") for lp in self.est.filters]
         return out
 
     def state(self) -> np.ndarray:

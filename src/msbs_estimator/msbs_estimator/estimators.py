@@ -73,7 +73,12 @@ class LesoEstimator(Estimator):
 
     Discretised as a current (predict-correct) observer with the exact double-integrator
     transition and poles at beta = exp(-w_o T_s) (Miklosovic, Radke, Gao 2006), which
-    stays exact for any w_o T_s instead of degrading like forward Euler. f_d_hat = -m z3.
+    stays exact for any w_o T_s instead of degrading like forward Euler. f_d_hat = -m z3,
+    passed through two first-order low-passes at `leso_filter_cutoff` (0 = off): the
+    observer's z3 carries the CCD noise amplified by ~w_o^3 up to Nyquist, which the
+    current loop would turn into full-scale voltage chatter; the coil cannot follow
+    above its current-loop bandwidth anyway, so the filter trades a little lag for most
+    of that effort (README, "LESO: rejection against effort").
     """
 
     name = "leso"
@@ -89,6 +94,8 @@ class LesoEstimator(Estimator):
         self.z1 = self.z2 = self.z3 = 0.0
         self.bu = 0.0  # b0 I held over the last period
         self.primed = False
+        cutoff = float(p["leso_filter_cutoff"])  # type: ignore[arg-type]
+        self.filters = (LowPass(cutoff, h), LowPass(cutoff, h)) if cutoff > 0.0 else ()
 
     def _update(self, y: float, current: float) -> None:
         h = self.h
@@ -108,7 +115,10 @@ class LesoEstimator(Estimator):
         self.velocity = self.z2
         self.acceleration = self.z3 + self.bu
         self.em_force = g * current
-        self.disturbance = -self.m * self.z3
+        f = -self.m * self.z3
+        for lp in self.filters:
+            f = lp.update(f)
+        self.disturbance = f
 
 
 def make_estimator(p: Mapping[str, object]) -> Estimator:

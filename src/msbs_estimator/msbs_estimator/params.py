@@ -14,4 +14,6 @@ ESTIMATOR_PARAMS = ParamTable((
     spec("accel_cutoff", "Hz", 5.0, 0.1, 5000.0,
           "low-pass cutoff on the TD acceleration (d x2_hat / dt, Eq. 21)"),
     spec("leso_bandwidth", "rad/s", 400.0, 1.0, 20000.0, "LESO observer bandwidth w_o"),
+    spec("leso_filter_cutoff", "Hz", 0.0, 0.0, 5000.0,
+          "cutoff of the two first-order low-passes on the LESO estimate (0 = off)"),
 )) + PLANT_PARAMS.subset(("control_period",)) + MODEL_PARAMS

@@ -1,0 +1,43 @@
+"""What each `--scenario` and `--controller` name means, for the commands' help and
+their one-line "what ran" header (one text per name; the values are in
+msbs_plant.disturbance.SCENARIOS and msbs_controller.params.CONTROLLER_MODES)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+SCENARIO_TEXT = {
+    "none": "no load (the paper's Fig. 4 start-up)",
+    "step": "0.098 N step at 1 s (the rig test of Section 6)",
+    "square": "0.3 N on 1 s, off 1 s, from 1 s (Figs. 5, 7, 8)",
+    "random": "uniform random load in +-0.4 N held 5 ms, from 1 s (Fig. 9)",
+    "aero": "wind-on ramp to 0.3 N drag in 0.5 s plus 0.05 N rms buffeting (beyond the "
+            "paper)",
+}
+CONTROLLER_TEXT = {
+    "pid": "double-loop PID only (paper Eq. 16); the TD estimator runs, unused",
+    "dfcf": "PID + the paper's TD estimate fed to the voltage, u -= k_m f_d_hat (Eq. 25)",
+    "dfcf-current": "PID + the TD estimate fed to the current reference at 0.9 of full "
+                    "cancellation",
+    "leso": "beyond the paper: LESO estimate (w_o 1000 rad/s, low-passed at 150 Hz) fed to "
+            "the current reference, current loop ~100 Hz",
+    "oracle": "offline bound: the true disturbance of the sample before, in the leso "
+              "controller",
+}
+
+
+def epilog(scenarios: Mapping[str, object], controllers: Mapping[str, object]) -> str:
+    """The help's closing text: every scenario and controller name with its meaning."""
+    lines = ["scenarios:"]
+    lines += [f"  {n:<13} {SCENARIO_TEXT.get(n, '')}" for n in scenarios]
+    lines += ["controllers:"]
+    lines += [f"  {n:<13} {CONTROLLER_TEXT.get(n, '')}" for n in controllers]
+    return "\n".join(lines)
+
+
+def header(preset: str, scenario: str, controller: str, duration: float) -> str:
+    """One line saying what a run is: preset, scenario and controller with their
+    meanings, and its length."""
+    return (f"preset {preset}, scenario {scenario} ({SCENARIO_TEXT.get(scenario, '?')}), "
+            f"controller {controller} ({CONTROLLER_TEXT.get(controller, '?')}), "
+            f"{duration:g} s")
