@@ -254,7 +254,7 @@ def test_graph_against_the_emulator_holds_the_rod_and_matches_the_simulator(
     assert plant.in_gap and all(plant.x_lo < x < plant.x_hi for x in plant.xs)
     dt = float(values["control_period"])
     t = [k * dt for k in range(steps)]
-    ours = metrics.compute(t, plant.xs, float(values["target"]), [0.0] * steps, None, True)
+    ours = metrics.compute(t, plant.xs, float(values["target"]), [0.0] * steps, None)
     sim = simulate(values, duration).metrics()
     swing, ref = float(ours["swing_mm"]), float(sim["swing_mm"])  # type: ignore[arg-type]
     rig_c = g.emu.counters

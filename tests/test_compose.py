@@ -222,8 +222,8 @@ def test_commands_merge_the_parameters_of_a_group() -> None:
 DURATION = 1.5  # the swing is measured over t >= 1 s
 LOCKSTEP = ("--lockstep", "--scenario", "square", "--controller", "dfcf",
             "--duration", str(DURATION), "--seed", "7")
-METRICS = ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N", "stable",
-           "x_min_m", "x_max_m", "steps", "complete", "in_gap")
+METRICS = ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N", "voltage_rms_V",
+           "small_signal_stable", "x_min_m", "x_max_m", "steps", "complete", "held_in_gap")
 
 
 @pytest.fixture(scope="module")
@@ -260,14 +260,16 @@ def test_lockstep_equals_the_simulator_in_every_layout(
     s = lockstep_runs[compose]
     n = round(DURATION / 0.0005)
     assert s["compose"] == compose and s["mode"] == "lockstep" and s["failure"] is None
-    assert s["complete"] and s["steps"] == n and s["in_gap"]
+    assert s["complete"] and s["steps"] == n and s["held_in_gap"]
     assert len(s["exit_codes"]) == len(LAYOUTS[compose])
     assert set(s["exit_codes"]) == {"+".join(g) for g in LAYOUTS[compose]}
     assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
     assert s["swing_mm"] is not None and s["swing_mm"] > 0
-    for k in ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N"):
+    for k in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N",
+              "voltage_rms_V", "voltage_rms_above_50Hz_V", "saturated_fraction"):
         assert s[k] == pytest.approx(sim_metrics[k], rel=1e-12, abs=0.0), k
-    assert s["stable"] == sim_metrics["stable"]
+    for k in ("small_signal_stable", "held_in_gap"):
+        assert s[k] == sim_metrics[k], k
     # The nodes' diagnostics as the runner saw them: every node's, since the runner's
     # monitor subscribes to the state (which the plant waits for) only once it has matched
     # every node's /diagnostics writer, and each node waits at shutdown for its last
@@ -341,7 +343,7 @@ def test_real_time_composed_loop_under_fifo_reports_its_latency(
           f"{plant['late_commands']}")
     # It ran to the end (the monitor may lose a burst of states on a loaded machine).
     assert s["steps"] >= 0.95 * n and 0 < int(plant["sent:/msbs/plant/state"]) <= n
-    assert s["in_gap"]
+    assert s["held_in_gap"]
     log = (tmp_path / "log" / "msbs-run" / f"{LOOP}.log").read_text()
     # One process: the same scheduling for every node, fifo 10 or (refused) other with
     # the reason in the log, once for the process.

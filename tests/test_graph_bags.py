@@ -75,13 +75,16 @@ def test_report_writes_plots_and_metrics_equal_to_msbs_sim(tmp_path: Path) -> No
     out = tmp_path / "report"
     proc = msbs("report", str(path), "--out", str(out))
     assert proc.returncode == 0, proc.stderr
-    for png in ("position.png", "disturbance.png", "coil.png"):
-        assert (out / png).stat().st_size > 10_000
+    assert (out / "square-dfcf.png").stat().st_size > 10_000  # one figure per bag
     got = json.loads((out / "metrics.json").read_text())["square-dfcf"]
     want = simulate(settings("paper-sim", "square", "dfcf"), 3.0).metrics()
-    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N"):
+    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N",
+                "voltage_rms_V", "voltage_peak_V", "saturated_fraction",
+                "voltage_rms_above_50Hz_V"):
         assert got[key] == pytest.approx(want[key], rel=1e-9), key
-    assert got["stable"] is True
+    assert got["held_in_gap"] is True and got["complete"] is True
+    # The bag says what produced it (custom_data), and the report shows it.
+    assert "k_m=90.0" in proc.stdout and "msbs 0." in proc.stdout
     assert "swing_mm" in proc.stdout  # the table is printed
 
 

@@ -44,7 +44,10 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
     # The runner's reliable monitor normally sees every state; a loaded machine may cost
     # it a burst (the recorder's loss is tested with the recorder).
     assert s["steps"] >= 0.95 * steps
-    assert s["in_gap"] and 0.0 < s["x_min_m"] < s["x_max_m"] < 0.24
+    assert s["held_in_gap"] and 0.0 < s["x_min_m"] < s["x_max_m"] < 0.24
+    # Every real-time summary says how many commands came in time and how many cycles
+    # the controller held its safe output.
+    assert 0.0 <= s["commands_in_time_pct"] <= 100.0 and s["safe_output_cycles"] >= 0
     # The sensor stream: at most one sample per plant step (the rest are steps it was too
     # busy to see, counted); its rate depends on the machine's load and is reported above.
     ccd = nodes["ccd_sensor"]
@@ -62,7 +65,8 @@ def test_lockstep_processes_equal_the_simulator() -> None:
     print(f"lockstep, separate processes: {s['steps_per_s']:.0f} steps/s")
     assert s["complete"] and s["steps"] == 4000
     assert s["swing_mm"] == pytest.approx(sim["swing_mm"], rel=1e-9)
-    assert s["disturbance_est_rms_N"] == pytest.approx(sim["disturbance_est_rms_N"], rel=1e-9)
+    assert s["estimate_error_rms_N"] == pytest.approx(sim["estimate_error_rms_N"], rel=1e-9)
+    assert s["voltage_rms_V"] == pytest.approx(sim["voltage_rms_V"], rel=1e-9)
     assert s["nodes"]["plant"]["lockstep_timeouts"] == "0"
 
 

@@ -92,7 +92,7 @@ def make_graph(ros_context: Any, executor: Any) -> Iterator[Callable[..., Graph]
 
 def swing(x: list[float]) -> float:
     t = [k * DT for k in range(len(x))]
-    return float(metrics.compute(t, x, 0.12, [0.0] * len(x), None, True)["swing_mm"])
+    return float(metrics.compute(t, x, 0.12, [0.0] * len(x), None)["swing_mm"])
 
 
 def test_lockstep_square_dfcf_equals_the_simulator(make_graph: Callable[..., Graph]) -> None:

@@ -21,7 +21,7 @@ def swings() -> dict:
     for scenario in ("square", "random"):
         for c in ("pid", "dfcf", "leso"):
             m = run(scenario, c).metrics()
-            assert m["stable"], (scenario, c)
+            assert m["held_in_gap"] and m["small_signal_stable"], (scenario, c)
             out[scenario, c] = m["swing_mm"]
     return out
 
@@ -54,12 +54,12 @@ def test_fig7_and_fig9_dfcf_reduces_the_pid_swing(swings: dict) -> None:
 
 
 def test_fig8_km_threshold() -> None:
-    stable = {km: run("square", "dfcf", duration=6.0, k_m=km).metrics()["stable"]
+    stable = {km: run("square", "dfcf", duration=6.0, k_m=km).metrics()["small_signal_stable"]
               for km in (0, 90, 100, 101, 105)}
     assert stable == {0: True, 90: True, 100: True, 101: False, 105: False}
     # Past the threshold the estimate oscillates violently, as in Fig. 8.
-    calm = run("none", "dfcf", duration=6.0, k_m=90).metrics()["disturbance_est_rms_N"]
-    wild = run("none", "dfcf", duration=6.0, k_m=105).metrics()["disturbance_est_rms_N"]
+    calm = run("none", "dfcf", duration=6.0, k_m=90).metrics()["estimate_error_rms_N"]
+    wild = run("none", "dfcf", duration=6.0, k_m=105).metrics()["estimate_error_rms_N"]
     assert wild > 20 * calm
 
 
@@ -79,9 +79,10 @@ def test_leso_beyond_the_paper(swings: dict) -> None:
     rig_pid = run("step", "pid", preset="rig", duration=4.0).metrics()["max_dev_mm"]
     rig_leso = run("step", "leso", preset="rig", duration=4.0).metrics()["max_dev_mm"]
     assert reduction(rig_pid, rig_leso) >= 0.90
-    # The broadband random load is noise-limited: measured 84.8 %, short of the 90 %
-    # target (README, "Results"). Guard what we have.
-    assert reduction(swings["random", "pid"], swings["random", "leso"]) >= 0.80
-    # ... and the chopper limit is what holds it back: a 1 kV supply gets within 1 % of it.
-    strong = run("random", "leso", u_max=1000.0).metrics()["swing_mm"]
-    assert reduction(swings["random", "pid"], strong) >= 0.88
+    # The broadband random load: measured 86.2 % (1.28 mm), short of the 90 % target
+    # (README, "Results"). Guard what we have.
+    assert reduction(swings["random", "pid"], swings["random", "leso"]) >= 0.85
+    # What holds it back is the estimate filter's lag and the chopper together: without
+    # the filter and with a 1 kV supply the LESO reaches 89 % (0.995 mm; 65 V rms).
+    strong = run("random", "leso", u_max=1000.0, leso_filter_cutoff=0.0).metrics()
+    assert reduction(swings["random", "pid"], strong["swing_mm"]) >= 0.88

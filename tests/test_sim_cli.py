@@ -10,16 +10,18 @@ def test_json_has_the_documented_fields(capsys: pytest.CaptureFixture) -> None:
     assert main(["sim", "--scenario", "square", "--controller", "pid", "--duration", "2",
                  "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N", "stable",
+    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N",
+                "voltage_rms_V", "voltage_peak_V", "saturated_fraction",
+                "voltage_rms_above_50Hz_V", "small_signal_stable", "held_in_gap",
                 "sim_s", "wall_s"):
         assert key in out
-    assert out["disturbance_est_rms_N"] is None and out["stable"] is True
+    assert out["estimate_error_rms_N"] is None and out["held_in_gap"] is True
     assert out["sim_s"] == pytest.approx(2.0)
 
 
 def test_sweep_prints_one_row_per_value(capsys: pytest.CaptureFixture) -> None:
     assert main(["sim", "--sweep", "k_m=0,90", "--duration", "2", "--json"]) == 0
-    rows = json.loads(capsys.readouterr().out)
+    rows = json.loads(capsys.readouterr().out)["rows"]
     assert [r["k_m"] for r in rows] == ["0", "90"]
     assert rows[1]["swing_mm"] < rows[0]["swing_mm"]
 

@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from msbs_bringup import metrics
 from msbs_bringup.metrics import reduction
 from msbs_bringup.report import Run, load_run
 
@@ -51,10 +52,16 @@ PAPER = {
 }
 
 
+EPILOG = "cases (name: preset, scenario, controller, simulated seconds):\n" + "\n".join(
+    f"  {c.name:<15} {c.preset}, {c.scenario}, {c.controller}, {c.duration:g} s"
+    + "".join(f", {s}" for s in c.sets) for c in CASES)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="reports", help="figures and tables (default: reports)")
+    p.add_argument("--out", default="reports", help="figures and tables")
     p.add_argument("--bags", default="bags", help="parent of the session's bag folder")
-    p.add_argument("--only", nargs="*", help="run only these case names")
+    p.add_argument("--only", nargs="+", metavar="CASE",
+                   help="run only these cases (names below); the table then has only them")
 
 
 def record(case: Case, bag: Path) -> None:
@@ -74,33 +81,34 @@ def record(case: Case, bag: Path) -> None:
 
 
 def figures(runs: dict[str, Run], out: Path) -> list[Path]:
+    """The paper's figures, each with deviation (+ zoom), disturbance and estimates, and
+    the coil voltage (plots.case), titled with the case and its simulated length."""
     from msbs_bringup import plots  # matplotlib only when drawing
+
+    cases = {c.name: c for c in CASES}
 
     def pick(*names: str) -> list[Run]:
         return [runs[n] for n in names if n in runs]
 
     made = []
     jobs = [
-        ("fig4_pid_position.png", plots.position,
-         pick("fig4-pid-calm", "square-pid"), "Fig. 4: PID without and with the square load"),
-        ("fig5_td_estimate.png", plots.disturbance,
-         pick("square-dfcf"), "Fig. 5: TD disturbance estimate, 0.3 N / 2 s square"),
-        ("fig7_square_position.png", plots.position,
-         pick("square-pid", "square-dfcf", "square-leso"), "Fig. 7: square load"),
-        ("fig8_km_estimates.png", plots.disturbance,
-         pick("square-pid", "square-dfcf", "fig8-km100", "fig8-km105"),
-         "Fig. 8: disturbance estimate against k_m (PID = 0, 90, 100, 105 V/N)"),
-        ("fig9_random_position.png", plots.position,
-         pick("random-pid", "random-dfcf", "random-leso"), "Fig. 9: random load (0.4 N)"),
-        ("fig11_rig_step_position.png", plots.position,
-         pick("rig-step-pid", "rig-step-dfcf", "rig-step-leso"),
-         "Section 6: rig preset, 0.098 N step"),
+        ("fig4_pid_position.png", pick("fig4-pid-calm", "square-pid"),
+         "Fig. 4: PID without and with the 0.3 N square load"),
+        ("fig5_td_estimate.png", pick("square-dfcf"),
+         "Fig. 5: TD disturbance estimate (DFCF), 0.3 N / 2 s square"),
+        ("fig7_square_position.png", pick("square-pid", "square-dfcf", "square-leso"),
+         "Fig. 7: 0.3 N / 2 s square load, PID, DFCF (paper) and LESO"),
+        ("fig8_km_estimates.png", pick("square-pid", "square-dfcf", "fig8-km100", "fig8-km105"),
+         "Fig. 8: DFCF against k_m (PID = 0, 90, 100, 105 V/N), square load"),
+        ("fig9_random_position.png", pick("random-pid", "random-dfcf", "random-leso"),
+         "Fig. 9: random load (+-0.4 N, 5 ms hold), PID, DFCF and LESO"),
+        ("fig11_rig_step_position.png", pick("rig-step-pid", "rig-step-dfcf", "rig-step-leso"),
+         "Section 6: rig preset, 0.098 N step, PID, DFCF and LESO"),
     ]
-    for file, draw, rs, title in jobs:
+    for file, rs, title in jobs:
         if rs:
-            made.append(draw(rs, out / file, title))
-    if rs := pick("square-pid", "square-dfcf", "square-leso"):
-        made.append(plots.coil(rs, out / "square_coil.png"))
+            lengths = ", ".join(f"{r.name} {cases[r.name].duration:g} s" for r in rs)
+            made.append(plots.case(rs, out / file, f"{title}\nlockstep ROS graph: {lengths}"))
     return made
 
 
@@ -119,8 +127,11 @@ def linear_stable(case: Case) -> bool:
 def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
     cases = {c.name: c for c in CASES}
 
-    def stable(name: str, m: dict[str, object]) -> bool:
-        return bool(m["stable"]) and linear_stable(cases[name])
+    def verdicts(name: str, m: dict[str, object]) -> dict[str, object]:
+        c = cases[name]
+        return {"duration_s": c.duration, "small_signal_stable": linear_stable(c),
+                "held_in_gap": m["held_in_gap"], "complete": m["complete"],
+                **{k: m[k] for k in metrics.EFFORT_KEYS}}
 
     rows: list[dict[str, object]] = []
     for group, metric in (("square", "swing_mm"), ("random", "swing_mm"),
@@ -137,7 +148,7 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
             paper_pid = PAPER[group]["pid"]
             rows.append({
                 "case": f"{group}-{c}", "metric": metric, "ours_mm": ours,
-                "paper_mm": paper, "stable": stable(f"{group}-{c}", m),
+                "paper_mm": paper, **verdicts(f"{group}-{c}", m),
                 "ours_vs_pid": None if c == "pid" or not base_mm else reduction(base_mm, ours),
                 "paper_vs_pid": None if c == "pid" or paper is None
                 else reduction(paper_pid, paper),
@@ -147,26 +158,33 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
         if run is not None:
             m = run.metrics()
             rows.append({"case": f"fig8-km{km}", "metric": "swing_mm", "ours_mm": m["swing_mm"],
-                         "paper_mm": None, "stable": stable(f"fig8-km{km}", m),
+                         "paper_mm": None, **verdicts(f"fig8-km{km}", m),
                          "ours_vs_pid": None, "paper_vs_pid": None,
-                         "estimate_rms_err_N": m["disturbance_est_rms_N"]})
+                         "estimate_error_rms_N": m["estimate_error_rms_N"]})
 
     def pct(v: object) -> str:
         return "" if v is None else f"{100 * float(v):.0f} %"  # type: ignore[arg-type]
+
+    def pct1(v: object) -> str:
+        return "" if v is None else f"{100 * float(v):.1f} %"  # type: ignore[arg-type]
 
     def mm(v: object) -> str:
         return "" if v is None else f"{float(v):.2f}"  # type: ignore[arg-type]
 
     def note(r: dict[str, object]) -> str:
-        err = r.get("estimate_rms_err_N")
+        err = r.get("estimate_error_rms_N")
         return "" if err is None else f"estimate error {float(err):.2f} N rms"  # type: ignore[arg-type]
 
-    lines = ["| case | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID | stable "
-             "| note |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| case | simulated | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID "
+             "| voltage rms [V] | above 50 Hz [V] | saturated | small-signal stable "
+             "| held in gap | note |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['case']} | {r['metric']} | {mm(r['ours_mm'])} | {mm(r['paper_mm'])}"
-                     f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} | {r['stable']} "
-                     f"| {note(r)} |")
+        lines.append(f"| {r['case']} | {float(r['duration_s']):g} s | {r['metric']} "  # type: ignore[arg-type]
+                     f"| {mm(r['ours_mm'])} | {mm(r['paper_mm'])}"
+                     f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} "
+                     f"| {mm(r['voltage_rms_V'])} | {mm(r['voltage_rms_above_50Hz_V'])} "
+                     f"| {pct1(r['saturated_fraction'])} | {r['small_signal_stable']} "
+                     f"| {r['held_in_gap']} | {note(r)} |")
     return "\n".join(lines), rows
 
 
@@ -175,6 +193,12 @@ def run(args: argparse.Namespace) -> int:
     session = Path(args.bags) / time.strftime("demo-%Y%m%d-%H%M%S")
     if session.exists():
         print(f"msbs demo: {session} exists; refusing to overwrite it", file=sys.stderr)
+        return 2
+    names = [c.name for c in CASES]
+    unknown = [n for n in args.only or () if n not in names]
+    if unknown:
+        print(f"msbs demo: unknown case {', '.join(unknown)}; the cases are: "
+              f"{', '.join(names)}", file=sys.stderr)
         return 2
     cases = [c for c in CASES if not args.only or c.name in args.only]
     print(f"msbs demo: {len(cases)} lockstep runs of the ROS graph (separate processes), "
