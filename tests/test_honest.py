@@ -68,6 +68,13 @@ def test_leso_keeps_its_rejection_at_a_fraction_of_the_old_effort() -> None:
     assert leso["voltage_rms_above_50Hz_V"] < 9.0
     assert leso["saturated_fraction"] == 0.0
     assert metrics.reduction(pid["swing_mm"], leso["swing_mm"]) > 0.9
+    # The bound: within 1.5x the voltage rms of the oracle (the true disturbance,
+    # the same current loop): measured 1.36x on the square load, 0.73x on the random.
+    for scenario in ("square", "random"):
+        ours = leso if scenario == "square" else simulate(
+            settings("paper-sim", scenario, "leso"), 10.0).metrics()
+        oracle = simulate(settings("paper-sim", scenario, "oracle"), 10.0).metrics()
+        assert ours["voltage_rms_V"] <= 1.5 * oracle["voltage_rms_V"], scenario
     unfiltered = simulate(settings("paper-sim", "square", "leso",
                                    {"leso_filter_cutoff": 0.0}), 10.0).metrics()
     assert unfiltered["voltage_rms_V"] > 3 * leso["voltage_rms_V"]  # what the filter buys

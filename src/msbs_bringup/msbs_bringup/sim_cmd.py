@@ -16,20 +16,21 @@ import json
 import sys
 from pathlib import Path
 
-from msbs_controller.params import CONTROLLER_MODES
+from msbs_controller.oracle import ORACLE
 from msbs_plant.disturbance import SCENARIOS
 from msbs_plant.params import PRESETS, ParamError, parse_assignment
 
 from msbs_bringup import choices, metrics
-from msbs_bringup.simulator import SimResult, settings, simulate
+from msbs_bringup.metrics import oracle_ratios
+from msbs_bringup.simulator import SIM_CONTROLLERS, SimResult, settings, simulate
 
 HELP = "offline closed-loop simulation (no ROS)"
-EPILOG = choices.epilog(SCENARIOS, CONTROLLER_MODES)
-METRICS = (*metrics.KEYS, "small_signal_stable", "held_in_gap", "spectral_radius", "sim_s",
-           "wall_s")
+EPILOG = choices.epilog(SCENARIOS, SIM_CONTROLLERS)
+METRICS = (*metrics.KEYS, "small_signal_stable", "held_in_gap", "spectral_radius",
+           "swing_vs_oracle", "max_dev_vs_oracle", "voltage_rms_vs_oracle", "sim_s", "wall_s")
 SWEEP_COLUMNS = ("swing_mm", "max_dev_mm", "estimate_error_rms_N", "voltage_rms_V",
                  "voltage_rms_above_50Hz_V", "saturated_fraction", "small_signal_stable",
-                 "held_in_gap", "spectral_radius")
+                 "held_in_gap", "swing_vs_oracle", "voltage_rms_vs_oracle")
 SERIES = ("t", "x", "y", "current", "voltage", "f_d", "f_hat")
 
 
@@ -38,8 +39,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="parameter set: paper-sim (the paper's simulation) or rig")
     p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS),
                    help="disturbance load (below)")
-    p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES),
-                   help="estimator and compensation (below)")
+    p.add_argument("--controller", default="dfcf", choices=tuple(SIM_CONTROLLERS),
+                   help=f"estimator and compensation (below); {ORACLE}: the bound, given the "
+                        "true disturbance one sample late (msbs_controller/oracle.py); every "
+                        "run also reports its swing and voltage rms as multiples of the "
+                        "oracle's for the same settings")
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
     p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -68,6 +72,16 @@ def run_one(args: argparse.Namespace, extra: dict[str, object],
     return simulate(values, args.duration)
 
 
+def with_oracle(args: argparse.Namespace, res: SimResult, extra: dict[str, object]
+                ) -> dict[str, object]:
+    """The run's metrics, and its swing and effort against the oracle's with the same
+    settings."""
+    m = res.metrics()
+    oracle = m if args.controller == ORACLE else run_one(args, extra, ORACLE).metrics()
+    m.update(oracle_ratios(m, oracle))
+    return m
+
+
 def _fmt(v: object) -> str:
     return f"{v:.6g}" if isinstance(v, float) else str(v)  # 0.99985 must not print as 1.000
 
@@ -90,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
         if not values:
             raise ParamError(f"--sweep {name}= needs at least one value")
         results = [(f"{name}={v}", run_one(args, {name: v})) for v in values]
-        rows = [{name: v, **res.metrics()} for v, (_n, res) in zip(values, results, strict=True)]
+        rows = [{name: v, **with_oracle(args, res, {name: v})}
+                for v, (_n, res) in zip(values, results, strict=True)]
         if args.json:
             print(json.dumps({"ran": what, "sweep": name, "rows": rows}))
         else:
@@ -103,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         res = run_one(args, {})
         results = [(args.controller, res)]
-        m = res.metrics()
+        m = with_oracle(args, res, {})
         if args.json:
             print(json.dumps({"preset": args.preset, "scenario": args.scenario,
                               "controller": args.controller, "duration_s": args.duration,
