@@ -188,8 +188,11 @@ def test_sim_csv_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture) -> None
 def test_helps_show_defaults_scenarios_and_no_bench(capsys: pytest.CaptureFixture) -> None:
     with pytest.raises(SystemExit):
         main(["--help"])
+    from msbs_bringup.cli import COMMANDS
+
     top = capsys.readouterr().out
-    assert "bench" not in top and "{sim,run,report,demo}" in top
+    listed = top.split("{", 1)[1].split("}", 1)[0].split(",")
+    assert listed == list(COMMANDS) and "bench" not in listed  # only commands that exist
     for cmd in ("sim", "run"):
         with pytest.raises(SystemExit):
             main([cmd, "--help"])
