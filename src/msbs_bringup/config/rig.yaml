@@ -67,6 +67,7 @@ disturbance_estimator:
     h0_factor: 1.0
     accel_cutoff: 5.0
     leso_bandwidth: 400.0
+    leso_filter_cutoff: 0.0
     control_period: 0.0005
     mass: 0.078
     rod_length: 0.096

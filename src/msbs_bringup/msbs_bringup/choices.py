@@ -19,8 +19,8 @@ CONTROLLER_TEXT = {
     "dfcf": "PID + the paper's TD estimate fed to the voltage, u -= k_m f_d_hat (Eq. 25)",
     "dfcf-current": "PID + the TD estimate fed to the current reference at 0.9 of full "
                     "cancellation",
-    "leso": "beyond the paper: LESO estimate (w_o 1000 rad/s, low-passed at 150 Hz) fed to "
-            "the current reference, current loop ~100 Hz",
+    "leso": "beyond the paper: LESO estimate (w_o 1000 rad/s, low-passed at 150 Hz, rig "
+            "100 Hz) fed to the current reference, current loop ~100 Hz",
     "oracle": "offline bound: the true disturbance of the sample before, in the leso "
               "controller",
 }

@@ -86,13 +86,16 @@ def case(runs: Sequence[Run], path: Path, title: str,
             ax[p].sharex(ax["volt"])
     if tradeoff:
         a = ax["trade"]
+        swept = {n.split("=", 1)[0] for n, _v, _s in tradeoff if "=" in n}
         for name, v_rms, swing in tradeoff:
             a.plot(v_rms, swing, "o", color=colors.get(name, "k"))
-            a.annotate(name, (v_rms, swing), textcoords="offset points", xytext=(4, 4),
-                       fontsize=8)
+            a.annotate(name.split("=", 1)[-1], (v_rms, swing), textcoords="offset points",
+                       xytext=(4, 4), fontsize=8)
         a.set_xlabel("coil voltage rms [V] (t >= 1 s)")
-        a.set_ylabel("swing [mm]")
-        a.set_title("rejection against effort (lower left is better)", fontsize=9)
+        a.set_ylabel("swing [mm] (log)")
+        a.set_yscale("log")
+        a.set_title("rejection against effort, lower left is better"
+                    + (f" (points: {', '.join(sorted(swept))})" if swept else ""), fontsize=9)
     for a in ax.values():
         a.grid(True, lw=0.3)
         if a.get_legend_handles_labels()[0]:

@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
         _write_csv(Path(args.csv), results, name if args.sweep else None)
         print(f"wrote {args.csv}", file=sys.stderr)
     if args.plot:
-        _plot(args, results, what)
+        _plot(args, results)
         print(f"wrote {args.plot}", file=sys.stderr)
     return 0
 
@@ -147,16 +147,17 @@ def _write_csv(path: Path, results: list[tuple[str, SimResult]], swept: str | No
                 w.writerow(lead + [repr(float(v)) for v in row])
 
 
-def _plot(args: argparse.Namespace, results: list[tuple[str, SimResult]], what: str) -> None:
+def _plot(args: argparse.Namespace, results: list[tuple[str, SimResult]]) -> None:
     from msbs_bringup import plots
     from msbs_bringup.report import from_sim
 
     runs = [from_sim(res, label) for label, res in results]
     trade: list[tuple[str, float, float]] = []
     if args.sweep:
-        # The effort floor to compare with: the PID on the same load and settings.
-        pid = run_one(args, {}, controller="pid").metrics()
-        trade.append(("pid", float(pid["voltage_rms_V"]), float(pid["swing_mm"])))  # type: ignore[arg-type]
+        # The effort floor (the PID) and the bound (the oracle) on the same load.
+        for ref in ("pid", ORACLE):
+            m = run_one(args, {}, controller=ref).metrics()
+            trade.append((ref, float(m["voltage_rms_V"]), float(m["swing_mm"])))  # type: ignore[arg-type]
         for label, res in results:
             m = res.metrics()
             if m["swing_mm"] is not None:
@@ -164,5 +165,5 @@ def _plot(args: argparse.Namespace, results: list[tuple[str, SimResult]], what: 
     title = (f"msbs sim --preset {args.preset} --scenario {args.scenario} --controller "
              f"{args.controller} --duration {args.duration:g}"
              + "".join(f" --set {s}" for s in args.set)
-             + (f" --sweep {args.sweep[0]}" if args.sweep else "") + f"\n{what}")
+             + (f" --sweep {args.sweep[0]}" if args.sweep else ""))
     plots.case(runs, Path(args.plot), title, tradeoff=trade)

@@ -34,10 +34,11 @@ CONTROLLER_PARAMS = ParamTable((
 # What `--controller NAME` means (msbs sim, msbs run): estimator and compensation mode.
 # `leso` is the beyond-the-paper design: the LESO, current-domain compensation and a
 # current loop at about 100 Hz (k_c / L ~ 600 rad/s) so the compensation is not held up
-# by the paper's slow 15 Hz current loop, and the estimate low-passed at 150 Hz (two
-# first-order stages) so the fast current loop does not turn the observer's noise into
-# voltage chatter (square load, noise on: 32.7 -> 8.5 V rms for 1.13 -> 1.44 mm swing;
-# README, "LESO: rejection against effort"). Values may be per preset.
+# by the paper's slow 15 Hz current loop, and the estimate low-passed (two first-order
+# stages; 150 Hz, rig 100 Hz) so the fast current loop does not turn the observer's
+# noise into voltage chatter (paper-sim square load, noise on: 32.7 -> 8.5 V rms for
+# 1.13 -> 1.44 mm swing; rig step: 8.0 -> 1.6 V rms for 0.26 -> 0.38 mm; README, "LESO:
+# rejection against effort"). Values may be per preset.
 CONTROLLER_MODES: dict[str, dict[str, object]] = {
     "pid": {"estimator": "td", "compensation": "none"},
     "dfcf": {"estimator": "td", "compensation": "voltage"},
@@ -45,6 +46,6 @@ CONTROLLER_MODES: dict[str, dict[str, object]] = {
     # the TD's 5 Hz acceleration filter, full cancellation sits on the Fig. 8 threshold.
     "dfcf-current": {"estimator": "td", "compensation": "current", "k_m_current": 0.9},
     "leso": {"estimator": "leso", "compensation": "current", "leso_bandwidth": 1000.0,
-             "leso_filter_cutoff": 150.0,
+             "leso_filter_cutoff": {"paper-sim": 150.0, "rig": 100.0},
              "k_c": {"paper-sim": 30.0, "rig": 6.0}},
 }
