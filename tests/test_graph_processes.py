@@ -46,8 +46,14 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
     assert s["steps"] >= 0.95 * steps
     assert s["held_in_gap"] and 0.0 < s["x_min_m"] < s["x_max_m"] < 0.24
     # Every real-time summary says how many commands came in time and how many cycles
-    # the controller held its safe output.
-    assert 0.0 <= s["commands_in_time_pct"] <= 100.0 and s["safe_output_cycles"] >= 0
+    # the controller held its safe output: from the nodes' final reports (None when a
+    # report covering the whole run did not arrive, rather than an early count).
+    assert "commands_in_time_pct" in s and "safe_output_cycles" in s
+    if int(nodes["plant"].get("step", -1)) >= steps - 1:
+        late, stepped = int(nodes["plant"]["late_commands"]), int(nodes["plant"]["step"])
+        assert s["commands_in_time_pct"] == pytest.approx(100.0 * (stepped - late) / stepped)
+    else:
+        assert s["commands_in_time_pct"] is None
     # The sensor stream: at most one sample per plant step (the rest are steps it was too
     # busy to see, counted); its rate depends on the machine's load and is reported above.
     ccd = nodes["ccd_sensor"]

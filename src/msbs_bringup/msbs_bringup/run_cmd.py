@@ -295,11 +295,18 @@ class Monitor:
         out.update(positions_sent=_num(ccd.get("sent:/msbs/ccd/position")),
                    positions_controlled=_num(ctl.get("cycles")),
                    position_rate_hz=_num(ctl.get("mean_rate_hz")))
-        late = _num(self._diag_of("plant").get("late_commands"))
-        out["commands_in_time_pct"] = (100.0 * (len(steps) - late) / len(steps)
-                                       if steps and late is not None else None)
+        # Only from reports that cover the whole run: on a loaded machine a node's last
+        # /diagnostics may not arrive, and an early report's counts would understate.
+        plant = self._diag_of("plant")
+        seen = steps[-1] if steps else 0
+        stepped = _num(plant.get("step"))  # the plant's own count of steps taken
+        late = _num(plant.get("late_commands"))
+        final = stepped is not None and late is not None and steps and stepped >= seen
+        out["commands_in_time_pct"] = (100.0 * (stepped - late) / stepped  # type: ignore[operator]
+                                       if final else None)
         # The controller's count: includes the watchdog's 0 V after the plant stopped.
-        out["safe_output_cycles"] = _num(ctl.get("safe_cycles"))
+        final_ctl = _num(ctl.get("sample")) is not None and int(ctl["sample"]) >= seen - 1
+        out["safe_output_cycles"] = _num(ctl.get("safe_cycles")) if final_ctl else None
         return out
 
     def _diag_of(self, node: str) -> dict[str, str]:
@@ -322,7 +329,7 @@ def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
     keep = ("mean_rate_hz", "deadline_misses", "late_commands", "lockstep_timeouts",
             "skipped_samples", "stale_events", "invalid_samples", "saturated_cycles",
             "safe_cycles", "scheduling", "cpu_dma_latency", "jitter_p99_us", "jitter_max_us",
-            "malformed_messages")
+            "malformed_messages", "step", "sample")
     out = {}
     for name, kv in sorted(diag.items()):
         out[name] = {k: v for k, v in kv.items()
@@ -512,6 +519,9 @@ def _print(s: dict[str, object]) -> None:
         keys += ["commands_in_time_pct", "safe_output_cycles"]
     keys += ["positions_sent", "positions_controlled", "position_rate_hz", "bag"]
     for k in keys:
-        print(f"{k:>24}: {fmt(s.get(k))}")
+        note = ""
+        if k in ("commands_in_time_pct", "safe_output_cycles") and s.get(k) is None:
+            note = " (the node's final diagnostics did not arrive: not known)"
+        print(f"{k:>24}: {fmt(s.get(k))}{note}")
     for name, kv in s["nodes"].items():  # type: ignore[attr-defined]
         print(f"{name:>24}: " + " ".join(f"{k}={v}" for k, v in kv.items()))
