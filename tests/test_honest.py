@@ -259,3 +259,31 @@ def test_a_run_stopped_early_is_not_complete(ros_context: object) -> None:
     assert full["complete"] is True
     assert early["estimate_error_rms_N"] == pytest.approx(0.01)
     assert early["voltage_rms_V"] == pytest.approx(1.0)
+
+
+# ------------------------------------------------------------------ plots
+def test_case_figure_truth_on_top_zoom_effort_and_no_estimate_for_the_pid() -> None:
+    import matplotlib.pyplot as plt
+    from msbs_bringup import plots
+    from msbs_bringup.report import from_sim
+
+    runs = [from_sim(simulate(settings("paper-sim", "square", c), 3.0), f"square-{c}")
+            for c in ("pid", "leso")]  # swings 16 mm and 0.7 mm: 20x apart
+    fig, ax = plots.figure(runs, "Fig. 7: square load")
+    try:
+        assert set(ax) == {"dev", "zoom", "dist", "volt"}
+        assert "Fig. 7: square load" in ax["dev"].get_title()
+        labels = [ln.get_label() for ln in ax["dist"].get_lines()]
+        assert not any(lb.startswith("square-pid") for lb in labels)  # the PID uses none
+        assert any(lb.startswith("square-leso estimate") for lb in labels)
+        truth = next(ln for ln in ax["dist"].get_lines() if "truth" in ln.get_label())
+        assert truth.get_zorder() > max(ln.get_zorder() for ln in ax["dist"].get_lines()
+                                        if ln is not truth)
+        est = next(ln for ln in ax["dist"].get_lines() if "leso estimate" in ln.get_label())
+        assert len(est.get_xdata()) < len(runs[1].t) / 5  # thinned for display
+        lo, hi = ax["zoom"].get_ylim()
+        assert hi - lo < 3.0  # the zoom shows the LESO's millimetre, not the PID's 16
+        assert "[V]" in ax["volt"].get_ylabel() and "[mm]" in ax["dev"].get_ylabel()
+        assert all("V rms" in ln.get_label() for ln in ax["volt"].get_lines())
+    finally:
+        plt.close(fig)

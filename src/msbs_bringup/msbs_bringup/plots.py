@@ -20,6 +20,7 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from msbs_bringup.metrics import SETTLE_S  # noqa: E402
 from msbs_bringup.report import Run  # noqa: E402
 
 ZOOM_RATIO = 5.0  # swings further apart than this get a zoomed panel of the small ones
@@ -30,6 +31,14 @@ def case(runs: Sequence[Run], path: Path, title: str,
          tradeoff: Sequence[tuple[str, float, float]] = ()) -> Path:
     """Deviation (+ zoom), disturbance and estimates, voltage; with `tradeoff` rows
     (label, voltage rms [V], swing [mm]) a fourth panel of swing against effort."""
+    fig, _ax = figure(runs, title, tradeoff)
+    return _save(fig, path)
+
+
+def figure(runs: Sequence[Run], title: str,
+           tradeoff: Sequence[tuple[str, float, float]] = ()
+           ) -> tuple[plt.Figure, dict[str, plt.Axes]]:
+    """The figure of `case` and its panels by name (dev, zoom, dist, volt, trade)."""
     runs = list(runs)
     stats = {r.name: r.metrics() for r in runs}
     swings = {n: float(m["swing_mm"] or 0.0) for n, m in stats.items()}
@@ -59,6 +68,11 @@ def case(runs: Sequence[Run], path: Path, title: str,
         for r in zoomed:
             ax["zoom"].plot(r.t, (r.x - r.target) * 1e3, lw=0.9, color=colors[r.name],
                             label=r.name)
+        # Scaled to the measured window (the start-up transient would set the scale).
+        d = np.concatenate([(r.x - r.target)[r.t >= SETTLE_S] * 1e3 for r in zoomed])
+        if d.size and np.all(np.isfinite(d)):
+            pad = 0.1 * max(float(np.ptp(d)), 1e-6)
+            ax["zoom"].set_ylim(float(d.min()) - pad, float(d.max()) + pad)
         ax["zoom"].set_ylabel("x - r [mm]")
         ax["zoom"].set_title(f"zoom: the runs within 3x of the smallest swing "
                              f"({small:.2f} mm)", fontsize=9)
@@ -84,6 +98,10 @@ def case(runs: Sequence[Run], path: Path, title: str,
     for p in ("dev", "zoom", "dist"):
         if p in ax:
             ax[p].sharex(ax["volt"])
+    t_end = max(float(r.t[-1]) for r in runs if len(r.t))
+    if t_end > SETTLE_S:
+        ax["dev"].axvspan(0.0, SETTLE_S, color="0.92", zorder=0,
+                          label=f"t < {SETTLE_S:g} s: start-up, not in the metrics")
     if tradeoff:
         a = ax["trade"]
         swept = {n.split("=", 1)[0] for n, _v, _s in tradeoff if "=" in n}
@@ -101,7 +119,7 @@ def case(runs: Sequence[Run], path: Path, title: str,
         if a.get_legend_handles_labels()[0]:
             a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5,
                      borderaxespad=0.0)
-    return _save(fig, path)
+    return fig, ax
 
 
 def _display(t: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
