@@ -99,7 +99,7 @@ def measure(preset: str, controller: str, freqs_hz: Sequence[float], amplitude: 
         n_meas = int(round(periods / f / dt))
         n_settle = int(math.ceil(settle / dt))
         res = simulate(values, (n_settle + n_meas) * dt)
-        if not res.stable or len(res.x) < n_settle + n_meas:
+        if not res.held_in_gap or len(res.x) < n_settle + n_meas:
             raise ValueError(f"{controller} at {f:g} Hz, {amplitude:g} N: the run did not "
                              "stay in the gap")
         t = np.asarray(res.t[n_settle:])
