@@ -366,7 +366,9 @@ def run(args: argparse.Namespace) -> int:
         for _name, argv in ([("recorder", recorder)] if recorder else []) + cmds:
             print(" ".join(argv))
         return 0
-    return _run(args, values, cmds, recorder)
+    # What the bag will say produced it: every node's parameters as it starts.
+    started = node_parameters(values, extra, full=True) if recorder else None
+    return _run(args, values, cmds, recorder, started)
 
 
 def _recorder_argv(args: argparse.Namespace) -> list[str]:
@@ -390,7 +392,8 @@ def _recorder_argv(args: argparse.Namespace) -> list[str]:
 
 
 def _run(args: argparse.Namespace, values: dict[str, object],
-         cmds: list[tuple[str, list[str]]], recorder: list[str] | None) -> int:
+         cmds: list[tuple[str, list[str]]], recorder: list[str] | None,
+         started: dict[str, dict[str, Value]] | None = None) -> int:
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
@@ -475,8 +478,8 @@ def _run(args: argparse.Namespace, values: dict[str, object],
                    nodes=_node_lines(monitor.diagnostics),
                    exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
                    failure=failure or None, bag=args.bag, dt=dt)
-    if rec is not None:
-        _stamp_bag(args, values, cmds)
+    if rec is not None and started is not None:
+        _stamp_bag(args, started)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -489,14 +492,10 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     return 0
 
 
-def _stamp_bag(args: argparse.Namespace, values: dict[str, object],
-               cmds: list[tuple[str, list[str]]]) -> None:
+def _stamp_bag(args: argparse.Namespace, params: dict[str, dict[str, Value]]) -> None:
     """Store every node's parameters and the msbs version in the bag (bag_meta)."""
     from msbs_bringup import bag, bag_meta
 
-    _model, extra = split_overrides(args)
-    extra["wait_monitors"] = 2
-    params = node_parameters(values, extra, full=True)
     what = choices.header(args.preset, args.scenario, args.controller, args.duration)
     try:
         bag_meta.stamp(args.bag, params, f"msbs run: {what}, "
