@@ -367,8 +367,8 @@ def run(args: argparse.Namespace) -> int:
             print(" ".join(argv))
         return 0
     # What the bag will say produced it: every node's parameters as it starts.
-    started = node_parameters(values, extra, full=True) if recorder else None
-    return _run(args, values, cmds, recorder, started)
+    provenance = node_parameters(values, extra, full=True) if recorder else None
+    return _run(args, values, cmds, recorder, provenance)
 
 
 def _recorder_argv(args: argparse.Namespace) -> list[str]:
@@ -393,7 +393,7 @@ def _recorder_argv(args: argparse.Namespace) -> list[str]:
 
 def _run(args: argparse.Namespace, values: dict[str, object],
          cmds: list[tuple[str, list[str]]], recorder: list[str] | None,
-         started: dict[str, dict[str, Value]] | None = None) -> int:
+         provenance: dict[str, dict[str, Value]] | None = None) -> int:
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
@@ -478,8 +478,8 @@ def _run(args: argparse.Namespace, values: dict[str, object],
                    nodes=_node_lines(monitor.diagnostics),
                    exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
                    failure=failure or None, bag=args.bag, dt=dt)
-    if rec is not None and started is not None:
-        _stamp_bag(args, started)
+    if rec is not None and provenance is not None:
+        _stamp_bag(args, provenance)
     if args.json:
         print(json.dumps(summary))
     else:
