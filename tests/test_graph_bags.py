@@ -39,6 +39,7 @@ def record(path: Path, *extra: str, duration: float = 2.0) -> dict[str, Any]:
     proc = msbs("run", "--json", "--quiet", "--scenario", "square", "--controller", "dfcf",
                 "--duration", str(duration), "--bag", str(path), *extra)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "node logs in" in proc.stderr and "msbs-run" in proc.stderr  # --quiet says where
     return json.loads(proc.stdout)
 
 
