@@ -8,11 +8,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import wait_for_line
 
 
 from msbs_bringup.simulator import settings, simulate  # noqa: E402
@@ -31,8 +31,11 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
     duration = 3.0
     # PID: on a loaded 2-core machine the commands often arrive a period late, which the
     # DFCF tuned for the paper's one-sample delay tolerates less well (docs/graph.md).
+    # SCHED_FIFO where the machine allows it (root or CAP_SYS_NICE; refused: a warning and
+    # normal scheduling), as a rig runs: with other work keeping both cores busy, normal
+    # scheduling does not hold 2 kHz across four processes (BENCHMARKS.md).
     code, s, err = msbs_run("--scenario", "square", "--controller", "pid",
-                            "--duration", str(duration))
+                            "--duration", str(duration), "--set", "thread_priority=50")
     assert code == 0, err[-3000:]
     steps = round(duration / 0.0005)
     nodes = s["nodes"]
@@ -93,10 +96,10 @@ def test_each_executable_runs_alone_and_stops_cleanly_on_sigint_and_sigterm(
         proc = subprocess.Popen([str(path), "--ros-args", "-p", "preset:=rig"],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        time.sleep(2.0)
-        assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
+        first = wait_for_line(proc, "started (")  # up, signal handlers set
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=15)
+        out = first + out
         assert proc.returncode == 0, out
         assert "Traceback" not in out, out
         assert "shutting down; sent:" in out, out

@@ -141,6 +141,29 @@ def linear_stable(case: Case) -> bool:
     return spectral_radius(settings(case.preset, case.scenario, case.controller, over)) < 1.0
 
 
+def oracle_metrics(case: Case) -> dict[str, object]:
+    """The oracle's metrics for the case's preset, scenario, duration and settings,
+    offline: it needs the true disturbance, which only the simulator has, and a lockstep
+    run equals the simulator sample for sample (msbs_controller/oracle.py)."""
+    from msbs_plant.params import parse_assignment
+
+    from msbs_bringup.simulator import settings, simulate
+
+    over = dict(parse_assignment(s) for s in case.sets)
+    return simulate(settings(case.preset, case.scenario, "oracle", over),
+                    case.duration).metrics()
+
+
+ORACLE_CAPTION = ("vs oracle: our swing (max deviation for rig-step) as a multiple of the "
+                  "oracle's (vs oracle's: our voltage rms as a multiple of the oracle's), "
+                  "the bound given the true disturbance one sample late with the "
+                  "leso controller's gains, limits and noise (msbs_controller/oracle.py); "
+                  "the oracle cannot run on the ROS graph (it needs the true disturbance), "
+                  "so its run is the offline simulator's (`msbs sim --controller oracle`) "
+                  "for the same preset, scenario, duration and seeds, which a lockstep run "
+                  "equals sample for sample.")
+
+
 def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
     cases = {c.name: c for c in CASES}
 
@@ -155,12 +178,16 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
                           ("rig-step", "max_dev_mm")):
         base = runs.get(f"{group}-pid")
         base_mm = base.metrics()[metric] if base else None
+        oracle: dict[str, object] | None = None
         for c in ("pid", "dfcf", "leso"):
             run = runs.get(f"{group}-{c}")
             if run is None:
                 continue
             m = run.metrics()
             ours = m[metric]
+            if oracle is None:
+                oracle = oracle_metrics(cases[f"{group}-{c}"])
+            oracle_mm, oracle_v = oracle[metric], oracle["voltage_rms_V"]
             paper = PAPER[group].get(c)
             paper_pid = PAPER[group]["pid"]
             rows.append({
@@ -169,6 +196,11 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
                 "ours_vs_pid": None if c == "pid" or not base_mm else reduction(base_mm, ours),
                 "paper_vs_pid": None if c == "pid" or paper is None
                 else reduction(paper_pid, paper),
+                "oracle_mm": oracle_mm,
+                "ours_vs_oracle": None if not oracle_mm or ours is None
+                else float(ours) / float(oracle_mm),  # type: ignore[arg-type]
+                "voltage_vs_oracle": None if not oracle_v or m["voltage_rms_V"] is None
+                else float(m["voltage_rms_V"]) / float(oracle_v),  # type: ignore[arg-type]
             })
     for km in (100, 105):
         run = runs.get(f"fig8-km{km}")
@@ -182,6 +214,9 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
     def pct(v: object) -> str:
         return "" if v is None else f"{100 * float(v):.0f} %"  # type: ignore[arg-type]
 
+    def times(v: object) -> str:
+        return "" if v is None else f"{float(v):.2f}x"  # type: ignore[arg-type]
+
     def pct1(v: object) -> str:
         return "" if v is None else f"{100 * float(v):.1f} %"  # type: ignore[arg-type]
 
@@ -193,13 +228,16 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
         return "" if err is None else f"estimate error {float(err):.2f} N rms"  # type: ignore[arg-type]
 
     lines = ["| case | simulated | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID "
-             "| voltage rms [V] | above 50 Hz [V] | saturated | small-signal stable "
-             "| held in gap | note |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| vs oracle | voltage rms [V] | vs oracle's | above 50 Hz [V] | saturated "
+             "| small-signal stable | held in gap | note |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['case']} | {float(r['duration_s']):g} s | {r['metric']} "  # type: ignore[arg-type]
                      f"| {mm(r['ours_mm'])} | {mm(r['paper_mm'])}"
                      f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} "
-                     f"| {mm(r['voltage_rms_V'])} | {mm(r['voltage_rms_above_50Hz_V'])} "
+                     f"| {times(r.get('ours_vs_oracle'))} | {mm(r['voltage_rms_V'])} "
+                     f"| {times(r.get('voltage_vs_oracle'))} "
+                     f"| {mm(r['voltage_rms_above_50Hz_V'])} "
                      f"| {pct1(r['saturated_fraction'])} | {r['small_signal_stable']} "
                      f"| {r['held_in_gap']} | {note(r)} |")
     return "\n".join(lines), rows
@@ -242,12 +280,14 @@ def run(args: argparse.Namespace) -> int:
                     for n, f in retried.items())
     (out / "summary.md").write_text("# msbs demo: the ROS graph against the paper\n\n"
                                     f"Bags: `{session}`. Lockstep, separate processes.\n\n"
-                                    + text + "\n" + notes)
+                                    + text + "\n\n" + ORACLE_CAPTION + "\n" + notes)
     (out / "summary.json").write_text(json.dumps(
         {"bags": str(session), "rows": rows, "retried": retried,
          "metrics": {n: r.metrics() for n, r in runs.items()}}, indent=2) + "\n")
     print()
     print(text + notes)
+    print()
+    print(ORACLE_CAPTION)
     print()
     for p in made:
         print(f"figure: {p}")
