@@ -23,12 +23,12 @@ COMMANDS = {
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Keeps the docstrings' line breaks and appends each option's default (when it has
-    one worth saying: not None, False or empty)."""
+    one worth saying, not None, False or empty, and its help does not already name it)."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         d = action.default
-        if ("%(default)" in text or d in (None, False, [], argparse.SUPPRESS)
+        if ("default" in text.lower() or d in (None, False, [], argparse.SUPPRESS)
                 or not action.option_strings):
             return text
         return f"{text} (default: %(default)s)".lstrip()
