@@ -266,9 +266,12 @@ def test_lockstep_equals_the_simulator_in_every_layout(
     assert set(s["exit_codes"]) == {"+".join(g) for g in LAYOUTS[compose]}
     assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
     assert s["swing_mm"] is not None and s["swing_mm"] > 0
-    for k in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N",
-              "voltage_rms_V", "voltage_rms_above_50Hz_V", "saturated_fraction"):
+    for k in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N"):
         assert s[k] == pytest.approx(sim_metrics[k], rel=1e-12, abs=0.0), k
+    # The runner sees period k's voltage in state k+1, the last period's only in the
+    # plant's final report (6 significant digits): equal to the simulator's to ~1e-8.
+    for k in ("voltage_rms_V", "voltage_rms_above_50Hz_V", "saturated_fraction"):
+        assert s[k] == pytest.approx(sim_metrics[k], rel=1e-6, abs=1e-12), k
     for k in ("small_signal_stable", "held_in_gap"):
         assert s[k] == sim_metrics[k], k
     # The nodes' diagnostics as the runner saw them: every node's, since the runner's

@@ -287,3 +287,14 @@ def test_case_figure_truth_on_top_zoom_effort_and_no_estimate_for_the_pid() -> N
         assert all("V rms" in ln.get_label() for ln in ax["volt"].get_lines())
     finally:
         plt.close(fig)
+
+
+def test_applied_voltage_is_the_next_states() -> None:
+    """PlantState k holds period k-1's voltage: period k's is in state k+1, the last
+    period's comes from elsewhere; a missing state leaves a gap, not a shifted value."""
+    got = metrics.applied_voltage([0, 1, 2, 4, 5], [0.0, 1.0, 2.0, 4.0, 5.0], last=6.0)
+    np.testing.assert_array_equal(got, [1.0, 2.0, np.nan, 5.0, 6.0])
+    res = simulate(settings("paper-sim", "square", "leso"), 1.5)
+    states = [0.0, *res.voltage[:-1]]  # what the plant publishes with state k
+    np.testing.assert_array_equal(metrics.applied_voltage(range(len(states)), states,
+                                                          res.voltage[-1]), res.voltage)

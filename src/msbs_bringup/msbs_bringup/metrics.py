@@ -79,6 +79,24 @@ def effort(u: np.ndarray, u_max: float, dt: float) -> dict[str, float | None]:
             "voltage_rms_above_50Hz_V": float(math.sqrt(float(np.mean(high * high))))}
 
 
+def applied_voltage(steps: Sequence[int], state_voltage: Sequence[float],
+                    last: float = math.nan) -> np.ndarray:
+    """The voltage applied over each step's period, from the plant's states: state k
+    carries the voltage held over period k-1 (PlantState.voltage), so period k's is in
+    state k+1; `last` is the final period's (no state follows it: the last command, or
+    the plant's final report). NaN where the next state is missing (held by `effort`).
+    In lockstep this is exactly `msbs sim`'s voltage; in real time it is what the coil
+    got, late commands included."""
+    k = np.asarray(steps, dtype=np.int64)
+    v = np.asarray(state_voltage, dtype=float)
+    out = np.full(k.size, np.nan)
+    if k.size:
+        nxt = k[1:] == k[:-1] + 1
+        out[:-1][nxt] = v[1:][nxt]
+        out[-1] = last
+    return out
+
+
 def _hold(a: np.ndarray) -> np.ndarray:
     """NaNs replaced by the last finite value before them (the first ones by the first)."""
     good = np.isfinite(a)

@@ -92,13 +92,22 @@ def load_run(path: str | Path, name: str | None = None) -> Run:
     if ESTIMATE in series:
         est = series[ESTIMATE]
         f_hat = _by_step(steps, est["sample_index"], est["disturbance_estimate"])
+    # The voltage applied over each period (PlantState k holds period k-1's); the last
+    # period's is the last command's.
+    last_u = np.nan
+    if COMMAND in series and len(series[COMMAND]["sample_index"]):
+        cmd = series[COMMAND]
+        at = np.flatnonzero(cmd["sample_index"] == steps[-1])
+        if at.size:
+            last_u = float(np.clip(cmd["voltage"][at[-1]], -u_max, u_max))
+    voltage = metrics.applied_voltage(steps, st["voltage"][order], last_u)
     if np.all(np.isnan(target)):
         raise bag.BagReadError(f"bag {path}: no controller target in {COMMAND}")
     target = _fill(target)
     if f_hat is not None:
         f_hat = _fill(f_hat)
     return Run(name or path.name, t, st["position"][order], target, st["disturbance"][order],
-               f_hat, st["current"][order], st["voltage"][order], st["in_gap"][order],
+               f_hat, st["current"][order], voltage, st["in_gap"][order],
                compensating, dt, u_max, steps, meta)
 
 

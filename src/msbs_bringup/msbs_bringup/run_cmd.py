@@ -299,9 +299,13 @@ class Monitor:
         f_hat = None  # as SimResult.metrics: the estimate error only where it is used
         if values["compensation"] != "none":
             f_hat = [self.f_hat.get(k, math.nan) for k in steps]
+        # The final period's voltage is in the plant's final report (no state follows).
+        last_u = _num(self._diag_of("plant").get("voltage"))
+        voltage = metrics.applied_voltage(steps, [self.u[k] for k in steps],
+                                          math.nan if last_u is None else float(last_u))
         out = metrics.compute(t, x, float(values["target"]), f_d, f_hat,  # type: ignore[arg-type]
-                              voltage=[self.u[k] for k in steps],
-                              u_max=float(values["u_max"]), dt=self.dt)  # type: ignore[arg-type]
+                              voltage=voltage, u_max=float(values["u_max"]),  # type: ignore[arg-type]
+                              dt=self.dt)
         from msbs_controller.stability import spectral_radius
 
         out["small_signal_stable"] = spectral_radius(values) < 1.0
