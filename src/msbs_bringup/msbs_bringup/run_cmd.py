@@ -299,10 +299,9 @@ class Monitor:
         f_hat = None  # as SimResult.metrics: the estimate error only where it is used
         if values["compensation"] != "none":
             f_hat = [self.f_hat.get(k, math.nan) for k in steps]
-        # The final period's voltage is in the plant's final report (no state follows).
-        last_u = _num(self._diag_of("plant").get("voltage"))
-        voltage = metrics.applied_voltage(steps, [self.u[k] for k in steps],
-                                          math.nan if last_u is None else float(last_u))
+        # No state follows the final period: its voltage is not seen here and the
+        # effort holds the one before (a bag has the last command: msbs report is exact).
+        voltage = metrics.applied_voltage(steps, [self.u[k] for k in steps])
         out = metrics.compute(t, x, float(values["target"]), f_d, f_hat,  # type: ignore[arg-type]
                               voltage=voltage, u_max=float(values["u_max"]),  # type: ignore[arg-type]
                               dt=self.dt)
