@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from msbs_bringup import metrics
+from msbs_bringup.bag import BagError
 from msbs_bringup.metrics import reduction
 from msbs_bringup.report import Run, load_run
 
@@ -256,8 +257,14 @@ def run(args: argparse.Namespace) -> int:
               f"{', '.join(names)}", file=sys.stderr)
         return 2
     cases = [c for c in CASES if not args.only or c.name in args.only]
+    # One DDS domain for the whole demo (or the user's ROS_DOMAIN_ID), held until it
+    # exits; each `msbs run` inherits it through ROS_DOMAIN_ID.
+    from msbs_bringup import domain
+
+    dds = domain.claim()
+    dds.apply()
     print(f"msbs demo: {len(cases)} lockstep runs of the ROS graph (separate processes), "
-          f"bags in {session}/")
+          f"bags in {session}/; DDS domain {dds.describe()}")
     session.mkdir(parents=True)
     t0 = time.monotonic()
     runs: dict[str, Run] = {}
@@ -266,13 +273,14 @@ def run(args: argparse.Namespace) -> int:
         bag = session / case.name
         try:
             failure = record(case, bag)
-        except RuntimeError as exc:
+            if failure is not None:
+                retried[case.name] = failure
+                bag = bag.with_name(bag.name + "-retry")
+            # A bag short of any step of the case is refused, not reported on part of it.
+            runs[case.name] = load_run(bag, case.name, duration_s=case.duration)
+        except (RuntimeError, BagError) as exc:
             print(f"msbs demo: {exc}", file=sys.stderr)
             return 1
-        if failure is not None:
-            retried[case.name] = failure
-            bag = bag.with_name(bag.name + "-retry")
-        runs[case.name] = load_run(bag, case.name)
     out.mkdir(parents=True, exist_ok=True)
     made = figures(runs, out)
     text, rows = table(runs)

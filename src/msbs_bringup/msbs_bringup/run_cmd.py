@@ -9,6 +9,10 @@ The plant stops stepping after --duration of simulated time; in real time that t
 about --duration of wall time, in lockstep as long as the machine needs. The runner
 watches the graph with its own subscriber (every plant state, every CCD sample, the
 estimates and the nodes' /diagnostics) and computes the same metrics as `msbs sim`.
+
+The graph runs on a DDS domain of its own, claimed for the run (so two runs on one
+machine never see each other), with discovery on localhost, unless ROS_DOMAIN_ID or
+ROS_AUTOMATIC_DISCOVERY_RANGE is set; the domain is printed (docs/graph.md, "Across hosts").
 """
 
 from __future__ import annotations
@@ -23,13 +27,14 @@ from pathlib import Path
 from typing import Any
 
 from msbs_controller.params import CONTROLLER_MODES
+from msbs_plant import topics
 from msbs_plant.disturbance import SCENARIOS
 from msbs_plant.params import PRESETS, ParamError, ParamTable, Value, parse_assignment
 
-from msbs_bringup import choices, metrics
+from msbs_bringup import choices, domain, metrics
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
 from msbs_bringup.progress import Progress
-from msbs_bringup.simulator import ALL_PARAMS, settings
+from msbs_bringup.simulator import ALL_PARAMS, check_duration, settings
 
 HELP = "run the ROS node graph as separate processes (real time or lockstep)"
 EPILOG = choices.epilog(SCENARIOS, CONTROLLER_MODES)
@@ -42,15 +47,19 @@ NODES = (
      "msbs_estimator.estimator_node:EstimatorNode"),
     ("msbs_controller", "dfcf_controller", "controller",
      "msbs_controller.controller_node:ControllerNode"),
+    # Not in the loop: reads the estimates, the plant never waits for it.
+    ("msbs_balance", "balance", "balance", "msbs_balance.balance_node:BalanceNode"),
 )
 # --compose: the node names of each process. "pairs" is the rig split: the plant side
 # (plant + CCD; on a rig, the hardware bridge) and the control side (estimator +
 # controller), one process hop per direction; "all" is the whole loop in one process.
 LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
-    "none": (("plant",), ("ccd_sensor",), ("disturbance_estimator",), ("controller",)),
-    "pairs": (("plant", "ccd_sensor"), ("disturbance_estimator", "controller")),
-    "all": (("plant", "ccd_sensor", "disturbance_estimator", "controller"),),
+    "none": (("plant",), ("ccd_sensor",), ("disturbance_estimator",), ("controller",),
+             ("balance",)),
+    "pairs": (("plant", "ccd_sensor"), ("disturbance_estimator", "controller"), ("balance",)),
+    "all": (("plant", "ccd_sensor", "disturbance_estimator", "controller"), ("balance",)),
 }
+# The balance has a process of its own in every layout: it never takes the loop's time.
 START_TIMEOUT_S = 60.0  # until the plant publishes step 0
 MONITOR = "msbs_run_monitor"  # the runner's own node
 DRAIN_TIMEOUT_S = 60.0  # for the recorder to take what the stopped nodes sent
@@ -155,7 +164,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="disturbance load (below)")
     p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES),
                    help="estimator and compensation (below)")
-    p.add_argument("--duration", type=float, default=5.0, help="simulated seconds")
+    p.add_argument("--duration", type=float, default=5.0,
+                   help="simulated seconds, at most 600 (every sample is kept)")
     p.add_argument("--lockstep", action="store_true",
                    help="deterministic: the plant waits for each command (sim time)")
     p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
@@ -169,7 +179,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bag", metavar="DIR", help="record every /msbs topic to this bag")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), help="bag storage")
     p.add_argument("--timeout", type=float,
-                   help="wall seconds after step 0 before giving up (default: 30 + 20 x "
+                   help="wall seconds (> 0) after step 0 before giving up (default: 30 + 20 x "
                         "duration)")
     p.add_argument("--quiet", action="store_true",
                    help="node logs to log/msbs-run/<node>.log (the path is printed)")
@@ -333,6 +343,11 @@ class Monitor:
         # The controller's count: includes the watchdog's 0 V after the plant stopped.
         final_ctl = _num(ctl.get("sample")) is not None and int(ctl["sample"]) >= seen - 1
         out["safe_output_cycles"] = _num(ctl.get("safe_cycles")) if final_ctl else None
+        # The metrics above are the monitor's view: say so when it missed states (a real-
+        # time runner starved of CPU), rather than report part of the run as all of it.
+        sent = _num(self._diag_of("plant").get("sent:" + topics.STATE))
+        if isinstance(sent, int) and sent > len(steps):
+            out["monitor_missed_states"] = sent - len(steps)
         return out
 
     def _diag_of(self, node: str) -> dict[str, str]:
@@ -356,7 +371,9 @@ def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
             "skipped_samples", "stale_events", "invalid_samples", "saturated_cycles",
             "safe_cycles", "scheduling", "cpu_dma_latency", "jitter_p99_us", "jitter_max_us",
             "malformed_messages", "step", "sample", "lockstep_resends", "monitor_waits",
-            "resent_outputs", "joined_late", "joined_at_step", "rejoin_resets")
+            "resent_outputs", "joined_late", "joined_at_step", "rejoin_resets",
+            # the balance's quality
+            "withheld_readings", "lost_samples", "unbridged_gaps", "noise_pct_fs")
     out = {}
     for name, kv in sorted(diag.items()):
         out[name] = {k: v for k, v in kv.items()
@@ -364,17 +381,37 @@ def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
     return out
 
 
+def check_arguments(args: argparse.Namespace, values: dict[str, object]) -> None:
+    """Refuse, with ParamError naming the option, a --duration, --timeout or
+    --write-params that the run could not use (before anything starts)."""
+    check_duration(args.duration, float(values["control_period"]))  # type: ignore[arg-type]
+    if args.timeout is not None and not (args.timeout > 0 and math.isfinite(args.timeout)):
+        raise ParamError(f"--timeout {args.timeout:g}: must be a positive number of wall "
+                         "seconds")
+    if args.write_params:
+        path = Path(args.write_params)
+        if path.is_dir():
+            raise ParamError(f"--write-params {path}: is a directory; give a file name")
+        if not path.parent.is_dir():
+            raise ParamError(f"--write-params {path}: its folder {path.parent} does not "
+                             "exist")
+
+
 def run(args: argparse.Namespace) -> int:
     model, extra = split_overrides(args)
     values = settings(args.preset, args.scenario, args.controller, model)
-    # Step 0 waits for the runner's monitor and the recorder (msbs_plant.topics).
-    extra["wait_for"] = MONITOR + (",recorder" if args.bag else "")
+    check_arguments(args, values)
+    # Step 0 waits for the runner's monitor, the balance and the recorder (msbs_plant.topics).
+    extra["wait_for"] = MONITOR + ",balance" + (",recorder" if args.bag else "")
     if args.write_params:
         full = node_parameters(values, {k: v for k, v in extra.items()
                                         if k not in ("wait_for", "duration")}, full=True)
         title = (f"msbs parameters: preset {args.preset}, scenario {args.scenario}, "
                  f"controller {args.controller}" + (", lockstep" if args.lockstep else ""))
-        Path(args.write_params).write_text(params_yaml(full, title))
+        try:
+            Path(args.write_params).write_text(params_yaml(full, title))
+        except OSError as exc:
+            raise ParamError(f"--write-params {args.write_params}: {exc.strerror}") from None
         print(f"msbs run: wrote {args.write_params}: {title}; "
               + ", ".join(f"{n} ({len(p)} parameters)" for n, p in full.items()))
         return 0
@@ -393,7 +430,13 @@ def run(args: argparse.Namespace) -> int:
         return 0
     # What the bag will say produced it: every node's parameters as it starts.
     provenance = node_parameters(values, extra, full=True) if recorder else None
-    return _run(args, values, cmds, recorder, provenance)
+    # The graph's own DDS domain (or the user's ROS_DOMAIN_ID), exported before the
+    # runner's context and the node processes exist; held until this process exits.
+    args.dds = domain.claim()
+    args.dds.apply()
+    print(f"msbs run: DDS domain {args.dds.describe()}", file=sys.stderr)
+    with args.dds:
+        return _run(args, values, cmds, recorder, provenance)
 
 
 def _recorder_argv(args: argparse.Namespace) -> list[str]:
@@ -512,7 +555,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
                    nodes=_node_lines(monitor.diagnostics),
                    exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
                    restarts=restarts, rejoined_at_step=rejoined,
-                   failure=failure or None, bag=args.bag, dt=dt)
+                   failure=failure or None, bag=args.bag, dt=dt, **args.dds.summary())
     if rejoined:
         # A node that restarted lost its state: the run completed but is not `msbs sim`'s.
         summary["note"] = ("restarted: " + ", ".join(f"{n} rejoined at step {k}"
@@ -523,6 +566,10 @@ def _run(args: argparse.Namespace, values: dict[str, object],
         if recording["lost"] and not failure:
             failure = "the bag lost messages: " + ", ".join(
                 f"{t} {n} of {recording['sent'][t]}" for t, n in recording["lost"].items())
+    if summary.get("monitor_missed_states"):
+        print(f"msbs run: the runner's monitor missed {summary['monitor_missed_states']} of "
+              f"the plant's states; the metrics cover the {summary['steps']} it saw",
+              file=sys.stderr)
     if rec is not None and provenance is not None:
         _stamp_bag(args, provenance)
     if args.json:
@@ -607,7 +654,8 @@ def _print(s: dict[str, object]) -> None:
             *metrics.KEYS, "sim_s", "wall_s", "steps_per_s"]
     if s["mode"] == "real time":
         keys += ["commands_in_time_pct", "safe_output_cycles"]
-    keys += ["positions_sent", "positions_controlled", "position_rate_hz", "bag", "note"]
+    keys += ["monitor_missed_states", "positions_sent", "positions_controlled",
+             "position_rate_hz", "bag", "note", "ros_domain_id", "discovery_range"]
     for k in keys:
         note = ""
         if k in ("commands_in_time_pct", "safe_output_cycles") and s.get(k) is None:

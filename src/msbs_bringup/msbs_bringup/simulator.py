@@ -19,13 +19,19 @@ from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
 from msbs_controller.stability import spectral_radius
 from msbs_estimator.estimators import make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS
-from msbs_plant.disturbance import SCENARIOS, make_profile
+from msbs_plant.disturbance import SCENARIOS, Profile, make_profile
 from msbs_plant.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamError,
                                ParamTable, check_preset)
 from msbs_plant.plant import Plant
 from msbs_plant.sensors import CcdSensor, CurrentSensor
 
 from msbs_bringup import metrics
+
+# The longest run `msbs sim` and `msbs run` take: every sample is kept for the metrics
+# (the simulator holds about 260 B per step, measured: 600 s at 2 kHz is 1.2 M steps,
+# ~320 MB and ~15 s of wall time), and a typo such as --duration 1e9 must be refused,
+# not start a run that never ends.
+MAX_DURATION_S = 600.0
 
 ALL_PARAMS = ParamTable.union(PLANT_PARAMS, SENSOR_PARAMS, DISTURBANCE_PARAMS,
                               ESTIMATOR_PARAMS, CONTROLLER_PARAMS)
@@ -63,9 +69,16 @@ class SimResult:
     voltage: list[float] = field(default_factory=list)
     f_d: list[float] = field(default_factory=list)
     f_hat: list[float] = field(default_factory=list)
+    current_measured: list[float] = field(default_factory=list)  # the current sensor's I(k)
     held_in_gap: bool = True  # in the gap, finite, not pinned at the chopper limit
     spectral_radius: float = 0.0
     wall_s: float = 0.0
+
+    @property
+    def stable(self) -> bool:
+        """Both verdicts at once (held in the gap and small-signal stable), for callers
+        that want a usable run; the metrics report each under its own name."""
+        return self.held_in_gap and self.spectral_radius < 1.0
 
     def metrics(self) -> dict[str, object]:
         """The shared metrics (msbs_bringup.metrics) and this run's two verdicts."""
@@ -82,24 +95,47 @@ class SimResult:
         return out
 
 
-def simulate(values: Mapping[str, object], duration: float) -> SimResult:
+def check_duration(duration: float, dt: float) -> int:
+    """The number of steps of a run of `duration` simulated seconds at period `dt`, or
+    ParamError naming what is wrong (not positive, not finite, under one period, over
+    MAX_DURATION_S)."""
     if not (duration > 0.0 and math.isfinite(duration)):
         raise ParamError(f"duration={duration!r} must be a positive number of seconds")
+    if duration > MAX_DURATION_S:
+        raise ParamError(f"duration={duration:g} s is too long: at most {MAX_DURATION_S:g} s "
+                         "(every sample is kept for the metrics)")
+    steps = int(round(duration / dt))
+    if steps < 1:
+        raise ParamError(f"duration={duration:g} s is shorter than one control period "
+                         f"({dt:g} s)")
+    return steps
+
+
+def simulate(values: Mapping[str, object], duration: float, *,
+             plant_values: Mapping[str, object] | None = None,
+             profile: Profile | None = None) -> SimResult:
+    """Run the loop for `duration` s. `plant_values` (default `values`) builds the true
+    plant and its sensors, so a plant can differ from the model the estimator and the
+    controller carry (calibration, identification); `profile` replaces the disturbance
+    profile of `values` (known static loads, sine loads)."""
     dt = float(values["control_period"])  # type: ignore[arg-type]
-    plant = Plant(values)
-    ccd = CcdSensor(values)
-    amp = CurrentSensor(values)
-    profile = make_profile(values)
+    steps = check_duration(duration, dt)
+    true = values if plant_values is None else plant_values
+    plant = Plant(true)
+    ccd = CcdSensor(true)
+    amp = CurrentSensor(true)
+    profile = make_profile(values) if profile is None else profile
     est = OracleEstimator(profile, dt) if is_oracle(values) else make_estimator(values)
     ctl = DfcfController(values)
     res = SimResult(dict(values))
     t_l, x_l, y_l, i_l, u_l, f_l, fh_l = (res.t, res.x, res.y, res.current, res.voltage,
                                           res.f_d, res.f_hat)
+    im_l = res.current_measured
     u_max = plant.u_max
     pinned = 0
     f_hat = 0.0
     start = time.perf_counter()
-    for k in range(int(round(duration / dt))):
+    for k in range(steps):
         t = k * dt
         f_d = profile(t)
         y, y_ok = ccd.sample(plant.x)
@@ -113,6 +149,7 @@ def simulate(values: Mapping[str, object], duration: float) -> SimResult:
         u_l.append(u)
         f_l.append(f_d)
         fh_l.append(f_hat)
+        im_l.append(i_m)
         plant.step(u, f_d)
         if not plant.in_gap:
             break

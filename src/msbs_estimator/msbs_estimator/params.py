@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
+from msbs_plant.params import CALIBRATION_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
 
 ESTIMATOR_PARAMS = ParamTable((
     spec("estimator", "", "td", None, None,
@@ -16,4 +16,4 @@ ESTIMATOR_PARAMS = ParamTable((
     spec("leso_bandwidth", "rad/s", 400.0, 1.0, 20000.0, "LESO observer bandwidth w_o"),
     spec("leso_filter_cutoff", "Hz", 0.0, 0.0, 5000.0,
           "cutoff of the two first-order low-passes on the LESO estimate (0 = off)"),
-)) + PLANT_PARAMS.subset(("control_period",)) + MODEL_PARAMS
+)) + PLANT_PARAMS.subset(("control_period",)) + MODEL_PARAMS + CALIBRATION_PARAMS
