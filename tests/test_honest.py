@@ -95,6 +95,8 @@ def _fake_bag(path: Path, steps: int, stretch: float, store: bag.Typestore) -> N
             header=hdr, step=k, position=x, velocity=0.0, current=0.0,
             voltage=110.0 if k % 4 == 0 else 1.0, em_force=0.0, disturbance=0.0,
             in_gap=True, current_limited=False)))
+        msgs.append(("/msbs/coil/current", ns, T["msbs_interfaces/msg/CoilCurrent"](
+            header=hdr, sample_index=k, current=0.0, valid=True)))
         msgs.append(("/msbs/controller/command", ns, T["msbs_interfaces/msg/CoilCommand"](
             header=hdr, sample_index=k, voltage=0.0, current_reference=0.0,
             compensation=0.0, saturated=False, safe_output=False, status=0, target=0.12,
@@ -124,8 +126,13 @@ def test_report_reads_the_stored_parameters_and_planned_length(tmp_path: Path) -
     meta = bag_meta.read(path)
     assert meta["parameters"] == params and meta["command"] == "msbs run: test"
     assert str(meta["version"]).startswith("0.")
-    run = load_run(path)
-    # 2000 of the 6000 planned steps: stopped early, so not complete.
+    # 2000 of the 6000 planned steps (the stored duration): stopped early, refused ...
+    from msbs_bringup.report import IncompleteBagError
+
+    with pytest.raises(IncompleteBagError):
+        load_run(path)
+    # ... and, when asked for anyway, not complete.
+    run = load_run(path, allow_incomplete=True)
     assert run.metrics()["complete"] is False
     assert "duration=3.0" in format_meta(run)
 

@@ -282,8 +282,9 @@ def format_meta(run: Run) -> str:
     """What produced the run's bag: version, command and every node's parameters."""
     m = run.meta
     if not m:
-        return f"{run.name}: the bag stores no parameters (not recorded by msbs run --bag)"
-    lines = [f"{run.name}: msbs {m.get('version')}; {m.get('command')}"]
+        return (f"produced by: {run.name}: the bag stores no parameters (not recorded by "
+                "msbs run --bag)")
+    lines = [f"produced by: {run.name}: msbs {m.get('version')}; {m.get('command')}"]
     for node, params in (m.get("parameters") or {}).items():  # type: ignore[union-attr]
         lines.append(f"  {node}: " + " ".join(f"{k}={v}" for k, v in params.items()))
     return "\n".join(lines)

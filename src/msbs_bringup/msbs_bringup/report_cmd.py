@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(table))
     for r in runs:
         print(format_meta(r))
-    pngs = [plots.case([r], out / f"{r.name}.png", f"{r.name} ({_what(r)})") for r in runs]
+    pngs = [plots.case([r], out / (r.name.replace("/", "_") + ".png"), f"{r.name} ({_what(r)})")
+            for r in runs]
     if len(runs) > 1:
         pngs.append(plots.case(runs, out / "compare.png", ", ".join(r.name for r in runs)))
     for png in pngs:
