@@ -65,23 +65,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run only these cases (names below); the table then has only them")
 
 
-def record(case: Case, bag: Path) -> str | None:
-    """Run the case into `bag`; a run that fails is retried once into `<bag>-retry`
-    (a lockstep start-up can stall at step 1 when an estimate is published before the
-    controller's subscription matched it: the plant resends step 1, never sample 0's
-    estimate). Returns the first attempt's failure when the retry was needed."""
-    first = _attempt(case, bag)
-    if first is None:
-        return None
-    print(f"  {case.name}: failed ({first.splitlines()[-1]}); retrying once", file=sys.stderr)
-    second = _attempt(case, bag.with_name(bag.name + "-retry"))
-    if second is not None:
-        raise RuntimeError(f"case {case.name} failed twice:\n{second}")
-    return first.splitlines()[-1]
-
-
-def _attempt(case: Case, bag: Path) -> str | None:
-    """One `msbs run --lockstep` of the case; None, or the failure's output."""
+def record(case: Case, bag: Path) -> None:
+    """One `msbs run --lockstep` of the case into `bag`; a failure is an error, never
+    retried (a lockstep run completes under any load: docs/graph.md)."""
     cmd = [sys.executable, "-m", "msbs_bringup.cli", "run", "--lockstep",
            "--preset", case.preset, "--scenario", case.scenario,
            "--controller", case.controller, "--duration", str(case.duration),
@@ -91,11 +77,10 @@ def _attempt(case: Case, bag: Path) -> str | None:
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
-        return (f"exit {proc.returncode}:\n{proc.stdout[-2000:]}{proc.stderr[-2000:]}"
-                .rstrip())
+        raise RuntimeError(f"case {case.name} failed (exit {proc.returncode}):\n"
+                           f"{proc.stdout[-2000:]}{proc.stderr[-2000:]}".rstrip())
     print(f"  {case.name:<18} {case.duration:4.1f} s simulated in "
           f"{time.monotonic() - t0:5.1f} s -> {bag}")
-    return None
 
 
 def figures(runs: dict[str, Run], out: Path) -> list[Path]:
@@ -268,14 +253,10 @@ def run(args: argparse.Namespace) -> int:
     session.mkdir(parents=True)
     t0 = time.monotonic()
     runs: dict[str, Run] = {}
-    retried: dict[str, str] = {}
     for case in cases:
         bag = session / case.name
         try:
-            failure = record(case, bag)
-            if failure is not None:
-                retried[case.name] = failure
-                bag = bag.with_name(bag.name + "-retry")
+            record(case, bag)
             # A bag short of any step of the case is refused, not reported on part of it.
             runs[case.name] = load_run(bag, case.name, duration_s=case.duration)
         except (RuntimeError, BagError) as exc:
@@ -284,16 +265,14 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     made = figures(runs, out)
     text, rows = table(runs)
-    notes = "".join(f"\nRetried once: {n} (first attempt: {f}).\n"
-                    for n, f in retried.items())
     (out / "summary.md").write_text("# msbs demo: the ROS graph against the paper\n\n"
                                     f"Bags: `{session}`. Lockstep, separate processes.\n\n"
-                                    + text + "\n\n" + ORACLE_CAPTION + "\n" + notes)
+                                    + text + "\n\n" + ORACLE_CAPTION + "\n")
     (out / "summary.json").write_text(json.dumps(
-        {"bags": str(session), "rows": rows, "retried": retried,
+        {"bags": str(session), "rows": rows,
          "metrics": {n: r.metrics() for n, r in runs.items()}}, indent=2) + "\n")
     print()
-    print(text + notes)
+    print(text)
     print()
     print(ORACLE_CAPTION)
     print()
