@@ -157,5 +157,5 @@ def test_lockstep_loop_across_a_veth_link_equals_the_simulator(
     run = load_run(path, duration_s=DURATION)  # refuses a bag that misses any step
     got = run.metrics()
     want = simulate(values, DURATION).metrics()
-    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N"):
+    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N"):
         assert got[key] == pytest.approx(want[key], rel=1e-9), key

@@ -296,7 +296,7 @@ def test_a_killed_node_restarts_rejoins_and_the_run_completes(tmp_path: Path,
     assert s["restarts"] == {node: 1}
     assert node in s["rejoined_at_step"] and s["rejoined_at_step"][node] > 0
     assert "rejoined" in s["note"]
-    assert s["steps"] == 8000 and s["complete"] and s["in_gap"]
+    assert s["steps"] == 8000 and s["complete"] and s["held_in_gap"]
 
 
 @pytest.mark.slow

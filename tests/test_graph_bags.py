@@ -39,6 +39,7 @@ def record(path: Path, *extra: str, duration: float = 2.0) -> dict[str, Any]:
     proc = msbs("run", "--json", "--quiet", "--scenario", "square", "--controller", "dfcf",
                 "--duration", str(duration), "--bag", str(path), *extra)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "node logs in" in proc.stderr and "msbs-run" in proc.stderr  # --quiet says where
     return json.loads(proc.stdout)
 
 
@@ -75,13 +76,16 @@ def test_report_writes_plots_and_metrics_equal_to_msbs_sim(tmp_path: Path) -> No
     out = tmp_path / "report"
     proc = msbs("report", str(path), "--out", str(out))
     assert proc.returncode == 0, proc.stderr
-    for png in ("position.png", "disturbance.png", "coil.png"):
-        assert (out / png).stat().st_size > 10_000
+    assert (out / "square-dfcf.png").stat().st_size > 10_000  # one figure per bag
     got = json.loads((out / "metrics.json").read_text())["square-dfcf"]
     want = simulate(settings("paper-sim", "square", "dfcf"), 3.0).metrics()
-    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N"):
+    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N",
+                "voltage_rms_V", "voltage_peak_V", "saturated_fraction",
+                "voltage_rms_above_50Hz_V"):
         assert got[key] == pytest.approx(want[key], rel=1e-9), key
-    assert got["stable"] is True
+    assert got["held_in_gap"] is True and got["complete"] is True
+    # The bag says what produced it (custom_data), and the report shows it.
+    assert "k_m=90.0" in proc.stdout and "msbs 0." in proc.stdout
     assert "swing_mm" in proc.stdout  # the table is printed
 
 
@@ -109,5 +113,5 @@ def test_sixty_seconds_real_time_lose_nothing(tmp_path: Path) -> None:
     for topic, n in sent.items():
         # The balance withholds every reading once the rod is out of the gap (a real-time
         # loop can lose it on a loaded machine); what it sent is still all in the bag.
-        assert n > 0 or (topic == "/msbs/balance/wrench" and not s["in_gap"]), topic
+        assert n > 0 or (topic == "/msbs/balance/wrench" and not s["held_in_gap"]), topic
         assert info.topics[topic].count == n, topic

@@ -118,7 +118,7 @@ def test_two_lockstep_runs_started_together_both_equal_the_simulator() -> None:
         s = json.loads(stdout)
         summaries.append(s)
         assert s["complete"] and s["steps"] == round(duration / 0.0005)
-        for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N"):
+        for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N"):
             assert s[key] == pytest.approx(sim[key], rel=1e-9), key
         assert s["ros_domain_source"] == "private" and s["discovery_range"] == "LOCALHOST"
         assert f"DDS domain {s['ros_domain_id']} (private" in stderr

@@ -161,7 +161,7 @@ def test_a_bag_shorter_than_its_duration_is_refused(lockstep_bag: Path,
     assert proc.returncode == 0, proc.stderr  # complete: every topic holds 0..2399
     got = json.loads((tmp_path / "r" / "metrics.json").read_text())["square-dfcf"]
     want = simulate(settings("paper-sim", "square", "dfcf"), DURATION).metrics()
-    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N"):
+    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N"):
         assert got[key] == pytest.approx(want[key], rel=1e-12), key
     proc = msbs("report", str(lockstep_bag), "--out", str(tmp_path / "r"), "--duration",
                 "1.5")

@@ -1,7 +1,9 @@
 """Runs read back from bags: aligned arrays, the shared metrics, and the paper's plots.
 
 A run is indexed by control step k (PlantState.step), so a lockstep bag lines up sample
-for sample with `msbs sim`; time is k * T_s with T_s taken from the stamps.
+for sample with `msbs sim`; time is k * T_s with the nominal T_s (the stored
+control_period, else its default), never the stamps: a real-time bag's stamps are wall
+clock, and a loaded machine stretches them (a 3 s run read as 3.31 s before).
 """
 
 from __future__ import annotations
@@ -11,8 +13,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from msbs_plant.params import PLANT_PARAMS
 
-from msbs_bringup import bag, metrics
+from msbs_bringup import bag, bag_meta, metrics
 
 STATE = "/msbs/plant/state"
 ESTIMATE = "/msbs/estimator/disturbance"
@@ -47,17 +50,30 @@ class Run:
     voltage: np.ndarray
     in_gap: np.ndarray
     compensating: bool  # the controller used the estimate (not the PID baseline)
+    dt: float = float(PLANT_PARAMS["control_period"].default)  # type: ignore[arg-type]
+    u_max: float = float(PLANT_PARAMS["u_max"].default)  # type: ignore[arg-type]
+    steps: np.ndarray | None = None  # the control steps the bag holds (None: 0..n-1)
+    meta: dict[str, object] = field(default_factory=dict)  # bag_meta.read()
     # Balance readings, if recorded: the true f_d at each reading's stamp, the reading.
     balance: tuple[np.ndarray, np.ndarray] | None = None
     gaps: list[str] = field(default_factory=list)  # steps missing (allow_incomplete only)
     notes: list[str] = field(default_factory=list)  # a real-time bag's skipped samples
 
     def metrics(self) -> dict[str, object]:
-        stable = bool(np.all(self.in_gap) and np.all(np.isfinite(self.x)))
+        """The shared metrics (msbs_bringup.metrics) and the run's verdicts."""
         # As `msbs sim`: the estimate error counts only where the estimate is used.
         f_hat = self.f_hat if self.compensating else None
-        out = metrics.compute(self.t, self.x, self.target, self.f_d, f_hat, stable)
-        out["sim_s"] = float(len(self.t) * (self.t[1] - self.t[0])) if len(self.t) > 1 else 0.0
+        out = metrics.compute(self.t, self.x, self.target, self.f_d, f_hat,
+                              voltage=self.voltage, u_max=self.u_max, dt=self.dt)
+        out["held_in_gap"] = bool(np.all(self.in_gap) and np.all(np.isfinite(self.x)))
+        steps = np.arange(len(self.t)) if self.steps is None else self.steps
+        planned = bag_meta.value(self.meta, "duration")
+        last = round(float(planned) / self.dt) - 1 if planned is not None else None
+        out["complete"] = bool(len(steps) and steps[0] == 0
+                               and len(steps) == int(steps[-1]) + 1
+                               and (last is None or int(steps[-1]) >= last))
+        out["complete"] = out["complete"] and not self.gaps
+        out["sim_s"] = float(len(self.t) * self.dt)
         if self.balance is not None:
             out.update(balance_metrics(*self.balance))
         return out
@@ -84,15 +100,6 @@ def _balance(series: dict, state_stamps: np.ndarray, f_d: np.ndarray
     j = np.clip(np.searchsorted(state_stamps, stamps), 1, len(state_stamps) - 1)
     j -= (stamps - state_stamps[j - 1]) < (state_stamps[j] - stamps)
     return f_d[j], np.asarray(w["wrench.force.x"], dtype=float)
-
-
-def _period(stamps_ns: np.ndarray, steps: np.ndarray) -> float:
-    d_steps = np.diff(steps.astype(np.int64))
-    ok = d_steps > 0
-    if not np.any(ok):
-        raise bag.BagReadError("too few plant states to tell the control period")
-    per = np.median(np.diff(stamps_ns.astype(np.int64))[ok] / d_steps[ok]) * 1e-9
-    return round(float(per), 7)
 
 
 def _by_step(steps: np.ndarray, index: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -189,7 +196,11 @@ def load_run(path: str | Path, name: str | None = None, *, allow_incomplete: boo
     _, first = np.unique(st["step"], return_index=True)
     order = first[np.argsort(st["step"][first], kind="stable")]
     steps = st["step"][order]
-    dt = _period(st["stamp_ns"][order], steps)
+    meta = bag_meta.read(path)
+    dt = float(bag_meta.value(meta, "control_period") or Run.dt)  # type: ignore[arg-type]
+    u_max = float(bag_meta.value(meta, "u_max") or Run.u_max)  # type: ignore[arg-type]
+    if duration_s is None and bag_meta.value(meta, "duration") is not None:
+        duration_s = float(bag_meta.value(meta, "duration"))  # type: ignore[arg-type]
     gaps, notes = step_gaps(series, None if duration_s is None else round(duration_s / dt))
     if gaps and not allow_incomplete:
         raise IncompleteBagError(incomplete_text(path, gaps))
@@ -205,15 +216,25 @@ def load_run(path: str | Path, name: str | None = None, *, allow_incomplete: boo
     if ESTIMATE in series:
         est = series[ESTIMATE]
         f_hat = _by_step(steps, est["sample_index"], est["disturbance_estimate"])
+    # The voltage applied over each period (PlantState k holds period k-1's); the last
+    # period's is the last command's.
+    last_u = np.nan
+    if COMMAND in series and len(series[COMMAND]["sample_index"]):
+        cmd = series[COMMAND]
+        at = np.flatnonzero(cmd["sample_index"] == steps[-1])
+        if at.size:
+            last_u = float(np.clip(cmd["voltage"][at[-1]], -u_max, u_max))
+    voltage = metrics.applied_voltage(steps, st["voltage"][order], last_u)
     if np.all(np.isnan(target)):
         raise bag.BagReadError(f"bag {path}: no controller target in {COMMAND}")
     target = _fill(target)
     if f_hat is not None:
         f_hat = _fill(f_hat)
     return Run(name or path.name, t, st["position"][order], target, st["disturbance"][order],
-               f_hat, st["current"][order], st["voltage"][order], st["in_gap"][order],
-               compensating, _balance(series, st["stamp_ns"][order].astype(np.int64),
-                                      st["disturbance"][order]), gaps, notes)
+               f_hat, st["current"][order], voltage, st["in_gap"][order],
+               compensating, dt, u_max, steps, meta,
+               balance=_balance(series, st["stamp_ns"][order].astype(np.int64),
+                                st["disturbance"][order]), gaps=gaps, notes=notes)
 
 
 def _fill(a: np.ndarray) -> np.ndarray:
@@ -235,15 +256,47 @@ def write_metrics(runs: list[Run], out: Path) -> dict[str, dict[str, object]]:
     return table
 
 
+TABLE_COLUMNS = ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N",
+                 "voltage_rms_V", "voltage_peak_V", "saturated_fraction",
+                 "voltage_rms_above_50Hz_V", "held_in_gap", "complete")
+
+
 def format_table(table: dict[str, dict[str, object]]) -> str:
-    cols = ("swing_mm", "max_dev_mm", "rms_dev_mm", "disturbance_est_rms_N", "stable")
+    """One row per run, one column per TABLE_COLUMNS metric (and the balance's error
+    when a run has balance readings); a run with steps missing is flagged."""
+    cols = TABLE_COLUMNS
     if any("balance_rms_err_N" in m for m in table.values()):
         cols += ("balance_rms_err_N",)
     width = max([len(n) for n in table] + [4])
-    lines = [f"{'run':<{width}}  " + "  ".join(f"{c:>21}" for c in cols)]
+    w = max(len(c) for c in cols)
+    lines = [f"{'run':<{width}}  " + "  ".join(f"{c:>{w}}" for c in cols)]
     for name, m in table.items():
         cells = [f"{m.get(c):.3f}" if isinstance(m.get(c), float) else str(m.get(c))
                  for c in cols]
         flag = "  INCOMPLETE: steps missing" if m.get("complete") is False else ""
-        lines.append(f"{name:<{width}}  " + "  ".join(f"{c:>21}" for c in cells) + flag)
+        lines.append(f"{name:<{width}}  " + "  ".join(f"{c:>{w}}" for c in cells) + flag)
     return "\n".join(lines)
+
+
+def format_meta(run: Run) -> str:
+    """What produced the run's bag: version, command and every node's parameters."""
+    m = run.meta
+    if not m:
+        return (f"produced by: {run.name}: the bag stores no parameters (not recorded by "
+                "msbs run --bag)")
+    lines = [f"produced by: {run.name}: msbs {m.get('version')}; {m.get('command')}"]
+    for node, params in (m.get("parameters") or {}).items():  # type: ignore[union-attr]
+        lines.append(f"  {node}: " + " ".join(f"{k}={v}" for k, v in params.items()))
+    return "\n".join(lines)
+
+
+def from_sim(res: object, name: str) -> Run:
+    """A `simulator.SimResult` as a Run, for the same plots and table as a bag."""
+    s = res.settings  # type: ignore[attr-defined]
+    n = len(res.t)  # type: ignore[attr-defined]
+    return Run(name, np.asarray(res.t), np.asarray(res.x),  # type: ignore[attr-defined]
+               np.full(n, float(s["target"])), np.asarray(res.f_d),  # type: ignore[attr-defined]
+               np.asarray(res.f_hat, dtype=float), np.asarray(res.current),  # type: ignore[attr-defined]
+               np.asarray(res.voltage), np.ones(n, dtype=bool),  # type: ignore[attr-defined]
+               s["compensation"] != "none", float(s["control_period"]), float(s["u_max"]),
+               meta={"parameters": {"sim": s}})

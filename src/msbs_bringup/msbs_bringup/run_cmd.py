@@ -31,11 +31,13 @@ from msbs_plant import topics
 from msbs_plant.disturbance import SCENARIOS
 from msbs_plant.params import PRESETS, ParamError, ParamTable, Value, parse_assignment
 
-from msbs_bringup import domain, metrics
+from msbs_bringup import choices, domain, metrics
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
+from msbs_bringup.progress import Progress
 from msbs_bringup.simulator import ALL_PARAMS, check_duration, settings
 
 HELP = "run the ROS node graph as separate processes (real time or lockstep)"
+EPILOG = choices.epilog(SCENARIOS, CONTROLLER_MODES)
 
 # (package, executable, node name, module:class) of the loop, in start order.
 NODES = (
@@ -156,9 +158,12 @@ def commands(params: dict[str, dict[str, Value]], compose: str = "none"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="paper-sim", choices=PRESETS)
-    p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS))
-    p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES))
+    p.add_argument("--preset", default="paper-sim", choices=PRESETS,
+                   help="parameter set: paper-sim (the paper's simulation) or rig")
+    p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS),
+                   help="disturbance load (below)")
+    p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES),
+                   help="estimator and compensation (below)")
     p.add_argument("--duration", type=float, default=5.0,
                    help="simulated seconds, at most 600 (every sample is kept)")
     p.add_argument("--lockstep", action="store_true",
@@ -176,7 +181,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float,
                    help="wall seconds (> 0) after step 0 before giving up (default: 30 + 20 x "
                         "duration)")
-    p.add_argument("--quiet", action="store_true", help="node logs to log/msbs-run/*.log")
+    p.add_argument("--quiet", action="store_true",
+                   help="node logs to log/msbs-run/<node>.log (the path is printed)")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     p.add_argument("--write-params", metavar="YAML",
                    help="write every node's parameters for these settings as a ros2 "
@@ -221,6 +227,7 @@ class Monitor:
         self.dt = dt
         self.x: dict[int, float] = {}
         self.f_d: dict[int, float] = {}
+        self.u: dict[int, float] = {}
         self.in_gap = True
         self.f_hat: dict[int, float] = {}
         self.first_wall: float | None = None
@@ -278,6 +285,7 @@ class Monitor:
         self.last_wall = now
         self.x[m.step] = m.position
         self.f_d[m.step] = m.disturbance
+        self.u[m.step] = m.voltage
         self.in_gap = self.in_gap and m.in_gap
         self.last_step = max(self.last_step, m.step)
 
@@ -288,19 +296,31 @@ class Monitor:
         for st in m.status:
             self.diagnostics[st.name] = {kv.key: kv.value for kv in st.values}
 
-    def summary(self, values: dict[str, object]) -> dict[str, object]:
+    def summary(self, values: dict[str, object], last_step: int) -> dict[str, object]:
+        """The shared metrics and the run's verdicts: `held_in_gap` (every state in the
+        gap), `complete` (every step 0..last_step seen: a run stopped early is not),
+        `small_signal_stable` (the settings' linearised loop); in real time also the share
+        of commands that reached the plant in their period and the safe-output cycles."""
         steps = sorted(self.x)
         t = [k * self.dt for k in steps]
         x = [self.x[k] for k in steps]
         f_d = [self.f_d[k] for k in steps]
-        complete = bool(steps) and len(steps) == steps[-1] + 1
+        complete = bool(steps) and len(steps) == steps[-1] + 1 and steps[-1] >= last_step
         f_hat = None  # as SimResult.metrics: the estimate error only where it is used
         if values["compensation"] != "none":
             f_hat = [self.f_hat.get(k, math.nan) for k in steps]
+        # No state follows the final period: its voltage is not seen here and the
+        # effort holds the one before (a bag has the last command: msbs report is exact).
+        voltage = metrics.applied_voltage(steps, [self.u[k] for k in steps])
         out = metrics.compute(t, x, float(values["target"]), f_d, f_hat,  # type: ignore[arg-type]
-                              self.in_gap and complete)
+                              voltage=voltage, u_max=float(values["u_max"]),  # type: ignore[arg-type]
+                              dt=self.dt)
+        from msbs_controller.stability import spectral_radius
+
+        out["small_signal_stable"] = spectral_radius(values) < 1.0
         wall = self.last_wall - self.first_wall if self.first_wall is not None else 0.0
-        out.update(steps=len(steps), complete=complete, in_gap=self.in_gap,
+        out.update(steps=len(steps), planned_steps=last_step + 1, complete=complete,
+                   held_in_gap=self.in_gap,
                    x_min_m=min(x) if x else None, x_max_m=max(x) if x else None,
                    sim_s=len(steps) * self.dt, wall_s=wall,
                    steps_per_s=(len(steps) - 1) / wall if wall > 0 else None)
@@ -311,6 +331,18 @@ class Monitor:
         out.update(positions_sent=_num(ccd.get("sent:/msbs/ccd/position")),
                    positions_controlled=_num(ctl.get("cycles")),
                    position_rate_hz=_num(ctl.get("mean_rate_hz")))
+        # Only from reports that cover the whole run: on a loaded machine a node's last
+        # /diagnostics may not arrive, and an early report's counts would understate.
+        plant = self._diag_of("plant")
+        seen = steps[-1] if steps else 0
+        stepped = _num(plant.get("step"))  # the plant's own count of steps taken
+        late = _num(plant.get("late_commands"))
+        final = stepped is not None and late is not None and steps and stepped >= seen
+        out["commands_in_time_pct"] = (100.0 * (stepped - late) / stepped  # type: ignore[operator]
+                                       if final else None)
+        # The controller's count: includes the watchdog's 0 V after the plant stopped.
+        final_ctl = _num(ctl.get("sample")) is not None and int(ctl["sample"]) >= seen - 1
+        out["safe_output_cycles"] = _num(ctl.get("safe_cycles")) if final_ctl else None
         # The metrics above are the monitor's view: say so when it missed states (a real-
         # time runner starved of CPU), rather than report part of the run as all of it.
         sent = _num(self._diag_of("plant").get("sent:" + topics.STATE))
@@ -338,8 +370,8 @@ def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
     keep = ("mean_rate_hz", "deadline_misses", "late_commands", "lockstep_timeouts",
             "skipped_samples", "stale_events", "invalid_samples", "saturated_cycles",
             "safe_cycles", "scheduling", "cpu_dma_latency", "jitter_p99_us", "jitter_max_us",
-            "malformed_messages", "lockstep_resends", "monitor_waits", "resent_outputs",
-            "joined_late", "joined_at_step", "rejoin_resets",
+            "malformed_messages", "step", "sample", "lockstep_resends", "monitor_waits",
+            "resent_outputs", "joined_late", "joined_at_step", "rejoin_resets",
             # the balance's quality
             "withheld_readings", "lost_samples", "unbridged_gaps", "noise_pct_fs")
     out = {}
@@ -380,6 +412,8 @@ def run(args: argparse.Namespace) -> int:
             Path(args.write_params).write_text(params_yaml(full, title))
         except OSError as exc:
             raise ParamError(f"--write-params {args.write_params}: {exc.strerror}") from None
+        print(f"msbs run: wrote {args.write_params}: {title}; "
+              + ", ".join(f"{n} ({len(p)} parameters)" for n, p in full.items()))
         return 0
     params = node_parameters(values, extra)
     try:
@@ -394,13 +428,15 @@ def run(args: argparse.Namespace) -> int:
         for _name, argv in ([("recorder", recorder)] if recorder else []) + cmds:
             print(" ".join(argv))
         return 0
+    # What the bag will say produced it: every node's parameters as it starts.
+    provenance = node_parameters(values, extra, full=True) if recorder else None
     # The graph's own DDS domain (or the user's ROS_DOMAIN_ID), exported before the
     # runner's context and the node processes exist; held until this process exits.
     args.dds = domain.claim()
     args.dds.apply()
     print(f"msbs run: DDS domain {args.dds.describe()}", file=sys.stderr)
     with args.dds:
-        return _run(args, values, cmds, recorder)
+        return _run(args, values, cmds, recorder, provenance)
 
 
 def _recorder_argv(args: argparse.Namespace) -> list[str]:
@@ -424,7 +460,8 @@ def _recorder_argv(args: argparse.Namespace) -> list[str]:
 
 
 def _run(args: argparse.Namespace, values: dict[str, object],
-         cmds: list[tuple[str, list[str]]], recorder: list[str] | None) -> int:
+         cmds: list[tuple[str, list[str]]], recorder: list[str] | None,
+         provenance: dict[str, dict[str, Value]] | None = None) -> int:
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
@@ -440,6 +477,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     if args.quiet:
         logs = Path("log") / "msbs-run"
         logs.mkdir(parents=True, exist_ok=True)
+        print(f"msbs run: node logs in {logs.resolve()}/<node>.log", file=sys.stderr)
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     monitor = Monitor(context, dt, values["compensation"] != "none")
@@ -461,6 +499,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     nodes = [NodeProcess(name, argv, out(name)) for name, argv in cmds]
     rec = NodeProcess("recorder", recorder, out("recorder")) if recorder else None
     failure = ""
+    progress = Progress(last_step + 1, dt)
     restarts: dict[str, int] = {}
     try:
         if rec is not None:
@@ -471,6 +510,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
         limit = args.timeout if args.timeout else 30.0 + 20.0 * args.duration
         while not stop:
             spin(0.05)
+            progress.update(monitor.last_step)
             failure = _respawn(nodes, rec, args.respawn, restarts)
             if failure:
                 break
@@ -487,6 +527,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     except RunError as exc:
         failure = str(exc)
     finally:
+        progress.done()
         # The plant first (nothing new enters the loop), then the rest of the loop: each
         # node waits for its readers to acknowledge everything before it exits; the
         # recorder last, once it has taken what every node counted as sent.
@@ -499,7 +540,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
         for s, h in old.items():
             signal.signal(s, h)
         monitor.poll()
-        summary = monitor.summary(values)
+        summary = monitor.summary(values, last_step)
         executor.shutdown()  # type: ignore[attr-defined]
         monitor.close()
         rclpy.try_shutdown(context=context)
@@ -514,7 +555,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
                    nodes=_node_lines(monitor.diagnostics),
                    exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
                    restarts=restarts, rejoined_at_step=rejoined,
-                   failure=failure or None, bag=args.bag, **args.dds.summary())
+                   failure=failure or None, bag=args.bag, dt=dt, **args.dds.summary())
     if rejoined:
         # A node that restarted lost its state: the run completed but is not `msbs sim`'s.
         summary["note"] = ("restarted: " + ", ".join(f"{n} rejoined at step {k}"
@@ -529,6 +570,8 @@ def _run(args: argparse.Namespace, values: dict[str, object],
         print(f"msbs run: the runner's monitor missed {summary['monitor_missed_states']} of "
               f"the plant's states; the metrics cover the {summary['steps']} it saw",
               file=sys.stderr)
+    if rec is not None and provenance is not None:
+        _stamp_bag(args, provenance)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -539,6 +582,19 @@ def _run(args: argparse.Namespace, values: dict[str, object],
         print(f"msbs run: {failure}", file=sys.stderr)
         return 1
     return 0
+
+
+def _stamp_bag(args: argparse.Namespace, params: dict[str, dict[str, Value]]) -> None:
+    """Store every node's parameters and the msbs version in the bag (bag_meta)."""
+    from msbs_bringup import bag, bag_meta
+
+    what = choices.header(args.preset, args.scenario, args.controller, args.duration)
+    try:
+        bag_meta.stamp(args.bag, params, f"msbs run: {what}, "
+                       + ("lockstep" if args.lockstep else "real time")
+                       + f", --compose {args.compose}")
+    except (bag.BagError, OSError) as exc:
+        print(f"msbs run: {exc}", file=sys.stderr)
 
 
 def _respawn(nodes: list[NodeProcess], rec: NodeProcess | None, respawn: bool,
@@ -591,16 +647,25 @@ def _print(s: dict[str, object]) -> None:
     def fmt(v: object) -> str:
         return f"{v:.3f}" if isinstance(v, float) else str(v)
 
-    for k in ("mode", "steps", "complete", "in_gap", "swing_mm", "max_dev_mm", "rms_dev_mm",
-              "disturbance_est_rms_N", "stable", "sim_s", "wall_s", "steps_per_s",
-              "positions_sent", "positions_controlled", "position_rate_hz", "bag", "note",
-              "ros_domain_id", "discovery_range"):
-        print(f"{k:>22}: {fmt(s.get(k))}")
+    what = choices.header(str(s["preset"]), str(s["scenario"]), str(s["controller"]),
+                          float(s["planned_steps"]) * float(s["dt"]))  # type: ignore[arg-type]
+    print(f"{'ran':>24}: {what}, {s['mode']}")
+    keys = ["steps", "planned_steps", "complete", "held_in_gap", "small_signal_stable",
+            *metrics.KEYS, "sim_s", "wall_s", "steps_per_s"]
+    if s["mode"] == "real time":
+        keys += ["commands_in_time_pct", "safe_output_cycles"]
+    keys += ["monitor_missed_states", "positions_sent", "positions_controlled",
+             "position_rate_hz", "bag", "note", "ros_domain_id", "discovery_range"]
+    for k in keys:
+        note = ""
+        if k in ("commands_in_time_pct", "safe_output_cycles") and s.get(k) is None:
+            note = " (the node's final diagnostics did not arrive: not known)"
+        print(f"{k:>24}: {fmt(s.get(k))}{note}")
     for name, kv in s["nodes"].items():  # type: ignore[attr-defined]
-        print(f"{name:>22}: " + " ".join(f"{k}={v}" for k, v in kv.items()))
+        print(f"{name:>24}: " + " ".join(f"{k}={v}" for k, v in kv.items()))
     rec = s.get("recording")
     if isinstance(rec, dict):
-        print(f"{'recorded':>22}: " + " ".join(
+        print(f"{'recorded':>24}: " + " ".join(
             f"{t}={n}/{rec['sent'][t]}" for t, n in sorted(rec["recorded"].items())))
         if rec["lost"]:
-            print(f"{'LOST':>22}: " + " ".join(f"{t}={n}" for t, n in rec["lost"].items()))
+            print(f"{'LOST':>24}: " + " ".join(f"{t}={n}" for t, n in rec["lost"].items()))
