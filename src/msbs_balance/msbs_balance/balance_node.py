@@ -51,6 +51,10 @@ def _every_message(lockstep: bool) -> QoSProfile:
 class BalanceNode(LoopNode):
     TABLE = ParamTable.union(GRAPH_PARAMS, BALANCE_PARAMS)
     FIXED = ("control_period",)
+    # Niceness is a process's: only a balance in a process of its own (its executable's
+    # main) lowers it, never a process it shares with loop nodes (a test, a container),
+    # where nice 10 slowed the whole in-process lockstep loop 16x on a loaded machine.
+    OWN_PROCESS = False
 
     def __init__(self, node_name: str = "balance", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
@@ -63,7 +67,8 @@ class BalanceNode(LoopNode):
         self.core = Balance(self.values)
         self._window = (0, 0, 0)
         self.ctl_saturated = 0  # the controller's saturated_cycles, from its diagnostics
-        self.niced = _nice(int(self.values["niceness"]))  # type: ignore[call-overload]
+        self.niced = (_nice(int(self.values["niceness"]))  # type: ignore[call-overload]
+                      if self.OWN_PROCESS else os.nice(0))
         if self.rt_ignored:
             self.get_logger().info(f"thread_priority {self.rt_ignored} is the loop's: the "
                                    f"balance runs with normal scheduling at nice {self.niced}")
@@ -148,6 +153,7 @@ def _nice(target: int) -> int:
 
 
 def main(args: list[str] | None = None) -> int:
+    BalanceNode.OWN_PROCESS = True
     return main_for(BalanceNode, args)
 
 
