@@ -341,3 +341,25 @@ def test_the_bridge_gate_has_no_ccd_and_answers_for_the_positions() -> None:
     assert topics.missing_links(reports, (), links) == []
     assert topics.missing_links(reports, ["recorder"], links) == \
         ["recorder (no readiness report yet)"]
+
+
+def test_a_recorder_of_every_topic_waits_for_the_balance_and_clock() -> None:
+    """A recorder of every /msbs topic (in:* = 1) must have matched the other /msbs
+    outputs of the reporting nodes (the balance's wrench: the demo lost its first 21
+    readings), and /clock when it lists it (sim time)."""
+    wrench = "/msbs/balance/wrench"
+    rec = {"in:*": 1, **{"in:" + t: 1 for t in topics.LOOP_TOPICS}, "in:" + topics.CLOCK: 0}
+    reports = _ready(recorder=rec, balance={"out:" + wrench: 0, "in:" + topics.ESTIMATE: 1})
+    for topic, _w, _r in topics.LOOP_LINKS:
+        reports["plant" if topic in (topics.STATE, topics.CURRENT) else
+                {topics.POSITION: "ccd_sensor", topics.ESTIMATE: "disturbance_estimator",
+                 topics.COMMAND: "controller"}[topic]]["out:" + topic] += 1
+    reports["disturbance_estimator"]["out:" + topics.ESTIMATE] += 1  # the balance too
+    reports["plant"]["out:" + topics.CLOCK] = 1
+    missing = topics.missing_links(reports, ["recorder", "balance"])
+    assert missing == [f"{topics.CLOCK} -> recorder", f"{wrench} -> recorder",
+                       f"{wrench}: balance matched 0 of 1 readers"]
+    reports["recorder"]["in:" + wrench] = 1
+    reports["recorder"]["in:" + topics.CLOCK] = 1
+    reports["balance"]["out:" + wrench] = 1
+    assert topics.missing_links(reports, ["recorder", "balance"]) == []

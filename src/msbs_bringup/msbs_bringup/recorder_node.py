@@ -182,6 +182,8 @@ class Recorder(Node):
         # The loop topics it will record, reported as not matched until they are, so the
         # plant's step 0 waits for this recorder (msbs_plant.topics).
         self.expected = [t for t in LOOP_TOPICS if not wanted or t in wanted]
+        if self.sim_time and (not wanted or CLOCK_TOPIC in wanted):
+            self.expected.append(CLOCK_TOPIC)
         self.readiness = Readiness(self, self.readiness_counts)
         self._discover()
         # Steady clock: with use_sim_time a ROS-time timer would stall while /clock does.
@@ -200,9 +202,11 @@ class Recorder(Node):
         out = {"in:" + t: 0 for t in self.expected}
         for topic, (sub, _stamped) in self._subs.items():
             out["in:" + topic] = sub.get_publisher_count()
+        if not self.wanted:
+            out["in:*"] = 1  # records every /msbs topic (msbs_plant.topics.missing_links)
         counts = self.writer.counts
-        for topic in list(out):
-            out["taken:" + topic[3:]] = counts.get(topic[3:], 0)
+        for topic in [k[3:] for k in out if k != "in:*"]:
+            out["taken:" + topic] = counts.get(topic, 0)
         return out
 
     def _discover(self) -> None:

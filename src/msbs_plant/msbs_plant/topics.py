@@ -9,7 +9,9 @@ READINESS, how many readers each of its writers has matched (`out:<topic>`) and 
 writers each of its readers has matched (`in:<topic>`); a recorder or monitor also lists
 the loop topics it will read with `in:<topic>` = 0 until it has matched them, and how
 many messages it has taken of each (`taken:<topic>`), which lockstep uses to keep a slow
-recorder from falling behind the publishers' history.
+recorder from falling behind the publishers' history. A recorder of every /msbs topic
+says so with `in:* = 1`: every other /msbs topic a reporting node writes (the balance's
+wrench) must then have matched it too.
 """
 
 from __future__ import annotations
@@ -90,6 +92,22 @@ def missing_links(reports: Mapping[str, Report], monitors: Iterable[str] = (),
                 readers[topic] += 1
                 if n < 1:
                     missing.append(f"{topic} -> {name}")
+    # Outputs beyond the loop's (the balance's wrench, the plant's /clock) go to every
+    # monitor that records every /msbs topic (`in:*`); it lists them once subscribed.
+    recorders = [n for n in monitors if reports.get(n, {}).get("in:*")]
+    for node, report in sorted(reports.items()):
+        for key, n in report.items():
+            topic = key[4:]
+            if not key.startswith("out:") or topic in writer_of or topic == READINESS:
+                continue
+            # /clock only for a recorder on sim time, which lists it.
+            takers = [m for m in recorders if topic.startswith("/msbs/")
+                      or "in:" + topic in reports[m]]
+            for name in takers:
+                if reports[name].get("in:" + topic, 0) < 1:
+                    missing.append(f"{topic} -> {name}")
+            if n < len(takers):
+                missing.append(f"{topic}: {node} matched {n} of {len(takers)} readers")
     for topic, writer, reader in links:
         w, r = reports.get(writer), reports.get(reader)
         if w is None:
