@@ -25,6 +25,7 @@ import math
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -49,7 +50,12 @@ class AntiAlias:
         return 20.0 * np.log10(np.maximum(np.abs(h), 1e-300))
 
     def minus_3db_hz(self) -> float:
-        """The -3 dB frequency of the FIR alone."""
+        """The -3 dB frequency of the FIR alone (computed once: a 20001-point freqz
+        took ~0.15 s of the node's 1 Hz report on a loaded machine)."""
+        return self._minus_3db_hz
+
+    @cached_property
+    def _minus_3db_hz(self) -> float:
         f = np.linspace(0.0, self.fs / 2.0, 20001)
         below = np.flatnonzero(self.response_db(f) < -3.0103)
         return float(f[below[0]]) if below.size else self.fs / 2.0
