@@ -462,6 +462,7 @@ class LoopNode(Node):
                                  lead=lead)
 
         def run(channel: str, msg: Any) -> None:
+            # PlantState names its index `step`; every other loop message `sample_index`.
             index = msg.step if channel == "state" else msg.sample_index
             for kind, k, got in seq.offer(channel, index, msg):
                 if kind == lockstep.COMPUTE:
