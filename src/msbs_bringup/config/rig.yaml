@@ -62,6 +62,7 @@ disturbance_estimator:
     lock_memory: false
     cpu_dma_latency: -1
     stale_timeout: 2.0
+    allow_unstable: false
     estimator: td
     r0: 2000.0
     h: 0.0005
@@ -88,6 +89,7 @@ controller:
     lock_memory: false
     cpu_dma_latency: -1
     stale_timeout: 2.0
+    allow_unstable: false
     target: 0.156
     k_p: 530.0
     k_i: 50.0

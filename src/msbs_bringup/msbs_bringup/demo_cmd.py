@@ -40,7 +40,9 @@ CASES = (
     Case("fig4-pid-calm", "paper-sim", "none", "pid", 3.0),
     *(Case(f"square-{c}", "paper-sim", "square", c, 6.0) for c in ("pid", "dfcf", "leso")),
     *(Case(f"random-{c}", "paper-sim", "random", c, 4.0) for c in ("pid", "dfcf", "leso")),
-    *(Case(f"fig8-km{km}", "paper-sim", "square", "dfcf", 4.0, (f"k_m={km}",))
+    # k_m = 105 V/N is the paper's unstable case, run on purpose (allow_unstable).
+    *(Case(f"fig8-km{km}", "paper-sim", "square", "dfcf", 4.0,
+           (f"k_m={km}", *(("allow_unstable=true",) if km > 100 else ())))
       for km in (100, 105)),
     *(Case(f"rig-step-{c}", "rig", "step", c, 3.0) for c in ("pid", "dfcf", "leso")),
 )

@@ -88,6 +88,8 @@ class ControllerNode(LoopNode):
         reason = self.guard.start(v)
         if reason:
             raise ParamError(f"start-up parameters refused: {reason}")
+        if self.guard.reason:
+            self.get_logger().warning(f"allow_unstable: running although {self.guard.reason}")
         self.loop_values.publish(v)
         self.gate = sample_index.IndexGate(sample_index.jump_bound(self.dt))
         # The freshest estimate (real time): its value, sample index and valid flag.

@@ -118,6 +118,9 @@ class LoopGuard(LoopCheck):
     def start(self, own: Mapping[str, Value]) -> str | None:
         """The start-up check with what is known so far; a reason means: refuse."""
         reason = self.check(own)
+        if reason is not None and own.get("allow_unstable"):
+            self.confirmed, self.state, self.reason = True, OK, reason  # kept, and warned
+            return None
         if reason is None and self.complete(own):
             self.confirmed = True
             self.state = OK
@@ -130,7 +133,7 @@ class LoopGuard(LoopCheck):
             return PENDING
         reason = self.check(own)
         self.reason = reason
-        if reason is None:
+        if reason is None or own.get("allow_unstable"):
             self.confirmed = True
             self.state = OK
         elif not self.confirmed and all(self.started_ns >= t for t in self.started.values()):

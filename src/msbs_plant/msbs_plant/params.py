@@ -240,6 +240,10 @@ LOOP_PARAMS = ParamTable((
          "an input this many control periods behind the position sample is stale: the "
          "controller gives the safe output (current, position stream) or no compensation "
          "(estimate), the estimator marks its estimate invalid (current)"),
+    spec("allow_unstable", "", False, None, None,
+         "start even when the whole-loop check finds the loop unstable, with a warning "
+         "(a deliberate demonstration, such as the paper's Fig. 8 at k_m = 105 V/N, in "
+         "simulation; never on a rig); run-time changes are still checked"),
 ))
 
 
