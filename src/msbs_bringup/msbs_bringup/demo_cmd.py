@@ -117,15 +117,24 @@ def figures(runs: dict[str, Run], out: Path) -> list[Path]:
     return made
 
 
+def model_overrides(case: Case) -> dict[str, str]:
+    """The case's --set values that the offline model takes (node-only ones, such as
+    allow_unstable, are the graph's)."""
+    from msbs_plant.params import parse_assignment
+
+    from msbs_bringup.simulator import ALL_PARAMS
+
+    return {n: v for n, v in (parse_assignment(s) for s in case.sets) if n in ALL_PARAMS}
+
+
 def linear_stable(case: Case) -> bool:
     """The core's small-signal check for the case's settings (a loop past the Fig. 8
     threshold limit-cycles inside the gap, so the run alone does not flag it)."""
     from msbs_controller.stability import spectral_radius
-    from msbs_plant.params import parse_assignment
 
     from msbs_bringup.simulator import settings
 
-    over = dict(parse_assignment(s) for s in case.sets)
+    over = model_overrides(case)
     return spectral_radius(settings(case.preset, case.scenario, case.controller, over)) < 1.0
 
 
@@ -133,11 +142,9 @@ def oracle_metrics(case: Case) -> dict[str, object]:
     """The oracle's metrics for the case's preset, scenario, duration and settings,
     offline: it needs the true disturbance, which only the simulator has, and a lockstep
     run equals the simulator sample for sample (msbs_controller/oracle.py)."""
-    from msbs_plant.params import parse_assignment
-
     from msbs_bringup.simulator import settings, simulate
 
-    over = dict(parse_assignment(s) for s in case.sets)
+    over = model_overrides(case)
     return simulate(settings(case.preset, case.scenario, "oracle", over),
                     case.duration).metrics()
 
