@@ -755,3 +755,21 @@ def test_loop_stats_jitter_is_the_distance_from_the_period(
     assert f["jitter_max_us"] == 400.0 and f["jitter_p99_us"] == 400.0
     lockstep = timing.LoopStats(0.0005, deadlines=False)
     assert lockstep.jitter is None and "jitter_p99_us" not in lockstep.fields()
+
+
+def test_loop_stats_cpu_per_cycle_counts_only_the_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A fake process clock: 1 s of start-up before the first cycle, then 40 us per cycle,
+    # then 5 s idle after the last: the figure is the 40 us, neither start-up nor idle.
+    cpu = [1_000_000_000]
+    monkeypatch.setattr(timing.time, "process_time_ns", lambda: cpu[0])
+    stats = timing.LoopStats(0.0005)
+    every = timing.LoopStats.CPU_EVERY
+    for _ in range(every - 1):
+        stats.cycle()
+        cpu[0] += 40_000
+    assert math.isnan(stats.fields()["process_cpu_per_cycle_us"])  # too few cycles yet
+    for _ in range(3 * every + 7):
+        stats.cycle()
+        cpu[0] += 40_000
+    cpu[0] += 5_000_000_000
+    assert stats.fields()["process_cpu_per_cycle_us"] == pytest.approx(40.0)

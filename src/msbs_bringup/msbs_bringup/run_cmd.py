@@ -372,6 +372,7 @@ def _node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
             "safe_cycles", "scheduling", "cpu_dma_latency", "jitter_p99_us", "jitter_max_us",
             "malformed_messages", "step", "sample", "lockstep_resends", "monitor_waits",
             "resent_outputs", "joined_late", "joined_at_step", "rejoin_resets",
+            "process_cpu_per_cycle_us",
             # the balance's quality
             "withheld_readings", "lost_samples", "unbridged_gaps", "noise_pct_fs")
     out = {}

@@ -12,11 +12,19 @@ from collections.abc import Callable
 
 class LoopStats:
     """Cycle count, rates, deadline misses (in real time, a cycle that starts more than
-    1.5 periods after the previous one; lockstep has no deadlines) and, in real time, the
-    jitter of the cycle interval (|interval - period|)."""
+    1.5 periods after the previous one; lockstep has no deadlines), in real time the
+    jitter of the cycle interval (|interval - period|), and the CPU time the whole process
+    (every thread: the executor's, the middleware's) spent per cycle.
+
+    The CPU figure runs from the first cycle to the latest of every CPU_EVERY-th cycle, so
+    neither the start-up (imports, discovery) nor the idle time after the run counts; the
+    process clock is a system call, so it is read once per CPU_EVERY cycles only."""
+
+    CPU_EVERY = 256  # cycles (0.128 s at 2 kHz) between two reads of the process clock
 
     __slots__ = ("period_ns", "late_ns", "cycles", "misses", "last_ns", "first_ns",
-                 "window_cycles", "window_start", "jitter")
+                 "window_cycles", "window_start", "jitter", "cpu_first_ns", "cpu_ns",
+                 "cpu_cycles")
 
     def __init__(self, period_s: float, deadlines: bool = True) -> None:
         self.period_ns = int(period_s * 1e9)
@@ -28,6 +36,9 @@ class LoopStats:
         self.window_cycles = 0
         self.window_start = time.monotonic()
         self.jitter = Latency() if deadlines else None
+        self.cpu_first_ns = 0  # process CPU time at the first cycle
+        self.cpu_ns = 0  # ... and at the latest CPU_EVERY-th cycle, and the cycles then
+        self.cpu_cycles = 0
 
     def cycle(self) -> None:
         now = time.monotonic_ns()
@@ -39,8 +50,12 @@ class LoopStats:
                 self.jitter.add(abs(interval - self.period_ns))
         else:
             self.first_ns = now
+            self.cpu_first_ns = time.process_time_ns()
         self.last_ns = now
         self.cycles += 1
+        if not self.cycles % self.CPU_EVERY:
+            self.cpu_ns = time.process_time_ns()
+            self.cpu_cycles = self.cycles
 
     def rate(self) -> float:
         """Cycles per second since the last call (the diagnostics window)."""
@@ -56,9 +71,16 @@ class LoopStats:
         span = (self.last_ns - self.first_ns) * 1e-9
         return (self.cycles - 1) / span if span > 0.0 else 0.0
 
+    def cpu_per_cycle_us(self) -> float:
+        """Process CPU time per cycle [us] since the first cycle (NaN before CPU_EVERY)."""
+        if self.cpu_cycles < 2:
+            return math.nan
+        return (self.cpu_ns - self.cpu_first_ns) / (self.cpu_cycles - 1) / 1e3
+
     def fields(self) -> dict[str, object]:
         out: dict[str, object] = {"rate_hz": self.rate(), "mean_rate_hz": self.mean_rate(),
-                                  "cycles": self.cycles, "deadline_misses": self.misses}
+                                  "cycles": self.cycles, "deadline_misses": self.misses,
+                                  "process_cpu_per_cycle_us": self.cpu_per_cycle_us()}
         if self.jitter is not None:
             out["jitter_p99_us"] = self.jitter.percentile_us(99.0)
             out["jitter_max_us"] = self.jitter.max_ns / 1e3 if self.jitter.n else math.nan
