@@ -22,7 +22,7 @@ def run(kind: str, seconds: float) -> dict[str, object]:
 
     from msbs_bringup.run_cmd import node_classes, node_parameters
     from msbs_bringup.simulator import settings
-    from msbs_plant import graph
+    import msbs_graph as graph
 
     context = Context()
     rclpy.init(context=context)

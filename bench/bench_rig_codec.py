@@ -9,7 +9,7 @@ round of each (interleaved, so a load spike on a shared machine hits all alike):
   state copied per datagram), HMAC-SHA256 (hmac.digest, and with precomputed pads), and
   zlib.crc32 (what version 1 checked);
 - with `--baseline FILE` (a version 1 rig_protocol.py, e.g.
-  `git show <commit>:src/msbs_plant/msbs_plant/rig_protocol.py > /tmp/rp1.py`): its
+  `git show <commit>:src/msbs_plant/msbs_rig/protocol.py > /tmp/rp1.py`): its
   decode and encode on the same machine in the same run, for the before/after ratio.
 
 Prints microseconds per datagram, ratios, and the share of one 500 us control period the
@@ -33,8 +33,8 @@ from types import ModuleType
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import write  # noqa: E402
 
-from msbs_plant import rig_protocol as rp  # noqa: E402
-from msbs_plant import rig_session as rs  # noqa: E402
+from msbs_rig import protocol as rp  # noqa: E402
+from msbs_rig import session as rs  # noqa: E402
 
 PERIOD_US = 500.0
 

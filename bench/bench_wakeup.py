@@ -1,7 +1,7 @@
 """The machine's own floor for a 2 kHz loop, as cyclictest measures it: one thread that
 sleeps to absolute 500 us deadlines and records how late it wakes, with normal scheduling,
 under SCHED_FIFO, and under SCHED_FIFO with /dev/cpu_dma_latency held at 0 (idle CPUs
-poll; msbs_plant.realtime.hold_cpu_latency), as far as this process may; no ROS, no
+poll; msbs_core.realtime.hold_cpu_latency), as far as this process may; no ROS, no
 Python work in the loop.
 
 Every figure of the ROS graph sits on top of this: a loop whose work plus wake-up must fit
@@ -53,7 +53,7 @@ def main() -> None:
     n = round(args.seconds * 1e9 / PERIOD_NS)
     results: dict[str, object] = {}
     print(f"wake-up latency at 2 kHz, {n} wakes per policy (no ROS)")
-    from msbs_plant import realtime
+    from msbs_core import realtime
 
     for policy in ("other", "fifo", "fifo + cpu_dma_latency 0"):
         if policy == "fifo":

@@ -13,7 +13,7 @@ import pytest
 import rclpy  # noqa: F401 - the node tests need it; a missing rclpy fails, never skips
 from msbs_bringup.cli import main
 from msbs_bringup.simulator import MAX_DURATION_S
-from msbs_plant.params import ParamError
+from msbs_core.params import ParamError
 
 
 @pytest.mark.parametrize("argv,words", [

@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from msbs_plant.graph import overrides
-from msbs_plant.params import ParamError
+from msbs_graph.parameters import overrides
+from msbs_core.params import ParamError
 
 
 def test_readings_from_estimates(ros_context: Any, ros_executor: Any, make_node: Any,
@@ -17,7 +17,8 @@ def test_readings_from_estimates(ros_context: Any, ros_executor: Any, make_node:
     from geometry_msgs.msg import WrenchStamped
     from msbs_balance.balance_node import WRENCH, BalanceNode
     from msbs_interfaces.msg import DisturbanceEstimate
-    from msbs_plant.graph import ESTIMATE, publisher_qos
+    from msbs_core.topics import ESTIMATE
+    from msbs_graph.qos import publisher_qos
 
     node = BalanceNode(context=ros_context, parameter_overrides=overrides(
         {"output_rate": 500.0, "bandwidth": 100.0, "niceness": 0}))

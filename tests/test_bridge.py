@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import msbs_plant
+import msbs_rig
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from hypothesis import given, settings
@@ -34,16 +34,17 @@ from msbs_controller.controller_node import ControllerNode
 from msbs_estimator.estimator_node import EstimatorNode
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement, \
     SafetyState
-from msbs_plant import rig_protocol as rp
-from msbs_plant.bridge_node import BridgeNode
-from msbs_plant.graph import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE, make_executor, \
-    overrides
-from msbs_plant.params import ParamError
+from msbs_rig import protocol as rp
+from msbs_rig.bridge_node import BridgeNode
+from msbs_core.topics import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE
+from msbs_graph.process import make_executor
+from msbs_graph.parameters import overrides
+from msbs_core.params import ParamError
 from msbs_plant.plant import Plant
-from msbs_plant.rig_emulator import TABLE as RIG_TABLE
-from msbs_plant.rig_emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
-from msbs_plant.rig_link import DROP_REASONS, LinkState
-from msbs_plant.safety import SAFETY, safety_qos
+from msbs_rig.emulator import TABLE as RIG_TABLE
+from msbs_rig.emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
+from msbs_rig.link import DROP_REASONS, LinkState
+from msbs_graph.safety import SAFETY, safety_qos
 from msbs_plant.sensors import CcdSensor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -664,14 +665,14 @@ def test_a_rig_step_of_all_ones_cannot_break_the_estop(
 
 
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(
-    [str(Path(msbs_plant.__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")])}
+    [str(Path(msbs_rig.__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")])}
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_process_sends_zero_volt_and_exits_cleanly_on_signal(sig: signal.Signals,
                                                              fake_rig: FakeRig) -> None:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "msbs_plant.bridge_node", "--ros-args", "-p", "bind_port:=0",
+        [sys.executable, "-m", "msbs_rig.bridge_node", "--ros-args", "-p", "bind_port:=0",
          "-p", f"rig_port:={fake_rig.port}", "-p", "sample_timeout:=5.0",
          "-p", f"key_file:={KEY_FILE}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)

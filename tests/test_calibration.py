@@ -6,11 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from msbs_plant.calibration import CalibrationError, force_law, load, save
-from msbs_plant.force import ForceLaw
+from msbs_core.calibration import CalibrationError, force_law, load, save
+from msbs_core.force import ForceLaw
 
 from msbs_bringup.calibrate_cmd import simulated_points
-from msbs_plant.calibration import fit_points as fit
+from msbs_core.calibration import fit_points as fit
 from msbs_bringup.simulator import settings, simulate
 
 
@@ -64,7 +64,7 @@ def test_wrong_or_missing_files_are_refused_by_name(tmp_path: Path) -> None:
 
 
 def test_calibration_from_a_recorded_run_and_its_loads_yaml(tmp_path: Path) -> None:
-    from msbs_plant.params import ParamError
+    from msbs_core.params import ParamError
     from simbag import write_sim_bag
 
     from msbs_bringup.calibrate_cmd import bag_points

@@ -24,7 +24,8 @@ from msbs_controller.controller_node import ControllerNode
 from msbs_estimator.estimator_node import EstimatorNode
 from msbs_estimator.estimators import make_estimator
 from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
-from msbs_plant import graph, topics
+import msbs_graph as graph
+from msbs_core import topics
 from msbs_plant.plant_node import PlantNode
 from msbs_bringup.simulator import settings, simulate
 from test_nodes import Graph, executor, make_graph  # noqa: F401 - fixtures

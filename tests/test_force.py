@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from msbs_plant.force import ForceLaw
-from msbs_plant.params import PLANT_PARAMS
+from msbs_core.force import ForceLaw
+from msbs_core.params import PLANT_PARAMS
 
 TABLE_1 = {10: 0.42, 20: 0.78, 30: 1.1, 40: 1.48, 50: 2.1}  # current [A] -> force [N]
 

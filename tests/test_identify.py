@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from msbs_plant.force import ForceLaw
-from msbs_plant.params import ParamError
+from msbs_core.force import ForceLaw
+from msbs_core.params import ParamError
 
 from msbs_bringup.identify import fit_rod, propose_gains
 from msbs_bringup.identify_cmd import identify, sim_data

@@ -1,4 +1,4 @@
-"""The lockstep protocol (msbs_plant.lockstep) without ROS: every delivery order of the
+"""The lockstep protocol (msbs_core.lockstep) without ROS: every delivery order of the
 first steps, random reordering, loss, duplication and restarts, against simulate().
 
 A small in-memory network stands in for DDS: each publish puts one message per reader
@@ -22,7 +22,7 @@ from msbs_bringup.simulator import settings, simulate
 from msbs_controller.dfcf import DfcfController
 from msbs_estimator.estimators import make_estimator
 from msbs_plant.disturbance import make_profile
-from msbs_plant.lockstep import COMPUTE, REPUBLISH, RESET, Sequencer, Stepper
+from msbs_core.lockstep import COMPUTE, REPUBLISH, RESET, Sequencer, Stepper
 from msbs_plant.plant import Plant
 from msbs_plant.sensors import CcdSensor, CurrentSensor
 

@@ -18,7 +18,7 @@ from msbs_controller import loop_check
 from msbs_controller.loop_check import CONTROLLER, ESTIMATOR, PLANT, LoopCheck, LoopGuard
 from msbs_controller.params import CONTROLLER_PARAMS
 from msbs_estimator.params import ESTIMATOR_PARAMS
-from msbs_plant.params import LOOP_PARAMS, PLANT_PARAMS, ParamError
+from msbs_core.params import LOOP_PARAMS, PLANT_PARAMS, ParamError
 
 
 def values(preset: str, controller: str, table: Any, **over: object) -> dict[str, Any]:
@@ -126,7 +126,7 @@ def _spin_until(executor: Any, predicate: Callable[[], bool], timeout_s: float =
 
 @pytest.fixture
 def nodes(ros_context: Any) -> Any:
-    from msbs_plant import graph
+    import msbs_graph as graph
 
     executor = graph.make_executor("events", ros_context)
     made: list[Any] = []
@@ -148,7 +148,7 @@ def nodes(ros_context: Any) -> Any:
 def test_the_estimator_refuses_changes_that_make_the_loop_unstable(nodes: Any) -> None:
     from msbs_controller.controller_node import ControllerNode
     from msbs_estimator.estimator_node import EstimatorNode
-    from msbs_plant.graph import Parameter
+    from rclpy.parameter import Parameter
 
     executor, build = nodes
     est = build(EstimatorNode)
@@ -193,7 +193,8 @@ def test_the_leso_graph_starts_without_an_instability_warning(nodes: Any) -> Non
 def test_the_estimator_does_not_pair_a_position_with_a_stale_current(nodes: Any) -> None:
     from msbs_estimator.estimator_node import EstimatorNode
     from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
-    from msbs_plant import graph
+    import msbs_graph as graph
+    from msbs_core import topics
     from rclpy.node import Node
 
     executor, build = nodes
@@ -202,10 +203,10 @@ def test_the_estimator_does_not_pair_a_position_with_a_stale_current(nodes: Any)
     executor.add_node(feeder)
     try:
         qos = graph.publisher_qos()
-        pos_pub = feeder.create_publisher(PositionMeasurement, graph.POSITION, qos)
-        cur_pub = feeder.create_publisher(CoilCurrent, graph.CURRENT, qos)
+        pos_pub = feeder.create_publisher(PositionMeasurement, topics.POSITION, qos)
+        cur_pub = feeder.create_publisher(CoilCurrent, topics.CURRENT, qos)
         got: list[Any] = []
-        feeder.create_subscription(DisturbanceEstimate, graph.ESTIMATE, got.append,
+        feeder.create_subscription(DisturbanceEstimate, topics.ESTIMATE, got.append,
                                    graph.input_qos(lockstep=True))
         assert _spin_until(executor, lambda: pos_pub.get_subscription_count() >= 1
                            and cur_pub.get_subscription_count() >= 1

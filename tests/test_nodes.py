@@ -24,8 +24,10 @@ from msbs_bringup.run_cmd import Monitor, node_classes, node_parameters  # noqa:
 from msbs_bringup.simulator import settings, simulate  # noqa: E402
 from msbs_controller.dfcf import STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK, \
     STATUS_STALE_INPUT  # noqa: E402
-from msbs_plant import graph  # noqa: E402
-from msbs_plant.params import PRESETS  # noqa: E402
+import msbs_graph as graph  # noqa: E402
+from rclpy.parameter import Parameter
+from msbs_core import topics
+from msbs_core.params import PRESETS  # noqa: E402
 from msbs_interfaces.msg import CoilCommand  # noqa: E402
 
 DT = 0.0005
@@ -126,7 +128,7 @@ def test_k_m_change_mid_run_changes_the_behaviour(make_graph: Callable[..., Grap
     g = make_graph(values, lockstep=True, duration=2.0)
     g.run_to(2400)  # square on since 1.0 s
     ctl = g.nodes["controller"]
-    result = ctl.set_parameters([graph.Parameter("k_m", value=0.0)])[0]
+    result = ctl.set_parameters([Parameter("k_m", value=0.0)])[0]
     assert result.successful, result.reason
     changed_at = g.monitor.last_step
     g.run_to(3999)
@@ -156,7 +158,7 @@ def _set_remote(g: Graph, name: str, value: object) -> Any:
     """Set a controller parameter through its parameter service (what ros2 param set does)."""
     client = _param_client(g.nodes["controller"])
     assert g.spin_until(lambda: client.services_are_ready(), 10.0)
-    future = client.set_parameters([graph.Parameter(name, value=value)])
+    future = client.set_parameters([Parameter(name, value=value)])
     assert g.spin_until(future.done, 10.0)
     return future.result().results[0]
 
@@ -200,11 +202,11 @@ def test_plant_and_estimator_parameters_apply_at_run_time(
     g = make_graph(settings("paper-sim", "none", "dfcf"), lockstep=True, duration=1.0)
     g.run_to(200)
     plant, est = g.nodes["plant"], g.nodes["disturbance_estimator"]
-    assert plant.set_parameters([graph.Parameter("disturbance", value="step")])[0].successful
+    assert plant.set_parameters([Parameter("disturbance", value="step")])[0].successful
     assert plant.profile(5.0) == pytest.approx(0.3)
-    r = est.set_parameters([graph.Parameter("r0", value=5000.0)])[0]
+    r = est.set_parameters([Parameter("r0", value=5000.0)])[0]
     assert r.successful and est.est.td.r0 == 5000.0
-    bad = plant.set_parameters([graph.Parameter("control_period", value=0.001)])[0]
+    bad = plant.set_parameters([Parameter("control_period", value=0.001)])[0]
     assert not bad.successful  # the period is fixed at start-up
     g.run_to(1999)
     assert plant.plant.in_gap
@@ -231,10 +233,10 @@ class Harness:
             {"preset": "paper-sim", **params}))
         self.node = Node("safety_harness", context=context)
         qos = graph.publisher_qos()
-        self.pos_pub = self.node.create_publisher(PositionMeasurement, graph.POSITION, qos)
-        self.cur_pub = self.node.create_publisher(CoilCurrent, graph.CURRENT, qos)
+        self.pos_pub = self.node.create_publisher(PositionMeasurement, topics.POSITION, qos)
+        self.cur_pub = self.node.create_publisher(CoilCurrent, topics.CURRENT, qos)
         self.commands: list[Any] = []
-        self.node.create_subscription(CoilCommand, graph.COMMAND, self.commands.append,
+        self.node.create_subscription(CoilCommand, topics.COMMAND, self.commands.append,
                                       graph.input_qos(lockstep=True))
         self.pos = PositionMeasurement()
         self.cur = CoilCurrent()
@@ -385,7 +387,7 @@ def test_the_voltage_never_exceeds_u_max(harness: Callable[..., Harness]) -> Non
 
 def test_unstable_start_up_parameters_are_refused(ros_context: Any) -> None:
     from msbs_controller.controller_node import ControllerNode
-    from msbs_plant.params import ParamError
+    from msbs_core.params import ParamError
 
     # The PID alone is unstable without k_d: refused in the constructor (exit 2 in a
     # process, see test_a_node_with_unstable_start_up_values_exits_2).
@@ -449,7 +451,7 @@ def _estimate(h: Harness, k: int, f: float, valid: bool = True) -> None:
     from msbs_interfaces.msg import DisturbanceEstimate
 
     if not hasattr(h, "est_pub"):
-        h.est_pub = h.node.create_publisher(DisturbanceEstimate, graph.ESTIMATE,
+        h.est_pub = h.node.create_publisher(DisturbanceEstimate, topics.ESTIMATE,
                                             graph.publisher_qos())
         assert h.spin_until(lambda: h.est_pub.get_subscription_count() >= 1)
     h.est_pub.publish(DisturbanceEstimate(sample_index=k, estimator="td",
@@ -460,7 +462,7 @@ def _estimate(h: Harness, k: int, f: float, valid: bool = True) -> None:
 def _report_estimator(h: Harness) -> None:
     """What a disturbance_estimator at the preset's values reports (loop_values)."""
     from msbs_estimator.params import ESTIMATOR_PARAMS
-    from msbs_plant.loop_values import LoopValues
+    from msbs_graph.loop_values import LoopValues
 
     lv = LoopValues(h.node, "disturbance_estimator", None)
     lv.publish({**ESTIMATOR_PARAMS.defaults("paper-sim"), "control_period": 0.01, "h": 0.01})

@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from msbs_plant.force import ForceLaw
-from msbs_plant.params import PLANT_PARAMS
+from msbs_core.force import ForceLaw
+from msbs_core.params import PLANT_PARAMS
 from msbs_plant.plant import Plant
 from scipy.integrate import solve_ivp
 

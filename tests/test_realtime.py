@@ -1,4 +1,4 @@
-"""Real-time scheduling (msbs_plant.realtime), the loop-latency histogram, the receive
+"""Real-time scheduling (msbs_core.realtime), the loop-latency histogram, the receive
 time of a polled input, the `thread_priority` / `lock_memory` node parameters and the
 controller watchdog that must not fire on a timer event racing a sample.
 
@@ -25,8 +25,13 @@ import pytest
 
 import rclpy  # noqa: F401 - the node tests need it; a missing rclpy fails, never skips
 
-from msbs_plant import graph, realtime, timing  # noqa: E402
-from msbs_plant.params import ParamError  # noqa: E402
+import msbs_graph as graph  # noqa: E402
+
+from rclpy.parameter import Parameter
+
+from msbs_core import topics
+from msbs_core import realtime, timing  # noqa: E402
+from msbs_core.params import ParamError  # noqa: E402
 
 PRIORITY = 10
 
@@ -436,7 +441,7 @@ def test_polled_take_records_when_dds_received_the_message(
 
 def _loop_node_classes() -> dict[str, type]:
     from msbs_bringup.run_cmd import node_classes
-    from msbs_plant.bridge_node import BridgeNode
+    from msbs_rig.bridge_node import BridgeNode
 
     return {**node_classes(), "hardware_bridge": BridgeNode}
 
@@ -477,13 +482,13 @@ def test_thread_priority_and_lock_memory_are_read_only_and_reported(
             and d.integer_range[0].to_value == 99
         assert node.describe_parameter("lock_memory").read_only
         for p, v in (("thread_priority", 10), ("lock_memory", True)):
-            r = node.set_parameters([graph.Parameter(p, value=v)])[0]
+            r = node.set_parameters([Parameter(p, value=v)])[0]
             assert not r.successful and "read-only" in r.reason.lower(), (p, r.reason)
         assert node.values["thread_priority"] == 0 and node.values["lock_memory"] is False
 
         got: list[dict[str, str]] = []
         make_node("diag_listener").create_subscription(
-            DiagnosticArray, graph.DIAGNOSTICS,
+            DiagnosticArray, topics.DIAGNOSTICS,
             lambda m: got.extend({kv.key: kv.value for kv in s.values}
                                  for s in m.status if s.name == name), 10)
         graph.configure_process([node])  # priority 0, no locking: nothing to change
@@ -553,10 +558,10 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
     feeder = Node("watchdog_feeder", context=ros_context)
     try:
         qos = graph.publisher_qos()
-        pos_pub = feeder.create_publisher(PositionMeasurement, graph.POSITION, qos)
-        cur_pub = feeder.create_publisher(CoilCurrent, graph.CURRENT, qos)
+        pos_pub = feeder.create_publisher(PositionMeasurement, topics.POSITION, qos)
+        cur_pub = feeder.create_publisher(CoilCurrent, topics.CURRENT, qos)
         commands: list[Any] = []
-        feeder.create_subscription(CoilCommand, graph.COMMAND, commands.append,
+        feeder.create_subscription(CoilCommand, topics.COMMAND, commands.append,
                                    graph.input_qos(lockstep=True))
         executor.add_node(ctl)
         executor.add_node(feeder)

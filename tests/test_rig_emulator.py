@@ -16,15 +16,15 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import msbs_plant
+import msbs_rig
 import pytest
-from msbs_plant import rig_protocol as rp
-from msbs_plant import rig_session as rs
+from msbs_rig import protocol as rp
+from msbs_rig import session as rs
 from msbs_plant.disturbance import make_profile
-from msbs_plant.force import ForceLaw
+from msbs_core.force import ForceLaw
 from msbs_plant.plant import Plant
-from msbs_plant.rig_emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
-from msbs_plant.rig_link import DROP_REASONS, LinkConfig, LinkState, RigLink
+from msbs_rig.emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
+from msbs_rig.link import DROP_REASONS, LinkConfig, LinkState, RigLink
 from msbs_plant.sensors import CcdSensor, CurrentSensor
 from test_rig_protocol import KEY, KEYS, OTHER_KEYS, RATE
 
@@ -436,11 +436,11 @@ def test_fault_settings_are_validated() -> None:
 
 # -- command line ---------------------------------------------------------------------------
 def emulator_cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "msbs_plant.rig_emulator", *args]
+    return [sys.executable, "-m", "msbs_rig.emulator", *args]
 
 
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(
-    [str(Path(msbs_plant.__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")])}
+    [str(Path(msbs_rig.__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")])}
 
 
 def cli(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:

@@ -10,9 +10,9 @@ from collections.abc import Iterator
 
 import pytest
 from hypothesis import given, settings
-from msbs_plant import rig_protocol as rp
-from msbs_plant import rig_session as rs
-from msbs_plant.rig_link import DROP_REASONS, LinkConfig, LinkState, RigLink
+from msbs_rig import protocol as rp
+from msbs_rig import session as rs
+from msbs_rig.link import DROP_REASONS, LinkConfig, LinkState, RigLink
 from test_rig_protocol import KEYS, OTHER_KEYS, RATE, Mutations, mutants, mutations
 
 MS = 1_000_000

@@ -13,8 +13,8 @@ from typing import NamedTuple
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from msbs_plant import rig_protocol as rp
-from msbs_plant.params import PLANT_PARAMS
+from msbs_rig import protocol as rp
+from msbs_core.params import PLANT_PARAMS
 
 # One pre-shared key for the rig tests (test_rig_link, test_rig_emulator and test_bridge
 # import these), a second one as the attacker's, and a session between two nonces.

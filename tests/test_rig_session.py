@@ -9,8 +9,8 @@ import time
 from collections import Counter
 
 import pytest
-from msbs_plant import rig_protocol as rp
-from msbs_plant import rig_session as rs
+from msbs_rig import protocol as rp
+from msbs_rig import session as rs
 from test_rig_protocol import KEYS, OTHER_KEYS, RATE
 
 HOST, RIG = 0x2222, 0x1111

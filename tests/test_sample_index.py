@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from msbs_plant.sample_index import ACCEPT, DUPLICATE, MAX_INDEX, REJECT, RESYNC, IndexGate, \
-    jump_bound
+from msbs_core.sample_index import (ACCEPT, DUPLICATE, MAX_INDEX, REJECT, RESYNC, IndexGate,
+                                    jump_bound)
 
 
 def offer_all(gate: IndexGate, ks: list[int]) -> list[str]:

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 from msbs_plant.disturbance import SCENARIOS, make_profile
-from msbs_plant.params import DISTURBANCE_PARAMS, SENSOR_PARAMS
+from msbs_core.params import DISTURBANCE_PARAMS, SENSOR_PARAMS
 from msbs_plant.sensors import CcdSensor, CurrentSensor
 
 

@@ -1,4 +1,4 @@
-"""msbs_plant.wire: the CDR codec of the loop messages against rclpy.serialization.
+"""msbs_graph.wire: the CDR codec of the loop messages against rclpy.serialization.
 
 Every msbs_interfaces message (discovered from src/msbs_interfaces/msg/*.msg, so a new one
 is covered without editing this file) and a set of standard messages made of primitives,
@@ -31,8 +31,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 
-from msbs_plant import graph
-from msbs_plant.wire import Codec, WireError, codec
+import msbs_graph as graph
+from msbs_graph.wire import Codec, WireError, codec
 
 MSG_DIR = Path(__file__).resolve().parent.parent / "src" / "msbs_interfaces" / "msg"
 MSBS_TYPES = sorted(f"msbs_interfaces/{p.stem}" for p in MSG_DIR.glob("*.msg"))

@@ -24,11 +24,13 @@ from conftest import WORKSPACE
 
 SRC = WORKSPACE / "src"
 INSTALL = WORKSPACE / "install"
-PACKAGES = ["msbs_interfaces", "msbs_plant", "msbs_estimator", "msbs_controller", "msbs_bringup"]
+PACKAGES = ["msbs_interfaces", "msbs_core", "msbs_graph", "msbs_plant", "msbs_rig",
+            "msbs_estimator", "msbs_controller", "msbs_balance", "msbs_bringup"]
 PYTHON_PACKAGES = PACKAGES[1:]
 # The executables other packages, launch files and the README rely on.
 REQUIRED_EXECUTABLES = {
-    "msbs_plant": {"plant_sim", "ccd_sensor", "hardware_bridge", "rig_emulator"},
+    "msbs_plant": {"plant_sim", "ccd_sensor"},
+    "msbs_rig": {"hardware_bridge", "rig_emulator"},
     "msbs_estimator": {"disturbance_estimator"},
     "msbs_controller": {"dfcf_controller"},
     "msbs_bringup": {"msbs", "recorder"},

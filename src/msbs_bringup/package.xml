@@ -13,7 +13,10 @@
   <depend>std_srvs</depend>
   <depend>rosgraph_msgs</depend>
   <depend>msbs_interfaces</depend>
+  <depend>msbs_core</depend>
+  <depend>msbs_graph</depend>
   <depend>msbs_plant</depend>
+  <depend>msbs_rig</depend>
   <depend>msbs_estimator</depend>
   <depend>msbs_controller</depend>
   <depend>msbs_balance</depend>

@@ -12,7 +12,8 @@
   <depend>diagnostic_msgs</depend>
   <depend>std_srvs</depend>
   <depend>msbs_interfaces</depend>
-  <depend>msbs_plant</depend>
+  <depend>msbs_core</depend>
+  <depend>msbs_graph</depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

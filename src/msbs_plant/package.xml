@@ -3,16 +3,17 @@
 <package format="3">
   <name>msbs_plant</name>
   <version>0.1.0</version>
-  <description>Plant of the MSBS axial axis: coil and rod simulator, CCD sensor model, hardware bridge and rig emulator.</description>
+  <description>Plant of the MSBS axial axis: coil and rod simulator, sensor models, disturbance profiles, and their nodes plant_sim and ccd_sensor.</description>
   <maintainer email="msbs@example.com">msbs maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <depend>rclpy</depend>
   <depend>std_msgs</depend>
   <depend>diagnostic_msgs</depend>
-  <depend>std_srvs</depend>
   <depend>rosgraph_msgs</depend>
   <depend>msbs_interfaces</depend>
+  <depend>msbs_core</depend>
+  <depend>msbs_graph</depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
 

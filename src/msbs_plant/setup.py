@@ -18,16 +18,14 @@ setup(
     maintainer="msbs maintainers",
     maintainer_email="msbs@example.com",
     description=(
-        "Plant of the MSBS axial axis: coil and rod simulator, CCD sensor model, hardware "
-        "bridge and rig emulator."
+        "Plant of the MSBS axial axis: coil and rod simulator, sensor models, disturbance "
+        "profiles, and their nodes plant_sim and ccd_sensor."
     ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "plant_sim = msbs_plant.plant_node:main",
             "ccd_sensor = msbs_plant.ccd_node:main",
-            "hardware_bridge = msbs_plant.bridge_node:main",
-            "rig_emulator = msbs_plant.rig_emulator:main",
         ],
     },
 )

@@ -29,8 +29,8 @@ from functools import cached_property
 
 import numpy as np
 
-from msbs_plant.calibration import Calibration, load
-from msbs_plant.params import ParamError
+from msbs_core.calibration import Calibration, load
+from msbs_core.params import ParamError
 
 
 @dataclass(frozen=True)

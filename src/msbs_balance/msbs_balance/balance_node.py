@@ -25,10 +25,13 @@ import os
 
 from diagnostic_msgs.msg import DiagnosticArray
 from msbs_interfaces.msg import DisturbanceEstimate
-from msbs_plant import wire
-from msbs_plant.graph import DIAGNOSTICS, ESTIMATE, GRAPH_PARAMS, OK, PUBLISH_DEPTH, WARN, \
-    LoopNode, diagnostics_qos, main_for
-from msbs_plant.params import ParamError, ParamTable, Value
+from msbs_graph import wire
+from msbs_core.topics import DIAGNOSTICS, ESTIMATE
+from msbs_graph.parameters import GRAPH_PARAMS
+from msbs_graph.loop_node import OK, WARN, LoopNode
+from msbs_graph.qos import PUBLISH_DEPTH, diagnostics_qos
+from msbs_graph.process import main_for
+from msbs_core.params import ParamError, ParamTable, Value
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from msbs_balance.balance import Balance

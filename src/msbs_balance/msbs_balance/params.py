@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from msbs_plant.params import CALIBRATION_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
+from msbs_core.params import CALIBRATION_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
 
 BALANCE_PARAMS = ParamTable((
     spec("method", "", "inverse", None, None,

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from msbs_controller.oracle import ORACLE
-from msbs_plant.params import PRESETS, ParamError, parse_assignment
+from msbs_core.params import PRESETS, ParamError, parse_assignment
 
 from msbs_bringup.frequency import Point, log_frequencies, measure
 from msbs_bringup.simulator import SIM_CONTROLLERS

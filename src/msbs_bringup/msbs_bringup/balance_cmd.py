@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from msbs_plant.params import PRESETS, parse_assignment
+from msbs_core.params import PRESETS, parse_assignment
 
 from msbs_bringup.balance_accuracy import LOADS, format_rows, table
 

@@ -7,7 +7,7 @@ import argparse
 import importlib
 import sys
 
-from msbs_plant.params import ParamError
+from msbs_core.params import ParamError
 
 # Subcommand name -> module with HELP, add_arguments(parser) and run(args) -> exit code
 # (and optionally EPILOG, the help's closing text).

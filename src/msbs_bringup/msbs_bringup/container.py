@@ -23,7 +23,7 @@ NODE_NAMES = tuple(name for _pkg, _exe, name, _target in NODES)
 
 
 def main(args: list[str] | None = None) -> int:
-    from msbs_plant.graph import spin_nodes
+    from msbs_graph.process import spin_nodes
 
     from msbs_bringup.run_cmd import node_classes
 

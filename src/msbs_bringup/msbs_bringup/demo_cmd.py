@@ -120,7 +120,7 @@ def figures(runs: dict[str, Run], out: Path) -> list[Path]:
 def model_overrides(case: Case) -> dict[str, str]:
     """The case's --set values that the offline model takes (node-only ones, such as
     allow_unstable, are the graph's)."""
-    from msbs_plant.params import parse_assignment
+    from msbs_core.params import parse_assignment
 
     from msbs_bringup.simulator import ALL_PARAMS
 

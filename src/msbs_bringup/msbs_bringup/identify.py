@@ -28,8 +28,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from msbs_plant.force import ForceLaw
-from msbs_plant.params import ParamError
+from msbs_core.force import ForceLaw
+from msbs_core.params import ParamError
 
 Z95 = 1.959964
 

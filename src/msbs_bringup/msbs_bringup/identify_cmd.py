@@ -20,7 +20,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
-from msbs_plant.params import PRESETS, ParamError, parse_assignment
+from msbs_core.params import PRESETS, ParamError, parse_assignment
 
 from msbs_bringup.identify import Estimate, fit_coil, fit_rod, propose_gains
 from msbs_bringup.simulator import settings, simulate

@@ -22,7 +22,7 @@ import numpy as np
 from msbs_controller.dfcf import DfcfController
 from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
 from msbs_estimator.estimators import make_estimator
-from msbs_plant.params import PRESETS, ParamError
+from msbs_core.params import PRESETS, ParamError
 
 from msbs_bringup import bag
 from msbs_bringup.report import COMMAND, ESTIMATE, STATE

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from msbs_controller.params import CONTROLLER_MODES
-from msbs_plant.params import PRESETS, parse_assignment
+from msbs_core.params import PRESETS, parse_assignment
 
 from msbs_bringup import bag
 from msbs_bringup.processes import RunError

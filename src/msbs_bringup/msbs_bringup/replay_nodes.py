@@ -48,7 +48,8 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
     import rclpy
     from msbs_interfaces.msg import (CoilCommand, CoilCurrent, DisturbanceEstimate,
                                      PositionMeasurement)
-    from msbs_plant import graph, wire
+    import msbs_graph as graph
+    from msbs_graph import wire
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from msbs_plant.params import PLANT_PARAMS
+from msbs_core.params import PLANT_PARAMS
 
 from msbs_bringup import bag, bag_meta, metrics
 

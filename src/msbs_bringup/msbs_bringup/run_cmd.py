@@ -27,9 +27,9 @@ from pathlib import Path
 from typing import Any
 
 from msbs_controller.params import CONTROLLER_MODES
-from msbs_plant import topics
+from msbs_core import topics
 from msbs_plant.disturbance import SCENARIOS
-from msbs_plant.params import PRESETS, ParamError, ParamTable, Value, parse_assignment
+from msbs_core.params import PRESETS, ParamError, ParamTable, Value, parse_assignment
 
 from msbs_bringup import choices, domain, metrics
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
@@ -135,7 +135,7 @@ def commands(params: dict[str, dict[str, Value]], compose: str = "none"
     `ros2 run <pkg> <exe> --ros-args -p ...`, several as `ros2 run msbs_bringup
     loop_container --nodes a,b --ros-args -p ...` with the union of their parameters
     (the nodes agree on every name they share)."""
-    from msbs_plant.graph import ros_value
+    from msbs_graph.parameters import ros_value
 
     where = {name: (pkg, exe) for pkg, exe, name, _target in NODES}
     out = []
@@ -217,7 +217,7 @@ class Monitor:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from msbs_interfaces.msg import DisturbanceEstimate, PlantState
-        from msbs_plant import graph
+        import msbs_graph as graph
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         self.node = rclpy.create_node(MONITOR, context=context,
@@ -237,20 +237,20 @@ class Monitor:
         # 2.5 s of samples at 2 kHz between two polls is more than the runner ever waits.
         self._qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                                reliability=ReliabilityPolicy.RELIABLE)
-        self._wanted = [(PlantState, graph.STATE, self._state)]
+        self._wanted = [(PlantState, topics.STATE, self._state)]
         if estimates:
-            self._wanted.append((DisturbanceEstimate, graph.ESTIMATE, self._estimate))
+            self._wanted.append((DisturbanceEstimate, topics.ESTIMATE, self._estimate))
         self.inputs: list[tuple[Any, Any]] = []
-        self.diag_sub = self.node.create_subscription(DiagnosticArray, graph.DIAGNOSTICS,
+        self.diag_sub = self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
                                                       self._diag, graph.diagnostics_qos())
-        from msbs_plant.readiness import Readiness, ReadinessBoard
+        from msbs_graph.readiness import Readiness, ReadinessBoard
 
         self.taken: dict[str, int] = {topic: 0 for _t, topic, _h in self._wanted}
         self.readiness = Readiness(self.node, self.readiness_counts)
         self.board = ReadinessBoard(self.node)
 
     def readiness_counts(self) -> dict[str, int]:
-        """What the plant's start and lockstep pace wait on (msbs_plant.topics): the
+        """What the plant's start and lockstep pace wait on (msbs_core.topics): the
         topics this monitor reads, matched or not yet, and how many it has taken."""
         matched = {sub.sub.topic_name: sub.get_publisher_count() for sub, _h in self.inputs}
         out = {"in:" + t: matched.get(t, 0) for t in self.taken}
@@ -263,7 +263,7 @@ class Monitor:
             # matched here: the plant starts when the state has its monitor subscriber, so
             # no node's report can be lost to discovery that completes late (on a loaded
             # machine the controller's endpoints were found seconds after the others').
-            from msbs_plant import graph
+            import msbs_graph as graph
 
             self.inputs = [(graph.Polled(self.passive, t, topic, self._qos), handle)
                            for t, topic, handle in self._wanted]
@@ -401,7 +401,7 @@ def run(args: argparse.Namespace) -> int:
     model, extra = split_overrides(args)
     values = settings(args.preset, args.scenario, args.controller, model)
     check_arguments(args, values)
-    # Step 0 waits for the runner's monitor, the balance and the recorder (msbs_plant.topics).
+    # Step 0 waits for the runner's monitor, the balance and the recorder (msbs_core.topics).
     extra["wait_for"] = MONITOR + ",balance" + (",recorder" if args.bag else "")
     if args.write_params:
         full = node_parameters(values, {k: v for k, v in extra.items()
@@ -466,7 +466,7 @@ def _run(args: argparse.Namespace, values: dict[str, object],
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
 
-    from msbs_plant.graph import make_executor
+    from msbs_graph.process import make_executor
 
     dt = float(values["control_period"])  # type: ignore[arg-type]
     last_step = round(args.duration / dt) - 1

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from msbs_controller.oracle import ORACLE
 from msbs_plant.disturbance import SCENARIOS
-from msbs_plant.params import PRESETS, ParamError, parse_assignment
+from msbs_core.params import PRESETS, ParamError, parse_assignment
 
 from msbs_bringup import choices, metrics
 from msbs_bringup.metrics import oracle_ratios

@@ -20,8 +20,8 @@ from msbs_controller.stability import spectral_radius
 from msbs_estimator.estimators import make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_plant.disturbance import SCENARIOS, Profile, make_profile
-from msbs_plant.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamError,
-                               ParamTable, check_preset)
+from msbs_core.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamError,
+                              ParamTable, check_preset)
 from msbs_plant.plant import Plant
 from msbs_plant.sensors import CcdSensor, CurrentSensor
 

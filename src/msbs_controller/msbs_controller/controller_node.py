@@ -4,7 +4,7 @@ One command per CCD sample, answering sample k with the coil voltage u(k):
 - real time: computed on arrival of position k with the freshest current and disturbance
   estimate (it never waits for the estimator; that estimate comes from sample k-1, as in
   the offline simulator), so the sensor-to-command path is one hop;
-- lockstep: the inputs go through a Sequencer (msbs_plant.lockstep): command k is
+- lockstep: the inputs go through a Sequencer (msbs_core.lockstep): command k is
   computed once position k, current k and exactly the estimate of sample k-1 are all
   there, strictly in order, so the run is deterministic and equals `msbs sim`; a
   repeated input sends the cached command of its step again (a resend of the plant).
@@ -18,7 +18,7 @@ position sample re-arms, so it costs nothing while samples flow and fires within
 `stale_timeout` periods until samples return. (Lockstep has no stale inputs: the plant
 waits, and reports a timeout.)
 
-Real time, the sample index (msbs_plant.sample_index): a backward jump (a plant or rig
+Real time, the sample index (msbs_core.sample_index): a backward jump (a plant or rig
 restart) is a resync: logged, counted, the loop starts afresh and the sample is
 answered; an index more than one second of samples ahead is invalid (the safe output,
 counted; it never mutes later samples) unless the next sample confirms the jump; a
@@ -42,13 +42,16 @@ from typing import Any
 
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, DisturbanceEstimate, \
     PositionMeasurement, SafetyState
-from msbs_plant.graph import COMMAND, CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK, POSITION, \
-    WARN, LoopNode, main_for, sequence_fields
-from msbs_plant import lockstep, sample_index, wire
-from msbs_plant.loop_values import LoopValues
-from msbs_plant.params import LOOP_PARAMS, MODEL_PARAMS, ParamError, ParamTable, Value
-from msbs_plant.safety import SAFETY, safety_qos
-from msbs_plant.timing import Latency, LoopStats
+from msbs_core.topics import COMMAND, CURRENT, ESTIMATE, POSITION
+from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
+from msbs_graph.parameters import GRAPH_PARAMS
+from msbs_graph.process import main_for
+from msbs_core import lockstep, sample_index
+from msbs_graph import wire
+from msbs_graph.loop_values import LoopValues
+from msbs_core.params import LOOP_PARAMS, MODEL_PARAMS, ParamError, ParamTable, Value
+from msbs_graph.safety import SAFETY, safety_qos
+from msbs_core.timing import Latency, LoopStats
 from std_srvs.srv import Trigger
 
 from msbs_controller.dfcf import (STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK,

@@ -14,8 +14,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from msbs_estimator.filters import LowPass
-from msbs_plant.force import ForceLaw
+from msbs_core.filters import LowPass
+from msbs_core.force import ForceLaw
 
 
 class DoubleLoop:

@@ -2,7 +2,7 @@
 
 The plant, the estimator and the controller each hold their own parameters (the
 estimator's and controller's model of the plant may differ from the plant itself), and
-each publishes them (msbs_plant.loop_values). `LoopCheck` keeps the latest values of
+each publishes them (msbs_graph.loop_values). `LoopCheck` keeps the latest values of
 each block, the preset's defaults standing in for a block that has not reported (the
 rig's plant: no plant node publishes, and the preset describes the rig), and checks a
 would-be set of one node's values against the others' with msbs_controller.stability.
@@ -20,7 +20,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from msbs_estimator.params import ESTIMATOR_PARAMS
-from msbs_plant.params import PLANT_PARAMS, Value
+from msbs_core.params import PLANT_PARAMS, Value
 
 from msbs_controller.params import CONTROLLER_PARAMS
 from msbs_controller.stability import check_loop

@@ -6,7 +6,7 @@ Gains of the `paper-sim` preset are tuned so that the PID baseline reproduces Fi
 
 from __future__ import annotations
 
-from msbs_plant.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
+from msbs_core.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
 
 CONTROLLER_PARAMS = ParamTable((
     spec("target", "m", {"paper-sim": 0.12, "rig": 0.156}, 0.0, 5.0, "target position r"),

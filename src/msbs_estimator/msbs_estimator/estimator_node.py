@@ -4,14 +4,14 @@ Takes each CCD sample y(k) with the coil current I(k) of the same step and publi
 estimate computed from sample k. Real time: triggered by the position sample, with the
 current of that step if it is here (the current is one hop shorter, so it usually is;
 the last few are kept), else the freshest. Lockstep: the positions and currents go
-through a Sequencer (msbs_plant.lockstep): step k is computed once both of step k are
+through a Sequencer (msbs_core.lockstep): step k is computed once both of step k are
 there, strictly in order, whatever order they arrive in; a repeated input sends the
 cached estimate of its step again (a resend of the plant).
 A change of any estimator parameter rebuilds the estimator, which re-primes on the next
 sample (a short transient of f_d_hat).
 
 Real time, the inputs are checked as in the controller: the sample index goes through
-msbs_plant.sample_index (a backward jump is a resync: the estimator starts afresh; an
+msbs_core.sample_index (a backward jump is a resync: the estimator starts afresh; an
 index far ahead is dropped, counted; a duplicate repeats its estimate), and a position
 whose freshest current is `stale_timeout` periods behind it (or ahead: another run's)
 gives an invalid estimate (the estimator holds its state) instead of pairing the two.
@@ -25,12 +25,15 @@ from __future__ import annotations
 from typing import Any
 
 from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
-from msbs_plant import lockstep, sample_index, wire
-from msbs_plant.graph import CURRENT, ERROR, ESTIMATE, GRAPH_PARAMS, OK, POSITION, WARN, \
-    LoopNode, main_for, sequence_fields
-from msbs_plant.loop_values import LoopValues
-from msbs_plant.params import LOOP_PARAMS, ParamError, ParamTable, Value
-from msbs_plant.timing import LoopStats
+from msbs_core import lockstep, sample_index
+from msbs_graph import wire
+from msbs_core.topics import CURRENT, ESTIMATE, POSITION
+from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
+from msbs_graph.parameters import GRAPH_PARAMS
+from msbs_graph.process import main_for
+from msbs_graph.loop_values import LoopValues
+from msbs_core.params import LOOP_PARAMS, ParamError, ParamTable, Value
+from msbs_core.timing import LoopStats
 
 from msbs_estimator.estimators import make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS
@@ -85,7 +88,7 @@ class EstimatorNode(LoopNode):
         self.out = self.outlet(DisturbanceEstimate, ESTIMATE)
         self.seq: lockstep.Sequencer | None = None
         if self.lockstep:
-            # lead 2: the controller needs f_hat(k) only at step k+1 (msbs_plant.lockstep).
+            # lead 2: the controller needs f_hat(k) only at step k+1 (msbs_core.lockstep).
             self.seq = self.sequenced({"position": (PositionMeasurement, POSITION, 0),
                                        "current": (CoilCurrent, CURRENT, 0)}, self.out, lead=2)
         else:

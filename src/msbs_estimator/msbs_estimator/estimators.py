@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from msbs_estimator.filters import LowPass
+from msbs_core.filters import LowPass
 from msbs_estimator.td import TrackingDifferentiator
-from msbs_plant.calibration import force_law
+from msbs_core.calibration import force_law
 
 
 class Estimator:

@@ -5,7 +5,7 @@ free-running timers beat against each other (a sample is taken twice or skipped 
 their phases cross, and the sensor-to-plant delay wanders over a whole period), while
 sampling each published state gives exactly one measurement of x(k) per step k, the
 offline simulator's timing, in real time and lockstep alike. Lockstep: the states go
-through a Sequencer (msbs_plant.lockstep), so a resent or duplicated state gives the
+through a Sequencer (msbs_core.lockstep), so a resent or duplicated state gives the
 cached sample again and never draws the noise twice.
 """
 
@@ -15,12 +15,14 @@ from typing import Any
 
 from msbs_interfaces.msg import PlantState, PositionMeasurement
 
-from msbs_plant import wire
-from msbs_plant.graph import GRAPH_PARAMS, OK, POSITION, STATE, WARN, LoopNode, main_for, \
-    sequence_fields
-from msbs_plant.params import PLANT_PARAMS, SENSOR_PARAMS, ParamTable
+from msbs_graph import wire
+from msbs_graph.parameters import GRAPH_PARAMS
+from msbs_graph.loop_node import OK, WARN, LoopNode, sequence_fields
+from msbs_core.topics import POSITION, STATE
+from msbs_graph.process import main_for
+from msbs_core.params import PLANT_PARAMS, SENSOR_PARAMS, ParamTable
 from msbs_plant.sensors import CcdSensor
-from msbs_plant.timing import LoopStats
+from msbs_core.timing import LoopStats
 
 PACK_POSITION = wire.codec(PositionMeasurement).pack
 CCD_PARAMS = SENSOR_PARAMS.subset(

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from msbs_plant.force import ForceLaw
+from msbs_core.force import ForceLaw
 
 
 class Plant:

@@ -6,7 +6,7 @@ Real time: a steady periodic tick at 1/T_s (timing.Ticker under spin_nodes) step
 plant with whatever command arrived last. Lockstep: the plant publishes /clock and
 advances only when the command answering step k has arrived; if none comes within
 `lockstep_timeout` it sends steps k-1 and k again, which carry every dependency of
-command k (msbs_plant.lockstep explains why that recovers any lost message). The plant
+command k (msbs_core.lockstep explains why that recovers any lost message). The plant
 starts (step 0) only once the whole loop is connected, so no node misses the first step.
 """
 
@@ -19,18 +19,20 @@ from typing import Any
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState
 from rosgraph_msgs.msg import Clock
 
-from msbs_plant import lockstep, topics, wire
+from msbs_core import lockstep, topics
+from msbs_graph import wire
 from msbs_plant.disturbance import make_profile
-from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, GRAPH_PARAMS, OK,
-                              STATE, WARN, LoopNode, main_for)
-from msbs_plant.loop_values import LoopValues
-from msbs_plant.params import (DISTURBANCE_PARAMS, GATE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS,
-                               ParamTable,
-                               spec)
+from msbs_core.topics import CLOCK, COMMAND, CURRENT, STATE
+from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
+from msbs_graph.parameters import GRAPH_PARAMS
+from msbs_graph.process import main_for
+from msbs_graph.loop_values import LoopValues
+from msbs_core.params import (DISTURBANCE_PARAMS, GATE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS,
+                              ParamTable, spec)
 from msbs_plant.plant import Plant
-from msbs_plant.readiness import StartGate
+from msbs_graph.readiness import StartGate
 from msbs_plant.sensors import CurrentSensor
-from msbs_plant.timing import Latency, LoopStats
+from msbs_core.timing import Latency, LoopStats
 
 NODE_PARAMS = ParamTable((
     spec("lockstep_timeout", "s", 0.5, 1e-3, 3600.0,

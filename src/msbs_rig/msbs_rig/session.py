@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import hashlib
 
-from msbs_plant import rig_protocol as rp
+from msbs_rig import protocol as rp
 
 # Verdicts of `Endpoint.receive`; each but ACCEPTED and BOUND is a drop counter's name.
 ACCEPTED = "accepted"

@@ -32,7 +32,7 @@ COMMAND = "/msbs/controller/command"
 DIAGNOSTICS = "/diagnostics"
 CLOCK = "/clock"
 READINESS = "/msbs/graph/readiness"
-# Each loop node's current parameter values, latched (msbs_plant.loop_values).
+# Each loop node's current parameter values, latched (msbs_graph.loop_values).
 LOOP_PARAMETERS = "/msbs/graph/loop_parameters"
 
 LOOP_TOPICS = (STATE, CURRENT, POSITION, ESTIMATE, COMMAND)

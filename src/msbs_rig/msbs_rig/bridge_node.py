@@ -49,18 +49,19 @@ from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMe
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from msbs_plant import rig_protocol as rp
-from msbs_plant import wire
-from msbs_plant.force import ForceLaw
-from msbs_plant.graph import (CLOCK, COMMAND, CURRENT, ERROR, GRAPH_PARAMS, OK,
-                              POSITION, STATE, WARN, LoopNode, main_for)
-from msbs_plant.params import GATE_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamError, ParamSpec, \
-    ParamTable, Value, spec
-from msbs_plant.topics import BRIDGE_LINKS
-from msbs_plant.rig_link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, \
-    LinkState, RigLink
-from msbs_plant.readiness import StartGate
-from msbs_plant.safety import SAFETY, fqn, publisher_problem, safety_qos
+from msbs_rig import protocol as rp
+from msbs_graph import wire
+from msbs_core.force import ForceLaw
+from msbs_core.topics import CLOCK, COMMAND, CURRENT, POSITION, STATE
+from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
+from msbs_graph.parameters import GRAPH_PARAMS
+from msbs_graph.process import main_for
+from msbs_core.params import (GATE_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamError, ParamSpec,
+                              ParamTable, Value, spec)
+from msbs_core.topics import BRIDGE_LINKS
+from msbs_rig.link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, LinkState, RigLink
+from msbs_graph.readiness import StartGate
+from msbs_graph.safety import SAFETY, fqn, publisher_problem, safety_qos
 
 # sample_timeout = 0 picks these: the rig waits for the host in lockstep, so there a late
 # sample means a slow host, not a lost rig; real time gets the 2 control periods.

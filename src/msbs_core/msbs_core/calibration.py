@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from msbs_plant.force import ForceLaw
-from msbs_plant.params import MODEL_PARAMS, ParamError
+from msbs_core.force import ForceLaw
+from msbs_core.params import MODEL_PARAMS, ParamError
 
 FORMAT = "msbs-calibration"
 VERSION = 1

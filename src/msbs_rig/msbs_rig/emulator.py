@@ -40,21 +40,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 
-from msbs_plant import rig_protocol as rp
-from msbs_plant import rig_session as rs
+from msbs_rig import protocol as rp
+from msbs_rig import session as rs
 from msbs_plant.disturbance import SCENARIOS, make_profile
-from msbs_plant.params import (
-    DEFAULT_PRESET,
-    DISTURBANCE_PARAMS,
-    PLANT_PARAMS,
-    PRESETS,
-    SENSOR_PARAMS,
-    ParamError,
-    check_preset,
-    parse_assignment,
-)
+from msbs_core.params import (DEFAULT_PRESET, DISTURBANCE_PARAMS, PLANT_PARAMS, PRESETS,
+                              SENSOR_PARAMS, ParamError, check_preset, parse_assignment)
 from msbs_plant.plant import Plant
-from msbs_plant.rig_link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, HELLO_REPLY_MIN_NS
+from msbs_rig.link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, HELLO_REPLY_MIN_NS
 from msbs_plant.sensors import CcdSensor, CurrentSensor
 
 TABLE = PLANT_PARAMS + SENSOR_PARAMS + DISTURBANCE_PARAMS

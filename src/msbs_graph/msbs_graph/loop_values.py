@@ -20,8 +20,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from msbs_plant.params import Value
-from msbs_plant.topics import LOOP_PARAMETERS
+from msbs_core.params import Value
+from msbs_core.topics import LOOP_PARAMETERS
 
 
 def loop_values_qos() -> QoSProfile:

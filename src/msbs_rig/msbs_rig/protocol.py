@@ -30,7 +30,7 @@ import struct
 from pathlib import Path
 from typing import NamedTuple
 
-from msbs_plant.params import PLANT_PARAMS
+from msbs_core.params import PLANT_PARAMS
 
 MAGIC = 0x5342534D  # b"MSBS" read little-endian
 VERSION = 2  # 1: CRC-32 only, no authentication (refused)

@@ -3,7 +3,7 @@
 The core classes read their values from these specs and the ROS nodes declare their
 parameters from the same specs, so the two can never disagree. Each package owns the
 specs of its own block (plant and sensors here, estimator and controller in theirs);
-`msbs_plant.params` holds the shared machinery and the preset names.
+`msbs_core.params` holds the shared machinery and the preset names.
 """
 
 from __future__ import annotations
@@ -248,7 +248,7 @@ LOOP_PARAMS = ParamTable((
 
 
 # The plant's (or the hardware bridge's) start gate: who besides the loop step 0 waits for
-# (msbs_plant.topics.missing_links).
+# (msbs_core.topics.missing_links).
 GATE_PARAMS = ParamTable((
     spec("wait_for", "", "", None, None,
          "comma-separated names of recorders and monitors (besides the loop's nodes) whose "
@@ -258,7 +258,7 @@ GATE_PARAMS = ParamTable((
 ))
 
 # The force-law calibration (msbs calibrate) that the estimator and the balance load at
-# start-up (msbs_plant.calibration). Empty: the model's g(x) as it stands.
+# start-up (msbs_core.calibration). Empty: the model's g(x) as it stands.
 CALIBRATION_PARAMS = ParamTable((
     spec("calibration_file", "", "", None, None,
          "calibration YAML written by msbs calibrate (g(x) fitted to known loads); "

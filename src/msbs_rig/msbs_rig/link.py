@@ -33,8 +33,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
-from msbs_plant import rig_protocol as rp
-from msbs_plant import rig_session as rs
+from msbs_rig import protocol as rp
+from msbs_rig import session as rs
 
 DEFAULT_RIG_PORT = 47100
 DEFAULT_HOST_PORT = 47101

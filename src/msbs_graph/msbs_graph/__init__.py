@@ -1,0 +1,31 @@
+"""msbs_graph: the rclpy layer every msbs node shares.
+
+One piece of code per idea, so the plant, sensor, estimator, controller and balance nodes
+(and the hardware bridge) cannot drift apart:
+
+- `qos`: the QoS profiles of publishers, control-path inputs and diagnostics;
+- `parameters`: GRAPH_PARAMS and NodeParameters (declared from msbs_core.params tables,
+  validated on set, applied between cycles);
+- `endpoints`: counted outlets and polled (taken, never executed) inputs;
+- `loop_node`: LoopNode, the base class (diagnostics, notes, lockstep inputs, shutdown);
+- `readiness`: matched-endpoint reports and the plant's start gate;
+- `loop_values`: every loop node's parameter values, latched for the whole-loop check;
+- `safety`: the e-stop topic and its QoS;
+- `wire`: the CDR codec of the loop messages (serialized take and publish);
+- `process`: the executor choice, real-time set-up and the spin loop of a node process.
+
+Layer rule (docs/architecture.md): imports rclpy, ROS messages and msbs_core only.
+"""
+
+from msbs_graph.endpoints import Outlet, Polled
+from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
+from msbs_graph.parameters import GRAPH_PARAMS, NodeParameters, overrides, ros_value
+from msbs_graph.process import configure_process, main_for, make_executor, spin_nodes
+from msbs_graph.qos import PUBLISH_DEPTH, diagnostics_qos, input_qos, publisher_qos
+
+__all__ = [
+    "ERROR", "GRAPH_PARAMS", "OK", "PUBLISH_DEPTH", "WARN", "LoopNode", "NodeParameters",
+    "Outlet", "Polled", "configure_process", "diagnostics_qos", "input_qos", "main_for",
+    "make_executor", "overrides", "publisher_qos", "ros_value", "sequence_fields",
+    "spin_nodes",
+]

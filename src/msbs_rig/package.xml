@@ -1,0 +1,27 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>msbs_rig</name>
+  <version>0.1.0</version>
+  <description>The rig stack of msbs: UDP protocol, session, link, fault injection, the rig emulator and its command line, and the hardware bridge node.</description>
+  <maintainer email="msbs@example.com">msbs maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <depend>rclpy</depend>
+  <depend>std_msgs</depend>
+  <depend>diagnostic_msgs</depend>
+  <depend>std_srvs</depend>
+  <depend>rosgraph_msgs</depend>
+  <depend>msbs_interfaces</depend>
+  <depend>msbs_core</depend>
+  <depend>msbs_graph</depend>
+  <depend>msbs_plant</depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
