@@ -67,12 +67,13 @@ class BalanceNode(LoopNode):
         self.rt_ignored = int(self.values["thread_priority"])  # type: ignore[call-overload]
         self.values["thread_priority"] = 0
         self.values["lock_memory"] = False
+        self.values["cpu_dma_latency"] = -1
         self.core = Balance(self.values)
         self._window = (0, 0, 0)
         self.ctl_saturated = 0  # the controller's saturated_cycles, from its diagnostics
         self.niced = (_nice(int(self.values["niceness"]))  # type: ignore[call-overload]
                       if self.OWN_PROCESS else os.nice(0))
-        if self.rt_ignored:
+        if self.rt_ignored and "thread_priority" in self.params.given:
             self.get_logger().info(f"thread_priority {self.rt_ignored} is the loop's: the "
                                    f"balance runs with normal scheduling at nice {self.niced}")
         self.out = self.outlet(WrenchStamped, WRENCH)

@@ -23,6 +23,7 @@ import math
 import signal
 import sys
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -84,10 +85,12 @@ def node_tables() -> dict[str, ParamTable]:
 
 
 def node_parameters(values: dict[str, object], extra: dict[str, object] | None = None,
-                    full: bool = False) -> dict[str, dict[str, Value]]:
+                    full: bool = False, keep: Iterable[str] = ()
+                    ) -> dict[str, dict[str, Value]]:
     """Per node, the parameters that differ from the node's preset defaults (plus the
-    preset; every parameter if `full`): what `--ros-args -p` gets, or
-    `parameter_overrides` in-process.
+    preset, and the names in `keep` even at their default, such as what the user --set:
+    a lockstep node takes thread_priority only when given; every parameter if `full`):
+    what `--ros-args -p` gets, or `parameter_overrides` in-process.
 
     `values` is a `simulator.settings()` dict; `extra` holds node-only parameters
     (lockstep, executor, stale_timeout, ...), each validated by the spec of a node that
@@ -113,7 +116,7 @@ def node_parameters(values: dict[str, object], extra: dict[str, object] | None =
                 v = s.default_for(preset)
             else:
                 continue
-            if full or v != s.default_for(preset):
+            if full or v != s.default_for(preset) or s.name in keep:
                 params[s.name] = v
         out[node] = params
     return out
@@ -404,9 +407,16 @@ def run(args: argparse.Namespace) -> int:
     check_arguments(args, values)
     # Step 0 waits for the runner's monitor, the balance and the recorder (msbs_core.topics).
     extra["wait_for"] = MONITOR + ",balance" + (",recorder" if args.bag else "")
+    from msbs_graph.process import LOCKSTEP_ASKS_ONLY
+
+    keep = {parse_assignment(text)[0] for text in args.set}
     if args.write_params:
         full = node_parameters(values, {k: v for k, v in extra.items()
                                         if k not in ("wait_for", "duration")}, full=True)
+        if args.lockstep:  # a lockstep node takes these only when given (process.py)
+            for p in full.values():
+                for name in set(LOCKSTEP_ASKS_ONLY) - keep:
+                    p.pop(name, None)
         title = (f"msbs parameters: preset {args.preset}, scenario {args.scenario}, "
                  f"controller {args.controller}" + (", lockstep" if args.lockstep else ""))
         try:
@@ -416,7 +426,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"msbs run: wrote {args.write_params}: {title}; "
               + ", ".join(f"{n} ({len(p)} parameters)" for n, p in full.items()))
         return 0
-    params = node_parameters(values, extra)
+    params = node_parameters(values, extra, keep=keep)
     try:
         cmds = commands(params, args.compose)
         recorder = None
@@ -430,7 +440,7 @@ def run(args: argparse.Namespace) -> int:
             print(" ".join(argv))
         return 0
     # What the bag will say produced it: every node's parameters as it starts.
-    provenance = node_parameters(values, extra, full=True) if recorder else None
+    provenance = node_parameters(values, extra, full=True, keep=keep) if recorder else None
     # The graph's own DDS domain (or the user's ROS_DOMAIN_ID), exported before the
     # runner's context and the node processes exist; held until this process exits.
     args.dds = domain.claim()

@@ -51,7 +51,7 @@ from msbs_graph import wire
 from msbs_graph.loop_values import LoopValues
 from msbs_core.params import LOOP_PARAMS, MODEL_PARAMS, ParamError, ParamTable, Value
 from msbs_graph.safety import SAFETY, safety_qos
-from msbs_core.timing import Latency, LoopStats
+from msbs_core.timing import Latency, LoopStats, Ticker
 from std_srvs.srv import Trigger
 
 from msbs_controller.dfcf import (STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK,
@@ -149,8 +149,13 @@ class ControllerNode(LoopNode):
         if self.lockstep:
             return
         if self.watchdog is not None:
-            self.destroy_timer(self.watchdog)
-        self.watchdog = self.create_timer(self.stale * self.dt, self._watch, clock=self.steady)
+            self.watchdog.cancel()
+            if not isinstance(self.watchdog, Ticker):
+                self.destroy_timer(self.watchdog)
+        # Under spin_nodes a Ticker of its loop: re-armed by every sample with a plain
+        # store. A ROS timer's reset() wakes the EventsExecutor's timer thread each time
+        # (2.7-3.5 wake-ups and 25-40 us of that thread per period here).
+        self.watchdog = self.periodic(self.stale * self.dt, self._watch)
 
     # ---------------------------------------------------------------- lockstep
     def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:

@@ -7,6 +7,13 @@ threads for milliseconds (Linux time slices), which is the p99 of the graph's ho
 SCHED_FIFO thread preempts them at once. The kernel's RT throttling
 (/proc/sys/kernel/sched_rt_runtime_us, 95 % by default) still leaves the rest of the
 system its share if a loop thread ever spins.
+
+Everything taken here is given back by `release()` (the spin loop's exit: a normal stop,
+SIGINT/SIGTERM or an exception), and by the kernel when the process dies any other way:
+scheduling and locked memory belong to the process's threads, and the PM QoS request
+lives exactly as long as the file descriptor that made it (Linux,
+Documentation/power/pm_qos_interface.rst: "the request is removed when the file
+descriptor is closed"), which the kernel closes at any exit, SIGKILL and crashes too.
 """
 
 from __future__ import annotations
@@ -18,6 +25,9 @@ import struct
 PRIORITY_MAX = 99
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
+# What set_fifo_priority changed (tid, policy and priority before), for release().
+_fifo_before: list[tuple[int, int, int]] = []
+_memory_locked = False
 
 
 def set_fifo_priority(priority: int) -> str | None:
@@ -40,9 +50,11 @@ def set_fifo_priority(priority: int) -> str | None:
                     os.sched_setscheduler(t, policy, os.sched_param(prio))
                 except OSError:
                     pass
-            return (f"SCHED_FIFO priority {priority} refused ({exc.strerror}); needs root, "
-                    "CAP_SYS_NICE or an rtprio limit (ulimit -r)")
+            return (f"SCHED_FIFO priority {priority} refused ({exc.strerror}; needs "
+                    f"CAP_SYS_NICE or an RLIMIT_RTPRIO of at least {priority}: ulimit -r, "
+                    "rtprio in /etc/security/limits.conf)")
         done.append(before)
+    _fifo_before[:] = done
     return None
 
 
@@ -50,7 +62,7 @@ CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
 _latency_fd: int | None = None  # the PM QoS request holds while this stays open
 
 
-def hold_cpu_latency(us: int, path: str = CPU_DMA_LATENCY) -> str | None:
+def hold_cpu_latency(us: int, path: str | None = None) -> str | None:
     """Ask the kernel (PM QoS) to keep every CPU's idle-state exit latency at or below
     `us` microseconds for as long as this process runs, as cyclictest and tuned's
     latency-performance profile do; 0 makes idle CPUs poll instead of halting. On this
@@ -59,11 +71,12 @@ def hold_cpu_latency(us: int, path: str = CPU_DMA_LATENCY) -> str | None:
     global _latency_fd
     if us < 0:
         raise ValueError(f"cpu_dma_latency {us} us is negative")
+    path = path if path is not None else CPU_DMA_LATENCY
     try:
         fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
     except OSError as exc:
-        return (f"{path} cannot be opened ({exc.strerror}); needs root: CPU idle states "
-                "unchanged")
+        return (f"{path} cannot be opened ({exc.strerror}; needs write access to it: root, "
+                "or a udev rule giving the user's group write): CPU idle states unchanged")
     try:
         os.write(fd, struct.pack("i", us))
     except OSError as exc:
@@ -78,11 +91,45 @@ def hold_cpu_latency(us: int, path: str = CPU_DMA_LATENCY) -> str | None:
 def lock_memory() -> str | None:
     """mlockall(MCL_CURRENT | MCL_FUTURE): no page fault in the loop. Returns None, or
     why it could not."""
+    global _memory_locked
     libc = ctypes.CDLL("libc.so.6", use_errno=True)
     if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
         err = ctypes.get_errno()
-        return f"mlockall refused ({os.strerror(err)}); needs root or a memlock limit"
+        return (f"mlockall refused ({os.strerror(err)}; needs CAP_IPC_LOCK or an "
+                "RLIMIT_MEMLOCK as large as the process: ulimit -l)")
+    _memory_locked = True
     return None
+
+
+def release() -> list[str]:
+    """Give back what this process took: close the PM QoS request (the CPUs' idle states
+    are the system's again at once), put the threads that set_fifo_priority changed back
+    to the policy they had, unlock memory. Returns what was released (for a log line);
+    safe to call when nothing was taken, and twice."""
+    global _latency_fd, _memory_locked
+    done: list[str] = []
+    if _latency_fd is not None:
+        os.close(_latency_fd)
+        _latency_fd = None
+        done.append("cpu_dma_latency")
+    if _fifo_before:
+        # The threads it changed get what they had; threads started since inherited
+        # SCHED_FIFO and go back to normal scheduling.
+        before = {tid: (policy, prio) for tid, policy, prio in _fifo_before}
+        for tid in (int(t) for t in os.listdir("/proc/self/task")):
+            try:
+                if os.sched_getscheduler(tid) == os.SCHED_FIFO:
+                    policy, prio = before.get(tid, (os.SCHED_OTHER, 0))
+                    os.sched_setscheduler(tid, policy, os.sched_param(prio))
+            except OSError:
+                pass  # the thread ended meanwhile: nothing to give back
+        _fifo_before.clear()
+        done.append("SCHED_FIFO")
+    if _memory_locked:
+        ctypes.CDLL("libc.so.6", use_errno=True).munlockall()
+        _memory_locked = False
+        done.append("locked memory")
+    return done
 
 
 def scheduling() -> tuple[str, int]:

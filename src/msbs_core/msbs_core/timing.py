@@ -166,6 +166,11 @@ class Ticker:
     def cancel(self) -> None:
         self.active = False
 
+    def reset(self) -> None:
+        """Start the period afresh from now, as a ROS timer's reset() does (a watchdog
+        re-armed): a plain store, no wake-up of any thread."""
+        self.next_ns = time.monotonic_ns() + self.period_ns
+
     def run_due(self, now: int) -> int:
         """Run the callback if its deadline has come; the ns left to the next deadline."""
         if now >= self.next_ns:

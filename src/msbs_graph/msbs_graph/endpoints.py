@@ -16,17 +16,26 @@ from msbs_graph import wire
 
 class Outlet:
     """A publisher that counts what it sent (compared against what a recorder stored).
-    `publish` takes a message or its serialized bytes (a wire codec's `pack`)."""
+    `publish` takes a message or its serialized bytes (a wire codec's `pack`).
 
-    __slots__ = ("pub", "topic", "sent")
+    Bytes go straight to the rcl publisher (`handle.publish_raw`): rclpy's
+    Publisher.publish would first take the handle's destruction guard and test the
+    argument's type, 1.1-1.4 us of 1.4-2.6 us per publish here; the loop nodes publish
+    from their one executor thread and destroy the publisher only after it stopped."""
+
+    __slots__ = ("pub", "topic", "sent", "_raw")
 
     def __init__(self, pub: object, topic: str) -> None:
         self.pub = pub
         self.topic = topic
         self.sent = 0
+        self._raw = pub.handle.publish_raw  # type: ignore[attr-defined]
 
     def publish(self, msg: object) -> None:
-        self.pub.publish(msg)  # type: ignore[attr-defined]
+        if type(msg) is bytes:
+            self._raw(msg)
+        else:
+            self.pub.publish(msg)  # type: ignore[attr-defined]
         self.sent += 1
 
 

@@ -56,6 +56,9 @@ class LoopNode(Node):
     TABLE: ParamTable
     FIXED: tuple[str, ...] = ()
     DIAGNOSTICS_PERIOD = 1.0
+    # Set by spin_nodes while it builds and runs its nodes: the Tickers of its loop.
+    process_tickers: list[Ticker] | None = None
+    refused = False  # some node of this process called refuse()
 
     def __init__(self, node_name: str, **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)  # type: ignore[arg-type]
@@ -78,7 +81,7 @@ class LoopNode(Node):
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.scheduling = "other"  # set by spin_nodes once the process is configured
         self.cpu_latency = "system"  # the cpu_dma_latency this process holds, if any
-        self.tickers: list[Ticker] | None = None  # spin_nodes' list, when it runs this node
+        self.tickers: list[Ticker] | None = LoopNode.process_tickers  # spin_nodes' list
         # Set by `refuse`: spin_nodes then ends the process with exit code 2.
         self.refusal: str | None = None
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
@@ -107,6 +110,7 @@ class LoopNode(Node):
         parameters unsafe): logged, and spin_nodes exits 2 with `reason` as its line."""
         if self.refusal is None:
             self.refusal = reason
+            LoopNode.refused = True
             self.get_logger().error(f"refusing to run: {reason}")
 
     def periodic(self, period_s: float, callback: Callable[[], None]) -> Any:

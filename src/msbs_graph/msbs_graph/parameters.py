@@ -27,16 +27,20 @@ GRAPH_PARAMS = ParamTable((
     spec("executor", "", "events", None, None,
          "events: rclpy.experimental.EventsExecutor (fast); single: SingleThreadedExecutor",
          ("events", "single")),
-    spec("thread_priority", "", 0, 0, 99,
-         "0: normal scheduling; 1-99: SCHED_FIFO at this priority for every thread of the "
-         "node's process (a real-time rig; needs root or CAP_SYS_NICE, else a warning)"),
+    spec("thread_priority", "", 80, 0, 99,
+         "1-99: SCHED_FIFO at this priority for every thread of the node's process, as "
+         "ros2_control's controller_manager asks (needs CAP_SYS_NICE or an RLIMIT_RTPRIO "
+         "this high, else one warning and normal scheduling); 0: normal scheduling. A "
+         "lockstep run takes it only when given explicitly (it is not paced: "
+         "docs/graph.md, Real-time scheduling)"),
     spec("lock_memory", "", False, None, None,
          "mlockall the node's process, so the loop never waits for a page fault"),
-    spec("cpu_dma_latency", "us", -1, -1, 1_000_000,
-         "-1: leave the CPUs' idle states alone; >= 0: hold /dev/cpu_dma_latency at this "
-         "while the process runs (0: CPUs poll instead of sleeping when idle, so a woken "
-         "loop thread runs within ~25 us instead of ~130 us on a VM, at the cost of busy "
-         "idle CPUs; needs root)"),
+    spec("cpu_dma_latency", "us", 0, -1, 1_000_000,
+         ">= 0: hold /dev/cpu_dma_latency at this while the process runs, released when it "
+         "ends however it ends (0: CPUs poll instead of sleeping when idle, so a woken loop "
+         "thread runs within ~25 us instead of ~130 us on a VM, at the cost of busy idle "
+         "CPUs; needs write access to the device, else one warning); -1: leave the CPUs' "
+         "idle states alone. A lockstep run takes it only when given explicitly"),
 ))
 
 
@@ -85,6 +89,8 @@ class NodeParameters:
         preset = str(self._declare(preset_spec, DEFAULT_PRESET, True))
         check_preset(preset)
         self.preset = preset
+        # The names given explicitly (-p, a params file, parameter_overrides).
+        self.given = frozenset(_overrides(node))
         self.values: dict[str, Value] = {}
         for s in table:
             self.values[s.name] = self._declare(s, s.default_for(preset), s.name in self.fixed)

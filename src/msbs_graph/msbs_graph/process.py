@@ -21,6 +21,9 @@ from msbs_core.params import ParamError
 # Publishers keep enough history that a RELIABLE recorder that stalls for ~2 s at 2 kHz
 from msbs_graph.loop_node import LoopNode
 
+# What a lockstep node asks for only when given explicitly (realtime_settings).
+LOCKSTEP_ASKS_ONLY = ("thread_priority", "cpu_dma_latency")
+
 # ------------------------------------------------------------------------------ process
 
 def make_executor(kind: str, context: object, log: Callable[[str], None] | None = None
@@ -41,24 +44,44 @@ def make_executor(kind: str, context: object, log: Callable[[str], None] | None 
     return SingleThreadedExecutor(context=context)
 
 
+def realtime_settings(node: LoopNode) -> tuple[int, int]:
+    """(thread_priority, cpu_dma_latency) that `node` asks its process for.
+
+    Real time: its parameters, by default SCHED_FIFO 80 and cpu_dma_latency 0, as
+    ros2_control's controller_manager asks for its update thread. Lockstep: only what was
+    given explicitly (-p, a params file, parameter_overrides), else neither: a lockstep
+    graph is not paced by a clock but runs as fast as the CPUs let it, and under
+    SCHED_FIFO it would take up to 95 % of every CPU (the kernel's RT throttling) from
+    everything else on the machine, its own recorder and the runner's monitor included;
+    its results do not depend on scheduling anyway."""
+    v, given = node.values, node.params.given
+    priority, latency = int(v["thread_priority"]), int(v["cpu_dma_latency"])  # type: ignore[call-overload]
+    if node.lockstep:
+        priority = priority if LOCKSTEP_ASKS_ONLY[0] in given else 0
+        latency = latency if LOCKSTEP_ASKS_ONLY[1] in given else -1
+    return priority, latency
+
+
 def configure_process(nodes: list[LoopNode]) -> None:
     """Scheduling, memory locking and CPU idle latency for the process, from its nodes'
     `thread_priority` (the highest), `lock_memory` (any) and `cpu_dma_latency` (the
-    lowest set); a refusal is a warning, not a failure, so the same command runs on a
-    laptop and on the rig."""
+    lowest set; see realtime_settings). What the machine refuses is one warning naming
+    the missing privileges, never a failure, so the same command runs on a laptop and on
+    the rig; spin_nodes gives everything back when it ends (realtime.release)."""
     log = nodes[0].get_logger()
-    priority = max(int(n.values["thread_priority"]) for n in nodes)  # type: ignore[call-overload]
+    asked = [realtime_settings(n) for n in nodes]
+    priority = max(p for p, _us in asked)
+    refused: list[str] = []
     if any(bool(n.values["lock_memory"]) for n in nodes):
         why = realtime.lock_memory()
         if why:
-            log.warning(why)
-    asked = [int(n.values["cpu_dma_latency"]) for n in nodes]  # type: ignore[call-overload]
-    latency = min((us for us in asked if us >= 0), default=-1)
+            refused.append(why)
+    latency = min((us for _p, us in asked if us >= 0), default=-1)
     held = "system"
     if latency >= 0:
         why = realtime.hold_cpu_latency(latency)
         if why:
-            log.warning(why)
+            refused.append(why)
         else:
             held = f"{latency} us"
     if priority:
@@ -67,7 +90,10 @@ def configure_process(nodes: list[LoopNode]) -> None:
         # processes' executor threads they lost 10-25 points of commands in time.
         why = realtime.set_fifo_priority(priority)
         if why:
-            log.warning(f"{why}: running with normal scheduling")
+            refused.append(f"{why}: running with normal scheduling")
+    if refused:
+        log.warning("real-time settings refused: " + "; ".join(refused)
+                    + " (thread_priority:=0 cpu_dma_latency:=-1 runs without asking)")
     policy, prio = realtime.scheduling()
     text = f"{policy} {prio}" if prio else policy
     for n in nodes:
@@ -107,13 +133,17 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
     nodes: list[LoopNode] = []
     executor = None
     code = 0
+    tickers: list[Ticker] = []
     try:
+        # Nodes built from here on run their periodic callbacks as Tickers of this loop,
+        # from their constructors on (LoopNode.periodic).
+        LoopNode.process_tickers = tickers
+        LoopNode.refused = False
         for cls in node_classes:
             nodes.append(cls())  # type: ignore[call-arg]
         kinds = {str(n.values["executor"]) for n in nodes}
         executor = make_executor("events" if kinds == {"events"} else "single",
                                  nodes[0].context, nodes[0].get_logger().warning)
-        tickers: list[Ticker] = []
         for n in nodes:
             n.tickers = tickers
             executor.add_node(n)  # type: ignore[attr-defined]
@@ -139,6 +169,8 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
                 if not all(t.active for t in tickers):
                     tickers[:] = [t for t in tickers if t.active]
             spin_once(timeout_sec=timeout)
+            if not LoopNode.refused:  # a flag, not a search of the nodes every cycle
+                continue
             refused = next((n for n in nodes if n.refusal), None)
             if refused is not None:
                 print(f"{os.path.basename(sys.argv[0])}: {refused.get_name()}: "
@@ -151,8 +183,14 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
         print(f"{os.path.basename(sys.argv[0])}: {exc}", file=sys.stderr)
         code = 2
     finally:
+        LoopNode.process_tickers = None
         for n in nodes:
             n.close()
+        # Normal stop, Ctrl-C, SIGTERM or an exception out of a callback alike: the
+        # scheduling and the PM QoS request go back now (the kernel would at exit).
+        released = realtime.release()
+        if released and nodes:
+            nodes[0].get_logger().info(f"released {', '.join(released)}")
         if executor is not None:
             executor.shutdown()  # type: ignore[attr-defined]
         for n in nodes:
