@@ -179,6 +179,7 @@ def test_a_thread_that_ends_meanwhile_is_skipped(monkeypatch: pytest.MonkeyPatch
             state[tid] = (policy, param.sched_priority)
 
         monkeypatch.setattr(os, "sched_setscheduler", fake)
+        monkeypatch.setattr(realtime, "_fifo_before", [])  # what release() would undo
         assert realtime.set_fifo_priority(42) is None
     finally:
         release.set()
@@ -744,6 +745,8 @@ def test_refused_real_time_settings_are_one_warning_naming_the_privileges(
 
     monkeypatch.setattr(realtime.os, "sched_setscheduler", no_fifo)
     monkeypatch.setattr(realtime.os, "open", no_device)
+    monkeypatch.setattr(realtime, "_fifo_before", [])
+    monkeypatch.setattr(realtime, "_latency_fd", None)
     node = CcdNode(context=ros_context)
     warnings: list[str] = []
     monkeypatch.setattr(node.get_logger(), "warning", warnings.append)
