@@ -42,7 +42,9 @@ from msbs_graph.parameters import overrides
 from msbs_core.params import ParamError
 from msbs_plant.plant import Plant
 from msbs_rig.emulator import TABLE as RIG_TABLE
-from msbs_rig.emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
+from msbs_rig.emulator import EmulatorConfig, RigEmulator
+from msbs_rig.emulator_cli import send_fault
+from msbs_rig.faults import FaultConfig
 from msbs_rig.link import DROP_REASONS, LinkState
 from msbs_graph.safety import SAFETY, safety_qos
 from msbs_plant.sensors import CcdSensor

@@ -23,7 +23,9 @@ from msbs_rig import session as rs
 from msbs_plant.disturbance import make_profile
 from msbs_core.force import ForceLaw
 from msbs_plant.plant import Plant
-from msbs_rig.emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
+from msbs_rig.emulator import EmulatorConfig, RigEmulator
+from msbs_rig.emulator_cli import send_fault
+from msbs_rig.faults import FaultConfig
 from msbs_rig.link import DROP_REASONS, LinkConfig, LinkState, RigLink
 from msbs_plant.sensors import CcdSensor, CurrentSensor
 from test_rig_protocol import KEY, KEYS, OTHER_KEYS, RATE
@@ -436,7 +438,7 @@ def test_fault_settings_are_validated() -> None:
 
 # -- command line ---------------------------------------------------------------------------
 def emulator_cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "msbs_rig.emulator", *args]
+    return [sys.executable, "-m", "msbs_rig.emulator_cli", *args]
 
 
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(

@@ -25,7 +25,7 @@ setup(
     entry_points={
         "console_scripts": [
             "hardware_bridge = msbs_rig.bridge_node:main",
-            "rig_emulator = msbs_rig.emulator:main",
+            "rig_emulator = msbs_rig.emulator_cli:main",
         ],
     },
 )

@@ -1,6 +1,8 @@
 """loop_container: several msbs loop nodes composed in one process, on one executor.
 
     ros2 run msbs_bringup loop_container --nodes plant,ccd_sensor --ros-args -p ...
+    ros2 run msbs_bringup loop_container \\
+        --nodes hardware_bridge,disturbance_estimator,controller --ros-args -p ...
 
 The Python counterpart of an rclcpp component container: each node keeps its name,
 parameters, services and diagnostics, but messages between the nodes of one process stay
@@ -8,24 +10,86 @@ inside its DDS participant (no process hop, no wake-up of another process), whic
 what a 2 kHz loop on a small machine needs. Parameters given with `-p` apply to every node
 of the process that declares them (the msbs nodes agree on every shared name); a
 `--params-file` with one section per node name works as with separate processes.
+
+A member is named by its node name (the loop's NODES), except the rig's hardware bridge:
+its node is `plant` like plant_sim's, which it replaces together with ccd_sensor, so it is
+named by its executable, `hardware_bridge` (docs/bridge.md, "Composed with the loop").
+`rig_layout` turns a layout of the simulated loop into the rig's.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from rclpy.utilities import remove_ros_args
 
 from msbs_bringup.run_cmd import NODES
 
-NODE_NAMES = tuple(name for _pkg, _exe, name, _target in NODES)
+__all__ = ["BRIDGE", "MEMBERS", "NODE_NAMES", "main", "member_classes", "rig_layout"]
+
+# The rig's hardware bridge as a member: (package, executable, node name, module:class),
+# the row shape of NODES; it stands in for plant_sim + ccd_sensor.
+BRIDGE = ("msbs_rig", "hardware_bridge", "plant", "msbs_rig.bridge_node:BridgeNode")
+# --nodes name -> its row: the loop's nodes by node name, the bridge by its executable.
+MEMBERS: dict[str, tuple[str, str, str, str]] = {
+    **{row[2]: row for row in NODES}, BRIDGE[1]: BRIDGE}
+NODE_NAMES = tuple(MEMBERS)
+# What the bridge replaces in a layout of the simulated loop.
+_REPLACED = {"plant": BRIDGE[1], "ccd_sensor": None}
+
+
+def rig_layout(groups: tuple[tuple[str, ...], ...]) -> tuple[tuple[str, ...], ...]:
+    """A layout of the simulated loop (run_cmd.LAYOUTS: --nodes names per process) with
+    the rig's bridge in place of plant_sim and no ccd_sensor (the rig's CCD arrives
+    through the bridge); a process left empty is dropped. E.g. ("plant", "ccd_sensor",
+    "disturbance_estimator", "controller") -> ("hardware_bridge", "disturbance_estimator",
+    "controller"): the rig path composed in one process."""
+    out = []
+    for group in groups:
+        members = tuple(_REPLACED.get(n, n) for n in group)
+        kept = tuple(n for n in members if n is not None)
+        if kept:
+            out.append(kept)
+    return tuple(out)
+
+
+def member_classes(names: tuple[str, ...] | list[str] | None = None) -> dict[str, Any]:
+    """--nodes name -> its node class (imports rclpy and the node's package), for `names`
+    (default: every member)."""
+    import importlib
+
+    out = {}
+    for name in MEMBERS if names is None else names:
+        module, cls = MEMBERS[name][3].split(":")
+        out[name] = getattr(importlib.import_module(module), cls)
+    return out
+
+
+def _problem(names: list[str]) -> str | None:
+    """Why a --nodes list cannot be composed, or None."""
+    unknown = [n for n in names if n not in MEMBERS]
+    if unknown:
+        return f"unknown: {', '.join(unknown)}"
+    if not names:
+        return "no node names"
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        return f"given twice: {', '.join(twice)}"
+    by_node: dict[str, list[str]] = {}
+    for n in names:
+        by_node.setdefault(MEMBERS[n][2], []).append(n)
+    clash = {node: ms for node, ms in by_node.items() if len(ms) > 1}
+    if clash:
+        node, ms = next(iter(clash.items()))
+        return f"{' and '.join(ms)} are both node {node!r}: give one of them"
+    return None
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run `loop_container`; the exit code (2: bad --nodes or refused parameters)."""
     from msbs_graph.process import spin_nodes
-
-    from msbs_bringup.run_cmd import node_classes
 
     argv = list(sys.argv if args is None else args)
     ap = argparse.ArgumentParser(prog="loop_container", description=__doc__.split("\n")[0])
@@ -33,14 +97,11 @@ def main(args: list[str] | None = None) -> int:
                     help=f"comma-separated node names, from: {', '.join(NODE_NAMES)}")
     ns = ap.parse_args(remove_ros_args(argv)[1:])
     names = [n.strip() for n in ns.nodes.split(",") if n.strip()]
-    unknown = [n for n in names if n not in NODE_NAMES]
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if unknown or not names or twice:
-        why = (f"unknown: {', '.join(unknown)}" if unknown else
-               f"given twice: {', '.join(twice)}" if twice else "no node names")
+    why = _problem(names)
+    if why:
         ap.error(f"--nodes {ns.nodes!r}: {why}; give each of {', '.join(NODE_NAMES)} at "
                  "most once")
-    classes = node_classes()
+    classes = member_classes(names)
     return spin_nodes([classes[n] for n in names], argv)
 
 

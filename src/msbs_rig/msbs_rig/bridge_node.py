@@ -1,6 +1,6 @@
 """hardware_bridge (node `plant`): the ROS side of a real rig, a drop-in for plant_sim.
 
-It wraps `RigLink` (rig_link.py: the UDP socket, validation, staleness, e-stop and
+It wraps `RigLink` (link.py: the UDP socket, validation, staleness, e-stop and
 clamping, all tested without ROS) and maps it onto the graph's topics:
 - every accepted SAMPLE k -> /clock (lockstep only, t = k T_s), CoilCurrent k,
   PositionMeasurement k and PlantState k. On a rig the CCD arrives through the bridge,
@@ -62,6 +62,8 @@ from msbs_core.topics import BRIDGE_LINKS
 from msbs_rig.link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, LinkState, RigLink
 from msbs_graph.readiness import StartGate
 from msbs_graph.safety import SAFETY, fqn, publisher_problem, safety_qos
+
+__all__ = ["BRIDGE_PARAMS", "AddressSpec", "BridgeNode", "TextSpec", "main"]
 
 # sample_timeout = 0 picks these: the rig waits for the host in lockstep, so there a late
 # sample means a slow host, not a lost rig; real time gets the issue's 2 control periods.
@@ -472,13 +474,9 @@ class BridgeNode(LoopNode):
             if changed & set(MODEL_PARAMS.names()):
                 self.law = ForceLaw(self.values)
             if changed & set(LINK_PARAMS):
-                link = self.link
                 cfg = self._link_config()
-                link.config = dataclasses.replace(link.config, sample_timeout=cfg.sample_timeout,
-                                                  hello_interval=cfg.hello_interval,
-                                                  u_max=cfg.u_max, max_batch=cfg.max_batch)
-                link.timeout_ns = round(cfg.sample_timeout * 1e9)
-                link.hello_ns = round(cfg.hello_interval * 1e9)
+                self.link.reconfigure(cfg.sample_timeout, cfg.hello_interval, cfg.u_max,
+                                      cfg.max_batch)
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         with self.lock:

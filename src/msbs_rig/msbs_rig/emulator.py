@@ -1,10 +1,10 @@
-"""Rig side of the UDP protocol on top of the core plant model (no ROS needed).
+"""The rig side of the UDP protocol on top of the core plant model (no ROS needed).
 
-`rig_emulator` stands in for the rig's real-time I/O computer: it samples the CCD and
+`RigEmulator` stands in for the rig's real-time I/O computer: it samples the CCD and
 current sensor models, sends SAMPLE datagrams to the host, applies the newest valid
 COMMAND to the coil (zero-order hold) and steps `Plant`. It is as strict as a rig must
 be: every datagram authenticated with the pre-shared key and the session of the
-handshake (rig_session); no valid command within `watchdog` -> 0 V and the watchdog
+handshake (session.py); no valid command within `watchdog` -> 0 V and the watchdog
 bit; |u| <= u_max; an e-stop latches until a REARM; its own (local) e-stop, pressed
 with `press_estop()` or SIGUSR1, is cleared only at the rig (`release_estop()`,
 SIGUSR2), never by a REARM; commands from any other address are rejected.
@@ -17,164 +17,57 @@ Two timing modes:
   for period k, step. If it does not come within `lockstep_timeout` (wall clock) the
   period is stepped with 0 V and the watchdog bit, and the timeout is reported.
 
-Fault injection (drop, duplicate, reorder, corrupt, truncate, oversize, delay, silence;
-seeded) applies to what the rig sends (tx), what it receives (rx) or both, set from the
-command line or at run time by a FAULT datagram (`rig_emulator --inject ...`), which
-is accepted from a loopback address only, tagged with the key and freshly stamped.
-It prints one line per state change and a summary at exit.
+Round trip: the time from a SAMPLE k leaving the rig to the arrival of the first
+accepted COMMAND answering k (the host's whole path: its receive, estimator, controller
+and send), in `round_trip` (a msbs_core.timing.Latency) and in `stats()`; what
+bench/bench_rig_roundtrip.py measures.
+
+Fault injection (faults.py) applies to what the rig sends (tx), what it receives (rx)
+or both, set in `EmulatorConfig.faults` or at run time by a FAULT datagram
+(`rig_emulator --inject ...`, emulator_cli.py), which is accepted from a loopback
+address only, tagged with the key and freshly stamped. It logs one line per state
+change and a summary when `run()` returns.
 """
 
 from __future__ import annotations
 
-import argparse
 import heapq
 import ipaddress
 import math
-import random
 import select
-import signal
-import socket
-import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 
+from msbs_core.params import (DEFAULT_PRESET, DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS,
+                              ParamError, check_preset)
+from msbs_core.timing import Latency
+from msbs_plant.disturbance import SCENARIOS, make_profile
+from msbs_plant.plant import Plant
+from msbs_plant.sensors import CcdSensor, CurrentSensor
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
-from msbs_plant.disturbance import SCENARIOS, make_profile
-from msbs_core.params import (DEFAULT_PRESET, DISTURBANCE_PARAMS, PLANT_PARAMS, PRESETS,
-                              SENSOR_PARAMS, ParamError, check_preset, parse_assignment)
-from msbs_plant.plant import Plant
-from msbs_rig.link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, HELLO_REPLY_MIN_NS
-from msbs_plant.sensors import CcdSensor, CurrentSensor
+from msbs_rig import udp
+from msbs_rig.faults import FAULT_MAX_AGE_NS, FaultConfig, FaultInjector
+from msbs_rig.protocol import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
 
+__all__ = ["MODES", "TABLE", "EmulatorConfig", "RigCounters", "RigEmulator"]
+
+# The parameters the emulated rig takes: its plant, sensors and disturbance.
 TABLE = PLANT_PARAMS + SENSOR_PARAMS + DISTURBANCE_PARAMS
 MODES = ("realtime", "lockstep")
-DIRECTIONS = {"tx": rp.DIR_TX, "rx": rp.DIR_RX, "both": rp.DIR_TX | rp.DIR_RX}
 # The most datagrams per control period a host sends (command, stale 0 V, e-stop, hello).
 HOST_DATAGRAMS_PER_PERIOD = 4
-FAULT_MAX_AGE_NS = 10_000_000_000  # a FAULT stamped more than 10 s off the wall clock: refused
-
-
-@dataclass(frozen=True)
-class FaultConfig:
-    """Fault-injection settings; the same fields as the FAULT message."""
-
-    drop: float = 0.0
-    duplicate: float = 0.0
-    reorder: float = 0.0
-    corrupt: float = 0.0
-    truncate: float = 0.0
-    oversize: float = 0.0
-    delay_ms: float = 0.0
-    silence_s: float = 0.0
-    seed: int = 1
-    direction: int = rp.DIR_TX
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.seed <= rp.U32:
-            raise ValueError(f"fault seed={self.seed!r} is out of range: allowed [0, 2^32 - 1]")
-        try:
-            rp.check(self.to_message())
-        except rp.BadValue as e:
-            raise ValueError(str(e).removeprefix("FAULT: ")) from None
-
-    def to_message(self, seq: int = 0, stamp_ns: int = 0) -> rp.Fault:
-        return rp.Fault(self.drop, self.duplicate, self.reorder, self.corrupt, self.truncate,
-                        self.oversize, self.delay_ms, self.silence_s, self.seed, self.direction,
-                        seq, stamp_ns)
-
-    @classmethod
-    def from_message(cls, m: rp.Fault) -> FaultConfig:
-        return cls(*m[:10])
-
-    @property
-    def active(self) -> bool:
-        return any(getattr(self, f.name) for f in fields(self)[:8])
-
-    def describe(self) -> str:
-        if not self.active:
-            return "none"
-        on = [f"{f.name}={getattr(self, f.name):g}" for f in fields(self)[:8]
-              if getattr(self, f.name)]
-        dirs = [k for k, v in DIRECTIONS.items() if v == self.direction]
-        return " ".join(on) + f" seed={self.seed} ({dirs[0]})"
-
-
-class FaultInjector:
-    """Turns one outgoing (or incoming) datagram into zero or more (due_ns, bytes).
-
-    The random draws come from `seed`, so the same traffic gets the same faults. A
-    reordered datagram is held back and released right after the next one, or after
-    MAX_HOLD_NS if no next one comes.
-    """
-
-    MAX_HOLD_NS = 10_000_000
-
-    def __init__(self, cfg: FaultConfig, now_ns: int, silence_from_ns: int | None = None) -> None:
-        self.faulted = 0
-        self.flushed = 0  # reordered datagrams released late but not overtaken
-        self.held: tuple[int, list[tuple[int, bytes]]] | None = None
-        self.configure(cfg, now_ns, silence_from_ns)
-
-    def configure(self, cfg: FaultConfig, now_ns: int, silence_from_ns: int | None = None) -> None:
-        self.cfg = cfg
-        self.rng = random.Random(cfg.seed)
-        self.delay_ns = round(cfg.delay_ms * 1e6)
-        start = now_ns if silence_from_ns is None else silence_from_ns
-        self.silence_from = start
-        self.silence_until = start + round(cfg.silence_s * 1e9)
-
-    def silent(self, now_ns: int) -> bool:
-        return self.silence_from <= now_ns < self.silence_until
-
-    def process(self, data: bytes, now_ns: int) -> list[tuple[int, bytes]]:
-        cfg = self.cfg
-        if self.silent(now_ns):
-            self.faulted += 1
-            return []
-        r = self.rng.random
-        if cfg.drop and r() < cfg.drop:
-            self.faulted += 1
-            return []
-        altered = False
-        if cfg.corrupt and r() < cfg.corrupt:
-            buf = bytearray(data)
-            for _ in range(self.rng.randint(1, 3)):
-                buf[self.rng.randrange(len(buf))] ^= self.rng.randint(1, 255)
-            data, altered = bytes(buf), True
-        if cfg.truncate and r() < cfg.truncate:
-            data, altered = data[: self.rng.randrange(len(data))], True
-        if cfg.oversize and r() < cfg.oversize:
-            data, altered = data + self.rng.randbytes(self.rng.randint(1, 64)), True
-        copies = 1
-        if cfg.duplicate and r() < cfg.duplicate:
-            copies, altered = 2, True
-        out = [(now_ns + self.delay_ns, data)] * copies
-        if cfg.reorder and self.held is None and r() < cfg.reorder:
-            self.held = (now_ns, out)
-            self.faulted += 1
-            return []
-        if altered:
-            self.faulted += 1
-        if self.held is not None:
-            out = out + [(now_ns + self.delay_ns, d) for _, d in self.held[1]]
-            self.held = None
-        return out
-
-    def flush(self, now_ns: int) -> list[tuple[int, bytes]]:
-        """Release a held datagram that waited MAX_HOLD_NS for a successor."""
-        if self.held is not None and now_ns - self.held[0] >= self.MAX_HOLD_NS:
-            out = [(now_ns + self.delay_ns, d) for _, d in self.held[1]]
-            self.held = None
-            self.flushed += 1
-            return out
-        return []
+# Samples whose send time is kept for the round trip: an answer more than this many
+# periods late is not timed (it is late by any measure).
+ROUND_TRIP_RING = 64
 
 
 @dataclass
 class RigCounters:
+    """What the emulated rig counted in one run (`run()` returns them)."""
+
     samples_sent: int = 0
     datagrams_sent: int = 0  # after fault injection
     commands_accepted: int = 0
@@ -198,11 +91,15 @@ class RigCounters:
     send_errors: int = 0
 
     def as_dict(self) -> dict[str, int]:
+        """Counter name -> value."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 @dataclass
 class EmulatorConfig:
+    """How the emulated rig runs: its model (preset, scenario, overrides), its socket and
+    the host's address, the timing mode, fault injection and the key (`check()`s them)."""
+
     preset: str = DEFAULT_PRESET
     scenario: str | None = None
     overrides: dict[str, object] = field(default_factory=dict)
@@ -234,6 +131,7 @@ class EmulatorConfig:
         return TABLE.resolve(self.preset, merged)  # type: ignore[return-value]
 
     def check(self) -> None:
+        """ValueError naming the first setting out of range (the model: `params()`)."""
         if self.mode not in MODES:
             raise ValueError(f"mode={self.mode!r} is unknown: allowed one of {', '.join(MODES)}")
         for name, lo, hi in (("watchdog", 1e-4, 10.0), ("lockstep_timeout", 1e-3, 600.0),
@@ -248,11 +146,6 @@ class EmulatorConfig:
             v = getattr(self, name)
             if not 0 <= v <= 65535:
                 raise ValueError(f"{name}={v!r} is out of range: allowed [0, 65535]")
-
-
-def _resolve(address: str, port: int) -> tuple[str, int]:
-    info = socket.getaddrinfo(address, port, socket.AF_INET, socket.SOCK_DGRAM)
-    return str(info[0][4][0]), port
 
 
 class RigEmulator:
@@ -274,13 +167,12 @@ class RigEmulator:
         self.lockstep = cfg.mode == "lockstep"
         self.keys = rp.Keys(cfg.key if cfg.key is not None else rp.load_key(cfg.key_file))
         self.endpoint = rs.Endpoint(self.keys, rp.ROLE_RIG, (rp.Command,),
-                                    HOST_DATAGRAMS_PER_PERIOD * 1e9 / self.period_ns, cfg.nonce)
+                                    HOST_DATAGRAMS_PER_PERIOD * 1e9 / self.period_ns, cfg.nonce,
+                                    round(cfg.hello_interval * 1e9))
         self.counters = RigCounters()
-        self.host = _resolve(cfg.host_address, cfg.host_port)
+        self.host = udp.resolve(cfg.host_address, cfg.host_port)
         self._stop = threading.Event()
-        self._last_hello = -HELLO_REPLY_MIN_NS
         self._fault_stamp = 0  # wall-clock stamp of the last accepted FAULT
-        self._tx_seq = 0
         self._tx_pending: list[tuple[int, int, bytes]] = []
         self._rx_pending: list[tuple[int, int, bytes, tuple[str, int]]] = []
         self._order = 0
@@ -303,24 +195,21 @@ class RigEmulator:
         self._held_log: dict[str, tuple[int, str]] = {}
         self.status_word = 0
         self._measured: tuple[int, float, bool, float, bool] = (-1, 0.0, False, 0.0, False)
+        self.round_trip = Latency()  # SAMPLE k sent -> first COMMAND answering k accepted
+        self._sent_step = [-1] * ROUND_TRIP_RING  # the step sent in each slot, -1: answered
+        self._sent_ns = [0] * ROUND_TRIP_RING
         self._next_status = now
-        self._next_hello = now
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.setblocking(False)
-            self.sock.bind(_resolve(cfg.bind, cfg.port))
-        except OSError:
-            self.sock.close()
-            raise
+        self.sock = udp.bind(cfg.bind, cfg.port)
 
     # -- public -----------------------------------------------------------------------
     @property
     def address(self) -> tuple[str, int]:
+        """The bound (address, port); the real port when `port` was 0."""
         return self.sock.getsockname()
 
     def set_host(self, address: str, port: int) -> None:
         """Where samples go and the only source commands are accepted from."""
-        self.host = _resolve(address, port)
+        self.host = udp.resolve(address, port)
 
     def stop(self) -> None:
         """Ask `run()` to return at the next period (safe from a signal handler or thread)."""
@@ -328,6 +217,7 @@ class RigEmulator:
 
     @property
     def nonce(self) -> int:
+        """This rig run's handshake nonce."""
         return self.endpoint.nonce
 
     def press_estop(self) -> None:
@@ -340,10 +230,12 @@ class RigEmulator:
         self.local_estop = False
 
     def close(self) -> None:
+        """Close the socket (after `run()` returned)."""
         self.sock.close()
 
     @property
     def faults_active(self) -> bool:
+        """True while any fault injection (or a silence) is in force."""
         now = time.monotonic_ns()
         return (self.tx_faults.cfg.active or self.rx_faults.cfg.active
                 or self.tx_faults.silent(now) or self.rx_faults.silent(now))
@@ -363,7 +255,7 @@ class RigEmulator:
         if cfg.faults.silence_s:  # the configured silence counts from the start of the run
             self._set_faults(cfg.faults, now, now + round(cfg.silence_at * 1e9), announce=False)
         self._drain(now)  # a host that is up already: answer its HELLO (binds it at once)
-        if self._last_hello < self._t0:
+        if self.endpoint.last_hello_ns < self._t0:
             self._send_hello(now)
         try:
             if self.lockstep:
@@ -374,9 +266,21 @@ class RigEmulator:
             self._flush_tx(time.monotonic_ns() + 10 * self.FLUSH_NS)
             self._flush_log(time.monotonic_ns() + self.LOG_HOLD_NS)
             c = self.counters
+            rt = self.round_trip
             self.log(f"[rig] stopped at step {self.plant.k} (t={self.plant.t:.4f} s): "
-                     + " ".join(f"{k}={v}" for k, v in c.as_dict().items() if v))
+                     + " ".join(f"{k}={v}" for k, v in c.as_dict().items() if v)
+                     + (" round_trip p50/p99/max {:.0f}/{:.0f}/{:.0f} us".format(
+                         *rt.percentiles_us(50.0, 99.0), rt.max_ns / 1e3) if rt.n else ""))
         return self.counters
+
+    def stats(self) -> dict[str, object]:
+        """The counters and the round trip (p50, p99, p99.9, max in us; samples answered
+        in time to be timed), a flat dict for JSON."""
+        rt = self.round_trip
+        p999 = rt.percentile_us(99.9)
+        return {**self.counters.as_dict(), **rt.fields("round_trip"),
+                "round_trip_p99_9_us": p999, "mode": self.config.mode,
+                "steps": self.plant.k}
 
     FLUSH_NS = 1_000_000
 
@@ -521,7 +425,7 @@ class RigEmulator:
             c.commands_rejected += 1
             return
         verdict = ep.receive(msg, now)
-        if ep.reply_due and now - self._last_hello >= HELLO_REPLY_MIN_NS:
+        if ep.hello_due(now):
             self._send_hello(now)
         if verdict is rs.BOUND:
             c.hellos += 1
@@ -559,6 +463,10 @@ class RigEmulator:
                 self._state("estop", "clear", f"e-stop cleared by host at step {k}")
         self.cmd = cmd
         self.cmd_rx_ns = now
+        slot = cmd.step % ROUND_TRIP_RING
+        if self._sent_step[slot] == cmd.step:
+            self.round_trip.add(now - self._sent_ns[slot])
+            self._sent_step[slot] = -1
         if cmd.step == k:
             # Lockstep applies the first answer: a later one for the same step (a
             # stale host's 0 V) must not make the run depend on timing. Its e-stop
@@ -575,9 +483,7 @@ class RigEmulator:
         if not isinstance(msg, rp.Hello) and not self.endpoint.bound:
             self.counters.unsent += 1
             return False
-        seq = self._tx_seq
-        self._tx_seq = (seq + 1) & rp.U32
-        data = self.endpoint.encode(msg._replace(seq=seq))
+        _, data = self.endpoint.encode_next(msg)
         inj = self.tx_faults
         if not self._injecting(inj, now):
             self._sendto(data)
@@ -643,20 +549,22 @@ class RigEmulator:
         if self._tx(rp.Sample(plant.k, y if y_ok else 0.0, i if i_ok else 0.0,
                               self.last_voltage, self.last_cmd_step, status, 0, stamp_ns), now):
             self.counters.samples_sent += 1
+            # A lockstep resend restarts the clock: the answer is to the offer it got.
+            slot = plant.k % ROUND_TRIP_RING
+            self._sent_step[slot] = plant.k
+            self._sent_ns[slot] = time.monotonic_ns()
 
     def _send_hello(self, now: int) -> None:
-        self._next_hello = now + round(self.config.hello_interval * 1e9)
-        self._last_hello = now
         p = self.plant
         wd = self.config.lockstep_timeout * 1e6 if self.lockstep else self.watchdog_ns / 1e3
         self._tx(self.endpoint.hello(int(self.lockstep), self.period_ns, round(wd), p.u_max,
-                                     p.i_max, p.x_lo, p.x_hi, stamp_ns=now - self._t0), now)
+                                     p.i_max, p.x_lo, p.x_hi, stamp_ns=now - self._t0,
+                                     now_ns=now), now)
 
     def _periodic(self, now: int) -> None:
         if self._held_log:
             self._flush_log(now)
-        if now >= self._next_hello or (self.endpoint.reply_due
-                                       and now - self._last_hello >= HELLO_REPLY_MIN_NS):
+        if self.endpoint.hello_due(now):
             self._send_hello(now)
         if now >= self._next_status:
             self._next_status = now + round(self.config.status_interval * 1e9)
@@ -762,132 +670,3 @@ class RigEmulator:
         self.rx_faults.configure(replace(rx, seed=(rx.seed + 1) & rp.U32), now, silence_from)
         if announce:
             self.log(f"[rig {self.plant.t:9.4f} s] faults set: {self._faults_text()}")
-
-
-# -- command line -------------------------------------------------------------------------
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="rig_emulator",
-        description="Emulated MSBS rig: the rig side of the UDP protocol (docs/rig-protocol.md) on "
-                    "the core plant model. Prints one line per state change.")
-    ap.add_argument("--preset", default=DEFAULT_PRESET, choices=PRESETS, help="parameter preset")
-    ap.add_argument("--scenario", choices=list(SCENARIOS), help="disturbance scenario")
-    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                    help="override a plant, sensor or disturbance parameter (repeatable)")
-    ap.add_argument("--bind", default="127.0.0.1", help="address to listen on (default loopback)")
-    ap.add_argument("--port", type=int, default=DEFAULT_RIG_PORT, help="UDP port to listen on")
-    ap.add_argument("--host-address", default="127.0.0.1", help="where the host (bridge) listens")
-    ap.add_argument("--host-port", type=int, default=DEFAULT_HOST_PORT)
-    ap.add_argument("--mode", choices=MODES, default="realtime")
-    ap.add_argument("--watchdog", type=float,
-                    help="command watchdog [s] (default 2 control periods)")
-    ap.add_argument("--lockstep-timeout", type=float, default=0.1, help="[s] wall clock")
-    ap.add_argument("--duration", type=float, help="run for this much plant time [s], then exit")
-    g = ap.add_argument_group("fault injection (also at run time with --inject)")
-    for name in ("drop", "duplicate", "reorder", "corrupt", "truncate", "oversize"):
-        g.add_argument(f"--{name}", type=float, default=0.0, metavar="P",
-                       help=f"probability to {name} a datagram")
-    g.add_argument("--delay", type=float, default=0.0, metavar="MS", help="delay every datagram")
-    g.add_argument("--silence", type=float, default=0.0, metavar="S", help="send nothing for S s")
-    g.add_argument("--silence-at", type=float, default=0.0, metavar="T",
-                   help="start the silence T s after start (with --inject: on arrival)")
-    g.add_argument("--fault-seed", type=int, default=1)
-    g.add_argument("--fault-direction", choices=list(DIRECTIONS), default="tx",
-                   help="tx: what the rig sends, rx: what it receives")
-    g.add_argument("--inject", action="store_true",
-                   help="send these fault settings to the emulator at --bind:--port and exit "
-                        "(it takes them from a loopback address only, tagged with the key)")
-    k = ap.add_argument_group("key (docs/rig-protocol.md, \"The key\")")
-    k.add_argument("--key-file", default="", metavar="PATH",
-                   help=f"the pre-shared rig key (default {rp.DEFAULT_KEY_FILE}); the bridge's "
-                        "key_file must be the same key")
-    k.add_argument("--make-key", metavar="PATH", nargs="?", const="",
-                   help=f"write a new random key to PATH (default {rp.DEFAULT_KEY_FILE}), "
-                        "mode 0600, and exit; never overwrites")
-    return ap
-
-
-def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
-    overrides: dict[str, object] = {}
-    for text in args.set:
-        name, value = parse_assignment(text)
-        TABLE[name]  # unknown names fail here with the list of known ones
-        overrides[name] = value
-    faults = FaultConfig(args.drop, args.duplicate, args.reorder, args.corrupt, args.truncate,
-                         args.oversize, args.delay, args.silence, args.fault_seed,
-                         DIRECTIONS[args.fault_direction])
-    cfg = EmulatorConfig(args.preset, args.scenario, overrides, args.bind, args.port,
-                         args.host_address, args.host_port, args.mode, args.watchdog,
-                         args.lockstep_timeout, faults, args.silence_at,
-                         key_file=args.key_file)
-    cfg.check()
-    cfg.params()
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise ValueError(f"duration={args.duration!r} must be a positive number of seconds")
-    return cfg
-
-
-def send_fault(cfg: FaultConfig, address: str, port: int, keys: rp.Keys) -> bytes:
-    """Send `cfg` as a FAULT to the emulator at address:port, tagged with `keys` and
-    stamped with the wall clock (the emulator refuses old or repeated stamps)."""
-    data = rp.encode(cfg.to_message(0, time.time_ns()), keys)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.sendto(data, _resolve(address, port))
-    return data
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = build_parser()
-    args = ap.parse_args(argv)
-    try:
-        cfg = config_from_args(args)
-    except (ParamError, ValueError) as e:
-        ap.error(str(e))
-    if args.make_key is not None:
-        try:
-            path = rp.make_key(args.make_key)
-        except (rp.KeyFileError, OSError) as e:
-            print(f"rig_emulator: {e}", file=sys.stderr)
-            return 1
-        print(f"wrote a new rig key to {path} (mode 0600); give the bridge the same file: "
-              f"-p key_file:={path}")
-        return 0
-    try:
-        key = rp.load_key(args.key_file)
-    except rp.KeyFileError as e:
-        print(f"rig_emulator: {e}", file=sys.stderr)
-        return 2
-    keys = rp.Keys(key)
-    cfg = replace(cfg, key=key)
-    if args.inject:
-        send_fault(cfg.faults, args.bind, args.port, keys)
-        print(f"sent FAULT to {args.bind}:{args.port}: {cfg.faults.describe()}")
-        return 0
-    emu: RigEmulator | None = None
-    stop_early = threading.Event()
-
-    def on_signal(*_: object) -> None:
-        stop_early.set()
-        if emu is not None:
-            emu.stop()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, on_signal)
-    # The rig's own e-stop button: SIGUSR1 presses it, SIGUSR2 releases it.
-    signal.signal(signal.SIGUSR1, lambda *_: emu.press_estop() if emu else None)
-    signal.signal(signal.SIGUSR2, lambda *_: emu.release_estop() if emu else None)
-    try:
-        emu = RigEmulator(cfg)
-    except OSError as e:
-        print(f"rig_emulator: cannot bind {args.bind}:{args.port}: {e.strerror}", file=sys.stderr)
-        return 1
-    try:
-        if not stop_early.is_set():
-            emu.run(args.duration)
-    finally:
-        emu.close()
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

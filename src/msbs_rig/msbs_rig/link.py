@@ -7,8 +7,8 @@ status fields and /diagnostics. Everything that decides whether a datagram is tr
 or what voltage leaves the host lives here, so it is tested without ROS.
 
 Safety rules enforced here, not left to the caller:
-- every datagram is authenticated (rig_protocol: keyed BLAKE2s with the pre-shared key,
-  session keys from the handshake of rig_session); one that fails to decode or
+- every datagram is authenticated (protocol.py: keyed BLAKE2s with the pre-shared key,
+  session keys from the handshake of session.py); one that fails to decode or
   authenticate, comes from another address, belongs to no or another session, repeats
   a sequence number, is older than the newest accepted or further ahead than the rig
   can have sent is counted by reason and dropped;
@@ -27,21 +27,25 @@ from __future__ import annotations
 
 import enum
 import math
-import socket
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
+from msbs_rig import udp
+from msbs_rig.protocol import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
 
-DEFAULT_RIG_PORT = 47100
-DEFAULT_HOST_PORT = 47101
+__all__ = ["CONTROL_PERIOD", "DECODE_REASON", "DEFAULT_HOST_PORT", "DEFAULT_RIG_PORT",
+           "DROP_REASONS", "LinkConfig", "LinkCounters", "LinkState", "RigLink", "Sent"]
+
 CONTROL_PERIOD = 0.0005
 
 
 class LinkState(enum.Enum):
+    """Whether the rig's samples arrive (`RigLink.state`)."""
+
     WAITING = "waiting"  # no sample accepted yet
     OK = "ok"
     STALE = "stale"  # no sample accepted for sample_timeout
@@ -49,6 +53,8 @@ class LinkState(enum.Enum):
 
 @dataclass(frozen=True)
 class LinkConfig:
+    """Where the host listens, where the rig is, and the link's limits (checked)."""
+
     bind_address: str = "127.0.0.1"
     bind_port: int = DEFAULT_HOST_PORT  # 0: any free port (tests)
     rig_address: str = "127.0.0.1"
@@ -79,7 +85,7 @@ class LinkConfig:
 
 
 # Drop reasons, one counter each; decode errors map by exception class, the others are
-# rig_session's verdicts.
+# session.py's verdicts.
 DECODE_REASON: dict[type, str] = {
     rp.Truncated: "truncated",
     rp.Oversized: "oversized",
@@ -96,7 +102,6 @@ DROP_REASONS: tuple[str, ...] = ("wrong_source", *DECODE_REASON.values(), rs.UNB
 # The most datagrams per control period a rig sends (sample, status, hello, a duplicate):
 # the sequence window's pace.
 RIG_DATAGRAMS_PER_PERIOD = 4
-HELLO_REPLY_MIN_NS = 5_000_000  # a flood of HELLOs gets at most one answer per 5 ms
 
 
 @dataclass
@@ -138,12 +143,15 @@ class LinkCounters:
 
     @property
     def dropped(self) -> int:
+        """Datagrams dropped, for every reason."""
         return sum(getattr(self, r) for r in DROP_REASONS)
 
     def consistent(self) -> bool:
+        """True if every datagram received is counted as accepted or by its drop reason."""
         return self.received == self.accepted + self.dropped
 
     def as_dict(self) -> dict[str, int]:
+        """Counter name -> value."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
@@ -154,11 +162,6 @@ class Sent(NamedTuple):
     flags: int
     reason: str  # ok, clamped, nonfinite, waiting, stale, estop
     seq: int  # -1: not sent (no session yet)
-
-
-def _resolve(address: str, port: int) -> tuple[str, int]:
-    info = socket.getaddrinfo(address, port, socket.AF_INET, socket.SOCK_DGRAM)
-    return str(info[0][4][0]), port
 
 
 class RigLink:
@@ -175,11 +178,11 @@ class RigLink:
         self.clock = clock
         self.on_state = on_state
         self.endpoint = rs.Endpoint(keys, rp.ROLE_HOST, (rp.Sample, rp.Status),
-                                    RIG_DATAGRAMS_PER_PERIOD / cfg.control_period, nonce)
+                                    RIG_DATAGRAMS_PER_PERIOD / cfg.control_period, nonce,
+                                    round(cfg.hello_interval * 1e9))
         self.counters = LinkCounters()
-        self.rig = _resolve(cfg.rig_address, cfg.rig_port)
+        self.rig = udp.resolve(cfg.rig_address, cfg.rig_port)
         self.timeout_ns = round(cfg.sample_timeout * 1e9)
-        self.hello_ns = round(cfg.hello_interval * 1e9)
         self.state = LinkState.WAITING
         self.estopped = False
         self.estop_reason = ""
@@ -189,19 +192,20 @@ class RigLink:
         self.last_sample_ns = 0  # host clock at its arrival
         self.rig_hello: rp.Hello | None = None
         self.rig_status: rp.Status | None = None
-        self._tx_seq = 0
-        self._next_hello_ns = 0
-        self._last_hello_ns = -HELLO_REPLY_MIN_NS
         self._buf = bytearray(rp.RECV_BUFFER)
         self._view = memoryview(self._buf)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.setblocking(False)
-            self.sock.bind(_resolve(cfg.bind_address, cfg.bind_port))
-        except OSError:
-            self.sock.close()
-            raise
+        self.sock = udp.bind(cfg.bind_address, cfg.bind_port)
         self._send_hello(self.clock())
+
+    def reconfigure(self, sample_timeout: float, hello_interval: float, u_max: float,
+                    max_batch: int) -> None:
+        """Change the limits a running link may change (the bridge's run-time parameters);
+        the addresses and the control period stay. ValueError if a value is out of range."""
+        self.config = cfg = replace(self.config, sample_timeout=sample_timeout,
+                                    hello_interval=hello_interval, u_max=u_max,
+                                    max_batch=max_batch)
+        self.timeout_ns = round(cfg.sample_timeout * 1e9)
+        self.endpoint.hello_interval_ns = round(cfg.hello_interval * 1e9)
 
     @property
     def nonce(self) -> int:
@@ -220,9 +224,11 @@ class RigLink:
         return self.sock.getsockname()
 
     def fileno(self) -> int:
+        """The socket's descriptor, for select()."""
         return self.sock.fileno()
 
     def close(self) -> None:
+        """Close the socket (nothing is sent: `send_command(step, 0.0)` first for that)."""
         self.sock.close()
 
     def __enter__(self) -> RigLink:
@@ -352,8 +358,7 @@ class RigLink:
                 self.counters.recoveries += 1
             if self.on_state is not None:
                 self.on_state(old, new)
-        if now >= self._next_hello_ns or (
-                self.endpoint.reply_due and now - self._last_hello_ns >= HELLO_REPLY_MIN_NS):
+        if self.endpoint.hello_due(now):
             self._send_hello(now)
         return new
 
@@ -437,21 +442,18 @@ class RigLink:
         return True
 
     def _send(self, msg: rp.Command | rp.Hello) -> int:
-        seq = self._tx_seq
-        self._tx_seq = (seq + 1) & rp.U32
+        seq, data = self.endpoint.encode_next(msg)
         try:
-            self.sock.sendto(self.endpoint.encode(msg._replace(seq=seq)), self.rig)
+            self.sock.sendto(data, self.rig)
         except OSError:
             self.counters.send_errors += 1
         return seq
 
     def _send_hello(self, now: int) -> None:
         cfg = self.config
-        self._next_hello_ns = now + self.hello_ns
-        self._last_hello_ns = now
         self._send(self.endpoint.hello(0, round(cfg.control_period * 1e9),
                                        max(1, self.timeout_ns // 1000), cfg.u_max,
-                                       stamp_ns=now))
+                                       stamp_ns=now, now_ns=now))
 
     # -- reporting ------------------------------------------------------------------
     def diagnostics(self) -> dict[str, str]:

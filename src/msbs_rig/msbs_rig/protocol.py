@@ -11,7 +11,8 @@ the cost of HMAC-SHA256 in CPython here, see bench/bench_rig_codec.py). HELLO an
 are tagged with keys derived from the pre-shared key alone; every other datagram with a
 per-session key derived from the key and both sides' random nonces (`Keys.session`), so
 nothing recorded in one session is accepted in another. Which HELLO binds a session is
-the link's business (rig_link.py, rig_emulator.py): the codec only authenticates.
+the link's business (session.py, for link.py and emulator.py): the codec only
+authenticates.
 
 `decode` returns a typed message or raises a ProtocolError subclass naming what was
 wrong. The wire never carries a non-finite float: an invalid sensor value is sent as
@@ -31,6 +32,19 @@ from pathlib import Path
 from typing import NamedTuple
 
 from msbs_core.params import PLANT_PARAMS
+
+__all__ = ["CMD_ENABLE", "CMD_ESTOP", "CMD_REARM", "COMMAND", "DEFAULT_HOST_PORT",
+           "DEFAULT_KEY_FILE", "DEFAULT_RIG_PORT", "DIR_RX", "DIR_TX", "FAULT", "HEADER",
+           "HEADER_SIZE", "HELLO", "KEY_FAULT", "KEY_HELLO", "KEY_SESSION", "KEY_SIZE", "MAGIC",
+           "MAX_SIZE", "MAX_TIMEOUT_US", "MIN_SIZE", "MODE_LOCKSTEP", "MODE_REALTIME", "NO_STEP",
+           "RECV_BUFFER", "ROLE_HOST", "ROLE_RIG", "SAMPLE", "SIZES", "STATUS", "STATUS_BITS",
+           "STATUS_MASK", "ST_CCD_INVALID", "ST_CURRENT_INVALID", "ST_CURRENT_LIMITED",
+           "ST_DISARMED", "ST_ESTOP", "ST_FAULT_INJECTION", "ST_LOCAL_ESTOP", "ST_OUT_OF_GAP",
+           "ST_VOLTAGE_LIMITED", "ST_WATCHDOG", "TAG_SIZE", "TYPE_NAMES", "U32", "VERSION",
+           "BadLength", "BadMagic", "BadTag", "BadType", "BadValue", "BadVersion", "Command",
+           "Fault", "Hello", "KeyFileError", "Keys", "Message", "NoSession", "Oversized",
+           "ProtocolError", "Sample", "SequenceFilter", "Status", "Truncated", "check", "decode",
+           "encode", "key_path", "load_key", "make_key", "new_nonce", "seal", "status_names"]
 
 MAGIC = 0x5342534D  # b"MSBS" read little-endian
 VERSION = 2  # 1: CRC-32 only, no authentication (refused)
@@ -81,6 +95,9 @@ STATUS_MASK = sum(STATUS_BITS)
 
 NO_STEP = 0xFFFFFFFFFFFFFFFF  # SAMPLE.command_step before any command was applied
 U32 = 0xFFFFFFFF
+
+DEFAULT_RIG_PORT = 47100  # UDP port the rig listens on
+DEFAULT_HOST_PORT = 47101  # UDP port the host (the bridge) listens on
 
 ROLE_RIG = 0
 ROLE_HOST = 1

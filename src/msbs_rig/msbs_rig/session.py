@@ -17,6 +17,11 @@ key and sequence filter. The rules (docs/rig-protocol.md, "Handshake"):
 - inside the session, every message goes through the sequence filter (duplicate, out
   of order, out of window).
 
+What each side sends is numbered and tagged here too (`encode_next`: one sequence
+counter per run), and its HELLOs are scheduled here (`hello_due`: every
+`hello_interval_ns`, and at once when the echo changed, but at most one answer per
+HELLO_REPLY_MIN_NS, so a flood of HELLOs cannot turn into a flood of answers).
+
 No sockets, no clock of its own: the callers pass the time, so both ends and the tests
 run the same code.
 """
@@ -26,6 +31,9 @@ from __future__ import annotations
 import hashlib
 
 from msbs_rig import protocol as rp
+
+__all__ = ["ACCEPTED", "BOUND", "DUPLICATE", "HELLO_REPLY_MIN_NS", "OLD_SESSION", "OUT_OF_ORDER",
+           "OUT_OF_WINDOW", "UNBOUND_HELLO", "UNEXPECTED_TYPE", "Endpoint"]
 
 # Verdicts of `Endpoint.receive`; each but ACCEPTED and BOUND is a drop counter's name.
 ACCEPTED = "accepted"
@@ -40,18 +48,21 @@ SEQUENCE_VERDICTS = {rp.SequenceFilter.DUPLICATE: DUPLICATE,
                      rp.SequenceFilter.OUT_OF_ORDER: OUT_OF_ORDER,
                      rp.SequenceFilter.OUT_OF_WINDOW: OUT_OF_WINDOW}
 MAX_PAST_SESSIONS = 4096  # then the endpoint takes a new nonce (a fresh handshake)
+HELLO_REPLY_MIN_NS = 5_000_000  # a flood of HELLOs gets at most one answer per 5 ms
 
 
 class Endpoint:
     """One side of the link: nonce, handshake state, session key, sequence filter."""
 
     __slots__ = ("keys", "role", "peer_role", "expected", "nonce", "heard", "peer", "mac",
-                 "filter", "past", "reply_due", "sessions")
+                 "filter", "past", "reply_due", "sessions", "tx_seq", "hello_interval_ns",
+                 "next_hello_ns", "last_hello_ns")
 
     def __init__(self, keys: rp.Keys, role: int, expected: tuple[type, ...], max_rate: float,
-                 nonce: int | None = None) -> None:
+                 nonce: int | None = None, hello_interval_ns: int = 1_000_000_000) -> None:
         """`expected`: the message types the peer sends besides HELLO; `max_rate`: the
-        most datagrams per second it sends (the sequence window)."""
+        most datagrams per second it sends (the sequence window); `hello_interval_ns`:
+        the period of this side's HELLO (the first is due at once)."""
         self.keys = keys
         self.role = role
         self.peer_role = rp.ROLE_HOST if role == rp.ROLE_RIG else rp.ROLE_RIG
@@ -64,9 +75,14 @@ class Endpoint:
         self.past: set[int] = set()  # peer nonces bound before in this run
         self.reply_due = False  # our echo changed: send a HELLO now
         self.sessions = 0  # sessions bound in this run
+        self.tx_seq = 0  # the sequence number of the next datagram this side sends
+        self.hello_interval_ns = hello_interval_ns
+        self.next_hello_ns = 0  # clock of the callers (ns)
+        self.last_hello_ns = -HELLO_REPLY_MIN_NS
 
     @property
     def bound(self) -> bool:
+        """True once a handshake gave this side a session key."""
         return self.mac is not None
 
     def decode(self, data: bytes | bytearray | memoryview) -> rp.Message:
@@ -77,11 +93,28 @@ class Endpoint:
         """Tag with this side's keys; a session type before the handshake: NoSession."""
         return rp.encode(msg, self.keys, self.mac)
 
+    def encode_next(self, msg: rp.Message) -> tuple[int, bytes]:
+        """`msg` numbered with this side's next sequence number and tagged: (seq, bytes).
+        A session type before the handshake: NoSession (the number is used up)."""
+        seq = self.tx_seq
+        self.tx_seq = (seq + 1) & rp.U32
+        return seq, self.encode(msg._replace(seq=seq))
+
+    def hello_due(self, now_ns: int) -> bool:
+        """True when this side should send a HELLO at now_ns: its interval is over, or
+        the peer's nonce changed (`reply_due`) and the last HELLO is HELLO_REPLY_MIN_NS old."""
+        return now_ns >= self.next_hello_ns or (
+            self.reply_due and now_ns - self.last_hello_ns >= HELLO_REPLY_MIN_NS)
+
     def hello(self, mode: int, control_period_ns: int, timeout_us: int, u_max: float,
               i_max: float = 0.0, x_lo: float = 0.0, x_hi: float = 0.0, seq: int = 0,
-              stamp_ns: int = 0) -> rp.Hello:
-        """This side's HELLO, echoing the last peer nonce heard."""
+              stamp_ns: int = 0, now_ns: int | None = None) -> rp.Hello:
+        """This side's HELLO, echoing the last peer nonce heard; with `now_ns` (the time
+        it is sent) the next one is scheduled from it (`hello_due`)."""
         self.reply_due = False
+        if now_ns is not None:
+            self.last_hello_ns = now_ns
+            self.next_hello_ns = now_ns + self.hello_interval_ns
         return rp.Hello(self.nonce, self.heard, self.role, mode, control_period_ns, timeout_us,
                         u_max, i_max, x_lo, x_hi, seq, stamp_ns)
 

@@ -1,0 +1,198 @@
+"""`rig_emulator`: the command line of the emulated rig (emulator.py, faults.py).
+
+    rig_emulator --preset paper-sim --scenario square --mode lockstep --duration 3
+    rig_emulator --inject --corrupt 0.05      # new fault settings for a running emulator
+    rig_emulator --make-key                   # once: the pre-shared key, mode 0600
+
+SIGINT/SIGTERM stop it (it prints its counters and the round trip), SIGUSR1 presses the
+rig's own e-stop and SIGUSR2 releases it (docs/bridge.md, "E-stop chain").
+`--thread-priority 80 --cpu-dma-latency 0` run it as a rig's I/O computer runs: SCHED_FIFO
+and shallow CPU idle states (msbs_core.realtime; a refusal is a warning), `--stats FILE`
+writes its counters and round trip as JSON when it stops.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import socket
+import sys
+import threading
+import time
+from dataclasses import replace
+
+from msbs_core import realtime
+from msbs_core.params import DEFAULT_PRESET, PRESETS, ParamError, parse_assignment
+from msbs_plant.disturbance import SCENARIOS
+from msbs_rig import protocol as rp
+from msbs_rig import udp
+from msbs_rig.emulator import MODES, TABLE, EmulatorConfig, RigEmulator
+from msbs_rig.faults import DIRECTIONS, FaultConfig
+from msbs_rig.protocol import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
+
+__all__ = ["build_parser", "config_from_args", "main", "send_fault"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The `rig_emulator` argument parser."""
+    ap = argparse.ArgumentParser(
+        prog="rig_emulator",
+        description="Emulated MSBS rig: the rig side of the UDP protocol (docs/rig-protocol.md) on "
+                    "the core plant model. Prints one line per state change.")
+    ap.add_argument("--preset", default=DEFAULT_PRESET, choices=PRESETS, help="parameter preset")
+    ap.add_argument("--scenario", choices=list(SCENARIOS), help="disturbance scenario")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a plant, sensor or disturbance parameter (repeatable)")
+    ap.add_argument("--bind", default="127.0.0.1", help="address to listen on (default loopback)")
+    ap.add_argument("--port", type=int, default=DEFAULT_RIG_PORT, help="UDP port to listen on")
+    ap.add_argument("--host-address", default="127.0.0.1", help="where the host (bridge) listens")
+    ap.add_argument("--host-port", type=int, default=DEFAULT_HOST_PORT)
+    ap.add_argument("--mode", choices=MODES, default="realtime")
+    ap.add_argument("--watchdog", type=float,
+                    help="command watchdog [s] (default 2 control periods)")
+    ap.add_argument("--lockstep-timeout", type=float, default=0.1, help="[s] wall clock")
+    ap.add_argument("--duration", type=float, help="run for this much plant time [s], then exit")
+    ap.add_argument("--stats", metavar="PATH",
+                    help="write the counters and the round trip (JSON) here when it stops")
+    ap.add_argument("--thread-priority", type=int, default=0, metavar="P",
+                    help="SCHED_FIFO priority 1-99 for the rig loop (0: normal scheduling)")
+    ap.add_argument("--cpu-dma-latency", type=int, default=-1, metavar="US",
+                    help="hold /dev/cpu_dma_latency at US while running (-1: do not)")
+    g = ap.add_argument_group("fault injection (also at run time with --inject)")
+    for name in ("drop", "duplicate", "reorder", "corrupt", "truncate", "oversize"):
+        g.add_argument(f"--{name}", type=float, default=0.0, metavar="P",
+                       help=f"probability to {name} a datagram")
+    g.add_argument("--delay", type=float, default=0.0, metavar="MS", help="delay every datagram")
+    g.add_argument("--silence", type=float, default=0.0, metavar="S", help="send nothing for S s")
+    g.add_argument("--silence-at", type=float, default=0.0, metavar="T",
+                   help="start the silence T s after start (with --inject: on arrival)")
+    g.add_argument("--fault-seed", type=int, default=1)
+    g.add_argument("--fault-direction", choices=list(DIRECTIONS), default="tx",
+                   help="tx: what the rig sends, rx: what it receives")
+    g.add_argument("--inject", action="store_true",
+                   help="send these fault settings to the emulator at --bind:--port and exit "
+                        "(it takes them from a loopback address only, tagged with the key)")
+    k = ap.add_argument_group("key (docs/rig-protocol.md, \"The key\")")
+    k.add_argument("--key-file", default="", metavar="PATH",
+                   help=f"the pre-shared rig key (default {rp.DEFAULT_KEY_FILE}); the bridge's "
+                        "key_file must be the same key")
+    k.add_argument("--make-key", metavar="PATH", nargs="?", const="",
+                   help=f"write a new random key to PATH (default {rp.DEFAULT_KEY_FILE}), "
+                        "mode 0600, and exit; never overwrites")
+    return ap
+
+
+def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
+    """The EmulatorConfig the parsed arguments ask for, checked (ParamError or ValueError
+    naming what is wrong)."""
+    overrides: dict[str, object] = {}
+    for text in args.set:
+        name, value = parse_assignment(text)
+        TABLE[name]  # unknown names fail here with the list of known ones
+        overrides[name] = value
+    faults = FaultConfig(args.drop, args.duplicate, args.reorder, args.corrupt, args.truncate,
+                         args.oversize, args.delay, args.silence, args.fault_seed,
+                         DIRECTIONS[args.fault_direction])
+    cfg = EmulatorConfig(args.preset, args.scenario, overrides, args.bind, args.port,
+                         args.host_address, args.host_port, args.mode, args.watchdog,
+                         args.lockstep_timeout, faults, args.silence_at,
+                         key_file=args.key_file)
+    cfg.check()
+    cfg.params()
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"duration={args.duration!r} must be a positive number of seconds")
+    if not 0 <= args.thread_priority <= realtime.PRIORITY_MAX:
+        raise ValueError(f"thread-priority={args.thread_priority!r} is out of range: allowed "
+                         f"0 (normal scheduling) or 1..{realtime.PRIORITY_MAX}")
+    if args.cpu_dma_latency < -1:
+        raise ValueError(f"cpu-dma-latency={args.cpu_dma_latency!r} is out of range: allowed "
+                         "-1 (do not hold) or >= 0 us")
+    return cfg
+
+
+def send_fault(cfg: FaultConfig, address: str, port: int, keys: rp.Keys) -> bytes:
+    """Send `cfg` as a FAULT to the emulator at address:port, tagged with `keys` and
+    stamped with the wall clock (the emulator refuses old or repeated stamps)."""
+    data = rp.encode(cfg.to_message(0, time.time_ns()), keys)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(data, udp.resolve(address, port))
+    return data
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run `rig_emulator` (or --inject, --make-key); the exit code."""
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        cfg = config_from_args(args)
+    except (ParamError, ValueError) as e:
+        ap.error(str(e))
+    if args.make_key is not None:
+        try:
+            path = rp.make_key(args.make_key)
+        except (rp.KeyFileError, OSError) as e:
+            print(f"rig_emulator: {e}", file=sys.stderr)
+            return 1
+        print(f"wrote a new rig key to {path} (mode 0600); give the bridge the same file: "
+              f"-p key_file:={path}")
+        return 0
+    try:
+        key = rp.load_key(args.key_file)
+    except rp.KeyFileError as e:
+        print(f"rig_emulator: {e}", file=sys.stderr)
+        return 2
+    keys = rp.Keys(key)
+    cfg = replace(cfg, key=key)
+    if args.inject:
+        send_fault(cfg.faults, args.bind, args.port, keys)
+        print(f"sent FAULT to {args.bind}:{args.port}: {cfg.faults.describe()}")
+        return 0
+    emu: RigEmulator | None = None
+    stop_early = threading.Event()
+
+    def on_signal(*_: object) -> None:
+        stop_early.set()
+        if emu is not None:
+            emu.stop()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
+    # The rig's own e-stop button: SIGUSR1 presses it, SIGUSR2 releases it.
+    signal.signal(signal.SIGUSR1, lambda *_: emu.press_estop() if emu else None)
+    signal.signal(signal.SIGUSR2, lambda *_: emu.release_estop() if emu else None)
+    try:
+        emu = RigEmulator(cfg)
+    except OSError as e:
+        print(f"rig_emulator: cannot bind {args.bind}:{args.port}: {e.strerror}", file=sys.stderr)
+        return 1
+    _realtime(args.thread_priority, args.cpu_dma_latency)
+    try:
+        if not stop_early.is_set():
+            emu.run(args.duration)
+    finally:
+        emu.close()
+        if args.stats:
+            with open(args.stats, "w") as f:
+                json.dump({"scheduling": " ".join(map(str, realtime.scheduling())),
+                           **emu.stats()}, f, indent=1)
+    return 0
+
+
+def _realtime(priority: int, latency_us: int) -> None:
+    """SCHED_FIFO and the CPU idle latency as asked; a refusal is a warning on stderr
+    (the emulator then runs with normal scheduling, as a loop node does)."""
+    if latency_us >= 0:
+        why = realtime.hold_cpu_latency(latency_us)
+        if why:
+            print(f"rig_emulator: warning: {why}", file=sys.stderr)
+    if priority:
+        why = realtime.set_fifo_priority(priority)
+        if why:
+            print(f"rig_emulator: warning: {why}: running with normal scheduling",
+                  file=sys.stderr)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
