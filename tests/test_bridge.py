@@ -8,6 +8,7 @@ EventsExecutor spun by the test. Only the signal test starts the node as a proce
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import select
@@ -52,6 +53,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
+from conftest import wait_for_line
 from test_rig_link import FakeRig, ReferenceModel
 from test_rig_protocol import KEY, KEYS, Mutations, mutants, mutations
 
@@ -785,3 +787,103 @@ def test_a_second_position_publisher_is_flagged(add_node: Callable[..., Any],
     assert spin_until(lambda: seen.diag().get("position_publishers") == "2", 5.0)
     level, message, _ = seen.diagnostics[-1]
     assert level == 1 and "do not run ccd_sensor with the bridge" in message
+
+
+# -- composed with the loop (msbs_bringup.container) --------------------------------------
+def test_rig_layout_puts_the_bridge_in_place_of_plant_and_ccd() -> None:
+    """Every layout of the simulated loop has its rig counterpart: the bridge where the
+    plant was, no ccd_sensor, the estimator and controller where they were."""
+    from msbs_bringup.container import MEMBERS, rig_layout
+    from msbs_bringup.run_cmd import LAYOUTS
+
+    assert rig_layout(LAYOUTS["all"])[0] == ("hardware_bridge", "disturbance_estimator",
+                                             "controller")
+    assert rig_layout(LAYOUTS["pairs"])[:2] == (("hardware_bridge",),
+                                                ("disturbance_estimator", "controller"))
+    for groups in LAYOUTS.values():
+        rig = rig_layout(groups)
+        names = [n for g in rig for n in g]
+        assert "plant" not in names and "ccd_sensor" not in names
+        assert names.count("hardware_bridge") == 1
+        assert [n for n in names if n != "hardware_bridge"] == [
+            n for g in groups for n in g if n not in ("plant", "ccd_sensor")]
+    assert MEMBERS["hardware_bridge"][2] == "plant"  # the drop-in keeps the node name
+
+
+def test_the_composed_rig_loop_answers_every_sample_in_real_time(
+        add_node: Callable[..., Any], spin_until: Callable[..., bool]) -> None:
+    """The container's rig members (hardware_bridge, disturbance_estimator, controller)
+    on one executor, in real time, against the emulator (thread): the rig accepts the
+    commands answering its samples and times their round trip; nothing is dropped."""
+    from msbs_bringup.container import member_classes, rig_layout
+    from msbs_bringup.run_cmd import LAYOUTS
+
+    values = sim_settings("paper-sim", "square", "dfcf")
+    group = rig_layout(LAYOUTS["all"])[0]
+    classes = member_classes(group)
+    emu, _lines = rig(values, mode="realtime")
+    bridge = add_node(classes["hardware_bridge"], key_file=KEY_FILE,
+                      **params_for(BridgeNode, values, bind_port=0,
+                                   rig_port=emu.address[1]))
+    emu.set_host(*bridge.link.address)
+    for name in group[1:]:
+        add_node(classes[name], **params_for(classes[name], values))
+    t = threading.Thread(target=emu.run, daemon=True)
+    t.start()
+    try:
+        # 400 answers: 0.2 s of the loop; generous bound for a loaded machine.
+        assert spin_until(lambda: emu.round_trip.n >= 400, 60.0), emu.stats()
+    finally:
+        emu.stop()
+        t.join(10)
+        emu.close()
+    stats = emu.stats()
+    assert stats["commands_accepted"] >= 400 and stats["commands_rejected"] == 0, stats
+    assert stats["round_trip_timed"] >= stats["round_trip_samples"] >= 400, stats
+    c = bridge.link.counters
+    assert c.consistent() and c.dropped == 0 and bridge.loop_errors == 0
+    assert c.commands_sent >= 400
+
+
+def test_loop_container_composes_the_rig_path_in_lockstep(workspace: Path,
+                                                          tmp_path: Path) -> None:
+    """`loop_container --nodes hardware_bridge,disturbance_estimator,controller` against
+    `rig_emulator` in its own process, lockstep: every step is answered, none times out,
+    and --stats reports it."""
+    key = tmp_path / "rig.key"
+    subprocess.run([sys.executable, "-m", "msbs_rig.emulator_cli", "--make-key", str(key)],
+                   check=True, capture_output=True, env=ENV)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+        a.bind(("127.0.0.1", 0))
+        b.bind(("127.0.0.1", 0))
+        rig_port, host_port = a.getsockname()[1], b.getsockname()[1]
+    host = subprocess.Popen(
+        [str(workspace / "install" / "lib" / "msbs_bringup" / "loop_container"), "--nodes",
+         "hardware_bridge,disturbance_estimator,controller", "--ros-args",
+         "-p", "lockstep:=true", "-p", f"key_file:={key}", "-p", f"bind_port:={host_port}",
+         "-p", f"rig_port:={rig_port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    stats_file = tmp_path / "stats.json"
+    try:
+        wait_for_line(host, "started (")
+        rig_proc = subprocess.run(
+            [sys.executable, "-m", "msbs_rig.emulator_cli", "--mode", "lockstep",
+             "--lockstep-timeout", "5", "--port", str(rig_port), "--host-port",
+             str(host_port), "--key-file", str(key), "--duration", "0.25",
+             "--stats", str(stats_file)],
+            capture_output=True, text=True, timeout=180, env=ENV)
+    finally:
+        host.send_signal(signal.SIGINT)
+        try:
+            out, _ = host.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            host.kill()
+            out, _ = host.communicate()
+    assert rig_proc.returncode == 0, rig_proc.stderr
+    stats = json.loads(stats_file.read_text())
+    steps = 500  # 0.25 s at 2 kHz
+    assert stats["steps"] == steps and stats["lockstep_timeouts"] == 0, stats
+    assert stats["round_trip_timed"] == steps == stats["round_trip_samples"], stats
+    assert "round_trip p50/p99/max" in rig_proc.stdout, rig_proc.stdout
+    assert host.returncode == 0 and "Traceback" not in out, out

@@ -163,6 +163,8 @@ class BridgeNode(LoopNode):
         self.markers = 0  # invalid samples published when the link went stale
         self.last_reason = "none"
         self._stale_sent_ns = 0
+        self._hello_checked: rp.Hello | None = None  # the rig HELLO _check_hello last saw
+        self._state_due: tuple[rp.Sample, int, int] | None = None  # see _publish
         self.gate = StartGate(self, str(self.values["wait_for"]), BRIDGE_LINKS)
         self.clock_msg = Clock()
         self.clock_out = self.outlet(Clock, CLOCK) if self.lockstep else None
@@ -265,6 +267,7 @@ class BridgeNode(LoopNode):
                     # controller's commands, sent as ESTOP, pace the rig; without one the
                     # rig times out each step with 0 V, and it holds its latch.)
                     self._sent(link.send_command(s.step, 0.0))
+                    self._publish_state()
             else:
                 self.held += 1
             self._watch_status(s)
@@ -275,7 +278,8 @@ class BridgeNode(LoopNode):
                 self._stale_sent_ns = now
                 self._sent(link.send_command(link.last_step, 0.0))
         hello = link.rig_hello
-        if hello is not None:
+        if hello is not None and hello is not self._hello_checked:
+            self._hello_checked = hello
             self._check_hello(hello)
 
     def _stamp(self, step: int) -> tuple[int, int]:
@@ -283,7 +287,13 @@ class BridgeNode(LoopNode):
         return divmod(ns, 1_000_000_000)
 
     def _publish(self, s: rp.Sample) -> None:
-        """Sample k -> /clock (lockstep), current, position, then the state."""
+        """Sample k -> /clock (lockstep), current, position, then the state.
+
+        In real time the state (for recorders and monitors; nothing in the loop reads it)
+        waits until command k is sent (`_publish_state`, from `_on_command`), or until
+        the next sample if no command answers: published at once it held the GIL the
+        controller needs, 20-30 us of every round trip. Lockstep keeps the order."""
+        self._publish_state()  # the previous sample's, if no command answered it
         self.stamp = sec, nsec = self._stamp(s.step)
         if self.clock_out is not None:
             c = self.clock_msg.clock
@@ -294,13 +304,25 @@ class BridgeNode(LoopNode):
         k = s.step
         self.current_out.publish(PACK_CURRENT(sec, nsec, "", k, i, s.current_valid))
         self.position_out.publish(PACK_POSITION(sec, nsec, "", k, x, s.position_valid))
+        self.forwarded += 1
+        self._state_due = (s, sec, nsec)
+        if self.lockstep:
+            self._publish_state()
+
+    def _publish_state(self) -> None:
+        """The PlantState of the last published sample, once (called under the lock)."""
+        due = self._state_due
+        if due is None:
+            return
+        self._state_due = None
+        s, sec, nsec = due
+        x, i = s.measured_position, s.measured_current
         f_em = self.law.force(x, i) if math.isfinite(x) and math.isfinite(i) else math.nan
         # The rig measures no velocity (the estimator's x2_hat does) and no disturbance
         # (that is what the estimator is for): NaN.
-        self.state_out.publish(PACK_STATE(sec, nsec, "", k, x, math.nan, i, s.voltage, f_em,
-                                          math.nan, not s.status & rp.ST_OUT_OF_GAP,
+        self.state_out.publish(PACK_STATE(sec, nsec, "", s.step, x, math.nan, i, s.voltage,
+                                          f_em, math.nan, not s.status & rp.ST_OUT_OF_GAP,
                                           bool(s.status & rp.ST_CURRENT_LIMITED)))
-        self.forwarded += 1
 
     def _publish_marker(self, step: int) -> None:
         """The sample that did not come: current and position of `step`, valid=false."""
@@ -311,10 +333,11 @@ class BridgeNode(LoopNode):
 
     def _watch_status(self, s: rp.Sample) -> None:
         st = s.status
-        self.note("in_gap", not st & rp.ST_OUT_OF_GAP,
-                  f"rig: rod out of the gap at step {s.step}" if st & rp.ST_OUT_OF_GAP
-                  else f"rig: rod in the gap (step {s.step})",
-                  ERROR if st & rp.ST_OUT_OF_GAP else OK)
+        in_gap = not st & rp.ST_OUT_OF_GAP
+        # Per sample, on the reader's path to the controller: the text only on a change.
+        if self._states.get("in_gap") != in_gap:
+            self.note("in_gap", in_gap, f"rig: rod in the gap (step {s.step})" if in_gap
+                      else f"rig: rod out of the gap at step {s.step}", OK if in_gap else ERROR)
         if st & rp.ST_ESTOP and self.link.estopped:
             self.note("estop", "latched", f"e-stop latched ({self.link.estop_reason}): "
                                           "0 V until ~/rearm", ERROR)
@@ -349,35 +372,42 @@ class BridgeNode(LoopNode):
     # ---------------------------------------------------------------- commands out
     def _on_command(self, msg: CoilCommand) -> None:
         with self.lock:
-            link = self.link
-            self._check_publishers()
-            if self.foreign:
-                self.foreign_commands += 1
-                if not link.estopped:
-                    link.estop(self.foreign)
-                    self.note("estop", "latched", f"e-stop latched: {self.foreign}", ERROR)
-                self._publish_safety()
-                return
-            prev, self.cmd_status, self.cmd_step = self.cmd_status, msg.status, msg.sample_index
-            self.cmd_rx_ns = time.monotonic_ns()
-            if msg.status == CoilCommand.STATUS_ESTOP and prev != CoilCommand.STATUS_ESTOP \
-                    and not link.estopped:
-                link.estop("the controller's e-stop")
-                self.note("estop", "latched", "e-stop latched by the controller's e-stop: 0 V "
-                                              "until /plant/rearm", ERROR)
-            if link.estopped and not self.lockstep:
-                self.held_commands += 1  # the reader answers the samples with ESTOP
-                self._publish_safety()
-                return
-            step = msg.sample_index
-            if step >= rp.NO_STEP:
-                self.bad_commands += 1
-                self.note("bad_command", True, f"command for step {step} is out of range; "
-                                               "sending 0 V for the last step", WARN)
-                step, voltage = self.link.last_step, 0.0
-            else:
-                voltage = msg.voltage
-            self._sent(self.link.send_command(step, voltage))
+            try:
+                self._forward(msg)
+            finally:
+                self._publish_state()  # off the round trip: after the command went out
+
+    def _forward(self, msg: CoilCommand) -> None:
+        """A command from the controller -> the rig (under the lock)."""
+        link = self.link
+        self._check_publishers()
+        if self.foreign:
+            self.foreign_commands += 1
+            if not link.estopped:
+                link.estop(self.foreign)
+                self.note("estop", "latched", f"e-stop latched: {self.foreign}", ERROR)
+            self._publish_safety()
+            return
+        prev, self.cmd_status, self.cmd_step = self.cmd_status, msg.status, msg.sample_index
+        self.cmd_rx_ns = time.monotonic_ns()
+        if msg.status == CoilCommand.STATUS_ESTOP and prev != CoilCommand.STATUS_ESTOP \
+                and not link.estopped:
+            link.estop("the controller's e-stop")
+            self.note("estop", "latched", "e-stop latched by the controller's e-stop: 0 V "
+                                          "until /plant/rearm", ERROR)
+        if link.estopped and not self.lockstep:
+            self.held_commands += 1  # the reader answers the samples with ESTOP
+            self._publish_safety()
+            return
+        step = msg.sample_index
+        if step >= rp.NO_STEP:
+            self.bad_commands += 1
+            self.note("bad_command", True, f"command for step {step} is out of range; "
+                                           "sending 0 V for the last step", WARN)
+            step, voltage = self.link.last_step, 0.0
+        else:
+            voltage = msg.voltage
+        self._sent(self.link.send_command(step, voltage))
 
     def _sent(self, sent: object) -> None:
         reason = sent.reason  # type: ignore[attr-defined]
@@ -525,6 +555,8 @@ class BridgeNode(LoopNode):
         with self.lock:
             if self.link.sock.fileno() < 0:
                 return
+            if self.context.ok():
+                self._publish_state()
             sent = self.link.send_command(self.link.last_step, 0.0)
             self.get_logger().info(
                 f"sent {sent.voltage:g} V for step {self.link.last_step} on the way out; "

@@ -117,6 +117,7 @@ class EmulatorConfig:
     nonce: int | None = None
     key: bytes | None = field(default=None, repr=False)  # else read from key_file
     key_file: str | None = None  # None or "": rp.DEFAULT_KEY_FILE
+    round_trip_from: float = 0.0  # [s] of plant time: samples before it are not timed
 
     def params(self) -> dict[str, object]:
         """Preset defaults, then the scenario, then the overrides, all validated."""
@@ -136,7 +137,7 @@ class EmulatorConfig:
             raise ValueError(f"mode={self.mode!r} is unknown: allowed one of {', '.join(MODES)}")
         for name, lo, hi in (("watchdog", 1e-4, 10.0), ("lockstep_timeout", 1e-3, 600.0),
                              ("silence_at", 0.0, 1e6), ("status_interval", 1e-3, 60.0),
-                             ("hello_interval", 1e-3, 60.0)):
+                             ("hello_interval", 1e-3, 60.0), ("round_trip_from", 0.0, 1e6)):
             v = getattr(self, name)
             if v is None and name == "watchdog":
                 continue
@@ -198,6 +199,9 @@ class RigEmulator:
         self.round_trip = Latency()  # SAMPLE k sent -> first COMMAND answering k accepted
         self._sent_step = [-1] * ROUND_TRIP_RING  # the step sent in each slot, -1: answered
         self._sent_ns = [0] * ROUND_TRIP_RING
+        self._timed_from = round(cfg.round_trip_from * 1e9 / self.period_ns)  # first step
+        self.timed = 0  # samples whose answer is timed (from _timed_from, resends not)
+        self.answered_in_period = 0  # of those, answered within one control period
         self._next_status = now
         self.sock = udp.bind(cfg.bind, cfg.port)
 
@@ -274,13 +278,16 @@ class RigEmulator:
         return self.counters
 
     def stats(self) -> dict[str, object]:
-        """The counters and the round trip (p50, p99, p99.9, max in us; samples answered
-        in time to be timed), a flat dict for JSON."""
+        """The counters and the round trip, a flat dict for JSON: p50, p99, p99.9, max
+        (us) of the answers timed, the samples timed and the share of them not answered
+        within one control period (late or never: `round_trip_late_pct`)."""
         rt = self.round_trip
-        p999 = rt.percentile_us(99.9)
+        late = 100.0 * (1.0 - self.answered_in_period / self.timed) if self.timed else math.nan
         return {**self.counters.as_dict(), **rt.fields("round_trip"),
-                "round_trip_p99_9_us": p999, "mode": self.config.mode,
-                "steps": self.plant.k}
+                "round_trip_p99_9_us": rt.percentile_us(99.9), "round_trip_timed": self.timed,
+                "round_trip_in_period": self.answered_in_period, "round_trip_late_pct": late,
+                "mode": self.config.mode, "steps": self.plant.k,
+                "control_period_us": self.period_ns / 1e3}
 
     FLUSH_NS = 1_000_000
 
@@ -465,7 +472,10 @@ class RigEmulator:
         self.cmd_rx_ns = now
         slot = cmd.step % ROUND_TRIP_RING
         if self._sent_step[slot] == cmd.step:
-            self.round_trip.add(now - self._sent_ns[slot])
+            rt = now - self._sent_ns[slot]
+            self.round_trip.add(rt)
+            if rt <= self.period_ns:
+                self.answered_in_period += 1
             self._sent_step[slot] = -1
         if cmd.step == k:
             # Lockstep applies the first answer: a later one for the same step (a
@@ -549,10 +559,13 @@ class RigEmulator:
         if self._tx(rp.Sample(plant.k, y if y_ok else 0.0, i if i_ok else 0.0,
                               self.last_voltage, self.last_cmd_step, status, 0, stamp_ns), now):
             self.counters.samples_sent += 1
-            # A lockstep resend restarts the clock: the answer is to the offer it got.
-            slot = plant.k % ROUND_TRIP_RING
-            self._sent_step[slot] = plant.k
-            self._sent_ns[slot] = time.monotonic_ns()
+            if plant.k >= self._timed_from:
+                # A lockstep resend restarts the clock: the answer is to the offer it got.
+                slot = plant.k % ROUND_TRIP_RING
+                if self._sent_step[slot] != plant.k:
+                    self.timed += 1
+                self._sent_step[slot] = plant.k
+                self._sent_ns[slot] = time.monotonic_ns()
 
     def _send_hello(self, now: int) -> None:
         p = self.plant

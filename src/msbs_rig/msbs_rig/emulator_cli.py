@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, help="run for this much plant time [s], then exit")
     ap.add_argument("--stats", metavar="PATH",
                     help="write the counters and the round trip (JSON) here when it stops")
+    ap.add_argument("--round-trip-from", type=float, default=0.0, metavar="T",
+                    help="time the round trip of the samples from T s of plant time on "
+                         "(leave a warm-up out)")
     ap.add_argument("--thread-priority", type=int, default=0, metavar="P",
                     help="SCHED_FIFO priority 1-99 for the rig loop (0: normal scheduling)")
     ap.add_argument("--cpu-dma-latency", type=int, default=-1, metavar="US",
@@ -98,7 +101,7 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
     cfg = EmulatorConfig(args.preset, args.scenario, overrides, args.bind, args.port,
                          args.host_address, args.host_port, args.mode, args.watchdog,
                          args.lockstep_timeout, faults, args.silence_at,
-                         key_file=args.key_file)
+                         key_file=args.key_file, round_trip_from=args.round_trip_from)
     cfg.check()
     cfg.params()
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
