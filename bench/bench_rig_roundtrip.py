@@ -37,15 +37,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_wakeup import PERIOD_NS, summary, wake_latencies  # noqa: E402
 from common import isolated_env, write  # noqa: E402
 
+from msbs_bringup.container import RIG_SPLIT, rig_layout  # noqa: E402
+from msbs_bringup.run_cmd import LAYOUTS  # noqa: E402
+
 FLOOR_LATE_US = 250  # bench_wakeup's "late" wake: less than half the period left
 SCHEDULING = {"rt": (80, 0), "normal": (0, -1)}  # thread_priority, cpu_dma_latency
-HOST_LAYOUTS = {  # the host processes: --nodes names (msbs_bringup.container) per process
-    "composed": (("hardware_bridge", "disturbance_estimator", "controller"),),
-    # The estimator off the executor the round trip runs on: its estimate of k is used
-    # at k+1 only (real time), so it can come from another process.
-    "split": (("hardware_bridge", "controller"), ("disturbance_estimator",)),
-    "processes": (("hardware_bridge",), ("disturbance_estimator",), ("controller",)),
-}
+
+def _loop_only(groups: tuple[tuple[str, ...], ...]) -> tuple[tuple[str, ...], ...]:
+    """The processes of a layout without the balance (not on the rig path)."""
+    return tuple(g for g in groups if g != ("balance",))
+
+
+# The host processes (--nodes names of msbs_bringup.container per process): `msbs run
+# --compose all` and `none` with the bridge in place of plant + CCD, and RIG_SPLIT (the
+# estimator in a process of its own, off the executor the round trip runs on).
+HOST_LAYOUTS = {"composed": _loop_only(rig_layout(LAYOUTS["all"])),
+                "split": _loop_only(RIG_SPLIT),
+                "processes": _loop_only(rig_layout(LAYOUTS["none"]))}
 DEFAULT_ROWS = ("composed-rt", "split-rt", "processes-rt", "composed-normal")
 WARMUP_S = 1.0  # plant time before the round trips are timed
 START_TIMEOUT_S = 90.0

@@ -27,7 +27,8 @@ from rclpy.utilities import remove_ros_args
 
 from msbs_bringup.run_cmd import NODES
 
-__all__ = ["BRIDGE", "MEMBERS", "NODE_NAMES", "main", "member_classes", "rig_layout"]
+__all__ = ["BRIDGE", "MEMBERS", "NODE_NAMES", "RIG_SPLIT", "main", "member_classes",
+           "rig_layout"]
 
 # The rig's hardware bridge as a member: (package, executable, node name, module:class),
 # the row shape of NODES; it stands in for plant_sim + ccd_sensor.
@@ -38,6 +39,13 @@ MEMBERS: dict[str, tuple[str, str, str, str]] = {
 NODE_NAMES = tuple(MEMBERS)
 # What the bridge replaces in a layout of the simulated loop.
 _REPLACED = {"plant": BRIDGE[1], "ccd_sensor": None}
+# The rig path's fastest layout measured (bench/bench_rig_roundtrip.py, docs/bridge.md
+# "Measured here"): bridge and controller on one executor, the estimator in a process of
+# its own. Its estimate of sample k is used at k+1 only (real time), so it need not be on
+# the round trip, which on one executor it always is (the executor takes its position
+# callback before the bridge's command callback).
+RIG_SPLIT: tuple[tuple[str, ...], ...] = (("hardware_bridge", "controller"),
+                                          ("disturbance_estimator",), ("balance",))
 
 
 def rig_layout(groups: tuple[tuple[str, ...], ...]) -> tuple[tuple[str, ...], ...]:

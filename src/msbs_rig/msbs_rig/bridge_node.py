@@ -259,7 +259,10 @@ class BridgeNode(LoopNode):
         link = self.link
         if not self.running:
             self._wait_for_loop()
-        for s in link.poll():
+        samples = link.poll()
+        if not samples:
+            self._publish_state()  # no command came for it within this wake-up
+        for s in samples:
             if self.running:
                 self._publish(s)
                 if link.estopped and not self.lockstep:
@@ -291,8 +294,9 @@ class BridgeNode(LoopNode):
 
         In real time the state (for recorders and monitors; nothing in the loop reads it)
         waits until command k is sent (`_publish_state`, from `_on_command`), or until
-        the next sample if no command answers: published at once it held the GIL the
-        controller needs, 20-30 us of every round trip. Lockstep keeps the order."""
+        the reader's next wake-up (the next datagram, at most one period) if no command
+        answers: published at once it held the GIL the controller needs, 20-30 us of
+        every round trip. Lockstep keeps the order."""
         self._publish_state()  # the previous sample's, if no command answered it
         self.stamp = sec, nsec = self._stamp(s.step)
         if self.clock_out is not None:
