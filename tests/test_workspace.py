@@ -33,6 +33,7 @@ REQUIRED_EXECUTABLES = {
     "msbs_rig": {"hardware_bridge", "rig_emulator"},
     "msbs_estimator": {"disturbance_estimator"},
     "msbs_controller": {"dfcf_controller"},
+    "msbs_balance": {"balance"},
     "msbs_bringup": {"msbs", "recorder"},
 }
 MESSAGE_NAMES = sorted(p.stem for p in (SRC / "msbs_interfaces" / "msg").glob("*.msg"))
@@ -48,7 +49,8 @@ def _load_script(name: str) -> ModuleType:
 
 
 def declared_console_scripts(setup_py: Path) -> dict[str, str]:
-    """Return {executable: 'module:function'} from the console_scripts of a setup.py."""
+    """Return {executable: 'module:function'} from the console_scripts of a setup.py ({} for
+    a package without entry points)."""
     tree = ast.parse(setup_py.read_text(), filename=str(setup_py))
     for node in ast.walk(tree):
         if isinstance(node, ast.keyword) and node.arg == "entry_points":
@@ -58,7 +60,7 @@ def declared_console_scripts(setup_py: Path) -> dict[str, str]:
                 name, _, target = (part.strip() for part in spec.partition("="))
                 scripts[name] = target
             return scripts
-    raise AssertionError(f"{setup_py} has no entry_points keyword")
+    return {}  # a library package (msbs_core, msbs_graph): no executables
 
 
 # --- packages and executables in install/ ------------------------------------
@@ -98,7 +100,7 @@ def test_environment_chains_install_over_venv_prefix() -> None:
 @pytest.mark.parametrize("package", PYTHON_PACKAGES)
 def test_package_declares_required_executables(package: str) -> None:
     scripts = declared_console_scripts(SRC / package / "setup.py")
-    missing = REQUIRED_EXECUTABLES[package] - scripts.keys()
+    missing = REQUIRED_EXECUTABLES.get(package, set()) - scripts.keys()
     assert not missing, f"{package}/setup.py does not declare {sorted(missing)}"
     for name, target in scripts.items():
         assert re.fullmatch(rf"{package}\.[\w.]+:\w+", target), f"{name} = {target!r}"

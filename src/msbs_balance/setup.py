@@ -9,6 +9,9 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
+        # colcon.pkg registers this hook: `source install/setup.bash` puts lib/<pkg>/ (the
+        # executables `ros2 run` starts) on PATH, as ros2cli is not on PyPI.
+        ("share/" + PACKAGE + "/hook", ["hook/executables.dsv"]),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
