@@ -47,7 +47,7 @@ def run_child(code: str, timeout: float = 60.0) -> dict[str, Any]:
 # A prologue for the children: a second thread that waits, and the policy of every thread.
 _THREADS = """
 import json, os, threading
-from msbs_plant import realtime
+from msbs_core import realtime
 
 release = threading.Event()
 worker = threading.Thread(target=release.wait, daemon=True)
@@ -221,7 +221,7 @@ def test_a_refusal_reports_why_and_restores_every_thread(
 def test_lock_memory_locks_or_says_why() -> None:
     r = run_child("""
 import json
-from msbs_plant import realtime
+from msbs_core import realtime
 why = realtime.lock_memory()
 vmlck = next(l for l in open("/proc/self/status") if l.startswith("VmLck"))
 print(json.dumps({"why": why, "vmlck_kb": int(vmlck.split()[1])}))
@@ -236,7 +236,7 @@ def test_scheduling_names_the_calling_thread_s_policy() -> None:
     assert realtime.scheduling() == ("other", 0)  # pytest keeps normal scheduling
     r = run_child("""
 import json, os
-from msbs_plant import realtime
+from msbs_core import realtime
 out = {}
 os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
 out["batch"] = realtime.scheduling()
