@@ -549,9 +549,9 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
     from msbs_interfaces.msg import CoilCommand, CoilCurrent, PositionMeasurement
     from rclpy.node import Node
 
-    # 10 periods of 10 ms = 0.1 s (the longest stale timeout): the own watchdog timer cannot fire
-    # while the test runs a step (it is re-armed by every sample), so every watchdog event
-    # below is the test calling _watch() itself, as the timer would.
+    # Every watchdog event below is the test calling _watch() itself, as the timer would:
+    # the node's own timer is cancelled, since on a loaded machine the test's own pauses
+    # between samples can outlast even the longest stale timeout (10 periods of 10 ms).
     executor = graph.make_executor("events", ros_context)
     ctl = ControllerNode(context=ros_context, parameter_overrides=graph.overrides(
         {"preset": "paper-sim", "stale_timeout": 10.0, "control_period": 0.01}))
@@ -563,6 +563,7 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
         commands: list[Any] = []
         feeder.create_subscription(CoilCommand, topics.COMMAND, commands.append,
                                    graph.input_qos(lockstep=True))
+        ctl.watchdog.cancel()
         executor.add_node(ctl)
         executor.add_node(feeder)
 
@@ -595,16 +596,22 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
         ctl._watch()  # before any sample: nothing to guard
         assert not spin(lambda: bool(commands), 0.05)
 
+        def watch_right_after_sample() -> None:
+            # A timer event that was queued just before the sample re-armed the watchdog.
+            # The sample's receipt is pinned to now: on a loaded machine this call can come
+            # more than stale_timeout after the real receipt, which would really be stale.
+            ctl.y_rx_ns = time.monotonic_ns()
+            ctl._watch()
+
         c = sample(0)
         assert c.status == STATUS_OK and not c.safe_output and len(commands) == 1
-        # A timer event that was queued just before the sample re-armed the watchdog:
-        # well within stale_timeout periods of the sample, it must send nothing.
-        ctl._watch()
+        # Well within stale_timeout periods of the sample, the event must send nothing.
+        watch_right_after_sample()
         assert not spin(lambda: len(commands) > 1, 0.05), \
             f"the watchdog answered a fresh sample: {commands[1:]}"
         assert ctl.counts["stale_events"] == 0 and ctl.counts["safe_cycles"] == 0
         c = sample(1)
-        ctl._watch()
+        watch_right_after_sample()
         assert not spin(lambda: len(commands) > 2, 0.05)
         assert c.status == STATUS_OK and ctl.counts["stale_events"] == 0
 
@@ -621,7 +628,7 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
         assert commands[3].status == STATUS_STALE_INPUT and ctl.counts["stale_events"] == 1
         c = sample(2)  # samples return: control resumes on that sample
         assert c.status == STATUS_OK and not c.safe_output
-        ctl._watch()
+        watch_right_after_sample()
         assert not spin(lambda: len(commands) > 5, 0.05) and len(commands) == 5
     finally:
         for n in (ctl, feeder):
