@@ -887,3 +887,14 @@ def test_loop_container_composes_the_rig_path_in_lockstep(workspace: Path,
     assert stats["round_trip_timed"] == steps == stats["round_trip_samples"], stats
     assert "round_trip p50/p99/max" in rig_proc.stdout, rig_proc.stdout
     assert host.returncode == 0 and "Traceback" not in out, out
+
+
+def test_loop_container_refuses_the_bridge_next_to_the_plant(workspace: Path) -> None:
+    """Both are node `plant`: one process cannot hold both, and it says which to drop."""
+    proc = subprocess.run(
+        [str(workspace / "install" / "lib" / "msbs_bringup" / "loop_container"), "--nodes",
+         "plant,hardware_bridge,controller", "--ros-args"],
+        capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert "plant and hardware_bridge are both node 'plant'" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
