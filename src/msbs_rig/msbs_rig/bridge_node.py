@@ -86,9 +86,11 @@ class AddressSpec(ParamSpec):
     """An IPv4 address or host name, checked by resolving it."""
 
     def range_text(self) -> str:
+        """What the value may be, for error messages and the parameter description."""
         return "an IPv4 address or a resolvable host name"
 
     def check(self, value: object) -> Value:
+        """`value` if it is an IPv4 address or resolves to one, else ParamError."""
         bad = ParamError(f"{self.name}={value!r} is not valid: allowed {self.range_text()}")
         if not isinstance(value, str) or not value.strip():
             raise bad
@@ -111,6 +113,7 @@ class TextSpec(ParamSpec):
     """Any string (a path, a node name): checked where it is used, with its own error."""
 
     def range_text(self) -> str:
+        """What the value may be, for error messages and the parameter description."""
         return "a string"
 
 
@@ -143,6 +146,8 @@ LINK_PARAMS = ("sample_timeout", "hello_interval", "u_max", "max_batch")
 
 
 class BridgeNode(LoopNode):
+    """The `hardware_bridge` node (`plant`): RigLink on the graph's topics (module doc)."""
+
     TABLE = ParamTable.union(GRAPH_PARAMS, BRIDGE_PARAMS, GATE_PARAMS,
                              PLANT_PARAMS.subset(("control_period", "u_max")), MODEL_PARAMS)
     FIXED = ("control_period", "bind_address", "bind_port", "rig_address", "rig_port",
@@ -504,6 +509,7 @@ class BridgeNode(LoopNode):
 
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
+        """Run-time changes: the force law's model parameters and the link's limits."""
         with self.lock:
             if changed & set(MODEL_PARAMS.names()):
                 self.law = ForceLaw(self.values)
@@ -513,6 +519,7 @@ class BridgeNode(LoopNode):
                                       cfg.max_batch)
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
+        """The 1 Hz diagnostics: level, message and the link's and bridge's fields."""
         with self.lock:
             link = self.link
             fields: dict[str, object] = {
@@ -569,15 +576,18 @@ class BridgeNode(LoopNode):
             self.link.close()
 
     def close(self) -> None:
+        """Stop the link (0 V out), then the node's own close."""
         self.stop_link()
         super().close()
 
     def destroy_node(self) -> None:
-        self.stop_link()  # the reader must not publish on destroyed publishers
+        """Stop the link first: the reader must not publish on destroyed publishers."""
+        self.stop_link()
         super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run `hardware_bridge` in its own process; the exit code."""
     return main_for(BridgeNode, args)
 
 

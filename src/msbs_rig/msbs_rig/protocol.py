@@ -113,27 +113,27 @@ class ProtocolError(ValueError):
 
 
 class BadMagic(ProtocolError):
-    pass
+    """The first four bytes are not b'MSBS': not a datagram of this protocol."""
 
 
 class BadVersion(ProtocolError):
-    pass
+    """A protocol version this end does not speak (version 1 is refused)."""
 
 
 class BadType(ProtocolError):
-    pass
+    """A message type byte this end does not know or does not accept."""
 
 
 class BadLength(ProtocolError):
-    pass
+    """The datagram's size is not its type's."""
 
 
 class Truncated(BadLength):
-    pass
+    """Shorter than the header and tag, or than its type's size."""
 
 
 class Oversized(BadLength):
-    pass
+    """Longer than its type's size."""
 
 
 class BadTag(ProtocolError):
@@ -163,10 +163,12 @@ class Sample(NamedTuple):
 
     @property
     def position_valid(self) -> bool:
+        """True unless the rig flags the CCD sample invalid."""
         return not self.status & ST_CCD_INVALID
 
     @property
     def current_valid(self) -> bool:
+        """True unless the rig flags the current sample invalid."""
         return not self.status & ST_CURRENT_INVALID
 
     @property
@@ -176,6 +178,7 @@ class Sample(NamedTuple):
 
     @property
     def measured_current(self) -> float:
+        """Current, NaN when the current sample is invalid (what the ROS messages carry)."""
         return math.nan if self.status & ST_CURRENT_INVALID else self.current
 
 
@@ -577,6 +580,7 @@ class SequenceFilter:
         self.reset()
 
     def reset(self) -> None:
+        """Forget every number seen: a new session starts from its first datagram."""
         self.newest = -1
         self.seen = 0  # bit b set: newest - b was accepted
         self.newest_ns = 0
