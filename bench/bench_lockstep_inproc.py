@@ -20,7 +20,8 @@ def run(kind: str, seconds: float) -> dict[str, object]:
     import rclpy
     from rclpy.context import Context
 
-    from msbs_bringup.run_cmd import node_classes, node_parameters
+    from msbs_bringup.node_params import node_parameters
+    from msbs_bringup.node_registry import node_classes
     from msbs_bringup.simulator import settings
     import msbs_graph as graph
 

@@ -18,6 +18,7 @@ from rosbags.interfaces import Nodetype
 from ruamel.yaml import YAML
 
 from msbs_bringup import bag
+from msbs_bringup.bag import writer as bag_writer
 
 N = 7
 TOPICS = {
@@ -210,7 +211,7 @@ def test_bad_parent_is_refused(tmp_path: Path) -> None:
 def test_unwritable_parent_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     # Tests run as root here, so chmod cannot make a directory unwritable:
     # the access check and a failing mkdir are simulated instead.
-    monkeypatch.setattr(bag.os, "access", lambda *_: False)
+    monkeypatch.setattr(bag_writer.os, "access", lambda *_: False)
     with pytest.raises(bag.BagPathError, match=f"parent directory {tmp_path} is not writable"):
         bag.BagWriter(tmp_path / "run").open()
     monkeypatch.undo()
@@ -316,13 +317,13 @@ def test_full_disk_mcap(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
 
 def test_full_disk_sqlite3(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     # A real SQLITE_FULL from sqlite: the database may not grow past 12 pages.
-    init = bag._Sqlite3Storage.__init__
+    init = bag_writer._Sqlite3Storage.__init__
 
     def small_db(self, *args: object) -> None:
         init(self, *args)
         self.conn.execute("PRAGMA max_page_count = 12")
 
-    monkeypatch.setattr(bag._Sqlite3Storage, "__init__", small_db)
+    monkeypatch.setattr(bag_writer._Sqlite3Storage, "__init__", small_db)
     path = tmp_path / "full"
     writer, message = write_until_full(path, "sqlite3")
     kept = writer.flushed_counts["/msbs/plant/state"]

@@ -22,7 +22,8 @@ import pytest
 from conftest import wait_for_line
 
 from msbs_bringup.processes import RunError
-from msbs_bringup.run_cmd import LAYOUTS, NODES, commands
+from msbs_bringup.node_params import commands
+from msbs_bringup.node_registry import LAYOUTS, NODES
 from msbs_bringup.simulator import settings, simulate
 
 NODE_NAMES = [name for _pkg, _exe, name, _target in NODES]

@@ -173,7 +173,8 @@ def test_the_plant_waits_for_an_awaited_recorder(ros_context: Any, executor: Any
     the bag holds step 0 of every topic (today: no estimates before step 2)."""
     from msbs_bringup import bag
     from msbs_bringup.recorder_node import Recorder
-    from msbs_bringup.run_cmd import node_classes, node_parameters
+    from msbs_bringup.node_params import node_parameters
+    from msbs_bringup.node_registry import node_classes
 
     values = settings("paper-sim", "square", "dfcf")
     params = node_parameters(values, {"lockstep": True, "duration": 0.05,

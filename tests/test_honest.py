@@ -248,7 +248,7 @@ def test_progress_only_on_a_terminal() -> None:
 def test_a_run_stopped_early_is_not_complete(ros_context: object) -> None:
     """The runner's summary: 2160 of 20000 planned steps (Ctrl-C at 1.08 of 10 s) is
     held in the gap but not complete; the estimate error skips the missing estimate."""
-    from msbs_bringup.run_cmd import Monitor
+    from msbs_bringup.run_monitor import Monitor
 
     values = settings("paper-sim", "square", "dfcf")
     mon = Monitor(ros_context, DT, estimates=True)

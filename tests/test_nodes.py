@@ -1,7 +1,7 @@
 """The node graph in one process (launch-free): lockstep equals the offline simulator,
 run-time parameters, refusals, and the controller's safe output and e-stop.
 
-The four nodes are built from the same settings as `msbs sim` (run_cmd.node_parameters)
+The four nodes are built from the same settings as `msbs sim` (node_params.node_parameters)
 on one EventsExecutor in the test's own Context (tests/conftest.py: isolated domain,
 localhost-only discovery).
 """
@@ -20,7 +20,9 @@ import rclpy  # noqa: F401,E402 - the node graph needs it; a missing rclpy fails
 
 import yaml  # noqa: E402
 from msbs_bringup import metrics  # noqa: E402
-from msbs_bringup.run_cmd import Monitor, node_classes, node_parameters  # noqa: E402
+from msbs_bringup.node_params import node_parameters  # noqa: E402
+from msbs_bringup.node_registry import node_classes  # noqa: E402
+from msbs_bringup.run_monitor import Monitor  # noqa: E402
 from msbs_bringup.simulator import settings, simulate  # noqa: E402
 from msbs_controller.dfcf import STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK, \
     STATUS_STALE_INPUT  # noqa: E402

@@ -440,7 +440,7 @@ def test_polled_take_records_when_dds_received_the_message(
 # -------------------------------------------------- thread_priority and lock_memory
 
 def _loop_node_classes() -> dict[str, type]:
-    from msbs_bringup.run_cmd import node_classes
+    from msbs_bringup.node_registry import node_classes
     from msbs_rig.bridge_node import BridgeNode
 
     return {**node_classes(), "hardware_bridge": BridgeNode}

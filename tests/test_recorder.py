@@ -15,6 +15,7 @@ import pytest
 from test_bag import TOPICS, make_message
 
 from msbs_bringup import bag
+from msbs_bringup.bag import writer as bag_writer
 
 N = 300  # per topic; below the recorder's queue depth, above the publishers' (200)
 
@@ -234,13 +235,13 @@ def test_full_disk_stops_recording_and_keeps_what_was_flushed(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:  # fmt: skip
     # A real SQLITE_FULL: the bag's database may not grow past 12 pages.
-    init = bag._Sqlite3Storage.__init__
+    init = bag_writer._Sqlite3Storage.__init__
 
     def small_db(self: Any, *args: Any) -> None:
         init(self, *args)
         self.conn.execute("PRAGMA max_page_count = 12")
 
-    monkeypatch.setattr(bag._Sqlite3Storage, "__init__", small_db)
+    monkeypatch.setattr(bag_writer._Sqlite3Storage, "__init__", small_db)
     topic = "/msbs/plant/state"
     pubs = make_publishers(make_node("fake_graph"), {topic: TOPICS[topic]})
     path = tmp_path / "full"

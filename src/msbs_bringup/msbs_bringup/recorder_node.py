@@ -1,11 +1,11 @@
 """`recorder` node: records MSBS topics to a rosbag2 bag (msbs_bringup.bag).
 
-Subscriptions take the serialized bytes (raw=True), so nothing is
-deserialized on the way to the bag. They are not run by the executor one
-callback per message (rclpy spends ~90 us on each, too slow for 2 kHz on
-several topics on this 2-core machine): a steady 10 ms timer takes every
-queued message of every subscription in one batch (~2 us each). The DDS
-reader queue (depth QUEUE_DEPTH) holds what arrives in between.
+Subscriptions are `msbs_graph.endpoints.Polled` inputs that keep the serialized bytes
+(decode=False), so nothing is deserialized on the way to the bag. They are not run by
+the executor one callback per message (rclpy spends ~90 us on each, too slow for 2 kHz
+on several topics on this 2-core machine): they live on a hidden node no executor spins,
+and a steady 10 ms timer takes every queued message of every subscription in one batch
+(~2 us each). The DDS reader queue (depth QUEUE_DEPTH) holds what arrives in between.
 
 Each message is stored at its DDS receive time (system clock, ns). With
 use_sim_time, messages that carry a stamp (every msbs message's header,
@@ -30,7 +30,6 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -52,8 +51,9 @@ from rosbags.interfaces import (
     QosTime,
 )
 
-from msbs_graph.readiness import Readiness
 from msbs_core.topics import LOOP_TOPICS, READINESS
+from msbs_graph.endpoints import Polled
+from msbs_graph.readiness import Readiness
 
 from msbs_bringup import bag
 
@@ -88,23 +88,6 @@ def _bag_qos(profile: QoSProfile) -> Qos:
         liveliness_lease_duration=zero,
         avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
     )
-
-
-class _Polled(CallbackGroup):
-    """Keeps the recorder's subscriptions out of the executor's wait set."""
-
-    def can_execute(self, entity: Any) -> bool:
-        return False
-
-    def beginning_execution(self, entity: Any) -> bool:
-        return False
-
-    def ending_execution(self, entity: Any) -> None:
-        pass
-
-
-def _never_called(_msg: bytes) -> None:
-    raise AssertionError("recorder subscriptions are polled, not executed")
 
 
 class Recorder(Node):
@@ -171,8 +154,12 @@ class Recorder(Node):
         self.failed: bag.BagError | None = None
         self.stop_requested = False
         self._stamped = bag.stamped_types() if self.sim_time else set()
-        self._subs: dict[str, tuple[Any, bool]] = {}  # topic -> (subscription, stamped)
-        self._polled = _Polled()
+        self._subs: dict[str, tuple[Polled, bool]] = {}  # topic -> (input, stamped)
+        # A hidden node that no executor spins holds the inputs: its readers fill, nothing
+        # dispatches (as LoopNode.polled).
+        self._inputs = Node("_recorder_inputs", context=self.context,
+                            namespace=self.get_namespace(), enable_rosout=False,
+                            start_parameter_services=False)
         self._skipped: dict[str, str] = {}
         self.get_logger().info(
             f"recording to {path} ({storage}, flush every {flush_period:g} s, "
@@ -246,9 +233,7 @@ class Recorder(Node):
             self._skipped[topic] = "no message class"
             return
         self.writer.add_topic(topic, msgtype, [_bag_qos(q) for q in offered])
-        sub = self.create_subscription(
-            cls, topic, _never_called, qos, raw=True, callback_group=self._polled
-        )
+        sub = Polled(self._inputs, cls, topic, qos, decode=False)
         self._subs[topic] = (sub, msgtype in self._stamped)
         self._skipped.pop(topic, None)
         self.get_logger().info(
@@ -267,18 +252,16 @@ class Recorder(Node):
         taken = 0
         try:
             for topic, (sub, stamped) in self._subs.items():
-                with sub.handle:
-                    take = sub.handle.take_message
-                    while (got := take(sub.msg_type, True)) is not None:
-                        raw, info = got
-                        if stamped:
-                            stamp = bag.cdr_stamp_ns(raw)
-                        elif self.sim_time:
-                            stamp = self.get_clock().now().nanoseconds
-                        else:
-                            stamp = info.get("received_timestamp") or time.time_ns()
-                        self.writer.write(topic, stamp, raw)
-                        taken += 1
+                while (got := sub.take_serialized()) is not None:
+                    raw, received_ns = got
+                    if stamped:
+                        stamp = bag.cdr_stamp_ns(raw)
+                    elif self.sim_time:
+                        stamp = self.get_clock().now().nanoseconds
+                    else:
+                        stamp = received_ns or time.time_ns()
+                    self.writer.write(topic, stamp, raw)
+                    taken += 1
         except (bag.BagError, ValueError) as exc:
             self._fail(exc)
         return taken
@@ -311,7 +294,7 @@ class Recorder(Node):
         if self.context.ok():
             self.drain()
         for sub, _ in self._subs.values():
-            self.destroy_subscription(sub)
+            self._inputs.destroy_subscription(sub.sub)
         self._subs.clear()
         for timer in (self._discovery_timer, self._flush_timer, self._poll_timer):
             timer.cancel()
@@ -332,6 +315,11 @@ class Recorder(Node):
                 f"bag {self.path} INCOMPLETE: {total} messages received ({totals}), "
                 f"{kept} flushed before the error are readable"
             )
+
+    def destroy_node(self) -> None:
+        """Destroy the hidden input node too."""
+        self._inputs.destroy_node()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -33,7 +33,7 @@ STEP_TIMEOUT_S = 20.0
 
 
 def _node_argv(values: Mapping[str, object], lockstep: bool) -> list[tuple[str, list[str]]]:
-    from msbs_bringup.run_cmd import commands, node_parameters
+    from msbs_bringup.node_params import commands, node_parameters
 
     params = node_parameters(dict(values), {"lockstep": lockstep})
     return [(name, argv) for name, argv in commands(params)

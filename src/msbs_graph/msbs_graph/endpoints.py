@@ -38,29 +38,38 @@ class Polled:
     the estimator's current when a position arrives) only needs the newest message at
     the moment it is used, so it is taken then, without a callback. Messages are taken
     serialized and unpacked by the wire codec (a record with the message's flat fields);
-    a malformed one is counted in `malformed`, passed to `on_error`, and skipped.
+    a malformed one is counted in `malformed`, passed to `on_error`, and skipped. With
+    `decode=False` (a recorder storing the bytes as they came, of any message type) there
+    is no codec and only `take_serialized` is used.
     """
 
     __slots__ = ("sub", "msg_type", "single", "received_ns", "unpack", "malformed",
                  "on_error")
 
     def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile,
-                 on_error: Callable[[str, Exception], None] | None = None) -> None:
+                 on_error: Callable[[str, Exception], None] | None = None, *,
+                 decode: bool = True) -> None:
         self.sub = node.create_subscription(msg_type, topic, _not_executed, qos, raw=True)
         self.msg_type = msg_type
         # KEEP_LAST(1) holds at most the newest message: one take is the whole of latest().
         self.single = qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1
         self.received_ns = 0  # when DDS received the message last taken (system clock)
-        self.unpack = wire.codec(msg_type).unpack
+        self.unpack = wire.codec(msg_type).unpack if decode else _no_codec
         self.malformed = 0
         self.on_error = on_error
 
+    def take_serialized(self) -> tuple[bytes, int] | None:
+        """The oldest message not taken yet as its CDR bytes, with the time DDS received
+        it (ns, system clock), or None."""
+        handle = self.sub.handle
+        with handle:
+            got = handle.take_message(self.msg_type, True)
+        return None if got is None else (got[0], got[1]["received_timestamp"])
+
     def take(self) -> Any:
         """The oldest message not taken yet, or None."""
-        handle = self.sub.handle
         while True:
-            with handle:
-                got = handle.take_message(self.msg_type, True)
+            got = self.take_serialized()
             if got is None:
                 return None
             try:
@@ -70,7 +79,7 @@ class Polled:
                 if self.on_error is not None:
                     self.on_error(self.sub.topic_name, exc)
                 continue
-            self.received_ns = got[1]["received_timestamp"]
+            self.received_ns = got[1]
             return rec
 
     def latest(self) -> Any:
@@ -84,6 +93,10 @@ class Polled:
 
     def get_publisher_count(self) -> int:
         return self.sub.get_publisher_count()
+
+
+def _no_codec(_raw: bytes) -> Any:
+    raise TypeError("a Polled made with decode=False has no codec: use take_serialized()")
 
 
 def _not_executed(_msg: object) -> None:

@@ -1,0 +1,84 @@
+"""The node graph `msbs run` starts: which executables, under which node names, in which
+processes (--compose), in simulation and on a rig (--rig).
+
+A row names a node's package, executable, node name and class (`module:Class`) as text,
+so this module imports no node and no rclpy: `msbs --help` stays fast. `node_classes`
+imports the classes when a graph is built (in-process tests, parameter tables).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from msbs_core.params import ParamTable
+
+__all__ = ["BRIDGE", "LAYOUTS", "MONITOR", "NODES", "Row", "graph_layout", "graph_nodes", "member",
+           "node_classes", "node_tables"]
+
+Row = tuple[str, str, str, str]  # (package, executable, node name, module:class)
+
+# The simulated loop, in start order.
+NODES: tuple[Row, ...] = (
+    ("msbs_plant", "plant_sim", "plant", "msbs_plant.plant_node:PlantNode"),
+    ("msbs_plant", "ccd_sensor", "ccd_sensor", "msbs_plant.ccd_node:CcdNode"),
+    ("msbs_estimator", "disturbance_estimator", "disturbance_estimator",
+     "msbs_estimator.estimator_node:EstimatorNode"),
+    ("msbs_controller", "dfcf_controller", "controller",
+     "msbs_controller.controller_node:ControllerNode"),
+    # Not in the loop: reads the estimates, the plant never waits for it.
+    ("msbs_balance", "balance", "balance", "msbs_balance.balance_node:BalanceNode"),
+)
+# On a rig the hardware bridge (node `plant`) stands in for plant_sim and ccd_sensor: the
+# rig measures x itself and the bridge publishes it (docs/bridge.md).
+BRIDGE: Row = ("msbs_rig", "hardware_bridge", "plant", "msbs_rig.bridge_node:BridgeNode")
+# --compose: the node names of each process. "pairs" is the rig split: the plant side
+# (plant + CCD; on a rig, the hardware bridge) and the control side (estimator +
+# controller), one process hop per direction; "all" is the whole loop in one process.
+LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
+    "none": (("plant",), ("ccd_sensor",), ("disturbance_estimator",), ("controller",),
+             ("balance",)),
+    "pairs": (("plant", "ccd_sensor"), ("disturbance_estimator", "controller"), ("balance",)),
+    "all": (("plant", "ccd_sensor", "disturbance_estimator", "controller"), ("balance",)),
+}
+# The balance has a process of its own in every layout: it never takes the loop's time.
+MONITOR = "msbs_run_monitor"  # the runner's own node: step 0 waits for it (wait_for)
+
+
+def graph_nodes(rig: bool = False) -> tuple[Row, ...]:
+    """The rows of the graph, in start order: the simulated loop, or the rig's (the
+    bridge in place of plant_sim and ccd_sensor)."""
+    if not rig:
+        return NODES
+    return (BRIDGE, *(row for row in NODES if row[2] not in ("plant", "ccd_sensor")))
+
+
+def graph_layout(compose: str, rig: bool = False) -> tuple[tuple[str, ...], ...]:
+    """The node names of each process of layout `compose`; on a rig the bridge's node
+    `plant` takes plant_sim's place and ccd_sensor is left out (a process left empty is
+    dropped)."""
+    groups = LAYOUTS[compose]
+    if not rig:
+        return groups
+    kept = (tuple(n for n in group if n != "ccd_sensor") for group in groups)
+    return tuple(g for g in kept if g)
+
+
+def member(row: Row) -> str:
+    """The row's name in `loop_container --nodes`: its node name; the bridge's executable
+    (its node name, `plant`, is plant_sim's too)."""
+    return row[1] if row == BRIDGE else row[2]
+
+
+def node_classes(rig: bool = False) -> dict[str, Any]:
+    """Node name -> its node class (imports rclpy and the node's package)."""
+    out = {}
+    for _pkg, _exe, name, target in graph_nodes(rig):
+        module, cls = target.split(":")
+        out[name] = getattr(importlib.import_module(module), cls)
+    return out
+
+
+def node_tables(rig: bool = False) -> dict[str, ParamTable]:
+    """Node name -> the parameter table its node class declares."""
+    return {name: cls.TABLE for name, cls in node_classes(rig).items()}

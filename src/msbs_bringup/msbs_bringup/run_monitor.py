@@ -1,0 +1,173 @@
+"""The runner's own view of a run of the graph (`msbs run`): an rclpy node that takes every
+plant state (and estimate) in batches, the nodes' /diagnostics, and the readiness reports,
+and computes the same metrics as `msbs sim` (msbs_bringup.metrics)."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from msbs_controller.stability import spectral_radius
+from msbs_core import topics
+from msbs_graph.endpoints import Polled
+from msbs_graph.qos import diagnostics_qos
+from msbs_graph.readiness import Readiness, ReadinessBoard
+from msbs_interfaces.msg import DisturbanceEstimate, PlantState
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from msbs_bringup import metrics
+from msbs_bringup.node_registry import MONITOR, NODES
+
+__all__ = ["MONITOR", "Monitor"]
+
+class Monitor:
+    """The runner's own view of the run: every state (and estimate, when the metrics use
+    it), taken in batches (a callback per message at 2 kHz would load the machine the loop
+    runs on), and the nodes' /diagnostics, which give the CCD stream's counts and rates."""
+
+    def __init__(self, context: Any, dt: float, estimates: bool,
+                 loop_nodes: int = len(NODES)) -> None:
+        self.node = rclpy.create_node(MONITOR, context=context,
+                                      enable_rosout=False, start_parameter_services=False)
+        self.passive = rclpy.create_node("_msbs_run_monitor_inputs", context=context,
+                                         enable_rosout=False, start_parameter_services=False)
+        self.dt = dt
+        self.loop_nodes = loop_nodes  # the /diagnostics writers to match before the state
+        self.x: dict[int, float] = {}
+        self.f_d: dict[int, float] = {}
+        self.u: dict[int, float] = {}
+        self.in_gap = True
+        self.f_hat: dict[int, float] = {}
+        self.first_wall: float | None = None
+        self.last_wall = 0.0
+        self.last_step = -1
+        self.diagnostics: dict[str, dict[str, str]] = {}
+        # 2.5 s of samples at 2 kHz between two polls is more than the runner ever waits.
+        self._qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                               reliability=ReliabilityPolicy.RELIABLE)
+        self._wanted = [(PlantState, topics.STATE, self._state)]
+        if estimates:
+            self._wanted.append((DisturbanceEstimate, topics.ESTIMATE, self._estimate))
+        self.inputs: list[tuple[Any, Any]] = []
+        self.diag_sub = self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
+                                                      self._diag, diagnostics_qos())
+        self.taken: dict[str, int] = {topic: 0 for _t, topic, _h in self._wanted}
+        self.readiness = Readiness(self.node, self.readiness_counts)
+        self.board = ReadinessBoard(self.node)
+
+    def readiness_counts(self) -> dict[str, int]:
+        """What the plant's start and lockstep pace wait on (msbs_core.topics): the
+        topics this monitor reads, matched or not yet, and how many it has taken."""
+        matched = {sub.sub.topic_name: sub.get_publisher_count() for sub, _h in self.inputs}
+        out = {"in:" + t: matched.get(t, 0) for t in self.taken}
+        out.update(("taken:" + t, n) for t, n in self.taken.items())
+        return out
+
+    def poll(self) -> None:
+        """Take every state (and estimate) queued since the last poll."""
+        if not self.inputs and self.diag_sub.get_publisher_count() >= self.loop_nodes:
+            # Subscribe to the state only once every loop node's /diagnostics writer is
+            # matched here: the plant starts when the state has its monitor subscriber, so
+            # no node's report can be lost to discovery that completes late (on a loaded
+            # machine the controller's endpoints were found seconds after the others').
+            self.inputs = [(Polled(self.passive, t, topic, self._qos), handle)
+                           for t, topic, handle in self._wanted]
+        for sub, handle in self.inputs:
+            n = 0
+            while (m := sub.take()) is not None:
+                handle(m)
+                n += 1
+            self.taken[sub.sub.topic_name] += n
+
+    def close(self) -> None:
+        """Destroy the monitor's nodes."""
+        self.passive.destroy_node()
+        self.node.destroy_node()
+
+    def _state(self, m: Any) -> None:
+        now = time.monotonic()
+        if self.first_wall is None:
+            self.first_wall = now
+        self.last_wall = now
+        self.x[m.step] = m.position
+        self.f_d[m.step] = m.disturbance
+        self.u[m.step] = m.voltage
+        self.in_gap = self.in_gap and m.in_gap
+        self.last_step = max(self.last_step, m.step)
+
+    def _estimate(self, m: Any) -> None:
+        self.f_hat[m.sample_index] = m.disturbance_estimate
+
+    def _diag(self, m: Any) -> None:
+        for st in m.status:
+            self.diagnostics[st.name] = {kv.key: kv.value for kv in st.values}
+
+    def summary(self, values: dict[str, object], last_step: int) -> dict[str, object]:
+        """The shared metrics and the run's verdicts: `held_in_gap` (every state in the
+        gap), `complete` (every step 0..last_step seen: a run stopped early is not),
+        `small_signal_stable` (the settings' linearised loop); in real time also the share
+        of commands that reached the plant in their period and the safe-output cycles."""
+        steps = sorted(self.x)
+        t = [k * self.dt for k in steps]
+        x = [self.x[k] for k in steps]
+        f_d = [self.f_d[k] for k in steps]
+        complete = bool(steps) and len(steps) == steps[-1] + 1 and steps[-1] >= last_step
+        f_hat = None  # as SimResult.metrics: the estimate error only where it is used
+        if values["compensation"] != "none":
+            f_hat = [self.f_hat.get(k, math.nan) for k in steps]
+        # No state follows the final period: its voltage is not seen here and the
+        # effort holds the one before (a bag has the last command: msbs report is exact).
+        voltage = metrics.applied_voltage(steps, [self.u[k] for k in steps])
+        out = metrics.compute(t, x, float(values["target"]), f_d, f_hat,  # type: ignore[arg-type]
+                              voltage=voltage, u_max=float(values["u_max"]),  # type: ignore[arg-type]
+                              dt=self.dt)
+        out["small_signal_stable"] = spectral_radius(values) < 1.0
+        wall = self.last_wall - self.first_wall if self.first_wall is not None else 0.0
+        out.update(steps=len(steps), planned_steps=last_step + 1, complete=complete,
+                   held_in_gap=self.in_gap,
+                   x_min_m=min(x) if x else None, x_max_m=max(x) if x else None,
+                   sim_s=len(steps) * self.dt, wall_s=wall,
+                   steps_per_s=(len(steps) - 1) / wall if wall > 0 else None)
+        # The CCD stream, from the nodes' own counts: sent by the CCD (on a rig, by the
+        # bridge), taken by the controller (its rate is the stream's arrival rate there).
+        ccd = self._diag_of("ccd_sensor") or self._diag_of("plant")
+        ctl = self._diag_of("controller")
+        out.update(positions_sent=_num(ccd.get("sent:" + topics.POSITION)),
+                   positions_controlled=_num(ctl.get("cycles")),
+                   position_rate_hz=_num(ctl.get("mean_rate_hz")))
+        # Only from reports that cover the whole run: on a loaded machine a node's last
+        # /diagnostics may not arrive, and an early report's counts would understate.
+        plant = self._diag_of("plant")
+        seen = steps[-1] if steps else 0
+        stepped = _num(plant.get("step"))  # the plant's own count of steps taken
+        late = _num(plant.get("late_commands"))
+        final = stepped is not None and late is not None and steps and stepped >= seen
+        out["commands_in_time_pct"] = (100.0 * (stepped - late) / stepped  # type: ignore[operator]
+                                       if final else None)
+        # The controller's count: includes the watchdog's 0 V after the plant stopped.
+        final_ctl = _num(ctl.get("sample")) is not None and int(ctl["sample"]) >= seen - 1
+        out["safe_output_cycles"] = _num(ctl.get("safe_cycles")) if final_ctl else None
+        # The metrics above are the monitor's view: say so when it missed states (a real-
+        # time runner starved of CPU), rather than report part of the run as all of it.
+        sent = _num(self._diag_of("plant").get("sent:" + topics.STATE))
+        if isinstance(sent, int) and sent > len(steps):
+            out["monitor_missed_states"] = sent - len(steps)
+        return out
+
+    def _diag_of(self, node: str) -> dict[str, str]:
+        for name, kv in self.diagnostics.items():
+            if name.rsplit("/", 1)[-1] == node:
+                return kv
+        return {}
+
+
+def _num(text: str | None) -> float | int | None:
+    if text is None:
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)
