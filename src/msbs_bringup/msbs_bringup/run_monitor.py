@@ -110,7 +110,8 @@ class Monitor:
         gap), `complete` (every step 0..last_step seen: a run stopped early is not),
         `small_signal_stable` (the settings' linearised loop); in real time also the share
         of commands that reached the plant in their period and the safe-output cycles."""
-        steps = sorted(self.x)
+        # A rig steps on while the runner stops it: its run is steps 0..last_step.
+        steps = sorted(k for k in self.x if k <= last_step)
         t = [k * self.dt for k in steps]
         x = [self.x[k] for k in steps]
         f_d = [self.f_d[k] for k in steps]
