@@ -157,6 +157,12 @@
             <service>~/set_parameters</service>
             <service>~/set_parameters_atomically</service>
           </services>
+        </profile>
+        <!-- recorder's hidden input node (its Polled inputs): it only reads -->
+        <profile ns="/" node="_recorder_inputs">
+          <topics publish="ALLOW">
+            <topic>/parameter_events</topic>
+          </topics>
           <topics subscribe="ALLOW">
             <topic>/msbs/coil/current</topic>
             <topic>/msbs/ccd/position</topic>
