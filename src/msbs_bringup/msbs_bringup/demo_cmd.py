@@ -3,19 +3,27 @@
 Every case is a `msbs run` of the four nodes as separate processes in lockstep (so the
 numbers do not depend on the machine's load), recorded to bags/<session>/<case>; the
 figures and the comparison table with the paper's numbers go to --out.
+
+--jobs cases run at once (default 2), each `msbs run` on a DDS domain it claims for
+itself: much of a case's wall time is start-up, discovery and the drain at the end, when
+its processes wait more than they compute, so the next case's start-up overlaps them.
+Lockstep makes each case's result the same however many run beside it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from msbs_bringup import metrics
+from msbs_bringup import domain, metrics
 from msbs_bringup.bag import BagError
 from msbs_bringup.metrics import reduction
 from msbs_bringup.report import Run, load_run
@@ -65,24 +73,79 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bags", default="bags", help="parent of the session's bag folder")
     p.add_argument("--only", nargs="+", metavar="CASE",
                    help="run only these cases (names below); the table then has only them")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="cases run at once, each on a DDS domain of its own (1 with "
+                        "ROS_DOMAIN_ID set: every case would share that domain)")
 
 
-def record(case: Case, bag: Path) -> None:
-    """One `msbs run --lockstep` of the case into `bag`; a failure is an error, never
-    retried (a lockstep run completes under any load: docs/graph.md)."""
-    cmd = [sys.executable, "-m", "msbs_bringup.cli", "run", "--lockstep",
-           "--preset", case.preset, "--scenario", case.scenario,
-           "--controller", case.controller, "--duration", str(case.duration),
-           "--bag", str(bag)]
-    for s in case.sets:
-        cmd += ["--set", s]
-    t0 = time.monotonic()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"case {case.name} failed (exit {proc.returncode}):\n"
-                           f"{proc.stdout[-2000:]}{proc.stderr[-2000:]}".rstrip())
-    print(f"  {case.name:<18} {case.duration:4.1f} s simulated in "
-          f"{time.monotonic() - t0:5.1f} s -> {bag}")
+class Recording:
+    """One `msbs run --lockstep` of a case into a bag, as a process; a failure is an
+    error, never retried (a lockstep run completes under any load: docs/graph.md)."""
+
+    def __init__(self, case: Case, bag: Path) -> None:
+        self.case = case
+        self.bag = bag
+        cmd = [sys.executable, "-m", "msbs_bringup.cli", "run", "--lockstep",
+               "--preset", case.preset, "--scenario", case.scenario,
+               "--controller", case.controller, "--duration", str(case.duration),
+               "--bag", str(bag)]
+        for s in case.sets:
+            cmd += ["--set", s]
+        # Output to files, not pipes: a run's output never blocks it while others run.
+        self.out = tempfile.TemporaryFile("w+")  # noqa: SIM115 - closed in finish()
+        self.t0 = time.monotonic()
+        self.proc = subprocess.Popen(cmd, stdout=self.out, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, text=True)
+
+    def finish(self) -> None:
+        """After the process ended: raise RuntimeError with its output if it failed,
+        else print the case's line."""
+        self.out.seek(0)
+        text = self.out.read()
+        self.out.close()
+        code = self.proc.returncode
+        if code != 0:
+            raise RuntimeError(f"case {self.case.name} failed (exit {code}):\n"
+                               f"{text[-4000:]}".rstrip())
+        print(f"  {self.case.name:<18} {self.case.duration:4.1f} s simulated in "
+              f"{time.monotonic() - self.t0:5.1f} s -> {self.bag}", flush=True)
+
+    def stop(self) -> None:
+        """Interrupt a run still going (it stops its nodes as on Ctrl-C) and wait."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.out.close()
+
+
+def record_all(cases: list[Case], session: Path, jobs: int) -> dict[str, Run]:
+    """Record every case, `jobs` at once, in case order; the runs by case name. A failed
+    case (or a bag short of any step) stops the others and raises."""
+    runs: dict[str, Run] = {}
+    todo = list(cases)
+    going: list[Recording] = []
+    try:
+        while todo or going:
+            while todo and len(going) < jobs:
+                case = todo.pop(0)
+                going.append(Recording(case, session / case.name))
+            done = [r for r in going if r.proc.poll() is not None]
+            if not done:
+                time.sleep(0.1)
+                continue
+            for r in done:
+                going.remove(r)
+                r.finish()
+                # A bag short of any step of the case is refused, not reported on part of it.
+                runs[r.case.name] = load_run(r.bag, r.case.name, duration_s=r.case.duration)
+    finally:
+        for r in going:
+            r.stop()
+    return {c.name: runs[c.name] for c in cases}
 
 
 def figures(runs: dict[str, Run], out: Path) -> list[Path]:
@@ -251,26 +314,27 @@ def run(args: argparse.Namespace) -> int:
               f"{', '.join(names)}", file=sys.stderr)
         return 2
     cases = [c for c in CASES if not args.only or c.name in args.only]
-    # One DDS domain for the whole demo (or the user's ROS_DOMAIN_ID), held until it
-    # exits; each `msbs run` inherits it through ROS_DOMAIN_ID.
-    from msbs_bringup import domain
-
-    dds = domain.claim()
-    dds.apply()
+    if args.jobs < 1:
+        print(f"msbs demo: --jobs {args.jobs}: must be at least 1", file=sys.stderr)
+        return 2
+    jobs = args.jobs
+    user = domain.user_domain(os.environ)
+    if user is not None:
+        # Every case on the user's domain: two at once would take each other's messages.
+        jobs = 1
+        where = f"DDS domain {user} (ROS_DOMAIN_ID), one case at a time"
+    else:
+        # Each `msbs run` claims a domain of its own (msbs_bringup.domain).
+        where = f"each on a DDS domain of its own, {jobs} at a time"
     print(f"msbs demo: {len(cases)} lockstep runs of the ROS graph (separate processes), "
-          f"bags in {session}/; DDS domain {dds.describe()}")
+          f"bags in {session}/; {where}")
     session.mkdir(parents=True)
     t0 = time.monotonic()
-    runs: dict[str, Run] = {}
-    for case in cases:
-        bag = session / case.name
-        try:
-            record(case, bag)
-            # A bag short of any step of the case is refused, not reported on part of it.
-            runs[case.name] = load_run(bag, case.name, duration_s=case.duration)
-        except (RuntimeError, BagError) as exc:
-            print(f"msbs demo: {exc}", file=sys.stderr)
-            return 1
+    try:
+        runs = record_all(cases, session, jobs)
+    except (RuntimeError, BagError) as exc:
+        print(f"msbs demo: {exc}", file=sys.stderr)
+        return 1
     out.mkdir(parents=True, exist_ok=True)
     made = figures(runs, out)
     text, rows = table(runs)
