@@ -40,12 +40,12 @@ from msbs_core.topics import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE
 from msbs_graph.process import make_executor
 from msbs_graph.parameters import overrides
 from msbs_core.params import ParamError
-from msbs_plant.plant import Plant
+from msbs_plant.plant import Plant, PlantSettings
 from msbs_rig.emulator import TABLE as RIG_TABLE
 from msbs_rig.emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
 from msbs_rig.link import DROP_REASONS, LinkState
 from msbs_graph.safety import SAFETY, safety_qos
-from msbs_plant.sensors import CcdSensor
+from msbs_plant.sensors import CcdSensor, CcdSettings
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -73,7 +73,7 @@ class RecordingPlant(Plant):
     """The emulator's plant, keeping the true x(k) of every step (as simulate() does)."""
 
     def __init__(self, p: dict) -> None:
-        super().__init__(p)
+        super().__init__(PlantSettings.from_values(p))
         self.xs: list[float] = []
 
     def step(self, u: float, f_d: float) -> None:
@@ -85,7 +85,7 @@ class RecordingCcd(CcdSensor):
     """The emulator's CCD, keeping every measurement it sent (one per step)."""
 
     def __init__(self, p: dict) -> None:
-        super().__init__(p)
+        super().__init__(CcdSettings.from_values(p))
         self.ys: list[float] = []
 
     def sample(self, x: float) -> tuple[float, bool]:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 from msbs_core.calibration import CalibrationError, force_law, load, save
-from msbs_core.force import ForceLaw
+from msbs_core.force import ForceLaw, PlantModel
 
 from msbs_bringup.calibrate_cmd import simulated_points
 from msbs_core.calibration import fit_points as fit
@@ -23,8 +23,8 @@ def test_recovers_a_deliberately_changed_force_law(tmp_path: Path) -> None:
     assert cal.correction[0] == pytest.approx(1.1, abs=2e-4)
     assert abs(cal.current_quadratic) <= max(cal.current_quadratic_ci, 1e-7)
     path = save(cal, tmp_path / "cal.yaml")
-    law = force_law({**model, "calibration_file": str(path)})
-    true = ForceLaw(plant)
+    law = force_law(PlantModel.from_values(model), str(path))
+    true = ForceLaw(PlantModel.from_values(plant))
     for x in (0.11, 0.12, 0.13):
         assert law.gain(x) == pytest.approx(true.gain(x), rel=5e-4)
     # The estimator with the calibration reads the static load right; without, 10 % off.
@@ -60,7 +60,7 @@ def test_wrong_or_missing_files_are_refused_by_name(tmp_path: Path) -> None:
         load(nan, model)
     with pytest.raises(CalibrationError, match="no such file"):
         settings("paper-sim", "none", "leso", {"calibration_file": str(tmp_path / "x")})
-        force_law({**model, "calibration_file": str(tmp_path / "x")})
+        force_law(PlantModel.from_values(model), str(tmp_path / "x"))
 
 
 def test_calibration_from_a_recorded_run_and_its_loads_yaml(tmp_path: Path) -> None:

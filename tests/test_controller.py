@@ -4,30 +4,29 @@ import math
 
 import pytest
 from msbs_controller.dfcf import (STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK,
-                                  DfcfController)
-from msbs_controller.params import CONTROLLER_PARAMS
+                                  ControllerSettings, DfcfController)
 from msbs_controller.stability import check_stable, spectral_radius
 from msbs_bringup.simulator import settings
 
 
 def ctl(**over: object) -> DfcfController:
-    return DfcfController(CONTROLLER_PARAMS.resolve("paper-sim", over))
+    return DfcfController(ControllerSettings.from_table("paper-sim", over))
 
 
 def test_restoring_sign_and_output_limit() -> None:
     c = ctl()
     # Rod short of the target (towards coil 0): it must be pushed to +x, i.e. a
     # negative current since g < 0.
-    cmd = c.update(0.11, True, 0.0, True)
+    cmd = c.update(0.11, 0.0)
     assert cmd.current_reference < 0 and cmd.voltage < 0 and cmd.status == STATUS_OK
-    cmd = c.update(0.02, True, 0.0, True)
+    cmd = c.update(0.02, 0.0)
     assert abs(cmd.voltage) == 110.0 and cmd.saturated
 
 
 def test_integrator_does_not_wind_up_on_the_limit() -> None:
     c = ctl(k_i=1e5)
     for _ in range(2000):
-        c.update(0.05, True, 0.0, True)
+        c.update(0.05, 0.0)
     assert c.loop.saturated
     assert abs(c.loop.integral) < 1e-3  # frozen while the limit holds
 
@@ -37,33 +36,33 @@ def test_integrator_does_not_wind_up_on_the_limit() -> None:
                                            (0.12, True, math.nan, True), (0.12, True, 0.0, False)])
 def test_bad_input_gives_the_safe_output_and_spares_the_integrator(y, y_ok, i, i_ok) -> None:
     c = ctl()
-    c.update(0.119, True, 0.0, True)
+    c.update(0.119, 0.0)
     integral = c.loop.integral
-    cmd = c.update(y, y_ok, i, i_ok, f_hat=0.3)
+    cmd = c.update(y, i, 0.3, y_ok, i_ok)
     assert cmd.voltage == 0.0 and cmd.safe_output and cmd.status == STATUS_INVALID_INPUT
     assert c.loop.integral == integral
-    assert not c.update(0.119, True, 0.0, True).safe_output  # recovers on good data
+    assert not c.update(0.119, 0.0).safe_output  # recovers on good data
 
 
 def test_estop_latches_until_rearmed() -> None:
     c = ctl()
     c.estop()
     for _ in range(3):
-        cmd = c.update(0.11, True, 0.0, True)
+        cmd = c.update(0.11, 0.0)
         assert cmd.voltage == 0.0 and cmd.status == STATUS_ESTOP
     c.rearm()
-    assert c.update(0.11, True, 0.0, True).voltage != 0.0
+    assert c.update(0.11, 0.0).voltage != 0.0
 
 
 def test_compensation_modes_push_against_the_disturbance() -> None:
     # f_d > 0 pushes towards coil 0; compensation must add force towards +x: a
     # negative current change (g < 0).
     for mode in ("voltage", "current"):
-        base = ctl(compensation="none").update(0.12, True, 0.0, True, f_hat=0.3)
-        comp = ctl(compensation=mode).update(0.12, True, 0.0, True, f_hat=0.3)
+        base = ctl(compensation="none").update(0.12, 0.0, 0.3)
+        comp = ctl(compensation=mode).update(0.12, 0.0, 0.3)
         assert comp.voltage < base.voltage
     c = ctl(compensation="current", k_m_current=1.0)
-    cmd = c.update(0.12, True, 0.0, True, f_hat=0.3)
+    cmd = c.update(0.12, 0.0, 0.3)
     assert c.loop.law.gain(0.12) * cmd.compensation == pytest.approx(0.3)
 
 

@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 from msbs_controller.controller_node import ControllerNode
 from msbs_estimator.estimator_node import EstimatorNode
-from msbs_estimator.estimators import make_estimator
+from msbs_estimator.estimators import EstimatorSettings, make_estimator
 from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
 import msbs_graph as graph
 from msbs_core import topics
@@ -110,8 +110,8 @@ def test_estimator_computes_every_sample_whatever_the_arrival_order(
             assert spin_until(lambda n=n: len(offered) > n, 20.0)
         assert offered == [("position" if kind == "y" else "current", k) for kind, k in order]
         assert spin_until(lambda: len(got) == 4, 20.0), got
-        ref = make_estimator(values)
-        assert [got[k] for k in range(4)] == [ref.update(ys[k], currents[k], True)
+        ref = make_estimator(EstimatorSettings.from_values(values))
+        assert [got[k] for k in range(4)] == [ref.update(ys[k], currents[k])
                                               for k in range(4)]
         assert est.seq.counts["duplicates"] + est.seq.counts["republished"] >= 2
     finally:

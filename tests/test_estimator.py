@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from msbs_estimator.estimators import LesoEstimator, TdEstimator, make_estimator
-from msbs_estimator.params import ESTIMATOR_PARAMS
+from msbs_estimator.estimators import (EstimatorSettings, LesoEstimator, TdEstimator,
+                                       make_estimator)
 from msbs_estimator.td import TrackingDifferentiator, fhan
 
 GRID = [(e, x2) for e in np.linspace(-0.02, 0.02, 41) for x2 in np.linspace(-3, 3, 31)]
@@ -46,8 +46,8 @@ def test_td_tracks_a_sine_and_its_derivative() -> None:
     assert np.sqrt(np.mean(np.square(errs))) < 0.01 * amp * w
 
 
-def params(**over: object) -> dict:
-    return ESTIMATOR_PARAMS.resolve("paper-sim", over)
+def params(**over: object) -> EstimatorSettings:
+    return EstimatorSettings.from_table("paper-sim", over)
 
 
 def test_make_estimator_and_bad_inputs_leave_the_state_untouched() -> None:
@@ -57,7 +57,8 @@ def test_make_estimator_and_bad_inputs_leave_the_state_untouched() -> None:
     for _ in range(10):
         est.update(0.12, 1.0)
     before = (est.z1, est.z2, est.z3, est.disturbance)
-    for bad in [(math.nan, 1.0, True), (0.12, math.inf, True), (0.12, 1.0, False)]:
+    for bad in [(math.nan, 1.0, True, True), (0.12, math.inf, True, True),
+                (0.12, 1.0, False, True), (0.12, 1.0, True, False)]:
         est.update(*bad)
         assert not est.valid
         assert (est.z1, est.z2, est.z3, est.disturbance) == before
@@ -69,7 +70,7 @@ def test_open_loop_estimate_of_a_constant_force(kind: str) -> None:
     p = params(estimator=kind)
     est = make_estimator(p)
     law = est.law
-    m, dt = p["mass"], p["control_period"]
+    m, dt = p.model.mass, p.control_period
     x, v, current, f_d = 0.12, 0.0, 2.0, 0.2
     for _ in range(4000):
         est.update(x, current)

@@ -4,14 +4,14 @@ import math
 
 import numpy as np
 import pytest
-from msbs_core.force import ForceLaw
+from msbs_core.force import ForceLaw, PlantModel
 from msbs_core.params import PLANT_PARAMS
 
 TABLE_1 = {10: 0.42, 20: 0.78, 30: 1.1, 40: 1.48, 50: 2.1}  # current [A] -> force [N]
 
 
 def law(preset: str, **over: object) -> ForceLaw:
-    return ForceLaw(PLANT_PARAMS.resolve(preset, over))
+    return ForceLaw(PlantModel.from_table(preset, over))
 
 
 def test_c1_and_moment_match_the_model_page() -> None:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from msbs_core.force import ForceLaw
+from msbs_core.force import ForceLaw, PlantModel
 from msbs_core.params import ParamError
 
 from msbs_bringup.identify import fit_rod, propose_gains
@@ -18,7 +18,7 @@ def test_identified_within_2_percent_and_gains_by_the_rules(preset: str) -> None
     ident = identify(sim_data(values, 10.0), values)
     x = ident["x_mean"].value
     truth = {"R": values["resistance"], "L": values["inductance"], "mass": values["mass"],
-             "g": ForceLaw(values).gain(x)}
+             "g": ForceLaw(PlantModel.from_values(values)).gain(x)}
     for k, v in truth.items():
         assert ident[k].value == pytest.approx(v, rel=0.02), k
         assert ident[k].ci95 > 0.0

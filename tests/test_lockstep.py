@@ -19,12 +19,12 @@ from typing import Any
 
 import pytest
 from msbs_bringup.simulator import settings, simulate
-from msbs_controller.dfcf import DfcfController
-from msbs_estimator.estimators import make_estimator
-from msbs_plant.disturbance import make_profile
+from msbs_controller.dfcf import ControllerSettings, DfcfController
+from msbs_estimator.estimators import EstimatorSettings, make_estimator
+from msbs_plant.disturbance import DisturbanceSettings, make_profile
 from msbs_core.lockstep import COMPUTE, REPUBLISH, RESET, Sequencer, Stepper
-from msbs_plant.plant import Plant
-from msbs_plant.sensors import CcdSensor, CurrentSensor
+from msbs_plant.plant import Plant, PlantSettings
+from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 
 # topic -> readers (node, channel)
 READERS = {
@@ -53,10 +53,10 @@ class Node:
 
     def _core(self) -> Any:
         if self.name == "ccd":
-            return CcdSensor(self.values)
+            return CcdSensor(CcdSettings.from_values(self.values))
         if self.name == "estimator":
-            return make_estimator(self.values)
-        return DfcfController(self.values)
+            return make_estimator(EstimatorSettings.from_values(self.values))
+        return DfcfController(ControllerSettings.from_values(self.values))
 
     def receive(self, channel: str, index: int, value: Any) -> None:
         for kind, step, inputs in self.seq.offer(channel, index, value):
@@ -76,10 +76,10 @@ class Node:
             return self.core.sample(inp["state"])
         if self.name == "estimator":
             (y, y_ok), (i, i_ok) = inp["position"], inp["current"]
-            return self.core.update(y, i, y_ok and i_ok)
+            return self.core.update(y, i, y_ok, i_ok)
         (y, y_ok), (i, i_ok) = inp["position"], inp["current"]
         f_hat = inp["estimate"] if inp["estimate"] is not None else 0.0
-        return self.core.update(y, y_ok, i, i_ok, f_hat).voltage
+        return self.core.update(y, i, f_hat, y_ok, i_ok).voltage
 
 
 class World:
@@ -89,9 +89,9 @@ class World:
         self.values = values
         self.steps = steps
         self.dt = float(values["control_period"])  # type: ignore[arg-type]
-        self.plant = Plant(values)
-        self.amp = CurrentSensor(values)
-        self.profile = make_profile(values)
+        self.plant = Plant(PlantSettings.from_values(values))
+        self.amp = CurrentSensor(CurrentSensorSettings.from_values(values))
+        self.profile = make_profile(DisturbanceSettings.from_values(values))
         self.stepper = Stepper()
         self.sent: dict[int, tuple[Any, Any]] = {}  # step -> (state, current) as published
         self.inflight: list[tuple[str, str, int, Any]] = []

@@ -5,27 +5,26 @@ import math
 import numpy as np
 import pytest
 from msbs_core.force import ForceLaw
-from msbs_core.params import PLANT_PARAMS
-from msbs_plant.plant import Plant
+from msbs_plant.plant import Plant, PlantSettings
 from scipy.integrate import solve_ivp
 
 
-def params(**over: object) -> dict:
-    return PLANT_PARAMS.resolve("paper-sim", over)
+def params(**over: object) -> PlantSettings:
+    return PlantSettings.from_table("paper-sim", over)
 
 
 def test_rk4_matches_a_tight_reference_solution() -> None:
     p = params()
     plant = Plant(p)
-    law = ForceLaw(p)
-    dt = p["control_period"]
+    law = ForceLaw(p.model)
+    dt = p.control_period
     voltages = [3.0 * math.sin(2 * math.pi * 5 * k * dt) for k in range(1000)]
     f_d = 0.002
 
     def rhs(t: float, s: np.ndarray) -> list[float]:
         u = voltages[min(int(t / dt), len(voltages) - 1)]
         x, v, i = s
-        return [v, (law.gain(x) * i - f_d) / p["mass"], (u - p["resistance"] * i) / p["inductance"]]
+        return [v, (law.gain(x) * i - f_d) / p.model.mass, (u - p.resistance * i) / p.inductance]
 
     state = np.array([plant.x, 0.0, 0.0])
     for k, u in enumerate(voltages):

@@ -20,12 +20,12 @@ import msbs_rig
 import pytest
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
-from msbs_plant.disturbance import make_profile
-from msbs_core.force import ForceLaw
-from msbs_plant.plant import Plant
+from msbs_plant.disturbance import DisturbanceSettings, make_profile
+from msbs_core.force import ForceLaw, PlantModel
+from msbs_plant.plant import Plant, PlantSettings
 from msbs_rig.emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
 from msbs_rig.link import DROP_REASONS, LinkConfig, LinkState, RigLink
-from msbs_plant.sensors import CcdSensor, CurrentSensor
+from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 from test_rig_protocol import KEY, KEYS, OTHER_KEYS, RATE
 
 
@@ -37,7 +37,7 @@ class PdLoop:
     """
 
     def __init__(self, p: dict, wn: float = 40.0, zeta: float = 0.9, kc: float | None = None):
-        self.law = ForceLaw(p)
+        self.law = ForceLaw(PlantModel.from_values(p))
         self.m = float(p["mass"])
         self.r_hat = float(p["resistance"])
         self.dt = float(p["control_period"])
@@ -58,7 +58,10 @@ class PdLoop:
 
 def direct_run(p: dict, steps: int) -> list[float]:
     """The same plant, sensors, disturbance and controller with no network in between."""
-    plant, ccd, cur, profile = Plant(p), CcdSensor(p), CurrentSensor(p), make_profile(p)
+    plant = Plant(PlantSettings.from_values(p))
+    ccd = CcdSensor(CcdSettings.from_values(p))
+    cur = CurrentSensor(CurrentSensorSettings.from_values(p))
+    profile = make_profile(DisturbanceSettings.from_values(p))
     ctl = PdLoop(p)
     um = float(p["u_max"])
     ys = []

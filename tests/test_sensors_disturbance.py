@@ -4,13 +4,12 @@ import math
 
 import numpy as np
 import pytest
-from msbs_plant.disturbance import SCENARIOS, make_profile
-from msbs_core.params import DISTURBANCE_PARAMS, SENSOR_PARAMS
-from msbs_plant.sensors import CcdSensor, CurrentSensor
+from msbs_plant.disturbance import SCENARIOS, DisturbanceSettings, make_profile
+from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 
 
 def sensor(**over: object) -> CcdSensor:
-    return CcdSensor(SENSOR_PARAMS.resolve("paper-sim", over))
+    return CcdSensor(CcdSettings.from_table("paper-sim", over))
 
 
 def test_ccd_noise_and_quantisation() -> None:
@@ -36,14 +35,15 @@ def test_ccd_dropouts_are_flagged_invalid() -> None:
 
 
 def test_current_sensor_noise() -> None:
-    s = CurrentSensor(SENSOR_PARAMS.resolve("paper-sim", {"current_noise": 0.05}))
+    s = CurrentSensor(CurrentSensorSettings.from_table("paper-sim", {"current_noise": 0.05}))
     ys = np.array([s.sample(3.0)[0] for _ in range(20000)])
     assert np.mean(ys) == pytest.approx(3.0, abs=0.003)
     assert np.std(ys) == pytest.approx(0.05, rel=0.05)
 
 
 def profile(scenario: str, **over: object):
-    return make_profile(DISTURBANCE_PARAMS.resolve("paper-sim", {**SCENARIOS[scenario], **over}))
+    return make_profile(DisturbanceSettings.from_table("paper-sim",
+                                                       {**SCENARIOS[scenario], **over}))
 
 
 def test_square_wave_levels_period_and_duty() -> None:

@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from msbs_balance import balance
 from msbs_balance.params import BALANCE_PARAMS
-from msbs_estimator.estimators import make_estimator
+from msbs_estimator.estimators import EstimatorSettings, make_estimator
 
 from msbs_bringup.simulator import SimResult, settings, simulate
 
@@ -45,11 +45,11 @@ def balance_values(values: Mapping[str, object], overrides: Mapping[str, object]
 def estimate_stream(values: Mapping[str, object], res: SimResult
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(f_d_hat, F_em_hat, position, valid) per step, as the loop's estimator published."""
-    est = make_estimator(values)
+    est = make_estimator(EstimatorSettings.from_values(values))
     n = len(res.t)
     out = np.empty((4, n))
     for k, (y, i) in enumerate(zip(res.y, res.current_measured, strict=True)):
-        f = est.update(y, i, math.isfinite(y) and math.isfinite(i))
+        f = est.update(y, i, math.isfinite(y), math.isfinite(i))
         out[:, k] = (f, est.em_force, est.position, est.valid)
     return out[0], out[1], out[2], out[3].astype(bool)
 

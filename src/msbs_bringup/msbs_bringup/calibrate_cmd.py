@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 from msbs_core.calibration import Calibration, CalibrationError, fit_points, save
-from msbs_core.force import ForceLaw
+from msbs_core.force import ForceLaw, PlantModel
 from msbs_core.params import PRESETS, ParamError, parse_assignment
 
 from msbs_bringup.simulator import ALL_PARAMS, settings, simulate
@@ -146,8 +146,8 @@ def format_calibration(cal: Calibration, model: Mapping[str, object], x_table: f
     """The fitted g(x) at the calibrated positions and Table 1 at `x_table`."""
     from msbs_core.calibration import CalibratedLaw
 
-    nominal = ForceLaw(model)
-    law = CalibratedLaw(model, cal)
+    nominal = ForceLaw(PlantModel.from_values(model))
+    law = CalibratedLaw(PlantModel.from_values(model), cal)
     lines = ["position [m]   g model [N/A]   g calibrated [N/A]   ratio   loads"]
     groups: dict[float, list[float]] = {}
     for x, _i, _f in cal.points:  # positions as held, to the millimetre
@@ -199,7 +199,8 @@ def run(args: argparse.Namespace) -> int:
                      [target + d for d in (-0.01, -0.005, 0.0, 0.005, 0.01)])
         # Default loads: the currents of Table 1 (10-50 A) as far as the coil can hold
         # them, 20 to 95 % of i_max at the target, both signs.
-        full = float(plant_values["i_max"]) * abs(ForceLaw(values).gain(target))  # type: ignore[arg-type]
+        g_target = ForceLaw(PlantModel.from_values(values)).gain(target)
+        full = float(plant_values["i_max"]) * abs(g_target)  # type: ignore[arg-type]
         loads = (_floats(args.loads, "--loads") if args.loads else
                  [round(s * a * full, 3) for a in (0.2, 0.4, 0.6, 0.8, 0.95)
                   for s in (1.0, -1.0)])

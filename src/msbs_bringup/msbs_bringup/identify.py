@@ -28,7 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from msbs_core.force import ForceLaw
+from msbs_core.force import ForceLaw, PlantModel
 from msbs_core.params import ParamError
 
 Z95 = 1.959964
@@ -96,7 +96,7 @@ def fit_rod(y: np.ndarray, i_meas: np.ndarray, f_known: np.ndarray, dt: float,
     if np.ptp(f_known) <= 0.0:
         raise ParamError("the known load never changes: only g/m is identifiable; apply a "
                          "known load step (the simulation does) or give the mass")
-    law = ForceLaw(model)
+    law = ForceLaw(PlantModel.from_values(model))
     gi = np.array([law.gain(float(v)) for v in y]) * i_meas
     sos = butter(4, accel_cutoff, fs=1.0 / dt, output="sos")
     yf = sosfiltfilt(sos, y)
@@ -140,7 +140,7 @@ def propose_gains(values: Mapping[str, object], ident: Mapping[str, Estimate],
     w_n), its integral time (k_i / k_p), its current-loop bandwidth (k_c / L), R_hat = R,
     and its fraction of full cancellation (k_m = f k_c / |g|)."""
     pv = preset_values
-    law0 = ForceLaw(pv)
+    law0 = ForceLaw(PlantModel.from_values(pv))
     g0 = abs(law0.gain(float(pv["target"])))  # type: ignore[arg-type]
     m0 = float(pv["mass"])  # type: ignore[arg-type]
     kp0, kd0, ki0 = (float(pv[n]) for n in ("k_p", "k_d", "k_i"))  # type: ignore[arg-type]
@@ -150,7 +150,7 @@ def propose_gains(values: Mapping[str, object], ident: Mapping[str, Estimate],
     w_c = kc0 / l0
     frac = km0 * g0 / kc0
     kappa = ident["kappa"].value
-    g = abs(ForceLaw(values).gain(float(values["target"]))) * kappa  # type: ignore[arg-type]
+    g = abs(ForceLaw(PlantModel.from_values(values)).gain(float(values["target"]))) * kappa  # type: ignore[arg-type]
     m = ident["mass"].value
     k_c = w_c * ident["L"].value
     k_p = m * wn * wn / g

@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from msbs_controller.dfcf import DfcfController
+from msbs_controller.dfcf import ControllerSettings, DfcfController
 from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
-from msbs_estimator.estimators import make_estimator
+from msbs_estimator.estimators import EstimatorSettings, make_estimator
 from msbs_core.params import PRESETS, ParamError
 
 from msbs_bringup import bag
@@ -146,8 +146,8 @@ class Replayed:
 
 def replay(rec: Recorded, values: Mapping[str, object]) -> Replayed:
     """Run the estimator and controller of `values` over the recorded samples."""
-    est = make_estimator(values)
-    ctl = DfcfController(values)
+    est = make_estimator(EstimatorSettings.from_values(values))
+    ctl = DfcfController(ControllerSettings.from_values(values))
     n = len(rec.k)
     u, i_ref, f_out = np.empty(n), np.empty(n), np.empty(n)
     status = np.empty(n, dtype=np.int64)
@@ -155,9 +155,9 @@ def replay(rec: Recorded, values: Mapping[str, object]) -> Replayed:
     for j in range(n):
         y, y_ok = float(rec.y[j]), bool(rec.y_ok[j])
         i, i_ok = float(rec.current[j]), bool(rec.i_ok[j])
-        c = ctl.update(y, y_ok, i, i_ok, f_hat)
+        c = ctl.update(y, i, f_hat, y_ok, i_ok)
         u[j], i_ref[j], status[j] = c.voltage, c.current_reference, c.status
-        f_hat = est.update(y, i, y_ok and i_ok)
+        f_hat = est.update(y, i, y_ok, i_ok)
         f_out[j] = f_hat
     return Replayed(dict(values), u, i_ref, f_out, status)
 

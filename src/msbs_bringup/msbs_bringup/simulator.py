@@ -13,17 +13,17 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from msbs_controller.dfcf import DfcfController
+from msbs_controller.dfcf import ControllerSettings, DfcfController
 from msbs_controller.oracle import ORACLE_MODES, OracleEstimator, is_oracle
 from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
-from msbs_controller.stability import spectral_radius
-from msbs_estimator.estimators import make_estimator
+from msbs_controller.stability import ClosedLoop
+from msbs_estimator.estimators import EstimatorSettings, make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS
-from msbs_plant.disturbance import SCENARIOS, Profile, make_profile
+from msbs_plant.disturbance import SCENARIOS, DisturbanceSettings, Profile, make_profile
 from msbs_core.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamError,
                               ParamTable, check_preset)
-from msbs_plant.plant import Plant
-from msbs_plant.sensors import CcdSensor, CurrentSensor
+from msbs_plant.plant import Plant, PlantSettings
+from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 
 from msbs_bringup import metrics
 
@@ -82,11 +82,11 @@ class SimResult:
 
     def metrics(self) -> dict[str, object]:
         """The shared metrics (msbs_bringup.metrics) and this run's two verdicts."""
-        s = self.settings
-        est = None if s["compensation"] == "none" else self.f_hat
-        dt = float(s["control_period"])  # type: ignore[arg-type]
-        out = metrics.compute(self.t, self.x, float(s["target"]), self.f_d, est,  # type: ignore[arg-type]
-                              voltage=self.voltage, u_max=float(s["u_max"]), dt=dt)  # type: ignore[arg-type]
+        c = ControllerSettings.from_values(self.settings)
+        est = None if c.compensation == "none" else self.f_hat
+        dt = c.control_period
+        out = metrics.compute(self.t, self.x, c.gains.target, self.f_d, est,
+                              voltage=self.voltage, u_max=c.gains.u_max, dt=dt)
         out["small_signal_stable"] = self.spectral_radius < 1.0
         out["held_in_gap"] = self.held_in_gap
         out["sim_s"] = len(self.t) * dt
@@ -118,15 +118,18 @@ def simulate(values: Mapping[str, object], duration: float, *,
     plant and its sensors, so a plant can differ from the model the estimator and the
     controller carry (calibration, identification); `profile` replaces the disturbance
     profile of `values` (known static loads, sine loads)."""
-    dt = float(values["control_period"])  # type: ignore[arg-type]
+    control = ControllerSettings.from_values(values)
+    dt = control.control_period
     steps = check_duration(duration, dt)
     true = values if plant_values is None else plant_values
-    plant = Plant(true)
-    ccd = CcdSensor(true)
-    amp = CurrentSensor(true)
-    profile = make_profile(values) if profile is None else profile
-    est = OracleEstimator(profile, dt) if is_oracle(values) else make_estimator(values)
-    ctl = DfcfController(values)
+    plant = Plant(PlantSettings.from_values(true))
+    ccd = CcdSensor(CcdSettings.from_values(true))
+    amp = CurrentSensor(CurrentSensorSettings.from_values(true))
+    if profile is None:
+        profile = make_profile(DisturbanceSettings.from_values(values))
+    est = (OracleEstimator(profile, dt) if is_oracle(values)
+           else make_estimator(EstimatorSettings.from_values(values)))
+    ctl = DfcfController(control)
     res = SimResult(dict(values))
     t_l, x_l, y_l, i_l, u_l, f_l, fh_l = (res.t, res.x, res.y, res.current, res.voltage,
                                           res.f_d, res.f_hat)
@@ -140,8 +143,8 @@ def simulate(values: Mapping[str, object], duration: float, *,
         f_d = profile(t)
         y, y_ok = ccd.sample(plant.x)
         i_m, i_ok = amp.sample(plant.i)
-        u = ctl.update(y, y_ok, i_m, i_ok, f_hat).voltage
-        f_hat = est.update(y, i_m, y_ok and i_ok)
+        u = ctl.update(y, i_m, f_hat, y_ok, i_ok).voltage
+        f_hat = est.update(y, i_m, y_ok, i_ok)
         t_l.append(t)
         x_l.append(plant.x)
         y_l.append(y)
@@ -160,7 +163,7 @@ def simulate(values: Mapping[str, object], duration: float, *,
     # A linearly unstable loop may only limit-cycle on the chopper limit inside the gap
     # (the paper's Fig. 8 at k_m = 105): the core's small-signal check names it unstable,
     # a verdict of its own (SimResult.metrics: small_signal_stable).
-    res.spectral_radius = spectral_radius(values)
+    res.spectral_radius = ClosedLoop.from_values(values).spectral_radius()
     res.held_in_gap = plant.in_gap and pinned * dt < 0.25 and math.isfinite(plant.x)
     res.wall_s = time.perf_counter() - start
     return res

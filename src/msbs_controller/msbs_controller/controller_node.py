@@ -55,7 +55,8 @@ from msbs_core.timing import Latency, LoopStats
 from std_srvs.srv import Trigger
 
 from msbs_controller.dfcf import (STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK,
-                                  STATUS_STALE_INPUT, Command, DfcfController)
+                                  STATUS_STALE_INPUT, Command, ControllerSettings,
+                                  DfcfController)
 from msbs_controller import loop_check
 from msbs_controller.params import CONTROLLER_PARAMS
 
@@ -82,7 +83,7 @@ class ControllerNode(LoopNode):
         self.guard: loop_check.LoopGuard | None = None
         super().__init__(node_name, **kwargs)
         v = self.values
-        self.ctl = DfcfController(v)
+        self.ctl = DfcfController(ControllerSettings.from_values(v))
         self.dt = float(v["control_period"])  # type: ignore[arg-type]
         self.stale = float(v["stale_timeout"])  # type: ignore[arg-type]
         self.loop_values = LoopValues(self, loop_check.CONTROLLER, self._on_loop_report)
@@ -169,7 +170,7 @@ class ControllerNode(LoopNode):
         """The loop starts afresh (a restart of the plant or rig, a late join in
         lockstep); an e-stop is kept."""
         estopped = self.ctl.estopped
-        self.ctl = DfcfController(self.values)
+        self.ctl = DfcfController(ControllerSettings.from_values(self.values))
         if estopped:
             self.ctl.estop()
         self.answered_k = -1
@@ -258,7 +259,7 @@ class ControllerNode(LoopNode):
         if not 0 <= k - self.i_k < self.stale:  # behind, or ahead (another run's): stale
             cmd = self.ctl.safe(STATUS_STALE_INPUT)
         else:
-            cmd = self.ctl.update(self.y, self.y_ok, self.i, self.i_ok, self.f_hat)
+            cmd = self.ctl.update(self.y, self.i, self.f_hat, self.y_ok, self.i_ok)
         if not self.lockstep:
             sec, nsec = self.stamp
             self.latency.add(time.time_ns() - sec * 1_000_000_000 - nsec)
@@ -362,7 +363,7 @@ class ControllerNode(LoopNode):
         self.loop_values.publish(self.values)
         if self.guard is not None:
             self.guard.review(self.values)
-        self.ctl.configure(self.values)
+        self.ctl.configure(ControllerSettings.from_values(self.values))
         self._describe_mode()
         if "stale_timeout" in changed:
             self.stale = float(self.values["stale_timeout"])  # type: ignore[arg-type]

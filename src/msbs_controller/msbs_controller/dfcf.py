@@ -8,16 +8,35 @@ loop, with k_m' = 1 meaning full cancellation whatever the coil gain).
 The controller never lets a bad sample reach the integrator: a non-finite position, a
 position outside the coil gap, an invalid current, a stale input or a latched e-stop all
 give the safe output (0 V, flagged) and freeze the loop state.
+
+The cores, used like python-control (README, "Use the cores without ROS"): each is built
+from a typed, frozen value object made from the parameter tables (`Gains`,
+`ControllerSettings` here, `EstimatorSettings`, `PlantSettings`, `PlantModel`, ...:
+``X.from_table(preset, overrides)`` or ``X.from_values(values)``), and
+
+    one argument order for every update: the signals first, in the order they flow
+    through the loop (position y [m], coil current I [A], then the block's further
+    input, the controller's disturbance estimate f_hat [N]), the validity flags last, in
+    the same order (y_valid, i_valid; True by default).
+
+So ``DfcfController.update(y, current, f_hat, y_valid, i_valid)``,
+``Estimator.update(y, current, y_valid, i_valid)`` (the oracle's too),
+``DoubleLoop.update(y, current)``, and the plant, which has no flags,
+``Plant.step(u, f_d)`` (voltage, then disturbance); sensors return ``(value, valid)``.
+The linearised loop of all three is msbs_controller.stability.ClosedLoop.
 """
 
 from __future__ import annotations
 
 import math
 import random
-from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import ClassVar
 
-from msbs_controller.double_loop import DoubleLoop
+from msbs_core.force import ForceLaw, PlantModel
+from msbs_core.params import ParamTable, Settings
+from msbs_controller.double_loop import DoubleLoop, Gains
+from msbs_controller.params import CONTROLLER_PARAMS
 
 # Same values as msbs_interfaces/CoilCommand STATUS_* (the message mirrors the core).
 STATUS_OK = 0
@@ -29,6 +48,12 @@ MODES = {"none": 0, "voltage": 1, "current": 2}  # CoilCommand MODE_*
 
 @dataclass(slots=True)
 class Command:
+    """One control step's output: the coil voltage [V] and what went into it.
+
+    ``current_reference`` [A] is i_ref, ``compensation`` the added term (V in voltage
+    mode, A in current mode), ``status`` one of STATUS_*; ``safe_output`` marks the safe
+    0 V. The controller reuses one Command: copy it to keep a step's values."""
+
     voltage: float = 0.0
     current_reference: float = 0.0
     compensation: float = 0.0
@@ -37,23 +62,57 @@ class Command:
     status: int = STATUS_OK
 
 
+@dataclass(frozen=True, slots=True)
+class ExcitationSettings(Settings):
+    """The identification signal's kind (none, prbs, chirp) and shape (CONTROLLER_PARAMS)."""
+
+    TABLE: ClassVar[ParamTable] = CONTROLLER_PARAMS
+    excitation: str
+    excitation_amplitude: float
+    excitation_hold: float
+    excitation_f1: float
+    excitation_sweep: float
+    excitation_seed: int
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerSettings(Settings):
+    """Everything a DfcfController is built from (CONTROLLER_PARAMS: units, defaults and
+    ranges there): the double loop's `gains`, the compensation mode (none, voltage: Eq.
+    25 with ``k_m`` [V/N], current: ``k_m_current``), the identification signal, the
+    control period and the plant model the controller carries.
+
+    ``ControllerSettings.from_table("paper-sim", {"compensation": "voltage", "k_m": 90})``
+    """
+
+    TABLE: ClassVar[ParamTable] = CONTROLLER_PARAMS
+    gains: Gains
+    compensation: str
+    k_m: float
+    k_m_current: float
+    identification: ExcitationSettings
+    control_period: float
+    model: PlantModel
+
+
 class Excitation:
     """The identification signal added to u (msbs identify): PRBS or chirp, off by default.
 
     A function of the controller's own cycle count, so a run is reproducible."""
 
-    def __init__(self, p: Mapping[str, object]) -> None:
-        self.kind = str(p["excitation"])
-        self.amp = float(p["excitation_amplitude"])  # type: ignore[arg-type]
-        self.dt = float(p["control_period"])  # type: ignore[arg-type]
-        self.hold = max(int(round(float(p["excitation_hold"]) / self.dt)), 1)  # type: ignore[arg-type]
-        self.f1 = float(p["excitation_f1"])  # type: ignore[arg-type]
-        self.sweep = float(p["excitation_sweep"])  # type: ignore[arg-type]
-        self.rng = random.Random(int(p["excitation_seed"]))  # type: ignore[call-overload]
+    def __init__(self, settings: ExcitationSettings, dt: float) -> None:
+        self.kind = settings.excitation
+        self.amp = settings.excitation_amplitude
+        self.dt = dt
+        self.hold = max(int(round(settings.excitation_hold / self.dt)), 1)
+        self.f1 = settings.excitation_f1
+        self.sweep = settings.excitation_sweep
+        self.rng = random.Random(settings.excitation_seed)
         self.k = 0
         self.level = 0.0
 
     def next(self) -> float:
+        """The signal's next sample [V] (one per control step)."""
         k = self.k
         self.k += 1
         if self.kind == "prbs":
@@ -69,25 +128,38 @@ class Excitation:
 
 
 class DfcfController:
-    def __init__(self, p: Mapping[str, object]) -> None:
-        self.loop = DoubleLoop(p)
+    """The paper's controller: the double loop (Eq. 16) with disturbance force
+    compensation (Eq. 25), the safe output and an e-stop latch.
+
+    ``DfcfController(ControllerSettings.from_table("paper-sim"))``; each
+    ``update(y, current, f_hat, y_valid, i_valid)`` answers sample k with a Command."""
+
+    def __init__(self, settings: ControllerSettings) -> None:
+        self.loop = DoubleLoop(settings.gains, ForceLaw(settings.model),
+                               settings.control_period)
         self.x_hi = self.loop.law.d
         self.cmd = Command()
         self.estopped = False
         self._was_safe = True
-        self.configure(p)
+        self.configure(settings)
 
-    def configure(self, p: Mapping[str, object]) -> None:
-        self.loop.configure(p)
-        self.mode = str(p["compensation"])
-        self.k_m = float(p["k_m"])  # type: ignore[arg-type]
-        self.k_mc = float(p["k_m_current"])  # type: ignore[arg-type]
-        self.excitation = Excitation(p) if p["excitation"] != "none" else None
+    def configure(self, settings: ControllerSettings) -> None:
+        """Apply new gains, compensation and excitation at run time, keeping the loop
+        state (the period, the velocity filter and the model stay those of the start)."""
+        self.settings = settings
+        self.loop.configure(settings.gains)
+        self.mode = settings.compensation
+        self.k_m = settings.k_m
+        self.k_mc = settings.k_m_current
+        self.excitation = (Excitation(settings.identification, self.loop.dt)
+                           if settings.identification.excitation != "none" else None)
 
     def estop(self) -> None:
+        """Latch the e-stop: 0 V from the next update until `rearm`."""
         self.estopped = True
 
     def rearm(self) -> None:
+        """Clear the e-stop latch."""
         self.estopped = False
 
     def safe(self, status: int) -> Command:
@@ -102,8 +174,12 @@ class DfcfController:
         self._was_safe = True
         return c
 
-    def update(self, y: float, y_valid: bool, current: float, i_valid: bool,
-               f_hat: float = 0.0) -> Command:
+    def update(self, y: float, current: float, f_hat: float = 0.0, y_valid: bool = True,
+               i_valid: bool = True) -> Command:
+        """Answer sample k: position `y` [m], coil current `current` [A], the freshest
+        disturbance estimate `f_hat` [N] (of sample k-1; non-finite counts as 0) and the
+        samples' validity. Returns the (reused) Command: the voltage, or the safe output
+        when the e-stop is latched or the sample is invalid or outside the gap."""
         if self.estopped:
             return self.safe(STATUS_ESTOP)
         if not (y_valid and i_valid and 0.0 < y < self.x_hi and math.isfinite(current)):

@@ -7,42 +7,70 @@
 with the derivative on the low-passed measured velocity, |i_ref| <= i_ref_limit,
 |u| <= u_max, and conditional integration (no integration while an output limit holds
 and the error would push further into it).
+
+``DoubleLoop(Gains.from_table("paper-sim"), law, dt)``; ``update(y, current)`` is one
+step (the order of every core's update: msbs_controller.dfcf).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import ClassVar
 
 from msbs_core.filters import LowPass
 from msbs_core.force import ForceLaw
+from msbs_core.params import ParamTable, Settings
+from msbs_controller.params import CONTROLLER_PARAMS
+
+
+@dataclass(frozen=True, slots=True)
+class Gains(Settings):
+    """The double loop's target, gains and limits (Eq. 16; CONTROLLER_PARAMS holds their
+    units, defaults and ranges): ``Gains.from_table("rig", {"k_p": 600.0})``."""
+
+    TABLE: ClassVar[ParamTable] = CONTROLLER_PARAMS
+    target: float
+    k_p: float
+    k_i: float
+    k_d: float
+    k_c: float
+    r_hat: float
+    d_cutoff: float
+    i_ref_limit: float
+    u_max: float
 
 
 class DoubleLoop:
-    __slots__ = ("law", "dt", "r", "k_p", "k_i", "k_d", "k_c", "r_hat", "i_lim", "u_max",
-                 "sign", "vel", "y_prev", "integral", "i_ref", "u", "saturated")
+    """Position loop (PID on the measured position) around the current loop (Eq. 16).
 
-    def __init__(self, p: Mapping[str, object]) -> None:
-        self.law = ForceLaw(p)
-        self.dt = float(p["control_period"])  # type: ignore[arg-type]
-        self.vel = LowPass(float(p["d_cutoff"]), self.dt)  # type: ignore[arg-type]
+    Holds the loop state: the integral of e, the low-passed velocity, and after each step
+    the current reference ``i_ref`` [A], the voltage ``u`` [V] and ``saturated``."""
+
+    __slots__ = ("dt", "i_lim", "i_ref", "integral", "k_c", "k_d", "k_i", "k_p", "law", "r",
+                 "r_hat", "saturated", "sign", "u", "u_max", "vel", "y_prev")
+
+    def __init__(self, gains: Gains, law: ForceLaw, dt: float) -> None:
+        self.law = law
+        self.dt = dt
+        self.vel = LowPass(gains.d_cutoff, dt)  # fixed at start (a node's FIXED parameter)
         self.integral = 0.0
         self.y_prev = math.nan
         self.i_ref = 0.0
         self.u = 0.0
         self.saturated = False
-        self.configure(p)
+        self.configure(gains)
 
-    def configure(self, p: Mapping[str, object]) -> None:
+    def configure(self, gains: Gains) -> None:
         """Apply new gains and limits without losing the loop state (run-time changes)."""
-        self.r = float(p["target"])  # type: ignore[arg-type]
-        self.k_p = float(p["k_p"])  # type: ignore[arg-type]
-        self.k_i = float(p["k_i"])  # type: ignore[arg-type]
-        self.k_d = float(p["k_d"])  # type: ignore[arg-type]
-        self.k_c = float(p["k_c"])  # type: ignore[arg-type]
-        self.r_hat = float(p["r_hat"])  # type: ignore[arg-type]
-        self.i_lim = float(p["i_ref_limit"])  # type: ignore[arg-type]
-        self.u_max = float(p["u_max"])  # type: ignore[arg-type]
+        self.r = gains.target
+        self.k_p = gains.k_p
+        self.k_i = gains.k_i
+        self.k_d = gains.k_d
+        self.k_c = gains.k_c
+        self.r_hat = gains.r_hat
+        self.i_lim = gains.i_ref_limit
+        self.u_max = gains.u_max
         g = self.law.gain(self.r)
         self.sign = -1.0 if g < 0.0 else 1.0
 
@@ -53,7 +81,8 @@ class DoubleLoop:
 
     def update(self, y: float, current: float, i_extra: float = 0.0, u_extra: float = 0.0
                ) -> float:
-        """One control step; `i_extra`/`u_extra` add compensation to i_ref / u."""
+        """One control step from position `y` [m] and coil current `current` [A]; returns
+        the voltage u [V]. `i_extra` [A] / `u_extra` [V] add compensation to i_ref / u."""
         dt = self.dt
         e = self.r - y
         if self.y_prev == self.y_prev:  # not NaN: a velocity sample exists

@@ -82,7 +82,7 @@ class LoopCheck:
         periods = {r: self._block(r, own)["control_period"] for r in (self.role, *self.known)}
         if len(set(periods.values())) > 1:
             return "the loop nodes run at different control periods: " + ", ".join(
-                f"{r} {t:g} s" for r, t in sorted(periods.items()))  # type: ignore[str-format]
+                f"{r} {float(t):g} s" for r, t in sorted(periods.items()))
         ctl = self._block(CONTROLLER, own)
         if not self.complete(own):
             ctl["compensation"] = "none"  # no estimate is used until the estimator reports

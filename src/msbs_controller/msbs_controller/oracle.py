@@ -47,8 +47,10 @@ class OracleEstimator:
         self.disturbance = 0.0
         self.valid = False
 
-    def update(self, y: float, current: float, valid: bool = True) -> float:
-        """Take sample k (its values are not needed); returns f_d(k) [N]."""
+    def update(self, y: float, current: float, y_valid: bool = True,
+               i_valid: bool = True) -> float:
+        """Take sample k (its values and flags are not needed: the estimators' signature,
+        msbs_controller.dfcf); returns f_d(k) [N]."""
         f = float(self.truth(self.k * self.dt))
         self.k += 1
         if not math.isfinite(f):

@@ -1,5 +1,13 @@
 """Small-signal stability of the whole sampled loop, from the core's own code.
 
+`ClosedLoop(plant, estimator, controller)` is the public face, built from the cores'
+settings: ``jacobian()`` (A of x(k+1) = A x(k) + B f_d(k)), ``state_space()`` (A, B, C),
+``eigenvalues()``, ``spectral_radius()``, ``frequency_response(freqs_hz)`` and
+``check()``; the functions below (`linearise`, `spectral_radius`, ...) do the same from
+flat parameter values, as the nodes and `msbs sim` hold them. The loop linearised is
+the paper's: the plant of Eqs. 10-14 (force law Eqs. 2-9), the TD estimator of Eqs.
+19-24 (or the LESO, or the oracle), the double loop of Eq. 16 with the DFCF of Eq. 25.
+
 The closed loop (plant, estimator, controller, with the one-sample estimate delay) is
 run one control period from its equilibrium at the target, each state perturbed in
 turn; the finite differences give the Jacobian of the one-step map, and the loop is
@@ -26,14 +34,18 @@ of 0.2399 m with the gap ending at 0.24 m loses the rod in simulation).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
+from typing import Literal
 
 import numpy as np
 
-from msbs_controller.dfcf import DfcfController
-from msbs_controller.oracle import OracleEstimator, is_oracle
-from msbs_estimator.estimators import Estimator, LesoEstimator, TdEstimator, make_estimator
-from msbs_plant.plant import Plant
+from msbs_core.force import PlantModel
+from msbs_controller.dfcf import ControllerSettings, DfcfController
+from msbs_controller.oracle import ORACLE, OracleEstimator, is_oracle
+from msbs_estimator.estimators import (Estimator, EstimatorSettings, LesoEstimator,
+                                       TdEstimator, make_estimator)
+from msbs_plant.plant import Plant, PlantSettings
 
 _EPS = 1e-9
 # Input step of the disturbance differences [N]: 1e-9 N would move x by ~4e-15 m in a
@@ -42,35 +54,41 @@ _EPS_F = 1e-6
 
 
 Params = Mapping[str, object]
+StateSpace = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
-class _Loop:
-    """Each block with its own values: the plant's physics, the estimator's and the
-    controller's models of it may differ (each node holds its own)."""
+class _Cores:
+    """The three cores in the loop's timing, each with its own values: the plant's
+    physics, the estimator's and the controller's models of it may differ (each node
+    holds its own)."""
 
-    def __init__(self, plant: Params, estimator: Params, controller: Params) -> None:
-        q = dict(plant)
-        q["x0"] = controller["target"]
-        self.plant = Plant(q)
+    def __init__(self, plant: PlantSettings, estimator: EstimatorSettings | Literal["oracle"],
+                 controller: ControllerSettings) -> None:
+        # Started at the equilibrium: at rest at the target.
+        self.plant = Plant(dataclasses.replace(plant, x0=controller.gains.target))
         self.f_in = 0.0  # the disturbance input of the next step
         # The oracle's estimate is the true input (stateless: nothing to restore).
         self.est: Estimator | OracleEstimator = (
-            OracleEstimator(self._truth, self.plant.dt) if is_oracle(estimator)
+            OracleEstimator(self._truth, self.plant.dt) if estimator == ORACLE
             else make_estimator(estimator))
         # An added test signal (the controller's excitation) is no part of the dynamics.
-        self.ctl = DfcfController({**controller, "excitation": "none"})
+        quiet = dataclasses.replace(controller.identification, excitation="none")
+        self.ctl = DfcfController(dataclasses.replace(controller, identification=quiet))
         self.f_hat = 0.0
 
     def _truth(self, _t: float) -> float:
         return self.f_in
 
     def step(self) -> None:
+        """One control period, in the loop's timing (msbs_bringup.simulator)."""
         y, i = self.plant.x, self.plant.i
-        u = self.ctl.update(y, True, i, True, self.f_hat).voltage
+        u = self.ctl.update(y, i, self.f_hat).voltage
         self.f_hat = self.est.update(y, i)
         self.plant.step(u, self.f_in)
 
     def refs(self) -> list[tuple[object, str]]:
+        """Every dynamic state of the three blocks, as (object, attribute); the plant's
+        x first."""
         loop = self.ctl.loop
         out: list[tuple[object, str]] = [(self.plant, "x"), (self.plant, "v"), (self.plant, "i"),
                                          (loop, "integral"), (loop, "y_prev"), (loop.vel, "y"),
@@ -83,7 +101,6 @@ class _Loop:
         return out
 
 
-
 def _state(refs: list[tuple[object, str]]) -> list[float]:
     return [getattr(o, n) for o, n in refs]
 
@@ -93,87 +110,164 @@ def _restore(refs: list[tuple[object, str]], x: list[float]) -> None:
         setattr(o, n, v)
 
 
-def linearise(p: Params, estimator: Params | None = None, controller: Params | None = None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(A, B, C) of the sampled loop at the target: x(k+1) = A x(k) + B f_d(k) with
-    f_d in N, the rod position x = C x(k) in m (C picks the plant's x state).
+class ClosedLoop:
+    """The sampled closed loop of plant, estimator and controller, linearised at the
+    controller's target: the small-signal model a control engineer analyses.
 
-    `p` holds the plant's values, and the estimator's and controller's unless they are
-    given apart (as the loop nodes do: each has its own model parameters)."""
-    loop = _Loop(p, p if estimator is None else estimator, p if controller is None else controller)
-    for _ in range(3):  # prime the filters at the equilibrium
-        loop.step()
-    refs = loop.refs()
-    x0 = _state(refs)
-    n = len(x0)
-    # Row j < n: one step after perturbing state j; row n: from the equilibrium itself;
-    # row n + 1: with the disturbance input perturbed.
-    out = np.empty((n + 2, n))
-    for j in range(n + 2):
-        x = list(x0)
-        if j < n:
-            x[j] += _EPS
-        _restore(refs, x)
-        loop.f_in = _EPS_F if j == n + 1 else 0.0
-        loop.step()
-        out[j] = _state(refs)
-    f0 = out[n]
-    jac = ((out[:n] - f0) / _EPS).T
-    b = ((out[n + 1] - f0) / _EPS_F).reshape(n, 1)
-    c = np.zeros((1, n))
-    c[0, 0] = 1.0  # refs() starts with the plant's x
-    return jac, b, c
+    `plant` is the true plant (Eqs. 10-14); `estimator` the disturbance estimator (the
+    TD chain of Eqs. 19-24 or the LESO) or ``"oracle"`` (msbs_controller.oracle: the true
+    disturbance one sample late); `controller` the double loop (Eq. 16) with its
+    compensation (Eq. 25). The estimate reaches the controller one sample late, as in the
+    graph. The model is that of the very step functions that run, by finite differences
+    about the equilibrium at rest at the target (module docstring), so it cannot drift
+    from the code; it is computed once, on first use (the settings are frozen).
+
+    State vector: the plant's x, v, I, the controller's integral, last position and
+    filtered velocity, the held estimate, then the estimator's states."""
+
+    def __init__(self, plant: PlantSettings,
+                 estimator: EstimatorSettings | Literal["oracle"],
+                 controller: ControllerSettings) -> None:
+        self.plant = plant
+        self.estimator = estimator
+        self.controller = controller
+        self._model: StateSpace | None = None
+
+    @classmethod
+    def from_values(cls, p: Params, estimator: Params | None = None,
+                    controller: Params | None = None) -> ClosedLoop:
+        """From flat values: `p` holds the plant's, and the estimator's and controller's
+        unless they are given apart (as the loop nodes do: each has its own model);
+        ``p["controller"] == "oracle"`` (msbs_bringup.simulator.settings) for the oracle."""
+        est = p if estimator is None else estimator
+        return cls(PlantSettings.from_values(p),
+                   ORACLE if is_oracle(est) else EstimatorSettings.from_values(est),
+                   ControllerSettings.from_values(p if controller is None else controller))
+
+    def state_space(self) -> StateSpace:
+        """(A, B, C) of the sampled loop at the target: x(k+1) = A x(k) + B f_d(k), f_d
+        in N held over the period (as the plant applies it), the rod position x = C x(k)
+        in m (C picks the plant's x)."""
+        if self._model is None:
+            self._model = self._linearise()
+        return self._model
+
+    def jacobian(self) -> np.ndarray:
+        """A: the Jacobian of the one-step map of the loop's state at the target."""
+        return self.state_space()[0]
+
+    def eigenvalues(self) -> np.ndarray:
+        """The eigenvalues of A (the sampled loop's poles, in the z-plane)."""
+        return np.linalg.eigvals(self.jacobian())
+
+    def spectral_radius(self) -> float:
+        """Largest |eigenvalue| of A: below 1 the loop is small-signal stable (the
+        paper's Fig. 8 k_m = 105 V/N case is above 1)."""
+        return float(np.max(np.abs(self.eigenvalues())))
+
+    def frequency_response(self, freqs_hz: Sequence[float]) -> np.ndarray:
+        """Complex disturbance-to-position response x/f_d [m/N] at each frequency [Hz]:
+        C (zI - A)^-1 B at z = exp(j 2 pi f T_s), for f_d held over each period (as the
+        plant applies it) and x sampled at the period's start."""
+        a, b, c = self.state_space()
+        dt = self.plant.control_period
+        eye = np.eye(a.shape[0])
+        out = np.empty(len(freqs_hz), dtype=complex)
+        for k, f in enumerate(freqs_hz):
+            z = np.exp(2j * np.pi * float(f) * dt)
+            out[k] = (c @ np.linalg.solve(z * eye - a, b))[0, 0]
+        return out
+
+    def target_margin(self) -> tuple[float, float]:
+        """The targets that keep the whole rod between the coil planes: [l1/2, d - l1/2]
+        of the controller's model."""
+        return _margin(self.controller.model)
+
+    def check(self) -> str | None:
+        """None when the target keeps the rod in the gap and the loop is small-signal
+        stable, else the reason (the whole-loop check of the nodes)."""
+        return _target_reason(self.controller) or _stability_reason(self)
+
+    def _linearise(self) -> StateSpace:
+        loop = _Cores(self.plant, self.estimator, self.controller)
+        for _ in range(3):  # prime the filters at the equilibrium
+            loop.step()
+        refs = loop.refs()
+        x0 = _state(refs)
+        n = len(x0)
+        # Row j < n: one step after perturbing state j; row n: from the equilibrium
+        # itself; row n + 1: with the disturbance input perturbed.
+        out = np.empty((n + 2, n))
+        for j in range(n + 2):
+            x = list(x0)
+            if j < n:
+                x[j] += _EPS
+            _restore(refs, x)
+            loop.f_in = _EPS_F if j == n + 1 else 0.0
+            loop.step()
+            out[j] = _state(refs)
+        f0 = out[n]
+        jac = ((out[:n] - f0) / _EPS).T
+        b = ((out[n + 1] - f0) / _EPS_F).reshape(n, 1)
+        c = np.zeros((1, n))
+        c[0, 0] = 1.0  # refs() starts with the plant's x
+        return jac, b, c
+
+
+def _margin(model: PlantModel) -> tuple[float, float]:
+    half = 0.5 * model.rod_length
+    return half, model.coil_distance - half
+
+
+def _target_reason(controller: ControllerSettings) -> str | None:
+    model = controller.model
+    lo, hi = _margin(model)
+    r = controller.gains.target
+    if not lo <= r <= hi:
+        return (f"target={r:g} m leaves no margin from the gap ends: allowed [{lo:g}, {hi:g}] m "
+                f"(half the rod length l1 from coil 0 at 0 and coil 9 at "
+                f"{model.coil_distance:g} m)")
+    return None
+
+
+def _stability_reason(loop: ClosedLoop) -> str | None:
+    rho = loop.spectral_radius()
+    if not rho < 1.0:
+        return (f"the closed loop would be unstable (spectral radius {rho:.4f} >= 1 "
+                f"at the target {loop.controller.gains.target:g} m)")
+    return None
+
+
+def linearise(p: Params, estimator: Params | None = None, controller: Params | None = None
+              ) -> StateSpace:
+    """(A, B, C) of the sampled loop at the target (ClosedLoop.state_space) from flat
+    values, the blocks' as in ClosedLoop.from_values."""
+    return ClosedLoop.from_values(p, estimator, controller).state_space()
 
 
 def spectral_radius(p: Params, estimator: Params | None = None,
                     controller: Params | None = None) -> float:
     """Largest |eigenvalue| of the loop linearised at the target (< 1: stable); the
-    blocks' values as in `linearise`."""
-    a, _, _ = linearise(p, estimator, controller)
-    return float(np.max(np.abs(np.linalg.eigvals(a))))
+    blocks' values as in ClosedLoop.from_values."""
+    return ClosedLoop.from_values(p, estimator, controller).spectral_radius()
 
 
-def frequency_response(p: Mapping[str, object], freqs_hz: Sequence[float]) -> np.ndarray:
-    """Complex disturbance-to-position response x/f_d [m/N] of the linearised loop at
-    each frequency: C (zI - A)^-1 B at z = exp(j 2 pi f T_s), for f_d held over each
-    period (as the plant applies it) and x sampled at the period's start."""
-    a, b, c = linearise(p)
-    dt = float(p["control_period"])  # type: ignore[arg-type]
-    eye = np.eye(a.shape[0])
-    out = np.empty(len(freqs_hz), dtype=complex)
-    for k, f in enumerate(freqs_hz):
-        z = np.exp(2j * np.pi * float(f) * dt)
-        out[k] = (c @ np.linalg.solve(z * eye - a, b))[0, 0]
-    return out
-
-
-def target_margin(p: Params) -> tuple[float, float]:
-    """The targets that keep the whole rod between the coil planes: [l1/2, d - l1/2]."""
-    half = 0.5 * float(p["rod_length"])  # type: ignore[arg-type]
-    return half, float(p["coil_distance"]) - half  # type: ignore[arg-type]
+def frequency_response(p: Params, freqs_hz: Sequence[float]) -> np.ndarray:
+    """x/f_d [m/N] of the linearised loop at each frequency (ClosedLoop.frequency_response),
+    every block with the values `p`."""
+    return ClosedLoop.from_values(p).frequency_response(freqs_hz)
 
 
 def check_target(p: Params) -> str | None:
     """None when the target keeps the rod between the coils, else the reason."""
-    lo, hi = target_margin(p)
-    r = float(p["target"])  # type: ignore[arg-type]
-    if not lo <= r <= hi:
-        return (f"target={r:g} m leaves no margin from the gap ends: allowed [{lo:g}, {hi:g}] m "
-                f"(half the rod length l1 from coil 0 at 0 and coil 9 at "
-                f"{float(p['coil_distance']):g} m)")  # type: ignore[arg-type]
-    return None
+    return _target_reason(ControllerSettings.from_values(p))
 
 
 def check_stable(p: Params, estimator: Params | None = None,
                  controller: Params | None = None) -> str | None:
-    """None when the loop with parameters `p` (see linearise) is stable, else the
-    reason."""
-    rho = spectral_radius(p, estimator, controller)
-    p = p if controller is None else controller
-    if not rho < 1.0:
-        return (f"the closed loop would be unstable (spectral radius {rho:.4f} >= 1 "
-                f"at the target {float(p['target']):g} m)")  # type: ignore[arg-type]
-    return None
+    """None when the loop with parameters `p` (see ClosedLoop.from_values) is stable,
+    else the reason."""
+    return _stability_reason(ClosedLoop.from_values(p, estimator, controller))
 
 
 def check_loop(p: Params, estimator: Params | None = None,

@@ -10,8 +10,8 @@ by linear least squares over every (x, I, F) point: r(x) corrects the model's sh
 (reported with its confidence interval; the calibrated law applies g(x) only).
 `save` writes the result as YAML; `load` reads it back and refuses, naming the problem, a
 missing file, a file that is not a calibration, a value that is not finite or a model
-that is not the one the loading node carries. `force_law(p)` is what the estimator and
-the balance call at start-up: the calibrated law when `calibration_file` is set.
+that is not the one the loading node carries. `force_law(model, calibration_file)` is
+what the estimator calls at start-up: the calibrated law when a file is given.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from msbs_core.force import ForceLaw
+from msbs_core.force import ForceLaw, PlantModel
 from msbs_core.params import MODEL_PARAMS, ParamError
 
 FORMAT = "msbs-calibration"
@@ -54,6 +54,7 @@ class Calibration:
     preset: str = ""
 
     def ratio(self, x: float) -> float:
+        """r(x): the calibrated g(x) over the model's at position x [m]."""
         d = x - self.x_ref
         c = self.correction
         return c[0] + c[1] * d + c[2] * d * d
@@ -64,20 +65,21 @@ class CalibratedLaw(ForceLaw):
 
     __slots__ = ("cal",)
 
-    def __init__(self, p: Mapping[str, object], cal: Calibration) -> None:
-        super().__init__(p)
+    def __init__(self, model: PlantModel, cal: Calibration) -> None:
+        super().__init__(model)
         self.cal = cal
 
     def gain(self, x: float) -> float:
+        """g(x) [N/A]: the model's, times the calibration's correction r(x)."""
         return super().gain(x) * self.cal.ratio(x)
 
 
-def force_law(p: Mapping[str, object]) -> ForceLaw:
-    """The model's force law, or the calibrated one if p['calibration_file'] is set."""
-    path = str(p.get("calibration_file", "") or "")
-    if not path:
-        return ForceLaw(p)
-    return CalibratedLaw(p, load(path, p))
+def force_law(model: PlantModel, calibration_file: str = "") -> ForceLaw:
+    """The model's force law, or the one calibrated by `calibration_file` (a file written
+    by `save` for this model; CalibrationError names what is wrong with it)."""
+    if not calibration_file:
+        return ForceLaw(model)
+    return CalibratedLaw(model, load(calibration_file, model.values()))
 
 
 def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, object],
@@ -97,7 +99,7 @@ def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, obj
     if not 0 <= deg <= 2 or deg > n_pos - 1:
         raise CalibrationError(f"a degree-{deg} g(x) correction needs at least {deg + 1} "
                                f"positions, got {n_pos}")
-    law = ForceLaw(p)
+    law = ForceLaw(PlantModel.from_values(p))
     xr = float(np.mean(x)) if x_ref is None else float(x_ref)
     gi = np.array([law.gain(v) for v in x]) * i
     cols = [gi * (x - xr) ** k for k in range(deg + 1)]
@@ -126,6 +128,7 @@ def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, obj
 
 
 def save(cal: Calibration, path: str | Path) -> Path:
+    """Write `cal` as the YAML that `load` reads back; returns the path written."""
     import yaml
 
     path = Path(path)

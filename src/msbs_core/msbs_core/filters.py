@@ -18,10 +18,12 @@ class LowPass:
         self.primed = False
 
     def reset(self, y: float = 0.0) -> None:
+        """Start from output `y` (primed: the next update filters from it)."""
         self.y = y
         self.primed = True
 
     def update(self, u: float) -> float:
+        """Take input sample `u`; returns the output (the first sample passes through)."""
         if not self.primed:
             self.reset(u)
             return u

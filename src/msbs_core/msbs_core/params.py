@@ -8,10 +8,13 @@ specs of its own block (plant and sensors here, estimator and controller in thei
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
-from collections.abc import Iterable, Mapping
+import typing
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import ClassVar, Self, SupportsFloat
 
 PRESETS: tuple[str, ...] = ("paper-sim", "rig")
 DEFAULT_PRESET = "paper-sim"
@@ -58,6 +61,15 @@ class ParamSpec:
 
     def check(self, value: object) -> Value:
         """Return `value` coerced to the spec's type, or raise ParamError naming the range."""
+        return self._convert(value, ranged=True)
+
+    def coerce(self, value: object) -> Value:
+        """`value` as the spec's type (a number, a whole number, a flag, one of the
+        choices), without the range check: for values a table has already resolved, and
+        for what-ifs past a range on purpose. ParamError names a value of the wrong kind."""
+        return self._convert(value, ranged=False)
+
+    def _convert(self, value: object, ranged: bool) -> Value:
         kind = self.kind
         bad = ParamError(f"{self.name}={value!r} is out of range: allowed {self.range_text()}")
         if kind is bool:
@@ -73,14 +85,17 @@ class ParamSpec:
         if isinstance(value, bool):
             raise bad
         try:
-            num = float(value)  # type: ignore[arg-type]
+            if not isinstance(value, str | SupportsFloat):
+                raise TypeError
+            num = float(value)
         except (TypeError, ValueError):
             # Say what is wrong with the value itself, not that it is outside the range.
             raise ParamError(f"{self.name}={value!r} is not a number: allowed "
                              f"{self.range_text()}") from None
         if not math.isfinite(num):
             raise bad
-        if self.lo is not None and num < self.lo or self.hi is not None and num > self.hi:
+        if ranged and (self.lo is not None and num < self.lo
+                       or self.hi is not None and num > self.hi):
             raise bad
         if kind is int:
             if num != int(num):
@@ -171,6 +186,112 @@ def parse_assignment(text: str) -> tuple[str, str]:
 def spec(name: str, unit: str, default: Value | Mapping[str, Value], lo: float | None,
           hi: float | None, description: str, choices: tuple[str, ...] = ()) -> ParamSpec:
     return ParamSpec(name, unit, description, default, lo, hi, choices)
+
+
+class Settings:
+    """Base of the cores' typed, frozen value objects, built from a ParamTable.
+
+    A subclass is a ``@dataclass(frozen=True, slots=True)`` whose fields are named after
+    parameters of its ``TABLE`` and typed as their specs (float, int, bool or str); a
+    field typed with another Settings class holds that block, built from the same values
+    (a controller's settings hold its plant model). Names, units, defaults and ranges stay
+    in the table, the one definition of each parameter:
+
+    - ``from_table(preset, overrides)``: the preset's defaults with checked overrides (a
+      name the object does not hold is refused), as a control engineer builds one;
+    - ``from_values(values)``: the fields picked from values a node or a run has already
+      resolved (any superset); each is converted to its spec's type, a missing name or a
+      value of the wrong kind is refused, the range is not checked again (so a what-if past
+      a range stays possible, as does ``dataclasses.replace``);
+    - ``values()``: the flat ``name -> value`` mapping back; ``with_values(**changes)``: a
+      copy with changes checked against their specs' ranges.
+    """
+
+    __slots__ = ()
+    TABLE: ClassVar[ParamTable]
+
+    @classmethod
+    def from_table(cls, preset: str = DEFAULT_PRESET,
+                   overrides: Mapping[str, object] | None = None) -> Self:
+        """The preset's defaults with `overrides` (checked against their specs)."""
+        names = _names(cls)
+        foreign = sorted(set(overrides or {}) - set(names))
+        if foreign:
+            raise ParamError(f"{cls.__name__} holds no parameter {', '.join(map(repr, foreign))}"
+                             f"{did_you_mean(foreign[0], names)}; it holds: {', '.join(names)}")
+        return cls.from_values(cls.TABLE.resolve(preset, overrides))
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, object]) -> Self:
+        """The object's fields picked from `values` (a node's or a run's resolved values)."""
+        kwargs: dict[str, object] = {}
+        for name, block in _layout(cls):
+            if block is not None:
+                kwargs[name] = block.from_values(values)
+                continue
+            try:
+                raw = values[name]
+            except KeyError:
+                raise ParamError(f"{cls.__name__} needs {name!r}: missing from the values "
+                                 "given") from None
+            kwargs[name] = cls.TABLE[name].coerce(raw)
+        make: Callable[..., Self] = cls
+        return make(**kwargs)
+
+    def values(self) -> dict[str, Value]:
+        """Every parameter the object holds, nested blocks flattened: ``name -> value``."""
+        out: dict[str, Value] = {}
+        for name, block in _layout(type(self)):
+            value = getattr(self, name)
+            if block is not None:
+                out.update(value.values())
+            else:
+                out[name] = value
+        return out
+
+    def with_values(self, **changes: object) -> Self:
+        """A copy with `changes` (parameter names), each checked against its spec."""
+        names = _names(type(self))
+        for name in changes:
+            if name not in names:
+                raise ParamError(f"{type(self).__name__} holds no parameter {name!r}"
+                                 f"{did_you_mean(name, names)}")
+        checked = {n: self.TABLE[n].check(v) for n, v in changes.items()}
+        return type(self).from_values({**self.values(), **checked})
+
+
+_LAYOUTS: dict[type, tuple[tuple[str, type[Settings] | None], ...]] = {}
+
+
+def _layout(cls: type[Settings]) -> tuple[tuple[str, type[Settings] | None], ...]:
+    """(field, nested Settings class or None) of `cls`, checked once against its TABLE: a
+    plain field must name a parameter of the table and carry its spec's type."""
+    layout = _LAYOUTS.get(cls)
+    if layout is not None:
+        return layout
+    hints = typing.get_type_hints(cls)
+    rows: list[tuple[str, type[Settings] | None]] = []
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]  # every subclass is a dataclass
+        hint = hints[f.name]
+        if isinstance(hint, type) and issubclass(hint, Settings):
+            rows.append((f.name, hint))
+            continue
+        if f.name not in cls.TABLE:
+            raise TypeError(f"{cls.__name__}.{f.name} is no parameter of its TABLE")
+        if hint is not cls.TABLE[f.name].kind:
+            raise TypeError(f"{cls.__name__}.{f.name} is typed {hint!r}, its spec holds "
+                            f"{cls.TABLE[f.name].kind.__name__}")
+        rows.append((f.name, None))
+    layout = _LAYOUTS[cls] = tuple(rows)
+    return layout
+
+
+def _names(cls: type[Settings]) -> list[str]:
+    """The parameter names `cls` holds, nested blocks included."""
+    out: list[str] = []
+    for name, block in _layout(cls):
+        out.extend(_names(block) if block is not None else [name])
+    return out
 
 
 # Physical plant (model page, Section 1). Assumed values are marked there.

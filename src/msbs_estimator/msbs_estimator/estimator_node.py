@@ -35,7 +35,7 @@ from msbs_graph.loop_values import LoopValues
 from msbs_core.params import LOOP_PARAMS, ParamError, ParamTable, Value
 from msbs_core.timing import LoopStats
 
-from msbs_estimator.estimators import make_estimator
+from msbs_estimator.estimators import EstimatorSettings, make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS
 
 PACK_ESTIMATE = wire.codec(DisturbanceEstimate).pack
@@ -69,7 +69,7 @@ class EstimatorNode(LoopNode):
         self.gate = sample_index.IndexGate(
             sample_index.jump_bound(float(self.values["control_period"])))  # type: ignore[arg-type]
         self.stale_currents = 0
-        self.est = make_estimator(self.values)
+        self.est = make_estimator(EstimatorSettings.from_values(self.values))
         self.raw = b""  # the last estimate as published
         self.y = 0.0
         self.y_ok = False
@@ -109,7 +109,7 @@ class EstimatorNode(LoopNode):
     def _restart(self) -> None:
         """The estimator starts afresh (a restart of the plant or rig, a late join in
         lockstep)."""
-        self.est = make_estimator(self.values)
+        self.est = make_estimator(EstimatorSettings.from_values(self.values))
         self.done_k = -1
         self.i_k = -1
         self.cur_k = [-1] * RING
@@ -164,7 +164,7 @@ class EstimatorNode(LoopNode):
             if not fresh:
                 self.stale_currents += 1
         est = self.est
-        f_hat = est.update(self.y, self.cur_i[j], fresh and self.y_ok and self.cur_ok[j])
+        f_hat = est.update(self.y, self.cur_i[j], self.y_ok, fresh and self.cur_ok[j])
         if not est.valid:
             self.invalid += 1
         self.raw = raw = PACK_ESTIMATE(*self.stamp, "", k, est.name, est.position,
@@ -178,7 +178,7 @@ class EstimatorNode(LoopNode):
         to judge until the controller has reported)."""
         if "calibration_file" in changed:  # a bad file is refused, never loaded mid-run
             try:
-                make_estimator(new)
+                make_estimator(EstimatorSettings.from_values(new))
             except ParamError as exc:
                 return str(exc)
         if self.guard is None or not changed & self.lc.LOOP_NAMES:
@@ -205,7 +205,7 @@ class EstimatorNode(LoopNode):
             self.guard.review(self.values)
         if "stale_timeout" in changed:
             self.stale = float(self.values["stale_timeout"])  # type: ignore[arg-type]
-        self.est = make_estimator(self.values)
+        self.est = make_estimator(EstimatorSettings.from_values(self.values))
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         skipped, invalid = self._window

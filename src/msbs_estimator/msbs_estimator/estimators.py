@@ -1,28 +1,62 @@
 """Disturbance estimators: the paper's TD chain (Eqs. 21-24) and a linear ESO (Gao).
 
 Both take the measured position y(k) and coil current I(k) and estimate f_d in
-m x'' = g(x) I - f_d. Invalid or non-finite inputs leave the state untouched and mark
-the estimate invalid, so one bad sample never poisons the filters.
+m x'' = g(x) I - f_d: ``update(y, current, y_valid=True, i_valid=True)``, the order of
+every core's update (msbs_controller.dfcf). Invalid or non-finite inputs leave the state
+untouched and mark the estimate invalid, so one bad sample never poisons the filters.
+
+``make_estimator(EstimatorSettings.from_table("paper-sim", {"estimator": "leso"}))``
+builds one; the settings are the ESTIMATOR_PARAMS table's (units, defaults, ranges there).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import ClassVar
 
-from msbs_core.filters import LowPass
-from msbs_estimator.td import TrackingDifferentiator
 from msbs_core.calibration import force_law
+from msbs_core.filters import LowPass
+from msbs_core.force import PlantModel
+from msbs_core.params import ParamTable, Settings
+from msbs_estimator.params import ESTIMATOR_PARAMS
+from msbs_estimator.td import TrackingDifferentiator
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorSettings(Settings):
+    """Which estimator, its tuning and the plant model it carries (ESTIMATOR_PARAMS).
+
+    ``r0``, ``h``, ``h0_factor`` and ``accel_cutoff`` tune the TD chain (Eqs. 19-24),
+    ``leso_bandwidth`` and ``leso_filter_cutoff`` the LESO; ``calibration_file`` (may be
+    empty) replaces the model's g(x) by a calibrated one (msbs_core.calibration)."""
+
+    TABLE: ClassVar[ParamTable] = ESTIMATOR_PARAMS
+    estimator: str
+    r0: float
+    h: float
+    h0_factor: float
+    accel_cutoff: float
+    leso_bandwidth: float
+    leso_filter_cutoff: float
+    control_period: float
+    model: PlantModel
+    calibration_file: str
 
 
 class Estimator:
-    """Common outputs; subclasses implement `_update`."""
+    """Common outputs of the disturbance estimators; subclasses implement `_update`.
+
+    After each update: ``position``, ``velocity``, ``acceleration`` (the estimator's),
+    ``em_force`` = g I [N], ``disturbance`` = f_d_hat [N] and ``valid``."""
 
     name = ""
 
-    def __init__(self, p: Mapping[str, object]) -> None:
-        self.law = force_law(p)  # the calibrated g(x) when calibration_file is set
-        self.m = float(p["mass"])  # type: ignore[arg-type]
+    def __init__(self, settings: EstimatorSettings) -> None:
+        self.settings = settings
+        # The calibrated g(x) when a calibration file is set.
+        self.law = force_law(settings.model, settings.calibration_file)
+        self.m = settings.model.mass
         self.position = math.nan
         self.velocity = math.nan
         self.acceleration = math.nan
@@ -30,9 +64,11 @@ class Estimator:
         self.disturbance = 0.0
         self.valid = False
 
-    def update(self, y: float, current: float, valid: bool = True) -> float:
-        """Take one sample; returns the disturbance estimate f_d_hat [N]."""
-        if not (valid and math.isfinite(y) and math.isfinite(current)):
+    def update(self, y: float, current: float, y_valid: bool = True,
+               i_valid: bool = True) -> float:
+        """Take sample k: position `y` [m], coil current `current` [A] and their validity;
+        returns the disturbance estimate f_d_hat [N] (held when the sample is not valid)."""
+        if not (y_valid and i_valid and math.isfinite(y) and math.isfinite(current)):
             self.valid = False
             return self.disturbance
         self._update(y, current)
@@ -40,6 +76,7 @@ class Estimator:
         return self.disturbance
 
     def _update(self, y: float, current: float) -> None:
+        """Advance the estimator with a valid sample (each estimator's own)."""
         raise NotImplementedError
 
 
@@ -52,11 +89,11 @@ class TdEstimator(Estimator):
 
     name = "td"
 
-    def __init__(self, p: Mapping[str, object]) -> None:
-        super().__init__(p)
-        h = float(p["h"])  # type: ignore[arg-type]
-        self.td = TrackingDifferentiator(float(p["r0"]), h, h * float(p["h0_factor"]))  # type: ignore[arg-type]
-        self.accel = LowPass(float(p["accel_cutoff"]), float(p["control_period"]))  # type: ignore[arg-type]
+    def __init__(self, settings: EstimatorSettings) -> None:
+        super().__init__(settings)
+        h = settings.h
+        self.td = TrackingDifferentiator(settings.r0, h, h * settings.h0_factor)
+        self.accel = LowPass(settings.accel_cutoff, settings.control_period)
 
     def _update(self, y: float, current: float) -> None:
         td = self.td
@@ -83,10 +120,10 @@ class LesoEstimator(Estimator):
 
     name = "leso"
 
-    def __init__(self, p: Mapping[str, object]) -> None:
-        super().__init__(p)
-        h = float(p["control_period"])  # type: ignore[arg-type]
-        beta = math.exp(-float(p["leso_bandwidth"]) * h)  # type: ignore[arg-type]
+    def __init__(self, settings: EstimatorSettings) -> None:
+        super().__init__(settings)
+        h = settings.control_period
+        beta = math.exp(-settings.leso_bandwidth * h)
         self.h = h
         self.l1 = 1.0 - beta ** 3
         self.l2 = 1.5 * (1.0 - beta) ** 2 * (1.0 + beta) / h
@@ -94,7 +131,7 @@ class LesoEstimator(Estimator):
         self.z1 = self.z2 = self.z3 = 0.0
         self.bu = 0.0  # b0 I held over the last period
         self.primed = False
-        cutoff = float(p["leso_filter_cutoff"])  # type: ignore[arg-type]
+        cutoff = settings.leso_filter_cutoff
         self.filters = (LowPass(cutoff, h), LowPass(cutoff, h)) if cutoff > 0.0 else ()
 
     def _update(self, y: float, current: float) -> None:
@@ -121,10 +158,11 @@ class LesoEstimator(Estimator):
         self.disturbance = f
 
 
-def make_estimator(p: Mapping[str, object]) -> Estimator:
-    kind = p["estimator"]
+def make_estimator(settings: EstimatorSettings) -> Estimator:
+    """The estimator `settings.estimator` names (td or leso), built from `settings`."""
+    kind = settings.estimator
     if kind == "td":
-        return TdEstimator(p)
+        return TdEstimator(settings)
     if kind == "leso":
-        return LesoEstimator(p)
+        return LesoEstimator(settings)
     raise ValueError(f"estimator={kind!r} is unknown: allowed td, leso")

@@ -47,6 +47,7 @@ class TrackingDifferentiator:
         self.primed = False
 
     def reset(self, y: float) -> None:
+        """Start tracking at `y` with zero slope."""
         self.x1 = y
         self.x2 = 0.0
         self.fh = 0.0

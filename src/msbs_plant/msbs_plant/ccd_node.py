@@ -20,13 +20,11 @@ from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.loop_node import OK, WARN, LoopNode, sequence_fields
 from msbs_core.topics import POSITION, STATE
 from msbs_graph.process import main_for
-from msbs_core.params import PLANT_PARAMS, SENSOR_PARAMS, ParamTable
-from msbs_plant.sensors import CcdSensor
+from msbs_core.params import PLANT_PARAMS, ParamTable
+from msbs_plant.sensors import CCD_PARAMS, CcdSensor, CcdSettings
 from msbs_core.timing import LoopStats
 
 PACK_POSITION = wire.codec(PositionMeasurement).pack
-CCD_PARAMS = SENSOR_PARAMS.subset(
-    tuple(n for n in SENSOR_PARAMS.names() if n != "current_noise"))
 
 
 class CcdNode(LoopNode):
@@ -35,7 +33,7 @@ class CcdNode(LoopNode):
 
     def __init__(self, node_name: str = "ccd_sensor", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
-        self.ccd = CcdSensor(self.values)
+        self.ccd = CcdSensor(CcdSettings.from_values(self.values))
         self.raw = b""  # the last sample as published
         self.last_k = -1
         self.skipped = 0
@@ -55,7 +53,7 @@ class CcdNode(LoopNode):
         return self.raw
 
     def lockstep_restart(self, k: int) -> None:
-        self.ccd = CcdSensor(self.values)
+        self.ccd = CcdSensor(CcdSettings.from_values(self.values))
         self.last_k = k - 1
 
     def _on_state(self, s: Any) -> None:
@@ -76,7 +74,7 @@ class CcdNode(LoopNode):
         self.out.publish(raw)
 
     def apply_params(self, changed: set[str]) -> None:
-        ccd = CcdSensor(self.values)
+        ccd = CcdSensor(CcdSettings.from_values(self.values))
         if "sensor_seed" not in changed:
             ccd.rng = self.ccd.rng  # keep the noise sequence going
         ccd.pipe = self.ccd.pipe

@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import ClassVar
+
+from msbs_core.params import DISTURBANCE_PARAMS, ParamTable, Settings
 
 Profile = Callable[[float], float]
 
@@ -22,6 +26,23 @@ SCENARIOS: dict[str, dict[str, object]] = {
 }
 
 
+@dataclass(frozen=True, slots=True)
+class DisturbanceSettings(Settings):
+    """A disturbance profile and its shape (DISTURBANCE_PARAMS: units and ranges there)."""
+
+    TABLE: ClassVar[ParamTable] = DISTURBANCE_PARAMS
+    disturbance: str
+    disturbance_amplitude: float
+    disturbance_start: float
+    disturbance_period: float
+    disturbance_duty: float
+    disturbance_hold: float
+    disturbance_seed: int
+    aero_ramp: float
+    aero_buffet: float
+    aero_buffet_hz: float
+
+
 class _Sequence:
     """Piecewise-constant values on a grid of `hold` seconds, drawn lazily from a seed."""
 
@@ -33,24 +54,26 @@ class _Sequence:
         self.last = 0.0
 
     def at(self, n: int) -> float:
+        """The value of grid cell `n` (drawn, with every cell before it, on first use)."""
         while len(self.values) <= n:
             self.last = self.draw(self.rng, self.last)
             self.values.append(self.last)
         return self.values[n]
 
 
-def make_profile(p: Mapping[str, object]) -> Profile:
-    """Build the profile named by p['disturbance'] from the DISTURBANCE_PARAMS values."""
-    kind = p["disturbance"]
-    amp = float(p["disturbance_amplitude"])  # type: ignore[arg-type]
-    t0 = float(p["disturbance_start"])  # type: ignore[arg-type]
+def make_profile(settings: DisturbanceSettings) -> Profile:
+    """The profile f_d(t) [N] named by `settings.disturbance`, shaped by the others."""
+    p = settings
+    kind = p.disturbance
+    amp = p.disturbance_amplitude
+    t0 = p.disturbance_start
     if kind == "none":
         return lambda t: 0.0
     if kind == "step":
         return lambda t: amp if t >= t0 else 0.0
     if kind == "square":
-        period = float(p["disturbance_period"])  # type: ignore[arg-type]
-        duty = float(p["disturbance_duty"])  # type: ignore[arg-type]
+        period = p.disturbance_period
+        duty = p.disturbance_duty
 
         def square(t: float) -> float:
             if t < t0:
@@ -59,19 +82,18 @@ def make_profile(p: Mapping[str, object]) -> Profile:
             return amp if phase < duty - 1e-12 else 0.0
         return square
     if kind == "sine":  # the frequency sweeps of `msbs analyze`
-        w = 2.0 * math.pi / float(p["disturbance_period"])  # type: ignore[arg-type]
+        w = 2.0 * math.pi / p.disturbance_period
         return lambda t: amp * math.sin(w * (t - t0)) if t >= t0 else 0.0
-    seed = int(p["disturbance_seed"])  # type: ignore[call-overload]
+    seed = p.disturbance_seed
     if kind == "random":
-        hold = float(p["disturbance_hold"])  # type: ignore[arg-type]
+        hold = p.disturbance_hold
         seq = _Sequence(hold, seed, lambda rng, _last: rng.uniform(-amp, amp))
 
         def rand(t: float) -> float:
             return seq.at(int((t - t0) / hold + 1e-9)) if t >= t0 else 0.0
         return rand
     if kind == "aero":
-        return _aero(amp, t0, float(p["aero_ramp"]), float(p["aero_buffet"]),  # type: ignore[arg-type]
-                     float(p["aero_buffet_hz"]), seed)  # type: ignore[arg-type]
+        return _aero(amp, t0, p.aero_ramp, p.aero_buffet, p.aero_buffet_hz, seed)
     raise ValueError(f"disturbance={kind!r} is unknown")
 
 

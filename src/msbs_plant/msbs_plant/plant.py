@@ -13,35 +13,67 @@ current limit stops dI/dt from pushing |I| beyond i_max.
 
 If the rod leaves the gap between the coil planes it rests on the stop there (v = 0) and
 `in_gap` goes false for good, so a simulator never integrates a lost model to infinity.
+
+Like every core's update, `step` takes its signals in the loop's order and nothing else:
+the voltage u [V] the controller commanded, then the disturbance f_d [N] (the rule is in
+msbs_controller.dfcf's module docstring).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import ClassVar
 
-from msbs_core.force import ForceLaw
+from msbs_core.force import ForceLaw, PlantModel
+from msbs_core.params import PLANT_PARAMS, ParamTable, Settings
+
+
+@dataclass(frozen=True, slots=True)
+class PlantSettings(Settings):
+    """The plant's physics (PLANT_PARAMS: units, defaults and ranges there): its model
+    (force law and mass), coil, supply and current limits, start position, integrator.
+
+    ``PlantSettings.from_table("paper-sim", {"x0": 0.12})`` builds one."""
+
+    TABLE: ClassVar[ParamTable] = PLANT_PARAMS
+    model: PlantModel
+    control_period: float
+    inductance: float
+    resistance: float
+    u_max: float
+    i_max: float
+    x0: float
+    substeps: int
 
 
 class Plant:
-    __slots__ = ("law", "m", "L", "R", "u_max", "i_max", "dt", "h", "n", "x", "v", "i",
-                 "u", "f_d", "k", "in_gap", "x_lo", "x_hi")
+    """The simulated axial axis: coil current and rigid body (Eqs. 10-14), RK4 with ZOH.
 
-    def __init__(self, p: Mapping[str, object]) -> None:
-        self.law = ForceLaw(p)
-        self.m = float(p["mass"])
-        self.L = float(p["inductance"])
-        self.R = float(p["resistance"])
-        self.u_max = float(p["u_max"])
-        self.i_max = float(p["i_max"])
-        self.dt = float(p["control_period"])
-        self.n = int(p["substeps"])  # type: ignore[call-overload]
+    ``Plant(PlantSettings.from_table("paper-sim"))`` starts at rest at ``x0``; each
+    ``step(u, f_d)`` advances one control period. State: ``x`` [m], ``v`` [m/s], ``i``
+    [A], step count ``k``; ``in_gap`` goes false for good when the rod leaves the gap."""
+
+    __slots__ = ("L", "R", "dt", "f_d", "h", "i", "i_max", "in_gap", "k", "law", "m", "n",
+                 "settings", "u", "u_max", "v", "x", "x_hi", "x_lo")
+
+    def __init__(self, settings: PlantSettings) -> None:
+        self.settings = settings
+        self.law = ForceLaw(settings.model)
+        self.m = settings.model.mass
+        self.L = settings.inductance
+        self.R = settings.resistance
+        self.u_max = settings.u_max
+        self.i_max = settings.i_max
+        self.dt = settings.control_period
+        self.n = settings.substeps
         self.h = self.dt / self.n
         self.x_lo = 0.0
         self.x_hi = self.law.d
-        self.reset(float(p["x0"]))
+        self.reset(settings.x0)
 
     def reset(self, x0: float) -> None:
+        """At rest at position `x0` [m], no current, step 0."""
         self.x = x0
         self.v = 0.0
         self.i = 0.0
@@ -52,14 +84,17 @@ class Plant:
 
     @property
     def t(self) -> float:
+        """Simulated time k T_s [s]."""
         return self.k * self.dt
 
     @property
     def em_force(self) -> float:
+        """F_em = g(x) I [N] (Eq. 11)."""
         return self.law.gain(self.x) * self.i
 
     @property
     def current_limited(self) -> bool:
+        """True while the coil current sits at the limit i_max."""
         return abs(self.i) >= self.i_max * (1.0 - 1e-9)
 
     def step(self, u: float, f_d: float) -> None:

@@ -21,17 +21,16 @@ from rosgraph_msgs.msg import Clock
 
 from msbs_core import lockstep, topics
 from msbs_graph import wire
-from msbs_plant.disturbance import make_profile
+from msbs_plant.disturbance import DisturbanceSettings, make_profile
 from msbs_core.topics import CLOCK, COMMAND, CURRENT, STATE
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.loop_values import LoopValues
-from msbs_core.params import (DISTURBANCE_PARAMS, GATE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS,
-                              ParamTable, spec)
-from msbs_plant.plant import Plant
+from msbs_core.params import DISTURBANCE_PARAMS, GATE_PARAMS, PLANT_PARAMS, ParamTable, spec
+from msbs_plant.plant import Plant, PlantSettings
 from msbs_graph.readiness import StartGate
-from msbs_plant.sensors import CurrentSensor
+from msbs_plant.sensors import CURRENT_SENSOR_PARAMS, CurrentSensor, CurrentSensorSettings
 from msbs_core.timing import Latency, LoopStats
 
 NODE_PARAMS = ParamTable((
@@ -42,7 +41,6 @@ NODE_PARAMS = ParamTable((
          "stop stepping after this much simulated time (the last state is step "
          "round(duration / T_s) - 1); 0: run until stopped"),
 ))
-CURRENT_SENSOR_PARAMS = SENSOR_PARAMS.subset(("current_noise", "sensor_seed"))
 
 # Lockstep: how far (messages per topic) a waited-for recorder may fall behind before the
 # plant waits for it. Well inside the publishers' history (graph.PUBLISH_DEPTH) and the
@@ -63,13 +61,13 @@ class PlantNode(LoopNode):
     def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
         v = self.values
-        self.plant = Plant(v)
+        self.plant = Plant(PlantSettings.from_values(v))
         # The plant's physics, for the estimator's and controller's whole-loop check (the
         # plant checks nothing itself: a change of its physics is the experiment).
         self.loop_values = LoopValues(self, "plant", None)
         self.loop_values.publish(v)
-        self.amp = CurrentSensor(v)
-        self.profile = make_profile(v)
+        self.amp = CurrentSensor(CurrentSensorSettings.from_values(v))
+        self.profile = make_profile(DisturbanceSettings.from_values(v))
         self.dt = self.plant.dt
         self.period_ns = round(self.dt * 1e9)
         self.f_d = 0.0
@@ -265,14 +263,14 @@ class PlantNode(LoopNode):
     def apply_params(self, changed: set[str]) -> None:
         v = self.values
         if changed & set(DISTURBANCE_PARAMS.names()):
-            self.profile = make_profile(v)
+            self.profile = make_profile(DisturbanceSettings.from_values(v))
         if changed & set(CURRENT_SENSOR_PARAMS.names()):
-            amp = CurrentSensor(v)
+            amp = CurrentSensor(CurrentSensorSettings.from_values(v))
             if "sensor_seed" not in changed:
                 amp.rng = self.amp.rng  # keep the noise sequence going
             self.amp = amp
         if changed & set(PLANT_PARAMS.names()):
-            old, new = self.plant, Plant(v)
+            old, new = self.plant, Plant(PlantSettings.from_values(v))
             new.x, new.v, new.i, new.u, new.f_d, new.k, new.in_gap = (
                 old.x, old.v, old.i, old.u, old.f_d, old.k, old.in_gap)
             self.plant = new

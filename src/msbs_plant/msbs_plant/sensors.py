@@ -1,7 +1,9 @@
 """CCD line-sensor and coil current-sensor models (model page, Section 2).
 
 Both sample once per control period. A missing sample is NaN with valid = False, which
-is what the real CCD interface reports when the shadow edge is lost.
+is what the real CCD interface reports when the shadow edge is lost. A sample is
+returned as (value, valid): the measurement first, its validity flag last, the order in
+which every core's update then takes them (msbs_controller.dfcf).
 """
 
 from __future__ import annotations
@@ -9,22 +11,50 @@ from __future__ import annotations
 import math
 import random
 from collections import deque
-from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import ClassVar
+
+from msbs_core.params import SENSOR_PARAMS, ParamTable, Settings
+
+CCD_PARAMS = SENSOR_PARAMS.subset(
+    ("ccd_noise", "ccd_resolution", "ccd_latency", "ccd_dropout", "sensor_seed"))
+CURRENT_SENSOR_PARAMS = SENSOR_PARAMS.subset(("current_noise", "sensor_seed"))
+
+
+@dataclass(frozen=True, slots=True)
+class CcdSettings(Settings):
+    """The CCD's noise, quantisation step, latency, dropouts and seed (SENSOR_PARAMS)."""
+
+    TABLE: ClassVar[ParamTable] = CCD_PARAMS
+    ccd_noise: float
+    ccd_resolution: float
+    ccd_latency: int
+    ccd_dropout: float
+    sensor_seed: int
+
+
+@dataclass(frozen=True, slots=True)
+class CurrentSensorSettings(Settings):
+    """The current sensor's noise and seed (SENSOR_PARAMS)."""
+
+    TABLE: ClassVar[ParamTable] = CURRENT_SENSOR_PARAMS
+    current_noise: float
+    sensor_seed: int
 
 
 class CcdSensor:
     """Noise, quantisation to the pixel step, whole-sample latency and dropouts."""
 
-    def __init__(self, p: Mapping[str, object]) -> None:
-        self.noise = float(p["ccd_noise"])  # type: ignore[arg-type]
-        self.step = float(p["ccd_resolution"])  # type: ignore[arg-type]
-        self.dropout = float(p["ccd_dropout"])  # type: ignore[arg-type]
-        self.latency = int(p["ccd_latency"])  # type: ignore[call-overload]
-        self.rng = random.Random(int(p["sensor_seed"]))  # type: ignore[call-overload]
+    def __init__(self, settings: CcdSettings) -> None:
+        self.noise = settings.ccd_noise
+        self.step = settings.ccd_resolution
+        self.dropout = settings.ccd_dropout
+        self.latency = settings.ccd_latency
+        self.rng = random.Random(settings.sensor_seed)
         self.pipe: deque[float] = deque()
 
     def sample(self, x: float) -> tuple[float, bool]:
-        """Measure true position `x`; returns (position, valid)."""
+        """Measure true position `x` [m]; returns (position [m], valid)."""
         y = x + self.rng.gauss(0.0, self.noise) if self.noise > 0.0 else x
         if self.step > 0.0:
             y = round(y / self.step) * self.step
@@ -40,10 +70,13 @@ class CcdSensor:
 
 
 class CurrentSensor:
-    def __init__(self, p: Mapping[str, object]) -> None:
-        self.noise = float(p["current_noise"])  # type: ignore[arg-type]
-        self.rng = random.Random(int(p["sensor_seed"]) + 1)  # type: ignore[call-overload]
+    """Gaussian noise on the coil current (its own generator: seed + 1)."""
+
+    def __init__(self, settings: CurrentSensorSettings) -> None:
+        self.noise = settings.current_noise
+        self.rng = random.Random(settings.sensor_seed + 1)
 
     def sample(self, i: float) -> tuple[float, bool]:
+        """Measure true current `i` [A]; returns (current [A], valid)."""
         y = i + self.rng.gauss(0.0, self.noise) if self.noise > 0.0 else i
         return y, math.isfinite(y)

@@ -51,7 +51,7 @@ from std_srvs.srv import Trigger
 
 from msbs_rig import protocol as rp
 from msbs_graph import wire
-from msbs_core.force import ForceLaw
+from msbs_core.force import ForceLaw, PlantModel
 from msbs_core.topics import CLOCK, COMMAND, CURRENT, POSITION, STATE
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
@@ -151,7 +151,7 @@ class BridgeNode(LoopNode):
         v = self.values
         self.dt = float(v["control_period"])  # type: ignore[arg-type]
         self.period_ns = round(self.dt * 1e9)
-        self.law = ForceLaw(v)
+        self.law = ForceLaw(PlantModel.from_values(v))
         self.lock = threading.RLock()
         self.running = not self.lockstep  # lockstep: forward samples once the loop is up
         self.bad_commands = 0
@@ -470,7 +470,7 @@ class BridgeNode(LoopNode):
     def apply_params(self, changed: set[str]) -> None:
         with self.lock:
             if changed & set(MODEL_PARAMS.names()):
-                self.law = ForceLaw(self.values)
+                self.law = ForceLaw(PlantModel.from_values(self.values))
             if changed & set(LINK_PARAMS):
                 link = self.link
                 cfg = self._link_config()

@@ -42,12 +42,12 @@ from dataclasses import dataclass, field, fields, replace
 
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
-from msbs_plant.disturbance import SCENARIOS, make_profile
+from msbs_plant.disturbance import SCENARIOS, DisturbanceSettings, make_profile
 from msbs_core.params import (DEFAULT_PRESET, DISTURBANCE_PARAMS, PLANT_PARAMS, PRESETS,
                               SENSOR_PARAMS, ParamError, check_preset, parse_assignment)
-from msbs_plant.plant import Plant
+from msbs_plant.plant import Plant, PlantSettings
 from msbs_rig.link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, HELLO_REPLY_MIN_NS
-from msbs_plant.sensors import CcdSensor, CurrentSensor
+from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 
 TABLE = PLANT_PARAMS + SENSOR_PARAMS + DISTURBANCE_PARAMS
 MODES = ("realtime", "lockstep")
@@ -264,10 +264,10 @@ class RigEmulator:
         cfg.check()
         self.p = p = cfg.params()
         self.log = log or (lambda line: print(line, flush=True))
-        self.plant = Plant(p)
-        self.ccd = CcdSensor(p)
-        self.current_sensor = CurrentSensor(p)
-        self.profile = make_profile(p)
+        self.plant = Plant(PlantSettings.from_values(p))
+        self.ccd = CcdSensor(CcdSettings.from_values(p))
+        self.current_sensor = CurrentSensor(CurrentSensorSettings.from_values(p))
+        self.profile = make_profile(DisturbanceSettings.from_values(p))
         self.period_ns = round(float(p["control_period"]) * 1e9)  # type: ignore[arg-type]
         wd = cfg.watchdog if cfg.watchdog is not None else 2 * float(p["control_period"])  # type: ignore[arg-type]
         self.watchdog_ns = round(wd * 1e9)
