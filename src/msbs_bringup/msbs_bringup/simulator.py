@@ -52,7 +52,7 @@ def settings(preset: str = "paper-sim", scenario: str = "none", controller: str 
     chosen: dict[str, object] = {**SCENARIOS[scenario], **SIM_CONTROLLERS[controller]}
     chosen = {k: v[preset] if isinstance(v, Mapping) else v for k, v in chosen.items()}
     chosen.update(overrides or {})
-    values = ALL_PARAMS.resolve(preset, chosen)
+    values: dict[str, object] = {**ALL_PARAMS.resolve(preset, chosen)}
     values["preset"] = preset
     values["scenario"] = scenario
     values["controller"] = controller
@@ -61,6 +61,8 @@ def settings(preset: str = "paper-sim", scenario: str = "none", controller: str 
 
 @dataclass
 class SimResult:
+    """One run of `simulate`: its settings, every step's series and the two verdicts."""
+
     settings: dict[str, object]
     t: list[float] = field(default_factory=list)
     x: list[float] = field(default_factory=list)

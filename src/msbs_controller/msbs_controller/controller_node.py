@@ -84,8 +84,8 @@ class ControllerNode(LoopNode):
         super().__init__(node_name, **kwargs)
         v = self.values
         self.ctl = DfcfController(ControllerSettings.from_values(v))
-        self.dt = float(v["control_period"])  # type: ignore[arg-type]
-        self.stale = float(v["stale_timeout"])  # type: ignore[arg-type]
+        self.dt = float(v["control_period"])
+        self.stale = float(v["stale_timeout"])
         self.loop_values = LoopValues(self, loop_check.CONTROLLER, self._on_loop_report)
         self.guard = loop_check.LoopGuard(self.params.preset, loop_check.CONTROLLER,
                                           self.loop_values.started_ns)

@@ -19,11 +19,12 @@ offline simulator (`msbs sim --controller oracle`) and the linearised loop
 from __future__ import annotations
 
 import math
+from typing import Final
 from collections.abc import Callable, Mapping
 
 from msbs_controller.params import CONTROLLER_MODES
 
-ORACLE = "oracle"
+ORACLE: Final = "oracle"
 # Controller modes that only the offline loop can run (they see the true disturbance).
 ORACLE_MODES: dict[str, dict[str, object]] = {
     ORACLE: {**CONTROLLER_MODES["leso"], "compensation": "current", "k_m_current": 1.0},

@@ -69,8 +69,8 @@ class _Cores:
         self.f_in = 0.0  # the disturbance input of the next step
         # The oracle's estimate is the true input (stateless: nothing to restore).
         self.est: Estimator | OracleEstimator = (
-            OracleEstimator(self._truth, self.plant.dt) if estimator == ORACLE
-            else make_estimator(estimator))
+            make_estimator(estimator) if isinstance(estimator, EstimatorSettings)
+            else OracleEstimator(self._truth, self.plant.dt))
         # An added test signal (the controller's excitation) is no part of the dynamics.
         quiet = dataclasses.replace(controller.identification, excitation="none")
         self.ctl = DfcfController(dataclasses.replace(controller, identification=quiet))

@@ -57,7 +57,10 @@ class ForceLaw:
         """Force of one coil per ampere on a rod at distance y from its plane (Eq. 9)."""
         a = y + self.half
         b = y - self.half
-        return self.c1 * ((a * a + self.a2sq) ** -1.5 - (b * b + self.a2sq) ** -1.5)
+        # Annotated: typeshed types float ** float as Any (a negative base gives complex).
+        near: float = (a * a + self.a2sq) ** -1.5
+        far: float = (b * b + self.a2sq) ** -1.5
+        return self.c1 * (near - far)
 
     def gain(self, x: float) -> float:
         """g(x) [N/A]: F_em = g(x) I."""

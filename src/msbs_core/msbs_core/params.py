@@ -12,7 +12,7 @@ import dataclasses
 import difflib
 import math
 import typing
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import ClassVar, Self, SupportsFloat
 
@@ -40,17 +40,20 @@ class ParamSpec:
 
     @property
     def kind(self) -> type:
+        """The value's type (float, int, bool or str), that of the default."""
         d = self.default
         sample = next(iter(d.values())) if isinstance(d, Mapping) else d
         return type(sample)
 
     def default_for(self, preset: str) -> Value:
+        """The default of `preset` (ParamError for an unknown preset)."""
         check_preset(preset)
         if isinstance(self.default, Mapping):
             return self.default[preset]
         return self.default
 
     def range_text(self) -> str:
+        """What is allowed, as error messages and docs say it: "[lo, hi] unit", ..."""
         if self.choices:
             return "one of " + ", ".join(self.choices)
         if self.kind is bool:
@@ -117,7 +120,7 @@ class ParamTable:
         if len(self._by_name) != len(self.specs):
             raise ValueError("duplicate parameter names in table")
 
-    def __iter__(self):  # noqa: ANN204 - iterator of specs
+    def __iter__(self) -> Iterator[ParamSpec]:
         return iter(self.specs)
 
     def __contains__(self, name: object) -> bool:
@@ -132,9 +135,11 @@ class ParamTable:
                              f"; known: {known}") from None
 
     def names(self) -> list[str]:
+        """The parameter names, in the table's order."""
         return [s.name for s in self.specs]
 
     def defaults(self, preset: str) -> dict[str, Value]:
+        """Every parameter's default for `preset`."""
         return {s.name: s.default_for(preset) for s in self.specs}
 
     def resolve(self, preset: str, overrides: Mapping[str, object] | None = None
@@ -159,6 +164,7 @@ class ParamTable:
         return ParamTable(tuple(seen.values()))
 
     def subset(self, names: Iterable[str]) -> ParamTable:
+        """The table of these specs only (the same spec objects), in the order given."""
         return ParamTable(tuple(self[n] for n in names))
 
 
@@ -170,6 +176,7 @@ def did_you_mean(name: str, known: Iterable[str]) -> str:
 
 
 def check_preset(preset: str) -> str:
+    """`preset` if it is known, else ParamError naming the known ones."""
     if preset not in PRESETS:
         raise ParamError(f"preset={preset!r} is unknown: allowed one of {', '.join(PRESETS)}")
     return preset
@@ -185,6 +192,7 @@ def parse_assignment(text: str) -> tuple[str, str]:
 
 def spec(name: str, unit: str, default: Value | Mapping[str, Value], lo: float | None,
           hi: float | None, description: str, choices: tuple[str, ...] = ()) -> ParamSpec:
+    """A ParamSpec in the tables' column order: name, unit, default, range, text."""
     return ParamSpec(name, unit, description, default, lo, hi, choices)
 
 

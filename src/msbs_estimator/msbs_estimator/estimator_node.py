@@ -65,9 +65,9 @@ class EstimatorNode(LoopNode):
         if reason:
             raise ParamError(f"start-up parameters refused: {reason}")
         self.loop_values.publish(self.values)
-        self.stale = float(self.values["stale_timeout"])  # type: ignore[arg-type]
+        self.stale = float(self.values["stale_timeout"])
         self.gate = sample_index.IndexGate(
-            sample_index.jump_bound(float(self.values["control_period"])))  # type: ignore[arg-type]
+            sample_index.jump_bound(float(self.values["control_period"])))
         self.stale_currents = 0
         self.est = make_estimator(EstimatorSettings.from_values(self.values))
         self.raw = b""  # the last estimate as published
@@ -82,7 +82,7 @@ class EstimatorNode(LoopNode):
         self.done_k = -1
         self.skipped = 0
         self.invalid = 0
-        self.stats = LoopStats(float(self.values["control_period"]),  # type: ignore[arg-type]
+        self.stats = LoopStats(float(self.values["control_period"]),
                                deadlines=not self.lockstep)
         self._window = (0, 0)
         self.out = self.outlet(DisturbanceEstimate, ESTIMATE)

@@ -38,7 +38,7 @@ class CcdNode(LoopNode):
         self.last_k = -1
         self.skipped = 0
         self.invalid = 0
-        self.stats = LoopStats(float(self.values["control_period"]),  # type: ignore[arg-type]
+        self.stats = LoopStats(float(self.values["control_period"]),
                                deadlines=not self.lockstep)
         self._window = (0, 0)
         self.out = self.outlet(PositionMeasurement, POSITION)
