@@ -34,7 +34,6 @@ of 0.2399 m with the gap ending at 0.24 m loses the rod in simulation).
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Literal
 
@@ -64,16 +63,15 @@ class _Cores:
 
     def __init__(self, plant: PlantSettings, estimator: EstimatorSettings | Literal["oracle"],
                  controller: ControllerSettings) -> None:
-        # Started at the equilibrium: at rest at the target.
-        self.plant = Plant(dataclasses.replace(plant, x0=controller.gains.target))
+        self.plant = Plant(plant)
+        self.plant.reset(controller.gains.target)  # at the equilibrium: at rest at the target
         self.f_in = 0.0  # the disturbance input of the next step
         # The oracle's estimate is the true input (stateless: nothing to restore).
         self.est: Estimator | OracleEstimator = (
             make_estimator(estimator) if isinstance(estimator, EstimatorSettings)
             else OracleEstimator(self._truth, self.plant.dt))
-        # An added test signal (the controller's excitation) is no part of the dynamics.
-        quiet = dataclasses.replace(controller.identification, excitation="none")
-        self.ctl = DfcfController(dataclasses.replace(controller, identification=quiet))
+        self.ctl = DfcfController(controller)
+        self.ctl.excitation = None  # an added test signal is no part of the dynamics
         self.f_hat = 0.0
 
     def _truth(self, _t: float) -> float:

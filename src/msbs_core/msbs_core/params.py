@@ -14,6 +14,7 @@ import math
 import typing
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import ClassVar, Self, SupportsFloat
 
 PRESETS: tuple[str, ...] = ("paper-sim", "rig")
@@ -38,7 +39,7 @@ class ParamSpec:
     hi: float | None = None
     choices: tuple[str, ...] = ()
 
-    @property
+    @cached_property
     def kind(self) -> type:
         """The value's type (float, int, bool or str), that of the default."""
         d = self.default
@@ -72,34 +73,39 @@ class ParamSpec:
         for what-ifs past a range on purpose. ParamError names a value of the wrong kind."""
         return self._convert(value, ranged=False)
 
+    def _out_of_range(self, value: object) -> ParamError:
+        return ParamError(f"{self.name}={value!r} is out of range: allowed {self.range_text()}")
+
     def _convert(self, value: object, ranged: bool) -> Value:
         kind = self.kind
-        bad = ParamError(f"{self.name}={value!r} is out of range: allowed {self.range_text()}")
         if kind is bool:
             if isinstance(value, bool):
                 return value
             if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
                 return value.lower() in ("true", "1")
-            raise bad
+            raise self._out_of_range(value)
         if kind is str:
             if not isinstance(value, str) or (self.choices and value not in self.choices):
-                raise bad
+                raise self._out_of_range(value)
             return value
         if isinstance(value, bool):
-            raise bad
+            raise self._out_of_range(value)
         try:
-            if not isinstance(value, str | SupportsFloat):
+            # The plain types first: the protocol check is slow (the stability check
+            # converts ~60 values per call on the loop's thread).
+            if isinstance(value, float | int | str) or isinstance(value, SupportsFloat):
+                num = float(value)
+            else:
                 raise TypeError
-            num = float(value)
         except (TypeError, ValueError):
             # Say what is wrong with the value itself, not that it is outside the range.
             raise ParamError(f"{self.name}={value!r} is not a number: allowed "
                              f"{self.range_text()}") from None
         if not math.isfinite(num):
-            raise bad
+            raise self._out_of_range(value)
         if ranged and (self.lo is not None and num < self.lo
                        or self.hi is not None and num > self.hi):
-            raise bad
+            raise self._out_of_range(value)
         if kind is int:
             if num != int(num):
                 raise ParamError(f"{self.name}={value!r} is not a whole number: allowed "
@@ -233,23 +239,29 @@ class Settings:
     def from_values(cls, values: Mapping[str, object]) -> Self:
         """The object's fields picked from `values` (a node's or a run's resolved values)."""
         kwargs: dict[str, object] = {}
-        for name, block in _layout(cls):
+        for name, block, spec_ in _layout(cls):
             if block is not None:
                 kwargs[name] = block.from_values(values)
-                continue
-            try:
-                raw = values[name]
-            except KeyError:
-                raise ParamError(f"{cls.__name__} needs {name!r}: missing from the values "
-                                 "given") from None
-            kwargs[name] = cls.TABLE[name].coerce(raw)
+            elif spec_ is not None:
+                try:
+                    raw = values[name]
+                except KeyError:
+                    raise ParamError(f"{cls.__name__} needs {name!r}: missing from the "
+                                     "values given") from None
+                kind = spec_.kind
+                # Already of its kind (a resolved value): taken as it is, once finite.
+                if type(raw) is kind and not spec_.choices and (
+                        not isinstance(raw, float) or math.isfinite(raw)):
+                    kwargs[name] = raw
+                else:
+                    kwargs[name] = spec_.coerce(raw)
         make: Callable[..., Self] = cls
         return make(**kwargs)
 
     def values(self) -> dict[str, Value]:
         """Every parameter the object holds, nested blocks flattened: ``name -> value``."""
         out: dict[str, Value] = {}
-        for name, block in _layout(type(self)):
+        for name, block, _ in _layout(type(self)):
             value = getattr(self, name)
             if block is not None:
                 out.update(value.values())
@@ -268,28 +280,30 @@ class Settings:
         return type(self).from_values({**self.values(), **checked})
 
 
-_LAYOUTS: dict[type, tuple[tuple[str, type[Settings] | None], ...]] = {}
+_Row = tuple[str, "type[Settings] | None", "ParamSpec | None"]
+_LAYOUTS: dict[type, tuple[_Row, ...]] = {}
 
 
-def _layout(cls: type[Settings]) -> tuple[tuple[str, type[Settings] | None], ...]:
-    """(field, nested Settings class or None) of `cls`, checked once against its TABLE: a
-    plain field must name a parameter of the table and carry its spec's type."""
+def _layout(cls: type[Settings]) -> tuple[_Row, ...]:
+    """(field, nested Settings class, spec) of `cls`: a nested block or a parameter, checked
+    once against its TABLE (a plain field must name a parameter of the table and carry its
+    spec's type)."""
     layout = _LAYOUTS.get(cls)
     if layout is not None:
         return layout
     hints = typing.get_type_hints(cls)
-    rows: list[tuple[str, type[Settings] | None]] = []
+    rows: list[_Row] = []
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]  # every subclass is a dataclass
         hint = hints[f.name]
         if isinstance(hint, type) and issubclass(hint, Settings):
-            rows.append((f.name, hint))
+            rows.append((f.name, hint, None))
             continue
         if f.name not in cls.TABLE:
             raise TypeError(f"{cls.__name__}.{f.name} is no parameter of its TABLE")
         if hint is not cls.TABLE[f.name].kind:
             raise TypeError(f"{cls.__name__}.{f.name} is typed {hint!r}, its spec holds "
                             f"{cls.TABLE[f.name].kind.__name__}")
-        rows.append((f.name, None))
+        rows.append((f.name, None, cls.TABLE[f.name]))
     layout = _LAYOUTS[cls] = tuple(rows)
     return layout
 
@@ -297,7 +311,7 @@ def _layout(cls: type[Settings]) -> tuple[tuple[str, type[Settings] | None], ...
 def _names(cls: type[Settings]) -> list[str]:
     """The parameter names `cls` holds, nested blocks included."""
     out: list[str] = []
-    for name, block in _layout(cls):
+    for name, block, _ in _layout(cls):
         out.extend(_names(block) if block is not None else [name])
     return out
 
