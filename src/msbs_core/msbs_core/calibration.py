@@ -54,7 +54,7 @@ class Calibration:
     preset: str = ""
 
     def ratio(self, x: float) -> float:
-        """r(x): the calibrated g(x) over the model's at position x [m]."""
+        """The correction r(x) = c0 + c1 (x - x_ref) + c2 (x - x_ref)^2 of the model's g(x)."""
         d = x - self.x_ref
         c = self.correction
         return c[0] + c[1] * d + c[2] * d * d
@@ -70,7 +70,8 @@ class CalibratedLaw(ForceLaw):
         self.cal = cal
 
     def gain(self, x: float) -> float:
-        """g(x) [N/A]: the model's, times the calibration's correction r(x)."""
+        """g(x) = r(x) g_model(x) [N/A^2]: the model's gain times the calibration's
+        correction."""
         return super().gain(x) * self.cal.ratio(x)
 
 
@@ -128,7 +129,7 @@ def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, obj
 
 
 def save(cal: Calibration, path: str | Path) -> Path:
-    """Write `cal` as the YAML that `load` reads back; returns the path written."""
+    """Write `cal` as a calibration YAML file at `path` (the format `load` reads); the path."""
     import yaml
 
     path = Path(path)
