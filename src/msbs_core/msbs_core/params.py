@@ -8,10 +8,14 @@ specs of its own block (plant and sensors here, estimator and controller in thei
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
-from collections.abc import Iterable, Mapping
+import typing
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
+from typing import ClassVar, Self, SupportsFloat
 
 PRESETS: tuple[str, ...] = ("paper-sim", "rig")
 DEFAULT_PRESET = "paper-sim"
@@ -35,19 +39,22 @@ class ParamSpec:
     hi: float | None = None
     choices: tuple[str, ...] = ()
 
-    @property
+    @cached_property
     def kind(self) -> type:
+        """The value's type (float, int, bool or str), that of the default."""
         d = self.default
         sample = next(iter(d.values())) if isinstance(d, Mapping) else d
         return type(sample)
 
     def default_for(self, preset: str) -> Value:
+        """The default of `preset` (ParamError for an unknown preset)."""
         check_preset(preset)
         if isinstance(self.default, Mapping):
             return self.default[preset]
         return self.default
 
     def range_text(self) -> str:
+        """What is allowed, as error messages and docs say it: "[lo, hi] unit", ..."""
         if self.choices:
             return "one of " + ", ".join(self.choices)
         if self.kind is bool:
@@ -58,30 +65,47 @@ class ParamSpec:
 
     def check(self, value: object) -> Value:
         """Return `value` coerced to the spec's type, or raise ParamError naming the range."""
+        return self._convert(value, ranged=True)
+
+    def coerce(self, value: object) -> Value:
+        """`value` as the spec's type (a number, a whole number, a flag, one of the
+        choices), without the range check: for values a table has already resolved, and
+        for what-ifs past a range on purpose. ParamError names a value of the wrong kind."""
+        return self._convert(value, ranged=False)
+
+    def _out_of_range(self, value: object) -> ParamError:
+        return ParamError(f"{self.name}={value!r} is out of range: allowed {self.range_text()}")
+
+    def _convert(self, value: object, ranged: bool) -> Value:
         kind = self.kind
-        bad = ParamError(f"{self.name}={value!r} is out of range: allowed {self.range_text()}")
         if kind is bool:
             if isinstance(value, bool):
                 return value
             if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
                 return value.lower() in ("true", "1")
-            raise bad
+            raise self._out_of_range(value)
         if kind is str:
             if not isinstance(value, str) or (self.choices and value not in self.choices):
-                raise bad
+                raise self._out_of_range(value)
             return value
         if isinstance(value, bool):
-            raise bad
+            raise self._out_of_range(value)
         try:
-            num = float(value)  # type: ignore[arg-type]
+            # The plain types first: the protocol check is slow (the stability check
+            # converts ~60 values per call on the loop's thread).
+            if isinstance(value, float | int | str) or isinstance(value, SupportsFloat):
+                num = float(value)
+            else:
+                raise TypeError
         except (TypeError, ValueError):
             # Say what is wrong with the value itself, not that it is outside the range.
             raise ParamError(f"{self.name}={value!r} is not a number: allowed "
                              f"{self.range_text()}") from None
         if not math.isfinite(num):
-            raise bad
-        if self.lo is not None and num < self.lo or self.hi is not None and num > self.hi:
-            raise bad
+            raise self._out_of_range(value)
+        if ranged and (self.lo is not None and num < self.lo
+                       or self.hi is not None and num > self.hi):
+            raise self._out_of_range(value)
         if kind is int:
             if num != int(num):
                 raise ParamError(f"{self.name}={value!r} is not a whole number: allowed "
@@ -102,7 +126,7 @@ class ParamTable:
         if len(self._by_name) != len(self.specs):
             raise ValueError("duplicate parameter names in table")
 
-    def __iter__(self):  # noqa: ANN204 - iterator of specs
+    def __iter__(self) -> Iterator[ParamSpec]:
         return iter(self.specs)
 
     def __contains__(self, name: object) -> bool:
@@ -117,9 +141,11 @@ class ParamTable:
                              f"; known: {known}") from None
 
     def names(self) -> list[str]:
+        """The parameter names, in the table's order."""
         return [s.name for s in self.specs]
 
     def defaults(self, preset: str) -> dict[str, Value]:
+        """Every parameter's default for `preset`."""
         return {s.name: s.default_for(preset) for s in self.specs}
 
     def resolve(self, preset: str, overrides: Mapping[str, object] | None = None
@@ -144,6 +170,7 @@ class ParamTable:
         return ParamTable(tuple(seen.values()))
 
     def subset(self, names: Iterable[str]) -> ParamTable:
+        """The table of these specs only (the same spec objects), in the order given."""
         return ParamTable(tuple(self[n] for n in names))
 
 
@@ -155,6 +182,7 @@ def did_you_mean(name: str, known: Iterable[str]) -> str:
 
 
 def check_preset(preset: str) -> str:
+    """`preset` if it is known, else ParamError naming the known ones."""
     if preset not in PRESETS:
         raise ParamError(f"preset={preset!r} is unknown: allowed one of {', '.join(PRESETS)}")
     return preset
@@ -170,7 +198,122 @@ def parse_assignment(text: str) -> tuple[str, str]:
 
 def spec(name: str, unit: str, default: Value | Mapping[str, Value], lo: float | None,
           hi: float | None, description: str, choices: tuple[str, ...] = ()) -> ParamSpec:
+    """A ParamSpec in the tables' column order: name, unit, default, range, text."""
     return ParamSpec(name, unit, description, default, lo, hi, choices)
+
+
+class Settings:
+    """Base of the cores' typed, frozen value objects, built from a ParamTable.
+
+    A subclass is a ``@dataclass(frozen=True, slots=True)`` whose fields are named after
+    parameters of its ``TABLE`` and typed as their specs (float, int, bool or str); a
+    field typed with another Settings class holds that block, built from the same values
+    (a controller's settings hold its plant model). Names, units, defaults and ranges stay
+    in the table, the one definition of each parameter:
+
+    - ``from_table(preset, overrides)``: the preset's defaults with checked overrides (a
+      name the object does not hold is refused), as a control engineer builds one;
+    - ``from_values(values)``: the fields picked from values a node or a run has already
+      resolved (any superset); each is converted to its spec's type, a missing name or a
+      value of the wrong kind is refused, the range is not checked again (so a what-if past
+      a range stays possible, as does ``dataclasses.replace``);
+    - ``values()``: the flat ``name -> value`` mapping back; ``with_values(**changes)``: a
+      copy with changes checked against their specs' ranges.
+    """
+
+    __slots__ = ()
+    TABLE: ClassVar[ParamTable]
+
+    @classmethod
+    def from_table(cls, preset: str = DEFAULT_PRESET,
+                   overrides: Mapping[str, object] | None = None) -> Self:
+        """The preset's defaults with `overrides` (checked against their specs)."""
+        names = _names(cls)
+        foreign = sorted(set(overrides or {}) - set(names))
+        if foreign:
+            raise ParamError(f"{cls.__name__} holds no parameter {', '.join(map(repr, foreign))}"
+                             f"{did_you_mean(foreign[0], names)}; it holds: {', '.join(names)}")
+        return cls.from_values(cls.TABLE.resolve(preset, overrides))
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, object]) -> Self:
+        """The object's fields picked from `values` (a node's or a run's resolved values)."""
+        kwargs: dict[str, object] = {}
+        for name, block, spec_ in _layout(cls):
+            if block is not None:
+                kwargs[name] = block.from_values(values)
+            elif spec_ is not None:
+                try:
+                    raw = values[name]
+                except KeyError:
+                    raise ParamError(f"{cls.__name__} needs {name!r}: missing from the "
+                                     "values given") from None
+                kind = spec_.kind
+                # Already of its kind (a resolved value): taken as it is, once finite.
+                if type(raw) is kind and not spec_.choices and (
+                        not isinstance(raw, float) or math.isfinite(raw)):
+                    kwargs[name] = raw
+                else:
+                    kwargs[name] = spec_.coerce(raw)
+        make: Callable[..., Self] = cls
+        return make(**kwargs)
+
+    def values(self) -> dict[str, Value]:
+        """Every parameter the object holds, nested blocks flattened: ``name -> value``."""
+        out: dict[str, Value] = {}
+        for name, block, _ in _layout(type(self)):
+            value = getattr(self, name)
+            if block is not None:
+                out.update(value.values())
+            else:
+                out[name] = value
+        return out
+
+    def with_values(self, **changes: object) -> Self:
+        """A copy with `changes` (parameter names), each checked against its spec."""
+        names = _names(type(self))
+        for name in changes:
+            if name not in names:
+                raise ParamError(f"{type(self).__name__} holds no parameter {name!r}"
+                                 f"{did_you_mean(name, names)}")
+        checked = {n: self.TABLE[n].check(v) for n, v in changes.items()}
+        return type(self).from_values({**self.values(), **checked})
+
+
+_Row = tuple[str, "type[Settings] | None", "ParamSpec | None"]
+_LAYOUTS: dict[type, tuple[_Row, ...]] = {}
+
+
+def _layout(cls: type[Settings]) -> tuple[_Row, ...]:
+    """(field, nested Settings class, spec) of `cls`: a nested block or a parameter, checked
+    once against its TABLE (a plain field must name a parameter of the table and carry its
+    spec's type)."""
+    layout = _LAYOUTS.get(cls)
+    if layout is not None:
+        return layout
+    hints = typing.get_type_hints(cls)
+    rows: list[_Row] = []
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]  # every subclass is a dataclass
+        hint = hints[f.name]
+        if isinstance(hint, type) and issubclass(hint, Settings):
+            rows.append((f.name, hint, None))
+            continue
+        if f.name not in cls.TABLE:
+            raise TypeError(f"{cls.__name__}.{f.name} is no parameter of its TABLE")
+        if hint is not cls.TABLE[f.name].kind:
+            raise TypeError(f"{cls.__name__}.{f.name} is typed {hint!r}, its spec holds "
+                            f"{cls.TABLE[f.name].kind.__name__}")
+        rows.append((f.name, None, cls.TABLE[f.name]))
+    layout = _LAYOUTS[cls] = tuple(rows)
+    return layout
+
+
+def _names(cls: type[Settings]) -> list[str]:
+    """The parameter names `cls` holds, nested blocks included."""
+    out: list[str] = []
+    for name, block, _ in _layout(cls):
+        out.extend(_names(block) if block is not None else [name])
+    return out
 
 
 # Physical plant (model page, Section 1). Assumed values are marked there.
