@@ -33,10 +33,16 @@ lint: setup
 demo: setup
 	@$(IN_ENV) msbs demo --out reports
 
+# Every bench/*.py at its defaults (budget 5 min); each writes bench/results/<name>.json,
+# and all of them together bench/results/bench-<UTC time>.json (BENCHMARKS.md).
 bench: setup
-	@shopt -s nullglob; scripts=(bench/*.py); \
+	@shopt -s nullglob; scripts=(bench/bench_*.py); \
 	if [ $${#scripts[@]} -eq 0 ]; then echo "bench: no bench/*.py yet"; fi; \
-	for b in "$${scripts[@]}"; do echo "== $$b"; $(IN_ENV) python "$$b" || exit 1; done
+	export MSBS_BENCH_RUN=$$(date -u +%Y%m%dT%H%M%SZ); start=$$(date +%s); \
+	echo "bench: $$(uptime)"; \
+	for b in "$${scripts[@]}"; do echo "== $$b"; $(IN_ENV) python "$$b" || exit 1; done; \
+	echo "bench: $$(( $$(date +%s) - start )) s in all, $$(uptime); results in" \
+	  "bench/results/bench-$$MSBS_BENCH_RUN.json"
 
 clean:
 	rm -rf build install log

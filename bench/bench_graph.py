@@ -1,39 +1,62 @@
-"""The 2 kHz graph as `msbs run` starts it, in each process layout, EventsExecutor against
-the SingleThreadedExecutor baseline, in one run of this script.
+"""The 2 kHz graph as `msbs run` starts it, in each process layout, against the machine's
+floor measured in the same minutes, and the lockstep graph's speed.
 
-Real time: fraction of control periods whose command reached the plant in time, sample
--> command latency (controller: stamp of CCD sample k, the instant x(k) held, to its
-command) and the loop latency (plant: publish of state k to the reception of the command
-answering k), plant period jitter, CPU and peak RSS per process. All timing comes from
-the nodes' own histograms (their final /diagnostics), so no extra subscriber loads the
-loop. Lockstep: simulated seconds per wall second. Targets (issue 7): >= 99.5 % commands
-in time, p99 sample -> command < 500 us, lockstep >= 1x across processes.
+Real time, one row per layout and scheduling: every row runs interleaved with the floor
+(bench_wakeup.segment: an empty 2 kHz loop, no ROS, in a process of its own under the
+row's scheduling), floor, row, floor, row, ..., so each row has the floor of the minutes
+around it. A shared machine's floor moves from minute to minute; the figure that carries
+from one run to the next is the **ratio**: the row's share of late commands (a command is
+late when it did not reach the plant before the next tick, i.e. outside its 500 us period)
+over the floor's share of late wakes (woken more than bench_wakeup.LATE_US = 250 us after
+the deadline: less than half the period left). Beside it the absolute figures: commands
+in time, sample -> command p50/p99 (controller: stamp of CCD sample k, the instant x(k)
+held, to its command), loop latency (plant: publish of state k to the reception of the
+command answering k), plant rate and tick jitter, all from the nodes' own histograms
+(their final /diagnostics: no extra subscriber loads the loop), the floor's p99/p99.9
+and late shares, and per process its CPU per control period while the loop ran
+(/proc, start-up and shutdown left out) and peak RSS.
+
+Lockstep: simulated seconds per wall second across processes and composed, and the wall
+time of the whole `msbs run` (start-up, discovery and shutdown included: what a `make
+demo` case costs beyond its steps). Targets (issues 7 and 14): >= 99.5 % commands in time,
+p99 sample -> command < 500 us; separate processes with the rt settings <= 4x the floor's
+late share, composed <= 2x; lockstep >= 1x across processes.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import statistics
 import tempfile
+import time
 from pathlib import Path
 
-from common import msbs, run_sampled, write
+from bench_wakeup import LATE_US, POLICIES, segment, summary
+from common import cpu_busy, msbs, run_sampled, write
 
-RT = (80, 0)  # thread_priority, cpu_dma_latency of the "rt" runs
-# (label, --compose, executor, thread_priority, cpu_dma_latency, bag, long run), in this
-# order; "rt" = SCHED_FIFO 80 and cpu_dma_latency 0 (docs/graph.md, Real-time scheduling).
-REAL_TIME = (
-    ("processes", "none", "events", 0, -1, False, True),
-    ("processes", "none", "single", 0, -1, False, True),
-    ("processes rt", "none", "events", *RT, False, False),
-    ("pairs rt", "pairs", "events", *RT, False, False),
-    ("all rt", "all", "events", *RT, False, False),
-    ("all rt + bag", "all", "events", *RT, True, False),
+RT = POLICIES["fifo + cpu_dma_latency 0"]  # (thread_priority 80, cpu_dma_latency 0)
+NORMAL = POLICIES["other"]
+# (label, --compose, executor, rt settings, --bag, in the default set). "rt" = SCHED_FIFO
+# 80 and cpu_dma_latency 0 (docs/graph.md, Real-time scheduling); the others ask for
+# normal scheduling explicitly, whatever the nodes' defaults are.
+ROWS = (
+    ("processes", "none", "events", False, False, True),
+    ("all", "all", "events", False, False, True),
+    ("processes rt", "none", "events", True, False, True),
+    ("pairs rt", "pairs", "events", True, False, True),
+    ("all rt", "all", "events", True, False, True),
+    # --baselines: issue 7's SingleThreadedExecutor baseline and the recorded run.
+    ("processes single", "none", "single", False, False, False),
+    ("all rt + bag", "all", "events", True, True, False),
 )
-# (--compose, executor, rt settings): lockstep.
-LOCKSTEP = (("none", "events", False), ("none", "single", False), ("none", "events", True),
-            ("pairs", "events", False), ("pairs", "events", True), ("all", "events", False))
+# (--compose, executor, rt settings, in the default set): lockstep.
+LOCKSTEP = (("none", "events", False, True), ("none", "events", True, True),
+            ("all", "events", False, True), ("pairs", "events", False, False),
+            ("pairs", "events", True, False), ("none", "single", False, False))
+TARGET_RATIO = {"none": 4.0, "all": 2.0}  # issue 14, rt rows: at most this x the floor
 
 
 def scheduling_args(priority: int, latency: int) -> list[str]:
@@ -51,16 +74,23 @@ def _f(kv: dict[str, str], key: str) -> float:
         return float("nan")
 
 
-def real_time(compose: str, executor: str, priority: int, latency: int, bag: bool,
-              duration: float, controller: str) -> dict[str, object]:
+def _processes(per: dict, window: object, rate: float) -> dict[str, dict[str, float]]:
+    w = tuple(window) if isinstance(window, list) and None not in window else None
+    return {exe: rec.figures(w, rate) for exe, rec in per.items()}  # type: ignore[arg-type]
+
+
+def real_time(compose: str, executor: str, rt: bool, bag: bool, duration: float,
+              controller: str) -> dict[str, object]:
+    """One `msbs run` in real time: the absolute figures."""
     tmp = Path(tempfile.mkdtemp(prefix="msbs-bench-"))
+    busy = cpu_busy()
     try:
         extra = ["--bag", str(tmp / "bag")] if bag else []
-        proc, per = run_sampled(msbs("run", "--json", "--quiet", "--executor", executor,
-                                     "--compose", compose, "--scenario", "square",
-                                     "--controller", controller, "--duration", str(duration),
-                                     *scheduling_args(priority, latency), *extra),
-                                timeout=60 + 4 * duration)
+        proc, per, wall = run_sampled(
+            msbs("run", "--json", "--quiet", "--executor", executor, "--compose", compose,
+                 "--scenario", "square", "--controller", controller, "--duration",
+                 str(duration), *scheduling_args(*(RT if rt else NORMAL)), *extra),
+            timeout=60 + 4 * duration)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     if proc.returncode != 0:
@@ -70,13 +100,10 @@ def real_time(compose: str, executor: str, priority: int, latency: int, bag: boo
     steps = int(plant["sent:/msbs/plant/state"])
     late = int(plant["late_commands"])
     rate = _f(plant, "mean_rate_hz")
-    for p in per.values():
-        p["cpu_us_per_cycle"] = 1e4 * p["cpu_pct"] / rate
     return {
-        "compose": compose, "executor": executor, "thread_priority": priority,
         "scheduling": plant.get("scheduling"), "cpu_dma_latency": plant.get("cpu_dma_latency"),
-        "bag": bag, "duration_s": duration,
-        "steps": steps, "plant_rate_hz": rate, "deadline_misses": int(plant["deadline_misses"]),
+        "steps": steps, "late_commands": late, "plant_rate_hz": rate,
+        "deadline_misses": int(plant["deadline_misses"]),
         "commands_in_time_pct": 100.0 * (steps - late) / steps,
         "sample_to_command_us_p50": _f(ctl, "sample_to_command_p50_us"),
         "sample_to_command_us_p99": _f(ctl, "sample_to_command_p99_us"),
@@ -86,83 +113,231 @@ def real_time(compose: str, executor: str, priority: int, latency: int, bag: boo
         "tick_jitter_us_p99": _f(plant, "jitter_p99_us"),
         # Includes the watchdog's safe output after the plant stops, until the nodes do.
         "safe_output_cycles": int(ctl["safe_cycles"]), "swing_mm": s["swing_mm"],
-        "processes": per}
+        "process_wall_s": wall, "load_1min": _load(), "busy_pct": busy(),
+        "processes": _processes(per, s.get("states_monotonic_s"), rate)}
+
+
+def _load() -> float:
+    return os.getloadavg()[0]
+
+
+def floor_of(segments: list[dict[str, object]]) -> dict[str, object]:
+    """The pooled floor of the segments around a row, with each segment's own late share."""
+    lat: list[int] = []
+    for seg in segments:
+        lat += seg["latencies_ns"]  # type: ignore[arg-type]
+    out: dict[str, object] = dict(summary(lat))
+    out.update(scheduling=segments[0]["scheduling"],
+               cpu_dma_latency=segments[0]["cpu_dma_latency"],
+               refused=sorted({w for seg in segments for w in seg["refused"]}),  # type: ignore[attr-defined]
+               segments=[{"late_pct": summary(seg["latencies_ns"])[f"late_{LATE_US}us_pct"],  # type: ignore[arg-type]
+                          "load_1min": seg["load_1min"], "busy_pct": seg["busy_pct"]}
+                         for seg in segments])
+    return out
+
+
+def _span(values: list[float]) -> list[float]:
+    return [min(values), max(values)]
+
+
+def row_result(label: str, compose: str, executor: str, rt: bool, bag: bool,
+               runs: list[dict[str, object]], floor: dict[str, object]) -> dict[str, object]:
+    """A row: its runs pooled (late shares over all steps, percentiles as [min, max] over
+    runs), the floor of the same minutes and the ratio."""
+    steps = sum(int(r["steps"]) for r in runs)  # type: ignore[call-overload]
+    late = sum(int(r["late_commands"]) for r in runs)  # type: ignore[call-overload]
+    late_pct = 100.0 * late / steps
+    floor_pct = float(floor[f"late_{LATE_US}us_pct"])  # type: ignore[arg-type]
+    wakes = int(floor["wakes"])  # type: ignore[call-overload]
+    procs: dict[str, list[float]] = {}
+    for r in runs:
+        for exe, p in r["processes"].items():  # type: ignore[attr-defined]
+            if "cpu_us_per_cycle" in p:
+                procs.setdefault(exe, []).append(p["cpu_us_per_cycle"])
+    out: dict[str, object] = {
+        "label": label, "compose": compose, "executor": executor, "rt": rt, "bag": bag,
+        "scheduling": sorted({str(r["scheduling"]) for r in runs}),
+        "cpu_dma_latency": sorted({str(r["cpu_dma_latency"]) for r in runs}),
+        "runs": len(runs), "steps": steps, "late_commands": late,
+        "late_commands_pct": late_pct, "commands_in_time_pct": 100.0 - late_pct,
+        **{k: _span([float(r[k]) for r in runs])  # type: ignore[arg-type]
+           for k in ("plant_rate_hz", "sample_to_command_us_p50", "sample_to_command_us_p99",
+                     "loop_us_p50", "loop_us_p99", "tick_jitter_us_p99", "load_1min")},
+        "cpu_us_per_cycle": {exe: statistics.fmean(v) for exe, v in sorted(procs.items())},
+        "floor": floor,
+        "late_threshold": {"commands": "not at the plant before the next tick (500 us)",
+                           "floor_wakes_us": LATE_US},
+        # The ratio; with no late wake in the floor, only a lower bound (one wake's share).
+        "ratio": late_pct / floor_pct if floor_pct > 0 else None,
+        "ratio_at_least": late_pct / (100.0 / wakes) if floor_pct == 0 else None,
+        "target_ratio": TARGET_RATIO.get(compose) if rt else None,
+        "detail": runs}
+    return out
+
+
+def ratio_text(row: dict[str, object]) -> str:
+    if row["ratio"] is not None:
+        return f"{row['ratio']:.2f}x"
+    return f">{row['ratio_at_least']:.1f}x"
+
+
+def _short(exe: str) -> str:
+    for long, short in (("loop_container", "lc"), ("disturbance_estimator", "est"),
+                        ("ccd_sensor", "ccd"), ("plant_sim", "plant"),
+                        ("dfcf_controller", "ctl"), ("controller", "ctl"),
+                        ("balance_node", "bal"), ("balance", "bal"), ("plant", "plant")):
+        exe = exe.replace(long, short)
+    return exe
+
+
+def _range(span: object) -> str:
+    """[min, max] as "a" or "a-b"."""
+    lo, hi = span  # type: ignore[misc]
+    return f"{lo:.0f}" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}"
+
+
+def show_row(row: dict[str, object]) -> None:
+    f = row["floor"]
+
+    def r(key: str) -> str:
+        return _range(row[key])
+    print(f"  {row['label']:<17} {','.join(row['scheduling'])} / cpu latency "  # type: ignore[arg-type]
+          f"{','.join(row['cpu_dma_latency'])}: in time {row['commands_in_time_pct']:.2f} %, "  # type: ignore[arg-type]
+          f"late {row['late_commands_pct']:.2f} % = {ratio_text(row)} the floor's "
+          f"{f[f'late_{LATE_US}us_pct']:.2f} % of wakes > {LATE_US} us "  # type: ignore[index]
+          f"(floor p99 {f['p99_us']:.0f} / p99.9 {f['p99_9_us']:.0f} us, "  # type: ignore[index]
+          f"{f['scheduling']}); sample->command p50 {r('sample_to_command_us_p50')} / p99 "  # type: ignore[index]
+          f"{r('sample_to_command_us_p99')} us, loop p99 {r('loop_us_p99')} us, plant "
+          f"{r('plant_rate_hz')} Hz, jitter p99 {r('tick_jitter_us_p99')} us")
+    for why in f["refused"]:  # type: ignore[index]
+        print(f"      floor: {why}")
+    cpu = ", ".join(f"{_short(e)} {v:.0f}" for e, v in row["cpu_us_per_cycle"].items())  # type: ignore[attr-defined]
+    print(f"      CPU per period (us, while the loop ran): {cpu}")
+
+
+def table(rows: list[dict[str, object]]) -> None:
+    """The readable summary of every real-time row."""
+    print(f"\nreal time against the floor of the same run (late command: outside its period; "
+          f"late wake: > {LATE_US} us)")
+    head = (f"{'row':<17} {'sched':<8} {'in time':>8} {'late':>7} {'floor':>7} {'ratio':>8}"
+            f" {'target':>6} {'s->c p50/p99 us':>16} {'plant Hz':>9} {'floor p99/p99.9':>15}"
+            f" {'load':>5}  CPU us/period")
+    print(head)
+    for row in rows:
+        f = row["floor"]
+        s50, s99 = row["sample_to_command_us_p50"], row["sample_to_command_us_p99"]
+        target = row["target_ratio"]
+        fl = f"{f['p99_us']:.0f}/{f['p99_9_us']:.0f}"  # type: ignore[index]
+        print(f"{row['label']:<17} {','.join(row['scheduling'])[:8]:<8} "  # type: ignore[arg-type]
+              f"{row['commands_in_time_pct']:7.2f}% {row['late_commands_pct']:6.2f}% "
+              f"{f[f'late_{LATE_US}us_pct']:6.2f}% {ratio_text(row):>8} "  # type: ignore[index]
+              f"{(f'<={target:g}x' if target else ''):>6} "
+              f"{f'{max(s50):.0f}/{max(s99):.0f}':>16} {min(row['plant_rate_hz']):9.0f} "  # type: ignore[arg-type]
+              f"{fl:>15} "
+              f"{max(row['load_1min']):5.1f}  "  # type: ignore[arg-type]
+              + ", ".join(f"{_short(e)} {v:.0f}" for e, v in row["cpu_us_per_cycle"].items()))  # type: ignore[attr-defined]
 
 
 def lockstep(compose: str, executor: str, rt: bool, duration: float) -> dict[str, object]:
-    proc, per = run_sampled(msbs("run", "--json", "--quiet", "--lockstep", "--executor",
-                                 executor, "--compose", compose, "--scenario", "square",
-                                 "--controller", "dfcf", "--duration", str(duration),
-                                 *(scheduling_args(*RT) if rt else ())),
-                            timeout=600)
+    proc, per, wall = run_sampled(msbs("run", "--json", "--quiet", "--lockstep", "--executor",
+                                       executor, "--compose", compose, "--scenario", "square",
+                                       "--controller", "dfcf", "--duration", str(duration),
+                                       *scheduling_args(*(RT if rt else NORMAL))),
+                                  timeout=600)
     if proc.returncode != 0:
         raise SystemExit(f"msbs run failed: {proc.stderr[-2000:]}")
     s = json.loads(proc.stdout)
+    rate = float(s["steps_per_s"])
     return {"compose": compose, "executor": executor, "rt": rt, "duration_s": duration,
             "wall_s": s["wall_s"], "real_time_factor": duration / s["wall_s"],
-            "steps_per_s": s["steps_per_s"], "swing_mm": s["swing_mm"], "processes": per}
-
-
-def show_rt(label: str, r: dict[str, object]) -> None:
-    print(f"  real time [{label:>12}, {r['executor']:>6}, {r['scheduling']}, cpu latency "
-          f"{r['cpu_dma_latency']}] plant "
-          f"{r['plant_rate_hz']:.0f} Hz, commands in time {r['commands_in_time_pct']:.2f} % "
-          f"(target 99.5), sample->command p50/p99/max {r['sample_to_command_us_p50']:.0f}/"
-          f"{r['sample_to_command_us_p99']:.0f}/{r['sample_to_command_us_max']:.0f} us "
-          f"(target p99 < 500), loop p50/p99 {r['loop_us_p50']:.0f}/{r['loop_us_p99']:.0f} us,"
-          f" jitter p99 {r['tick_jitter_us_p99']:.0f} us, swing {_mm(r['swing_mm'])} mm")
-    for exe, p in sorted(r["processes"].items()):  # type: ignore[union-attr]
-        print(f"      {exe:<66} CPU {p['cpu_pct']:5.1f} % ({p['cpu_us_per_cycle']:4.0f} us/cycle)"
-              f"  peak RSS {p['rss_peak_mb']:5.1f} MB")
+            "steps_per_s": rate, "swing_mm": s["swing_mm"],
+            # The whole command, start-up and shutdown included, and what they cost.
+            "process_wall_s": wall, "overhead_s": wall - float(s["wall_s"]),
+            "load_1min": _load(), "processes": _processes(per, s.get("states_monotonic_s"),
+                                                         rate)}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--duration", type=float, default=60.0,
-                    help="real-time seconds of the main runs (separate processes, both "
-                         "executors: issue 7's 60 s)")
-    ap.add_argument("--short", type=float, default=12.0,
-                    help="real-time seconds of the other runs (fifo, composed, bag), so "
-                         "make bench stays under 5 minutes")
-    ap.add_argument("--only", help="run only the real-time runs whose label contains this "
-                                   "(e.g. 'all fifo'), at --duration, and no lockstep")
+    ap.add_argument("--duration", type=float, default=8.0,
+                    help="real-time seconds of each row's run")
+    ap.add_argument("--floor", type=float, default=3.0,
+                    help="seconds of each floor segment (one before and one after each run)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="runs of each row, interleaved with floor segments")
+    ap.add_argument("--only", help="comma-separated row labels (e.g. 'all rt,processes rt'): "
+                                   "only these real-time rows, and no lockstep")
+    ap.add_argument("--baselines", action="store_true",
+                    help="also the SingleThreadedExecutor and recorded (--bag) rows and "
+                         "the lockstep baselines")
     ap.add_argument("--lockstep-duration", type=float, default=2.0)
     ap.add_argument("--controller", default="pid")
     args = ap.parse_args()
-    results: dict[str, object] = {"real_time": {}, "lockstep": {}}
-    print(f"graph as msbs run starts it, square load, controller {args.controller}")
-    for label, compose, ex, prio, latency, bag, long in REAL_TIME:
-        if args.only and args.only not in label:
+    labels = {r[0] for r in ROWS}
+    only = [s.strip() for s in args.only.split(",")] if args.only else None
+    if only and not set(only) <= labels:
+        raise SystemExit(f"--only: no row {sorted(set(only) - labels)}; rows: "
+                         + ", ".join(r[0] for r in ROWS))
+    rows = [r for r in ROWS if (r[0] in only if only else r[5] or args.baselines)]
+    t0 = time.monotonic()
+    results: dict[str, object] = {"load_at_start": os.getloadavg(), "real_time": {},
+                                  "lockstep": {}, "settings": vars(args)}
+    print(f"graph as msbs run starts it, square load, controller {args.controller}; "
+          f"{args.duration:g} s runs, each between {args.floor:g} s floor segments; load "
+          f"{os.getloadavg()[0]:.2f}")
+    done: list[dict[str, object]] = []
+    for rt in (False, True):  # one scheduling at a time: the floor between rows is shared
+        group = [r for r in rows if r[3] == rt]
+        if not group:
             continue
-        r = real_time(compose, ex, prio, latency, bag,
-                      args.duration if long or args.only else args.short, args.controller)
-        results["real_time"][f"{label} [{ex}]"] = r  # type: ignore[index]
-        show_rt(label, r)
-    if args.only:
-        write("bench_graph_" + args.only.replace(" ", "_").replace("+", "and"), results)
-        return
-    for compose, ex, rt in LOCKSTEP:
-        r = lockstep(compose, ex, rt, args.lockstep_duration)
-        results["lockstep"][f"{compose}{' rt' if rt else ''} [{ex}]"] = r  # type: ignore[index]
-        print(f"  lockstep  [compose {compose:>5}{' rt' if rt else '   '}, {ex:>6}] "
-              f"{r['real_time_factor']:.2f}x real "
-              f"time ({r['steps_per_s']:.0f} steps/s; target >= 1x), swing "
-              f"{_mm(r['swing_mm'])} mm")
-    rt, ls = results["real_time"], results["lockstep"]
-    ev, si = rt["processes [events]"], rt["processes [single]"]  # type: ignore[index]
-    ratios = {
-        "rt_sample_to_command_p99": si["sample_to_command_us_p99"]
-        / ev["sample_to_command_us_p99"],
-        "rt_commands_in_time": ev["commands_in_time_pct"] / si["commands_in_time_pct"],
-        "lockstep_speed": ls["none [events]"]["real_time_factor"]  # type: ignore[index]
-        / ls["none [single]"]["real_time_factor"],  # type: ignore[index]
-    }
-    results["events_vs_single"] = ratios
-    print("  EventsExecutor vs SingleThreaded (separate processes): p99 sample->command "
-          f"{ratios['rt_sample_to_command_p99']:.2f}x lower, commands in time "
-          f"{ratios['rt_commands_in_time']:.2f}x, lockstep {ratios['lockstep_speed']:.2f}x "
-          "faster")
-    write("bench_graph", results)
+        policy = RT if rt else NORMAL
+        floors = [segment(*policy, args.floor)]
+        runs: dict[str, list[dict[str, object]]] = {r[0]: [] for r in group}
+        around: dict[str, list[int]] = {r[0]: [] for r in group}  # floor segment indices
+        for _ in range(args.rounds):
+            for label, compose, ex, _rt, bag, _d in group:
+                around[label] += [len(floors) - 1, len(floors)]
+                runs[label].append(real_time(compose, ex, rt, bag, args.duration,
+                                             args.controller))
+                floors.append(segment(*policy, args.floor))
+        for label, compose, ex, _rt, bag, _d in group:
+            row = row_result(label, compose, ex, rt, bag, runs[label],
+                             floor_of([floors[i] for i in sorted(set(around[label]))]))
+            results["real_time"][label] = row  # type: ignore[index]
+            done.append(row)
+            show_row(row)
+    if not only:
+        for compose, ex, rt, default in LOCKSTEP:
+            if not (default or args.baselines):
+                continue
+            r = lockstep(compose, ex, rt, args.lockstep_duration)
+            results["lockstep"][f"{compose}{' rt' if rt else ''} [{ex}]"] = r  # type: ignore[index]
+            cpu = ", ".join(f"{_short(e)} {p['cpu_us_per_cycle']:.0f}"
+                            for e, p in sorted(r["processes"].items())  # type: ignore[attr-defined]
+                            if "cpu_us_per_cycle" in p)
+            print(f"  lockstep  [compose {compose:>5}{' rt' if rt else '   '}, {ex:>6}] "
+                  f"{r['real_time_factor']:.2f}x real time ({r['steps_per_s']:.0f} steps/s; "
+                  f"target >= 1x), whole run {r['process_wall_s']:.1f} s of which "
+                  f"{r['overhead_s']:.1f} s start-up and shutdown; CPU per step (us): {cpu}; "
+                  f"swing {_mm(r['swing_mm'])} mm")
+    rt_rows, ls = results["real_time"], results["lockstep"]
+    if "processes single" in rt_rows and "none [single]" in ls:  # type: ignore[operator]
+        ev, si = rt_rows["processes"], rt_rows["processes single"]  # type: ignore[index]
+        results["events_vs_single"] = {
+            "rt_sample_to_command_p99": max(si["sample_to_command_us_p99"])
+            / max(ev["sample_to_command_us_p99"]),
+            "rt_commands_in_time": ev["commands_in_time_pct"] / si["commands_in_time_pct"],
+            "lockstep_speed": ls["none [events]"]["real_time_factor"]  # type: ignore[index]
+            / ls["none [single]"]["real_time_factor"]}  # type: ignore[index]
+        print("  EventsExecutor vs SingleThreaded (separate processes): "
+              + ", ".join(f"{k} {v:.2f}x" for k, v in results["events_vs_single"].items()))  # type: ignore[attr-defined]
+    table(done)
+    results["load_at_end"] = os.getloadavg()
+    results["wall_s"] = time.monotonic() - t0
+    print(f"bench_graph: {results['wall_s']:.0f} s, load {results['load_at_start'][0]:.2f} "  # type: ignore[index]
+          f"at the start, {results['load_at_end'][0]:.2f} at the end")  # type: ignore[index]
+    write("bench_graph" + ("_" + "_".join(o.replace(" ", "_").replace("+", "and")
+                                          for o in only) if only else ""), results)
 
 
 if __name__ == "__main__":

@@ -55,7 +55,7 @@ def run(kind: str, seconds: float) -> dict[str, object]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seconds", type=float, default=5.0, help="wall seconds per executor")
+    ap.add_argument("--seconds", type=float, default=3.0, help="wall seconds per executor")
     args = ap.parse_args()
     # Discovery off: the nodes share this process's participant and still match, and no
     # other graph on the machine (tests, other runs) can see this one or be seen.

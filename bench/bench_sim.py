@@ -1,14 +1,13 @@
 """Offline core loop speed: simulated seconds per wall second (`msbs sim`, target >= 30x).
 
-Prints one line per controller and a JSON summary; writes nothing else.
+Prints one line per controller; writes bench/results/bench_sim.json.
 """
 
 from __future__ import annotations
 
-import json
-import platform
 import time
 
+from common import write
 from msbs_bringup.simulator import settings, simulate
 
 TARGET = 30.0
@@ -28,8 +27,7 @@ def main() -> None:
         verdict = "meets" if rtf >= TARGET else "MISSES"
         print(f"sim {controller:13s} 10 s simulated in {best:.3f} s wall: {rtf:5.1f}x real time "
               f"({verdict} the {TARGET:.0f}x target)")
-    print(json.dumps({"bench": "sim", "machine": platform.platform(),
-                      "python": platform.python_version(), "results": out}))
+    write("bench_sim", {"results": out})
 
 
 if __name__ == "__main__":

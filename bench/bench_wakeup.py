@@ -1,22 +1,37 @@
 """The machine's own floor for a 2 kHz loop, as cyclictest measures it: one thread that
 sleeps to absolute 500 us deadlines and records how late it wakes, with normal scheduling,
 under SCHED_FIFO, and under SCHED_FIFO with /dev/cpu_dma_latency held at 0 (idle CPUs
-poll; msbs_plant.realtime.hold_cpu_latency), as far as this process may; no ROS, no
-Python work in the loop.
+poll), set with the loop nodes' own helpers (msbs_plant.realtime), as far as this process
+may; no ROS, no Python work in the loop.
 
 Every figure of the ROS graph sits on top of this: a loop whose work plus wake-up must fit
 one period cannot be on time more often than the wake-up alone is. Prints p50/p99/p99.5/
-p99.9/max and the share of wakes later than 150 us and 250 us, and writes
+p99.9/max and the share of wakes later than 150, 250 and 500 us, and writes
 bench/results/bench_wakeup.json.
+
+Each policy runs in a process of its own (`segment`), as a loop node does: the scheduling
+and the PM QoS request end with it. bench_graph.py runs the same segments between its
+real-time runs, so that each row of the graph has the floor of the same minutes beside it.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
+import sys
 import time
 
 PERIOD_NS = 500_000
+# A wake later than this leaves the loop less than half its period for its work: the floor's
+# "late" share, the denominator of bench_graph's ratio (the graph's own late share counts
+# commands that missed their period).
+LATE_US = 250
+THRESHOLDS_US = (150, LATE_US, 500)
+# The scheduling of a floor segment: (thread_priority, cpu_dma_latency), as the graph's
+# parameters name them (0 / -1: not asked for).
+POLICIES = {"other": (0, -1), "fifo": (80, -1), "fifo + cpu_dma_latency 0": (80, 0)}
 
 
 def wake_latencies(n: int) -> list[int]:
@@ -32,49 +47,90 @@ def wake_latencies(n: int) -> list[int]:
 
 
 def summary(lat: list[int]) -> dict[str, float]:
+    """Percentiles (exact, us) and late shares (%) of wake latencies in ns."""
+    lat = sorted(lat)
     n = len(lat)
 
     def q(p: float) -> float:
         return lat[min(int(n * p), n - 1)] / 1e3
 
-    return {"p50_us": q(0.5), "p99_us": q(0.99), "p99_5_us": q(0.995), "p99_9_us": q(0.999),
-            "max_us": lat[-1] / 1e3,
-            "late_150us_pct": 100.0 * sum(x > 150_000 for x in lat) / n,
-            "late_250us_pct": 100.0 * sum(x > 250_000 for x in lat) / n, "wakes": n}
+    out = {"p50_us": q(0.5), "p99_us": q(0.99), "p99_5_us": q(0.995), "p99_9_us": q(0.999),
+           "max_us": lat[-1] / 1e3}
+    for us in THRESHOLDS_US:
+        out[f"late_{us}us_pct"] = 100.0 * sum(x > us * 1000 for x in lat) / n
+    out["wakes"] = n
+    return out
+
+
+def _apply(priority: int, latency: int) -> tuple[str, str, list[str]]:
+    """Scheduling of this process as configure_process gives a loop node: (policy text,
+    cpu_dma_latency held, refusals)."""
+    from msbs_plant import realtime
+
+    refused = []
+    held = "system"
+    if latency >= 0:
+        why = realtime.hold_cpu_latency(latency)
+        if why:
+            refused.append(why)
+        else:
+            held = f"{latency} us"
+    if priority:
+        why = realtime.set_fifo_priority(priority)
+        if why:
+            refused.append(why)
+    policy, prio = realtime.scheduling()
+    return (f"{policy} {prio}" if prio else policy), held, refused
+
+
+def segment(priority: int, latency: int, seconds: float) -> dict[str, object]:
+    """One floor measurement in a fresh process: {"scheduling", "cpu_dma_latency",
+    "refused", "latencies_ns", "load_1min", "busy_pct"} (busy_pct: the share of all CPUs
+    busy meanwhile, which is the rest of the machine: the loop itself sleeps)."""
+    from common import cpu_busy
+
+    busy = cpu_busy()
+    proc = subprocess.run([sys.executable, __file__, "--segment", str(priority), str(latency),
+                           "--seconds", str(seconds)], capture_output=True, text=True,
+                          timeout=60 + 2 * seconds)
+    if proc.returncode != 0:
+        raise SystemExit(f"floor segment failed: {proc.stderr[-2000:]}")
+    out = json.loads(proc.stdout)
+    out.update(load_1min=os.getloadavg()[0], busy_pct=busy())
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seconds", type=float, default=5.0, help="per scheduling policy")
-    ap.add_argument("--priority", type=int, default=80)
+    ap.add_argument("--seconds", type=float, default=3.0, help="per scheduling policy")
+    ap.add_argument("--segment", nargs=2, type=int, metavar=("PRIORITY", "LATENCY"),
+                    help="(internal) measure one segment in this process and print JSON")
     args = ap.parse_args()
+    n = round(args.seconds * 1e9 / PERIOD_NS)
+    if args.segment:
+        policy, held, refused = _apply(*args.segment)
+        print(json.dumps({"scheduling": policy, "cpu_dma_latency": held, "refused": refused,
+                          "latencies_ns": wake_latencies(n)}))
+        return
     from common import write
 
-    n = round(args.seconds * 1e9 / PERIOD_NS)
     results: dict[str, object] = {}
     print(f"wake-up latency at 2 kHz, {n} wakes per policy (no ROS)")
-    from msbs_plant import realtime
-
-    for policy in ("other", "fifo", "fifo + cpu_dma_latency 0"):
-        if policy == "fifo":
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.priority))
-            except OSError as exc:
-                print(f"  fifo: not permitted here ({exc.strerror})")
-                results["fifo"] = {"refused": exc.strerror}
-                break
-        elif policy != "other":
-            why = realtime.hold_cpu_latency(0)
-            if why:
-                print(f"  {policy}: {why}")
-                results[policy] = {"refused": why}
-                break
-        r = summary(wake_latencies(n))
-        results[policy] = r
-        print(f"  {policy:>24}: late by p50 {r['p50_us']:.0f} / p99 {r['p99_us']:.0f} / "
-              f"p99.5 {r['p99_5_us']:.0f} / p99.9 {r['p99_9_us']:.0f} / max {r['max_us']:.0f}"
-              f" us; {r['late_150us_pct']:.2f} % of wakes > 150 us, "
-              f"{r['late_250us_pct']:.2f} % > 250 us")
+    for name, (priority, latency) in POLICIES.items():
+        seg = segment(priority, latency, args.seconds)
+        r: dict[str, object] = {**summary(seg["latencies_ns"]),  # type: ignore[arg-type]
+                                "scheduling": seg["scheduling"],
+                                "cpu_dma_latency": seg["cpu_dma_latency"],
+                                "refused": seg["refused"], "load_1min": seg["load_1min"],
+                                "busy_pct": seg["busy_pct"]}
+        results[name] = r
+        for why in seg["refused"]:  # type: ignore[attr-defined]
+            print(f"  {name}: {why}")
+        print(f"  {name:>24} ({r['scheduling']}, cpu latency {r['cpu_dma_latency']}): late by "
+              f"p50 {r['p50_us']:.0f} / p99 {r['p99_us']:.0f} / p99.5 {r['p99_5_us']:.0f} / "
+              f"p99.9 {r['p99_9_us']:.0f} / max {r['max_us']:.0f} us; "
+              + ", ".join(f"{r[f'late_{us}us_pct']:.2f} % > {us} us" for us in THRESHOLDS_US)
+              + f"; machine {r['busy_pct']:.0f} % busy, load {r['load_1min']:.2f}")
     write("bench_wakeup", results)
 
 

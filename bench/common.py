@@ -1,13 +1,17 @@
-"""Shared by the bench scripts: the machine, per-process CPU/RSS sampling, JSON output."""
+"""Shared by the bench scripts: the machine and its load, per-process CPU/RSS sampling,
+JSON output (each script's `bench/results/<name>.json`, and under `make bench` one file for
+the whole run, `bench/results/bench-<MSBS_BENCH_RUN>.json`, every script's results in it)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import platform
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -16,15 +20,52 @@ TICK = os.sysconf("SC_CLK_TCK")
 
 def machine() -> dict[str, object]:
     return {"platform": platform.platform(), "python": platform.python_version(),
-            "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M")}
+            "cpus": os.cpu_count(), "cpu_model": _cpu_model(),
+            "date": time.strftime("%Y-%m-%d %H:%M %Z"), "load": os.getloadavg()}
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((line.split(":", 1)[1].strip() for line in f
+                         if line.startswith("model name")), "?")
+    except OSError:
+        return "?"
+
+
+def cpu_busy() -> Callable[[], float]:
+    """Start watching the whole machine's CPUs; the returned function gives the share (%)
+    of all CPU time that was busy (not idle or iowait) since, from /proc/stat."""
+    def read() -> tuple[int, int]:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        return sum(v), v[3] + v[4]
+
+    total0, idle0 = read()
+
+    def busy() -> float:
+        total, idle = read()
+        dt = total - total0
+        return 100.0 * (1.0 - (idle - idle0) / dt) if dt > 0 else float("nan")
+
+    return busy
 
 
 def write(name: str, data: dict[str, object]) -> Path:
+    """Write results/<name>.json; under make bench (MSBS_BENCH_RUN set) also add them to
+    that run's results/bench-<run>.json."""
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / f"{name}.json"
     dds = {"dds": _DOMAIN.summary()} if _DOMAIN is not None else {}
-    path.write_text(json.dumps({"machine": machine(), **dds, **data}, indent=2) + "\n")
+    record = {"machine": machine(), **dds, **data}
+    path.write_text(json.dumps(record, indent=2) + "\n")
     print(f"wrote {path}")
+    run = os.environ.get("MSBS_BENCH_RUN")
+    if run:
+        whole = RESULTS / f"bench-{run}.json"
+        all_: dict[str, object] = json.loads(whole.read_text()) if whole.exists() else {}
+        all_[name] = record
+        whole.write_text(json.dumps(all_, indent=2) + "\n")
     return path
 
 
@@ -48,16 +89,19 @@ def isolated_env() -> dict[str, str]:
 
 
 def _children(pid: int) -> list[int]:
+    """Child processes of `pid` (of every thread of it), from /proc/<pid>/task/*/children:
+    much cheaper than reading every /proc/<n>/stat on a busy machine, 10 times a second."""
     out = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    fields = f.read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid:
-                out.append(int(entry))
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                out += [int(c) for c in f.read().split()]
+        except OSError:
+            continue
     return out
 
 
@@ -79,33 +123,71 @@ def _sample(pid: int) -> tuple[str, float, int] | None:
     return exe, cpu, hwm
 
 
-def run_sampled(argv: list[str], timeout: float) -> tuple[subprocess.CompletedProcess, dict]:
-    """Run `argv`, sampling its child processes every 0.25 s: per executable the CPU
-    seconds, peak RSS and lifetime (the last sample before each exits)."""
+class Sampled:
+    """What run_sampled saw of one child process: its name, peak RSS and its CPU seconds
+    over time (monotonic s, CPU s) every SAMPLE_S."""
+
+    def __init__(self) -> None:
+        self.exe = ""
+        self.rss_peak_kb = 0
+        self.series: list[tuple[float, float]] = []
+
+    def cpu_at(self, t: float) -> float:
+        """CPU seconds at monotonic time t, interpolated between samples (clamped)."""
+        pts = self.series
+        if t <= pts[0][0]:
+            return pts[0][1]
+        for (t0, c0), (t1, c1) in itertools.pairwise(pts):
+            if t <= t1:
+                return c0 + (c1 - c0) * (t - t0) / (t1 - t0) if t1 > t0 else c1
+        return pts[-1][1]
+
+    def figures(self, window: tuple[float, float] | None, cycles_per_s: float | None
+                ) -> dict[str, float]:
+        """CPU seconds and share over its life, peak RSS and, given the window in which the
+        loop ran (monotonic s) and its rate, the CPU per control period within it (start-up,
+        discovery and shutdown left out)."""
+        first, (last, c_last) = self.series[0][0], self.series[-1]
+        out = {"cpu_s": c_last, "cpu_pct": 100.0 * c_last / max(last - first, 1e-9),
+               "rss_peak_mb": self.rss_peak_kb / 1024.0}
+        if window is not None and cycles_per_s:
+            t0, t1 = max(window[0], first), min(window[1], last)
+            if t1 - t0 > 4 * SAMPLE_S:
+                cpu = self.cpu_at(t1) - self.cpu_at(t0)
+                out["run_cpu_pct"] = 100.0 * cpu / (t1 - t0)
+                out["cpu_us_per_cycle"] = 1e6 * cpu / ((t1 - t0) * cycles_per_s)
+        return out
+
+
+SAMPLE_S = 0.1
+
+
+def run_sampled(argv: list[str], timeout: float
+                ) -> tuple[subprocess.CompletedProcess, dict[str, Sampled], float]:
+    """Run `argv`, sampling its child processes every SAMPLE_S: per executable the CPU
+    seconds over time and the peak RSS. Also returns the wall time it took."""
+    t_start = time.monotonic()
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=isolated_env())
-    seen: dict[int, dict[str, object]] = {}
-    end = time.monotonic() + timeout
+    seen: dict[int, Sampled] = {}
+    end = t_start + timeout
     while proc.poll() is None and time.monotonic() < end:
         for pid in _children(proc.pid):
             s = _sample(pid)
             if s is None:
                 continue
-            rec = seen.setdefault(pid, {"first": time.monotonic()})
+            rec = seen.setdefault(pid, Sampled())
             # The name from the latest sample: one taken between fork and exec shows the
             # runner's own argv (`-m`), which would hide that node under the wrong name.
-            rec.update(exe=s[0], cpu_s=s[1], rss_peak_kb=s[2], last=time.monotonic())
-        time.sleep(0.25)
+            rec.exe, rec.rss_peak_kb = s[0], max(rec.rss_peak_kb, s[2])
+            rec.series.append((time.monotonic(), s[1]))
+        time.sleep(SAMPLE_S)
     if proc.poll() is None:
         proc.kill()
     out, err = proc.communicate()
-    per: dict[str, dict[str, float]] = {}
-    for rec in seen.values():
-        life = max(float(rec["last"]) - float(rec["first"]), 1e-9)  # type: ignore[arg-type]
-        per[str(rec["exe"])] = {"cpu_s": float(rec["cpu_s"]),  # type: ignore[arg-type]
-                                "cpu_pct": 100.0 * float(rec["cpu_s"]) / life,  # type: ignore[arg-type]
-                                "rss_peak_mb": int(rec["rss_peak_kb"]) / 1024.0}  # type: ignore[call-overload]
-    return subprocess.CompletedProcess(argv, proc.returncode, out, err), per
+    wall = time.monotonic() - t_start
+    per = {rec.exe: rec for rec in seen.values()}
+    return subprocess.CompletedProcess(argv, proc.returncode, out, err), per, wall
 
 
 def msbs(*args: str) -> list[str]:
