@@ -40,7 +40,8 @@ bench: setup
 	if [ $${#scripts[@]} -eq 0 ]; then echo "bench: no bench/*.py yet"; fi; \
 	export MSBS_BENCH_RUN=$$(date -u +%Y%m%dT%H%M%SZ); start=$$(date +%s); \
 	echo "bench: $$(uptime)"; \
-	for b in "$${scripts[@]}"; do echo "== $$b"; $(IN_ENV) python "$$b" || exit 1; done; \
+	for b in "$${scripts[@]}"; do echo "== $$b"; t=$$(date +%s); \
+	  $(IN_ENV) python "$$b" || exit 1; echo "== $$b: $$(( $$(date +%s) - t )) s"; done; \
 	echo "bench: $$(( $$(date +%s) - start )) s in all, $$(uptime); results in" \
 	  "bench/results/bench-$$MSBS_BENCH_RUN.json"
 

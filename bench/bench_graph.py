@@ -53,8 +53,8 @@ ROWS = (
     ("all rt + bag", "all", "events", True, True, False),
 )
 # (--compose, executor, rt settings, in the default set): lockstep.
-LOCKSTEP = (("none", "events", False, True), ("none", "events", True, True),
-            ("all", "events", False, True), ("pairs", "events", False, False),
+LOCKSTEP = (("none", "events", False, True), ("all", "events", False, True),
+            ("none", "events", True, False), ("pairs", "events", False, False),
             ("pairs", "events", True, False), ("none", "single", False, False))
 TARGET_RATIO = {"none": 4.0, "all": 2.0}  # issue 14, rt rows: at most this x the floor
 
@@ -170,6 +170,9 @@ def row_result(label: str, compose: str, executor: str, rt: bool, bag: bool,
         # The ratio; with no late wake in the floor, only a lower bound (one wake's share).
         "ratio": late_pct / floor_pct if floor_pct > 0 else None,
         "ratio_at_least": late_pct / (100.0 / wakes) if floor_pct == 0 else None,
+        # The same against the floor's wakes outside the period (> 500 us late).
+        "ratio_vs_floor_500us": late_pct / float(floor["late_500us_pct"])  # type: ignore[arg-type]
+        if float(floor["late_500us_pct"]) > 0 else None,  # type: ignore[arg-type]
         "target_ratio": TARGET_RATIO.get(compose) if rt else None,
         "detail": runs}
     return out
@@ -270,7 +273,7 @@ def main() -> None:
     ap.add_argument("--baselines", action="store_true",
                     help="also the SingleThreadedExecutor and recorded (--bag) rows and "
                          "the lockstep baselines")
-    ap.add_argument("--lockstep-duration", type=float, default=2.0)
+    ap.add_argument("--lockstep-duration", type=float, default=1.5)
     ap.add_argument("--controller", default="pid")
     args = ap.parse_args()
     labels = {r[0] for r in ROWS}

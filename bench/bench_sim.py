@@ -18,7 +18,7 @@ def main() -> None:
     for controller in ("pid", "dfcf", "dfcf-current", "leso"):
         values = settings("paper-sim", "square", controller)
         best = float("inf")
-        for _ in range(3):
+        for _ in range(2):  # the better of two: make bench's budget
             t0 = time.perf_counter()
             simulate(values, 10.0)
             best = min(best, time.perf_counter() - t0)

@@ -1,0 +1,83 @@
+"""The bench's own arithmetic (bench/): the floor segment run in its own process, the
+floor pooled around a row, the ratio of a row's late commands to the floor's late wakes,
+and the CPU per control period in the window the loop ran. No timing is asserted here
+(speed figures live in bench/ only)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+
+import bench_graph  # noqa: E402
+import bench_wakeup  # noqa: E402
+from common import Sampled  # noqa: E402
+
+
+def test_a_floor_segment_runs_in_its_own_process_with_normal_scheduling() -> None:
+    seg = bench_wakeup.segment(0, -1, 0.05)
+    assert seg["scheduling"] == "other" and seg["cpu_dma_latency"] == "system"
+    assert seg["refused"] == []
+    assert len(seg["latencies_ns"]) == 100  # 0.05 s at 2 kHz
+    assert all(x >= 0 for x in seg["latencies_ns"])  # never woken before the deadline
+
+
+def test_summary_counts_wakes_strictly_later_than_each_threshold() -> None:
+    lat = [0] * 90 + [250_000] * 5 + [250_001] * 3 + [600_000] * 2  # ns, 100 wakes
+    s = bench_wakeup.summary(lat)
+    assert s["wakes"] == 100
+    assert s["late_150us_pct"] == pytest.approx(10.0)
+    assert s["late_250us_pct"] == pytest.approx(5.0)  # 250 us exactly is not late
+    assert s["late_500us_pct"] == pytest.approx(2.0)
+    assert s["p50_us"] == 0.0 and s["max_us"] == 600.0
+
+
+def _run(steps: int, late: int, p99: float) -> dict[str, object]:
+    return {"steps": steps, "late_commands": late, "scheduling": "fifo 80",
+            "cpu_dma_latency": "0 us", "plant_rate_hz": 1990.0,
+            "sample_to_command_us_p50": 150.0, "sample_to_command_us_p99": p99,
+            "loop_us_p50": 160.0, "loop_us_p99": 300.0, "tick_jitter_us_p99": 90.0,
+            "load_1min": 3.0, "processes": {"plant_sim": {"cpu_us_per_cycle": 150.0}}}
+
+
+def _segment(late: int, wakes: int) -> dict[str, object]:
+    return {"scheduling": "fifo 80", "cpu_dma_latency": "0 us", "refused": [],
+            "latencies_ns": [300_000] * late + [20_000] * (wakes - late),
+            "load_1min": 3.0, "busy_pct": 50.0}
+
+
+def test_the_ratio_is_the_late_command_share_over_the_floors_late_wake_share() -> None:
+    floor = bench_graph.floor_of([_segment(10, 1000), _segment(0, 1000)])  # 0.5 % pooled
+    assert floor["wakes"] == 2000 and floor["late_250us_pct"] == pytest.approx(0.5)
+    assert [s["late_pct"] for s in floor["segments"]] == pytest.approx([1.0, 0.0])
+    row = bench_graph.row_result("processes rt", "none", "events", True, False,
+                                 [_run(10000, 150, 400.0), _run(10000, 50, 600.0)], floor)
+    assert row["late_commands_pct"] == pytest.approx(1.0)  # 200 of 20000, pooled
+    assert row["ratio"] == pytest.approx(2.0) and row["ratio_at_least"] is None
+    assert row["sample_to_command_us_p99"] == [400.0, 600.0]  # the range over runs
+    assert row["target_ratio"] == 4.0 and bench_graph.ratio_text(row) == "2.00x"
+
+
+def test_a_floor_without_late_wakes_gives_a_lower_bound_not_a_division_by_zero() -> None:
+    floor = bench_graph.floor_of([_segment(0, 4000)])
+    row = bench_graph.row_result("all rt", "all", "events", True, False,
+                                 [_run(10000, 10, 300.0)], floor)
+    assert row["ratio"] is None
+    assert row["ratio_at_least"] == pytest.approx(0.1 / 0.025)  # one wake in 4000
+    assert bench_graph.ratio_text(row) == ">4.0x"
+
+
+def test_cpu_per_period_counts_only_the_window_the_loop_ran() -> None:
+    rec = Sampled()
+    rec.exe = "plant_sim"
+    # 1 s of start-up at 100 % CPU, then 2 s of the loop at 40 %, then 1 s idle.
+    rec.series = [(0.0, 0.0), (1.0, 1.0), (2.0, 1.4), (3.0, 1.8), (4.0, 1.8)]
+    assert rec.cpu_at(1.5) == pytest.approx(1.2)
+    f = rec.figures((1.0, 3.0), 2000.0)
+    assert f["run_cpu_pct"] == pytest.approx(40.0)
+    assert f["cpu_us_per_cycle"] == pytest.approx(200.0)  # 0.8 s / 4000 periods
+    assert f["cpu_pct"] == pytest.approx(45.0)  # over its whole life
+    assert "cpu_us_per_cycle" not in rec.figures(None, 2000.0)
