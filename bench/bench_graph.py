@@ -30,6 +30,7 @@ import json
 import os
 import shutil
 import statistics
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -93,14 +94,17 @@ def real_time(compose: str, executor: str, rt: bool, bag: bool, duration: float,
             timeout=60 + 4 * duration)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    if proc.returncode != 0:
-        raise SystemExit(f"msbs run failed: {proc.stderr[-2000:]}")
-    s = json.loads(proc.stdout)
-    plant, ctl = s["nodes"]["plant"], s["nodes"]["controller"]
+    s, failure = _summary(proc)
+    plant, ctl = s.get("nodes", {}).get("plant", {}), s.get("nodes", {}).get("controller", {})
+    if "late_commands" not in plant or "sent:/msbs/plant/state" not in plant:
+        return {"failure": failure or "the plant's final diagnostics did not arrive",
+                "process_wall_s": wall, "load_1min": _load(), "busy_pct": busy()}
     steps = int(plant["sent:/msbs/plant/state"])
     late = int(plant["late_commands"])
     rate = _f(plant, "mean_rate_hz")
     return {
+        # A run that ended badly (the rod fell, a node exited) still has its figures.
+        "failure": failure,
         "scheduling": plant.get("scheduling"), "cpu_dma_latency": plant.get("cpu_dma_latency"),
         "steps": steps, "late_commands": late, "plant_rate_hz": rate,
         "deadline_misses": int(plant["deadline_misses"]),
@@ -112,9 +116,24 @@ def real_time(compose: str, executor: str, rt: bool, bag: bool, duration: float,
         "loop_us_max": _f(plant, "loop_max_us"),
         "tick_jitter_us_p99": _f(plant, "jitter_p99_us"),
         # Includes the watchdog's safe output after the plant stops, until the nodes do.
-        "safe_output_cycles": int(ctl["safe_cycles"]), "swing_mm": s["swing_mm"],
+        "safe_output_cycles": int(ctl.get("safe_cycles", -1)), "swing_mm": s.get("swing_mm"),
+        "held_in_gap": s.get("held_in_gap"),
         "process_wall_s": wall, "load_1min": _load(), "busy_pct": busy(),
         "processes": _processes(per, s.get("states_monotonic_s"), rate)}
+
+
+def _summary(proc: subprocess.CompletedProcess) -> tuple[dict[str, object], str | None]:
+    """The run's JSON summary (empty if it printed none) and what went wrong, if anything:
+    its own `failure`, else the last line it wrote to stderr."""
+    try:
+        s = json.loads(proc.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        s = {}
+    if proc.returncode == 0:
+        return s, None
+    lines = proc.stderr.strip().splitlines()
+    why = s.get("failure") or (lines[-1] if lines else "")
+    return s, f"exit {proc.returncode}: {why}"
 
 
 def _load() -> float:
@@ -143,45 +162,53 @@ def _span(values: list[float]) -> list[float]:
 def row_result(label: str, compose: str, executor: str, rt: bool, bag: bool,
                runs: list[dict[str, object]], floor: dict[str, object]) -> dict[str, object]:
     """A row: its runs pooled (late shares over all steps, percentiles as [min, max] over
-    runs), the floor of the same minutes and the ratio."""
-    steps = sum(int(r["steps"]) for r in runs)  # type: ignore[call-overload]
-    late = sum(int(r["late_commands"]) for r in runs)  # type: ignore[call-overload]
-    late_pct = 100.0 * late / steps
-    floor_pct = float(floor[f"late_{LATE_US}us_pct"])  # type: ignore[arg-type]
-    wakes = int(floor["wakes"])  # type: ignore[call-overload]
-    procs: dict[str, list[float]] = {}
-    for r in runs:
-        for exe, p in r["processes"].items():  # type: ignore[attr-defined]
-            if "cpu_us_per_cycle" in p:
-                procs.setdefault(exe, []).append(p["cpu_us_per_cycle"])
+    runs), the floor of the same minutes and the ratio. A run that ended badly but has
+    its figures counts, with its failure listed; one without figures is only listed."""
+    measured = [r for r in runs if "steps" in r]
     out: dict[str, object] = {
         "label": label, "compose": compose, "executor": executor, "rt": rt, "bag": bag,
-        "scheduling": sorted({str(r["scheduling"]) for r in runs}),
-        "cpu_dma_latency": sorted({str(r["cpu_dma_latency"]) for r in runs}),
-        "runs": len(runs), "steps": steps, "late_commands": late,
-        "late_commands_pct": late_pct, "commands_in_time_pct": 100.0 - late_pct,
-        **{k: _span([float(r[k]) for r in runs])  # type: ignore[arg-type]
-           for k in ("plant_rate_hz", "sample_to_command_us_p50", "sample_to_command_us_p99",
-                     "loop_us_p50", "loop_us_p99", "tick_jitter_us_p99", "load_1min")},
-        "cpu_us_per_cycle": {exe: statistics.fmean(v) for exe, v in sorted(procs.items())},
+        "runs": len(runs), "failures": [r["failure"] for r in runs if r.get("failure")],
         "floor": floor,
         "late_threshold": {"commands": "not at the plant before the next tick (500 us)",
                            "floor_wakes_us": LATE_US},
+        "target_ratio": TARGET_RATIO.get(compose) if rt else None,
+        "ratio": None, "ratio_at_least": None, "ratio_vs_floor_500us": None, "detail": runs}
+    if not measured:
+        return out
+    steps = sum(int(r["steps"]) for r in measured)  # type: ignore[call-overload]
+    late = sum(int(r["late_commands"]) for r in measured)  # type: ignore[call-overload]
+    late_pct = 100.0 * late / steps
+    floor_pct = float(floor[f"late_{LATE_US}us_pct"])  # type: ignore[arg-type]
+    floor_500 = float(floor["late_500us_pct"])  # type: ignore[arg-type]
+    procs: dict[str, list[float]] = {}
+    for r in measured:
+        for exe, p in r["processes"].items():  # type: ignore[attr-defined]
+            if "cpu_us_per_cycle" in p:
+                procs.setdefault(exe, []).append(p["cpu_us_per_cycle"])
+    out.update({
+        "scheduling": sorted({str(r["scheduling"]) for r in measured}),
+        "cpu_dma_latency": sorted({str(r["cpu_dma_latency"]) for r in measured}),
+        "steps": steps, "late_commands": late,
+        "late_commands_pct": late_pct, "commands_in_time_pct": 100.0 - late_pct,
+        **{k: _span([float(r[k]) for r in measured])  # type: ignore[arg-type]
+           for k in ("plant_rate_hz", "sample_to_command_us_p50", "sample_to_command_us_p99",
+                     "loop_us_p50", "loop_us_p99", "tick_jitter_us_p99", "load_1min")},
+        "cpu_us_per_cycle": {exe: statistics.fmean(v) for exe, v in sorted(procs.items())},
         # The ratio; with no late wake in the floor, only a lower bound (one wake's share).
         "ratio": late_pct / floor_pct if floor_pct > 0 else None,
-        "ratio_at_least": late_pct / (100.0 / wakes) if floor_pct == 0 else None,
+        "ratio_at_least": (late_pct / (100.0 / int(floor["wakes"]))  # type: ignore[call-overload]
+                           if floor_pct == 0 else None),
         # The same against the floor's wakes outside the period (> 500 us late).
-        "ratio_vs_floor_500us": late_pct / float(floor["late_500us_pct"])  # type: ignore[arg-type]
-        if float(floor["late_500us_pct"]) > 0 else None,  # type: ignore[arg-type]
-        "target_ratio": TARGET_RATIO.get(compose) if rt else None,
-        "detail": runs}
+        "ratio_vs_floor_500us": late_pct / floor_500 if floor_500 > 0 else None})
     return out
 
 
 def ratio_text(row: dict[str, object]) -> str:
     if row["ratio"] is not None:
         return f"{row['ratio']:.2f}x"
-    return f">{row['ratio_at_least']:.1f}x"
+    if row["ratio_at_least"] is not None:
+        return f">{row['ratio_at_least']:.1f}x"
+    return "failed"
 
 
 def _short(exe: str) -> str:
@@ -199,46 +226,60 @@ def _range(span: object) -> str:
     return f"{lo:.0f}" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}"
 
 
+def _cpu(row: dict[str, object]) -> str:
+    return ", ".join(f"{_short(e)} {v:.0f}"
+                     for e, v in row.get("cpu_us_per_cycle", {}).items())  # type: ignore[attr-defined]
+
+
 def show_row(row: dict[str, object]) -> None:
     f = row["floor"]
+    floor = (f"the floor's {f[f'late_{LATE_US}us_pct']:.2f} % of wakes > {LATE_US} us "  # type: ignore[index]
+             f"(floor p99 {f['p99_us']:.0f} / p99.9 {f['p99_9_us']:.0f} us, "  # type: ignore[index]
+             f"{f['scheduling']})")  # type: ignore[index]
+    if "steps" not in row:
+        print(f"  {row['label']:<17} FAILED: {'; '.join(row['failures'])}; {floor}")  # type: ignore[arg-type]
+        return
 
     def r(key: str) -> str:
         return _range(row[key])
+
     print(f"  {row['label']:<17} {','.join(row['scheduling'])} / cpu latency "  # type: ignore[arg-type]
           f"{','.join(row['cpu_dma_latency'])}: in time {row['commands_in_time_pct']:.2f} %, "  # type: ignore[arg-type]
-          f"late {row['late_commands_pct']:.2f} % = {ratio_text(row)} the floor's "
-          f"{f[f'late_{LATE_US}us_pct']:.2f} % of wakes > {LATE_US} us "  # type: ignore[index]
-          f"(floor p99 {f['p99_us']:.0f} / p99.9 {f['p99_9_us']:.0f} us, "  # type: ignore[index]
-          f"{f['scheduling']}); sample->command p50 {r('sample_to_command_us_p50')} / p99 "  # type: ignore[index]
+          f"late {row['late_commands_pct']:.2f} % = {ratio_text(row)} {floor}; "
+          f"sample->command p50 {r('sample_to_command_us_p50')} / p99 "
           f"{r('sample_to_command_us_p99')} us, loop p99 {r('loop_us_p99')} us, plant "
           f"{r('plant_rate_hz')} Hz, jitter p99 {r('tick_jitter_us_p99')} us")
     for why in f["refused"]:  # type: ignore[index]
         print(f"      floor: {why}")
-    cpu = ", ".join(f"{_short(e)} {v:.0f}" for e, v in row["cpu_us_per_cycle"].items())  # type: ignore[attr-defined]
-    print(f"      CPU per period (us, while the loop ran): {cpu}")
+    for why in row["failures"]:  # type: ignore[attr-defined]
+        print(f"      run: {why}")
+    print(f"      CPU per period (us, while the loop ran): {_cpu(row)}")
 
 
 def table(rows: list[dict[str, object]]) -> None:
     """The readable summary of every real-time row."""
     print(f"\nreal time against the floor of the same run (late command: outside its period; "
-          f"late wake: > {LATE_US} us)")
-    head = (f"{'row':<17} {'sched':<8} {'in time':>8} {'late':>7} {'floor':>7} {'ratio':>8}"
-            f" {'target':>6} {'s->c p50/p99 us':>16} {'plant Hz':>9} {'floor p99/p99.9':>15}"
-            f" {'load':>5}  CPU us/period")
-    print(head)
+          f"late wake: > {LATE_US} us; * = a run ended badly, see above)")
+    print(f"{'row':<17} {'sched':<8} {'in time':>8} {'late':>7} {'floor':>7} {'ratio':>8}"
+          f" {'target':>6} {'s->c p50/p99 us':>16} {'plant Hz':>9} {'floor p99/p99.9':>15}"
+          f" {'load':>5}  CPU us/period")
     for row in rows:
         f = row["floor"]
-        s50, s99 = row["sample_to_command_us_p50"], row["sample_to_command_us_p99"]
         target = row["target_ratio"]
         fl = f"{f['p99_us']:.0f}/{f['p99_9_us']:.0f}"  # type: ignore[index]
-        print(f"{row['label']:<17} {','.join(row['scheduling'])[:8]:<8} "  # type: ignore[arg-type]
+        fp = f"{f[f'late_{LATE_US}us_pct']:6.2f}%"  # type: ignore[index]
+        tg = f"<={target:g}x" if target else ""
+        label = row["label"] + ("*" if row["failures"] else "")  # type: ignore[operator]
+        if "steps" not in row:
+            print(f"{label:<17} {'':<8} {'':>8} {'':>7} {fp} {'failed':>8} {tg:>6} {'':>16}"
+                  f" {'':>9} {fl:>15}")
+            continue
+        s50, s99 = max(row["sample_to_command_us_p50"]), max(row["sample_to_command_us_p99"])  # type: ignore[call-overload]
+        print(f"{label:<17} {','.join(row['scheduling'])[:8]:<8} "  # type: ignore[arg-type]
               f"{row['commands_in_time_pct']:7.2f}% {row['late_commands_pct']:6.2f}% "
-              f"{f[f'late_{LATE_US}us_pct']:6.2f}% {ratio_text(row):>8} "  # type: ignore[index]
-              f"{(f'<={target:g}x' if target else ''):>6} "
-              f"{f'{max(s50):.0f}/{max(s99):.0f}':>16} {min(row['plant_rate_hz']):9.0f} "  # type: ignore[arg-type]
-              f"{fl:>15} "
-              f"{max(row['load_1min']):5.1f}  "  # type: ignore[arg-type]
-              + ", ".join(f"{_short(e)} {v:.0f}" for e, v in row["cpu_us_per_cycle"].items()))  # type: ignore[attr-defined]
+              f"{fp} {ratio_text(row):>8} {tg:>6} {f'{s50:.0f}/{s99:.0f}':>16} "
+              f"{min(row['plant_rate_hz']):9.0f} {fl:>15} "  # type: ignore[call-overload]
+              f"{max(row['load_1min']):5.1f}  {_cpu(row)}")  # type: ignore[call-overload]
 
 
 def lockstep(compose: str, executor: str, rt: bool, duration: float) -> dict[str, object]:
@@ -247,17 +288,31 @@ def lockstep(compose: str, executor: str, rt: bool, duration: float) -> dict[str
                                        "--controller", "dfcf", "--duration", str(duration),
                                        *scheduling_args(*(RT if rt else NORMAL))),
                                   timeout=600)
-    if proc.returncode != 0:
-        raise SystemExit(f"msbs run failed: {proc.stderr[-2000:]}")
-    s = json.loads(proc.stdout)
-    rate = float(s["steps_per_s"])
+    s, failure = _summary(proc)
+    if not s.get("steps_per_s"):
+        return {"compose": compose, "executor": executor, "rt": rt, "duration_s": duration,
+                "failure": failure or "no steps", "process_wall_s": wall}
+    rate = float(s["steps_per_s"])  # type: ignore[arg-type]
     return {"compose": compose, "executor": executor, "rt": rt, "duration_s": duration,
+            "failure": failure,
             "wall_s": s["wall_s"], "real_time_factor": duration / s["wall_s"],
             "steps_per_s": rate, "swing_mm": s["swing_mm"],
             # The whole command, start-up and shutdown included, and what they cost.
             "process_wall_s": wall, "overhead_s": wall - float(s["wall_s"]),
             "load_1min": _load(), "processes": _processes(per, s.get("states_monotonic_s"),
                                                          rate)}
+
+
+def events_vs_single(rows: dict[str, dict], ls: dict[str, dict]) -> dict[str, float] | None:
+    """Issue 7's comparison (--baselines), if both executors' runs have their figures."""
+    ev, si = rows.get("processes", {}), rows.get("processes single", {})
+    lev, lsi = ls.get("none [events]", {}), ls.get("none [single]", {})
+    if not all("steps" in r for r in (ev, si)) or not all("steps_per_s" in r for r in (lev, lsi)):
+        return None
+    return {"rt_sample_to_command_p99": max(si["sample_to_command_us_p99"])
+            / max(ev["sample_to_command_us_p99"]),
+            "rt_commands_in_time": ev["commands_in_time_pct"] / si["commands_in_time_pct"],
+            "lockstep_speed": lev["real_time_factor"] / lsi["real_time_factor"]}
 
 
 def main() -> None:
@@ -315,6 +370,10 @@ def main() -> None:
                 continue
             r = lockstep(compose, ex, rt, args.lockstep_duration)
             results["lockstep"][f"{compose}{' rt' if rt else ''} [{ex}]"] = r  # type: ignore[index]
+            if "steps_per_s" not in r:
+                print(f"  lockstep  [compose {compose:>5}{' rt' if rt else '   '}, {ex:>6}] "
+                      f"FAILED: {r['failure']}")
+                continue
             cpu = ", ".join(f"{_short(e)} {p['cpu_us_per_cycle']:.0f}"
                             for e, p in sorted(r["processes"].items())  # type: ignore[attr-defined]
                             if "cpu_us_per_cycle" in p)
@@ -322,19 +381,18 @@ def main() -> None:
                   f"{r['real_time_factor']:.2f}x real time ({r['steps_per_s']:.0f} steps/s; "
                   f"target >= 1x), whole run {r['process_wall_s']:.1f} s of which "
                   f"{r['overhead_s']:.1f} s start-up and shutdown; CPU per step (us): {cpu}; "
-                  f"swing {_mm(r['swing_mm'])} mm")
-    rt_rows, ls = results["real_time"], results["lockstep"]
-    if "processes single" in rt_rows and "none [single]" in ls:  # type: ignore[operator]
-        ev, si = rt_rows["processes"], rt_rows["processes single"]  # type: ignore[index]
-        results["events_vs_single"] = {
-            "rt_sample_to_command_p99": max(si["sample_to_command_us_p99"])
-            / max(ev["sample_to_command_us_p99"]),
-            "rt_commands_in_time": ev["commands_in_time_pct"] / si["commands_in_time_pct"],
-            "lockstep_speed": ls["none [events]"]["real_time_factor"]  # type: ignore[index]
-            / ls["none [single]"]["real_time_factor"]}  # type: ignore[index]
+                  f"swing {_mm(r['swing_mm'])} mm" + (f"; {r['failure']}" if r["failure"] else ""))
+    versus = events_vs_single(results["real_time"], results["lockstep"])  # type: ignore[arg-type]
+    if versus:
+        results["events_vs_single"] = versus
         print("  EventsExecutor vs SingleThreaded (separate processes): "
-              + ", ".join(f"{k} {v:.2f}x" for k, v in results["events_vs_single"].items()))  # type: ignore[attr-defined]
+              + ", ".join(f"{k} {v:.2f}x" for k, v in versus.items()))
     table(done)
+    bad = [f"{row['label']}: {why}" for row in done for why in row["failures"]]  # type: ignore[attr-defined]
+    bad += [f"lockstep {k}: {r['failure']}" for k, r in results["lockstep"].items()  # type: ignore[attr-defined]
+            if r.get("failure")]
+    if bad:
+        print(f"bench_graph: {len(bad)} run(s) ended badly: " + "; ".join(bad))
     results["load_at_end"] = os.getloadavg()
     results["wall_s"] = time.monotonic() - t0
     print(f"bench_graph: {results['wall_s']:.0f} s, load {results['load_at_start'][0]:.2f} "  # type: ignore[index]

@@ -81,3 +81,14 @@ def test_cpu_per_period_counts_only_the_window_the_loop_ran() -> None:
     assert f["cpu_us_per_cycle"] == pytest.approx(200.0)  # 0.8 s / 4000 periods
     assert f["cpu_pct"] == pytest.approx(45.0)  # over its whole life
     assert "cpu_us_per_cycle" not in rec.figures(None, 2000.0)
+
+
+def test_a_run_without_figures_is_listed_not_pooled() -> None:
+    floor = bench_graph.floor_of([_segment(5, 1000)])
+    failed = {"failure": "exit 1: the plant did not start within 30 s"}
+    row = bench_graph.row_result("processes", "none", "events", False, False,
+                                 [failed, _run(10000, 100, 900.0)], floor)
+    assert row["steps"] == 10000 and row["ratio"] == pytest.approx(2.0)
+    assert row["failures"] == [failed["failure"]]
+    alone = bench_graph.row_result("processes", "none", "events", False, False, [failed], floor)
+    assert "steps" not in alone and bench_graph.ratio_text(alone) == "failed"
