@@ -315,11 +315,68 @@ def events_vs_single(rows: dict[str, dict], ls: dict[str, dict]) -> dict[str, fl
             "lockstep_speed": lev["real_time_factor"] / lsi["real_time_factor"]}
 
 
+def report(paths: list[str]) -> None:
+    """Per row, the ratio and the absolute figures as ranges over several runs' JSON
+    (bench/results/bench-*.json of make bench, or bench_graph*.json): BENCHMARKS.md's
+    tables."""
+    def rng(values: list[float], fmt: str = "{:.0f}") -> str:
+        lo, hi = fmt.format(min(values)), fmt.format(max(values))
+        return lo if lo == hi else f"{lo}-{hi}"
+
+    runs = []
+    inproc: list[float] = []
+    for path in paths:
+        d = json.loads(Path(path).read_text())
+        g = d.get("bench_graph", d)
+        runs.append((path, g))
+        if "events" in d.get("bench_lockstep_inproc", {}):
+            inproc.append(d["bench_lockstep_inproc"]["events"]["real_time_factor"])
+        load = [g["load_at_start"][0], g["load_at_end"][0]]
+        print(f"{path}: {g['machine']['date']}, load {rng(load, '{:.1f}')}, "
+              f"bench_graph {g.get('wall_s', float('nan')):.0f} s")
+    print(f"| row | late commands / floor's late wakes (> {LATE_US} us) | commands in time | "
+          "floor late wakes | sample -> command p50 / p99 | plant rate | floor p99 / p99.9 | "
+          "CPU per period | load |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    labels = [r[0] for r in ROWS]
+    for label in labels:
+        rows = [g["real_time"][label] for _p, g in runs if label in g["real_time"]]
+        rows = [r for r in rows if "steps" in r]
+        if not rows:
+            continue
+        ratios = [ratio_text(r) for r in rows]
+        f = [r["floor"] for r in rows]
+        cpu: dict[str, list[float]] = {}
+        for r in rows:
+            for exe, v in r["cpu_us_per_cycle"].items():
+                cpu.setdefault(_short(exe), []).append(v)
+        print(f"| {label} | {', '.join(ratios)} | "
+              f"{rng([r['commands_in_time_pct'] for r in rows], '{:.2f}')} % | "
+              f"{rng([x[f'late_{LATE_US}us_pct'] for x in f], '{:.2f}')} % | "
+              f"{rng([r['sample_to_command_us_p50'][1] for r in rows])} / "
+              f"{rng([r['sample_to_command_us_p99'][1] for r in rows])} us | "
+              f"{rng([r['plant_rate_hz'][0] for r in rows])} Hz | "
+              f"{rng([x['p99_us'] for x in f])} / {rng([x['p99_9_us'] for x in f])} us | "
+              + ", ".join(f"{e} {rng(v)}" for e, v in cpu.items()) + " us | "
+              f"{rng([r['load_1min'][1] for r in rows], '{:.1f}')} |")
+    for key in sorted({k for _p, g in runs for k in g["lockstep"]}):
+        ls = [g["lockstep"][key] for _p, g in runs if "steps_per_s" in g["lockstep"].get(key, {})]
+        if ls:
+            rtf = rng([r["real_time_factor"] for r in ls], "{:.2f}")
+            sps = rng([r["steps_per_s"] for r in ls])
+            print(f"lockstep {key}: {rtf}x real time ({sps} steps/s), whole run "
+                  f"{rng([r['process_wall_s'] for r in ls], '{:.1f}')} s, of it start-up and "
+                  f"shutdown {rng([r['overhead_s'] for r in ls], '{:.1f}')} s")
+    if inproc:
+        print(f"lockstep in one process (bench_lockstep_inproc, events): "
+              f"{rng(inproc, '{:.2f}')}x real time")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--duration", type=float, default=8.0,
+    ap.add_argument("--duration", type=float, default=6.0,
                     help="real-time seconds of each row's run")
-    ap.add_argument("--floor", type=float, default=3.0,
+    ap.add_argument("--floor", type=float, default=2.5,
                     help="seconds of each floor segment (one before and one after each run)")
     ap.add_argument("--rounds", type=int, default=1,
                     help="runs of each row, interleaved with floor segments")
@@ -328,9 +385,15 @@ def main() -> None:
     ap.add_argument("--baselines", action="store_true",
                     help="also the SingleThreadedExecutor and recorded (--bag) rows and "
                          "the lockstep baselines")
-    ap.add_argument("--lockstep-duration", type=float, default=1.5)
+    ap.add_argument("--lockstep-duration", type=float, default=0.5)
     ap.add_argument("--controller", default="pid")
+    ap.add_argument("--report", nargs="+", metavar="JSON",
+                    help="print nothing new: the rows of these results files as ranges "
+                         "(bench/results/bench-*.json), for BENCHMARKS.md")
     args = ap.parse_args()
+    if args.report:
+        report(args.report)
+        return
     labels = {r[0] for r in ROWS}
     only = [s.strip() for s in args.only.split(",")] if args.only else None
     if only and not set(only) <= labels:
