@@ -96,10 +96,10 @@ def real_time(compose: str, executor: str, rt: bool, bag: bool, duration: float,
         shutil.rmtree(tmp, ignore_errors=True)
     s, failure = _summary(proc)
     plant, ctl = s.get("nodes", {}).get("plant", {}), s.get("nodes", {}).get("controller", {})
-    if "late_commands" not in plant or "sent:/msbs/plant/state" not in plant:
+    steps = int(plant.get("sent:/msbs/plant/state", 0))
+    if "late_commands" not in plant or not steps:
         return {"failure": failure or "the plant's final diagnostics did not arrive",
                 "process_wall_s": wall, "load_1min": _load(), "busy_pct": busy()}
-    steps = int(plant["sent:/msbs/plant/state"])
     late = int(plant["late_commands"])
     rate = _f(plant, "mean_rate_hz")
     return {
