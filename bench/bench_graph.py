@@ -95,11 +95,18 @@ def real_time(compose: str, executor: str, rt: bool, bag: bool, duration: float,
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     s, failure = _summary(proc)
+    return {**run_figures(s, failure, per), "process_wall_s": wall, "load_1min": _load(),
+            "busy_pct": busy()}
+
+
+def run_figures(s: dict, failure: str | None, per: dict) -> dict[str, object]:
+    """A real-time run's absolute figures from its `msbs run --json` summary `s` and the
+    sampled processes; only the failure if the plant's final report is missing or it
+    never stepped."""
     plant, ctl = s.get("nodes", {}).get("plant", {}), s.get("nodes", {}).get("controller", {})
     steps = int(plant.get("sent:/msbs/plant/state", 0))
     if "late_commands" not in plant or not steps:
-        return {"failure": failure or "the plant's final diagnostics did not arrive",
-                "process_wall_s": wall, "load_1min": _load(), "busy_pct": busy()}
+        return {"failure": failure or "the plant's final diagnostics did not arrive"}
     late = int(plant["late_commands"])
     rate = _f(plant, "mean_rate_hz")
     return {
@@ -118,7 +125,6 @@ def real_time(compose: str, executor: str, rt: bool, bag: bool, duration: float,
         # Includes the watchdog's safe output after the plant stops, until the nodes do.
         "safe_output_cycles": int(ctl.get("safe_cycles", -1)), "swing_mm": s.get("swing_mm"),
         "held_in_gap": s.get("held_in_gap"),
-        "process_wall_s": wall, "load_1min": _load(), "busy_pct": busy(),
         "processes": _processes(per, s.get("states_monotonic_s"), rate)}
 
 

@@ -92,3 +92,19 @@ def test_a_run_without_figures_is_listed_not_pooled() -> None:
     assert row["failures"] == [failed["failure"]]
     alone = bench_graph.row_result("processes", "none", "events", False, False, [failed], floor)
     assert "steps" not in alone and bench_graph.ratio_text(alone) == "failed"
+
+
+def test_a_run_whose_plant_never_stepped_gives_its_failure_only() -> None:
+    never = {"nodes": {"plant": {"sent:/msbs/plant/state": "0", "late_commands": "0"},
+                       "controller": {}}}
+    assert bench_graph.run_figures(never, "exit 1: the plant did not start within 30 s",
+                                   {}) == {"failure": "exit 1: the plant did not start within 30 s"}
+    assert bench_graph.run_figures({}, None, {}) == {
+        "failure": "the plant's final diagnostics did not arrive"}
+    ran = {"nodes": {"plant": {"sent:/msbs/plant/state": "4000", "late_commands": "40",
+                               "mean_rate_hz": "1990", "deadline_misses": "3",
+                               "scheduling": "fifo 80", "cpu_dma_latency": "0 us"},
+                     "controller": {"sample_to_command_p99_us": "300", "safe_cycles": "2"}}}
+    r = bench_graph.run_figures(ran, None, {})
+    assert r["commands_in_time_pct"] == pytest.approx(99.0) and r["steps"] == 4000
+    assert r["sample_to_command_us_p99"] == 300.0 and r["failure"] is None
