@@ -53,8 +53,9 @@ ROWS = (
     ("processes single", "none", "single", False, False, False),
     ("all rt + bag", "all", "events", True, True, False),
 )
-# (--compose, executor, rt settings, in the default set): lockstep.
-LOCKSTEP = (("none", "events", False, True), ("all", "events", False, True),
+# (--compose, executor, rt settings, in the default set): lockstep. In one process, the
+# nodes on one executor without the runner: bench_lockstep_inproc.py.
+LOCKSTEP = (("none", "events", False, True), ("all", "events", False, False),
             ("none", "events", True, False), ("pairs", "events", False, False),
             ("pairs", "events", True, False), ("none", "single", False, False))
 TARGET_RATIO = {"none": 4.0, "all": 2.0}  # issue 14, rt rows: at most this x the floor
