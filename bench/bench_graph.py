@@ -92,7 +92,8 @@ def real_time(compose: str, executor: str, rt: bool, bag: bool, duration: float,
             msbs("run", "--json", "--quiet", "--executor", executor, "--compose", compose,
                  "--scenario", "square", "--controller", controller, "--duration",
                  str(duration), *scheduling_args(*(RT if rt else NORMAL)), *extra),
-            timeout=60 + 4 * duration)
+            # The runner's own limits first (start-up took up to 60 s at load 30 here).
+            timeout=180 + 4 * duration)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     s, failure = _summary(proc)

@@ -183,8 +183,15 @@ def run_sampled(argv: list[str], timeout: float
             rec.series.append((time.monotonic(), s[1]))
         time.sleep(SAMPLE_S)
     if proc.poll() is None:
-        proc.kill()
-    out, err = proc.communicate()
+        # Out of time: SIGTERM first, so the runner stops its nodes and reports; then kill.
+        proc.terminate()
+        try:
+            out, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+    else:
+        out, err = proc.communicate()
     wall = time.monotonic() - t_start
     per = {rec.exe: rec for rec in seen.values()}
     return subprocess.CompletedProcess(argv, proc.returncode, out, err), per, wall
