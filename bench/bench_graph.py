@@ -26,6 +26,7 @@ late share, composed <= 2x; lockstep >= 1x across processes.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import shutil
@@ -35,7 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench_wakeup import LATE_US, POLICIES, segment, summary
+from bench_wakeup import LATE_US, POLICIES, interleaved, ratio_to_floor
 from common import cpu_busy, msbs, run_sampled, write
 
 RT = POLICIES["fifo + cpu_dma_latency 0"]  # (thread_priority 80, cpu_dma_latency 0)
@@ -148,21 +149,6 @@ def _load() -> float:
     return os.getloadavg()[0]
 
 
-def floor_of(segments: list[dict[str, object]]) -> dict[str, object]:
-    """The pooled floor of the segments around a row, with each segment's own late share."""
-    lat: list[int] = []
-    for seg in segments:
-        lat += seg["latencies_ns"]  # type: ignore[arg-type]
-    out: dict[str, object] = dict(summary(lat))
-    out.update(scheduling=segments[0]["scheduling"],
-               cpu_dma_latency=segments[0]["cpu_dma_latency"],
-               refused=sorted({w for seg in segments for w in seg["refused"]}),  # type: ignore[attr-defined]
-               segments=[{"late_pct": summary(seg["latencies_ns"])[f"late_{LATE_US}us_pct"],  # type: ignore[arg-type]
-                          "load_1min": seg["load_1min"], "busy_pct": seg["busy_pct"]}
-                         for seg in segments])
-    return out
-
-
 def _span(values: list[float]) -> list[float]:
     return [min(values), max(values)]
 
@@ -186,8 +172,6 @@ def row_result(label: str, compose: str, executor: str, rt: bool, bag: bool,
     steps = sum(int(r["steps"]) for r in measured)  # type: ignore[call-overload]
     late = sum(int(r["late_commands"]) for r in measured)  # type: ignore[call-overload]
     late_pct = 100.0 * late / steps
-    floor_pct = float(floor[f"late_{LATE_US}us_pct"])  # type: ignore[arg-type]
-    floor_500 = float(floor["late_500us_pct"])  # type: ignore[arg-type]
     procs: dict[str, list[float]] = {}
     for r in measured:
         for exe, p in r["processes"].items():  # type: ignore[attr-defined]
@@ -202,12 +186,7 @@ def row_result(label: str, compose: str, executor: str, rt: bool, bag: bool,
            for k in ("plant_rate_hz", "sample_to_command_us_p50", "sample_to_command_us_p99",
                      "loop_us_p50", "loop_us_p99", "tick_jitter_us_p99", "load_1min")},
         "cpu_us_per_cycle": {exe: statistics.fmean(v) for exe, v in sorted(procs.items())},
-        # The ratio; with no late wake in the floor, only a lower bound (one wake's share).
-        "ratio": late_pct / floor_pct if floor_pct > 0 else None,
-        "ratio_at_least": (late_pct / (100.0 / int(floor["wakes"]))  # type: ignore[call-overload]
-                           if floor_pct == 0 else None),
-        # The same against the floor's wakes outside the period (> 500 us late).
-        "ratio_vs_floor_500us": late_pct / floor_500 if floor_500 > 0 else None})
+        **ratio_to_floor(late_pct, floor)})
     return out
 
 
@@ -419,19 +398,12 @@ def main() -> None:
         group = [r for r in rows if r[3] == rt]
         if not group:
             continue
-        policy = RT if rt else NORMAL
-        floors = [segment(*policy, args.floor)]
-        runs: dict[str, list[dict[str, object]]] = {r[0]: [] for r in group}
-        around: dict[str, list[int]] = {r[0]: [] for r in group}  # floor segment indices
-        for _ in range(args.rounds):
-            for label, compose, ex, _rt, bag, _d in group:
-                around[label] += [len(floors) - 1, len(floors)]
-                runs[label].append(real_time(compose, ex, rt, bag, args.duration,
-                                             args.controller))
-                floors.append(segment(*policy, args.floor))
+        jobs = [(label, functools.partial(real_time, compose, ex, rt, bag, args.duration,
+                                          args.controller))
+                for label, compose, ex, _rt, bag, _d in group]
+        measured = interleaved(RT if rt else NORMAL, jobs, args.floor, args.rounds)
         for label, compose, ex, _rt, bag, _d in group:
-            row = row_result(label, compose, ex, rt, bag, runs[label],
-                             floor_of([floors[i] for i in sorted(set(around[label]))]))
+            row = row_result(label, compose, ex, rt, bag, *measured[label])
             results["real_time"][label] = row  # type: ignore[index]
             done.append(row)
             show_row(row)

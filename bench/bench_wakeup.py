@@ -22,6 +22,8 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
+from typing import TypeVar
 
 PERIOD_NS = 500_000
 # A wake later than this leaves the loop less than half its period for its work: the floor's
@@ -29,6 +31,7 @@ PERIOD_NS = 500_000
 # commands that missed their period).
 LATE_US = 250
 THRESHOLDS_US = (150, LATE_US, 500)
+R = TypeVar("R")
 # The scheduling of a floor segment: (thread_priority, cpu_dma_latency), as the graph's
 # parameters name them (0 / -1: not asked for).
 POLICIES = {"other": (0, -1), "fifo": (80, -1), "fifo + cpu_dma_latency 0": (80, 0)}
@@ -98,6 +101,50 @@ def segment(priority: int, latency: int, seconds: float) -> dict[str, object]:
     out = json.loads(proc.stdout)
     out.update(load_1min=os.getloadavg()[0], busy_pct=busy())
     return out
+
+
+def floor_of(segments: list[dict[str, object]]) -> dict[str, object]:
+    """The pooled floor of the segments around a row, with each segment's own late share."""
+    lat: list[int] = []
+    for seg in segments:
+        lat += seg["latencies_ns"]  # type: ignore[arg-type]
+    out: dict[str, object] = dict(summary(lat))
+    out.update(scheduling=segments[0]["scheduling"],
+               cpu_dma_latency=segments[0]["cpu_dma_latency"],
+               refused=sorted({w for seg in segments for w in seg["refused"]}),  # type: ignore[attr-defined]
+               segments=[{"late_pct": summary(seg["latencies_ns"])[f"late_{LATE_US}us_pct"],  # type: ignore[arg-type]
+                          "load_1min": seg["load_1min"], "busy_pct": seg["busy_pct"]}
+                         for seg in segments])
+    return out
+
+
+def interleaved(policy: tuple[int, int], jobs: list[tuple[str, Callable[[], R]]],
+                seconds: float, rounds: int = 1) -> dict[str, tuple[list[R], dict[str, object]]]:
+    """Run each job `rounds` times between floor segments of `policy` ((thread_priority,
+    cpu_dma_latency), the jobs' own scheduling): floor, job 1, floor, job 2, ..., floor.
+    Per job label: its results and the floor pooled from the segments next to its runs."""
+    floors = [segment(*policy, seconds)]
+    out: dict[str, list[R]] = {label: [] for label, _job in jobs}
+    around: dict[str, set[int]] = {label: set() for label, _job in jobs}
+    for _ in range(rounds):
+        for label, job in jobs:
+            around[label] |= {len(floors) - 1, len(floors)}
+            out[label].append(job())
+            floors.append(segment(*policy, seconds))
+    return {label: (out[label], floor_of([floors[i] for i in sorted(around[label])]))
+            for label, _job in jobs}
+
+
+def ratio_to_floor(late_pct: float, floor: dict[str, object]) -> dict[str, float | None]:
+    """A share of late events (%) over the floor's share of wakes > LATE_US late ("ratio"),
+    and over its wakes outside the period (> 500 us); with no late wake in the floor, only
+    a lower bound ("ratio_at_least", one wake's share as the floor's)."""
+    floor_pct = float(floor[f"late_{LATE_US}us_pct"])  # type: ignore[arg-type]
+    floor_500 = float(floor["late_500us_pct"])  # type: ignore[arg-type]
+    return {"ratio": late_pct / floor_pct if floor_pct > 0 else None,
+            "ratio_at_least": (late_pct / (100.0 / int(floor["wakes"]))  # type: ignore[call-overload]
+                               if floor_pct == 0 else None),
+            "ratio_vs_floor_500us": late_pct / floor_500 if floor_500 > 0 else None}
 
 
 def main() -> None:

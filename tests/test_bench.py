@@ -6,6 +6,7 @@ and the CPU per control period in the window the loop ran. No timing is asserted
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -50,7 +51,7 @@ def _segment(late: int, wakes: int) -> dict[str, object]:
 
 
 def test_the_ratio_is_the_late_command_share_over_the_floors_late_wake_share() -> None:
-    floor = bench_graph.floor_of([_segment(10, 1000), _segment(0, 1000)])  # 0.5 % pooled
+    floor = bench_wakeup.floor_of([_segment(10, 1000), _segment(0, 1000)])  # 0.5 % pooled
     assert floor["wakes"] == 2000 and floor["late_250us_pct"] == pytest.approx(0.5)
     assert [s["late_pct"] for s in floor["segments"]] == pytest.approx([1.0, 0.0])
     row = bench_graph.row_result("processes rt", "none", "events", True, False,
@@ -62,7 +63,7 @@ def test_the_ratio_is_the_late_command_share_over_the_floors_late_wake_share() -
 
 
 def test_a_floor_without_late_wakes_gives_a_lower_bound_not_a_division_by_zero() -> None:
-    floor = bench_graph.floor_of([_segment(0, 4000)])
+    floor = bench_wakeup.floor_of([_segment(0, 4000)])
     row = bench_graph.row_result("all rt", "all", "events", True, False,
                                  [_run(10000, 10, 300.0)], floor)
     assert row["ratio"] is None
@@ -84,7 +85,7 @@ def test_cpu_per_period_counts_only_the_window_the_loop_ran() -> None:
 
 
 def test_a_run_without_figures_is_listed_not_pooled() -> None:
-    floor = bench_graph.floor_of([_segment(5, 1000)])
+    floor = bench_wakeup.floor_of([_segment(5, 1000)])
     failed = {"failure": "exit 1: the plant did not start within 30 s"}
     row = bench_graph.row_result("processes", "none", "events", False, False,
                                  [failed, _run(10000, 100, 900.0)], floor)
@@ -108,3 +109,21 @@ def test_a_run_whose_plant_never_stepped_gives_its_failure_only() -> None:
     r = bench_graph.run_figures(ran, None, {})
     assert r["commands_in_time_pct"] == pytest.approx(99.0) and r["steps"] == 4000
     assert r["sample_to_command_us_p99"] == 300.0 and r["failure"] is None
+
+
+def test_interleaved_runs_each_job_between_floor_segments_of_its_own() -> None:
+    order: list[str] = []
+
+    def job(label: str) -> Callable[[], str]:
+        def run() -> str:
+            order.append(label)
+            return label + " ran"
+        return run
+
+    out = bench_wakeup.interleaved((0, -1), [("a", job("a")), ("b", job("b"))], 0.01, rounds=2)
+    assert order == ["a", "b", "a", "b"]
+    runs_a, floor_a = out["a"]
+    assert runs_a == ["a ran", "a ran"]
+    # Segments 0..4 around a, b, a, b: a has 0, 1, 2, 3; b has 1, 2, 3, 4; 20 wakes each.
+    assert floor_a["wakes"] == 80 and out["b"][1]["wakes"] == 80
+    assert floor_a["scheduling"] == "other" and len(floor_a["segments"]) == 4
