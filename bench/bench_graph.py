@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 from bench_wakeup import LATE_US, POLICIES, interleaved, ratio_to_floor
-from common import cpu_busy, msbs, run_sampled, write
+from common import cpu_busy, msbs, sample_run, write
 
 RT = POLICIES["fifo + cpu_dma_latency 0"]  # (thread_priority 80, cpu_dma_latency 0)
 NORMAL = POLICIES["other"]
@@ -89,7 +89,7 @@ def real_time(compose: str, executor: str, rt: bool, bag: bool, duration: float,
     busy = cpu_busy()
     try:
         extra = ["--bag", str(tmp / "bag")] if bag else []
-        proc, per, wall = run_sampled(
+        proc, per, wall = sample_run(
             msbs("run", "--json", "--quiet", "--executor", executor, "--compose", compose,
                  "--scenario", "square", "--controller", controller, "--duration",
                  str(duration), *scheduling_args(*(RT if rt else NORMAL)), *extra),
@@ -270,7 +270,7 @@ def table(rows: list[dict[str, object]]) -> None:
 
 
 def lockstep(compose: str, executor: str, rt: bool, duration: float) -> dict[str, object]:
-    proc, per, wall = run_sampled(msbs("run", "--json", "--quiet", "--lockstep", "--executor",
+    proc, per, wall = sample_run(msbs("run", "--json", "--quiet", "--lockstep", "--executor",
                                        executor, "--compose", compose, "--scenario", "square",
                                        "--controller", "dfcf", "--duration", str(duration),
                                        *scheduling_args(*(RT if rt else NORMAL))),

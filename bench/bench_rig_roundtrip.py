@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_wakeup import PERIOD_NS, summary, wake_latencies  # noqa: E402
+from bench_wakeup import floor_of, segment  # noqa: E402
 from common import isolated_env, write  # noqa: E402
 
 from msbs_bringup.container import RIG_SPLIT, rig_layout  # noqa: E402
@@ -60,33 +60,9 @@ START_TIMEOUT_S = 90.0
 
 
 def floor_segment(priority: int, latency: int, seconds: float) -> dict[str, object]:
-    """The empty 2 kHz loop in a fresh process with this scheduling: bench_wakeup's
-    summary, the scheduling it got, what was refused, the load after it."""
-    proc = subprocess.run([sys.executable, __file__, "--floor-segment", str(priority),
-                           str(latency), str(seconds)], capture_output=True, text=True,
-                          timeout=60 + 2 * seconds)
-    if proc.returncode != 0:
-        raise SystemExit(f"floor segment failed: {proc.stderr[-2000:]}")
-    out = json.loads(proc.stdout)
-    lat = out.pop("latencies_ns")
-    return {**summary(sorted(lat)), **out, "load_1min": os.getloadavg()[0]}
-
-
-def apply_scheduling(priority: int, latency: int) -> tuple[str, list[str]]:
-    """This process's scheduling as configure_process gives a loop node: (policy, refusals)."""
-    from msbs_core import realtime
-
-    refused = []
-    if latency >= 0:
-        why = realtime.hold_cpu_latency(latency)
-        if why:
-            refused.append(why)
-    if priority:
-        why = realtime.set_fifo_priority(priority)
-        if why:
-            refused.append(why)
-    policy, prio = realtime.scheduling()
-    return (f"{policy} {prio}" if prio else policy), refused
+    """bench_wakeup's floor segment (the empty 2 kHz loop in a fresh process with this
+    scheduling), summarised, and the load after it."""
+    return {**floor_of([segment(priority, latency, seconds)]), "load_1min": os.getloadavg()[0]}
 
 
 def free_udp_port() -> int:
@@ -204,15 +180,7 @@ def main() -> None:
     ap.add_argument("--rows", default=",".join(DEFAULT_ROWS),
                     help="comma-separated LAYOUT-SCHEDULING, layouts "
                          f"{'/'.join(HOST_LAYOUTS)}, scheduling {'/'.join(SCHEDULING)}")
-    ap.add_argument("--floor-segment", nargs=3, type=float, metavar=("PRIO", "LAT", "S"),
-                    help="(internal) measure one floor segment in this process, print JSON")
     args = ap.parse_args()
-    if args.floor_segment:
-        prio, lat, secs = args.floor_segment
-        policy, refused = apply_scheduling(int(prio), int(lat))
-        print(json.dumps({"scheduling": policy, "refused": refused,
-                          "latencies_ns": wake_latencies(round(secs * 1e9 / PERIOD_NS))}))
-        return
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
     for r in rows:
         layout, _, sched = r.rpartition("-")

@@ -124,7 +124,7 @@ def _sample(pid: int) -> tuple[str, float, int] | None:
 
 
 class Sampled:
-    """What run_sampled saw of one child process: its name, peak RSS and its CPU seconds
+    """What sample_run saw of one child process: its name, peak RSS and its CPU seconds
     over time (monotonic s, CPU s) every SAMPLE_S."""
 
     def __init__(self) -> None:
@@ -163,7 +163,15 @@ SAMPLE_S = 0.1
 
 
 def run_sampled(argv: list[str], timeout: float
-                ) -> tuple[subprocess.CompletedProcess, dict[str, Sampled], float]:
+                ) -> tuple[subprocess.CompletedProcess, dict[str, dict[str, float]]]:
+    """Run `argv`, sampling its child processes: per executable its CPU seconds, CPU share
+    and peak RSS over its whole life (Sampled.figures; sample_run has the time series)."""
+    proc, per, _wall = sample_run(argv, timeout)
+    return proc, {exe: rec.figures(None, None) for exe, rec in per.items()}
+
+
+def sample_run(argv: list[str], timeout: float
+               ) -> tuple[subprocess.CompletedProcess, dict[str, Sampled], float]:
     """Run `argv`, sampling its child processes every SAMPLE_S: per executable the CPU
     seconds over time and the peak RSS. Also returns the wall time it took."""
     t_start = time.monotonic()
