@@ -37,8 +37,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_wakeup import PERIOD_NS, summary, wake_latencies  # noqa: E402
 from common import isolated_env, write  # noqa: E402
 
-from msbs_bringup.container import RIG_SPLIT, rig_layout  # noqa: E402
-from msbs_bringup.run_cmd import LAYOUTS  # noqa: E402
+from msbs_bringup.container import RIG_SPLIT  # noqa: E402
+from msbs_bringup.node_registry import graph_layout, graph_nodes, member  # noqa: E402
 
 FLOOR_LATE_US = 250  # bench_wakeup's "late" wake: less than half the period left
 SCHEDULING = {"rt": (80, 0), "normal": (0, -1)}  # thread_priority, cpu_dma_latency
@@ -48,12 +48,18 @@ def _loop_only(groups: tuple[tuple[str, ...], ...]) -> tuple[tuple[str, ...], ..
     return tuple(g for g in groups if g != ("balance",))
 
 
+def _rig_members(compose: str) -> tuple[tuple[str, ...], ...]:
+    """`msbs run --rig --compose <compose>`'s processes, in loop_container --nodes names."""
+    rows = {row[2]: row for row in graph_nodes(rig=True)}
+    return tuple(tuple(member(rows[n]) for n in g) for g in graph_layout(compose, rig=True))
+
+
 # The host processes (--nodes names of msbs_bringup.container per process): `msbs run
-# --compose all` and `none` with the bridge in place of plant + CCD, and RIG_SPLIT (the
-# estimator in a process of its own, off the executor the round trip runs on).
-HOST_LAYOUTS = {"composed": _loop_only(rig_layout(LAYOUTS["all"])),
+# --rig --compose all` and `none`, and RIG_SPLIT (the estimator in a process of its own,
+# off the executor the round trip runs on).
+HOST_LAYOUTS = {"composed": _loop_only(_rig_members("all")),
                 "split": _loop_only(RIG_SPLIT),
-                "processes": _loop_only(rig_layout(LAYOUTS["none"]))}
+                "processes": _loop_only(_rig_members("none"))}
 DEFAULT_ROWS = ("composed-rt", "split-rt", "processes-rt", "composed-normal")
 WARMUP_S = 1.0  # plant time before the round trips are timed
 START_TIMEOUT_S = 90.0

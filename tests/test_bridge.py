@@ -790,36 +790,18 @@ def test_a_second_position_publisher_is_flagged(add_node: Callable[..., Any],
 
 
 # -- composed with the loop (msbs_bringup.container) --------------------------------------
-def test_rig_layout_puts_the_bridge_in_place_of_plant_and_ccd() -> None:
-    """Every layout of the simulated loop has its rig counterpart: the bridge where the
-    plant was, no ccd_sensor, the estimator and controller where they were."""
-    from msbs_bringup.container import MEMBERS, rig_layout
-    from msbs_bringup.run_cmd import LAYOUTS
-
-    assert rig_layout(LAYOUTS["all"])[0] == ("hardware_bridge", "disturbance_estimator",
-                                             "controller")
-    assert rig_layout(LAYOUTS["pairs"])[:2] == (("hardware_bridge",),
-                                                ("disturbance_estimator", "controller"))
-    for groups in LAYOUTS.values():
-        rig = rig_layout(groups)
-        names = [n for g in rig for n in g]
-        assert "plant" not in names and "ccd_sensor" not in names
-        assert names.count("hardware_bridge") == 1
-        assert [n for n in names if n != "hardware_bridge"] == [
-            n for g in groups for n in g if n not in ("plant", "ccd_sensor")]
-    assert MEMBERS["hardware_bridge"][2] == "plant"  # the drop-in keeps the node name
-
-
 def test_the_composed_rig_loop_answers_every_sample_in_real_time(
         add_node: Callable[..., Any], spin_until: Callable[..., bool]) -> None:
     """The container's rig members (hardware_bridge, disturbance_estimator, controller)
     on one executor, in real time, against the emulator (thread): the rig accepts the
     commands answering its samples and times their round trip; nothing is dropped."""
-    from msbs_bringup.container import member_classes, rig_layout
-    from msbs_bringup.run_cmd import LAYOUTS
+    from msbs_bringup.container import member_classes
+    from msbs_bringup.node_registry import graph_layout, graph_nodes, member
 
     values = sim_settings("paper-sim", "square", "dfcf")
-    group = rig_layout(LAYOUTS["all"])[0]
+    rows = {row[2]: row for row in graph_nodes(rig=True)}
+    group = tuple(member(rows[n]) for n in graph_layout("all", rig=True)[0])
+    assert group == ("hardware_bridge", "disturbance_estimator", "controller")
     classes = member_classes(group)
     emu, _lines = rig(values, mode="realtime")
     bridge = add_node(classes["hardware_bridge"], key_file=KEY_FILE,
