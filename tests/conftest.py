@@ -147,6 +147,16 @@ def wait_for_line(proc: Any, text: str, timeout_s: float = 120.0) -> str:
     raise AssertionError(f"no line with {text!r} within {timeout_s} s: {''.join(out)[-3000:]}")
 
 
+def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.005) -> bool:
+    """Poll `predicate` (no ROS) until it holds or `timeout_s` passes; whether it held."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(poll_s)
+    return True
+
+
 @pytest.fixture
 def spin_until(ros_executor: Any) -> Callable[..., bool]:
     def spin(predicate: Callable[[], bool], timeout_sec: float = 10.0) -> bool:

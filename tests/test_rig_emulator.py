@@ -28,6 +28,7 @@ from msbs_rig.emulator_cli import send_fault
 from msbs_rig.faults import FaultConfig
 from msbs_rig.link import DROP_REASONS, LinkConfig, LinkState, RigLink
 from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
+from conftest import wait_until
 from test_rig_protocol import KEY, KEYS, OTHER_KEYS, RATE
 
 
@@ -115,17 +116,20 @@ def rig_and_host(link_kw: dict | None = None, **emu_kw: object) -> Iterator[Run]
 
 
 def drive(run: Run, duration: float, hook: Callable[[Run, rp.Sample], bool] | None = None,
-          idle_zero: bool = True, host_delay: float = 0.0) -> None:
+          idle_zero: bool = True,
+          host_waits_for: Callable[[Run], bool] | None = None) -> None:
     """Run the emulator for `duration` s of plant time in a thread and close the loop.
 
     Like the bridge node: every accepted sample goes to the controller and its answer
     to send_command; while the link is not OK, 0 V goes out at the poll rate. `hook` may
-    act on a sample first and return False to leave it unanswered.
+    act on a sample first and return False to leave it unanswered. `host_waits_for`: the
+    host starts only once it holds (a late host), checked with a generous bound.
     """
     ctl = PdLoop(run.emu.p)
     t = threading.Thread(target=run.emu.run, kwargs={"duration": duration})
     t.start()
-    time.sleep(host_delay)
+    if host_waits_for is not None:
+        assert wait_until(lambda: host_waits_for(run), 60.0), "the late host's condition"
     try:
         while t.is_alive():
             select.select([run.link], [], [], 0.0005)
@@ -172,23 +176,26 @@ def test_lockstep_pd_keeps_the_rod_in_the_gap_and_matches_the_direct_run(preset:
 
 
 def test_lockstep_does_not_depend_on_who_starts_first() -> None:
-    with rig_and_host(scenario="square", lockstep_timeout=0.01) as run:
+    # The rig offers sample 0 again every lockstep_timeout while no host has answered; the
+    # timeout is generous (a loaded machine stalls the host thread for tens of ms, and a
+    # timeout after the host came would step with 0 V), and the waits are on conditions.
+    with rig_and_host(scenario="square", lockstep_timeout=0.25) as run:
         t = threading.Thread(target=run.emu.run, kwargs={"duration": 0.05})
         t.start()
-        time.sleep(0.1)  # the rig offers sample 0 several times before the host answers
-        t.join(0)
+        assert wait_until(lambda: run.emu.counters.unsent >= 2, 60.0)  # offered again
         run.emu.stop()
         t.join(5)
     assert any("waiting for the host" in line for line in run.lines)
     assert run.emu.plant.k == 0  # held, not stepped with 0 V
-    with rig_and_host(scenario="square", lockstep_timeout=0.01) as late:
-        drive(late, 0.2, host_delay=0.1)
+    with rig_and_host(scenario="square", lockstep_timeout=0.25) as late:
+        drive(late, 0.2, host_waits_for=lambda r: r.emu.counters.unsent >= 2)
     first: dict[int, float] = {}
     for s in late.samples:  # sample 0 arrived several times (offered again, same values)
         first.setdefault(s.step, s.position)
     # The rig offered sample 0 again while it waited (before the handshake completed, an
     # offer cannot be sent: no session key yet), and ran the same run once the host came.
     assert len(late.samples) >= 400 and late.emu.counters.unsent >= 2
+    assert late.emu.counters.lockstep_timeouts == 0
     assert any("waiting for the host" in line for line in late.lines)
     assert list(first.values()) == direct_run(late.emu.p, 400)
 
