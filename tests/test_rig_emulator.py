@@ -305,7 +305,11 @@ def test_silence_makes_the_host_stale_then_it_recovers(fast_thread_switch: None)
     # the gap in the steps the host saw is the silence, 100 periods
     steps = [s.step for s in run.samples]
     gap = max(b - a for a, b in zip(steps, steps[1:], strict=False))
-    assert 50 <= gap <= 110  # fewer if the loop overran and re-synced its clock
+    # At most the 100 periods of the silence; fewer when the loop overran and re-synced its
+    # clock (a loaded machine: 42 seen at load 22), but every missing step is a sample the
+    # silence dropped (the rig's tx faults also count its silenced status datagrams).
+    assert 2 <= gap <= 110
+    assert gap - 1 <= run.emu.tx_faults.faulted
     after = run.samples[steps.index(next(b for a, b in zip(steps, steps[1:], strict=False)
                                          if b - a == gap))]
     assert after.voltage == 0.0  # what the rig applied while the host held 0 V or nothing
