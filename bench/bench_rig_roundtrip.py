@@ -60,7 +60,8 @@ def _rig_members(compose: str) -> tuple[tuple[str, ...], ...]:
 HOST_LAYOUTS = {"composed": _loop_only(_rig_members("all")),
                 "split": _loop_only(RIG_SPLIT),
                 "processes": _loop_only(_rig_members("none"))}
-DEFAULT_ROWS = ("composed-rt", "split-rt", "processes-rt", "composed-normal")
+# make bench runs these two (its 5-minute budget); --rows adds processes-rt, composed-normal.
+DEFAULT_ROWS = ("composed-rt", "split-rt")
 WARMUP_S = 1.0  # plant time before the round trips are timed
 START_TIMEOUT_S = 90.0
 
@@ -180,7 +181,7 @@ def run_row(layout: str, sched: str, seconds: float, key: Path, work: Path
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=8.0,
+    ap.add_argument("--seconds", type=float, default=5.0,
                     help=f"plant time per row (the first {WARMUP_S:g} s untimed)")
     ap.add_argument("--floor-seconds", type=float, default=3.0, help="per floor segment")
     ap.add_argument("--rows", default=",".join(DEFAULT_ROWS),
