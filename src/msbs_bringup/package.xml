@@ -12,6 +12,7 @@
   <depend>diagnostic_msgs</depend>
   <depend>std_srvs</depend>
   <depend>rosgraph_msgs</depend>
+  <depend>rcl_interfaces</depend>
   <depend>msbs_interfaces</depend>
   <depend>msbs_core</depend>
   <depend>msbs_graph</depend>
@@ -24,6 +25,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <!-- rosbags (bag writing/reading) has no rosdep key: it comes from PyPI,
        pinned in the workspace requirements.txt. -->
   <exec_depend>launch</exec_depend>

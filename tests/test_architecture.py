@@ -1,0 +1,391 @@
+"""The layer rule of docs/architecture.md, checked on every module's imports.
+
+Every `.py` of every package under src/ (the Python package and its launch files; not
+setup.py, which only runs setuptools) is parsed with `ast`; each `import`, `from ...
+import` (at module level or inside a function, a method or a `try`) and
+`importlib.import_module("constant")` is checked against the rule of the importing
+module's layer:
+
+- core (msbs_core): the standard library, numpy, scipy, yaml and msbs_core only;
+- graph (msbs_graph): also rclpy and ROS message packages; never a package above it;
+- pure (every module of msbs_plant, msbs_estimator, msbs_controller, msbs_balance and
+  msbs_rig but the `*_node.py` ones): like core, plus its own package's pure modules;
+  the controller may also use the pure models of msbs_estimator and msbs_plant (the
+  linearised loop), the rig's emulator those of msbs_plant; no rclpy, no ROS message,
+  no msbs_graph, never msbs_rig, never a node module;
+- node (`*_node.py`): what its package's pure modules may, plus its own package,
+  msbs_graph, rclpy and ROS messages;
+- bringup (msbs_bringup): anything; and nothing but msbs_bringup (and tests) imports it.
+
+Each package.xml must also declare what its modules import (a ROS package or a workspace
+package by its name, a Python library by its rosdep key), and every workspace package it
+declares must really be imported (a stale <depend> draws a layer edge that is not there).
+
+The checker is the plain function `check_tree(src)`: the last tests feed it small package
+trees written to a temporary directory, so a broken rule is shown to fail.
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parent.parent / "src"
+
+CORE, GRAPH, PURE, NODE, BRINGUP = "core", "graph", "pure", "node", "bringup"
+# Python libraries (not ROS packages) a core, pure or node module may import.
+PURE_LIBS = frozenset({"numpy", "scipy", "yaml"})
+# Pure models of other packages a package's modules may use: the controller's linearised
+# loop is built from the estimator's and the plant's models; the rig emulator runs the
+# plant model behind the wire protocol.
+MAY_USE = {
+    "msbs_controller": frozenset({"msbs_estimator", "msbs_plant"}),
+    "msbs_rig": frozenset({"msbs_plant"}),
+}
+# Import name -> rosdep key of the Python libraries the packages use; None: installed by
+# pip from requirements.txt only (no rosdep key), so no package.xml entry is asked for.
+PY_KEYS: dict[str, str | None] = {
+    "numpy": "python3-numpy",
+    "scipy": "python3-scipy",
+    "yaml": "python3-yaml",
+    "matplotlib": "python3-matplotlib",
+    "rosbags": None,
+}
+# Known exceptions, each with its reason: (importing module, imported module) -> why.
+# The whole-loop parameter check (msbs_controller.loop_check) needs the controller's model;
+# the estimator node calls it too, but msbs_controller depends on msbs_estimator, so the
+# estimator imports it at run time (inside a function) and cannot declare it in its
+# package.xml without a dependency cycle. To go: the check moves to a layer both see.
+EXCEPTIONS: dict[tuple[str, str], str] = {
+    ("msbs_estimator.estimator_node", "msbs_controller.loop_check"):
+        "the whole-loop check, imported at run time (package.xml cycle otherwise)",
+}
+
+
+@dataclass(frozen=True)
+class Module:
+    """One source file: its package, dotted name, layer and path."""
+
+    package: str
+    name: str
+    layer: str
+    path: Path
+
+
+@dataclass(frozen=True)
+class Import:
+    """One imported name of a module and the line it is on."""
+
+    name: str
+    line: int
+
+
+def layer_of(package: str, name: str) -> str:
+    """The layer of module `name` of workspace package `package` (see the module doc)."""
+    if package == "msbs_core":
+        return CORE
+    if package == "msbs_graph":
+        return GRAPH
+    if package == "msbs_bringup":
+        return BRINGUP
+    return NODE if name.rsplit(".", 1)[-1].endswith("_node") else PURE
+
+
+def find_modules(src: Path) -> dict[str, Module]:
+    """Every module of the workspace packages under `src`, by dotted name."""
+    modules: dict[str, Module] = {}
+    for xml in sorted(src.glob("*/package.xml")):
+        root = xml.parent
+        package = root.name
+        files = sorted((root / package).rglob("*.py")) if (root / package).is_dir() else []
+        for path in files:
+            parts = list(path.relative_to(root).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            name = ".".join(parts)
+            modules[name] = Module(package, name, layer_of(package, name), path)
+        for path in sorted((root / "launch").glob("*.py")):
+            name = f"{package}.launch.{path.name.removesuffix('.py').replace('.', '_')}"
+            modules[name] = Module(package, name, BRINGUP if package == "msbs_bringup"
+                                   else NODE, path)
+    return modules
+
+
+def imports_of(source: str, module: str, is_package: bool = False) -> list[Import]:
+    """Every name `source` imports, wherever the statement is (ast.walk: functions too).
+
+    `from a import b` gives `a.b` (the checker resolves it to module a.b if there is one,
+    else to a); a relative import is resolved against `module`.
+    """
+    out: list[Import] = []
+    here = module.split(".") if is_package else module.split(".")[:-1]
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            out += [Import(a.name, node.lineno) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = here[: len(here) - node.level + 1]
+                prefix = ".".join([*base, node.module] if node.module else base)
+            else:
+                prefix = node.module or ""
+            out += [Import(f"{prefix}.{a.name}", node.lineno) for a in node.names]
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+              and node.func.attr == "import_module" and node.args
+              and isinstance(node.args[0], ast.Constant)
+              and isinstance(node.args[0].value, str)):
+            out.append(Import(node.args[0].value, node.lineno))
+    return out
+
+
+def resolve(name: str, modules: dict[str, Module]) -> Module | None:
+    """The workspace module `name` is, or is an attribute of (longest dotted prefix)."""
+    parts = name.split(".")
+    for n in range(len(parts), 0, -1):
+        found = modules.get(".".join(parts[:n]))
+        if found is not None:
+            return found
+    return None
+
+
+def broken_rule(importer: Module, name: str, target: Module | None,
+                ros_packages: frozenset[str]) -> str | None:
+    """Why `importer` may not import `name` (resolved to `target`), or None if it may."""
+    top = name.split(".")[0]
+    if top in sys.stdlib_module_names or top == "__future__":
+        return None
+    layer = importer.layer
+    if layer == BRINGUP:
+        return None
+    if target is not None:
+        if target.package == importer.package and layer in (NODE, GRAPH, CORE):
+            return None
+        if target.layer == BRINGUP:
+            return "nothing but msbs_bringup imports msbs_bringup"
+        if target.layer == CORE:
+            return None
+        if target.layer == GRAPH:
+            if layer in (GRAPH, NODE):
+                return None
+            return f"a {layer} module never imports msbs_graph (the rclpy layer)"
+        if target.layer == NODE:
+            return "only its own package's nodes and msbs_bringup import a node module"
+        # target is a pure module of a package above the cores
+        if layer == CORE:
+            return "msbs_core imports only the standard library, numpy, scipy, yaml"
+        if layer == GRAPH:
+            return "msbs_graph imports only rclpy, ROS messages and msbs_core"
+        if target.package == importer.package:
+            return None
+        if target.package in MAY_USE.get(importer.package, frozenset()):
+            return None
+        return (f"{importer.package} may use msbs_core"
+                + "".join(f", {p}" for p in sorted(MAY_USE.get(importer.package, ())))
+                + f" and its own modules, not {target.package}")
+    if top in ros_packages:
+        if layer in (GRAPH, NODE):
+            return None
+        return f"a {layer} module is pure: no rclpy, no ROS packages or messages ({top})"
+    if top in PURE_LIBS:
+        return None
+    return f"{top} is not among the libraries a {layer} module may use ({sorted(PURE_LIBS)})"
+
+
+def check_tree(src: Path, ros_packages: frozenset[str],
+               exceptions: dict[tuple[str, str], str] | None = None) -> list[str]:
+    """Every import of every module under `src` that breaks the layer rule, as
+    `path:line: module (layer) imports name: why`; known `exceptions` are left out."""
+    modules = find_modules(src)
+    allowed = exceptions or {}
+    out: list[str] = []
+    for mod in modules.values():
+        is_package = mod.path.name == "__init__.py"
+        for imp in imports_of(mod.path.read_text(), mod.name, is_package):
+            target = resolve(imp.name, modules)
+            if (mod.name, target.name if target else imp.name) in allowed:
+                continue
+            why = broken_rule(mod, imp.name, target, ros_packages)
+            if why:
+                out.append(f"{mod.path.relative_to(src)}:{imp.line}: {mod.name} "
+                           f"({mod.layer}) imports {imp.name}: {why}")
+    return out
+
+
+def declared(package_xml: Path) -> set[str]:
+    """The run-time dependencies a package.xml declares (<depend>, <exec_depend>)."""
+    root = ET.parse(package_xml).getroot()
+    return {e.text.strip() for tag in ("depend", "exec_depend")
+            for e in root.iter(tag) if e.text}
+
+
+def check_package_xml(src: Path, ros_packages: frozenset[str],
+                      exceptions: dict[tuple[str, str], str] | None = None) -> list[str]:
+    """Where a package.xml and its package's imports disagree, one line each."""
+    modules = find_modules(src)
+    workspace = {m.package for m in modules.values()}
+    allowed = exceptions or {}
+    out: list[str] = []
+    for xml in sorted(src.glob("*/package.xml")):
+        package = xml.parent.name
+        deps = declared(xml)
+        used: dict[str, str] = {}  # key -> first module that needs it
+        for mod in (m for m in modules.values() if m.package == package):
+            is_package = mod.path.name == "__init__.py"
+            for imp in imports_of(mod.path.read_text(), mod.name, is_package):
+                top = imp.name.split(".")[0]
+                target = resolve(imp.name, modules)
+                if (top in sys.stdlib_module_names or top in ("__future__", package)
+                        or (mod.name, target.name if target else imp.name) in allowed):
+                    continue
+                if top in PY_KEYS:
+                    key = PY_KEYS[top]
+                    if key is not None:
+                        used.setdefault(key, mod.name)
+                elif top in workspace or top in ros_packages or top in deps:
+                    used.setdefault(top, mod.name)  # (a declared ROS package not installed)
+                else:
+                    used.setdefault(f"?{top}", mod.name)
+        for k in sorted(set(used) - deps):
+            if k.startswith("?"):
+                out.append(f"{package}: {used[k]} imports {k[1:]}: neither a ROS package "
+                           "nor a library of PY_KEYS (add it there and to package.xml)")
+            else:
+                out.append(f"{package}: {used[k]} imports {k}, not declared in package.xml")
+        # msbs_bringup starts every package's executables by name (processes.py, the
+        # launch file): a dependency no import shows, so only the others are held to it.
+        if package != "msbs_bringup":
+            out += [f"{package}: package.xml declares {k}, which no module of it imports"
+                    for k in sorted((deps & workspace) - set(used))]
+    return out
+
+
+def _ros_packages() -> frozenset[str]:
+    """Every ROS package of the environment (the ament index), the workspace's too."""
+    from ament_index_python.packages import get_packages_with_prefixes
+
+    return frozenset(get_packages_with_prefixes())
+
+
+# ------------------------------------------------------------------- the real workspace
+
+def test_the_workspace_has_every_layer() -> None:
+    layers = {m.layer for m in find_modules(SRC).values()}
+    assert layers == {CORE, GRAPH, PURE, NODE, BRINGUP}, layers
+    assert {"rclpy", "msbs_interfaces", "std_msgs"} <= _ros_packages()
+
+
+def test_every_module_keeps_the_layer_rule() -> None:
+    broken = check_tree(SRC, _ros_packages(), EXCEPTIONS)
+    assert not broken, "layer rule broken (docs/architecture.md):\n" + "\n".join(broken)
+
+
+def test_every_exception_is_still_needed() -> None:
+    # An exception whose import went away is taken out, so the rule can only get tighter.
+    for key in EXCEPTIONS:
+        rest = {k: v for k, v in EXCEPTIONS.items() if k != key}
+        broken = check_tree(SRC, _ros_packages(), rest)
+        assert broken and all(f" {key[0]} (" in b for b in broken), (key, broken)
+
+
+def test_every_package_xml_declares_what_its_package_imports() -> None:
+    wrong = check_package_xml(SRC, _ros_packages(), EXCEPTIONS)
+    assert not wrong, "package.xml and imports disagree:\n" + "\n".join(wrong)
+
+
+# --------------------------------------------------------- the checker on broken trees
+
+ROS = frozenset({"rclpy", "std_msgs", "msbs_interfaces"})
+
+
+def _tree(tmp: Path, files: dict[str, str], depends: dict[str, list[str]] | None = None
+          ) -> Path:
+    """A src/ tree of `files` ('pkg/module.py' -> source) with a package.xml each."""
+    depends = depends or {}
+    for rel, text in files.items():
+        package = rel.split("/")[0]
+        path = tmp / package / package / rel.split("/", 1)[1]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+        (tmp / package / package / "__init__.py").touch()
+        deps = "".join(f"<depend>{d}</depend>" for d in depends.get(package, []))
+        (tmp / package / "package.xml").write_text(
+            f"<package format='3'><name>{package}</name>{deps}</package>")
+    return tmp
+
+
+GOOD = {
+    "msbs_core/force.py": "import numpy\nfrom scipy import signal\n",
+    "msbs_graph/qos.py": "from rclpy.qos import QoSProfile\nfrom msbs_core import force\n",
+    "msbs_plant/plant.py": "from msbs_core.force import ForceLaw\nfrom . import sensors\n",
+    "msbs_plant/sensors.py": "import math\n",
+    "msbs_plant/plant_node.py": ("from msbs_graph import qos\nfrom msbs_interfaces.msg import X\n"
+                                "from msbs_plant.plant import Plant\n"),
+    "msbs_controller/stability.py": "from msbs_plant.plant import Plant\n",
+    "msbs_bringup/cli.py": "from msbs_plant import plant_node\nimport matplotlib\n",
+}
+
+
+def test_the_checker_passes_a_tree_that_keeps_the_rule(tmp_path: Path) -> None:
+    assert check_tree(_tree(tmp_path, GOOD), ROS) == []
+
+
+@pytest.mark.parametrize(("path", "source", "why"), [
+    # A core importing rclpy, inside a function, where a glance at the top misses it.
+    ("msbs_core/timing.py", "def f():\n    import rclpy\n", "pure: no rclpy"),
+    ("msbs_core/params.py", "from msbs_graph.qos import QoSProfile\n", "never imports msbs_graph"),
+    ("msbs_core/topics.py", "import matplotlib.pyplot\n", "matplotlib is not among"),
+    ("msbs_core/lockstep.py", "from msbs_plant import plant\n", "msbs_core imports only"),
+    # A controller importing the rig stack, a ROS message, the graph layer, a node.
+    ("msbs_controller/dfcf.py", "from msbs_rig.link import Link\n", "not msbs_rig"),
+    ("msbs_controller/dfcf.py", "from msbs_interfaces.msg import X\n", "no ROS packages"),
+    ("msbs_controller/dfcf.py", "import msbs_graph\n", "never imports msbs_graph"),
+    ("msbs_controller/dfcf.py", "from msbs_plant import plant_node\n", "node module"),
+    ("msbs_controller/controller_node.py", "from msbs_rig import link\n", "not msbs_rig"),
+    ("msbs_graph/wire.py", "from msbs_plant.plant import Plant\n", "msbs_graph imports only"),
+    ("msbs_plant/plant.py", "from msbs_controller import stability\n", "not msbs_controller"),
+    ("msbs_plant/plant_node.py", "import importlib\nimportlib.import_module('msbs_bringup.cli')\n",
+     "nothing but msbs_bringup"),
+    # A relative import, resolved: a pure module importing its own package's node.
+    ("msbs_plant/sensors.py", "from .plant_node import PlantNode\n", "node module"),
+    ("msbs_rig/link.py", "from msbs_bringup import cli\n", "nothing but msbs_bringup"),
+])
+def test_the_checker_fails_on_a_wrong_import(tmp_path: Path, path: str, source: str,
+                                             why: str) -> None:
+    files = {**GOOD, "msbs_rig/link.py": "", "msbs_controller/dfcf.py": "",
+             "msbs_controller/controller_node.py": "", path: source}
+    broken = check_tree(_tree(tmp_path, files), ROS)
+    assert len(broken) == 1, broken
+    assert broken[0].startswith(f"{path.split('/')[0]}/{path}:"), broken
+    assert why in broken[0], broken
+
+
+def test_an_exception_lets_exactly_that_import_through(tmp_path: Path) -> None:
+    files = {**GOOD, "msbs_estimator/estimator_node.py": "from msbs_controller import stability\n"}
+    src = _tree(tmp_path, files)
+    assert len(check_tree(src, ROS)) == 1
+    assert check_tree(src, ROS, {("msbs_estimator.estimator_node",
+                                  "msbs_controller.stability"): "test"}) == []
+
+
+def test_the_package_xml_check_finds_a_missing_and_a_stale_depend(tmp_path: Path) -> None:
+    src = _tree(tmp_path, GOOD, {
+        "msbs_core": ["python3-numpy", "python3-scipy"],
+        "msbs_graph": ["rclpy", "msbs_core"],
+        "msbs_plant": ["msbs_core", "msbs_graph", "msbs_interfaces"],
+        "msbs_controller": ["msbs_plant"],
+        "msbs_bringup": ["msbs_plant", "python3-matplotlib"],
+    })
+    assert check_package_xml(src, ROS) == []
+    (src / "msbs_controller" / "package.xml").write_text(
+        "<package format='3'><depend>msbs_rig</depend></package>")
+    (src / "msbs_rig" / "msbs_rig").mkdir(parents=True)
+    (src / "msbs_rig" / "msbs_rig" / "__init__.py").touch()
+    (src / "msbs_rig" / "package.xml").write_text("<package format='3'/>")
+    assert check_package_xml(src, ROS) == [
+        "msbs_controller: msbs_controller.stability imports msbs_plant, not declared in "
+        "package.xml",
+        "msbs_controller: package.xml declares msbs_rig, which no module of it imports"]
