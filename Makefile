@@ -10,7 +10,7 @@ help:
 	@echo "make setup     .venv + pinned ROS 2 Jazzy wheels + colcon build (idempotent)"
 	@echo "make build     setup, then colcon build again even if nothing changed"
 	@echo "make test      setup, then pytest tests (PYTEST_ARGS='-k ...' to narrow)"
-	@echo "make lint      ruff check"
+	@echo "make lint      setup, then ruff check, ruff format --check and mypy (all three run)"
 	@echo "make demo      setup, then the demo"
 	@echo "make bench     setup, then every bench/*.py"
 	@echo "make clean     remove build/ install/ log/ (distclean: also .venv)"
@@ -25,8 +25,14 @@ build:
 test: setup
 	@$(IN_ENV) python -m pytest tests $(PYTEST_ARGS)
 
+# The three checks of CONTRIBUTING.md, each run even when one before it fails, so one
+# pass shows everything; fails if any failed. Configuration: ruff.toml, mypy.ini.
 lint: setup
-	@$(IN_ENV) ruff check .
+	@rc=0; \
+	echo "== ruff check"; $(IN_ENV) ruff check . || rc=1; \
+	echo "== ruff format --check"; $(IN_ENV) ruff format --check . || rc=1; \
+	echo "== mypy (mypy.ini)"; $(IN_ENV) mypy || rc=1; \
+	exit $$rc
 
 # The main job: the paper's scenarios on the ROS graph (lockstep, separate processes),
 # bags in bags/demo-<time>/, figures and the comparison table in reports/ (~3 min).

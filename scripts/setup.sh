@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set the workspace up from nothing, or do nothing if it already is (make setup).
-#   1. .venv with the pinned ROS 2 Jazzy wheels and tools from PyPI
+#   1. .venv with the pinned ROS 2 Jazzy wheels and tools (pytest, ruff, mypy) from PyPI
 #   2. repair the wheels' exported CMake files (scripts/repair_cmake.py)
 #   3. colcon build --merge-install --symlink-install into install/
 # Each step keeps a stamp of the hash of its inputs and is skipped while that hash
