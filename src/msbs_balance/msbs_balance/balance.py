@@ -68,7 +68,7 @@ def design(control_period: float, output_rate: float, bandwidth: float,
 
     fs = 1.0 / control_period
     ratio = fs / output_rate
-    factor = int(round(ratio))
+    factor = round(ratio)
     if factor < 1 or abs(ratio - factor) > 1e-6 * ratio:
         raise ParamError(f"output_rate={output_rate:g} Hz must divide the control rate "
                          f"{fs:g} Hz by a whole number (e.g. {fs / max(factor, 1):g} Hz)")
@@ -128,7 +128,7 @@ class Balance:
         self.dropped = 0  # repeated or out-of-order sample indices
         self.gap_samples = 0  # missing samples (bridged or not)
         self.long_gaps = 0  # gaps too long to bridge
-        self.max_bridge = int(round(float(p["max_bridge"]) / dt))  # type: ignore[arg-type]
+        self.max_bridge = round(float(p["max_bridge"]) / dt)  # type: ignore[arg-type]
         self.bad_samples = 0  # invalid or out-of-gap estimates
         self.saturated_samples = 0
         self.outputs = 0
@@ -136,7 +136,7 @@ class Balance:
         self.in_gap = False  # of the newest sample
         self.valid = False
         self.calibration_ok = True  # the newest reading's span stayed in the calibrated range
-        self.recent: deque[float] = deque(maxlen=max(int(round(float(p["output_rate"]))), 2))  # type: ignore[arg-type]
+        self.recent: deque[float] = deque(maxlen=max(round(float(p["output_rate"])), 2))  # type: ignore[arg-type]
 
     @property
     def delay_s(self) -> float:

@@ -52,6 +52,8 @@ def _every_message(lockstep: bool) -> QoSProfile:
 
 
 class BalanceNode(LoopNode):
+    """The `balance` node: the estimates in, one WrenchStamped per balance reading out, its
+    quality in /diagnostics (the module docstring has the whole contract)."""
     TABLE = ParamTable.union(GRAPH_PARAMS, BALANCE_PARAMS)
     FIXED = ("control_period",)
     # Niceness is a process's: only a balance in a process of its own (its executable's
@@ -104,6 +106,7 @@ class BalanceNode(LoopNode):
             self.out.publish(PACK_WRENCH(sec, nsec, FRAME, r.force, 0.0, 0.0, 0.0, 0.0, 0.0))
 
     def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
+        """The reason the balance core refuses the would-be values `new`, or None."""
         try:
             Balance(new)
         except ParamError as exc:
@@ -111,9 +114,13 @@ class BalanceNode(LoopNode):
         return None
 
     def apply_params(self, changed: set[str]) -> None:
+        """Rebuild the balance core from the accepted values; it re-primes on the next
+        readings."""
         self.core = Balance(self.values)  # re-primes: the next span's readings only
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
+        """The 1 Hz diagnostics: level, message and fields (method, rate, filter, readings,
+        noise, saturation, calibration) of the window since the last report."""
         c = self.core
         withheld, sat, bad = self._window
         self._window = (c.withheld, self.ctl_saturated, c.bad_samples)
@@ -143,6 +150,7 @@ class BalanceNode(LoopNode):
         return OK, "measuring" if c.outputs else "waiting for estimates", fields
 
     def close(self) -> None:
+        """Run the estimates still queued through the core, then close the node."""
         self._drain()
         super().close()
 
@@ -156,6 +164,7 @@ def _nice(target: int) -> int:
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the balance node in a process of its own (niced to `niceness`); the exit code."""
     BalanceNode.OWN_PROCESS = True
     return main_for(BalanceNode, args)
 

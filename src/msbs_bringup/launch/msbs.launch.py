@@ -34,6 +34,8 @@ _DOMAINS: list[domain.Domain] = []
 
 
 def generate_launch_description() -> LaunchDescription:
+    """The four loop nodes with the preset's (or the given) parameter file, `lockstep` and
+    `duration`, on the domain described in the module docstring."""
     preset = LaunchConfiguration("preset")
     params_file = LaunchConfiguration("params_file")
     lockstep = ParameterValue(LaunchConfiguration("lockstep"), value_type=bool)

@@ -23,6 +23,7 @@ DEFAULT_CONTROLLERS = ("pid", "dfcf", "leso", ORACLE)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `msbs analyze`."""
     p.add_argument("--preset", default="paper-sim", choices=PRESETS)
     p.add_argument("--controllers", nargs="+", default=list(DEFAULT_CONTROLLERS),
                    choices=tuple(SIM_CONTROLLERS), metavar="NAME",
@@ -70,6 +71,8 @@ def plot(results: dict[str, list[Point]], path: Path, title: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `msbs analyze`: sweep the frequencies for each controller, write the table, the
+    JSON and the figure; the exit code."""
     over: dict[str, object] = dict(parse_assignment(s) for s in args.set)
     if not (args.amplitude > 0.0):
         raise ParamError(f"--amplitude {args.amplitude!r} must be a positive force in N")

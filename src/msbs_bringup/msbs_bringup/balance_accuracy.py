@@ -86,7 +86,7 @@ def load_accuracy(values: Mapping[str, object], res: SimResult,
     t0 = float(values["disturbance_start"])  # type: ignore[arg-type]
     tk = t_ref[keep]
     if kind in ("step", "square"):
-        hold = int(round(0.5 / dt))
+        hold = round(0.5 / dt)
         steady = np.array([np.ptp(f_d[max(i - hold, 0):i + 1]) == 0.0 for i in idx[keep]])
         static = abs(float(np.mean(e_raw[steady & (tk >= t0)]))) if np.any(steady) else math.nan
     else:
@@ -98,7 +98,7 @@ def load_accuracy(values: Mapping[str, object], res: SimResult,
     return {"rms_raw_pct": _rms(e_raw) * pct, "peak_raw_pct": float(np.max(np.abs(e_raw))) * pct,
             "rms_band_pct": _rms(e_band) * pct,
             "peak_band_pct": float(np.max(np.abs(e_band))) * pct,
-            "static_pct": static * pct, "readings": int(len(force)),
+            "static_pct": static * pct, "readings": len(force),
             "delay_ms": bal.delay_s * 1e3}
 
 

@@ -19,6 +19,7 @@ HELP = "the balance's accuracy against the true load, per estimator and load (of
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `msbs balance`."""
     p.add_argument("--preset", default="paper-sim", choices=PRESETS)
     p.add_argument("--estimator", action="append", choices=("td", "leso"),
                    help="estimator (repeatable; default both)")
@@ -32,6 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `msbs balance`: the balance's stated accuracy per estimator and load, as a table
+    or JSON; the exit code."""
     from msbs_balance.params import BALANCE_PARAMS
 
     from msbs_bringup.simulator import ALL_PARAMS

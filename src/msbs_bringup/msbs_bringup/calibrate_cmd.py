@@ -39,6 +39,7 @@ RAMP_S = 0.3  # a load is put on gently, as a weight is: a step of 2 N throws th
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `msbs calibrate`."""
     p.add_argument("--preset", default="paper-sim", choices=PRESETS)
     p.add_argument("--out", default="calibration.yaml", help="calibration file to write")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
@@ -72,7 +73,7 @@ def simulated_points(values: Mapping[str, object], plant_values: Mapping[str, ob
                      average: float = 0.5) -> list[tuple[float, float, float]]:
     """(mean measured x, mean measured I, applied load) per static load and position."""
     dt = float(values["control_period"])  # type: ignore[arg-type]
-    n_avg = int(round(average / dt))
+    n_avg = round(average / dt)
     i_lim = 0.98 * float(plant_values["i_max"])  # type: ignore[arg-type]
     m = float(plant_values["mass"])  # type: ignore[arg-type]
     points = []
@@ -175,6 +176,8 @@ def format_calibration(cal: Calibration, model: Mapping[str, object], x_table: f
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `msbs calibrate`: fit g(x) to a simulated or recorded static test and write the
+    calibration file; the exit code (2 when --out exists without --overwrite)."""
     out = Path(args.out)
     if out.exists() and not args.overwrite:
         print(f"msbs calibrate: --out {out} exists; give --overwrite to replace it",

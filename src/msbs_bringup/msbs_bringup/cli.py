@@ -38,6 +38,8 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The `msbs` command: parse `argv` and run the chosen sub-command; its exit code (2
+    with a one-line message for a refused parameter, 130 on Ctrl-C)."""
     parser = argparse.ArgumentParser(prog="msbs", description=__doc__,
                                      formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True,

@@ -85,6 +85,7 @@ class Domain:
                 "discovery_range": self.discovery_range}
 
     def release(self) -> None:
+        """Drop the claim on the domain (close the lock file); safe to call twice."""
         if self._fd is not None:
             os.close(self._fd)  # closing the last descriptor drops the flock
             self._fd = None

@@ -44,9 +44,12 @@ class Point:
 
     @property
     def diff_db(self) -> float:
+        """The measured magnitude against the predicted one, in dB (positive: the run
+        responds more than the linear model says)."""
         return 20.0 * math.log10(self.measured / self.predicted)
 
     def as_dict(self) -> dict[str, float]:
+        """The point's fields and diff_db, for JSON."""
         return {**asdict(self), "diff_db": self.diff_db}
 
 
@@ -96,8 +99,8 @@ def measure(preset: str, controller: str, freqs_hz: Sequence[float], amplitude: 
         values = sweep_settings(preset, controller, f, amplitude, overrides)
         settle = settle_time(values)
         periods = max(MIN_PERIODS, math.ceil(MIN_MEASURE_S * f))
-        n_meas = int(round(periods / f / dt))
-        n_settle = int(math.ceil(settle / dt))
+        n_meas = round(periods / f / dt)
+        n_settle = math.ceil(settle / dt)
         res = simulate(values, (n_settle + n_meas) * dt)
         if not res.held_in_gap or len(res.x) < n_settle + n_meas:
             raise ValueError(f"{controller} at {f:g} Hz, {amplitude:g} N: the run did not "
@@ -120,5 +123,5 @@ def log_frequencies(lo_hz: float, hi_hz: float, per_decade: int) -> list[float]:
     if not (0.0 < lo_hz < hi_hz and per_decade >= 1):
         raise ValueError(f"need 0 < lo < hi and per_decade >= 1, got {lo_hz}, {hi_hz}, "
                          f"{per_decade}")
-    n = max(2, int(round(math.log10(hi_hz / lo_hz) * per_decade)) + 1)
+    n = max(2, round(math.log10(hi_hz / lo_hz) * per_decade) + 1)
     return [float(v) for v in np.geomspace(lo_hz, hi_hz, n)]

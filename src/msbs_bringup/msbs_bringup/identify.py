@@ -36,10 +36,12 @@ Z95 = 1.959964
 
 @dataclass
 class Estimate:
+    """An identified value and the half-width of its 95 % confidence interval."""
     value: float
     ci95: float  # half-width
 
     def text(self, unit: str, scale: float = 1.0) -> str:
+        """`value +- ci unit`, both multiplied by `scale` (a unit change)."""
         return f"{self.value * scale:.5g} +- {self.ci95 * scale:.2g} {unit}"
 
 
@@ -106,7 +108,7 @@ def fit_rod(y: np.ndarray, i_meas: np.ndarray, f_known: np.ndarray, dt: float,
         f = sosfiltfilt(sos, a)
         return 0.5 * (f[:-2] + f[1:-1])
 
-    cut = int(round(0.2 / dt))  # the filters' edge transients
+    cut = round(0.2 / dt)  # the filters' edge transients
     sl = slice(cut, len(acc) - cut)
     a = np.column_stack((mid(gi)[sl], -mid(f_known)[sl], np.ones(len(acc))[sl]))
     b = acc[sl]

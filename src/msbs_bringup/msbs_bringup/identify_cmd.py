@@ -1,8 +1,8 @@
-"""`msbs identify BAG`: coil L and R, force coefficient and moving mass from an excitation.
+r"""`msbs identify BAG`: coil L and R, force coefficient and moving mass from an excitation.
 
 Record a run with the controller's excitation on and a known load, e.g.
 
-    msbs run --lockstep --scenario square --controller pid --duration 10 \\
+    msbs run --lockstep --scenario square --controller pid --duration 10 \
         --set excitation=prbs --bag bags/ident
     msbs identify bags/ident
 
@@ -29,6 +29,7 @@ HELP = "identify L, R, force coefficient and mass from a recorded excitation; pr
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `msbs identify`."""
     p.add_argument("bag", nargs="?", help="bag of a run with excitation on")
     p.add_argument("--simulate", action="store_true",
                    help="no bag: simulate the run (square load, PID, PRBS) and identify it")
@@ -69,6 +70,8 @@ def bag_data(path: str, u_max: float) -> dict[str, np.ndarray]:
 
 
 def sim_data(values: Mapping[str, object], duration: float) -> dict[str, np.ndarray]:
+    """The series an identification reads (voltage clipped to u_max, measured current,
+    position, true load) from a simulated run; ParamError if the run was unstable."""
     res = simulate(values, duration)
     if not res.stable:
         raise ParamError("the simulated identification run was not stable")
@@ -79,6 +82,8 @@ def sim_data(values: Mapping[str, object], duration: float) -> dict[str, np.ndar
 
 def identify(data: Mapping[str, np.ndarray], values: Mapping[str, object],
              accel_cutoff: float = 40.0) -> dict[str, Estimate]:
+    """The coil's R and L and the rod's kappa, g and m fitted to `data` (voltage, current,
+    position, known load) at the control period of `values`."""
     dt = float(values["control_period"])  # type: ignore[arg-type]
     coil = fit_coil(data["u"], data["i"], dt, float(values["resistance"]),  # type: ignore[arg-type]
                     float(values["inductance"]))  # type: ignore[arg-type]
@@ -87,6 +92,8 @@ def identify(data: Mapping[str, np.ndarray], values: Mapping[str, object],
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `msbs identify`: fit the model to a bag or a simulated run and compare it with
+    the preset; the exit code."""
     if bool(args.bag) == bool(args.simulate):
         raise ParamError("give a BAG or --simulate (one of them)")
     model = settings(args.preset, "none", "pid")

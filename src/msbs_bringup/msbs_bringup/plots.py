@@ -18,10 +18,10 @@ import matplotlib
 import numpy as np
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from msbs_bringup.metrics import SETTLE_S  # noqa: E402
-from msbs_bringup.report import Run  # noqa: E402
+from msbs_bringup.metrics import SETTLE_S
+from msbs_bringup.report import Run
 
 ZOOM_RATIO = 5.0  # swings further apart than this get a zoomed panel of the small ones
 DISPLAY_S = 0.005  # estimates are drawn as means over this window
@@ -126,7 +126,7 @@ def _display(t: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Means over DISPLAY_S windows, one point per window."""
     if len(t) < 2:
         return t, f
-    n = max(1, int(round(DISPLAY_S / float(t[1] - t[0]))))
+    n = max(1, round(DISPLAY_S / float(t[1] - t[0])))
     m = len(t) // n * n
     return t[:m].reshape(-1, n).mean(axis=1), f[:m].reshape(-1, n).mean(axis=1)
 

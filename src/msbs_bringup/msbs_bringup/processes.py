@@ -52,6 +52,7 @@ class NodeProcess:
         self.proc: subprocess.Popen[bytes] | None = None
 
     def start(self) -> None:
+        """Start the executable; RunError naming it if it cannot be started."""
         try:
             self.proc = subprocess.Popen(self.argv, stdout=self.output, stderr=self.output,
                                          stdin=subprocess.DEVNULL, start_new_session=True,
@@ -60,14 +61,17 @@ class NodeProcess:
             raise RunError(f"cannot start {self.name} ({self.argv[0]}): {exc}") from None
 
     def poll(self) -> int | None:
+        """Its exit code, or None while it runs (or before it was started)."""
         return None if self.proc is None else self.proc.poll()
 
     def signal(self, sig: int) -> None:
+        """Send `sig` if it is still running."""
         if self.proc is not None and self.proc.poll() is None:
             self.proc.send_signal(sig)
 
     @property
     def returncode(self) -> int | None:
+        """Its exit code once it has ended, else None."""
         return None if self.proc is None else self.proc.returncode
 
 

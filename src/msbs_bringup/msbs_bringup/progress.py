@@ -24,6 +24,8 @@ class Progress:
         self.used = False
 
     def update(self, step: int) -> None:
+        """Show that `step` is done, if the last line is older than `every` seconds
+        (terminals only)."""
         now = time.monotonic()
         if not self.enabled or step < 0 or now - self.shown < self.every:
             return
@@ -35,6 +37,7 @@ class Progress:
         self.stream.flush()
 
     def done(self) -> None:
+        """End the progress line, if one was written."""
         if self.used:
             self.stream.write("\n")
             self.stream.flush()

@@ -33,6 +33,7 @@ HELP = "replay a bag's sensor samples into an estimator and controller, offline"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `msbs replay`."""
     p.add_argument("bag", help="bag directory (msbs run --bag, or the recorder node)")
     p.add_argument("--preset", choices=PRESETS, help="default: the one whose target the bag has")
     p.add_argument("--controller", choices=tuple(CONTROLLER_MODES),
@@ -49,6 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def plot(rec: Recorded, out: Replayed, path: Path, title: str) -> Path:
+    """The figure of a replay against its recording (coil voltage, disturbance, their
+    difference) saved at `path`; the path."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -82,6 +85,8 @@ def _series(a: np.ndarray) -> list[float | None]:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `msbs replay`: the recorded samples through the estimator and controller cores
+    (and, with --through-nodes, the nodes), compared with what was recorded; the exit code."""
     over: dict[str, object] = dict(parse_assignment(s) for s in args.set)
     try:
         rec = load(args.bag)
@@ -109,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
                  "against_offline_replay": agreement(through, out)}
     summary = {"bag": str(rec.path), "preset": values["preset"],
                "controller": values["controller"], "estimator": values["estimator"],
-               "overrides": over, "inferred": notes, "steps": int(len(rec.k)),
+               "overrides": over, "inferred": notes, "steps": len(rec.k),
                "first_step": int(rec.k[0]), "last_step": int(rec.k[-1]),
                "steps_with_held_current": rec.current_held,
                "recorded_estimator": rec.estimator, "recorded_compensation": rec.mode,

@@ -55,7 +55,7 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
 
     lockstep = pace == "lockstep"
     procs = [NodeProcess(name, argv, None if logs is None else
-                         open(logs / f"{name}.log", "w"))  # noqa: SIM115 - closed with the process
+                         open(logs / f"{name}.log", "w"))
              for name, argv in _node_argv(values, lockstep)]
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -81,7 +81,7 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
         # Sample index j, not the recorded step: a bag that starts late or has a gap (a
         # recorder that subscribed late) would stall the lockstep controller, which waits
         # for the estimate of the step before; the offline replay runs them in a row too.
-        sec, nsec = divmod(int(round(ks[j] * dt * 1e9)), 1_000_000_000)
+        sec, nsec = divmod(round(ks[j] * dt * 1e9), 1_000_000_000)
         cur_pub.publish(pack_cur(sec, nsec, "", j, cs[j], c_oks[j]))  # current first, as
         pos_pub.publish(pack_pos(sec, nsec, "", j, ys[j], y_oks[j]))  # the plant sends it
 

@@ -40,6 +40,7 @@ class IncompleteBagError(bag.BagReadError):
 
 @dataclass
 class Run:
+    """One run's series as read from its bag, and the metrics computed from them."""
     name: str
     t: np.ndarray
     x: np.ndarray
@@ -84,7 +85,7 @@ def balance_metrics(truth: np.ndarray, force: np.ndarray) -> dict[str, object]:
     if len(force) == 0:
         return {"balance_readings": 0}
     e = force - truth
-    return {"balance_readings": int(len(force)),
+    return {"balance_readings": len(force),
             "balance_rms_err_N": float(np.sqrt(np.mean(e * e))),
             "balance_peak_err_N": float(np.max(np.abs(e))),
             "balance_mean_err_N": float(np.mean(e))}
@@ -248,6 +249,8 @@ def _fill(a: np.ndarray) -> np.ndarray:
 
 
 def write_metrics(runs: list[Run], out: Path) -> dict[str, dict[str, object]]:
+    """Write every run's metrics (and, for an incomplete bag, its missing steps) to
+    out/metrics.json; the table written."""
     table = {r.name: r.metrics() for r in runs}
     for r in runs:
         if r.gaps:  # read with allow_incomplete: the figures cover part of the run only

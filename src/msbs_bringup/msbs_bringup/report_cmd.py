@@ -17,6 +17,7 @@ HELP = "metrics table (JSON) and PNG plots from bags"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `msbs report`."""
     p.add_argument("bags", nargs="+", help="bag directories (bags/NAME)")
     p.add_argument("--out", default="reports", help="output directory (default: reports)")
     p.add_argument("--duration", type=float, metavar="S",
@@ -28,6 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `msbs report`: the comparison table, metrics.json and figures of the given bags;
+    the exit code (1 for an incomplete bag, 2 for a bad option or a bag that cannot be
+    read)."""
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         print(f"msbs report: --out {out} exists and is not a directory", file=sys.stderr)

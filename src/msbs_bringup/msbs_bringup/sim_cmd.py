@@ -35,6 +35,7 @@ SERIES = ("t", "x", "y", "current", "voltage", "f_d", "f_hat")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `msbs sim`."""
     p.add_argument("--preset", default="paper-sim", choices=PRESETS,
                    help="parameter set: paper-sim (the paper's simulation) or rig")
     p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS),
@@ -59,6 +60,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def overrides(args: argparse.Namespace) -> dict[str, object]:
+    """The `--set NAME=VALUE` parameters, with `--seed` as the sensor and disturbance seeds
+    unless they are set."""
     out: dict[str, object] = dict(parse_assignment(s) for s in args.set)
     if args.seed is not None:
         out.setdefault("sensor_seed", args.seed)
@@ -68,6 +71,8 @@ def overrides(args: argparse.Namespace) -> dict[str, object]:
 
 def run_one(args: argparse.Namespace, extra: dict[str, object],
             controller: str | None = None) -> SimResult:
+    """Simulate one run of the command's preset and scenario with `controller` (default: the
+    command's) and the `extra` parameters."""
     values = settings(args.preset, args.scenario, controller or args.controller,
                       {**overrides(args), **extra})
     return simulate(values, args.duration)
@@ -94,6 +99,8 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `msbs sim`: one run, or a --sweep of one parameter, printed (or as JSON) with the
+    oracle's ratios, optionally saved as CSV and plotted; the exit code."""
     if len(args.sweep) > 1:
         raise ParamError(f"one --sweep per command, got {len(args.sweep)}: "
                          f"{' and '.join(args.sweep)}; run them one after the other")

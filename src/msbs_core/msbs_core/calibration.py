@@ -54,6 +54,7 @@ class Calibration:
     preset: str = ""
 
     def ratio(self, x: float) -> float:
+        """The correction r(x) = c0 + c1 (x - x_ref) + c2 (x - x_ref)^2 of the model's g(x)."""
         d = x - self.x_ref
         c = self.correction
         return c[0] + c[1] * d + c[2] * d * d
@@ -69,6 +70,8 @@ class CalibratedLaw(ForceLaw):
         self.cal = cal
 
     def gain(self, x: float) -> float:
+        """g(x) = r(x) g_model(x) [N/A^2]: the model's gain times the calibration's
+        correction."""
         return super().gain(x) * self.cal.ratio(x)
 
 
@@ -104,7 +107,7 @@ def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, obj
     # The current term needs two load levels besides zero; with fewer it is not fitted.
     levels = np.unique(np.round(i[np.abs(i) >= 0.5] / 0.5))  # currents to 0.5 A
     current_fitted = len(levels) >= 2
-    a = np.column_stack(cols + [i * i] if current_fitted else cols)
+    a = np.column_stack([*cols, i * i] if current_fitted else cols)
     coef, *_ = np.linalg.lstsq(a, f, rcond=None)
     resid = f - a @ coef
     dof = max(len(f) - a.shape[1], 1)
@@ -126,6 +129,7 @@ def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, obj
 
 
 def save(cal: Calibration, path: str | Path) -> Path:
+    """Write `cal` as a calibration YAML file at `path` (the format `load` reads); the path."""
     import yaml
 
     path = Path(path)

@@ -130,6 +130,7 @@ class Sequencer:
         self.outputs.pop(step - self.keep, None)
 
     def output(self, step: int) -> Any:
+        """The output stored for `step` (KeyError once it is older than `keep` steps)."""
         return self.outputs[step]
 
     # ---------------------------------------------------------------- internals
@@ -200,6 +201,7 @@ class Stepper:
         return index == self.k
 
     def advance(self) -> int:
+        """Move the plant to the next step; that step's index."""
         self.k += 1
         return self.k
 

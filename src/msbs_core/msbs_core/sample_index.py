@@ -37,7 +37,7 @@ def jump_bound(control_period: float) -> int:
 class IndexGate:
     """Classifies sample indices (see the module docstring); `last` is the last accepted."""
 
-    __slots__ = ("max_jump", "last", "pending", "counts")
+    __slots__ = ("counts", "last", "max_jump", "pending")
 
     def __init__(self, max_jump: int) -> None:
         self.max_jump = max_jump

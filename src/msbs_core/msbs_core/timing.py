@@ -15,8 +15,17 @@ class LoopStats:
     1.5 periods after the previous one; lockstep has no deadlines) and, in real time, the
     jitter of the cycle interval (|interval - period|)."""
 
-    __slots__ = ("period_ns", "late_ns", "cycles", "misses", "last_ns", "first_ns",
-                 "window_cycles", "window_start", "jitter")
+    __slots__ = (
+        "cycles",
+        "first_ns",
+        "jitter",
+        "last_ns",
+        "late_ns",
+        "misses",
+        "period_ns",
+        "window_cycles",
+        "window_start",
+    )
 
     def __init__(self, period_s: float, deadlines: bool = True) -> None:
         self.period_ns = int(period_s * 1e9)
@@ -30,6 +39,8 @@ class LoopStats:
         self.jitter = Latency() if deadlines else None
 
     def cycle(self) -> None:
+        """Count one cycle now: its interval against the period (a deadline miss, the
+        jitter)."""
         now = time.monotonic_ns()
         if self.last_ns:
             interval = now - self.last_ns
@@ -57,6 +68,8 @@ class LoopStats:
         return (self.cycles - 1) / span if span > 0.0 else 0.0
 
     def fields(self) -> dict[str, object]:
+        """The diagnostics fields: rates, cycles, deadline misses and, in real time, the
+        jitter's p99 and max."""
         out: dict[str, object] = {"rate_hz": self.rate(), "mean_rate_hz": self.mean_rate(),
                                   "cycles": self.cycles, "deadline_misses": self.misses}
         if self.jitter is not None:
@@ -77,7 +90,7 @@ class Latency:
     COARSE = 95  # then bins of COARSE_NS: up to 100 ms
     BINS = FINE + COARSE
 
-    __slots__ = ("counts", "n", "max_ns")
+    __slots__ = ("counts", "max_ns", "n")
 
     def __init__(self) -> None:
         self.counts = [0] * (self.BINS + 1)
@@ -85,6 +98,7 @@ class Latency:
         self.max_ns = 0
 
     def add(self, ns: int) -> None:
+        """Count one latency of `ns` nanoseconds (a negative one as 0)."""
         if ns < 0:
             ns = 0  # clocks of two processes a few us apart
         i = ns // self.FINE_NS
@@ -114,9 +128,12 @@ class Latency:
                 for q in qs]
 
     def percentile_us(self, q: float) -> float:
+        """The q-th percentile in us (see percentiles_us)."""
         return self.percentiles_us(q)[0]
 
     def fields(self, name: str) -> dict[str, object]:
+        """`<name>_p50_us`, `<name>_p99_us`, `<name>_max_us` and `<name>_samples` for the
+        diagnostics."""
         p50, p99 = self.percentiles_us(50.0, 99.0)
         return {f"{name}_p50_us": p50, f"{name}_p99_us": p99,
                 f"{name}_max_us": self.max_ns / 1e3 if self.n else math.nan,
@@ -133,7 +150,7 @@ class Ticker:
     next tick. The loop here waits for events with the time left to the deadline as the
     timeout, so the tick comes out of that one wait."""
 
-    __slots__ = ("period_ns", "next_ns", "callback", "active")
+    __slots__ = ("active", "callback", "next_ns", "period_ns")
 
     def __init__(self, period_s: float, callback: Callable[[], None]) -> None:
         self.period_ns = round(period_s * 1e9)
@@ -142,6 +159,7 @@ class Ticker:
         self.active = True
 
     def cancel(self) -> None:
+        """Stop the ticker: spin_nodes runs it no more."""
         self.active = False
 
     def run_due(self, now: int) -> int:

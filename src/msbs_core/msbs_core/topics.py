@@ -18,10 +18,23 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 
-__all__ = ["CLOCK", "COMMAND", "CURRENT", "DIAGNOSTICS", "ESTIMATE", "LOOP_LINKS",
-           "LOOP_PARAMETERS", "LOOP_TOPICS", "BRIDGE_LINKS", "POSITION", "READINESS",
-           "STATE", "missing_links",
-           "parse_report", "recorder_lag"]
+__all__ = [
+    "BRIDGE_LINKS",
+    "CLOCK",
+    "COMMAND",
+    "CURRENT",
+    "DIAGNOSTICS",
+    "ESTIMATE",
+    "LOOP_LINKS",
+    "LOOP_PARAMETERS",
+    "LOOP_TOPICS",
+    "POSITION",
+    "READINESS",
+    "STATE",
+    "missing_links",
+    "parse_report",
+    "recorder_lag",
+]
 
 # Topics (absolute: a namespace or remap on one node must not silently split the loop).
 STATE = "/msbs/plant/state"

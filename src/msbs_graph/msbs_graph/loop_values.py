@@ -49,6 +49,8 @@ class LoopValues:
                                                 self._on_msg, qos)
 
     def publish(self, values: Mapping[str, Value]) -> None:
+        """Publish this role's current `values` (latched: a node that starts later gets them
+        too)."""
         msg = ParameterEvent(node=self.role)
         msg.stamp.sec, msg.stamp.nanosec = divmod(self.started_ns, 1_000_000_000)
         msg.new_parameters = [Parameter(n, value=v).to_parameter_msg()

@@ -24,6 +24,8 @@ ANNOUNCE_PERIOD_S = 0.05
 
 
 def readiness_qos(depth: int = 1) -> QoSProfile:
+    """RELIABLE, TRANSIENT_LOCAL, the last `depth` reports: a late joiner gets each node's
+    latest."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -43,6 +45,7 @@ class Readiness:
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def announce(self) -> None:
+        """Publish the counts if they changed since the last report."""
         counts = self.counts()
         if counts != self.last:
             self.last = counts
