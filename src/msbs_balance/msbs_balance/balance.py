@@ -47,7 +47,8 @@ class AntiAlias:
         from scipy.signal import freqz
 
         _, h = freqz(self.taps, worN=np.atleast_1d(np.asarray(f_hz, dtype=float)), fs=self.fs)
-        return 20.0 * np.log10(np.maximum(np.abs(h), 1e-300))
+        db: np.ndarray = 20.0 * np.log10(np.maximum(np.abs(h), 1e-300))  # h: scipy, untyped
+        return db
 
     def minus_3db_hz(self) -> float:
         """The -3 dB frequency of the FIR alone (computed once: a 20001-point freqz

@@ -24,6 +24,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from msbs_balance import balance
 from msbs_balance.params import BALANCE_PARAMS
+from msbs_core.params import Value
 from msbs_estimator.estimators import make_estimator
 
 from msbs_bringup.simulator import SimResult, settings, simulate
@@ -36,7 +37,7 @@ SINE_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 60.0, 80.0, 100.0, 120.0, 150.0, 200
 
 
 def balance_values(values: Mapping[str, object], overrides: Mapping[str, object] | None = None
-                   ) -> dict[str, object]:
+                   ) -> dict[str, Value]:
     """The balance's parameters for a loop's `values` (its model, period, calibration)."""
     shared = {n: values[n] for n in BALANCE_PARAMS.names() if n in values}
     return BALANCE_PARAMS.resolve(str(values["preset"]), {**shared, **(overrides or {})})

@@ -22,7 +22,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +68,11 @@ def _floats(text: str, what: str) -> list[float]:
     return vals
 
 
+def _ramp(load: float) -> Callable[[float], float]:
+    """The load profile of one static point: `load` N, ramped in over RAMP_S from 0.1 s."""
+    return lambda t: load * min(max((t - 0.1) / RAMP_S, 0.0), 1.0)
+
+
 def simulated_points(values: Mapping[str, object], plant_values: Mapping[str, object],
                      positions: Sequence[float], loads: Sequence[float], settle: float = 1.5,
                      average: float = 0.5) -> list[tuple[float, float, float]]:
@@ -82,7 +87,7 @@ def simulated_points(values: Mapping[str, object], plant_values: Mapping[str, ob
             v = dict(values, target=x, x0=x)
             pv = dict(plant_values, target=x, x0=x)
             res = simulate(v, 0.1 + settle + average, plant_values=pv,
-                           profile=lambda t, f=f: f * min(max((t - 0.1) / RAMP_S, 0.0), 1.0))
+                           profile=_ramp(f))
             if not res.stable or len(res.t) < n_avg:
                 raise ParamError(f"calibration load {f:g} N at x = {x:g} m: the loop did not "
                                  "hold it (lower the load or move the position)")

@@ -17,9 +17,9 @@ one was seen).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 SETTLE_S = 1.0  # metrics start here: the paper's start-up transient (Fig. 4) is over
 CHATTER_HZ = 50.0  # voltage above this counts as chatter
@@ -29,9 +29,9 @@ EFFORT_KEYS = ("voltage_rms_V", "voltage_peak_V", "saturated_fraction",
 KEYS = DEVIATION_KEYS + EFFORT_KEYS
 
 
-def compute(t: Sequence[float], x: Sequence[float], r: Sequence[float] | float,
-            f_d: Sequence[float], f_hat: Sequence[float] | None, *,
-            voltage: Sequence[float] | None = None, u_max: float | None = None,
+def compute(t: ArrayLike, x: ArrayLike, r: ArrayLike,
+            f_d: ArrayLike, f_hat: ArrayLike | None, *,
+            voltage: ArrayLike | None = None, u_max: float | None = None,
             dt: float | None = None, t_from: float = SETTLE_S) -> dict[str, object]:
     """Deviation and (with `voltage`, `u_max`, `dt`) effort metrics of one run, keyed as
     KEYS; None where a metric has no data.
@@ -79,7 +79,7 @@ def effort(u: np.ndarray, u_max: float, dt: float) -> dict[str, float | None]:
             "voltage_rms_above_50Hz_V": float(math.sqrt(float(np.mean(high * high))))}
 
 
-def applied_voltage(steps: Sequence[int], state_voltage: Sequence[float],
+def applied_voltage(steps: ArrayLike, state_voltage: ArrayLike,
                     last: float = math.nan) -> np.ndarray:
     """The voltage applied over each step's period, from the plant's states: state k
     carries the voltage held over period k-1 (PlantState.voltage), so period k's is in

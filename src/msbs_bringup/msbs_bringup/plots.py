@@ -41,7 +41,7 @@ def figure(runs: Sequence[Run], title: str,
     """The figure of `case` and its panels by name (dev, zoom, dist, volt, trade)."""
     runs = list(runs)
     stats = {r.name: r.metrics() for r in runs}
-    swings = {n: float(m["swing_mm"] or 0.0) for n, m in stats.items()}
+    swings = {n: _num(m["swing_mm"]) for n, m in stats.items()}
     small = min(swings.values()) if swings else 0.0
     zoomed = [r for r in runs if swings[r.name] <= 3.0 * max(small, 1e-9)]
     zoom = len(runs) > 1 and small > 0 and max(swings.values()) > ZOOM_RATIO * small
@@ -57,7 +57,7 @@ def figure(runs: Sequence[Run], title: str,
     def label(r: Run) -> str:
         m = stats[r.name]
         return (f"{r.name}: swing {swings[r.name]:.2f} mm, "
-                f"{float(m['voltage_rms_V'] or 0.0):.1f} V rms")
+                f"{_num(m['voltage_rms_V']):.1f} V rms")
 
     for r in runs:
         ax["dev"].plot(r.t, (r.x - r.target) * 1e3, lw=0.9, color=colors[r.name], label=label(r))
@@ -87,12 +87,12 @@ def figure(runs: Sequence[Run], title: str,
     if not estimated:
         a.set_title("no run here uses a disturbance estimate", fontsize=9)
     a = ax["volt"]
-    for r in sorted(runs, key=lambda r: -float(stats[r.name]["voltage_rms_V"] or 0.0)):
+    for r in sorted(runs, key=lambda r: -_num(stats[r.name]["voltage_rms_V"])):
         m = stats[r.name]
         a.plot(r.t, r.voltage, lw=0.5, color=colors[r.name],
-               label=f"{r.name}: {float(m['voltage_rms_V'] or 0):.1f} V rms, "
-                     f"{float(m['voltage_rms_above_50Hz_V'] or 0):.1f} V above 50 Hz, "
-                     f"{100 * float(m['saturated_fraction'] or 0):.1f} % saturated")
+               label=f"{r.name}: {_num(m['voltage_rms_V']):.1f} V rms, "
+                     f"{_num(m['voltage_rms_above_50Hz_V']):.1f} V above 50 Hz, "
+                     f"{100 * _num(m['saturated_fraction']):.1f} % saturated")
     a.set_ylabel("coil voltage [V]")
     a.set_xlabel("time [s]")
     for p in ("dev", "zoom", "dist"):
@@ -120,6 +120,11 @@ def figure(runs: Sequence[Run], title: str,
             a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5,
                      borderaxespad=0.0)
     return fig, ax
+
+
+def _num(v: object) -> float:
+    """A metric as a float for a label or a sort key: 0.0 where it has no value (None)."""
+    return float(v) if isinstance(v, int | float) else 0.0
 
 
 def _display(t: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

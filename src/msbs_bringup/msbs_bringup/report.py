@@ -69,7 +69,8 @@ class Run:
         out["held_in_gap"] = bool(np.all(self.in_gap) and np.all(np.isfinite(self.x)))
         steps = np.arange(len(self.t)) if self.steps is None else self.steps
         planned = bag_meta.value(self.meta, "duration")
-        last = round(float(planned) / self.dt) - 1 if planned is not None else None
+        # A number from the bag's metadata YAML (bag_meta.value is typed object).
+        last = round(float(planned) / self.dt) - 1 if planned is not None else None  # type: ignore[arg-type]
         out["complete"] = bool(len(steps) and steps[0] == 0
                                and len(steps) == int(steps[-1]) + 1
                                and (last is None or int(steps[-1]) >= last))
@@ -267,7 +268,7 @@ TABLE_COLUMNS = ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N",
 def format_table(table: dict[str, dict[str, object]]) -> str:
     """One row per run, one column per TABLE_COLUMNS metric (and the balance's error
     when a run has balance readings); a run with steps missing is flagged."""
-    cols = TABLE_COLUMNS
+    cols: tuple[str, ...] = TABLE_COLUMNS
     if any("balance_rms_err_N" in m for m in table.values()):
         cols += ("balance_rms_err_N",)
     width = max([len(n) for n in table] + [4])
@@ -288,7 +289,8 @@ def format_meta(run: Run) -> str:
         return (f"produced by: {run.name}: the bag stores no parameters (not recorded by "
                 "msbs run --bag)")
     lines = [f"produced by: {run.name}: msbs {m.get('version')}; {m.get('command')}"]
-    for node, params in (m.get("parameters") or {}).items():  # type: ignore[union-attr]
+    # The metadata YAML maps each node to its parameters (bag_meta.value is typed object).
+    for node, params in (m.get("parameters") or {}).items():  # type: ignore[attr-defined]
         lines.append(f"  {node}: " + " ".join(f"{k}={v}" for k, v in params.items()))
     return "\n".join(lines)
 
