@@ -159,7 +159,7 @@ def test_pack_misfit_raises_wire_error(name: str) -> None:
     checked = 0
     for j, kind in enumerate(_kinds(name)):
         for bad in _MISFITS.get(kind, []):
-            values = base[:j] + (bad,) + base[j + 1:]
+            values = (*base[:j], bad, *base[j + 1:])
             with pytest.raises(WireError) as exc:
                 c.pack(*values)
             assert str(exc.value).startswith(f"{c.name}: value ")
@@ -176,7 +176,7 @@ def test_pack_misfit_names_the_field() -> None:
         for j, kind in enumerate(_kinds(name)):
             for bad in _MISFITS.get(kind, []):
                 with pytest.raises(WireError) as exc:
-                    c.pack(*(base[:j] + (bad,) + base[j + 1:]))
+                    c.pack(*((*base[:j], bad, *base[j + 1:])))
                 if f"value {bad!r} for {c.fields[j]} does not fit" not in str(exc.value):
                     wrong.append(f"{c.name}.{c.fields[j]}={bad!r}: {exc.value}")
     assert not wrong, f"{len(wrong)} misnamed, e.g. {wrong[:3]}"

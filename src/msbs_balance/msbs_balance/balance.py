@@ -30,7 +30,7 @@ from functools import cached_property
 import numpy as np
 
 from msbs_core.calibration import Calibration, load
-from msbs_core.params import ParamError
+from msbs_core.params import ParamError, Value
 
 
 @dataclass(frozen=True)
@@ -98,14 +98,14 @@ class Output:
 class Balance:
     """Streaming anti-alias filter, decimator and quality counts (no rclpy)."""
 
-    def __init__(self, p: Mapping[str, object]) -> None:
-        self.dt = dt = float(p["control_period"])  # type: ignore[arg-type]
-        self.filter = design(dt, float(p["output_rate"]), float(p["bandwidth"]),  # type: ignore[arg-type]
-                             float(p["stopband_db"]))  # type: ignore[arg-type]
+    def __init__(self, p: Mapping[str, Value]) -> None:
+        self.dt = dt = float(p["control_period"])
+        self.filter = design(dt, float(p["output_rate"]), float(p["bandwidth"]),
+                             float(p["stopband_db"]))
         self.method = str(p["method"])
-        self.mass = float(p["mass"])  # type: ignore[arg-type]
-        self.full_scale = float(p["full_scale"])  # type: ignore[arg-type]
-        self.x_hi = float(p["coil_distance"]) if p["coil_mode"] != "single" else math.inf  # type: ignore[arg-type]
+        self.mass = float(p["mass"])
+        self.full_scale = float(p["full_scale"])
+        self.x_hi = float(p["coil_distance"]) if p["coil_mode"] != "single" else math.inf
         path = str(p.get("calibration_file", "") or "")
         self.calibration: Calibration | None = load(path, p) if path else None
         h = self.filter.taps
@@ -129,7 +129,7 @@ class Balance:
         self.dropped = 0  # repeated or out-of-order sample indices
         self.gap_samples = 0  # missing samples (bridged or not)
         self.long_gaps = 0  # gaps too long to bridge
-        self.max_bridge = round(float(p["max_bridge"]) / dt)  # type: ignore[arg-type]
+        self.max_bridge = round(float(p["max_bridge"]) / dt)
         self.bad_samples = 0  # invalid or out-of-gap estimates
         self.saturated_samples = 0
         self.outputs = 0
@@ -137,7 +137,7 @@ class Balance:
         self.in_gap = False  # of the newest sample
         self.valid = False
         self.calibration_ok = True  # the newest reading's span stayed in the calibrated range
-        self.recent: deque[float] = deque(maxlen=max(round(float(p["output_rate"])), 2))  # type: ignore[arg-type]
+        self.recent: deque[float] = deque(maxlen=max(round(float(p["output_rate"])), 2))
 
     @property
     def delay_s(self) -> float:
@@ -215,7 +215,7 @@ class Balance:
         return float(np.std(np.fromiter(self.recent, float)))
 
 
-def run(p: Mapping[str, object], f_hat: np.ndarray, em_force: np.ndarray,
+def run(p: Mapping[str, Value], f_hat: np.ndarray, em_force: np.ndarray,
         position: np.ndarray, valid: np.ndarray | None = None,
         saturated: np.ndarray | None = None) -> tuple[Balance, list[Output]]:
     """The balance over a whole recorded estimate stream (samples 0..n-1)."""

@@ -55,7 +55,7 @@ def estimate_stream(values: Mapping[str, object], res: SimResult
     return out[0], out[1], out[2], out[3].astype(bool)
 
 
-def readings(values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, object]
+def readings(values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, Value]
              ) -> tuple[balance.Balance, np.ndarray, np.ndarray]:
     """The balance over a simulated run: (balance, stamped times, forces) of its valid
     readings."""
@@ -68,7 +68,7 @@ def readings(values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, o
 
 
 def load_accuracy(values: Mapping[str, object], res: SimResult,
-                  bal_p: Mapping[str, object]) -> dict[str, float]:
+                  bal_p: Mapping[str, Value]) -> dict[str, float]:
     """rms, peak and static error of the readings of one run [% of full scale]."""
     bal, t_ref, force = readings(values, res, bal_p)
     f_d = np.asarray(res.f_d)
@@ -107,7 +107,7 @@ def _rms(e: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e * e)))
 
 
-def sine_gain(values: Mapping[str, object], bal_p: Mapping[str, object], f_hz: float,
+def sine_gain(values: Mapping[str, object], bal_p: Mapping[str, Value], f_hz: float,
               amplitude: float = 0.1, cycles: float = 20.0) -> float:
     """Gain [dB] from a sine load of `f_hz` to the balance reading, in the closed loop."""
     settle = 0.5
@@ -125,11 +125,11 @@ def sine_gain(values: Mapping[str, object], bal_p: Mapping[str, object], f_hz: f
     return 20.0 * math.log10(math.hypot(coef[0], coef[1]) / amplitude)
 
 
-def bandwidth(values: Mapping[str, object], bal_p: Mapping[str, object],
+def bandwidth(values: Mapping[str, object], bal_p: Mapping[str, Value],
               freqs: Sequence[float] = SINE_HZ) -> tuple[float, list[tuple[float, float]]]:
     """(-3 dB frequency [Hz], [(f, gain dB)]) of the reading against the load; the
     frequencies stop at the output's Nyquist frequency."""
-    nyq = float(bal_p["output_rate"]) / 2.0  # type: ignore[arg-type]
+    nyq = float(bal_p["output_rate"]) / 2.0
     points = []
     for f in freqs:
         if f >= nyq:

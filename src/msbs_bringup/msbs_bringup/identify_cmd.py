@@ -85,8 +85,9 @@ def identify(data: Mapping[str, np.ndarray], values: Mapping[str, object],
     """The coil's R and L and the rod's kappa, g and m fitted to `data` (voltage, current,
     position, known load) at the control period of `values`."""
     dt = float(values["control_period"])  # type: ignore[arg-type]
-    coil = fit_coil(data["u"], data["i"], dt, float(values["resistance"]),  # type: ignore[arg-type]
-                    float(values["inductance"]))  # type: ignore[arg-type]
+    r0 = float(values["resistance"])  # type: ignore[arg-type]
+    l0 = float(values["inductance"])  # type: ignore[arg-type]
+    coil = fit_coil(data["u"], data["i"], dt, r0, l0)
     rod = fit_rod(data["y"], data["i"], data["f"], dt, values, accel_cutoff)
     return {**coil, **rod}
 
@@ -109,8 +110,10 @@ def run(args: argparse.Namespace) -> int:
     ident = identify(data, model, args.accel_cutoff)
     gains = propose_gains(model, ident, model)
     g_model = ident["g"].value / ident["kappa"].value
-    ref = {"R": float(model["resistance"]), "L": float(model["inductance"]),  # type: ignore[arg-type]
-           "g": g_model, "mass": float(model["mass"])}  # type: ignore[arg-type]
+    r_model = float(model["resistance"])  # type: ignore[arg-type]
+    l_model = float(model["inductance"])  # type: ignore[arg-type]
+    m_model = float(model["mass"])  # type: ignore[arg-type]
+    ref = {"R": r_model, "L": l_model, "g": g_model, "mass": m_model}
     if args.json:
         print(json.dumps({"source": source,
                           "identified": {k: [e.value, e.ci95] for k, e in ident.items()},

@@ -17,7 +17,9 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 from msbs_controller.params import CONTROLLER_MODES
@@ -144,10 +146,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"replayed {summary['steps']} steps ({summary['first_step']}..{summary['last_step']})"
           f" through {values['controller']} (estimator {values['estimator']}) in {wall:.2f} s")
     for key in ("voltage_V", "current_reference_A", "estimate_N"):
-        c = summary[key]
-        if c["compared"]:  # type: ignore[index]
-            print(f"  {key:<20} {c['exact']}/{c['compared']} exact, "  # type: ignore[index]
-                  f"max |diff| {c['max_abs_diff']:.3g}, rms {c['rms_diff']:.3g}")  # type: ignore[index]
+        c = cast("Mapping[str, Any]", summary[key])  # compare(): one dict per series
+        if c["compared"]:
+            print(f"  {key:<20} {c['exact']}/{c['compared']} exact, "
+                  f"max |diff| {c['max_abs_diff']:.3g}, rms {c['rms_diff']:.3g}")
         else:
             print(f"  {key:<20} not in the bag")
     for name in ("recorded", "replayed"):

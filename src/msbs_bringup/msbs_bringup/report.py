@@ -9,13 +9,18 @@ clock, and a loaded machine stretches them (a 3 s run read as 3.31 s before).
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from msbs_core.params import PLANT_PARAMS
 
 from msbs_bringup import bag, bag_meta, metrics
+
+if TYPE_CHECKING:  # for the annotation only: the simulator pulls in every core
+    from msbs_bringup.simulator import SimResult
 
 STATE = "/msbs/plant/state"
 ESTIMATE = "/msbs/estimator/disturbance"
@@ -295,13 +300,13 @@ def format_meta(run: Run) -> str:
     return "\n".join(lines)
 
 
-def from_sim(res: object, name: str) -> Run:
+def from_sim(res: SimResult, name: str) -> Run:
     """A `simulator.SimResult` as a Run, for the same plots and table as a bag."""
-    s = res.settings  # type: ignore[attr-defined]
-    n = len(res.t)  # type: ignore[attr-defined]
-    return Run(name, np.asarray(res.t), np.asarray(res.x),  # type: ignore[attr-defined]
-               np.full(n, float(s["target"])), np.asarray(res.f_d),  # type: ignore[attr-defined]
-               np.asarray(res.f_hat, dtype=float), np.asarray(res.current),  # type: ignore[attr-defined]
-               np.asarray(res.voltage), np.ones(n, dtype=bool),  # type: ignore[attr-defined]
+    s: Mapping[str, Any] = res.settings  # the ParamSpec values by name
+    n = len(res.t)
+    return Run(name, np.asarray(res.t), np.asarray(res.x),
+               np.full(n, float(s["target"])), np.asarray(res.f_d),
+               np.asarray(res.f_hat, dtype=float), np.asarray(res.current),
+               np.asarray(res.voltage), np.ones(n, dtype=bool),
                s["compensation"] != "none", float(s["control_period"]), float(s["u_max"]),
                meta={"parameters": {"sim": s}})
