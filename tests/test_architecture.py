@@ -34,8 +34,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from conftest import WORKSPACE
 
-SRC = Path(__file__).resolve().parent.parent / "src"
+SRC = WORKSPACE / "src"
 
 CORE, GRAPH, PURE, NODE, BRINGUP = "core", "graph", "pure", "node", "bringup"
 # Python libraries (not ROS packages) a core, pure or node module may import.

@@ -14,16 +14,16 @@ import importlib
 import math
 import random
 import struct
-from pathlib import Path
 from typing import Any
 
 import rclpy  # noqa: F401 - a missing rclpy fails, never skips
+from conftest import WORKSPACE
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 
 from msbs_graph.wire import codec
 
-MSG_DIR = Path(__file__).resolve().parent.parent / "src" / "msbs_interfaces" / "msg"
+MSG_DIR = WORKSPACE / "src" / "msbs_interfaces" / "msg"
 MSBS_TYPES = sorted(f"msbs_interfaces/{p.stem}" for p in MSG_DIR.glob("*.msg"))
 
 # Standard messages whose fields are all primitives, strings or nested such messages
