@@ -63,8 +63,10 @@ PY_KEYS: dict[str, str | None] = {
 # estimator imports it at run time (inside a function) and cannot declare it in its
 # package.xml without a dependency cycle. To go: the check moves to a layer both see.
 EXCEPTIONS: dict[tuple[str, str], str] = {
-    ("msbs_estimator.estimator_node", "msbs_controller.loop_check"):
-        "the whole-loop check, imported at run time (package.xml cycle otherwise)",
+    (
+        "msbs_estimator.estimator_node",
+        "msbs_controller.loop_check",
+    ): "the whole-loop check, imported at run time (package.xml cycle otherwise)",
 }
 
 
@@ -112,8 +114,9 @@ def find_modules(src: Path) -> dict[str, Module]:
             modules[name] = Module(package, name, layer_of(package, name), path)
         for path in sorted((root / "launch").glob("*.py")):
             name = f"{package}.launch.{path.name.removesuffix('.py').replace('.', '_')}"
-            modules[name] = Module(package, name, BRINGUP if package == "msbs_bringup"
-                                   else NODE, path)
+            modules[name] = Module(
+                package, name, BRINGUP if package == "msbs_bringup" else NODE, path
+            )
     return modules
 
 
@@ -135,10 +138,14 @@ def imports_of(source: str, module: str, is_package: bool = False) -> list[Impor
             else:
                 prefix = node.module or ""
             out += [Import(f"{prefix}.{a.name}", node.lineno) for a in node.names]
-        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
-              and node.func.attr == "import_module" and node.args
-              and isinstance(node.args[0], ast.Constant)
-              and isinstance(node.args[0].value, str)):
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and node.func.attr == "import_module"
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+        ):
             out.append(Import(node.args[0].value, node.lineno))
     return out
 
@@ -153,8 +160,9 @@ def resolve(name: str, modules: dict[str, Module]) -> Module | None:
     return None
 
 
-def broken_rule(importer: Module, name: str, target: Module | None,
-                ros_packages: frozenset[str]) -> str | None:
+def broken_rule(
+    importer: Module, name: str, target: Module | None, ros_packages: frozenset[str]
+) -> str | None:
     """Why `importer` may not import `name` (resolved to `target`), or None if it may."""
     top = name.split(".")[0]
     if top in sys.stdlib_module_names or top == "__future__":
@@ -184,9 +192,11 @@ def broken_rule(importer: Module, name: str, target: Module | None,
             return None
         if target.package in MAY_USE.get(importer.package, frozenset()):
             return None
-        return (f"{importer.package} may use msbs_core"
-                + "".join(f", {p}" for p in sorted(MAY_USE.get(importer.package, ())))
-                + f" and its own modules, not {target.package}")
+        return (
+            f"{importer.package} may use msbs_core"
+            + "".join(f", {p}" for p in sorted(MAY_USE.get(importer.package, ())))
+            + f" and its own modules, not {target.package}"
+        )
     if top in ros_packages:
         if layer in (GRAPH, NODE):
             return None
@@ -196,8 +206,9 @@ def broken_rule(importer: Module, name: str, target: Module | None,
     return f"{top} is not among the libraries a {layer} module may use ({sorted(PURE_LIBS)})"
 
 
-def check_tree(src: Path, ros_packages: frozenset[str],
-               exceptions: dict[tuple[str, str], str] | None = None) -> list[str]:
+def check_tree(
+    src: Path, ros_packages: frozenset[str], exceptions: dict[tuple[str, str], str] | None = None
+) -> list[str]:
     """Every import of every module under `src` that breaks the layer rule, as
     `path:line: module (layer) imports name: why`; known `exceptions` are left out."""
     modules = find_modules(src)
@@ -211,20 +222,22 @@ def check_tree(src: Path, ros_packages: frozenset[str],
                 continue
             why = broken_rule(mod, imp.name, target, ros_packages)
             if why:
-                out.append(f"{mod.path.relative_to(src)}:{imp.line}: {mod.name} "
-                           f"({mod.layer}) imports {imp.name}: {why}")
+                out.append(
+                    f"{mod.path.relative_to(src)}:{imp.line}: {mod.name} "
+                    f"({mod.layer}) imports {imp.name}: {why}"
+                )
     return out
 
 
 def declared(package_xml: Path) -> set[str]:
     """The run-time dependencies a package.xml declares (<depend>, <exec_depend>)."""
     root = ET.parse(package_xml).getroot()
-    return {e.text.strip() for tag in ("depend", "exec_depend")
-            for e in root.iter(tag) if e.text}
+    return {e.text.strip() for tag in ("depend", "exec_depend") for e in root.iter(tag) if e.text}
 
 
-def check_package_xml(src: Path, ros_packages: frozenset[str],
-                      exceptions: dict[tuple[str, str], str] | None = None) -> list[str]:
+def check_package_xml(
+    src: Path, ros_packages: frozenset[str], exceptions: dict[tuple[str, str], str] | None = None
+) -> list[str]:
     """Where a package.xml and its package's imports disagree, one line each."""
     modules = find_modules(src)
     workspace = {m.package for m in modules.values()}
@@ -239,8 +252,11 @@ def check_package_xml(src: Path, ros_packages: frozenset[str],
             for imp in imports_of(mod.path.read_text(), mod.name, is_package):
                 top = imp.name.split(".")[0]
                 target = resolve(imp.name, modules)
-                if (top in sys.stdlib_module_names or top in ("__future__", package)
-                        or (mod.name, target.name if target else imp.name) in allowed):
+                if (
+                    top in sys.stdlib_module_names
+                    or top in ("__future__", package)
+                    or (mod.name, target.name if target else imp.name) in allowed
+                ):
                     continue
                 if top in PY_KEYS:
                     key = PY_KEYS[top]
@@ -252,15 +268,19 @@ def check_package_xml(src: Path, ros_packages: frozenset[str],
                     used.setdefault(f"?{top}", mod.name)
         for k in sorted(set(used) - deps):
             if k.startswith("?"):
-                out.append(f"{package}: {used[k]} imports {k[1:]}: neither a ROS package "
-                           "nor a library of PY_KEYS (add it there and to package.xml)")
+                out.append(
+                    f"{package}: {used[k]} imports {k[1:]}: neither a ROS package "
+                    "nor a library of PY_KEYS (add it there and to package.xml)"
+                )
             else:
                 out.append(f"{package}: {used[k]} imports {k}, not declared in package.xml")
         # msbs_bringup starts every package's executables by name (processes.py, the
         # launch file): a dependency no import shows, so only the others are held to it.
         if package != "msbs_bringup":
-            out += [f"{package}: package.xml declares {k}, which no module of it imports"
-                    for k in sorted((deps & workspace) - set(used))]
+            out += [
+                f"{package}: package.xml declares {k}, which no module of it imports"
+                for k in sorted((deps & workspace) - set(used))
+            ]
     return out
 
 
@@ -272,6 +292,7 @@ def _ros_packages() -> frozenset[str]:
 
 
 # ------------------------------------------------------------------- the real workspace
+
 
 def test_the_workspace_has_every_layer() -> None:
     layers = {m.layer for m in find_modules(SRC).values()}
@@ -302,8 +323,7 @@ def test_every_package_xml_declares_what_its_package_imports() -> None:
 ROS = frozenset({"rclpy", "std_msgs", "msbs_interfaces"})
 
 
-def _tree(tmp: Path, files: dict[str, str], depends: dict[str, list[str]] | None = None
-          ) -> Path:
+def _tree(tmp: Path, files: dict[str, str], depends: dict[str, list[str]] | None = None) -> Path:
     """A src/ tree of `files` ('pkg/module.py' -> source) with a package.xml each."""
     depends = depends or {}
     for rel, text in files.items():
@@ -314,7 +334,8 @@ def _tree(tmp: Path, files: dict[str, str], depends: dict[str, list[str]] | None
         (tmp / package / package / "__init__.py").touch()
         deps = "".join(f"<depend>{d}</depend>" for d in depends.get(package, []))
         (tmp / package / "package.xml").write_text(
-            f"<package format='3'><name>{package}</name>{deps}</package>")
+            f"<package format='3'><name>{package}</name>{deps}</package>"
+        )
     return tmp
 
 
@@ -323,8 +344,10 @@ GOOD = {
     "msbs_graph/qos.py": "from rclpy.qos import QoSProfile\nfrom msbs_core import force\n",
     "msbs_plant/plant.py": "from msbs_core.force import ForceLaw\nfrom . import sensors\n",
     "msbs_plant/sensors.py": "import math\n",
-    "msbs_plant/plant_node.py": ("from msbs_graph import qos\nfrom msbs_interfaces.msg import X\n"
-                                "from msbs_plant.plant import Plant\n"),
+    "msbs_plant/plant_node.py": (
+        "from msbs_graph import qos\nfrom msbs_interfaces.msg import X\n"
+        "from msbs_plant.plant import Plant\n"
+    ),
     "msbs_controller/stability.py": "from msbs_plant.plant import Plant\n",
     "msbs_bringup/cli.py": "from msbs_plant import plant_node\nimport matplotlib\n",
 }
@@ -334,30 +357,46 @@ def test_the_checker_passes_a_tree_that_keeps_the_rule(tmp_path: Path) -> None:
     assert check_tree(_tree(tmp_path, GOOD), ROS) == []
 
 
-@pytest.mark.parametrize(("path", "source", "why"), [
-    # A core importing rclpy, inside a function, where a glance at the top misses it.
-    ("msbs_core/timing.py", "def f():\n    import rclpy\n", "pure: no rclpy"),
-    ("msbs_core/params.py", "from msbs_graph.qos import QoSProfile\n", "never imports msbs_graph"),
-    ("msbs_core/topics.py", "import matplotlib.pyplot\n", "matplotlib is not among"),
-    ("msbs_core/lockstep.py", "from msbs_plant import plant\n", "msbs_core imports only"),
-    # A controller importing the rig stack, a ROS message, the graph layer, a node.
-    ("msbs_controller/dfcf.py", "from msbs_rig.link import Link\n", "not msbs_rig"),
-    ("msbs_controller/dfcf.py", "from msbs_interfaces.msg import X\n", "no ROS packages"),
-    ("msbs_controller/dfcf.py", "import msbs_graph\n", "never imports msbs_graph"),
-    ("msbs_controller/dfcf.py", "from msbs_plant import plant_node\n", "node module"),
-    ("msbs_controller/controller_node.py", "from msbs_rig import link\n", "not msbs_rig"),
-    ("msbs_graph/wire.py", "from msbs_plant.plant import Plant\n", "msbs_graph imports only"),
-    ("msbs_plant/plant.py", "from msbs_controller import stability\n", "not msbs_controller"),
-    ("msbs_plant/plant_node.py", "import importlib\nimportlib.import_module('msbs_bringup.cli')\n",
-     "nothing but msbs_bringup"),
-    # A relative import, resolved: a pure module importing its own package's node.
-    ("msbs_plant/sensors.py", "from .plant_node import PlantNode\n", "node module"),
-    ("msbs_rig/link.py", "from msbs_bringup import cli\n", "nothing but msbs_bringup"),
-])
-def test_the_checker_fails_on_a_wrong_import(tmp_path: Path, path: str, source: str,
-                                             why: str) -> None:
-    files = {**GOOD, "msbs_rig/link.py": "", "msbs_controller/dfcf.py": "",
-             "msbs_controller/controller_node.py": "", path: source}
+@pytest.mark.parametrize(
+    ("path", "source", "why"),
+    [
+        # A core importing rclpy, inside a function, where a glance at the top misses it.
+        ("msbs_core/timing.py", "def f():\n    import rclpy\n", "pure: no rclpy"),
+        (
+            "msbs_core/params.py",
+            "from msbs_graph.qos import QoSProfile\n",
+            "never imports msbs_graph",
+        ),
+        ("msbs_core/topics.py", "import matplotlib.pyplot\n", "matplotlib is not among"),
+        ("msbs_core/lockstep.py", "from msbs_plant import plant\n", "msbs_core imports only"),
+        # A controller importing the rig stack, a ROS message, the graph layer, a node.
+        ("msbs_controller/dfcf.py", "from msbs_rig.link import Link\n", "not msbs_rig"),
+        ("msbs_controller/dfcf.py", "from msbs_interfaces.msg import X\n", "no ROS packages"),
+        ("msbs_controller/dfcf.py", "import msbs_graph\n", "never imports msbs_graph"),
+        ("msbs_controller/dfcf.py", "from msbs_plant import plant_node\n", "node module"),
+        ("msbs_controller/controller_node.py", "from msbs_rig import link\n", "not msbs_rig"),
+        ("msbs_graph/wire.py", "from msbs_plant.plant import Plant\n", "msbs_graph imports only"),
+        ("msbs_plant/plant.py", "from msbs_controller import stability\n", "not msbs_controller"),
+        (
+            "msbs_plant/plant_node.py",
+            "import importlib\nimportlib.import_module('msbs_bringup.cli')\n",
+            "nothing but msbs_bringup",
+        ),
+        # A relative import, resolved: a pure module importing its own package's node.
+        ("msbs_plant/sensors.py", "from .plant_node import PlantNode\n", "node module"),
+        ("msbs_rig/link.py", "from msbs_bringup import cli\n", "nothing but msbs_bringup"),
+    ],
+)
+def test_the_checker_fails_on_a_wrong_import(
+    tmp_path: Path, path: str, source: str, why: str
+) -> None:
+    files = {
+        **GOOD,
+        "msbs_rig/link.py": "",
+        "msbs_controller/dfcf.py": "",
+        "msbs_controller/controller_node.py": "",
+        path: source,
+    }
     broken = check_tree(_tree(tmp_path, files), ROS)
     assert len(broken) == 1, broken
     assert broken[0].startswith(f"{path.split('/')[0]}/{path}:"), broken
@@ -368,25 +407,35 @@ def test_an_exception_lets_exactly_that_import_through(tmp_path: Path) -> None:
     files = {**GOOD, "msbs_estimator/estimator_node.py": "from msbs_controller import stability\n"}
     src = _tree(tmp_path, files)
     assert len(check_tree(src, ROS)) == 1
-    assert check_tree(src, ROS, {("msbs_estimator.estimator_node",
-                                  "msbs_controller.stability"): "test"}) == []
+    assert (
+        check_tree(
+            src, ROS, {("msbs_estimator.estimator_node", "msbs_controller.stability"): "test"}
+        )
+        == []
+    )
 
 
 def test_the_package_xml_check_finds_a_missing_and_a_stale_depend(tmp_path: Path) -> None:
-    src = _tree(tmp_path, GOOD, {
-        "msbs_core": ["python3-numpy", "python3-scipy"],
-        "msbs_graph": ["rclpy", "msbs_core"],
-        "msbs_plant": ["msbs_core", "msbs_graph", "msbs_interfaces"],
-        "msbs_controller": ["msbs_plant"],
-        "msbs_bringup": ["msbs_plant", "python3-matplotlib"],
-    })
+    src = _tree(
+        tmp_path,
+        GOOD,
+        {
+            "msbs_core": ["python3-numpy", "python3-scipy"],
+            "msbs_graph": ["rclpy", "msbs_core"],
+            "msbs_plant": ["msbs_core", "msbs_graph", "msbs_interfaces"],
+            "msbs_controller": ["msbs_plant"],
+            "msbs_bringup": ["msbs_plant", "python3-matplotlib"],
+        },
+    )
     assert check_package_xml(src, ROS) == []
     (src / "msbs_controller" / "package.xml").write_text(
-        "<package format='3'><depend>msbs_rig</depend></package>")
+        "<package format='3'><depend>msbs_rig</depend></package>"
+    )
     (src / "msbs_rig" / "msbs_rig").mkdir(parents=True)
     (src / "msbs_rig" / "msbs_rig" / "__init__.py").touch()
     (src / "msbs_rig" / "package.xml").write_text("<package format='3'/>")
     assert check_package_xml(src, ROS) == [
         "msbs_controller: msbs_controller.stability imports msbs_plant, not declared in "
         "package.xml",
-        "msbs_controller: package.xml declares msbs_rig, which no module of it imports"]
+        "msbs_controller: package.xml declares msbs_rig, which no module of it imports",
+    ]
