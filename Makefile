@@ -30,7 +30,7 @@ test: setup
 lint: setup
 	@rc=0; \
 	echo "== ruff check"; $(IN_ENV) ruff check . || rc=1; \
-	echo "== ruff format --check"; $(IN_ENV) ruff format --check . || rc=1; \
+	echo "== ruff format --check"; $(IN_ENV) ruff format --check --output-format concise . || rc=1; \
 	echo "== mypy (mypy.ini)"; $(IN_ENV) mypy || rc=1; \
 	exit $$rc
 
