@@ -318,6 +318,29 @@ def test_every_package_xml_declares_what_its_package_imports() -> None:
     assert not wrong, "package.xml and imports disagree:\n" + "\n".join(wrong)
 
 
+def test_the_lint_configs_know_every_package_and_node() -> None:
+    # mypy.ini checks every package and holds the nodes of the strict packages to mypy's
+    # defaults by name; ruff sorts every package as first-party. A package or node added
+    # without them would be checked wrongly, not fail.
+    import configparser
+    import tomllib
+
+    modules = find_modules(SRC).values()
+    packages = {m.package for m in modules}
+    mypy = configparser.ConfigParser()
+    mypy.read(WORKSPACE / "mypy.ini")
+    listed = {p.strip() for p in mypy["mypy"]["packages"].split(",")}
+    assert listed == packages, listed ^ packages
+    strict = next(s for s in mypy.sections() if s.startswith("mypy-msbs_core.*"))
+    strict_packages = {p.strip().removesuffix(".*") for p in strict[5:].split(",")}
+    relaxed = next(s for s in mypy.sections() if "_node" in s)
+    nodes = {m.name for m in modules if m.layer == NODE and m.package in strict_packages}
+    assert set(relaxed[5:].split(",")) == nodes
+    ruff = tomllib.loads((WORKSPACE / "ruff.toml").read_text())
+    first_party = set(ruff["lint"]["isort"]["known-first-party"])
+    assert packages | {"msbs_interfaces"} == first_party, first_party ^ packages
+
+
 # --------------------------------------------------------- the checker on broken trees
 
 ROS = frozenset({"rclpy", "std_msgs", "msbs_interfaces"})
