@@ -24,7 +24,7 @@ from msbs_core.params import ParamError
 # -------------------------------------------------- thread_priority and lock_memory
 
 def _loop_node_classes() -> dict[str, type]:
-    from msbs_bringup.run_cmd import node_classes
+    from msbs_bringup.node_registry import node_classes
     from msbs_rig.bridge_node import BridgeNode
 
     return {**node_classes(), "hardware_bridge": BridgeNode}

@@ -1,6 +1,6 @@
 """hardware_bridge (node `plant`): the ROS side of a real rig, a drop-in for plant_sim.
 
-It wraps `RigLink` (rig_link.py: the UDP socket, validation, staleness, e-stop and
+It wraps `RigLink` (link.py: the UDP socket, validation, staleness, e-stop and
 clamping, all tested without ROS) and maps it onto the graph's topics:
 - every accepted SAMPLE k -> /clock (lockstep only, t = k T_s), CoilCurrent k,
   PositionMeasurement k and PlantState k. On a rig the CCD arrives through the bridge,
@@ -51,7 +51,7 @@ from std_srvs.srv import Trigger
 
 from msbs_rig import protocol as rp
 from msbs_graph import wire
-from msbs_core.force import ForceLaw
+from msbs_core.force import ForceLaw, PlantModel
 from msbs_core.topics import CLOCK, COMMAND, CURRENT, POSITION, STATE
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
@@ -62,6 +62,8 @@ from msbs_core.topics import BRIDGE_LINKS
 from msbs_rig.link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, LinkState, RigLink
 from msbs_graph.readiness import StartGate
 from msbs_graph.safety import SAFETY, fqn, publisher_problem, safety_qos
+
+__all__ = ["BRIDGE_PARAMS", "AddressSpec", "BridgeNode", "TextSpec", "main"]
 
 # sample_timeout = 0 picks these: the rig waits for the host in lockstep, so there a late
 # sample means a slow host, not a lost rig; real time gets the issue's 2 control periods.
@@ -84,9 +86,11 @@ class AddressSpec(ParamSpec):
     """An IPv4 address or host name, checked by resolving it."""
 
     def range_text(self) -> str:
+        """What the value may be, for error messages and the parameter description."""
         return "an IPv4 address or a resolvable host name"
 
     def check(self, value: object) -> Value:
+        """`value` if it is an IPv4 address or resolves to one, else ParamError."""
         bad = ParamError(f"{self.name}={value!r} is not valid: allowed {self.range_text()}")
         if not isinstance(value, str) or not value.strip():
             raise bad
@@ -109,6 +113,7 @@ class TextSpec(ParamSpec):
     """Any string (a path, a node name): checked where it is used, with its own error."""
 
     def range_text(self) -> str:
+        """What the value may be, for error messages and the parameter description."""
         return "a string"
 
 
@@ -141,6 +146,8 @@ LINK_PARAMS = ("sample_timeout", "hello_interval", "u_max", "max_batch")
 
 
 class BridgeNode(LoopNode):
+    """The `hardware_bridge` node (`plant`): RigLink on the graph's topics (module doc)."""
+
     TABLE = ParamTable.union(GRAPH_PARAMS, BRIDGE_PARAMS, GATE_PARAMS,
                              PLANT_PARAMS.subset(("control_period", "u_max")), MODEL_PARAMS)
     FIXED = ("control_period", "bind_address", "bind_port", "rig_address", "rig_port",
@@ -151,7 +158,7 @@ class BridgeNode(LoopNode):
         v = self.values
         self.dt = float(v["control_period"])  # type: ignore[arg-type]
         self.period_ns = round(self.dt * 1e9)
-        self.law = ForceLaw(v)
+        self.law = ForceLaw(PlantModel.from_values(v))
         self.lock = threading.RLock()
         self.running = not self.lockstep  # lockstep: forward samples once the loop is up
         self.bad_commands = 0
@@ -161,6 +168,8 @@ class BridgeNode(LoopNode):
         self.markers = 0  # invalid samples published when the link went stale
         self.last_reason = "none"
         self._stale_sent_ns = 0
+        self._hello_checked: rp.Hello | None = None  # the rig HELLO _check_hello last saw
+        self._state_due: tuple[rp.Sample, int, int] | None = None  # see _publish
         self.gate = StartGate(self, str(self.values["wait_for"]), BRIDGE_LINKS)
         self.clock_msg = Clock()
         self.clock_out = self.outlet(Clock, CLOCK) if self.lockstep else None
@@ -255,7 +264,10 @@ class BridgeNode(LoopNode):
         link = self.link
         if not self.running:
             self._wait_for_loop()
-        for s in link.poll():
+        samples = link.poll()
+        if not samples:
+            self._publish_state()  # no command came for it within this wake-up
+        for s in samples:
             if self.running:
                 self._publish(s)
                 if link.estopped and not self.lockstep:
@@ -263,6 +275,7 @@ class BridgeNode(LoopNode):
                     # controller's commands, sent as ESTOP, pace the rig; without one the
                     # rig times out each step with 0 V, and it holds its latch.)
                     self._sent(link.send_command(s.step, 0.0))
+                    self._publish_state()
             else:
                 self.held += 1
             self._watch_status(s)
@@ -273,7 +286,8 @@ class BridgeNode(LoopNode):
                 self._stale_sent_ns = now
                 self._sent(link.send_command(link.last_step, 0.0))
         hello = link.rig_hello
-        if hello is not None:
+        if hello is not None and hello is not self._hello_checked:
+            self._hello_checked = hello
             self._check_hello(hello)
 
     def _stamp(self, step: int) -> tuple[int, int]:
@@ -281,7 +295,14 @@ class BridgeNode(LoopNode):
         return divmod(ns, 1_000_000_000)
 
     def _publish(self, s: rp.Sample) -> None:
-        """Sample k -> /clock (lockstep), current, position, then the state."""
+        """Sample k -> /clock (lockstep), current, position, then the state.
+
+        In real time the state (for recorders and monitors; nothing in the loop reads it)
+        waits until command k is sent (`_publish_state`, from `_on_command`), or until
+        the reader's next wake-up (the next datagram, at most one period) if no command
+        answers: published at once it held the GIL the controller needs, 20-30 us of
+        every round trip. Lockstep keeps the order."""
+        self._publish_state()  # the previous sample's, if no command answered it
         self.stamp = sec, nsec = self._stamp(s.step)
         if self.clock_out is not None:
             c = self.clock_msg.clock
@@ -292,13 +313,25 @@ class BridgeNode(LoopNode):
         k = s.step
         self.current_out.publish(PACK_CURRENT(sec, nsec, "", k, i, s.current_valid))
         self.position_out.publish(PACK_POSITION(sec, nsec, "", k, x, s.position_valid))
+        self.forwarded += 1
+        self._state_due = (s, sec, nsec)
+        if self.lockstep:
+            self._publish_state()
+
+    def _publish_state(self) -> None:
+        """The PlantState of the last published sample, once (called under the lock)."""
+        due = self._state_due
+        if due is None:
+            return
+        self._state_due = None
+        s, sec, nsec = due
+        x, i = s.measured_position, s.measured_current
         f_em = self.law.force(x, i) if math.isfinite(x) and math.isfinite(i) else math.nan
         # The rig measures no velocity (the estimator's x2_hat does) and no disturbance
         # (that is what the estimator is for): NaN.
-        self.state_out.publish(PACK_STATE(sec, nsec, "", k, x, math.nan, i, s.voltage, f_em,
-                                          math.nan, not s.status & rp.ST_OUT_OF_GAP,
+        self.state_out.publish(PACK_STATE(sec, nsec, "", s.step, x, math.nan, i, s.voltage,
+                                          f_em, math.nan, not s.status & rp.ST_OUT_OF_GAP,
                                           bool(s.status & rp.ST_CURRENT_LIMITED)))
-        self.forwarded += 1
 
     def _publish_marker(self, step: int) -> None:
         """The sample that did not come: current and position of `step`, valid=false."""
@@ -309,10 +342,11 @@ class BridgeNode(LoopNode):
 
     def _watch_status(self, s: rp.Sample) -> None:
         st = s.status
-        self.note("in_gap", not st & rp.ST_OUT_OF_GAP,
-                  f"rig: rod out of the gap at step {s.step}" if st & rp.ST_OUT_OF_GAP
-                  else f"rig: rod in the gap (step {s.step})",
-                  ERROR if st & rp.ST_OUT_OF_GAP else OK)
+        in_gap = not st & rp.ST_OUT_OF_GAP
+        # Per sample, on the reader's path to the controller: the text only on a change.
+        if self._states.get("in_gap") != in_gap:
+            self.note("in_gap", in_gap, f"rig: rod in the gap (step {s.step})" if in_gap
+                      else f"rig: rod out of the gap at step {s.step}", OK if in_gap else ERROR)
         if st & rp.ST_ESTOP and self.link.estopped:
             self.note("estop", "latched", f"e-stop latched ({self.link.estop_reason}): "
                                           "0 V until ~/rearm", ERROR)
@@ -347,35 +381,42 @@ class BridgeNode(LoopNode):
     # ---------------------------------------------------------------- commands out
     def _on_command(self, msg: CoilCommand) -> None:
         with self.lock:
-            link = self.link
-            self._check_publishers()
-            if self.foreign:
-                self.foreign_commands += 1
-                if not link.estopped:
-                    link.estop(self.foreign)
-                    self.note("estop", "latched", f"e-stop latched: {self.foreign}", ERROR)
-                self._publish_safety()
-                return
-            prev, self.cmd_status, self.cmd_step = self.cmd_status, msg.status, msg.sample_index
-            self.cmd_rx_ns = time.monotonic_ns()
-            if msg.status == CoilCommand.STATUS_ESTOP and prev != CoilCommand.STATUS_ESTOP \
-                    and not link.estopped:
-                link.estop("the controller's e-stop")
-                self.note("estop", "latched", "e-stop latched by the controller's e-stop: 0 V "
-                                              "until /plant/rearm", ERROR)
-            if link.estopped and not self.lockstep:
-                self.held_commands += 1  # the reader answers the samples with ESTOP
-                self._publish_safety()
-                return
-            step = msg.sample_index
-            if step >= rp.NO_STEP:
-                self.bad_commands += 1
-                self.note("bad_command", True, f"command for step {step} is out of range; "
-                                               "sending 0 V for the last step", WARN)
-                step, voltage = self.link.last_step, 0.0
-            else:
-                voltage = msg.voltage
-            self._sent(self.link.send_command(step, voltage))
+            try:
+                self._forward(msg)
+            finally:
+                self._publish_state()  # off the round trip: after the command went out
+
+    def _forward(self, msg: CoilCommand) -> None:
+        """A command from the controller -> the rig (under the lock)."""
+        link = self.link
+        self._check_publishers()
+        if self.foreign:
+            self.foreign_commands += 1
+            if not link.estopped:
+                link.estop(self.foreign)
+                self.note("estop", "latched", f"e-stop latched: {self.foreign}", ERROR)
+            self._publish_safety()
+            return
+        prev, self.cmd_status, self.cmd_step = self.cmd_status, msg.status, msg.sample_index
+        self.cmd_rx_ns = time.monotonic_ns()
+        if msg.status == CoilCommand.STATUS_ESTOP and prev != CoilCommand.STATUS_ESTOP \
+                and not link.estopped:
+            link.estop("the controller's e-stop")
+            self.note("estop", "latched", "e-stop latched by the controller's e-stop: 0 V "
+                                          "until /plant/rearm", ERROR)
+        if link.estopped and not self.lockstep:
+            self.held_commands += 1  # the reader answers the samples with ESTOP
+            self._publish_safety()
+            return
+        step = msg.sample_index
+        if step >= rp.NO_STEP:
+            self.bad_commands += 1
+            self.note("bad_command", True, f"command for step {step} is out of range; "
+                                           "sending 0 V for the last step", WARN)
+            step, voltage = self.link.last_step, 0.0
+        else:
+            voltage = msg.voltage
+        self._sent(self.link.send_command(step, voltage))
 
     def _sent(self, sent: object) -> None:
         reason = sent.reason  # type: ignore[attr-defined]
@@ -468,19 +509,17 @@ class BridgeNode(LoopNode):
 
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
+        """Run-time changes: the force law's model parameters and the link's limits."""
         with self.lock:
             if changed & set(MODEL_PARAMS.names()):
-                self.law = ForceLaw(self.values)
+                self.law = ForceLaw(PlantModel.from_values(self.values))
             if changed & set(LINK_PARAMS):
-                link = self.link
                 cfg = self._link_config()
-                link.config = dataclasses.replace(link.config, sample_timeout=cfg.sample_timeout,
-                                                  hello_interval=cfg.hello_interval,
-                                                  u_max=cfg.u_max, max_batch=cfg.max_batch)
-                link.timeout_ns = round(cfg.sample_timeout * 1e9)
-                link.hello_ns = round(cfg.hello_interval * 1e9)
+                self.link.reconfigure(cfg.sample_timeout, cfg.hello_interval, cfg.u_max,
+                                      cfg.max_batch)
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
+        """The 1 Hz diagnostics: level, message and the link's and bridge's fields."""
         with self.lock:
             link = self.link
             fields: dict[str, object] = {
@@ -527,6 +566,8 @@ class BridgeNode(LoopNode):
         with self.lock:
             if self.link.sock.fileno() < 0:
                 return
+            if self.context.ok():
+                self._publish_state()
             sent = self.link.send_command(self.link.last_step, 0.0)
             self.get_logger().info(
                 f"sent {sent.voltage:g} V for step {self.link.last_step} on the way out; "
@@ -535,15 +576,18 @@ class BridgeNode(LoopNode):
             self.link.close()
 
     def close(self) -> None:
+        """Stop the link (0 V out), then the node's own close."""
         self.stop_link()
         super().close()
 
     def destroy_node(self) -> None:
-        self.stop_link()  # the reader must not publish on destroyed publishers
+        """Stop the link first: the reader must not publish on destroyed publishers."""
+        self.stop_link()
         super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run `hardware_bridge` in its own process; the exit code."""
     return main_for(BridgeNode, args)
 
 
