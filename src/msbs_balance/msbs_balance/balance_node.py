@@ -66,13 +66,13 @@ class BalanceNode(LoopNode):
         # The real-time settings of a run are the loop's: under SCHED_FIFO at the loop's
         # priority this process's 10 ms batches would delay a loop thread on its CPU, so
         # it keeps normal scheduling (niced) and leaves memory locking to the loop.
-        self.rt_ignored = int(self.values["thread_priority"])
+        self.rt_ignored = int(self.values["thread_priority"])  # type: ignore[call-overload]
         self.values["thread_priority"] = 0
         self.values["lock_memory"] = False
         self.core = Balance(self.values)
         self._window = (0, 0, 0)
         self.ctl_saturated = 0  # the controller's saturated_cycles, from its diagnostics
-        self.niced = (_nice(int(self.values["niceness"]))
+        self.niced = (_nice(int(self.values["niceness"]))  # type: ignore[call-overload]
                       if self.OWN_PROCESS else os.nice(0))
         if self.rt_ignored:
             self.get_logger().info(f"thread_priority {self.rt_ignored} is the loop's: the "

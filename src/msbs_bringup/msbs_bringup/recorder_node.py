@@ -65,6 +65,7 @@ CLOCK_TOPIC = "/clock"
 
 
 def default_output(now: datetime | None = None) -> Path:
+    """bags/<YYYYmmdd-HHMMSS> of `now` (default: the local time now)."""
     return Path("bags") / (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
 
 
@@ -91,6 +92,9 @@ def _bag_qos(profile: QoSProfile) -> Qos:
 
 
 class Recorder(Node):
+    """The `recorder` node: polls every recorded topic in 10 ms batches into a BagWriter and
+    reports its matches and takes on the readiness topic (the module docstring has the
+    details)."""
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("recorder", **node_kwargs)
         self.declare_parameter(
@@ -181,6 +185,7 @@ class Recorder(Node):
 
     @property
     def counts(self) -> dict[str, int]:
+        """Messages written so far, by topic."""
         return dict(self.writer.counts)
 
     def readiness_counts(self) -> dict[str, int]:
@@ -323,6 +328,8 @@ class Recorder(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the recorder until SIGINT/SIGTERM, then drain its queues and close the bag; 0, 1
+    if recording failed, 2 if its parameters or output were refused."""
     # Own signal handling: a signal only asks to stop, so queued messages are
     # drained and the bag is closed before the context goes down.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

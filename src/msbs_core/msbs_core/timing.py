@@ -15,17 +15,8 @@ class LoopStats:
     1.5 periods after the previous one; lockstep has no deadlines) and, in real time, the
     jitter of the cycle interval (|interval - period|)."""
 
-    __slots__ = (
-        "cycles",
-        "first_ns",
-        "jitter",
-        "last_ns",
-        "late_ns",
-        "misses",
-        "period_ns",
-        "window_cycles",
-        "window_start",
-    )
+    __slots__ = ("period_ns", "late_ns", "cycles", "misses", "last_ns", "first_ns",
+                 "window_cycles", "window_start", "jitter")
 
     def __init__(self, period_s: float, deadlines: bool = True) -> None:
         self.period_ns = int(period_s * 1e9)
@@ -68,8 +59,6 @@ class LoopStats:
         return (self.cycles - 1) / span if span > 0.0 else 0.0
 
     def fields(self) -> dict[str, object]:
-        """The diagnostics fields: rates, cycles, deadline misses and, in real time, the
-        jitter's p99 and max."""
         out: dict[str, object] = {"rate_hz": self.rate(), "mean_rate_hz": self.mean_rate(),
                                   "cycles": self.cycles, "deadline_misses": self.misses}
         if self.jitter is not None:

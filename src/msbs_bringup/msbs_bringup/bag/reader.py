@@ -39,6 +39,7 @@ class BagInfo:
 
     @property
     def message_count(self) -> int:
+        """The messages of every topic together."""
         return sum(t.count for t in self.topics.values())
 
 
@@ -71,11 +72,15 @@ class OpenBag:
 
     @property
     def infos(self) -> list[TopicInfo] | None:
+        """Each topic's name, type and message count from the bag's index; None for a bag
+        recovered by scanning (no index)."""
         if self._reader is None:
             return None
         return [TopicInfo(c.topic, c.msgtype, c.msgcount) for c in self._reader.connections]
 
     def messages(self) -> Iterator[tuple[str, str, int, bytes]]:
+        """(topic, msgtype, receive time ns, CDR bytes) of each message of the wanted
+        topics, in storage order; BagReadError naming the bag if reading fails."""
         wanted = self._topics
         if self._scan is not None:
             yield from (m for m in self._scan.messages() if wanted is None or m[0] in wanted)
@@ -91,6 +96,7 @@ class OpenBag:
             raise BagReadError(f"bag {self.src.file}: read failed: {exc}") from None
 
     def close(self) -> None:
+        """Close the bag; safe to call twice."""
         reader, self._reader = self._reader, None
         if reader is not None:
             reader.close()

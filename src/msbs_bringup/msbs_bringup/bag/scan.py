@@ -121,6 +121,8 @@ class McapScan:
             yield from _mcap_records(body, start, start + csize)
 
     def messages(self) -> Iterator[tuple[str, str, int, bytes]]:
+        """(topic, msgtype, log time ns, CDR bytes) of each message record, schemas and
+        channels read on the way."""
         for op, body in self.records():
             if op == _OP_SCHEMA:
                 (sid,) = struct.unpack_from("<H", body, 0)

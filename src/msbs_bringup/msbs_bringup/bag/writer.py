@@ -138,6 +138,8 @@ class BagWriter:
     # -- lifecycle
 
     def open(self) -> None:
+        """Create the bag (BagWriteError if it was opened before or the path is refused,
+        check_output_path)."""
         if self._writer is not None or self._closed:
             msg = f"bag writer for {self.path} was opened already"
             raise BagWriteError(msg)
@@ -188,6 +190,7 @@ class BagWriter:
 
     @property
     def is_open(self) -> bool:
+        """True between open() and close()."""
         return self._writer is not None
 
     def __enter__(self) -> BagWriter:
