@@ -1,7 +1,7 @@
-"""loop_container: several msbs loop nodes composed in one process, on one executor.
+r"""loop_container: several msbs loop nodes composed in one process, on one executor.
 
     ros2 run msbs_bringup loop_container --nodes plant,ccd_sensor --ros-args -p ...
-    ros2 run msbs_bringup loop_container \\
+    ros2 run msbs_bringup loop_container \
         --nodes hardware_bridge,disturbance_estimator,controller --ros-args -p ...
 
 The Python counterpart of an rclcpp component container: each node keeps its name,

@@ -14,7 +14,10 @@ import math
 
 
 def fhan(e: float, x2: float, r0: float, h0: float) -> float:
-    """Han's fhan(e, x2, r0, h0); odd: fhan(-e, -x2) = -fhan(e, x2)."""
+    """Han's time-optimal synthesis function of (e, x2), speed factor r0, filter step h0.
+
+    Odd: fhan(-e, -x2) = -fhan(e, x2).
+    """
     d = r0 * h0
     d0 = h0 * d
     y0 = e + h0 * x2

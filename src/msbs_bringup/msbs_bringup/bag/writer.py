@@ -22,7 +22,7 @@ import errno
 import os
 import sqlite3
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -70,7 +70,10 @@ class _Sqlite3Storage(Sqlite3Writer):
 
 
 class _FlushingWriter(Writer):
-    STORAGE_PLUGINS = {StoragePlugin.MCAP: _McapStorage, StoragePlugin.SQLITE3: _Sqlite3Storage}
+    STORAGE_PLUGINS: Mapping[StoragePlugin, type] = {
+        StoragePlugin.MCAP: _McapStorage,
+        StoragePlugin.SQLITE3: _Sqlite3Storage,
+    }
 
 
 def _is_disk_full(exc: BaseException) -> bool:
