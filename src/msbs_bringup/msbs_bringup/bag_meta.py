@@ -83,7 +83,8 @@ def read(path: str | Path) -> dict[str, object]:
 
 def value(meta: Mapping[str, object], name: str) -> object | None:
     """A parameter's value as stored (the first node that declares it), else None."""
-    for params in (meta.get("parameters") or {}).values():  # type: ignore[union-attr]
+    # The metadata YAML maps each node to its parameters (meta is typed by value: object).
+    for params in (meta.get("parameters") or {}).values():  # type: ignore[attr-defined]
         if name in params:
             return params[name]
     return None

@@ -333,7 +333,7 @@ def main(args: list[str] | None = None) -> int:
     # Own signal handling: a signal only asks to stop, so queued messages are
     # drained and the bag is closed before the context goes down.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = {"signal": None}
+    stop: dict[str, int | None] = {"signal": None}
 
     def request_stop(signum: int, _frame: FrameType | None) -> None:
         stop["signal"] = signum

@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Final
 
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -41,7 +41,7 @@ from msbs_bringup.bag.msgtypes import typestore
 __all__ = ["BAG_VERSION", "DEFAULT_FLUSH_PERIOD_S", "DEFAULT_STORAGE", "STORAGES", "BagWriter",
            "check_output_path", "write_messages"]
 
-BAG_VERSION = 8  # Jazzy's rosbag2 writes and reads version 8
+BAG_VERSION: Final = 8  # Jazzy's rosbag2 writes and reads version 8
 STORAGES = ("mcap", "sqlite3")
 DEFAULT_STORAGE = "mcap"
 DEFAULT_FLUSH_PERIOD_S = 1.0
