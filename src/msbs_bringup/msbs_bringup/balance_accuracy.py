@@ -24,6 +24,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from msbs_balance import balance
 from msbs_balance.params import BALANCE_PARAMS
+from msbs_core.params import Value
 from msbs_estimator.estimators import EstimatorSettings, make_estimator
 
 from msbs_bringup.simulator import SimResult, settings, simulate
@@ -36,7 +37,7 @@ SINE_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 60.0, 80.0, 100.0, 120.0, 150.0, 200
 
 
 def balance_values(values: Mapping[str, object], overrides: Mapping[str, object] | None = None
-                   ) -> dict[str, object]:
+                   ) -> dict[str, Value]:
     """The balance's parameters for a loop's `values` (its model, period, calibration)."""
     shared = {n: values[n] for n in BALANCE_PARAMS.names() if n in values}
     return BALANCE_PARAMS.resolve(str(values["preset"]), {**shared, **(overrides or {})})
@@ -54,7 +55,7 @@ def estimate_stream(values: Mapping[str, object], res: SimResult
     return out[0], out[1], out[2], out[3].astype(bool)
 
 
-def readings(values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, object]
+def readings(values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, Value]
              ) -> tuple[balance.Balance, np.ndarray, np.ndarray]:
     """The balance over a simulated run: (balance, stamped times, forces) of its valid
     readings."""
@@ -67,7 +68,7 @@ def readings(values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, o
 
 
 def load_accuracy(values: Mapping[str, object], res: SimResult,
-                  bal_p: Mapping[str, object]) -> dict[str, float]:
+                  bal_p: Mapping[str, Value]) -> dict[str, float]:
     """rms, peak and static error of the readings of one run [% of full scale]."""
     bal, t_ref, force = readings(values, res, bal_p)
     f_d = np.asarray(res.f_d)
@@ -86,7 +87,7 @@ def load_accuracy(values: Mapping[str, object], res: SimResult,
     t0 = float(values["disturbance_start"])  # type: ignore[arg-type]
     tk = t_ref[keep]
     if kind in ("step", "square"):
-        hold = int(round(0.5 / dt))
+        hold = round(0.5 / dt)
         steady = np.array([np.ptp(f_d[max(i - hold, 0):i + 1]) == 0.0 for i in idx[keep]])
         static = abs(float(np.mean(e_raw[steady & (tk >= t0)]))) if np.any(steady) else math.nan
     else:
@@ -98,7 +99,7 @@ def load_accuracy(values: Mapping[str, object], res: SimResult,
     return {"rms_raw_pct": _rms(e_raw) * pct, "peak_raw_pct": float(np.max(np.abs(e_raw))) * pct,
             "rms_band_pct": _rms(e_band) * pct,
             "peak_band_pct": float(np.max(np.abs(e_band))) * pct,
-            "static_pct": static * pct, "readings": int(len(force)),
+            "static_pct": static * pct, "readings": len(force),
             "delay_ms": bal.delay_s * 1e3}
 
 
@@ -106,7 +107,7 @@ def _rms(e: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e * e)))
 
 
-def sine_gain(values: Mapping[str, object], bal_p: Mapping[str, object], f_hz: float,
+def sine_gain(values: Mapping[str, object], bal_p: Mapping[str, Value], f_hz: float,
               amplitude: float = 0.1, cycles: float = 20.0) -> float:
     """Gain [dB] from a sine load of `f_hz` to the balance reading, in the closed loop."""
     settle = 0.5
@@ -124,11 +125,11 @@ def sine_gain(values: Mapping[str, object], bal_p: Mapping[str, object], f_hz: f
     return 20.0 * math.log10(math.hypot(coef[0], coef[1]) / amplitude)
 
 
-def bandwidth(values: Mapping[str, object], bal_p: Mapping[str, object],
+def bandwidth(values: Mapping[str, object], bal_p: Mapping[str, Value],
               freqs: Sequence[float] = SINE_HZ) -> tuple[float, list[tuple[float, float]]]:
     """(-3 dB frequency [Hz], [(f, gain dB)]) of the reading against the load; the
     frequencies stop at the output's Nyquist frequency."""
-    nyq = float(bal_p["output_rate"]) / 2.0  # type: ignore[arg-type]
+    nyq = float(bal_p["output_rate"]) / 2.0
     points = []
     for f in freqs:
         if f >= nyq:
