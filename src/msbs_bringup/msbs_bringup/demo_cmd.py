@@ -78,6 +78,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "ROS_DOMAIN_ID set: every case would share that domain)")
 
 
+def timeout_s(case: Case) -> float:
+    """Wall seconds a case may take after its step 0: a lockstep run completes under any
+    load, so this only catches a hung one; msbs run's own default (30 + 20 x duration,
+    ~300 steps/s) failed a 3 s case under load 47 here with three cases at once (5359 of
+    6000 steps at 60 steps/s). 60 + 120 x duration allows 17 steps/s."""
+    return 60.0 + 120.0 * case.duration
+
+
 class Recording:
     """One `msbs run --lockstep` of a case into a bag, as a process; a failure is an
     error, never retried (a lockstep run completes under any load: docs/graph.md)."""
@@ -88,7 +96,7 @@ class Recording:
         cmd = [sys.executable, "-m", "msbs_bringup.cli", "run", "--lockstep",
                "--preset", case.preset, "--scenario", case.scenario,
                "--controller", case.controller, "--duration", str(case.duration),
-               "--bag", str(bag)]
+               "--bag", str(bag), "--timeout", f"{timeout_s(case):g}"]
         for s in case.sets:
             cmd += ["--set", s]
         # Output to files, not pipes: a run's output never blocks it while others run.
