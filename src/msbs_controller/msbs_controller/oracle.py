@@ -19,11 +19,12 @@ offline simulator (`msbs sim --controller oracle`) and the linearised loop
 from __future__ import annotations
 
 import math
+from typing import Final
 from collections.abc import Callable, Mapping
 
 from msbs_controller.params import CONTROLLER_MODES
 
-ORACLE = "oracle"
+ORACLE: Final = "oracle"
 # Controller modes that only the offline loop can run (they see the true disturbance).
 ORACLE_MODES: dict[str, dict[str, object]] = {
     ORACLE: {**CONTROLLER_MODES["leso"], "compensation": "current", "k_m_current": 1.0},
@@ -47,8 +48,10 @@ class OracleEstimator:
         self.disturbance = 0.0
         self.valid = False
 
-    def update(self, y: float, current: float, valid: bool = True) -> float:
-        """Take sample k (its values are not needed); returns f_d(k) [N]."""
+    def update(self, y: float, current: float, y_valid: bool = True,
+               i_valid: bool = True) -> float:
+        """Take sample k (its values and flags are not needed: the estimators' signature,
+        msbs_controller.dfcf); returns f_d(k) [N]."""
         f = float(self.truth(self.k * self.dt))
         self.k += 1
         if not math.isfinite(f):
