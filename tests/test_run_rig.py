@@ -60,17 +60,20 @@ def test_rig_starts_the_bridge_instead_of_plant_and_ccd(
     assert lines[1:] == sim[2:]
 
 
-@pytest.mark.parametrize("compose,groups", [
-    ("pairs", [("plant",), ("disturbance_estimator", "controller"), ("balance",)]),
-    ("all", [("plant", "disturbance_estimator", "controller"), ("balance",)]),
+@pytest.mark.parametrize("compose,groups,processes", [
+    ("pairs", [("hardware_bridge",), ("disturbance_estimator", "controller"), ("balance",)],
+     ["plant", "disturbance_estimator+controller", "balance"]),
+    ("all", [("hardware_bridge", "disturbance_estimator", "controller"), ("balance",)],
+     ["plant+disturbance_estimator+controller", "balance"]),
 ])
 def test_composed_rig_layouts_put_the_bridge_in_the_plants_place(
-        compose: str, groups: list[tuple[str, ...]]) -> None:
+        compose: str, groups: list[tuple[str, ...]], processes: list[str]) -> None:
     assert list(graph_layout(compose, rig=True)) == groups
     values = settings("paper-sim", "square", "dfcf", {})
     params = node_parameters(values, {"rig_address": "127.0.0.1"}, rig=True)
     cmds = commands(params, compose, rig=True)
-    assert [name for name, _argv in cmds] == ["+".join(g) for g in groups]
+    # Processes are named by their node names, as without --rig (the bridge's is plant).
+    assert [name for name, _argv in cmds] == processes
     if compose == "all":
         argv = cmds[0][1]
         assert Path(argv[0]).name == "loop_container"

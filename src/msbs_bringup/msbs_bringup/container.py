@@ -14,31 +14,25 @@ of the process that declares them (the msbs nodes agree on every shared name); a
 A member is named by its node name (the loop's NODES), except the rig's hardware bridge:
 its node is `plant` like plant_sim's, which it replaces together with ccd_sensor, so it is
 named by its executable, `hardware_bridge` (docs/bridge.md, "Composed with the loop").
-`rig_layout` turns a layout of the simulated loop into the rig's.
+`rig_layout` (msbs_bringup.node_registry) turns a layout of the simulated loop into the
+rig's.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
 
 from rclpy.utilities import remove_ros_args
 
-from msbs_bringup.run_cmd import NODES
+from msbs_bringup.node_registry import BRIDGE, MEMBERS, member_classes, rig_layout
 
+# BRIDGE, MEMBERS, member_classes and rig_layout live in the node registry (one list of
+# the graph's nodes for msbs run and loop_container); named here too for bench/ and tests.
 __all__ = ["BRIDGE", "MEMBERS", "NODE_NAMES", "RIG_SPLIT", "main", "member_classes",
            "rig_layout"]
 
-# The rig's hardware bridge as a member: (package, executable, node name, module:class),
-# the row shape of NODES; it stands in for plant_sim + ccd_sensor.
-BRIDGE = ("msbs_rig", "hardware_bridge", "plant", "msbs_rig.bridge_node:BridgeNode")
-# --nodes name -> its row: the loop's nodes by node name, the bridge by its executable.
-MEMBERS: dict[str, tuple[str, str, str, str]] = {
-    **{row[2]: row for row in NODES}, BRIDGE[1]: BRIDGE}
 NODE_NAMES = tuple(MEMBERS)
-# What the bridge replaces in a layout of the simulated loop.
-_REPLACED = {"plant": BRIDGE[1], "ccd_sensor": None}
 # The rig path's fastest layout measured (bench/bench_rig_roundtrip.py, docs/bridge.md
 # "Measured here"): bridge and controller on one executor, the estimator in a process of
 # its own. Its estimate of sample k is used at k+1 only (real time), so it need not be on
@@ -46,33 +40,6 @@ _REPLACED = {"plant": BRIDGE[1], "ccd_sensor": None}
 # callback before the bridge's command callback).
 RIG_SPLIT: tuple[tuple[str, ...], ...] = (("hardware_bridge", "controller"),
                                           ("disturbance_estimator",), ("balance",))
-
-
-def rig_layout(groups: tuple[tuple[str, ...], ...]) -> tuple[tuple[str, ...], ...]:
-    """A layout of the simulated loop (run_cmd.LAYOUTS: --nodes names per process) with
-    the rig's bridge in place of plant_sim and no ccd_sensor (the rig's CCD arrives
-    through the bridge); a process left empty is dropped. E.g. ("plant", "ccd_sensor",
-    "disturbance_estimator", "controller") -> ("hardware_bridge", "disturbance_estimator",
-    "controller"): the rig path composed in one process."""
-    out = []
-    for group in groups:
-        members = tuple(_REPLACED.get(n, n) for n in group)
-        kept = tuple(n for n in members if n is not None)
-        if kept:
-            out.append(kept)
-    return tuple(out)
-
-
-def member_classes(names: tuple[str, ...] | list[str] | None = None) -> dict[str, Any]:
-    """--nodes name -> its node class (imports rclpy and the node's package), for `names`
-    (default: every member)."""
-    import importlib
-
-    out = {}
-    for name in MEMBERS if names is None else names:
-        module, cls = MEMBERS[name][3].split(":")
-        out[name] = getattr(importlib.import_module(module), cls)
-    return out
 
 
 def _problem(names: list[str]) -> str | None:

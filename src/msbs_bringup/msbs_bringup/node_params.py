@@ -8,7 +8,7 @@ import yaml
 from msbs_core.params import ParamError, Value
 from msbs_graph.parameters import ros_value
 
-from msbs_bringup.node_registry import graph_layout, graph_nodes, member, node_tables
+from msbs_bringup.node_registry import MEMBERS, graph_layout, node_tables
 from msbs_bringup.processes import RunError, executable
 from msbs_bringup.simulator import ALL_PARAMS
 
@@ -65,21 +65,22 @@ def commands(params: dict[str, dict[str, Value]], compose: str = "none", rig: bo
     `ros2 run <pkg> <exe> --ros-args -p ...`, several as `ros2 run msbs_bringup
     loop_container --nodes a,b --ros-args -p ...` with the union of their parameters
     (the nodes agree on every name they share)."""
-    rows = {row[2]: row for row in graph_nodes(rig)}
     out = []
     for group in graph_layout(compose, rig):
+        rows = [MEMBERS[m] for m in group]
+        names = [row[2] for row in rows]  # node names (the bridge's is plant)
         if len(group) == 1:
-            argv = [str(executable(*rows[group[0]][:2])), "--ros-args"]
+            argv = [str(executable(*rows[0][:2])), "--ros-args"]
         else:
             argv = [str(executable("msbs_bringup", "loop_container")), "--nodes",
-                    ",".join(member(rows[n]) for n in group), "--ros-args"]
+                    ",".join(group), "--ros-args"]
         merged: dict[str, Value] = {}
-        for name in group:
+        for name in names:
             for k, v in params[name].items():
                 if merged.setdefault(k, v) != v:
-                    raise RunError(f"{'+'.join(group)}: nodes disagree on {k} "
+                    raise RunError(f"{'+'.join(names)}: nodes disagree on {k} "
                                    f"({merged[k]!r} vs {v!r}); run them apart")
         for k, v in merged.items():
             argv += ["-p", f"{k}:={ros_value(v)}"]
-        out.append(("+".join(group), argv))
+        out.append(("+".join(names), argv))
     return out

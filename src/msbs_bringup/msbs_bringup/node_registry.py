@@ -13,8 +13,9 @@ from typing import Any
 
 from msbs_core.params import ParamTable
 
-__all__ = ["BRIDGE", "LAYOUTS", "MONITOR", "NODES", "Row", "graph_layout", "graph_nodes", "member",
-           "node_classes", "node_tables"]
+__all__ = ["BRIDGE", "LAYOUTS", "MEMBERS", "MONITOR", "NODES", "Row", "graph_layout",
+           "graph_nodes", "member", "member_classes", "node_classes", "node_tables",
+           "rig_layout"]
 
 Row = tuple[str, str, str, str]  # (package, executable, node name, module:class)
 
@@ -45,38 +46,62 @@ LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
 MONITOR = "msbs_run_monitor"  # the runner's own node: step 0 waits for it (wait_for)
 
 
-def graph_nodes(rig: bool = False) -> tuple[Row, ...]:
-    """The rows of the graph, in start order: the simulated loop, or the rig's (the
-    bridge in place of plant_sim and ccd_sensor)."""
-    if not rig:
-        return NODES
-    return (BRIDGE, *(row for row in NODES if row[2] not in ("plant", "ccd_sensor")))
-
-
-def graph_layout(compose: str, rig: bool = False) -> tuple[tuple[str, ...], ...]:
-    """The node names of each process of layout `compose`; on a rig the bridge's node
-    `plant` takes plant_sim's place and ccd_sensor is left out (a process left empty is
-    dropped)."""
-    groups = LAYOUTS[compose]
-    if not rig:
-        return groups
-    kept = (tuple(n for n in group if n != "ccd_sensor") for group in groups)
-    return tuple(g for g in kept if g)
-
-
 def member(row: Row) -> str:
     """The row's name in `loop_container --nodes`: its node name; the bridge's executable
     (its node name, `plant`, is plant_sim's too)."""
     return row[1] if row == BRIDGE else row[2]
 
 
-def node_classes(rig: bool = False) -> dict[str, Any]:
-    """Node name -> its node class (imports rclpy and the node's package)."""
+# --nodes name -> its row: the loop's nodes by node name, the bridge by its executable.
+MEMBERS: dict[str, Row] = {member(row): row for row in (*NODES, BRIDGE)}
+# What the bridge replaces in a layout of the simulated loop.
+_REPLACED = {"plant": member(BRIDGE), "ccd_sensor": None}
+
+
+def graph_nodes(rig: bool = False) -> tuple[Row, ...]:
+    """The rows of the graph, in start order: the simulated loop, or the rig's (the
+    bridge in place of plant_sim and ccd_sensor)."""
+    if not rig:
+        return NODES
+    return (BRIDGE, *(row for row in NODES if row[2] not in _REPLACED))
+
+
+def rig_layout(groups: tuple[tuple[str, ...], ...]) -> tuple[tuple[str, ...], ...]:
+    """A layout of the simulated loop (LAYOUTS: --nodes names per process) with the rig's
+    bridge in place of plant_sim and no ccd_sensor (the rig's CCD arrives through the
+    bridge); a process left empty is dropped. E.g. ("plant", "ccd_sensor",
+    "disturbance_estimator", "controller") -> ("hardware_bridge", "disturbance_estimator",
+    "controller"): the rig path composed in one process."""
+    out = []
+    for group in groups:
+        members = tuple(_REPLACED.get(n, n) for n in group)
+        kept = tuple(n for n in members if n is not None)
+        if kept:
+            out.append(kept)
+    return tuple(out)
+
+
+def graph_layout(compose: str, rig: bool = False) -> tuple[tuple[str, ...], ...]:
+    """The `loop_container --nodes` names (MEMBERS) of each process of layout `compose`,
+    on a rig with the bridge in place of plant_sim and ccd_sensor."""
+    return rig_layout(LAYOUTS[compose]) if rig else LAYOUTS[compose]
+
+
+def member_classes(names: tuple[str, ...] | list[str] | None = None) -> dict[str, Any]:
+    """--nodes name -> its node class (imports rclpy and the node's package), for `names`
+    (default: every member)."""
     out = {}
-    for _pkg, _exe, name, target in graph_nodes(rig):
-        module, cls = target.split(":")
+    for name in MEMBERS if names is None else names:
+        module, cls = MEMBERS[name][3].split(":")
         out[name] = getattr(importlib.import_module(module), cls)
     return out
+
+
+def node_classes(rig: bool = False) -> dict[str, Any]:
+    """Node name -> its node class (imports rclpy and the node's package)."""
+    rows = graph_nodes(rig)
+    classes = member_classes([member(row) for row in rows])
+    return {row[2]: classes[member(row)] for row in rows}
 
 
 def node_tables(rig: bool = False) -> dict[str, ParamTable]:
