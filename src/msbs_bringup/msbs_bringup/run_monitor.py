@@ -131,7 +131,11 @@ class Monitor:
                    held_in_gap=self.in_gap,
                    x_min_m=min(x) if x else None, x_max_m=max(x) if x else None,
                    sim_s=len(steps) * self.dt, wall_s=wall,
-                   steps_per_s=(len(steps) - 1) / wall if wall > 0 else None)
+                   steps_per_s=(len(steps) - 1) / wall if wall > 0 else None,
+                   # When the loop ran (CLOCK_MONOTONIC, as the state arrived here, within a
+                   # poll): bench/ counts each process's CPU per period in this window only.
+                   states_monotonic_s=[self.first_wall, self.last_wall]
+                   if self.first_wall is not None else None)
         # The CCD stream, from the nodes' own counts: sent by the CCD (on a rig, by the
         # bridge), taken by the controller (its rate is the stream's arrival rate there).
         ccd = self._diag_of("ccd_sensor") or self._diag_of("plant")
