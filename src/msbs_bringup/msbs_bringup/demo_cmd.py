@@ -23,10 +23,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from msbs_controller.stability import spectral_radius
+from msbs_core.params import parse_assignment
+
 from msbs_bringup import domain, metrics
 from msbs_bringup.bag import BagError
 from msbs_bringup.metrics import reduction
 from msbs_bringup.report import Run, load_run
+from msbs_bringup.simulator import ALL_PARAMS, settings, simulate
 
 HELP = "paper scenarios on the ROS graph: bags, figures, comparison table"
 
@@ -191,20 +195,12 @@ def figures(runs: dict[str, Run], out: Path) -> list[Path]:
 def model_overrides(case: Case) -> dict[str, str]:
     """The case's --set values that the offline model takes (node-only ones, such as
     allow_unstable, are the graph's)."""
-    from msbs_core.params import parse_assignment
-
-    from msbs_bringup.simulator import ALL_PARAMS
-
     return {n: v for n, v in (parse_assignment(s) for s in case.sets) if n in ALL_PARAMS}
 
 
 def linear_stable(case: Case) -> bool:
     """The core's small-signal check for the case's settings (a loop past the Fig. 8
     threshold limit-cycles inside the gap, so the run alone does not flag it)."""
-    from msbs_controller.stability import spectral_radius
-
-    from msbs_bringup.simulator import settings
-
     over = model_overrides(case)
     return spectral_radius(settings(case.preset, case.scenario, case.controller, over)) < 1.0
 
@@ -213,8 +209,6 @@ def oracle_metrics(case: Case) -> dict[str, object]:
     """The oracle's metrics for the case's preset, scenario, duration and settings,
     offline: it needs the true disturbance, which only the simulator has, and a lockstep
     run equals the simulator sample for sample (msbs_controller/oracle.py)."""
-    from msbs_bringup.simulator import settings, simulate
-
     over = model_overrides(case)
     return simulate(settings(case.preset, case.scenario, "oracle", over),
                     case.duration).metrics()
