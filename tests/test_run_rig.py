@@ -91,8 +91,20 @@ def test_a_bad_rig_address_is_refused_naming_the_option(
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("compose", [
+    "none",
+    # The run completes (every step, bag recorded), but on SIGINT the container's bridge
+    # logs its 0 V "on the way out" and then never its "shutting down" line: stuck in
+    # LoopNode.close's wait_for_all_acked (3 s per outlet) past the runner's 8 s grace, so
+    # it is SIGKILLed and the run fails (exit -9). Without the bridge, --compose all exits
+    # cleanly (test_compose). Strict: passes again once the bridge's close is fixed.
+    pytest.param("all", marks=pytest.mark.xfail(
+        strict=True, reason="composed hardware_bridge does not exit within the grace")),
+])
 def test_run_on_the_rig_emulator_reaches_its_steps_and_records_a_bag(
-        tmp_path: Path) -> None:
+        tmp_path: Path, compose: str) -> None:
+    """Separate processes, and the bridge composed with the estimator and the controller
+    in loop_container."""
     key = tmp_path / "rig.key"
     rp.make_key(str(key))
     host_port = free_udp_port()
@@ -115,7 +127,7 @@ def test_run_on_the_rig_emulator_reaches_its_steps_and_records_a_bag(
             [sys.executable, "-m", "msbs_bringup.cli", "run", "--rig", f"127.0.0.1:{port}",
              "--lockstep", "--duration", str(duration), "--bag", str(out), "--json",
              "--quiet", "--set", f"key_file={key}", "--set", f"bind_port={host_port}",
-             "--set", "sample_timeout=10", "--timeout", "600"],
+             "--set", "sample_timeout=10", "--timeout", "600", "--compose", compose],
             capture_output=True, text=True, timeout=900, cwd=tmp_path)
     finally:
         os.killpg(emu.pid, signal.SIGINT)
@@ -130,8 +142,9 @@ def test_run_on_the_rig_emulator_reaches_its_steps_and_records_a_bag(
     assert s["complete"] and s["steps"] == steps and s["held_in_gap"], s
     # The rig's square load under DFCF, seen through the bridge: a swing of a few mm.
     assert s["swing_mm"] is not None and 0 < s["swing_mm"] < 20, s["swing_mm"]
-    assert set(s["exit_codes"]) == {"plant", "disturbance_estimator", "controller", "balance",
-                                    "recorder"}
+    loop = (["plant", "disturbance_estimator", "controller"] if compose == "none"
+            else ["plant+disturbance_estimator+controller"])
+    assert set(s["exit_codes"]) == {*loop, "balance", "recorder"}
     assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
     # The bridge published the positions itself (no ccd_sensor), the controller took them.
     assert "ccd_sensor" not in {n.rsplit("/", 1)[-1] for n in s["nodes"]}
