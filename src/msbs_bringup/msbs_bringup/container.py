@@ -13,33 +13,45 @@ of the process that declares them (the msbs nodes agree on every shared name); a
 
 A member is named by its node name (the loop's NODES), except the rig's hardware bridge:
 its node is `plant` like plant_sim's, which it replaces together with ccd_sensor, so it is
-named by its executable, `hardware_bridge` (docs/bridge.md, "Composed with the loop").
-`rig_layout` (msbs_bringup.node_registry) turns a layout of the simulated loop into the
-rig's.
+named by its executable, `hardware_bridge` (node_registry.member; docs/bridge.md,
+"Composed with the loop").
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from rclpy.utilities import remove_ros_args
 
-from msbs_bringup.node_registry import BRIDGE, MEMBERS, member_classes, rig_layout
+from msbs_bringup.node_registry import BRIDGE, NODES, member
 
-# BRIDGE, MEMBERS, member_classes and rig_layout live in the node registry (one list of
-# the graph's nodes for msbs run and loop_container); named here too for bench/ and tests.
-__all__ = ["BRIDGE", "MEMBERS", "NODE_NAMES", "RIG_SPLIT", "main", "member_classes",
-           "rig_layout"]
+__all__ = ["MEMBERS", "NODE_NAMES", "RIG_SPLIT", "main", "member_classes"]
 
+# --nodes name -> its registry row: the loop's nodes by node name, the bridge by its
+# executable.
+MEMBERS = {member(row): row for row in (*NODES, BRIDGE)}
 NODE_NAMES = tuple(MEMBERS)
 # The rig path's fastest layout measured (bench/bench_rig_roundtrip.py, docs/bridge.md
-# "Measured here"): bridge and controller on one executor, the estimator in a process of
-# its own. Its estimate of sample k is used at k+1 only (real time), so it need not be on
-# the round trip, which on one executor it always is (the executor takes its position
-# callback before the bridge's command callback).
+# "Measured here"), in --nodes names per process: bridge and controller on one executor,
+# the estimator in a process of its own. Its estimate of sample k is used at k+1 only
+# (real time), so it need not be on the round trip, which on one executor it always is
+# (the executor takes its position callback before the bridge's command callback).
 RIG_SPLIT: tuple[tuple[str, ...], ...] = (("hardware_bridge", "controller"),
                                           ("disturbance_estimator",), ("balance",))
+
+
+def member_classes(names: tuple[str, ...] | list[str] | None = None) -> dict[str, Any]:
+    """--nodes name -> its node class (imports rclpy and the node's package), for `names`
+    (default: every member)."""
+    import importlib
+
+    out = {}
+    for name in MEMBERS if names is None else names:
+        module, cls = MEMBERS[name][3].split(":")
+        out[name] = getattr(importlib.import_module(module), cls)
+    return out
 
 
 def _problem(names: list[str]) -> str | None:
