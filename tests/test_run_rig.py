@@ -89,16 +89,7 @@ def test_a_bad_rig_address_is_refused_naming_the_option(
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("compose", [
-    "none",
-    # The run completes (every step, bag recorded), but on SIGINT the container's bridge
-    # logs its 0 V "on the way out" and then never its "shutting down" line: stuck in
-    # LoopNode.close's wait_for_all_acked (3 s per outlet) past the runner's 8 s grace, so
-    # it is SIGKILLed and the run fails (exit -9). Without the bridge, --compose all exits
-    # cleanly (test_compose). Strict: passes again once the bridge's close is fixed.
-    pytest.param("all", marks=pytest.mark.xfail(
-        strict=True, reason="composed hardware_bridge does not exit within the grace")),
-])
+@pytest.mark.parametrize("compose", ["none", "all"])
 def test_run_on_the_rig_emulator_reaches_its_steps_and_records_a_bag(
         tmp_path: Path, compose: str) -> None:
     """Separate processes, and the bridge composed with the estimator and the controller
