@@ -12,6 +12,8 @@ Lockstep makes each case's result the same however many run beside it.
 
 from __future__ import annotations
 
+from typing import cast
+
 import argparse
 import json
 import os
@@ -253,7 +255,7 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
             rows.append({
                 "case": f"{group}-{c}", "metric": metric, "ours_mm": ours,
                 "paper_mm": paper, **verdicts(f"{group}-{c}", m),
-                "ours_vs_pid": None if c == "pid" or not base_mm else reduction(base_mm, ours),
+                "ours_vs_pid": None if c == "pid" or not base_mm else reduction(cast(float, base_mm), cast(float, ours)),
                 "paper_vs_pid": None if c == "pid" or paper is None
                 else reduction(paper_pid, paper),
                 "oracle_mm": oracle_mm,

@@ -293,7 +293,7 @@ class RigLink:
                     self.rig_hello = msg
                     if verdict is rs.BOUND and ep.sessions > 1:
                         self._on_resync()
-                else:
+                elif isinstance(msg, rp.Status):
                     c.statuses += 1
                     self.rig_status = msg
             else:

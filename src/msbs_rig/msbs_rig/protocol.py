@@ -274,7 +274,17 @@ def _check_command(m: Command) -> None:
 _U_MAX = PLANT_PARAMS["u_max"]
 _I_MAX = PLANT_PARAMS["i_max"]
 _GAP = PLANT_PARAMS["coil_distance"]
-_PERIOD = PLANT_PARAMS["control_period"]
+
+
+def _limits(name: str) -> tuple[float, float]:
+    """The allowed range of a plant parameter (each HELLO field checked here has one)."""
+    s = PLANT_PARAMS[name]
+    assert s.lo is not None and s.hi is not None, f"{name} has no range in PLANT_PARAMS"
+    return float(s.lo), float(s.hi)
+
+
+_PERIOD_LO, _PERIOD_HI = _limits("control_period")
+_GAP_HI = _limits("coil_distance")[1]
 MAX_TIMEOUT_US = 600_000_000  # 600 s: the longest lockstep timeout the emulator takes
 
 
@@ -291,7 +301,7 @@ def _check_hello(m: Hello) -> None:
         raise BadValue(f"HELLO: role {m.role} is not 0 (rig) or 1 (host)")
     if m.mode not in (MODE_REALTIME, MODE_LOCKSTEP):
         raise BadValue(f"HELLO: mode {m.mode} is not 0 (realtime) or 1 (lockstep)")
-    _in(m, "control_period_ns", m.control_period_ns, _PERIOD.lo * 1e9, _PERIOD.hi * 1e9, "ns")
+    _in(m, "control_period_ns", m.control_period_ns, _PERIOD_LO * 1e9, _PERIOD_HI * 1e9, "ns")
     _in(m, "timeout_us", m.timeout_us, 1, MAX_TIMEOUT_US, "us")
     _in(m, "u_max", m.u_max, _U_MAX.lo, _U_MAX.hi, "V")  # type: ignore[arg-type]
     if m.role == ROLE_HOST:
@@ -300,8 +310,8 @@ def _check_hello(m: Hello) -> None:
         return
     _in(m, "i_max", m.i_max, _I_MAX.lo, _I_MAX.hi, "A")  # type: ignore[arg-type]
     _in(m, "x_hi - x_lo", m.x_hi - m.x_lo, _GAP.lo, _GAP.hi, "m")  # type: ignore[arg-type]
-    if not -_GAP.hi <= m.x_lo <= _GAP.hi:  # type: ignore[operator]
-        raise BadValue(f"HELLO: x_lo={m.x_lo!r} is out of range [{-_GAP.hi:g}, {_GAP.hi:g}] m")
+    if not -_GAP_HI <= m.x_lo <= _GAP_HI:
+        raise BadValue(f"HELLO: x_lo={m.x_lo!r} is out of range [{-_GAP_HI:g}, {_GAP_HI:g}] m")
 
 
 def _check_status(m: Status) -> None:

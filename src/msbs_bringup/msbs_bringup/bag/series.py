@@ -35,7 +35,9 @@ def _columns(
     Arrays and sequences are left out.
     """
     cols: list[tuple[str, Callable[[Any], Any], Any]] = []
-    for name, (node, arg) in store.fielddefs[msgtype][1]:
+    for name, (node, field_arg) in store.fielddefs[msgtype][1]:
+        # rosbags types the argument by node kind as one union: BASE (type, size), NAME str.
+        arg: Any = field_arg
         col = f"{prefix}{name}"
         if node == Nodetype.BASE:
             cols.append((col, _attr(name), _DTYPES[arg[0]]))
@@ -99,7 +101,8 @@ def read_series(
         if msgtype not in store.fielddefs or (wanted is not None and topic not in wanted):
             continue
         msgs = rows.get(topic, [])
-        series = {"log_time_ns": np.asarray(stamps.get(topic, []), dtype=np.int64)}
+        series: dict[str, np.ndarray[Any, Any]] = {
+            "log_time_ns": np.asarray(stamps.get(topic, []), dtype=np.int64)}
         for col, get, dtype in _columns(store, msgtype):
             series[col] = np.asarray([get(m) for m in msgs], dtype=dtype)
         if "stamp_ns" in series:
