@@ -1,4 +1,4 @@
-"""CPU time per control period of each loop process, as `msbs run` starts the graph.
+r"""CPU time per control period of each loop process, as `msbs run` starts the graph.
 
 For each layout (`--compose none`: one process per node, as `ros2 run` starts them;
 `--compose all`: the composed loop) and each time mode (lockstep, real time) this runs
@@ -15,7 +15,7 @@ variables for the variant's runs (e.g. a Fast DDS XML profile), `--variant
 NAME:--set=thread_priority=80` passes `msbs run` options.
 
     scripts/in-env python bench/bench_cpu_per_cycle.py                       # ~1 min
-    scripts/in-env python bench/bench_cpu_per_cycle.py --repeat 3 \\
+    scripts/in-env python bench/bench_cpu_per_cycle.py --repeat 3 \
         --variant shm:FASTRTPS_DEFAULT_PROFILES_FILE=bench/fastdds/shm_only.xml
 """
 

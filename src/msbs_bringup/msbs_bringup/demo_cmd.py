@@ -12,6 +12,8 @@ Lockstep makes each case's result the same however many run beside it.
 
 from __future__ import annotations
 
+from typing import cast
+
 import argparse
 import json
 import os
@@ -23,10 +25,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from msbs_controller.stability import spectral_radius
+from msbs_core.params import parse_assignment
+
 from msbs_bringup import domain, metrics
 from msbs_bringup.bag import BagError
 from msbs_bringup.metrics import reduction
 from msbs_bringup.report import Run, load_run
+from msbs_bringup.simulator import ALL_PARAMS, settings, simulate
 
 HELP = "paper scenarios on the ROS graph: bags, figures, comparison table"
 
@@ -78,6 +84,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "ROS_DOMAIN_ID set: every case would share that domain)")
 
 
+def timeout_s(case: Case) -> float:
+    """Wall seconds a case may take after its step 0: a lockstep run completes under any
+    load, so this only catches a hung one; msbs run's own default (30 + 20 x duration,
+    ~300 steps/s) failed a 3 s case under load 47 here with three cases at once (5359 of
+    6000 steps at 60 steps/s). 60 + 120 x duration allows 17 steps/s."""
+    return 60.0 + 120.0 * case.duration
+
+
 class Recording:
     """One `msbs run --lockstep` of a case into a bag, as a process; a failure is an
     error, never retried (a lockstep run completes under any load: docs/graph.md)."""
@@ -88,7 +102,7 @@ class Recording:
         cmd = [sys.executable, "-m", "msbs_bringup.cli", "run", "--lockstep",
                "--preset", case.preset, "--scenario", case.scenario,
                "--controller", case.controller, "--duration", str(case.duration),
-               "--bag", str(bag)]
+               "--bag", str(bag), "--timeout", f"{timeout_s(case):g}"]
         for s in case.sets:
             cmd += ["--set", s]
         # Output to files, not pipes: a run's output never blocks it while others run.
@@ -183,20 +197,12 @@ def figures(runs: dict[str, Run], out: Path) -> list[Path]:
 def model_overrides(case: Case) -> dict[str, str]:
     """The case's --set values that the offline model takes (node-only ones, such as
     allow_unstable, are the graph's)."""
-    from msbs_core.params import parse_assignment
-
-    from msbs_bringup.simulator import ALL_PARAMS
-
     return {n: v for n, v in (parse_assignment(s) for s in case.sets) if n in ALL_PARAMS}
 
 
 def linear_stable(case: Case) -> bool:
     """The core's small-signal check for the case's settings (a loop past the Fig. 8
     threshold limit-cycles inside the gap, so the run alone does not flag it)."""
-    from msbs_controller.stability import spectral_radius
-
-    from msbs_bringup.simulator import settings
-
     over = model_overrides(case)
     return spectral_radius(settings(case.preset, case.scenario, case.controller, over)) < 1.0
 
@@ -205,8 +211,6 @@ def oracle_metrics(case: Case) -> dict[str, object]:
     """The oracle's metrics for the case's preset, scenario, duration and settings,
     offline: it needs the true disturbance, which only the simulator has, and a lockstep
     run equals the simulator sample for sample (msbs_controller/oracle.py)."""
-    from msbs_bringup.simulator import settings, simulate
-
     over = model_overrides(case)
     return simulate(settings(case.preset, case.scenario, "oracle", over),
                     case.duration).metrics()
@@ -251,7 +255,7 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
             rows.append({
                 "case": f"{group}-{c}", "metric": metric, "ours_mm": ours,
                 "paper_mm": paper, **verdicts(f"{group}-{c}", m),
-                "ours_vs_pid": None if c == "pid" or not base_mm else reduction(base_mm, ours),
+                "ours_vs_pid": None if c == "pid" or not base_mm else reduction(cast(float, base_mm), cast(float, ours)),
                 "paper_vs_pid": None if c == "pid" or paper is None
                 else reduction(paper_pid, paper),
                 "oracle_mm": oracle_mm,

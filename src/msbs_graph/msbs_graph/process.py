@@ -55,7 +55,7 @@ def realtime_settings(node: LoopNode) -> tuple[int, int]:
     everything else on the machine, its own recorder and the runner's monitor included;
     its results do not depend on scheduling anyway."""
     v, given = node.values, node.params.given
-    priority, latency = int(v["thread_priority"]), int(v["cpu_dma_latency"])  # type: ignore[call-overload]
+    priority, latency = int(v["thread_priority"]), int(v["cpu_dma_latency"])
     if node.lockstep:
         priority = priority if LOCKSTEP_ASKS_ONLY[0] in given else 0
         latency = latency if LOCKSTEP_ASKS_ONLY[1] in given else -1

@@ -22,10 +22,10 @@ import errno
 import os
 import sqlite3
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Final
 
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -41,7 +41,7 @@ from msbs_bringup.bag.msgtypes import typestore
 __all__ = ["BAG_VERSION", "DEFAULT_FLUSH_PERIOD_S", "DEFAULT_STORAGE", "STORAGES", "BagWriter",
            "check_output_path", "write_messages"]
 
-BAG_VERSION = 8  # Jazzy's rosbag2 writes and reads version 8
+BAG_VERSION: Final = 8  # Jazzy's rosbag2 writes and reads version 8
 STORAGES = ("mcap", "sqlite3")
 DEFAULT_STORAGE = "mcap"
 DEFAULT_FLUSH_PERIOD_S = 1.0
@@ -70,7 +70,10 @@ class _Sqlite3Storage(Sqlite3Writer):
 
 
 class _FlushingWriter(Writer):
-    STORAGE_PLUGINS = {StoragePlugin.MCAP: _McapStorage, StoragePlugin.SQLITE3: _Sqlite3Storage}
+    STORAGE_PLUGINS: Mapping[StoragePlugin, type] = {
+        StoragePlugin.MCAP: _McapStorage,
+        StoragePlugin.SQLITE3: _Sqlite3Storage,
+    }
 
 
 def _is_disk_full(exc: BaseException) -> bool:
@@ -138,6 +141,8 @@ class BagWriter:
     # -- lifecycle
 
     def open(self) -> None:
+        """Create the bag (BagWriteError if it was opened before or the path is refused,
+        check_output_path)."""
         if self._writer is not None or self._closed:
             msg = f"bag writer for {self.path} was opened already"
             raise BagWriteError(msg)
@@ -188,6 +193,7 @@ class BagWriter:
 
     @property
     def is_open(self) -> bool:
+        """True between open() and close()."""
         return self._writer is not None
 
     def __enter__(self) -> BagWriter:
