@@ -43,11 +43,11 @@ from msbs_plant.plant import Plant
 from msbs_plant.rig_emulator import TABLE as RIG_TABLE
 from msbs_plant.rig_emulator import EmulatorConfig, FaultConfig, RigEmulator, send_fault
 from msbs_plant.rig_link import DROP_REASONS, LinkState
-from msbs_plant.safety import SAFETY, safety_qos
+from msbs_plant.safety import SAFETY, SAFETY_REPEAT_S, safety_qos
 from msbs_plant.sensors import CcdSensor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 from test_rig_link import FakeRig, ReferenceModel
 from test_rig_protocol import KEY, KEYS, Mutations, mutants, mutations
@@ -518,7 +518,9 @@ def test_a_restarted_controller_comes_up_stopped_while_the_bridge_is_stopped(
     assert spin_until(lambda: g.bridge.link.last_step >= k_gone + 3, 30.0)
     assert g.emu.estop and g.emu.cmd is not None and g.emu.cmd.flags & rp.CMD_ESTOP
     ctl = add_node(ControllerNode, **params_for(ControllerNode, values, lockstep=True))
-    assert spin_until(lambda: ctl.bridge_estopped and ctl.ctl.estopped, 5.0)  # at once
+    # From the TRANSIENT_LOCAL sample, or the once-a-second repeat if that one did not
+    # reach it (a full suite under load once waited 5 s for it in vain).
+    assert spin_until(lambda: ctl.bridge_estopped and ctl.ctl.estopped, 30.0)
     # Its very first answers may go out before the latched state reached it (discovery
     # order); the bridge sends each as 0 V with ESTOP, and soon the controller itself
     # commands nothing.
@@ -534,6 +536,30 @@ def test_a_restarted_controller_comes_up_stopped_while_the_bridge_is_stopped(
     k = g.bridge.link.last_step
     assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k), 10.0)
     assert not ctl.ctl.estopped and not g.emu.estop and not g.bridge.link.estopped
+
+
+def test_the_bridge_repeats_its_latch_for_a_node_that_missed_it(
+        graph: Callable[..., Graph], listen: Callable[..., Listener],
+        spin_until: Callable[..., bool]) -> None:
+    """A node that did not get the latch as TRANSIENT_LOCAL history (here: a VOLATILE
+    reader, which never gets history) still learns it: /msbs/safety is published on every
+    change and again every SAFETY_REPEAT_S while nothing changes. Before, it went out on
+    change only, and a restarted controller that missed the one historical sample under
+    load never heard of the latch."""
+    values = sim_settings("paper-sim", "square", "dfcf")
+    seen = listen(STATE)
+    g = graph(values)
+    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
+    assert seen.call(spin_until, "/plant/estop").success
+    assert spin_until(lambda: g.bridge.link.estopped and g.emu.estop, 10.0)
+    missed: list[SafetyState] = []
+    seen.node.create_subscription(SafetyState, SAFETY, missed.append, QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE))
+    # Three: one may still be a change (the rig's own ESTOP flag arriving); the latch
+    # itself changed before this reader existed, so the rest are repeats.
+    assert spin_until(lambda: len(missed) >= 3, 10.0 + 3 * SAFETY_REPEAT_S)
+    assert all(m.estopped and m.reason == "~/estop service" for m in missed)
 
 
 def test_the_controllers_estop_reaches_the_rig_and_rearm_is_at_the_bridge(

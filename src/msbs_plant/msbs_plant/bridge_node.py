@@ -60,7 +60,7 @@ from msbs_plant.topics import BRIDGE_LINKS
 from msbs_plant.rig_link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, \
     LinkState, RigLink
 from msbs_plant.readiness import StartGate
-from msbs_plant.safety import SAFETY, fqn, publisher_problem, safety_qos
+from msbs_plant.safety import SAFETY, SAFETY_REPEAT_S, fqn, publisher_problem, safety_qos
 
 # sample_timeout = 0 picks these: the rig waits for the host in lockstep, so there a late
 # sample means a slow host, not a lost rig; real time gets the issue's 2 control periods.
@@ -173,6 +173,7 @@ class BridgeNode(LoopNode):
         # E-stop chain: the latch on /msbs/safety, and what the controller last said.
         self.safety_out = self.create_publisher(SafetyState, SAFETY, safety_qos())
         self._safety: tuple[object, ...] | None = None
+        self._safety_sent = 0.0  # steady clock of the last /msbs/safety message
         self.cmd_step = -1  # sample_index of the last command from the controller
         self.cmd_rx_ns = 0  # steady clock at its arrival
         self.cmd_status = -1  # its status (CoilCommand.STATUS_*)
@@ -451,14 +452,16 @@ class BridgeNode(LoopNode):
         self.foreign = problem
 
     def _publish_safety(self) -> None:
-        """/msbs/safety on every change of the latch (called under the lock)."""
+        """/msbs/safety on every change of the latch, and every SAFETY_REPEAT_S while it
+        stays (called under the lock; the reader calls it every cycle)."""
         link = self.link
         st = link.last_sample.status if link.last_sample is not None else 0
         state = (link.estopped, link.rearm_pending, bool(st & rp.ST_ESTOP),
                  bool(st & rp.ST_LOCAL_ESTOP), link.estop_reason)
-        if state == self._safety:
+        now = time.monotonic()
+        if state == self._safety and now - self._safety_sent < SAFETY_REPEAT_S:
             return
-        self._safety = state
+        self._safety, self._safety_sent = state, now
         msg = SafetyState(estopped=state[0], rearm_pending=state[1], rig_estop=state[2],
                           rig_local_estop=state[3], reason=state[4])
         msg.header.stamp.sec, msg.header.stamp.nanosec = self.stamp

@@ -13,6 +13,12 @@ from collections.abc import Iterable
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 SAFETY = "/msbs/safety"
+# The bridge publishes its latch on every change and again this often [s] while nothing
+# changes: TRANSIENT_LOCAL alone gives a node that starts later the current state only if
+# that one historical sample reaches it, and once, in a full suite on a loaded machine, a
+# restarted controller had not got it after 5 s (the state is published only on change,
+# so nothing else would have told it). The repeat bounds that to about a second.
+SAFETY_REPEAT_S = 1.0
 
 
 def safety_qos() -> QoSProfile:
