@@ -29,7 +29,7 @@ from msbs_graph import wire
 from msbs_core.topics import DIAGNOSTICS, ESTIMATE
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.loop_node import OK, WARN, LoopNode
-from msbs_graph.qos import PUBLISH_DEPTH, diagnostics_qos
+from msbs_graph.qos import READER_DEPTH, diagnostics_qos
 from msbs_graph.process import main_for
 from msbs_core.params import ParamError, ParamTable, Value
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -44,8 +44,8 @@ DRAIN_PERIOD_S = 0.01
 
 
 def _every_message(lockstep: bool) -> QoSProfile:
-    """The publishers' depth, so a batch never overflows; RELIABLE only in lockstep."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISH_DEPTH,
+    """A deep reader queue, so a batch never overflows; RELIABLE only in lockstep."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=READER_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE if lockstep
                       else ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)

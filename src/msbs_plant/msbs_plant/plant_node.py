@@ -45,7 +45,7 @@ NODE_PARAMS = ParamTable((
 CURRENT_SENSOR_PARAMS = SENSOR_PARAMS.subset(("current_noise", "sensor_seed"))
 
 # Lockstep: how far (messages per topic) a waited-for recorder may fall behind before the
-# plant waits for it. Well inside the publishers' history (graph.PUBLISH_DEPTH) and the
+# plant waits for it. Well inside the publishers' history (qos.PUBLISH_DEPTH) and the
 # recorder's reader queue, so nothing it has not taken is ever overwritten.
 MAX_MONITOR_LAG = 1000
 FLOW_CHECK_STEPS = 100
