@@ -12,7 +12,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 # and another graph (scripts/with-load, load average ~27 on 2 vCPUs) lost 3639 currents,
 # 4298 states and 8975 commands, in runs of up to ~430 steps, although every reader had
 # acknowledged everything at shutdown (evicted unacknowledged from the writers' history);
-# with 20000 the same run lost none. Cost: ~6 MB per publisher when its history is full.
+# with 20000 the same run lost none (twice; a rerun at 4000 lost 5107 currents again).
+# Cost: ~6 MB per publisher when its history is full.
 PUBLISH_DEPTH = 20000
 # A reader's queue (lockstep inputs, the balance). Not PUBLISH_DEPTH: Fast DDS caps a
 # reader at 5000 samples by default, and a KEEP_LAST reader deeper than that received
