@@ -63,9 +63,18 @@ class Graph:
             self.monitor.poll()
         return True
 
-    def run_to(self, step: int) -> None:
-        assert self.spin_until(lambda: self.monitor.last_step >= step), \
-            f"step {step} not reached (at {self.monitor.last_step})"
+    def run_to(self, step: int, stall_s: float = 60.0) -> None:
+        """Spin until the monitor has seen `step`. Fails when no new step came for
+        stall_s (a stuck loop), not after a fixed total: under scripts/with-load this
+        in-process loop ran ~57 steps/s, and 5000 steps missed the old 60 s total."""
+        last, since = self.monitor.last_step, time.monotonic()
+        while self.monitor.last_step < step:
+            if self.monitor.last_step != last:
+                last, since = self.monitor.last_step, time.monotonic()
+            assert time.monotonic() - since < stall_s, \
+                f"step {step} not reached: stuck at {last} for {stall_s:g} s"
+            self.executor.spin_once(timeout_sec=0.02)
+            self.monitor.poll()
 
     def x(self) -> list[float]:
         return [self.monitor.x[k] for k in sorted(self.monitor.x)]
@@ -101,13 +110,16 @@ def test_lockstep_square_dfcf_equals_the_simulator(make_graph: Callable[..., Gra
     values = settings("paper-sim", "square", "dfcf")
     duration = 2.5
     n = round(duration / DT)
-    g = make_graph(values, lockstep=True, duration=duration)
+    # A loaded machine can stall a step past the default 0.5 s lockstep timeout; the
+    # plant then resends it (a documented duplicate, test_lockstep.py), and this test
+    # wants exact counts and no timeout.
+    g = make_graph(values, lockstep=True, duration=duration, lockstep_timeout=60.0)
     t0 = time.monotonic()
     g.run_to(n - 1)
     wall = time.monotonic() - t0
     diag = g.monitor.diagnostics
     assert g.spin_until(lambda: diag.get("controller", {}).get("cycles") == str(n)
-                        and diag.get("plant", {}).get("sent:/msbs/plant/state") == str(n), 10.0)
+                        and diag.get("plant", {}).get("sent:/msbs/plant/state") == str(n), 60.0)
     sim = simulate(values, duration)
     x = g.x()
     print(f"lockstep in-process: {n} steps in {wall:.2f} s = {n / wall:.0f} steps/s")
