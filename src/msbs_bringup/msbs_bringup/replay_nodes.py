@@ -28,7 +28,8 @@ from msbs_bringup.report import COMMAND, ESTIMATE
 
 PACES = ("lockstep", "recorded")
 DISCOVERY_TIMEOUT_S = 60.0
-RESEND_S = 0.5  # lockstep: a sample without its command after this long goes out again
+RESEND_S = 0.5  # lockstep: a sample without its command after this long goes out again,
+# with the sample before it
 STEP_TIMEOUT_S = 20.0
 
 
@@ -128,6 +129,12 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
                     take()
                     now = time.monotonic()
                     if now - sent > RESEND_S:
+                        # Samples j-1 and j, as the plant resends steps k-1 and k: command
+                        # j needs estimate j-1 too, and an estimate lost to a late
+                        # estimator -> controller match (the 0.5 s settle above is no
+                        # match check) is answered again only for a repeated sample j-1.
+                        if j > 0:
+                            send(j - 1)
                         send(j)
                         sent = now
                     if now - step_start > STEP_TIMEOUT_S:
