@@ -1,6 +1,8 @@
-"""loop_container: several msbs loop nodes composed in one process, on one executor.
+r"""loop_container: several msbs loop nodes composed in one process, on one executor.
 
     ros2 run msbs_bringup loop_container --nodes plant,ccd_sensor --ros-args -p ...
+    ros2 run msbs_bringup loop_container \
+        --nodes hardware_bridge,disturbance_estimator,controller --ros-args -p ...
 
 The Python counterpart of an rclcpp component container: each node keeps its name,
 parameters, services and diagnostics, but messages between the nodes of one process stay
@@ -8,24 +10,73 @@ inside its DDS participant (no process hop, no wake-up of another process), whic
 what a 2 kHz loop on a small machine needs. Parameters given with `-p` apply to every node
 of the process that declares them (the msbs nodes agree on every shared name); a
 `--params-file` with one section per node name works as with separate processes.
+
+A member is named by its node name (the loop's NODES), except the rig's hardware bridge:
+its node is `plant` like plant_sim's, which it replaces together with ccd_sensor, so it is
+named by its executable, `hardware_bridge` (node_registry.member; docs/bridge.md,
+"Composed with the loop").
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from rclpy.utilities import remove_ros_args
 
-from msbs_bringup.run_cmd import NODES
+from msbs_bringup.node_registry import BRIDGE, NODES, member
 
-NODE_NAMES = tuple(name for _pkg, _exe, name, _target in NODES)
+__all__ = ["MEMBERS", "NODE_NAMES", "RIG_SPLIT", "main", "member_classes"]
+
+# --nodes name -> its registry row: the loop's nodes by node name, the bridge by its
+# executable.
+MEMBERS = {member(row): row for row in (*NODES, BRIDGE)}
+NODE_NAMES = tuple(MEMBERS)
+# The rig path's fastest layout measured (bench/bench_rig_roundtrip.py, docs/bridge.md
+# "Measured here"), in --nodes names per process: bridge and controller on one executor,
+# the estimator in a process of its own. Its estimate of sample k is used at k+1 only
+# (real time), so it need not be on the round trip, which on one executor it always is
+# (the executor takes its position callback before the bridge's command callback).
+RIG_SPLIT: tuple[tuple[str, ...], ...] = (("hardware_bridge", "controller"),
+                                          ("disturbance_estimator",), ("balance",))
+
+
+def member_classes(names: tuple[str, ...] | list[str] | None = None) -> dict[str, Any]:
+    """--nodes name -> its node class (imports rclpy and the node's package), for `names`
+    (default: every member)."""
+    import importlib
+
+    out = {}
+    for name in MEMBERS if names is None else names:
+        module, cls = MEMBERS[name][3].split(":")
+        out[name] = getattr(importlib.import_module(module), cls)
+    return out
+
+
+def _problem(names: list[str]) -> str | None:
+    """Why a --nodes list cannot be composed, or None."""
+    unknown = [n for n in names if n not in MEMBERS]
+    if unknown:
+        return f"unknown: {', '.join(unknown)}"
+    if not names:
+        return "no node names"
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        return f"given twice: {', '.join(twice)}"
+    by_node: dict[str, list[str]] = {}
+    for n in names:
+        by_node.setdefault(MEMBERS[n][2], []).append(n)
+    clash = {node: ms for node, ms in by_node.items() if len(ms) > 1}
+    if clash:
+        node, ms = next(iter(clash.items()))
+        return f"{' and '.join(ms)} are both node {node!r}: give one of them"
+    return None
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run `loop_container`; the exit code (2: bad --nodes or refused parameters)."""
     from msbs_graph.process import spin_nodes
-
-    from msbs_bringup.run_cmd import node_classes
 
     argv = list(sys.argv if args is None else args)
     ap = argparse.ArgumentParser(prog="loop_container", description=__doc__.split("\n")[0])
@@ -33,14 +84,11 @@ def main(args: list[str] | None = None) -> int:
                     help=f"comma-separated node names, from: {', '.join(NODE_NAMES)}")
     ns = ap.parse_args(remove_ros_args(argv)[1:])
     names = [n.strip() for n in ns.nodes.split(",") if n.strip()]
-    unknown = [n for n in names if n not in NODE_NAMES]
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if unknown or not names or twice:
-        why = (f"unknown: {', '.join(unknown)}" if unknown else
-               f"given twice: {', '.join(twice)}" if twice else "no node names")
+    why = _problem(names)
+    if why:
         ap.error(f"--nodes {ns.nodes!r}: {why}; give each of {', '.join(NODE_NAMES)} at "
                  "most once")
-    classes = node_classes()
+    classes = member_classes(names)
     return spin_nodes([classes[n] for n in names], argv)
 
 

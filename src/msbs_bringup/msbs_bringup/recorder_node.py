@@ -1,11 +1,11 @@
 """`recorder` node: records MSBS topics to a rosbag2 bag (msbs_bringup.bag).
 
-Subscriptions take the serialized bytes (raw=True), so nothing is
-deserialized on the way to the bag. They are not run by the executor one
-callback per message (rclpy spends ~90 us on each, too slow for 2 kHz on
-several topics on this 2-core machine): a steady 10 ms timer takes every
-queued message of every subscription in one batch (~2 us each). The DDS
-reader queue (depth QUEUE_DEPTH) holds what arrives in between.
+Subscriptions are `msbs_graph.endpoints.Polled` inputs that keep the serialized bytes
+(decode=False), so nothing is deserialized on the way to the bag. They are not run by
+the executor one callback per message (rclpy spends ~90 us on each, too slow for 2 kHz
+on several topics on this 2-core machine): they live on a hidden node no executor spins,
+and a steady 10 ms timer takes every queued message of every subscription in one batch
+(~2 us each). The DDS reader queue (depth QUEUE_DEPTH) holds what arrives in between.
 
 Each message is stored at its DDS receive time (system clock, ns). With
 use_sim_time, messages that carry a stamp (every msbs message's header,
@@ -30,7 +30,6 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -52,8 +51,9 @@ from rosbags.interfaces import (
     QosTime,
 )
 
-from msbs_graph.readiness import Readiness
 from msbs_core.topics import LOOP_TOPICS, READINESS
+from msbs_graph.endpoints import Polled
+from msbs_graph.readiness import Readiness
 
 from msbs_bringup import bag
 
@@ -65,6 +65,7 @@ CLOCK_TOPIC = "/clock"
 
 
 def default_output(now: datetime | None = None) -> Path:
+    """bags/<YYYYmmdd-HHMMSS> of `now` (default: the local time now)."""
     return Path("bags") / (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
 
 
@@ -90,24 +91,10 @@ def _bag_qos(profile: QoSProfile) -> Qos:
     )
 
 
-class _Polled(CallbackGroup):
-    """Keeps the recorder's subscriptions out of the executor's wait set."""
-
-    def can_execute(self, entity: Any) -> bool:
-        return False
-
-    def beginning_execution(self, entity: Any) -> bool:
-        return False
-
-    def ending_execution(self, entity: Any) -> None:
-        pass
-
-
-def _never_called(_msg: bytes) -> None:
-    raise AssertionError("recorder subscriptions are polled, not executed")
-
-
 class Recorder(Node):
+    """The `recorder` node: polls every recorded topic in 10 ms batches into a BagWriter and
+    reports its matches and takes on the readiness topic (the module docstring has the
+    details)."""
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("recorder", **node_kwargs)
         self.declare_parameter(
@@ -171,8 +158,12 @@ class Recorder(Node):
         self.failed: bag.BagError | None = None
         self.stop_requested = False
         self._stamped = bag.stamped_types() if self.sim_time else set()
-        self._subs: dict[str, tuple[Any, bool]] = {}  # topic -> (subscription, stamped)
-        self._polled = _Polled()
+        self._subs: dict[str, tuple[Polled, bool]] = {}  # topic -> (input, stamped)
+        # A hidden node that no executor spins holds the inputs: its readers fill, nothing
+        # dispatches (as LoopNode.polled).
+        self._inputs = Node("_recorder_inputs", context=self.context,
+                            namespace=self.get_namespace(), enable_rosout=False,
+                            start_parameter_services=False)
         self._skipped: dict[str, str] = {}
         self.get_logger().info(
             f"recording to {path} ({storage}, flush every {flush_period:g} s, "
@@ -194,6 +185,7 @@ class Recorder(Node):
 
     @property
     def counts(self) -> dict[str, int]:
+        """Messages written so far, by topic."""
         return dict(self.writer.counts)
 
     def readiness_counts(self) -> dict[str, int]:
@@ -246,9 +238,7 @@ class Recorder(Node):
             self._skipped[topic] = "no message class"
             return
         self.writer.add_topic(topic, msgtype, [_bag_qos(q) for q in offered])
-        sub = self.create_subscription(
-            cls, topic, _never_called, qos, raw=True, callback_group=self._polled
-        )
+        sub = Polled(self._inputs, cls, topic, qos, decode=False)
         self._subs[topic] = (sub, msgtype in self._stamped)
         self._skipped.pop(topic, None)
         self.get_logger().info(
@@ -267,18 +257,16 @@ class Recorder(Node):
         taken = 0
         try:
             for topic, (sub, stamped) in self._subs.items():
-                with sub.handle:
-                    take = sub.handle.take_message
-                    while (got := take(sub.msg_type, True)) is not None:
-                        raw, info = got
-                        if stamped:
-                            stamp = bag.cdr_stamp_ns(raw)
-                        elif self.sim_time:
-                            stamp = self.get_clock().now().nanoseconds
-                        else:
-                            stamp = info.get("received_timestamp") or time.time_ns()
-                        self.writer.write(topic, stamp, raw)
-                        taken += 1
+                while (got := sub.take_serialized()) is not None:
+                    raw, received_ns = got
+                    if stamped:
+                        stamp = bag.cdr_stamp_ns(raw)
+                    elif self.sim_time:
+                        stamp = self.get_clock().now().nanoseconds
+                    else:
+                        stamp = received_ns or time.time_ns()
+                    self.writer.write(topic, stamp, raw)
+                    taken += 1
         except (bag.BagError, ValueError) as exc:
             self._fail(exc)
         return taken
@@ -311,7 +299,7 @@ class Recorder(Node):
         if self.context.ok():
             self.drain()
         for sub, _ in self._subs.values():
-            self.destroy_subscription(sub)
+            self._inputs.destroy_subscription(sub.sub)
         self._subs.clear()
         for timer in (self._discovery_timer, self._flush_timer, self._poll_timer):
             timer.cancel()
@@ -333,12 +321,19 @@ class Recorder(Node):
                 f"{kept} flushed before the error are readable"
             )
 
+    def destroy_node(self) -> None:
+        """Destroy the hidden input node too."""
+        self._inputs.destroy_node()
+        super().destroy_node()
+
 
 def main(args: list[str] | None = None) -> int:
+    """Run the recorder until SIGINT/SIGTERM, then drain its queues and close the bag; 0, 1
+    if recording failed, 2 if its parameters or output were refused."""
     # Own signal handling: a signal only asks to stop, so queued messages are
     # drained and the bag is closed before the context goes down.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = {"signal": None}
+    stop: dict[str, int | None] = {"signal": None}
 
     def request_stop(signum: int, _frame: FrameType | None) -> None:
         stop["signal"] = signum

@@ -17,7 +17,9 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 from msbs_controller.params import CONTROLLER_MODES
@@ -33,6 +35,7 @@ HELP = "replay a bag's sensor samples into an estimator and controller, offline"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `msbs replay`."""
     p.add_argument("bag", help="bag directory (msbs run --bag, or the recorder node)")
     p.add_argument("--preset", choices=PRESETS, help="default: the one whose target the bag has")
     p.add_argument("--controller", choices=tuple(CONTROLLER_MODES),
@@ -49,6 +52,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def plot(rec: Recorded, out: Replayed, path: Path, title: str) -> Path:
+    """The figure of a replay against its recording (coil voltage, disturbance, their
+    difference) saved at `path`; the path."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -82,6 +87,8 @@ def _series(a: np.ndarray) -> list[float | None]:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `msbs replay`: the recorded samples through the estimator and controller cores
+    (and, with --through-nodes, the nodes), compared with what was recorded; the exit code."""
     over: dict[str, object] = dict(parse_assignment(s) for s in args.set)
     try:
         rec = load(args.bag)
@@ -109,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
                  "against_offline_replay": agreement(through, out)}
     summary = {"bag": str(rec.path), "preset": values["preset"],
                "controller": values["controller"], "estimator": values["estimator"],
-               "overrides": over, "inferred": notes, "steps": int(len(rec.k)),
+               "overrides": over, "inferred": notes, "steps": len(rec.k),
                "first_step": int(rec.k[0]), "last_step": int(rec.k[-1]),
                "steps_with_held_current": rec.current_held,
                "recorded_estimator": rec.estimator, "recorded_compensation": rec.mode,
@@ -139,10 +146,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"replayed {summary['steps']} steps ({summary['first_step']}..{summary['last_step']})"
           f" through {values['controller']} (estimator {values['estimator']}) in {wall:.2f} s")
     for key in ("voltage_V", "current_reference_A", "estimate_N"):
-        c = summary[key]
-        if c["compared"]:  # type: ignore[index]
-            print(f"  {key:<20} {c['exact']}/{c['compared']} exact, "  # type: ignore[index]
-                  f"max |diff| {c['max_abs_diff']:.3g}, rms {c['rms_diff']:.3g}")  # type: ignore[index]
+        c = cast("Mapping[str, Any]", summary[key])  # compare(): one dict per series
+        if c["compared"]:
+            print(f"  {key:<20} {c['exact']}/{c['compared']} exact, "
+                  f"max |diff| {c['max_abs_diff']:.3g}, rms {c['rms_diff']:.3g}")
         else:
             print(f"  {key:<20} not in the bag")
     for name in ("recorded", "replayed"):

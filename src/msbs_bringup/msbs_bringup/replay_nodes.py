@@ -34,7 +34,7 @@ STEP_TIMEOUT_S = 20.0
 
 
 def _node_argv(values: Mapping[str, object], lockstep: bool) -> list[tuple[str, list[str]]]:
-    from msbs_bringup.run_cmd import commands, node_parameters
+    from msbs_bringup.node_params import commands, node_parameters
 
     params = node_parameters(dict(values), {"lockstep": lockstep})
     return [(name, argv) for name, argv in commands(params)
@@ -56,7 +56,7 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
 
     lockstep = pace == "lockstep"
     procs = [NodeProcess(name, argv, None if logs is None else
-                         open(logs / f"{name}.log", "w"))  # noqa: SIM115 - closed with the process
+                         open(logs / f"{name}.log", "w"))
              for name, argv in _node_argv(values, lockstep)]
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -82,7 +82,7 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
         # Sample index j, not the recorded step: a bag that starts late or has a gap (a
         # recorder that subscribed late) would stall the lockstep controller, which waits
         # for the estimate of the step before; the offline replay runs them in a row too.
-        sec, nsec = divmod(int(round(ks[j] * dt * 1e9)), 1_000_000_000)
+        sec, nsec = divmod(round(ks[j] * dt * 1e9), 1_000_000_000)
         cur_pub.publish(pack_cur(sec, nsec, "", j, cs[j], c_oks[j]))  # current first, as
         pos_pub.publish(pack_pos(sec, nsec, "", j, ys[j], y_oks[j]))  # the plant sends it
 

@@ -30,6 +30,8 @@ class LoopStats:
         self.jitter = Latency() if deadlines else None
 
     def cycle(self) -> None:
+        """Count one cycle now: its interval against the period (a deadline miss, the
+        jitter)."""
         now = time.monotonic_ns()
         if self.last_ns:
             interval = now - self.last_ns
@@ -77,7 +79,7 @@ class Latency:
     COARSE = 95  # then bins of COARSE_NS: up to 100 ms
     BINS = FINE + COARSE
 
-    __slots__ = ("counts", "n", "max_ns")
+    __slots__ = ("counts", "max_ns", "n")
 
     def __init__(self) -> None:
         self.counts = [0] * (self.BINS + 1)
@@ -85,6 +87,7 @@ class Latency:
         self.max_ns = 0
 
     def add(self, ns: int) -> None:
+        """Count one latency of `ns` nanoseconds (a negative one as 0)."""
         if ns < 0:
             ns = 0  # clocks of two processes a few us apart
         i = ns // self.FINE_NS
@@ -114,9 +117,12 @@ class Latency:
                 for q in qs]
 
     def percentile_us(self, q: float) -> float:
+        """The q-th percentile in us (see percentiles_us)."""
         return self.percentiles_us(q)[0]
 
     def fields(self, name: str) -> dict[str, object]:
+        """`<name>_p50_us`, `<name>_p99_us`, `<name>_max_us` and `<name>_samples` for the
+        diagnostics."""
         p50, p99 = self.percentiles_us(50.0, 99.0)
         return {f"{name}_p50_us": p50, f"{name}_p99_us": p99,
                 f"{name}_max_us": self.max_ns / 1e3 if self.n else math.nan,
@@ -133,7 +139,7 @@ class Ticker:
     next tick. The loop here waits for events with the time left to the deadline as the
     timeout, so the tick comes out of that one wait."""
 
-    __slots__ = ("period_ns", "next_ns", "callback", "active")
+    __slots__ = ("active", "callback", "next_ns", "period_ns")
 
     def __init__(self, period_s: float, callback: Callable[[], None]) -> None:
         self.period_ns = round(period_s * 1e9)
@@ -142,6 +148,7 @@ class Ticker:
         self.active = True
 
     def cancel(self) -> None:
+        """Stop the ticker: spin_nodes runs it no more."""
         self.active = False
 
     def run_due(self, now: int) -> int:
