@@ -177,8 +177,10 @@ def test_the_plant_waits_for_an_awaited_recorder(ros_context: Any, executor: Any
     from msbs_bringup.node_registry import node_classes
 
     values = settings("paper-sim", "square", "dfcf")
+    # lockstep_timeout 60: a step stalled past the default 0.5 s on a loaded machine is
+    # resent (a documented duplicate), and this test counts every step exactly once.
     params = node_parameters(values, {"lockstep": True, "duration": 0.05,
-                                      "wait_for": "recorder"})
+                                      "wait_for": "recorder", "lockstep_timeout": 60.0})
     nodes = {name: cls(context=ros_context, parameter_overrides=graph.overrides(params[name]))
              for name, cls in node_classes().items()}
     for n in nodes.values():
@@ -302,21 +304,29 @@ def test_a_killed_node_restarts_rejoins_and_the_run_completes(tmp_path: Path,
 
 
 @pytest.mark.slow
+def _plant_done(cwd: Path) -> bool:
+    log = cwd / "log" / "msbs-run" / "plant.log"
+    return log.exists() and "run complete" in log.read_text()
+
+
 def test_a_stalled_recorder_loses_data_loudly(tmp_path: Path) -> None:
-    """Real time: a recorder stopped for 8 s falls out of the publishers' 2 s history and
-    its own 2.5 s queue; the run says what it lost per topic, stores it with the bag,
-    and exits 1."""
+    """Real time: a recorder stopped from step 0 until the plant has run 15 s (30000
+    steps) falls out of the publishers' history (PUBLISH_DEPTH, 20000) and its own
+    queue (5000); the run says what it lost per topic, stores it with the bag, and
+    exits 1. (Stopped for as many steps, not seconds: a loaded machine steps slower.)"""
     path = tmp_path / "bag"
+    assert 15.0 * 2000 > graph.PUBLISH_DEPTH + 5000
     proc = _start_run(tmp_path, "--scenario", "square", "--controller", "pid",
-                      "--duration", "12", "--bag", str(path))
+                      "--duration", "15", "--bag", str(path))
     try:
         _wait_for(lambda: _started(tmp_path), 120.0, "the plant's step 0")
         rec = [pid for pid, cmd in _children(proc.pid).items() if "/recorder " in cmd]
         assert len(rec) == 1
         os.kill(rec[0], signal.SIGSTOP)
-        stopped = time.monotonic()
-        _wait_for(lambda: time.monotonic() - stopped > 8.0, 12.0, "8 s")
-        os.kill(rec[0], signal.SIGCONT)
+        try:
+            _wait_for(lambda: _plant_done(tmp_path), 600.0, "the plant's last step")
+        finally:
+            os.kill(rec[0], signal.SIGCONT)
     finally:
         code, s, err = _finish(proc)
     assert code == 1, err[-3000:]
