@@ -34,11 +34,11 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_wakeup import PERIOD_NS, summary, wake_latencies  # noqa: E402
+from bench_wakeup import floor_of, segment  # noqa: E402
 from common import isolated_env, write  # noqa: E402
 
-from msbs_bringup.container import RIG_SPLIT, rig_layout  # noqa: E402
-from msbs_bringup.run_cmd import LAYOUTS  # noqa: E402
+from msbs_bringup.container import RIG_SPLIT  # noqa: E402
+from msbs_bringup.node_registry import graph_layout, graph_nodes, member  # noqa: E402
 
 FLOOR_LATE_US = 250  # bench_wakeup's "late" wake: less than half the period left
 SCHEDULING = {"rt": (80, 0), "normal": (0, -1)}  # thread_priority, cpu_dma_latency
@@ -48,45 +48,28 @@ def _loop_only(groups: tuple[tuple[str, ...], ...]) -> tuple[tuple[str, ...], ..
     return tuple(g for g in groups if g != ("balance",))
 
 
+def _rig_members(compose: str) -> tuple[tuple[str, ...], ...]:
+    """`msbs run --rig --compose <compose>`'s processes, in loop_container --nodes names."""
+    rows = {row[2]: row for row in graph_nodes(rig=True)}
+    return tuple(tuple(member(rows[n]) for n in g) for g in graph_layout(compose, rig=True))
+
+
 # The host processes (--nodes names of msbs_bringup.container per process): `msbs run
-# --compose all` and `none` with the bridge in place of plant + CCD, and RIG_SPLIT (the
-# estimator in a process of its own, off the executor the round trip runs on).
-HOST_LAYOUTS = {"composed": _loop_only(rig_layout(LAYOUTS["all"])),
+# --rig --compose all` and `none`, and RIG_SPLIT (the estimator in a process of its own,
+# off the executor the round trip runs on).
+HOST_LAYOUTS = {"composed": _loop_only(_rig_members("all")),
                 "split": _loop_only(RIG_SPLIT),
-                "processes": _loop_only(rig_layout(LAYOUTS["none"]))}
-DEFAULT_ROWS = ("composed-rt", "split-rt", "processes-rt", "composed-normal")
+                "processes": _loop_only(_rig_members("none"))}
+# make bench runs these two (its 5-minute budget); --rows adds processes-rt, composed-normal.
+DEFAULT_ROWS = ("composed-rt", "split-rt")
 WARMUP_S = 1.0  # plant time before the round trips are timed
 START_TIMEOUT_S = 90.0
 
 
 def floor_segment(priority: int, latency: int, seconds: float) -> dict[str, object]:
-    """The empty 2 kHz loop in a fresh process with this scheduling: bench_wakeup's
-    summary, the scheduling it got, what was refused, the load after it."""
-    proc = subprocess.run([sys.executable, __file__, "--floor-segment", str(priority),
-                           str(latency), str(seconds)], capture_output=True, text=True,
-                          timeout=60 + 2 * seconds)
-    if proc.returncode != 0:
-        raise SystemExit(f"floor segment failed: {proc.stderr[-2000:]}")
-    out = json.loads(proc.stdout)
-    lat = out.pop("latencies_ns")
-    return {**summary(sorted(lat)), **out, "load_1min": os.getloadavg()[0]}
-
-
-def apply_scheduling(priority: int, latency: int) -> tuple[str, list[str]]:
-    """This process's scheduling as configure_process gives a loop node: (policy, refusals)."""
-    from msbs_core import realtime
-
-    refused = []
-    if latency >= 0:
-        why = realtime.hold_cpu_latency(latency)
-        if why:
-            refused.append(why)
-    if priority:
-        why = realtime.set_fifo_priority(priority)
-        if why:
-            refused.append(why)
-    policy, prio = realtime.scheduling()
-    return (f"{policy} {prio}" if prio else policy), refused
+    """bench_wakeup's floor segment (the empty 2 kHz loop in a fresh process with this
+    scheduling), summarised, and the load after it."""
+    return {**floor_of([segment(priority, latency, seconds)]), "load_1min": os.getloadavg()[0]}
 
 
 def free_udp_port() -> int:
@@ -198,21 +181,13 @@ def run_row(layout: str, sched: str, seconds: float, key: Path, work: Path
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=8.0,
+    ap.add_argument("--seconds", type=float, default=5.0,
                     help=f"plant time per row (the first {WARMUP_S:g} s untimed)")
     ap.add_argument("--floor-seconds", type=float, default=3.0, help="per floor segment")
     ap.add_argument("--rows", default=",".join(DEFAULT_ROWS),
                     help="comma-separated LAYOUT-SCHEDULING, layouts "
                          f"{'/'.join(HOST_LAYOUTS)}, scheduling {'/'.join(SCHEDULING)}")
-    ap.add_argument("--floor-segment", nargs=3, type=float, metavar=("PRIO", "LAT", "S"),
-                    help="(internal) measure one floor segment in this process, print JSON")
     args = ap.parse_args()
-    if args.floor_segment:
-        prio, lat, secs = args.floor_segment
-        policy, refused = apply_scheduling(int(prio), int(lat))
-        print(json.dumps({"scheduling": policy, "refused": refused,
-                          "latencies_ns": wake_latencies(round(secs * 1e9 / PERIOD_NS))}))
-        return
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
     for r in rows:
         layout, _, sched = r.rpartition("-")

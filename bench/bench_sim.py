@@ -1,14 +1,13 @@
 """Offline core loop speed: simulated seconds per wall second (`msbs sim`, target >= 30x).
 
-Prints one line per controller and a JSON summary; writes nothing else.
+Prints one line per controller; writes bench/results/bench_sim.json.
 """
 
 from __future__ import annotations
 
-import json
-import platform
 import time
 
+from common import write
 from msbs_bringup.simulator import settings, simulate
 
 TARGET = 30.0
@@ -19,7 +18,7 @@ def main() -> None:
     for controller in ("pid", "dfcf", "dfcf-current", "leso"):
         values = settings("paper-sim", "square", controller)
         best = float("inf")
-        for _ in range(3):
+        for _ in range(2):  # the better of two: make bench's budget
             t0 = time.perf_counter()
             simulate(values, 10.0)
             best = min(best, time.perf_counter() - t0)
@@ -28,8 +27,7 @@ def main() -> None:
         verdict = "meets" if rtf >= TARGET else "MISSES"
         print(f"sim {controller:13s} 10 s simulated in {best:.3f} s wall: {rtf:5.1f}x real time "
               f"({verdict} the {TARGET:.0f}x target)")
-    print(json.dumps({"bench": "sim", "machine": platform.platform(),
-                      "python": platform.python_version(), "results": out}))
+    write("bench_sim", {"results": out})
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +39,7 @@ RAMP_S = 0.3  # a load is put on gently, as a weight is: a step of 2 N throws th
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `msbs calibrate`."""
     p.add_argument("--preset", default="paper-sim", choices=PRESETS)
     p.add_argument("--out", default="calibration.yaml", help="calibration file to write")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
@@ -67,12 +68,17 @@ def _floats(text: str, what: str) -> list[float]:
     return vals
 
 
+def _ramp(load: float) -> Callable[[float], float]:
+    """The load profile of one static point: `load` N, ramped in over RAMP_S from 0.1 s."""
+    return lambda t: load * min(max((t - 0.1) / RAMP_S, 0.0), 1.0)
+
+
 def simulated_points(values: Mapping[str, object], plant_values: Mapping[str, object],
                      positions: Sequence[float], loads: Sequence[float], settle: float = 1.5,
                      average: float = 0.5) -> list[tuple[float, float, float]]:
     """(mean measured x, mean measured I, applied load) per static load and position."""
     dt = float(values["control_period"])  # type: ignore[arg-type]
-    n_avg = int(round(average / dt))
+    n_avg = round(average / dt)
     i_lim = 0.98 * float(plant_values["i_max"])  # type: ignore[arg-type]
     m = float(plant_values["mass"])  # type: ignore[arg-type]
     points = []
@@ -81,7 +87,7 @@ def simulated_points(values: Mapping[str, object], plant_values: Mapping[str, ob
             v = dict(values, target=x, x0=x)
             pv = dict(plant_values, target=x, x0=x)
             res = simulate(v, 0.1 + settle + average, plant_values=pv,
-                           profile=lambda t, f=f: f * min(max((t - 0.1) / RAMP_S, 0.0), 1.0))
+                           profile=_ramp(f))
             if not res.stable or len(res.t) < n_avg:
                 raise ParamError(f"calibration load {f:g} N at x = {x:g} m: the loop did not "
                                  "hold it (lower the load or move the position)")
@@ -175,6 +181,8 @@ def format_calibration(cal: Calibration, model: Mapping[str, object], x_table: f
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `msbs calibrate`: fit g(x) to a simulated or recorded static test and write the
+    calibration file; the exit code (2 when --out exists without --overwrite)."""
     out = Path(args.out)
     if out.exists() and not args.overwrite:
         print(f"msbs calibrate: --out {out} exists; give --overwrite to replace it",

@@ -9,13 +9,18 @@ clock, and a loaded machine stretches them (a 3 s run read as 3.31 s before).
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from msbs_core.params import PLANT_PARAMS
 
 from msbs_bringup import bag, bag_meta, metrics
+
+if TYPE_CHECKING:  # for the annotation only: the simulator pulls in every core
+    from msbs_bringup.simulator import SimResult
 
 STATE = "/msbs/plant/state"
 ESTIMATE = "/msbs/estimator/disturbance"
@@ -40,6 +45,7 @@ class IncompleteBagError(bag.BagReadError):
 
 @dataclass
 class Run:
+    """One run's series as read from its bag, and the metrics computed from them."""
     name: str
     t: np.ndarray
     x: np.ndarray
@@ -68,7 +74,8 @@ class Run:
         out["held_in_gap"] = bool(np.all(self.in_gap) and np.all(np.isfinite(self.x)))
         steps = np.arange(len(self.t)) if self.steps is None else self.steps
         planned = bag_meta.value(self.meta, "duration")
-        last = round(float(planned) / self.dt) - 1 if planned is not None else None
+        # A number from the bag's metadata YAML (bag_meta.value is typed object).
+        last = round(float(planned) / self.dt) - 1 if planned is not None else None  # type: ignore[arg-type]
         out["complete"] = bool(len(steps) and steps[0] == 0
                                and len(steps) == int(steps[-1]) + 1
                                and (last is None or int(steps[-1]) >= last))
@@ -84,7 +91,7 @@ def balance_metrics(truth: np.ndarray, force: np.ndarray) -> dict[str, object]:
     if len(force) == 0:
         return {"balance_readings": 0}
     e = force - truth
-    return {"balance_readings": int(len(force)),
+    return {"balance_readings": len(force),
             "balance_rms_err_N": float(np.sqrt(np.mean(e * e))),
             "balance_peak_err_N": float(np.max(np.abs(e))),
             "balance_mean_err_N": float(np.mean(e))}
@@ -248,6 +255,8 @@ def _fill(a: np.ndarray) -> np.ndarray:
 
 
 def write_metrics(runs: list[Run], out: Path) -> dict[str, dict[str, object]]:
+    """Write every run's metrics (and, for an incomplete bag, its missing steps) to
+    out/metrics.json; the table written."""
     table = {r.name: r.metrics() for r in runs}
     for r in runs:
         if r.gaps:  # read with allow_incomplete: the figures cover part of the run only
@@ -264,7 +273,7 @@ TABLE_COLUMNS = ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N",
 def format_table(table: dict[str, dict[str, object]]) -> str:
     """One row per run, one column per TABLE_COLUMNS metric (and the balance's error
     when a run has balance readings); a run with steps missing is flagged."""
-    cols = TABLE_COLUMNS
+    cols: tuple[str, ...] = TABLE_COLUMNS
     if any("balance_rms_err_N" in m for m in table.values()):
         cols += ("balance_rms_err_N",)
     width = max([len(n) for n in table] + [4])
@@ -285,18 +294,19 @@ def format_meta(run: Run) -> str:
         return (f"produced by: {run.name}: the bag stores no parameters (not recorded by "
                 "msbs run --bag)")
     lines = [f"produced by: {run.name}: msbs {m.get('version')}; {m.get('command')}"]
-    for node, params in (m.get("parameters") or {}).items():  # type: ignore[union-attr]
+    # The metadata YAML maps each node to its parameters (bag_meta.value is typed object).
+    for node, params in (m.get("parameters") or {}).items():  # type: ignore[attr-defined]
         lines.append(f"  {node}: " + " ".join(f"{k}={v}" for k, v in params.items()))
     return "\n".join(lines)
 
 
-def from_sim(res: object, name: str) -> Run:
+def from_sim(res: SimResult, name: str) -> Run:
     """A `simulator.SimResult` as a Run, for the same plots and table as a bag."""
-    s = res.settings  # type: ignore[attr-defined]
-    n = len(res.t)  # type: ignore[attr-defined]
-    return Run(name, np.asarray(res.t), np.asarray(res.x),  # type: ignore[attr-defined]
-               np.full(n, float(s["target"])), np.asarray(res.f_d),  # type: ignore[attr-defined]
-               np.asarray(res.f_hat, dtype=float), np.asarray(res.current),  # type: ignore[attr-defined]
-               np.asarray(res.voltage), np.ones(n, dtype=bool),  # type: ignore[attr-defined]
+    s: Mapping[str, Any] = res.settings  # the ParamSpec values by name
+    n = len(res.t)
+    return Run(name, np.asarray(res.t), np.asarray(res.x),
+               np.full(n, float(s["target"])), np.asarray(res.f_d),
+               np.asarray(res.f_hat, dtype=float), np.asarray(res.current),
+               np.asarray(res.voltage), np.ones(n, dtype=bool),
                s["compensation"] != "none", float(s["control_period"]), float(s["u_max"]),
                meta={"parameters": {"sim": s}})

@@ -107,7 +107,7 @@ def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, obj
     # The current term needs two load levels besides zero; with fewer it is not fitted.
     levels = np.unique(np.round(i[np.abs(i) >= 0.5] / 0.5))  # currents to 0.5 A
     current_fitted = len(levels) >= 2
-    a = np.column_stack(cols + [i * i] if current_fitted else cols)
+    a = np.column_stack([*cols, i * i] if current_fitted else cols)
     coef, *_ = np.linalg.lstsq(a, f, rcond=None)
     resid = f - a @ coef
     dof = max(len(f) - a.shape[1], 1)
