@@ -52,11 +52,24 @@ def parse_variant(text: str) -> tuple[str, dict[str, str], list[str]]:
     return name, env, opts
 
 
-def one_run(layout: str, mode: str, duration: float, env: dict[str, str],
-            opts: list[str]) -> dict[str, object]:
-    argv = msbs("run", "--json", "--quiet", "--compose", layout, "--scenario", "square",
-                "--controller", "pid", "--duration", str(duration), *opts,
-                *(["--lockstep"] if mode == "lockstep" else []))
+def one_run(
+    layout: str, mode: str, duration: float, env: dict[str, str], opts: list[str]
+) -> dict[str, object]:
+    argv = msbs(
+        "run",
+        "--json",
+        "--quiet",
+        "--compose",
+        layout,
+        "--scenario",
+        "square",
+        "--controller",
+        "pid",
+        "--duration",
+        str(duration),
+        *opts,
+        *(["--lockstep"] if mode == "lockstep" else []),
+    )
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)  # run_sampled's isolated_env() copies os.environ
     try:
@@ -81,12 +94,18 @@ def one_run(layout: str, mode: str, duration: float, env: dict[str, str],
         per_process = {"loop": cpu["plant"]}
     else:
         per_process = cpu
-    return {"layout": layout, "mode": mode, "duration_s": duration, "steps": steps,
-            "plant_rate_hz": rate, "steps_per_wall_s": s.get("steps_per_s"),
-            "commands_in_time_pct": s.get("commands_in_time_pct"),
-            "cpu_us_per_cycle": per_process,
-            "cpu_us_per_cycle_total": sum(per_process.values()),
-            "lifetime_cpu_us_per_step": life}
+    return {
+        "layout": layout,
+        "mode": mode,
+        "duration_s": duration,
+        "steps": steps,
+        "plant_rate_hz": rate,
+        "steps_per_wall_s": s.get("steps_per_s"),
+        "commands_in_time_pct": s.get("commands_in_time_pct"),
+        "cpu_us_per_cycle": per_process,
+        "cpu_us_per_cycle_total": sum(per_process.values()),
+        "lifetime_cpu_us_per_step": life,
+    }
 
 
 def _fmt(v: float) -> str:
@@ -96,26 +115,38 @@ def _fmt(v: float) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=8.0, help="real-time run length [s]")
-    ap.add_argument("--lockstep-duration", type=float, default=4.0,
-                    help="lockstep run length [simulated s]")
-    ap.add_argument("--layout", choices=LAYOUTS, action="append",
-                    help="only these layouts (default both)")
-    ap.add_argument("--mode", choices=("lockstep", "realtime"), action="append",
-                    help="only these modes (default both)")
+    ap.add_argument(
+        "--lockstep-duration", type=float, default=4.0, help="lockstep run length [simulated s]"
+    )
+    ap.add_argument(
+        "--layout", choices=LAYOUTS, action="append", help="only these layouts (default both)"
+    )
+    ap.add_argument(
+        "--mode",
+        choices=("lockstep", "realtime"),
+        action="append",
+        help="only these modes (default both)",
+    )
     ap.add_argument("--repeat", type=int, default=1, help="runs of each configuration")
-    ap.add_argument("--variant", action="append", default=[],
-                    help="NAME:VAR=VALUE,--opt=value,... run interleaved with the baseline")
+    ap.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        help="NAME:VAR=VALUE,--opt=value,... run interleaved with the baseline",
+    )
     ap.add_argument("--no-baseline", action="store_true", help="only the variants")
     ap.add_argument("--name", default="cpu_per_cycle", help="bench/results/<name>.json")
     args = ap.parse_args()
     layouts = args.layout or list(LAYOUTS)
-    modes = [m.replace("realtime", "real time") for m in (args.mode or ["lockstep",
-                                                                        "realtime"])]
-    variants = ([] if args.no_baseline else [("baseline", {}, [])]) + \
-        [parse_variant(v) for v in args.variant]
+    modes = [m.replace("realtime", "real time") for m in (args.mode or ["lockstep", "realtime"])]
+    variants = ([] if args.no_baseline else [("baseline", {}, [])]) + [
+        parse_variant(v) for v in args.variant
+    ]
     rows: list[dict[str, object]] = []
-    print(f"{'variant':<14} {'layout':<5} {'mode':<9} {'plant':>6} {'ccd':>6} {'estim':>6} "
-          f"{'ctrl':>6} {'total':>7}  us CPU/period  (rate Hz, in time %)")
+    print(
+        f"{'variant':<14} {'layout':<5} {'mode':<9} {'plant':>6} {'ccd':>6} {'estim':>6} "
+        f"{'ctrl':>6} {'total':>7}  us CPU/period  (rate Hz, in time %)"
+    )
     for rep in range(args.repeat):
         for layout in layouts:
             for mode in modes:
@@ -126,14 +157,18 @@ def main() -> None:
                     rows.append(r)
                     c = r["cpu_us_per_cycle"]
                     assert isinstance(c, dict)
-                    cells = ([_fmt(c[n]) for n in NODES] if layout == "none"
-                             else ["      "] * 4)
-                    extra = (f"{r['steps_per_wall_s']:.0f} steps/s" if mode == "lockstep"
-                             else f"{r['plant_rate_hz']:.0f} Hz, "
-                                  f"{r['commands_in_time_pct'] or math.nan:.1f} %")
-                    print(f"{name:<14} {layout:<5} {mode:<9} {' '.join(cells)} "
-                          f"{_fmt(float(r['cpu_us_per_cycle_total'])):>7}  ({extra})",
-                          flush=True)
+                    cells = [_fmt(c[n]) for n in NODES] if layout == "none" else ["      "] * 4
+                    extra = (
+                        f"{r['steps_per_wall_s']:.0f} steps/s"
+                        if mode == "lockstep"
+                        else f"{r['plant_rate_hz']:.0f} Hz, "
+                        f"{r['commands_in_time_pct'] or math.nan:.1f} %"
+                    )
+                    print(
+                        f"{name:<14} {layout:<5} {mode:<9} {' '.join(cells)} "
+                        f"{_fmt(float(r['cpu_us_per_cycle_total'])):>7}  ({extra})",
+                        flush=True,
+                    )
     # Medians over the repeats, per variant/layout/mode.
     summary: dict[str, dict[str, float]] = {}
     for r in rows:
@@ -143,7 +178,8 @@ def main() -> None:
     for key in summary:
         sel = [r for r in rows if f"{r['variant']} | {r['layout']} | {r['mode']}" == key]
         summary[key]["total_median_us"] = statistics.median(
-            float(r["cpu_us_per_cycle_total"]) for r in sel)  # type: ignore[arg-type]
+            float(r["cpu_us_per_cycle_total"]) for r in sel
+        )  # type: ignore[arg-type]
     print("\nmedian total CPU per period (us):")
     for key, v in summary.items():
         print(f"  {key:<40} {v['total_median_us']:7.1f}  ({v['runs']} runs)")

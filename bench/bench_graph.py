@@ -56,9 +56,14 @@ ROWS = (
 )
 # (--compose, executor, rt settings, in the default set): lockstep. In one process, the
 # nodes on one executor without the runner: bench_lockstep_inproc.py.
-LOCKSTEP = (("none", "events", False, True), ("all", "events", False, False),
-            ("none", "events", True, False), ("pairs", "events", False, False),
-            ("pairs", "events", True, False), ("none", "single", False, False))
+LOCKSTEP = (
+    ("none", "events", False, True),
+    ("all", "events", False, False),
+    ("none", "events", True, False),
+    ("pairs", "events", False, False),
+    ("pairs", "events", True, False),
+    ("none", "single", False, False),
+)
 TARGET_RATIO = {"none": 4.0, "all": 2.0}  # issue 14, rt rows: at most this x the floor
 
 
@@ -82,24 +87,44 @@ def _processes(per: dict, window: object, rate: float) -> dict[str, dict[str, fl
     return {exe: rec.figures(w, rate) for exe, rec in per.items()}  # type: ignore[arg-type]
 
 
-def real_time(compose: str, executor: str, rt: bool, bag: bool, duration: float,
-              controller: str) -> dict[str, object]:
+def real_time(
+    compose: str, executor: str, rt: bool, bag: bool, duration: float, controller: str
+) -> dict[str, object]:
     """One `msbs run` in real time: the absolute figures."""
     tmp = Path(tempfile.mkdtemp(prefix="msbs-bench-"))
     busy = cpu_busy()
     try:
         extra = ["--bag", str(tmp / "bag")] if bag else []
         proc, per, wall = sample_run(
-            msbs("run", "--json", "--quiet", "--executor", executor, "--compose", compose,
-                 "--scenario", "square", "--controller", controller, "--duration",
-                 str(duration), *scheduling_args(*(RT if rt else NORMAL)), *extra),
+            msbs(
+                "run",
+                "--json",
+                "--quiet",
+                "--executor",
+                executor,
+                "--compose",
+                compose,
+                "--scenario",
+                "square",
+                "--controller",
+                controller,
+                "--duration",
+                str(duration),
+                *scheduling_args(*(RT if rt else NORMAL)),
+                *extra,
+            ),
             # The runner's own limits first (start-up took up to 60 s at load 30 here).
-            timeout=180 + 4 * duration)
+            timeout=180 + 4 * duration,
+        )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     s, failure = _summary(proc)
-    return {**run_figures(s, failure, per), "process_wall_s": wall, "load_1min": _load(),
-            "busy_pct": busy()}
+    return {
+        **run_figures(s, failure, per),
+        "process_wall_s": wall,
+        "load_1min": _load(),
+        "busy_pct": busy(),
+    }
 
 
 def run_figures(s: dict, failure: str | None, per: dict) -> dict[str, object]:
@@ -115,20 +140,26 @@ def run_figures(s: dict, failure: str | None, per: dict) -> dict[str, object]:
     return {
         # A run that ended badly (the rod fell, a node exited) still has its figures.
         "failure": failure,
-        "scheduling": plant.get("scheduling"), "cpu_dma_latency": plant.get("cpu_dma_latency"),
-        "steps": steps, "late_commands": late, "plant_rate_hz": rate,
+        "scheduling": plant.get("scheduling"),
+        "cpu_dma_latency": plant.get("cpu_dma_latency"),
+        "steps": steps,
+        "late_commands": late,
+        "plant_rate_hz": rate,
         "deadline_misses": int(plant["deadline_misses"]),
         "commands_in_time_pct": 100.0 * (steps - late) / steps,
         "sample_to_command_us_p50": _f(ctl, "sample_to_command_p50_us"),
         "sample_to_command_us_p99": _f(ctl, "sample_to_command_p99_us"),
         "sample_to_command_us_max": _f(ctl, "sample_to_command_max_us"),
-        "loop_us_p50": _f(plant, "loop_p50_us"), "loop_us_p99": _f(plant, "loop_p99_us"),
+        "loop_us_p50": _f(plant, "loop_p50_us"),
+        "loop_us_p99": _f(plant, "loop_p99_us"),
         "loop_us_max": _f(plant, "loop_max_us"),
         "tick_jitter_us_p99": _f(plant, "jitter_p99_us"),
         # Includes the watchdog's safe output after the plant stops, until the nodes do.
-        "safe_output_cycles": int(ctl.get("safe_cycles", -1)), "swing_mm": s.get("swing_mm"),
+        "safe_output_cycles": int(ctl.get("safe_cycles", -1)),
+        "swing_mm": s.get("swing_mm"),
         "held_in_gap": s.get("held_in_gap"),
-        "processes": _processes(per, s.get("states_monotonic_s"), rate)}
+        "processes": _processes(per, s.get("states_monotonic_s"), rate),
+    }
 
 
 def _summary(proc: subprocess.CompletedProcess) -> tuple[dict[str, object], str | None]:
@@ -153,20 +184,38 @@ def _span(values: list[float]) -> list[float]:
     return [min(values), max(values)]
 
 
-def row_result(label: str, compose: str, executor: str, rt: bool, bag: bool,
-               runs: list[dict[str, object]], floor: dict[str, object]) -> dict[str, object]:
+def row_result(
+    label: str,
+    compose: str,
+    executor: str,
+    rt: bool,
+    bag: bool,
+    runs: list[dict[str, object]],
+    floor: dict[str, object],
+) -> dict[str, object]:
     """A row: its runs pooled (late shares over all steps, percentiles as [min, max] over
     runs), the floor of the same minutes and the ratio. A run that ended badly but has
     its figures counts, with its failure listed; one without figures is only listed."""
     measured = [r for r in runs if "steps" in r]
     out: dict[str, object] = {
-        "label": label, "compose": compose, "executor": executor, "rt": rt, "bag": bag,
-        "runs": len(runs), "failures": [r["failure"] for r in runs if r.get("failure")],
+        "label": label,
+        "compose": compose,
+        "executor": executor,
+        "rt": rt,
+        "bag": bag,
+        "runs": len(runs),
+        "failures": [r["failure"] for r in runs if r.get("failure")],
         "floor": floor,
-        "late_threshold": {"commands": "not at the plant before the next tick (500 us)",
-                           "floor_wakes_us": LATE_US},
+        "late_threshold": {
+            "commands": "not at the plant before the next tick (500 us)",
+            "floor_wakes_us": LATE_US,
+        },
         "target_ratio": TARGET_RATIO.get(compose) if rt else None,
-        "ratio": None, "ratio_at_least": None, "ratio_vs_floor_500us": None, "detail": runs}
+        "ratio": None,
+        "ratio_at_least": None,
+        "ratio_vs_floor_500us": None,
+        "detail": runs,
+    }
     if not measured:
         return out
     steps = sum(int(r["steps"]) for r in measured)  # type: ignore[call-overload]
@@ -177,16 +226,30 @@ def row_result(label: str, compose: str, executor: str, rt: bool, bag: bool,
         for exe, p in r["processes"].items():  # type: ignore[attr-defined]
             if "cpu_us_per_cycle" in p:
                 procs.setdefault(exe, []).append(p["cpu_us_per_cycle"])
-    out.update({
-        "scheduling": sorted({str(r["scheduling"]) for r in measured}),
-        "cpu_dma_latency": sorted({str(r["cpu_dma_latency"]) for r in measured}),
-        "steps": steps, "late_commands": late,
-        "late_commands_pct": late_pct, "commands_in_time_pct": 100.0 - late_pct,
-        **{k: _span([float(r[k]) for r in measured])  # type: ignore[arg-type]
-           for k in ("plant_rate_hz", "sample_to_command_us_p50", "sample_to_command_us_p99",
-                     "loop_us_p50", "loop_us_p99", "tick_jitter_us_p99", "load_1min")},
-        "cpu_us_per_cycle": {exe: statistics.fmean(v) for exe, v in sorted(procs.items())},
-        **ratio_to_floor(late_pct, floor)})
+    out.update(
+        {
+            "scheduling": sorted({str(r["scheduling"]) for r in measured}),
+            "cpu_dma_latency": sorted({str(r["cpu_dma_latency"]) for r in measured}),
+            "steps": steps,
+            "late_commands": late,
+            "late_commands_pct": late_pct,
+            "commands_in_time_pct": 100.0 - late_pct,
+            **{
+                k: _span([float(r[k]) for r in measured])  # type: ignore[arg-type]
+                for k in (
+                    "plant_rate_hz",
+                    "sample_to_command_us_p50",
+                    "sample_to_command_us_p99",
+                    "loop_us_p50",
+                    "loop_us_p99",
+                    "tick_jitter_us_p99",
+                    "load_1min",
+                )
+            },
+            "cpu_us_per_cycle": {exe: statistics.fmean(v) for exe, v in sorted(procs.items())},
+            **ratio_to_floor(late_pct, floor),
+        }
+    )
     return out
 
 
@@ -199,10 +262,17 @@ def ratio_text(row: dict[str, object]) -> str:
 
 
 def _short(exe: str) -> str:
-    for long, short in (("loop_container", "lc"), ("disturbance_estimator", "est"),
-                        ("ccd_sensor", "ccd"), ("plant_sim", "plant"),
-                        ("dfcf_controller", "ctl"), ("controller", "ctl"),
-                        ("balance_node", "bal"), ("balance", "bal"), ("plant", "plant")):
+    for long, short in (
+        ("loop_container", "lc"),
+        ("disturbance_estimator", "est"),
+        ("ccd_sensor", "ccd"),
+        ("plant_sim", "plant"),
+        ("dfcf_controller", "ctl"),
+        ("controller", "ctl"),
+        ("balance_node", "bal"),
+        ("balance", "bal"),
+        ("plant", "plant"),
+    ):
         exe = exe.replace(long, short)
     return exe
 
@@ -214,15 +284,16 @@ def _range(span: object) -> str:
 
 
 def _cpu(row: dict[str, object]) -> str:
-    return ", ".join(f"{_short(e)} {v:.0f}"
-                     for e, v in row.get("cpu_us_per_cycle", {}).items())  # type: ignore[attr-defined]
+    return ", ".join(f"{_short(e)} {v:.0f}" for e, v in row.get("cpu_us_per_cycle", {}).items())  # type: ignore[attr-defined]
 
 
 def show_row(row: dict[str, object]) -> None:
     f = row["floor"]
-    floor = (f"the floor's {f[f'late_{LATE_US}us_pct']:.2f} % of wakes > {LATE_US} us "  # type: ignore[index]
-             f"(floor p99 {f['p99_us']:.0f} / p99.9 {f['p99_9_us']:.0f} us, "  # type: ignore[index]
-             f"{f['scheduling']})")  # type: ignore[index]
+    floor = (
+        f"the floor's {f[f'late_{LATE_US}us_pct']:.2f} % of wakes > {LATE_US} us "  # type: ignore[index]
+        f"(floor p99 {f['p99_us']:.0f} / p99.9 {f['p99_9_us']:.0f} us, "  # type: ignore[index]
+        f"{f['scheduling']})"
+    )  # type: ignore[index]
     if "steps" not in row:
         print(f"  {row['label']:<17} FAILED: {'; '.join(row['failures'])}; {floor}")  # type: ignore[arg-type]
         return
@@ -230,12 +301,14 @@ def show_row(row: dict[str, object]) -> None:
     def r(key: str) -> str:
         return _range(row[key])
 
-    print(f"  {row['label']:<17} {','.join(row['scheduling'])} / cpu latency "  # type: ignore[arg-type]
-          f"{','.join(row['cpu_dma_latency'])}: in time {row['commands_in_time_pct']:.2f} %, "  # type: ignore[arg-type]
-          f"late {row['late_commands_pct']:.2f} % = {ratio_text(row)} {floor}; "
-          f"sample->command p50 {r('sample_to_command_us_p50')} / p99 "
-          f"{r('sample_to_command_us_p99')} us, loop p99 {r('loop_us_p99')} us, plant "
-          f"{r('plant_rate_hz')} Hz, jitter p99 {r('tick_jitter_us_p99')} us")
+    print(
+        f"  {row['label']:<17} {','.join(row['scheduling'])} / cpu latency "  # type: ignore[arg-type]
+        f"{','.join(row['cpu_dma_latency'])}: in time {row['commands_in_time_pct']:.2f} %, "  # type: ignore[arg-type]
+        f"late {row['late_commands_pct']:.2f} % = {ratio_text(row)} {floor}; "
+        f"sample->command p50 {r('sample_to_command_us_p50')} / p99 "
+        f"{r('sample_to_command_us_p99')} us, loop p99 {r('loop_us_p99')} us, plant "
+        f"{r('plant_rate_hz')} Hz, jitter p99 {r('tick_jitter_us_p99')} us"
+    )
     for why in f["refused"]:  # type: ignore[index]
         print(f"      floor: {why}")
     for why in row["failures"]:  # type: ignore[attr-defined]
@@ -245,11 +318,15 @@ def show_row(row: dict[str, object]) -> None:
 
 def table(rows: list[dict[str, object]]) -> None:
     """The readable summary of every real-time row."""
-    print(f"\nreal time against the floor of the same run (late command: outside its period; "
-          f"late wake: > {LATE_US} us; * = a run ended badly, see above)")
-    print(f"{'row':<17} {'sched':<8} {'in time':>8} {'late':>7} {'floor':>7} {'ratio':>8}"
-          f" {'target':>6} {'s->c p50/p99 us':>16} {'plant Hz':>9} {'floor p99/p99.9':>15}"
-          f" {'load':>5}  CPU us/period")
+    print(
+        f"\nreal time against the floor of the same run (late command: outside its period; "
+        f"late wake: > {LATE_US} us; * = a run ended badly, see above)"
+    )
+    print(
+        f"{'row':<17} {'sched':<8} {'in time':>8} {'late':>7} {'floor':>7} {'ratio':>8}"
+        f" {'target':>6} {'s->c p50/p99 us':>16} {'plant Hz':>9} {'floor p99/p99.9':>15}"
+        f" {'load':>5}  CPU us/period"
+    )
     for row in rows:
         f = row["floor"]
         target = row["target_ratio"]
@@ -258,36 +335,69 @@ def table(rows: list[dict[str, object]]) -> None:
         tg = f"<={target:g}x" if target else ""
         label = row["label"] + ("*" if row["failures"] else "")  # type: ignore[operator]
         if "steps" not in row:
-            print(f"{label:<17} {'':<8} {'':>8} {'':>7} {fp} {'failed':>8} {tg:>6} {'':>16}"
-                  f" {'':>9} {fl:>15}")
+            print(
+                f"{label:<17} {'':<8} {'':>8} {'':>7} {fp} {'failed':>8} {tg:>6} {'':>16}"
+                f" {'':>9} {fl:>15}"
+            )
             continue
         s50, s99 = max(row["sample_to_command_us_p50"]), max(row["sample_to_command_us_p99"])  # type: ignore[call-overload]
-        print(f"{label:<17} {','.join(row['scheduling'])[:8]:<8} "  # type: ignore[arg-type]
-              f"{row['commands_in_time_pct']:7.2f}% {row['late_commands_pct']:6.2f}% "
-              f"{fp} {ratio_text(row):>8} {tg:>6} {f'{s50:.0f}/{s99:.0f}':>16} "
-              f"{min(row['plant_rate_hz']):9.0f} {fl:>15} "  # type: ignore[call-overload]
-              f"{max(row['load_1min']):5.1f}  {_cpu(row)}")  # type: ignore[call-overload]
+        print(
+            f"{label:<17} {','.join(row['scheduling'])[:8]:<8} "  # type: ignore[arg-type]
+            f"{row['commands_in_time_pct']:7.2f}% {row['late_commands_pct']:6.2f}% "
+            f"{fp} {ratio_text(row):>8} {tg:>6} {f'{s50:.0f}/{s99:.0f}':>16} "
+            f"{min(row['plant_rate_hz']):9.0f} {fl:>15} "  # type: ignore[call-overload]
+            f"{max(row['load_1min']):5.1f}  {_cpu(row)}"
+        )  # type: ignore[call-overload]
 
 
 def lockstep(compose: str, executor: str, rt: bool, duration: float) -> dict[str, object]:
-    proc, per, wall = sample_run(msbs("run", "--json", "--quiet", "--lockstep", "--executor",
-                                       executor, "--compose", compose, "--scenario", "square",
-                                       "--controller", "dfcf", "--duration", str(duration),
-                                       *scheduling_args(*(RT if rt else NORMAL))),
-                                  timeout=600)
+    proc, per, wall = sample_run(
+        msbs(
+            "run",
+            "--json",
+            "--quiet",
+            "--lockstep",
+            "--executor",
+            executor,
+            "--compose",
+            compose,
+            "--scenario",
+            "square",
+            "--controller",
+            "dfcf",
+            "--duration",
+            str(duration),
+            *scheduling_args(*(RT if rt else NORMAL)),
+        ),
+        timeout=600,
+    )
     s, failure = _summary(proc)
     if not s.get("steps_per_s"):
-        return {"compose": compose, "executor": executor, "rt": rt, "duration_s": duration,
-                "failure": failure or "no steps", "process_wall_s": wall}
+        return {
+            "compose": compose,
+            "executor": executor,
+            "rt": rt,
+            "duration_s": duration,
+            "failure": failure or "no steps",
+            "process_wall_s": wall,
+        }
     rate = float(s["steps_per_s"])  # type: ignore[arg-type]
-    return {"compose": compose, "executor": executor, "rt": rt, "duration_s": duration,
-            "failure": failure,
-            "wall_s": s["wall_s"], "real_time_factor": duration / s["wall_s"],
-            "steps_per_s": rate, "swing_mm": s["swing_mm"],
-            # The whole command, start-up and shutdown included, and what they cost.
-            "process_wall_s": wall, "overhead_s": wall - float(s["wall_s"]),
-            "load_1min": _load(), "processes": _processes(per, s.get("states_monotonic_s"),
-                                                         rate)}
+    return {
+        "compose": compose,
+        "executor": executor,
+        "rt": rt,
+        "duration_s": duration,
+        "failure": failure,
+        "wall_s": s["wall_s"],
+        "real_time_factor": duration / s["wall_s"],
+        "steps_per_s": rate,
+        "swing_mm": s["swing_mm"],
+        # The whole command, start-up and shutdown included, and what they cost.
+        "process_wall_s": wall,
+        "overhead_s": wall - float(s["wall_s"]),
+        "load_1min": _load(),
+        "processes": _processes(per, s.get("states_monotonic_s"), rate),
+    }
 
 
 def events_vs_single(rows: dict[str, dict], ls: dict[str, dict]) -> dict[str, float] | None:
@@ -296,16 +406,19 @@ def events_vs_single(rows: dict[str, dict], ls: dict[str, dict]) -> dict[str, fl
     lev, lsi = ls.get("none [events]", {}), ls.get("none [single]", {})
     if not all("steps" in r for r in (ev, si)) or not all("steps_per_s" in r for r in (lev, lsi)):
         return None
-    return {"rt_sample_to_command_p99": max(si["sample_to_command_us_p99"])
-            / max(ev["sample_to_command_us_p99"]),
-            "rt_commands_in_time": ev["commands_in_time_pct"] / si["commands_in_time_pct"],
-            "lockstep_speed": lev["real_time_factor"] / lsi["real_time_factor"]}
+    return {
+        "rt_sample_to_command_p99": max(si["sample_to_command_us_p99"])
+        / max(ev["sample_to_command_us_p99"]),
+        "rt_commands_in_time": ev["commands_in_time_pct"] / si["commands_in_time_pct"],
+        "lockstep_speed": lev["real_time_factor"] / lsi["real_time_factor"],
+    }
 
 
 def report(paths: list[str]) -> None:
     """Per row, the ratio and the absolute figures as ranges over several runs' JSON
     (bench/results/bench-*.json of make bench, or bench_graph*.json): BENCHMARKS.md's
     tables."""
+
     def rng(values: list[float], fmt: str = "{:.0f}") -> str:
         lo, hi = fmt.format(min(values)), fmt.format(max(values))
         return lo if lo == hi else f"{lo}-{hi}"
@@ -319,11 +432,15 @@ def report(paths: list[str]) -> None:
         if "events" in d.get("bench_lockstep_inproc", {}):
             inproc.append(d["bench_lockstep_inproc"]["events"]["real_time_factor"])
         load = [g["load_at_start"][0], g["load_at_end"][0]]
-        print(f"{path}: {g['machine']['date']}, load {rng(load, '{:.1f}')}, "
-              f"bench_graph {g.get('wall_s', float('nan')):.0f} s")
-    print(f"| row | late commands / floor's late wakes (> {LATE_US} us) | commands in time | "
-          "floor late wakes | sample -> command p50 / p99 | plant rate | floor p99 / p99.9 | "
-          "CPU per period | load |")
+        print(
+            f"{path}: {g['machine']['date']}, load {rng(load, '{:.1f}')}, "
+            f"bench_graph {g.get('wall_s', float('nan')):.0f} s"
+        )
+    print(
+        f"| row | late commands / floor's late wakes (> {LATE_US} us) | commands in time | "
+        "floor late wakes | sample -> command p50 / p99 | plant rate | floor p99 / p99.9 | "
+        "CPU per period | load |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     labels = [r[0] for r in ROWS]
     for label in labels:
@@ -337,46 +454,68 @@ def report(paths: list[str]) -> None:
         for r in rows:
             for exe, v in r["cpu_us_per_cycle"].items():
                 cpu.setdefault(_short(exe), []).append(v)
-        print(f"| {label} | {', '.join(ratios)} | "
-              f"{rng([r['commands_in_time_pct'] for r in rows], '{:.2f}')} % | "
-              f"{rng([x[f'late_{LATE_US}us_pct'] for x in f], '{:.2f}')} % | "
-              f"{rng([r['sample_to_command_us_p50'][1] for r in rows])} / "
-              f"{rng([r['sample_to_command_us_p99'][1] for r in rows])} us | "
-              f"{rng([r['plant_rate_hz'][0] for r in rows])} Hz | "
-              f"{rng([x['p99_us'] for x in f])} / {rng([x['p99_9_us'] for x in f])} us | "
-              + ", ".join(f"{e} {rng(v)}" for e, v in cpu.items()) + " us | "
-              f"{rng([r['load_1min'][1] for r in rows], '{:.1f}')} |")
+        print(
+            f"| {label} | {', '.join(ratios)} | "
+            f"{rng([r['commands_in_time_pct'] for r in rows], '{:.2f}')} % | "
+            f"{rng([x[f'late_{LATE_US}us_pct'] for x in f], '{:.2f}')} % | "
+            f"{rng([r['sample_to_command_us_p50'][1] for r in rows])} / "
+            f"{rng([r['sample_to_command_us_p99'][1] for r in rows])} us | "
+            f"{rng([r['plant_rate_hz'][0] for r in rows])} Hz | "
+            f"{rng([x['p99_us'] for x in f])} / {rng([x['p99_9_us'] for x in f])} us | "
+            + ", ".join(f"{e} {rng(v)}" for e, v in cpu.items())
+            + " us | "
+            f"{rng([r['load_1min'][1] for r in rows], '{:.1f}')} |"
+        )
     for key in sorted({k for _p, g in runs for k in g["lockstep"]}):
         ls = [g["lockstep"][key] for _p, g in runs if "steps_per_s" in g["lockstep"].get(key, {})]
         if ls:
             rtf = rng([r["real_time_factor"] for r in ls], "{:.2f}")
             sps = rng([r["steps_per_s"] for r in ls])
-            print(f"lockstep {key}: {rtf}x real time ({sps} steps/s), whole run "
-                  f"{rng([r['process_wall_s'] for r in ls], '{:.1f}')} s, of it start-up and "
-                  f"shutdown {rng([r['overhead_s'] for r in ls], '{:.1f}')} s")
+            print(
+                f"lockstep {key}: {rtf}x real time ({sps} steps/s), whole run "
+                f"{rng([r['process_wall_s'] for r in ls], '{:.1f}')} s, of it start-up and "
+                f"shutdown {rng([r['overhead_s'] for r in ls], '{:.1f}')} s"
+            )
     if inproc:
-        print(f"lockstep in one process (bench_lockstep_inproc, events): "
-              f"{rng(inproc, '{:.2f}')}x real time")
+        print(
+            f"lockstep in one process (bench_lockstep_inproc, events): "
+            f"{rng(inproc, '{:.2f}')}x real time"
+        )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--duration", type=float, default=6.0,
-                    help="real-time seconds of each row's run")
-    ap.add_argument("--floor", type=float, default=2.5,
-                    help="seconds of each floor segment (one before and one after each run)")
-    ap.add_argument("--rounds", type=int, default=1,
-                    help="runs of each row, interleaved with floor segments")
-    ap.add_argument("--only", help="comma-separated row labels (e.g. 'all rt,processes rt'): "
-                                   "only these real-time rows, and no lockstep")
-    ap.add_argument("--baselines", action="store_true",
-                    help="also the SingleThreadedExecutor and recorded (--bag) rows and "
-                         "the lockstep baselines")
+    ap.add_argument(
+        "--duration", type=float, default=6.0, help="real-time seconds of each row's run"
+    )
+    ap.add_argument(
+        "--floor",
+        type=float,
+        default=2.5,
+        help="seconds of each floor segment (one before and one after each run)",
+    )
+    ap.add_argument(
+        "--rounds", type=int, default=1, help="runs of each row, interleaved with floor segments"
+    )
+    ap.add_argument(
+        "--only",
+        help="comma-separated row labels (e.g. 'all rt,processes rt'): "
+        "only these real-time rows, and no lockstep",
+    )
+    ap.add_argument(
+        "--baselines",
+        action="store_true",
+        help="also the SingleThreadedExecutor and recorded (--bag) rows and the lockstep baselines",
+    )
     ap.add_argument("--lockstep-duration", type=float, default=0.5)
     ap.add_argument("--controller", default="pid")
-    ap.add_argument("--report", nargs="+", metavar="JSON",
-                    help="print nothing new: the rows of these results files as ranges "
-                         "(bench/results/bench-*.json), for BENCHMARKS.md")
+    ap.add_argument(
+        "--report",
+        nargs="+",
+        metavar="JSON",
+        help="print nothing new: the rows of these results files as ranges "
+        "(bench/results/bench-*.json), for BENCHMARKS.md",
+    )
     args = ap.parse_args()
     if args.report:
         report(args.report)
@@ -384,23 +523,34 @@ def main() -> None:
     labels = {r[0] for r in ROWS}
     only = [s.strip() for s in args.only.split(",")] if args.only else None
     if only and not set(only) <= labels:
-        raise SystemExit(f"--only: no row {sorted(set(only) - labels)}; rows: "
-                         + ", ".join(r[0] for r in ROWS))
+        raise SystemExit(
+            f"--only: no row {sorted(set(only) - labels)}; rows: " + ", ".join(r[0] for r in ROWS)
+        )
     rows = [r for r in ROWS if (r[0] in only if only else r[5] or args.baselines)]
     t0 = time.monotonic()
-    results: dict[str, object] = {"load_at_start": os.getloadavg(), "real_time": {},
-                                  "lockstep": {}, "settings": vars(args)}
-    print(f"graph as msbs run starts it, square load, controller {args.controller}; "
-          f"{args.duration:g} s runs, each between {args.floor:g} s floor segments; load "
-          f"{os.getloadavg()[0]:.2f}")
+    results: dict[str, object] = {
+        "load_at_start": os.getloadavg(),
+        "real_time": {},
+        "lockstep": {},
+        "settings": vars(args),
+    }
+    print(
+        f"graph as msbs run starts it, square load, controller {args.controller}; "
+        f"{args.duration:g} s runs, each between {args.floor:g} s floor segments; load "
+        f"{os.getloadavg()[0]:.2f}"
+    )
     done: list[dict[str, object]] = []
     for rt in (False, True):  # one scheduling at a time: the floor between rows is shared
         group = [r for r in rows if r[3] == rt]
         if not group:
             continue
-        jobs = [(label, functools.partial(real_time, compose, ex, rt, bag, args.duration,
-                                          args.controller))
-                for label, compose, ex, _rt, bag, _d in group]
+        jobs = [
+            (
+                label,
+                functools.partial(real_time, compose, ex, rt, bag, args.duration, args.controller),
+            )
+            for label, compose, ex, _rt, bag, _d in group
+        ]
         measured = interleaved(RT if rt else NORMAL, jobs, args.floor, args.rounds)
         for label, compose, ex, _rt, bag, _d in group:
             row = row_result(label, compose, ex, rt, bag, *measured[label])
@@ -414,34 +564,50 @@ def main() -> None:
             r = lockstep(compose, ex, rt, args.lockstep_duration)
             results["lockstep"][f"{compose}{' rt' if rt else ''} [{ex}]"] = r  # type: ignore[index]
             if "steps_per_s" not in r:
-                print(f"  lockstep  [compose {compose:>5}{' rt' if rt else '   '}, {ex:>6}] "
-                      f"FAILED: {r['failure']}")
+                print(
+                    f"  lockstep  [compose {compose:>5}{' rt' if rt else '   '}, {ex:>6}] "
+                    f"FAILED: {r['failure']}"
+                )
                 continue
-            cpu = ", ".join(f"{_short(e)} {p['cpu_us_per_cycle']:.0f}"
-                            for e, p in sorted(r["processes"].items())  # type: ignore[attr-defined]
-                            if "cpu_us_per_cycle" in p)
-            print(f"  lockstep  [compose {compose:>5}{' rt' if rt else '   '}, {ex:>6}] "
-                  f"{r['real_time_factor']:.2f}x real time ({r['steps_per_s']:.0f} steps/s; "
-                  f"target >= 1x), whole run {r['process_wall_s']:.1f} s of which "
-                  f"{r['overhead_s']:.1f} s start-up and shutdown; CPU per step (us): {cpu}; "
-                  f"swing {_mm(r['swing_mm'])} mm" + (f"; {r['failure']}" if r["failure"] else ""))
+            cpu = ", ".join(
+                f"{_short(e)} {p['cpu_us_per_cycle']:.0f}"
+                for e, p in sorted(r["processes"].items())  # type: ignore[attr-defined]
+                if "cpu_us_per_cycle" in p
+            )
+            print(
+                f"  lockstep  [compose {compose:>5}{' rt' if rt else '   '}, {ex:>6}] "
+                f"{r['real_time_factor']:.2f}x real time ({r['steps_per_s']:.0f} steps/s; "
+                f"target >= 1x), whole run {r['process_wall_s']:.1f} s of which "
+                f"{r['overhead_s']:.1f} s start-up and shutdown; CPU per step (us): {cpu}; "
+                f"swing {_mm(r['swing_mm'])} mm" + (f"; {r['failure']}" if r["failure"] else "")
+            )
     versus = events_vs_single(results["real_time"], results["lockstep"])  # type: ignore[arg-type]
     if versus:
         results["events_vs_single"] = versus
-        print("  EventsExecutor vs SingleThreaded (separate processes): "
-              + ", ".join(f"{k} {v:.2f}x" for k, v in versus.items()))
+        print(
+            "  EventsExecutor vs SingleThreaded (separate processes): "
+            + ", ".join(f"{k} {v:.2f}x" for k, v in versus.items())
+        )
     table(done)
     bad = [f"{row['label']}: {why}" for row in done for why in row["failures"]]  # type: ignore[attr-defined]
-    bad += [f"lockstep {k}: {r['failure']}" for k, r in results["lockstep"].items()  # type: ignore[attr-defined]
-            if r.get("failure")]
+    bad += [
+        f"lockstep {k}: {r['failure']}"
+        for k, r in results["lockstep"].items()  # type: ignore[attr-defined]
+        if r.get("failure")
+    ]
     if bad:
         print(f"bench_graph: {len(bad)} run(s) ended badly: " + "; ".join(bad))
     results["load_at_end"] = os.getloadavg()
     results["wall_s"] = time.monotonic() - t0
-    print(f"bench_graph: {results['wall_s']:.0f} s, load {results['load_at_start'][0]:.2f} "  # type: ignore[index]
-          f"at the start, {results['load_at_end'][0]:.2f} at the end")  # type: ignore[index]
-    write("bench_graph" + ("_" + "_".join(o.replace(" ", "_").replace("+", "and")
-                                          for o in only) if only else ""), results)
+    print(
+        f"bench_graph: {results['wall_s']:.0f} s, load {results['load_at_start'][0]:.2f} "  # type: ignore[index]
+        f"at the start, {results['load_at_end'][0]:.2f} at the end"
+    )  # type: ignore[index]
+    write(
+        "bench_graph"
+        + ("_" + "_".join(o.replace(" ", "_").replace("+", "and") for o in only) if only else ""),
+        results,
+    )
 
 
 if __name__ == "__main__":

@@ -20,18 +20,21 @@ def run(kind: str, seconds: float) -> dict[str, object]:
     import rclpy
     from rclpy.context import Context
 
+    import msbs_graph as graph
     from msbs_bringup.node_params import node_parameters
     from msbs_bringup.node_registry import node_classes
     from msbs_bringup.simulator import settings
-    import msbs_graph as graph
 
     context = Context()
     rclpy.init(context=context)
     try:
-        params = node_parameters(settings("paper-sim", "square", "dfcf"),
-                                 {"lockstep": True, "executor": kind})
-        nodes = {name: cls(context=context, parameter_overrides=graph.overrides(params[name]))
-                 for name, cls in node_classes().items()}
+        params = node_parameters(
+            settings("paper-sim", "square", "dfcf"), {"lockstep": True, "executor": kind}
+        )
+        nodes = {
+            name: cls(context=context, parameter_overrides=graph.overrides(params[name]))
+            for name, cls in node_classes().items()
+        }
         executor = graph.make_executor(kind, context)
         for n in nodes.values():
             executor.add_node(n)  # type: ignore[attr-defined]
@@ -50,8 +53,14 @@ def run(kind: str, seconds: float) -> dict[str, object]:
             n.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
-    return {"executor": kind, "wall_s": wall, "steps": steps, "steps_per_s": steps / wall,
-            "real_time_factor": steps * DT / wall, "cpu_us_per_step": 1e6 * cpu / steps}
+    return {
+        "executor": kind,
+        "wall_s": wall,
+        "steps": steps,
+        "steps_per_s": steps / wall,
+        "real_time_factor": steps * DT / wall,
+        "cpu_us_per_step": 1e6 * cpu / steps,
+    }
 
 
 def main() -> None:
@@ -69,11 +78,14 @@ def main() -> None:
         r = run(kind, args.seconds)
         results[kind] = r
         verdict = "meets" if float(r["real_time_factor"]) >= TARGET else "MISSES"  # type: ignore[arg-type]
-        print(f"  lockstep in-process [{kind:>6}] {r['real_time_factor']:.2f}x real time "
-              f"({r['steps_per_s']:.0f} steps/s, {r['cpu_us_per_step']:.0f} us CPU per step; "
-              f"{verdict} the {TARGET:g}x target)")
-    ratio = float(results["events"]["real_time_factor"]) \
-        / float(results["single"]["real_time_factor"])  # type: ignore[index]
+        print(
+            f"  lockstep in-process [{kind:>6}] {r['real_time_factor']:.2f}x real time "
+            f"({r['steps_per_s']:.0f} steps/s, {r['cpu_us_per_step']:.0f} us CPU per step; "
+            f"{verdict} the {TARGET:g}x target)"
+        )
+    ratio = float(results["events"]["real_time_factor"]) / float(
+        results["single"]["real_time_factor"]
+    )  # type: ignore[index]
     results["events_vs_single"] = {"lockstep_speed": ratio}
     print(f"  EventsExecutor vs SingleThreaded: lockstep {ratio:.2f}x faster")
     write("bench_lockstep_inproc", results)

@@ -31,10 +31,10 @@ from pathlib import Path
 from types import ModuleType
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import write  # noqa: E402
+from common import write
 
-from msbs_rig import protocol as rp  # noqa: E402
-from msbs_rig import session as rs  # noqa: E402
+from msbs_rig import protocol as rp
+from msbs_rig import session as rs
 
 PERIOD_US = 500.0
 
@@ -96,7 +96,7 @@ def main() -> int:
     funcs["_host_path_and_rig_encode"] = per_sample
     funcs["_rig_encode"] = lambda: rig.encode(sample)
 
-    body = data[:-rp.TAG_SIZE]
+    body = data[: -rp.TAG_SIZE]
     key = os.urandom(32)
     b2 = hashlib.blake2s(key=key, digest_size=16, person=b"msbsDATA")
 
@@ -132,21 +132,31 @@ def main() -> int:
     r = best_us(funcs, n)
     # The per-sample path includes the rig's encode (for a fresh sequence number).
     r["host_path_us"] = r.pop("_host_path_and_rig_encode") - r.pop("_rig_encode")
-    print(f"rig codec, {n} calls x {ROUNDS} interleaved rounds, best; load {load:.2f} -> "
-          f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    print(
+        f"rig codec, {n} calls x {ROUNDS} interleaved rounds, best; load {load:.2f} -> "
+        f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs"
+    )
     for k, v in r.items():
         print(f"  {k:34s} {v:7.3f} us")
-    print(f"  tag: BLAKE2s / HMAC-SHA256 = {r['tag_blake2s_us'] / r['tag_hmac_sha256_us']:.2f}"
-          f" (precomputed pads {r['tag_blake2s_us'] / r['tag_hmac_sha256_precomputed_us']:.2f})"
-          f", BLAKE2s / CRC-32 = {r['tag_blake2s_us'] / r['crc32_us']:.1f}")
+    print(
+        f"  tag: BLAKE2s / HMAC-SHA256 = {r['tag_blake2s_us'] / r['tag_hmac_sha256_us']:.2f}"
+        f" (precomputed pads {r['tag_blake2s_us'] / r['tag_hmac_sha256_precomputed_us']:.2f})"
+        f", BLAKE2s / CRC-32 = {r['tag_blake2s_us'] / r['crc32_us']:.1f}"
+    )
     if args.baseline:
-        print(f"  v2 / v1: decode {r['decode_sample_us'] / r['v1_decode_sample_us']:.2f}x, "
-              f"encode {r['encode_command_us'] / r['v1_encode_command_us']:.2f}x")
+        print(
+            f"  v2 / v1: decode {r['decode_sample_us'] / r['v1_decode_sample_us']:.2f}x, "
+            f"encode {r['encode_command_us'] / r['v1_encode_command_us']:.2f}x"
+        )
     share = r["host_path_us"] / PERIOD_US
-    print(f"  host per-sample path {r['host_path_us']:.2f} us = {share * 100:.2f} % of the "
-          f"{PERIOD_US:g} us period")
-    write("bench_rig_codec", {"number": n, "rounds": ROUNDS, "load": load, "results_us": r,
-                              "period_share": share})
+    print(
+        f"  host per-sample path {r['host_path_us']:.2f} us = {share * 100:.2f} % of the "
+        f"{PERIOD_US:g} us period"
+    )
+    write(
+        "bench_rig_codec",
+        {"number": n, "rounds": ROUNDS, "load": load, "results_us": r, "period_share": share},
+    )
     return 0
 
 

@@ -34,14 +34,15 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_wakeup import floor_of, segment  # noqa: E402
-from common import isolated_env, write  # noqa: E402
+from bench_wakeup import floor_of, segment
+from common import isolated_env, write
 
-from msbs_bringup.container import RIG_SPLIT  # noqa: E402
-from msbs_bringup.node_registry import graph_layout, graph_nodes, member  # noqa: E402
+from msbs_bringup.container import RIG_SPLIT
+from msbs_bringup.node_registry import graph_layout, graph_nodes, member
 
 FLOOR_LATE_US = 250  # bench_wakeup's "late" wake: less than half the period left
 SCHEDULING = {"rt": (80, 0), "normal": (0, -1)}  # thread_priority, cpu_dma_latency
+
 
 def _loop_only(groups: tuple[tuple[str, ...], ...]) -> tuple[tuple[str, ...], ...]:
     """The processes of a layout without the balance (not on the rig path)."""
@@ -57,9 +58,11 @@ def _rig_members(compose: str) -> tuple[tuple[str, ...], ...]:
 # The host processes (--nodes names of msbs_bringup.container per process): `msbs run
 # --rig --compose all` and `none`, and RIG_SPLIT (the estimator in a process of its own,
 # off the executor the round trip runs on).
-HOST_LAYOUTS = {"composed": _loop_only(_rig_members("all")),
-                "split": _loop_only(RIG_SPLIT),
-                "processes": _loop_only(_rig_members("none"))}
+HOST_LAYOUTS = {
+    "composed": _loop_only(_rig_members("all")),
+    "split": _loop_only(RIG_SPLIT),
+    "processes": _loop_only(_rig_members("none")),
+}
 # make bench runs these two (its 5-minute budget); --rows adds processes-rt, composed-normal.
 DEFAULT_ROWS = ("composed-rt", "split-rt")
 WARMUP_S = 1.0  # plant time before the round trips are timed
@@ -78,8 +81,9 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def host_commands(groups: tuple[tuple[str, ...], ...], params: dict[str, object]
-                  ) -> list[tuple[str, list[str]]]:
+def host_commands(
+    groups: tuple[tuple[str, ...], ...], params: dict[str, object]
+) -> list[tuple[str, list[str]]]:
     """(name, argv) per host process: a member alone by its executable, several in
     loop_container; each gets the parameters its node classes declare."""
     from msbs_bringup.container import MEMBERS, member_classes
@@ -93,8 +97,12 @@ def host_commands(groups: tuple[tuple[str, ...], ...], params: dict[str, object]
             pkg, exe = MEMBERS[group[0]][:2]
             argv = [str(executable(pkg, exe)), "--ros-args"]
         else:
-            argv = [str(executable("msbs_bringup", "loop_container")), "--nodes",
-                    ",".join(group), "--ros-args"]
+            argv = [
+                str(executable("msbs_bringup", "loop_container")),
+                "--nodes",
+                ",".join(group),
+                "--ros-args",
+            ]
         names = {n for m in group for n in classes[m].TABLE.names()} | {"preset"}
         for k, v in params.items():
             if k in names:
@@ -103,19 +111,23 @@ def host_commands(groups: tuple[tuple[str, ...], ...], params: dict[str, object]
     return out
 
 
-def wait_for(path: Path, text: str, count: int, procs: list[subprocess.Popen], timeout: float
-             ) -> None:
+def wait_for(
+    path: Path, text: str, count: int, procs: list[subprocess.Popen], timeout: float
+) -> None:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if path.read_text(errors="replace").count(text) >= count:
             return
         dead = [p for p in procs if p.poll() is not None]
         if dead:
-            raise RuntimeError(f"a host process exited ({dead[0].args[0]}): "
-                               + path.read_text(errors="replace")[-3000:])
+            raise RuntimeError(
+                f"a host process exited ({dead[0].args[0]}): "
+                + path.read_text(errors="replace")[-3000:]
+            )
         time.sleep(0.1)
-    raise RuntimeError(f"no {count} x {text!r} within {timeout:g} s: "
-                       + path.read_text(errors="replace")[-3000:])
+    raise RuntimeError(
+        f"no {count} x {text!r} within {timeout:g} s: " + path.read_text(errors="replace")[-3000:]
+    )
 
 
 def stop(procs: list[subprocess.Popen]) -> None:
@@ -131,15 +143,19 @@ def stop(procs: list[subprocess.Popen]) -> None:
             p.wait()
 
 
-def run_row(layout: str, sched: str, seconds: float, key: Path, work: Path
-            ) -> dict[str, object]:
+def run_row(layout: str, sched: str, seconds: float, key: Path, work: Path) -> dict[str, object]:
     """One run of the rig path: host processes up, then the emulator for `seconds` of
     plant time (the first WARMUP_S untimed); the emulator's stats and the load."""
     priority, latency = SCHEDULING[sched]
     rig_port, host_port = free_udp_port(), free_udp_port()
     params: dict[str, object] = {
-        "preset": "paper-sim", "key_file": str(key), "bind_port": host_port,
-        "rig_port": rig_port, "thread_priority": priority, "cpu_dma_latency": latency}
+        "preset": "paper-sim",
+        "key_file": str(key),
+        "bind_port": host_port,
+        "rig_port": rig_port,
+        "thread_priority": priority,
+        "cpu_dma_latency": latency,
+    }
     env = isolated_env()
     log = work / f"host-{layout}-{sched}.log"
     procs: list[subprocess.Popen] = []
@@ -147,61 +163,119 @@ def run_row(layout: str, sched: str, seconds: float, key: Path, work: Path
     with open(log, "w") as out:
         try:
             for _name, argv in cmds:
-                procs.append(subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
-                                              stdin=subprocess.DEVNULL, env=env,
-                                              start_new_session=True))
+                procs.append(
+                    subprocess.Popen(
+                        argv,
+                        stdout=out,
+                        stderr=subprocess.STDOUT,
+                        stdin=subprocess.DEVNULL,
+                        env=env,
+                        start_new_session=True,
+                    )
+                )
             nodes = sum(len(g) for g in HOST_LAYOUTS[layout])
             wait_for(log, "started (", nodes, procs, START_TIMEOUT_S)
             stats_path = work / f"rig-{layout}-{sched}.json"
-            rig_argv = [sys.executable, "-m", "msbs_rig.emulator_cli", "--mode", "realtime",
-                        "--preset", "paper-sim", "--scenario", "square",
-                        "--port", str(rig_port), "--host-port", str(host_port),
-                        "--key-file", str(key), "--duration", str(seconds),
-                        "--round-trip-from", str(WARMUP_S), "--stats", str(stats_path),
-                        "--thread-priority", str(priority),
-                        "--cpu-dma-latency", str(latency)]
+            rig_argv = [
+                sys.executable,
+                "-m",
+                "msbs_rig.emulator_cli",
+                "--mode",
+                "realtime",
+                "--preset",
+                "paper-sim",
+                "--scenario",
+                "square",
+                "--port",
+                str(rig_port),
+                "--host-port",
+                str(host_port),
+                "--key-file",
+                str(key),
+                "--duration",
+                str(seconds),
+                "--round-trip-from",
+                str(WARMUP_S),
+                "--stats",
+                str(stats_path),
+                "--thread-priority",
+                str(priority),
+                "--cpu-dma-latency",
+                str(latency),
+            ]
             load0 = os.getloadavg()[0]
-            rig = subprocess.run(rig_argv, capture_output=True, text=True, env=env,
-                                 timeout=60 + 5 * seconds, start_new_session=True)
+            rig = subprocess.run(
+                rig_argv,
+                capture_output=True,
+                text=True,
+                env=env,
+                timeout=60 + 5 * seconds,
+                start_new_session=True,
+            )
             if rig.returncode != 0:
                 raise RuntimeError(f"rig_emulator failed: {rig.stderr[-2000:]}")
             stats = json.loads(stats_path.read_text())
-            stats.update(load_1min=[load0, os.getloadavg()[0]],
-                         rig_warnings=[ln for ln in rig.stderr.splitlines() if "warning" in ln])
+            stats.update(
+                load_1min=[load0, os.getloadavg()[0]],
+                rig_warnings=[ln for ln in rig.stderr.splitlines() if "warning" in ln],
+            )
         finally:
             stop(procs)
     host_log = log.read_text(errors="replace")
-    stats["host_scheduling"] = sorted({ln.split("scheduling ", 1)[1].rstrip(")")
-                                       for ln in host_log.splitlines()
-                                       if "started (" in ln and "scheduling " in ln})
-    stats["host_refusals"] = sorted({ln.split("]: ", 1)[-1] for ln in host_log.splitlines()
-                                     if "refused" in ln or "cannot be opened" in ln})
+    stats["host_scheduling"] = sorted(
+        {
+            ln.split("scheduling ", 1)[1].rstrip(")")
+            for ln in host_log.splitlines()
+            if "started (" in ln and "scheduling " in ln
+        }
+    )
+    stats["host_refusals"] = sorted(
+        {
+            ln.split("]: ", 1)[-1]
+            for ln in host_log.splitlines()
+            if "refused" in ln or "cannot be opened" in ln
+        }
+    )
     return stats
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=5.0,
-                    help=f"plant time per row (the first {WARMUP_S:g} s untimed)")
+    ap.add_argument(
+        "--seconds",
+        type=float,
+        default=5.0,
+        help=f"plant time per row (the first {WARMUP_S:g} s untimed)",
+    )
     ap.add_argument("--floor-seconds", type=float, default=3.0, help="per floor segment")
-    ap.add_argument("--rows", default=",".join(DEFAULT_ROWS),
-                    help="comma-separated LAYOUT-SCHEDULING, layouts "
-                         f"{'/'.join(HOST_LAYOUTS)}, scheduling {'/'.join(SCHEDULING)}")
+    ap.add_argument(
+        "--rows",
+        default=",".join(DEFAULT_ROWS),
+        help="comma-separated LAYOUT-SCHEDULING, layouts "
+        f"{'/'.join(HOST_LAYOUTS)}, scheduling {'/'.join(SCHEDULING)}",
+    )
     args = ap.parse_args()
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
     for r in rows:
         layout, _, sched = r.rpartition("-")
         if layout not in HOST_LAYOUTS or sched not in SCHEDULING:
-            ap.error(f"--rows: {r!r} is not LAYOUT-SCHEDULING with LAYOUT one of "
-                     f"{', '.join(HOST_LAYOUTS)} and SCHEDULING one of {', '.join(SCHEDULING)}")
+            ap.error(
+                f"--rows: {r!r} is not LAYOUT-SCHEDULING with LAYOUT one of "
+                f"{', '.join(HOST_LAYOUTS)} and SCHEDULING one of {', '.join(SCHEDULING)}"
+            )
     results: dict[str, object] = {"seconds": args.seconds, "warmup_s": WARMUP_S, "rows": {}}
-    print(f"rig round trip at 2 kHz, {args.seconds:g} s per row ({WARMUP_S:g} s warm-up), "
-          f"floor {args.floor_seconds:g} s before each row; load {os.getloadavg()[0]:.2f}")
+    print(
+        f"rig round trip at 2 kHz, {args.seconds:g} s per row ({WARMUP_S:g} s warm-up), "
+        f"floor {args.floor_seconds:g} s before each row; load {os.getloadavg()[0]:.2f}"
+    )
     with tempfile.TemporaryDirectory(prefix="bench-rig-") as tmp:
         work = Path(tmp)
         key = work / "rig.key"
-        subprocess.run([sys.executable, "-m", "msbs_rig.emulator_cli", "--make-key", str(key)],
-                       check=True, capture_output=True)
+        subprocess.run(
+            [sys.executable, "-m", "msbs_rig.emulator_cli", "--make-key", str(key)],
+            check=True,
+            capture_output=True,
+        )
         for r in rows:
             layout, _, sched = r.rpartition("-")
             floor = floor_segment(*SCHEDULING[sched], args.floor_seconds)
@@ -215,18 +289,24 @@ def main() -> None:
             late = float(rt["round_trip_late_pct"])
             ratio = late / floor_late if floor_late > 0 else float("inf")
             p99_ratio = float(rt["round_trip_p99_us"]) / float(floor["p99_us"])  # type: ignore[arg-type]
-            results["rows"][r] = {"round_trip": rt, "floor": floor,  # type: ignore[index]
-                                  "late_ratio": ratio, "p99_over_floor_p99": p99_ratio}
+            results["rows"][r] = {
+                "round_trip": rt,
+                "floor": floor,  # type: ignore[index]
+                "late_ratio": ratio,
+                "p99_over_floor_p99": p99_ratio,
+            }
             for why in [*floor["refused"], *rt["host_refusals"], *rt["rig_warnings"]]:  # type: ignore[misc]
                 print(f"  {r}: {why}")
-            print(f"  {r:>16}: round trip p50 {rt['round_trip_p50_us']:.0f} / p99 "
-                  f"{rt['round_trip_p99_us']:.0f} / p99.9 {rt['round_trip_p99_9_us']:.0f} / "
-                  f"max {rt['round_trip_max_us']:.0f} us over {rt['round_trip_timed']} samples; "
-                  f"{late:.2f} % not answered within {rt['control_period_us']:.0f} us "
-                  f"(floor {floor_late:.2f} % of wakes > {FLOOR_LATE_US} us late: ratio "
-                  f"{ratio:.2f}); p99 {p99_ratio:.1f}x the floor's p99 {floor['p99_us']:.0f} us;"
-                  f" host {', '.join(rt['host_scheduling'])}, load "  # type: ignore[arg-type]
-                  f"{rt['load_1min'][0]:.1f}-{rt['load_1min'][1]:.1f}")  # type: ignore[index]
+            print(
+                f"  {r:>16}: round trip p50 {rt['round_trip_p50_us']:.0f} / p99 "
+                f"{rt['round_trip_p99_us']:.0f} / p99.9 {rt['round_trip_p99_9_us']:.0f} / "
+                f"max {rt['round_trip_max_us']:.0f} us over {rt['round_trip_timed']} samples; "
+                f"{late:.2f} % not answered within {rt['control_period_us']:.0f} us "
+                f"(floor {floor_late:.2f} % of wakes > {FLOOR_LATE_US} us late: ratio "
+                f"{ratio:.2f}); p99 {p99_ratio:.1f}x the floor's p99 {floor['p99_us']:.0f} us;"
+                f" host {', '.join(rt['host_scheduling'])}, load "  # type: ignore[arg-type]
+                f"{rt['load_1min'][0]:.1f}-{rt['load_1min'][1]:.1f}"
+            )  # type: ignore[index]
     write("bench_rig_roundtrip", results)
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import time
 
 from common import write
+
 from msbs_bringup.simulator import settings, simulate
 
 TARGET = 30.0
@@ -25,8 +26,10 @@ def main() -> None:
         rtf = 10.0 / best
         out[controller] = {"wall_s_per_10s": round(best, 4), "real_time_factor": round(rtf, 1)}
         verdict = "meets" if rtf >= TARGET else "MISSES"
-        print(f"sim {controller:13s} 10 s simulated in {best:.3f} s wall: {rtf:5.1f}x real time "
-              f"({verdict} the {TARGET:.0f}x target)")
+        print(
+            f"sim {controller:13s} 10 s simulated in {best:.3f} s wall: {rtf:5.1f}x real time "
+            f"({verdict} the {TARGET:.0f}x target)"
+        )
     write("bench_sim", {"results": out})
 
 

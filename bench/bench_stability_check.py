@@ -15,6 +15,7 @@ import statistics
 import time
 
 from common import write
+
 from msbs_bringup.simulator import settings
 from msbs_controller.stability import check_stable
 
@@ -39,12 +40,17 @@ def main() -> None:
         for name, us in (("wall", wall), ("cpu", cpu)):
             us.sort()
             p50, p99 = statistics.median(us), us[int(0.99 * (len(us) - 1))]
-            row |= {f"{name}_p50_us": round(p50, 1), f"{name}_p99_us": round(p99, 1),
-                    f"{name}_max_us": round(us[-1], 1)}
+            row |= {
+                f"{name}_p50_us": round(p50, 1),
+                f"{name}_p99_us": round(p99, 1),
+                f"{name}_max_us": round(us[-1], 1),
+            }
             verdict = "under" if p50 < PERIOD_US else "OVER"
-            print(f"check_stable {controller:13s} {name:4s} p50 {p50:8.1f} us  p99 "
-                  f"{p99:8.1f} us  max {us[-1]:8.1f} us  p50 = {p50 / PERIOD_US:.2f} periods "
-                  f"({verdict} one {PERIOD_US:.0f} us period)")
+            print(
+                f"check_stable {controller:13s} {name:4s} p50 {p50:8.1f} us  p99 "
+                f"{p99:8.1f} us  max {us[-1]:8.1f} us  p50 = {p50 / PERIOD_US:.2f} periods "
+                f"({verdict} one {PERIOD_US:.0f} us period)"
+            )
         out[controller] = row
     write("stability_check", {"load_avg_1min": load, "calls": CALLS, "results": out})
 

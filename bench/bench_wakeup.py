@@ -57,8 +57,13 @@ def summary(lat: list[int]) -> dict[str, float]:
     def q(p: float) -> float:
         return lat[min(int(n * p), n - 1)] / 1e3
 
-    out = {"p50_us": q(0.5), "p99_us": q(0.99), "p99_5_us": q(0.995), "p99_9_us": q(0.999),
-           "max_us": lat[-1] / 1e3}
+    out = {
+        "p50_us": q(0.5),
+        "p99_us": q(0.99),
+        "p99_5_us": q(0.995),
+        "p99_9_us": q(0.999),
+        "max_us": lat[-1] / 1e3,
+    }
     for us in THRESHOLDS_US:
         out[f"late_{us}us_pct"] = 100.0 * sum(x > us * 1000 for x in lat) / n
     out["wakes"] = n
@@ -93,9 +98,20 @@ def segment(priority: int, latency: int, seconds: float) -> dict[str, object]:
     from common import cpu_busy
 
     busy = cpu_busy()
-    proc = subprocess.run([sys.executable, __file__, "--segment", str(priority), str(latency),
-                           "--seconds", str(seconds)], capture_output=True, text=True,
-                          timeout=60 + 2 * seconds)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            __file__,
+            "--segment",
+            str(priority),
+            str(latency),
+            "--seconds",
+            str(seconds),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60 + 2 * seconds,
+    )
     if proc.returncode != 0:
         raise SystemExit(f"floor segment failed: {proc.stderr[-2000:]}")
     out = json.loads(proc.stdout)
@@ -109,17 +125,28 @@ def floor_of(segments: list[dict[str, object]]) -> dict[str, object]:
     for seg in segments:
         lat += seg["latencies_ns"]  # type: ignore[arg-type]
     out: dict[str, object] = dict(summary(lat))
-    out.update(scheduling=segments[0]["scheduling"],
-               cpu_dma_latency=segments[0]["cpu_dma_latency"],
-               refused=sorted({w for seg in segments for w in seg["refused"]}),  # type: ignore[attr-defined]
-               segments=[{"late_pct": summary(seg["latencies_ns"])[f"late_{LATE_US}us_pct"],  # type: ignore[arg-type]
-                          "load_1min": seg["load_1min"], "busy_pct": seg["busy_pct"]}
-                         for seg in segments])
+    out.update(
+        scheduling=segments[0]["scheduling"],
+        cpu_dma_latency=segments[0]["cpu_dma_latency"],
+        refused=sorted({w for seg in segments for w in seg["refused"]}),  # type: ignore[attr-defined]
+        segments=[
+            {
+                "late_pct": summary(seg["latencies_ns"])[f"late_{LATE_US}us_pct"],  # type: ignore[arg-type]
+                "load_1min": seg["load_1min"],
+                "busy_pct": seg["busy_pct"],
+            }
+            for seg in segments
+        ],
+    )
     return out
 
 
-def interleaved(policy: tuple[int, int], jobs: list[tuple[str, Callable[[], R]]],
-                seconds: float, rounds: int = 1) -> dict[str, tuple[list[R], dict[str, object]]]:
+def interleaved(
+    policy: tuple[int, int],
+    jobs: list[tuple[str, Callable[[], R]]],
+    seconds: float,
+    rounds: int = 1,
+) -> dict[str, tuple[list[R], dict[str, object]]]:
     """Run each job `rounds` times between floor segments of `policy` ((thread_priority,
     cpu_dma_latency), the jobs' own scheduling): floor, job 1, floor, job 2, ..., floor.
     Per job label: its results and the floor pooled from the segments next to its runs."""
@@ -131,8 +158,10 @@ def interleaved(policy: tuple[int, int], jobs: list[tuple[str, Callable[[], R]]]
             around[label] |= {len(floors) - 1, len(floors)}
             out[label].append(job())
             floors.append(segment(*policy, seconds))
-    return {label: (out[label], floor_of([floors[i] for i in sorted(around[label])]))
-            for label, _job in jobs}
+    return {
+        label: (out[label], floor_of([floors[i] for i in sorted(around[label])]))
+        for label, _job in jobs
+    }
 
 
 def ratio_to_floor(late_pct: float, floor: dict[str, object]) -> dict[str, float | None]:
@@ -141,23 +170,41 @@ def ratio_to_floor(late_pct: float, floor: dict[str, object]) -> dict[str, float
     a lower bound ("ratio_at_least", one wake's share as the floor's)."""
     floor_pct = float(floor[f"late_{LATE_US}us_pct"])  # type: ignore[arg-type]
     floor_500 = float(floor["late_500us_pct"])  # type: ignore[arg-type]
-    return {"ratio": late_pct / floor_pct if floor_pct > 0 else None,
-            "ratio_at_least": (late_pct / (100.0 / int(floor["wakes"]))  # type: ignore[call-overload]
-                               if floor_pct == 0 else None),
-            "ratio_vs_floor_500us": late_pct / floor_500 if floor_500 > 0 else None}
+    return {
+        "ratio": late_pct / floor_pct if floor_pct > 0 else None,
+        "ratio_at_least": (
+            late_pct / (100.0 / int(floor["wakes"]))  # type: ignore[call-overload]
+            if floor_pct == 0
+            else None
+        ),
+        "ratio_vs_floor_500us": late_pct / floor_500 if floor_500 > 0 else None,
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=3.0, help="per scheduling policy")
-    ap.add_argument("--segment", nargs=2, type=int, metavar=("PRIORITY", "LATENCY"),
-                    help="(internal) measure one segment in this process and print JSON")
+    ap.add_argument(
+        "--segment",
+        nargs=2,
+        type=int,
+        metavar=("PRIORITY", "LATENCY"),
+        help="(internal) measure one segment in this process and print JSON",
+    )
     args = ap.parse_args()
     n = round(args.seconds * 1e9 / PERIOD_NS)
     if args.segment:
         policy, held, refused = _apply(*args.segment)
-        print(json.dumps({"scheduling": policy, "cpu_dma_latency": held, "refused": refused,
-                          "latencies_ns": wake_latencies(n)}))
+        print(
+            json.dumps(
+                {
+                    "scheduling": policy,
+                    "cpu_dma_latency": held,
+                    "refused": refused,
+                    "latencies_ns": wake_latencies(n),
+                }
+            )
+        )
         return
     from common import write
 
@@ -165,19 +212,24 @@ def main() -> None:
     print(f"wake-up latency at 2 kHz, {n} wakes per policy (no ROS)")
     for name, (priority, latency) in POLICIES.items():
         seg = segment(priority, latency, args.seconds)
-        r: dict[str, object] = {**summary(seg["latencies_ns"]),  # type: ignore[arg-type]
-                                "scheduling": seg["scheduling"],
-                                "cpu_dma_latency": seg["cpu_dma_latency"],
-                                "refused": seg["refused"], "load_1min": seg["load_1min"],
-                                "busy_pct": seg["busy_pct"]}
+        r: dict[str, object] = {
+            **summary(seg["latencies_ns"]),  # type: ignore[arg-type]
+            "scheduling": seg["scheduling"],
+            "cpu_dma_latency": seg["cpu_dma_latency"],
+            "refused": seg["refused"],
+            "load_1min": seg["load_1min"],
+            "busy_pct": seg["busy_pct"],
+        }
         results[name] = r
         for why in seg["refused"]:  # type: ignore[attr-defined]
             print(f"  {name}: {why}")
-        print(f"  {name:>24} ({r['scheduling']}, cpu latency {r['cpu_dma_latency']}): late by "
-              f"p50 {r['p50_us']:.0f} / p99 {r['p99_us']:.0f} / p99.5 {r['p99_5_us']:.0f} / "
-              f"p99.9 {r['p99_9_us']:.0f} / max {r['max_us']:.0f} us; "
-              + ", ".join(f"{r[f'late_{us}us_pct']:.2f} % > {us} us" for us in THRESHOLDS_US)
-              + f"; machine {r['busy_pct']:.0f} % busy, load {r['load_1min']:.2f}")
+        print(
+            f"  {name:>24} ({r['scheduling']}, cpu latency {r['cpu_dma_latency']}): late by "
+            f"p50 {r['p50_us']:.0f} / p99 {r['p99_us']:.0f} / p99.5 {r['p99_5_us']:.0f} / "
+            f"p99.9 {r['p99_9_us']:.0f} / max {r['max_us']:.0f} us; "
+            + ", ".join(f"{r[f'late_{us}us_pct']:.2f} % > {us} us" for us in THRESHOLDS_US)
+            + f"; machine {r['busy_pct']:.0f} % busy, load {r['load_1min']:.2f}"
+        )
     write("bench_wakeup", results)
 
 

@@ -19,16 +19,22 @@ TICK = os.sysconf("SC_CLK_TCK")
 
 
 def machine() -> dict[str, object]:
-    return {"platform": platform.platform(), "python": platform.python_version(),
-            "cpus": os.cpu_count(), "cpu_model": _cpu_model(),
-            "date": time.strftime("%Y-%m-%d %H:%M %Z"), "load": os.getloadavg()}
+    return {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+        "cpu_model": _cpu_model(),
+        "date": time.strftime("%Y-%m-%d %H:%M %Z"),
+        "load": os.getloadavg(),
+    }
 
 
 def _cpu_model() -> str:
     try:
         with open("/proc/cpuinfo") as f:
-            return next((line.split(":", 1)[1].strip() for line in f
-                         if line.startswith("model name")), "?")
+            return next(
+                (line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "?"
+            )
     except OSError:
         return "?"
 
@@ -36,6 +42,7 @@ def _cpu_model() -> str:
 def cpu_busy() -> Callable[[], float]:
     """Start watching the whole machine's CPUs; the returned function gives the share (%)
     of all CPU time that was busy (not idle or iowait) since, from /proc/stat."""
+
     def read() -> tuple[int, int]:
         with open("/proc/stat") as f:
             v = [int(x) for x in f.readline().split()[1:]]
@@ -142,14 +149,18 @@ class Sampled:
                 return c0 + (c1 - c0) * (t - t0) / (t1 - t0) if t1 > t0 else c1
         return pts[-1][1]
 
-    def figures(self, window: tuple[float, float] | None, cycles_per_s: float | None
-                ) -> dict[str, float]:
+    def figures(
+        self, window: tuple[float, float] | None, cycles_per_s: float | None
+    ) -> dict[str, float]:
         """CPU seconds and share over its life, peak RSS and, given the window in which the
         loop ran (monotonic s) and its rate, the CPU per control period within it (start-up,
         discovery and shutdown left out)."""
         first, (last, c_last) = self.series[0][0], self.series[-1]
-        out = {"cpu_s": c_last, "cpu_pct": 100.0 * c_last / max(last - first, 1e-9),
-               "rss_peak_mb": self.rss_peak_kb / 1024.0}
+        out = {
+            "cpu_s": c_last,
+            "cpu_pct": 100.0 * c_last / max(last - first, 1e-9),
+            "rss_peak_mb": self.rss_peak_kb / 1024.0,
+        }
         if window is not None and cycles_per_s:
             t0, t1 = max(window[0], first), min(window[1], last)
             if t1 - t0 > 4 * SAMPLE_S:
@@ -162,21 +173,24 @@ class Sampled:
 SAMPLE_S = 0.1
 
 
-def run_sampled(argv: list[str], timeout: float
-                ) -> tuple[subprocess.CompletedProcess, dict[str, dict[str, float]]]:
+def run_sampled(
+    argv: list[str], timeout: float
+) -> tuple[subprocess.CompletedProcess, dict[str, dict[str, float]]]:
     """Run `argv`, sampling its child processes: per executable its CPU seconds, CPU share
     and peak RSS over its whole life (Sampled.figures; sample_run has the time series)."""
     proc, per, _wall = sample_run(argv, timeout)
     return proc, {exe: rec.figures(None, None) for exe, rec in per.items()}
 
 
-def sample_run(argv: list[str], timeout: float
-               ) -> tuple[subprocess.CompletedProcess, dict[str, Sampled], float]:
+def sample_run(
+    argv: list[str], timeout: float
+) -> tuple[subprocess.CompletedProcess, dict[str, Sampled], float]:
     """Run `argv`, sampling its child processes every SAMPLE_S: per executable the CPU
     seconds over time and the peak RSS. Also returns the wall time it took."""
     t_start = time.monotonic()
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=isolated_env())
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=isolated_env()
+    )
     seen: dict[int, Sampled] = {}
     end = t_start + timeout
     while proc.poll() is None and time.monotonic() < end:

@@ -48,9 +48,9 @@ def _claim_domain() -> Any:
             ) from None
         if not 0 <= value <= domain.DOMAIN_MAX:
             raise pytest.UsageError(
-                f"MSBS_TEST_DOMAIN_ID must be in 0..{domain.DOMAIN_MAX}, got {value}")
-        return domain.Domain(value, "MSBS_TEST_DOMAIN_ID",
-                             domain.discovery_range(os.environ))
+                f"MSBS_TEST_DOMAIN_ID must be in 0..{domain.DOMAIN_MAX}, got {value}"
+            )
+        return domain.Domain(value, "MSBS_TEST_DOMAIN_ID", domain.discovery_range(os.environ))
     try:
         return domain.claim()
     except domain.DomainError as exc:

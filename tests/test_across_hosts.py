@@ -22,9 +22,9 @@ import numpy as np
 import pytest
 
 from msbs_bringup import bag
+from msbs_bringup.node_params import commands, node_parameters
 from msbs_bringup.processes import executable
 from msbs_bringup.report import COMMAND, STATE, load_run
-from msbs_bringup.node_params import commands, node_parameters
 from msbs_bringup.simulator import settings, simulate
 
 pytestmark = pytest.mark.slow
@@ -51,25 +51,44 @@ def two_hosts() -> Iterator[tuple[str, str]]:
         for ns in names:
             proc = _ip("netns", "add", ns)
             if proc.returncode != 0:
-                pytest.skip(f"cannot make a network namespace here (ip netns add: "
-                            f"{proc.stderr.strip()}); needs root or CAP_SYS_ADMIN")
+                pytest.skip(
+                    f"cannot make a network namespace here (ip netns add: "
+                    f"{proc.stderr.strip()}); needs root or CAP_SYS_ADMIN"
+                )
             made.append(ns)
         # Made inside the first namespace, its peer moved into the second: no step of the
         # pair exists in the host's namespace.
-        steps = [("-n", names[0], "link", "add", "veth0", "type", "veth", "peer", "name",
-                  "veth1", "netns", names[1])]
+        steps = [
+            (
+                "-n",
+                names[0],
+                "link",
+                "add",
+                "veth0",
+                "type",
+                "veth",
+                "peer",
+                "name",
+                "veth1",
+                "netns",
+                names[1],
+            )
+        ]
         for ns, dev, addr in zip(names, ("veth0", "veth1"), ADDRESSES, strict=True):
-            steps += [("-n", ns, "link", "set", "lo", "up"),
-                      ("-n", ns, "addr", "add", f"{addr}/24", "dev", dev),
-                      ("-n", ns, "link", "set", dev, "up"),
-                      ("-n", ns, "link", "set", dev, "multicast", "on"),
-                      # DDS discovery's multicast group (239.255.0.1) leaves by the link.
-                      ("-n", ns, "route", "add", "224.0.0.0/4", "dev", dev)]
+            steps += [
+                ("-n", ns, "link", "set", "lo", "up"),
+                ("-n", ns, "addr", "add", f"{addr}/24", "dev", dev),
+                ("-n", ns, "link", "set", dev, "up"),
+                ("-n", ns, "link", "set", dev, "multicast", "on"),
+                # DDS discovery's multicast group (239.255.0.1) leaves by the link.
+                ("-n", ns, "route", "add", "224.0.0.0/4", "dev", dev),
+            ]
         for step in steps:
             proc = _ip(*step)
             if proc.returncode != 0:
-                pytest.skip(f"cannot set up the veth link (ip {' '.join(step)}: "
-                            f"{proc.stderr.strip()})")
+                pytest.skip(
+                    f"cannot set up the veth link (ip {' '.join(step)}: {proc.stderr.strip()})"
+                )
         yield names
     finally:
         for ns in made:
@@ -77,8 +96,12 @@ def two_hosts() -> Iterator[tuple[str, str]]:
 
 
 def _link_bytes(ns: str, dev: str) -> int:
-    proc = subprocess.run(["ip", "netns", "exec", ns, "cat", "/proc/net/dev"],
-                          capture_output=True, text=True, timeout=30)
+    proc = subprocess.run(
+        ["ip", "netns", "exec", ns, "cat", "/proc/net/dev"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     for line in proc.stdout.splitlines():
         if line.strip().startswith(f"{dev}:"):
             fields = line.split(":", 1)[1].split()
@@ -99,46 +122,77 @@ def _held_steps(path: Path, topic: str) -> int:
 
 @pytest.mark.parametrize("discovery", ["SUBNET", "STATIC_PEERS"])
 def test_lockstep_loop_across_a_veth_link_equals_the_simulator(
-        two_hosts: tuple[str, str], tmp_path: Path, discovery: str) -> None:
+    two_hosts: tuple[str, str], tmp_path: Path, discovery: str
+) -> None:
     rig, ws = two_hosts
     values = settings("paper-sim", "square", "dfcf")
-    params = node_parameters(values, {"lockstep": True, "duration": DURATION,
-                                      "wait_for": "recorder", "lockstep_timeout": 60.0})
+    params = node_parameters(
+        values,
+        {"lockstep": True, "duration": DURATION, "wait_for": "recorder", "lockstep_timeout": 60.0},
+    )
     # The two loop processes of the `pairs` layout (the balance, which the plant is not
     # told to wait for here, is left out).
     argvs = dict(commands(params, "pairs"))
     plant_argv = argvs["plant+ccd_sensor"]
     control_argv = argvs["disturbance_estimator+controller"]
     path = tmp_path / "across"
-    recorder = [str(executable("msbs_bringup", "recorder")), "--ros-args", "-p",
-                f"output:={path}", "-p", "discovery_period:=0.2", "-p", "use_sim_time:=true"]
+    recorder = [
+        str(executable("msbs_bringup", "recorder")),
+        "--ros-args",
+        "-p",
+        f"output:={path}",
+        "-p",
+        "discovery_period:=0.2",
+        "-p",
+        "use_sim_time:=true",
+    ]
     base = {**os.environ, "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "PYTHONUNBUFFERED": "1"}
     if discovery == "SUBNET":
-        envs = {rig: {**base, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"},
-                ws: {**base, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}}
+        envs = {
+            rig: {**base, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"},
+            ws: {**base, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"},
+        }
     else:  # unicast discovery to the other host only
-        envs = {rig: {**base, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-                      "ROS_STATIC_PEERS": ADDRESSES[1]},
-                ws: {**base, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-                     "ROS_STATIC_PEERS": ADDRESSES[0]}}
-    logs = {name: open(tmp_path / f"{name}.log", "w")  # noqa: SIM115 - closed below
-            for name in ("plant", "control", "recorder")}
+        envs = {
+            rig: {
+                **base,
+                "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+                "ROS_STATIC_PEERS": ADDRESSES[1],
+            },
+            ws: {
+                **base,
+                "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+                "ROS_STATIC_PEERS": ADDRESSES[0],
+            },
+        }
+    logs = {name: open(tmp_path / f"{name}.log", "w") for name in ("plant", "control", "recorder")}
     procs = []
     try:
-        for ns, name, argv in ((ws, "recorder", recorder), (ws, "control", control_argv),
-                               (rig, "plant", plant_argv)):
-            procs.append(subprocess.Popen(["ip", "netns", "exec", ns, *argv],
-                                          stdout=logs[name], stderr=subprocess.STDOUT,
-                                          env=envs[ns], start_new_session=True))
+        for ns, name, argv in (
+            (ws, "recorder", recorder),
+            (ws, "control", control_argv),
+            (rig, "plant", plant_argv),
+        ):
+            procs.append(
+                subprocess.Popen(
+                    ["ip", "netns", "exec", ns, *argv],
+                    stdout=logs[name],
+                    stderr=subprocess.STDOUT,
+                    env=envs[ns],
+                    start_new_session=True,
+                )
+            )
         deadline = time.monotonic() + 300.0
         while time.monotonic() < deadline:
             assert all(p.poll() is None for p in procs), [p.returncode for p in procs]
-            if (_held_steps(path, STATE) == STEPS and _held_steps(path, COMMAND) == STEPS):
+            if _held_steps(path, STATE) == STEPS and _held_steps(path, COMMAND) == STEPS:
                 break
             time.sleep(1.0)  # the recorder flushes its bag once a second
         else:
-            pytest.fail(f"the bag did not reach {STEPS} states and commands in 300 s: "
-                        f"{_held_steps(path, STATE)} states; logs in {tmp_path}")
+            pytest.fail(
+                f"the bag did not reach {STEPS} states and commands in 300 s: "
+                f"{_held_steps(path, STATE)} states; logs in {tmp_path}"
+            )
     finally:
         for p in reversed(procs):  # the recorder last, so it holds everything sent
             if p.poll() is None:

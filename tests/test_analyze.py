@@ -4,11 +4,11 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
+
 from msbs_bringup.cli import main
 from msbs_bringup.frequency import fit_sine, log_frequencies, measure
-
-import numpy as np
 
 
 @pytest.mark.parametrize("controller", ["pid", "dfcf", "leso"])
@@ -41,8 +41,22 @@ def test_fit_recovers_a_known_sine() -> None:
 
 
 def test_cli_writes_json_and_png(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    assert main(["analyze", "--controllers", "pid", "oracle", "--freqs", "2", "40",
-                 "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                "--controllers",
+                "pid",
+                "oracle",
+                "--freqs",
+                "2",
+                "40",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "worst |measured - predicted|" in out
     doc = json.loads((tmp_path / "frequency_response.json").read_text())
@@ -53,12 +67,18 @@ def test_cli_writes_json_and_png(tmp_path: Path, capsys: pytest.CaptureFixture) 
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
-@pytest.mark.parametrize("args,words", [(["--freqs", "1500"], ["Nyquist"]),
-                                        (["--freqs", "-1"], ["positive"]),
-                                        (["--amplitude", "0"], ["amplitude"]),
-                                        (["--set", "k_m=200"], ["unstable"])])
-def test_bad_input_is_refused_naming_it(args: list, words: list, tmp_path: Path,
-                                        capsys: pytest.CaptureFixture) -> None:
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--freqs", "1500"], ["Nyquist"]),
+        (["--freqs", "-1"], ["positive"]),
+        (["--amplitude", "0"], ["amplitude"]),
+        (["--set", "k_m=200"], ["unstable"]),
+    ],
+)
+def test_bad_input_is_refused_naming_it(
+    args: list, words: list, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     base = ["analyze", "--controllers", "dfcf", "--no-plot", "--out", str(tmp_path)]
     assert main(base + (["--freqs", "1"] if "--freqs" not in args else []) + args) == 2
     err = capsys.readouterr().err

@@ -9,32 +9,39 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
 import rclpy  # noqa: F401 - the node tests need it; a missing rclpy fails, never skips
+
 from msbs_bringup.cli import main
 from msbs_bringup.simulator import MAX_DURATION_S
 from msbs_core.params import ParamError
 
 
-@pytest.mark.parametrize("argv,words", [
-    (["sim", "--set", "k_m=abc"], ["k_m='abc' is not a number", "[0, 1000] V/N"]),
-    (["run", "--set", "k_m=abc"], ["k_m='abc' is not a number"]),
-    (["sim", "--set", "turns=2.5"], ["turns='2.5' is not a whole number"]),
-    (["sim", "--set", "k_pp=5"], ["unknown parameter 'k_pp'", "did you mean k_p"]),
-    (["run", "--set", "k_pp=5"], ["unknown parameter 'k_pp'"]),
-    (["sim", "--duration", "1e9"], ["duration=1e+09 s is too long", f"{MAX_DURATION_S:g} s"]),
-    (["run", "--duration", "1e9"], ["too long"]),
-    (["run", "--duration", "0"], ["duration=0.0 must be a positive number"]),
-    (["run", "--duration", "nan"], ["duration=nan"]),
-    (["run", "--duration", "0.0001"], ["shorter than one control period"]),
-    (["run", "--timeout", "-1"], ["--timeout -1: must be a positive number"]),
-    (["run", "--timeout", "0"], ["--timeout 0: must be a positive number"]),
-    (["run", "--write-params", "no/such/folder/p.yaml"],
-     ["--write-params no/such/folder/p.yaml", "folder no/such/folder does not exist"]),
-    (["run", "--write-params", "."], ["is a directory"]),
-], ids=lambda v: " ".join(v) if isinstance(v, list) and v[0] in ("sim", "run") else "")
-def test_bad_command_lines_exit_2_naming_the_mistake(argv: list[str], words: list[str],
-                                                    capsys: pytest.CaptureFixture) -> None:
+@pytest.mark.parametrize(
+    "argv,words",
+    [
+        (["sim", "--set", "k_m=abc"], ["k_m='abc' is not a number", "[0, 1000] V/N"]),
+        (["run", "--set", "k_m=abc"], ["k_m='abc' is not a number"]),
+        (["sim", "--set", "turns=2.5"], ["turns='2.5' is not a whole number"]),
+        (["sim", "--set", "k_pp=5"], ["unknown parameter 'k_pp'", "did you mean k_p"]),
+        (["run", "--set", "k_pp=5"], ["unknown parameter 'k_pp'"]),
+        (["sim", "--duration", "1e9"], ["duration=1e+09 s is too long", f"{MAX_DURATION_S:g} s"]),
+        (["run", "--duration", "1e9"], ["too long"]),
+        (["run", "--duration", "0"], ["duration=0.0 must be a positive number"]),
+        (["run", "--duration", "nan"], ["duration=nan"]),
+        (["run", "--duration", "0.0001"], ["shorter than one control period"]),
+        (["run", "--timeout", "-1"], ["--timeout -1: must be a positive number"]),
+        (["run", "--timeout", "0"], ["--timeout 0: must be a positive number"]),
+        (
+            ["run", "--write-params", "no/such/folder/p.yaml"],
+            ["--write-params no/such/folder/p.yaml", "folder no/such/folder does not exist"],
+        ),
+        (["run", "--write-params", "."], ["is a directory"]),
+    ],
+    ids=lambda v: " ".join(v) if isinstance(v, list) and v[0] in ("sim", "run") else "",
+)
+def test_bad_command_lines_exit_2_naming_the_mistake(
+    argv: list[str], words: list[str], capsys: pytest.CaptureFixture
+) -> None:
     assert main(argv) == 2
     err = capsys.readouterr().err
     for w in words:
@@ -43,15 +50,15 @@ def test_bad_command_lines_exit_2_naming_the_mistake(argv: list[str], words: lis
     assert "Traceback" not in err
 
 
-def test_an_integer_for_a_float_is_that_float(capsys: pytest.CaptureFixture,
-                                              tmp_path: Path) -> None:
+def test_an_integer_for_a_float_is_that_float(
+    capsys: pytest.CaptureFixture, tmp_path: Path
+) -> None:
     import json
 
     runs = []
     for k_p in ("600", "600.0"):
         assert main(["sim", "--duration", "1.2", "--set", f"k_p={k_p}", "--json"]) == 0
-        runs.append({k: v for k, v in json.loads(capsys.readouterr().out).items()
-                     if k != "wall_s"})
+        runs.append({k: v for k, v in json.loads(capsys.readouterr().out).items() if k != "wall_s"})
     assert runs[0] == runs[1] and runs[0]["swing_mm"] is not None
     out = tmp_path / "p.yaml"
     assert main(["run", "--set", "k_p=600", "--write-params", str(out)]) == 0
@@ -71,15 +78,15 @@ def test_a_mistyped_node_parameter_is_refused_naming_the_close_ones(ros_context:
 
     with pytest.raises(ParamError) as info:
         _controller(ros_context, parameter_overrides=[Parameter("kp", value=5.0)])
-    assert str(info.value) == ("unknown parameter 'kp' for node controller "
-                               "(did you mean k_p?)")
+    assert str(info.value) == ("unknown parameter 'kp' for node controller (did you mean k_p?)")
 
 
 def test_a_sibling_nodes_parameter_passes_as_in_a_composed_process(ros_context: Any) -> None:
     # loop_container gives its -p to every node it holds: the CCD sees the controller's.
+    from rclpy.parameter import Parameter
+
     from msbs_controller.controller_node import ControllerNode  # loaded, as in the container
     from msbs_plant.ccd_node import CcdNode
-    from rclpy.parameter import Parameter
 
     assert "k_p" in ControllerNode.TABLE
     node = CcdNode(context=ros_context, parameter_overrides=[Parameter("k_p", value=600.0)])
@@ -89,8 +96,7 @@ def test_a_sibling_nodes_parameter_passes_as_in_a_composed_process(ros_context: 
         node.destroy_node()
 
 
-def test_an_integer_override_of_a_float_parameter_is_taken_as_the_float(
-        ros_context: Any) -> None:
+def test_an_integer_override_of_a_float_parameter_is_taken_as_the_float(ros_context: Any) -> None:
     from rclpy.parameter import Parameter
 
     node = _controller(ros_context, parameter_overrides=[Parameter("k_p", value=600)])
@@ -102,8 +108,9 @@ def test_an_integer_override_of_a_float_parameter_is_taken_as_the_float(
         node.destroy_node()
 
 
-def test_a_params_file_with_an_integer_float_and_an_unknown_name(ros_context: Any,
-                                                                 tmp_path: Path) -> None:
+def test_a_params_file_with_an_integer_float_and_an_unknown_name(
+    ros_context: Any, tmp_path: Path
+) -> None:
     good = tmp_path / "good.yaml"
     good.write_text("controller:\n  ros__parameters:\n    k_p: 600\n    k_m: 80\n")
     node = _controller(ros_context, cli_args=["--ros-args", "--params-file", str(good)])
@@ -113,17 +120,23 @@ def test_a_params_file_with_an_integer_float_and_an_unknown_name(ros_context: An
         node.destroy_node()
     bad = tmp_path / "bad.yaml"
     bad.write_text("controller:\n  ros__parameters:\n    k_pp: 600.0\n    k_i: 100\n")
-    with pytest.raises(ParamError, match=r"unknown parameter 'k_pp' for node controller "
-                                         r"\(did you mean k_p\?\)"):
+    with pytest.raises(
+        ParamError,
+        match=r"unknown parameter 'k_pp' for node controller "
+        r"\(did you mean k_p\?\)",
+    ):
         _controller(ros_context, cli_args=["--ros-args", "--params-file", str(bad)])
 
 
 def test_a_node_process_given_a_typo_exits_2_without_a_traceback(workspace: Path) -> None:
     from msbs_bringup.processes import executable
 
-    proc = subprocess.run([str(executable("msbs_controller", "dfcf_controller")),
-                           "--ros-args", "-p", "kp:=5.0"],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [str(executable("msbs_controller", "dfcf_controller")), "--ros-args", "-p", "kp:=5.0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "unknown parameter 'kp' for node controller (did you mean k_p?)" in proc.stderr
     assert "Traceback" not in proc.stderr

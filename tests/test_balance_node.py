@@ -8,20 +8,25 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from msbs_graph.parameters import overrides
+
 from msbs_core.params import ParamError
+from msbs_graph.parameters import overrides
 
 
-def test_readings_from_estimates(ros_context: Any, ros_executor: Any, make_node: Any,
-                                 spin_until: Callable[..., bool]) -> None:
+def test_readings_from_estimates(
+    ros_context: Any, ros_executor: Any, make_node: Any, spin_until: Callable[..., bool]
+) -> None:
     from geometry_msgs.msg import WrenchStamped
+
     from msbs_balance.balance_node import WRENCH, BalanceNode
-    from msbs_interfaces.msg import DisturbanceEstimate
     from msbs_core.topics import ESTIMATE
     from msbs_graph.qos import publisher_qos
+    from msbs_interfaces.msg import DisturbanceEstimate
 
-    node = BalanceNode(context=ros_context, parameter_overrides=overrides(
-        {"output_rate": 500.0, "bandwidth": 100.0, "niceness": 0}))
+    node = BalanceNode(
+        context=ros_context,
+        parameter_overrides=overrides({"output_rate": 500.0, "bandwidth": 100.0, "niceness": 0}),
+    )
     ros_executor.add_node(node)
     try:
         helper = make_node("balance_test")
@@ -31,9 +36,14 @@ def test_readings_from_estimates(ros_context: Any, ros_executor: Any, make_node:
         assert spin_until(lambda: pub.get_subscription_count() >= 1, 20.0)
         n = 400
         for k in range(n):
-            m = DisturbanceEstimate(sample_index=k, estimator="leso", position_filtered=0.12,
-                                    em_force_estimate=0.25, disturbance_estimate=0.25,
-                                    valid=True)
+            m = DisturbanceEstimate(
+                sample_index=k,
+                estimator="leso",
+                position_filtered=0.12,
+                em_force_estimate=0.25,
+                disturbance_estimate=0.25,
+                valid=True,
+            )
             m.header.stamp.sec, m.header.stamp.nanosec = divmod(k * 500_000, 1_000_000_000)
             pub.publish(m)
         # Readings at k = 52, 56, ... 396: every 4th, once the 53-sample span is full.
@@ -52,5 +62,9 @@ def test_a_missing_calibration_file_is_refused(ros_context: Any, tmp_path: Path)
     from msbs_balance.balance_node import BalanceNode
 
     with pytest.raises(ParamError, match="no such file"):
-        BalanceNode(context=ros_context, parameter_overrides=overrides(
-            {"calibration_file": str(tmp_path / "missing.yaml"), "niceness": 0}))
+        BalanceNode(
+            context=ros_context,
+            parameter_overrides=overrides(
+                {"calibration_file": str(tmp_path / "missing.yaml"), "niceness": 0}
+            ),
+        )

@@ -13,9 +13,9 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
 
-import bench_graph  # noqa: E402
-import bench_wakeup  # noqa: E402
-from common import Sampled  # noqa: E402
+import bench_graph
+import bench_wakeup
+from common import Sampled
 
 
 def test_a_floor_segment_runs_in_its_own_process_with_normal_scheduling() -> None:
@@ -37,25 +37,46 @@ def test_summary_counts_wakes_strictly_later_than_each_threshold() -> None:
 
 
 def _run(steps: int, late: int, p99: float) -> dict[str, object]:
-    return {"steps": steps, "late_commands": late, "scheduling": "fifo 80",
-            "cpu_dma_latency": "0 us", "plant_rate_hz": 1990.0,
-            "sample_to_command_us_p50": 150.0, "sample_to_command_us_p99": p99,
-            "loop_us_p50": 160.0, "loop_us_p99": 300.0, "tick_jitter_us_p99": 90.0,
-            "load_1min": 3.0, "processes": {"plant_sim": {"cpu_us_per_cycle": 150.0}}}
+    return {
+        "steps": steps,
+        "late_commands": late,
+        "scheduling": "fifo 80",
+        "cpu_dma_latency": "0 us",
+        "plant_rate_hz": 1990.0,
+        "sample_to_command_us_p50": 150.0,
+        "sample_to_command_us_p99": p99,
+        "loop_us_p50": 160.0,
+        "loop_us_p99": 300.0,
+        "tick_jitter_us_p99": 90.0,
+        "load_1min": 3.0,
+        "processes": {"plant_sim": {"cpu_us_per_cycle": 150.0}},
+    }
 
 
 def _segment(late: int, wakes: int) -> dict[str, object]:
-    return {"scheduling": "fifo 80", "cpu_dma_latency": "0 us", "refused": [],
-            "latencies_ns": [300_000] * late + [20_000] * (wakes - late),
-            "load_1min": 3.0, "busy_pct": 50.0}
+    return {
+        "scheduling": "fifo 80",
+        "cpu_dma_latency": "0 us",
+        "refused": [],
+        "latencies_ns": [300_000] * late + [20_000] * (wakes - late),
+        "load_1min": 3.0,
+        "busy_pct": 50.0,
+    }
 
 
 def test_the_ratio_is_the_late_command_share_over_the_floors_late_wake_share() -> None:
     floor = bench_wakeup.floor_of([_segment(10, 1000), _segment(0, 1000)])  # 0.5 % pooled
     assert floor["wakes"] == 2000 and floor["late_250us_pct"] == pytest.approx(0.5)
     assert [s["late_pct"] for s in floor["segments"]] == pytest.approx([1.0, 0.0])
-    row = bench_graph.row_result("processes rt", "none", "events", True, False,
-                                 [_run(10000, 150, 400.0), _run(10000, 50, 600.0)], floor)
+    row = bench_graph.row_result(
+        "processes rt",
+        "none",
+        "events",
+        True,
+        False,
+        [_run(10000, 150, 400.0), _run(10000, 50, 600.0)],
+        floor,
+    )
     assert row["late_commands_pct"] == pytest.approx(1.0)  # 200 of 20000, pooled
     assert row["ratio"] == pytest.approx(2.0) and row["ratio_at_least"] is None
     assert row["sample_to_command_us_p99"] == [400.0, 600.0]  # the range over runs
@@ -64,8 +85,9 @@ def test_the_ratio_is_the_late_command_share_over_the_floors_late_wake_share() -
 
 def test_a_floor_without_late_wakes_gives_a_lower_bound_not_a_division_by_zero() -> None:
     floor = bench_wakeup.floor_of([_segment(0, 4000)])
-    row = bench_graph.row_result("all rt", "all", "events", True, False,
-                                 [_run(10000, 10, 300.0)], floor)
+    row = bench_graph.row_result(
+        "all rt", "all", "events", True, False, [_run(10000, 10, 300.0)], floor
+    )
     assert row["ratio"] is None
     assert row["ratio_at_least"] == pytest.approx(0.1 / 0.025)  # one wake in 4000
     assert bench_graph.ratio_text(row) == ">4.0x"
@@ -87,8 +109,9 @@ def test_cpu_per_period_counts_only_the_window_the_loop_ran() -> None:
 def test_a_run_without_figures_is_listed_not_pooled() -> None:
     floor = bench_wakeup.floor_of([_segment(5, 1000)])
     failed = {"failure": "exit 1: the plant did not start within 30 s"}
-    row = bench_graph.row_result("processes", "none", "events", False, False,
-                                 [failed, _run(10000, 100, 900.0)], floor)
+    row = bench_graph.row_result(
+        "processes", "none", "events", False, False, [failed, _run(10000, 100, 900.0)], floor
+    )
     assert row["steps"] == 10000 and row["ratio"] == pytest.approx(2.0)
     assert row["failures"] == [failed["failure"]]
     alone = bench_graph.row_result("processes", "none", "events", False, False, [failed], floor)
@@ -96,16 +119,28 @@ def test_a_run_without_figures_is_listed_not_pooled() -> None:
 
 
 def test_a_run_whose_plant_never_stepped_gives_its_failure_only() -> None:
-    never = {"nodes": {"plant": {"sent:/msbs/plant/state": "0", "late_commands": "0"},
-                       "controller": {}}}
-    assert bench_graph.run_figures(never, "exit 1: the plant did not start within 30 s",
-                                   {}) == {"failure": "exit 1: the plant did not start within 30 s"}
+    never = {
+        "nodes": {"plant": {"sent:/msbs/plant/state": "0", "late_commands": "0"}, "controller": {}}
+    }
+    assert bench_graph.run_figures(never, "exit 1: the plant did not start within 30 s", {}) == {
+        "failure": "exit 1: the plant did not start within 30 s"
+    }
     assert bench_graph.run_figures({}, None, {}) == {
-        "failure": "the plant's final diagnostics did not arrive"}
-    ran = {"nodes": {"plant": {"sent:/msbs/plant/state": "4000", "late_commands": "40",
-                               "mean_rate_hz": "1990", "deadline_misses": "3",
-                               "scheduling": "fifo 80", "cpu_dma_latency": "0 us"},
-                     "controller": {"sample_to_command_p99_us": "300", "safe_cycles": "2"}}}
+        "failure": "the plant's final diagnostics did not arrive"
+    }
+    ran = {
+        "nodes": {
+            "plant": {
+                "sent:/msbs/plant/state": "4000",
+                "late_commands": "40",
+                "mean_rate_hz": "1990",
+                "deadline_misses": "3",
+                "scheduling": "fifo 80",
+                "cpu_dma_latency": "0 us",
+            },
+            "controller": {"sample_to_command_p99_us": "300", "safe_cycles": "2"},
+        }
+    }
     r = bench_graph.run_figures(ran, None, {})
     assert r["commands_in_time_pct"] == pytest.approx(99.0) and r["steps"] == 4000
     assert r["sample_to_command_us_p99"] == 300.0 and r["failure"] is None
@@ -118,6 +153,7 @@ def test_interleaved_runs_each_job_between_floor_segments_of_its_own() -> None:
         def run() -> str:
             order.append(label)
             return label + " ran"
+
         return run
 
     out = bench_wakeup.interleaved((0, -1), [("a", job("a")), ("b", job("b"))], 0.01, rounds=2)

@@ -24,41 +24,55 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import msbs_rig
 import pytest
+from conftest import wait_for_line
 from diagnostic_msgs.msg import DiagnosticArray
 from hypothesis import given, settings
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
+from test_rig_link import FakeRig, ReferenceModel
+from test_rig_protocol import KEY, KEYS, Mutations, mutants, mutations
+
+import msbs_rig
 from msbs_bringup import metrics
 from msbs_bringup.simulator import settings as sim_settings
 from msbs_bringup.simulator import simulate
 from msbs_controller.controller_node import ControllerNode
+from msbs_core.params import ParamError
+from msbs_core.topics import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE
 from msbs_estimator.estimator_node import EstimatorNode
-from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement, \
-    SafetyState
+from msbs_graph.parameters import overrides
+from msbs_graph.process import make_executor
+from msbs_graph.safety import SAFETY, SAFETY_REPEAT_S, safety_qos
+from msbs_interfaces.msg import (
+    CoilCommand,
+    CoilCurrent,
+    PlantState,
+    PositionMeasurement,
+    SafetyState,
+)
+from msbs_plant.plant import Plant, PlantSettings
+from msbs_plant.sensors import CcdSensor, CcdSettings
 from msbs_rig import protocol as rp
 from msbs_rig.bridge_node import BridgeNode
-from msbs_core.topics import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE
-from msbs_graph.process import make_executor
-from msbs_graph.parameters import overrides
-from msbs_core.params import ParamError
-from msbs_plant.plant import Plant, PlantSettings
 from msbs_rig.emulator import TABLE as RIG_TABLE
 from msbs_rig.emulator import EmulatorConfig, RigEmulator
 from msbs_rig.emulator_cli import send_fault
 from msbs_rig.faults import FaultConfig
 from msbs_rig.link import DROP_REASONS, LinkState
-from msbs_graph.safety import SAFETY, SAFETY_REPEAT_S, safety_qos
-from msbs_plant.sensors import CcdSensor, CcdSettings
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from std_srvs.srv import Trigger
-from conftest import wait_for_line
-from test_rig_link import FakeRig, ReferenceModel
-from test_rig_protocol import KEY, KEYS, Mutations, mutants, mutations
 
-DECODE_REASONS = ("truncated", "oversized", "bad_magic", "bad_version", "bad_type",
-                  "no_session", "bad_tag", "bad_value")
+DECODE_REASONS = (
+    "truncated",
+    "oversized",
+    "bad_magic",
+    "bad_version",
+    "bad_type",
+    "no_session",
+    "bad_tag",
+    "bad_value",
+)
 KEY_FILE = ""  # set by the key_file fixture: KEY as an operator keeps it
 
 
@@ -100,8 +114,14 @@ class RecordingCcd(CcdSensor):
 
 def rig(values: dict, **kw: Any) -> tuple[RigEmulator, list[str]]:
     lines: list[str] = []
-    cfg = EmulatorConfig(preset=str(values["preset"]), port=0, host_port=9, key=KEY,
-                         overrides={k: v for k, v in values.items() if k in RIG_TABLE}, **kw)
+    cfg = EmulatorConfig(
+        preset=str(values["preset"]),
+        port=0,
+        host_port=9,
+        key=KEY,
+        overrides={k: v for k, v in values.items() if k in RIG_TABLE},
+        **kw,
+    )
     emu = RigEmulator(cfg, log=lines.append)
     emu.plant = RecordingPlant(emu.p)
     emu.ccd = RecordingCcd(emu.p)
@@ -157,6 +177,7 @@ def add_node(ros_context: Any, executor: Any) -> Iterator[Callable[..., Any]]:
 @pytest.fixture
 def spin_until(executor: Any) -> Callable[..., bool]:
     """spin_until(predicate, timeout_sec): spin the test's executor until it holds."""
+
     def spin(predicate: Callable[[], bool], timeout_sec: float = 10.0) -> bool:
         deadline = time.monotonic() + timeout_sec
         while not predicate():
@@ -195,14 +216,23 @@ def listen(add_node: Callable[..., Any]) -> Callable[..., Listener]:
     def factory(*topics: str) -> Listener:
         out = Listener()
         node = out.node = add_node("listener")
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100000,
-                         reliability=ReliabilityPolicy.RELIABLE)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=100000, reliability=ReliabilityPolicy.RELIABLE
+        )
         if POSITION in topics:
-            node.create_subscription(PositionMeasurement, POSITION, lambda m: out.position.append(
-                (m.sample_index, m.position, m.valid)), qos)
+            node.create_subscription(
+                PositionMeasurement,
+                POSITION,
+                lambda m: out.position.append((m.sample_index, m.position, m.valid)),
+                qos,
+            )
         if CURRENT in topics:
-            node.create_subscription(CoilCurrent, CURRENT, lambda m: out.current.append(
-                (m.sample_index, m.current, m.valid)), qos)
+            node.create_subscription(
+                CoilCurrent,
+                CURRENT,
+                lambda m: out.current.append((m.sample_index, m.current, m.valid)),
+                qos,
+            )
         if STATE in topics:
             node.create_subscription(PlantState, STATE, out.state.append, qos)
         if COMMAND in topics:
@@ -211,9 +241,13 @@ def listen(add_node: Callable[..., Any]) -> Callable[..., Listener]:
         def on_diag(msg: DiagnosticArray) -> None:
             for st in msg.status:
                 if st.name == "plant":
-                    out.diagnostics.append((st.level[0] if isinstance(st.level, bytes)
-                                            else int(st.level), st.message,
-                                            {kv.key: kv.value for kv in st.values}))
+                    out.diagnostics.append(
+                        (
+                            st.level[0] if isinstance(st.level, bytes) else int(st.level),
+                            st.message,
+                            {kv.key: kv.value for kv in st.values},
+                        )
+                    )
 
         node.create_subscription(DiagnosticArray, DIAGNOSTICS, on_diag, 100)
         return out
@@ -240,13 +274,25 @@ def graph(add_node: Callable[..., Any]) -> Iterator[Callable[..., Graph]]:
     (thread) + bridge + estimator + controller, running; stopped after the test."""
     running: list[Graph] = []
 
-    def factory(values: dict, duration: float | None = None,
-                bridge_params: dict | None = None, **emu_kw: Any) -> Graph:
+    def factory(
+        values: dict,
+        duration: float | None = None,
+        bridge_params: dict | None = None,
+        **emu_kw: Any,
+    ) -> Graph:
         emu, lines = rig(values, mode="lockstep", **emu_kw)
-        bridge = add_node(BridgeNode, key_file=KEY_FILE,
-                          **params_for(BridgeNode, values, lockstep=True,
-                                                   bind_port=0, rig_port=emu.address[1],
-                                                   **(bridge_params or {})))
+        bridge = add_node(
+            BridgeNode,
+            key_file=KEY_FILE,
+            **params_for(
+                BridgeNode,
+                values,
+                lockstep=True,
+                bind_port=0,
+                rig_port=emu.address[1],
+                **(bridge_params or {}),
+            ),
+        )
         emu.set_host(*bridge.link.address)
         add_node(EstimatorNode, **params_for(EstimatorNode, values, lockstep=True))
         add_node(ControllerNode, **params_for(ControllerNode, values, lockstep=True))
@@ -267,7 +313,8 @@ def steps_of(items: list[tuple[int, float, bool]]) -> list[int]:
 
 # -- closed loop ----------------------------------------------------------------------------
 def test_graph_against_the_emulator_holds_the_rod_and_matches_the_simulator(
-        graph: Callable[..., Graph], spin_until: Callable[..., bool]) -> None:
+    graph: Callable[..., Graph], spin_until: Callable[..., bool]
+) -> None:
     """bridge + rig_emulator (lockstep) + estimator + controller under the square load:
     the rod stays in the gap and its swing is the offline simulator's, within 10 %."""
     values = sim_settings("paper-sim", "square", "dfcf")
@@ -289,9 +336,11 @@ def test_graph_against_the_emulator_holds_the_rod_and_matches_the_simulator(
     sim = simulate(values, duration).metrics()
     swing, ref = float(ours["swing_mm"]), float(sim["swing_mm"])  # type: ignore[arg-type]
     rig_c = g.emu.counters
-    print(f"bridge graph: swing {swing:.4f} mm vs simulator {ref:.4f} mm "
-          f"({(swing / ref - 1) * 100:+.2f} %), {steps} steps in {wall:.1f} s wall, "
-          f"lockstep timeouts {rig_c.lockstep_timeouts}")
+    print(
+        f"bridge graph: swing {swing:.4f} mm vs simulator {ref:.4f} mm "
+        f"({(swing / ref - 1) * 100:+.2f} %), {steps} steps in {wall:.1f} s wall, "
+        f"lockstep timeouts {rig_c.lockstep_timeouts}"
+    )
     assert abs(swing / ref - 1.0) < 0.10
     c = g.bridge.link.counters
     assert c.consistent() and c.dropped == 0 and c.stale_events == 0
@@ -301,8 +350,8 @@ def test_graph_against_the_emulator_holds_the_rod_and_matches_the_simulator(
 
 # -- faults ---------------------------------------------------------------------------------
 def test_silence_commands_zero_flags_stale_then_recovers(
-        graph: Callable[..., Graph], listen: Callable[..., Listener],
-        spin_until: Callable[..., bool]) -> None:
+    graph: Callable[..., Graph], listen: Callable[..., Listener], spin_until: Callable[..., bool]
+) -> None:
     values = sim_settings("paper-sim", "square", "dfcf")
     seen = listen(POSITION, COMMAND)
     g = graph(values)
@@ -315,8 +364,12 @@ def test_silence_commands_zero_flags_stale_then_recovers(
     assert spin_until(lambda: seen.diag().get("state") == "stale", 5.0)
     level, message, _ = seen.diagnostics[-1]
     assert level == 1 and "stale" in message
-    assert spin_until(lambda: emu.cmd is not None and emu.cmd.voltage == 0.0
-                      and not emu.cmd.flags & rp.CMD_ENABLE, 2.0)
+    assert spin_until(
+        lambda: (
+            emu.cmd is not None and emu.cmd.voltage == 0.0 and not emu.cmd.flags & rp.CMD_ENABLE
+        ),
+        2.0,
+    )
     # The sample that did not come is published invalid, and the controller answers it
     # with its safe output.
     assert spin_until(lambda: any(not p[2] for p in seen.position), 2.0)
@@ -328,7 +381,7 @@ def test_silence_commands_zero_flags_stale_then_recovers(
     assert spin_until(lambda: seen.diag().get("state") == "ok", 5.0)
     assert spin_until(lambda: len(seen.position) > i_marker + 100, 30.0)
     assert emu.cmd is not None and emu.cmd.flags & rp.CMD_ENABLE
-    after = seen.position[i_marker + 1:]
+    after = seen.position[i_marker + 1 :]
     # The controller answers the invalid sample, if at all, with its safe output.
     assert all(c.safe_output for c in seen.command if c.sample_index == marker[0])
     assert all(p[2] and math.isfinite(p[1]) for p in after)
@@ -340,8 +393,8 @@ def test_silence_commands_zero_flags_stale_then_recovers(
 
 
 def test_estop_service_holds_zero_volt_until_rearm(
-        graph: Callable[..., Graph], listen: Callable[..., Listener],
-        spin_until: Callable[..., bool]) -> None:
+    graph: Callable[..., Graph], listen: Callable[..., Listener], spin_until: Callable[..., bool]
+) -> None:
     values = sim_settings("paper-sim", "square", "dfcf")
     seen = listen(STATE)
     g = graph(values)
@@ -362,19 +415,22 @@ def test_estop_service_holds_zero_volt_until_rearm(
     r = seen.call(spin_until, "/plant/rearm")
     assert r.success and r.message.startswith("re-armed")
     k_rearm = g.bridge.link.last_step
-    assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k_rearm),
-                      10.0)
+    assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k_rearm), 10.0)
     assert not emu.estop and not g.bridge.link.estopped
     r = seen.call(spin_until, "/plant/rearm")
     assert r.success and "nothing to re-arm" in r.message
     assert g.bridge.link.counters.estops == 1
 
 
-@pytest.mark.parametrize("kind", ["duplicate", "reorder", "corrupt", "truncate", "oversize",
-                                  "drop"])
+@pytest.mark.parametrize(
+    "kind", ["duplicate", "reorder", "corrupt", "truncate", "oversize", "drop"]
+)
 def test_each_injected_fault_is_counted_and_never_published(
-        kind: str, add_node: Callable[..., Any], listen: Callable[..., Listener],
-        spin_until: Callable[..., bool]) -> None:
+    kind: str,
+    add_node: Callable[..., Any],
+    listen: Callable[..., Listener],
+    spin_until: Callable[..., bool],
+) -> None:
     """Real-time rig (500 Hz, so the in-process listener keeps up) with one fault at
     p = 0.2 on what it sends. Whatever the bridge publishes is exactly what the rig
     measured, once, in order; what the fault altered is counted by its reason."""
@@ -382,8 +438,11 @@ def test_each_injected_fault_is_counted_and_never_published(
     values = {**sim_settings("paper-sim", "none", "pid"), "control_period": period}
     faults = FaultConfig(**{kind: 0.2}, seed=3)
     emu, _ = rig(values, mode="realtime", faults=faults)
-    bridge = add_node(BridgeNode, key_file=KEY_FILE, **params_for(BridgeNode, values, bind_port=0,
-                                               rig_port=emu.address[1], sample_timeout=2.0))
+    bridge = add_node(
+        BridgeNode,
+        key_file=KEY_FILE,
+        **params_for(BridgeNode, values, bind_port=0, rig_port=emu.address[1], sample_timeout=2.0),
+    )
     emu.set_host(*bridge.link.address)
     seen = listen(POSITION)
     assert spin_until(lambda: bridge.position_out.pub.get_subscription_count() >= 1, 5.0)
@@ -393,8 +452,9 @@ def test_each_injected_fault_is_counted_and_never_published(
         assert spin_until(lambda: not t.is_alive(), 30.0)
         c = bridge.link.counters
         sent = emu.counters.datagrams_sent
-        assert spin_until(lambda: c.received == sent
-                          and len(seen.position) == bridge.forwarded, 5.0), (c, sent)
+        assert spin_until(
+            lambda: c.received == sent and len(seen.position) == bridge.forwarded, 5.0
+        ), (c, sent)
     finally:
         emu.stop()
         t.join(5)
@@ -421,9 +481,11 @@ def test_each_injected_fault_is_counted_and_never_published(
         missing = steps[-1] - steps[0] + 1 - len(steps)
         assert 0 < missing <= inj.faulted
     assert not any(others.values()), others
-    print(f"{kind}: rig sent {sent} datagrams, {inj.faulted} faulted; bridge "
-          f"published {len(steps)} samples; counters "
-          + " ".join(f"{r}={getattr(c, r)}" for r in DROP_REASONS if getattr(c, r)))
+    print(
+        f"{kind}: rig sent {sent} datagrams, {inj.faulted} faulted; bridge "
+        f"published {len(steps)} samples; counters "
+        + " ".join(f"{r}={getattr(c, r)}" for r in DROP_REASONS if getattr(c, r))
+    )
 
 
 # -- commands, parameters, shutdown ---------------------------------------------------------
@@ -453,10 +515,11 @@ def shake_hands(r: FakeRig, bridge: BridgeNode, spin_until: Callable[..., bool])
 
 
 def test_commands_never_exceed_u_max_and_bad_ones_go_out_as_zero(
-        add_node: Callable[..., Any], fake_rig: FakeRig,
-        spin_until: Callable[..., bool]) -> None:
-    bridge = add_node(BridgeNode, key_file=KEY_FILE,
-                      bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0)
+    add_node: Callable[..., Any], fake_rig: FakeRig, spin_until: Callable[..., bool]
+) -> None:
+    bridge = add_node(
+        BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0
+    )
     shake_hands(fake_rig, bridge, spin_until)
     pub = add_node("controller").create_publisher(CoilCommand, COMMAND, 10)
     assert spin_until(lambda: pub.get_subscription_count() >= 1, 5.0)
@@ -507,8 +570,12 @@ def node_named(executor: Any, name: str) -> Any:
 
 
 def test_a_restarted_controller_comes_up_stopped_while_the_bridge_is_stopped(
-        graph: Callable[..., Graph], add_node: Any, executor: Any,
-        listen: Callable[..., Listener], spin_until: Callable[..., bool]) -> None:
+    graph: Callable[..., Graph],
+    add_node: Any,
+    executor: Any,
+    listen: Callable[..., Listener],
+    spin_until: Callable[..., bool],
+) -> None:
     """Issue 12: the latch lived only in the controller process and was lost when it
     restarted. Now the bridge holds it, the rig holds the stop, and a controller started
     while the bridge is latched comes up e-stopped; only /plant/rearm clears the chain."""
@@ -544,8 +611,8 @@ def test_a_restarted_controller_comes_up_stopped_while_the_bridge_is_stopped(
 
 
 def test_the_bridge_repeats_its_latch_for_a_node_that_missed_it(
-        graph: Callable[..., Graph], listen: Callable[..., Listener],
-        spin_until: Callable[..., bool]) -> None:
+    graph: Callable[..., Graph], listen: Callable[..., Listener], spin_until: Callable[..., bool]
+) -> None:
     """A node that did not get the latch as TRANSIENT_LOCAL history (here: a VOLATILE
     reader, which never gets history) still learns it: /msbs/safety is published on every
     change and again every SAFETY_REPEAT_S while nothing changes. Before, it went out on
@@ -558,9 +625,17 @@ def test_the_bridge_repeats_its_latch_for_a_node_that_missed_it(
     assert seen.call(spin_until, "/plant/estop").success
     assert spin_until(lambda: g.bridge.link.estopped and g.emu.estop, 10.0)
     missed: list[SafetyState] = []
-    seen.node.create_subscription(SafetyState, SAFETY, missed.append, QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.VOLATILE))
+    seen.node.create_subscription(
+        SafetyState,
+        SAFETY,
+        missed.append,
+        QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=10,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        ),
+    )
     # Three: one may still be a change (the rig's own ESTOP flag arriving); the latch
     # itself changed before this reader existed, so the rest are repeats.
     assert spin_until(lambda: len(missed) >= 3, 10.0 + 3 * SAFETY_REPEAT_S)
@@ -568,8 +643,8 @@ def test_the_bridge_repeats_its_latch_for_a_node_that_missed_it(
 
 
 def test_the_controllers_estop_reaches_the_rig_and_rearm_is_at_the_bridge(
-        graph: Callable[..., Graph], listen: Callable[..., Listener],
-        spin_until: Callable[..., bool]) -> None:
+    graph: Callable[..., Graph], listen: Callable[..., Listener], spin_until: Callable[..., bool]
+) -> None:
     values = sim_settings("paper-sim", "square", "dfcf")
     seen = listen(STATE)
     g = graph(values)
@@ -592,12 +667,16 @@ def test_the_controllers_estop_reaches_the_rig_and_rearm_is_at_the_bridge(
 
 
 def test_rearm_is_refused_while_an_input_is_invalid(
-        add_node: Callable[..., Any], fake_rig: FakeRig, listen: Callable[..., Listener],
-        spin_until: Callable[..., bool]) -> None:
+    add_node: Callable[..., Any],
+    fake_rig: FakeRig,
+    listen: Callable[..., Listener],
+    spin_until: Callable[..., bool],
+) -> None:
     """Refused, naming why, while no controller answers, while the rig reports its own
     e-stop, while the link is stale; meanwhile each sample is answered with ESTOP."""
-    bridge = add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port,
-                      sample_timeout=0.3)
+    bridge = add_node(
+        BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port, sample_timeout=0.3
+    )
     shake_hands(fake_rig, bridge, spin_until)
     seen = listen()
     fake_rig.sample(1)
@@ -608,8 +687,13 @@ def test_rearm_is_refused_while_an_input_is_invalid(
     for k in range(2, 6):
         fake_rig.sample(k, status=rp.ST_ESTOP | rp.ST_LOCAL_ESTOP)
     cmds: list[rp.Command] = []
-    assert spin_until(lambda: bool(cmds.extend(commands_for(fake_rig, 0.01)))
-                      or {c.step for c in cmds} >= {2, 3, 4, 5}, 5.0)
+    assert spin_until(
+        lambda: (
+            bool(cmds.extend(commands_for(fake_rig, 0.01)))
+            or {c.step for c in cmds} >= {2, 3, 4, 5}
+        ),
+        5.0,
+    )
     assert all(c.flags == rp.CMD_ESTOP and c.voltage == 0.0 for c in cmds)
     r = seen.call(spin_until, "/plant/rearm")
     assert not r.success and "its own e-stop (local_estop)" in r.message
@@ -620,13 +704,17 @@ def test_rearm_is_refused_while_an_input_is_invalid(
 
 
 def test_a_command_from_an_unexpected_publisher_latches_and_is_not_forwarded(
-        add_node: Callable[..., Any], fake_rig: FakeRig, listen: Callable[..., Listener],
-        spin_until: Callable[..., bool]) -> None:
+    add_node: Callable[..., Any],
+    fake_rig: FakeRig,
+    listen: Callable[..., Listener],
+    spin_until: Callable[..., bool],
+) -> None:
     """Without DDS Security anyone on the domain can publish the command topic. The
     bridge checks who publishes it (node names from discovery: a stray publisher, not a
     determined one), latches and forwards nothing while someone else does."""
-    bridge = add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port,
-                      sample_timeout=10.0)
+    bridge = add_node(
+        BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0
+    )
     shake_hands(fake_rig, bridge, spin_until)
     seen = listen()
     fake_rig.sample(7)
@@ -641,18 +729,22 @@ def test_a_command_from_an_unexpected_publisher_latches_and_is_not_forwarded(
         return bridge.foreign_commands > 0
 
     assert spin_until(published, 5.0)
-    assert bridge.link.estopped and "unexpected publisher(s) on the command topic: /intruder" \
-        in bridge.link.estop_reason
+    assert (
+        bridge.link.estopped
+        and "unexpected publisher(s) on the command topic: /intruder" in bridge.link.estop_reason
+    )
     cmds.extend(commands_for(fake_rig, 0.05))
     assert cmds and all(c.voltage == 0.0 and c.flags == rp.CMD_ESTOP for c in cmds)
     r = seen.call(spin_until, "/plant/rearm")
     assert not r.success and "/intruder" in r.message
-    assert spin_until(lambda: seen.diag().get("command_publishers", "").startswith(
-        "unexpected publisher"), 5.0)
+    assert spin_until(
+        lambda: seen.diag().get("command_publishers", "").startswith("unexpected publisher"), 5.0
+    )
 
 
-def test_a_missing_or_unsafe_key_file_is_refused(add_node: Callable[..., Any],
-                                                 tmp_path: Path) -> None:
+def test_a_missing_or_unsafe_key_file_is_refused(
+    add_node: Callable[..., Any], tmp_path: Path
+) -> None:
     with pytest.raises(ParamError, match="key_file: rig key file .* does not exist: generate"):
         add_node(BridgeNode, key_file=str(tmp_path / "none.key"), bind_port=0)
     loose = tmp_path / "loose.key"
@@ -662,8 +754,7 @@ def test_a_missing_or_unsafe_key_file_is_refused(add_node: Callable[..., Any],
         add_node(BridgeNode, key_file=str(loose), bind_port=0)
 
 
-def test_bad_start_up_parameters_are_refused_naming_them(
-        add_node: Callable[..., Any]) -> None:
+def test_bad_start_up_parameters_are_refused_naming_them(add_node: Callable[..., Any]) -> None:
     with pytest.raises(ParamError, match="bind_address='nowhere..' is not valid"):
         add_node(BridgeNode, key_file=KEY_FILE, bind_address="nowhere..", bind_port=0)
     with pytest.raises(ParamError, match=r"rig_port"):
@@ -675,12 +766,13 @@ def test_bad_start_up_parameters_are_refused_naming_them(
 
 
 def test_a_rig_step_of_all_ones_cannot_break_the_estop(
-        add_node: Callable[..., Any], fake_rig: FakeRig,
-        spin_until: Callable[..., bool]) -> None:
+    add_node: Callable[..., Any], fake_rig: FakeRig, spin_until: Callable[..., bool]
+) -> None:
     """A well-formed SAMPLE with step 2^64-1 (the wire's "no step"): published, and the
     e-stop and the stale 0 V still go out (regression: RigLink.last_step)."""
-    bridge = add_node(BridgeNode, key_file=KEY_FILE,
-                      bind_port=0, rig_port=fake_rig.port, sample_timeout=0.05)
+    bridge = add_node(
+        BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port, sample_timeout=0.05
+    )
     shake_hands(fake_rig, bridge, spin_until)
     fake_rig.sample(rp.NO_STEP)
     assert spin_until(lambda: bridge.link.counters.stale_events == 1, 5.0)
@@ -694,18 +786,38 @@ def test_a_rig_step_of_all_ones_cannot_break_the_estop(
     assert cmds[-1].flags & rp.CMD_ESTOP and bridge.loop_errors == 0
 
 
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(
-    [str(Path(msbs_rig.__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")])}
+ENV = {
+    **os.environ,
+    "PYTHONPATH": os.pathsep.join(
+        [str(Path(msbs_rig.__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")]
+    ),
+}
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_process_sends_zero_volt_and_exits_cleanly_on_signal(sig: signal.Signals,
-                                                             fake_rig: FakeRig) -> None:
+def test_process_sends_zero_volt_and_exits_cleanly_on_signal(
+    sig: signal.Signals, fake_rig: FakeRig
+) -> None:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "msbs_rig.bridge_node", "--ros-args", "-p", "bind_port:=0",
-         "-p", f"rig_port:={fake_rig.port}", "-p", "sample_timeout:=5.0",
-         "-p", f"key_file:={KEY_FILE}"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+        [
+            sys.executable,
+            "-m",
+            "msbs_rig.bridge_node",
+            "--ros-args",
+            "-p",
+            "bind_port:=0",
+            "-p",
+            f"rig_port:={fake_rig.port}",
+            "-p",
+            "sample_timeout:=5.0",
+            "-p",
+            f"key_file:={KEY_FILE}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
     try:
         fake_rig.sock.settimeout(20.0)
         data, fake_rig.host = fake_rig.sock.recvfrom(2048)  # the bridge's first HELLO
@@ -729,17 +841,21 @@ def test_process_sends_zero_volt_and_exits_cleanly_on_signal(sig: signal.Signals
 
 
 # -- live fuzz ------------------------------------------------------------------------------
-def test_live_bridge_fuzz(add_node: Callable[..., Any], listen: Callable[..., Listener],
-                          fake_rig: FakeRig, spin_until: Callable[..., bool]) -> None:
+def test_live_bridge_fuzz(
+    add_node: Callable[..., Any],
+    listen: Callable[..., Listener],
+    fake_rig: FakeRig,
+    spin_until: Callable[..., bool],
+) -> None:
     """Random and mutated datagrams (hypothesis) at the running bridge's UDP port, from
     the rig's address, with genuine samples mixed in. No exception escapes, the counters
     add up, and the topics carry exactly the samples a reference model of the protocol
     rules accepts: nothing malformed, nothing twice, nothing stale."""
-    bridge = add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port,
-                      sample_timeout=10.0)
+    bridge = add_node(
+        BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0
+    )
     seen = listen(POSITION, CURRENT, STATE)
-    assert spin_until(lambda: all(o.pub.get_subscription_count() >= 1
-                                  for o in bridge.outlets), 5.0)
+    assert spin_until(lambda: all(o.pub.get_subscription_count() >= 1 for o in bridge.outlets), 5.0)
     model = ReferenceModel(bridge.link.nonce)
     c = bridge.link.counters
     with bridge.lock:  # the handshake, also fed to the model
@@ -757,11 +873,17 @@ def test_live_bridge_fuzz(add_node: Callable[..., Any], listen: Callable[..., Li
         batch = mutants(m, seq=fake_rig.seq, session=session)
         fake_rig.seq += 1
         for i in range(0, len(batch), 32):  # stay well inside the socket buffer
-            chunk = batch[i:i + 32]
-            chunk.append(fake_rig.encode(rp.Sample(fake_rig.seq, 0.15, 1.0, 0.0, rp.NO_STEP,
-                                                   0), fake_rig.seq))  # a genuine sample
-            chunk.append(fake_rig.encode(rp.Sample(0, 0.15, 1.0, 0.0, rp.NO_STEP, 0),
-                                         (fake_rig.seq - 2**20) & rp.U32))  # a replay
+            chunk = batch[i : i + 32]
+            chunk.append(
+                fake_rig.encode(
+                    rp.Sample(fake_rig.seq, 0.15, 1.0, 0.0, rp.NO_STEP, 0), fake_rig.seq
+                )
+            )  # a genuine sample
+            chunk.append(
+                fake_rig.encode(
+                    rp.Sample(0, 0.15, 1.0, 0.0, rp.NO_STEP, 0), (fake_rig.seq - 2**20) & rp.U32
+                )
+            )  # a replay
             fake_rig.seq += 1
             for data in chunk:
                 fake_rig.send_raw(data)
@@ -773,16 +895,26 @@ def test_live_bridge_fuzz(add_node: Callable[..., Any], listen: Callable[..., Li
             assert c.received == sent
 
     run()
-    assert spin_until(lambda: len(seen.position) == len(seen.current) == len(seen.state)
-                      == bridge.forwarded == c.samples, 10.0)
+    assert spin_until(
+        lambda: (
+            len(seen.position)
+            == len(seen.current)
+            == len(seen.state)
+            == bridge.forwarded
+            == c.samples
+        ),
+        10.0,
+    )
     wall = time.perf_counter() - start
     assert bridge.loop_errors == 0 and bridge._thread.is_alive()  # nothing escaped
     bridge.stop_link()  # its last 0 V: under whatever limit the fuzzed HELLOs announced
     last = commands_for(fake_rig, 0.2)
     assert last and all(abs(cmd.voltage) <= 110.0 for cmd in last)
-    print(f"live bridge fuzz: {sent} datagrams in {wall:.1f} s, published {len(seen.state)} "
-          f"samples, dropped {c.dropped}: "
-          + ", ".join(f"{r}={getattr(c, r)}" for r in DROP_REASONS if getattr(c, r)))
+    print(
+        f"live bridge fuzz: {sent} datagrams in {wall:.1f} s, published {len(seen.state)} "
+        f"samples, dropped {c.dropped}: "
+        + ", ".join(f"{r}={getattr(c, r)}" for r in DROP_REASONS if getattr(c, r))
+    )
     assert sent >= 10_000 and c.received == sent and c.consistent()
     assert bridge.markers == 0 and len(model.samples) > 300
 
@@ -799,10 +931,12 @@ def test_live_bridge_fuzz(add_node: Callable[..., Any], listen: Callable[..., Li
         assert st.in_gap == (not s.status & rp.ST_OUT_OF_GAP)
 
 
-def test_a_second_position_publisher_is_flagged(add_node: Callable[..., Any],
-                                                listen: Callable[..., Listener],
-                                                fake_rig: FakeRig,
-                                                spin_until: Callable[..., bool]) -> None:
+def test_a_second_position_publisher_is_flagged(
+    add_node: Callable[..., Any],
+    listen: Callable[..., Listener],
+    fake_rig: FakeRig,
+    spin_until: Callable[..., bool],
+) -> None:
     """On a rig the bridge is the CCD: a ccd_sensor (or anything) also publishing the
     position would feed the loop a second stream, and the diagnostics say so."""
     add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port)
@@ -817,7 +951,8 @@ def test_a_second_position_publisher_is_flagged(add_node: Callable[..., Any],
 
 # -- composed with the loop (msbs_bringup.container) --------------------------------------
 def test_the_composed_rig_loop_answers_every_sample_in_real_time(
-        add_node: Callable[..., Any], spin_until: Callable[..., bool]) -> None:
+    add_node: Callable[..., Any], spin_until: Callable[..., bool]
+) -> None:
     """The container's rig members (hardware_bridge, disturbance_estimator, controller)
     on one executor, in real time, against the emulator (thread): the rig accepts the
     commands answering its samples and times their round trip; nothing is dropped."""
@@ -830,9 +965,11 @@ def test_the_composed_rig_loop_answers_every_sample_in_real_time(
     assert group == ("hardware_bridge", "disturbance_estimator", "controller")
     classes = member_classes(group)
     emu, _lines = rig(values, mode="realtime")
-    bridge = add_node(classes["hardware_bridge"], key_file=KEY_FILE,
-                      **params_for(BridgeNode, values, bind_port=0,
-                                   rig_port=emu.address[1]))
+    bridge = add_node(
+        classes["hardware_bridge"],
+        key_file=KEY_FILE,
+        **params_for(BridgeNode, values, bind_port=0, rig_port=emu.address[1]),
+    )
     emu.set_host(*bridge.link.address)
     for name in group[1:]:
         add_node(classes[name], **params_for(classes[name], values))
@@ -853,34 +990,72 @@ def test_the_composed_rig_loop_answers_every_sample_in_real_time(
     assert c.commands_sent >= 400
 
 
-def test_loop_container_composes_the_rig_path_in_lockstep(workspace: Path,
-                                                          tmp_path: Path) -> None:
+def test_loop_container_composes_the_rig_path_in_lockstep(workspace: Path, tmp_path: Path) -> None:
     """`loop_container --nodes hardware_bridge,disturbance_estimator,controller` against
     `rig_emulator` in its own process, lockstep: every step is answered, none times out,
     and --stats reports it."""
     key = tmp_path / "rig.key"
-    subprocess.run([sys.executable, "-m", "msbs_rig.emulator_cli", "--make-key", str(key)],
-                   check=True, capture_output=True, env=ENV)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, \
-            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+    subprocess.run(
+        [sys.executable, "-m", "msbs_rig.emulator_cli", "--make-key", str(key)],
+        check=True,
+        capture_output=True,
+        env=ENV,
+    )
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b,
+    ):
         a.bind(("127.0.0.1", 0))
         b.bind(("127.0.0.1", 0))
         rig_port, host_port = a.getsockname()[1], b.getsockname()[1]
     host = subprocess.Popen(
-        [str(workspace / "install" / "lib" / "msbs_bringup" / "loop_container"), "--nodes",
-         "hardware_bridge,disturbance_estimator,controller", "--ros-args",
-         "-p", "lockstep:=true", "-p", f"key_file:={key}", "-p", f"bind_port:={host_port}",
-         "-p", f"rig_port:={rig_port}"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        [
+            str(workspace / "install" / "lib" / "msbs_bringup" / "loop_container"),
+            "--nodes",
+            "hardware_bridge,disturbance_estimator,controller",
+            "--ros-args",
+            "-p",
+            "lockstep:=true",
+            "-p",
+            f"key_file:={key}",
+            "-p",
+            f"bind_port:={host_port}",
+            "-p",
+            f"rig_port:={rig_port}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     stats_file = tmp_path / "stats.json"
     try:
         wait_for_line(host, "started (")
         rig_proc = subprocess.run(
-            [sys.executable, "-m", "msbs_rig.emulator_cli", "--mode", "lockstep",
-             "--lockstep-timeout", "5", "--port", str(rig_port), "--host-port",
-             str(host_port), "--key-file", str(key), "--duration", "0.25",
-             "--stats", str(stats_file)],
-            capture_output=True, text=True, timeout=180, env=ENV)
+            [
+                sys.executable,
+                "-m",
+                "msbs_rig.emulator_cli",
+                "--mode",
+                "lockstep",
+                "--lockstep-timeout",
+                "5",
+                "--port",
+                str(rig_port),
+                "--host-port",
+                str(host_port),
+                "--key-file",
+                str(key),
+                "--duration",
+                "0.25",
+                "--stats",
+                str(stats_file),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=180,
+            env=ENV,
+        )
     finally:
         host.send_signal(signal.SIGINT)
         try:
@@ -900,9 +1075,16 @@ def test_loop_container_composes_the_rig_path_in_lockstep(workspace: Path,
 def test_loop_container_refuses_the_bridge_next_to_the_plant(workspace: Path) -> None:
     """Both are node `plant`: one process cannot hold both, and it says which to drop."""
     proc = subprocess.run(
-        [str(workspace / "install" / "lib" / "msbs_bringup" / "loop_container"), "--nodes",
-         "plant,hardware_bridge,controller", "--ros-args"],
-        capture_output=True, text=True, timeout=60)
+        [
+            str(workspace / "install" / "lib" / "msbs_bringup" / "loop_container"),
+            "--nodes",
+            "plant,hardware_bridge,controller",
+            "--ros-args",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2, proc.stderr
     assert "plant and hardware_bridge are both node 'plant'" in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr

@@ -21,9 +21,9 @@ from typing import Any
 import pytest
 from conftest import wait_for_line
 
-from msbs_bringup.processes import RunError
 from msbs_bringup.node_params import commands
 from msbs_bringup.node_registry import LAYOUTS, NODES
+from msbs_bringup.processes import RunError
 from msbs_bringup.simulator import settings, simulate
 
 NODE_NAMES = [name for _pkg, _exe, name, _target in NODES]
@@ -31,15 +31,25 @@ LOOP = "plant+ccd_sensor+disturbance_estimator+controller"
 
 
 def env_for(domain: int) -> dict[str, str]:
-    return {**os.environ, "ROS_DOMAIN_ID": str(domain), "PYTHONUNBUFFERED": "1",
-            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    return {
+        **os.environ,
+        "ROS_DOMAIN_ID": str(domain),
+        "PYTHONUNBUFFERED": "1",
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+    }
 
 
-def msbs(cwd: Path, domain: int, *args: str, timeout: float = 120.0
-         ) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "msbs_bringup.cli", *args],
-                          capture_output=True, text=True, timeout=timeout, cwd=cwd,
-                          env=env_for(domain))
+def msbs(
+    cwd: Path, domain: int, *args: str, timeout: float = 120.0
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "msbs_bringup.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+        env=env_for(domain),
+    )
 
 
 def msbs_run_json(cwd: Path, domain: int, *args: str) -> dict[str, Any]:
@@ -56,20 +66,28 @@ def container(workspace: Path) -> Path:
 
 # ------------------------------------------------------------- loop_container --nodes
 
-@pytest.mark.parametrize("nodes,problem", [
-    ("foo", "unknown: foo"),
-    ("plant,sensor", "unknown: sensor"),
-    ("plant,plant", "given twice: plant"),
-    ("ccd_sensor,controller,ccd_sensor", "given twice: ccd_sensor"),
-    ("", "no node names"),
-    (",", "no node names"),
-])
-def test_loop_container_refuses_bad_nodes(workspace: Path, ros_domain_id: int, nodes: str,
-                                          problem: str) -> None:
-    proc = subprocess.run([str(container(workspace)), "--nodes", nodes, "--ros-args",
-                           "-p", "preset:=rig"],
-                          capture_output=True, text=True, timeout=60,
-                          env=env_for(ros_domain_id))
+
+@pytest.mark.parametrize(
+    "nodes,problem",
+    [
+        ("foo", "unknown: foo"),
+        ("plant,sensor", "unknown: sensor"),
+        ("plant,plant", "given twice: plant"),
+        ("ccd_sensor,controller,ccd_sensor", "given twice: ccd_sensor"),
+        ("", "no node names"),
+        (",", "no node names"),
+    ],
+)
+def test_loop_container_refuses_bad_nodes(
+    workspace: Path, ros_domain_id: int, nodes: str, problem: str
+) -> None:
+    proc = subprocess.run(
+        [str(container(workspace)), "--nodes", nodes, "--ros-args", "-p", "preset:=rig"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env_for(ros_domain_id),
+    )
     assert proc.returncode == 2, proc.stderr
     assert f"--nodes {nodes!r}" in proc.stderr and problem in proc.stderr, proc.stderr
     assert ", ".join(NODE_NAMES) in proc.stderr  # it says which names exist
@@ -77,33 +95,54 @@ def test_loop_container_refuses_bad_nodes(workspace: Path, ros_domain_id: int, n
 
 
 def test_loop_container_needs_nodes(workspace: Path, ros_domain_id: int) -> None:
-    proc = subprocess.run([str(container(workspace)), "--ros-args", "-p", "preset:=rig"],
-                          capture_output=True, text=True, timeout=60,
-                          env=env_for(ros_domain_id))
+    proc = subprocess.run(
+        [str(container(workspace)), "--ros-args", "-p", "preset:=rig"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env_for(ros_domain_id),
+    )
     assert proc.returncode == 2 and "--nodes" in proc.stderr and "required" in proc.stderr
 
 
-@pytest.mark.parametrize("exe", [("msbs_bringup", "loop_container"),
-                                 ("msbs_controller", "dfcf_controller")])
+@pytest.mark.parametrize(
+    "exe", [("msbs_bringup", "loop_container"), ("msbs_controller", "dfcf_controller")]
+)
 def test_an_out_of_range_thread_priority_exits_with_a_message(
-        workspace: Path, ros_domain_id: int, exe: tuple[str, str]) -> None:
+    workspace: Path, ros_domain_id: int, exe: tuple[str, str]
+) -> None:
     argv = [str(workspace / "install" / "lib" / exe[0] / exe[1])]
     if exe[1] == "loop_container":
         argv += ["--nodes", "disturbance_estimator,controller"]
-    proc = subprocess.run([*argv, "--ros-args", "-p", "thread_priority:=100"],
-                          capture_output=True, text=True, timeout=60,
-                          env=env_for(ros_domain_id))
+    proc = subprocess.run(
+        [*argv, "--ros-args", "-p", "thread_priority:=100"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env_for(ros_domain_id),
+    )
     assert proc.returncode == 2, proc.stderr
     assert "thread_priority" in proc.stderr and "out of range" in proc.stderr
     assert "[0, 99]" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_loop_container_runs_its_nodes_and_stops_cleanly(workspace: Path,
-                                                         ros_domain_id: int) -> None:
-    proc = subprocess.Popen([str(container(workspace)), "--nodes", "plant,ccd_sensor",
-                             "--ros-args", "-p", "preset:=rig"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=env_for(ros_domain_id))
+def test_loop_container_runs_its_nodes_and_stops_cleanly(
+    workspace: Path, ros_domain_id: int
+) -> None:
+    proc = subprocess.Popen(
+        [
+            str(container(workspace)),
+            "--nodes",
+            "plant,ccd_sensor",
+            "--ros-args",
+            "-p",
+            "preset:=rig",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env_for(ros_domain_id),
+    )
     try:
         first = wait_for_line(proc, "started (")  # up, signal handlers set
         proc.send_signal(signal.SIGINT)
@@ -124,6 +163,7 @@ def test_loop_container_runs_its_nodes_and_stops_cleanly(workspace: Path,
 
 # -------------------------------------------------------------- msbs run --compose
 
+
 def _dry_run(tmp_path: Path, domain: int, compose: str, *extra: str) -> list[list[str]]:
     proc = msbs(tmp_path, domain, "run", "--dry-run", "--compose", compose, *extra)
     assert proc.returncode == 0, proc.stderr
@@ -132,7 +172,7 @@ def _dry_run(tmp_path: Path, domain: int, compose: str, *extra: str) -> list[lis
 
 def _params(argv: list[str]) -> dict[str, str]:
     i = argv.index("--ros-args")
-    rest = argv[i + 1:]
+    rest = argv[i + 1 :]
     assert rest[::2] == ["-p"] * (len(rest) // 2) and len(rest) % 2 == 0, argv
     out = {}
     for item in rest[1::2]:
@@ -142,19 +182,33 @@ def _params(argv: list[str]) -> dict[str, str]:
     return out
 
 
-SETTINGS = ("--lockstep", "--scenario", "random", "--controller", "leso",
-            "--set", "thread_priority=10", "--set", "lock_memory=true",
-            "--set", "stale_timeout=3", "--set", "ccd_noise=1e-6")
+SETTINGS = (
+    "--lockstep",
+    "--scenario",
+    "random",
+    "--controller",
+    "leso",
+    "--set",
+    "thread_priority=10",
+    "--set",
+    "lock_memory=true",
+    "--set",
+    "stale_timeout=3",
+    "--set",
+    "ccd_noise=1e-6",
+)
 
 
 @pytest.mark.parametrize("compose", ["pairs", "all"])
 def test_dry_run_prints_loop_container_commands_with_the_union_of_parameters(
-        tmp_path: Path, ros_domain_id: int, compose: str) -> None:
+    tmp_path: Path, ros_domain_id: int, compose: str
+) -> None:
     apart = _dry_run(tmp_path, ros_domain_id, "none", *SETTINGS)
     assert [Path(a[0]).name for a in apart] == [exe for _p, exe, _n, _t in NODES]
     per_node = dict(zip(NODE_NAMES, (_params(a) for a in apart), strict=True))
-    assert all(p["thread_priority"] == "10" and p["lock_memory"] == "true"
-               for p in per_node.values())
+    assert all(
+        p["thread_priority"] == "10" and p["lock_memory"] == "true" for p in per_node.values()
+    )
     got = _dry_run(tmp_path, ros_domain_id, compose, *SETTINGS)
     groups = LAYOUTS[compose]
     assert len(got) == len(groups)
@@ -169,8 +223,10 @@ def test_dry_run_prints_loop_container_commands_with_the_union_of_parameters(
             union.update(per_node[name])
         assert _params(argv) == union, group
     if compose == "pairs":
-        assert [g for a in got[:2] for g in a[2:3]] == ["plant,ccd_sensor",
-                                                      "disturbance_estimator,controller"]
+        assert [g for a in got[:2] for g in a[2:3]] == [
+            "plant,ccd_sensor",
+            "disturbance_estimator,controller",
+        ]
         # A parameter of one node only goes to its own process.
         assert "stale_timeout" in _params(got[1]) and "stale_timeout" not in _params(got[0])
         assert "ccd_noise" in _params(got[0]) and "ccd_noise" not in _params(got[1])
@@ -181,7 +237,8 @@ def test_dry_run_prints_loop_container_commands_with_the_union_of_parameters(
 def _hand_params(**over: dict[str, object]) -> dict[str, dict[str, object]]:
     params: dict[str, dict[str, object]] = {
         name: {"preset": "paper-sim", "lockstep": True, "thread_priority": 10}
-        for name in NODE_NAMES}
+        for name in NODE_NAMES
+    }
     for name, extra in over.items():
         params[name].update(extra)
     return params
@@ -209,14 +266,25 @@ def test_commands_refuse_a_group_whose_nodes_disagree() -> None:
 def test_commands_merge_the_parameters_of_a_group() -> None:
     params = _hand_params(plant={"duration": 1.5}, controller={"stale_timeout": 3.0})
     out = commands(params, "pairs")
-    assert [name for name, _argv in out] == ["plant+ccd_sensor",
-                                            "disturbance_estimator+controller", "balance"]
+    assert [name for name, _argv in out] == [
+        "plant+ccd_sensor",
+        "disturbance_estimator+controller",
+        "balance",
+    ]
     (_n0, a0), (_n1, a1), _balance = out
     assert a0[1:4] == ["--nodes", "plant,ccd_sensor", "--ros-args"]
-    assert _params(a0) == {"preset": "paper-sim", "lockstep": "true",
-                           "thread_priority": "10", "duration": "1.5"}
-    assert _params(a1) == {"preset": "paper-sim", "lockstep": "true",
-                           "thread_priority": "10", "stale_timeout": "3.0"}
+    assert _params(a0) == {
+        "preset": "paper-sim",
+        "lockstep": "true",
+        "thread_priority": "10",
+        "duration": "1.5",
+    }
+    assert _params(a1) == {
+        "preset": "paper-sim",
+        "lockstep": "true",
+        "thread_priority": "10",
+        "stale_timeout": "3.0",
+    }
     (name, argv), _balance = commands(params, "all")
     assert name == LOOP and argv[2] == "plant,ccd_sensor,disturbance_estimator,controller"
     assert _params(argv)["duration"] == "1.5" and _params(argv)["stale_timeout"] == "3.0"
@@ -225,34 +293,69 @@ def test_commands_merge_the_parameters_of_a_group() -> None:
 # ------------------------------------------------------ lockstep: every layout = sim
 
 DURATION = 1.5  # the swing is measured over t >= 1 s
-LOCKSTEP = ("--lockstep", "--scenario", "square", "--controller", "dfcf",
-            "--duration", str(DURATION), "--seed", "7")
-METRICS = ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N", "voltage_rms_V",
-           "small_signal_stable", "x_min_m", "x_max_m", "steps", "complete", "held_in_gap")
+LOCKSTEP = (
+    "--lockstep",
+    "--scenario",
+    "square",
+    "--controller",
+    "dfcf",
+    "--duration",
+    str(DURATION),
+    "--seed",
+    "7",
+)
+METRICS = (
+    "swing_mm",
+    "max_dev_mm",
+    "rms_dev_mm",
+    "estimate_error_rms_N",
+    "voltage_rms_V",
+    "small_signal_stable",
+    "x_min_m",
+    "x_max_m",
+    "steps",
+    "complete",
+    "held_in_gap",
+)
 
 
 @pytest.fixture(scope="module")
-def lockstep_runs(tmp_path_factory: pytest.TempPathFactory, ros_domain_id: int
-                  ) -> dict[str, dict[str, Any]]:
+def lockstep_runs(
+    tmp_path_factory: pytest.TempPathFactory, ros_domain_id: int
+) -> dict[str, dict[str, Any]]:
     out = {}
     for compose in LAYOUTS:
         cwd = tmp_path_factory.mktemp(f"lockstep-{compose}")
         t0 = time.monotonic()
         out[compose] = msbs_run_json(cwd, ros_domain_id, *LOCKSTEP, "--compose", compose)
-        print(f"lockstep --compose {compose}: {time.monotonic() - t0:.1f} s wall, "
-              f"{out[compose]['steps_per_s']:.0f} steps/s")
+        print(
+            f"lockstep --compose {compose}: {time.monotonic() - t0:.1f} s wall, "
+            f"{out[compose]['steps_per_s']:.0f} steps/s"
+        )
     return out
 
 
 @pytest.fixture(scope="module")
-def sim_metrics(tmp_path_factory: pytest.TempPathFactory, ros_domain_id: int
-                ) -> dict[str, Any]:
-    proc = msbs(tmp_path_factory.mktemp("sim"), ros_domain_id, "sim", "--json", "--scenario",
-                "square", "--controller", "dfcf", "--duration", str(DURATION), "--seed", "7")
+def sim_metrics(tmp_path_factory: pytest.TempPathFactory, ros_domain_id: int) -> dict[str, Any]:
+    proc = msbs(
+        tmp_path_factory.mktemp("sim"),
+        ros_domain_id,
+        "sim",
+        "--json",
+        "--scenario",
+        "square",
+        "--controller",
+        "dfcf",
+        "--duration",
+        str(DURATION),
+        "--seed",
+        "7",
+    )
     assert proc.returncode == 0, proc.stderr
     m = json.loads(proc.stdout)
-    ref = simulate(settings("paper-sim", "square", "dfcf",
-                            {"sensor_seed": 7, "disturbance_seed": 7}), DURATION).metrics()
+    ref = simulate(
+        settings("paper-sim", "square", "dfcf", {"sensor_seed": 7, "disturbance_seed": 7}), DURATION
+    ).metrics()
     assert m["swing_mm"] == ref["swing_mm"]  # msbs sim is simulate()
     return m
 
@@ -260,8 +363,8 @@ def sim_metrics(tmp_path_factory: pytest.TempPathFactory, ros_domain_id: int
 @pytest.mark.slow
 @pytest.mark.parametrize("compose", list(LAYOUTS))
 def test_lockstep_equals_the_simulator_in_every_layout(
-        lockstep_runs: dict[str, dict[str, Any]], sim_metrics: dict[str, Any],
-        compose: str) -> None:
+    lockstep_runs: dict[str, dict[str, Any]], sim_metrics: dict[str, Any], compose: str
+) -> None:
     s = lockstep_runs[compose]
     n = round(DURATION / 0.0005)
     assert s["compose"] == compose and s["mode"] == "lockstep" and s["failure"] is None
@@ -287,9 +390,12 @@ def test_lockstep_equals_the_simulator_in_every_layout(
     assert set(nodes) == set(NODE_NAMES), nodes
     assert nodes["plant"]["lockstep_timeouts"] == "0"
     assert nodes["plant"]["loop_samples"] == "0"  # lockstep measures no loop latency
-    sent = {"plant": "/msbs/plant/state", "ccd_sensor": "/msbs/ccd/position",
-            "controller": "/msbs/controller/command",
-            "disturbance_estimator": "/msbs/estimator/disturbance"}
+    sent = {
+        "plant": "/msbs/plant/state",
+        "ccd_sensor": "/msbs/ccd/position",
+        "controller": "/msbs/controller/command",
+        "disturbance_estimator": "/msbs/estimator/disturbance",
+    }
     for name, kv in nodes.items():
         assert kv["scheduling"] == "other", (name, kv)
         if name in sent:
@@ -303,7 +409,8 @@ def test_lockstep_equals_the_simulator_in_every_layout(
 @pytest.mark.slow
 @pytest.mark.parametrize("compose", ["pairs", "all"])
 def test_composed_lockstep_equals_separate_processes_exactly(
-        lockstep_runs: dict[str, dict[str, Any]], compose: str) -> None:
+    lockstep_runs: dict[str, dict[str, Any]], compose: str
+) -> None:
     apart, composed = lockstep_runs["none"], lockstep_runs[compose]
     assert {k: composed[k] for k in METRICS} == {k: apart[k] for k in METRICS}
 
@@ -330,17 +437,37 @@ def _without_real_time_rights() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("rights", ["as given", "none"])
 def test_real_time_composed_loop_under_fifo_reports_its_latency(
-        tmp_path: Path, ros_domain_id: int, rights: str) -> None:
+    tmp_path: Path, ros_domain_id: int, rights: str
+) -> None:
     duration = 1.0
     # PID: it tolerates a command a period late best (docs/graph.md), so the rod stays
     # in the gap on a loaded machine even with normal scheduling.
     proc = subprocess.run(
-        [sys.executable, "-m", "msbs_bringup.cli", "run", "--json", "--quiet",
-         "--compose", "all", "--controller", "pid", "--duration", str(duration),
-         "--set", "thread_priority=10", "--set", "lock_memory=true"],
-        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+        [
+            sys.executable,
+            "-m",
+            "msbs_bringup.cli",
+            "run",
+            "--json",
+            "--quiet",
+            "--compose",
+            "all",
+            "--controller",
+            "pid",
+            "--duration",
+            str(duration),
+            "--set",
+            "thread_priority=10",
+            "--set",
+            "lock_memory=true",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
         env=env_for(ros_domain_id),
-        preexec_fn=_without_real_time_rights if rights == "none" else None)
+        preexec_fn=_without_real_time_rights if rights == "none" else None,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = json.loads(proc.stdout)
     n = round(duration / 0.0005)
@@ -349,11 +476,13 @@ def test_real_time_composed_loop_under_fifo_reports_its_latency(
     nodes = s["nodes"]
     assert set(nodes) == set(NODE_NAMES)
     plant, ctl = nodes["plant"], nodes["controller"]
-    print(f"real time, --compose all, thread_priority 10, rights {rights}: scheduling "
-          f"{plant['scheduling']!r}, loop p50 {plant['loop_p50_us']} us p99 "
-          f"{plant['loop_p99_us']} us max {plant['loop_max_us']} us ({plant['loop_samples']}"
-          f" samples), sample->command p50 {ctl['sample_to_command_p50_us']} us, late "
-          f"{plant['late_commands']}")
+    print(
+        f"real time, --compose all, thread_priority 10, rights {rights}: scheduling "
+        f"{plant['scheduling']!r}, loop p50 {plant['loop_p50_us']} us p99 "
+        f"{plant['loop_p99_us']} us max {plant['loop_max_us']} us ({plant['loop_samples']}"
+        f" samples), sample->command p50 {ctl['sample_to_command_p50_us']} us, late "
+        f"{plant['late_commands']}"
+    )
     # It ran to the end (the monitor may lose a burst of states on a loaded machine).
     assert s["steps"] >= 0.95 * n and 0 < int(plant["sent:/msbs/plant/state"]) <= n
     assert s["held_in_gap"]

@@ -3,10 +3,16 @@
 import math
 
 import pytest
-from msbs_controller.dfcf import (STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK,
-                                  ControllerSettings, DfcfController)
-from msbs_controller.stability import check_stable, spectral_radius
+
 from msbs_bringup.simulator import settings
+from msbs_controller.dfcf import (
+    STATUS_ESTOP,
+    STATUS_INVALID_INPUT,
+    STATUS_OK,
+    ControllerSettings,
+    DfcfController,
+)
+from msbs_controller.stability import check_stable, spectral_radius
 
 
 def ctl(**over: object) -> DfcfController:
@@ -31,9 +37,17 @@ def test_integrator_does_not_wind_up_on_the_limit() -> None:
     assert abs(c.loop.integral) < 1e-3  # frozen while the limit holds
 
 
-@pytest.mark.parametrize("y,y_ok,i,i_ok", [(math.nan, True, 0.0, True), (0.12, False, 0.0, True),
-                                           (0.5, True, 0.0, True), (-0.01, True, 0.0, True),
-                                           (0.12, True, math.nan, True), (0.12, True, 0.0, False)])
+@pytest.mark.parametrize(
+    "y,y_ok,i,i_ok",
+    [
+        (math.nan, True, 0.0, True),
+        (0.12, False, 0.0, True),
+        (0.5, True, 0.0, True),
+        (-0.01, True, 0.0, True),
+        (0.12, True, math.nan, True),
+        (0.12, True, 0.0, False),
+    ],
+)
 def test_bad_input_gives_the_safe_output_and_spares_the_integrator(y, y_ok, i, i_ok) -> None:
     c = ctl()
     c.update(0.119, 0.0)

@@ -16,6 +16,7 @@ from msbs_core import topics
 
 # --------------------------------------------------------- controller watchdog race
 
+
 def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -> None:
     from rclpy.node import Node
 
@@ -27,16 +28,21 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
     # the node's own timer is cancelled, since on a loaded machine the test's own pauses
     # between samples can outlast even the longest stale timeout (10 periods of 10 ms).
     executor = graph.make_executor("events", ros_context)
-    ctl = ControllerNode(context=ros_context, parameter_overrides=graph.overrides(
-        {"preset": "paper-sim", "stale_timeout": 10.0, "control_period": 0.01}))
+    ctl = ControllerNode(
+        context=ros_context,
+        parameter_overrides=graph.overrides(
+            {"preset": "paper-sim", "stale_timeout": 10.0, "control_period": 0.01}
+        ),
+    )
     feeder = Node("watchdog_feeder", context=ros_context)
     try:
         qos = graph.publisher_qos()
         pos_pub = feeder.create_publisher(PositionMeasurement, topics.POSITION, qos)
         cur_pub = feeder.create_publisher(CoilCurrent, topics.CURRENT, qos)
         commands: list[Any] = []
-        feeder.create_subscription(CoilCommand, topics.COMMAND, commands.append,
-                                   graph.input_qos(lockstep=True))
+        feeder.create_subscription(
+            CoilCommand, topics.COMMAND, commands.append, graph.input_qos(lockstep=True)
+        )
         ctl.watchdog.cancel()
         executor.add_node(ctl)
         executor.add_node(feeder)
@@ -49,9 +55,14 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
                 executor.spin_once(timeout_sec=0.005)
             return True
 
-        assert spin(lambda: pos_pub.get_subscription_count() >= 1
-                    and cur_pub.get_subscription_count() >= 1
-                    and ctl.out.pub.get_subscription_count() >= 1, 10.0)
+        assert spin(
+            lambda: (
+                pos_pub.get_subscription_count() >= 1
+                and cur_pub.get_subscription_count() >= 1
+                and ctl.out.pub.get_subscription_count() >= 1
+            ),
+            10.0,
+        )
 
         def sample(k: int) -> Any:
             cur = CoilCurrent()
@@ -60,11 +71,11 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
             spin(lambda: False, 0.002)  # the controller takes the current with the position
             pos = PositionMeasurement()
             pos.sample_index, pos.position, pos.valid = k, 0.12, True
-            pos.header.stamp.sec, pos.header.stamp.nanosec = divmod(time.time_ns(),
-                                                                     1_000_000_000)
+            pos.header.stamp.sec, pos.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
             pos_pub.publish(pos)
-            assert spin(lambda: any(c.sample_index == k for c in commands), 10.0), \
+            assert spin(lambda: any(c.sample_index == k for c in commands), 10.0), (
                 f"no command for sample {k}"
+            )
             return commands[-1]
 
         ctl._watch()  # before any sample: nothing to guard
@@ -81,8 +92,9 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
         assert c.status == STATUS_OK and not c.safe_output and len(commands) == 1
         # Well within stale_timeout periods of the sample, the event must send nothing.
         watch_right_after_sample()
-        assert not spin(lambda: len(commands) > 1, 0.05), \
+        assert not spin(lambda: len(commands) > 1, 0.05), (
             f"the watchdog answered a fresh sample: {commands[1:]}"
+        )
         assert ctl.counts["stale_events"] == 0 and ctl.counts["safe_cycles"] == 0
         c = sample(1)
         watch_right_after_sample()

@@ -20,15 +20,16 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from test_nodes import Graph, executor, make_graph  # noqa: F401 - fixtures
+
+import msbs_graph as graph
+from msbs_bringup.simulator import settings, simulate
 from msbs_controller.controller_node import ControllerNode
+from msbs_core import topics
 from msbs_estimator.estimator_node import EstimatorNode
 from msbs_estimator.estimators import EstimatorSettings, make_estimator
 from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
-import msbs_graph as graph
-from msbs_core import topics
 from msbs_plant.plant_node import PlantNode
-from msbs_bringup.simulator import settings, simulate
-from test_nodes import Graph, executor, make_graph  # noqa: F401 - fixtures
 
 # ------------------------------------------------------------------ pure start gate
 
@@ -36,8 +37,9 @@ from test_nodes import Graph, executor, make_graph  # noqa: F401 - fixtures
 def _ready(**extra: dict[str, int]) -> dict[str, dict[str, int]]:
     reports: dict[str, dict[str, int]] = {}
     for topic, writer, reader in topics.LOOP_LINKS:
-        reports.setdefault(writer, {})["out:" + topic] = \
+        reports.setdefault(writer, {})["out:" + topic] = (
             reports.get(writer, {}).get("out:" + topic, 0) + 1
+        )
         reports.setdefault(reader, {})["in:" + topic] = 1
     reports.update(extra)
     return reports
@@ -61,8 +63,14 @@ def test_the_start_gate_needs_every_link_and_every_monitor_input() -> None:
 
 
 def test_recorder_lag_is_the_slowest_monitor_topic() -> None:
-    reports = {"recorder": {"in:" + topics.STATE: 1, "taken:" + topics.STATE: 900,
-                            "in:" + topics.COMMAND: 1, "taken:" + topics.COMMAND: 400}}
+    reports = {
+        "recorder": {
+            "in:" + topics.STATE: 1,
+            "taken:" + topics.STATE: 900,
+            "in:" + topics.COMMAND: 1,
+            "taken:" + topics.COMMAND: 400,
+        }
+    }
     assert topics.recorder_lag(1000, reports, ["recorder"]) == 600
     assert topics.recorder_lag(1000, {}, ["recorder"]) == 0
 
@@ -71,12 +79,14 @@ def test_recorder_lag_is_the_slowest_monitor_topic() -> None:
 
 
 def test_estimator_computes_every_sample_whatever_the_arrival_order(
-        ros_context: Any, make_node: Callable[..., Any], spin_until: Any,
-        ros_executor: Any) -> None:
+    ros_context: Any, make_node: Callable[..., Any], spin_until: Any, ros_executor: Any
+) -> None:
     """Position k+1 before current k (today: sample k never estimated, and deadlock)."""
     values = settings("paper-sim", "square", "dfcf")
-    est = EstimatorNode(context=ros_context, parameter_overrides=graph.overrides(
-        {"lockstep": True, "preset": "paper-sim"}))
+    est = EstimatorNode(
+        context=ros_context,
+        parameter_overrides=graph.overrides({"lockstep": True, "preset": "paper-sim"}),
+    )
     ros_executor.add_node(est)
     try:
         node = make_node("feeder")
@@ -84,20 +94,39 @@ def test_estimator_computes_every_sample_whatever_the_arrival_order(
         pos = node.create_publisher(PositionMeasurement, topics.POSITION, qos)
         cur = node.create_publisher(CoilCurrent, topics.CURRENT, qos)
         got: dict[int, float] = {}
-        sub = node.create_subscription(DisturbanceEstimate, topics.ESTIMATE,
-                                       lambda m: got.setdefault(m.sample_index,
-                                                                m.disturbance_estimate), qos)
+        sub = node.create_subscription(
+            DisturbanceEstimate,
+            topics.ESTIMATE,
+            lambda m: got.setdefault(m.sample_index, m.disturbance_estimate),
+            qos,
+        )
         # Matched at both ends of every link (a writer alone matching is not enough).
-        assert spin_until(lambda: pos.get_subscription_count() and cur.get_subscription_count()
-                          and est.out.pub.get_subscription_count()
-                          and sub.get_publisher_count()
-                          and all(m() for _t, m in est.inputs), 20.0)
+        assert spin_until(
+            lambda: (
+                pos.get_subscription_count()
+                and cur.get_subscription_count()
+                and est.out.pub.get_subscription_count()
+                and sub.get_publisher_count()
+                and all(m() for _t, m in est.inputs)
+            ),
+            20.0,
+        )
         ys = [0.12 + 1e-5 * k for k in range(4)]
         currents = [0.5 + 0.01 * k for k in range(4)]
         # Any order a lockstep graph can produce (position k+1 before current k; step 2
         # only after estimate 0, which command 1 needs), with duplicates.
-        order = [("y", 0), ("y", 1), ("i", 1), ("i", 0), ("y", 2), ("i", 3), ("y", 3),
-                 ("i", 2), ("i", 2), ("y", 1)]
+        order = [
+            ("y", 0),
+            ("y", 1),
+            ("i", 1),
+            ("i", 0),
+            ("y", 2),
+            ("i", 3),
+            ("y", 3),
+            ("i", 2),
+            ("i", 2),
+            ("y", 1),
+        ]
         offered = []
         offer = est.seq.offer
         est.seq.offer = lambda *a: offered.append(a[:2]) or offer(*a)  # type: ignore[method-assign]
@@ -111,20 +140,24 @@ def test_estimator_computes_every_sample_whatever_the_arrival_order(
         assert offered == [("position" if kind == "y" else "current", k) for kind, k in order]
         assert spin_until(lambda: len(got) == 4, 20.0), got
         ref = make_estimator(EstimatorSettings.from_values(values))
-        assert [got[k] for k in range(4)] == [ref.update(ys[k], currents[k])
-                                              for k in range(4)]
+        assert [got[k] for k in range(4)] == [ref.update(ys[k], currents[k]) for k in range(4)]
         assert est.seq.counts["duplicates"] + est.seq.counts["republished"] >= 2
     finally:
         ros_executor.remove_node(est)
         est.destroy_node()
 
 
-def _dropping(cls: type, channel: str, drop: set[int], monkeypatch: pytest.MonkeyPatch,
-              dropped: list[int]) -> None:
+def _dropping(
+    cls: type, channel: str, drop: set[int], monkeypatch: pytest.MonkeyPatch, dropped: list[int]
+) -> None:
     """Make `cls` lose the messages of `channel` with these sample indices, once each:
     its input on that topic drops them before anything else sees them."""
-    topic = {"estimate": topics.ESTIMATE, "position": topics.POSITION,
-             "current": topics.CURRENT, "command": topics.COMMAND}[channel]
+    topic = {
+        "estimate": topics.ESTIMATE,
+        "position": topics.POSITION,
+        "current": topics.CURRENT,
+        "command": topics.COMMAND,
+    }[channel]
     inlet = graph.LoopNode.inlet
 
     def lossy_inlet(self: Any, msg_type: type, t: str, callback: Any) -> Any:
@@ -137,21 +170,28 @@ def _dropping(cls: type, channel: str, drop: set[int], monkeypatch: pytest.Monke
                 dropped.append(msg.sample_index)
                 return
             callback(msg)
+
         return inlet(self, msg_type, t, lossy)
 
     monkeypatch.setattr(cls, "inlet", lossy_inlet)
 
 
-@pytest.mark.parametrize(("cls", "channel", "indices"), [
-    (ControllerNode, "estimate", {0, 700}),  # estimate 0 at start-up: deadlock on main
-    (ControllerNode, "position", {0, 333}),
-    (ControllerNode, "current", {1}),
-    (PlantNode, "command", {0, 500}),
-])
+@pytest.mark.parametrize(
+    ("cls", "channel", "indices"),
+    [
+        (ControllerNode, "estimate", {0, 700}),  # estimate 0 at start-up: deadlock on main
+        (ControllerNode, "position", {0, 333}),
+        (ControllerNode, "current", {1}),
+        (PlantNode, "command", {0, 500}),
+    ],
+)
 def test_a_lost_message_is_recovered_and_the_run_equals_the_simulator(
-        make_graph: Callable[..., Graph], monkeypatch: pytest.MonkeyPatch,  # noqa: F811
-        cls: type,
-        channel: str, indices: set[int]) -> None:
+    make_graph: Callable[..., Graph],  # noqa: F811
+    monkeypatch: pytest.MonkeyPatch,
+    cls: type,
+    channel: str,
+    indices: set[int],
+) -> None:
     dropped: list[int] = []
     _dropping(cls, channel, set(indices), monkeypatch, dropped)
     values = settings("paper-sim", "square", "dfcf")
@@ -167,22 +207,29 @@ def test_a_lost_message_is_recovered_and_the_run_equals_the_simulator(
     assert g.nodes["plant"].stepper.resends >= len(indices)
 
 
-def test_the_plant_waits_for_an_awaited_recorder(ros_context: Any, executor: Any,  # noqa: F811
-                                                 tmp_path: Path) -> None:
+def test_the_plant_waits_for_an_awaited_recorder(
+    ros_context: Any,
+    executor: Any,  # noqa: F811
+    tmp_path: Path,
+) -> None:
     """wait_for names a recorder: step 0 waits until it has matched every loop topic, so
     the bag holds step 0 of every topic (today: no estimates before step 2)."""
     from msbs_bringup import bag
-    from msbs_bringup.recorder_node import Recorder
     from msbs_bringup.node_params import node_parameters
     from msbs_bringup.node_registry import node_classes
+    from msbs_bringup.recorder_node import Recorder
 
     values = settings("paper-sim", "square", "dfcf")
     # lockstep_timeout 60: a step stalled past the default 0.5 s on a loaded machine is
     # resent (a documented duplicate), and this test counts every step exactly once.
-    params = node_parameters(values, {"lockstep": True, "duration": 0.05,
-                                      "wait_for": "recorder", "lockstep_timeout": 60.0})
-    nodes = {name: cls(context=ros_context, parameter_overrides=graph.overrides(params[name]))
-             for name, cls in node_classes().items()}
+    params = node_parameters(
+        values,
+        {"lockstep": True, "duration": 0.05, "wait_for": "recorder", "lockstep_timeout": 60.0},
+    )
+    nodes = {
+        name: cls(context=ros_context, parameter_overrides=graph.overrides(params[name]))
+        for name, cls in node_classes().items()
+    }
     for n in nodes.values():
         executor.add_node(n)
     plant = nodes["plant"]
@@ -195,12 +242,19 @@ def test_the_plant_waits_for_an_awaited_recorder(ros_context: Any, executor: Any
         assert any("recorder" in m for m in plant._loop_missing())
         path = tmp_path / "bag"
         from rclpy.parameter import Parameter
-        rec = Recorder(context=ros_context, parameter_overrides=[
-            Parameter("output", value=str(path)), Parameter("discovery_period", value=0.1),
-            Parameter("use_sim_time", value=True)])
+
+        rec = Recorder(
+            context=ros_context,
+            parameter_overrides=[
+                Parameter("output", value=str(path)),
+                Parameter("discovery_period", value=0.1),
+                Parameter("use_sim_time", value=True),
+            ],
+        )
         # Its own SingleThreadedExecutor, as its main() runs it: it polls its readers
         # (the EventsExecutor would dispatch them).
         from rclpy.executors import SingleThreadedExecutor
+
         rex = SingleThreadedExecutor(context=ros_context)
         rex.add_node(rec)
 
@@ -214,7 +268,8 @@ def test_the_plant_waits_for_an_awaited_recorder(ros_context: Any, executor: Any
         assert plant.complete
         deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline and any(
-                rec.counts.get(t, 0) < 100 for t in topics.LOOP_TOPICS):
+            rec.counts.get(t, 0) < 100 for t in topics.LOOP_TOPICS
+        ):
             spin()
         rec.stop()
         rex.remove_node(rec)
@@ -232,6 +287,7 @@ def test_the_plant_waits_for_an_awaited_recorder(ros_context: Any, executor: Any
 
 
 # ------------------------------------------------------------------ across processes
+
 
 def _children(pid: int) -> dict[int, str]:
     out = {}
@@ -257,9 +313,14 @@ def _wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
 
 
 def _start_run(cwd: Path, *args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "msbs_bringup.cli", "run", "--json",
-                             "--quiet", *args], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "msbs_bringup.cli", "run", "--json", "--quiet", *args],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
 
 
 def _finish(proc: subprocess.Popen[str], timeout: float = 600.0) -> tuple[int, dict, str]:
@@ -268,8 +329,7 @@ def _finish(proc: subprocess.Popen[str], timeout: float = 600.0) -> tuple[int, d
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         out, err = proc.communicate()
-        raise AssertionError(f"msbs run did not finish within {timeout} s: {err[-2000:]}"
-                             ) from None
+        raise AssertionError(f"msbs run did not finish within {timeout} s: {err[-2000:]}") from None
     return proc.returncode, json.loads(out) if out.strip() else {}, err
 
 
@@ -280,18 +340,29 @@ def _started(cwd: Path) -> bool:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("node", ["disturbance_estimator", "controller"])
-def test_a_killed_node_restarts_rejoins_and_the_run_completes(tmp_path: Path,
-                                                              node: str) -> None:
-    proc = _start_run(tmp_path, "--lockstep", "--respawn", "--scenario", "square",
-                      "--controller", "dfcf", "--duration", "4")
+def test_a_killed_node_restarts_rejoins_and_the_run_completes(tmp_path: Path, node: str) -> None:
+    proc = _start_run(
+        tmp_path,
+        "--lockstep",
+        "--respawn",
+        "--scenario",
+        "square",
+        "--controller",
+        "dfcf",
+        "--duration",
+        "4",
+    )
     try:
         _wait_for(lambda: _started(tmp_path), 120.0, "the plant's step 0")
         # Mid-run, not at steps 0-1 (a node killed there starts again at step 0): the run
         # takes 4 s of sim time, 3-15 s of wall time here.
         started = time.monotonic()
         _wait_for(lambda: time.monotonic() - started > 1.0, 5.0, "1 s into the run")
-        victim = [pid for pid, cmd in _children(proc.pid).items()
-                  if f"/{node if node != 'controller' else 'dfcf_controller'} " in cmd]
+        victim = [
+            pid
+            for pid, cmd in _children(proc.pid).items()
+            if f"/{node if node != 'controller' else 'dfcf_controller'} " in cmd
+        ]
         assert len(victim) == 1, _children(proc.pid)
         os.kill(victim[0], signal.SIGKILL)
     finally:
@@ -316,8 +387,17 @@ def test_a_stalled_recorder_loses_data_loudly(tmp_path: Path) -> None:
     exits 1. (Stopped for as many steps, not seconds: a loaded machine steps slower.)"""
     path = tmp_path / "bag"
     assert 15.0 * 2000 > graph.PUBLISH_DEPTH + 5000
-    proc = _start_run(tmp_path, "--scenario", "square", "--controller", "pid",
-                      "--duration", "15", "--bag", str(path))
+    proc = _start_run(
+        tmp_path,
+        "--scenario",
+        "square",
+        "--controller",
+        "pid",
+        "--duration",
+        "15",
+        "--bag",
+        str(path),
+    )
     try:
         _wait_for(lambda: _started(tmp_path), 120.0, "the plant's step 0")
         rec = [pid for pid, cmd in _children(proc.pid).items() if "/recorder " in cmd]
@@ -347,12 +427,14 @@ def test_the_bridge_gate_has_no_ccd_and_answers_for_the_positions() -> None:
     assert (topics.POSITION, "plant", "controller") in links
     reports: dict[str, dict[str, int]] = {}
     for topic, writer, reader in links:
-        reports.setdefault(writer, {})["out:" + topic] = \
+        reports.setdefault(writer, {})["out:" + topic] = (
             reports.get(writer, {}).get("out:" + topic, 0) + 1
+        )
         reports.setdefault(reader, {})["in:" + topic] = 1
     assert topics.missing_links(reports, (), links) == []
-    assert topics.missing_links(reports, ["recorder"], links) == \
-        ["recorder (no readiness report yet)"]
+    assert topics.missing_links(reports, ["recorder"], links) == [
+        "recorder (no readiness report yet)"
+    ]
 
 
 def test_a_recorder_of_every_topic_waits_for_the_balance_and_clock() -> None:
@@ -363,14 +445,23 @@ def test_a_recorder_of_every_topic_waits_for_the_balance_and_clock() -> None:
     rec = {"in:*": 1, **{"in:" + t: 1 for t in topics.LOOP_TOPICS}, "in:" + topics.CLOCK: 0}
     reports = _ready(recorder=rec, balance={"out:" + wrench: 0, "in:" + topics.ESTIMATE: 1})
     for topic, _w, _r in topics.LOOP_LINKS:
-        reports["plant" if topic in (topics.STATE, topics.CURRENT) else
-                {topics.POSITION: "ccd_sensor", topics.ESTIMATE: "disturbance_estimator",
-                 topics.COMMAND: "controller"}[topic]]["out:" + topic] += 1
+        reports[
+            "plant"
+            if topic in (topics.STATE, topics.CURRENT)
+            else {
+                topics.POSITION: "ccd_sensor",
+                topics.ESTIMATE: "disturbance_estimator",
+                topics.COMMAND: "controller",
+            }[topic]
+        ]["out:" + topic] += 1
     reports["disturbance_estimator"]["out:" + topics.ESTIMATE] += 1  # the balance too
     reports["plant"]["out:" + topics.CLOCK] = 1
     missing = topics.missing_links(reports, ["recorder", "balance"])
-    assert missing == [f"{topics.CLOCK} -> recorder", f"{wrench} -> recorder",
-                       f"{wrench}: balance matched 0 of 1 readers"]
+    assert missing == [
+        f"{topics.CLOCK} -> recorder",
+        f"{wrench} -> recorder",
+        f"{wrench}: balance matched 0 of 1 readers",
+    ]
     reports["recorder"]["in:" + wrench] = 1
     reports["recorder"]["in:" + topics.CLOCK] = 1
     reports["balance"]["out:" + wrench] = 1

@@ -14,15 +14,17 @@ import msbs_graph as graph
 
 # ---------------------------------------------------------------- Polled.received_ns
 
-def test_polled_take_records_when_dds_received_the_message(
-        make_node: Callable[..., Any]) -> None:
+
+def test_polled_take_records_when_dds_received_the_message(make_node: Callable[..., Any]) -> None:
     from msbs_interfaces.msg import PositionMeasurement
 
     topic = "/msbs_test/polled_received"
-    pub = make_node("polled_pub").create_publisher(PositionMeasurement, topic,
-                                                   graph.publisher_qos())
-    polled = graph.Polled(make_node("polled_sub"), PositionMeasurement, topic,
-                          graph.input_qos(lockstep=False))
+    pub = make_node("polled_pub").create_publisher(
+        PositionMeasurement, topic, graph.publisher_qos()
+    )
+    polled = graph.Polled(
+        make_node("polled_sub"), PositionMeasurement, topic, graph.input_qos(lockstep=False)
+    )
     assert polled.received_ns == 0 and polled.take() is None and polled.received_ns == 0
     deadline = time.monotonic() + 10.0
     while pub.get_subscription_count() < 1 or polled.get_publisher_count() < 1:

@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from msbs_estimator.estimators import (EstimatorSettings, LesoEstimator, TdEstimator,
-                                       make_estimator)
+
+from msbs_estimator.estimators import EstimatorSettings, LesoEstimator, TdEstimator, make_estimator
 from msbs_estimator.td import TrackingDifferentiator, fhan
 
 GRID = [(e, x2) for e in np.linspace(-0.02, 0.02, 41) for x2 in np.linspace(-3, 3, 31)]
@@ -57,8 +57,12 @@ def test_make_estimator_and_bad_inputs_leave_the_state_untouched() -> None:
     for _ in range(10):
         est.update(0.12, 1.0)
     before = (est.z1, est.z2, est.z3, est.disturbance)
-    for bad in [(math.nan, 1.0, True, True), (0.12, math.inf, True, True),
-                (0.12, 1.0, False, True), (0.12, 1.0, True, False)]:
+    for bad in [
+        (math.nan, 1.0, True, True),
+        (0.12, math.inf, True, True),
+        (0.12, 1.0, False, True),
+        (0.12, 1.0, True, False),
+    ]:
         est.update(*bad)
         assert not est.valid
         assert (est.z1, est.z2, est.z3, est.disturbance) == before

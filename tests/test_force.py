@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from msbs_core.force import ForceLaw, PlantModel
 from msbs_core.params import PLANT_PARAMS
 

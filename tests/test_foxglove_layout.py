@@ -7,11 +7,13 @@ from msbs_bringup import bag
 from msbs_core import topics
 
 LAYOUT = Path(__file__).resolve().parent.parent / "bags" / "foxglove-layout.json"
-TYPES = {topics.STATE: "msbs_interfaces/msg/PlantState",
-         topics.POSITION: "msbs_interfaces/msg/PositionMeasurement",
-         topics.CURRENT: "msbs_interfaces/msg/CoilCurrent",
-         topics.ESTIMATE: "msbs_interfaces/msg/DisturbanceEstimate",
-         topics.COMMAND: "msbs_interfaces/msg/CoilCommand"}
+TYPES = {
+    topics.STATE: "msbs_interfaces/msg/PlantState",
+    topics.POSITION: "msbs_interfaces/msg/PositionMeasurement",
+    topics.CURRENT: "msbs_interfaces/msg/CoilCurrent",
+    topics.ESTIMATE: "msbs_interfaces/msg/DisturbanceEstimate",
+    topics.COMMAND: "msbs_interfaces/msg/CoilCommand",
+}
 
 
 def _leaves(node: object) -> list[str]:
@@ -37,7 +39,12 @@ def test_layout_plots_recorded_fields_in_placed_panels() -> None:
             plotted.add(path["value"])
     # What the issue asks to see: position, target, estimate vs true disturbance, coil
     # current and voltage.
-    for need in (f"{topics.STATE}.position", f"{topics.COMMAND}.target",
-                 f"{topics.ESTIMATE}.disturbance_estimate", f"{topics.STATE}.disturbance",
-                 f"{topics.STATE}.current", f"{topics.COMMAND}.voltage"):
+    for need in (
+        f"{topics.STATE}.position",
+        f"{topics.COMMAND}.target",
+        f"{topics.ESTIMATE}.disturbance_estimate",
+        f"{topics.STATE}.disturbance",
+        f"{topics.STATE}.current",
+        f"{topics.COMMAND}.voltage",
+    ):
         assert need in plotted, need

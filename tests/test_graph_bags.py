@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from msbs_bringup import bag
 from msbs_bringup.simulator import settings, simulate
 
@@ -26,8 +27,12 @@ TYPES = {
 
 
 def msbs(*args: str, timeout: float = 400.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "msbs_bringup.cli", *args],
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "msbs_bringup.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 # A loaded machine can stall a step past the plant's 0.5 s lockstep timeout, and the plant
@@ -36,8 +41,20 @@ LOCKSTEP = ("--lockstep", "--set", "lockstep_timeout=60")
 
 
 def record(path: Path, *extra: str, duration: float = 2.0) -> dict[str, Any]:
-    proc = msbs("run", "--json", "--quiet", "--scenario", "square", "--controller", "dfcf",
-                "--duration", str(duration), "--bag", str(path), *extra)
+    proc = msbs(
+        "run",
+        "--json",
+        "--quiet",
+        "--scenario",
+        "square",
+        "--controller",
+        "dfcf",
+        "--duration",
+        str(duration),
+        "--bag",
+        str(path),
+        *extra,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "node logs in" in proc.stderr and "msbs-run" in proc.stderr  # --quiet says where
     return json.loads(proc.stdout)
@@ -45,7 +62,8 @@ def record(path: Path, *extra: str, duration: float = 2.0) -> dict[str, Any]:
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_lockstep_bag_holds_every_step_with_the_right_types_and_values(
-        tmp_path: Path, storage: str) -> None:
+    tmp_path: Path, storage: str
+) -> None:
     path = tmp_path / "run"
     record(path, *LOCKSTEP, "--storage", storage)
     info = bag.bag_info(path)
@@ -79,9 +97,16 @@ def test_report_writes_plots_and_metrics_equal_to_msbs_sim(tmp_path: Path) -> No
     assert (out / "square-dfcf.png").stat().st_size > 10_000  # one figure per bag
     got = json.loads((out / "metrics.json").read_text())["square-dfcf"]
     want = simulate(settings("paper-sim", "square", "dfcf"), 3.0).metrics()
-    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N",
-                "voltage_rms_V", "voltage_peak_V", "saturated_fraction",
-                "voltage_rms_above_50Hz_V"):
+    for key in (
+        "swing_mm",
+        "max_dev_mm",
+        "rms_dev_mm",
+        "estimate_error_rms_N",
+        "voltage_rms_V",
+        "voltage_peak_V",
+        "saturated_fraction",
+        "voltage_rms_above_50Hz_V",
+    ):
         assert got[key] == pytest.approx(want[key], rel=1e-9), key
     assert got["held_in_gap"] is True and got["complete"] is True
     # The bag says what produced it (custom_data), and the report shows it.
@@ -108,8 +133,9 @@ def test_sixty_seconds_real_time_lose_nothing(tmp_path: Path) -> None:
             if key.startswith("sent:/msbs/"):
                 sent[key[5:]] = int(value)
     assert set(sent) == set(TYPES) | {"/msbs/balance/wrench"}  # the balance, by default
-    print("60 s real time, sent vs recorded:", {t: (n, info.topics[t].count)
-                                               for t, n in sent.items()})
+    print(
+        "60 s real time, sent vs recorded:", {t: (n, info.topics[t].count) for t, n in sent.items()}
+    )
     for topic, n in sent.items():
         # The balance withholds every reading once the rod is out of the gap (a real-time
         # loop can lose it on a loaded machine); what it sent is still all in the bag.

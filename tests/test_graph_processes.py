@@ -14,15 +14,18 @@ from typing import Any
 import pytest
 from conftest import wait_for_line
 
-
-from msbs_bringup.simulator import settings, simulate  # noqa: E402
+from msbs_bringup.simulator import settings, simulate
 
 pytestmark = pytest.mark.slow
 
 
 def msbs_run(*args: str, timeout: float = 240.0) -> tuple[int, dict[str, Any], str]:
-    proc = subprocess.run([sys.executable, "-m", "msbs_bringup.cli", "run", "--json", *args],
-                          capture_output=True, text=True, timeout=timeout)
+    proc = subprocess.run(
+        [sys.executable, "-m", "msbs_bringup.cli", "run", "--json", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     summary = json.loads(proc.stdout) if proc.stdout.strip() else {}
     return proc.returncode, summary, proc.stderr
 
@@ -34,15 +37,25 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
     # SCHED_FIFO where the machine allows it (root or CAP_SYS_NICE; refused: a warning and
     # normal scheduling), as a rig runs: with other work keeping both cores busy, normal
     # scheduling does not hold 2 kHz across four processes (BENCHMARKS.md).
-    code, s, err = msbs_run("--scenario", "square", "--controller", "pid",
-                            "--duration", str(duration), "--set", "thread_priority=50")
+    code, s, err = msbs_run(
+        "--scenario",
+        "square",
+        "--controller",
+        "pid",
+        "--duration",
+        str(duration),
+        "--set",
+        "thread_priority=50",
+    )
     assert code == 0, err[-3000:]
     steps = round(duration / 0.0005)
     nodes = s["nodes"]
-    print(f"real time, separate processes: plant {nodes['plant']['mean_rate_hz']} Hz, "
-          f"CCD stream at the controller {s['position_rate_hz']} Hz, "
-          f"deadline misses {nodes['plant']['deadline_misses']}, late commands "
-          f"{nodes['plant']['late_commands']}, swing {s['swing_mm']:.2f} mm")
+    print(
+        f"real time, separate processes: plant {nodes['plant']['mean_rate_hz']} Hz, "
+        f"CCD stream at the controller {s['position_rate_hz']} Hz, "
+        f"deadline misses {nodes['plant']['deadline_misses']}, late commands "
+        f"{nodes['plant']['late_commands']}, swing {s['swing_mm']:.2f} mm"
+    )
     assert int(nodes["plant"]["sent:/msbs/plant/state"]) == steps  # it ran to the end
     # The runner's reliable monitor normally sees every state; a loaded machine may cost
     # it a burst (the recorder's loss is tested with the recorder).
@@ -67,8 +80,9 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
 
 
 def test_lockstep_processes_equal_the_simulator() -> None:
-    code, s, err = msbs_run("--lockstep", "--scenario", "square", "--controller", "dfcf",
-                            "--duration", "2.0")
+    code, s, err = msbs_run(
+        "--lockstep", "--scenario", "square", "--controller", "dfcf", "--duration", "2.0"
+    )
     assert code == 0, err[-3000:]
     sim = simulate(settings("paper-sim", "square", "dfcf"), 2.0).metrics()
     print(f"lockstep, separate processes: {s['steps_per_s']:.0f} steps/s")
@@ -88,15 +102,22 @@ def test_bad_settings_fail_before_anything_starts() -> None:
 
 
 def test_each_executable_runs_alone_and_stops_cleanly_on_sigint_and_sigterm(
-        workspace: Path) -> None:
-    for pkg, exe, sig in (("msbs_plant", "plant_sim", signal.SIGINT),
-                          ("msbs_plant", "ccd_sensor", signal.SIGTERM),
-                          ("msbs_estimator", "disturbance_estimator", signal.SIGINT),
-                          ("msbs_controller", "dfcf_controller", signal.SIGTERM)):
+    workspace: Path,
+) -> None:
+    for pkg, exe, sig in (
+        ("msbs_plant", "plant_sim", signal.SIGINT),
+        ("msbs_plant", "ccd_sensor", signal.SIGTERM),
+        ("msbs_estimator", "disturbance_estimator", signal.SIGINT),
+        ("msbs_controller", "dfcf_controller", signal.SIGTERM),
+    ):
         path = workspace / "install" / "lib" / pkg / exe
-        proc = subprocess.Popen([str(path), "--ros-args", "-p", "preset:=rig"],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        proc = subprocess.Popen(
+            [str(path), "--ros-args", "-p", "preset:=rig"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         first = wait_for_line(proc, "started (")  # up, signal handlers set
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=15)
@@ -108,7 +129,11 @@ def test_each_executable_runs_alone_and_stops_cleanly_on_sigint_and_sigterm(
 
 def test_a_refused_start_up_parameter_exits_with_a_message(workspace: Path) -> None:
     path = workspace / "install" / "lib" / "msbs_controller" / "dfcf_controller"
-    proc = subprocess.run([str(path), "--ros-args", "-p", "compensation:=sideways"],
-                          capture_output=True, text=True, timeout=30)
+    proc = subprocess.run(
+        [str(path), "--ros-args", "-p", "compensation:=sideways"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert proc.returncode == 2
     assert "compensation" in proc.stderr and "Traceback" not in proc.stderr

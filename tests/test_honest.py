@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from msbs_bringup import bag, bag_meta, metrics
 from msbs_bringup.cli import main
 from msbs_bringup.report import format_meta, load_run
@@ -71,12 +72,16 @@ def test_leso_keeps_its_rejection_at_a_fraction_of_the_old_effort() -> None:
     # The bound: within 1.5x the voltage rms of the oracle (the true disturbance,
     # the same current loop): measured 1.36x on the square load, 0.73x on the random.
     for scenario in ("square", "random"):
-        ours = leso if scenario == "square" else simulate(
-            settings("paper-sim", scenario, "leso"), 10.0).metrics()
+        ours = (
+            leso
+            if scenario == "square"
+            else simulate(settings("paper-sim", scenario, "leso"), 10.0).metrics()
+        )
         oracle = simulate(settings("paper-sim", scenario, "oracle"), 10.0).metrics()
         assert ours["voltage_rms_V"] <= 1.5 * oracle["voltage_rms_V"], scenario
-    unfiltered = simulate(settings("paper-sim", "square", "leso",
-                                   {"leso_filter_cutoff": 0.0}), 10.0).metrics()
+    unfiltered = simulate(
+        settings("paper-sim", "square", "leso", {"leso_filter_cutoff": 0.0}), 10.0
+    ).metrics()
     assert unfiltered["voltage_rms_V"] > 3 * leso["voltage_rms_V"]  # what the filter buys
 
 
@@ -88,19 +93,55 @@ def _fake_bag(path: Path, steps: int, stretch: float, store: bag.Typestore) -> N
     msgs = []
     for k in range(steps):
         ns = int(k * DT * stretch * 1e9)
-        hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](
-            sec=ns // 10**9, nanosec=ns % 10**9), frame_id="")
+        hdr = T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id=""
+        )
         x = 0.12 + (1e-3 if k * DT >= 1.5 else 0.0)
-        msgs.append(("/msbs/plant/state", ns, T["msbs_interfaces/msg/PlantState"](
-            header=hdr, step=k, position=x, velocity=0.0, current=0.0,
-            voltage=110.0 if k % 4 == 0 else 1.0, em_force=0.0, disturbance=0.0,
-            in_gap=True, current_limited=False)))
-        msgs.append(("/msbs/coil/current", ns, T["msbs_interfaces/msg/CoilCurrent"](
-            header=hdr, sample_index=k, current=0.0, valid=True)))
-        msgs.append(("/msbs/controller/command", ns, T["msbs_interfaces/msg/CoilCommand"](
-            header=hdr, sample_index=k, voltage=0.0, current_reference=0.0,
-            compensation=0.0, saturated=False, safe_output=False, status=0, target=0.12,
-            compensation_mode=0)))
+        msgs.append(
+            (
+                "/msbs/plant/state",
+                ns,
+                T["msbs_interfaces/msg/PlantState"](
+                    header=hdr,
+                    step=k,
+                    position=x,
+                    velocity=0.0,
+                    current=0.0,
+                    voltage=110.0 if k % 4 == 0 else 1.0,
+                    em_force=0.0,
+                    disturbance=0.0,
+                    in_gap=True,
+                    current_limited=False,
+                ),
+            )
+        )
+        msgs.append(
+            (
+                "/msbs/coil/current",
+                ns,
+                T["msbs_interfaces/msg/CoilCurrent"](
+                    header=hdr, sample_index=k, current=0.0, valid=True
+                ),
+            )
+        )
+        msgs.append(
+            (
+                "/msbs/controller/command",
+                ns,
+                T["msbs_interfaces/msg/CoilCommand"](
+                    header=hdr,
+                    sample_index=k,
+                    voltage=0.0,
+                    current_reference=0.0,
+                    compensation=0.0,
+                    saturated=False,
+                    safe_output=False,
+                    status=0,
+                    target=0.12,
+                    compensation_mode=0,
+                ),
+            )
+        )
     bag.write_messages(path, msgs)
 
 
@@ -120,8 +161,9 @@ def test_report_uses_the_step_index_and_the_nominal_period(tmp_path: Path) -> No
 def test_report_reads_the_stored_parameters_and_planned_length(tmp_path: Path) -> None:
     path = tmp_path / "rt"
     _fake_bag(path, 2000, 1.0, bag.typestore())
-    params = {"plant": {"preset": "paper-sim", "duration": 3.0, "control_period": DT,
-                        "u_max": 110.0}}
+    params = {
+        "plant": {"preset": "paper-sim", "duration": 3.0, "control_period": DT, "u_max": 110.0}
+    }
     bag_meta.stamp(path, params, "msbs run: test")
     meta = bag_meta.read(path)
     assert meta["parameters"] == params and meta["command"] == "msbs run: test"
@@ -143,8 +185,9 @@ def test_stamp_refuses_a_bag_without_metadata(tmp_path: Path) -> None:
         bag_meta.stamp(tmp_path / "b", {}, "x")
 
 
-def test_report_draws_one_figure_per_bag_and_a_comparison(tmp_path: Path,
-                                                          capsys: pytest.CaptureFixture) -> None:
+def test_report_draws_one_figure_per_bag_and_a_comparison(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     store = bag.typestore()
     for name in ("a", "b"):
         _fake_bag(tmp_path / name, 2400, 1.0, store)
@@ -182,8 +225,10 @@ def test_second_sweep_is_refused(capsys: pytest.CaptureFixture) -> None:
 
 def test_sim_csv_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     c, p = tmp_path / "s.csv", tmp_path / "s.png"
-    assert main(["sim", "--duration", "1.5", "--sweep", "k_m=0,90", "--csv", str(c),
-                 "--plot", str(p)]) == 0
+    assert (
+        main(["sim", "--duration", "1.5", "--sweep", "k_m=0,90", "--csv", str(c), "--plot", str(p)])
+        == 0
+    )
     rows = list(csv.reader(c.open()))
     assert rows[0] == ["k_m", "t", "x", "y", "current", "voltage", "f_d", "f_hat"]
     assert len(rows) == 1 + 2 * 3000 and {r[0] for r in rows[1:]} == {"0", "90"}
@@ -212,8 +257,20 @@ def test_helps_show_defaults_scenarios_and_no_bench(capsys: pytest.CaptureFixtur
 
 
 def test_demo_refuses_an_unknown_case(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    assert main(["demo", "--only", "square_pid", "--bags", str(tmp_path / "b"),
-                 "--out", str(tmp_path / "r")]) == 2
+    assert (
+        main(
+            [
+                "demo",
+                "--only",
+                "square_pid",
+                "--bags",
+                str(tmp_path / "b"),
+                "--out",
+                str(tmp_path / "r"),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "square_pid" in err and "square-pid" in err
     assert not (tmp_path / "r").exists() and not (tmp_path / "b").exists()
@@ -271,11 +328,14 @@ def test_a_run_stopped_early_is_not_complete(ros_context: object) -> None:
 # ------------------------------------------------------------------ plots
 def test_case_figure_truth_on_top_zoom_effort_and_no_estimate_for_the_pid() -> None:
     import matplotlib.pyplot as plt
+
     from msbs_bringup import plots
     from msbs_bringup.report import from_sim
 
-    runs = [from_sim(simulate(settings("paper-sim", "square", c), 3.0), f"square-{c}")
-            for c in ("pid", "leso")]  # swings 16 mm and 0.7 mm: 20x apart
+    runs = [
+        from_sim(simulate(settings("paper-sim", "square", c), 3.0), f"square-{c}")
+        for c in ("pid", "leso")
+    ]  # swings 16 mm and 0.7 mm: 20x apart
     fig, ax = plots.figure(runs, "Fig. 7: square load")
     try:
         assert set(ax) == {"dev", "zoom", "dist", "volt"}
@@ -284,8 +344,9 @@ def test_case_figure_truth_on_top_zoom_effort_and_no_estimate_for_the_pid() -> N
         assert not any(lb.startswith("square-pid") for lb in labels)  # the PID uses none
         assert any(lb.startswith("square-leso estimate") for lb in labels)
         truth = next(ln for ln in ax["dist"].get_lines() if "truth" in ln.get_label())
-        assert truth.get_zorder() > max(ln.get_zorder() for ln in ax["dist"].get_lines()
-                                        if ln is not truth)
+        assert truth.get_zorder() > max(
+            ln.get_zorder() for ln in ax["dist"].get_lines() if ln is not truth
+        )
         est = next(ln for ln in ax["dist"].get_lines() if "leso estimate" in ln.get_label())
         assert len(est.get_xdata()) < len(runs[1].t) / 5  # thinned for display
         lo, hi = ax["zoom"].get_ylim()
@@ -303,5 +364,6 @@ def test_applied_voltage_is_the_next_states() -> None:
     np.testing.assert_array_equal(got, [1.0, 2.0, np.nan, 5.0, 6.0])
     res = simulate(settings("paper-sim", "square", "leso"), 1.5)
     states = [0.0, *res.voltage[:-1]]  # what the plant publishes with state k
-    np.testing.assert_array_equal(metrics.applied_voltage(range(len(states)), states,
-                                                          res.voltage[-1]), res.voltage)
+    np.testing.assert_array_equal(
+        metrics.applied_voltage(range(len(states)), states, res.voltage[-1]), res.voltage
+    )

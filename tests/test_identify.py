@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import pytest
-from msbs_core.force import ForceLaw, PlantModel
-from msbs_core.params import ParamError
 
 from msbs_bringup.identify import fit_rod, propose_gains
 from msbs_bringup.identify_cmd import identify, sim_data
 from msbs_bringup.simulator import settings
+from msbs_core.force import ForceLaw, PlantModel
+from msbs_core.params import ParamError
 
 
 @pytest.mark.parametrize("preset", ["paper-sim", "rig"])
@@ -17,8 +17,12 @@ def test_identified_within_2_percent_and_gains_by_the_rules(preset: str) -> None
     assert values["ccd_noise"] > 0 and values["current_noise"] > 0
     ident = identify(sim_data(values, 10.0), values)
     x = ident["x_mean"].value
-    truth = {"R": values["resistance"], "L": values["inductance"], "mass": values["mass"],
-             "g": ForceLaw(PlantModel.from_values(values)).gain(x)}
+    truth = {
+        "R": values["resistance"],
+        "L": values["inductance"],
+        "mass": values["mass"],
+        "g": ForceLaw(PlantModel.from_values(values)).gain(x),
+    }
     for k, v in truth.items():
         assert ident[k].value == pytest.approx(v, rel=0.02), k
         assert ident[k].ci95 > 0.0
@@ -50,10 +54,11 @@ def test_no_known_load_variation_is_refused() -> None:
         fit_rod(np.full(n, 0.12), np.zeros(n), np.zeros(n), 5e-4, values)
 
 
-def test_identify_reads_a_recorded_run_on_the_rig_preset(tmp_path) -> None:  # noqa: ANN001
+def test_identify_reads_a_recorded_run_on_the_rig_preset(tmp_path) -> None:
+    from simbag import write_sim_bag
+
     from msbs_bringup.identify_cmd import bag_data
     from msbs_bringup.simulator import simulate
-    from simbag import write_sim_bag
 
     values = settings("rig", "square", "pid", {"excitation": "prbs"})
     res = simulate(values, 10.0)

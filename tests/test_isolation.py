@@ -46,10 +46,17 @@ def test_the_lock_dies_with_the_process_that_held_it(tmp_path: Path) -> None:
     env = {**os.environ, domain.LOCK_DIR_VAR: str(tmp_path)}
     env.pop(domain.DOMAIN_VAR, None)
     (one,) = free_ids(1)
-    code = ("import time; from msbs_bringup import domain; "
-            f"d = domain.claim(pool=({one},)); print(d.domain_id, flush=True); time.sleep(60)")
-    holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, env=env,
-                              text=True, start_new_session=True)
+    code = (
+        "import time; from msbs_bringup import domain; "
+        f"d = domain.claim(pool=({one},)); print(d.domain_id, flush=True); time.sleep(60)"
+    )
+    holder = subprocess.Popen(
+        [sys.executable, "-c", code],
+        stdout=subprocess.PIPE,
+        env=env,
+        text=True,
+        start_new_session=True,
+    )
     try:
         assert holder.stdout is not None and holder.stdout.readline().strip() == str(one)
         with pytest.raises(domain.DomainError):
@@ -75,12 +82,18 @@ def test_a_domain_whose_ports_are_bound_is_skipped(tmp_path: Path) -> None:
 
 def test_the_users_domain_and_range_are_respected_and_bad_ones_refused() -> None:
     d = domain.claim({domain.DOMAIN_VAR: "7", domain.RANGE_VAR: "subnet"})
-    assert (d.domain_id, d.source, d.discovery_range, d.lock) == (7, "ROS_DOMAIN_ID",
-                                                                  "SUBNET", None)
+    assert (d.domain_id, d.source, d.discovery_range, d.lock) == (
+        7,
+        "ROS_DOMAIN_ID",
+        "SUBNET",
+        None,
+    )
     assert "7 (from ROS_DOMAIN_ID), discovery SUBNET" == d.describe()
-    for env, text in (({domain.DOMAIN_VAR: "seven"}, "not an integer"),
-                      ({domain.DOMAIN_VAR: "300"}, "out of range"),
-                      ({domain.RANGE_VAR: "LAN"}, "is unknown")):
+    for env, text in (
+        ({domain.DOMAIN_VAR: "seven"}, "not an integer"),
+        ({domain.DOMAIN_VAR: "300"}, "out of range"),
+        ({domain.RANGE_VAR: "LAN"}, "is unknown"),
+    ):
         with pytest.raises(domain.DomainError, match=text):
             domain.claim(env)
 
@@ -97,10 +110,31 @@ def test_two_lockstep_runs_started_together_both_equal_the_simulator() -> None:
     # On main both used domain 0 and took each other's messages: one stalled at step 1,
     # the other stopped at step 48 of 1000 and still exited 0.
     duration = 1.1  # the metrics start at 1 s
-    argv = [sys.executable, "-m", "msbs_bringup.cli", "run", "--json", "--lockstep",
-            "--scenario", "square", "--controller", "dfcf", "--duration", str(duration)]
-    procs = [subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                              env=_run_env(), start_new_session=True) for _ in range(2)]
+    argv = [
+        sys.executable,
+        "-m",
+        "msbs_bringup.cli",
+        "run",
+        "--json",
+        "--lockstep",
+        "--scenario",
+        "square",
+        "--controller",
+        "dfcf",
+        "--duration",
+        str(duration),
+    ]
+    procs = [
+        subprocess.Popen(
+            argv,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=_run_env(),
+            start_new_session=True,
+        )
+        for _ in range(2)
+    ]
     out = []
     try:
         for p in procs:
@@ -128,9 +162,23 @@ def test_two_lockstep_runs_started_together_both_equal_the_simulator() -> None:
 @pytest.mark.slow
 def test_a_run_uses_and_prints_the_users_domain(ros_domain_id: int) -> None:
     env = {**_run_env(), domain.DOMAIN_VAR: str(ros_domain_id)}
-    proc = subprocess.run([sys.executable, "-m", "msbs_bringup.cli", "run", "--lockstep",
-                           "--compose", "all", "--duration", "0.05"],
-                          capture_output=True, text=True, env=env, timeout=300)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "msbs_bringup.cli",
+            "run",
+            "--lockstep",
+            "--compose",
+            "all",
+            "--duration",
+            "0.05",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert f"DDS domain {ros_domain_id} (from ROS_DOMAIN_ID), discovery LOCALHOST" in proc.stderr
     line = next(ln for ln in proc.stdout.splitlines() if "ros_domain_id" in ln)

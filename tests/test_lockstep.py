@@ -18,11 +18,12 @@ import random
 from typing import Any
 
 import pytest
+
 from msbs_bringup.simulator import settings, simulate
 from msbs_controller.dfcf import ControllerSettings, DfcfController
+from msbs_core.lockstep import COMPUTE, REPUBLISH, RESET, Sequencer, Stepper
 from msbs_estimator.estimators import EstimatorSettings, make_estimator
 from msbs_plant.disturbance import DisturbanceSettings, make_profile
-from msbs_core.lockstep import COMPUTE, REPUBLISH, RESET, Sequencer, Stepper
 from msbs_plant.plant import Plant, PlantSettings
 from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 
@@ -34,8 +35,11 @@ READERS = {
     "estimate": (("controller", "estimate"),),
     "command": (("plant", "command"),),
 }
-LAGS = {"ccd": {"state": 0}, "estimator": {"position": 0, "current": 0},
-        "controller": {"position": 0, "current": 0, "estimate": 1}}
+LAGS = {
+    "ccd": {"state": 0},
+    "estimator": {"position": 0, "current": 0},
+    "controller": {"position": 0, "current": 0, "estimate": 1},
+}
 LEADS = {"ccd": 1, "estimator": 2, "controller": 1}  # as the nodes set them
 OUT = {"ccd": "position", "estimator": "estimate", "controller": "command"}
 
@@ -149,9 +153,15 @@ def reference(values: dict[str, object], steps: int) -> tuple[list[float], list[
     return res.x[:steps], res.voltage[:steps]
 
 
-def run_random(values: dict[str, object], steps: int, rng: random.Random, drop: float = 0.0,
-               dup: float = 0.0, restart: dict[int, str] | None = None,
-               limit: int = 200_000) -> World:
+def run_random(
+    values: dict[str, object],
+    steps: int,
+    rng: random.Random,
+    drop: float = 0.0,
+    dup: float = 0.0,
+    restart: dict[int, str] | None = None,
+    limit: int = 200_000,
+) -> World:
     """Deliver the links' messages in random order, dropping and duplicating messages at
     the given rates; restart nodes at given plant steps."""
     w = World(values, steps)
@@ -218,7 +228,7 @@ def test_a_source_that_skips_steps_is_followed_and_the_gap_needs_no_estimate() -
 
 def test_sequencer_republishes_a_computed_step_and_counts_duplicates() -> None:
     seq = Sequencer({"state": 0}, lead=3)
-    (kind, step, _inputs), = seq.offer("state", 0, 1.0)
+    ((_kind, step, _inputs),) = seq.offer("state", 0, 1.0)
     seq.store(step, "y0")
     assert seq.offer("state", 0, 1.0) == [(REPUBLISH, 0, None)]
     assert seq.output(0) == "y0"
@@ -245,8 +255,12 @@ def test_sequencer_refuses_negative_lags() -> None:
 
 
 def _fingerprint(w: World) -> tuple:
-    return (tuple(w.x), tuple(w.u), w.stepper.k,
-            tuple((n.seq.next, tuple(sorted(n.seq.outputs.items()))) for n in w.nodes.values()))
+    return (
+        tuple(w.x),
+        tuple(w.u),
+        w.stepper.k,
+        tuple((n.seq.next, tuple(sorted(n.seq.outputs.items()))) for n in w.nodes.values()),
+    )
 
 
 def test_every_delivery_order_of_the_first_steps_equals_simulate(values) -> None:
@@ -343,8 +357,7 @@ def test_delays_of_any_length(values) -> None:
 @pytest.mark.parametrize("seed", range(5))
 def test_a_restarted_node_rejoins_and_the_run_completes(values, node: str, seed: int) -> None:
     steps = 400
-    w = run_random(values, steps, random.Random(seed), drop=0.01,
-                   restart={150: node, 300: node})
+    w = run_random(values, steps, random.Random(seed), drop=0.01, restart={150: node, 300: node})
     assert w.done and len(w.u) == steps
     assert all(math.isfinite(u) for u in w.u)
     assert w.nodes[node].seq.joined_late

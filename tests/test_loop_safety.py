@@ -17,8 +17,8 @@ from msbs_bringup.simulator import settings
 from msbs_controller import loop_check
 from msbs_controller.loop_check import CONTROLLER, ESTIMATOR, PLANT, LoopCheck, LoopGuard
 from msbs_controller.params import CONTROLLER_PARAMS
-from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_core.params import LOOP_PARAMS, PLANT_PARAMS, ParamError
+from msbs_estimator.params import ESTIMATOR_PARAMS
 
 
 def values(preset: str, controller: str, table: Any, **over: object) -> dict[str, Any]:
@@ -29,11 +29,11 @@ def values(preset: str, controller: str, table: Any, **over: object) -> dict[str
 
 # ------------------------------------------------------------------ pure: LoopCheck
 
-@pytest.mark.parametrize(("name", "value", "rho"), [("turns", 2000, 1.2253),
-                                                     ("h", 0.01, 1.0017),
-                                                     ("mass", 0.01, 1.0009)])
-def test_the_estimators_own_values_enter_the_check(name: str, value: object,
-                                                   rho: float) -> None:
+
+@pytest.mark.parametrize(
+    ("name", "value", "rho"), [("turns", 2000, 1.2253), ("h", 0.01, 1.0017), ("mass", 0.01, 1.0009)]
+)
+def test_the_estimators_own_values_enter_the_check(name: str, value: object, rho: float) -> None:
     # Issue 12: these estimator values were accepted; with the controller's and the
     # plant's values at the preset, the loop's spectral radius is above 1.
     lc = LoopCheck("paper-sim", ESTIMATOR)
@@ -76,8 +76,13 @@ def test_the_target_keeps_the_rod_between_the_coils() -> None:
     lc = LoopCheck("paper-sim", CONTROLLER)
     ctl = values("paper-sim", "pid", CONTROLLER_PARAMS)
     # The gap ends at 0.24 m; half the 0.096 m rod must stay inside it.
-    for target, ok in ((0.2399, False), (0.193, False), (0.192, True), (0.048, True),
-                       (0.047, False)):
+    for target, ok in (
+        (0.2399, False),
+        (0.193, False),
+        (0.192, True),
+        (0.048, True),
+        (0.047, False),
+    ):
         reason = lc.check({**ctl, "target": target})
         assert (reason is None) == ok, (target, reason)
 
@@ -108,14 +113,13 @@ def test_start_up_rule_the_newcomer_refuses_an_older_node_reports() -> None:
     assert c.review(ctl) == loop_check.UNSAFE
     assert "disturbance_estimator" in (c.reason or "")
     # An unstable PID is refused at once, whatever else is known.
-    assert "unstable" in (LoopGuard("paper-sim", CONTROLLER, 0).start({**ctl, "k_d": 0.0})
-                          or "")
+    assert "unstable" in (LoopGuard("paper-sim", CONTROLLER, 0).start({**ctl, "k_d": 0.0}) or "")
 
 
 # ------------------------------------------------------------------ nodes
 
-def _spin_until(executor: Any, predicate: Callable[[], bool], timeout_s: float = 20.0
-                ) -> bool:
+
+def _spin_until(executor: Any, predicate: Callable[[], bool], timeout_s: float = 20.0) -> bool:
     deadline = time.monotonic() + timeout_s
     while not predicate():
         if time.monotonic() > deadline:
@@ -132,8 +136,10 @@ def nodes(ros_context: Any) -> Any:
     made: list[Any] = []
 
     def build(cls: Any, **params: object) -> Any:
-        node = cls(context=ros_context, parameter_overrides=graph.overrides(
-            {"preset": "paper-sim", **params}))
+        node = cls(
+            context=ros_context,
+            parameter_overrides=graph.overrides({"preset": "paper-sim", **params}),
+        )
         executor.add_node(node)
         made.append(node)
         return node
@@ -146,9 +152,10 @@ def nodes(ros_context: Any) -> Any:
 
 
 def test_the_estimator_refuses_changes_that_make_the_loop_unstable(nodes: Any) -> None:
+    from rclpy.parameter import Parameter
+
     from msbs_controller.controller_node import ControllerNode
     from msbs_estimator.estimator_node import EstimatorNode
-    from rclpy.parameter import Parameter
 
     executor, build = nodes
     est = build(EstimatorNode)
@@ -191,11 +198,12 @@ def test_the_leso_graph_starts_without_an_instability_warning(nodes: Any) -> Non
 
 
 def test_the_estimator_does_not_pair_a_position_with_a_stale_current(nodes: Any) -> None:
-    from msbs_estimator.estimator_node import EstimatorNode
-    from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
+    from rclpy.node import Node
+
     import msbs_graph as graph
     from msbs_core import topics
-    from rclpy.node import Node
+    from msbs_estimator.estimator_node import EstimatorNode
+    from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
 
     executor, build = nodes
     est = build(EstimatorNode)
@@ -206,11 +214,17 @@ def test_the_estimator_does_not_pair_a_position_with_a_stale_current(nodes: Any)
         pos_pub = feeder.create_publisher(PositionMeasurement, topics.POSITION, qos)
         cur_pub = feeder.create_publisher(CoilCurrent, topics.CURRENT, qos)
         got: list[Any] = []
-        feeder.create_subscription(DisturbanceEstimate, topics.ESTIMATE, got.append,
-                                   graph.input_qos(lockstep=True))
-        assert _spin_until(executor, lambda: pos_pub.get_subscription_count() >= 1
-                           and cur_pub.get_subscription_count() >= 1
-                           and est.out.pub.get_subscription_count() >= 1)
+        feeder.create_subscription(
+            DisturbanceEstimate, topics.ESTIMATE, got.append, graph.input_qos(lockstep=True)
+        )
+        assert _spin_until(
+            executor,
+            lambda: (
+                pos_pub.get_subscription_count() >= 1
+                and cur_pub.get_subscription_count() >= 1
+                and est.out.pub.get_subscription_count() >= 1
+            ),
+        )
 
         def position(k: int) -> Any:
             n = len(got)
@@ -229,10 +243,9 @@ def test_the_estimator_does_not_pair_a_position_with_a_stale_current(nodes: Any)
         _spin_until(executor, lambda: False, 0.05)
         assert position(0).valid and est.gate.counts["resyncs"] == 1
         n = len(got)
-        pos_pub.publish(PositionMeasurement(sample_index=2 ** 64 - 1, position=0.12,
-                                            valid=True))
+        pos_pub.publish(PositionMeasurement(sample_index=2**64 - 1, position=0.12, valid=True))
         _spin_until(executor, lambda: False, 0.2)
-        assert not [e for e in got[n:] if e.sample_index == 2 ** 64 - 1]
+        assert not [e for e in got[n:] if e.sample_index == 2**64 - 1]
         assert est.gate.counts["rejected"] == 1
         assert position(1).valid  # not muted
         assert math.isfinite(est.est.disturbance)
@@ -243,10 +256,15 @@ def test_the_estimator_does_not_pair_a_position_with_a_stale_current(nodes: Any)
 
 def test_a_node_with_unstable_start_up_values_exits_2(workspace: Path) -> None:
     path = workspace / "install" / "lib" / "msbs_controller" / "dfcf_controller"
-    for arg, what in (("k_d:=0.0", "unstable"), ("target:=0.2399", "target=0.2399"),
-                      ("u_max:=1000.0", "u_max"), ("stale_timeout:=1000.0", "stale_timeout")):
-        proc = subprocess.run([str(path), "--ros-args", "-p", arg], capture_output=True,
-                              text=True, timeout=60)
+    for arg, what in (
+        ("k_d:=0.0", "unstable"),
+        ("target:=0.2399", "target=0.2399"),
+        ("u_max:=1000.0", "u_max"),
+        ("stale_timeout:=1000.0", "stale_timeout"),
+    ):
+        proc = subprocess.run(
+            [str(path), "--ros-args", "-p", arg], capture_output=True, text=True, timeout=60
+        )
         assert proc.returncode == 2, (arg, proc.stderr)
         lines = [ln for ln in proc.stderr.splitlines() if what in ln]
         assert len(lines) == 1 and "Traceback" not in proc.stderr, (arg, proc.stderr)

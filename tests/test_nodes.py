@@ -15,22 +15,25 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-import rclpy  # noqa: F401,E402 - the node graph needs it; a missing rclpy fails, never skips
-
-import yaml  # noqa: E402
-from msbs_bringup import metrics  # noqa: E402
-from msbs_bringup.node_params import node_parameters  # noqa: E402
-from msbs_bringup.node_registry import node_classes  # noqa: E402
-from msbs_bringup.run_monitor import Monitor  # noqa: E402
-from msbs_bringup.simulator import settings, simulate  # noqa: E402
-from msbs_controller.dfcf import STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK, \
-    STATUS_STALE_INPUT  # noqa: E402
-import msbs_graph as graph  # noqa: E402
+import rclpy  # noqa: F401 - the node graph needs it; a missing rclpy fails, never skips
+import yaml
 from rclpy.parameter import Parameter
+
+import msbs_graph as graph
+from msbs_bringup import metrics
+from msbs_bringup.node_params import node_parameters
+from msbs_bringup.node_registry import node_classes
+from msbs_bringup.run_monitor import Monitor
+from msbs_bringup.simulator import settings, simulate
+from msbs_controller.dfcf import (
+    STATUS_ESTOP,
+    STATUS_INVALID_INPUT,
+    STATUS_OK,
+    STATUS_STALE_INPUT,
+)
 from msbs_core import topics
-from msbs_core.params import PRESETS  # noqa: E402
-from msbs_interfaces.msg import CoilCommand  # noqa: E402
+from msbs_core.params import PRESETS
+from msbs_interfaces.msg import CoilCommand
 
 DT = 0.0005
 
@@ -45,13 +48,16 @@ def executor(ros_context: Any) -> Iterator[Any]:
 class Graph:
     """The four loop nodes plus the runner's monitor on one executor."""
 
-    def __init__(self, context: Any, executor: Any, values: dict[str, object],
-                 extra: dict[str, object]) -> None:
+    def __init__(
+        self, context: Any, executor: Any, values: dict[str, object], extra: dict[str, object]
+    ) -> None:
         self.executor = executor
         self.values = values
         params = node_parameters(values, {"wait_for": "msbs_run_monitor", **extra})
-        self.nodes = {name: cls(context=context, parameter_overrides=graph.overrides(params[name]))
-                      for name, cls in node_classes().items()}
+        self.nodes = {
+            name: cls(context=context, parameter_overrides=graph.overrides(params[name]))
+            for name, cls in node_classes().items()
+        }
         self.monitor = Monitor(context, DT, estimates=True)
         for n in [*self.nodes.values(), self.monitor.node]:
             executor.add_node(n)
@@ -73,8 +79,9 @@ class Graph:
         while self.monitor.last_step < step:
             if self.monitor.last_step != last:
                 last, since = self.monitor.last_step, time.monotonic()
-            assert time.monotonic() - since < stall_s, \
+            assert time.monotonic() - since < stall_s, (
                 f"step {step} not reached: stuck at {last} for {stall_s:g} s"
+            )
             self.executor.spin_once(timeout_sec=0.02)
             self.monitor.poll()
 
@@ -120,8 +127,13 @@ def test_lockstep_square_dfcf_equals_the_simulator(make_graph: Callable[..., Gra
     g.run_to(n - 1)
     wall = time.monotonic() - t0
     diag = g.monitor.diagnostics
-    assert g.spin_until(lambda: diag.get("controller", {}).get("cycles") == str(n)
-                        and diag.get("plant", {}).get("sent:/msbs/plant/state") == str(n), 60.0)
+    assert g.spin_until(
+        lambda: (
+            diag.get("controller", {}).get("cycles") == str(n)
+            and diag.get("plant", {}).get("sent:/msbs/plant/state") == str(n)
+        ),
+        60.0,
+    )
     sim = simulate(values, duration)
     x = g.x()
     print(f"lockstep in-process: {n} steps in {wall:.2f} s = {n / wall:.0f} steps/s")
@@ -157,8 +169,10 @@ def test_k_m_change_mid_run_changes_the_behaviour(make_graph: Callable[..., Grap
         return max(abs(v - 0.12) for v in xs[after])
 
     # Without the compensation the load pushes the rod much further off the target.
-    print(f"k_m 90 -> 0 at step {changed_at}: max deviation after {worst(x) * 1e3:.2f} mm, "
-          f"unchanged {worst(same) * 1e3:.2f} mm")
+    print(
+        f"k_m 90 -> 0 at step {changed_at}: max deviation after {worst(x) * 1e3:.2f} mm, "
+        f"unchanged {worst(same) * 1e3:.2f} mm"
+    )
     assert worst(x) > 2 * worst(same)
 
 
@@ -178,7 +192,8 @@ def _set_remote(g: Graph, name: str, value: object) -> Any:
 
 
 def test_out_of_range_and_bad_values_are_refused_with_a_reason(
-        make_graph: Callable[..., Graph]) -> None:
+    make_graph: Callable[..., Graph],
+) -> None:
     g = make_graph(settings("paper-sim", "none", "pid"))
     ctl = g.nodes["controller"]
     result = _set_remote(g, "k_p", -5.0)
@@ -196,8 +211,7 @@ def test_out_of_range_and_bad_values_are_refused_with_a_reason(
     assert ctl.get_parameter("k_p").value == 600.0 and ctl.ctl.loop.k_p == 600.0
 
 
-def test_a_k_m_above_the_stability_threshold_is_refused(
-        make_graph: Callable[..., Graph]) -> None:
+def test_a_k_m_above_the_stability_threshold_is_refused(make_graph: Callable[..., Graph]) -> None:
     g = make_graph(settings("paper-sim", "square", "dfcf"))
     ctl = g.nodes["controller"]
     # The check uses the estimator's own values, once it has reported them.
@@ -211,8 +225,7 @@ def test_a_k_m_above_the_stability_threshold_is_refused(
     assert ctl.ctl.k_m == 98.0
 
 
-def test_plant_and_estimator_parameters_apply_at_run_time(
-        make_graph: Callable[..., Graph]) -> None:
+def test_plant_and_estimator_parameters_apply_at_run_time(make_graph: Callable[..., Graph]) -> None:
     g = make_graph(settings("paper-sim", "none", "dfcf"), lockstep=True, duration=1.0)
     g.run_to(200)
     plant, est = g.nodes["plant"], g.nodes["disturbance_estimator"]
@@ -228,6 +241,7 @@ def test_plant_and_estimator_parameters_apply_at_run_time(
 
 # ---------------------------------------------------------------------------- safety
 
+
 class Harness:
     """The controller alone (real time), fed by the test through its topics."""
 
@@ -238,26 +252,33 @@ class Harness:
         if "stale_timeout" not in params:
             params.setdefault("control_period", 0.01)
             params["stale_timeout"] = 10.0
-        from msbs_controller.controller_node import ControllerNode
-        from msbs_interfaces.msg import CoilCommand, CoilCurrent, PositionMeasurement
         from rclpy.node import Node
 
+        from msbs_controller.controller_node import ControllerNode
+        from msbs_interfaces.msg import CoilCommand, CoilCurrent, PositionMeasurement
+
         self.executor = executor
-        self.ctl = ControllerNode(context=context, parameter_overrides=graph.overrides(
-            {"preset": "paper-sim", **params}))
+        self.ctl = ControllerNode(
+            context=context, parameter_overrides=graph.overrides({"preset": "paper-sim", **params})
+        )
         self.node = Node("safety_harness", context=context)
         qos = graph.publisher_qos()
         self.pos_pub = self.node.create_publisher(PositionMeasurement, topics.POSITION, qos)
         self.cur_pub = self.node.create_publisher(CoilCurrent, topics.CURRENT, qos)
         self.commands: list[Any] = []
-        self.node.create_subscription(CoilCommand, topics.COMMAND, self.commands.append,
-                                      graph.input_qos(lockstep=True))
+        self.node.create_subscription(
+            CoilCommand, topics.COMMAND, self.commands.append, graph.input_qos(lockstep=True)
+        )
         self.pos = PositionMeasurement()
         self.cur = CoilCurrent()
         executor.add_node(self.ctl)
         executor.add_node(self.node)
-        assert self.spin_until(lambda: self.pos_pub.get_subscription_count() >= 1
-                               and self.ctl.out.pub.get_subscription_count() >= 1)
+        assert self.spin_until(
+            lambda: (
+                self.pos_pub.get_subscription_count() >= 1
+                and self.ctl.out.pub.get_subscription_count() >= 1
+            )
+        )
         self.k = 0
 
     def spin_until(self, predicate: Callable[[], bool], timeout_s: float = 10.0) -> bool:
@@ -268,8 +289,9 @@ class Harness:
             self.executor.spin_once(timeout_sec=0.01)
         return True
 
-    def sample(self, y: float = 0.12, valid: bool = True, current: float = 0.0,
-               current_valid: bool = True) -> Any:
+    def sample(
+        self, y: float = 0.12, valid: bool = True, current: float = 0.0, current_valid: bool = True
+    ) -> Any:
         """Publish step k's current and position; return the command answering it."""
         k = self.k
         self.k += 1
@@ -280,8 +302,9 @@ class Harness:
         self.spin_until(lambda: False, 0.002)  # the current is taken with the position
         n = len(self.commands)
         self.pos_pub.publish(self.pos)
-        assert self.spin_until(lambda: any(c.sample_index == k for c in self.commands[n:])), \
+        assert self.spin_until(lambda: any(c.sample_index == k for c in self.commands[n:])), (
             f"no command for sample {k}"
+        )
         return next(c for c in self.commands[n:] if c.sample_index == k)
 
     def position(self, k: int, y: float = 0.12) -> list[Any]:
@@ -321,12 +344,20 @@ def _safe(c: Any, status: int) -> bool:
 
 
 def test_non_finite_out_of_gap_and_invalid_inputs_give_the_safe_output_at_once(
-        harness: Callable[..., Harness]) -> None:
+    harness: Callable[..., Harness],
+) -> None:
     h = harness()
     for _ in range(5):
         assert _ok(h.sample())
-    for bad in ({"y": math.nan}, {"y": math.inf}, {"y": -0.01}, {"y": 0.5}, {"valid": False},
-                {"current": math.nan}, {"current_valid": False}):
+    for bad in (
+        {"y": math.nan},
+        {"y": math.inf},
+        {"y": -0.01},
+        {"y": 0.5},
+        {"valid": False},
+        {"current": math.nan},
+        {"current_valid": False},
+    ):
         assert _safe(h.sample(**bad), STATUS_INVALID_INPUT), bad  # on that very sample
         assert _ok(h.sample()), f"no recovery after {bad}"
     assert h.ctl.counts["invalid_samples"] == 7
@@ -337,7 +368,8 @@ def test_non_finite_out_of_gap_and_invalid_inputs_give_the_safe_output_at_once(
 
 
 def test_a_stale_position_gives_the_safe_output_and_recovers(
-        harness: Callable[..., Harness]) -> None:
+    harness: Callable[..., Harness],
+) -> None:
     h = harness()  # 10 periods of 10 ms: longer than the test takes per sample
     for _ in range(5):
         assert _ok(h.sample())
@@ -362,8 +394,7 @@ def test_a_stale_current_gives_the_safe_output(harness: Callable[..., Harness]) 
         n = len(h.commands)
         pos.sample_index, pos.position, pos.valid = k, 0.12, True
         h.pos_pub.publish(pos)
-        assert h.spin_until(lambda kk=k, nn=n: any(c.sample_index == kk
-                                                  for c in h.commands[nn:]))
+        assert h.spin_until(lambda kk=k, nn=n: any(c.sample_index == kk for c in h.commands[nn:]))
         c = next(c for c in h.commands[n:] if c.sample_index == k)
         assert _safe(c, STATUS_STALE_INPUT) if k >= 2 else _ok(c), (k, c)
 
@@ -406,17 +437,23 @@ def test_unstable_start_up_parameters_are_refused(ros_context: Any) -> None:
     # The PID alone is unstable without k_d: refused in the constructor (exit 2 in a
     # process, see test_a_node_with_unstable_start_up_values_exits_2).
     with pytest.raises(ParamError, match="unstable"):
-        ControllerNode(context=ros_context, parameter_overrides=graph.overrides(
-            {"preset": "paper-sim", "k_d": 0.0}))
+        ControllerNode(
+            context=ros_context,
+            parameter_overrides=graph.overrides({"preset": "paper-sim", "k_d": 0.0}),
+        )
     with pytest.raises(ParamError, match="target=0.2399"):
-        ControllerNode(context=ros_context, parameter_overrides=graph.overrides(
-            {"preset": "paper-sim", "target": 0.2399}))
+        ControllerNode(
+            context=ros_context,
+            parameter_overrides=graph.overrides({"preset": "paper-sim", "target": 0.2399}),
+        )
 
 
 # ------------------------------------------------------------- sample index (real time)
 
+
 def test_a_restart_of_the_sample_index_is_a_resync_that_is_answered(
-        harness: Callable[..., Harness]) -> None:
+    harness: Callable[..., Harness],
+) -> None:
     h = harness()
     for _ in range(10):
         assert _ok(h.sample())
@@ -429,11 +466,12 @@ def test_a_restart_of_the_sample_index_is_a_resync_that_is_answered(
 
 
 def test_a_far_future_index_is_rejected_and_does_not_mute_the_controller(
-        harness: Callable[..., Harness]) -> None:
+    harness: Callable[..., Harness],
+) -> None:
     h = harness()
     for _ in range(3):
         assert _ok(h.sample())
-    got = h.position(2 ** 64 - 1)
+    got = h.position(2**64 - 1)
     # At once the safe output; then (no accepted sample re-arms it) the watchdog's.
     assert got and _safe(got[0], STATUS_INVALID_INPUT), got
     assert all(c.safe_output and c.sample_index == 2 for c in got)  # the last trusted index
@@ -451,7 +489,8 @@ def test_only_accepted_samples_re_arm_the_watchdog(harness: Callable[..., Harnes
     n = len(h.commands)
     deadline = time.monotonic() + 1.0
     while time.monotonic() < deadline and not any(
-            _safe(c, STATUS_STALE_INPUT) for c in h.commands[n:]):
+        _safe(c, STATUS_STALE_INPUT) for c in h.commands[n:]
+    ):
         h.pos.sample_index = 2
         h.pos_pub.publish(h.pos)
         h.spin_until(lambda: False, 0.01)
@@ -461,15 +500,18 @@ def test_only_accepted_samples_re_arm_the_watchdog(harness: Callable[..., Harnes
 
 # ------------------------------------------------------------- estimate freshness
 
+
 def _estimate(h: Harness, k: int, f: float, valid: bool = True) -> None:
     from msbs_interfaces.msg import DisturbanceEstimate
 
     if not hasattr(h, "est_pub"):
-        h.est_pub = h.node.create_publisher(DisturbanceEstimate, topics.ESTIMATE,
-                                            graph.publisher_qos())
+        h.est_pub = h.node.create_publisher(
+            DisturbanceEstimate, topics.ESTIMATE, graph.publisher_qos()
+        )
         assert h.spin_until(lambda: h.est_pub.get_subscription_count() >= 1)
-    h.est_pub.publish(DisturbanceEstimate(sample_index=k, estimator="td",
-                                          disturbance_estimate=f, valid=valid))
+    h.est_pub.publish(
+        DisturbanceEstimate(sample_index=k, estimator="td", disturbance_estimate=f, valid=valid)
+    )
     h.spin_until(lambda: False, 0.002)
 
 
@@ -483,8 +525,7 @@ def _report_estimator(h: Harness) -> None:
     assert h.spin_until(lambda: h.ctl.guard.state == "ok"), h.ctl.guard.state
 
 
-def test_stale_or_invalid_estimates_give_no_compensation(
-        harness: Callable[..., Harness]) -> None:
+def test_stale_or_invalid_estimates_give_no_compensation(harness: Callable[..., Harness]) -> None:
     h = harness(compensation="voltage", k_m=30.0)  # stable at the harness's 100 Hz
     _report_estimator(h)
     for _ in range(3):
@@ -510,7 +551,8 @@ def test_stale_or_invalid_estimates_give_no_compensation(
 
 
 def test_no_compensation_before_the_estimators_values_are_checked(
-        harness: Callable[..., Harness]) -> None:
+    harness: Callable[..., Harness],
+) -> None:
     h = harness(compensation="voltage", k_m=30.0)
     assert h.ctl.guard.state == "pending"
     h.sample()
@@ -538,8 +580,9 @@ def test_params_files_hold_every_parameter_at_the_preset_defaults(preset: str) -
 def test_a_node_reads_its_params_file(ros_context: Any) -> None:
     from msbs_plant.plant_node import PlantNode
 
-    node = PlantNode(context=ros_context,
-                     cli_args=["--ros-args", "--params-file", str(CONFIG / "rig.yaml")])
+    node = PlantNode(
+        context=ros_context, cli_args=["--ros-args", "--params-file", str(CONFIG / "rig.yaml")]
+    )
     try:
         assert node.params.preset == "rig"
         assert node.plant.L == 0.010 and node.values["coil_distance"] == 0.312

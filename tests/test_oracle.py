@@ -4,12 +4,12 @@ ratios against it in `msbs sim --json`."""
 import json
 
 import pytest
+
 from msbs_bringup.cli import main
 from msbs_bringup.simulator import settings, simulate
 from msbs_controller.stability import spectral_radius
 
-CASES = [("paper-sim", "square"), ("paper-sim", "random"), ("rig", "step"),
-         ("paper-sim", "aero")]
+CASES = [("paper-sim", "square"), ("paper-sim", "random"), ("rig", "step"), ("paper-sim", "aero")]
 
 
 @pytest.mark.parametrize("preset,scenario", CASES)
@@ -33,11 +33,15 @@ def test_oracle_gets_the_true_disturbance_one_sample_late() -> None:
 
 
 def test_sim_json_reports_the_ratio_to_the_oracle(capsys: pytest.CaptureFixture) -> None:
-    assert main(["sim", "--scenario", "square", "--controller", "pid", "--duration", "2",
-                 "--json"]) == 0
+    assert (
+        main(["sim", "--scenario", "square", "--controller", "pid", "--duration", "2", "--json"])
+        == 0
+    )
     pid = json.loads(capsys.readouterr().out)
-    assert main(["sim", "--scenario", "square", "--controller", "oracle", "--duration", "2",
-                 "--json"]) == 0
+    assert (
+        main(["sim", "--scenario", "square", "--controller", "oracle", "--duration", "2", "--json"])
+        == 0
+    )
     oracle = json.loads(capsys.readouterr().out)
     assert oracle["swing_vs_oracle"] == 1.0
     assert pid["oracle_swing_mm"] == oracle["swing_mm"]

@@ -6,12 +6,18 @@ noise on; the numbers asserted here are recorded in README's results table.
 
 import numpy as np
 import pytest
+
 from msbs_bringup.metrics import reduction
 from msbs_bringup.simulator import settings, simulate
 
 
-def run(scenario: str, controller: str, preset: str = "paper-sim", duration: float = 10.0,
-        **over: object):
+def run(
+    scenario: str,
+    controller: str,
+    preset: str = "paper-sim",
+    duration: float = 10.0,
+    **over: object,
+):
     return simulate(settings(preset, scenario, controller, over), duration)
 
 
@@ -54,8 +60,10 @@ def test_fig7_and_fig9_dfcf_reduces_the_pid_swing(swings: dict) -> None:
 
 
 def test_fig8_km_threshold() -> None:
-    stable = {km: run("square", "dfcf", duration=6.0, k_m=km).metrics()["small_signal_stable"]
-              for km in (0, 90, 100, 101, 105)}
+    stable = {
+        km: run("square", "dfcf", duration=6.0, k_m=km).metrics()["small_signal_stable"]
+        for km in (0, 90, 100, 101, 105)
+    }
     assert stable == {0: True, 90: True, 100: True, 101: False, 105: False}
     # Past the threshold the estimate oscillates violently, as in Fig. 8.
     calm = run("none", "dfcf", duration=6.0, k_m=90).metrics()["estimate_error_rms_N"]
@@ -86,7 +94,9 @@ def test_leso_beyond_the_paper(swings: dict) -> None:
     # the filter and with a 1 kV supply the LESO reaches 89 % (0.995 mm; 65 V rms). (A
     # what-if beyond the hardware: u_max's range stops at the chopper's 110 V, so the
     # value is put past the spec's check.)
-    what_if = {**settings("paper-sim", "random", "leso", {"leso_filter_cutoff": 0.0}),
-               "u_max": 1000.0}
+    what_if = {
+        **settings("paper-sim", "random", "leso", {"leso_filter_cutoff": 0.0}),
+        "u_max": 1000.0,
+    }
     strong = simulate(what_if, 10.0).metrics()
     assert reduction(swings["random", "pid"], strong["swing_mm"]) >= 0.88

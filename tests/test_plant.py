@@ -4,9 +4,10 @@ import math
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
+
 from msbs_core.force import ForceLaw
 from msbs_plant.plant import Plant, PlantSettings
-from scipy.integrate import solve_ivp
 
 
 def params(**over: object) -> PlantSettings:

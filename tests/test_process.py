@@ -28,6 +28,7 @@ from msbs_core.params import ParamError
 
 # -------------------------------------------------- thread_priority and lock_memory
 
+
 def _loop_node_classes() -> dict[str, type]:
     from msbs_bringup.node_registry import node_classes
     from msbs_rig.bridge_node import BridgeNode
@@ -35,17 +36,27 @@ def _loop_node_classes() -> dict[str, type]:
     return {**node_classes(), "hardware_bridge": BridgeNode}
 
 
-@pytest.mark.parametrize("name", ["plant", "ccd_sensor", "disturbance_estimator",
-                                  "controller", "hardware_bridge"])
-@pytest.mark.parametrize("param,value,kind", [
-    ("thread_priority", 100, "range"), ("thread_priority", -1, "range"),
-    ("thread_priority", 5.5, "type"), ("lock_memory", "yes", "type")])
+@pytest.mark.parametrize(
+    "name", ["plant", "ccd_sensor", "disturbance_estimator", "controller", "hardware_bridge"]
+)
+@pytest.mark.parametrize(
+    "param,value,kind",
+    [
+        ("thread_priority", 100, "range"),
+        ("thread_priority", -1, "range"),
+        ("thread_priority", 5.5, "type"),
+        ("lock_memory", "yes", "type"),
+    ],
+)
 def test_a_bad_thread_priority_or_lock_memory_is_refused_at_start_up(
-        ros_context: Any, name: str, param: str, value: object, kind: str) -> None:
+    ros_context: Any, name: str, param: str, value: object, kind: str
+) -> None:
     cls = _loop_node_classes()[name]
     with pytest.raises(ParamError) as info:
-        cls(context=ros_context, parameter_overrides=graph.overrides(
-            {"preset": "paper-sim", param: value}))
+        cls(
+            context=ros_context,
+            parameter_overrides=graph.overrides({"preset": "paper-sim", param: value}),
+        )
     text = str(info.value)
     assert text.startswith(f"{param}:"), text
     if kind == "range":
@@ -54,22 +65,30 @@ def test_a_bad_thread_priority_or_lock_memory_is_refused_at_start_up(
         assert "wrong type" in text
 
 
-@pytest.mark.parametrize("name", ["plant", "ccd_sensor", "disturbance_estimator",
-                                  "controller"])
+@pytest.mark.parametrize("name", ["plant", "ccd_sensor", "disturbance_estimator", "controller"])
 def test_thread_priority_and_lock_memory_are_read_only_and_reported(
-        ros_context: Any, make_node: Callable[..., Any], spin_until: Callable[..., bool],
-        name: str) -> None:
+    ros_context: Any, make_node: Callable[..., Any], spin_until: Callable[..., bool], name: str
+) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
 
     cls = _loop_node_classes()[name]
-    node = cls(context=ros_context, parameter_overrides=graph.overrides(
-        {"preset": "paper-sim", "thread_priority": 0, "lock_memory": False,
-         "cpu_dma_latency": -1}))
+    node = cls(
+        context=ros_context,
+        parameter_overrides=graph.overrides(
+            {
+                "preset": "paper-sim",
+                "thread_priority": 0,
+                "lock_memory": False,
+                "cpu_dma_latency": -1,
+            }
+        ),
+    )
     try:
         assert node.values["thread_priority"] == 0 and node.values["lock_memory"] is False
         d = node.describe_parameter("thread_priority")
-        assert d.read_only and d.integer_range[0].from_value == 0 \
-            and d.integer_range[0].to_value == 99
+        assert (
+            d.read_only and d.integer_range[0].from_value == 0 and d.integer_range[0].to_value == 99
+        )
         assert node.describe_parameter("lock_memory").read_only
         for p, v in (("thread_priority", 10), ("lock_memory", True)):
             r = node.set_parameters([Parameter(p, value=v)])[0]
@@ -78,9 +97,13 @@ def test_thread_priority_and_lock_memory_are_read_only_and_reported(
 
         got: list[dict[str, str]] = []
         make_node("diag_listener").create_subscription(
-            DiagnosticArray, topics.DIAGNOSTICS,
-            lambda m: got.extend({kv.key: kv.value for kv in s.values}
-                                 for s in m.status if s.name == name), 10)
+            DiagnosticArray,
+            topics.DIAGNOSTICS,
+            lambda m: got.extend(
+                {kv.key: kv.value for kv in s.values} for s in m.status if s.name == name
+            ),
+            10,
+        )
         graph.configure_process([node])  # priority 0, no locking, no latency: nothing
         assert node.scheduling == "other"
         deadline = time.monotonic() + 10.0
@@ -95,20 +118,23 @@ def test_thread_priority_and_lock_memory_are_read_only_and_reported(
 
 
 def test_configure_process_takes_the_highest_priority_and_any_lock_memory(
-        ros_context: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    ros_context: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from msbs_controller.controller_node import ControllerNode
     from msbs_estimator.estimator_node import EstimatorNode
 
     calls: list[tuple[str, object]] = []
     monkeypatch.setattr(realtime, "lock_memory", lambda: calls.append(("lock", None)))
-    monkeypatch.setattr(realtime, "set_fifo_priority",
-                        lambda p: calls.append(("fifo", p)))
+    monkeypatch.setattr(realtime, "set_fifo_priority", lambda p: calls.append(("fifo", p)))
     monkeypatch.setattr(realtime, "hold_cpu_latency", lambda us: calls.append(("dma", us)))
     monkeypatch.setattr(realtime, "scheduling", lambda: ("fifo", 30))
-    est = EstimatorNode(context=ros_context, parameter_overrides=graph.overrides(
-        {"thread_priority": 10, "lock_memory": True}))
-    ctl = ControllerNode(context=ros_context, parameter_overrides=graph.overrides(
-        {"thread_priority": 30}))
+    est = EstimatorNode(
+        context=ros_context,
+        parameter_overrides=graph.overrides({"thread_priority": 10, "lock_memory": True}),
+    )
+    ctl = ControllerNode(
+        context=ros_context, parameter_overrides=graph.overrides({"thread_priority": 30})
+    )
     try:
         graph.configure_process([est, ctl])
         assert calls == [("lock", None), ("dma", 0), ("fifo", 30)]
@@ -117,17 +143,20 @@ def test_configure_process_takes_the_highest_priority_and_any_lock_memory(
         # Refused: ONE warning with every reason, and the nodes report normal scheduling.
         calls.clear()
         warnings: list[str] = []
-        monkeypatch.setattr(realtime, "set_fifo_priority",
-                            lambda p: f"SCHED_FIFO priority {p} refused (test)")
+        monkeypatch.setattr(
+            realtime, "set_fifo_priority", lambda p: f"SCHED_FIFO priority {p} refused (test)"
+        )
         monkeypatch.setattr(realtime, "lock_memory", lambda: "mlockall refused (test)")
         monkeypatch.setattr(realtime, "hold_cpu_latency", lambda us: "latency refused (test)")
         monkeypatch.setattr(realtime, "scheduling", lambda: ("other", 0))
         monkeypatch.setattr(est.get_logger(), "warning", warnings.append)
         graph.configure_process([est, ctl])
-        assert warnings == ["real-time settings refused: mlockall refused (test); latency "
-                            "refused (test); SCHED_FIFO priority 30 refused (test): running "
-                            "with normal scheduling (thread_priority:=0 cpu_dma_latency:=-1 "
-                            "runs without asking)"]
+        assert warnings == [
+            "real-time settings refused: mlockall refused (test); latency "
+            "refused (test); SCHED_FIFO priority 30 refused (test): running "
+            "with normal scheduling (thread_priority:=0 cpu_dma_latency:=-1 "
+            "runs without asking)"
+        ]
         assert est.scheduling == ctl.scheduling == "other" and est.cpu_latency == "system"
     finally:
         est.destroy_node()
@@ -135,17 +164,20 @@ def test_configure_process_takes_the_highest_priority_and_any_lock_memory(
 
 
 def test_configure_process_holds_the_lowest_cpu_latency_asked_for(
-        ros_context: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    ros_context: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from msbs_controller.controller_node import ControllerNode
     from msbs_estimator.estimator_node import EstimatorNode
 
     held: list[int] = []
     monkeypatch.setattr(realtime, "hold_cpu_latency", lambda us: held.append(us))
     monkeypatch.setattr(realtime, "set_fifo_priority", lambda p: None)
-    est = EstimatorNode(context=ros_context, parameter_overrides=graph.overrides(
-        {"cpu_dma_latency": 50}))
-    ctl = ControllerNode(context=ros_context, parameter_overrides=graph.overrides(
-        {"cpu_dma_latency": 0}))
+    est = EstimatorNode(
+        context=ros_context, parameter_overrides=graph.overrides({"cpu_dma_latency": 50})
+    )
+    ctl = ControllerNode(
+        context=ros_context, parameter_overrides=graph.overrides({"cpu_dma_latency": 0})
+    )
     try:
         graph.configure_process([est, ctl])
         assert held == [0] and est.cpu_latency == ctl.cpu_latency == "0 us"
@@ -163,23 +195,32 @@ def test_configure_process_holds_the_lowest_cpu_latency_asked_for(
         ctl.destroy_node()
 
 
-@pytest.mark.parametrize("lockstep,given,fifo,held", [
-    (False, {}, [80], [0]),  # real time: SCHED_FIFO 80 and cpu_dma_latency 0 by default
-    (False, {"thread_priority": 0, "cpu_dma_latency": -1}, [], []),  # told not to
-    (True, {}, [], []),  # lockstep: not paced, so not by default
-    (True, {"thread_priority": 80}, [80], []),  # ... only what is given, even the default
-    (True, {"cpu_dma_latency": 0}, [], [0]),
-])
+@pytest.mark.parametrize(
+    "lockstep,given,fifo,held",
+    [
+        (False, {}, [80], [0]),  # real time: SCHED_FIFO 80 and cpu_dma_latency 0 by default
+        (False, {"thread_priority": 0, "cpu_dma_latency": -1}, [], []),  # told not to
+        (True, {}, [], []),  # lockstep: not paced, so not by default
+        (True, {"thread_priority": 80}, [80], []),  # ... only what is given, even the default
+        (True, {"cpu_dma_latency": 0}, [], [0]),
+    ],
+)
 def test_real_time_settings_by_default_in_real_time_and_on_request_in_lockstep(
-        ros_context: Any, monkeypatch: pytest.MonkeyPatch, lockstep: bool,
-        given: dict[str, int], fifo: list[int], held: list[int]) -> None:
+    ros_context: Any,
+    monkeypatch: pytest.MonkeyPatch,
+    lockstep: bool,
+    given: dict[str, int],
+    fifo: list[int],
+    held: list[int],
+) -> None:
     from msbs_plant.ccd_node import CcdNode
 
     asked: dict[str, list[int]] = {"fifo": [], "held": []}
     monkeypatch.setattr(realtime, "set_fifo_priority", lambda p: asked["fifo"].append(p))
     monkeypatch.setattr(realtime, "hold_cpu_latency", lambda us: asked["held"].append(us))
-    node = CcdNode(context=ros_context, parameter_overrides=graph.overrides(
-        {"lockstep": lockstep, **given}))
+    node = CcdNode(
+        context=ros_context, parameter_overrides=graph.overrides({"lockstep": lockstep, **given})
+    )
     try:
         assert node.values["thread_priority"] == given.get("thread_priority", 80)
         assert node.values["cpu_dma_latency"] == given.get("cpu_dma_latency", 0)
@@ -191,7 +232,8 @@ def test_real_time_settings_by_default_in_real_time_and_on_request_in_lockstep(
 
 
 def test_refused_real_time_settings_are_one_warning_naming_the_privileges(
-        ros_context: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    ros_context: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # A fake kernel that refuses both, as it does a user without the rights: the pytest
     # process's own scheduling and the CPUs' idle states are never touched.
     from msbs_plant.ccd_node import CcdNode
@@ -219,10 +261,15 @@ def test_refused_real_time_settings_are_one_warning_naming_the_privileges(
         node.destroy_node()
     assert len(warnings) == 1, warnings
     text = warnings[0]
-    for needed in ("SCHED_FIFO priority 80 refused (Operation not permitted",
-                   "CAP_SYS_NICE", "RLIMIT_RTPRIO of at least 80", "running with normal "
-                   "scheduling", "/dev/cpu_dma_latency cannot be opened (Permission denied",
-                   "write access", "thread_priority:=0 cpu_dma_latency:=-1"):
+    for needed in (
+        "SCHED_FIFO priority 80 refused (Operation not permitted",
+        "CAP_SYS_NICE",
+        "RLIMIT_RTPRIO of at least 80",
+        "running with normal scheduling",
+        "/dev/cpu_dma_latency cannot be opened (Permission denied",
+        "write access",
+        "thread_priority:=0 cpu_dma_latency:=-1",
+    ):
         assert needed in text, (needed, text)
     assert node.scheduling == "other" and node.cpu_latency == "system"
     assert realtime.release() == []  # nothing was taken, nothing to give back
@@ -232,12 +279,10 @@ def test_cpu_dma_latency_range_is_checked(ros_context: Any) -> None:
     from msbs_plant.ccd_node import CcdNode
 
     with pytest.raises(ParamError, match="cpu_dma_latency"):
-        CcdNode(context=ros_context, parameter_overrides=graph.overrides(
-            {"cpu_dma_latency": -2}))
+        CcdNode(context=ros_context, parameter_overrides=graph.overrides({"cpu_dma_latency": -2}))
 
 
-def test_loop_node_periodic_is_a_ticker_under_spin_nodes_else_a_ros_timer(
-        ros_context: Any) -> None:
+def test_loop_node_periodic_is_a_ticker_under_spin_nodes_else_a_ros_timer(ros_context: Any) -> None:
     from msbs_plant.ccd_node import CcdNode
 
     node = CcdNode(context=ros_context)
@@ -252,8 +297,7 @@ def test_loop_node_periodic_is_a_ticker_under_spin_nodes_else_a_ros_timer(
         node.destroy_node()
 
 
-def test_nodes_built_by_spin_nodes_get_tickers_from_their_constructor(
-        ros_context: Any) -> None:
+def test_nodes_built_by_spin_nodes_get_tickers_from_their_constructor(ros_context: Any) -> None:
     # spin_nodes sets LoopNode.process_tickers before it builds its nodes: a periodic
     # callback made in a constructor (the controller's watchdog) is a Ticker of its loop.
     from msbs_controller.controller_node import ControllerNode
@@ -324,10 +368,21 @@ def open_dir() -> Any:
 
 
 def _start_node(logs: str, mode: str, device: str) -> subprocess.Popen[str]:
-    env = {**os.environ, "ROS_LOG_DIR": logs, "ROS_HOME": logs, "PYTHONUNBUFFERED": "1",
-           "RCUTILS_LOGGING_BUFFERED_STREAM": "0"}
-    return subprocess.Popen([sys.executable, "-c", _NODE, mode, device], env=env, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=logs)
+    env = {
+        **os.environ,
+        "ROS_LOG_DIR": logs,
+        "ROS_HOME": logs,
+        "PYTHONUNBUFFERED": "1",
+        "RCUTILS_LOGGING_BUFFERED_STREAM": "0",
+    }
+    return subprocess.Popen(
+        [sys.executable, "-c", _NODE, mode, device],
+        env=env,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        cwd=logs,
+    )
 
 
 def test_a_node_without_real_time_rights_warns_once_and_keeps_running(open_dir: str) -> None:
@@ -349,16 +404,22 @@ def test_a_node_without_real_time_rights_warns_once_and_keeps_running(open_dir: 
     assert "shutting down" in out
     warnings = [line for line in out.splitlines() if "[WARN]" in line]
     assert len(warnings) == 1, out
-    for needed in ("real-time settings refused", "SCHED_FIFO priority 80 refused",
-                   "CAP_SYS_NICE", "RLIMIT_RTPRIO", "/dev/cpu_dma_latency cannot be opened",
-                   "write access"):
+    for needed in (
+        "real-time settings refused",
+        "SCHED_FIFO priority 80 refused",
+        "CAP_SYS_NICE",
+        "RLIMIT_RTPRIO",
+        "/dev/cpu_dma_latency cannot be opened",
+        "write access",
+    ):
         assert needed in warnings[0], (needed, warnings[0])
     assert "released" not in out  # nothing was taken
 
 
 @pytest.mark.parametrize("end", ["sigterm", "crash", "sigkill"])
 def test_the_pm_qos_request_is_released_however_the_node_ends(
-        tmp_path: Any, open_dir: str, end: str) -> None:
+    tmp_path: Any, open_dir: str, end: str
+) -> None:
     # The request is the open file descriptor (a pipe stands in for /dev/cpu_dma_latency,
     # whose kernel side drops the request when that descriptor closes): the reader here
     # gets the 4-byte request, then end-of-file the moment the node's descriptor closes,

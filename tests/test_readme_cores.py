@@ -18,7 +18,7 @@ def section() -> str:
     text = README.read_text(encoding="utf-8")
     start = text.index(SECTION)
     end = text.find("\n## ", start + len(SECTION))
-    return text[start:end if end >= 0 else len(text)]
+    return text[start : end if end >= 0 else len(text)]
 
 
 def test_the_readme_cores_example_holds_the_model_in_the_gap() -> None:
@@ -30,7 +30,7 @@ def test_the_readme_cores_example_holds_the_model_in_the_gap() -> None:
     scope: dict[str, object] = {}
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        exec(compile(code, f"{README}:{SECTION}", "exec"), scope)  # noqa: S102 - the README's own code
+        exec(compile(code, f"{README}:{SECTION}", "exec"), scope)
     plant, est, ctl_s = scope["plant"], scope["est"], scope["ctl_s"]
     target = ctl_s.gains.target  # type: ignore[attr-defined]
     assert plant.in_gap  # type: ignore[attr-defined]

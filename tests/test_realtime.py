@@ -26,8 +26,12 @@ PRIORITY = 10
 
 def run_child(code: str, timeout: float = 60.0) -> dict[str, Any]:
     """Run `code` in a fresh interpreter (same environment); it prints one JSON line."""
-    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(code)],
-                          capture_output=True, text=True, timeout=timeout)
+    proc = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -59,6 +63,7 @@ def in_new_thread(fn):
 
 # ------------------------------------------------------------------ set_fifo_priority
 
+
 @pytest.mark.parametrize("priority", [0, -1, 100, 1000])
 def test_set_fifo_priority_refuses_a_priority_outside_1_to_99(priority: int) -> None:
     before = os.sched_getscheduler(0)
@@ -68,14 +73,17 @@ def test_set_fifo_priority_refuses_a_priority_outside_1_to_99(priority: int) -> 
 
 
 def test_set_fifo_priority_puts_every_thread_under_fifo_or_none() -> None:
-    r = run_child(_THREADS + f"""
+    r = run_child(
+        _THREADS
+        + f"""
 before = policies()
 why = realtime.set_fifo_priority({PRIORITY})
 after = policies()
 later = in_new_thread(realtime.scheduling)  # a thread started afterwards
 print(json.dumps({{"why": why, "before": before, "after": after, "later": later,
                   "main": realtime.scheduling()}}))
-""")
+"""
+    )
     before, after = r["before"], r["after"]
     assert len(after) >= 2  # the main thread and the worker at least
     assert all(p == [os.SCHED_OTHER, 0] for p in before.values()), before
@@ -91,7 +99,9 @@ print(json.dumps({{"why": why, "before": before, "after": after, "later": later,
 
 def test_a_refusal_by_the_kernel_is_reported_and_changes_nothing() -> None:
     # An unprivileged user without an rtprio limit: what a laptop gives (also as root here).
-    r = run_child(_THREADS + """
+    r = run_child(
+        _THREADS
+        + """
 import resource
 resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
 resource.setrlimit(resource.RLIMIT_MEMLOCK, (0, 0))
@@ -105,7 +115,8 @@ after = policies()
 print(json.dumps({"why": why, "before": before, "after": after,
                   "lock": realtime.lock_memory(),
                   "vmlck": [l for l in open("/proc/self/status") if l.startswith("VmLck")]}))
-""")
+"""
+    )
     why = r["why"]
     assert why is not None and "SCHED_FIFO" in why and "refused" in why
     assert "priority 10" in why and "not permitted" in why.lower()
@@ -118,7 +129,9 @@ print(json.dumps({"why": why, "before": before, "after": after,
 def test_a_refusal_on_a_later_thread_rolls_the_earlier_ones_back() -> None:
     # The first thread really gets SCHED_FIFO (or is refused, if the machine refuses it),
     # the second one is refused: all or nothing, the first is back to SCHED_OTHER.
-    r = run_child(_THREADS + f"""
+    r = run_child(
+        _THREADS
+        + f"""
 import errno
 real = os.sched_setscheduler
 calls = []
@@ -136,7 +149,8 @@ why = realtime.set_fifo_priority({PRIORITY})
 os.sched_setscheduler = real
 print(json.dumps({{"why": why, "calls": calls, "tids": tids, "before": before,
                   "after": policies()}}))
-""")
+"""
+    )
     why, calls, tids = r["why"], r["calls"], r["tids"]
     assert why is not None and "SCHED_FIFO" in why and "Operation not permitted" in why
     assert r["after"] == r["before"]  # nothing of the process's scheduling changed
@@ -176,8 +190,7 @@ def test_a_thread_that_ends_meanwhile_is_skipped(monkeypatch: pytest.MonkeyPatch
     assert all(v == (os.SCHED_FIFO, 42) for v in state.values())
 
 
-def test_a_refusal_reports_why_and_restores_every_thread(
-        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_refusal_reports_why_and_restores_every_thread(monkeypatch: pytest.MonkeyPatch) -> None:
     release = threading.Event()
     workers = [threading.Thread(target=release.wait, daemon=True) for _ in range(3)]
     for w in workers:
@@ -201,12 +214,12 @@ def test_a_refusal_reports_why_and_restores_every_thread(
             w.join()
     assert why is not None
     assert "SCHED_FIFO priority 99 refused (Operation not permitted;" in why
-    assert "CAP_SYS_NICE" in why and "RLIMIT_RTPRIO of at least 99" in why \
-        and "ulimit -r" in why
+    assert "CAP_SYS_NICE" in why and "RLIMIT_RTPRIO of at least 99" in why and "ulimit -r" in why
     assert all(v == (os.SCHED_OTHER, 0) for v in state.values()), state
 
 
 # ------------------------------------------------------------ lock_memory, scheduling
+
 
 def test_lock_memory_locks_or_says_why() -> None:
     r = run_child("""
@@ -239,8 +252,10 @@ print(json.dumps(out))
 
 # ----------------------------------------------------------- cpu_dma_latency (PM QoS)
 
+
 def test_hold_cpu_latency_writes_the_request_and_keeps_it_open(
-        tmp_path: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
     import struct
 
     monkeypatch.setattr(realtime, "_latency_fd", None)
@@ -259,8 +274,9 @@ def test_hold_cpu_latency_writes_the_request_and_keeps_it_open(
     os.close(realtime._latency_fd)  # type: ignore[arg-type]
 
 
-def test_hold_cpu_latency_refusal_and_bad_value(tmp_path: Any,
-                                                monkeypatch: pytest.MonkeyPatch) -> None:
+def test_hold_cpu_latency_refusal_and_bad_value(
+    tmp_path: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setattr(realtime, "_latency_fd", None)
     missing = tmp_path / "no" / "cpu_dma_latency"
     why = realtime.hold_cpu_latency(0, str(missing))

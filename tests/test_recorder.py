@@ -129,8 +129,8 @@ def test_records_every_message_of_every_type(
 def test_sim_time_uses_stamps_and_finds_late_topics(
     tmp_path: Path, ros_context: Any, ros_executor: Any, make_node: Any, spin_until: Any
 ) -> None:
-    from rclpy.parameter import Parameter
     from builtin_interfaces.msg import Time
+    from rclpy.parameter import Parameter
     from rosgraph_msgs.msg import Clock
 
     graph = make_node("fake_graph", parameter_overrides=[Parameter("use_sim_time", value=True)])

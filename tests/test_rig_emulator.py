@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import select
@@ -16,20 +17,21 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import msbs_rig
 import pytest
+from conftest import wait_until
+from test_rig_protocol import KEY, KEYS, OTHER_KEYS, RATE
+
+import msbs_rig
+from msbs_core.force import ForceLaw, PlantModel
+from msbs_plant.disturbance import DisturbanceSettings, make_profile
+from msbs_plant.plant import Plant, PlantSettings
+from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
-from msbs_plant.disturbance import DisturbanceSettings, make_profile
-from msbs_core.force import ForceLaw, PlantModel
-from msbs_plant.plant import Plant, PlantSettings
 from msbs_rig.emulator import EmulatorConfig, RigEmulator
 from msbs_rig.emulator_cli import send_fault
 from msbs_rig.faults import FaultConfig
 from msbs_rig.link import DROP_REASONS, LinkConfig, LinkState, RigLink
-from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
-from conftest import wait_until
-from test_rig_protocol import KEY, KEYS, OTHER_KEYS, RATE
 
 
 class PdLoop:
@@ -54,7 +56,7 @@ class PdLoop:
         if self.prev is not None:  # filtered backward difference, ~170 Hz corner
             self.vel += 0.3 * ((y - self.prev) / self.dt - self.vel)
         self.prev = y
-        force = self.m * (self.wn ** 2 * (self.ref - y) - 2 * self.zeta * self.wn * self.vel)
+        force = self.m * (self.wn**2 * (self.ref - y) - 2 * self.zeta * self.wn * self.vel)
         i_ref = force / self.law.gain(y)
         return self.kc * (i_ref - i) + self.r_hat * i
 
@@ -115,9 +117,13 @@ def rig_and_host(link_kw: dict | None = None, **emu_kw: object) -> Iterator[Run]
         emu.close()
 
 
-def drive(run: Run, duration: float, hook: Callable[[Run, rp.Sample], bool] | None = None,
-          idle_zero: bool = True,
-          host_waits_for: Callable[[Run], bool] | None = None) -> None:
+def drive(
+    run: Run,
+    duration: float,
+    hook: Callable[[Run, rp.Sample], bool] | None = None,
+    idle_zero: bool = True,
+    host_waits_for: Callable[[Run], bool] | None = None,
+) -> None:
     """Run the emulator for `duration` s of plant time in a thread and close the loop.
 
     Like the bridge node: every accepted sample goes to the controller and its answer
@@ -153,8 +159,9 @@ def drive(run: Run, duration: float, hook: Callable[[Run, rp.Sample], bool] | No
 
 def in_gap(run: Run) -> bool:
     lo, hi = run.emu.plant.x_lo, run.emu.plant.x_hi
-    return run.emu.plant.in_gap and all(lo < s.position < hi for s in run.samples
-                                        if s.position_valid)
+    return run.emu.plant.in_gap and all(
+        lo < s.position < hi for s in run.samples if s.position_valid
+    )
 
 
 # -- closed loop and determinism -------------------------------------------------------------
@@ -167,7 +174,7 @@ def test_lockstep_pd_keeps_the_rod_in_the_gap_and_matches_the_direct_run(preset:
     assert in_gap(run)
     ys = [s.position for s in run.samples]
     assert ys == direct_run(run.emu.p, n)  # bit for bit: lockstep adds nothing
-    loaded = ys[round(1.0 / 0.0005):]
+    loaded = ys[round(1.0 / 0.0005) :]
     swing = max(loaded) - min(loaded)
     assert 1e-4 < swing < 0.01  # the 0.3 N square load moves the rod, the loop holds it
     assert run.emu.counters.lockstep_timeouts == 0 and run.emu.counters.watchdog_periods == 0
@@ -233,15 +240,29 @@ def check_lost_steps_were_zero_volt(run: Run) -> int:
     return len(lost)
 
 
-@pytest.mark.parametrize(("kind", "counters"), [
-    ("drop", ()),
-    ("truncate", ("truncated",)),
-    ("oversize", ("oversized",)),
-    ("corrupt", ("bad_magic", "bad_version", "bad_type", "bad_tag", "bad_value",
-                 "truncated", "oversized")),
-])
+@pytest.mark.parametrize(
+    ("kind", "counters"),
+    [
+        ("drop", ()),
+        ("truncate", ("truncated",)),
+        ("oversize", ("oversized",)),
+        (
+            "corrupt",
+            (
+                "bad_magic",
+                "bad_version",
+                "bad_type",
+                "bad_tag",
+                "bad_value",
+                "truncated",
+                "oversized",
+            ),
+        ),
+    ],
+)
 def test_lost_samples_are_counted_and_the_rig_steps_with_zero_volt(
-        kind: str, counters: tuple[str, ...]) -> None:
+    kind: str, counters: tuple[str, ...]
+) -> None:
     faults = FaultConfig(**{kind: 0.03}, seed=11)
     with rig_and_host(scenario="square", faults=faults, lockstep_timeout=0.02) as run:
         drive(run, 0.2)
@@ -304,14 +325,13 @@ def test_silence_makes_the_host_stale_then_it_recovers(fast_thread_switch: None)
     assert any("silence (tx) over" in line for line in run.lines)
     # the gap in the steps the host saw is the silence, 100 periods
     steps = [s.step for s in run.samples]
-    gap = max(b - a for a, b in zip(steps, steps[1:], strict=False))
+    gap = max(b - a for a, b in itertools.pairwise(steps))
     # At most the 100 periods of the silence; fewer when the loop overran and re-synced its
     # clock (a loaded machine: 42 seen at load 22), but every missing step is a sample the
     # silence dropped (the rig's tx faults also count its silenced status datagrams).
     assert 2 <= gap <= 110
     assert gap - 1 <= run.emu.tx_faults.faulted
-    after = run.samples[steps.index(next(b for a, b in zip(steps, steps[1:], strict=False)
-                                         if b - a == gap))]
+    after = run.samples[steps.index(next(b for a, b in itertools.pairwise(steps) if b - a == gap))]
     assert after.voltage == 0.0  # what the rig applied while the host held 0 V or nothing
     assert after.status & (rp.ST_DISARMED | rp.ST_WATCHDOG)
     assert in_gap(run)
@@ -343,8 +363,9 @@ def test_estop_through_the_link_latches_the_rig_until_rearmed() -> None:
         drive(run, 0.3, hook=operator)
     by = {s.step: s for s in run.samples}
     assert all(by[k].status & rp.ST_ESTOP and by[k].voltage == 0.0 for k in range(102, 201))
-    assert not by[100].status & rp.ST_ESTOP and not any(by[k].status & rp.ST_ESTOP
-                                                         for k in range(205, 600))
+    assert not by[100].status & rp.ST_ESTOP and not any(
+        by[k].status & rp.ST_ESTOP for k in range(205, 600)
+    )
     assert any(by[k].voltage != 0.0 for k in range(205, 600))
     assert any("e-stop latched by host" in line for line in run.lines)
     assert any("e-stop cleared by host" in line for line in run.lines)
@@ -388,8 +409,12 @@ class RawHost:
 
 def test_rig_clamps_and_needs_enable_and_the_right_sender() -> None:
     lines: list[str] = []
-    emu = RigEmulator(EmulatorConfig(preset="rig", mode="lockstep", port=0, host_port=9,
-                                     lockstep_timeout=0.05, key=KEY), log=lines.append)
+    emu = RigEmulator(
+        EmulatorConfig(
+            preset="rig", mode="lockstep", port=0, host_port=9, lockstep_timeout=0.05, key=KEY
+        ),
+        log=lines.append,
+    )
     host = RawHost()
     host.rig = emu.address
     stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -397,8 +422,14 @@ def test_rig_clamps_and_needs_enable_and_the_right_sender() -> None:
     host.hello()
     t = threading.Thread(target=emu.run, kwargs={"duration": 0.003})
     t.start()
-    answers = [(500.0, rp.CMD_ENABLE), (-1e6, rp.CMD_ENABLE), (50.0, 0), (12.0, rp.CMD_ENABLE),
-               None, (0.0, rp.CMD_ENABLE)]
+    answers = [
+        (500.0, rp.CMD_ENABLE),
+        (-1e6, rp.CMD_ENABLE),
+        (50.0, 0),
+        (12.0, rp.CMD_ENABLE),
+        None,
+        (0.0, rp.CMD_ENABLE),
+    ]
     samples = []
     try:
         while len(samples) < 6:
@@ -414,10 +445,17 @@ def test_rig_clamps_and_needs_enable_and_the_right_sender() -> None:
         host.close()
         stranger.close()
         emu.close()
-    got = [(s.voltage, s.status & (rp.ST_VOLTAGE_LIMITED | rp.ST_DISARMED | rp.ST_WATCHDOG))
-           for s in samples[1:]]
-    assert got == [(110.0, rp.ST_VOLTAGE_LIMITED), (-110.0, rp.ST_VOLTAGE_LIMITED),
-                   (0.0, rp.ST_DISARMED), (12.0, 0), (0.0, rp.ST_WATCHDOG)]
+    got = [
+        (s.voltage, s.status & (rp.ST_VOLTAGE_LIMITED | rp.ST_DISARMED | rp.ST_WATCHDOG))
+        for s in samples[1:]
+    ]
+    assert got == [
+        (110.0, rp.ST_VOLTAGE_LIMITED),
+        (-110.0, rp.ST_VOLTAGE_LIMITED),
+        (0.0, rp.ST_DISARMED),
+        (12.0, 0),
+        (0.0, rp.ST_WATCHDOG),
+    ]
     assert emu.counters.commands_rejected == 1 and emu.counters.clamped == 2
 
 
@@ -455,13 +493,18 @@ def emulator_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "msbs_rig.emulator_cli", *args]
 
 
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(
-    [str(Path(msbs_rig.__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")])}
+ENV = {
+    **os.environ,
+    "PYTHONPATH": os.pathsep.join(
+        [str(Path(msbs_rig.__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")]
+    ),
+}
 
 
 def cli(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(emulator_cmd(*args), capture_output=True, text=True, env=ENV,
-                          timeout=timeout)
+    return subprocess.run(
+        emulator_cmd(*args), capture_output=True, text=True, env=ENV, timeout=timeout
+    )
 
 
 def free_port() -> int:
@@ -482,20 +525,32 @@ def key_file(tmp_path_factory: pytest.TempPathFactory) -> str:
 def test_cli_help() -> None:
     r = cli("--help")
     assert r.returncode == 0
-    for flag in ("--preset", "--scenario", "--set", "--mode", "--inject", "--drop",
-                 "--silence", "--host-port", "--duration"):
+    for flag in (
+        "--preset",
+        "--scenario",
+        "--set",
+        "--mode",
+        "--inject",
+        "--drop",
+        "--silence",
+        "--host-port",
+        "--duration",
+    ):
         assert flag in r.stdout
 
 
-@pytest.mark.parametrize(("args", "message"), [
-    (["--set", "mass=99"], "mass='99' is out of range: allowed [0.001, 10] kg"),
-    (["--set", "bogus=1"], "unknown parameter 'bogus'"),
-    (["--set", "mass"], "expected name=value, got 'mass'"),
-    (["--drop", "2"], "drop=2.0 is out of range [0, 1]"),
-    (["--scenario", "hurricane"], "invalid choice: 'hurricane'"),
-    (["--duration", "-1"], "duration=-1.0 must be a positive"),
-    (["--watchdog", "0"], "watchdog=0.0 is out of range"),
-])
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--set", "mass=99"], "mass='99' is out of range: allowed [0.001, 10] kg"),
+        (["--set", "bogus=1"], "unknown parameter 'bogus'"),
+        (["--set", "mass"], "expected name=value, got 'mass'"),
+        (["--drop", "2"], "drop=2.0 is out of range [0, 1]"),
+        (["--scenario", "hurricane"], "invalid choice: 'hurricane'"),
+        (["--duration", "-1"], "duration=-1.0 must be a positive"),
+        (["--watchdog", "0"], "watchdog=0.0 is out of range"),
+    ],
+)
 def test_cli_rejects_bad_settings_naming_them(args: list[str], message: str) -> None:
     r = cli(*args)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
@@ -503,8 +558,20 @@ def test_cli_rejects_bad_settings_naming_them(args: list[str], message: str) -> 
 
 def test_cli_runs_for_duration_and_reports_a_busy_port(key_file: str) -> None:
     port = free_port()
-    r = cli("--port", str(port), "--host-port", str(free_port()), "--duration", "0.1",
-            "--scenario", "step", "--set", "mass=0.08", "--key-file", key_file)
+    r = cli(
+        "--port",
+        str(port),
+        "--host-port",
+        str(free_port()),
+        "--duration",
+        "0.1",
+        "--scenario",
+        "step",
+        "--set",
+        "mass=0.08",
+        "--key-file",
+        key_file,
+    )
     assert r.returncode == 0, r.stderr
     out = r.stdout.splitlines()
     assert out[0].startswith("[rig] realtime mode, preset paper-sim, scenario step")
@@ -512,16 +579,21 @@ def test_cli_runs_for_duration_and_reports_a_busy_port(key_file: str) -> None:
     assert len(out) < 20  # state changes, not cycles
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
-        r = cli("--port", str(busy.getsockname()[1]), "--duration", "0.1", "--key-file",
-                key_file)
+        r = cli("--port", str(busy.getsockname()[1]), "--duration", "0.1", "--key-file", key_file)
     assert r.returncode == 1 and "cannot bind" in r.stderr and "Traceback" not in r.stderr
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_cli_exits_cleanly_on_signal(sig: signal.Signals, key_file: str) -> None:
-    proc = subprocess.Popen(emulator_cmd("--port", str(free_port()), "--host-port",
-                                         str(free_port()), "--key-file", key_file),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    proc = subprocess.Popen(
+        emulator_cmd(
+            "--port", str(free_port()), "--host-port", str(free_port()), "--key-file", key_file
+        ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
     assert proc.stdout is not None
     first = proc.stdout.readline()  # running
     assert first.startswith("[rig] realtime mode")
@@ -533,17 +605,30 @@ def test_cli_exits_cleanly_on_signal(sig: signal.Signals, key_file: str) -> None
 
 def test_cli_inject_reaches_a_running_emulator(key_file: str) -> None:
     with rig_and_host(scenario="none", lockstep_timeout=2.0) as run:
+
         def operator(run: Run, s: rp.Sample) -> bool:
             if s.step == 50:
-                r = cli("--inject", "--duplicate", "1", "--fault-direction", "both",
-                        "--fault-seed", "9", "--port", str(run.emu.address[1]),
-                        "--key-file", key_file)
+                r = cli(
+                    "--inject",
+                    "--duplicate",
+                    "1",
+                    "--fault-direction",
+                    "both",
+                    "--fault-seed",
+                    "9",
+                    "--port",
+                    str(run.emu.address[1]),
+                    "--key-file",
+                    key_file,
+                )
                 assert r.returncode == 0 and "sent FAULT" in r.stdout
             return True
 
         drive(run, 0.05, hook=operator)
-    assert any("faults set: tx duplicate=1 seed=9 (both); rx duplicate=1 seed=10 (both)" in line
-               for line in run.lines)
+    assert any(
+        "faults set: tx duplicate=1 seed=9 (both); rx duplicate=1 seed=10 (both)" in line
+        for line in run.lines
+    )
 
 
 def test_cli_makes_a_key_and_refuses_a_missing_or_unsafe_one(tmp_path: Path) -> None:
@@ -554,8 +639,11 @@ def test_cli_makes_a_key_and_refuses_a_missing_or_unsafe_one(tmp_path: Path) -> 
     r = cli("--make-key", str(path))
     assert r.returncode == 1 and "exists already: not overwritten" in r.stderr
     r = cli("--key-file", str(tmp_path / "none.key"), "--duration", "0.01")
-    assert r.returncode == 2 and "does not exist: generate one with `rig_emulator --make-key" \
-        in r.stderr and "Traceback" not in r.stderr
+    assert (
+        r.returncode == 2
+        and "does not exist: generate one with `rig_emulator --make-key" in r.stderr
+        and "Traceback" not in r.stderr
+    )
     path.chmod(0o644)
     r = cli("--key-file", str(path), "--duration", "0.01")
     assert r.returncode == 2 and "run `chmod 600" in r.stderr and "Traceback" not in r.stderr
@@ -568,6 +656,7 @@ def test_fault_datagrams_need_loopback_the_key_and_a_fresh_stamp() -> None:
     lines: list[str] = []
     emu = RigEmulator(EmulatorConfig(port=0, key=KEY), log=lines.append)
     try:
+
         def fault(cfg: FaultConfig, keys: rp.Keys = KEYS, stamp: int | None = None) -> bytes:
             return rp.encode(cfg.to_message(0, time.time_ns() if stamp is None else stamp), keys)
 
@@ -575,8 +664,9 @@ def test_fault_datagrams_need_loopback_the_key_and_a_fresh_stamp() -> None:
         good = fault(FaultConfig(drop=0.5))
         emu._on_fault_datagram(good, ("192.0.2.7", 40000), now)  # off the machine
         emu._on_fault_datagram(fault(FaultConfig(drop=0.5), OTHER_KEYS), ("127.0.0.1", 1), now)
-        emu._on_fault_datagram(fault(FaultConfig(drop=0.5), stamp=time.time_ns() - 60 * 10**9),
-                               ("127.0.0.1", 1), now)
+        emu._on_fault_datagram(
+            fault(FaultConfig(drop=0.5), stamp=time.time_ns() - 60 * 10**9), ("127.0.0.1", 1), now
+        )
         assert emu.counters.faults_refused == 3 and not emu.tx_faults.cfg.active
         emu._on_fault_datagram(good, ("127.0.0.1", 1), now)
         assert emu.counters.fault_messages == 1 and emu.tx_faults.cfg.drop == 0.5
@@ -592,8 +682,12 @@ def test_fault_datagrams_need_loopback_the_key_and_a_fresh_stamp() -> None:
 def test_the_rig_takes_nothing_without_the_key_or_the_session() -> None:
     """A host without the key gets no session, so no sample and no command; a host with
     the key gets them. The stranger's datagrams are counted as rejected."""
-    emu = RigEmulator(EmulatorConfig(preset="rig", mode="lockstep", port=0, host_port=9,
-                                     lockstep_timeout=0.02, key=KEY), log=lambda _: None)
+    emu = RigEmulator(
+        EmulatorConfig(
+            preset="rig", mode="lockstep", port=0, host_port=9, lockstep_timeout=0.02, key=KEY
+        ),
+        log=lambda _: None,
+    )
     forger = RawHost(OTHER_KEYS)
     forger.rig = emu.address
     emu.set_host(*forger.sock.getsockname())
@@ -623,6 +717,7 @@ def test_the_rigs_own_estop_holds_until_released_there_and_rearmed() -> None:
     """The rig's e-stop button: 0 V, `local_estop`; the host latches, its re-arm is
     refused and no REARM reaches the rig; after the release at the rig, the host's
     re-arm clears the rig's latch."""
+
     def operator(run: Run, s: rp.Sample) -> bool:
         if s.step == 100:
             run.emu.press_estop()

@@ -10,10 +10,11 @@ from collections.abc import Iterator
 
 import pytest
 from hypothesis import given, settings
+from test_rig_protocol import KEYS, OTHER_KEYS, RATE, Mutations, mutants, mutations
+
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
 from msbs_rig.link import DROP_REASONS, LinkConfig, LinkState, RigLink
-from test_rig_protocol import KEYS, OTHER_KEYS, RATE, Mutations, mutants, mutations
 
 MS = 1_000_000
 RIG_NONCE = 0xABCDEF
@@ -62,8 +63,9 @@ class FakeRig:
         self.send_raw(data)
         return data
 
-    def sample(self, step: int, status: int = 0, command_step: int = rp.NO_STEP,
-               seq: int | None = None) -> bytes:
+    def sample(
+        self, step: int, status: int = 0, command_step: int = rp.NO_STEP, seq: int | None = None
+    ) -> bytes:
         return self.send(rp.Sample(step, 0.156, 1.0, 2.0, command_step, status), seq)
 
     def hello(self, u_max: float = 110.0, seq: int | None = None) -> bytes:
@@ -72,11 +74,16 @@ class FakeRig:
     def handshake(self, host_nonce: int) -> bytes:
         """Answer the host's HELLO (nonce `host_nonce`) with one echoing it, which binds
         the host; bind this side as the host's reply would. Returns the HELLO sent."""
-        self.ep.receive(rp.Hello(host_nonce, 0, rp.ROLE_HOST, 0, 500_000, MS, 110.0, 0.0, 0.0,
-                                 0.0), 0)
+        self.ep.receive(
+            rp.Hello(host_nonce, 0, rp.ROLE_HOST, 0, 500_000, MS, 110.0, 0.0, 0.0, 0.0), 0
+        )
         sent = self.hello()
-        self.ep.receive(rp.Hello(host_nonce, self.ep.nonce, rp.ROLE_HOST, 0, 500_000, MS,
-                                 110.0, 0.0, 0.0, 0.0, 2**31), 0)
+        self.ep.receive(
+            rp.Hello(
+                host_nonce, self.ep.nonce, rp.ROLE_HOST, 0, 500_000, MS, 110.0, 0.0, 0.0, 0.0, 2**31
+            ),
+            0,
+        )
         assert self.ep.bound
         return sent
 
@@ -138,8 +145,9 @@ def receive(link: RigLink, expected: int) -> list[rp.Sample]:
     return out
 
 
-def test_starts_with_a_hello_and_sends_commands_only_once_bound(unbound: RigLink,
-                                                                 rig: FakeRig) -> None:
+def test_starts_with_a_hello_and_sends_commands_only_once_bound(
+    unbound: RigLink, rig: FakeRig
+) -> None:
     link = unbound
     assert link.state is LinkState.WAITING and not link.bound
     [hello] = rig.datagrams(0.05)
@@ -189,13 +197,17 @@ def test_staleness_and_recovery(rig: FakeRig, clock: Clock) -> None:
         receive(link, 1)
         assert link.state is LinkState.OK
         assert link.send_command(1, 30.0).voltage == 30.0
-        assert changes == [(LinkState.WAITING, LinkState.OK), (LinkState.OK, LinkState.STALE),
-                           (LinkState.STALE, LinkState.OK)]
+        assert changes == [
+            (LinkState.WAITING, LinkState.OK),
+            (LinkState.OK, LinkState.STALE),
+            (LinkState.STALE, LinkState.OK),
+        ]
         assert (link.counters.stale_events, link.counters.recoveries) == (1, 1)
 
 
-def test_replayed_and_reordered_datagrams_are_dropped_and_counted(link: RigLink,
-                                                                  rig: FakeRig) -> None:
+def test_replayed_and_reordered_datagrams_are_dropped_and_counted(
+    link: RigLink, rig: FakeRig
+) -> None:
     first = rig.sample(0, seq=10)
     rig.send_raw(first)  # replay of the same bytes
     rig.sample(2, seq=12)
@@ -209,8 +221,9 @@ def test_replayed_and_reordered_datagrams_are_dropped_and_counted(link: RigLink,
     assert (c.received, c.accepted, c.duplicate, c.out_of_order) == (8, 4, 2, 2)
 
 
-def test_sequence_wraps_and_a_restarted_rig_binds_a_new_session(unbound: RigLink,
-                                                                 rig: FakeRig) -> None:
+def test_sequence_wraps_and_a_restarted_rig_binds_a_new_session(
+    unbound: RigLink, rig: FakeRig
+) -> None:
     link = unbound
     rig.seq = rp.U32 - 2  # the handshake's HELLO is U32 - 2, the samples wrap through 0
     connect(link, rig)
@@ -247,19 +260,32 @@ def test_sequence_wraps_and_a_restarted_rig_binds_a_new_session(unbound: RigLink
 
 def test_each_malformed_kind_has_its_own_counter(link: RigLink, rig: FakeRig) -> None:
     good = rig.encode(rp.Sample(1, 0.1, 0.0, 0.0, rp.NO_STEP, 0))
-    bad_value = rp.seal(good[:28] + b"\x00\x00\x00\x00\x00\x00\xf8\x7f" + good[36:-16],
-                        KEYS, rig.ep.mac)  # NaN position, tagged by a key holder
+    bad_value = rp.seal(
+        good[:28] + b"\x00\x00\x00\x00\x00\x00\xf8\x7f" + good[36:-16], KEYS, rig.ep.mac
+    )  # NaN position, tagged by a key holder
     wrong_version = bytearray(good)
     wrong_version[4] = 9
     wrong_type = bytearray(good)
     wrong_type[5] = 77
-    for data in (good[:30], good + b"x", b"NOPE" + good[4:], bytes(wrong_version),
-                 bytes(wrong_type), good[:-1] + b"\0", bad_value):
+    for data in (
+        good[:30],
+        good + b"x",
+        b"NOPE" + good[4:],
+        bytes(wrong_version),
+        bytes(wrong_type),
+        good[:-1] + b"\0",
+        bad_value,
+    ):
         rig.send_raw(data)
     rig.send(rp.Command(1, 1.0))  # a valid message of a host -> rig type
     rig.send(rp.Hello(7, link.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0, 0.0, 0.0, 0.0))
-    rig.send_raw(rp.encode(rp.Sample(2, 0.1, 0.0, 0.0, rp.NO_STEP, 0, 50), OTHER_KEYS,
-                           OTHER_KEYS.session(rig.ep.nonce, link.nonce)))  # a forgery
+    rig.send_raw(
+        rp.encode(
+            rp.Sample(2, 0.1, 0.0, 0.0, rp.NO_STEP, 0, 50),
+            OTHER_KEYS,
+            OTHER_KEYS.session(rig.ep.nonce, link.nonce),
+        )
+    )  # a forgery
     rig.send(rp.Sample(3, 0.1, 0.0, 0.0, rp.NO_STEP, 0), seq=rig.seq + 2**30)  # far ahead
     rig.send(rp.Hello(8, 0, rp.ROLE_RIG, 0, 500_000, 1, 1.0, 1.0, 0.0, 0.3))  # unbound
     other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -269,15 +295,29 @@ def test_each_malformed_kind_has_its_own_counter(link: RigLink, rig: FakeRig) ->
     assert receive(link, 13) == []
     c = link.counters
     got = {r: getattr(c, r) for r in DROP_REASONS}
-    assert got == {"wrong_source": 1, "truncated": 1, "oversized": 1, "bad_magic": 1,
-                   "bad_version": 1, "bad_type": 1, "no_session": 0, "bad_tag": 2,
-                   "bad_value": 1, "unbound_hello": 1, "old_session": 0, "duplicate": 0,
-                   "out_of_order": 0, "out_of_window": 1, "unexpected_type": 2}
+    assert got == {
+        "wrong_source": 1,
+        "truncated": 1,
+        "oversized": 1,
+        "bad_magic": 1,
+        "bad_version": 1,
+        "bad_type": 1,
+        "no_session": 0,
+        "bad_tag": 2,
+        "bad_value": 1,
+        "unbound_hello": 1,
+        "old_session": 0,
+        "duplicate": 0,
+        "out_of_order": 0,
+        "out_of_window": 1,
+        "unexpected_type": 2,
+    }
     assert c.accepted == 1 and c.received == 14 and link.state is LinkState.WAITING
 
 
-def test_session_datagrams_before_the_handshake_are_no_session(unbound: RigLink,
-                                                               rig: FakeRig) -> None:
+def test_session_datagrams_before_the_handshake_are_no_session(
+    unbound: RigLink, rig: FakeRig
+) -> None:
     """A recorded sample, or one of a rig that has not shaken hands with this host run,
     is refused before anything in it is looked at."""
     other = rs.Endpoint(KEYS, rp.ROLE_RIG, (rp.Command,), RATE)
@@ -286,8 +326,9 @@ def test_session_datagrams_before_the_handshake_are_no_session(unbound: RigLink,
     assert receive(unbound, 1) == [] and unbound.counters.no_session == 1
 
 
-def test_a_far_future_sequence_number_does_not_hijack_the_session(link: RigLink,
-                                                                  rig: FakeRig) -> None:
+def test_a_far_future_sequence_number_does_not_hijack_the_session(
+    link: RigLink, rig: FakeRig
+) -> None:
     """Issue 12: from the rig's address one datagram with seq + 2^30 made the real rig
     look out of order for days. Even a key holder's such datagram is out of window now."""
     rig.sample(1)
@@ -370,13 +411,16 @@ def test_estop_reported_by_the_rig_latches_the_host(link: RigLink, rig: FakeRig)
 
 
 def test_rearm_is_refused_while_an_input_is_invalid_or_the_rig_holds_its_own_stop(
-        link: RigLink, rig: FakeRig, clock: Clock) -> None:
+    link: RigLink, rig: FakeRig, clock: Clock
+) -> None:
     rig.sample(0)
     receive(link, 1)
     link.estop()
-    for status, why in ((rp.ST_ESTOP | rp.ST_CCD_INVALID, "not valid: ccd_invalid"),
-                        (rp.ST_ESTOP | rp.ST_OUT_OF_GAP, "not valid: out_of_gap"),
-                        (rp.ST_ESTOP | rp.ST_LOCAL_ESTOP, "its own e-stop (local_estop)")):
+    for status, why in (
+        (rp.ST_ESTOP | rp.ST_CCD_INVALID, "not valid: ccd_invalid"),
+        (rp.ST_ESTOP | rp.ST_OUT_OF_GAP, "not valid: out_of_gap"),
+        (rp.ST_ESTOP | rp.ST_LOCAL_ESTOP, "its own e-stop (local_estop)"),
+    ):
         rig.sample(1, status=status)
         receive(link, 1)
         assert why in (link.rearm_refusal() or "") and link.rearm() is False
@@ -416,8 +460,9 @@ def test_the_rigs_own_estop_is_never_answered_with_rearm(link: RigLink, rig: Fak
     assert link.send_command(4, 5.0).flags == rp.CMD_ESTOP
 
 
-def test_a_rig_reboot_during_a_rearm_does_not_clear_the_rigs_estop(link: RigLink,
-                                                                    rig: FakeRig) -> None:
+def test_a_rig_reboot_during_a_rearm_does_not_clear_the_rigs_estop(
+    link: RigLink, rig: FakeRig
+) -> None:
     """Issue 12: the rebooted rig's steps start at 0, below the host's re-arm step, so
     `rearm_pending` stayed set; the rig's own e-stop pressed next was ignored and the
     next command carried ENABLE|REARM. Now the resync ends the re-arm with the host
@@ -522,8 +567,9 @@ def test_live_link_fuzz(rig: FakeRig) -> None:
     """
     model = ReferenceModel(FUZZ_HOST_NONCE)
     rig.restart(FUZZ_RIG_NONCE)
-    with RigLink(LinkConfig(bind_port=0, rig_port=rig.port, sample_timeout=5.0), KEYS,
-                 nonce=FUZZ_HOST_NONCE) as link:
+    with RigLink(
+        LinkConfig(bind_port=0, rig_port=rig.port, sample_timeout=5.0), KEYS, nonce=FUZZ_HOST_NONCE
+    ) as link:
         rig.host = link.address
         model.feed(rig.handshake(link.nonce))
         receive(link, 1)
@@ -537,11 +583,15 @@ def test_live_link_fuzz(rig: FakeRig) -> None:
             batch = mutants(m, seq=rig.seq)
             rig.seq += 1
             for i in range(0, len(batch), 32):  # stay well inside the socket buffer
-                chunk = batch[i:i + 32]
-                chunk.append(rig.encode(rp.Sample(rig.seq, 0.15, 1.0, 0.0, rp.NO_STEP, 0),
-                                        rig.seq))  # a genuine sample
-                chunk.append(rig.encode(rp.Sample(0, 0.15, 1.0, 0.0, rp.NO_STEP, 0),
-                                        (rig.seq - 2**20) & rp.U32))  # a stale one
+                chunk = batch[i : i + 32]
+                chunk.append(
+                    rig.encode(rp.Sample(rig.seq, 0.15, 1.0, 0.0, rp.NO_STEP, 0), rig.seq)
+                )  # a genuine sample
+                chunk.append(
+                    rig.encode(
+                        rp.Sample(0, 0.15, 1.0, 0.0, rp.NO_STEP, 0), (rig.seq - 2**20) & rp.U32
+                    )
+                )  # a stale one
                 rig.seq += 1
                 for data in chunk:
                     rig.send_raw(data)
@@ -551,9 +601,11 @@ def test_live_link_fuzz(rig: FakeRig) -> None:
 
         run()
         c = link.counters
-        print(f"live fuzz: {sent} datagrams, accepted {c.accepted} "
-              f"({c.samples} samples), dropped {c.dropped}: "
-              + ", ".join(f"{r}={getattr(c, r)}" for r in DROP_REASONS if getattr(c, r)))
+        print(
+            f"live fuzz: {sent} datagrams, accepted {c.accepted} "
+            f"({c.samples} samples), dropped {c.dropped}: "
+            + ", ".join(f"{r}={getattr(c, r)}" for r in DROP_REASONS if getattr(c, r))
+        )
         assert sent >= 10_000 and c.received == sent and c.consistent()
         assert accepted == model.samples and c.samples == len(accepted)
         assert len(accepted) > 300  # the genuine stream gets through the noise

@@ -13,8 +13,9 @@ from typing import NamedTuple
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from msbs_rig import protocol as rp
+
 from msbs_core.params import PLANT_PARAMS
+from msbs_rig import protocol as rp
 
 # One pre-shared key for the rig tests (test_rig_link, test_rig_emulator and test_bridge
 # import these), a second one as the attacker's, and a session between two nonces.
@@ -30,10 +31,12 @@ MESSAGES = [
     rp.Sample(0, 0.0, 0.0, 0.0, rp.NO_STEP, rp.ST_CCD_INVALID, rp.U32, 2**64 - 1),
     rp.Command(12, -109.5, 8, 555, rp.CMD_ENABLE),
     rp.Command(2**64 - 2, 0.0, 0, 0, rp.CMD_ESTOP | rp.CMD_REARM),
-    rp.Hello(0xDEADBEEF, 0, rp.ROLE_RIG, rp.MODE_LOCKSTEP, 500_000, 1_000_000, 110.0, 50.0,
-             0.0, 0.312),
-    rp.Hello(1, 2**64 - 1, rp.ROLE_HOST, rp.MODE_REALTIME, 500_000, 1_000_000, 110.0, 0.0, 0.0,
-             0.0, 3, 4),
+    rp.Hello(
+        0xDEADBEEF, 0, rp.ROLE_RIG, rp.MODE_LOCKSTEP, 500_000, 1_000_000, 110.0, 50.0, 0.0, 0.312
+    ),
+    rp.Hello(
+        1, 2**64 - 1, rp.ROLE_HOST, rp.MODE_REALTIME, 500_000, 1_000_000, 110.0, 0.0, 0.0, 0.0, 3, 4
+    ),
     rp.Status(rp.ST_ESTOP, 1, 2, 3, 4, 5, 6, 7, 99, 1000),
     rp.Fault(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 5.0, 2.5, 42, rp.DIR_TX | rp.DIR_RX),
 ]
@@ -50,7 +53,7 @@ def decode(data: bytes | bytearray | memoryview) -> rp.Message:
 
 def _retag(data: bytes | bytearray, session: object = None) -> bytes:
     """Replace the trailing tag so a mutation authenticates (a key holder's mistake)."""
-    return rp.seal(bytes(data[:-rp.TAG_SIZE]), KEYS, session or SESSION)  # type: ignore[arg-type]
+    return rp.seal(bytes(data[: -rp.TAG_SIZE]), KEYS, session or SESSION)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: type(m).__name__)
@@ -65,8 +68,9 @@ def test_round_trip_of_every_message(msg: rp.Message) -> None:
 def test_sizes_and_header_layout_match_the_document() -> None:
     assert rp.HEADER_SIZE == 20 and rp.TAG_SIZE == 16
     assert rp.SIZES == {"SAMPLE": 80, "COMMAND": 52, "HELLO": 94, "STATUS": 68, "FAULT": 105}
-    data = encode(rp.Command(3, 1.5, seq=0x01020304, stamp_ns=0x1122334455667788,
-                             flags=rp.CMD_ENABLE))
+    data = encode(
+        rp.Command(3, 1.5, seq=0x01020304, stamp_ns=0x1122334455667788, flags=rp.CMD_ENABLE)
+    )
     assert data[:4] == b"MSBS"
     assert data[4] == rp.VERSION == 2 and data[5] == rp.COMMAND
     assert data[6:8] == b"\x01\x00"
@@ -108,11 +112,11 @@ def test_a_tag_for_one_purpose_is_no_tag_for_another() -> None:
     """HELLO, FAULT and session datagrams use separately derived keys: a HELLO whose type
     byte is turned into FAULT's (same length, had it been) cannot pass; nor can the
     session key of (a, b) stand for (b, a)."""
-    body = encode(MESSAGES[4])[:-rp.TAG_SIZE]
-    tag_hello = rp.seal(body, KEYS)[-rp.TAG_SIZE:]
+    body = encode(MESSAGES[4])[: -rp.TAG_SIZE]
+    tag_hello = rp.seal(body, KEYS)[-rp.TAG_SIZE :]
     as_fault = bytearray(body)
     as_fault[5] = rp.FAULT
-    assert rp.seal(bytes(as_fault), KEYS)[-rp.TAG_SIZE:] != tag_hello
+    assert rp.seal(bytes(as_fault), KEYS)[-rp.TAG_SIZE :] != tag_hello
     d = rp.encode(MESSAGES[0], KEYS, KEYS.session(1, 2))
     with pytest.raises(rp.BadTag):
         rp.decode(d, KEYS, KEYS.session(2, 1))
@@ -137,55 +141,65 @@ RIG_HELLO = encode(MESSAGES[4])
 HOST_HELLO = encode(MESSAGES[5])
 
 
-def _with(data: bytes, offset: int, fmt: str, value: object, fix_tag: bool = True,
-          session: object = None) -> bytes:
+def _with(
+    data: bytes, offset: int, fmt: str, value: object, fix_tag: bool = True, session: object = None
+) -> bytes:
     buf = bytearray(data)
     struct.pack_into(fmt, buf, offset, value)
     return _retag(buf, session) if fix_tag else bytes(buf)
 
 
-@pytest.mark.parametrize(("data", "error", "text"), [
-    (b"", rp.Truncated, "0 bytes is shorter than the 36-byte minimum"),
-    (SAMPLE[:35], rp.Truncated, "35 bytes"),
-    (SAMPLE[:40], rp.Truncated, "SAMPLE of 40 bytes, expected 80"),
-    (SAMPLE + b"\0", rp.Oversized, "SAMPLE of 81 bytes, expected 80"),
-    (SAMPLE + bytes(2000), rp.Oversized, "expected 80"),
-    (b"XXXX" + SAMPLE[4:], rp.BadMagic, "is not 0x5342534d"),
-    (_with(SAMPLE, 4, "<B", 3), rp.BadVersion, "version 3 is not the supported version 2"),
-    (_with(SAMPLE, 5, "<B", 9), rp.BadType, "message type 9 is unknown"),
-    (_with(SAMPLE, 30, "<B", 0x55, fix_tag=False), rp.BadTag, "SAMPLE: authentication tag"),
-    (SAMPLE[:-1] + bytes([SAMPLE[-1] ^ 1]), rp.BadTag, "does not match"),
-    (_with(SAMPLE, 28, "<d", math.nan), rp.BadValue, "SAMPLE: non-finite position=nan"),
-    (_with(SAMPLE, 36, "<d", math.inf), rp.BadValue, "non-finite current=inf"),
-    (_with(SAMPLE, 44, "<d", -math.inf), rp.BadValue, "non-finite voltage=-inf"),
-    (_with(SAMPLE, 60, "<I", 1 << 20), rp.BadValue, "reserved status bits"),
-    (_with(SAMPLE, 6, "<H", 1), rp.BadValue, "SAMPLE: flags 0x1 not allowed"),
-    (_with(encode(MESSAGES[2]), 6, "<H", 8), rp.BadValue, "COMMAND: flags 0x8"),
-    (_with(encode(MESSAGES[2]), 28, "<d", math.nan), rp.BadValue,
-     "COMMAND: non-finite voltage=nan"),
-    (_with(RIG_HELLO, 20, "<Q", 0), rp.BadValue, "nonce must be non-zero"),
-    (_with(RIG_HELLO, 36, "<B", 7), rp.BadValue, "role 7"),
-    (_with(RIG_HELLO, 37, "<B", 3), rp.BadValue, "mode 3"),
-    (_with(RIG_HELLO, 38, "<I", 0), rp.BadValue, "control_period_ns=0 is out of range"),
-    (_with(RIG_HELLO, 42, "<I", 0), rp.BadValue, "timeout_us=0 is out of range"),
-    # A HELLO that silences the coil or announces an absurd chopper, current or gap.
-    (_with(RIG_HELLO, 46, "<d", 0.0), rp.BadValue, "u_max=0.0 is out of range [1, 110] V"),
-    (_with(RIG_HELLO, 46, "<d", -50.0), rp.BadValue, "u_max=-50.0 is out of range"),
-    (_with(RIG_HELLO, 46, "<d", 1e6), rp.BadValue, "u_max=1000000.0 is out of range"),
-    (_with(RIG_HELLO, 54, "<d", 0.0), rp.BadValue, "i_max=0.0 is out of range"),
-    (_with(RIG_HELLO, 70, "<d", 0.0), rp.BadValue, "x_hi - x_lo=0.0 is out of range"),
-    (_with(RIG_HELLO, 62, "<d", -100.0), rp.BadValue, "x_hi - x_lo"),
-    (_with(HOST_HELLO, 46, "<d", 0.0), rp.BadValue, "u_max=0.0 is out of range"),
-    (_with(HOST_HELLO, 54, "<d", 5.0), rp.BadValue, "a host HELLO has mode, i_max"),
-    (_with(encode(MESSAGES[6]), 20, "<I", 1 << 31), rp.BadValue, "STATUS: reserved"),
-    (_with(encode(MESSAGES[7]), 20, "<d", 1.5), rp.BadValue, "drop=1.5 is out of range"),
-    (_with(encode(MESSAGES[7]), 68, "<d", -1.0), rp.BadValue, "delay_ms=-1.0"),
-    (_with(encode(MESSAGES[7]), 76, "<d", 1e9), rp.BadValue, "silence_s"),
-    (_with(encode(MESSAGES[7]), 88, "<B", 4), rp.BadValue, "direction=4"),
-], ids=lambda v: v.__name__ if isinstance(v, type) else None)
+@pytest.mark.parametrize(
+    ("data", "error", "text"),
+    [
+        (b"", rp.Truncated, "0 bytes is shorter than the 36-byte minimum"),
+        (SAMPLE[:35], rp.Truncated, "35 bytes"),
+        (SAMPLE[:40], rp.Truncated, "SAMPLE of 40 bytes, expected 80"),
+        (SAMPLE + b"\0", rp.Oversized, "SAMPLE of 81 bytes, expected 80"),
+        (SAMPLE + bytes(2000), rp.Oversized, "expected 80"),
+        (b"XXXX" + SAMPLE[4:], rp.BadMagic, "is not 0x5342534d"),
+        (_with(SAMPLE, 4, "<B", 3), rp.BadVersion, "version 3 is not the supported version 2"),
+        (_with(SAMPLE, 5, "<B", 9), rp.BadType, "message type 9 is unknown"),
+        (_with(SAMPLE, 30, "<B", 0x55, fix_tag=False), rp.BadTag, "SAMPLE: authentication tag"),
+        (SAMPLE[:-1] + bytes([SAMPLE[-1] ^ 1]), rp.BadTag, "does not match"),
+        (_with(SAMPLE, 28, "<d", math.nan), rp.BadValue, "SAMPLE: non-finite position=nan"),
+        (_with(SAMPLE, 36, "<d", math.inf), rp.BadValue, "non-finite current=inf"),
+        (_with(SAMPLE, 44, "<d", -math.inf), rp.BadValue, "non-finite voltage=-inf"),
+        (_with(SAMPLE, 60, "<I", 1 << 20), rp.BadValue, "reserved status bits"),
+        (_with(SAMPLE, 6, "<H", 1), rp.BadValue, "SAMPLE: flags 0x1 not allowed"),
+        (_with(encode(MESSAGES[2]), 6, "<H", 8), rp.BadValue, "COMMAND: flags 0x8"),
+        (
+            _with(encode(MESSAGES[2]), 28, "<d", math.nan),
+            rp.BadValue,
+            "COMMAND: non-finite voltage=nan",
+        ),
+        (_with(RIG_HELLO, 20, "<Q", 0), rp.BadValue, "nonce must be non-zero"),
+        (_with(RIG_HELLO, 36, "<B", 7), rp.BadValue, "role 7"),
+        (_with(RIG_HELLO, 37, "<B", 3), rp.BadValue, "mode 3"),
+        (_with(RIG_HELLO, 38, "<I", 0), rp.BadValue, "control_period_ns=0 is out of range"),
+        (_with(RIG_HELLO, 42, "<I", 0), rp.BadValue, "timeout_us=0 is out of range"),
+        # A HELLO that silences the coil or announces an absurd chopper, current or gap.
+        (_with(RIG_HELLO, 46, "<d", 0.0), rp.BadValue, "u_max=0.0 is out of range [1, 110] V"),
+        (_with(RIG_HELLO, 46, "<d", -50.0), rp.BadValue, "u_max=-50.0 is out of range"),
+        (_with(RIG_HELLO, 46, "<d", 1e6), rp.BadValue, "u_max=1000000.0 is out of range"),
+        (_with(RIG_HELLO, 54, "<d", 0.0), rp.BadValue, "i_max=0.0 is out of range"),
+        (_with(RIG_HELLO, 70, "<d", 0.0), rp.BadValue, "x_hi - x_lo=0.0 is out of range"),
+        (_with(RIG_HELLO, 62, "<d", -100.0), rp.BadValue, "x_hi - x_lo"),
+        (_with(HOST_HELLO, 46, "<d", 0.0), rp.BadValue, "u_max=0.0 is out of range"),
+        (_with(HOST_HELLO, 54, "<d", 5.0), rp.BadValue, "a host HELLO has mode, i_max"),
+        (_with(encode(MESSAGES[6]), 20, "<I", 1 << 31), rp.BadValue, "STATUS: reserved"),
+        (_with(encode(MESSAGES[7]), 20, "<d", 1.5), rp.BadValue, "drop=1.5 is out of range"),
+        (_with(encode(MESSAGES[7]), 68, "<d", -1.0), rp.BadValue, "delay_ms=-1.0"),
+        (_with(encode(MESSAGES[7]), 76, "<d", 1e9), rp.BadValue, "silence_s"),
+        (_with(encode(MESSAGES[7]), 88, "<B", 4), rp.BadValue, "direction=4"),
+    ],
+    ids=lambda v: v.__name__ if isinstance(v, type) else None,
+)
 def test_each_malformed_kind_raises_its_error(data: bytes, error: type, text: str) -> None:
-    with pytest.raises(error, match=text.replace("(", r"\(").replace(")", r"\)")
-                       .replace("[", r"\[").replace("]", r"\]")) as info:
+    with pytest.raises(
+        error,
+        match=text.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[").replace("]", r"\]"),
+    ) as info:
         decode(data)
     assert isinstance(info.value, rp.ProtocolError) and isinstance(info.value, ValueError)
 
@@ -194,16 +208,19 @@ def test_bad_length_kinds_share_a_base() -> None:
     assert issubclass(rp.Truncated, rp.BadLength) and issubclass(rp.Oversized, rp.BadLength)
 
 
-@pytest.mark.parametrize("msg", [
-    rp.Sample(1, math.nan, 0.0, 0.0, 0, 0),
-    rp.Sample(1, 0.1, 0.0, math.inf, 0, 0),
-    rp.Sample(1, 0.1, 0.0, 0.0, 0, 1 << 30),
-    rp.Command(1, math.nan),
-    rp.Command(1, 1.0, flags=0x80),
-    rp.Fault(2.0, 0, 0, 0, 0, 0, 0, 0, 1, rp.DIR_TX),
-    rp.Hello(0, 0, rp.ROLE_RIG, 0, 500_000, 1, 1.0, 1.0, 0.0, 1.0),
-    rp.Hello(5, 0, rp.ROLE_RIG, 0, 500_000, 1, 0.0, 1.0, 0.0, 1.0),
-])
+@pytest.mark.parametrize(
+    "msg",
+    [
+        rp.Sample(1, math.nan, 0.0, 0.0, 0, 0),
+        rp.Sample(1, 0.1, 0.0, math.inf, 0, 0),
+        rp.Sample(1, 0.1, 0.0, 0.0, 0, 1 << 30),
+        rp.Command(1, math.nan),
+        rp.Command(1, 1.0, flags=0x80),
+        rp.Fault(2.0, 0, 0, 0, 0, 0, 0, 0, 1, rp.DIR_TX),
+        rp.Hello(0, 0, rp.ROLE_RIG, 0, 500_000, 1, 1.0, 1.0, 0.0, 1.0),
+        rp.Hello(5, 0, rp.ROLE_RIG, 0, 500_000, 1, 0.0, 1.0, 0.0, 1.0),
+    ],
+)
 def test_encode_refuses_what_decode_would_refuse(msg: rp.Message) -> None:
     with pytest.raises(rp.BadValue):
         encode(msg)
@@ -223,18 +240,22 @@ def test_make_key_writes_an_owner_only_key_that_loads(tmp_path: Path) -> None:
     assert rp.load_key(path) == key
 
 
-@pytest.mark.parametrize(("content", "mode", "message"), [
-    (None, 0o600, "does not exist: generate one with `rig_emulator --make-key"),
-    ("ab" * 32 + "\n", 0o644, "accessible by group or others (mode 0644): run `chmod 600"),
-    ("ab" * 32, 0o640, "mode 0640"),
-    ("ab" * 32, 0o602, "mode 0602"),
-    ("ab" * 16, 0o600, "holds 16 bytes, expected 32 (64 hex digits)"),
-    ("ab" * 33, 0o600, "holds 33 bytes"),
-    ("zz" * 32, 0o600, "is not hex"),
-    ("", 0o600, "holds 0 bytes"),
-])
-def test_a_bad_key_file_is_refused_saying_what_to_do(tmp_path: Path, content: str | None,
-                                                     mode: int, message: str) -> None:
+@pytest.mark.parametrize(
+    ("content", "mode", "message"),
+    [
+        (None, 0o600, "does not exist: generate one with `rig_emulator --make-key"),
+        ("ab" * 32 + "\n", 0o644, "accessible by group or others (mode 0644): run `chmod 600"),
+        ("ab" * 32, 0o640, "mode 0640"),
+        ("ab" * 32, 0o602, "mode 0602"),
+        ("ab" * 16, 0o600, "holds 16 bytes, expected 32 (64 hex digits)"),
+        ("ab" * 33, 0o600, "holds 33 bytes"),
+        ("zz" * 32, 0o600, "is not hex"),
+        ("", 0o600, "holds 0 bytes"),
+    ],
+)
+def test_a_bad_key_file_is_refused_saying_what_to_do(
+    tmp_path: Path, content: str | None, mode: int, message: str
+) -> None:
     path = tmp_path / "rig.key"
     if content is not None:
         path.write_text(content)
@@ -310,20 +331,55 @@ U_MAX_HI = float(PLANT_PARAMS["u_max"].hi)  # type: ignore[arg-type] - HELLO fol
 def valid_messages() -> st.SearchStrategy[rp.Message]:
     hdr = {"seq": u32, "stamp_ns": u64, "flags": st.just(0)}
     return st.one_of(
-        st.builds(rp.Sample, u64, finite, finite, finite, u64, st.integers(0, rp.STATUS_MASK),
-                  **hdr),
+        st.builds(
+            rp.Sample, u64, finite, finite, finite, u64, st.integers(0, rp.STATUS_MASK), **hdr
+        ),
         st.builds(rp.Command, u64, finite, **{**hdr, "flags": st.integers(0, 7)}),
-        st.builds(rp.Hello, u64.filter(bool), u64, st.just(rp.ROLE_RIG), st.integers(0, 1),
-                  st.integers(100_000, 10_000_000), st.integers(1, rp.MAX_TIMEOUT_US),
-                  st.floats(1.0, U_MAX_HI), st.floats(0.1, 500.0), st.just(0.0),
-                  st.floats(0.01, 5.0), **hdr),
-        st.builds(rp.Hello, u64.filter(bool), u64, st.just(rp.ROLE_HOST), st.just(0),
-                  st.integers(100_000, 10_000_000), st.integers(1, rp.MAX_TIMEOUT_US),
-                  st.floats(1.0, U_MAX_HI), st.just(0.0), st.just(0.0), st.just(0.0), **hdr),
-        st.builds(rp.Status, st.integers(0, rp.STATUS_MASK), u32, u32, u32, u32, u32, u32, u32,
-                  **hdr),
-        st.builds(rp.Fault, prob, prob, prob, prob, prob, prob, st.floats(0.0, 10000.0),
-                  st.floats(0.0, 3600.0), u32, st.integers(1, 3), **hdr),
+        st.builds(
+            rp.Hello,
+            u64.filter(bool),
+            u64,
+            st.just(rp.ROLE_RIG),
+            st.integers(0, 1),
+            st.integers(100_000, 10_000_000),
+            st.integers(1, rp.MAX_TIMEOUT_US),
+            st.floats(1.0, U_MAX_HI),
+            st.floats(0.1, 500.0),
+            st.just(0.0),
+            st.floats(0.01, 5.0),
+            **hdr,
+        ),
+        st.builds(
+            rp.Hello,
+            u64.filter(bool),
+            u64,
+            st.just(rp.ROLE_HOST),
+            st.just(0),
+            st.integers(100_000, 10_000_000),
+            st.integers(1, rp.MAX_TIMEOUT_US),
+            st.floats(1.0, U_MAX_HI),
+            st.just(0.0),
+            st.just(0.0),
+            st.just(0.0),
+            **hdr,
+        ),
+        st.builds(
+            rp.Status, st.integers(0, rp.STATUS_MASK), u32, u32, u32, u32, u32, u32, u32, **hdr
+        ),
+        st.builds(
+            rp.Fault,
+            prob,
+            prob,
+            prob,
+            prob,
+            prob,
+            prob,
+            st.floats(0.0, 10000.0),
+            st.floats(0.0, 3600.0),
+            u32,
+            st.integers(1, 3),
+            **hdr,
+        ),
     )
 
 
@@ -341,9 +397,16 @@ class Mutations(NamedTuple):
 
 
 mutations = st.builds(
-    Mutations, valid_messages(), st.integers(1, 255), st.integers(0, 255),
-    st.binary(min_size=1, max_size=64), st.sampled_from([math.nan, math.inf, -math.inf]),
-    st.lists(st.binary(max_size=200), max_size=4), st.integers(0, 255), st.binary(max_size=100))
+    Mutations,
+    valid_messages(),
+    st.integers(1, 255),
+    st.integers(0, 255),
+    st.binary(min_size=1, max_size=64),
+    st.sampled_from([math.nan, math.inf, -math.inf]),
+    st.lists(st.binary(max_size=200), max_size=4),
+    st.integers(0, 255),
+    st.binary(max_size=100),
+)
 
 
 def mutants(m: Mutations, seq: int | None = None, session: object = None) -> list[bytes]:
@@ -406,8 +469,16 @@ def test_decoder_fuzz_no_exception_escapes_nothing_malformed_is_accepted() -> No
     print(f"decoder fuzz: {total} datagrams, outcomes {outcomes}")
     assert total >= 10_000
     # The generator reaches every check, so the fuzz exercises all of them.
-    for name in ("accepted", "Truncated", "Oversized", "BadMagic", "BadVersion", "BadType",
-                 "BadTag", "BadValue"):
+    for name in (
+        "accepted",
+        "Truncated",
+        "Oversized",
+        "BadMagic",
+        "BadVersion",
+        "BadType",
+        "BadTag",
+        "BadValue",
+    ):
         assert outcomes.get(name, 0) > 0, name
 
 

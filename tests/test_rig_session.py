@@ -9,9 +9,10 @@ import time
 from collections import Counter
 
 import pytest
+from test_rig_protocol import KEYS, OTHER_KEYS, RATE
+
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
-from test_rig_protocol import KEYS, OTHER_KEYS, RATE
 
 HOST, RIG = 0x2222, 0x1111
 
@@ -130,10 +131,20 @@ def test_memory_of_past_sessions_is_bounded(monkeypatch: pytest.MonkeyPatch) -> 
 
 
 # -- the fuzz --------------------------------------------------------------------------------
-KINDS = ("genuine", "replay", "reorder", "truncate", "flip", "forged", "wrong_session",
-         "far_future", "random", "tail")
+KINDS = (
+    "genuine",
+    "replay",
+    "reorder",
+    "truncate",
+    "flip",
+    "forged",
+    "wrong_session",
+    "far_future",
+    "random",
+    "tail",
+)
 WEIGHTS = (40, 10, 8, 8, 8, 8, 5, 5, 4, 4)
-CUM_WEIGHTS = tuple(sum(WEIGHTS[:i + 1]) for i in range(len(WEIGHTS)))
+CUM_WEIGHTS = tuple(sum(WEIGHTS[: i + 1]) for i in range(len(WEIGHTS)))
 
 
 def test_stream_fuzz_100k_nothing_without_the_key_is_accepted() -> None:
@@ -188,7 +199,7 @@ def test_stream_fuzz_100k_nothing_without_the_key_is_accepted() -> None:
                 continue
             data, held = held, None
         elif kind == "truncate":
-            data = fresh[:rng.randrange(len(fresh))]
+            data = fresh[: rng.randrange(len(fresh))]
         elif kind == "flip":
             buf = bytearray(fresh)
             buf[rng.randrange(len(buf))] ^= rng.randint(1, 255)
@@ -196,10 +207,14 @@ def test_stream_fuzz_100k_nothing_without_the_key_is_accepted() -> None:
         elif kind == "forged":  # the same nonces, another key
             if forger.nonce != r.nonce:
                 forger = rs.Endpoint(OTHER_KEYS, rp.ROLE_RIG, (rp.Command,), RATE, r.nonce)
-                forger.receive(rp.Hello(h.nonce, r.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0,
-                                        0.0, 0.0, 0.0), 0)
-            data = (forger.encode(rp.Sample(step, 0.1, 0.0, 0.0, 0, 0, i)) if i % 2 else
-                    forger.encode(forger.hello(0, 500_000, 1, 110.0, 50.0, 0.0, 0.3)))
+                forger.receive(
+                    rp.Hello(h.nonce, r.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0, 0.0, 0.0, 0.0), 0
+                )
+            data = (
+                forger.encode(rp.Sample(step, 0.1, 0.0, 0.0, 0, 0, i))
+                if i % 2
+                else forger.encode(forger.hello(0, 500_000, 1, 110.0, 50.0, 0.0, 0.3))
+            )
         elif kind == "wrong_session":  # the right key, a session that is not this one
             data = rp.encode(rp.Sample(step, 0.1, 0.0, 0.0, 0, 0, i), KEYS, wrong)
         elif kind == "far_future":
@@ -222,8 +237,10 @@ def test_stream_fuzz_100k_nothing_without_the_key_is_accepted() -> None:
             last_seq = msg.seq
     wall = time.perf_counter() - start
     n = sum(counts.values())
-    print(f"stream fuzz: {n} datagrams in {wall:.2f} s, verdicts {dict(counts)}, "
-          f"sent {dict(sent_by_kind)}")
+    print(
+        f"stream fuzz: {n} datagrams in {wall:.2f} s, verdicts {dict(counts)}, "
+        f"sent {dict(sent_by_kind)}"
+    )
     assert n == sum(sent_by_kind.values()) >= 100_000
     assert counts[rs.ACCEPTED] == len(accepted)
     # Forged, truncated, altered, wrong-session and random datagrams never pass the tag
@@ -232,8 +249,9 @@ def test_stream_fuzz_100k_nothing_without_the_key_is_accepted() -> None:
     assert counts["BadTag"] >= sent_by_kind["forged"] + sent_by_kind["wrong_session"]
     # Accepted: genuine ones, released reordered ones and replays of genuine ones that
     # had not arrived yet (a late first copy), never more.
-    assert counts[rs.ACCEPTED] <= (sent_by_kind["genuine"] + sent_by_kind["reorder"]
-                                   + sent_by_kind["replay"])
+    assert counts[rs.ACCEPTED] <= (
+        sent_by_kind["genuine"] + sent_by_kind["reorder"] + sent_by_kind["replay"]
+    )
     assert counts[rs.ACCEPTED] >= 0.9 * sent_by_kind["genuine"]
     assert h.sessions == 6 and counts[rs.OLD_SESSION] > 0  # replayed HELLOs of old sessions
     for verdict in (rs.DUPLICATE, rs.OUT_OF_ORDER, "Truncated", "Oversized", "BadMagic"):

@@ -41,31 +41,42 @@ def dry_run(capsys: pytest.CaptureFixture[str], *args: str) -> list[list[str]]:
     return [line.split() for line in capsys.readouterr().out.splitlines()]
 
 
-def test_rig_starts_the_bridge_instead_of_plant_and_ccd(
-        capsys: pytest.CaptureFixture[str]) -> None:
-    lines = dry_run(capsys, "--rig", "10.1.2.3:47999", "--lockstep", "--set",
-                    "key_file=/k/rig.key")
+def test_rig_starts_the_bridge_instead_of_plant_and_ccd(capsys: pytest.CaptureFixture[str]) -> None:
+    lines = dry_run(capsys, "--rig", "10.1.2.3:47999", "--lockstep", "--set", "key_file=/k/rig.key")
     exes = [Path(argv[0]).name for argv in lines]
     assert exes == ["hardware_bridge", "disturbance_estimator", "dfcf_controller", "balance"]
     bridge = lines[0]
-    for p in ("rig_address:=10.1.2.3", "rig_port:=47999", "key_file:=/k/rig.key",
-              "lockstep:=true", "wait_for:=msbs_run_monitor,balance"):
+    for p in (
+        "rig_address:=10.1.2.3",
+        "rig_port:=47999",
+        "key_file:=/k/rig.key",
+        "lockstep:=true",
+        "wait_for:=msbs_run_monitor,balance",
+    ):
         assert p in bridge, (p, bridge)
     assert not any("duration:=" in a for a in bridge)  # the rig steps as long as it runs
     # The rest of the graph gets what it gets without --rig.
     sim = dry_run(capsys, "--lockstep")
-    assert [Path(a[0]).name for a in sim] == ["plant_sim", "ccd_sensor",
-                                              "disturbance_estimator", "dfcf_controller",
-                                              "balance"]
+    assert [Path(a[0]).name for a in sim] == [
+        "plant_sim",
+        "ccd_sensor",
+        "disturbance_estimator",
+        "dfcf_controller",
+        "balance",
+    ]
     assert lines[1:] == sim[2:]
 
 
-@pytest.mark.parametrize("compose,groups", [
-    ("pairs", [("plant",), ("disturbance_estimator", "controller"), ("balance",)]),
-    ("all", [("plant", "disturbance_estimator", "controller"), ("balance",)]),
-])
+@pytest.mark.parametrize(
+    "compose,groups",
+    [
+        ("pairs", [("plant",), ("disturbance_estimator", "controller"), ("balance",)]),
+        ("all", [("plant", "disturbance_estimator", "controller"), ("balance",)]),
+    ],
+)
 def test_composed_rig_layouts_put_the_bridge_in_the_plants_place(
-        compose: str, groups: list[tuple[str, ...]]) -> None:
+    compose: str, groups: list[tuple[str, ...]]
+) -> None:
     assert list(graph_layout(compose, rig=True)) == groups
     values = settings("paper-sim", "square", "dfcf", {})
     params = node_parameters(values, {"rig_address": "127.0.0.1"}, rig=True)
@@ -76,13 +87,14 @@ def test_composed_rig_layouts_put_the_bridge_in_the_plants_place(
         argv = cmds[0][1]
         assert Path(argv[0]).name == "loop_container"
         assert argv[argv.index("--nodes") + 1] == (
-            "hardware_bridge,disturbance_estimator,controller")
+            "hardware_bridge,disturbance_estimator,controller"
+        )
 
 
-@pytest.mark.parametrize("text", ["47100", "host:", ":47100", "host:0", "host:70000",
-                                  "host:port"])
+@pytest.mark.parametrize("text", ["47100", "host:", ":47100", "host:0", "host:70000", "host:port"])
 def test_a_bad_rig_address_is_refused_naming_the_option(
-        text: str, capsys: pytest.CaptureFixture[str]) -> None:
+    text: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert cli.main(["run", "--dry-run", "--rig", text]) == 2
     err = capsys.readouterr().err
     assert f"--rig {text!r}: expected HOST:PORT" in err
@@ -91,7 +103,8 @@ def test_a_bad_rig_address_is_refused_naming_the_option(
 @pytest.mark.slow
 @pytest.mark.parametrize("compose", ["none", "all"])
 def test_run_on_the_rig_emulator_reaches_its_steps_and_records_a_bag(
-        tmp_path: Path, compose: str) -> None:
+    tmp_path: Path, compose: str
+) -> None:
     """Separate processes, and the bridge composed with the estimator and the controller
     in loop_container."""
     key = tmp_path / "rig.key"
@@ -102,22 +115,66 @@ def test_run_on_the_rig_emulator_reaches_its_steps_and_records_a_bag(
     # Lockstep: the emulator waits for each command (generously: the machine is shared),
     # for longer than the run needs; the test stops it.
     emu = subprocess.Popen(
-        [str(executable("msbs_rig", "rig_emulator")), "--preset", "paper-sim",
-         "--scenario", "square", "--mode", "lockstep",
-         "--lockstep-timeout", "5", "--duration", str(4 * duration), "--port", "0",
-         "--host-port", str(host_port), "--key-file", str(key)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        [
+            str(executable("msbs_rig", "rig_emulator")),
+            "--preset",
+            "paper-sim",
+            "--scenario",
+            "square",
+            "--mode",
+            "lockstep",
+            "--lockstep-timeout",
+            "5",
+            "--duration",
+            str(4 * duration),
+            "--port",
+            "0",
+            "--host-port",
+            str(host_port),
+            "--key-file",
+            str(key),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         line = wait_for_line(emu, "listening on", 60.0)
         port = int(re.search(r"listening on [\d.]+:(\d+)", line).group(1))  # type: ignore[union-attr]
         out = tmp_path / "bag"
         proc = subprocess.run(
-            [sys.executable, "-m", "msbs_bringup.cli", "run", "--rig", f"127.0.0.1:{port}",
-             "--lockstep", "--duration", str(duration), "--bag", str(out), "--json",
-             "--quiet", "--set", f"key_file={key}", "--set", f"bind_port={host_port}",
-             "--set", "sample_timeout=10", "--timeout", "600", "--compose", compose],
-            capture_output=True, text=True, timeout=900, cwd=tmp_path)
+            [
+                sys.executable,
+                "-m",
+                "msbs_bringup.cli",
+                "run",
+                "--rig",
+                f"127.0.0.1:{port}",
+                "--lockstep",
+                "--duration",
+                str(duration),
+                "--bag",
+                str(out),
+                "--json",
+                "--quiet",
+                "--set",
+                f"key_file={key}",
+                "--set",
+                f"bind_port={host_port}",
+                "--set",
+                "sample_timeout=10",
+                "--timeout",
+                "600",
+                "--compose",
+                compose,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=900,
+            cwd=tmp_path,
+        )
     finally:
         os.killpg(emu.pid, signal.SIGINT)
         try:
@@ -131,8 +188,11 @@ def test_run_on_the_rig_emulator_reaches_its_steps_and_records_a_bag(
     assert s["complete"] and s["steps"] == steps and s["held_in_gap"], s
     # The rig's square load under DFCF, seen through the bridge: a swing of a few mm.
     assert s["swing_mm"] is not None and 0 < s["swing_mm"] < 20, s["swing_mm"]
-    loop = (["plant", "disturbance_estimator", "controller"] if compose == "none"
-            else ["plant+disturbance_estimator+controller"])
+    loop = (
+        ["plant", "disturbance_estimator", "controller"]
+        if compose == "none"
+        else ["plant+disturbance_estimator+controller"]
+    )
     assert set(s["exit_codes"]) == {*loop, "balance", "recorder"}
     assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
     # The bridge published the positions itself (no ccd_sensor), the controller took them.
@@ -144,4 +204,3 @@ def test_run_on_the_rig_emulator_reaches_its_steps_and_records_a_bag(
     assert info.complete and info.topics["/msbs/plant/state"].count >= steps
     state = bag.read_series(out, ["/msbs/plant/state"])["/msbs/plant/state"]
     assert state["step"][:steps].tolist() == list(range(steps))
-

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from msbs_plant.disturbance import SCENARIOS, DisturbanceSettings, make_profile
 from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 
@@ -42,8 +43,9 @@ def test_current_sensor_noise() -> None:
 
 
 def profile(scenario: str, **over: object):
-    return make_profile(DisturbanceSettings.from_table("paper-sim",
-                                                       {**SCENARIOS[scenario], **over}))
+    return make_profile(
+        DisturbanceSettings.from_table("paper-sim", {**SCENARIOS[scenario], **over})
+    )
 
 
 def test_square_wave_levels_period_and_duty() -> None:

@@ -11,6 +11,7 @@ from typing import ClassVar
 
 import numpy as np
 import pytest
+
 from msbs_bringup.simulator import settings
 from msbs_controller.dfcf import ControllerSettings, DfcfController, ExcitationSettings
 from msbs_controller.double_loop import DoubleLoop, Gains
@@ -23,8 +24,17 @@ from msbs_plant.disturbance import DisturbanceSettings
 from msbs_plant.plant import Plant, PlantSettings
 from msbs_plant.sensors import CcdSettings, CurrentSensorSettings
 
-ALL = (PlantModel, PlantSettings, CcdSettings, CurrentSensorSettings, DisturbanceSettings,
-       EstimatorSettings, Gains, ExcitationSettings, ControllerSettings)
+ALL = (
+    PlantModel,
+    PlantSettings,
+    CcdSettings,
+    CurrentSensorSettings,
+    DisturbanceSettings,
+    EstimatorSettings,
+    Gains,
+    ExcitationSettings,
+    ControllerSettings,
+)
 
 
 @pytest.mark.parametrize("cls", ALL, ids=lambda c: c.__name__)
@@ -89,6 +99,7 @@ def test_a_settings_class_that_disagrees_with_its_table_is_refused() -> None:
 
 def test_one_update_order_on_every_core() -> None:
     """Signals first in the loop's order, validity flags last (msbs_controller.dfcf)."""
+
     def names(f: object) -> list[str]:
         return [p for p in inspect.signature(f).parameters if p != "self"]  # type: ignore[arg-type]
 
@@ -102,9 +113,11 @@ def test_one_update_order_on_every_core() -> None:
 @pytest.mark.parametrize("controller", ["pid", "dfcf", "leso", "oracle"])
 def test_the_closed_loop_api_is_the_stability_check(controller: str) -> None:
     v = settings("paper-sim", "square", controller)
-    loop = ClosedLoop(PlantSettings.from_values(v),
-                      ORACLE if controller == "oracle" else EstimatorSettings.from_values(v),
-                      ControllerSettings.from_values(v))
+    loop = ClosedLoop(
+        PlantSettings.from_values(v),
+        ORACLE if controller == "oracle" else EstimatorSettings.from_values(v),
+        ControllerSettings.from_values(v),
+    )
     a, b, c = loop.state_space()
     a2, b2, c2 = linearise(v)
     assert np.array_equal(a, a2) and np.array_equal(b, b2) and np.array_equal(c, c2)

@@ -3,17 +3,30 @@
 import json
 
 import pytest
+
 from msbs_bringup.cli import main
 
 
 def test_json_has_the_documented_fields(capsys: pytest.CaptureFixture) -> None:
-    assert main(["sim", "--scenario", "square", "--controller", "pid", "--duration", "2",
-                 "--json"]) == 0
+    assert (
+        main(["sim", "--scenario", "square", "--controller", "pid", "--duration", "2", "--json"])
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
-    for key in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N",
-                "voltage_rms_V", "voltage_peak_V", "saturated_fraction",
-                "voltage_rms_above_50Hz_V", "small_signal_stable", "held_in_gap",
-                "sim_s", "wall_s"):
+    for key in (
+        "swing_mm",
+        "max_dev_mm",
+        "rms_dev_mm",
+        "estimate_error_rms_N",
+        "voltage_rms_V",
+        "voltage_peak_V",
+        "saturated_fraction",
+        "voltage_rms_above_50Hz_V",
+        "small_signal_stable",
+        "held_in_gap",
+        "sim_s",
+        "wall_s",
+    ):
         assert key in out
     assert out["estimate_error_rms_N"] is None and out["held_in_gap"] is True
     assert out["sim_s"] == pytest.approx(2.0)
@@ -26,13 +39,19 @@ def test_sweep_prints_one_row_per_value(capsys: pytest.CaptureFixture) -> None:
     assert rows[1]["swing_mm"] < rows[0]["swing_mm"]
 
 
-@pytest.mark.parametrize("bad,words", [("k_p=-5", ["k_p", "[0, 100000]"]),
-                                       ("k_m=abc", ["k_m", "[0, 1000]"]),
-                                       ("nope=1", ["nope", "known"]),
-                                       ("compensation=magic", ["compensation", "voltage"]),
-                                       ("k_d", ["name=value"])])
-def test_bad_set_exits_non_zero_naming_the_parameter(bad: str, words: list,
-                                                     capsys: pytest.CaptureFixture) -> None:
+@pytest.mark.parametrize(
+    "bad,words",
+    [
+        ("k_p=-5", ["k_p", "[0, 100000]"]),
+        ("k_m=abc", ["k_m", "[0, 1000]"]),
+        ("nope=1", ["nope", "known"]),
+        ("compensation=magic", ["compensation", "voltage"]),
+        ("k_d", ["name=value"]),
+    ],
+)
+def test_bad_set_exits_non_zero_naming_the_parameter(
+    bad: str, words: list, capsys: pytest.CaptureFixture
+) -> None:
     assert main(["sim", "--duration", "1", "--set", bad]) == 2
     err = capsys.readouterr().err
     for w in words:

@@ -38,8 +38,9 @@ def _expected_us(values_ns: np.ndarray, q: float) -> float:
     i = _bin_of(v)
     if i == L.BINS:
         return top
-    edge = (i + 1) * L.FINE_NS if i < L.FINE else \
-        L.FINE * L.FINE_NS + (i - L.FINE + 1) * L.COARSE_NS
+    edge = (
+        (i + 1) * L.FINE_NS if i < L.FINE else L.FINE * L.FINE_NS + (i - L.FINE + 1) * L.COARSE_NS
+    )
     return min(edge / 1e3, top)
 
 
@@ -55,8 +56,9 @@ def _random_latencies(kind: str, seed: int) -> np.ndarray:
     if kind == "uniform":  # dense, all in the 10 us bins: 20000 over 5 ms
         return rng.integers(0, 5_000_000, 20_000)
     # Skewed like a loop latency: most around 300 us, a sparse tail to some 20 ms.
-    values = np.concatenate([rng.normal(300e3, 60e3, 5000).clip(0),
-                             rng.exponential(2e6, 300)]).astype(np.int64)
+    values = np.concatenate(
+        [rng.normal(300e3, 60e3, 5000).clip(0), rng.exponential(2e6, 300)]
+    ).astype(np.int64)
     rng.shuffle(values)
     return values
 
@@ -80,8 +82,9 @@ def test_latency_percentiles_match_numpy_within_one_bin(kind: str, seed: int) ->
         # numpy interpolates between neighbours, the histogram takes a sample (nearest
         # rank): they may differ by the spacing of the samples around that rank.
         h = (n - 1) * q / 100.0
-        gap = float(ordered[min(math.ceil(h) + 1, n - 1)]
-                    - ordered[max(math.floor(h) - 1, 0)]) / 1e3
+        gap = (
+            float(ordered[min(math.ceil(h) + 1, n - 1)] - ordered[max(math.floor(h) - 1, 0)]) / 1e3
+        )
         # The upper edge of the bin: never below the percentile, at most a bin above,
         # never above the maximum.
         assert ref - gap <= got <= ref + _width_us(ref * 1e3) + gap, (q, got, ref, gap)
@@ -117,7 +120,7 @@ def test_latency_percentiles_are_upper_bin_edges_capped_at_the_max() -> None:
 def test_negative_latencies_count_as_zero() -> None:
     lat = L()
     lat.add(-5_000)  # clocks of two processes a few us apart
-    lat.add(-10**9)
+    lat.add(-(10**9))
     lat.add(25_000)
     assert lat.n == 3 and lat.max_ns == 25_000 and lat.counts[0] == 2
     assert lat.percentile_us(50.0) == 10.0  # the first bin
@@ -155,8 +158,12 @@ def test_no_samples_gives_nan() -> None:
     lat = L()
     assert math.isnan(lat.percentile_us(50.0))
     f = lat.fields("sample_to_command")
-    assert list(f) == ["sample_to_command_p50_us", "sample_to_command_p99_us",
-                       "sample_to_command_max_us", "sample_to_command_samples"]
+    assert list(f) == [
+        "sample_to_command_p50_us",
+        "sample_to_command_p99_us",
+        "sample_to_command_max_us",
+        "sample_to_command_samples",
+    ]
     assert math.isnan(f["sample_to_command_p50_us"])
     assert math.isnan(f["sample_to_command_p99_us"])
     assert math.isnan(f["sample_to_command_max_us"])
@@ -165,8 +172,10 @@ def test_no_samples_gives_nan() -> None:
 
 # ------------------------------------------------------------- Ticker, LoopStats jitter
 
+
 def test_ticker_runs_at_its_deadlines_keeps_the_phase_and_skips_missed_periods(
-        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     clock = [1_000_000_000]
     monkeypatch.setattr(timing.time, "monotonic_ns", lambda: clock[0])
     ran: list[int] = []
@@ -183,8 +192,7 @@ def test_ticker_runs_at_its_deadlines_keeps_the_phase_and_skips_missed_periods(
     assert not t.active
 
 
-def test_loop_stats_jitter_is_the_distance_from_the_period(
-        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_loop_stats_jitter_is_the_distance_from_the_period(monkeypatch: pytest.MonkeyPatch) -> None:
     clock = [5_000_000_000]
     monkeypatch.setattr(timing.time, "monotonic_ns", lambda: clock[0])
     stats = timing.LoopStats(0.0005)

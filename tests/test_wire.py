@@ -37,6 +37,7 @@ from msbs_graph.wire import codec
 
 # --------------------------------------------------------------------------- round trips
 
+
 @pytest.mark.parametrize("name", ALL_TYPES)
 @settings(max_examples=60, deadline=None, database=None)
 @given(data=st.data())
@@ -51,8 +52,7 @@ def test_round_trip_extreme_values(name: str) -> None:
     rows = max(len(_EXTREMES[k]) for k in kinds) + 2
     for r in range(rows):
         # Shifted per field, so extremes meet in different combinations.
-        values = tuple(_EXTREMES[k][(r + 3 * j) % len(_EXTREMES[k])]
-                       for j, k in enumerate(kinds))
+        values = tuple(_EXTREMES[k][(r + 3 * j) % len(_EXTREMES[k])] for j, k in enumerate(kinds))
         _check_round_trip(name, values)
     lo = tuple(_EXTREMES[k][0] if k in _INT_RANGES else _EXTREMES[k][-1] for k in kinds)
     hi = tuple(_EXTREMES[k][1] for k in kinds)
@@ -63,7 +63,7 @@ def test_round_trip_extreme_values(name: str) -> None:
 def test_extremes_reach_the_integer_limits() -> None:
     # 2**64-1 in a uint64 and -2**31 in an int32, through rclpy both ways.
     name = "msbs_interfaces/PositionMeasurement"
-    values = (-2**31, 2**32 - 1, "", 2**64 - 1, -math.inf, False)
+    values = (-(2**31), 2**32 - 1, "", 2**64 - 1, -math.inf, False)
     _check_round_trip(name, values)
     msg = deserialize_message(codec(_type(name)).pack(*values), _type(name))
     assert msg.sample_index == 18446744073709551615
@@ -97,15 +97,18 @@ def test_reference_writer_agrees_with_rclpy() -> None:
 
 # ----------------------------------------------------------------------------- big endian
 
+
 def test_big_endian_position_measurement_by_hand() -> None:
     raw = bytes.fromhex(
-        "00000000"            # CDR_BE encapsulation
-        "fffffffe"            # stamp.sec = -2
-        "3b9ac9ff"            # stamp.nanosec = 999999999
-        "00000004" "63636400"  # frame_id "ccd" (4 bytes with the NUL), ends at 16
-        "000000000000002a"    # sample_index 42 (at 16, aligned)
-        "3ff8000000000000"    # position 1.5
-        "01")                 # valid
+        "00000000"  # CDR_BE encapsulation
+        "fffffffe"  # stamp.sec = -2
+        "3b9ac9ff"  # stamp.nanosec = 999999999
+        "00000004"
+        "63636400"  # frame_id "ccd" (4 bytes with the NUL), ends at 16
+        "000000000000002a"  # sample_index 42 (at 16, aligned)
+        "3ff8000000000000"  # position 1.5
+        "01"
+    )  # valid
     t = _type("msbs_interfaces/PositionMeasurement")
     rec = codec(t).unpack(raw)
     assert rec == (-2, 999999999, "ccd", 42, 1.5, True)
@@ -114,8 +117,9 @@ def test_big_endian_position_measurement_by_hand() -> None:
     msg = deserialize_message(raw, t)
     assert (msg.header.stamp.sec, msg.sample_index, msg.position) == (-2, 42, 1.5)
     # frame_id "ab": one padding byte before the uint64.
-    raw2 = bytes.fromhex("00000000" "00000001" "00000002" "00000003" "616200" "00"
-                         "ffffffffffffffff" "7ff0000000000000" "00")
+    raw2 = bytes.fromhex(
+        "0000000000000001000000020000000361620000ffffffffffffffff7ff000000000000000"
+    )
     assert codec(t).unpack(raw2) == (1, 2, "ab", 2**64 - 1, math.inf, False)
 
 

@@ -28,13 +28,15 @@ from msbs_graph.wire import Codec, WireError, codec
 
 # ------------------------------------------------------------------------ malformed input
 
+
 def _pm() -> tuple[Codec, bytes]:
     c = codec(_type("msbs_interfaces/PositionMeasurement"))
     return c, c.pack(5, 6, "abc", 7, 0.5, True)
 
 
-@pytest.mark.parametrize("raw", [b"", b"\x00", b"\x00\x01", b"\x00\x01\x00"],
-                         ids=["empty", "1B", "2B", "3B"])
+@pytest.mark.parametrize(
+    "raw", [b"", b"\x00", b"\x00\x01", b"\x00\x01\x00"], ids=["empty", "1B", "2B", "3B"]
+)
 def test_no_encapsulation(raw: bytes) -> None:
     for name in ALL_TYPES:
         with pytest.raises(WireError) as exc:
@@ -42,8 +44,9 @@ def test_no_encapsulation(raw: bytes) -> None:
         assert str(exc.value).startswith(f"{name.split('/')[1]}:")
 
 
-@pytest.mark.parametrize("encapsulation", ["0002", "0003", "0006", "0007", "0009", "0100",
-                                           "0101", "ffff", "1000"])
+@pytest.mark.parametrize(
+    "encapsulation", ["0002", "0003", "0006", "0007", "0009", "0100", "0101", "ffff", "1000"]
+)
 def test_wrong_encapsulation(encapsulation: str) -> None:
     c, good = _pm()
     raw = bytes.fromhex(encapsulation) + good[2:]
@@ -89,8 +92,11 @@ def test_string_without_its_nul() -> None:
         d.unpack(bytes(raw))
 
 
-@pytest.mark.parametrize("bad", [b"\xff\xfe\xfd", b"\xe2\x82\x00"[:2] + b"a", b"\xc0\xaf\x41",
-                                 b"\xed\xa0\x80"], ids=["ff", "cut", "overlong", "surrogate"])
+@pytest.mark.parametrize(
+    "bad",
+    [b"\xff\xfe\xfd", b"\xe2\x82\x00"[:2] + b"a", b"\xc0\xaf\x41", b"\xed\xa0\x80"],
+    ids=["ff", "cut", "overlong", "surrogate"],
+)
 def test_invalid_utf8(bad: bytes) -> None:
     c, good = _pm()
     raw = good[:16] + bad + good[19:]
@@ -100,9 +106,11 @@ def test_invalid_utf8(bad: bytes) -> None:
 
 
 @settings(max_examples=400, deadline=None, database=None)
-@given(name=st.sampled_from(ALL_TYPES), head=st.sampled_from([b"", b"\x00\x01\x00\x00",
-                                                              b"\x00\x00\x00\x00"]),
-       body=st.binary(max_size=80))
+@given(
+    name=st.sampled_from(ALL_TYPES),
+    head=st.sampled_from([b"", b"\x00\x01\x00\x00", b"\x00\x00\x00\x00"]),
+    body=st.binary(max_size=80),
+)
 def test_fuzz_raises_only_wire_error(name: str, head: bytes, body: bytes) -> None:
     c = codec(_type(name))
     try:
@@ -130,6 +138,7 @@ def test_mutations_raise_only_wire_error(name: str, data: st.DataObject) -> None
 
 
 # ------------------------------------------------------------------------------ pack errors
+
 
 @pytest.mark.parametrize("name", MSBS_TYPES)
 def test_pack_wrong_number_of_values(name: str) -> None:
@@ -159,7 +168,7 @@ def test_pack_misfit_raises_wire_error(name: str) -> None:
     checked = 0
     for j, kind in enumerate(_kinds(name)):
         for bad in _MISFITS.get(kind, []):
-            values = (*base[:j], bad, *base[j + 1:])
+            values = (*base[:j], bad, *base[j + 1 :])
             with pytest.raises(WireError) as exc:
                 c.pack(*values)
             assert str(exc.value).startswith(f"{c.name}: value ")
@@ -176,7 +185,7 @@ def test_pack_misfit_names_the_field() -> None:
         for j, kind in enumerate(_kinds(name)):
             for bad in _MISFITS.get(kind, []):
                 with pytest.raises(WireError) as exc:
-                    c.pack(*((*base[:j], bad, *base[j + 1:])))
+                    c.pack(*((*base[:j], bad, *base[j + 1 :])))
                 if f"value {bad!r} for {c.fields[j]} does not fit" not in str(exc.value):
                     wrong.append(f"{c.name}.{c.fields[j]}={bad!r}: {exc.value}")
     assert not wrong, f"{len(wrong)} misnamed, e.g. {wrong[:3]}"

@@ -21,6 +21,7 @@ from msbs_graph.wire import Codec, codec
 
 # ------------------------------------------------------------------------------- fields
 
+
 def _msg_file_fields(path: Path) -> list[str]:
     """Flat field names from the .msg text itself (comments and constants skipped)."""
     names: list[str] = []
@@ -43,9 +44,13 @@ def _msg_file_fields(path: Path) -> list[str]:
 
 def test_every_msg_file_is_covered() -> None:
     assert len(MSBS_TYPES) >= 5
-    assert {"msbs_interfaces/CoilCommand", "msbs_interfaces/CoilCurrent",
-            "msbs_interfaces/DisturbanceEstimate", "msbs_interfaces/PlantState",
-            "msbs_interfaces/PositionMeasurement"} <= set(MSBS_TYPES)
+    assert {
+        "msbs_interfaces/CoilCommand",
+        "msbs_interfaces/CoilCurrent",
+        "msbs_interfaces/DisturbanceEstimate",
+        "msbs_interfaces/PlantState",
+        "msbs_interfaces/PositionMeasurement",
+    } <= set(MSBS_TYPES)
 
 
 @pytest.mark.parametrize("name", MSBS_TYPES)
@@ -66,34 +71,69 @@ def test_fields_are_the_flattened_type(name: str) -> None:
     assert isinstance(c, Codec) and c.msg_type is _type(name)
 
 
-@pytest.mark.parametrize(("name", "fields"), [
-    ("std_msgs/Header", ("stamp_sec", "stamp_nanosec", "frame_id")),
-    ("builtin_interfaces/Time", ("sec", "nanosec")),
-    ("rosgraph_msgs/Clock", ("clock_sec", "clock_nanosec")),
-    ("diagnostic_msgs/KeyValue", ("key", "value")),
-    ("geometry_msgs/Vector3Stamped",
-     ("stamp_sec", "stamp_nanosec", "frame_id", "vector_x", "vector_y", "vector_z")),
-    ("msbs_interfaces/PlantState",
-     ("stamp_sec", "stamp_nanosec", "frame_id", "step", "position", "velocity", "current",
-      "voltage", "em_force", "disturbance", "in_gap", "current_limited")),
-    ("msbs_interfaces/DisturbanceEstimate",
-     ("stamp_sec", "stamp_nanosec", "frame_id", "sample_index", "estimator",
-      "position_filtered", "velocity", "acceleration", "em_force_estimate",
-      "disturbance_estimate", "valid")),
-])
+@pytest.mark.parametrize(
+    ("name", "fields"),
+    [
+        ("std_msgs/Header", ("stamp_sec", "stamp_nanosec", "frame_id")),
+        ("builtin_interfaces/Time", ("sec", "nanosec")),
+        ("rosgraph_msgs/Clock", ("clock_sec", "clock_nanosec")),
+        ("diagnostic_msgs/KeyValue", ("key", "value")),
+        (
+            "geometry_msgs/Vector3Stamped",
+            ("stamp_sec", "stamp_nanosec", "frame_id", "vector_x", "vector_y", "vector_z"),
+        ),
+        (
+            "msbs_interfaces/PlantState",
+            (
+                "stamp_sec",
+                "stamp_nanosec",
+                "frame_id",
+                "step",
+                "position",
+                "velocity",
+                "current",
+                "voltage",
+                "em_force",
+                "disturbance",
+                "in_gap",
+                "current_limited",
+            ),
+        ),
+        (
+            "msbs_interfaces/DisturbanceEstimate",
+            (
+                "stamp_sec",
+                "stamp_nanosec",
+                "frame_id",
+                "sample_index",
+                "estimator",
+                "position_filtered",
+                "velocity",
+                "acceleration",
+                "em_force_estimate",
+                "disturbance_estimate",
+                "valid",
+            ),
+        ),
+    ],
+)
 def test_known_field_lists(name: str, fields: tuple[str, ...]) -> None:
     assert codec(_type(name)).fields == fields
 
 
 # ----------------------------------------------------------------------- types without one
 
-@pytest.mark.parametrize(("name", "field"), [
-    ("std_msgs/Float64MultiArray", "dim"),
-    ("diagnostic_msgs/DiagnosticArray", "status"),
-    ("diagnostic_msgs/DiagnosticStatus", "values"),
-    ("geometry_msgs/PoseWithCovariance", "covariance"),
-    ("std_msgs/UInt8MultiArray", "dim"),
-])
+
+@pytest.mark.parametrize(
+    ("name", "field"),
+    [
+        ("std_msgs/Float64MultiArray", "dim"),
+        ("diagnostic_msgs/DiagnosticArray", "status"),
+        ("diagnostic_msgs/DiagnosticStatus", "values"),
+        ("geometry_msgs/PoseWithCovariance", "covariance"),
+        ("std_msgs/UInt8MultiArray", "dim"),
+    ],
+)
 def test_sequence_and_array_fields_have_no_codec(name: str, field: str) -> None:
     with pytest.raises(TypeError, match=rf"\.{field}: .* has no wire codec"):
         Codec(_type(name))

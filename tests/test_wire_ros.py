@@ -28,10 +28,14 @@ from msbs_graph.wire import WireError, codec
 
 # ------------------------------------------------------------------------ through ROS 2
 
+
 def _qos() -> QoSProfile:
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=10,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
 
 
 def _ros_values(name: str) -> tuple[Any, ...]:
@@ -53,14 +57,16 @@ def _ros_values(name: str) -> tuple[Any, ...]:
 @pytest.fixture
 def passive_node(ros_context: Any) -> Iterator[Node]:
     """A node no executor spins, for Polled inputs (as LoopNode.polled makes one)."""
-    node = Node("wire_test_inputs", context=ros_context, enable_rosout=False,
-                start_parameter_services=False)
+    node = Node(
+        "wire_test_inputs", context=ros_context, enable_rosout=False, start_parameter_services=False
+    )
     yield node
     node.destroy_node()
 
 
-def test_typed_publish_taken_by_polled(make_node: Callable[..., Any], passive_node: Node,
-                                       spin_until: Callable[..., bool]) -> None:
+def test_typed_publish_taken_by_polled(
+    make_node: Callable[..., Any], passive_node: Node, spin_until: Callable[..., bool]
+) -> None:
     node = make_node("wire_test_typed_pub")
     pubs, inputs, sent = {}, {}, {}
     for name in MSBS_TYPES:
@@ -90,8 +96,9 @@ def test_typed_publish_taken_by_polled(make_node: Callable[..., Any], passive_no
     assert ps.step == 2**64 - 1 and ps.frame_id == sent["msbs_interfaces/PlantState"][2]
 
 
-def test_packed_bytes_received_typed(make_node: Callable[..., Any], passive_node: Node,
-                                     spin_until: Callable[..., bool]) -> None:
+def test_packed_bytes_received_typed(
+    make_node: Callable[..., Any], passive_node: Node, spin_until: Callable[..., bool]
+) -> None:
     pub_node = make_node("wire_test_raw_pub")
     sub_node = make_node("wire_test_typed_sub")
     got: dict[str, Any] = {}
@@ -99,8 +106,9 @@ def test_packed_bytes_received_typed(make_node: Callable[..., Any], passive_node
     for name in MSBS_TYPES:
         topic = f"/wire_test/raw/{name.split('/')[1]}"
         pubs[name] = pub_node.create_publisher(_type(name), topic, _qos())
-        sub_node.create_subscription(_type(name), topic,
-                                     lambda m, n=name: got.setdefault(n, m), _qos())
+        sub_node.create_subscription(
+            _type(name), topic, lambda m, n=name: got.setdefault(n, m), _qos()
+        )
         raws[name] = graph.Polled(passive_node, _type(name), topic, _qos())
     assert spin_until(lambda: all(p.get_subscription_count() >= 2 for p in pubs.values()))
     for name, pub in pubs.items():
@@ -115,15 +123,15 @@ def test_packed_bytes_received_typed(make_node: Callable[..., Any], passive_node
         _assert_values(name, rec, sent[name])
 
 
-def test_polled_skips_a_malformed_message(make_node: Callable[..., Any], passive_node: Node,
-                                          spin_until: Callable[..., bool]) -> None:
+def test_polled_skips_a_malformed_message(
+    make_node: Callable[..., Any], passive_node: Node, spin_until: Callable[..., bool]
+) -> None:
     node = make_node("wire_test_bad_pub")
     name = "msbs_interfaces/PositionMeasurement"
     topic = "/wire_test/malformed"
     errors: list[tuple[str, Exception]] = []
     pub = node.create_publisher(_type(name), topic, _qos())
-    inp = graph.Polled(passive_node, _type(name), topic, _qos(),
-                       lambda t, e: errors.append((t, e)))
+    inp = graph.Polled(passive_node, _type(name), topic, _qos(), lambda t, e: errors.append((t, e)))
     assert spin_until(lambda: pub.get_subscription_count() >= 1)
     good = codec(_type(name)).pack(1, 2, "ok", 3, 4.5, True)
     pub.publish(good[:-3])  # truncated

@@ -19,13 +19,21 @@ from types import ModuleType
 from typing import Any
 
 import pytest
-
 from conftest import WORKSPACE
 
 SRC = WORKSPACE / "src"
 INSTALL = WORKSPACE / "install"
-PACKAGES = ["msbs_interfaces", "msbs_core", "msbs_graph", "msbs_plant", "msbs_rig",
-            "msbs_estimator", "msbs_controller", "msbs_balance", "msbs_bringup"]
+PACKAGES = [
+    "msbs_interfaces",
+    "msbs_core",
+    "msbs_graph",
+    "msbs_plant",
+    "msbs_rig",
+    "msbs_estimator",
+    "msbs_controller",
+    "msbs_balance",
+    "msbs_bringup",
+]
 PYTHON_PACKAGES = PACKAGES[1:]
 # The executables other packages, launch files and the README rely on.
 REQUIRED_EXECUTABLES = {
@@ -122,15 +130,25 @@ def test_documented_activation_puts_every_executable_on_path() -> None:
     # The README's two lines, in a clean login-like environment (not scripts/in-env):
     # each package's colcon.pkg hook puts its install/lib/<pkg>/ on PATH.
     names = {n: p for p in PYTHON_PACKAGES for n in declared_console_scripts(SRC / p / "setup.py")}
-    script = ("set -e; cd \"$1\"; shift; source .venv/bin/activate; source install/setup.bash; "
-              "for n in \"$@\"; do printf '%s=%s\\n' \"$n\" \"$(command -v \"$n\")\"; done; "
-              "msbs --help")
+    script = (
+        'set -e; cd "$1"; shift; source .venv/bin/activate; source install/setup.bash; '
+        'for n in "$@"; do printf \'%s=%s\\n\' "$n" "$(command -v "$n")"; done; '
+        "msbs --help"
+    )
     env = {"HOME": os.environ.get("HOME", "/tmp"), "PATH": "/usr/bin:/bin"}
-    proc = subprocess.run(["bash", "-c", script, "bash", str(WORKSPACE), *names],
-                          capture_output=True, text=True, env=env, timeout=60)
+    proc = subprocess.run(
+        ["bash", "-c", script, "bash", str(WORKSPACE), *names],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
     assert proc.returncode == 0, proc.stderr
-    found = dict(line.split("=", 1) for line in proc.stdout.splitlines() if "=" in line
-                 and line.split("=", 1)[0] in names)
+    found = dict(
+        line.split("=", 1)
+        for line in proc.stdout.splitlines()
+        if "=" in line and line.split("=", 1)[0] in names
+    )
     for name, package in names.items():
         assert Path(found.get(name, "")) == INSTALL / "lib" / package / name, (name, found)
     assert "usage: msbs" in proc.stdout
@@ -256,7 +274,7 @@ def test_repair_cmake_rewrites_build_machine_paths_once(tmp_path: Path) -> None:
     cmake.parent.mkdir(parents=True)
     original = (
         'INTERFACE_INCLUDE_DIRECTORIES "/opt/python/cp311-cp311/include/python3.11;'
-        '/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include;'
+        "/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include;"
         '${_IMPORT_PREFIX}/include/std_msgs"\n'
     )
     cmake.write_text(original)
@@ -318,15 +336,30 @@ def test_setup_names_missing_tools_before_doing_anything(tmp_path: Path) -> None
     bin_dir.mkdir()
     python = Path(sys._base_executable if hasattr(sys, "_base_executable") else sys.executable)
     (bin_dir / "python3").symlink_to(python)
-    for tool in ("bash", "env", "sed", "sort", "mktemp", "rm", "cat", "sha256sum", "cut",
-                 "dirname", "printf"):
+    for tool in (
+        "bash",
+        "env",
+        "sed",
+        "sort",
+        "mktemp",
+        "rm",
+        "cat",
+        "sha256sum",
+        "cut",
+        "dirname",
+        "printf",
+    ):
         found = shutil.which(tool)
         if found:
             (bin_dir / tool).symlink_to(found)
     env = {"PATH": str(bin_dir), "HOME": str(tmp_path), "CC": "no-such-cc"}
     result = subprocess.run(
         ["bash", str(tmp_path / "scripts" / "setup.sh")],
-        env=env, capture_output=True, text=True, timeout=60, check=False,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
     assert result.returncode == 1, result.stdout + result.stderr
     assert "cmake >= 3.16 (not found on PATH" in result.stderr

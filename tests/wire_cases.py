@@ -30,38 +30,77 @@ MSBS_TYPES = sorted(f"msbs_interfaces/{p.stem}" for p in MSG_DIR.glob("*.msg"))
 # (between them every primitive kind the codec maps, two consecutive strings, a string
 # last, nested types two deep).
 STANDARD_TYPES = [
-    "std_msgs/Header", "builtin_interfaces/Time", "builtin_interfaces/Duration",
-    "rosgraph_msgs/Clock", "diagnostic_msgs/KeyValue", "std_msgs/String",
-    "std_msgs/ColorRGBA", "std_msgs/Bool", "std_msgs/Char", "std_msgs/Int8",
-    "std_msgs/UInt8", "std_msgs/Int16", "std_msgs/UInt16", "std_msgs/Int32",
-    "std_msgs/UInt32", "std_msgs/Int64", "std_msgs/UInt64", "std_msgs/Float32",
-    "std_msgs/Float64", "geometry_msgs/PoseStamped", "geometry_msgs/Vector3Stamped",
+    "std_msgs/Header",
+    "builtin_interfaces/Time",
+    "builtin_interfaces/Duration",
+    "rosgraph_msgs/Clock",
+    "diagnostic_msgs/KeyValue",
+    "std_msgs/String",
+    "std_msgs/ColorRGBA",
+    "std_msgs/Bool",
+    "std_msgs/Char",
+    "std_msgs/Int8",
+    "std_msgs/UInt8",
+    "std_msgs/Int16",
+    "std_msgs/UInt16",
+    "std_msgs/Int32",
+    "std_msgs/UInt32",
+    "std_msgs/Int64",
+    "std_msgs/UInt64",
+    "std_msgs/Float32",
+    "std_msgs/Float64",
+    "geometry_msgs/PoseStamped",
+    "geometry_msgs/Vector3Stamped",
 ]
 ALL_TYPES = MSBS_TYPES + STANDARD_TYPES
 
 _INT_RANGES = {
-    "int8": (-2**7, 2**7 - 1), "uint8": (0, 2**8 - 1),
-    "int16": (-2**15, 2**15 - 1), "uint16": (0, 2**16 - 1),
-    "int32": (-2**31, 2**31 - 1), "uint32": (0, 2**32 - 1),
-    "int64": (-2**63, 2**63 - 1), "uint64": (0, 2**64 - 1),
+    "int8": (-(2**7), 2**7 - 1),
+    "uint8": (0, 2**8 - 1),
+    "int16": (-(2**15), 2**15 - 1),
+    "uint16": (0, 2**16 - 1),
+    "int32": (-(2**31), 2**31 - 1),
+    "uint32": (0, 2**32 - 1),
+    "int64": (-(2**63), 2**63 - 1),
+    "uint64": (0, 2**64 - 1),
 }
-_CODES = {"boolean": "?", "int8": "b", "uint8": "B", "int16": "h", "uint16": "H",
-          "int32": "i", "uint32": "I", "int64": "q", "uint64": "Q", "float": "f",
-          "double": "d"}
+_CODES = {
+    "boolean": "?",
+    "int8": "b",
+    "uint8": "B",
+    "int16": "h",
+    "uint16": "H",
+    "int32": "i",
+    "uint32": "I",
+    "int64": "q",
+    "uint64": "Q",
+    "float": "f",
+    "double": "d",
+}
 F32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]
 F32_TINY = struct.unpack("<f", b"\x01\x00\x00\x00")[0]
 
 _EXTREMES: dict[str, list[Any]] = {
     **{k: [lo, hi, 0, -1 if lo else 1, hi // 2 + 1] for k, (lo, hi) in _INT_RANGES.items()},
     "boolean": [True, False],
-    "double": [math.nan, math.inf, -math.inf, -0.0, 5e-324, 1.7976931348623157e308,
-               -1.7976931348623157e308, 2.2250738585072014e-308, 0.1],
+    "double": [
+        math.nan,
+        math.inf,
+        -math.inf,
+        -0.0,
+        5e-324,
+        1.7976931348623157e308,
+        -1.7976931348623157e308,
+        2.2250738585072014e-308,
+        0.1,
+    ],
     "float": [math.nan, math.inf, -math.inf, -0.0, F32_TINY, F32_MAX, -F32_MAX, 0.5],
     "string": ["", "a", "é", "€uro", "😀", "frame/ccd", "x" * 20, "ünïcödé ✓ 漢字"],
 }
 
 
 # ------------------------------------------------------------------------------- helpers
+
 
 @functools.cache
 def _type(name: str) -> type:
@@ -125,8 +164,7 @@ def _assert_values(name: str, got: Any, want: tuple[Any, ...]) -> None:
     assert not bad, f"{name}: (field, got, want) differ: {bad}"
 
 
-def _reference_cdr(name: str, values: tuple[Any, ...], order: str = "<"
-                   ) -> tuple[bytes, bytes]:
+def _reference_cdr(name: str, values: tuple[Any, ...], order: str = "<") -> tuple[bytes, bytes]:
     """(bytes, padding mask) of an XCDR1 message, written independently of wire.py: each
     primitive aligned to its size from the end of the 4-byte encapsulation, a string as
     uint32 length (NUL included), bytes, NUL. The mask is 1 at every padding byte."""
@@ -167,10 +205,9 @@ def _check_round_trip(name: str, values: tuple[Any, ...]) -> None:
     # rclpy (rmw_fastrtps) never writes fewer than 8 bytes: it fills a shorter message
     # (std_msgs/Bool: 5 bytes) with uninitialised bytes up to 8. Otherwise equal lengths.
     short = len(packed) < 8 and len(typed) == 8
-    assert short or len(packed) == len(typed), \
-        f"{name}: pack {len(packed)} B, rclpy {len(typed)} B"
+    assert short or len(packed) == len(typed), f"{name}: pack {len(packed)} B, rclpy {len(typed)} B"
     if short:
-        typed = typed[:len(packed)]
+        typed = typed[: len(packed)]
     rec = c.unpack(typed)
     assert type(rec) is c.record
     _assert_values(name, rec, values)
@@ -180,8 +217,11 @@ def _check_round_trip(name: str, values: tuple[Any, ...]) -> None:
     kinds = _kinds(name)
     nan32 = "float" in kinds and any(isinstance(v, float) and math.isnan(v) for v in values)
     if not nan32:  # a float32 NaN's payload bits may differ between two conversions
-        diff = [i for i, (p, r, m) in enumerate(zip(packed, typed, mask, strict=True))
-                if not m and p != r]
+        diff = [
+            i
+            for i, (p, r, m) in enumerate(zip(packed, typed, mask, strict=True))
+            if not m and p != r
+        ]
         assert not diff, f"{name}: bytes {diff} differ: {packed.hex()} vs {typed.hex()}"
 
 
@@ -196,8 +236,9 @@ def _value_strategy(kind: str) -> st.SearchStrategy[Any]:
     if kind == "float":
         return st.floats(width=32)
     if kind == "string":
-        return st.text(st.characters(exclude_characters="\x00", exclude_categories=("Cs",)),
-                       max_size=20)
+        return st.text(
+            st.characters(exclude_characters="\x00", exclude_categories=("Cs",)), max_size=20
+        )
     raise AssertionError(f"no strategy for field kind {kind}: add one to wire_cases.py")
 
 

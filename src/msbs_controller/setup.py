@@ -18,8 +18,7 @@ setup(
     maintainer="msbs maintainers",
     maintainer_email="msbs@example.com",
     description=(
-        "Disturbance-feedback compensation (DFCF) position controller of the MSBS axial "
-        "axis."
+        "Disturbance-feedback compensation (DFCF) position controller of the MSBS axial axis."
     ),
     license="Apache-2.0",
     entry_points={

@@ -62,8 +62,9 @@ class AntiAlias:
         return float(f[below[0]]) if below.size else self.fs / 2.0
 
 
-def design(control_period: float, output_rate: float, bandwidth: float,
-           stopband_db: float) -> AntiAlias:
+def design(
+    control_period: float, output_rate: float, bandwidth: float, stopband_db: float
+) -> AntiAlias:
     """Kaiser-window FIR: pass band to `bandwidth`, stop band from output_rate / 2."""
     from scipy.signal import firwin, kaiserord
 
@@ -71,12 +72,16 @@ def design(control_period: float, output_rate: float, bandwidth: float,
     ratio = fs / output_rate
     factor = round(ratio)
     if factor < 1 or abs(ratio - factor) > 1e-6 * ratio:
-        raise ParamError(f"output_rate={output_rate:g} Hz must divide the control rate "
-                         f"{fs:g} Hz by a whole number (e.g. {fs / max(factor, 1):g} Hz)")
+        raise ParamError(
+            f"output_rate={output_rate:g} Hz must divide the control rate "
+            f"{fs:g} Hz by a whole number (e.g. {fs / max(factor, 1):g} Hz)"
+        )
     stop = min(output_rate, fs) / 2.0
     if not bandwidth < stop:
-        raise ParamError(f"bandwidth={bandwidth:g} Hz must lie below half the output rate "
-                         f"({stop:g} Hz), or the decimation aliases")
+        raise ParamError(
+            f"bandwidth={bandwidth:g} Hz must lie below half the output rate "
+            f"({stop:g} Hz), or the decimation aliases"
+        )
     numtaps, beta = kaiserord(stopband_db, (stop - bandwidth) / (fs / 2.0))
     numtaps |= 1  # odd: a whole-sample delay, so each output refers to one sample's time
     taps = firwin(numtaps, (bandwidth + stop) / 2.0, window=("kaiser", beta), fs=fs)
@@ -100,8 +105,9 @@ class Balance:
 
     def __init__(self, p: Mapping[str, Value]) -> None:
         self.dt = dt = float(p["control_period"])
-        self.filter = design(dt, float(p["output_rate"]), float(p["bandwidth"]),
-                             float(p["stopband_db"]))
+        self.filter = design(
+            dt, float(p["output_rate"]), float(p["bandwidth"]), float(p["stopband_db"])
+        )
         self.method = str(p["method"])
         self.mass = float(p["mass"])
         self.full_scale = float(p["full_scale"])
@@ -154,8 +160,15 @@ class Balance:
         self._i = (i + 1) % n
         self.filled += 1
 
-    def push(self, k: int, f_hat: float, em_force: float, position: float, valid: bool,
-             saturated: bool = False) -> Output | None:
+    def push(
+        self,
+        k: int,
+        f_hat: float,
+        em_force: float,
+        position: float,
+        valid: bool,
+        saturated: bool = False,
+    ) -> Output | None:
         """Take estimate sample k (its f_d_hat, F_em_hat and position); returns a reading
         when sample k is an output instant."""
         if k <= self.last_k:
@@ -174,8 +187,7 @@ class Balance:
             for j in range(max(missing - self.n, 0) + 1, missing + 1):
                 if usable:  # a straight line from the last sample to this one
                     a = j / n
-                    self._put(f0 + a * (f - f0), x0 + a * (position - x0), False, False,
-                              False)
+                    self._put(f0 + a * (f - f0), x0 + a * (position - x0), False, False, False)
                 else:
                     self._put(f0, x0, True, False, False)
         self.in_gap = in_gap = 0.0 < position < self.x_hi
@@ -197,8 +209,14 @@ class Balance:
         if self.method == "inverse":
             force -= self.mass * float(self._d2 @ self._x[s])  # f_d = F_em - m x'' (Eq. 11)
         ok = not self._bad[s].any()
-        out = Output(k, (k - self.delay_samples) * self.dt, force, ok,
-                     bool(self._sat[s].any()), not self._out[s].any())
+        out = Output(
+            k,
+            (k - self.delay_samples) * self.dt,
+            force,
+            ok,
+            bool(self._sat[s].any()),
+            not self._out[s].any(),
+        )
         self.calibration_ok = out.in_calibrated_range
         if ok:
             self.outputs += 1
@@ -215,9 +233,14 @@ class Balance:
         return float(np.std(np.fromiter(self.recent, float)))
 
 
-def run(p: Mapping[str, Value], f_hat: np.ndarray, em_force: np.ndarray,
-        position: np.ndarray, valid: np.ndarray | None = None,
-        saturated: np.ndarray | None = None) -> tuple[Balance, list[Output]]:
+def run(
+    p: Mapping[str, Value],
+    f_hat: np.ndarray,
+    em_force: np.ndarray,
+    position: np.ndarray,
+    valid: np.ndarray | None = None,
+    saturated: np.ndarray | None = None,
+) -> tuple[Balance, list[Output]]:
     """The balance over a whole recorded estimate stream (samples 0..n-1)."""
     bal = Balance(p)
     n = len(f_hat)
@@ -225,8 +248,9 @@ def run(p: Mapping[str, Value], f_hat: np.ndarray, em_force: np.ndarray,
     sat = np.zeros(n, dtype=bool) if saturated is None else saturated
     outs = []
     for k in range(n):
-        o = bal.push(k, float(f_hat[k]), float(em_force[k]), float(position[k]),
-                     bool(ok[k]), bool(sat[k]))
+        o = bal.push(
+            k, float(f_hat[k]), float(em_force[k]), float(position[k]), bool(ok[k]), bool(sat[k])
+        )
         if o is not None:
             outs.append(o)
     return bal, outs

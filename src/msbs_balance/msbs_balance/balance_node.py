@@ -19,23 +19,22 @@ Quality (noise, saturation, in gap, valid, calibration) in /diagnostics at 1 Hz.
 
 from __future__ import annotations
 
-
-from geometry_msgs.msg import WrenchStamped
 import os
 
 from diagnostic_msgs.msg import DiagnosticArray
-from msbs_interfaces.msg import DisturbanceEstimate
-from msbs_graph import wire
-from msbs_core.topics import DIAGNOSTICS, ESTIMATE
-from msbs_graph.parameters import GRAPH_PARAMS
-from msbs_graph.loop_node import OK, WARN, LoopNode
-from msbs_graph.qos import READER_DEPTH, diagnostics_qos
-from msbs_graph.process import main_for
-from msbs_core.params import ParamError, ParamTable, Value
+from geometry_msgs.msg import WrenchStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from msbs_balance.balance import Balance
 from msbs_balance.params import BALANCE_PARAMS
+from msbs_core.params import ParamError, ParamTable, Value
+from msbs_core.topics import DIAGNOSTICS, ESTIMATE
+from msbs_graph import wire
+from msbs_graph.loop_node import OK, WARN, LoopNode
+from msbs_graph.parameters import GRAPH_PARAMS
+from msbs_graph.process import main_for
+from msbs_graph.qos import READER_DEPTH, diagnostics_qos
+from msbs_interfaces.msg import DisturbanceEstimate
 
 WRENCH = "/msbs/balance/wrench"
 FRAME = "msbs_balance"
@@ -45,15 +44,18 @@ DRAIN_PERIOD_S = 0.01
 
 def _every_message(lockstep: bool) -> QoSProfile:
     """A deep reader queue, so a batch never overflows; RELIABLE only in lockstep."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=READER_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE if lockstep
-                      else ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.VOLATILE)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=READER_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if lockstep else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
 
 
 class BalanceNode(LoopNode):
     """The `balance` node: the estimates in, one WrenchStamped per balance reading out, its
     quality in /diagnostics (the module docstring has the whole contract)."""
+
     TABLE = ParamTable.union(GRAPH_PARAMS, BALANCE_PARAMS)
     FIXED = ("control_period",)
     # Niceness is a process's: only a balance in a process of its own (its executable's
@@ -66,23 +68,24 @@ class BalanceNode(LoopNode):
         # The real-time settings of a run are the loop's: under SCHED_FIFO at the loop's
         # priority this process's 10 ms batches would delay a loop thread on its CPU, so
         # it keeps normal scheduling (niced) and leaves memory locking to the loop.
-        self.rt_ignored = int(self.values["thread_priority"])  # type: ignore[call-overload]
+        self.rt_ignored = int(self.values["thread_priority"])
         self.values["thread_priority"] = 0
         self.values["lock_memory"] = False
         self.values["cpu_dma_latency"] = -1
         self.core = Balance(self.values)
         self._window = (0, 0, 0)
         self.ctl_saturated = 0  # the controller's saturated_cycles, from its diagnostics
-        self.niced = (_nice(int(self.values["niceness"]))  # type: ignore[call-overload]
-                      if self.OWN_PROCESS else os.nice(0))
+        self.niced = _nice(int(self.values["niceness"])) if self.OWN_PROCESS else os.nice(0)
         if self.rt_ignored and "thread_priority" in self.params.given:
-            self.get_logger().info(f"thread_priority {self.rt_ignored} is the loop's: the "
-                                   f"balance runs with normal scheduling at nice {self.niced}")
+            self.get_logger().info(
+                f"thread_priority {self.rt_ignored} is the loop's: the "
+                f"balance runs with normal scheduling at nice {self.niced}"
+            )
         self.out = self.outlet(WrenchStamped, WRENCH)
-        self.estimates = self.polled(DisturbanceEstimate, ESTIMATE,
-                                     _every_message(self.lockstep))
-        self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics,
-                                 diagnostics_qos())
+        self.estimates = self.polled(DisturbanceEstimate, ESTIMATE, _every_message(self.lockstep))
+        self.create_subscription(
+            DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, diagnostics_qos()
+        )
         self.timer = self.periodic(DRAIN_PERIOD_S, self._drain)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
@@ -98,8 +101,9 @@ class BalanceNode(LoopNode):
         while (m := self.estimates.take()) is not None:
             k = m.sample_index
             self.stamp = (m.stamp_sec, m.stamp_nanosec)
-            r = core.push(k, m.disturbance_estimate, m.em_force_estimate,
-                          m.position_filtered, m.valid)
+            r = core.push(
+                k, m.disturbance_estimate, m.em_force_estimate, m.position_filtered, m.valid
+            )
             if r is None or not r.valid:
                 continue
             ns = m.stamp_sec * 1_000_000_000 + m.stamp_nanosec - delay_ns
@@ -128,24 +132,44 @@ class BalanceNode(LoopNode):
         noise = c.noise_std()
         cal = c.calibration
         fields: dict[str, object] = {
-            "method": c.method, "output_rate_hz": float(self.values["output_rate"]),
-            "bandwidth_3db_hz": c.filter.minus_3db_hz(), "delay_ms": c.delay_s * 1e3,
-            "readings": c.outputs, "withheld_readings": c.withheld,
+            "method": c.method,
+            "output_rate_hz": float(self.values["output_rate"]),
+            "bandwidth_3db_hz": c.filter.minus_3db_hz(),
+            "delay_ms": c.delay_s * 1e3,
+            "readings": c.outputs,
+            "withheld_readings": c.withheld,
             "force_N": c.recent[-1] if c.recent else float("nan"),
-            "noise_std_N": noise, "noise_pct_fs": 100.0 * noise / c.full_scale,
+            "noise_std_N": noise,
+            "noise_pct_fs": 100.0 * noise / c.full_scale,
             "controller_saturated_cycles": self.ctl_saturated,
             "invalid_samples": c.bad_samples,
-            "lost_samples": c.gap_samples, "unbridged_gaps": c.long_gaps,
+            "lost_samples": c.gap_samples,
+            "unbridged_gaps": c.long_gaps,
             "dropped_samples": c.dropped,
-            "in_gap": c.in_gap, "estimate_valid": c.valid,
+            "in_gap": c.in_gap,
+            "estimate_valid": c.valid,
             "calibration": self.values["calibration_file"] or "none (model g(x))",
-            "in_calibrated_range": cal is None or c.calibration_ok, "niceness": self.niced}
+            "in_calibrated_range": cal is None or c.calibration_ok,
+            "niceness": self.niced,
+        }
         if c.withheld > withheld:
-            return WARN, (f"{c.withheld - withheld} readings withheld (invalid estimate, out "
-                          "of gap or a gap too long to bridge)"), fields
+            return (
+                WARN,
+                (
+                    f"{c.withheld - withheld} readings withheld (invalid estimate, out "
+                    "of gap or a gap too long to bridge)"
+                ),
+                fields,
+            )
         if self.ctl_saturated > sat:
-            return WARN, (f"coil voltage saturated in {self.ctl_saturated - sat} cycles: "
-                          "readings rely on the model beyond its authority"), fields
+            return (
+                WARN,
+                (
+                    f"coil voltage saturated in {self.ctl_saturated - sat} cycles: "
+                    "readings rely on the model beyond its authority"
+                ),
+                fields,
+            )
         if c.bad_samples > bad:
             return WARN, "invalid estimates", fields
         return OK, "measuring" if c.outputs else "waiting for estimates", fields

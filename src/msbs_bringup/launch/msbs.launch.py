@@ -41,28 +41,43 @@ def generate_launch_description() -> LaunchDescription:
     lockstep = ParameterValue(LaunchConfiguration("lockstep"), value_type=bool)
     duration = ParameterValue(LaunchConfiguration("duration"), value_type=float)
     args = [
-        DeclareLaunchArgument("preset", default_value="paper-sim",
-                              description="paper-sim or rig"),
+        DeclareLaunchArgument("preset", default_value="paper-sim", description="paper-sim or rig"),
         DeclareLaunchArgument(
             "params_file",
             default_value=PathJoinSubstitution(
-                [FindPackageShare("msbs_bringup"), "config", [preset, ".yaml"]]),
-            description="a --params-file with a section per node"),
-        DeclareLaunchArgument("lockstep", default_value="false",
-                              description="deterministic lockstep with sim time"),
-        DeclareLaunchArgument("duration", default_value="0.0",
-                              description="plant: stop after this simulated time (0: never)"),
+                [FindPackageShare("msbs_bringup"), "config", [preset, ".yaml"]]
+            ),
+            description="a --params-file with a section per node",
+        ),
+        DeclareLaunchArgument(
+            "lockstep", default_value="false", description="deterministic lockstep with sim time"
+        ),
+        DeclareLaunchArgument(
+            "duration",
+            default_value="0.0",
+            description="plant: stop after this simulated time (0: never)",
+        ),
     ]
     dds = domain.claim()
     _DOMAINS.append(dds)
-    env = [SetEnvironmentVariable(domain.DOMAIN_VAR, str(dds.domain_id)),
-           SetEnvironmentVariable(domain.RANGE_VAR, dds.discovery_range),
-           LogInfo(msg=f"msbs: DDS domain {dds.describe()}")]
+    env = [
+        SetEnvironmentVariable(domain.DOMAIN_VAR, str(dds.domain_id)),
+        SetEnvironmentVariable(domain.RANGE_VAR, dds.discovery_range),
+        LogInfo(msg=f"msbs: DDS domain {dds.describe()}"),
+    ]
     nodes = []
     for package, executable, name in NODES:
         params = [params_file, {"lockstep": lockstep}]
         if name == "plant":
             params.append({"duration": duration})
-        nodes.append(Node(package=package, executable=executable, name=name,
-                          parameters=params, output="screen", emulate_tty=True))
+        nodes.append(
+            Node(
+                package=package,
+                executable=executable,
+                name=name,
+                parameters=params,
+                output="screen",
+                emulate_tty=True,
+            )
+        )
     return LaunchDescription(args + env + nodes)

@@ -30,8 +30,13 @@ def version() -> str:
     except importlib.metadata.PackageNotFoundError:
         v = "unknown"
     try:
-        rev = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
-                             text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+        rev = subprocess.run(
+            ["git", "describe", "--always", "--dirty"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        )
         if rev.returncode == 0 and rev.stdout.strip():
             v += f" ({rev.stdout.strip()})"
     except (OSError, subprocess.SubprocessError):
@@ -39,8 +44,7 @@ def version() -> str:
     return v
 
 
-def stamp(path: str | Path, parameters: Mapping[str, Mapping[str, object]], command: str
-          ) -> None:
+def stamp(path: str | Path, parameters: Mapping[str, Mapping[str, object]], command: str) -> None:
     """Add the parameters, the command and the version to the bag's custom_data.
 
     Raises bag.BagReadError when the bag has no metadata.yaml (the recorder did not
@@ -53,8 +57,9 @@ def stamp(path: str | Path, parameters: Mapping[str, Mapping[str, object]], comm
     custom = dict(info.get("custom_data") or {})
     custom[VERSION_KEY] = version()
     custom[COMMAND_KEY] = command
-    custom[PARAMS_KEY] = yaml.safe_dump({n: dict(p) for n, p in parameters.items()},
-                                        sort_keys=False)
+    custom[PARAMS_KEY] = yaml.safe_dump(
+        {n: dict(p) for n, p in parameters.items()}, sort_keys=False
+    )
     info["custom_data"] = custom
     tmp = meta.with_suffix(".yaml.tmp")
     tmp.write_text(yaml.safe_dump(doc, sort_keys=False))
@@ -68,8 +73,9 @@ def read(path: str | Path) -> dict[str, object]:
     if not meta.is_file():
         return {}
     try:
-        custom = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"].get(
-            "custom_data") or {}
+        custom = (
+            yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"].get("custom_data") or {}
+        )
     except (yaml.YAMLError, KeyError, TypeError) as exc:
         raise bag.BagReadError(f"bag {path}: unreadable metadata.yaml ({exc})") from None
     if PARAMS_KEY not in custom:
@@ -77,8 +83,11 @@ def read(path: str | Path) -> dict[str, object]:
     params = yaml.safe_load(custom[PARAMS_KEY])
     if not isinstance(params, dict):
         raise bag.BagReadError(f"bag {path}: custom_data {PARAMS_KEY} is not a mapping")
-    return {"version": custom.get(VERSION_KEY), "command": custom.get(COMMAND_KEY),
-            "parameters": params}
+    return {
+        "version": custom.get(VERSION_KEY),
+        "command": custom.get(COMMAND_KEY),
+        "parameters": params,
+    }
 
 
 def value(meta: Mapping[str, object], name: str) -> object | None:

@@ -22,29 +22,30 @@ import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+
 from msbs_balance import balance
 from msbs_balance.params import BALANCE_PARAMS
+from msbs_bringup.simulator import SimResult, settings, simulate
 from msbs_core.params import Value
 from msbs_estimator.estimators import EstimatorSettings, make_estimator
-
-from msbs_bringup.simulator import SimResult, settings, simulate
 
 # The loop each estimator runs in: the paper's DFCF (TD) and the beyond-the-paper LESO.
 LOOPS = {"td": "dfcf", "leso": "leso"}
 LOADS = ("step", "square", "random", "aero")
-SINE_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 60.0, 80.0, 100.0, 120.0, 150.0, 200.0, 300.0,
-           400.0)
+SINE_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 60.0, 80.0, 100.0, 120.0, 150.0, 200.0, 300.0, 400.0)
 
 
-def balance_values(values: Mapping[str, object], overrides: Mapping[str, object] | None = None
-                   ) -> dict[str, Value]:
+def balance_values(
+    values: Mapping[str, object], overrides: Mapping[str, object] | None = None
+) -> dict[str, Value]:
     """The balance's parameters for a loop's `values` (its model, period, calibration)."""
     shared = {n: values[n] for n in BALANCE_PARAMS.names() if n in values}
     return BALANCE_PARAMS.resolve(str(values["preset"]), {**shared, **(overrides or {})})
 
 
-def estimate_stream(values: Mapping[str, object], res: SimResult
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def estimate_stream(
+    values: Mapping[str, object], res: SimResult
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(f_d_hat, F_em_hat, position, valid) per step, as the loop's estimator published."""
     est = make_estimator(EstimatorSettings.from_values(values))
     n = len(res.t)
@@ -55,8 +56,9 @@ def estimate_stream(values: Mapping[str, object], res: SimResult
     return out[0], out[1], out[2], out[3].astype(bool)
 
 
-def readings(values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, Value]
-             ) -> tuple[balance.Balance, np.ndarray, np.ndarray]:
+def readings(
+    values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, Value]
+) -> tuple[balance.Balance, np.ndarray, np.ndarray]:
     """The balance over a simulated run: (balance, stamped times, forces) of its valid
     readings."""
     f_hat, emf, pos, ok = estimate_stream(values, res)
@@ -67,8 +69,9 @@ def readings(values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, V
     return (bal, np.array([o.t_ref for o in good]), np.array([o.force for o in good]))
 
 
-def load_accuracy(values: Mapping[str, object], res: SimResult,
-                  bal_p: Mapping[str, Value]) -> dict[str, float]:
+def load_accuracy(
+    values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, Value]
+) -> dict[str, float]:
     """rms, peak and static error of the readings of one run [% of full scale]."""
     bal, t_ref, force = readings(values, res, bal_p)
     f_d = np.asarray(res.f_d)
@@ -78,7 +81,7 @@ def load_accuracy(values: Mapping[str, object], res: SimResult,
     raw = f_d[idx]
     h = bal.filter.taps
     d = (len(h) - 1) // 2
-    band = np.convolve(f_d, h)[d:d + len(f_d)][idx]  # zero-phase: the FIR's delay undone
+    band = np.convolve(f_d, h)[d : d + len(f_d)][idx]  # zero-phase: the FIR's delay undone
     keep = t_ref >= 0.5  # after the pull-in from x0 and the estimators' priming
     fs = bal.full_scale
     e_raw = (force - raw)[keep]
@@ -88,7 +91,7 @@ def load_accuracy(values: Mapping[str, object], res: SimResult,
     tk = t_ref[keep]
     if kind in ("step", "square"):
         hold = round(0.5 / dt)
-        steady = np.array([np.ptp(f_d[max(i - hold, 0):i + 1]) == 0.0 for i in idx[keep]])
+        steady = np.array([np.ptp(f_d[max(i - hold, 0) : i + 1]) == 0.0 for i in idx[keep]])
         static = abs(float(np.mean(e_raw[steady & (tk >= t0)]))) if np.any(steady) else math.nan
     else:
         # The mean of the in-band error: the raw one would add the sample mean of the
@@ -96,19 +99,28 @@ def load_accuracy(values: Mapping[str, object], res: SimResult,
         settled = tk >= t0 + float(values["aero_ramp"]) + 1.0  # type: ignore[arg-type]
         static = abs(float(np.mean(e_band[settled])))
     pct = 100.0 / fs
-    return {"rms_raw_pct": _rms(e_raw) * pct, "peak_raw_pct": float(np.max(np.abs(e_raw))) * pct,
-            "rms_band_pct": _rms(e_band) * pct,
-            "peak_band_pct": float(np.max(np.abs(e_band))) * pct,
-            "static_pct": static * pct, "readings": len(force),
-            "delay_ms": bal.delay_s * 1e3}
+    return {
+        "rms_raw_pct": _rms(e_raw) * pct,
+        "peak_raw_pct": float(np.max(np.abs(e_raw))) * pct,
+        "rms_band_pct": _rms(e_band) * pct,
+        "peak_band_pct": float(np.max(np.abs(e_band))) * pct,
+        "static_pct": static * pct,
+        "readings": len(force),
+        "delay_ms": bal.delay_s * 1e3,
+    }
 
 
 def _rms(e: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e * e)))
 
 
-def sine_gain(values: Mapping[str, object], bal_p: Mapping[str, Value], f_hz: float,
-              amplitude: float = 0.1, cycles: float = 20.0) -> float:
+def sine_gain(
+    values: Mapping[str, object],
+    bal_p: Mapping[str, Value],
+    f_hz: float,
+    amplitude: float = 0.1,
+    cycles: float = 20.0,
+) -> float:
     """Gain [dB] from a sine load of `f_hz` to the balance reading, in the closed loop."""
     settle = 0.5
     span = max(cycles / f_hz, 0.5)
@@ -125,8 +137,9 @@ def sine_gain(values: Mapping[str, object], bal_p: Mapping[str, Value], f_hz: fl
     return 20.0 * math.log10(math.hypot(coef[0], coef[1]) / amplitude)
 
 
-def bandwidth(values: Mapping[str, object], bal_p: Mapping[str, Value],
-              freqs: Sequence[float] = SINE_HZ) -> tuple[float, list[tuple[float, float]]]:
+def bandwidth(
+    values: Mapping[str, object], bal_p: Mapping[str, Value], freqs: Sequence[float] = SINE_HZ
+) -> tuple[float, list[tuple[float, float]]]:
     """(-3 dB frequency [Hz], [(f, gain dB)]) of the reading against the load; the
     frequencies stop at the output's Nyquist frequency."""
     nyq = float(bal_p["output_rate"]) / 2.0
@@ -156,10 +169,14 @@ def bandwidth(values: Mapping[str, object], bal_p: Mapping[str, Value],
     return math.exp(math.log(f1) + a * (math.log(f2) - math.log(f1))), points
 
 
-def table(preset: str = "paper-sim", estimators: Sequence[str] = ("td", "leso"),
-          loads: Sequence[str] = LOADS, duration: float = 10.0,
-          balance_overrides: Mapping[str, object] | None = None,
-          model_overrides: Mapping[str, object] | None = None) -> list[dict[str, object]]:
+def table(
+    preset: str = "paper-sim",
+    estimators: Sequence[str] = ("td", "leso"),
+    loads: Sequence[str] = LOADS,
+    duration: float = 10.0,
+    balance_overrides: Mapping[str, object] | None = None,
+    model_overrides: Mapping[str, object] | None = None,
+) -> list[dict[str, object]]:
     """One row per (estimator, load), and the estimator's bandwidth on each row."""
     rows = []
     for est in estimators:
@@ -169,11 +186,16 @@ def table(preset: str = "paper-sim", estimators: Sequence[str] = ("td", "leso"),
         for load in loads:
             values = settings(preset, load, LOOPS[est], model_overrides)
             res = simulate(values, duration)
-            row: dict[str, object] = {"estimator": est, "loop": LOOPS[est], "load": load,
-                                      "method": bal_p["method"],
-                                      "output_rate_hz": bal_p["output_rate"],
-                                      "bandwidth_hz": f3, "highest_hz": points[-1][0],
-                                      "stable": res.stable}
+            row: dict[str, object] = {
+                "estimator": est,
+                "loop": LOOPS[est],
+                "load": load,
+                "method": bal_p["method"],
+                "output_rate_hz": bal_p["output_rate"],
+                "bandwidth_hz": f3,
+                "highest_hz": points[-1][0],
+                "stable": res.stable,
+            }
             row.update(load_accuracy(values, res, bal_p))
             rows.append(row)
     return rows
@@ -181,14 +203,18 @@ def table(preset: str = "paper-sim", estimators: Sequence[str] = ("td", "leso"),
 
 def format_rows(rows: Sequence[Mapping[str, object]]) -> str:
     """A Markdown table of `table()` rows."""
-    head = ("| estimator (loop) | load | rms error, raw | peak, raw | rms error, in band | "
-            "peak, in band | static error | -3 dB bandwidth |")
+    head = (
+        "| estimator (loop) | load | rms error, raw | peak, raw | rms error, in band | "
+        "peak, in band | static error | -3 dB bandwidth |"
+    )
     lines = [head, "|" + "---|" * 8]
     for r in rows:
         f3 = r["bandwidth_hz"]
         bw = f"> {r['highest_hz']:g} Hz" if f3 == math.inf else f"{f3:.0f} Hz"
-        lines.append(f"| {r['estimator']} ({r['loop']}) | {r['load']} | "
-                     f"{r['rms_raw_pct']:.2f} % | {r['peak_raw_pct']:.1f} % | "
-                     f"{r['rms_band_pct']:.2f} % | {r['peak_band_pct']:.1f} % | "
-                     f"{r['static_pct']:.3f} % | {bw} |")
+        lines.append(
+            f"| {r['estimator']} ({r['loop']}) | {r['load']} | "
+            f"{r['rms_raw_pct']:.2f} % | {r['peak_raw_pct']:.1f} % | "
+            f"{r['rms_band_pct']:.2f} % | {r['peak_band_pct']:.1f} % | "
+            f"{r['static_pct']:.3f} % | {bw} |"
+        )
     return "\n".join(lines)

@@ -11,9 +11,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from msbs_core.params import PRESETS, parse_assignment
-
 from msbs_bringup.balance_accuracy import LOADS, format_rows, table
+from msbs_core.params import PRESETS, parse_assignment
 
 HELP = "the balance's accuracy against the true load, per estimator and load (offline)"
 
@@ -21,14 +20,22 @@ HELP = "the balance's accuracy against the true load, per estimator and load (of
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `msbs balance`."""
     p.add_argument("--preset", default="paper-sim", choices=PRESETS)
-    p.add_argument("--estimator", action="append", choices=("td", "leso"),
-                   help="estimator (repeatable; default both)")
-    p.add_argument("--load", action="append", choices=LOADS,
-                   help="load (repeatable; default all)")
+    p.add_argument(
+        "--estimator",
+        action="append",
+        choices=("td", "leso"),
+        help="estimator (repeatable; default both)",
+    )
+    p.add_argument("--load", action="append", choices=LOADS, help="load (repeatable; default all)")
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="a balance parameter (output_rate, bandwidth, method, ...) or a "
-                        "model/sensor parameter of the loop (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a balance parameter (output_rate, bandwidth, method, ...) or a "
+        "model/sensor parameter of the loop (repeatable)",
+    )
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
 
 
@@ -36,7 +43,6 @@ def run(args: argparse.Namespace) -> int:
     """Run `msbs balance`: the balance's stated accuracy per estimator and load, as a table
     or JSON; the exit code."""
     from msbs_balance.params import BALANCE_PARAMS
-
     from msbs_bringup.simulator import ALL_PARAMS
 
     bal: dict[str, object] = {}
@@ -48,13 +54,16 @@ def run(args: argparse.Namespace) -> int:
         else:
             BALANCE_PARAMS[name]  # raises ParamError naming the known ones
             bal[name] = value
-    rows = table(args.preset, args.estimator or ("td", "leso"), args.load or LOADS,
-                 args.duration, bal, model)
+    rows = table(
+        args.preset, args.estimator or ("td", "leso"), args.load or LOADS, args.duration, bal, model
+    )
     if args.json:
         print(json.dumps(rows))
     else:
         first = rows[0]
-        print(f"balance: method {first['method']}, output {first['output_rate_hz']:g} Hz, "
-              f"filter delay {first['delay_ms']:.1f} ms (stamped out); % of full scale")
+        print(
+            f"balance: method {first['method']}, output {first['output_rate_hz']:g} Hz, "
+            f"filter delay {first['delay_ms']:.1f} ms (stamped out); % of full scale"
+        )
         print(format_rows(rows))
     return 0

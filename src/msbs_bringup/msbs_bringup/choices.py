@@ -11,18 +11,16 @@ SCENARIO_TEXT = {
     "step": "0.098 N step at 1 s (the rig test of Section 6)",
     "square": "0.3 N on 1 s, off 1 s, from 1 s (Figs. 5, 7, 8)",
     "random": "uniform random load in +-0.4 N held 5 ms, from 1 s (Fig. 9)",
-    "aero": "wind-on ramp to 0.3 N drag in 0.5 s plus 0.05 N rms buffeting (beyond the "
-            "paper)",
+    "aero": "wind-on ramp to 0.3 N drag in 0.5 s plus 0.05 N rms buffeting (beyond the paper)",
 }
 CONTROLLER_TEXT = {
     "pid": "double-loop PID only (paper Eq. 16); the TD estimator runs, unused",
     "dfcf": "PID + the paper's TD estimate fed to the voltage, u -= k_m f_d_hat (Eq. 25)",
     "dfcf-current": "PID + the TD estimate fed to the current reference at 0.9 of full "
-                    "cancellation",
+    "cancellation",
     "leso": "beyond the paper: LESO estimate (w_o 1000 rad/s, low-passed at 150 Hz, rig "
-            "100 Hz) fed to the current reference, current loop ~100 Hz",
-    "oracle": "offline bound: the true disturbance of the sample before, in the leso "
-              "controller",
+    "100 Hz) fed to the current reference, current loop ~100 Hz",
+    "oracle": "offline bound: the true disturbance of the sample before, in the leso controller",
 }
 
 
@@ -38,6 +36,8 @@ def epilog(scenarios: Mapping[str, object], controllers: Mapping[str, object]) -
 def header(preset: str, scenario: str, controller: str, duration: float) -> str:
     """One line saying what a run is: preset, scenario and controller with their
     meanings, and its length."""
-    return (f"preset {preset}, scenario {scenario} ({SCENARIO_TEXT.get(scenario, '?')}), "
-            f"controller {controller} ({CONTROLLER_TEXT.get(controller, '?')}), "
-            f"{duration:g} s")
+    return (
+        f"preset {preset}, scenario {scenario} ({SCENARIO_TEXT.get(scenario, '?')}), "
+        f"controller {controller} ({CONTROLLER_TEXT.get(controller, '?')}), "
+        f"{duration:g} s"
+    )

@@ -31,8 +31,11 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         d = action.default
-        if ("default" in text.lower() or d in (None, False, [], argparse.SUPPRESS)
-                or not action.option_strings):
+        if (
+            "default" in text.lower()
+            or d in (None, False, [], argparse.SUPPRESS)
+            or not action.option_strings
+        ):
             return text
         return f"{text} (default: %(default)s)".lstrip()
 
@@ -40,17 +43,25 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 def main(argv: list[str] | None = None) -> int:
     """The `msbs` command: parse `argv` and run the chosen sub-command; its exit code (2
     with a one-line message for a refused parameter, 130 on Ctrl-C)."""
-    parser = argparse.ArgumentParser(prog="msbs", description=__doc__,
-                                     formatter_class=HelpFormatter)
-    sub = parser.add_subparsers(dest="command", required=True,
-                                metavar="{" + ",".join(COMMANDS) + "}")
+    parser = argparse.ArgumentParser(
+        prog="msbs", description=__doc__, formatter_class=HelpFormatter
+    )
+    sub = parser.add_subparsers(
+        dest="command", required=True, metavar="{" + ",".join(COMMANDS) + "}"
+    )
     modules = {}
     for name, path in COMMANDS.items():
         mod = importlib.import_module(path)
         modules[name] = mod
-        mod.add_arguments(sub.add_parser(name, help=mod.HELP, description=mod.__doc__,
-                                         epilog=getattr(mod, "EPILOG", None),
-                                         formatter_class=HelpFormatter))
+        mod.add_arguments(
+            sub.add_parser(
+                name,
+                help=mod.HELP,
+                description=mod.__doc__,
+                epilog=getattr(mod, "EPILOG", None),
+                formatter_class=HelpFormatter,
+            )
+        )
     args = parser.parse_args(argv)
     try:
         return int(modules[args.command].run(args))

@@ -38,8 +38,11 @@ NODE_NAMES = tuple(MEMBERS)
 # the estimator in a process of its own. Its estimate of sample k is used at k+1 only
 # (real time), so it need not be on the round trip, which on one executor it always is
 # (the executor takes its position callback before the bridge's command callback).
-RIG_SPLIT: tuple[tuple[str, ...], ...] = (("hardware_bridge", "controller"),
-                                          ("disturbance_estimator",), ("balance",))
+RIG_SPLIT: tuple[tuple[str, ...], ...] = (
+    ("hardware_bridge", "controller"),
+    ("disturbance_estimator",),
+    ("balance",),
+)
 
 
 def member_classes(names: tuple[str, ...] | list[str] | None = None) -> dict[str, Any]:
@@ -80,14 +83,14 @@ def main(args: list[str] | None = None) -> int:
 
     argv = list(sys.argv if args is None else args)
     ap = argparse.ArgumentParser(prog="loop_container", description=__doc__.split("\n")[0])
-    ap.add_argument("--nodes", required=True,
-                    help=f"comma-separated node names, from: {', '.join(NODE_NAMES)}")
+    ap.add_argument(
+        "--nodes", required=True, help=f"comma-separated node names, from: {', '.join(NODE_NAMES)}"
+    )
     ns = ap.parse_args(remove_ros_args(argv)[1:])
     names = [n.strip() for n in ns.nodes.split(",") if n.strip()]
     why = _problem(names)
     if why:
-        ap.error(f"--nodes {ns.nodes!r}: {why}; give each of {', '.join(NODE_NAMES)} at "
-                 "most once")
+        ap.error(f"--nodes {ns.nodes!r}: {why}; give each of {', '.join(NODE_NAMES)} at most once")
     classes = member_classes(names)
     return spin_nodes([classes[n] for n in names], argv)
 

@@ -12,8 +12,6 @@ Lockstep makes each case's result the same however many run beside it.
 
 from __future__ import annotations
 
-from typing import cast
-
 import argparse
 import json
 import os
@@ -24,15 +22,15 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-
-from msbs_controller.stability import spectral_radius
-from msbs_core.params import parse_assignment
+from typing import cast
 
 from msbs_bringup import domain, metrics
 from msbs_bringup.bag import BagError
 from msbs_bringup.metrics import reduction
 from msbs_bringup.report import Run, load_run
 from msbs_bringup.simulator import ALL_PARAMS, settings, simulate
+from msbs_controller.stability import spectral_radius
+from msbs_core.params import parse_assignment
 
 HELP = "paper scenarios on the ROS graph: bags, figures, comparison table"
 
@@ -55,9 +53,17 @@ CASES = (
     *(Case(f"square-{c}", "paper-sim", "square", c, 6.0) for c in ("pid", "dfcf", "leso")),
     *(Case(f"random-{c}", "paper-sim", "random", c, 4.0) for c in ("pid", "dfcf", "leso")),
     # k_m = 105 V/N is the paper's unstable case, run on purpose (allow_unstable).
-    *(Case(f"fig8-km{km}", "paper-sim", "square", "dfcf", 4.0,
-           (f"k_m={km}", *(("allow_unstable=true",) if km > 100 else ())))
-      for km in (100, 105)),
+    *(
+        Case(
+            f"fig8-km{km}",
+            "paper-sim",
+            "square",
+            "dfcf",
+            4.0,
+            (f"k_m={km}", *(("allow_unstable=true",) if km > 100 else ())),
+        )
+        for km in (100, 105)
+    ),
     *(Case(f"rig-step-{c}", "rig", "step", c, 3.0) for c in ("pid", "dfcf", "leso")),
 )
 
@@ -71,17 +77,27 @@ PAPER = {
 
 EPILOG = "cases (name: preset, scenario, controller, simulated seconds):\n" + "\n".join(
     f"  {c.name:<15} {c.preset}, {c.scenario}, {c.controller}, {c.duration:g} s"
-    + "".join(f", {s}" for s in c.sets) for c in CASES)
+    + "".join(f", {s}" for s in c.sets)
+    for c in CASES
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="reports", help="figures and tables")
     p.add_argument("--bags", default="bags", help="parent of the session's bag folder")
-    p.add_argument("--only", nargs="+", metavar="CASE",
-                   help="run only these cases (names below); the table then has only them")
-    p.add_argument("--jobs", type=int, default=2,
-                   help="cases run at once, each on a DDS domain of its own (1 with "
-                        "ROS_DOMAIN_ID set: every case would share that domain)")
+    p.add_argument(
+        "--only",
+        nargs="+",
+        metavar="CASE",
+        help="run only these cases (names below); the table then has only them",
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=2,
+        help="cases run at once, each on a DDS domain of its own (1 with "
+        "ROS_DOMAIN_ID set: every case would share that domain)",
+    )
 
 
 def timeout_s(case: Case) -> float:
@@ -99,17 +115,33 @@ class Recording:
     def __init__(self, case: Case, bag: Path) -> None:
         self.case = case
         self.bag = bag
-        cmd = [sys.executable, "-m", "msbs_bringup.cli", "run", "--lockstep",
-               "--preset", case.preset, "--scenario", case.scenario,
-               "--controller", case.controller, "--duration", str(case.duration),
-               "--bag", str(bag), "--timeout", f"{timeout_s(case):g}"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "msbs_bringup.cli",
+            "run",
+            "--lockstep",
+            "--preset",
+            case.preset,
+            "--scenario",
+            case.scenario,
+            "--controller",
+            case.controller,
+            "--duration",
+            str(case.duration),
+            "--bag",
+            str(bag),
+            "--timeout",
+            f"{timeout_s(case):g}",
+        ]
         for s in case.sets:
             cmd += ["--set", s]
         # Output to files, not pipes: a run's output never blocks it while others run.
-        self.out = tempfile.TemporaryFile("w+")  # noqa: SIM115 - closed in finish()
+        self.out = tempfile.TemporaryFile("w+")
         self.t0 = time.monotonic()
-        self.proc = subprocess.Popen(cmd, stdout=self.out, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, text=True)
+        self.proc = subprocess.Popen(
+            cmd, stdout=self.out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True
+        )
 
     def finish(self) -> None:
         """After the process ended: raise RuntimeError with its output if it failed,
@@ -119,10 +151,14 @@ class Recording:
         self.out.close()
         code = self.proc.returncode
         if code != 0:
-            raise RuntimeError(f"case {self.case.name} failed (exit {code}):\n"
-                               f"{text[-4000:]}".rstrip())
-        print(f"  {self.case.name:<18} {self.case.duration:4.1f} s simulated in "
-              f"{time.monotonic() - self.t0:5.1f} s -> {self.bag}", flush=True)
+            raise RuntimeError(
+                f"case {self.case.name} failed (exit {code}):\n{text[-4000:]}".rstrip()
+            )
+        print(
+            f"  {self.case.name:<18} {self.case.duration:4.1f} s simulated in "
+            f"{time.monotonic() - self.t0:5.1f} s -> {self.bag}",
+            flush=True,
+        )
 
     def stop(self) -> None:
         """Interrupt a run still going (it stops its nodes as on Ctrl-C) and wait."""
@@ -174,18 +210,36 @@ def figures(runs: dict[str, Run], out: Path) -> list[Path]:
 
     made = []
     jobs = [
-        ("fig4_pid_position.png", pick("fig4-pid-calm", "square-pid"),
-         "Fig. 4: PID without and with the 0.3 N square load"),
-        ("fig5_td_estimate.png", pick("square-dfcf"),
-         "Fig. 5: TD disturbance estimate (DFCF), 0.3 N / 2 s square"),
-        ("fig7_square_position.png", pick("square-pid", "square-dfcf", "square-leso"),
-         "Fig. 7: 0.3 N / 2 s square load, PID, DFCF (paper) and LESO"),
-        ("fig8_km_estimates.png", pick("square-pid", "square-dfcf", "fig8-km100", "fig8-km105"),
-         "Fig. 8: DFCF against k_m (PID = 0, 90, 100, 105 V/N), square load"),
-        ("fig9_random_position.png", pick("random-pid", "random-dfcf", "random-leso"),
-         "Fig. 9: random load (+-0.4 N, 5 ms hold), PID, DFCF and LESO"),
-        ("fig11_rig_step_position.png", pick("rig-step-pid", "rig-step-dfcf", "rig-step-leso"),
-         "Section 6: rig preset, 0.098 N step, PID, DFCF and LESO"),
+        (
+            "fig4_pid_position.png",
+            pick("fig4-pid-calm", "square-pid"),
+            "Fig. 4: PID without and with the 0.3 N square load",
+        ),
+        (
+            "fig5_td_estimate.png",
+            pick("square-dfcf"),
+            "Fig. 5: TD disturbance estimate (DFCF), 0.3 N / 2 s square",
+        ),
+        (
+            "fig7_square_position.png",
+            pick("square-pid", "square-dfcf", "square-leso"),
+            "Fig. 7: 0.3 N / 2 s square load, PID, DFCF (paper) and LESO",
+        ),
+        (
+            "fig8_km_estimates.png",
+            pick("square-pid", "square-dfcf", "fig8-km100", "fig8-km105"),
+            "Fig. 8: DFCF against k_m (PID = 0, 90, 100, 105 V/N), square load",
+        ),
+        (
+            "fig9_random_position.png",
+            pick("random-pid", "random-dfcf", "random-leso"),
+            "Fig. 9: random load (+-0.4 N, 5 ms hold), PID, DFCF and LESO",
+        ),
+        (
+            "fig11_rig_step_position.png",
+            pick("rig-step-pid", "rig-step-dfcf", "rig-step-leso"),
+            "Section 6: rig preset, 0.098 N step, PID, DFCF and LESO",
+        ),
     ]
     for file, rs, title in jobs:
         if rs:
@@ -212,18 +266,19 @@ def oracle_metrics(case: Case) -> dict[str, object]:
     offline: it needs the true disturbance, which only the simulator has, and a lockstep
     run equals the simulator sample for sample (msbs_controller/oracle.py)."""
     over = model_overrides(case)
-    return simulate(settings(case.preset, case.scenario, "oracle", over),
-                    case.duration).metrics()
+    return simulate(settings(case.preset, case.scenario, "oracle", over), case.duration).metrics()
 
 
-ORACLE_CAPTION = ("vs oracle: our swing (max deviation for rig-step) as a multiple of the "
-                  "oracle's (vs oracle's: our voltage rms as a multiple of the oracle's), "
-                  "the bound given the true disturbance one sample late with the "
-                  "leso controller's gains, limits and noise (msbs_controller/oracle.py); "
-                  "the oracle cannot run on the ROS graph (it needs the true disturbance), "
-                  "so its run is the offline simulator's (`msbs sim --controller oracle`) "
-                  "for the same preset, scenario, duration and seeds, which a lockstep run "
-                  "equals sample for sample.")
+ORACLE_CAPTION = (
+    "vs oracle: our swing (max deviation for rig-step) as a multiple of the "
+    "oracle's (vs oracle's: our voltage rms as a multiple of the oracle's), "
+    "the bound given the true disturbance one sample late with the "
+    "leso controller's gains, limits and noise (msbs_controller/oracle.py); "
+    "the oracle cannot run on the ROS graph (it needs the true disturbance), "
+    "so its run is the offline simulator's (`msbs sim --controller oracle`) "
+    "for the same preset, scenario, duration and seeds, which a lockstep run "
+    "equals sample for sample."
+)
 
 
 def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
@@ -231,13 +286,20 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
 
     def verdicts(name: str, m: dict[str, object]) -> dict[str, object]:
         c = cases[name]
-        return {"duration_s": c.duration, "small_signal_stable": linear_stable(c),
-                "held_in_gap": m["held_in_gap"], "complete": m["complete"],
-                **{k: m[k] for k in metrics.EFFORT_KEYS}}
+        return {
+            "duration_s": c.duration,
+            "small_signal_stable": linear_stable(c),
+            "held_in_gap": m["held_in_gap"],
+            "complete": m["complete"],
+            **{k: m[k] for k in metrics.EFFORT_KEYS},
+        }
 
     rows: list[dict[str, object]] = []
-    for group, metric in (("square", "swing_mm"), ("random", "swing_mm"),
-                          ("rig-step", "max_dev_mm")):
+    for group, metric in (
+        ("square", "swing_mm"),
+        ("random", "swing_mm"),
+        ("rig-step", "max_dev_mm"),
+    ):
         base = runs.get(f"{group}-pid")
         base_mm = base.metrics()[metric] if base else None
         oracle: dict[str, object] | None = None
@@ -252,26 +314,44 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
             oracle_mm, oracle_v = oracle[metric], oracle["voltage_rms_V"]
             paper = PAPER[group].get(c)
             paper_pid = PAPER[group]["pid"]
-            rows.append({
-                "case": f"{group}-{c}", "metric": metric, "ours_mm": ours,
-                "paper_mm": paper, **verdicts(f"{group}-{c}", m),
-                "ours_vs_pid": None if c == "pid" or not base_mm else reduction(cast(float, base_mm), cast(float, ours)),
-                "paper_vs_pid": None if c == "pid" or paper is None
-                else reduction(paper_pid, paper),
-                "oracle_mm": oracle_mm,
-                "ours_vs_oracle": None if not oracle_mm or ours is None
-                else float(ours) / float(oracle_mm),  # type: ignore[arg-type]
-                "voltage_vs_oracle": None if not oracle_v or m["voltage_rms_V"] is None
-                else float(m["voltage_rms_V"]) / float(oracle_v),  # type: ignore[arg-type]
-            })
+            rows.append(
+                {
+                    "case": f"{group}-{c}",
+                    "metric": metric,
+                    "ours_mm": ours,
+                    "paper_mm": paper,
+                    **verdicts(f"{group}-{c}", m),
+                    "ours_vs_pid": None
+                    if c == "pid" or not base_mm
+                    else reduction(cast(float, base_mm), cast(float, ours)),
+                    "paper_vs_pid": None
+                    if c == "pid" or paper is None
+                    else reduction(paper_pid, paper),
+                    "oracle_mm": oracle_mm,
+                    "ours_vs_oracle": None
+                    if not oracle_mm or ours is None
+                    else float(ours) / float(oracle_mm),  # type: ignore[arg-type]
+                    "voltage_vs_oracle": None
+                    if not oracle_v or m["voltage_rms_V"] is None
+                    else float(m["voltage_rms_V"]) / float(oracle_v),  # type: ignore[arg-type]
+                }
+            )
     for km in (100, 105):
         run = runs.get(f"fig8-km{km}")
         if run is not None:
             m = run.metrics()
-            rows.append({"case": f"fig8-km{km}", "metric": "swing_mm", "ours_mm": m["swing_mm"],
-                         "paper_mm": None, **verdicts(f"fig8-km{km}", m),
-                         "ours_vs_pid": None, "paper_vs_pid": None,
-                         "estimate_error_rms_N": m["estimate_error_rms_N"]})
+            rows.append(
+                {
+                    "case": f"fig8-km{km}",
+                    "metric": "swing_mm",
+                    "ours_mm": m["swing_mm"],
+                    "paper_mm": None,
+                    **verdicts(f"fig8-km{km}", m),
+                    "ours_vs_pid": None,
+                    "paper_vs_pid": None,
+                    "estimate_error_rms_N": m["estimate_error_rms_N"],
+                }
+            )
 
     def pct(v: object) -> str:
         return "" if v is None else f"{100 * float(v):.0f} %"  # type: ignore[arg-type]
@@ -289,19 +369,23 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
         err = r.get("estimate_error_rms_N")
         return "" if err is None else f"estimate error {float(err):.2f} N rms"  # type: ignore[arg-type]
 
-    lines = ["| case | simulated | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID "
-             "| vs oracle | voltage rms [V] | vs oracle's | above 50 Hz [V] | saturated "
-             "| small-signal stable | held in gap | note |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| case | simulated | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID "
+        "| vs oracle | voltage rms [V] | vs oracle's | above 50 Hz [V] | saturated "
+        "| small-signal stable | held in gap | note |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['case']} | {float(r['duration_s']):g} s | {r['metric']} "  # type: ignore[arg-type]
-                     f"| {mm(r['ours_mm'])} | {mm(r['paper_mm'])}"
-                     f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} "
-                     f"| {times(r.get('ours_vs_oracle'))} | {mm(r['voltage_rms_V'])} "
-                     f"| {times(r.get('voltage_vs_oracle'))} "
-                     f"| {mm(r['voltage_rms_above_50Hz_V'])} "
-                     f"| {pct1(r['saturated_fraction'])} | {r['small_signal_stable']} "
-                     f"| {r['held_in_gap']} | {note(r)} |")
+        lines.append(
+            f"| {r['case']} | {float(r['duration_s']):g} s | {r['metric']} "  # type: ignore[arg-type]
+            f"| {mm(r['ours_mm'])} | {mm(r['paper_mm'])}"
+            f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} "
+            f"| {times(r.get('ours_vs_oracle'))} | {mm(r['voltage_rms_V'])} "
+            f"| {times(r.get('voltage_vs_oracle'))} "
+            f"| {mm(r['voltage_rms_above_50Hz_V'])} "
+            f"| {pct1(r['saturated_fraction'])} | {r['small_signal_stable']} "
+            f"| {r['held_in_gap']} | {note(r)} |"
+        )
     return "\n".join(lines), rows
 
 
@@ -314,8 +398,10 @@ def run(args: argparse.Namespace) -> int:
     names = [c.name for c in CASES]
     unknown = [n for n in args.only or () if n not in names]
     if unknown:
-        print(f"msbs demo: unknown case {', '.join(unknown)}; the cases are: "
-              f"{', '.join(names)}", file=sys.stderr)
+        print(
+            f"msbs demo: unknown case {', '.join(unknown)}; the cases are: {', '.join(names)}",
+            file=sys.stderr,
+        )
         return 2
     cases = [c for c in CASES if not args.only or c.name in args.only]
     if args.jobs < 1:
@@ -330,8 +416,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         # Each `msbs run` claims a domain of its own (msbs_bringup.domain).
         where = f"each on a DDS domain of its own, {jobs} at a time"
-    print(f"msbs demo: {len(cases)} lockstep runs of the ROS graph (separate processes), "
-          f"bags in {session}/; {where}")
+    print(
+        f"msbs demo: {len(cases)} lockstep runs of the ROS graph (separate processes), "
+        f"bags in {session}/; {where}"
+    )
     session.mkdir(parents=True)
     t0 = time.monotonic()
     try:
@@ -342,12 +430,25 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     made = figures(runs, out)
     text, rows = table(runs)
-    (out / "summary.md").write_text("# msbs demo: the ROS graph against the paper\n\n"
-                                    f"Bags: `{session}`. Lockstep, separate processes.\n\n"
-                                    + text + "\n\n" + ORACLE_CAPTION + "\n")
-    (out / "summary.json").write_text(json.dumps(
-        {"bags": str(session), "rows": rows,
-         "metrics": {n: r.metrics() for n, r in runs.items()}}, indent=2) + "\n")
+    (out / "summary.md").write_text(
+        "# msbs demo: the ROS graph against the paper\n\n"
+        f"Bags: `{session}`. Lockstep, separate processes.\n\n"
+        + text
+        + "\n\n"
+        + ORACLE_CAPTION
+        + "\n"
+    )
+    (out / "summary.json").write_text(
+        json.dumps(
+            {
+                "bags": str(session),
+                "rows": rows,
+                "metrics": {n: r.metrics() for n, r in runs.items()},
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     print()
     print(text)
     print()

@@ -75,14 +75,16 @@ class Domain:
 
     def describe(self) -> str:
         """One line for a run's output."""
-        how = ("private, claimed for this run" if self.source == "private"
-               else f"from {self.source}")
+        how = "private, claimed for this run" if self.source == "private" else f"from {self.source}"
         return f"{self.domain_id} ({how}), discovery {self.discovery_range}"
 
     def summary(self) -> dict[str, object]:
         """The fields a `--json` summary carries."""
-        return {"ros_domain_id": self.domain_id, "ros_domain_source": self.source,
-                "discovery_range": self.discovery_range}
+        return {
+            "ros_domain_id": self.domain_id,
+            "ros_domain_source": self.source,
+            "discovery_range": self.discovery_range,
+        }
 
     def release(self) -> None:
         """Drop the claim on the domain (close the lock file); safe to call twice."""
@@ -105,8 +107,9 @@ def user_domain(environ: Mapping[str, str]) -> int | None:
     try:
         value = int(text)
     except ValueError:
-        raise DomainError(f"{DOMAIN_VAR}={text!r} is not an integer; unset it to get a "
-                          "private domain") from None
+        raise DomainError(
+            f"{DOMAIN_VAR}={text!r} is not an integer; unset it to get a private domain"
+        ) from None
     if not 0 <= value <= DOMAIN_MAX:
         raise DomainError(f"{DOMAIN_VAR}={value} is out of range: allowed 0..{DOMAIN_MAX}")
     return value
@@ -153,8 +156,10 @@ def lock_dir(environ: Mapping[str, str]) -> Path:
             if LOCK_DIR_VAR not in environ:
                 path.chmod(0o1777)
         except OSError as exc:
-            raise DomainError(f"cannot make the domain lock directory {path}: {exc}; set "
-                              f"{DOMAIN_VAR} or {LOCK_DIR_VAR}") from None
+            raise DomainError(
+                f"cannot make the domain lock directory {path}: {exc}; set "
+                f"{DOMAIN_VAR} or {LOCK_DIR_VAR}"
+            ) from None
     return path
 
 
@@ -203,5 +208,7 @@ def claim(environ: Mapping[str, str] | None = None, pool: Iterable[int] = POOL) 
         if bound_udp_ports().isdisjoint(ports_of(domain_id)):
             return Domain(domain_id, "private", rng, lock, fd)
         os.close(fd)
-    raise DomainError(f"every private DDS domain ({len(ids)} ids) is in use on this machine "
-                      f"(locks in {directory}); set {DOMAIN_VAR} to choose one")
+    raise DomainError(
+        f"every private DDS domain ({len(ids)} ids) is in use on this machine "
+        f"(locks in {directory}); set {DOMAIN_VAR} to choose one"
+    )

@@ -28,6 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+
 from msbs_core.force import ForceLaw, PlantModel
 from msbs_core.params import ParamError
 
@@ -37,6 +38,7 @@ Z95 = 1.959964
 @dataclass
 class Estimate:
     """An identified value and the half-width of its 95 % confidence interval."""
+
     value: float
     ci95: float  # half-width
 
@@ -61,8 +63,9 @@ def _effective_n(resid: np.ndarray) -> float:
     return n / s
 
 
-def fit_coil(u: np.ndarray, i_meas: np.ndarray, dt: float, r0: float, l0: float
-             ) -> dict[str, Estimate]:
+def fit_coil(
+    u: np.ndarray, i_meas: np.ndarray, dt: float, r0: float, l0: float
+) -> dict[str, Estimate]:
     """R [ohm] and L [H] from applied voltages u(k) and measured currents I(k)."""
     from scipy.optimize import least_squares
     from scipy.signal import lfilter
@@ -77,32 +80,47 @@ def fit_coil(u: np.ndarray, i_meas: np.ndarray, dt: float, r0: float, l0: float
     def resid(theta: np.ndarray) -> np.ndarray:
         return model(theta) - i_meas
 
-    sol = least_squares(resid, [r0, l0, float(i_meas[0])], x_scale=[r0, l0, 1.0],
-                        bounds=([1e-6, 1e-7, -np.inf], [np.inf, np.inf, np.inf]))
+    sol = least_squares(
+        resid,
+        [r0, l0, float(i_meas[0])],
+        x_scale=[r0, l0, 1.0],
+        bounds=([1e-6, 1e-7, -np.inf], [np.inf, np.inf, np.inf]),
+    )
     res = sol.fun
     dof = max(len(res) - 3, 1)
     s2 = float(res @ res) / dof
     cov = s2 * np.linalg.pinv(sol.jac.T @ sol.jac) * len(res) / _effective_n(res)
     half = Z95 * np.sqrt(np.diag(cov))
-    return {"R": Estimate(float(sol.x[0]), float(half[0])),
-            "L": Estimate(float(sol.x[1]), float(half[1])),
-            "current_noise": Estimate(math.sqrt(s2), 0.0)}
+    return {
+        "R": Estimate(float(sol.x[0]), float(half[0])),
+        "L": Estimate(float(sol.x[1]), float(half[1])),
+        "current_noise": Estimate(math.sqrt(s2), 0.0),
+    }
 
 
-def fit_rod(y: np.ndarray, i_meas: np.ndarray, f_known: np.ndarray, dt: float,
-            model: Mapping[str, object], accel_cutoff: float = 40.0) -> dict[str, Estimate]:
+def fit_rod(
+    y: np.ndarray,
+    i_meas: np.ndarray,
+    f_known: np.ndarray,
+    dt: float,
+    model: Mapping[str, object],
+    accel_cutoff: float = 40.0,
+) -> dict[str, Estimate]:
     """kappa (g = kappa g_model), g at the mean position, and m from position, current
     and the known applied load."""
     from scipy.signal import butter, sosfiltfilt
 
     if np.ptp(f_known) <= 0.0:
-        raise ParamError("the known load never changes: only g/m is identifiable; apply a "
-                         "known load step (the simulation does) or give the mass")
+        raise ParamError(
+            "the known load never changes: only g/m is identifiable; apply a "
+            "known load step (the simulation does) or give the mass"
+        )
     law = ForceLaw(PlantModel.from_values(model))
     gi = np.array([law.gain(float(v)) for v in y]) * i_meas
     sos = butter(4, accel_cutoff, fs=1.0 / dt, output="sos")
     yf = sosfiltfilt(sos, y)
     acc = (yf[2:] - 2.0 * yf[1:-1] + yf[:-2]) / (dt * dt)
+
     # The second difference at k sees the forces of periods k-1 and k: average them.
     def mid(a: np.ndarray) -> np.ndarray:
         f = sosfiltfilt(sos, a)
@@ -119,24 +137,29 @@ def fit_rod(y: np.ndarray, i_meas: np.ndarray, f_known: np.ndarray, dt: float,
     cov = s2 * np.linalg.inv(a.T @ a) * len(b) / _effective_n(res)
     th1, th2 = float(coef[0]), float(coef[1])
     if th2 <= 0.0:
-        raise ParamError(f"identified 1/m = {th2:.3g} 1/kg is not positive: the known load "
-                         "does not explain the motion (wrong sign or too little of it)")
+        raise ParamError(
+            f"identified 1/m = {th2:.3g} 1/kg is not positive: the known load "
+            "does not explain the motion (wrong sign or too little of it)"
+        )
     m = 1.0 / th2
     kappa = th1 / th2
     # First-order propagation through m = 1/th2, kappa = th1/th2.
-    j_m = np.array([0.0, -1.0 / th2 ** 2, 0.0])
-    j_k = np.array([1.0 / th2, -th1 / th2 ** 2, 0.0])
+    j_m = np.array([0.0, -1.0 / th2**2, 0.0])
+    j_k = np.array([1.0 / th2, -th1 / th2**2, 0.0])
     x_mean = float(np.mean(y))
     g_mean = law.gain(x_mean)
     kappa_ci = Z95 * math.sqrt(j_k @ cov @ j_k)
-    return {"mass": Estimate(m, Z95 * math.sqrt(j_m @ cov @ j_m)),
-            "kappa": Estimate(kappa, kappa_ci),
-            "g": Estimate(kappa * g_mean, abs(g_mean) * kappa_ci),
-            "x_mean": Estimate(x_mean, 0.0)}
+    return {
+        "mass": Estimate(m, Z95 * math.sqrt(j_m @ cov @ j_m)),
+        "kappa": Estimate(kappa, kappa_ci),
+        "g": Estimate(kappa * g_mean, abs(g_mean) * kappa_ci),
+        "x_mean": Estimate(x_mean, 0.0),
+    }
 
 
-def propose_gains(values: Mapping[str, object], ident: Mapping[str, Estimate],
-                  preset_values: Mapping[str, object]) -> dict[str, float]:
+def propose_gains(
+    values: Mapping[str, object], ident: Mapping[str, Estimate], preset_values: Mapping[str, object]
+) -> dict[str, float]:
     """Gains for the identified plant by the README's tuning rules: keep the preset's
     position-loop natural frequency and damping (k_p |g| = m w_n^2, k_d |g| = 2 zeta m
     w_n), its integral time (k_i / k_p), its current-loop bandwidth (k_c / L), R_hat = R,
@@ -156,6 +179,15 @@ def propose_gains(values: Mapping[str, object], ident: Mapping[str, Estimate],
     m = ident["mass"].value
     k_c = w_c * ident["L"].value
     k_p = m * wn * wn / g
-    return {"k_p": k_p, "k_i": k_p * ki0 / kp0, "k_d": 2.0 * zeta * m * wn / g, "k_c": k_c,
-            "r_hat": ident["R"].value, "k_m": frac * k_c / g,
-            "w_n_rad_s": wn, "zeta": zeta, "w_c_rad_s": w_c, "cancellation": frac}
+    return {
+        "k_p": k_p,
+        "k_i": k_p * ki0 / kp0,
+        "k_d": 2.0 * zeta * m * wn / g,
+        "k_c": k_c,
+        "r_hat": ident["R"].value,
+        "k_m": frac * k_c / g,
+        "w_n_rad_s": wn,
+        "zeta": zeta,
+        "w_c_rad_s": w_c,
+        "cancellation": frac,
+    }

@@ -20,10 +20,10 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
-from msbs_core.params import PRESETS, ParamError, parse_assignment
 
 from msbs_bringup.identify import Estimate, fit_coil, fit_rod, propose_gains
 from msbs_bringup.simulator import settings, simulate
+from msbs_core.params import PRESETS, ParamError, parse_assignment
 
 HELP = "identify L, R, force coefficient and mass from a recorded excitation; propose gains"
 
@@ -31,15 +31,26 @@ HELP = "identify L, R, force coefficient and mass from a recorded excitation; pr
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `msbs identify`."""
     p.add_argument("bag", nargs="?", help="bag of a run with excitation on")
-    p.add_argument("--simulate", action="store_true",
-                   help="no bag: simulate the run (square load, PID, PRBS) and identify it")
-    p.add_argument("--preset", default="paper-sim", choices=PRESETS,
-                   help="the model compared against and the tuning rules' reference")
+    p.add_argument(
+        "--simulate",
+        action="store_true",
+        help="no bag: simulate the run (square load, PID, PRBS) and identify it",
+    )
+    p.add_argument(
+        "--preset",
+        default="paper-sim",
+        choices=PRESETS,
+        help="the model compared against and the tuning rules' reference",
+    )
     p.add_argument("--duration", type=float, default=10.0, help="--simulate: seconds")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="--simulate: a parameter of the run (repeatable)")
-    p.add_argument("--accel-cutoff", type=float, default=40.0,
-                   help="low-pass of the rod fit [Hz]")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="--simulate: a parameter of the run (repeatable)",
+    )
+    p.add_argument("--accel-cutoff", type=float, default=40.0, help="low-pass of the rod fit [Hz]")
     p.add_argument("--json", action="store_true")
 
 
@@ -47,8 +58,12 @@ def bag_data(path: str, u_max: float) -> dict[str, np.ndarray]:
     """u, I, y, f by sample index 0..n-1 of a recorded run (every index present)."""
     from msbs_bringup import bag
 
-    topics = {"/msbs/controller/command": ("voltage",), "/msbs/coil/current": ("current",),
-              "/msbs/ccd/position": ("position",), "/msbs/plant/state": ("disturbance",)}
+    topics = {
+        "/msbs/controller/command": ("voltage",),
+        "/msbs/coil/current": ("current",),
+        "/msbs/ccd/position": ("position",),
+        "/msbs/plant/state": ("disturbance",),
+    }
     series = bag.read_series(Path(path), topics=set(topics))
     cols: dict[str, dict[int, float]] = {}
     for topic, (field,) in topics.items():
@@ -57,16 +72,21 @@ def bag_data(path: str, u_max: float) -> dict[str, np.ndarray]:
         s = series[topic]
         idx = s["step"] if "step" in s else s["sample_index"]
         ok = s["valid"] if "valid" in s else np.ones(len(idx), dtype=bool)
-        cols[field] = {int(k): float(v) for k, v, g in zip(idx, s[field], ok, strict=True)
-                       if g}
+        cols[field] = {int(k): float(v) for k, v, g in zip(idx, s[field], ok, strict=True) if g}
     n = min(max(c) + 1 for c in cols.values())
     missing = {f: n - sum(1 for k in range(n) if k in c) for f, c in cols.items()}
     if any(missing.values()):
-        raise bag.BagReadError(f"bag {path}: samples missing or invalid among steps 0..{n - 1}"
-                               f": {missing}; identification needs a complete record")
+        raise bag.BagReadError(
+            f"bag {path}: samples missing or invalid among steps 0..{n - 1}"
+            f": {missing}; identification needs a complete record"
+        )
     out = {f: np.array([c[k] for k in range(n)]) for f, c in cols.items()}
-    return {"u": np.clip(out["voltage"], -u_max, u_max), "i": out["current"],
-            "y": out["position"], "f": out["disturbance"]}
+    return {
+        "u": np.clip(out["voltage"], -u_max, u_max),
+        "i": out["current"],
+        "y": out["position"],
+        "f": out["disturbance"],
+    }
 
 
 def sim_data(values: Mapping[str, object], duration: float) -> dict[str, np.ndarray]:
@@ -76,12 +96,17 @@ def sim_data(values: Mapping[str, object], duration: float) -> dict[str, np.ndar
     if not res.stable:
         raise ParamError("the simulated identification run was not stable")
     u_max = float(values["u_max"])  # type: ignore[arg-type]
-    return {"u": np.clip(res.voltage, -u_max, u_max), "i": np.asarray(res.current_measured),
-            "y": np.asarray(res.y), "f": np.asarray(res.f_d)}
+    return {
+        "u": np.clip(res.voltage, -u_max, u_max),
+        "i": np.asarray(res.current_measured),
+        "y": np.asarray(res.y),
+        "f": np.asarray(res.f_d),
+    }
 
 
-def identify(data: Mapping[str, np.ndarray], values: Mapping[str, object],
-             accel_cutoff: float = 40.0) -> dict[str, Estimate]:
+def identify(
+    data: Mapping[str, np.ndarray], values: Mapping[str, object], accel_cutoff: float = 40.0
+) -> dict[str, Estimate]:
     """The coil's R and L and the rod's kappa, g and m fitted to `data` (voltage, current,
     position, known load) at the control period of `values`."""
     dt = float(values["control_period"])  # type: ignore[arg-type]
@@ -102,8 +127,10 @@ def run(args: argparse.Namespace) -> int:
         over = {"excitation": "prbs", **dict(parse_assignment(s) for s in args.set)}
         values = settings(args.preset, "square", "pid", over)
         data = sim_data(values, args.duration)
-        source = f"simulation ({args.duration:g} s, {values['excitation']} "\
-                 f"{values['excitation_amplitude']:g} V, square load, sensor noise on)"
+        source = (
+            f"simulation ({args.duration:g} s, {values['excitation']} "
+            f"{values['excitation_amplitude']:g} V, square load, sensor noise on)"
+        )
     else:
         data = bag_data(args.bag, float(model["u_max"]))  # type: ignore[arg-type]
         source = f"bag {args.bag} ({len(data['u'])} samples)"
@@ -115,9 +142,16 @@ def run(args: argparse.Namespace) -> int:
     m_model = float(model["mass"])  # type: ignore[arg-type]
     ref = {"R": r_model, "L": l_model, "g": g_model, "mass": m_model}
     if args.json:
-        print(json.dumps({"source": source,
-                          "identified": {k: [e.value, e.ci95] for k, e in ident.items()},
-                          "model": ref, "gains": gains}))
+        print(
+            json.dumps(
+                {
+                    "source": source,
+                    "identified": {k: [e.value, e.ci95] for k, e in ident.items()},
+                    "model": ref,
+                    "gains": gains,
+                }
+            )
+        )
         return 0
     print(f"identified from {source}; model: preset {args.preset}")
     units = {"R": ("ohm", 1.0), "L": ("mH", 1e3), "g": ("N/A", 1.0), "mass": ("g", 1e3)}
@@ -126,11 +160,15 @@ def run(args: argparse.Namespace) -> int:
         e = ident[k]
         err = 100.0 * (e.value - ref[k]) / ref[k]
         print(f"{k:<8}   {e.text(unit, sc):<28}  {ref[k] * sc:.5g} {unit:<4}  {err:+.2f} %")
-    print(f"(g at the mean position {ident['x_mean'].value:.4f} m; "
-          f"current noise {ident['current_noise'].value * 1e3:.1f} mA rms)")
-    print(f"proposed gains (README tuning: w_n {gains['w_n_rad_s']:.1f} rad/s, zeta "
-          f"{gains['zeta']:.2f}, current loop {gains['w_c_rad_s']:.0f} rad/s, "
-          f"{100 * gains['cancellation']:.0f} % cancellation):")
+    print(
+        f"(g at the mean position {ident['x_mean'].value:.4f} m; "
+        f"current noise {ident['current_noise'].value * 1e3:.1f} mA rms)"
+    )
+    print(
+        f"proposed gains (README tuning: w_n {gains['w_n_rad_s']:.1f} rad/s, zeta "
+        f"{gains['zeta']:.2f}, current loop {gains['w_c_rad_s']:.0f} rad/s, "
+        f"{100 * gains['cancellation']:.0f} % cancellation):"
+    )
     for k in ("k_p", "k_i", "k_d", "k_c", "r_hat", "k_m"):
         print(f"  {k:<6} {gains[k]:9.4g}   (preset {float(model[k]):g})")  # type: ignore[arg-type]
     return 0

@@ -24,15 +24,22 @@ from numpy.typing import ArrayLike
 SETTLE_S = 1.0  # metrics start here: the paper's start-up transient (Fig. 4) is over
 CHATTER_HZ = 50.0  # voltage above this counts as chatter
 DEVIATION_KEYS = ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N")
-EFFORT_KEYS = ("voltage_rms_V", "voltage_peak_V", "saturated_fraction",
-               "voltage_rms_above_50Hz_V")
+EFFORT_KEYS = ("voltage_rms_V", "voltage_peak_V", "saturated_fraction", "voltage_rms_above_50Hz_V")
 KEYS = DEVIATION_KEYS + EFFORT_KEYS
 
 
-def compute(t: ArrayLike, x: ArrayLike, r: ArrayLike,
-            f_d: ArrayLike, f_hat: ArrayLike | None, *,
-            voltage: ArrayLike | None = None, u_max: float | None = None,
-            dt: float | None = None, t_from: float = SETTLE_S) -> dict[str, object]:
+def compute(
+    t: ArrayLike,
+    x: ArrayLike,
+    r: ArrayLike,
+    f_d: ArrayLike,
+    f_hat: ArrayLike | None,
+    *,
+    voltage: ArrayLike | None = None,
+    u_max: float | None = None,
+    dt: float | None = None,
+    t_from: float = SETTLE_S,
+) -> dict[str, object]:
     """Deviation and (with `voltage`, `u_max`, `dt`) effort metrics of one run, keyed as
     KEYS; None where a metric has no data.
 
@@ -72,15 +79,18 @@ def effort(u: np.ndarray, u_max: float, dt: float) -> dict[str, float | None]:
     spec = np.fft.rfft(u)
     spec[np.fft.rfftfreq(u.size, dt) <= CHATTER_HZ] = 0.0
     high = np.fft.irfft(spec, u.size)
-    return {"voltage_rms_V": float(math.sqrt(float(np.mean(u * u)))),
-            "voltage_peak_V": float(np.abs(u).max()),
-            # The plant clips at u_max: a period at the limit is a saturated one.
-            "saturated_fraction": float(np.mean(np.abs(u) >= u_max * (1.0 - 1e-9))),
-            "voltage_rms_above_50Hz_V": float(math.sqrt(float(np.mean(high * high))))}
+    return {
+        "voltage_rms_V": float(math.sqrt(float(np.mean(u * u)))),
+        "voltage_peak_V": float(np.abs(u).max()),
+        # The plant clips at u_max: a period at the limit is a saturated one.
+        "saturated_fraction": float(np.mean(np.abs(u) >= u_max * (1.0 - 1e-9))),
+        "voltage_rms_above_50Hz_V": float(math.sqrt(float(np.mean(high * high)))),
+    }
 
 
-def applied_voltage(steps: ArrayLike, state_voltage: ArrayLike,
-                    last: float = math.nan) -> np.ndarray:
+def applied_voltage(
+    steps: ArrayLike, state_voltage: ArrayLike, last: float = math.nan
+) -> np.ndarray:
     """The voltage applied over each step's period, from the plant's states: state k
     carries the voltage held over period k-1 (PlantState.voltage), so period k's is in
     state k+1; `last` is the final period's (no state follows it: the last command, or
@@ -117,8 +127,11 @@ def oracle_ratios(m: dict[str, object], oracle: dict[str, object]) -> dict[str, 
     """Swing, maximum deviation and voltage rms of a run as multiples of the oracle's for the same
     settings (msbs_controller.oracle): 1.0 is the bound, None where either is missing."""
     out: dict[str, object] = {}
-    for key, name in (("swing_mm", "swing"), ("max_dev_mm", "max_dev"),
-                      ("voltage_rms_V", "voltage_rms")):
+    for key, name in (
+        ("swing_mm", "swing"),
+        ("max_dev_mm", "max_dev"),
+        ("voltage_rms_V", "voltage_rms"),
+    ):
         o, v = oracle.get(key), m.get(key)
         out[f"oracle_{key}"] = o
         ok = isinstance(o, float) and isinstance(v, float) and o > 0.0

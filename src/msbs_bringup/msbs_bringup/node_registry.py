@@ -13,8 +13,18 @@ from typing import Any
 
 from msbs_core.params import ParamTable
 
-__all__ = ["BRIDGE", "LAYOUTS", "MONITOR", "NODES", "Row", "graph_layout", "graph_nodes", "member",
-           "node_classes", "node_tables"]
+__all__ = [
+    "BRIDGE",
+    "LAYOUTS",
+    "MONITOR",
+    "NODES",
+    "Row",
+    "graph_layout",
+    "graph_nodes",
+    "member",
+    "node_classes",
+    "node_tables",
+]
 
 Row = tuple[str, str, str, str]  # (package, executable, node name, module:class)
 
@@ -22,10 +32,18 @@ Row = tuple[str, str, str, str]  # (package, executable, node name, module:class
 NODES: tuple[Row, ...] = (
     ("msbs_plant", "plant_sim", "plant", "msbs_plant.plant_node:PlantNode"),
     ("msbs_plant", "ccd_sensor", "ccd_sensor", "msbs_plant.ccd_node:CcdNode"),
-    ("msbs_estimator", "disturbance_estimator", "disturbance_estimator",
-     "msbs_estimator.estimator_node:EstimatorNode"),
-    ("msbs_controller", "dfcf_controller", "controller",
-     "msbs_controller.controller_node:ControllerNode"),
+    (
+        "msbs_estimator",
+        "disturbance_estimator",
+        "disturbance_estimator",
+        "msbs_estimator.estimator_node:EstimatorNode",
+    ),
+    (
+        "msbs_controller",
+        "dfcf_controller",
+        "controller",
+        "msbs_controller.controller_node:ControllerNode",
+    ),
     # Not in the loop: reads the estimates, the plant never waits for it.
     ("msbs_balance", "balance", "balance", "msbs_balance.balance_node:BalanceNode"),
 )
@@ -36,8 +54,13 @@ BRIDGE: Row = ("msbs_rig", "hardware_bridge", "plant", "msbs_rig.bridge_node:Bri
 # (plant + CCD; on a rig, the hardware bridge) and the control side (estimator +
 # controller), one process hop per direction; "all" is the whole loop in one process.
 LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
-    "none": (("plant",), ("ccd_sensor",), ("disturbance_estimator",), ("controller",),
-             ("balance",)),
+    "none": (
+        ("plant",),
+        ("ccd_sensor",),
+        ("disturbance_estimator",),
+        ("controller",),
+        ("balance",),
+    ),
     "pairs": (("plant", "ccd_sensor"), ("disturbance_estimator", "controller"), ("balance",)),
     "all": (("plant", "ccd_sensor", "disturbance_estimator", "controller"), ("balance",)),
 }

@@ -24,12 +24,15 @@ def executable(package: str, name: str) -> Path:
     try:
         prefix = get_package_prefix(package)
     except PackageNotFoundError:
-        raise RunError(f"package {package!r} is not installed (is install/setup.bash "
-                       "sourced? try scripts/in-env)") from None
+        raise RunError(
+            f"package {package!r} is not installed (is install/setup.bash "
+            "sourced? try scripts/in-env)"
+        ) from None
     path = Path(prefix) / "lib" / package / name
     if not os.access(path, os.X_OK):
-        raise RunError(f"{path} is missing: {package} has no executable {name!r} "
-                       "(rebuild with make build)")
+        raise RunError(
+            f"{path} is missing: {package} has no executable {name!r} (rebuild with make build)"
+        )
     return path
 
 
@@ -54,9 +57,14 @@ class NodeProcess:
     def start(self) -> None:
         """Start the executable; RunError naming it if it cannot be started."""
         try:
-            self.proc = subprocess.Popen(self.argv, stdout=self.output, stderr=self.output,
-                                         stdin=subprocess.DEVNULL, start_new_session=True,
-                                         preexec_fn=_die_with_parent)
+            self.proc = subprocess.Popen(
+                self.argv,
+                stdout=self.output,
+                stderr=self.output,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+                preexec_fn=_die_with_parent,
+            )
         except OSError as exc:
             raise RunError(f"cannot start {self.name} ({self.argv[0]}): {exc}") from None
 
@@ -75,16 +83,16 @@ class NodeProcess:
         return None if self.proc is None else self.proc.returncode
 
 
-def stop_all(procs: list[NodeProcess], grace_s: float = 5.0, term_s: float = 3.0,
-             idle: object = None) -> None:
+def stop_all(
+    procs: list[NodeProcess], grace_s: float = 5.0, term_s: float = 3.0, idle: object = None
+) -> None:
     """SIGINT, then SIGTERM after `grace_s`, then SIGKILL after `term_s` more.
 
     `idle(seconds)` is called while waiting (the runner keeps spinning its monitor so it
     receives the nodes' final diagnostics); by default the wait sleeps.
     """
     wait = idle if callable(idle) else time.sleep
-    for sig, limit in ((signal.SIGINT, grace_s), (signal.SIGTERM, term_s),
-                       (signal.SIGKILL, 5.0)):
+    for sig, limit in ((signal.SIGINT, grace_s), (signal.SIGTERM, term_s), (signal.SIGKILL, 5.0)):
         alive = [p for p in procs if p.poll() is None]
         if not alive:
             return

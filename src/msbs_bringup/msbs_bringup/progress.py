@@ -12,8 +12,9 @@ class Progress:
     """`step k/n, t s simulated, r steps/s` on stderr, rewritten at most every `every`
     wall seconds; `done()` ends the line."""
 
-    def __init__(self, total_steps: int, dt: float, stream: TextIO | None = None,
-                 every: float = 1.0) -> None:
+    def __init__(
+        self, total_steps: int, dt: float, stream: TextIO | None = None, every: float = 1.0
+    ) -> None:
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = self.stream.isatty()
         self.total = total_steps
@@ -32,8 +33,10 @@ class Progress:
         self.shown = now
         self.used = True
         rate = (step + 1) / max(now - self.start, 1e-9)
-        self.stream.write(f"\r  step {step + 1}/{self.total}, {(step + 1) * self.dt:.2f} s "
-                          f"simulated, {rate:.0f} steps/s ({rate * self.dt:.2f}x real time)")
+        self.stream.write(
+            f"\r  step {step + 1}/{self.total}, {(step + 1) * self.dt:.2f} s "
+            f"simulated, {rate:.0f} steps/s ({rate * self.dt:.2f}x real time)"
+        )
         self.stream.flush()
 
     def done(self) -> None:

@@ -51,11 +51,10 @@ from rosbags.interfaces import (
     QosTime,
 )
 
+from msbs_bringup import bag
 from msbs_core.topics import LOOP_TOPICS, READINESS
 from msbs_graph.endpoints import Polled
 from msbs_graph.readiness import Readiness
-
-from msbs_bringup import bag
 
 # Reader queue per topic: 2.5 s at 2 kHz. Fast DDS caps a reader's samples at
 # 5000 by default; a deeper KEEP_LAST queue stops acknowledging past that.
@@ -95,6 +94,7 @@ class Recorder(Node):
     """The `recorder` node: polls every recorded topic in 10 ms batches into a BagWriter and
     reports its matches and takes on the readiness topic (the module docstring has the
     details)."""
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("recorder", **node_kwargs)
         self.declare_parameter(
@@ -161,9 +161,13 @@ class Recorder(Node):
         self._subs: dict[str, tuple[Polled, bool]] = {}  # topic -> (input, stamped)
         # A hidden node that no executor spins holds the inputs: its readers fill, nothing
         # dispatches (as LoopNode.polled).
-        self._inputs = Node("_recorder_inputs", context=self.context,
-                            namespace=self.get_namespace(), enable_rosout=False,
-                            start_parameter_services=False)
+        self._inputs = Node(
+            "_recorder_inputs",
+            context=self.context,
+            namespace=self.get_namespace(),
+            enable_rosout=False,
+            start_parameter_services=False,
+        )
         self._skipped: dict[str, str] = {}
         self.get_logger().info(
             f"recording to {path} ({storage}, flush every {flush_period:g} s, "
@@ -206,8 +210,11 @@ class Recorder(Node):
             return
         # The readiness reports are the graph's own bookkeeping, not data: recorded only
         # when asked for by name.
-        graph = [(t, ts) for t, ts in self.get_topic_names_and_types()
-                 if t not in self._subs and (t != READINESS or t in self.wanted)]
+        graph = [
+            (t, ts)
+            for t, ts in self.get_topic_names_and_types()
+            if t not in self._subs and (t != READINESS or t in self.wanted)
+        ]
         extra = [CLOCK_TOPIC] if self.sim_time else []
         chosen, skipped = bag.recordable_topics(graph, self.wanted, extra=extra)
         for topic, why in skipped.items():

@@ -19,14 +19,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from msbs_controller.dfcf import ControllerSettings, DfcfController
-from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
-from msbs_estimator.estimators import EstimatorSettings, make_estimator
-from msbs_core.params import PRESETS, ParamError
 
 from msbs_bringup import bag
 from msbs_bringup.report import COMMAND, ESTIMATE, STATE
 from msbs_bringup.simulator import settings
+from msbs_controller.dfcf import ControllerSettings, DfcfController
+from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
+from msbs_core.params import PRESETS, ParamError
+from msbs_estimator.estimators import EstimatorSettings, make_estimator
 
 POSITION = "/msbs/ccd/position"
 CURRENT = "/msbs/coil/current"
@@ -112,9 +112,23 @@ def load(path: str | Path) -> Recorded:
     if STATE in series and len(series[STATE]["step"]):
         st = series[STATE]
         f_d = _at(k, st["step"].astype(np.int64), st["disturbance"])
-    return Recorded(path, k, pos["position"][idx], pos["valid"][idx].astype(bool), current,
-                    i_ok.astype(bool), held, voltage, i_ref, estimate, f_d, target,
-                    estimator, mode, pos["log_time_ns"][idx] * 1e-9)
+    return Recorded(
+        path,
+        k,
+        pos["position"][idx],
+        pos["valid"][idx].astype(bool),
+        current,
+        i_ok.astype(bool),
+        held,
+        voltage,
+        i_ref,
+        estimate,
+        f_d,
+        target,
+        estimator,
+        mode,
+        pos["log_time_ns"][idx] * 1e-9,
+    )
 
 
 def infer_controller(rec: Recorded) -> str | None:
@@ -127,8 +141,11 @@ def infer_controller(rec: Recorded) -> str | None:
 
 def infer_preset(rec: Recorded) -> str | None:
     """The preset whose target is the bag's (each preset has its own)."""
-    hits = [p for p in PRESETS if rec.target is not None
-            and CONTROLLER_PARAMS["target"].default_for(p) == rec.target]
+    hits = [
+        p
+        for p in PRESETS
+        if rec.target is not None and CONTROLLER_PARAMS["target"].default_for(p) == rec.target
+    ]
     return hits[0] if len(hits) == 1 else None
 
 
@@ -162,28 +179,37 @@ def replay(rec: Recorded, values: Mapping[str, object]) -> Replayed:
     return Replayed(dict(values), u, i_ref, f_out, status)
 
 
-def replay_settings(rec: Recorded, preset: str | None, controller: str | None,
-                    overrides: Mapping[str, object]) -> tuple[dict[str, object], list[str]]:
+def replay_settings(
+    rec: Recorded, preset: str | None, controller: str | None, overrides: Mapping[str, object]
+) -> tuple[dict[str, object], list[str]]:
     """Settings for the replay, inferring what the caller left out from the bag; refuses
     a target that is not the bag's (the commands could not be compared)."""
     notes = []
     if controller is None:
         controller = infer_controller(rec)
         if controller is None:
-            raise ParamError(f"bag {rec.path}: cannot tell its controller (estimator "
-                             f"{rec.estimator!r}, compensation {rec.mode!r}); pass --controller")
-        notes.append(f"controller {controller} (from the bag: estimator {rec.estimator}, "
-                     f"compensation {rec.mode})")
+            raise ParamError(
+                f"bag {rec.path}: cannot tell its controller (estimator "
+                f"{rec.estimator!r}, compensation {rec.mode!r}); pass --controller"
+            )
+        notes.append(
+            f"controller {controller} (from the bag: estimator {rec.estimator}, "
+            f"compensation {rec.mode})"
+        )
     if preset is None:
         preset = infer_preset(rec)
         if preset is None:
-            raise ParamError(f"bag {rec.path}: cannot tell its preset from the target "
-                             f"{rec.target!r} m; pass --preset")
+            raise ParamError(
+                f"bag {rec.path}: cannot tell its preset from the target "
+                f"{rec.target!r} m; pass --preset"
+            )
         notes.append(f"preset {preset} (from the bag's target {rec.target:g} m)")
     values = settings(preset, "none", controller, overrides)
     if rec.target is not None and not math.isclose(float(values["target"]), rec.target):  # type: ignore[arg-type]
-        raise ParamError(f"target={values['target']!r} m differs from the bag's "
-                         f"{rec.target!r} m: pass --preset or --set target=")
+        raise ParamError(
+            f"target={values['target']!r} m differs from the bag's "
+            f"{rec.target!r} m: pass --preset or --set target="
+        )
     return values, notes
 
 
@@ -191,16 +217,21 @@ def _diff(a: np.ndarray, b: np.ndarray) -> dict[str, object]:
     """Steps where both have a value, how many agree exactly, max and rms difference."""
     both = ~np.isnan(a) & ~np.isnan(b)
     d = np.abs(a[both] - b[both])
-    return {"compared": int(both.sum()), "exact": int(np.sum(d == 0.0)),
-            "max_abs_diff": float(d.max()) if d.size else None,
-            "rms_diff": float(np.sqrt(np.mean(d * d))) if d.size else None}
+    return {
+        "compared": int(both.sum()),
+        "exact": int(np.sum(d == 0.0)),
+        "max_abs_diff": float(d.max()) if d.size else None,
+        "rms_diff": float(np.sqrt(np.mean(d * d))) if d.size else None,
+    }
 
 
 def agreement(a: Replayed, b: Replayed) -> dict[str, object]:
     """Two replays of the same samples (the nodes' against the cores'), output by output."""
-    return {"voltage_V": _diff(a.voltage, b.voltage),
-            "current_reference_A": _diff(a.current_reference, b.current_reference),
-            "estimate_N": _diff(a.estimate, b.estimate)}
+    return {
+        "voltage_V": _diff(a.voltage, b.voltage),
+        "current_reference_A": _diff(a.current_reference, b.current_reference),
+        "estimate_N": _diff(a.estimate, b.estimate),
+    }
 
 
 def gaps(rec: Recorded) -> list[str]:
@@ -208,14 +239,20 @@ def gaps(rec: Recorded) -> list[str]:
     out = []
     missing = int(rec.k[-1] - rec.k[0] + 1 - len(rec.k))
     if missing:
-        out.append(f"{missing} steps between {int(rec.k[0])} and {int(rec.k[-1])} have no "
-                   "CCD sample in the bag: the replay goes on from the next one")
+        out.append(
+            f"{missing} steps between {int(rec.k[0])} and {int(rec.k[-1])} have no "
+            "CCD sample in the bag: the replay goes on from the next one"
+        )
     if rec.k[0] > 0 and not np.all(np.isnan(rec.voltage)):
-        out.append(f"the bag's CCD samples start at step {int(rec.k[0])}: the replayed "
-                   "filters start fresh there, the recorded ones had run since step 0")
+        out.append(
+            f"the bag's CCD samples start at step {int(rec.k[0])}: the replayed "
+            "filters start fresh there, the recorded ones had run since step 0"
+        )
     if rec.current_held:
-        out.append(f"{rec.current_held} steps have no coil current of their own: the last "
-                   "earlier one was used")
+        out.append(
+            f"{rec.current_held} steps have no coil current of their own: the last "
+            "earlier one was used"
+        )
     return out
 
 
@@ -224,7 +261,8 @@ def compare(rec: Recorded, out: Replayed) -> dict[str, object]:
     doc: dict[str, object] = {
         "voltage_V": _diff(out.voltage, rec.voltage),
         "current_reference_A": _diff(out.current_reference, rec.current_reference),
-        "estimate_N": _diff(out.estimate, rec.estimate)}
+        "estimate_N": _diff(out.estimate, rec.estimate),
+    }
     true = ~np.isnan(rec.f_d)
     for name, f in (("replayed", out.estimate), ("recorded", rec.estimate)):
         ok = true & ~np.isnan(f)

@@ -22,14 +22,22 @@ from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
-from msbs_controller.params import CONTROLLER_MODES
-from msbs_core.params import PRESETS, parse_assignment
 
 from msbs_bringup import bag
 from msbs_bringup.processes import RunError
-from msbs_bringup.replay import (Recorded, Replayed, agreement, compare, gaps, load, replay,
-                                 replay_settings)
+from msbs_bringup.replay import (
+    Recorded,
+    Replayed,
+    agreement,
+    compare,
+    gaps,
+    load,
+    replay,
+    replay_settings,
+)
 from msbs_bringup.replay_nodes import PACES, replay_nodes
+from msbs_controller.params import CONTROLLER_MODES
+from msbs_core.params import PRESETS, parse_assignment
 
 HELP = "replay a bag's sensor samples into an estimator and controller, offline"
 
@@ -38,14 +46,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `msbs replay`."""
     p.add_argument("bag", help="bag directory (msbs run --bag, or the recorder node)")
     p.add_argument("--preset", choices=PRESETS, help="default: the one whose target the bag has")
-    p.add_argument("--controller", choices=tuple(CONTROLLER_MODES),
-                   help="default: the one the bag was recorded with (estimator and "
-                        "compensation mode)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override any estimator or controller parameter (repeatable)")
-    p.add_argument("--through-nodes", choices=PACES, metavar="PACE",
-                   help="also publish the samples to the estimator and controller nodes: "
-                        "lockstep (deterministic) or recorded (real time, the bag's pace)")
+    p.add_argument(
+        "--controller",
+        choices=tuple(CONTROLLER_MODES),
+        help="default: the one the bag was recorded with (estimator and compensation mode)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override any estimator or controller parameter (repeatable)",
+    )
+    p.add_argument(
+        "--through-nodes",
+        choices=PACES,
+        metavar="PACE",
+        help="also publish the samples to the estimator and controller nodes: "
+        "lockstep (deterministic) or recorded (real time, the bag's pace)",
+    )
     p.add_argument("--out", help="output directory (default: reports/replay-<bag name>)")
     p.add_argument("--no-plot", action="store_true", help="JSON only")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -112,30 +131,57 @@ def run(args: argparse.Namespace) -> int:
         except RunError as exc:
             print(f"msbs replay: through the nodes: {exc}", file=sys.stderr)
             return 1
-        nodes = {**info, "against_recorded": compare(rec, through),
-                 "against_offline_replay": agreement(through, out)}
-    summary = {"bag": str(rec.path), "preset": values["preset"],
-               "controller": values["controller"], "estimator": values["estimator"],
-               "overrides": over, "inferred": notes, "steps": len(rec.k),
-               "first_step": int(rec.k[0]), "last_step": int(rec.k[-1]),
-               "steps_with_held_current": rec.current_held,
-               "recorded_estimator": rec.estimator, "recorded_compensation": rec.mode,
-               "warnings": warnings, "wall_s": wall, **compare(rec, out),
-               "through_nodes": nodes}
-    doc = {**summary, "series": {
-        "step": [int(v) for v in rec.k], "position": _series(rec.y),
-        "current": _series(rec.current), "voltage_recorded": _series(rec.voltage),
-        "voltage_replayed": _series(out.voltage),
-        "current_reference_recorded": _series(rec.current_reference),
-        "current_reference_replayed": _series(out.current_reference),
-        "estimate_recorded": _series(rec.estimate), "estimate_replayed": _series(out.estimate),
-        "f_d_true": _series(rec.f_d), "status_replayed": [int(v) for v in out.status]}}
+        nodes = {
+            **info,
+            "against_recorded": compare(rec, through),
+            "against_offline_replay": agreement(through, out),
+        }
+    summary = {
+        "bag": str(rec.path),
+        "preset": values["preset"],
+        "controller": values["controller"],
+        "estimator": values["estimator"],
+        "overrides": over,
+        "inferred": notes,
+        "steps": len(rec.k),
+        "first_step": int(rec.k[0]),
+        "last_step": int(rec.k[-1]),
+        "steps_with_held_current": rec.current_held,
+        "recorded_estimator": rec.estimator,
+        "recorded_compensation": rec.mode,
+        "warnings": warnings,
+        "wall_s": wall,
+        **compare(rec, out),
+        "through_nodes": nodes,
+    }
+    doc = {
+        **summary,
+        "series": {
+            "step": [int(v) for v in rec.k],
+            "position": _series(rec.y),
+            "current": _series(rec.current),
+            "voltage_recorded": _series(rec.voltage),
+            "voltage_replayed": _series(out.voltage),
+            "current_reference_recorded": _series(rec.current_reference),
+            "current_reference_replayed": _series(out.current_reference),
+            "estimate_recorded": _series(rec.estimate),
+            "estimate_replayed": _series(out.estimate),
+            "f_d_true": _series(rec.f_d),
+            "status_replayed": [int(v) for v in out.status],
+        },
+    }
     (dest / "replay.json").write_text(json.dumps(doc) + "\n")
     made = [dest / "replay.json"]
     if not args.no_plot:
-        made.append(plot(rec, out, dest / "replay.png",
-                         f"Replay of {rec.path.name}: {values['controller']} "
-                         f"({values['estimator']}) against the recording"))
+        made.append(
+            plot(
+                rec,
+                out,
+                dest / "replay.png",
+                f"Replay of {rec.path.name}: {values['controller']} "
+                f"({values['estimator']}) against the recording",
+            )
+        )
     if args.json:
         print(json.dumps(summary))
         return 0
@@ -143,13 +189,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"inferred: {n}")
     for w in warnings:
         print(f"warning: {w}")
-    print(f"replayed {summary['steps']} steps ({summary['first_step']}..{summary['last_step']})"
-          f" through {values['controller']} (estimator {values['estimator']}) in {wall:.2f} s")
+    print(
+        f"replayed {summary['steps']} steps ({summary['first_step']}..{summary['last_step']})"
+        f" through {values['controller']} (estimator {values['estimator']}) in {wall:.2f} s"
+    )
     for key in ("voltage_V", "current_reference_A", "estimate_N"):
         c = cast("Mapping[str, Any]", summary[key])  # compare(): one dict per series
         if c["compared"]:
-            print(f"  {key:<20} {c['exact']}/{c['compared']} exact, "
-                  f"max |diff| {c['max_abs_diff']:.3g}, rms {c['rms_diff']:.3g}")
+            print(
+                f"  {key:<20} {c['exact']}/{c['compared']} exact, "
+                f"max |diff| {c['max_abs_diff']:.3g}, rms {c['rms_diff']:.3g}"
+            )
         else:
             print(f"  {key:<20} not in the bag")
     for name in ("recorded", "replayed"):
@@ -158,11 +208,15 @@ def run(args: argparse.Namespace) -> int:
     if nodes is not None:
         print(f"through the nodes ({args.through_nodes}), against the offline replay:")
         for key, c in nodes["against_offline_replay"].items():  # type: ignore[attr-defined]
-            print(f"  {key:<20} {c['exact']}/{c['compared']} exact, "
-                  f"max |diff| {c['max_abs_diff']:.3g}")
+            print(
+                f"  {key:<20} {c['exact']}/{c['compared']} exact, "
+                f"max |diff| {c['max_abs_diff']:.3g}"
+            )
         if "send_late_p99_ms" in nodes:
-            print(f"  samples sent late by p50 {nodes['send_late_p50_ms']:.2f} ms, p99 "
-                  f"{nodes['send_late_p99_ms']:.2f} ms against the recorded pace")
+            print(
+                f"  samples sent late by p50 {nodes['send_late_p50_ms']:.2f} ms, p99 "
+                f"{nodes['send_late_p99_ms']:.2f} ms against the recorded pace"
+            )
     for m in made:
         print(f"wrote {m}")
     return 0

@@ -37,31 +37,42 @@ def _node_argv(values: Mapping[str, object], lockstep: bool) -> list[tuple[str, 
     from msbs_bringup.node_params import commands, node_parameters
 
     params = node_parameters(dict(values), {"lockstep": lockstep})
-    return [(name, argv) for name, argv in commands(params)
-            if name in ("disturbance_estimator", "controller")]
+    return [
+        (name, argv)
+        for name, argv in commands(params)
+        if name in ("disturbance_estimator", "controller")
+    ]
 
 
-def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
-                 logs: Path | None = None) -> tuple[Replayed, dict[str, object]]:
+def replay_nodes(
+    rec: Recorded, values: Mapping[str, object], pace: str, logs: Path | None = None
+) -> tuple[Replayed, dict[str, object]]:
     """Publish the recorded samples to the two nodes; their outputs by recorded step."""
     if pace not in PACES:
         raise ValueError(f"pace={pace!r} is unknown: allowed {', '.join(PACES)}")
     import rclpy
-    from msbs_interfaces.msg import (CoilCommand, CoilCurrent, DisturbanceEstimate,
-                                     PositionMeasurement)
-    import msbs_graph as graph
-    from msbs_graph import wire
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
 
+    import msbs_graph as graph
+    from msbs_graph import wire
+    from msbs_interfaces.msg import (
+        CoilCommand,
+        CoilCurrent,
+        DisturbanceEstimate,
+        PositionMeasurement,
+    )
+
     lockstep = pace == "lockstep"
-    procs = [NodeProcess(name, argv, None if logs is None else
-                         open(logs / f"{name}.log", "w"))
-             for name, argv in _node_argv(values, lockstep)]
+    procs = [
+        NodeProcess(name, argv, None if logs is None else open(logs / f"{name}.log", "w"))
+        for name, argv in _node_argv(values, lockstep)
+    ]
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("msbs_replay_player", context=context, enable_rosout=False,
-                             start_parameter_services=False)
+    node = rclpy.create_node(
+        "msbs_replay_player", context=context, enable_rosout=False, start_parameter_services=False
+    )
     commands: dict[int, tuple[float, float, int]] = {}
     estimates: dict[int, float] = {}
     # As the runner's monitor: inputs taken in batches, serialized, no callback each (at
@@ -88,8 +99,7 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
 
     def take() -> None:
         while (m := cmd_in.take()) is not None:
-            commands.setdefault(int(m.sample_index), (m.voltage, m.current_reference,
-                                                      m.status))
+            commands.setdefault(int(m.sample_index), (m.voltage, m.current_reference, m.status))
         while (m := est_in.take()) is not None:
             estimates.setdefault(int(m.sample_index), m.disturbance_estimate)
 
@@ -106,14 +116,18 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
         # Every endpoint of the little graph matched before sample 0 (a lockstep estimate
         # lost to late discovery would stall the controller).
         deadline = time.monotonic() + DISCOVERY_TIMEOUT_S
-        while not (node.count_subscribers(POSITION) >= 2 and node.count_subscribers(CURRENT) >= 2
-                   and node.count_subscribers(ESTIMATE) >= 2
-                   and node.count_publishers(COMMAND) >= 1
-                   and pos_pub.get_subscription_count() >= 2
-                   and cur_pub.get_subscription_count() >= 2):
+        while not (
+            node.count_subscribers(POSITION) >= 2
+            and node.count_subscribers(CURRENT) >= 2
+            and node.count_subscribers(ESTIMATE) >= 2
+            and node.count_publishers(COMMAND) >= 1
+            and pos_pub.get_subscription_count() >= 2
+            and cur_pub.get_subscription_count() >= 2
+        ):
             if time.monotonic() > deadline:
-                raise RunError(f"the estimator and controller did not appear within "
-                               f"{DISCOVERY_TIMEOUT_S:g} s")
+                raise RunError(
+                    f"the estimator and controller did not appear within {DISCOVERY_TIMEOUT_S:g} s"
+                )
             if dead := [p.name for p in procs if p.poll() is not None]:
                 raise RunError(f"{', '.join(dead)} exited during start-up")
             spin_for(0.05)
@@ -138,8 +152,9 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
                         send(j)
                         sent = now
                     if now - step_start > STEP_TIMEOUT_S:
-                        raise RunError(f"no command for sample {j} (step {ks[j]}) within "
-                                       f"{STEP_TIMEOUT_S:g} s")
+                        raise RunError(
+                            f"no command for sample {j} (step {ks[j]}) within {STEP_TIMEOUT_S:g} s"
+                        )
             else:
                 due = t0 + float(rec.log_time_s[j] - rec.log_time_s[0])
                 if (left := due - time.monotonic()) > 0:
@@ -153,9 +168,11 @@ def replay_nodes(rec: Recorded, values: Mapping[str, object], pace: str,
         info.update(wall_s=wall, recorded_s=float(rec.log_time_s[-1] - rec.log_time_s[0]))
         if late:
             arr = np.asarray(late) * 1e3
-            info.update(send_late_p50_ms=float(np.percentile(arr, 50)),
-                        send_late_p99_ms=float(np.percentile(arr, 99)),
-                        send_late_max_ms=float(arr.max()))
+            info.update(
+                send_late_p50_ms=float(np.percentile(arr, 50)),
+                send_late_p99_ms=float(np.percentile(arr, 99)),
+                send_late_max_ms=float(arr.max()),
+            )
     finally:
         stop_all(procs, 5.0, idle=spin_for)
         node.destroy_node()

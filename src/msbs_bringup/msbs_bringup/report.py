@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from msbs_core.params import PLANT_PARAMS
 
 from msbs_bringup import bag, bag_meta, metrics
+from msbs_core.params import PLANT_PARAMS
 
 if TYPE_CHECKING:  # for the annotation only: the simulator pulls in every core
     from msbs_bringup.simulator import SimResult
@@ -29,8 +29,13 @@ CURRENT = "/msbs/coil/current"
 POSITION = "/msbs/ccd/position"
 CLOCK = "/clock"
 # The loop topics and the field holding the control step k each message belongs to.
-STEP_FIELDS = {STATE: "step", CURRENT: "sample_index", POSITION: "sample_index",
-               COMMAND: "sample_index", ESTIMATE: "sample_index"}
+STEP_FIELDS = {
+    STATE: "step",
+    CURRENT: "sample_index",
+    POSITION: "sample_index",
+    COMMAND: "sample_index",
+    ESTIMATE: "sample_index",
+}
 # Published for every step in either mode (a gap is a loss); the others only in lockstep,
 # since in real time the CCD skips the samples it was too busy to take (counted by the
 # node) and the controller and estimator answer only the samples they received.
@@ -46,6 +51,7 @@ class IncompleteBagError(bag.BagReadError):
 @dataclass
 class Run:
     """One run's series as read from its bag, and the metrics computed from them."""
+
     name: str
     t: np.ndarray
     x: np.ndarray
@@ -69,16 +75,27 @@ class Run:
         """The shared metrics (msbs_bringup.metrics) and the run's verdicts."""
         # As `msbs sim`: the estimate error counts only where the estimate is used.
         f_hat = self.f_hat if self.compensating else None
-        out = metrics.compute(self.t, self.x, self.target, self.f_d, f_hat,
-                              voltage=self.voltage, u_max=self.u_max, dt=self.dt)
+        out = metrics.compute(
+            self.t,
+            self.x,
+            self.target,
+            self.f_d,
+            f_hat,
+            voltage=self.voltage,
+            u_max=self.u_max,
+            dt=self.dt,
+        )
         out["held_in_gap"] = bool(np.all(self.in_gap) and np.all(np.isfinite(self.x)))
         steps = np.arange(len(self.t)) if self.steps is None else self.steps
         planned = bag_meta.value(self.meta, "duration")
         # A number from the bag's metadata YAML (bag_meta.value is typed object).
         last = round(float(planned) / self.dt) - 1 if planned is not None else None  # type: ignore[arg-type]
-        out["complete"] = bool(len(steps) and steps[0] == 0
-                               and len(steps) == int(steps[-1]) + 1
-                               and (last is None or int(steps[-1]) >= last))
+        out["complete"] = bool(
+            len(steps)
+            and steps[0] == 0
+            and len(steps) == int(steps[-1]) + 1
+            and (last is None or int(steps[-1]) >= last)
+        )
         out["complete"] = out["complete"] and not self.gaps
         out["sim_s"] = float(len(self.t) * self.dt)
         if self.balance is not None:
@@ -91,14 +108,17 @@ def balance_metrics(truth: np.ndarray, force: np.ndarray) -> dict[str, object]:
     if len(force) == 0:
         return {"balance_readings": 0}
     e = force - truth
-    return {"balance_readings": len(force),
-            "balance_rms_err_N": float(np.sqrt(np.mean(e * e))),
-            "balance_peak_err_N": float(np.max(np.abs(e))),
-            "balance_mean_err_N": float(np.mean(e))}
+    return {
+        "balance_readings": len(force),
+        "balance_rms_err_N": float(np.sqrt(np.mean(e * e))),
+        "balance_peak_err_N": float(np.max(np.abs(e))),
+        "balance_mean_err_N": float(np.mean(e)),
+    }
 
 
-def _balance(series: dict, state_stamps: np.ndarray, f_d: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray] | None:
+def _balance(
+    series: dict, state_stamps: np.ndarray, f_d: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
     """(true f_d, reading) per balance reading: the state nearest each reading's stamp."""
     if WRENCH not in series:
         return None
@@ -135,8 +155,9 @@ def _ranges(missing: np.ndarray, most: int = 4) -> str:
     return ", ".join(runs[:most]) + (f", ... ({more} more gaps)" if more > 0 else "")
 
 
-def step_gaps(series: dict[str, dict[str, np.ndarray]], expected_steps: int | None = None
-              ) -> tuple[list[str], list[str]]:
+def step_gaps(
+    series: dict[str, dict[str, np.ndarray]], expected_steps: int | None = None
+) -> tuple[list[str], list[str]]:
     """(problems, notes): per loop topic that does not hold every step 0..N-1, a line
     naming it, how many steps it holds and the missing ones. N is `expected_steps` (the
     run's duration / T_s) or else one past the last step any loop topic holds.
@@ -159,16 +180,19 @@ def step_gaps(series: dict[str, dict[str, np.ndarray]], expected_steps: int | No
         missing = np.setdiff1d(np.arange(n), held[topic].astype(np.int64), assume_unique=True)
         if missing.size == 0:
             continue
-        line = (f"{topic}: {n - missing.size} of {n} steps, missing {missing.size}: "
-                f"{_ranges(missing)}")
+        line = (
+            f"{topic}: {n - missing.size} of {n} steps, missing {missing.size}: {_ranges(missing)}"
+        )
         (problems if lockstep or topic in EVERY_STEP else notes).append(line)
     return problems, notes
 
 
 def incomplete_text(path: str | Path, problems: list[str]) -> str:
     """The refusal of an incomplete bag: the bag, then one line per topic."""
-    return (f"bag {path}: incomplete, its metrics would cover part of the run only:\n  "
-            + "\n  ".join(problems))
+    return (
+        f"bag {path}: incomplete, its metrics would cover part of the run only:\n  "
+        + "\n  ".join(problems)
+    )
 
 
 def run_names(paths: list[str | Path]) -> list[str]:
@@ -177,8 +201,9 @@ def run_names(paths: list[str | Path]) -> list[str]:
     parts = [Path(p).resolve().parts for p in paths]
     distinct = set(parts)
     depth = 1
-    while (len({q[-depth:] for q in distinct}) < len(distinct)
-           and depth < max(len(q) for q in distinct)):
+    while len({q[-depth:] for q in distinct}) < len(distinct) and depth < max(
+        len(q) for q in distinct
+    ):
         depth += 1
     names = ["/".join(q[-depth:]) for q in parts]
     seen: dict[str, int] = {}
@@ -189,8 +214,13 @@ def run_names(paths: list[str | Path]) -> list[str]:
     return out
 
 
-def load_run(path: str | Path, name: str | None = None, *, allow_incomplete: bool = False,
-             duration_s: float | None = None) -> Run:
+def load_run(
+    path: str | Path,
+    name: str | None = None,
+    *,
+    allow_incomplete: bool = False,
+    duration_s: float | None = None,
+) -> Run:
     """The run of a bag, refused (IncompleteBagError) when its steps are incomplete
     (`step_gaps`), unless `allow_incomplete`: then the Run carries the gaps. A
     `duration_s` (the run's simulated duration) also catches a bag that ends early."""
@@ -237,11 +267,25 @@ def load_run(path: str | Path, name: str | None = None, *, allow_incomplete: boo
     target = _fill(target)
     if f_hat is not None:
         f_hat = _fill(f_hat)
-    return Run(name or path.name, t, st["position"][order], target, st["disturbance"][order],
-               f_hat, st["current"][order], voltage, st["in_gap"][order],
-               compensating, dt, u_max, steps, meta,
-               balance=_balance(series, st["stamp_ns"][order].astype(np.int64),
-                                st["disturbance"][order]), gaps=gaps, notes=notes)
+    return Run(
+        name or path.name,
+        t,
+        st["position"][order],
+        target,
+        st["disturbance"][order],
+        f_hat,
+        st["current"][order],
+        voltage,
+        st["in_gap"][order],
+        compensating,
+        dt,
+        u_max,
+        steps,
+        meta,
+        balance=_balance(series, st["stamp_ns"][order].astype(np.int64), st["disturbance"][order]),
+        gaps=gaps,
+        notes=notes,
+    )
 
 
 def _fill(a: np.ndarray) -> np.ndarray:
@@ -265,9 +309,18 @@ def write_metrics(runs: list[Run], out: Path) -> dict[str, dict[str, object]]:
     return table
 
 
-TABLE_COLUMNS = ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N",
-                 "voltage_rms_V", "voltage_peak_V", "saturated_fraction",
-                 "voltage_rms_above_50Hz_V", "held_in_gap", "complete")
+TABLE_COLUMNS = (
+    "swing_mm",
+    "max_dev_mm",
+    "rms_dev_mm",
+    "estimate_error_rms_N",
+    "voltage_rms_V",
+    "voltage_peak_V",
+    "saturated_fraction",
+    "voltage_rms_above_50Hz_V",
+    "held_in_gap",
+    "complete",
+)
 
 
 def format_table(table: dict[str, dict[str, object]]) -> str:
@@ -280,8 +333,7 @@ def format_table(table: dict[str, dict[str, object]]) -> str:
     w = max(len(c) for c in cols)
     lines = [f"{'run':<{width}}  " + "  ".join(f"{c:>{w}}" for c in cols)]
     for name, m in table.items():
-        cells = [f"{m.get(c):.3f}" if isinstance(m.get(c), float) else str(m.get(c))
-                 for c in cols]
+        cells = [f"{m.get(c):.3f}" if isinstance(m.get(c), float) else str(m.get(c)) for c in cols]
         flag = "  INCOMPLETE: steps missing" if m.get("complete") is False else ""
         lines.append(f"{name:<{width}}  " + "  ".join(f"{c:>{w}}" for c in cells) + flag)
     return "\n".join(lines)
@@ -291,8 +343,10 @@ def format_meta(run: Run) -> str:
     """What produced the run's bag: version, command and every node's parameters."""
     m = run.meta
     if not m:
-        return (f"produced by: {run.name}: the bag stores no parameters (not recorded by "
-                "msbs run --bag)")
+        return (
+            f"produced by: {run.name}: the bag stores no parameters (not recorded by "
+            "msbs run --bag)"
+        )
     lines = [f"produced by: {run.name}: msbs {m.get('version')}; {m.get('command')}"]
     # The metadata YAML maps each node to its parameters (bag_meta.value is typed object).
     for node, params in (m.get("parameters") or {}).items():  # type: ignore[attr-defined]
@@ -304,9 +358,18 @@ def from_sim(res: SimResult, name: str) -> Run:
     """A `simulator.SimResult` as a Run, for the same plots and table as a bag."""
     s: Mapping[str, Any] = res.settings  # the ParamSpec values by name
     n = len(res.t)
-    return Run(name, np.asarray(res.t), np.asarray(res.x),
-               np.full(n, float(s["target"])), np.asarray(res.f_d),
-               np.asarray(res.f_hat, dtype=float), np.asarray(res.current),
-               np.asarray(res.voltage), np.ones(n, dtype=bool),
-               s["compensation"] != "none", float(s["control_period"]), float(s["u_max"]),
-               meta={"parameters": {"sim": s}})
+    return Run(
+        name,
+        np.asarray(res.t),
+        np.asarray(res.x),
+        np.full(n, float(s["target"])),
+        np.asarray(res.f_d),
+        np.asarray(res.f_hat, dtype=float),
+        np.asarray(res.current),
+        np.asarray(res.voltage),
+        np.ones(n, dtype=bool),
+        s["compensation"] != "none",
+        float(s["control_period"]),
+        float(s["u_max"]),
+        meta={"parameters": {"sim": s}},
+    )

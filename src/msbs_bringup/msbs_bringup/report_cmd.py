@@ -10,8 +10,14 @@ import sys
 from pathlib import Path
 
 from msbs_bringup import bag
-from msbs_bringup.report import (IncompleteBagError, format_meta, format_table, load_run,
-                                 run_names, write_metrics)
+from msbs_bringup.report import (
+    IncompleteBagError,
+    format_meta,
+    format_table,
+    load_run,
+    run_names,
+    write_metrics,
+)
 
 HELP = "metrics table (JSON) and PNG plots from bags"
 
@@ -20,12 +26,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `msbs report`."""
     p.add_argument("bags", nargs="+", help="bag directories (bags/NAME)")
     p.add_argument("--out", default="reports", help="output directory (default: reports)")
-    p.add_argument("--duration", type=float, metavar="S",
-                   help="the runs' simulated duration: a bag holding fewer steps is "
-                        "incomplete too")
-    p.add_argument("--allow-incomplete", action="store_true",
-                   help="report a bag whose loop topics miss steps (refused by default), "
-                        "flagged in the table and metrics.json")
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="the runs' simulated duration: a bag holding fewer steps is incomplete too",
+    )
+    p.add_argument(
+        "--allow-incomplete",
+        action="store_true",
+        help="report a bag whose loop topics miss steps (refused by default), "
+        "flagged in the table and metrics.json",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,16 +49,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"msbs report: --out {out} exists and is not a directory", file=sys.stderr)
         return 2
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-        print(f"msbs report: --duration {args.duration:g}: must be a positive number of "
-              "seconds", file=sys.stderr)
+        print(
+            f"msbs report: --duration {args.duration:g}: must be a positive number of seconds",
+            file=sys.stderr,
+        )
         return 2
     try:
-        runs = [load_run(b, name, allow_incomplete=args.allow_incomplete,
-                         duration_s=args.duration)
-                for b, name in zip(args.bags, run_names(args.bags), strict=True)]
+        runs = [
+            load_run(b, name, allow_incomplete=args.allow_incomplete, duration_s=args.duration)
+            for b, name in zip(args.bags, run_names(args.bags), strict=True)
+        ]
     except IncompleteBagError as exc:
-        print(f"msbs report: {exc}\n(--allow-incomplete reports it anyway, flagged)",
-              file=sys.stderr)
+        print(
+            f"msbs report: {exc}\n(--allow-incomplete reports it anyway, flagged)", file=sys.stderr
+        )
         return 1
     except (bag.BagError, OSError) as exc:
         print(f"msbs report: {exc}", file=sys.stderr)
@@ -55,9 +71,11 @@ def run(args: argparse.Namespace) -> int:
         for line in r.notes:
             print(f"note: {r.name}: {line}")
         if r.gaps:
-            print(f"msbs report: WARNING: {r.name} is incomplete (--allow-incomplete); its "
-                  "metrics cover part of the run only:\n  " + "\n  ".join(r.gaps),
-                  file=sys.stderr)
+            print(
+                f"msbs report: WARNING: {r.name} is incomplete (--allow-incomplete); its "
+                "metrics cover part of the run only:\n  " + "\n  ".join(r.gaps),
+                file=sys.stderr,
+            )
     from msbs_bringup import plots  # matplotlib is slow to import: only when plotting
 
     out.mkdir(parents=True, exist_ok=True)
@@ -65,8 +83,10 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(table))
     for r in runs:
         print(format_meta(r))
-    pngs = [plots.case([r], out / (r.name.replace("/", "_") + ".png"), f"{r.name} ({_what(r)})")
-            for r in runs]
+    pngs = [
+        plots.case([r], out / (r.name.replace("/", "_") + ".png"), f"{r.name} ({_what(r)})")
+        for r in runs
+    ]
     if len(runs) > 1:
         pngs.append(plots.case(runs, out / "compare.png", ", ".join(r.name for r in runs)))
     for png in pngs:
@@ -82,6 +102,8 @@ def _what(r: object) -> str:
     meta = r.meta  # type: ignore[attr-defined]
     if not meta:
         return "no stored parameters"
-    return (f"{value(meta, 'preset')}, {value(meta, 'disturbance')} load, "
-            f"{value(meta, 'estimator')} estimator, compensation "
-            f"{value(meta, 'compensation')}")
+    return (
+        f"{value(meta, 'preset')}, {value(meta, 'disturbance')} load, "
+        f"{value(meta, 'estimator')} estimator, compensation "
+        f"{value(meta, 'compensation')}"
+    )

@@ -27,19 +27,25 @@ import math
 import sys
 from pathlib import Path
 
+from msbs_bringup import choices, domain
+
+# loop_container and bench/ import these two from here.
+from msbs_bringup.node_registry import LAYOUTS, MONITOR, NODES, node_classes  # noqa: F401
+from msbs_bringup.processes import RunError, executable
+from msbs_bringup.simulator import ALL_PARAMS, check_duration, settings
 from msbs_controller.params import CONTROLLER_MODES
 from msbs_core.params import PRESETS, ParamError, parse_assignment
 from msbs_plant.disturbance import SCENARIOS
 
-from msbs_bringup import choices, domain
-from msbs_bringup.node_registry import LAYOUTS, MONITOR
-# loop_container and bench/ import these two from here.
-from msbs_bringup.node_registry import NODES, node_classes  # noqa: F401
-from msbs_bringup.processes import RunError, executable
-from msbs_bringup.simulator import ALL_PARAMS, check_duration, settings
-
-__all__ = ["EPILOG", "HELP", "add_arguments", "check_arguments", "rig_address", "run",
-           "split_overrides"]
+__all__ = [
+    "EPILOG",
+    "HELP",
+    "add_arguments",
+    "check_arguments",
+    "rig_address",
+    "run",
+    "split_overrides",
+]
 
 HELP = "run the ROS node graph as separate processes (real time or lockstep)"
 EPILOG = choices.epilog(SCENARIOS, CONTROLLER_MODES)
@@ -47,44 +53,86 @@ EPILOG = choices.epilog(SCENARIOS, CONTROLLER_MODES)
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `msbs run`."""
-    p.add_argument("--preset", default="paper-sim", choices=PRESETS,
-                   help="parameter set: paper-sim (the paper's simulation) or rig")
-    p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS),
-                   help="disturbance load (below)")
-    p.add_argument("--controller", default="dfcf", choices=tuple(CONTROLLER_MODES),
-                   help="estimator and compensation (below)")
-    p.add_argument("--duration", type=float, default=5.0,
-                   help="simulated seconds, at most 600 (every sample is kept)")
-    p.add_argument("--lockstep", action="store_true",
-                   help="deterministic: the plant waits for each command (sim time)")
+    p.add_argument(
+        "--preset",
+        default="paper-sim",
+        choices=PRESETS,
+        help="parameter set: paper-sim (the paper's simulation) or rig",
+    )
+    p.add_argument(
+        "--scenario", default="square", choices=tuple(SCENARIOS), help="disturbance load (below)"
+    )
+    p.add_argument(
+        "--controller",
+        default="dfcf",
+        choices=tuple(CONTROLLER_MODES),
+        help="estimator and compensation (below)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=5.0,
+        help="simulated seconds, at most 600 (every sample is kept)",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="deterministic: the plant waits for each command (sim time)",
+    )
     p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="any model or node parameter (repeatable)")
-    p.add_argument("--compose", choices=tuple(LAYOUTS), default="none",
-                   help="none: one process per node (as ros2 run); pairs: plant+CCD and "
-                        "estimator+controller, two processes; all: the loop in one process")
-    p.add_argument("--executor", choices=("events", "single"), default="events",
-                   help="executor of every node (single: SingleThreadedExecutor)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="any model or node parameter (repeatable)",
+    )
+    p.add_argument(
+        "--compose",
+        choices=tuple(LAYOUTS),
+        default="none",
+        help="none: one process per node (as ros2 run); pairs: plant+CCD and "
+        "estimator+controller, two processes; all: the loop in one process",
+    )
+    p.add_argument(
+        "--executor",
+        choices=("events", "single"),
+        default="events",
+        help="executor of every node (single: SingleThreadedExecutor)",
+    )
     p.add_argument("--bag", metavar="DIR", help="record every /msbs topic to this bag")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), help="bag storage")
-    p.add_argument("--timeout", type=float,
-                   help="wall seconds (> 0) after step 0 before giving up (default: 30 + 20 x "
-                        "duration)")
-    p.add_argument("--quiet", action="store_true",
-                   help="node logs to log/msbs-run/<node>.log (the path is printed)")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        help="wall seconds (> 0) after step 0 before giving up (default: 30 + 20 x duration)",
+    )
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="node logs to log/msbs-run/<node>.log (the path is printed)",
+    )
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
-    p.add_argument("--write-params", metavar="YAML",
-                   help="write every node's parameters for these settings as a ros2 "
-                        "--params-file and exit")
+    p.add_argument(
+        "--write-params",
+        metavar="YAML",
+        help="write every node's parameters for these settings as a ros2 --params-file and exit",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--respawn", action="store_true",
-                   help="start a loop process that exits again (not the plant's), as "
-                        "launch's respawn=True; it rejoins the run (lockstep: the summary "
-                        "says where, and the run no longer equals msbs sim)")
-    p.add_argument("--rig", metavar="HOST:PORT",
-                   help="run on the rig (or rig_emulator) at HOST:PORT: hardware_bridge "
-                        "instead of plant_sim and ccd_sensor; its other parameters with "
-                        "--set (key_file=PATH, bind_port=..., docs/bridge.md)")
+    p.add_argument(
+        "--respawn",
+        action="store_true",
+        help="start a loop process that exits again (not the plant's), as "
+        "launch's respawn=True; it rejoins the run (lockstep: the summary "
+        "says where, and the run no longer equals msbs sim)",
+    )
+    p.add_argument(
+        "--rig",
+        metavar="HOST:PORT",
+        help="run on the rig (or rig_emulator) at HOST:PORT: hardware_bridge "
+        "instead of plant_sim and ccd_sensor; its other parameters with "
+        "--set (key_file=PATH, bind_port=..., docs/bridge.md)",
+    )
 
 
 def split_overrides(args: argparse.Namespace) -> tuple[dict[str, object], dict[str, object]]:
@@ -109,8 +157,10 @@ def rig_address(text: str) -> tuple[str, int]:
     """--rig HOST:PORT as (host, port), or ParamError naming what is wrong."""
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
-        raise ParamError(f"--rig {text!r}: expected HOST:PORT, a host name or IPv4 address "
-                         "and a UDP port 1-65535 (e.g. 127.0.0.1:47100)")
+        raise ParamError(
+            f"--rig {text!r}: expected HOST:PORT, a host name or IPv4 address "
+            "and a UDP port 1-65535 (e.g. 127.0.0.1:47100)"
+        )
     return host, int(port)
 
 
@@ -119,25 +169,22 @@ def check_arguments(args: argparse.Namespace, values: dict[str, object]) -> None
     --write-params that the run could not use (before anything starts)."""
     check_duration(args.duration, float(values["control_period"]))  # type: ignore[arg-type]
     if args.timeout is not None and not (args.timeout > 0 and math.isfinite(args.timeout)):
-        raise ParamError(f"--timeout {args.timeout:g}: must be a positive number of wall "
-                         "seconds")
+        raise ParamError(f"--timeout {args.timeout:g}: must be a positive number of wall seconds")
     if args.write_params:
         path = Path(args.write_params)
         if path.is_dir():
             raise ParamError(f"--write-params {path}: is a directory; give a file name")
         if not path.parent.is_dir():
-            raise ParamError(f"--write-params {path}: its folder {path.parent} does not "
-                             "exist")
+            raise ParamError(f"--write-params {path}: its folder {path.parent} does not exist")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the graph (or write its parameters, or print its commands); the exit code."""
     # These load rclpy and every node module: imported when the command runs, not when
     # `msbs --help` builds its parser.
-    from msbs_graph.process import LOCKSTEP_ASKS_ONLY
-
     from msbs_bringup.node_params import commands, node_parameters, params_yaml
     from msbs_bringup.run_graph import run_graph
+    from msbs_graph.process import LOCKSTEP_ASKS_ONLY
 
     rig = bool(args.rig)
     model, extra = split_overrides(args)
@@ -147,22 +194,30 @@ def run(args: argparse.Namespace) -> int:
     extra["wait_for"] = MONITOR + ",balance" + (",recorder" if args.bag else "")
     keep = {parse_assignment(text)[0] for text in args.set}
     if args.write_params:
-        full = node_parameters(values, {k: v for k, v in extra.items()
-                                        if k not in ("wait_for", "duration")}, full=True,
-                               rig=rig)
+        full = node_parameters(
+            values,
+            {k: v for k, v in extra.items() if k not in ("wait_for", "duration")},
+            full=True,
+            rig=rig,
+        )
         if args.lockstep:  # a lockstep node takes these only when given (process.py)
             for p in full.values():
                 for name in set(LOCKSTEP_ASKS_ONLY) - keep:
                     p.pop(name, None)
-        title = (f"msbs parameters: preset {args.preset}, scenario {args.scenario}, "
-                 f"controller {args.controller}" + (", lockstep" if args.lockstep else "")
-                 + (f", rig {args.rig}" if rig else ""))
+        title = (
+            f"msbs parameters: preset {args.preset}, scenario {args.scenario}, "
+            f"controller {args.controller}"
+            + (", lockstep" if args.lockstep else "")
+            + (f", rig {args.rig}" if rig else "")
+        )
         try:
             Path(args.write_params).write_text(params_yaml(full, title))
         except OSError as exc:
             raise ParamError(f"--write-params {args.write_params}: {exc.strerror}") from None
-        print(f"msbs run: wrote {args.write_params}: {title}; "
-              + ", ".join(f"{n} ({len(p)} parameters)" for n, p in full.items()))
+        print(
+            f"msbs run: wrote {args.write_params}: {title}; "
+            + ", ".join(f"{n} ({len(p)} parameters)" for n, p in full.items())
+        )
         return 0
     params = node_parameters(values, extra, rig=rig, keep=keep)
     try:
@@ -178,8 +233,7 @@ def run(args: argparse.Namespace) -> int:
             print(" ".join(argv))
         return 0
     # What the bag will say produced it: every node's parameters as it starts.
-    provenance = (node_parameters(values, extra, full=True, rig=rig, keep=keep)
-                  if recorder else None)
+    provenance = node_parameters(values, extra, full=True, rig=rig, keep=keep) if recorder else None
     # The graph's own DDS domain (or the user's ROS_DOMAIN_ID), exported before the
     # runner's context and the node processes exist; held until this process exits.
     args.dds = domain.claim()
@@ -195,8 +249,14 @@ def _recorder_argv(args: argparse.Namespace) -> list[str]:
         raise RunError(f"--bag {bag}: exists already; choose a new directory")
     if not bag.parent.is_dir():
         raise RunError(f"--bag {bag}: its parent directory {bag.parent} does not exist")
-    argv = [str(executable("msbs_bringup", "recorder")), "--ros-args",
-            "-p", f"output:={bag}", "-p", "discovery_period:=0.2"]
+    argv = [
+        str(executable("msbs_bringup", "recorder")),
+        "--ros-args",
+        "-p",
+        f"output:={bag}",
+        "-p",
+        "discovery_period:=0.2",
+    ]
     if args.storage:
         argv += ["-p", f"storage:={args.storage}"]
     if args.lockstep:

@@ -14,8 +14,6 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from msbs_core.params import Value
-from msbs_graph.process import make_executor
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
 
@@ -25,6 +23,8 @@ from msbs_bringup.processes import NodeProcess, RunError, stop_all
 from msbs_bringup.progress import Progress
 from msbs_bringup.run_monitor import Monitor
 from msbs_bringup.run_summary import node_lines, print_summary
+from msbs_core.params import Value
+from msbs_graph.process import make_executor
 
 __all__ = ["DRAIN_TIMEOUT_S", "GRACE_S", "RECORDING_FILE", "START_TIMEOUT_S", "run_graph"]
 
@@ -34,17 +34,22 @@ RECORDING_FILE = "msbs-recording.json"
 GRACE_S = 5.0
 
 
-def run_graph(args: argparse.Namespace, values: dict[str, object],
-              cmds: list[tuple[str, list[str]]], recorder: list[str] | None,
-              provenance: dict[str, dict[str, Value]] | None = None) -> int:
+def run_graph(
+    args: argparse.Namespace,
+    values: dict[str, object],
+    cmds: list[tuple[str, list[str]]],
+    recorder: list[str] | None,
+    provenance: dict[str, dict[str, Value]] | None = None,
+) -> int:
     """Start the processes `cmds` (and the `recorder`), watch the run until the plant's
     last step, stop them in order, drain the recorder, stamp the bag with `provenance`,
     print the summary; the exit code (0, 1: failed, 130: interrupted)."""
     dt = float(values["control_period"])  # type: ignore[arg-type]
     last_step = round(args.duration / dt) - 1
     stop: list[int] = []
-    old = {s: signal.signal(s, lambda n, _f: stop.append(n))
-           for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {
+        s: signal.signal(s, lambda n, _f: stop.append(n)) for s in (signal.SIGINT, signal.SIGTERM)
+    }
     logs = None
     if args.quiet:
         logs = Path("log") / "msbs-run"
@@ -52,8 +57,9 @@ def run_graph(args: argparse.Namespace, values: dict[str, object],
         print(f"msbs run: node logs in {logs.resolve()}/<node>.log", file=sys.stderr)
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    monitor = Monitor(context, dt, values["compensation"] != "none",
-                      len(graph_nodes(bool(args.rig))))
+    monitor = Monitor(
+        context, dt, values["compensation"] != "none", len(graph_nodes(bool(args.rig)))
+    )
     executor = make_executor("events", context)
     executor.add_node(monitor.node)  # type: ignore[attr-defined]
 
@@ -67,7 +73,7 @@ def run_graph(args: argparse.Namespace, values: dict[str, object],
             monitor.poll()
 
     def out(name: str) -> Any:
-        return None if logs is None else open(logs / f"{name}.log", "w")  # noqa: SIM115
+        return None if logs is None else open(logs / f"{name}.log", "w")
 
     nodes = [NodeProcess(name, argv, out(name)) for name, argv in cmds]
     rec = NodeProcess("recorder", recorder, out("recorder")) if recorder else None
@@ -120,31 +126,46 @@ def run_graph(args: argparse.Namespace, values: dict[str, object],
     bad = [p for p in nodes + ([rec] if rec else []) if p.returncode not in (0, None)]
     if bad and not failure:
         failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in bad)
-    rejoined = {name.rsplit("/", 1)[-1]: int(kv["joined_at_step"])
-                for name, kv in monitor.diagnostics.items()
-                if kv.get("joined_late", "0") != "0"}
-    summary.update(mode="lockstep" if args.lockstep else "real time", compose=args.compose,
-                   preset=args.preset, scenario=args.scenario, controller=args.controller,
-                   nodes=node_lines(monitor.diagnostics),
-                   exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
-                   restarts=restarts, rejoined_at_step=rejoined,
-                   failure=failure or None, bag=args.bag, dt=dt, **args.dds.summary())
+    rejoined = {
+        name.rsplit("/", 1)[-1]: int(kv["joined_at_step"])
+        for name, kv in monitor.diagnostics.items()
+        if kv.get("joined_late", "0") != "0"
+    }
+    summary.update(
+        mode="lockstep" if args.lockstep else "real time",
+        compose=args.compose,
+        preset=args.preset,
+        scenario=args.scenario,
+        controller=args.controller,
+        nodes=node_lines(monitor.diagnostics),
+        exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
+        restarts=restarts,
+        rejoined_at_step=rejoined,
+        failure=failure or None,
+        bag=args.bag,
+        dt=dt,
+        **args.dds.summary(),
+    )
     if args.rig:
         summary["rig"] = args.rig
     if rejoined:
         # A node that restarted lost its state: the run completed but is not `msbs sim`'s.
-        summary["note"] = ("restarted: " + ", ".join(f"{n} rejoined at step {k}"
-                                                    for n, k in rejoined.items()))
+        summary["note"] = "restarted: " + ", ".join(
+            f"{n} rejoined at step {k}" for n, k in rejoined.items()
+        )
     if recording is not None:
         summary["recording"] = recording
         _store_recording(Path(args.bag), recording)
         if recording["lost"] and not failure:
             failure = "the bag lost messages: " + ", ".join(
-                f"{t} {n} of {recording['sent'][t]}" for t, n in recording["lost"].items())
+                f"{t} {n} of {recording['sent'][t]}" for t, n in recording["lost"].items()
+            )
     if summary.get("monitor_missed_states"):
-        print(f"msbs run: the runner's monitor missed {summary['monitor_missed_states']} of "
-              f"the plant's states; the metrics cover the {summary['steps']} it saw",
-              file=sys.stderr)
+        print(
+            f"msbs run: the runner's monitor missed {summary['monitor_missed_states']} of "
+            f"the plant's states; the metrics cover the {summary['steps']} it saw",
+            file=sys.stderr,
+        )
     if rec is not None and provenance is not None:
         _stamp_bag(args, provenance)
     if args.json:
@@ -163,15 +184,20 @@ def _stamp_bag(args: argparse.Namespace, params: dict[str, dict[str, Value]]) ->
     """Store every node's parameters and the msbs version in the bag (bag_meta)."""
     what = choices.header(args.preset, args.scenario, args.controller, args.duration)
     try:
-        bag_meta.stamp(args.bag, params, f"msbs run: {what}, "
-                       + ("lockstep" if args.lockstep else "real time")
-                       + f", --compose {args.compose}")
+        bag_meta.stamp(
+            args.bag,
+            params,
+            f"msbs run: {what}, "
+            + ("lockstep" if args.lockstep else "real time")
+            + f", --compose {args.compose}",
+        )
     except (bag.BagError, OSError) as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
 
 
-def _respawn(nodes: list[NodeProcess], rec: NodeProcess | None, respawn: bool,
-             restarts: dict[str, int]) -> str:
+def _respawn(
+    nodes: list[NodeProcess], rec: NodeProcess | None, respawn: bool, restarts: dict[str, int]
+) -> str:
     """A process that exited: with --respawn a loop process other than the plant's is
     started again (as launch's respawn does) and rejoins; otherwise the run fails."""
     for i, p in enumerate(nodes):
@@ -180,8 +206,11 @@ def _respawn(nodes: list[NodeProcess], rec: NodeProcess | None, respawn: bool,
         if not respawn or i == 0:
             return f"{p.name} exited with {p.returncode}"
         restarts[p.name] = restarts.get(p.name, 0) + 1
-        print(f"msbs run: {p.name} exited with {p.returncode}; starting it again "
-              f"(restart {restarts[p.name]})", file=sys.stderr)
+        print(
+            f"msbs run: {p.name} exited with {p.returncode}; starting it again "
+            f"(restart {restarts[p.name]})",
+            file=sys.stderr,
+        )
         p.start()
     if rec is not None and rec.poll() is not None:
         return f"recorder exited with {rec.returncode}"
@@ -200,13 +229,15 @@ def _drain_recorder(monitor: Monitor, spin: Any) -> dict[str, Any]:
             for key, value in kv.items():
                 if key.startswith("sent:"):
                     sent[key[5:]] = sent.get(key[5:], 0) + int(value)
-        taken = {k[6:]: n for k, n in monitor.board.reports.get("recorder", {}).items()
-                 if k.startswith("taken:")}
+        taken = {
+            k[6:]: n
+            for k, n in monitor.board.reports.get("recorder", {}).items()
+            if k.startswith("taken:")
+        }
         behind = {t: n - taken.get(t, 0) for t, n in sent.items() if n > taken.get(t, 0)}
         if not behind or time.monotonic() > deadline:
             break
-    return {"sent": sent, "recorded": {t: taken.get(t, 0) for t in sent},
-            "lost": behind}
+    return {"sent": sent, "recorded": {t: taken.get(t, 0) for t in sent}, "lost": behind}
 
 
 def _store_recording(bag_dir: Path, recording: dict[str, Any]) -> None:

@@ -6,34 +6,41 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, cast
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from msbs_bringup import metrics
+from msbs_bringup.node_registry import MONITOR, NODES
 from msbs_controller.stability import spectral_radius
 from msbs_core import topics
 from msbs_graph.endpoints import Polled
 from msbs_graph.qos import diagnostics_qos
 from msbs_graph.readiness import Readiness, ReadinessBoard
 from msbs_interfaces.msg import DisturbanceEstimate, PlantState
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-from msbs_bringup import metrics
-from msbs_bringup.node_registry import MONITOR, NODES
 
 __all__ = ["MONITOR", "Monitor"]
+
 
 class Monitor:
     """The runner's own view of the run: every state (and estimate, when the metrics use
     it), taken in batches (a callback per message at 2 kHz would load the machine the loop
     runs on), and the nodes' /diagnostics, which give the CCD stream's counts and rates."""
 
-    def __init__(self, context: Any, dt: float, estimates: bool,
-                 loop_nodes: int = len(NODES)) -> None:
-        self.node = rclpy.create_node(MONITOR, context=context,
-                                      enable_rosout=False, start_parameter_services=False)
-        self.passive = rclpy.create_node("_msbs_run_monitor_inputs", context=context,
-                                         enable_rosout=False, start_parameter_services=False)
+    def __init__(
+        self, context: Any, dt: float, estimates: bool, loop_nodes: int = len(NODES)
+    ) -> None:
+        self.node = rclpy.create_node(
+            MONITOR, context=context, enable_rosout=False, start_parameter_services=False
+        )
+        self.passive = rclpy.create_node(
+            "_msbs_run_monitor_inputs",
+            context=context,
+            enable_rosout=False,
+            start_parameter_services=False,
+        )
         self.dt = dt
         self.loop_nodes = loop_nodes  # the /diagnostics writers to match before the state
         self.x: dict[int, float] = {}
@@ -46,14 +53,16 @@ class Monitor:
         self.last_step = -1
         self.diagnostics: dict[str, dict[str, str]] = {}
         # 2.5 s of samples at 2 kHz between two polls is more than the runner ever waits.
-        self._qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
-                               reliability=ReliabilityPolicy.RELIABLE)
+        self._qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE
+        )
         self._wanted = [(PlantState, topics.STATE, self._state)]
         if estimates:
             self._wanted.append((DisturbanceEstimate, topics.ESTIMATE, self._estimate))
         self.inputs: list[tuple[Any, Any]] = []
-        self.diag_sub = self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
-                                                      self._diag, diagnostics_qos())
+        self.diag_sub = self.node.create_subscription(
+            DiagnosticArray, topics.DIAGNOSTICS, self._diag, diagnostics_qos()
+        )
         self.taken: dict[str, int] = {topic: 0 for _t, topic, _h in self._wanted}
         self.readiness = Readiness(self.node, self.readiness_counts)
         self.board = ReadinessBoard(self.node)
@@ -73,8 +82,10 @@ class Monitor:
             # matched here: the plant starts when the state has its monitor subscriber, so
             # no node's report can be lost to discovery that completes late (on a loaded
             # machine the controller's endpoints were found seconds after the others').
-            self.inputs = [(Polled(self.passive, t, topic, self._qos), handle)
-                           for t, topic, handle in self._wanted]
+            self.inputs = [
+                (Polled(self.passive, t, topic, self._qos), handle)
+                for t, topic, handle in self._wanted
+            ]
         for sub, handle in self.inputs:
             n = 0
             while (m := sub.take()) is not None:
@@ -122,27 +133,43 @@ class Monitor:
         # No state follows the final period: its voltage is not seen here and the
         # effort holds the one before (a bag has the last command: msbs report is exact).
         voltage = metrics.applied_voltage(steps, [self.u[k] for k in steps])
-        out = metrics.compute(t, x, float(values["target"]), f_d, f_hat,  # type: ignore[arg-type]
-                              voltage=voltage, u_max=float(values["u_max"]),  # type: ignore[arg-type]
-                              dt=self.dt)
+        out = metrics.compute(
+            t,
+            x,
+            cast(float, values["target"]),
+            f_d,
+            f_hat,
+            voltage=voltage,
+            u_max=float(values["u_max"]),  # type: ignore[arg-type]
+            dt=self.dt,
+        )
         out["small_signal_stable"] = spectral_radius(values) < 1.0
         wall = self.last_wall - self.first_wall if self.first_wall is not None else 0.0
-        out.update(steps=len(steps), planned_steps=last_step + 1, complete=complete,
-                   held_in_gap=self.in_gap,
-                   x_min_m=min(x) if x else None, x_max_m=max(x) if x else None,
-                   sim_s=len(steps) * self.dt, wall_s=wall,
-                   steps_per_s=(len(steps) - 1) / wall if wall > 0 else None,
-                   # When the loop ran (CLOCK_MONOTONIC, as the state arrived here, within a
-                   # poll): bench/ counts each process's CPU per period in this window only.
-                   states_monotonic_s=[self.first_wall, self.last_wall]
-                   if self.first_wall is not None else None)
+        out.update(
+            steps=len(steps),
+            planned_steps=last_step + 1,
+            complete=complete,
+            held_in_gap=self.in_gap,
+            x_min_m=min(x) if x else None,
+            x_max_m=max(x) if x else None,
+            sim_s=len(steps) * self.dt,
+            wall_s=wall,
+            steps_per_s=(len(steps) - 1) / wall if wall > 0 else None,
+            # When the loop ran (CLOCK_MONOTONIC, as the state arrived here, within a
+            # poll): bench/ counts each process's CPU per period in this window only.
+            states_monotonic_s=[self.first_wall, self.last_wall]
+            if self.first_wall is not None
+            else None,
+        )
         # The CCD stream, from the nodes' own counts: sent by the CCD (on a rig, by the
         # bridge), taken by the controller (its rate is the stream's arrival rate there).
         ccd = self._diag_of("ccd_sensor") or self._diag_of("plant")
         ctl = self._diag_of("controller")
-        out.update(positions_sent=_num(ccd.get("sent:" + topics.POSITION)),
-                   positions_controlled=_num(ctl.get("cycles")),
-                   position_rate_hz=_num(ctl.get("mean_rate_hz")))
+        out.update(
+            positions_sent=_num(ccd.get("sent:" + topics.POSITION)),
+            positions_controlled=_num(ctl.get("cycles")),
+            position_rate_hz=_num(ctl.get("mean_rate_hz")),
+        )
         # Only from reports that cover the whole run: on a loaded machine a node's last
         # /diagnostics may not arrive, and an early report's counts would understate.
         plant = self._diag_of("plant")
@@ -150,8 +177,11 @@ class Monitor:
         stepped = _num(plant.get("step"))  # the plant's own count of steps taken
         late = _num(plant.get("late_commands"))
         final = stepped is not None and late is not None and steps and stepped >= seen
-        out["commands_in_time_pct"] = (100.0 * (stepped - late) / stepped  # type: ignore[operator]
-                                       if final else None)
+        out["commands_in_time_pct"] = (
+            100.0 * (stepped - late) / stepped  # type: ignore[operator]
+            if final
+            else None
+        )
         # The controller's count: includes the watchdog's 0 V after the plant stopped.
         final_ctl = _num(ctl.get("sample")) is not None and int(ctl["sample"]) >= seen - 1
         out["safe_output_cycles"] = _num(ctl.get("safe_cycles")) if final_ctl else None

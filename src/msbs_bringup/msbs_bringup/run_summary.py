@@ -3,46 +3,95 @@ caller), and which of each node's /diagnostics keys it keeps."""
 
 from __future__ import annotations
 
+from typing import cast
+
 from msbs_bringup import choices, metrics
 
 __all__ = ["node_lines", "print_summary"]
 
 # The /diagnostics keys of each node kept in the summary (besides sent:*, loop_* and
 # sample_to_command_*).
-KEEP = ("mean_rate_hz", "deadline_misses", "late_commands", "lockstep_timeouts",
-        "skipped_samples", "stale_events", "invalid_samples", "saturated_cycles",
-        "safe_cycles", "scheduling", "cpu_dma_latency", "jitter_p99_us", "jitter_max_us",
-        "malformed_messages", "step", "sample", "lockstep_resends", "monitor_waits",
-        "resent_outputs", "joined_late", "joined_at_step", "rejoin_resets",
-        "process_cpu_per_cycle_us",
-        # the balance's quality
-        "withheld_readings", "lost_samples", "unbridged_gaps", "noise_pct_fs")
+KEEP = (
+    "mean_rate_hz",
+    "deadline_misses",
+    "late_commands",
+    "lockstep_timeouts",
+    "skipped_samples",
+    "stale_events",
+    "invalid_samples",
+    "saturated_cycles",
+    "safe_cycles",
+    "scheduling",
+    "cpu_dma_latency",
+    "jitter_p99_us",
+    "jitter_max_us",
+    "malformed_messages",
+    "step",
+    "sample",
+    "lockstep_resends",
+    "monitor_waits",
+    "resent_outputs",
+    "joined_late",
+    "joined_at_step",
+    "rejoin_resets",
+    "process_cpu_per_cycle_us",
+    # the balance's quality
+    "withheld_readings",
+    "lost_samples",
+    "unbridged_gaps",
+    "noise_pct_fs",
+)
 
 
 def node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
     """Per node (by /diagnostics status name), the kept keys of its last report."""
     out = {}
     for name, kv in sorted(diag.items()):
-        out[name] = {k: v for k, v in kv.items()
-                     if k in KEEP or k.startswith(("sent:", "loop_", "sample_to_command_"))}
+        out[name] = {
+            k: v
+            for k, v in kv.items()
+            if k in KEEP or k.startswith(("sent:", "loop_", "sample_to_command_"))
+        }
     return out
 
 
 def print_summary(s: dict[str, object]) -> None:
     """The run's summary, one line per figure and per node."""
+
     def fmt(v: object) -> str:
         return f"{v:.3f}" if isinstance(v, float) else str(v)
 
-    what = choices.header(str(s["preset"]), str(s["scenario"]), str(s["controller"]),
-                          float(s["planned_steps"]) * float(s["dt"]))  # type: ignore[arg-type]
+    what = choices.header(
+        str(s["preset"]),
+        str(s["scenario"]),
+        str(s["controller"]),
+        cast(float, s["planned_steps"]) * cast(float, s["dt"]),
+    )
     rig = f", rig at {s['rig']}" if s.get("rig") else ""
     print(f"{'ran':>24}: {what}, {s['mode']}{rig}")
-    keys = ["steps", "planned_steps", "complete", "held_in_gap", "small_signal_stable",
-            *metrics.KEYS, "sim_s", "wall_s", "steps_per_s"]
+    keys = [
+        "steps",
+        "planned_steps",
+        "complete",
+        "held_in_gap",
+        "small_signal_stable",
+        *metrics.KEYS,
+        "sim_s",
+        "wall_s",
+        "steps_per_s",
+    ]
     if s["mode"] == "real time":
         keys += ["commands_in_time_pct", "safe_output_cycles"]
-    keys += ["monitor_missed_states", "positions_sent", "positions_controlled",
-             "position_rate_hz", "bag", "note", "ros_domain_id", "discovery_range"]
+    keys += [
+        "monitor_missed_states",
+        "positions_sent",
+        "positions_controlled",
+        "position_rate_hz",
+        "bag",
+        "note",
+        "ros_domain_id",
+        "discovery_range",
+    ]
     for k in keys:
         note = ""
         if k in ("commands_in_time_pct", "safe_output_cycles") and s.get(k) is None:
@@ -52,7 +101,9 @@ def print_summary(s: dict[str, object]) -> None:
         print(f"{name:>24}: " + " ".join(f"{k}={v}" for k, v in kv.items()))
     rec = s.get("recording")
     if isinstance(rec, dict):
-        print(f"{'recorded':>24}: " + " ".join(
-            f"{t}={n}/{rec['sent'][t]}" for t, n in sorted(rec["recorded"].items())))
+        print(
+            f"{'recorded':>24}: "
+            + " ".join(f"{t}={n}/{rec['sent'][t]}" for t, n in sorted(rec["recorded"].items()))
+        )
         if rec["lost"]:
             print(f"{'LOST':>24}: " + " ".join(f"{t}={n}" for t, n in rec["lost"].items()))

@@ -16,46 +16,89 @@ import json
 import sys
 from pathlib import Path
 
-from msbs_controller.oracle import ORACLE
-from msbs_plant.disturbance import SCENARIOS
-from msbs_core.params import PRESETS, ParamError, parse_assignment
-
 from msbs_bringup import choices, metrics
 from msbs_bringup.metrics import oracle_ratios
 from msbs_bringup.simulator import SIM_CONTROLLERS, SimResult, settings, simulate
+from msbs_controller.oracle import ORACLE
+from msbs_core.params import PRESETS, ParamError, parse_assignment
+from msbs_plant.disturbance import SCENARIOS
 
 HELP = "offline closed-loop simulation (no ROS)"
 EPILOG = choices.epilog(SCENARIOS, SIM_CONTROLLERS)
-METRICS = (*metrics.KEYS, "small_signal_stable", "held_in_gap", "spectral_radius",
-           "swing_vs_oracle", "max_dev_vs_oracle", "voltage_rms_vs_oracle", "sim_s", "wall_s")
-SWEEP_COLUMNS = ("swing_mm", "max_dev_mm", "estimate_error_rms_N", "voltage_rms_V",
-                 "voltage_rms_above_50Hz_V", "saturated_fraction", "small_signal_stable",
-                 "held_in_gap", "swing_vs_oracle", "voltage_rms_vs_oracle")
+METRICS = (
+    *metrics.KEYS,
+    "small_signal_stable",
+    "held_in_gap",
+    "spectral_radius",
+    "swing_vs_oracle",
+    "max_dev_vs_oracle",
+    "voltage_rms_vs_oracle",
+    "sim_s",
+    "wall_s",
+)
+SWEEP_COLUMNS = (
+    "swing_mm",
+    "max_dev_mm",
+    "estimate_error_rms_N",
+    "voltage_rms_V",
+    "voltage_rms_above_50Hz_V",
+    "saturated_fraction",
+    "small_signal_stable",
+    "held_in_gap",
+    "swing_vs_oracle",
+    "voltage_rms_vs_oracle",
+)
 SERIES = ("t", "x", "y", "current", "voltage", "f_d", "f_hat")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `msbs sim`."""
-    p.add_argument("--preset", default="paper-sim", choices=PRESETS,
-                   help="parameter set: paper-sim (the paper's simulation) or rig")
-    p.add_argument("--scenario", default="square", choices=tuple(SCENARIOS),
-                   help="disturbance load (below)")
-    p.add_argument("--controller", default="dfcf", choices=tuple(SIM_CONTROLLERS),
-                   help=f"estimator and compensation (below); {ORACLE}: the bound, given the "
-                        "true disturbance one sample late (msbs_controller/oracle.py); every "
-                        "run also reports its swing and voltage rms as multiples of the "
-                        "oracle's for the same settings")
-    p.add_argument("--duration", type=float, default=10.0,
-                   help="simulated seconds, at most 600 (every sample is kept)")
+    p.add_argument(
+        "--preset",
+        default="paper-sim",
+        choices=PRESETS,
+        help="parameter set: paper-sim (the paper's simulation) or rig",
+    )
+    p.add_argument(
+        "--scenario", default="square", choices=tuple(SCENARIOS), help="disturbance load (below)"
+    )
+    p.add_argument(
+        "--controller",
+        default="dfcf",
+        choices=tuple(SIM_CONTROLLERS),
+        help=f"estimator and compensation (below); {ORACLE}: the bound, given the "
+        "true disturbance one sample late (msbs_controller/oracle.py); every "
+        "run also reports its swing and voltage rms as multiples of the "
+        "oracle's for the same settings",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=10.0,
+        help="simulated seconds, at most 600 (every sample is kept)",
+    )
     p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override any parameter (repeatable)")
-    p.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
-                   help="one run per value, one row each (one --sweep per command)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override any parameter (repeatable)",
+    )
+    p.add_argument(
+        "--sweep",
+        action="append",
+        default=[],
+        metavar="NAME=V1,V2,...",
+        help="one run per value, one row each (one --sweep per command)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.add_argument("--csv", metavar="FILE",
-                   help="write the time series (t, x, y, current, voltage, f_d, f_hat; SI "
-                        "units; a sweep adds a column for the swept value)")
+    p.add_argument(
+        "--csv",
+        metavar="FILE",
+        help="write the time series (t, x, y, current, voltage, f_d, f_hat; SI "
+        "units; a sweep adds a column for the swept value)",
+    )
     p.add_argument("--plot", metavar="PNG", help="write a figure of the run(s)")
 
 
@@ -69,17 +112,20 @@ def overrides(args: argparse.Namespace) -> dict[str, object]:
     return out
 
 
-def run_one(args: argparse.Namespace, extra: dict[str, object],
-            controller: str | None = None) -> SimResult:
+def run_one(
+    args: argparse.Namespace, extra: dict[str, object], controller: str | None = None
+) -> SimResult:
     """Simulate one run of the command's preset and scenario with `controller` (default: the
     command's) and the `extra` parameters."""
-    values = settings(args.preset, args.scenario, controller or args.controller,
-                      {**overrides(args), **extra})
+    values = settings(
+        args.preset, args.scenario, controller or args.controller, {**overrides(args), **extra}
+    )
     return simulate(values, args.duration)
 
 
-def with_oracle(args: argparse.Namespace, res: SimResult, extra: dict[str, object]
-                ) -> dict[str, object]:
+def with_oracle(
+    args: argparse.Namespace, res: SimResult, extra: dict[str, object]
+) -> dict[str, object]:
     """The run's metrics, and its swing and effort against the oracle's with the same
     settings."""
     m = res.metrics()
@@ -102,8 +148,10 @@ def run(args: argparse.Namespace) -> int:
     """Run `msbs sim`: one run, or a --sweep of one parameter, printed (or as JSON) with the
     oracle's ratios, optionally saved as CSV and plotted; the exit code."""
     if len(args.sweep) > 1:
-        raise ParamError(f"one --sweep per command, got {len(args.sweep)}: "
-                         f"{' and '.join(args.sweep)}; run them one after the other")
+        raise ParamError(
+            f"one --sweep per command, got {len(args.sweep)}: "
+            f"{' and '.join(args.sweep)}; run them one after the other"
+        )
     _check_outputs(args)
     what = choices.header(args.preset, args.scenario, args.controller, args.duration)
     if args.sweep:
@@ -112,8 +160,10 @@ def run(args: argparse.Namespace) -> int:
         if not values:
             raise ParamError(f"--sweep {name}= needs at least one value")
         results = [(f"{name}={v}", run_one(args, {name: v})) for v in values]
-        rows = [{name: v, **with_oracle(args, res, {name: v})}
-                for v, (_n, res) in zip(values, results, strict=True)]
+        rows = [
+            {name: v, **with_oracle(args, res, {name: v})}
+            for v, (_n, res) in zip(values, results, strict=True)
+        ]
         if args.json:
             print(json.dumps({"ran": what, "sweep": name, "rows": rows}))
         else:
@@ -128,9 +178,18 @@ def run(args: argparse.Namespace) -> int:
         results = [(args.controller, res)]
         m = with_oracle(args, res, {})
         if args.json:
-            print(json.dumps({"preset": args.preset, "scenario": args.scenario,
-                              "controller": args.controller, "duration_s": args.duration,
-                              "ran": what, **m}))
+            print(
+                json.dumps(
+                    {
+                        "preset": args.preset,
+                        "scenario": args.scenario,
+                        "controller": args.controller,
+                        "duration_s": args.duration,
+                        "ran": what,
+                        **m,
+                    }
+                )
+            )
         else:
             print(f"msbs sim: {what}")
             for k in METRICS:
@@ -170,8 +229,10 @@ def _plot(args: argparse.Namespace, results: list[tuple[str, SimResult]]) -> Non
             m = res.metrics()
             if m["swing_mm"] is not None:
                 trade.append((label, float(m["voltage_rms_V"]), float(m["swing_mm"])))  # type: ignore[arg-type]
-    title = (f"msbs sim --preset {args.preset} --scenario {args.scenario} --controller "
-             f"{args.controller} --duration {args.duration:g}"
-             + "".join(f" --set {s}" for s in args.set)
-             + (f" --sweep {args.sweep[0]}" if args.sweep else ""))
+    title = (
+        f"msbs sim --preset {args.preset} --scenario {args.scenario} --controller "
+        f"{args.controller} --duration {args.duration:g}"
+        + "".join(f" --set {s}" for s in args.set)
+        + (f" --sweep {args.sweep[0]}" if args.sweep else "")
+    )
     plots.case(runs, Path(args.plot), title, tradeoff=trade)

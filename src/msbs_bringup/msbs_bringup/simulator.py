@@ -13,19 +13,24 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from msbs_bringup import metrics
 from msbs_controller.dfcf import ControllerSettings, DfcfController
 from msbs_controller.oracle import ORACLE_MODES, OracleEstimator, is_oracle
 from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
 from msbs_controller.stability import ClosedLoop
+from msbs_core.params import (
+    DISTURBANCE_PARAMS,
+    PLANT_PARAMS,
+    SENSOR_PARAMS,
+    ParamError,
+    ParamTable,
+    check_preset,
+)
 from msbs_estimator.estimators import EstimatorSettings, make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_plant.disturbance import SCENARIOS, DisturbanceSettings, Profile, make_profile
-from msbs_core.params import (DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamError,
-                              ParamTable, check_preset)
 from msbs_plant.plant import Plant, PlantSettings
 from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
-
-from msbs_bringup import metrics
 
 # The longest run `msbs sim` and `msbs run` take: every sample is kept for the metrics
 # (the simulator holds about 260 B per step, measured: 600 s at 2 kHz is 1.2 M steps,
@@ -33,14 +38,19 @@ from msbs_bringup import metrics
 # not start a run that never ends.
 MAX_DURATION_S = 600.0
 
-ALL_PARAMS = ParamTable.union(PLANT_PARAMS, SENSOR_PARAMS, DISTURBANCE_PARAMS,
-                              ESTIMATOR_PARAMS, CONTROLLER_PARAMS)
+ALL_PARAMS = ParamTable.union(
+    PLANT_PARAMS, SENSOR_PARAMS, DISTURBANCE_PARAMS, ESTIMATOR_PARAMS, CONTROLLER_PARAMS
+)
 # Every `--controller NAME` of the offline loop: the graph's plus the oracle.
 SIM_CONTROLLERS: dict[str, dict[str, object]] = {**CONTROLLER_MODES, **ORACLE_MODES}
 
 
-def settings(preset: str = "paper-sim", scenario: str = "none", controller: str = "pid",
-             overrides: Mapping[str, object] | None = None) -> dict[str, object]:
+def settings(
+    preset: str = "paper-sim",
+    scenario: str = "none",
+    controller: str = "pid",
+    overrides: Mapping[str, object] | None = None,
+) -> dict[str, object]:
     """Every parameter's value for one run: preset, then scenario and controller, then
     the user's overrides, each validated against its spec."""
     check_preset(preset)
@@ -48,7 +58,8 @@ def settings(preset: str = "paper-sim", scenario: str = "none", controller: str 
         raise ParamError(f"scenario={scenario!r} is unknown: allowed {', '.join(SCENARIOS)}")
     if controller not in SIM_CONTROLLERS:
         raise ParamError(
-            f"controller={controller!r} is unknown: allowed {', '.join(SIM_CONTROLLERS)}")
+            f"controller={controller!r} is unknown: allowed {', '.join(SIM_CONTROLLERS)}"
+        )
     chosen: dict[str, object] = {**SCENARIOS[scenario], **SIM_CONTROLLERS[controller]}
     chosen = {k: v[preset] if isinstance(v, Mapping) else v for k, v in chosen.items()}
     chosen.update(overrides or {})
@@ -87,8 +98,16 @@ class SimResult:
         c = ControllerSettings.from_values(self.settings)
         est = None if c.compensation == "none" else self.f_hat
         dt = c.control_period
-        out = metrics.compute(self.t, self.x, c.gains.target, self.f_d, est,
-                              voltage=self.voltage, u_max=c.gains.u_max, dt=dt)
+        out = metrics.compute(
+            self.t,
+            self.x,
+            c.gains.target,
+            self.f_d,
+            est,
+            voltage=self.voltage,
+            u_max=c.gains.u_max,
+            dt=dt,
+        )
         out["small_signal_stable"] = self.spectral_radius < 1.0
         out["held_in_gap"] = self.held_in_gap
         out["sim_s"] = len(self.t) * dt
@@ -104,18 +123,23 @@ def check_duration(duration: float, dt: float) -> int:
     if not (duration > 0.0 and math.isfinite(duration)):
         raise ParamError(f"duration={duration!r} must be a positive number of seconds")
     if duration > MAX_DURATION_S:
-        raise ParamError(f"duration={duration:g} s is too long: at most {MAX_DURATION_S:g} s "
-                         "(every sample is kept for the metrics)")
-    steps = int(round(duration / dt))
+        raise ParamError(
+            f"duration={duration:g} s is too long: at most {MAX_DURATION_S:g} s "
+            "(every sample is kept for the metrics)"
+        )
+    steps = round(duration / dt)
     if steps < 1:
-        raise ParamError(f"duration={duration:g} s is shorter than one control period "
-                         f"({dt:g} s)")
+        raise ParamError(f"duration={duration:g} s is shorter than one control period ({dt:g} s)")
     return steps
 
 
-def simulate(values: Mapping[str, object], duration: float, *,
-             plant_values: Mapping[str, object] | None = None,
-             profile: Profile | None = None) -> SimResult:
+def simulate(
+    values: Mapping[str, object],
+    duration: float,
+    *,
+    plant_values: Mapping[str, object] | None = None,
+    profile: Profile | None = None,
+) -> SimResult:
     """Run the loop for `duration` s. `plant_values` (default `values`) builds the true
     plant and its sensors, so a plant can differ from the model the estimator and the
     controller carry (calibration, identification); `profile` replaces the disturbance
@@ -129,12 +153,22 @@ def simulate(values: Mapping[str, object], duration: float, *,
     amp = CurrentSensor(CurrentSensorSettings.from_values(true))
     if profile is None:
         profile = make_profile(DisturbanceSettings.from_values(values))
-    est = (OracleEstimator(profile, dt) if is_oracle(values)
-           else make_estimator(EstimatorSettings.from_values(values)))
+    est = (
+        OracleEstimator(profile, dt)
+        if is_oracle(values)
+        else make_estimator(EstimatorSettings.from_values(values))
+    )
     ctl = DfcfController(control)
     res = SimResult(dict(values))
-    t_l, x_l, y_l, i_l, u_l, f_l, fh_l = (res.t, res.x, res.y, res.current, res.voltage,
-                                          res.f_d, res.f_hat)
+    t_l, x_l, y_l, i_l, u_l, f_l, fh_l = (
+        res.t,
+        res.x,
+        res.y,
+        res.current,
+        res.voltage,
+        res.f_d,
+        res.f_hat,
+    )
     im_l = res.current_measured
     u_max = plant.u_max
     pinned = 0

@@ -40,36 +40,50 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from msbs_interfaces.msg import CoilCommand, CoilCurrent, DisturbanceEstimate, \
-    PositionMeasurement, SafetyState
-from msbs_core.topics import COMMAND, CURRENT, ESTIMATE, POSITION
-from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
-from msbs_graph.parameters import GRAPH_PARAMS
-from msbs_graph.process import main_for
-from msbs_core import lockstep, sample_index
-from msbs_graph import wire
-from msbs_graph.loop_values import LoopValues
-from msbs_core.params import LOOP_PARAMS, MODEL_PARAMS, ParamError, ParamTable, Value
-from msbs_graph.safety import SAFETY, safety_qos
-from msbs_core.timing import Latency, LoopStats, Ticker
 from std_srvs.srv import Trigger
 
-from msbs_controller.dfcf import (STATUS_ESTOP, STATUS_INVALID_INPUT, STATUS_OK,
-                                  STATUS_STALE_INPUT, Command, ControllerSettings,
-                                  DfcfController)
 from msbs_controller import loop_check
+from msbs_controller.dfcf import (
+    STATUS_ESTOP,
+    STATUS_INVALID_INPUT,
+    STATUS_OK,
+    STATUS_STALE_INPUT,
+    Command,
+    ControllerSettings,
+    DfcfController,
+)
 from msbs_controller.params import CONTROLLER_PARAMS
+from msbs_core import lockstep, sample_index
+from msbs_core.params import LOOP_PARAMS, MODEL_PARAMS, ParamError, ParamTable, Value
+from msbs_core.timing import Latency, LoopStats, Ticker
+from msbs_core.topics import COMMAND, CURRENT, ESTIMATE, POSITION
+from msbs_graph import wire
+from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
+from msbs_graph.loop_values import LoopValues
+from msbs_graph.parameters import GRAPH_PARAMS
+from msbs_graph.process import main_for
+from msbs_graph.safety import SAFETY, safety_qos
+from msbs_interfaces.msg import (
+    CoilCommand,
+    CoilCurrent,
+    DisturbanceEstimate,
+    PositionMeasurement,
+    SafetyState,
+)
 
 PACK_COMMAND = wire.codec(CoilCommand).pack
 
-MODES = {"none": CoilCommand.MODE_NONE, "voltage": CoilCommand.MODE_VOLTAGE,
-         "current": CoilCommand.MODE_CURRENT}
+MODES = {
+    "none": CoilCommand.MODE_NONE,
+    "voltage": CoilCommand.MODE_VOLTAGE,
+    "current": CoilCommand.MODE_CURRENT,
+}
 
 STATUS_TEXT = {
     STATUS_OK: "controlling",
     STATUS_STALE_INPUT: "stale input: safe output (0 V) until samples return",
     STATUS_INVALID_INPUT: "invalid input (non-finite or out-of-gap position, invalid "
-                          "current or sample index): safe output (0 V)",
+    "current or sample index): safe output (0 V)",
     STATUS_ESTOP: "e-stop latched: 0 V until ~/rearm",
 }
 
@@ -87,8 +101,9 @@ class ControllerNode(LoopNode):
         self.dt = float(v["control_period"])
         self.stale = float(v["stale_timeout"])
         self.loop_values = LoopValues(self, loop_check.CONTROLLER, self._on_loop_report)
-        self.guard = loop_check.LoopGuard(self.params.preset, loop_check.CONTROLLER,
-                                          self.loop_values.started_ns)
+        self.guard = loop_check.LoopGuard(
+            self.params.preset, loop_check.CONTROLLER, self.loop_values.started_ns
+        )
         reason = self.guard.start(v)
         if reason:
             raise ParamError(f"start-up parameters refused: {reason}")
@@ -113,10 +128,17 @@ class ControllerNode(LoopNode):
         # Real time: sample stamp (the instant x(k) held) -> command handed to DDS.
         self.latency = Latency()
         self.y_rx_ns = 0  # steady clock, of the last position sample
-        self.counts = {"stale_events": 0, "invalid_samples": 0, "saturated_cycles": 0,
-                       "safe_cycles": 0, "skipped_samples": 0, "index_resyncs": 0,
-                       "invalid_indices": 0, "duplicate_samples": 0,
-                       "estimate_unused_cycles": 0}
+        self.counts = {
+            "stale_events": 0,
+            "invalid_samples": 0,
+            "saturated_cycles": 0,
+            "safe_cycles": 0,
+            "skipped_samples": 0,
+            "index_resyncs": 0,
+            "invalid_indices": 0,
+            "duplicate_samples": 0,
+            "estimate_unused_cycles": 0,
+        }
         self._window = dict(self.counts)
         self.status = -1  # of the last command sent; a change is logged once
         self.last = Command(safe_output=False)  # the last command sent
@@ -130,10 +152,14 @@ class ControllerNode(LoopNode):
         # is the main cost at 2 kHz).
         self.seq: lockstep.Sequencer | None = None
         if self.lockstep:
-            self.seq = self.sequenced({"position": (PositionMeasurement, POSITION, 0),
-                                       "current": (CoilCurrent, CURRENT, 0),
-                                       "estimate": (DisturbanceEstimate, ESTIMATE, 1)},
-                                      self.out)
+            self.seq = self.sequenced(
+                {
+                    "position": (PositionMeasurement, POSITION, 0),
+                    "current": (CoilCurrent, CURRENT, 0),
+                    "estimate": (DisturbanceEstimate, ESTIMATE, 1),
+                },
+                self.out,
+            )
         else:
             self.current_in = self.polled(CoilCurrent, CURRENT)
             self.estimate_in = self.polled(DisturbanceEstimate, ESTIMATE)
@@ -141,9 +167,10 @@ class ControllerNode(LoopNode):
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
         self.bridge_estopped = False  # the hardware bridge's latch (e-stop chain)
-        self.safety_in = self.create_subscription(SafetyState, SAFETY, self._on_safety,
-                                                  safety_qos())
-        self.watchdog = None
+        self.safety_in = self.create_subscription(
+            SafetyState, SAFETY, self._on_safety, safety_qos()
+        )
+        self.watchdog: Any = None  # a Ticker or a ROS timer (LoopNode.periodic), real time
         self._arm_watchdog()
 
     def _arm_watchdog(self) -> None:
@@ -208,26 +235,35 @@ class ControllerNode(LoopNode):
             return
         if verdict is sample_index.REJECT:
             counts["invalid_indices"] += 1
-            self.note("index", "rejected", f"rejected sample index {k}: more than "
-                      f"{self.gate.max_jump} samples ahead of {self.gate.last} (or beyond "
-                      f"{sample_index.MAX_INDEX}); safe output", WARN)
+            self.note(
+                "index",
+                "rejected",
+                f"rejected sample index {k}: more than "
+                f"{self.gate.max_jump} samples ahead of {self.gate.last} (or beyond "
+                f"{sample_index.MAX_INDEX}); safe output",
+                WARN,
+            )
             if not self.ctl.estopped:
                 # The rejected index is not trusted: the answer carries the last good one.
                 self._send(self.ctl.safe(STATUS_INVALID_INPUT), max(self.answered_k, 0))
             return
         if verdict is sample_index.RESYNC:
             counts["index_resyncs"] += 1
-            self.note("index", ("resync", counts["index_resyncs"]),
-                      f"sample index went from {self.answered_k} to {k} (a plant or rig "
-                      f"restart): resync, the loop starts afresh", WARN)
+            self.note(
+                "index",
+                ("resync", counts["index_resyncs"]),
+                f"sample index went from {self.answered_k} to {k} (a plant or rig "
+                f"restart): resync, the loop starts afresh",
+                WARN,
+            )
             self._restart()
         self._take_position(msg)
-        self.watchdog.reset()  # type: ignore[union-attr]
+        self.watchdog.reset()
         self.y_rx_ns = time.monotonic_ns()
-        c = self.current_in.latest()  # type: ignore[attr-defined]
+        c = self.current_in.latest()
         if c is not None:
             self._on_current(c)
-        e = self.estimate_in.latest()  # type: ignore[attr-defined]
+        e = self.estimate_in.latest()
         if e is not None:
             self.e_val = self._take_estimate(e)
             self.e_k = e.sample_index
@@ -249,8 +285,12 @@ class ControllerNode(LoopNode):
             use = "fresh"
         if use != "fresh" and self.mode != CoilCommand.MODE_NONE:
             self.counts["estimate_unused_cycles"] += 1
-            self.note("estimate", use, f"compensation off: {use} (the estimate of sample "
-                      f"{self.e_k} at sample {k})", WARN)  # logged on a change of `use`
+            self.note(
+                "estimate",
+                use,
+                f"compensation off: {use} (the estimate of sample {self.e_k} at sample {k})",
+                WARN,
+            )  # logged on a change of `use`
         elif use == "fresh":
             self.note("estimate", use, "compensation on: the estimate is fresh")
         self.estimate_use = use
@@ -286,9 +326,19 @@ class ControllerNode(LoopNode):
             self.note("status", c.status, f"{STATUS_TEXT[c.status]} (sample {k})", level)
             self.status = c.status
         self.last = c
-        self.raw = raw = PACK_COMMAND(*self.stamp, "", k, c.voltage, c.current_reference,
-                                      c.compensation, c.saturated, c.safe_output, c.status,
-                                      self.target, self.mode)
+        self.raw = raw = PACK_COMMAND(
+            *self.stamp,
+            "",
+            k,
+            c.voltage,
+            c.current_reference,
+            c.compensation,
+            c.saturated,
+            c.safe_output,
+            c.status,
+            self.target,
+            self.mode,
+        )
         self.out.publish(raw)
 
     def _watch(self) -> None:
@@ -297,7 +347,7 @@ class ControllerNode(LoopNode):
             return  # nothing sent yet (the plant holds 0 V), or e-stopped already
         if time.monotonic_ns() - self.y_rx_ns < self.stale * self.dt * 1e9:
             return  # a timer event queued just before a sample re-armed the watchdog
-        c = self.current_in.latest()  # type: ignore[attr-defined]
+        c = self.current_in.latest()
         if c is not None:
             self._on_current(c)
         self._send(self.ctl.safe(STATUS_STALE_INPUT), max(self.i_k, self.answered_k))
@@ -314,8 +364,12 @@ class ControllerNode(LoopNode):
         if msg.estopped and not self.bridge_estopped:
             self.bridge_estopped = True
             self.ctl.estop()
-            self.note("bridge_estop", True, f"the bridge is e-stopped ({msg.reason}): 0 V "
-                                            "until /plant/rearm", ERROR)
+            self.note(
+                "bridge_estop",
+                True,
+                f"the bridge is e-stopped ({msg.reason}): 0 V until /plant/rearm",
+                ERROR,
+            )
         elif not msg.estopped and self.bridge_estopped:
             self.bridge_estopped = False
             self.ctl.rearm()
@@ -324,14 +378,18 @@ class ControllerNode(LoopNode):
     def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         if self.bridge_estopped:
             response.success = False
-            response.message = ("re-arm refused: the bridge holds the e-stop; re-arm with "
-                                "/plant/rearm")
+            response.message = (
+                "re-arm refused: the bridge holds the e-stop; re-arm with /plant/rearm"
+            )
             return response
         was = self.ctl.estopped
         self.ctl.rearm()
         response.success = True
-        response.message = ("re-armed: control resumes with the next good sample" if was
-                            else "not e-stopped; nothing to re-arm")
+        response.message = (
+            "re-armed: control resumes with the next good sample"
+            if was
+            else "not e-stopped; nothing to re-arm"
+        )
         if was:
             self.get_logger().info(response.message)
         return response
@@ -353,15 +411,21 @@ class ControllerNode(LoopNode):
         if state == loop_check.REFUSE:
             self.refuse(f"start-up parameters: {guard.reason}")
         elif state == loop_check.UNSAFE:
-            self.note("loop", guard.reason, f"the whole loop fails its check {guard.reason}; "
-                      "no estimate is used until it passes", ERROR)
+            self.note(
+                "loop",
+                guard.reason,
+                f"the whole loop fails its check {guard.reason}; "
+                "no estimate is used until it passes",
+                ERROR,
+            )
         else:
-            self.note("loop", state, f"whole-loop check: {state} (values of "
-                      f"{', '.join(guard.peers())})")
+            self.note(
+                "loop", state, f"whole-loop check: {state} (values of {', '.join(guard.peers())})"
+            )
 
     def _describe_mode(self) -> None:
         """The command's target and compensation mode: set when they change, not per cycle."""
-        self.target = float(self.values["target"])  # type: ignore[arg-type]
+        self.target = float(self.values["target"])
         self.mode = MODES[str(self.values["compensation"])]
 
     def apply_params(self, changed: set[str]) -> None:
@@ -371,7 +435,7 @@ class ControllerNode(LoopNode):
         self.ctl.configure(ControllerSettings.from_values(self.values))
         self._describe_mode()
         if "stale_timeout" in changed:
-            self.stale = float(self.values["stale_timeout"])  # type: ignore[arg-type]
+            self.stale = float(self.values["stale_timeout"])
             self._arm_watchdog()
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
@@ -380,21 +444,38 @@ class ControllerNode(LoopNode):
         self._window = dict(c)
         m = self.last
         fields: dict[str, object] = {
-            **self.stats.fields(), **self.latency.fields("sample_to_command"),
-            "sample": self.answered_k, **c, "status": int(m.status),
-            "safe_output": m.safe_output, "estopped": self.ctl.estopped,
-            "voltage": m.voltage, "compensation": self.values["compensation"],
-            "estimator": self.estimator_kind, "estimate_use": self.estimate_use,
+            **self.stats.fields(),
+            **self.latency.fields("sample_to_command"),
+            "sample": self.answered_k,
+            **c,
+            "status": int(m.status),
+            "safe_output": m.safe_output,
+            "estopped": self.ctl.estopped,
+            "voltage": m.voltage,
+            "compensation": self.values["compensation"],
+            "estimator": self.estimator_kind,
+            "estimate_use": self.estimate_use,
             "loop_check": self.guard.state if self.guard is not None else "",
-            "rejected_indices": self.gate.counts["rejected"], **sequence_fields(self.seq)}
+            "rejected_indices": self.gate.counts["rejected"],
+            **sequence_fields(self.seq),
+        }
         if self.ctl.estopped:
             return ERROR, "e-stopped", fields
         if m.safe_output or new["stale_events"] or new["invalid_samples"]:
-            return WARN, STATUS_TEXT[m.status] if m.safe_output else "safe output this window", \
-                fields
+            return (
+                WARN,
+                STATUS_TEXT[m.status] if m.safe_output else "safe output this window",
+                fields,
+            )
         if new["invalid_indices"] or new["index_resyncs"]:
-            return WARN, (f"{new['index_resyncs']} resyncs, {new['invalid_indices']} invalid "
-                          "sample indices"), fields
+            return (
+                WARN,
+                (
+                    f"{new['index_resyncs']} resyncs, {new['invalid_indices']} invalid "
+                    "sample indices"
+                ),
+                fields,
+            )
         if self.guard is not None and self.guard.state == loop_check.UNSAFE:
             return ERROR, f"whole-loop check fails {self.guard.reason}", fields
         if new["estimate_unused_cycles"]:

@@ -33,10 +33,10 @@ import random
 from dataclasses import dataclass
 from typing import ClassVar
 
-from msbs_core.force import ForceLaw, PlantModel
-from msbs_core.params import ParamTable, Settings
 from msbs_controller.double_loop import DoubleLoop, Gains
 from msbs_controller.params import CONTROLLER_PARAMS
+from msbs_core.force import ForceLaw, PlantModel
+from msbs_core.params import ParamTable, Settings
 
 # Same values as msbs_interfaces/CoilCommand STATUS_* (the message mirrors the core).
 STATUS_OK = 0
@@ -104,7 +104,7 @@ class Excitation:
         self.kind = settings.excitation
         self.amp = settings.excitation_amplitude
         self.dt = dt
-        self.hold = max(int(round(settings.excitation_hold / self.dt)), 1)
+        self.hold = max(round(settings.excitation_hold / self.dt), 1)
         self.f1 = settings.excitation_f1
         self.sweep = settings.excitation_sweep
         self.rng = random.Random(settings.excitation_seed)
@@ -135,8 +135,7 @@ class DfcfController:
     ``update(y, current, f_hat, y_valid, i_valid)`` answers sample k with a Command."""
 
     def __init__(self, settings: ControllerSettings) -> None:
-        self.loop = DoubleLoop(settings.gains, ForceLaw(settings.model),
-                               settings.control_period)
+        self.loop = DoubleLoop(settings.gains, ForceLaw(settings.model), settings.control_period)
         self.x_hi = self.loop.law.d
         self.cmd = Command()
         self.estopped = False
@@ -151,8 +150,11 @@ class DfcfController:
         self.mode = settings.compensation
         self.k_m = settings.k_m
         self.k_mc = settings.k_m_current
-        self.excitation = (Excitation(settings.identification, self.loop.dt)
-                           if settings.identification.excitation != "none" else None)
+        self.excitation = (
+            Excitation(settings.identification, self.loop.dt)
+            if settings.identification.excitation != "none"
+            else None
+        )
 
     def estop(self) -> None:
         """Latch the e-stop: 0 V from the next update until `rearm`."""
@@ -174,8 +176,14 @@ class DfcfController:
         self._was_safe = True
         return c
 
-    def update(self, y: float, current: float, f_hat: float = 0.0, y_valid: bool = True,
-               i_valid: bool = True) -> Command:
+    def update(
+        self,
+        y: float,
+        current: float,
+        f_hat: float = 0.0,
+        y_valid: bool = True,
+        i_valid: bool = True,
+    ) -> Command:
         """Answer sample k: position `y` [m], coil current `current` [A], the freshest
         disturbance estimate `f_hat` [N] (of sample k-1; non-finite counts as 0) and the
         samples' validity. Returns the (reused) Command: the voltage, or the safe output

@@ -18,10 +18,10 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+from msbs_controller.params import CONTROLLER_PARAMS
 from msbs_core.filters import LowPass
 from msbs_core.force import ForceLaw
 from msbs_core.params import ParamTable, Settings
-from msbs_controller.params import CONTROLLER_PARAMS
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,8 +47,25 @@ class DoubleLoop:
     Holds the loop state: the integral of e, the low-passed velocity, and after each step
     the current reference ``i_ref`` [A], the voltage ``u`` [V] and ``saturated``."""
 
-    __slots__ = ("dt", "i_lim", "i_ref", "integral", "k_c", "k_d", "k_i", "k_p", "law", "r",
-                 "r_hat", "saturated", "sign", "u", "u_max", "vel", "y_prev")
+    __slots__ = (
+        "dt",
+        "i_lim",
+        "i_ref",
+        "integral",
+        "k_c",
+        "k_d",
+        "k_i",
+        "k_p",
+        "law",
+        "r",
+        "r_hat",
+        "saturated",
+        "sign",
+        "u",
+        "u_max",
+        "vel",
+        "y_prev",
+    )
 
     def __init__(self, gains: Gains, law: ForceLaw, dt: float) -> None:
         self.law = law
@@ -79,8 +96,7 @@ class DoubleLoop:
         self.y_prev = math.nan
         self.vel.primed = False
 
-    def update(self, y: float, current: float, i_extra: float = 0.0, u_extra: float = 0.0
-               ) -> float:
+    def update(self, y: float, current: float, i_extra: float = 0.0, u_extra: float = 0.0) -> float:
         """One control step from position `y` [m] and coil current `current` [A]; returns
         the voltage u [V]. `i_extra` [A] / `u_extra` [V] add compensation to i_ref / u."""
         dt = self.dt

@@ -19,11 +19,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from msbs_estimator.params import ESTIMATOR_PARAMS
-from msbs_core.params import PLANT_PARAMS, Value
-
 from msbs_controller.params import CONTROLLER_PARAMS
 from msbs_controller.stability import check_loop
+from msbs_core.params import PLANT_PARAMS, Value
+from msbs_estimator.params import ESTIMATOR_PARAMS
 
 PLANT = "plant"
 ESTIMATOR = "disturbance_estimator"
@@ -59,16 +58,18 @@ class LoopCheck:
         if role == self.role:
             return {**TABLES[role].defaults(self.preset), **own}
         # One sampled loop has one period: a block that has not reported runs at ours.
-        return {**TABLES[role].defaults(self.preset), "control_period": own["control_period"],
-                **self.known.get(role, {})}
+        return {
+            **TABLES[role].defaults(self.preset),
+            "control_period": own["control_period"],
+            **self.known.get(role, {}),
+        }
 
     def complete(self, own: Mapping[str, Value]) -> bool:
         """Every value that decides the loop is known (own, or reported)."""
         if self.role != CONTROLLER and CONTROLLER not in self.known:
             return False
         ctl = self._block(CONTROLLER, own)
-        return ctl["compensation"] == "none" or self.role == ESTIMATOR \
-            or ESTIMATOR in self.known
+        return ctl["compensation"] == "none" or self.role == ESTIMATOR or ESTIMATOR in self.known
 
     def peers(self) -> list[str]:
         """The reported blocks whose values the check uses."""
@@ -82,7 +83,8 @@ class LoopCheck:
         periods = {r: self._block(r, own)["control_period"] for r in (self.role, *self.known)}
         if len(set(periods.values())) > 1:
             return "the loop nodes run at different control periods: " + ", ".join(
-                f"{r} {float(t):g} s" for r, t in sorted(periods.items()))
+                f"{r} {float(t):g} s" for r, t in sorted(periods.items())
+            )
         ctl = self._block(CONTROLLER, own)
         if not self.complete(own):
             ctl["compensation"] = "none"  # no estimate is used until the estimator reports

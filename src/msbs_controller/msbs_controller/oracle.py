@@ -19,8 +19,8 @@ offline simulator (`msbs sim --controller oracle`) and the linearised loop
 from __future__ import annotations
 
 import math
-from typing import Final
 from collections.abc import Callable, Mapping
+from typing import Final
 
 from msbs_controller.params import CONTROLLER_MODES
 
@@ -48,8 +48,7 @@ class OracleEstimator:
         self.disturbance = 0.0
         self.valid = False
 
-    def update(self, y: float, current: float, y_valid: bool = True,
-               i_valid: bool = True) -> float:
+    def update(self, y: float, current: float, y_valid: bool = True, i_valid: bool = True) -> float:
         """Take sample k (its values and flags are not needed: the estimators' signature,
         msbs_controller.dfcf); returns f_d(k) [N]."""
         f = float(self.truth(self.k * self.dt))

@@ -8,38 +8,87 @@ from __future__ import annotations
 
 from msbs_core.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
 
-CONTROLLER_PARAMS = ParamTable((
-    spec("target", "m", {"paper-sim": 0.12, "rig": 0.156}, 0.0, 5.0, "target position r"),
-    spec("k_p", "A/m", {"paper-sim": 500.0, "rig": 530.0}, 0.0, 1e5,
-         "position-loop proportional gain"),
-    spec("k_i", "A/(m s)", {"paper-sim": 150.0, "rig": 50.0}, 0.0, 1e6,
-         "position-loop integral gain"),
-    spec("k_d", "A s/m", {"paper-sim": 50.0, "rig": 29.0}, 0.0, 1e4,
-         "position-loop derivative gain (on the measured velocity)"),
-    spec("k_c", "V/A", {"paper-sim": 4.5, "rig": 1.0}, 0.0, 1e3, "current-loop gain"),
-    spec("r_hat", "ohm", 0.5, 0.0, 100.0, "coil resistance fed forward (0 = off)"),
-    spec("d_cutoff", "Hz", 100.0, 1.0, 5000.0, "low-pass cutoff of the velocity estimate"),
-    spec("i_ref_limit", "A", 50.0, 0.1, 500.0, "current reference limit"),
-    # Default: the paper's DFCF, what the node `dfcf_controller` is named for; the PID
-    # baseline is `none` (msbs run --controller pid passes it explicitly).
-    spec("compensation", "", "voltage", None, None,
-         "disturbance compensation: none (PID), voltage (paper Eq. 25), current (i_ref)",
-         ("none", "voltage", "current")),
-    spec("k_m", "V/N", {"paper-sim": 90.0, "rig": 22.0}, 0.0, 1000.0,
-         "DFCF gain of Eq. 25: u = u_PID - k_m f_d_hat"),
-    spec("k_m_current", "", 1.0, 0.0, 2.0,
-         "current-domain gain: i_ref += k_m_current f_d_hat / g(y); 1 = full cancellation"),
-    # Identification (msbs identify): a small known signal added to the coil voltage.
-    spec("excitation", "", "none", None, None,
-         "added to the coil voltage for identification: none, prbs (+-amplitude, a new "
-         "random sign every excitation_hold) or chirp (0.1 Hz to excitation_f1 over "
-         "excitation_sweep, repeated)", ("none", "prbs", "chirp")),
-    spec("excitation_amplitude", "V", 5.0, 0.0, 100.0, "excitation amplitude"),
-    spec("excitation_hold", "s", 0.005, 1e-4, 10.0, "PRBS bit time"),
-    spec("excitation_f1", "Hz", 50.0, 0.2, 1000.0, "chirp end frequency"),
-    spec("excitation_sweep", "s", 5.0, 0.1, 1e4, "chirp sweep time"),
-    spec("excitation_seed", "", 11, 0, 2**31 - 1, "seed of the PRBS"),
-)) + PLANT_PARAMS.subset(("control_period", "u_max")) + MODEL_PARAMS
+CONTROLLER_PARAMS = (
+    ParamTable(
+        (
+            spec("target", "m", {"paper-sim": 0.12, "rig": 0.156}, 0.0, 5.0, "target position r"),
+            spec(
+                "k_p",
+                "A/m",
+                {"paper-sim": 500.0, "rig": 530.0},
+                0.0,
+                1e5,
+                "position-loop proportional gain",
+            ),
+            spec(
+                "k_i",
+                "A/(m s)",
+                {"paper-sim": 150.0, "rig": 50.0},
+                0.0,
+                1e6,
+                "position-loop integral gain",
+            ),
+            spec(
+                "k_d",
+                "A s/m",
+                {"paper-sim": 50.0, "rig": 29.0},
+                0.0,
+                1e4,
+                "position-loop derivative gain (on the measured velocity)",
+            ),
+            spec("k_c", "V/A", {"paper-sim": 4.5, "rig": 1.0}, 0.0, 1e3, "current-loop gain"),
+            spec("r_hat", "ohm", 0.5, 0.0, 100.0, "coil resistance fed forward (0 = off)"),
+            spec("d_cutoff", "Hz", 100.0, 1.0, 5000.0, "low-pass cutoff of the velocity estimate"),
+            spec("i_ref_limit", "A", 50.0, 0.1, 500.0, "current reference limit"),
+            # Default: the paper's DFCF, what the node `dfcf_controller` is named for; the PID
+            # baseline is `none` (msbs run --controller pid passes it explicitly).
+            spec(
+                "compensation",
+                "",
+                "voltage",
+                None,
+                None,
+                "disturbance compensation: none (PID), voltage (paper Eq. 25), current (i_ref)",
+                ("none", "voltage", "current"),
+            ),
+            spec(
+                "k_m",
+                "V/N",
+                {"paper-sim": 90.0, "rig": 22.0},
+                0.0,
+                1000.0,
+                "DFCF gain of Eq. 25: u = u_PID - k_m f_d_hat",
+            ),
+            spec(
+                "k_m_current",
+                "",
+                1.0,
+                0.0,
+                2.0,
+                "current-domain gain: i_ref += k_m_current f_d_hat / g(y); 1 = full cancellation",
+            ),
+            # Identification (msbs identify): a small known signal added to the coil voltage.
+            spec(
+                "excitation",
+                "",
+                "none",
+                None,
+                None,
+                "added to the coil voltage for identification: none, prbs (+-amplitude, a new "
+                "random sign every excitation_hold) or chirp (0.1 Hz to excitation_f1 over "
+                "excitation_sweep, repeated)",
+                ("none", "prbs", "chirp"),
+            ),
+            spec("excitation_amplitude", "V", 5.0, 0.0, 100.0, "excitation amplitude"),
+            spec("excitation_hold", "s", 0.005, 1e-4, 10.0, "PRBS bit time"),
+            spec("excitation_f1", "Hz", 50.0, 0.2, 1000.0, "chirp end frequency"),
+            spec("excitation_sweep", "s", 5.0, 0.1, 1e4, "chirp sweep time"),
+            spec("excitation_seed", "", 11, 0, 2**31 - 1, "seed of the PRBS"),
+        )
+    )
+    + PLANT_PARAMS.subset(("control_period", "u_max"))
+    + MODEL_PARAMS
+)
 
 # What `--controller NAME` means (msbs sim, msbs run): estimator and compensation mode.
 # `leso` is the beyond-the-paper design: the LESO, current-domain compensation and a
@@ -55,7 +104,11 @@ CONTROLLER_MODES: dict[str, dict[str, object]] = {
     # 0.9 of full cancellation, as the paper's k_m = 90 V/N is of k_c / |g| = 99 V/N: with
     # the TD's 5 Hz acceleration filter, full cancellation sits on the Fig. 8 threshold.
     "dfcf-current": {"estimator": "td", "compensation": "current", "k_m_current": 0.9},
-    "leso": {"estimator": "leso", "compensation": "current", "leso_bandwidth": 1000.0,
-             "leso_filter_cutoff": {"paper-sim": 150.0, "rig": 100.0},
-             "k_c": {"paper-sim": 30.0, "rig": 6.0}},
+    "leso": {
+        "estimator": "leso",
+        "compensation": "current",
+        "leso_bandwidth": 1000.0,
+        "leso_filter_cutoff": {"paper-sim": 150.0, "rig": 100.0},
+        "k_c": {"paper-sim": 30.0, "rig": 6.0},
+    },
 }

@@ -39,11 +39,16 @@ from typing import Literal
 
 import numpy as np
 
-from msbs_core.force import PlantModel
 from msbs_controller.dfcf import ControllerSettings, DfcfController
 from msbs_controller.oracle import ORACLE, OracleEstimator, is_oracle
-from msbs_estimator.estimators import (Estimator, EstimatorSettings, LesoEstimator,
-                                       TdEstimator, make_estimator)
+from msbs_core.force import PlantModel
+from msbs_estimator.estimators import (
+    Estimator,
+    EstimatorSettings,
+    LesoEstimator,
+    TdEstimator,
+    make_estimator,
+)
 from msbs_plant.plant import Plant, PlantSettings
 
 _EPS = 1e-9
@@ -61,15 +66,21 @@ class _Cores:
     physics, the estimator's and the controller's models of it may differ (each node
     holds its own)."""
 
-    def __init__(self, plant: PlantSettings, estimator: EstimatorSettings | Literal["oracle"],
-                 controller: ControllerSettings) -> None:
+    def __init__(
+        self,
+        plant: PlantSettings,
+        estimator: EstimatorSettings | Literal["oracle"],
+        controller: ControllerSettings,
+    ) -> None:
         self.plant = Plant(plant)
         self.plant.reset(controller.gains.target)  # at the equilibrium: at rest at the target
         self.f_in = 0.0  # the disturbance input of the next step
         # The oracle's estimate is the true input (stateless: nothing to restore).
         self.est: Estimator | OracleEstimator = (
-            make_estimator(estimator) if isinstance(estimator, EstimatorSettings)
-            else OracleEstimator(self._truth, self.plant.dt))
+            make_estimator(estimator)
+            if isinstance(estimator, EstimatorSettings)
+            else OracleEstimator(self._truth, self.plant.dt)
+        )
         self.ctl = DfcfController(controller)
         self.ctl.excitation = None  # an added test signal is no part of the dynamics
         self.f_hat = 0.0
@@ -88,9 +99,15 @@ class _Cores:
         """Every dynamic state of the three blocks, as (object, attribute); the plant's
         x first."""
         loop = self.ctl.loop
-        out: list[tuple[object, str]] = [(self.plant, "x"), (self.plant, "v"), (self.plant, "i"),
-                                         (loop, "integral"), (loop, "y_prev"), (loop.vel, "y"),
-                                         (self, "f_hat")]
+        out: list[tuple[object, str]] = [
+            (self.plant, "x"),
+            (self.plant, "v"),
+            (self.plant, "i"),
+            (loop, "integral"),
+            (loop, "y_prev"),
+            (loop.vel, "y"),
+            (self, "f_hat"),
+        ]
         if isinstance(self.est, TdEstimator):
             out += [(self.est.td, "x1"), (self.est.td, "x2"), (self.est.accel, "y")]
         elif isinstance(self.est, LesoEstimator):
@@ -123,24 +140,30 @@ class ClosedLoop:
     State vector: the plant's x, v, I, the controller's integral, last position and
     filtered velocity, the held estimate, then the estimator's states."""
 
-    def __init__(self, plant: PlantSettings,
-                 estimator: EstimatorSettings | Literal["oracle"],
-                 controller: ControllerSettings) -> None:
+    def __init__(
+        self,
+        plant: PlantSettings,
+        estimator: EstimatorSettings | Literal["oracle"],
+        controller: ControllerSettings,
+    ) -> None:
         self.plant = plant
         self.estimator = estimator
         self.controller = controller
         self._model: StateSpace | None = None
 
     @classmethod
-    def from_values(cls, p: Params, estimator: Params | None = None,
-                    controller: Params | None = None) -> ClosedLoop:
+    def from_values(
+        cls, p: Params, estimator: Params | None = None, controller: Params | None = None
+    ) -> ClosedLoop:
         """From flat values: `p` holds the plant's, and the estimator's and controller's
         unless they are given apart (as the loop nodes do: each has its own model);
         ``p["controller"] == "oracle"`` (msbs_bringup.simulator.settings) for the oracle."""
         est = p if estimator is None else estimator
-        return cls(PlantSettings.from_values(p),
-                   ORACLE if is_oracle(est) else EstimatorSettings.from_values(est),
-                   ControllerSettings.from_values(p if controller is None else controller))
+        return cls(
+            PlantSettings.from_values(p),
+            ORACLE if is_oracle(est) else EstimatorSettings.from_values(est),
+            ControllerSettings.from_values(p if controller is None else controller),
+        )
 
     def state_space(self) -> StateSpace:
         """(A, B, C) of the sampled loop at the target: x(k+1) = A x(k) + B f_d(k), f_d
@@ -222,29 +245,35 @@ def _target_reason(controller: ControllerSettings) -> str | None:
     lo, hi = _margin(model)
     r = controller.gains.target
     if not lo <= r <= hi:
-        return (f"target={r:g} m leaves no margin from the gap ends: allowed [{lo:g}, {hi:g}] m "
-                f"(half the rod length l1 from coil 0 at 0 and coil 9 at "
-                f"{model.coil_distance:g} m)")
+        return (
+            f"target={r:g} m leaves no margin from the gap ends: allowed [{lo:g}, {hi:g}] m "
+            f"(half the rod length l1 from coil 0 at 0 and coil 9 at "
+            f"{model.coil_distance:g} m)"
+        )
     return None
 
 
 def _stability_reason(loop: ClosedLoop) -> str | None:
     rho = loop.spectral_radius()
     if not rho < 1.0:
-        return (f"the closed loop would be unstable (spectral radius {rho:.4f} >= 1 "
-                f"at the target {loop.controller.gains.target:g} m)")
+        return (
+            f"the closed loop would be unstable (spectral radius {rho:.4f} >= 1 "
+            f"at the target {loop.controller.gains.target:g} m)"
+        )
     return None
 
 
-def linearise(p: Params, estimator: Params | None = None, controller: Params | None = None
-              ) -> StateSpace:
+def linearise(
+    p: Params, estimator: Params | None = None, controller: Params | None = None
+) -> StateSpace:
     """(A, B, C) of the sampled loop at the target (ClosedLoop.state_space) from flat
     values, the blocks' as in ClosedLoop.from_values."""
     return ClosedLoop.from_values(p, estimator, controller).state_space()
 
 
-def spectral_radius(p: Params, estimator: Params | None = None,
-                    controller: Params | None = None) -> float:
+def spectral_radius(
+    p: Params, estimator: Params | None = None, controller: Params | None = None
+) -> float:
     """Largest |eigenvalue| of the loop linearised at the target (< 1: stable); the
     blocks' values as in ClosedLoop.from_values."""
     return ClosedLoop.from_values(p, estimator, controller).spectral_radius()
@@ -261,15 +290,18 @@ def check_target(p: Params) -> str | None:
     return _target_reason(ControllerSettings.from_values(p))
 
 
-def check_stable(p: Params, estimator: Params | None = None,
-                 controller: Params | None = None) -> str | None:
+def check_stable(
+    p: Params, estimator: Params | None = None, controller: Params | None = None
+) -> str | None:
     """None when the loop with parameters `p` (see ClosedLoop.from_values) is stable,
     else the reason."""
     return _stability_reason(ClosedLoop.from_values(p, estimator, controller))
 
 
-def check_loop(p: Params, estimator: Params | None = None,
-               controller: Params | None = None) -> str | None:
+def check_loop(
+    p: Params, estimator: Params | None = None, controller: Params | None = None
+) -> str | None:
     """The whole loop's check: the target margin, then small-signal stability."""
-    return check_target(p if controller is None else controller) \
-        or check_stable(p, estimator, controller)
+    return check_target(p if controller is None else controller) or check_stable(
+        p, estimator, controller
+    )

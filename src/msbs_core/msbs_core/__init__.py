@@ -22,15 +22,47 @@ from msbs_core.calibration import Calibration, CalibrationError
 from msbs_core.filters import LowPass
 from msbs_core.force import ForceLaw, PlantModel
 from msbs_core.lockstep import Sequencer, Stepper
-from msbs_core.params import (CALIBRATION_PARAMS, DISTURBANCE_PARAMS, GATE_PARAMS, LOOP_PARAMS,
-                              MODEL_PARAMS, PLANT_PARAMS, SENSOR_PARAMS, ParamError, ParamSpec,
-                              ParamTable, Settings, Value, spec)
+from msbs_core.params import (
+    CALIBRATION_PARAMS,
+    DISTURBANCE_PARAMS,
+    GATE_PARAMS,
+    LOOP_PARAMS,
+    MODEL_PARAMS,
+    PLANT_PARAMS,
+    SENSOR_PARAMS,
+    ParamError,
+    ParamSpec,
+    ParamTable,
+    Settings,
+    Value,
+    spec,
+)
 from msbs_core.sample_index import IndexGate
 from msbs_core.timing import Latency, LoopStats, Ticker
 
 __all__ = [
-    "CALIBRATION_PARAMS", "DISTURBANCE_PARAMS", "GATE_PARAMS", "LOOP_PARAMS", "MODEL_PARAMS",
-    "PLANT_PARAMS", "SENSOR_PARAMS", "Calibration", "CalibrationError", "ForceLaw",
-    "IndexGate", "Latency", "LoopStats", "LowPass", "ParamError", "ParamSpec", "ParamTable",
-    "PlantModel", "Sequencer", "Settings", "Stepper", "Ticker", "Value", "spec",
+    "CALIBRATION_PARAMS",
+    "DISTURBANCE_PARAMS",
+    "GATE_PARAMS",
+    "LOOP_PARAMS",
+    "MODEL_PARAMS",
+    "PLANT_PARAMS",
+    "SENSOR_PARAMS",
+    "Calibration",
+    "CalibrationError",
+    "ForceLaw",
+    "IndexGate",
+    "Latency",
+    "LoopStats",
+    "LowPass",
+    "ParamError",
+    "ParamSpec",
+    "ParamTable",
+    "PlantModel",
+    "Sequencer",
+    "Settings",
+    "Stepper",
+    "Ticker",
+    "Value",
+    "spec",
 ]

@@ -83,8 +83,12 @@ def force_law(model: PlantModel, calibration_file: str = "") -> ForceLaw:
     return CalibratedLaw(model, load(calibration_file, model.values()))
 
 
-def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, object],
-               x_ref: float | None = None, degree: int | None = None) -> Calibration:
+def fit_points(
+    points: Sequence[tuple[float, float, float]],
+    p: Mapping[str, object],
+    x_ref: float | None = None,
+    degree: int | None = None,
+) -> Calibration:
     """Least-squares fit of r(x) and c to (x [m], I [A], F [N]) static points.
 
     `degree` of r(x) defaults to the number of distinct loaded positions - 1, at most 2."""
@@ -98,8 +102,9 @@ def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, obj
     n_pos = len(np.unique(np.round(x[np.abs(i) >= 0.5], 3)))
     deg = min(2, n_pos - 1) if degree is None else degree
     if not 0 <= deg <= 2 or deg > n_pos - 1:
-        raise CalibrationError(f"a degree-{deg} g(x) correction needs at least {deg + 1} "
-                               f"positions, got {n_pos}")
+        raise CalibrationError(
+            f"a degree-{deg} g(x) correction needs at least {deg + 1} positions, got {n_pos}"
+        )
     law = ForceLaw(PlantModel.from_values(p))
     xr = float(np.mean(x)) if x_ref is None else float(x_ref)
     gi = np.array([law.gain(v) for v in x]) * i
@@ -116,16 +121,20 @@ def fit_points(points: Sequence[tuple[float, float, float]], p: Mapping[str, obj
     from scipy.stats import t as student
 
     half = student.ppf(0.975, dof) * np.sqrt(np.diag(cov))
-    corr = [float(v) for v in coef[:deg + 1]] + [0.0] * (2 - deg)
-    corr_ci = [float(v) for v in half[:deg + 1]] + [0.0] * (2 - deg)
-    return Calibration(model={n: p[n] for n in SHAPE_PARAMS}, x_ref=xr, correction=corr,
-                       correction_ci=corr_ci,
-                       current_quadratic=float(coef[-1]) if current_fitted else 0.0,
-                       current_quadratic_ci=float(half[-1]) if current_fitted else 0.0,
-                       current_fitted=bool(current_fitted),
-                       x_range=(float(x.min()), float(x.max())),
-                       residual_rms=math.sqrt(float(resid @ resid) / len(f)),
-                       points=[(float(a_), float(b), float(c)) for a_, b, c in arr])
+    corr = [float(v) for v in coef[: deg + 1]] + [0.0] * (2 - deg)
+    corr_ci = [float(v) for v in half[: deg + 1]] + [0.0] * (2 - deg)
+    return Calibration(
+        model={n: p[n] for n in SHAPE_PARAMS},
+        x_ref=xr,
+        correction=corr,
+        correction_ci=corr_ci,
+        current_quadratic=float(coef[-1]) if current_fitted else 0.0,
+        current_quadratic_ci=float(half[-1]) if current_fitted else 0.0,
+        current_fitted=bool(current_fitted),
+        x_range=(float(x.min()), float(x.max())),
+        residual_rms=math.sqrt(float(resid @ resid) / len(f)),
+        points=[(float(a_), float(b), float(c)) for a_, b, c in arr],
+    )
 
 
 def save(cal: Calibration, path: str | Path) -> Path:
@@ -134,18 +143,25 @@ def save(cal: Calibration, path: str | Path) -> Path:
 
     path = Path(path)
     doc = {
-        "format": FORMAT, "version": VERSION, "preset": cal.preset, "source": cal.source,
+        "format": FORMAT,
+        "version": VERSION,
+        "preset": cal.preset,
+        "source": cal.source,
         "law": "g(x) = g_model(x) * (c0 + c1 (x - x_ref) + c2 (x - x_ref)^2)",
         "model": {k: v for k, v in cal.model.items()},
-        "x_ref_m": cal.x_ref, "correction": cal.correction, "correction_ci95": cal.correction_ci,
+        "x_ref_m": cal.x_ref,
+        "correction": cal.correction,
+        "correction_ci95": cal.correction_ci,
         "current_quadratic_N_per_A2": cal.current_quadratic,
         "current_quadratic_ci95": cal.current_quadratic_ci,
         "current_fitted": cal.current_fitted,
-        "x_range_m": list(cal.x_range), "residual_rms_N": cal.residual_rms,
+        "x_range_m": list(cal.x_range),
+        "residual_rms_N": cal.residual_rms,
         "points": [{"x_m": x, "current_A": i, "force_N": f} for x, i, f in cal.points],
     }
-    path.write_text("# msbs force-law calibration (msbs calibrate)\n"
-                    + yaml.safe_dump(doc, sort_keys=False))
+    path.write_text(
+        "# msbs force-law calibration (msbs calibrate)\n" + yaml.safe_dump(doc, sort_keys=False)
+    )
     return path
 
 
@@ -164,8 +180,9 @@ def load(path: str | Path, p: Mapping[str, object] | None = None) -> Calibration
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise CalibrationError(f"{where}: not an msbs calibration (format: {FORMAT} missing)")
     if doc.get("version") != VERSION:
-        raise CalibrationError(f"{where}: version {doc.get('version')!r}, this msbs reads "
-                               f"version {VERSION}")
+        raise CalibrationError(
+            f"{where}: version {doc.get('version')!r}, this msbs reads version {VERSION}"
+        )
 
     def number(key: str, v: object) -> float:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -182,22 +199,26 @@ def load(path: str | Path, p: Mapping[str, object] | None = None) -> Calibration
     if not isinstance(model, dict) or set(model) != set(SHAPE_PARAMS):
         raise CalibrationError(f"{where}: model must give {', '.join(SHAPE_PARAMS)}")
     if p is not None:
-        differ = [f"{n} {model[n]!r} (node: {p[n]!r})" for n in SHAPE_PARAMS
-                  if model[n] != p[n]]
+        differ = [f"{n} {model[n]!r} (node: {p[n]!r})" for n in SHAPE_PARAMS if model[n] != p[n]]
         if differ:
             raise CalibrationError(f"{where}: made for another model: {'; '.join(differ)}")
     for k in ("x_ref_m", "current_quadratic_N_per_A2", "residual_rms_N"):
         number(k, doc.get(k))
     corr = numbers("correction", 3)
     lo, hi = numbers("x_range_m", 2)
-    cal = Calibration(model=dict(model), x_ref=float(doc["x_ref_m"]), correction=corr,
-                      correction_ci=numbers("correction_ci95", 3),
-                      current_quadratic=float(doc["current_quadratic_N_per_A2"]),
-                      current_quadratic_ci=number("current_quadratic_ci95",
-                                                  doc.get("current_quadratic_ci95")),
-                      current_fitted=bool(doc.get("current_fitted", True)),
-                      x_range=(lo, hi), residual_rms=float(doc["residual_rms_N"]),
-                      source=str(doc.get("source", "")), preset=str(doc.get("preset", "")))
+    cal = Calibration(
+        model=dict(model),
+        x_ref=float(doc["x_ref_m"]),
+        correction=corr,
+        correction_ci=numbers("correction_ci95", 3),
+        current_quadratic=float(doc["current_quadratic_N_per_A2"]),
+        current_quadratic_ci=number("current_quadratic_ci95", doc.get("current_quadratic_ci95")),
+        current_fitted=bool(doc.get("current_fitted", True)),
+        x_range=(lo, hi),
+        residual_rms=float(doc["residual_rms_N"]),
+        source=str(doc.get("source", "")),
+        preset=str(doc.get("preset", "")),
+    )
     if not lo <= hi:
         raise CalibrationError(f"{where}: x_range_m {lo} > {hi}")
     # A correction that flips g's sign or scales it beyond 2x is not a calibration of
@@ -205,6 +226,8 @@ def load(path: str | Path, p: Mapping[str, object] | None = None) -> Calibration
     for x in (lo, hi, cal.x_ref):
         r = cal.ratio(x)
         if not 0.5 <= r <= 2.0:
-            raise CalibrationError(f"{where}: correction r({x:.4g} m) = {r:.4g} is outside "
-                                   "[0.5, 2]: not a calibration of this model")
+            raise CalibrationError(
+                f"{where}: correction r({x:.4g} m) = {r:.4g} is outside "
+                "[0.5, 2]: not a calibration of this model"
+            )
     return cal

@@ -8,7 +8,7 @@ import math
 class LowPass:
     """First-order low-pass, exact for a step input held over each sample (ZOH)."""
 
-    __slots__ = ("a", "y", "primed")
+    __slots__ = ("a", "primed", "y")
 
     def __init__(self, cutoff_hz: float, dt: float) -> None:
         if cutoff_hz <= 0.0 or dt <= 0.0:

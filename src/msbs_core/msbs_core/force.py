@@ -46,8 +46,17 @@ class ForceLaw:
         l1 = model.rod_length
         a1 = model.rod_radius
         a2 = model.coil_radius
-        self.c1 = (math.sqrt(a1 * a1 + l1 * l1) * model.remanence * float(model.turns)
-                   * math.pi * a1 * a1 * a2 * a2 / l1)
+        self.c1 = (
+            math.sqrt(a1 * a1 + l1 * l1)
+            * model.remanence
+            * float(model.turns)
+            * math.pi
+            * a1
+            * a1
+            * a2
+            * a2
+            / l1
+        )
         self.half = l1 / 2.0
         self.a2sq = a2 * a2
         self.d = model.coil_distance

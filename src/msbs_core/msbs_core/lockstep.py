@@ -89,8 +89,15 @@ class Sequencer:
         self.next: int | None = None  # the next step to compute; None: not joined yet
         self.start = 0  # the first step computed since joining (or the last reset)
         self.joined_late = False
-        self.counts = {"duplicates": 0, "republished": 0, "stale": 0, "ahead": 0,
-                       "joins_late": 0, "resets": 0, "skipped": 0}
+        self.counts = {
+            "duplicates": 0,
+            "republished": 0,
+            "stale": 0,
+            "ahead": 0,
+            "joins_late": 0,
+            "resets": 0,
+            "skipped": 0,
+        }
 
     # ---------------------------------------------------------------- inputs
     def offer(self, channel: str, index: int, value: Any) -> list[Action]:
@@ -171,9 +178,16 @@ class Sequencer:
         j = self.next
         assert j is not None
         while self._complete(j):
-            actions.append((COMPUTE, j, {c: buf.get(j - self.lags[c]) if j - self.lags[c]
-                                         >= self.floor else None
-                                         for c, buf in self.inputs.items()}))
+            actions.append(
+                (
+                    COMPUTE,
+                    j,
+                    {
+                        c: buf.get(j - self.lags[c]) if j - self.lags[c] >= self.floor else None
+                        for c, buf in self.inputs.items()
+                    },
+                )
+            )
             j += 1
         if j != self.next:
             self.next = j

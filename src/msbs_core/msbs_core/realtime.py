@@ -50,9 +50,11 @@ def set_fifo_priority(priority: int) -> str | None:
                     os.sched_setscheduler(t, policy, os.sched_param(prio))
                 except OSError:
                     pass
-            return (f"SCHED_FIFO priority {priority} refused ({exc.strerror}; needs "
-                    f"CAP_SYS_NICE or an RLIMIT_RTPRIO of at least {priority}: ulimit -r, "
-                    "rtprio in /etc/security/limits.conf)")
+            return (
+                f"SCHED_FIFO priority {priority} refused ({exc.strerror}; needs "
+                f"CAP_SYS_NICE or an RLIMIT_RTPRIO of at least {priority}: ulimit -r, "
+                "rtprio in /etc/security/limits.conf)"
+            )
         done.append(before)
     _fifo_before[:] = done
     return None
@@ -75,8 +77,10 @@ def hold_cpu_latency(us: int, path: str | None = None) -> str | None:
     try:
         fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
     except OSError as exc:
-        return (f"{path} cannot be opened ({exc.strerror}; needs write access to it: root, "
-                "or a udev rule giving the user's group write): CPU idle states unchanged")
+        return (
+            f"{path} cannot be opened ({exc.strerror}; needs write access to it: root, "
+            "or a udev rule giving the user's group write): CPU idle states unchanged"
+        )
     try:
         os.write(fd, struct.pack("i", us))
     except OSError as exc:
@@ -95,8 +99,10 @@ def lock_memory() -> str | None:
     libc = ctypes.CDLL("libc.so.6", use_errno=True)
     if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
         err = ctypes.get_errno()
-        return (f"mlockall refused ({os.strerror(err)}; needs CAP_IPC_LOCK or an "
-                "RLIMIT_MEMLOCK as large as the process: ulimit -l)")
+        return (
+            f"mlockall refused ({os.strerror(err)}; needs CAP_IPC_LOCK or an "
+            "RLIMIT_MEMLOCK as large as the process: ulimit -l)"
+        )
     _memory_locked = True
     return None
 
@@ -135,6 +141,11 @@ def release() -> list[str]:
 def scheduling() -> tuple[str, int]:
     """(policy name, priority) of the calling thread, for diagnostics."""
     policy = os.sched_getscheduler(0)
-    names = {os.SCHED_OTHER: "other", os.SCHED_FIFO: "fifo", os.SCHED_RR: "rr",
-             os.SCHED_BATCH: "batch", os.SCHED_IDLE: "idle"}
+    names = {
+        os.SCHED_OTHER: "other",
+        os.SCHED_FIFO: "fifo",
+        os.SCHED_RR: "rr",
+        os.SCHED_BATCH: "batch",
+        os.SCHED_IDLE: "idle",
+    }
     return names.get(policy, str(policy)), os.sched_getparam(0).sched_priority

@@ -26,7 +26,7 @@ DUPLICATE = "duplicate"
 REJECT = "reject"
 
 # 2^53: every index up to it is exact as a float too; 142,000 years at 2 kHz.
-MAX_INDEX = 2 ** 53
+MAX_INDEX = 2**53
 
 
 def jump_bound(control_period: float) -> int:

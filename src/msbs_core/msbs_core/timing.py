@@ -22,9 +22,20 @@ class LoopStats:
 
     CPU_EVERY = 256  # cycles (0.128 s at 2 kHz) between two reads of the process clock
 
-    __slots__ = ("period_ns", "late_ns", "cycles", "misses", "last_ns", "first_ns",
-                 "window_cycles", "window_start", "jitter", "cpu_first_ns", "cpu_ns",
-                 "cpu_cycles")
+    __slots__ = (
+        "cpu_cycles",
+        "cpu_first_ns",
+        "cpu_ns",
+        "cycles",
+        "first_ns",
+        "jitter",
+        "last_ns",
+        "late_ns",
+        "misses",
+        "period_ns",
+        "window_cycles",
+        "window_start",
+    )
 
     def __init__(self, period_s: float, deadlines: bool = True) -> None:
         self.period_ns = int(period_s * 1e9)
@@ -80,9 +91,13 @@ class LoopStats:
         return (self.cpu_ns - self.cpu_first_ns) / (self.cpu_cycles - 1) / 1e3
 
     def fields(self) -> dict[str, object]:
-        out: dict[str, object] = {"rate_hz": self.rate(), "mean_rate_hz": self.mean_rate(),
-                                  "cycles": self.cycles, "deadline_misses": self.misses,
-                                  "process_cpu_per_cycle_us": self.cpu_per_cycle_us()}
+        out: dict[str, object] = {
+            "rate_hz": self.rate(),
+            "mean_rate_hz": self.mean_rate(),
+            "cycles": self.cycles,
+            "deadline_misses": self.misses,
+            "process_cpu_per_cycle_us": self.cpu_per_cycle_us(),
+        }
         if self.jitter is not None:
             out["jitter_p99_us"] = self.jitter.percentile_us(99.0)
             out["jitter_max_us"] = self.jitter.max_ns / 1e3 if self.jitter.n else math.nan
@@ -135,8 +150,10 @@ class Latency:
             return [math.nan] * len(qs)
         cum = list(itertools.accumulate(self.counts))
         top = self.max_ns / 1e3
-        return [min(self.upper_us(bisect.bisect_left(cum, max(q / 100.0 * self.n, 1e-9))), top)
-                for q in qs]
+        return [
+            min(self.upper_us(bisect.bisect_left(cum, max(q / 100.0 * self.n, 1e-9))), top)
+            for q in qs
+        ]
 
     def percentile_us(self, q: float) -> float:
         """The q-th percentile in us (see percentiles_us)."""
@@ -146,9 +163,12 @@ class Latency:
         """`<name>_p50_us`, `<name>_p99_us`, `<name>_max_us` and `<name>_samples` for the
         diagnostics."""
         p50, p99 = self.percentiles_us(50.0, 99.0)
-        return {f"{name}_p50_us": p50, f"{name}_p99_us": p99,
-                f"{name}_max_us": self.max_ns / 1e3 if self.n else math.nan,
-                f"{name}_samples": self.n}
+        return {
+            f"{name}_p50_us": p50,
+            f"{name}_p99_us": p99,
+            f"{name}_max_us": self.max_ns / 1e3 if self.n else math.nan,
+            f"{name}_samples": self.n,
+        }
 
 
 class Ticker:
@@ -174,8 +194,10 @@ class Ticker:
         self.active = False
 
     def reset(self) -> None:
-        """Start the period afresh from now, as a ROS timer's reset() does (a watchdog
-        re-armed): a plain store, no wake-up of any thread."""
+        """Start the period afresh from now (a watchdog re-armed).
+
+        Like a ROS timer's reset(), but a plain store: no wake-up of any thread.
+        """
         self.next_ns = time.monotonic_ns() + self.period_ns
 
     def run_due(self, now: int) -> int:

@@ -63,7 +63,8 @@ LOOP_LINKS: tuple[tuple[str, str, str], ...] = (
 
 # The hardware bridge stands in for the plant and the CCD (the rig measures x itself).
 BRIDGE_LINKS: tuple[tuple[str, str, str], ...] = tuple(
-    (t, "plant" if w == "ccd_sensor" else w, r) for t, w, r in LOOP_LINKS if t != STATE)
+    (t, "plant" if w == "ccd_sensor" else w, r) for t, w, r in LOOP_LINKS if t != STATE
+)
 
 Report = Mapping[str, int]
 
@@ -80,8 +81,11 @@ def parse_report(values: Iterable[tuple[str, str]]) -> dict[str, int]:
     return out
 
 
-def missing_links(reports: Mapping[str, Report], monitors: Iterable[str] = (),
-                  links: Iterable[tuple[str, str, str]] = LOOP_LINKS) -> list[str]:
+def missing_links(
+    reports: Mapping[str, Report],
+    monitors: Iterable[str] = (),
+    links: Iterable[tuple[str, str, str]] = LOOP_LINKS,
+) -> list[str]:
     """What still keeps the loop from starting, in words; empty when every link of
     `links` and every input of each named monitor has matched at both ends.
 
@@ -114,8 +118,9 @@ def missing_links(reports: Mapping[str, Report], monitors: Iterable[str] = (),
             if not key.startswith("out:") or topic in writer_of or topic == READINESS:
                 continue
             # /clock only for a recorder on sim time, which lists it.
-            takers = [m for m in recorders if topic.startswith("/msbs/")
-                      or "in:" + topic in reports[m]]
+            takers = [
+                m for m in recorders if topic.startswith("/msbs/") or "in:" + topic in reports[m]
+            ]
             for name in takers:
                 if reports[name].get("in:" + topic, 0) < 1:
                     missing.append(f"{topic} -> {name}")
@@ -126,8 +131,9 @@ def missing_links(reports: Mapping[str, Report], monitors: Iterable[str] = (),
         if w is None:
             missing.append(f"{writer} (no readiness report yet)")
         elif w.get("out:" + topic, 0) < readers[topic]:
-            missing.append(f"{topic}: {writer} matched {w.get('out:' + topic, 0)} of "
-                           f"{readers[topic]} readers")
+            missing.append(
+                f"{topic}: {writer} matched {w.get('out:' + topic, 0)} of {readers[topic]} readers"
+            )
         if r is None:
             missing.append(f"{reader} (no readiness report yet)")
         elif r.get("in:" + topic, 0) < 1:

@@ -6,12 +6,23 @@ paper's `TdEstimator` (Eqs. 19-24) or the `LesoEstimator`; `TrackingDifferentiat
 `fhan` are Han's TD (Eqs. 19-20).
 """
 
-from msbs_estimator.estimators import (Estimator, EstimatorSettings, LesoEstimator,
-                                       TdEstimator, make_estimator)
+from msbs_estimator.estimators import (
+    Estimator,
+    EstimatorSettings,
+    LesoEstimator,
+    TdEstimator,
+    make_estimator,
+)
 from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_estimator.td import TrackingDifferentiator, fhan
 
 __all__ = [
-    "ESTIMATOR_PARAMS", "Estimator", "EstimatorSettings", "LesoEstimator", "TdEstimator",
-    "TrackingDifferentiator", "fhan", "make_estimator",
+    "ESTIMATOR_PARAMS",
+    "Estimator",
+    "EstimatorSettings",
+    "LesoEstimator",
+    "TdEstimator",
+    "TrackingDifferentiator",
+    "fhan",
+    "make_estimator",
 ]

@@ -24,19 +24,18 @@ from __future__ import annotations
 
 from typing import Any
 
-from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
 from msbs_core import lockstep, sample_index
-from msbs_graph import wire
-from msbs_core.topics import CURRENT, ESTIMATE, POSITION
-from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
-from msbs_graph.parameters import GRAPH_PARAMS
-from msbs_graph.process import main_for
-from msbs_graph.loop_values import LoopValues
 from msbs_core.params import LOOP_PARAMS, ParamError, ParamTable, Value
 from msbs_core.timing import LoopStats
-
+from msbs_core.topics import CURRENT, ESTIMATE, POSITION
 from msbs_estimator.estimators import EstimatorSettings, make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS
+from msbs_graph import wire
+from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
+from msbs_graph.loop_values import LoopValues
+from msbs_graph.parameters import GRAPH_PARAMS
+from msbs_graph.process import main_for
+from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
 
 PACK_ESTIMATE = wire.codec(DisturbanceEstimate).pack
 RING = 8  # steps of current samples kept for pairing with a later position
@@ -59,15 +58,15 @@ class EstimatorNode(LoopNode):
         super().__init__(node_name, **kwargs)
         lc = self.lc = _loop_check()
         self.loop_values = LoopValues(self, lc.ESTIMATOR, self._on_loop_report)
-        self.guard = lc.LoopGuard(self.params.preset, lc.ESTIMATOR,
-                                  self.loop_values.started_ns)
+        self.guard = lc.LoopGuard(self.params.preset, lc.ESTIMATOR, self.loop_values.started_ns)
         reason = self.guard.start(self.values)
         if reason:
             raise ParamError(f"start-up parameters refused: {reason}")
         self.loop_values.publish(self.values)
         self.stale = float(self.values["stale_timeout"])
         self.gate = sample_index.IndexGate(
-            sample_index.jump_bound(float(self.values["control_period"])))
+            sample_index.jump_bound(float(self.values["control_period"]))
+        )
         self.stale_currents = 0
         self.est = make_estimator(EstimatorSettings.from_values(self.values))
         self.raw = b""  # the last estimate as published
@@ -82,15 +81,20 @@ class EstimatorNode(LoopNode):
         self.done_k = -1
         self.skipped = 0
         self.invalid = 0
-        self.stats = LoopStats(float(self.values["control_period"]),
-                               deadlines=not self.lockstep)
+        self.stats = LoopStats(float(self.values["control_period"]), deadlines=not self.lockstep)
         self._window = (0, 0)
         self.out = self.outlet(DisturbanceEstimate, ESTIMATE)
         self.seq: lockstep.Sequencer | None = None
         if self.lockstep:
             # lead 2: the controller needs f_hat(k) only at step k+1 (msbs_core.lockstep).
-            self.seq = self.sequenced({"position": (PositionMeasurement, POSITION, 0),
-                                       "current": (CoilCurrent, CURRENT, 0)}, self.out, lead=2)
+            self.seq = self.sequenced(
+                {
+                    "position": (PositionMeasurement, POSITION, 0),
+                    "current": (CoilCurrent, CURRENT, 0),
+                },
+                self.out,
+                lead=2,
+            )
         else:
             # Real time: the current is taken when a position arrives (no dispatch).
             self.current_in = self.polled(CoilCurrent, CURRENT)
@@ -135,17 +139,25 @@ class EstimatorNode(LoopNode):
             self.out.publish(self.raw)
             return
         if verdict is sample_index.REJECT:  # not trusted: no estimate of it
-            self.note("index", "rejected", f"rejected sample index {msg.sample_index}: "
-                      f"more than {self.gate.max_jump} samples ahead of {self.gate.last}",
-                      WARN)
+            self.note(
+                "index",
+                "rejected",
+                f"rejected sample index {msg.sample_index}: "
+                f"more than {self.gate.max_jump} samples ahead of {self.gate.last}",
+                WARN,
+            )
             return
         if verdict is sample_index.RESYNC:
-            self.note("index", ("resync", self.gate.counts["resyncs"]),
-                      f"sample index went from {self.done_k} to {msg.sample_index} (a plant "
-                      "or rig restart): resync, the estimator starts afresh", WARN)
+            self.note(
+                "index",
+                ("resync", self.gate.counts["resyncs"]),
+                f"sample index went from {self.done_k} to {msg.sample_index} (a plant "
+                "or rig restart): resync, the estimator starts afresh",
+                WARN,
+            )
             self._restart()
         self._take_position(msg)
-        c = self.current_in.latest()  # type: ignore[attr-defined]
+        c = self.current_in.latest()
         if c is not None:
             self._on_current(c)
         self._estimate()
@@ -167,9 +179,18 @@ class EstimatorNode(LoopNode):
         f_hat = est.update(self.y, self.cur_i[j], self.y_ok, fresh and self.cur_ok[j])
         if not est.valid:
             self.invalid += 1
-        self.raw = raw = PACK_ESTIMATE(*self.stamp, "", k, est.name, est.position,
-                                       est.velocity, est.acceleration, est.em_force, f_hat,
-                                       est.valid)
+        self.raw = raw = PACK_ESTIMATE(
+            *self.stamp,
+            "",
+            k,
+            est.name,
+            est.position,
+            est.velocity,
+            est.acceleration,
+            est.em_force,
+            f_hat,
+            est.valid,
+        )
         self.out.publish(raw)
 
     def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
@@ -183,7 +204,7 @@ class EstimatorNode(LoopNode):
                 return str(exc)
         if self.guard is None or not changed & self.lc.LOOP_NAMES:
             return None
-        return self.guard.check(new)  # type: ignore[no-any-return]
+        return self.guard.check(new)
 
     def _on_loop_report(self, role: str, values: dict[str, Value], started_ns: int) -> None:
         guard = self.guard
@@ -193,18 +214,18 @@ class EstimatorNode(LoopNode):
         if state == self.lc.REFUSE:
             self.refuse(f"start-up parameters: {guard.reason}")
         elif state == self.lc.UNSAFE:
-            self.note("loop", guard.reason, f"the whole loop fails its check {guard.reason}",
-                      ERROR)
+            self.note("loop", guard.reason, f"the whole loop fails its check {guard.reason}", ERROR)
         else:
-            self.note("loop", state, f"whole-loop check: {state} (values of "
-                      f"{', '.join(guard.peers())})")
+            self.note(
+                "loop", state, f"whole-loop check: {state} (values of {', '.join(guard.peers())})"
+            )
 
     def apply_params(self, changed: set[str]) -> None:
         self.loop_values.publish(self.values)
         if self.guard is not None:
             self.guard.review(self.values)
         if "stale_timeout" in changed:
-            self.stale = float(self.values["stale_timeout"])  # type: ignore[arg-type]
+            self.stale = float(self.values["stale_timeout"])
         self.est = make_estimator(EstimatorSettings.from_values(self.values))
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
@@ -212,14 +233,19 @@ class EstimatorNode(LoopNode):
         self._window = (self.skipped, self.invalid)
         est = self.est
         fields: dict[str, object] = {
-            "estimator": est.name, **self.stats.fields(), "sample": self.done_k,
+            "estimator": est.name,
+            **self.stats.fields(),
+            "sample": self.done_k,
             "skipped_samples": self.skipped,
-            "invalid_inputs": self.invalid, "disturbance_estimate": est.disturbance,
-            "stale_currents": self.stale_currents, "index_resyncs": self.gate.counts["resyncs"],
+            "invalid_inputs": self.invalid,
+            "disturbance_estimate": est.disturbance,
+            "stale_currents": self.stale_currents,
+            "index_resyncs": self.gate.counts["resyncs"],
             "invalid_indices": self.gate.counts["rejected"],
             "duplicate_samples": self.gate.counts["duplicates"],
             "loop_check": self.guard.state if self.guard is not None else "",
-            **sequence_fields(self.seq)}
+            **sequence_fields(self.seq),
+        }
         if self.guard is not None and self.guard.state == self.lc.UNSAFE:
             return ERROR, f"whole-loop check fails {self.guard.reason}", fields
         if self.skipped > skipped:

@@ -64,8 +64,7 @@ class Estimator:
         self.disturbance = 0.0
         self.valid = False
 
-    def update(self, y: float, current: float, y_valid: bool = True,
-               i_valid: bool = True) -> float:
+    def update(self, y: float, current: float, y_valid: bool = True, i_valid: bool = True) -> float:
         """Take sample k: position `y` [m], coil current `current` [A] and their validity;
         returns the disturbance estimate f_d_hat [N] (held when the sample is not valid)."""
         if not (y_valid and i_valid and math.isfinite(y) and math.isfinite(current)):
@@ -125,7 +124,7 @@ class LesoEstimator(Estimator):
         h = settings.control_period
         beta = math.exp(-settings.leso_bandwidth * h)
         self.h = h
-        self.l1 = 1.0 - beta ** 3
+        self.l1 = 1.0 - beta**3
         self.l2 = 1.5 * (1.0 - beta) ** 2 * (1.0 + beta) / h
         self.l3 = (1.0 - beta) ** 3 / (h * h)
         self.z1 = self.z2 = self.z3 = 0.0

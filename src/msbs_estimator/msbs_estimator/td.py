@@ -36,7 +36,7 @@ def fhan(e: float, x2: float, r0: float, h0: float) -> float:
 class TrackingDifferentiator:
     """Tracks a sampled signal y with x1 and estimates its derivative with x2."""
 
-    __slots__ = ("r0", "h", "h0", "x1", "x2", "fh", "primed")
+    __slots__ = ("fh", "h", "h0", "primed", "r0", "x1", "x2")
 
     def __init__(self, r0: float, h: float, h0: float | None = None) -> None:
         if r0 <= 0.0 or h <= 0.0:

@@ -24,8 +24,23 @@ from msbs_graph.process import configure_process, main_for, make_executor, spin_
 from msbs_graph.qos import PUBLISH_DEPTH, diagnostics_qos, input_qos, publisher_qos
 
 __all__ = [
-    "ERROR", "GRAPH_PARAMS", "OK", "PUBLISH_DEPTH", "WARN", "LoopNode", "NodeParameters",
-    "Outlet", "Polled", "configure_process", "diagnostics_qos", "input_qos", "main_for",
-    "make_executor", "overrides", "publisher_qos", "ros_value", "sequence_fields",
+    "ERROR",
+    "GRAPH_PARAMS",
+    "OK",
+    "PUBLISH_DEPTH",
+    "WARN",
+    "LoopNode",
+    "NodeParameters",
+    "Outlet",
+    "Polled",
+    "configure_process",
+    "diagnostics_qos",
+    "input_qos",
+    "main_for",
+    "make_executor",
+    "overrides",
+    "publisher_qos",
+    "ros_value",
+    "sequence_fields",
     "spin_nodes",
 ]

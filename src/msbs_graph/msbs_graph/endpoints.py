@@ -14,6 +14,7 @@ from msbs_graph import wire
 
 # --------------------------------------------------------------------------- diagnostics
 
+
 class Outlet:
     """A publisher that counts what it sent (compared against what a recorder stored).
     `publish` takes a message or its serialized bytes (a wire codec's `pack`).
@@ -23,7 +24,7 @@ class Outlet:
     argument's type, 1.1-1.4 us of 1.4-2.6 us per publish here; the loop nodes publish
     from their one executor thread and destroy the publisher only after it stopped."""
 
-    __slots__ = ("pub", "topic", "sent", "_raw")
+    __slots__ = ("_raw", "pub", "sent", "topic")
 
     def __init__(self, pub: object, topic: str) -> None:
         self.pub = pub
@@ -52,12 +53,26 @@ class Polled:
     is no codec and only `take_serialized` is used.
     """
 
-    __slots__ = ("sub", "msg_type", "single", "received_ns", "unpack", "malformed",
-                 "on_error")
+    __slots__ = (
+        "malformed",
+        "msg_type",
+        "on_error",
+        "received_ns",
+        "single",
+        "sub",
+        "unpack",
+    )
 
-    def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile,
-                 on_error: Callable[[str, Exception], None] | None = None, *,
-                 decode: bool = True) -> None:
+    def __init__(
+        self,
+        node: Node,
+        msg_type: type,
+        topic: str,
+        qos: QoSProfile,
+        on_error: Callable[[str, Exception], None] | None = None,
+        *,
+        decode: bool = True,
+    ) -> None:
         self.sub = node.create_subscription(msg_type, topic, _not_executed, qos, raw=True)
         self.msg_type = msg_type
         # KEEP_LAST(1) holds at most the newest message: one take is the whole of latest().

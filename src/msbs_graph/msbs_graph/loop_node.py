@@ -7,6 +7,7 @@ reports and a clean shutdown."""
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -19,17 +20,16 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from msbs_core import lockstep
-from msbs_graph import wire
-from msbs_graph.readiness import Readiness
+from msbs_core.params import ParamTable, Value
 from msbs_core.timing import Ticker
 from msbs_core.topics import DIAGNOSTICS
-from msbs_core.params import ParamTable, \
-    Value
+from msbs_graph import wire
+from msbs_graph.endpoints import Outlet, Polled
+from msbs_graph.parameters import GRAPH_PARAMS, NodeParameters
 
 # Publishers keep enough history that a RELIABLE recorder that stalls for ~2 s at 2 kHz
 from msbs_graph.qos import diagnostics_qos, input_qos, publisher_qos
-from msbs_graph.parameters import GRAPH_PARAMS, NodeParameters
-from msbs_graph.endpoints import Outlet, Polled
+from msbs_graph.readiness import Readiness
 
 # At shutdown, how long a node waits for /diagnostics subscribers to take its last report.
 FINAL_REPORT_WAIT_S = 0.5
@@ -63,8 +63,7 @@ class LoopNode(Node):
     def __init__(self, node_name: str, **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)  # type: ignore[arg-type]
         fixed = set(self.FIXED) | set(GRAPH_PARAMS.names())
-        self.params = NodeParameters(self, self.TABLE, fixed, self.check_params,
-                                     self.apply_params)
+        self.params = NodeParameters(self, self.TABLE, fixed, self.check_params, self.apply_params)
         self.values = self.params.values
         self.lockstep = bool(self.values["lockstep"])
         # Lockstep time is the plant's step: each node stamps what it publishes (and its
@@ -86,11 +85,13 @@ class LoopNode(Node):
         self.refusal: str | None = None
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diagnostics_qos())
         self._diag_msg = DiagnosticArray()
-        self._diag_status = DiagnosticStatus(name=self.get_fully_qualified_name().lstrip("/"),
-                                             hardware_id="msbs")
+        self._diag_status = DiagnosticStatus(
+            name=self.get_fully_qualified_name().lstrip("/"), hardware_id="msbs"
+        )
         self._diag_msg.status = [self._diag_status]
-        self._diag_timer = self.create_timer(self.DIAGNOSTICS_PERIOD, self._diagnose,
-                                             clock=self.steady)
+        self._diag_timer = self.create_timer(
+            self.DIAGNOSTICS_PERIOD, self._diagnose, clock=self.steady
+        )
         self.readiness = Readiness(self, self.readiness_counts)
 
     # Subclass hooks.
@@ -150,20 +151,19 @@ class LoopNode(Node):
                 return
             callback(rec)
 
-        sub = self.create_subscription(msg_type, topic, on_raw, input_qos(self.lockstep),
-                                       raw=True)
+        sub = self.create_subscription(msg_type, topic, on_raw, input_qos(self.lockstep), raw=True)
         self.inputs.append((topic, sub.get_publisher_count))
         return sub
 
-    def sequenced(self, inputs: Mapping[str, tuple[type, str, int]], out: Outlet,
-                  lead: int = 1) -> lockstep.Sequencer:
+    def sequenced(
+        self, inputs: Mapping[str, tuple[type, str, int]], out: Outlet, lead: int = 1
+    ) -> lockstep.Sequencer:
         """Lockstep inputs through a Sequencer (msbs_core.lockstep): `inputs` maps each
         channel to (message type, topic, lag). Each step is handed to `lockstep_step(k,
         inputs)` once all its inputs are here, in order; it publishes the step's output
         and returns it packed, for the cache. A repeated input sends the cached output of
         its step again on `out`; a late joiner going back calls `lockstep_restart(k)`."""
-        seq = lockstep.Sequencer({c: lag for c, (_t, _topic, lag) in inputs.items()},
-                                 lead=lead)
+        seq = lockstep.Sequencer({c: lag for c, (_t, _topic, lag) in inputs.items()}, lead=lead)
 
         def run(channel: str, msg: Any) -> None:
             # PlantState names its index `step`; every other loop message `sample_index`.
@@ -177,7 +177,7 @@ class LoopNode(Node):
                     self.lockstep_restart(k)
 
         for channel, (msg_type, topic, _lag) in inputs.items():
-            self.inlet(msg_type, topic, lambda m, c=channel: run(c, m))
+            self.inlet(msg_type, topic, functools.partial(run, channel))
         return seq
 
     def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:
@@ -192,18 +192,26 @@ class LoopNode(Node):
         """An input read with take() when the node needs it, never executed."""
         if self._passive is None:
             # A hidden node that no executor spins: its readers fill, nothing dispatches.
-            self._passive = Node(f"_{self.get_name()}_inputs", context=self.context,
-                                 namespace=self.get_namespace(), enable_rosout=False,
-                                 start_parameter_services=False)
-        polled = Polled(self._passive, msg_type, topic,
-                        qos if qos is not None else input_qos(self.lockstep), self._malformed)
+            self._passive = Node(
+                f"_{self.get_name()}_inputs",
+                context=self.context,
+                namespace=self.get_namespace(),
+                enable_rosout=False,
+                start_parameter_services=False,
+            )
+        polled = Polled(
+            self._passive,
+            msg_type,
+            topic,
+            qos if qos is not None else input_qos(self.lockstep),
+            self._malformed,
+        )
         self.inputs.append((topic, polled.get_publisher_count))
         return polled
 
     def _malformed(self, topic: str, exc: Exception) -> None:
         self.malformed += 1
-        self.note("malformed", str(exc), f"dropped a malformed message on {topic}: {exc}",
-                  WARN)
+        self.note("malformed", str(exc), f"dropped a malformed message on {topic}: {exc}", WARN)
 
     def destroy_node(self) -> None:
         if self._passive is not None:
@@ -275,19 +283,23 @@ class LoopNode(Node):
         """Final report (a last /diagnostics message and one log line) with what each
         publisher sent, while the context is still valid."""
         if self.context.ok():
-            unacked = [o.topic for o in self.outlets
-                       if not o.pub.wait_for_all_acked(  # type: ignore[attr-defined]
-                           Duration(seconds=FINAL_ACK_WAIT_S))]
+            unacked = [
+                o.topic
+                for o in self.outlets
+                if not o.pub.wait_for_all_acked(  # type: ignore[attr-defined]
+                    Duration(seconds=FINAL_ACK_WAIT_S)
+                )
+            ]
             if unacked:
                 self.get_logger().warning(
                     f"readers of {', '.join(unacked)} had not acknowledged everything "
-                    f"within {FINAL_ACK_WAIT_S:g} s; a recorder may miss the last messages")
+                    f"within {FINAL_ACK_WAIT_S:g} s; a recorder may miss the last messages"
+                )
             self._diagnose()
             # The last report is the one a runner sums up: give a subscriber that is
             # still being discovered a moment, and let every matched one acknowledge it.
             deadline = time.monotonic() + FINAL_REPORT_WAIT_S
-            while self._diag_pub.get_subscription_count() == 0 \
-                    and time.monotonic() < deadline:
+            while self._diag_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
                 time.sleep(0.01)
             self._diag_pub.wait_for_all_acked(Duration(seconds=FINAL_REPORT_WAIT_S))
         self.get_logger().info(f"shutting down; sent: {self.sent_text()}")
@@ -301,10 +313,15 @@ def sequence_fields(seq: lockstep.Sequencer | None) -> dict[str, object]:
     if seq is None:
         return {}
     c = seq.counts
-    return {"resent_outputs": c["republished"], "duplicate_inputs": c["duplicates"],
-            "stale_inputs": c["stale"], "dropped_ahead": c["ahead"],
-            "joined_late": c["joins_late"], "rejoin_resets": c["resets"],
-            "joined_at_step": seq.start if seq.joined_late else 0}
+    return {
+        "resent_outputs": c["republished"],
+        "duplicate_inputs": c["duplicates"],
+        "stale_inputs": c["stale"],
+        "dropped_ahead": c["ahead"],
+        "joined_late": c["joins_late"],
+        "rejoin_resets": c["resets"],
+        "joined_at_step": seq.start if seq.joined_late else 0,
+    }
 
 
 def _text(v: object) -> str:

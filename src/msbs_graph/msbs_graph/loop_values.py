@@ -27,17 +27,21 @@ from msbs_core.topics import LOOP_PARAMETERS
 def loop_values_qos() -> QoSProfile:
     """RELIABLE, TRANSIENT_LOCAL: a late joiner gets each writer's last report. Depth 8
     for a reader with several writers whose reports arrive together."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=8,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=8,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
 
 
 class LoopValues:
     """Publishes `role`'s values and passes every other role's report to `on_report(role,
     values, started_ns)`."""
 
-    def __init__(self, node: Node, role: str,
-                 on_report: Callable[[str, dict[str, Value], int], None] | None) -> None:
+    def __init__(
+        self, node: Node, role: str, on_report: Callable[[str, dict[str, Value], int], None] | None
+    ) -> None:
         self.role = role
         self.started_ns = time.time_ns()
         self.on_report = on_report
@@ -45,16 +49,14 @@ class LoopValues:
         self.pub = node.create_publisher(ParameterEvent, LOOP_PARAMETERS, qos)
         self.sub = None
         if on_report is not None:
-            self.sub = node.create_subscription(ParameterEvent, LOOP_PARAMETERS,
-                                                self._on_msg, qos)
+            self.sub = node.create_subscription(ParameterEvent, LOOP_PARAMETERS, self._on_msg, qos)
 
     def publish(self, values: Mapping[str, Value]) -> None:
         """Publish this role's current `values` (latched: a node that starts later gets them
         too)."""
         msg = ParameterEvent(node=self.role)
         msg.stamp.sec, msg.stamp.nanosec = divmod(self.started_ns, 1_000_000_000)
-        msg.new_parameters = [Parameter(n, value=v).to_parameter_msg()
-                              for n, v in values.items()]
+        msg.new_parameters = [Parameter(n, value=v).to_parameter_msg() for n, v in values.items()]
         self.pub.publish(msg)
 
     def _on_msg(self, msg: ParameterEvent) -> None:

@@ -6,45 +6,94 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
 
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterException,
+)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from msbs_core.params import DEFAULT_PRESET, PRESETS, ParamError, ParamSpec, ParamTable, \
-    Value, check_preset, did_you_mean, spec
+from msbs_core.params import (
+    DEFAULT_PRESET,
+    PRESETS,
+    ParamError,
+    ParamSpec,
+    ParamTable,
+    Value,
+    check_preset,
+    did_you_mean,
+    spec,
+)
 
 # Publishers keep enough history that a RELIABLE recorder that stalls for ~2 s at 2 kHz
 
 # Parameters of the graph itself (not of any model), on every loop node.
-GRAPH_PARAMS = ParamTable((
-    spec("lockstep", "", False, None, None,
-         "deterministic mode: the plant advances one period only when the command for the "
-         "current step has arrived; the plant publishes /clock (sim time) and every "
-         "message and diagnostic is stamped with the sim time of its step"),
-    spec("executor", "", "events", None, None,
-         "events: rclpy.experimental.EventsExecutor (fast); single: SingleThreadedExecutor",
-         ("events", "single")),
-    spec("thread_priority", "", 80, 0, 99,
-         "1-99: SCHED_FIFO at this priority for every thread of the node's process, as "
-         "ros2_control's controller_manager asks (needs CAP_SYS_NICE or an RLIMIT_RTPRIO "
-         "this high, else one warning and normal scheduling); 0: normal scheduling. A "
-         "lockstep run takes it only when given explicitly (it is not paced: "
-         "docs/graph.md, Real-time scheduling)"),
-    spec("lock_memory", "", False, None, None,
-         "mlockall the node's process, so the loop never waits for a page fault"),
-    spec("cpu_dma_latency", "us", 0, -1, 1_000_000,
-         ">= 0: hold /dev/cpu_dma_latency at this while the process runs, released when it "
-         "ends however it ends (0: CPUs poll instead of sleeping when idle, so a woken loop "
-         "thread runs within ~25 us instead of ~130 us on a VM, at the cost of busy idle "
-         "CPUs; needs write access to the device, else one warning); -1: leave the CPUs' "
-         "idle states alone. A lockstep run takes it only when given explicitly"),
-))
+GRAPH_PARAMS = ParamTable(
+    (
+        spec(
+            "lockstep",
+            "",
+            False,
+            None,
+            None,
+            "deterministic mode: the plant advances one period only when the command for the "
+            "current step has arrived; the plant publishes /clock (sim time) and every "
+            "message and diagnostic is stamped with the sim time of its step",
+        ),
+        spec(
+            "executor",
+            "",
+            "events",
+            None,
+            None,
+            "events: rclpy.experimental.EventsExecutor (fast); single: SingleThreadedExecutor",
+            ("events", "single"),
+        ),
+        spec(
+            "thread_priority",
+            "",
+            80,
+            0,
+            99,
+            "1-99: SCHED_FIFO at this priority for every thread of the node's process, as "
+            "ros2_control's controller_manager asks (needs CAP_SYS_NICE or an RLIMIT_RTPRIO "
+            "this high, else one warning and normal scheduling); 0: normal scheduling. A "
+            "lockstep run takes it only when given explicitly (it is not paced: "
+            "docs/graph.md, Real-time scheduling)",
+        ),
+        spec(
+            "lock_memory",
+            "",
+            False,
+            None,
+            None,
+            "mlockall the node's process, so the loop never waits for a page fault",
+        ),
+        spec(
+            "cpu_dma_latency",
+            "us",
+            0,
+            -1,
+            1_000_000,
+            ">= 0: hold /dev/cpu_dma_latency at this while the process runs, released when it "
+            "ends however it ends (0: CPUs poll instead of sleeping when idle, so a woken loop "
+            "thread runs within ~25 us instead of ~130 us on a VM, at the cost of busy idle "
+            "CPUs; needs write access to the device, else one warning); -1: leave the CPUs' "
+            "idle states alone. A lockstep run takes it only when given explicitly",
+        ),
+    )
+)
 
 
 # ---------------------------------------------------------------------------- parameters
+
 
 def descriptor(s: ParamSpec, read_only: bool = False) -> ParameterDescriptor:
     """A ParameterDescriptor from a core spec: description, unit, range, read-only."""
@@ -58,8 +107,9 @@ def descriptor(s: ParamSpec, read_only: bool = False) -> ParameterDescriptor:
     )
     kind = s.kind
     if kind is float and s.lo is not None and s.hi is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=float(s.lo),
-                                                     to_value=float(s.hi), step=0.0)]
+        d.floating_point_range = [
+            FloatingPointRange(from_value=float(s.lo), to_value=float(s.hi), step=0.0)
+        ]
     elif kind is int and s.lo is not None and s.hi is not None:
         d.integer_range = [IntegerRange(from_value=int(s.lo), to_value=int(s.hi), step=1)]
     return d
@@ -76,16 +126,28 @@ class NodeParameters:
     a single-threaded executor, so they take effect from the next cycle.
     """
 
-    def __init__(self, node: Node, table: ParamTable, fixed: Iterable[str] = (),
-                 check: Callable[[dict[str, Value], set[str]], str | None] | None = None,
-                 apply: Callable[[set[str]], None] | None = None) -> None:
+    def __init__(
+        self,
+        node: Node,
+        table: ParamTable,
+        fixed: Iterable[str] = (),
+        check: Callable[[dict[str, Value], set[str]], str | None] | None = None,
+        apply: Callable[[set[str]], None] | None = None,
+    ) -> None:
         self.node = node
         self.table = table
         self.fixed = frozenset(fixed)
         self.check = check
         self.apply = apply
-        preset_spec = spec("preset", "", DEFAULT_PRESET, None, None,
-                           "parameter preset: picks every other parameter's default", PRESETS)
+        preset_spec = spec(
+            "preset",
+            "",
+            DEFAULT_PRESET,
+            None,
+            None,
+            "parameter preset: picks every other parameter's default",
+            PRESETS,
+        )
         preset = str(self._declare(preset_spec, DEFAULT_PRESET, True))
         check_preset(preset)
         self.preset = preset
@@ -101,20 +163,20 @@ class NodeParameters:
     def _declare(self, s: ParamSpec, default: Value, read_only: bool) -> Value:
         given = _overrides(self.node).get(s.name)
         exact = False
-        if (s.kind is float and given is not None
-                and given.type_ == Parameter.Type.INTEGER):
+        if s.kind is float and given is not None and given.type_ == Parameter.Type.INTEGER:
             # `k_p: 500` in a params file, `-p k_p:=500`: the number meant, as a double (rcl
             # types it an integer, which a double parameter would refuse).
             default, exact = float(given.value), True
         try:
-            p = self.node.declare_parameter(s.name, default, descriptor(s, read_only),
-                                            ignore_override=exact)
+            p = self.node.declare_parameter(
+                s.name, default, descriptor(s, read_only), ignore_override=exact
+            )
         except InvalidParameterTypeException:
-            raise ParamError(f"{s.name}: wrong type of value, expected {s.kind.__name__} "
-                             f"({s.range_text()})") from None
+            raise ParamError(
+                f"{s.name}: wrong type of value, expected {s.kind.__name__} ({s.range_text()})"
+            ) from None
         except (InvalidParameterValueException, ParameterException):
-            raise ParamError(f"{s.name}: value is out of range: allowed {s.range_text()}"
-                             ) from None
+            raise ParamError(f"{s.name}: value is out of range: allowed {s.range_text()}") from None
         return s.check(p.value)
 
     def __getitem__(self, name: str) -> Value:
@@ -135,8 +197,7 @@ class NodeParameters:
         if changed and self.check is not None:
             reason = self.check(new, changed)
             if reason:
-                self.node.get_logger().warning(
-                    f"refused {', '.join(sorted(changed))}: {reason}")
+                self.node.get_logger().warning(f"refused {', '.join(sorted(changed))}: {reason}")
                 return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
@@ -168,8 +229,9 @@ def check_overrides(node: Node) -> None:
     `-p kp:=5.0` would run with the default k_p. Other loop nodes' names pass, since a
     composed process (loop_container) gives its -p to every node it holds."""
     given = set(_overrides(node))
-    unknown = sorted(n for n in given if not node.has_parameter(n)
-                     and not n.startswith("qos_overrides."))
+    unknown = sorted(
+        n for n in given if not node.has_parameter(n) and not n.startswith("qos_overrides.")
+    )
     if not unknown:
         return
     known = {"preset"}
@@ -180,11 +242,15 @@ def check_overrides(node: Node) -> None:
         if (table := getattr(cls, "TABLE", None)) is not None:
             known.update(table.names())
     if unknown := [n for n in unknown if n not in known]:
-        declared = [n for n in node.get_parameters_by_prefix("")
-                    if not n.startswith("qos_overrides.")]
-        raise ParamError("; ".join(
-            f"unknown parameter {n!r} for node {node.get_name()}{did_you_mean(n, declared)}"
-            for n in unknown))
+        declared = [
+            n for n in node.get_parameters_by_prefix("") if not n.startswith("qos_overrides.")
+        ]
+        raise ParamError(
+            "; ".join(
+                f"unknown parameter {n!r} for node {node.get_name()}{did_you_mean(n, declared)}"
+                for n in unknown
+            )
+        )
 
 
 def ros_value(value: Value) -> str:

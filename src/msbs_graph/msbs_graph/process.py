@@ -11,12 +11,13 @@ import time
 from collections.abc import Callable, Iterable
 
 import rclpy
+from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
 from msbs_core import realtime
-from msbs_core.timing import Ticker
 from msbs_core.params import ParamError
+from msbs_core.timing import Ticker
 
 # Publishers keep enough history that a RELIABLE recorder that stalls for ~2 s at 2 kHz
 from msbs_graph.loop_node import LoopNode
@@ -26,8 +27,10 @@ LOCKSTEP_ASKS_ONLY = ("thread_priority", "cpu_dma_latency")
 
 # ------------------------------------------------------------------------------ process
 
-def make_executor(kind: str, context: object, log: Callable[[str], None] | None = None
-                  ) -> object:
+
+def make_executor(
+    kind: str, context: Context | None, log: Callable[[str], None] | None = None
+) -> object:
     """EventsExecutor where it works (~16x the throughput here), else SingleThreaded.
 
     rclpy 7.1's EventsExecutor ignores callback groups and cannot run async callbacks; the
@@ -37,8 +40,9 @@ def make_executor(kind: str, context: object, log: Callable[[str], None] | None 
     if kind == "events":
         try:
             from rclpy.experimental import EventsExecutor
+
             return EventsExecutor(context=context)
-        except Exception as exc:  # noqa: BLE001 - any failure means: use the fallback
+        except Exception as exc:  # any failure to build it means: use the fallback
             if log is not None:
                 log(f"EventsExecutor unavailable ({exc}); using SingleThreadedExecutor")
     return SingleThreadedExecutor(context=context)
@@ -92,8 +96,11 @@ def configure_process(nodes: list[LoopNode]) -> None:
         if why:
             refused.append(f"{why}: running with normal scheduling")
     if refused:
-        log.warning("real-time settings refused: " + "; ".join(refused)
-                    + " (thread_priority:=0 cpu_dma_latency:=-1 runs without asking)")
+        log.warning(
+            "real-time settings refused: "
+            + "; ".join(refused)
+            + " (thread_priority:=0 cpu_dma_latency:=-1 runs without asking)"
+        )
     policy, prio = realtime.scheduling()
     text = f"{policy} {prio}" if prio else policy
     for n in nodes:
@@ -106,8 +113,7 @@ def main_for(node_class: type[LoopNode], args: list[str] | None = None) -> int:
     return spin_nodes((node_class,), args)
 
 
-def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = None
-               ) -> int:
+def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = None) -> int:
     """Run nodes on one executor in this process until Ctrl-C/SIGTERM; exit 0 without a
     traceback, 2 with a one-line message when their parameters are refused at start-up
     (in a constructor, or later through LoopNode.refuse when a peer's report completes
@@ -121,8 +127,9 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
     7.1 never returns here and runs no timers, while spin_once serves the same events at
     the same rate.
     """
-    rclpy.init(args=args if args is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(
+        args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO
+    )
     stop: list[int] = []
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -142,8 +149,11 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
         for cls in node_classes:
             nodes.append(cls())  # type: ignore[call-arg]
         kinds = {str(n.values["executor"]) for n in nodes}
-        executor = make_executor("events" if kinds == {"events"} else "single",
-                                 nodes[0].context, nodes[0].get_logger().warning)
+        executor = make_executor(
+            "events" if kinds == {"events"} else "single",
+            nodes[0].context,
+            nodes[0].get_logger().warning,
+        )
         for n in nodes:
             n.tickers = tickers
             executor.add_node(n)  # type: ignore[attr-defined]
@@ -155,8 +165,10 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
         for n in nodes:
             # One line when the node is up (its signal handlers too): what a supervisor or
             # test waits for before it signals the process.
-            n.get_logger().info(f"started ({'lockstep' if n.lockstep else 'real time'}, "
-                                f"{type(executor).__name__}, scheduling {n.scheduling})")
+            n.get_logger().info(
+                f"started ({'lockstep' if n.lockstep else 'real time'}, "
+                f"{type(executor).__name__}, scheduling {n.scheduling})"
+            )
         context = nodes[0].context
         spin_once = executor.spin_once  # type: ignore[attr-defined]
         while not stop and context.ok():
@@ -173,8 +185,10 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
                 continue
             refused = next((n for n in nodes if n.refusal), None)
             if refused is not None:
-                print(f"{os.path.basename(sys.argv[0])}: {refused.get_name()}: "
-                      f"{refused.refusal}", file=sys.stderr)
+                print(
+                    f"{os.path.basename(sys.argv[0])}: {refused.get_name()}: {refused.refusal}",
+                    file=sys.stderr,
+                )
                 code = 2
                 break
     except (KeyboardInterrupt, ExternalShutdownException):

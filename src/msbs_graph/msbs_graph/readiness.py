@@ -26,9 +26,12 @@ ANNOUNCE_PERIOD_S = 0.05
 def readiness_qos(depth: int = 1) -> QoSProfile:
     """RELIABLE, TRANSIENT_LOCAL, the last `depth` reports: a late joiner gets each node's
     latest."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
 
 
 class Readiness:
@@ -38,11 +41,11 @@ class Readiness:
         self.node = node
         self.counts = counts
         self.pub = node.create_publisher(DiagnosticStatus, READINESS, readiness_qos())
-        self.msg = DiagnosticStatus(name=node.get_name(), hardware_id="msbs",
-                                    message="readiness")
+        self.msg = DiagnosticStatus(name=node.get_name(), hardware_id="msbs", message="readiness")
         self.last: dict[str, int] | None = None
-        self.timer = node.create_timer(ANNOUNCE_PERIOD_S, self.announce,
-                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.timer = node.create_timer(
+            ANNOUNCE_PERIOD_S, self.announce, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
 
     def announce(self) -> None:
         """Publish the counts if they changed since the last report."""
@@ -58,8 +61,9 @@ class ReadinessBoard:
 
     def __init__(self, node: Node) -> None:
         self.reports: dict[str, dict[str, int]] = {}
-        self.sub = node.create_subscription(DiagnosticStatus, READINESS, self._on_report,
-                                            readiness_qos(depth=100))
+        self.sub = node.create_subscription(
+            DiagnosticStatus, READINESS, self._on_report, readiness_qos(depth=100)
+        )
 
     def _on_report(self, msg: DiagnosticStatus) -> None:
         self.reports[msg.name] = parse_report((kv.key, kv.value) for kv in msg.values)
@@ -69,8 +73,9 @@ class StartGate:
     """The plant's (or the bridge's) start-up check: the board of every node's readiness,
     the monitors named by its `wait_for` parameter, and the links of its loop."""
 
-    def __init__(self, node: Node, wait_for: str,
-                 links: tuple[tuple[str, str, str], ...] = LOOP_LINKS) -> None:
+    def __init__(
+        self, node: Node, wait_for: str, links: tuple[tuple[str, str, str], ...] = LOOP_LINKS
+    ) -> None:
         self.node = node
         self.links = links
         self.monitors = [n.strip() for n in wait_for.split(",") if n.strip()]

@@ -23,9 +23,12 @@ SAFETY_REPEAT_S = 1.0
 
 def safety_qos() -> QoSProfile:
     """RELIABLE, TRANSIENT_LOCAL, last 1: a late subscriber gets the current state."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
 
 
 def fqn(namespace: str, name: str) -> str:

@@ -26,9 +26,20 @@ from collections import namedtuple
 from typing import Any
 
 _PRIMITIVES = {
-    "boolean": "?", "byte": "B", "octet": "B", "char": "B", "uint8": "B", "int8": "b",
-    "uint16": "H", "int16": "h", "uint32": "I", "int32": "i", "uint64": "Q", "int64": "q",
-    "float": "f", "double": "d",
+    "boolean": "?",
+    "byte": "B",
+    "octet": "B",
+    "char": "B",
+    "uint8": "B",
+    "int8": "b",
+    "uint16": "H",
+    "int16": "h",
+    "uint32": "I",
+    "int32": "i",
+    "uint64": "Q",
+    "int64": "q",
+    "float": "f",
+    "double": "d",
 }
 _LE = b"\x00\x01\x00\x00"  # CDR_LE encapsulation, options 0
 _STRING = "string"
@@ -51,8 +62,10 @@ def _flatten(type_name: str, prefix: str = "") -> list[tuple[str, str]]:
         elif "/" in kind and "[" not in kind and "<" not in kind:
             out += _flatten(kind, f"{flat}_" if flat else "")
         else:
-            raise TypeError(f"{type_name}.{field}: {kind} has no wire codec (sequences and "
-                            "bounded strings are not used by the loop messages)")
+            raise TypeError(
+                f"{type_name}.{field}: {kind} has no wire codec (sequences and "
+                "bounded strings are not used by the loop messages)"
+            )
     return out
 
 
@@ -70,7 +83,8 @@ class Codec:
         flat = _flatten(f"{module}/{self.name}")
         self.fields = tuple(n for n, _ in flat)
         self._codes = tuple(_PRIMITIVES.get(kind) for _n, kind in flat)  # None: a string
-        self.record = namedtuple(self.name, self.fields)  # type: ignore[misc]
+        # The record type is built at run time from the message definition.
+        self.record: Any = namedtuple(self.name, self.fields)  # type: ignore[misc]
         # Segments: a tuple of struct codes (fixed run) or None (a string).
         self._segments: list[tuple[str, ...] | None] = []
         run: list[str] = []
@@ -103,8 +117,10 @@ class Codec:
     def pack(self, *values: Any) -> bytes:
         """The CDR bytes (little-endian) of a message with these flat field values."""
         if len(values) != len(self.fields):
-            raise WireError(f"{self.name}: {len(values)} values for {len(self.fields)} "
-                            f"fields ({', '.join(self.fields)})")
+            raise WireError(
+                f"{self.name}: {len(values)} values for {len(self.fields)} "
+                f"fields ({', '.join(self.fields)})"
+            )
         parts = [_LE]
         off = 0
         i = 0
@@ -118,7 +134,7 @@ class Codec:
                     i += 1
                 else:
                     st = self._struct(seg, off % 8, "<")
-                    parts.append(st.pack(*values[i:i + len(codes)]))
+                    parts.append(st.pack(*values[i : i + len(codes)]))
                     off += st.size
                     i += len(codes)
         except (struct.error, AttributeError, TypeError, OverflowError, UnicodeError):
@@ -133,16 +149,16 @@ class Codec:
                     v.encode("utf-8")
                 else:
                     struct.pack("<" + code, v)
-            except (struct.error, AttributeError, TypeError, OverflowError,
-                    UnicodeError) as exc:
+            except (struct.error, AttributeError, TypeError, OverflowError, UnicodeError) as exc:
                 return f"{self.name}: value {v!r} for {name} does not fit ({exc})"
         return f"{self.name}: values do not fit"
 
     def unpack(self, raw: bytes) -> Any:
         """The record of serialized message `raw` (either CDR byte order)."""
         if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
-            raise WireError(f"{self.name}: not a CDR message (encapsulation "
-                            f"{raw[:4].hex() or 'missing'})")
+            raise WireError(
+                f"{self.name}: not a CDR message (encapsulation {raw[:4].hex() or 'missing'})"
+            )
         order = "<" if raw[1] == 1 else ">"
         values: list[Any] = []
         off = 0
@@ -153,17 +169,18 @@ class Codec:
                     (n,) = struct.unpack_from(order + "I", raw, 4 + off)
                     start = 8 + off
                     if n < 1 or start + n > len(raw) or raw[start + n - 1] != 0:
-                        raise WireError(f"{self.name}: string field {self.fields[len(values)]}"
-                                        f" of length {n} overruns or lacks its NUL")
-                    values.append(raw[start:start + n - 1].decode("utf-8"))
+                        raise WireError(
+                            f"{self.name}: string field {self.fields[len(values)]}"
+                            f" of length {n} overruns or lacks its NUL"
+                        )
+                    values.append(raw[start : start + n - 1].decode("utf-8"))
                     off += 4 + n
                 else:
                     st = self._struct(seg, off % 8, order)
                     values += st.unpack_from(raw, 4 + off)
                     off += st.size
         except (struct.error, UnicodeDecodeError) as exc:
-            raise WireError(f"{self.name}: malformed message of {len(raw)} bytes ({exc})"
-                            ) from None
+            raise WireError(f"{self.name}: malformed message of {len(raw)} bytes ({exc})") from None
         return self.record._make(values)
 
 

@@ -11,6 +11,14 @@ from msbs_plant.plant import Plant, PlantSettings
 from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 
 __all__ = [
-    "SCENARIOS", "CcdSensor", "CcdSettings", "CurrentSensor", "CurrentSensorSettings",
-    "DisturbanceSettings", "Plant", "PlantSettings", "Profile", "make_profile",
+    "SCENARIOS",
+    "CcdSensor",
+    "CcdSettings",
+    "CurrentSensor",
+    "CurrentSensorSettings",
+    "DisturbanceSettings",
+    "Plant",
+    "PlantSettings",
+    "Profile",
+    "make_profile",
 ]

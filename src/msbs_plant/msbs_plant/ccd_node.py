@@ -13,16 +13,15 @@ from __future__ import annotations
 
 from typing import Any
 
-from msbs_interfaces.msg import PlantState, PositionMeasurement
-
-from msbs_graph import wire
-from msbs_graph.parameters import GRAPH_PARAMS
-from msbs_graph.loop_node import OK, WARN, LoopNode, sequence_fields
-from msbs_core.topics import POSITION, STATE
-from msbs_graph.process import main_for
 from msbs_core.params import PLANT_PARAMS, ParamTable
-from msbs_plant.sensors import CCD_PARAMS, CcdSensor, CcdSettings
 from msbs_core.timing import LoopStats
+from msbs_core.topics import POSITION, STATE
+from msbs_graph import wire
+from msbs_graph.loop_node import OK, WARN, LoopNode, sequence_fields
+from msbs_graph.parameters import GRAPH_PARAMS
+from msbs_graph.process import main_for
+from msbs_interfaces.msg import PlantState, PositionMeasurement
+from msbs_plant.sensors import CCD_PARAMS, CcdSensor, CcdSettings
 
 PACK_POSITION = wire.codec(PositionMeasurement).pack
 
@@ -38,8 +37,7 @@ class CcdNode(LoopNode):
         self.last_k = -1
         self.skipped = 0
         self.invalid = 0
-        self.stats = LoopStats(float(self.values["control_period"]),
-                               deadlines=not self.lockstep)
+        self.stats = LoopStats(float(self.values["control_period"]), deadlines=not self.lockstep)
         self._window = (0, 0)
         self.out = self.outlet(PositionMeasurement, POSITION)
         self.seq = None
@@ -83,10 +81,13 @@ class CcdNode(LoopNode):
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         skipped, invalid = self._window
         self._window = (self.skipped, self.invalid)
-        fields: dict[str, object] = {**self.stats.fields(), "sample": self.last_k,
-                                     "skipped_samples": self.skipped,
-                                     "invalid_samples": self.invalid,
-                                     **sequence_fields(self.seq)}
+        fields: dict[str, object] = {
+            **self.stats.fields(),
+            "sample": self.last_k,
+            "skipped_samples": self.skipped,
+            "invalid_samples": self.invalid,
+            **sequence_fields(self.seq),
+        }
         if self.skipped > skipped:
             return WARN, f"{self.skipped - skipped} plant steps not sampled", fields
         if self.invalid > invalid:

@@ -80,6 +80,7 @@ def make_profile(settings: DisturbanceSettings) -> Profile:
                 return 0.0
             phase = ((t - t0) / period) % 1.0
             return amp if phase < duty - 1e-12 else 0.0
+
         return square
     if kind == "sine":  # the frequency sweeps of `msbs analyze`
         w = 2.0 * math.pi / p.disturbance_period
@@ -91,6 +92,7 @@ def make_profile(settings: DisturbanceSettings) -> Profile:
 
         def rand(t: float) -> float:
             return seq.at(int((t - t0) / hold + 1e-9)) if t >= t0 else 0.0
+
         return rand
     if kind == "aero":
         return _aero(amp, t0, p.aero_ramp, p.aero_buffet, p.aero_buffet_hz, seed)
@@ -114,4 +116,5 @@ def _aero(mean: float, t0: float, ramp: float, rms: float, corner_hz: float, see
         s = t - t0
         envelope = 1.0 if ramp <= 0.0 or s >= ramp else 0.5 - 0.5 * math.cos(math.pi * s / ramp)
         return envelope * (mean + seq.at(int(s / grid + 1e-9)))
+
     return aero

@@ -54,8 +54,27 @@ class Plant:
     ``step(u, f_d)`` advances one control period. State: ``x`` [m], ``v`` [m/s], ``i``
     [A], step count ``k``; ``in_gap`` goes false for good when the rod leaves the gap."""
 
-    __slots__ = ("L", "R", "dt", "f_d", "h", "i", "i_max", "in_gap", "k", "law", "m", "n",
-                 "settings", "u", "u_max", "v", "x", "x_hi", "x_lo")
+    __slots__ = (
+        "L",
+        "R",
+        "dt",
+        "f_d",
+        "h",
+        "i",
+        "i_max",
+        "in_gap",
+        "k",
+        "law",
+        "m",
+        "n",
+        "settings",
+        "u",
+        "u_max",
+        "v",
+        "x",
+        "x_hi",
+        "x_lo",
+    )
 
     def __init__(self, settings: PlantSettings) -> None:
         self.settings = settings

@@ -14,33 +14,49 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, cast
 
-from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState
+from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock
 
 from msbs_core import lockstep, topics
-from msbs_graph import wire
-from msbs_plant.disturbance import DisturbanceSettings, make_profile
+from msbs_core.params import DISTURBANCE_PARAMS, GATE_PARAMS, PLANT_PARAMS, ParamTable, spec
+from msbs_core.timing import Latency, LoopStats
 from msbs_core.topics import CLOCK, COMMAND, CURRENT, STATE
+from msbs_graph import wire
+from msbs_graph.endpoints import Polled
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
+from msbs_graph.loop_values import LoopValues
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
-from msbs_graph.loop_values import LoopValues
-from msbs_core.params import DISTURBANCE_PARAMS, GATE_PARAMS, PLANT_PARAMS, ParamTable, spec
-from msbs_plant.plant import Plant, PlantSettings
 from msbs_graph.readiness import StartGate
+from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState
+from msbs_plant.disturbance import DisturbanceSettings, make_profile
+from msbs_plant.plant import Plant, PlantSettings
 from msbs_plant.sensors import CURRENT_SENSOR_PARAMS, CurrentSensor, CurrentSensorSettings
-from msbs_core.timing import Latency, LoopStats
 
-NODE_PARAMS = ParamTable((
-    spec("lockstep_timeout", "s", 0.5, 1e-3, 3600.0,
-         "lockstep: wall time to wait for the command of the current step before the plant "
-         "reports it and resends the step"),
-    spec("duration", "s", 0.0, 0.0, 1e6,
-         "stop stepping after this much simulated time (the last state is step "
-         "round(duration / T_s) - 1); 0: run until stopped"),
-))
+NODE_PARAMS = ParamTable(
+    (
+        spec(
+            "lockstep_timeout",
+            "s",
+            0.5,
+            1e-3,
+            3600.0,
+            "lockstep: wall time to wait for the command of the current step before the plant "
+            "reports it and resends the step",
+        ),
+        spec(
+            "duration",
+            "s",
+            0.0,
+            0.0,
+            1e6,
+            "stop stepping after this much simulated time (the last state is step "
+            "round(duration / T_s) - 1); 0: run until stopped",
+        ),
+    )
+)
 
 # Lockstep: how far (messages per topic) a waited-for recorder may fall behind before the
 # plant waits for it. Well inside the publishers' history (qos.PUBLISH_DEPTH) and the
@@ -53,9 +69,14 @@ TICK_RING = 16  # real time: publish times of the last steps, for the loop laten
 
 
 class PlantNode(LoopNode):
-    TABLE = ParamTable.union(GRAPH_PARAMS, NODE_PARAMS, GATE_PARAMS, PLANT_PARAMS,
-                             DISTURBANCE_PARAMS,
-                             CURRENT_SENSOR_PARAMS)
+    TABLE = ParamTable.union(
+        GRAPH_PARAMS,
+        NODE_PARAMS,
+        GATE_PARAMS,
+        PLANT_PARAMS,
+        DISTURBANCE_PARAMS,
+        CURRENT_SENSOR_PARAMS,
+    )
     FIXED = ("control_period", "x0")
 
     def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
@@ -99,10 +120,13 @@ class PlantNode(LoopNode):
         self.state_out = self.outlet(PlantState, STATE)
         # Real time: the command is only needed at the tick, so it is taken then (the
         # newest one) rather than dispatched 2000 times a second.
-        self.command_in = (self.inlet(CoilCommand, COMMAND, self._on_command) if self.lockstep
-                           else self.polled(CoilCommand, COMMAND))
-        self._tick_timer = None
-        self._timeout_timer = None
+        self.command_in = (
+            self.inlet(CoilCommand, COMMAND, self._on_command)
+            if self.lockstep
+            else self.polled(CoilCommand, COMMAND)
+        )
+        self._tick_timer: Any = None  # a Ticker or a ROS timer (LoopNode.periodic)
+        self._timeout_timer: Timer | None = None
         self._start_timer = self.create_timer(0.02, self._wait_for_loop, clock=self.steady)
 
     # ---------------------------------------------------------------- start-up
@@ -117,8 +141,9 @@ class PlantNode(LoopNode):
         self._start_timer.cancel()
         self.running = True
         mode = "lockstep" if self.lockstep else "real time"
-        self.note("loop", "running", f"loop complete: starting at step 0 ({mode}, "
-                                     f"{1.0 / self.dt:g} Hz)")
+        self.note(
+            "loop", "running", f"loop complete: starting at step 0 ({mode}, {1.0 / self.dt:g} Hz)"
+        )
         self._publish()
         if self.lockstep:
             self._arm_timeout()
@@ -129,8 +154,9 @@ class PlantNode(LoopNode):
     def _arm_timeout(self) -> None:
         if self._timeout_timer is not None:
             self.destroy_timer(self._timeout_timer)
-        self._timeout_timer = self.create_timer(float(self.values["lockstep_timeout"]),
-                                                self._check_progress, clock=self.steady)
+        self._timeout_timer = self.create_timer(
+            float(self.values["lockstep_timeout"]), self._check_progress, clock=self.steady
+        )
 
     # ---------------------------------------------------------------- the loop
     def _publish(self) -> None:
@@ -149,8 +175,9 @@ class PlantNode(LoopNode):
         self.stamp = sec, nsec = divmod(ns, 1_000_000_000)
         i_m, i_ok = self.amp.sample(p.i)
         current = PACK_CURRENT(sec, nsec, "", k, i_m, i_ok)
-        state = PACK_STATE(sec, nsec, "", k, p.x, p.v, p.i, p.u, p.em_force, f_d,
-                           p.in_gap, p.current_limited)
+        state = PACK_STATE(
+            sec, nsec, "", k, p.x, p.v, p.i, p.u, p.em_force, f_d, p.in_gap, p.current_limited
+        )
         self._send(state, current, (sec, nsec))
         if self.lockstep:
             self.sent[k] = (state, current, (sec, nsec))
@@ -167,8 +194,12 @@ class PlantNode(LoopNode):
     def _advance(self, u: float) -> None:
         if self.complete:
             return
-        if self.lockstep and self.gate.monitors and self.plant.k % FLOW_CHECK_STEPS == 0 \
-                and self._monitor_lag() > MAX_MONITOR_LAG:
+        if (
+            self.lockstep
+            and self.gate.monitors
+            and self.plant.k % FLOW_CHECK_STEPS == 0
+            and self._monitor_lag() > MAX_MONITOR_LAG
+        ):
             self._hold(u)
             return
         self._step(u)
@@ -180,19 +211,28 @@ class PlantNode(LoopNode):
         self._publish()
         self._check_complete()
         if not self.plant.in_gap:
-            self.note("in_gap", False, f"the rod left the coil gap at step {self.plant.k} "
-                                       f"(x = {self.plant.x:.4f} m); it rests on the stop", ERROR)
+            self.note(
+                "in_gap",
+                False,
+                f"the rod left the coil gap at step {self.plant.k} "
+                f"(x = {self.plant.x:.4f} m); it rests on the stop",
+                ERROR,
+            )
 
     def _monitor_lag(self) -> int:
-        return topics.recorder_lag(self.state_out.sent, self.gate.board.reports,
-                                   self.gate.monitors)
+        return topics.recorder_lag(self.state_out.sent, self.gate.board.reports, self.gate.monitors)
 
     def _hold(self, u: float) -> None:
         """Lockstep: keep command k until every waited-for monitor has caught up."""
         self._held = u
         self.monitor_waits += 1
-        self.note("monitor_wait", True, f"lockstep: waiting at step {self.plant.k} for a "
-                                        f"monitor {self._monitor_lag()} messages behind", WARN)
+        self.note(
+            "monitor_wait",
+            True,
+            f"lockstep: waiting at step {self.plant.k} for a "
+            f"monitor {self._monitor_lag()} messages behind",
+            WARN,
+        )
         self._hold_timer = self.create_timer(0.005, self._release, clock=self.steady)
 
     def _release(self) -> None:
@@ -205,7 +245,7 @@ class PlantNode(LoopNode):
         self._step(u)  # type: ignore[arg-type]
 
     def _set_last_step(self) -> None:
-        duration = float(self.values["duration"])  # type: ignore[arg-type]
+        duration = float(self.values["duration"])
         self.last_step = round(duration / self.dt) - 1 if duration > 0.0 else -1
 
     def _check_complete(self) -> None:
@@ -215,18 +255,21 @@ class PlantNode(LoopNode):
                 self._tick_timer.cancel()
             if self._timeout_timer is not None:
                 self._timeout_timer.cancel()
-            self.note("complete", True, f"run complete: {self.plant.k + 1} steps "
-                                        f"({(self.plant.k + 1) * self.dt:g} s simulated)")
+            self.note(
+                "complete",
+                True,
+                f"run complete: {self.plant.k + 1} steps "
+                f"({(self.plant.k + 1) * self.dt:g} s simulated)",
+            )
 
     def _tick(self) -> None:
-        polled = self.command_in
-        m = polled.latest()  # type: ignore[union-attr]
+        polled = cast(Polled, self.command_in)  # real time: the command is polled
+        m = polled.latest()
         if m is not None:
             self._on_command(m)
             age = self.plant.k - m.sample_index
             if 0 <= age < TICK_RING:
-                self.loop_latency.add(polled.received_ns  # type: ignore[union-attr]
-                                      - self.tick_ns[m.sample_index % TICK_RING])
+                self.loop_latency.add(polled.received_ns - self.tick_ns[m.sample_index % TICK_RING])
         if self.cmd_k != self.plant.k:
             self.late += 1  # the command answering this step did not arrive within T_s
         self._advance(self.u)
@@ -235,8 +278,12 @@ class PlantNode(LoopNode):
         u = msg.voltage
         if not math.isfinite(u):
             self.bad_commands += 1
-            self.note("bad_command", True, f"non-finite coil voltage {u!r} commanded; "
-                                           "applying 0 V instead", WARN)
+            self.note(
+                "bad_command",
+                True,
+                f"non-finite coil voltage {u!r} commanded; applying 0 V instead",
+                WARN,
+            )
             u = 0.0
         if not self.lockstep:
             self.u = u
@@ -253,9 +300,14 @@ class PlantNode(LoopNode):
             return
         self.timeouts += 1
         steps = self.stepper.resend_steps()
-        self.note("lockstep_wait", k, f"lockstep: no command for step {k} within "
-                                      f"{self.values['lockstep_timeout']} s; resending steps "
-                                      f"{', '.join(map(str, steps))}", WARN)
+        self.note(
+            "lockstep_wait",
+            k,
+            f"lockstep: no command for step {k} within "
+            f"{self.values['lockstep_timeout']} s; resending steps "
+            f"{', '.join(map(str, steps))}",
+            WARN,
+        )
         for j in steps:
             self._send(*self.sent[j])
 
@@ -272,13 +324,19 @@ class PlantNode(LoopNode):
         if changed & set(PLANT_PARAMS.names()):
             old, new = self.plant, Plant(PlantSettings.from_values(v))
             new.x, new.v, new.i, new.u, new.f_d, new.k, new.in_gap = (
-                old.x, old.v, old.i, old.u, old.f_d, old.k, old.in_gap)
+                old.x,
+                old.v,
+                old.i,
+                old.u,
+                old.f_d,
+                old.k,
+                old.in_gap,
+            )
             self.plant = new
             self.loop_values.publish(v)
         if "duration" in changed:
             self._set_last_step()
-        if "lockstep_timeout" in changed and self._timeout_timer is not None \
-                and not self.complete:
+        if "lockstep_timeout" in changed and self._timeout_timer is not None and not self.complete:
             self._arm_timeout()
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
@@ -290,13 +348,22 @@ class PlantNode(LoopNode):
         self._window = (self.stats.misses, self.late, self.timeouts)
         fields: dict[str, object] = {
             "mode": "lockstep" if self.lockstep else "real time",
-            "running": self.running, "complete": self.complete, "step": p.k,
+            "running": self.running,
+            "complete": self.complete,
+            "step": p.k,
             "sim_time_s": p.k * self.dt,
-            **self.stats.fields(), **self.loop_latency.fields("loop"),
-            "late_commands": self.late, "lockstep_timeouts": self.timeouts,
-            "lockstep_resends": self.stepper.resends, "monitor_waits": self.monitor_waits,
-            "bad_commands": self.bad_commands, "in_gap": p.in_gap,
-            "current_limited": p.current_limited, "voltage": p.u, "position": p.x}
+            **self.stats.fields(),
+            **self.loop_latency.fields("loop"),
+            "late_commands": self.late,
+            "lockstep_timeouts": self.timeouts,
+            "lockstep_resends": self.stepper.resends,
+            "monitor_waits": self.monitor_waits,
+            "bad_commands": self.bad_commands,
+            "in_gap": p.in_gap,
+            "current_limited": p.current_limited,
+            "voltage": p.u,
+            "position": p.x,
+        }
         if not p.in_gap:
             return ERROR, "the rod left the coil gap", fields
         if not self.running:

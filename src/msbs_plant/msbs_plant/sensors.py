@@ -17,7 +17,8 @@ from typing import ClassVar
 from msbs_core.params import SENSOR_PARAMS, ParamTable, Settings
 
 CCD_PARAMS = SENSOR_PARAMS.subset(
-    ("ccd_noise", "ccd_resolution", "ccd_latency", "ccd_dropout", "sensor_seed"))
+    ("ccd_noise", "ccd_resolution", "ccd_latency", "ccd_dropout", "sensor_seed")
+)
 CURRENT_SENSOR_PARAMS = SENSOR_PARAMS.subset(("current_noise", "sensor_seed"))
 
 

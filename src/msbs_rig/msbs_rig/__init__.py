@@ -19,5 +19,13 @@ from msbs_rig.faults import FaultConfig
 from msbs_rig.link import LinkConfig, LinkState, RigLink
 from msbs_rig.protocol import Keys, ProtocolError
 
-__all__ = ["EmulatorConfig", "FaultConfig", "Keys", "LinkConfig", "LinkState", "ProtocolError",
-           "RigEmulator", "RigLink"]
+__all__ = [
+    "EmulatorConfig",
+    "FaultConfig",
+    "Keys",
+    "LinkConfig",
+    "LinkState",
+    "ProtocolError",
+    "RigEmulator",
+    "RigLink",
+]

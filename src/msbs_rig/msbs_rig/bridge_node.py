@@ -44,24 +44,36 @@ import socket
 import threading
 import time
 
-from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement, \
-    SafetyState
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from msbs_rig import protocol as rp
-from msbs_graph import wire
 from msbs_core.force import ForceLaw, PlantModel
-from msbs_core.topics import CLOCK, COMMAND, CURRENT, POSITION, STATE
+from msbs_core.params import (
+    GATE_PARAMS,
+    MODEL_PARAMS,
+    PLANT_PARAMS,
+    ParamError,
+    ParamSpec,
+    ParamTable,
+    Value,
+    spec,
+)
+from msbs_core.topics import BRIDGE_LINKS, CLOCK, COMMAND, CURRENT, POSITION, STATE
+from msbs_graph import wire
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
-from msbs_core.params import (GATE_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamError, ParamSpec,
-                              ParamTable, Value, spec)
-from msbs_core.topics import BRIDGE_LINKS
-from msbs_rig.link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, LinkState, RigLink
 from msbs_graph.readiness import StartGate
 from msbs_graph.safety import SAFETY, SAFETY_REPEAT_S, fqn, publisher_problem, safety_qos
+from msbs_interfaces.msg import (
+    CoilCommand,
+    CoilCurrent,
+    PlantState,
+    PositionMeasurement,
+    SafetyState,
+)
+from msbs_rig import protocol as rp
+from msbs_rig.link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, LinkState, RigLink
 
 __all__ = ["BRIDGE_PARAMS", "AddressSpec", "BridgeNode", "TextSpec", "main"]
 
@@ -117,28 +129,62 @@ class TextSpec(ParamSpec):
         return "a string"
 
 
-BRIDGE_PARAMS = ParamTable((
-    _address("bind_address", "127.0.0.1",
-             "address the bridge listens on (loopback by default: a rig needs it set)"),
-    spec("bind_port", "", DEFAULT_HOST_PORT, 0, 65535,
-         "UDP port the bridge listens on (0: any free port)"),
-    _address("rig_address", "127.0.0.1",
-             "the rig's address: commands go there, and only datagrams from it and "
-             "rig_port are accepted"),
-    spec("rig_port", "", DEFAULT_RIG_PORT, 1, 65535, "the rig's UDP port"),
-    spec("sample_timeout", "s", 0.0, 0.0, 10.0,
-         "no accepted sample for this long: 0 V out, link stale; 0 = auto: 2 control "
-         "periods in real time, 0.5 s in lockstep"),
-    spec("hello_interval", "s", 1.0, 0.01, 60.0, "period of the HELLO to the rig"),
-    spec("max_batch", "", 256, 1, 100000,
-         "datagrams read per wake-up, so a flood cannot starve the command path"),
-    TextSpec("key_file", "",
-             f"the pre-shared rig key (64 hex digits, mode 0600; '' = {rp.DEFAULT_KEY_FILE});"
-             " make one with `rig_emulator --make-key PATH`", ""),
-    TextSpec("command_publisher", "",
-             "the only node allowed to publish the command topic (fully qualified name); "
-             "any other publisher latches the e-stop; '' = no check", "/controller"),
-))
+BRIDGE_PARAMS = ParamTable(
+    (
+        _address(
+            "bind_address",
+            "127.0.0.1",
+            "address the bridge listens on (loopback by default: a rig needs it set)",
+        ),
+        spec(
+            "bind_port",
+            "",
+            DEFAULT_HOST_PORT,
+            0,
+            65535,
+            "UDP port the bridge listens on (0: any free port)",
+        ),
+        _address(
+            "rig_address",
+            "127.0.0.1",
+            "the rig's address: commands go there, and only datagrams from it and "
+            "rig_port are accepted",
+        ),
+        spec("rig_port", "", DEFAULT_RIG_PORT, 1, 65535, "the rig's UDP port"),
+        spec(
+            "sample_timeout",
+            "s",
+            0.0,
+            0.0,
+            10.0,
+            "no accepted sample for this long: 0 V out, link stale; 0 = auto: 2 control "
+            "periods in real time, 0.5 s in lockstep",
+        ),
+        spec("hello_interval", "s", 1.0, 0.01, 60.0, "period of the HELLO to the rig"),
+        spec(
+            "max_batch",
+            "",
+            256,
+            1,
+            100000,
+            "datagrams read per wake-up, so a flood cannot starve the command path",
+        ),
+        TextSpec(
+            "key_file",
+            "",
+            f"the pre-shared rig key (64 hex digits, mode 0600; '' = {rp.DEFAULT_KEY_FILE});"
+            " make one with `rig_emulator --make-key PATH`",
+            "",
+        ),
+        TextSpec(
+            "command_publisher",
+            "",
+            "the only node allowed to publish the command topic (fully qualified name); "
+            "any other publisher latches the e-stop; '' = no check",
+            "/controller",
+        ),
+    )
+)
 PACK_CURRENT = wire.codec(CoilCurrent).pack
 PACK_POSITION = wire.codec(PositionMeasurement).pack
 PACK_STATE = wire.codec(PlantState).pack
@@ -148,15 +194,27 @@ LINK_PARAMS = ("sample_timeout", "hello_interval", "u_max", "max_batch")
 class BridgeNode(LoopNode):
     """The `hardware_bridge` node (`plant`): RigLink on the graph's topics (module doc)."""
 
-    TABLE = ParamTable.union(GRAPH_PARAMS, BRIDGE_PARAMS, GATE_PARAMS,
-                             PLANT_PARAMS.subset(("control_period", "u_max")), MODEL_PARAMS)
-    FIXED = ("control_period", "bind_address", "bind_port", "rig_address", "rig_port",
-             "key_file", "command_publisher")
+    TABLE = ParamTable.union(
+        GRAPH_PARAMS,
+        BRIDGE_PARAMS,
+        GATE_PARAMS,
+        PLANT_PARAMS.subset(("control_period", "u_max")),
+        MODEL_PARAMS,
+    )
+    FIXED = (
+        "control_period",
+        "bind_address",
+        "bind_port",
+        "rig_address",
+        "rig_port",
+        "key_file",
+        "command_publisher",
+    )
 
     def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
         v = self.values
-        self.dt = float(v["control_period"])  # type: ignore[arg-type]
+        self.dt = float(v["control_period"])
         self.period_ns = round(self.dt * 1e9)
         self.law = ForceLaw(PlantModel.from_values(v))
         self.lock = threading.RLock()
@@ -194,13 +252,16 @@ class BridgeNode(LoopNode):
         try:
             self.link = RigLink(self._link_config(), keys, on_state=self._on_link_state)
         except OSError as exc:
-            raise ParamError(f"bind_address:bind_port={v['bind_address']}:{v['bind_port']} "
-                             f"cannot be bound: {exc.strerror or exc}") from None
+            raise ParamError(
+                f"bind_address:bind_port={v['bind_address']}:{v['bind_port']} "
+                f"cannot be bound: {exc.strerror or exc}"
+            ) from None
         host, port = self.link.address
         self.get_logger().info(
             f"listening on {host}:{port}, rig {v['rig_address']}:{v['rig_port']}, "
             f"{'lockstep' if self.lockstep else 'real time'}, sample timeout "
-            f"{self.link.config.sample_timeout * 1e3:g} ms, u_max {self.link.u_max:g} V")
+            f"{self.link.config.sample_timeout * 1e3:g} ms, u_max {self.link.u_max:g} V"
+        )
         self.command_in = self.inlet(CoilCommand, COMMAND, self._on_command)
         self._publish_safety()
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
@@ -212,15 +273,20 @@ class BridgeNode(LoopNode):
 
     def _link_config(self) -> LinkConfig:
         v = self.values
-        timeout = float(v["sample_timeout"])  # type: ignore[arg-type]
+        timeout = float(v["sample_timeout"])
         if timeout == 0.0:
             timeout = AUTO_TIMEOUT_LOCKSTEP if self.lockstep else AUTO_TIMEOUT_PERIODS * self.dt
-        return LinkConfig(bind_address=str(v["bind_address"]), bind_port=int(v["bind_port"]),  # type: ignore[arg-type]
-                          rig_address=str(v["rig_address"]), rig_port=int(v["rig_port"]),  # type: ignore[arg-type]
-                          sample_timeout=timeout, u_max=float(v["u_max"]),  # type: ignore[arg-type]
-                          hello_interval=float(v["hello_interval"]),  # type: ignore[arg-type]
-                          max_batch=int(v["max_batch"]),  # type: ignore[arg-type]
-                          control_period=self.dt)
+        return LinkConfig(
+            bind_address=str(v["bind_address"]),
+            bind_port=int(v["bind_port"]),
+            rig_address=str(v["rig_address"]),
+            rig_port=int(v["rig_port"]),
+            sample_timeout=timeout,
+            u_max=float(v["u_max"]),
+            hello_interval=float(v["hello_interval"]),
+            max_batch=int(v["max_batch"]),
+            control_period=self.dt,
+        )
 
     # ---------------------------------------------------------------- start-up (lockstep)
     def _loop_missing(self) -> list[str]:
@@ -254,12 +320,13 @@ class BridgeNode(LoopNode):
                     if self._stop.is_set():
                         break
                     self._cycle()
-            except Exception as exc:  # noqa: BLE001 - the reader must outlive any one bug
+            except Exception as exc:
                 if self._stop.is_set() or not self.context.ok():
                     break
                 self.loop_errors += 1
-                self.note("reader_error", type(exc).__name__,
-                          f"reader error, continuing: {exc!r}", ERROR)
+                self.note(
+                    "reader_error", type(exc).__name__, f"reader error, continuing: {exc!r}", ERROR
+                )
 
     def _cycle(self) -> None:
         link = self.link
@@ -330,9 +397,22 @@ class BridgeNode(LoopNode):
         f_em = self.law.force(x, i) if math.isfinite(x) and math.isfinite(i) else math.nan
         # The rig measures no velocity (the estimator's x2_hat does) and no disturbance
         # (that is what the estimator is for): NaN.
-        self.state_out.publish(PACK_STATE(sec, nsec, "", s.step, x, math.nan, i, s.voltage,
-                                          f_em, math.nan, not s.status & rp.ST_OUT_OF_GAP,
-                                          bool(s.status & rp.ST_CURRENT_LIMITED)))
+        self.state_out.publish(
+            PACK_STATE(
+                sec,
+                nsec,
+                "",
+                s.step,
+                x,
+                math.nan,
+                i,
+                s.voltage,
+                f_em,
+                math.nan,
+                not s.status & rp.ST_OUT_OF_GAP,
+                bool(s.status & rp.ST_CURRENT_LIMITED),
+            )
+        )
 
     def _publish_marker(self, step: int) -> None:
         """The sample that did not come: current and position of `step`, valid=false."""
@@ -346,37 +426,64 @@ class BridgeNode(LoopNode):
         in_gap = not st & rp.ST_OUT_OF_GAP
         # Per sample, on the reader's path to the controller: the text only on a change.
         if self._states.get("in_gap") != in_gap:
-            self.note("in_gap", in_gap, f"rig: rod in the gap (step {s.step})" if in_gap
-                      else f"rig: rod out of the gap at step {s.step}", OK if in_gap else ERROR)
+            self.note(
+                "in_gap",
+                in_gap,
+                f"rig: rod in the gap (step {s.step})"
+                if in_gap
+                else f"rig: rod out of the gap at step {s.step}",
+                OK if in_gap else ERROR,
+            )
         if st & rp.ST_ESTOP and self.link.estopped:
-            self.note("estop", "latched", f"e-stop latched ({self.link.estop_reason}): "
-                                          "0 V until ~/rearm", ERROR)
+            self.note(
+                "estop",
+                "latched",
+                f"e-stop latched ({self.link.estop_reason}): 0 V until ~/rearm",
+                ERROR,
+            )
 
     def _check_hello(self, h: rp.Hello) -> None:
         problems = []
         if bool(h.mode == rp.MODE_LOCKSTEP) != self.lockstep:
-            problems.append(f"rig runs {'lockstep' if h.mode else 'real time'}, the bridge "
-                            f"{'lockstep' if self.lockstep else 'real time'}")
+            problems.append(
+                f"rig runs {'lockstep' if h.mode else 'real time'}, the bridge "
+                f"{'lockstep' if self.lockstep else 'real time'}"
+            )
         if h.control_period_ns != self.period_ns:
-            problems.append(f"rig period {h.control_period_ns} ns, control_period "
-                            f"{self.period_ns} ns")
+            problems.append(
+                f"rig period {h.control_period_ns} ns, control_period {self.period_ns} ns"
+            )
         text = "; ".join(problems)
-        self.note("hello", text, f"rig HELLO: {text}" if text else
-                  f"rig HELLO: nonce {h.nonce:#x}, u_max {h.u_max:g} V, gap "
-                  f"[{h.x_lo:g}, {h.x_hi:g}] m", WARN if text else OK)
+        self.note(
+            "hello",
+            text,
+            f"rig HELLO: {text}"
+            if text
+            else f"rig HELLO: nonce {h.nonce:#x}, u_max {h.u_max:g} V, gap "
+            f"[{h.x_lo:g}, {h.x_hi:g}] m",
+            WARN if text else OK,
+        )
 
     def _on_link_state(self, old: LinkState, new: LinkState) -> None:
         # Called by RigLink under self.lock, from either thread.
         if new is LinkState.STALE:
-            self.note("link", new.value,
-                      f"link stale: no valid sample for {self.link.config.sample_timeout * 1e3:g}"
-                      f" ms after step {self.link.last_step}; commanding 0 V", WARN)
+            self.note(
+                "link",
+                new.value,
+                f"link stale: no valid sample for {self.link.config.sample_timeout * 1e3:g}"
+                f" ms after step {self.link.last_step}; commanding 0 V",
+                WARN,
+            )
             if self.running:
                 self._publish_marker(self.link.last_step + 1)
         elif new is LinkState.OK:
-            self.note("link", new.value, f"link ok: samples from the rig (step "
-                                         f"{self.link.last_step})"
-                      + (" after a stale period" if old is LinkState.STALE else ""))
+            self.note(
+                "link",
+                new.value,
+                f"link ok: samples from the rig (step "
+                f"{self.link.last_step})"
+                + (" after a stale period" if old is LinkState.STALE else ""),
+            )
         self._diagnose()  # at once: the 1 Hz report would hide a short stale period
 
     # ---------------------------------------------------------------- commands out
@@ -400,11 +507,18 @@ class BridgeNode(LoopNode):
             return
         prev, self.cmd_status, self.cmd_step = self.cmd_status, msg.status, msg.sample_index
         self.cmd_rx_ns = time.monotonic_ns()
-        if msg.status == CoilCommand.STATUS_ESTOP and prev != CoilCommand.STATUS_ESTOP \
-                and not link.estopped:
+        if (
+            msg.status == CoilCommand.STATUS_ESTOP
+            and prev != CoilCommand.STATUS_ESTOP
+            and not link.estopped
+        ):
             link.estop("the controller's e-stop")
-            self.note("estop", "latched", "e-stop latched by the controller's e-stop: 0 V "
-                                          "until /plant/rearm", ERROR)
+            self.note(
+                "estop",
+                "latched",
+                "e-stop latched by the controller's e-stop: 0 V until /plant/rearm",
+                ERROR,
+            )
         if link.estopped and not self.lockstep:
             self.held_commands += 1  # the reader answers the samples with ESTOP
             self._publish_safety()
@@ -412,8 +526,12 @@ class BridgeNode(LoopNode):
         step = msg.sample_index
         if step >= rp.NO_STEP:
             self.bad_commands += 1
-            self.note("bad_command", True, f"command for step {step} is out of range; "
-                                           "sending 0 V for the last step", WARN)
+            self.note(
+                "bad_command",
+                True,
+                f"command for step {step} is out of range; sending 0 V for the last step",
+                WARN,
+            )
             step, voltage = self.link.last_step, 0.0
         else:
             voltage = msg.voltage
@@ -449,8 +567,10 @@ class BridgeNode(LoopNode):
             return "no command from the controller yet: is it running?"
         age = (time.monotonic_ns() - self.cmd_rx_ns) / 1e9
         if age > REARM_COMMAND_AGE_S:
-            return (f"no command from the controller for {age:.1f} s (last for step "
-                    f"{self.cmd_step}): is it running?")
+            return (
+                f"no command from the controller for {age:.1f} s (last for step "
+                f"{self.cmd_step}): is it running?"
+            )
         if self.cmd_status in (CoilCommand.STATUS_STALE_INPUT, CoilCommand.STATUS_INVALID_INPUT):
             return "the controller reports stale or invalid input (safe output)"
         return None
@@ -468,8 +588,9 @@ class BridgeNode(LoopNode):
                 self.note("estop", "clear", response.message)
             else:
                 response.success = False
-                response.message = f"re-arm refused: {why}; still e-stopped " \
-                                   f"({self.link.estop_reason})"
+                response.message = (
+                    f"re-arm refused: {why}; still e-stopped ({self.link.estop_reason})"
+                )
                 self.note("rearm_refused", why, response.message, WARN)
             self._publish_safety()
             self._diagnose()
@@ -482,15 +603,19 @@ class BridgeNode(LoopNode):
         n = self.command_in.get_publisher_count()  # type: ignore[attr-defined]
         if n == self._command_pubs or not expected:
             return
-        names = [fqn(i.node_namespace, i.node_name)
-                 for i in self.get_publishers_info_by_topic(COMMAND)]
+        names = [
+            fqn(i.node_namespace, i.node_name) for i in self.get_publishers_info_by_topic(COMMAND)
+        ]
         # Graph and matching can disagree for a moment: look again next time then.
         self._command_pubs = n if len(names) == n else -1
         problem = publisher_problem(names, expected)
         if problem != self.foreign:
-            self.note("command_publishers", problem, problem or
-                      f"the command topic is published by {expected} only", ERROR if problem
-                      else OK)
+            self.note(
+                "command_publishers",
+                problem,
+                problem or f"the command topic is published by {expected} only",
+                ERROR if problem else OK,
+            )
         self.foreign = problem
 
     def _publish_safety(self) -> None:
@@ -498,14 +623,24 @@ class BridgeNode(LoopNode):
         stays (called under the lock; the reader calls it every cycle)."""
         link = self.link
         st = link.last_sample.status if link.last_sample is not None else 0
-        state = (link.estopped, link.rearm_pending, bool(st & rp.ST_ESTOP),
-                 bool(st & rp.ST_LOCAL_ESTOP), link.estop_reason)
+        state = (
+            link.estopped,
+            link.rearm_pending,
+            bool(st & rp.ST_ESTOP),
+            bool(st & rp.ST_LOCAL_ESTOP),
+            link.estop_reason,
+        )
         now = time.monotonic()
         if state == self._safety and now - self._safety_sent < SAFETY_REPEAT_S:
             return
         self._safety, self._safety_sent = state, now
-        msg = SafetyState(estopped=state[0], rearm_pending=state[1], rig_estop=state[2],
-                          rig_local_estop=state[3], reason=state[4])
+        msg = SafetyState(
+            estopped=state[0],
+            rearm_pending=state[1],
+            rig_estop=state[2],
+            rig_local_estop=state[3],
+            reason=state[4],
+        )
         msg.header.stamp.sec, msg.header.stamp.nanosec = self.stamp
         msg.header.frame_id = "plant"
         self.safety_out.publish(msg)
@@ -518,31 +653,49 @@ class BridgeNode(LoopNode):
                 self.law = ForceLaw(PlantModel.from_values(self.values))
             if changed & set(LINK_PARAMS):
                 cfg = self._link_config()
-                self.link.reconfigure(cfg.sample_timeout, cfg.hello_interval, cfg.u_max,
-                                      cfg.max_batch)
+                self.link.reconfigure(
+                    cfg.sample_timeout, cfg.hello_interval, cfg.u_max, cfg.max_batch
+                )
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         """The 1 Hz diagnostics: level, message and the link's and bridge's fields."""
         with self.lock:
             link = self.link
             fields: dict[str, object] = {
-                "mode": "lockstep" if self.lockstep else "real time", "running": self.running,
-                "sample_timeout_s": link.config.sample_timeout, "last_command": self.last_reason,
-                "forwarded": self.forwarded, "held": self.held,
-                "bad_commands": self.bad_commands, "stale_markers": self.markers,
-                "reader_errors": self.loop_errors, "held_commands": self.held_commands,
+                "mode": "lockstep" if self.lockstep else "real time",
+                "running": self.running,
+                "sample_timeout_s": link.config.sample_timeout,
+                "last_command": self.last_reason,
+                "forwarded": self.forwarded,
+                "held": self.held,
+                "bad_commands": self.bad_commands,
+                "stale_markers": self.markers,
+                "reader_errors": self.loop_errors,
+                "held_commands": self.held_commands,
                 "foreign_commands": self.foreign_commands,
-                "command_publishers": self.foreign or "ok", **link.diagnostics()}
+                "command_publishers": self.foreign or "ok",
+                **link.diagnostics(),
+            }
             self._check_publishers()
             # On a rig the bridge is the CCD: a second publisher (a ccd_sensor started
             # by habit) would feed the loop simulated positions.
             n_pos = self.count_publishers(POSITION)
             fields["position_publishers"] = n_pos
-            extra = (f"{n_pos - 1} other node(s) publish {POSITION}: do not run ccd_sensor "
-                     "with the bridge") if n_pos > 1 else ""
+            extra = (
+                (
+                    f"{n_pos - 1} other node(s) publish {POSITION}: do not run ccd_sensor "
+                    "with the bridge"
+                )
+                if n_pos > 1
+                else ""
+            )
             if extra or self._states.get("position_publishers"):
-                self.note("position_publishers", extra, extra or f"only the bridge publishes "
-                          f"{POSITION} again", WARN if extra else OK)
+                self.note(
+                    "position_publishers",
+                    extra,
+                    extra or f"only the bridge publishes {POSITION} again",
+                    WARN if extra else OK,
+                )
             last = link.last_sample
             if link.estopped:
                 return ERROR, f"e-stopped ({link.estop_reason}): 0 V until ~/rearm", fields
@@ -574,8 +727,9 @@ class BridgeNode(LoopNode):
             sent = self.link.send_command(self.link.last_step, 0.0)
             self.get_logger().info(
                 f"sent {sent.voltage:g} V for step {self.link.last_step} on the way out; "
-                "link counters: " + " ".join(f"{k}={v}" for k, v in
-                                             self.link.counters.as_dict().items() if v))
+                "link counters: "
+                + " ".join(f"{k}={v}" for k, v in self.link.counters.as_dict().items() if v)
+            )
             self.link.close()
 
     def close(self) -> None:

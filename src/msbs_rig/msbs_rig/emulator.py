@@ -40,8 +40,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 
-from msbs_core.params import (DEFAULT_PRESET, DISTURBANCE_PARAMS, PLANT_PARAMS, SENSOR_PARAMS,
-                              ParamError, check_preset)
+from msbs_core.params import (
+    DEFAULT_PRESET,
+    DISTURBANCE_PARAMS,
+    PLANT_PARAMS,
+    SENSOR_PARAMS,
+    ParamError,
+    check_preset,
+)
 from msbs_core.timing import Latency
 from msbs_plant.disturbance import SCENARIOS, DisturbanceSettings, make_profile
 from msbs_plant.plant import Plant, PlantSettings
@@ -125,8 +131,9 @@ class EmulatorConfig:
         merged: dict[str, object] = {}
         if self.scenario is not None:
             if self.scenario not in SCENARIOS:
-                raise ParamError(f"scenario={self.scenario!r} is unknown: allowed one of "
-                                 + ", ".join(SCENARIOS))
+                raise ParamError(
+                    f"scenario={self.scenario!r} is unknown: allowed one of " + ", ".join(SCENARIOS)
+                )
             merged.update(SCENARIOS[self.scenario])
         merged.update(self.overrides)
         return TABLE.resolve(self.preset, merged)  # type: ignore[return-value]
@@ -135,9 +142,14 @@ class EmulatorConfig:
         """ValueError naming the first setting out of range (the model: `params()`)."""
         if self.mode not in MODES:
             raise ValueError(f"mode={self.mode!r} is unknown: allowed one of {', '.join(MODES)}")
-        for name, lo, hi in (("watchdog", 1e-4, 10.0), ("lockstep_timeout", 1e-3, 600.0),
-                             ("silence_at", 0.0, 1e6), ("status_interval", 1e-3, 60.0),
-                             ("hello_interval", 1e-3, 60.0), ("round_trip_from", 0.0, 1e6)):
+        for name, lo, hi in (
+            ("watchdog", 1e-4, 10.0),
+            ("lockstep_timeout", 1e-3, 600.0),
+            ("silence_at", 0.0, 1e6),
+            ("status_interval", 1e-3, 60.0),
+            ("hello_interval", 1e-3, 60.0),
+            ("round_trip_from", 0.0, 1e6),
+        ):
             v = getattr(self, name)
             if v is None and name == "watchdog":
                 continue
@@ -152,8 +164,9 @@ class EmulatorConfig:
 class RigEmulator:
     """The emulated rig. `run()` blocks (run it in a thread in tests); `stop()` ends it."""
 
-    def __init__(self, config: EmulatorConfig | None = None,
-                 log: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self, config: EmulatorConfig | None = None, log: Callable[[str], None] | None = None
+    ) -> None:
         self.config = cfg = config or EmulatorConfig()
         cfg.check()
         self.p = p = cfg.params()
@@ -167,9 +180,14 @@ class RigEmulator:
         self.watchdog_ns = round(wd * 1e9)
         self.lockstep = cfg.mode == "lockstep"
         self.keys = rp.Keys(cfg.key if cfg.key is not None else rp.load_key(cfg.key_file))
-        self.endpoint = rs.Endpoint(self.keys, rp.ROLE_RIG, (rp.Command,),
-                                    HOST_DATAGRAMS_PER_PERIOD * 1e9 / self.period_ns, cfg.nonce,
-                                    round(cfg.hello_interval * 1e9))
+        self.endpoint = rs.Endpoint(
+            self.keys,
+            rp.ROLE_RIG,
+            (rp.Command,),
+            HOST_DATAGRAMS_PER_PERIOD * 1e9 / self.period_ns,
+            cfg.nonce,
+            round(cfg.hello_interval * 1e9),
+        )
         self.counters = RigCounters()
         self.host = udp.resolve(cfg.host_address, cfg.host_port)
         self._stop = threading.Event()
@@ -241,18 +259,27 @@ class RigEmulator:
     def faults_active(self) -> bool:
         """True while any fault injection (or a silence) is in force."""
         now = time.monotonic_ns()
-        return (self.tx_faults.cfg.active or self.rx_faults.cfg.active
-                or self.tx_faults.silent(now) or self.rx_faults.silent(now))
+        return (
+            self.tx_faults.cfg.active
+            or self.rx_faults.cfg.active
+            or self.tx_faults.silent(now)
+            or self.rx_faults.silent(now)
+        )
 
     def run(self, duration: float | None = None) -> RigCounters:
         """Run until stop() or for `duration` seconds of plant time; returns the counters."""
         steps = None if duration is None else self.plant.k + round(duration * 1e9 / self.period_ns)
         cfg = self.config
         me, host = self.address, self.host
-        self.log(f"[rig] {cfg.mode} mode, preset {cfg.preset}, scenario {cfg.scenario or 'none'},"
-                 f" listening on {me[0]}:{me[1]}, host {host[0]}:{host[1]},"
-                 + (f" lockstep timeout {cfg.lockstep_timeout:g} s" if self.lockstep
-                    else f" watchdog {self.watchdog_ns / 1e6:g} ms"))
+        self.log(
+            f"[rig] {cfg.mode} mode, preset {cfg.preset}, scenario {cfg.scenario or 'none'},"
+            f" listening on {me[0]}:{me[1]}, host {host[0]}:{host[1]},"
+            + (
+                f" lockstep timeout {cfg.lockstep_timeout:g} s"
+                if self.lockstep
+                else f" watchdog {self.watchdog_ns / 1e6:g} ms"
+            )
+        )
         if self.tx_faults.cfg.active or self.rx_faults.cfg.active:
             self.log(f"[rig] faults: {self._faults_text()}")
         now = time.monotonic_ns()
@@ -271,10 +298,17 @@ class RigEmulator:
             self._flush_log(time.monotonic_ns() + self.LOG_HOLD_NS)
             c = self.counters
             rt = self.round_trip
-            self.log(f"[rig] stopped at step {self.plant.k} (t={self.plant.t:.4f} s): "
-                     + " ".join(f"{k}={v}" for k, v in c.as_dict().items() if v)
-                     + (" round_trip p50/p99/max {:.0f}/{:.0f}/{:.0f} us".format(
-                         *rt.percentiles_us(50.0, 99.0), rt.max_ns / 1e3) if rt.n else ""))
+            self.log(
+                f"[rig] stopped at step {self.plant.k} (t={self.plant.t:.4f} s): "
+                + " ".join(f"{k}={v}" for k, v in c.as_dict().items() if v)
+                + (
+                    " round_trip p50/p99/max {:.0f}/{:.0f}/{:.0f} us".format(
+                        *rt.percentiles_us(50.0, 99.0), rt.max_ns / 1e3
+                    )
+                    if rt.n
+                    else ""
+                )
+            )
         return self.counters
 
     def stats(self) -> dict[str, object]:
@@ -283,11 +317,17 @@ class RigEmulator:
         within one control period (late or never: `round_trip_late_pct`)."""
         rt = self.round_trip
         late = 100.0 * (1.0 - self.answered_in_period / self.timed) if self.timed else math.nan
-        return {**self.counters.as_dict(), **rt.fields("round_trip"),
-                "round_trip_p99_9_us": rt.percentile_us(99.9), "round_trip_timed": self.timed,
-                "round_trip_in_period": self.answered_in_period, "round_trip_late_pct": late,
-                "mode": self.config.mode, "steps": self.plant.k,
-                "control_period_us": self.period_ns / 1e3}
+        return {
+            **self.counters.as_dict(),
+            **rt.fields("round_trip"),
+            "round_trip_p99_9_us": rt.percentile_us(99.9),
+            "round_trip_timed": self.timed,
+            "round_trip_in_period": self.answered_in_period,
+            "round_trip_late_pct": late,
+            "mode": self.config.mode,
+            "steps": self.plant.k,
+            "control_period_us": self.period_ns / 1e3,
+        }
 
     FLUSH_NS = 1_000_000
 
@@ -302,8 +342,11 @@ class RigEmulator:
             now = time.monotonic_ns()
             if now - next_t > 5 * period:
                 self.counters.overruns += 1
-                self._state("timing", "overrun", f"overrun: {(now - next_t) / 1e6:.2f} ms late,"
-                            " clock re-synced")
+                self._state(
+                    "timing",
+                    "overrun",
+                    f"overrun: {(now - next_t) / 1e6:.2f} ms late, clock re-synced",
+                )
                 next_t = now
             else:
                 self._state("timing", "ok", "")
@@ -327,17 +370,23 @@ class RigEmulator:
             if not got and self.cmd is None:
                 # No host yet: hold the plant and offer the sample again, so the run does
                 # not depend on which process started first.
-                self._state("lockstep", "waiting", f"lockstep: waiting for the host at"
-                            f" {self.host[0]}:{self.host[1]}")
+                self._state(
+                    "lockstep",
+                    "waiting",
+                    f"lockstep: waiting for the host at {self.host[0]}:{self.host[1]}",
+                )
                 self._periodic(time.monotonic_ns())
                 continue
             if got:
                 self._state("lockstep", "ok", f"lockstep: command for step {k} arrived, running")
             else:
                 self.counters.lockstep_timeouts += 1
-                self._state("lockstep", "timeout",
-                            f"lockstep: no command for step {k} within"
-                            f" {self.config.lockstep_timeout:g} s, stepping with 0 V")
+                self._state(
+                    "lockstep",
+                    "timeout",
+                    f"lockstep: no command for step {k} within"
+                    f" {self.config.lockstep_timeout:g} s, stepping with 0 V",
+                )
             self._advance(self.step_cmd if got else None)
             self._periodic(time.monotonic_ns())
 
@@ -396,6 +445,7 @@ class RigEmulator:
     def _on_fault_datagram(self, data: bytes, src: tuple[str, int], now: int) -> None:
         """A FAULT: from this machine only, tagged with the key, stamped within
         FAULT_MAX_AGE_NS of the wall clock and newer than the last one (no replay)."""
+
         def refuse(why: str) -> None:
             self.counters.faults_refused += 1
             self._state("fault_rx", why, f"refused FAULT datagram from {src[0]}:{src[1]}: {why}")
@@ -438,13 +488,20 @@ class RigEmulator:
             c.hellos += 1
             if ep.sessions > 1:
                 c.resyncs += 1
-                self._state("host", str(ep.peer), f"host restarted (nonce {ep.peer:#x}): "
-                            "new session, sequence check reset")
+                self._state(
+                    "host",
+                    str(ep.peer),
+                    f"host restarted (nonce {ep.peer:#x}): new session, sequence check reset",
+                )
             return
         if verdict is not rs.ACCEPTED:
-            counter = {rs.DUPLICATE: "duplicates", rs.OUT_OF_ORDER: "out_of_order",
-                       rs.OUT_OF_WINDOW: "out_of_window", rs.UNBOUND_HELLO: "unbound_hellos",
-                       rs.OLD_SESSION: "old_sessions"}.get(verdict, "commands_rejected")
+            counter = {
+                rs.DUPLICATE: "duplicates",
+                rs.OUT_OF_ORDER: "out_of_order",
+                rs.OUT_OF_WINDOW: "out_of_window",
+                rs.UNBOUND_HELLO: "unbound_hellos",
+                rs.OLD_SESSION: "old_sessions",
+            }.get(verdict, "commands_rejected")
             setattr(c, counter, getattr(c, counter) + 1)
             return
         if not isinstance(msg, rp.Command):
@@ -459,12 +516,16 @@ class RigEmulator:
         if cmd.flags & rp.CMD_ESTOP:
             if not self.estop:
                 self.estop = True
-                self._state("estop", "latched",
-                            f"e-stop latched by host at step {k}: 0 V until re-armed")
+                self._state(
+                    "estop", "latched", f"e-stop latched by host at step {k}: 0 V until re-armed"
+                )
         elif cmd.flags & rp.CMD_REARM and self.estop:
             if self.local_estop:
-                self._state("estop", "local", f"REARM from the host ignored at step {k}: "
-                            "the rig's own e-stop is pressed")
+                self._state(
+                    "estop",
+                    "local",
+                    f"REARM from the host ignored at step {k}: the rig's own e-stop is pressed",
+                )
             else:
                 self.estop = False
                 self._state("estop", "clear", f"e-stop cleared by host at step {k}")
@@ -530,8 +591,11 @@ class RigEmulator:
         if self._measured[0] != plant.k:
             # One measurement per step: a lockstep resend repeats it, so the noise
             # sequence (and the run) does not depend on when the host came up.
-            self._measured = (plant.k, *self.ccd.sample(plant.x),
-                              *self.current_sensor.sample(plant.i))
+            self._measured = (
+                plant.k,
+                *self.ccd.sample(plant.x),
+                *self.current_sensor.sample(plant.i),
+            )
         _, y, y_ok, i, i_ok = self._measured
         status = self._app_bits
         if not y_ok:
@@ -542,11 +606,18 @@ class RigEmulator:
             status |= rp.ST_LOCAL_ESTOP
             if not self.estop:
                 self.estop = True
-                self._state("estop", "pressed", f"local e-stop pressed at step {plant.k}: 0 V "
-                            "until released here and re-armed by the host")
+                self._state(
+                    "estop",
+                    "pressed",
+                    f"local e-stop pressed at step {plant.k}: 0 V "
+                    "until released here and re-armed by the host",
+                )
         elif self._states.get("estop") == "pressed":
-            self._state("estop", "released", f"local e-stop released at step {plant.k}: "
-                        "0 V until the host re-arms")
+            self._state(
+                "estop",
+                "released",
+                f"local e-stop released at step {plant.k}: 0 V until the host re-arms",
+            )
         if self.estop:
             status |= rp.ST_ESTOP
         if plant.current_limited:
@@ -556,8 +627,19 @@ class RigEmulator:
         if self.faults_active:
             status |= rp.ST_FAULT_INJECTION
         self.status_word = status
-        if self._tx(rp.Sample(plant.k, y if y_ok else 0.0, i if i_ok else 0.0,
-                              self.last_voltage, self.last_cmd_step, status, 0, stamp_ns), now):
+        if self._tx(
+            rp.Sample(
+                plant.k,
+                y if y_ok else 0.0,
+                i if i_ok else 0.0,
+                self.last_voltage,
+                self.last_cmd_step,
+                status,
+                0,
+                stamp_ns,
+            ),
+            now,
+        ):
             self.counters.samples_sent += 1
             if plant.k >= self._timed_from:
                 # A lockstep resend restarts the clock: the answer is to the offer it got.
@@ -570,9 +652,20 @@ class RigEmulator:
     def _send_hello(self, now: int) -> None:
         p = self.plant
         wd = self.config.lockstep_timeout * 1e6 if self.lockstep else self.watchdog_ns / 1e3
-        self._tx(self.endpoint.hello(int(self.lockstep), self.period_ns, round(wd), p.u_max,
-                                     p.i_max, p.x_lo, p.x_hi, stamp_ns=now - self._t0,
-                                     now_ns=now), now)
+        self._tx(
+            self.endpoint.hello(
+                int(self.lockstep),
+                self.period_ns,
+                round(wd),
+                p.u_max,
+                p.i_max,
+                p.x_lo,
+                p.x_hi,
+                stamp_ns=now - self._t0,
+                now_ns=now,
+            ),
+            now,
+        )
 
     def _periodic(self, now: int) -> None:
         if self._held_log:
@@ -583,15 +676,26 @@ class RigEmulator:
             self._next_status = now + round(self.config.status_interval * 1e9)
             c = self.counters
             w = rp.U32
-            self._tx(rp.Status(self.status_word, c.commands_accepted & w,
-                               c.commands_rejected & w, c.duplicates & w, c.out_of_order & w,
-                               c.watchdog_trips & w, c.lockstep_timeouts & w,
-                               (self.tx_faults.faulted + self.rx_faults.faulted) & w, 0,
-                               now - self._t0), now)
+            self._tx(
+                rp.Status(
+                    self.status_word,
+                    c.commands_accepted & w,
+                    c.commands_rejected & w,
+                    c.duplicates & w,
+                    c.out_of_order & w,
+                    c.watchdog_trips & w,
+                    c.lockstep_timeouts & w,
+                    (self.tx_faults.faulted + self.rx_faults.faulted) & w,
+                    0,
+                    now - self._t0,
+                ),
+                now,
+            )
         for name, inj in (("tx", self.tx_faults), ("rx", self.rx_faults)):
             if inj.silent(now):
-                self._state(f"silence_{name}", "on",
-                            f"silence ({name}) for {inj.cfg.silence_s:g} s")
+                self._state(
+                    f"silence_{name}", "on", f"silence ({name}) for {inj.cfg.silence_s:g} s"
+                )
             elif self._states.get(f"silence_{name}") == "on":
                 self._state(f"silence_{name}", "off", f"silence ({name}) over")
 
@@ -606,8 +710,9 @@ class RigEmulator:
             self.counters.watchdog_periods += 1
             if self._states["command"] == "ok":
                 self.counters.watchdog_trips += 1
-                self._state("command", "watchdog",
-                            "watchdog: no valid command in time, applying 0 V")
+                self._state(
+                    "command", "watchdog", "watchdog: no valid command in time, applying 0 V"
+                )
         else:
             self._state("command", "ok", f"commands arriving from {self.host[0]}:{self.host[1]}")
             if not cmd.flags & rp.CMD_ENABLE:
@@ -664,8 +769,10 @@ class RigEmulator:
         for key, (n, text) in list(self._held_log.items()):
             if now - self._log_window[key][0] >= self.LOG_HOLD_NS:
                 del self._held_log[key]
-                self.log(f"[rig {self.plant.t:9.4f} s] {text} (latest of {n} more changes"
-                         " in the last second)")
+                self.log(
+                    f"[rig {self.plant.t:9.4f} s] {text} (latest of {n} more changes"
+                    " in the last second)"
+                )
 
     def _faults_text(self) -> str:
         parts = []
@@ -675,8 +782,9 @@ class RigEmulator:
             parts.append("rx " + self.rx_faults.cfg.describe())
         return "; ".join(parts) or "none"
 
-    def _set_faults(self, cfg: FaultConfig, now: int, silence_from: int | None,
-                    announce: bool) -> None:
+    def _set_faults(
+        self, cfg: FaultConfig, now: int, silence_from: int | None, announce: bool
+    ) -> None:
         off = FaultConfig()
         self.tx_faults.configure(cfg if cfg.direction & rp.DIR_TX else off, now, silence_from)
         rx = cfg if cfg.direction & rp.DIR_RX else off

@@ -40,50 +40,100 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="rig_emulator",
         description="Emulated MSBS rig: the rig side of the UDP protocol (docs/rig-protocol.md) on "
-                    "the core plant model. Prints one line per state change.")
+        "the core plant model. Prints one line per state change.",
+    )
     ap.add_argument("--preset", default=DEFAULT_PRESET, choices=PRESETS, help="parameter preset")
     ap.add_argument("--scenario", choices=list(SCENARIOS), help="disturbance scenario")
-    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                    help="override a plant, sensor or disturbance parameter (repeatable)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a plant, sensor or disturbance parameter (repeatable)",
+    )
     ap.add_argument("--bind", default="127.0.0.1", help="address to listen on (default loopback)")
     ap.add_argument("--port", type=int, default=DEFAULT_RIG_PORT, help="UDP port to listen on")
     ap.add_argument("--host-address", default="127.0.0.1", help="where the host (bridge) listens")
     ap.add_argument("--host-port", type=int, default=DEFAULT_HOST_PORT)
     ap.add_argument("--mode", choices=MODES, default="realtime")
-    ap.add_argument("--watchdog", type=float,
-                    help="command watchdog [s] (default 2 control periods)")
+    ap.add_argument(
+        "--watchdog", type=float, help="command watchdog [s] (default 2 control periods)"
+    )
     ap.add_argument("--lockstep-timeout", type=float, default=0.1, help="[s] wall clock")
     ap.add_argument("--duration", type=float, help="run for this much plant time [s], then exit")
-    ap.add_argument("--stats", metavar="PATH",
-                    help="write the counters and the round trip (JSON) here when it stops")
-    ap.add_argument("--round-trip-from", type=float, default=0.0, metavar="T",
-                    help="time the round trip of the samples from T s of plant time on "
-                         "(leave a warm-up out)")
-    ap.add_argument("--thread-priority", type=int, default=0, metavar="P",
-                    help="SCHED_FIFO priority 1-99 for the rig loop (0: normal scheduling)")
-    ap.add_argument("--cpu-dma-latency", type=int, default=-1, metavar="US",
-                    help="hold /dev/cpu_dma_latency at US while running (-1: do not)")
+    ap.add_argument(
+        "--stats",
+        metavar="PATH",
+        help="write the counters and the round trip (JSON) here when it stops",
+    )
+    ap.add_argument(
+        "--round-trip-from",
+        type=float,
+        default=0.0,
+        metavar="T",
+        help="time the round trip of the samples from T s of plant time on (leave a warm-up out)",
+    )
+    ap.add_argument(
+        "--thread-priority",
+        type=int,
+        default=0,
+        metavar="P",
+        help="SCHED_FIFO priority 1-99 for the rig loop (0: normal scheduling)",
+    )
+    ap.add_argument(
+        "--cpu-dma-latency",
+        type=int,
+        default=-1,
+        metavar="US",
+        help="hold /dev/cpu_dma_latency at US while running (-1: do not)",
+    )
     g = ap.add_argument_group("fault injection (also at run time with --inject)")
     for name in ("drop", "duplicate", "reorder", "corrupt", "truncate", "oversize"):
-        g.add_argument(f"--{name}", type=float, default=0.0, metavar="P",
-                       help=f"probability to {name} a datagram")
+        g.add_argument(
+            f"--{name}",
+            type=float,
+            default=0.0,
+            metavar="P",
+            help=f"probability to {name} a datagram",
+        )
     g.add_argument("--delay", type=float, default=0.0, metavar="MS", help="delay every datagram")
     g.add_argument("--silence", type=float, default=0.0, metavar="S", help="send nothing for S s")
-    g.add_argument("--silence-at", type=float, default=0.0, metavar="T",
-                   help="start the silence T s after start (with --inject: on arrival)")
+    g.add_argument(
+        "--silence-at",
+        type=float,
+        default=0.0,
+        metavar="T",
+        help="start the silence T s after start (with --inject: on arrival)",
+    )
     g.add_argument("--fault-seed", type=int, default=1)
-    g.add_argument("--fault-direction", choices=list(DIRECTIONS), default="tx",
-                   help="tx: what the rig sends, rx: what it receives")
-    g.add_argument("--inject", action="store_true",
-                   help="send these fault settings to the emulator at --bind:--port and exit "
-                        "(it takes them from a loopback address only, tagged with the key)")
-    k = ap.add_argument_group("key (docs/rig-protocol.md, \"The key\")")
-    k.add_argument("--key-file", default="", metavar="PATH",
-                   help=f"the pre-shared rig key (default {rp.DEFAULT_KEY_FILE}); the bridge's "
-                        "key_file must be the same key")
-    k.add_argument("--make-key", metavar="PATH", nargs="?", const="",
-                   help=f"write a new random key to PATH (default {rp.DEFAULT_KEY_FILE}), "
-                        "mode 0600, and exit; never overwrites")
+    g.add_argument(
+        "--fault-direction",
+        choices=list(DIRECTIONS),
+        default="tx",
+        help="tx: what the rig sends, rx: what it receives",
+    )
+    g.add_argument(
+        "--inject",
+        action="store_true",
+        help="send these fault settings to the emulator at --bind:--port and exit "
+        "(it takes them from a loopback address only, tagged with the key)",
+    )
+    k = ap.add_argument_group('key (docs/rig-protocol.md, "The key")')
+    k.add_argument(
+        "--key-file",
+        default="",
+        metavar="PATH",
+        help=f"the pre-shared rig key (default {rp.DEFAULT_KEY_FILE}); the bridge's "
+        "key_file must be the same key",
+    )
+    k.add_argument(
+        "--make-key",
+        metavar="PATH",
+        nargs="?",
+        const="",
+        help=f"write a new random key to PATH (default {rp.DEFAULT_KEY_FILE}), "
+        "mode 0600, and exit; never overwrites",
+    )
     return ap
 
 
@@ -95,23 +145,48 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         name, value = parse_assignment(text)
         TABLE[name]  # unknown names fail here with the list of known ones
         overrides[name] = value
-    faults = FaultConfig(args.drop, args.duplicate, args.reorder, args.corrupt, args.truncate,
-                         args.oversize, args.delay, args.silence, args.fault_seed,
-                         DIRECTIONS[args.fault_direction])
-    cfg = EmulatorConfig(args.preset, args.scenario, overrides, args.bind, args.port,
-                         args.host_address, args.host_port, args.mode, args.watchdog,
-                         args.lockstep_timeout, faults, args.silence_at,
-                         key_file=args.key_file, round_trip_from=args.round_trip_from)
+    faults = FaultConfig(
+        args.drop,
+        args.duplicate,
+        args.reorder,
+        args.corrupt,
+        args.truncate,
+        args.oversize,
+        args.delay,
+        args.silence,
+        args.fault_seed,
+        DIRECTIONS[args.fault_direction],
+    )
+    cfg = EmulatorConfig(
+        args.preset,
+        args.scenario,
+        overrides,
+        args.bind,
+        args.port,
+        args.host_address,
+        args.host_port,
+        args.mode,
+        args.watchdog,
+        args.lockstep_timeout,
+        faults,
+        args.silence_at,
+        key_file=args.key_file,
+        round_trip_from=args.round_trip_from,
+    )
     cfg.check()
     cfg.params()
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ValueError(f"duration={args.duration!r} must be a positive number of seconds")
     if not 0 <= args.thread_priority <= realtime.PRIORITY_MAX:
-        raise ValueError(f"thread-priority={args.thread_priority!r} is out of range: allowed "
-                         f"0 (normal scheduling) or 1..{realtime.PRIORITY_MAX}")
+        raise ValueError(
+            f"thread-priority={args.thread_priority!r} is out of range: allowed "
+            f"0 (normal scheduling) or 1..{realtime.PRIORITY_MAX}"
+        )
     if args.cpu_dma_latency < -1:
-        raise ValueError(f"cpu-dma-latency={args.cpu_dma_latency!r} is out of range: allowed "
-                         "-1 (do not hold) or >= 0 us")
+        raise ValueError(
+            f"cpu-dma-latency={args.cpu_dma_latency!r} is out of range: allowed "
+            "-1 (do not hold) or >= 0 us"
+        )
     return cfg
 
 
@@ -138,8 +213,10 @@ def main(argv: list[str] | None = None) -> int:
         except (rp.KeyFileError, OSError) as e:
             print(f"rig_emulator: {e}", file=sys.stderr)
             return 1
-        print(f"wrote a new rig key to {path} (mode 0600); give the bridge the same file: "
-              f"-p key_file:={path}")
+        print(
+            f"wrote a new rig key to {path} (mode 0600); give the bridge the same file: "
+            f"-p key_file:={path}"
+        )
         return 0
     try:
         key = rp.load_key(args.key_file)
@@ -178,8 +255,11 @@ def main(argv: list[str] | None = None) -> int:
         emu.close()
         if args.stats:
             with open(args.stats, "w") as f:
-                json.dump({"scheduling": " ".join(map(str, realtime.scheduling())),
-                           **emu.stats()}, f, indent=1)
+                json.dump(
+                    {"scheduling": " ".join(map(str, realtime.scheduling())), **emu.stats()},
+                    f,
+                    indent=1,
+                )
     return 0
 
 
@@ -193,8 +273,7 @@ def _realtime(priority: int, latency_us: int) -> None:
     if priority:
         why = realtime.set_fifo_priority(priority)
         if why:
-            print(f"rig_emulator: warning: {why}: running with normal scheduling",
-                  file=sys.stderr)
+            print(f"rig_emulator: warning: {why}: running with normal scheduling", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -47,9 +47,20 @@ class FaultConfig:
 
     def to_message(self, seq: int = 0, stamp_ns: int = 0) -> rp.Fault:
         """These settings as a FAULT message (to send with `emulator_cli.send_fault`)."""
-        return rp.Fault(self.drop, self.duplicate, self.reorder, self.corrupt, self.truncate,
-                        self.oversize, self.delay_ms, self.silence_s, self.seed, self.direction,
-                        seq, stamp_ns)
+        return rp.Fault(
+            self.drop,
+            self.duplicate,
+            self.reorder,
+            self.corrupt,
+            self.truncate,
+            self.oversize,
+            self.delay_ms,
+            self.silence_s,
+            self.seed,
+            self.direction,
+            seq,
+            stamp_ns,
+        )
 
     @classmethod
     def from_message(cls, m: rp.Fault) -> FaultConfig:
@@ -65,8 +76,9 @@ class FaultConfig:
         """One line for the log: the faults set, the seed and the direction, or "none"."""
         if not self.active:
             return "none"
-        on = [f"{f.name}={getattr(self, f.name):g}" for f in fields(self)[:8]
-              if getattr(self, f.name)]
+        on = [
+            f"{f.name}={getattr(self, f.name):g}" for f in fields(self)[:8] if getattr(self, f.name)
+        ]
         dirs = [k for k, v in DIRECTIONS.items() if v == self.direction]
         return " ".join(on) + f" seed={self.seed} ({dirs[0]})"
 
@@ -146,4 +158,3 @@ class FaultInjector:
             self.flushed += 1
             return out
         return []
-

@@ -37,8 +37,18 @@ from msbs_rig import session as rs
 from msbs_rig import udp
 from msbs_rig.protocol import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
 
-__all__ = ["CONTROL_PERIOD", "DECODE_REASON", "DEFAULT_HOST_PORT", "DEFAULT_RIG_PORT",
-           "DROP_REASONS", "LinkConfig", "LinkCounters", "LinkState", "RigLink", "Sent"]
+__all__ = [
+    "CONTROL_PERIOD",
+    "DECODE_REASON",
+    "DEFAULT_HOST_PORT",
+    "DEFAULT_RIG_PORT",
+    "DROP_REASONS",
+    "LinkConfig",
+    "LinkCounters",
+    "LinkState",
+    "RigLink",
+    "Sent",
+]
 
 CONTROL_PERIOD = 0.0005
 
@@ -69,14 +79,23 @@ class LinkConfig:
         checks = (
             ("bind_port", 0 <= self.bind_port <= 65535, "[0, 65535]"),
             ("rig_port", 1 <= self.rig_port <= 65535, "[1, 65535]"),
-            ("sample_timeout", math.isfinite(self.sample_timeout) and 0 < self.sample_timeout <= 10,
-             "(0, 10] s"),
+            (
+                "sample_timeout",
+                math.isfinite(self.sample_timeout) and 0 < self.sample_timeout <= 10,
+                "(0, 10] s",
+            ),
             ("u_max", math.isfinite(self.u_max) and 0 < self.u_max <= 1000, "(0, 1000] V"),
-            ("hello_interval", math.isfinite(self.hello_interval) and 0 < self.hello_interval <= 60,
-             "(0, 60] s"),
+            (
+                "hello_interval",
+                math.isfinite(self.hello_interval) and 0 < self.hello_interval <= 60,
+                "(0, 60] s",
+            ),
             ("max_batch", 1 <= self.max_batch <= 100000, "[1, 100000]"),
-            ("control_period", math.isfinite(self.control_period)
-             and 1e-4 <= self.control_period <= 1e-2, "[0.0001, 0.01] s"),
+            (
+                "control_period",
+                math.isfinite(self.control_period) and 1e-4 <= self.control_period <= 1e-2,
+                "[0.0001, 0.01] s",
+            ),
         )
         for name, ok, allowed in checks:
             if not ok:
@@ -96,9 +115,16 @@ DECODE_REASON: dict[type, str] = {
     rp.BadTag: "bad_tag",
     rp.BadValue: "bad_value",
 }
-DROP_REASONS: tuple[str, ...] = ("wrong_source", *DECODE_REASON.values(), rs.UNBOUND_HELLO,
-                                 rs.OLD_SESSION, rs.DUPLICATE, rs.OUT_OF_ORDER,
-                                 rs.OUT_OF_WINDOW, rs.UNEXPECTED_TYPE)
+DROP_REASONS: tuple[str, ...] = (
+    "wrong_source",
+    *DECODE_REASON.values(),
+    rs.UNBOUND_HELLO,
+    rs.OLD_SESSION,
+    rs.DUPLICATE,
+    rs.OUT_OF_ORDER,
+    rs.OUT_OF_WINDOW,
+    rs.UNEXPECTED_TYPE,
+)
 # The most datagrams per control period a rig sends (sample, status, hello, a duplicate):
 # the sequence window's pace.
 RIG_DATAGRAMS_PER_PERIOD = 4
@@ -167,19 +193,28 @@ class Sent(NamedTuple):
 class RigLink:
     """One UDP socket to one rig. Not thread-safe: call it from one executor thread."""
 
-    def __init__(self, config: LinkConfig | None = None, keys: rp.Keys | None = None,
-                 clock: Callable[[], int] = time.monotonic_ns,
-                 on_state: Callable[[LinkState, LinkState], None] | None = None,
-                 nonce: int | None = None) -> None:
+    def __init__(
+        self,
+        config: LinkConfig | None = None,
+        keys: rp.Keys | None = None,
+        clock: Callable[[], int] = time.monotonic_ns,
+        on_state: Callable[[LinkState, LinkState], None] | None = None,
+        nonce: int | None = None,
+    ) -> None:
         """`keys`: from the pre-shared key (rp.Keys(rp.load_key(path))); required."""
         if keys is None:
             raise ValueError("RigLink needs the rig key: keys=rp.Keys(rp.load_key(path))")
         self.config = cfg = config or LinkConfig()
         self.clock = clock
         self.on_state = on_state
-        self.endpoint = rs.Endpoint(keys, rp.ROLE_HOST, (rp.Sample, rp.Status),
-                                    RIG_DATAGRAMS_PER_PERIOD / cfg.control_period, nonce,
-                                    round(cfg.hello_interval * 1e9))
+        self.endpoint = rs.Endpoint(
+            keys,
+            rp.ROLE_HOST,
+            (rp.Sample, rp.Status),
+            RIG_DATAGRAMS_PER_PERIOD / cfg.control_period,
+            nonce,
+            round(cfg.hello_interval * 1e9),
+        )
         self.counters = LinkCounters()
         self.rig = udp.resolve(cfg.rig_address, cfg.rig_port)
         self.timeout_ns = round(cfg.sample_timeout * 1e9)
@@ -197,13 +232,18 @@ class RigLink:
         self.sock = udp.bind(cfg.bind_address, cfg.bind_port)
         self._send_hello(self.clock())
 
-    def reconfigure(self, sample_timeout: float, hello_interval: float, u_max: float,
-                    max_batch: int) -> None:
+    def reconfigure(
+        self, sample_timeout: float, hello_interval: float, u_max: float, max_batch: int
+    ) -> None:
         """Change the limits a running link may change (the bridge's run-time parameters);
         the addresses and the control period stay. ValueError if a value is out of range."""
-        self.config = cfg = replace(self.config, sample_timeout=sample_timeout,
-                                    hello_interval=hello_interval, u_max=u_max,
-                                    max_batch=max_batch)
+        self.config = cfg = replace(
+            self.config,
+            sample_timeout=sample_timeout,
+            hello_interval=hello_interval,
+            u_max=u_max,
+            max_batch=max_batch,
+        )
         self.timeout_ns = round(cfg.sample_timeout * 1e9)
         self.endpoint.hello_interval_ns = round(cfg.hello_interval * 1e9)
 
@@ -451,18 +491,29 @@ class RigLink:
 
     def _send_hello(self, now: int) -> None:
         cfg = self.config
-        self._send(self.endpoint.hello(0, round(cfg.control_period * 1e9),
-                                       max(1, self.timeout_ns // 1000), cfg.u_max,
-                                       stamp_ns=now, now_ns=now))
+        self._send(
+            self.endpoint.hello(
+                0,
+                round(cfg.control_period * 1e9),
+                max(1, self.timeout_ns // 1000),
+                cfg.u_max,
+                stamp_ns=now,
+                now_ns=now,
+            )
+        )
 
     # -- reporting ------------------------------------------------------------------
     def diagnostics(self) -> dict[str, str]:
         """Flat key/value view for diagnostic_msgs/KeyValue."""
-        d = {"state": self.state.value, "estopped": str(self.estopped).lower(),
-             "estop_reason": self.estop_reason, "u_max": f"{self.u_max:g}",
-             "rig": f"{self.rig[0]}:{self.rig[1]}",
-             "session": "bound" if self.endpoint.bound else "handshake",
-             "rearm_pending": str(self.rearm_pending).lower()}
+        d = {
+            "state": self.state.value,
+            "estopped": str(self.estopped).lower(),
+            "estop_reason": self.estop_reason,
+            "u_max": f"{self.u_max:g}",
+            "rig": f"{self.rig[0]}:{self.rig[1]}",
+            "session": "bound" if self.endpoint.bound else "handshake",
+            "rearm_pending": str(self.rearm_pending).lower(),
+        }
         if self.last_sample is not None:
             d["last_step"] = str(self.last_sample.step)
             d["rig_status"] = ",".join(rp.status_names(self.last_sample.status)) or "none"

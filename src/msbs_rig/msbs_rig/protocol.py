@@ -33,18 +33,82 @@ from typing import NamedTuple
 
 from msbs_core.params import PLANT_PARAMS
 
-__all__ = ["CMD_ENABLE", "CMD_ESTOP", "CMD_REARM", "COMMAND", "DEFAULT_HOST_PORT",
-           "DEFAULT_KEY_FILE", "DEFAULT_RIG_PORT", "DIR_RX", "DIR_TX", "FAULT", "HEADER",
-           "HEADER_SIZE", "HELLO", "KEY_FAULT", "KEY_HELLO", "KEY_SESSION", "KEY_SIZE", "MAGIC",
-           "MAX_SIZE", "MAX_TIMEOUT_US", "MIN_SIZE", "MODE_LOCKSTEP", "MODE_REALTIME", "NO_STEP",
-           "RECV_BUFFER", "ROLE_HOST", "ROLE_RIG", "SAMPLE", "SIZES", "STATUS", "STATUS_BITS",
-           "STATUS_MASK", "ST_CCD_INVALID", "ST_CURRENT_INVALID", "ST_CURRENT_LIMITED",
-           "ST_DISARMED", "ST_ESTOP", "ST_FAULT_INJECTION", "ST_LOCAL_ESTOP", "ST_OUT_OF_GAP",
-           "ST_VOLTAGE_LIMITED", "ST_WATCHDOG", "TAG_SIZE", "TYPE_NAMES", "U32", "VERSION",
-           "BadLength", "BadMagic", "BadTag", "BadType", "BadValue", "BadVersion", "Command",
-           "Fault", "Hello", "KeyFileError", "Keys", "Message", "NoSession", "Oversized",
-           "ProtocolError", "Sample", "SequenceFilter", "Status", "Truncated", "check", "decode",
-           "encode", "key_path", "load_key", "make_key", "new_nonce", "seal", "status_names"]
+__all__ = [
+    "CMD_ENABLE",
+    "CMD_ESTOP",
+    "CMD_REARM",
+    "COMMAND",
+    "DEFAULT_HOST_PORT",
+    "DEFAULT_KEY_FILE",
+    "DEFAULT_RIG_PORT",
+    "DIR_RX",
+    "DIR_TX",
+    "FAULT",
+    "HEADER",
+    "HEADER_SIZE",
+    "HELLO",
+    "KEY_FAULT",
+    "KEY_HELLO",
+    "KEY_SESSION",
+    "KEY_SIZE",
+    "MAGIC",
+    "MAX_SIZE",
+    "MAX_TIMEOUT_US",
+    "MIN_SIZE",
+    "MODE_LOCKSTEP",
+    "MODE_REALTIME",
+    "NO_STEP",
+    "RECV_BUFFER",
+    "ROLE_HOST",
+    "ROLE_RIG",
+    "SAMPLE",
+    "SIZES",
+    "STATUS",
+    "STATUS_BITS",
+    "STATUS_MASK",
+    "ST_CCD_INVALID",
+    "ST_CURRENT_INVALID",
+    "ST_CURRENT_LIMITED",
+    "ST_DISARMED",
+    "ST_ESTOP",
+    "ST_FAULT_INJECTION",
+    "ST_LOCAL_ESTOP",
+    "ST_OUT_OF_GAP",
+    "ST_VOLTAGE_LIMITED",
+    "ST_WATCHDOG",
+    "TAG_SIZE",
+    "TYPE_NAMES",
+    "U32",
+    "VERSION",
+    "BadLength",
+    "BadMagic",
+    "BadTag",
+    "BadType",
+    "BadValue",
+    "BadVersion",
+    "Command",
+    "Fault",
+    "Hello",
+    "KeyFileError",
+    "Keys",
+    "Message",
+    "NoSession",
+    "Oversized",
+    "ProtocolError",
+    "Sample",
+    "SequenceFilter",
+    "Status",
+    "Truncated",
+    "check",
+    "decode",
+    "encode",
+    "key_path",
+    "load_key",
+    "make_key",
+    "new_nonce",
+    "seal",
+    "status_names",
+]
 
 MAGIC = 0x5342534D  # b"MSBS" read little-endian
 VERSION = 2  # 1: CRC-32 only, no authentication (refused)
@@ -354,20 +418,32 @@ class _Spec(NamedTuple):
     key: int  # KEY_*
 
 
-def _spec(type_id: int, name: str, cls: type, fmt: str, flag_mask: int, check: object,
-          key: int = KEY_SESSION) -> _Spec:
+def _spec(
+    type_id: int,
+    name: str,
+    cls: type,
+    fmt: str,
+    flag_mask: int,
+    check: object,
+    key: int = KEY_SESSION,
+) -> _Spec:
     payload = struct.Struct("<" + fmt)
     body = struct.Struct(HEADER.format + fmt)
     return _Spec(type_id, name, cls, payload, body, body.size + TAG_SIZE, flag_mask, check, key)
 
 
-_SPECS: dict[int, _Spec] = {s.type_id: s for s in (
-    _spec(SAMPLE, "SAMPLE", Sample, "QdddQI", 0, _check_sample),
-    _spec(COMMAND, "COMMAND", Command, "Qd", CMD_ENABLE | CMD_ESTOP | CMD_REARM, _check_command),
-    _spec(HELLO, "HELLO", Hello, "QQBBIIdddd", 0, _check_hello, KEY_HELLO),
-    _spec(STATUS, "STATUS", Status, "IIIIIIII", 0, _check_status),
-    _spec(FAULT, "FAULT", Fault, "ddddddddIB", 0, _check_fault, KEY_FAULT),
-)}
+_SPECS: dict[int, _Spec] = {
+    s.type_id: s
+    for s in (
+        _spec(SAMPLE, "SAMPLE", Sample, "QdddQI", 0, _check_sample),
+        _spec(
+            COMMAND, "COMMAND", Command, "Qd", CMD_ENABLE | CMD_ESTOP | CMD_REARM, _check_command
+        ),
+        _spec(HELLO, "HELLO", Hello, "QQBBIIdddd", 0, _check_hello, KEY_HELLO),
+        _spec(STATUS, "STATUS", Status, "IIIIIIII", 0, _check_status),
+        _spec(FAULT, "FAULT", Fault, "ddddddddIB", 0, _check_fault, KEY_FAULT),
+    )
+}
 _BY_CLASS: dict[type, _Spec] = {s.cls: s for s in _SPECS.values()}
 SIZES: dict[str, int] = {s.name: s.size for s in _SPECS.values()}
 MAX_SIZE = max(SIZES.values())
@@ -394,12 +470,14 @@ class Keys:
     Keyed states are built once and copied per datagram (0.3 us instead of 0.5 us).
     """
 
-    __slots__ = ("_key", "hello", "fault")
+    __slots__ = ("_key", "fault", "hello")
 
     def __init__(self, key: bytes) -> None:
         if not isinstance(key, bytes) or len(key) != KEY_SIZE:
-            raise KeyFileError(f"a rig key is {KEY_SIZE} bytes, got "
-                            f"{len(key) if isinstance(key, bytes) else type(key).__name__}")
+            raise KeyFileError(
+                f"a rig key is {KEY_SIZE} bytes, got "
+                f"{len(key) if isinstance(key, bytes) else type(key).__name__}"
+            )
         self._key = key
         self.hello = _mac(key, b"msbsHELO")
         self.fault = _mac(key, b"msbsFALT")
@@ -439,8 +517,10 @@ def load_key(path: str | os.PathLike[str] | None) -> bytes:
     if not stat.S_ISREG(st.st_mode):
         raise KeyFileError(f"rig key file {p} is not a regular file")
     if st.st_mode & 0o077:
-        raise KeyFileError(f"rig key file {p} is accessible by group or others (mode "
-                        f"{stat.S_IMODE(st.st_mode):04o}): run `chmod 600 {p}`")
+        raise KeyFileError(
+            f"rig key file {p} is accessible by group or others (mode "
+            f"{stat.S_IMODE(st.st_mode):04o}): run `chmod 600 {p}`"
+        )
     try:
         text = p.read_text(encoding="ascii").strip()
     except (OSError, UnicodeDecodeError) as e:
@@ -448,11 +528,14 @@ def load_key(path: str | os.PathLike[str] | None) -> bytes:
     try:
         key = bytes.fromhex(text)
     except ValueError:
-        raise KeyFileError(f"rig key file {p} is not hex: expected {2 * KEY_SIZE} hex digits "
-                        f"on one line; {make}") from None
+        raise KeyFileError(
+            f"rig key file {p} is not hex: expected {2 * KEY_SIZE} hex digits on one line; {make}"
+        ) from None
     if len(key) != KEY_SIZE:
-        raise KeyFileError(f"rig key file {p} holds {len(key)} bytes, expected {KEY_SIZE} "
-                        f"({2 * KEY_SIZE} hex digits); {make}")
+        raise KeyFileError(
+            f"rig key file {p} holds {len(key)} bytes, expected {KEY_SIZE} "
+            f"({2 * KEY_SIZE} hex digits); {make}"
+        )
     return key
 
 
@@ -517,8 +600,9 @@ def check(msg: Message) -> None:
     spec.check(msg)  # type: ignore[operator]
 
 
-def decode(data: bytes | bytearray | memoryview, keys: Keys,
-           session: hashlib.blake2s | None = None) -> Message:
+def decode(
+    data: bytes | bytearray | memoryview, keys: Keys, session: hashlib.blake2s | None = None
+) -> Message:
     """Parse and authenticate one datagram; raises the ProtocolError of the first failed check.
 
     Checks run in this order: minimum length, magic, version, type, exact length for
@@ -542,9 +626,11 @@ def decode(data: bytes | bytearray | memoryview, keys: Keys,
     mac = _mac_for(spec, keys, session).copy()
     view = memoryview(data)
     mac.update(view[: n - TAG_SIZE])
-    if not hmac.compare_digest(mac.digest(), view[n - TAG_SIZE:]):
-        raise BadTag(f"{spec.name}: authentication tag does not match (another key or "
-                     "session, or altered in transit)")
+    if not hmac.compare_digest(mac.digest(), view[n - TAG_SIZE :]):
+        raise BadTag(
+            f"{spec.name}: authentication tag does not match (another key or "
+            "session, or altered in transit)"
+        )
     if flags & ~spec.flag_mask:
         raise BadValue(f"{spec.name}: flags {flags:#x} not allowed")
     msg = spec.cls(*spec.payload.unpack_from(data, HEADER_SIZE), seq, stamp, flags)
@@ -580,7 +666,7 @@ class SequenceFilter:
     WINDOW = 64
     AHEAD_BASE = 4096
 
-    __slots__ = ("newest", "seen", "newest_ns", "rate_per_ns")
+    __slots__ = ("newest", "newest_ns", "rate_per_ns", "seen")
 
     def __init__(self, max_rate: float) -> None:
         """`max_rate`: the most datagrams per second the peer sends (all types)."""
@@ -606,8 +692,10 @@ class SequenceFilter:
         if ahead == 0:
             return self.DUPLICATE
         if ahead < 0x80000000:
-            if ahead > self.AHEAD_BASE and \
-                    ahead > self.AHEAD_BASE + (now_ns - self.newest_ns) * self.rate_per_ns:
+            if (
+                ahead > self.AHEAD_BASE
+                and ahead > self.AHEAD_BASE + (now_ns - self.newest_ns) * self.rate_per_ns
+            ):
                 return self.OUT_OF_WINDOW
             self.seen = ((self.seen << ahead) | 1) & _WINDOW_MASK if ahead < self.WINDOW else 1
             self.newest = seq

@@ -32,8 +32,18 @@ import hashlib
 
 from msbs_rig import protocol as rp
 
-__all__ = ["ACCEPTED", "BOUND", "DUPLICATE", "HELLO_REPLY_MIN_NS", "OLD_SESSION", "OUT_OF_ORDER",
-           "OUT_OF_WINDOW", "UNBOUND_HELLO", "UNEXPECTED_TYPE", "Endpoint"]
+__all__ = [
+    "ACCEPTED",
+    "BOUND",
+    "DUPLICATE",
+    "HELLO_REPLY_MIN_NS",
+    "OLD_SESSION",
+    "OUT_OF_ORDER",
+    "OUT_OF_WINDOW",
+    "UNBOUND_HELLO",
+    "UNEXPECTED_TYPE",
+    "Endpoint",
+]
 
 # Verdicts of `Endpoint.receive`; each but ACCEPTED and BOUND is a drop counter's name.
 ACCEPTED = "accepted"
@@ -44,9 +54,11 @@ DUPLICATE = "duplicate"
 OUT_OF_ORDER = "out_of_order"
 OUT_OF_WINDOW = "out_of_window"
 UNEXPECTED_TYPE = "unexpected_type"
-SEQUENCE_VERDICTS = {rp.SequenceFilter.DUPLICATE: DUPLICATE,
-                     rp.SequenceFilter.OUT_OF_ORDER: OUT_OF_ORDER,
-                     rp.SequenceFilter.OUT_OF_WINDOW: OUT_OF_WINDOW}
+SEQUENCE_VERDICTS = {
+    rp.SequenceFilter.DUPLICATE: DUPLICATE,
+    rp.SequenceFilter.OUT_OF_ORDER: OUT_OF_ORDER,
+    rp.SequenceFilter.OUT_OF_WINDOW: OUT_OF_WINDOW,
+}
 MAX_PAST_SESSIONS = 4096  # then the endpoint takes a new nonce (a fresh handshake)
 HELLO_REPLY_MIN_NS = 5_000_000  # a flood of HELLOs gets at most one answer per 5 ms
 
@@ -54,12 +66,34 @@ HELLO_REPLY_MIN_NS = 5_000_000  # a flood of HELLOs gets at most one answer per 
 class Endpoint:
     """One side of the link: nonce, handshake state, session key, sequence filter."""
 
-    __slots__ = ("keys", "role", "peer_role", "expected", "nonce", "heard", "peer", "mac",
-                 "filter", "past", "reply_due", "sessions", "tx_seq", "hello_interval_ns",
-                 "next_hello_ns", "last_hello_ns")
+    __slots__ = (
+        "expected",
+        "filter",
+        "heard",
+        "hello_interval_ns",
+        "keys",
+        "last_hello_ns",
+        "mac",
+        "next_hello_ns",
+        "nonce",
+        "past",
+        "peer",
+        "peer_role",
+        "reply_due",
+        "role",
+        "sessions",
+        "tx_seq",
+    )
 
-    def __init__(self, keys: rp.Keys, role: int, expected: tuple[type, ...], max_rate: float,
-                 nonce: int | None = None, hello_interval_ns: int = 1_000_000_000) -> None:
+    def __init__(
+        self,
+        keys: rp.Keys,
+        role: int,
+        expected: tuple[type, ...],
+        max_rate: float,
+        nonce: int | None = None,
+        hello_interval_ns: int = 1_000_000_000,
+    ) -> None:
         """`expected`: the message types the peer sends besides HELLO; `max_rate`: the
         most datagrams per second it sends (the sequence window); `hello_interval_ns`:
         the period of this side's HELLO (the first is due at once)."""
@@ -104,19 +138,42 @@ class Endpoint:
         """True when this side should send a HELLO at now_ns: its interval is over, or
         the peer's nonce changed (`reply_due`) and the last HELLO is HELLO_REPLY_MIN_NS old."""
         return now_ns >= self.next_hello_ns or (
-            self.reply_due and now_ns - self.last_hello_ns >= HELLO_REPLY_MIN_NS)
+            self.reply_due and now_ns - self.last_hello_ns >= HELLO_REPLY_MIN_NS
+        )
 
-    def hello(self, mode: int, control_period_ns: int, timeout_us: int, u_max: float,
-              i_max: float = 0.0, x_lo: float = 0.0, x_hi: float = 0.0, seq: int = 0,
-              stamp_ns: int = 0, now_ns: int | None = None) -> rp.Hello:
+    def hello(
+        self,
+        mode: int,
+        control_period_ns: int,
+        timeout_us: int,
+        u_max: float,
+        i_max: float = 0.0,
+        x_lo: float = 0.0,
+        x_hi: float = 0.0,
+        seq: int = 0,
+        stamp_ns: int = 0,
+        now_ns: int | None = None,
+    ) -> rp.Hello:
         """This side's HELLO, echoing the last peer nonce heard; with `now_ns` (the time
         it is sent) the next one is scheduled from it (`hello_due`)."""
         self.reply_due = False
         if now_ns is not None:
             self.last_hello_ns = now_ns
             self.next_hello_ns = now_ns + self.hello_interval_ns
-        return rp.Hello(self.nonce, self.heard, self.role, mode, control_period_ns, timeout_us,
-                        u_max, i_max, x_lo, x_hi, seq, stamp_ns)
+        return rp.Hello(
+            self.nonce,
+            self.heard,
+            self.role,
+            mode,
+            control_period_ns,
+            timeout_us,
+            u_max,
+            i_max,
+            x_lo,
+            x_hi,
+            seq,
+            stamp_ns,
+        )
 
     def receive(self, msg: rp.Message, now_ns: int) -> str:
         """The verdict on an authentic message (one `decode` returned) arriving at now_ns."""

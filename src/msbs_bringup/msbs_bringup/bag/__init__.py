@@ -16,20 +16,57 @@ One module per role; the names below are the package's public ones, so callers w
 - `series`: `read_series`, a bag as numpy columns per topic.
 """
 
-from msbs_bringup.bag.errors import (BagDiskFullError, BagError, BagExistsError, BagPathError,
-                                     BagReadError, BagWriteError)
-from msbs_bringup.bag.msgtypes import (INTERFACES_PACKAGE, cdr_stamp_ns, interfaces_msg_dir,
-                                       stamped_types, typestore)
+from msbs_bringup.bag.errors import (
+    BagDiskFullError,
+    BagError,
+    BagExistsError,
+    BagPathError,
+    BagReadError,
+    BagWriteError,
+)
+from msbs_bringup.bag.msgtypes import (
+    INTERFACES_PACKAGE,
+    cdr_stamp_ns,
+    interfaces_msg_dir,
+    stamped_types,
+    typestore,
+)
 from msbs_bringup.bag.reader import BagInfo, TopicInfo, bag_info, read_messages
 from msbs_bringup.bag.series import read_series
 from msbs_bringup.bag.topics import recordable_topics
-from msbs_bringup.bag.writer import (BAG_VERSION, DEFAULT_FLUSH_PERIOD_S, DEFAULT_STORAGE,
-                                     STORAGES, BagWriter, check_output_path, write_messages)
+from msbs_bringup.bag.writer import (
+    BAG_VERSION,
+    DEFAULT_FLUSH_PERIOD_S,
+    DEFAULT_STORAGE,
+    STORAGES,
+    BagWriter,
+    check_output_path,
+    write_messages,
+)
 
 __all__ = [
-    "BAG_VERSION", "DEFAULT_FLUSH_PERIOD_S", "DEFAULT_STORAGE", "INTERFACES_PACKAGE",
-    "STORAGES", "BagDiskFullError", "BagError", "BagExistsError", "BagInfo", "BagPathError",
-    "BagReadError", "BagWriteError", "BagWriter", "TopicInfo", "bag_info", "cdr_stamp_ns",
-    "check_output_path", "interfaces_msg_dir", "read_messages", "read_series",
-    "recordable_topics", "stamped_types", "typestore", "write_messages",
+    "BAG_VERSION",
+    "DEFAULT_FLUSH_PERIOD_S",
+    "DEFAULT_STORAGE",
+    "INTERFACES_PACKAGE",
+    "STORAGES",
+    "BagDiskFullError",
+    "BagError",
+    "BagExistsError",
+    "BagInfo",
+    "BagPathError",
+    "BagReadError",
+    "BagWriteError",
+    "BagWriter",
+    "TopicInfo",
+    "bag_info",
+    "cdr_stamp_ns",
+    "check_output_path",
+    "interfaces_msg_dir",
+    "read_messages",
+    "read_series",
+    "recordable_topics",
+    "stamped_types",
+    "typestore",
+    "write_messages",
 ]

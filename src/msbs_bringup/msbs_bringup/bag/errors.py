@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
-__all__ = ["BagDiskFullError", "BagError", "BagExistsError", "BagPathError", "BagReadError",
-           "BagWriteError"]
+__all__ = [
+    "BagDiskFullError",
+    "BagError",
+    "BagExistsError",
+    "BagPathError",
+    "BagReadError",
+    "BagWriteError",
+]
 
 
 class BagError(Exception):

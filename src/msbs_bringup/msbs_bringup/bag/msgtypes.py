@@ -14,8 +14,15 @@ from rosbags.typesys.store import Typestore
 
 from msbs_bringup.bag.errors import BagError
 
-__all__ = ["HEADER", "INTERFACES_PACKAGE", "TIME", "cdr_stamp_ns", "interfaces_msg_dir",
-           "stamped_types", "typestore"]
+__all__ = [
+    "HEADER",
+    "INTERFACES_PACKAGE",
+    "TIME",
+    "cdr_stamp_ns",
+    "interfaces_msg_dir",
+    "stamped_types",
+    "typestore",
+]
 
 INTERFACES_PACKAGE = "msbs_interfaces"
 TIME = "builtin_interfaces/msg/Time"

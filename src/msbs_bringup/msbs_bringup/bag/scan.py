@@ -110,7 +110,7 @@ class McapScan:
             if op != _OP_CHUNK:
                 yield op, body
                 continue
-            _, _, size, _ = struct.unpack_from("<QQQI", body, 0)
+            _, _, _size, _ = struct.unpack_from("<QQQI", body, 0)
             compression, pos = _mcap_string(body, 28)
             if compression:
                 raise BagReadError(

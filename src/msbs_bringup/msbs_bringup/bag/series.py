@@ -102,7 +102,8 @@ def read_series(
             continue
         msgs = rows.get(topic, [])
         series: dict[str, np.ndarray[Any, Any]] = {
-            "log_time_ns": np.asarray(stamps.get(topic, []), dtype=np.int64)}
+            "log_time_ns": np.asarray(stamps.get(topic, []), dtype=np.int64)
+        }
         for col, get, dtype in _columns(store, msgtype):
             series[col] = np.asarray([get(m) for m in msgs], dtype=dtype)
         if "stamp_ns" in series:

@@ -34,12 +34,18 @@ from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys.store import Typestore
 
-from msbs_bringup.bag.errors import (BagDiskFullError, BagExistsError, BagPathError,
-                                     BagWriteError)
+from msbs_bringup.bag.errors import BagDiskFullError, BagExistsError, BagPathError, BagWriteError
 from msbs_bringup.bag.msgtypes import typestore
 
-__all__ = ["BAG_VERSION", "DEFAULT_FLUSH_PERIOD_S", "DEFAULT_STORAGE", "STORAGES", "BagWriter",
-           "check_output_path", "write_messages"]
+__all__ = [
+    "BAG_VERSION",
+    "DEFAULT_FLUSH_PERIOD_S",
+    "DEFAULT_STORAGE",
+    "STORAGES",
+    "BagWriter",
+    "check_output_path",
+    "write_messages",
+]
 
 BAG_VERSION: Final = 8  # Jazzy's rosbag2 writes and reads version 8
 STORAGES = ("mcap", "sqlite3")
