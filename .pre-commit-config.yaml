@@ -23,8 +23,8 @@ repos:
         types: [python]
         pass_filenames: false
       - id: layer-rule
-        name: layer rule (tests/test_architecture.py)
-        entry: scripts/in-env python -m pytest -q -p no:cacheprovider tests/test_architecture.py
+        name: layer rule (tests/workspace/test_architecture.py)
+        entry: scripts/in-env python -m pytest -q -p no:cacheprovider tests/workspace/test_architecture.py
         language: system
         files: (\.py|package\.xml)$
         pass_filenames: false

@@ -1,5 +1,5 @@
 """The lockstep graph in one process: the four loop nodes on one executor (as
-tests/test_nodes.py builds them), EventsExecutor against SingleThreadedExecutor.
+tests/graph/test_nodes.py builds them), EventsExecutor against SingleThreadedExecutor.
 
 Prints simulated seconds per wall second (target >= 2x) and CPU per step, and writes
 bench/results/bench_lockstep_inproc.json. DDS discovery is off, so the graph neither sees

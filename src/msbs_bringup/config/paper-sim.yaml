@@ -1,5 +1,5 @@
 # msbs parameters: preset paper-sim, scenario none, controller dfcf
-# Written by msbs run --write-params (tests/test_nodes.py checks the shipped files
+# Written by msbs run --write-params (tests/graph/test_nodes.py checks the shipped files
 # in msbs_bringup/config against the core tables).
 plant:
   ros__parameters:

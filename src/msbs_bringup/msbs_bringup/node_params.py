@@ -65,7 +65,7 @@ def params_yaml(params: dict[str, dict[str, Value]], title: str) -> str:
     """A `--params-file` document with one section per node."""
     doc = {node: {"ros__parameters": p} for node, p in params.items()}
     return (
-        f"# {title}\n# Written by msbs run --write-params (tests/test_nodes.py checks the "
+        f"# {title}\n# Written by msbs run --write-params (tests/graph/test_nodes.py checks the "
         "shipped files\n# in msbs_bringup/config against the core tables).\n"
         + yaml.safe_dump(doc, sort_keys=False, default_flow_style=False)
     )

@@ -14,7 +14,7 @@ What a control engineer uses without ROS, and what every node reads its definiti
 - `realtime`: SCHED_FIFO, locked memory and cpu_dma_latency for a loop process;
 - `topics`: the loop's topic names, its links and the start-up check on real matches.
 
-Layer rule (docs/architecture.md, checked by tests/test_architecture.py): this package
+Layer rule (docs/architecture.md, checked by tests/workspace/test_architecture.py): this package
 imports only the standard library, numpy, scipy and yaml (the calibration file).
 """
 

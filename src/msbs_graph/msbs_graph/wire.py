@@ -7,7 +7,7 @@ CPU in a py-spy profile), a publish reads them all back (10 %). The loop nodes t
 publish and take serialized messages (rclpy `publish(bytes)`, `raw=True`
 subscriptions) through a codec built from the message type's own field list, so the
 topics still carry the standard msbs_interfaces types: `ros2 topic echo`, bags and any
-typed node see no difference. tests/test_wire.py checks every codec byte for byte
+typed node see no difference. tests/msbs_graph/test_wire.py checks every codec byte for byte
 against rclpy.serialization.
 
 A message is a flat named tuple (the Header's fields as stamp_sec, stamp_nanosec,

@@ -58,7 +58,7 @@ _DISK_FULL_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
 
 # The two storages below use rosbags internals (McapWriter.chunk/close_chunk/bio,
 # Sqlite3Writer.conn) of the pinned rosbags 0.11.9; the flush and SIGKILL tests
-# in tests/test_bag.py fail if an upgrade changes them.
+# in tests/msbs_bringup/test_bag.py fail if an upgrade changes them.
 class _McapStorage(McapWriter):
     """rosbags' MCAP writer that can push its pending chunk to the OS."""
 

@@ -563,7 +563,7 @@ def test_no_compensation_before_the_estimators_values_are_checked(
 
 # ------------------------------------------------------------------------ params files
 
-CONFIG = Path(__file__).resolve().parent.parent / "src" / "msbs_bringup" / "config"
+CONFIG = Path(__file__).resolve().parents[2] / "src" / "msbs_bringup" / "config"
 
 
 @pytest.mark.parametrize("preset", PRESETS)

@@ -6,7 +6,7 @@ from pathlib import Path
 from msbs_bringup import bag
 from msbs_core import topics
 
-LAYOUT = Path(__file__).resolve().parent.parent / "bags" / "foxglove-layout.json"
+LAYOUT = Path(__file__).resolve().parents[2] / "bags" / "foxglove-layout.json"
 TYPES = {
     topics.STATE: "msbs_interfaces/msg/PlantState",
     topics.POSITION: "msbs_interfaces/msg/PositionMeasurement",
