@@ -37,6 +37,8 @@ HELP = "paper scenarios on the ROS graph: bags, figures, comparison table"
 
 @dataclass(frozen=True)
 class Case:
+    """One demo case: its name, the paper's figure it reproduces and its `msbs run` settings."""
+
     name: str
     preset: str
     scenario: str
@@ -83,6 +85,7 @@ EPILOG = "cases (name: preset, scenario, controller, simulated seconds):\n" + "\
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The `msbs demo` options."""
     p.add_argument("--out", default="reports", help="figures and tables")
     p.add_argument("--bags", default="bags", help="parent of the session's bag folder")
     p.add_argument(
@@ -282,6 +285,7 @@ ORACLE_CAPTION = (
 
 
 def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
+    """The comparison table (text) and its rows from the cases' runs."""
     cases = {c.name: c for c in CASES}
 
     def verdicts(name: str, m: dict[str, object]) -> dict[str, object]:
@@ -390,6 +394,7 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `msbs demo`: every case on the graph, then the figures and the table."""
     out = Path(args.out)
     session = Path(args.bags) / time.strftime("demo-%Y%m%d-%H%M%S")
     if session.exists():

@@ -89,6 +89,14 @@ STATUS_TEXT = {
 
 
 class ControllerNode(LoopNode):
+    """The `controller` node: the DFCF (or PID/LESO) law of msbs_controller.dfcf on the graph.
+
+    Takes /msbs/ccd/position, /msbs/coil/current and /msbs/estimator/disturbance, publishes
+    /msbs/controller/command (real time: on each position sample, with a stale-input watchdog;
+    lockstep: command k from the inputs of step k through msbs_core.lockstep), and offers the
+    /controller/estop and /controller/rearm services.
+    """
+
     TABLE = ParamTable.union(GRAPH_PARAMS, LOOP_PARAMS, CONTROLLER_PARAMS)
     FIXED = ("control_period", "d_cutoff", *MODEL_PARAMS.names())
 
@@ -187,6 +195,7 @@ class ControllerNode(LoopNode):
 
     # ---------------------------------------------------------------- lockstep
     def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:
+        """Command k from position k, current k and the estimate of k - 1 (lockstep)."""
         self._on_current(inputs["current"])
         est = inputs["estimate"]
         # Exactly the estimate of sample k-1; none before sample 0 (f_hat(-1) = 0).
@@ -196,6 +205,7 @@ class ControllerNode(LoopNode):
         return self.raw
 
     def lockstep_restart(self, k: int) -> None:
+        """Start the controller afresh at step k (a late joiner going back)."""
         self._restart()
 
     def _restart(self) -> None:
@@ -429,6 +439,7 @@ class ControllerNode(LoopNode):
         self.mode = MODES[str(self.values["compensation"])]
 
     def apply_params(self, changed: set[str]) -> None:
+        """Rebuild the control law from the changed parameters (between two cycles)."""
         self.loop_values.publish(self.values)
         if self.guard is not None:
             self.guard.review(self.values)
@@ -439,6 +450,7 @@ class ControllerNode(LoopNode):
             self._arm_watchdog()
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
+        """The diagnostics of this window: status, counts, latency and the effort figures."""
         c = self.counts
         new = {k: c[k] - self._window[k] for k in c}
         self._window = dict(c)
@@ -486,6 +498,7 @@ class ControllerNode(LoopNode):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the `dfcf_controller` executable (one node in its own process)."""
     return main_for(ControllerNode, args)
 
 

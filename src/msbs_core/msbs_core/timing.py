@@ -91,6 +91,7 @@ class LoopStats:
         return (self.cpu_ns - self.cpu_first_ns) / (self.cpu_cycles - 1) / 1e3
 
     def fields(self) -> dict[str, object]:
+        """The window's figures as diagnostics key values."""
         out: dict[str, object] = {
             "rate_hz": self.rate(),
             "mean_rate_hz": self.mean_rate(),

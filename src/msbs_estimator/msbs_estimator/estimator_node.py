@@ -50,6 +50,13 @@ def _loop_check() -> Any:
 
 
 class EstimatorNode(LoopNode):
+    """The `disturbance_estimator` node: the TD estimator (or the LESO) of
+    msbs_estimator.estimators on the graph.
+
+    Takes /msbs/ccd/position and /msbs/coil/current of each sample and publishes
+    /msbs/estimator/disturbance (f_d_hat, Eq. 24) for the same sample index.
+    """
+
     TABLE = ParamTable.union(GRAPH_PARAMS, LOOP_PARAMS, ESTIMATOR_PARAMS)
     FIXED = ("control_period",)
 
@@ -102,12 +109,14 @@ class EstimatorNode(LoopNode):
 
     # ---------------------------------------------------------------- lockstep
     def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:
+        """Estimate k from position k and current k (lockstep)."""
         self._on_current(inputs["current"])
         self._take_position(inputs["position"])
         self._estimate()
         return self.raw
 
     def lockstep_restart(self, k: int) -> None:
+        """Start the estimator afresh at step k (a late joiner going back)."""
         self._restart()
 
     def _restart(self) -> None:
@@ -221,6 +230,7 @@ class EstimatorNode(LoopNode):
             )
 
     def apply_params(self, changed: set[str]) -> None:
+        """Rebuild the estimator from the changed parameters (between two cycles)."""
         self.loop_values.publish(self.values)
         if self.guard is not None:
             self.guard.review(self.values)
@@ -229,6 +239,7 @@ class EstimatorNode(LoopNode):
         self.est = make_estimator(EstimatorSettings.from_values(self.values))
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
+        """The diagnostics of this window: status, counts and latency."""
         skipped, invalid = self._window
         self._window = (self.skipped, self.invalid)
         est = self.est
@@ -256,6 +267,7 @@ class EstimatorNode(LoopNode):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the `disturbance_estimator` executable (one node in its own process)."""
     return main_for(EstimatorNode, args)
 
 

@@ -33,6 +33,7 @@ class Outlet:
         self._raw = pub.handle.publish_raw  # type: ignore[attr-defined]
 
     def publish(self, msg: object) -> None:
+        """Publish `msg` (a message or its serialized bytes) and count it."""
         if type(msg) is bytes:
             self._raw(msg)
         else:
@@ -116,6 +117,7 @@ class Polled:
         return last
 
     def get_publisher_count(self) -> int:
+        """How many writers this input has matched."""
         return self.sub.get_publisher_count()
 
 

@@ -96,9 +96,11 @@ class LoopNode(Node):
 
     # Subclass hooks.
     def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
+        """Why the would-be values `new` (with `changed` names) are refused, or None."""
         return None
 
     def apply_params(self, changed: set[str]) -> None:
+        """Apply the accepted changes of `changed` (called between two cycles)."""
         raise NotImplementedError
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
@@ -133,6 +135,7 @@ class LoopNode(Node):
         return counts
 
     def outlet(self, msg_type: type, topic: str) -> Outlet:
+        """A counted publisher on `topic` with the publishers' QoS."""
         out = Outlet(self.create_publisher(msg_type, topic, publisher_qos()), topic)
         self.outlets.append(out)
         return out
@@ -214,6 +217,7 @@ class LoopNode(Node):
         self.note("malformed", str(exc), f"dropped a malformed message on {topic}: {exc}", WARN)
 
     def destroy_node(self) -> None:
+        """Destroy the node and its hidden input node."""
         if self._passive is not None:
             self._passive.destroy_node()
             self._passive = None
@@ -258,6 +262,7 @@ class LoopNode(Node):
             log.info(text)
 
     def sent_text(self) -> str:
+        """What each outlet sent, as `topic=count` words."""
         return " ".join(f"{o.topic}={o.sent}" for o in self.outlets)
 
     def _diagnose(self) -> None:

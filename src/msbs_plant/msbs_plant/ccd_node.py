@@ -27,6 +27,10 @@ PACK_POSITION = wire.codec(PositionMeasurement).pack
 
 
 class CcdNode(LoopNode):
+    """The `ccd_sensor` node: samples the true state with the CCD model (msbs_plant.sensors)
+    and publishes /msbs/ccd/position for each plant step.
+    """
+
     TABLE = ParamTable.union(GRAPH_PARAMS, CCD_PARAMS, PLANT_PARAMS.subset(("control_period",)))
     FIXED = ("control_period",)
 
@@ -47,10 +51,12 @@ class CcdNode(LoopNode):
             self.state_in = self.inlet(PlantState, STATE, self._on_state)
 
     def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:
+        """Measurement k from plant state k (lockstep)."""
         self._on_state(inputs["state"])
         return self.raw
 
     def lockstep_restart(self, k: int) -> None:
+        """Start the sensor afresh at step k (a late joiner going back)."""
         self.ccd = CcdSensor(CcdSettings.from_values(self.values))
         self.last_k = k - 1
 
@@ -72,6 +78,7 @@ class CcdNode(LoopNode):
         self.out.publish(raw)
 
     def apply_params(self, changed: set[str]) -> None:
+        """Rebuild the sensor model from the changed parameters (between two cycles)."""
         ccd = CcdSensor(CcdSettings.from_values(self.values))
         if "sensor_seed" not in changed:
             ccd.rng = self.ccd.rng  # keep the noise sequence going
@@ -79,6 +86,7 @@ class CcdNode(LoopNode):
         self.ccd = ccd
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
+        """The diagnostics of this window: status, counts and latency."""
         skipped, invalid = self._window
         self._window = (self.skipped, self.invalid)
         fields: dict[str, object] = {
@@ -96,6 +104,7 @@ class CcdNode(LoopNode):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the `ccd_sensor` executable (one node in its own process)."""
     return main_for(CcdNode, args)
 
 

@@ -69,6 +69,12 @@ TICK_RING = 16  # real time: publish times of the last steps, for the loop laten
 
 
 class PlantNode(LoopNode):
+    """The `plant` node: integrates the coil and rod (msbs_plant.plant, Eqs. 10-14) under the
+    disturbance profile, applies /msbs/controller/command with a zero-order hold, and
+    publishes /msbs/plant/state and /msbs/coil/current; in lockstep it paces the loop (one
+    step per command, /clock) and starts only when the start gate shows every link matched.
+    """
+
     TABLE = ParamTable.union(
         GRAPH_PARAMS,
         NODE_PARAMS,
@@ -313,6 +319,7 @@ class PlantNode(LoopNode):
 
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
+        """Apply changed run-time parameters (disturbance, sensor) from the next step on."""
         v = self.values
         if changed & set(DISTURBANCE_PARAMS.names()):
             self.profile = make_profile(DisturbanceSettings.from_values(v))
@@ -340,6 +347,7 @@ class PlantNode(LoopNode):
             self._arm_timeout()
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
+        """The diagnostics of this window: step, rates, latency and the lockstep pace."""
         p = self.plant
         misses, late, timeouts = self._window
         new_misses = self.stats.misses - misses
@@ -378,6 +386,7 @@ class PlantNode(LoopNode):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the `plant_sim` executable (one node in its own process)."""
     return main_for(PlantNode, args)
 
 
