@@ -181,6 +181,9 @@ def record_all(cases: list[Case], session: Path, jobs: int) -> dict[str, Run]:
     runs: dict[str, Run] = {}
     todo = list(cases)
     going: list[Recording] = []
+    # SIGTERM (a supervisor, `kill`) stops the runs going as Ctrl-C does: without this
+    # the demo died at once and left its cases' graphs running, orphaned.
+    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         while todo or going:
             while todo and len(going) < jobs:
@@ -198,7 +201,12 @@ def record_all(cases: list[Case], session: Path, jobs: int) -> dict[str, Run]:
     finally:
         for r in going:
             r.stop()
+        signal.signal(signal.SIGTERM, previous)
     return {c.name: runs[c.name] for c in cases}
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def figures(runs: dict[str, Run], out: Path) -> list[Path]:
