@@ -130,7 +130,9 @@ def test_configure_process_takes_the_highest_priority_and_any_lock_memory(
     monkeypatch.setattr(realtime, "scheduling", lambda: ("fifo", 30))
     est = EstimatorNode(
         context=ros_context,
-        parameter_overrides=graph.overrides({"thread_priority": 10, "lock_memory": True}),
+        parameter_overrides=graph.overrides(
+            {"thread_priority": 10, "lock_memory": True, "cpu_dma_latency": 0}
+        ),
     )
     ctl = ControllerNode(
         context=ros_context, parameter_overrides=graph.overrides({"thread_priority": 30})
@@ -198,10 +200,10 @@ def test_configure_process_holds_the_lowest_cpu_latency_asked_for(
 @pytest.mark.parametrize(
     "lockstep,given,fifo,held",
     [
-        (False, {}, [80], [0]),  # real time: SCHED_FIFO 80 and cpu_dma_latency 0 by default
-        (False, {"thread_priority": 0, "cpu_dma_latency": -1}, [], []),  # told not to
+        (False, {}, [], []),  # off by default (docs/graph.md, Real-time scheduling)
+        (False, {"thread_priority": 80, "cpu_dma_latency": 0}, [80], [0]),  # asked for
         (True, {}, [], []),  # lockstep: not paced, so not by default
-        (True, {"thread_priority": 80}, [80], []),  # ... only what is given, even the default
+        (True, {"thread_priority": 80}, [80], []),  # ... only what is given
         (True, {"cpu_dma_latency": 0}, [], [0]),
     ],
 )
@@ -222,8 +224,8 @@ def test_real_time_settings_by_default_in_real_time_and_on_request_in_lockstep(
         context=ros_context, parameter_overrides=graph.overrides({"lockstep": lockstep, **given})
     )
     try:
-        assert node.values["thread_priority"] == given.get("thread_priority", 80)
-        assert node.values["cpu_dma_latency"] == given.get("cpu_dma_latency", 0)
+        assert node.values["thread_priority"] == given.get("thread_priority", 0)
+        assert node.values["cpu_dma_latency"] == given.get("cpu_dma_latency", -1)
         graph.configure_process([node])
         assert asked == {"fifo": fifo, "held": held}
         assert node.cpu_latency == (f"{held[0]} us" if held else "system")
@@ -252,7 +254,10 @@ def test_refused_real_time_settings_are_one_warning_naming_the_privileges(
     monkeypatch.setattr(realtime.os, "open", no_device)
     monkeypatch.setattr(realtime, "_fifo_before", [])
     monkeypatch.setattr(realtime, "_latency_fd", None)
-    node = CcdNode(context=ros_context)
+    node = CcdNode(
+        context=ros_context,
+        parameter_overrides=graph.overrides({"thread_priority": 80, "cpu_dma_latency": 0}),
+    )
     warnings: list[str] = []
     monkeypatch.setattr(node.get_logger(), "warning", warnings.append)
     try:
@@ -323,7 +328,8 @@ def test_nodes_built_by_spin_nodes_get_tickers_from_their_constructor(ros_contex
 
 # ----------------------------------------- a node process: refusal, release at any exit
 
-# A node process as `ros2 run` starts one (real time, every default), made here so the
+# A node process as `ros2 run` starts one (real time, asking for FIFO 80 and cpu_dma_latency
+# 0), made here so the
 # test can take the rights away or point the PM QoS request at a pipe.
 _NODE = """
 import os, resource, sys
@@ -350,7 +356,7 @@ class Crashing(CcdNode):
         raise RuntimeError("a bug in a callback")
 
 
-sys.exit(spin_nodes([Crashing if mode == "crash" else CcdNode], ["ccd_sensor"]))
+sys.exit(spin_nodes([Crashing if mode == "crash" else CcdNode], ["ccd_sensor", *sys.argv[3:]]))
 """
 
 
@@ -376,7 +382,18 @@ def _start_node(logs: str, mode: str, device: str) -> subprocess.Popen[str]:
         "RCUTILS_LOGGING_BUFFERED_STREAM": "0",
     }
     return subprocess.Popen(
-        [sys.executable, "-c", _NODE, mode, device],
+        [
+            sys.executable,
+            "-c",
+            _NODE,
+            mode,
+            device,
+            "--ros-args",
+            "-p",
+            "thread_priority:=80",
+            "-p",
+            "cpu_dma_latency:=0",
+        ],
         env=env,
         text=True,
         stdout=subprocess.PIPE,
@@ -442,7 +459,7 @@ def test_the_pm_qos_request_is_released_however_the_node_ends(
             assert time.monotonic() < deadline, "the node wrote no request"
             select.select([reader], [], [], 1.0)
             got += os.read(reader, 4 - len(got))
-        assert struct.unpack("i", got) == (0,)  # cpu_dma_latency 0 by default
+        assert struct.unpack("i", got) == (0,)  # cpu_dma_latency 0 as asked
         if end == "sigterm":
             proc.send_signal(signal.SIGTERM)
         elif end == "sigkill":

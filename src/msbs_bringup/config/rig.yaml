@@ -6,9 +6,9 @@ plant:
     preset: rig
     lockstep: false
     executor: events
-    thread_priority: 80
+    thread_priority: 0
     lock_memory: false
-    cpu_dma_latency: 0
+    cpu_dma_latency: -1
     lockstep_timeout: 0.5
     duration: 0.0
     wait_for: ''
@@ -44,9 +44,9 @@ ccd_sensor:
     preset: rig
     lockstep: false
     executor: events
-    thread_priority: 80
+    thread_priority: 0
     lock_memory: false
-    cpu_dma_latency: 0
+    cpu_dma_latency: -1
     ccd_noise: 2.0e-06
     ccd_resolution: 2.5e-06
     ccd_latency: 0
@@ -58,9 +58,9 @@ disturbance_estimator:
     preset: rig
     lockstep: false
     executor: events
-    thread_priority: 80
+    thread_priority: 0
     lock_memory: false
-    cpu_dma_latency: 0
+    cpu_dma_latency: -1
     stale_timeout: 2.0
     allow_unstable: false
     estimator: td
@@ -85,9 +85,9 @@ controller:
     preset: rig
     lockstep: false
     executor: events
-    thread_priority: 80
+    thread_priority: 0
     lock_memory: false
-    cpu_dma_latency: 0
+    cpu_dma_latency: -1
     stale_timeout: 2.0
     allow_unstable: false
     target: 0.156
@@ -122,9 +122,9 @@ balance:
     preset: rig
     lockstep: false
     executor: events
-    thread_priority: 80
+    thread_priority: 0
     lock_memory: false
-    cpu_dma_latency: 0
+    cpu_dma_latency: -1
     method: inverse
     output_rate: 200.0
     bandwidth: 80.0

@@ -59,7 +59,7 @@ GRAPH_PARAMS = ParamTable(
         spec(
             "thread_priority",
             "",
-            80,
+            0,
             0,
             99,
             "1-99: SCHED_FIFO at this priority for every thread of the node's process, as "
@@ -79,7 +79,7 @@ GRAPH_PARAMS = ParamTable(
         spec(
             "cpu_dma_latency",
             "us",
-            0,
+            -1,
             -1,
             1_000_000,
             ">= 0: hold /dev/cpu_dma_latency at this while the process runs, released when it "
