@@ -137,7 +137,11 @@ def test_sixty_seconds_real_time_lose_nothing(tmp_path: Path) -> None:
         "60 s real time, sent vs recorded:", {t: (n, info.topics[t].count) for t, n in sent.items()}
     )
     for topic, n in sent.items():
-        # The balance withholds every reading once the rod is out of the gap (a real-time
-        # loop can lose it on a loaded machine); what it sent is still all in the bag.
-        assert n > 0 or (topic == "/msbs/balance/wrench" and not s["held_in_gap"]), topic
+        assert n > 0 or topic == "/msbs/balance/wrench", topic
         assert info.topics[topic].count == n, topic
+    # The balance: every output instant (200 Hz over 60 s, less the FIR's first span) gave
+    # a reading, published or withheld and counted; a loaded real-time loop's gaps may
+    # withhold many, but none may go missing unsaid.
+    bal = s["nodes"]["balance"]
+    accounted = int(bal["sent:/msbs/balance/wrench"]) + int(bal["withheld_readings"])
+    assert 0.97 * 12000 <= accounted <= 12000, bal

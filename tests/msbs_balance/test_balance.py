@@ -47,17 +47,62 @@ def test_static_load_is_read_exactly_and_stamped_with_the_delay() -> None:
 
 def test_skipped_samples_are_bridged_with_little_error() -> None:
     # Every other sample lost (a real-time estimator on a loaded machine) of a 20 Hz
-    # load: the readings stay within 0.1 % of those from every sample.
+    # load: the readings stay within 0.1 % of those from every sample, and the readings
+    # of the lost output instants (the odd ones never arrive) are there too.
     p = params()
     t = np.arange(8000) * 5e-4
     f = 0.3 * np.sin(2 * math.pi * 20.0 * t)
     x = np.full_like(t, 0.12)
     _b, full = run(p, f, f, x)
     bal = Balance(p)
-    half = [o for k in range(0, 8000, 2) if (o := bal.push(k, f[k], f[k], 0.12, True))]
+    half = [o for k in range(1, 8000, 2) for o in bal.push(k, f[k], f[k], 0.12, True)]
     assert half and all(o.valid for o in half)
     ref = {o.sample: o.force for o in full}
     assert max(abs(o.force - ref[o.sample]) for o in half) < 1e-3 * 0.3
+    assert [o.sample for o in half] == [s for s in ref if s > half[0].sample - 1]
+
+
+def test_isolated_invalid_estimates_are_bridged_not_withheld() -> None:
+    # One estimate in 20 invalid (the estimator held its state: a current came late): each
+    # is bridged like a lost sample, so no reading is withheld and all stay accurate.
+    p = params()
+    t = np.arange(8000) * 5e-4
+    f = 0.3 * np.sin(2 * math.pi * 20.0 * t)
+    ok = np.arange(8000) % 20 != 7
+    held = f.copy()
+    held[~ok] = np.nan  # whatever an invalid estimate carries never enters the filter
+    _b, full = run(p, f, f, np.full_like(t, 0.12))
+    bal, outs = run(p, held, held, np.full_like(t, 0.12), ok)
+    assert bal.withheld == 0 and bal.bad_samples == 400 and bal.long_gaps == 0
+    assert [o.sample for o in outs] == [o.sample for o in full]
+    assert max(abs(a.force - b.force) for a, b in zip(outs, full, strict=True)) < 1e-3 * 0.3
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_every_output_instant_is_published_or_counted_withheld(seed: int) -> None:
+    # Random loss, invalid runs short and long, out-of-gap spells: each output instant after
+    # the first full span gives exactly one reading, published or withheld, never none.
+    rng = np.random.default_rng(seed)
+    p = params()
+    bal = Balance(p)
+    n_samples, got = 20000, []
+    drop = rng.random(n_samples) < 0.2
+    for start in rng.integers(0, n_samples, 30):  # some lost runs past max_bridge
+        drop[start : start + rng.integers(5, 400)] = True
+    invalid = rng.random(n_samples) < 0.05
+    for start in rng.integers(0, n_samples, 10):
+        invalid[start : start + rng.integers(1, 60)] = True
+    x = np.where((np.arange(n_samples) // 3000) % 4 == 3, 0.5, 0.12)  # out of the gap
+    for k in np.flatnonzero(~drop):
+        got += bal.push(int(k), 0.2, 0.2, float(x[k]), not invalid[k])
+    last = int(np.flatnonzero(~drop)[-1])
+    first_full = bal.n - 1 + int(np.flatnonzero(~drop)[0])
+    due = [k for k in range(first_full, last + 1) if k % bal.filter.factor == 0]
+    assert bal.outputs + bal.withheld == len(due)
+    assert bal.outputs > 0 and bal.withheld > 0
+    assert [o.sample for o in got] == sorted({o.sample for o in got})  # in order, once each
+    assert set(o.sample for o in got) <= set(due)
+    assert all(o.force == pytest.approx(0.2) for o in got if o.valid)
 
 
 def test_inverse_method_removes_the_inertial_force() -> None:
@@ -76,23 +121,26 @@ def test_repeats_gaps_and_invalid_samples_are_counted_and_withheld() -> None:
     bal = Balance(params())
     for k in range(800):
         bal.push(k, 0.1, 0.1, 0.12, True)
-    assert bal.push(799, 0.1, 0.1, 0.12, True) is None  # repeat
-    assert bal.push(10, 0.1, 0.1, 0.12, True) is None  # back in time
+    assert bal.push(799, 0.1, 0.1, 0.12, True) == []  # repeat
+    assert bal.push(10, 0.1, 0.1, 0.12, True) == []  # back in time
     assert bal.dropped == 2
     bal.push(805, 0.1, 0.1, 0.12, True)  # 5 samples lost: bridged
     assert bal.gap_samples == 5 and bal.long_gaps == 0
-    assert bal.push(810, 0.1, 0.1, 0.12, True).valid
-    bal.push(850, 0.1, 0.1, 0.12, True)  # 39 lost (19.5 ms): too long
-    assert bal.long_gaps == 1
-    assert not bal.push(860, 0.1, 0.1, 0.12, True).valid
-    outs = [bal.push(k, math.nan, math.nan, 0.12, False) for k in range(861, 955)]
-    assert bal.bad_samples == 94
-    assert all(not o.valid for o in outs if o is not None)
-    assert bal.withheld > 0
+    (o,) = bal.push(810, 0.1, 0.1, 0.12, True)
+    assert o.valid and o.sample == 810
+    outs = bal.push(850, 0.1, 0.1, 0.12, True)  # 39 lost (19.5 ms): too long
+    assert bal.long_gaps == 1 and bal.gap_samples == 5 + 4 + 39
+    assert [o.sample for o in outs] == [820, 830, 840, 850] and not any(o.valid for o in outs)
+    (o,) = bal.push(860, 0.1, 0.1, 0.12, True)
+    assert not o.valid  # the gap is still in its span
+    # A long run of invalid estimates: held for max_bridge, then bad, sample by sample.
+    outs = [o for k in range(861, 955) for o in bal.push(k, math.nan, math.nan, 0.12, False)]
+    assert bal.bad_samples == 94 and bal.long_gaps == 2
+    assert [o.sample for o in outs] == list(range(870, 955, 10)) and not any(o.valid for o in outs)
     assert math.isfinite(bal.last[0])  # NaN never entered the filter
     # Out of the gap: withheld too.
-    outs = [bal.push(k, 0.1, 0.1, 0.5, True) for k in range(955, 1055)]
-    assert all(not o.valid for o in outs if o is not None) and not bal.in_gap
+    outs = [o for k in range(955, 1055) for o in bal.push(k, 0.1, 0.1, 0.5, True)]
+    assert outs and not any(o.valid for o in outs) and not bal.in_gap
 
 
 def test_accuracy_static_and_in_band_on_the_square_load_leso() -> None:

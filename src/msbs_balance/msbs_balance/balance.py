@@ -12,9 +12,12 @@ Outputs are taken at absolute sample indices that are multiples of the decimatio
 factor, so a replay or a lockstep run decimates at the same instants. A sample index
 that repeats or goes back is dropped and counted; a jump of up to `max_bridge` is
 bridged by a straight line to the new sample (a real-time estimator on a loaded machine
-skips samples), a longer one marks the missing samples bad. An output whose filter span
-holds a bad sample (an invalid estimate, a model outside the coil gap, an unbridged gap)
-is withheld, never published as a measurement; one whose span saw the coil voltage
+skips samples), a longer one marks the missing samples bad. An invalid estimate (the
+estimator held its state: a current came late) is no measurement of its instant either,
+so it is bridged as a lost sample, and only a longer run of them is bad. Every output
+instant gives one reading, even one that falls in a bridged gap. A reading whose filter
+span holds a bad sample (a long invalid run, a model outside the coil gap, an unbridged
+gap) is withheld and counted, never published as a measurement; one whose span saw the coil voltage
 saturated is published and flagged, since the estimate then relies on the model beyond
 its authority.
 """
@@ -129,14 +132,16 @@ class Balance:
         self._out = np.zeros(2 * n, dtype=bool)  # outside the calibrated range
         self._i = 0
         self.filled = 0  # samples in the buffer since the start
-        self.last_k = -1
+        self.last_k = -1  # the newest sample written to the span
+        self.seen_k = -1  # the newest sample received (written, or held invalid)
+        self._bad_run = False  # the newest written sample was bad (a run is counted once)
         self.last = (0.0, 0.0)
         self.received = 0
         self.dropped = 0  # repeated or out-of-order sample indices
-        self.gap_samples = 0  # missing samples (bridged or not)
+        self.gap_samples = 0  # samples never received (bridged or not)
         self.long_gaps = 0  # gaps too long to bridge
         self.max_bridge = round(float(p["max_bridge"]) / dt)
-        self.bad_samples = 0  # invalid or out-of-gap estimates
+        self.bad_samples = 0  # invalid (held or bridged) or out-of-gap estimates
         self.saturated_samples = 0
         self.outputs = 0
         self.withheld = 0
@@ -150,7 +155,10 @@ class Balance:
         """Age of the instant a reading refers to when it is computed [s]."""
         return self.delay_samples * self.dt
 
-    def _put(self, f: float, x: float, bad: bool, sat: bool, outside: bool) -> None:
+    def _put(
+        self, k: int, f: float, x: float, bad: bool, sat: bool, outside: bool, outs: list[Output]
+    ) -> None:
+        """Write sample k to the span; append the reading when k is an output instant."""
         i, n = self._i, self.n
         self._f[i] = self._f[i + n] = f
         self._x[i] = self._x[i + n] = x
@@ -159,51 +167,11 @@ class Balance:
         self._out[i] = self._out[i + n] = outside
         self._i = (i + 1) % n
         self.filled += 1
+        if k % self.filter.factor == 0 and self.filled >= n:
+            outs.append(self._read(k))
 
-    def push(
-        self,
-        k: int,
-        f_hat: float,
-        em_force: float,
-        position: float,
-        valid: bool,
-        saturated: bool = False,
-    ) -> Output | None:
-        """Take estimate sample k (its f_d_hat, F_em_hat and position); returns a reading
-        when sample k is an output instant."""
-        if k <= self.last_k:
-            self.dropped += 1
-            return None
-        self.received += 1
-        f = em_force if self.method == "inverse" else f_hat
-        if self.last_k >= 0 and k > self.last_k + 1:
-            missing = k - self.last_k - 1
-            self.gap_samples += missing
-            long_gap = missing > self.max_bridge
-            if long_gap:
-                self.long_gaps += 1
-            usable = not long_gap and math.isfinite(f) and math.isfinite(position)
-            (f0, x0), n = self.last, missing + 1
-            for j in range(max(missing - self.n, 0) + 1, missing + 1):
-                if usable:  # a straight line from the last sample to this one
-                    a = j / n
-                    self._put(f0 + a * (f - f0), x0 + a * (position - x0), False, False, False)
-                else:
-                    self._put(f0, x0, True, False, False)
-        self.in_gap = in_gap = 0.0 < position < self.x_hi
-        self.valid = valid
-        bad = not (valid and in_gap and math.isfinite(f) and math.isfinite(position))
-        if bad:
-            self.bad_samples += 1
-            f, position = self.last  # a non-finite value must never enter the filter
-        cal = self.calibration
-        outside = cal is not None and not (cal.x_range[0] <= position <= cal.x_range[1])
-        self.saturated_samples += saturated
-        self._put(f, position, bad, saturated, outside)
-        self.last_k = k
-        self.last = (f, position)
-        if k % self.filter.factor or self.filled < self.n:
-            return None
+    def _read(self, k: int) -> Output:
+        """The reading at output instant k (the span ends at sample k), counted."""
         s = slice(self._i, self._i + self.n)
         force = float(self._h @ self._f[s])
         if self.method == "inverse":
@@ -224,6 +192,91 @@ class Balance:
         else:
             self.withheld += 1
         return out
+
+    def _fill(self, k: int, f: float, x: float, usable: bool, outs: list[Output]) -> None:
+        """Samples last_k+1 .. k-1, not received or held invalid: a straight line from the
+        last sample to (f, x) when `usable`, else bad. A gap longer than the span writes only
+        its last n samples; the readings before those are withheld (counted, not returned)."""
+        missing = k - self.last_k - 1
+        if self.last_k < 0 or missing <= 0:  # nothing before the first sample to bridge
+            return
+        (f0, x0), n = self.last, missing + 1
+        first = max(missing - self.n, 0) + 1  # the first of the gap's samples written
+        if first > 1:  # the unwritten head of the gap: only its readings' count
+            k0, k1, f0_filled = self.last_k + 1, self.last_k + first - 1, self.filled
+            self.filled += k1 - k0 + 1
+            lo = max(k0, k0 - 1 + self.n - f0_filled)  # instants with a full span
+            if lo <= k1:
+                factor = self.filter.factor
+                self.withheld += k1 // factor - (lo - 1) // factor
+        for j in range(first, missing + 1):
+            a = j / n
+            kj = self.last_k + j
+            if usable:
+                self._put(kj, f0 + a * (f - f0), x0 + a * (x - x0), False, False, False, outs)
+            else:
+                self._put(kj, f0, x0, True, False, False, outs)
+
+    def push(
+        self,
+        k: int,
+        f_hat: float,
+        em_force: float,
+        position: float,
+        valid: bool,
+        saturated: bool = False,
+    ) -> list[Output]:
+        """Take estimate sample k (its f_d_hat, F_em_hat and position); returns the readings
+        whose output instants this sample completes, oldest first: usually none or one,
+        more when it ends a bridged gap, none while it is held (below).
+
+        An invalid estimate (`valid` false or a non-finite value) is the estimator holding
+        its state, not a measurement of sample k: it is treated as a lost sample, bridged
+        when the next valid one comes within `max_bridge`, bad once the run is longer. A
+        model out of the coil gap is a bad sample. Every output instant after the first
+        full span yields one reading, published (`valid`) or withheld, and is counted in
+        `outputs` or `withheld`: none is ever skipped silently."""
+        if k <= self.seen_k:
+            self.dropped += 1
+            return []
+        self.received += 1
+        if self.seen_k >= 0 and k > self.seen_k + 1:
+            self.gap_samples += k - self.seen_k - 1  # never received
+        self.seen_k = k
+        f = em_force if self.method == "inverse" else f_hat
+        finite = math.isfinite(f) and math.isfinite(position)
+        self.in_gap = in_gap = 0.0 < position < self.x_hi
+        self.valid = valid
+        outs: list[Output] = []
+        if not (valid and finite):
+            self.bad_samples += 1
+            if self.last_k >= 0 and not self._bad_run and k - self.last_k <= self.max_bridge:
+                return outs  # held: the next valid sample bridges it
+            # Too long a run to bridge (or nothing to bridge from yet): bad from here on.
+            if self.last_k >= 0 and not self._bad_run:
+                self.long_gaps += 1
+            self._bad_run = True
+            self._fill(k, *self.last, False, outs)
+            self._put(k, *self.last, True, saturated, False, outs)
+            self.saturated_samples += saturated
+            self.last_k = k
+            return outs
+        long_gap = self.last_k >= 0 and k - self.last_k - 1 > self.max_bridge
+        if long_gap and not self._bad_run:
+            self.long_gaps += 1
+        bad = not in_gap
+        if bad:
+            self.bad_samples += 1
+            f, position = self.last  # a model out of the gap is not measured
+        self._fill(k, f, position, not (long_gap or bad), outs)
+        cal = self.calibration
+        outside = cal is not None and not (cal.x_range[0] <= position <= cal.x_range[1])
+        self.saturated_samples += saturated
+        self._put(k, f, position, bad, saturated, outside, outs)
+        self._bad_run = bad
+        self.last_k = k
+        self.last = (f, position)
+        return outs
 
     def noise_std(self) -> float:
         """Standard deviation of the last second of readings [N]: the measurement noise
@@ -246,11 +299,9 @@ def run(
     n = len(f_hat)
     ok = np.ones(n, dtype=bool) if valid is None else valid
     sat = np.zeros(n, dtype=bool) if saturated is None else saturated
-    outs = []
+    outs: list[Output] = []
     for k in range(n):
-        o = bal.push(
+        outs += bal.push(
             k, float(f_hat[k]), float(em_force[k]), float(position[k]), bool(ok[k]), bool(sat[k])
         )
-        if o is not None:
-            outs.append(o)
     return bal, outs

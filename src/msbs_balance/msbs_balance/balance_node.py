@@ -6,8 +6,9 @@ through the balance core (msbs_balance.balance: anti-alias FIR and decimation at
 axial aerodynamic force in N, positive along f_d (towards coil 0, the flow direction),
 in frame `msbs_balance`; the other components are 0 (one axis). The stamp is the
 instant the reading refers to: the estimate's stamp minus the FIR's delay. Lost
-samples up to `max_bridge` are bridged; readings whose filter span holds an invalid
-estimate, a model out of the coil gap or a longer gap are withheld and counted.
+samples and invalid estimates up to `max_bridge` are bridged; readings whose filter span
+holds a model out of the coil gap or a longer gap are withheld and counted (/diagnostics:
+`readings` + `withheld_readings` is every output instant).
 
 Not part of the loop: the plant never waits for it, and it takes as little of the
 machine as it can: one 2 kHz input (RELIABLE in lockstep, BEST_EFFORT with a deep
@@ -98,17 +99,21 @@ class BalanceNode(LoopNode):
     def _drain(self) -> None:
         core = self.core
         delay_ns = round(core.delay_s * 1e9)
+        period_ns = round(core.dt * 1e9)
         while (m := self.estimates.take()) is not None:
             k = m.sample_index
             self.stamp = (m.stamp_sec, m.stamp_nanosec)
-            r = core.push(
+            stamp_ns = m.stamp_sec * 1_000_000_000 + m.stamp_nanosec
+            for r in core.push(
                 k, m.disturbance_estimate, m.em_force_estimate, m.position_filtered, m.valid
-            )
-            if r is None or not r.valid:
-                continue
-            ns = m.stamp_sec * 1_000_000_000 + m.stamp_nanosec - delay_ns
-            sec, nsec = divmod(max(ns, 0), 1_000_000_000)
-            self.out.publish(PACK_WRENCH(sec, nsec, FRAME, r.force, 0.0, 0.0, 0.0, 0.0, 0.0))
+            ):
+                if not r.valid:
+                    continue  # withheld: counted by the core, said in /diagnostics
+                # The instant the reading refers to: its own sample's time (a reading of a
+                # bridged gap ends before sample k) minus the FIR's delay.
+                ns = stamp_ns - (k - r.sample) * period_ns - delay_ns
+                sec, nsec = divmod(max(ns, 0), 1_000_000_000)
+                self.out.publish(PACK_WRENCH(sec, nsec, FRAME, r.force, 0.0, 0.0, 0.0, 0.0, 0.0))
 
     def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
         """The reason the balance core refuses the would-be values `new`, or None."""

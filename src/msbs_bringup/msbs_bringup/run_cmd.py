@@ -1,10 +1,10 @@
 """Run the ROS node graph, by default one process per node exactly as `ros2 run` starts
 them (install/lib/<pkg>/<exe> --ros-args -p name:=value ...), or composed into fewer
 processes (--compose pairs|all: `loop_container`), for a given time; then stop the nodes
-(SIGINT, then SIGTERM/SIGKILL after a grace period) and summarise the run. In real time
-every loop node asks for SCHED_FIFO 80 and cpu_dma_latency 0 by default (lockstep: only
-when --set); the loop that holds its period best: --compose all (docs/graph.md,
-"Real-time scheduling").
+(SIGINT, then SIGTERM/SIGKILL after a grace period) and summarise the run. The real-time
+settings (SCHED_FIFO, cpu_dma_latency) are off unless asked for with --set
+thread_priority=80 --set cpu_dma_latency=0 (docs/graph.md, "Real-time scheduling": on 2
+vCPUs they starve the recorder); the loop that holds its period best: --compose all.
 
 The plant stops stepping after --duration of simulated time; in real time that takes
 about --duration of wall time, in lockstep as long as the machine needs. The runner
