@@ -1,10 +1,17 @@
 """What each `--scenario` and `--controller` name means, for the commands' help and
 their one-line "what ran" header (one text per name; the values are in
-msbs_plant.disturbance.SCENARIOS and msbs_controller.params.CONTROLLER_MODES)."""
+msbs_plant.disturbance.SCENARIOS and msbs_controller.params.CONTROLLER_MODES), and the
+options that name a case, shared by `msbs run` and `msbs sim`."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import argparse
+from collections.abc import Collection, Mapping
+
+from msbs_core.params import PRESETS
+from msbs_plant.disturbance import SCENARIOS
+
+__all__ = ["CONTROLLER_TEXT", "SCENARIO_TEXT", "add_case_arguments", "epilog", "header"]
 
 SCENARIO_TEXT = {
     "none": "no load (the paper's Fig. 4 start-up)",
@@ -41,3 +48,33 @@ def header(preset: str, scenario: str, controller: str, duration: float) -> str:
         f"controller {controller} ({CONTROLLER_TEXT.get(controller, '?')}), "
         f"{duration:g} s"
     )
+
+
+def add_case_arguments(
+    p: argparse.ArgumentParser,
+    controllers: Collection[str],
+    *,
+    controller_help: str,
+    duration: float,
+    set_help: str,
+) -> None:
+    """The options naming one case, in this order: --preset, --scenario, --controller
+    (one of `controllers`), --duration (default `duration` s), --seed and --set."""
+    p.add_argument(
+        "--preset",
+        default="paper-sim",
+        choices=PRESETS,
+        help="parameter set: paper-sim (the paper's simulation) or rig",
+    )
+    p.add_argument(
+        "--scenario", default="square", choices=tuple(SCENARIOS), help="disturbance load (below)"
+    )
+    p.add_argument("--controller", default="dfcf", choices=tuple(controllers), help=controller_help)
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=duration,
+        help="simulated seconds, at most 600 (every sample is kept)",
+    )
+    p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help=set_help)

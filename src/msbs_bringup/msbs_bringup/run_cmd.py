@@ -34,7 +34,7 @@ from msbs_bringup.node_registry import LAYOUTS, MONITOR, NODES, node_classes  # 
 from msbs_bringup.processes import RunError, executable
 from msbs_bringup.simulator import ALL_PARAMS, check_duration, settings
 from msbs_controller.params import CONTROLLER_MODES
-from msbs_core.params import PRESETS, ParamError, parse_assignment
+from msbs_core.params import ParamError, parse_assignment
 from msbs_plant.disturbance import SCENARIOS
 
 __all__ = [
@@ -53,39 +53,17 @@ EPILOG = choices.epilog(SCENARIOS, CONTROLLER_MODES)
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `msbs run`."""
-    p.add_argument(
-        "--preset",
-        default="paper-sim",
-        choices=PRESETS,
-        help="parameter set: paper-sim (the paper's simulation) or rig",
-    )
-    p.add_argument(
-        "--scenario", default="square", choices=tuple(SCENARIOS), help="disturbance load (below)"
-    )
-    p.add_argument(
-        "--controller",
-        default="dfcf",
-        choices=tuple(CONTROLLER_MODES),
-        help="estimator and compensation (below)",
-    )
-    p.add_argument(
-        "--duration",
-        type=float,
-        default=5.0,
-        help="simulated seconds, at most 600 (every sample is kept)",
+    choices.add_case_arguments(
+        p,
+        CONTROLLER_MODES,
+        controller_help="estimator and compensation (below)",
+        duration=5.0,
+        set_help="any model or node parameter (repeatable)",
     )
     p.add_argument(
         "--lockstep",
         action="store_true",
         help="deterministic: the plant waits for each command (sim time)",
-    )
-    p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="any model or node parameter (repeatable)",
     )
     p.add_argument(
         "--compose",

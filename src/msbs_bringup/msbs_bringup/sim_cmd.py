@@ -20,7 +20,7 @@ from msbs_bringup import choices, metrics
 from msbs_bringup.metrics import oracle_ratios
 from msbs_bringup.simulator import SIM_CONTROLLERS, SimResult, settings, simulate
 from msbs_controller.oracle import ORACLE
-from msbs_core.params import PRESETS, ParamError, parse_assignment
+from msbs_core.params import ParamError, parse_assignment
 from msbs_plant.disturbance import SCENARIOS
 
 HELP = "offline closed-loop simulation (no ROS)"
@@ -53,37 +53,15 @@ SERIES = ("t", "x", "y", "current", "voltage", "f_d", "f_hat")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `msbs sim`."""
-    p.add_argument(
-        "--preset",
-        default="paper-sim",
-        choices=PRESETS,
-        help="parameter set: paper-sim (the paper's simulation) or rig",
-    )
-    p.add_argument(
-        "--scenario", default="square", choices=tuple(SCENARIOS), help="disturbance load (below)"
-    )
-    p.add_argument(
-        "--controller",
-        default="dfcf",
-        choices=tuple(SIM_CONTROLLERS),
-        help=f"estimator and compensation (below); {ORACLE}: the bound, given the "
+    choices.add_case_arguments(
+        p,
+        SIM_CONTROLLERS,
+        controller_help=f"estimator and compensation (below); {ORACLE}: the bound, given the "
         "true disturbance one sample late (msbs_controller/oracle.py); every "
         "run also reports its swing and voltage rms as multiples of the "
         "oracle's for the same settings",
-    )
-    p.add_argument(
-        "--duration",
-        type=float,
-        default=10.0,
-        help="simulated seconds, at most 600 (every sample is kept)",
-    )
-    p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="override any parameter (repeatable)",
+        duration=10.0,
+        set_help="override any parameter (repeatable)",
     )
     p.add_argument(
         "--sweep",
