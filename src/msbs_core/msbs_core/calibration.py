@@ -70,7 +70,7 @@ class CalibratedLaw(ForceLaw):
         self.cal = cal
 
     def gain(self, x: float) -> float:
-        """g(x) = r(x) g_model(x) [N/A^2]: the model's gain times the calibration's
+        """g(x) = r(x) g_model(x) [N/A]: the model's gain times the calibration's
         correction."""
         return super().gain(x) * self.cal.ratio(x)
 
