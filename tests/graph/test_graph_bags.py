@@ -127,6 +127,8 @@ def test_sixty_seconds_real_time_lose_nothing(tmp_path: Path) -> None:
     s = record(path, duration=60.0)
     info = bag.bag_info(path)
     assert info.complete
+    # Sent counts from every node's final report, so the comparison below covers it all.
+    assert "final_reports_missing" not in s and "sent_unknown_for" not in s["recording"]
     sent = {}
     for node in s["nodes"].values():
         for key, value in node.items():

@@ -56,6 +56,8 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
         f"deadline misses {nodes['plant']['deadline_misses']}, late commands "
         f"{nodes['plant']['late_commands']}, swing {s['swing_mm']:.2f} mm"
     )
+    # The runner waited for every node's final report (its counts cover the whole run).
+    assert "final_reports_missing" not in s, s["final_reports_missing"]
     assert int(nodes["plant"]["sent:/msbs/plant/state"]) == steps  # it ran to the end
     # The runner's reliable monitor normally sees every state; a loaded machine may cost
     # it a burst (the recorder's loss is tested with the recorder).

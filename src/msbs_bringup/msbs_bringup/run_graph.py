@@ -26,12 +26,24 @@ from msbs_bringup.run_summary import node_lines, print_summary
 from msbs_core.params import Value
 from msbs_graph.process import make_executor
 
-__all__ = ["DRAIN_TIMEOUT_S", "GRACE_S", "RECORDING_FILE", "START_TIMEOUT_S", "run_graph"]
+__all__ = [
+    "DRAIN_TIMEOUT_S",
+    "FINAL_REPORTS_TIMEOUT_S",
+    "GRACE_S",
+    "RECORDING_FILE",
+    "START_TIMEOUT_S",
+    "run_graph",
+]
 
 START_TIMEOUT_S = 60.0  # until the plant publishes step 0
 DRAIN_TIMEOUT_S = 60.0  # for the recorder to take what the stopped nodes sent
+# For the stopped nodes' final /diagnostics to reach the monitor: the summary's counts
+# and the bag's sent-against-recorded check are made of them.
+FINAL_REPORTS_TIMEOUT_S = 15.0
 RECORDING_FILE = "msbs-recording.json"
-GRACE_S = 5.0
+# SIGINT to SIGTERM: a node may take FINAL_ACK_WAIT_S + FINAL_REPORT_WAIT_S (8 s) to have
+# its last messages and report acknowledged by a loaded recorder and runner.
+GRACE_S = 10.0
 
 
 def run_graph(
@@ -57,9 +69,8 @@ def run_graph(
         print(f"msbs run: node logs in {logs.resolve()}/<node>.log", file=sys.stderr)
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    monitor = Monitor(
-        context, dt, values["compensation"] != "none", len(graph_nodes(bool(args.rig)))
-    )
+    node_names = [row[2] for row in graph_nodes(bool(args.rig))]
+    monitor = Monitor(context, dt, values["compensation"] != "none", len(node_names))
     executor = make_executor("events", context)
     executor.add_node(monitor.node)  # type: ignore[attr-defined]
 
@@ -112,6 +123,7 @@ def run_graph(
         # recorder last, once it has taken what every node counted as sent.
         stop_all(nodes[:1], GRACE_S, idle=spin)
         stop_all(nodes[1:], GRACE_S, idle=spin)
+        missing_finals = _await_final_reports(monitor, node_names, spin)
         recording = None
         if rec is not None:
             recording = _drain_recorder(monitor, spin)
@@ -148,12 +160,25 @@ def run_graph(
     )
     if args.rig:
         summary["rig"] = args.rig
+    if missing_finals:
+        # Their counts are from an earlier report: say so, never pass them off as the run's.
+        summary["final_reports_missing"] = missing_finals
+        print(
+            "msbs run: no final /diagnostics from "
+            + ", ".join(missing_finals)
+            + f" within {FINAL_REPORTS_TIMEOUT_S:g} s: their counts in the summary are "
+            "from an earlier report",
+            file=sys.stderr,
+        )
     if rejoined:
         # A node that restarted lost its state: the run completed but is not `msbs sim`'s.
         summary["note"] = "restarted: " + ", ".join(
             f"{n} rejoined at step {k}" for n, k in rejoined.items()
         )
     if recording is not None:
+        if missing_finals:
+            # What those nodes sent is not known: the bag cannot be checked against it.
+            recording["sent_unknown_for"] = missing_finals
         summary["recording"] = recording
         _store_recording(Path(args.bag), recording)
         if recording["lost"] and not failure:
@@ -215,6 +240,17 @@ def _respawn(
     if rec is not None and rec.poll() is not None:
         return f"recorder exited with {rec.returncode}"
     return ""
+
+
+def _await_final_reports(monitor: Monitor, names: list[str], spin: Any) -> list[str]:
+    """Spin until every node in `names` has sent its final report (LoopNode.close marks
+    it `final_report`), at most FINAL_REPORTS_TIMEOUT_S; the names still missing one."""
+    deadline = time.monotonic() + FINAL_REPORTS_TIMEOUT_S
+    while True:
+        missing = [n for n in names if not monitor.has_final_report(n)]
+        if not missing or time.monotonic() > deadline:
+            return missing
+        spin(0.05)
 
 
 def _drain_recorder(monitor: Monitor, spin: Any) -> dict[str, Any]:

@@ -21,7 +21,9 @@ from msbs_graph.qos import diagnostics_qos
 from msbs_graph.readiness import Readiness, ReadinessBoard
 from msbs_interfaces.msg import DisturbanceEstimate, PlantState
 
-__all__ = ["MONITOR", "Monitor"]
+__all__ = ["DIAG_DEPTH", "MONITOR", "Monitor"]
+
+DIAG_DEPTH = 200  # the monitor's /diagnostics reader queue (the writers keep 10)
 
 
 class Monitor:
@@ -60,8 +62,13 @@ class Monitor:
         if estimates:
             self._wanted.append((DisturbanceEstimate, topics.ESTIMATE, self._estimate))
         self.inputs: list[tuple[Any, Any]] = []
+        # A deeper reader queue than the writers' 10: every node's reports share this one
+        # keyless topic, and a runner starved for a while must not let a burst of them
+        # push a final report out of its queue.
+        diag_qos = diagnostics_qos()
+        diag_qos.depth = DIAG_DEPTH
         self.diag_sub = self.node.create_subscription(
-            DiagnosticArray, topics.DIAGNOSTICS, self._diag, diagnostics_qos()
+            DiagnosticArray, topics.DIAGNOSTICS, self._diag, diag_qos
         )
         self.taken: dict[str, int] = {topic: 0 for _t, topic, _h in self._wanted}
         self.readiness = Readiness(self.node, self.readiness_counts)
@@ -191,6 +198,10 @@ class Monitor:
         if isinstance(sent, int) and sent > len(steps):
             out["monitor_missed_states"] = sent - len(steps)
         return out
+
+    def has_final_report(self, node: str) -> bool:
+        """Whether the last report of `node` is its final one (sent as it stopped)."""
+        return self._diag_of(node).get("final_report") == "true"
 
     def _diag_of(self, node: str) -> dict[str, str]:
         for name, kv in self.diagnostics.items():

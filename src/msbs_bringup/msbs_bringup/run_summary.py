@@ -89,6 +89,7 @@ def print_summary(s: dict[str, object]) -> None:
         "position_rate_hz",
         "bag",
         "note",
+        "final_reports_missing",
         "ros_domain_id",
         "discovery_range",
     ]

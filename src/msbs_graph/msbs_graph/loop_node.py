@@ -26,13 +26,13 @@ from msbs_core.topics import DIAGNOSTICS
 from msbs_graph import wire
 from msbs_graph.endpoints import Outlet, Polled
 from msbs_graph.parameters import GRAPH_PARAMS, NodeParameters
-
-# Publishers keep enough history that a RELIABLE recorder that stalls for ~2 s at 2 kHz
 from msbs_graph.qos import diagnostics_qos, input_qos, publisher_qos
 from msbs_graph.readiness import Readiness
 
-# At shutdown, how long a node waits for /diagnostics subscribers to take its last report.
-FINAL_REPORT_WAIT_S = 0.5
+# At shutdown, how long a node waits at most for /diagnostics subscribers to acknowledge
+# its last report (it returns as soon as they have): the runner's summary and its check
+# of the bag are made of these reports, and a loaded runner took more than 0.5 s.
+FINAL_REPORT_WAIT_S = 5.0
 # ... and for the readers of its outlets (a recorder) to acknowledge all it sent: what a
 # reliable reader has acknowledged stays in its queue after the writer is gone.
 FINAL_ACK_WAIT_S = 3.0
@@ -74,6 +74,7 @@ class LoopNode(Node):
         self.outlets: list[Outlet] = []
         self.inputs: list[tuple[str, Callable[[], int]]] = []  # topic, matched writers
         self.malformed = 0  # messages on any input that did not unpack (dropped)
+        self._final = False  # the report being made is the last (close)
         self._states: dict[str, object] = {}
         self._flaps: dict[str, tuple[float, int, int, str, bytes]] = {}
         self._passive: Node | None = None
@@ -276,6 +277,8 @@ class LoopNode(Node):
         values.append(KeyValue(key="cpu_dma_latency", value=self.cpu_latency))
         values.append(KeyValue(key="malformed_messages", value=str(self.malformed)))
         values += [KeyValue(key="sent:" + o.topic, value=str(o.sent)) for o in self.outlets]
+        if self._final:  # what a runner waits for: the counts of the whole run
+            values.append(KeyValue(key="final_report", value="true"))
         st.values = values
         stamp = self._diag_msg.header.stamp
         if self.lockstep and not self.get_parameter("use_sim_time").value:
@@ -300,6 +303,7 @@ class LoopNode(Node):
                     f"readers of {', '.join(unacked)} had not acknowledged everything "
                     f"within {FINAL_ACK_WAIT_S:g} s; a recorder may miss the last messages"
                 )
+            self._final = True
             self._diagnose()
             # The last report is the one a runner sums up: give a subscriber that is
             # still being discovered a moment, and let every matched one acknowledge it.
