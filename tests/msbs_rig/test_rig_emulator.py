@@ -282,12 +282,16 @@ def test_lost_samples_are_counted_and_the_rig_steps_with_zero_volt(
 
 def test_lost_commands_trip_the_rig_watchdog() -> None:
     faults = FaultConfig(drop=0.03, seed=5, direction=rp.DIR_RX)
-    with rig_and_host(scenario="square", faults=faults, lockstep_timeout=0.02) as run:
+    # 0.25 s for the lockstep timeout: a dropped command never comes, while an answer the
+    # loaded test process was 20 ms late with timed out too (15 timeouts for 10 drops).
+    with rig_and_host(scenario="square", faults=faults, lockstep_timeout=0.25) as run:
         drive(run, 0.2, idle_zero=False)  # the host sends nothing but answers
     rig = run.emu.counters
+    # Each timeout is a dropped command (a dropped HELLO costs none: at most 2 spare).
     assert rig.lockstep_timeouts >= 1 and run.emu.rx_faults.faulted >= rig.lockstep_timeouts - 2
     tripped = [s for s in run.samples[1:] if s.status & rp.ST_WATCHDOG]
-    assert len(tripped) == rig.watchdog_periods
+    # Each watchdog period shows in the next sample, so one in the last step shows in none.
+    assert rig.watchdog_periods - 1 <= len(tripped) <= rig.watchdog_periods
     assert all(s.voltage == 0.0 and s.command_step == rp.NO_STEP for s in tripped)
     c = run.link.counters
     # Nothing the rig sent was lost; its first HELLO may be unbound (echoing no host
