@@ -41,8 +41,9 @@ DRAIN_TIMEOUT_S = 60.0  # for the recorder to take what the stopped nodes sent
 # and the bag's sent-against-recorded check are made of them.
 FINAL_REPORTS_TIMEOUT_S = 15.0
 RECORDING_FILE = "msbs-recording.json"
-# SIGINT to SIGTERM: a node may take FINAL_ACK_WAIT_S + FINAL_REPORT_WAIT_S (8 s) to have
-# its last messages and report acknowledged by a loaded recorder and runner.
+# SIGINT to SIGTERM: a process closes its nodes one after the other, each waiting up to
+# FINAL_ACK_WAIT_S + FINAL_REPORT_WAIT_S (4 s) for a loaded recorder and runner to
+# acknowledge its last messages and report (up to 3 s is Fast DDS's heartbeat period).
 GRACE_S = 10.0
 
 
