@@ -17,9 +17,9 @@ estimator held its state: a current came late) is no measurement of its instant 
 so it is bridged as a lost sample, and only a longer run of them is bad. Every output
 instant gives one reading, even one that falls in a bridged gap. A reading whose filter
 span holds a bad sample (a long invalid run, a model outside the coil gap, an unbridged
-gap) is withheld and counted, never published as a measurement; one whose span saw the coil voltage
-saturated is published and flagged, since the estimate then relies on the model beyond
-its authority.
+gap) is withheld and counted, never published as a measurement; one whose span saw the
+coil voltage saturated is published and flagged, since the estimate then relies on the
+model beyond its authority.
 """
 
 from __future__ import annotations
