@@ -25,6 +25,7 @@ def run(kind: str, seconds: float) -> dict[str, object]:
     from msbs_bringup.node_registry import node_classes
     from msbs_bringup.simulator import settings
 
+    graph.middleware.use_profile()
     context = Context()
     rclpy.init(context=context)
     try:

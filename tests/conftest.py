@@ -85,6 +85,9 @@ def ros_context(ros_domain_id: int) -> Iterator[Any]:
     import rclpy
     from rclpy.context import Context
 
+    from msbs_graph import middleware
+
+    middleware.use_profile()  # the Fast DDS timings of every msbs process
     context = Context()
     rclpy.init(context=context, domain_id=ros_domain_id)
     try:

@@ -53,6 +53,7 @@ from rosbags.interfaces import (
 
 from msbs_bringup import bag
 from msbs_core.topics import LOOP_TOPICS, READINESS
+from msbs_graph import middleware
 from msbs_graph.endpoints import Polled
 from msbs_graph.readiness import Readiness
 
@@ -339,6 +340,7 @@ def main(args: list[str] | None = None) -> int:
     if recording failed, 2 if its parameters or output were refused."""
     # Own signal handling: a signal only asks to stop, so queued messages are
     # drained and the bag is closed before the context goes down.
+    middleware.use_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop: dict[str, int | None] = {"signal": None}
 

@@ -55,7 +55,7 @@ def replay_nodes(
     from rclpy.signals import SignalHandlerOptions
 
     import msbs_graph as graph
-    from msbs_graph import wire
+    from msbs_graph import middleware, wire
     from msbs_interfaces.msg import (
         CoilCommand,
         CoilCurrent,
@@ -64,6 +64,7 @@ def replay_nodes(
     )
 
     lockstep = pace == "lockstep"
+    middleware.use_profile()  # before the nodes start: they inherit it
     procs = [
         NodeProcess(name, argv, None if logs is None else open(logs / f"{name}.log", "w"))
         for name, argv in _node_argv(values, lockstep)

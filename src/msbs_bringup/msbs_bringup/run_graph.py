@@ -24,6 +24,7 @@ from msbs_bringup.progress import Progress
 from msbs_bringup.run_monitor import Monitor
 from msbs_bringup.run_summary import node_lines, print_summary
 from msbs_core.params import Value
+from msbs_graph import middleware
 from msbs_graph.process import make_executor
 
 __all__ = [
@@ -69,6 +70,7 @@ def run_graph(
         logs.mkdir(parents=True, exist_ok=True)
         print(f"msbs run: node logs in {logs.resolve()}/<node>.log", file=sys.stderr)
     context = Context()
+    middleware.use_profile()  # before the nodes start: they inherit it
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node_names = [row[2] for row in graph_nodes(bool(args.rig))]
     monitor = Monitor(context, dt, values["compensation"] != "none", len(node_names))

@@ -12,11 +12,13 @@ One piece of code per idea, so the plant, sensor, estimator, controller and bala
 - `loop_values`: every loop node's parameter values, latched for the whole-loop check;
 - `safety`: the e-stop topic and its QoS;
 - `wire`: the CDR codec of the loop messages (serialized take and publish);
-- `process`: the executor choice, real-time set-up and the spin loop of a node process.
+- `process`: the executor choice, real-time set-up and the spin loop of a node process;
+- `middleware`: the Fast DDS profile (discovery and heartbeat periods) every process loads.
 
 Layer rule (docs/architecture.md): imports rclpy, ROS messages and msbs_core only.
 """
 
+from msbs_graph import middleware
 from msbs_graph.endpoints import Outlet, Polled
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
 from msbs_graph.parameters import GRAPH_PARAMS, NodeParameters, overrides, ros_value
@@ -38,6 +40,7 @@ __all__ = [
     "input_qos",
     "main_for",
     "make_executor",
+    "middleware",
     "overrides",
     "publisher_qos",
     "ros_value",

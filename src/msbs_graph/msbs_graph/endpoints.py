@@ -10,10 +10,6 @@ from rclpy.qos import HistoryPolicy, QoSProfile
 
 from msbs_graph import wire
 
-# Publishers keep enough history that a RELIABLE recorder that stalls for ~2 s at 2 kHz
-
-# --------------------------------------------------------------------------- diagnostics
-
 
 class Outlet:
     """A publisher that counts what it sent (compared against what a recorder stored).

@@ -18,8 +18,7 @@ from rclpy.signals import SignalHandlerOptions
 from msbs_core import realtime
 from msbs_core.params import ParamError
 from msbs_core.timing import Ticker
-
-# Publishers keep enough history that a RELIABLE recorder that stalls for ~2 s at 2 kHz
+from msbs_graph import middleware
 from msbs_graph.loop_node import LoopNode
 
 # What a lockstep node asks for only when given explicitly (realtime_settings).
@@ -127,6 +126,7 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
     7.1 never returns here and runs no timers, while spin_once serves the same events at
     the same rate.
     """
+    middleware.use_profile()
     rclpy.init(
         args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO
     )
