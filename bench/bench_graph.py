@@ -36,7 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench_wakeup import LATE_US, POLICIES, interleaved, ratio_to_floor
+from bench_wakeup import LATE_US, POLICIES, interleaved, late_wakes, ratio_to_floor
 from common import cpu_busy, msbs, sample_run, write
 
 RT = POLICIES["fifo + cpu_dma_latency 0"]  # (thread_priority 80, cpu_dma_latency 0)
@@ -192,9 +192,12 @@ def row_result(
     bag: bool,
     runs: list[dict[str, object]],
     floor: dict[str, object],
+    run_floor: dict[str, object] | None = None,
 ) -> dict[str, object]:
     """A row: its runs pooled (late shares over all steps, percentiles as [min, max] over
-    runs), the floor of the same minutes and the ratio. A run that ended badly but has
+    runs), the floor of the same minutes and the ratio; and the ratio over `run_floor`,
+    every floor segment of this scheduling in the run ("run_ratio": 2-3x the wakes of the
+    segments around the row, so a smaller counting error). A run that ended badly but has
     its figures counts, with its failure listed; one without figures is only listed."""
     measured = [r for r in runs if "steps" in r]
     out: dict[str, object] = {
@@ -214,6 +217,8 @@ def row_result(
         "ratio": None,
         "ratio_at_least": None,
         "ratio_vs_floor_500us": None,
+        "floor_run": run_floor,
+        "run_ratio": None,
         "detail": runs,
     }
     if not measured:
@@ -248,17 +253,35 @@ def row_result(
             },
             "cpu_us_per_cycle": {exe: statistics.fmean(v) for exe, v in sorted(procs.items())},
             **ratio_to_floor(late_pct, floor),
+            "run_ratio": ratio_to_floor(late_pct, run_floor) if run_floor else None,
         }
     )
     return out
 
 
 def ratio_text(row: dict[str, object]) -> str:
-    if row["ratio"] is not None:
-        return f"{row['ratio']:.2f}x"
-    if row["ratio_at_least"] is not None:
-        return f">{row['ratio_at_least']:.1f}x"
-    return "failed"
+    """The ratio to the floor around the row, with its 95 % interval."""
+    return _ratio(row)
+
+
+def run_ratio_text(row: dict[str, object]) -> str:
+    """The ratio to the run's whole floor of this scheduling, with its 95 % interval and
+    the floor's count of late wakes."""
+    r, f = row.get("run_ratio"), row.get("floor_run")
+    if not r:
+        return "-"
+    return f"{_ratio(r)} ({r['floor_late_wakes']} of {f['wakes']} wakes late)"  # type: ignore[index]
+
+
+def _ratio(r: dict[str, object]) -> str:
+    iv = r.get("ratio_interval_95")
+    lo, hi = iv if iv else (None, None)  # type: ignore[misc]
+    span = f" [{lo:.3g}-{hi:.3g}]" if hi is not None else (f" [>{lo:.3g}]" if lo else "")
+    if r["ratio"] is not None:
+        return f"{r['ratio']:.3g}x{span}"
+    if r["ratio_at_least"] is not None:
+        return f">{r['ratio_at_least']:.3g}x{span}"
+    return "-"
 
 
 def _short(exe: str) -> str:
@@ -313,6 +336,8 @@ def show_row(row: dict[str, object]) -> None:
         print(f"      floor: {why}")
     for why in row["failures"]:  # type: ignore[attr-defined]
         print(f"      run: {why}")
+    sched = row["floor"]["scheduling"]  # type: ignore[index]
+    print(f"      against the run's whole {sched} floor: {run_ratio_text(row)}")
     print(f"      CPU per period (us, while the loop ran): {_cpu(row)}")
 
 
@@ -323,7 +348,7 @@ def table(rows: list[dict[str, object]]) -> None:
         f"late wake: > {LATE_US} us; * = a run ended badly, see above)"
     )
     print(
-        f"{'row':<17} {'sched':<8} {'in time':>8} {'late':>7} {'floor':>7} {'ratio':>8}"
+        f"{'row':<17} {'sched':<8} {'in time':>8} {'late':>7} {'floor':>7} {'ratio':>22}"
         f" {'target':>6} {'s->c p50/p99 us':>16} {'plant Hz':>9} {'floor p99/p99.9':>15}"
         f" {'load':>5}  CPU us/period"
     )
@@ -336,7 +361,7 @@ def table(rows: list[dict[str, object]]) -> None:
         label = row["label"] + ("*" if row["failures"] else "")  # type: ignore[operator]
         if "steps" not in row:
             print(
-                f"{label:<17} {'':<8} {'':>8} {'':>7} {fp} {'failed':>8} {tg:>6} {'':>16}"
+                f"{label:<17} {'':<8} {'':>8} {'':>7} {fp} {'failed':>22} {tg:>6} {'':>16}"
                 f" {'':>9} {fl:>15}"
             )
             continue
@@ -344,7 +369,7 @@ def table(rows: list[dict[str, object]]) -> None:
         print(
             f"{label:<17} {','.join(row['scheduling'])[:8]:<8} "  # type: ignore[arg-type]
             f"{row['commands_in_time_pct']:7.2f}% {row['late_commands_pct']:6.2f}% "
-            f"{fp} {ratio_text(row):>8} {tg:>6} {f'{s50:.0f}/{s99:.0f}':>16} "
+            f"{fp} {ratio_text(row):>22} {tg:>6} {f'{s50:.0f}/{s99:.0f}':>16} "
             f"{min(row['plant_rate_hz']):9.0f} {fl:>15} "  # type: ignore[call-overload]
             f"{max(row['load_1min']):5.1f}  {_cpu(row)}"
         )  # type: ignore[call-overload]
@@ -437,11 +462,12 @@ def report(paths: list[str]) -> None:
             f"bench_graph {g.get('wall_s', float('nan')):.0f} s"
         )
     print(
-        f"| row | late commands / floor's late wakes (> {LATE_US} us) | commands in time | "
+        f"| row | late commands / floor's late wakes (> {LATE_US} us) [95 % interval] | "
+        "the same over each run's whole floor | pooled over the runs | commands in time | "
         "floor late wakes | sample -> command p50 / p99 | plant rate | floor p99 / p99.9 | "
         "CPU per period | load |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     labels = [r[0] for r in ROWS]
     for label in labels:
         rows = [g["real_time"][label] for _p, g in runs if label in g["real_time"]]
@@ -449,13 +475,26 @@ def report(paths: list[str]) -> None:
         if not rows:
             continue
         ratios = [ratio_text(r) for r in rows]
+        run_ratios = [run_ratio_text(r) for r in rows]
         f = [r["floor"] for r in rows]
+        # Pooled: all the runs' late commands over all their steps, against all the runs'
+        # floors of this scheduling (each run's whole floor once).
+        late = sum(int(r["late_commands"]) for r in rows) / sum(int(r["steps"]) for r in rows)
+        floors = [r.get("floor_run") or r["floor"] for r in rows]
+        pooled_floor = {
+            f"late_{LATE_US}us_pct": 100.0
+            * sum(late_wakes(x) for x in floors)
+            / sum(int(x["wakes"]) for x in floors),
+            "late_500us_pct": 0.0,
+            "wakes": sum(int(x["wakes"]) for x in floors),
+        }
+        pooled = _ratio(ratio_to_floor(100.0 * late, pooled_floor))
         cpu: dict[str, list[float]] = {}
         for r in rows:
             for exe, v in r["cpu_us_per_cycle"].items():
                 cpu.setdefault(_short(exe), []).append(v)
         print(
-            f"| {label} | {', '.join(ratios)} | "
+            f"| {label} | {', '.join(ratios)} | {', '.join(run_ratios)} | {pooled} | "
             f"{rng([r['commands_in_time_pct'] for r in rows], '{:.2f}')} % | "
             f"{rng([x[f'late_{LATE_US}us_pct'] for x in f], '{:.2f}')} % | "
             f"{rng([r['sample_to_command_us_p50'][1] for r in rows])} / "
@@ -551,9 +590,9 @@ def main() -> None:
             )
             for label, compose, ex, _rt, bag, _d in group
         ]
-        measured = interleaved(RT if rt else NORMAL, jobs, args.floor, args.rounds)
+        measured, run_floor = interleaved(RT if rt else NORMAL, jobs, args.floor, args.rounds)
         for label, compose, ex, _rt, bag, _d in group:
-            row = row_result(label, compose, ex, rt, bag, *measured[label])
+            row = row_result(label, compose, ex, rt, bag, *measured[label], run_floor)
             results["real_time"][label] = row  # type: ignore[index]
             done.append(row)
             show_row(row)

@@ -146,10 +146,11 @@ def interleaved(
     jobs: list[tuple[str, Callable[[], R]]],
     seconds: float,
     rounds: int = 1,
-) -> dict[str, tuple[list[R], dict[str, object]]]:
+) -> tuple[dict[str, tuple[list[R], dict[str, object]]], dict[str, object]]:
     """Run each job `rounds` times between floor segments of `policy` ((thread_priority,
     cpu_dma_latency), the jobs' own scheduling): floor, job 1, floor, job 2, ..., floor.
-    Per job label: its results and the floor pooled from the segments next to its runs."""
+    Per job label: its results and the floor pooled from the segments next to its runs;
+    and the floor pooled from every segment of the run (more wakes: see ratio_to_floor)."""
     floors = [segment(*policy, seconds)]
     out: dict[str, list[R]] = {label: [] for label, _job in jobs}
     around: dict[str, set[int]] = {label: set() for label, _job in jobs}
@@ -158,25 +159,42 @@ def interleaved(
             around[label] |= {len(floors) - 1, len(floors)}
             out[label].append(job())
             floors.append(segment(*policy, seconds))
-    return {
+    per_job = {
         label: (out[label], floor_of([floors[i] for i in sorted(around[label])]))
         for label, _job in jobs
     }
+    return per_job, floor_of(floors)
 
 
-def ratio_to_floor(late_pct: float, floor: dict[str, object]) -> dict[str, float | None]:
+def late_wakes(floor: dict[str, object]) -> int:
+    """How many of the floor's wakes were more than LATE_US late."""
+    return round(float(floor[f"late_{LATE_US}us_pct"]) * int(floor["wakes"]) / 100.0)  # type: ignore[arg-type, call-overload]
+
+
+def ratio_to_floor(late_pct: float, floor: dict[str, object]) -> dict[str, object]:
     """A share of late events (%) over the floor's share of wakes > LATE_US late ("ratio"),
     and over its wakes outside the period (> 500 us); with no late wake in the floor, only
-    a lower bound ("ratio_at_least", one wake's share as the floor's)."""
+    a lower bound ("ratio_at_least", one wake's share as the floor's).
+
+    A quiet machine's real-time floor has a handful of late wakes in 10,000, so the ratio
+    carries the floor's counting error: "ratio_interval_95" is the ratio over the exact
+    95 % Poisson interval of the floor's count (upper end None when it counted none)."""
+    from scipy.stats import chi2
+
     floor_pct = float(floor[f"late_{LATE_US}us_pct"])  # type: ignore[arg-type]
     floor_500 = float(floor["late_500us_pct"])  # type: ignore[arg-type]
+    wakes = int(floor["wakes"])  # type: ignore[call-overload]
+    k = late_wakes(floor)
+    lo = chi2.ppf(0.025, 2 * k) / 2 if k else 0.0
+    hi = chi2.ppf(0.975, 2 * k + 2) / 2
     return {
         "ratio": late_pct / floor_pct if floor_pct > 0 else None,
-        "ratio_at_least": (
-            late_pct / (100.0 / int(floor["wakes"]))  # type: ignore[call-overload]
-            if floor_pct == 0
-            else None
-        ),
+        "ratio_at_least": late_pct / (100.0 / wakes) if floor_pct == 0 else None,
+        "ratio_interval_95": [
+            late_pct / (100.0 * hi / wakes),
+            late_pct / (100.0 * lo / wakes) if lo > 0 else None,
+        ],
+        "floor_late_wakes": k,
         "ratio_vs_floor_500us": late_pct / floor_500 if floor_500 > 0 else None,
     }
 

@@ -249,6 +249,42 @@ def test_sequencer_late_joiner_goes_back_to_an_earlier_complete_step() -> None:
     assert seq.counts["resets"] == 1
 
 
+def test_sequencer_keeps_a_bounded_window_of_inputs_over_a_long_run() -> None:
+    # A node that joined at step 0 keeps `keep` steps of inputs (and what lags add),
+    # not the whole run: before, nothing was pruned and each step scanned every input
+    # kept, so a 12,000-step run cost 204 us per step here instead of 13.
+    lags = {"position": 0, "current": 0, "estimate": 1}
+    seq = Sequencer(lags)
+    sizes = []
+    for k in range(20000):
+        for channel in ("current", "position", "estimate"):
+            for kind, j, _got in seq.offer(channel, k, k):
+                if kind == COMPUTE:
+                    seq.store(j, j)
+        sizes.append(sum(len(buf) for buf in seq.inputs.values()))
+    assert seq.next == 20000 and not seq.joined_late
+    assert max(sizes) <= len(lags) * (seq.keep + 2)
+    assert min(seq.inputs["position"]) == 20000 - seq.keep
+    # A resend of a step still in the window is answered from the outputs kept.
+    assert seq.offer("position", 19999, 19999) == [(REPUBLISH, 19999, None)]
+
+
+def test_a_late_joiner_keeps_the_inputs_it_may_go_back_to() -> None:
+    seq = Sequencer({"position": 0, "current": 0})
+    for k in range(100, 400):
+        for channel in ("current", "position"):
+            for kind, j, _got in seq.offer(channel, k, k):
+                if kind == COMPUTE:
+                    seq.store(j, j)
+    assert seq.joined_late and seq.start == 100
+    # Everything since start - keep is kept: a step before 100 may still complete.
+    assert min(seq.inputs["position"]) == 100 and len(seq.inputs["position"]) == 300
+    seq.offer("current", 99, "i99")
+    acts = seq.offer("position", 99, "y99")
+    assert [(a[0], a[1]) for a in acts][:2] == [(RESET, 99), (COMPUTE, 99)]
+    assert len(acts) == 1 + 301  # steps 99..399 recomputed from the inputs kept
+
+
 def test_sequencer_refuses_negative_lags() -> None:
     with pytest.raises(ValueError, match="negative"):
         Sequencer({"a": -1})

@@ -85,6 +85,8 @@ class Sequencer:
         self.keep = keep
         self.floor = 0  # inputs of lower indices are not needed (none before sample 0)
         self.inputs: dict[str, dict[int, Any]] = {c: {} for c in lags}
+        # Per channel, the index below which every input has been pruned (_prune).
+        self._low: dict[str, int] = {c: -(2**62) for c in lags}
         self.outputs: dict[int, Any] = {}
         self.next: int | None = None  # the next step to compute; None: not joined yet
         self.start = 0  # the first step computed since joining (or the last reset)
@@ -111,6 +113,7 @@ class Sequencer:
                 return [(REPUBLISH, step, None)]
             if self.joined_late and step < self.start:
                 buf.setdefault(index, value)
+                self._low[channel] = min(self._low[channel], index)  # pruned again later
                 if self._complete(step):
                     return self._reset(step)
                 return []
@@ -195,11 +198,25 @@ class Sequencer:
         return actions
 
     def _prune(self, nxt: int) -> None:
-        # Inputs of steps before start - keep can no longer be used, even by a reset.
+        # A node that joined at the start never goes back, so inputs of steps before
+        # nxt - keep are of no more use. A late joiner can still go back to a step after
+        # start - keep (RESET, which recomputes from there), so it keeps those.
+        # Incremental, from the lowest index not yet pruned: a scan of the whole buffer
+        # every step made a run quadratic (a 12,000-step run: 204 us per step in the
+        # controller's three channels, when nothing before step 0 - keep was pruned).
+        base = min(nxt, self.start) if self.joined_late else nxt
         for channel, buf in self.inputs.items():
-            oldest = min(nxt, self.start) - self.keep - self.lags[channel]
-            for index in [i for i in buf if i < oldest]:
-                del buf[index]
+            oldest = base - self.keep - self.lags[channel]
+            low = self._low[channel]
+            if oldest <= low:
+                continue
+            if oldest - low > len(buf):  # a long skip: fewer entries than indices
+                for index in [i for i in buf if i < oldest]:
+                    del buf[index]
+            else:
+                for index in range(low, oldest):
+                    buf.pop(index, None)
+            self._low[channel] = oldest
 
 
 class Stepper:
