@@ -34,13 +34,12 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_wakeup import floor_of, segment
+from bench_wakeup import LATE_US, floor_of, ratio_to_floor, segment
 from common import isolated_env, write
 
 from msbs_bringup.container import RIG_SPLIT
 from msbs_bringup.node_registry import graph_layout, graph_nodes, member
 
-FLOOR_LATE_US = 250  # bench_wakeup's "late" wake: less than half the period left
 SCHEDULING = {"rt": (80, 0), "normal": (0, -1)}  # thread_priority, cpu_dma_latency
 
 
@@ -285,14 +284,19 @@ def main() -> None:
                 print(f"  {r}: FAILED: {exc}")
                 results["rows"][r] = {"error": str(exc), "floor": floor}  # type: ignore[index]
                 continue
-            floor_late = float(floor[f"late_{FLOOR_LATE_US}us_pct"])  # type: ignore[arg-type]
+            floor_late = float(floor[f"late_{LATE_US}us_pct"])  # type: ignore[arg-type]
             late = float(rt["round_trip_late_pct"])
-            ratio = late / floor_late if floor_late > 0 else float("inf")
+            against = ratio_to_floor(late, floor)
+            ratio = against["ratio"] if against["ratio"] is not None else float("inf")
+            lo, hi = against["ratio_interval_95"]  # type: ignore[misc]
+            hi_text = "?" if hi is None else f"{hi:.3g}"
             p99_ratio = float(rt["round_trip_p99_us"]) / float(floor["p99_us"])  # type: ignore[arg-type]
             results["rows"][r] = {
                 "round_trip": rt,
                 "floor": floor,  # type: ignore[index]
                 "late_ratio": ratio,
+                "late_ratio_interval_95": [lo, hi],
+                "floor_late_wakes": against["floor_late_wakes"],
                 "p99_over_floor_p99": p99_ratio,
             }
             for why in [*floor["refused"], *rt["host_refusals"], *rt["rig_warnings"]]:  # type: ignore[misc]
@@ -302,8 +306,9 @@ def main() -> None:
                 f"{rt['round_trip_p99_us']:.0f} / p99.9 {rt['round_trip_p99_9_us']:.0f} / "
                 f"max {rt['round_trip_max_us']:.0f} us over {rt['round_trip_timed']} samples; "
                 f"{late:.2f} % not answered within {rt['control_period_us']:.0f} us "
-                f"(floor {floor_late:.2f} % of wakes > {FLOOR_LATE_US} us late: ratio "
-                f"{ratio:.2f}); p99 {p99_ratio:.1f}x the floor's p99 {floor['p99_us']:.0f} us;"
+                f"(floor {floor_late:.2f} % of wakes > {LATE_US} us late: ratio "
+                f"{ratio:.3g} [95 %: {lo:.3g}-{hi_text}]); p99 {p99_ratio:.1f}x the floor's p99 "
+                f"{floor['p99_us']:.0f} us;"
                 f" host {', '.join(rt['host_scheduling'])}, load "  # type: ignore[arg-type]
                 f"{rt['load_1min'][0]:.1f}-{rt['load_1min'][1]:.1f}"
             )  # type: ignore[index]
