@@ -30,11 +30,12 @@ from msbs_graph.qos import diagnostics_qos, input_qos, publisher_qos
 from msbs_graph.readiness import Readiness
 
 # At shutdown, how long a node waits at most for /diagnostics subscribers to acknowledge
-# its last report (it returns as soon as they have). Not longer: a reader in another
-# process often acknowledges only on the writer's next heartbeat (Fast DDS: every 3 s),
-# and the nodes of a composed process close one after the other, so 5 s here took a
-# loaded 4-node process past the runner's SIGINT grace. The report is on its way anyway:
-# the runner waits for every final report itself (run_graph, FINAL_REPORTS_TIMEOUT_S).
+# its last report (it returns as soon as they have). Not longer: a reader acknowledges on
+# the writer's heartbeat (0.1 s with msbs_graph.middleware's profile, but 3 s under a
+# user's profile that keeps Fast DDS's default), and the nodes of a composed process
+# close one after the other, so 5 s here took a loaded 4-node process past the runner's
+# SIGINT grace. The report is on its way anyway: the runner waits for every final report
+# itself (run_graph, FINAL_REPORTS_TIMEOUT_S).
 FINAL_REPORT_WAIT_S = 1.0
 # ... and for the readers of its outlets (a recorder) to acknowledge all it sent: what a
 # reliable reader has acknowledged stays in its queue after the writer is gone.
