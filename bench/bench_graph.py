@@ -260,8 +260,10 @@ def row_result(
 
 
 def ratio_text(row: dict[str, object]) -> str:
-    """The ratio to the floor around the row, with its 95 % interval."""
-    return _ratio(row)
+    """The ratio to the floor around the row, with its 95 % interval ("failed" for a row
+    without figures)."""
+    text = _ratio(row)
+    return "failed" if text == "-" else text
 
 
 def run_ratio_text(row: dict[str, object]) -> str:

@@ -76,11 +76,19 @@ def test_the_ratio_is_the_late_command_share_over_the_floors_late_wake_share() -
         False,
         [_run(10000, 150, 400.0), _run(10000, 50, 600.0)],
         floor,
+        bench_wakeup.floor_of([_segment(10, 1000), _segment(0, 1000), _segment(30, 2000)]),
     )
     assert row["late_commands_pct"] == pytest.approx(1.0)  # 200 of 20000, pooled
     assert row["ratio"] == pytest.approx(2.0) and row["ratio_at_least"] is None
+    # 10 late wakes: the exact 95 % Poisson interval of the count is 4.80-18.39 wakes.
+    assert row["floor_late_wakes"] == 10
+    assert row["ratio_interval_95"] == pytest.approx([1.0 / 0.9195, 1.0 / 0.2398], rel=1e-3)
     assert row["sample_to_command_us_p99"] == [400.0, 600.0]  # the range over runs
-    assert row["target_ratio"] == 4.0 and bench_graph.ratio_text(row) == "2.00x"
+    assert row["target_ratio"] == 4.0 and bench_graph.ratio_text(row) == "2x [1.09-4.17]"
+    # Over the run's whole floor: 40 late wakes in 4000, 1 %.
+    assert row["run_ratio"]["ratio"] == pytest.approx(1.0)
+    assert row["run_ratio"]["floor_late_wakes"] == 40
+    assert bench_graph.run_ratio_text(row).endswith("(40 of 4000 wakes late)")
 
 
 def test_a_floor_without_late_wakes_gives_a_lower_bound_not_a_division_by_zero() -> None:
@@ -90,7 +98,10 @@ def test_a_floor_without_late_wakes_gives_a_lower_bound_not_a_division_by_zero()
     )
     assert row["ratio"] is None
     assert row["ratio_at_least"] == pytest.approx(0.1 / 0.025)  # one wake in 4000
-    assert bench_graph.ratio_text(row) == ">4.0x"
+    # No upper end; the lower end from the count's upper bound, 3.69 wakes in 4000.
+    lo, hi = row["ratio_interval_95"]
+    assert hi is None and lo == pytest.approx(0.1 / (100 * 3.689 / 4000), rel=1e-3)
+    assert bench_graph.ratio_text(row) == ">4x [>1.08]"
 
 
 def test_cpu_per_period_counts_only_the_window_the_loop_ran() -> None:
@@ -156,10 +167,14 @@ def test_interleaved_runs_each_job_between_floor_segments_of_its_own() -> None:
 
         return run
 
-    out = bench_wakeup.interleaved((0, -1), [("a", job("a")), ("b", job("b"))], 0.01, rounds=2)
+    out, whole = bench_wakeup.interleaved(
+        (0, -1), [("a", job("a")), ("b", job("b"))], 0.01, rounds=2
+    )
     assert order == ["a", "b", "a", "b"]
     runs_a, floor_a = out["a"]
     assert runs_a == ["a ran", "a ran"]
     # Segments 0..4 around a, b, a, b: a has 0, 1, 2, 3; b has 1, 2, 3, 4; 20 wakes each.
     assert floor_a["wakes"] == 80 and out["b"][1]["wakes"] == 80
     assert floor_a["scheduling"] == "other" and len(floor_a["segments"]) == 4
+    # The run's whole floor: all five segments.
+    assert whole["wakes"] == 100 and len(whole["segments"]) == 5
