@@ -17,6 +17,16 @@ from msbs_core import topics
 # --------------------------------------------------------- controller watchdog race
 
 
+class _InertTimer:
+    """Stands in for the controller's watchdog timer: the test fires _watch() itself."""
+
+    def reset(self) -> None:
+        """Nothing to re-arm."""
+
+    def cancel(self) -> None:
+        """Nothing to cancel."""
+
+
 def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -> None:
     from rclpy.node import Node
 
@@ -43,7 +53,12 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
         feeder.create_subscription(
             CoilCommand, topics.COMMAND, commands.append, graph.input_qos(lockstep=True)
         )
+        # Cancelling is not enough: each accepted sample calls watchdog.reset(), which
+        # re-arms a cancelled ROS timer, and a loaded machine's pause of more than 10
+        # periods then fired it for real (a stale command for sample 2, seen under load).
         ctl.watchdog.cancel()
+        ctl.destroy_timer(ctl.watchdog)
+        ctl.watchdog = _InertTimer()
         executor.add_node(ctl)
         executor.add_node(feeder)
 
@@ -72,11 +87,12 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
             pos = PositionMeasurement()
             pos.sample_index, pos.position, pos.valid = k, 0.12, True
             pos.header.stamp.sec, pos.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
+            sent = len(commands)
             pos_pub.publish(pos)
-            assert spin(lambda: any(c.sample_index == k for c in commands), 10.0), (
+            assert spin(lambda: any(c.sample_index == k for c in commands[sent:]), 10.0), (
                 f"no command for sample {k}"
             )
-            return commands[-1]
+            return next(c for c in commands[sent:] if c.sample_index == k)
 
         ctl._watch()  # before any sample: nothing to guard
         assert not spin(lambda: bool(commands), 0.05)
