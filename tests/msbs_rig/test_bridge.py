@@ -939,10 +939,19 @@ def test_a_second_position_publisher_is_flagged(
 ) -> None:
     """On a rig the bridge is the CCD: a ccd_sensor (or anything) also publishing the
     position would feed the loop a second stream, and the diagnostics say so."""
-    add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port)
+    bridge = add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port)
     seen = listen()
-    assert spin_until(lambda: bool(seen.diagnostics), 3.0)
-    assert seen.diag()["position_publishers"] == "1"
+
+    def others() -> list[str]:
+        infos = bridge.get_publishers_info_by_topic(POSITION)
+        return [i.node_name for i in infos if i.node_name != bridge.get_name()]
+
+    # The graph can still hold an earlier test's writer for a while (a loaded run saw "2"
+    # at the first report; Fast DDS drops a participant that vanished unannounced after
+    # its 20 s lease): wait until only the bridge is left.
+    assert spin_until(lambda: seen.diag().get("position_publishers") == "1", 30.0), (
+        f"other position publishers: {others()}"
+    )
     add_node("ccd_sensor").create_publisher(PositionMeasurement, POSITION, 10)
     assert spin_until(lambda: seen.diag().get("position_publishers") == "2", 5.0)
     level, message, _ = seen.diagnostics[-1]
