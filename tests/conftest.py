@@ -11,7 +11,8 @@ without ROS.
 
 Fixtures:
   ros_domain_id  -> int, the run's domain
-  ros_context    -> rclpy Context, initialised on that domain, shut down after
+  ros_context    -> rclpy Context, initialised on that domain, shut down after; a test
+                    marked `own_domain` gets one on a domain claimed for it alone
   ros_executor   -> SingleThreadedExecutor on ros_context, shut down after
   make_node      -> make_node(name, **node_kwargs) creates a Node in ros_context,
                     adds it to ros_executor and destroys it after the test
@@ -80,21 +81,41 @@ def ros_domain_id() -> int:
     return int(os.environ["ROS_DOMAIN_ID"])
 
 
+def _own_domain() -> Any:
+    """A domain claimed for one test (released after it), whatever the session's is.
+
+    The session's domain holds every endpoint its tests and their node processes made:
+    Fast DDS forgets those of a participant that vanished unannounced (a killed process, a
+    lost goodbye on a loaded machine) only when its lease runs out, and a CI run saw one
+    still listed 30 s on. A test that counts a topic's endpoints uses a domain no other
+    test has touched."""
+    from msbs_bringup import domain
+
+    environ = {k: v for k, v in os.environ.items() if k != domain.DOMAIN_VAR}
+    try:
+        return domain.claim(environ)
+    except domain.DomainError as exc:
+        pytest.fail(f"own_domain: {exc}")
+
+
 @pytest.fixture
-def ros_context(ros_domain_id: int) -> Iterator[Any]:
+def ros_context(request: pytest.FixtureRequest, ros_domain_id: int) -> Iterator[Any]:
     import rclpy
     from rclpy.context import Context
 
     from msbs_graph import middleware
 
+    own = _own_domain() if request.node.get_closest_marker("own_domain") else None
     middleware.use_profile()  # the Fast DDS timings of every msbs process
     context = Context()
-    rclpy.init(context=context, domain_id=ros_domain_id)
+    rclpy.init(context=context, domain_id=ros_domain_id if own is None else own.domain_id)
     try:
         yield context
     finally:
         if context.ok():
             rclpy.shutdown(context=context)
+        if own is not None:
+            own.release()
 
 
 @pytest.fixture

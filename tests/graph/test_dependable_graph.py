@@ -374,12 +374,12 @@ def test_a_killed_node_restarts_rejoins_and_the_run_completes(tmp_path: Path, no
     assert s["steps"] == 8000 and s["complete"] and s["held_in_gap"]
 
 
-@pytest.mark.slow
 def _plant_done(cwd: Path) -> bool:
     log = cwd / "log" / "msbs-run" / "plant.log"
     return log.exists() and "run complete" in log.read_text()
 
 
+@pytest.mark.slow
 def test_a_stalled_recorder_loses_data_loudly(tmp_path: Path) -> None:
     """Real time: a recorder stopped from step 0 until the plant has run 15 s (30000
     steps) falls out of the publishers' history (PUBLISH_DEPTH, 20000) and its own

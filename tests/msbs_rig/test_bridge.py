@@ -931,6 +931,7 @@ def test_live_bridge_fuzz(
         assert st.in_gap == (not s.status & rp.ST_OUT_OF_GAP)
 
 
+@pytest.mark.own_domain
 def test_a_second_position_publisher_is_flagged(
     add_node: Callable[..., Any],
     listen: Callable[..., Listener],
@@ -938,7 +939,9 @@ def test_a_second_position_publisher_is_flagged(
     spin_until: Callable[..., bool],
 ) -> None:
     """On a rig the bridge is the CCD: a ccd_sensor (or anything) also publishing the
-    position would feed the loop a second stream, and the diagnostics say so."""
+    position would feed the loop a second stream, and the diagnostics say so. On a domain
+    of its own: in the session's, an earlier test's vanished writer stayed listed (as
+    _NODE_NAME_UNKNOWN_) for more than 30 s in a loaded CI run."""
     bridge = add_node(BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port)
     seen = listen()
 
@@ -946,10 +949,7 @@ def test_a_second_position_publisher_is_flagged(
         infos = bridge.get_publishers_info_by_topic(POSITION)
         return [i.node_name for i in infos if i.node_name != bridge.get_name()]
 
-    # The graph can still hold an earlier test's writer for a while (a loaded run saw "2"
-    # at the first report; Fast DDS drops a participant that vanished unannounced after
-    # its 20 s lease): wait until only the bridge is left.
-    assert spin_until(lambda: seen.diag().get("position_publishers") == "1", 30.0), (
+    assert spin_until(lambda: seen.diag().get("position_publishers") == "1", 10.0), (
         f"other position publishers: {others()}"
     )
     add_node("ccd_sensor").create_publisher(PositionMeasurement, POSITION, 10)
