@@ -367,7 +367,7 @@ def test_a_killed_node_restarts_rejoins_and_the_run_completes(tmp_path: Path, no
         os.kill(victim[0], signal.SIGKILL)
     finally:
         code, s, err = _finish(proc)
-    assert code == 0, err[-3000:]
+    assert code == 0, err[-6000:]  # a node killed on the way out: its stacks are in err
     assert s["restarts"] == {node: 1}
     assert node in s["rejoined_at_step"] and s["rejoined_at_step"][node] > 0
     assert "rejoined" in s["note"]

@@ -10,7 +10,11 @@ import time
 from pathlib import Path
 from typing import IO
 
+from msbs_core.stacks import STACKS_SIGNAL
+
 _PR_SET_PDEATHSIG = 1
+# How long a hung process gets to print its stacks before SIGKILL.
+STACKS_WAIT_S = 0.5
 
 
 class RunError(RuntimeError):
@@ -85,19 +89,34 @@ class NodeProcess:
 
 def stop_all(
     procs: list[NodeProcess], grace_s: float = 5.0, term_s: float = 3.0, idle: object = None
-) -> None:
-    """SIGINT, then SIGTERM after `grace_s`, then SIGKILL after `term_s` more.
+) -> list[NodeProcess]:
+    """SIGINT, then SIGTERM after `grace_s`, then after `term_s` more STACKS_SIGNAL (an
+    msbs process prints every thread's stack to its log) and SIGKILL; the processes that
+    had to be killed.
 
     `idle(seconds)` is called while waiting (the runner keeps spinning its monitor so it
     receives the nodes' final diagnostics); by default the wait sleeps.
     """
     wait = idle if callable(idle) else time.sleep
-    for sig, limit in ((signal.SIGINT, grace_s), (signal.SIGTERM, term_s), (signal.SIGKILL, 5.0)):
-        alive = [p for p in procs if p.poll() is None]
-        if not alive:
-            return
-        for p in alive:
-            p.signal(sig)
+
+    def wait_for(alive: list[NodeProcess], limit: float) -> None:
         deadline = time.monotonic() + limit
         while time.monotonic() < deadline and any(p.poll() is None for p in alive):
             wait(0.05)
+
+    for sig, limit in ((signal.SIGINT, grace_s), (signal.SIGTERM, term_s)):
+        alive = [p for p in procs if p.poll() is None]
+        if not alive:
+            return []
+        for p in alive:
+            p.signal(sig)
+        wait_for(alive, limit)
+    hung = [p for p in procs if p.poll() is None]
+    if hung:
+        for p in hung:
+            p.signal(STACKS_SIGNAL)
+        wait(STACKS_WAIT_S)  # faulthandler writes from a thread of its own, at once
+        for p in hung:
+            p.signal(signal.SIGKILL)
+        wait_for(hung, 5.0)
+    return hung

@@ -52,6 +52,7 @@ from rosbags.interfaces import (
 )
 
 from msbs_bringup import bag
+from msbs_core.stacks import report_stacks_on_signal
 from msbs_core.topics import LOOP_TOPICS, READINESS
 from msbs_graph import middleware
 from msbs_graph.endpoints import Polled
@@ -349,6 +350,7 @@ def main(args: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
+    report_stacks_on_signal()
     try:
         try:
             node = Recorder()

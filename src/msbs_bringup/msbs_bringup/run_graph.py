@@ -124,13 +124,13 @@ def run_graph(
         # The plant first (nothing new enters the loop), then the rest of the loop: each
         # node waits for its readers to acknowledge everything before it exits; the
         # recorder last, once it has taken what every node counted as sent.
-        stop_all(nodes[:1], GRACE_S, idle=spin)
-        stop_all(nodes[1:], GRACE_S, idle=spin)
+        hung = stop_all(nodes[:1], GRACE_S, idle=spin)
+        hung += stop_all(nodes[1:], GRACE_S, idle=spin)
         missing_finals = _await_final_reports(monitor, node_names, spin)
         recording = None
         if rec is not None:
             recording = _drain_recorder(monitor, spin)
-            stop_all([rec], 2 * GRACE_S, idle=spin)
+            hung += stop_all([rec], 2 * GRACE_S, idle=spin)
         for s, h in old.items():
             signal.signal(s, h)
         monitor.poll()
@@ -138,6 +138,7 @@ def run_graph(
         executor.shutdown()  # type: ignore[attr-defined]
         monitor.close()
         rclpy.try_shutdown(context=context)
+    _report_hung(hung, logs)
     bad = [p for p in nodes + ([rec] if rec else []) if p.returncode not in (0, None)]
     if bad and not failure:
         failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in bad)
@@ -221,6 +222,26 @@ def _stamp_bag(args: argparse.Namespace, params: dict[str, dict[str, Value]]) ->
         )
     except (bag.BagError, OSError) as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
+
+
+def _report_hung(hung: list[NodeProcess], logs: Path | None, lines: int = 40) -> None:
+    """Say which processes ignored SIGINT and SIGTERM and were killed, with the end of
+    each one's log: the thread stacks it printed on STACKS_SIGNAL (msbs_core.stacks)."""
+    for p in hung:
+        where = "its stacks are above"
+        tail = ""
+        if logs is not None:
+            path = logs / f"{p.name}.log"
+            where = f"the end of {path.resolve()}"
+            try:
+                tail = "".join(path.read_text(errors="replace").splitlines(True)[-lines:])
+            except OSError as exc:
+                tail = f"(cannot read it: {exc})\n"
+        print(
+            f"msbs run: {p.name} did not stop on SIGINT or SIGTERM and was killed; "
+            f"where its threads were, {where}:\n{tail}",
+            file=sys.stderr,
+        )
 
 
 def _respawn(

@@ -17,6 +17,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from msbs_core import realtime
 from msbs_core.params import ParamError
+from msbs_core.stacks import report_stacks_on_signal
 from msbs_core.timing import Ticker
 from msbs_graph import middleware
 from msbs_graph.loop_node import LoopNode
@@ -137,6 +138,7 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    report_stacks_on_signal()
     nodes: list[LoopNode] = []
     executor = None
     code = 0
