@@ -171,6 +171,14 @@ def wait_for_line(proc: Any, text: str, timeout_s: float = 120.0) -> str:
     raise AssertionError(f"no line with {text!r} within {timeout_s} s: {''.join(out)[-3000:]}")
 
 
+def unclean_exits(summary: dict[str, Any]) -> dict[str, int]:
+    """The processes of an `msbs run --json` summary that exited nonzero, less those the
+    runner reported as failed teardowns (nonzero after their final report: the run's
+    results are complete, and the runner said so on stderr)."""
+    teardown = summary.get("teardown_exit_codes", {})
+    return {n: c for n, c in summary["exit_codes"].items() if c != 0 and n not in teardown}
+
+
 def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.005) -> bool:
     """Poll `predicate` (no ROS) until it holds or `timeout_s` passes; whether it held."""
     deadline = time.monotonic() + timeout_s

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import wait_for_line
+from conftest import unclean_exits, wait_for_line
 
 from msbs_bringup.node_params import commands
 from msbs_bringup.node_registry import LAYOUTS, NODES
@@ -371,7 +371,7 @@ def test_lockstep_equals_the_simulator_in_every_layout(
     assert s["complete"] and s["steps"] == n and s["held_in_gap"]
     assert len(s["exit_codes"]) == len(LAYOUTS[compose])
     assert set(s["exit_codes"]) == {"+".join(g) for g in LAYOUTS[compose]}
-    assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
+    assert unclean_exits(s) == {}, s["exit_codes"]
     assert s["swing_mm"] is not None and s["swing_mm"] > 0
     for k in ("swing_mm", "max_dev_mm", "rms_dev_mm", "estimate_error_rms_N"):
         assert s[k] == pytest.approx(sim_metrics[k], rel=1e-12, abs=0.0), k
@@ -472,7 +472,7 @@ def test_real_time_composed_loop_under_fifo_reports_its_latency(
     s = json.loads(proc.stdout)
     n = round(duration / 0.0005)
     assert s["mode"] == "real time" and s["compose"] == "all" and s["failure"] is None
-    assert s["exit_codes"] == {LOOP: 0, "balance": 0}
+    assert set(s["exit_codes"]) == {LOOP, "balance"} and unclean_exits(s) == {}
     nodes = s["nodes"]
     assert set(nodes) == set(NODE_NAMES)
     plant, ctl = nodes["plant"], nodes["controller"]

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import wait_for_line
+from conftest import unclean_exits, wait_for_line
 
 from msbs_bringup.simulator import settings, simulate
 
@@ -78,7 +78,7 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
     sent = int(ccd["sent:/msbs/ccd/position"])
     assert 0 < sent <= steps and sent + int(ccd["skipped_samples"]) <= steps
     assert 0 < s["positions_controlled"] <= sent
-    assert all(c == 0 for c in s["exit_codes"].values())
+    assert unclean_exits(s) == {}
 
 
 def test_lockstep_processes_equal_the_simulator() -> None:

@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import wait_for_line
+from conftest import unclean_exits, wait_for_line
 
 from msbs_bringup import bag, cli
 from msbs_bringup.node_params import commands, node_parameters
@@ -194,7 +194,7 @@ def test_run_on_the_rig_emulator_reaches_its_steps_and_records_a_bag(
         else ["plant+disturbance_estimator+controller"]
     )
     assert set(s["exit_codes"]) == {*loop, "balance", "recorder"}
-    assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
+    assert unclean_exits(s) == {}, s["exit_codes"]
     # The bridge published the positions itself (no ccd_sensor), the controller took them.
     assert "ccd_sensor" not in {n.rsplit("/", 1)[-1] for n in s["nodes"]}
     assert s["positions_sent"] is not None and s["positions_sent"] >= steps

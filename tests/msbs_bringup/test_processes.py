@@ -10,10 +10,10 @@ import textwrap
 import time
 from pathlib import Path
 
+import pytest
 from conftest import wait_until
 
 from msbs_bringup.processes import NodeProcess, stop_all
-from msbs_core.stacks import STACKS_SIGNAL
 
 # A process that registers the stack report, ignores both stop signals and hangs in a
 # function whose name the report must show.
@@ -66,5 +66,41 @@ def test_processes_that_stop_are_not_reported() -> None:
     assert p.returncode == 0
 
 
-def test_the_stacks_signal_is_not_a_stop_signal() -> None:
-    assert STACKS_SIGNAL not in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)
+class _Ended:
+    """A Popen stand-in that has ended with `returncode`."""
+
+    def __init__(self, returncode: int) -> None:
+        self.returncode = returncode
+
+    def poll(self) -> int:
+        return self.returncode
+
+
+class _Monitor:
+    def __init__(self, final: set[str]) -> None:
+        self.final = final
+
+    def has_final_report(self, node: str) -> bool:
+        return node in self.final
+
+
+def _ended(name: str, code: int) -> NodeProcess:
+    p = NodeProcess(name, ["true"])
+    p.proc = _Ended(code)  # type: ignore[assignment]
+    return p
+
+
+def test_only_a_process_that_failed_after_giving_the_run_everything_is_a_teardown_failure(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from msbs_bringup.run_graph import _failed_teardowns
+
+    balance = _ended("balance", 1)  # stopped, final report in: its teardown hung
+    loop = _ended("disturbance_estimator+controller", -9)  # one member's report missing
+    crashed = _ended("ccd_sensor", 1)  # exited before the stop: a failure of the run
+    stopped = [balance, loop]
+    monitor = _Monitor({"balance", "disturbance_estimator", "ccd_sensor"})
+    out = _failed_teardowns([balance, loop, crashed], stopped, monitor, None)  # type: ignore[arg-type]
+    assert out == [balance]
+    err = capsys.readouterr().err
+    assert "balance exited with 1 after its final report" in err and "ccd_sensor" not in err

@@ -124,6 +124,7 @@ def run_graph(
         # The plant first (nothing new enters the loop), then the rest of the loop: each
         # node waits for its readers to acknowledge everything before it exits; the
         # recorder last, once it has taken what every node counted as sent.
+        stopped = [p for p in nodes if p.poll() is None]  # still running at the end
         hung = stop_all(nodes[:1], GRACE_S, idle=spin)
         hung += stop_all(nodes[1:], GRACE_S, idle=spin)
         missing_finals = _await_final_reports(monitor, node_names, spin)
@@ -140,6 +141,8 @@ def run_graph(
         rclpy.try_shutdown(context=context)
     _report_hung(hung, logs)
     bad = [p for p in nodes + ([rec] if rec else []) if p.returncode not in (0, None)]
+    teardown = _failed_teardowns(bad, stopped, monitor, logs)
+    bad = [p for p in bad if p not in teardown]
     if bad and not failure:
         failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in bad)
     rejoined = {
@@ -156,6 +159,7 @@ def run_graph(
         nodes=node_lines(monitor.diagnostics),
         exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
         restarts=restarts,
+        teardown_exit_codes={p.name: p.returncode for p in teardown},
         rejoined_at_step=rejoined,
         failure=failure or None,
         bag=args.bag,
@@ -242,6 +246,27 @@ def _report_hung(hung: list[NodeProcess], logs: Path | None, lines: int = 40) ->
             f"where its threads were, {where}:\n{tail}",
             file=sys.stderr,
         )
+
+
+def _failed_teardowns(
+    bad: list[NodeProcess], stopped: list[NodeProcess], monitor: Monitor, logs: Path | None
+) -> list[NodeProcess]:
+    """The loop processes of `bad` (a nonzero exit) that ran until they were stopped and
+    whose every node sent its final report: they failed after they had given the run
+    everything (a middleware teardown that hung, msbs_core.stacks), so the run's results
+    are complete. Each is said on stderr and in the summary, and does not fail the run."""
+    out = []
+    for p in bad:
+        if p not in stopped or not all(monitor.has_final_report(n) for n in p.name.split("+")):
+            continue
+        out.append(p)
+        log = "" if logs is None else f" (its log: {(logs / f'{p.name}.log').resolve()})"
+        print(
+            f"msbs run: {p.name} exited with {p.returncode} after its final report: its "
+            f"teardown failed or hung{log}; the run's results are complete",
+            file=sys.stderr,
+        )
+    return out
 
 
 def _respawn(

@@ -17,7 +17,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from msbs_core import realtime
 from msbs_core.params import ParamError
-from msbs_core.stacks import report_stacks_on_signal
+from msbs_core.stacks import exit_if_stuck, report_stacks_on_signal
 from msbs_core.timing import Ticker
 from msbs_graph import middleware
 from msbs_graph.loop_node import LoopNode
@@ -202,6 +202,9 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
         LoopNode.process_tickers = None
         for n in nodes:
             n.close()
+        # The nodes' final reports are out and acknowledged: only the middleware's teardown
+        # is left, and it can hang (msbs_core.stacks says what bounds it, and why).
+        exit_if_stuck()
         # Normal stop, Ctrl-C, SIGTERM or an exception out of a callback alike: the
         # scheduling and the PM QoS request go back now (the kernel would at exit).
         released = realtime.release()
