@@ -440,6 +440,7 @@ def run(args: argparse.Namespace) -> int:
     except (RuntimeError, BagError) as exc:
         print(f"msbs demo: {exc}", file=sys.stderr)
         return 1
+    recorded = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
     made = figures(runs, out)
     text, rows = table(runs)
@@ -470,5 +471,9 @@ def run(args: argparse.Namespace) -> int:
     for p in made:
         print(f"figure: {p}")
     print(f"table:  {out / 'summary.md'} (and summary.json)")
-    print(f"msbs demo: done in {time.monotonic() - t0:.0f} s")
+    end = time.monotonic()
+    print(
+        f"msbs demo: done in {end - t0:.0f} s (the runs {recorded - t0:.0f} s, "
+        f"figures and table {end - recorded:.0f} s)"
+    )
     return 0
