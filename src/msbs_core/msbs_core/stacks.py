@@ -33,8 +33,9 @@ __all__ = [
 ]
 
 STACKS_SIGNAL = signal.SIGUSR1
-# Seconds a finished process gets for its teardown (0.35-0.4 s measured for a loop node).
-TEARDOWN_LIMIT_S = 5.0
+# Seconds a finished process gets for its teardown: 0.35-0.4 s measured for a loop node on
+# a quiet machine; a start-up took 10-81 s under load 47 (BENCHMARKS.md), so a wide margin.
+TEARDOWN_LIMIT_S = 10.0
 EXIT_STUCK = 1  # faulthandler's exit code (fixed)
 
 
