@@ -169,6 +169,54 @@ def test_sim_time_uses_stamps_and_finds_late_topics(
     assert series["/clock"]["log_time_ns"].tolist() == clock_ns
 
 
+@pytest.mark.parametrize("records_clock", [True, False])
+def test_sim_time_of_an_unstamped_message_is_the_newest_clock_taken(
+    tmp_path: Path,
+    ros_context: Any,
+    ros_executor: Any,
+    make_node: Any,
+    spin_until: Any,
+    records_clock: bool,
+) -> None:
+    """An unstamped message is stored at the newest /clock the recorder took before it,
+    whether /clock is recorded or only read for the time; and the recorder has no /clock
+    subscription of rclpy's (its callback per message cost 45 % of the recorder's CPU)."""
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+
+    graph = make_node("fake_graph")
+    clock_pub = graph.create_publisher(Clock, "/clock", publisher_qos())
+    note = graph.create_publisher(String, "/msbs/note", publisher_qos())
+    topics = ["/msbs/note", "/clock"] if records_clock else ["/msbs/note"]
+    path = tmp_path / "sim"
+    recorder = start_recorder(
+        ros_context,
+        ros_executor,
+        output=str(path),
+        use_sim_time=True,
+        discovery_period=0.1,
+        topics=topics,
+    )
+    try:
+        assert spin_until(lambda: "/msbs/note" in recorder._subs)
+        assert "/clock" not in [s.topic_name for s in recorder.subscriptions]
+        assert spin_until(lambda: note.get_subscription_count() >= 1)
+        assert spin_until(lambda: clock_pub.get_subscription_count() >= 1)
+        stored = []
+        for k, sec in enumerate((7, 9)):
+            clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=250)))
+            assert spin_until(lambda sec=sec: recorder._sim_ns == sec * 10**9 + 250)
+            note.publish(String(data=str(k)))
+            assert spin_until(lambda k=k: recorder.counts.get("/msbs/note") == k + 1)
+            stored.append(sec * 10**9 + 250)
+    finally:
+        stop_recorder(recorder, ros_executor)
+    series = bag.read_series(path)
+    assert series["/msbs/note"]["log_time_ns"].tolist() == stored
+    assert ("/clock" in series) == records_clock
+
+
 def _time(k: int) -> Any:
     return make_message(bag.typestore(), TOPICS["/msbs/plant/state"], k).header.stamp
 

@@ -11,7 +11,10 @@ Each message is stored at its DDS receive time (system clock, ns). With
 use_sim_time, messages that carry a stamp (every msbs message's header,
 /clock's value) are stored at that stamp instead, since the sim clock only
 advances in /clock steps and would lump messages together; others at the
-sim clock's time when taken.
+sim clock's time when taken: the newest /clock the recorder has taken (each batch
+takes /clock first). It reads /clock like every other input, in the batch, and not
+through rclpy's TimeSource, whose /clock callback woke the executor for every message
+(2000 a second in lockstep) and was 45 % of the recorder's CPU (BENCHMARKS.md).
 
 Stopping (Ctrl-C, SIGTERM, or stop()) first drains what is already queued,
 then closes the bag, so it is complete and readable; totals are logged.
@@ -50,6 +53,7 @@ from rosbags.interfaces import (
     QosReliability,
     QosTime,
 )
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 from msbs_bringup import bag
 from msbs_core.stacks import report_stacks_on_signal
@@ -63,6 +67,16 @@ from msbs_graph.readiness import Readiness
 QUEUE_DEPTH = 5000
 POLL_PERIOD_S = 0.01
 CLOCK_TOPIC = "/clock"
+
+
+def _clock_qos() -> QoSProfile:
+    """A reader of /clock for the sim time alone: the newest value is all it needs."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=10,
+        reliability=ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
 
 
 def default_output(now: datetime | None = None) -> Path:
@@ -148,6 +162,11 @@ class Recorder(Node):
         if not discovery_period > 0:
             raise ValueError(f"recorder: discovery_period must be > 0 s, got {discovery_period}")
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
+        # The sim clock is the newest /clock taken in a batch (module docstring): rclpy's
+        # own /clock subscription is switched off. rclpy has no public call for that; the
+        # parameter keeps saying use_sim_time, which is what the recorder does.
+        self._time_source.ros_time_is_active = False
+        self._sim_ns = 0
 
         if output:
             path = Path(output)
@@ -171,6 +190,13 @@ class Recorder(Node):
             start_parameter_services=False,
         )
         self._skipped: dict[str, str] = {}
+        # With sim time and /clock not among the recorded topics: a reader of it all the
+        # same, for the time of unstamped messages (never written to the bag).
+        self._clock_only: Polled | None = None
+        if self.sim_time and wanted and CLOCK_TOPIC not in wanted:
+            self._clock_only = Polled(
+                self._inputs, ClockMsg, CLOCK_TOPIC, _clock_qos(), decode=False
+            )
         self.get_logger().info(
             f"recording to {path} ({storage}, flush every {flush_period:g} s, "
             f"{'header stamps (sim time)' if self.sim_time else 'receive time'}); topics: "
@@ -249,6 +275,8 @@ class Recorder(Node):
         self.writer.add_topic(topic, msgtype, [_bag_qos(q) for q in offered])
         sub = Polled(self._inputs, cls, topic, qos, decode=False)
         self._subs[topic] = (sub, msgtype in self._stamped)
+        if topic == CLOCK_TOPIC:  # first in every batch: the sim clock of the others
+            self._subs = {topic: self._subs.pop(topic), **self._subs}
         self._skipped.pop(topic, None)
         self.get_logger().info(
             f"recording {topic} [{msgtype}]"
@@ -265,13 +293,18 @@ class Recorder(Node):
             return 0
         taken = 0
         try:
+            if self._clock_only is not None:
+                while (got := self._clock_only.take_serialized()) is not None:
+                    self._sim_ns = bag.cdr_stamp_ns(got[0])
             for topic, (sub, stamped) in self._subs.items():
                 while (got := sub.take_serialized()) is not None:
                     raw, received_ns = got
                     if stamped:
                         stamp = bag.cdr_stamp_ns(raw)
+                        if topic == CLOCK_TOPIC:
+                            self._sim_ns = stamp
                     elif self.sim_time:
-                        stamp = self.get_clock().now().nanoseconds
+                        stamp = self._sim_ns
                     else:
                         stamp = received_ns or time.time_ns()
                     self.writer.write(topic, stamp, raw)
@@ -310,6 +343,9 @@ class Recorder(Node):
         for sub, _ in self._subs.values():
             self._inputs.destroy_subscription(sub.sub)
         self._subs.clear()
+        if self._clock_only is not None:
+            self._inputs.destroy_subscription(self._clock_only.sub)
+            self._clock_only = None
         for timer in (self._discovery_timer, self._flush_timer, self._poll_timer):
             timer.cancel()
         counts = self.counts
