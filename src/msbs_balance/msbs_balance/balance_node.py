@@ -76,11 +76,15 @@ class BalanceNode(LoopNode):
         self.core = Balance(self.values)
         self._window = (0, 0, 0)
         self.ctl_saturated = 0  # the controller's saturated_cycles, from its diagnostics
-        self.niced = _nice(int(self.values["niceness"])) if self.OWN_PROCESS else os.nice(0)
+        # Niced at its first batch, not here: niced while the run starts, its set-up came
+        # last of all the processes' (0.6-0.9 s after the loop nodes') and the plant's
+        # step 0 waits for its reader.
+        self.nice_to: int | None = int(self.values["niceness"]) if self.OWN_PROCESS else None
+        self.niced = os.nice(0)
         if self.rt_ignored and "thread_priority" in self.params.given:
             self.get_logger().info(
-                f"thread_priority {self.rt_ignored} is the loop's: the "
-                f"balance runs with normal scheduling at nice {self.niced}"
+                f"thread_priority {self.rt_ignored} is the loop's: the balance runs with "
+                f"normal scheduling at nice {max(self.nice_to or 0, self.niced)}"
             )
         self.out = self.outlet(WrenchStamped, WRENCH)
         self.estimates = self.polled(DisturbanceEstimate, ESTIMATE, _every_message(self.lockstep))
@@ -97,6 +101,8 @@ class BalanceNode(LoopNode):
                         self.ctl_saturated = int(kv.value)
 
     def _drain(self) -> None:
+        if self.nice_to is not None:
+            self.niced, self.nice_to = _nice(self.nice_to), None
         core = self.core
         delay_ns = round(core.delay_s * 1e9)
         period_ns = round(core.dt * 1e9)
