@@ -60,6 +60,7 @@ from msbs_core.stacks import report_stacks_on_signal
 from msbs_core.topics import LOOP_TOPICS, READINESS
 from msbs_graph import middleware
 from msbs_graph.endpoints import Polled
+from msbs_graph.qos import input_qos
 from msbs_graph.readiness import Readiness
 
 # Reader queue per topic: 2.5 s at 2 kHz. Fast DDS caps a reader's samples at
@@ -67,16 +68,6 @@ from msbs_graph.readiness import Readiness
 QUEUE_DEPTH = 5000
 POLL_PERIOD_S = 0.01
 CLOCK_TOPIC = "/clock"
-
-
-def _clock_qos() -> QoSProfile:
-    """A reader of /clock for the sim time alone: the newest value is all it needs."""
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=10,
-        reliability=ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.VOLATILE,
-    )
 
 
 def default_output(now: datetime | None = None) -> Path:
@@ -194,8 +185,9 @@ class Recorder(Node):
         # same, for the time of unstamped messages (never written to the bag).
         self._clock_only: Polled | None = None
         if self.sim_time and wanted and CLOCK_TOPIC not in wanted:
+            # The newest value is all it needs: the loop's real-time input QoS.
             self._clock_only = Polled(
-                self._inputs, ClockMsg, CLOCK_TOPIC, _clock_qos(), decode=False
+                self._inputs, ClockMsg, CLOCK_TOPIC, input_qos(lockstep=False), decode=False
             )
         self.get_logger().info(
             f"recording to {path} ({storage}, flush every {flush_period:g} s, "

@@ -13,7 +13,8 @@ tears the middleware down: executor, nodes, context, then the interpreter and th
 library's own destructors. That can hang (a CI run saw a balance stuck there until the
 runner killed it), and nobody is owed anything any more, so `exit_if_stuck` bounds it:
 faulthandler's own thread (C, no GIL needed) prints the stacks and ends the process
-with exit code 1 (EXIT_STUCK), which a runner reads as a teardown that hung.
+with exit code 1 (EXIT_STUCK). `msbs run` takes any non-zero exit after a process's
+final reports for a failed teardown, not a failed run (msbs_bringup.run_graph).
 
 Pure Python (no rclpy): the runner's process helpers import it.
 """
