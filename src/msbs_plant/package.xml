@@ -11,6 +11,7 @@
   <depend>std_msgs</depend>
   <depend>diagnostic_msgs</depend>
   <depend>rosgraph_msgs</depend>
+  <depend>std_srvs</depend>
   <depend>msbs_interfaces</depend>
   <depend>msbs_core</depend>
   <depend>msbs_graph</depend>

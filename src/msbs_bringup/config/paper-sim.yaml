@@ -39,6 +39,9 @@ plant:
     aero_buffet_hz: 20.0
     current_noise: 0.01
     sensor_seed: 1
+    command_hold: 0.025
+    safe_ramp: 0.05
+    command_publisher: /controller
 ccd_sensor:
   ros__parameters:
     preset: paper-sim
@@ -61,7 +64,7 @@ disturbance_estimator:
     thread_priority: 0
     lock_memory: false
     cpu_dma_latency: -1
-    stale_timeout: 2.0
+    stale_timeout: 40.0
     allow_unstable: false
     estimator: td
     r0: 2000.0
@@ -88,7 +91,7 @@ controller:
     thread_priority: 0
     lock_memory: false
     cpu_dma_latency: -1
-    stale_timeout: 2.0
+    stale_timeout: 40.0
     allow_unstable: false
     target: 0.12
     k_p: 500.0

@@ -10,13 +10,18 @@ One command per CCD sample, answering sample k with the coil voltage u(k):
   repeated input sends the cached command of its step again (a resend of the plant).
 
 Safety: a non-finite or out-of-gap position or an invalid current gives the safe output
-(0 V, safe_output, status) on that very sample. A stale current (its step `stale_timeout`
-periods behind the position's, or ahead of it) does too. A stale position stream is
-caught by a steady-clock watchdog of `stale_timeout` periods that every accepted
-position sample re-arms, so it costs nothing while samples flow and fires within
-`stale_timeout` periods of the last one; it then repeats the safe output every
-`stale_timeout` periods until samples return. (Lockstep has no stale inputs: the plant
-waits, and reports a timeout.)
+(0 V, safe_output, status) on that very sample. Degrade, do not chop: a late current (its
+step more than one period behind the position's, as under load) is bridged with the
+newest current the controller has, and the cycle is counted `degraded`; only a current
+`stale_timeout` periods behind (or ahead of it: another run's) gives the safe output. A
+stale position stream is caught by a steady-clock watchdog of `stale_timeout` periods
+that every accepted position sample re-arms, so it costs nothing while samples flow and
+fires within `stale_timeout` periods of the last one; it then repeats the safe output every
+`stale_timeout` periods until samples return; meanwhile the plant holds the last command
+(its own watchdog, msbs_core.coil_guard). (Lockstep has no stale inputs: the plant waits,
+and reports a timeout.) Every command carries the controller's identity
+(msbs_core.coil_guard.writer_identity) in header.frame_id: the plant applies commands of
+the one controller it has bound, and refuses a second one.
 
 Real time, the sample index (msbs_core.sample_index): a backward jump (a plant or rig
 restart) is a resync: logged, counted, the loop starts afresh and the sample is
@@ -27,9 +32,10 @@ sample k-1 or at most `stale_timeout` periods older (the one-sample delay of the
 offline simulator is the newest it can be), and from an estimator whose parameters the
 whole-loop check has passed; otherwise the compensation is 0 and the diagnostics say why.
 
-`~/estop` latches 0 V until `~/rearm` (std_srvs/Trigger). On a rig the hardware bridge's
-latch (/msbs/safety, TRANSIENT_LOCAL) is followed: a controller started while it is set
-comes up e-stopped, the bridge's re-arm clears it, and `~/rearm` is refused meanwhile
+`~/estop` latches 0 V until `~/rearm` (std_srvs/Trigger), and its ESTOP status latches the
+plant too. The plant's latch (plant_sim or the hardware bridge: /msbs/safety,
+TRANSIENT_LOCAL) is followed: a controller started while it is set comes up e-stopped,
+the plant's re-arm (/plant/rearm) clears it, and `~/rearm` is refused meanwhile
 (docs/bridge.md, "E-stop chain"). Parameters: one whole-loop
 check (msbs_controller.loop_check) with the values the plant and estimator nodes report;
 a change that fails it is refused, start-up values that fail it end the node (exit 2).
@@ -54,6 +60,7 @@ from msbs_controller.dfcf import (
 )
 from msbs_controller.params import CONTROLLER_PARAMS
 from msbs_core import lockstep, sample_index
+from msbs_core.coil_guard import writer_identity
 from msbs_core.params import LOOP_PARAMS, MODEL_PARAMS, ParamError, ParamTable, Value
 from msbs_core.timing import Latency, LoopStats, Ticker
 from msbs_core.topics import COMMAND, CURRENT, ESTIMATE, POSITION
@@ -62,7 +69,7 @@ from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
 from msbs_graph.loop_values import LoopValues
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
-from msbs_graph.safety import SAFETY, safety_qos
+from msbs_graph.safety import SAFETY, fqn, safety_qos
 from msbs_interfaces.msg import (
     CoilCommand,
     CoilCurrent,
@@ -81,7 +88,7 @@ MODES = {
 
 STATUS_TEXT = {
     STATUS_OK: "controlling",
-    STATUS_STALE_INPUT: "stale input: safe output (0 V) until samples return",
+    STATUS_STALE_INPUT: "stale input (past stale_timeout): safe output (0 V) until samples return",
     STATUS_INVALID_INPUT: "invalid input (non-finite or out-of-gap position, invalid "
     "current or sample index): safe output (0 V)",
     STATUS_ESTOP: "e-stop latched: 0 V until ~/rearm",
@@ -146,6 +153,7 @@ class ControllerNode(LoopNode):
             "invalid_indices": 0,
             "duplicate_samples": 0,
             "estimate_unused_cycles": 0,
+            "degraded_cycles": 0,
         }
         self._window = dict(self.counts)
         self.status = -1  # of the last command sent; a change is logged once
@@ -155,6 +163,9 @@ class ControllerNode(LoopNode):
         self.mode = CoilCommand.MODE_NONE
         self._describe_mode()
         self.out = self.outlet(CoilCommand, COMMAND)
+        # Who this controller is, in every command (the plant binds one controller).
+        self.identity = writer_identity(fqn(self.get_namespace(), self.get_name()))
+        self.get_logger().info(f"commands carry the writer identity {self.identity}")
         # Lockstep: every input is executed in order. Real time: only the position is; the
         # freshest current and estimate are taken when it arrives (a dispatch per message
         # is the main cost at 2 kHz).
@@ -311,9 +322,12 @@ class ControllerNode(LoopNode):
         if self.answered_k >= 0 and k > self.answered_k + 1:
             self.counts["skipped_samples"] += k - self.answered_k - 1
         self.stats.cycle()
-        if not 0 <= k - self.i_k < self.stale:  # behind, or ahead (another run's): stale
+        age = k - self.i_k
+        if not 0 <= age < self.stale:  # behind, or ahead (another run's): stale
             cmd = self.ctl.safe(STATUS_STALE_INPUT)
         else:
+            if age > 1:  # late, within the bound: bridged with the newest current
+                self.counts["degraded_cycles"] += 1
             cmd = self.ctl.update(self.y, self.i, self.f_hat, self.y_ok, self.i_ok)
         if not self.lockstep:
             sec, nsec = self.stamp
@@ -338,7 +352,7 @@ class ControllerNode(LoopNode):
         self.last = c
         self.raw = raw = PACK_COMMAND(
             *self.stamp,
-            "",
+            self.identity,
             k,
             c.voltage,
             c.current_reference,
@@ -370,26 +384,26 @@ class ControllerNode(LoopNode):
         return response
 
     def _on_safety(self, msg: SafetyState) -> None:
-        """Follow the bridge's latch: latch with it, clear with its re-arm."""
+        """Follow the plant's latch: latch with it, clear with its re-arm."""
         if msg.estopped and not self.bridge_estopped:
             self.bridge_estopped = True
             self.ctl.estop()
             self.note(
                 "bridge_estop",
                 True,
-                f"the bridge is e-stopped ({msg.reason}): 0 V until /plant/rearm",
+                f"the plant is e-stopped ({msg.reason}): 0 V until /plant/rearm",
                 ERROR,
             )
         elif not msg.estopped and self.bridge_estopped:
             self.bridge_estopped = False
             self.ctl.rearm()
-            self.note("bridge_estop", False, "the bridge re-armed: control resumes")
+            self.note("bridge_estop", False, "the plant re-armed: control resumes")
 
     def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         if self.bridge_estopped:
             response.success = False
             response.message = (
-                "re-arm refused: the bridge holds the e-stop; re-arm with /plant/rearm"
+                "re-arm refused: the plant holds the e-stop; re-arm with /plant/rearm"
             )
             return response
         was = self.ctl.estopped
@@ -494,7 +508,11 @@ class ControllerNode(LoopNode):
             return WARN, f"compensation off: {self.estimate_use}", fields
         if new["saturated_cycles"]:
             return WARN, f"saturated {new['saturated_cycles']} cycles", fields
-        return OK, "controlling" if self.answered_k >= 0 else "waiting for samples", fields
+        if self.answered_k < 0:
+            return OK, "waiting for samples", fields
+        if new["degraded_cycles"]:
+            return OK, f"controlling ({new['degraded_cycles']} cycles on a late current)", fields
+        return OK, "controlling", fields
 
 
 def main(args: list[str] | None = None) -> int:

@@ -458,18 +458,22 @@ MODEL_PARAMS = PLANT_PARAMS.subset(
 )
 
 # Of the loop's inputs, read by the estimator and the controller alike (one definition).
-# A few periods only: the rig's own command watchdog zeroes the coil after 2 periods
-# (docs/rig-protocol.md), and every period of a stale input is a period the loop runs
-# open on old data; 10 periods is 5 ms at 2 kHz.
+# Degrade, do not chop: under load a real-time input is often a few periods late (2 was
+# the default once, and 31-58 % of a fault-free loaded run's commands were the safe 0 V);
+# within this bound a late input is bridged (counted degraded), past it the loop gives
+# the safe output. 40 periods (20 ms at 2 kHz) is inside the plant side's command_hold
+# (25 ms, msbs_core.coil_guard), so a lost position stream reaches the coil as the
+# controller's safe output, and a lost controller as the plant's watchdog.
 LOOP_PARAMS = ParamTable(
     (
         spec(
             "stale_timeout",
             "periods",
-            2.0,
+            40.0,
             1.0,
-            10.0,
-            "an input this many control periods behind the position sample is stale: the "
+            400.0,
+            "an input more than one period late is bridged (degraded, counted) until it is "
+            "this many control periods behind the position sample; then it is stale: the "
             "controller gives the safe output (current, position stream) or no compensation "
             "(estimate), the estimator marks its estimate invalid (current)",
         ),

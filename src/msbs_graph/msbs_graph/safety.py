@@ -1,16 +1,22 @@
-"""The e-stop chain's shared pieces: the safety topic, its QoS, and the publisher check.
+"""The e-stop chain's shared pieces: the safety topic, its QoS, its outlet, and the
+publisher check.
 
-On a rig the hardware bridge holds the e-stop latch that reaches the coil (it sends the
-rig ESTOP until a re-arm) and publishes it on SAFETY with TRANSIENT_LOCAL durability, so
-a controller that (re)starts while the bridge is latched comes up stopped. The rules are
-in docs/bridge.md, "E-stop chain". No rclpy beyond the QoS profile.
+The plant side holds the e-stop latch that reaches the coil (msbs_core.coil_guard):
+plant_sim in simulation, the hardware bridge on a rig (which also sends the rig ESTOP
+until a re-arm). It publishes the latch on SAFETY with TRANSIENT_LOCAL durability
+(SafetyOutlet), so a controller that (re)starts while the plant is latched comes up
+stopped. The rules are in docs/bridge.md, "E-stop chain", and docs/graph.md's fault table.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable
+from typing import Any
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from msbs_interfaces.msg import SafetyState
 
 SAFETY = "/msbs/safety"
 # The bridge publishes its latch on every change and again this often [s] while nothing
@@ -44,14 +50,67 @@ def publisher_problem(publishers: Iterable[str], expected: str) -> str:
     each participant says about itself, so it catches a stray `ros2 topic pub`, a test
     node or a second controller, not someone who names a node `controller` on purpose.
     rclpy's MessageInfo carries no publisher GID here, so a message cannot be tied to
-    its publisher: the check is on who publishes on the topic, not on each message.
+    its publisher: the check is on who publishes on the topic, not on each message
+    (the plant side's CoilGuard checks each command's writer identity instead). A writer
+    DDS lists under its placeholder name (its node not known yet) is left out: it is
+    named at the next check, once discovery has caught up.
     """
     if not expected:
         return ""
-    names = sorted(publishers)
+    names = sorted(n for n in publishers if not unknown_publisher(n))
     others = [n for n in names if n != expected]
     if others:
         return f"unexpected publisher(s) on the command topic: {', '.join(others)}"
     if len(names) > 1:
         return f"{len(names)} publishers named {expected} on the command topic"
     return ""
+
+
+# DDS lists a writer whose participant has not yet said its node's name under these
+# placeholders (rmw's graph cache): not known yet, so not foreign either.
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+
+
+def unknown_publisher(name: str) -> bool:
+    """True for DDS's placeholder name of a writer whose node is not known yet."""
+    return UNKNOWN_NODE in name
+
+
+class SafetyOutlet:
+    """The plant side's latch on SAFETY: published at every change and again every
+    SAFETY_REPEAT_S while it stays (plant_sim and hardware_bridge alike)."""
+
+    def __init__(self, node: Any, frame_id: str = "plant") -> None:
+        self.pub = node.create_publisher(SafetyState, SAFETY, safety_qos())
+        self.frame_id = frame_id
+        self._state: tuple[object, ...] | None = None
+        self._sent = 0.0  # steady clock of the last message
+        self.published = 0
+
+    def update(
+        self,
+        estopped: bool,
+        reason: str,
+        stamp: tuple[int, int],
+        rearm_pending: bool = False,
+        rig_estop: bool = False,
+        rig_local_estop: bool = False,
+    ) -> bool:
+        """Publish the latch if it changed or the repeat is due; True if it was sent."""
+        state = (estopped, rearm_pending, rig_estop, rig_local_estop, reason)
+        now = time.monotonic()
+        if state == self._state and now - self._sent < SAFETY_REPEAT_S:
+            return False
+        self._state, self._sent = state, now
+        msg = SafetyState(
+            estopped=estopped,
+            rearm_pending=rearm_pending,
+            rig_estop=rig_estop,
+            rig_local_estop=rig_local_estop,
+            reason=reason,
+        )
+        msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
+        msg.header.frame_id = self.frame_id
+        self.pub.publish(msg)
+        self.published += 1
+        return True

@@ -8,6 +8,14 @@ advances only when the command answering step k has arrived; if none comes withi
 `lockstep_timeout` it sends steps k-1 and k again, which carry every dependency of
 command k (msbs_core.lockstep explains why that recovers any lost message). The plant
 starts (step 0) only once the whole loop is connected, so no node misses the first step.
+
+The coil is the plant side's (msbs_core.coil_guard, shared with hardware_bridge): a
+command is applied only if it comes from the bound controller (its identity in
+header.frame_id); in real time a late command is held for at most `command_hold`
+(degraded, counted), then the watchdog ramps the coil to 0 V over `safe_ramp` and
+latches. The latch (`~/estop`, the controller's e-stop, the watchdog) is published on
+/msbs/safety (TRANSIENT_LOCAL) and kept until `~/rearm` here (std_srvs/Trigger).
+docs/graph.md's fault table says what the coil gets for each fault.
 """
 
 from __future__ import annotations
@@ -16,10 +24,13 @@ import math
 import time
 from typing import Any, cast
 
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock
+from std_srvs.srv import Trigger
 
 from msbs_core import lockstep, topics
+from msbs_core.coil_guard import GUARD_PARAMS, CoilGuard, GuardSettings
 from msbs_core.params import DISTURBANCE_PARAMS, GATE_PARAMS, PLANT_PARAMS, ParamTable, spec
 from msbs_core.timing import Latency, LoopStats
 from msbs_core.topics import CLOCK, COMMAND, CURRENT, STATE
@@ -30,6 +41,7 @@ from msbs_graph.loop_values import LoopValues
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.readiness import StartGate
+from msbs_graph.safety import SafetyOutlet
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState
 from msbs_plant.disturbance import DisturbanceSettings, make_profile
 from msbs_plant.plant import Plant, PlantSettings
@@ -66,6 +78,12 @@ FLOW_CHECK_STEPS = 100
 PACK_CURRENT = wire.codec(CoilCurrent).pack
 PACK_STATE = wire.codec(PlantState).pack
 TICK_RING = 16  # real time: publish times of the last steps, for the loop latency
+# Real time: the command input keeps this many messages between two ticks, so a second
+# writer's newest message cannot hide the bound controller's (each is offered to the guard).
+COMMAND_QUEUE = 16
+# A window whose late commands stay under this share is reported OK: under load a healthy
+# real-time loop always has a few (each one held by the guard and counted degraded).
+LATE_WARN_SHARE = 0.05
 
 
 class PlantNode(LoopNode):
@@ -82,8 +100,9 @@ class PlantNode(LoopNode):
         PLANT_PARAMS,
         DISTURBANCE_PARAMS,
         CURRENT_SENSOR_PARAMS,
+        GUARD_PARAMS,
     )
-    FIXED = ("control_period", "x0")
+    FIXED = ("control_period", "x0", "command_publisher")
 
     def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
@@ -98,8 +117,9 @@ class PlantNode(LoopNode):
         self.dt = self.plant.dt
         self.period_ns = round(self.dt * 1e9)
         self.f_d = 0.0
-        self.u = 0.0  # real time: latest command voltage and the step it answers
-        self.cmd_k = -1
+        # The plant side's hold on the coil: bound writer, watchdog, latch.
+        self.guard = CoilGuard(GuardSettings.from_values(v))
+        self.safety = SafetyOutlet(self)
         self.late = 0
         self.timeouts = 0
         self.bad_commands = 0
@@ -111,7 +131,7 @@ class PlantNode(LoopNode):
         # here (the whole loop: plant -> CCD -> controller -> plant).
         self.loop_latency = Latency()
         self.tick_ns = [0] * TICK_RING
-        self._window = (0, 0, 0)
+        self._window = (0, 0, 0, 0)
         self._progress_at = 0
         self.gate = StartGate(self, str(self.values["wait_for"]))
         self._held: float | None = None  # lockstep: a command held while a monitor catches up
@@ -127,10 +147,21 @@ class PlantNode(LoopNode):
         # Real time: the command is only needed at the tick, so it is taken then (the
         # newest one) rather than dispatched 2000 times a second.
         self.command_in = (
-            self.inlet(CoilCommand, COMMAND, self._on_command)
+            self.inlet(CoilCommand, COMMAND, self._take_command)
             if self.lockstep
-            else self.polled(CoilCommand, COMMAND)
+            else self.polled(
+                CoilCommand,
+                COMMAND,
+                QoSProfile(
+                    history=HistoryPolicy.KEEP_LAST,
+                    depth=COMMAND_QUEUE,
+                    reliability=ReliabilityPolicy.BEST_EFFORT,
+                ),
+            )
         )
+        self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
+        self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
+        self._publish_safety()
         self._tick_timer: Any = None  # a Ticker or a ROS timer (LoopNode.periodic)
         self._timeout_timer: Timer | None = None
         self._start_timer = self.create_timer(0.02, self._wait_for_loop, clock=self.steady)
@@ -212,6 +243,11 @@ class PlantNode(LoopNode):
 
     def _step(self, u: float) -> None:
         self.stats.cycle()
+        guard = self.guard
+        was = guard.estopped
+        u = guard.voltage(self.plant.k)  # what reaches the coil over this step
+        if guard.estopped != was:
+            self._latched()
         self.plant.step(u, self.f_d)
         self.stepper.advance()
         self._publish()
@@ -270,17 +306,25 @@ class PlantNode(LoopNode):
 
     def _tick(self) -> None:
         polled = cast(Polled, self.command_in)  # real time: the command is polled
-        m = polled.latest()
-        if m is not None:
-            self._on_command(m)
-            age = self.plant.k - m.sample_index
-            if 0 <= age < TICK_RING:
-                self.loop_latency.add(polled.received_ns - self.tick_ns[m.sample_index % TICK_RING])
-        if self.cmd_k != self.plant.k:
+        # Every command since the last tick goes to the guard (a second writer's must not
+        # hide the bound controller's); the bound writer's newest is the one applied.
+        while (m := polled.take()) is not None:
+            if self._on_command(m):
+                age = self.plant.k - m.sample_index
+                if 0 <= age < TICK_RING:
+                    self.loop_latency.add(
+                        polled.received_ns - self.tick_ns[m.sample_index % TICK_RING]
+                    )
+        if self.guard.cmd_k != self.plant.k:
             self.late += 1  # the command answering this step did not arrive within T_s
-        self._advance(self.u)
+        self._advance(0.0)  # the guard decides the voltage (_step)
 
-    def _on_command(self, msg: Any) -> None:
+    def _take_command(self, msg: Any) -> None:
+        """Lockstep: a command, executed as it arrives."""
+        self._on_command(msg)
+
+    def _on_command(self, msg: Any) -> bool:
+        """Offer a command to the guard; True if it came from the bound controller."""
         u = msg.voltage
         if not math.isfinite(u):
             self.bad_commands += 1
@@ -291,11 +335,69 @@ class PlantNode(LoopNode):
                 WARN,
             )
             u = 0.0
-        if not self.lockstep:
-            self.u = u
-            self.cmd_k = msg.sample_index
-        elif self.running and self._held is None and self.stepper.answers(msg.sample_index):
+        guard = self.guard
+        was = guard.estopped
+        why = guard.offer(msg.frame_id, msg.sample_index, u, msg.status, time.monotonic_ns())
+        if guard.estopped != was:
+            self._latched()
+        if why:
+            self.note(
+                "refused",
+                msg.frame_id,
+                f"refused a command for step {msg.sample_index}: {why}; it never reaches the coil",
+                ERROR,
+            )  # logged once per writer
+            return False
+        self.note("bound", guard.bound, f"the coil takes commands from {guard.bound} only")
+        if self.lockstep and (
+            self.running and self._held is None and self.stepper.answers(msg.sample_index)
+        ):
             self._advance(u)
+        return True
+
+    # ---------------------------------------------------------------- the latch
+    def _latched(self) -> None:
+        """The guard latched (or cleared): say so and publish it on /msbs/safety."""
+        g = self.guard
+        if g.estopped:
+            self.note(
+                "estop",
+                "latched",
+                f"e-stop latched at step {self.plant.k} ({g.estop_reason}): 0 V until /plant/rearm",
+                ERROR,
+            )
+        else:
+            self.note("estop", "clear", f"re-armed at step {self.plant.k}: commands pass again")
+        self._publish_safety()
+
+    def _publish_safety(self) -> None:
+        stamp = divmod(self.tick_ns[self.plant.k % TICK_RING], 1_000_000_000)
+        self.safety.update(self.guard.estopped, self.guard.estop_reason, stamp)
+
+    def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        was = self.guard.estopped
+        self.guard.estop("~/estop service")
+        if not was:
+            self._latched()
+        response.success = True
+        response.message = f"e-stop latched ({self.guard.estop_reason}): 0 V until ~/rearm"
+        return response
+
+    def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if not self.guard.estopped:
+            response.success = True
+            response.message = "not e-stopped; nothing to re-arm"
+            return response
+        reason = self.guard.estop_reason
+        why = self.guard.rearm(time.monotonic_ns())
+        response.success = not why
+        if why:
+            response.message = f"re-arm refused: {why}; still e-stopped ({reason})"
+            self.note("rearm_refused", why, response.message, WARN)
+        else:
+            response.message = f"re-armed (was: {reason}): the next command drives the coil"
+            self._latched()
+        return response
 
     def _check_progress(self) -> None:
         cycles = self.stats.cycles
@@ -349,11 +451,14 @@ class PlantNode(LoopNode):
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         """The diagnostics of this window: step, rates, latency and the lockstep pace."""
         p = self.plant
-        misses, late, timeouts = self._window
+        misses, late, timeouts, steps = self._window
         new_misses = self.stats.misses - misses
         new_late = self.late - late
         new_timeouts = self.timeouts - timeouts
-        self._window = (self.stats.misses, self.late, self.timeouts)
+        new_steps = max(p.k - steps, 1)
+        self._window = (self.stats.misses, self.late, self.timeouts, p.k)
+        self._publish_safety()  # the repeat (SAFETY_REPEAT_S) while nothing changes
+        g = self.guard
         fields: dict[str, object] = {
             "mode": "lockstep" if self.lockstep else "real time",
             "running": self.running,
@@ -371,17 +476,24 @@ class PlantNode(LoopNode):
             "current_limited": p.current_limited,
             "voltage": p.u,
             "position": p.x,
+            **g.fields(),
         }
         if not p.in_gap:
             return ERROR, "the rod left the coil gap", fields
+        if g.estopped:
+            return ERROR, f"e-stopped ({g.estop_reason}): 0 V until ~/rearm", fields
+        if g.refused_commands:
+            return ERROR, f"refused {g.refused_commands} commands: {g.last_refusal}", fields
         if not self.running:
             return WARN, "waiting for the loop", fields
         if self.complete:
             return OK, "run complete", fields
         if new_timeouts:
             return WARN, f"{new_timeouts} lockstep timeouts", fields
-        if new_misses or new_late:
+        if new_misses / new_steps > LATE_WARN_SHARE or new_late / new_steps > LATE_WARN_SHARE:
             return WARN, f"{new_misses} deadline misses, {new_late} late commands", fields
+        if new_late:
+            return OK, f"running ({new_late} late commands held)", fields
         return OK, "running", fields
 
 
