@@ -142,3 +142,13 @@ def test_ramp_state_reported_in_fields() -> None:
 def test_parameters_are_checked() -> None:
     with pytest.raises(ParamError, match="command_hold"):
         GuardSettings.from_table("paper-sim", {"command_hold": -1.0})
+
+
+def test_steps_on_the_controllers_safe_output_are_counted() -> None:
+    g = guard()
+    g.offer(CTL, 0, 0.0, STATUS_STALE_INPUT, 0)
+    g.voltage(0)
+    g.voltage(1)
+    g.offer(CTL, 2, 1.0, 0, MS)
+    g.voltage(2)
+    assert g.safe_output_steps == 2 and g.safe_steps == 0

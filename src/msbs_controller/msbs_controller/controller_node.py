@@ -11,9 +11,10 @@ One command per CCD sample, answering sample k with the coil voltage u(k):
 
 Safety: a non-finite or out-of-gap position or an invalid current gives the safe output
 (0 V, safe_output, status) on that very sample. Degrade, do not chop: a late current (its
-step more than one period behind the position's, as under load) is bridged with the
-newest current the controller has, and the cycle is counted `degraded`; only a current
-`stale_timeout` periods behind (or ahead of it: another run's) gives the safe output. A
+step more than one period behind or ahead of the position's, as under load) is bridged
+with the newest current the controller has, and the cycle is counted `degraded`; only a
+current `stale_timeout` periods behind or ahead (another run's, a lost stream) gives the
+safe output. A
 stale position stream is caught by a steady-clock watchdog of `stale_timeout` periods
 that every accepted position sample re-arms, so it costs nothing while samples flow and
 fires within `stale_timeout` periods of the last one; it then repeats the safe output every
@@ -323,10 +324,14 @@ class ControllerNode(LoopNode):
             self.counts["skipped_samples"] += k - self.answered_k - 1
         self.stats.cycle()
         age = k - self.i_k
-        if not 0 <= age < self.stale:  # behind, or ahead (another run's): stale
+        # The current comes straight from the plant, the position through the CCD node, so
+        # in real time the current of k+1 often arrives before position k: a current a
+        # few periods ahead is the loop's own, one far behind or ahead (another run's,
+        # a lost stream) is stale.
+        if not -self.stale < age < self.stale:
             cmd = self.ctl.safe(STATUS_STALE_INPUT)
         else:
-            if age > 1:  # late, within the bound: bridged with the newest current
+            if not -1 <= age <= 1:  # late, within the bound: bridged with the newest current
                 self.counts["degraded_cycles"] += 1
             cmd = self.ctl.update(self.y, self.i, self.f_hat, self.y_ok, self.i_ok)
         if not self.lockstep:

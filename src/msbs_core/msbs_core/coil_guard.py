@@ -156,6 +156,7 @@ class CoilGuard:
         # Counters (the plant's diagnostics and the run's verdict).
         self.degraded_steps = 0
         self.safe_steps = 0  # steps under the safe policy: the ramp and the latch
+        self.safe_output_steps = 0  # steps applying the controller's own safe output
         self.watchdog_trips = 0
         self.held_commands = 0  # from the bound writer while latched: not applied
         self.refused_commands = 0
@@ -219,12 +220,14 @@ class CoilGuard:
             self.state = IDLE
             return 0.0
         age = k - self.cmd_k
-        if age <= 0:
-            self.state = FRESH
-            return self.u
         if age <= self.hold_steps:
-            self.state = HELD
-            self.degraded_steps += 1
+            if self.cmd_status in (STATUS_STALE_INPUT, STATUS_INVALID_INPUT):
+                self.safe_output_steps += 1  # the controller itself says it cannot control
+            if age <= 0:
+                self.state = FRESH
+            else:
+                self.state = HELD
+                self.degraded_steps += 1
             return self.u
         self.watchdog_trips += 1
         self.state = RAMP
@@ -285,6 +288,7 @@ class CoilGuard:
             "estop_reason": self.estop_reason,
             "degraded_steps": self.degraded_steps,
             "safe_steps": self.safe_steps,
+            "safe_output_steps": self.safe_output_steps,
             "watchdog_trips": self.watchdog_trips,
             "held_commands": self.held_commands,
             "refused_commands": self.refused_commands,
