@@ -71,7 +71,7 @@ def main() -> int:
     keys = rp.Keys(os.urandom(rp.KEY_SIZE))
     host = rs.Endpoint(keys, rp.ROLE_HOST, (rp.Sample, rp.Status), 8000.0, 0x2222)
     rig = rs.Endpoint(keys, rp.ROLE_RIG, (rp.Command,), 8000.0, 0x1111)
-    rig.receive(rp.Hello(0x2222, 0, rp.ROLE_HOST, 0, 500_000, 1, 110.0, 0.0, 0.0, 0.0), 0)
+    rig.receive(rig.decode(host.encode(host.hello(0, 500_000, 1000, 110.0))), 0)
     host.receive(host.decode(rig.encode(rig.hello(0, 500_000, 1000, 110.0, 50.0, 0.0, 0.3))), 0)
     rig.receive(rig.decode(host.encode(host.hello(0, 500_000, 1000, 110.0, seq=1))), 0)
     assert host.bound and rig.bound

@@ -510,7 +510,7 @@ def fake_rig() -> Iterator[FakeRig]:
 def shake_hands(r: FakeRig, bridge: BridgeNode, spin_until: Callable[..., bool]) -> None:
     """The fake rig's handshake with the bridge: bound on both sides afterwards."""
     r.host = bridge.link.address
-    r.handshake(bridge.link.nonce)
+    r.handshake(bridge.link.nonce, bridge.link.endpoint.challenge)
     assert spin_until(lambda: bridge.link.bound, 5.0)
 
 
@@ -657,7 +657,7 @@ def test_the_controllers_estop_reaches_the_rig_and_rearm_is_at_the_bridge(
     assert spin_until(lambda: bool(safety) and safety[-1].estopped, 5.0)  # late: still got it
     assert safety[-1].reason == "the controller's e-stop"
     r = seen.call(spin_until, "/controller/rearm")
-    assert not r.success and "bridge holds the e-stop" in r.message
+    assert not r.success and "plant holds the e-stop" in r.message
     r = seen.call(spin_until, "/plant/rearm")
     assert r.success, r.message
     assert spin_until(lambda: not safety[-1].estopped, 5.0)
@@ -823,7 +823,7 @@ def test_process_sends_zero_volt_and_exits_cleanly_on_signal(
         data, fake_rig.host = fake_rig.sock.recvfrom(2048)  # the bridge's first HELLO
         hello = rp.decode(data, KEYS)
         assert isinstance(hello, rp.Hello)
-        fake_rig.handshake(hello.nonce)
+        fake_rig.handshake(hello.nonce, hello.challenge)
         for k in range(3):
             fake_rig.sample(40 + k)
         time.sleep(0.3)
@@ -856,11 +856,11 @@ def test_live_bridge_fuzz(
     )
     seen = listen(POSITION, CURRENT, STATE)
     assert spin_until(lambda: all(o.pub.get_subscription_count() >= 1 for o in bridge.outlets), 5.0)
-    model = ReferenceModel(bridge.link.nonce)
+    model = ReferenceModel(bridge.link.nonce, bridge.link.endpoint.challenge)
     c = bridge.link.counters
     with bridge.lock:  # the handshake, also fed to the model
         fake_rig.host = bridge.link.address
-        model.feed(fake_rig.handshake(bridge.link.nonce))
+        model.feed(fake_rig.handshake(bridge.link.nonce, bridge.link.endpoint.challenge))
     assert spin_until(lambda: bridge.link.bound, 5.0)
     session = fake_rig.ep.mac
     sent = 1

@@ -683,6 +683,90 @@ def test_fault_datagrams_need_loopback_the_key_and_a_fresh_stamp() -> None:
         emu.close()
 
 
+def test_a_fault_recorded_before_a_restart_is_refused_after_it() -> None:
+    """Issue 22: the last FAULT's stamp started at 0 in every run, so a FAULT recorded
+    up to 10 s before an emulator restart was accepted once after it. A FAULT must now
+    be stamped after the run started."""
+    first = RigEmulator(EmulatorConfig(port=0, key=KEY), log=lambda _: None)
+    recorded = rp.encode(FaultConfig(drop=1.0).to_message(0, time.time_ns()), KEYS)
+    try:
+        first._on_fault_datagram(recorded, ("127.0.0.1", 1), time.monotonic_ns())
+        assert first.counters.fault_messages == 1 and first.tx_faults.cfg.drop == 1.0
+    finally:
+        first.close()
+    lines: list[str] = []
+    second = RigEmulator(EmulatorConfig(port=0, key=KEY), log=lines.append)  # the restart
+    try:
+        second._on_fault_datagram(recorded, ("127.0.0.1", 1), time.monotonic_ns())
+        assert second.counters.fault_messages == 0 and second.counters.faults_refused == 1
+        assert not second.tx_faults.cfg.active
+        assert any("stale or replayed" in line for line in lines)
+        fresh = rp.encode(FaultConfig(drop=0.25).to_message(0, time.time_ns()), KEYS)
+        second._on_fault_datagram(fresh, ("127.0.0.1", 1), time.monotonic_ns())
+        assert second.counters.fault_messages == 1 and second.tx_faults.cfg.drop == 0.25
+    finally:
+        second.close()
+
+
+def test_a_withheld_hello_cannot_lock_the_rig_out_of_the_live_bridge() -> None:
+    """Issue 22, end to end: a host run's HELLO that answers the rig is withheld; the
+    run dies; the next one (the bridge) binds and runs the loop. One replay of the
+    withheld HELLO from the host's address made the rig bind the dead run and reject
+    every command of the live one (260 in 3.2 s, lockstep timeouts at 0 V) until a
+    restart. Now it is an old session's HELLO and the loop does not notice it."""
+    lines: list[str] = []
+    emu = RigEmulator(
+        EmulatorConfig(
+            preset="rig",
+            scenario="none",
+            mode="lockstep",
+            port=0,
+            host_port=9,
+            lockstep_timeout=0.3,
+            key=KEY,
+        ),
+        log=lines.append,
+    )
+    dead = RawHost()
+    dead.rig = emu.address
+    emu.set_host(*dead.sock.getsockname())
+    try:
+        dead.hello()
+        # The rig's receive path, run here before its loop starts: it answers at once.
+        assert wait_until(
+            lambda: emu._drain(time.monotonic_ns()) or emu.counters.unbound_hellos == 1, 10.0
+        )
+        dead.ep.receive(dead.ep.decode(dead.sock.recv(2048)), 0)
+        assert dead.ep.bound and dead.ep.reply_due
+        withheld = dead.ep.encode(dead.ep.hello(0, 500_000, 1000, 110.0)._replace(seq=dead.seq))
+    finally:
+        dead.close()  # the host run dies
+    link = RigLink(LinkConfig(bind_port=0, rig_port=emu.address[1], sample_timeout=0.5), KEYS)
+    emu.set_host(*link.address)
+    run = Run(emu, link, lines)
+
+    replayed: list[int] = []
+
+    def attacker(run: Run, s: rp.Sample) -> bool:
+        if s.step == 20 and not replayed:
+            replayed.append(s.step)
+            run.link.sock.sendto(withheld, run.emu.address)  # from the host's address
+        return True
+
+    try:
+        drive(run, 0.03, hook=attacker)
+    finally:
+        link.close()
+        emu.close()
+    c = emu.counters
+    assert replayed and c.old_sessions == 1
+    assert c.resyncs == 0 and not any("host restarted" in line for line in lines)
+    assert emu.endpoint.peer == link.nonce and emu.endpoint.sessions == 1
+    assert c.commands_rejected == 0 and c.commands_accepted >= 60
+    assert run.samples[-1].step == 59 and emu.plant.k == 60 and link.counters.bad_tag == 0
+    assert in_gap(run)
+
+
 def test_the_rig_takes_nothing_without_the_key_or_the_session() -> None:
     """A host without the key gets no session, so no sample and no command; a host with
     the key gets them. The stranger's datagrams are counted as rejected."""

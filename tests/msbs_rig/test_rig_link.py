@@ -71,16 +71,32 @@ class FakeRig:
     def hello(self, u_max: float = 110.0, seq: int | None = None) -> bytes:
         return self.send(self.ep.hello(0, 500_000, MS, u_max, 50.0, 0.0, 0.312), seq)
 
-    def handshake(self, host_nonce: int) -> bytes:
-        """Answer the host's HELLO (nonce `host_nonce`) with one echoing it, which binds
-        the host; bind this side as the host's reply would. Returns the HELLO sent."""
+    def handshake(self, host_nonce: int, host_challenge: int) -> bytes:
+        """Answer the host's HELLO (`host_nonce`, `host_challenge`) with one echoing
+        both, which binds the host; bind this side as the host's reply (echoing this
+        side's challenge) would. Returns the HELLO sent."""
         self.ep.receive(
-            rp.Hello(host_nonce, 0, rp.ROLE_HOST, 0, 500_000, MS, 110.0, 0.0, 0.0, 0.0), 0
+            rp.Hello(
+                host_nonce, 0, rp.ROLE_HOST, 0, 500_000, MS, 110.0, 0.0, 0.0, 0.0, host_challenge
+            ),
+            0,
         )
         sent = self.hello()
         self.ep.receive(
             rp.Hello(
-                host_nonce, self.ep.nonce, rp.ROLE_HOST, 0, 500_000, MS, 110.0, 0.0, 0.0, 0.0, 2**31
+                host_nonce,
+                self.ep.nonce,
+                rp.ROLE_HOST,
+                0,
+                500_000,
+                MS,
+                110.0,
+                0.0,
+                0.0,
+                0.0,
+                host_challenge,
+                self.ep.challenge,
+                seq=2**31,
             ),
             0,
         )
@@ -114,7 +130,7 @@ def rig() -> Iterator[FakeRig]:
 def connect(link: RigLink, rig: FakeRig) -> None:
     """The handshake: the link is bound to the fake rig's session afterwards."""
     rig.host = link.address
-    rig.handshake(link.nonce)
+    rig.handshake(link.nonce, link.endpoint.challenge)
     receive(link, 1)
     assert link.bound and link.counters.hellos == 1
     rig.datagrams(0.05)  # the link's HELLOs so far
@@ -155,7 +171,7 @@ def test_starts_with_a_hello_and_sends_commands_only_once_bound(
     assert (hello.nonce, hello.peer_nonce) == (0x1234, 0)  # heard no rig yet
     sent = link.send_command(0, 5.0)  # no session key: nothing can go out
     assert sent.seq == -1 and sent.voltage == 0.0 and link.counters.commands_unsent == 1
-    rig.handshake(link.nonce)
+    rig.handshake(link.nonce, link.endpoint.challenge)
     receive(link, 1)
     assert link.bound and link.diagnostics()["session"] == "bound"
     sent = link.send_command(0, 5.0)
@@ -244,7 +260,7 @@ def test_sequence_wraps_and_a_restarted_rig_binds_a_new_session(
     rig.hello()  # the restarted rig's first HELLO echoes nothing: binds nothing
     receive(link, 1)
     assert link.counters.unbound_hello == 1 and link.counters.resyncs == 0
-    rig.handshake(link.nonce)
+    rig.handshake(link.nonce, link.endpoint.challenge)
     rig.sample(51)
     assert [s.step for s in receive(link, 2)] == [51]
     assert link.counters.resyncs == 1 and link.rig_hello.nonce == 0x5EED
@@ -278,7 +294,7 @@ def test_each_malformed_kind_has_its_own_counter(link: RigLink, rig: FakeRig) ->
     ):
         rig.send_raw(data)
     rig.send(rp.Command(1, 1.0))  # a valid message of a host -> rig type
-    rig.send(rp.Hello(7, link.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0, 0.0, 0.0, 0.0))
+    rig.send(rp.Hello(7, link.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0, 0.0, 0.0, 0.0, 1))
     rig.send_raw(
         rp.encode(
             rp.Sample(2, 0.1, 0.0, 0.0, rp.NO_STEP, 0, 50),
@@ -287,7 +303,7 @@ def test_each_malformed_kind_has_its_own_counter(link: RigLink, rig: FakeRig) ->
         )
     )  # a forgery
     rig.send(rp.Sample(3, 0.1, 0.0, 0.0, rp.NO_STEP, 0), seq=rig.seq + 2**30)  # far ahead
-    rig.send(rp.Hello(8, 0, rp.ROLE_RIG, 0, 500_000, 1, 1.0, 1.0, 0.0, 0.3))  # unbound
+    rig.send(rp.Hello(8, 0, rp.ROLE_RIG, 0, 500_000, 1, 1.0, 1.0, 0.0, 0.3, 1))  # unbound
     other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     other.bind(("127.0.0.1", 0))
     other.sendto(good, link.address)  # right bytes, wrong sender
@@ -321,7 +337,12 @@ def test_session_datagrams_before_the_handshake_are_no_session(
     """A recorded sample, or one of a rig that has not shaken hands with this host run,
     is refused before anything in it is looked at."""
     other = rs.Endpoint(KEYS, rp.ROLE_RIG, (rp.Command,), RATE)
-    other.receive(rp.Hello(99, other.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0, 0.0, 0.0, 0.0), 0)
+    other.receive(
+        rp.Hello(
+            99, other.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0, 0.0, 0.0, 0.0, 1, other.challenge
+        ),
+        0,
+    )
     rig.send_raw(other.encode(rp.Sample(1, 0.1, 0.0, 0.0, rp.NO_STEP, 0)))
     assert receive(unbound, 1) == [] and unbound.counters.no_session == 1
 
@@ -478,7 +499,7 @@ def test_a_rig_reboot_during_a_rearm_does_not_clear_the_rigs_estop(
     rig.restart(0xB007)  # the rig reboots before it applied the REARM
     rig.hello()
     receive(link, 1)
-    rig.handshake(link.nonce)
+    rig.handshake(link.nonce, link.endpoint.challenge)
     receive(link, 1)
     assert link.counters.resyncs == 1
     assert link.estopped and not link.rearm_pending
@@ -541,8 +562,9 @@ class ReferenceModel:
     """What the link must accept: the same rules (rig_session.Endpoint, tested on its own
     in test_rig_session.py) without the socket, counting and dispatch around them."""
 
-    def __init__(self, host_nonce: int) -> None:
+    def __init__(self, host_nonce: int, host_challenge: int) -> None:
         self.ep = rs.Endpoint(KEYS, rp.ROLE_HOST, (rp.Sample, rp.Status), RATE, host_nonce)
+        self.ep.challenge = host_challenge  # the link's, which the rig's HELLO echoes
         self.samples: list[rp.Sample] = []
 
     def feed(self, data: bytes) -> None:
@@ -565,13 +587,13 @@ def test_live_link_fuzz(rig: FakeRig) -> None:
     No exception escapes poll(), every datagram is counted once, and the samples the
     link hands on are exactly those a reference model of the rules accepts.
     """
-    model = ReferenceModel(FUZZ_HOST_NONCE)
     rig.restart(FUZZ_RIG_NONCE)
     with RigLink(
         LinkConfig(bind_port=0, rig_port=rig.port, sample_timeout=5.0), KEYS, nonce=FUZZ_HOST_NONCE
     ) as link:
+        model = ReferenceModel(FUZZ_HOST_NONCE, link.endpoint.challenge)
         rig.host = link.address
-        model.feed(rig.handshake(link.nonce))
+        model.feed(rig.handshake(link.nonce, link.endpoint.challenge))
         receive(link, 1)
         sent = 1
         accepted: list[rp.Sample] = []

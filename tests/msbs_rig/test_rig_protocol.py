@@ -32,10 +32,34 @@ MESSAGES = [
     rp.Command(12, -109.5, 8, 555, rp.CMD_ENABLE),
     rp.Command(2**64 - 2, 0.0, 0, 0, rp.CMD_ESTOP | rp.CMD_REARM),
     rp.Hello(
-        0xDEADBEEF, 0, rp.ROLE_RIG, rp.MODE_LOCKSTEP, 500_000, 1_000_000, 110.0, 50.0, 0.0, 0.312
+        0xDEADBEEF,
+        0,
+        rp.ROLE_RIG,
+        rp.MODE_LOCKSTEP,
+        500_000,
+        1_000_000,
+        110.0,
+        50.0,
+        0.0,
+        0.312,
+        0xC0FFEE,
+        0,
     ),
     rp.Hello(
-        1, 2**64 - 1, rp.ROLE_HOST, rp.MODE_REALTIME, 500_000, 1_000_000, 110.0, 0.0, 0.0, 0.0, 3, 4
+        1,
+        2**64 - 1,
+        rp.ROLE_HOST,
+        rp.MODE_REALTIME,
+        500_000,
+        1_000_000,
+        110.0,
+        0.0,
+        0.0,
+        0.0,
+        2**64 - 1,
+        7,
+        3,
+        4,
     ),
     rp.Status(rp.ST_ESTOP, 1, 2, 3, 4, 5, 6, 7, 99, 1000),
     rp.Fault(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 5.0, 2.5, 42, rp.DIR_TX | rp.DIR_RX),
@@ -67,19 +91,20 @@ def test_round_trip_of_every_message(msg: rp.Message) -> None:
 
 def test_sizes_and_header_layout_match_the_document() -> None:
     assert rp.HEADER_SIZE == 20 and rp.TAG_SIZE == 16
-    assert rp.SIZES == {"SAMPLE": 80, "COMMAND": 52, "HELLO": 94, "STATUS": 68, "FAULT": 105}
+    assert rp.SIZES == {"SAMPLE": 80, "COMMAND": 52, "HELLO": 110, "STATUS": 68, "FAULT": 105}
     data = encode(
         rp.Command(3, 1.5, seq=0x01020304, stamp_ns=0x1122334455667788, flags=rp.CMD_ENABLE)
     )
     assert data[:4] == b"MSBS"
-    assert data[4] == rp.VERSION == 2 and data[5] == rp.COMMAND
+    assert data[4] == rp.VERSION == 3 and data[5] == rp.COMMAND
     assert data[6:8] == b"\x01\x00"
     assert data[8:12] == bytes([4, 3, 2, 1])
     assert data[12:20] == (0x1122334455667788).to_bytes(8, "little")
     assert struct.unpack_from("<Qd", data, 20) == (3, 1.5)
     assert len(data) == 20 + 16 + 16
     hello = encode(MESSAGES[4])
-    assert struct.unpack_from("<QQBBIIdddd", hello, 20) == tuple(MESSAGES[4][:10])
+    assert struct.unpack_from("<QQBBIIddddQQ", hello, 20) == tuple(MESSAGES[4][:12])
+    assert len(hello) == 20 + 74 + 16
 
 
 def test_sequence_numbers_wrap_on_encode() -> None:
@@ -122,11 +147,14 @@ def test_a_tag_for_one_purpose_is_no_tag_for_another() -> None:
         rp.decode(d, KEYS, KEYS.session(2, 1))
 
 
-def test_version_1_datagrams_are_refused_by_version() -> None:
-    v1 = bytearray(encode(MESSAGES[0]))
-    v1[4] = 1
-    with pytest.raises(rp.BadVersion, match="version 1 is not the supported version 2"):
-        decode(bytes(v1))
+@pytest.mark.parametrize("version", [1, 2])
+def test_older_versions_are_refused_by_version(version: int) -> None:
+    """Version 1 had no authentication; version 2's HELLO had no challenge (issue 22):
+    a peer of either is told so by `bad_version`, not by a length error."""
+    old = bytearray(encode(MESSAGES[0]))
+    old[4] = version
+    with pytest.raises(rp.BadVersion, match=f"version {version} is not the supported version 3"):
+        decode(bytes(old))
 
 
 def test_sample_views_for_invalid_values() -> None:
@@ -158,7 +186,7 @@ def _with(
         (SAMPLE + b"\0", rp.Oversized, "SAMPLE of 81 bytes, expected 80"),
         (SAMPLE + bytes(2000), rp.Oversized, "expected 80"),
         (b"XXXX" + SAMPLE[4:], rp.BadMagic, "is not 0x5342534d"),
-        (_with(SAMPLE, 4, "<B", 3), rp.BadVersion, "version 3 is not the supported version 2"),
+        (_with(SAMPLE, 4, "<B", 4), rp.BadVersion, "version 4 is not the supported version 3"),
         (_with(SAMPLE, 5, "<B", 9), rp.BadType, "message type 9 is unknown"),
         (_with(SAMPLE, 30, "<B", 0x55, fix_tag=False), rp.BadTag, "SAMPLE: authentication tag"),
         (SAMPLE[:-1] + bytes([SAMPLE[-1] ^ 1]), rp.BadTag, "does not match"),
@@ -174,6 +202,7 @@ def _with(
             "COMMAND: non-finite voltage=nan",
         ),
         (_with(RIG_HELLO, 20, "<Q", 0), rp.BadValue, "nonce must be non-zero"),
+        (_with(RIG_HELLO, 78, "<Q", 0), rp.BadValue, "challenge must be non-zero"),
         (_with(RIG_HELLO, 36, "<B", 7), rp.BadValue, "role 7"),
         (_with(RIG_HELLO, 37, "<B", 3), rp.BadValue, "mode 3"),
         (_with(RIG_HELLO, 38, "<I", 0), rp.BadValue, "control_period_ns=0 is out of range"),
@@ -217,8 +246,9 @@ def test_bad_length_kinds_share_a_base() -> None:
         rp.Command(1, math.nan),
         rp.Command(1, 1.0, flags=0x80),
         rp.Fault(2.0, 0, 0, 0, 0, 0, 0, 0, 1, rp.DIR_TX),
-        rp.Hello(0, 0, rp.ROLE_RIG, 0, 500_000, 1, 1.0, 1.0, 0.0, 1.0),
-        rp.Hello(5, 0, rp.ROLE_RIG, 0, 500_000, 1, 0.0, 1.0, 0.0, 1.0),
+        rp.Hello(0, 0, rp.ROLE_RIG, 0, 500_000, 1, 1.0, 1.0, 0.0, 1.0, 1),
+        rp.Hello(5, 0, rp.ROLE_RIG, 0, 500_000, 1, 1.0, 1.0, 0.0, 1.0),  # no challenge
+        rp.Hello(5, 0, rp.ROLE_RIG, 0, 500_000, 1, 0.0, 1.0, 0.0, 1.0, 1),
     ],
 )
 def test_encode_refuses_what_decode_would_refuse(msg: rp.Message) -> None:
@@ -347,6 +377,8 @@ def valid_messages() -> st.SearchStrategy[rp.Message]:
             st.floats(0.1, 500.0),
             st.just(0.0),
             st.floats(0.01, 5.0),
+            u64.filter(bool),
+            u64,
             **hdr,
         ),
         st.builds(
@@ -361,6 +393,8 @@ def valid_messages() -> st.SearchStrategy[rp.Message]:
             st.just(0.0),
             st.just(0.0),
             st.just(0.0),
+            u64.filter(bool),
+            u64,
             **hdr,
         ),
         st.builds(

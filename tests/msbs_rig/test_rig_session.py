@@ -104,6 +104,67 @@ def test_an_old_session_of_this_run_cannot_come_back() -> None:
     assert deliver(h, recorded_sample) == "BadTag" and h.peer == 0x4444
 
 
+def test_a_withheld_hello_of_a_dead_host_run_cannot_rebind_the_rig() -> None:
+    """Issue 22: an on-path attacker withholds the HELLO with which a host run answers
+    the rig (it echoes the rig's nonce); that run dies, the next one binds. Replayed
+    later, the withheld HELLO bound the rig to the dead run ("host restarted"), filed
+    the live one as a past session and the rig refused it from then on. A binding HELLO
+    must now echo the challenge the rig drew after its last bind: that one does not."""
+    r, w = rig(), Wire()
+    dead = host(0x3333)
+    deliver(r, w.hello(dead))  # the first host run announces itself
+    assert deliver(dead, w.hello(r)) == rs.BOUND  # it binds on the rig's answer
+    withheld = w.hello(dead)  # its answer, echoing the rig, never reaches the rig
+    live = host()  # the next host run
+    shake(live, r, w)
+    assert r.peer == HOST and r.sessions == 1
+    assert deliver(r, withheld) == rs.OLD_SESSION
+    assert r.peer == HOST and r.sessions == 1 and not r.past
+    assert deliver(live, w.sample(r, 1)) == rs.ACCEPTED  # the live session goes on
+    # The rig echoes what it heard last, the dead run, until the live run's next HELLO:
+    # the live host drops that one HELLO and keeps its session.
+    assert deliver(live, w.hello(r)) == rs.UNBOUND_HELLO and live.peer == RIG
+    assert deliver(r, w.hello(live)) == rs.ACCEPTED and r.heard == HOST
+    assert deliver(live, w.hello(r)) == rs.ACCEPTED
+
+
+def test_a_withheld_hello_of_a_dead_rig_run_cannot_rebind_the_host() -> None:
+    """The same attack on the host (session.py is both ends): a rig run's answer is
+    withheld, the rig reboots and binds again; the replayed answer binds nothing."""
+    h, w = host(), Wire()
+    dead = rig(0x4444)
+    deliver(h, w.hello(dead))
+    assert deliver(dead, w.hello(h)) == rs.BOUND
+    withheld = w.hello(dead)
+    live = rig()
+    shake(h, live, w)
+    assert h.peer == RIG and h.sessions == 1
+    assert deliver(h, withheld) == rs.OLD_SESSION
+    assert h.peer == RIG and h.sessions == 1
+    assert deliver(h, w.sample(live, 1)) == rs.ACCEPTED
+
+
+def test_a_session_bound_to_a_dead_run_lasts_until_the_live_one_answers() -> None:
+    """What the challenge cannot stop: a withheld HELLO delivered before any other bind
+    echoes the current challenge and binds (it was made after the rig's last bind). The
+    live host, whose own answer was withheld too, hears the rig's new challenge, answers
+    it and takes the session back at once; its withheld answer, released late, is old."""
+    r, w = rig(), Wire()
+    dead, live = host(0x3333), host()
+    deliver(r, w.hello(dead))
+    deliver(dead, w.hello(r))
+    withheld_dead = w.hello(dead)
+    deliver(r, w.hello(live))
+    assert deliver(live, w.hello(r)) == rs.BOUND
+    withheld_live = w.hello(live)
+    assert deliver(r, withheld_dead) == rs.BOUND and r.peer == 0x3333
+    assert deliver(r, withheld_live) == rs.OLD_SESSION  # echoes the retired challenge
+    assert deliver(live, w.hello(r)) == rs.ACCEPTED  # the rig's HELLO: a new challenge
+    assert live.reply_due  # answered at once
+    assert deliver(r, w.hello(live)) == rs.BOUND and r.peer == HOST and r.sessions == 2
+    assert deliver(live, w.sample(r, 1)) == rs.ACCEPTED
+
+
 def test_a_replayed_in_session_hello_is_a_duplicate_and_unbound_ones_change_nothing() -> None:
     h, r, w = host(), rig(), Wire()
     shake(h, r, w)
@@ -208,7 +269,21 @@ def test_stream_fuzz_100k_nothing_without_the_key_is_accepted() -> None:
             if forger.nonce != r.nonce:
                 forger = rs.Endpoint(OTHER_KEYS, rp.ROLE_RIG, (rp.Command,), RATE, r.nonce)
                 forger.receive(
-                    rp.Hello(h.nonce, r.nonce, rp.ROLE_HOST, 0, 500_000, 1, 1.0, 0.0, 0.0, 0.0), 0
+                    rp.Hello(
+                        h.nonce,
+                        r.nonce,
+                        rp.ROLE_HOST,
+                        0,
+                        500_000,
+                        1,
+                        1.0,
+                        0.0,
+                        0.0,
+                        0.0,
+                        1,
+                        forger.challenge,
+                    ),
+                    0,
                 )
             data = (
                 forger.encode(rp.Sample(step, 0.1, 0.0, 0.0, 0, 0, i))

@@ -25,7 +25,8 @@ bench/bench_rig_roundtrip.py measures.
 Fault injection (faults.py) applies to what the rig sends (tx), what it receives (rx)
 or both, set in `EmulatorConfig.faults` or at run time by a FAULT datagram
 (`rig_emulator --inject ...`, emulator_cli.py), which is accepted from a loopback
-address only, tagged with the key and freshly stamped. It logs one line per state
+address only, tagged with the key and freshly stamped: within 10 s of the wall clock,
+after this run's start and after the last one accepted. It logs one line per state
 change and a summary when `run()` returns.
 """
 
@@ -191,7 +192,11 @@ class RigEmulator:
         self.counters = RigCounters()
         self.host = udp.resolve(cfg.host_address, cfg.host_port)
         self._stop = threading.Event()
-        self._fault_stamp = 0  # wall-clock stamp of the last accepted FAULT
+        # Wall-clock stamp a FAULT must beat: the last accepted one's, and at first this
+        # run's start (taken before the socket exists, so every FAULT that can reach
+        # this run was stamped after it). Issue 22: from 0, a FAULT recorded up to
+        # FAULT_MAX_AGE_NS before a restart was accepted once after it.
+        self._fault_stamp = time.time_ns()
         self._tx_pending: list[tuple[int, int, bytes]] = []
         self._rx_pending: list[tuple[int, int, bytes, tuple[str, int]]] = []
         self._order = 0
@@ -444,7 +449,8 @@ class RigEmulator:
 
     def _on_fault_datagram(self, data: bytes, src: tuple[str, int], now: int) -> None:
         """A FAULT: from this machine only, tagged with the key, stamped within
-        FAULT_MAX_AGE_NS of the wall clock and newer than the last one (no replay)."""
+        FAULT_MAX_AGE_NS of the wall clock, after this run started and after the last
+        accepted one (so no FAULT is accepted twice, in this run or another)."""
 
         def refuse(why: str) -> None:
             self.counters.faults_refused += 1
@@ -464,7 +470,10 @@ class RigEmulator:
             return
         wall = time.time_ns()
         if abs(wall - msg.stamp_ns) > FAULT_MAX_AGE_NS or msg.stamp_ns <= self._fault_stamp:
-            refuse("stale or replayed (stamp not new and within 10 s of this clock)")
+            refuse(
+                "stale or replayed (stamp not within 10 s of this clock, or not after"
+                " this run's start and the last FAULT)"
+            )
             return
         self._fault_stamp = msg.stamp_ns
         self.counters.fault_messages += 1

@@ -111,7 +111,7 @@ __all__ = [
 ]
 
 MAGIC = 0x5342534D  # b"MSBS" read little-endian
-VERSION = 2  # 1: CRC-32 only, no authentication (refused)
+VERSION = 3  # refused: 1 (CRC-32 only, no authentication), 2 (HELLO without a challenge)
 
 HEADER = struct.Struct("<IBBHIQ")  # magic, version, type, flags, seq, stamp_ns
 TAG_SIZE = 16  # keyed BLAKE2s, 128 bits
@@ -257,11 +257,16 @@ class Command(NamedTuple):
 
 
 class Hello(NamedTuple):
-    """Either direction, at start, every second and when `peer_nonce` changes: the
-    handshake (nonces) and the limits.
+    """Either direction, at start, every second and when what it echoes changes: the
+    handshake (nonces, challenges) and the limits.
 
-    A HELLO binds a session only when its `peer_nonce` is the receiver's own nonce; the
-    session key then comes from both nonces (docs/rig-protocol.md, "Handshake").
+    A HELLO binds a session only when its `peer_nonce` is the receiver's own nonce and
+    its `peer_challenge` the receiver's current challenge, which the receiver draws anew
+    at every bind: a binding HELLO was made after the receiver's last bind, by a live
+    peer, not recorded before it. The session key comes from both nonces
+    (docs/rig-protocol.md, "Handshake"). The challenge fields come last and default to
+    0 so that a HELLO built field by field reads as before; `encode` refuses a zero
+    `challenge`.
     """
 
     nonce: int  # the sender's random u64, non-zero, new at every start
@@ -274,6 +279,8 @@ class Hello(NamedTuple):
     i_max: float  # [A]
     x_lo: float  # coil gap [m]
     x_hi: float
+    challenge: int = 0  # the sender's random u64, non-zero, new at start and every bind
+    peer_challenge: int = 0  # the last challenge the sender heard from its peer; 0 if none
     seq: int = 0
     stamp_ns: int = 0
     flags: int = 0
@@ -361,6 +368,8 @@ def _check_hello(m: Hello) -> None:
     _finite(m, "u_max", "i_max", "x_lo", "x_hi")
     if m.nonce == 0:
         raise BadValue("HELLO: nonce must be non-zero")
+    if m.challenge == 0:
+        raise BadValue("HELLO: challenge must be non-zero")
     if m.role not in (ROLE_RIG, ROLE_HOST):
         raise BadValue(f"HELLO: role {m.role} is not 0 (rig) or 1 (host)")
     if m.mode not in (MODE_REALTIME, MODE_LOCKSTEP):
@@ -439,7 +448,7 @@ _SPECS: dict[int, _Spec] = {
         _spec(
             COMMAND, "COMMAND", Command, "Qd", CMD_ENABLE | CMD_ESTOP | CMD_REARM, _check_command
         ),
-        _spec(HELLO, "HELLO", Hello, "QQBBIIdddd", 0, _check_hello, KEY_HELLO),
+        _spec(HELLO, "HELLO", Hello, "QQBBIIddddQQ", 0, _check_hello, KEY_HELLO),
         _spec(STATUS, "STATUS", Status, "IIIIIIII", 0, _check_status),
         _spec(FAULT, "FAULT", Fault, "ddddddddIB", 0, _check_fault, KEY_FAULT),
     )

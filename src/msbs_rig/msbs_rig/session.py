@@ -1,26 +1,35 @@
 """The handshake and the per-session receive rules, shared by both ends of the rig link.
 
-`Endpoint` is one side (the host's `RigLink` or the rig emulator): its random nonce, the
-last nonce it heard from the peer, the session it is bound to and that session's MAC
-key and sequence filter. The rules (docs/rig-protocol.md, "Handshake"):
+`Endpoint` is one side (the host's `RigLink` or the rig emulator): its random nonce (one
+per run) and challenge (new at every bind), the last nonce and challenge it heard from
+the peer, the session it is bound to and that session's MAC key and sequence filter.
+The rules (docs/rig-protocol.md, "Handshake"):
 
-- every HELLO carries the sender's nonce and the last peer nonce it heard (0: none);
-- a HELLO that does not carry the receiver's own nonce only tells it the peer's nonce,
-  which it echoes in its next HELLO, sent at once (`reply_due`); nothing else of it is
-  used (`unbound_hello`). A recorded HELLO therefore carries a nonce of a run that is
-  over and binds nothing;
-- a HELLO that carries the receiver's nonce binds the session (rig nonce, host nonce):
-  both sides derive its key from the pre-shared key and both nonces, and reset the
-  sequence filter. A peer nonce bound before in this run is not bound again
-  (`old_session`), so a HELLO recorded in an earlier session of this run cannot bring
-  that session, and its recorded datagrams, back;
+- every HELLO carries the sender's nonce and challenge and the last peer nonce and
+  challenge it heard (0: none);
+- a HELLO that does not carry the receiver's own nonce only tells it the peer's nonce
+  and challenge, which it echoes in its next HELLO, sent at once (`reply_due`); nothing
+  else of it is used (`unbound_hello`). A HELLO recorded in an earlier run of the
+  receiver therefore echoes a nonce that is gone and binds nothing;
+- a HELLO from a peer run other than the bound one binds the session (rig nonce, host
+  nonce) only if it echoes the receiver's nonce and its current challenge: both sides
+  derive the key from the pre-shared key and both nonces, and reset the sequence
+  filter; the receiver then draws a new challenge. A binding HELLO was therefore made
+  after the receiver's last bind: by a live peer, not recorded (or withheld) before it.
+  Issue 22: without the challenge, a withheld HELLO of a host run that died bound the
+  rig to that dead run when replayed, and the live run was refused from then on. A
+  HELLO echoing a retired challenge (`old_session`) binds nothing, and neither does one
+  from a peer nonce bound before in this run, so a session that is over, and its
+  recorded datagrams, never come back;
 - inside the session, every message goes through the sequence filter (duplicate, out
-  of order, out of window).
+  of order, out of window); the bound peer's HELLOs too, whatever challenge they echo.
 
 What each side sends is numbered and tagged here too (`encode_next`: one sequence
 counter per run), and its HELLOs are scheduled here (`hello_due`: every
 `hello_interval_ns`, and at once when the echo changed, but at most one answer per
-HELLO_REPLY_MIN_NS, so a flood of HELLOs cannot turn into a flood of answers).
+HELLO_REPLY_MIN_NS, so a flood of HELLOs cannot turn into a flood of answers). A new
+challenge after a bind is an echo that changed for the peer: it answers at once, so a
+live peer that lost the session to a dead run's HELLO takes it back within a round trip.
 
 No sockets, no clock of its own: the callers pass the time, so both ends and the tests
 run the same code.
@@ -67,9 +76,11 @@ class Endpoint:
     """One side of the link: nonce, handshake state, session key, sequence filter."""
 
     __slots__ = (
+        "challenge",
         "expected",
         "filter",
         "heard",
+        "heard_challenge",
         "hello_interval_ns",
         "keys",
         "last_hello_ns",
@@ -102,7 +113,9 @@ class Endpoint:
         self.peer_role = rp.ROLE_HOST if role == rp.ROLE_RIG else rp.ROLE_RIG
         self.expected = expected
         self.nonce = nonce or rp.new_nonce()
+        self.challenge = rp.new_nonce()  # what a binding HELLO must echo; new at every bind
         self.heard = 0  # the peer's nonce from its last authentic HELLO: what we echo
+        self.heard_challenge = 0  # and its challenge then
         self.peer = 0  # the peer nonce of the bound session; 0: not bound
         self.mac: hashlib.blake2s | None = None
         self.filter = rp.SequenceFilter(max_rate)
@@ -154,8 +167,8 @@ class Endpoint:
         stamp_ns: int = 0,
         now_ns: int | None = None,
     ) -> rp.Hello:
-        """This side's HELLO, echoing the last peer nonce heard; with `now_ns` (the time
-        it is sent) the next one is scheduled from it (`hello_due`)."""
+        """This side's HELLO, echoing the last peer nonce and challenge heard; with
+        `now_ns` (the time it is sent) the next one is scheduled from it (`hello_due`)."""
         self.reply_due = False
         if now_ns is not None:
             self.last_hello_ns = now_ns
@@ -171,8 +184,10 @@ class Endpoint:
             i_max,
             x_lo,
             x_hi,
-            seq,
-            stamp_ns,
+            self.challenge,
+            self.heard_challenge,
+            seq=seq,
+            stamp_ns=stamp_ns,
         )
 
     def receive(self, msg: rp.Message, now_ns: int) -> str:
@@ -180,13 +195,16 @@ class Endpoint:
         if isinstance(msg, rp.Hello):
             if msg.role != self.peer_role:
                 return UNEXPECTED_TYPE
-            if msg.nonce != self.heard:
+            if msg.nonce != self.heard or msg.challenge != self.heard_challenge:
                 self.heard = msg.nonce
+                self.heard_challenge = msg.challenge
                 self.reply_due = True
             if msg.peer_nonce != self.nonce:
                 return UNBOUND_HELLO
             if msg.nonce != self.peer:
-                if msg.nonce in self.past:
+                # A HELLO made before our last bind echoes a retired challenge: it
+                # proves nothing about the peer being alive now (issue 22).
+                if msg.peer_challenge != self.challenge or msg.nonce in self.past:
                     return OLD_SESSION
                 if len(self.past) >= MAX_PAST_SESSIONS:
                     self._start_over()
@@ -204,16 +222,20 @@ class Endpoint:
         unbindable anyway (they were all bound to the old nonce); a new handshake follows."""
         self.past.clear()
         self.nonce = rp.new_nonce()
+        self.challenge = rp.new_nonce()
         self.peer = 0
         self.mac = None
         self.reply_due = True
 
     def _bind(self, peer: int) -> None:
+        """Bind the session (our nonce, `peer`) and retire the challenge it echoed, so
+        that no HELLO made before this moment can bind another session."""
         if self.peer:
             self.past.add(self.peer)
         self.peer = peer
         rig, host = (self.nonce, peer) if self.role == rp.ROLE_RIG else (peer, self.nonce)
         self.mac = self.keys.session(rig, host)
         self.filter.reset()
+        self.challenge = rp.new_nonce()
         self.reply_due = True  # the peer may not have bound yet: it needs our echo
         self.sessions += 1
