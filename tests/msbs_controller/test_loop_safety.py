@@ -206,7 +206,8 @@ def test_the_estimator_does_not_pair_a_position_with_a_stale_current(nodes: Any)
     from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
 
     executor, build = nodes
-    est = build(EstimatorNode)
+    # Two periods (the default is 40): the rule, not the default, is tested.
+    est = build(EstimatorNode, stale_timeout=2.0)
     feeder = Node("estimator_feeder", context=est.context)
     executor.add_node(feeder)
     try:

@@ -70,15 +70,20 @@ def test_make_estimator_and_bad_inputs_leave_the_state_untouched() -> None:
 
 @pytest.mark.parametrize("kind", ["td", "leso"])
 def test_open_loop_estimate_of_a_constant_force(kind: str) -> None:
-    """Rod accelerating under a known current and a 0.2 N push: f_d_hat -> 0.2 N."""
+    """Rod accelerating under a known current and a 0.2 N pull: f_d_hat -> -0.2 N.
+
+    The pull nearly balances the coil's -0.18 N, so the rod (0.27 m/s^2) stays in the
+    gap for the run: a position outside it is no sample at all."""
     p = params(estimator=kind)
     est = make_estimator(p)
     law = est.law
     m, dt = p.model.mass, p.control_period
-    x, v, current, f_d = 0.12, 0.0, 2.0, 0.2
-    for _ in range(4000):
+    x, v, current, f_d = 0.12, 0.0, 4.0, -0.2
+    for _ in range(1200):
         est.update(x, current)
+        assert est.valid
         a = (law.gain(x) * current - f_d) / m
         x += v * dt + 0.5 * a * dt * dt
         v += a * dt
+    assert 0.13 < x < 0.2
     assert est.disturbance == pytest.approx(f_d, abs=0.01)

@@ -73,7 +73,12 @@ disturbance_estimator:
     accel_cutoff: 5.0
     leso_bandwidth: 400.0
     leso_filter_cutoff: 0.0
+    estimate_force_margin: 2.0
+    estimate_rate_limit: 3000.0
+    estimate_max_gap: 0.02
+    estimate_window: 0.1
     control_period: 0.0005
+    i_max: 50.0
     mass: 0.078
     rod_length: 0.096
     rod_radius: 0.005
@@ -104,6 +109,8 @@ controller:
     compensation: voltage
     k_m: 22.0
     k_m_current: 1.0
+    compensation_limit: 500.0
+    compensation_current_limit: 100.0
     excitation: none
     excitation_amplitude: 5.0
     excitation_hold: 0.005

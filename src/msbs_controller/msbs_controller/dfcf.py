@@ -6,8 +6,17 @@ convention), `current` (i_ref += k_m' f_d_hat / g(y): cancels f_d through the cu
 loop, with k_m' = 1 meaning full cancellation whatever the coil gain).
 
 The controller never lets a bad sample reach the integrator: a non-finite position, a
-position outside the coil gap, an invalid current, a stale input or a latched e-stop all
-give the safe output (0 V, flagged) and freeze the loop state.
+position outside the coil gap (0, d) (msbs_core.force.ForceLaw.in_gap, the estimator's
+test too), an invalid current, a stale input or a latched e-stop all give the safe output
+(0 V, flagged) and freeze the loop state.
+
+Nor does it apply a compensation it cannot believe (issue 22): a non-finite estimate, or
+a compensation term beyond `compensation_limit` [V] (voltage mode) or
+`compensation_current_limit` [A] (current mode), is refused: that cycle runs as the PID
+baseline (compensation 0), with ``Command.compensation_refused`` set and the refusal
+counted in ``DfcfController.counts``. Refusing rather than clamping: a clamped garbage
+estimate is still garbage at full scale (a 1e6 N estimate clamped pinned the output at
+-110 V for 55-114 steps), while the PID alone is the paper's stable baseline.
 
 The cores, used like python-control (README, "Use the cores without ROS"): each is built
 from a typed, frozen value object made from the parameter tables (`Gains`,
@@ -31,7 +40,7 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Final
 
 from msbs_controller.double_loop import DoubleLoop, Gains
 from msbs_controller.params import CONTROLLER_PARAMS
@@ -44,6 +53,9 @@ STATUS_STALE_INPUT = 1
 STATUS_INVALID_INPUT = 2
 STATUS_ESTOP = 3
 MODES = {"none": 0, "voltage": 1, "current": 2}  # CoilCommand MODE_*
+# DfcfController.counts: what the controller refused, by kind (monotonic per instance).
+OUT_OF_RANGE: Final = "out_of_range_positions"  # finite, valid-flagged, outside (0, d)
+COMPENSATION_REFUSED: Final = "compensation_refusals"  # beyond its bound, or non-finite
 
 
 @dataclass(slots=True)
@@ -51,8 +63,11 @@ class Command:
     """One control step's output: the coil voltage [V] and what went into it.
 
     ``current_reference`` [A] is i_ref, ``compensation`` the added term (V in voltage
-    mode, A in current mode), ``status`` one of STATUS_*; ``safe_output`` marks the safe
-    0 V. The controller reuses one Command: copy it to keep a step's values."""
+    mode, A in current mode: 0 when refused), ``status`` one of STATUS_*;
+    ``safe_output`` marks the safe 0 V; ``compensation_refused`` that this step's
+    compensation was refused (non-finite estimate, or beyond its bound; the term asked
+    is ``DfcfController.refused``). The controller reuses one Command: copy it to keep a
+    step's values."""
 
     voltage: float = 0.0
     current_reference: float = 0.0
@@ -60,6 +75,7 @@ class Command:
     saturated: bool = False
     safe_output: bool = True
     status: int = STATUS_OK
+    compensation_refused: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,8 +95,9 @@ class ExcitationSettings(Settings):
 class ControllerSettings(Settings):
     """Everything a DfcfController is built from (CONTROLLER_PARAMS: units, defaults and
     ranges there): the double loop's `gains`, the compensation mode (none, voltage: Eq.
-    25 with ``k_m`` [V/N], current: ``k_m_current``), the identification signal, the
-    control period and the plant model the controller carries.
+    25 with ``k_m`` [V/N], current: ``k_m_current``) and its bounds
+    (``compensation_limit`` [V], ``compensation_current_limit`` [A]), the identification
+    signal, the control period and the plant model the controller carries.
 
     ``ControllerSettings.from_table("paper-sim", {"compensation": "voltage", "k_m": 90})``
     """
@@ -90,6 +107,8 @@ class ControllerSettings(Settings):
     compensation: str
     k_m: float
     k_m_current: float
+    compensation_limit: float
+    compensation_current_limit: float
     identification: ExcitationSettings
     control_period: float
     model: PlantModel
@@ -132,14 +151,19 @@ class DfcfController:
     compensation (Eq. 25), the safe output and an e-stop latch.
 
     ``DfcfController(ControllerSettings.from_table("paper-sim"))``; each
-    ``update(y, current, f_hat, y_valid, i_valid)`` answers sample k with a Command."""
+    ``update(y, current, f_hat, y_valid, i_valid)`` answers sample k with a Command.
+    ``counts`` counts the refusals by kind (OUT_OF_RANGE, COMPENSATION_REFUSED) over the
+    instance's life; ``refused`` is the last refused compensation term (V or A; NaN for a
+    non-finite estimate) and ``refusal`` names the last refusal in words."""
 
     def __init__(self, settings: ControllerSettings) -> None:
         self.loop = DoubleLoop(settings.gains, ForceLaw(settings.model), settings.control_period)
-        self.x_hi = self.loop.law.d
         self.cmd = Command()
         self.estopped = False
         self._was_safe = True
+        self.counts = {OUT_OF_RANGE: 0, COMPENSATION_REFUSED: 0}
+        self.refused = 0.0
+        self.refusal = ""
         self.configure(settings)
 
     def configure(self, settings: ControllerSettings) -> None:
@@ -150,6 +174,8 @@ class DfcfController:
         self.mode = settings.compensation
         self.k_m = settings.k_m
         self.k_mc = settings.k_m_current
+        self.comp_limit = settings.compensation_limit
+        self.comp_current_limit = settings.compensation_current_limit
         self.excitation = (
             Excitation(settings.identification, self.loop.dt)
             if settings.identification.excitation != "none"
@@ -173,6 +199,7 @@ class DfcfController:
         c.saturated = False
         c.safe_output = True
         c.status = status
+        c.compensation_refused = False
         self._was_safe = True
         return c
 
@@ -185,27 +212,34 @@ class DfcfController:
         i_valid: bool = True,
     ) -> Command:
         """Answer sample k: position `y` [m], coil current `current` [A], the freshest
-        disturbance estimate `f_hat` [N] (of sample k-1; non-finite counts as 0) and the
-        samples' validity. Returns the (reused) Command: the voltage, or the safe output
-        when the e-stop is latched or the sample is invalid or outside the gap."""
+        disturbance estimate `f_hat` [N] (of sample k-1; a non-finite one is refused) and
+        the samples' validity. Returns the (reused) Command: the voltage, or the safe output
+        when the e-stop is latched or the sample is invalid or outside the gap; a
+        compensation that is refused leaves the PID's voltage (compensation_refused)."""
         if self.estopped:
             return self.safe(STATUS_ESTOP)
-        if not (y_valid and i_valid and 0.0 < y < self.x_hi and math.isfinite(current)):
-            return self.safe(STATUS_INVALID_INPUT)  # NaN fails the range test too
         loop = self.loop
+        if not (y_valid and i_valid and loop.law.in_gap(y) and math.isfinite(current)):
+            if y_valid and math.isfinite(y) and not loop.law.in_gap(y):
+                self.counts[OUT_OF_RANGE] += 1
+                self.refusal = f"position {y:g} m outside the gap (0, {loop.law.d:g}) m"
+            return self.safe(STATUS_INVALID_INPUT)  # NaN fails the range test too
         if self._was_safe:
             loop.restart()
             self._was_safe = False
-        if not math.isfinite(f_hat):
-            f_hat = 0.0
         comp = 0.0
+        refused = False
         ex = self.excitation.next() if self.excitation is not None else 0.0
         if self.mode == "voltage":
             comp = loop.sign * self.k_m * f_hat
+            if not -self.comp_limit <= comp <= self.comp_limit:  # NaN too
+                comp, refused = self._refuse(comp, f_hat, "V", self.comp_limit)
             u = loop.update(y, current, u_extra=comp + ex)
         elif self.mode == "current":
             g = loop.law.gain(y)
             comp = self.k_mc * f_hat / g
+            if not -self.comp_current_limit <= comp <= self.comp_current_limit:
+                comp, refused = self._refuse(comp, f_hat, "A", self.comp_current_limit)
             u = loop.update(y, current, i_extra=comp, u_extra=ex)
         else:
             u = loop.update(y, current, u_extra=ex)
@@ -216,4 +250,18 @@ class DfcfController:
         c.saturated = loop.saturated
         c.safe_output = False
         c.status = STATUS_OK
+        c.compensation_refused = refused
         return c
+
+    def _refuse(self, comp: float, f_hat: float, unit: str, limit: float) -> tuple[float, bool]:
+        """A compensation term `comp` [unit] beyond `limit` or from a non-finite estimate:
+        counted and named; this cycle applies none (0, refused)."""
+        self.counts[COMPENSATION_REFUSED] += 1
+        self.refused = comp if math.isfinite(f_hat) else math.nan
+        self.refusal = (
+            f"compensation {comp:.4g} {unit} (estimate {f_hat:.4g} N) beyond its "
+            f"{limit:g} {unit} bound: not applied"
+            if math.isfinite(f_hat)
+            else f"non-finite estimate {f_hat!r}: no compensation"
+        )
+        return 0.0, True

@@ -67,6 +67,29 @@ CONTROLLER_PARAMS = (
                 2.0,
                 "current-domain gain: i_ref += k_m_current f_d_hat / g(y); 1 = full cancellation",
             ),
+            # The controller's own bound on the compensation term, whatever the estimator
+            # checked (issue 22): a term beyond it is not applied (0 that cycle, flagged on the
+            # Command, counted). The presets' runs peak at 84 V (paper-sim random load, seed
+            # 3) and 215 V in the deliberately unstable Fig. 8 case (k_m = 105 V/N), 17 A in
+            # current mode; the faults of issue 22 asked -914 V, -2232 V and 9e7 V.
+            spec(
+                "compensation_limit",
+                "V",
+                500.0,
+                1.0,
+                1e5,
+                "voltage mode: a compensation |k_m f_d_hat| beyond this is refused (0 V of "
+                "compensation that cycle, counted); 4.5 times the 110 V supply",
+            ),
+            spec(
+                "compensation_current_limit",
+                "A",
+                100.0,
+                0.1,
+                1e5,
+                "current mode: a compensation |k_m_current f_d_hat / g(y)| beyond this is "
+                "refused (0 A of compensation that cycle, counted); twice the 50 A coil limit",
+            ),
             # Identification (msbs identify): a small known signal added to the coil voltage.
             spec(
                 "excitation",
@@ -110,5 +133,9 @@ CONTROLLER_MODES: dict[str, dict[str, object]] = {
         "leso_bandwidth": 1000.0,
         "leso_filter_cutoff": {"paper-sim": 150.0, "rig": 100.0},
         "k_c": {"paper-sim": 30.0, "rig": 6.0},
+        # The LESO re-converges within 20 ms of a re-initialisation (first valid estimates
+        # after 25-200 ms sensor gaps within 0.30 N of a 0.3 N load on both presets); the
+        # TD's 0.1 s window would hold the compensation off five times longer.
+        "estimate_window": 0.02,
     },
 }

@@ -8,6 +8,13 @@ g < 0 across the gap: a positive current pushes the rod towards coil 0.
 `PlantModel` is the model of the plant that a block carries (the force law's rod and
 coil geometry and the suspended mass, MODEL_PARAMS): the plant's own, or the
 estimator's and controller's, which may differ from it.
+
+The physical range of the rod's centre is the open gap between the coil planes,
+0 < x < d (`ForceLaw.in_gap`): the plant's stops are there (msbs_plant.plant), and a
+position outside it is invalid to the estimator and the controller alike.
+`ForceLaw.peak_gain` is the largest |g(x)| over that gap, so `peak_gain() * i_max` is the
+largest force the coils can exert on the rod: the bound of a plausible disturbance
+estimate (msbs_estimator.estimators).
 """
 
 from __future__ import annotations
@@ -17,6 +24,11 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from msbs_core.params import MODEL_PARAMS, ParamTable, Settings
+
+# Grid points of ForceLaw.peak_gain over the gap: g(x) is smooth on the scale of the rod
+# and coil radii (>= 5 mm in the presets), so a 2001-point grid (0.12-0.16 mm steps
+# there) finds its peak to well under 0.1 %, far inside any margin laid on it.
+PEAK_GRID = 2001
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,3 +92,17 @@ class ForceLaw:
     def force(self, x: float, current: float) -> float:
         """F_em(x, I) = g(x) I [N] (Eq. 11's electromagnetic term)."""
         return self.gain(x) * current
+
+    def in_gap(self, x: float) -> bool:
+        """True when position `x` [m] lies in the gap between the coil planes, 0 < x < d:
+        the rod's physical range (the plant's stops). NaN is outside."""
+        return 0.0 < x < self.d
+
+    def peak_gain(self) -> float:
+        """The largest |g(x)| [N/A] over the gap (0, d), on a grid of PEAK_GRID points (a
+        calibrated law's correction included): times i_max, the largest force the coils
+        can exert on the rod."""
+        d = self.d
+        n = PEAK_GRID
+        # Every point strictly inside the coil planes (the gap is open).
+        return max(abs(self.gain(d * j / (n + 1))) for j in range(1, n + 1))

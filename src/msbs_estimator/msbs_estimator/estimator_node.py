@@ -15,6 +15,15 @@ msbs_core.sample_index (a backward jump is a resync: the estimator starts afresh
 index far ahead is dropped, counted; a duplicate repeats its estimate), and a position
 whose freshest current is `stale_timeout` periods behind it (or ahead: another run's)
 gives an invalid estimate (the estimator holds its state) instead of pairing the two.
+
+Plausibility (the core's checks, msbs_estimator.estimators): a position outside the gap
+is an invalid input; an estimate beyond the force the coils can exert or changing
+faster than `estimate_rate_limit` is refused and re-initialises the estimator; so does a
+gap in valid samples longer than `estimate_max_gap` (real time, skipped sample indices
+count towards it). Each is counted in the diagnostics (`out_of_range_positions`,
+`implausible_forces`, `implausible_rates`, `estimator_reinits`, `settling_samples`),
+named in `last_refusal` and logged once per event (WARN), and the estimate stays
+invalid until the estimator has re-converged for `estimate_window`.
 Parameters: the whole-loop check of msbs_controller.loop_check with the values the
 controller and plant report; a change that fails it is refused, start-up values that
 fail it end the node (exit 2; docs/graph.md has the rule).
@@ -28,7 +37,8 @@ from msbs_core import lockstep, sample_index
 from msbs_core.params import LOOP_PARAMS, ParamError, ParamTable, Value
 from msbs_core.timing import LoopStats
 from msbs_core.topics import CURRENT, ESTIMATE, POSITION
-from msbs_estimator.estimators import EstimatorSettings, make_estimator
+from msbs_estimator import estimators
+from msbs_estimator.estimators import Estimator, EstimatorSettings, make_estimator
 from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_graph import wire
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
@@ -39,6 +49,14 @@ from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasur
 
 PACK_ESTIMATE = wire.codec(DisturbanceEstimate).pack
 RING = 8  # steps of current samples kept for pairing with a later position
+# The diagnostics' names of the estimator core's plausibility counts (Estimator.counts).
+PLAUSIBILITY_FIELDS = {
+    estimators.OUT_OF_RANGE: "out_of_range_positions",
+    estimators.IMPLAUSIBLE_FORCE: "implausible_forces",
+    estimators.IMPLAUSIBLE_RATE: "implausible_rates",
+    "reinits": "estimator_reinits",
+    estimators.SETTLING: "settling_samples",
+}
 
 
 def _loop_check() -> Any:
@@ -75,7 +93,11 @@ class EstimatorNode(LoopNode):
             sample_index.jump_bound(float(self.values["control_period"]))
         )
         self.stale_currents = 0
-        self.est = make_estimator(EstimatorSettings.from_values(self.values))
+        # Plausibility counts of the estimators replaced so far (a rebuild starts at 0).
+        self.counts_before = dict.fromkeys(PLAUSIBILITY_FIELDS, 0)
+        self.recovering = False  # an out-of-range or re-initialised state not yet over
+        self.last_refusal = ""  # the last one, in words (the core's last_refusal)
+        self.est: Estimator = make_estimator(EstimatorSettings.from_values(self.values))
         self.raw = b""  # the last estimate as published
         self.y = 0.0
         self.y_ok = False
@@ -89,7 +111,7 @@ class EstimatorNode(LoopNode):
         self.skipped = 0
         self.invalid = 0
         self.stats = LoopStats(float(self.values["control_period"]), deadlines=not self.lockstep)
-        self._window = (0, 0)
+        self._window = (0, 0, 0, 0)
         self.out = self.outlet(DisturbanceEstimate, ESTIMATE)
         self.seq: lockstep.Sequencer | None = None
         if self.lockstep:
@@ -122,10 +144,25 @@ class EstimatorNode(LoopNode):
     def _restart(self) -> None:
         """The estimator starts afresh (a restart of the plant or rig, a late join in
         lockstep)."""
-        self.est = make_estimator(EstimatorSettings.from_values(self.values))
+        self._rebuild()
         self.done_k = -1
         self.i_k = -1
         self.cur_k = [-1] * RING
+
+    def _rebuild(self) -> None:
+        """A new estimator from the current values; the old one's counts are kept."""
+        for name, n in self.est.counts.items():
+            if name in self.counts_before:
+                self.counts_before[name] += n
+        self.est = make_estimator(EstimatorSettings.from_values(self.values))
+
+    def plausibility_counts(self) -> dict[str, int]:
+        """The plausibility counts of this node's life, by diagnostics name."""
+        now = self.est.counts
+        return {
+            field: self.counts_before[name] + now[name]
+            for name, field in PLAUSIBILITY_FIELDS.items()
+        }
 
     # ---------------------------------------------------------------- real time
     def _on_current(self, msg: Any) -> None:
@@ -173,8 +210,10 @@ class EstimatorNode(LoopNode):
 
     def _estimate(self) -> None:
         k = self.y_k
+        est = self.est
         if self.done_k >= 0 and k > self.done_k + 1:
             self.skipped += k - self.done_k - 1
+            est.skip(k - self.done_k - 1)  # samples that never came: part of a sensor gap
         self.done_k = k
         self.stats.cycle()
         j = k % RING
@@ -184,10 +223,14 @@ class EstimatorNode(LoopNode):
             fresh = 0 <= k - self.i_k < self.stale  # else: no current of this step to pair
             if not fresh:
                 self.stale_currents += 1
-        est = self.est
         f_hat = est.update(self.y, self.cur_i[j], self.y_ok, fresh and self.cur_ok[j])
         if not est.valid:
             self.invalid += 1
+            if est.refusal != estimators.INVALID_INPUT:
+                self._implausible(k)
+        elif self.recovering:
+            self.recovering = False
+            self.note("plausibility", "ok", f"estimate valid again at sample {k}")
         self.raw = raw = PACK_ESTIMATE(
             *self.stamp,
             "",
@@ -201,6 +244,28 @@ class EstimatorNode(LoopNode):
             est.valid,
         )
         self.out.publish(raw)
+
+    def _implausible(self, k: int) -> None:
+        """Log an out-of-range position (once per episode), a refused estimate or a
+        re-initialisation (each) under the note key `plausibility`; the episode ends when
+        the estimate is valid again (re-converged for `estimate_window`)."""
+        est = self.est
+        why = est.refusal
+        if why == estimators.SETTLING and self.recovering:
+            return  # re-converging: named when it began
+        self.recovering = True
+        self.last_refusal = est.last_refusal
+        if why == estimators.OUT_OF_RANGE:
+            value: object = why
+            text = f"sample {k}: {est.last_refusal}; the estimate is invalid, its state held"
+        else:
+            value = ("reinit", self.plausibility_counts()["estimator_reinits"])
+            window = est.window * float(self.values["control_period"])
+            text = (
+                f"sample {k}: {est.last_refusal}; the estimate is invalid for {window:g} s "
+                "while it re-converges"
+            )
+        self.note("plausibility", value, text, WARN)
 
     def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
         """A calibration file that does not load, then the whole-loop check on the
@@ -236,12 +301,18 @@ class EstimatorNode(LoopNode):
             self.guard.review(self.values)
         if "stale_timeout" in changed:
             self.stale = float(self.values["stale_timeout"])
-        self.est = make_estimator(EstimatorSettings.from_values(self.values))
+        self._rebuild()
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         """The diagnostics of this window: status, counts and latency."""
-        skipped, invalid = self._window
-        self._window = (self.skipped, self.invalid)
+        skipped, invalid, reinits, out_of_range = self._window
+        plaus = self.plausibility_counts()
+        self._window = (
+            self.skipped,
+            self.invalid,
+            plaus["estimator_reinits"],
+            plaus["out_of_range_positions"],
+        )
         est = self.est
         fields: dict[str, object] = {
             "estimator": est.name,
@@ -255,10 +326,19 @@ class EstimatorNode(LoopNode):
             "invalid_indices": self.gate.counts["rejected"],
             "duplicate_samples": self.gate.counts["duplicates"],
             "loop_check": self.guard.state if self.guard is not None else "",
+            **plaus,
+            "last_refusal": self.last_refusal,
+            "force_bound": est.force_bound,
             **sequence_fields(self.seq),
         }
         if self.guard is not None and self.guard.state == self.lc.UNSAFE:
             return ERROR, f"whole-loop check fails {self.guard.reason}", fields
+        if plaus["estimator_reinits"] > reinits:
+            n = plaus["estimator_reinits"] - reinits
+            return WARN, f"{n} re-initialisations (last: {self.last_refusal})", fields
+        if plaus["out_of_range_positions"] > out_of_range:
+            n = plaus["out_of_range_positions"] - out_of_range
+            return WARN, f"{n} positions outside the gap held the estimate", fields
         if self.skipped > skipped:
             return WARN, f"{self.skipped - skipped} samples skipped", fields
         if self.invalid > invalid:

@@ -2,8 +2,21 @@
 
 Both take the measured position y(k) and coil current I(k) and estimate f_d in
 m x'' = g(x) I - f_d: ``update(y, current, y_valid=True, i_valid=True)``, the order of
-every core's update (msbs_controller.dfcf). Invalid or non-finite inputs leave the state
-untouched and mark the estimate invalid, so one bad sample never poisons the filters.
+every core's update (msbs_controller.dfcf). Invalid or non-finite inputs, and a position
+outside the gap (0, d) (msbs_core.force.ForceLaw.in_gap, the controller's test too),
+leave the state untouched and mark the estimate invalid, so one bad sample never
+poisons the filters.
+
+Plausibility (issue 22): an estimate is valid only if the plant could meet it,
+|f_d_hat| <= estimate_force_margin * max |g| * i_max, and it changed by at most
+estimate_rate_limit [N/s] since the previous one. One that fails is refused (invalid,
+never clamped and used), counted, and the estimator re-initialised: its state is what
+produced the value. So is a gap in valid samples longer than estimate_max_gap (a sensor
+gap: ``skip(n)`` tells it of samples that never came): its state is stale. After a
+re-initialisation the estimate stays invalid for estimate_window while it re-converges.
+An invalid estimate carries the last valid one (``disturbance``); ``refusal`` names why
+it is invalid, ``counts`` counts each kind. Neither check engages on a fault-free run
+(the margins are in msbs_estimator.params).
 
 ``make_estimator(EstimatorSettings.from_table("paper-sim", {"estimator": "leso"}))``
 builds one; the settings are the ESTIMATOR_PARAMS table's (units, defaults, ranges there).
@@ -13,7 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Final
 
 from msbs_core.calibration import force_law
 from msbs_core.filters import LowPass
@@ -22,6 +35,16 @@ from msbs_core.params import ParamTable, Settings
 from msbs_estimator.params import ESTIMATOR_PARAMS
 from msbs_estimator.td import TrackingDifferentiator
 
+# Why an estimate is invalid (Estimator.refusal), also the keys of Estimator.counts.
+INVALID_INPUT: Final = "invalid_input"  # a flag, a non-finite value: the state held
+OUT_OF_RANGE: Final = "out_of_range_position"  # a position outside the gap: held
+IMPLAUSIBLE_FORCE: Final = "implausible_force"  # beyond the force bound: re-initialised
+IMPLAUSIBLE_RATE: Final = "implausible_rate"  # changed too fast: re-initialised
+SETTLING: Final = "settling"  # re-converging after a re-initialisation
+REASONS: Final = (INVALID_INPUT, OUT_OF_RANGE, IMPLAUSIBLE_FORCE, IMPLAUSIBLE_RATE, SETTLING)
+# Why the estimator was re-initialised (Estimator.reinit_cause).
+GAP: Final = "gap"
+
 
 @dataclass(frozen=True, slots=True)
 class EstimatorSettings(Settings):
@@ -29,7 +52,9 @@ class EstimatorSettings(Settings):
 
     ``r0``, ``h``, ``h0_factor`` and ``accel_cutoff`` tune the TD chain (Eqs. 19-24),
     ``leso_bandwidth`` and ``leso_filter_cutoff`` the LESO; ``calibration_file`` (may be
-    empty) replaces the model's g(x) by a calibrated one (msbs_core.calibration)."""
+    empty) replaces the model's g(x) by a calibrated one (msbs_core.calibration);
+    ``estimate_force_margin`` (with ``i_max``), ``estimate_rate_limit``,
+    ``estimate_max_gap`` and ``estimate_window`` are the plausibility checks."""
 
     TABLE: ClassVar[ParamTable] = ESTIMATOR_PARAMS
     estimator: str
@@ -39,16 +64,27 @@ class EstimatorSettings(Settings):
     accel_cutoff: float
     leso_bandwidth: float
     leso_filter_cutoff: float
+    estimate_force_margin: float
+    estimate_rate_limit: float
+    estimate_max_gap: float
+    estimate_window: float
     control_period: float
+    i_max: float
     model: PlantModel
     calibration_file: str
 
 
 class Estimator:
-    """Common outputs of the disturbance estimators; subclasses implement `_update`.
+    """Common outputs of the disturbance estimators and their plausibility checks;
+    subclasses implement `_update` and `_reset`.
 
     After each update: ``position``, ``velocity``, ``acceleration`` (the estimator's),
-    ``em_force`` = g I [N], ``disturbance`` = f_d_hat [N] and ``valid``."""
+    ``em_force`` = g I [N], ``disturbance`` = f_d_hat [N] (the last valid one while
+    invalid), ``valid`` and ``refusal`` (one of REASONS, "" when valid). ``counts``
+    counts every reason and the re-initialisations (``reinits``); ``last_refusal`` says
+    the last out-of-range position, refused estimate or re-initialisation in words;
+    ``force_bound`` [N], ``rate_bound`` [N per period], ``max_gap`` and ``window``
+    [periods] are the checks' bounds."""
 
     name = ""
 
@@ -63,19 +99,100 @@ class Estimator:
         self.em_force = math.nan
         self.disturbance = 0.0
         self.valid = False
+        self.refusal = ""
+        self.force_bound = settings.estimate_force_margin * self.law.peak_gain() * settings.i_max
+        self.rate_bound = settings.estimate_rate_limit * settings.control_period
+        dt = settings.control_period
+        self.max_gap = max(round(settings.estimate_max_gap / dt), 1)
+        self.window = max(round(settings.estimate_window / dt), 1)
+        self.counts = dict.fromkeys((*REASONS, "reinits"), 0)
+        self.reinit_cause = ""  # of the last re-initialisation: GAP or a refusal
+        self.last_refusal = ""
+        self.started = False  # a valid sample has been taken (a gap before it is no gap)
+        self.gap = 0  # samples since the last one taken: invalid, or never arrived (skip)
+        self.settling = 0  # samples left before a re-initialised estimate counts again
+        self.last = math.nan  # the estimate computed last (valid or not): the rate check
+
+    def skip(self, n: int) -> None:
+        """`n` samples never arrived (a gap in the sample index): they count towards the
+        gap that re-initialises the estimator, like invalid ones."""
+        self.gap += n
 
     def update(self, y: float, current: float, y_valid: bool = True, i_valid: bool = True) -> float:
         """Take sample k: position `y` [m], coil current `current` [A] and their validity;
-        returns the disturbance estimate f_d_hat [N] (held when the sample is not valid)."""
-        if not (y_valid and i_valid and math.isfinite(y) and math.isfinite(current)):
-            self.valid = False
-            return self.disturbance
-        self._update(y, current)
+        returns the disturbance estimate f_d_hat [N] (the last valid one when this
+        sample's is invalid: see `valid` and `refusal`)."""
+        if not (y_valid and i_valid and self.law.in_gap(y) and math.isfinite(current)):
+            # NaN fails in_gap too; a finite, flagged-valid y outside the gap is its own kind.
+            if y_valid and math.isfinite(y) and not self.law.in_gap(y):
+                self.last_refusal = f"position {y:g} m outside the gap (0, {self.law.d:g}) m"
+                return self._refuse(OUT_OF_RANGE)
+            return self._refuse(INVALID_INPUT)
+        steps = self.gap + 1  # periods since the sample taken before this one
+        if self.gap > self.max_gap and self.started:
+            self.last_refusal = (
+                f"no valid sample for {self.gap} periods (more than {self.max_gap}): re-initialised"
+            )
+            self.reinit(GAP)
+        self.gap = 0
+        self.started = True
+        f = self._update(y, current)
+        last = self.last
+        self.last = f
+        if self.settling:
+            self.settling -= 1
+            return self._refuse(SETTLING, gap=False)
+        if not -self.force_bound <= f <= self.force_bound:  # NaN fails too
+            self.last_refusal = (
+                f"estimate {f:.4g} N beyond the {self.force_bound:.3g} N bound "
+                "(the force the coils can exert, with its margin): re-initialised"
+            )
+            return self._implausible(IMPLAUSIBLE_FORCE)
+        if abs(f - last) > self.rate_bound * steps:  # False after a re-initialisation (NaN)
+            dt = self.settings.control_period
+            self.last_refusal = (
+                f"estimate {last:.4g} -> {f:.4g} N in {steps} period(s): "
+                f"{abs(f - last) / (steps * dt):.4g} N/s, beyond the "
+                f"{self.rate_bound / dt:g} N/s bound: re-initialised"
+            )
+            return self._implausible(IMPLAUSIBLE_RATE)
         self.valid = True
+        self.refusal = ""
+        self.disturbance = f
+        return f
+
+    def _refuse(self, why: str, gap: bool = True) -> float:
+        """Mark this sample's estimate invalid for `why` (counted) and hold the last valid
+        one; `gap`: the sample was not taken (it extends the gap)."""
+        self.valid = False
+        self.refusal = why
+        self.counts[why] += 1
+        if gap:
+            self.gap += 1
         return self.disturbance
 
-    def _update(self, y: float, current: float) -> None:
-        """Advance the estimator with a valid sample (each estimator's own)."""
+    def _implausible(self, why: str) -> float:
+        """An estimate the plant could not produce: refused, and the state re-initialised."""
+        self._refuse(why, gap=False)
+        self.reinit(why)
+        return self.disturbance
+
+    def reinit(self, cause: str) -> None:
+        """Re-initialise the state (re-primed by the next valid sample) and hold the
+        estimate invalid for `window` samples while it re-converges; `cause` is GAP or
+        the refusal that led here."""
+        self._reset()
+        self.last = math.nan
+        self.settling = self.window
+        self.reinit_cause = cause
+        self.counts["reinits"] += 1
+
+    def _update(self, y: float, current: float) -> float:
+        """Advance the estimator with a valid sample; returns its estimate f_d_hat [N]."""
+        raise NotImplementedError
+
+    def _reset(self) -> None:
+        """Put the state back to that of a new estimator (primed by the next sample)."""
         raise NotImplementedError
 
 
@@ -90,18 +207,21 @@ class TdEstimator(Estimator):
 
     def __init__(self, settings: EstimatorSettings) -> None:
         super().__init__(settings)
-        h = settings.h
-        self.td = TrackingDifferentiator(settings.r0, h, h * settings.h0_factor)
-        self.accel = LowPass(settings.accel_cutoff, settings.control_period)
+        self._reset()
 
-    def _update(self, y: float, current: float) -> None:
+    def _reset(self) -> None:
+        s = self.settings
+        self.td = TrackingDifferentiator(s.r0, s.h, s.h * s.h0_factor)
+        self.accel = LowPass(s.accel_cutoff, s.control_period)
+
+    def _update(self, y: float, current: float) -> float:
         td = self.td
         a = self.accel.update(td.update(y))
         self.position = td.x1
         self.velocity = td.x2
         self.acceleration = a
         self.em_force = self.law.gain(td.x1) * current  # Eq. 23
-        self.disturbance = self.em_force - self.m * a  # Eq. 24: f_d = F_em - m x''
+        return self.em_force - self.m * a  # Eq. 24: f_d = F_em - m x''
 
 
 class LesoEstimator(Estimator):
@@ -127,13 +247,17 @@ class LesoEstimator(Estimator):
         self.l1 = 1.0 - beta**3
         self.l2 = 1.5 * (1.0 - beta) ** 2 * (1.0 + beta) / h
         self.l3 = (1.0 - beta) ** 3 / (h * h)
+        self._reset()
+
+    def _reset(self) -> None:
+        h = self.h
         self.z1 = self.z2 = self.z3 = 0.0
         self.bu = 0.0  # b0 I held over the last period
         self.primed = False
-        cutoff = settings.leso_filter_cutoff
+        cutoff = self.settings.leso_filter_cutoff
         self.filters = (LowPass(cutoff, h), LowPass(cutoff, h)) if cutoff > 0.0 else ()
 
-    def _update(self, y: float, current: float) -> None:
+    def _update(self, y: float, current: float) -> float:
         h = self.h
         if not self.primed:
             self.z1, self.z2, self.z3 = y, 0.0, 0.0
@@ -154,7 +278,7 @@ class LesoEstimator(Estimator):
         f = -self.m * self.z3
         for lp in self.filters:
             f = lp.update(f)
-        self.disturbance = f
+        return f
 
 
 def make_estimator(settings: EstimatorSettings) -> Estimator:
