@@ -51,6 +51,7 @@ from std_srvs.srv import Trigger
 
 from msbs_controller import loop_check
 from msbs_controller.dfcf import (
+    OUT_OF_RANGE,
     STATUS_ESTOP,
     STATUS_INVALID_INPUT,
     STATUS_OK,
@@ -155,7 +156,11 @@ class ControllerNode(LoopNode):
             "duplicate_samples": 0,
             "estimate_unused_cycles": 0,
             "degraded_cycles": 0,
+            "out_of_range_positions": 0,
+            "compensation_refusals": 0,
         }
+        self._out_of_range_seen = 0  # self.ctl.counts[OUT_OF_RANGE] already counted
+        self.last_refusal = ""
         self._window = dict(self.counts)
         self.status = -1  # of the last command sent; a change is logged once
         self.last = Command(safe_output=False)  # the last command sent
@@ -225,6 +230,7 @@ class ControllerNode(LoopNode):
         lockstep); an e-stop is kept."""
         estopped = self.ctl.estopped
         self.ctl = DfcfController(ControllerSettings.from_values(self.values))
+        self._out_of_range_seen = 0
         if estopped:
             self.ctl.estop()
         self.answered_k = -1
@@ -334,6 +340,11 @@ class ControllerNode(LoopNode):
             if not -1 <= age <= 1:  # late, within the bound: bridged with the newest current
                 self.counts["degraded_cycles"] += 1
             cmd = self.ctl.update(self.y, self.i, self.f_hat, self.y_ok, self.i_ok)
+            oor = self.ctl.counts[OUT_OF_RANGE]
+            if oor != self._out_of_range_seen:  # a position outside the gap: refused
+                self.counts["out_of_range_positions"] += oor - self._out_of_range_seen
+                self._out_of_range_seen = oor
+                self._refused("position", self.ctl.refusal)
         if not self.lockstep:
             sec, nsec = self.stamp
             self.latency.add(time.time_ns() - sec * 1_000_000_000 - nsec)
@@ -344,6 +355,9 @@ class ControllerNode(LoopNode):
         counts = self.counts
         if c.saturated:
             counts["saturated_cycles"] += 1
+        if c.compensation_refused:
+            counts["compensation_refusals"] += 1
+            self._refused("compensation", self.ctl.refusal)
         if c.safe_output:
             counts["safe_cycles"] += 1
             if c.status == STATUS_INVALID_INPUT:
@@ -369,6 +383,11 @@ class ControllerNode(LoopNode):
             self.mode,
         )
         self.out.publish(raw)
+
+    def _refused(self, what: str, why: str) -> None:
+        """An implausible input refused by the core: named once per kind and reason."""
+        self.last_refusal = why
+        self.note(f"refused_{what}", why, f"refused: {why}", WARN)
 
     def _watch(self) -> None:
         """No position sample for `stale_timeout` periods (real time)."""
@@ -488,6 +507,7 @@ class ControllerNode(LoopNode):
             "estimate_use": self.estimate_use,
             "loop_check": self.guard.state if self.guard is not None else "",
             "rejected_indices": self.gate.counts["rejected"],
+            "last_refusal": self.last_refusal,
             **sequence_fields(self.seq),
         }
         if self.ctl.estopped:
@@ -496,6 +516,13 @@ class ControllerNode(LoopNode):
             return (
                 WARN,
                 STATUS_TEXT[m.status] if m.safe_output else "safe output this window",
+                fields,
+            )
+        if new["compensation_refusals"] or new["out_of_range_positions"]:
+            return (
+                WARN,
+                f"refused {new['compensation_refusals']} compensations, "
+                f"{new['out_of_range_positions']} positions: {self.last_refusal}",
                 fields,
             )
         if new["invalid_indices"] or new["index_resyncs"]:
