@@ -152,3 +152,20 @@ def test_steps_on_the_controllers_safe_output_are_counted() -> None:
     g.offer(CTL, 2, 1.0, 0, MS)
     g.voltage(2)
     assert g.safe_output_steps == 2 and g.safe_steps == 0
+
+
+def test_release_clears_the_latch_without_the_checks_and_replays_nothing() -> None:
+    """The rig emulator's REARM: no live-controller check (the host made it), and as
+    after rearm() the commands held while latched are not applied."""
+    g = guard(command_hold=0.001, safe_ramp=0.0)
+    g.offer(CTL, 0, 3.0, 0, 0)
+    assert [g.voltage(k) for k in range(4)] == [3.0, 3.0, 3.0, 0.0] and g.estopped
+    g.offer(CTL, 4, 7.0, 0, 900 * MS)
+    assert g.held_commands == 1
+    assert "is it running" in g.rearm(2000 * MS)  # rearm() would refuse: silent 1.1 s
+    g.release()
+    assert not g.estopped and g.estop_reason == "" and g.voltage(5) == 0.0 and g.state == IDLE
+    g.offer(CTL, 6, 2.0, 0, 2000 * MS)
+    assert g.voltage(6) == 2.0 and g.state == FRESH
+    g.release()  # not latched: nothing changes
+    assert g.voltage(7) == 2.0 and g.state == HELD

@@ -319,39 +319,128 @@ def test_reorder_in_realtime_is_counted_as_out_of_order(fast_thread_switch: None
 
 
 def test_silence_makes_the_host_stale_then_it_recovers(fast_thread_switch: None) -> None:
-    faults = FaultConfig(silence_s=0.05)
+    # 15 ms: shorter than the rig's command hold (25 ms), so its watchdog holds the
+    # host's stale 0 V and fresh commands take over again (a longer silence latches:
+    # test_a_long_silence_latches_the_rig_instead_of_lifting_the_model_again).
+    faults = FaultConfig(silence_s=0.015)
     with rig_and_host(mode="realtime", faults=faults, silence_at=0.1) as run:
         drive(run, 0.4)
     c = run.link.counters
     assert c.stale_events >= 1 and c.recoveries >= 1
     assert any(reason == "stale" and v == 0.0 for _, v, reason in run.sent)
-    assert any("silence (tx) for 0.05 s" in line for line in run.lines)
+    assert any("silence (tx) for 0.015 s" in line for line in run.lines)
     assert any("silence (tx) over" in line for line in run.lines)
-    # the gap in the steps the host saw is the silence, 100 periods
+    # the gap in the steps the host saw is the silence, 30 periods
     steps = [s.step for s in run.samples]
     gap = max(b - a for a, b in itertools.pairwise(steps))
-    # At most the 100 periods of the silence; fewer when the loop overran and re-synced its
-    # clock (a loaded machine: 42 seen at load 22), but every missing step is a sample the
-    # silence dropped (the rig's tx faults also count its silenced status datagrams).
-    assert 2 <= gap <= 110
+    # At most the 30 periods of the silence; fewer when the loop overran and re-synced its
+    # clock (a loaded machine), but every missing step is a sample the silence dropped
+    # (the rig's tx faults also count its silenced status datagrams).
+    assert 2 <= gap <= 40
     assert gap - 1 <= run.emu.tx_faults.faulted
     after = run.samples[steps.index(next(b for a, b in itertools.pairwise(steps) if b - a == gap))]
     assert after.voltage == 0.0  # what the rig applied while the host held 0 V or nothing
     assert after.status & (rp.ST_DISARMED | rp.ST_WATCHDOG)
+    assert not run.emu.estop and run.emu.counters.watchdog_trips == 0
     assert in_gap(run)
 
 
-def test_realtime_watchdog_applies_zero_volt(fast_thread_switch: None) -> None:
-    def pause(run: Run, s: rp.Sample) -> bool:
-        return not 200 <= s.step < 300  # the host goes quiet for 50 ms
+class RecordingPlant(Plant):
+    """The emulator's plant, keeping the voltage applied over every step (index = step)."""
 
-    with rig_and_host(mode="realtime") as run:
-        drive(run, 0.3, hook=pause, idle_zero=False)
-    assert run.emu.counters.watchdog_trips >= 1
-    quiet = [s for s in run.samples if 210 <= s.step < 300]
-    assert quiet and all(s.status & rp.ST_WATCHDOG and s.voltage == 0.0 for s in quiet)
-    assert any("watchdog: no valid command in time, applying 0 V" in line for line in run.lines)
-    assert any(not s.status & rp.ST_WATCHDOG for s in run.samples if s.step > 320)
+    def __init__(self, p: dict) -> None:
+        super().__init__(PlantSettings.from_values(p))
+        self.us: list[float] = []
+
+    def step(self, u: float, f_d: float) -> None:
+        self.us.append(u)
+        super().step(u, f_d)
+
+
+def test_a_silent_host_gets_hold_then_ramp_then_zero_volt_latched_until_rearmed(
+    fast_thread_switch: None,
+) -> None:
+    """Issue 22: the rig's command watchdog is the plant side's (CoilGuard). The host goes
+    silent at sample 300: its last command is held for command_hold, ramped linearly to
+    0 V over safe_ramp, then 0 V is latched (`estop`); the host's commands when it comes
+    back do not lift the model (it latches on the rig's `estop`), its REARM clears the
+    latch. Before: 0 V two periods after the last command, then that command's
+    successor applied as if nothing had happened."""
+    hold, ramp = 20, 20  # periods at 2 kHz
+    rearmed: list[int] = []
+
+    def host(run: Run, s: rp.Sample) -> bool:
+        if 300 <= s.step < 400:
+            return False  # silent for 50 ms: no command at all
+        if run.link.estopped and not rearmed and s.step >= 420:
+            assert run.link.rearm(), run.link.rearm_refusal()
+            rearmed.append(s.step)
+        return True
+
+    with rig_and_host(
+        mode="realtime", scenario="none", command_hold=hold * 0.0005, safe_ramp=ramp * 0.0005
+    ) as run:
+        plant = RecordingPlant(run.emu.p)
+        run.emu.plant = plant
+        drive(run, 0.4, hook=host, idle_zero=False)
+    emu, us = run.emu, plant.us
+    # The host's last command before the silence answers sample j, due over period j + 1.
+    j, u_j, _ = max((s for s in run.sent if s[0] < 300), key=lambda s: s[0])
+    assert j >= 290 and u_j != 0.0
+    trip = j + 1 + hold + 1  # the first period past the hold
+    first = next(k for k in range(j + 1, trip) if us[k] == u_j)  # when command j arrived
+    assert us[first:trip] == [u_j] * (trip - first)  # held (counted held_periods)
+    assert us[trip : trip + ramp] == pytest.approx(
+        [u_j * (1 - i / (ramp + 1)) for i in range(1, ramp + 1)]
+    )  # ramped linearly, never a step to 0 V
+    assert rearmed, "the host never saw the rig's latch"
+    print(
+        f"silent host: command {j} ({u_j:.3f} V) held over periods {first}-{trip - 1},"
+        f" ramped over {trip}-{trip + ramp - 1}, 0 V latched from {trip + ramp},"
+        f" re-armed at sample {rearmed[0]}"
+    )
+    assert all(u == 0.0 for u in us[trip + ramp : rearmed[0] + 1])  # latched: 0 V
+    assert any(u != 0.0 for u in us[rearmed[0] + 1 :])  # re-armed: the host drives again
+    # What the rig reported: each sample k + 1 describes period k.
+    by = {s.step: s for s in run.samples}
+    for k in range(first, trip):
+        assert by[k + 1].command_step == j and not by[k + 1].status & rp.ST_WATCHDOG
+    for k in range(trip, trip + ramp):
+        assert by[k + 1].status & rp.ST_WATCHDOG and by[k + 1].command_step == rp.NO_STEP
+        assert by[k + 1].voltage == pytest.approx(us[k]) and not by[k + 1].status & rp.ST_ESTOP
+    assert all(by[k].status & rp.ST_ESTOP for k in range(trip + ramp + 1, rearmed[0] + 1))
+    assert not any(by[k].status & rp.ST_ESTOP for k in range(rearmed[0] + 10, max(by) + 1))
+    c = emu.counters
+    assert c.watchdog_trips == 1 and c.held_periods >= hold and c.watchdog_periods >= ramp
+    assert emu.guard.held_commands > 0  # the host's commands after the silence: not applied
+    assert not emu.estop and not run.link.estopped and not run.link.rearm_pending
+    assert run.link.counters.rig_estops == 1
+    assert any("command watchdog: no new command for 10 ms" in line for line in run.lines)
+    assert any("command watchdog: no command for 20 ms" in line for line in run.lines)
+    assert any("e-stop cleared by host" in line for line in run.lines)
+    assert in_gap(run)
+
+
+def test_a_long_silence_latches_the_rig_instead_of_lifting_the_model_again(
+    fast_thread_switch: None,
+) -> None:
+    """A 0.1 s tx silence: the host, stale, answers its last sample with 0 V all along.
+    Those commands answer an ever older sample, so past the hold they are not fresh: the
+    rig ramps (from 0 V) and latches, and the host's commands after the silence do not
+    lift the model (before: the first one was applied at once, no re-arm)."""
+    faults = FaultConfig(silence_s=0.1)
+    with rig_and_host(
+        mode="realtime", faults=faults, silence_at=0.1, command_hold=0.01, safe_ramp=0.01
+    ) as run:
+        drive(run, 0.4)
+    steps = [s.step for s in run.samples]
+    gap, end = max((b - a, b) for a, b in itertools.pairwise(steps))
+    assert gap > 41  # longer than hold and ramp: 41 periods
+    after = [s for s in run.samples if s.step >= end]
+    assert after and all(s.status & rp.ST_ESTOP and s.voltage == 0.0 for s in after)
+    assert run.emu.estop and run.emu.counters.watchdog_trips == 1
+    assert run.link.estopped and run.link.estop_reason == "rig reported e-stop"
+    assert any("command watchdog" in line and "0 V until re-armed" in line for line in run.lines)
 
 
 # -- e-stop, limits, control message -----------------------------------------------------------
@@ -539,6 +628,8 @@ def test_cli_help() -> None:
         "--silence",
         "--host-port",
         "--duration",
+        "--command-hold",
+        "--safe-ramp",
     ):
         assert flag in r.stdout
 
@@ -552,7 +643,8 @@ def test_cli_help() -> None:
         (["--drop", "2"], "drop=2.0 is out of range [0, 1]"),
         (["--scenario", "hurricane"], "invalid choice: 'hurricane'"),
         (["--duration", "-1"], "duration=-1.0 must be a positive"),
-        (["--watchdog", "0"], "watchdog=0.0 is out of range"),
+        (["--command-hold", "2"], "command_hold=2.0 is out of range: allowed [0, 1] s"),
+        (["--safe-ramp", "-1"], "safe_ramp=-1.0 is out of range: allowed [0, 10] s"),
     ],
 )
 def test_cli_rejects_bad_settings_naming_them(args: list[str], message: str) -> None:

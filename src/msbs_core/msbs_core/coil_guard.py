@@ -19,7 +19,8 @@ The rules (docs/graph.md, "Fault table"):
   is set ("command watchdog"), so nothing drives the coil again until a re-arm at the plant.
 - **Latch.** An e-stop (the plant's `~/estop`, the controller's own e-stop status, or the
   watchdog) gives 0 V at once and is kept until `rearm()`, which is refused while the
-  bound controller is not answering, or reports a bad input.
+  bound controller is not answering, or reports a bad input (`release()` clears it
+  without these checks, for the rig emulator, whose host checks before its REARM).
 
 Why this safe policy for a magnetically suspended model: the suspension is open-loop
 unstable, so no fixed voltage holds the rod for long (a held voltage lost it in 0.3-0.7 s
@@ -191,7 +192,7 @@ class CoilGuard:
         return ""
 
     def _admit(self, writer: str, now_ns: int) -> str:
-        """ "" if `writer` may drive the coil (binding it if none is bound), else why not."""
+        """Empty if `writer` may drive the coil (binding it if none is bound), else why not."""
         expected = self.settings.command_publisher
         if not writer or "#" not in writer:
             return "a command with no writer identity (not from an msbs controller)"
@@ -273,12 +274,24 @@ class CoilGuard:
         why = self.rearm_refusal(now_ns)
         if why:
             return why
+        self.release()
+        return ""
+
+    def release(self) -> None:
+        """Clear the latch without `rearm()`'s checks (nothing to do when not latched).
+
+        For a plant side whose re-arm is decided elsewhere: the rig emulator clears it on
+        the host's REARM (the host checks before it sends one, and a REARM arrives in a
+        command, so its writer is answering). As after `rearm()`, commands held while
+        latched are never applied: the next fresh one is.
+        """
+        if not self.estopped:
+            return
         self.estopped = False
         self.estop_reason = ""
         # Commands held while latched are never applied: the next fresh one is.
         self.cmd_k = -1
         self.state = IDLE
-        return ""
 
     def fields(self) -> dict[str, object]:
         """The guard's counters and state, for the plant's /diagnostics."""

@@ -4,18 +4,31 @@
 current sensor models, sends SAMPLE datagrams to the host, applies the newest valid
 COMMAND to the coil (zero-order hold) and steps `Plant`. It is as strict as a rig must
 be: every datagram authenticated with the pre-shared key and the session of the
-handshake (session.py); no valid command within `watchdog` -> 0 V and the watchdog
-bit; |u| <= u_max; an e-stop latches until a REARM; its own (local) e-stop, pressed
-with `press_estop()` or SIGUSR1, is cleared only at the rig (`release_estop()`,
-SIGUSR2), never by a REARM; commands from any other address are rejected.
+handshake (session.py); |u| <= u_max; an e-stop latches until a REARM; its own (local)
+e-stop, pressed with `press_estop()` or SIGUSR1, is cleared only at the rig
+(`release_estop()`, SIGUSR2), never by a REARM; commands from any other address are
+rejected.
+
+The coil is decided as on the plant side (issue 22: plant_sim mirrors the rig): one
+`msbs_core.coil_guard.CoilGuard` per run, fed with every command of the session's
+authenticated host, gives the voltage of each period and holds the latch. Its command
+watchdog is the rig's (docs/graph.md, "The plant side owns the coil"): a late command
+is held for at most `command_hold` (25 ms, counted `held_periods`), then the held
+voltage ramps to 0 V over `safe_ramp` (50 ms, the `watchdog` status bit) and the rig's
+e-stop latch is set ("command watchdog") until the host's REARM. Before this, no
+command within 2 periods gave 0 V at once: a chop of the whole suspension force, and
+the next command lifted the model again with nobody re-arming.
 
 Two timing modes:
 - realtime: a 2 kHz steady-clock loop. Period k: sample, send SAMPLE k, apply the
-  newest valid command (normally the answer to k-1, one period of transport delay, as
-  on the rig), step. Late periods are counted as overruns and the clock re-synced.
+  guard's voltage (the newest valid command, normally the answer to k-1: one period of
+  transport delay, as on the rig; a late one held, then the ramp and the latch), step.
+  Late periods are counted as overruns and the clock re-synced.
 - lockstep: deterministic. Send SAMPLE k, wait for the COMMAND answering k, apply it
-  for period k, step. If it does not come within `lockstep_timeout` (wall clock) the
-  period is stepped with 0 V and the watchdog bit, and the timeout is reported.
+  for period k, step (through the guard: always fresh, so the voltage is the command's).
+  If it does not come within `lockstep_timeout` (wall clock) the period is stepped with
+  0 V and the watchdog bit, and the timeout is reported (the rig waited for a slow
+  host: no command was late in plant time, so there is nothing for the guard to hold).
 
 Round trip: the time from a SAMPLE k leaving the rig to the arrival of the first
 accepted COMMAND answering k (the host's whole path: its receive, estimator, controller
@@ -41,6 +54,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 
+from msbs_core.coil_guard import (
+    ESTOP,
+    FRESH,
+    GUARD_PARAMS,
+    HELD,
+    RAMP,
+    CoilGuard,
+    GuardSettings,
+    writer_node,
+)
 from msbs_core.params import (
     DEFAULT_PRESET,
     DISTURBANCE_PARAMS,
@@ -59,7 +82,7 @@ from msbs_rig import udp
 from msbs_rig.faults import FAULT_MAX_AGE_NS, FaultConfig, FaultInjector
 from msbs_rig.protocol import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
 
-__all__ = ["MODES", "TABLE", "EmulatorConfig", "RigCounters", "RigEmulator"]
+__all__ = ["HOST_WRITER", "MODES", "TABLE", "EmulatorConfig", "RigCounters", "RigEmulator"]
 
 # The parameters the emulated rig takes: its plant, sensors and disturbance.
 TABLE = PLANT_PARAMS + SENSOR_PARAMS + DISTURBANCE_PARAMS
@@ -69,6 +92,14 @@ HOST_DATAGRAMS_PER_PERIOD = 4
 # Samples whose send time is kept for the round trip: an answer more than this many
 # periods late is not timed (it is late by any measure).
 ROUND_TRIP_RING = 64
+# The writer identity the coil guard binds. Every command the emulator offers it is the
+# session's authenticated host (session.py: one peer per handshake, from `host` only),
+# so one fixed identity: the guard's own writer check has nothing left to refuse, and
+# a host restart (a new session) is the same writer, its latch kept.
+HOST_WRITER = "/rig_host#session"
+# The guard's parameters: one definition (default, range) in msbs_core.coil_guard.
+_HOLD = GUARD_PARAMS["command_hold"]
+_RAMP = GUARD_PARAMS["safe_ramp"]
 
 
 @dataclass
@@ -88,8 +119,9 @@ class RigCounters:
     faults_refused: int = 0  # FAULT from off the machine, badly tagged, stale or replayed
     unsent: int = 0  # samples or statuses not sent: no session yet
     late_commands: int = 0  # lockstep: valid command answering an older step
-    watchdog_trips: int = 0  # transitions into the watchdog state
-    watchdog_periods: int = 0  # periods stepped with 0 V for lack of a command
+    held_periods: int = 0  # realtime: a late command held (within command_hold): degraded
+    watchdog_trips: int = 0  # realtime: the guard's ramps started; lockstep: into timeouts
+    watchdog_periods: int = 0  # periods no command answered in time: the ramp's, or 0 V
     lockstep_timeouts: int = 0
     clamped: int = 0
     overruns: int = 0
@@ -115,7 +147,10 @@ class EmulatorConfig:
     host_address: str = "127.0.0.1"
     host_port: int = DEFAULT_HOST_PORT
     mode: str = "realtime"
-    watchdog: float | None = None  # [s], None: 2 control periods
+    # Realtime command watchdog (CoilGuard): a late command is held this long [s], then
+    # ramped to 0 V over safe_ramp [s] and latched. Defaults and ranges: GUARD_PARAMS.
+    command_hold: float = float(_HOLD.default_for(DEFAULT_PRESET))
+    safe_ramp: float = float(_RAMP.default_for(DEFAULT_PRESET))
     lockstep_timeout: float = 0.1  # [s] wall clock
     faults: FaultConfig = field(default_factory=FaultConfig)
     silence_at: float = 0.0  # [s] after start, for faults.silence_s
@@ -143,8 +178,9 @@ class EmulatorConfig:
         """ValueError naming the first setting out of range (the model: `params()`)."""
         if self.mode not in MODES:
             raise ValueError(f"mode={self.mode!r} is unknown: allowed one of {', '.join(MODES)}")
+        for guard_spec in (_HOLD, _RAMP):  # ParamError (a ValueError) naming the range
+            guard_spec.check(getattr(self, guard_spec.name))
         for name, lo, hi in (
-            ("watchdog", 1e-4, 10.0),
             ("lockstep_timeout", 1e-3, 600.0),
             ("silence_at", 0.0, 1e6),
             ("status_interval", 1e-3, 60.0),
@@ -152,8 +188,6 @@ class EmulatorConfig:
             ("round_trip_from", 0.0, 1e6),
         ):
             v = getattr(self, name)
-            if v is None and name == "watchdog":
-                continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise ValueError(f"{name}={v!r} is out of range: allowed [{lo:g}, {hi:g}] s")
         for name in ("port", "host_port"):
@@ -177,8 +211,17 @@ class RigEmulator:
         self.current_sensor = CurrentSensor(CurrentSensorSettings.from_values(p))
         self.profile = make_profile(DisturbanceSettings.from_values(p))
         self.period_ns = round(float(p["control_period"]) * 1e9)  # type: ignore[arg-type]
-        wd = cfg.watchdog if cfg.watchdog is not None else 2 * float(p["control_period"])  # type: ignore[arg-type]
-        self.watchdog_ns = round(wd * 1e9)
+        # The coil: the plant side's core (module docstring). Its latch is the rig's
+        # e-stop latch (`estop`): the host's ESTOP, the rig's own e-stop, the watchdog.
+        self.guard = CoilGuard(
+            GuardSettings(
+                command_hold=float(cfg.command_hold),
+                safe_ramp=float(cfg.safe_ramp),
+                command_publisher=writer_node(HOST_WRITER),
+                control_period=float(p["control_period"]),  # type: ignore[arg-type]
+            )
+        )
+        self._guard_cmd: rp.Command | None = None  # the command the guard holds
         self.lockstep = cfg.mode == "lockstep"
         self.keys = rp.Keys(cfg.key if cfg.key is not None else rp.load_key(cfg.key_file))
         self.endpoint = rs.Endpoint(
@@ -209,7 +252,6 @@ class RigEmulator:
         self.cmd: rp.Command | None = None  # newest accepted command
         self.cmd_rx_ns = 0
         self.step_cmd: rp.Command | None = None  # lockstep: the command answering step k
-        self.estop = False  # latched by the host's ESTOP, cleared by its REARM
         self.local_estop = False  # the rig's own e-stop: cleared only at the rig
         self.last_voltage = 0.0
         self.last_cmd_step = rp.NO_STEP
@@ -247,6 +289,12 @@ class RigEmulator:
         """This rig run's handshake nonce."""
         return self.endpoint.nonce
 
+    @property
+    def estop(self) -> bool:
+        """The rig's e-stop latch (status `estop`, 0 V): set by the host's ESTOP, the
+        rig's own e-stop or the command watchdog; cleared by the host's REARM only."""
+        return self.guard.estopped
+
     def press_estop(self) -> None:
         """The rig's own e-stop (button): 0 V, `local_estop` and `estop` in the status,
         until `release_estop()` here and then a REARM from the host. Signal-safe."""
@@ -282,7 +330,8 @@ class RigEmulator:
             + (
                 f" lockstep timeout {cfg.lockstep_timeout:g} s"
                 if self.lockstep
-                else f" watchdog {self.watchdog_ns / 1e6:g} ms"
+                else f" command watchdog: hold {cfg.command_hold * 1e3:g} ms, then a ramp to"
+                f" 0 V over {cfg.safe_ramp * 1e3:g} ms and the latch"
             )
         )
         if self.tx_faults.cfg.active or self.rx_faults.cfg.active:
@@ -330,6 +379,7 @@ class RigEmulator:
             "round_trip_in_period": self.answered_in_period,
             "round_trip_late_pct": late,
             "mode": self.config.mode,
+            "estop_reason": self.guard.estop_reason,
             "steps": self.plant.k,
             "control_period_us": self.period_ns / 1e3,
         }
@@ -356,9 +406,7 @@ class RigEmulator:
             else:
                 self._state("timing", "ok", "")
             self._send_sample(now - self._t0, now)
-            cmd = self.cmd
-            fresh = cmd is not None and now - self.cmd_rx_ns <= self.watchdog_ns
-            self._advance(cmd if fresh else None)
+            self._advance()  # the guard's voltage: the commands were offered on arrival
             self._periodic(now)
             next_t += period
 
@@ -392,7 +440,10 @@ class RigEmulator:
                     f"lockstep: no command for step {k} within"
                     f" {self.config.lockstep_timeout:g} s, stepping with 0 V",
                 )
-            self._advance(self.step_cmd if got else None)
+            cmd = self.step_cmd
+            if got and cmd is not None:
+                self._offer(cmd, k, time.monotonic_ns())  # fresh: applied over step k
+            self._advance(timed_out=not got)
             self._periodic(time.monotonic_ns())
 
     def _pump(self, deadline: int, lockstep: bool = False) -> bool:
@@ -522,13 +573,14 @@ class RigEmulator:
             c.commands_rejected += 1
             return
         c.commands_accepted += 1
+        guard = self.guard
         if cmd.flags & rp.CMD_ESTOP:
-            if not self.estop:
-                self.estop = True
+            if not guard.estopped:
+                guard.estop("the host's ESTOP")
                 self._state(
                     "estop", "latched", f"e-stop latched by host at step {k}: 0 V until re-armed"
                 )
-        elif cmd.flags & rp.CMD_REARM and self.estop:
+        elif cmd.flags & rp.CMD_REARM and guard.estopped:
             if self.local_estop:
                 self._state(
                     "estop",
@@ -536,10 +588,16 @@ class RigEmulator:
                     f"REARM from the host ignored at step {k}: the rig's own e-stop is pressed",
                 )
             else:
-                self.estop = False
+                # The host checked its re-arm (RigLink.rearm_refusal) and is answering:
+                # no second check here, as before the guard.
+                guard.release()
                 self._state("estop", "clear", f"e-stop cleared by host at step {k}")
         self.cmd = cmd
         self.cmd_rx_ns = now
+        if not self.lockstep:
+            # Due over the period after its sample's (one period of transport delay):
+            # the answer to k-1 is fresh at period k, one answering older steps is late.
+            self._offer(cmd, cmd.step + 1, now)
         slot = cmd.step % ROUND_TRIP_RING
         if self._sent_step[slot] == cmd.step:
             rt = now - self._sent_ns[slot]
@@ -613,14 +671,7 @@ class RigEmulator:
             status |= rp.ST_CURRENT_INVALID
         if self.local_estop:
             status |= rp.ST_LOCAL_ESTOP
-            if not self.estop:
-                self.estop = True
-                self._state(
-                    "estop",
-                    "pressed",
-                    f"local e-stop pressed at step {plant.k}: 0 V "
-                    "until released here and re-armed by the host",
-                )
+            self._latch_local()
         elif self._states.get("estop") == "pressed":
             self._state(
                 "estop",
@@ -660,12 +711,15 @@ class RigEmulator:
 
     def _send_hello(self, now: int) -> None:
         p = self.plant
-        wd = self.config.lockstep_timeout * 1e6 if self.lockstep else self.watchdog_ns / 1e3
+        if self.lockstep:
+            wd = round(self.config.lockstep_timeout * 1e6)
+        else:  # the hold the guard keeps (whole periods); the wire's range starts at 1 us
+            wd = max(1, round(self.guard.hold_steps * self.period_ns / 1e3))
         self._tx(
             self.endpoint.hello(
                 int(self.lockstep),
                 self.period_ns,
-                round(wd),
+                wd,
                 p.u_max,
                 p.i_max,
                 p.x_lo,
@@ -709,40 +763,106 @@ class RigEmulator:
                 self._state(f"silence_{name}", "off", f"silence ({name}) over")
 
     # -- plant ------------------------------------------------------------------------
-    def _advance(self, cmd: rp.Command | None) -> None:
-        """Apply `cmd` (None: watchdog) for one period and step the plant."""
+    def _offer(self, cmd: rp.Command, step: int, now: int) -> None:
+        """Offer `cmd` to the guard as the command for period `step`, at the voltage the
+        rig applies for it: 0 V without ENABLE (`disarmed`), else clamped to ±u_max."""
+        v = 0.0
+        if cmd.flags & rp.CMD_ENABLE:
+            um = self.plant.u_max
+            v = cmd.voltage
+            if v > um or v < -um:
+                v = um if v > 0 else -um
+        guard = self.guard
+        guard.offer(HOST_WRITER, step, v, 0, now)
+        if guard.cmd_k == step:  # taken (held ones while latched never reach the coil)
+            self._guard_cmd = cmd
+
+    def _latch_local(self) -> None:
+        """The rig's own e-stop is pressed: latch (once; a REARM alone does not clear it)."""
+        if not self.guard.estopped:
+            self.guard.estop("the rig's own e-stop")
+            self._state(
+                "estop",
+                "pressed",
+                f"local e-stop pressed at step {self.plant.k}: 0 V "
+                "until released here and re-armed by the host",
+            )
+
+    def _answering(self, k: int) -> rp.Command | None:
+        """Realtime, while latched: the host's newest command if it answers period k in
+        time (within the hold), the one the status describes (0 V applied for it)."""
+        cmd = self.cmd
+        if cmd is not None and k - (cmd.step + 1) <= self.guard.hold_steps:
+            return cmd
+        return None
+
+    def _advance(self, timed_out: bool = False) -> None:
+        """Step the plant over one period with the guard's voltage.
+
+        `timed_out` (lockstep): no answer within lockstep_timeout, so 0 V outside the
+        guard, as before it (a slow host, not a late command: plant time waited).
+        """
         plant = self.plant
+        c = self.counters
         bits = 0
         v = 0.0
-        if cmd is None:
+        shown: rp.Command | None = None  # the command answering this period, if any
+        applied = False  # its voltage reached the coil (not latched)
+        if timed_out:
             bits |= rp.ST_WATCHDOG
-            self.counters.watchdog_periods += 1
+            c.watchdog_periods += 1
             if self._states["command"] == "ok":
-                self.counters.watchdog_trips += 1
+                c.watchdog_trips += 1
                 self._state(
                     "command", "watchdog", "watchdog: no valid command in time, applying 0 V"
                 )
         else:
+            if self.local_estop:  # pressed since the sample went out
+                self._latch_local()
+            guard = self.guard
+            was, latched = guard.state, guard.estopped
+            v = guard.voltage(plant.k)
+            state = guard.state
+            if state in (FRESH, HELD):
+                shown, applied = self._guard_cmd, True
+                if state == HELD:
+                    c.held_periods += 1
+            elif state == ESTOP:
+                shown = self.step_cmd if self.lockstep else self._answering(plant.k)
+            if state == RAMP and was != RAMP:
+                c.watchdog_trips += 1
+                self._state(
+                    "command",
+                    "watchdog",
+                    f"command watchdog: no new command for {self.config.command_hold * 1e3:g}"
+                    f" ms after period {guard.cmd_k}: ramping {guard.u:.4g} V to 0 V over"
+                    f" {self.config.safe_ramp * 1e3:g} ms, then latched",
+                )
+            if guard.estopped and not latched:
+                self._state("estop", "watchdog", f"{guard.estop_reason}: 0 V until re-armed")
+            if shown is None:
+                bits |= rp.ST_WATCHDOG
+                c.watchdog_periods += 1
+                if state == ESTOP:
+                    self._state("command", "none", "no valid command in time (e-stopped: 0 V)")
+        if shown is not None:
             self._state("command", "ok", f"commands arriving from {self.host[0]}:{self.host[1]}")
-            if not cmd.flags & rp.CMD_ENABLE:
+            if not shown.flags & rp.CMD_ENABLE:
                 bits |= rp.ST_DISARMED
                 self._state("armed", "no", "disarmed: host sends commands without ENABLE, 0 V")
             else:
                 self._state("armed", "yes", "armed")
-                if not self.estop and not self.local_estop:
-                    v = cmd.voltage
-                    um = plant.u_max
-                    if v > um or v < -um:
-                        v = um if v > 0 else -um
-                        bits |= rp.ST_VOLTAGE_LIMITED
-                        self.counters.clamped += 1
+                um = plant.u_max
+                if applied and (shown.voltage > um or shown.voltage < -um):
+                    bits |= rp.ST_VOLTAGE_LIMITED
+                    c.clamped += 1
         f_d = self.profile(plant.t)
         plant.step(v, f_d)
         if not plant.in_gap:
             self._state("gap", "out", f"rod left the gap at step {plant.k}, x={plant.x:.4f} m")
         self._app_bits = bits
         self.last_voltage = plant.u
-        self.last_cmd_step = cmd.step if cmd is not None else rp.NO_STEP
+        self.last_cmd_step = shown.step if shown is not None else rp.NO_STEP
 
     # -- reporting ----------------------------------------------------------------------
     LOG_HOLD_NS = 1_000_000_000

@@ -6,6 +6,8 @@
 
 SIGINT/SIGTERM stop it (it prints its counters and the round trip), SIGUSR1 presses the
 rig's own e-stop and SIGUSR2 releases it (docs/bridge.md, "E-stop chain").
+`--command-hold S --safe-ramp S` set its realtime command watchdog, the plant side's
+(msbs_core.coil_guard): a late command held, then ramped to 0 V and latched.
 `--thread-priority 80 --cpu-dma-latency 0` run it as a rig's I/O computer runs: SCHED_FIFO
 and shallow CPU idle states (msbs_core.realtime; a refusal is a warning), `--stats FILE`
 writes its counters and round trip as JSON when it stops.
@@ -24,6 +26,7 @@ import time
 from dataclasses import replace
 
 from msbs_core import realtime
+from msbs_core.coil_guard import GUARD_PARAMS
 from msbs_core.params import DEFAULT_PRESET, PRESETS, ParamError, parse_assignment
 from msbs_plant.disturbance import SCENARIOS
 from msbs_rig import protocol as rp
@@ -56,8 +59,22 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--host-address", default="127.0.0.1", help="where the host (bridge) listens")
     ap.add_argument("--host-port", type=int, default=DEFAULT_HOST_PORT)
     ap.add_argument("--mode", choices=MODES, default="realtime")
+    hold, ramp = GUARD_PARAMS["command_hold"], GUARD_PARAMS["safe_ramp"]
     ap.add_argument(
-        "--watchdog", type=float, help="command watchdog [s] (default 2 control periods)"
+        "--command-hold",
+        type=float,
+        default=hold.default,
+        metavar="S",
+        help="realtime command watchdog: a late command is held at most S s, then ramped "
+        f"to 0 V over --safe-ramp and latched until the host re-arms (default {hold.default}"
+        f", {hold.range_text()})",
+    )
+    ap.add_argument(
+        "--safe-ramp",
+        type=float,
+        default=ramp.default,
+        metavar="S",
+        help=f"the watchdog's ramp to 0 V [s] (default {ramp.default}, {ramp.range_text()})",
     )
     ap.add_argument("--lockstep-timeout", type=float, default=0.1, help="[s] wall clock")
     ap.add_argument("--duration", type=float, help="run for this much plant time [s], then exit")
@@ -158,18 +175,19 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         DIRECTIONS[args.fault_direction],
     )
     cfg = EmulatorConfig(
-        args.preset,
-        args.scenario,
-        overrides,
-        args.bind,
-        args.port,
-        args.host_address,
-        args.host_port,
-        args.mode,
-        args.watchdog,
-        args.lockstep_timeout,
-        faults,
-        args.silence_at,
+        preset=args.preset,
+        scenario=args.scenario,
+        overrides=overrides,
+        bind=args.bind,
+        port=args.port,
+        host_address=args.host_address,
+        host_port=args.host_port,
+        mode=args.mode,
+        command_hold=args.command_hold,
+        safe_ramp=args.safe_ramp,
+        lockstep_timeout=args.lockstep_timeout,
+        faults=faults,
+        silence_at=args.silence_at,
         key_file=args.key_file,
         round_trip_from=args.round_trip_from,
     )
