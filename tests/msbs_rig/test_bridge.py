@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -40,6 +41,7 @@ from msbs_bringup import metrics
 from msbs_bringup.simulator import settings as sim_settings
 from msbs_bringup.simulator import simulate
 from msbs_controller.controller_node import ControllerNode
+from msbs_core.coil_guard import writer_identity
 from msbs_core.params import ParamError
 from msbs_core.topics import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE
 from msbs_estimator.estimator_node import EstimatorNode
@@ -525,10 +527,11 @@ def test_commands_never_exceed_u_max_and_bad_ones_go_out_as_zero(
     assert spin_until(lambda: pub.get_subscription_count() >= 1, 5.0)
     fake_rig.sample(7)
     assert spin_until(lambda: bridge.link.state is LinkState.OK, 5.0)
+    me = writer_identity("/controller")
 
     def sent(voltage: float, step: int = 7) -> rp.Command:
         """The one COMMAND that reaches the rig for a CoilCommand."""
-        pub.publish(CoilCommand(sample_index=step, voltage=voltage))
+        pub.publish(command(me, step, voltage))
         got: list[rp.Command] = []
         assert spin_until(lambda: bool(got.extend(commands_for(fake_rig, 0.01)) or got), 5.0)
         assert len(got) == 1, got
@@ -683,7 +686,7 @@ def test_rearm_is_refused_while_an_input_is_invalid(
     assert spin_until(lambda: bridge.link.state is LinkState.OK, 5.0)
     assert seen.call(spin_until, "/plant/estop").success
     r = seen.call(spin_until, "/plant/rearm")
-    assert not r.success and "no command from the controller yet" in r.message
+    assert not r.success and "no controller has sent a command yet" in r.message
     for k in range(2, 6):
         fake_rig.sample(k, status=rp.ST_ESTOP | rp.ST_LOCAL_ESTOP)
     cmds: list[rp.Command] = []
@@ -703,43 +706,342 @@ def test_rearm_is_refused_while_an_input_is_invalid(
     assert bridge.link.estopped and bridge.link.counters.rig_estops == 0  # host asked first
 
 
-def test_a_command_from_an_unexpected_publisher_latches_and_is_not_forwarded(
+# -- the coil guard: who drives the coil, the late and the silent controller ---------------
+def command(writer: str, step: int, voltage: float, status: int = 0) -> CoilCommand:
+    """A CoilCommand as a controller sends it: its writer identity in header.frame_id."""
+    msg = CoilCommand(sample_index=step, voltage=voltage, status=status)
+    msg.header.frame_id = writer
+    return msg
+
+
+def gather(out: list[rp.Command], r: FakeRig, seconds: float) -> list[rp.Command]:
+    """`out` with the COMMANDs that reach the fake rig within `seconds` appended."""
+    out.extend(commands_for(r, seconds))
+    return out
+
+
+def next_commands(
+    r: FakeRig, spin_until: Callable[..., bool], n: int, timeout: float = 5.0
+) -> list[rp.Command]:
+    """The next `n` COMMANDs that reach the fake rig (HELLOs skipped), spinning the
+    executor meanwhile (the bridge takes commands there); exactly `n` within `timeout`."""
+    out: list[rp.Command] = []
+    spin_until(lambda: len(gather(out, r, 0.002)) >= n, timeout)
+    assert len(out) == n, out
+    return out
+
+
+def trigger(
+    seen: Listener,
+    spin_until: Callable[..., bool],
+    service: str,
+    before: Callable[[], None],
+) -> Trigger.Response:
+    """Call `service` once it is there, right after `before()` (the controller's last
+    command: a re-arm needs one within 0.5 s, and discovery of a service can take longer)."""
+    client = seen.node.create_client(Trigger, service)
+    assert client.wait_for_service(timeout_sec=5.0), service
+    before()
+    future = client.call_async(Trigger.Request())
+    assert spin_until(future.done, 5.0), f"{service} did not answer"
+    return future.result()
+
+
+def rig_bridge(
+    add_node: Callable[..., Any],
+    fake_rig: FakeRig,
+    spin_until: Callable[..., bool],
+    **params: object,
+) -> BridgeNode:
+    """A real-time bridge bound to the fake rig, which has sent sample 7."""
+    bridge = add_node(
+        BridgeNode,
+        key_file=KEY_FILE,
+        bind_port=0,
+        rig_port=fake_rig.port,
+        sample_timeout=10.0,
+        **params,
+    )
+    shake_hands(fake_rig, bridge, spin_until)
+    fake_rig.sample(7)
+    assert spin_until(lambda: bridge.link.state is LinkState.OK and bridge.forwarded == 1, 5.0)
+    return bridge
+
+
+def test_a_second_writer_is_refused_and_never_reaches_the_rig_estopped_or_not(
     add_node: Callable[..., Any],
     fake_rig: FakeRig,
     listen: Callable[..., Listener],
     spin_until: Callable[..., bool],
 ) -> None:
-    """Without DDS Security anyone on the domain can publish the command topic. The
-    bridge checks who publishes it (node names from discovery: a stray publisher, not a
-    determined one), latches and forwards nothing while someone else does."""
-    bridge = add_node(
-        BridgeNode, key_file=KEY_FILE, bind_port=0, rig_port=fake_rig.port, sample_timeout=10.0
-    )
-    shake_hands(fake_rig, bridge, spin_until)
+    """Without DDS Security anyone on the domain can publish the command topic. Only the
+    bound controller's commands reach the rig: a second controller (its own identity), a
+    writer with no identity and one of another node are refused, counted and named, e-
+    stopped or not, and none of them latches anything (a stray writer must not drop the
+    model). Discovery's view (who publishes the topic) is an ERROR naming the node.
+    Before, any other publisher latched the e-stop, and a second /controller got through."""
+    bridge = rig_bridge(add_node, fake_rig, spin_until, command_hold=1.0)
     seen = listen()
-    fake_rig.sample(7)
-    assert spin_until(lambda: bridge.link.state is LinkState.OK, 5.0)
-    pub = add_node("intruder").create_publisher(CoilCommand, COMMAND, 10)
-    assert spin_until(lambda: pub.get_subscription_count() >= 1, 5.0)
+    ctl = add_node("controller").create_publisher(CoilCommand, COMMAND, 10)
+    stray = add_node("intruder").create_publisher(CoilCommand, COMMAND, 10)
+    assert spin_until(
+        lambda: ctl.get_subscription_count() >= 1 and stray.get_subscription_count() >= 1, 5.0
+    )
+    me, second = writer_identity("/controller"), writer_identity("/controller")
+    rogues = [
+        (ctl, second),  # a second controller: the right name, another identity
+        (stray, ""),  # `ros2 topic pub`: no identity
+        (stray, writer_identity("/intruder")),  # an identity of another node
+    ]
     cmds: list[rp.Command] = []
 
-    def published() -> bool:
-        pub.publish(CoilCommand(sample_index=7, voltage=80.0))
+    def round_of_commands(step: int) -> None:
+        """The bound controller, then every rogue (80 V), each one taken by the bridge;
+        what reached the rig meanwhile. Each round refreshes the bound controller, so no
+        rogue rebinds within command_hold."""
+        g = bridge.guard
+        refused, rx = g.refused_commands, g.bound_rx_ns
+        ctl.publish(command(me, step, 5.0))
+        for pub, writer in rogues:
+            pub.publish(command(writer, step, 80.0))
+        assert spin_until(lambda: g.refused_commands == refused + 3 and g.bound_rx_ns > rx, 5.0), (
+            g.refused_by,
+            refused,
+        )
         cmds.extend(commands_for(fake_rig, 0.01))
-        return bridge.foreign_commands > 0
 
-    assert spin_until(published, 5.0)
-    assert (
-        bridge.link.estopped
-        and "unexpected publisher(s) on the command topic: /intruder" in bridge.link.estop_reason
-    )
-    cmds.extend(commands_for(fake_rig, 0.05))
-    assert cmds and all(c.voltage == 0.0 and c.flags == rp.CMD_ESTOP for c in cmds)
-    r = seen.call(spin_until, "/plant/rearm")
-    assert not r.success and "/intruder" in r.message
+    for _ in range(3):
+        round_of_commands(7)
+    g = bridge.guard
+    assert g.bound == me and g.rebinds == 0
+    assert set(g.refused_by) == {second, "<no identity>", rogues[2][1]}
+    assert cmds and all((c.step, c.voltage) == (7, 5.0) for c in cmds)  # never 80 V
+    assert not bridge.link.estopped and bridge.link.counters.estops == 0
     assert spin_until(
-        lambda: seen.diag().get("command_publishers", "").startswith("unexpected publisher"), 5.0
+        lambda: (
+            seen.diag()
+            .get("command_publishers", "")
+            .startswith("unexpected publisher(s) on the command topic: /intruder")
+        ),
+        5.0,
     )
+    level, message, diag = seen.diagnostics[-1]
+    assert level == 2 and "/intruder" in message
+    assert diag["estopped"] == "false" and int(diag["refused_commands"]) >= 9
+    assert second in diag["refused_writers"] and diag["bound_writer"] == me
+
+    # E-stopped: still refused, and the rig gets 0 V with ESTOP only.
+    assert trigger(seen, spin_until, "/plant/estop", lambda: ctl.publish(command(me, 7, 5.0)))
+    # What went out before: the last one is the e-stop's own (0 V, ESTOP, at once).
+    assert spin_until(
+        lambda: bool(gather(cmds, fake_rig, 0.01)) and cmds[-1].flags == rp.CMD_ESTOP, 5.0
+    )
+    cmds.clear()
+    for _ in range(3):
+        round_of_commands(7)
+    fake_rig.sample(8)  # answered by the bridge: 0 V, ESTOP
+    cmds += next_commands(fake_rig, spin_until, 1)
+    assert all(c.voltage == 0.0 and c.flags == rp.CMD_ESTOP for c in cmds), cmds
+    assert bridge.link.estop_reason == "~/estop service" and g.held_commands > 0
+    # The stray writer does not block the re-arm: the bound controller answers.
+    r = trigger(seen, spin_until, "/plant/rearm", lambda: ctl.publish(command(me, 7, 5.0)))
+    assert r.success, r.message
+    assert g.bound == me
+
+
+def test_a_writer_dds_lists_without_its_name_latches_nothing_and_is_named_later(
+    monkeypatch: pytest.MonkeyPatch,
+    add_node: Callable[..., Any],
+    fake_rig: FakeRig,
+    listen: Callable[..., Listener],
+    spin_until: Callable[..., bool],
+) -> None:
+    """Discovery lists a writer under DDS's placeholder until its participant says its
+    node's name (about 2 of 20 bridge start-ups latched a false e-stop from it). The
+    placeholder is not foreign: nothing latches, the bound controller's commands pass,
+    and the check looks again (the count is not cached) until the name is known."""
+    bridge = rig_bridge(add_node, fake_rig, spin_until)
+    seen = listen()
+    placeholder = SimpleNamespace(
+        node_namespace="_NODE_NAMESPACE_UNKNOWN_", node_name="_NODE_NAME_UNKNOWN_"
+    )
+    listing: list[Any] = [placeholder]  # what discovery says of the one writer (ctl)
+    real = bridge.get_publishers_info_by_topic
+    looks = [0]  # the bridge's looks at the command topic's publishers
+
+    def discovery(topic: str, no_mangle: bool = False) -> list[Any]:
+        if topic != COMMAND:
+            return real(topic, no_mangle)
+        looks[0] += 1
+        return listing
+
+    monkeypatch.setattr(bridge, "get_publishers_info_by_topic", discovery)
+    ctl = add_node("controller").create_publisher(CoilCommand, COMMAND, 10)
+    assert spin_until(lambda: ctl.get_subscription_count() >= 1, 5.0)
+    me = writer_identity("/controller")
+    for step in (7, 8):  # two looks at the graph (the 1 Hz report), a command after each
+        if step == 8:
+            fake_rig.sample(8)
+            assert spin_until(lambda: bridge.forwarded == 2, 5.0)
+        n = looks[0]  # the 1 Hz report looks again: the count was not cached
+        assert spin_until(lambda n=n: looks[0] > n, 5.0)
+        assert seen.diag().get("command_publishers", "ok") == "ok"
+        ctl.publish(command(me, step, 5.0))
+        (got,) = next_commands(fake_rig, spin_until, 1)
+        assert (got.step, got.voltage, got.flags) == (step, 5.0, rp.CMD_ENABLE)
+    assert not bridge.link.estopped and seen.diag().get("estopped") == "false"
+    # The writer's name arrives (here: someone else's): the next look names it.
+    listing[:] = [SimpleNamespace(node_namespace="/", node_name="intruder")]
+    assert spin_until(
+        lambda: (
+            seen.diag().get("command_publishers")
+            == "unexpected publisher(s) on the command topic: /intruder"
+        ),
+        5.0,
+    )
+    assert not bridge.link.estopped and bridge.link.counters.estops == 0
+
+
+def test_a_late_controller_is_held_and_a_silent_one_ramps_and_latches(
+    add_node: Callable[..., Any],
+    fake_rig: FakeRig,
+    listen: Callable[..., Listener],
+    spin_until: Callable[..., bool],
+) -> None:
+    """Real time: when rig sample k arrives and the controller has not answered the
+    sample before it, the bridge answers: the last command again, for its own step,
+    while it is at most command_hold old (degraded); then the ramp to 0 V over
+    safe_ramp, a new value each sample; then the latch (0 V and ESTOP, /msbs/safety,
+    ~/rearm). The rig's 2-period watchdog never fires while the bridge is alive: it
+    gets a command every sample. Here command_hold is 10 periods and safe_ramp 4, and
+    the fake rig's steps jump to reach them with few samples."""
+    bridge = rig_bridge(add_node, fake_rig, spin_until, command_hold=0.005, safe_ramp=0.002)
+    seen = listen()
+    safety: list[SafetyState] = []
+    seen.node.create_subscription(SafetyState, SAFETY, safety.append, safety_qos())
+    ctl = add_node("controller").create_publisher(CoilCommand, COMMAND, 10)
+    assert spin_until(lambda: ctl.get_subscription_count() >= 1, 5.0)
+    me = writer_identity("/controller")
+    ctl.publish(command(me, 7, 8.0))
+    (got,) = next_commands(fake_rig, spin_until, 1)
+    assert (got.step, got.voltage) == (7, 8.0)
+    g = bridge.guard
+    n = bridge.forwarded
+
+    def sample(step: int) -> None:
+        """Rig sample `step`, once a period has passed since the bridge last sent (the
+        bridge resends a held command only then: the rig still holds a newer one)."""
+        nonlocal n
+        assert spin_until(lambda: time.monotonic_ns() - bridge._sent_ns >= bridge.period_ns, 5.0)
+        fake_rig.sample(step)
+        n += 1
+        assert spin_until(lambda: bridge.forwarded == n, 5.0)
+
+    sample(8)  # answered 7: on time, nothing from the bridge
+    assert commands_for(fake_rig, 0.05) == [] and g.degraded_steps == 0
+    # Late: 8 is not answered when 9 arrives. Held within command_hold (10 periods).
+    held = []
+    for step in (9, 17, 18):
+        sample(step)
+        held += next_commands(fake_rig, spin_until, 1)
+    assert [(c.step, c.voltage, c.flags) for c in held] == [(7, 8.0, rp.CMD_ENABLE)] * 3
+    assert g.degraded_steps == 3 and g.watchdog_trips == 0 and bridge.bridge_answers == 3
+    assert spin_until(lambda: seen.diag().get("degraded_steps") == "3", 5.0)
+    assert seen.diagnostics[-1][0] == 0  # degraded is OK: the loop still runs
+    # Silent past the hold (sample 18 answered 17: 10 periods after 7): the ramp.
+    ramp = []
+    for step in (19, 20, 21, 22):
+        sample(step)
+        ramp += next_commands(fake_rig, spin_until, 1)
+    assert [c.step for c in ramp] == [7] * 4 and all(c.flags == rp.CMD_ENABLE for c in ramp)
+    assert [c.voltage for c in ramp] == pytest.approx([6.4, 4.8, 3.2, 1.6])
+    assert g.watchdog_trips == 1 and not bridge.link.estopped
+    # The controller comes back during the ramp: held, not forwarded (the ramp goes on).
+    ctl.publish(command(me, 22, 30.0))
+    assert spin_until(lambda: g.held_commands == 1, 5.0)
+    # The ramp ends: the latch, 0 V with ESTOP at once, published, kept.
+    sample(23)
+    (latch,) = next_commands(fake_rig, spin_until, 1)
+    assert (latch.step, latch.voltage, latch.flags) == (23, 0.0, rp.CMD_ESTOP)
+    assert bridge.link.estopped and bridge.link.estop_reason.startswith("command watchdog")
+    assert spin_until(lambda: bool(safety) and safety[-1].estopped, 5.0)
+    assert safety[-1].reason.startswith("command watchdog")
+    sample(24)  # latched: each sample answered with ESTOP, whatever the controller says
+    ctl.publish(command(me, 24, 30.0))
+    assert spin_until(lambda: g.held_commands == 2, 5.0)
+    cmds = commands_for(fake_rig, 0.05)
+    assert cmds and all(c.voltage == 0.0 and c.flags == rp.CMD_ESTOP for c in cmds)
+    assert g.safe_steps >= 4 + 2 and bridge.link.counters.estops == 1
+    assert spin_until(lambda: seen.diag().get("watchdog_trips") == "1", 5.0)
+    # Re-armed at the bridge only, with the controller answering: commands pass again.
+    r = trigger(seen, spin_until, "/plant/rearm", lambda: ctl.publish(command(me, 24, 2.0)))
+    assert r.success, r.message
+    ctl.publish(command(me, 24, 2.0))
+    (back,) = next_commands(fake_rig, spin_until, 1)
+    assert (back.voltage, back.flags) == (2.0, rp.CMD_ENABLE | rp.CMD_REARM)
+
+
+def test_a_respawned_controller_binds_only_after_silence_and_keeps_the_latch(
+    add_node: Callable[..., Any],
+    fake_rig: FakeRig,
+    listen: Callable[..., Listener],
+    spin_until: Callable[..., bool],
+) -> None:
+    """A controller that restarts has a new identity: refused while the bound one still
+    speaks (within command_hold), bound once that one has been silent for command_hold;
+    a latch set before stays set (its commands go out as 0 V with ESTOP) until
+    /plant/rearm."""
+    hold = 0.3
+    bridge = rig_bridge(add_node, fake_rig, spin_until, command_hold=hold)
+    seen = listen()
+    ctl = add_node("controller").create_publisher(CoilCommand, COMMAND, 10)
+    assert spin_until(lambda: ctl.get_subscription_count() >= 1, 5.0)
+    old, new = writer_identity("/controller"), writer_identity("/controller")
+    ctl.publish(command(old, 7, 5.0))
+    assert next_commands(fake_rig, spin_until, 1)[0].voltage == 5.0
+    assert trigger(seen, spin_until, "/plant/estop", lambda: ctl.publish(command(old, 7, 5.0)))
+    g = bridge.guard
+    cmds: list[rp.Command] = []
+    # What went out before: the last one is the e-stop's own (0 V, ESTOP, at once).
+    assert spin_until(
+        lambda: bool(gather(cmds, fake_rig, 0.01)) and cmds[-1].flags == rp.CMD_ESTOP, 5.0
+    )
+    cmds.clear()
+
+    def both() -> bool:
+        ctl.publish(command(old, 7, 5.0))
+        ctl.publish(command(new, 7, 60.0))
+        cmds.extend(commands_for(fake_rig, 0.01))
+        return g.refused_by.get(new, 0) >= 3
+
+    assert spin_until(both, 10.0)
+    assert g.bound == old and g.rebinds == 0
+    # The old one stops: the new one binds once it has been silent for command_hold.
+    old_rx = g.bound_rx_ns
+
+    def new_only() -> bool:
+        nonlocal old_rx
+        if g.bound == old:
+            old_rx = g.bound_rx_ns  # its last command, as the bridge took it
+        ctl.publish(command(new, 7, 60.0))
+        cmds.extend(commands_for(fake_rig, 0.01))
+        return g.bound == new
+
+    assert spin_until(new_only, 10.0)
+    assert g.bound_rx_ns - old_rx >= hold * 1e9 and g.rebinds == 1
+    assert g.refused_by[new] >= 3  # every one before the silence
+    fake_rig.sample(8)  # answered by the bridge: 0 V, ESTOP; nothing else went out
+    cmds += next_commands(fake_rig, spin_until, 1)
+    assert bridge.link.estopped and bridge.link.estop_reason == "~/estop service"
+    assert [(c.step, c.voltage, c.flags) for c in cmds] == [(8, 0.0, rp.CMD_ESTOP)]
+    assert spin_until(lambda: seen.diag().get("bound_writer") == new, 5.0)
+    assert seen.diag()["rebinds"] == "1" and seen.diag()["estopped"] == "true"
+    # Only /plant/rearm clears it; the new controller then drives the coil.
+    r = trigger(seen, spin_until, "/plant/rearm", lambda: ctl.publish(command(new, 7, 6.0)))
+    assert r.success, r.message
+    ctl.publish(command(new, 7, 6.0))
+    (got,) = next_commands(fake_rig, spin_until, 1)
+    assert (got.voltage, got.flags) == (6.0, rp.CMD_ENABLE | rp.CMD_REARM)
 
 
 def test_a_missing_or_unsafe_key_file_is_refused(

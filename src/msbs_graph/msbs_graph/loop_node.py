@@ -145,10 +145,16 @@ class LoopNode(Node):
         self.outlets.append(out)
         return out
 
-    def inlet(self, msg_type: type, topic: str, callback: Callable[[Any], None]) -> object:
+    def inlet(
+        self,
+        msg_type: type,
+        topic: str,
+        callback: Callable[[Any], None],
+        qos: QoSProfile | None = None,
+    ) -> object:
         """An executed input: `callback` runs for every message, given as its wire record
         (taken serialized and unpacked: see msbs_graph.wire); a malformed one is counted
-        and logged, never passed on."""
+        and logged, never passed on. `qos`: the control path's (input_qos) unless given."""
         unpack = wire.codec(msg_type).unpack
 
         def on_raw(raw: bytes) -> None:
@@ -159,7 +165,8 @@ class LoopNode(Node):
                 return
             callback(rec)
 
-        sub = self.create_subscription(msg_type, topic, on_raw, input_qos(self.lockstep), raw=True)
+        qos = qos if qos is not None else input_qos(self.lockstep)
+        sub = self.create_subscription(msg_type, topic, on_raw, qos, raw=True)
         self.inputs.append((topic, sub.get_publisher_count))
         return sub
 

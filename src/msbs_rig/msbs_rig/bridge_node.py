@@ -5,22 +5,37 @@ clamping, all tested without ROS) and maps it onto the graph's topics:
 - every accepted SAMPLE k -> /clock (lockstep only, t = k T_s), CoilCurrent k,
   PositionMeasurement k and PlantState k. On a rig the CCD arrives through the bridge,
   so no `ccd_sensor` node runs: the bridge is the only publisher of /msbs/ccd/position;
-- every CoilCommand -> a COMMAND answering its sample_index (RigLink clamps to u_max and
-  sends 0 V itself while the link is not OK or e-stopped);
-- link state, counters and e-stop -> /diagnostics (at once on each change, then 1 Hz);
+- every CoilCommand of the bound controller -> a COMMAND answering its sample_index
+  (RigLink clamps to u_max and sends 0 V itself while the link is not OK or e-stopped);
+- link state, counters, the coil guard and e-stop -> /diagnostics (at once on each
+  change, then 1 Hz);
 - `~/estop` and `~/rearm` (std_srvs/Trigger).
 The link is authenticated with the pre-shared key in `key_file` (docs/rig-protocol.md).
 
-E-stop chain (docs/bridge.md): the bridge's latch is the one that reaches the coil. It
-latches on `~/estop`, on an e-stop the rig reports, on the controller's own e-stop (a
-command whose status turns ESTOP) and on an unexpected publisher of the command topic.
-While latched every COMMAND is 0 V with ESTOP, which the rig latches and holds; in real
-time the bridge answers every sample itself and forwards no controller command (in
-lockstep the controller's commands, turned into ESTOP, pace the rig). It publishes the
-latch on /msbs/safety
-(TRANSIENT_LOCAL), so a controller started later comes up stopped. `~/rearm` is refused
-while an input is invalid: the link is not OK, the rig's sample is invalid or reports
-its own e-stop, no controller answers, or it reports invalid input.
+The coil is the plant side's, as in plant_sim: one `CoilGuard` (msbs_core.coil_guard,
+the same core) decides what reaches the rig. Commands are taken from the bound
+controller only (the writer identity in header.frame_id, a node named
+`command_publisher`); a second writer, one with no identity or another name is refused,
+counted and named, and never reaches the rig, e-stopped or not. Who publishes the
+command topic is still checked from discovery, as an ERROR diagnostic naming the node
+(it no longer latches: a stray writer must not drop the model). In real time the bridge
+answers for a late controller: when a rig sample arrives and the controller has not
+answered the sample before it, the guard's voltage goes out (the last command held for
+at most `command_hold`, counted degraded; then the ramp over `safe_ramp`; then the latch),
+so the rig's own 2-period watchdog never chops the coil while the host is alive
+(docs/bridge.md, "Late controller").
+
+E-stop chain (docs/bridge.md): the bridge's latch is the one that reaches the coil, and
+the guard's latch is the same one (`_sync_latch`). It latches on `~/estop`, on an e-stop
+the rig reports, on the controller's own e-stop (a command whose status turns ESTOP) and
+on the guard's command watchdog. While latched every COMMAND is 0 V with ESTOP, which
+the rig latches and holds; in real time the bridge answers every sample itself and
+forwards no controller command (in lockstep the bound controller's commands, turned into
+ESTOP, pace the rig). It publishes the latch on /msbs/safety (TRANSIENT_LOCAL,
+msbs_graph.safety.SafetyOutlet), so a controller started later comes up stopped.
+`~/rearm` is refused while an input is invalid: the link is not OK, the rig's sample is
+invalid or reports its own e-stop, the bound controller does not answer, or it reports
+invalid input.
 docs/bridge.md has the field mapping and the behaviour under faults.
 
 Threading: a reader thread blocks in select() on the socket and publishes each sample as
@@ -29,7 +44,9 @@ re-entrant lock serialises every RigLink call. A control-rate rclpy timer would 
 to one period (0.5 ms, the rig's whole budget) of transport delay to every sample and
 cost 2000 executor wake-ups a second even when idle; select() wakes on the datagram.
 The select() timeout (one control period in real time) is the staleness clock: while
-STALE the thread sends 0 V for the last step at that rate. In lockstep the same thread
+STALE the thread sends 0 V for the last step at that rate. In real time it also answers
+for a late controller (`_hold`), after it has published the new samples, so that path
+costs the controller nothing while it is on time. In lockstep the same thread
 holds the samples back until the estimator and controller are connected (the rig
 re-offers step 0 until the first command), so no node misses step 0.
 """
@@ -44,9 +61,11 @@ import socket
 import threading
 import time
 
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
+from msbs_core.coil_guard import ESTOP, FRESH, GUARD_PARAMS, HELD, RAMP, CoilGuard, GuardSettings
 from msbs_core.force import ForceLaw, PlantModel
 from msbs_core.params import (
     GATE_PARAMS,
@@ -64,14 +83,8 @@ from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.readiness import StartGate
-from msbs_graph.safety import SAFETY, SAFETY_REPEAT_S, fqn, publisher_problem, safety_qos
-from msbs_interfaces.msg import (
-    CoilCommand,
-    CoilCurrent,
-    PlantState,
-    PositionMeasurement,
-    SafetyState,
-)
+from msbs_graph.safety import SafetyOutlet, fqn, publisher_problem, unknown_publisher
+from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement
 from msbs_rig import protocol as rp
 from msbs_rig.link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, LinkState, RigLink
 
@@ -87,10 +100,14 @@ LOCKSTEP_TICK = 0.01  # [s] reader wake-up when no datagram comes, lockstep
 # the position go to the estimator and the controller. Without a ccd_sensor node nobody
 # needs /msbs/plant/state, so it is not part of the loop.
 LOOP_CHECK_S = 0.02
-# A re-arm needs a controller answering: a command from it within this long (steady
-# clock). Wall time, not steps: in lockstep a latched bridge answers the rig itself, so
-# the rig runs ahead of a controller that is alive and well.
-REARM_COMMAND_AGE_S = 0.5
+# While DDS lists a writer of the command topic under its placeholder name (its node not
+# known yet), the publisher check looks again at most this often [s] (the report looks
+# once a second anyway): a vanished writer has stayed listed so for over 30 s here.
+PUBLISHER_RECHECK_S = 0.1
+# Real time: the command reader keeps this many messages (the graph's latest-value input
+# keeps 1, and DDS keeps that one across all writers), so a second writer's newest command
+# cannot hide the bound controller's from the guard (as plant_sim's COMMAND_QUEUE).
+COMMAND_QUEUE = 16
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,19 +193,13 @@ BRIDGE_PARAMS = ParamTable(
             " make one with `rig_emulator --make-key PATH`",
             "",
         ),
-        TextSpec(
-            "command_publisher",
-            "",
-            "the only node allowed to publish the command topic (fully qualified name); "
-            "any other publisher latches the e-stop; '' = no check",
-            "/controller",
-        ),
     )
 )
 PACK_CURRENT = wire.codec(CoilCurrent).pack
 PACK_POSITION = wire.codec(PositionMeasurement).pack
 PACK_STATE = wire.codec(PlantState).pack
 LINK_PARAMS = ("sample_timeout", "hello_interval", "u_max", "max_batch")
+HOLD_PARAMS = ("command_hold", "safe_ramp")
 
 
 class BridgeNode(LoopNode):
@@ -197,6 +208,7 @@ class BridgeNode(LoopNode):
     TABLE = ParamTable.union(
         GRAPH_PARAMS,
         BRIDGE_PARAMS,
+        GUARD_PARAMS,
         GATE_PARAMS,
         PLANT_PARAMS.subset(("control_period", "u_max")),
         MODEL_PARAMS,
@@ -238,17 +250,17 @@ class BridgeNode(LoopNode):
             keys = rp.Keys(rp.load_key(str(v["key_file"])))
         except rp.KeyFileError as exc:
             raise ParamError(f"key_file: {exc}") from None
-        # E-stop chain: the latch on /msbs/safety, and what the controller last said.
-        self.safety_out = self.create_publisher(SafetyState, SAFETY, safety_qos())
-        self._safety: tuple[object, ...] | None = None
-        self._safety_sent = 0.0  # steady clock of the last /msbs/safety message
-        self.cmd_step = -1  # sample_index of the last command from the controller
-        self.cmd_rx_ns = 0  # steady clock at its arrival
-        self.cmd_status = -1  # its status (CoilCommand.STATUS_*)
-        self.held_commands = 0  # not forwarded: e-stopped
-        self.foreign_commands = 0  # not forwarded: an unexpected publisher on the topic
+        # The plant side's hold on the coil (bound writer, watchdog, latch), as plant_sim's;
+        # its latch is the link's (_sync_latch), published on /msbs/safety.
+        self.guard = CoilGuard(GuardSettings.from_values(v))
+        self.safety = SafetyOutlet(self)
+        self.bridge_answers = 0  # real time: COMMANDs sent for a late controller (_hold)
+        self._due_step = -1  # real time: the newest sample published (its answer is due)
+        self._sent_ns = 0  # steady clock of the last COMMAND sent through _sent
+        self._window = (0, 0)  # degraded_steps, bridge_answers at the last report
         self.foreign = ""  # publisher_problem() of the command topic
-        self._command_pubs = -1  # command publisher count at the last check
+        self._command_pubs = -1  # command publisher count at the last check (-1: look again)
+        self._pubs_checked = 0.0  # steady clock of the last look at the graph
         try:
             self.link = RigLink(self._link_config(), keys, on_state=self._on_link_state)
         except OSError as exc:
@@ -262,7 +274,18 @@ class BridgeNode(LoopNode):
             f"{'lockstep' if self.lockstep else 'real time'}, sample timeout "
             f"{self.link.config.sample_timeout * 1e3:g} ms, u_max {self.link.u_max:g} V"
         )
-        self.command_in = self.inlet(CoilCommand, COMMAND, self._on_command)
+        self.command_in = self.inlet(
+            CoilCommand,
+            COMMAND,
+            self._on_command,
+            None  # lockstep: the graph's reliable, ordered input
+            if self.lockstep
+            else QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=COMMAND_QUEUE,
+                reliability=ReliabilityPolicy.BEST_EFFORT,
+            ),
+        )
         self._publish_safety()
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
@@ -332,10 +355,15 @@ class BridgeNode(LoopNode):
         link = self.link
         if not self.running:
             self._wait_for_loop()
+        due = self._due_step  # the newest sample the controller has had: answered by now?
         samples = link.poll()
+        self._sync_latch()  # the rig may have reported an e-stop (or restarted in a re-arm)
         if not samples:
             self._publish_state()  # no command came for it within this wake-up
         for s in samples:
+            if s.step < self._due_step:
+                self._rig_restarted(s.step)
+                due = -1
             if self.running:
                 self._publish(s)
                 if link.estopped and not self.lockstep:
@@ -347,6 +375,8 @@ class BridgeNode(LoopNode):
             else:
                 self.held += 1
             self._watch_status(s)
+        if samples and due >= 0 and self.running and not self.lockstep:
+            self._hold(due)
         self._publish_safety()
         if link.state is LinkState.STALE:
             now = time.monotonic_ns()
@@ -357,6 +387,43 @@ class BridgeNode(LoopNode):
         if hello is not None and hello is not self._hello_checked:
             self._hello_checked = hello
             self._check_hello(hello)
+
+    def _hold(self, due: int) -> None:
+        """Real time: a new rig sample arrived, so the answer to sample `due` (the newest
+        published before it) is due now. If the bound controller has not answered it, the
+        guard's voltage goes out for the command it holds (docs/bridge.md, "Late
+        controller"): held within command_hold (counted degraded), then the ramp, then
+        the latch. Called under the lock, after the new samples are published."""
+        g = self.guard
+        if g.cmd_k < 0 and not g.estopped:
+            return  # no command since start-up or the re-arm: the rig gives 0 V itself
+        u = g.voltage(due)
+        state = g.state
+        if state == FRESH:
+            return  # answered: the controller's command went out as it arrived
+        if state == ESTOP:
+            if not self.link.estopped:
+                self._guard_latched()  # the watchdog's ramp ended: the link latches too
+            return  # latched: every sample is answered with ESTOP (_cycle)
+        # HELD: the rig holds the last command itself while it is under 2 periods old, so
+        # it is sent again only when nothing went out for a period (what keeps the rig's
+        # watchdog fed); a ramp value is new at every step and always goes out.
+        if state == HELD and time.monotonic_ns() - self._sent_ns < self.period_ns:
+            return
+        self.bridge_answers += 1
+        self._sent(self.link.send_command(g.cmd_k, u))
+
+    def _rig_restarted(self, step: int) -> None:
+        """A sample step behind the last one: a new rig session (RigLink accepts nothing
+        older within one). The controller's step count starts afresh, so the guard's
+        command step no longer says how late it is: the next command counts from new.
+        A ramp under way has no meaning on the new steps: it ends in the latch at once."""
+        g = self.guard
+        if g.state == RAMP and not g.estopped:
+            g.estop(f"rig restarted at step {step} during the command watchdog's ramp")
+            self._guard_latched()
+        g.cmd_k = -1
+        self._due_step = -1
 
     def _stamp(self, step: int) -> tuple[int, int]:
         ns = step * self.period_ns if self.lockstep else time.time_ns()
@@ -382,6 +449,7 @@ class BridgeNode(LoopNode):
         self.current_out.publish(PACK_CURRENT(sec, nsec, "", k, i, s.current_valid))
         self.position_out.publish(PACK_POSITION(sec, nsec, "", k, x, s.position_valid))
         self.forwarded += 1
+        self._due_step = k
         self._state_due = (s, sec, nsec)
         if self.lockstep:
             self._publish_state()
@@ -419,6 +487,7 @@ class BridgeNode(LoopNode):
         sec, nsec = self._stamp(step)
         self.current_out.publish(PACK_CURRENT(sec, nsec, "", step, math.nan, False))
         self.position_out.publish(PACK_POSITION(sec, nsec, "", step, math.nan, False))
+        self._due_step = step  # the controller answers it too (its safe output)
         self.markers += 1
 
     def _watch_status(self, s: rp.Sample) -> None:
@@ -495,125 +564,149 @@ class BridgeNode(LoopNode):
                 self._publish_state()  # off the round trip: after the command went out
 
     def _forward(self, msg: CoilCommand) -> None:
-        """A command from the controller -> the rig (under the lock)."""
-        link = self.link
-        self._check_publishers()
-        if self.foreign:
-            self.foreign_commands += 1
-            if not link.estopped:
-                link.estop(self.foreign)
-                self.note("estop", "latched", f"e-stop latched: {self.foreign}", ERROR)
-            self._publish_safety()
-            return
-        prev, self.cmd_status, self.cmd_step = self.cmd_status, msg.status, msg.sample_index
-        self.cmd_rx_ns = time.monotonic_ns()
-        if (
-            msg.status == CoilCommand.STATUS_ESTOP
-            and prev != CoilCommand.STATUS_ESTOP
-            and not link.estopped
-        ):
-            link.estop("the controller's e-stop")
-            self.note(
-                "estop",
-                "latched",
-                "e-stop latched by the controller's e-stop: 0 V until /plant/rearm",
-                ERROR,
-            )
-        if link.estopped and not self.lockstep:
-            self.held_commands += 1  # the reader answers the samples with ESTOP
-            self._publish_safety()
-            return
+        """A command -> the guard -> the rig (under the lock). `msg` is the wire record
+        (msbs_graph.wire): the Header's frame_id carries the writer identity."""
+        link, g = self.link, self.guard
+        self._sync_latch()
         step = msg.sample_index
-        if step >= rp.NO_STEP:
+        voltage = msg.voltage
+        bad_step = step >= rp.NO_STEP
+        if bad_step:
+            step, voltage = link.last_step, 0.0  # not a step: 0 V for the last one
+        finite = math.isfinite(voltage)  # RigLink sends a non-finite one as 0 V, counted
+        why = g.offer(
+            msg.frame_id, step, voltage if finite else 0.0, msg.status, time.monotonic_ns()
+        )
+        if why:
+            self.note(
+                "refused",
+                msg.frame_id,
+                f"refused a command for step {msg.sample_index}: {why}; it never reaches the rig",
+                ERROR,
+            )  # logged once per writer
+            self._check_publishers()  # name the node behind it, if discovery knows it
+            return
+        self.note("bound", g.bound, f"the coil takes commands from {g.bound} only")
+        if g.estopped and not link.estopped:
+            self._guard_latched()  # the controller's own e-stop
+        if bad_step:
             self.bad_commands += 1
             self.note(
                 "bad_command",
                 True,
-                f"command for step {step} is out of range; sending 0 V for the last step",
+                f"command for step {msg.sample_index} is out of range; sending 0 V for the "
+                "last step",
                 WARN,
             )
-            step, voltage = self.link.last_step, 0.0
-        else:
-            voltage = msg.voltage
-        self._sent(self.link.send_command(step, voltage))
+        if self.lockstep:
+            # The guard's state of this step (fresh, or latched: RigLink sends ESTOP then);
+            # the command itself goes out as it came, so lockstep runs stay as they were.
+            g.voltage(step)
+        elif link.estopped or g.state == RAMP:
+            return  # held by the guard: the reader answers the samples (_cycle, _hold)
+        self._sent(link.send_command(step, voltage))
 
     def _sent(self, sent: object) -> None:
         reason = sent.reason  # type: ignore[attr-defined]
         if reason == "nonfinite":
             self.note("nonfinite", True, "non-finite coil voltage commanded: sent 0 V", WARN)
         self.last_reason = reason
+        self._sent_ns = time.monotonic_ns()
+
+    # ---------------------------------------------------------------- e-stop chain
+    def _sync_latch(self) -> None:
+        """One latch: the link's (which also takes the rig's own reports) mirrored in the
+        guard, so the guard answers 0 V and holds the bound writer's commands meanwhile."""
+        if self.link.estopped and not self.guard.estopped:
+            self.guard.estop(self.link.estop_reason)
+
+    def _guard_latched(self) -> None:
+        """The guard latched (the controller's e-stop, the command watchdog): latch the
+        link with its reason (0 V and ESTOP to the rig at once), say so, publish it."""
+        reason = self.guard.estop_reason
+        self.link.estop(reason)
+        self.note(
+            "estop",
+            "latched",
+            f"e-stop latched at rig step {self.link.last_step} ({reason}): 0 V until /plant/rearm",
+            ERROR,
+        )
+        self._publish_safety()
+        self._diagnose()
 
     def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self.lock:
-            self.link.estop(reason="~/estop service")
-            self.note("estop", "latched", "e-stop latched by ~/estop: 0 V until ~/rearm", ERROR)
+            if not self.link.estopped:  # the first reason is kept, as in the guard
+                self.link.estop(reason="~/estop service")
+                self.note("estop", "latched", "e-stop latched by ~/estop: 0 V until ~/rearm", ERROR)
+            self._sync_latch()
             self._publish_safety()
             self._diagnose()
         response.success = True
-        response.message = "e-stop latched: 0 V until ~/rearm"
+        response.message = f"e-stop latched ({self.link.estop_reason}): 0 V until ~/rearm"
         return response
 
     def rearm_refusal(self) -> str | None:
         """Why `~/rearm` is refused now (None: allowed): RigLink's reasons (link not OK,
-        invalid sample, the rig's own e-stop), then the command path's."""
-        link = self.link
-        why = link.rearm_refusal()
+        invalid sample, the rig's own e-stop), then the guard's (the bound controller
+        must answer and not report stale or invalid input)."""
+        why = self.link.rearm_refusal()
         if why:
             return why
-        self._check_publishers()
-        if self.foreign:
-            return self.foreign
-        if self.cmd_step < 0:
-            return "no command from the controller yet: is it running?"
-        age = (time.monotonic_ns() - self.cmd_rx_ns) / 1e9
-        if age > REARM_COMMAND_AGE_S:
-            return (
-                f"no command from the controller for {age:.1f} s (last for step "
-                f"{self.cmd_step}): is it running?"
-            )
-        if self.cmd_status in (CoilCommand.STATUS_STALE_INPUT, CoilCommand.STATUS_INVALID_INPUT):
-            return "the controller reports stale or invalid input (safe output)"
-        return None
+        return self.guard.rearm_refusal(time.monotonic_ns()) or None
 
     def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self.lock:
-            if not self.link.estopped:
+            link = self.link
+            self._sync_latch()
+            if not link.estopped:
                 response.success = True
                 response.message = "not e-stopped; nothing to re-arm"
                 return response
             why = self.rearm_refusal()
-            if why is None and self.link.rearm():
+            if why is None and link.rearm():
+                self.guard.rearm(time.monotonic_ns())  # allowed: rearm_refusal said so
                 response.success = True
                 response.message = "re-armed: commands pass again once the rig confirms"
                 self.note("estop", "clear", response.message)
             else:
                 response.success = False
-                response.message = (
-                    f"re-arm refused: {why}; still e-stopped ({self.link.estop_reason})"
-                )
+                response.message = f"re-arm refused: {why}; still e-stopped ({link.estop_reason})"
                 self.note("rearm_refused", why, response.message, WARN)
             self._publish_safety()
             self._diagnose()
         return response
 
-    # ---------------------------------------------------------------- e-stop chain
     def _check_publishers(self) -> None:
-        """Who publishes the command topic, checked when the matched count changes."""
+        """Who publishes the command topic (a diagnostic; the guard decides what reaches
+        the coil), looked at when the matched count changes. A writer DDS still lists
+        under its placeholder name is not known yet: not foreign, and looked at again
+        (at most every PUBLISHER_RECHECK_S) until it has a name."""
         expected = str(self.values["command_publisher"])
-        n = self.command_in.get_publisher_count()  # type: ignore[attr-defined]
-        if n == self._command_pubs or not expected:
+        if not expected:
             return
+        n = self.command_in.get_publisher_count()  # type: ignore[attr-defined]
+        if n == self._command_pubs:
+            return
+        now = time.monotonic()
+        if self._command_pubs < 0 and now - self._pubs_checked < PUBLISHER_RECHECK_S:
+            return
+        self._pubs_checked = now
         names = [
             fqn(i.node_namespace, i.node_name) for i in self.get_publishers_info_by_topic(COMMAND)
         ]
-        # Graph and matching can disagree for a moment: look again next time then.
-        self._command_pubs = n if len(names) == n else -1
+        # Graph and matching can disagree for a moment, and a placeholder is named later:
+        # look again next time then.
+        known = len(names) == n and not any(unknown_publisher(name) for name in names)
+        self._command_pubs = n if known else -1
         problem = publisher_problem(names, expected)
         if problem != self.foreign:
             self.note(
                 "command_publishers",
                 problem,
-                problem or f"the command topic is published by {expected} only",
+                f"{problem} (their commands are refused: only the bound {expected} drives the coil)"
+                if problem
+                else f"the command topic is published by {expected} only",
                 ERROR if problem else OK,
             )
         self.foreign = problem
@@ -623,34 +716,29 @@ class BridgeNode(LoopNode):
         stays (called under the lock; the reader calls it every cycle)."""
         link = self.link
         st = link.last_sample.status if link.last_sample is not None else 0
-        state = (
+        self.safety.update(
             link.estopped,
+            link.estop_reason,
+            self.stamp,
             link.rearm_pending,
             bool(st & rp.ST_ESTOP),
             bool(st & rp.ST_LOCAL_ESTOP),
-            link.estop_reason,
         )
-        now = time.monotonic()
-        if state == self._safety and now - self._safety_sent < SAFETY_REPEAT_S:
-            return
-        self._safety, self._safety_sent = state, now
-        msg = SafetyState(
-            estopped=state[0],
-            rearm_pending=state[1],
-            rig_estop=state[2],
-            rig_local_estop=state[3],
-            reason=state[4],
-        )
-        msg.header.stamp.sec, msg.header.stamp.nanosec = self.stamp
-        msg.header.frame_id = "plant"
-        self.safety_out.publish(msg)
 
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
-        """Run-time changes: the force law's model parameters and the link's limits."""
+        """Run-time changes: the force law's model parameters, the link's limits and the
+        guard's hold and ramp (from the next sample on; a ramp under way keeps its start)."""
         with self.lock:
             if changed & set(MODEL_PARAMS.names()):
                 self.law = ForceLaw(PlantModel.from_values(self.values))
+            if changed & set(HOLD_PARAMS):
+                g, fresh = self.guard, CoilGuard(GuardSettings.from_values(self.values))
+                g.settings, g.hold_steps, g.ramp_steps = (
+                    fresh.settings,
+                    fresh.hold_steps,
+                    fresh.ramp_steps,
+                )
             if changed & set(LINK_PARAMS):
                 cfg = self._link_config()
                 self.link.reconfigure(
@@ -660,7 +748,13 @@ class BridgeNode(LoopNode):
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         """The 1 Hz diagnostics: level, message and the link's and bridge's fields."""
         with self.lock:
-            link = self.link
+            link, g = self.link, self.guard
+            self._sync_latch()
+            self._check_publishers()
+            degraded, answers = self._window
+            new_degraded = g.degraded_steps - degraded
+            new_answers = self.bridge_answers - answers
+            self._window = (g.degraded_steps, self.bridge_answers)
             fields: dict[str, object] = {
                 "mode": "lockstep" if self.lockstep else "real time",
                 "running": self.running,
@@ -671,12 +765,12 @@ class BridgeNode(LoopNode):
                 "bad_commands": self.bad_commands,
                 "stale_markers": self.markers,
                 "reader_errors": self.loop_errors,
-                "held_commands": self.held_commands,
-                "foreign_commands": self.foreign_commands,
+                "bridge_answers": self.bridge_answers,
                 "command_publishers": self.foreign or "ok",
                 **link.diagnostics(),
+                # The guard's keys, as plant_sim's (estopped, estop_reason: the one latch).
+                **g.fields(),
             }
-            self._check_publishers()
             # On a rig the bridge is the CCD: a second publisher (a ccd_sensor started
             # by habit) would feed the loop simulated positions.
             n_pos = self.count_publishers(POSITION)
@@ -701,6 +795,10 @@ class BridgeNode(LoopNode):
                 return ERROR, f"e-stopped ({link.estop_reason}): 0 V until ~/rearm", fields
             if last is not None and last.status & rp.ST_OUT_OF_GAP:
                 return ERROR, "the rod left the coil gap", fields
+            if self.foreign:
+                return ERROR, f"{self.foreign} (their commands are refused)", fields
+            if g.refused_commands:
+                return ERROR, f"refused {g.refused_commands} commands: {g.last_refusal}", fields
             if extra:
                 return WARN, extra, fields
             if link.state is LinkState.STALE:
@@ -711,6 +809,13 @@ class BridgeNode(LoopNode):
                 return WARN, "waiting for the loop", fields
             if self._states.get("hello"):
                 return WARN, f"rig mismatch: {self._states['hello']}", fields
+            if new_degraded:
+                return (
+                    OK,
+                    f"link ok ({new_degraded} late controller answers held, "
+                    f"{new_answers} sent by the bridge)",
+                    fields,
+                )
             return OK, "link ok", fields
 
     # ---------------------------------------------------------------- shutdown
