@@ -169,3 +169,14 @@ def test_release_clears_the_latch_without_the_checks_and_replays_nothing() -> No
     assert g.voltage(6) == 2.0 and g.state == FRESH
     g.release()  # not latched: nothing changes
     assert g.voltage(7) == 2.0 and g.state == HELD
+
+
+def test_configure_changes_the_bounds_and_resync_restarts_the_count() -> None:
+    g = guard(command_hold=0.005)
+    g.offer(CTL, 100, 1.0, 0, 0)
+    g.configure(GuardSettings.from_table("paper-sim", {"command_hold": 0.001}))
+    assert g.hold_steps == 2
+    g.resync()
+    assert g.voltage(3) == 0.0 and g.state == IDLE  # no age from the old step count
+    g.offer(CTL, 3, 2.0, 0, MS)
+    assert g.voltage(3) == 2.0

@@ -140,10 +140,7 @@ class CoilGuard:
     """
 
     def __init__(self, settings: GuardSettings) -> None:
-        self.settings = settings
-        dt = settings.control_period
-        self.hold_steps = round(settings.command_hold / dt)
-        self.ramp_steps = round(settings.safe_ramp / dt)
+        self.configure(settings)
         self.bound = ""  # the bound writer's identity
         self.bound_rx_ns = 0  # wall clock of its last command
         self.u = 0.0  # the last accepted command: voltage, the step it answers, status
@@ -164,6 +161,18 @@ class CoilGuard:
         self.refused_by: dict[str, int] = {}
         self.rebinds = 0
         self.last_refusal = ""
+
+    def configure(self, settings: GuardSettings) -> None:
+        """New bounds (a run-time change of command_hold or safe_ramp), from the next step."""
+        self.settings = settings
+        dt = settings.control_period
+        self.hold_steps = round(settings.command_hold / dt)
+        self.ramp_steps = round(settings.safe_ramp / dt)
+
+    def resync(self) -> None:
+        """The step count starts afresh (a plant or rig restart): the last command's step
+        no longer says how late it is, so the next command counts from new."""
+        self.cmd_k = -1
 
     # ---------------------------------------------------------------- commands in
     def offer(self, writer: str, k: int, u: float, status: int, now_ns: int) -> str:

@@ -131,7 +131,7 @@ class PlantNode(LoopNode):
         # here (the whole loop: plant -> CCD -> controller -> plant).
         self.loop_latency = Latency()
         self.tick_ns = [0] * TICK_RING
-        self._window = (0, 0, 0, 0)
+        self._window = (0, 0, 0, 0, 0)
         self._progress_at = 0
         self.gate = StartGate(self, str(self.values["wait_for"]))
         self._held: float | None = None  # lockstep: a command held while a monitor catches up
@@ -443,6 +443,8 @@ class PlantNode(LoopNode):
             )
             self.plant = new
             self.loop_values.publish(v)
+        if changed & set(GUARD_PARAMS.names()):
+            self.guard.configure(GuardSettings.from_values(v))
         if "duration" in changed:
             self._set_last_step()
         if "lockstep_timeout" in changed and self._timeout_timer is not None and not self.complete:
@@ -451,14 +453,15 @@ class PlantNode(LoopNode):
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         """The diagnostics of this window: step, rates, latency and the lockstep pace."""
         p = self.plant
-        misses, late, timeouts, steps = self._window
+        misses, late, timeouts, steps, refused = self._window
         new_misses = self.stats.misses - misses
         new_late = self.late - late
         new_timeouts = self.timeouts - timeouts
         new_steps = max(p.k - steps, 1)
-        self._window = (self.stats.misses, self.late, self.timeouts, p.k)
-        self._publish_safety()  # the repeat (SAFETY_REPEAT_S) while nothing changes
         g = self.guard
+        new_refused = g.refused_commands - refused
+        self._window = (self.stats.misses, self.late, self.timeouts, p.k, g.refused_commands)
+        self._publish_safety()  # the repeat (SAFETY_REPEAT_S) while nothing changes
         fields: dict[str, object] = {
             "mode": "lockstep" if self.lockstep else "real time",
             "running": self.running,
@@ -482,8 +485,8 @@ class PlantNode(LoopNode):
             return ERROR, "the rod left the coil gap", fields
         if g.estopped:
             return ERROR, f"e-stopped ({g.estop_reason}): 0 V until ~/rearm", fields
-        if g.refused_commands:
-            return ERROR, f"refused {g.refused_commands} commands: {g.last_refusal}", fields
+        if new_refused:
+            return ERROR, f"refused {new_refused} commands: {g.last_refusal}", fields
         if not self.running:
             return WARN, "waiting for the loop", fields
         if self.complete:

@@ -422,7 +422,7 @@ class BridgeNode(LoopNode):
         if g.state == RAMP and not g.estopped:
             g.estop(f"rig restarted at step {step} during the command watchdog's ramp")
             self._guard_latched()
-        g.cmd_k = -1
+        g.resync()
         self._due_step = -1
 
     def _stamp(self, step: int) -> tuple[int, int]:
