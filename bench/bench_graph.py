@@ -16,6 +16,13 @@ command answering k), plant rate and tick jitter, all from the nodes' own histog
 and late shares, and per process its CPU per control period while the loop ran
 (/proc, start-up and shutdown left out) and peak RSS.
 
+The **default** rows (issue 22): `msbs run` as a user starts it, no --compose and no
+scheduling --set (msbs_bringup.run_defaults chooses: here the loop composed under the
+real-time settings where permitted), with a bag, quiet and under load (LOAD_PROCS busy
+processes at normal priority beside it for the run, one per CPU; its floor segments run
+without them). Each says what the run chose, its verdict and what the bag lost; targets
+>= 99 % of commands in time quiet, >= 95 % under load, nothing lost.
+
 Lockstep: simulated seconds per wall second across processes and composed, and the wall
 time of the whole `msbs run` (start-up, discovery and shutdown included: what a `make
 demo` case costs beyond its steps). Targets (issues 7 and 14): >= 99.5 % commands in time,
@@ -26,14 +33,18 @@ late share, composed <= 2x; lockstep >= 1x across processes.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import os
 import shutil
+import signal
 import statistics
 import subprocess
+import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from bench_wakeup import LATE_US, POLICIES, interleaved, late_wakes, ratio_to_floor
@@ -41,18 +52,22 @@ from common import cpu_busy, msbs, sample_run, write
 
 RT = POLICIES["fifo + cpu_dma_latency 0"]  # (thread_priority 80, cpu_dma_latency 0)
 NORMAL = POLICIES["other"]
-# (label, --compose, executor, rt settings, --bag, in the default set). "rt" = SCHED_FIFO
-# 80 and cpu_dma_latency 0 (docs/graph.md, Real-time scheduling); the others ask for
-# normal scheduling explicitly, whatever the nodes' defaults are.
-ROWS = (
-    ("processes", "none", "events", False, False, True),
-    ("all", "all", "events", False, False, True),
-    ("processes rt", "none", "events", True, False, True),
-    ("pairs rt", "pairs", "events", True, False, True),
-    ("all rt", "all", "events", True, False, True),
+# (label, --compose, executor, rt settings, --bag, in the default set, under load). "rt" =
+# SCHED_FIFO 80 and cpu_dma_latency 0 (docs/graph.md, Real-time scheduling); the others
+# ask for normal scheduling explicitly, whatever the nodes' defaults are. None (compose,
+# rt): not given, msbs run chooses (the default rows).
+ROWS: tuple[tuple[str, str | None, str, bool | None, bool, bool, bool], ...] = (
+    ("processes", "none", "events", False, False, True, False),
+    ("all", "all", "events", False, False, True, False),
+    ("processes rt", "none", "events", True, False, True, False),
+    ("pairs rt", "pairs", "events", True, False, True, False),
+    ("all rt", "all", "events", True, False, True, False),
+    # issue 22: what a user gets without options, recorded, quiet and under load.
+    ("default", None, "events", None, True, True, False),
+    ("default + load", None, "events", None, True, True, True),
     # --baselines: issue 7's SingleThreadedExecutor baseline and the recorded run.
-    ("processes single", "none", "single", False, False, False),
-    ("all rt + bag", "all", "events", True, True, False),
+    ("processes single", "none", "single", False, False, False, False),
+    ("all rt + bag", "all", "events", True, True, False, False),
 )
 # (--compose, executor, rt settings, in the default set): lockstep. In one process, the
 # nodes on one executor without the runner: bench_lockstep_inproc.py.
@@ -65,14 +80,58 @@ LOCKSTEP = (
     ("none", "single", False, False),
 )
 TARGET_RATIO = {"none": 4.0, "all": 2.0}  # issue 14, rt rows: at most this x the floor
+# Issue 22: the default run's share of commands in time, quiet and under load [%].
+TARGET_IN_TIME = {"default": 99.0, "default + load": 95.0}
+LOAD_PROCS = os.cpu_count() or 2  # busy processes of the load: one per CPU
 
 
 def scheduling_args(priority: int, latency: int) -> list[str]:
     return ["--set", f"thread_priority={priority}", "--set", f"cpu_dma_latency={latency}"]
 
 
+def default_policy() -> tuple[tuple[int, int], str]:
+    """The (thread_priority, cpu_dma_latency) a default real-time `msbs run` chooses on
+    this machine (msbs_bringup.run_defaults, probed as msbs run probes), for its floor;
+    and the line it prints."""
+    from msbs_bringup import run_defaults
+
+    c = run_defaults.choose(
+        lockstep=False,
+        respawn=False,
+        compose=None,
+        given={},
+        cpus=run_defaults.cpu_count(),
+        fifo_refused=run_defaults.probe_fifo(),
+        latency_refused=run_defaults.probe_latency(),
+    )
+    return (c.settings.get("thread_priority", 0), c.settings.get("cpu_dma_latency", -1)), c.line
+
+
+@contextlib.contextmanager
+def cpu_load(procs: int) -> Iterator[None]:
+    """`procs` busy processes at normal priority (each spinning in Python) while the block
+    runs, each in its own process group, killed at the end."""
+    hogs = [
+        subprocess.Popen(
+            [sys.executable, "-c", "while True: pass"],
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+        for _ in range(procs)
+    ]
+    try:
+        yield
+    finally:
+        for h in hogs:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(h.pid, signal.SIGKILL)
+            h.wait()
+
+
 def _mm(v: object) -> str:
-    return f"{v:.3f}" if isinstance(v, float) else str(v)  # None: run too short for metrics
+    if v is None:
+        return "n/a"  # the run was too short for the metrics
+    return f"{v:.3f}" if isinstance(v, float) else str(v)
 
 
 def _f(kv: dict[str, str], key: str) -> float:
@@ -88,34 +147,43 @@ def _processes(per: dict, window: object, rate: float) -> dict[str, dict[str, fl
 
 
 def real_time(
-    compose: str, executor: str, rt: bool, bag: bool, duration: float, controller: str
+    compose: str | None,
+    executor: str,
+    rt: bool | None,
+    bag: bool,
+    duration: float,
+    controller: str,
+    load: bool = False,
 ) -> dict[str, object]:
-    """One `msbs run` in real time: the absolute figures."""
+    """One `msbs run` in real time: the absolute figures. `compose` and `rt` None: not
+    given (msbs run chooses); `load`: LOAD_PROCS busy processes beside it."""
     tmp = Path(tempfile.mkdtemp(prefix="msbs-bench-"))
     busy = cpu_busy()
     try:
         extra = ["--bag", str(tmp / "bag")] if bag else []
-        proc, per, wall = sample_run(
-            msbs(
-                "run",
-                "--json",
-                "--quiet",
-                "--executor",
-                executor,
-                "--compose",
-                compose,
-                "--scenario",
-                "square",
-                "--controller",
-                controller,
-                "--duration",
-                str(duration),
-                *scheduling_args(*(RT if rt else NORMAL)),
-                *extra,
-            ),
-            # The runner's own limits first (start-up took up to 60 s at load 30 here).
-            timeout=180 + 4 * duration,
-        )
+        if compose is not None:
+            extra += ["--compose", compose]
+        if rt is not None:
+            extra += scheduling_args(*(RT if rt else NORMAL))
+        with cpu_load(LOAD_PROCS if load else 0):
+            proc, per, wall = sample_run(
+                msbs(
+                    "run",
+                    "--json",
+                    "--quiet",
+                    "--executor",
+                    executor,
+                    "--scenario",
+                    "square",
+                    "--controller",
+                    controller,
+                    "--duration",
+                    str(duration),
+                    *extra,
+                ),
+                # The runner's own limits first (start-up took up to 60 s at load 30 here).
+                timeout=180 + 4 * duration,
+            )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     s, failure = _summary(proc)
@@ -124,6 +192,7 @@ def real_time(
         "process_wall_s": wall,
         "load_1min": _load(),
         "busy_pct": busy(),
+        "load_procs": LOAD_PROCS if load else 0,
     }
 
 
@@ -159,6 +228,14 @@ def run_figures(s: dict, failure: str | None, per: dict) -> dict[str, object]:
         "swing_mm": s.get("swing_mm"),
         "held_in_gap": s.get("held_in_gap"),
         "processes": _processes(per, s.get("states_monotonic_s"), rate),
+        # issue 22: what the run chose and judged, and what its bag lost (if it had one).
+        "compose": s.get("compose"),
+        "chosen": (s.get("chosen") or {}).get("why"),
+        "verdict": (s.get("verdict") or {}).get("status"),
+        "exit_code": s.get("exit_code"),
+        "bag_lost": sum((s.get("recording") or {}).get("lost", {}).values())
+        if s.get("recording")
+        else None,
     }
 
 
@@ -186,9 +263,9 @@ def _span(values: list[float]) -> list[float]:
 
 def row_result(
     label: str,
-    compose: str,
+    compose: str | None,
     executor: str,
-    rt: bool,
+    rt: bool | None,
     bag: bool,
     runs: list[dict[str, object]],
     floor: dict[str, object],
@@ -213,12 +290,14 @@ def row_result(
             "commands": "not at the plant before the next tick (500 us)",
             "floor_wakes_us": LATE_US,
         },
-        "target_ratio": TARGET_RATIO.get(compose) if rt else None,
+        "target_ratio": TARGET_RATIO.get(compose or "") if rt else None,
         "ratio": None,
         "ratio_at_least": None,
         "ratio_vs_floor_500us": None,
         "floor_run": run_floor,
         "run_ratio": None,
+        "target_in_time_pct": TARGET_IN_TIME.get(label),
+        "in_time_met": None,
         "detail": runs,
     }
     if not measured:
@@ -254,8 +333,18 @@ def row_result(
             "cpu_us_per_cycle": {exe: statistics.fmean(v) for exe, v in sorted(procs.items())},
             **ratio_to_floor(late_pct, floor),
             "run_ratio": ratio_to_floor(late_pct, run_floor) if run_floor else None,
+            # issue 22: what the runs chose and judged, and what their bags lost (None:
+            # no bag, or its counts did not arrive).
+            "chosen": sorted({str(r["chosen"]) for r in measured if r.get("chosen")}),
+            "verdicts": [r.get("verdict") for r in measured],
+            "bag_lost": None
+            if not bag or any(r.get("bag_lost") is None for r in measured)
+            else sum(int(r["bag_lost"]) for r in measured),  # type: ignore[call-overload]
         }
     )
+    target = TARGET_IN_TIME.get(label)
+    if target is not None:
+        out["in_time_met"] = 100.0 - late_pct >= target and out["bag_lost"] == 0
     return out
 
 
@@ -341,6 +430,23 @@ def show_row(row: dict[str, object]) -> None:
     sched = row["floor"]["scheduling"]  # type: ignore[index]
     print(f"      against the run's whole {sched} floor: {run_ratio_text(row)}")
     print(f"      CPU per period (us, while the loop ran): {_cpu(row)}")
+    if row["target_in_time_pct"] is not None:
+        print(f"      {target_text(row)}")
+        for line in row["chosen"]:  # type: ignore[attr-defined]
+            print(f"      chose: {line}")
+
+
+def target_text(row: dict[str, object]) -> str:
+    """A default row against issue 22's target: commands in time, bag losses, verdicts."""
+    lost = row.get("bag_lost")
+    met = {True: "met", False: "NOT met", None: "not known"}[row.get("in_time_met")]  # type: ignore[index]
+    load = " under load" if row["label"] == "default + load" else " quiet"
+    return (
+        f"target{load}: >= {row['target_in_time_pct']:g} % in time, nothing lost in the bag: "
+        f"{met} ({row['commands_in_time_pct']:.2f} % in time, "
+        f"{'?' if lost is None else lost} messages lost; verdicts "
+        f"{', '.join(str(v) for v in row['verdicts'])})"  # type: ignore[attr-defined]
+    )
 
 
 def table(rows: list[dict[str, object]]) -> None:
@@ -581,19 +687,29 @@ def main() -> None:
         f"{os.getloadavg()[0]:.2f}"
     )
     done: list[dict[str, object]] = []
-    for rt in (False, True):  # one scheduling at a time: the floor between rows is shared
-        group = [r for r in rows if r[3] == rt]
-        if not group:
-            continue
+    # The default rows' floor is the scheduling msbs run chooses here.
+    chosen, line = default_policy() if any(r[3] is None for r in rows) else (NORMAL, "")
+    if line:
+        print(f"default rows: {line}")
+        results["default_choice"] = line
+
+    def policy(rt: bool | None) -> tuple[int, int]:
+        return chosen if rt is None else RT if rt else NORMAL
+
+    # One scheduling at a time: the floor between rows is shared.
+    for pol in dict.fromkeys(policy(r[3]) for r in rows):
+        group = [r for r in rows if policy(r[3]) == pol]
         jobs = [
             (
                 label,
-                functools.partial(real_time, compose, ex, rt, bag, args.duration, args.controller),
+                functools.partial(
+                    real_time, compose, ex, rt, bag, args.duration, args.controller, load
+                ),
             )
-            for label, compose, ex, _rt, bag, _d in group
+            for label, compose, ex, rt, bag, _d, load in group
         ]
-        measured, run_floor = interleaved(RT if rt else NORMAL, jobs, args.floor, args.rounds)
-        for label, compose, ex, _rt, bag, _d in group:
+        measured, run_floor = interleaved(pol, jobs, args.floor, args.rounds)
+        for label, compose, ex, rt, bag, _d, _load in group:
             row = row_result(label, compose, ex, rt, bag, *measured[label], run_floor)
             results["real_time"][label] = row  # type: ignore[index]
             done.append(row)
@@ -630,6 +746,9 @@ def main() -> None:
             + ", ".join(f"{k} {v:.2f}x" for k, v in versus.items())
         )
     table(done)
+    for row in done:
+        if row.get("target_in_time_pct") is not None and "steps" in row:
+            print(f"{row['label']}: {target_text(row)}")
     bad = [f"{row['label']}: {why}" for row in done for why in row["failures"]]  # type: ignore[attr-defined]
     bad += [
         f"lockstep {k}: {r['failure']}"

@@ -460,6 +460,10 @@ def test_real_time_composed_loop_under_fifo_reports_its_latency(
             "thread_priority=10",
             "--set",
             "lock_memory=true",
+            # Not a timing test: without the rights the loop runs late, which is the
+            # run's verdict (msbs_bringup.verdict), not what this test checks.
+            "--late-limit",
+            "100",
         ],
         capture_output=True,
         text=True,

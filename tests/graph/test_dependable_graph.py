@@ -397,6 +397,8 @@ def test_a_stalled_recorder_loses_data_loudly(tmp_path: Path) -> None:
         "15",
         "--bag",
         str(path),
+        "--compose",  # the plant's own log (plant.log) says when it is done
+        "none",
     )
     try:
         _wait_for(lambda: _started(tmp_path), 120.0, "the plant's step 0")

@@ -124,7 +124,8 @@ def test_report_refuses_a_bad_bag_path(tmp_path: Path) -> None:
 def test_sixty_seconds_real_time_lose_nothing(tmp_path: Path) -> None:
     """Every message each publisher counted as sent is in the bag (recorder RELIABLE)."""
     path = tmp_path / "rt60"
-    s = record(path, duration=60.0)
+    # Not a timing test: a loaded machine's late commands are the verdict's, not this one's.
+    s = record(path, "--late-limit", "100", duration=60.0)
     info = bag.bag_info(path)
     assert info.complete
     # Sent counts from every node's final report, so the comparison below covers it all.

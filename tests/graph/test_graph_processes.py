@@ -36,7 +36,9 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
     # DFCF tuned for the paper's one-sample delay tolerates less well (docs/graph.md).
     # SCHED_FIFO where the machine allows it (root or CAP_SYS_NICE; refused: a warning and
     # normal scheduling), as a rig runs: with other work keeping both cores busy, normal
-    # scheduling does not hold 2 kHz across four processes (BENCHMARKS.md).
+    # scheduling does not hold 2 kHz across four processes (BENCHMARKS.md). Separate
+    # processes are asked for (the default composes the loop: msbs_bringup.run_defaults),
+    # and the late-command limit is off: how many came late is measured, not tested.
     code, s, err = msbs_run(
         "--scenario",
         "square",
@@ -46,8 +48,13 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
         str(duration),
         "--set",
         "thread_priority=50",
+        "--compose",
+        "none",
+        "--late-limit",
+        "100",
     )
     assert code == 0, err[-3000:]
+    assert s["compose"] == "none" and s["verdict"]["status"] == "ok", s["verdict"]
     steps = round(duration / 0.0005)
     nodes = s["nodes"]
     print(

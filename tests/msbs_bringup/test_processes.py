@@ -104,3 +104,35 @@ def test_only_a_process_that_failed_after_giving_the_run_everything_is_a_teardow
     assert out == [balance]
     err = capsys.readouterr().err
     assert "balance exited with 1 after its final report" in err and "ccd_sensor" not in err
+
+
+def test_a_node_process_takes_the_scheduling_it_is_given_not_the_runners() -> None:
+    """A runner under SCHED_FIFO (run_graph) starts its node processes under normal
+    scheduling (each node sets its own), the recorder at the priority it is given; where
+    SCHED_FIFO is not permitted every child keeps normal scheduling."""
+    import os
+    import tempfile
+    import threading
+
+    from msbs_bringup import run_defaults
+
+    permitted = run_defaults.probe_fifo(20) is None
+    code = "import os; print(os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)"
+    got: dict[str, str] = {}
+
+    def run() -> None:  # a thread of its own under SCHED_FIFO 20, as the runner is
+        if permitted:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
+        for name, prio in (("node", 0), ("recorder", 10)):
+            with tempfile.TemporaryFile("w+") as out:
+                p = NodeProcess(name, [sys.executable, "-c", code], out, prio)
+                p.start()
+                assert p.proc is not None and p.proc.wait(timeout=60) == 0
+                out.seek(0)
+                got[name] = out.read().strip()
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join()
+    other, fifo = f"{os.SCHED_OTHER} 0", f"{os.SCHED_FIFO} 10"
+    assert got == {"node": other, "recorder": fifo if permitted else other}

@@ -178,3 +178,81 @@ def test_interleaved_runs_each_job_between_floor_segments_of_its_own() -> None:
     assert floor_a["scheduling"] == "other" and len(floor_a["segments"]) == 4
     # The run's whole floor: all five segments.
     assert whole["wakes"] == 100 and len(whole["segments"]) == 5
+
+
+def test_a_default_row_is_held_against_issue_22s_target_with_its_bag() -> None:
+    floor = bench_wakeup.floor_of([_segment(2, 1000)])
+    run = {**_run(10000, 50, 400.0), "verdict": "ok", "bag_lost": 0, "chosen": "msbs run: x"}
+    row = bench_graph.row_result("default", None, "events", None, True, [run], floor)
+    assert row["target_in_time_pct"] == 99.0 and row["commands_in_time_pct"] == 99.5
+    assert row["in_time_met"] is True and row["bag_lost"] == 0 and row["chosen"] == ["msbs run: x"]
+    assert row["target_ratio"] is None  # no --compose given: no issue 14 ratio target
+    lossy = {**run, "bag_lost": 3}
+    row = bench_graph.row_result("default", None, "events", None, True, [run, lossy], floor)
+    assert row["bag_lost"] == 3 and row["in_time_met"] is False  # in time, but lost some
+    assert "NOT met (99.50 % in time, 3 messages lost; verdicts ok, ok)" in (
+        bench_graph.target_text(row)
+    )
+    late = {**run, "late_commands": 600, "verdict": "failed"}
+    loaded = bench_graph.row_result("default + load", None, "events", None, True, [late], floor)
+    assert loaded["target_in_time_pct"] == 95.0 and loaded["in_time_met"] is False  # 94 %
+    assert (
+        bench_graph.row_result("all rt", "all", "events", True, False, [run], floor)[
+            "target_in_time_pct"
+        ]
+        is None
+    )  # the other rows have issue 14's ratio targets only
+
+
+def test_run_figures_keep_the_choice_the_verdict_and_the_bags_losses() -> None:
+    s = {
+        "nodes": {
+            "plant": {
+                "sent:/msbs/plant/state": "4000",
+                "late_commands": "40",
+                "mean_rate_hz": "1990",
+                "deadline_misses": "3",
+            },
+            "controller": {},
+        },
+        "compose": "all",
+        "chosen": {"why": "msbs run: real time, --compose all"},
+        "verdict": {"status": "ok", "failures": []},
+        "exit_code": 0,
+        "recording": {"lost": {"/msbs/coil/current": 2, "/msbs/ccd/position": 1}},
+    }
+    r = bench_graph.run_figures(s, None, {})
+    assert (r["compose"], r["verdict"], r["exit_code"], r["bag_lost"]) == ("all", "ok", 0, 3)
+    assert r["chosen"] == "msbs run: real time, --compose all"
+    del s["recording"]
+    assert bench_graph.run_figures(s, None, {})["bag_lost"] is None  # no bag: not known
+
+
+def test_the_load_runs_its_busy_processes_only_inside_the_block() -> None:
+    import os
+
+    before = set(os.listdir("/proc"))
+    with bench_graph.cpu_load(2):
+        hogs = [
+            p
+            for p in set(os.listdir("/proc")) - before
+            if p.isdigit() and b"while True" in _cmdline(p)
+        ]
+        assert len(hogs) == 2
+    assert all(not os.path.exists(f"/proc/{p}") or _zombie_or_gone(p) for p in hogs)
+
+
+def _cmdline(pid: str) -> bytes:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read()
+    except OSError:
+        return b""
+
+
+def _zombie_or_gone(pid: str) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True

@@ -7,6 +7,7 @@ import argparse
 import importlib
 import sys
 
+from msbs_bringup.verdict import EXIT_INTERRUPTED, EXIT_REFUSED
 from msbs_core.params import ParamError
 
 # Subcommand name -> module with HELP, add_arguments(parser) and run(args) -> exit code
@@ -21,6 +22,11 @@ COMMANDS = {
     "balance-accuracy": "msbs_bringup.balance_cmd",
     "calibrate": "msbs_bringup.calibrate_cmd",
     "identify": "msbs_bringup.identify_cmd",
+    # Operator commands for a running graph: one module, an object per command.
+    "estop": "msbs_bringup.operator_cmd:ESTOP",
+    "rearm": "msbs_bringup.operator_cmd:REARM",
+    "status": "msbs_bringup.operator_cmd:STATUS",
+    "param": "msbs_bringup.operator_cmd:PARAM",
 }
 
 
@@ -42,7 +48,8 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 
 def main(argv: list[str] | None = None) -> int:
     """The `msbs` command: parse `argv` and run the chosen sub-command; its exit code (2
-    with a one-line message for a refused parameter, 130 on Ctrl-C)."""
+    with a one-line message for a refused parameter, 130 on Ctrl-C; `msbs run` also 1
+    and 3: msbs_bringup.verdict)."""
     parser = argparse.ArgumentParser(
         prog="msbs", description=__doc__, formatter_class=HelpFormatter
     )
@@ -51,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     modules = {}
     for name, path in COMMANDS.items():
-        mod = importlib.import_module(path)
+        module, _, attr = path.partition(":")
+        mod = importlib.import_module(module)
+        mod = getattr(mod, attr) if attr else mod
         modules[name] = mod
         mod.add_arguments(
             sub.add_parser(
@@ -67,9 +76,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(modules[args.command].run(args))
     except ParamError as exc:
         print(f"msbs {args.command}: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_REFUSED
     except KeyboardInterrupt:
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

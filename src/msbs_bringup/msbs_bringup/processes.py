@@ -48,15 +48,37 @@ def _die_with_parent() -> None:
         pass
 
 
+def _scheduling(priority: int) -> None:
+    """In the child before exec: SCHED_FIFO at `priority` (1-99), or (0) normal
+    scheduling, whatever the runner has (a runner under SCHED_FIFO, run_graph, must not
+    pass it on: each node sets its own, and the balance keeps normal scheduling). A refusal
+    leaves the child as it is: the runner asks only for what it found permitted."""
+    try:
+        if priority > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        elif os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        pass
+
+
 class NodeProcess:
     """One executable in its own session (a terminal's Ctrl-C reaches the runner only, which
-    then stops the nodes in order), dying with the runner."""
+    then stops the nodes in order), dying with the runner, under normal scheduling or
+    SCHED_FIFO at `priority` (its threads inherit it)."""
 
-    def __init__(self, name: str, argv: list[str], output: IO[str] | None = None) -> None:
+    def __init__(
+        self, name: str, argv: list[str], output: IO[str] | None = None, priority: int = 0
+    ) -> None:
         self.name = name
         self.argv = argv
         self.output = output
+        self.priority = priority
         self.proc: subprocess.Popen[bytes] | None = None
+
+    def _child_setup(self) -> None:
+        _die_with_parent()
+        _scheduling(self.priority)
 
     def start(self) -> None:
         """Start the executable; RunError naming it if it cannot be started."""
@@ -67,7 +89,7 @@ class NodeProcess:
                 stderr=self.output,
                 stdin=subprocess.DEVNULL,
                 start_new_session=True,
-                preexec_fn=_die_with_parent,
+                preexec_fn=self._child_setup,
             )
         except OSError as exc:
             raise RunError(f"cannot start {self.name} ({self.argv[0]}): {exc}") from None

@@ -1,4 +1,5 @@
-"""Runs read back from bags: aligned arrays, the shared metrics, and the paper's plots.
+"""Runs read back from bags: aligned arrays, the shared metrics, the run's verdict
+(`bag_verdict`: msbs_bringup.verdict on what the bag holds), and the paper's plots.
 
 A run is indexed by control step k (PlantState.step), so a lockstep bag lines up sample
 for sample with `msbs sim`; time is k * T_s with the nominal T_s (the stored
@@ -16,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from msbs_bringup import bag, bag_meta, metrics
+from msbs_bringup import bag, bag_meta, metrics, verdict
 from msbs_core.params import PLANT_PARAMS
 
 if TYPE_CHECKING:  # for the annotation only: the simulator pulls in every core
@@ -41,6 +42,15 @@ STEP_FIELDS = {
 # node) and the controller and estimator answer only the samples they received.
 EVERY_STEP = (STATE, CURRENT)
 WRENCH = "/msbs/balance/wrench"  # msbs_balance.balance_node.WRENCH (no rclpy import here)
+SAFETY = "/msbs/safety"  # msbs_graph.safety.SAFETY: the e-stop latch (SafetyState)
+DIAGNOSTICS = "/diagnostics"  # recorded only when asked for (the recorder takes /msbs/*)
+# Written beside the bag by msbs run (msbs_bringup.run_graph.RUN_FILE): the nodes' final
+# /diagnostics and the processes lost, which the bag does not hold.
+RUN_FILE = "msbs-run.json"
+# Without any report of the plant: this many steps in a row at exactly 0 V after the coil
+# was first driven is read as the safe policy's or an e-stop's 0 V (a controller's output
+# is never exactly 0.0 for 10 ms; msbs_core.coil_guard holds 0 V until a re-arm).
+SAFE_ZERO_STEPS = 20
 
 
 class IncompleteBagError(bag.BagReadError):
@@ -70,6 +80,15 @@ class Run:
     balance: tuple[np.ndarray, np.ndarray] | None = None
     gaps: list[str] = field(default_factory=list)  # steps missing (allow_incomplete only)
     notes: list[str] = field(default_factory=list)  # a real-time bag's skipped samples
+    lockstep: bool = False  # the bag holds the plant's /clock
+    # The nodes' last /diagnostics (status name -> key -> value): from RUN_FILE, else
+    # from the bag's /diagnostics if recorded, else empty.
+    diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
+    diagnostics_from: str = ""  # where `diagnostics` came from ("" none)
+    run_record: dict[str, object] = field(default_factory=dict)  # RUN_FILE, if any
+    # /msbs/safety: the first latched e-stop's reason ("" for a latch without one), or
+    # None when the bag holds no latched state.
+    estop_reason: str | None = None
 
     def metrics(self) -> dict[str, object]:
         """The shared metrics (msbs_bringup.metrics) and the run's verdicts."""
@@ -264,6 +283,18 @@ def load_run(
     voltage = metrics.applied_voltage(steps, st["voltage"][order], last_u)
     if np.all(np.isnan(target)):
         raise bag.BagReadError(f"bag {path}: no controller target in {COMMAND}")
+    record = read_run_record(path)
+    diag: dict[str, dict[str, str]] = {}
+    diag_from = ""
+    stored = record.get("nodes")
+    if isinstance(stored, dict) and stored:
+        diag, diag_from = stored, RUN_FILE  # as msbs run wrote it: name -> key -> value
+    elif DIAGNOSTICS in series:
+        diag, diag_from = last_diagnostics(path), DIAGNOSTICS
+    estop_reason = None
+    if SAFETY in series and np.any(series[SAFETY]["estopped"]):
+        latched = np.flatnonzero(series[SAFETY]["estopped"])
+        estop_reason = str(series[SAFETY]["reason"][int(latched[0])])
     target = _fill(target)
     if f_hat is not None:
         f_hat = _fill(f_hat)
@@ -285,7 +316,92 @@ def load_run(
         balance=_balance(series, st["stamp_ns"][order].astype(np.int64), st["disturbance"][order]),
         gaps=gaps,
         notes=notes,
+        lockstep=CLOCK in series and len(series[CLOCK]["log_time_ns"]) > 0,
+        diagnostics=diag,
+        diagnostics_from=diag_from,
+        run_record=record,
+        estop_reason=estop_reason,
     )
+
+
+def read_run_record(path: str | Path) -> dict[str, object]:
+    """RUN_FILE beside the bag (what msbs run knew at the end), or {} if there is none
+    or it cannot be read (the verdict then stands on the bag alone)."""
+    try:
+        data = json.loads((Path(path) / RUN_FILE).read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def last_diagnostics(path: str | Path) -> dict[str, dict[str, str]]:
+    """Each /diagnostics status name's last report (key -> value) in the bag."""
+    store = bag.typestore()
+    out: dict[str, dict[str, str]] = {}
+    for _topic, msgtype, _t, raw in bag.read_messages(path, {DIAGNOSTICS}):
+        msg: Any = store.deserialize_cdr(raw, msgtype)  # a diagnostic_msgs DiagnosticArray
+        for st in msg.status:
+            out[st.name] = {kv.key: kv.value for kv in st.values}
+    return out
+
+
+def zero_voltage_steps(voltage: np.ndarray, least: int = SAFE_ZERO_STEPS) -> tuple[int, int]:
+    """(steps, first step) of the runs of at least `least` steps at exactly 0 V after the
+    coil was first driven ((0, -1) if none): the safe policy's mark in a bag without
+    the plant's reports."""
+    u = np.asarray(voltage, dtype=float)
+    driven = np.flatnonzero(np.isfinite(u) & (u != 0.0))
+    if driven.size == 0:
+        return 0, -1
+    zero = np.zeros(len(u) + 2, dtype=np.int8)
+    zero[1:-1] = u == 0.0
+    zero[1 : int(driven[0]) + 1] = 0  # before the first command: the plant is idle
+    edges = np.diff(zero)
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    long = (ends - starts) >= least
+    if not np.any(long):
+        return 0, -1
+    return int(np.sum((ends - starts)[long])), int(starts[long][0])
+
+
+def bag_verdict(run: Run, late_limit_pct: float) -> dict[str, object]:
+    """The run's verdict (msbs_bringup.verdict.judge) from what its bag holds: the states'
+    in_gap, the nodes' last /diagnostics (RUN_FILE beside the bag, else the bag's
+    /diagnostics) and the processes msbs run lost (RUN_FILE); without any report of the
+    plant, /msbs/safety's latch and the coil's voltage stand in for it (`notes` says so).
+    `late_limit_pct` applies to a real-time bag only, as in `msbs run`."""
+    steps = np.arange(len(run.t)) if run.steps is None else run.steps
+    out_of_gap = np.flatnonzero(~np.asarray(run.in_gap, dtype=bool) | ~np.isfinite(run.x))
+    mode = run.run_record.get("mode") or ("lockstep" if run.lockstep else "real time")
+    nodes = dict(run.diagnostics)
+    notes: list[str] = []
+    if verdict.plant_report(nodes) is None:
+        zero, at = zero_voltage_steps(run.voltage)
+        nodes["plant"] = {
+            "estopped": str(run.estop_reason is not None),
+            "estop_reason": run.estop_reason or "",
+            "safe_steps": str(zero),
+        }
+        notes.append(
+            "no /diagnostics of the plant in the bag or beside it: the verdict stands on its "
+            "states (in_gap, the coil at 0 V"
+            + (f" from step {int(steps[at])}" if at >= 0 else "")
+            + ") and /msbs/safety; late commands are not known"
+        )
+    summary = {
+        "mode": mode,
+        "held_in_gap": out_of_gap.size == 0,
+        "left_gap_at_step": int(steps[out_of_gap[0]]) if out_of_gap.size else None,
+        "dt": run.dt,
+        "nodes": nodes,
+        "lost_nodes": run.run_record.get("lost_nodes") or [],
+    }
+    limit = None if mode == "lockstep" else late_limit_pct
+    failures = verdict.judge(summary, 100.0 if limit is None else limit)
+    out = verdict.verdict_record(failures, limit)
+    out["from"] = run.diagnostics_from or "the bag's states"
+    out["notes"] = notes
+    return out
 
 
 def _fill(a: np.ndarray) -> np.ndarray:
@@ -298,13 +414,17 @@ def _fill(a: np.ndarray) -> np.ndarray:
     return out[idx]
 
 
-def write_metrics(runs: list[Run], out: Path) -> dict[str, dict[str, object]]:
-    """Write every run's metrics (and, for an incomplete bag, its missing steps) to
-    out/metrics.json; the table written."""
+def write_metrics(
+    runs: list[Run], out: Path, verdicts: Mapping[str, dict[str, object]] | None = None
+) -> dict[str, dict[str, object]]:
+    """Write every run's metrics (and, for an incomplete bag, its missing steps; its
+    `verdict` when given, by run name) to out/metrics.json; the table written."""
     table = {r.name: r.metrics() for r in runs}
     for r in runs:
         if r.gaps:  # read with allow_incomplete: the figures cover part of the run only
             table[r.name].update(complete=False, missing_steps=r.gaps)
+        if verdicts and r.name in verdicts:
+            table[r.name]["verdict"] = verdicts[r.name]
     (out / "metrics.json").write_text(json.dumps(table, indent=2) + "\n")
     return table
 
@@ -333,10 +453,17 @@ def format_table(table: dict[str, dict[str, object]]) -> str:
     w = max(len(c) for c in cols)
     lines = [f"{'run':<{width}}  " + "  ".join(f"{c:>{w}}" for c in cols)]
     for name, m in table.items():
-        cells = [f"{m.get(c):.3f}" if isinstance(m.get(c), float) else str(m.get(c)) for c in cols]
+        cells = [_cell(m.get(c)) for c in cols]
         flag = "  INCOMPLETE: steps missing" if m.get("complete") is False else ""
         lines.append(f"{name:<{width}}  " + "  ".join(f"{c:>{w}}" for c in cells) + flag)
     return "\n".join(lines)
+
+
+def _cell(v: object) -> str:
+    """A table cell: floats to 3 decimals, a metric without data "n/a" (never None)."""
+    if v is None:
+        return "n/a"
+    return f"{v:.3f}" if isinstance(v, float) else str(v)
 
 
 def format_meta(run: Run) -> str:

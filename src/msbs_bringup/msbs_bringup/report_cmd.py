@@ -1,6 +1,9 @@
-"""Metrics table, what produced each bag, and plots: one figure per bag (<name>.png:
+"""Metrics table, each bag's verdict (the same as `msbs run`'s: msbs_bringup.verdict, on
+what the bag holds), what produced each bag, and plots: one figure per bag (<name>.png:
 deviation, disturbance and estimate, coil voltage) and, for several bags, compare.png
-with all of them (a zoomed panel where the swings differ by more than 5x)."""
+with all of them (a zoomed panel where the swings differ by more than 5x). The exit code
+says whether the bags could be reported, not whether their runs passed: each verdict is
+printed and in metrics.json."""
 
 from __future__ import annotations
 
@@ -12,12 +15,14 @@ from pathlib import Path
 from msbs_bringup import bag
 from msbs_bringup.report import (
     IncompleteBagError,
+    bag_verdict,
     format_meta,
     format_table,
     load_run,
     run_names,
     write_metrics,
 )
+from msbs_bringup.verdict import VERDICT_PARAMS
 
 HELP = "metrics table (JSON) and PNG plots from bags"
 
@@ -31,6 +36,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         metavar="S",
         help="the runs' simulated duration: a bag holding fewer steps is incomplete too",
+    )
+    limit = VERDICT_PARAMS["late_commands_limit"]
+    p.add_argument(
+        "--late-limit",
+        type=float,
+        default=limit.default,
+        metavar="PCT",
+        help="a real-time run fails its verdict when more than PCT %% of its commands "
+        f"missed their period, as in msbs run (default: {limit.default:g})",
     )
     p.add_argument(
         "--allow-incomplete",
@@ -51,6 +65,13 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         print(
             f"msbs report: --duration {args.duration:g}: must be a positive number of seconds",
+            file=sys.stderr,
+        )
+        return 2
+    if not 0.0 <= args.late_limit <= 100.0:
+        print(
+            f"msbs report: --late-limit {args.late_limit:g}: must be a share of the "
+            "commands, 0-100 %",
             file=sys.stderr,
         )
         return 2
@@ -79,8 +100,17 @@ def run(args: argparse.Namespace) -> int:
     from msbs_bringup import plots  # matplotlib is slow to import: only when plotting
 
     out.mkdir(parents=True, exist_ok=True)
-    table = write_metrics(runs, out)
+    verdicts = {r.name: bag_verdict(r, args.late_limit) for r in runs}
+    table = write_metrics(runs, out, verdicts)
     print(format_table(table))
+    for name, v in verdicts.items():
+        failures = v["failures"]
+        status = "ok" if v["status"] == "ok" else "FAILED"
+        print(f"verdict: {name}: {status} (from {v['from']})")
+        for f in failures:  # type: ignore[attr-defined]
+            print(f"  {f['kind']}: {f['text']}")
+        for note in v["notes"]:  # type: ignore[attr-defined]
+            print(f"  note: {note}")
     for r in runs:
         print(format_meta(r))
     pngs = [

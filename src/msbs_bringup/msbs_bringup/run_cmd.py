@@ -1,10 +1,14 @@
-"""Run the ROS node graph, by default one process per node exactly as `ros2 run` starts
-them (install/lib/<pkg>/<exe> --ros-args -p name:=value ...), or composed into fewer
-processes (--compose pairs|all: `loop_container`), for a given time; then stop the nodes
-(SIGINT, then SIGTERM/SIGKILL after a grace period) and summarise the run. The real-time
-settings (SCHED_FIFO, cpu_dma_latency) are off unless asked for with --set
-thread_priority=80 --set cpu_dma_latency=0 (docs/graph.md, "Real-time scheduling": on 2
-vCPUs they starve the recorder); the loop that holds its period best: --compose all.
+"""Run the ROS node graph, each process as `ros2 run` starts it (install/lib/<pkg>/<exe>
+--ros-args -p name:=value ...; a composed group as `loop_container`), for a given time;
+then stop the nodes (SIGINT, then SIGTERM/SIGKILL after a grace period), summarise the
+run and judge it (msbs_bringup.verdict: exit 0 passed, 1 the runner failed, 2 refused, 3
+the run failed its verdict, 130 interrupted).
+
+Unless told (--compose, --set thread_priority=..., --set cpu_dma_latency=...) a real-time
+run composes the loop in one process under the real-time settings where the machine
+permits them, the layout measured to hold 2 kHz, and says so in one line
+(msbs_bringup.run_defaults); a lockstep run keeps one process per node and normal
+scheduling.
 
 The plant stops stepping after --duration of simulated time; in real time that takes
 about --duration of wall time, in lockstep as long as the machine needs. The runner
@@ -27,12 +31,13 @@ import math
 import sys
 from pathlib import Path
 
-from msbs_bringup import choices, domain
+from msbs_bringup import choices, domain, run_defaults
 
 # loop_container and bench/ import these two from here.
 from msbs_bringup.node_registry import LAYOUTS, MONITOR, NODES, node_classes  # noqa: F401
 from msbs_bringup.processes import RunError, executable
 from msbs_bringup.simulator import ALL_PARAMS, check_duration, settings
+from msbs_bringup.verdict import EXIT_REFUSED, VERDICT_PARAMS
 from msbs_controller.params import CONTROLLER_MODES
 from msbs_core.params import ParamError, parse_assignment
 from msbs_plant.disturbance import SCENARIOS
@@ -42,12 +47,13 @@ __all__ = [
     "HELP",
     "add_arguments",
     "check_arguments",
+    "choose_defaults",
     "rig_address",
     "run",
     "split_overrides",
 ]
 
-HELP = "run the ROS node graph as separate processes (real time or lockstep)"
+HELP = "run the ROS node graph (real time or lockstep) and judge the run"
 EPILOG = choices.epilog(SCENARIOS, CONTROLLER_MODES)
 
 
@@ -68,9 +74,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--compose",
         choices=tuple(LAYOUTS),
-        default="none",
         help="none: one process per node (as ros2 run); pairs: plant+CCD and "
-        "estimator+controller, two processes; all: the loop in one process",
+        "estimator+controller, two processes; all: the loop in one process. Default: "
+        "chosen to hold 2 kHz, said in one line (real time: all, pairs with --respawn, "
+        "with thread_priority=80 cpu_dma_latency=0 where permitted; lockstep: none)",
+    )
+    limit = VERDICT_PARAMS["late_commands_limit"]
+    p.add_argument(
+        "--late-limit",
+        type=float,
+        default=limit.default,
+        metavar="PCT",
+        help="real time: the run fails its verdict (exit 3) when more than PCT %% of its "
+        f"commands missed their period (default: {limit.default:g}; 100: never on lateness)",
     )
     p.add_argument(
         "--executor",
@@ -143,9 +159,15 @@ def rig_address(text: str) -> tuple[str, int]:
 
 
 def check_arguments(args: argparse.Namespace, values: dict[str, object]) -> None:
-    """Refuse, with ParamError naming the option, a --duration, --timeout or
-    --write-params that the run could not use (before anything starts)."""
+    """Refuse, with ParamError naming the option, a --duration, --timeout, --late-limit
+    or --write-params that the run could not use (before anything starts)."""
     check_duration(args.duration, float(values["control_period"]))  # type: ignore[arg-type]
+    try:
+        VERDICT_PARAMS["late_commands_limit"].check(args.late_limit)
+    except ParamError:
+        raise ParamError(
+            f"--late-limit {args.late_limit:g}: must be a share of the commands, 0-100 %"
+        ) from None
     if args.timeout is not None and not (args.timeout > 0 and math.isfinite(args.timeout)):
         raise ParamError(f"--timeout {args.timeout:g}: must be a positive number of wall seconds")
     if args.write_params:
@@ -154,6 +176,24 @@ def check_arguments(args: argparse.Namespace, values: dict[str, object]) -> None
             raise ParamError(f"--write-params {path}: is a directory; give a file name")
         if not path.parent.is_dir():
             raise ParamError(f"--write-params {path}: its folder {path.parent} does not exist")
+
+
+def choose_defaults(args: argparse.Namespace) -> run_defaults.Choice:
+    """The layout and scheduling of this run (msbs_bringup.run_defaults): what the user
+    gave, the rest chosen to hold 2 kHz on this machine (probed only when needed)."""
+    given = dict(parse_assignment(text) for text in args.set)
+    real_time = not args.lockstep
+    return run_defaults.choose(
+        lockstep=bool(args.lockstep),
+        respawn=bool(args.respawn),
+        compose=args.compose,
+        given=given,
+        cpus=run_defaults.cpu_count(),
+        fifo_refused=run_defaults.probe_fifo() if real_time else None,
+        latency_refused=run_defaults.probe_latency()
+        if real_time and "cpu_dma_latency" not in given
+        else None,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -172,6 +212,8 @@ def run(args: argparse.Namespace) -> int:
     extra["wait_for"] = MONITOR + ",balance" + (",recorder" if args.bag else "")
     keep = {parse_assignment(text)[0] for text in args.set}
     if args.write_params:
+        # The nodes' parameters as given: the runner's choice of layout and scheduling
+        # (below) is the runner's, not a node's default.
         full = node_parameters(
             values,
             {k: v for k, v in extra.items() if k not in ("wait_for", "duration")},
@@ -197,6 +239,17 @@ def run(args: argparse.Namespace) -> int:
             + ", ".join(f"{n} ({len(p)} parameters)" for n, p in full.items())
         )
         return 0
+    choice = choose_defaults(args)
+    args.compose = choice.compose
+    extra.update(choice.settings)
+    args.support_priority = choice.support_priority
+    args.chosen = {
+        "compose": choice.compose,
+        "settings": choice.settings,
+        "support_priority": choice.support_priority,
+        "why": choice.line,
+    }
+    print(choice.line, file=sys.stderr)
     params = node_parameters(values, extra, rig=rig, keep=keep)
     try:
         cmds = commands(params, args.compose, rig)
@@ -205,7 +258,7 @@ def run(args: argparse.Namespace) -> int:
             recorder = _recorder_argv(args)
     except RunError as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_REFUSED
     if args.dry_run:
         for _name, argv in ([("recorder", recorder)] if recorder else []) + cmds:
             print(" ".join(argv))

@@ -23,6 +23,8 @@ from msbs_bringup.processes import NodeProcess, RunError, stop_all
 from msbs_bringup.progress import Progress
 from msbs_bringup.run_monitor import Monitor
 from msbs_bringup.run_summary import node_lines, print_summary
+from msbs_bringup.verdict import exit_code, failure_text, judge, verdict_record
+from msbs_core import realtime
 from msbs_core.params import Value
 from msbs_graph import middleware
 from msbs_graph.process import make_executor
@@ -32,6 +34,7 @@ __all__ = [
     "FINAL_REPORTS_TIMEOUT_S",
     "GRACE_S",
     "RECORDING_FILE",
+    "RUN_FILE",
     "START_TIMEOUT_S",
     "run_graph",
 ]
@@ -42,6 +45,9 @@ DRAIN_TIMEOUT_S = 60.0  # for the recorder to take what the stopped nodes sent
 # and the bag's sent-against-recorded check are made of them.
 FINAL_REPORTS_TIMEOUT_S = 15.0
 RECORDING_FILE = "msbs-recording.json"
+# Beside the bag: what the runner knew at the end that the bag does not hold (the nodes'
+# final /diagnostics, the processes lost), so `msbs report` gives the run's verdict.
+RUN_FILE = "msbs-run.json"
 # SIGINT to SIGTERM: a process closes its nodes one after the other, each waiting up to
 # FINAL_ACK_WAIT_S + FINAL_REPORT_WAIT_S (4 s) for a loaded recorder and runner to
 # acknowledge its last messages and report (up to 3 s is Fast DDS's heartbeat period).
@@ -57,7 +63,8 @@ def run_graph(
 ) -> int:
     """Start the processes `cmds` (and the `recorder`), watch the run until the plant's
     last step, stop them in order, drain the recorder, stamp the bag with `provenance`,
-    print the summary; the exit code (0, 1: failed, 130: interrupted)."""
+    judge the run (msbs_bringup.verdict), print the summary; the exit code (0 passed, 1
+    the runner failed, 3 the run failed its verdict, 130 interrupted)."""
     dt = float(values["control_period"])  # type: ignore[arg-type]
     last_step = round(args.duration / dt) - 1
     stop: list[int] = []
@@ -69,6 +76,14 @@ def run_graph(
         logs = Path("log") / "msbs-run"
         logs.mkdir(parents=True, exist_ok=True)
         print(f"msbs run: node logs in {logs.resolve()}/<node>.log", file=sys.stderr)
+    support = int(getattr(args, "support_priority", 0) or 0)
+    if support:
+        # The monitor is a reliable reader of the loop: under SCHED_FIFO below the loop's
+        # (msbs_bringup.run_defaults), set before rclpy starts the middleware's threads so
+        # they inherit it; the node processes are started with their own (NodeProcess).
+        why = realtime.set_fifo_priority(support)
+        if why:
+            print(f"msbs run: the runner keeps normal scheduling: {why}", file=sys.stderr)
     context = Context()
     middleware.use_profile()  # before the nodes start: they inherit it
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -90,10 +105,11 @@ def run_graph(
         return None if logs is None else open(logs / f"{name}.log", "w")
 
     nodes = [NodeProcess(name, argv, out(name)) for name, argv in cmds]
-    rec = NodeProcess("recorder", recorder, out("recorder")) if recorder else None
+    rec = NodeProcess("recorder", recorder, out("recorder"), support) if recorder else None
     failure = ""
     progress = Progress(last_step + 1, dt)
     restarts: dict[str, int] = {}
+    lost: list[dict[str, Any]] = []  # processes that exited and were not started again
     try:
         if rec is not None:
             rec.start()
@@ -104,8 +120,8 @@ def run_graph(
         while not stop:
             spin(0.05)
             progress.update(monitor.last_step)
-            failure = _respawn(nodes, rec, args.respawn, restarts)
-            if failure:
+            failure = _respawn(nodes, rec, args.respawn, restarts, lost, monitor.last_step)
+            if failure or lost:
                 break
             if monitor.last_step >= last_step:
                 spin(0.2)  # the last command, estimate and diagnostics
@@ -139,10 +155,20 @@ def run_graph(
         executor.shutdown()  # type: ignore[attr-defined]
         monitor.close()
         rclpy.try_shutdown(context=context)
+        realtime.release()  # the runner's SCHED_FIFO, if it took it
     _report_hung(hung, logs)
+    # Lost (the verdict's, not a failure of the runner): the process whose exit ended the
+    # run (above), and a restarted one that was not brought back: gone again at the end,
+    # or one of its nodes without a final report (it never rejoined to the end).
+    for p in nodes:
+        if not restarts.get(p.name) or p.name in {x["process"] for x in lost}:
+            continue
+        if p not in stopped or not all(monitor.has_final_report(n) for n in p.name.split("+")):
+            lost.append(_lost(p, restarts, monitor.last_step))
+    lost_names = {x["process"] for x in lost}
     bad = [p for p in nodes + ([rec] if rec else []) if p.returncode not in (0, None)]
     teardown = _failed_teardowns(bad, stopped, monitor, logs)
-    bad = [p for p in bad if p not in teardown]
+    bad = [p for p in bad if p not in teardown and p.name not in lost_names]
     if bad and not failure:
         failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in bad)
     rejoined = {
@@ -161,7 +187,7 @@ def run_graph(
         restarts=restarts,
         teardown_exit_codes={p.name: p.returncode for p in teardown},
         rejoined_at_step=rejoined,
-        failure=failure or None,
+        lost_nodes=lost,
         bag=args.bag,
         dt=dt,
         **args.dds.summary(),
@@ -201,16 +227,26 @@ def run_graph(
         )
     if rec is not None and provenance is not None:
         _stamp_bag(args, provenance)
+    limit = None if args.lockstep else float(args.late_limit)
+    failures = judge(summary, 100.0 if limit is None else limit)
+    code = exit_code(bool(failure), bool(stop), failures)
+    summary.update(
+        verdict=verdict_record(failures, limit),
+        failure=failure or failure_text(failures) or None,
+        exit_code=code,
+        chosen=getattr(args, "chosen", None),
+    )
+    if rec is not None:
+        _store_run(Path(args.bag), summary)
     if args.json:
         print(json.dumps(summary))
     else:
         print_summary(summary)
-    if stop and not failure:
-        return 130
     if failure:
         print(f"msbs run: {failure}", file=sys.stderr)
-        return 1
-    return 0
+    for f in failures:
+        print(f"msbs run: FAILED ({f.kind}): {f.text}", file=sys.stderr)
+    return code
 
 
 def _stamp_bag(args: argparse.Namespace, params: dict[str, dict[str, Value]]) -> None:
@@ -269,16 +305,39 @@ def _failed_teardowns(
     return out
 
 
+def _lost(p: NodeProcess, restarts: dict[str, int], step: int) -> dict[str, Any]:
+    """A lost process as the verdict takes it (msbs_bringup.verdict.judge)."""
+    return {
+        "process": p.name,
+        "exit_code": p.returncode,
+        "at_step": step,
+        "restarts": restarts.get(p.name, 0),
+    }
+
+
 def _respawn(
-    nodes: list[NodeProcess], rec: NodeProcess | None, respawn: bool, restarts: dict[str, int]
+    nodes: list[NodeProcess],
+    rec: NodeProcess | None,
+    respawn: bool,
+    restarts: dict[str, int],
+    lost: list[dict[str, Any]],
+    step: int,
 ) -> str:
     """A process that exited: with --respawn a loop process other than the plant's is
-    started again (as launch's respawn does) and rejoins; otherwise the run fails."""
+    started again (as launch's respawn does) and rejoins; otherwise it is lost (appended
+    to `lost`, at the plant's `step`: the run ends and fails its verdict). The recorder
+    exiting is the runner's failure (the text returned)."""
     for i, p in enumerate(nodes):
         if p.poll() is None:
             continue
         if not respawn or i == 0:
-            return f"{p.name} exited with {p.returncode}"
+            lost.append(_lost(p, restarts, step))
+            print(
+                f"msbs run: {p.name} exited with {p.returncode} at step {step}; the run "
+                "ends" + ("" if respawn else " (--respawn starts a loop process again)"),
+                file=sys.stderr,
+            )
+            return ""
         restarts[p.name] = restarts.get(p.name, 0) + 1
         print(
             f"msbs run: {p.name} exited with {p.returncode}; starting it again "
@@ -323,6 +382,15 @@ def _drain_recorder(monitor: Monitor, spin: Any) -> dict[str, Any]:
         if not behind or time.monotonic() > deadline:
             break
     return {"sent": sent, "recorded": {t: taken.get(t, 0) for t in sent}, "lost": behind}
+
+
+def _store_run(bag_dir: Path, summary: dict[str, Any]) -> None:
+    """Beside the bag (RUN_FILE): what the verdict needs that the bag does not hold (the
+    nodes' final /diagnostics, the lost processes), and the runner's verdict."""
+    keys = ("mode", "dt", "nodes", "lost_nodes", "final_reports_missing", "verdict", "failure")
+    if bag_dir.is_dir():
+        record = {k: summary.get(k) for k in keys}
+        (bag_dir / RUN_FILE).write_text(json.dumps(record, indent=1) + "\n")
 
 
 def _store_recording(bag_dir: Path, recording: dict[str, Any]) -> None:

@@ -49,6 +49,7 @@ class Monitor:
         self.f_d: dict[int, float] = {}
         self.u: dict[int, float] = {}
         self.in_gap = True
+        self.left_gap_at: int | None = None  # the first step seen out of the gap
         self.f_hat: dict[int, float] = {}
         self.first_wall: float | None = None
         self.last_wall = 0.0
@@ -113,6 +114,8 @@ class Monitor:
         self.x[m.step] = m.position
         self.f_d[m.step] = m.disturbance
         self.u[m.step] = m.voltage
+        if not m.in_gap and (self.left_gap_at is None or m.step < self.left_gap_at):
+            self.left_gap_at = int(m.step)
         self.in_gap = self.in_gap and m.in_gap
         self.last_step = max(self.last_step, m.step)
 
@@ -157,6 +160,7 @@ class Monitor:
             planned_steps=last_step + 1,
             complete=complete,
             held_in_gap=self.in_gap,
+            left_gap_at_step=self.left_gap_at,
             x_min_m=min(x) if x else None,
             x_max_m=max(x) if x else None,
             sim_s=len(steps) * self.dt,

@@ -1,13 +1,15 @@
 """What `msbs run` prints at the end of a run: the summary in lines (or JSON, by the
-caller), and which of each node's /diagnostics keys it keeps."""
+caller), its verdict (msbs_bringup.verdict), and which of each node's /diagnostics keys
+it keeps (the verdict's among them)."""
 
 from __future__ import annotations
 
 from typing import cast
 
 from msbs_bringup import choices, metrics
+from msbs_bringup.verdict import EXIT_ERROR
 
-__all__ = ["node_lines", "print_summary"]
+__all__ = ["KEEP", "OPTIONAL", "fmt", "node_lines", "print_summary", "print_verdict"]
 
 # The /diagnostics keys of each node kept in the summary (besides sent:*, loop_* and
 # sample_to_command_*).
@@ -35,6 +37,17 @@ KEEP = (
     "joined_at_step",
     "rejoin_resets",
     "process_cpu_per_cycle_us",
+    # the plant side's guard (msbs_core.coil_guard) and the verdict (msbs_bringup.verdict)
+    "in_gap",
+    "estopped",
+    "estop_reason",
+    "watchdog_trips",
+    "safe_steps",
+    "safe_output_steps",
+    "degraded_steps",
+    "refused_commands",
+    "refused_writers",
+    "degraded_cycles",
     # the balance's quality
     "withheld_readings",
     "lost_samples",
@@ -55,12 +68,27 @@ def node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
     return out
 
 
+def fmt(v: object) -> str:
+    """A summary value as printed: floats to 3 decimals, and a value that is not known
+    (None: no data for it) as "n/a", never Python's None."""
+    if v is None:
+        return "n/a"
+    return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+
+# Printed only when the summary has them (a bag, a note, ...): absent is not "n/a".
+OPTIONAL = (
+    "monitor_missed_states",
+    "bag",
+    "note",
+    "final_reports_missing",
+    "ros_domain_id",
+    "discovery_range",
+)
+
+
 def print_summary(s: dict[str, object]) -> None:
-    """The run's summary, one line per figure and per node."""
-
-    def fmt(v: object) -> str:
-        return f"{v:.3f}" if isinstance(v, float) else str(v)
-
+    """The run's summary, one line per figure and per node, then its verdict."""
     what = choices.header(
         str(s["preset"]),
         str(s["scenario"]),
@@ -68,7 +96,7 @@ def print_summary(s: dict[str, object]) -> None:
         cast(float, s["planned_steps"]) * cast(float, s["dt"]),
     )
     rig = f", rig at {s['rig']}" if s.get("rig") else ""
-    print(f"{'ran':>24}: {what}, {s['mode']}{rig}")
+    print(f"{'ran':>24}: {what}, {s['mode']}{rig}, --compose {s.get('compose')}")
     keys = [
         "steps",
         "planned_steps",
@@ -82,17 +110,7 @@ def print_summary(s: dict[str, object]) -> None:
     ]
     if s["mode"] == "real time":
         keys += ["commands_in_time_pct", "safe_output_cycles"]
-    keys += [
-        "monitor_missed_states",
-        "positions_sent",
-        "positions_controlled",
-        "position_rate_hz",
-        "bag",
-        "note",
-        "final_reports_missing",
-        "ros_domain_id",
-        "discovery_range",
-    ]
+    keys += [k for k in OPTIONAL if s.get(k) is not None]
     for k in keys:
         note = ""
         if k in ("commands_in_time_pct", "safe_output_cycles") and s.get(k) is None:
@@ -108,3 +126,21 @@ def print_summary(s: dict[str, object]) -> None:
         )
         if rec["lost"]:
             print(f"{'LOST':>24}: " + " ".join(f"{t}={n}" for t, n in rec["lost"].items()))
+    if s.get("exit_code") == EXIT_ERROR and s.get("failure"):
+        print(f"{'runner failed':>24}: {s['failure']}")
+    print_verdict(s.get("verdict"), s.get("exit_code"))
+
+
+def print_verdict(verdict: object, code: object = None) -> None:
+    """The verdict's lines: "ok", or "FAILED" and one line per failure (kind: text)."""
+    if not isinstance(verdict, dict):
+        return
+    exit_text = f" (exit {code})" if code is not None else ""
+    limit = verdict.get("late_commands_limit_pct")
+    late = f"; late commands allowed up to {limit:g} %" if isinstance(limit, float) else ""
+    if verdict["status"] == "ok":
+        print(f"{'verdict':>24}: ok{exit_text}{late}")
+        return
+    print(f"{'verdict':>24}: FAILED{exit_text}{late}")
+    for f in verdict["failures"]:
+        print(f"{f['kind']:>24}: {f['text']}")
