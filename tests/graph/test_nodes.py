@@ -289,6 +289,12 @@ class Harness:
             self.executor.spin_once(timeout_sec=0.01)
         return True
 
+    def current_after(self, steps: int) -> None:
+        """Publish the current of a step `steps` past the last sample (the plant stepping
+        on while no position reaches the controller)."""
+        self.cur.sample_index, self.cur.current, self.cur.valid = self.k - 1 + steps, 0.0, True
+        self.cur_pub.publish(self.cur)
+
     def sample(
         self, y: float = 0.12, valid: bool = True, current: float = 0.0, current_valid: bool = True
     ) -> Any:
@@ -374,14 +380,33 @@ def test_a_stale_position_gives_the_safe_output_and_recovers(
     for _ in range(5):
         assert _ok(h.sample())
     n = len(h.commands)
-    # Positions stop: the watchdog (stale_timeout periods, re-armed by each sample)
-    # commands 0 V; nothing else is sent in between.
+    # Positions stop while the plant steps on (its currents keep coming): the watchdog
+    # (stale_timeout periods, re-armed by each sample) commands 0 V; nothing else is sent
+    # in between.
+    h.current_after(10)
     assert h.spin_until(lambda: len(h.commands) > n)
     assert _safe(h.commands[n], STATUS_STALE_INPUT)
     assert h.ctl.counts["stale_events"] == 1
     assert h.spin_until(lambda: len(h.commands) > n + 3)  # and holds it while stale
     assert all(_safe(c, STATUS_STALE_INPUT) for c in h.commands[n:])
+    h.k += 10
     assert _ok(h.sample())  # good data again: control resumes on that sample
+
+
+def test_a_stall_of_the_whole_plant_side_is_no_stale_position(
+    harness: Callable[..., Harness],
+) -> None:
+    """Positions and currents both stop (the plant's process stalled with the controller's,
+    or the run ended): no step went unanswered, so the watchdog sends nothing."""
+    h = harness()
+    for _ in range(3):
+        assert _ok(h.sample())
+    n = len(h.commands)
+    h.spin_until(lambda: False, 0.5)  # 5 stale timeouts of 0.1 s
+    assert h.commands[n:] == [] and h.ctl.counts["stale_events"] == 0
+    h.current_after(10)  # now the plant has moved on without a position reaching us
+    assert h.spin_until(lambda: len(h.commands) > n)
+    assert _safe(h.commands[n], STATUS_STALE_INPUT)
 
 
 def test_a_stale_current_gives_the_safe_output(harness: Callable[..., Harness]) -> None:
@@ -487,6 +512,7 @@ def test_only_accepted_samples_re_arm_the_watchdog(harness: Callable[..., Harnes
     # The same sample again and again (answered already): dropped, and no re-arm, so the
     # watchdog gives the safe output after 10 periods (0.1 s) all the same.
     n = len(h.commands)
+    h.current_after(10)  # the plant has moved on
     deadline = time.monotonic() + 1.0
     while time.monotonic() < deadline and not any(
         _safe(c, STATUS_STALE_INPUT) for c in h.commands[n:]

@@ -119,12 +119,15 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
 
         # The last sample is really stale_timeout periods old: the safe output for the
         # step answered last, repeated by each further event, counted as one stale event.
+        # (And the plant has stepped on: its current is stale_timeout steps past the
+        # position; a stall of the whole process is no stale input, test_nodes.py.)
         ctl.y_rx_ns -= round(ctl.stale * ctl.dt * 1e9) + 1_000_000
+        ctl.i_k = ctl.y_k + int(ctl.stale)
         ctl._watch()
         assert spin(lambda: len(commands) > 2, 5.0)
         c = commands[2]
         assert c.safe_output and c.status == STATUS_STALE_INPUT and c.voltage == 0.0
-        assert c.sample_index == 1 and ctl.counts["stale_events"] == 1
+        assert c.sample_index == ctl.i_k and ctl.counts["stale_events"] == 1
         ctl._watch()
         assert spin(lambda: len(commands) > 3, 5.0)
         assert commands[3].status == STATUS_STALE_INPUT and ctl.counts["stale_events"] == 1

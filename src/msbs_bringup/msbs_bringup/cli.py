@@ -22,6 +22,11 @@ COMMANDS = {
     "balance-accuracy": "msbs_bringup.balance_cmd",
     "calibrate": "msbs_bringup.calibrate_cmd",
     "identify": "msbs_bringup.identify_cmd",
+    # Operator commands for a running graph: one module, an object per command.
+    "estop": "msbs_bringup.operator_cmd:ESTOP",
+    "rearm": "msbs_bringup.operator_cmd:REARM",
+    "status": "msbs_bringup.operator_cmd:STATUS",
+    "param": "msbs_bringup.operator_cmd:PARAM",
 }
 
 
@@ -53,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     modules = {}
     for name, path in COMMANDS.items():
-        mod = importlib.import_module(path)
+        module, _, attr = path.partition(":")
+        mod = importlib.import_module(module)
+        mod = getattr(mod, attr) if attr else mod
         modules[name] = mod
         mod.add_arguments(
             sub.add_parser(

@@ -17,8 +17,10 @@ current `stale_timeout` periods behind or ahead (another run's, a lost stream) g
 safe output. A
 stale position stream is caught by a steady-clock watchdog of `stale_timeout` periods
 that every accepted position sample re-arms, so it costs nothing while samples flow and
-fires within `stale_timeout` periods of the last one; it then repeats the safe output every
-`stale_timeout` periods until samples return; meanwhile the plant holds the last command
+fires within `stale_timeout` periods of the last one once the plant's current shows the
+plant `stale_timeout` steps on (a stall of the whole process, or the run's end, is no
+stale input); it then repeats the safe output every `stale_timeout` periods until
+samples return; meanwhile the plant holds the last command
 (its own watchdog, msbs_core.coil_guard). (Lockstep has no stale inputs: the plant waits,
 and reports a timeout.) Every command carries the controller's identity
 (msbs_core.coil_guard.writer_identity) in header.frame_id: the plant applies commands of
@@ -390,7 +392,8 @@ class ControllerNode(LoopNode):
         self.note(f"refused_{what}", why, f"refused: {why}", WARN)
 
     def _watch(self) -> None:
-        """No position sample for `stale_timeout` periods (real time)."""
+        """No position sample for `stale_timeout` periods (real time) while the plant
+        has moved on: its current is `stale_timeout` steps past the last position."""
         if self.y_k < 0 or self.ctl.estopped:
             return  # nothing sent yet (the plant holds 0 V), or e-stopped already
         if time.monotonic_ns() - self.y_rx_ns < self.stale * self.dt * 1e9:
@@ -398,6 +401,12 @@ class ControllerNode(LoopNode):
         c = self.current_in.latest()
         if c is not None:
             self._on_current(c)
+        if self.i_k - self.y_k < self.stale:
+            # The plant has not moved on either: its process stalled with this one (a
+            # composed loop on a loaded machine: 20 ms of wall time, no step missed) or
+            # the run ended. No step went unanswered, so nothing is stale; a plant side
+            # that stops hearing from us has its own watchdog (msbs_core.coil_guard).
+            return
         self._send(self.ctl.safe(STATUS_STALE_INPUT), max(self.i_k, self.answered_k))
 
     def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

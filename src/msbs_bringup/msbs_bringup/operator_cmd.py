@@ -1,0 +1,287 @@
+"""msbs estop | rearm | status | param: an operator's commands for a running msbs graph.
+
+What `ros2 service call`, `ros2 topic echo /diagnostics` and `ros2 param` would do, for a
+machine without ros2cli (the PyPI wheels have none). Each command joins the graph on the
+user's DDS domain (ROS_DOMAIN_ID, as `msbs run` prints it, or `--domain N`):
+
+- `msbs estop`: latch the plant side's e-stop (/plant/estop: 0 V on the coil until a
+  re-arm; msbs_core.coil_guard);
+- `msbs rearm`: ask the plant to re-arm (/plant/rearm); refused, with the plant's reason,
+  while the bound controller is not answering or reports a bad input (exit 1);
+- `msbs status`: one line per node: its diagnostics level and message (the latest report
+  of each node, kept by /diagnostics' TRANSIENT_LOCAL history), then the plant's latch;
+- `msbs param get NODE NAME` / `msbs param set NODE NAME VALUE`: a node's parameter
+  through its parameter services. The value is checked against the parameter's spec
+  first (type, range, did-you-mean: the same refusal as `--set`), and the node's own
+  answer is printed (a refused change gives its reason and exit 1).
+
+Exit codes: 0 done, 1 refused by the node or nothing answered, 2 bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+from msbs_core.params import ParamError, ParamTable, Value, did_you_mean
+
+WAIT_S = 10.0  # how long to wait for a service or for the nodes' reports [s]
+
+__all__ = ["ESTOP", "PARAM", "REARM", "STATUS", "Command", "parse_value", "run"]
+
+
+class Command:
+    """One operator command as msbs_bringup.cli takes it: HELP, __doc__, add_arguments, run."""
+
+    def __init__(self, action: str, help_text: str, doc: str) -> None:
+        self.action = action
+        self.HELP = help_text
+        self.__doc__ = doc
+
+    def add_arguments(self, p: argparse.ArgumentParser) -> None:
+        """The command's options."""
+        add_arguments(p, self.action)
+
+    def run(self, args: argparse.Namespace) -> int:
+        """Run it; the exit code."""
+        args.action = self.action
+        return run(args)
+
+
+def add_arguments(p: argparse.ArgumentParser, action: str) -> None:
+    """The options of the operator command `action`."""
+    if action == "param":
+        p.add_argument("verb", choices=("get", "set"), help="read or change a parameter")
+        p.add_argument("node", help="the node's name (plant, controller, ...)")
+        p.add_argument("name", help="the parameter's name")
+        p.add_argument("value", nargs="?", help="set: the new value")
+    p.add_argument(
+        "--domain",
+        type=int,
+        help="the graph's DDS domain (default: ROS_DOMAIN_ID; `msbs run` prints its own)",
+    )
+    p.add_argument(
+        "--wait", type=float, default=WAIT_S, help="seconds to wait for the graph to answer"
+    )
+
+
+def _table(node: str, name: str) -> ParamTable:
+    """The parameter table of msbs node `node`, ParamError (with did-you-mean) unless it
+    is one and has a parameter `name`."""
+    from msbs_bringup.node_registry import node_tables
+
+    tables = node_tables()
+    if node not in tables:
+        raise ParamError(
+            f"no msbs node {node!r}{did_you_mean(node, tables)}: one of {', '.join(tables)}"
+        )
+    table = tables[node]
+    if name not in table:
+        raise ParamError(f"{node} has no parameter {name!r}{did_you_mean(name, table.names())}")
+    return table
+
+
+def parse_value(node: str, name: str, text: str) -> Value:
+    """`text` as the value of parameter `name` of `node`, checked against its spec (the
+    refusal `--set` gives: unknown name with did-you-mean, wrong type, out of range)."""
+    return _table(node, name)[name].check(_literal(text))
+
+
+def _literal(text: str) -> object:
+    """A command-line word as a bool, int, float or string."""
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+class _Session:
+    """One rclpy context and node on the graph's domain, for one command."""
+
+    def __init__(self, domain: int | None) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        from msbs_graph import middleware
+
+        if domain is None:
+            domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+        middleware.use_profile()
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.domain = domain
+        self.node = Node("msbs_operator", context=self.context, start_parameter_services=False)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, done: Callable[[], bool], timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while not done():
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            self.executor.spin_once(timeout_sec=min(left, 0.05))
+        return True
+
+    def call(self, srv_type: type, name: str, request: Any, timeout: float) -> Any:
+        """The service's response, or None if it did not answer within `timeout`."""
+        client = self.node.create_client(srv_type, name)
+        end = time.monotonic() + timeout
+        if not self.spin_until(client.service_is_ready, timeout):
+            return None
+        future = client.call_async(request)
+        self.spin_until(future.done, max(end - time.monotonic(), 0.5))
+        return future.result() if future.done() else None
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run one operator command (`args.action`); its exit code."""
+    value: Value | None = None
+    words: list[str] = []
+    if args.action == "param":
+        words = [args.verb, args.node, args.name]
+        if (args.verb == "set") != (args.value is not None):
+            print("msbs param: usage: get NODE NAME | set NODE NAME VALUE", file=sys.stderr)
+            return 2
+        if args.verb == "set":
+            value = parse_value(args.node, args.name, args.value)
+        else:
+            _table(args.node, args.name)
+    session = _Session(args.domain)
+    try:
+        if args.action in ("estop", "rearm"):
+            return _trigger(session, f"/plant/{args.action}", args.wait)
+        if args.action == "status":
+            return _status(session, args.wait)
+        return _param(session, words, value, args.wait)
+    finally:
+        session.close()
+
+
+def _trigger(session: _Session, service: str, wait: float) -> int:
+    from std_srvs.srv import Trigger
+
+    answer = session.call(Trigger, service, Trigger.Request(), wait)
+    if answer is None:
+        print(
+            f"msbs: {service} did not answer within {wait:g} s on DDS domain "
+            f"{session.domain}: is a graph running there (msbs run prints its domain)?",
+            file=sys.stderr,
+        )
+        return 1
+    print(f"{service}: {answer.message}")
+    return 0 if answer.success else 1
+
+
+def _status(session: _Session, wait: float) -> int:
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from msbs_graph.qos import diagnostics_qos
+    from msbs_graph.safety import SAFETY, safety_qos
+    from msbs_interfaces.msg import SafetyState
+
+    reports: dict[str, Any] = {}
+    latch: list[Any] = []
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.hardware_id == "msbs":
+                reports[st.name] = st
+
+    session.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, diagnostics_qos())
+    session.node.create_subscription(SafetyState, SAFETY, latch.append, safety_qos())
+    # Every node reports once a second: two seconds without a new node is the whole graph.
+    seen = [0, time.monotonic()]
+
+    def settled() -> bool:
+        if len(reports) != seen[0]:
+            seen[0], seen[1] = len(reports), time.monotonic()
+        return bool(reports) and time.monotonic() - seen[1] > 2.0
+
+    session.spin_until(settled, wait)
+    if not reports:
+        print(
+            f"msbs status: no msbs node reported within {wait:g} s on DDS domain {session.domain}",
+            file=sys.stderr,
+        )
+        return 1
+    levels = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
+    for name, st in sorted(reports.items()):
+        level = levels.get(st.level if isinstance(st.level, int) else st.level[0], "?")
+        print(f"{name:>24}: {level:<5} {st.message}")
+    if latch:
+        m = latch[-1]
+        print(f"{'plant latch':>24}: " + (f"e-stopped ({m.reason})" if m.estopped else "armed"))
+    return 0
+
+
+def _param(session: _Session, words: list[str], value: Value | None, wait: float) -> int:
+    from rcl_interfaces.srv import GetParameters, SetParameters
+    from rclpy.parameter import Parameter, parameter_value_to_python
+
+    verb, node, name = words[0], words[1], words[2]
+    if verb == "get":
+        req = GetParameters.Request(names=[name])
+        answer = session.call(GetParameters, f"/{node}/get_parameters", req, wait)
+        if answer is None:
+            return _silent(session, node, wait)
+        print(f"{node} {name} = {parameter_value_to_python(answer.values[0])!r}")
+        return 0
+    req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+    answer = session.call(SetParameters, f"/{node}/set_parameters", req, wait)
+    if answer is None:
+        return _silent(session, node, wait)
+    result = answer.results[0]
+    if result.successful:
+        print(f"{node} {name} = {value!r}: set")
+        return 0
+    print(f"msbs param: {node} refused {name}={value!r}: {result.reason}", file=sys.stderr)
+    return 1
+
+
+def _silent(session: _Session, node: str, wait: float) -> int:
+    print(
+        f"msbs param: node /{node} did not answer within {wait:g} s on DDS domain {session.domain}",
+        file=sys.stderr,
+    )
+    return 1
+
+
+ESTOP = Command(
+    "estop",
+    "latch the plant's e-stop of a running graph: 0 V on the coil until a re-arm",
+    "msbs estop: latch the plant side's e-stop (/plant/estop) of the graph on the domain.",
+)
+REARM = Command(
+    "rearm",
+    "re-arm the plant of a running graph (refused while its controller is not answering)",
+    "msbs rearm: ask the plant (/plant/rearm) to clear its latch; exit 1 when refused.",
+)
+STATUS = Command(
+    "status",
+    "each node's diagnostics level and message, one line each, and the plant's latch",
+    "msbs status: the latest /diagnostics of every msbs node on the domain.",
+)
+PARAM = Command(
+    "param",
+    "get or set a node's parameter (checked against its spec, then by the node)",
+    "msbs param get NODE NAME | msbs param set NODE NAME VALUE",
+)

@@ -1,0 +1,102 @@
+"""msbs estop | rearm | status | param against a running graph (msbs_bringup.operator_cmd)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from msbs_bringup import operator_cmd
+from msbs_core.params import ParamError
+
+
+def msbs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "msbs_bringup.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_values_are_checked_against_the_nodes_specs() -> None:
+    assert operator_cmd.parse_value("controller", "k_p", "120") == 120.0
+    assert operator_cmd.parse_value("plant", "disturbance", "step") == "step"
+    with pytest.raises(ParamError, match="did you mean k_p"):
+        operator_cmd.parse_value("controller", "k_pp", "1")
+    with pytest.raises(ParamError, match="not a number"):
+        operator_cmd.parse_value("controller", "k_p", "abc")
+    with pytest.raises(ParamError, match="no msbs node 'controler'.*did you mean controller"):
+        operator_cmd.parse_value("controler", "k_p", "1")
+
+
+def test_bad_arguments_exit_2_before_joining_any_graph() -> None:
+    assert msbs("param", "set", "controller", "k_pp", "1").returncode == 2
+    assert msbs("param", "set", "controller", "k_p").returncode == 2
+
+
+def test_nothing_running_is_said_and_exits_1() -> None:
+    r = msbs("rearm", "--domain", "231", "--wait", "1")
+    assert r.returncode == 1 and "did not answer" in r.stderr
+
+
+@pytest.mark.slow
+def test_operator_commands_drive_a_running_graph(tmp_path: Path) -> None:
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "msbs_bringup.cli",
+            "run",
+            "--quiet",
+            "--compose",
+            "none",  # so that plant.log is the plant's own log
+            "--late-limit",
+            "100",
+            "--duration",
+            "600",
+        ],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        log = tmp_path / "log" / "msbs-run" / "plant.log"
+        deadline = time.monotonic() + 180
+        while not (log.exists() and "starting at step 0" in log.read_text()):
+            assert time.monotonic() < deadline and run.poll() is None, "the graph did not start"
+            time.sleep(0.1)
+        status = msbs("status", "--wait", "30")
+        assert status.returncode == 0, status.stderr
+        for node in ("plant", "controller", "disturbance_estimator", "ccd_sensor"):
+            assert f"{node}: " in status.stdout, status.stdout
+        assert "plant latch" in status.stdout and "armed" in status.stdout
+
+        got = msbs("param", "get", "controller", "k_p", "--wait", "30")
+        assert got.returncode == 0 and "controller k_p = " in got.stdout, got.stderr
+        assert msbs("param", "set", "plant", "disturbance_amplitude", "0.2").returncode == 0
+        assert "0.2" in msbs("param", "get", "plant", "disturbance_amplitude").stdout
+        fixed = msbs("param", "set", "controller", "control_period", "0.001")
+        assert fixed.returncode == 1 and "refused" in fixed.stderr, fixed.stderr
+
+        stop = msbs("estop")
+        assert stop.returncode == 0 and "e-stop latched" in stop.stdout, stop.stderr
+        deadline = time.monotonic() + 60
+        while "e-stopped" not in (text := msbs("status", "--wait", "30").stdout):
+            assert time.monotonic() < deadline, text
+        rearm = msbs("rearm")
+        assert rearm.returncode == 0 and "re-armed" in rearm.stdout, rearm.stdout + rearm.stderr
+    finally:
+        os.killpg(run.pid, signal.SIGINT)
+        try:
+            run.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.communicate()
