@@ -10,6 +10,7 @@ import json
 import signal
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,7 @@ from msbs_bringup.run_monitor import Monitor
 from msbs_bringup.run_summary import node_lines, print_summary
 from msbs_bringup.verdict import exit_code, failure_text, judge, verdict_record
 from msbs_core import realtime
+from msbs_core.coil_guard import GUARD_PARAMS
 from msbs_core.params import Value
 from msbs_graph import middleware
 from msbs_graph.process import make_executor
@@ -121,6 +123,11 @@ def run_graph(
             spin(0.05)
             progress.update(monitor.last_step)
             failure = _respawn(nodes, rec, args.respawn, restarts, lost, monitor.last_step)
+            if lost and not failure and nodes[0].poll() is None:
+                # A loop node is gone: the plant side lands the model (its watchdog holds,
+                # ramps to 0 V and latches, msbs_core.coil_guard) before the run stops, so
+                # the bag and the summary show what the coil got.
+                spin(_landing_s(values))
             if failure or lost:
                 break
             if monitor.last_step >= last_step:
@@ -213,6 +220,22 @@ def run_graph(
         if missing_finals:
             # What those nodes sent is not known: the bag cannot be checked against it.
             recording["sent_unknown_for"] = missing_finals
+            # A node that died without its final report took the samples its writers
+            # still held for a lagging recorder with it: that loss is the node's, said
+            # apart (the verdict names the lost node), not the recorder's.
+            dead = {
+                key[len("sent:") :]
+                for name, kv in monitor.diagnostics.items()
+                if name.rsplit("/", 1)[-1] in missing_finals
+                for key in kv
+                if key.startswith("sent:")
+            }
+            with_node = {t: n for t, n in recording["lost"].items() if t in dead}
+            if with_node:
+                recording["lost_with_lost_nodes"] = with_node
+                recording["lost"] = {
+                    t: n for t, n in recording["lost"].items() if t not in with_node
+                }
         summary["recording"] = recording
         _store_recording(Path(args.bag), recording)
         if recording["lost"] and not failure:
@@ -313,6 +336,16 @@ def _lost(p: NodeProcess, restarts: dict[str, int], step: int) -> dict[str, Any]
         "at_step": step,
         "restarts": restarts.get(p.name, 0),
     }
+
+
+def _landing_s(values: Mapping[str, object]) -> float:
+    """How long the plant side takes to land the model once its controller is gone (its
+    command hold and ramp, msbs_core.coil_guard), and half a second to report it [s]."""
+    total = 0.5
+    for name in ("command_hold", "safe_ramp"):
+        v = values.get(name, GUARD_PARAMS[name].default)
+        total += float(v) if isinstance(v, (int, float)) else 0.0
+    return total
 
 
 def _respawn(

@@ -48,6 +48,16 @@ KEEP = (
     "refused_commands",
     "refused_writers",
     "degraded_cycles",
+    "held_commands",
+    "bound_writer",
+    "coil",
+    # the plausibility refusals (estimator and controller)
+    "out_of_range_positions",
+    "compensation_refusals",
+    "implausible_forces",
+    "implausible_rates",
+    "estimator_reinits",
+    "last_refusal",
     # the balance's quality
     "withheld_readings",
     "lost_samples",

@@ -1,0 +1,473 @@
+"""The real-time fault suite: each fault of issue 22's table, as it happens.
+
+Every case is a real-time `msbs run` (one process per node, so a node can be frozen or
+killed on its own) with a bag. The fault is made from outside the nodes, while the run
+runs: a node stopped with SIGSTOP or killed, a second writer or a forged input published
+from this test's own node on the run's domain, an e-stop through the plant's service.
+Each case is judged by what the coil got (the voltage the plant applied, from the bag's
+/msbs/plant/state), the rod (in_gap), the nodes' final diagnostics and the run's exit
+code and named failure (docs/graph.md, "Fault table").
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from msbs_bringup import bag
+from msbs_core import topics
+
+pytestmark = pytest.mark.slow
+
+U_MAX = 110.0
+DT = 0.0005
+# The plant side's hold in these runs: 0.1 s, not the default 25 ms, so that a loaded
+# machine's stall of a healthy controller (separate processes: tens of ms) is not taken
+# for the fault; the 0.3 s freeze still outlasts hold and ramp.
+HOLD = ("--set", "command_hold=0.1")
+HOLD_STEPS = 200
+RAMP_STEPS = 100  # safe_ramp 50 ms
+VERDICT_FAILED = 3  # msbs run: the run failed its verdict
+
+
+# ------------------------------------------------------------------------ the run
+class Run:
+    """A real-time `msbs run` in its own process group, with its bag and node logs."""
+
+    def __init__(self, tmp: Path, *args: str, duration: float = 3.0, compose: str = "none") -> None:
+        self.tmp = tmp
+        self.bag = tmp / "bag"
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "msbs_bringup.cli",
+                "run",
+                "--json",
+                "--quiet",
+                *(("--compose", compose) if compose else ()),
+                "--scenario",
+                "square",
+                "--controller",
+                "dfcf",
+                "--duration",
+                str(duration),
+                "--bag",
+                str(self.bag),
+                *args,
+            ],
+            cwd=tmp,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        self.code = -1
+        self.summary: dict[str, Any] = {}
+        self.err = ""
+
+    def log(self, node: str) -> str:
+        path = self.tmp / "log" / "msbs-run" / f"{node}.log"
+        return path.read_text() if path.exists() else ""
+
+    def wait_log(self, node: str, text: str, timeout: float = 180.0) -> None:
+        _wait_for(lambda: text in self.log(node), timeout, f"{node}: {text!r}")
+
+    def started(self) -> None:
+        self.wait_log("plant", "starting at step 0")
+
+    def pid_of(self, executable: str) -> int:
+        found = [p for p, cmd in _children(self.proc.pid).items() if f"/{executable} " in cmd]
+        assert len(found) == 1, _children(self.proc.pid)
+        return found[0]
+
+    def finish(self, timeout: float = 600.0) -> Run:
+        try:
+            out, self.err = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            out, self.err = self.proc.communicate()
+            raise AssertionError(f"msbs run did not finish: {self.err[-3000:]}") from None
+        self.code = self.proc.returncode
+        self.summary = json.loads(out) if out.strip() else {}
+        return self
+
+    def latched_at(self) -> int:
+        """The step at which the plant logged its e-stop latch."""
+        text = self.log("plant")
+        mark = "e-stop latched at step "
+        assert mark in text, text[-2000:]
+        return int(text.split(mark, 1)[1].split()[0])
+
+    def plant(self) -> dict[str, str]:
+        return _node(self.summary, "plant")
+
+    def states(self) -> dict[str, np.ndarray]:
+        st = bag.read_series(self.bag, topics=[topics.STATE])[topics.STATE]
+        order = np.argsort(st["step"])
+        return {k: v[order] for k, v in st.items()}
+
+    def failures(self) -> str:
+        verdict = self.summary.get("verdict") or {}
+        return json.dumps(verdict.get("failures", [])) + " " + str(self.summary.get("failure"))
+
+
+def _node(summary: dict[str, Any], name: str) -> dict[str, str]:
+    for key, kv in summary.get("nodes", {}).items():
+        if key.rsplit("/", 1)[-1] == name:
+            return dict(kv)
+    raise AssertionError(
+        f"no diagnostics of {name} in the summary: {list(summary.get('nodes', {}))}"
+    )
+
+
+def _children(pid: int) -> dict[int, str]:
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            if ppid == pid:
+                out[int(d.name)] = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, ValueError, IndexError):
+            continue
+    return out
+
+
+def _wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+# ------------------------------------------------------------------------ the probe
+class Probe:
+    """This test's own node on the run's domain: it watches the plant's steps, injects
+    messages and calls services, spun by a thread of its own."""
+
+    def __init__(self, ros_context: Any) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        from msbs_graph import qos
+        from msbs_interfaces.msg import PlantState
+
+        self.node = Node("fault_probe", context=ros_context)
+        self.executor = SingleThreadedExecutor(context=ros_context)
+        self.executor.add_node(self.node)
+        self.step = -1
+        self.node.create_subscription(
+            PlantState, topics.STATE, self._on_state, qos.input_qos(lockstep=False)
+        )
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _on_state(self, msg: Any) -> None:
+        self.step = max(self.step, msg.step)
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def at_step(self, k: int, timeout: float = 300.0) -> None:
+        _wait_for(lambda: self.step >= k, timeout, f"the plant's step {k}")
+
+    def call(self, service: str, timeout: float = 30.0) -> Any:
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, service)
+        assert client.wait_for_service(timeout_sec=timeout), f"no {service}"
+        future = client.call_async(Trigger.Request())
+        _wait_for(future.done, timeout, f"{service} to answer")
+        return future.result()
+
+    def flood(
+        self, topic: str, make: Callable[[int], Any], msg_type: type, until: Callable[[], bool]
+    ) -> int:
+        """Publish make(i) on topic at about 1 kHz until until(); the count sent."""
+        pub = self.node.create_publisher(msg_type, topic, 10)
+        n = 0
+        deadline = time.monotonic() + 300.0
+        while not until() and time.monotonic() < deadline:
+            pub.publish(make(n))
+            n += 1
+            time.sleep(0.001)  # pacing of the injected stream, not a wait for a condition
+        return n
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def probe(ros_context: Any) -> Iterator[Probe]:
+    p = Probe(ros_context)
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def _rogue_command(voltage: float, identity: str) -> Callable[[int], Any]:
+    from msbs_interfaces.msg import CoilCommand
+
+    def make(i: int) -> Any:
+        m = CoilCommand(sample_index=i, voltage=voltage)
+        m.header.frame_id = identity
+        return m
+
+    return make
+
+
+# ------------------------------------------------------------------------ judging
+def landing(u: np.ndarray, after: int) -> tuple[int, int, int]:
+    """The plant's landing after step `after` (the controller gone): (first held step,
+    first ramp step, first 0 V step of the 0 V tail), checked: at most HOLD_STEPS held, a
+    linear ramp of at most RAMP_STEPS towards 0 V that never grows, then 0 V to the end."""
+    nonzero = np.nonzero(u != 0.0)[0]
+    zero = int(nonzero[-1]) + 1 if len(nonzero) else 0
+    assert zero > after, f"the coil was at 0 V from step {zero}, before the fault at {after}"
+    j = zero - 1  # walk back over the ramp: each step larger than the next, same sign
+    while j > after and abs(u[j - 1]) > abs(u[j]) and u[j - 1] * u[j] > 0:
+        j -= 1
+    held = u[j]  # the last held step; the ramp is u[j + 1 : zero]
+    h = j  # walk back over the hold: the same voltage repeated
+    while h > after and u[h - 1] == held:
+        h -= 1
+    ramp = u[j + 1 : zero]
+    j += 1
+    assert j - h <= HOLD_STEPS + 2, f"held {j - h} steps (bound {HOLD_STEPS})"
+    assert len(ramp) <= RAMP_STEPS + 1, f"ramp of {len(ramp)} steps (bound {RAMP_STEPS})"
+    step = abs(held) / (RAMP_STEPS + 1)
+    np.testing.assert_allclose(np.abs(np.diff(np.r_[held, ramp, 0.0])), step, rtol=0.02)
+    return h, j, zero
+
+
+# ------------------------------------------------------------------------ the cases
+def test_fault_free_default_run_is_ok_and_never_safe(tmp_path: Path) -> None:
+    run = Run(tmp_path, "--late-limit", "100", compose="").finish()
+    assert run.code == 0, run.err[-4000:]
+    plant = run.plant()
+    assert plant["safe_steps"] == "0" and plant["safe_output_steps"] == "0", plant
+    assert plant["watchdog_trips"] == "0" and plant["estopped"] == "false"
+    assert plant["refused_commands"] == "0"
+    st = run.states()
+    assert np.all(st["in_gap"]) and np.all(np.abs(st["voltage"]) < U_MAX)
+
+
+@pytest.mark.parametrize("freeze_s", [0.3, 2.0])
+def test_a_frozen_controller_is_held_then_ramped_and_latched(
+    tmp_path: Path, probe: Probe, freeze_s: float
+) -> None:
+    run = Run(tmp_path, "--late-limit", "100", *HOLD, duration=6.0)
+    try:
+        run.started()
+        probe.at_step(2000)
+        pid = run.pid_of("dfcf_controller")
+        os.kill(pid, signal.SIGSTOP)
+        stopped_at = probe.step
+        t0 = time.monotonic()
+        _wait_for(lambda: time.monotonic() - t0 >= freeze_s, freeze_s + 5, "the freeze")
+        os.kill(pid, signal.SIGCONT)
+    finally:
+        run.finish()
+    assert run.code == VERDICT_FAILED, run.err[-4000:]
+    assert "watchdog" in run.failures() or "e-stop" in run.failures(), run.failures()
+    plant = run.plant()
+    assert plant["watchdog_trips"] == "1" and plant["estopped"] == "true", plant
+    assert "command watchdog" in plant["estop_reason"]
+    u = run.states()["voltage"]
+    _, _, zero = landing(u, stopped_at - 200)
+    # The probe's step lags the plant's on a loaded machine (up to about a second here).
+    assert zero - stopped_at < HOLD_STEPS + RAMP_STEPS + 2000
+    # The controller came back: it follows the plant's latch, and its commands are held
+    # at the plant, never applied.
+    assert int(plant["held_commands"]) > 0
+    assert _node(run.summary, "controller")["estopped"] == "true"
+
+
+def test_a_killed_controller_lands_the_model_and_the_run_names_it(
+    tmp_path: Path, probe: Probe
+) -> None:
+    run = Run(tmp_path, "--late-limit", "100", *HOLD)
+    try:
+        run.started()
+        probe.at_step(2000)
+        killed_at = probe.step
+        os.kill(run.pid_of("dfcf_controller"), signal.SIGKILL)
+    finally:
+        run.finish()
+    assert run.code == VERDICT_FAILED, run.err[-4000:]
+    assert "controller" in run.failures(), run.failures()
+    u = run.states()["voltage"]
+    hold, _, zero = landing(u, killed_at - 200)
+    assert zero - hold <= HOLD_STEPS + RAMP_STEPS + 4
+    assert run.plant()["estopped"] == "true"
+
+
+@pytest.mark.parametrize("identity", ["", "/controller#1-forged", "/intruder#2-x"])
+def test_a_second_writer_never_reaches_the_coil(
+    tmp_path: Path, probe: Probe, identity: str
+) -> None:
+    from msbs_interfaces.msg import CoilCommand
+
+    run = Run(tmp_path, "--late-limit", "100", *HOLD)
+    try:
+        run.started()
+        probe.at_step(1000)
+        sent = probe.flood(
+            topics.COMMAND,
+            _rogue_command(U_MAX, identity),
+            CoilCommand,
+            until=lambda: probe.step >= 3000,
+        )
+    finally:
+        run.finish()
+    assert sent > 10
+    st = run.states()
+    plant = run.plant()
+    # Every voltage the coil got is one the bound controller commanded (or 0 V before its
+    # first command): none of the rogue's 110 V (before: 256-501 steps at 110 V).
+    cmd = bag.read_series(run.bag, topics=[topics.COMMAND])[topics.COMMAND]
+    bound = cmd["frame_id"] == plant["bound_writer"]
+    assert bound.sum() > 1000
+    allowed = set(cmd["voltage"][bound].tolist()) | {0.0}
+    foreign = [u for u in st["voltage"].tolist() if u not in allowed]
+    assert not foreign, foreign[:10]
+    assert int(plant["refused_commands"]) > 0, plant
+    assert (identity or "<no identity>") in plant["refused_writers"]
+    assert plant["estopped"] == "false" and plant["safe_steps"] == "0"
+    # Refused is the guard doing its job: no failure of the run comes from the writer (a
+    # loaded machine may still fail one of separate processes on lateness alone).
+    kinds = {f["kind"] for f in run.summary["verdict"]["failures"]}
+    assert not kinds & {"estop", "left_gap", "node_lost"}, run.failures()
+
+
+def test_an_estop_holds_zero_volts_against_a_rogue_writer(tmp_path: Path, probe: Probe) -> None:
+    from msbs_interfaces.msg import CoilCommand
+
+    run = Run(tmp_path, "--late-limit", "100", *HOLD)
+    try:
+        run.started()
+        probe.at_step(1000)
+        answer = probe.call("/plant/estop")
+        assert answer.success, answer.message
+        latched_at = probe.step
+        probe.flood(
+            topics.COMMAND,
+            _rogue_command(30.0, "/controller#3-rogue"),
+            CoilCommand,
+            until=lambda: probe.step >= latched_at + 1500,
+        )
+    finally:
+        run.finish()
+    assert run.code == VERDICT_FAILED and "e-stop" in run.failures(), run.failures()
+    st = run.states()
+    after = st["step"] > run.latched_at()
+    assert after.sum() > 1000 and np.all(st["voltage"][after] == 0.0)
+    assert run.plant()["estopped"] == "true"
+    assert "~/estop" in run.plant()["estop_reason"]
+
+
+def test_an_estop_survives_a_respawned_controller(tmp_path: Path, probe: Probe) -> None:
+    run = Run(tmp_path, "--late-limit", "100", *HOLD, "--respawn", duration=15.0)
+    try:
+        run.started()
+        probe.at_step(1000)
+        assert probe.call("/controller/estop").success
+        probe.at_step(probe.step + 20)
+        os.kill(run.pid_of("dfcf_controller"), signal.SIGKILL)
+        # The new controller is up when it logs its identity a second time.
+        _wait_for(
+            lambda: run.log("controller").count("commands carry the writer identity") >= 2,
+            120.0,
+            "the respawned controller",
+        )
+        start = probe.step
+        probe.at_step(start + 1000)  # the respawned controller runs against the latch
+        os.killpg(run.proc.pid, signal.SIGINT)  # enough seen: stop the run here
+    finally:
+        run.finish()
+    # Interrupted (130) with the verdict of the part that ran; a long respawn on a loaded
+    # machine can also starve the recorder (exit 1, "the bag lost messages": the states it
+    # did record still show what the coil got).
+    assert "e-stop" in run.failures(), run.failures()
+    assert run.code == 130 or (run.code == 1 and "the bag lost messages" in run.err), run.err
+    assert run.summary["restarts"] == {"controller": 1}
+    st = run.states()
+    assert np.all(st["voltage"][st["step"] > run.latched_at()] == 0.0)
+    assert run.plant()["estopped"] == "true"
+
+
+def test_a_frozen_ccd_gives_the_safe_output_and_a_fresh_estimator(
+    tmp_path: Path, probe: Probe
+) -> None:
+    run = Run(tmp_path, "--late-limit", "100", *HOLD)
+    try:
+        run.started()
+        probe.at_step(2000)
+        pid = run.pid_of("ccd_sensor")
+        os.kill(pid, signal.SIGSTOP)
+        frozen_at = probe.step
+        t0 = time.monotonic()
+        _wait_for(lambda: time.monotonic() - t0 >= 0.3, 5.0, "the freeze")
+        os.kill(pid, signal.SIGCONT)
+        thawed_at = probe.step
+    finally:
+        run.finish()
+    assert run.code == VERDICT_FAILED and "safe" in run.failures(), run.failures()
+    st = run.states()
+    during = (st["step"] > frozen_at + 100) & (st["step"] < thawed_at - 10)
+    assert during.sum() > 100
+    assert np.all(st["voltage"][during] == 0.0)  # the controller's safe output reached the coil
+    assert int(run.plant()["safe_output_steps"]) > 0
+    est = _node(run.summary, "disturbance_estimator")
+    assert int(est["estimator_reinits"]) >= 1, est
+    series = bag.read_series(run.bag, topics=[topics.ESTIMATE])[topics.ESTIMATE]
+    after = (series["sample_index"] > thawed_at - 50) & series["valid"]
+    # Before the fix: valid estimates of -10 and -24.8 N against a 0.3 N load.
+    assert np.all(np.abs(series["disturbance_estimate"][after]) < 4.6)
+
+
+def test_an_absurd_estimate_never_reaches_the_coil(tmp_path: Path, probe: Probe) -> None:
+    from msbs_interfaces.msg import DisturbanceEstimate
+
+    run = Run(tmp_path, "--late-limit", "100", *HOLD)
+    try:
+        run.started()
+        probe.at_step(2000)
+
+        def forged(i: int) -> Any:
+            return DisturbanceEstimate(
+                sample_index=probe.step, disturbance_estimate=1e6, valid=True, estimator="td"
+            )
+
+        start = probe.step
+        probe.flood(topics.ESTIMATE, forged, DisturbanceEstimate, lambda: probe.step >= start + 400)
+    finally:
+        run.finish()
+    st = run.states()
+    # Before: 55-114 steps at -110 V and a 17-44 mm deviation.
+    assert np.all(np.abs(st["voltage"]) < 60.0), np.max(np.abs(st["voltage"]))
+    assert np.all(st["in_gap"])
+    ctl = _node(run.summary, "controller")
+    assert int(ctl["compensation_refusals"]) > 0, ctl
+    assert "beyond its" in ctl["last_refusal"]
