@@ -399,6 +399,13 @@ def test_a_stalled_recorder_loses_data_loudly(tmp_path: Path) -> None:
         str(path),
         "--compose",  # the plant's own log (plant.log) says when it is done
         "none",
+        # Normal scheduling, as this case was measured: under SCHED_FIFO with the recorder
+        # stopped, a loaded full suite's loop crawled (98.6 % of commands late) and the
+        # 15 s never filled the history, so nothing was lost to report.
+        "--set",
+        "thread_priority=0",
+        "--set",
+        "cpu_dma_latency=-1",
     )
     try:
         _wait_for(lambda: _started(tmp_path), 120.0, "the plant's step 0")
