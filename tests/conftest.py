@@ -202,3 +202,19 @@ def spin_until(ros_executor: Any) -> Callable[..., bool]:
         return True
 
     return spin
+
+
+def child_processes(pid: int) -> dict[int, str]:
+    """The processes whose parent is `pid`: pid -> command line (from /proc)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            if ppid == pid:
+                out[int(d.name)] = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, ValueError, IndexError):
+            continue
+    return out

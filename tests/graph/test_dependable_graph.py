@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import child_processes
 from test_nodes import Graph, executor, make_graph  # noqa: F401 - fixtures
 
 import msbs_graph as graph
@@ -290,18 +291,7 @@ def test_the_plant_waits_for_an_awaited_recorder(
 
 
 def _children(pid: int) -> dict[int, str]:
-    out = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-            ppid = int(stat.rsplit(")", 1)[1].split()[1])
-            if ppid == pid:
-                out[int(d.name)] = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except (OSError, ValueError, IndexError):
-            continue
-    return out
+    return child_processes(pid)
 
 
 def _wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:

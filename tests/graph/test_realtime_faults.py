@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import child_processes
 
 from msbs_bringup import bag
 from msbs_core import topics
@@ -133,18 +134,7 @@ def _node(summary: dict[str, Any], name: str) -> dict[str, str]:
 
 
 def _children(pid: int) -> dict[int, str]:
-    out = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-            ppid = int(stat.rsplit(")", 1)[1].split()[1])
-            if ppid == pid:
-                out[int(d.name)] = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except (OSError, ValueError, IndexError):
-            continue
-    return out
+    return child_processes(pid)
 
 
 def _wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
