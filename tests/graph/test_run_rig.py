@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 from conftest import unclean_exits, wait_for_line
 
-from msbs_bringup import bag, cli
+from msbs_bringup import bag, bag_meta, cli
 from msbs_bringup.node_params import commands, node_parameters
 from msbs_bringup.node_registry import graph_layout
 from msbs_bringup.processes import executable
@@ -153,6 +153,10 @@ def test_run_on_the_rig_emulator_reaches_its_steps_and_records_a_bag(
                 "--rig",
                 f"127.0.0.1:{port}",
                 "--lockstep",
+                # The host's choice, which reaches no node on a rig: the rig's load is
+                # its own (the emulator's square), so the summary must not claim this.
+                "--scenario",
+                "step",
                 "--duration",
                 str(duration),
                 "--bag",
@@ -185,6 +189,10 @@ def test_run_on_the_rig_emulator_reaches_its_steps_and_records_a_bag(
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = json.loads(proc.stdout)
     assert s["failure"] is None and s["rig"] == f"127.0.0.1:{port}"
+    # The rig decided the load; the protocol does not say which: "rig", never the host's
+    # --scenario (issue 25: the summary said "step" for the emulator's square load).
+    assert s["scenario"] == "rig", s["scenario"]
+    assert "scenario rig (the rig's own load" in str(bag_meta.read(out)["command"])
     assert s["complete"] and s["steps"] == steps and s["held_in_gap"], s
     # The rig's square load under DFCF, seen through the bridge: a swing of a few mm.
     assert s["swing_mm"] is not None and 0 < s["swing_mm"] < 20, s["swing_mm"]

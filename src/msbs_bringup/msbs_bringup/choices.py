@@ -19,6 +19,8 @@ SCENARIO_TEXT = {
     "square": "0.3 N on 1 s, off 1 s, from 1 s (Figs. 5, 7, 8)",
     "random": "uniform random load in +-0.4 N held 5 ms, from 1 s (Fig. 9)",
     "aero": "wind-on ramp to 0.3 N drag in 0.5 s plus 0.05 N rms buffeting (beyond the paper)",
+    # msbs run --rig (msbs_bringup.run_summary.RIG_SCENARIO): not a --scenario choice.
+    "rig": "the rig's own load, set at the rig: the host's --scenario does not reach it",
 }
 CONTROLLER_TEXT = {
     "pid": "double-loop PID only (paper Eq. 16); the TD estimator runs, unused",

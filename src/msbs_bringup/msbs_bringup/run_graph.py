@@ -23,7 +23,7 @@ from msbs_bringup.node_registry import graph_nodes
 from msbs_bringup.processes import NodeProcess, RunError, stop_all
 from msbs_bringup.progress import Progress
 from msbs_bringup.run_monitor import Monitor
-from msbs_bringup.run_summary import node_lines, print_summary
+from msbs_bringup.run_summary import node_lines, print_summary, ran_scenario
 from msbs_bringup.verdict import exit_code, failure_text, judge, verdict_record
 from msbs_core import realtime
 from msbs_core.coil_guard import GUARD_PARAMS
@@ -187,7 +187,7 @@ def run_graph(
         mode="lockstep" if args.lockstep else "real time",
         compose=args.compose,
         preset=args.preset,
-        scenario=args.scenario,
+        scenario=ran_scenario(args),  # on a rig: the rig's, not the host's --scenario
         controller=args.controller,
         nodes=node_lines(monitor.diagnostics),
         exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
@@ -274,7 +274,7 @@ def run_graph(
 
 def _stamp_bag(args: argparse.Namespace, params: dict[str, dict[str, Value]]) -> None:
     """Store every node's parameters and the msbs version in the bag (bag_meta)."""
-    what = choices.header(args.preset, args.scenario, args.controller, args.duration)
+    what = choices.header(args.preset, ran_scenario(args), args.controller, args.duration)
     try:
         bag_meta.stamp(
             args.bag,

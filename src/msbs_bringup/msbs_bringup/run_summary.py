@@ -4,12 +4,27 @@ it keeps (the verdict's among them)."""
 
 from __future__ import annotations
 
+import argparse
 from typing import cast
 
 from msbs_bringup import choices, metrics
 from msbs_bringup.verdict import EXIT_ERROR
 
-__all__ = ["KEEP", "OPTIONAL", "fmt", "node_lines", "print_summary", "print_verdict"]
+__all__ = [
+    "KEEP",
+    "OPTIONAL",
+    "RIG_SCENARIO",
+    "fmt",
+    "node_lines",
+    "print_summary",
+    "print_verdict",
+    "ran_scenario",
+]
+
+# The load of a `--rig` run: the rig's own (rig_emulator --scenario, or the tunnel's). The
+# rig protocol does not carry it (docs/rig-protocol.md), so the host cannot name it, and
+# its own --scenario, which reaches no node on a rig, must not be claimed for the run.
+RIG_SCENARIO = "rig"
 
 # The /diagnostics keys of each node kept in the summary (besides sent:*, loop_* and
 # sample_to_command_*).
@@ -76,6 +91,12 @@ def node_lines(diag: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
             if k in KEEP or k.startswith(("sent:", "loop_", "sample_to_command_"))
         }
     return out
+
+
+def ran_scenario(args: argparse.Namespace) -> str:
+    """The scenario a run took, as its summary and its bag name it: the host's
+    --scenario, or RIG_SCENARIO on a rig (--rig), whose load the rig decides."""
+    return RIG_SCENARIO if getattr(args, "rig", None) else str(args.scenario)
 
 
 def fmt(v: object) -> str:
