@@ -10,6 +10,7 @@
   <depend>rclpy</depend>
   <depend>std_msgs</depend>
   <depend>diagnostic_msgs</depend>
+  <depend>geometry_msgs</depend>
   <depend>std_srvs</depend>
   <depend>rosgraph_msgs</depend>
   <depend>rcl_interfaces</depend>
@@ -26,8 +27,9 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
-  <!-- rosbags (bag writing/reading) has no rosdep key: it comes from PyPI,
-       pinned in the workspace requirements.txt. -->
+  <!-- rosbags (bag writing/reading) and foxglove-sdk (the live view's Foxglove
+       WebSocket server) have no rosdep key: they come from PyPI, pinned in the
+       workspace requirements.txt. -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 

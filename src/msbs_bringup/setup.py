@@ -31,6 +31,7 @@ setup(
             "msbs = msbs_bringup.cli:main",
             "recorder = msbs_bringup.recorder_node:main",
             "loop_container = msbs_bringup.container:main",
+            "live_view = msbs_bringup.live_view_node:main",
         ],
     },
 )

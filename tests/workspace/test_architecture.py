@@ -56,6 +56,7 @@ PY_KEYS: dict[str, str | None] = {
     "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",
     "rosbags": None,
+    "foxglove": None,
 }
 # Known exceptions, each with its reason: (importing module, imported module) -> why.
 # The whole-loop parameter check (msbs_controller.loop_check) needs the controller's model;

@@ -1,0 +1,302 @@
+"""The live_view node (msbs_bringup.live_view_node) as a Foxglove client sees it: a
+WebSocket client connects with Foxglove's subprotocol, finds every channel advertised
+with its JSON schema, subscribes, and decodes messages that carry the values the loop's
+topics were given; decimated to rate_hz, nothing taken for a channel nobody watches."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import ClientConnection, connect
+
+from msbs_core import topics
+from msbs_core.params import ParamError
+
+RATE_HZ = 20.0
+WAIT_S = 30.0  # generous: discovery on a loaded 2-core machine takes seconds
+
+
+@pytest.fixture
+def live(ros_context: Any) -> Iterator[Any]:
+    """A LiveView on a free port (port 0), spun in a thread of its own."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from msbs_bringup.live_view_node import LiveView
+
+    node = LiveView(
+        context=ros_context,
+        parameter_overrides=[Parameter("port", value=0), Parameter("rate_hz", value=RATE_HZ)],
+    )
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    done = threading.Event()
+
+    def spin() -> None:
+        while not done.is_set():
+            executor.spin_once(timeout_sec=0.02)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        yield node
+    finally:
+        done.set()
+        thread.join(timeout=10)
+        node.close()
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+
+
+class Loop:
+    """Publishers of the loop's topics (as the loop nodes publish them), one distinct value
+    per field the test checks; step k stamped k ms after a fixed start."""
+
+    T0_NS = 1_700_000_000_000_000_000
+
+    def __init__(self, node: Any) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
+
+        from msbs_bringup.live_view_node import BALANCE_WRENCH
+        from msbs_graph.qos import diagnostics_qos, publisher_qos
+        from msbs_interfaces.msg import (
+            CoilCommand,
+            CoilCurrent,
+            DisturbanceEstimate,
+            PlantState,
+            PositionMeasurement,
+        )
+
+        q = publisher_qos()
+        self.pubs = {
+            topics.STATE: node.create_publisher(PlantState, topics.STATE, q),
+            topics.POSITION: node.create_publisher(PositionMeasurement, topics.POSITION, q),
+            topics.CURRENT: node.create_publisher(CoilCurrent, topics.CURRENT, q),
+            topics.ESTIMATE: node.create_publisher(DisturbanceEstimate, topics.ESTIMATE, q),
+            topics.COMMAND: node.create_publisher(CoilCommand, topics.COMMAND, q),
+            BALANCE_WRENCH: node.create_publisher(WrenchStamped, BALANCE_WRENCH, q),
+            topics.DIAGNOSTICS: node.create_publisher(
+                DiagnosticArray, topics.DIAGNOSTICS, diagnostics_qos()
+            ),
+        }
+        self.types = {
+            topics.STATE: PlantState,
+            topics.POSITION: PositionMeasurement,
+            topics.CURRENT: CoilCurrent,
+            topics.ESTIMATE: DisturbanceEstimate,
+            topics.COMMAND: CoilCommand,
+            BALANCE_WRENCH: WrenchStamped,
+        }
+        self.wrench_topic = BALANCE_WRENCH
+        self.k = 0
+
+    def _stamp(self, msg: Any, k: int) -> None:
+        ns = self.T0_NS + k * 1_000_000
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+
+    def publish(self) -> int:
+        """One step of every loop topic (and a wrench, and every 50th step a diagnostics
+        report); the step published."""
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        k = self.k
+        self.k += 1
+        m: Any = self.types[topics.STATE]()
+        self._stamp(m, k)
+        m.step, m.position, m.velocity = k, 0.0123, -0.5
+        m.current, m.voltage, m.disturbance = 2.5, 3.5, 0.456
+        m.in_gap = True
+        self.pubs[topics.STATE].publish(m)
+        m = self.types[topics.POSITION]()
+        self._stamp(m, k)
+        m.sample_index, m.position, m.valid = k, math.nan, False  # an invalid sample
+        self.pubs[topics.POSITION].publish(m)
+        m = self.types[topics.CURRENT]()
+        self._stamp(m, k)
+        m.sample_index, m.current, m.valid = k, 2.25, True
+        self.pubs[topics.CURRENT].publish(m)
+        m = self.types[topics.ESTIMATE]()
+        self._stamp(m, k)
+        m.sample_index, m.estimator, m.disturbance_estimate, m.valid = k, "td", 0.44, True
+        self.pubs[topics.ESTIMATE].publish(m)
+        m = self.types[topics.COMMAND]()
+        self._stamp(m, k)
+        m.sample_index, m.voltage, m.target, m.compensation_mode = k, -1.75, 0.01, 1
+        self.pubs[topics.COMMAND].publish(m)
+        m = self.types[self.wrench_topic]()
+        self._stamp(m, k)
+        m.wrench.force.x = 1.25
+        self.pubs[self.wrench_topic].publish(m)
+        if k % 50 == 0:
+            d = DiagnosticArray()
+            self._stamp(d, k)
+            d.status = [
+                DiagnosticStatus(
+                    level=DiagnosticStatus.WARN,
+                    name="controller: loop",
+                    message="late",
+                    hardware_id="msbs",
+                    values=[KeyValue(key="late_commands", value="3")],
+                )
+            ]
+            self.pubs[topics.DIAGNOSTICS].publish(d)
+        return k
+
+
+def _recv_json(ws: ClientConnection, timeout: float) -> dict[str, Any]:
+    msg = ws.recv(timeout=timeout)
+    assert isinstance(msg, str), msg
+    return json.loads(msg)  # type: ignore[no-any-return]
+
+
+def _advertised(ws: ClientConnection, want: int) -> dict[str, dict[str, Any]]:
+    """topic -> its advertised channel, once `want` channels were advertised."""
+    channels: dict[str, dict[str, Any]] = {}
+    deadline = time.monotonic() + WAIT_S
+    while len(channels) < want:
+        op = _recv_json(ws, max(deadline - time.monotonic(), 0.01))
+        if op["op"] == "advertise":
+            channels.update({c["topic"]: c for c in op["channels"]})
+    return channels
+
+
+def _message_data(raw: bytes) -> tuple[int, int, dict[str, Any]]:
+    """Foxglove's binary messageData: opcode 1, subscription id (u32), log time (u64 ns),
+    the payload (here JSON)."""
+    assert raw[0] == 1, raw[:1]
+    sub, log_ns = struct.unpack_from("<IQ", raw, 1)
+    return sub, log_ns, json.loads(raw[13:])
+
+
+def test_live_view_serves_the_loop_topics_decoded_and_decimated(live: Any, make_node: Any) -> None:
+    from msbs_bringup import live_view_node as lv
+
+    loop = Loop(make_node("fake_loop"))
+    url = f"ws://127.0.0.1:{live.port}"
+    # This SDK speaks the protocol under its new name only (module docstring).
+    with pytest.raises(InvalidStatus):
+        connect(url, subprotocols=["foxglove.websocket.v1"], open_timeout=WAIT_S).close()
+    with connect(url, subprotocols=[lv.SUBPROTOCOL], open_timeout=WAIT_S) as ws:
+        assert ws.subprotocol == lv.SUBPROTOCOL
+        info = _recv_json(ws, WAIT_S)
+        assert info["op"] == "serverInfo" and info["name"] == "msbs live view"
+        want = {t for t, _ in lv.SOURCES} | {lv.DEVIATION, topics.DIAGNOSTICS}
+        channels = _advertised(ws, len(want))
+        assert set(channels) == want
+        for topic, cls in lv.SOURCES:
+            ch = channels[topic]
+            assert (ch["encoding"], ch["schemaEncoding"]) == ("json", "jsonschema")
+            assert json.loads(ch["schema"]) == lv.json_schema(cls)
+            pkg, name = ch["schemaName"].split("/msg/")
+            assert name == cls.__name__ and pkg == cls.__module__.split(".")[0]
+        assert channels[topics.DIAGNOSTICS]["schemaName"] == "diagnostic_msgs/msg/DiagnosticArray"
+        assert "deviation" in json.loads(channels[lv.DEVIATION]["schema"])["properties"]
+
+        # Published before anyone subscribed: nothing is taken or sent.
+        for _ in range(20):
+            loop.publish()
+        assert sum(live.counts().values()) == 0
+
+        by_sub = {i: c["topic"] for i, c in enumerate(channels.values(), start=1)}
+        ws.send(
+            json.dumps(
+                {
+                    "op": "subscribe",
+                    "subscriptions": [
+                        {"id": i, "channelId": channels[t]["id"]} for i, t in by_sub.items()
+                    ],
+                }
+            )
+        )
+        got: dict[str, list[tuple[int, dict[str, Any]]]] = {t: [] for t in want}
+        deadline = time.monotonic() + WAIT_S
+        while not all(got.values()) and time.monotonic() < deadline:
+            loop.publish()
+            try:
+                raw = ws.recv(timeout=0.002)
+            except TimeoutError:
+                continue
+            if isinstance(raw, bytes):
+                sub, log_ns, msg = _message_data(raw)
+                got[by_sub[sub]].append((log_ns, msg))
+        assert all(got.values()), {t: len(v) for t, v in got.items()}
+
+        def last(topic: str) -> dict[str, Any]:
+            return got[topic][-1][1]
+
+        state = last(topics.STATE)
+        assert state["position"] == 0.0123 and state["disturbance"] == 0.456
+        assert state["voltage"] == 3.5 and state["in_gap"] is True
+        assert last(topics.POSITION)["position"] is None  # NaN: JSON has none
+        assert last(topics.POSITION)["valid"] is False
+        assert last(topics.CURRENT)["current"] == 2.25
+        est = last(topics.ESTIMATE)
+        assert est["disturbance_estimate"] == 0.44 and est["estimator"] == "td"
+        cmd = last(topics.COMMAND)
+        assert cmd["target"] == 0.01 and cmd["voltage"] == -1.75
+        assert last(loop.wrench_topic)["wrench"]["force"]["x"] == 1.25
+        dev = last(lv.DEVIATION)
+        assert dev["position_source"] == "plant state"
+        assert dev["deviation"] == pytest.approx(0.0123 - 0.01)
+        diag = last(topics.DIAGNOSTICS)["status"][0]
+        assert (diag["level"], diag["name"], diag["message"]) == (1, "controller: loop", "late")
+        assert diag["values"] == [{"key": "late_commands", "value": "3"}]
+        # Logged at the message's own stamp: truth and estimate of one step line up.
+        for topic in (topics.STATE, topics.ESTIMATE, topics.COMMAND):
+            for log_ns, msg in got[topic]:
+                st = msg["header"]["stamp"]
+                assert log_ns == st["sec"] * 1_000_000_000 + st["nanosec"]
+                assert log_ns >= Loop.T0_NS
+
+        # Decimated: over a window of publishing as fast as this thread can, each channel
+        # carries at most rate_hz a second (one per tick), far fewer than were published.
+        first_k = loop.k
+        before = len(got[topics.STATE])
+        start = time.monotonic()
+        while time.monotonic() - start < 1.0:
+            loop.publish()
+            try:
+                raw = ws.recv(timeout=0.0005)
+            except TimeoutError:
+                continue
+            if isinstance(raw, bytes):
+                sub, log_ns, msg = _message_data(raw)
+                got[by_sub[sub]].append((log_ns, msg))
+        window = time.monotonic() - start
+        published = loop.k - first_k
+        # Drain what the ticks of the window sent.
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            try:
+                raw = ws.recv(timeout=0.05)
+            except TimeoutError:
+                break
+            if isinstance(raw, bytes):
+                sub, log_ns, msg = _message_data(raw)
+                got[by_sub[sub]].append((log_ns, msg))
+        sent = len(got[topics.STATE]) - before
+        assert 0 < sent <= RATE_HZ * (window + 0.5) + 2, (sent, window)
+        assert sent < published / 5, (sent, published)
+        steps = [m["step"] for _, m in got[topics.STATE]]
+        assert steps == sorted(steps)  # the newest each tick, never an older one
+
+
+def test_a_busy_port_and_a_bad_rate_are_refused_by_name(live: Any, ros_context: Any) -> None:
+    from rclpy.parameter import Parameter
+
+    from msbs_bringup.live_view_node import LiveView
+
+    with pytest.raises(ParamError, match=rf"cannot serve on 127\.0\.0\.1:{live.port}"):
+        LiveView(context=ros_context, parameter_overrides=[Parameter("port", value=live.port)])
+    with pytest.raises(ParamError, match="rate_hz"):
+        LiveView(context=ros_context, parameter_overrides=[Parameter("rate_hz", value=5000.0)])
