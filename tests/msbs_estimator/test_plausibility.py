@@ -205,11 +205,18 @@ def test_after_a_long_sensor_gap_the_estimator_restarts_and_reconverges(
     assert max(abs(f - f_twin) for _, f, f_twin in after) < 0.1
 
 
+@pytest.mark.parametrize("preset", ["paper-sim", "rig"])
 @pytest.mark.parametrize("controller", ["dfcf", "leso"])
-def test_a_short_sensor_gap_is_ridden_through(controller: str) -> None:
-    est, after = freeze("paper-sim", controller, 0.01)
+@pytest.mark.parametrize("gap_s", [0.01, 0.0195])
+def test_a_short_sensor_gap_is_ridden_through(preset: str, controller: str, gap_s: float) -> None:
+    est, after = freeze(preset, controller, gap_s)
     assert est.counts["reinits"] == 0 and est.counts[estimators.SETTLING] == 0
-    assert after[0][0] == pytest.approx(3.51)  # valid from the first sample after it
+    assert after[0][0] == pytest.approx(3.5 + gap_s)  # valid from the first sample after it
+    # Bridged across the missed samples (Estimator._bridge), within 0.2 N of the twin that
+    # saw them all; measured 0.012-0.062 N (10 ms) and 0.022-0.141 N (19.5 ms, 39 samples:
+    # just under estimate_max_gap). Taken as if it followed the last sample at once, the
+    # estimator's catch-up gave valid estimates 0.07-0.26 N and 0.44-1.1 N off.
+    assert max(abs(f - f_twin) for _, f, f_twin in after) < 0.2
 
 
 def test_a_gap_counts_invalid_samples_and_missed_ones_alike() -> None:

@@ -12,7 +12,9 @@ Plausibility (issue 22): an estimate is valid only if the plant could meet it,
 estimate_rate_limit [N/s] since the previous one. One that fails is refused (invalid,
 never clamped and used), counted, and the estimator re-initialised: its state is what
 produced the value. So is a gap in valid samples longer than estimate_max_gap (a sensor
-gap: ``skip(n)`` tells it of samples that never came): its state is stale. After a
+gap: ``skip(n)`` tells it of samples that never came): its state is stale. A shorter
+gap is bridged: the state is advanced through the missed periods on the straight line
+between the samples either side of it (Estimator._bridge). After a
 re-initialisation the estimate stays invalid for estimate_window while it re-converges.
 An invalid estimate carries the last valid one (``disturbance``); ``refusal`` names why
 it is invalid, ``counts`` counts each kind. Neither check engages on a fault-free run
@@ -110,6 +112,7 @@ class Estimator:
         self.last_refusal = ""
         self.started = False  # a valid sample has been taken (a gap before it is no gap)
         self.gap = 0  # samples since the last one taken: invalid, or never arrived (skip)
+        self.taken = (math.nan, math.nan)  # the last sample taken: (y, current)
         self.settling = 0  # samples left before a re-initialised estimate counts again
         self.last = math.nan  # the estimate computed last (valid or not): the rate check
 
@@ -134,7 +137,10 @@ class Estimator:
                 f"no valid sample for {self.gap} periods (more than {self.max_gap}): re-initialised"
             )
             self.reinit(GAP)
+        elif self.gap and math.isfinite(self.taken[0]):
+            self._bridge(y, current)
         self.gap = 0
+        self.taken = (y, current)
         self.started = True
         f = self._update(y, current)
         last = self.last
@@ -161,6 +167,22 @@ class Estimator:
         self.disturbance = f
         return f
 
+    def _bridge(self, y: float, current: float) -> None:
+        """Advance the state through the `gap` samples missed since the last one taken,
+        on the straight line from that sample to this one (position and current).
+
+        Why: the filters assume one period per sample. Fed this sample as if it followed
+        the last one at once, the TD took the whole move of the gap as one period's and
+        its catch-up reached the estimate: after 39 missed samples of the paper-sim square
+        load, valid estimates 2.1 N off an estimator that lost none (the load is 0.3 N;
+        the LESO 1.7 N). Bridged, 0.06 N (LESO 0.14 N), within the estimators' own lag;
+        both endpoints are measured, so the line is an interpolation, not a guess."""
+        y0, i0 = self.taken
+        n = self.gap + 1
+        for j in range(1, n):
+            a = j / n
+            self._update(y0 + (y - y0) * a, i0 + (current - i0) * a)
+
     def _refuse(self, why: str, gap: bool = True) -> float:
         """Mark this sample's estimate invalid for `why` (counted) and hold the last valid
         one; `gap`: the sample was not taken (it extends the gap)."""
@@ -183,6 +205,7 @@ class Estimator:
         the refusal that led here."""
         self._reset()
         self.last = math.nan
+        self.taken = (math.nan, math.nan)  # nothing to bridge from: the state is new
         self.settling = self.window
         self.reinit_cause = cause
         self.counts["reinits"] += 1
