@@ -153,6 +153,44 @@ def test_accuracy_static_and_in_band_on_the_square_load_leso() -> None:
     assert acc["readings"] > 600
 
 
+def square(t: np.ndarray) -> np.ndarray:
+    """The square scenario's load: 0.3 N on 1 s, off 1 s, from 1 s."""
+    return np.where((t >= 1.0) & ((t - 1.0) // 1.0 % 2 == 0), 0.3, 0.0)
+
+
+def test_noise_is_the_residual_after_the_load_not_the_squares_step() -> None:
+    """Issue 25: noise_pct_fs was the std of the last second of readings, so a second
+    holding one of the square's 0.3 N steps read 14-25x the noise (21 % of full scale
+    against 1.5 %). On the residual after each segment's load it reads the noise the
+    filter passes, sigma * ||h||, in every second, with a step in it or not."""
+    p = params()
+    bal = Balance(p)
+    n, dt, sigma = 12000, 5e-4, 0.02
+    f = square(np.arange(n) * dt) + sigma * np.random.default_rng(3).standard_normal(n)
+    expected = sigma * float(np.sqrt(np.sum(bal.filter.taps**2)))
+    ratios = []
+    for k in range(n):
+        bal.push(k, f[k], f[k], 0.12, True)
+        if k >= 3000 and k % 20 == 0:  # every 10 ms from 1.5 s, a step in most seconds
+            ratios.append(bal.noise_std() / expected)
+    assert 0.75 < min(ratios) and max(ratios) < 1.25, (min(ratios), max(ratios))
+    assert bal.noise_std() == pytest.approx(expected, rel=0.25)
+    assert math.isnan(Balance(p).noise_std())  # no readings: not known, never 0
+
+
+def test_accuracy_reports_the_noise_on_the_residual_after_the_true_load() -> None:
+    """The closed loop on the square load (TD in the paper's DFCF): the residual's noise
+    and the balance's own figure agree within 30 %, both far below the 0.3 N step
+    (measured: 1.8 % against 1.6-1.9 % of full scale at 1 Hz; the std of the last
+    second, which the node reported before, 21 %)."""
+    values = settings("paper-sim", "square", "dfcf")
+    res = simulate(values, 4.0)
+    acc = load_accuracy(values, res, balance_values(values))
+    noise, own = float(acc["noise_pct"]), float(acc["reported_noise_pct"])
+    assert 0.5 < noise < 4.0, acc
+    assert own == pytest.approx(noise, rel=0.3), acc
+
+
 def test_sine_gain_within_3db_in_the_pass_band_and_cut_above() -> None:
     values = settings("paper-sim", "none", "leso")
     bal_p = balance_values(values, {"output_rate": 500.0, "bandwidth": 100.0})

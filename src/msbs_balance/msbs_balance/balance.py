@@ -20,6 +20,11 @@ span holds a bad sample (a long invalid run, a model outside the coil gap, an un
 gap) is withheld and counted, never published as a measurement; one whose span saw the
 coil voltage saturated is published and flagged, since the estimate then relies on the
 model beyond its authority.
+
+The noise figure (`noise_std`, the node's `noise_std_N` and `noise_pct_fs`) is taken on
+the residual of the last second of readings after the load: a straight line per fifth of
+the second taken out, the median of the five residual variances; a step of the load is
+no noise.
 """
 
 from __future__ import annotations
@@ -101,6 +106,13 @@ class Output:
     valid: bool  # no bad sample in the span
     saturated: bool  # the coil voltage saturated within the span
     in_calibrated_range: bool  # the model stayed within the calibrated positions
+
+
+# The noise is measured on this many segments of the last second of readings (0.2 s
+# each), their median taken: a square load's step falls in at most two of five, so the
+# median is a segment without one; a segment is still long enough (40 readings at the
+# default 200 Hz) that its line takes out only the load, below ~5 Hz.
+NOISE_SEGMENTS = 5
 
 
 class Balance:
@@ -279,11 +291,24 @@ class Balance:
         return outs
 
     def noise_std(self) -> float:
-        """Standard deviation of the last second of readings [N]: the measurement noise
-        while the load is steady (wind off, or a static calibration load)."""
-        if len(self.recent) < 2:
+        """The measurement noise of the last second of readings [N], on the residual
+        after the load: the second is cut into NOISE_SEGMENTS segments, each one's
+        straight line (its load's level and slope) is taken out, and the noise is the
+        root of the median of their residual variances. A load step, or any change of
+        the load, raises the one or two segments it falls in, not the median, so a
+        square load reads as its noise (issue 25: the std of the whole second read
+        the 0.3 N step as 37 % of full scale). NaN with fewer than 3 readings."""
+        r = np.fromiter(self.recent, float)
+        segments = min(NOISE_SEGMENTS, r.size // 3)  # a line through 3 leaves 1 dof
+        if segments < 1:
             return math.nan
-        return float(np.std(np.fromiter(self.recent, float)))
+        m = r.size // segments
+        y = r[r.size - segments * m :].reshape(segments, m)  # the newest readings
+        t = np.arange(m) - (m - 1) / 2.0
+        y = y - y.mean(axis=1, keepdims=True)
+        res = y - np.outer(y @ t / float(t @ t), t)
+        var = np.sum(res * res, axis=1) / (m - 2)  # unbiased: two parameters fitted
+        return float(math.sqrt(float(np.median(var))))
 
 
 def run(

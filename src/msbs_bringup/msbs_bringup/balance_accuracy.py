@@ -12,8 +12,14 @@ stamped with, with
 
 Figures are % of the balance full scale. Static error: |mean error| where the load has
 been constant for 0.5 s (step, square), or |mean in-band error| over the record after
-the wind-on (aero, random, whose fluctuations have zero mean). Bandwidth: a stepped-sine load, the
-frequency where the reading's gain falls 3 dB below the load's.
+the wind-on (aero, random, whose fluctuations have zero mean). Noise: the std of the
+in-band residual (the reading minus the true load through the FIR) over those same
+readings, so the load itself, its steps included, is no noise (on random and aero,
+whose load never holds still, it holds the estimator's dynamic error too); beside it,
+the figure the balance reports without the truth (`Balance.noise_std`, the node's
+`noise_pct_fs`), taken at 1 Hz as the node does, its median over the record.
+Bandwidth: a stepped-sine load, the frequency where the reading's gain falls 3 dB below
+the load's.
 """
 
 from __future__ import annotations
@@ -57,14 +63,28 @@ def estimate_stream(
 
 
 def readings(
-    values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, Value]
+    values: Mapping[str, object],
+    res: SimResult,
+    bal_p: Mapping[str, Value],
+    noise: list[tuple[float, float]] | None = None,
 ) -> tuple[balance.Balance, np.ndarray, np.ndarray]:
     """The balance over a simulated run: (balance, stamped times, forces) of its valid
-    readings."""
+    readings; appends to `noise` (time [s], `noise_std` [N]) once a second, as the node
+    reports it."""
     f_hat, emf, pos, ok = estimate_stream(values, res)
     u_max = float(values["u_max"])  # type: ignore[arg-type]
     sat = np.abs(np.asarray(res.voltage)) >= u_max
-    bal, outs = balance.run(bal_p, f_hat, emf, pos, ok, sat)
+    if noise is None:
+        bal, outs = balance.run(bal_p, f_hat, emf, pos, ok, sat)
+    else:
+        bal, outs = balance.Balance(bal_p), []
+        every = round(1.0 / bal.dt)
+        for k in range(len(f_hat)):
+            outs += bal.push(
+                k, float(f_hat[k]), float(emf[k]), float(pos[k]), bool(ok[k]), bool(sat[k])
+            )
+            if k % every == every - 1:
+                noise.append(((k + 1) * bal.dt, bal.noise_std()))
     good = [o for o in outs if o.valid]
     return (bal, np.array([o.t_ref for o in good]), np.array([o.force for o in good]))
 
@@ -72,8 +92,10 @@ def readings(
 def load_accuracy(
     values: Mapping[str, object], res: SimResult, bal_p: Mapping[str, Value]
 ) -> dict[str, float]:
-    """rms, peak and static error of the readings of one run [% of full scale]."""
-    bal, t_ref, force = readings(values, res, bal_p)
+    """rms, peak and static error and the noise of the readings of one run [% of full
+    scale] (module docstring)."""
+    reported: list[tuple[float, float]] = []
+    bal, t_ref, force = readings(values, res, bal_p, reported)
     f_d = np.asarray(res.f_d)
     dt = bal.dt
     # Truth at the stamped instant: a reading at t_ref refers to sample t_ref / dt.
@@ -92,12 +114,17 @@ def load_accuracy(
     if kind in ("step", "square"):
         hold = round(0.5 / dt)
         steady = np.array([np.ptp(f_d[max(i - hold, 0) : i + 1]) == 0.0 for i in idx[keep]])
-        static = abs(float(np.mean(e_raw[steady & (tk >= t0)]))) if np.any(steady) else math.nan
+        quiet = steady & (tk >= t0)
+        static = abs(float(np.mean(e_raw[quiet]))) if np.any(quiet) else math.nan
     else:
         # The mean of the in-band error: the raw one would add the sample mean of the
         # load's content above the bandwidth, which no reading of this bandwidth holds.
-        settled = tk >= t0 + float(values["aero_ramp"]) + 1.0  # type: ignore[arg-type]
-        static = abs(float(np.mean(e_band[settled])))
+        quiet = tk >= t0 + float(values["aero_ramp"]) + 1.0  # type: ignore[arg-type]
+        static = abs(float(np.mean(e_band[quiet])))
+    # The noise on the residual after the true load (its steps are no noise), and the
+    # balance's own figure once its second of readings is past the pull-in (t >= 1.5 s).
+    noise = float(np.std(e_band[quiet])) if np.count_nonzero(quiet) > 1 else math.nan
+    own = [v for t, v in reported if t >= 1.5 and math.isfinite(v)]
     pct = 100.0 / fs
     return {
         "rms_raw_pct": _rms(e_raw) * pct,
@@ -105,6 +132,8 @@ def load_accuracy(
         "rms_band_pct": _rms(e_band) * pct,
         "peak_band_pct": float(np.max(np.abs(e_band))) * pct,
         "static_pct": static * pct,
+        "noise_pct": noise * pct,
+        "reported_noise_pct": float(np.median(own)) * pct if own else math.nan,
         "readings": len(force),
         "delay_ms": bal.delay_s * 1e3,
     }
@@ -205,9 +234,9 @@ def format_rows(rows: Sequence[Mapping[str, object]]) -> str:
     """A Markdown table of `table()` rows."""
     head = (
         "| estimator (loop) | load | rms error, raw | peak, raw | rms error, in band | "
-        "peak, in band | static error | -3 dB bandwidth |"
+        "peak, in band | static error | noise (reported) | -3 dB bandwidth |"
     )
-    lines = [head, "|" + "---|" * 8]
+    lines = [head, "|" + "---|" * 9]
     for r in rows:
         f3 = r["bandwidth_hz"]
         bw = f"> {r['highest_hz']:g} Hz" if f3 == math.inf else f"{f3:.0f} Hz"
@@ -215,6 +244,7 @@ def format_rows(rows: Sequence[Mapping[str, object]]) -> str:
             f"| {r['estimator']} ({r['loop']}) | {r['load']} | "
             f"{r['rms_raw_pct']:.2f} % | {r['peak_raw_pct']:.1f} % | "
             f"{r['rms_band_pct']:.2f} % | {r['peak_band_pct']:.1f} % | "
-            f"{r['static_pct']:.3f} % | {bw} |"
+            f"{r['static_pct']:.3f} % | {r['noise_pct']:.2f} % ({r['reported_noise_pct']:.2f} %) | "
+            f"{bw} |"
         )
     return "\n".join(lines)
