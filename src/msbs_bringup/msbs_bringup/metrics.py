@@ -17,6 +17,7 @@ one was seen).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -116,6 +117,24 @@ def _hold(a: np.ndarray) -> np.ndarray:
     np.maximum.accumulate(idx, out=idx)
     idx[: np.flatnonzero(good)[0]] = np.flatnonzero(good)[0]
     return a[idx]
+
+
+def not_known(key: str, m: Mapping[str, object]) -> str:
+    """How a summary prints figure `key` of run `m` that has no value (None; null in
+    JSON): "n/a" and why, never Python's None."""
+    if key == "estimate_error_rms_N":
+        if "estimate_samples" not in m:
+            return "n/a (this controller uses no estimate)"
+        if m.get("swing_mm") is not None:
+            return "n/a (no valid estimate against a known load: a rig's load is not known)"
+    if key in KEYS or key.endswith("_vs_oracle"):
+        length = m.get("sim_s")
+        if isinstance(length, (int, float)) and length <= SETTLE_S:
+            return f"n/a (the metrics start at {SETTLE_S:g} s; the run is {length:g} s)"
+        if key.endswith("_vs_oracle"):
+            return "n/a (this run's figure or the oracle's is not known)"
+        return f"n/a (no finite samples from {SETTLE_S:g} s on)"
+    return "n/a (not known)"
 
 
 def reduction(baseline_mm: float, value_mm: float) -> float:

@@ -474,7 +474,11 @@ def format_meta(run: Run) -> str:
             f"produced by: {run.name}: the bag stores no parameters (not recorded by "
             "msbs run --bag)"
         )
-    lines = [f"produced by: {run.name}: msbs {m.get('version')}; {m.get('command')}"]
+    version, command = m.get("version"), m.get("command")  # None: not stored, never "None"
+    lines = [
+        f"produced by: {run.name}: msbs {version or '(version not stored)'}; "
+        f"{command or '(command not stored)'}"
+    ]
     # The metadata YAML maps each node to its parameters (bag_meta.value is typed object).
     for node, params in (m.get("parameters") or {}).items():  # type: ignore[attr-defined]
         lines.append(f"  {node}: " + " ".join(f"{k}={v}" for k, v in params.items()))

@@ -132,8 +132,14 @@ def _what(r: object) -> str:
     meta = r.meta  # type: ignore[attr-defined]
     if not meta:
         return "no stored parameters"
+
+    def said(name: str) -> str:  # a parameter no node of the bag declares: never "None"
+        v = value(meta, name)
+        return "not stored" if v is None else str(v)
+
+    # A rig's bag has no plant model, so no load setting: the load was the rig's own.
+    load = "the rig's own" if value(meta, "rig_address") is not None else said("disturbance")
     return (
-        f"{value(meta, 'preset')}, {value(meta, 'disturbance')} load, "
-        f"{value(meta, 'estimator')} estimator, compensation "
-        f"{value(meta, 'compensation')}"
+        f"{said('preset')}, {load} load, {said('estimator')} estimator, compensation "
+        f"{said('compensation')}"
     )

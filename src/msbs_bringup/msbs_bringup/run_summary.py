@@ -107,6 +107,15 @@ def fmt(v: object) -> str:
     return f"{v:.3f}" if isinstance(v, float) else str(v)
 
 
+def _node_value(v: str) -> str:
+    """A node's /diagnostics value as the text summary prints it: an empty one (no
+    refusal, no reason, no writer) "none", a figure with no samples ("nan", "None")
+    "n/a"; the JSON keeps the node's own strings."""
+    if v == "":
+        return "none"
+    return "n/a" if v in ("nan", "None") else v
+
+
 # Printed only when the summary has them (a bag, a note, ...): absent is not "n/a".
 OPTIONAL = (
     "monitor_missed_states",
@@ -143,12 +152,14 @@ def print_summary(s: dict[str, object]) -> None:
         keys += ["commands_in_time_pct", "safe_output_cycles"]
     keys += [k for k in OPTIONAL if s.get(k) is not None]
     for k in keys:
-        note = ""
+        text = fmt(s.get(k))
         if k in ("commands_in_time_pct", "safe_output_cycles") and s.get(k) is None:
-            note = " (the node's final diagnostics did not arrive: not known)"
-        print(f"{k:>24}: {fmt(s.get(k))}{note}")
+            text += " (the node's final diagnostics did not arrive: not known)"
+        elif s.get(k) is None:
+            text = metrics.not_known(k, s)
+        print(f"{k:>24}: {text}")
     for name, kv in s["nodes"].items():  # type: ignore[attr-defined]
-        print(f"{name:>24}: " + " ".join(f"{k}={v}" for k, v in kv.items()))
+        print(f"{name:>24}: " + " ".join(f"{k}={_node_value(v)}" for k, v in kv.items()))
     rec = s.get("recording")
     if isinstance(rec, dict):
         print(

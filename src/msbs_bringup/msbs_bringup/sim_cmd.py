@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from msbs_bringup import choices, metrics
+from msbs_bringup import choices, metrics, params_file
 from msbs_bringup.metrics import oracle_ratios
 from msbs_bringup.simulator import SIM_CONTROLLERS, SimResult, settings, simulate
 from msbs_controller.oracle import ORACLE
@@ -63,6 +63,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         duration=10.0,
         set_help="override any parameter (repeatable)",
     )
+    params_file.unset_defaults(p)  # a --params-file may set what was not given
+    p.add_argument(
+        "--params-file",
+        metavar="YAML",
+        help="the model's parameters from a ROS 2 parameter file, as msbs run reads it "
+        "(docs/params-file.md); --set and the options given win over it",
+    )
     p.add_argument(
         "--sweep",
         action="append",
@@ -80,13 +87,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="PNG", help="write a figure of the run(s)")
 
 
-def overrides(args: argparse.Namespace) -> dict[str, object]:
-    """The `--set NAME=VALUE` parameters, with `--seed` as the sensor and disturbance seeds
-    unless they are set."""
-    out: dict[str, object] = dict(parse_assignment(s) for s in args.set)
+def overrides(args: argparse.Namespace, controller: str | None = None) -> dict[str, object]:
+    """The `--set NAME=VALUE` parameters, over `--seed` as the sensor and disturbance seeds,
+    over the --params-file's values (those an explicit --scenario, or `controller`, or an
+    explicit --controller, sets left out: msbs_bringup.params_file)."""
+    out: dict[str, object] = dict(getattr(args, "file_values", {}))
+    if out:
+        mode = controller or (args.controller if params_file.explicit(args, "controller") else None)
+        out = {k: v for k, v in out.items() if k not in SIM_CONTROLLERS.get(mode or "", {})}
+        if params_file.explicit(args, "scenario"):
+            out = {k: v for k, v in out.items() if k not in SCENARIOS[args.scenario]}
     if args.seed is not None:
-        out.setdefault("sensor_seed", args.seed)
-        out.setdefault("disturbance_seed", args.seed)
+        out.update(sensor_seed=args.seed, disturbance_seed=args.seed)
+    out.update(parse_assignment(s) for s in args.set)
     return out
 
 
@@ -96,7 +109,10 @@ def run_one(
     """Simulate one run of the command's preset and scenario with `controller` (default: the
     command's) and the `extra` parameters."""
     values = settings(
-        args.preset, args.scenario, controller or args.controller, {**overrides(args), **extra}
+        args.preset,
+        args.scenario,
+        controller or args.controller,
+        {**overrides(args, controller), **extra},
     )
     return simulate(values, args.duration)
 
@@ -113,6 +129,10 @@ def with_oracle(
 
 
 def _fmt(v: object) -> str:
+    """A figure as printed: 6 significant digits, a figure without a value "n/a" (never
+    Python's None; its reason is metrics.not_known)."""
+    if v is None:
+        return "n/a"
     return f"{v:.6g}" if isinstance(v, float) else str(v)  # 0.99985 must not print as 1.000
 
 
@@ -131,6 +151,12 @@ def run(args: argparse.Namespace) -> int:
             f"{' and '.join(args.sweep)}; run them one after the other"
         )
     _check_outputs(args)
+    params_file.settle(args)
+    if args.params_file:
+        args.file_values = params_file.apply_to_sim(args)
+        params_file.name_case(
+            args, settings(args.preset, args.scenario, args.controller, overrides(args))
+        )
     what = choices.header(args.preset, args.scenario, args.controller, args.duration)
     if args.sweep:
         name, text = parse_assignment(args.sweep[0])
@@ -151,6 +177,10 @@ def run(args: argparse.Namespace) -> int:
             print("  ".join(f"{c:>{w}}" for c in cols))
             for row in rows:
                 print("  ".join(f"{_fmt(row[c]):>{w}}" for c in cols))
+            for c in cols:  # what each n/a column means, once
+                missing = [r for r in rows if r[c] is None]
+                if missing:
+                    print(f"{c}: {metrics.not_known(c, missing[0])}")
     else:
         res = run_one(args, {})
         results = [(args.controller, res)]
@@ -171,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             print(f"msbs sim: {what}")
             for k in METRICS:
-                print(f"{k:>26}: {_fmt(m[k])}")
+                print(f"{k:>26}: {_fmt(m[k]) if m[k] is not None else metrics.not_known(k, m)}")
     if args.csv:
         _write_csv(Path(args.csv), results, name if args.sweep else None)
         print(f"wrote {args.csv}", file=sys.stderr)
