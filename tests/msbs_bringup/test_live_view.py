@@ -7,16 +7,23 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
+import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
+from msbs_bringup.live_params import LIVE_PARAMS
 from msbs_core import topics
 from msbs_core.params import ParamError
 
@@ -300,3 +307,97 @@ def test_a_busy_port_and_a_bad_rate_are_refused_by_name(live: Any, ros_context: 
         LiveView(context=ros_context, parameter_overrides=[Parameter("port", value=live.port)])
     with pytest.raises(ParamError, match="rate_hz"):
         LiveView(context=ros_context, parameter_overrides=[Parameter("rate_hz", value=5000.0)])
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _connect(url: str, proc: subprocess.Popen[str], timeout_s: float) -> ClientConnection:
+    """Connect once the run's live view listens (it starts with the graph)."""
+    from msbs_bringup.live_view_node import SUBPROTOCOL
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5)
+        except OSError:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)  # not yet listening: poll again (bounded above)
+
+
+def test_msbs_run_live_serves_the_running_loops_values(tmp_path: Path) -> None:
+    """`msbs run --live` (lockstep, with a bag): every plant state and estimate the live
+    view sent is the one the loop published for that step, field for field (the bag)."""
+    from msbs_bringup import bag
+
+    port = _free_port()
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "msbs_bringup.cli", "run", "--json", "--quiet"]
+    argv += ["--lockstep", "--set", "lockstep_timeout=60", "--duration", "2"]
+    argv += ["--live", str(port), "--bag", str(out)]
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    got: dict[str, list[tuple[int, dict[str, Any]]]] = {topics.STATE: [], topics.ESTIMATE: []}
+    arrived: list[float] = []  # when each state message came [monotonic s]
+    try:
+        with _connect(f"ws://127.0.0.1:{port}", proc, 120.0) as ws:
+            _recv_json(ws, WAIT_S)  # serverInfo
+            channels = _advertised(ws, 8)
+            subs = {1: topics.STATE, 2: topics.ESTIMATE}
+            ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [
+                            {"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()
+                        ],
+                    }
+                )
+            )
+            # Until the run stops its nodes (the live view closes the connection).
+            deadline = time.monotonic() + 300
+            while time.monotonic() < deadline:
+                try:
+                    raw = ws.recv(timeout=1.0)
+                except TimeoutError:
+                    continue
+                except ConnectionClosed:
+                    break
+                if isinstance(raw, bytes):
+                    sub, log_ns, msg = _message_data(raw)
+                    got[subs[sub]].append((log_ns, msg))
+                    if subs[sub] == topics.STATE:
+                        arrived.append(time.monotonic())
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, stderr[-3000:]
+    summary = json.loads(stdout)
+    assert summary["exit_codes"]["live_view"] == 0
+    assert all(got.values()), {t: len(v) for t, v in got.items()}
+    series = bag.read_series(out, [topics.STATE, topics.ESTIMATE])
+    state = series[topics.STATE]
+    at = {int(k): i for i, k in enumerate(state["step"])}
+    for log_ns, msg in got[topics.STATE]:
+        i = at[msg["step"]]
+        assert log_ns == int(state["stamp_ns"][i])  # lockstep: the step's sim time
+        for field in ("position", "velocity", "current", "voltage", "disturbance"):
+            assert msg[field] == float(state[field][i]), (field, msg["step"])
+    est = series[topics.ESTIMATE]
+    at = {int(k): i for i, k in enumerate(est["sample_index"])}
+    for _log_ns, msg in got[topics.ESTIMATE]:
+        i = at[msg["sample_index"]]
+        assert msg["disturbance_estimate"] == float(est["disturbance_estimate"][i])
+    # The newest state each tick, never an older one; decimated to the default 50 Hz
+    # (however fast the loaded machine ran the lockstep loop).
+    steps = [m["step"] for _, m in got[topics.STATE]]
+    assert steps == sorted(steps) and len(steps) < len(state["step"])
+    rate = LIVE_PARAMS["rate_hz"].default
+    assert len(arrived) <= rate * (arrived[-1] - arrived[0]) + 5, (len(arrived), arrived[-1])

@@ -36,7 +36,6 @@ import json
 import math
 import signal
 import sys
-import time
 from collections.abc import Callable, Iterator
 from types import FrameType
 from typing import Any
@@ -52,8 +51,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 
+from msbs_bringup.live_params import LIVE_PARAMS
 from msbs_core import topics
-from msbs_core.params import ParamError, ParamTable, spec
+from msbs_core.params import ParamError
 from msbs_core.stacks import report_stacks_on_signal
 from msbs_graph import middleware
 from msbs_graph.endpoints import Polled
@@ -96,38 +96,6 @@ SOURCES: tuple[tuple[str, type], ...] = (
     (topics.ESTIMATE, DisturbanceEstimate),
     (topics.COMMAND, CoilCommand),
     (BALANCE_WRENCH, WrenchStamped),
-)
-
-LIVE_PARAMS = ParamTable(
-    (
-        spec(
-            "rate_hz",
-            "Hz",
-            50.0,
-            1.0,
-            200.0,
-            "messages a second on each live channel (the newest of each topic per tick): a "
-            "screen's rate, not the loop's 2 kHz; changeable while running",
-        ),
-        spec(
-            "port",
-            "",
-            8765,
-            0,
-            65535,
-            "TCP port of the Foxglove WebSocket server (8765: Foxglove's default; 0: any "
-            "free port, logged at start-up); fixed after start-up",
-        ),
-        spec(
-            "host",
-            "",
-            "127.0.0.1",
-            None,
-            None,
-            "address the server listens on (127.0.0.1: this machine only; 0.0.0.0 lets "
-            "other machines connect, with no authentication); fixed after start-up",
-        ),
-    )
 )
 
 _INTEGERS = frozenset(
@@ -268,10 +236,9 @@ def _diagnostics_json(msg: Any) -> dict[str, Any]:
 
 
 def _stamp_ns(obj: dict[str, Any]) -> int:
-    """The header stamp of a JSON message [ns]; the wall clock for an unstamped one."""
+    """The header stamp of a JSON message [ns] (lockstep's step 0 is at 0)."""
     st = obj["header"]["stamp"]
-    ns = int(st["sec"]) * 1_000_000_000 + int(st["nanosec"])
-    return ns if ns > 0 else time.time_ns()
+    return int(st["sec"]) * 1_000_000_000 + int(st["nanosec"])
 
 
 def _latest_qos() -> QoSProfile:

@@ -28,10 +28,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import socket
 import sys
 from pathlib import Path
 
 from msbs_bringup import choices, domain, run_defaults
+from msbs_bringup.live_params import LIVE_PARAMS
 
 # loop_container and bench/ import these two from here.
 from msbs_bringup.node_registry import LAYOUTS, MONITOR, NODES, node_classes  # noqa: F401
@@ -96,6 +98,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--bag", metavar="DIR", help="record every /msbs topic to this bag")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), help="bag storage")
+    p.add_argument(
+        "--live",
+        nargs="?",
+        type=int,
+        const=LIVE_PARAMS["port"].default,
+        metavar="PORT",
+        help="live plots: also start the live_view node, serving the loop's topics to "
+        f"Foxglove on ws://127.0.0.1:PORT (default {LIVE_PARAMS['port'].default}; "
+        "docs/live-view.md)",
+    )
     p.add_argument(
         "--timeout",
         type=float,
@@ -256,6 +268,8 @@ def run(args: argparse.Namespace) -> int:
         recorder = None
         if args.bag:
             recorder = _recorder_argv(args)
+        if args.live is not None:  # not in the loop: stopped with it, never waited for
+            cmds.append(("live_view", _live_argv(args)))
     except RunError as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
         return EXIT_REFUSED
@@ -293,3 +307,27 @@ def _recorder_argv(args: argparse.Namespace) -> list[str]:
     if args.lockstep:
         argv += ["-p", "use_sim_time:=true"]
     return argv
+
+
+def _live_argv(args: argparse.Namespace) -> list[str]:
+    """The live view's command (msbs_bringup.live_view_node) on port --live; a port that
+    is not free is refused (RunError) before anything starts, unless --dry-run."""
+    port = int(args.live)
+    if not 1 <= port <= 65535:
+        raise RunError(f"--live {port}: expected a TCP port 1-65535")
+    if not args.dry_run:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a server binds
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError as exc:
+                raise RunError(
+                    f"--live {port}: the port is taken ({exc.strerror}: another live view "
+                    "or Foxglove bridge?); give another, e.g. --live 8766"
+                ) from None
+        print(
+            f"msbs run: live view on ws://127.0.0.1:{port} (Foxglove: Open connection, "
+            "Foxglove WebSocket; layout docs/foxglove/msbs-live-layout.json)",
+            file=sys.stderr,
+        )
+    return [str(executable("msbs_bringup", "live_view")), "--ros-args", "-p", f"port:={port}"]
