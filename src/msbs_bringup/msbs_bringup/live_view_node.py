@@ -67,8 +67,11 @@ from msbs_interfaces.msg import (
 )
 
 __all__ = [
+    "BALANCE_WRENCH",
     "DEVIATION",
+    "DEVIATION_SCHEMA",
     "DIAGNOSTICS_DEPTH",
+    "DIAGNOSTICS_SCHEMA",
     "LIVE_PARAMS",
     "SOURCES",
     "SUBPROTOCOL",
@@ -168,7 +171,8 @@ def to_json(msg_type: type) -> Callable[[tuple[Any, ...]], dict[str, Any]]:
     return convert
 
 
-_DIAGNOSTICS_SCHEMA: dict[str, Any] = {
+# /diagnostics as diagnostic_msgs/DiagnosticArray is, under its name (Foxglove panels take it).
+DIAGNOSTICS_SCHEMA: dict[str, Any] = {
     "title": "diagnostic_msgs/msg/DiagnosticArray",
     "type": "object",
     "properties": {
@@ -201,7 +205,8 @@ _DIAGNOSTICS_SCHEMA: dict[str, Any] = {
     "required": ["header", "status"],
 }
 
-_DEVIATION_SCHEMA: dict[str, Any] = {
+# /msbs/live/deviation: x - r with what it was made of.
+DEVIATION_SCHEMA: dict[str, Any] = {
     "title": "msbs/live/Deviation",
     "type": "object",
     "properties": {
@@ -303,7 +308,7 @@ class LiveView(Node):
             start_parameter_services=False,
         )
         self.sources = {t: _Source(self._inputs, t, cls, self.fox) for t, cls in SOURCES}
-        self.deviation = foxglove.Channel(DEVIATION, schema=_DEVIATION_SCHEMA, context=self.fox)
+        self.deviation = foxglove.Channel(DEVIATION, schema=DEVIATION_SCHEMA, context=self.fox)
         self.deviation_sent = 0
         diag_qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
@@ -315,7 +320,7 @@ class LiveView(Node):
             self._inputs, DiagnosticArray, topics.DIAGNOSTICS, diag_qos, decode=False
         )
         self.diagnostics = foxglove.Channel(
-            topics.DIAGNOSTICS, schema=_DIAGNOSTICS_SCHEMA, context=self.fox
+            topics.DIAGNOSTICS, schema=DIAGNOSTICS_SCHEMA, context=self.fox
         )
         self.diagnostics_sent = 0
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
