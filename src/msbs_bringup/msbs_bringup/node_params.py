@@ -1,16 +1,17 @@
-"""Parameter composition: from `msbs sim`'s settings to each node's parameters, and to the
-command line of each process of a layout (as `ros2 run` starts it)."""
+"""Parameter composition: from `msbs sim`'s settings to each node's parameters, to the
+command line of each process of a layout (as `ros2 run` starts it), and to a parameter
+file (`msbs run --write-params`, read back by msbs_bringup.params_file)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 
 import yaml
 
 from msbs_bringup.node_registry import graph_layout, graph_nodes, member, node_tables
 from msbs_bringup.processes import RunError, executable
 from msbs_bringup.simulator import ALL_PARAMS
-from msbs_core.params import ParamError, Value
+from msbs_core.params import PRESETS, ParamError, ParamTable, Value, did_you_mean
 from msbs_graph.parameters import ros_value
 
 __all__ = ["commands", "node_parameters", "params_yaml"]
@@ -22,6 +23,7 @@ def node_parameters(
     full: bool = False,
     rig: bool = False,
     keep: Iterable[str] = (),
+    per_node: Mapping[str, Mapping[str, Value]] | None = None,
 ) -> dict[str, dict[str, Value]]:
     """Per node, the parameters that differ from the node's preset defaults (plus the
     preset, and the names in `keep` even at their default, such as what the user --set:
@@ -30,24 +32,31 @@ def node_parameters(
 
     `values` is a `simulator.settings()` dict; `extra` holds node-only parameters
     (lockstep, executor, stale_timeout, ...), each validated by the spec of a node that
-    declares it. `rig`: the rig's graph (the hardware bridge for plant_sim and ccd_sensor)."""
+    declares it. `rig`: the rig's graph (the hardware bridge for plant_sim and ccd_sensor).
+    `per_node`: values for one node alone (a params file's own sections), over the rest."""
     tables = node_tables(rig)
     preset = str(values["preset"])
     extra = dict(extra or {})
+    per_node = per_node or {}
     for name in extra:
         if not any(name in t for t in tables.values()):
-            known = sorted(
-                {n for t in tables.values() for n in t.names()} - set(ALL_PARAMS.names())
-            )
+            declared = {n for t in tables.values() for n in t.names()}
+            known = sorted(declared - set(ALL_PARAMS.names()))
+            # The close names among all a run takes, the model's too: `k_pp` is a
+            # mistyped k_p (ParamTable.__getitem__ says it so for msbs sim).
             raise ParamError(
-                f"unknown parameter {name!r}; besides the model's, the nodes "
-                f"take: {', '.join(known)}"
+                f"unknown parameter {name!r}"
+                f"{did_you_mean(name, declared | set(ALL_PARAMS.names()))}; besides the "
+                f"model's, the nodes take: {', '.join(known)}"
             )
     out: dict[str, dict[str, Value]] = {}
     for node, table in tables.items():
         params: dict[str, Value] = {"preset": preset}
+        own = per_node.get(node, {})
         for s in table:
-            if s.name in extra:
+            if s.name in own:
+                v = s.check(own[s.name])
+            elif s.name in extra:
                 v = s.check(extra[s.name])
             elif s.name in values:
                 v = s.check(values[s.name])
@@ -55,20 +64,44 @@ def node_parameters(
                 v = s.default_for(preset)
             else:
                 continue
-            if full or v != s.default_for(preset) or s.name in keep:
+            if full or v != s.default_for(preset) or s.name in keep or s.name in own:
                 params[s.name] = v
         out[node] = params
     return out
 
 
-def params_yaml(params: dict[str, dict[str, Value]], title: str) -> str:
-    """A `--params-file` document with one section per node."""
-    doc = {node: {"ros__parameters": p} for node, p in params.items()}
-    return (
-        f"# {title}\n# Written by msbs run --write-params (tests/graph/test_nodes.py checks the "
-        "shipped files\n# in msbs_bringup/config against the core tables).\n"
-        + yaml.safe_dump(doc, sort_keys=False, default_flow_style=False)
-    )
+def params_yaml(
+    params: dict[str, dict[str, Value]],
+    title: str,
+    tables: Mapping[str, ParamTable] | None = None,
+    unset: Mapping[str, str] | None = None,
+) -> str:
+    """A `--params-file` document with one section per node, each value followed by its
+    spec's unit and range as a comment (`tables`: node name -> its table). The names in
+    `unset` are written as comments, with that note: left to the reader's own choice
+    (msbs run's scheduling), so the file does not fix them."""
+    lines = [
+        f"# {title}",
+        "# Written by msbs run --write-params; read by msbs run and msbs sim --params-file",
+        "# and by ros2 launch msbs_bringup msbs.launch.py params_file:=... (docs/params-file.md).",
+        "# After each value: its unit and allowed range.",
+    ]
+    unset = unset or {}
+    for node, values in params.items():
+        table = (tables or {}).get(node)
+        lines += [f"{node}:", "  ros__parameters:"]
+        for name, value in values.items():
+            text = yaml.safe_dump({name: value}, default_flow_style=False, width=10**6).strip()
+            if "\n" in text:  # never for a msbs value; a second line would break the layout
+                raise ValueError(f"{node}: {name}={value!r} does not fit on one line")
+            note = table[name].range_text() if table is not None and name in table else ""
+            if name == "preset":
+                note = f"one of {', '.join(PRESETS)}: picks every other default"
+            if name in unset:
+                lines.append(f"    # {text}  # {note}; {unset[name]}")
+            else:
+                lines.append(f"    {text}" + (f"  # {note}" if note else ""))
+    return "\n".join(lines) + "\n"
 
 
 def commands(

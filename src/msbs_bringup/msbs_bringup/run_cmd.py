@@ -30,9 +30,10 @@ import argparse
 import math
 import socket
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 
-from msbs_bringup import choices, domain, run_defaults
+from msbs_bringup import choices, domain, params_file, run_defaults
 from msbs_bringup.live_params import LIVE_PARAMS
 
 # loop_container and bench/ import these two from here.
@@ -67,6 +68,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         controller_help="estimator and compensation (below)",
         duration=5.0,
         set_help="any model or node parameter (repeatable)",
+    )
+    params_file.unset_defaults(p)  # a --params-file may set what was not given
+    p.add_argument(
+        "--params-file",
+        metavar="YAML",
+        help="the nodes' parameters from a ROS 2 parameter file (/** and per-node sections, "
+        "as --write-params writes it), checked before anything starts; --set and the "
+        "options given win over it (docs/params-file.md)",
     )
     p.add_argument(
         "--lockstep",
@@ -122,7 +131,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--write-params",
         metavar="YAML",
-        help="write every node's parameters for these settings as a ros2 --params-file and exit",
+        help="write every node's parameters for these settings (and --params-file) as a "
+        "ros2 parameter file, each with its unit and range, and exit",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument(
@@ -190,10 +200,14 @@ def check_arguments(args: argparse.Namespace, values: dict[str, object]) -> None
             raise ParamError(f"--write-params {path}: its folder {path.parent} does not exist")
 
 
-def choose_defaults(args: argparse.Namespace) -> run_defaults.Choice:
+def choose_defaults(
+    args: argparse.Namespace, from_file: Mapping[str, object] | None = None
+) -> run_defaults.Choice:
     """The layout and scheduling of this run (msbs_bringup.run_defaults): what the user
-    gave, the rest chosen to hold 2 kHz on this machine (probed only when needed)."""
-    given = dict(parse_assignment(text) for text in args.set)
+    gave (--set, or the params file's values `from_file`), the rest chosen to hold 2 kHz
+    on this machine (probed only when needed)."""
+    given = {k: str(v) for k, v in (from_file or {}).items()}
+    given.update(parse_assignment(text) for text in args.set)
     real_time = not args.lockstep
     return run_defaults.choose(
         lockstep=bool(args.lockstep),
@@ -213,16 +227,23 @@ def run(args: argparse.Namespace) -> int:
     # These load rclpy and every node module: imported when the command runs, not when
     # `msbs --help` builds its parser.
     from msbs_bringup.node_params import commands, node_parameters, params_yaml
+    from msbs_bringup.node_registry import node_tables
     from msbs_bringup.run_graph import run_graph
-    from msbs_graph.process import LOCKSTEP_ASKS_ONLY
 
+    params_file.settle(args)
     rig = bool(args.rig)
     model, extra = split_overrides(args)
+    # The file's values where the command line left them; per_node: one node's alone.
+    per_node, from_file = (
+        params_file.apply_to_run(args, model, extra, rig) if args.params_file else ({}, {})
+    )
     values = settings(args.preset, args.scenario, args.controller, model)
+    if args.params_file:
+        params_file.name_case(args, values)
     check_arguments(args, values)
     # Step 0 waits for the runner's monitor, the balance and the recorder (msbs_core.topics).
     extra["wait_for"] = MONITOR + ",balance" + (",recorder" if args.bag else "")
-    keep = {parse_assignment(text)[0] for text in args.set}
+    keep = {parse_assignment(text)[0] for text in args.set} | set(from_file)
     if args.write_params:
         # The nodes' parameters as given: the runner's choice of layout and scheduling
         # (below) is the runner's, not a node's default.
@@ -231,11 +252,9 @@ def run(args: argparse.Namespace) -> int:
             {k: v for k, v in extra.items() if k not in ("wait_for", "duration")},
             full=True,
             rig=rig,
+            per_node=per_node,
         )
-        if args.lockstep:  # a lockstep node takes these only when given (process.py)
-            for p in full.values():
-                for name in set(LOCKSTEP_ASKS_ONLY) - keep:
-                    p.pop(name, None)
+        unset = _scheduling_notes(args, keep, from_file)
         title = (
             f"msbs parameters: preset {args.preset}, scenario {args.scenario}, "
             f"controller {args.controller}"
@@ -243,7 +262,7 @@ def run(args: argparse.Namespace) -> int:
             + (f", rig {args.rig}" if rig else "")
         )
         try:
-            Path(args.write_params).write_text(params_yaml(full, title))
+            Path(args.write_params).write_text(params_yaml(full, title, node_tables(rig), unset))
         except OSError as exc:
             raise ParamError(f"--write-params {args.write_params}: {exc.strerror}") from None
         print(
@@ -251,7 +270,7 @@ def run(args: argparse.Namespace) -> int:
             + ", ".join(f"{n} ({len(p)} parameters)" for n, p in full.items())
         )
         return 0
-    choice = choose_defaults(args)
+    choice = choose_defaults(args, from_file)
     args.compose = choice.compose
     extra.update(choice.settings)
     args.support_priority = choice.support_priority
@@ -262,7 +281,11 @@ def run(args: argparse.Namespace) -> int:
         "why": choice.line,
     }
     print(choice.line, file=sys.stderr)
-    params = node_parameters(values, extra, rig=rig, keep=keep)
+    if rig and "autostart" not in keep:
+        # The runner drives the bridge's lifecycle (run_graph, lifecycle_client); a
+        # --write-params file keeps the node's default, for ros2 run and launch.
+        extra["autostart"] = False
+    params = node_parameters(values, extra, rig=rig, keep=keep, per_node=per_node)
     try:
         cmds = commands(params, args.compose, rig)
         recorder = None
@@ -278,7 +301,11 @@ def run(args: argparse.Namespace) -> int:
             print(" ".join(argv))
         return 0
     # What the bag will say produced it: every node's parameters as it starts.
-    provenance = node_parameters(values, extra, full=True, rig=rig, keep=keep) if recorder else None
+    provenance = (
+        node_parameters(values, extra, full=True, rig=rig, keep=keep, per_node=per_node)
+        if recorder
+        else None
+    )
     # The graph's own DDS domain (or the user's ROS_DOMAIN_ID), exported before the
     # runner's context and the node processes exist; held until this process exits.
     args.dds = domain.claim()
@@ -286,6 +313,25 @@ def run(args: argparse.Namespace) -> int:
     print(f"msbs run: DDS domain {args.dds.describe()}", file=sys.stderr)
     with args.dds:
         return run_graph(args, values, cmds, recorder, provenance)
+
+
+def _scheduling_notes(
+    args: argparse.Namespace, keep: set[str], from_file: Mapping[str, object]
+) -> dict[str, str]:
+    """--write-params: the scheduling parameters left to msbs run's own choice (not
+    given), written as comments that say what it picks, so the file does not fix them."""
+    if args.lockstep:  # a lockstep node takes these only when given (process.py)
+        return {
+            n: "lockstep takes it only when given" for n in run_defaults.SCHEDULING if n not in keep
+        }
+    picked = choose_defaults(args, from_file).settings
+    return {
+        n: f"not given, msbs run picks {picked[n]} on this machine"
+        if n in picked
+        else "not given, msbs run leaves it here (the machine refuses it)"
+        for n in run_defaults.SCHEDULING
+        if n not in keep
+    }
 
 
 def _recorder_argv(args: argparse.Namespace) -> list[str]:
