@@ -22,7 +22,11 @@ Fixtures:
 
 from __future__ import annotations
 
+import faulthandler
 import os
+import signal
+import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -218,3 +222,55 @@ def child_processes(pid: int) -> dict[int, str]:
         except (OSError, ValueError, IndexError):
             continue
     return out
+
+
+# ------------------------------------------------------------------ a hung test
+# A test still running after HUNG_AFTER_S is hung (the slowest take 1-3 min on a loaded
+# 2-vCPU machine). CI keeps only the tail of the output, where pytest's own
+# faulthandler_timeout (pytest.ini, the backstop) prints the bottom of the stacks and no
+# test name: so this prints every thread's stack and then, last, the test's name, and
+# fails that test alone (an exception raised in the main thread), so the rest of the
+# suite still runs. A main thread stuck in C that never returns is ended after
+# HUNG_GRACE_S more, the name again the last line.
+HUNG_AFTER_S = float(os.environ.get("MSBS_TEST_HUNG_AFTER_S", "600"))
+HUNG_GRACE_S = 60.0
+
+
+class TestHungError(Exception):
+    """Raised in the main thread of a test that ran past HUNG_AFTER_S."""
+
+
+def _on_hung(_signum: int, _frame: object) -> None:
+    raise TestHungError(f"the test ran for more than {HUNG_AFTER_S:g} s: hung (stacks above)")
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Any:
+    main = threading.main_thread()
+    if threading.current_thread() is not main or not hasattr(signal, "pthread_kill"):
+        return (yield)
+    done = threading.Event()
+
+    def watch() -> None:
+        if done.wait(HUNG_AFTER_S):
+            return
+        sys.stderr.write(f"\n=== HUNG: {item.nodeid} after {HUNG_AFTER_S:g} s; stacks:\n")
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        sys.stderr.write(f"=== HUNG: {item.nodeid}: failing it, the suite goes on\n")
+        sys.stderr.flush()
+        signal.pthread_kill(main.ident or 0, signal.SIGUSR2)
+        if not done.wait(HUNG_GRACE_S):
+            sys.stderr.write(
+                f"=== HUNG: {item.nodeid}: stuck in C for {HUNG_GRACE_S:g} s more: exit\n"
+            )
+            sys.stderr.flush()
+            os._exit(1)
+
+    previous = signal.signal(signal.SIGUSR2, _on_hung)
+    watcher = threading.Thread(target=watch, name="msbs-hung-test-watch", daemon=True)
+    watcher.start()
+    try:
+        return (yield)
+    finally:
+        done.set()
+        signal.signal(signal.SIGUSR2, previous)

@@ -6,6 +6,7 @@ import pytest
 
 from msbs_bringup.simulator import settings
 from msbs_controller.dfcf import (
+    HELD,
     STATUS_ESTOP,
     STATUS_INVALID_INPUT,
     STATUS_OK,
@@ -48,14 +49,40 @@ def test_integrator_does_not_wind_up_on_the_limit() -> None:
         (0.12, True, 0.0, False),
     ],
 )
-def test_bad_input_gives_the_safe_output_and_spares_the_integrator(y, y_ok, i, i_ok) -> None:
+def test_bad_input_is_held_then_safe_and_spares_the_integrator(y, y_ok, i, i_ok) -> None:
+    # Degrade, do not chop (issue 22): the last command is held for input_hold (20 ms =
+    # 40 periods), then the safe output; before, the first bad sample gave 0 V.
     c = ctl()
-    c.update(0.119, 0.0)
+    u = c.update(0.119, 0.0).voltage
+    assert u != 0.0
     integral = c.loop.integral
+    for n in range(1, 41):
+        cmd = c.update(y, i, 0.3, y_ok, i_ok)
+        assert cmd.voltage == u and cmd.degraded and not cmd.safe_output, n
+        assert cmd.status == STATUS_INVALID_INPUT
+    assert c.counts[HELD] == 40
     cmd = c.update(y, i, 0.3, y_ok, i_ok)
     assert cmd.voltage == 0.0 and cmd.safe_output and cmd.status == STATUS_INVALID_INPUT
+    assert not cmd.degraded
     assert c.loop.integral == integral
     assert not c.update(0.119, 0.0).safe_output  # recovers on good data
+    # A hold of 0 is the safe output at once.
+    c = ctl(input_hold=0.0)
+    c.update(0.119, 0.0)
+    cmd = c.update(y, i, 0.3, y_ok, i_ok)
+    assert cmd.voltage == 0.0 and cmd.safe_output and c.counts[HELD] == 0
+
+
+def test_no_hold_from_a_safe_output() -> None:
+    # Nothing to hold before the first good sample, nor after the hold ran out.
+    c = ctl()
+    cmd = c.update(math.nan, 0.0)
+    assert cmd.safe_output and cmd.voltage == 0.0
+    c.update(0.119, 0.0)
+    c.estop()
+    c.update(0.119, 0.0)
+    c.rearm()
+    assert c.update(math.nan, 0.0).safe_output  # the e-stop's 0 V is not held as a command
 
 
 def test_estop_latches_until_rearmed() -> None:

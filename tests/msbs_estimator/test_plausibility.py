@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from msbs_bringup import simulator
-from msbs_controller.dfcf import ControllerSettings, DfcfController
+from msbs_controller.dfcf import STATUS_OK, ControllerSettings, DfcfController
 from msbs_core.force import ForceLaw, PlantModel
 from msbs_estimator import estimators
 from msbs_estimator.estimators import Estimator, EstimatorSettings, make_estimator
@@ -72,7 +72,7 @@ def test_the_estimator_the_controller_and_the_plant_share_one_range(preset: str,
         est = make_estimator(EstimatorSettings.from_table(preset, {"coil_mode": mode}))
         est.update(y, 0.0)
         cmd = ctl.update(y, 0.0)
-        assert law.in_gap(y) == plant.in_gap == est.valid == (not cmd.safe_output), y
+        assert law.in_gap(y) == plant.in_gap == est.valid == (cmd.status == STATUS_OK), y
 
 
 def test_the_force_bound_is_the_coils_peak_force_with_its_margin() -> None:

@@ -158,6 +158,7 @@ class ControllerNode(LoopNode):
             "duplicate_samples": 0,
             "estimate_unused_cycles": 0,
             "degraded_cycles": 0,
+            "held_samples": 0,
             "out_of_range_positions": 0,
             "compensation_refusals": 0,
         }
@@ -360,6 +361,8 @@ class ControllerNode(LoopNode):
         if c.compensation_refused:
             counts["compensation_refusals"] += 1
             self._refused("compensation", self.ctl.refusal)
+        if c.degraded:  # an invalid sample answered with the held command (input_hold)
+            counts["held_samples"] += 1
         if c.safe_output:
             counts["safe_cycles"] += 1
             if c.status == STATUS_INVALID_INPUT:
@@ -525,6 +528,12 @@ class ControllerNode(LoopNode):
             return (
                 WARN,
                 STATUS_TEXT[m.status] if m.safe_output else "safe output this window",
+                fields,
+            )
+        if new["held_samples"]:
+            return (
+                WARN,
+                f"{new['held_samples']} invalid samples answered with the held command",
                 fields,
             )
         if new["compensation_refusals"] or new["out_of_range_positions"]:

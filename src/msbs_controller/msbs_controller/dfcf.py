@@ -7,8 +7,12 @@ loop, with k_m' = 1 meaning full cancellation whatever the coil gain).
 
 The controller never lets a bad sample reach the integrator: a non-finite position, a
 position outside the coil gap (0, d) (msbs_core.force.ForceLaw.in_gap, the estimator's
-test too), an invalid current, a stale input or a latched e-stop all give the safe output
-(0 V, flagged) and freeze the loop state.
+test too) or an invalid current freezes the loop state. Such a sample is answered with
+the last command, held (``Command.degraded``, counted as ``held_samples``) for at most
+``input_hold``; past that, like a stale input or a latched e-stop, with the safe output
+(0 V, flagged). A held voltage for a few periods is what the plant side does with a late
+command (msbs_core.coil_guard): a step to 0 V is a jolt to a suspended model, and one
+dropout gave one (issue 22, "degrade, do not chop").
 
 Nor does it apply a compensation it cannot believe (issue 22): a non-finite estimate, or
 a compensation term beyond `compensation_limit` [V] (voltage mode) or
@@ -56,6 +60,7 @@ MODES = {"none": 0, "voltage": 1, "current": 2}  # CoilCommand MODE_*
 # DfcfController.counts: what the controller refused, by kind (monotonic per instance).
 OUT_OF_RANGE: Final = "out_of_range_positions"  # finite, valid-flagged, outside (0, d)
 COMPENSATION_REFUSED: Final = "compensation_refusals"  # beyond its bound, or non-finite
+HELD: Final = "held_samples"  # invalid samples answered with the held command (input_hold)
 
 
 @dataclass(slots=True)
@@ -67,7 +72,8 @@ class Command:
     ``safe_output`` marks the safe 0 V; ``compensation_refused`` that this step's
     compensation was refused (non-finite estimate, or beyond its bound; the term asked
     is ``DfcfController.refused``). The controller reuses one Command: copy it to keep a
-    step's values."""
+    step's values. ``degraded``: an invalid sample answered with the last command, held
+    (``status`` says why: STATUS_INVALID_INPUT)."""
 
     voltage: float = 0.0
     current_reference: float = 0.0
@@ -76,6 +82,7 @@ class Command:
     safe_output: bool = True
     status: int = STATUS_OK
     compensation_refused: bool = False
+    degraded: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,6 +116,7 @@ class ControllerSettings(Settings):
     k_m_current: float
     compensation_limit: float
     compensation_current_limit: float
+    input_hold: float
     identification: ExcitationSettings
     control_period: float
     model: PlantModel
@@ -161,7 +169,8 @@ class DfcfController:
         self.cmd = Command()
         self.estopped = False
         self._was_safe = True
-        self.counts = {OUT_OF_RANGE: 0, COMPENSATION_REFUSED: 0}
+        self.counts = {OUT_OF_RANGE: 0, COMPENSATION_REFUSED: 0, HELD: 0}
+        self.invalid_run = 0  # invalid samples in a row (the hold's length so far)
         self.refused = 0.0
         self.refusal = ""
         self.configure(settings)
@@ -176,6 +185,7 @@ class DfcfController:
         self.k_mc = settings.k_m_current
         self.comp_limit = settings.compensation_limit
         self.comp_current_limit = settings.compensation_current_limit
+        self.hold_steps = round(settings.input_hold / settings.control_period)
         self.excitation = (
             Excitation(settings.identification, self.loop.dt)
             if settings.identification.excitation != "none"
@@ -200,7 +210,24 @@ class DfcfController:
         c.safe_output = True
         c.status = status
         c.compensation_refused = False
+        c.degraded = False
         self._was_safe = True
+        return c
+
+    def _invalid(self) -> Command:
+        """An invalid sample: the last command held while the run of them is at most
+        `input_hold` long (degraded, counted) and the last command was no safe output;
+        else the safe output. The loop state stays frozen either way, and the velocity
+        history is forgotten at the next valid sample (a gap in the data)."""
+        self.invalid_run += 1
+        c = self.cmd
+        if self.invalid_run > self.hold_steps or c.safe_output:
+            return self.safe(STATUS_INVALID_INPUT)
+        self.counts[HELD] += 1
+        c.status = STATUS_INVALID_INPUT
+        c.compensation_refused = False
+        c.degraded = True
+        self._was_safe = True  # restart the velocity filter on the next valid sample
         return c
 
     def update(
@@ -213,9 +240,10 @@ class DfcfController:
     ) -> Command:
         """Answer sample k: position `y` [m], coil current `current` [A], the freshest
         disturbance estimate `f_hat` [N] (of sample k-1; a non-finite one is refused) and
-        the samples' validity. Returns the (reused) Command: the voltage, or the safe output
-        when the e-stop is latched or the sample is invalid or outside the gap; a
-        compensation that is refused leaves the PID's voltage (compensation_refused)."""
+        the samples' validity. Returns the (reused) Command: the voltage; the last command
+        held (degraded) for a sample that is invalid or outside the gap, within
+        `input_hold`; else the safe output, as when the e-stop is latched; a compensation
+        that is refused leaves the PID's voltage (compensation_refused)."""
         if self.estopped:
             return self.safe(STATUS_ESTOP)
         loop = self.loop
@@ -223,7 +251,8 @@ class DfcfController:
             if y_valid and math.isfinite(y) and not loop.law.in_gap(y):
                 self.counts[OUT_OF_RANGE] += 1
                 self.refusal = f"position {y:g} m outside the gap (0, {loop.law.d:g}) m"
-            return self.safe(STATUS_INVALID_INPUT)  # NaN fails the range test too
+            return self._invalid()  # NaN fails the range test too
+        self.invalid_run = 0
         if self._was_safe:
             loop.restart()
             self._was_safe = False
@@ -251,6 +280,7 @@ class DfcfController:
         c.safe_output = False
         c.status = STATUS_OK
         c.compensation_refused = refused
+        c.degraded = False
         return c
 
     def _refuse(self, comp: float, f_hat: float, unit: str, limit: float) -> tuple[float, bool]:

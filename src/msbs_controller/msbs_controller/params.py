@@ -90,6 +90,21 @@ CONTROLLER_PARAMS = (
                 "current mode: a compensation |k_m_current f_d_hat / g(y)| beyond this is "
                 "refused (0 A of compensation that cycle, counted); twice the 50 A coil limit",
             ),
+            # Degrade, do not chop (issue 22): one invalid sample (a CCD dropout, a position
+            # outside the gap) gave 0 V at once, a jolt to a suspended model, and a burst of
+            # them a train of 0 V pulses. The last command is held instead for at most this
+            # long, as the plant side holds a late command (command_hold, 25 ms); 20 ms is
+            # the controller's stale_timeout too. 0 restores the old behaviour.
+            spec(
+                "input_hold",
+                "s",
+                0.02,
+                0.0,
+                0.1,
+                "an invalid position or current sample is answered with the last command, "
+                "held (degraded, counted) for at most this long; past it, or at 0, the "
+                "safe output (0 V)",
+            ),
             # Identification (msbs identify): a small known signal added to the coil voltage.
             spec(
                 "excitation",

@@ -35,6 +35,7 @@ periods costs the coils a few % of their current: L/R is 36-96 ms).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -211,7 +212,9 @@ class SixDofController:
         coils = coil_set(settings.model)
         wm = WrenchModel(coils, settings.model.model)
         self.table = table or WrenchTable(wm, hover_pose(settings.model), settings.table)
-        self.x = DfcfController(xs)
+        # The 6-DOF loop answers an invalid sample with its own safe output on every coil
+        # (it holds no ten-coil command yet): its x controller must not hold one of its own.
+        self.x = DfcfController(dataclasses.replace(xs, input_hold=0.0))
         dt = xs.control_period
         cut = xs.gains.d_cutoff
         s = settings
