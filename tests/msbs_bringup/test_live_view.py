@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import wait_until
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
@@ -209,10 +210,11 @@ def test_live_view_serves_the_loop_topics_decoded_and_decimated(live: Any, make_
         assert channels[topics.DIAGNOSTICS]["schemaName"] == "diagnostic_msgs/msg/DiagnosticArray"
         assert "deviation" in json.loads(channels[lv.DEVIATION]["schema"])["properties"]
 
-        # Published before anyone subscribed: nothing is taken or sent.
+        # Before anyone subscribed: no reader of any loop topic, nothing sent.
         for _ in range(20):
             loop.publish()
         assert sum(live.counts().values()) == 0
+        assert all(s.input is None for s in live.sources.values())
 
         by_sub = {i: c["topic"] for i, c in enumerate(channels.values(), start=1)}
         ws.send(
@@ -296,6 +298,12 @@ def test_live_view_serves_the_loop_topics_decoded_and_decimated(live: Any, make_
         assert sent < published / 5, (sent, published)
         steps = [m["step"] for _, m in got[topics.STATE]]
         assert steps == sorted(steps)  # the newest each tick, never an older one
+        assert loop.pubs[topics.STATE].get_subscription_count() == 1
+    # The client gone, the readers go: the loop's writers have nobody to send to.
+    assert wait_until(lambda: all(s.input is None for s in live.sources.values()), WAIT_S)
+    assert wait_until(
+        lambda: all(loop.pubs[t].get_subscription_count() == 0 for t, _ in lv.SOURCES), WAIT_S
+    )
 
 
 def test_a_busy_port_and_a_bad_rate_are_refused_by_name(live: Any, ros_context: Any) -> None:

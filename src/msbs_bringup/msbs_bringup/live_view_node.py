@@ -18,11 +18,14 @@ each (docs/live-view.md):
 Decimated to a screen's rate (`rate_hz`): a timer takes the newest message of each topic
 and sends it, so each channel carries at most `rate_hz` messages a second; diagnostics
 (1 Hz per node) are passed on whole. What the loop pays is one more best-effort reader
-per topic: its inputs are `msbs_graph.endpoints.Polled` readers of KEEP_LAST(1), on a
-hidden node no executor spins (as the recorder's), so the middleware keeps only the
-newest sample and nothing is dispatched or decoded per loop message; a best-effort reader
-never makes a writer wait or resend. A channel no client has subscribed to is not taken
-at all. bench/bench_live_view.py measures the loop with and without it.
+per watched topic, and only while a client subscribes to it: a topic's reader is made
+when a client subscribes to its channel and destroyed when none does any more. The
+readers are `msbs_graph.endpoints.Polled` inputs of KEEP_LAST(1) on a hidden node no
+executor spins (as the recorder's), so the middleware keeps only the newest sample and
+nothing is dispatched or decoded per loop message; a best-effort reader never makes a
+writer wait or resend. The node runs at normal scheduling, below a real-time loop.
+bench/bench_live_view.py measures the loop with and without it (a client watching every
+channel).
 
 Times: each message is logged at its header stamp (the instant it refers to; in lockstep
 the sim time, as in a lockstep bag), so truth and estimate of one step line up.
@@ -87,6 +90,8 @@ __all__ = [
 SUBPROTOCOL = "foxglove.sdk.v1"
 DEVIATION = "/msbs/live/deviation"
 BALANCE_WRENCH = "/msbs/balance/wrench"
+# What the deviation is made of: the position (true, else the CCD's) and the target.
+_DEVIATION_INPUTS = frozenset((topics.STATE, topics.POSITION, topics.COMMAND))
 # Diagnostics come at 1 Hz from each node, several between two ticks: a queue that holds
 # every node's latest (the graph has at most a dozen nodes).
 DIAGNOSTICS_DEPTH = 32
@@ -258,16 +263,37 @@ def _latest_qos() -> QoSProfile:
 
 
 class _Source:
-    """One served topic: its polled input, its channel and its JSON conversion."""
+    """One served topic: its channel, its JSON conversion and, while anyone watches it,
+    its polled input (`watch`)."""
 
-    __slots__ = ("channel", "convert", "input", "last", "sent")
+    __slots__ = ("channel", "convert", "input", "last", "msg_type", "nodes", "sent", "topic")
 
     def __init__(self, inputs: Node, topic: str, msg_type: type, context: Any) -> None:
-        self.input = Polled(inputs, msg_type, topic, _latest_qos())
+        self.nodes = inputs
+        self.topic = topic
+        self.msg_type = msg_type
+        self.input: Polled | None = None
         self.channel = foxglove.Channel(topic, schema=json_schema(msg_type), context=context)
         self.convert = to_json(msg_type)
-        self.last: dict[str, Any] | None = None  # the newest message sent
+        self.last: dict[str, Any] | None = None  # the newest message taken
         self.sent = 0
+
+    def watch(self, on: bool) -> None:
+        """Have a reader of the topic (on) or none: a topic nobody watches costs its
+        writers nothing, not even a best-effort reader to send to."""
+        if on and self.input is None:
+            self.input = Polled(self.nodes, self.msg_type, self.topic, _latest_qos())
+        elif not on and self.input is not None:
+            self.nodes.destroy_subscription(self.input.sub)
+            self.input, self.last = None, None
+
+    def take(self) -> dict[str, Any] | None:
+        """The newest message since the last take, as JSON (also kept as `last`), or None."""
+        rec = None if self.input is None else self.input.latest()
+        if rec is None:
+            return None
+        self.last = self.convert(rec)
+        return self.last
 
 
 class LiveView(Node):
@@ -347,21 +373,22 @@ class LiveView(Node):
             self._timer = self._make_timer()
 
     def tick(self) -> int:
-        """Send the newest message of each topic that has a new one and a subscriber,
-        the deviation and any diagnostics that came; returns how many messages were sent."""
+        """Send the newest message of each watched topic that has a new one, the
+        deviation and any diagnostics that came; returns how many messages were sent.
+        A topic's reader exists while a client subscribes to its channel (or to the
+        deviation, which is made of the position and the command)."""
         sent = 0
-        for src in self.sources.values():
-            if not src.channel.has_sinks():
-                continue  # nobody looks: leave it to the middleware, which keeps the newest
-            rec = src.input.latest()
-            if rec is None:
+        deviation = self.deviation.has_sinks()
+        for topic, src in self.sources.items():
+            shown = src.channel.has_sinks()
+            src.watch(shown or (deviation and topic in _DEVIATION_INPUTS))
+            msg = src.take()
+            if msg is None or not shown:
                 continue
-            msg = src.convert(rec)
             src.channel.log(_dumps(msg), log_time=_stamp_ns(msg))
-            src.last = msg
             src.sent += 1
             sent += 1
-        if self.deviation.has_sinks():
+        if deviation:
             sent += self._send_deviation()
         while (got := self._diag_in.take_serialized()) is not None:
             if not self.diagnostics.has_sinks():
@@ -377,17 +404,9 @@ class LiveView(Node):
         return sent
 
     def _send_deviation(self) -> int:
-        """x - r from the newest position (the plant's true state, else the CCD sample)
-        and the newest command's target; the deviation channel's subscription keeps those
-        inputs taken even when their own channels have no subscriber."""
-        pos_src = self.sources[topics.STATE]
-        source = "plant state"
-        for src in (pos_src, self.sources[topics.POSITION], self.sources[topics.COMMAND]):
-            if not src.channel.has_sinks():
-                rec = src.input.latest()
-                if rec is not None:
-                    src.last = src.convert(rec)
-        pos = pos_src.last
+        """x - r from the newest position (the plant's true state, else the CCD sample,
+        as on a rig) and the newest command's target."""
+        pos, source = self.sources[topics.STATE].last, "plant state"
         if pos is None:
             pos, source = self.sources[topics.POSITION].last, "CCD sample"
         cmd = self.sources[topics.COMMAND].last
