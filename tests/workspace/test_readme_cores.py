@@ -14,10 +14,11 @@ README = Path(__file__).resolve().parents[2] / "README.md"
 SECTION = "## Use the cores without ROS"
 
 
-def section() -> str:
+def section(heading: str = SECTION) -> str:
+    """The README's text from the line `heading` (a "## " heading) to the next "## " one."""
     text = README.read_text(encoding="utf-8")
-    start = text.index(SECTION)
-    end = text.find("\n## ", start + len(SECTION))
+    start = text.index(heading + "\n")
+    end = text.find("\n## ", start + len(heading))
     return text[start : end if end >= 0 else len(text)]
 
 
