@@ -443,6 +443,102 @@ def test_a_long_silence_latches_the_rig_instead_of_lifting_the_model_again(
     assert any("command watchdog" in line and "0 V until re-armed" in line for line in run.lines)
 
 
+def test_a_gone_host_leaves_the_rig_idle_at_zero_volt_until_a_host_comes(
+    fast_thread_switch: None,
+) -> None:
+    """Issue 25: the host drives, then leaves without a word (its HELLO every 60 s). Past
+    the hold and ramp the rig latches 0 V, and host_gone later says so in one line and
+    idles: no step of the model, next to no CPU, until a restarted host's handshake
+    resumes it at the step where it stood, still latched. Before, it stepped the model at
+    0 V at 2 kHz, sending every sample to nobody, for as long as it ran."""
+    with rig_and_host(
+        {"hello_interval": 60.0},
+        mode="realtime",
+        scenario="none",
+        command_hold=0.01,
+        safe_ramp=0.01,
+        host_gone=0.2,
+    ) as run:
+        emu, link = run.emu, run.link
+        ctl = PdLoop(emu.p)
+        t = threading.Thread(target=emu.run)
+        t.start()
+        try:
+
+            def host_until_gone() -> bool:
+                for s in link.poll():
+                    if s.step < 400:  # 0.2 s of driving, then silence
+                        link.send_command(s.step, ctl(s.measured_position, s.measured_current))
+                return any("host gone" in line for line in run.lines)
+
+            assert wait_until(host_until_gone, 60.0, poll_s=0.0002), run.lines
+            gone = next(line for line in run.lines if "host gone" in line)
+            k = emu.plant.k
+            assert f"idle at step {k}, the model not stepped" in gone, gone
+            assert "coil at 0 V and latched (command watchdog" in gone, gone
+            assert emu.estop and emu.counters.host_gone == 1
+            # Idle for five of its STATUS periods (0.1 s each): no step, little CPU.
+            clock = time.pthread_getcpuclockid(t.ident)  # type: ignore[arg-type]
+            cpu0, wall0, sent0 = time.clock_gettime(clock), time.monotonic(), emu.counters
+            sent0_n = sent0.datagrams_sent
+            assert wait_until(lambda: emu.counters.datagrams_sent >= sent0_n + 5, 30.0)
+            cpu, wall = time.clock_gettime(clock) - cpu0, time.monotonic() - wall0
+            assert emu.plant.k == k and emu.counters.samples_sent == sent0.samples_sent
+            assert cpu < 0.1 * wall, (cpu, wall)
+            print(f"idle rig: {cpu * 1e3:.1f} ms CPU in {wall * 1e3:.0f} ms, at step {k}")
+            # A host restarts on the same port: the handshake wakes the rig, latched.
+            port = link.address[1]
+            link.close()
+            run.link = link = RigLink(LinkConfig(bind_port=port, rig_port=emu.address[1]), KEYS)
+            first: list[rp.Sample] = []
+
+            def sampled() -> bool:
+                first.extend(link.poll())
+                return bool(first)
+
+            assert wait_until(sampled, 30.0, poll_s=0.0005), run.lines
+            assert first[0].step == k and first[0].status & rp.ST_ESTOP
+            back = next(line for line in run.lines if "host heard again" in line)
+            assert f"resuming at step {k}, 0 V latched until the host re-arms" in back, back
+            assert sum("host gone" in line for line in run.lines) == 1
+        finally:
+            emu.stop()
+            t.join(10)
+        assert not t.is_alive()
+
+
+def test_a_gone_host_in_lockstep_idles_the_rig_after_host_gone() -> None:
+    """Lockstep: the host answers 100 steps and leaves; the rig steps the timeouts at 0 V
+    only until host_gone, then idles (before: a 0 V step every lockstep_timeout, for
+    ever)."""
+    with rig_and_host(
+        {"hello_interval": 60.0}, scenario="none", lockstep_timeout=0.05, host_gone=0.3
+    ) as run:
+        emu, link = run.emu, run.link
+        ctl = PdLoop(emu.p)
+        t = threading.Thread(target=emu.run)
+        t.start()
+        try:
+
+            def host_until_gone() -> bool:
+                for s in link.poll():
+                    if s.step < 100:  # 100 steps answered, then silence
+                        link.send_command(s.step, ctl(s.measured_position, s.measured_current))
+                return emu.counters.host_gone == 1
+
+            assert wait_until(host_until_gone, 60.0, poll_s=0.0002), run.lines
+            k, timeouts = emu.plant.k, emu.counters.lockstep_timeouts
+            assert 1 <= timeouts <= 0.3 / 0.05 + 2, timeouts
+            assert f"idle at step {k}" in next(ln for ln in run.lines if "host gone" in ln)
+            sent = emu.counters.datagrams_sent
+            assert wait_until(lambda: emu.counters.datagrams_sent >= sent + 3, 30.0)
+            assert emu.plant.k == k and emu.counters.lockstep_timeouts == timeouts
+        finally:
+            emu.stop()
+            t.join(10)
+        assert not t.is_alive()
+
+
 # -- e-stop, limits, control message -----------------------------------------------------------
 def test_estop_through_the_link_latches_the_rig_until_rearmed() -> None:
     def operator(run: Run, s: rp.Sample) -> bool:

@@ -30,6 +30,18 @@ Two timing modes:
   0 V and the watchdog bit, and the timeout is reported (the rig waited for a slow
   host: no command was late in plant time, so there is nothing for the guard to hold).
 
+Host gone: a host that bound a session and then fell silent for `host_gone` (3 s of wall
+clock, three of its HELLO intervals: a live host, even one without samples, sends
+HELLOs and its stale 0 V) while the coil is at 0 V (realtime: the guard has held,
+ramped and latched; lockstep: the period timed out) has left. The rig says so in one
+line and idles as a rig's I/O computer does with nobody at the host: powered, the coil
+latched at 0 V, the model no longer stepped (no SAMPLE, plant time stands still),
+waiting on its socket (no polling: a select per HELLO or STATUS period) for a host. The
+first datagram a host gets through (its HELLO binding a new session, or a command of
+the old one) resumes the loop where it stood, said in one line; the latch stays until
+the host's REARM. Before, the rig stepped the model at 0 V at 2 kHz for as long as it
+ran, sending every SAMPLE to nobody.
+
 Round trip: the time from a SAMPLE k leaving the rig to the arrival of the first
 accepted COMMAND answering k (the host's whole path: its receive, estimator, controller
 and send), in `round_trip` (a msbs_core.timing.Latency) and in `stats()`; what
@@ -59,6 +71,7 @@ from msbs_core.coil_guard import (
     FRESH,
     GUARD_PARAMS,
     HELD,
+    IDLE,
     RAMP,
     CoilGuard,
     GuardSettings,
@@ -82,7 +95,15 @@ from msbs_rig import udp
 from msbs_rig.faults import FAULT_MAX_AGE_NS, FaultConfig, FaultInjector
 from msbs_rig.protocol import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
 
-__all__ = ["HOST_WRITER", "MODES", "TABLE", "EmulatorConfig", "RigCounters", "RigEmulator"]
+__all__ = [
+    "HOST_GONE_RANGE",
+    "HOST_WRITER",
+    "MODES",
+    "TABLE",
+    "EmulatorConfig",
+    "RigCounters",
+    "RigEmulator",
+]
 
 # The parameters the emulated rig takes: its plant, sensors and disturbance.
 TABLE = PLANT_PARAMS + SENSOR_PARAMS + DISTURBANCE_PARAMS
@@ -97,6 +118,8 @@ ROUND_TRIP_RING = 64
 # so one fixed identity: the guard's own writer check has nothing left to refuse, and
 # a host restart (a new session) is the same writer, its latch kept.
 HOST_WRITER = "/rig_host#session"
+# The range of EmulatorConfig.host_gone [s] (its check and the CLI's help).
+HOST_GONE_RANGE = (1e-2, 86400.0)
 # The guard's parameters: one definition (default, range) in msbs_core.coil_guard.
 _HOLD = GUARD_PARAMS["command_hold"]
 _RAMP = GUARD_PARAMS["safe_ramp"]
@@ -128,6 +151,7 @@ class RigCounters:
     fault_messages: int = 0
     resyncs: int = 0
     send_errors: int = 0
+    host_gone: int = 0  # times the host fell silent past host_gone: the rig idled
 
     def as_dict(self) -> dict[str, int]:
         """Counter name -> value."""
@@ -152,6 +176,9 @@ class EmulatorConfig:
     command_hold: float = float(_HOLD.default_for(DEFAULT_PRESET))
     safe_ramp: float = float(_RAMP.default_for(DEFAULT_PRESET))
     lockstep_timeout: float = 0.1  # [s] wall clock
+    # A bound host silent this long [s, wall clock] with the coil at 0 V is gone: the rig
+    # idles until a host is heard (module docstring). Three of the host's HELLO periods.
+    host_gone: float = 3.0
     faults: FaultConfig = field(default_factory=FaultConfig)
     silence_at: float = 0.0  # [s] after start, for faults.silence_s
     status_interval: float = 0.1  # [s]
@@ -182,6 +209,7 @@ class EmulatorConfig:
             guard_spec.check(getattr(self, guard_spec.name))
         for name, lo, hi in (
             ("lockstep_timeout", 1e-3, 600.0),
+            ("host_gone", *HOST_GONE_RANGE),
             ("silence_at", 0.0, 1e6),
             ("status_interval", 1e-3, 60.0),
             ("hello_interval", 1e-3, 60.0),
@@ -268,6 +296,8 @@ class RigEmulator:
         self.timed = 0  # samples whose answer is timed (from _timed_from, resends not)
         self.answered_in_period = 0  # of those, answered within one control period
         self._next_status = now
+        self.host_rx_ns = now  # the last datagram the session's host got through
+        self._host_gone_ns = round(cfg.host_gone * 1e9)
         self.sock = udp.bind(cfg.bind, cfg.port)
 
     # -- public -----------------------------------------------------------------------
@@ -395,6 +425,10 @@ class RigEmulator:
             if self._stop.is_set():
                 break
             now = time.monotonic_ns()
+            if self._host_gone(now, self.guard.state in (ESTOP, IDLE)):
+                self._idle(now)
+                next_t = time.monotonic_ns()  # the clock starts again: no overrun
+                continue
             if now - next_t > 5 * period:
                 self.counters.overruns += 1
                 self._state(
@@ -416,6 +450,9 @@ class RigEmulator:
             k = self.plant.k
             self.step_cmd = None
             now = time.monotonic_ns()
+            if self._host_gone(now, self._states.get("lockstep") == "timeout"):
+                self._idle(now)  # then SAMPLE k again, to the host that came
+                continue
             self._send_sample(k * self.period_ns, now)
             got = self._pump(now + timeout, lockstep=True)
             if self._stop.is_set():
@@ -446,8 +483,9 @@ class RigEmulator:
             self._advance(timed_out=not got)
             self._periodic(time.monotonic_ns())
 
-    def _pump(self, deadline: int, lockstep: bool = False) -> bool:
-        """Receive, apply and send due datagrams until `deadline` (or the lockstep command)."""
+    def _pump(self, deadline: int, lockstep: bool = False, heard: int | None = None) -> bool:
+        """Receive, apply and send due datagrams until `deadline` (or the lockstep command,
+        or, with `heard`, a datagram of the host after the one it got through at `heard`)."""
         sock = self.sock
         while True:
             now = time.monotonic_ns()
@@ -455,6 +493,8 @@ class RigEmulator:
             self._flush_rx(now)
             self._flush_tx(now)
             if lockstep and self.step_cmd is not None:
+                return True
+            if heard is not None and self.host_rx_ns != heard:
                 return True
             if self._stop.is_set() or now >= deadline:
                 return False
@@ -467,6 +507,37 @@ class RigEmulator:
                 wake = min(wake, now + self.FLUSH_NS)
             wait = min(max(wake - now, 0), 50_000_000) / 1e9
             select.select([sock], [], [], wait)
+
+    def _host_gone(self, now: int, at_zero: bool) -> bool:
+        """The session's host has left: bound once, silent for host_gone, and the coil at
+        0 V (`at_zero`: the guard landed it, or lockstep's timeout gave 0 V)."""
+        return at_zero and self.endpoint.bound and now - self.host_rx_ns >= self._host_gone_ns
+
+    def _idle(self, now: int) -> None:
+        """The host is gone: say so, step nothing, wait on the socket (HELLO and STATUS on
+        their schedule) until a host gets a datagram through or stop()."""
+        self.counters.host_gone += 1
+        k, host = self.plant.k, self.host
+        self.log(
+            f"[rig {self.plant.t:9.4f} s] host gone: nothing from {host[0]}:{host[1]} for"
+            f" {(now - self.host_rx_ns) / 1e9:.1f} s, coil at 0 V"
+            + (f" and latched ({self.guard.estop_reason})" if self.guard.estopped else "")
+            + f": idle at step {k}, the model not stepped, waiting for a host"
+        )
+        heard = self.host_rx_ns
+        while not self._stop.is_set():
+            now = time.monotonic_ns()
+            self._periodic(now)
+            wake = min(self.endpoint.next_hello_ns, self._next_status)
+            if self._pump(max(wake, now + self.FLUSH_NS), heard=heard):
+                break
+        if self._stop.is_set():
+            return
+        self.log(
+            f"[rig {self.plant.t:9.4f} s] host heard again (session {self.endpoint.sessions}):"
+            f" resuming at step {k}"
+            + (", 0 V latched until the host re-arms" if self.guard.estopped else "")
+        )
 
     # -- receive ----------------------------------------------------------------------
     def _drain(self, now: int) -> None:
@@ -542,6 +613,8 @@ class RigEmulator:
             c.commands_rejected += 1
             return
         verdict = ep.receive(msg, now)
+        if verdict is rs.ACCEPTED or verdict is rs.BOUND:
+            self.host_rx_ns = now  # the host is there (the host-gone idle, `_idle`)
         if ep.hello_due(now):
             self._send_hello(now)
         if verdict is rs.BOUND:

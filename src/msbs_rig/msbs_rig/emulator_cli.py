@@ -8,6 +8,10 @@ SIGINT/SIGTERM stop it (it prints its counters and the round trip), SIGUSR1 pres
 rig's own e-stop and SIGUSR2 releases it (docs/bridge.md, "E-stop chain").
 `--command-hold S --safe-ramp S` set its realtime command watchdog, the plant side's
 (msbs_core.coil_guard): a late command held, then ramped to 0 V and latched.
+`--host-gone S` (default 3 s): a host silent this long, with the coil at 0 V, has left: the
+emulator says so and idles, powered with the coil latched at 0 V, without stepping the
+model, until a host's HELLO (or command) comes; it keeps waiting (a rig stays up for the
+next host), so `--duration` counts only the plant time it stepped and SIGINT stops it.
 `--thread-priority 80 --cpu-dma-latency 0` run it as a rig's I/O computer runs: SCHED_FIFO
 and shallow CPU idle states (msbs_core.realtime; a refusal is a warning), `--stats FILE`
 writes its counters and round trip as JSON when it stops.
@@ -31,7 +35,7 @@ from msbs_core.params import DEFAULT_PRESET, PRESETS, ParamError, parse_assignme
 from msbs_plant.disturbance import SCENARIOS
 from msbs_rig import protocol as rp
 from msbs_rig import udp
-from msbs_rig.emulator import MODES, TABLE, EmulatorConfig, RigEmulator
+from msbs_rig.emulator import HOST_GONE_RANGE, MODES, TABLE, EmulatorConfig, RigEmulator
 from msbs_rig.faults import DIRECTIONS, FaultConfig
 from msbs_rig.protocol import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
 
@@ -77,6 +81,16 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"the watchdog's ramp to 0 V [s] (default {ramp.default}, {ramp.range_text()})",
     )
     ap.add_argument("--lockstep-timeout", type=float, default=0.1, help="[s] wall clock")
+    ap.add_argument(
+        "--host-gone",
+        type=float,
+        default=EmulatorConfig.host_gone,
+        metavar="S",
+        help="a host silent S s (wall clock) with the coil at 0 V has left: say so and idle, "
+        "the coil latched at 0 V and the model not stepped, until a host is heard again "
+        f"(default {EmulatorConfig.host_gone:g}, range [{HOST_GONE_RANGE[0]:g}, "
+        f"{HOST_GONE_RANGE[1]:g}])",
+    )
     ap.add_argument("--duration", type=float, help="run for this much plant time [s], then exit")
     ap.add_argument(
         "--stats",
@@ -186,6 +200,7 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         command_hold=args.command_hold,
         safe_ramp=args.safe_ramp,
         lockstep_timeout=args.lockstep_timeout,
+        host_gone=args.host_gone,
         faults=faults,
         silence_at=args.silence_at,
         key_file=args.key_file,
