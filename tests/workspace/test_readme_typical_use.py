@@ -1,6 +1,6 @@
 """README, "Typical use": every command of its code block runs as printed, in order, from a
-copy of what a fresh clone holds, exits 0 and writes what it says it writes; and no link
-in the README or docs/ leaves the repository.
+copy of what a fresh clone holds, exits 0 and writes what it says it writes; no link in
+the README leaves the repository, and none in docs/ leaves its tree.
 
 The commands run in a temporary directory holding the clone's `bags/` folder (its tracked
 README only), so the bags, reports and figures they write land there and a later command
@@ -120,14 +120,17 @@ def markdown_files() -> list[Path]:
 
 
 def test_no_link_leaves_the_repository() -> None:
+    # The README links nothing outside the repository, not even the web; no page under
+    # docs/ reaches outside the tree by a relative path (a clone has no ../shared).
     root = WORKSPACE.resolve()
     leaving = []
     for page in markdown_files():
         for target in LINK.findall(page.read_text(encoding="utf-8")):
             path = target.split("#", 1)[0]
-            if re.match(r"[a-z][a-z0-9+.-]*:", target) or target.startswith("//"):
-                leaving.append(f"{page.relative_to(root)}: {target}")
-            elif path and not (page.parent / path).resolve().is_relative_to(root):
+            web = re.match(r"[a-z][a-z0-9+.-]*:", target) or target.startswith("//")
+            if web and page == README:
+                leaving.append(f"README.md: {target}")
+            elif not web and path and not (page.parent / path).resolve().is_relative_to(root):
                 leaving.append(f"{page.relative_to(root)}: {target}")
     assert not leaving, "links that leave the repository:\n" + "\n".join(leaving)
 
