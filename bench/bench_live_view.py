@@ -112,6 +112,9 @@ def one_run(mode: str, duration: float, live: bool) -> dict[str, Any]:
         "pid",
         "--duration",
         str(duration),
+        # Lateness is what is measured here, not a reason to fail the run.
+        "--late-limit",
+        "100",
         *(["--lockstep"] if mode == "lockstep" else []),
     )
     client = None
