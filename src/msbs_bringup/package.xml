@@ -14,6 +14,7 @@
   <depend>std_srvs</depend>
   <depend>rosgraph_msgs</depend>
   <depend>rcl_interfaces</depend>
+  <depend>lifecycle_msgs</depend>
   <depend>msbs_interfaces</depend>
   <depend>msbs_core</depend>
   <depend>msbs_graph</depend>

@@ -114,10 +114,10 @@ def plan(**arguments: str) -> list[LaunchNode]:
             own = values[name]
         else:
             own = {k: table[k].check(v) for k, v in given.items() if k in table}
-        out.append(
-            LaunchNode(
-                package, executable, name, {"preset": preset, **own}, _managed(classes[name])
-            )
-        )
+        managed = _managed(classes[name])
+        params: dict[str, Value] = {"preset": preset, **own}
+        if managed:  # the launch file drives its transitions: it must not start itself
+            params.setdefault("autostart", False)
+        out.append(LaunchNode(package, executable, name, params, managed))
     flag("activate", a["activate"])  # checked here; the launch file acts on it
     return out

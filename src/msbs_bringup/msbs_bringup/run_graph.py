@@ -18,13 +18,13 @@ import rclpy
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
 
-from msbs_bringup import bag, bag_meta, choices
+from msbs_bringup import bag, bag_meta, choices, lifecycle_client
 from msbs_bringup.node_registry import graph_nodes
 from msbs_bringup.processes import NodeProcess, RunError, stop_all
 from msbs_bringup.progress import Progress
 from msbs_bringup.run_monitor import Monitor
 from msbs_bringup.run_summary import node_lines, print_summary, ran_scenario
-from msbs_bringup.verdict import exit_code, failure_text, judge, verdict_record
+from msbs_bringup.verdict import EXIT_REFUSED, exit_code, failure_text, judge, verdict_record
 from msbs_core import realtime
 from msbs_core.coil_guard import GUARD_PARAMS
 from msbs_core.params import Value
@@ -112,14 +112,29 @@ def run_graph(
     progress = Progress(last_step + 1, dt)
     restarts: dict[str, int] = {}
     lost: list[dict[str, Any]] = []  # processes that exited and were not started again
+    refused: lifecycle_client.Refused | None = None  # the bridge's transition, on a rig
+    active = False  # the bridge reached ACTIVE (on a rig)
     try:
         if rec is not None:
             rec.start()
         for p in nodes:
             p.start()
+        if args.rig:
+            # The managed bridge (autostart:=false, run_cmd): configure (the key, the socket,
+            # the handshake), then activate; a refusal ends the run before step 0.
+            refused = lifecycle_client.bring_up(
+                monitor.node,
+                "/plant",
+                spin,
+                lambda: bool(stop) or nodes[0].poll() is not None,
+                lambda: monitor.diagnostics.get("plant", {}).get("last_transition_error", ""),
+            )
+            if refused is not None:
+                failure = f"hardware bridge (/plant): {refused.reason}"
+            active = refused is None and not stop and nodes[0].poll() is None
         started = time.monotonic()
         limit = args.timeout if args.timeout else 30.0 + 20.0 * args.duration
-        while not stop:
+        while not stop and refused is None:
             spin(0.05)
             progress.update(monitor.last_step)
             failure = _respawn(nodes, rec, args.respawn, restarts, lost, monitor.last_step)
@@ -201,6 +216,11 @@ def run_graph(
     )
     if args.rig:
         summary["rig"] = args.rig
+        summary["lifecycle"] = (
+            {"node": "plant", "failed": refused.transition, "reason": refused.reason}
+            if refused is not None
+            else {"node": "plant", "state": "active" if active else "not brought up"}
+        )
     if missing_finals:
         # Their counts are from an earlier report: say so, never pass them off as the run's.
         summary["final_reports_missing"] = missing_finals
@@ -253,6 +273,8 @@ def run_graph(
     limit = None if args.lockstep else float(args.late_limit)
     failures = judge(summary, 100.0 if limit is None else limit)
     code = exit_code(bool(failure), bool(stop), failures)
+    if refused is not None and not stop:
+        code = EXIT_REFUSED  # the bridge refused to start: as parameters refused at start-up
     summary.update(
         verdict=verdict_record(failures, limit),
         failure=failure or failure_text(failures) or None,

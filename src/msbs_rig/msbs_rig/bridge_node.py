@@ -12,6 +12,20 @@ clamping, all tested without ROS) and maps it onto the graph's topics:
 - `~/estop` and `~/rearm` (std_srvs/Trigger).
 The link is authenticated with the pre-shared key in `key_file` (docs/rig-protocol.md).
 
+A managed (lifecycle) node (rclpy.lifecycle, docs/bridge.md "Lifecycle"), as ros2_control
+hardware components are: UNCONFIGURED holds no socket; configure does everything that
+can fail (the link's parameters, the key, the socket, the HELLO handshake with the rig,
+its mode and period) and never sends a COMMAND; INACTIVE reads the rig but publishes
+nothing on the loop's topics and takes no command; activate arms (the guard counts from
+the next command; a latch is kept) and ACTIVE is the bridge below; deactivate ramps the
+coil from the last voltage sent to 0 V over `safe_ramp` (the guard's ramp, answered by
+the bridge itself) and keeps it there; cleanup and shutdown send 0 V and close the link.
+A failed transition returns FAILURE, logs its reason and keeps it in
+`last_transition_error` (and in /diagnostics). `autostart` (default true) walks
+configure and activate in the constructor, without waiting for the handshake, so
+`ros2 run msbs_rig hardware_bridge` and the rig start in any order as before; `msbs run
+--rig` sets it false and drives the transitions over /plant/change_state.
+
 The coil is the plant side's, as in plant_sim: one `CoilGuard` (msbs_core.coil_guard,
 the same core) decides what reaches the rig. Commands are taken from the bound
 controller only (the writer identity in header.frame_id, a node named
@@ -60,7 +74,9 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable
 
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
@@ -86,9 +102,17 @@ from msbs_graph.readiness import StartGate
 from msbs_graph.safety import SafetyOutlet, fqn, publisher_problem, unknown_publisher
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement
 from msbs_rig import protocol as rp
-from msbs_rig.link import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT, LinkConfig, LinkState, RigLink
+from msbs_rig.link import (
+    DEFAULT_HOST_PORT,
+    DEFAULT_RIG_PORT,
+    DROP_REASONS,
+    LinkConfig,
+    LinkState,
+    RigLink,
+    Sent,
+)
 
-__all__ = ["BRIDGE_PARAMS", "AddressSpec", "BridgeNode", "TextSpec", "main"]
+__all__ = ["BRIDGE_PARAMS", "AddressSpec", "BridgeNode", "Park", "TextSpec", "main"]
 
 # sample_timeout = 0 picks these: the rig waits for the host in lockstep, so there a late
 # sample means a slow host, not a lost rig; real time gets the issue's 2 control periods.
@@ -108,6 +132,17 @@ PUBLISHER_RECHECK_S = 0.1
 # keeps 1, and DDS keeps that one across all writers), so a second writer's newest command
 # cannot hide the bound controller's from the guard (as plant_sim's COMMAND_QUEUE).
 COMMAND_QUEUE = 16
+# configure: how often the handshake wait looks at the socket [s] (the host answers a
+# rig HELLO from there: within this of its arrival).
+HANDSHAKE_TICK = 0.02
+# deactivate and shutdown wait for the ramp to 0 V at most its length and this [s]: a rig
+# that stops sending samples stops the ramp (it is answered per sample), and its own
+# watchdog lands the model then.
+PARK_MARGIN_S = 1.0
+# A managed activate is refused when the rig's newest sample is older than this [s].
+ACTIVATE_SAMPLE_AGE_S = 1.0
+SUCCESS = TransitionCallbackReturn.SUCCESS
+FAILURE = TransitionCallbackReturn.FAILURE
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,6 +221,25 @@ BRIDGE_PARAMS = ParamTable(
             100000,
             "datagrams read per wake-up, so a flood cannot starve the command path",
         ),
+        spec(
+            "autostart",
+            "",
+            True,
+            None,
+            None,
+            "configure and activate at start-up, not waiting for the rig's handshake (the "
+            "bridge and the rig start in any order); false: start unconfigured for a "
+            "lifecycle manager (msbs run --rig) to drive through ~/change_state",
+        ),
+        spec(
+            "handshake_timeout",
+            "s",
+            5.0,
+            0.1,
+            600.0,
+            "a managed configure waits this long for the rig's handshake, then fails "
+            "naming what came instead (nothing, a wrong key, another address)",
+        ),
         TextSpec(
             "key_file",
             "",
@@ -200,10 +254,34 @@ PACK_POSITION = wire.codec(PositionMeasurement).pack
 PACK_STATE = wire.codec(PlantState).pack
 LINK_PARAMS = ("sample_timeout", "hello_interval", "u_max", "max_batch")
 HOLD_PARAMS = ("command_hold", "safe_ramp")
+# Read at configure: they change while the bridge is unconfigured only.
+CONFIGURE_PARAMS = ("bind_address", "bind_port", "rig_address", "rig_port", "key_file")
 
 
-class BridgeNode(LoopNode):
-    """The `hardware_bridge` node (`plant`): RigLink on the graph's topics (module doc)."""
+class Park:
+    """The deactivate ramp: from `u0` [V] to 0 V over `steps` rig steps, one value per
+    sample answered, as CoilGuard's watchdog ramp (the same formula, without its latch:
+    a deactivate is asked for, not a fault)."""
+
+    def __init__(self, u0: float, steps: int) -> None:
+        self.u0 = u0
+        self.steps = steps
+        self.j = 0  # values given
+        self.done = False  # 0 V reached
+
+    def next(self) -> float:
+        """The voltage answering the next sample [V]."""
+        self.j += 1
+        left = 1.0 - self.j / (self.steps + 1)
+        if left <= 0.0:
+            self.done = True
+            return 0.0
+        return self.u0 * left
+
+
+class BridgeNode(LoopNode, LifecycleNode):
+    """The `hardware_bridge` node (`plant`): RigLink on the graph's topics, a managed
+    (lifecycle) node (module doc)."""
 
     TABLE = ParamTable.union(
         GRAPH_PARAMS,
@@ -213,15 +291,8 @@ class BridgeNode(LoopNode):
         PLANT_PARAMS.subset(("control_period", "u_max")),
         MODEL_PARAMS,
     )
-    FIXED = (
-        "control_period",
-        "bind_address",
-        "bind_port",
-        "rig_address",
-        "rig_port",
-        "key_file",
-        "command_publisher",
-    )
+    # The link's own (CONFIGURE_PARAMS) are not here: they change while unconfigured.
+    FIXED = ("control_period", "command_publisher", "autostart")
 
     def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
@@ -231,49 +302,32 @@ class BridgeNode(LoopNode):
         self.law = ForceLaw(PlantModel.from_values(v))
         self.lock = threading.RLock()
         self.running = not self.lockstep  # lockstep: forward samples once the loop is up
-        self.bad_commands = 0
-        self.loop_errors = 0
-        self.forwarded = 0  # accepted samples published
-        self.held = 0  # accepted before the loop was up (lockstep), not published
-        self.markers = 0  # invalid samples published when the link went stale
-        self.last_reason = "none"
-        self._stale_sent_ns = 0
-        self._hello_checked: rp.Hello | None = None  # the rig HELLO _check_hello last saw
-        self._state_due: tuple[rp.Sample, int, int] | None = None  # see _publish
+        self._reset_counts()
         self.gate = StartGate(self, str(self.values["wait_for"]), BRIDGE_LINKS)
         self.clock_msg = Clock()
         self.clock_out = self.outlet(Clock, CLOCK) if self.lockstep else None
         self.current_out = self.outlet(CoilCurrent, CURRENT)
         self.position_out = self.outlet(PositionMeasurement, POSITION)
         self.state_out = self.outlet(PlantState, STATE)
-        try:
-            keys = rp.Keys(rp.load_key(str(v["key_file"])))
-        except rp.KeyFileError as exc:
-            raise ParamError(f"key_file: {exc}") from None
         # The plant side's hold on the coil (bound writer, watchdog, latch), as plant_sim's;
-        # its latch is the link's (_sync_latch), published on /msbs/safety.
+        # its latch is the link's (_sync_latch), published on /msbs/safety. It lives as long
+        # as the node, so no transition clears a latch: only ~/rearm does.
         self.guard = CoilGuard(GuardSettings.from_values(v))
         self.safety = SafetyOutlet(self)
-        self.bridge_answers = 0  # real time: COMMANDs sent for a late controller (_hold)
-        self._due_step = -1  # real time: the newest sample published (its answer is due)
-        self._sent_ns = 0  # steady clock of the last COMMAND sent through _sent
-        self._window = (0, 0)  # degraded_steps, bridge_answers at the last report
         self.foreign = ""  # publisher_problem() of the command topic
         self._command_pubs = -1  # command publisher count at the last check (-1: look again)
         self._pubs_checked = 0.0  # steady clock of the last look at the graph
-        try:
-            self.link = RigLink(self._link_config(), keys, on_state=self._on_link_state)
-        except OSError as exc:
-            raise ParamError(
-                f"bind_address:bind_port={v['bind_address']}:{v['bind_port']} "
-                f"cannot be bound: {exc.strerror or exc}"
-            ) from None
-        host, port = self.link.address
-        self.get_logger().info(
-            f"listening on {host}:{port}, rig {v['rig_address']}:{v['rig_port']}, "
-            f"{'lockstep' if self.lockstep else 'real time'}, sample timeout "
-            f"{self.link.config.sample_timeout * 1e3:g} ms, u_max {self.link.u_max:g} V"
-        )
+        # Lifecycle: the link exists from configure to cleanup (kept, closed, after it for
+        # the final report); `active` lets samples out and commands in.
+        self._link: RigLink | None = None
+        self.configured = False
+        self.active = False
+        self._driven = False  # activated on this link: its close sends 0 V
+        self._park: Park | None = None  # deactivated: the ramp to 0 V, then 0 V
+        self._parked = threading.Event()
+        self.last_transition_error = ""
+        self.inactive_commands = 0  # commands that came while not active (dropped)
+        self._autostarting = False
         self.command_in = self.inlet(
             CoilCommand,
             COMMAND,
@@ -291,8 +345,272 @@ class BridgeNode(LoopNode):
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
         self._loop_checked = 0.0
         self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        if v["autostart"]:
+            self._autostart()
+
+    def _reset_counts(self) -> None:
+        """The counts of one link (from its configure): forwarded + held = its samples."""
+        self.bad_commands = 0
+        self.loop_errors = 0
+        self.forwarded = 0  # accepted samples published
+        self.held = 0  # accepted and not published: the loop not up (lockstep), not active
+        self.markers = 0  # invalid samples published when the link went stale
+        self.last_reason = "none"
+        self._stale_sent_ns = 0
+        self._hello_checked: rp.Hello | None = None  # the rig HELLO _check_hello last saw
+        self._state_due: tuple[rp.Sample, int, int] | None = None  # see _publish
+        self.bridge_answers = 0  # real time: COMMANDs sent for a late controller (_hold)
+        self._due_step = -1  # real time: the newest sample published (its answer is due)
+        self._sent_ns = 0  # steady clock of the last COMMAND sent through _sent
+        self._sent_step = -1  # the step it answered
+        self._sent_u = 0.0  # and the voltage that went out (the deactivate ramp's start)
+        self._window = (0, 0)  # degraded_steps, bridge_answers at the last report
+
+    @property
+    def link(self) -> RigLink:
+        """The rig link (RuntimeError before the first configure; after a cleanup, the
+        closed one, for its counters)."""
+        if self._link is None:
+            raise RuntimeError("hardware_bridge is unconfigured: no rig link yet")
+        return self._link
+
+    @property
+    def lifecycle_state(self) -> str:
+        """The lifecycle state's label: unconfigured, inactive, active, finalized, or a
+        transition's (configuring, ...) while one runs."""
+        # rclpy 7.1 has no public accessor for it; its state machine has.
+        return str(self._state_machine.current_state[1])
+
+    # ---------------------------------------------------------------- lifecycle
+    def _autostart(self) -> None:
+        """configure and activate now, without waiting for the handshake (`autostart`);
+        a failure is the start-up refusal it always was (ParamError: exit 2)."""
+        self._autostarting = True
+        try:
+            if self.trigger_configure() != SUCCESS:
+                raise ParamError(self.last_transition_error or "configure failed")
+            if self.trigger_activate() != SUCCESS:
+                raise ParamError(self.last_transition_error or "activate failed")
+        finally:
+            self._autostarting = False
+
+    def _failed(self, transition: str, why: str) -> TransitionCallbackReturn:
+        """A refused transition: its reason logged, kept and reported at once."""
+        self.last_transition_error = f"{transition} failed: {why}"
+        self.get_logger().error(self.last_transition_error)
+        self._diagnose()
+        return FAILURE
+
+    def _run(
+        self, transition: str, body: Callable[[], TransitionCallbackReturn]
+    ) -> TransitionCallbackReturn:
+        """`body` of `transition`; an exception out of it (a bug: the expected failures
+        return FAILURE) is logged with its reason and kept, then rclpy's ERROR path
+        (on_error: the link closed, UNCONFIGURED). rclpy itself would swallow it."""
+        try:
+            return body()
+        except Exception as exc:
+            self.last_transition_error = f"{transition} failed: {exc!r}"
+            self.get_logger().error(f"{transition} raised {exc!r}")
+            raise
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """UNCONFIGURED -> INACTIVE (`_configure`)."""
+        return self._run("configure", self._configure)
+
+    def _configure(self) -> TransitionCallbackReturn:
+        """UNCONFIGURED -> INACTIVE: check the link's parameters, load the key, open the
+        socket, and (managed) wait for the rig's handshake and check its HELLO. Nothing
+        is sent but HELLOs: the coil is not driven."""
+        v = self.values
+        try:
+            keys = rp.Keys(rp.load_key(str(v["key_file"])))
+        except rp.KeyFileError as exc:
+            return self._failed("configure", f"key_file: {exc}")
+        try:
+            cfg = self._link_config()
+        except ValueError as exc:
+            return self._failed("configure", str(exc))
+        try:
+            link = RigLink(cfg, keys, on_state=self._on_link_state)
+        except OSError as exc:
+            return self._failed(
+                "configure",
+                f"bind_address:bind_port={v['bind_address']}:{v['bind_port']} "
+                f"cannot be bound: {exc.strerror or exc}",
+            )
+        with self.lock:
+            self._link = link
+            self._reset_counts()
+            self._driven = False
+            self._park = None
+            self.running = not self.lockstep
+        if not self._autostarting:
+            why = self._handshake(link, float(v["handshake_timeout"]))
+            if why:
+                with self.lock:
+                    link.close()
+                return self._failed("configure", why)
+        host, port = link.address
+        self.get_logger().info(
+            f"configured: listening on {host}:{port}, rig {v['rig_address']}:{v['rig_port']}"
+            f" ({'session bound' if link.bound else 'handshake when the rig answers'}), "
+            f"{'lockstep' if self.lockstep else 'real time'}, sample timeout "
+            f"{link.config.sample_timeout * 1e3:g} ms, u_max {link.u_max:g} V; the coil is "
+            "not driven until activate"
+        )
+        self.configured = True
+        self.last_transition_error = ""
+        self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name="rig-reader", daemon=True)
         self._thread.start()
+        return SUCCESS
+
+    def _handshake(self, link: RigLink, timeout: float) -> str:
+        """Wait up to `timeout` [s] until the session is bound on both sides (the rig's
+        HELLO bound ours, and a SAMPLE or STATUS came in it: the rig sends those only
+        once bound too) and its HELLO matches; '' then, else what came instead."""
+        deadline = time.monotonic() + timeout
+        c = link.counters
+        while True:
+            with self.lock:
+                for s in link.poll():
+                    self.held += 1
+                    self._watch_status(s)
+                self._sync_latch()
+                if link.bound and link.rig_hello is not None and (c.samples or c.statuses):
+                    break
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return f"no handshake with the rig within {timeout:g} s: " + self._no_rig(link)
+            select.select([link], [], [], min(left, HANDSHAKE_TICK))
+        problems = self._hello_problems(link.rig_hello)
+        if problems:
+            return "the rig's HELLO does not match this bridge: " + "; ".join(problems)
+        return ""
+
+    def _no_rig(self, link: RigLink) -> str:
+        """Why no handshake came, from what the link counted."""
+        c = link.counters
+        rig = f"{link.rig[0]}:{link.rig[1]}"
+        host, port = link.address
+        if c.bad_tag:
+            return (
+                f"{c.bad_tag} datagram(s) from the rig at {rig} failed authentication "
+                f"(bad_tag): key_file {self.values['key_file'] or rp.DEFAULT_KEY_FILE!s} is "
+                "not the rig's key"
+            )
+        if c.received == 0:
+            return (
+                f"nothing came from the rig at {rig} (is the rig or rig_emulator running, "
+                f"and does it send to {host}:{port}?)"
+            )
+        if c.wrong_source == c.received:
+            return (
+                f"{c.received} datagram(s) came from other addresses, none from {rig} "
+                "(rig_address, rig_port)"
+            )
+        drops = ", ".join(f"{r} {getattr(c, r)}" for r in DROP_REASONS if getattr(c, r))
+        if not link.bound:
+            return f"the rig at {rig} answered but bound no session (dropped: {drops or 'none'})"
+        return f"the session with {rig} bound, but no sample or status came in it"
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """INACTIVE -> ACTIVE (`_activate`)."""
+        return self._run("activate", self._activate)
+
+    def _activate(self) -> TransitionCallbackReturn:
+        """INACTIVE -> ACTIVE: samples go out and the bound controller's commands reach
+        the rig; the guard counts from its next command. A latch stays latched (only
+        ~/rearm clears it). Managed, refused when the rig has stopped sending (no sample
+        for ACTIVATE_SAMPLE_AGE_S; a short stale period is the link's own business)."""
+        link = self.link
+        with self.lock:
+            age = (time.monotonic_ns() - link.last_sample_ns) * 1e-9
+            if not self._autostarting and (link.last_sample is None or age > ACTIVATE_SAMPLE_AGE_S):
+                return self._failed(
+                    "activate",
+                    f"no sample from the rig at {link.rig[0]}:{link.rig[1]} for "
+                    f"{ACTIVATE_SAMPLE_AGE_S:g} s: has it stopped?",
+                )
+            if self.guard.estopped and not link.estopped:
+                link.estop(self.guard.estop_reason)  # a latch kept over the transitions
+            self._sync_latch()
+            self.guard.resync()
+            self._due_step = -1
+            self._park = None
+            self.running = not self.lockstep
+            self._loop_checked = 0.0
+            self.active = self._driven = True
+            self.last_transition_error = ""
+        self.note("lifecycle", "active", f"active at rig step {link.last_step}: commands flow")
+        self._diagnose()
+        return SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """ACTIVE -> INACTIVE: the coil ramps to 0 V (Park) and stays there."""
+        self._run("deactivate", self._land)
+        return SUCCESS
+
+    def _land(self) -> TransitionCallbackReturn:
+        """Stop forwarding and ramp the coil from the last voltage sent to 0 V over
+        `safe_ramp`, each sample answered by the bridge; wait (bounded) until 0 V went out."""
+        link = self.link
+        with self.lock:
+            if not self.active:
+                return SUCCESS
+            self.active = False
+            self._publish_state()
+            u0 = 0.0 if link.estopped else self._sent_u
+            self._park = park = Park(u0, self.guard.ramp_steps if u0 else 0)
+            self._parked.clear()
+            last = link.last_sample
+            if not u0:  # nothing to ramp: 0 V from here on
+                park.done = True
+                self._parked.set()
+            elif last is not None and self._sent_step < last.step:
+                # Lockstep: the rig waits for the answer to its newest sample; the
+                # controller's is not taken any more, so the ramp's first value answers it.
+                self._park_answer(min(last.step, rp.NO_STEP - 1))
+        bound = (self.guard.ramp_steps + 2) * self.dt + PARK_MARGIN_S
+        landed = self._parked.wait(bound)
+        with self.lock:
+            if not landed:  # the rig stopped sending: 0 V for its last step now
+                self._sent(link.send_command(link.last_step, 0.0), link.last_step)
+            text = (
+                f"inactive: ramped the coil from {u0:.4g} V to 0 V at rig step "
+                f"{link.last_step}; no command is taken"
+                if landed
+                else f"inactive: no rig sample within {bound:g} s to ramp on: sent 0 V "
+                "(the rig's own watchdog lands the model)"
+            )
+        self.note("lifecycle", "inactive", text, OK if landed else WARN)
+        self._diagnose()
+        return SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """INACTIVE -> UNCONFIGURED: 0 V (if the coil was driven) and the link closed."""
+        self.stop_link()
+        self.note("lifecycle", "unconfigured", "unconfigured: rig link closed")
+        self._diagnose()
+        return SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Any state -> FINALIZED: an active coil ramps to 0 V first; the link closed."""
+        if self.active:
+            self._land()
+        self.stop_link()
+        return SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition raised: 0 V, the link closed, back to UNCONFIGURED."""
+        self.active = False
+        self.stop_link()
+        if not self.last_transition_error:
+            self.last_transition_error = f"error in a transition from {state.label}"
+        self.get_logger().error(f"{self.last_transition_error}: unconfigured, link closed")
+        return SUCCESS
 
     def _link_config(self) -> LinkConfig:
         v = self.values
@@ -336,15 +654,16 @@ class BridgeNode(LoopNode):
     def _read(self) -> None:
         tick = LOCKSTEP_TICK if self.lockstep else self.dt
         link = self.link
-        while not self._stop.is_set():
+        stop = self._stop  # this link's: a later configure makes a new one
+        while not stop.is_set():
             try:
                 select.select([link], [], [], tick)
                 with self.lock:
-                    if self._stop.is_set():
+                    if stop.is_set():
                         break
                     self._cycle()
             except Exception as exc:
-                if self._stop.is_set() or not self.context.ok():
+                if stop.is_set() or not self.context.ok():
                     break
                 self.loop_errors += 1
                 self.note(
@@ -353,8 +672,10 @@ class BridgeNode(LoopNode):
 
     def _cycle(self) -> None:
         link = self.link
-        if not self.running:
+        forwarding = self.active and self.running
+        if self.active and not self.running:
             self._wait_for_loop()
+            forwarding = self.running
         due = self._due_step  # the newest sample the controller has had: answered by now?
         samples = link.poll()
         self._sync_latch()  # the rig may have reported an e-stop (or restarted in a re-arm)
@@ -364,25 +685,29 @@ class BridgeNode(LoopNode):
             if s.step < self._due_step:
                 self._rig_restarted(s.step)
                 due = -1
-            if self.running:
+            if forwarding:
                 self._publish(s)
                 if link.estopped and not self.lockstep:
                     # The bridge answers, 0 V and ESTOP, controller or not. (Lockstep: the
                     # controller's commands, sent as ESTOP, pace the rig; without one the
                     # rig times out each step with 0 V, and it holds its latch.)
-                    self._sent(link.send_command(s.step, 0.0))
+                    self._sent(link.send_command(s.step, 0.0), s.step)
                     self._publish_state()
             else:
                 self.held += 1
+                if self._park is not None:  # deactivated: the ramp to 0 V, then 0 V
+                    self._park_answer(min(s.step, rp.NO_STEP - 1))
             self._watch_status(s)
-        if samples and due >= 0 and self.running and not self.lockstep:
+        if samples and due >= 0 and forwarding and not self.lockstep:
             self._hold(due)
         self._publish_safety()
-        if link.state is LinkState.STALE:
+        # Stale: 0 V for the last step at the control rate, once the coil has been driven
+        # (never before the first activate: configure drives nothing).
+        if link.state is LinkState.STALE and (self.active or self._park is not None):
             now = time.monotonic_ns()
             if now - self._stale_sent_ns >= self.period_ns:
                 self._stale_sent_ns = now
-                self._sent(link.send_command(link.last_step, 0.0))
+                self._sent(link.send_command(link.last_step, 0.0), link.last_step)
         hello = link.rig_hello
         if hello is not None and hello is not self._hello_checked:
             self._hello_checked = hello
@@ -411,7 +736,20 @@ class BridgeNode(LoopNode):
         if state == HELD and time.monotonic_ns() - self._sent_ns < self.period_ns:
             return
         self.bridge_answers += 1
-        self._sent(self.link.send_command(g.cmd_k, u))
+        self._sent(self.link.send_command(g.cmd_k, u), g.cmd_k)
+
+    def _park_answer(self, step: int) -> None:
+        """Deactivated: answer sample `step` with the ramp's next value (0 V once it is
+        over). Real time keeps answering 0 V, so the rig's command watchdog neither holds
+        a stale voltage nor latches; lockstep stops once 0 V went out (the rig steps on
+        with 0 V at each of its lockstep timeouts). Called under the lock."""
+        park = self._park
+        assert park is not None
+        if park.done and self.lockstep:
+            return
+        self._sent(self.link.send_command(step, park.next()), step)
+        if park.done:
+            self._parked.set()
 
     def _rig_restarted(self, step: int) -> None:
         """A sample step behind the last one: a new rig session (RigLink accepts nothing
@@ -511,8 +849,11 @@ class BridgeNode(LoopNode):
                 ERROR,
             )
 
-    def _check_hello(self, h: rp.Hello) -> None:
-        problems = []
+    def _hello_problems(self, h: rp.Hello | None) -> list[str]:
+        """Where the rig's HELLO disagrees with this bridge (its mode, its period)."""
+        problems: list[str] = []
+        if h is None:
+            return problems
         if bool(h.mode == rp.MODE_LOCKSTEP) != self.lockstep:
             problems.append(
                 f"rig runs {'lockstep' if h.mode else 'real time'}, the bridge "
@@ -522,7 +863,10 @@ class BridgeNode(LoopNode):
             problems.append(
                 f"rig period {h.control_period_ns} ns, control_period {self.period_ns} ns"
             )
-        text = "; ".join(problems)
+        return problems
+
+    def _check_hello(self, h: rp.Hello) -> None:
+        text = "; ".join(self._hello_problems(h))
         self.note(
             "hello",
             text,
@@ -543,7 +887,7 @@ class BridgeNode(LoopNode):
                 f" ms after step {self.link.last_step}; commanding 0 V",
                 WARN,
             )
-            if self.running:
+            if self.active and self.running:
                 self._publish_marker(self.link.last_step + 1)
         elif new is LinkState.OK:
             self.note(
@@ -558,6 +902,15 @@ class BridgeNode(LoopNode):
     # ---------------------------------------------------------------- commands out
     def _on_command(self, msg: CoilCommand) -> None:
         with self.lock:
+            if not self.active:
+                # Not active: no command reaches the rig (none is offered to the guard).
+                self.inactive_commands += 1
+                self.note(
+                    "inactive_commands",
+                    self.lifecycle_state,
+                    f"{self.lifecycle_state}: commands are not taken until activate",
+                )
+                return
             try:
                 self._forward(msg)
             finally:
@@ -604,21 +957,25 @@ class BridgeNode(LoopNode):
             g.voltage(step)
         elif link.estopped or g.state == RAMP:
             return  # held by the guard: the reader answers the samples (_cycle, _hold)
-        self._sent(link.send_command(step, voltage))
+        self._sent(link.send_command(step, voltage), step)
 
-    def _sent(self, sent: object) -> None:
-        reason = sent.reason  # type: ignore[attr-defined]
+    def _sent(self, sent: Sent, step: int) -> None:
+        """Note what went out answering `step` (RigLink.send_command's `sent`)."""
+        reason = sent.reason
         if reason == "nonfinite":
             self.note("nonfinite", True, "non-finite coil voltage commanded: sent 0 V", WARN)
         self.last_reason = reason
         self._sent_ns = time.monotonic_ns()
+        self._sent_u = sent.voltage
+        self._sent_step = step
 
     # ---------------------------------------------------------------- e-stop chain
     def _sync_latch(self) -> None:
         """One latch: the link's (which also takes the rig's own reports) mirrored in the
         guard, so the guard answers 0 V and holds the bound writer's commands meanwhile."""
-        if self.link.estopped and not self.guard.estopped:
-            self.guard.estop(self.link.estop_reason)
+        link = self._link
+        if link is not None and link.estopped and not self.guard.estopped:
+            self.guard.estop(link.estop_reason)
 
     def _guard_latched(self) -> None:
         """The guard latched (the controller's e-stop, the command watchdog): latch the
@@ -636,14 +993,26 @@ class BridgeNode(LoopNode):
 
     def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self.lock:
-            if not self.link.estopped:  # the first reason is kept, as in the guard
-                self.link.estop(reason="~/estop service")
-                self.note("estop", "latched", "e-stop latched by ~/estop: 0 V until ~/rearm", ERROR)
-            self._sync_latch()
+            if not self.configured:
+                # No link: the guard keeps the latch, and activate passes it on to the rig.
+                if not self.guard.estopped:
+                    self.guard.estop("~/estop service")
+                    self.note(
+                        "estop", "latched", "e-stop latched by ~/estop: 0 V until ~/rearm", ERROR
+                    )
+                reason = self.guard.estop_reason
+            else:
+                if not self.link.estopped:  # the first reason is kept, as in the guard
+                    self.link.estop(reason="~/estop service")
+                    self.note(
+                        "estop", "latched", "e-stop latched by ~/estop: 0 V until ~/rearm", ERROR
+                    )
+                self._sync_latch()
+                reason = self.link.estop_reason
             self._publish_safety()
             self._diagnose()
         response.success = True
-        response.message = f"e-stop latched ({self.link.estop_reason}): 0 V until ~/rearm"
+        response.message = f"e-stop latched ({reason}): 0 V until ~/rearm"
         return response
 
     def rearm_refusal(self) -> str | None:
@@ -657,6 +1026,17 @@ class BridgeNode(LoopNode):
 
     def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self.lock:
+            if not self.active:
+                # Not driving: nothing would confirm the re-arm (the rig and the bound
+                # controller answer only while active); the latch stays.
+                response.success = not self.guard.estopped
+                response.message = (
+                    f"re-arm refused: the bridge is {self.lifecycle_state}: activate first; "
+                    f"still e-stopped ({self.guard.estop_reason})"
+                    if self.guard.estopped
+                    else "not e-stopped; nothing to re-arm"
+                )
+                return response
             link = self.link
             self._sync_latch()
             if not link.estopped:
@@ -714,7 +1094,10 @@ class BridgeNode(LoopNode):
     def _publish_safety(self) -> None:
         """/msbs/safety on every change of the latch, and every SAFETY_REPEAT_S while it
         stays (called under the lock; the reader calls it every cycle)."""
-        link = self.link
+        link = self._link
+        if link is None or not self.configured:  # no link: the guard's latch
+            self.safety.update(self.guard.estopped, self.guard.estop_reason, self.stamp)
+            return
         st = link.last_sample.status if link.last_sample is not None else 0
         self.safety.update(
             link.estopped,
@@ -726,6 +1109,17 @@ class BridgeNode(LoopNode):
         )
 
     # ---------------------------------------------------------------- parameters
+    def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
+        """The link's own parameters change only while unconfigured: configure reads them."""
+        link_params = sorted(changed & set(CONFIGURE_PARAMS))
+        state = self.lifecycle_state
+        if link_params and state != "unconfigured":
+            return (
+                f"{', '.join(link_params)}: read at configure, so changed only while the "
+                f"bridge is unconfigured (it is {state}: deactivate and cleanup first)"
+            )
+        return None
+
     def apply_params(self, changed: set[str]) -> None:
         """Run-time changes: the force law's model parameters, the link's limits and the
         guard's hold and ramp (from the next sample on; a ramp under way keeps its start)."""
@@ -739,7 +1133,7 @@ class BridgeNode(LoopNode):
                     fresh.hold_steps,
                     fresh.ramp_steps,
                 )
-            if changed & set(LINK_PARAMS):
+            if changed & set(LINK_PARAMS) and self.configured:
                 cfg = self._link_config()
                 self.link.reconfigure(
                     cfg.sample_timeout, cfg.hello_interval, cfg.u_max, cfg.max_batch
@@ -748,7 +1142,8 @@ class BridgeNode(LoopNode):
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         """The 1 Hz diagnostics: level, message and the link's and bridge's fields."""
         with self.lock:
-            link, g = self.link, self.guard
+            link, g = self._link, self.guard
+            state = self.lifecycle_state
             self._sync_latch()
             self._check_publishers()
             degraded, answers = self._window
@@ -756,21 +1151,27 @@ class BridgeNode(LoopNode):
             new_answers = self.bridge_answers - answers
             self._window = (g.degraded_steps, self.bridge_answers)
             fields: dict[str, object] = {
+                "lifecycle": state,
+                "last_transition_error": self.last_transition_error or "none",
                 "mode": "lockstep" if self.lockstep else "real time",
-                "running": self.running,
-                "sample_timeout_s": link.config.sample_timeout,
+                "running": self.active and self.running,
                 "last_command": self.last_reason,
                 "forwarded": self.forwarded,
                 "held": self.held,
+                "inactive_commands": self.inactive_commands,
                 "bad_commands": self.bad_commands,
                 "stale_markers": self.markers,
                 "reader_errors": self.loop_errors,
                 "bridge_answers": self.bridge_answers,
                 "command_publishers": self.foreign or "ok",
-                **link.diagnostics(),
-                # The guard's keys, as plant_sim's (estopped, estop_reason: the one latch).
-                **g.fields(),
             }
+            if link is not None:  # the open link's, or the last one's (closed) counts
+                fields["sample_timeout_s"] = link.config.sample_timeout
+                fields.update(link.diagnostics())
+                if not self.configured:
+                    fields["state"] = "closed"
+            # The guard's keys, as plant_sim's (estopped, estop_reason: the one latch).
+            fields.update(g.fields())
             # On a rig the bridge is the CCD: a second publisher (a ccd_sensor started
             # by habit) would feed the loop simulated positions.
             n_pos = self.count_publishers(POSITION)
@@ -790,6 +1191,12 @@ class BridgeNode(LoopNode):
                     extra or f"only the bridge publishes {POSITION} again",
                     WARN if extra else OK,
                 )
+            if self.last_transition_error:
+                return ERROR, self.last_transition_error, fields
+            if g.estopped:
+                return ERROR, f"e-stopped ({g.estop_reason}): 0 V until ~/rearm", fields
+            if link is None or not self.configured:
+                return WARN, f"{state}: no rig link (configure opens it)", fields
             last = link.last_sample
             if link.estopped:
                 return ERROR, f"e-stopped ({link.estop_reason}): 0 V until ~/rearm", fields
@@ -805,6 +1212,18 @@ class BridgeNode(LoopNode):
                 return WARN, "link stale: no valid sample, commanding 0 V", fields
             if link.state is LinkState.WAITING:
                 return WARN, f"waiting for the rig at {link.rig[0]}:{link.rig[1]}", fields
+            if not self.active:
+                return (
+                    WARN,
+                    f"{state}: link ok, "
+                    + (
+                        "the coil ramped to 0 V (deactivated)"
+                        if self._park is not None
+                        else "the coil not driven"
+                    )
+                    + ": activate to run",
+                    fields,
+                )
             if not self.running:
                 return WARN, "waiting for the loop", fields
             if self._states.get("hello"):
@@ -820,31 +1239,51 @@ class BridgeNode(LoopNode):
 
     # ---------------------------------------------------------------- shutdown
     def stop_link(self) -> None:
-        """Stop the reader, send 0 V for the last step, close the socket (idempotent)."""
+        """Stop the reader, send 0 V for the last step if the coil was driven on this
+        link (activated: never after a configure alone), close the socket (idempotent)."""
         self._stop.set()
-        if self._thread.is_alive() and threading.current_thread() is not self._thread:
-            self._thread.join(2.0)
+        thread = self._thread
+        if thread is not None and thread.is_alive() and threading.current_thread() is not thread:
+            thread.join(2.0)
         with self.lock:
-            if self.link.sock.fileno() < 0:
+            link = self._link
+            self.active = False
+            self.configured = False
+            if link is None or link.sock.fileno() < 0:
                 return
             if self.context.ok():
                 self._publish_state()
-            sent = self.link.send_command(self.link.last_step, 0.0)
-            self.get_logger().info(
-                f"sent {sent.voltage:g} V for step {self.link.last_step} on the way out; "
-                "link counters: "
-                + " ".join(f"{k}={v}" for k, v in self.link.counters.as_dict().items() if v)
-            )
-            self.link.close()
+            counts = " ".join(f"{k}={v}" for k, v in link.counters.as_dict().items() if v)
+            if self._driven:
+                sent = link.send_command(link.last_step, 0.0)
+                self.get_logger().info(
+                    f"sent {sent.voltage:g} V for step {link.last_step} on the way out; "
+                    f"link counters: {counts}"
+                )
+            else:
+                self.get_logger().info(
+                    f"closed the rig link; the coil was not driven on it; link counters: {counts}"
+                )
+            link.close()
 
     def close(self) -> None:
-        """Stop the link (0 V out), then the node's own close."""
-        self.stop_link()
+        """The shutdown transition (an active coil ramps to 0 V; 0 V out, the link
+        closed), then the node's own close (the final report)."""
+        self._finalize()
         super().close()
 
-    def destroy_node(self) -> None:
-        """Stop the link first: the reader must not publish on destroyed publishers."""
+    def _finalize(self) -> None:
+        """Shut down from whatever state the node is in (idempotent)."""
+        if self.lifecycle_state in ("unconfigured", "inactive", "active"):
+            try:
+                self.trigger_shutdown()
+            except Exception as exc:  # a transition under way: close the link anyway
+                self.get_logger().warning(f"shutdown transition: {exc!r}")
         self.stop_link()
+
+    def destroy_node(self) -> None:
+        """Shut down first: the reader must not publish on destroyed publishers."""
+        self._finalize()
         super().destroy_node()
 
 
