@@ -326,7 +326,7 @@ def test_a_run_stopped_early_is_not_complete(ros_context: object) -> None:
 
 
 # ------------------------------------------------------------------ plots
-def test_case_figure_truth_on_top_zoom_effort_and_no_estimate_for_the_pid() -> None:
+def test_case_figure_estimate_over_truth_zoom_effort_and_no_estimate_for_the_pid() -> None:
     import matplotlib.pyplot as plt
 
     from msbs_bringup import plots
@@ -343,10 +343,13 @@ def test_case_figure_truth_on_top_zoom_effort_and_no_estimate_for_the_pid() -> N
         labels = [ln.get_label() for ln in ax["dist"].get_lines()]
         assert not any(lb.startswith("square-pid") for lb in labels)  # the PID uses none
         assert any(lb.startswith("square-leso estimate") for lb in labels)
+        # The estimate is drawn above the truth, which is lighter: an estimate that tracks
+        # the load closely used to hide under the truth line (issue 25).
         truth = next(ln for ln in ax["dist"].get_lines() if "truth" in ln.get_label())
-        assert truth.get_zorder() > max(
+        assert truth.get_zorder() < min(
             ln.get_zorder() for ln in ax["dist"].get_lines() if ln is not truth
         )
+        assert (truth.get_alpha() or 1.0) < 1.0
         est = next(ln for ln in ax["dist"].get_lines() if "leso estimate" in ln.get_label())
         assert len(est.get_xdata()) < len(runs[1].t) / 5  # thinned for display
         lo, hi = ax["zoom"].get_ylim()

@@ -1,8 +1,18 @@
 """The main job: run the ROS graph for the paper's scenarios, record bags, write reports.
 
-Every case is a `msbs run` of the four nodes as separate processes in lockstep (so the
-numbers do not depend on the machine's load), recorded to bags/<session>/<case>; the
-figures and the comparison table with the paper's numbers go to --out.
+Every case is a `msbs run --lockstep` of the graph (the four loop nodes, the balance, the
+recorder and the runner's monitor), recorded to bags/<session>/<case>, as long as the
+paper's figures (PAPER_FIGURE_S, 10 s); the figures and the comparison table with the
+paper's numbers go to --out. Each row of the table says whether it matches the paper, is
+better or worse (`paper_verdict`, computed from the row's numbers) and why where it
+differs (REASONS: the modelling assumption the sweep of bench/sweep_dfcf_vs_paper.py
+found behind it, docs/demo.md).
+
+By default the loop runs composed in one process (`--compose all`, loop_container) and
+the balance in another: the same nodes, topics and messages as separate processes,
+bit-identical in lockstep (tests/graph/test_compose.py), for about two thirds of the CPU
+(docs/demo.md, "Time"), which is what lets 10 s cases fit the old 3-6 s demo's time.
+--compose none gives one process per node, as `ros2 run` starts them.
 
 --jobs cases run at once (default 2), each `msbs run` on a DDS domain it claims for
 itself: much of a case's wall time is start-up, discovery and the drain at the end, when
@@ -27,12 +37,20 @@ from typing import cast
 from msbs_bringup import domain, metrics
 from msbs_bringup.bag import BagError
 from msbs_bringup.metrics import reduction
+from msbs_bringup.node_registry import LAYOUTS
 from msbs_bringup.report import Run, load_run
 from msbs_bringup.simulator import ALL_PARAMS, settings, simulate
 from msbs_controller.stability import spectral_radius
 from msbs_core.params import parse_assignment
 
 HELP = "paper scenarios on the ROS graph: bags, figures, comparison table"
+
+# How the runs' table and output name each --compose layout.
+LAYOUT_TEXT = {
+    "none": "separate processes",
+    "pairs": "the loop in two processes",
+    "all": "the loop composed in one process",
+}
 
 
 @dataclass(frozen=True)
@@ -47,13 +65,21 @@ class Case:
     sets: tuple[str, ...] = ()
 
 
-# Durations keep the whole demo near 3 minutes on a 2-core machine (lockstep across
-# processes runs ~700 steps/s there). k_m = 0 of Fig. 8 is the PID run: DFCF with k_m = 0
-# is the PID, and its estimator runs all the same.
+# The paper's figures (Figs. 4-9 and 11) span 10 s; so does every case, so that a swing
+# (which grows with the run: the PID's is 16.1, 17.9 and 19.5 mm at 3, 6 and 10 s) is
+# compared over the paper's length. k_m = 0 of Fig. 8 is the PID run: DFCF with k_m = 0 is
+# the PID, and its estimator runs all the same.
+PAPER_FIGURE_S = 10.0
 CASES = (
-    Case("fig4-pid-calm", "paper-sim", "none", "pid", 3.0),
-    *(Case(f"square-{c}", "paper-sim", "square", c, 6.0) for c in ("pid", "dfcf", "leso")),
-    *(Case(f"random-{c}", "paper-sim", "random", c, 4.0) for c in ("pid", "dfcf", "leso")),
+    Case("fig4-pid-calm", "paper-sim", "none", "pid", PAPER_FIGURE_S),
+    *(
+        Case(f"square-{c}", "paper-sim", "square", c, PAPER_FIGURE_S)
+        for c in ("pid", "dfcf", "leso")
+    ),
+    *(
+        Case(f"random-{c}", "paper-sim", "random", c, PAPER_FIGURE_S)
+        for c in ("pid", "dfcf", "leso")
+    ),
     # k_m = 105 V/N is the paper's unstable case, run on purpose (allow_unstable).
     *(
         Case(
@@ -61,12 +87,12 @@ CASES = (
             "paper-sim",
             "square",
             "dfcf",
-            4.0,
+            PAPER_FIGURE_S,
             (f"k_m={km}", *(("allow_unstable=true",) if km > 100 else ())),
         )
         for km in (100, 105)
     ),
-    *(Case(f"rig-step-{c}", "rig", "step", c, 3.0) for c in ("pid", "dfcf", "leso")),
+    *(Case(f"rig-step-{c}", "rig", "step", c, PAPER_FIGURE_S) for c in ("pid", "dfcf", "leso")),
 )
 
 # The paper's figures (mm, max - min of x), model page Section 6.
@@ -74,6 +100,32 @@ PAPER = {
     "square": {"pid": 22.0, "dfcf": 10.0},
     "random": {"pid": 7.0, "dfcf": 4.0},
     "rig-step": {"pid": 5.63, "dfcf": 4.7},  # transient deviation, Section 6
+}
+# Fig. 8: the loop still converges at k_m = 100 V/N and diverges at 105 (Section 5).
+PAPER_STABLE = {100: True, 105: False}
+
+# When a row "matches" the paper: a compensating controller's reduction against its PID
+# within MATCH_POINTS percentage points of the paper's (the PIDs differ, so the reduction
+# is what compares), a PID's deviation within MATCH_FRACTION of the paper's (the paper
+# reads its figures to a millimetre: 22 and 10 mm, 7 and 4 mm), Fig. 8's verdict the same.
+MATCH_POINTS = 5.0
+MATCH_FRACTION = 0.15
+
+# Why a row differs from the paper, where it does: what the sweep of candidate modelling
+# assumptions (bench/sweep_dfcf_vs_paper.py, 10 s runs) found behind it; docs/demo.md has
+# the sweep's table. Shown only on a row whose verdict is not "matches".
+REASONS = {
+    "square-pid": "the PID gains are assumed (the paper gives none; tuned to Fig. 4)",
+    "square-dfcf": "the coil's 48 mH is assumed: with L = 0.13 H, k_c = 4 V/A the sweep "
+    "gives -52 % (PID 22.2 mm, Fig. 8 divergence at 102 V/N); noise, latency, r0 do not",
+    "random-pid": "the load's uniform values and 5 ms hold are assumed (the paper: +-0.4 N)",
+    "random-dfcf": "the random load is assumed (5 ms hold); the coil that gives the "
+    "square's -55 % (0.13 H) gives -10 % here",
+    "rig-step-pid": "the rig's PID gains are assumed (scaled from paper-sim)",
+    "rig-step-dfcf": "the rig's k_m = 22 V/N is assumed, 0.88 of full cancellation "
+    "(k_c/g = 25 V/N): the paper's -16.5 % is k_m = 3.5 V/N or k_c = 6 V/A here",
+    "fig8-km100": "the divergence is where k_m g reaches k_c (docs/model.md, Section 7)",
+    "fig8-km105": "the divergence is where k_m g reaches k_c (docs/model.md, Section 7)",
 }
 
 
@@ -93,6 +145,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         nargs="+",
         metavar="CASE",
         help="run only these cases (names below); the table then has only them",
+    )
+    p.add_argument(
+        "--compose",
+        choices=tuple(LAYOUTS),
+        default="all",
+        help="the loop's layout in every case (msbs run --compose): all, one loop process "
+        "(bit-identical to none in lockstep, for about two thirds of its CPU); none, "
+        "one process per node as ros2 run starts them",
     )
     p.add_argument(
         "--jobs",
@@ -115,7 +175,7 @@ class Recording:
     """One `msbs run --lockstep` of a case into a bag, as a process; a failure is an
     error, never retried (a lockstep run completes under any load: docs/graph.md)."""
 
-    def __init__(self, case: Case, bag: Path) -> None:
+    def __init__(self, case: Case, bag: Path, compose: str = "all") -> None:
         self.case = case
         self.bag = bag
         cmd = [
@@ -124,6 +184,8 @@ class Recording:
             "msbs_bringup.cli",
             "run",
             "--lockstep",
+            "--compose",
+            compose,
             "--preset",
             case.preset,
             "--scenario",
@@ -175,7 +237,7 @@ class Recording:
         self.out.close()
 
 
-def record_all(cases: list[Case], session: Path, jobs: int) -> dict[str, Run]:
+def record_all(cases: list[Case], session: Path, jobs: int, compose: str = "all") -> dict[str, Run]:
     """Record every case, `jobs` at once, in case order; the runs by case name. A failed
     case (or a bag short of any step) stops the others and raises."""
     runs: dict[str, Run] = {}
@@ -188,7 +250,7 @@ def record_all(cases: list[Case], session: Path, jobs: int) -> dict[str, Run]:
         while todo or going:
             while todo and len(going) < jobs:
                 case = todo.pop(0)
-                going.append(Recording(case, session / case.name))
+                going.append(Recording(case, session / case.name, compose))
             done = [r for r in going if r.proc.poll() is not None]
             if not done:
                 time.sleep(0.1)
@@ -209,53 +271,122 @@ def _interrupt(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+@dataclass(frozen=True)
+class FigureSpec:
+    """One of the paper's figures as the demo draws it (plots.figure's arguments)."""
+
+    file: str
+    names: tuple[str, ...]  # the cases drawn, in order
+    title: str
+    metric: str = "swing_mm"  # the table's metric for these cases, given in the legends
+    by_km: bool = False  # label the runs by their k_m (Fig. 8), not by case
+    # The estimate panels' window [s] (every sample), where the load changes too fast to
+    # read over the whole run (Fig. 9's value every 5 ms); None: the whole run.
+    detail: tuple[float, float] | None = None
+
+
+FIGURES = (
+    FigureSpec(
+        "fig4_pid_position.png",
+        ("fig4-pid-calm", "square-pid"),
+        "Fig. 4: PID without and with the 0.3 N square load",
+    ),
+    FigureSpec(
+        "fig5_td_estimate.png",
+        ("square-dfcf",),
+        "Fig. 5: TD disturbance estimate (DFCF), 0.3 N / 2 s square",
+    ),
+    FigureSpec(
+        "fig7_square_position.png",
+        ("square-pid", "square-dfcf", "square-leso"),
+        "Fig. 7: 0.3 N / 2 s square load, PID, DFCF (paper) and LESO",
+    ),
+    FigureSpec(
+        "fig8_km_estimates.png",
+        ("square-pid", "square-dfcf", "fig8-km100", "fig8-km105"),
+        "Fig. 8: DFCF against k_m, square load (k_m = 0: the PID, its TD estimate unused)",
+        by_km=True,
+    ),
+    FigureSpec(
+        "fig9_random_position.png",
+        ("random-pid", "random-dfcf", "random-leso"),
+        "Fig. 9: random load (+-0.4 N, 5 ms hold), PID, DFCF and LESO",
+        detail=(4.0, 4.25),
+    ),
+    FigureSpec(
+        "fig11_rig_step_position.png",
+        ("rig-step-pid", "rig-step-dfcf", "rig-step-leso"),
+        "Section 6 (Fig. 11): rig preset, 0.098 N step, PID, DFCF and LESO",
+        metric="max_dev_mm",  # the table's, and the paper's transient deviation
+    ),
+)
+
+
+def case_km(case: Case) -> float:
+    """The DFCF gain k_m [V/N] the case runs with: 0 for a controller that does not feed
+    the estimate back (the PID), else its preset's or its --set value."""
+    values = settings(case.preset, case.scenario, case.controller, model_overrides(case))
+    return 0.0 if values["compensation"] == "none" else float(cast(float, values["k_m"]))
+
+
+@dataclass(frozen=True)
+class FigureArgs:
+    """What plots.case draws for one FigureSpec: the runs and how to label them."""
+
+    runs: list[Run]
+    title: str
+    metric: str
+    labels: dict[str, str]
+    all_estimates: bool
+    detail: tuple[float, float] | None
+
+
+def figure_args(spec: FigureSpec, runs: dict[str, Run]) -> FigureArgs | None:
+    """plots.case's arguments for `spec` from the runs recorded (None: none of its cases
+    ran); the runs' simulated length (PAPER_FIGURE_S for every case) is in the title."""
+    cases = {c.name: c for c in CASES}
+    rs = [runs[n] for n in spec.names if n in runs]
+    if not rs:
+        return None
+    lengths = sorted({cases[r.name].duration for r in rs})
+    length = (
+        f"every run {lengths[0]:g} s"
+        if len(lengths) == 1
+        else ", ".join(f"{r.name} {cases[r.name].duration:g} s" for r in rs)
+    )
+    labels = {r.name: f"k_m = {case_km(cases[r.name]):g} V/N" for r in rs} if spec.by_km else {}
+    return FigureArgs(
+        rs,
+        f"{spec.title}\nlockstep ROS graph, {length}",
+        spec.metric,
+        labels,
+        spec.by_km,
+        spec.detail,
+    )
+
+
 def figures(runs: dict[str, Run], out: Path) -> list[Path]:
-    """The paper's figures, each with deviation (+ zoom), disturbance and estimates, and
-    the coil voltage (plots.case), titled with the case and its simulated length."""
+    """The paper's figures (FIGURES), each with deviation (+ zoom), disturbance and
+    estimates (a panel per estimate), and the coil voltage (a panel per run), titled with
+    the figure and its runs' simulated length (plots.case)."""
     from msbs_bringup import plots  # matplotlib only when drawing
 
-    cases = {c.name: c for c in CASES}
-
-    def pick(*names: str) -> list[Run]:
-        return [runs[n] for n in names if n in runs]
-
     made = []
-    jobs = [
-        (
-            "fig4_pid_position.png",
-            pick("fig4-pid-calm", "square-pid"),
-            "Fig. 4: PID without and with the 0.3 N square load",
-        ),
-        (
-            "fig5_td_estimate.png",
-            pick("square-dfcf"),
-            "Fig. 5: TD disturbance estimate (DFCF), 0.3 N / 2 s square",
-        ),
-        (
-            "fig7_square_position.png",
-            pick("square-pid", "square-dfcf", "square-leso"),
-            "Fig. 7: 0.3 N / 2 s square load, PID, DFCF (paper) and LESO",
-        ),
-        (
-            "fig8_km_estimates.png",
-            pick("square-pid", "square-dfcf", "fig8-km100", "fig8-km105"),
-            "Fig. 8: DFCF against k_m (PID = 0, 90, 100, 105 V/N), square load",
-        ),
-        (
-            "fig9_random_position.png",
-            pick("random-pid", "random-dfcf", "random-leso"),
-            "Fig. 9: random load (+-0.4 N, 5 ms hold), PID, DFCF and LESO",
-        ),
-        (
-            "fig11_rig_step_position.png",
-            pick("rig-step-pid", "rig-step-dfcf", "rig-step-leso"),
-            "Section 6: rig preset, 0.098 N step, PID, DFCF and LESO",
-        ),
-    ]
-    for file, rs, title in jobs:
-        if rs:
-            lengths = ", ".join(f"{r.name} {cases[r.name].duration:g} s" for r in rs)
-            made.append(plots.case(rs, out / file, f"{title}\nlockstep ROS graph: {lengths}"))
+    for spec in FIGURES:
+        a = figure_args(spec, runs)
+        if a is not None:
+            made.append(
+                plots.case(
+                    a.runs,
+                    out / spec.file,
+                    a.title,
+                    metric=a.metric,
+                    labels=a.labels,
+                    all_estimates=a.all_estimates,
+                    split=True,
+                    detail=a.detail,
+                )
+            )
     return made
 
 
@@ -289,6 +420,48 @@ ORACLE_CAPTION = (
     "so its run is the offline simulator's (`msbs sim --controller oracle`) "
     "for the same preset, scenario, duration and seeds, which a lockstep run "
     "equals sample for sample."
+)
+
+
+def paper_verdict(row: dict[str, object]) -> str:
+    """The row's verdict against the paper, from its numbers: matches, better or worse;
+    "" where the paper has no figure for the case (the LESO, beyond the paper).
+
+    A compensating controller compares by its reduction against its own PID (`ours_vs_pid`
+    with `paper_vs_pid`, within MATCH_POINTS percentage points); a PID by its deviation
+    (`ours_mm` with `paper_mm`, within MATCH_FRACTION; smaller is better); a Fig. 8 case by
+    its small-signal verdict against PAPER_STABLE (stable where the paper diverged is
+    better)."""
+    ours_red, paper_red = row.get("ours_vs_pid"), row.get("paper_vs_pid")
+    if isinstance(ours_red, float) and isinstance(paper_red, float):
+        gap = 100.0 * (ours_red - paper_red)
+        return "matches" if abs(gap) <= MATCH_POINTS else ("better" if gap > 0 else "worse")
+    ours, paper = row.get("ours_mm"), row.get("paper_mm")
+    if isinstance(ours, float) and isinstance(paper, float):
+        rel = ours / paper - 1.0
+        return "matches" if abs(rel) <= MATCH_FRACTION else ("better" if rel < 0 else "worse")
+    stable = row.get("paper_stable")
+    if isinstance(stable, bool):
+        ours_stable = bool(row["small_signal_stable"])
+        if ours_stable == stable:
+            return "matches"
+        return "better" if ours_stable else "worse"
+    return ""
+
+
+def why(row: dict[str, object]) -> str:
+    """The row's reason (REASONS) where its verdict is "better" or "worse", else ""."""
+    return REASONS.get(str(row["case"]), "") if row["vs_paper"] in ("better", "worse") else ""
+
+
+VERDICT_CAPTION = (
+    f"vs paper: computed from the row's numbers (msbs_bringup.demo_cmd.paper_verdict): a "
+    f"DFCF row's reduction against its PID within {MATCH_POINTS:g} percentage points of the "
+    f"paper's matches, a PID's deviation within {100 * MATCH_FRACTION:g} % of the paper's, a "
+    "Fig. 8 row's small-signal verdict against the paper's (converges at k_m = 100 V/N, "
+    "diverges at 105); better = a larger reduction or a smaller deviation. why it differs: "
+    "the modelling assumption the sweep found behind the difference "
+    '(bench/sweep_dfcf_vs_paper.py; docs/demo.md, "Why ours differs from the paper").'
 )
 
 
@@ -362,8 +535,12 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
                     "ours_vs_pid": None,
                     "paper_vs_pid": None,
                     "estimate_error_rms_N": m["estimate_error_rms_N"],
+                    "paper_stable": PAPER_STABLE[km],
                 }
             )
+    for r in rows:
+        r["vs_paper"] = paper_verdict(r)
+        r["why"] = why(r)
 
     def pct(v: object) -> str:
         return "" if v is None else f"{100 * float(v):.0f} %"  # type: ignore[arg-type]
@@ -379,24 +556,28 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
 
     def note(r: dict[str, object]) -> str:
         err = r.get("estimate_error_rms_N")
-        return "" if err is None else f"estimate error {float(err):.2f} N rms"  # type: ignore[arg-type]
+        said = "" if err is None else f"estimate error {float(err):.2f} N rms"  # type: ignore[arg-type]
+        stable = r.get("paper_stable")
+        if isinstance(stable, bool):
+            said += "; paper: " + ("converges" if stable else "diverges")
+        return said
 
     lines = [
         "| case | simulated | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID "
-        "| vs oracle | voltage rms [V] | vs oracle's | above 50 Hz [V] | saturated "
-        "| small-signal stable | held in gap | note |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| vs paper | vs oracle | voltage rms [V] | vs oracle's | above 50 Hz [V] | saturated "
+        "| small-signal stable | held in gap | note | why it differs |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['case']} | {float(r['duration_s']):g} s | {r['metric']} "  # type: ignore[arg-type]
             f"| {mm(r['ours_mm'])} | {mm(r['paper_mm'])}"
-            f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} "
+            f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} | {r['vs_paper']} "
             f"| {times(r.get('ours_vs_oracle'))} | {mm(r['voltage_rms_V'])} "
             f"| {times(r.get('voltage_vs_oracle'))} "
             f"| {mm(r['voltage_rms_above_50Hz_V'])} "
             f"| {pct1(r['saturated_fraction'])} | {r['small_signal_stable']} "
-            f"| {r['held_in_gap']} | {note(r)} |"
+            f"| {r['held_in_gap']} | {note(r)} | {r['why']} |"
         )
     return "\n".join(lines), rows
 
@@ -429,14 +610,15 @@ def run(args: argparse.Namespace) -> int:
     else:
         # Each `msbs run` claims a domain of its own (msbs_bringup.domain).
         where = f"each on a DDS domain of its own, {jobs} at a time"
+    layout = LAYOUT_TEXT[args.compose]
     print(
-        f"msbs demo: {len(cases)} lockstep runs of the ROS graph (separate processes), "
+        f"msbs demo: {len(cases)} lockstep runs of the ROS graph ({layout}), "
         f"bags in {session}/; {where}"
     )
     session.mkdir(parents=True)
     t0 = time.monotonic()
     try:
-        runs = record_all(cases, session, jobs)
+        runs = record_all(cases, session, jobs, args.compose)
     except (RuntimeError, BagError) as exc:
         print(f"msbs demo: {exc}", file=sys.stderr)
         return 1
@@ -446,8 +628,10 @@ def run(args: argparse.Namespace) -> int:
     text, rows = table(runs)
     (out / "summary.md").write_text(
         "# msbs demo: the ROS graph against the paper\n\n"
-        f"Bags: `{session}`. Lockstep, separate processes.\n\n"
+        f"Bags: `{session}`. Lockstep, {layout}.\n\n"
         + text
+        + "\n\n"
+        + VERDICT_CAPTION
         + "\n\n"
         + ORACLE_CAPTION
         + "\n"
@@ -465,6 +649,8 @@ def run(args: argparse.Namespace) -> int:
     )
     print()
     print(text)
+    print()
+    print(VERDICT_CAPTION)
     print()
     print(ORACLE_CAPTION)
     print()

@@ -1,17 +1,24 @@
 """Figures a control engineer can read, drawn headless (Agg) from runs (report.Run).
 
 One figure per case: the deviation x - r of every run (with a zoomed panel when the
-swings differ by more than ZOOM_RATIO), the applied disturbance on top of the estimates
+runs' figures differ by more than ZOOM_RATIO), the applied disturbance with the estimates
 of the runs that use one (a DISPLAY_S mean, thinned: the raw 2 kHz estimates hide the
-truth), and the coil voltage (effort; the largest drawn first so the smaller stay
-visible). Legends sit outside the axes and carry each run's swing and voltage rms; the
-title names the case. The sweep figure adds swing against voltage rms (the trade-off).
+truth), and the coil voltage (effort). Legends sit outside the axes and carry each run's
+figure of merit (the swing, or the table's metric: `metric`) and voltage rms; the title
+names the case. The sweep figure adds swing against voltage rms (the trade-off).
+
+With `split` (the demo's figures) every estimate gets a panel of its own over the truth,
+drawn on top of it (an estimate that tracks the load closely is otherwise hidden under
+the truth line or under another run's estimate), and every run's voltage a panel of its
+own with its own scale (the LESO's chatter at +-110 V otherwise covers the others' few
+volts). Without it, one panel each, estimates above the truth, the largest voltage drawn
+first so the smaller stay visible.
 """
 
 from __future__ import annotations
 
 import textwrap
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -23,34 +30,81 @@ import matplotlib.pyplot as plt
 from msbs_bringup.metrics import SETTLE_S
 from msbs_bringup.report import Run
 
-ZOOM_RATIO = 5.0  # swings further apart than this get a zoomed panel of the small ones
+ZOOM_RATIO = 5.0  # figures further apart than this get a zoomed panel of the small ones
 DISPLAY_S = 0.005  # estimates are drawn as means over this window
+# How a legend names each metric the table may give (msbs_bringup.metrics).
+METRIC_TEXT = {"swing_mm": "swing", "max_dev_mm": "max deviation"}
+TRUTH_STYLE = {"color": "k", "lw": 1.0, "alpha": 0.45, "zorder": 2}  # under the estimates
+ESTIMATE_ZORDER = 3
 
 
 def case(
-    runs: Sequence[Run], path: Path, title: str, tradeoff: Sequence[tuple[str, float, float]] = ()
+    runs: Sequence[Run],
+    path: Path,
+    title: str,
+    tradeoff: Sequence[tuple[str, float, float]] = (),
+    *,
+    metric: str = "swing_mm",
+    labels: Mapping[str, str] | None = None,
+    all_estimates: bool = False,
+    split: bool = False,
+    detail: tuple[float, float] | None = None,
 ) -> Path:
     """Deviation (+ zoom), disturbance and estimates, voltage; with `tradeoff` rows
-    (label, voltage rms [V], swing [mm]) a fourth panel of swing against effort."""
-    fig, _ax = figure(runs, title, tradeoff)
+    (label, voltage rms [V], swing [mm]) a fourth panel of swing against effort. The
+    keyword options are `figure`'s."""
+    fig, _ax = figure(
+        runs,
+        title,
+        tradeoff,
+        metric=metric,
+        labels=labels,
+        all_estimates=all_estimates,
+        split=split,
+        detail=detail,
+    )
     return _save(fig, path)
 
 
 def figure(
-    runs: Sequence[Run], title: str, tradeoff: Sequence[tuple[str, float, float]] = ()
+    runs: Sequence[Run],
+    title: str,
+    tradeoff: Sequence[tuple[str, float, float]] = (),
+    *,
+    metric: str = "swing_mm",
+    labels: Mapping[str, str] | None = None,
+    all_estimates: bool = False,
+    split: bool = False,
+    detail: tuple[float, float] | None = None,
 ) -> tuple[plt.Figure, dict[str, plt.Axes]]:
-    """The figure of `case` and its panels by name (dev, zoom, dist, volt, trade)."""
+    """The figure of `case` and its panels by name: dev, zoom, dist, volt, trade; with
+    `split`, dist:<run> per estimate and volt:<run> per run instead of dist and volt.
+
+    metric: the figure of merit each legend gives (a key of METRIC_TEXT: the table's for
+    these runs). labels: run name -> the name a legend gives it (default the run's).
+    all_estimates: draw the estimate of a run that does not use it too (Fig. 8's k_m = 0).
+    detail: (t0, t1) [s]: the estimate panels show that window only, every sample (a
+    load held 5 ms is a solid band over 10 s), and say so.
+    """
+    if detail is not None and not detail[0] < detail[1]:
+        raise ValueError(f"detail={detail!r}: a window (t0, t1) with t0 < t1 [s]")
+    if metric not in METRIC_TEXT:
+        raise ValueError(f"metric={metric!r}: a figure gives one of {', '.join(METRIC_TEXT)}")
     runs = list(runs)
+    names = {r.name: (labels or {}).get(r.name, r.name) for r in runs}
     stats = {r.name: r.metrics() for r in runs}
-    swings = {n: _num(m["swing_mm"]) for n, m in stats.items()}
-    small = min(swings.values()) if swings else 0.0
-    zoomed = [r for r in runs if swings[r.name] <= 3.0 * max(small, 1e-9)]
-    zoom = len(runs) > 1 and small > 0 and max(swings.values()) > ZOOM_RATIO * small
-    estimated = [r for r in runs if r.compensating and r.f_hat is not None]
-    panels = (
-        ["dev"] + (["zoom"] if zoom else []) + ["dist", "volt"] + (["trade"] if tradeoff else [])
-    )
+    merit = {n: _num(m[metric]) for n, m in stats.items()}
+    small = min(merit.values()) if merit else 0.0
+    zoomed = [r for r in runs if merit[r.name] <= 3.0 * max(small, 1e-9)]
+    zoom = len(runs) > 1 and small > 0 and max(merit.values()) > ZOOM_RATIO * small
+    estimated = [r for r in runs if (r.compensating or all_estimates) and r.f_hat is not None]
+    dists = [f"dist:{r.name}" for r in estimated] if split and estimated else ["dist"]
+    volts = [f"volt:{r.name}" for r in runs] if split and len(runs) > 1 else ["volt"]
+    panels = ["dev"] + (["zoom"] if zoom else []) + dists + volts + (["trade"] if tradeoff else [])
     heights = {"dev": 3.0, "zoom": 2.2, "dist": 2.6, "volt": 2.6, "trade": 3.2}
+    if split:
+        heights.update({p: 1.9 for p in dists if p != "dist"})
+        heights.update({p: 1.6 for p in volts if p != "volt"})
     fig, axes = plt.subplots(
         len(panels),
         1,
@@ -59,10 +113,13 @@ def figure(
     )
     ax = dict(zip(panels, np.atleast_1d(axes), strict=True))
     colors = {r.name: f"C{j}" for j, r in enumerate(runs)}
+    what = METRIC_TEXT[metric]
 
     def label(r: Run) -> str:
         m = stats[r.name]
-        return f"{r.name}: swing {swings[r.name]:.2f} mm, {_num(m['voltage_rms_V']):.1f} V rms"
+        return (
+            f"{names[r.name]}: {what} {merit[r.name]:.2f} mm, {_num(m['voltage_rms_V']):.1f} V rms"
+        )
 
     for r in runs:
         ax["dev"].plot(r.t, (r.x - r.target) * 1e3, lw=0.9, color=colors[r.name], label=label(r))
@@ -70,7 +127,9 @@ def figure(
     ax["dev"].set_title("\n".join(textwrap.fill(t, 120) for t in title.splitlines()), fontsize=9)
     if zoom:
         for r in zoomed:
-            ax["zoom"].plot(r.t, (r.x - r.target) * 1e3, lw=0.9, color=colors[r.name], label=r.name)
+            ax["zoom"].plot(
+                r.t, (r.x - r.target) * 1e3, lw=0.9, color=colors[r.name], label=names[r.name]
+            )
         # Scaled to the measured window (the start-up transient would set the scale).
         d = np.concatenate([(r.x - r.target)[r.t >= SETTLE_S] * 1e3 for r in zoomed])
         if d.size and np.all(np.isfinite(d)):
@@ -78,41 +137,75 @@ def figure(
             ax["zoom"].set_ylim(float(d.min()) - pad, float(d.max()) + pad)
         ax["zoom"].set_ylabel("x - r [mm]")
         ax["zoom"].set_title(
-            f"zoom: the runs within 3x of the smallest swing ({small:.2f} mm)", fontsize=9
+            f"zoom: the runs within 3x of the smallest {what} ({small:.2f} mm)", fontsize=9
         )
-    a = ax["dist"]
-    for r in estimated:
-        t, f = _display(r.t, r.f_hat)  # type: ignore[arg-type]
+    truth = max(runs, key=lambda r: float(np.ptp(r.f_d)) if len(r.f_d) else 0.0)
+
+    def window(t: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if detail is None:
+            return t, f
+        sel = (t >= detail[0]) & (t <= detail[1])
+        return t[sel], f[sel]
+
+    def estimate(a: plt.Axes, r: Run) -> None:
+        t, f = _display(r.t, r.f_hat) if detail is None else window(r.t, r.f_hat)  # type: ignore[arg-type]
+        err = stats[r.name].get("estimate_error_rms_N")
         a.plot(
             t,
             f,
             lw=0.9,
             color=colors[r.name],
-            alpha=0.8,
-            label=f"{r.name} estimate ({DISPLAY_S * 1e3:g} ms mean)",
+            zorder=ESTIMATE_ZORDER,
+            label=f"{names[r.name]} estimate "
+            + (f"({DISPLAY_S * 1e3:g} ms mean)" if detail is None else "(every sample)")
+            + ("" if err is None else f", error {_num(err):.3f} N rms"),
         )
-    truth = max(runs, key=lambda r: float(np.ptp(r.f_d)) if len(r.f_d) else 0.0)
-    a.plot(truth.t, truth.f_d, color="k", lw=1.4, zorder=5, label="applied f_d (truth)")
-    a.set_ylabel("force [N]")
+
+    for p in dists:
+        a = ax[p]
+        a.plot(*window(truth.t, truth.f_d), label="applied f_d (truth)", **TRUTH_STYLE)
+        for r in estimated if p == "dist" else [r for r in estimated if p == f"dist:{r.name}"]:
+            estimate(a, r)
+        a.set_ylabel("force [N]")
+    if detail is not None:
+        ax[dists[0]].set_title(
+            f"estimate against the truth, {detail[0]:g}-{detail[1]:g} s only (every sample; "
+            "over the whole run the load is a solid band)",
+            fontsize=9,
+        )
     if not estimated:
-        a.set_title("no run here uses a disturbance estimate", fontsize=9)
-    a = ax["volt"]
-    for r in sorted(runs, key=lambda r: -_num(stats[r.name]["voltage_rms_V"])):
+        ax["dist"].set_title("no run here uses a disturbance estimate", fontsize=9)
+
+    def voltage(a: plt.Axes, r: Run) -> None:
         m = stats[r.name]
         a.plot(
             r.t,
             r.voltage,
             lw=0.5,
             color=colors[r.name],
-            label=f"{r.name}: {_num(m['voltage_rms_V']):.1f} V rms, "
+            label=f"{names[r.name]}: {_num(m['voltage_rms_V']):.1f} V rms, "
             f"{_num(m['voltage_rms_above_50Hz_V']):.1f} V above 50 Hz, "
             f"{100 * _num(m['saturated_fraction']):.1f} % saturated",
         )
-    a.set_ylabel("coil voltage [V]")
-    a.set_xlabel("time [s]")
-    for p in ("dev", "zoom", "dist"):
-        if p in ax:
-            ax[p].sharex(ax["volt"])
+
+    if volts == ["volt"]:
+        for r in sorted(runs, key=lambda r: -_num(stats[r.name]["voltage_rms_V"])):
+            voltage(ax["volt"], r)
+        ax["volt"].set_ylabel("coil voltage [V]")
+    else:
+        for r in runs:
+            voltage(ax[f"volt:{r.name}"], r)
+            ax[f"volt:{r.name}"].set_ylabel("u [V]")
+        ax[volts[0]].set_title("coil voltage, a panel per run (each on its own scale)", fontsize=9)
+    bottom = ax[volts[-1]]
+    bottom.set_xlabel("time [s]")
+    for p in panels:
+        if p not in ("trade", volts[-1]) and not (detail is not None and p in dists):
+            ax[p].sharex(bottom)
+    if detail is not None:
+        for p in dists:
+            ax[p].set_xlim(*detail)
+            ax[p].set_xlabel("time [s]", fontsize=8)
     t_end = max(float(r.t[-1]) for r in runs if len(r.t))
     if t_end > SETTLE_S:
         ax["dev"].axvspan(
