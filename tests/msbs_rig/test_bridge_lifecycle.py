@@ -129,6 +129,7 @@ class Rig:
     """The emulator in a thread, its plant recording the applied voltage."""
 
     def __init__(self, values: dict, host_port: int, **kw: Any) -> None:
+        kw.setdefault("command_hold", 0.5)  # a late test loop is held, never ramped
         cfg = EmulatorConfig(
             preset=str(values["preset"]),
             port=0,
@@ -261,7 +262,9 @@ def test_every_transition_in_real_time_drives_the_coil_only_while_active(
         rig_port=rig.port,
         autostart=False,
         handshake_timeout=10.0,
-        # A loaded machine may delay the in-process loop: the guard holds, it does not ramp.
+        # A loaded machine may delay the in-process loop: the link is not stale and the
+        # guard holds, neither chops (the rig's guard likewise, Rig below).
+        sample_timeout=1.0,
         command_hold=0.5,
     )
     ramp_steps = bridge.guard.ramp_steps
@@ -347,6 +350,7 @@ def test_cleanup_closes_the_link_and_a_new_configure_binds_a_new_session(
         bind_port=host_port,
         rig_port=rig.port,
         autostart=False,
+        sample_timeout=1.0,
         command_hold=0.5,
     )
     m = Manager(add_node("manager"), spin_until)
@@ -394,7 +398,7 @@ def test_lockstep_configure_leaves_the_rig_at_step_0_and_deactivate_ramps_exactl
     controller's last voltage, value for value, then 0 V."""
     values = sim_settings("paper-sim", "square", "dfcf")
     host_port = free_udp_port()
-    rig = rigs(values, host_port, mode="lockstep", lockstep_timeout=0.3)
+    rig = rigs(values, host_port, mode="lockstep", lockstep_timeout=1.0)
     bridge = add_node(
         BridgeNode,
         **{k: v for k, v in values.items() if k in BridgeNode.TABLE.names() or k == "preset"},

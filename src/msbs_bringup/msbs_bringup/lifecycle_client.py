@@ -18,13 +18,25 @@ from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.node import Node
 
-__all__ = ["CALL_TIMEOUT_S", "REASON_WAIT_S", "SERVICE_TIMEOUT_S", "Refused", "bring_up"]
+__all__ = [
+    "CALL_TIMEOUT_S",
+    "GET_ATTEMPT_S",
+    "REASON_WAIT_S",
+    "SERVICE_TIMEOUT_S",
+    "Refused",
+    "bring_up",
+]
 
 # For the node's lifecycle services to appear: its process starting on a loaded machine.
 SERVICE_TIMEOUT_S = 60.0
 # For one transition's answer: a configure waits for the rig's handshake (the bridge's
 # handshake_timeout, 5 s by default) before it answers.
 CALL_TIMEOUT_S = 60.0
+# One get_state attempt [s]. A request sent as soon as the service shows ready can lose
+# its answer (the client's reader of the answers not matched yet: DDS discovery), so
+# get_state, which changes nothing, is asked again until it answers; once it has, the
+# node's services are matched both ways and change_state is sent once.
+GET_ATTEMPT_S = 2.0
 # After a refused transition, for the node's /diagnostics to bring its reason (the bridge
 # reports at once, and once a second anyway).
 REASON_WAIT_S = 3.0
@@ -69,10 +81,13 @@ def bring_up(
                     f"{target}/change_state did not appear within {SERVICE_TIMEOUT_S:g} s",
                 )
             spin(0.05)
-        got = _call(get, GetState.Request(), spin, give_up)
-        if got is None:
-            return None if give_up() else Refused("configure", f"{target}/get_state: no answer")
-        state = str(got.current_state.label)
+        state = _state(get, spin, give_up, deadline)
+        if state is None:
+            if give_up():
+                return None
+            return Refused(
+                "configure", f"{target}/get_state: no answer within {SERVICE_TIMEOUT_S:g} s"
+            )
         for name, transition_id, start in WALK:
             if state != start:
                 continue  # past it already (autostart), or refused below
@@ -85,7 +100,13 @@ def bring_up(
             if answer is None:
                 if give_up():
                     return None
-                return Refused(name, f"no answer within {CALL_TIMEOUT_S:g} s")
+                # The answer may be what was lost: where did the transition end?
+                now = _state(get, spin, give_up, time.monotonic() + 3 * GET_ATTEMPT_S)
+                goal = "inactive" if name == "configure" else "active"
+                if now != goal:
+                    return Refused(name, f"no answer within {CALL_TIMEOUT_S:g} s (now {now})")
+                state = goal
+                continue
             if not answer.success:
                 return Refused(name, _reason(reason, spin) or f"{name} failed (see its log)")
             state = "inactive" if name == "configure" else "active"
@@ -97,12 +118,28 @@ def bring_up(
         node.destroy_client(change)
 
 
+def _state(
+    get: Any, spin: Callable[[float], None], give_up: Callable[[], bool], deadline: float
+) -> str | None:
+    """The node's state label from get_state, asked every GET_ATTEMPT_S until it answers
+    (None past `deadline` or once `give_up()`)."""
+    while time.monotonic() < deadline and not give_up():
+        got = _call(get, GetState.Request(), spin, give_up, GET_ATTEMPT_S)
+        if got is not None:
+            return str(got.current_state.label)
+    return None
+
+
 def _call(
-    client: Any, request: Any, spin: Callable[[float], None], give_up: Callable[[], bool]
+    client: Any,
+    request: Any,
+    spin: Callable[[float], None],
+    give_up: Callable[[], bool],
+    timeout: float = CALL_TIMEOUT_S,
 ) -> Any:
-    """The answer to `request`, or None after CALL_TIMEOUT_S or once `give_up()`."""
+    """The answer to `request`, or None after `timeout` [s] or once `give_up()`."""
     future = client.call_async(request)
-    deadline = time.monotonic() + CALL_TIMEOUT_S
+    deadline = time.monotonic() + timeout
     while not future.done():
         if give_up() or time.monotonic() > deadline:
             future.cancel()
