@@ -151,19 +151,39 @@ class Probe:
     messages and calls services, spun by a thread of its own."""
 
     def __init__(self, ros_context: Any) -> None:
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
 
         from msbs_graph import qos
-        from msbs_interfaces.msg import PlantState
+        from msbs_graph.endpoints import Polled
+        from msbs_graph.process import make_executor
+        from msbs_interfaces.msg import PlantState, PositionMeasurement
 
-        self.node = Node("fault_probe", context=ros_context)
-        self.executor = SingleThreadedExecutor(context=ros_context)
+        # Light, as the loop's nodes are (no parameter services, the EventsExecutor): it
+        # takes two 2 kHz streams, and a SingleThreadedExecutor on a loaded machine took
+        # one sample in ten to twenty of them (best effort, depth 1: the rest replaced).
+        self.node = Node(
+            "fault_probe", context=ros_context, start_parameter_services=False, enable_rosout=False
+        )
+        self.executor: Any = make_executor("events", ros_context)
         self.executor.add_node(self.node)
         self.step = -1
         self.node.create_subscription(
             PlantState, topics.STATE, self._on_state, qos.input_qos(lockstep=False)
         )
+        # Injections that follow the CCD's sample index (Probe.forge): the CCD's
+        # samples polled, not executed (an executor in this process dispatched ~2000
+        # events/s, so a best-effort reader of 2 kHz lost all but 1-2 % of them).
+        self.forged = 0
+        self.passive = Node(  # no executor spins it: its reader is taken, never executed
+            "_fault_probe_inputs",
+            context=ros_context,
+            start_parameter_services=False,
+            enable_rosout=False,
+        )
+        self.positions = Polled(
+            self.passive, PositionMeasurement, topics.POSITION, qos.input_qos(lockstep=False)
+        )
+        self.error: Exception | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
@@ -171,9 +191,49 @@ class Probe:
     def _on_state(self, msg: Any) -> None:
         self.step = max(self.step, msg.step)
 
+    def forge(
+        self,
+        make: Callable[[int, tuple[int, int]], Any],
+        pub: Any,
+        count: int,
+        max_age: float = 0.005,
+    ) -> None:
+        """Publish `count` forgeries, about one a millisecond: make(k, stamp) builds the
+        forgery of the sample the loop is at now, k, whose stamp [s, ns] is when the CCD
+        took it (the plant steps on absolute deadlines of its period, so k follows the
+        clock from a sample at most `max_age` [s] old, the newest polled; a loaded plant
+        falls behind its clock).
+
+        The loop runs at SCHED_FIFO 80 and this test process at normal scheduling, which
+        then saw 1-7 % of the CCD's 2 kHz samples, late: forging on the arrival of each
+        sample gave indices the nodes had passed already, and a probe lifted to FIFO 75
+        slowed the loop itself. Following the clock gives indices that land."""
+        period_ns = round(DT * 1e9)
+        anchor: tuple[int, int] | None = None  # (k, its stamp in ns) of the newest sample
+        deadline = time.monotonic() + 300.0
+        self.forged = 0
+        self.forged_k = (-1, -1)  # the first and the last sample forged
+        while self.forged < count:
+            assert time.monotonic() < deadline, f"{self.forged} of {count} forgeries"
+            while (sample := self.positions.take()) is not None:
+                if anchor is None or sample.sample_index > anchor[0]:
+                    stamp = sample.stamp_sec * 1_000_000_000 + sample.stamp_nanosec
+                    anchor = (sample.sample_index, stamp)
+            now = time.time_ns()
+            if anchor is not None and now - anchor[1] <= max_age * 1e9:
+                k = anchor[0] + (now - anchor[1]) // period_ns
+                pub.publish(make(k, divmod(now, 1_000_000_000)))
+                self.forged += 1
+                self.forged_k = (self.forged_k[0] if self.forged > 1 else k, k)
+            time.sleep(0.001)  # the forgeries' pacing, not a wait for a condition
+
     def _spin(self) -> None:
         while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.01)
+            try:
+                self.executor.spin_once(timeout_sec=0.01)
+            except Exception as exc:  # a callback's error: kept for the test to raise
+                self.error = exc
+                return
 
     def at_step(self, k: int, timeout: float = 300.0) -> None:
         _wait_for(lambda: self.step >= k, timeout, f"the plant's step {k}")
@@ -205,6 +265,7 @@ class Probe:
         self._thread.join(timeout=5.0)
         self.executor.shutdown()
         self.node.destroy_node()
+        self.passive.destroy_node()
 
 
 @pytest.fixture
@@ -439,3 +500,88 @@ def test_a_frozen_ccd_gives_the_safe_output_and_a_fresh_estimator(
     after = (series["sample_index"] > thawed_at - 50) & series["valid"]
     # Before the fix: valid estimates of -10 and -24.8 N against a 0.3 N load.
     assert np.all(np.abs(series["disturbance_estimate"][after]) < 4.6)
+
+
+def _no_failure_of_the_forgery(run: Run) -> None:
+    """A refused forgery fails nothing: the run passes, or fails only for what a loaded
+    machine does to separate processes at 2 kHz (late commands, a stall's safe output,
+    the recorder behind), never the rod, an e-stop or a lost node (measured quiet: exit
+    0; at load ~1 after a busy hour: the bag short of CCD samples, 5 safe-output steps)."""
+    if run.code == 0:
+        return
+    kinds = {f["kind"] for f in run.summary.get("verdict", {}).get("failures", [])}
+    assert run.code in (1, 3) and kinds <= {"late_commands", "safe_state"}, run.failures()
+    assert run.code == 3 or "the bag lost messages" in run.err, run.err[-3000:]
+
+
+def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path, probe: Probe) -> None:
+    from msbs_interfaces.msg import PositionMeasurement
+
+    pub = probe.node.create_publisher(PositionMeasurement, topics.POSITION, 10)
+
+    def forge(k: int, stamp: tuple[int, int]) -> Any:
+        # Sample k+2 at 0.5 m (the gap is 0.24 m), flagged valid: ahead of the CCD's own,
+        # which the nodes' index gates then drop as seen.
+        m = PositionMeasurement(sample_index=k + 2, position=0.5, valid=True)
+        m.header.stamp.sec, m.header.stamp.nanosec = stamp
+        return m
+
+    run = Run(tmp_path, "--late-limit", "100", *HOLD)
+    try:
+        run.started()
+        probe.at_step(2000)
+        probe.forge(forge, pub, 10)
+    finally:
+        run.finish()
+    ctl = _node(run.summary, "controller")
+    est = _node(run.summary, "disturbance_estimator")
+    # Both refused it by its range and named it (before: the estimator took it, a valid
+    # estimate of 10.7 N, and 20 commands at 110 V).
+    assert int(ctl["out_of_range_positions"]) > 0 and int(est["out_of_range_positions"]) > 0
+    assert "0.5 m outside the gap" in ctl["last_refusal"], ctl
+    # Degraded, not chopped: each refused sample answered with the held command.
+    assert int(ctl["held_samples"]) == int(ctl["out_of_range_positions"]), ctl
+    st = run.states()
+    assert np.all(st["in_gap"]) and not np.any(np.abs(st["voltage"]) >= U_MAX)
+    series = bag.read_series(run.bag, topics=[topics.ESTIMATE])[topics.ESTIMATE]
+    assert np.all(np.abs(series["disturbance_estimate"][series["valid"]]) < 1.5)
+    _no_failure_of_the_forgery(run)
+
+
+def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Probe) -> None:
+    from msbs_interfaces.msg import DisturbanceEstimate
+
+    pub = probe.node.create_publisher(DisturbanceEstimate, topics.ESTIMATE, 10)
+
+    def forge(k: int, stamp: tuple[int, int]) -> Any:
+        # A valid-flagged 1e6 N estimate of the sample the loop is at: the one the
+        # controller compensates with at its next sample, if it is the newest there.
+        m = DisturbanceEstimate(
+            sample_index=k, estimator="td", disturbance_estimate=1e6, valid=True
+        )
+        m.header.stamp.sec, m.header.stamp.nanosec = stamp
+        return m
+
+    run = Run(tmp_path, "--late-limit", "100", *HOLD, duration=6.0)
+    try:
+        run.started()
+        probe.at_step(2000)
+        # Any index of the last 40 samples is fresh at the controller: 20 ms of anchor age.
+        probe.forge(forge, pub, 40, max_age=0.02)
+    finally:
+        run.finish()
+    ctl = _node(run.summary, "controller")
+    # Refused by the compensation's own bound and named (before: clamped, 55-114 steps at
+    # -110 V, a 17-44 mm swing, no diagnostic).
+    assert int(ctl["compensation_refusals"]) > 0, ctl
+    assert "beyond its 500 V bound" in ctl["last_refusal"], ctl
+    cmd = bag.read_series(run.bag, topics=[topics.COMMAND])[topics.COMMAND]
+    assert np.all(np.abs(cmd["compensation"]) <= 500.0)  # a refused one is 0 V
+    # Nothing of it reached the coil: no step pinned at the supply while it was forged and
+    # 100 ms after. (A loaded machine may stall the separate processes' loop elsewhere.)
+    st = run.states()
+    first, last = probe.forged_k
+    near = (st["step"] >= first) & (st["step"] <= last + 200)
+    assert near.sum() > 100 and not np.any(np.abs(st["voltage"][near]) >= U_MAX)
+    assert np.all(st["in_gap"])
+    _no_failure_of_the_forgery(run)

@@ -11,6 +11,7 @@ from msbs_core.coil_guard import (
     IDLE,
     RAMP,
     STATUS_ESTOP,
+    STATUS_INVALID_INPUT,
     STATUS_STALE_INPUT,
     CoilGuard,
     GuardSettings,
@@ -152,6 +153,16 @@ def test_steps_on_the_controllers_safe_output_are_counted() -> None:
     g.offer(CTL, 2, 1.0, 0, MS)
     g.voltage(2)
     assert g.safe_output_steps == 2 and g.safe_steps == 0
+
+
+def test_a_held_answer_to_an_invalid_sample_is_no_safe_output() -> None:
+    # The controller's input_hold: invalid status, the last voltage, safe_output false.
+    g = guard()
+    g.offer(CTL, 0, 3.0, STATUS_INVALID_INPUT, 0, safe_output=False)
+    assert g.voltage(0) == 3.0 and g.safe_output_steps == 0
+    g.offer(CTL, 1, 0.0, STATUS_INVALID_INPUT, 0, safe_output=True)
+    g.voltage(1)
+    assert g.safe_output_steps == 1
 
 
 def test_release_clears_the_latch_without_the_checks_and_replays_nothing() -> None:

@@ -372,8 +372,8 @@ def test_silence_commands_zero_flags_stale_then_recovers(
         ),
         2.0,
     )
-    # The sample that did not come is published invalid, and the controller answers it
-    # with its safe output.
+    # The sample that did not come is published invalid; the controller answers it with
+    # its held command (input_hold: degraded, not chopped), which the stale link zeroes.
     assert spin_until(lambda: any(not p[2] for p in seen.position), 2.0)
     marker = next(p for p in seen.position if not p[2])
     i_marker = seen.position.index(marker)
@@ -384,8 +384,9 @@ def test_silence_commands_zero_flags_stale_then_recovers(
     assert spin_until(lambda: len(seen.position) > i_marker + 100, 30.0)
     assert emu.cmd is not None and emu.cmd.flags & rp.CMD_ENABLE
     after = seen.position[i_marker + 1 :]
-    # The controller answers the invalid sample, if at all, with its safe output.
-    assert all(c.safe_output for c in seen.command if c.sample_index == marker[0])
+    # The controller answers the invalid sample, if at all, flagged invalid input (held).
+    answers = [c for c in seen.command if c.sample_index == marker[0]]
+    assert all(c.status == CoilCommand.STATUS_INVALID_INPUT for c in answers), answers
     assert all(p[2] and math.isfinite(p[1]) for p in after)
     assert after[0][0] > marker[0]  # the rig kept stepping (with 0 V) during the silence
     c = bridge.link.counters

@@ -111,6 +111,7 @@ controller:
     k_m_current: 1.0
     compensation_limit: 500.0
     compensation_current_limit: 100.0
+    input_hold: 0.02
     excitation: none
     excitation_amplitude: 5.0
     excitation_hold: 0.005

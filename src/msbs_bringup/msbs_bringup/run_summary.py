@@ -63,6 +63,7 @@ KEEP = (
     "refused_commands",
     "refused_writers",
     "degraded_cycles",
+    "held_samples",
     "held_commands",
     "bound_writer",
     "coil",

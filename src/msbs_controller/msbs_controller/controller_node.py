@@ -94,7 +94,8 @@ STATUS_TEXT = {
     STATUS_OK: "controlling",
     STATUS_STALE_INPUT: "stale input (past stale_timeout): safe output (0 V) until samples return",
     STATUS_INVALID_INPUT: "invalid input (non-finite or out-of-gap position, invalid "
-    "current or sample index): safe output (0 V)",
+    "current or sample index): the last command held for input_hold, then the safe "
+    "output (0 V)",
     STATUS_ESTOP: "e-stop latched: 0 V until ~/rearm",
 }
 

@@ -146,6 +146,7 @@ class CoilGuard:
         self.u = 0.0  # the last accepted command: voltage, the step it answers, status
         self.cmd_k = -1
         self.cmd_status = -1
+        self.cmd_safe = False  # the last command taken was the controller's safe output
         self.estopped = False
         self.estop_reason = ""
         self.state = IDLE
@@ -175,8 +176,19 @@ class CoilGuard:
         self.cmd_k = -1
 
     # ---------------------------------------------------------------- commands in
-    def offer(self, writer: str, k: int, u: float, status: int, now_ns: int) -> str:
-        """A command from `writer` answering step `k` with `u` [V] and `status`.
+    def offer(
+        self,
+        writer: str,
+        k: int,
+        u: float,
+        status: int,
+        now_ns: int,
+        safe_output: bool | None = None,
+    ) -> str:
+        """A command from `writer` answering step `k` with `u` [V] and `status`;
+        `safe_output`: it is the controller's safe output (None: it is when its status is
+        a stale or invalid input). A held command answers an invalid sample with a
+        voltage (the controller's input_hold): invalid status, no safe output.
 
         Returns "" when it is taken, else why it is refused (counted, with the writer).
         A command of the bound writer while latched is not refused but held (counted);
@@ -191,6 +203,11 @@ class CoilGuard:
             return why
         self.bound_rx_ns = now_ns
         prev, self.cmd_status = self.cmd_status, status
+        self.cmd_safe = (
+            status in (STATUS_STALE_INPUT, STATUS_INVALID_INPUT)
+            if safe_output is None
+            else safe_output
+        )
         if status == STATUS_ESTOP and prev != STATUS_ESTOP and not self.estopped:
             self.estop("the controller's e-stop")
         if self.estopped or self.state == RAMP:
@@ -231,7 +248,7 @@ class CoilGuard:
             return 0.0
         age = k - self.cmd_k
         if age <= self.hold_steps:
-            if self.cmd_status in (STATUS_STALE_INPUT, STATUS_INVALID_INPUT):
+            if self.cmd_safe:
                 self.safe_output_steps += 1  # the controller itself says it cannot control
             if age <= 0:
                 self.state = FRESH

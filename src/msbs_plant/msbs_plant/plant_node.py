@@ -337,7 +337,9 @@ class PlantNode(LoopNode):
             u = 0.0
         guard = self.guard
         was = guard.estopped
-        why = guard.offer(msg.frame_id, msg.sample_index, u, msg.status, time.monotonic_ns())
+        why = guard.offer(
+            msg.frame_id, msg.sample_index, u, msg.status, time.monotonic_ns(), msg.safe_output
+        )
         if guard.estopped != was:
             self._latched()
         if why:

@@ -928,7 +928,12 @@ class BridgeNode(LoopNode, LifecycleNode):
             step, voltage = link.last_step, 0.0  # not a step: 0 V for the last one
         finite = math.isfinite(voltage)  # RigLink sends a non-finite one as 0 V, counted
         why = g.offer(
-            msg.frame_id, step, voltage if finite else 0.0, msg.status, time.monotonic_ns()
+            msg.frame_id,
+            step,
+            voltage if finite else 0.0,
+            msg.status,
+            time.monotonic_ns(),
+            msg.safe_output,
         )
         if why:
             self.note(
