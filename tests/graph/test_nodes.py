@@ -349,28 +349,48 @@ def _safe(c: Any, status: int) -> bool:
     return c.safe_output and c.status == status and c.voltage == 0.0
 
 
-def test_non_finite_out_of_gap_and_invalid_inputs_give_the_safe_output_at_once(
+BAD_SAMPLES = (
+    {"y": math.nan},
+    {"y": math.inf},
+    {"y": -0.01},
+    {"y": 0.5},
+    {"valid": False},
+    {"current": math.nan},
+    {"current_valid": False},
+)
+
+
+def test_non_finite_out_of_gap_and_invalid_inputs_are_answered_with_the_held_command(
     harness: Callable[..., Harness],
 ) -> None:
+    # Degrade, do not chop (issue 22): the last command, flagged invalid input, for at
+    # most input_hold (20 ms); before, the safe output (0 V) on that very sample.
     h = harness()
     for _ in range(5):
-        assert _ok(h.sample())
-    for bad in (
-        {"y": math.nan},
-        {"y": math.inf},
-        {"y": -0.01},
-        {"y": 0.5},
-        {"valid": False},
-        {"current": math.nan},
-        {"current_valid": False},
-    ):
-        assert _safe(h.sample(**bad), STATUS_INVALID_INPUT), bad  # on that very sample
-        assert _ok(h.sample()), f"no recovery after {bad}"
-    assert h.ctl.counts["invalid_samples"] == 7
+        assert _ok(h.sample(y=0.119))  # 1 mm off the target: a voltage to hold
+    for bad in BAD_SAMPLES:
+        before = h.commands[-1].voltage
+        c = h.sample(**bad)
+        assert c.status == STATUS_INVALID_INPUT and not c.safe_output, bad
+        assert c.voltage == before != 0.0, bad
+        assert _ok(h.sample(y=0.119)), f"no recovery after {bad}"
+    assert h.ctl.counts["held_samples"] == 7 and h.ctl.counts["invalid_samples"] == 0
     # Bad samples never reach the integrator: it holds what the good ones gave.
     integral = h.ctl.ctl.loop.integral
     h.sample(y=math.nan)
     assert h.ctl.ctl.loop.integral == integral
+
+
+def test_with_no_hold_invalid_inputs_give_the_safe_output_at_once(
+    harness: Callable[..., Harness],
+) -> None:
+    h = harness(input_hold=0.0)
+    for _ in range(5):
+        assert _ok(h.sample())
+    for bad in BAD_SAMPLES:
+        assert _safe(h.sample(**bad), STATUS_INVALID_INPUT), bad  # on that very sample
+        assert _ok(h.sample()), f"no recovery after {bad}"
+    assert h.ctl.counts["invalid_samples"] == 7 and h.ctl.counts["held_samples"] == 0
 
 
 def test_a_stale_position_gives_the_safe_output_and_recovers(
