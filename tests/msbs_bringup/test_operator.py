@@ -58,6 +58,10 @@ def test_operator_commands_drive_a_running_graph(tmp_path: Path) -> None:
             "none",  # so that plant.log is the plant's own log
             "--late-limit",
             "100",
+            # A stall of a loaded machine's separate processes (a full suite: 75 ms) must
+            # not latch the plant's watchdog before the operator's own e-stop is tried.
+            "--set",
+            "command_hold=0.1",
             "--duration",
             "600",
         ],
