@@ -368,9 +368,9 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
         run.finish()
     # Failed its verdict (3); a loaded machine can also leave the recorder behind (exit 1,
     # "the bag lost messages": a full suite did), the verdict's failures the same.
-    assert run.code == VERDICT_FAILED or (
-        run.code == 1 and "the bag lost messages" in run.err
-    ), run.err[-4000:]
+    assert run.code == VERDICT_FAILED or (run.code == 1 and "the bag lost messages" in run.err), (
+        run.err[-4000:]
+    )
     assert "controller" in run.failures(), run.failures()
     u = run.states()["voltage"]
     hold, _, zero = landing(u, killed_at - 200)
@@ -538,7 +538,6 @@ def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path, pro
     finally:
         run.finish()
     ctl = _node(run.summary, "controller")
-    est = _node(run.summary, "disturbance_estimator")
     # The controller refused it by its range and named it (before: the estimator took it,
     # a valid estimate of 10.7 N, and 20 commands at 110 V); the estimator, a process of
     # its own, refuses what reaches it first (a full suite's run: 2 at the controller, 0
