@@ -77,13 +77,15 @@ def test_operator_commands_drive_a_running_graph(tmp_path: Path) -> None:
         while not (log.exists() and "starting at step 0" in log.read_text()):
             assert time.monotonic() < deadline and run.poll() is None, "the graph did not start"
             time.sleep(0.1)
-        status = msbs("status", "--wait", "30")
+        status = msbs("status", "--wait", "90")
         assert status.returncode == 0, status.stderr
         for node in ("plant", "controller", "disturbance_estimator", "ccd_sensor"):
             assert f"{node}: " in status.stdout, status.stdout
         assert "plant latch" in status.stdout and "armed" in status.stdout
 
-        got = msbs("param", "get", "controller", "k_p", "--wait", "30")
+        # A loaded full suite's controller took longer than 30 s to serve its parameter
+        # service (its executor behind the 2 kHz loop): the waits are bounds, not pauses.
+        got = msbs("param", "get", "controller", "k_p", "--wait", "90")
         assert got.returncode == 0 and "controller k_p = " in got.stdout, got.stderr
         assert msbs("param", "set", "plant", "disturbance_amplitude", "0.2").returncode == 0
         assert "0.2" in msbs("param", "get", "plant", "disturbance_amplitude").stdout
@@ -93,7 +95,7 @@ def test_operator_commands_drive_a_running_graph(tmp_path: Path) -> None:
         stop = msbs("estop")
         assert stop.returncode == 0 and "e-stop latched" in stop.stdout, stop.stderr
         deadline = time.monotonic() + 60
-        while "e-stopped" not in (text := msbs("status", "--wait", "30").stdout):
+        while "e-stopped" not in (text := msbs("status", "--wait", "90").stdout):
             assert time.monotonic() < deadline, text
         rearm = msbs("rearm")
         assert rearm.returncode == 0 and "re-armed" in rearm.stdout, rearm.stdout + rearm.stderr
