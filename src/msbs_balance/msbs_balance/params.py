@@ -1,4 +1,5 @@
-"""Parameters of the balance: output rate, anti-alias filter, full scale (README, "The balance")."""
+"""Parameters of the balance: output rate, anti-alias filter, full scale (docs/balance.md,
+"The `balance` node")."""
 
 from __future__ import annotations
 

@@ -160,10 +160,10 @@ def fit_rod(
 def propose_gains(
     values: Mapping[str, object], ident: Mapping[str, Estimate], preset_values: Mapping[str, object]
 ) -> dict[str, float]:
-    """Gains for the identified plant by the README's tuning rules: keep the preset's
-    position-loop natural frequency and damping (k_p |g| = m w_n^2, k_d |g| = 2 zeta m
-    w_n), its integral time (k_i / k_p), its current-loop bandwidth (k_c / L), R_hat = R,
-    and its fraction of full cancellation (k_m = f k_c / |g|)."""
+    """Gains for the identified plant by the tuning rules of docs/model.md, "The gains":
+    keep the preset's position-loop natural frequency and damping (k_p |g| = m w_n^2,
+    k_d |g| = 2 zeta m w_n), its integral time (k_i / k_p), its current-loop bandwidth
+    (k_c / L), R_hat = R, and its fraction of full cancellation (k_m = f k_c / |g|)."""
     pv = preset_values
     law0 = ForceLaw(PlantModel.from_values(pv))
     g0 = abs(law0.gain(float(pv["target"])))  # type: ignore[arg-type]

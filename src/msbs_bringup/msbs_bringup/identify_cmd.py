@@ -9,7 +9,8 @@ Record a run with the controller's excitation on and a known load, e.g.
 or let the simulator produce the data directly: `msbs identify --simulate`. The fits
 (msbs_bringup.identify) take the applied voltage (/msbs/controller/command, clamped at
 u_max), the measured current and position and the known load (/msbs/plant/state
-disturbance) by sample index; the gains proposed follow the README's tuning rules.
+disturbance) by sample index; the gains proposed follow the tuning rules of
+docs/model.md, "The gains".
 """
 
 from __future__ import annotations
@@ -165,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
         f"current noise {ident['current_noise'].value * 1e3:.1f} mA rms)"
     )
     print(
-        f"proposed gains (README tuning: w_n {gains['w_n_rad_s']:.1f} rad/s, zeta "
+        f"proposed gains (docs/model.md tuning: w_n {gains['w_n_rad_s']:.1f} rad/s, zeta "
         f"{gains['zeta']:.2f}, current loop {gains['w_c_rad_s']:.0f} rad/s, "
         f"{100 * gains['cancellation']:.0f} % cancellation):"
     )

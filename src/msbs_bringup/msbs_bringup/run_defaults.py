@@ -51,7 +51,7 @@ __all__ = [
     "probe_latency",
 ]
 
-# "The real-time settings" of README and docs/graph.md, the values measured in
+# "Real time: what `msbs run` asks for" of docs/running.md and docs/graph.md, the values measured in
 # BENCHMARKS.md (its "rt" rows and their floor).
 RT_PRIORITY = 80
 RT_LATENCY_US = 0

@@ -25,7 +25,8 @@ Not failures, shown in the summary: the plant's `degraded_steps` and the control
 `refused_commands` (commands of a writer other than the bound controller, refused: the
 guard did its job). A key the plant does not send yet counts as 0 / false.
 
-`msbs run` exits with one of the EXIT_* codes below (README, "Exit codes").
+`msbs run` exits with one of the EXIT_* codes below (docs/running.md, "The end of a
+run: verdict and exit codes").
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Parameters of the double-loop controller and the DFCF (paper Sections 3 and 5).
 
 Gains of the `paper-sim` preset are tuned so that the PID baseline reproduces Fig. 4
-(see README, "Tuning"); the `rig` preset scales them to the rig's coil and mass.
+(see docs/model.md, "The gains"); the `rig` preset scales them to the rig's coil and mass.
 """
 
 from __future__ import annotations
@@ -134,7 +134,7 @@ CONTROLLER_PARAMS = (
 # by the paper's slow 15 Hz current loop, and the estimate low-passed (two first-order
 # stages; 150 Hz, rig 100 Hz) so the fast current loop does not turn the observer's
 # noise into voltage chatter (paper-sim square load, noise on: 32.7 -> 8.5 V rms for
-# 1.13 -> 1.44 mm swing; rig step: 8.0 -> 1.6 V rms for 0.26 -> 0.38 mm; README, "LESO:
+# 1.13 -> 1.44 mm swing; rig step: 8.0 -> 1.6 V rms for 0.26 -> 0.38 mm; docs/results.md, "LESO:
 # rejection against effort"). Values may be per preset.
 CONTROLLER_MODES: dict[str, dict[str, object]] = {
     "pid": {"estimator": "td", "compensation": "none"},

@@ -257,7 +257,7 @@ class LesoEstimator(Estimator):
     observer's z3 carries the CCD noise amplified by ~w_o^3 up to Nyquist, which the
     current loop would turn into full-scale voltage chatter; the coil cannot follow
     above its current-loop bandwidth anyway, so the filter trades a little lag for most
-    of that effort (README, "LESO: rejection against effort").
+    of that effort (docs/results.md, "LESO: rejection against effort").
     """
 
     name = "leso"
