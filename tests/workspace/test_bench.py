@@ -230,14 +230,22 @@ def test_run_figures_keep_the_choice_the_verdict_and_the_bags_losses() -> None:
 
 def test_the_load_runs_its_busy_processes_only_inside_the_block() -> None:
     import os
+    import time
 
     before = set(os.listdir("/proc"))
     with bench_graph.cpu_load(2):
-        hogs = [
-            p
-            for p in set(os.listdir("/proc")) - before
-            if p.isdigit() and b"while True" in _cmdline(p)
-        ]
+        # A process started is not yet exec'd python (its cmdline is the parent's until
+        # then): a full suite's listing once found one of the two. Wait, with a bound.
+        deadline = time.monotonic() + 30.0
+        while True:
+            hogs = [
+                p
+                for p in set(os.listdir("/proc")) - before
+                if p.isdigit() and b"while True" in _cmdline(p)
+            ]
+            if len(hogs) >= 2 or time.monotonic() > deadline:
+                break
+            time.sleep(0.01)
         assert len(hogs) == 2
     assert all(not os.path.exists(f"/proc/{p}") or _zombie_or_gone(p) for p in hogs)
 
