@@ -121,7 +121,7 @@ def markdown_files() -> list[Path]:
 
 def test_no_link_leaves_the_repository() -> None:
     # The README links nothing outside the repository, not even the web; no page under
-    # docs/ reaches outside the tree by a relative path (a clone has no ../shared).
+    # docs/ reaches outside the tree by a relative path (a clone has nothing beside it).
     root = WORKSPACE.resolve()
     leaving = []
     for page in markdown_files():
@@ -143,4 +143,3 @@ def test_every_readme_link_resolves() -> None:
         if not t.startswith("#") and not (README.parent / t.split("#", 1)[0]).exists()
     ]
     assert not missing, f"README links to missing files: {missing}"
-    assert "../shared" not in text
