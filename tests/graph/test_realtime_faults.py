@@ -266,6 +266,8 @@ class Probe:
         self.executor.shutdown()
         self.node.destroy_node()
         self.passive.destroy_node()
+        if self.error is not None:  # a callback's error ended the spin: the test fails
+            raise self.error
 
 
 @pytest.fixture

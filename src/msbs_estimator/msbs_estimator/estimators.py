@@ -112,7 +112,8 @@ class Estimator:
         self.last_refusal = ""
         self.started = False  # a valid sample has been taken (a gap before it is no gap)
         self.gap = 0  # samples since the last one taken: invalid, or never arrived (skip)
-        self.taken = (math.nan, math.nan)  # the last sample taken: (y, current)
+        # The last sample taken (two floats, not a tuple: no allocation per sample).
+        self.y_taken = self.i_taken = math.nan
         self.settling = 0  # samples left before a re-initialised estimate counts again
         self.last = math.nan  # the estimate computed last (valid or not): the rate check
 
@@ -137,10 +138,10 @@ class Estimator:
                 f"no valid sample for {self.gap} periods (more than {self.max_gap}): re-initialised"
             )
             self.reinit(GAP)
-        elif self.gap and math.isfinite(self.taken[0]):
+        elif self.gap and math.isfinite(self.y_taken):
             self._bridge(y, current)
         self.gap = 0
-        self.taken = (y, current)
+        self.y_taken, self.i_taken = y, current
         self.started = True
         f = self._update(y, current)
         last = self.last
@@ -177,7 +178,7 @@ class Estimator:
         load, valid estimates 2.1 N off an estimator that lost none (the load is 0.3 N;
         the LESO 1.7 N). Bridged, 0.06 N (LESO 0.14 N), within the estimators' own lag;
         both endpoints are measured, so the line is an interpolation, not a guess."""
-        y0, i0 = self.taken
+        y0, i0 = self.y_taken, self.i_taken
         n = self.gap + 1
         for j in range(1, n):
             a = j / n
@@ -205,7 +206,7 @@ class Estimator:
         the refusal that led here."""
         self._reset()
         self.last = math.nan
-        self.taken = (math.nan, math.nan)  # nothing to bridge from: the state is new
+        self.y_taken = self.i_taken = math.nan  # nothing to bridge from: the state is new
         self.settling = self.window
         self.reinit_cause = cause
         self.counts["reinits"] += 1
