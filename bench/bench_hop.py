@@ -39,7 +39,7 @@ def _role(role: str, seconds: float, rt: bool) -> dict[str, object]:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from msbs_core import realtime
+    from msbs.runtime import realtime
     from msbs_graph import middleware, wire
     from msbs_graph.endpoints import Outlet, Polled
     from msbs_graph.process import make_executor

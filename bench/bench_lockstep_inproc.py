@@ -21,9 +21,9 @@ def run(kind: str, seconds: float) -> dict[str, object]:
     from rclpy.context import Context
 
     import msbs_graph as graph
+    from msbs.loop.simulator import settings
     from msbs_bringup.node_params import node_parameters
     from msbs_bringup.node_registry import node_classes
-    from msbs_bringup.simulator import settings
 
     graph.middleware.use_profile()
     context = Context()

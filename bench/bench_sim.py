@@ -9,7 +9,7 @@ import time
 
 from common import write
 
-from msbs_bringup.simulator import settings, simulate
+from msbs.loop.simulator import settings, simulate
 
 TARGET = 30.0
 

@@ -17,23 +17,23 @@ import time
 import numpy as np
 from common import write
 
-from msbs_bringup.simulator import settings, simulate
-from msbs_bringup.sixdof_sim import SIXDOF_SCENARIOS, settings_6dof, simulate_6dof
-from msbs_controller.sixdof.controller import SixDofController, SixDofControllerSettings
-from msbs_controller.sixdof.estimation import SixDofEstimator
-from msbs_controller.sixdof.params import SIXDOF_ESTIMATE_AXES
-from msbs_core.params import PRESETS
-from msbs_estimator.estimators import EstimatorSettings
-from msbs_plant.sixdof.loads import Loads, LoadSettings
-from msbs_plant.sixdof.loop_plant import LoopPlant
-from msbs_plant.sixdof.params import SixDofSettings
-from msbs_plant.sixdof.sensor import (
+from msbs.estimation.estimators import EstimatorSettings
+from msbs.loop.simulator import settings, simulate
+from msbs.params import PRESETS
+from msbs.sixdof.control_params import SIXDOF_ESTIMATE_AXES
+from msbs.sixdof.controller import SixDofController, SixDofControllerSettings
+from msbs.sixdof.estimation import SixDofEstimator
+from msbs.sixdof.loads import Loads, LoadSettings
+from msbs.sixdof.loop_plant import LoopPlant
+from msbs.sixdof.params import SixDofSettings
+from msbs.sixdof.sensor import (
     CoilCurrentSensor,
     CoilCurrentSettings,
     PoseSensor,
     PoseSensorSettings,
 )
-from msbs_plant.sixdof.table import WrenchTableSettings
+from msbs.sixdof.simulator import SIXDOF_SCENARIOS, settings_6dof, simulate_6dof
+from msbs.sixdof.table import WrenchTableSettings
 
 
 def blocks_cpu_us(values: dict[str, object], steps: int) -> dict[str, float]:

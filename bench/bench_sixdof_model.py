@@ -16,13 +16,13 @@ from collections.abc import Callable
 import numpy as np
 from common import write
 
-from msbs_core.force import ForceLaw
-from msbs_core.params import PRESETS
-from msbs_plant.sixdof.coils import coil_set
-from msbs_plant.sixdof.params import SixDofSettings
-from msbs_plant.sixdof.pose import axis_from_angles
-from msbs_plant.sixdof.rigid_body import SixDofPlant
-from msbs_plant.sixdof.wrench import WrenchModel, layout_report, volume_poses
+from msbs.params import PRESETS
+from msbs.plant.force import ForceLaw
+from msbs.sixdof.coils import coil_set
+from msbs.sixdof.params import SixDofSettings
+from msbs.sixdof.pose import axis_from_angles
+from msbs.sixdof.rigid_body import SixDofPlant
+from msbs.sixdof.wrench import WrenchModel, layout_report, volume_poses
 
 EX = np.array([1.0, 0.0, 0.0])
 

@@ -16,8 +16,8 @@ import time
 
 from common import write
 
-from msbs_bringup.simulator import settings
-from msbs_controller.stability import check_stable
+from msbs.loop.simulator import settings
+from msbs.loop.stability import check_stable
 
 PERIOD_US = 500.0
 CALLS = 200

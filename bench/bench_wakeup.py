@@ -1,7 +1,7 @@
 """The machine's own floor for a 2 kHz loop, as cyclictest measures it: one thread that
 sleeps to absolute 500 us deadlines and records how late it wakes, with normal scheduling,
 under SCHED_FIFO, and under SCHED_FIFO with /dev/cpu_dma_latency held at 0 (idle CPUs
-poll), set with the loop nodes' own helpers (msbs_core.realtime), as far as this process
+poll), set with the loop nodes' own helpers (msbs.runtime.realtime), as far as this process
 may; no ROS, no Python work in the loop.
 
 Every figure of the ROS graph sits on top of this: a loop whose work plus wake-up must fit
@@ -73,7 +73,7 @@ def summary(lat: list[int]) -> dict[str, float]:
 def _apply(priority: int, latency: int) -> tuple[str, str, list[str]]:
     """Scheduling of this process as configure_process gives a loop node: (policy text,
     cpu_dma_latency held, refusals)."""
-    from msbs_core import realtime
+    from msbs.runtime import realtime
 
     refused = []
     held = "system"

@@ -6,7 +6,7 @@ The demo's DFCF takes 82 % off the PID's swing on the 0.3 N square load (the pap
 others at their preset's default, and prints for every value the PID's and the DFCF's
 figure (10 s `msbs sim` runs, the demo's length; the reduction is against the PID with
 the same value) and, on paper-sim, the k_m at which the linearised loop diverges
-(msbs_controller.stability; the paper's Fig. 8: between 100 and 105 V/N). A candidate
+(msbs.loop.stability; the paper's Fig. 8: between 100 and 105 V/N). A candidate
 explains the gap if it gives the paper's reduction without losing the paper's other
 figures (the PID's swing, Fig. 8's divergence, the random load's 43 %).
 
@@ -32,10 +32,10 @@ from dataclasses import dataclass, field
 
 from common import write
 
-from msbs_bringup.metrics import reduction
-from msbs_bringup.simulator import settings, simulate
-from msbs_controller.stability import ClosedLoop
-from msbs_plant.disturbance import DisturbanceSettings, Profile, make_profile
+from msbs.analysis.metrics import reduction
+from msbs.loop.simulator import settings, simulate
+from msbs.loop.stability import ClosedLoop
+from msbs.plant.disturbance import DisturbanceSettings, Profile, make_profile
 
 DURATION_S = 10.0  # the paper's figures, and the demo's cases
 # (preset, scenario, the table's metric, the paper's PID and DFCF figures [mm])

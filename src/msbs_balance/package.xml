@@ -12,7 +12,7 @@
   <depend>geometry_msgs</depend>
   <depend>diagnostic_msgs</depend>
   <depend>msbs_interfaces</depend>
-  <depend>msbs_core</depend>
+  <depend>msbs</depend>
   <depend>msbs_graph</depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

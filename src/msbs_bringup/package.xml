@@ -16,7 +16,7 @@
   <depend>rcl_interfaces</depend>
   <depend>lifecycle_msgs</depend>
   <depend>msbs_interfaces</depend>
-  <depend>msbs_core</depend>
+  <depend>msbs</depend>
   <depend>msbs_graph</depend>
   <depend>msbs_plant</depend>
   <depend>msbs_rig</depend>

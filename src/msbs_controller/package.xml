@@ -12,10 +12,8 @@
   <depend>diagnostic_msgs</depend>
   <depend>std_srvs</depend>
   <depend>msbs_interfaces</depend>
-  <depend>msbs_core</depend>
+  <depend>msbs</depend>
   <depend>msbs_graph</depend>
-  <depend>msbs_estimator</depend>
-  <depend>msbs_plant</depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

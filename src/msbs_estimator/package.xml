@@ -12,7 +12,7 @@
   <depend>diagnostic_msgs</depend>
   <depend>std_srvs</depend>
   <depend>msbs_interfaces</depend>
-  <depend>msbs_core</depend>
+  <depend>msbs</depend>
   <depend>msbs_graph</depend>
   <exec_depend>python3-numpy</exec_depend>
 

@@ -12,7 +12,7 @@
   <depend>diagnostic_msgs</depend>
   <depend>rcl_interfaces</depend>
   <depend>msbs_interfaces</depend>
-  <depend>msbs_core</depend>
+  <depend>msbs</depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
 

@@ -13,9 +13,8 @@
   <depend>std_srvs</depend>
   <depend>rosgraph_msgs</depend>
   <depend>msbs_interfaces</depend>
-  <depend>msbs_core</depend>
+  <depend>msbs</depend>
   <depend>msbs_graph</depend>
-  <depend>msbs_plant</depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
 

@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from msbs.loop.simulator import settings, simulate
 from msbs_bringup import bag
 from msbs_bringup.node_params import commands, node_parameters
 from msbs_bringup.processes import executable
 from msbs_bringup.report import COMMAND, STATE, load_run
-from msbs_bringup.simulator import settings, simulate
 
 pytestmark = pytest.mark.slow
 

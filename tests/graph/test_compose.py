@@ -21,10 +21,10 @@ from typing import Any
 import pytest
 from conftest import unclean_exits, wait_for_line
 
+from msbs.loop.simulator import settings, simulate
 from msbs_bringup.node_params import commands
 from msbs_bringup.node_registry import LAYOUTS, NODES
 from msbs_bringup.processes import RunError
-from msbs_bringup.simulator import settings, simulate
 
 NODE_NAMES = [name for _pkg, _exe, name, _target in NODES]
 LOOP = "plant+ccd_sensor+disturbance_estimator+controller"

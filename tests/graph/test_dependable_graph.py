@@ -24,11 +24,11 @@ from conftest import child_processes
 from test_nodes import Graph, executor, make_graph  # noqa: F401 - fixtures
 
 import msbs_graph as graph
-from msbs_bringup.simulator import settings, simulate
+from msbs import topics
+from msbs.estimation.estimators import EstimatorSettings, make_estimator
+from msbs.loop.simulator import settings, simulate
 from msbs_controller.controller_node import ControllerNode
-from msbs_core import topics
 from msbs_estimator.estimator_node import EstimatorNode
-from msbs_estimator.estimators import EstimatorSettings, make_estimator
 from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
 from msbs_plant.plant_node import PlantNode
 

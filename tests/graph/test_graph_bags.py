@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from msbs.loop.simulator import settings, simulate
 from msbs_bringup import bag
-from msbs_bringup.simulator import settings, simulate
 
 pytestmark = pytest.mark.slow
 

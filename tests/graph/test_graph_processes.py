@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 from conftest import unclean_exits, wait_for_line
 
-from msbs_bringup.simulator import settings, simulate
+from msbs.loop.simulator import settings, simulate
 
 pytestmark = pytest.mark.slow
 

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from msbs.loop.simulator import settings, simulate
 from msbs_bringup import domain
-from msbs_bringup.simulator import settings, simulate
 
 
 def free_ids(n: int) -> tuple[int, ...]:

@@ -20,19 +20,19 @@ import yaml
 from rclpy.parameter import Parameter
 
 import msbs_graph as graph
-from msbs_bringup import metrics
-from msbs_bringup.node_params import node_parameters
-from msbs_bringup.node_registry import node_classes
-from msbs_bringup.run_monitor import Monitor
-from msbs_bringup.simulator import settings, simulate
-from msbs_controller.dfcf import (
+from msbs import topics
+from msbs.analysis import metrics
+from msbs.control.dfcf import (
     STATUS_ESTOP,
     STATUS_INVALID_INPUT,
     STATUS_OK,
     STATUS_STALE_INPUT,
 )
-from msbs_core import topics
-from msbs_core.params import PRESETS
+from msbs.loop.simulator import settings, simulate
+from msbs.params import PRESETS
+from msbs_bringup.node_params import node_parameters
+from msbs_bringup.node_registry import node_classes
+from msbs_bringup.run_monitor import Monitor
 from msbs_interfaces.msg import CoilCommand
 
 DT = 0.0005
@@ -476,8 +476,8 @@ def test_the_voltage_never_exceeds_u_max(harness: Callable[..., Harness]) -> Non
 
 
 def test_unstable_start_up_parameters_are_refused(ros_context: Any) -> None:
+    from msbs.params import ParamError
     from msbs_controller.controller_node import ControllerNode
-    from msbs_core.params import ParamError
 
     # The PID alone is unstable without k_d: refused in the constructor (exit 2 in a
     # process, see test_a_node_with_unstable_start_up_values_exits_2).
@@ -563,7 +563,7 @@ def _estimate(h: Harness, k: int, f: float, valid: bool = True) -> None:
 
 def _report_estimator(h: Harness) -> None:
     """What a disturbance_estimator at the preset's values reports (loop_values)."""
-    from msbs_estimator.params import ESTIMATOR_PARAMS
+    from msbs.estimation.params import ESTIMATOR_PARAMS
     from msbs_graph.loop_values import LoopValues
 
     lv = LoopValues(h.node, "disturbance_estimator", None)

@@ -26,8 +26,8 @@ import numpy as np
 import pytest
 from conftest import child_processes
 
+from msbs import topics
 from msbs_bringup import bag
-from msbs_core import topics
 
 pytestmark = pytest.mark.slow
 

@@ -20,11 +20,11 @@ from pathlib import Path
 import pytest
 from conftest import unclean_exits, wait_for_line
 
+from msbs.loop.simulator import settings
 from msbs_bringup import bag, bag_meta, cli
 from msbs_bringup.node_params import commands, node_parameters
 from msbs_bringup.node_registry import graph_layout
 from msbs_bringup.processes import executable
-from msbs_bringup.simulator import settings
 from msbs_rig import protocol as rp
 
 DT = 0.0005

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from msbs_balance.balance import Balance, design, run
-from msbs_balance.params import BALANCE_PARAMS
-from msbs_bringup.balance_accuracy import balance_values, load_accuracy, sine_gain
-from msbs_bringup.simulator import settings, simulate
-from msbs_core.params import ParamError
+from msbs.analysis.balance_accuracy import balance_values, load_accuracy, sine_gain
+from msbs.balance.model import Balance, design, run
+from msbs.balance.params import BALANCE_PARAMS
+from msbs.loop.simulator import settings, simulate
+from msbs.params import ParamError
 
 
 def params(**over: object) -> dict[str, object]:

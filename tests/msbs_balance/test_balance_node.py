@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from msbs_core.params import ParamError
+from msbs.params import ParamError
 from msbs_graph.parameters import overrides
 
 
@@ -18,8 +18,8 @@ def test_readings_from_estimates(
 ) -> None:
     from geometry_msgs.msg import WrenchStamped
 
+    from msbs.topics import ESTIMATE
     from msbs_balance.balance_node import WRENCH, BalanceNode
-    from msbs_core.topics import ESTIMATE
     from msbs_graph.qos import publisher_qos
     from msbs_interfaces.msg import DisturbanceEstimate
 

@@ -7,8 +7,8 @@ import math
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
+from msbs.loop.simulator import SimResult
 from msbs_bringup import bag
-from msbs_bringup.simulator import SimResult
 
 
 def write_sim_bag(path: Path, values: Mapping[str, object], res: SimResult) -> Path:

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from msbs.analysis.frequency import fit_sine, log_frequencies, measure
 from msbs_bringup.cli import main
-from msbs_bringup.frequency import fit_sine, log_frequencies, measure
 
 
 @pytest.mark.parametrize("controller", ["pid", "dfcf", "leso"])

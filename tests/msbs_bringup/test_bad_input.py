@@ -11,9 +11,9 @@ from typing import Any
 import pytest
 import rclpy  # noqa: F401 - the node tests need it; a missing rclpy fails, never skips
 
+from msbs.loop.simulator import MAX_DURATION_S
+from msbs.params import ParamError
 from msbs_bringup.cli import main
-from msbs_bringup.simulator import MAX_DURATION_S
-from msbs_core.params import ParamError
 
 
 @pytest.mark.parametrize(

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 
+from msbs.loop.simulator import settings, simulate
+from msbs.plant.calibration import CalibrationError, force_law, load, save
+from msbs.plant.calibration import fit_points as fit
+from msbs.plant.force import ForceLaw, PlantModel
 from msbs_bringup.calibrate_cmd import simulated_points
-from msbs_bringup.simulator import settings, simulate
-from msbs_core.calibration import CalibrationError, force_law, load, save
-from msbs_core.calibration import fit_points as fit
-from msbs_core.force import ForceLaw, PlantModel
 
 
 def test_recovers_a_deliberately_changed_force_law(tmp_path: Path) -> None:
@@ -71,8 +71,8 @@ def test_wrong_or_missing_files_are_refused_by_name(tmp_path: Path) -> None:
 def test_calibration_from_a_recorded_run_and_its_loads_yaml(tmp_path: Path) -> None:
     from simbag import write_sim_bag
 
+    from msbs.params import ParamError
     from msbs_bringup.calibrate_cmd import bag_points
-    from msbs_core.params import ParamError
 
     over = {"disturbance_amplitude": 1.0}
     model = settings("paper-sim", "step", "leso", over)

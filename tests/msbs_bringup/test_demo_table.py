@@ -10,6 +10,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
+from msbs.loop.simulator import settings, simulate
 from msbs_bringup import demo_cmd, plots
 from msbs_bringup.cli import main
 from msbs_bringup.demo_cmd import (
@@ -25,7 +26,6 @@ from msbs_bringup.demo_cmd import (
 )
 from msbs_bringup.node_registry import LAYOUTS
 from msbs_bringup.report import Run
-from msbs_bringup.simulator import settings, simulate
 
 
 def _run(name: str) -> Run:

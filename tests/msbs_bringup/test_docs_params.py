@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
+from msbs.params import ParamSpec, Value
 from msbs_bringup.node_registry import node_classes
 from msbs_bringup.run_defaults import RT_LATENCY_US, RT_PRIORITY
-from msbs_core.params import ParamSpec, Value
 from msbs_graph.parameters import GRAPH_PARAMS
 
 GRAPH_MD = Path(__file__).resolve().parents[2] / "docs" / "graph.md"

@@ -3,8 +3,8 @@
 import json
 from pathlib import Path
 
+from msbs import topics
 from msbs_bringup import bag
-from msbs_core import topics
 
 LAYOUT = Path(__file__).resolve().parents[2] / "bags" / "foxglove-layout.json"
 TYPES = {

@@ -5,8 +5,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from msbs import topics
 from msbs_bringup import live_view_node as lv
-from msbs_core import topics
 
 LAYOUT = Path(__file__).resolve().parents[2] / "docs" / "foxglove" / "msbs-live-layout.json"
 

@@ -12,10 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from msbs_bringup import bag, bag_meta, metrics
+from msbs.analysis import metrics
+from msbs.loop.simulator import settings, simulate
+from msbs_bringup import bag, bag_meta
 from msbs_bringup.cli import main
 from msbs_bringup.report import format_meta, load_run
-from msbs_bringup.simulator import settings, simulate
 
 DT = 0.0005
 

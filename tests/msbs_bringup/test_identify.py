@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from msbs_bringup.identify import fit_rod, propose_gains
+from msbs.analysis.identify import fit_rod, propose_gains
+from msbs.loop.simulator import settings
+from msbs.params import ParamError
+from msbs.plant.force import ForceLaw, PlantModel
 from msbs_bringup.identify_cmd import identify, sim_data
-from msbs_bringup.simulator import settings
-from msbs_core.force import ForceLaw, PlantModel
-from msbs_core.params import ParamError
 
 
 @pytest.mark.parametrize("preset", ["paper-sim", "rig"])
@@ -32,7 +32,7 @@ def test_identified_within_2_percent_and_gains_by_the_rules(preset: str) -> None
 
 
 def test_a_plant_heavier_than_the_model_is_seen() -> None:
-    from msbs_bringup.simulator import simulate
+    from msbs.loop.simulator import simulate
 
     model = settings("paper-sim", "square", "pid", {"excitation": "prbs"})
     plant = {**model, "mass": 0.08, "inductance": 0.055}
@@ -57,8 +57,8 @@ def test_no_known_load_variation_is_refused() -> None:
 def test_identify_reads_a_recorded_run_on_the_rig_preset(tmp_path) -> None:
     from simbag import write_sim_bag
 
+    from msbs.loop.simulator import simulate
     from msbs_bringup.identify_cmd import bag_data
-    from msbs_bringup.simulator import simulate
 
     values = settings("rig", "square", "pid", {"excitation": "prbs"})
     res = simulate(values, 10.0)

@@ -24,9 +24,9 @@ from conftest import wait_until
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
+from msbs import topics
+from msbs.params import ParamError
 from msbs_bringup.live_params import LIVE_PARAMS
-from msbs_core import topics
-from msbs_core.params import ParamError
 
 RATE_HZ = 20.0
 WAIT_S = 30.0  # generous: discovery on a loaded 2-core machine takes seconds

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from msbs.params import ParamError
 from msbs_bringup import operator_cmd
-from msbs_core.params import ParamError
 
 
 def msbs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:

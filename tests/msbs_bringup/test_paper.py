@@ -7,8 +7,8 @@ noise on; the numbers asserted here are recorded in README's results table.
 import numpy as np
 import pytest
 
-from msbs_bringup.metrics import reduction
-from msbs_bringup.simulator import settings, simulate
+from msbs.analysis.metrics import reduction
+from msbs.loop.simulator import settings, simulate
 
 
 def run(

@@ -300,7 +300,7 @@ def test_the_launch_plan_checks_the_file_and_gives_each_node_its_own(tmp_path: P
     assert nodes["controller"]["k_p"] == 600.0 and "k_p" not in nodes["ccd_sensor"]
     assert nodes["plant"]["mass"] == 0.08 and nodes["plant"]["duration"] == 2.0
     assert {p["preset"] for p in nodes.values()} == {"rig"}
-    from msbs_core.params import ParamError
+    from msbs.params import ParamError
 
     bad = _write(tmp_path / "bad.yaml", _section("/controller", "k_pp: 1"))
     with pytest.raises(ParamError, match="node controller: unknown parameter 'k_pp'"):

@@ -1,5 +1,5 @@
 """msbs_bringup.processes.stop_all: a process that ignores SIGINT and SIGTERM is killed,
-and first prints where its threads are (msbs_core.stacks), so a run's log says where a
+and first prints where its threads are (msbs.runtime.stacks), so a run's log says where a
 node hung on its way out."""
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from msbs_bringup.processes import NodeProcess, stop_all
 HUNG = textwrap.dedent(
     """
     import signal, sys, time
-    from msbs_core.stacks import report_stacks_on_signal
+    from msbs.runtime.stacks import report_stacks_on_signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     report_stacks_on_signal()

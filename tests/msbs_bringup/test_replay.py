@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from msbs.loop.simulator import settings, simulate
 from msbs_bringup import bag
 from msbs_bringup.cli import main
 from msbs_bringup.replay import load, replay, replay_settings
-from msbs_bringup.simulator import settings, simulate
 
 
 def _msg(store, name: str, **fields):

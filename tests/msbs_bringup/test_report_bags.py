@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from msbs.loop.simulator import settings, simulate
 from msbs_bringup import bag
 from msbs_bringup.report import (
     COMMAND,
@@ -26,7 +27,6 @@ from msbs_bringup.report import (
     run_names,
     step_gaps,
 )
-from msbs_bringup.simulator import settings, simulate
 
 DURATION = 1.2  # the metrics start at 1 s
 STEPS = 2400

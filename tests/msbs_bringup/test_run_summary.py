@@ -12,10 +12,10 @@ from typing import Any
 
 import pytest
 
+from msbs.loop.simulator import settings, simulate
 from msbs_bringup import report, run_summary
 from msbs_bringup.cli import main
 from msbs_bringup.report_cmd import _what
-from msbs_bringup.simulator import settings, simulate
 
 
 def summary(**over: Any) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""The offline 6-DOF loop (msbs_bringup.sixdof_sim, docs/model-6dof.md Section 13): the rod
+"""The offline 6-DOF loop (msbs.sixdof.simulator, docs/model-6dof.md Section 13): the rod
 held in five axes from a start near the target, the paper-sim square x-load with the x
 swing of the one-axis loop, a y step and a pitching-moment step rejected, the metrics, and
 runs that repeat sample for sample."""
@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from msbs_bringup.simulator import settings, simulate
-from msbs_bringup.sixdof_sim import AXIS_COILS, SixDofResult, settings_6dof, simulate_6dof
-from msbs_core.params import ParamError
+from msbs.loop.simulator import settings, simulate
+from msbs.params import ParamError
+from msbs.sixdof.simulator import AXIS_COILS, SixDofResult, settings_6dof, simulate_6dof
 
 AXES = ("x", "y", "z", "pitch", "yaw")
 

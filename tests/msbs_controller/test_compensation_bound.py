@@ -8,9 +8,8 @@ import math
 
 import pytest
 
-from msbs_bringup import simulator
-from msbs_controller import dfcf
-from msbs_controller.dfcf import (
+from msbs.control import dfcf
+from msbs.control.dfcf import (
     COMPENSATION_REFUSED,
     OUT_OF_RANGE,
     STATUS_INVALID_INPUT,
@@ -18,6 +17,7 @@ from msbs_controller.dfcf import (
     ControllerSettings,
     DfcfController,
 )
+from msbs.loop import simulator
 
 
 def twins(mode: str, preset: str = "paper-sim") -> tuple[DfcfController, DfcfController]:

@@ -4,8 +4,7 @@ import math
 
 import pytest
 
-from msbs_bringup.simulator import settings
-from msbs_controller.dfcf import (
+from msbs.control.dfcf import (
     HELD,
     STATUS_ESTOP,
     STATUS_INVALID_INPUT,
@@ -13,7 +12,8 @@ from msbs_controller.dfcf import (
     ControllerSettings,
     DfcfController,
 )
-from msbs_controller.stability import check_stable, spectral_radius
+from msbs.loop.simulator import settings
+from msbs.loop.stability import check_stable, spectral_radius
 
 
 def ctl(**over: object) -> DfcfController:

@@ -12,7 +12,7 @@ from typing import Any
 import rclpy  # noqa: F401 - the node tests need it; a missing rclpy fails, never skips
 
 import msbs_graph as graph
-from msbs_core import topics
+from msbs import topics
 
 # --------------------------------------------------------- controller watchdog race
 
@@ -30,8 +30,8 @@ class _InertTimer:
 def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -> None:
     from rclpy.node import Node
 
+    from msbs.control.dfcf import STATUS_OK, STATUS_STALE_INPUT
     from msbs_controller.controller_node import ControllerNode
-    from msbs_controller.dfcf import STATUS_OK, STATUS_STALE_INPUT
     from msbs_interfaces.msg import CoilCommand, CoilCurrent, PositionMeasurement
 
     # Every watchdog event below is the test calling _watch() itself, as the timer would:

@@ -1,5 +1,5 @@
 """Issue 12, controller and estimator side: one whole-loop check with the values every
-node has (msbs_controller.loop_check), its start-up rule, and the estimator's input
+node has (msbs.loop.check), its start-up rule, and the estimator's input
 checks (stale current, sample index)."""
 
 from __future__ import annotations
@@ -13,12 +13,12 @@ from typing import Any
 
 import pytest
 
-from msbs_bringup.simulator import settings
-from msbs_controller import loop_check
-from msbs_controller.loop_check import CONTROLLER, ESTIMATOR, PLANT, LoopCheck, LoopGuard
-from msbs_controller.params import CONTROLLER_PARAMS
-from msbs_core.params import LOOP_PARAMS, PLANT_PARAMS, ParamError
-from msbs_estimator.params import ESTIMATOR_PARAMS
+from msbs.control.params import CONTROLLER_PARAMS
+from msbs.estimation.params import ESTIMATOR_PARAMS
+from msbs.loop import check as loop_check
+from msbs.loop.check import CONTROLLER, ESTIMATOR, PLANT, LoopCheck, LoopGuard
+from msbs.loop.simulator import settings
+from msbs.params import LOOP_PARAMS, PLANT_PARAMS, ParamError
 
 
 def values(preset: str, controller: str, table: Any, **over: object) -> dict[str, Any]:
@@ -201,7 +201,7 @@ def test_the_estimator_does_not_pair_a_position_with_a_stale_current(nodes: Any)
     from rclpy.node import Node
 
     import msbs_graph as graph
-    from msbs_core import topics
+    from msbs import topics
     from msbs_estimator.estimator_node import EstimatorNode
     from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
 

@@ -1,13 +1,13 @@
-"""The oracle (msbs_controller/oracle.py): the true disturbance one sample late, and the
+"""The oracle (msbs/control/oracle.py): the true disturbance one sample late, and the
 ratios against it in `msbs sim --json`."""
 
 import json
 
 import pytest
 
+from msbs.loop.simulator import settings, simulate
+from msbs.loop.stability import spectral_radius
 from msbs_bringup.cli import main
-from msbs_bringup.simulator import settings, simulate
-from msbs_controller.stability import spectral_radius
 
 CASES = [("paper-sim", "square"), ("paper-sim", "random"), ("rig", "step"), ("paper-sim", "aero")]
 

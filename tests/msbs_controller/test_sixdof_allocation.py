@@ -1,4 +1,4 @@
-"""The coil allocation (msbs_controller.sixdof.allocation, docs/model-6dof.md Section 12):
+"""The coil allocation (msbs.sixdof.allocation, docs/model-6dof.md Section 12):
 Eq. 23 gives the demanded wrench with the least weighted current, the x pair carries F_x,
 the tabulated pseudo-inverse is Eq. 23 to second order, the current limit and the voltage
 headroom hold, and a demand the box cannot meet is met as closely as it can and flagged."""
@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from msbs_bringup.sixdof_sim import settings_6dof
-from msbs_controller.sixdof.allocation import REDISTRIBUTED, UNMET, box_least_squares
-from msbs_controller.sixdof.controller import SixDofController, SixDofControllerSettings
-from msbs_plant.sixdof.pose import axis_from_angles
+from msbs.sixdof.allocation import REDISTRIBUTED, UNMET, box_least_squares
+from msbs.sixdof.controller import SixDofController, SixDofControllerSettings
+from msbs.sixdof.pose import axis_from_angles
+from msbs.sixdof.simulator import settings_6dof
 
 HOVER = [0.12, 0.0, 0.0, 0.0, 0.0]
 WEIGHT = 0.071 * 9.81

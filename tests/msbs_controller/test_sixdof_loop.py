@@ -10,20 +10,20 @@ import math
 import numpy as np
 import pytest
 
-from msbs_bringup.sixdof_sim import settings_6dof
-from msbs_controller.dfcf import STATUS_INVALID_INPUT, ControllerSettings, DfcfController
-from msbs_controller.sixdof.controller import SixDofController, SixDofControllerSettings
-from msbs_controller.sixdof.estimation import SixDofEstimator
-from msbs_core.force import ForceLaw
-from msbs_core.params import PRESETS
-from msbs_estimator.estimators import EstimatorSettings
-from msbs_plant.sixdof.coils import coil_set
-from msbs_plant.sixdof.loop_plant import LoopPlant
-from msbs_plant.sixdof.params import SixDofSettings
-from msbs_plant.sixdof.pose import axis_from_angles, quat_from_angles, rotation_matrix
-from msbs_plant.sixdof.rigid_body import SixDofPlant
-from msbs_plant.sixdof.table import WrenchTable, WrenchTableSettings, hover_pose
-from msbs_plant.sixdof.wrench import WrenchModel, volume_poses
+from msbs.control.dfcf import STATUS_INVALID_INPUT, ControllerSettings, DfcfController
+from msbs.estimation.estimators import EstimatorSettings
+from msbs.params import PRESETS
+from msbs.plant.force import ForceLaw
+from msbs.sixdof.coils import coil_set
+from msbs.sixdof.controller import SixDofController, SixDofControllerSettings
+from msbs.sixdof.estimation import SixDofEstimator
+from msbs.sixdof.loop_plant import LoopPlant
+from msbs.sixdof.params import SixDofSettings
+from msbs.sixdof.pose import axis_from_angles, quat_from_angles, rotation_matrix
+from msbs.sixdof.rigid_body import SixDofPlant
+from msbs.sixdof.simulator import settings_6dof
+from msbs.sixdof.table import WrenchTable, WrenchTableSettings, hover_pose
+from msbs.sixdof.wrench import WrenchModel, volume_poses
 
 HOVER = [0.12, 0.0, 0.0, 0.0, 0.0]
 

@@ -1,4 +1,4 @@
-"""The 6-DOF loop linearised about hover and its check (msbs_controller.sixdof.stability,
+"""The 6-DOF loop linearised about hover and its check (msbs.sixdof.stability,
 docs/model-6dof.md Section 12): the presets are stable on every axis, the linear model
 predicts the loop's own response, and gains or a coil geometry that destabilise an axis are
 refused with that axis named."""
@@ -8,13 +8,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from msbs_bringup.sixdof_sim import settings_6dof
-from msbs_controller.sixdof.controller import SixDofControllerSettings
-from msbs_controller.sixdof.stability import COIL_GROUP, SixDofClosedLoop, _Loop
-from msbs_core.params import PRESETS
-from msbs_estimator.estimators import EstimatorSettings
-from msbs_plant.sixdof.params import SixDofSettings
-from msbs_plant.sixdof.table import WrenchTableSettings
+from msbs.estimation.estimators import EstimatorSettings
+from msbs.params import PRESETS
+from msbs.sixdof.controller import SixDofControllerSettings
+from msbs.sixdof.params import SixDofSettings
+from msbs.sixdof.simulator import settings_6dof
+from msbs.sixdof.stability import COIL_GROUP, SixDofClosedLoop, _Loop
+from msbs.sixdof.table import WrenchTableSettings
 
 
 def loop(preset: str = "paper-sim", **over: object) -> SixDofClosedLoop:
@@ -40,7 +40,7 @@ def test_the_presets_hold_every_axis(preset: str) -> None:
 
 
 def test_the_x_axis_is_the_one_axis_loops() -> None:
-    from msbs_controller.stability import ClosedLoop
+    from msbs.loop.stability import ClosedLoop
 
     v = settings_6dof("paper-sim", "hover", "dfcf")
     one = ClosedLoop.from_values(v).spectral_radius()

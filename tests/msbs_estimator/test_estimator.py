@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from msbs_estimator.estimators import EstimatorSettings, LesoEstimator, TdEstimator, make_estimator
-from msbs_estimator.td import TrackingDifferentiator, fhan
+from msbs.estimation.estimators import EstimatorSettings, LesoEstimator, TdEstimator, make_estimator
+from msbs.estimation.td import TrackingDifferentiator, fhan
 
 GRID = [(e, x2) for e in np.linspace(-0.02, 0.02, 41) for x2 in np.linspace(-3, 3, 31)]
 

@@ -11,14 +11,14 @@ from typing import Any
 
 import pytest
 
-from msbs_bringup import simulator
-from msbs_controller.dfcf import STATUS_OK, ControllerSettings, DfcfController
-from msbs_core.force import ForceLaw, PlantModel
-from msbs_estimator import estimators
-from msbs_estimator.estimators import Estimator, EstimatorSettings, make_estimator
-from msbs_plant.disturbance import DisturbanceSettings, make_profile
-from msbs_plant.plant import Plant, PlantSettings
-from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
+from msbs.control.dfcf import STATUS_OK, ControllerSettings, DfcfController
+from msbs.estimation import estimators
+from msbs.estimation.estimators import Estimator, EstimatorSettings, make_estimator
+from msbs.loop import simulator
+from msbs.plant.disturbance import DisturbanceSettings, make_profile
+from msbs.plant.force import ForceLaw, PlantModel
+from msbs.plant.model import Plant, PlantSettings
+from msbs.plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 
 
 def primed(kind: str, preset: str = "paper-sim", n: int = 400, **over: object) -> Estimator:

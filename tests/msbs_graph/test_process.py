@@ -4,7 +4,7 @@ start-up, read-only, reported), configure_process taking the highest priority an
 lowest latency asked for, and LoopNode.periodic as a Ticker under spin_nodes.
 
 The scheduling calls themselves are replaced by fakes: the pytest process keeps normal
-scheduling (tests/msbs_core/test_realtime.py runs the real ones in child processes).
+scheduling (tests/msbs/test_realtime.py runs the real ones in child processes).
 """
 
 from __future__ import annotations
@@ -23,8 +23,9 @@ import rclpy  # noqa: F401 - the node tests need it; a missing rclpy fails, neve
 from rclpy.parameter import Parameter
 
 import msbs_graph as graph
-from msbs_core import realtime, timing, topics
-from msbs_core.params import ParamError
+from msbs import topics
+from msbs.params import ParamError
+from msbs.runtime import realtime, timing
 
 # -------------------------------------------------- thread_priority and lock_memory
 
@@ -333,7 +334,7 @@ def test_nodes_built_by_spin_nodes_get_tickers_from_their_constructor(ros_contex
 # test can take the rights away or point the PM QoS request at a pipe.
 _NODE = """
 import os, resource, sys
-from msbs_core import realtime
+from msbs.runtime import realtime
 from msbs_graph.process import spin_nodes
 from msbs_plant.ccd_node import CcdNode
 

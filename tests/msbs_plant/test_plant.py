@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from msbs_core.force import ForceLaw
-from msbs_plant.plant import Plant, PlantSettings
+from msbs.plant.force import ForceLaw
+from msbs.plant.model import Plant, PlantSettings
 
 
 def params(**over: object) -> PlantSettings:

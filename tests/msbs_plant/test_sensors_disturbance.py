@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from msbs_plant.disturbance import SCENARIOS, DisturbanceSettings, make_profile
-from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
+from msbs.plant.disturbance import SCENARIOS, DisturbanceSettings, make_profile
+from msbs.plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 
 
 def sensor(**over: object) -> CcdSensor:

@@ -1,4 +1,4 @@
-"""The coil field of the 6-DOF model (msbs_plant.sixdof.field, docs/model-6dof.md Section 3):
+"""The coil field of the 6-DOF model (msbs.sixdof.field, docs/model-6dof.md Section 3):
 on the axis the closed form of paper Eq. 3, off the axis the Biot-Savart integral, across
 the near-axis series' threshold continuous, and everywhere a curl- and divergence-free field
 (a potential field: what makes the pole model's force the gradient of an energy)."""
@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from msbs_plant.sixdof.field import (
+from msbs.sixdof.field import (
     AXIS_SERIES,
     coil_fields,
     loop_field,

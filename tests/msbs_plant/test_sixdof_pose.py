@@ -1,5 +1,5 @@
-"""Attitude conventions (msbs_plant.sixdof.pose, docs/model-6dof.md Eq. 13) and the 6-DOF
-parameters (msbs_plant.sixdof.params): the quaternion, the axis and the angles agree, and
+"""Attitude conventions (msbs.sixdof.pose, docs/model-6dof.md Eq. 13) and the 6-DOF
+parameters (msbs.sixdof.params): the quaternion, the axis and the angles agree, and
 the lateral circuits' defaults are the air-core estimate they say they are."""
 
 from __future__ import annotations
@@ -9,15 +9,15 @@ import math
 import numpy as np
 import pytest
 
-from msbs_core.params import PRESETS, ParamError
-from msbs_plant.sixdof.coils import (
+from msbs.params import PRESETS, ParamError
+from msbs.sixdof.coils import (
     WINDING_RADIUS,
     air_core_inductance,
     coil_set,
     scaled_resistance,
 )
-from msbs_plant.sixdof.params import SIXDOF_PARAMS, SixDofSettings
-from msbs_plant.sixdof.pose import (
+from msbs.sixdof.params import SIXDOF_PARAMS, SixDofSettings
+from msbs.sixdof.pose import (
     angles_from_axis,
     axis_from_angles,
     quat_from_angles,

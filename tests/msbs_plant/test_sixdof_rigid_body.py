@@ -1,4 +1,4 @@
-"""The rod as a 6-DOF rigid body with ten RL coils (msbs_plant.sixdof.rigid_body,
+"""The rod as a 6-DOF rigid body with ten RL coils (msbs.sixdof.rigid_body,
 docs/model-6dof.md Section 5): energy and angular momentum conserved with no coils and no
 damping, energy conserved in the coils' field with the currents held, free fall with g,
 hover on the minimum-norm currents, each coil's RL circuit behind its chopper, roll left
@@ -11,9 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from msbs_plant.sixdof.params import SixDofSettings
-from msbs_plant.sixdof.pose import quat_from_angles, rotation_matrix
-from msbs_plant.sixdof.rigid_body import SixDofPlant, inertia
+from msbs.sixdof.params import SixDofSettings
+from msbs.sixdof.pose import quat_from_angles, rotation_matrix
+from msbs.sixdof.rigid_body import SixDofPlant, inertia
 
 TUMBLE_R = np.array([0.12, 0.001, 0.0])
 TUMBLE_Q = quat_from_angles(0.02, -0.01, 0.3)

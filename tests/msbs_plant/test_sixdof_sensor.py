@@ -1,4 +1,4 @@
-"""C1 as a pose sensor and the ten coil current sensors (msbs_plant.sixdof.sensor,
+"""C1 as a pose sensor and the ten coil current sensors (msbs.sixdof.sensor,
 docs/model-6dof.md Section 10): the x channel is today's CCD sample for sample, every other
 axis has its own noise, quantisation, latency and dropouts, and bad input is refused."""
 
@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from msbs_core.params import SENSOR_PARAMS
-from msbs_plant.sensors import CcdSensor, CcdSettings
-from msbs_plant.sixdof.sensor import (
+from msbs.params import SENSOR_PARAMS
+from msbs.plant.sensors import CcdSensor, CcdSettings
+from msbs.sixdof.sensor import (
     POSE_AXES,
     POSE_SENSOR_PARAMS,
     CoilCurrentSensor,

@@ -1,4 +1,4 @@
-"""The wrench of the ten coils on the rod (msbs_plant.sixdof.wrench, docs/model-6dof.md
+"""The wrench of the ten coils on the rod (msbs.sixdof.wrench, docs/model-6dof.md
 Sections 1, 4 and 6): the x-axis force law of today at the aligned pose, every force and
 torque the gradient of the field energy, no roll torque ever, and the layout's K
 conditioned and strong enough over the working volume for both presets."""
@@ -10,12 +10,12 @@ import math
 import numpy as np
 import pytest
 
-from msbs_core.force import ForceLaw
-from msbs_core.params import PRESETS, ParamError
-from msbs_plant.sixdof.coils import coil_set
-from msbs_plant.sixdof.params import SixDofSettings
-from msbs_plant.sixdof.pose import angles_from_axis, axis_from_angles, rod_frame
-from msbs_plant.sixdof.wrench import (
+from msbs.params import PRESETS, ParamError
+from msbs.plant.force import ForceLaw
+from msbs.sixdof.coils import coil_set
+from msbs.sixdof.params import SixDofSettings
+from msbs.sixdof.pose import angles_from_axis, axis_from_angles, rod_frame
+from msbs.sixdof.wrench import (
     WrenchModel,
     check_layout,
     layout_report,
@@ -41,7 +41,7 @@ def rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 def test_pole_strength_is_the_force_laws_c1() -> None:
-    # q_m N a2^2 / 2 is Eq. 9's C1: the same rod as msbs_core.force, not a second one.
+    # q_m N a2^2 / 2 is Eq. 9's C1: the same rod as msbs.plant.force, not a second one.
     for preset in PRESETS:
         s, wm = model(preset)
         law = ForceLaw(s.model)

@@ -37,13 +37,15 @@ from test_rig_link import FakeRig, ReferenceModel
 from test_rig_protocol import KEY, KEYS, Mutations, mutants, mutations
 
 import msbs_rig
-from msbs_bringup import metrics
-from msbs_bringup.simulator import settings as sim_settings
-from msbs_bringup.simulator import simulate
+from msbs.analysis import metrics
+from msbs.loop.simulator import settings as sim_settings
+from msbs.loop.simulator import simulate
+from msbs.params import ParamError
+from msbs.plant.model import Plant, PlantSettings
+from msbs.plant.sensors import CcdSensor, CcdSettings
+from msbs.runtime.coil_guard import writer_identity
+from msbs.topics import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE
 from msbs_controller.controller_node import ControllerNode
-from msbs_core.coil_guard import writer_identity
-from msbs_core.params import ParamError
-from msbs_core.topics import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE
 from msbs_estimator.estimator_node import EstimatorNode
 from msbs_graph.parameters import overrides
 from msbs_graph.process import make_executor
@@ -55,8 +57,6 @@ from msbs_interfaces.msg import (
     PositionMeasurement,
     SafetyState,
 )
-from msbs_plant.plant import Plant, PlantSettings
-from msbs_plant.sensors import CcdSensor, CcdSettings
 from msbs_rig import protocol as rp
 from msbs_rig.bridge_node import BridgeNode
 from msbs_rig.emulator import TABLE as RIG_TABLE

@@ -40,15 +40,15 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from test_rig_protocol import KEY
 
-from msbs_bringup.simulator import settings as sim_settings
+from msbs.loop.simulator import settings as sim_settings
+from msbs.plant.model import Plant, PlantSettings
+from msbs.runtime.coil_guard import writer_identity
+from msbs.topics import COMMAND, DIAGNOSTICS, POSITION
 from msbs_controller.controller_node import ControllerNode
-from msbs_core.coil_guard import writer_identity
-from msbs_core.topics import COMMAND, DIAGNOSTICS, POSITION
 from msbs_estimator.estimator_node import EstimatorNode
 from msbs_graph.parameters import overrides
 from msbs_graph.process import make_executor
 from msbs_interfaces.msg import CoilCommand, PositionMeasurement
-from msbs_plant.plant import Plant, PlantSettings
 from msbs_rig.bridge_node import BridgeNode
 from msbs_rig.emulator import TABLE as RIG_TABLE
 from msbs_rig.emulator import EmulatorConfig, RigEmulator
@@ -514,7 +514,7 @@ def test_autostart_refuses_a_bad_key_at_start_up_as_before(
 ) -> None:
     """`ros2 run hardware_bridge` (autostart): a configure that fails is the exit-2
     refusal it always was, with the same reason."""
-    from msbs_core.params import ParamError
+    from msbs.params import ParamError
 
     with pytest.raises(ParamError, match="configure failed: key_file: rig key file .* does not"):
         add_node(BridgeNode, key_file=str(tmp_path / "none.key"), bind_port=0)

@@ -22,10 +22,10 @@ from conftest import wait_until
 from test_rig_protocol import KEY, KEYS, OTHER_KEYS, RATE
 
 import msbs_rig
-from msbs_core.force import ForceLaw, PlantModel
-from msbs_plant.disturbance import DisturbanceSettings, make_profile
-from msbs_plant.plant import Plant, PlantSettings
-from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
+from msbs.plant.disturbance import DisturbanceSettings, make_profile
+from msbs.plant.force import ForceLaw, PlantModel
+from msbs.plant.model import Plant, PlantSettings
+from msbs.plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
 from msbs_rig.emulator import EmulatorConfig, RigEmulator

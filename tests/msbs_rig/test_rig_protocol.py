@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from msbs_core.params import PLANT_PARAMS
+from msbs.params import PLANT_PARAMS
 from msbs_rig import protocol as rp
 
 # One pre-shared key for the rig tests (test_rig_link, test_rig_emulator and test_bridge

@@ -6,16 +6,16 @@ import` (at module level or inside a function, a method or a `try`) and
 `importlib.import_module("constant")` is checked against the rule of the importing
 module's layer:
 
-- core (msbs_core): the standard library, numpy, scipy, yaml and msbs_core only;
+- core (msbs, the pure library): the standard library, numpy, scipy, yaml and msbs only;
 - graph (msbs_graph): also rclpy and ROS message packages; never a package above it;
-- pure (every module of msbs_plant, msbs_estimator, msbs_controller, msbs_balance and
-  msbs_rig but the `*_node.py` ones): like core, plus its own package's pure modules;
-  the controller may also use the pure models of msbs_estimator and msbs_plant (the
-  linearised loop), the rig's emulator those of msbs_plant; no rclpy, no ROS message,
-  no msbs_graph, never msbs_rig, never a node module;
+- pure (every module of a ROS package but the `*_node.py` ones: today the rig link of
+  msbs_rig): like core, plus its own package's pure modules; no rclpy, no ROS message, no
+  msbs_graph, never another package's module, never a node module;
 - node (`*_node.py`): what its package's pure modules may, plus its own package,
   msbs_graph, rclpy and ROS messages;
 - bringup (msbs_bringup): anything; and nothing but msbs_bringup (and tests) imports it.
+
+There are no exceptions: every module keeps the rule.
 
 Each package.xml must also declare what its modules import (a ROS package or a workspace
 package by its name, a Python library by its rosdep key), and every workspace package it
@@ -41,13 +41,6 @@ SRC = WORKSPACE / "src"
 CORE, GRAPH, PURE, NODE, BRINGUP = "core", "graph", "pure", "node", "bringup"
 # Python libraries (not ROS packages) a core, pure or node module may import.
 PURE_LIBS = frozenset({"numpy", "scipy", "yaml"})
-# Pure models of other packages a package's modules may use: the controller's linearised
-# loop is built from the estimator's and the plant's models; the rig emulator runs the
-# plant model behind the wire protocol.
-MAY_USE = {
-    "msbs_controller": frozenset({"msbs_estimator", "msbs_plant"}),
-    "msbs_rig": frozenset({"msbs_plant"}),
-}
 # Import name -> rosdep key of the Python libraries the packages use; None: installed by
 # pip from requirements.txt only (no rosdep key), so no package.xml entry is asked for.
 PY_KEYS: dict[str, str | None] = {
@@ -57,17 +50,6 @@ PY_KEYS: dict[str, str | None] = {
     "matplotlib": "python3-matplotlib",
     "rosbags": None,
     "foxglove": None,
-}
-# Known exceptions, each with its reason: (importing module, imported module) -> why.
-# The whole-loop parameter check (msbs_controller.loop_check) needs the controller's model;
-# the estimator node calls it too, but msbs_controller depends on msbs_estimator, so the
-# estimator imports it at run time (inside a function) and cannot declare it in its
-# package.xml without a dependency cycle. To go: the check moves to a layer both see.
-EXCEPTIONS: dict[tuple[str, str], str] = {
-    (
-        "msbs_estimator.estimator_node",
-        "msbs_controller.loop_check",
-    ): "the whole-loop check, imported at run time (package.xml cycle otherwise)",
 }
 
 
@@ -91,7 +73,7 @@ class Import:
 
 def layer_of(package: str, name: str) -> str:
     """The layer of module `name` of workspace package `package` (see the module doc)."""
-    if package == "msbs_core":
+    if package == "msbs":
         return CORE
     if package == "msbs_graph":
         return GRAPH
@@ -184,20 +166,14 @@ def broken_rule(
             return f"a {layer} module never imports msbs_graph (the rclpy layer)"
         if target.layer == NODE:
             return "only its own package's nodes and msbs_bringup import a node module"
-        # target is a pure module of a package above the cores
+        # target is a pure module of a ROS package (above the library)
         if layer == CORE:
-            return "msbs_core imports only the standard library, numpy, scipy, yaml"
+            return "msbs imports only the standard library, numpy, scipy, yaml and msbs"
         if layer == GRAPH:
-            return "msbs_graph imports only rclpy, ROS messages and msbs_core"
+            return "msbs_graph imports only rclpy, ROS messages and msbs"
         if target.package == importer.package:
             return None
-        if target.package in MAY_USE.get(importer.package, frozenset()):
-            return None
-        return (
-            f"{importer.package} may use msbs_core"
-            + "".join(f", {p}" for p in sorted(MAY_USE.get(importer.package, ())))
-            + f" and its own modules, not {target.package}"
-        )
+        return f"{importer.package} may use msbs and its own modules, not {target.package}"
     if top in ros_packages:
         if layer in (GRAPH, NODE):
             return None
@@ -207,20 +183,15 @@ def broken_rule(
     return f"{top} is not among the libraries a {layer} module may use ({sorted(PURE_LIBS)})"
 
 
-def check_tree(
-    src: Path, ros_packages: frozenset[str], exceptions: dict[tuple[str, str], str] | None = None
-) -> list[str]:
+def check_tree(src: Path, ros_packages: frozenset[str]) -> list[str]:
     """Every import of every module under `src` that breaks the layer rule, as
-    `path:line: module (layer) imports name: why`; known `exceptions` are left out."""
+    `path:line: module (layer) imports name: why`."""
     modules = find_modules(src)
-    allowed = exceptions or {}
     out: list[str] = []
     for mod in modules.values():
         is_package = mod.path.name == "__init__.py"
         for imp in imports_of(mod.path.read_text(), mod.name, is_package):
             target = resolve(imp.name, modules)
-            if (mod.name, target.name if target else imp.name) in allowed:
-                continue
             why = broken_rule(mod, imp.name, target, ros_packages)
             if why:
                 out.append(
@@ -236,13 +207,10 @@ def declared(package_xml: Path) -> set[str]:
     return {e.text.strip() for tag in ("depend", "exec_depend") for e in root.iter(tag) if e.text}
 
 
-def check_package_xml(
-    src: Path, ros_packages: frozenset[str], exceptions: dict[tuple[str, str], str] | None = None
-) -> list[str]:
+def check_package_xml(src: Path, ros_packages: frozenset[str]) -> list[str]:
     """Where a package.xml and its package's imports disagree, one line each."""
     modules = find_modules(src)
     workspace = {m.package for m in modules.values()}
-    allowed = exceptions or {}
     out: list[str] = []
     for xml in sorted(src.glob("*/package.xml")):
         package = xml.parent.name
@@ -252,12 +220,7 @@ def check_package_xml(
             is_package = mod.path.name == "__init__.py"
             for imp in imports_of(mod.path.read_text(), mod.name, is_package):
                 top = imp.name.split(".")[0]
-                target = resolve(imp.name, modules)
-                if (
-                    top in sys.stdlib_module_names
-                    or top in ("__future__", package)
-                    or (mod.name, target.name if target else imp.name) in allowed
-                ):
+                if top in sys.stdlib_module_names or top in ("__future__", package):
                     continue
                 if top in PY_KEYS:
                     key = PY_KEYS[top]
@@ -302,20 +265,12 @@ def test_the_workspace_has_every_layer() -> None:
 
 
 def test_every_module_keeps_the_layer_rule() -> None:
-    broken = check_tree(SRC, _ros_packages(), EXCEPTIONS)
+    broken = check_tree(SRC, _ros_packages())
     assert not broken, "layer rule broken (docs/architecture.md):\n" + "\n".join(broken)
 
 
-def test_every_exception_is_still_needed() -> None:
-    # An exception whose import went away is taken out, so the rule can only get tighter.
-    for key in EXCEPTIONS:
-        rest = {k: v for k, v in EXCEPTIONS.items() if k != key}
-        broken = check_tree(SRC, _ros_packages(), rest)
-        assert broken and all(f" {key[0]} (" in b for b in broken), (key, broken)
-
-
 def test_every_package_xml_declares_what_its_package_imports() -> None:
-    wrong = check_package_xml(SRC, _ros_packages(), EXCEPTIONS)
+    wrong = check_package_xml(SRC, _ros_packages())
     assert not wrong, "package.xml and imports disagree:\n" + "\n".join(wrong)
 
 
@@ -332,7 +287,7 @@ def test_the_lint_configs_know_every_package_and_node() -> None:
     mypy.read(WORKSPACE / "mypy.ini")
     listed = {p.strip() for p in mypy["mypy"]["packages"].split(",")}
     assert listed == packages, listed ^ packages
-    strict = next(s for s in mypy.sections() if s.startswith("mypy-msbs_core.*"))
+    strict = next(s for s in mypy.sections() if s.startswith("mypy-msbs.*"))
     strict_packages = {p.strip().removesuffix(".*") for p in strict[5:].split(",")}
     relaxed = next(s for s in mypy.sections() if "_node" in s)
     nodes = {m.name for m in modules if m.layer == NODE and m.package in strict_packages}
@@ -364,15 +319,18 @@ def _tree(tmp: Path, files: dict[str, str], depends: dict[str, list[str]] | None
 
 
 GOOD = {
-    "msbs_core/force.py": "import numpy\nfrom scipy import signal\n",
-    "msbs_graph/qos.py": "from rclpy.qos import QoSProfile\nfrom msbs_core import force\n",
-    "msbs_plant/plant.py": "from msbs_core.force import ForceLaw\nfrom . import sensors\n",
-    "msbs_plant/sensors.py": "import math\n",
+    "msbs/plant/force.py": "import numpy\nfrom scipy import signal\n",
+    "msbs_graph/qos.py": "from rclpy.qos import QoSProfile\nfrom msbs import force\n",
+    "msbs/plant/model.py": "from msbs.plant.force import ForceLaw\nfrom . import sensors\n",
+    "msbs/plant/sensors.py": "import math\n",
     "msbs_plant/plant_node.py": (
         "from msbs_graph import qos\nfrom msbs_interfaces.msg import X\n"
-        "from msbs_plant.plant import Plant\n"
+        "from msbs.plant.model import Plant\n"
     ),
-    "msbs_controller/stability.py": "from msbs_plant.plant import Plant\n",
+    "msbs/loop/stability.py": "from msbs.plant.model import Plant\n",
+    "msbs_controller/controller_node.py": (
+        "from msbs.loop.check import check\nfrom msbs_graph import qos\n"
+    ),
     "msbs_bringup/cli.py": "from msbs_plant import plant_node\nimport matplotlib\n",
 }
 
@@ -385,29 +343,29 @@ def test_the_checker_passes_a_tree_that_keeps_the_rule(tmp_path: Path) -> None:
     ("path", "source", "why"),
     [
         # A core importing rclpy, inside a function, where a glance at the top misses it.
-        ("msbs_core/timing.py", "def f():\n    import rclpy\n", "pure: no rclpy"),
+        ("msbs/runtime/timing.py", "def f():\n    import rclpy\n", "pure: no rclpy"),
         (
-            "msbs_core/params.py",
+            "msbs/params.py",
             "from msbs_graph.qos import QoSProfile\n",
             "never imports msbs_graph",
         ),
-        ("msbs_core/topics.py", "import matplotlib.pyplot\n", "matplotlib is not among"),
-        ("msbs_core/lockstep.py", "from msbs_plant import plant\n", "msbs_core imports only"),
+        ("msbs/topics.py", "import matplotlib.pyplot\n", "matplotlib is not among"),
+        ("msbs/loop/lockstep.py", "from msbs_plant import plant\n", "msbs imports only"),
         # A controller importing the rig stack, a ROS message, the graph layer, a node.
-        ("msbs_controller/dfcf.py", "from msbs_rig.link import Link\n", "not msbs_rig"),
-        ("msbs_controller/dfcf.py", "from msbs_interfaces.msg import X\n", "no ROS packages"),
-        ("msbs_controller/dfcf.py", "import msbs_graph\n", "never imports msbs_graph"),
-        ("msbs_controller/dfcf.py", "from msbs_plant import plant_node\n", "node module"),
+        ("msbs/control/dfcf.py", "from msbs_rig.link import Link\n", "msbs imports only"),
+        ("msbs/control/dfcf.py", "from msbs_interfaces.msg import X\n", "no ROS packages"),
+        ("msbs/control/dfcf.py", "import msbs_graph\n", "never imports msbs_graph"),
+        ("msbs/control/dfcf.py", "from msbs_plant import plant_node\n", "node module"),
         ("msbs_controller/controller_node.py", "from msbs_rig import link\n", "not msbs_rig"),
-        ("msbs_graph/wire.py", "from msbs_plant.plant import Plant\n", "msbs_graph imports only"),
-        ("msbs_plant/plant.py", "from msbs_controller import stability\n", "not msbs_controller"),
+        ("msbs_graph/wire.py", "from msbs_rig.link import Link\n", "msbs_graph imports only"),
+        ("msbs_rig/link.py", "from msbs_plant import model\n", "not msbs_plant"),
         (
             "msbs_plant/plant_node.py",
             "import importlib\nimportlib.import_module('msbs_bringup.cli')\n",
             "nothing but msbs_bringup",
         ),
         # A relative import, resolved: a pure module importing its own package's node.
-        ("msbs_plant/sensors.py", "from .plant_node import PlantNode\n", "node module"),
+        ("msbs_rig/link.py", "from .bridge_node import BridgeNode\n", "node module"),
         ("msbs_rig/link.py", "from msbs_bringup import cli\n", "nothing but msbs_bringup"),
     ],
 )
@@ -417,7 +375,8 @@ def test_the_checker_fails_on_a_wrong_import(
     files = {
         **GOOD,
         "msbs_rig/link.py": "",
-        "msbs_controller/dfcf.py": "",
+        "msbs_rig/bridge_node.py": "",
+        "msbs/control/dfcf.py": "",
         "msbs_controller/controller_node.py": "",
         path: source,
     }
@@ -427,39 +386,27 @@ def test_the_checker_fails_on_a_wrong_import(
     assert why in broken[0], broken
 
 
-def test_an_exception_lets_exactly_that_import_through(tmp_path: Path) -> None:
-    files = {**GOOD, "msbs_estimator/estimator_node.py": "from msbs_controller import stability\n"}
-    src = _tree(tmp_path, files)
-    assert len(check_tree(src, ROS)) == 1
-    assert (
-        check_tree(
-            src, ROS, {("msbs_estimator.estimator_node", "msbs_controller.stability"): "test"}
-        )
-        == []
-    )
-
-
 def test_the_package_xml_check_finds_a_missing_and_a_stale_depend(tmp_path: Path) -> None:
     src = _tree(
         tmp_path,
         GOOD,
         {
-            "msbs_core": ["python3-numpy", "python3-scipy"],
-            "msbs_graph": ["rclpy", "msbs_core"],
-            "msbs_plant": ["msbs_core", "msbs_graph", "msbs_interfaces"],
-            "msbs_controller": ["msbs_plant"],
+            "msbs": ["python3-numpy", "python3-scipy"],
+            "msbs_graph": ["rclpy", "msbs"],
+            "msbs_plant": ["msbs", "msbs_graph", "msbs_interfaces"],
+            "msbs_controller": ["msbs", "msbs_graph"],
             "msbs_bringup": ["msbs_plant", "python3-matplotlib"],
         },
     )
     assert check_package_xml(src, ROS) == []
     (src / "msbs_controller" / "package.xml").write_text(
-        "<package format='3'><depend>msbs_rig</depend></package>"
+        "<package format='3'><depend>msbs_graph</depend><depend>msbs_rig</depend></package>"
     )
     (src / "msbs_rig" / "msbs_rig").mkdir(parents=True)
     (src / "msbs_rig" / "msbs_rig" / "__init__.py").touch()
     (src / "msbs_rig" / "package.xml").write_text("<package format='3'/>")
     assert check_package_xml(src, ROS) == [
-        "msbs_controller: msbs_controller.stability imports msbs_plant, not declared in "
+        "msbs_controller: msbs_controller.controller_node imports msbs, not declared in "
         "package.xml",
         "msbs_controller: package.xml declares msbs_rig, which no module of it imports",
     ]

@@ -25,7 +25,7 @@ SRC = WORKSPACE / "src"
 INSTALL = WORKSPACE / "install"
 PACKAGES = [
     "msbs_interfaces",
-    "msbs_core",
+    "msbs",
     "msbs_graph",
     "msbs_plant",
     "msbs_rig",
@@ -68,7 +68,7 @@ def declared_console_scripts(setup_py: Path) -> dict[str, str]:
                 name, _, target = (part.strip() for part in spec.partition("="))
                 scripts[name] = target
             return scripts
-    return {}  # a library package (msbs_core, msbs_graph): no executables
+    return {}  # a library package (msbs, msbs_graph): no executables
 
 
 # --- packages and executables in install/ ------------------------------------

@@ -1,1 +1,4 @@
-"""The balance of the MSBS: the measured aerodynamic force, its filter and its quality."""
+"""The node `balance` (balance_node).
+
+The balance it runs is the pure library's (msbs.balance).
+"""

@@ -1,7 +1,7 @@
 """balance (node `balance`): the measured aerodynamic force on /msbs/balance/wrench.
 
 Takes every disturbance estimate in batches from a 100 Hz steady timer, runs them
-through the balance core (msbs_balance.balance: anti-alias FIR and decimation at
+through the balance core (msbs.balance.model: anti-alias FIR and decimation at
 `output_rate`) and publishes each reading as geometry_msgs/WrenchStamped: force.x is the
 axial aerodynamic force in N, positive along f_d (towards coil 0, the flow direction),
 in frame `msbs_balance`; the other components are 0 (one axis). The stamp is the
@@ -26,10 +26,10 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from msbs_balance.balance import Balance
-from msbs_balance.params import BALANCE_PARAMS
-from msbs_core.params import ParamError, ParamTable, Value
-from msbs_core.topics import DIAGNOSTICS, ESTIMATE
+from msbs.balance.model import Balance
+from msbs.balance.params import BALANCE_PARAMS
+from msbs.params import ParamError, ParamTable, Value
+from msbs.topics import DIAGNOSTICS, ESTIMATE
 from msbs_graph import wire
 from msbs_graph.loop_node import OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS

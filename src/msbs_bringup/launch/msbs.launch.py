@@ -39,8 +39,8 @@ from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
 
+from msbs.params import ParamError
 from msbs_bringup import domain, launch_plan
-from msbs_core.params import ParamError
 
 # The claimed domain: its lock lives as long as this (the launch) process.
 _DOMAINS: list[domain.Domain] = []

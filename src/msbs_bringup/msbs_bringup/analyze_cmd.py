@@ -1,6 +1,6 @@
 """Disturbance rejection across frequency: |x/f_d| by sine sweeps of the offline loop,
 next to the prediction of the linearised loop that the stability check builds
-(msbs_bringup/frequency.py), for each controller; writes a PNG (log axes, the oracle
+(msbs/analysis/frequency.py), for each controller; writes a PNG (log axes, the oracle
 dashed) and a JSON of every point, and prints the table.
 """
 
@@ -12,10 +12,10 @@ import sys
 import time
 from pathlib import Path
 
-from msbs_bringup.frequency import Point, log_frequencies, measure
-from msbs_bringup.simulator import SIM_CONTROLLERS
-from msbs_controller.oracle import ORACLE
-from msbs_core.params import PRESETS, ParamError, parse_assignment
+from msbs.analysis.frequency import Point, log_frequencies, measure
+from msbs.control.oracle import ORACLE
+from msbs.loop.simulator import SIM_CONTROLLERS
+from msbs.params import PRESETS, ParamError, parse_assignment
 
 HELP = "disturbance-to-position gain by sine sweeps, against the linearised loop"
 DEFAULT_CONTROLLERS = ("pid", "dfcf", "leso", ORACLE)

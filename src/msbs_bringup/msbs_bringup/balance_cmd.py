@@ -3,7 +3,7 @@
 Runs each estimator's loop (TD: the paper's DFCF; LESO: the `leso` loop) under the step,
 square, random and aero loads with sensor noise on, puts the estimator's stream through
 the balance core, and prints rms, peak and static error (% of full scale) against the
-true f_d and the -3 dB bandwidth from a stepped-sine load (msbs_bringup.balance_accuracy).
+true f_d and the -3 dB bandwidth from a stepped-sine load (msbs.analysis.balance_accuracy).
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from msbs_bringup.balance_accuracy import LOADS, format_rows, table
-from msbs_core.params import PRESETS, parse_assignment
+from msbs.analysis.balance_accuracy import LOADS, format_rows, table
+from msbs.params import PRESETS, parse_assignment
 
 HELP = "the balance's accuracy against the true load, per estimator and load (offline)"
 
@@ -42,8 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run `msbs balance`: the balance's stated accuracy per estimator and load, as a table
     or JSON; the exit code."""
-    from msbs_balance.params import BALANCE_PARAMS
-    from msbs_bringup.simulator import ALL_PARAMS
+    from msbs.balance.params import BALANCE_PARAMS
+    from msbs.loop.simulator import ALL_PARAMS
 
     bal: dict[str, object] = {}
     model: dict[str, object] = {}

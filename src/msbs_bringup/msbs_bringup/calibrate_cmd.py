@@ -12,7 +12,7 @@ bag: `--bag DIR --loads LOADS.yaml`, where the YAML lists the load windows of th
       - {start_s: 6.0, end_s: 8.0, force_N: 0.98}
 
 (times from the bag's first plant state; means of /msbs/ccd/position and
-/msbs/coil/current over each window). The fit (msbs_core.calibration.fit_points) is
+/msbs/coil/current over each window). The fit (msbs.plant.calibration.fit_points) is
 printed next to the paper's Table 1 and written to `--out`, which the estimator and the
 balance load with `calibration_file:=PATH`.
 """
@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from msbs_bringup.simulator import ALL_PARAMS, settings, simulate
-from msbs_core.calibration import Calibration, CalibrationError, fit_points, save
-from msbs_core.force import ForceLaw, PlantModel
-from msbs_core.params import PRESETS, ParamError, parse_assignment
+from msbs.loop.simulator import ALL_PARAMS, settings, simulate
+from msbs.params import PRESETS, ParamError, parse_assignment
+from msbs.plant.calibration import Calibration, CalibrationError, fit_points, save
+from msbs.plant.force import ForceLaw, PlantModel
 
 HELP = "fit g(x) to known static loads (simulation or a rig bag) and write a calibration file"
 TABLE1_A = (10.0, 20.0, 30.0, 40.0, 50.0)
@@ -176,7 +176,7 @@ def bag_points(path: str, loads_yaml: str) -> list[tuple[float, float, float]]:
 
 def format_calibration(cal: Calibration, model: Mapping[str, object], x_table: float) -> str:
     """The fitted g(x) at the calibrated positions and Table 1 at `x_table`."""
-    from msbs_core.calibration import CalibratedLaw
+    from msbs.plant.calibration import CalibratedLaw
 
     nominal = ForceLaw(PlantModel.from_values(model))
     law = CalibratedLaw(PlantModel.from_values(model), cal)

@@ -1,6 +1,6 @@
 """What each `--scenario` and `--controller` name means, for the commands' help and
 their one-line "what ran" header (one text per name; the values are in
-msbs_plant.disturbance.SCENARIOS and msbs_controller.params.CONTROLLER_MODES), and the
+msbs.plant.disturbance.SCENARIOS and msbs.control.params.CONTROLLER_MODES), and the
 options that name a case, shared by `msbs run` and `msbs sim`."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ from __future__ import annotations
 import argparse
 from collections.abc import Collection, Mapping
 
-from msbs_core.params import PRESETS
-from msbs_plant.disturbance import SCENARIOS
+from msbs.params import PRESETS
+from msbs.plant.disturbance import SCENARIOS
 
 __all__ = ["CONTROLLER_TEXT", "SCENARIO_TEXT", "add_case_arguments", "epilog", "header"]
 

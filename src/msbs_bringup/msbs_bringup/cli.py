@@ -7,8 +7,8 @@ import argparse
 import importlib
 import sys
 
+from msbs.params import ParamError
 from msbs_bringup.verdict import EXIT_INTERRUPTED, EXIT_REFUSED
-from msbs_core.params import ParamError
 
 # Subcommand name -> module with HELP, add_arguments(parser) and run(args) -> exit code
 # (and optionally EPILOG, the help's closing text).

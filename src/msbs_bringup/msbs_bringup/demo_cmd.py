@@ -34,14 +34,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
 
-from msbs_bringup import domain, metrics
+from msbs.analysis import metrics
+from msbs.analysis.metrics import reduction
+from msbs.loop.simulator import ALL_PARAMS, settings, simulate
+from msbs.loop.stability import spectral_radius
+from msbs.params import parse_assignment
+from msbs_bringup import domain
 from msbs_bringup.bag import BagError
-from msbs_bringup.metrics import reduction
 from msbs_bringup.node_registry import LAYOUTS
 from msbs_bringup.report import Run, load_run
-from msbs_bringup.simulator import ALL_PARAMS, settings, simulate
-from msbs_controller.stability import spectral_radius
-from msbs_core.params import parse_assignment
 
 HELP = "paper scenarios on the ROS graph: bags, figures, comparison table"
 
@@ -406,7 +407,7 @@ def linear_stable(case: Case) -> bool:
 def oracle_metrics(case: Case) -> dict[str, object]:
     """The oracle's metrics for the case's preset, scenario, duration and settings,
     offline: it needs the true disturbance, which only the simulator has, and a lockstep
-    run equals the simulator sample for sample (msbs_controller/oracle.py)."""
+    run equals the simulator sample for sample (msbs/control/oracle.py)."""
     over = model_overrides(case)
     return simulate(settings(case.preset, case.scenario, "oracle", over), case.duration).metrics()
 
@@ -415,7 +416,7 @@ ORACLE_CAPTION = (
     "vs oracle: our swing (max deviation for rig-step) as a multiple of the "
     "oracle's (vs oracle's: our voltage rms as a multiple of the oracle's), "
     "the bound given the true disturbance one sample late with the "
-    "leso controller's gains, limits and noise (msbs_controller/oracle.py); "
+    "leso controller's gains, limits and noise (msbs/control/oracle.py); "
     "the oracle cannot run on the ROS graph (it needs the true disturbance), "
     "so its run is the offline simulator's (`msbs sim --controller oracle`) "
     "for the same preset, scenario, duration and seeds, which a lockstep run "

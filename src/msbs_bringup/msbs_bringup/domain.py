@@ -35,7 +35,7 @@ from collections.abc import Iterable, Mapping, MutableMapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from msbs_core.params import ParamError
+from msbs.params import ParamError
 
 DOMAIN_VAR = "ROS_DOMAIN_ID"
 RANGE_VAR = "ROS_AUTOMATIC_DISCOVERY_RANGE"

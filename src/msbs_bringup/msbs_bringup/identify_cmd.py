@@ -7,7 +7,7 @@ Record a run with the controller's excitation on and a known load, e.g.
     msbs identify bags/ident
 
 or let the simulator produce the data directly: `msbs identify --simulate`. The fits
-(msbs_bringup.identify) take the applied voltage (/msbs/controller/command, clamped at
+(msbs.analysis.identify) take the applied voltage (/msbs/controller/command, clamped at
 u_max), the measured current and position and the known load (/msbs/plant/state
 disturbance) by sample index; the gains proposed follow the tuning rules of
 docs/model.md, "The gains".
@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from msbs_bringup.identify import Estimate, fit_coil, fit_rod, propose_gains
-from msbs_bringup.simulator import settings, simulate
-from msbs_core.params import PRESETS, ParamError, parse_assignment
+from msbs.analysis.identify import Estimate, fit_coil, fit_rod, propose_gains
+from msbs.loop.simulator import settings, simulate
+from msbs.params import PRESETS, ParamError, parse_assignment
 
 HELP = "identify L, R, force coefficient and mass from a recorded excitation; propose gains"
 

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from msbs.params import PRESETS, ParamError, Value, check_preset
 from msbs_bringup import params_file
 from msbs_bringup.node_registry import graph_nodes, node_classes
-from msbs_core.params import PRESETS, ParamError, Value, check_preset
 
 __all__ = ["ARGUMENTS", "LaunchNode", "flag", "plan"]
 

@@ -4,7 +4,7 @@ one definition while `msbs --help` stays fast."""
 
 from __future__ import annotations
 
-from msbs_core.params import ParamTable, spec
+from msbs.params import ParamTable, spec
 
 __all__ = ["LIVE_PARAMS"]
 

@@ -54,10 +54,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 
+from msbs import topics
+from msbs.params import ParamError
+from msbs.runtime.stacks import report_stacks_on_signal
 from msbs_bringup.live_params import LIVE_PARAMS
-from msbs_core import topics
-from msbs_core.params import ParamError
-from msbs_core.stacks import report_stacks_on_signal
 from msbs_graph import middleware
 from msbs_graph.endpoints import Polled
 from msbs_graph.parameters import NodeParameters

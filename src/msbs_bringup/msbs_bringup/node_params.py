@@ -8,10 +8,10 @@ from collections.abc import Iterable, Mapping
 
 import yaml
 
+from msbs.loop.simulator import ALL_PARAMS
+from msbs.params import PRESETS, ParamError, ParamTable, Value, did_you_mean
 from msbs_bringup.node_registry import graph_layout, graph_nodes, member, node_tables
 from msbs_bringup.processes import RunError, executable
-from msbs_bringup.simulator import ALL_PARAMS
-from msbs_core.params import PRESETS, ParamError, ParamTable, Value, did_you_mean
 from msbs_graph.parameters import ros_value
 
 __all__ = ["commands", "node_parameters", "params_yaml"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from msbs_core.params import ParamTable
+from msbs.params import ParamTable
 
 __all__ = [
     "BRIDGE",

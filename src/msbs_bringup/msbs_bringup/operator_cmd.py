@@ -5,7 +5,7 @@ machine without ros2cli (the PyPI wheels have none). Each command joins the grap
 user's DDS domain (ROS_DOMAIN_ID, as `msbs run` prints it, or `--domain N`):
 
 - `msbs estop`: latch the plant side's e-stop (/plant/estop: 0 V on the coil until a
-  re-arm; msbs_core.coil_guard);
+  re-arm; msbs.runtime.coil_guard);
 - `msbs rearm`: ask the plant to re-arm (/plant/rearm); refused, with the plant's reason,
   while the bound controller is not answering or reports a bad input (exit 1);
 - `msbs status`: one line per node: its diagnostics level and message (the latest report
@@ -27,7 +27,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from msbs_core.params import ParamError, ParamTable, Value, did_you_mean
+from msbs.params import ParamError, ParamTable, Value, did_you_mean
 
 WAIT_S = 10.0  # how long to wait for a service or for the nodes' reports [s]
 

@@ -43,7 +43,7 @@ from typing import Any
 
 import yaml
 
-from msbs_core.params import PRESETS, ParamError, ParamSpec, ParamTable, Value, did_you_mean
+from msbs.params import PRESETS, ParamError, ParamSpec, ParamTable, Value, did_you_mean
 
 __all__ = [
     "CASE_OPTIONS",
@@ -353,8 +353,8 @@ def _preset(args: argparse.Namespace, pf: ParamsFile) -> None:
 def _case_names(args: argparse.Namespace) -> set[str]:
     """The parameters an explicit --scenario or --controller sets (they win over the
     file's)."""
-    from msbs_bringup.simulator import SIM_CONTROLLERS
-    from msbs_plant.disturbance import SCENARIOS
+    from msbs.loop.simulator import SIM_CONTROLLERS
+    from msbs.plant.disturbance import SCENARIOS
 
     names: set[str] = set()
     if explicit(args, "scenario"):
@@ -373,8 +373,8 @@ def apply_to_run(
     runner's own options already there), and return (per node, the values for that node
     alone; every name the file gives the run, with one of its values). ParamError for
     anything refused (module doc)."""
+    from msbs.loop.simulator import ALL_PARAMS
     from msbs_bringup.node_registry import BRIDGE, graph_nodes, node_tables
-    from msbs_bringup.simulator import ALL_PARAMS
 
     tables = node_tables(rig)
     executables = {row[1]: row[2] for row in graph_nodes(rig)}
@@ -428,8 +428,8 @@ def apply_to_sim(args: argparse.Namespace) -> dict[str, Value]:
     the file sets away from their defaults are named on stderr, the rest pass quietly."""
     import sys
 
+    from msbs.loop.simulator import ALL_PARAMS
     from msbs_bringup.node_registry import node_tables
-    from msbs_bringup.simulator import ALL_PARAMS
 
     tables = node_tables(False)
     pf = load(args.params_file, tables)
@@ -467,8 +467,8 @@ def name_case(args: argparse.Namespace, values: Mapping[str, object]) -> None:
     force, where --scenario or --controller was not given: the scenario its `disturbance`
     is, the first controller mode with the same `estimator` and `compensation` (else the
     default's name stays)."""
-    from msbs_bringup.simulator import SIM_CONTROLLERS
-    from msbs_plant.disturbance import SCENARIOS
+    from msbs.loop.simulator import SIM_CONTROLLERS
+    from msbs.plant.disturbance import SCENARIOS
 
     if not explicit(args, "scenario") and values.get("disturbance") in SCENARIOS:
         args.scenario = str(values["disturbance"])

@@ -27,12 +27,12 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from msbs_bringup.metrics import SETTLE_S
+from msbs.analysis.metrics import SETTLE_S
 from msbs_bringup.report import Run
 
 ZOOM_RATIO = 5.0  # figures further apart than this get a zoomed panel of the small ones
 DISPLAY_S = 0.005  # estimates are drawn as means over this window
-# How a legend names each metric the table may give (msbs_bringup.metrics).
+# How a legend names each metric the table may give (msbs.analysis.metrics).
 METRIC_TEXT = {"swing_mm": "swing", "max_dev_mm": "max deviation"}
 TRUTH_STYLE = {"color": "k", "lw": 1.0, "alpha": 0.45, "zorder": 2}  # under the estimates
 ESTIMATE_ZORDER = 3

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import IO
 
-from msbs_core.stacks import STACKS_SIGNAL
+from msbs.runtime.stacks import STACKS_SIGNAL
 
 _PR_SET_PDEATHSIG = 1
 # How long a hung process gets to print its stacks before SIGKILL.

@@ -55,9 +55,9 @@ from rosbags.interfaces import (
 )
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from msbs.runtime.stacks import report_stacks_on_signal
+from msbs.topics import LOOP_TOPICS, READINESS
 from msbs_bringup import bag
-from msbs_core.stacks import report_stacks_on_signal
-from msbs_core.topics import LOOP_TOPICS, READINESS
 from msbs_graph import middleware
 from msbs_graph.endpoints import Polled
 from msbs_graph.qos import input_qos
@@ -195,7 +195,7 @@ class Recorder(Node):
             f"{', '.join(wanted) if wanted else 'every /msbs/ topic'}"
         )
         # The loop topics it will record, reported as not matched until they are, so the
-        # plant's step 0 waits for this recorder (msbs_core.topics).
+        # plant's step 0 waits for this recorder (msbs.topics).
         self.expected = [t for t in LOOP_TOPICS if not wanted or t in wanted]
         if self.sim_time and (not wanted or CLOCK_TOPIC in wanted):
             self.expected.append(CLOCK_TOPIC)
@@ -219,7 +219,7 @@ class Recorder(Node):
         for topic, (sub, _stamped) in self._subs.items():
             out["in:" + topic] = sub.get_publisher_count()
         if not self.wanted:
-            out["in:*"] = 1  # records every /msbs topic (msbs_core.topics.missing_links)
+            out["in:*"] = 1  # records every /msbs topic (msbs.topics.missing_links)
         counts = self.writer.counts
         for topic in [k[3:] for k in out if k != "in:*"]:
             out["taken:" + topic] = counts.get(topic, 0)

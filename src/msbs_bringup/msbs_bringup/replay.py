@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
+from msbs.control.dfcf import ControllerSettings, DfcfController
+from msbs.control.params import CONTROLLER_MODES, CONTROLLER_PARAMS
+from msbs.estimation.estimators import EstimatorSettings, make_estimator
+from msbs.loop.simulator import settings
+from msbs.params import PRESETS, ParamError
 from msbs_bringup import bag
 from msbs_bringup.report import COMMAND, ESTIMATE, STATE
-from msbs_bringup.simulator import settings
-from msbs_controller.dfcf import ControllerSettings, DfcfController
-from msbs_controller.params import CONTROLLER_MODES, CONTROLLER_PARAMS
-from msbs_core.params import PRESETS, ParamError
-from msbs_estimator.estimators import EstimatorSettings, make_estimator
 
 POSITION = "/msbs/ccd/position"
 CURRENT = "/msbs/coil/current"

@@ -23,6 +23,8 @@ from typing import Any, cast
 
 import numpy as np
 
+from msbs.control.params import CONTROLLER_MODES
+from msbs.params import PRESETS, parse_assignment
 from msbs_bringup import bag
 from msbs_bringup.processes import RunError
 from msbs_bringup.replay import (
@@ -36,8 +38,6 @@ from msbs_bringup.replay import (
     replay_settings,
 )
 from msbs_bringup.replay_nodes import PACES, replay_nodes
-from msbs_controller.params import CONTROLLER_MODES
-from msbs_core.params import PRESETS, parse_assignment
 
 HELP = "replay a bag's sensor samples into an estimator and controller, offline"
 

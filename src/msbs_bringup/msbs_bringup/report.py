@@ -17,11 +17,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from msbs_bringup import bag, bag_meta, metrics, verdict
-from msbs_core.params import PLANT_PARAMS
+from msbs.analysis import metrics
+from msbs.params import PLANT_PARAMS
+from msbs_bringup import bag, bag_meta, verdict
 
 if TYPE_CHECKING:  # for the annotation only: the simulator pulls in every core
-    from msbs_bringup.simulator import SimResult
+    from msbs.loop.simulator import SimResult
 
 STATE = "/msbs/plant/state"
 ESTIMATE = "/msbs/estimator/disturbance"
@@ -49,7 +50,7 @@ DIAGNOSTICS = "/diagnostics"  # recorded only when asked for (the recorder takes
 RUN_FILE = "msbs-run.json"
 # Without any report of the plant: this many steps in a row at exactly 0 V after the coil
 # was first driven is read as the safe policy's or an e-stop's 0 V (a controller's output
-# is never exactly 0.0 for 10 ms; msbs_core.coil_guard holds 0 V until a re-arm).
+# is never exactly 0.0 for 10 ms; msbs.runtime.coil_guard holds 0 V until a re-arm).
 SAFE_ZERO_STEPS = 20
 
 
@@ -91,7 +92,7 @@ class Run:
     estop_reason: str | None = None
 
     def metrics(self) -> dict[str, object]:
-        """The shared metrics (msbs_bringup.metrics) and the run's verdicts."""
+        """The shared metrics (msbs.analysis.metrics) and the run's verdicts."""
         # As `msbs sim`: the estimate error counts only where the estimate is used.
         f_hat = self.f_hat if self.compensating else None
         out = metrics.compute(

@@ -33,17 +33,17 @@ import sys
 from collections.abc import Mapping
 from pathlib import Path
 
+from msbs.control.params import CONTROLLER_MODES
+from msbs.loop.simulator import ALL_PARAMS, check_duration, settings
+from msbs.params import ParamError, parse_assignment
+from msbs.plant.disturbance import SCENARIOS
 from msbs_bringup import choices, domain, params_file, run_defaults
 from msbs_bringup.live_params import LIVE_PARAMS
 
 # loop_container and bench/ import these two from here.
 from msbs_bringup.node_registry import LAYOUTS, MONITOR, NODES, node_classes  # noqa: F401
 from msbs_bringup.processes import RunError, executable
-from msbs_bringup.simulator import ALL_PARAMS, check_duration, settings
 from msbs_bringup.verdict import EXIT_REFUSED, VERDICT_PARAMS
-from msbs_controller.params import CONTROLLER_MODES
-from msbs_core.params import ParamError, parse_assignment
-from msbs_plant.disturbance import SCENARIOS
 
 __all__ = [
     "EPILOG",
@@ -241,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
     if args.params_file:
         params_file.name_case(args, values)
     check_arguments(args, values)
-    # Step 0 waits for the runner's monitor, the balance and the recorder (msbs_core.topics).
+    # Step 0 waits for the runner's monitor, the balance and the recorder (msbs.topics).
     extra["wait_for"] = MONITOR + ",balance" + (",recorder" if args.bag else "")
     keep = {parse_assignment(text)[0] for text in args.set} | set(from_file)
     if args.write_params:

@@ -38,7 +38,7 @@ import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from msbs_core.realtime import CPU_DMA_LATENCY
+from msbs.runtime.realtime import CPU_DMA_LATENCY
 
 __all__ = [
     "RT_LATENCY_US",

@@ -18,6 +18,9 @@ import rclpy
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
 
+from msbs.params import Value
+from msbs.runtime import realtime
+from msbs.runtime.coil_guard import GUARD_PARAMS
 from msbs_bringup import bag, bag_meta, choices, lifecycle_client
 from msbs_bringup.node_registry import graph_nodes
 from msbs_bringup.processes import NodeProcess, RunError, stop_all
@@ -25,9 +28,6 @@ from msbs_bringup.progress import Progress
 from msbs_bringup.run_monitor import Monitor
 from msbs_bringup.run_summary import node_lines, print_summary, ran_scenario
 from msbs_bringup.verdict import EXIT_REFUSED, exit_code, failure_text, judge, verdict_record
-from msbs_core import realtime
-from msbs_core.coil_guard import GUARD_PARAMS
-from msbs_core.params import Value
 from msbs_graph import middleware
 from msbs_graph.process import make_executor
 
@@ -140,7 +140,7 @@ def run_graph(
             failure = _respawn(nodes, rec, args.respawn, restarts, lost, monitor.last_step)
             if lost and not failure and nodes[0].poll() is None:
                 # A loop node is gone: the plant side lands the model (its watchdog holds,
-                # ramps to 0 V and latches, msbs_core.coil_guard) before the run stops, so
+                # ramps to 0 V and latches, msbs.runtime.coil_guard) before the run stops, so
                 # the bag and the summary show what the coil got.
                 spin(_landing_s(values))
             if failure or lost:
@@ -311,7 +311,7 @@ def _stamp_bag(args: argparse.Namespace, params: dict[str, dict[str, Value]]) ->
 
 def _report_hung(hung: list[NodeProcess], logs: Path | None, lines: int = 40) -> None:
     """Say which processes ignored SIGINT and SIGTERM and were killed, with the end of
-    each one's log: the thread stacks it printed on STACKS_SIGNAL (msbs_core.stacks)."""
+    each one's log: the thread stacks it printed on STACKS_SIGNAL (msbs.runtime.stacks)."""
     for p in hung:
         where = "its stacks are above"
         tail = ""
@@ -334,7 +334,7 @@ def _failed_teardowns(
 ) -> list[NodeProcess]:
     """The loop processes of `bad` (a nonzero exit) that ran until they were stopped and
     whose every node sent its final report: they failed after they had given the run
-    everything (a middleware teardown that hung, msbs_core.stacks), so the run's results
+    everything (a middleware teardown that hung, msbs.runtime.stacks), so the run's results
     are complete. Each is said on stderr and in the summary, and does not fail the run."""
     out = []
     for p in bad:
@@ -362,7 +362,7 @@ def _lost(p: NodeProcess, restarts: dict[str, int], step: int) -> dict[str, Any]
 
 def _landing_s(values: Mapping[str, object]) -> float:
     """How long the plant side takes to land the model once its controller is gone (its
-    command hold and ramp, msbs_core.coil_guard), and half a second to report it [s]."""
+    command hold and ramp, msbs.runtime.coil_guard), and half a second to report it [s]."""
     total = 0.5
     for name in ("command_hold", "safe_ramp"):
         v = values.get(name, GUARD_PARAMS[name].default)

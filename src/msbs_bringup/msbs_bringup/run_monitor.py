@@ -1,6 +1,6 @@
 """The runner's own view of a run of the graph (`msbs run`): an rclpy node that takes every
 plant state (and estimate) in batches, the nodes' /diagnostics, and the readiness reports,
-and computes the same metrics as `msbs sim` (msbs_bringup.metrics)."""
+and computes the same metrics as `msbs sim` (msbs.analysis.metrics)."""
 
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from msbs_bringup import metrics
+from msbs import topics
+from msbs.analysis import metrics
+from msbs.loop.stability import spectral_radius
 from msbs_bringup.node_registry import MONITOR, NODES
-from msbs_controller.stability import spectral_radius
-from msbs_core import topics
 from msbs_graph.endpoints import Polled
 from msbs_graph.qos import diagnostics_qos
 from msbs_graph.readiness import Readiness, ReadinessBoard
@@ -76,7 +76,7 @@ class Monitor:
         self.board = ReadinessBoard(self.node)
 
     def readiness_counts(self) -> dict[str, int]:
-        """What the plant's start and lockstep pace wait on (msbs_core.topics): the
+        """What the plant's start and lockstep pace wait on (msbs.topics): the
         topics this monitor reads, matched or not yet, and how many it has taken."""
         matched = {sub.sub.topic_name: sub.get_publisher_count() for sub, _h in self.inputs}
         out = {"in:" + t: matched.get(t, 0) for t in self.taken}

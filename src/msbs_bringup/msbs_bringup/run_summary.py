@@ -7,7 +7,8 @@ from __future__ import annotations
 import argparse
 from typing import cast
 
-from msbs_bringup import choices, metrics
+from msbs.analysis import metrics
+from msbs_bringup import choices
 from msbs_bringup.verdict import EXIT_ERROR
 
 __all__ = [
@@ -52,7 +53,7 @@ KEEP = (
     "joined_at_step",
     "rejoin_resets",
     "process_cpu_per_cycle_us",
-    # the plant side's guard (msbs_core.coil_guard) and the verdict (msbs_bringup.verdict)
+    # the plant side's guard (msbs.runtime.coil_guard) and the verdict (msbs_bringup.verdict)
     "in_gap",
     "estopped",
     "estop_reason",

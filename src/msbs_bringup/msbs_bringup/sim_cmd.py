@@ -1,6 +1,6 @@
 """Run plant, sensors, estimator and controller in one loop at T_s, without ROS.
 
-Prints what it ran, the swing and effort metrics (msbs_bringup.metrics) and the two
+Prints what it ran, the swing and effort metrics (msbs.analysis.metrics) and the two
 verdicts: small_signal_stable (the linearised loop's spectral radius < 1) and
 held_in_gap (the rod stayed in the gap, the voltage not pinned at its limit).
 --sweep NAME=V1,V2,... runs once per value (one --sweep per command); --csv writes the
@@ -16,12 +16,13 @@ import json
 import sys
 from pathlib import Path
 
-from msbs_bringup import choices, metrics, params_file
-from msbs_bringup.metrics import oracle_ratios
-from msbs_bringup.simulator import SIM_CONTROLLERS, SimResult, settings, simulate
-from msbs_controller.oracle import ORACLE
-from msbs_core.params import ParamError, parse_assignment
-from msbs_plant.disturbance import SCENARIOS
+from msbs.analysis import metrics
+from msbs.analysis.metrics import oracle_ratios
+from msbs.control.oracle import ORACLE
+from msbs.loop.simulator import SIM_CONTROLLERS, SimResult, settings, simulate
+from msbs.params import ParamError, parse_assignment
+from msbs.plant.disturbance import SCENARIOS
+from msbs_bringup import choices, params_file
 
 HELP = "offline closed-loop simulation (no ROS)"
 EPILOG = choices.epilog(SCENARIOS, SIM_CONTROLLERS)
@@ -57,7 +58,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         p,
         SIM_CONTROLLERS,
         controller_help=f"estimator and compensation (below); {ORACLE}: the bound, given the "
-        "true disturbance one sample late (msbs_controller/oracle.py); every "
+        "true disturbance one sample late (msbs/control/oracle.py); every "
         "run also reports its swing and voltage rms as multiples of the "
         "oracle's for the same settings",
         duration=10.0,

@@ -9,7 +9,7 @@ A run **fails** when, in any mode:
   /diagnostics `in_gap` false;
 - the safe state was entered: `watchdog_trips` or `safe_steps` of the plant's last report
   above 0 (its command watchdog ramped the coil to 0 V, or a latch held it there:
-  msbs_core.coil_guard), or `safe_output_steps` (the controller's own safe output, 0 V
+  msbs.runtime.coil_guard), or `safe_output_steps` (the controller's own safe output, 0 V
   for a stale or invalid input, reached the coil);
 - an e-stop latched: the plant's `estopped` (with `estop_reason`);
 - a node was lost and not brought back: a process of the graph exited during the run and
@@ -35,7 +35,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from msbs_core.params import ParamTable, spec
+from msbs.params import ParamTable, spec
 
 __all__ = [
     "EXIT_ERROR",

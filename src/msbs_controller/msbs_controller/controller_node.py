@@ -4,7 +4,7 @@ One command per CCD sample, answering sample k with the coil voltage u(k):
 - real time: computed on arrival of position k with the freshest current and disturbance
   estimate (it never waits for the estimator; that estimate comes from sample k-1, as in
   the offline simulator), so the sensor-to-command path is one hop;
-- lockstep: the inputs go through a Sequencer (msbs_core.lockstep): command k is
+- lockstep: the inputs go through a Sequencer (msbs.loop.lockstep): command k is
   computed once position k, current k and exactly the estimate of sample k-1 are all
   there, strictly in order, so the run is deterministic and equals `msbs sim`; a
   repeated input sends the cached command of its step again (a resend of the plant).
@@ -21,12 +21,12 @@ fires within `stale_timeout` periods of the last one once the plant's current sh
 plant `stale_timeout` steps on (a stall of the whole process, or the run's end, is no
 stale input); it then repeats the safe output every `stale_timeout` periods until
 samples return; meanwhile the plant holds the last command
-(its own watchdog, msbs_core.coil_guard). (Lockstep has no stale inputs: the plant waits,
+(its own watchdog, msbs.runtime.coil_guard). (Lockstep has no stale inputs: the plant waits,
 and reports a timeout.) Every command carries the controller's identity
-(msbs_core.coil_guard.writer_identity) in header.frame_id: the plant applies commands of
+(msbs.runtime.coil_guard.writer_identity) in header.frame_id: the plant applies commands of
 the one controller it has bound, and refuses a second one.
 
-Real time, the sample index (msbs_core.sample_index): a backward jump (a plant or rig
+Real time, the sample index (msbs.runtime.sample_index): a backward jump (a plant or rig
 restart) is a resync: logged, counted, the loop starts afresh and the sample is
 answered; an index more than one second of samples ahead is invalid (the safe output,
 counted; it never mutes later samples) unless the next sample confirms the jump; a
@@ -40,7 +40,7 @@ plant too. The plant's latch (plant_sim or the hardware bridge: /msbs/safety,
 TRANSIENT_LOCAL) is followed: a controller started while it is set comes up e-stopped,
 the plant's re-arm (/plant/rearm) clears it, and `~/rearm` is refused meanwhile
 (docs/bridge.md, "E-stop chain"). Parameters: one whole-loop
-check (msbs_controller.loop_check) with the values the plant and estimator nodes report;
+check (msbs.loop.check) with the values the plant and estimator nodes report;
 a change that fails it is refused, start-up values that fail it end the node (exit 2).
 """
 
@@ -51,8 +51,7 @@ from typing import Any
 
 from std_srvs.srv import Trigger
 
-from msbs_controller import loop_check
-from msbs_controller.dfcf import (
+from msbs.control.dfcf import (
     OUT_OF_RANGE,
     STATUS_ESTOP,
     STATUS_INVALID_INPUT,
@@ -62,12 +61,14 @@ from msbs_controller.dfcf import (
     ControllerSettings,
     DfcfController,
 )
-from msbs_controller.params import CONTROLLER_PARAMS
-from msbs_core import lockstep, sample_index
-from msbs_core.coil_guard import writer_identity
-from msbs_core.params import LOOP_PARAMS, MODEL_PARAMS, ParamError, ParamTable, Value
-from msbs_core.timing import Latency, LoopStats, Ticker
-from msbs_core.topics import COMMAND, CURRENT, ESTIMATE, POSITION
+from msbs.control.params import CONTROLLER_PARAMS
+from msbs.loop import check as loop_check
+from msbs.loop import lockstep
+from msbs.params import LOOP_PARAMS, MODEL_PARAMS, ParamError, ParamTable, Value
+from msbs.runtime import sample_index
+from msbs.runtime.coil_guard import writer_identity
+from msbs.runtime.timing import Latency, LoopStats, Ticker
+from msbs.topics import COMMAND, CURRENT, ESTIMATE, POSITION
 from msbs_graph import wire
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
 from msbs_graph.loop_values import LoopValues
@@ -101,11 +102,11 @@ STATUS_TEXT = {
 
 
 class ControllerNode(LoopNode):
-    """The `controller` node: the DFCF (or PID/LESO) law of msbs_controller.dfcf on the graph.
+    """The `controller` node: the DFCF (or PID/LESO) law of msbs.control.dfcf on the graph.
 
     Takes /msbs/ccd/position, /msbs/coil/current and /msbs/estimator/disturbance, publishes
     /msbs/controller/command (real time: on each position sample, with a stale-input watchdog;
-    lockstep: command k from the inputs of step k through msbs_core.lockstep), and offers the
+    lockstep: command k from the inputs of step k through msbs.loop.lockstep), and offers the
     /controller/estop and /controller/rearm services.
     """
 
@@ -409,7 +410,7 @@ class ControllerNode(LoopNode):
             # The plant has not moved on either: its process stalled with this one (a
             # composed loop on a loaded machine: 20 ms of wall time, no step missed) or
             # the run ended. No step went unanswered, so nothing is stale; a plant side
-            # that stops hearing from us has its own watchdog (msbs_core.coil_guard).
+            # that stops hearing from us has its own watchdog (msbs.runtime.coil_guard).
             return
         self._send(self.ctl.safe(STATUS_STALE_INPUT), max(self.i_k, self.answered_k))
 
@@ -457,7 +458,7 @@ class ControllerNode(LoopNode):
 
     # ---------------------------------------------------------------- parameters
     def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
-        """The whole-loop check (msbs_controller.loop_check) on the would-be values, with
+        """The whole-loop check (msbs.loop.check) on the would-be values, with
         the values the plant and estimator nodes last reported."""
         if self.guard is None or not changed & loop_check.LOOP_NAMES:
             return None

@@ -4,19 +4,19 @@ Takes each CCD sample y(k) with the coil current I(k) of the same step and publi
 estimate computed from sample k. Real time: triggered by the position sample, with the
 current of that step if it is here (the current is one hop shorter, so it usually is;
 the last few are kept), else the freshest. Lockstep: the positions and currents go
-through a Sequencer (msbs_core.lockstep): step k is computed once both of step k are
+through a Sequencer (msbs.loop.lockstep): step k is computed once both of step k are
 there, strictly in order, whatever order they arrive in; a repeated input sends the
 cached estimate of its step again (a resend of the plant).
 A change of any estimator parameter rebuilds the estimator, which re-primes on the next
 sample (a short transient of f_d_hat).
 
 Real time, the inputs are checked as in the controller: the sample index goes through
-msbs_core.sample_index (a backward jump is a resync: the estimator starts afresh; an
+msbs.runtime.sample_index (a backward jump is a resync: the estimator starts afresh; an
 index far ahead is dropped, counted; a duplicate repeats its estimate), and a position
 whose freshest current is `stale_timeout` periods behind it (or ahead: another run's)
 gives an invalid estimate (the estimator holds its state) instead of pairing the two.
 
-Plausibility (the core's checks, msbs_estimator.estimators): a position outside the gap
+Plausibility (the core's checks, msbs.estimation.estimators): a position outside the gap
 is an invalid input; an estimate beyond the force the coils can exert or changing
 faster than `estimate_rate_limit` is refused and re-initialises the estimator; so does a
 gap in valid samples longer than `estimate_max_gap` (real time, skipped sample indices
@@ -24,7 +24,7 @@ count towards it). Each is counted in the diagnostics (`out_of_range_positions`,
 `implausible_forces`, `implausible_rates`, `estimator_reinits`, `settling_samples`),
 named in `last_refusal` and logged once per event (WARN), and the estimate stays
 invalid until the estimator has re-converged for `estimate_window`.
-Parameters: the whole-loop check of msbs_controller.loop_check with the values the
+Parameters: the whole-loop check of msbs.loop.check with the values the
 controller and plant report; a change that fails it is refused, start-up values that
 fail it end the node (exit 2; docs/graph.md has the rule).
 """
@@ -33,13 +33,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from msbs_core import lockstep, sample_index
-from msbs_core.params import LOOP_PARAMS, ParamError, ParamTable, Value
-from msbs_core.timing import LoopStats
-from msbs_core.topics import CURRENT, ESTIMATE, POSITION
-from msbs_estimator import estimators
-from msbs_estimator.estimators import Estimator, EstimatorSettings, make_estimator
-from msbs_estimator.params import ESTIMATOR_PARAMS
+from msbs.estimation import estimators
+from msbs.estimation.estimators import Estimator, EstimatorSettings, make_estimator
+from msbs.estimation.params import ESTIMATOR_PARAMS
+from msbs.loop import lockstep
+from msbs.params import LOOP_PARAMS, ParamError, ParamTable, Value
+from msbs.runtime import sample_index
+from msbs.runtime.timing import LoopStats
+from msbs.topics import CURRENT, ESTIMATE, POSITION
 from msbs_graph import wire
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
 from msbs_graph.loop_values import LoopValues
@@ -62,14 +63,14 @@ PLAUSIBILITY_FIELDS = {
 def _loop_check() -> Any:
     # The whole-loop check needs the controller core too (msbs_controller depends on this
     # package, so it is imported when the node runs, never at build time).
-    from msbs_controller import loop_check
+    from msbs.loop import check as loop_check
 
     return loop_check
 
 
 class EstimatorNode(LoopNode):
     """The `disturbance_estimator` node: the TD estimator (or the LESO) of
-    msbs_estimator.estimators on the graph.
+    msbs.estimation.estimators on the graph.
 
     Takes /msbs/ccd/position and /msbs/coil/current of each sample and publishes
     /msbs/estimator/disturbance (f_d_hat, Eq. 24) for the same sample index.
@@ -115,7 +116,7 @@ class EstimatorNode(LoopNode):
         self.out = self.outlet(DisturbanceEstimate, ESTIMATE)
         self.seq: lockstep.Sequencer | None = None
         if self.lockstep:
-            # lead 2: the controller needs f_hat(k) only at step k+1 (msbs_core.lockstep).
+            # lead 2: the controller needs f_hat(k) only at step k+1 (msbs.loop.lockstep).
             self.seq = self.sequenced(
                 {
                     "position": (PositionMeasurement, POSITION, 0),

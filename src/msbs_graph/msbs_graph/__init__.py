@@ -4,7 +4,7 @@ One piece of code per idea, so the plant, sensor, estimator, controller and bala
 (and the hardware bridge) cannot drift apart:
 
 - `qos`: the QoS profiles of publishers, control-path inputs and diagnostics;
-- `parameters`: GRAPH_PARAMS and NodeParameters (declared from msbs_core.params tables,
+- `parameters`: GRAPH_PARAMS and NodeParameters (declared from msbs.params tables,
   validated on set, applied between cycles);
 - `endpoints`: counted outlets and polled (taken, never executed) inputs;
 - `loop_node`: LoopNode, the base class (diagnostics, notes, lockstep inputs, shutdown);
@@ -15,7 +15,7 @@ One piece of code per idea, so the plant, sensor, estimator, controller and bala
 - `process`: the executor choice, real-time set-up and the spin loop of a node process;
 - `middleware`: the Fast DDS profile (discovery and heartbeat periods) every process loads.
 
-Layer rule (docs/architecture.md): imports rclpy, ROS messages and msbs_core only.
+Layer rule (docs/architecture.md): imports rclpy, ROS messages and msbs only.
 """
 
 from msbs_graph import middleware

@@ -2,7 +2,7 @@
 
 A node subclasses `LoopNode`, names its ParamTable and fixed parameters, and gets
 validated run-time parameter changes, counted publishers, executed, polled and
-lockstep-sequenced inputs (msbs_core.lockstep), a 1 Hz /diagnostics report, readiness
+lockstep-sequenced inputs (msbs.loop.lockstep), a 1 Hz /diagnostics report, readiness
 reports and a clean shutdown."""
 
 from __future__ import annotations
@@ -19,10 +19,10 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from msbs_core import lockstep
-from msbs_core.params import ParamTable, Value
-from msbs_core.timing import Ticker
-from msbs_core.topics import DIAGNOSTICS
+from msbs.loop import lockstep
+from msbs.params import ParamTable, Value
+from msbs.runtime.timing import Ticker
+from msbs.topics import DIAGNOSTICS
 from msbs_graph import wire
 from msbs_graph.endpoints import Outlet, Polled
 from msbs_graph.parameters import GRAPH_PARAMS, NodeParameters
@@ -133,7 +133,7 @@ class LoopNode(Node):
 
     def readiness_counts(self) -> dict[str, int]:
         """Matched endpoints: writers of each input (`in:`), readers of each outlet
-        (`out:`), as the plant's start-up check reads them (msbs_core.topics)."""
+        (`out:`), as the plant's start-up check reads them (msbs.topics)."""
         counts = {"in:" + topic: matched() for topic, matched in self.inputs}
         for o in self.outlets:
             counts["out:" + o.topic] = o.pub.get_subscription_count()  # type: ignore[attr-defined]
@@ -173,7 +173,7 @@ class LoopNode(Node):
     def sequenced(
         self, inputs: Mapping[str, tuple[type, str, int]], out: Outlet, lead: int = 1
     ) -> lockstep.Sequencer:
-        """Lockstep inputs through a Sequencer (msbs_core.lockstep): `inputs` maps each
+        """Lockstep inputs through a Sequencer (msbs.loop.lockstep): `inputs` maps each
         channel to (message type, topic, lag). Each step is handed to `lockstep_step(k,
         inputs)` once all its inputs are here, in order; it publishes the step's output
         and returns it packed, for the cache. A repeated input sends the cached output of

@@ -1,6 +1,6 @@
 """Each loop node's current parameter values, shared on one latched topic (rclpy layer).
 
-The whole-loop stability check (msbs_controller.loop_check) needs the values every node
+The whole-loop stability check (msbs.loop.check) needs the values every node
 actually has, not the preset's. Each loop node (plant, disturbance_estimator,
 controller) publishes all its values on LOOP_PARAMETERS at start-up and after every
 accepted change, as an rcl_interfaces/ParameterEvent: `node` names the loop block
@@ -20,8 +20,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from msbs_core.params import Value
-from msbs_core.topics import LOOP_PARAMETERS
+from msbs.params import Value
+from msbs.topics import LOOP_PARAMETERS
 
 
 def loop_values_qos() -> QoSProfile:

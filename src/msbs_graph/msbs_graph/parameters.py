@@ -1,5 +1,5 @@
 """Parameters on the ROS side: GRAPH_PARAMS (the graph's own), descriptors from the
-core specs (msbs_core.params), NodeParameters (declare, validate on set, apply), and
+core specs (msbs.params), NodeParameters (declare, validate on set, apply), and
 the checks of what a user passed with -p or --params-file."""
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from rclpy.exceptions import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from msbs_core.params import (
+from msbs.params import (
     DEFAULT_PRESET,
     PRESETS,
     ParamError,

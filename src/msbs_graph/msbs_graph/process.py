@@ -1,4 +1,4 @@
-"""A loop process: the executor choice, real-time set-up (msbs_core.realtime) and the
+"""A loop process: the executor choice, real-time set-up (msbs.runtime.realtime) and the
 spin loop of one node (`main_for`) or several composed ones (`spin_nodes`)."""
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-from msbs_core import realtime
-from msbs_core.params import ParamError
-from msbs_core.stacks import exit_if_stuck, report_stacks_on_signal
-from msbs_core.timing import Ticker
+from msbs.params import ParamError
+from msbs.runtime import realtime
+from msbs.runtime.stacks import exit_if_stuck, report_stacks_on_signal
+from msbs.runtime.timing import Ticker
 from msbs_graph import middleware
 from msbs_graph.loop_node import LoopNode
 
@@ -203,7 +203,7 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
         for n in nodes:
             n.close()
         # The nodes' final reports are out and acknowledged: only the middleware's teardown
-        # is left, and it can hang (msbs_core.stacks says what bounds it, and why).
+        # is left, and it can hang (msbs.runtime.stacks says what bounds it, and why).
         exit_if_stuck()
         # Normal stop, Ctrl-C, SIGTERM or an exception out of a callback alike: the
         # scheduling and the PM QoS request go back now (the kernel would at exit).

@@ -1,4 +1,4 @@
-"""Readiness reports on the ROS graph (the rclpy side of msbs_core.topics).
+"""Readiness reports on the ROS graph (the rclpy side of msbs.topics).
 
 `Readiness` publishes one node's matched-endpoint counts on READINESS whenever they
 change (RELIABLE, TRANSIENT_LOCAL, last 1 per writer: a node that looks late still gets
@@ -16,7 +16,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from msbs_core.topics import LOOP_LINKS, READINESS, missing_links, parse_report
+from msbs.topics import LOOP_LINKS, READINESS, missing_links, parse_report
 
 __all__ = ["ANNOUNCE_PERIOD_S", "Readiness", "ReadinessBoard", "StartGate", "readiness_qos"]
 

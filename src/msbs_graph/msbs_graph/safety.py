@@ -1,7 +1,7 @@
 """The e-stop chain's shared pieces: the safety topic, its QoS, its outlet, and the
 publisher check.
 
-The plant side holds the e-stop latch that reaches the coil (msbs_core.coil_guard):
+The plant side holds the e-stop latch that reaches the coil (msbs.runtime.coil_guard):
 plant_sim in simulation, the hardware bridge on a rig (which also sends the rig ESTOP
 until a re-arm). It publishes the latch on SAFETY with TRANSIENT_LOCAL durability
 (SafetyOutlet), so a controller that (re)starts while the plant is latched comes up

@@ -5,7 +5,7 @@ free-running timers beat against each other (a sample is taken twice or skipped 
 their phases cross, and the sensor-to-plant delay wanders over a whole period), while
 sampling each published state gives exactly one measurement of x(k) per step k, the
 offline simulator's timing, in real time and lockstep alike. Lockstep: the states go
-through a Sequencer (msbs_core.lockstep), so a resent or duplicated state gives the
+through a Sequencer (msbs.loop.lockstep), so a resent or duplicated state gives the
 cached sample again and never draws the noise twice.
 """
 
@@ -13,21 +13,21 @@ from __future__ import annotations
 
 from typing import Any
 
-from msbs_core.params import PLANT_PARAMS, ParamTable
-from msbs_core.timing import LoopStats
-from msbs_core.topics import POSITION, STATE
+from msbs.params import PLANT_PARAMS, ParamTable
+from msbs.plant.sensors import CCD_PARAMS, CcdSensor, CcdSettings
+from msbs.runtime.timing import LoopStats
+from msbs.topics import POSITION, STATE
 from msbs_graph import wire
 from msbs_graph.loop_node import OK, WARN, LoopNode, sequence_fields
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_interfaces.msg import PlantState, PositionMeasurement
-from msbs_plant.sensors import CCD_PARAMS, CcdSensor, CcdSettings
 
 PACK_POSITION = wire.codec(PositionMeasurement).pack
 
 
 class CcdNode(LoopNode):
-    """The `ccd_sensor` node: samples the true state with the CCD model (msbs_plant.sensors)
+    """The `ccd_sensor` node: samples the true state with the CCD model (msbs.plant.sensors)
     and publishes /msbs/ccd/position for each plant step.
     """
 

@@ -6,10 +6,10 @@ Real time: a steady periodic tick at 1/T_s (timing.Ticker under spin_nodes) step
 plant with whatever command arrived last. Lockstep: the plant publishes /clock and
 advances only when the command answering step k has arrived; if none comes within
 `lockstep_timeout` it sends steps k-1 and k again, which carry every dependency of
-command k (msbs_core.lockstep explains why that recovers any lost message). The plant
+command k (msbs.loop.lockstep explains why that recovers any lost message). The plant
 starts (step 0) only once the whole loop is connected, so no node misses the first step.
 
-The coil is the plant side's (msbs_core.coil_guard, shared with hardware_bridge): a
+The coil is the plant side's (msbs.runtime.coil_guard, shared with hardware_bridge): a
 command is applied only if it comes from the bound controller (its identity in
 header.frame_id); in real time a late command is held for at most `command_hold`
 (degraded, counted), then the watchdog ramps the coil to 0 V over `safe_ramp` and
@@ -29,11 +29,15 @@ from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from msbs_core import lockstep, topics
-from msbs_core.coil_guard import GUARD_PARAMS, CoilGuard, GuardSettings
-from msbs_core.params import DISTURBANCE_PARAMS, GATE_PARAMS, PLANT_PARAMS, ParamTable, spec
-from msbs_core.timing import Latency, LoopStats
-from msbs_core.topics import CLOCK, COMMAND, CURRENT, STATE
+from msbs import topics
+from msbs.loop import lockstep
+from msbs.params import DISTURBANCE_PARAMS, GATE_PARAMS, PLANT_PARAMS, ParamTable, spec
+from msbs.plant.disturbance import DisturbanceSettings, make_profile
+from msbs.plant.model import Plant, PlantSettings
+from msbs.plant.sensors import CURRENT_SENSOR_PARAMS, CurrentSensor, CurrentSensorSettings
+from msbs.runtime.coil_guard import GUARD_PARAMS, CoilGuard, GuardSettings
+from msbs.runtime.timing import Latency, LoopStats
+from msbs.topics import CLOCK, COMMAND, CURRENT, STATE
 from msbs_graph import wire
 from msbs_graph.endpoints import Polled
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
@@ -43,9 +47,6 @@ from msbs_graph.process import main_for
 from msbs_graph.readiness import StartGate
 from msbs_graph.safety import SafetyOutlet
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState
-from msbs_plant.disturbance import DisturbanceSettings, make_profile
-from msbs_plant.plant import Plant, PlantSettings
-from msbs_plant.sensors import CURRENT_SENSOR_PARAMS, CurrentSensor, CurrentSensorSettings
 
 NODE_PARAMS = ParamTable(
     (
@@ -87,7 +88,7 @@ LATE_WARN_SHARE = 0.05
 
 
 class PlantNode(LoopNode):
-    """The `plant` node: integrates the coil and rod (msbs_plant.plant, Eqs. 10-14) under the
+    """The `plant` node: integrates the coil and rod (msbs.plant.model, Eqs. 10-14) under the
     disturbance profile, applies /msbs/controller/command with a zero-order hold, and
     publishes /msbs/plant/state and /msbs/coil/current; in lockstep it paces the loop (one
     step per command, /clock) and starts only when the start gate shows every link matched.

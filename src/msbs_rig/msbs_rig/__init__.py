@@ -10,7 +10,7 @@
 - `bridge_node`: the `hardware_bridge` node (rclpy), standing in for plant_sim + ccd_sensor.
 
 Layer rule (docs/architecture.md): protocol, session, udp, link, faults, emulator and
-emulator_cli import msbs_core and msbs_plant's models only; the bridge node adds
+emulator_cli import msbs and msbs_plant's models only; the bridge node adds
 msbs_graph. Nothing in the loop's estimator or controller imports this package.
 """
 

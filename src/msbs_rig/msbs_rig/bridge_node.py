@@ -26,7 +26,7 @@ configure and activate in the constructor, without waiting for the handshake, so
 `ros2 run msbs_rig hardware_bridge` and the rig start in any order as before; `msbs run
 --rig` sets it false and drives the transitions over /plant/change_state.
 
-The coil is the plant side's, as in plant_sim: one `CoilGuard` (msbs_core.coil_guard,
+The coil is the plant side's, as in plant_sim: one `CoilGuard` (msbs.runtime.coil_guard,
 the same core) decides what reaches the rig. Commands are taken from the bound
 controller only (the writer identity in header.frame_id, a node named
 `command_publisher`); a second writer, one with no identity or another name is refused,
@@ -81,9 +81,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from msbs_core.coil_guard import ESTOP, FRESH, GUARD_PARAMS, HELD, RAMP, CoilGuard, GuardSettings
-from msbs_core.force import ForceLaw, PlantModel
-from msbs_core.params import (
+from msbs.params import (
     GATE_PARAMS,
     MODEL_PARAMS,
     PLANT_PARAMS,
@@ -93,7 +91,9 @@ from msbs_core.params import (
     Value,
     spec,
 )
-from msbs_core.topics import BRIDGE_LINKS, CLOCK, COMMAND, CURRENT, POSITION, STATE
+from msbs.plant.force import ForceLaw, PlantModel
+from msbs.runtime.coil_guard import ESTOP, FRESH, GUARD_PARAMS, HELD, RAMP, CoilGuard, GuardSettings
+from msbs.topics import BRIDGE_LINKS, CLOCK, COMMAND, CURRENT, POSITION, STATE
 from msbs_graph import wire
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS

@@ -10,7 +10,7 @@ e-stop, pressed with `press_estop()` or SIGUSR1, is cleared only at the rig
 rejected.
 
 The coil is decided as on the plant side (issue 22: plant_sim mirrors the rig): one
-`msbs_core.coil_guard.CoilGuard` per run, fed with every command of the session's
+`msbs.runtime.coil_guard.CoilGuard` per run, fed with every command of the session's
 authenticated host, gives the voltage of each period and holds the latch. Its command
 watchdog is the rig's (docs/graph.md, "The plant side owns the coil"): a late command
 is held for at most `command_hold` (25 ms, counted `held_periods`), then the held
@@ -44,7 +44,7 @@ ran, sending every SAMPLE to nobody.
 
 Round trip: the time from a SAMPLE k leaving the rig to the arrival of the first
 accepted COMMAND answering k (the host's whole path: its receive, estimator, controller
-and send), in `round_trip` (a msbs_core.timing.Latency) and in `stats()`; what
+and send), in `round_trip` (a msbs.runtime.timing.Latency) and in `stats()`; what
 bench/bench_rig_roundtrip.py measures.
 
 Fault injection (faults.py) applies to what the rig sends (tx), what it receives (rx)
@@ -66,7 +66,18 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 
-from msbs_core.coil_guard import (
+from msbs.params import (
+    DEFAULT_PRESET,
+    DISTURBANCE_PARAMS,
+    PLANT_PARAMS,
+    SENSOR_PARAMS,
+    ParamError,
+    check_preset,
+)
+from msbs.plant.disturbance import SCENARIOS, DisturbanceSettings, make_profile
+from msbs.plant.model import Plant, PlantSettings
+from msbs.plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
+from msbs.runtime.coil_guard import (
     ESTOP,
     FRESH,
     GUARD_PARAMS,
@@ -77,18 +88,7 @@ from msbs_core.coil_guard import (
     GuardSettings,
     writer_node,
 )
-from msbs_core.params import (
-    DEFAULT_PRESET,
-    DISTURBANCE_PARAMS,
-    PLANT_PARAMS,
-    SENSOR_PARAMS,
-    ParamError,
-    check_preset,
-)
-from msbs_core.timing import Latency
-from msbs_plant.disturbance import SCENARIOS, DisturbanceSettings, make_profile
-from msbs_plant.plant import Plant, PlantSettings
-from msbs_plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
+from msbs.runtime.timing import Latency
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
 from msbs_rig import udp
@@ -120,7 +120,7 @@ ROUND_TRIP_RING = 64
 HOST_WRITER = "/rig_host#session"
 # The range of EmulatorConfig.host_gone [s] (its check and the CLI's help).
 HOST_GONE_RANGE = (1e-2, 86400.0)
-# The guard's parameters: one definition (default, range) in msbs_core.coil_guard.
+# The guard's parameters: one definition (default, range) in msbs.runtime.coil_guard.
 _HOLD = GUARD_PARAMS["command_hold"]
 _RAMP = GUARD_PARAMS["safe_ramp"]
 

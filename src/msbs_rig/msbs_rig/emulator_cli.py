@@ -7,13 +7,13 @@
 SIGINT/SIGTERM stop it (it prints its counters and the round trip), SIGUSR1 presses the
 rig's own e-stop and SIGUSR2 releases it (docs/bridge.md, "E-stop chain").
 `--command-hold S --safe-ramp S` set its realtime command watchdog, the plant side's
-(msbs_core.coil_guard): a late command held, then ramped to 0 V and latched.
+(msbs.runtime.coil_guard): a late command held, then ramped to 0 V and latched.
 `--host-gone S` (default 3 s): a host silent this long, with the coil at 0 V, has left: the
 emulator says so and idles, powered with the coil latched at 0 V, without stepping the
 model, until a host's HELLO (or command) comes; it keeps waiting (a rig stays up for the
 next host), so `--duration` counts only the plant time it stepped and SIGINT stops it.
 `--thread-priority 80 --cpu-dma-latency 0` run it as a rig's I/O computer runs: SCHED_FIFO
-and shallow CPU idle states (msbs_core.realtime; a refusal is a warning), `--stats FILE`
+and shallow CPU idle states (msbs.runtime.realtime; a refusal is a warning), `--stats FILE`
 writes its counters and round trip as JSON when it stops.
 """
 
@@ -29,10 +29,10 @@ import threading
 import time
 from dataclasses import replace
 
-from msbs_core import realtime
-from msbs_core.coil_guard import GUARD_PARAMS
-from msbs_core.params import DEFAULT_PRESET, PRESETS, ParamError, parse_assignment
-from msbs_plant.disturbance import SCENARIOS
+from msbs.params import DEFAULT_PRESET, PRESETS, ParamError, parse_assignment
+from msbs.plant.disturbance import SCENARIOS
+from msbs.runtime import realtime
+from msbs.runtime.coil_guard import GUARD_PARAMS
 from msbs_rig import protocol as rp
 from msbs_rig import udp
 from msbs_rig.emulator import HOST_GONE_RANGE, MODES, TABLE, EmulatorConfig, RigEmulator

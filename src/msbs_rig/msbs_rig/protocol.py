@@ -31,7 +31,7 @@ import struct
 from pathlib import Path
 from typing import NamedTuple
 
-from msbs_core.params import PLANT_PARAMS
+from msbs.params import PLANT_PARAMS
 
 __all__ = [
     "CMD_ENABLE",

@@ -1,0 +1,365 @@
+"""The offline 6-DOF closed loop: plant, C1, coil current sensors, estimator and controller
+at T_s, without ROS (issue 24 stage 2; docs/model-6dof.md, Section 13).
+
+``settings_6dof(preset, scenario, controller, overrides)`` resolves every parameter of a
+run, ``simulate_6dof(values, duration)`` runs it and returns a SixDofResult (every step's
+series, and ``metrics()``: today's top-level x keys plus ``axes``, one entry per axis x,
+y, z, pitch and yaw, ``condition_number_max`` and the loop's verdicts). ``msbs sim --dof 6``
+is meant to be these two calls, as ``msbs sim`` is simulator.settings and simulate.
+
+The timing is the graph's, as the one-axis simulator's (msbs.loop.simulator): at step
+k C1 and the current sensors sample the plant, the controller computes the voltages from
+pose(k), I(k) and the estimates of sample k-1, the estimator then takes sample k, and the
+plant holds the voltages over the period (msbs.sixdof.loop_plant) under the loads of
+t = k T_s. So a lockstep ROS run (stage 3) can reproduce it sample for sample.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from array import array
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from msbs.analysis import metrics
+from msbs.control.params import CONTROLLER_MODES
+from msbs.estimation.estimators import EstimatorSettings
+from msbs.loop.simulator import check_duration
+from msbs.params import DISTURBANCE_PARAMS, ParamError, ParamTable, check_preset
+from msbs.sixdof.coils import COILS
+from msbs.sixdof.control_params import SIXDOF_ESTIMATE_AXES
+from msbs.sixdof.controller import (
+    AXES,
+    SIXDOF_LOOP_CONTROL_TABLE,
+    SixDofController,
+    SixDofControllerSettings,
+)
+from msbs.sixdof.estimation import SixDofEstimator
+from msbs.sixdof.loads import LOAD_PARAMS, START_PARAMS, Loads, LoadSettings, StartSettings
+from msbs.sixdof.loop_plant import LoopPlant
+from msbs.sixdof.params import SIXDOF_TABLE, SixDofSettings
+from msbs.sixdof.pose import quat_from_angles
+from msbs.sixdof.sensor import (
+    POSE_SENSOR_PARAMS,
+    CoilCurrentSensor,
+    CoilCurrentSettings,
+    PoseSensor,
+    PoseSensorSettings,
+)
+from msbs.sixdof.stability import SixDofClosedLoop
+from msbs.sixdof.table import WrenchTable, WrenchTableSettings
+
+__all__ = [
+    "SIXDOF_CONTROLLERS",
+    "SIXDOF_PARAMS_ALL",
+    "SIXDOF_SCENARIOS",
+    "SixDofResult",
+    "settings_6dof",
+    "simulate_6dof",
+]
+
+# Every parameter of a 6-DOF run, each defined once in its block's table.
+SIXDOF_PARAMS_ALL = ParamTable.union(
+    SIXDOF_TABLE,
+    POSE_SENSOR_PARAMS,
+    CoilCurrentSettings.TABLE,
+    DISTURBANCE_PARAMS,
+    LOAD_PARAMS,
+    START_PARAMS,
+    SIXDOF_LOOP_CONTROL_TABLE,
+)
+
+# What `--scenario NAME` means in 6 DOF (docs Section 13). The x loads are the one-axis
+# scenarios' (msbs.plant.disturbance.SCENARIOS), so the x swing compares with `msbs sim`.
+SIXDOF_SCENARIOS: dict[str, dict[str, object]] = {
+    # From 5 mm off in x (the one-axis x0), 1 mm in y and z, 10 mrad in pitch and yaw.
+    "hover": {"y0": 0.001, "z0": -0.001, "pitch0": 0.01, "yaw0": -0.01},
+    "square": {"disturbance": "square", "disturbance_amplitude": 0.3},
+    "y-step": {"load_y": "step", "load_y_amplitude": 0.05},
+    # 1 mN m: the 0.098 N of the paper's x step at a 10 mm arm.
+    "pitch-step": {"load_pitch": "step", "load_pitch_amplitude": 0.001},
+}
+# The controllers of the 6-DOF loop: the x axis's one-axis modes with the TD estimator.
+SIXDOF_CONTROLLERS: dict[str, dict[str, object]] = {
+    name: mode for name, mode in CONTROLLER_MODES.items() if mode.get("estimator", "td") == "td"
+}
+# The coils acting on each axis (docs Section 2), for each axis's largest coil effort.
+AXIS_COILS: dict[str, tuple[int, ...]] = {
+    "x": (0, 9),
+    "y": (2, 4, 6, 8),
+    "z": (1, 3, 5, 7),
+    "pitch": (1, 3, 5, 7),
+    "yaw": (2, 4, 6, 8),
+}
+PINNED_S = 0.25  # a coil at its chopper limit this long: the loop has lost authority
+# The columns of a run's flat record (name, width), in the order the loop writes them.
+_COLUMNS: tuple[tuple[str, int], ...] = (
+    ("t", 1),
+    ("pose", 5),
+    ("measured", 5),
+    ("q", 4),
+    ("L", 3),
+    ("currents", COILS),
+    ("voltages", COILS),
+    ("loads", 5),
+    ("estimates", 5),
+    ("demand", 5),
+    ("achieved", 5),
+    ("unmet", 1),
+)
+_WIDTH = sum(w for _, w in _COLUMNS)
+
+
+def _number(value: object) -> float:
+    """A resolved numeric parameter as a float (the values are checked floats already)."""
+    if not isinstance(value, int | float):
+        raise ParamError(f"expected a number, got {value!r}")
+    return float(value)
+
+
+def settings_6dof(
+    preset: str = "paper-sim",
+    scenario: str = "hover",
+    controller: str = "dfcf",
+    overrides: Mapping[str, object] | None = None,
+) -> dict[str, object]:
+    """Every parameter's value for one 6-DOF run: the preset, then the scenario and the
+    controller, then `overrides`, each checked against its spec."""
+    check_preset(preset)
+    if scenario not in SIXDOF_SCENARIOS:
+        raise ParamError(
+            f"scenario={scenario!r} is unknown in 6 DOF: allowed {', '.join(SIXDOF_SCENARIOS)}"
+        )
+    if controller not in SIXDOF_CONTROLLERS:
+        raise ParamError(
+            f"controller={controller!r} is unknown in 6 DOF: allowed "
+            f"{', '.join(SIXDOF_CONTROLLERS)} (the x axis's modes with the TD estimator)"
+        )
+    chosen: dict[str, object] = {**SIXDOF_SCENARIOS[scenario], **SIXDOF_CONTROLLERS[controller]}
+    chosen = {k: v[preset] if isinstance(v, Mapping) else v for k, v in chosen.items()}
+    chosen.update(overrides or {})
+    values: dict[str, object] = {**SIXDOF_PARAMS_ALL.resolve(preset, chosen)}
+    values["preset"] = preset
+    values["scenario"] = scenario
+    values["controller"] = controller
+    return values
+
+
+@dataclass
+class SixDofResult:
+    """One 6-DOF run: its settings, every step's series (numpy arrays, one row per step)
+    and the verdicts.
+
+    ``pose`` and ``measured`` (n, 5): true and measured x, y, z [m], pitch, yaw [rad];
+    ``roll`` (n) [rad] and ``roll_rate`` [rad/s] (free); ``currents``, ``voltages`` (n, 10);
+    ``loads`` (n, 5): f_d along -x, F_y, F_z [N], M_pitch, M_yaw [N m]; ``estimates`` (n, 5);
+    ``demand`` and ``achieved`` (n, 5) of the allocation; ``unmet`` (n) its flags."""
+
+    settings: dict[str, object]
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    pose: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    measured: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    roll: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    roll_rate: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    currents: np.ndarray = field(default_factory=lambda: np.zeros((0, COILS)))
+    voltages: np.ndarray = field(default_factory=lambda: np.zeros((0, COILS)))
+    loads: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    estimates: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    demand: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    achieved: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    unmet: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    held_in_gap: bool = True
+    pinned_coils: tuple[int, ...] = ()
+    condition_number_max: float = math.nan
+    table_nodes: int = 0
+    spectral_radius: float = math.nan
+    axis_spectral_radius: dict[str, float] = field(default_factory=dict)
+    stability: str | None = None
+    safe_outputs: int = 0
+    wall_s: float = 0.0
+
+    @property
+    def targets(self) -> list[float]:
+        """The controller's targets (x, y, z, pitch, yaw)."""
+        names = ("target", "target_y", "target_z", "target_pitch", "target_yaw")
+        return [_number(self.settings[k]) for k in names]
+
+    def metrics(self) -> dict[str, object]:
+        """Today's x-axis metrics at the top level (msbs.analysis.metrics, coil 0's voltage
+        as the x pair's), ``axes`` (per axis: swing, max and rms deviation in mm or mrad,
+        held_in_gap, and the largest of its coils' voltage rms and saturated fraction),
+        ``condition_number_max``, the allocation's unmet fraction and the verdicts."""
+        s = self.settings
+        dt = _number(s["control_period"])
+        u_max = _number(s["u_max"])
+        targets = self.targets
+        compensated = s.get("compensation") != "none"
+        out = metrics.compute(
+            self.t,
+            self.pose[:, 0],
+            targets[0],
+            self.loads[:, 0],
+            self.estimates[:, 0] if compensated else None,
+            voltage=self.voltages[:, 0],
+            u_max=u_max,
+            dt=dt,
+        )
+        axes: dict[str, dict[str, object]] = {}
+        for j, name in enumerate(AXES):
+            unit = "mm" if j < 3 else "mrad"
+            m = metrics.compute(self.t, self.pose[:, j], targets[j], self.loads[:, j], None)
+            entry: dict[str, object] = {
+                f"swing_{unit}": m["swing_mm"],
+                f"max_dev_{unit}": m["max_dev_mm"],
+                f"rms_dev_{unit}": m["rms_dev_mm"],
+                "held_in_gap": self.held_in_gap
+                and not any(c in self.pinned_coils for c in AXIS_COILS[name]),
+            }
+            best: dict[str, object] = {}
+            for c in AXIS_COILS[name]:
+                e = metrics.compute(
+                    self.t,
+                    self.pose[:, j],
+                    targets[j],
+                    self.loads[:, j],
+                    None,
+                    voltage=self.voltages[:, c],
+                    u_max=u_max,
+                    dt=dt,
+                )
+                v = e["voltage_rms_V"]
+                top = best.get("voltage_rms_V")
+                if isinstance(v, float) and (not isinstance(top, float) or v >= top):
+                    best = {
+                        "coil": c,
+                        "voltage_rms_V": v,
+                        "saturated_fraction": e["saturated_fraction"],
+                    }
+            entry.update(best or {"coil": None, "voltage_rms_V": None, "saturated_fraction": None})
+            axes[name] = entry
+        out["axes"] = axes
+        out["roll"] = {
+            "controlled": False,
+            "final_rad": float(self.roll[-1]) if self.roll.size else None,
+            "rate_max_rad_s": float(np.abs(self.roll_rate).max()) if self.roll.size else None,
+        }
+        out["condition_number_max"] = self.condition_number_max
+        out["allocation_unmet_fraction"] = float(np.mean(self.unmet)) if self.unmet.size else None
+        out["safe_outputs"] = self.safe_outputs
+        out["table_nodes"] = self.table_nodes
+        checked = not math.isnan(self.spectral_radius)  # simulate_6dof(check=False): None
+        out["small_signal_stable"] = self.spectral_radius < 1.0 if checked else None
+        out["spectral_radius"] = self.spectral_radius
+        out["axis_spectral_radius"] = dict(self.axis_spectral_radius)
+        out["held_in_gap"] = self.held_in_gap
+        n = len(self.t)
+        out["sim_s"] = n * dt
+        out["wall_s"] = self.wall_s
+        out["real_time_factor"] = n * dt / self.wall_s if self.wall_s > 0.0 else None
+        return out
+
+
+def simulate_6dof(
+    values: Mapping[str, object], duration: float, *, check: bool = True
+) -> SixDofResult:
+    """Run the 6-DOF loop of `values` (settings_6dof) for `duration` s. `check`: also
+    linearise the loop about hover (SixDofClosedLoop) for the small-signal verdict."""
+    plant_s = SixDofSettings.from_values(values)
+    ctl_s = SixDofControllerSettings.from_values(values)
+    est_s = EstimatorSettings.from_values(values)
+    dt = plant_s.control_period
+    steps = check_duration(duration, dt)
+    table_s = WrenchTableSettings.from_values(values)
+    plant = LoopPlant(plant_s, table_settings=table_s)
+    # One K table when the controller's model is the plant's (the same nodes either way).
+    same = ctl_s.model == plant_s and ctl_s.table == table_s
+    ctl_table = plant.table if same else None
+    ctl = SixDofController(ctl_s, ctl_table)
+    est_table: WrenchTable = ctl.table
+    est = SixDofEstimator(est_s, ctl_s.model, est_table, SIXDOF_ESTIMATE_AXES[ctl_s.estimate_axes])
+    start = StartSettings.from_values(values)
+    r0 = np.array([plant_s.x0, start.y0, start.z0])
+    plant.reset(r0, quat_from_angles(start.pitch0, start.yaw0))
+    c1 = PoseSensor(PoseSensorSettings.from_values(values))
+    amp = CoilCurrentSensor(CoilCurrentSettings.from_values(values), COILS)
+    loads = Loads(LoadSettings.from_values(values))
+    res = SixDofResult(dict(values))
+    # Every step's values go into one flat buffer of doubles (its columns: _COLUMNS): no
+    # per-step containers are kept, so the loop's memory is reused and the cyclic GC has
+    # nothing to scan (a list per series and step cost ~20 us per step in a 10 s run).
+    rec = array("d")
+    put = rec.extend
+    add = rec.append
+    u_max = plant.coils.u_max
+    pinned = np.zeros(COILS, dtype=np.int64)
+    pinning = False
+    limit = round(PINNED_S / dt)
+    f_hat: list[float] = [0.0] * 5
+
+    def axis() -> tuple[float, float, float]:
+        return plant.axis
+
+    wall0 = time.perf_counter()
+    for k in range(steps):
+        t = k * dt
+        pose = plant.pose
+        y, y_ok = c1.sample(pose)
+        i_m, i_ok = amp.sample(plant.currents)
+        cmd = ctl.update(y, i_m, f_hat, y_ok, i_ok)
+        f_hat = est.update(y, i_m, y_ok, i_ok)
+        u = cmd.voltages
+        f_ext, tau_ext, f = loads.at(t, axis)
+        q_now, l_now = plant.attitude
+        add(t)
+        put(pose)
+        put(y)
+        put(q_now)
+        put(l_now)
+        put(plant.currents)
+        put(u)
+        put(f)
+        put(f_hat)
+        put(cmd.demand)
+        put(cmd.achieved)
+        add(1.0 if cmd.unmet else 0.0)
+        plant.step(u, f_ext, tau_ext)
+        if not plant.in_gap:
+            break
+        # Only a limited allocation puts a coil at its chopper limit.
+        if cmd.saturated or pinning:
+            pinned = np.where(np.abs(np.array(u)) >= u_max, pinned + 1, 0)
+            pinning = bool(pinned.any())
+            if pinned.max() >= limit:
+                break
+    res.wall_s = time.perf_counter() - wall0
+    table = np.frombuffer(rec, dtype=np.float64).reshape(-1, _WIDTH)
+    cols = {}
+    k = 0
+    for name, width in _COLUMNS:
+        cols[name] = table[:, k : k + width]
+        k += width
+    res.t = cols["t"][:, 0].copy()
+    res.pose = cols["pose"].copy()
+    res.measured = cols["measured"].copy()
+    res.roll, res.roll_rate = plant.roll_of(cols["q"], cols["L"])
+    res.currents = cols["currents"].copy()
+    res.voltages = cols["voltages"].copy()
+    res.loads = cols["loads"].copy()
+    res.estimates = cols["estimates"].copy()
+    res.demand = cols["demand"].copy()
+    res.achieved = cols["achieved"].copy()
+    res.unmet = cols["unmet"][:, 0] > 0.5
+    res.pinned_coils = tuple(int(c) for c in np.flatnonzero(pinned >= limit))
+    res.held_in_gap = plant.in_gap and not res.pinned_coils and bool(np.all(np.isfinite(plant.r)))
+    res.condition_number_max = plant.table.condition_max
+    res.table_nodes = plant.table.nodes
+    res.safe_outputs = ctl.counts["safe_outputs"]
+    if check:
+        loop = SixDofClosedLoop(plant_s, est_s, ctl_s)
+        res.spectral_radius = loop.spectral_radius()
+        res.axis_spectral_radius = loop.axis_spectral_radius()
+        res.stability = loop.check()
+    return res
