@@ -1,9 +1,10 @@
 """Offline closed loop: plant, CCD, current sensor, estimator and controller at T_s.
 
-The timing is the ROS graph's: at step k the sensors sample the plant, the controller
-computes u(k) from y(k), I(k) and the freshest estimate it has (computed from sample
-k-1: it never waits for the estimator), the estimator then takes sample k, and the plant
-holds u(k) over the period. A lockstep ROS run therefore reproduces this loop exactly.
+`simulate` runs `msbs.loop.step.Loop.step`, the loop's one definition of a period (the
+sensors sample the plant, the controller computes u(k) from y(k), I(k) and the estimate
+of sample k-1, the estimator takes sample k, the plant holds u(k) over the period), and
+keeps every period for the metrics. A lockstep ROS run has the same timing
+(msbs.loop.step.LAGS), so it reproduces this loop exactly.
 """
 
 from __future__ import annotations
@@ -14,12 +15,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from msbs.analysis import metrics
-from msbs.control.dfcf import ControllerSettings, DfcfController
-from msbs.control.oracle import ORACLE_MODES, OracleEstimator, is_oracle
+from msbs.control.dfcf import ControllerSettings
+from msbs.control.oracle import ORACLE_MODES
 from msbs.control.params import CONTROLLER_MODES, CONTROLLER_PARAMS
-from msbs.estimation.estimators import EstimatorSettings, make_estimator
 from msbs.estimation.params import ESTIMATOR_PARAMS
 from msbs.loop.stability import ClosedLoop
+from msbs.loop.step import Loop
 from msbs.params import (
     DISTURBANCE_PARAMS,
     PLANT_PARAMS,
@@ -28,9 +29,7 @@ from msbs.params import (
     ParamTable,
     check_preset,
 )
-from msbs.plant.disturbance import SCENARIOS, DisturbanceSettings, Profile, make_profile
-from msbs.plant.model import Plant, PlantSettings
-from msbs.plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
+from msbs.plant.disturbance import SCENARIOS, Profile
 
 # The longest run `msbs sim` and `msbs run` take: every sample is kept for the metrics
 # (the simulator holds about 260 B per step, measured: 600 s at 2 kHz is 1.2 M steps,
@@ -134,32 +133,24 @@ def check_duration(duration: float, dt: float) -> int:
 
 
 def simulate(
-    values: Mapping[str, object],
+    values: Loop | Mapping[str, object],
     duration: float,
     *,
     plant_values: Mapping[str, object] | None = None,
     profile: Profile | None = None,
 ) -> SimResult:
-    """Run the loop for `duration` s. `plant_values` (default `values`) builds the true
-    plant and its sensors, so a plant can differ from the model the estimator and the
-    controller carry (calibration, identification); `profile` replaces the disturbance
-    profile of `values` (known static loads, sine loads)."""
-    control = ControllerSettings.from_values(values)
-    dt = control.control_period
+    """Run the loop for `duration` s: `Loop.step` (msbs.loop.step, the loop's one
+    definition) once per control period, every period kept. `values` is a run's flat
+    values (`settings`), or a `Loop` not yet stepped (`Loop.from_values`, which these
+    build). `plant_values` (default `values`) builds the true plant and its sensors, so a
+    plant can differ from the model the estimator and the controller carry (calibration,
+    identification); `profile` replaces the disturbance profile of `values` (known static
+    loads, sine loads)."""
+    loop, run_values, profile = _loop(values, plant_values, profile)
+    dt = ControllerSettings.from_values(run_values).control_period
     steps = check_duration(duration, dt)
-    true = values if plant_values is None else plant_values
-    plant = Plant(PlantSettings.from_values(true))
-    ccd = CcdSensor(CcdSettings.from_values(true))
-    amp = CurrentSensor(CurrentSensorSettings.from_values(true))
-    if profile is None:
-        profile = make_profile(DisturbanceSettings.from_values(values))
-    est = (
-        OracleEstimator(profile, dt)
-        if is_oracle(values)
-        else make_estimator(EstimatorSettings.from_values(values))
-    )
-    ctl = DfcfController(control)
-    res = SimResult(dict(values))
+    plant, step = loop.plant, loop.step
+    res = SimResult(dict(run_values))
     t_l, x_l, y_l, i_l, u_l, f_l, fh_l = (
         res.t,
         res.x,
@@ -172,34 +163,49 @@ def simulate(
     im_l = res.current_measured
     u_max = plant.u_max
     pinned = 0
-    f_hat = 0.0
     start = time.perf_counter()
     for k in range(steps):
         t = k * dt
-        f_d = profile(t)
-        y, y_ok = ccd.sample(plant.x)
-        i_m, i_ok = amp.sample(plant.i)
-        u = ctl.update(y, i_m, f_hat, y_ok, i_ok).voltage
-        f_hat = est.update(y, i_m, y_ok, i_ok)
+        s = step(profile(t))
         t_l.append(t)
-        x_l.append(plant.x)
-        y_l.append(y)
-        i_l.append(plant.i)
-        u_l.append(u)
-        f_l.append(f_d)
-        fh_l.append(f_hat)
-        im_l.append(i_m)
-        plant.step(u, f_d)
+        x_l.append(s.x)
+        y_l.append(s.y)
+        i_l.append(s.current)
+        u_l.append(s.voltage)
+        f_l.append(s.f_d)
+        fh_l.append(s.f_hat)
+        im_l.append(s.current_measured)
         if not plant.in_gap:
             break
         # Pinned at the chopper limit for 0.25 s: the loop has lost authority for good.
-        pinned = pinned + 1 if abs(u) >= u_max else 0
+        pinned = pinned + 1 if abs(s.voltage) >= u_max else 0
         if pinned * dt >= 0.25:
             break
     # A linearly unstable loop may only limit-cycle on the chopper limit inside the gap
     # (the paper's Fig. 8 at k_m = 105): the core's small-signal check names it unstable,
     # a verdict of its own (SimResult.metrics: small_signal_stable).
-    res.spectral_radius = ClosedLoop.from_values(values).spectral_radius()
+    res.spectral_radius = ClosedLoop.from_values(run_values).spectral_radius()
     res.held_in_gap = plant.in_gap and pinned * dt < 0.25 and math.isfinite(plant.x)
     res.wall_s = time.perf_counter() - start
     return res
+
+
+def _loop(
+    values: Loop | Mapping[str, object],
+    plant_values: Mapping[str, object] | None,
+    profile: Profile | None,
+) -> tuple[Loop, Mapping[str, object], Profile]:
+    """The Loop `simulate` runs, its run's values and disturbance profile: built from flat
+    values, or the caller's own (fresh, with its values and profile: the metrics and the
+    verdicts need them)."""
+    if not isinstance(values, Loop):
+        values = Loop.from_values(values, plant_values=plant_values, profile=profile)
+    elif plant_values is not None or profile is not None:
+        raise ValueError("simulate(loop): plant_values and profile belong in Loop.from_values")
+    if values.values is None or values.profile is None:
+        raise ValueError("simulate(loop): the Loop needs its run's values and profile")
+    if values.plant.k != 0:
+        raise ValueError(
+            f"simulate(loop): the Loop has already run {values.plant.k} periods: build a new one"
+        )
+    return values, values.values, values.profile

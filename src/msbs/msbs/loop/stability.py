@@ -8,10 +8,13 @@ flat parameter values, as the nodes and `msbs sim` hold them. The loop linearise
 the paper's: the plant of Eqs. 10-14 (force law Eqs. 2-9), the TD estimator of Eqs.
 19-24 (or the LESO, or the oracle), the double loop of Eq. 16 with the DFCF of Eq. 25.
 
-The closed loop (plant, estimator, controller, with the one-sample estimate delay) is
-run one control period from its equilibrium at the target, each state perturbed in
-turn; the finite differences give the Jacobian of the one-step map, and the loop is
-stable when its spectral radius is below 1. Using the real step functions rather than a
+The one-step map linearised is `msbs.loop.step.Loop.step`, the loop's one definition
+of a period (sample, command with the estimate of the period before, estimate, hold)
+that `simulate` and `msbs sim` run, here with ideal sensors: it is run one control
+period from its equilibrium at the target, each state perturbed in turn; the finite
+differences give the Jacobian of that step, and the loop is stable when its spectral
+radius is below 1 (tests/msbs/test_step.py checks A against central differences of
+`Loop.step` itself). Using the real step functions rather than a
 hand-derived model means the check can never drift from what runs (fhan is linear in
 the tiny perturbations used here). This is how the nodes refuse, say, a k_m above the
 DFCF divergence threshold of the paper's Fig. 8 before it is applied.
@@ -48,6 +51,7 @@ from msbs.estimation.estimators import (
     TdEstimator,
     make_estimator,
 )
+from msbs.loop.step import Controls, Loop, PlantSide
 from msbs.plant.force import PlantModel
 from msbs.plant.model import Plant, PlantSettings
 
@@ -62,9 +66,10 @@ StateSpace = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 class _Cores:
-    """The three cores in the loop's timing, each with its own values: the plant's
-    physics, the estimator's and the controller's models of it may differ (each node
-    holds its own)."""
+    """The loop of `msbs.loop.step` (`Loop.step`, the one definition of a period) with
+    ideal sensors, at rest at the controller's target, with each block's own values:
+    the plant's physics, the estimator's and the controller's models of it may differ
+    (each node holds its own). `f_in` is the disturbance input of the next step."""
 
     def __init__(
         self,
@@ -72,48 +77,55 @@ class _Cores:
         estimator: EstimatorSettings | Literal["oracle"],
         controller: ControllerSettings,
     ) -> None:
-        self.plant = Plant(plant)
-        self.plant.reset(controller.gains.target)  # at the equilibrium: at rest at the target
-        self.f_in = 0.0  # the disturbance input of the next step
+        true = Plant(plant)
+        true.reset(controller.gains.target)  # at the equilibrium: at rest at the target
+        self.f_in = 0.0
         # The oracle's estimate is the true input (stateless: nothing to restore).
-        self.est: Estimator | OracleEstimator = (
+        est: Estimator | OracleEstimator = (
             make_estimator(estimator)
             if isinstance(estimator, EstimatorSettings)
-            else OracleEstimator(self._truth, self.plant.dt)
+            else OracleEstimator(self._truth, true.dt)
         )
-        self.ctl = DfcfController(controller)
-        self.ctl.excitation = None  # an added test signal is no part of the dynamics
-        self.f_hat = 0.0
+        ctl = DfcfController(controller)
+        ctl.excitation = None  # an added test signal is no part of the dynamics
+        # Ideal sensors: noise, quantisation and dropouts have no small-signal model.
+        self.loop = Loop(PlantSide(true), Controls(est, ctl))
 
     def _truth(self, _t: float) -> float:
         return self.f_in
 
     def step(self) -> None:
-        """One control period, in the loop's timing (msbs.loop.simulator)."""
-        y, i = self.plant.x, self.plant.i
-        u = self.ctl.update(y, i, self.f_hat).voltage
-        self.f_hat = self.est.update(y, i)
-        self.plant.step(u, self.f_in)
+        """One control period of `Loop.step` with the disturbance `f_in`."""
+        self.loop.step(self.f_in)
 
     def refs(self) -> list[tuple[object, str]]:
-        """Every dynamic state of the three blocks, as (object, attribute); the plant's
-        x first."""
-        loop = self.ctl.loop
-        out: list[tuple[object, str]] = [
-            (self.plant, "x"),
-            (self.plant, "v"),
-            (self.plant, "i"),
-            (loop, "integral"),
-            (loop, "y_prev"),
-            (loop.vel, "y"),
-            (self, "f_hat"),
-        ]
-        if isinstance(self.est, TdEstimator):
-            out += [(self.est.td, "x1"), (self.est.td, "x2"), (self.est.accel, "y")]
-        elif isinstance(self.est, LesoEstimator):
-            out += [(self.est, n) for n in ("z1", "z2", "z3", "bu")]
-            out += [(lp, "y") for lp in self.est.filters]
-        return out
+        """Every dynamic state of the loop, as (object, attribute); the plant's x first."""
+        return state_refs(self.loop)
+
+
+def state_refs(loop: Loop) -> list[tuple[object, str]]:
+    """Every dynamic state of `loop` (what one `Loop.step` reads and writes), as
+    (object, attribute), in ClosedLoop's state order: the plant's x, v, I, the
+    controller's integral, last position and filtered velocity, the held estimate, then
+    the estimator's states (none for the oracle)."""
+    plant, controls = loop.plant, loop.controls
+    pid = controls.controller.loop
+    est = controls.estimator
+    out: list[tuple[object, str]] = [
+        (plant, "x"),
+        (plant, "v"),
+        (plant, "i"),
+        (pid, "integral"),
+        (pid, "y_prev"),
+        (pid.vel, "y"),
+        (controls, "f_hat"),
+    ]
+    if isinstance(est, TdEstimator):
+        out += [(est.td, "x1"), (est.td, "x2"), (est.accel, "y")]
+    elif isinstance(est, LesoEstimator):
+        out += [(est, n) for n in ("z1", "z2", "z3", "bu")]
+        out += [(lp, "y") for lp in est.filters]
+    return out
 
 
 def _state(refs: list[tuple[object, str]]) -> list[float]:
@@ -133,9 +145,10 @@ class ClosedLoop:
     TD chain of Eqs. 19-24 or the LESO) or ``"oracle"`` (msbs.control.oracle: the true
     disturbance one sample late); `controller` the double loop (Eq. 16) with its
     compensation (Eq. 25). The estimate reaches the controller one sample late, as in the
-    graph. The model is that of the very step functions that run, by finite differences
-    about the equilibrium at rest at the target (module docstring), so it cannot drift
-    from the code; it is computed once, on first use (the settings are frozen).
+    graph. The model is that of the very step that runs (`msbs.loop.step.Loop.step`,
+    with ideal sensors), by finite differences about the equilibrium at rest at the
+    target (module docstring), so it cannot drift from the code; it is computed once, on
+    first use (the settings are frozen).
 
     State vector: the plant's x, v, I, the controller's integral, last position and
     filtered velocity, the held estimate, then the estimator's states."""

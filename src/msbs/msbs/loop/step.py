@@ -1,0 +1,213 @@
+"""The loop's one definition: what happens in one control period T_s (2 kHz), in which
+order, and which sample each part sees.
+
+One period k, as the ROS graph runs it and as every offline tool reproduces it:
+
+1. the sensors sample the plant at the period's start: the CCD turns the rod position
+   x(k) into y(k), the current sensor the coil current I(k) into I_m(k)
+   (msbs.plant.sensors; ideal sensors pass the truth through);
+2. the controller computes u(k) from y(k), I_m(k) and the estimate f_hat(k-1) of the
+   period before (the double loop of Eq. 16 with the DFCF of Eq. 25): it never waits
+   for the estimator, so the estimate reaches it one period late (f_hat(-1) = 0);
+3. the estimator takes sample k (the TD chain of Eqs. 19-24, the LESO or the oracle)
+   and gives f_hat(k), which the controller uses in period k+1;
+4. the plant holds u(k) over the period (zero-order hold) with the disturbance f_d(k)
+   applied over it (Eqs. 10-14, `Plant.step(u, f_d)`).
+
+The parts: `PlantSide` (steps 1 and 4: what a rig or its emulator does), `Controls`
+(steps 2 and 3: what the estimator and controller nodes do, and what a replay of a bag
+re-runs) and `Loop` (the four in order: `Loop.step(f_d)`). `LAGS` says the same timing
+as data, channel by channel, for the lockstep sequencing (msbs.loop.lockstep): a ROS
+run in lockstep therefore reproduces `Loop.step` exactly.
+
+Who runs this step: `msbs.loop.simulator.simulate` (`msbs sim`), the linearised loop
+(msbs.loop.stability.ClosedLoop: the Jacobian of `Loop.step` with ideal sensors at the
+target), `msbs_bringup.replay` (the `Controls` half over a bag's samples), the rig
+emulator (the `PlantSide` half) and the lockstep tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Final
+
+from msbs.control.dfcf import Command, ControllerSettings, DfcfController
+from msbs.control.oracle import OracleEstimator, is_oracle
+from msbs.estimation.estimators import Estimator, EstimatorSettings, make_estimator
+from msbs.plant.disturbance import DisturbanceSettings, Profile, make_profile
+from msbs.plant.model import Plant, PlantSettings
+from msbs.plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
+
+__all__ = ["LAGS", "LEADS", "Controls", "Loop", "Period", "PlantSide"]
+
+# Which sample each part of the loop uses in period k, per input channel: lag 0 is
+# sample k itself, lag 1 the output of period k-1 (command k uses f_hat(k-1)). The
+# lockstep Sequencer of each node takes these lags (msbs.loop.lockstep).
+LAGS: Final[Mapping[str, Mapping[str, int]]] = {
+    "ccd": {"state": 0},
+    "estimator": {"position": 0, "current": 0},
+    "controller": {"position": 0, "current": 0, "estimate": 1},
+}
+# How far past its next step a lockstep source may run while it waits for a part
+# (Sequencer's `lead`): the estimator 2, since its output is needed only one period
+# later; every other part 1.
+LEADS: Final[Mapping[str, int]] = {"ccd": 1, "estimator": 2, "controller": 1}
+
+
+class PlantSide:
+    """The plant half of the loop (steps 1 and 4): the sensors sample the plant at the
+    period's start, the plant holds the voltage over the period.
+
+    `ccd` and `current_sensor` None are ideal sensors (the true x [m] and I [A], always
+    valid), as the linearised loop uses them."""
+
+    __slots__ = ("ccd", "current_sensor", "plant")
+
+    def __init__(
+        self,
+        plant: Plant,
+        ccd: CcdSensor | None = None,
+        current_sensor: CurrentSensor | None = None,
+    ) -> None:
+        self.plant = plant
+        self.ccd = ccd
+        self.current_sensor = current_sensor
+
+    def sample(self) -> tuple[float, bool, float, bool]:
+        """Step 1: (y [m], y valid, I_m [A], I valid) of the plant as it is now, the CCD
+        first (each sensor has its own noise generator, so the order is a convention)."""
+        p = self.plant
+        y, y_ok = (p.x, True) if self.ccd is None else self.ccd.sample(p.x)
+        i, i_ok = (p.i, True) if self.current_sensor is None else self.current_sensor.sample(p.i)
+        return y, y_ok, i, i_ok
+
+    def hold(self, u: float, f_d: float) -> None:
+        """Step 4: the plant over one period with voltage `u` [V] held (zero-order hold,
+        clamped at the chopper's u_max by the plant) and disturbance `f_d` [N]."""
+        self.plant.step(u, f_d)
+
+
+class Controls:
+    """The digital half of the loop (steps 2 and 3): the controller answers sample k with
+    the estimate of sample k-1, then the estimator takes sample k.
+
+    `f_hat` [N] is the estimate the controller uses next (0 before the first sample,
+    as at sample 0 of the graph). `estimator` is a disturbance estimator
+    (msbs.estimation.estimators) or the oracle (msbs.control.oracle)."""
+
+    __slots__ = ("controller", "estimator", "f_hat")
+
+    def __init__(self, estimator: Estimator | OracleEstimator, controller: DfcfController) -> None:
+        self.estimator = estimator
+        self.controller = controller
+        self.f_hat = 0.0
+
+    def update(
+        self, y: float, current: float, y_valid: bool = True, i_valid: bool = True
+    ) -> Command:
+        """Answer sample k (position `y` [m], coil current `current` [A], their validity):
+        the controller's Command for period k (reused by the controller: copy what you
+        keep), computed before the estimator takes the sample; `f_hat` is then f_hat(k)."""
+        c = self.controller.update(y, current, self.f_hat, y_valid, i_valid)
+        self.f_hat = self.estimator.update(y, current, y_valid, i_valid)
+        return c
+
+
+@dataclass(slots=True)
+class Period:
+    """What one period of `Loop.step` saw and did: its start time `t` = k T_s [s], the
+    true position `x` [m] and coil current `current` [A] sampled, the measurements `y`
+    [m] and `current_measured` [A] with their validity, the command `voltage` [V] (as
+    the controller gave it, before the plant's clamp) and `current_reference` [A], the
+    disturbance `f_d` [N] held over the period, and the estimate `f_hat` [N] the
+    estimator made of this sample (used in the next period)."""
+
+    t: float
+    x: float
+    current: float
+    y: float
+    y_valid: bool
+    current_measured: float
+    i_valid: bool
+    voltage: float
+    current_reference: float
+    f_d: float
+    f_hat: float
+
+
+class Loop:
+    """The whole loop, stepped one period at a time: `step(f_d)` runs steps 1-4 of the
+    module docstring and returns the `Period`.
+
+    Built from its parts (`PlantSide`, `Controls`), or from a run's flat values with
+    `from_values` (what `simulate` and `msbs sim` run). `values` and `profile` (the
+    disturbance f_d(t) [N]) are the run's, when it has them: `advance()` steps with
+    f_d = profile(k T_s), and `simulate(loop, duration)` needs both."""
+
+    __slots__ = ("controls", "plant_side", "profile", "values")
+
+    def __init__(
+        self,
+        plant_side: PlantSide,
+        controls: Controls,
+        profile: Profile | None = None,
+        values: Mapping[str, object] | None = None,
+    ) -> None:
+        self.plant_side = plant_side
+        self.controls = controls
+        self.profile = profile
+        self.values = values
+
+    @classmethod
+    def from_values(
+        cls,
+        values: Mapping[str, object],
+        *,
+        plant_values: Mapping[str, object] | None = None,
+        profile: Profile | None = None,
+    ) -> Loop:
+        """The loop of a run's values (msbs.loop.simulator.settings): the plant with its
+        CCD and current sensor, the estimator (or the oracle, which sees `profile`) and
+        the controller. `plant_values` (default `values`) builds the true plant and its
+        sensors, so the plant can differ from the model the estimator and controller
+        carry; `profile` replaces the disturbance of `values`."""
+        true = values if plant_values is None else plant_values
+        control = ControllerSettings.from_values(values)
+        side = PlantSide(
+            Plant(PlantSettings.from_values(true)),
+            CcdSensor(CcdSettings.from_values(true)),
+            CurrentSensor(CurrentSensorSettings.from_values(true)),
+        )
+        if profile is None:
+            profile = make_profile(DisturbanceSettings.from_values(values))
+        est: Estimator | OracleEstimator = (
+            OracleEstimator(profile, control.control_period)
+            if is_oracle(values)
+            else make_estimator(EstimatorSettings.from_values(values))
+        )
+        return cls(side, Controls(est, DfcfController(control)), profile, dict(values))
+
+    @property
+    def plant(self) -> Plant:
+        """The plant the loop steps (its state x, v, I and step count k)."""
+        return self.plant_side.plant
+
+    def step(self, f_d: float) -> Period:
+        """One control period with disturbance `f_d` [N] held over it: sample, command
+        (with the estimate of the period before), estimate, hold (module docstring)."""
+        side = self.plant_side
+        p = side.plant
+        t, x, i = p.t, p.x, p.i
+        y, y_ok, i_m, i_ok = side.sample()
+        c = self.controls.update(y, i_m, y_ok, i_ok)
+        u, i_ref = c.voltage, c.current_reference
+        f_hat = self.controls.f_hat
+        side.hold(u, f_d)
+        return Period(t, x, i, y, y_ok, i_m, i_ok, u, i_ref, f_d, f_hat)
+
+    def advance(self) -> Period:
+        """One period with the loop's own disturbance, f_d = profile(k T_s)."""
+        if self.profile is None:
+            raise ValueError("this Loop has no disturbance profile: call step(f_d)")
+        return self.step(self.profile(self.plant_side.plant.t))
