@@ -671,7 +671,7 @@ def test_fault_settings_are_validated() -> None:
         FaultConfig(drop=1.5)
     with pytest.raises(ValueError, match="delay_ms"):
         FaultConfig(delay_ms=math.inf)
-    with pytest.raises(ValueError, match="mode='fast' is unknown"):
+    with pytest.raises(ValueError, match="mode='fast' is out of range: allowed one of realtime"):
         RigEmulator(EmulatorConfig(mode="fast", port=0))
     with pytest.raises(ValueError, match="mass=50.0 is out of range"):
         RigEmulator(EmulatorConfig(overrides={"mass": 50.0}, port=0))

@@ -536,8 +536,11 @@ def test_hello_every_interval_and_bounded_batches(rig: FakeRig, clock: Clock) ->
 
 
 def test_config_and_step_errors_name_the_field(link: RigLink) -> None:
-    with pytest.raises(ValueError, match=r"sample_timeout=0 is out of range: allowed \(0, 10\] s"):
-        LinkConfig(sample_timeout=0)
+    with pytest.raises(ValueError, match=r"sample_timeout=-1 is out of range: allowed \[0, 10\] s"):
+        LinkConfig(sample_timeout=-1)
+    # 0 is the spec's auto: 2 control periods in real time, 0.5 s in lockstep.
+    assert LinkConfig(sample_timeout=0).sample_timeout == 2 * LinkConfig().control_period
+    assert LinkConfig(sample_timeout=0, lockstep=True).sample_timeout == 0.5
     with pytest.raises(ValueError, match="u_max=nan"):
         LinkConfig(u_max=math.nan)
     with pytest.raises(ValueError, match="rig_port=0"):

@@ -311,9 +311,11 @@ def _layout(cls: type[Settings]) -> tuple[_Row, ...]:
     layout = _LAYOUTS.get(cls)
     if layout is not None:
         return layout
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"{cls.__name__} must be a @dataclass(frozen=True, slots=True)")
     hints = typing.get_type_hints(cls)
     rows: list[_Row] = []
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]  # every subclass is a dataclass
+    for f in dataclasses.fields(cls):
         hint = hints[f.name]
         if isinstance(hint, type) and issubclass(hint, Settings):
             rows.append((f.name, hint, None))

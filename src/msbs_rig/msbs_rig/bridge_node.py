@@ -67,11 +67,8 @@ re-offers step 0 until the first command), so no node misses step 0.
 
 from __future__ import annotations
 
-import dataclasses
-import ipaddress
 import math
 import select
-import socket
 import threading
 import time
 from collections.abc import Callable
@@ -81,16 +78,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from msbs.params import (
-    GATE_PARAMS,
-    MODEL_PARAMS,
-    PLANT_PARAMS,
-    ParamError,
-    ParamSpec,
-    ParamTable,
-    Value,
-    spec,
-)
+from msbs.params import GATE_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamError, ParamTable, Value
 from msbs.plant.force import ForceLaw, PlantModel
 from msbs.runtime.coil_guard import ESTOP, FRESH, GUARD_PARAMS, HELD, RAMP, CoilGuard, GuardSettings
 from msbs.topics import BRIDGE_LINKS, CLOCK, COMMAND, CURRENT, POSITION, STATE
@@ -102,22 +90,11 @@ from msbs_graph.readiness import StartGate
 from msbs_graph.safety import SafetyOutlet, fqn, publisher_problem, unknown_publisher
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState, PositionMeasurement
 from msbs_rig import protocol as rp
-from msbs_rig.link import (
-    DEFAULT_HOST_PORT,
-    DEFAULT_RIG_PORT,
-    DROP_REASONS,
-    LinkConfig,
-    LinkState,
-    RigLink,
-    Sent,
-)
+from msbs_rig.link import DROP_REASONS, LinkConfig, LinkState, RigLink, Sent
+from msbs_rig.params import BRIDGE_PARAMS, AddressSpec, TextSpec
 
 __all__ = ["BRIDGE_PARAMS", "AddressSpec", "BridgeNode", "Park", "TextSpec", "main"]
 
-# sample_timeout = 0 picks these: the rig waits for the host in lockstep, so there a late
-# sample means a slow host, not a lost rig; real time gets the issue's 2 control periods.
-AUTO_TIMEOUT_PERIODS = 2
-AUTO_TIMEOUT_LOCKSTEP = 0.5  # [s], above the emulator's 0.1 s lockstep timeout
 LOCKSTEP_TICK = 0.01  # [s] reader wake-up when no datagram comes, lockstep
 
 # The loop the bridge waits for (lockstep) before it forwards sample 0: the current and
@@ -145,110 +122,6 @@ SUCCESS = TransitionCallbackReturn.SUCCESS
 FAILURE = TransitionCallbackReturn.FAILURE
 
 
-@dataclasses.dataclass(frozen=True)
-class AddressSpec(ParamSpec):
-    """An IPv4 address or host name, checked by resolving it."""
-
-    def range_text(self) -> str:
-        """What the value may be, for error messages and the parameter description."""
-        return "an IPv4 address or a resolvable host name"
-
-    def check(self, value: object) -> Value:
-        """`value` if it is an IPv4 address or resolves to one, else ParamError."""
-        bad = ParamError(f"{self.name}={value!r} is not valid: allowed {self.range_text()}")
-        if not isinstance(value, str) or not value.strip():
-            raise bad
-        try:
-            ipaddress.IPv4Address(value)
-        except ValueError:
-            try:
-                socket.getaddrinfo(value, None, socket.AF_INET, socket.SOCK_DGRAM)
-            except (OSError, UnicodeError):
-                raise bad from None
-        return value
-
-
-def _address(name: str, default: str, description: str) -> AddressSpec:
-    return AddressSpec(name, "", description, default)
-
-
-@dataclasses.dataclass(frozen=True)
-class TextSpec(ParamSpec):
-    """Any string (a path, a node name): checked where it is used, with its own error."""
-
-    def range_text(self) -> str:
-        """What the value may be, for error messages and the parameter description."""
-        return "a string"
-
-
-BRIDGE_PARAMS = ParamTable(
-    (
-        _address(
-            "bind_address",
-            "127.0.0.1",
-            "address the bridge listens on (loopback by default: a rig needs it set)",
-        ),
-        spec(
-            "bind_port",
-            "",
-            DEFAULT_HOST_PORT,
-            0,
-            65535,
-            "UDP port the bridge listens on (0: any free port)",
-        ),
-        _address(
-            "rig_address",
-            "127.0.0.1",
-            "the rig's address: commands go there, and only datagrams from it and "
-            "rig_port are accepted",
-        ),
-        spec("rig_port", "", DEFAULT_RIG_PORT, 1, 65535, "the rig's UDP port"),
-        spec(
-            "sample_timeout",
-            "s",
-            0.0,
-            0.0,
-            10.0,
-            "no accepted sample for this long: 0 V out, link stale; 0 = auto: 2 control "
-            "periods in real time, 0.5 s in lockstep",
-        ),
-        spec("hello_interval", "s", 1.0, 0.01, 60.0, "period of the HELLO to the rig"),
-        spec(
-            "max_batch",
-            "",
-            256,
-            1,
-            100000,
-            "datagrams read per wake-up, so a flood cannot starve the command path",
-        ),
-        spec(
-            "autostart",
-            "",
-            True,
-            None,
-            None,
-            "configure and activate at start-up, not waiting for the rig's handshake (the "
-            "bridge and the rig start in any order); false: start unconfigured for a "
-            "lifecycle manager (msbs run --rig) to drive through ~/change_state",
-        ),
-        spec(
-            "handshake_timeout",
-            "s",
-            5.0,
-            0.1,
-            600.0,
-            "a managed configure waits this long for the rig's handshake, then fails "
-            "naming what came instead (nothing, a wrong key, another address)",
-        ),
-        TextSpec(
-            "key_file",
-            "",
-            f"the pre-shared rig key (64 hex digits, mode 0600; '' = {rp.DEFAULT_KEY_FILE});"
-            " make one with `rig_emulator --make-key PATH`",
-            "",
-        ),
-    )
-)
 PACK_CURRENT = wire.codec(CoilCurrent).pack
 PACK_POSITION = wire.codec(PositionMeasurement).pack
 PACK_STATE = wire.codec(PlantState).pack
@@ -613,21 +486,8 @@ class BridgeNode(LoopNode, LifecycleNode):
         return SUCCESS
 
     def _link_config(self) -> LinkConfig:
-        v = self.values
-        timeout = float(v["sample_timeout"])
-        if timeout == 0.0:
-            timeout = AUTO_TIMEOUT_LOCKSTEP if self.lockstep else AUTO_TIMEOUT_PERIODS * self.dt
-        return LinkConfig(
-            bind_address=str(v["bind_address"]),
-            bind_port=int(v["bind_port"]),
-            rig_address=str(v["rig_address"]),
-            rig_port=int(v["rig_port"]),
-            sample_timeout=timeout,
-            u_max=float(v["u_max"]),
-            hello_interval=float(v["hello_interval"]),
-            max_batch=int(v["max_batch"]),
-            control_period=self.dt,
-        )
+        # Every field by its parameter's name; sample_timeout 0 (auto) resolved there.
+        return LinkConfig.from_values(self.values, lockstep=self.lockstep)
 
     # ---------------------------------------------------------------- start-up (lockstep)
     def _loop_missing(self) -> list[str]:

@@ -66,17 +66,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 
-from msbs.params import (
-    DEFAULT_PRESET,
-    DISTURBANCE_PARAMS,
-    PLANT_PARAMS,
-    SENSOR_PARAMS,
-    ParamError,
-    check_preset,
-)
-from msbs.plant.disturbance import SCENARIOS, DisturbanceSettings, make_profile
-from msbs.plant.model import Plant, PlantSettings
-from msbs.plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
+from msbs.params import DEFAULT_PRESET, ParamError, Value, check_preset
+from msbs.plant.disturbance import SCENARIOS, make_profile
+from msbs.plant.model import Plant
+from msbs.plant.sensors import CcdSensor, CurrentSensor
 from msbs.runtime.coil_guard import (
     ESTOP,
     FRESH,
@@ -89,11 +82,12 @@ from msbs.runtime.coil_guard import (
     writer_node,
 )
 from msbs.runtime.timing import Latency
+from msbs.settings import PLANT_SIDE_TABLE, PlantSideSettings
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
 from msbs_rig import udp
 from msbs_rig.faults import FAULT_MAX_AGE_NS, FaultConfig, FaultInjector
-from msbs_rig.protocol import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
+from msbs_rig.params import EMULATOR_PARAMS, check_fields, default
 
 __all__ = [
     "HOST_GONE_RANGE",
@@ -105,9 +99,10 @@ __all__ = [
     "RigEmulator",
 ]
 
-# The parameters the emulated rig takes: its plant, sensors and disturbance.
-TABLE = PLANT_PARAMS + SENSOR_PARAMS + DISTURBANCE_PARAMS
-MODES = ("realtime", "lockstep")
+# The parameters the emulated rig's model takes: the plant side of the loop (its plant,
+# sensors and disturbance), the one table of msbs.settings.
+TABLE = PLANT_SIDE_TABLE
+MODES = EMULATOR_PARAMS["mode"].choices
 # The most datagrams per control period a host sends (command, stale 0 V, e-stop, hello).
 HOST_DATAGRAMS_PER_PERIOD = 4
 # Samples whose send time is kept for the round trip: an answer more than this many
@@ -118,11 +113,9 @@ ROUND_TRIP_RING = 64
 # so one fixed identity: the guard's own writer check has nothing left to refuse, and
 # a host restart (a new session) is the same writer, its latch kept.
 HOST_WRITER = "/rig_host#session"
-# The range of EmulatorConfig.host_gone [s] (its check and the CLI's help).
-HOST_GONE_RANGE = (1e-2, 86400.0)
-# The guard's parameters: one definition (default, range) in msbs.runtime.coil_guard.
-_HOLD = GUARD_PARAMS["command_hold"]
-_RAMP = GUARD_PARAMS["safe_ramp"]
+# The range of EmulatorConfig.host_gone [s] (the CLI's help): its spec's.
+_HOST_GONE = EMULATOR_PARAMS["host_gone"]
+HOST_GONE_RANGE = (float(_HOST_GONE.lo or 0.0), float(_HOST_GONE.hi or 0.0))
 
 
 @dataclass
@@ -160,35 +153,38 @@ class RigCounters:
 
 @dataclass
 class EmulatorConfig:
-    """How the emulated rig runs: its model (preset, scenario, overrides), its socket and
-    the host's address, the timing mode, fault injection and the key (`check()`s them)."""
+    """How the emulated rig runs: its model (preset, scenario, overrides of
+    PLANT_SIDE_TABLE), its socket and the host's address, the timing mode, fault
+    injection and the key. Every other field is the ParamSpec of its name
+    (EMULATOR_PARAMS; the watchdog's `command_hold` and `safe_ramp`: GUARD_PARAMS):
+    defaults, units and ranges there; `check()` refuses a value out of its range."""
 
     preset: str = DEFAULT_PRESET
     scenario: str | None = None
     overrides: dict[str, object] = field(default_factory=dict)
-    bind: str = "127.0.0.1"
-    port: int = DEFAULT_RIG_PORT  # 0: any free port (tests)
-    host_address: str = "127.0.0.1"
-    host_port: int = DEFAULT_HOST_PORT
-    mode: str = "realtime"
+    bind: str = default(EMULATOR_PARAMS, "bind")
+    port: int = default(EMULATOR_PARAMS, "port")  # 0: any free port (tests)
+    host_address: str = default(EMULATOR_PARAMS, "host_address")
+    host_port: int = default(EMULATOR_PARAMS, "host_port")
+    mode: str = default(EMULATOR_PARAMS, "mode")
     # Realtime command watchdog (CoilGuard): a late command is held this long [s], then
-    # ramped to 0 V over safe_ramp [s] and latched. Defaults and ranges: GUARD_PARAMS.
-    command_hold: float = float(_HOLD.default_for(DEFAULT_PRESET))
-    safe_ramp: float = float(_RAMP.default_for(DEFAULT_PRESET))
-    lockstep_timeout: float = 0.1  # [s] wall clock
+    # ramped to 0 V over safe_ramp [s] and latched.
+    command_hold: float = default(GUARD_PARAMS, "command_hold")
+    safe_ramp: float = default(GUARD_PARAMS, "safe_ramp")
+    lockstep_timeout: float = default(EMULATOR_PARAMS, "lockstep_timeout")  # [s] wall clock
     # A bound host silent this long [s, wall clock] with the coil at 0 V is gone: the rig
-    # idles until a host is heard (module docstring). Three of the host's HELLO periods.
-    host_gone: float = 3.0
+    # idles until a host is heard (module docstring).
+    host_gone: float = default(EMULATOR_PARAMS, "host_gone")
     faults: FaultConfig = field(default_factory=FaultConfig)
-    silence_at: float = 0.0  # [s] after start, for faults.silence_s
-    status_interval: float = 0.1  # [s]
-    hello_interval: float = 1.0  # [s]
+    silence_at: float = default(EMULATOR_PARAMS, "silence_at")  # [s] after start
+    status_interval: float = default(EMULATOR_PARAMS, "status_interval")  # [s]
+    hello_interval: float = default(EMULATOR_PARAMS, "hello_interval")  # [s]
     nonce: int | None = None
     key: bytes | None = field(default=None, repr=False)  # else read from key_file
     key_file: str | None = None  # None or "": rp.DEFAULT_KEY_FILE
-    round_trip_from: float = 0.0  # [s] of plant time: samples before it are not timed
+    round_trip_from: float = default(EMULATOR_PARAMS, "round_trip_from")  # [s] plant time
 
-    def params(self) -> dict[str, object]:
+    def params(self) -> dict[str, Value]:
         """Preset defaults, then the scenario, then the overrides, all validated."""
         check_preset(self.preset)
         merged: dict[str, object] = {}
@@ -199,29 +195,16 @@ class EmulatorConfig:
                 )
             merged.update(SCENARIOS[self.scenario])
         merged.update(self.overrides)
-        return TABLE.resolve(self.preset, merged)  # type: ignore[return-value]
+        return TABLE.resolve(self.preset, merged)
+
+    def settings(self) -> PlantSideSettings:
+        """The emulated rig's model, typed: `params()` as the plant side's settings."""
+        return PlantSideSettings.from_values(self.params())
 
     def check(self) -> None:
-        """ValueError naming the first setting out of range (the model: `params()`)."""
-        if self.mode not in MODES:
-            raise ValueError(f"mode={self.mode!r} is unknown: allowed one of {', '.join(MODES)}")
-        for guard_spec in (_HOLD, _RAMP):  # ParamError (a ValueError) naming the range
-            guard_spec.check(getattr(self, guard_spec.name))
-        for name, lo, hi in (
-            ("lockstep_timeout", 1e-3, 600.0),
-            ("host_gone", *HOST_GONE_RANGE),
-            ("silence_at", 0.0, 1e6),
-            ("status_interval", 1e-3, 60.0),
-            ("hello_interval", 1e-3, 60.0),
-            ("round_trip_from", 0.0, 1e6),
-        ):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
-                raise ValueError(f"{name}={v!r} is out of range: allowed [{lo:g}, {hi:g}] s")
-        for name in ("port", "host_port"):
-            v = getattr(self, name)
-            if not 0 <= v <= 65535:
-                raise ValueError(f"{name}={v!r} is out of range: allowed [0, 65535]")
+        """ParamError (a ValueError) naming the first setting out of its spec's range (the
+        model: `params()`)."""
+        check_fields(self, EMULATOR_PARAMS, GUARD_PARAMS)
 
 
 class RigEmulator:
@@ -232,13 +215,14 @@ class RigEmulator:
     ) -> None:
         self.config = cfg = config or EmulatorConfig()
         cfg.check()
-        self.p = p = cfg.params()
+        self.p = cfg.params()  # the model's values, flat (as a node reports them)
+        self.model = model = PlantSideSettings.from_values(self.p)  # typed
         self.log = log or (lambda line: print(line, flush=True))
-        self.plant = Plant(PlantSettings.from_values(p))
-        self.ccd = CcdSensor(CcdSettings.from_values(p))
-        self.current_sensor = CurrentSensor(CurrentSensorSettings.from_values(p))
-        self.profile = make_profile(DisturbanceSettings.from_values(p))
-        self.period_ns = round(float(p["control_period"]) * 1e9)  # type: ignore[arg-type]
+        self.plant = Plant(model.plant)
+        self.ccd = CcdSensor(model.ccd)
+        self.current_sensor = CurrentSensor(model.current_sensor)
+        self.profile = make_profile(model.disturbance)
+        self.period_ns = round(model.plant.control_period * 1e9)
         # The coil: the plant side's core (module docstring). Its latch is the rig's
         # e-stop latch (`estop`): the host's ESTOP, the rig's own e-stop, the watchdog.
         self.guard = CoilGuard(
@@ -246,7 +230,7 @@ class RigEmulator:
                 command_hold=float(cfg.command_hold),
                 safe_ramp=float(cfg.safe_ramp),
                 command_publisher=writer_node(HOST_WRITER),
-                control_period=float(p["control_period"]),  # type: ignore[arg-type]
+                control_period=model.plant.control_period,
             )
         )
         self._guard_cmd: rp.Command | None = None  # the command the guard holds
@@ -590,6 +574,9 @@ class RigEmulator:
         except rp.ProtocolError as e:
             refuse(str(e))
             return
+        if not isinstance(msg, rp.Fault):  # a HELLO, tagged with the key, sent here
+            refuse(f"a {type(msg).__name__.upper()}, not a FAULT")
+            return
         wall = time.time_ns()
         if abs(wall - msg.stamp_ns) > FAULT_MAX_AGE_NS or msg.stamp_ns <= self._fault_stamp:
             refuse(
@@ -599,7 +586,7 @@ class RigEmulator:
             return
         self._fault_stamp = msg.stamp_ns
         self.counters.fault_messages += 1
-        self._set_faults(FaultConfig.from_message(msg), now, None, announce=True)  # type: ignore[arg-type]
+        self._set_faults(FaultConfig.from_message(msg), now, None, announce=True)
 
     def _on_datagram(self, data: bytes, src: tuple[str, int], now: int) -> None:
         c = self.counters

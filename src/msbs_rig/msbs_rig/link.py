@@ -28,16 +28,20 @@ from __future__ import annotations
 import enum
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
+from msbs.params import PLANT_PARAMS
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
 from msbs_rig import udp
+from msbs_rig.params import BRIDGE_PARAMS, check_fields, default, pick
 from msbs_rig.protocol import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
 
 __all__ = [
+    "AUTO_TIMEOUT_LOCKSTEP",
+    "AUTO_TIMEOUT_PERIODS",
     "CONTROL_PERIOD",
     "DECODE_REASON",
     "DEFAULT_HOST_PORT",
@@ -50,7 +54,8 @@ __all__ = [
     "Sent",
 ]
 
-CONTROL_PERIOD = 0.0005
+# The default T_s [s] (the plant table's).
+CONTROL_PERIOD: float = default(PLANT_PARAMS, "control_period")
 
 
 class LinkState(enum.Enum):
@@ -61,46 +66,51 @@ class LinkState(enum.Enum):
     STALE = "stale"  # no sample accepted for sample_timeout
 
 
+# The specs of LinkConfig's fields: the bridge's own and the plant's coil limits (u_max:
+# the chopper's supply, at most 110 V on this project's rigs; docs/bridge.md, "u_max").
+_LINK_TABLES = (BRIDGE_PARAMS, PLANT_PARAMS)
+# sample_timeout = 0 (auto) picks these: the rig waits for the host in lockstep, so there
+# a late sample means a slow host, not a lost rig; real time gets 2 control periods.
+AUTO_TIMEOUT_PERIODS = 2
+AUTO_TIMEOUT_LOCKSTEP = 0.5  # [s], above the emulator's 0.1 s lockstep timeout
+
+
 @dataclass(frozen=True)
 class LinkConfig:
-    """Where the host listens, where the rig is, and the link's limits (checked)."""
+    """Where the host listens, where the rig is, and the link's limits: each field the
+    ParamSpec of its name (BRIDGE_PARAMS, PLANT_PARAMS: defaults, units and ranges
+    there), checked at construction (ParamError, a ValueError, naming the field, its
+    value and its range). ``sample_timeout`` 0 is the spec's "auto", resolved here with
+    ``lockstep`` and ``control_period``: the config holds the timeout the link applies."""
 
-    bind_address: str = "127.0.0.1"
-    bind_port: int = DEFAULT_HOST_PORT  # 0: any free port (tests)
-    rig_address: str = "127.0.0.1"
-    rig_port: int = DEFAULT_RIG_PORT
-    sample_timeout: float = 2 * CONTROL_PERIOD  # [s]
-    u_max: float = 110.0  # [V], host-side limit; the rig's HELLO can only lower it
-    hello_interval: float = 1.0  # [s]
-    max_batch: int = 256  # datagrams read per poll, so a flood cannot starve the caller
+    bind_address: str = default(BRIDGE_PARAMS, "bind_address")
+    bind_port: int = default(BRIDGE_PARAMS, "bind_port")  # 0: any free port (tests)
+    rig_address: str = default(BRIDGE_PARAMS, "rig_address")
+    rig_port: int = default(BRIDGE_PARAMS, "rig_port")
+    sample_timeout: float = default(BRIDGE_PARAMS, "sample_timeout")  # [s], 0: auto
+    u_max: float = default(PLANT_PARAMS, "u_max")  # [V], host side; a rig HELLO only lowers it
+    hello_interval: float = default(BRIDGE_PARAMS, "hello_interval")  # [s]
+    max_batch: int = default(BRIDGE_PARAMS, "max_batch")  # datagrams read per poll
     control_period: float = CONTROL_PERIOD  # [s], the rig's T_s: paces the sequence window
+    lockstep: bool = False  # the rig waits for each command (the auto sample_timeout)
 
     def __post_init__(self) -> None:
-        checks = (
-            ("bind_port", 0 <= self.bind_port <= 65535, "[0, 65535]"),
-            ("rig_port", 1 <= self.rig_port <= 65535, "[1, 65535]"),
-            (
-                "sample_timeout",
-                math.isfinite(self.sample_timeout) and 0 < self.sample_timeout <= 10,
-                "(0, 10] s",
-            ),
-            ("u_max", math.isfinite(self.u_max) and 0 < self.u_max <= 1000, "(0, 1000] V"),
-            (
-                "hello_interval",
-                math.isfinite(self.hello_interval) and 0 < self.hello_interval <= 60,
-                "(0, 60] s",
-            ),
-            ("max_batch", 1 <= self.max_batch <= 100000, "[1, 100000]"),
-            (
-                "control_period",
-                math.isfinite(self.control_period) and 1e-4 <= self.control_period <= 1e-2,
-                "[0.0001, 0.01] s",
-            ),
-        )
-        for name, ok, allowed in checks:
-            if not ok:
-                value = getattr(self, name)
-                raise ValueError(f"{name}={value!r} is out of range: allowed {allowed}")
+        for name, value in check_fields(self, *_LINK_TABLES).items():
+            object.__setattr__(self, name, value)  # as its spec's type (an int u_max: float)
+        if self.sample_timeout == 0.0:
+            auto = (
+                AUTO_TIMEOUT_LOCKSTEP
+                if self.lockstep
+                else AUTO_TIMEOUT_PERIODS * self.control_period
+            )
+            object.__setattr__(self, "sample_timeout", auto)
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, object], lockstep: bool = False) -> LinkConfig:
+        """The config of a node's resolved parameters `values` (any superset: the
+        hardware bridge's), each field by its parameter's name, checked."""
+        make: Callable[..., LinkConfig] = cls  # the fields' types: checked in __post_init__
+        return make(**pick(cls, values, *_LINK_TABLES), lockstep=lockstep)
 
 
 # Drop reasons, one counter each; decode errors map by exception class, the others are

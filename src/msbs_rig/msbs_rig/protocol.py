@@ -28,8 +28,9 @@ import math
 import os
 import stat
 import struct
+from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from msbs.params import PLANT_PARAMS
 
@@ -340,13 +341,6 @@ def _check_command(m: Command) -> None:
     _finite(m, "voltage")
 
 
-# HELLO limits: the plant table's ranges (one definition), so a HELLO cannot announce what
-# no rig of this project may have: u_max 0 (a silenced coil), a 1e9 V chopper, no gap.
-_U_MAX = PLANT_PARAMS["u_max"]
-_I_MAX = PLANT_PARAMS["i_max"]
-_GAP = PLANT_PARAMS["coil_distance"]
-
-
 def _limits(name: str) -> tuple[float, float]:
     """The allowed range of a plant parameter (each HELLO field checked here has one)."""
     s = PLANT_PARAMS[name]
@@ -354,8 +348,13 @@ def _limits(name: str) -> tuple[float, float]:
     return float(s.lo), float(s.hi)
 
 
+# HELLO limits: the plant table's ranges (one definition), so a HELLO cannot announce what
+# no rig of this project may have: u_max 0 (a silenced coil), a 1e9 V chopper, no gap.
 _PERIOD_LO, _PERIOD_HI = _limits("control_period")
-_GAP_HI = _limits("coil_distance")[1]
+_U_MAX = _limits("u_max")
+_I_MAX = _limits("i_max")
+_GAP = _limits("coil_distance")
+_GAP_HI = _GAP[1]
 MAX_TIMEOUT_US = 600_000_000  # 600 s: the longest lockstep timeout the emulator takes
 
 
@@ -376,13 +375,13 @@ def _check_hello(m: Hello) -> None:
         raise BadValue(f"HELLO: mode {m.mode} is not 0 (realtime) or 1 (lockstep)")
     _in(m, "control_period_ns", m.control_period_ns, _PERIOD_LO * 1e9, _PERIOD_HI * 1e9, "ns")
     _in(m, "timeout_us", m.timeout_us, 1, MAX_TIMEOUT_US, "us")
-    _in(m, "u_max", m.u_max, _U_MAX.lo, _U_MAX.hi, "V")  # type: ignore[arg-type]
+    _in(m, "u_max", m.u_max, *_U_MAX, "V")
     if m.role == ROLE_HOST:
         if m.mode or m.i_max or m.x_lo or m.x_hi:
             raise BadValue("HELLO: a host HELLO has mode, i_max, x_lo and x_hi 0")
         return
-    _in(m, "i_max", m.i_max, _I_MAX.lo, _I_MAX.hi, "A")  # type: ignore[arg-type]
-    _in(m, "x_hi - x_lo", m.x_hi - m.x_lo, _GAP.lo, _GAP.hi, "m")  # type: ignore[arg-type]
+    _in(m, "i_max", m.i_max, *_I_MAX, "A")
+    _in(m, "x_hi - x_lo", m.x_hi - m.x_lo, *_GAP, "m")
     if not -_GAP_HI <= m.x_lo <= _GAP_HI:
         raise BadValue(f"HELLO: x_lo={m.x_lo!r} is out of range [{-_GAP_HI:g}, {_GAP_HI:g}] m")
 
@@ -423,7 +422,7 @@ class _Spec(NamedTuple):
     body: struct.Struct  # header + payload
     size: int  # whole datagram
     flag_mask: int
-    check: object  # callable(msg) -> None, raises BadValue
+    check: Callable[[Any], None]  # raises BadValue; takes the message of `cls`
     key: int  # KEY_*
 
 
@@ -433,7 +432,7 @@ def _spec(
     cls: type,
     fmt: str,
     flag_mask: int,
-    check: object,
+    check: Callable[[Any], None],
     key: int = KEY_SESSION,
 ) -> _Spec:
     payload = struct.Struct("<" + fmt)
@@ -606,7 +605,7 @@ def check(msg: Message) -> None:
     spec = _BY_CLASS[type(msg)]
     if msg.flags & ~spec.flag_mask:
         raise BadValue(f"{spec.name}: flags {msg.flags:#x} not allowed")
-    spec.check(msg)  # type: ignore[operator]
+    spec.check(msg)
 
 
 def decode(
@@ -643,7 +642,7 @@ def decode(
     if flags & ~spec.flag_mask:
         raise BadValue(f"{spec.name}: flags {flags:#x} not allowed")
     msg = spec.cls(*spec.payload.unpack_from(data, HEADER_SIZE), seq, stamp, flags)
-    spec.check(msg)  # type: ignore[operator]
+    spec.check(msg)
     return msg
 
 

@@ -34,6 +34,7 @@ from msbs.balance.params import BALANCE_PARAMS
 from msbs.estimation.estimators import EstimatorSettings, make_estimator
 from msbs.loop.simulator import SimResult, settings, simulate
 from msbs.params import Value
+from msbs.settings import LoopSettings
 
 # The loop each estimator runs in: the paper's DFCF (TD) and the beyond-the-paper LESO.
 LOOPS = {"td": "dfcf", "leso": "leso"}
@@ -72,7 +73,7 @@ def readings(
     readings; appends to `noise` (time [s], `noise_std` [N]) once a second, as the node
     reports it."""
     f_hat, emf, pos, ok = estimate_stream(values, res)
-    u_max = float(values["u_max"])  # type: ignore[arg-type]
+    u_max = LoopSettings.from_values(values).plant.u_max
     sat = np.abs(np.asarray(res.voltage)) >= u_max
     if noise is None:
         bal, outs = balance.run(bal_p, f_hat, emf, pos, ok, sat)
@@ -108,8 +109,9 @@ def load_accuracy(
     fs = bal.full_scale
     e_raw = (force - raw)[keep]
     e_band = (force - band)[keep]
-    kind = str(values["disturbance"])
-    t0 = float(values["disturbance_start"])  # type: ignore[arg-type]
+    load = LoopSettings.from_values(values).disturbance
+    kind = load.disturbance
+    t0 = load.disturbance_start
     tk = t_ref[keep]
     if kind in ("step", "square"):
         hold = round(0.5 / dt)
@@ -119,7 +121,7 @@ def load_accuracy(
     else:
         # The mean of the in-band error: the raw one would add the sample mean of the
         # load's content above the bandwidth, which no reading of this bandwidth holds.
-        quiet = tk >= t0 + float(values["aero_ramp"]) + 1.0  # type: ignore[arg-type]
+        quiet = tk >= t0 + load.aero_ramp + 1.0
         static = abs(float(np.mean(e_band[quiet])))
     # The noise on the residual after the true load (its steps are no noise), and the
     # balance's own figure once its second of readings is past the pull-in (t >= 1.5 s).

@@ -19,6 +19,7 @@ import numpy as np
 
 from msbs.loop.simulator import settings, simulate
 from msbs.loop.stability import frequency_response, linearise
+from msbs.settings import LoopSettings
 
 SETTLE_TAUS = 5.0  # transients left: exp(-5) = 0.7 %, then the slope term takes the rest
 MIN_SETTLE_S = 0.2
@@ -81,7 +82,7 @@ def settle_time(values: Mapping[str, object]) -> float:
     """SETTLE_TAUS time constants of the linearised loop's slowest mode [s]."""
     a, _, _ = linearise(values)
     rho = float(np.max(np.abs(np.linalg.eigvals(a))))
-    dt = float(values["control_period"])  # type: ignore[arg-type]
+    dt = LoopSettings.from_values(values).control_period
     if not rho < 1.0:
         raise ValueError(
             f"the loop is unstable (spectral radius {rho:.4f}): no steady sine response to measure"
@@ -107,7 +108,7 @@ def measure(
 ) -> list[Point]:
     """Measured (simulator) and predicted (linearised loop) |x/f_d| at each frequency."""
     points = []
-    dt = float(settings(preset, "none", controller, overrides)["control_period"])  # type: ignore[arg-type]
+    dt = LoopSettings.from_values(settings(preset, "none", controller, overrides)).control_period
     for f in freqs_hz:
         if not (f > 0.0 and math.isfinite(f)):
             raise ValueError(f"frequency {f!r} Hz must be a positive number")
@@ -117,6 +118,7 @@ def measure(
                 f"{0.5 / dt:g} Hz of the {dt * 1e3:g} ms loop"
             )
         values = sweep_settings(preset, controller, f, amplitude, overrides)
+        loop = LoopSettings.from_values(values)
         settle = settle_time(values)
         periods = max(MIN_PERIODS, math.ceil(MIN_MEASURE_S * f))
         n_meas = round(periods / f / dt)
@@ -127,11 +129,11 @@ def measure(
                 f"{controller} at {f:g} Hz, {amplitude:g} N: the run did not stay in the gap"
             )
         t = np.asarray(res.t[n_settle:])
-        x = np.asarray(res.x[n_settle:]) - float(values["target"])  # type: ignore[arg-type]
+        x = np.asarray(res.x[n_settle:]) - loop.controller.gains.target
         c = fit_sine(t, x, f) / amplitude
         h = complex(frequency_response(values, [f])[0])
         u = np.abs(np.asarray(res.voltage[n_settle:]))
-        u_max = float(values["u_max"])  # type: ignore[arg-type]
+        u_max = loop.plant.u_max
         points.append(
             Point(
                 f,

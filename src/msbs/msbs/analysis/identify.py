@@ -31,6 +31,7 @@ import numpy as np
 
 from msbs.params import ParamError
 from msbs.plant.force import ForceLaw, PlantModel
+from msbs.settings import LoopSettings
 
 Z95 = 1.959964
 
@@ -164,18 +165,19 @@ def propose_gains(
     keep the preset's position-loop natural frequency and damping (k_p |g| = m w_n^2,
     k_d |g| = 2 zeta m w_n), its integral time (k_i / k_p), its current-loop bandwidth
     (k_c / L), R_hat = R, and its fraction of full cancellation (k_m = f k_c / |g|)."""
-    pv = preset_values
-    law0 = ForceLaw(PlantModel.from_values(pv))
-    g0 = abs(law0.gain(float(pv["target"])))  # type: ignore[arg-type]
-    m0 = float(pv["mass"])  # type: ignore[arg-type]
-    kp0, kd0, ki0 = (float(pv[n]) for n in ("k_p", "k_d", "k_i"))  # type: ignore[arg-type]
-    kc0, km0, l0 = float(pv["k_c"]), float(pv["k_m"]), float(pv["inductance"])  # type: ignore[arg-type]
+    p0 = LoopSettings.from_values(preset_values)
+    gains0 = p0.controller.gains
+    g0 = abs(ForceLaw(p0.plant.model).gain(gains0.target))
+    m0 = p0.plant.model.mass
+    kp0, kd0, ki0 = gains0.k_p, gains0.k_d, gains0.k_i
+    kc0, km0, l0 = gains0.k_c, p0.controller.k_m, p0.plant.inductance
     wn = math.sqrt(kp0 * g0 / m0)
     zeta = kd0 * g0 / (2.0 * m0 * wn)
     w_c = kc0 / l0
     frac = km0 * g0 / kc0
     kappa = ident["kappa"].value
-    g = abs(ForceLaw(PlantModel.from_values(values)).gain(float(values["target"]))) * kappa  # type: ignore[arg-type]
+    loop = LoopSettings.from_values(values)
+    g = abs(ForceLaw(loop.plant.model).gain(loop.controller.gains.target)) * kappa
     m = ident["mass"].value
     k_c = w_c * ident["L"].value
     k_p = m * wn * wn / g

@@ -153,6 +153,7 @@ def oracle_ratios(m: dict[str, object], oracle: dict[str, object]) -> dict[str, 
     ):
         o, v = oracle.get(key), m.get(key)
         out[f"oracle_{key}"] = o
-        ok = isinstance(o, float) and isinstance(v, float) and o > 0.0
-        out[f"{name}_vs_oracle"] = v / o if ok else None  # type: ignore[operator]
+        # The test inline, so that mypy narrows o and v to float for the division.
+        ratio = v / o if isinstance(o, float) and isinstance(v, float) and o > 0.0 else None
+        out[f"{name}_vs_oracle"] = ratio
     return out

@@ -19,15 +19,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from msbs.control.params import CONTROLLER_PARAMS
-from msbs.estimation.params import ESTIMATOR_PARAMS
 from msbs.loop.stability import check_loop
-from msbs.params import PLANT_PARAMS, Value
+from msbs.params import Value
+from msbs.settings import NODE_TABLES
 
 PLANT = "plant"
 ESTIMATOR = "disturbance_estimator"
 CONTROLLER = "controller"
-TABLES = {PLANT: PLANT_PARAMS, ESTIMATOR: ESTIMATOR_PARAMS, CONTROLLER: CONTROLLER_PARAMS}
+# The loop's nodes and the block of values each reports: msbs.settings, the one definition.
+TABLES = NODE_TABLES
 # A change of these names can change the loop's dynamics (run-time parameters of the
 # graph, the stale timeout, the disturbance profile cannot).
 LOOP_NAMES = frozenset(n for t in TABLES.values() for n in t.names())

@@ -17,19 +17,12 @@ from dataclasses import dataclass, field
 from msbs.analysis import metrics
 from msbs.control.dfcf import ControllerSettings
 from msbs.control.oracle import ORACLE_MODES
-from msbs.control.params import CONTROLLER_MODES, CONTROLLER_PARAMS
-from msbs.estimation.params import ESTIMATOR_PARAMS
+from msbs.control.params import CONTROLLER_MODES
 from msbs.loop.stability import ClosedLoop
 from msbs.loop.step import Loop
-from msbs.params import (
-    DISTURBANCE_PARAMS,
-    PLANT_PARAMS,
-    SENSOR_PARAMS,
-    ParamError,
-    ParamTable,
-    check_preset,
-)
+from msbs.params import ParamError, check_preset
 from msbs.plant.disturbance import SCENARIOS, Profile
+from msbs.settings import LOOP_TABLE
 
 # The longest run `msbs sim` and `msbs run` take: every sample is kept for the metrics
 # (the simulator holds about 260 B per step, measured: 600 s at 2 kHz is 1.2 M steps,
@@ -37,9 +30,8 @@ from msbs.plant.disturbance import SCENARIOS, Profile
 # not start a run that never ends.
 MAX_DURATION_S = 600.0
 
-ALL_PARAMS = ParamTable.union(
-    PLANT_PARAMS, SENSOR_PARAMS, DISTURBANCE_PARAMS, ESTIMATOR_PARAMS, CONTROLLER_PARAMS
-)
+# Every loop parameter: the one table of msbs.settings (kept under this name for callers).
+ALL_PARAMS = LOOP_TABLE
 # Every `--controller NAME` of the offline loop: the graph's plus the oracle.
 SIM_CONTROLLERS: dict[str, dict[str, object]] = {**CONTROLLER_MODES, **ORACLE_MODES}
 

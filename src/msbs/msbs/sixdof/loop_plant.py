@@ -32,7 +32,7 @@ SixDofPlant over the same voltages.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -421,7 +421,7 @@ class LoopPlant(SixDofPlant):
     def _vector(self, what: str, value: object) -> list[float]:
         """Three finite floats of a force or torque (a sequence or an array), or ValueError."""
         try:
-            out = [float(c) for c in value]  # type: ignore[attr-defined]  # checked below
+            out = [float(c) for c in value] if isinstance(value, Iterable) else []
         except (TypeError, ValueError):
             out = []
         if len(out) != 3 or not math.isfinite(out[0] + out[1] + out[2]):

@@ -193,14 +193,16 @@ class WrenchTable:
     def node(self, pose: Sequence[float]) -> Node:
         """The node nearest to `pose` (computed on first use)."""
         b = self._box  # the last node's cell: most poses asked fall in it again
+        last = self._box_node  # None until the first node sets the box
         if (
-            b[0] <= pose[0] < b[1]
+            last is not None
+            and b[0] <= pose[0] < b[1]
             and b[2] <= pose[1] < b[3]
             and b[4] <= pose[2] < b[5]
             and b[6] <= pose[3] < b[7]
             and b[8] <= pose[4] < b[9]
         ):
-            return self._box_node  # type: ignore[return-value]  # set with the box
+            return last
         o, inv = self.origin, self.inv
         key = (
             round((pose[0] - o[0]) * inv[0]),
