@@ -23,6 +23,8 @@
   <depend>msbs_estimator</depend>
   <depend>msbs_controller</depend>
   <depend>msbs_balance</depend>
+  <depend>msbs_bag</depend>
+  <depend>msbs_report</depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>

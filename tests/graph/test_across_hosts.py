@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import msbs_bag as bag
 from msbs.loop.simulator import settings, simulate
-from msbs_bringup import bag
 from msbs_bringup.node_params import commands, node_parameters
 from msbs_bringup.processes import executable
-from msbs_bringup.report import COMMAND, STATE, load_run
+from msbs_report.report import COMMAND, STATE, load_run
 
 pytestmark = pytest.mark.slow
 

@@ -461,7 +461,7 @@ def test_real_time_composed_loop_under_fifo_reports_its_latency(
             "--set",
             "lock_memory=true",
             # Not a timing test: without the rights the loop runs late, which is the
-            # run's verdict (msbs_bringup.verdict), not what this test checks.
+            # run's verdict (msbs_report.verdict), not what this test checks.
             "--late-limit",
             "100",
         ],

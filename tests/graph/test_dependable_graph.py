@@ -215,7 +215,7 @@ def test_the_plant_waits_for_an_awaited_recorder(
 ) -> None:
     """wait_for names a recorder: step 0 waits until it has matched every loop topic, so
     the bag holds step 0 of every topic (today: no estimates before step 2)."""
-    from msbs_bringup import bag
+    import msbs_bag as bag
     from msbs_bringup.node_params import node_parameters
     from msbs_bringup.node_registry import node_classes
     from msbs_bringup.recorder_node import Recorder

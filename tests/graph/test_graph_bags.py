@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+import msbs_bag as bag
 from msbs.loop.simulator import settings, simulate
-from msbs_bringup import bag
 
 pytestmark = pytest.mark.slow
 

@@ -26,8 +26,8 @@ import numpy as np
 import pytest
 from conftest import child_processes
 
+import msbs_bag as bag
 from msbs import topics
-from msbs_bringup import bag
 
 pytestmark = pytest.mark.slow
 

@@ -20,8 +20,10 @@ from pathlib import Path
 import pytest
 from conftest import unclean_exits, wait_for_line
 
+import msbs_bag as bag
 from msbs.loop.simulator import settings
-from msbs_bringup import bag, bag_meta, cli
+from msbs_bag import meta as bag_meta
+from msbs_bringup import cli
 from msbs_bringup.node_params import commands, node_parameters
 from msbs_bringup.node_registry import graph_layout
 from msbs_bringup.processes import executable

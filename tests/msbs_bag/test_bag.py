@@ -1,4 +1,4 @@
-"""Pure tests of msbs_bringup.bag: round trips, refusals, disk full, SIGKILL recovery."""
+"""Pure tests of msbs_bag: round trips, refusals, disk full, SIGKILL recovery."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ import pytest
 from rosbags.interfaces import Nodetype
 from ruamel.yaml import YAML
 
-from msbs_bringup import bag
-from msbs_bringup.bag import writer as bag_writer
+import msbs_bag as bag
+from msbs_bag import writer as bag_writer
 
 N = 7
 TOPICS = {
@@ -374,7 +374,7 @@ def test_periodic_flush_puts_messages_on_disk(tmp_path: Path, storage: str) -> N
 KILLED_WRITER = textwrap.dedent(
     """
     import sys
-    from msbs_bringup import bag
+    import msbs_bag as bag
     from test_bag import TOPICS, make_message
 
     path, storage, flushed, unflushed = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])

@@ -7,8 +7,8 @@ import math
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
+import msbs_bag as bag
 from msbs.loop.simulator import SimResult
-from msbs_bringup import bag
 
 
 def write_sim_bag(path: Path, values: Mapping[str, object], res: SimResult) -> Path:

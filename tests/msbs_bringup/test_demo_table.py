@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from msbs.loop.simulator import settings, simulate
-from msbs_bringup import demo_cmd, plots
+from msbs_bringup import demo_cmd
 from msbs_bringup.cli import main
 from msbs_bringup.demo_cmd import (
     CASES,
@@ -25,7 +25,8 @@ from msbs_bringup.demo_cmd import (
     table,
 )
 from msbs_bringup.node_registry import LAYOUTS
-from msbs_bringup.report import Run
+from msbs_report import plots
+from msbs_report.report import Run
 
 
 def _run(name: str) -> Run:

@@ -3,8 +3,8 @@
 import json
 from pathlib import Path
 
+import msbs_bag as bag
 from msbs import topics
-from msbs_bringup import bag
 
 LAYOUT = Path(__file__).resolve().parents[2] / "bags" / "foxglove-layout.json"
 TYPES = {

@@ -12,11 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import msbs_bag as bag
 from msbs.analysis import metrics
 from msbs.loop.simulator import settings, simulate
-from msbs_bringup import bag, bag_meta
+from msbs_bag import meta as bag_meta
 from msbs_bringup.cli import main
-from msbs_bringup.report import format_meta, load_run
+from msbs_report.report import format_meta, load_run
 
 DT = 0.0005
 
@@ -170,7 +171,7 @@ def test_report_reads_the_stored_parameters_and_planned_length(tmp_path: Path) -
     assert meta["parameters"] == params and meta["command"] == "msbs run: test"
     assert str(meta["version"]).startswith("0.")
     # 2000 of the 6000 planned steps (the stored duration): stopped early, refused ...
-    from msbs_bringup.report import IncompleteBagError
+    from msbs_report.report import IncompleteBagError
 
     with pytest.raises(IncompleteBagError):
         load_run(path)
@@ -330,8 +331,8 @@ def test_a_run_stopped_early_is_not_complete(ros_context: object) -> None:
 def test_case_figure_estimate_over_truth_zoom_effort_and_no_estimate_for_the_pid() -> None:
     import matplotlib.pyplot as plt
 
-    from msbs_bringup import plots
-    from msbs_bringup.report import from_sim
+    from msbs_report import plots
+    from msbs_report.report import from_sim
 
     runs = [
         from_sim(simulate(settings("paper-sim", "square", c), 3.0), f"square-{c}")

@@ -340,7 +340,7 @@ def _connect(url: str, proc: subprocess.Popen[str], timeout_s: float) -> ClientC
 def test_msbs_run_live_serves_the_running_loops_values(tmp_path: Path) -> None:
     """`msbs run --live` (lockstep, with a bag): every plant state and estimate the live
     view sent is the one the loop published for that step, field for field (the bag)."""
-    from msbs_bringup import bag
+    import msbs_bag as bag
 
     port = _free_port()
     out = tmp_path / "run"

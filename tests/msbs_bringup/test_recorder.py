@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from test_bag import TOPICS, make_message
 
-from msbs_bringup import bag
-from msbs_bringup.bag import writer as bag_writer
+import msbs_bag as bag
+from msbs_bag import writer as bag_writer
 
 N = 300  # per topic; below the recorder's queue depth, above the publishers' (200)
 

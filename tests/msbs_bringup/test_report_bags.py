@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import msbs_bag as bag
 from msbs.loop.simulator import settings, simulate
-from msbs_bringup import bag
-from msbs_bringup.report import (
+from msbs_report.report import (
     COMMAND,
     CURRENT,
     ESTIMATE,

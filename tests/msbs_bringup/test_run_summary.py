@@ -1,5 +1,5 @@
 """What the summaries say (issue 25, "Rough edges"): a `--rig` run names the rig's load,
-never the host's --scenario (msbs_bringup.run_summary; the whole path, a run on the
+never the host's --scenario (msbs_report.run_summary; the whole path, a run on the
 emulator, is tests/graph/test_run_rig.py); `msbs sim`, `msbs run` and `msbs report`
 print a figure without a value as "n/a" and why, never Python's None (JSON: null)."""
 
@@ -13,9 +13,9 @@ from typing import Any
 import pytest
 
 from msbs.loop.simulator import settings, simulate
-from msbs_bringup import report, run_summary
 from msbs_bringup.cli import main
 from msbs_bringup.report_cmd import _what
+from msbs_report import report, run_summary
 
 
 def summary(**over: Any) -> dict[str, Any]:

@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 
 from msbs_bringup.run_graph import RUN_FILE
-from msbs_bringup.verdict import EXIT_FAILED, EXIT_OK
+from msbs_report.verdict import EXIT_FAILED, EXIT_OK
 
 pytestmark = pytest.mark.slow
 

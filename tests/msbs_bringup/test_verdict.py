@@ -1,6 +1,6 @@
-"""The truth at the end of a run (msbs_bringup.verdict) on synthetic summaries, the
+"""The truth at the end of a run (msbs_report.verdict) on synthetic summaries, the
 layout and scheduling `msbs run` chooses (msbs_bringup.run_defaults), the printed summary
-(never Python's None), and the same verdict from a bag (msbs_bringup.report.bag_verdict)."""
+(never Python's None), and the same verdict from a bag (msbs_report.report.bag_verdict)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from msbs_bringup import bag, report, run_defaults, run_summary
+import msbs_bag as bag
+from msbs_bringup import run_defaults
 from msbs_bringup.run_graph import RUN_FILE
-from msbs_bringup.verdict import (
+from msbs_report import report, run_summary
+from msbs_report.verdict import (
     EXIT_ERROR,
     EXIT_FAILED,
     EXIT_INTERRUPTED,

@@ -13,6 +13,12 @@ module's layer:
   msbs_graph, never another package's module, never a node module;
 - node (`*_node.py`): what its package's pure modules may, plus its own package,
   msbs_graph, rclpy and ROS messages;
+- bag (msbs_bag, the bag I/O): the standard library, numpy, yaml, rosbags, msbs, and
+  ament_index_python (where the msbs_interfaces .msg files are); no rclpy, no ROS message,
+  no msbs_graph; imported by nothing but msbs_report and msbs_bringup;
+- report (msbs_report: reports, verdicts, summaries, plots): what bag may, plus
+  matplotlib and msbs_bag (but not ament_index_python); imported by nothing but
+  msbs_bringup;
 - bringup (msbs_bringup): anything; and nothing but msbs_bringup (and tests) imports it.
 
 There are no exceptions: every module keeps the rule.
@@ -39,8 +45,16 @@ from conftest import WORKSPACE
 SRC = WORKSPACE / "src"
 
 CORE, GRAPH, PURE, NODE, BRINGUP = "core", "graph", "pure", "node", "bringup"
+BAG, REPORT = "bag", "report"
 # Python libraries (not ROS packages) a core, pure or node module may import.
 PURE_LIBS = frozenset({"numpy", "scipy", "yaml"})
+# ... a bag module (rosbags reads and writes the bags without rclpy), a report module.
+BAG_LIBS = PURE_LIBS | {"rosbags"}
+REPORT_LIBS = BAG_LIBS | {"matplotlib"}
+# The one ROS package a bag module may import: the ament index, to find the msbs_interfaces
+# .msg files its typestore is built from (no rclpy, no message module).
+BAG_ROS = frozenset({"ament_index_python"})
+LIBS = {BAG: BAG_LIBS, REPORT: REPORT_LIBS}
 # Import name -> rosdep key of the Python libraries the packages use; None: installed by
 # pip from requirements.txt only (no rosdep key), so no package.xml entry is asked for.
 PY_KEYS: dict[str, str | None] = {
@@ -77,6 +91,10 @@ def layer_of(package: str, name: str) -> str:
         return CORE
     if package == "msbs_graph":
         return GRAPH
+    if package == "msbs_bag":
+        return BAG
+    if package == "msbs_report":
+        return REPORT
     if package == "msbs_bringup":
         return BRINGUP
     return NODE if name.rsplit(".", 1)[-1].endswith("_node") else PURE
@@ -154,10 +172,16 @@ def broken_rule(
     if layer == BRINGUP:
         return None
     if target is not None:
-        if target.package == importer.package and layer in (NODE, GRAPH, CORE):
+        if target.package == importer.package and layer in (NODE, GRAPH, CORE, BAG, REPORT):
             return None
         if target.layer == BRINGUP:
             return "nothing but msbs_bringup imports msbs_bringup"
+        if target.layer == REPORT:
+            return "nothing but msbs_bringup imports msbs_report"
+        if target.layer == BAG:
+            if layer == REPORT:
+                return None
+            return "nothing but msbs_report and msbs_bringup import msbs_bag"
         if target.layer == CORE:
             return None
         if target.layer == GRAPH:
@@ -174,13 +198,16 @@ def broken_rule(
         if target.package == importer.package:
             return None
         return f"{importer.package} may use msbs and its own modules, not {target.package}"
+    if layer == BAG and top in BAG_ROS:
+        return None
     if top in ros_packages:
         if layer in (GRAPH, NODE):
             return None
         return f"a {layer} module is pure: no rclpy, no ROS packages or messages ({top})"
-    if top in PURE_LIBS:
+    libs = LIBS.get(layer, PURE_LIBS)
+    if top in libs:
         return None
-    return f"{top} is not among the libraries a {layer} module may use ({sorted(PURE_LIBS)})"
+    return f"{top} is not among the libraries a {layer} module may use ({sorted(libs)})"
 
 
 def check_tree(src: Path, ros_packages: frozenset[str]) -> list[str]:
@@ -260,7 +287,7 @@ def _ros_packages() -> frozenset[str]:
 
 def test_the_workspace_has_every_layer() -> None:
     layers = {m.layer for m in find_modules(SRC).values()}
-    assert layers == {CORE, GRAPH, PURE, NODE, BRINGUP}, layers
+    assert layers == {CORE, GRAPH, PURE, NODE, BAG, REPORT, BRINGUP}, layers
     assert {"rclpy", "msbs_interfaces", "std_msgs"} <= _ros_packages()
 
 
@@ -299,7 +326,7 @@ def test_the_lint_configs_know_every_package_and_node() -> None:
 
 # --------------------------------------------------------- the checker on broken trees
 
-ROS = frozenset({"rclpy", "std_msgs", "msbs_interfaces"})
+ROS = frozenset({"rclpy", "std_msgs", "msbs_interfaces", "ament_index_python"})
 
 
 def _tree(tmp: Path, files: dict[str, str], depends: dict[str, list[str]] | None = None) -> Path:
@@ -331,7 +358,19 @@ GOOD = {
     "msbs_controller/controller_node.py": (
         "from msbs.loop.check import check\nfrom msbs_graph import qos\n"
     ),
-    "msbs_bringup/cli.py": "from msbs_plant import plant_node\nimport matplotlib\n",
+    "msbs_bag/writer.py": (
+        "from rosbags.rosbag2 import Writer\nimport yaml\nfrom msbs.plant.force import F\n"
+        "def f():\n    from ament_index_python.packages import get_package_share_directory\n"
+    ),
+    "msbs_report/report.py": (
+        "import msbs_bag as bag\nimport matplotlib.pyplot\nfrom msbs.loop.stability import S\n"
+        "from . import verdict\n"
+    ),
+    "msbs_report/verdict.py": "import numpy\n",
+    "msbs_bringup/cli.py": (
+        "from msbs_plant import plant_node\nimport matplotlib\nfrom msbs_report import report\n"
+        "from msbs_bag.writer import BagWriter\n"
+    ),
 }
 
 
@@ -367,6 +406,18 @@ def test_the_checker_passes_a_tree_that_keeps_the_rule(tmp_path: Path) -> None:
         # A relative import, resolved: a pure module importing its own package's node.
         ("msbs_rig/link.py", "from .bridge_node import BridgeNode\n", "node module"),
         ("msbs_rig/link.py", "from msbs_bringup import cli\n", "nothing but msbs_bringup"),
+        # The bag and report layers: no rclpy, no graph layer, and only those above use them.
+        ("msbs_bag/writer.py", "import rclpy\n", "pure: no rclpy"),
+        ("msbs_bag/writer.py", "import matplotlib\n", "matplotlib is not among"),
+        ("msbs_bag/writer.py", "from msbs_report import report\n", "imports msbs_report"),
+        ("msbs_bag/writer.py", "from msbs_plant import plant_node\n", "node module"),
+        ("msbs_report/report.py", "from msbs_bringup import cli\n", "nothing but msbs_bringup"),
+        ("msbs_report/report.py", "from msbs_graph import qos\n", "never imports msbs_graph"),
+        ("msbs_report/report.py", "import ament_index_python\n", "no ROS packages"),
+        ("msbs/params.py", "import msbs_bag\n", "import msbs_bag"),
+        ("msbs_graph/qos.py", "from msbs_bag import writer\n", "import msbs_bag"),
+        ("msbs_plant/plant_node.py", "from msbs_report.report import R\n", "imports msbs_report"),
+        ("msbs_rig/link.py", "from msbs_report import verdict\n", "imports msbs_report"),
     ],
 )
 def test_the_checker_fails_on_a_wrong_import(
@@ -395,7 +446,9 @@ def test_the_package_xml_check_finds_a_missing_and_a_stale_depend(tmp_path: Path
             "msbs_graph": ["rclpy", "msbs"],
             "msbs_plant": ["msbs", "msbs_graph", "msbs_interfaces"],
             "msbs_controller": ["msbs", "msbs_graph"],
-            "msbs_bringup": ["msbs_plant", "python3-matplotlib"],
+            "msbs_bag": ["python3-yaml", "msbs", "ament_index_python"],
+            "msbs_report": ["msbs_bag", "msbs", "python3-numpy", "python3-matplotlib"],
+            "msbs_bringup": ["msbs_plant", "msbs_bag", "msbs_report", "python3-matplotlib"],
         },
     )
     assert check_package_xml(src, ROS) == []

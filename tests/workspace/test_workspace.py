@@ -32,6 +32,8 @@ PACKAGES = [
     "msbs_estimator",
     "msbs_controller",
     "msbs_balance",
+    "msbs_bag",
+    "msbs_report",
     "msbs_bringup",
 ]
 PYTHON_PACKAGES = PACKAGES[1:]

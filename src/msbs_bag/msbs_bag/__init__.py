@@ -1,7 +1,7 @@
-"""rosbag2 bags for the MSBS graph, on the `rosbags` library (no rclpy).
+"""msbs_bag: rosbag2 bags for the MSBS graph, on the `rosbags` library (no rclpy).
 
 One module per role; the names below are the package's public ones, so callers write
-`from msbs_bringup import bag` and `bag.BagWriter`, `bag.read_series`, ...:
+`import msbs_bag as bag` and `bag.BagWriter`, `bag.read_series`, ...:
 
 - `errors`: BagError and its kinds (path, exists, disk full, write, read);
 - `msgtypes`: the typestore (Jazzy's plus msbs_interfaces), which types lead with a time
@@ -13,10 +13,16 @@ One module per role; the names below are the package's public ones, so callers w
   to the first torn record; a sqlite3 journal rolled back);
 - `reader`: `bag_info`, `read_messages` (complete bags through rosbags' reader, the
   others through `scan`);
-- `series`: `read_series`, a bag as numpy columns per topic.
+- `series`: `read_series`, a bag as numpy columns per topic;
+- `meta`: what produced a bag (every node's parameters, the command, the msbs version) in
+  the bag's rosbag2 custom_data (imported by name: `from msbs_bag import meta`).
+
+Layer (docs/architecture.md): the standard library, numpy, yaml, rosbags and
+ament_index_python (to find the msbs_interfaces .msg files) only; imported by
+msbs_report and msbs_bringup, never by a lower layer.
 """
 
-from msbs_bringup.bag.errors import (
+from msbs_bag.errors import (
     BagDiskFullError,
     BagError,
     BagExistsError,
@@ -24,17 +30,17 @@ from msbs_bringup.bag.errors import (
     BagReadError,
     BagWriteError,
 )
-from msbs_bringup.bag.msgtypes import (
+from msbs_bag.msgtypes import (
     INTERFACES_PACKAGE,
     cdr_stamp_ns,
     interfaces_msg_dir,
     stamped_types,
     typestore,
 )
-from msbs_bringup.bag.reader import BagInfo, TopicInfo, bag_info, read_messages
-from msbs_bringup.bag.series import read_series
-from msbs_bringup.bag.topics import recordable_topics
-from msbs_bringup.bag.writer import (
+from msbs_bag.reader import BagInfo, TopicInfo, bag_info, read_messages
+from msbs_bag.series import read_series
+from msbs_bag.topics import recordable_topics
+from msbs_bag.writer import (
     BAG_VERSION,
     DEFAULT_FLUSH_PERIOD_S,
     DEFAULT_STORAGE,

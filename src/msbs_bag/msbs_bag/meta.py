@@ -16,7 +16,7 @@ from pathlib import Path
 
 import yaml
 
-from msbs_bringup import bag
+import msbs_bag as bag
 
 VERSION_KEY = "msbs_version"
 PARAMS_KEY = "msbs_parameters"
@@ -24,7 +24,8 @@ COMMAND_KEY = "msbs_command"
 
 
 def version() -> str:
-    """The msbs_bringup package version, with the git commit when run from a checkout."""
+    """The msbs version (that of the msbs_bringup distribution, which installs the `msbs`
+    command), with the git commit when run from a checkout."""
     try:
         v = importlib.metadata.version("msbs_bringup")
     except importlib.metadata.PackageNotFoundError:

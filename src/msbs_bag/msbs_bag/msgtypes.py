@@ -12,7 +12,7 @@ from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from msbs_bringup.bag.errors import BagError
+from msbs_bag.errors import BagError
 
 __all__ = [
     "HEADER",
@@ -46,7 +46,7 @@ def interfaces_msg_dir() -> Path:
         else:
             if any(share.glob("*.msg")):
                 return share
-    repo = Path(__file__).resolve().parents[3] / INTERFACES_PACKAGE / "msg"
+    repo = Path(__file__).resolve().parents[2] / INTERFACES_PACKAGE / "msg"
     if any(repo.glob("*.msg")):
         return repo
     msg = (

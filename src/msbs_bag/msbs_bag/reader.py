@@ -1,5 +1,5 @@
 """Reading a bag: `bag_info` and `read_messages` open a complete bag with rosbags' reader
-and fall back to recovery reading (msbs_bringup.bag.scan) for a bag without
+and fall back to recovery reading (msbs_bag.scan) for a bag without
 metadata.yaml (a killed writer, a full disk)."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from typing import Any
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 
-from msbs_bringup.bag.errors import BagReadError
-from msbs_bringup.bag.scan import McapScan, Source, locate, recover_sqlite
+from msbs_bag.errors import BagReadError
+from msbs_bag.scan import McapScan, Source, locate, recover_sqlite
 
 __all__ = ["BagInfo", "OpenBag", "TopicInfo", "bag_info", "read_messages"]
 

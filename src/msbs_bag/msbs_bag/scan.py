@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from msbs_bringup.bag.errors import BagReadError
+from msbs_bag.errors import BagReadError
 
 __all__ = ["SUFFIXES", "McapScan", "Source", "locate", "recover_sqlite"]
 

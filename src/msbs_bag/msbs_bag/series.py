@@ -10,9 +10,9 @@ import numpy as np
 from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
-from msbs_bringup.bag.errors import BagReadError
-from msbs_bringup.bag.msgtypes import HEADER, TIME, typestore
-from msbs_bringup.bag.reader import OpenBag
+from msbs_bag.errors import BagReadError
+from msbs_bag.msgtypes import HEADER, TIME, typestore
+from msbs_bag.reader import OpenBag
 
 __all__ = ["read_series"]
 

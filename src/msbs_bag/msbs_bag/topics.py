@@ -6,7 +6,7 @@ from collections.abc import Iterable, Sequence
 
 from rosbags.typesys.store import Typestore
 
-from msbs_bringup.bag.msgtypes import typestore
+from msbs_bag.msgtypes import typestore
 
 __all__ = ["recordable_topics"]
 

@@ -3,7 +3,7 @@ directory (bag version 8, readable by Jazzy's rosbag2), MCAP storage by default 
 
 It refuses existing paths and bad parents, reports a full disk as `BagDiskFullError`, and
 flushes every `flush_period` seconds so that a SIGKILLed writer leaves everything written
-before its last flush readable (msbs_bringup.bag.scan reads it back):
+before its last flush readable (msbs_bag.scan reads it back):
 
 * mcap: rosbags keeps the open chunk in memory (and up to 1 MiB of it) and the file behind
   a userspace buffer; a flush closes the chunk, which writes it with its message index, and
@@ -34,8 +34,8 @@ from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys.store import Typestore
 
-from msbs_bringup.bag.errors import BagDiskFullError, BagExistsError, BagPathError, BagWriteError
-from msbs_bringup.bag.msgtypes import typestore
+from msbs_bag.errors import BagDiskFullError, BagExistsError, BagPathError, BagWriteError
+from msbs_bag.msgtypes import typestore
 
 __all__ = [
     "BAG_VERSION",
@@ -58,7 +58,7 @@ _DISK_FULL_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
 
 # The two storages below use rosbags internals (McapWriter.chunk/close_chunk/bio,
 # Sqlite3Writer.conn) of the pinned rosbags 0.11.9; the flush and SIGKILL tests
-# in tests/msbs_bringup/test_bag.py fail if an upgrade changes them.
+# in tests/msbs_bag/test_bag.py fail if an upgrade changes them.
 class _McapStorage(McapWriter):
     """rosbags' MCAP writer that can push its pending chunk to the OS."""
 

@@ -131,7 +131,7 @@ def bag_points(path: str, loads_yaml: str) -> list[tuple[float, float, float]]:
     """(mean x, mean I, load) per load window of a recorded run."""
     import yaml
 
-    from msbs_bringup import bag
+    import msbs_bag as bag
 
     try:
         doc = yaml.safe_load(Path(loads_yaml).read_text())

@@ -8,7 +8,7 @@ import importlib
 import sys
 
 from msbs.params import ParamError
-from msbs_bringup.verdict import EXIT_INTERRUPTED, EXIT_REFUSED
+from msbs_report.verdict import EXIT_INTERRUPTED, EXIT_REFUSED
 
 # Subcommand name -> module with HELP, add_arguments(parser) and run(args) -> exit code
 # (and optionally EPILOG, the help's closing text).
@@ -49,7 +49,7 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 def main(argv: list[str] | None = None) -> int:
     """The `msbs` command: parse `argv` and run the chosen sub-command; its exit code (2
     with a one-line message for a refused parameter, 130 on Ctrl-C; `msbs run` also 1
-    and 3: msbs_bringup.verdict)."""
+    and 3: msbs_report.verdict)."""
     parser = argparse.ArgumentParser(
         prog="msbs", description=__doc__, formatter_class=HelpFormatter
     )

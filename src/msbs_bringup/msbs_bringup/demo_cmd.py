@@ -39,10 +39,10 @@ from msbs.analysis.metrics import reduction
 from msbs.loop.simulator import ALL_PARAMS, settings, simulate
 from msbs.loop.stability import spectral_radius
 from msbs.params import parse_assignment
+from msbs_bag import BagError
 from msbs_bringup import domain
-from msbs_bringup.bag import BagError
 from msbs_bringup.node_registry import LAYOUTS
-from msbs_bringup.report import Run, load_run
+from msbs_report.report import Run, load_run
 
 HELP = "paper scenarios on the ROS graph: bags, figures, comparison table"
 
@@ -370,7 +370,7 @@ def figures(runs: dict[str, Run], out: Path) -> list[Path]:
     """The paper's figures (FIGURES), each with deviation (+ zoom), disturbance and
     estimates (a panel per estimate), and the coil voltage (a panel per run), titled with
     the figure and its runs' simulated length (plots.case)."""
-    from msbs_bringup import plots  # matplotlib only when drawing
+    from msbs_report import plots  # matplotlib only when drawing
 
     made = []
     for spec in FIGURES:

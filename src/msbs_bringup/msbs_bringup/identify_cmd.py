@@ -57,7 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def bag_data(path: str, u_max: float) -> dict[str, np.ndarray]:
     """u, I, y, f by sample index 0..n-1 of a recorded run (every index present)."""
-    from msbs_bringup import bag
+    import msbs_bag as bag
 
     topics = {
         "/msbs/controller/command": ("voltage",),

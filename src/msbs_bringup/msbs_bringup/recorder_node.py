@@ -1,4 +1,4 @@
-"""`recorder` node: records MSBS topics to a rosbag2 bag (msbs_bringup.bag).
+"""`recorder` node: records MSBS topics to a rosbag2 bag (msbs_bag).
 
 Subscriptions are `msbs_graph.endpoints.Polled` inputs that keep the serialized bytes
 (decode=False), so nothing is deserialized on the way to the bag. They are not run by
@@ -55,9 +55,9 @@ from rosbags.interfaces import (
 )
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+import msbs_bag as bag
 from msbs.runtime.stacks import report_stacks_on_signal
 from msbs.topics import LOOP_TOPICS, READINESS
-from msbs_bringup import bag
 from msbs_graph import middleware
 from msbs_graph.endpoints import Polled
 from msbs_graph.qos import input_qos

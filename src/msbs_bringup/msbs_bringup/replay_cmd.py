@@ -23,9 +23,9 @@ from typing import Any, cast
 
 import numpy as np
 
+import msbs_bag as bag
 from msbs.control.params import CONTROLLER_MODES
 from msbs.params import PRESETS, parse_assignment
-from msbs_bringup import bag
 from msbs_bringup.processes import RunError
 from msbs_bringup.replay import (
     Recorded,

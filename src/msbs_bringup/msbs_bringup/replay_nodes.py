@@ -24,7 +24,7 @@ import numpy as np
 
 from msbs_bringup.processes import NodeProcess, RunError, stop_all
 from msbs_bringup.replay import CURRENT, POSITION, Recorded, Replayed
-from msbs_bringup.report import COMMAND, ESTIMATE
+from msbs_report.report import COMMAND, ESTIMATE
 
 PACES = ("lockstep", "recorded")
 DISCOVERY_TIMEOUT_S = 60.0

@@ -1,4 +1,4 @@
-"""Metrics table, each bag's verdict (the same as `msbs run`'s: msbs_bringup.verdict, on
+"""Metrics table, each bag's verdict (the same as `msbs run`'s: msbs_report.verdict, on
 what the bag holds), what produced each bag, and plots: one figure per bag (<name>.png:
 deviation, disturbance and estimate, coil voltage) and, for several bags, compare.png
 with all of them (a zoomed panel where the swings differ by more than 5x). The exit code
@@ -12,8 +12,8 @@ import math
 import sys
 from pathlib import Path
 
-from msbs_bringup import bag
-from msbs_bringup.report import (
+import msbs_bag as bag
+from msbs_report.report import (
     IncompleteBagError,
     bag_verdict,
     format_meta,
@@ -22,7 +22,7 @@ from msbs_bringup.report import (
     run_names,
     write_metrics,
 )
-from msbs_bringup.verdict import VERDICT_PARAMS
+from msbs_report.verdict import VERDICT_PARAMS
 
 HELP = "metrics table (JSON) and PNG plots from bags"
 
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
                 "metrics cover part of the run only:\n  " + "\n  ".join(r.gaps),
                 file=sys.stderr,
             )
-    from msbs_bringup import plots  # matplotlib is slow to import: only when plotting
+    from msbs_report import plots  # matplotlib is slow to import: only when plotting
 
     out.mkdir(parents=True, exist_ok=True)
     verdicts = {r.name: bag_verdict(r, args.late_limit) for r in runs}
@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _what(r: object) -> str:
     """The run's preset, scenario and controller as the bag stores them."""
-    from msbs_bringup.bag_meta import value
+    from msbs_bag.meta import value
 
     meta = r.meta  # type: ignore[attr-defined]
     if not meta:

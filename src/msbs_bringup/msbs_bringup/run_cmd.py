@@ -1,7 +1,7 @@
 """Run the ROS node graph, each process as `ros2 run` starts it (install/lib/<pkg>/<exe>
 --ros-args -p name:=value ...; a composed group as `loop_container`), for a given time;
 then stop the nodes (SIGINT, then SIGTERM/SIGKILL after a grace period), summarise the
-run and judge it (msbs_bringup.verdict: exit 0 passed, 1 the runner failed, 2 refused, 3
+run and judge it (msbs_report.verdict: exit 0 passed, 1 the runner failed, 2 refused, 3
 the run failed its verdict, 130 interrupted).
 
 Unless told (--compose, --set thread_priority=..., --set cpu_dma_latency=...) a real-time
@@ -37,13 +37,14 @@ from msbs.control.params import CONTROLLER_MODES
 from msbs.loop.simulator import ALL_PARAMS, check_duration, settings
 from msbs.params import ParamError, parse_assignment
 from msbs.plant.disturbance import SCENARIOS
-from msbs_bringup import choices, domain, params_file, run_defaults
+from msbs_bringup import case_options, domain, params_file, run_defaults
 from msbs_bringup.live_params import LIVE_PARAMS
 
 # loop_container and bench/ import these two from here.
 from msbs_bringup.node_registry import LAYOUTS, MONITOR, NODES, node_classes  # noqa: F401
 from msbs_bringup.processes import RunError, executable
-from msbs_bringup.verdict import EXIT_REFUSED, VERDICT_PARAMS
+from msbs_report import choices
+from msbs_report.verdict import EXIT_REFUSED, VERDICT_PARAMS
 
 __all__ = [
     "EPILOG",
@@ -62,7 +63,7 @@ EPILOG = choices.epilog(SCENARIOS, CONTROLLER_MODES)
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `msbs run`."""
-    choices.add_case_arguments(
+    case_options.add_case_arguments(
         p,
         CONTROLLER_MODES,
         controller_help="estimator and compensation (below)",

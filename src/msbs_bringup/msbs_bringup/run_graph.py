@@ -18,18 +18,21 @@ import rclpy
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
 
+import msbs_bag as bag
 from msbs.params import Value
 from msbs.runtime import realtime
 from msbs.runtime.coil_guard import GUARD_PARAMS
-from msbs_bringup import bag, bag_meta, choices, lifecycle_client
+from msbs_bag import meta as bag_meta
+from msbs_bringup import lifecycle_client
 from msbs_bringup.node_registry import graph_nodes
 from msbs_bringup.processes import NodeProcess, RunError, stop_all
 from msbs_bringup.progress import Progress
 from msbs_bringup.run_monitor import Monitor
-from msbs_bringup.run_summary import node_lines, print_summary, ran_scenario
-from msbs_bringup.verdict import EXIT_REFUSED, exit_code, failure_text, judge, verdict_record
 from msbs_graph import middleware
 from msbs_graph.process import make_executor
+from msbs_report import choices
+from msbs_report.run_summary import node_lines, print_summary, ran_scenario
+from msbs_report.verdict import EXIT_REFUSED, exit_code, failure_text, judge, verdict_record
 
 __all__ = [
     "DRAIN_TIMEOUT_S",
@@ -65,7 +68,7 @@ def run_graph(
 ) -> int:
     """Start the processes `cmds` (and the `recorder`), watch the run until the plant's
     last step, stop them in order, drain the recorder, stamp the bag with `provenance`,
-    judge the run (msbs_bringup.verdict), print the summary; the exit code (0 passed, 1
+    judge the run (msbs_report.verdict), print the summary; the exit code (0 passed, 1
     the runner failed, 3 the run failed its verdict, 130 interrupted)."""
     dt = float(values["control_period"])  # type: ignore[arg-type]
     last_step = round(args.duration / dt) - 1
@@ -351,7 +354,7 @@ def _failed_teardowns(
 
 
 def _lost(p: NodeProcess, restarts: dict[str, int], step: int) -> dict[str, Any]:
-    """A lost process as the verdict takes it (msbs_bringup.verdict.judge)."""
+    """A lost process as the verdict takes it (msbs_report.verdict.judge)."""
     return {
         "process": p.name,
         "exit_code": p.returncode,

@@ -22,7 +22,8 @@ from msbs.control.oracle import ORACLE
 from msbs.loop.simulator import SIM_CONTROLLERS, SimResult, settings, simulate
 from msbs.params import ParamError, parse_assignment
 from msbs.plant.disturbance import SCENARIOS
-from msbs_bringup import choices, params_file
+from msbs_bringup import case_options, params_file
+from msbs_report import choices
 
 HELP = "offline closed-loop simulation (no ROS)"
 EPILOG = choices.epilog(SCENARIOS, SIM_CONTROLLERS)
@@ -54,7 +55,7 @@ SERIES = ("t", "x", "y", "current", "voltage", "f_d", "f_hat")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `msbs sim`."""
-    choices.add_case_arguments(
+    case_options.add_case_arguments(
         p,
         SIM_CONTROLLERS,
         controller_help=f"estimator and compensation (below); {ORACLE}: the bound, given the "
@@ -224,8 +225,8 @@ def _write_csv(path: Path, results: list[tuple[str, SimResult]], swept: str | No
 
 
 def _plot(args: argparse.Namespace, results: list[tuple[str, SimResult]]) -> None:
-    from msbs_bringup import plots
-    from msbs_bringup.report import from_sim
+    from msbs_report import plots
+    from msbs_report.report import from_sim
 
     runs = [from_sim(res, label) for label, res in results]
     trade: list[tuple[str, float, float]] = []

@@ -1,17 +1,13 @@
 """What each `--scenario` and `--controller` name means, for the commands' help and
 their one-line "what ran" header (one text per name; the values are in
-msbs.plant.disturbance.SCENARIOS and msbs.control.params.CONTROLLER_MODES), and the
-options that name a case, shared by `msbs run` and `msbs sim`."""
+msbs.plant.disturbance.SCENARIOS and msbs.control.params.CONTROLLER_MODES). The options
+that name a case are msbs_bringup.case_options."""
 
 from __future__ import annotations
 
-import argparse
-from collections.abc import Collection, Mapping
+from collections.abc import Mapping
 
-from msbs.params import PRESETS
-from msbs.plant.disturbance import SCENARIOS
-
-__all__ = ["CONTROLLER_TEXT", "SCENARIO_TEXT", "add_case_arguments", "epilog", "header"]
+__all__ = ["CONTROLLER_TEXT", "SCENARIO_TEXT", "epilog", "header"]
 
 SCENARIO_TEXT = {
     "none": "no load (the paper's Fig. 4 start-up)",
@@ -19,7 +15,7 @@ SCENARIO_TEXT = {
     "square": "0.3 N on 1 s, off 1 s, from 1 s (Figs. 5, 7, 8)",
     "random": "uniform random load in +-0.4 N held 5 ms, from 1 s (Fig. 9)",
     "aero": "wind-on ramp to 0.3 N drag in 0.5 s plus 0.05 N rms buffeting (beyond the paper)",
-    # msbs run --rig (msbs_bringup.run_summary.RIG_SCENARIO): not a --scenario choice.
+    # msbs run --rig (msbs_report.run_summary.RIG_SCENARIO): not a --scenario choice.
     "rig": "the rig's own load, set at the rig: the host's --scenario does not reach it",
 }
 CONTROLLER_TEXT = {
@@ -50,33 +46,3 @@ def header(preset: str, scenario: str, controller: str, duration: float) -> str:
         f"controller {controller} ({CONTROLLER_TEXT.get(controller, '?')}), "
         f"{duration:g} s"
     )
-
-
-def add_case_arguments(
-    p: argparse.ArgumentParser,
-    controllers: Collection[str],
-    *,
-    controller_help: str,
-    duration: float,
-    set_help: str,
-) -> None:
-    """The options naming one case, in this order: --preset, --scenario, --controller
-    (one of `controllers`), --duration (default `duration` s), --seed and --set."""
-    p.add_argument(
-        "--preset",
-        default="paper-sim",
-        choices=PRESETS,
-        help="parameter set: paper-sim (the paper's simulation) or rig",
-    )
-    p.add_argument(
-        "--scenario", default="square", choices=tuple(SCENARIOS), help="disturbance load (below)"
-    )
-    p.add_argument("--controller", default="dfcf", choices=tuple(controllers), help=controller_help)
-    p.add_argument(
-        "--duration",
-        type=float,
-        default=duration,
-        help="simulated seconds, at most 600 (every sample is kept)",
-    )
-    p.add_argument("--seed", type=int, help="seed of the sensor noise and random profiles")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help=set_help)

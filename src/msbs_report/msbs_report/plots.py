@@ -28,7 +28,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from msbs.analysis.metrics import SETTLE_S
-from msbs_bringup.report import Run
+from msbs_report.report import Run
 
 ZOOM_RATIO = 5.0  # figures further apart than this get a zoomed panel of the small ones
 DISPLAY_S = 0.005  # estimates are drawn as means over this window

@@ -1,5 +1,5 @@
 """Runs read back from bags: aligned arrays, the shared metrics, the run's verdict
-(`bag_verdict`: msbs_bringup.verdict on what the bag holds), and the paper's plots.
+(`bag_verdict`: msbs_report.verdict on what the bag holds), and the paper's plots.
 
 A run is indexed by control step k (PlantState.step), so a lockstep bag lines up sample
 for sample with `msbs sim`; time is k * T_s with the nominal T_s (the stored
@@ -17,9 +17,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+import msbs_bag as bag
 from msbs.analysis import metrics
 from msbs.params import PLANT_PARAMS
-from msbs_bringup import bag, bag_meta, verdict
+from msbs_bag import meta as bag_meta
+from msbs_report import verdict
 
 if TYPE_CHECKING:  # for the annotation only: the simulator pulls in every core
     from msbs.loop.simulator import SimResult
@@ -366,7 +368,7 @@ def zero_voltage_steps(voltage: np.ndarray, least: int = SAFE_ZERO_STEPS) -> tup
 
 
 def bag_verdict(run: Run, late_limit_pct: float) -> dict[str, object]:
-    """The run's verdict (msbs_bringup.verdict.judge) from what its bag holds: the states'
+    """The run's verdict (msbs_report.verdict.judge) from what its bag holds: the states'
     in_gap, the nodes' last /diagnostics (RUN_FILE beside the bag, else the bag's
     /diagnostics) and the processes msbs run lost (RUN_FILE); without any report of the
     plant, /msbs/safety's latch and the coil's voltage stand in for it (`notes` says so).

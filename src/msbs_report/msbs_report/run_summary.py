@@ -1,5 +1,5 @@
 """What `msbs run` prints at the end of a run: the summary in lines (or JSON, by the
-caller), its verdict (msbs_bringup.verdict), and which of each node's /diagnostics keys
+caller), its verdict (msbs_report.verdict), and which of each node's /diagnostics keys
 it keeps (the verdict's among them)."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import argparse
 from typing import cast
 
 from msbs.analysis import metrics
-from msbs_bringup import choices
-from msbs_bringup.verdict import EXIT_ERROR
+from msbs_report import choices
+from msbs_report.verdict import EXIT_ERROR
 
 __all__ = [
     "KEEP",
@@ -53,7 +53,7 @@ KEEP = (
     "joined_at_step",
     "rejoin_resets",
     "process_cpu_per_cycle_us",
-    # the plant side's guard (msbs.runtime.coil_guard) and the verdict (msbs_bringup.verdict)
+    # the plant side's guard (msbs.runtime.coil_guard) and the verdict (msbs_report.verdict)
     "in_gap",
     "estopped",
     "estop_reason",

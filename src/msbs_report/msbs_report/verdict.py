@@ -1,7 +1,7 @@
 """The truth at the end of a run (issue 22, item 4): whether a run of the graph failed,
 and why, as one pure function of its summary (`judge`), shared by `msbs run` (its
 summary's `verdict` and its exit code) and `msbs report` (the same summary rebuilt from
-what a bag holds, msbs_bringup.report.bag_verdict).
+what a bag holds, msbs_report.report.bag_verdict).
 
 A run **fails** when, in any mode:
 
