@@ -2,13 +2,14 @@
 estimator and controller (the pure cores, no ROS), with what they would have commanded
 set against what was recorded.
 
-The timing is the lockstep graph's and the simulator's: at sample k the controller takes
-y(k), I(k) and the estimate computed from the sample before, then the estimator takes
-sample k. A lockstep bag replayed through the estimator and controller it was recorded
-with therefore gives the recorded estimates and commands bit for bit; a real-time bag
-differs where the live controller took an older estimate or current (it never waits),
-and the report says by how much. A step without a recorded current takes the last
-earlier one, as the real-time nodes do.
+The timing is the loop's one definition, the digital half of a period
+(msbs.loop.step.Controls, as `msbs sim` and the lockstep graph run it): at sample k the
+controller takes y(k), I(k) and the estimate computed from the sample before, then the
+estimator takes sample k. A lockstep bag replayed through the estimator and controller
+it was recorded with therefore gives the recorded estimates and commands bit for bit; a
+real-time bag differs where the live controller took an older estimate or current (it
+never waits), and the report says by how much. A step without a recorded current takes
+the last earlier one, as the real-time nodes do.
 """
 
 from __future__ import annotations
@@ -20,13 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-import msbs_bag as bag
 from msbs.control.dfcf import ControllerSettings, DfcfController
 from msbs.control.params import CONTROLLER_MODES, CONTROLLER_PARAMS
 from msbs.estimation.estimators import EstimatorSettings, make_estimator
 from msbs.loop.simulator import settings
+from msbs.loop.step import Controls
 from msbs.params import PRESETS, ParamError
-from msbs_report.report import COMMAND, ESTIMATE, STATE
+from msbs_bringup import bag
+from msbs_bringup.report import COMMAND, ESTIMATE, STATE
 
 POSITION = "/msbs/ccd/position"
 CURRENT = "/msbs/coil/current"
@@ -162,20 +164,21 @@ class Replayed:
 
 
 def replay(rec: Recorded, values: Mapping[str, object]) -> Replayed:
-    """Run the estimator and controller of `values` over the recorded samples."""
-    est = make_estimator(EstimatorSettings.from_values(values))
-    ctl = DfcfController(ControllerSettings.from_values(values))
+    """Run the estimator and controller of `values` over the recorded samples: the
+    `Controls` half of the loop's period, one recorded sample each."""
+    controls = Controls(
+        make_estimator(EstimatorSettings.from_values(values)),
+        DfcfController(ControllerSettings.from_values(values)),
+    )
     n = len(rec.k)
     u, i_ref, f_out = np.empty(n), np.empty(n), np.empty(n)
     status = np.empty(n, dtype=np.int64)
-    f_hat = 0.0
     for j in range(n):
-        y, y_ok = float(rec.y[j]), bool(rec.y_ok[j])
-        i, i_ok = float(rec.current[j]), bool(rec.i_ok[j])
-        c = ctl.update(y, i, f_hat, y_ok, i_ok)
+        c = controls.update(
+            float(rec.y[j]), float(rec.current[j]), bool(rec.y_ok[j]), bool(rec.i_ok[j])
+        )
         u[j], i_ref[j], status[j] = c.voltage, c.current_reference, c.status
-        f_hat = est.update(y, i, y_ok, i_ok)
-        f_out[j] = f_hat
+        f_out[j] = controls.f_hat
     return Replayed(dict(values), u, i_ref, f_out, status)
 
 
