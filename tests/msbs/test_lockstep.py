@@ -5,9 +5,10 @@ A small in-memory network stands in for DDS: each publish puts one message per r
 in flight, the scheduler delivers the oldest message of any link next (a RELIABLE DDS
 writer keeps its order towards each reader; messages of different topics arrive in any
 order), or drops or duplicates it, and the plant's lockstep timeout fires when nothing
-is in flight. The nodes are the real cores
-(Plant, CcdSensor, CurrentSensor, estimator, DfcfController) behind the Sequencer, as
-the ROS nodes use them.
+is in flight. The nodes are the real cores (the plant side of msbs.loop.step with its
+current sensor, CcdSensor, estimator, DfcfController) behind the Sequencer with the
+loop's lags (msbs.loop.step.LAGS: which sample each part sees), as the ROS nodes use
+them; simulate() runs the same period as one function (Loop.step).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from msbs.control.dfcf import ControllerSettings, DfcfController
 from msbs.estimation.estimators import EstimatorSettings, make_estimator
 from msbs.loop.lockstep import COMPUTE, REPUBLISH, RESET, Sequencer, Stepper
 from msbs.loop.simulator import settings, simulate
+from msbs.loop.step import LAGS, LEADS, PlantSide
 from msbs.plant.disturbance import DisturbanceSettings, make_profile
 from msbs.plant.model import Plant, PlantSettings
 from msbs.plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
@@ -35,12 +37,6 @@ READERS = {
     "estimate": (("controller", "estimate"),),
     "command": (("plant", "command"),),
 }
-LAGS = {
-    "ccd": {"state": 0},
-    "estimator": {"position": 0, "current": 0},
-    "controller": {"position": 0, "current": 0, "estimate": 1},
-}
-LEADS = {"ccd": 1, "estimator": 2, "controller": 1}  # as the nodes set them
 OUT = {"ccd": "position", "estimator": "estimate", "controller": "command"}
 
 
@@ -93,8 +89,11 @@ class World:
         self.values = values
         self.steps = steps
         self.dt = float(values["control_period"])  # type: ignore[arg-type]
+        # The plant node's half of the period: its current sensor; the CCD is a node of
+        # its own, so the plant side passes the true position on (an ideal "CCD").
         self.plant = Plant(PlantSettings.from_values(values))
-        self.amp = CurrentSensor(CurrentSensorSettings.from_values(values))
+        amp = CurrentSensor(CurrentSensorSettings.from_values(values))
+        self.side = PlantSide(self.plant, None, amp)
         self.profile = make_profile(DisturbanceSettings.from_values(values))
         self.stepper = Stepper()
         self.sent: dict[int, tuple[Any, Any]] = {}  # step -> (state, current) as published
@@ -110,11 +109,12 @@ class World:
             self.inflight.append((node, channel, index, value))
 
     def _publish_step(self) -> None:
-        k, p = self.stepper.k, self.plant
+        k = self.stepper.k
         self.f_d = self.profile(k * self.dt)
-        self.sent[k] = (p.x, self.amp.sample(p.i))
+        x, _valid, i_m, i_ok = self.side.sample()
+        self.sent[k] = (x, (i_m, i_ok))
         self.sent.pop(k - 2, None)
-        self.x.append(p.x)
+        self.x.append(x)
         self.publish("state", k, self.sent[k][0])
         self.publish("current", k, self.sent[k][1])
 
@@ -129,7 +129,7 @@ class World:
             self.nodes[node].receive(channel, index, value)
         elif not self.done and self.stepper.answers(index):
             self.u.append(value)
-            self.plant.step(value, self.f_d)
+            self.side.hold(value, self.f_d)
             self.stepper.advance()
             if self.stepper.k >= self.steps:
                 self.done = True
