@@ -12,6 +12,7 @@ code and named failure (docs/graph.md, "Fault table").
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -197,8 +198,12 @@ class Probe:
         pub: Any,
         count: int,
         max_age: float = 0.005,
+        within: float = 0.5,
     ) -> None:
-        """Publish `count` forgeries, about one a millisecond: make(k, stamp) builds the
+        """Publish `count` forgeries, about one a millisecond, or as many as `within` [s] of
+        the first allows (so the forged window stays short however few samples this
+        process sees, and a host stall elsewhere in the run is not judged as the
+        forgery's): make(k, stamp) builds the
         forgery of the sample the loop is at now, k, whose stamp [s, ns] is when the CCD
         took it (the plant steps on absolute deadlines of its period, so k follows the
         clock from a sample at most `max_age` [s] old, the newest polled; a loaded plant
@@ -213,7 +218,8 @@ class Probe:
         deadline = time.monotonic() + 300.0
         self.forged = 0
         self.forged_k = (-1, -1)  # the first and the last sample forged
-        while self.forged < count:
+        first_at = math.inf
+        while self.forged < count and time.monotonic() - first_at < within:
             assert time.monotonic() < deadline, f"{self.forged} of {count} forgeries"
             while (sample := self.positions.take()) is not None:
                 if anchor is None or sample.sample_index > anchor[0]:
@@ -223,6 +229,7 @@ class Probe:
             if anchor is not None and now - anchor[1] <= max_age * 1e9:
                 k = anchor[0] + (now - anchor[1]) // period_ns
                 pub.publish(make(k, divmod(now, 1_000_000_000)))
+                first_at = min(first_at, time.monotonic())
                 self.forged += 1
                 self.forged_k = (self.forged_k[0] if self.forged > 1 else k, k)
             time.sleep(0.001)  # the forgeries' pacing, not a wait for a condition
@@ -411,7 +418,10 @@ def test_a_second_writer_never_reaches_the_coil(
     # hold and ramp, if a loaded machine stalled the healthy controller.)
     cmd = bag.read_series(run.bag, topics=[topics.COMMAND])[topics.COMMAND]
     bound = cmd["frame_id"] == plant["bound_writer"]
-    assert bound.sum() > 1000
+    # The bound controller's commands as the bag holds them (a full suite's host stalled
+    # the separate processes to 326 in one run): enough to know its voltages; fewer could
+    # only fail the check below, never pass it wrongly.
+    assert bound.sum() > 100
     ours = set(cmd["voltage"][bound].tolist())
     rogue = [u for u in st["voltage"].tolist() if u == U_MAX and u not in ours]
     assert not rogue, f"{len(rogue)} steps at the rogue's {U_MAX} V"

@@ -212,10 +212,14 @@ def test_lockstep_keeps_one_process_per_node_and_normal_scheduling() -> None:
 def test_the_fifo_probe_leaves_the_callers_scheduling_alone() -> None:
     import os
 
-    before = os.sched_getscheduler(0), threading.active_count()
+    # The probe runs in a thread of its own: it must end, and leave this thread's policy.
+    # (Judged by the probe's thread, not by a count of threads: in a full suite a thread
+    # of an earlier test may end or start meanwhile.)
+    policy = os.sched_getscheduler(0)
     why = run_defaults.probe_fifo()
     assert why is None or "SCHED_FIFO 80 refused" in why
-    assert (os.sched_getscheduler(0), threading.active_count()) == before
+    assert os.sched_getscheduler(0) == policy
+    assert [t for t in threading.enumerate() if t.name == "msbs-fifo-probe"] == []
     assert run_defaults.probe_latency("/no/such/device") == "/no/such/device does not exist"
     assert run_defaults.cpu_count() >= 1
 
