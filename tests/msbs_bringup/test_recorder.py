@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_bag import TOPICS, make_message
+from bag_messages import TOPICS, make_message
 
 import msbs_bag as bag
 from msbs_bag import writer as bag_writer

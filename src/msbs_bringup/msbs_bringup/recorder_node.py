@@ -56,10 +56,12 @@ from rosbags.interfaces import (
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 import msbs_bag as bag
+from msbs.params import ParamTable, spec
 from msbs.runtime.stacks import report_stacks_on_signal
 from msbs.topics import LOOP_TOPICS, READINESS
 from msbs_graph import middleware
 from msbs_graph.endpoints import Polled
+from msbs_graph.parameters import NodeParameters
 from msbs_graph.qos import input_qos
 from msbs_graph.readiness import Readiness
 
@@ -68,6 +70,51 @@ from msbs_graph.readiness import Readiness
 QUEUE_DEPTH = 5000
 POLL_PERIOD_S = 0.01
 CLOCK_TOPIC = "/clock"
+
+
+# The recorder's settings, fixed at start-up (they make the bag and its timers), declared
+# through NodeParameters like every node's; `topics`, a list, is declared apart
+# (Recorder._declare_topics).
+RECORDER_PARAMS = ParamTable(
+    (
+        spec(
+            "output",
+            "",
+            "",
+            None,
+            None,
+            "bag directory to create (must not exist; its parent must); empty: "
+            "bags/<YYYYmmdd-HHMMSS> under the working directory",
+        ),
+        spec(
+            "storage",
+            "",
+            bag.DEFAULT_STORAGE,
+            None,
+            None,
+            # No choices here: the writer refuses another name itself, naming the ones it
+            # has (bag.STORAGES), as it does for every caller.
+            "bag storage: mcap (Jazzy's default) or sqlite3",
+        ),
+        spec(
+            "flush_period",
+            "s",
+            bag.DEFAULT_FLUSH_PERIOD_S,
+            0.001,
+            3600.0,
+            "time between flushes; after a crash (SIGKILL) everything written before the "
+            "last flush is readable",
+        ),
+        spec(
+            "discovery_period",
+            "s",
+            1.0,
+            0.01,
+            3600.0,
+            "time between looks for new topics to record",
+        ),
+    )
+)
 
 
 def default_output(now: datetime | None = None) -> Path:
@@ -102,95 +149,31 @@ class Recorder(Node):
     reports its matches and takes on the readiness topic (the module docstring has the
     details)."""
 
+    TABLE = RECORDER_PARAMS
+
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("recorder", **node_kwargs)
-        self.declare_parameter(
-            "topics",
-            Parameter.Type.STRING_ARRAY,
-            ParameterDescriptor(
-                description="Topics to record (absolute names). Unset or empty: every topic "
-                "under /msbs/, plus /clock when use_sim_time; re-discovered every "
-                "discovery_period s so topics that appear later are recorded too."
-            ),
-        )
-        self.declare_parameter(
-            "output",
-            "",
-            ParameterDescriptor(
-                description="Bag directory to create (must not exist; its parent must). "
-                "Empty: bags/<YYYYmmdd-HHMMSS> under the working directory."
-            ),
-        )
-        self.declare_parameter(
-            "storage",
-            bag.DEFAULT_STORAGE,
-            ParameterDescriptor(description="Bag storage: mcap (Jazzy's default) or sqlite3."),
-        )
-        self.declare_parameter(
-            "flush_period",
-            bag.DEFAULT_FLUSH_PERIOD_S,
-            ParameterDescriptor(
-                description="Seconds between flushes; after a crash (SIGKILL) everything "
-                "written before the last flush is readable."
-            ),
-        )
-        self.declare_parameter(
-            "discovery_period",
-            1.0,
-            ParameterDescriptor(description="Seconds between looks for new topics to record."),
-        )
-        try:
-            wanted = list(self.get_parameter("topics").value)
-        except ParameterUninitializedException:
-            wanted = []
-        if bad := [t for t in wanted if not t.startswith("/")]:
-            raise ValueError(f"recorder: topics must be absolute names, got {bad}")
-        self.wanted = wanted
-        output = str(self.get_parameter("output").value)
-        storage = str(self.get_parameter("storage").value)
-        flush_period = float(self.get_parameter("flush_period").value)
-        discovery_period = float(self.get_parameter("discovery_period").value)
-        if not discovery_period > 0:
-            raise ValueError(f"recorder: discovery_period must be > 0 s, got {discovery_period}")
+        self.wanted = self._declare_topics()  # before NodeParameters checks the names given
+        self.params = NodeParameters(self, RECORDER_PARAMS, fixed=RECORDER_PARAMS.names())
+        values = self.params.values
+        output, storage = str(values["output"]), str(values["storage"])
+        flush_period = float(values["flush_period"])
+        discovery_period = float(values["discovery_period"])
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         # The sim clock is the newest /clock taken in a batch (module docstring): rclpy's
         # own /clock subscription is switched off. rclpy has no public call for that; the
         # parameter keeps saying use_sim_time, which is what the recorder does.
         self._time_source.ros_time_is_active = False
         self._sim_ns = 0
-
-        if output:
-            path = Path(output)
-        else:
-            path = default_output()
-            path.parent.mkdir(exist_ok=True)  # the default's parent is ours to create
-        self.writer = bag.BagWriter(path, storage=storage, flush_period=flush_period)
-        self.writer.open()  # raises a bag.BagError naming the path if it cannot be created
-        self.path = path
+        self._open_bag(output, storage, flush_period)
         self.failed: bag.BagError | None = None
         self.stop_requested = False
         self._stamped = bag.stamped_types() if self.sim_time else set()
         self._subs: dict[str, tuple[Polled, bool]] = {}  # topic -> (input, stamped)
-        # A hidden node that no executor spins holds the inputs: its readers fill, nothing
-        # dispatches (as LoopNode.polled).
-        self._inputs = Node(
-            "_recorder_inputs",
-            context=self.context,
-            namespace=self.get_namespace(),
-            enable_rosout=False,
-            start_parameter_services=False,
-        )
-        self._skipped: dict[str, str] = {}
-        # With sim time and /clock not among the recorded topics: a reader of it all the
-        # same, for the time of unstamped messages (never written to the bag).
-        self._clock_only: Polled | None = None
-        if self.sim_time and wanted and CLOCK_TOPIC not in wanted:
-            # The newest value is all it needs: the loop's real-time input QoS.
-            self._clock_only = Polled(
-                self._inputs, ClockMsg, CLOCK_TOPIC, input_qos(lockstep=False), decode=False
-            )
+        self._make_inputs()
+        wanted = self.wanted
         self.get_logger().info(
-            f"recording to {path} ({storage}, flush every {flush_period:g} s, "
+            f"recording to {self.path} ({storage}, flush every {flush_period:g} s, "
             f"{'header stamps (sim time)' if self.sim_time else 'receive time'}); topics: "
             f"{', '.join(wanted) if wanted else 'every /msbs/ topic'}"
         )
@@ -206,6 +189,59 @@ class Recorder(Node):
         self._discovery_timer = self.create_timer(discovery_period, self._discover, clock=steady)
         self._flush_timer = self.create_timer(flush_period, self._flush, clock=steady)
         self._poll_timer = self.create_timer(POLL_PERIOD_S, self.poll, clock=steady)
+
+    def _declare_topics(self) -> list[str]:
+        """The `topics` parameter (absolute names; empty: every /msbs/ topic). A list of
+        names, which a ParamSpec (one number, flag or text) does not hold: declared here,
+        the one parameter of the recorder outside RECORDER_PARAMS."""
+        self.declare_parameter(
+            "topics",
+            Parameter.Type.STRING_ARRAY,
+            ParameterDescriptor(
+                description="Topics to record (absolute names). Unset or empty: every topic "
+                "under /msbs/, plus /clock when use_sim_time; re-discovered every "
+                "discovery_period s so topics that appear later are recorded too."
+            ),
+        )
+        try:
+            wanted = list(self.get_parameter("topics").value)
+        except ParameterUninitializedException:
+            wanted = []
+        if bad := [t for t in wanted if not t.startswith("/")]:
+            raise ValueError(f"recorder: topics must be absolute names, got {bad}")
+        return wanted
+
+    def _open_bag(self, output: str, storage: str, flush_period: float) -> None:
+        """Create and open the bag at `output` (empty: bags/<YYYYmmdd-HHMMSS>); a
+        bag.BagError names the path if it cannot be created."""
+        if output:
+            path = Path(output)
+        else:
+            path = default_output()
+            path.parent.mkdir(exist_ok=True)  # the default's parent is ours to create
+        self.writer = bag.BagWriter(path, storage=storage, flush_period=flush_period)
+        self.writer.open()  # raises a bag.BagError naming the path if it cannot be created
+        self.path = path
+
+    def _make_inputs(self) -> None:
+        """The hidden node that holds the inputs (no executor spins it: its readers fill,
+        nothing dispatches, as LoopNode.polled), and with sim time and /clock not among the
+        recorded topics a reader of it all the same, for the time of unstamped messages
+        (never written to the bag)."""
+        self._inputs = Node(
+            "_recorder_inputs",
+            context=self.context,
+            namespace=self.get_namespace(),
+            enable_rosout=False,
+            start_parameter_services=False,
+        )
+        self._skipped: dict[str, str] = {}
+        self._clock_only: Polled | None = None
+        if self.sim_time and self.wanted and CLOCK_TOPIC not in self.wanted:
+            # The newest value is all it needs: the loop's real-time input QoS.
+            self._clock_only = Polled(
+                self._inputs, ClockMsg, CLOCK_TOPIC, input_qos(lockstep=False), decode=False
+            )
 
     @property
     def counts(self) -> dict[str, int]:

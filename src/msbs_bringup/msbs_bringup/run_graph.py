@@ -11,6 +11,7 @@ import signal
 import sys
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +60,63 @@ RUN_FILE = "msbs-run.json"
 GRACE_S = 10.0
 
 
+@dataclass
+class _Graph:
+    """A run while it goes: the runner's ROS context, monitor and executor, the node
+    processes and the recorder, and what has happened to them so far."""
+
+    args: argparse.Namespace
+    values: dict[str, object]
+    dt: float
+    logs: Path | None
+    stop: list[int]  # the signals received (SIGINT, SIGTERM)
+    context: Context
+    monitor: Monitor
+    # make_executor's EventsExecutor (a pybind class, no rclpy Executor) or its
+    # SingleThreadedExecutor fallback: typed object there, used through add_node,
+    # spin_once and shutdown, which both have.
+    executor: Any
+    node_names: list[str]
+    nodes: list[NodeProcess]
+    rec: NodeProcess | None
+    failure: str = ""
+    restarts: dict[str, int] = field(default_factory=dict)
+    lost: list[dict[str, Any]] = field(default_factory=list)  # exited, not started again
+    refused: lifecycle_client.Refused | None = None  # the bridge's transition, on a rig
+    active: bool = False  # the bridge reached ACTIVE (on a rig)
+
+    @property
+    def last_step(self) -> int:
+        """The plant's last step of the run."""
+        return round(self.args.duration / self.dt) - 1
+
+    def spin(self, seconds: float) -> None:
+        """Run the monitor's callbacks for `seconds` [s], polling its inputs."""
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            self.executor.spin_once(timeout_sec=min(left, 0.02))
+            self.monitor.poll()
+
+    def every_process(self) -> list[NodeProcess]:
+        """The node processes and the recorder."""
+        return self.nodes + ([self.rec] if self.rec else [])
+
+
+@dataclass
+class _Ending:
+    """What stopping a run leaves: the processes still running at the end, those killed,
+    the nodes without a final report, the recorder's counts and the monitor's summary."""
+
+    stopped: list[NodeProcess]
+    hung: list[NodeProcess]
+    missing_finals: list[str]
+    recording: dict[str, Any] | None
+    summary: dict[str, Any]
+
+
 def run_graph(
     args: argparse.Namespace,
     values: dict[str, object],
@@ -71,11 +129,49 @@ def run_graph(
     judge the run (msbs_report.verdict), print the summary; the exit code (0 passed, 1
     the runner failed, 3 the run failed its verdict, 130 interrupted)."""
     dt = float(values["control_period"])  # type: ignore[arg-type]
-    last_step = round(args.duration / dt) - 1
     stop: list[int] = []
     old = {
         s: signal.signal(s, lambda n, _f: stop.append(n)) for s in (signal.SIGINT, signal.SIGTERM)
     }
+    g = _start_runtime(args, values, dt, cmds, recorder, stop)
+    progress = Progress(g.last_step + 1, dt)
+    try:
+        _start_processes(g)
+        _watch(g, progress)
+    except RunError as exc:
+        g.failure = str(exc)
+    finally:
+        progress.done()
+        end = _stop(g, old)
+    _report_hung(end.hung, g.logs)
+    _count_lost(g, end.stopped)
+    teardown = _runner_failure(g, end.stopped)
+    summary = end.summary
+    _describe(g, summary, teardown, end.missing_finals)
+    if end.recording is not None:
+        _check_recording(g, summary, end.recording, end.missing_finals)
+    if summary.get("monitor_missed_states"):
+        print(
+            f"msbs run: the runner's monitor missed {summary['monitor_missed_states']} of "
+            f"the plant's states; the metrics cover the {summary['steps']} it saw",
+            file=sys.stderr,
+        )
+    if g.rec is not None and provenance is not None:
+        _stamp_bag(args, provenance)
+    return _judge(g, summary)
+
+
+def _start_runtime(
+    args: argparse.Namespace,
+    values: dict[str, object],
+    dt: float,
+    cmds: list[tuple[str, list[str]]],
+    recorder: list[str] | None,
+    stop: list[int],
+) -> _Graph:
+    """The runner's side of a run, before any process starts: the log directory
+    (--quiet), its own scheduling, its ROS context, monitor and executor, and the
+    processes to start (not started yet)."""
     logs = None
     if args.quiet:
         logs = Path("log") / "msbs-run"
@@ -94,111 +190,128 @@ def run_graph(
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node_names = [row[2] for row in graph_nodes(bool(args.rig))]
     monitor = Monitor(context, dt, values["compensation"] != "none", len(node_names))
-    executor = make_executor("events", context)
-    executor.add_node(monitor.node)  # type: ignore[attr-defined]
-
-    def spin(seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while True:
-            left = end - time.monotonic()
-            if left <= 0:
-                return
-            executor.spin_once(timeout_sec=min(left, 0.02))  # type: ignore[attr-defined]
-            monitor.poll()
+    executor: Any = make_executor("events", context)
+    executor.add_node(monitor.node)
 
     def out(name: str) -> Any:
         return None if logs is None else open(logs / f"{name}.log", "w")
 
     nodes = [NodeProcess(name, argv, out(name)) for name, argv in cmds]
     rec = NodeProcess("recorder", recorder, out("recorder"), support) if recorder else None
-    failure = ""
-    progress = Progress(last_step + 1, dt)
-    restarts: dict[str, int] = {}
-    lost: list[dict[str, Any]] = []  # processes that exited and were not started again
-    refused: lifecycle_client.Refused | None = None  # the bridge's transition, on a rig
-    active = False  # the bridge reached ACTIVE (on a rig)
-    try:
-        if rec is not None:
-            rec.start()
-        for p in nodes:
-            p.start()
-        if args.rig:
-            # The managed bridge (autostart:=false, run_cmd): configure (the key, the socket,
-            # the handshake), then activate; a refusal ends the run before step 0.
-            refused = lifecycle_client.bring_up(
-                monitor.node,
-                "/plant",
-                spin,
-                lambda: bool(stop) or nodes[0].poll() is not None,
-                lambda: monitor.diagnostics.get("plant", {}).get("last_transition_error", ""),
-            )
-            if refused is not None:
-                failure = f"hardware bridge (/plant): {refused.reason}"
-            active = refused is None and not stop and nodes[0].poll() is None
-        started = time.monotonic()
-        limit = args.timeout if args.timeout else 30.0 + 20.0 * args.duration
-        while not stop and refused is None:
-            spin(0.05)
-            progress.update(monitor.last_step)
-            failure = _respawn(nodes, rec, args.respawn, restarts, lost, monitor.last_step)
-            if lost and not failure and nodes[0].poll() is None:
-                # A loop node is gone: the plant side lands the model (its watchdog holds,
-                # ramps to 0 V and latches, msbs.runtime.coil_guard) before the run stops, so
-                # the bag and the summary show what the coil got.
-                spin(_landing_s(values))
-            if failure or lost:
-                break
-            if monitor.last_step >= last_step:
-                spin(0.2)  # the last command, estimate and diagnostics
-                break
-            if monitor.first_wall is None:
-                if time.monotonic() - started > START_TIMEOUT_S:
-                    failure = f"the plant did not start within {START_TIMEOUT_S:g} s"
-                    break
-            elif time.monotonic() - monitor.first_wall > limit:
-                failure = f"step {last_step} not reached within {limit:g} s"
-                break
-    except RunError as exc:
-        failure = str(exc)
-    finally:
-        progress.done()
-        # The plant first (nothing new enters the loop), then the rest of the loop: each
-        # node waits for its readers to acknowledge everything before it exits; the
-        # recorder last, once it has taken what every node counted as sent.
-        stopped = [p for p in nodes if p.poll() is None]  # still running at the end
-        hung = stop_all(nodes[:1], GRACE_S, idle=spin)
-        hung += stop_all(nodes[1:], GRACE_S, idle=spin)
-        missing_finals = _await_final_reports(monitor, node_names, spin)
-        recording = None
-        if rec is not None:
-            recording = _drain_recorder(monitor, spin)
-            hung += stop_all([rec], 2 * GRACE_S, idle=spin)
-        for s, h in old.items():
-            signal.signal(s, h)
-        monitor.poll()
-        summary = monitor.summary(values, last_step)
-        executor.shutdown()  # type: ignore[attr-defined]
-        monitor.close()
-        rclpy.try_shutdown(context=context)
-        realtime.release()  # the runner's SCHED_FIFO, if it took it
-    _report_hung(hung, logs)
-    # Lost (the verdict's, not a failure of the runner): the process whose exit ended the
-    # run (above), and a restarted one that was not brought back: gone again at the end,
-    # or one of its nodes without a final report (it never rejoined to the end).
-    for p in nodes:
-        if not restarts.get(p.name) or p.name in {x["process"] for x in lost}:
+    return _Graph(args, values, dt, logs, stop, context, monitor, executor, node_names, nodes, rec)
+
+
+def _start_processes(g: _Graph) -> None:
+    """Start the recorder, then the node processes; on a rig bring the managed bridge up
+    (autostart:=false, run_cmd: configure the key, the socket and the handshake, then
+    activate), whose refusal ends the run before step 0."""
+    if g.rec is not None:
+        g.rec.start()
+    for p in g.nodes:
+        p.start()
+    if not g.args.rig:
+        return
+    g.refused = lifecycle_client.bring_up(
+        g.monitor.node,
+        "/plant",
+        g.spin,
+        lambda: bool(g.stop) or g.nodes[0].poll() is not None,
+        lambda: g.monitor.diagnostics.get("plant", {}).get("last_transition_error", ""),
+    )
+    if g.refused is not None:
+        g.failure = f"hardware bridge (/plant): {g.refused.reason}"
+    g.active = g.refused is None and not g.stop and g.nodes[0].poll() is None
+
+
+def _watch(g: _Graph, progress: Progress) -> None:
+    """Watch the run until the plant's last step, a signal, a lost process or a
+    failure (the plant not starting, the run not ending in time), set in `g.failure`."""
+    started = time.monotonic()
+    limit = g.args.timeout if g.args.timeout else 30.0 + 20.0 * g.args.duration
+    last_step = g.last_step
+    monitor = g.monitor
+    while not g.stop and g.refused is None:
+        g.spin(0.05)
+        progress.update(monitor.last_step)
+        g.failure = _respawn(g.nodes, g.rec, g.args.respawn, g.restarts, g.lost, monitor.last_step)
+        if g.lost and not g.failure and g.nodes[0].poll() is None:
+            # A loop node is gone: the plant side lands the model (its watchdog holds,
+            # ramps to 0 V and latches, msbs.runtime.coil_guard) before the run stops, so
+            # the bag and the summary show what the coil got.
+            g.spin(_landing_s(g.values))
+        if g.failure or g.lost:
+            return
+        if monitor.last_step >= last_step:
+            g.spin(0.2)  # the last command, estimate and diagnostics
+            return
+        if monitor.first_wall is None:
+            if time.monotonic() - started > START_TIMEOUT_S:
+                g.failure = f"the plant did not start within {START_TIMEOUT_S:g} s"
+                return
+        elif time.monotonic() - monitor.first_wall > limit:
+            g.failure = f"step {last_step} not reached within {limit:g} s"
+            return
+
+
+def _stop(g: _Graph, old_handlers: dict[Any, Any]) -> _Ending:
+    """Stop the run in order and close the runner's ROS side: the plant first (nothing
+    new enters the loop), then the rest of the loop (each node waits for its readers to
+    acknowledge everything before it exits), the recorder last, once it has taken what
+    every node counted as sent; the signal handlers back as they were."""
+    nodes = g.nodes
+    stopped = [p for p in nodes if p.poll() is None]  # still running at the end
+    hung = stop_all(nodes[:1], GRACE_S, idle=g.spin)
+    hung += stop_all(nodes[1:], GRACE_S, idle=g.spin)
+    missing_finals = _await_final_reports(g.monitor, g.node_names, g.spin)
+    recording = None
+    if g.rec is not None:
+        recording = _drain_recorder(g.monitor, g.spin)
+        hung += stop_all([g.rec], 2 * GRACE_S, idle=g.spin)
+    for s, h in old_handlers.items():
+        signal.signal(s, h)
+    g.monitor.poll()
+    summary = g.monitor.summary(g.values, g.last_step)
+    g.executor.shutdown()
+    g.monitor.close()
+    rclpy.try_shutdown(context=g.context)
+    realtime.release()  # the runner's SCHED_FIFO, if it took it
+    return _Ending(stopped, hung, missing_finals, recording, summary)
+
+
+def _count_lost(g: _Graph, stopped: list[NodeProcess]) -> None:
+    """Lost (the verdict's, not a failure of the runner): besides the process whose exit
+    ended the run (_watch), a restarted one that was not brought back: gone again at the
+    end, or one of its nodes without a final report (it never rejoined to the end)."""
+    for p in g.nodes:
+        if not g.restarts.get(p.name) or p.name in {x["process"] for x in g.lost}:
             continue
-        if p not in stopped or not all(monitor.has_final_report(n) for n in p.name.split("+")):
-            lost.append(_lost(p, restarts, monitor.last_step))
-    lost_names = {x["process"] for x in lost}
-    bad = [p for p in nodes + ([rec] if rec else []) if p.returncode not in (0, None)]
-    teardown = _failed_teardowns(bad, stopped, monitor, logs)
+        if p not in stopped or not all(g.monitor.has_final_report(n) for n in p.name.split("+")):
+            g.lost.append(_lost(p, g.restarts, g.monitor.last_step))
+
+
+def _runner_failure(g: _Graph, stopped: list[NodeProcess]) -> list[NodeProcess]:
+    """The processes that failed after they had given the run everything (returned, they
+    do not fail it); any other nonzero exit but a lost process's is the runner's failure
+    (in `g.failure`, if it has none yet)."""
+    lost_names = {x["process"] for x in g.lost}
+    bad = [p for p in g.every_process() if p.returncode not in (0, None)]
+    teardown = _failed_teardowns(bad, stopped, g.monitor, g.logs)
     bad = [p for p in bad if p not in teardown and p.name not in lost_names]
-    if bad and not failure:
-        failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in bad)
+    if bad and not g.failure:
+        g.failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in bad)
+    return teardown
+
+
+def _describe(
+    g: _Graph, summary: dict[str, Any], teardown: list[NodeProcess], missing_finals: list[str]
+) -> None:
+    """Add to the monitor's `summary` what ran and how it ended: the case, the nodes'
+    last reports, exit codes, restarts, lost processes, the rig's bridge, the nodes
+    without a final report (said on stderr too) and those that rejoined."""
+    args = g.args
     rejoined = {
         name.rsplit("/", 1)[-1]: int(kv["joined_at_step"])
-        for name, kv in monitor.diagnostics.items()
+        for name, kv in g.monitor.diagnostics.items()
         if kv.get("joined_late", "0") != "0"
     }
     summary.update(
@@ -207,22 +320,22 @@ def run_graph(
         preset=args.preset,
         scenario=ran_scenario(args),  # on a rig: the rig's, not the host's --scenario
         controller=args.controller,
-        nodes=node_lines(monitor.diagnostics),
-        exit_codes={p.name: p.returncode for p in nodes + ([rec] if rec else [])},
-        restarts=restarts,
+        nodes=node_lines(g.monitor.diagnostics),
+        exit_codes={p.name: p.returncode for p in g.every_process()},
+        restarts=g.restarts,
         teardown_exit_codes={p.name: p.returncode for p in teardown},
         rejoined_at_step=rejoined,
-        lost_nodes=lost,
+        lost_nodes=g.lost,
         bag=args.bag,
-        dt=dt,
+        dt=g.dt,
         **args.dds.summary(),
     )
     if args.rig:
         summary["rig"] = args.rig
         summary["lifecycle"] = (
-            {"node": "plant", "failed": refused.transition, "reason": refused.reason}
-            if refused is not None
-            else {"node": "plant", "state": "active" if active else "not brought up"}
+            {"node": "plant", "failed": g.refused.transition, "reason": g.refused.reason}
+            if g.refused is not None
+            else {"node": "plant", "state": "active" if g.active else "not brought up"}
         )
     if missing_finals:
         # Their counts are from an earlier report: say so, never pass them off as the run's.
@@ -239,59 +352,61 @@ def run_graph(
         summary["note"] = "restarted: " + ", ".join(
             f"{n} rejoined at step {k}" for n, k in rejoined.items()
         )
-    if recording is not None:
-        if missing_finals:
-            # What those nodes sent is not known: the bag cannot be checked against it.
-            recording["sent_unknown_for"] = missing_finals
-            # A node that died without its final report took the samples its writers
-            # still held for a lagging recorder with it: that loss is the node's, said
-            # apart (the verdict names the lost node), not the recorder's.
-            dead = {
-                key[len("sent:") :]
-                for name, kv in monitor.diagnostics.items()
-                if name.rsplit("/", 1)[-1] in missing_finals
-                for key in kv
-                if key.startswith("sent:")
-            }
-            with_node = {t: n for t, n in recording["lost"].items() if t in dead}
-            if with_node:
-                recording["lost_with_lost_nodes"] = with_node
-                recording["lost"] = {
-                    t: n for t, n in recording["lost"].items() if t not in with_node
-                }
-        summary["recording"] = recording
-        _store_recording(Path(args.bag), recording)
-        if recording["lost"] and not failure:
-            failure = "the bag lost messages: " + ", ".join(
-                f"{t} {n} of {recording['sent'][t]}" for t, n in recording["lost"].items()
-            )
-    if summary.get("monitor_missed_states"):
-        print(
-            f"msbs run: the runner's monitor missed {summary['monitor_missed_states']} of "
-            f"the plant's states; the metrics cover the {summary['steps']} it saw",
-            file=sys.stderr,
+
+
+def _check_recording(
+    g: _Graph, summary: dict[str, Any], recording: dict[str, Any], missing_finals: list[str]
+) -> None:
+    """The recorder's sent/recorded/lost counts into the summary and beside the bag; a
+    loss of the recorder's (not of a node lost with what it held) fails the run."""
+    if missing_finals:
+        # What those nodes sent is not known: the bag cannot be checked against it.
+        recording["sent_unknown_for"] = missing_finals
+        # A node that died without its final report took the samples its writers
+        # still held for a lagging recorder with it: that loss is the node's, said
+        # apart (the verdict names the lost node), not the recorder's.
+        dead = {
+            key[len("sent:") :]
+            for name, kv in g.monitor.diagnostics.items()
+            if name.rsplit("/", 1)[-1] in missing_finals
+            for key in kv
+            if key.startswith("sent:")
+        }
+        with_node = {t: n for t, n in recording["lost"].items() if t in dead}
+        if with_node:
+            recording["lost_with_lost_nodes"] = with_node
+            recording["lost"] = {t: n for t, n in recording["lost"].items() if t not in with_node}
+    summary["recording"] = recording
+    _store_recording(Path(g.args.bag), recording)
+    if recording["lost"] and not g.failure:
+        g.failure = "the bag lost messages: " + ", ".join(
+            f"{t} {n} of {recording['sent'][t]}" for t, n in recording["lost"].items()
         )
-    if rec is not None and provenance is not None:
-        _stamp_bag(args, provenance)
+
+
+def _judge(g: _Graph, summary: dict[str, Any]) -> int:
+    """The run's verdict and exit code into the summary (and beside the bag), the
+    summary printed (text or JSON), the failures said on stderr; the exit code."""
+    args = g.args
     limit = None if args.lockstep else float(args.late_limit)
     failures = judge(summary, 100.0 if limit is None else limit)
-    code = exit_code(bool(failure), bool(stop), failures)
-    if refused is not None and not stop:
+    code = exit_code(bool(g.failure), bool(g.stop), failures)
+    if g.refused is not None and not g.stop:
         code = EXIT_REFUSED  # the bridge refused to start: as parameters refused at start-up
     summary.update(
         verdict=verdict_record(failures, limit),
-        failure=failure or failure_text(failures) or None,
+        failure=g.failure or failure_text(failures) or None,
         exit_code=code,
         chosen=getattr(args, "chosen", None),
     )
-    if rec is not None:
+    if g.rec is not None:
         _store_run(Path(args.bag), summary)
     if args.json:
         print(json.dumps(summary))
     else:
         print_summary(summary)
-    if failure:
-        print(f"msbs run: {failure}", file=sys.stderr)
+    if g.failure:
+        print(f"msbs run: {g.failure}", file=sys.stderr)
     for f in failures:
         print(f"msbs run: FAILED ({f.kind}): {f.text}", file=sys.stderr)
     return code
