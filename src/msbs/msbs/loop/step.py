@@ -16,9 +16,14 @@ One period k, as the ROS graph runs it and as every offline tool reproduces it:
 
 The parts: `PlantSide` (steps 1 and 4: what a rig or its emulator does), `Controls`
 (steps 2 and 3: what the estimator and controller nodes do, and what a replay of a bag
-re-runs) and `Loop` (the four in order: `Loop.step(f_d)`). `LAGS` says the same timing
-as data, channel by channel, for the lockstep sequencing (msbs.loop.lockstep): a ROS
-run in lockstep therefore reproduces `Loop.step` exactly.
+re-runs) and `Loop` (the four in order: `Loop.step(f_d)`). The same period holds for the
+6-DOF loop, with vectors where the one axis has floats (the pose, ten currents, five
+estimates; msbs.sixdof.step): the digital half is generic over what its sample and its
+estimate are (`PeriodControls`; `Controls` is the one axis's), and `PlantHalf`,
+`ControllerHalf` and `EstimatorHalf` say what either half must offer, whatever the number
+of axes. `LAGS` says the same timing as data, channel by channel, for the lockstep
+sequencing (msbs.loop.lockstep): a ROS run in lockstep therefore reproduces `Loop.step`
+exactly.
 
 Who runs this step: `msbs.loop.simulator.simulate` (`msbs sim`), the linearised loop
 (msbs.loop.stability.ClosedLoop: the Jacobian of `Loop.step` with ideal sensors at the
@@ -30,7 +35,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Final
+from typing import Any, Final, Generic, Protocol, TypeVar
 
 from msbs.control.dfcf import Command, ControllerSettings, DfcfController
 from msbs.control.oracle import OracleEstimator, is_oracle
@@ -39,7 +44,18 @@ from msbs.plant.disturbance import DisturbanceSettings, Profile, make_profile
 from msbs.plant.model import Plant, PlantSettings
 from msbs.plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
 
-__all__ = ["LAGS", "LEADS", "Controls", "Loop", "Period", "PlantSide"]
+__all__ = [
+    "LAGS",
+    "LEADS",
+    "ControllerHalf",
+    "Controls",
+    "EstimatorHalf",
+    "Loop",
+    "Period",
+    "PeriodControls",
+    "PlantHalf",
+    "PlantSide",
+]
 
 # Which sample each part of the loop uses in period k, per input channel: lag 0 is
 # sample k itself, lag 1 the output of period k-1 (command k uses f_hat(k-1)). The
@@ -53,6 +69,59 @@ LAGS: Final[Mapping[str, Mapping[str, int]]] = {
 # (Sequencer's `lead`): the estimator 2, since its output is needed only one period
 # later; every other part 1.
 LEADS: Final[Mapping[str, int]] = {"ccd": 1, "estimator": 2, "controller": 1}
+
+# What a period's sample and estimate are: floats on the one axis, vectors in 6 DOF.
+_Y = TypeVar("_Y")  # the position sample: y [m], or the pose (x, y, z, pitch, yaw)
+_I = TypeVar("_I")  # the coil current sample: I [A], or the ten currents
+_V = TypeVar("_V")  # the position's validity: one flag, or one per axis
+_E = TypeVar("_E")  # the estimate: f_hat [N], or one per axis
+_C = TypeVar("_C")  # the controller's command
+# The same, with the variance a protocol needs (arguments in, results out).
+_Yi = TypeVar("_Yi", contravariant=True)
+_Ii = TypeVar("_Ii", contravariant=True)
+_Vi = TypeVar("_Vi", contravariant=True)
+_Ei = TypeVar("_Ei", contravariant=True)
+_Ui = TypeVar("_Ui", contravariant=True)
+_Li = TypeVar("_Li", contravariant=True)
+_Yo = TypeVar("_Yo", covariant=True)
+_Io = TypeVar("_Io", covariant=True)
+_Vo = TypeVar("_Vo", covariant=True)
+_Eo = TypeVar("_Eo", covariant=True)
+_Co = TypeVar("_Co", covariant=True)
+# A sample is valid unless said otherwise, whatever its flags' type (one, or per axis: a
+# controller and an estimator read True as every axis valid only on the one axis, so the
+# 6-DOF loop always passes its flags).
+_VALID: Any = True
+
+
+class PlantHalf(Protocol[_Yo, _Vo, _Io, _Ui, _Li]):
+    """What the plant half of a period offers (steps 1 and 4): `PlantSide` for the one
+    axis, msbs.sixdof.step.SixDofPlantSide for six."""
+
+    def sample(self) -> tuple[_Yo, _Vo, _Io, bool]:
+        """Step 1: (position, its validity, coil current(s), their validity) now."""
+        ...
+
+    def hold(self, u: _Ui, load: _Li, /) -> None:
+        """Step 4: the plant over one period with the voltage(s) `u` held under `load`."""
+        ...
+
+
+class ControllerHalf(Protocol[_Yi, _Ii, _Ei, _Vi, _Co]):
+    """A controller in the loop's argument order (docs/architecture.md): the sample's
+    values, the estimate of the period before, the validity flags last."""
+
+    def update(self, y: _Yi, current: _Ii, f_hat: _Ei, y_valid: _Vi, i_valid: bool, /) -> _Co:
+        """Answer sample k with the estimate of sample k-1: the command."""
+        ...
+
+
+class EstimatorHalf(Protocol[_Yi, _Ii, _Vi, _Eo]):
+    """An estimator in the loop's argument order: the sample's values, then its flags."""
+
+    def update(self, y: _Yi, current: _Ii, y_valid: _Vi, i_valid: bool, /) -> _Eo:
+        """Take sample k: the estimate the controller uses in period k+1."""
+        ...
 
 
 class PlantSide:
@@ -88,30 +157,56 @@ class PlantSide:
         self.plant.step(u, f_d)
 
 
-class Controls:
-    """The digital half of the loop (steps 2 and 3): the controller answers sample k with
-    the estimate of sample k-1, then the estimator takes sample k.
+class PeriodControls(Generic[_Y, _I, _V, _E, _C]):
+    """The digital half of a period (steps 2 and 3), for any sample type: the controller
+    answers sample k with the estimate of sample k-1, then the estimator takes sample k.
+
+    `f_hat` is the estimate the controller uses next, `f_hat0` before the first sample
+    (as at sample 0 of the graph). `Controls` is the one-axis loop's; the 6-DOF loop's
+    (msbs.sixdof.step.SixDofControls) takes the pose, ten currents and five estimates."""
+
+    __slots__ = ("controller", "estimator", "f_hat")
+
+    def __init__(
+        self,
+        estimator: EstimatorHalf[_Y, _I, _V, _E],
+        controller: ControllerHalf[_Y, _I, _E, _V, _C],
+        f_hat0: _E,
+    ) -> None:
+        self.estimator = estimator
+        self.controller = controller
+        self.f_hat = f_hat0
+
+    def update(
+        self,
+        y: _Y,
+        current: _I,
+        y_valid: _V = _VALID,
+        i_valid: bool = True,
+    ) -> _C:
+        """Answer sample k (position `y` [m], coil current `current` [A], their validity;
+        in 6 DOF the pose, the ten currents and the per-axis flags): the controller's
+        command for period k (reused by the controller: copy what you keep), computed
+        before the estimator takes the sample; `f_hat` is then f_hat(k)."""
+        c = self.controller.update(y, current, self.f_hat, y_valid, i_valid)
+        self.f_hat = self.estimator.update(y, current, y_valid, i_valid)
+        return c
+
+
+class Controls(PeriodControls[float, float, bool, float, Command]):
+    """The one-axis loop's digital half (PeriodControls): the controller answers sample k
+    with the estimate of sample k-1, then the estimator takes sample k.
 
     `f_hat` [N] is the estimate the controller uses next (0 before the first sample,
     as at sample 0 of the graph). `estimator` is a disturbance estimator
     (msbs.estimation.estimators) or the oracle (msbs.control.oracle)."""
 
-    __slots__ = ("controller", "estimator", "f_hat")
+    __slots__ = ()
+    estimator: Estimator | OracleEstimator
+    controller: DfcfController
 
     def __init__(self, estimator: Estimator | OracleEstimator, controller: DfcfController) -> None:
-        self.estimator = estimator
-        self.controller = controller
-        self.f_hat = 0.0
-
-    def update(
-        self, y: float, current: float, y_valid: bool = True, i_valid: bool = True
-    ) -> Command:
-        """Answer sample k (position `y` [m], coil current `current` [A], their validity):
-        the controller's Command for period k (reused by the controller: copy what you
-        keep), computed before the estimator takes the sample; `f_hat` is then f_hat(k)."""
-        c = self.controller.update(y, current, self.f_hat, y_valid, i_valid)
-        self.f_hat = self.estimator.update(y, current, y_valid, i_valid)
-        return c
+        super().__init__(estimator, controller, 0.0)
 
 
 @dataclass(slots=True)
