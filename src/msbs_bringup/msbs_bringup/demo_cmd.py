@@ -32,7 +32,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import cast
+from typing import SupportsFloat, cast
 
 from msbs.analysis import metrics
 from msbs.analysis.metrics import reduction
@@ -56,7 +56,9 @@ LAYOUT_TEXT = {
 
 @dataclass(frozen=True)
 class Case:
-    """One demo case: its name, the paper's figure it reproduces and its `msbs run` settings."""
+    """One demo case: its name, its `msbs run` settings (preset, scenario, controller,
+    simulated seconds, --set) and the group of the comparison table it is a row of
+    (`compared`, a key of COMPARED; "" for a case that is drawn but not compared)."""
 
     name: str
     preset: str
@@ -64,46 +66,61 @@ class Case:
     controller: str
     duration: float
     sets: tuple[str, ...] = ()
+    compared: str = ""
 
 
 # The paper's figures (Figs. 4-9 and 11) span 10 s; so does every case, so that a swing
 # (which grows with the run: the PID's is 16.1, 17.9 and 19.5 mm at 3, 6 and 10 s) is
 # compared over the paper's length. k_m = 0 of Fig. 8 is the PID run: DFCF with k_m = 0 is
-# the PID, and its estimator runs all the same.
+# the PID, and its estimator runs all the same. k_m = 105 V/N is the paper's unstable
+# case, run on purpose (allow_unstable).
 PAPER_FIGURE_S = 10.0
+_T = PAPER_FIGURE_S
 CASES = (
-    Case("fig4-pid-calm", "paper-sim", "none", "pid", PAPER_FIGURE_S),
-    *(
-        Case(f"square-{c}", "paper-sim", "square", c, PAPER_FIGURE_S)
-        for c in ("pid", "dfcf", "leso")
+    # name, preset, scenario, controller, simulated seconds, --set, compared
+    Case("fig4-pid-calm", "paper-sim", "none", "pid", _T),
+    Case("square-pid", "paper-sim", "square", "pid", _T, (), "square"),
+    Case("square-dfcf", "paper-sim", "square", "dfcf", _T, (), "square"),
+    Case("square-leso", "paper-sim", "square", "leso", _T, (), "square"),
+    Case("random-pid", "paper-sim", "random", "pid", _T, (), "random"),
+    Case("random-dfcf", "paper-sim", "random", "dfcf", _T, (), "random"),
+    Case("random-leso", "paper-sim", "random", "leso", _T, (), "random"),
+    Case("fig8-km100", "paper-sim", "square", "dfcf", _T, ("k_m=100",), "fig8"),
+    Case(
+        "fig8-km105", "paper-sim", "square", "dfcf", _T, ("k_m=105", "allow_unstable=true"), "fig8"
     ),
-    *(
-        Case(f"random-{c}", "paper-sim", "random", c, PAPER_FIGURE_S)
-        for c in ("pid", "dfcf", "leso")
-    ),
-    # k_m = 105 V/N is the paper's unstable case, run on purpose (allow_unstable).
-    *(
-        Case(
-            f"fig8-km{km}",
-            "paper-sim",
-            "square",
-            "dfcf",
-            PAPER_FIGURE_S,
-            (f"k_m={km}", *(("allow_unstable=true",) if km > 100 else ())),
-        )
-        for km in (100, 105)
-    ),
-    *(Case(f"rig-step-{c}", "rig", "step", c, PAPER_FIGURE_S) for c in ("pid", "dfcf", "leso")),
+    Case("rig-step-pid", "rig", "step", "pid", _T, (), "rig-step"),
+    Case("rig-step-dfcf", "rig", "step", "dfcf", _T, (), "rig-step"),
+    Case("rig-step-leso", "rig", "step", "leso", _T, (), "rig-step"),
 )
 
-# The paper's figures (mm, max - min of x), model page Section 6.
+
+@dataclass(frozen=True)
+class Compared:
+    """What a group of the table compares: the metric of its rows, and whether each row
+    is held against the group's PID, the paper's figure and the oracle (`against_pid`)
+    or against the paper's small-signal verdict (Fig. 8)."""
+
+    metric: str
+    against_pid: bool
+
+
+# The table's groups, in its order.
+COMPARED = {
+    "square": Compared("swing_mm", True),
+    "random": Compared("swing_mm", True),
+    "rig-step": Compared("max_dev_mm", True),  # the transient deviation, Section 6
+    "fig8": Compared("swing_mm", False),
+}
+
+# The paper's figures (mm, max - min of x), model page Section 6, by group and controller.
 PAPER = {
     "square": {"pid": 22.0, "dfcf": 10.0},
     "random": {"pid": 7.0, "dfcf": 4.0},
     "rig-step": {"pid": 5.63, "dfcf": 4.7},  # transient deviation, Section 6
 }
 # Fig. 8: the loop still converges at k_m = 100 V/N and diverges at 105 (Section 5).
-PAPER_STABLE = {100: True, 105: False}
+PAPER_STABLE = {"fig8-km100": True, "fig8-km105": False}
 
 # When a row "matches" the paper: a compensating controller's reduction against its PID
 # within MATCH_POINTS percentage points of the paper's (the PIDs differ, so the reduction
@@ -467,102 +484,124 @@ VERDICT_CAPTION = (
 
 
 def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
-    """The comparison table (text) and its rows from the cases' runs."""
-    cases = {c.name: c for c in CASES}
-
-    def verdicts(name: str, m: dict[str, object]) -> dict[str, object]:
-        c = cases[name]
-        return {
-            "duration_s": c.duration,
-            "small_signal_stable": linear_stable(c),
-            "held_in_gap": m["held_in_gap"],
-            "complete": m["complete"],
-            **{k: m[k] for k in metrics.EFFORT_KEYS},
-        }
-
+    """The comparison table (text) and its rows from the cases' runs: a row per case of
+    each COMPARED group that has a run, in the table's order."""
     rows: list[dict[str, object]] = []
-    for group, metric in (
-        ("square", "swing_mm"),
-        ("random", "swing_mm"),
-        ("rig-step", "max_dev_mm"),
-    ):
-        base = runs.get(f"{group}-pid")
-        base_mm = base.metrics()[metric] if base else None
-        oracle: dict[str, object] | None = None
-        for c in ("pid", "dfcf", "leso"):
-            run = runs.get(f"{group}-{c}")
-            if run is None:
-                continue
-            m = run.metrics()
-            ours = m[metric]
-            if oracle is None:
-                oracle = oracle_metrics(cases[f"{group}-{c}"])
-            oracle_mm, oracle_v = oracle[metric], oracle["voltage_rms_V"]
-            paper = PAPER[group].get(c)
-            paper_pid = PAPER[group]["pid"]
-            rows.append(
-                {
-                    "case": f"{group}-{c}",
-                    "metric": metric,
-                    "ours_mm": ours,
-                    "paper_mm": paper,
-                    **verdicts(f"{group}-{c}", m),
-                    "ours_vs_pid": None
-                    if c == "pid" or not base_mm
-                    else reduction(cast(float, base_mm), cast(float, ours)),
-                    "paper_vs_pid": None
-                    if c == "pid" or paper is None
-                    else reduction(paper_pid, paper),
-                    "oracle_mm": oracle_mm,
-                    "ours_vs_oracle": None
-                    if not oracle_mm or ours is None
-                    else float(ours) / float(oracle_mm),  # type: ignore[arg-type]
-                    "voltage_vs_oracle": None
-                    if not oracle_v or m["voltage_rms_V"] is None
-                    else float(m["voltage_rms_V"]) / float(oracle_v),  # type: ignore[arg-type]
-                }
-            )
-    for km in (100, 105):
-        run = runs.get(f"fig8-km{km}")
-        if run is not None:
-            m = run.metrics()
-            rows.append(
-                {
-                    "case": f"fig8-km{km}",
-                    "metric": "swing_mm",
-                    "ours_mm": m["swing_mm"],
-                    "paper_mm": None,
-                    **verdicts(f"fig8-km{km}", m),
-                    "ours_vs_pid": None,
-                    "paper_vs_pid": None,
-                    "estimate_error_rms_N": m["estimate_error_rms_N"],
-                    "paper_stable": PAPER_STABLE[km],
-                }
-            )
+    for group, compared in COMPARED.items():
+        members = [c for c in CASES if c.compared == group and c.name in runs]
+        if compared.against_pid:
+            rows += _rows_against_pid(group, compared.metric, members, runs)
+        else:
+            rows += [_stability_row(c, runs[c.name].metrics()) for c in members]
     for r in rows:
         r["vs_paper"] = paper_verdict(r)
         r["why"] = why(r)
+    return _table_text(rows), rows
 
-    def pct(v: object) -> str:
-        return "" if v is None else f"{100 * float(v):.0f} %"  # type: ignore[arg-type]
 
-    def times(v: object) -> str:
-        return "" if v is None else f"{float(v):.2f}x"  # type: ignore[arg-type]
+def _verdicts(case: Case, m: dict[str, object]) -> dict[str, object]:
+    """The columns every row has: its length, the small-signal verdict, the run's own
+    verdicts and its effort."""
+    return {
+        "duration_s": case.duration,
+        "small_signal_stable": linear_stable(case),
+        "held_in_gap": m["held_in_gap"],
+        "complete": m["complete"],
+        **{k: m[k] for k in metrics.EFFORT_KEYS},
+    }
 
-    def pct1(v: object) -> str:
-        return "" if v is None else f"{100 * float(v):.1f} %"  # type: ignore[arg-type]
 
-    def mm(v: object) -> str:
-        return "" if v is None else f"{float(v):.2f}"  # type: ignore[arg-type]
+def _rows_against_pid(
+    group: str, metric: str, members: list[Case], runs: dict[str, Run]
+) -> list[dict[str, object]]:
+    """The rows of a group held against its PID, the paper and the oracle (the oracle
+    run offline once, for the group's first case with a run)."""
+    pid = next(c.name for c in CASES if c.compared == group and c.controller == "pid")
+    base = runs.get(pid)
+    base_mm = base.metrics()[metric] if base else None
+    oracle = oracle_metrics(members[0]) if members else {}
+    oracle_mm, oracle_v = oracle.get(metric), oracle.get("voltage_rms_V")
+    rows: list[dict[str, object]] = []
+    for case in members:
+        m = runs[case.name].metrics()
+        ours = m[metric]
+        c = case.controller
+        paper = PAPER[group].get(c)
+        rows.append(
+            {
+                "case": case.name,
+                "metric": metric,
+                "ours_mm": ours,
+                "paper_mm": paper,
+                **_verdicts(case, m),
+                "ours_vs_pid": None
+                if c == "pid" or not base_mm
+                else reduction(cast(float, base_mm), cast(float, ours)),
+                "paper_vs_pid": None
+                if c == "pid" or paper is None
+                else reduction(PAPER[group]["pid"], paper),
+                "oracle_mm": oracle_mm,
+                "ours_vs_oracle": None
+                if not oracle_mm or ours is None
+                else _number(ours) / _number(oracle_mm),
+                "voltage_vs_oracle": None
+                if not oracle_v or m["voltage_rms_V"] is None
+                else _number(m["voltage_rms_V"]) / _number(oracle_v),
+            }
+        )
+    return rows
 
-    def note(r: dict[str, object]) -> str:
-        err = r.get("estimate_error_rms_N")
-        said = "" if err is None else f"estimate error {float(err):.2f} N rms"  # type: ignore[arg-type]
-        stable = r.get("paper_stable")
-        if isinstance(stable, bool):
-            said += "; paper: " + ("converges" if stable else "diverges")
-        return said
 
+def _stability_row(case: Case, m: dict[str, object]) -> dict[str, object]:
+    """A Fig. 8 row: held against the paper's small-signal verdict (PAPER_STABLE)."""
+    return {
+        "case": case.name,
+        "metric": "swing_mm",
+        "ours_mm": m["swing_mm"],
+        "paper_mm": None,
+        **_verdicts(case, m),
+        "ours_vs_pid": None,
+        "paper_vs_pid": None,
+        "estimate_error_rms_N": m["estimate_error_rms_N"],
+        "paper_stable": PAPER_STABLE[case.name],
+    }
+
+
+def _number(v: object) -> float:
+    """A row's number as a float (rows hold their values as object: numbers, flags, text,
+    None); TypeError for anything that is not a number."""
+    if isinstance(v, SupportsFloat):
+        return float(v)
+    raise TypeError(f"not a number: {v!r}")
+
+
+def _pct(v: object) -> str:
+    return "" if v is None else f"{100 * _number(v):.0f} %"
+
+
+def _times(v: object) -> str:
+    return "" if v is None else f"{_number(v):.2f}x"
+
+
+def _pct1(v: object) -> str:
+    return "" if v is None else f"{100 * _number(v):.1f} %"
+
+
+def _mm(v: object) -> str:
+    return "" if v is None else f"{_number(v):.2f}"
+
+
+def _note(r: dict[str, object]) -> str:
+    err = r.get("estimate_error_rms_N")
+    said = "" if err is None else f"estimate error {_number(err):.2f} N rms"
+    stable = r.get("paper_stable")
+    if isinstance(stable, bool):
+        said += "; paper: " + ("converges" if stable else "diverges")
+    return said
+
+
+def _table_text(rows: list[dict[str, object]]) -> str:
+    """The rows as a Markdown table."""
     lines = [
         "| case | simulated | metric | ours [mm] | paper [mm] | ours vs PID | paper vs PID "
         "| vs paper | vs oracle | voltage rms [V] | vs oracle's | above 50 Hz [V] | saturated "
@@ -571,46 +610,26 @@ def table(runs: dict[str, Run]) -> tuple[str, list[dict[str, object]]]:
     ]
     for r in rows:
         lines.append(
-            f"| {r['case']} | {float(r['duration_s']):g} s | {r['metric']} "  # type: ignore[arg-type]
-            f"| {mm(r['ours_mm'])} | {mm(r['paper_mm'])}"
-            f" | {pct(r['ours_vs_pid'])} | {pct(r['paper_vs_pid'])} | {r['vs_paper']} "
-            f"| {times(r.get('ours_vs_oracle'))} | {mm(r['voltage_rms_V'])} "
-            f"| {times(r.get('voltage_vs_oracle'))} "
-            f"| {mm(r['voltage_rms_above_50Hz_V'])} "
-            f"| {pct1(r['saturated_fraction'])} | {r['small_signal_stable']} "
-            f"| {r['held_in_gap']} | {note(r)} | {r['why']} |"
+            f"| {r['case']} | {_number(r['duration_s']):g} s | {r['metric']} "
+            f"| {_mm(r['ours_mm'])} | {_mm(r['paper_mm'])}"
+            f" | {_pct(r['ours_vs_pid'])} | {_pct(r['paper_vs_pid'])} | {r['vs_paper']} "
+            f"| {_times(r.get('ours_vs_oracle'))} | {_mm(r['voltage_rms_V'])} "
+            f"| {_times(r.get('voltage_vs_oracle'))} "
+            f"| {_mm(r['voltage_rms_above_50Hz_V'])} "
+            f"| {_pct1(r['saturated_fraction'])} | {r['small_signal_stable']} "
+            f"| {r['held_in_gap']} | {_note(r)} | {r['why']} |"
         )
-    return "\n".join(lines), rows
+    return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `msbs demo`: every case on the graph, then the figures and the table."""
     out = Path(args.out)
     session = Path(args.bags) / time.strftime("demo-%Y%m%d-%H%M%S")
-    if session.exists():
-        print(f"msbs demo: {session} exists; refusing to overwrite it", file=sys.stderr)
+    chosen = _chosen(args, session)
+    if chosen is None:
         return 2
-    names = [c.name for c in CASES]
-    unknown = [n for n in args.only or () if n not in names]
-    if unknown:
-        print(
-            f"msbs demo: unknown case {', '.join(unknown)}; the cases are: {', '.join(names)}",
-            file=sys.stderr,
-        )
-        return 2
-    cases = [c for c in CASES if not args.only or c.name in args.only]
-    if args.jobs < 1:
-        print(f"msbs demo: --jobs {args.jobs}: must be at least 1", file=sys.stderr)
-        return 2
-    jobs = args.jobs
-    user = domain.user_domain(os.environ)
-    if user is not None:
-        # Every case on the user's domain: two at once would take each other's messages.
-        jobs = 1
-        where = f"DDS domain {user} (ROS_DOMAIN_ID), one case at a time"
-    else:
-        # Each `msbs run` claims a domain of its own (msbs_bringup.domain).
-        where = f"each on a DDS domain of its own, {jobs} at a time"
+    cases, jobs, where = chosen
     layout = LAYOUT_TEXT[args.compose]
     print(
         f"msbs demo: {len(cases)} lockstep runs of the ROS graph ({layout}), "
@@ -627,6 +646,60 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     made = figures(runs, out)
     text, rows = table(runs)
+    _write_summary(out, session, layout, text, rows, runs)
+    for part in (text, VERDICT_CAPTION, ORACLE_CAPTION):
+        print()
+        print(part)
+    print()
+    for p in made:
+        print(f"figure: {p}")
+    print(f"table:  {out / 'summary.md'} (and summary.json)")
+    end = time.monotonic()
+    print(
+        f"msbs demo: done in {end - t0:.0f} s (the runs {recorded - t0:.0f} s, "
+        f"figures and table {end - recorded:.0f} s)"
+    )
+    return 0
+
+
+def _chosen(args: argparse.Namespace, session: Path) -> tuple[list[Case], int, str] | None:
+    """The cases to run (--only), how many at once and where (the DDS domains), or None
+    after saying on stderr what was refused (the session exists, an unknown case,
+    --jobs below 1)."""
+    if session.exists():
+        print(f"msbs demo: {session} exists; refusing to overwrite it", file=sys.stderr)
+        return None
+    names = [c.name for c in CASES]
+    unknown = [n for n in args.only or () if n not in names]
+    if unknown:
+        print(
+            f"msbs demo: unknown case {', '.join(unknown)}; the cases are: {', '.join(names)}",
+            file=sys.stderr,
+        )
+        return None
+    cases = [c for c in CASES if not args.only or c.name in args.only]
+    if args.jobs < 1:
+        print(f"msbs demo: --jobs {args.jobs}: must be at least 1", file=sys.stderr)
+        return None
+    jobs = args.jobs
+    user = domain.user_domain(os.environ)
+    if user is not None:
+        # Every case on the user's domain: two at once would take each other's messages.
+        return cases, 1, f"DDS domain {user} (ROS_DOMAIN_ID), one case at a time"
+    # Each `msbs run` claims a domain of its own (msbs_bringup.domain).
+    return cases, jobs, f"each on a DDS domain of its own, {jobs} at a time"
+
+
+def _write_summary(
+    out: Path,
+    session: Path,
+    layout: str,
+    text: str,
+    rows: list[dict[str, object]],
+    runs: dict[str, Run],
+) -> None:
+    """summary.md (the table and its captions) and summary.json (the rows and every
+    run's metrics) in `out`."""
     (out / "summary.md").write_text(
         "# msbs demo: the ROS graph against the paper\n\n"
         f"Bags: `{session}`. Lockstep, {layout}.\n\n"
@@ -648,19 +721,3 @@ def run(args: argparse.Namespace) -> int:
         )
         + "\n"
     )
-    print()
-    print(text)
-    print()
-    print(VERDICT_CAPTION)
-    print()
-    print(ORACLE_CAPTION)
-    print()
-    for p in made:
-        print(f"figure: {p}")
-    print(f"table:  {out / 'summary.md'} (and summary.json)")
-    end = time.monotonic()
-    print(
-        f"msbs demo: done in {end - t0:.0f} s (the runs {recorded - t0:.0f} s, "
-        f"figures and table {end - recorded:.0f} s)"
-    )
-    return 0
