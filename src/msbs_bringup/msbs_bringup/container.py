@@ -5,9 +5,10 @@ r"""loop_container: several msbs loop nodes composed in one process, on one exec
         --nodes hardware_bridge,disturbance_estimator,controller --ros-args -p ...
 
 The Python counterpart of an rclcpp component container: each node keeps its name,
-parameters, services and diagnostics, but messages between the nodes of one process stay
-inside its DDS participant (no process hop, no wake-up of another process), which is
-what a 2 kHz loop on a small machine needs. Parameters given with `-p` apply to every node
+parameters, services and diagnostics, but messages between the nodes of one process are
+handed over in-process (msbs_graph.local_bus: no DDS take, no executor dispatch; DDS
+still carries every message to the other processes, the recorder and `ros2 topic echo`),
+which is what a 2 kHz loop on a small machine needs. Parameters given with `-p` apply to every node
 of the process that declares them (the msbs nodes agree on every shared name); a
 `--params-file` with one section per node name works as with separate processes.
 
@@ -20,18 +21,32 @@ named by its executable, `hardware_bridge` (node_registry.member; docs/bridge.md
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from collections.abc import Mapping
 from typing import Any
 
 from rclpy.utilities import remove_ros_args
 
 from msbs_bringup.node_registry import BRIDGE, NODES, member
 
-__all__ = ["MEMBERS", "NODE_NAMES", "RIG_SPLIT", "main", "member_classes"]
+__all__ = [
+    "BRIDGE_MEMBER",
+    "LOCAL_DELIVERY_ENV",
+    "MEMBERS",
+    "NODE_NAMES",
+    "RIG_SPLIT",
+    "local_delivery",
+    "main",
+    "member_classes",
+]
 
 # --nodes name -> its registry row: the loop's nodes by node name, the bridge by its
 # executable.
 MEMBERS = {member(row): row for row in (*NODES, BRIDGE)}
+BRIDGE_MEMBER = member(BRIDGE)
+# "0": no in-process delivery (local_delivery).
+LOCAL_DELIVERY_ENV = "MSBS_LOCAL_DELIVERY"
 NODE_NAMES = tuple(MEMBERS)
 # The rig path's fastest layout measured (bench/bench_rig_roundtrip.py, docs/bridge.md
 # "Measured here"), in --nodes names per process: bridge and controller on one executor,
@@ -55,6 +70,17 @@ def member_classes(names: tuple[str, ...] | list[str] | None = None) -> dict[str
         module, cls = MEMBERS[name][3].split(":")
         out[name] = getattr(importlib.import_module(module), cls)
     return out
+
+
+def local_delivery(names: list[str], environ: Mapping[str, str]) -> bool:
+    """Whether the members hand their messages over in-process (msbs_graph.local_bus; DDS
+    still carries them to the other processes): with two members or more, unless one is
+    the bridge (it publishes from its rig reader thread, and in-process deliveries run on
+    the spin loop's thread only) or LOCAL_DELIVERY_ENV is "0" (every message through DDS,
+    as before: the baseline of bench/)."""
+    if environ.get(LOCAL_DELIVERY_ENV, "1") == "0":
+        return False
+    return len(names) > 1 and BRIDGE_MEMBER not in names
 
 
 def _problem(names: list[str]) -> str | None:
@@ -92,6 +118,10 @@ def main(args: list[str] | None = None) -> int:
     if why:
         ap.error(f"--nodes {ns.nodes!r}: {why}; give each of {', '.join(NODE_NAMES)} at most once")
     classes = member_classes(names)
+    if local_delivery(names, os.environ):
+        from msbs_graph import local_bus
+
+        local_bus.enable()
     return spin_nodes([classes[n] for n in names], argv)
 
 

@@ -78,7 +78,7 @@ class Monitor:
     def readiness_counts(self) -> dict[str, int]:
         """What the plant's start and lockstep pace wait on (msbs.topics): the
         topics this monitor reads, matched or not yet, and how many it has taken."""
-        matched = {sub.sub.topic_name: sub.get_publisher_count() for sub, _h in self.inputs}
+        matched = {sub.topic: sub.get_publisher_count() for sub, _h in self.inputs}
         out = {"in:" + t: matched.get(t, 0) for t in self.taken}
         out.update(("taken:" + t, n) for t, n in self.taken.items())
         return out
@@ -99,7 +99,7 @@ class Monitor:
             while (m := sub.take()) is not None:
                 handle(m)
                 n += 1
-            self.taken[sub.sub.topic_name] += n
+            self.taken[sub.topic] += n
 
     def close(self) -> None:
         """Destroy the monitor's nodes."""

@@ -1,4 +1,6 @@
-"""Counted outlets and polled inputs: the publish and take paths of the loop nodes."""
+"""Counted outlets, executed and polled inputs: the publish and take paths of the loop
+nodes. In a composed process with in-process delivery on (msbs_graph.local_bus) the same
+objects hand messages between its nodes directly and use DDS for the other processes."""
 
 from __future__ import annotations
 
@@ -8,7 +10,9 @@ from typing import Any
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
 
-from msbs_graph import wire
+from msbs_graph import local_bus, wire
+
+__all__ = ["Outlet", "Polled", "subscribe"]
 
 
 class Outlet:
@@ -18,23 +22,63 @@ class Outlet:
     Bytes go straight to the rcl publisher (`handle.publish_raw`): rclpy's
     Publisher.publish would first take the handle's destruction guard and test the
     argument's type, 1.1-1.4 us of 1.4-2.6 us per publish here; the loop nodes publish
-    from their one executor thread and destroy the publisher only after it stopped."""
+    from their one executor thread and destroy the publisher only after it stopped.
 
-    __slots__ = ("_raw", "pub", "sent", "topic")
+    With in-process delivery on (msbs_graph.local_bus), the readers of this process get
+    the message first, directly; DDS carries it to every other process as before."""
+
+    __slots__ = ("_bus", "_channel", "_raw", "pub", "sent", "topic")
 
     def __init__(self, pub: object, topic: str) -> None:
         self.pub = pub
         self.topic = topic
         self.sent = 0
         self._raw = pub.handle.publish_raw  # type: ignore[attr-defined]
+        self._bus = local_bus.active()
+        msg_type: type = pub.msg_type  # type: ignore[attr-defined]
+        self._channel = None if self._bus is None else self._bus.writer(topic, msg_type)
 
     def publish(self, msg: object) -> None:
         """Publish `msg` (a message or its serialized bytes) and count it."""
+        if self._channel is not None:
+            self._bus.publish(self._channel, msg)  # type: ignore[union-attr]
         if type(msg) is bytes:
             self._raw(msg)
         else:
             self.pub.publish(msg)  # type: ignore[attr-defined]
         self.sent += 1
+
+    def matched_readers(self) -> int:
+        """The readers this outlet reaches: matched over DDS, and in-process the local
+        readers that have no DDS reader (msbs_graph.local_bus)."""
+        n: int = self.pub.get_subscription_count()  # type: ignore[attr-defined]
+        if self._channel is not None:
+            n += sum(1 for r in self._channel.readers if _without_dds(r))
+        return n
+
+
+def _without_dds(reader: object) -> bool:
+    if isinstance(reader, local_bus.ExecutedReader):
+        return reader.sub is None
+    return reader.owner.sub is None  # type: ignore[attr-defined]
+
+
+def subscribe(
+    node: Node,
+    msg_type: type,
+    topic: str,
+    on_raw: Callable[[bytes], None],
+    callback: Callable[[Any], None],
+    qos: QoSProfile,
+) -> Any:
+    """An executed input's subscription: rclpy's (`on_raw` gets each message's CDR bytes)
+    or, with in-process delivery on, a local reader that calls `callback` with each local
+    message's wire record and reads DDS only once a writer elsewhere exists
+    (msbs_graph.local_bus). Either has get_publisher_count()."""
+    bus = local_bus.active()
+    if bus is None:
+        return node.create_subscription(msg_type, topic, on_raw, qos, raw=True)
+    return bus.executed(node, msg_type, topic, on_raw, callback, qos)
 
 
 class Polled:
@@ -48,15 +92,23 @@ class Polled:
     a malformed one is counted in `malformed`, passed to `on_error`, and skipped. With
     `decode=False` (a recorder storing the bytes as they came, of any message type) there
     is no codec and only `take_serialized` is used.
+
+    With in-process delivery on (msbs_graph.local_bus), a decoding input takes the
+    messages of this process's writers from its local queue first, and has a DDS reader
+    (`sub`, None until then) only once a writer elsewhere exists.
     """
 
     __slots__ = (
+        "local",
         "malformed",
         "msg_type",
+        "node",
         "on_error",
+        "qos",
         "received_ns",
         "single",
         "sub",
+        "topic",
         "unpack",
     )
 
@@ -70,8 +122,17 @@ class Polled:
         *,
         decode: bool = True,
     ) -> None:
-        self.sub = node.create_subscription(msg_type, topic, _not_executed, qos, raw=True)
+        self.node = node
+        self.topic = topic
+        self.qos = qos
         self.msg_type = msg_type
+        bus = local_bus.active() if decode else None
+        self.sub: Any = None
+        self.local: local_bus.PolledQueue | None = None
+        if bus is None:
+            self.open_dds()
+        else:
+            self.local = bus.polled(self, node, msg_type, qos)
         # KEEP_LAST(1) holds at most the newest message: one take is the whole of latest().
         self.single = qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1
         self.received_ns = 0  # when DDS received the message last taken (system clock)
@@ -79,32 +140,50 @@ class Polled:
         self.malformed = 0
         self.on_error = on_error
 
+    def open_dds(self) -> None:
+        """Make the DDS reader (at once without in-process delivery; with it, once a
+        writer elsewhere exists)."""
+        if self.sub is None:
+            self.sub = self.node.create_subscription(
+                self.msg_type, self.topic, _not_executed, self.qos, raw=True
+            )
+
     def take_serialized(self) -> tuple[bytes, int] | None:
-        """The oldest message not taken yet as its CDR bytes, with the time DDS received
-        it (ns, system clock), or None."""
+        """The oldest message not taken yet from DDS as its CDR bytes, with the time DDS
+        received it (ns, system clock), or None."""
+        if self.sub is None:
+            return None
         handle = self.sub.handle
         with handle:
             got = handle.take_message(self.msg_type, True)
         return None if got is None else (got[0], got[1]["received_timestamp"])
 
     def take(self) -> Any:
-        """The oldest message not taken yet, or None."""
+        """The oldest message not taken yet (this process's writers' first), or None."""
+        local = self.local
+        if local is not None and local.queue:
+            rec, self.received_ns = local.queue.popleft()
+            return rec
         while True:
             got = self.take_serialized()
             if got is None:
                 return None
+            if local is not None and local.channel.is_own(got[0]):
+                continue  # delivered in-process already
             try:
                 rec = self.unpack(got[0])
             except wire.WireError as exc:
                 self.malformed += 1
                 if self.on_error is not None:
-                    self.on_error(self.sub.topic_name, exc)
+                    self.on_error(self.topic, exc)
                 continue
             self.received_ns = got[1]
             return rec
 
     def latest(self) -> Any:
         """The newest message not taken yet (older ones are dropped), or None."""
+        if self.local is not None:
+            return self._latest_of_both()
         if self.single:
             return self.take()
         last = None
@@ -112,9 +191,25 @@ class Polled:
             last = m
         return last
 
+    def _latest_of_both(self) -> Any:
+        """In-process delivery on: the newest by reception of the local queue and DDS."""
+        best, best_ns = None, -1
+        while (m := self.take()) is not None:
+            if self.received_ns >= best_ns:
+                best, best_ns = m, self.received_ns
+        if best is not None:
+            self.received_ns = best_ns
+        return best
+
     def get_publisher_count(self) -> int:
-        """How many writers this input has matched."""
-        return self.sub.get_publisher_count()
+        """How many writers this input has matched (with in-process delivery on, this
+        process's writers, and over DDS once it reads there, which then also matches
+        them)."""
+        local = self.local
+        if local is None:
+            return self.sub.get_publisher_count()
+        own = local.channel.writers
+        return own if self.sub is None else max(own, self.sub.get_publisher_count())
 
 
 def _no_codec(_raw: bytes) -> Any:

@@ -136,7 +136,7 @@ class LoopNode(Node):
         (`out:`), as the plant's start-up check reads them (msbs.topics)."""
         counts = {"in:" + topic: matched() for topic, matched in self.inputs}
         for o in self.outlets:
-            counts["out:" + o.topic] = o.pub.get_subscription_count()  # type: ignore[attr-defined]
+            counts["out:" + o.topic] = o.matched_readers()  # in-process readers too
         return counts
 
     def outlet(self, msg_type: type, topic: str) -> Outlet:

@@ -19,7 +19,7 @@ from msbs.params import ParamError
 from msbs.runtime import realtime
 from msbs.runtime.stacks import exit_if_stuck, report_stacks_on_signal
 from msbs.runtime.timing import Ticker
-from msbs_graph import middleware
+from msbs_graph import local_bus, middleware
 from msbs_graph.loop_node import LoopNode
 
 # What a lockstep node asks for only when given explicitly (realtime_settings).
@@ -182,7 +182,11 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
                         timeout = min(timeout, max(t.run_due(now), 0) * 1e-9)
                 if not all(t.active for t in tickers):
                     tickers[:] = [t for t in tickers if t.active]
+            # In-process deliveries (msbs_graph.local_bus; a no-op unless loop_container turned
+            # it on): what the tickers published, then what the executed callbacks did.
+            local_bus.drain()
             spin_once(timeout_sec=timeout)
+            local_bus.drain()
             if not LoopNode.refused:  # a flag, not a search of the nodes every cycle
                 continue
             refused = next((n for n in nodes if n.refusal), None)
