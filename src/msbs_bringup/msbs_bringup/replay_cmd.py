@@ -136,7 +136,42 @@ def run(args: argparse.Namespace) -> int:
             "against_recorded": compare(rec, through),
             "against_offline_replay": agreement(through, out),
         }
-    summary = {
+    summary = _summary(rec, out, values, over, notes, warnings, wall, nodes)
+    (dest / "replay.json").write_text(json.dumps(_document(summary, rec, out)) + "\n")
+    made = [dest / "replay.json"]
+    if not args.no_plot:
+        made.append(
+            plot(
+                rec,
+                out,
+                dest / "replay.png",
+                f"Replay of {rec.path.name}: {values['controller']} "
+                f"({values['estimator']}) against the recording",
+            )
+        )
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    _print_summary(summary, values, notes, warnings, wall)
+    if nodes is not None:
+        _print_nodes(nodes, args.through_nodes)
+    for m in made:
+        print(f"wrote {m}")
+    return 0
+
+
+def _summary(
+    rec: Recorded,
+    out: Replayed,
+    values: Mapping[str, object],
+    over: Mapping[str, object],
+    notes: list[str],
+    warnings: list[str],
+    wall: float,
+    nodes: dict[str, object] | None,
+) -> dict[str, object]:
+    """The replay's summary (replay.json without the series; --json prints it)."""
+    return {
         "bag": str(rec.path),
         "preset": values["preset"],
         "controller": values["controller"],
@@ -154,7 +189,11 @@ def run(args: argparse.Namespace) -> int:
         **compare(rec, out),
         "through_nodes": nodes,
     }
-    doc = {
+
+
+def _document(summary: dict[str, object], rec: Recorded, out: Replayed) -> dict[str, object]:
+    """replay.json: the summary and every step, recorded and replayed."""
+    return {
         **summary,
         "series": {
             "step": [int(v) for v in rec.k],
@@ -170,21 +209,17 @@ def run(args: argparse.Namespace) -> int:
             "status_replayed": [int(v) for v in out.status],
         },
     }
-    (dest / "replay.json").write_text(json.dumps(doc) + "\n")
-    made = [dest / "replay.json"]
-    if not args.no_plot:
-        made.append(
-            plot(
-                rec,
-                out,
-                dest / "replay.png",
-                f"Replay of {rec.path.name}: {values['controller']} "
-                f"({values['estimator']}) against the recording",
-            )
-        )
-    if args.json:
-        print(json.dumps(summary))
-        return 0
+
+
+def _print_summary(
+    summary: Mapping[str, object],
+    values: Mapping[str, object],
+    notes: list[str],
+    warnings: list[str],
+    wall: float,
+) -> None:
+    """The replay in lines: what was inferred, the warnings, then per output how many
+    steps match the recording and by how much the others differ."""
     for n in notes:
         print(f"inferred: {n}")
     for w in warnings:
@@ -205,18 +240,16 @@ def run(args: argparse.Namespace) -> int:
     for name in ("recorded", "replayed"):
         if (e := summary.get(f"estimate_error_rms_N_{name}")) is not None:
             print(f"  estimate error against the true f_d, {name}: {e:.4f} N rms")
-    if nodes is not None:
-        print(f"through the nodes ({args.through_nodes}), against the offline replay:")
-        for key, c in nodes["against_offline_replay"].items():  # type: ignore[attr-defined]
-            print(
-                f"  {key:<20} {c['exact']}/{c['compared']} exact, "
-                f"max |diff| {c['max_abs_diff']:.3g}"
-            )
-        if "send_late_p99_ms" in nodes:
-            print(
-                f"  samples sent late by p50 {nodes['send_late_p50_ms']:.2f} ms, p99 "
-                f"{nodes['send_late_p99_ms']:.2f} ms against the recorded pace"
-            )
-    for m in made:
-        print(f"wrote {m}")
-    return 0
+
+
+def _print_nodes(nodes: Mapping[str, object], pace: str) -> None:
+    """The replay through the nodes against the offline one, and the send pace."""
+    print(f"through the nodes ({pace}), against the offline replay:")
+    against = cast("Mapping[str, Mapping[str, Any]]", nodes["against_offline_replay"])
+    for key, c in against.items():  # agreement(): one dict per output
+        print(f"  {key:<20} {c['exact']}/{c['compared']} exact, max |diff| {c['max_abs_diff']:.3g}")
+    if "send_late_p99_ms" in nodes:
+        print(
+            f"  samples sent late by p50 {nodes['send_late_p50_ms']:.2f} ms, p99 "
+            f"{nodes['send_late_p99_ms']:.2f} ms against the recorded pace"
+        )
