@@ -21,14 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
+import msbs_bag as bag
 from msbs.control.dfcf import ControllerSettings, DfcfController
 from msbs.control.params import CONTROLLER_MODES, CONTROLLER_PARAMS
 from msbs.estimation.estimators import EstimatorSettings, make_estimator
 from msbs.loop.simulator import settings
 from msbs.loop.step import Controls
 from msbs.params import PRESETS, ParamError
-from msbs_bringup import bag
-from msbs_bringup.report import COMMAND, ESTIMATE, STATE
+from msbs_report.report import COMMAND, ESTIMATE, STATE
 
 POSITION = "/msbs/ccd/position"
 CURRENT = "/msbs/coil/current"
