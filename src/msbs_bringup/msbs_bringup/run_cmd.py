@@ -35,7 +35,7 @@ from pathlib import Path
 
 from msbs.control.params import CONTROLLER_MODES
 from msbs.loop.simulator import ALL_PARAMS, check_duration, settings
-from msbs.params import ParamError, parse_assignment
+from msbs.params import ParamError, Value, parse_assignment
 from msbs.plant.disturbance import SCENARIOS
 from msbs_bringup import case_options, domain, params_file, run_defaults
 from msbs_bringup.live_params import LIVE_PARAMS
@@ -71,6 +71,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         set_help="any model or node parameter (repeatable)",
     )
     params_file.unset_defaults(p)  # a --params-file may set what was not given
+    _add_graph_options(p)
+    _add_output_options(p)
+    _add_process_options(p)
+
+
+def _add_graph_options(p: argparse.ArgumentParser) -> None:
+    """--params-file, --lockstep, --compose, --late-limit, --executor: the graph and how it
+    is judged."""
     p.add_argument(
         "--params-file",
         metavar="YAML",
@@ -106,6 +114,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="events",
         help="executor of every node (single: SingleThreadedExecutor)",
     )
+
+
+def _add_output_options(p: argparse.ArgumentParser) -> None:
+    """--bag, --storage, --live, --timeout, --quiet, --dry-run, --write-params, --json:
+    what the run leaves and prints."""
     p.add_argument("--bag", metavar="DIR", help="record every /msbs topic to this bag")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), help="bag storage")
     p.add_argument(
@@ -136,6 +149,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "ros2 parameter file, each with its unit and range, and exit",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def _add_process_options(p: argparse.ArgumentParser) -> None:
+    """--respawn, --rig: which processes run and what happens when one exits."""
     p.add_argument(
         "--respawn",
         action="store_true",
@@ -227,8 +244,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the graph (or write its parameters, or print its commands); the exit code."""
     # These load rclpy and every node module: imported when the command runs, not when
     # `msbs --help` builds its parser.
-    from msbs_bringup.node_params import commands, node_parameters, params_yaml
-    from msbs_bringup.node_registry import node_tables
+    from msbs_bringup.node_params import commands, node_parameters
     from msbs_bringup.run_graph import run_graph
 
     params_file.settle(args)
@@ -246,42 +262,8 @@ def run(args: argparse.Namespace) -> int:
     extra["wait_for"] = MONITOR + ",balance" + (",recorder" if args.bag else "")
     keep = {parse_assignment(text)[0] for text in args.set} | set(from_file)
     if args.write_params:
-        # The nodes' parameters as given: the runner's choice of layout and scheduling
-        # (below) is the runner's, not a node's default.
-        full = node_parameters(
-            values,
-            {k: v for k, v in extra.items() if k not in ("wait_for", "duration")},
-            full=True,
-            rig=rig,
-            per_node=per_node,
-        )
-        unset = _scheduling_notes(args, keep, from_file)
-        title = (
-            f"msbs parameters: preset {args.preset}, scenario {args.scenario}, "
-            f"controller {args.controller}"
-            + (", lockstep" if args.lockstep else "")
-            + (f", rig {args.rig}" if rig else "")
-        )
-        try:
-            Path(args.write_params).write_text(params_yaml(full, title, node_tables(rig), unset))
-        except OSError as exc:
-            raise ParamError(f"--write-params {args.write_params}: {exc.strerror}") from None
-        print(
-            f"msbs run: wrote {args.write_params}: {title}; "
-            + ", ".join(f"{n} ({len(p)} parameters)" for n, p in full.items())
-        )
-        return 0
-    choice = choose_defaults(args, from_file)
-    args.compose = choice.compose
-    extra.update(choice.settings)
-    args.support_priority = choice.support_priority
-    args.chosen = {
-        "compose": choice.compose,
-        "settings": choice.settings,
-        "support_priority": choice.support_priority,
-        "why": choice.line,
-    }
-    print(choice.line, file=sys.stderr)
+        return _write_params(args, values, extra, per_node, keep, from_file)
+    _take_choice(args, extra, from_file)
     if rig and "autostart" not in keep:
         # The runner drives the bridge's lifecycle (run_graph, lifecycle_client); a
         # --write-params file keeps the node's default, for ros2 run and launch.
@@ -314,6 +296,65 @@ def run(args: argparse.Namespace) -> int:
     print(f"msbs run: DDS domain {args.dds.describe()}", file=sys.stderr)
     with args.dds:
         return run_graph(args, values, cmds, recorder, provenance)
+
+
+def _write_params(
+    args: argparse.Namespace,
+    values: dict[str, object],
+    extra: Mapping[str, object],
+    per_node: Mapping[str, Mapping[str, Value]],
+    keep: set[str],
+    from_file: Mapping[str, object],
+) -> int:
+    """--write-params: every node's parameters as given, as a ros2 parameter file; the
+    runner's choice of layout and scheduling is the runner's, not a node's default, so
+    those left to it are comments saying what it picks."""
+    from msbs_bringup.node_params import node_parameters, params_yaml
+    from msbs_bringup.node_registry import node_tables
+
+    rig = bool(args.rig)
+    full = node_parameters(
+        values,
+        {k: v for k, v in extra.items() if k not in ("wait_for", "duration")},
+        full=True,
+        rig=rig,
+        per_node=per_node,
+    )
+    unset = _scheduling_notes(args, keep, from_file)
+    title = (
+        f"msbs parameters: preset {args.preset}, scenario {args.scenario}, "
+        f"controller {args.controller}"
+        + (", lockstep" if args.lockstep else "")
+        + (f", rig {args.rig}" if rig else "")
+    )
+    try:
+        Path(args.write_params).write_text(params_yaml(full, title, node_tables(rig), unset))
+    except OSError as exc:
+        raise ParamError(f"--write-params {args.write_params}: {exc.strerror}") from None
+    print(
+        f"msbs run: wrote {args.write_params}: {title}; "
+        + ", ".join(f"{n} ({len(p)} parameters)" for n, p in full.items())
+    )
+    return 0
+
+
+def _take_choice(
+    args: argparse.Namespace, extra: dict[str, object], from_file: Mapping[str, object]
+) -> None:
+    """The layout and scheduling chosen for this run (choose_defaults) into `args`
+    (compose, support_priority, chosen: for the summary) and the nodes' `extra`
+    parameters, and its one line on stderr."""
+    choice = choose_defaults(args, from_file)
+    args.compose = choice.compose
+    extra.update(choice.settings)
+    args.support_priority = choice.support_priority
+    args.chosen = {
+        "compose": choice.compose,
+        "settings": choice.settings,
+        "support_priority": choice.support_priority,
+        "why": choice.line,
+    }
+    print(choice.line, file=sys.stderr)
 
 
 def _scheduling_notes(
