@@ -22,6 +22,7 @@ from conftest import wait_until
 from test_rig_protocol import KEY, KEYS, OTHER_KEYS, RATE
 
 import msbs_rig
+from msbs.loop.step import PlantSide
 from msbs.plant.disturbance import DisturbanceSettings, make_profile
 from msbs.plant.force import ForceLaw, PlantModel
 from msbs.plant.model import Plant, PlantSettings
@@ -64,18 +65,20 @@ class PdLoop:
 def direct_run(p: dict, steps: int) -> list[float]:
     """The same plant, sensors, disturbance and controller with no network in between."""
     plant = Plant(PlantSettings.from_values(p))
-    ccd = CcdSensor(CcdSettings.from_values(p))
-    cur = CurrentSensor(CurrentSensorSettings.from_values(p))
+    side = PlantSide(
+        plant,
+        CcdSensor(CcdSettings.from_values(p)),
+        CurrentSensor(CurrentSensorSettings.from_values(p)),
+    )
     profile = make_profile(DisturbanceSettings.from_values(p))
     ctl = PdLoop(p)
     um = float(p["u_max"])
     ys = []
     for _ in range(steps):
-        y, _ = ccd.sample(plant.x)
-        i, _ = cur.sample(plant.i)
+        y, _, i, _ = side.sample()
         ys.append(y)
         u = ctl(y, i)
-        plant.step(max(-um, min(um, u)), profile(plant.t))
+        side.hold(max(-um, min(um, u)), profile(plant.t))
     return ys
 
 

@@ -66,6 +66,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 
+from msbs.loop.step import PlantSide
 from msbs.params import DEFAULT_PRESET, ParamError, Value, check_preset
 from msbs.plant.disturbance import SCENARIOS, make_profile
 from msbs.plant.model import Plant
@@ -218,9 +219,11 @@ class RigEmulator:
         self.p = cfg.params()  # the model's values, flat (as a node reports them)
         self.model = model = PlantSideSettings.from_values(self.p)  # typed
         self.log = log or (lambda line: print(line, flush=True))
-        self.plant = Plant(model.plant)
-        self.ccd = CcdSensor(model.ccd)
-        self.current_sensor = CurrentSensor(model.current_sensor)
+        # The plant half of the loop's period (msbs.loop.step): sample, then hold; the
+        # plant and its sensors are the side's (`plant`, `ccd`, `current_sensor`).
+        self.side = PlantSide(
+            Plant(model.plant), CcdSensor(model.ccd), CurrentSensor(model.current_sensor)
+        )
         self.profile = make_profile(model.disturbance)
         self.period_ns = round(model.plant.control_period * 1e9)
         # The coil: the plant side's core (module docstring). Its latch is the rig's
@@ -285,6 +288,33 @@ class RigEmulator:
         self.sock = udp.bind(cfg.bind, cfg.port)
 
     # -- public -----------------------------------------------------------------------
+    @property
+    def plant(self) -> Plant:
+        """The plant model the rig steps (its plant side's; a test may put its own)."""
+        return self.side.plant
+
+    @plant.setter
+    def plant(self, plant: Plant) -> None:
+        self.side.plant = plant
+
+    @property
+    def ccd(self) -> CcdSensor | None:
+        """The CCD model sampling the plant (None: the true position)."""
+        return self.side.ccd
+
+    @ccd.setter
+    def ccd(self, ccd: CcdSensor | None) -> None:
+        self.side.ccd = ccd
+
+    @property
+    def current_sensor(self) -> CurrentSensor | None:
+        """The current sensor model sampling the coil (None: the true current)."""
+        return self.side.current_sensor
+
+    @current_sensor.setter
+    def current_sensor(self, sensor: CurrentSensor | None) -> None:
+        self.side.current_sensor = sensor
+
     @property
     def address(self) -> tuple[str, int]:
         """The bound (address, port); the real port when `port` was 0."""
@@ -718,11 +748,7 @@ class RigEmulator:
         if self._measured[0] != plant.k:
             # One measurement per step: a lockstep resend repeats it, so the noise
             # sequence (and the run) does not depend on when the host came up.
-            self._measured = (
-                plant.k,
-                *self.ccd.sample(plant.x),
-                *self.current_sensor.sample(plant.i),
-            )
+            self._measured = (plant.k, *self.side.sample())
         _, y, y_ok, i, i_ok = self._measured
         status = self._app_bits
         if not y_ok:
@@ -916,8 +942,7 @@ class RigEmulator:
                 if applied and (shown.voltage > um or shown.voltage < -um):
                     bits |= rp.ST_VOLTAGE_LIMITED
                     c.clamped += 1
-        f_d = self.profile(plant.t)
-        plant.step(v, f_d)
+        self.side.hold(v, self.profile(plant.t))  # the period's voltage, zero-order hold
         if not plant.in_gap:
             self._state("gap", "out", f"rod left the gap at step {plant.k}, x={plant.x:.4f} m")
         self._app_bits = bits
