@@ -91,10 +91,29 @@ def read(path: str | Path) -> dict[str, object]:
     }
 
 
+def parameters(meta: Mapping[str, object]) -> dict[str, dict[str, object]]:
+    """Every node's parameters as `read` gives them (node -> name -> value); {} when the
+    bag stores none."""
+    stored = meta.get("parameters")
+    if not isinstance(stored, dict):
+        return {}
+    return {str(node): p for node, p in stored.items() if isinstance(p, dict)}
+
+
 def value(meta: Mapping[str, object], name: str) -> object | None:
     """A parameter's value as stored (the first node that declares it), else None."""
-    # The metadata YAML maps each node to its parameters (meta is typed by value: object).
-    for params in (meta.get("parameters") or {}).values():  # type: ignore[attr-defined]
+    for params in parameters(meta).values():
         if name in params:
             return params[name]
     return None
+
+
+def number(meta: Mapping[str, object], name: str) -> float | None:
+    """A numeric parameter's value as stored (`value`), as a float; None if no node
+    declares it. BagReadError if what is stored is not a number."""
+    v = value(meta, name)
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise bag.BagReadError(f"bag parameter {name}={v!r}: not a number")
+    return float(v)

@@ -10,11 +10,14 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Mapping
 from pathlib import Path
+from typing import cast
 
 import msbs_bag as bag
 from msbs_report.report import (
     IncompleteBagError,
+    Run,
     bag_verdict,
     format_meta,
     format_table,
@@ -59,21 +62,9 @@ def run(args: argparse.Namespace) -> int:
     the exit code (1 for an incomplete bag, 2 for a bad option or a bag that cannot be
     read)."""
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        print(f"msbs report: --out {out} exists and is not a directory", file=sys.stderr)
-        return 2
-    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-        print(
-            f"msbs report: --duration {args.duration:g}: must be a positive number of seconds",
-            file=sys.stderr,
-        )
-        return 2
-    if not 0.0 <= args.late_limit <= 100.0:
-        print(
-            f"msbs report: --late-limit {args.late_limit:g}: must be a share of the "
-            "commands, 0-100 %",
-            file=sys.stderr,
-        )
+    refused = _refused_option(args, out)
+    if refused:
+        print(f"msbs report: {refused}", file=sys.stderr)
         return 2
     try:
         runs = [
@@ -103,14 +94,7 @@ def run(args: argparse.Namespace) -> int:
     verdicts = {r.name: bag_verdict(r, args.late_limit) for r in runs}
     table = write_metrics(runs, out, verdicts)
     print(format_table(table))
-    for name, v in verdicts.items():
-        failures = v["failures"]
-        status = "ok" if v["status"] == "ok" else "FAILED"
-        print(f"verdict: {name}: {status} (from {v['from']})")
-        for f in failures:  # type: ignore[attr-defined]
-            print(f"  {f['kind']}: {f['text']}")
-        for note in v["notes"]:  # type: ignore[attr-defined]
-            print(f"  note: {note}")
+    _print_verdicts(verdicts)
     for r in runs:
         print(format_meta(r))
     pngs = [
@@ -125,11 +109,35 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _what(r: object) -> str:
+def _refused_option(args: argparse.Namespace, out: Path) -> str:
+    """Why an option is refused (--out, --duration, --late-limit), or ""."""
+    if out.exists() and not out.is_dir():
+        return f"--out {out} exists and is not a directory"
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        return f"--duration {args.duration:g}: must be a positive number of seconds"
+    if not 0.0 <= args.late_limit <= 100.0:
+        return f"--late-limit {args.late_limit:g}: must be a share of the commands, 0-100 %"
+    return ""
+
+
+def _print_verdicts(verdicts: Mapping[str, Mapping[str, object]]) -> None:
+    """Each bag's verdict, its failures (kind: text) and notes, a line each."""
+    for name, v in verdicts.items():
+        # bag_verdict(): failures a list of {kind, text}, notes a list of text.
+        failures = cast("list[Mapping[str, str]]", v["failures"])
+        status = "ok" if v["status"] == "ok" else "FAILED"
+        print(f"verdict: {name}: {status} (from {v['from']})")
+        for f in failures:
+            print(f"  {f['kind']}: {f['text']}")
+        for note in cast("list[str]", v["notes"]):
+            print(f"  note: {note}")
+
+
+def _what(r: Run) -> str:
     """The run's preset, scenario and controller as the bag stores them."""
     from msbs_bag.meta import value
 
-    meta = r.meta  # type: ignore[attr-defined]
+    meta = r.meta
     if not meta:
         return "no stored parameters"
 

@@ -19,7 +19,7 @@ import numpy as np
 
 import msbs_bag as bag
 from msbs.analysis import metrics
-from msbs.params import PLANT_PARAMS
+from msbs.params import DEFAULT_PRESET, PLANT_PARAMS
 from msbs_bag import meta as bag_meta
 from msbs_report import verdict
 
@@ -75,8 +75,8 @@ class Run:
     voltage: np.ndarray
     in_gap: np.ndarray
     compensating: bool  # the controller used the estimate (not the PID baseline)
-    dt: float = float(PLANT_PARAMS["control_period"].default)  # type: ignore[arg-type]
-    u_max: float = float(PLANT_PARAMS["u_max"].default)  # type: ignore[arg-type]
+    dt: float = float(PLANT_PARAMS["control_period"].default_for(DEFAULT_PRESET))
+    u_max: float = float(PLANT_PARAMS["u_max"].default_for(DEFAULT_PRESET))
     steps: np.ndarray | None = None  # the control steps the bag holds (None: 0..n-1)
     meta: dict[str, object] = field(default_factory=dict)  # bag_meta.read()
     # Balance readings, if recorded: the true f_d at each reading's stamp, the reading.
@@ -109,9 +109,8 @@ class Run:
         )
         out["held_in_gap"] = bool(np.all(self.in_gap) and np.all(np.isfinite(self.x)))
         steps = np.arange(len(self.t)) if self.steps is None else self.steps
-        planned = bag_meta.value(self.meta, "duration")
-        # A number from the bag's metadata YAML (bag_meta.value is typed object).
-        last = round(float(planned) / self.dt) - 1 if planned is not None else None  # type: ignore[arg-type]
+        planned = bag_meta.number(self.meta, "duration")
+        last = round(planned / self.dt) - 1 if planned is not None else None
         out["complete"] = bool(
             len(steps)
             and steps[0] == 0
@@ -256,58 +255,29 @@ def load_run(
     order = first[np.argsort(st["step"][first], kind="stable")]
     steps = st["step"][order]
     meta = bag_meta.read(path)
-    dt = float(bag_meta.value(meta, "control_period") or Run.dt)  # type: ignore[arg-type]
-    u_max = float(bag_meta.value(meta, "u_max") or Run.u_max)  # type: ignore[arg-type]
-    if duration_s is None and bag_meta.value(meta, "duration") is not None:
-        duration_s = float(bag_meta.value(meta, "duration"))  # type: ignore[arg-type]
+    dt = bag_meta.number(meta, "control_period") or Run.dt
+    u_max = bag_meta.number(meta, "u_max") or Run.u_max
+    if duration_s is None:
+        duration_s = bag_meta.number(meta, "duration")
     gaps, notes = step_gaps(series, None if duration_s is None else round(duration_s / dt))
     if gaps and not allow_incomplete:
         raise IncompleteBagError(incomplete_text(path, gaps))
     t = steps.astype(float) * dt  # the plant's step 0 is t = 0, as in `msbs sim`
-    target = np.full(len(steps), np.nan)
-    f_hat = None
-    compensating = False
-    if COMMAND in series:
-        cmd = series[COMMAND]
-        if "target" in cmd:
-            target = _by_step(steps, cmd["sample_index"], cmd["target"])
-        compensating = bool("compensation_mode" in cmd and np.any(cmd["compensation_mode"] != 0))
-    if ESTIMATE in series:
-        est = series[ESTIMATE]
-        f_hat = _by_step(steps, est["sample_index"], est["disturbance_estimate"])
-    # The voltage applied over each period (PlantState k holds period k-1's); the last
-    # period's is the last command's.
-    last_u = np.nan
-    if COMMAND in series and len(series[COMMAND]["sample_index"]):
-        cmd = series[COMMAND]
-        at = np.flatnonzero(cmd["sample_index"] == steps[-1])
-        if at.size:
-            last_u = float(np.clip(cmd["voltage"][at[-1]], -u_max, u_max))
-    voltage = metrics.applied_voltage(steps, st["voltage"][order], last_u)
+    target, f_hat, compensating = _controller_side(series, steps)
+    voltage = metrics.applied_voltage(
+        steps, st["voltage"][order], _last_voltage(series, steps, u_max)
+    )
     if np.all(np.isnan(target)):
         raise bag.BagReadError(f"bag {path}: no controller target in {COMMAND}")
     record = read_run_record(path)
-    diag: dict[str, dict[str, str]] = {}
-    diag_from = ""
-    stored = record.get("nodes")
-    if isinstance(stored, dict) and stored:
-        diag, diag_from = stored, RUN_FILE  # as msbs run wrote it: name -> key -> value
-    elif DIAGNOSTICS in series:
-        diag, diag_from = last_diagnostics(path), DIAGNOSTICS
-    estop_reason = None
-    if SAFETY in series and np.any(series[SAFETY]["estopped"]):
-        latched = np.flatnonzero(series[SAFETY]["estopped"])
-        estop_reason = str(series[SAFETY]["reason"][int(latched[0])])
-    target = _fill(target)
-    if f_hat is not None:
-        f_hat = _fill(f_hat)
+    diag, diag_from = _diagnostics(path, series, record)
     return Run(
         name or path.name,
         t,
         st["position"][order],
-        target,
+        _fill(target),
         st["disturbance"][order],
-        f_hat,
+        None if f_hat is None else _fill(f_hat),
         st["current"][order],
         voltage,
         st["in_gap"][order],
@@ -323,8 +293,61 @@ def load_run(
         diagnostics=diag,
         diagnostics_from=diag_from,
         run_record=record,
-        estop_reason=estop_reason,
+        estop_reason=_estop_reason(series),
     )
+
+
+def _controller_side(
+    series: Mapping[str, Mapping[str, np.ndarray]], steps: np.ndarray
+) -> tuple[np.ndarray, np.ndarray | None, bool]:
+    """By step: the controller's target (NaN where no command), the estimate (None
+    without any), and whether the controller compensated at any step."""
+    target = np.full(len(steps), np.nan)
+    f_hat = None
+    compensating = False
+    if COMMAND in series:
+        cmd = series[COMMAND]
+        if "target" in cmd:
+            target = _by_step(steps, cmd["sample_index"], cmd["target"])
+        compensating = bool("compensation_mode" in cmd and np.any(cmd["compensation_mode"] != 0))
+    if ESTIMATE in series:
+        est = series[ESTIMATE]
+        f_hat = _by_step(steps, est["sample_index"], est["disturbance_estimate"])
+    return target, f_hat, compensating
+
+
+def _last_voltage(
+    series: Mapping[str, Mapping[str, np.ndarray]], steps: np.ndarray, u_max: float
+) -> float:
+    """The voltage of the last period: the last command's, clipped to u_max (PlantState
+    k holds period k-1's), NaN without one."""
+    if COMMAND in series and len(series[COMMAND]["sample_index"]):
+        cmd = series[COMMAND]
+        at = np.flatnonzero(cmd["sample_index"] == steps[-1])
+        if at.size:
+            return float(np.clip(cmd["voltage"][at[-1]], -u_max, u_max))
+    return np.nan
+
+
+def _diagnostics(
+    path: Path, series: Mapping[str, object], record: Mapping[str, object]
+) -> tuple[dict[str, dict[str, str]], str]:
+    """The nodes' last /diagnostics (name -> key -> value) and where they are from: the
+    run's record as msbs run wrote it (RUN_FILE), else the bag's DIAGNOSTICS topic."""
+    stored = record.get("nodes")
+    if isinstance(stored, dict) and stored:
+        return stored, RUN_FILE
+    if DIAGNOSTICS in series:
+        return last_diagnostics(path), DIAGNOSTICS
+    return {}, ""
+
+
+def _estop_reason(series: Mapping[str, Mapping[str, np.ndarray]]) -> str | None:
+    """Why the plant side latched its e-stop, the first time it did; None if it never did."""
+    if SAFETY in series and np.any(series[SAFETY]["estopped"]):
+        latched = np.flatnonzero(series[SAFETY]["estopped"])
+        return str(series[SAFETY]["reason"][int(latched[0])])
+    return None
 
 
 def read_run_record(path: str | Path) -> dict[str, object]:
@@ -482,8 +505,7 @@ def format_meta(run: Run) -> str:
         f"produced by: {run.name}: msbs {version or '(version not stored)'}; "
         f"{command or '(command not stored)'}"
     ]
-    # The metadata YAML maps each node to its parameters (bag_meta.value is typed object).
-    for node, params in (m.get("parameters") or {}).items():  # type: ignore[attr-defined]
+    for node, params in bag_meta.parameters(m).items():
         lines.append(f"  {node}: " + " ".join(f"{k}={v}" for k, v in params.items()))
     return "\n".join(lines)
 
