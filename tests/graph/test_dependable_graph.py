@@ -108,7 +108,7 @@ def test_estimator_computes_every_sample_whatever_the_arrival_order(
                 and cur.get_subscription_count()
                 and est.out.pub.get_subscription_count()
                 and sub.get_publisher_count()
-                and all(m() for _t, m in est.inputs)
+                and all(m() for _t, m in est.inputs.matched)
             ),
             20.0,
         )

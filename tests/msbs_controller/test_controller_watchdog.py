@@ -122,7 +122,7 @@ def test_a_watchdog_event_right_after_a_sample_sends_nothing(ros_context: Any) -
         # (And the plant has stepped on: its current is stale_timeout steps past the
         # position; a stall of the whole process is no stale input, test_nodes.py.)
         ctl.y_rx_ns -= round(ctl.stale * ctl.dt * 1e9) + 1_000_000
-        ctl.i_k = ctl.y_k + int(ctl.stale)
+        ctl.i_k = ctl.pos.k + int(ctl.stale)
         ctl._watch()
         assert spin(lambda: len(commands) > 2, 5.0)
         c = commands[2]

@@ -37,30 +37,25 @@ from __future__ import annotations
 import importlib
 import json
 import math
-import signal
 import sys
 from collections.abc import Callable, Iterator
-from types import FrameType
 from typing import Any
 
 import foxglove
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from rclpy.signals import SignalHandlerOptions
 
 from msbs import topics
 from msbs.params import ParamError
-from msbs.runtime.stacks import report_stacks_on_signal
 from msbs_bringup.live_params import LIVE_PARAMS
-from msbs_graph import middleware
 from msbs_graph.endpoints import Polled
 from msbs_graph.parameters import NodeParameters
+from msbs_graph.process import main_for
+from msbs_graph.shutdown import ProcessMember
 from msbs_interfaces.msg import (
     CoilCommand,
     CoilCurrent,
@@ -296,7 +291,7 @@ class _Source:
         return self.last
 
 
-class LiveView(Node):
+class LiveView(ProcessMember):
     """The `live_view` node: a Foxglove WebSocket server fed with the newest message of
     each loop topic every 1/rate_hz s (the module docstring has the details)."""
 
@@ -450,37 +445,9 @@ def _dumps(obj: dict[str, Any]) -> bytes:
 
 
 def main(args: list[str] | None = None) -> int:
-    """Serve until SIGINT/SIGTERM; 0, or 2 if the parameters or the port were refused."""
-    middleware.use_profile()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-
-    def request_stop(signum: int, _frame: FrameType | None) -> None:
-        stop.append(signum)
-
-    signal.signal(signal.SIGINT, request_stop)
-    signal.signal(signal.SIGTERM, request_stop)
-    report_stacks_on_signal()
-    try:
-        try:
-            node = LiveView()
-        except ParamError as exc:
-            print(f"live_view: {exc}", file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            while not stop:
-                executor.spin_once(timeout_sec=0.1)
-        except ExternalShutdownException:
-            pass
-        finally:
-            node.close()
-            executor.remove_node(node)
-            node.destroy_node()
-        return 0
-    finally:
-        rclpy.try_shutdown()
+    """Serve until SIGINT/SIGTERM; 0, or 2 if the parameters or the port were refused (the
+    one process main, msbs_graph.process)."""
+    return main_for(LiveView, args)
 
 
 if __name__ == "__main__":

@@ -23,19 +23,15 @@ then closes the bag, so it is complete and readable; totals are logged.
 from __future__ import annotations
 
 import importlib
-import signal
 import sys
 import time
 from datetime import datetime
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
@@ -44,7 +40,6 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
 )
-from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import (
     Qos,
     QosDurability,
@@ -57,13 +52,13 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 import msbs_bag as bag
 from msbs.params import ParamTable, spec
-from msbs.runtime.stacks import report_stacks_on_signal
 from msbs.topics import LOOP_TOPICS, READINESS
-from msbs_graph import middleware
 from msbs_graph.endpoints import Polled
 from msbs_graph.parameters import NodeParameters
+from msbs_graph.process import main_for
 from msbs_graph.qos import input_qos
 from msbs_graph.readiness import Readiness
+from msbs_graph.shutdown import ProcessMember
 
 # Reader queue per topic: 2.5 s at 2 kHz. Fast DDS caps a reader's samples at
 # 5000 by default; a deeper KEEP_LAST queue stops acknowledging past that.
@@ -144,7 +139,7 @@ def _bag_qos(profile: QoSProfile) -> Qos:
     )
 
 
-class Recorder(Node):
+class Recorder(ProcessMember):
     """The `recorder` node: polls every recorded topic in 10 ms batches into a BagWriter and
     reports its matches and takes on the readiness topic (the module docstring has the
     details)."""
@@ -394,6 +389,15 @@ class Recorder(Node):
                 f"{kept} flushed before the error are readable"
             )
 
+    def close(self) -> None:
+        """The process's end (msbs_graph.process): take what is queued, close the bag."""
+        self.get_logger().info("stopping: taking the queued messages, closing the bag")
+        self.stop()
+
+    def exit_code(self) -> int:
+        """1 if recording failed, else 0."""
+        return 1 if self.failed is not None else 0
+
     def destroy_node(self) -> None:
         """Destroy the hidden input node too."""
         self._inputs.destroy_node()
@@ -401,43 +405,11 @@ class Recorder(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the recorder until SIGINT/SIGTERM, then drain its queues and close the bag; 0, 1
-    if recording failed, 2 if its parameters or output were refused."""
-    # Own signal handling: a signal only asks to stop, so queued messages are
-    # drained and the bag is closed before the context goes down.
-    middleware.use_profile()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: dict[str, int | None] = {"signal": None}
-
-    def request_stop(signum: int, _frame: FrameType | None) -> None:
-        stop["signal"] = signum
-
-    signal.signal(signal.SIGINT, request_stop)
-    signal.signal(signal.SIGTERM, request_stop)
-    report_stacks_on_signal()
-    try:
-        try:
-            node = Recorder()
-        except (bag.BagError, ValueError) as exc:
-            print(f"recorder: {exc}", file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            while stop["signal"] is None and not node.stop_requested:
-                executor.spin_once(timeout_sec=0.1)
-            if stop["signal"] is not None:
-                name = signal.Signals(stop["signal"]).name
-                node.get_logger().info(f"{name}: taking the queued messages, closing the bag")
-        except ExternalShutdownException:
-            pass
-        finally:
-            node.stop()
-            executor.remove_node(node)
-            node.destroy_node()
-        return 1 if node.failed is not None else 0
-    finally:
-        rclpy.try_shutdown()
+    """Run the recorder until SIGINT/SIGTERM (or a failed bag), then drain its queues and
+    close the bag; 0, 1 if recording failed, 2 if its parameters or output were refused.
+    A signal only asks to stop (msbs_graph.process), so queued messages are drained and
+    the bag is closed before the context goes down."""
+    return main_for(Recorder, args, start_errors=(bag.BagError, ValueError))
 
 
 if __name__ == "__main__":

@@ -64,17 +64,19 @@ from msbs.control.dfcf import (
 from msbs.control.params import CONTROLLER_PARAMS
 from msbs.loop import check as loop_check
 from msbs.loop import lockstep
-from msbs.params import LOOP_PARAMS, MODEL_PARAMS, ParamError, ParamTable, Value
+from msbs.params import LOOP_PARAMS, MODEL_PARAMS, ParamTable, Value
 from msbs.runtime import sample_index
 from msbs.runtime.coil_guard import writer_identity
 from msbs.runtime.timing import Latency, LoopStats, Ticker
 from msbs.topics import COMMAND, CURRENT, ESTIMATE, POSITION
 from msbs_graph import wire
-from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
-from msbs_graph.loop_values import LoopValues
+from msbs_graph.inputs import PositionSample, SampleGate
+from msbs_graph.loop_guard import WholeLoopGuard
+from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.safety import SAFETY, fqn, safety_qos
+from msbs_graph.sequencer import sequence_fields
 from msbs_interfaces.msg import (
     CoilCommand,
     CoilCurrent,
@@ -115,31 +117,24 @@ class ControllerNode(LoopNode):
 
     def __init__(self, node_name: str = "controller", **kwargs: object) -> None:
         self.estimator_kind = "td"
-        self.guard: loop_check.LoopGuard | None = None
         super().__init__(node_name, **kwargs)
         v = self.values
         self.ctl = DfcfController(ControllerSettings.from_values(v))
         self.dt = float(v["control_period"])
         self.stale = float(v["stale_timeout"])
-        self.loop_values = LoopValues(self, loop_check.CONTROLLER, self._on_loop_report)
-        self.guard = loop_check.LoopGuard(
-            self.params.preset, loop_check.CONTROLLER, self.loop_values.started_ns
+        self.loop_guard = WholeLoopGuard(
+            self, loop_check.CONTROLLER, unsafe="no estimate is used until it passes"
         )
-        reason = self.guard.start(v)
-        if reason:
-            raise ParamError(f"start-up parameters refused: {reason}")
-        if self.guard.reason:
-            self.get_logger().warning(f"allow_unstable: running although {self.guard.reason}")
-        self.loop_values.publish(v)
-        self.gate = sample_index.IndexGate(sample_index.jump_bound(self.dt))
+        self.guard = self.loop_guard.guard
+        self.gate = SampleGate(
+            self.note, self.dt, resync="the loop starts afresh", rejected="safe output"
+        )
         # The freshest estimate (real time): its value, sample index and valid flag.
         self.e_val = 0.0
         self.e_k = -1
         self.e_ok = False
         self.estimate_use = "no estimate yet"  # why the compensation is off, or "fresh"
-        self.y = 0.0
-        self.y_ok = False
-        self.y_k = -1
+        self.pos = PositionSample(self)
         self.i = 0.0
         self.i_ok = False
         self.i_k = -1
@@ -222,7 +217,7 @@ class ControllerNode(LoopNode):
         est = inputs["estimate"]
         # Exactly the estimate of sample k-1; none before sample 0 (f_hat(-1) = 0).
         self.f_hat = 0.0 if est is None else self._take_estimate(est)
-        self._take_position(inputs["position"])
+        self.pos.take(inputs["position"])
         self._control(k)
         return self.raw
 
@@ -253,44 +248,23 @@ class ControllerNode(LoopNode):
             self.estimator_kind = msg.estimator
         return msg.disturbance_estimate
 
-    def _take_position(self, msg: Any) -> None:
-        self.y = msg.position
-        self.y_ok = msg.valid
-        self.y_k = msg.sample_index
-        self.stamp = (msg.stamp_sec, msg.stamp_nanosec)
-
     def _on_position(self, msg: Any) -> None:
         k = msg.sample_index
-        verdict = self.gate.offer(k)
+        verdict = self.gate.offer(k, self.answered_k)
         counts = self.counts
         if verdict is sample_index.DUPLICATE:  # answered already: no answer, no re-arm
             counts["duplicate_samples"] += 1
             return
         if verdict is sample_index.REJECT:
             counts["invalid_indices"] += 1
-            self.note(
-                "index",
-                "rejected",
-                f"rejected sample index {k}: more than "
-                f"{self.gate.max_jump} samples ahead of {self.gate.last} (or beyond "
-                f"{sample_index.MAX_INDEX}); safe output",
-                WARN,
-            )
             if not self.ctl.estopped:
                 # The rejected index is not trusted: the answer carries the last good one.
                 self._send(self.ctl.safe(STATUS_INVALID_INPUT), max(self.answered_k, 0))
             return
         if verdict is sample_index.RESYNC:
             counts["index_resyncs"] += 1
-            self.note(
-                "index",
-                ("resync", counts["index_resyncs"]),
-                f"sample index went from {self.answered_k} to {k} (a plant or rig "
-                f"restart): resync, the loop starts afresh",
-                WARN,
-            )
             self._restart()
-        self._take_position(msg)
+        self.pos.take(msg)
         self.watchdog.reset()
         self.y_rx_ns = time.monotonic_ns()
         c = self.current_in.latest()
@@ -306,7 +280,7 @@ class ControllerNode(LoopNode):
 
     def _fresh_estimate(self, k: int) -> float:
         """The estimate to compensate with at sample k (real time): 0 unless it is fresh."""
-        if self.guard is not None and self.guard.state != loop_check.OK:
+        if not self.loop_guard.passed:
             use = "the whole-loop check has not passed with the estimator's values"
         elif self.e_k < 0:
             use = "no estimate yet"
@@ -344,7 +318,8 @@ class ControllerNode(LoopNode):
         else:
             if not -1 <= age <= 1:  # late, within the bound: bridged with the newest current
                 self.counts["degraded_cycles"] += 1
-            cmd = self.ctl.update(self.y, self.i, self.f_hat, self.y_ok, self.i_ok)
+            pos = self.pos
+            cmd = self.ctl.update(pos.y, self.i, self.f_hat, pos.ok, self.i_ok)
             oor = self.ctl.counts[OUT_OF_RANGE]
             if oor != self._out_of_range_seen:  # a position outside the gap: refused
                 self.counts["out_of_range_positions"] += oor - self._out_of_range_seen
@@ -399,14 +374,14 @@ class ControllerNode(LoopNode):
     def _watch(self) -> None:
         """No position sample for `stale_timeout` periods (real time) while the plant
         has moved on: its current is `stale_timeout` steps past the last position."""
-        if self.y_k < 0 or self.ctl.estopped:
+        if self.pos.k < 0 or self.ctl.estopped:
             return  # nothing sent yet (the plant holds 0 V), or e-stopped already
         if time.monotonic_ns() - self.y_rx_ns < self.stale * self.dt * 1e9:
             return  # a timer event queued just before a sample re-armed the watchdog
         c = self.current_in.latest()
         if c is not None:
             self._on_current(c)
-        if self.i_k - self.y_k < self.stale:
+        if self.i_k - self.pos.k < self.stale:
             # The plant has not moved on either: its process stalled with this one (a
             # composed loop on a loaded machine: 20 ms of wall time, no step missed) or
             # the run ended. No step went unanswered, so nothing is stale; a plant side
@@ -460,30 +435,7 @@ class ControllerNode(LoopNode):
     def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
         """The whole-loop check (msbs.loop.check) on the would-be values, with
         the values the plant and estimator nodes last reported."""
-        if self.guard is None or not changed & loop_check.LOOP_NAMES:
-            return None
-        return self.guard.check(new)
-
-    def _on_loop_report(self, role: str, values: dict[str, Value], started_ns: int) -> None:
-        """A peer's values: re-check the whole loop (docs/graph.md, start-up rule)."""
-        guard = self.guard
-        if guard is None or not guard.update(role, values, started_ns):
-            return
-        state = guard.review(self.values)
-        if state == loop_check.REFUSE:
-            self.refuse(f"start-up parameters: {guard.reason}")
-        elif state == loop_check.UNSAFE:
-            self.note(
-                "loop",
-                guard.reason,
-                f"the whole loop fails its check {guard.reason}; "
-                "no estimate is used until it passes",
-                ERROR,
-            )
-        else:
-            self.note(
-                "loop", state, f"whole-loop check: {state} (values of {', '.join(guard.peers())})"
-            )
+        return self.loop_guard.check(new, changed)
 
     def _describe_mode(self) -> None:
         """The command's target and compensation mode: set when they change, not per cycle."""
@@ -492,9 +444,7 @@ class ControllerNode(LoopNode):
 
     def apply_params(self, changed: set[str]) -> None:
         """Rebuild the control law from the changed parameters (between two cycles)."""
-        self.loop_values.publish(self.values)
-        if self.guard is not None:
-            self.guard.review(self.values)
+        self.loop_guard.applied(self.values)
         self.ctl.configure(ControllerSettings.from_values(self.values))
         self._describe_mode()
         if "stale_timeout" in changed:
@@ -519,7 +469,7 @@ class ControllerNode(LoopNode):
             "compensation": self.values["compensation"],
             "estimator": self.estimator_kind,
             "estimate_use": self.estimate_use,
-            "loop_check": self.guard.state if self.guard is not None else "",
+            **self.loop_guard.fields(),
             "rejected_indices": self.gate.counts["rejected"],
             "last_refusal": self.last_refusal,
             **sequence_fields(self.seq),
@@ -554,8 +504,8 @@ class ControllerNode(LoopNode):
                 ),
                 fields,
             )
-        if self.guard is not None and self.guard.state == loop_check.UNSAFE:
-            return ERROR, f"whole-loop check fails {self.guard.reason}", fields
+        if (failure := self.loop_guard.failure()) is not None:
+            return ERROR, failure, fields
         if new["estimate_unused_cycles"]:
             return WARN, f"compensation off: {self.estimate_use}", fields
         if new["saturated_cycles"]:

@@ -36,16 +36,19 @@ from typing import Any
 from msbs.estimation import estimators
 from msbs.estimation.estimators import Estimator, EstimatorSettings, make_estimator
 from msbs.estimation.params import ESTIMATOR_PARAMS
+from msbs.loop import check as loop_check
 from msbs.loop import lockstep
 from msbs.params import LOOP_PARAMS, ParamError, ParamTable, Value
 from msbs.runtime import sample_index
 from msbs.runtime.timing import LoopStats
 from msbs.topics import CURRENT, ESTIMATE, POSITION
 from msbs_graph import wire
-from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode, sequence_fields
-from msbs_graph.loop_values import LoopValues
+from msbs_graph.inputs import PositionSample, SampleGate
+from msbs_graph.loop_guard import WholeLoopGuard
+from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
+from msbs_graph.sequencer import sequence_fields
 from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
 
 PACK_ESTIMATE = wire.codec(DisturbanceEstimate).pack
@@ -60,14 +63,6 @@ PLAUSIBILITY_FIELDS = {
 }
 
 
-def _loop_check() -> Any:
-    # The whole-loop check needs the controller core too (msbs_controller depends on this
-    # package, so it is imported when the node runs, never at build time).
-    from msbs.loop import check as loop_check
-
-    return loop_check
-
-
 class EstimatorNode(LoopNode):
     """The `disturbance_estimator` node: the TD estimator (or the LESO) of
     msbs.estimation.estimators on the graph.
@@ -80,18 +75,15 @@ class EstimatorNode(LoopNode):
     FIXED = ("control_period",)
 
     def __init__(self, node_name: str = "disturbance_estimator", **kwargs: object) -> None:
-        self.guard: Any = None
         super().__init__(node_name, **kwargs)
-        lc = self.lc = _loop_check()
-        self.loop_values = LoopValues(self, lc.ESTIMATOR, self._on_loop_report)
-        self.guard = lc.LoopGuard(self.params.preset, lc.ESTIMATOR, self.loop_values.started_ns)
-        reason = self.guard.start(self.values)
-        if reason:
-            raise ParamError(f"start-up parameters refused: {reason}")
-        self.loop_values.publish(self.values)
+        self.loop_guard = WholeLoopGuard(self, loop_check.ESTIMATOR)
+        self.guard = self.loop_guard.guard
         self.stale = float(self.values["stale_timeout"])
-        self.gate = sample_index.IndexGate(
-            sample_index.jump_bound(float(self.values["control_period"]))
+        self.gate = SampleGate(
+            self.note,
+            float(self.values["control_period"]),
+            resync="the estimator starts afresh",
+            rejected="no estimate of it",
         )
         self.stale_currents = 0
         # Plausibility counts of the estimators replaced so far (a rebuild starts at 0).
@@ -100,9 +92,7 @@ class EstimatorNode(LoopNode):
         self.last_refusal = ""  # the last one, in words (the core's last_refusal)
         self.est: Estimator = make_estimator(EstimatorSettings.from_values(self.values))
         self.raw = b""  # the last estimate as published
-        self.y = 0.0
-        self.y_ok = False
-        self.y_k = -1
+        self.pos = PositionSample(self)
         # Current samples of the last RING steps, at step % RING: step, value, valid.
         self.cur_k = [-1] * RING
         self.cur_i = [0.0] * RING
@@ -134,7 +124,7 @@ class EstimatorNode(LoopNode):
     def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:
         """Estimate k from position k and current k (lockstep)."""
         self._on_current(inputs["current"])
-        self._take_position(inputs["position"])
+        self.pos.take(inputs["position"])
         self._estimate()
         return self.raw
 
@@ -174,43 +164,24 @@ class EstimatorNode(LoopNode):
         self.cur_ok[j] = msg.valid
         self.i_k = k  # the newest by arrival (one writer): a forged far index does not stick
 
-    def _take_position(self, msg: Any) -> None:
-        self.y = msg.position
-        self.y_ok = msg.valid
-        self.y_k = msg.sample_index
-        self.stamp = (msg.stamp_sec, msg.stamp_nanosec)
-
     def _on_position(self, msg: Any) -> None:
-        verdict = self.gate.offer(msg.sample_index)
+        verdict = self.gate.offer(msg.sample_index, self.done_k)
         if verdict is sample_index.DUPLICATE:  # the same sample again: repeat its estimate
             self.out.publish(self.raw)
             return
         if verdict is sample_index.REJECT:  # not trusted: no estimate of it
-            self.note(
-                "index",
-                "rejected",
-                f"rejected sample index {msg.sample_index}: "
-                f"more than {self.gate.max_jump} samples ahead of {self.gate.last}",
-                WARN,
-            )
             return
         if verdict is sample_index.RESYNC:
-            self.note(
-                "index",
-                ("resync", self.gate.counts["resyncs"]),
-                f"sample index went from {self.done_k} to {msg.sample_index} (a plant "
-                "or rig restart): resync, the estimator starts afresh",
-                WARN,
-            )
             self._restart()
-        self._take_position(msg)
+        self.pos.take(msg)
         c = self.current_in.latest()
         if c is not None:
             self._on_current(c)
         self._estimate()
 
     def _estimate(self) -> None:
-        k = self.y_k
+        pos = self.pos
+        k = pos.k
         est = self.est
         if self.done_k >= 0 and k > self.done_k + 1:
             self.skipped += k - self.done_k - 1
@@ -224,7 +195,7 @@ class EstimatorNode(LoopNode):
             fresh = 0 <= k - self.i_k < self.stale  # else: no current of this step to pair
             if not fresh:
                 self.stale_currents += 1
-        f_hat = est.update(self.y, self.cur_i[j], self.y_ok, fresh and self.cur_ok[j])
+        f_hat = est.update(pos.y, self.cur_i[j], pos.ok, fresh and self.cur_ok[j])
         if not est.valid:
             self.invalid += 1
             if est.refusal != estimators.INVALID_INPUT:
@@ -277,29 +248,11 @@ class EstimatorNode(LoopNode):
                 make_estimator(EstimatorSettings.from_values(new))
             except ParamError as exc:
                 return str(exc)
-        if self.guard is None or not changed & self.lc.LOOP_NAMES:
-            return None
-        return self.guard.check(new)
-
-    def _on_loop_report(self, role: str, values: dict[str, Value], started_ns: int) -> None:
-        guard = self.guard
-        if guard is None or not guard.update(role, values, started_ns):
-            return
-        state = guard.review(self.values)
-        if state == self.lc.REFUSE:
-            self.refuse(f"start-up parameters: {guard.reason}")
-        elif state == self.lc.UNSAFE:
-            self.note("loop", guard.reason, f"the whole loop fails its check {guard.reason}", ERROR)
-        else:
-            self.note(
-                "loop", state, f"whole-loop check: {state} (values of {', '.join(guard.peers())})"
-            )
+        return self.loop_guard.check(new, changed)
 
     def apply_params(self, changed: set[str]) -> None:
         """Rebuild the estimator from the changed parameters (between two cycles)."""
-        self.loop_values.publish(self.values)
-        if self.guard is not None:
-            self.guard.review(self.values)
+        self.loop_guard.applied(self.values)
         if "stale_timeout" in changed:
             self.stale = float(self.values["stale_timeout"])
         self._rebuild()
@@ -326,14 +279,14 @@ class EstimatorNode(LoopNode):
             "index_resyncs": self.gate.counts["resyncs"],
             "invalid_indices": self.gate.counts["rejected"],
             "duplicate_samples": self.gate.counts["duplicates"],
-            "loop_check": self.guard.state if self.guard is not None else "",
+            **self.loop_guard.fields(),
             **plaus,
             "last_refusal": self.last_refusal,
             "force_bound": est.force_bound,
             **sequence_fields(self.seq),
         }
-        if self.guard is not None and self.guard.state == self.lc.UNSAFE:
-            return ERROR, f"whole-loop check fails {self.guard.reason}", fields
+        if (failure := self.loop_guard.failure()) is not None:
+            return ERROR, failure, fields
         if plaus["estimator_reinits"] > reinits:
             n = plaus["estimator_reinits"] - reinits
             return WARN, f"{n} re-initialisations (last: {self.last_refusal})", fields

@@ -1,5 +1,6 @@
-"""A loop process: the executor choice, real-time set-up (msbs.runtime.realtime) and the
-spin loop of one node (`main_for`) or several composed ones (`spin_nodes`)."""
+"""The one process main of every msbs node executable: the executor choice, real-time
+set-up (msbs.runtime.realtime) and the spin loop of one node (`main_for`) or several
+composed ones (`spin_nodes`): the loop nodes, the recorder and the live view alike."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Iterable
+from typing import Any
 
 import rclpy
 from rclpy.context import Context
@@ -21,6 +23,7 @@ from msbs.runtime.stacks import exit_if_stuck, report_stacks_on_signal
 from msbs.runtime.timing import Ticker
 from msbs_graph import local_bus, middleware
 from msbs_graph.loop_node import LoopNode
+from msbs_graph.shutdown import ProcessMember
 
 # What a lockstep node asks for only when given explicitly (realtime_settings).
 LOCKSTEP_ASKS_ONLY = ("thread_priority", "cpu_dma_latency")
@@ -108,16 +111,27 @@ def configure_process(nodes: list[LoopNode]) -> None:
         n.cpu_latency = held
 
 
-def main_for(node_class: type[LoopNode], args: list[str] | None = None) -> int:
-    """Run one node in its own process (see spin_nodes)."""
-    return spin_nodes((node_class,), args)
+def main_for(
+    node_class: type[ProcessMember],
+    args: list[str] | None = None,
+    start_errors: tuple[type[Exception], ...] = (),
+) -> int:
+    """The process main of every msbs node executable: run one node in its own process
+    (see spin_nodes). `start_errors`: what else its constructor raises for a refused
+    start-up (besides ParamError), a one-line message and exit 2 too."""
+    return spin_nodes((node_class,), args, start_errors)
 
 
-def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = None) -> int:
-    """Run nodes on one executor in this process until Ctrl-C/SIGTERM; exit 0 without a
+def spin_nodes(
+    node_classes: Iterable[type[ProcessMember]],
+    args: list[str] | None = None,
+    start_errors: tuple[type[Exception], ...] = (),
+) -> int:
+    """Run nodes on one executor in this process until Ctrl-C/SIGTERM or a node's
+    `stop_requested`; exit with the nodes' `exit_code()` (0 for a loop node) without a
     traceback, 2 with a one-line message when their parameters are refused at start-up
-    (in a constructor, or later through LoopNode.refuse when a peer's report completes
-    the whole-loop check).
+    (in a constructor: ParamError or one of `start_errors`, or later through
+    LoopNode.refuse when a peer's report completes the whole-loop check).
 
     Several nodes in one process (a composed graph) exchange messages inside one DDS
     participant, without a process hop; each still has its own name, parameters,
@@ -125,7 +139,9 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
     their final counts while the context is valid (rclpy's own handlers would shut the
     context down first). The loop spins with spin_once: EventsExecutor.spin() of rclpy
     7.1 never returns here and runs no timers, while spin_once serves the same events at
-    the same rate.
+    the same rate. The loop nodes set the process up for real time (configure_process);
+    a node that is not a loop node (the recorder, the live view) runs on a
+    SingleThreadedExecutor at whatever scheduling the loop nodes ask for, if any.
     """
     middleware.use_profile()
     rclpy.init(
@@ -139,10 +155,11 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     report_stacks_on_signal()
-    nodes: list[LoopNode] = []
+    nodes: list[ProcessMember] = []
     executor = None
     code = 0
     tickers: list[Ticker] = []
+    refused: tuple[type[Exception], ...] = (ParamError, *start_errors)
     try:
         # Nodes built from here on run their periodic callbacks as Tickers of this loop,
         # from their constructors on (LoopNode.periodic).
@@ -150,73 +167,101 @@ def spin_nodes(node_classes: Iterable[type[LoopNode]], args: list[str] | None = 
         LoopNode.refused = False
         for cls in node_classes:
             nodes.append(cls())  # type: ignore[call-arg]
-        kinds = {str(n.values["executor"]) for n in nodes}
-        executor = make_executor(
-            "events" if kinds == {"events"} else "single",
-            nodes[0].context,
-            nodes[0].get_logger().warning,
-        )
-        for n in nodes:
-            n.tickers = tickers
-            executor.add_node(n)  # type: ignore[attr-defined]
-        configure_process(nodes)
-        # Everything built so far lives as long as the process: out of the collector's
-        # sight, a full collection no longer walks rclpy, numpy and the nodes (ms-long
-        # pauses in a 500 us loop). The loop itself allocates no reference cycles.
-        gc.freeze()
-        for n in nodes:
-            # One line when the node is up (its signal handlers too): what a supervisor or
-            # test waits for before it signals the process.
-            n.get_logger().info(
-                f"started ({'lockstep' if n.lockstep else 'real time'}, "
-                f"{type(executor).__name__}, scheduling {n.scheduling})"
-            )
-        context = nodes[0].context
-        spin_once = executor.spin_once  # type: ignore[attr-defined]
-        while not stop and context.ok():
-            timeout = 0.1
-            if tickers:
-                now = time.monotonic_ns()
-                for t in tickers:
-                    if t.active:
-                        timeout = min(timeout, max(t.run_due(now), 0) * 1e-9)
-                if not all(t.active for t in tickers):
-                    tickers[:] = [t for t in tickers if t.active]
-            # In-process deliveries (msbs_graph.local_bus; a no-op unless loop_container turned
-            # it on): what the tickers published, then what the executed callbacks did.
-            local_bus.drain()
-            spin_once(timeout_sec=timeout)
-            local_bus.drain()
-            if not LoopNode.refused:  # a flag, not a search of the nodes every cycle
-                continue
-            refused = next((n for n in nodes if n.refusal), None)
-            if refused is not None:
-                print(
-                    f"{os.path.basename(sys.argv[0])}: {refused.get_name()}: {refused.refusal}",
-                    file=sys.stderr,
-                )
-                code = 2
-                break
+        executor = _start(nodes, tickers)
+        code = _spin(nodes, executor, tickers, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ParamError as exc:
+    except refused as exc:
         print(f"{os.path.basename(sys.argv[0])}: {exc}", file=sys.stderr)
         code = 2
     finally:
         LoopNode.process_tickers = None
-        for n in nodes:
-            n.close()
-        # The nodes' final reports are out and acknowledged: only the middleware's teardown
-        # is left, and it can hang (msbs.runtime.stacks says what bounds it, and why).
-        exit_if_stuck()
-        # Normal stop, Ctrl-C, SIGTERM or an exception out of a callback alike: the
-        # scheduling and the PM QoS request go back now (the kernel would at exit).
-        released = realtime.release()
-        if released and nodes:
-            nodes[0].get_logger().info(f"released {', '.join(released)}")
-        if executor is not None:
-            executor.shutdown()  # type: ignore[attr-defined]
-        for n in nodes:
-            n.destroy_node()
-        rclpy.try_shutdown()
+        code = _finish(nodes, executor, code)
+    return code
+
+
+def _start(nodes: list[ProcessMember], tickers: list[Ticker]) -> Any:
+    """The executor with every node on it, the process configured, one line per node."""
+    loop = [n for n in nodes if isinstance(n, LoopNode)]
+    kinds = {str(n.values["executor"]) for n in loop}
+    executor: Any = make_executor(
+        "events" if len(loop) == len(nodes) and kinds == {"events"} else "single",
+        nodes[0].context,
+        nodes[0].get_logger().warning,
+    )
+    for n in nodes:
+        if isinstance(n, LoopNode):
+            n.tickers = tickers
+        executor.add_node(n)
+    if loop:
+        configure_process(loop)
+    # Everything built so far lives as long as the process: out of the collector's
+    # sight, a full collection no longer walks rclpy, numpy and the nodes (ms-long
+    # pauses in a 500 us loop). The loop itself allocates no reference cycles.
+    gc.freeze()
+    for n in nodes:
+        # One line when the node is up (its signal handlers too): what a supervisor or
+        # test waits for before it signals the process.
+        if isinstance(n, LoopNode):
+            mode, scheduling = ("lockstep" if n.lockstep else "real time"), n.scheduling
+        else:
+            policy, prio = realtime.scheduling()
+            mode, scheduling = "monitor", f"{policy} {prio}" if prio else policy
+        n.get_logger().info(f"started ({mode}, {type(executor).__name__}, scheduling {scheduling})")
+    return executor
+
+
+def _spin(nodes: list[ProcessMember], executor: Any, tickers: list[Ticker], stop: list[int]) -> int:
+    """Spin until a signal, a node's stop request or a refusal (then 2)."""
+    context = nodes[0].context
+    spin_once = executor.spin_once
+    # Nodes that may end the process themselves (a recorder whose bag failed): looked at
+    # once a cycle, and a loop process has none.
+    stoppers = [n for n in nodes if not isinstance(n, LoopNode)]
+    while not stop and context.ok():
+        timeout = 0.1
+        if tickers:
+            now = time.monotonic_ns()
+            for t in tickers:
+                if t.active:
+                    timeout = min(timeout, max(t.run_due(now), 0) * 1e-9)
+            if not all(t.active for t in tickers):
+                tickers[:] = [t for t in tickers if t.active]
+        # In-process deliveries (msbs_graph.local_bus; a no-op unless loop_container turned
+        # it on): what the tickers published, then what the executed callbacks did.
+        local_bus.drain()
+        spin_once(timeout_sec=timeout)
+        local_bus.drain()
+        if stoppers and any(n.stop_requested for n in stoppers):
+            return 0
+        if not LoopNode.refused:  # a flag, not a search of the nodes every cycle
+            continue
+        refused = next((n for n in nodes if isinstance(n, LoopNode) and n.refusal), None)
+        if refused is not None:
+            print(
+                f"{os.path.basename(sys.argv[0])}: {refused.get_name()}: {refused.refusal}",
+                file=sys.stderr,
+            )
+            return 2
+    return 0
+
+
+def _finish(nodes: list[ProcessMember], executor: Any, code: int) -> int:
+    """Close every node (its last words), release the process, tear down; the exit code."""
+    for n in nodes:
+        n.close()
+    # The nodes' final reports are out and acknowledged: only the middleware's teardown
+    # is left, and it can hang (msbs.runtime.stacks says what bounds it, and why).
+    exit_if_stuck()
+    # Normal stop, Ctrl-C, SIGTERM or an exception out of a callback alike: the
+    # scheduling and the PM QoS request go back now (the kernel would at exit).
+    released = realtime.release()
+    if released and nodes:
+        nodes[0].get_logger().info(f"released {', '.join(released)}")
+    if executor is not None:
+        executor.shutdown()
+    for n in nodes:
+        n.destroy_node()
+        code = code or n.exit_code()
+    rclpy.try_shutdown()
     return code

@@ -71,6 +71,7 @@ from msbs.params import DEFAULT_PRESET, ParamError, Value, check_preset
 from msbs.plant.disturbance import SCENARIOS, make_profile
 from msbs.plant.model import Plant
 from msbs.plant.sensors import CcdSensor, CurrentSensor
+from msbs.runtime.burst import BurstLimiter, Line
 from msbs.runtime.coil_guard import (
     ESTOP,
     FRESH,
@@ -272,8 +273,7 @@ class RigEmulator:
         self.last_cmd_step = rp.NO_STEP
         self._app_bits = rp.ST_WATCHDOG  # application bits of the previous period
         self._states: dict[str, str] = {"command": "waiting"}
-        self._log_window: dict[str, tuple[int, int]] = {}
-        self._held_log: dict[str, tuple[int, str]] = {}
+        self._burst: BurstLimiter[None] = BurstLimiter()  # the state lines' burst limit
         self.status_word = 0
         self._measured: tuple[int, float, bool, float, bool] = (-1, 0.0, False, 0.0, False)
         self.round_trip = Latency()  # SAMPLE k sent -> first COMMAND answering k accepted
@@ -393,7 +393,7 @@ class RigEmulator:
                 self._run_realtime(steps)
         finally:
             self._flush_tx(time.monotonic_ns() + 10 * self.FLUSH_NS)
-            self._flush_log(time.monotonic_ns() + self.LOG_HOLD_NS)
+            self._write_log(self._burst.drain())
             c = self.counters
             rt = self.round_trip
             self.log(
@@ -817,8 +817,8 @@ class RigEmulator:
         )
 
     def _periodic(self, now: int) -> None:
-        if self._held_log:
-            self._flush_log(now)
+        if self._burst.held:
+            self._write_log(self._burst.due(now))
         if self.endpoint.hello_due(now):
             self._send_hello(now)
         if now >= self._next_status:
@@ -950,15 +950,12 @@ class RigEmulator:
         self.last_cmd_step = shown.step if shown is not None else rp.NO_STEP
 
     # -- reporting ----------------------------------------------------------------------
-    LOG_HOLD_NS = 1_000_000_000
-    LOG_BURST = 4
-
     def _state(self, key: str, value: str, text: str) -> bool:
         """Record a state; print `text` when it changed. True if it changed.
 
-        A state that flaps (the watchdog on a loaded machine) prints at most LOG_BURST
-        lines per second per key; the rest are counted and the latest is printed with
-        the count when the second is over.
+        A state that flaps (the watchdog on a loaded machine) prints at most BURST lines
+        per second per key (msbs.runtime.burst); the rest are counted and the latest is
+        printed with the count when the second is over.
         """
         if self._states.get(key) == value:
             return False
@@ -966,27 +963,13 @@ class RigEmulator:
         self._states[key] = value
         if not text or (first and value in ("ok", "yes", "clear")):
             return True
-        now = time.monotonic_ns()
-        start, count = self._log_window.get(key, (now, 0))
-        if now - start >= self.LOG_HOLD_NS:
-            self._flush_log(now)
-            start, count = now, 0
-        if count < self.LOG_BURST:
-            self.log(f"[rig {self.plant.t:9.4f} s] {text}")
-        else:
-            n = self._held_log.get(key, (0, ""))[0]
-            self._held_log[key] = (n + 1, text)
-        self._log_window[key] = (start, count + 1)
+        self._write_log(self._burst.offer(key, text, None, time.monotonic_ns()))
         return True
 
-    def _flush_log(self, now: int) -> None:
-        for key, (n, text) in list(self._held_log.items()):
-            if now - self._log_window[key][0] >= self.LOG_HOLD_NS:
-                del self._held_log[key]
-                self.log(
-                    f"[rig {self.plant.t:9.4f} s] {text} (latest of {n} more changes"
-                    " in the last second)"
-                )
+    def _write_log(self, lines: list[Line[None]]) -> None:
+        for _key, text, _level, left_out in lines:
+            more = f" (latest of {left_out} more changes in the last second)" if left_out else ""
+            self.log(f"[rig {self.plant.t:9.4f} s] {text}{more}")
 
     def _faults_text(self) -> str:
         parts = []
