@@ -27,10 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
+from msbs.control.double_loop import Gains
 from msbs.loop.simulator import ALL_PARAMS, settings, simulate
 from msbs.params import PRESETS, ParamError, parse_assignment
 from msbs.plant.calibration import Calibration, CalibrationError, fit_points, save
 from msbs.plant.force import ForceLaw, PlantModel
+from msbs.plant.model import PlantSettings
 
 HELP = "fit g(x) to known static loads (simulation or a rig bag) and write a calibration file"
 TABLE1_A = (10.0, 20.0, 30.0, 40.0, 50.0)
@@ -96,10 +98,11 @@ def simulated_points(
     average: float = 0.5,
 ) -> list[tuple[float, float, float]]:
     """(mean measured x, mean measured I, applied load) per static load and position."""
-    dt = float(values["control_period"])  # type: ignore[arg-type]
+    dt = PlantSettings.from_values(values).control_period
     n_avg = round(average / dt)
-    i_lim = 0.98 * float(plant_values["i_max"])  # type: ignore[arg-type]
-    m = float(plant_values["mass"])  # type: ignore[arg-type]
+    plant = PlantSettings.from_values(plant_values)
+    i_lim = 0.98 * plant.i_max
+    m = plant.model.mass
     points = []
     for x in positions:
         for f in loads:
@@ -230,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
     values = settings(args.preset, "none", "leso", model)
     if values["calibration_file"]:
         raise ParamError("calibrate fits the model's own g(x): leave calibration_file empty")
-    target = float(values["target"])  # type: ignore[arg-type]
+    target = Gains.from_values(values).target
     if args.bag:
         if not args.loads:
             raise ParamError("--bag needs --loads LOADS.yaml (the known load windows)")
@@ -249,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
         # Default loads: the currents of Table 1 (10-50 A) as far as the coil can hold
         # them, 20 to 95 % of i_max at the target, both signs.
         g_target = ForceLaw(PlantModel.from_values(values)).gain(target)
-        full = float(plant_values["i_max"]) * abs(g_target)  # type: ignore[arg-type]
+        full = PlantSettings.from_values(plant_values).i_max * abs(g_target)
         loads = (
             _floats(args.loads, "--loads")
             if args.loads

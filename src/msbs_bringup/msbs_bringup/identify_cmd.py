@@ -23,8 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from msbs.analysis.identify import Estimate, fit_coil, fit_rod, propose_gains
+from msbs.control.dfcf import ControllerSettings
 from msbs.loop.simulator import settings, simulate
 from msbs.params import PRESETS, ParamError, parse_assignment
+from msbs.plant.model import PlantSettings
 
 HELP = "identify L, R, force coefficient and mass from a recorded excitation; propose gains"
 
@@ -96,7 +98,7 @@ def sim_data(values: Mapping[str, object], duration: float) -> dict[str, np.ndar
     res = simulate(values, duration)
     if not res.stable:
         raise ParamError("the simulated identification run was not stable")
-    u_max = float(values["u_max"])  # type: ignore[arg-type]
+    u_max = PlantSettings.from_values(values).u_max
     return {
         "u": np.clip(res.voltage, -u_max, u_max),
         "i": np.asarray(res.current_measured),
@@ -110,10 +112,9 @@ def identify(
 ) -> dict[str, Estimate]:
     """The coil's R and L and the rod's kappa, g and m fitted to `data` (voltage, current,
     position, known load) at the control period of `values`."""
-    dt = float(values["control_period"])  # type: ignore[arg-type]
-    r0 = float(values["resistance"])  # type: ignore[arg-type]
-    l0 = float(values["inductance"])  # type: ignore[arg-type]
-    coil = fit_coil(data["u"], data["i"], dt, r0, l0)
+    plant = PlantSettings.from_values(values)
+    dt = plant.control_period
+    coil = fit_coil(data["u"], data["i"], dt, plant.resistance, plant.inductance)
     rod = fit_rod(data["y"], data["i"], data["f"], dt, values, accel_cutoff)
     return {**coil, **rod}
 
@@ -124,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
     if bool(args.bag) == bool(args.simulate):
         raise ParamError("give a BAG or --simulate (one of them)")
     model = settings(args.preset, "none", "pid")
+    plant = PlantSettings.from_values(model)
     if args.simulate:
         over = {"excitation": "prbs", **dict(parse_assignment(s) for s in args.set)}
         values = settings(args.preset, "square", "pid", over)
@@ -133,15 +135,12 @@ def run(args: argparse.Namespace) -> int:
             f"{values['excitation_amplitude']:g} V, square load, sensor noise on)"
         )
     else:
-        data = bag_data(args.bag, float(model["u_max"]))  # type: ignore[arg-type]
+        data = bag_data(args.bag, plant.u_max)
         source = f"bag {args.bag} ({len(data['u'])} samples)"
     ident = identify(data, model, args.accel_cutoff)
     gains = propose_gains(model, ident, model)
     g_model = ident["g"].value / ident["kappa"].value
-    r_model = float(model["resistance"])  # type: ignore[arg-type]
-    l_model = float(model["inductance"])  # type: ignore[arg-type]
-    m_model = float(model["mass"])  # type: ignore[arg-type]
-    ref = {"R": r_model, "L": l_model, "g": g_model, "mass": m_model}
+    ref = {"R": plant.resistance, "L": plant.inductance, "g": g_model, "mass": plant.model.mass}
     if args.json:
         print(
             json.dumps(
@@ -170,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
         f"{gains['zeta']:.2f}, current loop {gains['w_c_rad_s']:.0f} rad/s, "
         f"{100 * gains['cancellation']:.0f} % cancellation):"
     )
+    preset = ControllerSettings.from_values(model).values()
     for k in ("k_p", "k_i", "k_d", "k_c", "r_hat", "k_m"):
-        print(f"  {k:<6} {gains[k]:9.4g}   (preset {float(model[k]):g})")  # type: ignore[arg-type]
+        print(f"  {k:<6} {gains[k]:9.4g}   (preset {float(preset[k]):g})")
     return 0
