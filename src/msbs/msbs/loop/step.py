@@ -58,8 +58,9 @@ __all__ = [
 ]
 
 # Which sample each part of the loop uses in period k, per input channel: lag 0 is
-# sample k itself, lag 1 the output of period k-1 (command k uses f_hat(k-1)). The
-# lockstep Sequencer of each node takes these lags (msbs.loop.lockstep).
+# sample k itself, lag 1 the output of period k-1 (command k uses f_hat(k-1)). These
+# are the lags of each node's lockstep Sequencer (msbs.loop.lockstep; the ROS nodes
+# declare the same per input, tests/msbs/test_lockstep.py runs the graph with these).
 LAGS: Final[Mapping[str, Mapping[str, int]]] = {
     "ccd": {"state": 0},
     "estimator": {"position": 0, "current": 0},
