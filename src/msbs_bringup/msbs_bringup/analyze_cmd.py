@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from msbs.analysis.frequency import Point, log_frequencies, measure
@@ -123,12 +124,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"msbs analyze: --out {out} exists and is not a directory", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
+    worst = max(abs(p.diff_db) for pts in results.values() for p in pts)
     doc = {
         "preset": args.preset,
         "amplitude_N": args.amplitude,
         "overrides": over,
         "wall_s": wall,
-        "worst_diff_db": max(abs(p.diff_db) for pts in results.values() for p in pts),
+        "worst_diff_db": worst,
         "controllers": {c: [p.as_dict() for p in pts] for c, pts in results.items()},
     }
     (out / "frequency_response.json").write_text(json.dumps(doc, indent=2) + "\n")
@@ -144,6 +146,17 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(doc))
         return 0
+    _print_table(results, freqs, worst, wall)
+    for m in made:
+        print(f"wrote {m}")
+    return 0
+
+
+def _print_table(
+    results: Mapping[str, list[Point]], freqs: Sequence[float], worst_db: float, wall: float
+) -> None:
+    """Measured against predicted response per frequency and controller [mm/N] (and
+    their difference [dB]), a * where the voltage saturated."""
     names = list(results)
     print(f"{'f [Hz]':>8}  " + "  ".join(f"{n + ' meas/pred [mm/N] (dB)':>36}" for n in names))
     for k, f in enumerate(freqs):
@@ -156,7 +169,4 @@ def run(args: argparse.Namespace) -> int:
             )
         print(f"{f:8.3g}  " + "  ".join(f"{c:>36}" for c in cells))
     print("* the coil voltage reached the chopper limit u_max in the measured window")
-    print(f"worst |measured - predicted|: {doc['worst_diff_db']:.3f} dB; {wall:.1f} s")
-    for m in made:
-        print(f"wrote {m}")
-    return 0
+    print(f"worst |measured - predicted|: {worst_db:.3f} dB; {wall:.1f} s")

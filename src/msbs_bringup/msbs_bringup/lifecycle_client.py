@@ -88,34 +88,50 @@ def bring_up(
             return Refused(
                 "configure", f"{target}/get_state: no answer within {SERVICE_TIMEOUT_S:g} s"
             )
-        for name, transition_id, start in WALK:
-            if state != start:
-                continue  # past it already (autostart), or refused below
-            answer = _call(
-                change,
-                ChangeState.Request(transition=Transition(id=transition_id)),
-                spin,
-                give_up,
-            )
-            if answer is None:
-                if give_up():
-                    return None
-                # The answer may be what was lost: where did the transition end?
-                now = _state(get, spin, give_up, time.monotonic() + 3 * GET_ATTEMPT_S)
-                goal = "inactive" if name == "configure" else "active"
-                if now != goal:
-                    return Refused(name, f"no answer within {CALL_TIMEOUT_S:g} s (now {now})")
-                state = goal
-                continue
-            if not answer.success:
-                return Refused(name, _reason(reason, spin) or f"{name} failed (see its log)")
-            state = "inactive" if name == "configure" else "active"
-        if state != "active":
-            return Refused("activate", f"{target} is {state}, not active")
+        walked = _walk(get, change, state, spin, give_up, reason)
+        if not isinstance(walked, str):
+            return walked  # refused, or None once give_up()
+        if walked != "active":
+            return Refused("activate", f"{target} is {walked}, not active")
         return None
     finally:
         node.destroy_client(get)
         node.destroy_client(change)
+
+
+def _walk(
+    get: Any,
+    change: Any,
+    state: str,
+    spin: Callable[[float], None],
+    give_up: Callable[[], bool],
+    reason: Callable[[], str],
+) -> str | Refused | None:
+    """Each transition of WALK from `state` on (configure, activate): the state reached,
+    the refused transition and why, or None once `give_up()`."""
+    for name, transition_id, start in WALK:
+        if state != start:
+            continue  # past it already (autostart), or refused below
+        answer = _call(
+            change,
+            ChangeState.Request(transition=Transition(id=transition_id)),
+            spin,
+            give_up,
+        )
+        if answer is None:
+            if give_up():
+                return None
+            # The answer may be what was lost: where did the transition end?
+            now = _state(get, spin, give_up, time.monotonic() + 3 * GET_ATTEMPT_S)
+            goal = "inactive" if name == "configure" else "active"
+            if now != goal:
+                return Refused(name, f"no answer within {CALL_TIMEOUT_S:g} s (now {now})")
+            state = goal
+            continue
+        if not answer.success:
+            return Refused(name, _reason(reason, spin) or f"{name} failed (see its log)")
+        state = "inactive" if name == "configure" else "active"
+    return state
 
 
 def _state(

@@ -281,15 +281,7 @@ def load(
                     f"{key!r}: merge them"
                 )
             owners[nodes[0]] = str(key)
-        if not isinstance(body, dict) or set(body) != {SECTION}:
-            raise ParamError(
-                f"{where}: expected `{SECTION}:` and nothing else under {key!r}"
-                + (f", got {', '.join(map(str, body))}" if isinstance(body, dict) else "")
-            )
-        params = body[SECTION] or {}
-        if not isinstance(params, dict):
-            raise ParamError(f"{where}: {SECTION} must hold name: value lines, got {_what(params)}")
-        for name, value in params.items():
+        for name, value in _section_params(where, key, body).items():
             name = str(name)
             if name == "preset":
                 if value not in PRESETS:
@@ -301,16 +293,7 @@ def load(
                 continue
             takers = [n for n in nodes if name in tables[n]]
             if not takers:
-                known = sorted({"preset", *(p for n in nodes for p in tables[n].names())})
-                hint = did_you_mean(name, known)
-                others = [n for n in tables if name in tables[n]]
-                if not hint and others:
-                    hint = f" (node {' and '.join(others)} takes it: put it there or under /**)"
-                if not hint and elsewhere and name in elsewhere:
-                    hint = f" ({elsewhere[name]})"
-                if isinstance(value, dict):
-                    hint += " (nested parameters are none of msbs's)"
-                raise ParamError(f"{where}: unknown parameter {name!r}{hint}")
+                raise _unknown_parameter(where, name, value, nodes, tables, elsewhere)
             for n in takers:
                 checked = check_value(tables[n][name], value, where)
                 (wild if len(nodes) > 1 else own)[n][name] = checked
@@ -319,6 +302,42 @@ def load(
         raise ParamError(f"{path}: the sections name different presets ({said}): give one")
     preset = next(iter(presets.values()), None)
     return ParamsFile(path, preset, {n: {**wild[n], **own[n]} for n in tables})
+
+
+def _section_params(where: str, key: object, body: object) -> dict[object, object]:
+    """The `name: value` lines of one section (`<key>: {SECTION}: {...}`), refused with
+    ParamError naming the section when it is shaped otherwise."""
+    if not isinstance(body, dict) or set(body) != {SECTION}:
+        raise ParamError(
+            f"{where}: expected `{SECTION}:` and nothing else under {key!r}"
+            + (f", got {', '.join(map(str, body))}" if isinstance(body, dict) else "")
+        )
+    params = body[SECTION] or {}
+    if not isinstance(params, dict):
+        raise ParamError(f"{where}: {SECTION} must hold name: value lines, got {_what(params)}")
+    return params
+
+
+def _unknown_parameter(
+    where: str,
+    name: str,
+    value: object,
+    nodes: tuple[str, ...],
+    tables: Mapping[str, ParamTable],
+    elsewhere: Mapping[str, str] | None,
+) -> ParamError:
+    """The refusal of a parameter no node of its section takes, with the best hint: a
+    close name, the node that does take it, where it is declared instead."""
+    known = sorted({"preset", *(p for n in nodes for p in tables[n].names())})
+    hint = did_you_mean(name, known)
+    others = [n for n in tables if name in tables[n]]
+    if not hint and others:
+        hint = f" (node {' and '.join(others)} takes it: put it there or under /**)"
+    if not hint and elsewhere and name in elsewhere:
+        hint = f" ({elsewhere[name]})"
+    if isinstance(value, dict):
+        hint += " (nested parameters are none of msbs's)"
+    return ParamError(f"{where}: unknown parameter {name!r}{hint}")
 
 
 def split(

@@ -26,6 +26,7 @@ import numpy as np
 import msbs_bag as bag
 from msbs.control.params import CONTROLLER_MODES
 from msbs.params import PRESETS, parse_assignment
+from msbs.plant.model import PlantSettings
 from msbs_bringup.processes import RunError
 from msbs_bringup.replay import (
     Recorded,
@@ -78,7 +79,7 @@ def plot(rec: Recorded, out: Replayed, path: Path, title: str) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    dt = float(out.settings["control_period"])  # type: ignore[arg-type]
+    dt = PlantSettings.from_values(out.settings).control_period
     t = rec.k * dt
     fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     a1.plot(t, rec.voltage, color="0.5", lw=1.6, label="recorded")

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from msbs.plant.model import PlantSettings
 from msbs_bringup.processes import NodeProcess, RunError, stop_all
 from msbs_bringup.replay import CURRENT, POSITION, Recorded, Replayed
 from msbs_report.report import COMMAND, ESTIMATE
@@ -68,7 +69,7 @@ def replay_nodes(
     ]
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    player = _Player(context, rec, float(values["control_period"]))  # type: ignore[arg-type]
+    player = _Player(context, rec, PlantSettings.from_values(values).control_period)
     info: dict[str, object] = {"pace": pace}
     try:
         for p in procs:

@@ -37,6 +37,7 @@ from msbs.control.params import CONTROLLER_MODES
 from msbs.loop.simulator import ALL_PARAMS, check_duration, settings
 from msbs.params import ParamError, Value, parse_assignment
 from msbs.plant.disturbance import SCENARIOS
+from msbs.plant.model import PlantSettings
 from msbs_bringup import case_options, domain, params_file, run_defaults
 from msbs_bringup.live_params import LIVE_PARAMS
 
@@ -201,7 +202,7 @@ def rig_address(text: str) -> tuple[str, int]:
 def check_arguments(args: argparse.Namespace, values: dict[str, object]) -> None:
     """Refuse, with ParamError naming the option, a --duration, --timeout, --late-limit
     or --write-params that the run could not use (before anything starts)."""
-    check_duration(args.duration, float(values["control_period"]))  # type: ignore[arg-type]
+    check_duration(args.duration, PlantSettings.from_values(values).control_period)
     try:
         VERDICT_PARAMS["late_commands_limit"].check(args.late_limit)
     except ParamError:

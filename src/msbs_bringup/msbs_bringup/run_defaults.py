@@ -132,48 +132,9 @@ def choose(
     everything_given = bool(compose) and all(n in given for n in SCHEDULING)
     tail = "" if everything_given else "; --compose and --set override"
     if lockstep:
-        layout = compose or "none"
-        sched = (
-            "scheduling as given"
-            if set(SCHEDULING) & set(given)
-            else "normal scheduling (a lockstep node takes the real-time settings only when given)"
-        )
-        why = (
-            "as given"
-            if compose
-            else "lockstep is not paced by a clock, its results are the same in every layout"
-        )
-        return Choice(layout, {}, f"msbs run: lockstep, --compose {layout}, {sched}: {why}{tail}")
-    settings: dict[str, int] = {}
-    said: list[str] = []
-    for name, value, refused in (
-        ("thread_priority", RT_PRIORITY, fifo_refused),
-        ("cpu_dma_latency", RT_LATENCY_US, latency_refused),
-    ):
-        if name in given:
-            said.append(f"{name} as given")
-        elif refused:
-            said.append(f"no {name}: {refused}")
-        else:
-            settings[name] = value
-            said.append(f"{name}={value}")
-    if compose:
-        layout, why = compose, "the layout as given"
-    elif respawn:
-        layout = "pairs"
-        why = (
-            "--respawn: the control side in a process apart from the plant's, so it can "
-            "restart (composed in one process, the loop holds 2 kHz best; pairs next, "
-            "BENCHMARKS.md)"
-        )
-    else:
-        layout = "all"
-        why = (
-            f"the loop in one process ({cpus} CPU{'s' if cpus != 1 else ''} here) under the "
-            "real-time settings is the layout measured to hold 2 kHz (BENCHMARKS.md: "
-            "98.9-99.4 % of commands in time; one process per node, normal scheduling, "
-            "23-35 %)"
-        )
+        return _lockstep_choice(compose, given, tail)
+    settings, said = _real_time_settings(given, fifo_refused, latency_refused)
+    layout, why = _real_time_layout(compose, respawn, cpus)
     if settings:
         why += "; the real-time settings are permitted here"
     try:
@@ -188,3 +149,58 @@ def choose(
         )
     line = f"msbs run: real time, --compose {layout}, {', '.join(said)}: {why}{tail}"
     return Choice(layout, settings, line, support)
+
+
+def _lockstep_choice(compose: str | None, given: Mapping[str, str], tail: str) -> Choice:
+    """A lockstep run: one process per node unless --compose, scheduling only as given."""
+    layout = compose or "none"
+    sched = (
+        "scheduling as given"
+        if set(SCHEDULING) & set(given)
+        else "normal scheduling (a lockstep node takes the real-time settings only when given)"
+    )
+    why = (
+        "as given"
+        if compose
+        else "lockstep is not paced by a clock, its results are the same in every layout"
+    )
+    return Choice(layout, {}, f"msbs run: lockstep, --compose {layout}, {sched}: {why}{tail}")
+
+
+def _real_time_settings(
+    given: Mapping[str, str], fifo_refused: str | None, latency_refused: str | None
+) -> tuple[dict[str, int], list[str]]:
+    """The real-time settings a run takes where the user gave none and the machine
+    permits them, and what is said of each."""
+    settings: dict[str, int] = {}
+    said: list[str] = []
+    for name, value, refused in (
+        ("thread_priority", RT_PRIORITY, fifo_refused),
+        ("cpu_dma_latency", RT_LATENCY_US, latency_refused),
+    ):
+        if name in given:
+            said.append(f"{name} as given")
+        elif refused:
+            said.append(f"no {name}: {refused}")
+        else:
+            settings[name] = value
+            said.append(f"{name}={value}")
+    return settings, said
+
+
+def _real_time_layout(compose: str | None, respawn: bool, cpus: int) -> tuple[str, str]:
+    """A real-time run's layout and why: as given, pairs with --respawn, else all."""
+    if compose:
+        return compose, "the layout as given"
+    if respawn:
+        return "pairs", (
+            "--respawn: the control side in a process apart from the plant's, so it can "
+            "restart (composed in one process, the loop holds 2 kHz best; pairs next, "
+            "BENCHMARKS.md)"
+        )
+    return "all", (
+        f"the loop in one process ({cpus} CPU{'s' if cpus != 1 else ''} here) under the "
+        "real-time settings is the layout measured to hold 2 kHz (BENCHMARKS.md: "
+        "98.9-99.4 % of commands in time; one process per node, normal scheduling, "
+        "23-35 %)"
+    )

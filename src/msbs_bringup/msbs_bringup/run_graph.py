@@ -21,6 +21,7 @@ from rclpy.signals import SignalHandlerOptions
 
 import msbs_bag as bag
 from msbs.params import Value
+from msbs.plant.model import PlantSettings
 from msbs.runtime import realtime
 from msbs.runtime.coil_guard import GUARD_PARAMS
 from msbs_bag import meta as bag_meta
@@ -128,7 +129,7 @@ def run_graph(
     last step, stop them in order, drain the recorder, stamp the bag with `provenance`,
     judge the run (msbs_report.verdict), print the summary; the exit code (0 passed, 1
     the runner failed, 3 the run failed its verdict, 130 interrupted)."""
-    dt = float(values["control_period"])  # type: ignore[arg-type]
+    dt = PlantSettings.from_values(values).control_period
     stop: list[int] = []
     old = {
         s: signal.signal(s, lambda n, _f: stop.append(n)) for s in (signal.SIGINT, signal.SIGTERM)

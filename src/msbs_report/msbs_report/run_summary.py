@@ -160,7 +160,8 @@ def print_summary(s: dict[str, object]) -> None:
         elif s.get(k) is None:
             text = metrics.not_known(k, s)
         print(f"{k:>24}: {text}")
-    for name, kv in s["nodes"].items():  # type: ignore[attr-defined]
+    nodes = cast("dict[str, dict[str, str]]", s["nodes"])  # node_lines(): name -> key -> value
+    for name, kv in nodes.items():
         print(f"{name:>24}: " + " ".join(f"{k}={_node_value(v)}" for k, v in kv.items()))
     rec = s.get("recording")
     if isinstance(rec, dict):

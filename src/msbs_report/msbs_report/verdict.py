@@ -134,52 +134,75 @@ def judge(summary: Mapping[str, Any], late_limit_pct: float) -> list[Failure]:
         )
         plant = {}
     if summary.get("held_in_gap") is False or not _flag(plant, "in_gap", missing=True):
-        at = summary.get("left_gap_at_step")
-        dt = summary.get("dt")
-        where = ""
-        if isinstance(at, int):
-            where = f" at step {at}" + (f" ({at * dt:.3f} s)" if isinstance(dt, float) else "")
-        out.append(Failure("left_gap", f"the rod left the coil gap{where}"))
-    trips, safe = _int(plant, "watchdog_trips"), _int(plant, "safe_steps")
-    own = _int(plant, "safe_output_steps")
-    if trips or safe or own:
-        said = []
-        if trips or safe:
-            why = f", {trips} command watchdog trip{'s' if trips != 1 else ''}" if trips else ""
-            said.append(
-                f"the plant applied its safe policy for {safe} steps (the coil ramped to "
-                f"0 V or held there{why})"
-            )
-        if own:
-            said.append(f"the controller's safe output (0 V) reached the coil for {own} steps")
-        out.append(Failure("safe_state", "; ".join(said)))
+        out.append(_left_gap(summary))
+    if (safe := _safe_state(plant)) is not None:
+        out.append(safe)
     if _flag(plant, "estopped"):
         reason = plant.get("estop_reason", "").strip() or "no reason given"
         out.append(Failure("estop", f"an e-stop latched at the plant: {reason}"))
-    for lost in summary.get("lost_nodes") or ():
-        restarts = int(lost.get("restarts") or 0)
-        again = f" after {restarts} restart{'s' if restarts != 1 else ''}" if restarts else ""
-        step = lost.get("at_step")
-        when = f" at step {step}" if isinstance(step, int) and step >= 0 else ""
-        out.append(
-            Failure(
-                "node_lost",
-                f"{lost['process']} exited with {lost.get('exit_code')}{when}{again} and was "
-                "not brought back",
-            )
-        )
-    steps, late = _int(plant, "step"), _int(plant, "late_commands")
-    if summary.get("mode") != "lockstep" and steps > 0:
-        pct = 100.0 * late / steps
-        if pct > late_limit_pct:
-            out.append(
-                Failure(
-                    "late_commands",
-                    f"{late} of {steps} commands ({pct:.2f} %) missed their period, more "
-                    f"than the limit of {late_limit_pct:g} % (--late-limit)",
-                )
-            )
+    out += [_node_lost(lost) for lost in summary.get("lost_nodes") or ()]
+    if (late := _late_commands(summary, plant, late_limit_pct)) is not None:
+        out.append(late)
     return out
+
+
+def _left_gap(summary: Mapping[str, Any]) -> Failure:
+    """The rod left the coil gap, at the step (and time) the summary names if it does."""
+    at = summary.get("left_gap_at_step")
+    dt = summary.get("dt")
+    where = ""
+    if isinstance(at, int):
+        where = f" at step {at}" + (f" ({at * dt:.3f} s)" if isinstance(dt, float) else "")
+    return Failure("left_gap", f"the rod left the coil gap{where}")
+
+
+def _safe_state(plant: Mapping[str, str]) -> Failure | None:
+    """The plant's safe policy (watchdog trips, safe steps) or the controller's safe
+    output reached the coil; None if neither did."""
+    trips, safe = _int(plant, "watchdog_trips"), _int(plant, "safe_steps")
+    own = _int(plant, "safe_output_steps")
+    if not (trips or safe or own):
+        return None
+    said = []
+    if trips or safe:
+        why = f", {trips} command watchdog trip{'s' if trips != 1 else ''}" if trips else ""
+        said.append(
+            f"the plant applied its safe policy for {safe} steps (the coil ramped to "
+            f"0 V or held there{why})"
+        )
+    if own:
+        said.append(f"the controller's safe output (0 V) reached the coil for {own} steps")
+    return Failure("safe_state", "; ".join(said))
+
+
+def _node_lost(lost: Mapping[str, Any]) -> Failure:
+    """A process lost and not brought back (run_graph's `lost_nodes` entry)."""
+    restarts = int(lost.get("restarts") or 0)
+    again = f" after {restarts} restart{'s' if restarts != 1 else ''}" if restarts else ""
+    step = lost.get("at_step")
+    when = f" at step {step}" if isinstance(step, int) and step >= 0 else ""
+    return Failure(
+        "node_lost",
+        f"{lost['process']} exited with {lost.get('exit_code')}{when}{again} and was "
+        "not brought back",
+    )
+
+
+def _late_commands(
+    summary: Mapping[str, Any], plant: Mapping[str, str], late_limit_pct: float
+) -> Failure | None:
+    """In real time: more than `late_limit_pct` % of the commands missed their period."""
+    steps, late = _int(plant, "step"), _int(plant, "late_commands")
+    if summary.get("mode") == "lockstep" or steps <= 0:
+        return None
+    pct = 100.0 * late / steps
+    if not pct > late_limit_pct:
+        return None
+    return Failure(
+        "late_commands",
+        f"{late} of {steps} commands ({pct:.2f} %) missed their period, more "
+        f"than the limit of {late_limit_pct:g} % (--late-limit)",
+    )
 
 
 def verdict_record(failures: Iterable[Failure], late_limit_pct: float | None) -> dict[str, object]:
