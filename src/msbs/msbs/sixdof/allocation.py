@@ -40,6 +40,7 @@ l1/2 as cond(K) does. The demand is then *unmet*: `Allocation.unmet` says so,
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -56,6 +57,8 @@ UNMET: Final = "unmet_demands"  # Allocator.counts: cycles whose demand the box 
 REDISTRIBUTED: Final = "redistributed"  # ... met with some coils fixed at a bound
 _NO_MISS = np.zeros(5)
 _NO_MISS.flags.writeable = False
+# The fast path's z = (w, d_0 w, ..., d_4 w, I) as 40 native doubles (Allocator.fast).
+_pack40 = struct.Struct("=40d").pack
 # Below this reciprocal condition number the free coils cannot push some axis: the
 # redistribution stops and the bounded least squares decides.
 _RCOND = 1e-10
@@ -176,19 +179,23 @@ class Allocator:
         the offset `d` (5) from its node, with the coils' `currents` (10): (references,
         voltages) as floats when inside the box of Eq. 24, else None (then `solve`)."""
         n = len(currents)
+        if n != 10:
+            raise ValueError(f"the fast allocation takes 10 coil currents, got {n}")
         # z = (w, d_0 w, ..., d_4 w, I): one product gives I* and u = k_c I* + (r_hat - k_c) I.
         # Written out: a comprehension over 25 products costs twice the list display.
         w0, w1, w2, w3, w4 = w
         d0, d1, d2, d3, d4 = d
-        z = [
+        # The doubles go to numpy through struct (0.7 us for 40, np.array of a list 1.5-1.9).
+        z = _pack40(
             w0, w1, w2, w3, w4,
             d0 * w0, d0 * w1, d0 * w2, d0 * w3, d0 * w4,
             d1 * w0, d1 * w1, d1 * w2, d1 * w3, d1 * w4,
             d2 * w0, d2 * w1, d2 * w2, d2 * w3, d2 * w4,
             d3 * w0, d3 * w1, d3 * w2, d3 * w3, d3 * w4,
             d4 * w0, d4 * w1, d4 * w2, d4 * w3, d4 * w4,
-        ]  # fmt: skip
-        out: list[float] = pp.dot(np.array(z + currents)).tolist()
+            *currents,
+        )  # fmt: skip
+        out: list[float] = pp.dot(np.frombuffer(z)).tolist()
         i_ref, u = out[:n], out[n:]
         if self.uniform:
             if max(map(abs, u)) <= self.u_lim and max(map(abs, i_ref)) <= self.i_lim:

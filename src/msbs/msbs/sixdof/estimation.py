@@ -29,7 +29,7 @@ from msbs.estimation.estimators import EstimatorSettings, TdEstimator
 from msbs.plant.force import ForceLaw
 from msbs.sixdof.params import SixDofSettings
 from msbs.sixdof.rigid_body import inertia
-from msbs.sixdof.table import WrenchTable, hover_pose
+from msbs.sixdof.table import Node, WrenchTable, hover_pose
 from msbs.sixdof.wrench import WrenchModel
 
 __all__ = ["AxisTd", "SixDofEstimator"]
@@ -91,7 +91,7 @@ class SixDofEstimator:
     five estimates f (0 on an axis without one): each the last valid one while its chain's
     estimate is invalid (Estimator semantics). ``chains`` maps axis -> AxisTd."""
 
-    __slots__ = ("axes", "chains", "estimates", "single", "table")
+    __slots__ = ("_node", "_rows", "axes", "chains", "estimates", "single", "table")
 
     def __init__(
         self,
@@ -126,6 +126,8 @@ class SixDofEstimator:
             )
         self.estimates = [0.0] * 5
         self.single = self.axes[0] if len(self.axes) == 1 else None
+        self._node: Node | None = None
+        self._rows = np.zeros((0, 0))
 
     def update(
         self,
@@ -146,7 +148,10 @@ class SixDofEstimator:
         d0, d1, d2, d3, d4 = d
         if self.single is not None:  # x alone (the default): its six rows only
             a = self.single
-            rows = node.rows[6 * a : 6 * a + 6].dot(np.array(currents)).tolist()
+            if node is not self._node:  # the node's rows of this axis, kept while it lasts
+                self._node = node
+                self._rows = node.rows[6 * a : 6 * a + 6]
+            rows = self._rows.dot(np.array(currents)).tolist()
             f = rows[0] + d0 * rows[1] + d1 * rows[2] + d2 * rows[3] + d3 * rows[4] + d4 * rows[5]
             est[a] = self.chains[a].update(pose[a], f, True, True)
             return est

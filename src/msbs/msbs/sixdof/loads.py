@@ -29,7 +29,15 @@ from msbs.params import DISTURBANCE_PARAMS, ParamSpec, ParamTable, Settings, spe
 from msbs.plant.disturbance import DisturbanceSettings, Profile, make_profile
 from msbs.sixdof.pose import rod_frame
 
-__all__ = ["LOAD_AXES", "LOAD_PARAMS", "START_PARAMS", "LoadSettings", "Loads", "StartSettings"]
+__all__ = [
+    "LOAD_AXES",
+    "LOAD_PARAMS",
+    "START_PARAMS",
+    "LoadSettings",
+    "Loads",
+    "StartSettings",
+    "world_loads",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -135,17 +143,28 @@ class Loads:
         """(F_ext, tau_ext, the five loads) at `t`; `axis` gives the rod's axis e when a
         moment needs it. None for a force or torque that is zero (the plant's default)."""
         f = self.axes(t)
-        force = None if f[0] == 0.0 and f[1] == 0.0 and f[2] == 0.0 else [-f[0], f[1], f[2]]
-        torque = None
-        if f[3] != 0.0 or f[4] != 0.0:
-            # The rod frame (msbs.sixdof.pose.rod_frame) in floats: p = z x e / |.|,
-            # y' = e x p.
-            ex, ey, ez = axis()
-            n = math.hypot(ex, ey)
-            if n < 1e-9:
-                rod_frame(np.array([ex, ey, ez]))  # raises: a vertical rod has no pitch axis
-            px, py = -ey / n, ex / n
-            yx, yy, yz = -ez * py, ez * px, ex * py - ey * px
-            mp, my = f[3], f[4]
-            torque = [mp * px + my * yx, mp * py + my * yy, my * yz]
+        force, torque = world_loads(f, axis)
         return force, torque, f
+
+
+def world_loads(
+    f: Sequence[float], axis: Callable[[], Sequence[float]]
+) -> tuple[list[float] | None, list[float] | None]:
+    """(F_ext [N], tau_ext [N m]) in the world frame of the five loads `f` as named (f_d
+    along -x, F_y, F_z, M_pitch, M_yaw; module docstring) on the rod whose axis e
+    `axis()` gives (asked only when a moment needs it). None for a force or torque that
+    is zero (the plant's default)."""
+    force = None if f[0] == 0.0 and f[1] == 0.0 and f[2] == 0.0 else [-f[0], f[1], f[2]]
+    torque = None
+    if f[3] != 0.0 or f[4] != 0.0:
+        # The rod frame (msbs.sixdof.pose.rod_frame) in floats: p = z x e / |.|,
+        # y' = e x p.
+        ex, ey, ez = axis()
+        n = math.hypot(ex, ey)
+        if n < 1e-9:
+            rod_frame(np.array([ex, ey, ez]))  # raises: a vertical rod has no pitch axis
+        px, py = -ey / n, ex / n
+        yx, yy, yz = -ez * py, ez * px, ex * py - ey * px
+        mp, my = f[3], f[4]
+        torque = [mp * px + my * yx, mp * py + my * yy, my * yz]
+    return force, torque

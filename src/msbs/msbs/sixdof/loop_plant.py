@@ -32,6 +32,7 @@ SixDofPlant over the same voltages.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Iterable, Sequence
 
 import numpy as np
@@ -65,13 +66,17 @@ class LoopPlant(SixDofPlant):
         "_ed",
         "_gz",
         "_half_dt",
+        "_hd2",
         "_i1",
+        "_im",
         "_imin",
         "_inv_r",
         "_jt",
         "_jx",
         "_l",
         "_n",
+        "_pack_ui",
+        "_pose",
         "_q",
         "_q_cache",
         "_q_mat",
@@ -94,6 +99,9 @@ class LoopPlant(SixDofPlant):
         self._r = [0.0, 0.0, 0.0]
         self._v = [0.0, 0.0, 0.0]
         self._q = [1.0, 0.0, 0.0, 0.0]
+        # The pose of (r, q), computed once per state: the loop reads it twice a period
+        # (its record and C1); every assignment of r or q forgets it.
+        self._pose: tuple[float, float, float, float, float] | None = None
         self._l = [0.0, 0.0, 0.0]
         self.currents = [0.0] * 10
         self._u = [0.0] * 10
@@ -120,6 +128,8 @@ class LoopPlant(SixDofPlant):
         self._a3 = (t3[None, :] - c3) / self.coils.resistance[:, None]
         self._a1 = om / self.coils.resistance
         self._half_dt = 0.5 * dt
+        self._hd2 = 0.5 * dt * dt
+        self._im = 1.0 / self.m
         self._inv_r = 1.0 / self.coils.resistance
         self._gz = float(self.gvec[2])
         self._roll_decay = math.exp(-self.c_roll * dt / self._jx)
@@ -131,6 +141,7 @@ class LoopPlant(SixDofPlant):
         # One matrix maps (u, I_0) (20) to I(T) (10) and the three integrals per coil (30):
         # I(T)_k = a1_k u_k + ed_k I_0k, w_kc = a3_kc u_k + c3_kc I_0k (block diagonal).
         n = self._n = self.coils.count
+        self._pack_ui = struct.Struct(f"={2 * n}d").pack
         ui = np.zeros((n + 3 * n, 2 * n))
         for k in range(n):
             ui[k, k] = self._a1[k]
@@ -153,6 +164,7 @@ class LoopPlant(SixDofPlant):
     @r.setter
     def r(self, value: FloatArray) -> None:
         self._r = [float(c) for c in value]
+        self._pose = None
 
     @property
     def v(self) -> FloatArray:
@@ -171,6 +183,7 @@ class LoopPlant(SixDofPlant):
     @q.setter
     def q(self, value: FloatArray) -> None:
         self._q = [float(c) for c in value]
+        self._pose = None
 
     @property
     def w(self) -> FloatArray:
@@ -231,9 +244,12 @@ class LoopPlant(SixDofPlant):
     @property
     def pose(self) -> tuple[float, float, float, float, float]:
         """(x, y, z, pitch, yaw) [m, rad] of the rod now."""
-        ex, ey, ez = _axis(*self._q)
-        x, y, z = self._r
-        return x, y, z, math.atan2(-ez, math.hypot(ex, ey)), math.atan2(ey, ex)
+        pose = self._pose
+        if pose is None:
+            ex, ey, ez = _axis(*self._q)
+            x, y, z = self._r
+            pose = self._pose = (x, y, z, math.atan2(-ez, math.hypot(ex, ey)), math.atan2(ey, ex))
+        return pose
 
     @property
     def roll(self) -> float:
@@ -304,10 +320,11 @@ class LoopPlant(SixDofPlant):
             return
         dt = self.dt
         h = self._half_dt
-        ui = np.array(self._u + self.currents)
+        # (u, I_0) as 20 doubles through struct: half the cost of np.array of the list.
+        ui = np.frombuffer(self._pack_ui(*self._u, *self.currents))
         # The pose at mid-period, predicted: K is read there (docs Section 9).
         qw, qx, qy, qz = self._q
-        ex = 1.0 - 2.0 * (qy * qy + qz * qz)  # _axis and _omega, inlined (every period)
+        ex = 1.0 - 2.0 * (qy * qy + qz * qz)  # _axis and omega(L), inlined (every period)
         ey = 2.0 * (qx * qy + qw * qz)
         ez = 2.0 * (qx * qz - qw * qy)
         lx, ly, lz = self._l
@@ -334,9 +351,9 @@ class LoopPlant(SixDofPlant):
         tx, ty, tz = (
             (0.0, 0.0, 0.0) if tau_ext is None else self._vector("external torque", tau_ext)
         )
-        im = 1.0 / self.m
+        im = self._im
         gz = self._gz
-        hd2 = 0.5 * dt * dt
+        hd2 = self._hd2
         v1 = [
             vx + (kf[0] + fx * dt) * im,
             vy + (kf[3] + fy * dt) * im,
@@ -348,18 +365,24 @@ class LoopPlant(SixDofPlant):
             rz + vz * dt + (kf[7] + fz * hd2) * im + gz * hd2,
         ]
         # Rotation: kick (half the impulse), drift, kick (the rest).
-        px, py, pz = self._omega(
-            lx + kf[11] + tx * h, ly + kf[14] + ty * h, lz + kf[17] + tz * h, mx, my, mz
-        )
+        # World angular velocity of the mid-period momentum about the mid-period axis:
+        # R J^-1 R^T L = L/J_t + (1/J_xx - 1/J_t)(e . L) e for the axisymmetric rod.
+        hx, hy, hz = lx + kf[11] + tx * h, ly + kf[14] + ty * h, lz + kf[17] + tz * h
+        sp = self._dj * (hx * mx + hy * my + hz * mz)
+        px, py, pz = hx / jt + sp * mx, hy / jt + sp * my, hz / jt + sp * mz
         q1 = _rotate(qw, qx, qy, qz, px * dt, py * dt, pz * dt)
         lx += kf[9] + tx * dt
         ly += kf[12] + ty * dt
         lz += kf[15] + tz * dt
         # Roll's passive damping: the spin part of L, (e . L) e, decays (docs Eq. 15).
-        ex, ey, ez = _axis(*q1)
+        w1, x1, y1, z1 = q1  # _axis(*q1), inlined
+        ex = 1.0 - 2.0 * (y1 * y1 + z1 * z1)
+        ey = 2.0 * (x1 * y1 + w1 * z1)
+        ez = 2.0 * (x1 * z1 - w1 * y1)
         spin = (1.0 - self._roll_decay) * (ex * lx + ey * ly + ez * lz)
         self._l = [lx - spin * ex, ly - spin * ey, lz - spin * ez]
         self._q = list(q1)
+        self._pose = None
         self.currents = i1
         if 0.0 < r1[0] < self.x_hi and math.hypot(r1[1], r1[2]) <= self.lateral_stop:
             self._r = r1
@@ -420,6 +443,11 @@ class LoopPlant(SixDofPlant):
 
     def _vector(self, what: str, value: object) -> list[float]:
         """Three finite floats of a force or torque (a sequence or an array), or ValueError."""
+        if type(value) is list and len(value) == 3:  # the loop's loads: floats already
+            a, b, c = value
+            floats = type(a) is float and type(b) is float and type(c) is float
+            if floats and math.isfinite(a + b + c):
+                return value
         try:
             out = [float(c) for c in value] if isinstance(value, Iterable) else []
         except (TypeError, ValueError):
@@ -427,15 +455,6 @@ class LoopPlant(SixDofPlant):
         if len(out) != 3 or not math.isfinite(out[0] + out[1] + out[2]):
             self._checked(what, value, 3)  # raises, naming what was wrong
         return out
-
-    def _omega(
-        self, lx: float, ly: float, lz: float, ex: float, ey: float, ez: float
-    ) -> tuple[float, float, float]:
-        """World angular velocity of world angular momentum L for the rod of axis e:
-        R J^-1 R^T L with J = diag(J_xx, J_t, J_t), = L/J_t + (1/J_xx - 1/J_t)(e . L) e."""
-        jt = self._jt
-        s = (1.0 / self._jx - 1.0 / jt) * (lx * ex + ly * ey + lz * ez)
-        return lx / jt + s * ex, ly / jt + s * ey, lz / jt + s * ez
 
     def _limited(
         self, w: FloatArray, i0: FloatArray, i_inf: FloatArray, i1: FloatArray

@@ -183,19 +183,25 @@ class PoseSensor:
                 f"a pose is {len(POSE_AXES)} values (x, y, z, pitch, yaw), got {pose!r}"
             )
         y, ok = self.x.sample(pose[0])
-        values = [y]
-        valid = [ok]
         if self.k == len(self.block):
             self._refill()
         noise, dropped = self.block[self.k]
         self.k += 1
-        if self.plain:  # steps, no latency, no dropouts (the defaults): one comprehension
-            values += [
-                round((p + n) / s) * s for p, n, s in zip(pose[1:], noise, self.steps, strict=True)
+        if self.plain:  # steps, no latency, no dropouts (the defaults): written out
+            n1, n2, n3, n4 = noise
+            s1, s2, s3, s4 = self.steps
+            values = [
+                y,
+                round((pose[1] + n1) / s1) * s1,
+                round((pose[2] + n2) / s2) * s2,
+                round((pose[3] + n3) / s3) * s3,
+                round((pose[4] + n4) / s4) * s4,
             ]
             if math.isfinite(values[1] + values[2] + values[3] + values[4]):
                 return values, [ok, True, True, True, True]
-            return values, valid + [math.isfinite(v) for v in values[1:]]
+            return values, [ok] + [math.isfinite(v) for v in values[1:]]
+        values = [y]
+        valid = [ok]
         for j in range(4):
             v = pose[j + 1] + noise[j]
             step = self.steps[j]

@@ -7,18 +7,20 @@ series, and ``metrics()``: today's top-level x keys plus ``axes``, one entry per
 y, z, pitch and yaw, ``condition_number_max`` and the loop's verdicts). ``msbs sim --dof 6``
 is meant to be these two calls, as ``msbs sim`` is simulator.settings and simulate.
 
-The timing is the graph's, as the one-axis simulator's (msbs.loop.simulator): at step
-k C1 and the current sensors sample the plant, the controller computes the voltages from
-pose(k), I(k) and the estimates of sample k-1, the estimator then takes sample k, and the
-plant holds the voltages over the period (msbs.sixdof.loop_plant) under the loads of
-t = k T_s. So a lockstep ROS run (stage 3) can reproduce it sample for sample.
+The loop is the loop's one definition of a period (msbs.loop.step), with vectors
+(msbs.sixdof.step.SixDofLoop: a SixDofPlantSide and SixDofControls, as the one-axis
+simulator runs Loop.step): at step k C1 and the current sensors sample the plant, the
+controller computes the voltages from pose(k), I(k) and the estimates of sample k-1, the
+estimator then takes sample k, and the plant holds the voltages over the period
+(msbs.sixdof.loop_plant) under the loads of t = k T_s. So a lockstep ROS run (stage 3)
+can reproduce it sample for sample.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 import time
-from array import array
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -30,27 +32,13 @@ from msbs.estimation.estimators import EstimatorSettings
 from msbs.loop.simulator import check_duration
 from msbs.params import DISTURBANCE_PARAMS, ParamError, ParamTable, check_preset
 from msbs.sixdof.coils import COILS
-from msbs.sixdof.control_params import SIXDOF_ESTIMATE_AXES
-from msbs.sixdof.controller import (
-    AXES,
-    SIXDOF_LOOP_CONTROL_TABLE,
-    SixDofController,
-    SixDofControllerSettings,
-)
-from msbs.sixdof.estimation import SixDofEstimator
-from msbs.sixdof.loads import LOAD_PARAMS, START_PARAMS, Loads, LoadSettings, StartSettings
+from msbs.sixdof.controller import AXES, SIXDOF_LOOP_CONTROL_TABLE
+from msbs.sixdof.loads import LOAD_PARAMS, START_PARAMS
 from msbs.sixdof.loop_plant import LoopPlant
 from msbs.sixdof.params import SIXDOF_TABLE, SixDofSettings
-from msbs.sixdof.pose import quat_from_angles
-from msbs.sixdof.sensor import (
-    POSE_SENSOR_PARAMS,
-    CoilCurrentSensor,
-    CoilCurrentSettings,
-    PoseSensor,
-    PoseSensorSettings,
-)
+from msbs.sixdof.sensor import POSE_SENSOR_PARAMS, CoilCurrentSettings
 from msbs.sixdof.stability import SixDofClosedLoop
-from msbs.sixdof.table import WrenchTable, WrenchTableSettings
+from msbs.sixdof.step import SixDofLoop
 
 __all__ = [
     "SIXDOF_CONTROLLERS",
@@ -265,77 +253,95 @@ class SixDofResult:
 def simulate_6dof(
     values: Mapping[str, object], duration: float, *, check: bool = True
 ) -> SixDofResult:
-    """Run the 6-DOF loop of `values` (settings_6dof) for `duration` s. `check`: also
-    linearise the loop about hover (SixDofClosedLoop) for the small-signal verdict."""
-    plant_s = SixDofSettings.from_values(values)
-    ctl_s = SixDofControllerSettings.from_values(values)
-    est_s = EstimatorSettings.from_values(values)
-    dt = plant_s.control_period
+    """Run the 6-DOF loop of `values` (settings_6dof) for `duration` s: `SixDofLoop.step`
+    (msbs.sixdof.step: msbs.loop.step's period with vectors) once per control period,
+    every period kept. `check`: also linearise the loop about hover (SixDofClosedLoop) for
+    the small-signal verdict."""
+    dt = SixDofSettings.from_values(values).control_period
     steps = check_duration(duration, dt)
-    table_s = WrenchTableSettings.from_values(values)
-    plant = LoopPlant(plant_s, table_settings=table_s)
-    # One K table when the controller's model is the plant's (the same nodes either way).
-    same = ctl_s.model == plant_s and ctl_s.table == table_s
-    ctl_table = plant.table if same else None
-    ctl = SixDofController(ctl_s, ctl_table)
-    est_table: WrenchTable = ctl.table
-    est = SixDofEstimator(est_s, ctl_s.model, est_table, SIXDOF_ESTIMATE_AXES[ctl_s.estimate_axes])
-    start = StartSettings.from_values(values)
-    r0 = np.array([plant_s.x0, start.y0, start.z0])
-    plant.reset(r0, quat_from_angles(start.pitch0, start.yaw0))
-    c1 = PoseSensor(PoseSensorSettings.from_values(values))
-    amp = CoilCurrentSensor(CoilCurrentSettings.from_values(values), COILS)
-    loads = Loads(LoadSettings.from_values(values))
+    loop = SixDofLoop.from_values(values)
+    plant = loop.plant
     res = SixDofResult(dict(values))
-    # Every step's values go into one flat buffer of doubles (its columns: _COLUMNS): no
-    # per-step containers are kept, so the loop's memory is reused and the cyclic GC has
-    # nothing to scan (a list per series and step cost ~20 us per step in a 10 s run).
-    rec = array("d")
-    put = rec.extend
-    add = rec.append
+    wall0 = time.perf_counter()
+    rec, periods, pinned = _run(loop, steps)
+    res.wall_s = time.perf_counter() - wall0
+    _fill(res, plant, rec, periods)
+    limit = round(PINNED_S / dt)
+    res.pinned_coils = tuple(int(c) for c in np.flatnonzero(pinned >= limit))
+    res.held_in_gap = plant.in_gap and not res.pinned_coils and bool(np.all(np.isfinite(plant.r)))
+    res.condition_number_max = plant.table.condition_max
+    res.table_nodes = plant.table.nodes
+    res.safe_outputs = loop.controls.controller.counts["safe_outputs"]
+    if check:
+        ctl_s = loop.controls.controller.settings
+        cl = SixDofClosedLoop(plant.settings, EstimatorSettings.from_values(values), ctl_s)
+        res.spectral_radius = cl.spectral_radius()
+        res.axis_spectral_radius = cl.axis_spectral_radius()
+        res.stability = cl.check()
+    return res
+
+
+def _run(loop: SixDofLoop, steps: int) -> tuple[bytearray, int, np.ndarray]:
+    """Step `loop` up to `steps` periods with its own loads (stopping when the rod leaves
+    the gap or a coil sits at its chopper limit for PINNED_S): every period's values in
+    one flat buffer of doubles (its columns: _COLUMNS), the number of periods run, and
+    each coil's count of periods at the limit.
+
+    No per-step containers are kept, so the loop's memory is reused and the cyclic GC has
+    nothing to scan (a list per series and step cost ~20 us per step in a 10 s run); one
+    struct.pack_into per period writes its 59 doubles (1.1 us, where array.extend of the
+    eleven series cost 4.3 us)."""
+    plant = loop.plant
+    loads = loop.loads
+    if loads is None:
+        raise ValueError("simulate_6dof: the loop needs its loads")
+    dt = plant.dt
+    row = struct.Struct(f"={_WIDTH}d")
+    buf = bytearray(row.size * steps)
+    pack = row.pack_into
+    size = row.size
+    step = loop.step
+    load_at = loads.axes
     u_max = plant.coils.u_max
     pinned = np.zeros(COILS, dtype=np.int64)
     pinning = False
     limit = round(PINNED_S / dt)
-    f_hat: list[float] = [0.0] * 5
-
-    def axis() -> tuple[float, float, float]:
-        return plant.axis
-
-    wall0 = time.perf_counter()
-    for k in range(steps):
-        t = k * dt
-        pose = plant.pose
-        y, y_ok = c1.sample(pose)
-        i_m, i_ok = amp.sample(plant.currents)
-        cmd = ctl.update(y, i_m, f_hat, y_ok, i_ok)
-        f_hat = est.update(y, i_m, y_ok, i_ok)
-        u = cmd.voltages
-        f_ext, tau_ext, f = loads.at(t, axis)
-        q_now, l_now = plant.attitude
-        add(t)
-        put(pose)
-        put(y)
-        put(q_now)
-        put(l_now)
-        put(plant.currents)
-        put(u)
-        put(f)
-        put(f_hat)
-        put(cmd.demand)
-        put(cmd.achieved)
-        add(1.0 if cmd.unmet else 0.0)
-        plant.step(u, f_ext, tau_ext)
+    k = 0
+    while k < steps:
+        s = step(load_at(k * dt))
+        c = s.command
+        # The columns of _COLUMNS, in order.
+        pack(
+            buf,
+            k * size,
+            s.t,
+            *s.pose,
+            *s.y,
+            *s.q,
+            *s.L,
+            *s.currents,
+            *c.voltages,
+            *s.loads,
+            *s.f_hat,
+            *c.demand,
+            *c.achieved,
+            1.0 if c.unmet else 0.0,
+        )
+        k += 1
         if not plant.in_gap:
             break
         # Only a limited allocation puts a coil at its chopper limit.
-        if cmd.saturated or pinning:
-            pinned = np.where(np.abs(np.array(u)) >= u_max, pinned + 1, 0)
+        if c.saturated or pinning:
+            pinned = np.where(np.abs(np.array(c.voltages)) >= u_max, pinned + 1, 0)
             pinning = bool(pinned.any())
             if pinned.max() >= limit:
                 break
-    res.wall_s = time.perf_counter() - wall0
-    table = np.frombuffer(rec, dtype=np.float64).reshape(-1, _WIDTH)
+    return buf, k, pinned
+
+
+def _fill(res: SixDofResult, plant: LoopPlant, rec: bytearray, periods: int) -> None:
+    """The run's series into `res` from the flat buffer of `_run` (`periods` rows)."""
+    table = np.frombuffer(rec, dtype=np.float64, count=periods * _WIDTH).reshape(-1, _WIDTH)
     cols = {}
     k = 0
     for name, width in _COLUMNS:
@@ -352,14 +358,3 @@ def simulate_6dof(
     res.demand = cols["demand"].copy()
     res.achieved = cols["achieved"].copy()
     res.unmet = cols["unmet"][:, 0] > 0.5
-    res.pinned_coils = tuple(int(c) for c in np.flatnonzero(pinned >= limit))
-    res.held_in_gap = plant.in_gap and not res.pinned_coils and bool(np.all(np.isfinite(plant.r)))
-    res.condition_number_max = plant.table.condition_max
-    res.table_nodes = plant.table.nodes
-    res.safe_outputs = ctl.counts["safe_outputs"]
-    if check:
-        loop = SixDofClosedLoop(plant_s, est_s, ctl_s)
-        res.spectral_radius = loop.spectral_radius()
-        res.axis_spectral_radius = loop.axis_spectral_radius()
-        res.stability = loop.check()
-    return res
