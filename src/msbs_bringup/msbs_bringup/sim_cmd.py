@@ -162,56 +162,68 @@ def run(args: argparse.Namespace) -> int:
         )
     what = choices.header(args.preset, args.scenario, args.controller, args.duration)
     if args.sweep:
-        name, text = parse_assignment(args.sweep[0])
-        values = [v for v in text.split(",") if v]
-        if not values:
-            raise ParamError(f"--sweep {name}= needs at least one value")
-        results = [(f"{name}={v}", run_one(args, {name: v})) for v in values]
-        rows = [
-            {name: v, **with_oracle(args, res, {name: v})}
-            for v, (_n, res) in zip(values, results, strict=True)
-        ]
-        if args.json:
-            print(json.dumps({"ran": what, "sweep": name, "rows": rows}))
-        else:
-            print(f"msbs sim: {what}, sweeping {name}")
-            cols = (name, *SWEEP_COLUMNS)
-            w = max(len(c) for c in cols)
-            print("  ".join(f"{c:>{w}}" for c in cols))
-            for row in rows:
-                print("  ".join(f"{_fmt(row[c]):>{w}}" for c in cols))
-            for c in cols:  # what each n/a column means, once
-                missing = [r for r in rows if r[c] is None]
-                if missing:
-                    print(f"{c}: {metrics.not_known(c, missing[0])}")
+        name, results = _sweep(args, what)
     else:
-        res = run_one(args, {})
-        results = [(args.controller, res)]
-        m = with_oracle(args, res, {})
-        if args.json:
-            print(
-                json.dumps(
-                    {
-                        "preset": args.preset,
-                        "scenario": args.scenario,
-                        "controller": args.controller,
-                        "duration_s": args.duration,
-                        "ran": what,
-                        **m,
-                    }
-                )
-            )
-        else:
-            print(f"msbs sim: {what}")
-            for k in METRICS:
-                print(f"{k:>26}: {_fmt(m[k]) if m[k] is not None else metrics.not_known(k, m)}")
+        name, results = None, [(args.controller, _single(args, what))]
     if args.csv:
-        _write_csv(Path(args.csv), results, name if args.sweep else None)
+        _write_csv(Path(args.csv), results, name)
         print(f"wrote {args.csv}", file=sys.stderr)
     if args.plot:
         _plot(args, results)
         print(f"wrote {args.plot}", file=sys.stderr)
     return 0
+
+
+def _sweep(args: argparse.Namespace, what: str) -> tuple[str, list[tuple[str, SimResult]]]:
+    """--sweep NAME=V1,V2,...: a run per value, printed as a table (or JSON rows); the
+    swept name and the runs by label."""
+    name, text = parse_assignment(args.sweep[0])
+    values = [v for v in text.split(",") if v]
+    if not values:
+        raise ParamError(f"--sweep {name}= needs at least one value")
+    results = [(f"{name}={v}", run_one(args, {name: v})) for v in values]
+    rows = [
+        {name: v, **with_oracle(args, res, {name: v})}
+        for v, (_n, res) in zip(values, results, strict=True)
+    ]
+    if args.json:
+        print(json.dumps({"ran": what, "sweep": name, "rows": rows}))
+        return name, results
+    print(f"msbs sim: {what}, sweeping {name}")
+    cols = (name, *SWEEP_COLUMNS)
+    w = max(len(c) for c in cols)
+    print("  ".join(f"{c:>{w}}" for c in cols))
+    for row in rows:
+        print("  ".join(f"{_fmt(row[c]):>{w}}" for c in cols))
+    for c in cols:  # what each n/a column means, once
+        missing = [r for r in rows if r[c] is None]
+        if missing:
+            print(f"{c}: {metrics.not_known(c, missing[0])}")
+    return name, results
+
+
+def _single(args: argparse.Namespace, what: str) -> SimResult:
+    """One run, its metrics printed (or as JSON) with the oracle's ratios."""
+    res = run_one(args, {})
+    m = with_oracle(args, res, {})
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "preset": args.preset,
+                    "scenario": args.scenario,
+                    "controller": args.controller,
+                    "duration_s": args.duration,
+                    "ran": what,
+                    **m,
+                }
+            )
+        )
+        return res
+    print(f"msbs sim: {what}")
+    for k in METRICS:
+        print(f"{k:>26}: {_fmt(m[k]) if m[k] is not None else metrics.not_known(k, m)}")
+    return res
 
 
 def _write_csv(path: Path, results: list[tuple[str, SimResult]], swept: str | None) -> None:
