@@ -261,6 +261,8 @@ class BagWriter:
         writer = self._require_open()
         assert writer.storage is not None
         try:
+            # storage is typed as rosbags' plugin base, which has no flush: it is one of
+            # _McapStorage or _Sqlite3Storage (_FlushingWriter installs them), which do.
             writer.storage.flush()  # type: ignore[attr-defined]
         except (OSError, sqlite3.Error) as exc:
             self._fail(exc, "flushing")
@@ -305,6 +307,8 @@ def write_messages(
     store = store if store is not None else typestore()
     with BagWriter(path, storage=storage, store=store) as bag:
         for topic, stamp, msg in messages:
+            # rosbags' generated message classes carry their type name as a class
+            # attribute their (untyped) dataclass declarations do not show.
             msgtype = type(msg).__msgtype__  # type: ignore[attr-defined]
             bag.add_topic(topic, msgtype)
             bag.write(topic, stamp, store.serialize_cdr(msg, msgtype))
