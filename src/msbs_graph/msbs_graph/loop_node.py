@@ -54,6 +54,7 @@ class LoopNode(ProcessMember):
     refused = False  # some node of this process called refuse()
 
     def __init__(self, node_name: str, **kwargs: object) -> None:
+        # Node's keyword arguments are typed one by one; a node passes them through.
         super().__init__(node_name, **kwargs)  # type: ignore[arg-type]
         fixed = set(self.FIXED) | set(GRAPH_PARAMS.names())
         self.params = NodeParameters(self, self.TABLE, fixed, self.check_params, self.apply_params)

@@ -166,6 +166,7 @@ def spin_nodes(
         LoopNode.process_tickers = tickers
         LoopNode.refused = False
         for cls in node_classes:
+            # Every member class defaults its node name (Node's own __init__ requires one).
             nodes.append(cls())  # type: ignore[call-arg]
         executor = _start(nodes, tickers)
         code = _spin(nodes, executor, tickers, stop)

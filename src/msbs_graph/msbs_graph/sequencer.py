@@ -44,6 +44,7 @@ def sequence(
         index = msg.step if channel == "state" else msg.sample_index
         for kind, k, got in seq.offer(channel, index, msg):
             if kind == lockstep.COMPUTE:
+                # A COMPUTE always carries its step's inputs (Action types them optional).
                 seq.store(k, step(k, got))  # type: ignore[arg-type]
             elif kind == lockstep.REPUBLISH:
                 republish(seq.output(k))

@@ -61,6 +61,7 @@ def final_report(node: Node, outlets: Sequence[Outlet], diagnostics: Diagnostics
     """Close a loop node (the module docstring): its outlets acknowledged, its final
     report out and acknowledged, a log line of what it sent."""
     if node.context.ok():
+        # Outlet.pub is an rclpy Publisher, typed `object` in endpoints (not this file's).
         unacked = [
             o.topic
             for o in outlets
