@@ -3,7 +3,7 @@
 <package format="3">
   <name>msbs_interfaces</name>
   <version>0.1.0</version>
-  <description>Message definitions for the MSBS axial-axis control graph (plant state, CCD position, coil current, disturbance estimate, coil command).</description>
+  <description>Message definitions for the MSBS control graph: the axial axis (plant state, CCD position, coil current, disturbance estimate, coil command) and the 6-DOF loop (pose measurement, ten coil currents and commands, wrench estimate, 6-DOF plant state).</description>
   <maintainer email="msbs@example.com">msbs maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -11,6 +11,7 @@
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
 
   <depend>std_msgs</depend>
+  <depend>geometry_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 
