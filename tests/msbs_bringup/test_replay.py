@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import msbs_bag as bag
 from msbs.loop.simulator import settings, simulate
-from msbs_bringup import bag
 from msbs_bringup.cli import main
 from msbs_bringup.replay import load, replay, replay_settings
 
