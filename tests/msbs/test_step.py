@@ -99,7 +99,7 @@ def test_simulate_refuses_a_loop_it_cannot_run() -> None:
 
 
 def test_the_controls_half_alone_re_runs_a_run_from_its_samples() -> None:
-    """What a replay does (msbs_bringup.replay): the recorded y and I into a fresh
+    """What a replay does (msbs_report.replay): the recorded y and I into a fresh
     `Controls` give the run's commands and estimates bit for bit."""
     values = settings("paper-sim", "random", "leso", NOISY)
     loop = Loop.from_values(values)

@@ -13,7 +13,7 @@ import pytest
 import msbs_bag as bag
 from msbs.loop.simulator import settings, simulate
 from msbs_bringup.cli import main
-from msbs_bringup.replay import load, replay, replay_settings
+from msbs_report.replay import load, replay, replay_settings
 
 
 def _msg(store, name: str, **fields):

@@ -1,5 +1,5 @@
 """Replay a bag's CCD positions and coil currents into a chosen estimator and controller
-(lockstep: as fast as possible, deterministic; msbs_bringup/replay.py) and set what they
+(lockstep: as fast as possible, deterministic; msbs_report/replay.py) and set what they
 would have commanded against what was recorded: replay.json (summary and every step)
 and replay.png. Without --controller/--preset both are read off the bag.
 
@@ -28,7 +28,8 @@ from msbs.control.params import CONTROLLER_MODES
 from msbs.params import PRESETS, parse_assignment
 from msbs.plant.model import PlantSettings
 from msbs_bringup.processes import RunError
-from msbs_bringup.replay import (
+from msbs_bringup.replay_nodes import PACES, replay_nodes
+from msbs_report.replay import (
     Recorded,
     Replayed,
     agreement,
@@ -38,7 +39,6 @@ from msbs_bringup.replay import (
     replay,
     replay_settings,
 )
-from msbs_bringup.replay_nodes import PACES, replay_nodes
 
 HELP = "replay a bag's sensor samples into an estimator and controller, offline"
 

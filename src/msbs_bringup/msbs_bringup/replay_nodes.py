@@ -5,7 +5,7 @@
 Two paces:
 - lockstep: the nodes run with lockstep:=true; sample k (current, then position) goes
   out once the command for sample k-1 is back, so the result is deterministic and equals
-  the offline replay of the cores (msbs_bringup/replay.py) exactly;
+  the offline replay of the cores (msbs_report/replay.py) exactly;
 - recorded: the nodes run in real time and the samples go out at the pace the recorder
   logged them (log time differences), so the controller takes whatever estimate and
   current are freshest, as on the rig. On a loaded machine the pace slips; the summary
@@ -25,7 +25,7 @@ import numpy as np
 
 from msbs.plant.model import PlantSettings
 from msbs_bringup.processes import NodeProcess, RunError, stop_all
-from msbs_bringup.replay import CURRENT, POSITION, Recorded, Replayed
+from msbs_report.replay import CURRENT, POSITION, Recorded, Replayed
 from msbs_report.report import COMMAND, ESTIMATE
 
 if TYPE_CHECKING:  # rclpy is imported only when a replay runs

@@ -6,6 +6,8 @@ happened. No rclpy, no ROS messages: bags are read through msbs_bag.
 - `verdict`: the truth at the end of a run (`judge`, the exit codes, `VERDICT_PARAMS`);
 - `run_summary`: what `msbs run` prints at the end of a run;
 - `plots`: the paper's figures of a run (matplotlib, imported only when drawing);
+- `replay`: a bag's sensor samples through the estimator and controller cores again
+  (other settings on recorded data: `msbs replay`), compared with what was recorded;
 - `choices`: what each scenario and controller name means, for help texts and the
   one-line "what ran" header.
 

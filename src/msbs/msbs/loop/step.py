@@ -27,7 +27,7 @@ exactly.
 
 Who runs this step: `msbs.loop.simulator.simulate` (`msbs sim`), the linearised loop
 (msbs.loop.stability.ClosedLoop: the Jacobian of `Loop.step` with ideal sensors at the
-target), `msbs_bringup.replay` (the `Controls` half over a bag's samples), the rig
+target), `msbs_report.replay` (the `Controls` half over a bag's samples), the rig
 emulator (the `PlantSide` half) and the lockstep tests.
 """
 
