@@ -208,7 +208,8 @@ def replay_settings(
             )
         notes.append(f"preset {preset} (from the bag's target {rec.target:g} m)")
     values = settings(preset, "none", controller, overrides)
-    if rec.target is not None and not math.isclose(float(values["target"]), rec.target):  # type: ignore[arg-type]
+    target = ControllerSettings.from_values(values).gains.target
+    if rec.target is not None and not math.isclose(target, rec.target):
         raise ParamError(
             f"target={values['target']!r} m differs from the bag's "
             f"{rec.target!r} m: pass --preset or --set target="
