@@ -13,6 +13,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/DisturbanceEstimate.msg"
   "msg/CoilCommand.msg"
   "msg/SafetyState.msg"
+  # A composed loop process's batched feed of its loop topics (msbs_graph.trace).
+  "msg/LoopTrace.msg"
   # The 6-DOF graph's (docs/model-6dof.md, "Graph messages").
   "msg/PoseMeasurement.msg"
   "msg/CoilCurrents.msg"

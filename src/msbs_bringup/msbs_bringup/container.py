@@ -7,7 +7,8 @@ r"""loop_container: several msbs loop nodes composed in one process, on one exec
 The Python counterpart of an rclcpp component container: each node keeps its name,
 parameters, services and diagnostics, but messages between the nodes of one process are
 handed over in-process (msbs_graph.local_bus: no DDS take, no executor dispatch; DDS
-still carries every message to the other processes, the recorder and `ros2 topic echo`),
+still carries every message to the other processes and `ros2 topic echo`; the recorder
+and the runner's monitor read the loop topics' messages in 20 ms batches, msbs_graph.trace),
 which is what a 2 kHz loop on a small machine needs. Parameters given with `-p` apply to every node
 of the process that declares them (the msbs nodes agree on every shared name); a
 `--params-file` with one section per node name works as with separate processes.
@@ -33,10 +34,12 @@ from msbs_bringup.node_registry import BRIDGE, NODES, member
 __all__ = [
     "BRIDGE_MEMBER",
     "LOCAL_DELIVERY_ENV",
+    "LOOP_TRACE_ENV",
     "MEMBERS",
     "NODE_NAMES",
     "RIG_SPLIT",
     "local_delivery",
+    "loop_trace",
     "main",
     "member_classes",
 ]
@@ -47,6 +50,8 @@ MEMBERS = {member(row): row for row in (*NODES, BRIDGE)}
 BRIDGE_MEMBER = member(BRIDGE)
 # "0": no in-process delivery (local_delivery).
 LOCAL_DELIVERY_ENV = "MSBS_LOCAL_DELIVERY"
+# "0": no loop trace (loop_trace).
+LOOP_TRACE_ENV = "MSBS_LOOP_TRACE"
 NODE_NAMES = tuple(MEMBERS)
 # The rig path's fastest layout measured (bench/bench_rig_roundtrip.py, docs/bridge.md
 # "Measured here"), in --nodes names per process: bridge and controller on one executor,
@@ -81,6 +86,14 @@ def local_delivery(names: list[str], environ: Mapping[str, str]) -> bool:
     if environ.get(LOCAL_DELIVERY_ENV, "1") == "0":
         return False
     return len(names) > 1 and BRIDGE_MEMBER not in names
+
+
+def loop_trace(environ: Mapping[str, str]) -> bool:
+    """Whether a process with in-process delivery also sends its loop topics batched
+    (msbs_graph.trace; the recorder and the runner's monitor then read the batches, not
+    each topic at 2 kHz): unless LOOP_TRACE_ENV is "0" (they read every loop topic over
+    DDS, as before: the baseline of bench/)."""
+    return environ.get(LOOP_TRACE_ENV, "1") != "0"
 
 
 def _problem(names: list[str]) -> str | None:
@@ -121,7 +134,7 @@ def main(args: list[str] | None = None) -> int:
     if local_delivery(names, os.environ):
         from msbs_graph import local_bus
 
-        local_bus.enable()
+        local_bus.enable(trace_topics=loop_trace(os.environ))
     return spin_nodes([classes[n] for n in names], argv)
 
 

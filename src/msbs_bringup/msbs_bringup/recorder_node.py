@@ -7,8 +7,19 @@ on several topics on this 2-core machine): they live on a hidden node no executo
 and a steady 10 ms timer takes every queued message of every subscription in one batch
 (~2 us each). The DDS reader queue (depth QUEUE_DEPTH) holds what arrives in between.
 
-Each message is stored at its DDS receive time (system clock, ns). With
-use_sim_time, messages that carry a stamp (every msbs message's header,
+From a composed loop process (loop_container) the loop topics come batched in its loop
+trace (msbs_graph.trace: every message published on them, with its topic and publish
+time, one batch every 20 ms): the recorder reads the trace instead of each loop topic at
+2 kHz and writes each message of a batch into the bag under its own topic at its own
+time, so the bag holds the same topics and messages as one read topic by topic; a topic
+the trace does not carry is read directly. While the trace is in the graph but no batch
+has come yet (at most TRACE_WAIT_S), the loop topics wait, and a direct reader that took
+nothing yet gives its topic to the trace when a batch names it. A lost batch is counted
+and named (its sequence number), with the messages it held per topic, logged as an error
+and in the totals; the runner also sees them missing from `taken:`.
+
+Each message is stored at its DDS receive time (from the trace: its publish time;
+system clock, ns). With use_sim_time, messages that carry a stamp (every msbs message's header,
 /clock's value) are stored at that stamp instead, since the sim clock only
 advances in /clock steps and would lump messages together; others at the
 sim clock's time when taken: the newest /clock the recorder has taken (each batch
@@ -56,15 +67,19 @@ from msbs.topics import LOOP_TOPICS, READINESS
 from msbs_graph.endpoints import Polled
 from msbs_graph.parameters import NodeParameters
 from msbs_graph.process import main_for
-from msbs_graph.qos import input_qos
+from msbs_graph.qos import input_qos, publisher_qos
 from msbs_graph.readiness import Readiness
 from msbs_graph.shutdown import ProcessMember
+from msbs_graph.trace import TRACE, TraceReader
 
 # Reader queue per topic: 2.5 s at 2 kHz. Fast DDS caps a reader's samples at
 # 5000 by default; a deeper KEEP_LAST queue stops acknowledging past that.
 QUEUE_DEPTH = 5000
 POLL_PERIOD_S = 0.01
 CLOCK_TOPIC = "/clock"
+# How long the loop topics wait for the loop trace's first batch once the trace is in
+# the graph (it sends one every 20 ms from its start) before they are read directly [s].
+TRACE_WAIT_S = 3.0
 
 
 # The recorder's settings, fixed at start-up (they make the bag and its timers), declared
@@ -165,6 +180,12 @@ class Recorder(ProcessMember):
         self.stop_requested = False
         self._stamped = bag.stamped_types() if self.sim_time else set()
         self._subs: dict[str, tuple[Polled, bool]] = {}  # topic -> (input, stamped)
+        # The loop trace, once in the graph; the topics recorded from it (-> stamped) and
+        # those it carries that a direct reader had already taken messages of.
+        self._trace: TraceReader | None = None
+        self._traced: dict[str, bool] = {}
+        self._trace_ignored: set[str] = set()
+        self._trace_lost = ""  # what the trace lost, as last logged
         self._make_inputs()
         wanted = self.wanted
         self.get_logger().info(
@@ -249,6 +270,9 @@ class Recorder(ProcessMember):
         out = {"in:" + t: 0 for t in self.expected}
         for topic, (sub, _stamped) in self._subs.items():
             out["in:" + topic] = sub.get_publisher_count()
+        if self._trace is not None and self._traced:
+            writers = self._trace.writers()
+            out.update(("in:" + topic, writers) for topic in self._traced)
         if not self.wanted:
             out["in:*"] = 1  # records every /msbs topic (msbs.topics.missing_links)
         counts = self.writer.counts
@@ -261,10 +285,17 @@ class Recorder(ProcessMember):
             return
         # The readiness reports are the graph's own bookkeeping, not data: recorded only
         # when asked for by name.
+        names_types = self.get_topic_names_and_types()
+        if self._trace is None and any(t == TRACE for t, _ts in names_types):
+            self._trace = TraceReader(self._inputs)
+            self.get_logger().info(f"the loop topics come batched on {TRACE}: reading it")
         graph = [
             (t, ts)
-            for t, ts in self.get_topic_names_and_types()
-            if t not in self._subs and (t != READINESS or t in self.wanted)
+            for t, ts in names_types
+            if t not in self._subs
+            and t not in self._traced
+            and t != TRACE  # the loop topics' transport, recorded as the topics themselves
+            and (t != READINESS or t in self.wanted)
         ]
         extra = [CLOCK_TOPIC] if self.sim_time else []
         chosen, skipped = bag.recordable_topics(graph, self.wanted, extra=extra)
@@ -273,7 +304,41 @@ class Recorder(ProcessMember):
                 self.get_logger().warning(f"not recording {topic}: {why}")
                 self._skipped[topic] = why
         for topic, msgtype in chosen.items():
-            self._subscribe(topic, msgtype)
+            if not self._awaits_trace(topic):
+                self._subscribe(topic, msgtype)
+
+    def _awaits_trace(self, topic: str) -> bool:
+        """Whether `topic` is (or may soon be) recorded from the loop trace, not directly."""
+        trace = self._trace
+        if trace is None or topic in self._trace_ignored:
+            return False
+        if topic in trace.carried:
+            self._from_trace(topic, trace.carried[topic])
+            return True
+        waiting = time.monotonic() - trace.since < TRACE_WAIT_S
+        return topic in LOOP_TOPICS and not trace.heard() and waiting
+
+    def _from_trace(self, topic: str, msgtype: str) -> None:
+        """Record `topic` from the trace from now on, unless a direct reader of it has
+        taken messages already (then it stays direct: switching could skip or repeat)."""
+        if topic in self._traced or topic in self._trace_ignored:
+            return
+        if self.wanted and topic not in self.wanted:
+            self._trace_ignored.add(topic)
+            return
+        direct = self._subs.get(topic)
+        if direct is not None:
+            if self.writer.counts.get(topic, 0):
+                self._trace_ignored.add(topic)
+                self.get_logger().info(f"{topic}: read directly already; not from {TRACE}")
+                return
+            self._inputs.destroy_subscription(direct[0].sub)
+            del self._subs[topic]
+        offered = [i.qos_profile for i in self.get_publishers_info_by_topic(topic)]
+        self.writer.add_topic(topic, msgtype, [_bag_qos(q) for q in offered or [publisher_qos()]])
+        self._traced[topic] = msgtype in self._stamped
+        self._skipped.pop(topic, None)
+        self.get_logger().info(f"recording {topic} [{msgtype}] from {TRACE}")
 
     def _subscribe(self, topic: str, msgtype: str) -> None:
         offered = [i.qos_profile for i in self.get_publishers_info_by_topic(topic)]
@@ -319,6 +384,8 @@ class Recorder(ProcessMember):
             if self._clock_only is not None:
                 while (got := self._clock_only.take_serialized()) is not None:
                     self._sim_ns = bag.cdr_stamp_ns(got[0])
+            if self._trace is not None:
+                taken += self._poll_trace(self._trace)
             for topic, (sub, stamped) in self._subs.items():
                 while (got := sub.take_serialized()) is not None:
                     raw, received_ns = got
@@ -336,6 +403,37 @@ class Recorder(ProcessMember):
             self._fail(exc)
         return taken
 
+    def _poll_trace(self, trace: TraceReader) -> int:
+        """Write every message of the trace's batches that arrived; how many."""
+        taken = 0
+        heard = trace.heard()
+        traced, write = self._traced, self.writer.write
+        for batch in trace.batches():
+            for topic, kind in zip(batch.topics, batch.types, strict=True):
+                if topic not in traced:
+                    self._from_trace(topic, kind)
+            names = batch.topics
+            for i, stamp_ns, raw in batch.entries:
+                topic = names[i]
+                stamped = traced.get(topic)
+                if stamped is None:
+                    continue  # not recorded from the trace
+                if stamped:
+                    stamp = bag.cdr_stamp_ns(raw)
+                elif self.sim_time:
+                    stamp = self._sim_ns
+                else:
+                    stamp = stamp_ns
+                write(topic, stamp, raw)
+                taken += 1
+        if not heard and trace.heard():
+            self._discover()  # the loop topics the trace does not carry: read directly now
+        lost = trace.lost_text()
+        if lost != self._trace_lost:
+            self._trace_lost = lost
+            self.get_logger().error(f"{TRACE}: {lost}")
+        return taken
+
     def _flush(self) -> None:
         if self.writer.is_open:
             try:
@@ -350,10 +448,16 @@ class Recorder(ProcessMember):
         self.stop_requested = True
 
     def drain(self, idle_sec: float = 0.2, limit_sec: float = 5.0) -> None:
-        """Take queued messages until none has arrived for idle_sec (at most limit_sec)."""
+        """Take queued messages until none has arrived for idle_sec and no loop process
+        that is closing still owes its trace's final batch (at most limit_sec)."""
         now = time.monotonic()
         end, idle_until = now + limit_sec, now + idle_sec
-        while time.monotonic() < min(end, idle_until) and self.writer.is_open:
+        trace = self._trace
+        while self.writer.is_open and (now := time.monotonic()) < end:
+            # A loop process still closing sends its trace's final batch: wait for it.
+            closing = trace is not None and trace.writers() > 0 and not trace.finished()
+            if now >= idle_until and not closing:
+                break
             if self.poll():
                 idle_until = time.monotonic() + idle_sec
             else:
@@ -366,6 +470,8 @@ class Recorder(ProcessMember):
         for sub, _ in self._subs.values():
             self._inputs.destroy_subscription(sub.sub)
         self._subs.clear()
+        if self._trace is not None:
+            self._trace.close()
         if self._clock_only is not None:
             self._inputs.destroy_subscription(self._clock_only.sub)
             self._clock_only = None
@@ -380,8 +486,13 @@ class Recorder(ProcessMember):
                 self.get_logger().error(f"closing the bag failed: {exc}")
         total = sum(counts.values())
         totals = ", ".join(f"{t}={n}" for t, n in sorted(counts.items())) or "no topics"
-        if self.failed is None:
+        lost = self._trace.lost_text() if self._trace is not None else ""
+        if lost:
+            totals += f"; LOST in {TRACE}: {lost}"
+        if self.failed is None and not lost:
             self.get_logger().info(f"bag {self.path} complete: {total} messages; {totals}")
+        elif self.failed is None:
+            self.get_logger().error(f"bag {self.path} INCOMPLETE: {total} messages; {totals}")
         else:
             kept = sum(self.writer.flushed_counts.values())
             self.get_logger().error(

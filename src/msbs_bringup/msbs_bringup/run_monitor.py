@@ -1,6 +1,13 @@
 """The runner's own view of a run of the graph (`msbs run`): an rclpy node that takes every
 plant state (and estimate) in batches, the nodes' /diagnostics, and the readiness reports,
-and computes the same metrics as `msbs sim` (msbs.analysis.metrics)."""
+and computes the same metrics as `msbs sim` (msbs.analysis.metrics).
+
+From a composed loop process the state and the estimate come in its loop trace
+(msbs_graph.trace, a batch every 20 ms) rather than over their own topics at 2 kHz: once
+the loop nodes' /diagnostics are matched the monitor waits (at most TRACE_WAIT_S) for a
+batch if a trace writer is matched, reads what the trace carries from it and the rest
+directly; a direct reader that took nothing yet gives its topic to the trace when a
+batch names it."""
 
 from __future__ import annotations
 
@@ -16,14 +23,19 @@ from msbs import topics
 from msbs.analysis import metrics
 from msbs.loop.stability import spectral_radius
 from msbs_bringup.node_registry import MONITOR, NODES
+from msbs_graph import wire
 from msbs_graph.endpoints import Polled
 from msbs_graph.qos import diagnostics_qos
 from msbs_graph.readiness import Readiness, ReadinessBoard
+from msbs_graph.trace import TraceReader
 from msbs_interfaces.msg import DisturbanceEstimate, PlantState
 
-__all__ = ["DIAG_DEPTH", "MONITOR", "Monitor"]
+__all__ = ["DIAG_DEPTH", "MONITOR", "TRACE_WAIT_S", "Monitor"]
 
 DIAG_DEPTH = 200  # the monitor's /diagnostics reader queue (the writers keep 10)
+# How long the monitor waits for a matched loop trace's first batch before it reads the
+# state directly [s] (a batch goes out every 20 ms from the loop process's start).
+TRACE_WAIT_S = 3.0
 
 
 class Monitor:
@@ -59,10 +71,15 @@ class Monitor:
         self._qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE
         )
-        self._wanted = [(PlantState, topics.STATE, self._state)]
+        self._wanted: list[tuple[Any, str, Any]] = [(PlantState, topics.STATE, self._state)]
         if estimates:
             self._wanted.append((DisturbanceEstimate, topics.ESTIMATE, self._estimate))
         self.inputs: list[tuple[Any, Any]] = []
+        # The loop trace (msbs_graph.trace) and the topics read from it: topic -> (unpack,
+        # handler). A reader with no writer costs nothing in a run of separate processes.
+        self.trace = TraceReader(self.passive)
+        self.traced: dict[str, tuple[Any, Any]] = {}
+        self._trace_wait_from: float | None = None
         # A deeper reader queue than the writers' 10: every node's reports share this one
         # keyless topic, and a runner starved for a while must not let a burst of them
         # push a final report out of its queue.
@@ -79,21 +96,26 @@ class Monitor:
         """What the plant's start and lockstep pace wait on (msbs.topics): the
         topics this monitor reads, matched or not yet, and how many it has taken."""
         matched = {sub.topic: sub.get_publisher_count() for sub, _h in self.inputs}
+        if self.traced:
+            writers = self.trace.writers()
+            matched.update((topic, writers) for topic in self.traced)
         out = {"in:" + t: matched.get(t, 0) for t in self.taken}
         out.update(("taken:" + t, n) for t, n in self.taken.items())
         return out
 
     def poll(self) -> None:
         """Take every state (and estimate) queued since the last poll."""
-        if not self.inputs and self.diag_sub.get_publisher_count() >= self.loop_nodes:
+        self._poll_trace()
+        if (
+            not self.inputs
+            and not self.traced
+            and self.diag_sub.get_publisher_count() >= self.loop_nodes
+        ):
             # Subscribe to the state only once every loop node's /diagnostics writer is
             # matched here: the plant starts when the state has its monitor subscriber, so
             # no node's report can be lost to discovery that completes late (on a loaded
             # machine the controller's endpoints were found seconds after the others').
-            self.inputs = [
-                (Polled(self.passive, t, topic, self._qos), handle)
-                for t, topic, handle in self._wanted
-            ]
+            self._make_inputs()
         for sub, handle in self.inputs:
             n = 0
             while (m := sub.take()) is not None:
@@ -101,13 +123,50 @@ class Monitor:
                 n += 1
             self.taken[sub.topic] += n
 
+    def _make_inputs(self) -> None:
+        """The state (and estimate) inputs: from the loop trace what it carries, directly
+        the rest; nothing yet while a matched trace has sent no batch (TRACE_WAIT_S)."""
+        trace = self.trace
+        if not trace.heard() and trace.writers() > 0:
+            now = time.monotonic()
+            if self._trace_wait_from is None:
+                self._trace_wait_from = now
+            if now - self._trace_wait_from < TRACE_WAIT_S:
+                return
+        for t, topic, handle in self._wanted:
+            if topic in trace.carried:
+                self.traced[topic] = (wire.codec(t).unpack, handle)
+            else:
+                self.inputs.append((Polled(self.passive, t, topic, self._qos), handle))
+
+    def _poll_trace(self) -> None:
+        """Hand every traced message of the batches that arrived to its handler; a direct
+        input that took nothing yet gives its topic to the trace once a batch names it."""
+        # Publish times are on the system clock; the monitor's times are monotonic.
+        offset = time.monotonic() - time.time()
+        traced, taken = self.traced, self.taken
+        for batch in self.trace.batches():
+            names = batch.topics
+            for i, stamp_ns, raw in batch.entries:
+                got = traced.get(names[i])
+                if got is not None:
+                    got[1](got[0](raw), stamp_ns * 1e-9 + offset)
+                    taken[names[i]] += 1
+        for sub, handle in list(self.inputs):
+            if sub.topic in self.trace.carried and not taken[sub.topic]:
+                self.passive.destroy_subscription(sub.sub)
+                self.inputs.remove((sub, handle))
+                self.traced[sub.topic] = (wire.codec(sub.msg_type).unpack, handle)
+
     def close(self) -> None:
         """Destroy the monitor's nodes."""
+        self.trace.close()
         self.passive.destroy_node()
         self.node.destroy_node()
 
-    def _state(self, m: Any) -> None:
-        now = time.monotonic()
+    def _state(self, m: Any, when: float | None = None) -> None:
+        """Keep state `m`, published at `when` (monotonic [s]; None: now)."""
+        now = time.monotonic() if when is None else when
         if self.first_wall is None:
             self.first_wall = now
         self.last_wall = now
@@ -119,7 +178,7 @@ class Monitor:
         self.in_gap = self.in_gap and m.in_gap
         self.last_step = max(self.last_step, m.step)
 
-    def _estimate(self, m: Any) -> None:
+    def _estimate(self, m: Any, _when: float | None = None) -> None:
         self.f_hat[m.sample_index] = m.disturbance_estimate
 
     def _diag(self, m: Any) -> None:

@@ -49,11 +49,15 @@ class Outlet:
         self.sent += 1
 
     def matched_readers(self) -> int:
-        """The readers this outlet reaches: matched over DDS, and in-process the local
-        readers that have no DDS reader (msbs_graph.local_bus)."""
+        """The readers this outlet reaches: matched over DDS, in-process the local
+        readers that have no DDS reader (msbs_graph.local_bus), and those of the loop
+        trace if it carries the topic (msbs_graph.trace)."""
         n: int = self.pub.get_subscription_count()  # type: ignore[attr-defined]
         if self._channel is not None:
             n += sum(1 for r in self._channel.readers if _without_dds(r))
+            if self._channel.tap_index is not None:
+                # The recorder and the monitor read the topic in the loop trace's batches.
+                n += self._bus.tap.matched()  # type: ignore[union-attr]
         return n
 
 

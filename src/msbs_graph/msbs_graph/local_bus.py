@@ -39,6 +39,11 @@ How:
   never reach the coil, delivered or not). DDS then also delivers this process's own
   messages to that reader; those copies are dropped by content (the last RECENT messages
   published here on the topic): a byte-identical message carries nothing new.
+- With the trace on (`enable(trace=True)`, loop_container's default), every message
+  published on a loop topic is also kept by the process's `msbs_graph.trace.Tap` and
+  goes out in a batch every trace.PERIOD_S (from drain()): the recorder and the runner's
+  monitor read that batch instead of each loop topic at 2 kHz, so no sample wakes DDS
+  for a reliable reader in another process. `close()` sends the final batch.
 - A process whose writers publish from a thread of their own (the hardware bridge's rig
   reader) does not enable the bus (loop_container leaves it off then): `drain()` runs on
   the spin loop's thread only.
@@ -59,7 +64,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.serialization import serialize_message
 
-from msbs_graph import wire
+from msbs_graph import trace, wire
 
 __all__ = [
     "RECENT",
@@ -69,6 +74,7 @@ __all__ = [
     "LocalBus",
     "PolledQueue",
     "active",
+    "close",
     "disable",
     "drain",
     "enable",
@@ -85,7 +91,16 @@ RECENT = 4096
 class Channel:
     """One topic's local writers and readers in this process."""
 
-    __slots__ = ("msg_type", "readers", "recent", "remote", "topic", "unpack", "writers")
+    __slots__ = (
+        "msg_type",
+        "readers",
+        "recent",
+        "remote",
+        "tap_index",
+        "topic",
+        "unpack",
+        "writers",
+    )
 
     def __init__(self, topic: str, msg_type: type) -> None:
         self.topic = topic
@@ -97,6 +112,7 @@ class Channel:
         # ordered set), so their DDS copies are dropped.
         self.recent: dict[bytes, None] | None = None
         self.remote = False
+        self.tap_index: int | None = None  # the trace's index of the topic, if tapped
 
     def remember(self, raw: bytes) -> None:
         """Keep `raw` among the recent messages (only while a DDS reader exists here)."""
@@ -186,7 +202,8 @@ class PolledQueue:
 class LocalBus:
     """The channels of this process, the queue of executed deliveries, the remote watch."""
 
-    def __init__(self) -> None:
+    def __init__(self, tap: trace.Tap | None = None) -> None:
+        self.tap = tap  # the loop trace's batches (None: no trace)
         self.channels: dict[str, Channel] = {}
         self.events: deque[tuple[Callable[[Any], None], Any]] = deque()
         self.graph_node: Node | None = None  # any node of the context: graph queries
@@ -209,6 +226,8 @@ class LocalBus:
         """Register an Outlet on `topic`; its channel."""
         ch = self.channel(topic, msg_type)
         ch.writers += 1
+        if self.tap is not None and ch.tap_index is None:
+            ch.tap_index = self.tap.index(topic, msg_type)
         return ch
 
     def executed(
@@ -239,27 +258,34 @@ class LocalBus:
             reader.open_dds()
 
     def publish(self, ch: Channel, msg: object) -> None:
-        """Hand `msg` (CDR bytes or a message) to the local readers of `ch`."""
-        if not ch.readers and ch.recent is None:
+        """Hand `msg` (CDR bytes or a message) to the local readers of `ch` (and to the
+        trace, if it carries the topic)."""
+        tap_index = ch.tap_index
+        if not ch.readers and ch.recent is None and tap_index is None:
             return
         raw: bytes = msg if type(msg) is bytes else serialize_message(msg)
+        now = time.time_ns()
+        if tap_index is not None:
+            self.tap.add(tap_index, now, raw)  # type: ignore[union-attr]  # set with the tap
         ch.remember(raw)
         if not ch.readers:
             return
         rec = ch.unpack(raw)  # our own pack: well formed
-        now = time.time_ns()
         for r in ch.readers:
             r.deliver(rec, now)
         self.delivered += len(ch.readers)
 
     def drain(self) -> None:
         """Run every queued executed delivery (and those they queue), in order; look for
-        writers elsewhere every WATCH_PERIOD_S."""
+        writers elsewhere every WATCH_PERIOD_S; send the trace's batch when it is due."""
         events = self.events
         while events:
             callback, rec = events.popleft()
             callback(rec)
         now = time.monotonic_ns()
+        tap = self.tap
+        if tap is not None and tap.due(now):
+            tap.flush(now)
         if now >= self.next_watch_ns:
             self.next_watch_ns = now + int(WATCH_PERIOD_S * 1e9)
             self.watch()
@@ -294,12 +320,25 @@ class LocalBus:
 _BUS: LocalBus | None = None
 
 
-def enable() -> LocalBus:
-    """Turn in-process delivery on for this process (before its nodes are built)."""
+def enable(trace_topics: bool = False) -> LocalBus:
+    """Turn in-process delivery on for this process (before its nodes are built); with
+    `trace_topics`, the loop topics' messages also go out batched (msbs_graph.trace)."""
     global _BUS
     if _BUS is None:
-        _BUS = LocalBus()
+        _BUS = LocalBus(trace.Tap() if trace_topics else None)
     return _BUS
+
+
+def close() -> None:
+    """The process's end, after its nodes closed: the trace's final batch out and
+    acknowledged (a no-op without the bus or the trace)."""
+    bus = _BUS
+    if bus is not None and bus.tap is not None and not bus.tap.close():
+        if bus.graph_node is not None:
+            bus.graph_node.get_logger().warning(
+                f"the readers of {trace.TRACE} had not acknowledged its final batch within "
+                f"{trace.ACK_WAIT_S:g} s: a recorder may miss the last messages"
+            )
 
 
 def disable() -> None:

@@ -251,6 +251,8 @@ def _finish(nodes: list[ProcessMember], executor: Any, code: int) -> int:
     """Close every node (its last words), release the process, tear down; the exit code."""
     for n in nodes:
         n.close()
+    # The loop trace's final batch, after anything the nodes published as they closed.
+    local_bus.close()
     # The nodes' final reports are out and acknowledged: only the middleware's teardown
     # is left, and it can hang (msbs.runtime.stacks says what bounds it, and why).
     exit_if_stuck()
