@@ -23,7 +23,7 @@ from msbs.control.oracle import ORACLE
 from msbs.loop.simulator import SIM_CONTROLLERS, SimResult, settings, simulate
 from msbs.params import ParamError, parse_assignment
 from msbs.plant.disturbance import SCENARIOS
-from msbs_bringup import case_options, params_file
+from msbs_bringup import case_options, params_file, sim_dof6
 from msbs_report import choices
 
 HELP = "offline closed-loop simulation (no ROS)"
@@ -88,6 +88,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "units; a sweep adds a column for the swept value)",
     )
     p.add_argument("--plot", metavar="PNG", help="write a figure of the run(s)")
+    sim_dof6.add_dof_argument(p)  # --dof {1,6}; the 6-DOF run is sim_dof6's
 
 
 def overrides(args: argparse.Namespace, controller: str | None = None) -> dict[str, object]:
@@ -148,6 +149,8 @@ def _check_outputs(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run `msbs sim`: one run, or a --sweep of one parameter, printed (or as JSON) with the
     oracle's ratios, optionally saved as CSV and plotted; the exit code."""
+    if getattr(args, "dof", 1) == 6:
+        return sim_dof6.run(args)
     if len(args.sweep) > 1:
         raise ParamError(
             f"one --sweep per command, got {len(args.sweep)}: "

@@ -168,6 +168,38 @@ class SixDofResult:
     stability: str | None = None
     safe_outputs: int = 0
     wall_s: float = 0.0
+    cpu_s: float = 0.0
+    final_pose: tuple[float, ...] = ()
+
+    def lost(self) -> str | None:
+        """Why the loop did not hold the rod, naming how and when (None: held): it left
+        the gap along x, reached the lateral stop, its state is not finite, or coils sat
+        at their chopper limit for PINNED_S (the loop had lost authority)."""
+        if self.held_in_gap:
+            return None
+        dt = _number(self.settings["control_period"])
+        end = len(self.t) * dt
+        if self.pinned_coils:
+            coils = ", ".join(str(c) for c in self.pinned_coils)
+            return (
+                f"coil(s) {coils} sat at the chopper limit ({_number(self.settings['u_max']):g}"
+                f" V) for {PINNED_S:g} s until t = {end:.4g} s: the loop lost its authority"
+            )
+        pose = self.final_pose
+        if len(pose) != 5 or not all(math.isfinite(v) for v in pose):
+            return f"the rod's state was not finite at t = {end:.4g} s"
+        gap = _number(self.settings["coil_distance"])
+        x, y, z = pose[:3]
+        if not 0.0 < x < gap:
+            return (
+                f"the rod left the gap along x at t = {end:.4g} s (x = {x:.4g} m, "
+                f"gap (0, {gap:g}) m)"
+            )
+        stop = _number(self.settings["lateral_stop"])
+        return (
+            f"the rod reached the lateral stop at t = {end:.4g} s ({math.hypot(y, z) * 1e3:.3g} mm "
+            f"from the x axis, stop {stop * 1e3:g} mm; y = {y * 1e3:.3g} mm, z = {z * 1e3:.3g} mm)"
+        )
 
     @property
     def targets(self) -> list[float]:
@@ -247,6 +279,9 @@ class SixDofResult:
         out["sim_s"] = n * dt
         out["wall_s"] = self.wall_s
         out["real_time_factor"] = n * dt / self.wall_s if self.wall_s > 0.0 else None
+        # The loop's CPU time: what compares across runs on a shared machine.
+        out["cpu_s"] = self.cpu_s
+        out["real_time_factor_cpu"] = n * dt / self.cpu_s if self.cpu_s > 0.0 else None
         return out
 
 
@@ -262,13 +297,15 @@ def simulate_6dof(
     loop = SixDofLoop.from_values(values)
     plant = loop.plant
     res = SixDofResult(dict(values))
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     rec, periods, pinned = _run(loop, steps)
     res.wall_s = time.perf_counter() - wall0
+    res.cpu_s = time.process_time() - cpu0
     _fill(res, plant, rec, periods)
     limit = round(PINNED_S / dt)
     res.pinned_coils = tuple(int(c) for c in np.flatnonzero(pinned >= limit))
     res.held_in_gap = plant.in_gap and not res.pinned_coils and bool(np.all(np.isfinite(plant.r)))
+    res.final_pose = plant.pose
     res.condition_number_max = plant.table.condition_max
     res.table_nodes = plant.table.nodes
     res.safe_outputs = loop.controls.controller.counts["safe_outputs"]
