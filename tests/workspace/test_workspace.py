@@ -184,6 +184,8 @@ def _field_value(field: str, ros_type: str, rng: random.Random) -> Any:
         return f"{field}-µ{rng.randrange(1000)}"
     if m := re.fullmatch(r"sequence<(\w+)(?:, \d+)?>", ros_type):
         return [_field_value(field, m.group(1), rng) for _ in range(3)]
+    if m := re.fullmatch(r"([\w/]+)\[(\d+)\]", ros_type):  # a fixed-size array (6-DOF vectors)
+        return [_field_value(field, m.group(1), rng) for _ in range(int(m.group(2)))]
     if "/" in ros_type:
         package, name = ros_type.split("/")
         nested = getattr(importlib.import_module(f"{package}.msg"), name)()
@@ -202,7 +204,14 @@ def _fill(msg: Any, rng: random.Random) -> None:
 
 
 def _float_fields(msg: Any) -> list[str]:
-    return [f for f, t in msg.get_fields_and_field_types().items() if t in ("double", "float")]
+    """The float fields, scalars and fixed-size arrays (a 6-DOF message's vectors)."""
+    kinds = re.compile(r"(double|float)(\[\d+\])?")
+    return [f for f, t in msg.get_fields_and_field_types().items() if kinds.fullmatch(t)]
+
+
+def _plain(value: Any) -> Any:
+    """A field's value comparable with ==: a fixed-size array (numpy) as a list."""
+    return value.tolist() if hasattr(value, "tolist") else value
 
 
 def _round_trip(make_node: Any, spin_until: Any, msg: Any) -> Any:
@@ -237,7 +246,9 @@ def test_message_round_trips_through_rclpy(name: str, make_node: Any, spin_until
 
     assert type(got) is msg_type
     for field in sent.get_fields_and_field_types():
-        assert getattr(got, field) == getattr(sent, field), f"{name}.{field} changed"
+        assert _plain(getattr(got, field)) == _plain(getattr(sent, field)), (
+            f"{name}.{field} changed"
+        )
     assert got == sent
 
 
@@ -254,16 +265,18 @@ def test_non_finite_floats_survive_the_wire(name: str, make_node: Any, spin_unti
     fields = _float_fields(sent)
     assert fields, f"{name} has no float fields"
     for i, field in enumerate(fields):
-        setattr(sent, field, specials[i % 3])
+        size = len(getattr(sent, field)) if hasattr(getattr(sent, field), "tolist") else 0
+        setattr(sent, field, [specials[i % 3]] * size if size else specials[i % 3])
 
     got = _round_trip(make_node, spin_until, sent)
 
     for i, field in enumerate(fields):
-        value = getattr(got, field)
-        if i % 3 == 0:
-            assert math.isnan(value), f"{name}.{field}: NaN arrived as {value}"
-        else:
-            assert value == specials[i % 3], f"{name}.{field}: {specials[i % 3]} became {value}"
+        plain = _plain(getattr(got, field))
+        for value in plain if isinstance(plain, list) else [plain]:
+            if i % 3 == 0:
+                assert math.isnan(value), f"{name}.{field}: NaN arrived as {value}"
+            else:
+                assert value == specials[i % 3], f"{name}.{field}: {specials[i % 3]} became {value}"
 
 
 # --- setup tooling ---------------------------------------------------------------
