@@ -64,3 +64,18 @@ def test_seed_changes_the_noise(capsys: pytest.CaptureFixture) -> None:
         main(["sim", "--scenario", "random", "--duration", "2", "--json", "--seed", seed])
         outs.append(json.loads(capsys.readouterr().out)["swing_mm"])
     assert outs[0] != outs[1]
+
+
+def test_a_lost_rod_exits_3_naming_it(capsys: pytest.CaptureFixture) -> None:
+    # k_p = 0: no stiffness against the coil's negative one; the rod leaves the gap.
+    # (Before: printed held_in_gap False and exited 0.)
+    args = ["sim", "--scenario", "square", "--controller", "pid", "--duration", "2"]
+    assert main([*args, "--set", "k_p=0", "--json"]) == 3
+    out, err = capsys.readouterr()
+    assert json.loads(out)["held_in_gap"] is False
+    assert "FAILED: the rod left the coil gap" in err
+    assert "unstable at the target" in err
+    assert main(args) == 0
+    # A sweep explores: it names its lost rows and exits 0.
+    assert main([*args, "--sweep", "k_p=0,200"]) == 0
+    assert "1 of 2 runs failed: k_p=0: the rod left the coil gap" in capsys.readouterr().err

@@ -15,6 +15,7 @@ from msbs.control.dfcf import STATUS_OK, ControllerSettings, DfcfController
 from msbs.estimation import estimators
 from msbs.estimation.estimators import Estimator, EstimatorSettings, make_estimator
 from msbs.loop import simulator
+from msbs.loop.step import Loop
 from msbs.plant.disturbance import DisturbanceSettings, make_profile
 from msbs.plant.force import ForceLaw, PlantModel
 from msbs.plant.model import Plant, PlantSettings
@@ -262,21 +263,12 @@ FAULT_FREE = [
 def test_no_bound_engages_on_a_fault_free_run(
     preset: str, scenario: str, controller: str, over: dict[str, object], monkeypatch: Any
 ) -> None:
-    made: dict[str, Any] = {}
-
-    def make(settings: EstimatorSettings) -> Estimator:
-        made["est"] = make_estimator(settings)
-        return made["est"]
-
-    class Controller(DfcfController):
-        def __init__(self, settings: ControllerSettings) -> None:
-            super().__init__(settings)
-            made["ctl"] = self
-
-    monkeypatch.setattr(simulator, "make_estimator", make)
-    monkeypatch.setattr(simulator, "DfcfController", Controller)
     v = simulator.settings(preset, scenario, controller, over)
-    res = simulator.simulate(v, 5.0)
+    # The loop simulate() runs (msbs.loop.step), built here so its estimator and
+    # controller can be read after the run.
+    loop = Loop.from_values(v)
+    res = simulator.simulate(loop, 5.0)
+    made = {"est": loop.controls.estimator, "ctl": loop.controls.controller}
     assert res.held_in_gap and len(res.t) == 10_000
     assert all(n == 0 for n in made["est"].counts.values()), made["est"].counts
     assert all(n == 0 for n in made["ctl"].counts.values()), made["ctl"].counts

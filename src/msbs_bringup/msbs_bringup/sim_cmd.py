@@ -25,6 +25,7 @@ from msbs.params import ParamError, parse_assignment
 from msbs.plant.disturbance import SCENARIOS
 from msbs_bringup import case_options, params_file, sim_dof6
 from msbs_report import choices
+from msbs_report.verdict import EXIT_FAILED, EXIT_OK
 
 HELP = "offline closed-loop simulation (no ROS)"
 EPILOG = choices.epilog(SCENARIOS, SIM_CONTROLLERS)
@@ -174,7 +175,34 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         _plot(args, results)
         print(f"wrote {args.plot}", file=sys.stderr)
-    return 0
+    return _verdict(results, swept=name is not None)
+
+
+def _verdict(results: list[tuple[str, SimResult]], swept: bool) -> int:
+    """The exit code: a single run that lost the rod or ran an unstable loop failed (exit
+    3, named on stderr), as a failed `msbs run` does. A sweep explores: its rows say
+    `held_in_gap` and `small_signal_stable` each, and the lost ones are named here."""
+    failed = []
+    for label, res in results:
+        why = []
+        if not res.held_in_gap:
+            why.append("the rod left the coil gap")
+        if not res.spectral_radius < 1.0:
+            why.append(
+                f"the loop is unstable at the target (spectral radius {res.spectral_radius:.6g})"
+            )
+        if why:
+            failed.append(f"{label}: {'; '.join(why)}")
+    if not failed:
+        return EXIT_OK
+    if swept:
+        print(
+            f"msbs sim: {len(failed)} of {len(results)} runs failed: " + ", ".join(failed),
+            file=sys.stderr,
+        )
+        return EXIT_OK
+    print(f"msbs sim: FAILED: {failed[0].split(': ', 1)[1]}", file=sys.stderr)
+    return EXIT_FAILED
 
 
 def _sweep(args: argparse.Namespace, what: str) -> tuple[str, list[tuple[str, SimResult]]]:
