@@ -24,7 +24,10 @@ from rclpy.serialization import deserialize_message, serialize_message
 from msbs_graph.wire import codec
 
 MSG_DIR = WORKSPACE / "src" / "msbs_interfaces" / "msg"
-MSBS_TYPES = sorted(f"msbs_interfaces/{p.stem}" for p in MSG_DIR.glob("*.msg"))
+# LoopTrace is no wire-codec message (sequences: msbs_graph.trace packs it, test_trace.py).
+MSBS_TYPES = sorted(
+    f"msbs_interfaces/{p.stem}" for p in MSG_DIR.glob("*.msg") if p.stem != "LoopTrace"
+)
 
 # Standard messages whose fields are all primitives, strings or nested such messages
 # (between them every primitive kind the codec maps, two consecutive strings, a string
