@@ -24,6 +24,7 @@ setup(
     entry_points={
         "console_scripts": [
             "dfcf_controller = msbs_controller.controller_node:main",
+            "sixdof_controller = msbs_controller.sixdof_controller_node:main",
         ],
     },
 )

@@ -25,6 +25,7 @@ setup(
     entry_points={
         "console_scripts": [
             "disturbance_estimator = msbs_estimator.estimator_node:main",
+            "sixdof_estimator = msbs_estimator.sixdof_estimator_node:main",
         ],
     },
 )

@@ -26,6 +26,8 @@ setup(
         "console_scripts": [
             "plant_sim = msbs_plant.plant_node:main",
             "ccd_sensor = msbs_plant.ccd_node:main",
+            "sixdof_plant_sim = msbs_plant.sixdof_plant_node:main",
+            "sixdof_pose_sensor = msbs_plant.sixdof_pose_node:main",
         ],
     },
 )

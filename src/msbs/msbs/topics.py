@@ -30,6 +30,13 @@ __all__ = [
     "LOOP_TOPICS",
     "POSITION",
     "READINESS",
+    "SIXDOF_COMMAND",
+    "SIXDOF_CURRENT",
+    "SIXDOF_ESTIMATE",
+    "SIXDOF_LOOP_LINKS",
+    "SIXDOF_LOOP_TOPICS",
+    "SIXDOF_POSE",
+    "SIXDOF_STATE",
     "STATE",
     "missing_links",
     "parse_report",
@@ -59,6 +66,28 @@ LOOP_LINKS: tuple[tuple[str, str, str], ...] = (
     (POSITION, "ccd_sensor", "controller"),
     (ESTIMATE, "disturbance_estimator", "controller"),
     (COMMAND, "controller", "plant"),
+)
+
+# The 6-DOF graph (issue 24, docs/model-6dof.md Section 15): its own namespace, so the
+# one-axis graph's topics and types stay as they are. Node names are the one-axis graph's
+# where the role is the same (the plant gates the start, the runner reads them by name);
+# C1 is `pose_sensor`.
+SIXDOF_STATE = "/msbs/sixdof/plant/state"  # SixDofPlantState
+SIXDOF_CURRENT = "/msbs/sixdof/coil/currents"  # CoilCurrents
+SIXDOF_POSE = "/msbs/sixdof/c1/pose"  # PoseMeasurement
+SIXDOF_ESTIMATE = "/msbs/sixdof/estimator/wrench"  # WrenchEstimate
+SIXDOF_COMMAND = "/msbs/sixdof/controller/commands"  # CoilCommands
+
+SIXDOF_LOOP_TOPICS = (SIXDOF_STATE, SIXDOF_CURRENT, SIXDOF_POSE, SIXDOF_ESTIMATE, SIXDOF_COMMAND)
+
+SIXDOF_LOOP_LINKS: tuple[tuple[str, str, str], ...] = (
+    (SIXDOF_STATE, "plant", "pose_sensor"),
+    (SIXDOF_CURRENT, "plant", "disturbance_estimator"),
+    (SIXDOF_CURRENT, "plant", "controller"),
+    (SIXDOF_POSE, "pose_sensor", "disturbance_estimator"),
+    (SIXDOF_POSE, "pose_sensor", "controller"),
+    (SIXDOF_ESTIMATE, "disturbance_estimator", "controller"),
+    (SIXDOF_COMMAND, "controller", "plant"),
 )
 
 # The hardware bridge stands in for the plant and the CCD (the rig measures x itself).

@@ -11,7 +11,8 @@ typed node see no difference. tests/msbs_graph/test_wire.py checks every codec b
 against rclpy.serialization.
 
 A message is a flat named tuple (the Header's fields as stamp_sec, stamp_nanosec,
-frame_id, then the message's own fields in order). XCDR1 (plain CDR), as Fast DDS and
+frame_id, then the message's own fields in order; a fixed-size array of primitives as
+one field per element, `current_0` ... `current_9`). XCDR1 (plain CDR), as Fast DDS and
 rclpy write it: a 4-byte encapsulation header (CDR little- or big-endian), each
 primitive aligned to its size (8 at most) from the end of that header, a string as a
 uint32 length including its NUL, the bytes and the NUL.
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import re
 import struct
 from collections import namedtuple
 from typing import Any
@@ -43,6 +45,7 @@ _PRIMITIVES = {
 }
 _LE = b"\x00\x01\x00\x00"  # CDR_LE encapsulation, options 0
 _STRING = "string"
+_FIXED_ARRAY = re.compile(r"(\w+)\[(\d+)\]")  # e.g. double[10]; not sequence<> or [<=n]
 
 
 class WireError(ValueError):
@@ -59,12 +62,17 @@ def _flatten(type_name: str, prefix: str = "") -> list[tuple[str, str]]:
         flat = f"{prefix}{field}" if prefix or field != "header" else ""
         if kind in _PRIMITIVES or kind == _STRING:
             out.append((flat or field, kind))
+        elif (fixed := _FIXED_ARRAY.fullmatch(kind)) and fixed[1] in _PRIMITIVES:
+            # A fixed-size array of primitives (the 6-DOF messages' float64[10], bool[5]):
+            # CDR writes it as its elements in a row, aligned to the element's size, which
+            # is exactly the bytes of that many separate fields, `name_0` ... `name_{n-1}`.
+            out += [(f"{flat or field}_{j}", fixed[1]) for j in range(int(fixed[2]))]
         elif "/" in kind and "[" not in kind and "<" not in kind:
             out += _flatten(kind, f"{flat}_" if flat else "")
         else:
             raise TypeError(
-                f"{type_name}.{field}: {kind} has no wire codec (sequences and "
-                "bounded strings are not used by the loop messages)"
+                f"{type_name}.{field}: {kind} has no wire codec (sequences, bounded "
+                "strings and arrays of messages are not used by the loop messages)"
             )
     return out
 

@@ -1,0 +1,227 @@
+"""sixdof_controller (node `controller`): the 6-DOF controller with the coil allocation
+(issue 24 stage 3; docs/model-6dof.md, Sections 11, 12 and 15).
+
+Answers sample k with the ten coil voltages (CoilCommands): from C1's pose k, the ten
+measured currents k and exactly the WrenchEstimate of sample k-1 (five zeros before sample
+0), msbs.sixdof.controller.SixDofController (the paper's DFCF on x, a PID per other axis,
+the allocation from K5 at the measured pose within each coil's limits, a current loop per
+coil): the offline loop's step 2 (msbs.sixdof.step.SixDofControls). Lockstep only so far:
+the three inputs go through a Sequencer (msbs.loop.lockstep, the estimate at lag 1, as
+msbs.loop.step.LAGS), so command k is computed once all three are here, strictly in order,
+and a repeated input sends the cached command of its step again.
+
+Parameters: SIXDOF_CONTROLLER_TABLE (the x axis's one-axis parameters with their meaning,
+the controller's model of the rod and coils, its K table, the other axes' gains and the
+allocation's), with the TD's (ESTIMATOR_PARAMS) for the whole-loop check: at start-up and
+on every change the 6-DOF loop linearised about hover (msbs.sixdof.stability.
+SixDofClosedLoop.check) must hold every axis, else the start-up ends the node (exit 2) and
+a change is refused with the reason naming the axis; `allow_unstable` runs anyway with a
+warning. Accepted changes rebuild the controller between two steps (its integrators start
+again). `~/estop` latches 0 V on every coil until `~/rearm` (std_srvs/Trigger).
+Every command carries the controller's identity (msbs.runtime.coil_guard.writer_identity)
+in header.frame_id, as the one-axis controller's.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from std_srvs.srv import Trigger
+
+from msbs.control.dfcf import STATUS_ESTOP, STATUS_OK
+from msbs.estimation.estimators import EstimatorSettings
+from msbs.estimation.params import ESTIMATOR_PARAMS
+from msbs.params import LOOP_PARAMS, ParamError, ParamTable, Value
+from msbs.runtime.coil_guard import writer_identity
+from msbs.sixdof.controller import (
+    SIXDOF_CONTROLLER_TABLE,
+    SixDofCommand,
+    SixDofController,
+    SixDofControllerSettings,
+)
+from msbs.sixdof.stability import SixDofClosedLoop
+from msbs.topics import SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_ESTIMATE, SIXDOF_POSE
+from msbs_graph import wire
+from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
+from msbs_graph.parameters import GRAPH_PARAMS
+from msbs_graph.process import main_for
+from msbs_graph.safety import fqn
+from msbs_graph.sequencer import sequence_fields
+from msbs_interfaces.msg import CoilCommands, CoilCurrents, PoseMeasurement, WrenchEstimate
+
+PACK_COMMANDS = wire.codec(CoilCommands).pack
+# Where the arrays sit in the input records (their flat fields, msbs_graph.wire).
+POSE = wire.codec(PoseMeasurement).fields.index("position_x")
+POSE_VALID = wire.codec(PoseMeasurement).fields.index("valid_0")
+CURRENT = wire.codec(CoilCurrents).fields.index("current_0")
+ESTIMATE = wire.codec(WrenchEstimate).fields.index("estimate_0")
+MODES = {
+    "none": CoilCommands.MODE_NONE,
+    "voltage": CoilCommands.MODE_VOLTAGE,
+    "current": CoilCommands.MODE_CURRENT,
+}
+_NO_ESTIMATE = (0.0,) * 5  # f(-1): none before sample 0
+
+
+def build_controller(values: dict[str, Value]) -> tuple[SixDofController, str | None]:
+    """The controller of `values` and the whole-loop check's reason to refuse it (None:
+    the linearised 6-DOF loop holds every axis); ParamError for values it cannot run."""
+    settings = SixDofControllerSettings.from_values(values)
+    ctl = SixDofController(settings)
+    loop = SixDofClosedLoop(settings.model, EstimatorSettings.from_values(values), settings)
+    return ctl, loop.check()
+
+
+class SixDofControllerNode(LoopNode):
+    """The 6-DOF `controller` node (module docstring): publishes
+    /msbs/sixdof/controller/commands from the pose, the currents and the estimates."""
+
+    TABLE = ParamTable.union(GRAPH_PARAMS, LOOP_PARAMS, SIXDOF_CONTROLLER_TABLE, ESTIMATOR_PARAMS)
+    FIXED = ("control_period",)
+
+    def __init__(self, node_name: str = "controller", **kwargs: object) -> None:
+        super().__init__(node_name, **kwargs)
+        if not self.lockstep:
+            raise ParamError("lockstep=false: the 6-DOF graph runs in lockstep only so far")
+        self.ctl, reason = build_controller(self.values)
+        if reason:
+            if not self.values["allow_unstable"]:
+                raise ParamError(f"start-up parameters refused: {reason}")
+            self.get_logger().warning(f"allow_unstable: running although {reason}")
+        self.loop_check = reason or "ok"
+        self.raw = b""  # the last command as published
+        self.answered_k = -1
+        self.counts = {"safe_cycles": 0, "unmet_cycles": 0, "saturated_cycles": 0}
+        self.status = -1  # of the last command sent; a change is logged once
+        self.identity = writer_identity(fqn(self.get_namespace(), self.get_name()))
+        self.out = self.outlet(CoilCommands, SIXDOF_COMMAND)
+        self.seq = self.sequenced(
+            {
+                "position": (PoseMeasurement, SIXDOF_POSE, 0),
+                "current": (CoilCurrents, SIXDOF_CURRENT, 0),
+                "estimate": (WrenchEstimate, SIXDOF_ESTIMATE, 1),
+            },
+            self.out,
+        )
+        self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
+        self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
+
+    def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:
+        """Command k from pose k, currents k and the estimates of sample k-1."""
+        pos, cur, est = inputs["position"], inputs["current"], inputs["estimate"]
+        f = _NO_ESTIMATE if est is None else est[ESTIMATE : ESTIMATE + 5]
+        c = self.ctl.update(
+            list(pos[POSE : POSE + 5]),
+            list(cur[CURRENT : CURRENT + 10]),
+            list(f),
+            list(pos[POSE_VALID : POSE_VALID + 5]),
+            cur.valid,
+        )
+        self.stamp = (pos.stamp_sec, pos.stamp_nanosec)
+        return self._send(c, k)
+
+    def _send(self, c: SixDofCommand, k: int) -> bytes:
+        self.answered_k = k
+        counts = self.counts
+        counts["safe_cycles"] += c.safe_output
+        counts["unmet_cycles"] += c.unmet
+        counts["saturated_cycles"] += c.saturated
+        if c.status != self.status:
+            level = OK if c.status == STATUS_OK else ERROR if c.status == STATUS_ESTOP else WARN
+            what = "controlling" if c.status == STATUS_OK else "safe output (0 V on every coil)"
+            self.note("status", c.status, f"{what}: status {c.status} (sample {k})", level)
+            self.status = c.status
+        s = self.ctl.settings
+        self.raw = raw = PACK_COMMANDS(
+            *self.stamp,
+            self.identity,
+            k,
+            *c.voltages,
+            *c.current_refs,
+            *c.demand,
+            *c.achieved,
+            *c.compensation,
+            c.unmet,
+            c.saturated,
+            c.safe_output,
+            c.status,
+            s.x.gains.target,
+            s.target_y,
+            s.target_z,
+            s.target_pitch,
+            s.target_yaw,
+            MODES[self.ctl.x.mode],
+        )
+        self.out.publish(raw)
+        return raw
+
+    def lockstep_restart(self, k: int) -> None:
+        """Start the controller afresh at step k (a late joiner going back); an e-stop
+        is kept."""
+        estopped = self.ctl.estopped
+        self.ctl, _reason = build_controller(self.values)
+        if estopped:
+            self.ctl.estop()
+
+    def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.ctl.estop()
+        response.success = True
+        response.message = "e-stop latched: 0 V on every coil until ~/rearm"
+        self.note("estop", True, response.message, ERROR)
+        return response
+
+    def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.ctl.rearm()
+        response.success = True
+        response.message = "re-armed: the next sample is controlled"
+        self.note("estop", False, response.message)
+        return response
+
+    def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
+        """Refuse would-be values the controller cannot run or whose linearised 6-DOF loop
+        fails its check (the reason names the parameter or the axis)."""
+        try:
+            _ctl, reason = build_controller(new)
+        except ParamError as exc:
+            return str(exc)
+        if reason and not new["allow_unstable"]:
+            return reason
+        return None
+
+    def apply_params(self, changed: set[str]) -> None:
+        """Rebuild the controller from the accepted values (between two steps)."""
+        estopped = self.ctl.estopped
+        self.ctl, reason = build_controller(self.values)
+        if estopped:
+            self.ctl.estop()
+        self.loop_check = reason or "ok"
+
+    def report(self) -> tuple[bytes, str, dict[str, object]]:
+        """The diagnostics of this window: the sample, the counts, the loop check."""
+        fields: dict[str, object] = {
+            "dof": 6,
+            "cycles": self.answered_k + 1,
+            "sample": self.answered_k,
+            "loop_check": self.loop_check,
+            "table_nodes": self.ctl.table.nodes,
+            "condition_number_max": self.ctl.table.condition_max,
+            **self.counts,
+            **self.ctl.counts,
+            **sequence_fields(self.seq),
+        }
+        if self.ctl.estopped:
+            return ERROR, "e-stop latched: 0 V until ~/rearm", fields
+        if self.loop_check != "ok":
+            return ERROR, f"whole-loop check fails: {self.loop_check}", fields
+        if self.answered_k < 0:
+            return OK, "waiting for samples", fields
+        return OK, "controlling", fields
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the `sixdof_controller` executable (one node in its own process)."""
+    return main_for(SixDofControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
