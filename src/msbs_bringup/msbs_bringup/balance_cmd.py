@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from msbs.analysis.balance_accuracy import LOADS, format_rows, table
+from msbs.analysis.balance_accuracy import LOADS, LOOPS, format_rows, table
 from msbs.params import PRESETS, parse_assignment
 
 HELP = "the balance's accuracy against the true load, per estimator and load (offline)"
@@ -23,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--estimator",
         action="append",
-        choices=("td", "leso"),
+        choices=tuple(LOOPS),
         help="estimator (repeatable; default both)",
     )
     p.add_argument("--load", action="append", choices=LOADS, help="load (repeatable; default all)")
@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
             BALANCE_PARAMS[name]  # raises ParamError naming the known ones
             bal[name] = value
     rows = table(
-        args.preset, args.estimator or ("td", "leso"), args.load or LOADS, args.duration, bal, model
+        args.preset, args.estimator or tuple(LOOPS), args.load or LOADS, args.duration, bal, model
     )
     if args.json:
         print(json.dumps(rows))

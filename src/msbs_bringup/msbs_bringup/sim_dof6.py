@@ -31,7 +31,13 @@ from msbs.analysis import metrics
 from msbs.analysis.metrics import oracle_ratios
 from msbs.params import ParamError, parse_assignment
 from msbs.sixdof.controller import AXES
-from msbs.sixdof.simulator import SIXDOF_SCENARIOS, SixDofResult, settings_6dof, simulate_6dof
+from msbs.sixdof.simulator import (
+    SIXDOF_CONTROLLERS,
+    SIXDOF_SCENARIOS,
+    SixDofResult,
+    settings_6dof,
+    simulate_6dof,
+)
 from msbs_bringup import params_file
 from msbs_report.choices import CONTROLLER_TEXT
 from msbs_report.verdict import EXIT_FAILED, EXIT_OK
@@ -72,7 +78,7 @@ def add_dof_argument(p: argparse.ArgumentParser) -> None:
         if action.dest == "scenario" and action.choices is not None:
             known = tuple(action.choices)
             action.choices = known + tuple(n for n in SCENARIO_TEXT if n not in known)
-    lines = ["6-DOF scenarios (--dof 6; controllers dfcf, pid, dfcf-current):"]
+    lines = [f"6-DOF scenarios (--dof 6; controllers {', '.join(SIXDOF_CONTROLLERS)}):"]
     lines += [f"  {n:<13} {text}" for n, text in SCENARIO_TEXT.items()]
     p.epilog = "\n".join([p.epilog or "", *lines]).lstrip("\n")
 

@@ -62,6 +62,7 @@ from msbs.control.dfcf import (
     DfcfController,
 )
 from msbs.control.params import CONTROLLER_PARAMS
+from msbs.estimation.params import ESTIMATOR_PARAMS
 from msbs.loop import check as loop_check
 from msbs.loop import lockstep
 from msbs.params import LOOP_PARAMS, MODEL_PARAMS, ParamTable, Value
@@ -86,6 +87,9 @@ from msbs_interfaces.msg import (
 )
 
 PACK_COMMAND = wire.codec(CoilCommand).pack
+# The estimator names an estimate may carry: the `estimator` parameter's choices, i.e. the
+# one list msbs.estimation.params.ESTIMATORS.
+ESTIMATOR_NAMES = frozenset(ESTIMATOR_PARAMS["estimator"].choices)
 
 MODES = {
     "none": CoilCommand.MODE_NONE,
@@ -116,7 +120,7 @@ class ControllerNode(LoopNode):
     FIXED = ("control_period", "d_cutoff", *MODEL_PARAMS.names())
 
     def __init__(self, node_name: str = "controller", **kwargs: object) -> None:
-        self.estimator_kind = "td"
+        self.estimator_kind = ESTIMATOR_PARAMS["estimator"].default  # until one reports
         super().__init__(node_name, **kwargs)
         v = self.values
         self.ctl = DfcfController(ControllerSettings.from_values(v))
@@ -244,7 +248,7 @@ class ControllerNode(LoopNode):
         self.i_k = msg.sample_index
 
     def _take_estimate(self, msg: Any) -> float:
-        if msg.estimator != self.estimator_kind and msg.estimator in ("td", "leso"):
+        if msg.estimator != self.estimator_kind and msg.estimator in ESTIMATOR_NAMES:
             self.estimator_kind = msg.estimator
         return msg.disturbance_estimate
 

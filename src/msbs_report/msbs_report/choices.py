@@ -1,11 +1,14 @@
 """What each `--scenario` and `--controller` name means, for the commands' help and
-their one-line "what ran" header (one text per name; the values are in
-msbs.plant.disturbance.SCENARIOS and msbs.control.params.CONTROLLER_MODES). The options
-that name a case are msbs_bringup.case_options."""
+their one-line "what ran" header (one text per name; the scenarios' values are in
+msbs.plant.disturbance.SCENARIOS, the controllers' values and texts in the one list
+msbs.control.params.CONTROLLERS). The options that name a case are
+msbs_bringup.case_options."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+
+from msbs.control.params import CONTROLLERS
 
 __all__ = ["CONTROLLER_TEXT", "SCENARIO_TEXT", "epilog", "header"]
 
@@ -18,15 +21,8 @@ SCENARIO_TEXT = {
     # msbs run --rig (msbs_report.run_summary.RIG_SCENARIO): not a --scenario choice.
     "rig": "the rig's own load, set at the rig: the host's --scenario does not reach it",
 }
-CONTROLLER_TEXT = {
-    "pid": "double-loop PID only (paper Eq. 16); the TD estimator runs, unused",
-    "dfcf": "PID + the paper's TD estimate fed to the voltage, u -= k_m f_d_hat (Eq. 25)",
-    "dfcf-current": "PID + the TD estimate fed to the current reference at 0.9 of full "
-    "cancellation",
-    "leso": "beyond the paper: LESO estimate (w_o 1000 rad/s, low-passed at 150 Hz, rig "
-    "100 Hz) fed to the current reference, current loop ~100 Hz",
-    "oracle": "offline bound: the true disturbance of the sample before, in the leso controller",
-}
+# Each controller's text is its entry's in the one list (msbs.control.params.CONTROLLERS).
+CONTROLLER_TEXT = {m.name: m.text for m in CONTROLLERS}
 
 
 def epilog(scenarios: Mapping[str, object], controllers: Mapping[str, object]) -> str:

@@ -31,13 +31,25 @@ import numpy as np
 
 from msbs.balance import model as balance
 from msbs.balance.params import BALANCE_PARAMS
+from msbs.control.params import CONTROLLERS
 from msbs.estimation.estimators import EstimatorSettings, make_estimator
 from msbs.loop.simulator import SimResult, settings, simulate
 from msbs.params import Value
 from msbs.settings import LoopSettings
 
+
+def _loops() -> dict[str, str]:
+    """Estimator name -> the loop it runs in: the first graph controller of the one list
+    (msbs.control.params.CONTROLLERS) that uses its estimate."""
+    out: dict[str, str] = {}
+    for m in CONTROLLERS:
+        if not m.offline and m.values.get("compensation") != "none":
+            out.setdefault(str(m.values["estimator"]), m.name)
+    return out
+
+
 # The loop each estimator runs in: the paper's DFCF (TD) and the beyond-the-paper LESO.
-LOOPS = {"td": "dfcf", "leso": "leso"}
+LOOPS = _loops()
 LOADS = ("step", "square", "random", "aero")
 SINE_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 60.0, 80.0, 100.0, 120.0, 150.0, 200.0, 300.0, 400.0)
 
@@ -202,7 +214,7 @@ def bandwidth(
 
 def table(
     preset: str = "paper-sim",
-    estimators: Sequence[str] = ("td", "leso"),
+    estimators: Sequence[str] = tuple(LOOPS),
     loads: Sequence[str] = LOADS,
     duration: float = 10.0,
     balance_overrides: Mapping[str, object] | None = None,

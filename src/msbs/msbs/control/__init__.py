@@ -7,12 +7,14 @@ in msbs_controller.
 from msbs.control.dfcf import Command, ControllerSettings, DfcfController, ExcitationSettings
 from msbs.control.double_loop import DoubleLoop, Gains
 from msbs.control.oracle import OracleEstimator
-from msbs.control.params import CONTROLLER_MODES, CONTROLLER_PARAMS
+from msbs.control.params import CONTROLLER_MODES, CONTROLLER_PARAMS, CONTROLLERS, ControllerMode
 
 __all__ = [
+    "CONTROLLERS",
     "CONTROLLER_MODES",
     "CONTROLLER_PARAMS",
     "Command",
+    "ControllerMode",
     "ControllerSettings",
     "DfcfController",
     "DoubleLoop",

@@ -4,12 +4,12 @@ No estimator can know f_d(k) when u(k) is computed from sample k: in the loop's 
 the controller gets the estimate computed from sample k-1 (msbs.loop.simulator), so
 the best an estimator can ever deliver is the true disturbance of the sample before,
 f_d(k-1). The oracle is exactly that perfect estimator in front of our best controller
-(`leso` in CONTROLLER_MODES): the same position gains, current loop, voltage and current
-limits, and the same sensor noise on the position and current feedback, with current
-compensation at full cancellation (i_ref += f_d(k-1) / g(y), dfcf.py). A controller's
-swing divided by the oracle's says how much of its residual is its estimator's fault;
-the oracle's own swing is what the one-sample delay, the coil's slew rate (u_max / L) and
-the sensor noise leave whatever the estimator.
+(`leso` in msbs.control.params.CONTROLLERS): the same position gains, current loop,
+voltage and current limits, and the same sensor noise on the position and current
+feedback, with current compensation at full cancellation (i_ref += f_d(k-1) / g(y),
+dfcf.py). A controller's swing divided by the oracle's says how much of its residual is
+its estimator's fault; the oracle's own swing is what the one-sample delay, the coil's
+slew rate (u_max / L) and the sensor noise leave whatever the estimator.
 
 The oracle needs the true disturbance, so it exists only where that is known: the
 offline simulator (`msbs sim --controller oracle`) and the linearised loop
@@ -20,15 +20,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from typing import Final
 
-from msbs.control.params import CONTROLLER_MODES
+# Its `--controller` mode is the one list's entry `oracle` (msbs.control.params.CONTROLLERS,
+# offline: only the offline loop knows the true disturbance).
+from msbs.control.params import ORACLE
 
-ORACLE: Final = "oracle"
-# Controller modes that only the offline loop can run (they see the true disturbance).
-ORACLE_MODES: dict[str, dict[str, object]] = {
-    ORACLE: {**CONTROLLER_MODES["leso"], "compensation": "current", "k_m_current": 1.0},
-}
+__all__ = ["ORACLE", "OracleEstimator", "is_oracle"]
 
 
 class OracleEstimator:

@@ -6,6 +6,10 @@ Gains of the `paper-sim` preset are tuned so that the PID baseline reproduces Fi
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Final
+
 from msbs.params import MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
 
 CONTROLLER_PARAMS = (
@@ -128,6 +132,22 @@ CONTROLLER_PARAMS = (
     + MODEL_PARAMS
 )
 
+
+@dataclass(frozen=True, slots=True)
+class ControllerMode:
+    """One `--controller NAME` (msbs sim, msbs run, msbs replay, ...): the one list's entry.
+
+    `values` are the parameters choosing it sets (the estimator, the compensation mode and
+    their tuning; a value may be per preset), `text` says in one line what it is (the
+    commands' help and their "what ran" header), `offline` marks a mode only the offline
+    loop can run (the oracle sees the true disturbance: no node has it)."""
+
+    name: str
+    values: Mapping[str, object]
+    text: str
+    offline: bool = False
+
+
 # What `--controller NAME` means (msbs sim, msbs run): estimator and compensation mode.
 # `leso` is the beyond-the-paper design: the LESO, current-domain compensation and a
 # current loop at about 100 Hz (k_c / L ~ 600 rad/s) so the compensation is not held up
@@ -136,21 +156,58 @@ CONTROLLER_PARAMS = (
 # noise into voltage chatter (paper-sim square load, noise on: 32.7 -> 8.5 V rms for
 # 1.13 -> 1.44 mm swing; rig step: 8.0 -> 1.6 V rms for 0.26 -> 0.38 mm; docs/results.md, "LESO:
 # rejection against effort"). Values may be per preset.
-CONTROLLER_MODES: dict[str, dict[str, object]] = {
-    "pid": {"estimator": "td", "compensation": "none"},
-    "dfcf": {"estimator": "td", "compensation": "voltage"},
+_LESO: dict[str, object] = {
+    "estimator": "leso",
+    "compensation": "current",
+    "leso_bandwidth": 1000.0,
+    "leso_filter_cutoff": {"paper-sim": 150.0, "rig": 100.0},
+    "k_c": {"paper-sim": 30.0, "rig": 6.0},
+    # The LESO re-converges within 20 ms of a re-initialisation (first valid estimates
+    # after 25-200 ms sensor gaps within 0.30 N of a 0.3 N load on both presets); the
+    # TD's 0.1 s window would hold the compensation off five times longer.
+    "estimate_window": 0.02,
+}
+ORACLE: Final = "oracle"
+
+# The one list of controllers, in the order the commands offer them: every `--controller`
+# choice, its values and its text come from here (CONTROLLER_MODES, the simulator's
+# SIM_CONTROLLERS, msbs_report.choices). Adding one: CONTRIBUTING.md, "Adding an
+# estimator or a controller".
+CONTROLLERS: Final[tuple[ControllerMode, ...]] = (
+    ControllerMode(
+        "pid",
+        {"estimator": "td", "compensation": "none"},
+        "double-loop PID only (paper Eq. 16); the TD estimator runs, unused",
+    ),
+    ControllerMode(
+        "dfcf",
+        {"estimator": "td", "compensation": "voltage"},
+        "PID + the paper's TD estimate fed to the voltage, u -= k_m f_d_hat (Eq. 25)",
+    ),
     # 0.9 of full cancellation, as the paper's k_m = 90 V/N is of k_c / |g| = 99 V/N: with
     # the TD's 5 Hz acceleration filter, full cancellation sits on the Fig. 8 threshold.
-    "dfcf-current": {"estimator": "td", "compensation": "current", "k_m_current": 0.9},
-    "leso": {
-        "estimator": "leso",
-        "compensation": "current",
-        "leso_bandwidth": 1000.0,
-        "leso_filter_cutoff": {"paper-sim": 150.0, "rig": 100.0},
-        "k_c": {"paper-sim": 30.0, "rig": 6.0},
-        # The LESO re-converges within 20 ms of a re-initialisation (first valid estimates
-        # after 25-200 ms sensor gaps within 0.30 N of a 0.3 N load on both presets); the
-        # TD's 0.1 s window would hold the compensation off five times longer.
-        "estimate_window": 0.02,
-    },
+    ControllerMode(
+        "dfcf-current",
+        {"estimator": "td", "compensation": "current", "k_m_current": 0.9},
+        "PID + the TD estimate fed to the current reference at 0.9 of full cancellation",
+    ),
+    ControllerMode(
+        "leso",
+        _LESO,
+        "beyond the paper: LESO estimate (w_o 1000 rad/s, low-passed at 150 Hz, rig "
+        "100 Hz) fed to the current reference, current loop ~100 Hz",
+    ),
+    # msbs.control.oracle: the perfect estimate in front of the leso controller, at full
+    # cancellation.
+    ControllerMode(
+        ORACLE,
+        {**_LESO, "compensation": "current", "k_m_current": 1.0},
+        "offline bound: the true disturbance of the sample before, in the leso controller",
+        offline=True,
+    ),
+)
+
+# The modes the ROS graph runs (msbs run, msbs replay): every one but the offline ones.
+CONTROLLER_MODES: dict[str, dict[str, object]] = {
+    m.name: dict(m.values) for m in CONTROLLERS if not m.offline
 }

@@ -1,5 +1,6 @@
 """The disturbance estimators, pure: `make_estimator(EstimatorSettings...)` gives the
-paper's `TdEstimator` (Eqs. 19-24) or the `LesoEstimator`; `TrackingDifferentiator` and
+estimator of the one list ESTIMATORS the settings name: the paper's `TdEstimator` (Eqs.
+19-24) or the `LesoEstimator`; `TrackingDifferentiator` and
 `fhan` are Han's TD (Eqs. 19-20). The node over them is in msbs_estimator.
 """
 
@@ -8,18 +9,22 @@ from msbs.estimation.estimators import (
     EstimatorSettings,
     LesoEstimator,
     TdEstimator,
+    estimator_class,
     make_estimator,
 )
-from msbs.estimation.params import ESTIMATOR_PARAMS
+from msbs.estimation.params import ESTIMATOR_PARAMS, ESTIMATORS, EstimatorKind
 from msbs.estimation.td import TrackingDifferentiator, fhan
 
 __all__ = [
+    "ESTIMATORS",
     "ESTIMATOR_PARAMS",
     "Estimator",
+    "EstimatorKind",
     "EstimatorSettings",
     "LesoEstimator",
     "TdEstimator",
     "TrackingDifferentiator",
+    "estimator_class",
     "fhan",
     "make_estimator",
 ]

@@ -21,16 +21,19 @@ it is invalid, ``counts`` counts each kind. Neither check engages on a fault-fre
 (the margins are in msbs.estimation.params).
 
 ``make_estimator(EstimatorSettings.from_table("paper-sim", {"estimator": "leso"}))``
-builds one; the settings are the ESTIMATOR_PARAMS table's (units, defaults, ranges there).
+builds one; the settings are the ESTIMATOR_PARAMS table's (units, defaults, ranges there),
+the estimators the one list msbs.estimation.params.ESTIMATORS.
 """
 
 from __future__ import annotations
 
+import functools
+import importlib
 import math
 from dataclasses import dataclass
 from typing import ClassVar, Final
 
-from msbs.estimation.params import ESTIMATOR_PARAMS
+from msbs.estimation.params import ESTIMATOR_PARAMS, estimator_kind
 from msbs.estimation.td import TrackingDifferentiator
 from msbs.filters import LowPass
 from msbs.params import ParamTable, Settings
@@ -215,6 +218,11 @@ class Estimator:
         """Advance the estimator with a valid sample; returns its estimate f_d_hat [N]."""
         raise NotImplementedError
 
+    def states(self) -> list[tuple[object, str]]:
+        """Its dynamic states as (object, attribute), in a fixed order: what the linearised
+        loop (msbs.loop.stability) perturbs, so a new estimator brings its own."""
+        raise NotImplementedError
+
     def _reset(self) -> None:
         """Put the state back to that of a new estimator (primed by the next sample)."""
         raise NotImplementedError
@@ -237,6 +245,10 @@ class TdEstimator(Estimator):
         s = self.settings
         self.td = TrackingDifferentiator(s.r0, s.h, s.h * s.h0_factor)
         self.accel = LowPass(s.accel_cutoff, s.control_period)
+
+    def states(self) -> list[tuple[object, str]]:
+        """The TD's x1, x2 and the acceleration filter's output."""
+        return [(self.td, "x1"), (self.td, "x2"), (self.accel, "y")]
 
     def _update(self, y: float, current: float) -> float:
         td = self.td
@@ -281,6 +293,11 @@ class LesoEstimator(Estimator):
         cutoff = self.settings.leso_filter_cutoff
         self.filters = (LowPass(cutoff, h), LowPass(cutoff, h)) if cutoff > 0.0 else ()
 
+    def states(self) -> list[tuple[object, str]]:
+        """The observer's z1, z2, z3, the held b0 I, then each output filter's output."""
+        out: list[tuple[object, str]] = [(self, n) for n in ("z1", "z2", "z3", "bu")]
+        return out + [(lp, "y") for lp in self.filters]
+
     def _update(self, y: float, current: float) -> float:
         h = self.h
         if not self.primed:
@@ -305,11 +322,17 @@ class LesoEstimator(Estimator):
         return f
 
 
+@functools.cache
+def estimator_class(name: str) -> type[Estimator]:
+    """The class of the estimator `name` (its entry in msbs.estimation.params.ESTIMATORS);
+    ValueError naming the allowed ones, TypeError if the entry names no Estimator."""
+    module, _, attr = estimator_kind(name).factory.partition(":")
+    cls = getattr(importlib.import_module(module), attr)
+    if not (isinstance(cls, type) and issubclass(cls, Estimator)):
+        raise TypeError(f"estimator {name!r}: {module}:{attr} is not an Estimator class")
+    return cls
+
+
 def make_estimator(settings: EstimatorSettings) -> Estimator:
-    """The estimator `settings.estimator` names (td or leso), built from `settings`."""
-    kind = settings.estimator
-    if kind == "td":
-        return TdEstimator(settings)
-    if kind == "leso":
-        return LesoEstimator(settings)
-    raise ValueError(f"estimator={kind!r} is unknown: allowed td, leso")
+    """The estimator `settings.estimator` names (one of ESTIMATORS), built from `settings`."""
+    return estimator_class(settings.estimator)(settings)

@@ -11,7 +11,59 @@ with the TD's acceleration cutoff at 50 Hz, against 3000 N/s.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Final
+
 from msbs.params import CALIBRATION_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamTable, spec
+
+__all__ = ["ESTIMATORS", "ESTIMATOR_PARAMS", "EstimatorKind", "estimator_kind"]
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorKind:
+    """One estimator the `estimator` parameter may name: the one list's entry.
+
+    `factory` is its class as ``"module:Class"`` text (a subclass of
+    msbs.estimation.estimators.Estimator, built from EstimatorSettings by
+    `make_estimator`): text, because the classes' settings are made of this module's
+    table, so it cannot import them. `tuning` names the specs of ESTIMATOR_PARAMS that
+    tune it alone, `text` says in one line what it is (the parameter's description, the
+    docs)."""
+
+    name: str
+    factory: str
+    tuning: tuple[str, ...]
+    text: str
+
+
+# The one list of estimators: the `estimator` parameter's choices (and so `--set`, the
+# nodes' parameter, the parameter files and docs/graph.md), make_estimator's classes.
+# The first is the default. Adding one: CONTRIBUTING.md, "Adding an estimator or a
+# controller".
+ESTIMATORS: Final[tuple[EstimatorKind, ...]] = (
+    EstimatorKind(
+        "td",
+        "msbs.estimation.estimators:TdEstimator",
+        ("r0", "h", "h0_factor", "accel_cutoff"),
+        "the paper's tracking differentiator chain (Eqs. 19-24)",
+    ),
+    EstimatorKind(
+        "leso",
+        "msbs.estimation.estimators:LesoEstimator",
+        ("leso_bandwidth", "leso_filter_cutoff"),
+        "Gao's LESO",
+    ),
+)
+
+
+def estimator_kind(name: str) -> EstimatorKind:
+    """The entry of ESTIMATORS called `name`; ValueError naming the allowed ones."""
+    for kind in ESTIMATORS:
+        if kind.name == name:
+            return kind
+    allowed = ", ".join(k.name for k in ESTIMATORS)
+    raise ValueError(f"estimator={name!r} is unknown: allowed {allowed}")
+
 
 ESTIMATOR_PARAMS = (
     ParamTable(
@@ -19,11 +71,11 @@ ESTIMATOR_PARAMS = (
             spec(
                 "estimator",
                 "",
-                "td",
+                ESTIMATORS[0].name,
                 None,
                 None,
-                "td: the paper's tracking differentiator chain (Eqs. 19-24); leso: Gao's LESO",
-                ("td", "leso"),
+                "; ".join(f"{k.name}: {k.text}" for k in ESTIMATORS),
+                tuple(k.name for k in ESTIMATORS),
             ),
             spec(
                 "r0", "m/s^2", 2000.0, 1.0, 1e7, "TD speed factor r0 (acceleration bound of fhan)"

@@ -16,8 +16,7 @@ from dataclasses import dataclass, field
 
 from msbs.analysis import metrics
 from msbs.control.dfcf import ControllerSettings
-from msbs.control.oracle import ORACLE_MODES
-from msbs.control.params import CONTROLLER_MODES
+from msbs.control.params import CONTROLLERS
 from msbs.loop.stability import ClosedLoop
 from msbs.loop.step import Loop
 from msbs.params import ParamError, check_preset
@@ -32,8 +31,9 @@ MAX_DURATION_S = 600.0
 
 # Every loop parameter: the one table of msbs.settings (kept under this name for callers).
 ALL_PARAMS = LOOP_TABLE
-# Every `--controller NAME` of the offline loop: the graph's plus the oracle.
-SIM_CONTROLLERS: dict[str, dict[str, object]] = {**CONTROLLER_MODES, **ORACLE_MODES}
+# Every `--controller NAME` of the offline loop: the one list's, the graph's and the
+# offline ones (the oracle), in its order.
+SIM_CONTROLLERS: dict[str, dict[str, object]] = {m.name: dict(m.values) for m in CONTROLLERS}
 
 
 def settings(

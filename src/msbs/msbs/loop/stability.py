@@ -44,13 +44,7 @@ import numpy as np
 
 from msbs.control.dfcf import ControllerSettings, DfcfController
 from msbs.control.oracle import ORACLE, OracleEstimator, is_oracle
-from msbs.estimation.estimators import (
-    Estimator,
-    EstimatorSettings,
-    LesoEstimator,
-    TdEstimator,
-    make_estimator,
-)
+from msbs.estimation.estimators import Estimator, EstimatorSettings, make_estimator
 from msbs.loop.step import Controls, Loop, PlantSide
 from msbs.plant.force import PlantModel
 from msbs.plant.model import Plant, PlantSettings
@@ -120,11 +114,8 @@ def state_refs(loop: Loop) -> list[tuple[object, str]]:
         (pid.vel, "y"),
         (controls, "f_hat"),
     ]
-    if isinstance(est, TdEstimator):
-        out += [(est.td, "x1"), (est.td, "x2"), (est.accel, "y")]
-    elif isinstance(est, LesoEstimator):
-        out += [(est, n) for n in ("z1", "z2", "z3", "bu")]
-        out += [(lp, "y") for lp in est.filters]
+    if isinstance(est, Estimator):  # each estimator names its own states (Estimator.states)
+        out += est.states()
     return out
 
 
