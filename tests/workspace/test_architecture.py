@@ -301,8 +301,13 @@ def test_every_package_xml_declares_what_its_package_imports() -> None:
     assert not wrong, "package.xml and imports disagree:\n" + "\n".join(wrong)
 
 
+# Held to every flag of mypy --strict, with no module of theirs relaxed (issue 23, item 7).
+LIBRARY = frozenset({"msbs", "msbs_graph"})
+
+
 def test_the_lint_configs_know_every_package_and_node() -> None:
-    # mypy.ini checks every package and holds the nodes of the strict packages to mypy's
+    # mypy.ini checks every package, holds the pure library and the rclpy layer to every
+    # flag of --strict (issue 23, item 7) and the nodes of the strict packages to mypy's
     # defaults by name; ruff sorts every package as first-party. A package or node added
     # without them would be checked wrongly, not fail.
     import configparser
@@ -316,6 +321,11 @@ def test_the_lint_configs_know_every_package_and_node() -> None:
     assert listed == packages, listed ^ packages
     strict = next(s for s in mypy.sections() if s.startswith("mypy-msbs.*"))
     strict_packages = {p.strip().removesuffix(".*") for p in strict[5:].split(",")}
+    assert LIBRARY <= strict_packages, strict_packages
+    assert mypy[strict]["disallow_untyped_calls"] == "True"
+    relaxing = [s for s in mypy.sections() if mypy[s].get("disallow_untyped_defs") == "False"]
+    loosened = [m for s in relaxing for m in s[5:].split(",") if m.split(".")[0] in LIBRARY]
+    assert not loosened, f"mypy.ini relaxes {loosened}: the library and msbs_graph are strict"
     relaxed = next(s for s in mypy.sections() if "_node" in s)
     nodes = {m.name for m in modules if m.layer == NODE and m.package in strict_packages}
     assert set(relaxed[5:].split(",")) == nodes

@@ -23,6 +23,8 @@ One piece of code per idea, so the plant, sensor, estimator, controller and bala
 - `process`: the one process main of every node executable (executor choice, real-time
   set-up, the spin loop);
 - `middleware`: the Fast DDS profile (discovery and heartbeat periods) every process loads.
+- `rclpy_typed`: typed doors onto the rclpy calls rclpy leaves unannotated (QoSProfile,
+  get_logger, destroy_node, Parameter), so the layer is checked with mypy --strict.
 
 Layer rule (docs/architecture.md): imports rclpy, ROS messages and msbs only.
 """

@@ -211,7 +211,9 @@ class Polled:
         them)."""
         local = self.local
         if local is None:
-            return self.sub.get_publisher_count()
+            # `sub` is rclpy's Subscription here (__init__ made it: open_dds).
+            n: int = self.sub.get_publisher_count()
+            return n
         own = local.channel.writers
         return own if self.sub is None else max(own, self.sub.get_publisher_count())
 

@@ -26,6 +26,7 @@ from msbs_graph import wire
 from msbs_graph.endpoints import Polled, subscribe
 from msbs_graph.notes import WARN
 from msbs_graph.qos import input_qos
+from msbs_graph.rclpy_typed import destroy
 
 __all__ = ["Inputs", "PositionSample", "SampleGate"]
 
@@ -99,7 +100,7 @@ class Inputs:
     def destroy(self) -> None:
         """Destroy the hidden node of the polled inputs (the node is going)."""
         if self._passive is not None:
-            self._passive.destroy_node()
+            destroy(self._passive)
             self._passive = None
 
 

@@ -65,6 +65,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.serialization import serialize_message
 
 from msbs_graph import trace, wire
+from msbs_graph.rclpy_typed import logger_of
 
 __all__ = [
     "RECENT",
@@ -311,7 +312,7 @@ class LocalBus:
         for r in ch.readers:
             r.open_dds()
         if self.graph_node is not None:
-            self.graph_node.get_logger().info(
+            logger_of(self.graph_node).info(
                 f"{ch.topic}: {others} writer(s) outside this process: its readers here "
                 f"read DDS too ({ch.writers} writer(s) here delivered in-process)"
             )
@@ -335,7 +336,7 @@ def close() -> None:
     bus = _BUS
     if bus is not None and bus.tap is not None and not bus.tap.close():
         if bus.graph_node is not None:
-            bus.graph_node.get_logger().warning(
+            logger_of(bus.graph_node).warning(
                 f"the readers of {trace.TRACE} had not acknowledged its final batch within "
                 f"{trace.ACK_WAIT_S:g} s: a recorder may miss the last messages"
             )

@@ -32,6 +32,7 @@ from msbs_graph.inputs import Inputs
 from msbs_graph.notes import ERROR, OK, WARN, Notes
 from msbs_graph.parameters import GRAPH_PARAMS, NodeParameters
 from msbs_graph.qos import publisher_qos
+from msbs_graph.rclpy_typed import logger_of
 from msbs_graph.readiness import Readiness
 from msbs_graph.sequencer import sequence, sequence_fields
 from msbs_graph.shutdown import ProcessMember, final_report, sent_text
@@ -71,7 +72,7 @@ class LoopNode(ProcessMember):
         self.tickers: list[Ticker] | None = LoopNode.process_tickers  # spin_nodes' list
         # Set by `refuse`: spin_nodes then ends the process with exit code 2.
         self.refusal: str | None = None
-        self.notes = Notes(self.get_logger())
+        self.notes = Notes(logger_of(self))
         self.outlets: list[Outlet] = []
         self.malformed = 0  # messages on any input that did not unpack (dropped)
         self.inputs = Inputs(self, self.lockstep, self._malformed)
@@ -114,7 +115,7 @@ class LoopNode(ProcessMember):
         if self.refusal is None:
             self.refusal = reason
             LoopNode.refused = True
-            self.get_logger().error(f"refusing to run: {reason}")
+            logger_of(self).error(f"refusing to run: {reason}")
 
     def periodic(self, period_s: float, callback: Callable[[], None]) -> Any:
         """A steady periodic callback with cancel() (msbs_graph.timers.periodic)."""

@@ -17,17 +17,18 @@ from collections.abc import Callable, Mapping
 
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.node import Node
-from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from msbs.params import Value
 from msbs.topics import LOOP_PARAMETERS
+from msbs_graph.rclpy_typed import parameter_msg, qos_profile
 
 
 def loop_values_qos() -> QoSProfile:
     """RELIABLE, TRANSIENT_LOCAL: a late joiner gets each writer's last report. Depth 8
     for a reader with several writers whose reports arrive together."""
-    return QoSProfile(
+    return qos_profile(
         history=HistoryPolicy.KEEP_LAST,
         depth=8,
         reliability=ReliabilityPolicy.RELIABLE,
@@ -56,7 +57,7 @@ class LoopValues:
         too)."""
         msg = ParameterEvent(node=self.role)
         msg.stamp.sec, msg.stamp.nanosec = divmod(self.started_ns, 1_000_000_000)
-        msg.new_parameters = [Parameter(n, value=v).to_parameter_msg() for n, v in values.items()]
+        msg.new_parameters = [parameter_msg(n, v) for n, v in values.items()]
         self.pub.publish(msg)
 
     def _on_msg(self, msg: ParameterEvent) -> None:

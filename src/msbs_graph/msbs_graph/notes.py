@@ -10,11 +10,11 @@ diagnostic_msgs/DiagnosticStatus (OK, WARN, ERROR), logged at info, warning and 
 from __future__ import annotations
 
 import time
-from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from msbs.runtime.burst import BurstLimiter, Line
+from msbs_graph.rclpy_typed import Logger
 
 __all__ = ["ERROR", "OK", "WARN", "Notes"]
 
@@ -29,7 +29,7 @@ class Notes:
 
     __slots__ = ("limiter", "logger", "states")
 
-    def __init__(self, logger: Any) -> None:
+    def __init__(self, logger: Logger) -> None:
         self.logger = logger
         self.states: dict[str, object] = {}
         self.limiter: BurstLimiter[bytes] = BurstLimiter()

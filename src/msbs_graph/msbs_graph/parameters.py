@@ -31,6 +31,7 @@ from msbs.params import (
     did_you_mean,
     spec,
 )
+from msbs_graph.rclpy_typed import logger_of, parameter
 
 # Publishers keep enough history that a RELIABLE recorder that stalls for ~2 s at 2 kHz
 
@@ -197,7 +198,7 @@ class NodeParameters:
         if changed and self.check is not None:
             reason = self.check(new, changed)
             if reason:
-                self.node.get_logger().warning(f"refused {', '.join(sorted(changed))}: {reason}")
+                logger_of(self.node).warning(f"refused {', '.join(sorted(changed))}: {reason}")
                 return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
@@ -211,7 +212,7 @@ class NodeParameters:
                     changed.add(p.name)
         if changed:
             text = ", ".join(f"{n}={self.values[n]!r}" for n in sorted(changed))
-            self.node.get_logger().info(f"parameters changed: {text}")
+            logger_of(self.node).info(f"parameters changed: {text}")
             if self.apply is not None:
                 self.apply(changed)
 
@@ -264,4 +265,4 @@ def ros_value(value: Value) -> str:
 
 def overrides(values: Mapping[str, Value]) -> list[Parameter]:
     """`parameter_overrides` for building a node in-process from a settings dict."""
-    return [Parameter(name, value=value) for name, value in values.items()]
+    return [parameter(name, value) for name, value in values.items()]

@@ -23,6 +23,7 @@ from msbs.runtime.stacks import exit_if_stuck, report_stacks_on_signal
 from msbs.runtime.timing import Ticker
 from msbs_graph import local_bus, middleware
 from msbs_graph.loop_node import LoopNode
+from msbs_graph.rclpy_typed import logger_of
 from msbs_graph.shutdown import ProcessMember
 
 # What a lockstep node asks for only when given explicitly (realtime_settings).
@@ -32,7 +33,7 @@ LOCKSTEP_ASKS_ONLY = ("thread_priority", "cpu_dma_latency")
 
 
 def make_executor(
-    kind: str, context: Context | None, log: Callable[[str], None] | None = None
+    kind: str, context: Context | None, log: Callable[[str], object] | None = None
 ) -> object:
     """EventsExecutor where it works (~16x the throughput here), else SingleThreaded.
 
@@ -75,7 +76,7 @@ def configure_process(nodes: list[LoopNode]) -> None:
     lowest set; see realtime_settings). What the machine refuses is one warning naming
     the missing privileges, never a failure, so the same command runs on a laptop and on
     the rig; spin_nodes gives everything back when it ends (realtime.release)."""
-    log = nodes[0].get_logger()
+    log = logger_of(nodes[0])
     asked = [realtime_settings(n) for n in nodes]
     priority = max(p for p, _us in asked)
     refused: list[str] = []
@@ -188,7 +189,7 @@ def _start(nodes: list[ProcessMember], tickers: list[Ticker]) -> Any:
     executor: Any = make_executor(
         "events" if len(loop) == len(nodes) and kinds == {"events"} else "single",
         nodes[0].context,
-        nodes[0].get_logger().warning,
+        logger_of(nodes[0]).warning,
     )
     for n in nodes:
         if isinstance(n, LoopNode):
@@ -208,7 +209,7 @@ def _start(nodes: list[ProcessMember], tickers: list[Ticker]) -> Any:
         else:
             policy, prio = realtime.scheduling()
             mode, scheduling = "monitor", f"{policy} {prio}" if prio else policy
-        n.get_logger().info(f"started ({mode}, {type(executor).__name__}, scheduling {scheduling})")
+        logger_of(n).info(f"started ({mode}, {type(executor).__name__}, scheduling {scheduling})")
     return executor
 
 
@@ -260,7 +261,7 @@ def _finish(nodes: list[ProcessMember], executor: Any, code: int) -> int:
     # scheduling and the PM QoS request go back now (the kernel would at exit).
     released = realtime.release()
     if released and nodes:
-        nodes[0].get_logger().info(f"released {', '.join(released)}")
+        logger_of(nodes[0]).info(f"released {', '.join(released)}")
     if executor is not None:
         executor.shutdown()
     for n in nodes:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from msbs_graph.rclpy_typed import qos_profile
+
 # Publishers keep enough history (10 s at 2 kHz) that a RELIABLE recorder or monitor on a
 # loaded machine still gets every sample; subscribers on the control path decide
 # freshness. 4000 (2 s) was too short: a 60 s real-time recording next to two busy loops
@@ -22,7 +24,7 @@ READER_DEPTH = 4000
 def publisher_qos() -> QoSProfile:
     """RELIABLE, KEEP_LAST(PUBLISH_DEPTH): a reliable subscriber (recorder) loses nothing, a
     best-effort one (control path) still matches."""
-    return QoSProfile(
+    return qos_profile(
         history=HistoryPolicy.KEEP_LAST,
         depth=PUBLISH_DEPTH,
         reliability=ReliabilityPolicy.RELIABLE,
@@ -34,7 +36,7 @@ def diagnostics_qos() -> QoSProfile:
     """/diagnostics: RELIABLE, TRANSIENT_LOCAL, last 10. A monitor whose discovery of a
     node completes late (processes started together on a loaded machine can take
     seconds) still gets that node's latest reports; volatile subscribers (rqt) match."""
-    return QoSProfile(
+    return qos_profile(
         history=HistoryPolicy.KEEP_LAST,
         depth=10,
         reliability=ReliabilityPolicy.RELIABLE,
@@ -47,13 +49,13 @@ def input_qos(lockstep: bool) -> QoSProfile:
     late sample is worth nothing and must not queue up behind the fresh one. Lockstep:
     RELIABLE with history, since the handshake must never lose a step."""
     if lockstep:
-        return QoSProfile(
+        return qos_profile(
             history=HistoryPolicy.KEEP_LAST,
             depth=READER_DEPTH,
             reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.VOLATILE,
         )
-    return QoSProfile(
+    return qos_profile(
         history=HistoryPolicy.KEEP_LAST,
         depth=1,
         reliability=ReliabilityPolicy.BEST_EFFORT,

@@ -17,6 +17,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from msbs.topics import LOOP_LINKS, READINESS, missing_links, parse_report
+from msbs_graph.rclpy_typed import qos_profile
 
 __all__ = ["ANNOUNCE_PERIOD_S", "Readiness", "ReadinessBoard", "StartGate", "readiness_qos"]
 
@@ -26,7 +27,7 @@ ANNOUNCE_PERIOD_S = 0.05
 def readiness_qos(depth: int = 1) -> QoSProfile:
     """RELIABLE, TRANSIENT_LOCAL, the last `depth` reports: a late joiner gets each node's
     latest."""
-    return QoSProfile(
+    return qos_profile(
         history=HistoryPolicy.KEEP_LAST,
         depth=depth,
         reliability=ReliabilityPolicy.RELIABLE,

@@ -16,6 +16,7 @@ from typing import Any
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from msbs_graph.rclpy_typed import qos_profile
 from msbs_interfaces.msg import SafetyState
 
 SAFETY = "/msbs/safety"
@@ -29,7 +30,7 @@ SAFETY_REPEAT_S = 1.0
 
 def safety_qos() -> QoSProfile:
     """RELIABLE, TRANSIENT_LOCAL, last 1: a late subscriber gets the current state."""
-    return QoSProfile(
+    return qos_profile(
         history=HistoryPolicy.KEEP_LAST,
         depth=1,
         reliability=ReliabilityPolicy.RELIABLE,

@@ -22,6 +22,7 @@ from rclpy.node import Node
 
 from msbs_graph.diagnostics import Diagnostics
 from msbs_graph.endpoints import Outlet
+from msbs_graph.rclpy_typed import destroy, logger_of
 
 __all__ = ["FINAL_ACK_WAIT_S", "FINAL_REPORT_WAIT_S", "ProcessMember", "final_report", "sent_text"]
 
@@ -51,6 +52,11 @@ class ProcessMember(Node):
         """The process's exit code on a normal stop, as far as this node is concerned."""
         return 0
 
+    def destroy_node(self) -> None:
+        """Destroy the node (rclpy's Node.destroy_node, typed; a subclass that holds more
+        extends it and calls this last)."""
+        destroy(self)
+
 
 def sent_text(outlets: Sequence[Outlet]) -> str:
     """What each outlet sent, as `topic=count` words."""
@@ -70,7 +76,7 @@ def final_report(node: Node, outlets: Sequence[Outlet], diagnostics: Diagnostics
             )
         ]
         if unacked:
-            node.get_logger().warning(
+            logger_of(node).warning(
                 f"readers of {', '.join(unacked)} had not acknowledged everything "
                 f"within {FINAL_ACK_WAIT_S:g} s; a recorder may miss the last messages"
             )
@@ -83,4 +89,4 @@ def final_report(node: Node, outlets: Sequence[Outlet], diagnostics: Diagnostics
         while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
             time.sleep(0.01)
         pub.wait_for_all_acked(Duration(seconds=FINAL_REPORT_WAIT_S))
-    node.get_logger().info(f"shutting down; sent: {sent_text(outlets)}")
+    logger_of(node).info(f"shutting down; sent: {sent_text(outlets)}")

@@ -42,6 +42,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from msbs.topics import LOOP_TOPICS
+from msbs_graph.rclpy_typed import destroy, qos_profile
 from msbs_graph.wire import WireError
 from msbs_interfaces.msg import LoopTrace
 
@@ -79,7 +80,7 @@ _U32 = struct.Struct("<I")
 
 def trace_qos() -> QoSProfile:
     """RELIABLE, VOLATILE, KEEP_LAST DEPTH: the trace's writer and readers alike."""
-    return QoSProfile(
+    return qos_profile(
         history=HistoryPolicy.KEEP_LAST,
         depth=DEPTH,
         reliability=ReliabilityPolicy.RELIABLE,
@@ -300,7 +301,7 @@ class Tap:
         self.flush(time.monotonic_ns(), final=True)
         acked = bool(self.pub.wait_for_all_acked(Duration(seconds=ACK_WAIT_S)))
         if self.node is not None:
-            self.node.destroy_node()
+            destroy(self.node)
         self.node = self.pub = None
         return acked
 
