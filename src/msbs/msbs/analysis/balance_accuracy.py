@@ -33,18 +33,21 @@ from msbs.balance import model as balance
 from msbs.balance.params import BALANCE_PARAMS
 from msbs.control.params import CONTROLLERS
 from msbs.estimation.estimators import EstimatorSettings, make_estimator
+from msbs.estimation.params import ESTIMATORS
 from msbs.loop.simulator import SimResult, settings, simulate
 from msbs.params import Value
 from msbs.settings import LoopSettings
 
 
 def _loops() -> dict[str, str]:
-    """Estimator name -> the loop it runs in: the first graph controller of the one list
-    (msbs.control.params.CONTROLLERS) that uses its estimate."""
+    """Estimator name (each of the one list ESTIMATORS) -> the loop it runs in: the first
+    graph controller of the one list CONTROLLERS that uses its estimate, else the first
+    that uses any estimate (the paper's DFCF), run with this estimator (`table`)."""
+    using = [m for m in CONTROLLERS if not m.offline and m.values.get("compensation") != "none"]
     out: dict[str, str] = {}
-    for m in CONTROLLERS:
-        if not m.offline and m.values.get("compensation") != "none":
-            out.setdefault(str(m.values["estimator"]), m.name)
+    for kind in ESTIMATORS:
+        own = [m.name for m in using if m.values.get("estimator") == kind.name]
+        out[kind.name] = (own or [using[0].name])[0]
     return out
 
 
@@ -223,11 +226,12 @@ def table(
     """One row per (estimator, load), and the estimator's bandwidth on each row."""
     rows = []
     for est in estimators:
-        base = settings(preset, "none", LOOPS[est], model_overrides)
+        over = {**(model_overrides or {}), "estimator": est}  # the loop's own, or in DFCF
+        base = settings(preset, "none", LOOPS[est], over)
         bal_p = balance_values(base, balance_overrides)
         f3, points = bandwidth(base, bal_p)
         for load in loads:
-            values = settings(preset, load, LOOPS[est], model_overrides)
+            values = settings(preset, load, LOOPS[est], over)
             res = simulate(values, duration)
             row: dict[str, object] = {
                 "estimator": est,
