@@ -1,5 +1,6 @@
 """msbs_graph.wire: the flattened field list of every codec (against the .msg files and
-the nested types), and the types that have no codec (sequences, arrays: TypeError).
+the nested types), and the types that have no codec (sequences: TypeError); a fixed-size
+array of primitives is a field per element.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ def _msg_file_fields(path: Path) -> list[str]:
             names += ["stamp_sec", "stamp_nanosec", "frame_id"]
         elif "/" in kind:
             names += [_flat_name((field, *p)) for p, _k in _layout(kind)]
+        elif kind.endswith("]"):  # a fixed-size array: a field per element
+            names += [f"{field}_{j}" for j in range(int(kind[:-1].split("[")[1]))]
         else:
             names.append(field)
     return names
@@ -130,12 +133,18 @@ def test_known_field_lists(name: str, fields: tuple[str, ...]) -> None:
         ("std_msgs/Float64MultiArray", "dim"),
         ("diagnostic_msgs/DiagnosticArray", "status"),
         ("diagnostic_msgs/DiagnosticStatus", "values"),
-        ("geometry_msgs/PoseWithCovariance", "covariance"),
         ("std_msgs/UInt8MultiArray", "dim"),
     ],
 )
-def test_sequence_and_array_fields_have_no_codec(name: str, field: str) -> None:
+def test_sequence_fields_have_no_codec(name: str, field: str) -> None:
     with pytest.raises(TypeError, match=rf"\.{field}: .* has no wire codec"):
         Codec(_type(name))
     with pytest.raises(TypeError):
         codec(_type(name))
+
+
+def test_a_fixed_size_array_is_a_field_per_element() -> None:
+    # geometry_msgs/PoseWithCovariance's float64[36] covariance, after the pose.
+    c = codec(_type("geometry_msgs/PoseWithCovariance"))
+    assert c.fields[7:] == tuple(f"covariance_{j}" for j in range(36))
+    assert len(c.pack(*range(43))) == 4 + 43 * 8

@@ -112,24 +112,28 @@ def _type(name: str) -> type:
 
 
 @functools.cache
-def _layout(name: str) -> tuple[tuple[tuple[str, ...], str], ...]:
+def _layout(name: str) -> tuple[tuple[tuple[Any, ...], str], ...]:
     """((attribute path, rclpy kind), ...) of a message, nested types walked (independently
-    of wire._flatten), in field order."""
-    out: list[tuple[tuple[str, ...], str]] = []
+    of wire._flatten), in field order; an element of a fixed-size array has its index as
+    the path's last item."""
+    out: list[tuple[tuple[Any, ...], str]] = []
     for field, kind in _type(name).get_fields_and_field_types().items():
         if "/" in kind:
             out += [((field, *path), k) for path, k in _layout(kind)]
+        elif kind.endswith("]") and "<" not in kind:  # a fixed-size array: each element
+            base, n = kind[:-1].split("[")
+            out += [((field, j), base) for j in range(int(n))]
         else:
             out.append(((field,), kind))
     return tuple(out)
 
 
-def _flat_name(path: tuple[str, ...]) -> str:
+def _flat_name(path: tuple[Any, ...]) -> str:
     """The spec: the top-level header's fields unprefixed, every other nested field
-    prefixed by its parents' names."""
+    prefixed by its parents' names, an array's element suffixed by its index."""
     if path[0] == "header" and len(path) > 1:
         path = path[1:]
-    return "_".join(path)
+    return "_".join(map(str, path))
 
 
 def _kinds(name: str) -> list[str]:
@@ -141,13 +145,24 @@ def _to_msg(name: str, values: tuple[Any, ...]) -> Any:
     for (path, _k), v in zip(_layout(name), values, strict=True):
         obj = msg
         for attr in path[:-1]:
-            obj = getattr(obj, attr)
-        setattr(obj, path[-1], v)
+            obj = getattr(obj, attr) if isinstance(attr, str) else obj[attr]
+        if isinstance(path[-1], int):
+            obj[path[-1]] = v  # an element of the array `obj`
+        else:
+            setattr(obj, path[-1], v)
     return msg
 
 
+def _part(obj: Any, attr: Any) -> Any:
+    # An attribute, or an array's element as a Python value (rclpy's numpy arrays).
+    if isinstance(attr, str):
+        return getattr(obj, attr)
+    v = obj[attr]
+    return v.item() if hasattr(v, "item") else v
+
+
 def _from_msg(name: str, msg: Any) -> tuple[Any, ...]:
-    return tuple(functools.reduce(getattr, path, msg) for path, _k in _layout(name))
+    return tuple(functools.reduce(_part, path, msg) for path, _k in _layout(name))
 
 
 def _same(a: Any, b: Any) -> bool:
