@@ -209,7 +209,7 @@ class Monitor:
             f_d,
             f_hat,
             voltage=voltage,
-            u_max=float(values["u_max"]),  # type: ignore[arg-type]
+            u_max=_number(values, "u_max"),
             dt=self.dt,
         )
         out["small_signal_stable"] = spectral_radius(values) < 1.0
@@ -246,12 +246,10 @@ class Monitor:
         seen = steps[-1] if steps else 0
         stepped = _num(plant.get("step"))  # the plant's own count of steps taken
         late = _num(plant.get("late_commands"))
-        final = stepped is not None and late is not None and steps and stepped >= seen
-        out["commands_in_time_pct"] = (
-            100.0 * (stepped - late) / stepped  # type: ignore[operator]
-            if final
-            else None
-        )
+        in_time = None
+        if stepped is not None and late is not None and steps and stepped >= seen:
+            in_time = 100.0 * (stepped - late) / stepped
+        out["commands_in_time_pct"] = in_time
         # The controller's count: includes the watchdog's 0 V after the plant stopped.
         final_ctl = _num(ctl.get("sample")) is not None and int(ctl["sample"]) >= seen - 1
         out["safe_output_cycles"] = _num(ctl.get("safe_cycles")) if final_ctl else None
@@ -271,6 +269,15 @@ class Monitor:
             if name.rsplit("/", 1)[-1] == node:
                 return kv
         return {}
+
+
+def _number(values: dict[str, object], name: str) -> float:
+    """The run's value `name` as a float (a resolved number; anything else is refused by
+    name)."""
+    value = values[name]
+    if not isinstance(value, int | float | str):
+        raise TypeError(f"{name} must be a number, not {value!r}")
+    return float(value)
 
 
 def _num(text: str | None) -> float | int | None:

@@ -16,7 +16,7 @@ sample the estimator and the controller act on (lockstep inputs: msbs_graph.sequ
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -28,7 +28,15 @@ from msbs_graph.notes import WARN
 from msbs_graph.qos import input_qos
 from msbs_graph.rclpy_typed import destroy
 
-__all__ = ["Inputs", "PositionSample", "SampleGate"]
+__all__ = ["Inlet", "Inputs", "PositionSample", "SampleGate"]
+
+
+class Inlet(Protocol):
+    """An executed input as `Inputs.inlet` returns it: rclpy's Subscription or an
+    in-process reader (msbs_graph.local_bus.ExecutedReader); both count their writers."""
+
+    def get_publisher_count(self) -> int:
+        """How many writers this input has matched."""
 
 
 class Inputs:
@@ -54,7 +62,7 @@ class Inputs:
         topic: str,
         callback: Callable[[Any], None],
         qos: QoSProfile | None = None,
-    ) -> object:
+    ) -> Inlet:
         """An executed input: `callback` runs for every message, given as its wire record
         (taken serialized and unpacked); a malformed one is reported and never passed on.
         `qos`: the control path's (input_qos) unless given."""
@@ -71,7 +79,7 @@ class Inputs:
 
         qos = qos if qos is not None else input_qos(self.lockstep)
         # rclpy's subscription, or an in-process reader (msbs_graph.local_bus).
-        sub = subscribe(self.node, msg_type, topic, on_raw, callback, qos)
+        sub: Inlet = subscribe(self.node, msg_type, topic, on_raw, callback, qos)
         self.matched.append((topic, sub.get_publisher_count))
         return sub
 

@@ -28,7 +28,7 @@ from msbs.runtime.timing import Ticker
 from msbs_graph import timers
 from msbs_graph.diagnostics import Diagnostics, Report
 from msbs_graph.endpoints import Outlet, Polled
-from msbs_graph.inputs import Inputs
+from msbs_graph.inputs import Inlet, Inputs
 from msbs_graph.notes import ERROR, OK, WARN, Notes
 from msbs_graph.parameters import GRAPH_PARAMS, NodeParameters
 from msbs_graph.qos import publisher_qos
@@ -54,9 +54,9 @@ class LoopNode(ProcessMember):
     process_tickers: list[Ticker] | None = None
     refused = False  # some node of this process called refuse()
 
-    def __init__(self, node_name: str, **kwargs: object) -> None:
-        # Node's keyword arguments are typed one by one; a node passes them through.
-        super().__init__(node_name, **kwargs)  # type: ignore[arg-type]
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
+        # Node's keyword arguments (typed one by one there), passed through unchanged.
+        super().__init__(node_name, **kwargs)
         fixed = set(self.FIXED) | set(GRAPH_PARAMS.names())
         self.params = NodeParameters(self, self.TABLE, fixed, self.check_params, self.apply_params)
         self.values = self.params.values
@@ -142,7 +142,7 @@ class LoopNode(ProcessMember):
         topic: str,
         callback: Callable[[Any], None],
         qos: QoSProfile | None = None,
-    ) -> object:
+    ) -> Inlet:
         """An executed input (msbs_graph.inputs.Inputs.inlet)."""
         return self.inputs.inlet(msg_type, topic, callback, qos)
 

@@ -5,7 +5,7 @@ to an unannotated function. rclpy (2.x, Jazzy) ships py.typed but leaves a few o
 calls every node makes untyped: `QoSProfile(**kwargs)`, `Node.get_logger()`,
 `Node.destroy_node()` and `Parameter(name, value=...)` with its `to_parameter_msg()`.
 Each is made here once, behind a signature that says what goes in and comes out, with the
-one `type: ignore[no-untyped-call]` it needs; the rest of the layer calls these.
+one `no-untyped-call` ignore it needs; the rest of the layer calls these.
 """
 
 from __future__ import annotations

@@ -45,7 +45,8 @@ def sequence(
         for kind, k, got in seq.offer(channel, index, msg):
             if kind == lockstep.COMPUTE:
                 # A COMPUTE always carries its step's inputs (Action types them optional).
-                seq.store(k, step(k, got))  # type: ignore[arg-type]
+                assert got is not None
+                seq.store(k, step(k, got))
             elif kind == lockstep.REPUBLISH:
                 republish(seq.output(k))
             else:

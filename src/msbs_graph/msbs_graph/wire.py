@@ -114,7 +114,10 @@ class Codec:
         if st is None:
             fmt = [order]
             off = align
-            for code in self._segments[seg]:  # type: ignore[union-attr]
+            codes = self._segments[seg]
+            # Only a fixed run has a struct (the caller skips a string's None segment).
+            assert codes is not None
+            for code in codes:
                 size = struct.calcsize(order + code)
                 pad = -off % size
                 fmt.append("x" * pad + code)

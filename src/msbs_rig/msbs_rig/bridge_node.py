@@ -930,7 +930,7 @@ class BridgeNode(LoopNode, LifecycleNode):
         expected = str(self.values["command_publisher"])
         if not expected:
             return
-        n = self.command_in.get_publisher_count()  # type: ignore[attr-defined]
+        n = self.command_in.get_publisher_count()
         if n == self._command_pubs:
             return
         now = time.monotonic()
