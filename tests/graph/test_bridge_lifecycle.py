@@ -38,7 +38,7 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from test_rig_protocol import KEY
+from rig_doubles import KEY
 
 from msbs.loop.simulator import settings as sim_settings
 from msbs.plant.model import Plant, PlantSettings

@@ -4,7 +4,8 @@ start-up, read-only, reported), configure_process taking the highest priority an
 lowest latency asked for, and LoopNode.periodic as a Ticker under spin_nodes.
 
 The scheduling calls themselves are replaced by fakes: the pytest process keeps normal
-scheduling (tests/msbs/test_realtime.py runs the real ones in child processes).
+scheduling (tests/msbs/test_realtime.py runs the real ones in child processes). An
+integration test: it builds every loop node (msbs_bringup.node_registry and the bridge).
 """
 
 from __future__ import annotations

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from bag_messages import TOPICS, make_message
-from ruamel.yaml import YAML
 
 import msbs_bag as bag
 from msbs_bag import writer as bag_writer
@@ -71,9 +71,8 @@ def test_round_trip_every_msbs_type(tmp_path: Path, storage: str) -> None:
     assert {t: (i.msgtype, i.count) for t, i in info.topics.items()} == {
         t: (m, N) for t, m in TOPICS.items()
     }
-    meta = YAML(typ="safe").load((path / "metadata.yaml").read_text())[
-        "rosbag2_bagfile_information"
-    ]
+    # PyYAML, the bag layer's YAML (rosbags writes this file with ruamel.yaml, its own).
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["version"] == 8
     assert meta["storage_identifier"] == storage
     assert meta["message_count"] == N * len(TOPICS)

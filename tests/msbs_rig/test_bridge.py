@@ -1,16 +1,17 @@
-"""hardware_bridge: the graph against the rig emulator, each injected fault, e-stop,
-parameters, shutdown, and a live fuzz of its UDP port.
+"""hardware_bridge on its own: against the rig emulator (each injected fault) or a fake rig
+(commands and u_max, e-stop and re-arm, the coil guard and its writers, start-up
+parameters and the key file, shutdown on a signal, a live fuzz of its UDP port, a second
+position publisher).
 
-Everything runs in-process on the conftest's private ROS domain: the emulator in a
-thread, the bridge (with its reader thread), estimator and controller on one
-EventsExecutor spun by the test. Only the signal test starts the node as a process.
+Everything runs in-process on the conftest's private ROS domain: the emulator in a thread
+or the fake rig's socket, the bridge (with its reader thread) on one EventsExecutor spun by
+the test; plain nodes stand in for the controller. Only the signal test starts the node as
+a process. The bridge with the estimator and controller is tests/graph/test_bridge_loop.py.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import select
 import signal
 import socket
@@ -20,48 +21,34 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
 import pytest
-from conftest import wait_for_line
-from diagnostic_msgs.msg import DiagnosticArray
-from hypothesis import given, settings
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from std_srvs.srv import Trigger
-from test_rig_link import FakeRig, ReferenceModel
-from test_rig_protocol import KEY, KEYS, Mutations, mutants, mutations
-
-import msbs_rig
-from msbs.analysis import metrics
-from msbs.loop.simulator import settings as sim_settings
-from msbs.loop.simulator import simulate
-from msbs.params import ParamError
-from msbs.plant.model import Plant, PlantSettings
-from msbs.plant.sensors import CcdSensor, CcdSettings
-from msbs.runtime.coil_guard import writer_identity
-from msbs.topics import COMMAND, CURRENT, DIAGNOSTICS, POSITION, STATE
-from msbs_controller.controller_node import ControllerNode
-from msbs_estimator.estimator_node import EstimatorNode
-from msbs_graph.parameters import overrides
-from msbs_graph.process import make_executor
-from msbs_graph.safety import SAFETY, SAFETY_REPEAT_S, safety_qos
-from msbs_interfaces.msg import (
-    CoilCommand,
-    CoilCurrent,
-    PlantState,
-    PositionMeasurement,
-    SafetyState,
+from bridge_harness import (
+    ENV,
+    Listener,
+    add_node_fixture,  # noqa: F401 - the fixtures add_node, executor, listen, spin_until
+    executor_fixture,  # noqa: F401
+    listen_fixture,  # noqa: F401
+    params_for,
+    rig,
+    spin_until_fixture,  # noqa: F401
 )
+from hypothesis import given, settings
+from rclpy.parameter import Parameter
+from rig_doubles import KEY, KEYS, FakeRig, Mutations, ReferenceModel, mutants, mutations
+from std_srvs.srv import Trigger
+
+from msbs.loop.simulator import settings as sim_settings
+from msbs.params import ParamError
+from msbs.runtime.coil_guard import writer_identity
+from msbs.topics import COMMAND, CURRENT, POSITION, STATE
+from msbs_graph.safety import SAFETY, safety_qos
+from msbs_interfaces.msg import CoilCommand, PositionMeasurement, SafetyState
 from msbs_rig import protocol as rp
 from msbs_rig.bridge_node import BridgeNode
-from msbs_rig.emulator import TABLE as RIG_TABLE
-from msbs_rig.emulator import EmulatorConfig, RigEmulator
-from msbs_rig.emulator_cli import send_fault
 from msbs_rig.faults import FaultConfig
 from msbs_rig.link import DROP_REASONS, LinkState
 
@@ -88,343 +75,11 @@ def key_file(tmp_path_factory: pytest.TempPathFactory) -> str:
     return KEY_FILE
 
 
-# -- the rig side, instrumented -------------------------------------------------------------
-class RecordingPlant(Plant):
-    """The emulator's plant, keeping the true x(k) of every step (as simulate() does)."""
-
-    def __init__(self, p: dict) -> None:
-        super().__init__(PlantSettings.from_values(p))
-        self.xs: list[float] = []
-
-    def step(self, u: float, f_d: float) -> None:
-        self.xs.append(self.x)
-        super().step(u, f_d)
-
-
-class RecordingCcd(CcdSensor):
-    """The emulator's CCD, keeping every measurement it sent (one per step)."""
-
-    def __init__(self, p: dict) -> None:
-        super().__init__(CcdSettings.from_values(p))
-        self.ys: list[float] = []
-
-    def sample(self, x: float) -> tuple[float, bool]:
-        y, ok = super().sample(x)
-        self.ys.append(y)
-        return y, ok
-
-
-def rig(values: dict, **kw: Any) -> tuple[RigEmulator, list[str]]:
-    lines: list[str] = []
-    cfg = EmulatorConfig(
-        preset=str(values["preset"]),
-        port=0,
-        host_port=9,
-        key=KEY,
-        overrides={k: v for k, v in values.items() if k in RIG_TABLE},
-        **kw,
-    )
-    emu = RigEmulator(cfg, log=lines.append)
-    emu.plant = RecordingPlant(emu.p)
-    emu.ccd = RecordingCcd(emu.p)
-    return emu, lines
-
-
-# -- the ROS side ----------------------------------------------------------------------------
-def params_for(cls: type, values: dict, **extra: object) -> dict:
-    names = set(cls.TABLE.names()) | {"preset"}
-    return {**{k: v for k, v in values.items() if k in names}, **extra}
-
-
-@pytest.fixture
-def executor(ros_context: Any) -> Iterator[Any]:
-    """The graph's own executor choice (EventsExecutor, served with spin_once)."""
-    ex = make_executor("events", ros_context)
-    yield ex
-    ex.shutdown()
-
-
-@pytest.fixture
-def add_node(ros_context: Any, executor: Any) -> Iterator[Callable[..., Any]]:
-    """add_node(cls, **params): an msbs node (or, for a name, a plain Node) in the test's
-    context and executor; destroyed after the test."""
-    nodes: list[Any] = []
-
-    def factory(cls: type | str, **params: object) -> Any:
-        if isinstance(cls, str):
-            node = Node(cls, context=ros_context)
-        else:
-            node = cls(context=ros_context, parameter_overrides=overrides(params))
-        nodes.append(node)
-        executor.add_node(node)
-        return node
-
-    def remove(node: Any) -> None:
-        """Destroy one node now (a process that dies), not at the end of the test. The
-        EventsExecutor may still hold events of a removed node: spin them off first."""
-        nodes.remove(node)
-        executor.remove_node(node)
-        end = time.monotonic() + 0.3
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.02)
-        node.destroy_node()
-
-    factory.remove = remove  # type: ignore[attr-defined]
-    yield factory
-    for node in reversed(nodes):
-        executor.remove_node(node)
-        node.destroy_node()
-
-
-@pytest.fixture
-def spin_until(executor: Any) -> Callable[..., bool]:
-    """spin_until(predicate, timeout_sec): spin the test's executor until it holds."""
-
-    def spin(predicate: Callable[[], bool], timeout_sec: float = 10.0) -> bool:
-        deadline = time.monotonic() + timeout_sec
-        while not predicate():
-            if time.monotonic() >= deadline:
-                return False
-            executor.spin_once(timeout_sec=0.02)
-        return True
-
-    return spin
-
-
-@dataclass
-class Listener:
-    """What reaches the topics: sample_index and payload of every message, diagnostics."""
-
-    position: list[tuple[int, float, bool]] = field(default_factory=list)
-    current: list[tuple[int, float, bool]] = field(default_factory=list)
-    state: list[PlantState] = field(default_factory=list)
-    command: list[CoilCommand] = field(default_factory=list)
-    diagnostics: list[tuple[int, str, dict[str, str]]] = field(default_factory=list)
-    node: Any = None
-
-    def diag(self) -> dict[str, str]:
-        return self.diagnostics[-1][2] if self.diagnostics else {}
-
-    def call(self, spin_until: Callable[..., bool], service: str) -> Trigger.Response:
-        client = self.node.create_client(Trigger, service)
-        assert client.wait_for_service(timeout_sec=5.0), service
-        future = client.call_async(Trigger.Request())
-        assert spin_until(future.done, 5.0), f"{service} did not answer"
-        return future.result()
-
-
-@pytest.fixture
-def listen(add_node: Callable[..., Any]) -> Callable[..., Listener]:
-    def factory(*topics: str) -> Listener:
-        out = Listener()
-        node = out.node = add_node("listener")
-        qos = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=100000, reliability=ReliabilityPolicy.RELIABLE
-        )
-        if POSITION in topics:
-            node.create_subscription(
-                PositionMeasurement,
-                POSITION,
-                lambda m: out.position.append((m.sample_index, m.position, m.valid)),
-                qos,
-            )
-        if CURRENT in topics:
-            node.create_subscription(
-                CoilCurrent,
-                CURRENT,
-                lambda m: out.current.append((m.sample_index, m.current, m.valid)),
-                qos,
-            )
-        if STATE in topics:
-            node.create_subscription(PlantState, STATE, out.state.append, qos)
-        if COMMAND in topics:
-            node.create_subscription(CoilCommand, COMMAND, out.command.append, qos)
-
-        def on_diag(msg: DiagnosticArray) -> None:
-            for st in msg.status:
-                if st.name == "plant":
-                    out.diagnostics.append(
-                        (
-                            st.level[0] if isinstance(st.level, bytes) else int(st.level),
-                            st.message,
-                            {kv.key: kv.value for kv in st.values},
-                        )
-                    )
-
-        node.create_subscription(DiagnosticArray, DIAGNOSTICS, on_diag, 100)
-        return out
-
-    return factory
-
-
-@dataclass
-class Graph:
-    emu: RigEmulator
-    lines: list[str]
-    bridge: BridgeNode
-    thread: threading.Thread
-
-    def stop(self) -> None:
-        self.emu.stop()
-        self.thread.join(10)
-        self.emu.close()
-
-
-@pytest.fixture
-def graph(add_node: Callable[..., Any]) -> Iterator[Callable[..., Graph]]:
-    """graph(values, duration=None, bridge_params=None, **emulator): lockstep rig emulator
-    (thread) + bridge + estimator + controller, running; stopped after the test."""
-    running: list[Graph] = []
-
-    def factory(
-        values: dict,
-        duration: float | None = None,
-        bridge_params: dict | None = None,
-        **emu_kw: Any,
-    ) -> Graph:
-        emu, lines = rig(values, mode="lockstep", **emu_kw)
-        bridge = add_node(
-            BridgeNode,
-            key_file=KEY_FILE,
-            **params_for(
-                BridgeNode,
-                values,
-                lockstep=True,
-                bind_port=0,
-                rig_port=emu.address[1],
-                **(bridge_params or {}),
-            ),
-        )
-        emu.set_host(*bridge.link.address)
-        add_node(EstimatorNode, **params_for(EstimatorNode, values, lockstep=True))
-        add_node(ControllerNode, **params_for(ControllerNode, values, lockstep=True))
-        t = threading.Thread(target=emu.run, kwargs={"duration": duration}, daemon=True)
-        g = Graph(emu, lines, bridge, t)
-        running.append(g)
-        t.start()
-        return g
-
-    yield factory
-    for g in running:
-        g.stop()
-
-
 def steps_of(items: list[tuple[int, float, bool]]) -> list[int]:
     return [k for k, _, _ in items]
 
 
-# -- closed loop ----------------------------------------------------------------------------
-def test_graph_against_the_emulator_holds_the_rod_and_matches_the_simulator(
-    graph: Callable[..., Graph], spin_until: Callable[..., bool]
-) -> None:
-    """bridge + rig_emulator (lockstep) + estimator + controller under the square load:
-    the rod stays in the gap and its swing is the offline simulator's, within 10 %."""
-    values = sim_settings("paper-sim", "square", "dfcf")
-    duration = 3.0  # one whole period of the square load: on at 1 s, off at 2 s
-    # Generous timeouts: a descheduled test process must not turn into 0 V steps that
-    # the offline loop does not have.
-    g = graph(values, duration, {"sample_timeout": 5.0}, lockstep_timeout=2.0)
-    start = time.perf_counter()
-    assert spin_until(lambda: not g.thread.is_alive(), 120.0)
-    wall = time.perf_counter() - start
-    plant = g.emu.plant
-    assert isinstance(plant, RecordingPlant)
-    steps = round(duration / float(values["control_period"]))
-    assert len(plant.xs) == steps
-    assert plant.in_gap and all(plant.x_lo < x < plant.x_hi for x in plant.xs)
-    dt = float(values["control_period"])
-    t = [k * dt for k in range(steps)]
-    ours = metrics.compute(t, plant.xs, float(values["target"]), [0.0] * steps, None)
-    sim = simulate(values, duration).metrics()
-    swing, ref = float(ours["swing_mm"]), float(sim["swing_mm"])  # type: ignore[arg-type]
-    rig_c = g.emu.counters
-    print(
-        f"bridge graph: swing {swing:.4f} mm vs simulator {ref:.4f} mm "
-        f"({(swing / ref - 1) * 100:+.2f} %), {steps} steps in {wall:.1f} s wall, "
-        f"lockstep timeouts {rig_c.lockstep_timeouts}"
-    )
-    assert abs(swing / ref - 1.0) < 0.10
-    c = g.bridge.link.counters
-    assert c.consistent() and c.dropped == 0 and c.stale_events == 0
-    assert g.bridge.forwarded + g.bridge.held == c.samples
-    assert g.bridge.loop_errors == 0
-
-
 # -- faults ---------------------------------------------------------------------------------
-def test_silence_commands_zero_flags_stale_then_recovers(
-    graph: Callable[..., Graph], listen: Callable[..., Listener], spin_until: Callable[..., bool]
-) -> None:
-    values = sim_settings("paper-sim", "square", "dfcf")
-    seen = listen(POSITION, COMMAND)
-    g = graph(values)
-    emu, bridge = g.emu, g.bridge
-    assert spin_until(lambda: len(seen.position) >= 200, 30.0)
-    send_fault(FaultConfig(silence_s=1.0), "127.0.0.1", emu.address[1], KEYS)
-
-    # Within sample_timeout (auto in lockstep: 0.5 s) the link is stale, flagged on
-    # /diagnostics at once, and every command the rig gets is 0 V without ENABLE.
-    assert spin_until(lambda: seen.diag().get("state") == "stale", 5.0)
-    level, message, _ = seen.diagnostics[-1]
-    assert level == 1 and "stale" in message
-    assert spin_until(
-        lambda: (
-            emu.cmd is not None and emu.cmd.voltage == 0.0 and not emu.cmd.flags & rp.CMD_ENABLE
-        ),
-        2.0,
-    )
-    # The sample that did not come is published invalid; the controller answers it with
-    # its held command (input_hold: degraded, not chopped), which the stale link zeroes.
-    assert spin_until(lambda: any(not p[2] for p in seen.position), 2.0)
-    marker = next(p for p in seen.position if not p[2])
-    i_marker = seen.position.index(marker)
-    assert math.isnan(marker[1]) and marker[0] == seen.position[i_marker - 1][0] + 1
-
-    # Traffic returns: the link recovers and enabled commands reach the rig again.
-    assert spin_until(lambda: seen.diag().get("state") == "ok", 5.0)
-    assert spin_until(lambda: len(seen.position) > i_marker + 100, 30.0)
-    assert emu.cmd is not None and emu.cmd.flags & rp.CMD_ENABLE
-    after = seen.position[i_marker + 1 :]
-    # The controller answers the invalid sample, if at all, flagged invalid input (held).
-    answers = [c for c in seen.command if c.sample_index == marker[0]]
-    assert all(c.status == CoilCommand.STATUS_INVALID_INPUT for c in answers), answers
-    assert all(p[2] and math.isfinite(p[1]) for p in after)
-    assert after[0][0] > marker[0]  # the rig kept stepping (with 0 V) during the silence
-    c = bridge.link.counters
-    assert (c.stale_events, c.recoveries) == (1, 1) and bridge.markers == 1
-    assert c.commands_zeroed > 0 and emu.plant.in_gap
-    assert seen.diagnostics[-1][0] == 0, seen.diagnostics[-1]
-
-
-def test_estop_service_holds_zero_volt_until_rearm(
-    graph: Callable[..., Graph], listen: Callable[..., Listener], spin_until: Callable[..., bool]
-) -> None:
-    values = sim_settings("paper-sim", "square", "dfcf")
-    seen = listen(STATE)
-    g = graph(values)
-    emu = g.emu
-    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
-    assert any(s.voltage != 0.0 for s in seen.state)
-    r = seen.call(spin_until, "/plant/estop")
-    assert r.success and "0 V until ~/rearm" in r.message
-    k_estop = g.bridge.link.last_step + 1  # the rig applies the e-stop from this step on
-    assert spin_until(lambda: seen.state[-1].step >= k_estop + 200, 30.0)
-    held = [s for s in seen.state if s.step > k_estop + 2]
-    assert held and all(s.voltage == 0.0 for s in held)  # what the rig applied
-    assert emu.estop and emu.cmd is not None and emu.cmd.flags & rp.CMD_ESTOP
-    assert spin_until(lambda: "estop" in seen.diag().get("rig_status", ""), 3.0)
-    assert seen.diag()["estopped"] == "true"
-    assert seen.diagnostics[-1][0] == 2 and "e-stopped" in seen.diagnostics[-1][1]
-
-    r = seen.call(spin_until, "/plant/rearm")
-    assert r.success and r.message.startswith("re-armed")
-    k_rearm = g.bridge.link.last_step
-    assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k_rearm), 10.0)
-    assert not emu.estop and not g.bridge.link.estopped
-    r = seen.call(spin_until, "/plant/rearm")
-    assert r.success and "nothing to re-arm" in r.message
-    assert g.bridge.link.counters.estops == 1
-
-
 @pytest.mark.parametrize(
     "kind", ["duplicate", "reorder", "corrupt", "truncate", "oversize", "drop"]
 )
@@ -567,107 +222,6 @@ def test_commands_never_exceed_u_max_and_bad_ones_go_out_as_zero(
         fake_rig.send_raw(rp.seal(hello[:46] + struct.pack("<d", u) + hello[54:-16], KEYS))
     assert spin_until(lambda: bridge.link.counters.bad_value == 2, 5.0)
     assert bridge.link.u_max == 30.0 and sent(10.0).voltage == 10.0
-
-
-def node_named(executor: Any, name: str) -> Any:
-    return next(n for n in executor.get_nodes() if n.get_name() == name)
-
-
-def test_a_restarted_controller_comes_up_stopped_while_the_bridge_is_stopped(
-    graph: Callable[..., Graph],
-    add_node: Any,
-    executor: Any,
-    listen: Callable[..., Listener],
-    spin_until: Callable[..., bool],
-) -> None:
-    """Issue 12: the latch lived only in the controller process and was lost when it
-    restarted. Now the bridge holds it, the rig holds the stop, and a controller started
-    while the bridge is latched comes up e-stopped; only /plant/rearm clears the chain."""
-    values = sim_settings("paper-sim", "square", "dfcf")
-    seen = listen(STATE, COMMAND)
-    g = graph(values)
-    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
-    assert seen.call(spin_until, "/plant/estop").success
-    add_node.remove(node_named(executor, "controller"))  # the controller process dies
-    k_gone = g.bridge.link.last_step
-    # No controller: the rig times out each lockstep step with 0 V; it holds its latch.
-    assert spin_until(lambda: g.bridge.link.last_step >= k_gone + 3, 30.0)
-    assert g.emu.estop and g.emu.cmd is not None and g.emu.cmd.flags & rp.CMD_ESTOP
-    ctl = add_node(ControllerNode, **params_for(ControllerNode, values, lockstep=True))
-    # From the TRANSIENT_LOCAL sample, or the once-a-second repeat if that one did not
-    # reach it (a full suite under load once waited 5 s for it in vain).
-    assert spin_until(lambda: ctl.bridge_estopped and ctl.ctl.estopped, 30.0)
-    # Its very first answers may go out before the latched state reached it (discovery
-    # order); the bridge sends each as 0 V with ESTOP, and soon the controller itself
-    # commands nothing.
-    n = len(seen.command)
-    assert spin_until(lambda: len(seen.command) >= n + 30, 30.0)
-    after = seen.command[-10:]
-    assert all(c.status == CoilCommand.STATUS_ESTOP and c.voltage == 0.0 for c in after)
-    assert g.emu.estop and all(s.voltage == 0.0 for s in seen.state if s.step > k_gone + 2)
-    r = seen.call(spin_until, "/controller/rearm")
-    assert not r.success and "/plant/rearm" in r.message and ctl.ctl.estopped
-    r = seen.call(spin_until, "/plant/rearm")
-    assert r.success, r.message
-    k = g.bridge.link.last_step
-    assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k), 10.0)
-    assert not ctl.ctl.estopped and not g.emu.estop and not g.bridge.link.estopped
-
-
-def test_the_bridge_repeats_its_latch_for_a_node_that_missed_it(
-    graph: Callable[..., Graph], listen: Callable[..., Listener], spin_until: Callable[..., bool]
-) -> None:
-    """A node that did not get the latch as TRANSIENT_LOCAL history (here: a VOLATILE
-    reader, which never gets history) still learns it: /msbs/safety is published on every
-    change and again every SAFETY_REPEAT_S while nothing changes. Before, it went out on
-    change only, and a restarted controller that missed the one historical sample under
-    load never heard of the latch."""
-    values = sim_settings("paper-sim", "square", "dfcf")
-    seen = listen(STATE)
-    g = graph(values)
-    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
-    assert seen.call(spin_until, "/plant/estop").success
-    assert spin_until(lambda: g.bridge.link.estopped and g.emu.estop, 10.0)
-    missed: list[SafetyState] = []
-    seen.node.create_subscription(
-        SafetyState,
-        SAFETY,
-        missed.append,
-        QoSProfile(
-            history=HistoryPolicy.KEEP_LAST,
-            depth=10,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.VOLATILE,
-        ),
-    )
-    # Three: one may still be a change (the rig's own ESTOP flag arriving); the latch
-    # itself changed before this reader existed, so the rest are repeats.
-    assert spin_until(lambda: len(missed) >= 3, 10.0 + 3 * SAFETY_REPEAT_S)
-    assert all(m.estopped and m.reason == "~/estop service" for m in missed)
-
-
-def test_the_controllers_estop_reaches_the_rig_and_rearm_is_at_the_bridge(
-    graph: Callable[..., Graph], listen: Callable[..., Listener], spin_until: Callable[..., bool]
-) -> None:
-    values = sim_settings("paper-sim", "square", "dfcf")
-    seen = listen(STATE)
-    g = graph(values)
-    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
-    assert seen.call(spin_until, "/controller/estop").success
-    assert spin_until(lambda: g.bridge.link.estopped and g.emu.estop, 5.0)
-    assert g.bridge.link.estop_reason == "the controller's e-stop"
-    safety: list[Any] = []
-    seen.node.create_subscription(SafetyState, SAFETY, safety.append, safety_qos())
-    assert spin_until(lambda: bool(safety) and safety[-1].estopped, 5.0)  # late: still got it
-    assert safety[-1].reason == "the controller's e-stop"
-    r = seen.call(spin_until, "/controller/rearm")
-    assert not r.success and "plant holds the e-stop" in r.message
-    r = seen.call(spin_until, "/plant/rearm")
-    assert r.success, r.message
-    assert spin_until(lambda: not safety[-1].estopped, 5.0)
-    k = g.bridge.link.last_step
-    assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k), 10.0)
-    assert not g.emu.estop and not g.bridge.link.estopped
 
 
 def test_rearm_is_refused_while_an_input_is_invalid(
@@ -1089,14 +643,6 @@ def test_a_rig_step_of_all_ones_cannot_break_the_estop(
     assert cmds[-1].flags & rp.CMD_ESTOP and bridge.loop_errors == 0
 
 
-ENV = {
-    **os.environ,
-    "PYTHONPATH": os.pathsep.join(
-        [str(Path(msbs_rig.__file__).resolve().parent.parent), os.environ.get("PYTHONPATH", "")]
-    ),
-}
-
-
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_process_sends_zero_volt_and_exits_cleanly_on_signal(
     sig: signal.Signals, fake_rig: FakeRig
@@ -1259,144 +805,3 @@ def test_a_second_position_publisher_is_flagged(
     assert spin_until(lambda: seen.diag().get("position_publishers") == "2", 5.0)
     level, message, _ = seen.diagnostics[-1]
     assert level == 1 and "do not run ccd_sensor with the bridge" in message
-
-
-# -- composed with the loop (msbs_bringup.container) --------------------------------------
-def test_the_composed_rig_loop_answers_every_sample_in_real_time(
-    add_node: Callable[..., Any], spin_until: Callable[..., bool]
-) -> None:
-    """The container's rig members (hardware_bridge, disturbance_estimator, controller)
-    on one executor, in real time, against the emulator (thread): the rig accepts the
-    commands answering its samples and times their round trip; nothing is dropped."""
-    from msbs_bringup.container import member_classes
-    from msbs_bringup.node_registry import graph_layout, graph_nodes, member
-
-    values = sim_settings("paper-sim", "square", "dfcf")
-    rows = {row[2]: row for row in graph_nodes(rig=True)}
-    group = tuple(member(rows[n]) for n in graph_layout("all", rig=True)[0])
-    assert group == ("hardware_bridge", "disturbance_estimator", "controller")
-    classes = member_classes(group)
-    emu, _lines = rig(values, mode="realtime")
-    bridge = add_node(
-        classes["hardware_bridge"],
-        key_file=KEY_FILE,
-        **params_for(BridgeNode, values, bind_port=0, rig_port=emu.address[1]),
-    )
-    emu.set_host(*bridge.link.address)
-    for name in group[1:]:
-        add_node(classes[name], **params_for(classes[name], values))
-    t = threading.Thread(target=emu.run, daemon=True)
-    t.start()
-    try:
-        # 400 answers: 0.2 s of the loop; generous bound for a loaded machine.
-        assert spin_until(lambda: emu.round_trip.n >= 400, 60.0), emu.stats()
-    finally:
-        emu.stop()
-        t.join(10)
-        emu.close()
-    stats = emu.stats()
-    assert stats["commands_accepted"] >= 400 and stats["commands_rejected"] == 0, stats
-    assert stats["round_trip_timed"] >= stats["round_trip_samples"] >= 400, stats
-    c = bridge.link.counters
-    assert c.consistent() and c.dropped == 0 and bridge.loop_errors == 0
-    assert c.commands_sent >= 400
-
-
-def test_loop_container_composes_the_rig_path_in_lockstep(workspace: Path, tmp_path: Path) -> None:
-    """`loop_container --nodes hardware_bridge,disturbance_estimator,controller` against
-    `rig_emulator` in its own process, lockstep: every step is answered, none times out,
-    and --stats reports it."""
-    key = tmp_path / "rig.key"
-    subprocess.run(
-        [sys.executable, "-m", "msbs_rig.emulator_cli", "--make-key", str(key)],
-        check=True,
-        capture_output=True,
-        env=ENV,
-    )
-    with (
-        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a,
-        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b,
-    ):
-        a.bind(("127.0.0.1", 0))
-        b.bind(("127.0.0.1", 0))
-        rig_port, host_port = a.getsockname()[1], b.getsockname()[1]
-    host = subprocess.Popen(
-        [
-            str(workspace / "install" / "lib" / "msbs_bringup" / "loop_container"),
-            "--nodes",
-            "hardware_bridge,disturbance_estimator,controller",
-            "--ros-args",
-            "-p",
-            "lockstep:=true",
-            "-p",
-            f"key_file:={key}",
-            "-p",
-            f"bind_port:={host_port}",
-            "-p",
-            f"rig_port:={rig_port}",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
-    stats_file = tmp_path / "stats.json"
-    try:
-        wait_for_line(host, "started (")
-        rig_proc = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "msbs_rig.emulator_cli",
-                "--mode",
-                "lockstep",
-                "--lockstep-timeout",
-                "5",
-                "--port",
-                str(rig_port),
-                "--host-port",
-                str(host_port),
-                "--key-file",
-                str(key),
-                "--duration",
-                "0.25",
-                "--stats",
-                str(stats_file),
-            ],
-            capture_output=True,
-            text=True,
-            timeout=180,
-            env=ENV,
-        )
-    finally:
-        host.send_signal(signal.SIGINT)
-        try:
-            out, _ = host.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            host.kill()
-            out, _ = host.communicate()
-    assert rig_proc.returncode == 0, rig_proc.stderr
-    stats = json.loads(stats_file.read_text())
-    steps = 500  # 0.25 s at 2 kHz
-    assert stats["steps"] == steps and stats["lockstep_timeouts"] == 0, stats
-    assert stats["round_trip_timed"] == steps == stats["round_trip_samples"], stats
-    assert "round_trip p50/p99/max" in rig_proc.stdout, rig_proc.stdout
-    assert host.returncode == 0 and "Traceback" not in out, out
-
-
-def test_loop_container_refuses_the_bridge_next_to_the_plant(workspace: Path) -> None:
-    """Both are node `plant`: one process cannot hold both, and it says which to drop."""
-    proc = subprocess.run(
-        [
-            str(workspace / "install" / "lib" / "msbs_bringup" / "loop_container"),
-            "--nodes",
-            "plant,hardware_bridge,controller",
-            "--ros-args",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert proc.returncode == 2, proc.stderr
-    assert "plant and hardware_bridge are both node 'plant'" in proc.stderr, proc.stderr
-    assert "Traceback" not in proc.stderr

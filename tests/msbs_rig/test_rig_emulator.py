@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 from conftest import wait_until
-from test_rig_protocol import KEY, KEYS, OTHER_KEYS, RATE
+from rig_doubles import KEY, KEYS, OTHER_KEYS, RATE
 
 import msbs_rig
 from msbs.loop.step import PlantSide

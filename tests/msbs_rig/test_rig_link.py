@@ -10,14 +10,21 @@ from collections.abc import Iterator
 
 import pytest
 from hypothesis import given, settings
-from test_rig_protocol import KEYS, OTHER_KEYS, RATE, Mutations, mutants, mutations
+from rig_doubles import (
+    KEYS,
+    MS,
+    OTHER_KEYS,
+    RATE,
+    FakeRig,
+    Mutations,
+    ReferenceModel,
+    mutants,
+    mutations,
+)
 
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
 from msbs_rig.link import DROP_REASONS, LinkConfig, LinkState, RigLink
-
-MS = 1_000_000
-RIG_NONCE = 0xABCDEF
 
 
 class Clock:
@@ -31,88 +38,6 @@ class Clock:
 
     def advance(self, ms: float) -> None:
         self.now += round(ms * MS)
-
-
-class FakeRig:
-    """The rig end of the socket pair: the rig's handshake, raw datagrams, the link's
-    commands. `restart()` is a rig reboot: a new nonce, sequence numbers from 0."""
-
-    def __init__(self, keys: rp.Keys = KEYS, nonce: int = RIG_NONCE) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.port = self.sock.getsockname()[1]
-        self.keys = keys
-        self.restart(nonce)
-        self.host: tuple[str, int] | None = None
-
-    def restart(self, nonce: int) -> None:
-        self.ep = rs.Endpoint(self.keys, rp.ROLE_RIG, (rp.Command,), RATE, nonce)
-        self.seq = 0
-
-    def send_raw(self, data: bytes) -> None:
-        assert self.host is not None
-        self.sock.sendto(data, self.host)
-
-    def encode(self, msg: rp.Message, seq: int | None = None) -> bytes:
-        if seq is None:
-            seq, self.seq = self.seq, self.seq + 1
-        return self.ep.encode(msg._replace(seq=seq))
-
-    def send(self, msg: rp.Message, seq: int | None = None) -> bytes:
-        data = self.encode(msg, seq)
-        self.send_raw(data)
-        return data
-
-    def sample(
-        self, step: int, status: int = 0, command_step: int = rp.NO_STEP, seq: int | None = None
-    ) -> bytes:
-        return self.send(rp.Sample(step, 0.156, 1.0, 2.0, command_step, status), seq)
-
-    def hello(self, u_max: float = 110.0, seq: int | None = None) -> bytes:
-        return self.send(self.ep.hello(0, 500_000, MS, u_max, 50.0, 0.0, 0.312), seq)
-
-    def handshake(self, host_nonce: int, host_challenge: int) -> bytes:
-        """Answer the host's HELLO (`host_nonce`, `host_challenge`) with one echoing
-        both, which binds the host; bind this side as the host's reply (echoing this
-        side's challenge) would. Returns the HELLO sent."""
-        self.ep.receive(
-            rp.Hello(
-                host_nonce, 0, rp.ROLE_HOST, 0, 500_000, MS, 110.0, 0.0, 0.0, 0.0, host_challenge
-            ),
-            0,
-        )
-        sent = self.hello()
-        self.ep.receive(
-            rp.Hello(
-                host_nonce,
-                self.ep.nonce,
-                rp.ROLE_HOST,
-                0,
-                500_000,
-                MS,
-                110.0,
-                0.0,
-                0.0,
-                0.0,
-                host_challenge,
-                self.ep.challenge,
-                seq=2**31,
-            ),
-            0,
-        )
-        assert self.ep.bound
-        return sent
-
-    def datagrams(self, timeout: float = 0.2) -> list[rp.Message]:
-        """Everything the link sent so far, decoded with this rig's keys."""
-        out = []
-        while select.select([self.sock], [], [], timeout)[0]:
-            out.append(self.ep.decode(self.sock.recv(2048)))
-        return out
-
-    def commands(self) -> list[rp.Command]:
-        """Every COMMAND the link sent so far (HELLOs skipped)."""
-        return [m for m in self.datagrams() if isinstance(m, rp.Command)]
 
 
 @pytest.fixture
@@ -561,26 +486,7 @@ def test_diagnostics_flatten_state_and_counters(link: RigLink, rig: FakeRig) -> 
     assert all(isinstance(v, str) for v in d.values())
 
 
-class ReferenceModel:
-    """What the link must accept: the same rules (rig_session.Endpoint, tested on its own
-    in test_rig_session.py) without the socket, counting and dispatch around them."""
-
-    def __init__(self, host_nonce: int, host_challenge: int) -> None:
-        self.ep = rs.Endpoint(KEYS, rp.ROLE_HOST, (rp.Sample, rp.Status), RATE, host_nonce)
-        self.ep.challenge = host_challenge  # the link's, which the rig's HELLO echoes
-        self.samples: list[rp.Sample] = []
-
-    def feed(self, data: bytes) -> None:
-        try:
-            msg = self.ep.decode(data)
-        except rp.ProtocolError:
-            return
-        verdict = self.ep.receive(msg, 0)
-        if verdict in (rs.ACCEPTED, rs.BOUND) and isinstance(msg, rp.Sample):
-            self.samples.append(msg)
-
-
-# The nonces of test_rig_protocol.SESSION, so its mutants are tagged for this session.
+# The nonces of rig_doubles.SESSION, so its mutants are tagged for this session.
 FUZZ_RIG_NONCE, FUZZ_HOST_NONCE = 0x1111, 0x2222
 
 

@@ -8,23 +8,14 @@ import os
 import stat
 import struct
 from pathlib import Path
-from typing import NamedTuple
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from rig_doubles import KEYS, MS, OTHER_KEYS, RATE, SESSION, Mutations, encode, mutants, mutations
+from rig_doubles import with_value as _with  # a changed field, re-tagged
 
-from msbs.params import PLANT_PARAMS
 from msbs_rig import protocol as rp
-
-# One pre-shared key for the rig tests (test_rig_link, test_rig_emulator and test_bridge
-# import these), a second one as the attacker's, and a session between two nonces.
-KEY = bytes(range(32))
-KEYS = rp.Keys(KEY)
-OTHER_KEYS = rp.Keys(bytes(range(1, 33)))
-SESSION = KEYS.session(0x1111, 0x2222)
-RATE = 8000.0  # datagrams/s for the sequence filters here (4 per 0.5 ms period)
-MS = 1_000_000
 
 MESSAGES = [
     rp.Sample(12, 0.156, -3.5, 42.0, 11, rp.ST_WATCHDOG | rp.ST_DISARMED, 7, 123456789),
@@ -66,18 +57,8 @@ MESSAGES = [
 ]
 
 
-def encode(msg: rp.Message, keys: rp.Keys = KEYS, session: object = None) -> bytes:
-    """Tagged with `keys`, session types with `session` (default: SESSION's nonces)."""
-    return rp.encode(msg, keys, session or keys.session(0x1111, 0x2222))  # type: ignore[arg-type]
-
-
 def decode(data: bytes | bytearray | memoryview) -> rp.Message:
     return rp.decode(data, KEYS, SESSION)
-
-
-def _retag(data: bytes | bytearray, session: object = None) -> bytes:
-    """Replace the trailing tag so a mutation authenticates (a key holder's mistake)."""
-    return rp.seal(bytes(data[: -rp.TAG_SIZE]), KEYS, session or SESSION)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: type(m).__name__)
@@ -167,14 +148,6 @@ def test_sample_views_for_invalid_values() -> None:
 SAMPLE = encode(MESSAGES[0])
 RIG_HELLO = encode(MESSAGES[4])
 HOST_HELLO = encode(MESSAGES[5])
-
-
-def _with(
-    data: bytes, offset: int, fmt: str, value: object, fix_tag: bool = True, session: object = None
-) -> bytes:
-    buf = bytearray(data)
-    struct.pack_into(fmt, buf, offset, value)
-    return _retag(buf, session) if fix_tag else bytes(buf)
 
 
 @pytest.mark.parametrize(
@@ -351,129 +324,6 @@ def test_a_far_future_sequence_number_cannot_take_over_the_stream() -> None:
 
 
 # -- fuzz ------------------------------------------------------------------------------------
-finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
-u32 = st.integers(0, rp.U32)
-u64 = st.integers(0, 2**64 - 1)
-prob = st.floats(0.0, 1.0)
-U_MAX_HI = float(PLANT_PARAMS["u_max"].hi)  # type: ignore[arg-type] - HELLO follows the spec
-
-
-def valid_messages() -> st.SearchStrategy[rp.Message]:
-    hdr = {"seq": u32, "stamp_ns": u64, "flags": st.just(0)}
-    return st.one_of(
-        st.builds(
-            rp.Sample, u64, finite, finite, finite, u64, st.integers(0, rp.STATUS_MASK), **hdr
-        ),
-        st.builds(rp.Command, u64, finite, **{**hdr, "flags": st.integers(0, 7)}),
-        st.builds(
-            rp.Hello,
-            u64.filter(bool),
-            u64,
-            st.just(rp.ROLE_RIG),
-            st.integers(0, 1),
-            st.integers(100_000, 10_000_000),
-            st.integers(1, rp.MAX_TIMEOUT_US),
-            st.floats(1.0, U_MAX_HI),
-            st.floats(0.1, 500.0),
-            st.just(0.0),
-            st.floats(0.01, 5.0),
-            u64.filter(bool),
-            u64,
-            **hdr,
-        ),
-        st.builds(
-            rp.Hello,
-            u64.filter(bool),
-            u64,
-            st.just(rp.ROLE_HOST),
-            st.just(0),
-            st.integers(100_000, 10_000_000),
-            st.integers(1, rp.MAX_TIMEOUT_US),
-            st.floats(1.0, U_MAX_HI),
-            st.just(0.0),
-            st.just(0.0),
-            st.just(0.0),
-            u64.filter(bool),
-            u64,
-            **hdr,
-        ),
-        st.builds(
-            rp.Status, st.integers(0, rp.STATUS_MASK), u32, u32, u32, u32, u32, u32, u32, **hdr
-        ),
-        st.builds(
-            rp.Fault,
-            prob,
-            prob,
-            prob,
-            prob,
-            prob,
-            prob,
-            st.floats(0.0, 10000.0),
-            st.floats(0.0, 3600.0),
-            u32,
-            st.integers(1, 3),
-            **hdr,
-        ),
-    )
-
-
-class Mutations(NamedTuple):
-    """What one fuzz example draws; `mutants` expands it into ~250 datagrams."""
-
-    msg: rp.Message
-    xor: int
-    byte: int
-    tail: bytes
-    bad_float: float
-    raw: list[bytes]
-    header_type: int
-    header_payload: bytes
-
-
-mutations = st.builds(
-    Mutations,
-    valid_messages(),
-    st.integers(1, 255),
-    st.integers(0, 255),
-    st.binary(min_size=1, max_size=64),
-    st.sampled_from([math.nan, math.inf, -math.inf]),
-    st.lists(st.binary(max_size=200), max_size=4),
-    st.integers(0, 255),
-    st.binary(max_size=100),
-)
-
-
-def mutants(m: Mutations, seq: int | None = None, session: object = None) -> list[bytes]:
-    """The valid datagram, and every single-position mutation of it of each kind.
-
-    Drawing the kind and position per datagram through hypothesis costs ~2 ms each;
-    sweeping positions keeps 10^4 datagrams within seconds and still covers every byte.
-    With `seq`, the message carries that sequence number and no mutation behind a valid
-    tag touches it, so a live receiver sees a plausible stream; `session` is the session
-    MAC state to tag with (default SESSION).
-    """
-    msg = m.msg if seq is None else m.msg._replace(seq=seq)
-    data = encode(msg, KEYS, session)
-    n = len(data)
-    out = [data, data + m.tail, *m.raw, encode(msg, OTHER_KEYS)]  # ..., a forgery
-    for pos in range(n):
-        flipped = bytearray(data)
-        flipped[pos] ^= m.xor
-        out.append(bytes(flipped))  # caught by a header check or the tag
-        out.append(data[:pos])  # every truncation
-    for pos in range(4, n - rp.TAG_SIZE):  # any byte behind a valid tag: the field checks
-        if seq is not None and 8 <= pos < 12:
-            continue
-        buf = bytearray(data)
-        buf[pos] = m.byte
-        out.append(_retag(buf, session))
-    for pos in range(rp.HEADER_SIZE, n - rp.TAG_SIZE - 7):  # a non-finite double anywhere
-        out.append(_with(data, pos, "<d", m.bad_float, session=session))
-    body = rp.HEADER.pack(rp.MAGIC, rp.VERSION, m.header_type, 0, 0, 0)
-    out.append(rp.seal(body + m.header_payload, KEYS, session or SESSION))  # type: ignore[arg-type]
-    return out
-
-
 def check_decode(data: bytes) -> str:
     """The decoder's contract on any input; returns the outcome's name."""
     try:

@@ -9,7 +9,7 @@ import time
 from collections import Counter
 
 import pytest
-from test_rig_protocol import KEYS, OTHER_KEYS, RATE
+from rig_doubles import KEYS, OTHER_KEYS, RATE
 
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
