@@ -5,9 +5,10 @@ objects hand messages between its nodes directly and use DDS for the other proce
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.qos import HistoryPolicy, QoSProfile
 
 from msbs_graph import local_bus, wire
@@ -29,13 +30,14 @@ class Outlet:
 
     __slots__ = ("_bus", "_channel", "_raw", "pub", "sent", "topic")
 
-    def __init__(self, pub: object, topic: str) -> None:
+    def __init__(self, pub: Publisher, topic: str) -> None:
         self.pub = pub
         self.topic = topic
         self.sent = 0
-        self._raw = pub.handle.publish_raw  # type: ignore[attr-defined]
+        self._raw = pub.handle.publish_raw
         self._bus = local_bus.active()
-        msg_type: type = pub.msg_type  # type: ignore[attr-defined]
+        # rclpy annotates Publisher.msg_type with a bare TypeVar; it is the message class.
+        msg_type = cast(type, pub.msg_type)
         self._channel = None if self._bus is None else self._bus.writer(topic, msg_type)
 
     def publish(self, msg: object) -> None:
@@ -45,14 +47,14 @@ class Outlet:
         if type(msg) is bytes:
             self._raw(msg)
         else:
-            self.pub.publish(msg)  # type: ignore[attr-defined]
+            self.pub.publish(msg)
         self.sent += 1
 
     def matched_readers(self) -> int:
         """The readers this outlet reaches: matched over DDS, in-process the local
         readers that have no DDS reader (msbs_graph.local_bus), and those of the loop
         trace if it carries the topic (msbs_graph.trace)."""
-        n: int = self.pub.get_subscription_count()  # type: ignore[attr-defined]
+        n = self.pub.get_subscription_count()
         if self._channel is not None:
             n += sum(1 for r in self._channel.readers if _without_dds(r))
             if self._channel.tap_index is not None:

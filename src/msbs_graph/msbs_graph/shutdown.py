@@ -67,13 +67,10 @@ def final_report(node: Node, outlets: Sequence[Outlet], diagnostics: Diagnostics
     """Close a loop node (the module docstring): its outlets acknowledged, its final
     report out and acknowledged, a log line of what it sent."""
     if node.context.ok():
-        # Outlet.pub is an rclpy Publisher, typed `object` in endpoints (not this file's).
         unacked = [
             o.topic
             for o in outlets
-            if not o.pub.wait_for_all_acked(  # type: ignore[attr-defined]
-                Duration(seconds=FINAL_ACK_WAIT_S)
-            )
+            if not o.pub.wait_for_all_acked(Duration(seconds=FINAL_ACK_WAIT_S))
         ]
         if unacked:
             logger_of(node).warning(
