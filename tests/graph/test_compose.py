@@ -510,3 +510,15 @@ def test_real_time_composed_loop_under_fifo_reports_its_latency(
         p50, p99, mx = (float(node[f"{prefix}_{q}_us"]) for q in ("p50", "p99", "max"))
         assert 0 < samples <= n, node
         assert 0.0 < p50 <= p99 <= mx, node  # bin edges, capped at the exact max
+
+
+# In-process delivery (msbs_graph.local_bus) in the loop container: when it is on.
+def test_loop_container_delivers_in_process_unless_told_or_bridged() -> None:
+    from msbs_bringup.container import BRIDGE_MEMBER, LOCAL_DELIVERY_ENV, local_delivery
+
+    loop = ["plant", "ccd_sensor", "disturbance_estimator", "controller"]
+    assert local_delivery(loop, {})
+    assert local_delivery(loop, {LOCAL_DELIVERY_ENV: "1"})
+    assert not local_delivery(loop, {LOCAL_DELIVERY_ENV: "0"})
+    assert not local_delivery(["plant"], {})  # one member: nothing to hand over
+    assert not local_delivery([BRIDGE_MEMBER, "controller"], {})  # publishes from a thread

@@ -172,14 +172,3 @@ def test_off_an_outlet_and_a_polled_input_use_dds_alone(make_node: Callable[...,
     )
     assert isinstance(sub, rclpy.subscription.Subscription)
     assert out.matched_readers() == out.pub.get_subscription_count()
-
-
-def test_loop_container_delivers_in_process_unless_told_or_bridged() -> None:
-    from msbs_bringup.container import BRIDGE_MEMBER, LOCAL_DELIVERY_ENV, local_delivery
-
-    loop = ["plant", "ccd_sensor", "disturbance_estimator", "controller"]
-    assert local_delivery(loop, {})
-    assert local_delivery(loop, {LOCAL_DELIVERY_ENV: "1"})
-    assert not local_delivery(loop, {LOCAL_DELIVERY_ENV: "0"})
-    assert not local_delivery(["plant"], {})  # one member: nothing to hand over
-    assert not local_delivery([BRIDGE_MEMBER, "controller"], {})  # publishes from a thread

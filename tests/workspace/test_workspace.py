@@ -252,8 +252,9 @@ def test_message_round_trips_through_rclpy(name: str, make_node: Any, spin_until
     assert got == sent
 
 
-# The messages that carry measurements or commands (floats); SafetyState carries none.
-FLOAT_MESSAGE_NAMES = [n for n in MESSAGE_NAMES if n != "SafetyState"]
+# The messages that carry measurements or commands (floats). SafetyState carries none, and
+# LoopTrace carries other messages as serialized bytes (their floats are tested as theirs).
+FLOAT_MESSAGE_NAMES = [n for n in MESSAGE_NAMES if n not in ("SafetyState", "LoopTrace")]
 
 
 @pytest.mark.parametrize("name", FLOAT_MESSAGE_NAMES)
