@@ -25,9 +25,10 @@ SHARED_NAME = {
     # processes' tunables that share a word, not one tunable.
     "port",
     # plant_sim's lockstep wait for a command (msbs_plant.plant_node: [1e-3, 3600] s,
-    # 0.5 s, then it resends the step) and the emulated rig's ([1e-3, 600] s, the most a
-    # HELLO carries, 0.1 s, then it steps with 0 V): one tunable, to be one spec in msbs
-    # once plant_node takes its table from there.
+    # 0.5 s, then it reports the step and resends it: nothing is applied) and the emulated
+    # rig's ([1e-3, 600] s, the most a HELLO carries, 0.1 s, then it steps the period with
+    # 0 V and the watchdog bit, as a real rig must): two behaviours with their own defaults
+    # and bounds, kept apart on purpose; they share the word because both wait in lockstep.
     "lockstep_timeout",
 }
 
