@@ -175,6 +175,10 @@ def test_sixdof_lockstep_equals_the_offline_simulator(
         _same("estimates", rec.series(estimate, "estimate_0", 5, n), sim.estimates)
         # The run did something: the x load moved the rod and the y step pushed it.
         assert np.ptp(sim.pose[200:, 0]) > 1e-4 and np.ptp(sim.pose[200:, 1]) > 1e-5
+        # The whole-loop check ran with each peer's reported values, and passed.
+        for name in ("controller", "disturbance_estimator"):
+            guard = nodes[name].loop_guard
+            assert guard.passed and guard.guard.peers(), (name, guard.guard.reason)
         plant = nodes["plant"]
         assert plant.complete and plant.timeouts == 0 and plant.stepper.resends == 0
         assert nodes["controller"].out.sent == n and nodes["pose_sensor"].out.sent == n
@@ -188,7 +192,8 @@ def test_bad_parameters_are_refused_by_name(
     ros_context: Any, build: Callable[..., dict[str, Any]]
 ) -> None:
     values = settings_6dof("paper-sim", "hover", "dfcf")
-    ctl = build(values)["controller"]
+    nodes = build(values)
+    ctl, est = nodes["controller"], nodes["disturbance_estimator"]
     result = ctl.set_parameters([Parameter("lateral_k_p", value=-1.0)])[0]
     assert not result.successful and "lateral_k_p" in result.reason, result.reason
     # In range, but the linearised 6-DOF loop loses y and z without their damping.
@@ -200,6 +205,12 @@ def test_bad_parameters_are_refused_by_name(
     result = ctl.set_parameters([Parameter("lateral_k_d", value=5.0)])[0]
     assert result.successful, result.reason
     assert ctl.ctl.settings.lateral_k_d == 5.0
+    # The estimator's side of the same check: a slow acceleration filter loses x.
+    result = est.set_parameters([Parameter("accel_cutoff", value=1.0)])[0]
+    assert not result.successful and "x axis" in result.reason, result.reason
+    result = est.set_parameters([Parameter("estimator", value="leso")])[0]
+    assert not result.successful and "TD chain" in result.reason, result.reason
+    assert est.get_parameter("estimator").value == "td"
     # At start-up: the same values end the node with the reason (exit 2 under main).
     bad = node_values(SixDofControllerNode, values, lockstep=True, angle_k_p=0.0)
     with pytest.raises(ParamError, match="pitch axis"):

@@ -12,14 +12,15 @@ and a repeated input sends the cached command of its step again.
 
 Parameters: SIXDOF_CONTROLLER_TABLE (the x axis's one-axis parameters with their meaning,
 the controller's model of the rod and coils, its K table, the other axes' gains and the
-allocation's), with the TD's (ESTIMATOR_PARAMS) for the whole-loop check: at start-up and
-on every change the 6-DOF loop linearised about hover (msbs.sixdof.stability.
-SixDofClosedLoop.check) must hold every axis, else the start-up ends the node (exit 2) and
-a change is refused with the reason naming the axis; `allow_unstable` runs anyway with a
-warning. Accepted changes rebuild the controller between two steps (its integrators start
-again). `~/estop` latches 0 V on every coil until `~/rearm` (std_srvs/Trigger).
-Every command carries the controller's identity (msbs.runtime.coil_guard.writer_identity)
-in header.frame_id, as the one-axis controller's.
+allocation's). The whole-loop check (msbs.sixdof.loop_check, through msbs_graph.loop_guard
+with the estimator node's reported values): the 6-DOF loop linearised about hover
+(SixDofClosedLoop.check) must hold every axis, else the start-up ends the node (exit 2), a
+change is refused with the reason naming the axis, and an estimator whose report makes the
+loop fail is noted at ERROR; `allow_unstable` runs anyway with a warning. A value the
+controller cannot run is refused naming it. Accepted changes rebuild the controller
+between two steps (its integrators start again). `~/estop` latches 0 V on every coil
+until `~/rearm` (std_srvs/Trigger). Every command carries the controller's identity
+(msbs.runtime.coil_guard.writer_identity) in header.frame_id, as the one-axis controller's.
 """
 
 from __future__ import annotations
@@ -29,8 +30,6 @@ from typing import Any
 from std_srvs.srv import Trigger
 
 from msbs.control.dfcf import STATUS_ESTOP, STATUS_OK
-from msbs.estimation.estimators import EstimatorSettings
-from msbs.estimation.params import ESTIMATOR_PARAMS
 from msbs.params import LOOP_PARAMS, ParamError, ParamTable, Value
 from msbs.runtime.coil_guard import writer_identity
 from msbs.sixdof.controller import (
@@ -39,9 +38,10 @@ from msbs.sixdof.controller import (
     SixDofController,
     SixDofControllerSettings,
 )
-from msbs.sixdof.stability import SixDofClosedLoop
+from msbs.sixdof.loop_check import CONTROLLER, SixDofLoopGuard
 from msbs.topics import SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_ESTIMATE, SIXDOF_POSE
 from msbs_graph import wire
+from msbs_graph.loop_guard import WholeLoopGuard
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
@@ -63,32 +63,26 @@ MODES = {
 _NO_ESTIMATE = (0.0,) * 5  # f(-1): none before sample 0
 
 
-def build_controller(values: dict[str, Value]) -> tuple[SixDofController, str | None]:
-    """The controller of `values` and the whole-loop check's reason to refuse it (None:
-    the linearised 6-DOF loop holds every axis); ParamError for values it cannot run."""
-    settings = SixDofControllerSettings.from_values(values)
-    ctl = SixDofController(settings)
-    loop = SixDofClosedLoop(settings.model, EstimatorSettings.from_values(values), settings)
-    return ctl, loop.check()
+def build_controller(values: dict[str, Value]) -> SixDofController:
+    """The controller of `values`; ParamError for values it cannot run."""
+    return SixDofController(SixDofControllerSettings.from_values(values))
 
 
 class SixDofControllerNode(LoopNode):
     """The 6-DOF `controller` node (module docstring): publishes
     /msbs/sixdof/controller/commands from the pose, the currents and the estimates."""
 
-    TABLE = ParamTable.union(GRAPH_PARAMS, LOOP_PARAMS, SIXDOF_CONTROLLER_TABLE, ESTIMATOR_PARAMS)
+    TABLE = ParamTable.union(GRAPH_PARAMS, LOOP_PARAMS, SIXDOF_CONTROLLER_TABLE)
     FIXED = ("control_period",)
 
     def __init__(self, node_name: str = "controller", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
         if not self.lockstep:
             raise ParamError("lockstep=false: the 6-DOF graph runs in lockstep only so far")
-        self.ctl, reason = build_controller(self.values)
-        if reason:
-            if not self.values["allow_unstable"]:
-                raise ParamError(f"start-up parameters refused: {reason}")
-            self.get_logger().warning(f"allow_unstable: running although {reason}")
-        self.loop_check = reason or "ok"
+        self.ctl = build_controller(self.values)
+        self.loop_guard = WholeLoopGuard(
+            self, CONTROLLER, unsafe="it keeps controlling", make_guard=SixDofLoopGuard
+        )
         self.raw = b""  # the last command as published
         self.answered_k = -1
         self.counts = {"safe_cycles": 0, "unmet_cycles": 0, "saturated_cycles": 0}
@@ -159,7 +153,7 @@ class SixDofControllerNode(LoopNode):
         """Start the controller afresh at step k (a late joiner going back); an e-stop
         is kept."""
         estopped = self.ctl.estopped
-        self.ctl, _reason = build_controller(self.values)
+        self.ctl = build_controller(self.values)
         if estopped:
             self.ctl.estop()
 
@@ -181,20 +175,15 @@ class SixDofControllerNode(LoopNode):
         """Refuse would-be values the controller cannot run or whose linearised 6-DOF loop
         fails its check (the reason names the parameter or the axis)."""
         try:
-            _ctl, reason = build_controller(new)
+            build_controller(new)
         except ParamError as exc:
             return str(exc)
-        if reason and not new["allow_unstable"]:
-            return reason
-        return None
+        return self.loop_guard.check(new, changed)
 
     def apply_params(self, changed: set[str]) -> None:
         """Rebuild the controller from the accepted values (between two steps)."""
-        estopped = self.ctl.estopped
-        self.ctl, reason = build_controller(self.values)
-        if estopped:
-            self.ctl.estop()
-        self.loop_check = reason or "ok"
+        self.loop_guard.applied(self.values)
+        self.lockstep_restart(self.answered_k + 1)
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         """The diagnostics of this window: the sample, the counts, the loop check."""
@@ -202,7 +191,7 @@ class SixDofControllerNode(LoopNode):
             "dof": 6,
             "cycles": self.answered_k + 1,
             "sample": self.answered_k,
-            "loop_check": self.loop_check,
+            **self.loop_guard.fields(),
             "table_nodes": self.ctl.table.nodes,
             "condition_number_max": self.ctl.table.condition_max,
             **self.counts,
@@ -211,8 +200,8 @@ class SixDofControllerNode(LoopNode):
         }
         if self.ctl.estopped:
             return ERROR, "e-stop latched: 0 V until ~/rearm", fields
-        if self.loop_check != "ok":
-            return ERROR, f"whole-loop check fails: {self.loop_check}", fields
+        if (failure := self.loop_guard.failure()) is not None:
+            return ERROR, failure, fields
         if self.answered_k < 0:
             return OK, "waiting for samples", fields
         return OK, "controlling", fields

@@ -20,7 +20,10 @@ chain's verdict; false on an axis without a chain), `em_force` (the chained axes
 of mass (msbs.sixdof.loads.world_loads of the chained axes' loads, about the rod's axes at
 the measured pitch and yaw; f is minus the load on y, z, pitch and yaw, f_d itself on x).
 A parameter change is validated by building the estimator from the would-be values (a
-refusal names what is wrong) and, accepted, rebuilds it: it re-primes on the next sample.
+refusal names what is wrong) and by the whole-loop check with the controller node's
+reported values (msbs.sixdof.loop_check through msbs_graph.loop_guard: start-up values that
+fail it end the node, exit 2; a change that fails it is refused naming the axis); accepted,
+it rebuilds the estimator, which re-primes on the next sample.
 """
 
 from __future__ import annotations
@@ -35,13 +38,15 @@ from msbs.sixdof.coils import coil_set
 from msbs.sixdof.control_params import SIXDOF_CONTROL_PARAMS, SIXDOF_ESTIMATE_AXES
 from msbs.sixdof.estimation import SixDofEstimator
 from msbs.sixdof.loads import world_loads
+from msbs.sixdof.loop_check import ESTIMATOR, SixDofLoopGuard
 from msbs.sixdof.params import SIXDOF_TABLE, SixDofSettings
 from msbs.sixdof.pose import axis_from_angles
 from msbs.sixdof.table import WRENCH_TABLE_PARAMS, WrenchTable, WrenchTableSettings, hover_pose
 from msbs.sixdof.wrench import WrenchModel
 from msbs.topics import SIXDOF_CURRENT, SIXDOF_ESTIMATE, SIXDOF_POSE
 from msbs_graph import wire
-from msbs_graph.loop_node import OK, WARN, LoopNode
+from msbs_graph.loop_guard import WholeLoopGuard
+from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.sequencer import sequence_fields
@@ -100,6 +105,7 @@ class SixDofEstimatorNode(LoopNode):
         if not self.lockstep:
             raise ParamError("lockstep=false: the 6-DOF graph runs in lockstep only so far")
         self.est = build_estimator(self.values)
+        self.loop_guard = WholeLoopGuard(self, ESTIMATOR, make_guard=SixDofLoopGuard)
         self.raw = b""  # the last estimate as published
         self.done_k = -1
         self.invalid = 0
@@ -167,10 +173,11 @@ class SixDofEstimatorNode(LoopNode):
             build_estimator(new)
         except ParamError as exc:
             return str(exc)
-        return None
+        return self.loop_guard.check(new, changed)
 
     def apply_params(self, changed: set[str]) -> None:
         """Rebuild the estimator (it re-primes on the next sample)."""
+        self.loop_guard.applied(self.values)
         self.est = build_estimator(self.values)
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
@@ -183,8 +190,11 @@ class SixDofEstimatorNode(LoopNode):
             "estimate_axes": str(self.values["estimate_axes"]),
             "estimates": ", ".join(f"{e:.6g}" for e in self.est.estimates),
             "invalid_estimates": self.invalid,
+            **self.loop_guard.fields(),
             **sequence_fields(self.seq),
         }
+        if (failure := self.loop_guard.failure()) is not None:
+            return ERROR, failure, fields
         if self.invalid > before:
             return WARN, f"{self.invalid - before} samples with an invalid estimate", fields
         return OK, "estimating" if self.done_k >= 0 else "waiting for samples", fields

@@ -15,7 +15,7 @@ have (msbs.loop.check.LoopGuard, the start-up rule of docs/graph.md):
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from msbs.loop import check as loop_check
@@ -29,13 +29,25 @@ __all__ = ["WholeLoopGuard"]
 class WholeLoopGuard:
     """The whole-loop check of `node` (a LoopNode) in loop role `role` (loop_check.
     ESTIMATOR or CONTROLLER); `unsafe` is appended to the note of an unsafe loop (what the
-    node then does about it). Raises ParamError if the start-up values are refused."""
+    node then does about it). Raises ParamError if the start-up values are refused.
 
-    def __init__(self, node: Any, role: str, unsafe: str = "") -> None:
+    `make_guard(preset, role, started_ns)` builds another loop's guard with LoopGuard's
+    interface and its `names` (the 6-DOF loop's: msbs.sixdof.loop_check.SixDofLoopGuard)."""
+
+    def __init__(
+        self,
+        node: Any,
+        role: str,
+        unsafe: str = "",
+        make_guard: Callable[[str, str, int], Any] | None = None,
+    ) -> None:
         self.node = node
         self.unsafe = unsafe
         self.values = LoopValues(node, role, self._on_report)
-        self.guard = loop_check.LoopGuard(node.params.preset, role, self.values.started_ns)
+        make = make_guard or loop_check.LoopGuard
+        self.guard = make(node.params.preset, role, self.values.started_ns)
+        # The names whose change can change the loop (the one-axis loop's by default).
+        self.names: frozenset[str] = getattr(self.guard, "names", loop_check.LOOP_NAMES)
         reason = self.guard.start(node.values)
         if reason:
             raise ParamError(f"start-up parameters refused: {reason}")
@@ -51,7 +63,7 @@ class WholeLoopGuard:
     def check(self, new: Mapping[str, Value], changed: set[str]) -> str | None:
         """Why the would-be values `new` (with `changed` names) fail the whole loop with the
         peers' last reported values; None if they pass or no loop parameter changed."""
-        if not changed & loop_check.LOOP_NAMES:
+        if not changed & self.names:
             return None
         return self.guard.check(new)
 
