@@ -112,8 +112,13 @@ def configure_process(nodes: list[LoopNode]) -> None:
         n.cpu_latency = held
 
 
+# A process member's class: every one defaults its node name (Node's own __init__
+# requires one), so it is built without arguments.
+MemberClass = Callable[[], ProcessMember]
+
+
 def main_for(
-    node_class: type[ProcessMember],
+    node_class: MemberClass,
     args: list[str] | None = None,
     start_errors: tuple[type[Exception], ...] = (),
 ) -> int:
@@ -124,7 +129,7 @@ def main_for(
 
 
 def spin_nodes(
-    node_classes: Iterable[type[ProcessMember]],
+    node_classes: Iterable[MemberClass],
     args: list[str] | None = None,
     start_errors: tuple[type[Exception], ...] = (),
 ) -> int:
@@ -167,8 +172,7 @@ def spin_nodes(
         LoopNode.process_tickers = tickers
         LoopNode.refused = False
         for cls in node_classes:
-            # Every member class defaults its node name (Node's own __init__ requires one).
-            nodes.append(cls())  # type: ignore[call-arg]
+            nodes.append(cls())
         executor = _start(nodes, tickers)
         code = _spin(nodes, executor, tickers, stop)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -77,6 +77,12 @@ def _flatten(type_name: str, prefix: str = "") -> list[tuple[str, str]]:
     return out
 
 
+def _record_type(name: str, fields: tuple[str, ...]) -> type[tuple[Any, ...]]:
+    """The namedtuple class `name` with `fields` (mypy types a namedtuple made from
+    run-time names only through a call like this one)."""
+    return namedtuple(name, fields)
+
+
 class Codec:
     """Pack and unpack one message type: `pack(*fields) -> bytes`, `unpack(raw) -> Record`.
 
@@ -92,7 +98,7 @@ class Codec:
         self.fields = tuple(n for n, _ in flat)
         self._codes = tuple(_PRIMITIVES.get(kind) for _n, kind in flat)  # None: a string
         # The record type is built at run time from the message definition.
-        self.record: Any = namedtuple(self.name, self.fields)  # type: ignore[misc]
+        self.record: Any = _record_type(self.name, self.fields)
         # Segments: a tuple of struct codes (fixed run) or None (a string).
         self._segments: list[tuple[str, ...] | None] = []
         run: list[str] = []

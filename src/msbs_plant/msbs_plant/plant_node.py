@@ -284,8 +284,9 @@ class PlantNode(LoopNode):
         self.destroy_timer(self._hold_timer)
         self._hold_timer = None
         u, self._held = self._held, None
+        assert u is not None  # the hold timer runs only while _hold keeps a command
         self.note("monitor_wait", False, f"lockstep: monitors caught up at step {self.plant.k}")
-        self._step(u)  # type: ignore[arg-type]
+        self._step(u)
 
     def _set_last_step(self) -> None:
         duration = float(self.values["duration"])
