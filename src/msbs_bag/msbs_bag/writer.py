@@ -259,11 +259,12 @@ class BagWriter:
     def flush(self) -> None:
         """Make everything written so far survive a killed process."""
         writer = self._require_open()
-        assert writer.storage is not None
+        storage = writer.storage
+        # Typed as rosbags' plugin base, which has no flush: _FlushingWriter installs one
+        # of these two, which do.
+        assert isinstance(storage, _McapStorage | _Sqlite3Storage)
         try:
-            # storage is typed as rosbags' plugin base, which has no flush: it is one of
-            # _McapStorage or _Sqlite3Storage (_FlushingWriter installs them), which do.
-            writer.storage.flush()  # type: ignore[attr-defined]
+            storage.flush()
         except (OSError, sqlite3.Error) as exc:
             self._fail(exc, "flushing")
         self._last_flush = self._clock()
