@@ -192,6 +192,14 @@ class Monitor:
         of commands that reached the plant in their period and the safe-output cycles."""
         # A rig steps on while the runner stops it: its run is steps 0..last_step.
         steps = sorted(k for k in self.x if k <= last_step)
+        out = self._motion(values, steps, last_step)
+        out.update(self._node_counts(steps))
+        return out
+
+    def _motion(
+        self, values: dict[str, object], steps: list[int], last_step: int
+    ) -> dict[str, object]:
+        """The metrics of the states seen (steps), the verdicts and the run's timing."""
         t = [k * self.dt for k in steps]
         x = [self.x[k] for k in steps]
         f_d = [self.f_d[k] for k in steps]
@@ -231,6 +239,12 @@ class Monitor:
             if self.first_wall is not None
             else None,
         )
+        return out
+
+    def _node_counts(self, steps: list[int]) -> dict[str, object]:
+        """What the nodes' own reports say: the CCD stream, the commands in time, the
+        safe-output cycles, and the states this monitor missed."""
+        out: dict[str, object] = {}
         # The CCD stream, from the nodes' own counts: sent by the CCD (on a rig, by the
         # bridge), taken by the controller (its rate is the stream's arrival rate there).
         ccd = self._diag_of("ccd_sensor") or self._diag_of("plant")
@@ -255,7 +269,7 @@ class Monitor:
         out["safe_output_cycles"] = _num(ctl.get("safe_cycles")) if final_ctl else None
         # The metrics above are the monitor's view: say so when it missed states (a real-
         # time runner starved of CPU), rather than report part of the run as all of it.
-        sent = _num(self._diag_of("plant").get("sent:" + topics.STATE))
+        sent = _num(plant.get("sent:" + topics.STATE))
         if isinstance(sent, int) and sent > len(steps):
             out["monitor_missed_states"] = sent - len(steps)
         return out
