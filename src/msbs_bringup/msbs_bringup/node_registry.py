@@ -18,6 +18,7 @@ __all__ = [
     "LAYOUTS",
     "MONITOR",
     "NODES",
+    "SIXDOF_NODES",
     "Row",
     "graph_layout",
     "graph_nodes",
@@ -46,6 +47,29 @@ NODES: tuple[Row, ...] = (
     ),
     # Not in the loop: reads the estimates, the plant never waits for it.
     ("msbs_balance", "balance", "balance", "msbs_balance.balance_node:BalanceNode"),
+)
+# The 6-DOF loop (docs/model-6dof.md Section 16), in start order: lockstep only so far,
+# one process per node (msbs_bringup.run_dof6 starts them).
+SIXDOF_NODES: tuple[Row, ...] = (
+    ("msbs_plant", "sixdof_plant_sim", "plant", "msbs_plant.sixdof_plant_node:SixDofPlantNode"),
+    (
+        "msbs_plant",
+        "sixdof_pose_sensor",
+        "pose_sensor",
+        "msbs_plant.sixdof_pose_node:SixDofPoseNode",
+    ),
+    (
+        "msbs_estimator",
+        "sixdof_estimator",
+        "disturbance_estimator",
+        "msbs_estimator.sixdof_estimator_node:SixDofEstimatorNode",
+    ),
+    (
+        "msbs_controller",
+        "sixdof_controller",
+        "controller",
+        "msbs_controller.sixdof_controller_node:SixDofControllerNode",
+    ),
 )
 # On a rig the hardware bridge (node `plant`) stands in for plant_sim and ccd_sensor: the
 # rig measures x itself and the bridge publishes it (docs/bridge.md).
@@ -93,10 +117,11 @@ def member(row: Row) -> str:
     return row[1] if row == BRIDGE else row[2]
 
 
-def node_classes(rig: bool = False) -> dict[str, Any]:
-    """Node name -> its node class (imports rclpy and the node's package)."""
+def node_classes(rig: bool = False, rows: tuple[Row, ...] | None = None) -> dict[str, Any]:
+    """Node name -> its node class (imports rclpy and the node's package), of the graph's
+    rows or of `rows` (SIXDOF_NODES)."""
     out = {}
-    for _pkg, _exe, name, target in graph_nodes(rig):
+    for _pkg, _exe, name, target in graph_nodes(rig) if rows is None else rows:
         module, cls = target.split(":")
         out[name] = getattr(importlib.import_module(module), cls)
     return out

@@ -38,7 +38,7 @@ from msbs.loop.simulator import ALL_PARAMS, check_duration, settings
 from msbs.params import ParamError, Value, parse_assignment
 from msbs.plant.disturbance import SCENARIOS
 from msbs.plant.model import PlantSettings
-from msbs_bringup import case_options, domain, params_file, run_defaults
+from msbs_bringup import case_options, domain, params_file, run_defaults, sim_dof6
 from msbs_bringup.live_params import LIVE_PARAMS
 
 # loop_container and bench/ import these two from here.
@@ -72,6 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         set_help="any model or node parameter (repeatable)",
     )
     params_file.unset_defaults(p)  # a --params-file may set what was not given
+    sim_dof6.add_dof_argument(p)  # --dof {1,6}; the 6-DOF graph is run_dof6's
     _add_graph_options(p)
     _add_output_options(p)
     _add_process_options(p)
@@ -249,6 +250,10 @@ def run(args: argparse.Namespace) -> int:
     from msbs_bringup.run_graph import run_graph
 
     params_file.settle(args)
+    if getattr(args, "dof", 1) == 6:
+        from msbs_bringup import run_dof6  # loads rclpy, as the one-axis run does
+
+        return run_dof6.run(args)
     rig = bool(args.rig)
     model, extra = split_overrides(args)
     # The file's values where the command line left them; per_node: one node's alone.

@@ -190,6 +190,7 @@ class SixDofEstimatorNode(LoopNode):
             "estimate_axes": str(self.values["estimate_axes"]),
             "estimates": ", ".join(f"{e:.6g}" for e in self.est.estimates),
             "invalid_estimates": self.invalid,
+            "condition_number_max": self.est.table.condition_max,
             **self.loop_guard.fields(),
             **sequence_fields(self.seq),
         }

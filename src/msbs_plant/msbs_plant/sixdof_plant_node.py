@@ -289,6 +289,7 @@ class SixDofPlantNode(LoopNode):
             "in_gap": p.in_gap,
             "pose": ", ".join(f"{c:.6g}" for c in p.pose),
             "condition_number_max": p.table.condition_max,
+            "table_nodes": p.table.nodes,
         }
         if not p.in_gap:
             return ERROR, "the rod left the gap or reached the lateral stop", fields

@@ -1,0 +1,430 @@
+"""`msbs run --dof 6 --lockstep`: the 6-DOF node graph (docs/model-6dof.md Section 16), one
+process per node as `ros2 run` starts them (node_registry.SIXDOF_NODES), judged as `msbs
+sim --dof 6` judges the offline loop.
+
+The run's values are `msbs sim --dof 6`'s (settings_6dof of --preset, --scenario,
+--controller, --seed and --set; a --set name no model table has goes to the nodes that
+declare it, lockstep_timeout say). Each node gets the values its table declares that
+differ from the preset's defaults, `lockstep:=true`, the plant `duration` and `wait_for`
+this runner's monitor, which reads the loop's topics (the state, C1's pose, the estimates
+and the commands) and /diagnostics in the runner's own DDS domain (msbs_bringup.domain).
+Once the plant has run `--duration`, the nodes are stopped (SIGINT, msbs_bringup.processes)
+and the recorded series become a SixDofResult: the JSON or table is `msbs sim --dof 6`'s,
+with the same numbers for the same settings (the lockstep graph is the offline loop, bit
+for bit: tests/graph/test_sixdof_graph.py), plus `graph` (the processes' exit codes, the
+steps, the wall time). Three figures are the graph's own, not bit for bit the offline
+run's: `condition_number_max` is the largest the plant, the estimator and the controller
+report in their diagnostics (6 significant digits) over the K-table cells each visited (the
+offline loop shares one table: the union of the three is its cells), `table_nodes` the
+plant's table alone, and roll's `rate_max_rad_s` is e . omega of the states (the offline
+e . L / J_xx: equal to rounding); `wall_s` and the real-time factor are the graph's, from
+the processes' start (`cpu_s` 0: the CPU is the nodes').
+
+Exit codes: 0 held; 1 a node failed, or the graph stalled (no step for the timeout); 2 a
+refused option or parameter (including a node's start-up refusal: its line is printed);
+3 the loop lost the rod (named on stderr). Real time, --rig, --bag, --respawn, --compose
+(other than none), --params-file, --write-params and --live are refused with --dof 6 for now.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from msbs.estimation.estimators import EstimatorSettings
+from msbs.params import ParamError, ParamTable, Value, parse_assignment
+from msbs.sixdof.controller import SixDofControllerSettings
+from msbs.sixdof.simulator import (
+    PINNED_S,
+    SIXDOF_PARAMS_ALL,
+    SIXDOF_SCENARIOS,
+    SixDofResult,
+    settings_6dof,
+)
+from msbs.sixdof.stability import SixDofClosedLoop
+from msbs.topics import DIAGNOSTICS, SIXDOF_COMMAND, SIXDOF_ESTIMATE, SIXDOF_POSE, SIXDOF_STATE
+from msbs_bringup import domain, sim_dof6
+from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, node_classes
+from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
+from msbs_graph.parameters import ros_value
+from msbs_report.verdict import EXIT_FAILED, EXIT_OK, EXIT_REFUSED
+
+__all__ = ["commands", "node_values", "run"]
+
+# Options of `msbs run` the 6-DOF graph does not take yet (dest -> option).
+_NOT_YET = {
+    "rig": "--rig",
+    "bag": "--bag",
+    "respawn": "--respawn",
+    "params_file": "--params-file",
+    "write_params": "--write-params",
+    "live": "--live",
+}
+EXIT_NODE_FAILED = 1
+
+
+def _refuse(args: argparse.Namespace) -> None:
+    """ParamError naming an option the 6-DOF graph does not take (module docstring)."""
+    if not args.lockstep:
+        raise ParamError(
+            "--dof 6 runs in lockstep only so far (the ten-coil real-time plant side is not "
+            "built): add --lockstep"
+        )
+    for dest, option in _NOT_YET.items():
+        if getattr(args, dest, None):
+            raise ParamError(
+                f"{option} is not offered with --dof 6 yet (the one-axis graph has it)"
+            )
+    if getattr(args, "compose", None) not in (None, "none"):
+        raise ParamError("--compose: the 6-DOF graph runs one process per node (none) so far")
+    if args.scenario not in SIXDOF_SCENARIOS:
+        raise ParamError(
+            f"--scenario {args.scenario}: with --dof 6 allowed {', '.join(SIXDOF_SCENARIOS)}"
+        )
+
+
+def node_values(
+    values: dict[str, object], extra: dict[str, object], tables: dict[str, ParamTable]
+) -> dict[str, dict[str, Value]]:
+    """Per node, the run's values its table declares that differ from the preset's
+    defaults, then `extra` (node-only names, each refused unless some node declares it)."""
+    preset = str(values["preset"])
+    for name in extra:
+        if not any(name in t for t in tables.values()):
+            raise ParamError(f"unknown parameter {name!r} for the 6-DOF graph")
+    out: dict[str, dict[str, Value]] = {}
+    for node, table in tables.items():
+        params: dict[str, Value] = {"preset": preset}
+        for s in table:
+            if s.name in extra:
+                params[s.name] = s.check(extra[s.name])
+            elif s.name in values and (v := s.check(values[s.name])) != s.default_for(preset):
+                params[s.name] = v
+        out[node] = params
+    return out
+
+
+def commands(params: dict[str, dict[str, Value]]) -> list[tuple[str, list[str]]]:
+    """(node name, argv) of each process, as `ros2 run` starts it."""
+    out = []
+    for pkg, exe, name, _target in SIXDOF_NODES:
+        argv = [str(executable(pkg, exe)), "--ros-args"]
+        for k, v in params[name].items():
+            argv += ["-p", f"{k}:={ros_value(v)}"]
+        out.append((name, argv))
+    return out
+
+
+def _split(args: argparse.Namespace) -> tuple[dict[str, object], dict[str, object]]:
+    """(model overrides for settings_6dof, node-only parameters) of --seed and --set."""
+    model: dict[str, object] = {}
+    extra: dict[str, object] = {}
+    if args.seed is not None:
+        model.update(sensor_seed=args.seed, disturbance_seed=args.seed)
+    for text in args.set:
+        name, value = parse_assignment(text)
+        (model if name in SIXDOF_PARAMS_ALL else extra)[name] = value
+    return model, extra
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the 6-DOF graph in lockstep (module docstring); the exit code."""
+    _refuse(args)
+    model, extra = _split(args)
+    values = settings_6dof(args.preset, args.scenario, args.controller, model)
+    extra.update(lockstep=True, duration=float(args.duration), wait_for=MONITOR)
+    tables = {n: c.TABLE for n, c in node_classes(rows=SIXDOF_NODES).items()}
+    try:
+        cmds = commands(node_values(values, extra, tables))
+    except RunError as exc:
+        print(f"msbs run: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
+    if args.dry_run:
+        for _name, argv in cmds:
+            print(" ".join(argv))
+        return EXIT_OK
+    dds = domain.claim()
+    dds.apply()
+    print(f"msbs run: DDS domain {dds.describe()}", file=sys.stderr)
+    with dds:
+        return _run_graph(args, values, cmds)
+
+
+class _Monitor:
+    """The runner's node: every message of the loop's topics it judges, by step, and the
+    nodes' last /diagnostics; its readiness report makes the plant wait for it."""
+
+    TOPICS = (SIXDOF_STATE, SIXDOF_POSE, SIXDOF_ESTIMATE, SIXDOF_COMMAND)
+
+    def __init__(self, context: Any) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.node import Node
+
+        from msbs_graph import wire
+        from msbs_graph.qos import diagnostics_qos, input_qos
+        from msbs_graph.readiness import Readiness
+        from msbs_interfaces.msg import (
+            CoilCommands,
+            PoseMeasurement,
+            SixDofPlantState,
+            WrenchEstimate,
+        )
+
+        self.node = Node(MONITOR, context=context)
+        types = (SixDofPlantState, PoseMeasurement, WrenchEstimate, CoilCommands)
+        self.fields = {t: wire.codec(m).fields for t, m in zip(self.TOPICS, types, strict=True)}
+        self.got: dict[str, dict[int, Any]] = {t: {} for t in self.TOPICS}
+        self.subs = [
+            self.node.create_subscription(
+                m, t, self._taker(t, wire.codec(m).unpack), input_qos(True), raw=True
+            )
+            for t, m in zip(self.TOPICS, types, strict=True)
+        ]
+        self.diagnostics: dict[str, dict[str, str]] = {}
+        self.diag_sub = self.node.create_subscription(
+            DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, diagnostics_qos()
+        )
+        self.readiness = Readiness(self.node, self._counts)
+        self._steps = 0
+
+    def _taker(self, topic: str, unpack: Callable[[bytes], Any]) -> Callable[[bytes], None]:
+        got = self.got[topic]
+        state = topic == SIXDOF_STATE
+
+        def take(raw: bytes) -> None:
+            rec = unpack(raw)
+            got.setdefault(rec.step if state else rec.sample_index, rec)
+
+        return take
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for status in msg.status:
+            name = status.name.rsplit(":", 1)[-1].strip().lstrip("/")
+            self.diagnostics[name] = {kv.key: kv.value for kv in status.values}
+
+    def _counts(self) -> dict[str, int]:
+        return {
+            "in:" + t: s.get_publisher_count() for t, s in zip(self.TOPICS, self.subs, strict=True)
+        }
+
+    def series(self, topic: str, first: str, width: int, n: int) -> np.ndarray:
+        """Fields `first` ... (`width` of them) of steps 0..n-1 of `topic`, as rows."""
+        j = self.fields[topic].index(first)
+        return np.array([self.got[topic][k][j : j + width] for k in range(n)], dtype=float)
+
+    def steps(self) -> int:
+        """How many consecutive steps from 0 have every judged topic (kept: each call
+        looks only past the last count)."""
+        n = self._steps
+        while all(n in self.got[t] for t in self.TOPICS):
+            n += 1
+        self._steps = n
+        return n
+
+    def close(self) -> None:
+        """Destroy the monitor's node."""
+        self.node.destroy_node()
+
+
+def _run_graph(
+    args: argparse.Namespace, values: dict[str, object], cmds: list[tuple[str, list[str]]]
+) -> int:
+    """Start the processes, watch the run, stop them, judge it (module docstring)."""
+    import rclpy
+    from rclpy.context import Context
+
+    from msbs_graph import make_executor, middleware
+
+    middleware.use_profile()
+    context = Context()
+    rclpy.init(context=context)
+    logs = Path(tempfile.mkdtemp(prefix="msbs-run-dof6-"))
+    print(f"msbs run: node logs in {logs}", file=sys.stderr)
+    monitor = _Monitor(context)
+    executor: Any = make_executor("events", context)
+    executor.add_node(monitor.node)
+
+    def spin(seconds: float) -> None:
+        executor.spin_once(timeout_sec=seconds)
+
+    procs = [NodeProcess(n, argv, (logs / f"{n}.log").open("w")) for n, argv in cmds]
+    try:
+        for p in procs:
+            p.start()
+        n = round(float(args.duration) / _num(values["control_period"]))
+        wall0 = time.monotonic()
+        failure = _watch(monitor, procs, n, args.timeout or 30.0 + 20.0 * args.duration, spin)
+        wall = time.monotonic() - wall0
+        stop_all(procs, idle=spin)
+        deadline = time.monotonic() + 3.0  # the final reports, sent as the nodes stop
+        while time.monotonic() < deadline and not _reported(monitor):
+            spin(0.05)
+    finally:
+        stop_all(procs)
+        executor.remove_node(monitor.node)
+        monitor.close()
+        executor.shutdown()
+        rclpy.shutdown(context=context)
+    codes = {p.name: p.returncode for p in procs}
+    if failure is not None:
+        return _failed(failure, procs, logs)
+    return _judge(args, values, monitor, n, {"steps": n, "wall_s": wall, "exit_codes": codes})
+
+
+def _watch(
+    monitor: _Monitor,
+    procs: list[NodeProcess],
+    n: int,
+    stall_s: float,
+    spin: Callable[[float], None],
+) -> NodeProcess | str | None:
+    """Spin until the monitor has `n` steps: None; a process that ended first; or why
+    the graph stalled (no new step for `stall_s` wall seconds)."""
+    last, since = -1, time.monotonic()
+    while (k := monitor.steps()) < n:
+        for p in procs:
+            if p.poll() is not None:
+                return p
+        if k != last:
+            last, since = k, time.monotonic()
+        elif time.monotonic() - since > stall_s:
+            return f"the 6-DOF graph stalled at step {k} of {n} for {stall_s:g} s"
+        spin(0.02)
+    return None
+
+
+def _reported(monitor: _Monitor) -> bool:
+    # Every node's final report is in (msbs_graph.shutdown marks it `final_report`).
+    names = [row[2] for row in SIXDOF_NODES]
+    return all("final_report" in monitor.diagnostics.get(n, {}) for n in names)
+
+
+def _failed(failure: NodeProcess | str, procs: list[NodeProcess], logs: Path) -> int:
+    """Say what failed (a node's last log lines); 2 for a node's start-up refusal."""
+    if isinstance(failure, str):
+        print(f"msbs run: {failure}", file=sys.stderr)
+        return EXIT_NODE_FAILED
+    tail = (logs / f"{failure.name}.log").read_text().strip().splitlines()[-3:]
+    print(
+        f"msbs run: {failure.name} exited with {failure.returncode} before the run ended: "
+        + " | ".join(tail),
+        file=sys.stderr,
+    )
+    return EXIT_REFUSED if failure.returncode == EXIT_REFUSED else EXIT_NODE_FAILED
+
+
+def _judge(
+    args: argparse.Namespace,
+    values: dict[str, object],
+    monitor: _Monitor,
+    n: int,
+    graph: dict[str, object],
+) -> int:
+    """The run's JSON or table (`msbs sim --dof 6`'s, plus `graph`) and its exit code."""
+    res = _result(values, monitor, n)
+    wall = graph["wall_s"]
+    res.wall_s = float(wall) if isinstance(wall, float) else 0.0  # the graph's, from step 0
+    out = sim_dof6.result_json(args, res)
+    out["graph"] = graph
+    if args.json:
+        print(json.dumps(out))
+    else:
+        sim_dof6._print_table(out)
+        print(f"graph: {graph}")
+    reason = res.lost()
+    if reason is not None:
+        print(f"msbs run: the 6-DOF loop lost the rod: {reason}", file=sys.stderr)
+        return EXIT_FAILED
+    codes = graph["exit_codes"]
+    assert isinstance(codes, dict)
+    if any(c not in (0, None) for c in codes.values()):
+        print(f"msbs run: a node exited with an error: {codes}", file=sys.stderr)
+        return EXIT_NODE_FAILED
+    return EXIT_OK
+
+
+def _result(values: dict[str, object], m: _Monitor, n: int) -> SixDofResult:
+    """The recorded series as `simulate_6dof` returns them, with the whole-loop verdicts
+    of the run's values (SixDofClosedLoop) and the nodes' reported figures."""
+    dt = _num(values["control_period"])
+    res = SixDofResult(dict(values))
+    res.t = np.arange(n) * dt
+    pose = np.hstack(
+        [m.series(SIXDOF_STATE, "pose_position_x", 3, n), m.series(SIXDOF_STATE, "pitch", 2, n)]
+    )
+    res.pose = pose
+    res.measured = m.series(SIXDOF_POSE, "position_x", 5, n)
+    res.roll = m.series(SIXDOF_STATE, "roll", 1, n)[:, 0]
+    w = m.series(SIXDOF_STATE, "twist_angular_x", 3, n)
+    p, y = pose[:, 3], pose[:, 4]
+    axis = np.stack([np.cos(y) * np.cos(p), np.sin(y) * np.cos(p), -np.sin(p)], 1)
+    res.roll_rate = np.einsum("ij,ij->i", axis, w)  # the spin about the rod's axis
+    res.currents = m.series(SIXDOF_STATE, "current_0", 10, n)
+    res.voltages = m.series(SIXDOF_COMMAND, "voltage_0", 10, n)
+    res.loads = m.series(SIXDOF_STATE, "load_axes_0", 5, n)
+    res.estimates = m.series(SIXDOF_ESTIMATE, "estimate_0", 5, n)
+    res.demand = m.series(SIXDOF_COMMAND, "demand_0", 5, n)
+    res.achieved = m.series(SIXDOF_COMMAND, "achieved_0", 5, n)
+    res.unmet = m.series(SIXDOF_COMMAND, "unmet", 1, n)[:, 0] > 0.5
+    res.pinned_coils = _pinned(res.voltages, _num(values["u_max"]), round(PINNED_S / dt))
+    in_gap = m.series(SIXDOF_STATE, "in_gap", 1, n)[:, 0] > 0.5
+    res.held_in_gap = bool(in_gap.all()) and not res.pinned_coils and bool(np.isfinite(pose).all())
+    res.final_pose = tuple(float(v) for v in pose[-1])
+    _reported_figures(res, m)
+    ctl = SixDofControllerSettings.from_values(values)
+    cl = SixDofClosedLoop(ctl.model, EstimatorSettings.from_values(values), ctl)
+    res.spectral_radius = cl.spectral_radius()
+    res.axis_spectral_radius = cl.axis_spectral_radius()
+    res.stability = cl.check()
+    return res
+
+
+def _num(value: object) -> float:
+    """A resolved numeric value as a float (settings_6dof checked it)."""
+    if not isinstance(value, int | float):
+        raise ParamError(f"expected a number, got {value!r}")
+    return float(value)
+
+
+def _pinned(voltages: np.ndarray, u_max: float, limit: int) -> tuple[int, ...]:
+    """The coils that sat at the chopper limit for `limit` periods in a row."""
+    out = []
+    for c in range(voltages.shape[1]):
+        run = best = 0
+        for at in np.abs(voltages[:, c]) >= u_max:
+            run = run + 1 if at else 0
+            best = max(best, run)
+        if best >= limit:
+            out.append(c)
+    return tuple(out)
+
+
+def _reported_figures(res: SixDofResult, m: _Monitor) -> None:
+    """condition_number_max (the largest of the three K tables' reports), the table's
+    nodes (the plant's) and the controller's safe outputs, from the final diagnostics."""
+    d = m.diagnostics
+
+    def number(node: str, key: str) -> float:
+        try:
+            return float(d.get(node, {}).get(key, "nan"))
+        except ValueError:
+            return math.nan
+
+    conds = [
+        number(n, "condition_number_max") for n in ("plant", "controller", "disturbance_estimator")
+    ]
+    known = [c for c in conds if math.isfinite(c)]
+    res.condition_number_max = max(known) if known else math.nan
+    nodes = number("plant", "table_nodes")
+    res.table_nodes = int(nodes) if math.isfinite(nodes) else 0
+    safe = number("controller", "safe_outputs")
+    res.safe_outputs = int(safe) if math.isfinite(safe) else 0

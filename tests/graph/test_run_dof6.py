@@ -1,0 +1,68 @@
+"""`msbs run --dof 6 --lockstep` (msbs_bringup.run_dof6): the four 6-DOF node processes
+started from the registry give `msbs sim --dof 6`'s JSON for the same settings (the
+lockstep graph is the offline loop), and what the 6-DOF graph does not take is refused
+(exit 2), a node's start-up refusal included, naming why.
+
+Each run is a `msbs` process of its own: the runner claims its own DDS domain and exports
+it, which must not leak into this test process.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from typing import Any
+
+import pytest
+
+from msbs_report.verdict import EXIT_OK, EXIT_REFUSED
+
+# What the graph reports of its own (run_dof6's docstring): timing, and figures reported
+# through diagnostics or computed from the states.
+OWN = {"wall_s", "cpu_s", "real_time_factor", "real_time_factor_cpu", "table_nodes", "graph"}
+
+
+def _msbs(*argv: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
+    exe = shutil.which("msbs")
+    assert exe, "msbs is not on PATH (run the tests through scripts/in-env)"
+    return subprocess.run(
+        [exe, *argv], capture_output=True, text=True, timeout=timeout, check=False
+    )
+
+
+def test_run_dof6_lockstep_gives_the_offline_json() -> None:
+    case = ["--dof", "6", "--scenario", "y-step", "--duration", "1.2", "--json"]
+    ran = _msbs("run", "--lockstep", *case)
+    assert ran.returncode == EXIT_OK, ran.stderr[-2000:]
+    graph: dict[str, Any] = json.loads(ran.stdout)
+    sim = _msbs("sim", *case)
+    assert sim.returncode == EXIT_OK, sim.stderr[-2000:]
+    offline: dict[str, Any] = json.loads(sim.stdout)
+    info = graph["graph"]
+    assert info["steps"] == 2400 and set(info["exit_codes"].values()) == {0}, info
+    print(f"msbs run --dof 6 --lockstep: 2400 steps in {info['wall_s']:.1f} s")
+    keys = (set(graph) | set(offline)) - OWN
+    differ = {k: (graph.get(k), offline.get(k)) for k in keys if graph.get(k) != offline.get(k)}
+    # Reported to 6 digits, and roll's rate from the states' omega (to rounding): below.
+    assert set(differ) <= {"condition_number_max", "roll"}, differ
+    assert graph["axes"] == offline["axes"]  # every axis's swing, rms, coil voltage
+    assert graph["condition_number_max"] == pytest.approx(offline["condition_number_max"], 1e-5)
+    assert graph["roll"]["final_rad"] == offline["roll"]["final_rad"]
+    assert graph["roll"]["rate_max_rad_s"] == pytest.approx(offline["roll"]["rate_max_rad_s"])
+    assert graph["axes"]["y"]["swing_mm"] > 0.3  # the 0.05 N step moved the rod
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        ((), "lockstep only"),
+        (("--lockstep", "--bag", "bags/x"), "--bag is not offered with --dof 6"),
+        (("--lockstep", "--set", "lateral_k_d=0"), "the z axis has an eigenvalue"),
+        (("--lockstep", "--set", "no_such_thing=1"), "no_such_thing"),
+    ],
+)
+def test_run_dof6_refusals_name_why(argv: tuple[str, ...], says: str) -> None:
+    ran = _msbs("run", "--dof", "6", "--duration", "0.2", *argv, timeout=120.0)
+    assert ran.returncode == EXIT_REFUSED, (ran.returncode, ran.stderr[-2000:])
+    assert says in ran.stderr, ran.stderr[-2000:]
