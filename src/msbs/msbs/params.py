@@ -161,6 +161,22 @@ class ParamTable:
             values[name] = self[name].check(value)
         return values
 
+    def case(
+        self,
+        preset: str,
+        names: Mapping[str, str],
+        chosen: Mapping[str, object],
+        overrides: Mapping[str, object] | None = None,
+    ) -> dict[str, object]:
+        """A named case's values: `chosen` (what its scenario and controller set, each one
+        value or one per preset) over the defaults of `preset`, validated `overrides` over
+        both, then `names` (preset, scenario, controller) as values of their own."""
+        picked = {k: v[preset] if isinstance(v, Mapping) else v for k, v in chosen.items()}
+        picked.update(overrides or {})
+        values: dict[str, object] = {**self.resolve(preset, picked)}
+        values.update(names)
+        return values
+
     def __add__(self, other: ParamTable) -> ParamTable:
         return ParamTable(self.specs + other.specs)
 

@@ -51,14 +51,10 @@ def settings(
         raise ParamError(
             f"controller={controller!r} is unknown: allowed {', '.join(SIM_CONTROLLERS)}"
         )
-    chosen: dict[str, object] = {**SCENARIOS[scenario], **SIM_CONTROLLERS[controller]}
-    chosen = {k: v[preset] if isinstance(v, Mapping) else v for k, v in chosen.items()}
-    chosen.update(overrides or {})
-    values: dict[str, object] = {**ALL_PARAMS.resolve(preset, chosen)}
-    values["preset"] = preset
-    values["scenario"] = scenario
-    values["controller"] = controller
-    return values
+    names = {"preset": preset, "scenario": scenario, "controller": controller}
+    return ALL_PARAMS.case(
+        preset, names, {**SCENARIOS[scenario], **SIM_CONTROLLERS[controller]}, overrides
+    )
 
 
 @dataclass

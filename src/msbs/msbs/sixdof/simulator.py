@@ -126,14 +126,10 @@ def settings_6dof(
             f"controller={controller!r} is unknown in 6 DOF: allowed "
             f"{', '.join(SIXDOF_CONTROLLERS)} (the x axis's modes with the TD estimator)"
         )
-    chosen: dict[str, object] = {**SIXDOF_SCENARIOS[scenario], **SIXDOF_CONTROLLERS[controller]}
-    chosen = {k: v[preset] if isinstance(v, Mapping) else v for k, v in chosen.items()}
-    chosen.update(overrides or {})
-    values: dict[str, object] = {**SIXDOF_PARAMS_ALL.resolve(preset, chosen)}
-    values["preset"] = preset
-    values["scenario"] = scenario
-    values["controller"] = controller
-    return values
+    names = {"preset": preset, "scenario": scenario, "controller": controller}
+    return SIXDOF_PARAMS_ALL.case(
+        preset, names, {**SIXDOF_SCENARIOS[scenario], **SIXDOF_CONTROLLERS[controller]}, overrides
+    )
 
 
 @dataclass
