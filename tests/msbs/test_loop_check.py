@@ -108,3 +108,28 @@ def test_start_up_rule_the_newcomer_refuses_an_older_node_reports() -> None:
     assert "disturbance_estimator" in (c.reason or "")
     # An unstable PID is refused at once, whatever else is known.
     assert "unstable" in (LoopGuard("paper-sim", CONTROLLER, 0).start({**ctl, "k_d": 0.0}) or "")
+
+
+def test_the_sixdof_guard_keeps_the_same_start_up_rule() -> None:
+    # msbs.sixdof.loop_check.SixDofLoopGuard shares LoopGuard's rule (StartupRule): the
+    # newcomer refuses, an older confirmed node reports UNSAFE, allow_unstable keeps it.
+    from msbs.sixdof import loop_check as six
+
+    est = six.TABLES[six.ESTIMATOR].defaults("paper-sim")
+    ctl = six.TABLES[six.CONTROLLER].defaults("paper-sim")
+    bad_ctl = {**ctl, "lateral_k_d": 0.0}  # z unstable (docs/model-6dof.md, Section 16)
+    e = six.SixDofLoopGuard("paper-sim", six.ESTIMATOR, started_ns=2)
+    assert e.start(est) is None and e.state == loop_check.PENDING  # the controller unknown
+    e.update(six.CONTROLLER, bad_ctl, started_ns=1)
+    assert e.review(est) == loop_check.REFUSE
+    assert (e.reason or "").startswith("with the values of sixdof_controller: ")
+    old = six.SixDofLoopGuard("paper-sim", six.ESTIMATOR, started_ns=0)
+    old.update(six.CONTROLLER, ctl, started_ns=1)
+    assert old.start(est) is None and old.confirmed and old.state == loop_check.OK
+    old.update(six.CONTROLLER, bad_ctl, started_ns=1)
+    assert old.review(est) == loop_check.UNSAFE
+    c = six.SixDofLoopGuard("paper-sim", six.CONTROLLER, started_ns=0)
+    assert c.start(bad_ctl) is not None  # refused at once: the defaults stand in
+    kept = six.SixDofLoopGuard("paper-sim", six.CONTROLLER, started_ns=0)
+    assert kept.start({**bad_ctl, "allow_unstable": True}) is None
+    assert kept.state == loop_check.OK and kept.reason is not None  # kept, and warned

@@ -100,32 +100,50 @@ REFUSE = "refuse"
 UNSAFE = "unsafe"
 
 
-class LoopGuard(LoopCheck):
-    """LoopCheck plus the start-up rule the loop nodes share (docs/graph.md).
+class StartupRule:
+    """The start-up rule every loop guard keeps (docs/graph.md), over its `check`.
 
     At construction a node checks what it can (`start`): a reason there is a refusal
     (exit 2). Its start-up is confirmed by the first complete check that passes. When a
     peer's report completes a check that fails, the node refuses to run (REFUSE) if it is
     not confirmed yet and started last of the nodes checked (the newcomer brought the
     values in); otherwise the loop is UNSAFE: the node keeps running and reports it (the
-    controller then uses no estimate)."""
+    controller then uses no estimate). `allow_unstable` keeps a failing loop running,
+    warned. A guard gives `check`, `complete`, `peers` and `started_last`."""
 
-    def __init__(self, preset: str, role: str, started_ns: int) -> None:
-        super().__init__(preset, role)
-        self.started_ns = started_ns
-        self.confirmed = False
-        self.state = PENDING
-        self.reason: str | None = None
+    started_ns: int
+    confirmed: bool
+    state: str
+    reason: str | None
+
+    def check(self, own: Mapping[str, Value]) -> str | None:
+        """The reason the loop with this node's values fails, or None."""
+        raise NotImplementedError
+
+    def complete(self, own: Mapping[str, Value]) -> bool:
+        """Whether every peer's values are known."""
+        raise NotImplementedError
+
+    def peers(self) -> list[str]:
+        """The reported roles the check uses."""
+        raise NotImplementedError
+
+    def started_last(self) -> bool:
+        """Whether this node started after every peer the check uses."""
+        raise NotImplementedError
+
+    def allowed(self, own: Mapping[str, Value]) -> bool:
+        """Whether `allow_unstable` keeps a failing loop running."""
+        return bool(own.get("allow_unstable", False))
 
     def start(self, own: Mapping[str, Value]) -> str | None:
         """The start-up check with what is known so far; a reason means: refuse."""
         reason = self.check(own)
-        if reason is not None and own.get("allow_unstable"):
+        if reason is not None and self.allowed(own):
             self.confirmed, self.state, self.reason = True, OK, reason  # kept, and warned
             return None
         if reason is None and self.complete(own):
-            self.confirmed = True
-            self.state = OK
+            self.confirmed, self.state = True, OK
         return reason
 
     def review(self, own: Mapping[str, Value]) -> str:
@@ -135,13 +153,24 @@ class LoopGuard(LoopCheck):
             return PENDING
         reason = self.check(own)
         self.reason = reason
-        if reason is None or own.get("allow_unstable"):
-            self.confirmed = True
-            self.state = OK
-        elif not self.confirmed and all(self.started_ns >= t for t in self.started.values()):
-            self.state = REFUSE
-            self.reason = f"with the values of {', '.join(self.peers())}: {reason}"
-        else:
-            self.state = UNSAFE
-            self.reason = f"with the values of {', '.join(self.peers())}: {reason}"
+        if reason is None or self.allowed(own):
+            self.confirmed, self.state = True, OK
+            return OK
+        self.reason = f"with the values of {', '.join(self.peers())}: {reason}"
+        self.state = REFUSE if not self.confirmed and self.started_last() else UNSAFE
         return self.state
+
+
+class LoopGuard(LoopCheck, StartupRule):
+    """LoopCheck plus the start-up rule the loop nodes share (StartupRule)."""
+
+    def __init__(self, preset: str, role: str, started_ns: int) -> None:
+        super().__init__(preset, role)
+        self.started_ns = started_ns
+        self.confirmed = False
+        self.state = PENDING
+        self.reason: str | None = None
+
+    def started_last(self) -> bool:
+        """Whether this node started after every node whose report the check used."""
+        return all(self.started_ns >= t for t in self.started.values())

@@ -20,7 +20,7 @@ from collections.abc import Mapping
 
 from msbs.estimation.estimators import EstimatorSettings
 from msbs.estimation.params import ESTIMATOR_PARAMS
-from msbs.loop.check import OK, PENDING, REFUSE, UNSAFE
+from msbs.loop.check import PENDING, StartupRule
 from msbs.params import LOOP_PARAMS, ParamError, ParamTable, Value
 from msbs.sixdof.controller import SIXDOF_CONTROLLER_TABLE, SixDofControllerSettings
 from msbs.sixdof.stability import SixDofClosedLoop
@@ -55,9 +55,9 @@ def check_values(estimator: Mapping[str, Value], controller: Mapping[str, Value]
         return f"the 6-DOF stability check could not run: {exc}"
 
 
-class SixDofLoopGuard:
+class SixDofLoopGuard(StartupRule):
     """The check as node `role` (ESTIMATOR or CONTROLLER) sees it, with msbs.loop.check.
-    LoopGuard's interface and start-up rule (module docstring): `start(own)`,
+    LoopGuard's interface and its start-up rule (msbs.loop.check.StartupRule): `start(own)`,
     `update(role, values, started_ns)`, `review(own)`, `check(own)`, `state`, `reason`."""
 
     names = LOOP_NAMES  # a change of these can change the loop (msbs_graph.loop_guard)
@@ -104,32 +104,11 @@ class SixDofLoopGuard:
         est, ctl = (mine, peer) if self.role == ESTIMATOR else (peer, mine)
         return check_values(est, ctl)
 
-    def _allowed(self, own: Mapping[str, Value]) -> bool:
-        # allow_unstable is the controller's; the estimator reads the controller's report.
+    def allowed(self, own: Mapping[str, Value]) -> bool:
+        """allow_unstable is the controller's; the estimator reads the controller's report."""
         values = own if self.role == CONTROLLER else (self.known or {})
         return bool(values.get("allow_unstable", False))
 
-    def start(self, own: Mapping[str, Value]) -> str | None:
-        """The start-up check with what is known so far; a reason means: refuse."""
-        reason = self.check(own)
-        if reason is not None and self._allowed(own):
-            self.confirmed, self.state, self.reason = True, OK, reason  # kept, and warned
-            return None
-        if reason is None and self.complete(own):
-            self.confirmed, self.state = True, OK
-        return reason
-
-    def review(self, own: Mapping[str, Value]) -> str:
-        """After a report or an own change: OK, PENDING, REFUSE or UNSAFE (`reason`)."""
-        if not self.complete(own):
-            self.state, self.reason = PENDING, None
-            return PENDING
-        reason = self.check(own)
-        self.reason = reason
-        if reason is None or self._allowed(own):
-            self.confirmed, self.state = True, OK
-            return OK
-        self.reason = f"with the values of {self.peer}: {reason}"
-        last = self.started_ns >= self.peer_started
-        self.state = REFUSE if not self.confirmed and last else UNSAFE
-        return self.state
+    def started_last(self) -> bool:
+        """Whether this node started after the peer (its report's start time)."""
+        return self.started_ns >= self.peer_started
