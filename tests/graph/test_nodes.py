@@ -143,7 +143,7 @@ def test_lockstep_square_dfcf_equals_the_simulator(make_graph: Callable[..., Gra
     fhat = [g.monitor.f_hat[k] for k in range(n)]
     assert fhat == sim.f_hat
     plant = g.nodes["plant"]
-    assert plant.timeouts == 0 and plant.complete
+    assert plant.watch.timeouts == 0 and plant.complete
     # Every publisher counted what it sent (the diagnostics report it, above).
     assert g.nodes["ccd_sensor"].out.sent == n
     assert g.nodes["controller"].out.sent == n

@@ -180,7 +180,7 @@ def test_sixdof_lockstep_equals_the_offline_simulator(
             guard = nodes[name].loop_guard
             assert guard.passed and guard.guard.peers(), (name, guard.guard.reason)
         plant = nodes["plant"]
-        assert plant.complete and plant.timeouts == 0 and plant.stepper.resends == 0
+        assert plant.complete and plant.watch.timeouts == 0 and plant.stepper.resends == 0
         assert nodes["controller"].out.sent == n and nodes["pose_sensor"].out.sent == n
         assert len(rec.got[state]) == n and len(rec.got[current]) == n
     finally:

@@ -14,6 +14,7 @@ One piece of code per idea, so the plant, sensor, estimator, controller and bala
 - `notes`: state changes logged once per change, burst-limited (msbs.runtime.burst);
 - `diagnostics`: a node's 1 Hz /diagnostics report;
 - `readiness`: matched-endpoint reports and the plant's start gate;
+- `lockstep_watch`: the lockstep plant's progress watch (timeout, note, resend);
 - `timers`: a periodic callback on the process's loop or a ROS timer;
 - `shutdown`: the process member contract and a loop node's final report;
 - `loop_values`: every loop node's parameter values, latched for the whole-loop check;

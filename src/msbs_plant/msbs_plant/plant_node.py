@@ -25,7 +25,6 @@ import time
 from typing import Any, cast
 
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
@@ -40,6 +39,7 @@ from msbs.runtime.timing import Latency, LoopStats
 from msbs.topics import CLOCK, COMMAND, CURRENT, STATE
 from msbs_graph import wire
 from msbs_graph.endpoints import Polled
+from msbs_graph.lockstep_watch import LockstepWatch
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.loop_values import LoopValues
 from msbs_graph.parameters import GRAPH_PARAMS
@@ -122,7 +122,6 @@ class PlantNode(LoopNode):
         self.guard = CoilGuard(GuardSettings.from_values(v))
         self.safety = SafetyOutlet(self)
         self.late = 0
-        self.timeouts = 0
         self.bad_commands = 0
         self.running = False
         self.complete = False
@@ -133,12 +132,19 @@ class PlantNode(LoopNode):
         self.loop_latency = Latency()
         self.tick_ns = [0] * TICK_RING
         self._window = (0, 0, 0, 0, 0)
-        self._progress_at = 0
         self.gate = StartGate(self, str(self.values["wait_for"]))
         self._held: float | None = None  # lockstep: a command held while a monitor catches up
         self._hold_timer: Any = None
         self.monitor_waits = 0
         self.stepper = lockstep.Stepper()
+        self.watch = LockstepWatch(
+            self,
+            self.stepper,
+            step=lambda: self.plant.k,
+            progress=lambda: self.stats.cycles,
+            resend=lambda j: self._send(*self.sent[j]),
+            waiting=lambda: self._held is not None,  # held back for a monitor: not stalled
+        )
         # Lockstep: steps k-1 and k as published (state, current, clock), for a resend.
         self.sent: dict[int, tuple[bytes, bytes, tuple[int, int]]] = {}
         self.clock_msg = Clock()
@@ -164,7 +170,6 @@ class PlantNode(LoopNode):
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
         self._publish_safety()
         self._tick_timer: Any = None  # a Ticker or a ROS timer (LoopNode.periodic)
-        self._timeout_timer: Timer | None = None
         self._start_timer = self.create_timer(0.02, self._wait_for_loop, clock=self.steady)
 
     # ---------------------------------------------------------------- start-up
@@ -184,17 +189,10 @@ class PlantNode(LoopNode):
         )
         self._publish()
         if self.lockstep:
-            self._arm_timeout()
+            self.watch.arm()
         else:
             self._tick_timer = self.periodic(self.dt, self._tick)
         self._check_complete()
-
-    def _arm_timeout(self) -> None:
-        if self._timeout_timer is not None:
-            self.destroy_timer(self._timeout_timer)
-        self._timeout_timer = self.create_timer(
-            float(self.values["lockstep_timeout"]), self._check_progress, clock=self.steady
-        )
 
     # ---------------------------------------------------------------- the loop
     def _publish(self) -> None:
@@ -297,8 +295,7 @@ class PlantNode(LoopNode):
             self.complete = True
             if self._tick_timer is not None:
                 self._tick_timer.cancel()
-            if self._timeout_timer is not None:
-                self._timeout_timer.cancel()
+            self.watch.cancel()
             self.note(
                 "complete",
                 True,
@@ -403,26 +400,6 @@ class PlantNode(LoopNode):
             self._latched()
         return response
 
-    def _check_progress(self) -> None:
-        cycles = self.stats.cycles
-        k = self.plant.k
-        if cycles != self._progress_at or self._held is not None:
-            self._progress_at = cycles
-            self.note("lockstep_wait", None, f"lockstep: running again at step {k}")
-            return
-        self.timeouts += 1
-        steps = self.stepper.resend_steps()
-        self.note(
-            "lockstep_wait",
-            k,
-            f"lockstep: no command for step {k} within "
-            f"{self.values['lockstep_timeout']} s; resending steps "
-            f"{', '.join(map(str, steps))}",
-            WARN,
-        )
-        for j in steps:
-            self._send(*self.sent[j])
-
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
         """Apply changed run-time parameters (disturbance, sensor) from the next step on."""
@@ -451,8 +428,8 @@ class PlantNode(LoopNode):
             self.guard.configure(GuardSettings.from_values(v))
         if "duration" in changed:
             self._set_last_step()
-        if "lockstep_timeout" in changed and self._timeout_timer is not None and not self.complete:
-            self._arm_timeout()
+        if "lockstep_timeout" in changed and self.watch.armed and not self.complete:
+            self.watch.arm()
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         """The diagnostics of this window: step, rates, latency and the lockstep pace."""
@@ -460,11 +437,11 @@ class PlantNode(LoopNode):
         misses, late, timeouts, steps, refused = self._window
         new_misses = self.stats.misses - misses
         new_late = self.late - late
-        new_timeouts = self.timeouts - timeouts
+        new_timeouts = self.watch.timeouts - timeouts
         new_steps = max(p.k - steps, 1)
         g = self.guard
         new_refused = g.refused_commands - refused
-        self._window = (self.stats.misses, self.late, self.timeouts, p.k, g.refused_commands)
+        self._window = (self.stats.misses, self.late, self.watch.timeouts, p.k, g.refused_commands)
         self._publish_safety()  # the repeat (SAFETY_REPEAT_S) while nothing changes
         fields: dict[str, object] = {
             "mode": "lockstep" if self.lockstep else "real time",
@@ -475,7 +452,7 @@ class PlantNode(LoopNode):
             **self.stats.fields(),
             **self.loop_latency.fields("loop"),
             "late_commands": self.late,
-            "lockstep_timeouts": self.timeouts,
+            "lockstep_timeouts": self.watch.timeouts,
             "lockstep_resends": self.stepper.resends,
             "monitor_waits": self.monitor_waits,
             "bad_commands": self.bad_commands,

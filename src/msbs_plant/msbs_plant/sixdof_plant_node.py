@@ -29,7 +29,6 @@ import math
 from typing import Any
 
 import numpy as np
-from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock
 
 from msbs.loop import lockstep
@@ -51,6 +50,7 @@ from msbs.sixdof.step import SixDofPlantSide
 from msbs.sixdof.table import WRENCH_TABLE_PARAMS, WrenchTableSettings
 from msbs.topics import CLOCK, SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_LOOP_LINKS, SIXDOF_STATE
 from msbs_graph import wire
+from msbs_graph.lockstep_watch import LockstepWatch
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
@@ -109,10 +109,15 @@ class SixDofPlantNode(LoopNode):
         self.stepper = lockstep.Stepper()
         self.running = False
         self.complete = False
-        self.timeouts = 0
         self.bad_commands = 0
-        self._progress_at = 0
         self.cycles = 0
+        self.watch = LockstepWatch(
+            self,
+            self.stepper,
+            step=lambda: self.plant.k,
+            progress=lambda: self.cycles,
+            resend=lambda j: self._send(*self.sent[j]),
+        )
         self._set_last_step()
         # Steps k-1 and k as published (state, currents, stamp), for a resend.
         self.sent: dict[int, tuple[bytes, bytes, tuple[int, int]]] = {}
@@ -122,7 +127,6 @@ class SixDofPlantNode(LoopNode):
         self.state_out = self.outlet(SixDofPlantState, SIXDOF_STATE)
         self.command_in = self.inlet(CoilCommands, SIXDOF_COMMAND, self._on_command)
         self.gate = StartGate(self, str(v["wait_for"]), SIXDOF_LOOP_LINKS)
-        self._timeout_timer: Timer | None = None
         self._start_timer = self.create_timer(0.02, self._wait_for_loop, clock=self.steady)
 
     # ---------------------------------------------------------------- start-up
@@ -135,15 +139,8 @@ class SixDofPlantNode(LoopNode):
         self.running = True
         self.note("loop", "running", "6-DOF loop complete: starting at step 0 (lockstep)")
         self._publish()
-        self._arm_timeout()
+        self.watch.arm()
         self._check_complete()
-
-    def _arm_timeout(self) -> None:
-        if self._timeout_timer is not None:
-            self.destroy_timer(self._timeout_timer)
-        self._timeout_timer = self.create_timer(
-            float(self.values["lockstep_timeout"]), self._check_progress, clock=self.steady
-        )
 
     # ---------------------------------------------------------------- the loop
     def _publish(self) -> None:
@@ -234,27 +231,9 @@ class SixDofPlantNode(LoopNode):
     def _check_complete(self) -> None:
         if 0 <= self.last_step <= self.plant.k:
             self.complete = True
-            if self._timeout_timer is not None:
-                self._timeout_timer.cancel()
+            self.watch.cancel()
             k = self.plant.k
             self.note("complete", True, f"run complete: {k + 1} steps ({(k + 1) * self.dt:g} s)")
-
-    def _check_progress(self) -> None:
-        if self.cycles != self._progress_at:
-            self._progress_at = self.cycles
-            self.note("lockstep_wait", None, f"lockstep: running again at step {self.plant.k}")
-            return
-        self.timeouts += 1
-        steps = self.stepper.resend_steps()
-        self.note(
-            "lockstep_wait",
-            self.plant.k,
-            f"lockstep: no command for step {self.plant.k} within "
-            f"{self.values['lockstep_timeout']} s; resending steps {', '.join(map(str, steps))}",
-            WARN,
-        )
-        for j in steps:
-            self._send(*self.sent[j])
 
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
@@ -269,8 +248,8 @@ class SixDofPlantNode(LoopNode):
             self.amps = amps
         if "duration" in changed:
             self._set_last_step()
-        if "lockstep_timeout" in changed and self._timeout_timer is not None and not self.complete:
-            self._arm_timeout()
+        if "lockstep_timeout" in changed and self.watch.armed and not self.complete:
+            self.watch.arm()
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
         """The diagnostics of this window: the step, the pose and the lockstep pace."""
@@ -283,7 +262,7 @@ class SixDofPlantNode(LoopNode):
             "step": p.k,
             "sim_time_s": p.k * self.dt,
             "cycles": self.cycles,
-            "lockstep_timeouts": self.timeouts,
+            "lockstep_timeouts": self.watch.timeouts,
             "lockstep_resends": self.stepper.resends,
             "bad_commands": self.bad_commands,
             "in_gap": p.in_gap,
@@ -297,8 +276,8 @@ class SixDofPlantNode(LoopNode):
             return WARN, "waiting for the 6-DOF loop", fields
         if self.complete:
             return OK, "run complete", fields
-        if self.timeouts:
-            return WARN, f"{self.timeouts} lockstep timeouts", fields
+        if self.watch.timeouts:
+            return WARN, f"{self.watch.timeouts} lockstep timeouts", fields
         return OK, "running", fields
 
 
