@@ -13,6 +13,7 @@ from typing import Any
 
 import pytest
 from conftest import unclean_exits, wait_for_line
+from host_witness import retried_on_host_stall
 
 from msbs.loop.simulator import settings, simulate
 
@@ -30,6 +31,7 @@ def msbs_run(*args: str, timeout: float = 240.0) -> tuple[int, dict[str, Any], s
     return proc.returncode, summary, proc.stderr
 
 
+@retried_on_host_stall()
 def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
     duration = 3.0
     # PID: on a loaded 2-core machine the commands often arrive a period late, which the

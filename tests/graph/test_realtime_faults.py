@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest import child_processes
+from host_witness import retried_on_host_stall
 
 import msbs_bag as bag
 from msbs import topics
@@ -189,6 +190,13 @@ class Probe:
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
+    def reset(self) -> None:
+        """Forget the last run (a new attempt: retried_on_host_stall)."""
+        self.step = -1
+        self.forged = 0
+        while self.positions.take() is not None:
+            pass
+
     def _on_state(self, msg: Any) -> None:
         self.step = max(self.step, msg.step)
 
@@ -305,6 +313,12 @@ def landing(u: np.ndarray, after: int) -> tuple[int, int, int]:
     nonzero = np.nonzero(u != 0.0)[0]
     zero = int(nonzero[-1]) + 1 if len(nonzero) else 0
     assert zero > after, f"the coil was at 0 V from step {zero}, before the fault at {after}"
+    # A CI host's probe lagged the plant by ~2 s: a fault made late in a run can leave no
+    # room for the landing, which is then not judged as a wrong one.
+    assert zero < len(u), (
+        f"the coil was at {u[-1]:g} V at the run's last step {len(u) - 1}: the landing "
+        f"did not end within the run (the fault came after step {after})"
+    )
     j = zero - 1  # walk back over the ramp: each step larger than the next, same sign
     while j > after and abs(u[j - 1]) > abs(u[j]) and u[j - 1] * u[j] > 0:
         j -= 1
@@ -322,6 +336,7 @@ def landing(u: np.ndarray, after: int) -> tuple[int, int, int]:
 
 
 # ------------------------------------------------------------------------ the cases
+@retried_on_host_stall()
 def test_fault_free_default_run_is_ok_and_never_safe(tmp_path: Path) -> None:
     run = Run(tmp_path, "--late-limit", "100", compose="").finish()
     assert run.code == 0, run.err[-4000:]
@@ -334,6 +349,7 @@ def test_fault_free_default_run_is_ok_and_never_safe(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("freeze_s", [0.3, 2.0])
+@retried_on_host_stall()
 def test_a_frozen_controller_is_held_then_ramped_and_latched(
     tmp_path: Path, probe: Probe, freeze_s: float
 ) -> None:
@@ -369,10 +385,13 @@ def test_a_frozen_controller_is_held_then_ramped_and_latched(
     assert _node(run.summary, "controller")["estopped"] == "true"
 
 
+@retried_on_host_stall()
 def test_a_killed_controller_lands_the_model_and_the_run_names_it(
     tmp_path: Path, probe: Probe
 ) -> None:
-    run = Run(tmp_path, "--late-limit", "100", *HOLD)
+    # 6 s: the kill comes at the probe's step 2000, which on a loaded CI host lagged the
+    # plant's by ~2 s; the landing (0.15 s) must still fit in the run.
+    run = Run(tmp_path, "--late-limit", "100", *HOLD, duration=6.0)
     try:
         run.started()
         probe.at_step(2000)
@@ -393,6 +412,7 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
 
 
 @pytest.mark.parametrize("identity", ["", "/controller#1-forged", "/intruder#2-x"])
+@retried_on_host_stall()
 def test_a_second_writer_never_reaches_the_coil(
     tmp_path: Path, probe: Probe, identity: str
 ) -> None:
@@ -437,6 +457,7 @@ def test_a_second_writer_never_reaches_the_coil(
         assert "command watchdog" in plant["estop_reason"], plant["estop_reason"]
 
 
+@retried_on_host_stall()
 def test_an_estop_holds_zero_volts_against_a_rogue_writer(tmp_path: Path, probe: Probe) -> None:
     from msbs_interfaces.msg import CoilCommand
 
@@ -463,6 +484,7 @@ def test_an_estop_holds_zero_volts_against_a_rogue_writer(tmp_path: Path, probe:
     assert "~/estop" in run.plant()["estop_reason"]
 
 
+@retried_on_host_stall()
 def test_an_estop_survives_a_respawned_controller(tmp_path: Path, probe: Probe) -> None:
     run = Run(tmp_path, "--late-limit", "100", *HOLD, "--respawn", duration=15.0)
     try:
@@ -493,6 +515,7 @@ def test_an_estop_survives_a_respawned_controller(tmp_path: Path, probe: Probe) 
     assert run.plant()["estopped"] == "true"
 
 
+@retried_on_host_stall()
 def test_a_frozen_ccd_gives_the_safe_output_and_a_fresh_estimator(
     tmp_path: Path, probe: Probe
 ) -> None:
@@ -541,6 +564,7 @@ def _no_failure_of_the_forgery(run: Run, near: np.ndarray) -> None:
     assert run.code == 3 or "the bag lost messages" in run.err, run.err[-3000:]
 
 
+@retried_on_host_stall()
 def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path, probe: Probe) -> None:
     from msbs_interfaces.msg import PositionMeasurement
 
@@ -580,6 +604,7 @@ def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path, pro
     _no_failure_of_the_forgery(run, near)
 
 
+@retried_on_host_stall()
 def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Probe) -> None:
     from msbs_interfaces.msg import DisturbanceEstimate
 

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from host_witness import retried_on_host_stall
 
 from msbs.params import ParamError
 from msbs_bringup import operator_cmd
@@ -46,6 +47,7 @@ def test_nothing_running_is_said_and_exits_1() -> None:
 
 
 @pytest.mark.slow
+@retried_on_host_stall()
 def test_operator_commands_drive_a_running_graph(tmp_path: Path) -> None:
     run = subprocess.Popen(
         [
