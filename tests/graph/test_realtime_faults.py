@@ -411,14 +411,19 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
     assert run.plant()["estopped"] == "true"
 
 
-@pytest.mark.parametrize("identity", ["", "/controller#1-forged", "/intruder#2-x"])
+@pytest.mark.parametrize(
+    ("identity", "compose"),
+    [("", "none"), ("/controller#1-forged", "none"), ("/intruder#2-x", "none"), ("/x#3-y", "")],
+)
 @retried_on_host_stall()
 def test_a_second_writer_never_reaches_the_coil(
-    tmp_path: Path, probe: Probe, identity: str
+    tmp_path: Path, probe: Probe, identity: str, compose: str
 ) -> None:
     from msbs_interfaces.msg import CoilCommand
 
-    run = Run(tmp_path, "--late-limit", "100", *HOLD)
+    # compose "": the default layout, the loop in one process, whose plant reads commands
+    # from DDS only once the graph shows a writer elsewhere (msbs_graph.local_bus).
+    run = Run(tmp_path, "--late-limit", "100", *HOLD, compose=compose)
     try:
         run.started()
         probe.at_step(1000)
@@ -447,6 +452,12 @@ def test_a_second_writer_never_reaches_the_coil(
     assert not rogue, f"{len(rogue)} steps at the rogue's {U_MAX} V"
     assert int(plant["refused_commands"]) > 0, plant
     assert (identity or "<no identity>") in plant["refused_writers"]
+    # Every command the rogue sent is accounted for: refused, or never received (its DDS
+    # sequence numbers skipped: sent before the plant's reader matched it, or lost on the
+    # way). Before: a writer appearing beside a composed loop had its first ~0.5 s of
+    # commands neither applied nor counted.
+    accounted = int(plant["refused_commands"]) + int(plant["refused_unseen"])
+    assert accounted == sent, (sent, plant["refused_commands"], plant["refused_unseen"])
     # Refused is the guard doing its job: no failure of the run comes from the writer. (A
     # loaded machine may still stall the healthy controller of separate processes past
     # the hold: then the plant's own watchdog lands the model, never anything the rogue

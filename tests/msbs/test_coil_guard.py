@@ -90,6 +90,27 @@ def test_a_second_writer_is_refused_counted_and_named() -> None:
     assert rogue in str(g.fields()["refused_writers"])
 
 
+def test_a_writers_commands_never_received_are_counted_from_its_sequence_numbers() -> None:
+    # A second writer whose first 4 commands went out before the plant's reader matched it,
+    # and whose 7th was lost on the way: 4 + 1 unseen; the 7th arriving late after all
+    # takes one back. Its whole stream is refused plus unseen, none of it applied.
+    g = guard()
+    g.offer(CTL, 0, 1.0, 0, 0, seq=1)
+    rogue = "/intruder#2-dd"
+    for seq in (5, 6, 8):
+        assert g.offer(rogue, 0, 110.0, 0, MS, seq=seq)
+    assert g.unseen_by == {rogue: 5}
+    assert g.offer(rogue, 0, 110.0, 0, MS, seq=7)
+    assert g.unseen_by == {rogue: 4} and g.refused_by == {rogue: 4}
+    f = g.fields()
+    assert f["refused_unseen"] == 4 and f["unseen_commands"] == 4
+    assert f"{rogue} (4, 4 more never received)" in str(f["refused_writers"])
+    assert g.voltage(0) == 1.0
+    # The bound controller's own lost commands count as unseen, not as refused.
+    g.offer(CTL, 1, 1.0, 0, 2 * MS, seq=3)
+    assert g.fields()["unseen_commands"] == 5 and g.fields()["refused_unseen"] == 4
+
+
 def test_rogue_refused_while_estopped_too() -> None:
     g = guard()
     g.offer(CTL, 0, 1.0, 0, 0)

@@ -142,6 +142,9 @@ class Polled:
         # KEEP_LAST(1) holds at most the newest message: one take is the whole of latest().
         self.single = qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1
         self.received_ns = 0  # when DDS received the message last taken (system clock)
+        # The DDS publication sequence number (per writer, from 1) of the message last
+        # taken; None for an in-process delivery (this process's own writers).
+        self.received_seq: int | None = None
         self.unpack = wire.codec(msg_type).unpack if decode else _no_codec
         self.malformed = 0
         self.on_error = on_error
@@ -156,19 +159,24 @@ class Polled:
 
     def take_serialized(self) -> tuple[bytes, int] | None:
         """The oldest message not taken yet from DDS as its CDR bytes, with the time DDS
-        received it (ns, system clock), or None."""
+        received it (ns, system clock), or None; its publication sequence number is kept
+        in `received_seq`."""
         if self.sub is None:
             return None
         handle = self.sub.handle
         with handle:
             got = handle.take_message(self.msg_type, True)
-        return None if got is None else (got[0], got[1]["received_timestamp"])
+        if got is None:
+            return None
+        self.received_seq = got[1]["publication_sequence_number"]
+        return got[0], got[1]["received_timestamp"]
 
     def take(self) -> Any:
         """The oldest message not taken yet (this process's writers' first), or None."""
         local = self.local
         if local is not None and local.queue:
             rec, self.received_ns = local.queue.popleft()
+            self.received_seq = None
             return rec
         while True:
             got = self.take_serialized()

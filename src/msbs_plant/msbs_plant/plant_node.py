@@ -308,7 +308,7 @@ class PlantNode(LoopNode):
         # Every command since the last tick goes to the guard (a second writer's must not
         # hide the bound controller's); the bound writer's newest is the one applied.
         while (m := polled.take()) is not None:
-            if self._on_command(m):
+            if self._on_command(m, polled.received_seq):
                 age = self.plant.k - m.sample_index
                 if 0 <= age < TICK_RING:
                     self.loop_latency.add(
@@ -322,8 +322,9 @@ class PlantNode(LoopNode):
         """Lockstep: a command, executed as it arrives."""
         self._on_command(msg)
 
-    def _on_command(self, msg: Any) -> bool:
-        """Offer a command to the guard; True if it came from the bound controller."""
+    def _on_command(self, msg: Any, seq: int | None = None) -> bool:
+        """Offer a command to the guard (`seq`: its DDS publication sequence number, if
+        known); True if it came from the bound controller."""
         u = msg.voltage
         if not math.isfinite(u):
             self.bad_commands += 1
@@ -337,7 +338,13 @@ class PlantNode(LoopNode):
         guard = self.guard
         was = guard.estopped
         why = guard.offer(
-            msg.frame_id, msg.sample_index, u, msg.status, time.monotonic_ns(), msg.safe_output
+            msg.frame_id,
+            msg.sample_index,
+            u,
+            msg.status,
+            time.monotonic_ns(),
+            msg.safe_output,
+            seq,
         )
         if guard.estopped != was:
             self._latched()

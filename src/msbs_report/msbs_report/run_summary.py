@@ -63,6 +63,8 @@ KEEP = (
     "degraded_steps",
     "refused_commands",
     "refused_writers",
+    "refused_unseen",
+    "unseen_commands",
     "degraded_cycles",
     "held_samples",
     "held_commands",

@@ -12,6 +12,11 @@ The rules (docs/graph.md, "Fault table"):
   writer with no identity) is refused, counted and named, e-stopped or not. The bound
   writer is replaced only by a writer of the expected name once the bound one has been
   silent for `command_hold` (a restarted controller); that never clears a latch.
+- **Nothing unseen goes uncounted.** A writer's commands that never reach the plant (sent
+  before the plant's reader had matched it, or lost on the way) cannot be refused, but the
+  transport numbers each writer's messages: `offer(..., seq=n)` counts the numbers skipped
+  per writer (`unseen_by`), so a second writer's whole stream is accounted for as refused
+  plus unseen, none of it applied.
 - **Watchdog, degrade then land.** The command answering step k is fresh at step k. A
   command up to `command_hold` old is held (the zero-order hold bridges a late command:
   the step is counted `degraded`). Past that bound the safe policy starts: the held voltage
@@ -162,6 +167,8 @@ class CoilGuard:
         self.refused_by: dict[str, int] = {}
         self.rebinds = 0
         self.last_refusal = ""
+        self.unseen_by: dict[str, int] = {}  # per writer: its messages never received
+        self._last_seq: dict[str, int] = {}
 
     def configure(self, settings: GuardSettings) -> None:
         """New bounds (a run-time change of command_hold or safe_ramp), from the next step."""
@@ -184,16 +191,22 @@ class CoilGuard:
         status: int,
         now_ns: int,
         safe_output: bool | None = None,
+        seq: int | None = None,
     ) -> str:
         """A command from `writer` answering step `k` with `u` [V] and `status`;
         `safe_output`: it is the controller's safe output (None: it is when its status is
         a stale or invalid input). A held command answers an invalid sample with a
-        voltage (the controller's input_hold): invalid status, no safe output.
+        voltage (the controller's input_hold): invalid status, no safe output. `seq`: the
+        transport's sequence number of the message in its writer's stream (DDS's
+        publication sequence number, from 1), if known: the numbers skipped are counted
+        unseen for that writer.
 
         Returns "" when it is taken, else why it is refused (counted, with the writer).
         A command of the bound writer while latched is not refused but held (counted);
         its ESTOP status latches the plant ("the controller's e-stop").
         """
+        if seq is not None:
+            self._count_unseen(writer or "<no identity>", seq)
         why = self._admit(writer, now_ns)
         if why:
             self.refused_commands += 1
@@ -216,6 +229,15 @@ class CoilGuard:
         if k >= self.cmd_k:  # a late duplicate of an older step never replaces a newer one
             self.u, self.cmd_k = u, k
         return ""
+
+    def _count_unseen(self, name: str, seq: int) -> None:
+        last = self._last_seq.get(name, 0)
+        if seq > last + 1:
+            self.unseen_by[name] = self.unseen_by.get(name, 0) + seq - last - 1
+        if seq > last:
+            self._last_seq[name] = seq
+        elif self.unseen_by.get(name, 0) > 0:
+            self.unseen_by[name] -= 1  # a reordered message, counted skipped, came after all
 
     def _admit(self, writer: str, now_ns: int) -> str:
         """Empty if `writer` may drive the coil (binding it if none is bound), else why not."""
@@ -319,6 +341,10 @@ class CoilGuard:
         self.cmd_k = -1
         self.state = IDLE
 
+    def _unseen_note(self, writer: str) -> str:
+        n = self.unseen_by.get(writer, 0)
+        return f", {n} more never received" if n else ""
+
     def fields(self) -> dict[str, object]:
         """The guard's counters and state, for the plant's /diagnostics."""
         return {
@@ -331,7 +357,11 @@ class CoilGuard:
             "watchdog_trips": self.watchdog_trips,
             "held_commands": self.held_commands,
             "refused_commands": self.refused_commands,
-            "refused_writers": ", ".join(f"{w} ({n})" for w, n in sorted(self.refused_by.items())),
+            "refused_writers": ", ".join(
+                f"{w} ({n}{self._unseen_note(w)})" for w, n in sorted(self.refused_by.items())
+            ),
+            "refused_unseen": sum(self.unseen_by.get(w, 0) for w in self.refused_by),
+            "unseen_commands": sum(self.unseen_by.values()),
             "bound_writer": self.bound,
             "rebinds": self.rebinds,
         }
