@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from msbs.params import ParamError
@@ -212,3 +213,70 @@ def test_configure_changes_the_bounds_and_resync_restarts_the_count() -> None:
     assert g.voltage(3) == 0.0 and g.state == IDLE  # no age from the old step count
     g.offer(CTL, 3, 2.0, 0, MS)
     assert g.voltage(3) == 2.0
+
+
+# ------------------------------------------------------------------ ten coils at once
+COILS = 10
+
+
+def guard10(**overrides: object) -> CoilGuard[np.ndarray]:
+    return CoilGuard(GuardSettings.from_table("paper-sim", overrides), np.zeros(COILS))
+
+
+def test_a_float_guard_still_gives_floats() -> None:
+    g = guard(command_hold=0.001, safe_ramp=0.0)
+    assert type(g.voltage(0)) is float  # idle
+    g.offer(CTL, 0, 2.0, 0, 0)
+    assert [type(g.voltage(k)) for k in range(4)] == [float] * 4 and g.estopped
+
+
+def test_ten_coils_are_held_ramped_together_and_latched_to_all_zeros() -> None:
+    g = guard10(command_hold=0.005, safe_ramp=0.002)  # 10 steps held, 4 ramping
+    idle = g.voltage(0)
+    assert idle.shape == (COILS,) and not idle.any() and g.state == IDLE
+    u = np.linspace(-50.0, 40.0, COILS)
+    assert g.offer(CTL, 0, u, 0, 0) == ""
+    assert np.array_equal(g.voltage(0), u) and g.state == FRESH
+    for k in range(1, 11):  # every coil held at its own voltage
+        assert np.array_equal(g.voltage(k), u) and g.state == HELD
+    assert g.degraded_steps == 10
+    ramp = np.array([g.voltage(k) for k in range(11, 15)])
+    assert g.watchdog_trips == 1 and g.state == RAMP
+    # Linear to 0 V, every coil by the same factor (its sign kept): never a step.
+    np.testing.assert_allclose(ramp, np.outer([0.8, 0.6, 0.4, 0.2], u))
+    latched = g.voltage(15)
+    assert latched.shape == (COILS,) and not latched.any() and g.state == ESTOP
+    assert g.estopped and "command watchdog" in g.estop_reason
+    assert g.safe_steps == 4 + 1
+    # The controller comes back: held, never applied, until a re-arm.
+    g.offer(CTL, 16, u, 0, 20 * MS)
+    assert not g.voltage(16).any() and g.held_commands == 1
+
+
+def test_ten_coils_a_zero_ramp_and_an_estop_give_all_zeros() -> None:
+    g = guard10(command_hold=0.001, safe_ramp=0.0)
+    u = np.full(COILS, -4.0)
+    g.offer(CTL, 0, u, 0, 0)
+    got = [g.voltage(k) for k in range(4)]
+    assert [float(v.sum()) for v in got] == [-40.0, -40.0, -40.0, 0.0] and g.estopped
+    g = guard10()
+    g.offer(CTL, 0, u, 0, 0)
+    g.estop("~/estop service")
+    assert not g.voltage(0).any() and g.state == ESTOP
+
+
+def test_ten_coils_the_zeros_given_are_a_fresh_array_each_time() -> None:
+    g = guard10()
+    first = g.voltage(0)
+    first += 7.0  # a caller that changes what it got cannot energise the next step
+    assert not g.voltage(1).any()
+
+
+def test_ten_coils_a_second_writer_is_refused_and_lockstep_is_fresh() -> None:
+    g = guard10()
+    for k in range(20):
+        u = np.full(COILS, float(k))
+        assert g.offer(CTL, k, u, 0, k * MS) == ""
+        assert "second writer" in g.offer("/controller#9-bb", k, np.full(COILS, 110.0), 0, 0)
+        assert g.voltage(k) is u and g.state == FRESH  # exactly what was commanded
+    assert g.refused_by == {"/controller#9-bb": 20} and g.degraded_steps == 0

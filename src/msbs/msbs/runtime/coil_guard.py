@@ -41,13 +41,24 @@ without an operator's re-arm.
 No rclpy and no clock of its own: steps come from the caller (the plant's step counter),
 and wall time (for the silence of a writer) as `now_ns` arguments, so the same core runs
 in a simulated plant, a bridge thread or a test, and every decision is reproducible.
+
+One coil or several: `CoilGuard(settings)` guards one voltage (a float: plant_sim, the
+bridge); `CoilGuard(settings, np.zeros(10))` guards a vector of coil voltages (the 6-DOF
+plant's ten coils) with the same rules, applied to the whole vector at once: a command is
+the ten voltages of one step, held as one, ramped linearly to 0 V together (each coil's
+voltage times the same factor) and latched to all zeros.
 """
 
 from __future__ import annotations
 
+import copy
 import os
 import secrets
 from dataclasses import dataclass
+from typing import Generic, TypeVar, cast, overload
+
+import numpy as np
+import numpy.typing as npt
 
 from msbs.params import PLANT_PARAMS, ParamTable, Settings, spec
 
@@ -70,6 +81,9 @@ FRESH = "fresh"  # the command answering this step
 HELD = "degraded"  # a late command, held within command_hold
 RAMP = "ramp"  # the watchdog fired: ramping to 0 V
 ESTOP = "estop"  # latched: 0 V until a re-arm
+
+# What the guard holds: one coil's voltage, or a vector of coil voltages (module docstring).
+Volts = TypeVar("Volts", float, npt.NDArray[np.float64])
 
 # Same values as msbs_interfaces/CoilCommand STATUS_* (the core mirrors the message).
 STATUS_STALE_INPUT = 1
@@ -136,26 +150,36 @@ def writer_node(identity: str) -> str:
     return identity.partition("#")[0] if "#" in identity else ""
 
 
-class CoilGuard:
+class CoilGuard(Generic[Volts]):
     """The plant side's watchdog, latch and writer binding (module docstring).
 
     Call order per real-time step k: `offer(...)` for each command that arrived, then
     `voltage(k)` once. Lockstep: `offer` the command answering k, then `voltage(k)` (always
-    fresh, so lockstep runs equal `msbs sim`).
+    fresh, so lockstep runs equal `msbs sim`). `off`: the coils' 0 V, whose type (a float,
+    or an array of coil voltages) is the type of every voltage offered and given.
     """
 
-    def __init__(self, settings: GuardSettings) -> None:
+    @overload
+    def __init__(self: CoilGuard[float], settings: GuardSettings) -> None: ...
+    @overload
+    def __init__(
+        self: CoilGuard[npt.NDArray[np.float64]],
+        settings: GuardSettings,
+        off: npt.NDArray[np.float64],
+    ) -> None: ...
+    def __init__(self, settings: GuardSettings, off: float | npt.NDArray[np.float64] = 0.0) -> None:
         self.configure(settings)
+        self.off: Volts = cast(Volts, off)  # the overloads pair `off` with the guard's type
         self.bound = ""  # the bound writer's identity
         self.bound_rx_ns = 0  # wall clock of its last command
-        self.u = 0.0  # the last accepted command: voltage, the step it answers, status
+        self.u: Volts = self.off  # the last accepted command: voltage, the step it answers, status
         self.cmd_k = -1
         self.cmd_status = -1
         self.cmd_safe = False  # the last command taken was the controller's safe output
         self.estopped = False
         self.estop_reason = ""
         self.state = IDLE
-        self._ramp_from = 0.0
+        self._ramp_from: Volts = self.off
         self._ramp_k = 0  # first step of the ramp
         # Counters (the plant's diagnostics and the run's verdict).
         self.degraded_steps = 0
@@ -187,13 +211,13 @@ class CoilGuard:
         self,
         writer: str,
         k: int,
-        u: float,
+        u: Volts,
         status: int,
         now_ns: int,
         safe_output: bool | None = None,
         seq: int | None = None,
     ) -> str:
-        """A command from `writer` answering step `k` with `u` [V] and `status`;
+        """A command from `writer` answering step `k` with `u` [V] (each coil's) and `status`;
         `safe_output`: it is the controller's safe output (None: it is when its status is
         a stale or invalid input). A held command answers an invalid sample with a
         voltage (the controller's input_hold): invalid status, no safe output. `seq`: the
@@ -257,17 +281,17 @@ class CoilGuard:
         return f"a second writer ({writer}) while {self.bound} is bound"
 
     # ---------------------------------------------------------------- the coil
-    def voltage(self, k: int) -> float:
-        """The voltage [V] to apply over step k, and `state` set to what it is."""
+    def voltage(self, k: int) -> Volts:
+        """The voltage [V] (each coil's) to apply over step k, and `state` set to what it is."""
         if self.estopped:
             self.state = ESTOP
             self.safe_steps += 1
-            return 0.0
+            return self._zero()
         if self.state == RAMP:
             return self._ramp(k)
         if self.cmd_k < 0:
             self.state = IDLE
-            return 0.0
+            return self._zero()
         age = k - self.cmd_k
         if age <= self.hold_steps:
             if self.cmd_safe:
@@ -283,7 +307,11 @@ class CoilGuard:
         self._ramp_from, self._ramp_k = self.u, k
         return self._ramp(k)
 
-    def _ramp(self, k: int) -> float:
+    def _zero(self) -> Volts:
+        # 0 V on every coil: a copy, so that a caller keeping it cannot change `off`.
+        return copy.copy(self.off)
+
+    def _ramp(self, k: int) -> Volts:
         self.safe_steps += 1
         left = 1.0 - (k - self._ramp_k + 1) / (self.ramp_steps + 1)
         if left <= 0.0:
@@ -293,7 +321,7 @@ class CoilGuard:
                 f"(held {self.settings.command_hold * 1e3:g} ms, ramped to 0 V)"
             )
             self.state = ESTOP
-            return 0.0
+            return self._zero()
         return self._ramp_from * left
 
     # ---------------------------------------------------------------- the latch
