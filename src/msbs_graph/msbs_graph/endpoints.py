@@ -112,6 +112,7 @@ class Polled:
         "on_error",
         "qos",
         "received_ns",
+        "received_seq",
         "single",
         "sub",
         "topic",
