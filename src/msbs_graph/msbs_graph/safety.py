@@ -20,6 +20,7 @@ from msbs_graph.rclpy_typed import qos_profile
 from msbs_interfaces.msg import SafetyState
 
 SAFETY = "/msbs/safety"
+SIXDOF_SAFETY = "/msbs/sixdof/safety"  # the 6-DOF plant's latch (its graph's namespace)
 # The bridge publishes its latch on every change and again this often [s] while nothing
 # changes: TRANSIENT_LOCAL alone gives a node that starts later the current state only if
 # that one historical sample reaches it, and once, in a full suite on a loaded machine, a
@@ -78,11 +79,12 @@ def unknown_publisher(name: str) -> bool:
 
 
 class SafetyOutlet:
-    """The plant side's latch on SAFETY: published at every change and again every
-    SAFETY_REPEAT_S while it stays (plant_sim and hardware_bridge alike)."""
+    """The plant side's latch on `topic` (SAFETY; the 6-DOF plant's SIXDOF_SAFETY):
+    published at every change and again every SAFETY_REPEAT_S while it stays (plant_sim,
+    hardware_bridge and sixdof_plant_sim alike)."""
 
-    def __init__(self, node: Any, frame_id: str = "plant") -> None:
-        self.pub = node.create_publisher(SafetyState, SAFETY, safety_qos())
+    def __init__(self, node: Any, frame_id: str = "plant", topic: str = SAFETY) -> None:
+        self.pub = node.create_publisher(SafetyState, topic, safety_qos())
         self.frame_id = frame_id
         self._state: tuple[object, ...] | None = None
         self._sent = 0.0  # steady clock of the last message

@@ -1,38 +1,57 @@
 """sixdof_plant_sim (node `plant`): the rod in six degrees of freedom, its ten coils, their
 current sensors and the external loads (issue 24 stage 3; docs/model-6dof.md, Sections 5,
-9, 13 and 15).
+9, 13, 15 and 17).
 
 The plant half of the 6-DOF period (msbs.sixdof.step.SixDofPlantSide, msbs.loop.step's
 steps 1 and 4) as a node: at step k it publishes the true state (SixDofPlantState, which
 the C1 node `pose_sensor` samples) and the ten coils' measured currents (CoilCurrents,
-msbs.sixdof.sensor.CoilCurrentSensor, seeded sensor_seed + 1), then /clock; when the
-CoilCommands answering step k arrive it holds their ten voltages over the period under the
-five loads of t = k T_s (msbs.sixdof.loads, the moments about the rod's axes at its
-attitude of the period's start): `SixDofPlantSide.hold`, the offline loop's own step.
+msbs.sixdof.sensor.CoilCurrentSensor, seeded sensor_seed + 1); then it holds the ten
+voltages the coil guard gives for step k over the period under the five loads of
+t = k T_s (msbs.sixdof.loads, the moments about the rod's axes at its attitude of the
+period's start): `SixDofPlantSide.hold`, the offline loop's own step.
 
-Lockstep only, so far (the 6-DOF graph's stage 3b): the plant advances one period per
-command of the step it waits on; if none comes within `lockstep_timeout` it sends steps
-k-1 and k again, which carry every dependency of command k (msbs.loop.lockstep), and it
-starts (step 0) only once every link of the 6-DOF loop (msbs.topics.SIXDOF_LOOP_LINKS)
-and every node named in `wait_for` has matched. `lockstep:=false` is refused at start-up
-(exit 2) rather than run without the real-time plant side (the coil guard, watchdog and
-late-command hold of plant_sim are not built for ten coils yet).
+The coils are the plant side's, as plant_sim's coil is (msbs.runtime.coil_guard, one
+CoilGuard over the vector of ten voltages): a command is applied only if it comes from
+the bound controller (its identity in header.frame_id, msbs.runtime.coil_guard.
+writer_identity, which sixdof_controller sets); any other writer is refused, counted and
+named in the diagnostics. The latch (`~/estop`, the controller's e-stop status, the
+watchdog) gives 0 V on every coil until `~/rearm` here (std_srvs/Trigger), and is
+published on /msbs/sixdof/safety (TRANSIENT_LOCAL, SafetyState).
 
-The state's `voltage` is what the chopper applied over the period before (0 at step 0),
-`em_wrench` K(pose) I from the plant's own K table at the state's pose (the loop's K,
-docs Section 9; the elliptic-integral field, 0.2 ms, is not evaluated per step).
+- **Lockstep** (`lockstep:=true`): the plant publishes /clock and advances one period per
+  command of the step it waits on (the guard then always gives that command, so a run
+  equals `msbs sim --dof 6` bit for bit); if none comes within `lockstep_timeout` it sends
+  steps k-1 and k again, which carry every dependency of command k (msbs.loop.lockstep).
+- **Real time** (`lockstep:=false`): a steady periodic tick at 1/T_s (timing.Ticker under
+  spin_nodes) steps the plant whatever arrived: every command since the last tick is
+  offered to the guard (polled, never executed), and the coils get `guard.voltage(k)`: the
+  command answering k, or one up to `command_hold` old (held, counted degraded; the tick
+  counts it late), past that the watchdog ramps every coil linearly to 0 V over
+  `safe_ramp` and latches (docs/model-6dof.md Section 17).
+
+Either way it starts (step 0) only once every link of the 6-DOF loop
+(msbs.topics.SIXDOF_LOOP_LINKS) and every node named in `wait_for` has matched. The
+state's `voltage` is what the chopper applied over the period before (the guard's output,
+clamped at u_max; 0 at step 0), `em_wrench` K(pose) I from the plant's own K table at the
+state's pose (the loop's K, docs Section 9; the elliptic-integral field, 0.2 ms, is not
+evaluated per step).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+import time
+from typing import Any, cast
 
 import numpy as np
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+from std_srvs.srv import Trigger
 
 from msbs.loop import lockstep
-from msbs.params import DISTURBANCE_PARAMS, GATE_PARAMS, ParamError, ParamTable
+from msbs.params import DISTURBANCE_PARAMS, GATE_PARAMS, ParamTable
+from msbs.runtime.coil_guard import GUARD_PARAMS, CoilGuard, GuardSettings
+from msbs.runtime.timing import Latency, LoopStats
 from msbs.sixdof.coils import COILS
 from msbs.sixdof.loads import (
     LOAD_PARAMS,
@@ -50,13 +69,15 @@ from msbs.sixdof.step import SixDofPlantSide
 from msbs.sixdof.table import WRENCH_TABLE_PARAMS, WrenchTableSettings
 from msbs.topics import CLOCK, SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_LOOP_LINKS, SIXDOF_STATE
 from msbs_graph import wire
+from msbs_graph.endpoints import Polled
 from msbs_graph.lockstep_watch import LockstepWatch
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.readiness import StartGate
+from msbs_graph.safety import SIXDOF_SAFETY, SafetyOutlet
 from msbs_interfaces.msg import CoilCommands, CoilCurrents, SixDofPlantState
-from msbs_plant.plant_node import NODE_PARAMS
+from msbs_plant.plant_node import COMMAND_QUEUE, LATE_WARN_SHARE, NODE_PARAMS, TICK_RING
 
 PACK_CURRENTS = wire.codec(CoilCurrents).pack
 PACK_STATE = wire.codec(SixDofPlantState).pack
@@ -67,8 +88,9 @@ _ZERO3 = (0.0, 0.0, 0.0)
 
 class SixDofPlantNode(LoopNode):
     """The 6-DOF `plant` node (module docstring): LoopPlant under the loads, ten coil
-    current sensors; publishes /msbs/sixdof/plant/state and /msbs/sixdof/coil/currents,
-    applies /msbs/sixdof/controller/commands, paces the lockstep loop with /clock."""
+    current sensors and the coil guard; publishes /msbs/sixdof/plant/state and
+    /msbs/sixdof/coil/currents, applies /msbs/sixdof/controller/commands through the
+    guard, paces the loop (lockstep: /clock; real time: its own tick)."""
 
     TABLE = ParamTable.union(
         GRAPH_PARAMS,
@@ -80,18 +102,19 @@ class SixDofPlantNode(LoopNode):
         DISTURBANCE_PARAMS,
         LOAD_PARAMS,
         START_PARAMS,
+        GUARD_PARAMS,
     )
-    # The rod, coils, K table and start pose are the run's; loads and sensor noise may
-    # change between two steps.
-    FIXED = (*SIXDOF_TABLE.names(), *WRENCH_TABLE_PARAMS.names(), *START_PARAMS.names())
+    # The rod, coils, K table, start pose and bound writer are the run's; loads, sensor
+    # noise and the guard's bounds may change between two steps.
+    FIXED = (
+        *SIXDOF_TABLE.names(),
+        *WRENCH_TABLE_PARAMS.names(),
+        *START_PARAMS.names(),
+        "command_publisher",
+    )
 
     def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
-        if not self.lockstep:
-            raise ParamError(
-                "lockstep=false: the 6-DOF graph runs in lockstep only so far (its real-time "
-                "plant side is not built); give lockstep:=true"
-            )
         v = self.values
         settings = SixDofSettings.from_values(v)
         self.plant = LoopPlant(settings, table_settings=WrenchTableSettings.from_values(v))
@@ -106,28 +129,59 @@ class SixDofPlantNode(LoopNode):
         self.load: list[float] = [0.0] * 5
         self.dt = settings.control_period
         self.period_ns = round(self.dt * 1e9)
+        # The plant side's hold on the ten coils: bound writer, watchdog, latch.
+        self.guard = CoilGuard(GuardSettings.from_values(v), np.zeros(COILS))
+        self.safety = SafetyOutlet(self, topic=SIXDOF_SAFETY)
         self.stepper = lockstep.Stepper()
         self.running = False
         self.complete = False
         self.bad_commands = 0
-        self.cycles = 0
+        self.late = 0  # real time: steps whose own command had not arrived at the tick
+        self.stats = LoopStats(self.dt, deadlines=not self.lockstep)
+        # Real time: the tick that published state k -> the command answering k received
+        # here (the whole loop: plant -> C1 -> controller -> plant).
+        self.loop_latency = Latency()
+        self.tick_ns = [0] * TICK_RING
+        self._window = (0, 0, 0, 0)  # misses, late, steps, refused at the last report
         self.watch = LockstepWatch(
             self,
             self.stepper,
             step=lambda: self.plant.k,
-            progress=lambda: self.cycles,
+            progress=lambda: self.stats.cycles,
             resend=lambda j: self._send(*self.sent[j]),
         )
         self._set_last_step()
-        # Steps k-1 and k as published (state, currents, stamp), for a resend.
+        # Lockstep: steps k-1 and k as published (state, currents, stamp), for a resend.
         self.sent: dict[int, tuple[bytes, bytes, tuple[int, int]]] = {}
+        self._make_endpoints()
+        self.gate = StartGate(self, str(v["wait_for"]), SIXDOF_LOOP_LINKS)
+        self._tick_timer: Any = None  # a Ticker or a ROS timer (LoopNode.periodic)
+        self._start_timer = self.create_timer(0.02, self._wait_for_loop, clock=self.steady)
+
+    def _make_endpoints(self) -> None:
+        """The outlets, the command input (lockstep: executed; real time: polled at the
+        tick, best effort, the last COMMAND_QUEUE kept so a second writer's cannot hide
+        the bound controller's), the e-stop services and the latch's first state."""
         self.clock_msg = Clock()
-        self.clock_out = self.outlet(Clock, CLOCK)
+        self.clock_out = self.outlet(Clock, CLOCK) if self.lockstep else None
         self.current_out = self.outlet(CoilCurrents, SIXDOF_CURRENT)
         self.state_out = self.outlet(SixDofPlantState, SIXDOF_STATE)
-        self.command_in = self.inlet(CoilCommands, SIXDOF_COMMAND, self._on_command)
-        self.gate = StartGate(self, str(v["wait_for"]), SIXDOF_LOOP_LINKS)
-        self._start_timer = self.create_timer(0.02, self._wait_for_loop, clock=self.steady)
+        self.command_in = (
+            self.inlet(CoilCommands, SIXDOF_COMMAND, self._on_command)
+            if self.lockstep
+            else self.polled(
+                CoilCommands,
+                SIXDOF_COMMAND,
+                QoSProfile(
+                    history=HistoryPolicy.KEEP_LAST,
+                    depth=COMMAND_QUEUE,
+                    reliability=ReliabilityPolicy.BEST_EFFORT,
+                ),
+            )
+        )
+        self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
+        self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
+        self._publish_safety()
 
     # ---------------------------------------------------------------- start-up
     def _wait_for_loop(self) -> None:
@@ -137,25 +191,32 @@ class SixDofPlantNode(LoopNode):
             return
         self._start_timer.cancel()
         self.running = True
-        self.note("loop", "running", "6-DOF loop complete: starting at step 0 (lockstep)")
+        mode = "lockstep" if self.lockstep else f"real time, {1.0 / self.dt:g} Hz"
+        self.note("loop", "running", f"6-DOF loop complete: starting at step 0 ({mode})")
         self._publish()
-        self.watch.arm()
+        if self.lockstep:
+            self.watch.arm()
+        else:
+            self._tick_timer = self.periodic(self.dt, self._tick)
         self._check_complete()
 
     # ---------------------------------------------------------------- the loop
     def _publish(self) -> None:
-        """Publish step k: the true state, the measured currents, then /clock; the loads
-        held over period k are taken now, at t = k T_s (the offline loop's)."""
+        """Publish step k: the true state, the measured currents, then /clock (lockstep);
+        the loads held over period k are taken now, at t = k T_s (the offline loop's)."""
         p = self.plant
         k = p.k
         self.load = self.loads.axes(k * self.dt)
-        self.stamp = sec, nsec = divmod(k * self.period_ns, 1_000_000_000)
+        ns = k * self.period_ns if self.lockstep else time.time_ns()
+        self.tick_ns[k % TICK_RING] = ns
+        self.stamp = sec, nsec = divmod(ns, 1_000_000_000)
         i_m, i_ok = self.amps.sample(p.currents)
         currents = PACK_CURRENTS(sec, nsec, "", k, *i_m, i_ok)
         state = PACK_STATE(sec, nsec, "", k, *self._state_fields())
         self._send(state, currents, (sec, nsec))
-        self.sent[k] = (state, currents, (sec, nsec))
-        self.sent.pop(k - 2, None)
+        if self.lockstep:
+            self.sent[k] = (state, currents, (sec, nsec))
+            self.sent.pop(k - 2, None)
 
     def _state_fields(self) -> list[Any]:
         """SixDofPlantState's fields after `step`, in its order (module docstring)."""
@@ -190,16 +251,37 @@ class SixDofPlantNode(LoopNode):
     def _send(self, state: bytes, currents: bytes, stamp: tuple[int, int]) -> None:
         self.state_out.publish(state)
         self.current_out.publish(currents)
-        c = self.clock_msg.clock
-        c.sec, c.nanosec = stamp
-        self.clock_out.publish(self.clock_msg)
+        if self.clock_out is not None:
+            c = self.clock_msg.clock
+            c.sec, c.nanosec = stamp
+            self.clock_out.publish(self.clock_msg)
+
+    def _tick(self) -> None:
+        """Real time: every command since the last tick to the guard, then one step."""
+        polled = cast(Polled, self.command_in)
+        while (m := polled.take()) is not None:
+            if self._offer(m, polled.received_seq):
+                age = self.plant.k - m.sample_index
+                if 0 <= age < TICK_RING:
+                    self.loop_latency.add(
+                        polled.received_ns - self.tick_ns[m.sample_index % TICK_RING]
+                    )
+        if self.guard.cmd_k != self.plant.k:
+            self.late += 1  # the command answering this step did not arrive within T_s
+        self._step()
 
     def _on_command(self, msg: Any) -> None:
-        """A command: the plant steps when it answers the step it waits on."""
-        if not self.running or self.complete or not self.stepper.answers(msg.sample_index):
-            return  # a duplicate, a late repeat or one before the start
-        u = list(msg[VOLTAGE : VOLTAGE + COILS])
-        if not math.isfinite(sum(u)):
+        """Lockstep: a command to the guard; the plant steps when it answers the step it
+        waits on (a duplicate, a late repeat or one before the start does not)."""
+        if self._offer(msg) and self.running and not self.complete:
+            if self.stepper.answers(msg.sample_index):
+                self._step()
+
+    def _offer(self, msg: Any, seq: int | None = None) -> bool:
+        """Offer a command's ten voltages to the guard (`seq`: its DDS publication sequence
+        number, if known); True if it came from the bound controller."""
+        u = np.array(msg[VOLTAGE : VOLTAGE + COILS])
+        if not math.isfinite(u.sum()):
             self.bad_commands += 1
             self.note(
                 "bad_command",
@@ -208,9 +290,42 @@ class SixDofPlantNode(LoopNode):
                 "those coils instead",
                 WARN,
             )
-            u = [x if math.isfinite(x) else 0.0 for x in u]
-        self.cycles += 1
-        self.side.hold(u, self.load)
+            u[~np.isfinite(u)] = 0.0
+        guard = self.guard
+        was = guard.estopped
+        why = guard.offer(
+            msg.frame_id,
+            msg.sample_index,
+            u,
+            msg.status,
+            time.monotonic_ns(),
+            msg.safe_output,
+            seq,
+        )
+        if guard.estopped != was:
+            self._latched()
+        if why:
+            self.note(
+                "refused",
+                msg.frame_id,
+                f"refused a command for step {msg.sample_index}: {why}; it never reaches the coils",
+                ERROR,
+            )  # logged once per writer
+            return False
+        self.note("bound", guard.bound, f"the coils take commands from {guard.bound} only")
+        return True
+
+    def _step(self) -> None:
+        """One period with the guard's voltages for it (what reaches the ten coils)."""
+        if self.complete:
+            return
+        self.stats.cycle()
+        guard = self.guard
+        was = guard.estopped
+        u = guard.voltage(self.plant.k)
+        if guard.estopped != was:
+            self._latched()
+        self.side.hold(u.tolist(), self.load)
         self.stepper.advance()
         self._publish()
         self._check_complete()
@@ -231,13 +346,63 @@ class SixDofPlantNode(LoopNode):
     def _check_complete(self) -> None:
         if 0 <= self.last_step <= self.plant.k:
             self.complete = True
+            if self._tick_timer is not None:
+                self._tick_timer.cancel()
             self.watch.cancel()
             k = self.plant.k
             self.note("complete", True, f"run complete: {k + 1} steps ({(k + 1) * self.dt:g} s)")
 
+    # ---------------------------------------------------------------- the latch
+    def _latched(self) -> None:
+        """The guard latched (or cleared): say so and publish it on /msbs/sixdof/safety."""
+        g = self.guard
+        if g.estopped:
+            self.note(
+                "estop",
+                "latched",
+                f"e-stop latched at step {self.plant.k} ({g.estop_reason}): 0 V on every coil "
+                "until /plant/rearm",
+                ERROR,
+            )
+        else:
+            self.note("estop", "clear", f"re-armed at step {self.plant.k}: commands pass again")
+        self._publish_safety()
+
+    def _publish_safety(self) -> None:
+        stamp = divmod(self.tick_ns[self.plant.k % TICK_RING], 1_000_000_000)
+        self.safety.update(self.guard.estopped, self.guard.estop_reason, stamp)
+
+    def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        was = self.guard.estopped
+        self.guard.estop("~/estop service")
+        if not was:
+            self._latched()
+        response.success = True
+        response.message = (
+            f"e-stop latched ({self.guard.estop_reason}): 0 V on every coil until ~/rearm"
+        )
+        return response
+
+    def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if not self.guard.estopped:
+            response.success = True
+            response.message = "not e-stopped; nothing to re-arm"
+            return response
+        reason = self.guard.estop_reason
+        why = self.guard.rearm(time.monotonic_ns())
+        response.success = not why
+        if why:
+            response.message = f"re-arm refused: {why}; still e-stopped ({reason})"
+            self.note("rearm_refused", why, response.message, WARN)
+        else:
+            response.message = f"re-armed (was: {reason}): the next command drives the coils"
+            self._latched()
+        return response
+
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
-        """Loads and current-sensor noise from the next step on (the rest is FIXED)."""
+        """Loads, current-sensor noise and the guard's bounds from the next step on (the
+        rest is FIXED)."""
         v = self.values
         if changed & (set(DISTURBANCE_PARAMS.names()) | set(LOAD_PARAMS.names())):
             self.loads = Loads(LoadSettings.from_values(v))
@@ -246,39 +411,66 @@ class SixDofPlantNode(LoopNode):
             if "sensor_seed" not in changed:
                 amps.rng, amps.block, amps.k = self.amps.rng, self.amps.block, self.amps.k
             self.amps = amps
+        if changed & set(GUARD_PARAMS.names()):
+            self.guard.configure(GuardSettings.from_values(v))
         if "duration" in changed:
             self._set_last_step()
         if "lockstep_timeout" in changed and self.watch.armed and not self.complete:
             self.watch.arm()
 
     def report(self) -> tuple[bytes, str, dict[str, object]]:
-        """The diagnostics of this window: the step, the pose and the lockstep pace."""
+        """The diagnostics of this window: the step, the pose, the pace (lockstep's
+        timeouts, real time's rate and late commands) and the guard's counters."""
         p = self.plant
+        g = self.guard
         fields: dict[str, object] = {
-            "mode": "lockstep",
+            "mode": "lockstep" if self.lockstep else "real time",
             "dof": 6,
             "running": self.running,
             "complete": self.complete,
             "step": p.k,
             "sim_time_s": p.k * self.dt,
-            "cycles": self.cycles,
+            **self.stats.fields(),
+            **self.loop_latency.fields("loop"),
+            "late_commands": self.late,
             "lockstep_timeouts": self.watch.timeouts,
             "lockstep_resends": self.stepper.resends,
             "bad_commands": self.bad_commands,
             "in_gap": p.in_gap,
             "pose": ", ".join(f"{c:.6g}" for c in p.pose),
+            "voltage": ", ".join(f"{u:.6g}" for u in p.u.tolist()),
             "condition_number_max": p.table.condition_max,
             "table_nodes": p.table.nodes,
+            **g.fields(),
         }
+        self._publish_safety()  # the repeat (SAFETY_REPEAT_S) while nothing changes
+        return (*self._level(), fields)
+
+    def _level(self) -> tuple[bytes, str]:
+        """The report's level and message: the worst of this window."""
+        p, g = self.plant, self.guard
+        misses, late, steps, refused = self._window
+        new_misses, new_late = self.stats.misses - misses, self.late - late
+        new_steps = max(p.k - steps, 1)
+        new_refused = g.refused_commands - refused
+        self._window = (self.stats.misses, self.late, p.k, g.refused_commands)
         if not p.in_gap:
-            return ERROR, "the rod left the gap or reached the lateral stop", fields
+            return ERROR, "the rod left the gap or reached the lateral stop"
+        if g.estopped:
+            return ERROR, f"e-stopped ({g.estop_reason}): 0 V on every coil until ~/rearm"
+        if new_refused:
+            return ERROR, f"refused {new_refused} commands: {g.last_refusal}"
         if not self.running:
-            return WARN, "waiting for the 6-DOF loop", fields
+            return WARN, "waiting for the 6-DOF loop"
         if self.complete:
-            return OK, "run complete", fields
+            return OK, "run complete"
         if self.watch.timeouts:
-            return WARN, f"{self.watch.timeouts} lockstep timeouts", fields
-        return OK, "running", fields
+            return WARN, f"{self.watch.timeouts} lockstep timeouts"
+        if new_misses / new_steps > LATE_WARN_SHARE or new_late / new_steps > LATE_WARN_SHARE:
+            return WARN, f"{new_misses} deadline misses, {new_late} late commands"
+        if new_late:
+            return OK, f"running ({new_late} late commands held)"
+        return OK, "running"
 
 
 def main(args: list[str] | None = None) -> int:
