@@ -292,23 +292,28 @@ class Balance:
 
     def noise_std(self) -> float:
         """The measurement noise of the last second of readings [N], on the residual
-        after the load: the second is cut into NOISE_SEGMENTS segments, each one's
-        straight line (its load's level and slope) is taken out, and the noise is the
-        root of the median of their residual variances. A load step, or any change of
-        the load, raises the one or two segments it falls in, not the median, so a
-        square load reads as its noise (issue 25: the std of the whole second read
-        the 0.3 N step as 37 % of full scale). NaN with fewer than 3 readings."""
-        r = np.fromiter(self.recent, float)
-        segments = min(NOISE_SEGMENTS, r.size // 3)  # a line through 3 leaves 1 dof
-        if segments < 1:
-            return math.nan
-        m = r.size // segments
-        y = r[r.size - segments * m :].reshape(segments, m)  # the newest readings
-        t = np.arange(m) - (m - 1) / 2.0
-        y = y - y.mean(axis=1, keepdims=True)
-        res = y - np.outer(y @ t / float(t @ t), t)
-        var = np.sum(res * res, axis=1) / (m - 2)  # unbiased: two parameters fitted
-        return float(math.sqrt(float(np.median(var))))
+        after the load (`residual_noise` of `recent`): a load step, or any change of the
+        load, raises the one or two segments it falls in, not the median, so a square
+        load reads as its noise (issue 25: the std of the whole second read the 0.3 N
+        step as 37 % of full scale). NaN with fewer than 3 readings."""
+        return residual_noise(np.fromiter(self.recent, float))
+
+
+def residual_noise(r: np.ndarray) -> float:
+    """The noise of the readings `r` (oldest first) on the residual after the load: the
+    newest readings cut into NOISE_SEGMENTS segments, each one's straight line (its
+    load's level and slope) taken out, the root of the median of their residual
+    variances; NaN with fewer than 3 readings. The 6-DOF balance uses it per axis."""
+    segments = min(NOISE_SEGMENTS, r.size // 3)  # a line through 3 leaves 1 dof
+    if segments < 1:
+        return math.nan
+    m = r.size // segments
+    y = r[r.size - segments * m :].reshape(segments, m)  # the newest readings
+    t = np.arange(m) - (m - 1) / 2.0
+    y = y - y.mean(axis=1, keepdims=True)
+    res = y - np.outer(y @ t / float(t @ t), t)
+    var = np.sum(res * res, axis=1) / (m - 2)  # unbiased: two parameters fitted
+    return float(math.sqrt(float(np.median(var))))
 
 
 def run(
