@@ -1,6 +1,6 @@
 """`msbs sim --dof 6` (msbs_bringup.sim_dof6): the JSON keeps `msbs sim`'s top-level keys
 for x and adds `axes` and `condition_number_max`, its x swing is the library's
-simulate_6dof, a lost rod exits non-zero naming it, lift-off is refused as not modelled,
+simulate_6dof, a lost rod exits non-zero naming it (lift-off: tests/msbs/test_sixdof_liftoff.py),
 and `--dof 1` is today's `msbs sim`."""
 
 from __future__ import annotations
@@ -73,7 +73,6 @@ def test_a_lost_rod_exits_non_zero_naming_it(capsys: pytest.CaptureFixture[str])
 @pytest.mark.parametrize(
     "argv,words",
     [
-        (["--scenario", "liftoff"], ["liftoff", "not modelled"]),
         (["--scenario", "random"], ["one-axis load", "hover"]),
         (["--controller", "leso"], ["controller='leso'", "dfcf"]),
         (["--sweep", "k_m=0,90"], ["--sweep", "--dof 6"]),

@@ -14,10 +14,11 @@ Exit codes: 0 when the rod was held to the end, 2 for a refused option or parame
 `msbs sim`), 3 (msbs_report.verdict.EXIT_FAILED) when the loop lost the rod, with the way
 and the time named on stderr (the JSON or the table is printed either way).
 
-Lift-off from the support (`--scenario liftoff`, the seed's Figure 10) is refused: the
-offline loop has no model of the support the rod rests on (docs/model-6dof.md Section 14);
-the `hover` scenario starts the rod at rest, off the target, with no current, and lets
-the coils catch it.
+Lift-off from the support (`--scenario liftoff`, the seed's Figure 10; docs/model-6dof.md
+Section 18): the rod rests on two edges (msbs.sixdof.support), is lifted to hover along a
+1 s minimum-jerk ramp, then takes the 0.098 N x step; the JSON adds `liftoff` (lift-off
+time, rise time, overshoot, each axis's largest deviation during the lift and after the
+step, the coil voltages' peaks against u_max) and the table prints it.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from msbs.params import ParamError, parse_assignment
 from msbs.sixdof.controller import AXES
 from msbs.sixdof.simulator import (
     SIXDOF_CONTROLLERS,
+    SIXDOF_OFFLINE_SCENARIOS,
     SIXDOF_SCENARIOS,
     SixDofResult,
     settings_6dof,
@@ -44,7 +46,7 @@ from msbs_report.verdict import EXIT_FAILED, EXIT_OK
 
 __all__ = ["LIFTOFF", "SCENARIO_TEXT", "add_dof_argument", "result_json", "run"]
 
-# Not modelled yet: refused by name, never approximated (module docstring).
+# The lift-off from the support (module docstring).
 LIFTOFF = "liftoff"
 # What each 6-DOF `--scenario` means (msbs.sixdof.simulator.SIXDOF_SCENARIOS).
 SCENARIO_TEXT = {
@@ -52,7 +54,7 @@ SCENARIO_TEXT = {
     "square": "the one-axis square x-load: 0.3 N on 1 s, off 1 s, from 1 s",
     "y-step": "0.05 N side force along +y from 1 s",
     "pitch-step": "1 mN m pitching moment from 1 s",
-    LIFTOFF: "lift-off from the support: not modelled yet (refused)",
+    LIFTOFF: "rest on the support, 1 s lift to hover from 0.5 s, 0.098 N x step at 3 s",
 }
 # `msbs sim` options the 6-DOF run does not take yet, and why.
 _NOT_YET = {
@@ -90,12 +92,6 @@ def _refuse_options(args: argparse.Namespace) -> None:
         given = getattr(args, dest, None)
         if given:
             raise ParamError(f"{option} is not offered with --dof 6 yet (the one-axis loop has it)")
-    if args.scenario == LIFTOFF:
-        raise ParamError(
-            "--scenario liftoff: lift-off from the support is not modelled yet (the offline "
-            "6-DOF loop has no support under the rod: docs/model-6dof.md Section 14); "
-            "--scenario hover starts the rod at rest with no current"
-        )
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, object]:
@@ -168,6 +164,22 @@ def _print_table(out: Mapping[str, object]) -> None:
             e["saturated_fraction"],
         )
         print(f"{name:<6} {unit:<5} " + "  ".join(f"{_fmt(v):>13}" for v in row))
+    lift = out.get("liftoff")
+    if isinstance(lift, Mapping):
+        _print_liftoff(lift)
+
+
+def _print_liftoff(lift: Mapping[str, object]) -> None:
+    """The lift-off figures as text (msbs.sixdof.support.liftoff_metrics)."""
+    print("lift-off:")
+    for k in ("liftoff_s", "contact_s", "touchdowns", "lift_height_mm", "rise_time_5pct_s"):
+        print(f"{k:>26}: {_fmt(lift.get(k))}")
+    for k in ("overshoot_mm", "overshoot_pct", "voltage_peak_max_V", "u_max_V"):
+        print(f"{k:>26}: {_fmt(lift.get(k))}")
+    for k in ("lift_max_dev", "step_max_dev"):
+        devs = lift.get(k)
+        if isinstance(devs, Mapping):
+            print(f"{k:>26}: " + ", ".join(f"{a} {_fmt(v)}" for a, v in devs.items()))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -175,10 +187,11 @@ def run(args: argparse.Namespace) -> int:
     exit code (module docstring)."""
     params_file.settle(args)
     _refuse_options(args)
-    if args.scenario not in SIXDOF_SCENARIOS:
+    known = {**SIXDOF_SCENARIOS, **SIXDOF_OFFLINE_SCENARIOS}
+    if args.scenario not in known:
         raise ParamError(
             f"--scenario {args.scenario} is a one-axis load: with --dof 6 allowed "
-            f"{', '.join(SIXDOF_SCENARIOS)}"
+            f"{', '.join(known)}"
         )
     values = settings_6dof(args.preset, args.scenario, args.controller, _overrides(args))
     res = simulate_6dof(values, args.duration)

@@ -39,7 +39,7 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,6 +66,9 @@ from msbs.sixdof.table import (
     hover_pose,
 )
 from msbs.sixdof.wrench import WrenchModel
+
+if TYPE_CHECKING:
+    from msbs.sixdof.support import LiftReference
 
 __all__ = [
     "AXES",
@@ -247,6 +250,8 @@ class SixDofController:
         self._held = False
         self.counts = {"unmet_demands": 0, "safe_outputs": 0}
         self.last: Allocation | None = None
+        # The lift-off reference (msbs.sixdof.support), None when the rod starts held.
+        self.reference: LiftReference | None = None
 
     def estop(self) -> None:
         """Latch the e-stop: 0 V from the next update until `rearm`."""
@@ -281,6 +286,8 @@ class SixDofController:
         """Answer sample k: the measured `pose` (x, y, z [m], pitch, yaw [rad]), the coil
         `currents` [A] (10), the freshest `estimates` (5; of sample k-1: on x the paper's
         f_d_hat [N]) and the samples' validity. Returns the (reused) SixDofCommand."""
+        ref = self.reference
+        ff = None if ref is None else ref.step(pose, pose_valid)  # every sample counts
         if self.estopped:
             return self.safe(STATUS_ESTOP)
         ok = currents_valid and all(pose_valid)
@@ -309,6 +316,9 @@ class SixDofController:
             comp[j] = extra
             demand.append(lp.update(pose[j], hold[j]) + extra)
         demand[2] += self.weight
+        if ff is not None:  # the lift reference's feed-forward (y, z, pitch, yaw)
+            for j in range(4):
+                demand[j + 1] += ff[j]
         cur = currents if isinstance(currents, list) else list(currents)
         fast = self.allocator.fast(pp, demand, d, cur)
         c = self.cmd

@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 
 from msbs.sixdof.params import SixDofSettings
 from msbs.sixdof.rigid_body import SixDofPlant, inertia
+from msbs.sixdof.support import Support
 from msbs.sixdof.table import Node, WrenchTable, WrenchTableSettings, hover_pose
 
 __all__ = ["LoopPlant"]
@@ -87,6 +88,7 @@ class LoopPlant(SixDofPlant):
         "_umax",
         "_v",
         "currents",
+        "support",
         "table",
     )
 
@@ -154,6 +156,9 @@ class LoopPlant(SixDofPlant):
         self._q_node: Node | None = None
         self._q_mat = np.zeros((0, 0))
         self._i1: list[float] = []
+        # The support under the rod (msbs.sixdof.support), None: none (every scenario but
+        # the lift-off); set it before stepping.
+        self.support: Support | None = None
 
     # The state as arrays, SixDofPlant's interface; held as floats.
     @property  # SixDofPlant's slot, a property here
@@ -364,16 +369,27 @@ class LoopPlant(SixDofPlant):
             ry + vy * dt + (kf[4] + fy * hd2) * im,
             rz + vz * dt + (kf[7] + fz * hd2) * im + gz * hd2,
         ]
+        sup = (
+            None if self.support is None else self._support_impulses(kf, (fx, fy, fz), (tx, ty, tz))
+        )
+        if sup is not None:  # the support's share, added to the exact update
+            jf, df, _, _ = sup
+            v1 = [v1[i] + jf[i] * im for i in range(3)]
+            r1 = [r1[i] + df[i] * im for i in range(3)]
         # Rotation: kick (half the impulse), drift, kick (the rest).
         # World angular velocity of the mid-period momentum about the mid-period axis:
         # R J^-1 R^T L = L/J_t + (1/J_xx - 1/J_t)(e . L) e for the axisymmetric rod.
         hx, hy, hz = lx + kf[11] + tx * h, ly + kf[14] + ty * h, lz + kf[17] + tz * h
+        if sup is not None:
+            hx, hy, hz = hx + sup[3][0], hy + sup[3][1], hz + sup[3][2]
         sp = self._dj * (hx * mx + hy * my + hz * mz)
         px, py, pz = hx / jt + sp * mx, hy / jt + sp * my, hz / jt + sp * mz
         q1 = _rotate(qw, qx, qy, qz, px * dt, py * dt, pz * dt)
         lx += kf[9] + tx * dt
         ly += kf[12] + ty * dt
         lz += kf[15] + tz * dt
+        if sup is not None:
+            lx, ly, lz = lx + sup[2][0], ly + sup[2][1], lz + sup[2][2]
         # Roll's passive damping: the spin part of L, (e . L) e, decays (docs Eq. 15).
         w1, x1, y1, z1 = q1  # _axis(*q1), inlined
         ex = 1.0 - 2.0 * (y1 * y1 + z1 * z1)
@@ -432,6 +448,25 @@ class LoopPlant(SixDofPlant):
         )
         out_kw: list[float] = d.dot(h[:-n].reshape(6, 18)).tolist()
         return out_kw
+
+    def _support_impulses(
+        self, kf: list[float], f: tuple[float, float, float], tq: tuple[float, float, float]
+    ) -> tuple[list[float], list[float], list[float], list[float]] | None:
+        """The support's impulses over this period (msbs.sixdof.support.Support.impulses)
+        from the state at its start, with the coils' wrench and the loads as the period's
+        mean besides the contact; None when the rod cannot touch the support in it."""
+        support = self.support
+        assert support is not None
+        dt = self.dt
+        im = self._im
+        acc = [
+            (kf[0] / dt + f[0]) * im,
+            (kf[3] / dt + f[1]) * im,
+            (kf[6] / dt + f[2]) * im + self._gz,
+        ]
+        torque = [kf[9] / dt + tq[0], kf[12] / dt + tq[1], kf[15] / dt + tq[2]]
+        state = (self._r, self._v, list(self.axis), self._l)
+        return support.impulses(state, acc, torque, (self._jx, self._jt), dt)
 
     def _compose(self, node: Node) -> FloatArray:
         """The (6 x 18 + coils, 20) matrix of `_wrench_impulses` for `node`."""

@@ -27,21 +27,32 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from msbs.analysis import metrics
-from msbs.control.params import CONTROLLER_MODES
+from msbs.control.params import CONTROLLER_MODES, CONTROLLER_PARAMS
 from msbs.estimation.estimators import EstimatorSettings
 from msbs.loop.simulator import check_duration
 from msbs.params import DISTURBANCE_PARAMS, ParamError, ParamTable, check_preset
+from msbs.plant.disturbance import SCENARIOS
 from msbs.sixdof.coils import COILS
 from msbs.sixdof.controller import AXES, SIXDOF_LOOP_CONTROL_TABLE
 from msbs.sixdof.loads import LOAD_PARAMS, START_PARAMS
 from msbs.sixdof.loop_plant import LoopPlant
 from msbs.sixdof.params import SIXDOF_TABLE, SixDofSettings
+from msbs.sixdof.rigid_body import inertia
 from msbs.sixdof.sensor import POSE_SENSOR_PARAMS, CoilCurrentSettings
 from msbs.sixdof.stability import SixDofClosedLoop
 from msbs.sixdof.step import SixDofLoop
+from msbs.sixdof.support import (
+    LIFT_PARAMS,
+    SUPPORT_PARAMS,
+    Support,
+    SupportSettings,
+    liftoff_metrics,
+)
+from msbs.sixdof.table import hover_pose
 
 __all__ = [
     "SIXDOF_CONTROLLERS",
+    "SIXDOF_OFFLINE_SCENARIOS",
     "SIXDOF_PARAMS_ALL",
     "SIXDOF_SCENARIOS",
     "SixDofResult",
@@ -58,6 +69,8 @@ SIXDOF_PARAMS_ALL = ParamTable.union(
     LOAD_PARAMS,
     START_PARAMS,
     SIXDOF_LOOP_CONTROL_TABLE,
+    SUPPORT_PARAMS,
+    LIFT_PARAMS,
 )
 
 # What `--scenario NAME` means in 6 DOF (docs Section 13). The x loads are the one-axis
@@ -69,6 +82,21 @@ SIXDOF_SCENARIOS: dict[str, dict[str, object]] = {
     "y-step": {"load_y": "step", "load_y_amplitude": 0.05},
     # 1 mN m: the 0.098 N of the paper's x step at a 10 mm arm.
     "pitch-step": {"load_pitch": "step", "load_pitch_amplitude": 0.001},
+}
+# The scenarios of the offline loop alone (the 6-DOF graph's nodes have no support or lift
+# reference yet, so `msbs run --dof 6` does not list them).
+SIXDOF_OFFLINE_SCENARIOS: dict[str, dict[str, object]] = {
+    # The seed's Figure 10 (docs Section 18): the rod rests on its support under the x
+    # target, is lifted to hover along a 1 s minimum-jerk ramp from 0.5 s, and the paper's
+    # 0.098 N x step (a 10 g weight on a rope) comes on at 3 s.
+    "liftoff": {
+        "support": "edges",
+        "x0": CONTROLLER_PARAMS["target"].default,
+        "z0": SUPPORT_PARAMS["support_z"].default,
+        "lift_time": 1.0,
+        **SCENARIOS["step"],
+        "disturbance_start": 3.0,
+    },
 }
 # The controllers of the 6-DOF loop: the x axis's one-axis modes with the TD estimator.
 SIXDOF_CONTROLLERS: dict[str, dict[str, object]] = {
@@ -117,9 +145,10 @@ def settings_6dof(
     """Every parameter's value for one 6-DOF run: the preset, then the scenario and the
     controller, then `overrides`, each checked against its spec."""
     check_preset(preset)
-    if scenario not in SIXDOF_SCENARIOS:
+    scenarios = {**SIXDOF_SCENARIOS, **SIXDOF_OFFLINE_SCENARIOS}
+    if scenario not in scenarios:
         raise ParamError(
-            f"scenario={scenario!r} is unknown in 6 DOF: allowed {', '.join(SIXDOF_SCENARIOS)}"
+            f"scenario={scenario!r} is unknown in 6 DOF: allowed {', '.join(scenarios)}"
         )
     if controller not in SIXDOF_CONTROLLERS:
         raise ParamError(
@@ -128,7 +157,7 @@ def settings_6dof(
         )
     names = {"preset": preset, "scenario": scenario, "controller": controller}
     return SIXDOF_PARAMS_ALL.case(
-        preset, names, {**SIXDOF_SCENARIOS[scenario], **SIXDOF_CONTROLLERS[controller]}, overrides
+        preset, names, {**scenarios[scenario], **SIXDOF_CONTROLLERS[controller]}, overrides
     )
 
 
@@ -278,7 +307,24 @@ class SixDofResult:
         # The loop's CPU time: what compares across runs on a shared machine.
         out["cpu_s"] = self.cpu_s
         out["real_time_factor_cpu"] = n * dt / self.cpu_s if self.cpu_s > 0.0 else None
+        if s.get("support", "none") != "none":
+            out["liftoff"] = self._liftoff()
         return out
+
+    def _liftoff(self) -> dict[str, object]:
+        """The lift-off figures (msbs.sixdof.support.liftoff_metrics) of this run."""
+        plant = SixDofSettings.from_values(self.settings)
+        m = plant.model
+        support = Support(
+            SupportSettings.from_values(self.settings),
+            m.rod_radius,
+            m.rod_length,
+            m.mass,
+            float(inertia(m)[1]),
+            float(hover_pose(plant)[0]),
+            plant.control_period,
+        )
+        return liftoff_metrics(self.settings, support, self.t, self.pose, self.voltages)
 
 
 def simulate_6dof(

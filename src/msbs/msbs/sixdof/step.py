@@ -44,7 +44,8 @@ from msbs.sixdof.sensor import (
     PoseSensor,
     PoseSensorSettings,
 )
-from msbs.sixdof.table import WrenchTableSettings
+from msbs.sixdof.support import LiftReference, LiftSettings, Support, SupportSettings
+from msbs.sixdof.table import WrenchTableSettings, hover_pose
 
 __all__ = ["SixDofControls", "SixDofLoop", "SixDofPeriod", "SixDofPlantSide"]
 
@@ -131,6 +132,26 @@ class SixDofPeriod(NamedTuple):
     f_hat: list[float]
 
 
+def _lift_off(values: Mapping[str, object], plant: LoopPlant, ctl: SixDofController) -> None:
+    """The support under `plant` and the lift-off reference of `ctl` when the run's values
+    ask for them (msbs.sixdof.support; both absent in every scenario but the lift-off)."""
+    sup = SupportSettings.from_values(values) if "support" in values else None
+    if sup is not None and sup.support != "none":
+        m = plant.settings.model
+        plant.support = Support(
+            sup,
+            m.rod_radius,
+            m.rod_length,
+            m.mass,
+            float(plant.J[1]),
+            float(hover_pose(plant.settings)[0]),
+            plant.dt,
+        )
+    lift = LiftSettings.from_values(values) if "lift_time" in values else None
+    if lift is not None and lift.lift_time > 0.0:
+        ctl.reference = LiftReference(lift, ctl)
+
+
 class SixDofLoop:
     """The whole 6-DOF loop, stepped one period at a time: `step(loads)` runs steps 1-4
     of the module docstring and returns the `SixDofPeriod`; `advance()` steps with the
@@ -175,6 +196,7 @@ class SixDofLoop:
         plant.reset(
             np.array([plant_s.x0, start.y0, start.z0]), quat_from_angles(start.pitch0, start.yaw0)
         )
+        _lift_off(values, plant, ctl)
         side = SixDofPlantSide(
             plant,
             PoseSensor(PoseSensorSettings.from_values(values)),
