@@ -19,12 +19,14 @@ setup(
     maintainer_email="msbs@example.com",
     description=(
         "The balance of the MSBS: the measured axial aerodynamic force from the disturbance "
-        "estimate, anti-alias filtered and decimated, with its quality."
+        "estimate, and the 6-DOF rod's measured wrench from its pose and coil currents, "
+        "anti-alias filtered and decimated, with their quality."
     ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "balance = msbs_balance.balance_node:main",
+            "sixdof_balance = msbs_balance.sixdof_balance_node:main",
         ],
     },
 )

@@ -142,3 +142,22 @@ def test_a_missing_parameter_is_named() -> None:
     del values["full_scale_moment"]
     with pytest.raises(ParamError, match="needs 'full_scale_moment'"):
         balance.SixDofBalance(values)
+
+
+def test_an_accelerating_rod_reads_m_a_and_a_turning_one_j_t_alpha() -> None:
+    # No current: the load is what accelerates the rod (y = a t^2 / 2, pitch = alpha t^2 / 2),
+    # and the FIR's second difference of a quadratic is exact (its taps sum to 1).
+    p = _values()
+    bal = balance.SixDofBalance(p)
+    x0 = hover_pose(balance.SixDofSettings.from_values(p)).tolist()
+    a, alpha = 0.2, 0.5  # m/s^2, rad/s^2
+    outs = []
+    for k in range(800):
+        t = k * bal.dt
+        pose = [x0[0], 0.5 * a * t * t, 0.0, 0.5 * alpha * t * t, 0.0]
+        outs += bal.push(k, pose, [True] * 5, [0.0] * 10, True)
+    last = outs[-1]
+    assert last.named[1] == pytest.approx(bal.mass * a, rel=1e-6)
+    assert last.named[2] == pytest.approx(bal.mass * 9.81, rel=1e-9)
+    assert last.named[3] == pytest.approx(bal.j_transverse * alpha, rel=1e-4)
+    assert abs(last.named[4]) < 1e-9 * bal.j_transverse * alpha + 1e-15

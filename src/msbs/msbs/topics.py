@@ -30,6 +30,7 @@ __all__ = [
     "LOOP_TOPICS",
     "POSITION",
     "READINESS",
+    "SIXDOF_BALANCE",
     "SIXDOF_COMMAND",
     "SIXDOF_CURRENT",
     "SIXDOF_ESTIMATE",
@@ -77,6 +78,8 @@ SIXDOF_CURRENT = "/msbs/sixdof/coil/currents"  # CoilCurrents
 SIXDOF_POSE = "/msbs/sixdof/c1/pose"  # PoseMeasurement
 SIXDOF_ESTIMATE = "/msbs/sixdof/estimator/wrench"  # WrenchEstimate
 SIXDOF_COMMAND = "/msbs/sixdof/controller/commands"  # CoilCommands
+# The 6-DOF balance's measured wrench (geometry_msgs/WrenchStamped; not a loop link).
+SIXDOF_BALANCE = "/msbs/sixdof/balance/wrench"
 
 SIXDOF_LOOP_TOPICS = (SIXDOF_STATE, SIXDOF_CURRENT, SIXDOF_POSE, SIXDOF_ESTIMATE, SIXDOF_COMMAND)
 
