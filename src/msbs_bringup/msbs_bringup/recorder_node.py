@@ -63,7 +63,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 import msbs_bag as bag
 from msbs.params import ParamTable, spec
-from msbs.topics import LOOP_TOPICS, READINESS
+from msbs.topics import LOOP_TOPICS, READINESS, SIXDOF_LOOP_TOPICS
 from msbs_graph.endpoints import Polled
 from msbs_graph.parameters import NodeParameters
 from msbs_graph.process import main_for
@@ -194,8 +194,10 @@ class Recorder(ProcessMember):
             f"{', '.join(wanted) if wanted else 'every /msbs/ topic'}"
         )
         # The loop topics it will record, reported as not matched until they are, so the
-        # plant's step 0 waits for this recorder (msbs.topics).
+        # plant's step 0 waits for this recorder (msbs.topics); the 6-DOF loop's when
+        # asked for by name (msbs run --dof 6 --bag).
         self.expected = [t for t in LOOP_TOPICS if not wanted or t in wanted]
+        self.expected += [t for t in SIXDOF_LOOP_TOPICS if t in wanted]
         if self.sim_time and (not wanted or CLOCK_TOPIC in wanted):
             self.expected.append(CLOCK_TOPIC)
         self.readiness = Readiness(self, self.readiness_counts)

@@ -27,6 +27,7 @@ import msbs_bag as bag
 from msbs.control.params import CONTROLLER_MODES
 from msbs.params import PRESETS, parse_assignment
 from msbs.plant.model import PlantSettings
+from msbs_bringup import bag_dof6_cmd
 from msbs_bringup.processes import RunError
 from msbs_bringup.replay_nodes import PACES, replay_nodes
 from msbs_report.replay import (
@@ -109,6 +110,8 @@ def _series(a: np.ndarray) -> list[float | None]:
 def run(args: argparse.Namespace) -> int:
     """Run `msbs replay`: the recorded samples through the estimator and controller cores
     (and, with --through-nodes, the nodes), compared with what was recorded; the exit code."""
+    if bag_dof6_cmd.holds_dof6([args.bag]):
+        return bag_dof6_cmd.replay(args)
     over: dict[str, object] = dict(parse_assignment(s) for s in args.set)
     try:
         rec = load(args.bag)

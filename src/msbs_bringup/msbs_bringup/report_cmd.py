@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import cast
 
 import msbs_bag as bag
+from msbs_bringup import bag_dof6_cmd
 from msbs_report.report import (
     IncompleteBagError,
     Run,
@@ -66,6 +67,12 @@ def run(args: argparse.Namespace) -> int:
     if refused:
         print(f"msbs report: {refused}", file=sys.stderr)
         return 2
+    dof6 = bag_dof6_cmd.holds_dof6(args.bags)
+    if dof6 is None:
+        print("msbs report: one-axis and 6-DOF bags cannot share a report", file=sys.stderr)
+        return 2
+    if dof6:
+        return bag_dof6_cmd.report(args)
     try:
         runs = [
             load_run(b, name, allow_incomplete=args.allow_incomplete, duration_s=args.duration)
