@@ -57,7 +57,7 @@ def test_run_dof6_lockstep_gives_the_offline_json() -> None:
     ("argv", "says"),
     [
         ((), "lockstep only"),
-        (("--lockstep", "--bag", "bags/x"), "--bag is not offered with --dof 6"),
+        (("--lockstep", "--respawn"), "--respawn is not offered with --dof 6"),
         (("--lockstep", "--set", "lateral_k_d=0"), "the z axis has an eigenvalue"),
         (("--lockstep", "--set", "no_such_thing=1"), "no_such_thing"),
     ],

@@ -22,8 +22,11 @@ the processes' start (`cpu_s` 0: the CPU is the nodes').
 
 Exit codes: 0 held; 1 a node failed, or the graph stalled (no step for the timeout); 2 a
 refused option or parameter (including a node's start-up refusal: its line is printed);
-3 the loop lost the rod (named on stderr). Real time, --rig, --bag, --respawn, --compose
+3 the loop lost the rod (named on stderr). Real time, --rig, --respawn, --compose
 (other than none), --params-file, --write-params and --live are refused with --dof 6 for now.
+`--bag DIR` records the run (msbs_bringup.record_dof6: the recorder node on the 6-DOF topics,
+the bag stamped with the run's settings, its counts checked against the steps; a loss is
+named and exits 1).
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+import msbs_bag as bag
 from msbs.estimation.estimators import EstimatorSettings
 from msbs.params import ParamError, ParamTable, Value, parse_assignment
 from msbs.sixdof.controller import SixDofControllerSettings
@@ -52,7 +56,7 @@ from msbs.sixdof.simulator import (
 )
 from msbs.sixdof.stability import SixDofClosedLoop
 from msbs.topics import DIAGNOSTICS, SIXDOF_COMMAND, SIXDOF_ESTIMATE, SIXDOF_POSE, SIXDOF_STATE
-from msbs_bringup import domain, sim_dof6
+from msbs_bringup import domain, record_dof6, sim_dof6
 from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, node_classes
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
 from msbs_graph.parameters import ros_value
@@ -63,7 +67,6 @@ __all__ = ["commands", "node_values", "run"]
 # Options of `msbs run` the 6-DOF graph does not take yet (dest -> option).
 _NOT_YET = {
     "rig": "--rig",
-    "bag": "--bag",
     "respawn": "--respawn",
     "params_file": "--params-file",
     "write_params": "--write-params",
@@ -141,22 +144,27 @@ def run(args: argparse.Namespace) -> int:
     _refuse(args)
     model, extra = _split(args)
     values = settings_6dof(args.preset, args.scenario, args.controller, model)
-    extra.update(lockstep=True, duration=float(args.duration), wait_for=MONITOR)
+    wait_for = MONITOR + (f",{record_dof6.RECORDER}" if args.bag else "")
+    extra.update(lockstep=True, duration=float(args.duration), wait_for=wait_for)
     tables = {n: c.TABLE for n, c in node_classes(rows=SIXDOF_NODES).items()}
+    recording = None
     try:
         cmds = commands(node_values(values, extra, tables))
+        if args.bag:
+            full = record_dof6.full_parameters(values, extra, tables)
+            recording = record_dof6.Recording(args, values, full)
     except RunError as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
         return EXIT_REFUSED
     if args.dry_run:
-        for _name, argv in cmds:
+        for _name, argv in ([(None, recording.argv)] if recording else []) + cmds:
             print(" ".join(argv))
         return EXIT_OK
     dds = domain.claim()
     dds.apply()
     print(f"msbs run: DDS domain {dds.describe()}", file=sys.stderr)
     with dds:
-        return _run_graph(args, values, cmds)
+        return _run_graph(args, values, cmds, recording)
 
 
 class _Monitor:
@@ -236,9 +244,13 @@ class _Monitor:
 
 
 def _run_graph(
-    args: argparse.Namespace, values: dict[str, object], cmds: list[tuple[str, list[str]]]
+    args: argparse.Namespace,
+    values: dict[str, object],
+    cmds: list[tuple[str, list[str]]],
+    recording: record_dof6.Recording | None = None,
 ) -> int:
-    """Start the processes, watch the run, stop them, judge it (module docstring)."""
+    """Start the processes (the recorder first), watch the run, stop them (the recorder
+    last), judge it (module docstring)."""
     import rclpy
     from rclpy.context import Context
 
@@ -257,12 +269,16 @@ def _run_graph(
         executor.spin_once(timeout_sec=seconds)
 
     procs = [NodeProcess(n, argv, (logs / f"{n}.log").open("w")) for n, argv in cmds]
+    watched = list(procs)
     try:
+        if recording is not None:
+            log = (logs / f"{record_dof6.RECORDER}.log").open("w")
+            watched.append(recording.start(log))
         for p in procs:
             p.start()
         n = round(float(args.duration) / _num(values["control_period"]))
         wall0 = time.monotonic()
-        failure = _watch(monitor, procs, n, args.timeout or 30.0 + 20.0 * args.duration, spin)
+        failure = _watch(monitor, watched, n, args.timeout or 30.0 + 20.0 * args.duration, spin)
         wall = time.monotonic() - wall0
         stop_all(procs, idle=spin)
         deadline = time.monotonic() + 3.0  # the final reports, sent as the nodes stop
@@ -270,14 +286,41 @@ def _run_graph(
             spin(0.05)
     finally:
         stop_all(procs)
+        if recording is not None:
+            recording.stop(spin)
         executor.remove_node(monitor.node)
         monitor.close()
         executor.shutdown()
         rclpy.shutdown(context=context)
     codes = {p.name: p.returncode for p in procs}
     if failure is not None:
-        return _failed(failure, procs, logs)
-    return _judge(args, values, monitor, n, {"steps": n, "wall_s": wall, "exit_codes": codes})
+        return _failed(failure, watched, logs)
+    graph: dict[str, object] = {"steps": n, "wall_s": wall, "exit_codes": codes}
+    if recording is None:
+        return _judge(args, values, monitor, n, graph)
+    return _judge_recorded(args, values, monitor, n, graph, recording)
+
+
+def _judge_recorded(
+    args: argparse.Namespace,
+    values: dict[str, object],
+    monitor: _Monitor,
+    n: int,
+    graph: dict[str, object],
+    recording: record_dof6.Recording,
+) -> int:
+    """`_judge` of a run recorded with --bag: the bag stamped and counted first (its
+    summary in `graph`); a bag that lost messages names them and exits 1 (a held rod)."""
+    try:
+        losses = recording.finish(n)
+    except (bag.BagError, OSError) as exc:
+        losses = [f"the bag {recording.path} could not be checked: {exc}"]
+    graph["bag"] = recording.summary
+    code = _judge(args, values, monitor, n, graph)
+    if losses:
+        print("msbs run: the bag lost messages: " + "; ".join(losses), file=sys.stderr)
+        return EXIT_NODE_FAILED if code == EXIT_OK else code
+    return code
 
 
 def _watch(
