@@ -8,7 +8,9 @@ JSON keeps `msbs sim`'s top-level keys for x (the one-axis metrics of the x axis
 voltage as the x pair's; the oracle's ratios are null: no oracle in 6 DOF), plus `axes`
 (x, y, z, pitch, yaw: swing, maximum and rms deviation in mm or mrad, held_in_gap, and the
 largest of the axis's coils' voltage rms with its saturated fraction),
-`condition_number_max` of K over the run and the 6-DOF loop's own figures.
+`condition_number_max` of K over the run and the 6-DOF loop's own figures, and `balance`:
+the 6-DOF balance's readings of the run against its true loads per axis
+(msbs.analysis.sixdof_balance_accuracy; docs/balance.md).
 
 Exit codes: 0 when the rod was held to the end, 2 for a refused option or parameter (as
 `msbs sim`), 3 (msbs_report.verdict.EXIT_FAILED) when the loop lost the rod, with the way
@@ -28,7 +30,7 @@ import json
 import sys
 from collections.abc import Mapping
 
-from msbs.analysis import metrics
+from msbs.analysis import metrics, sixdof_balance_accuracy
 from msbs.analysis.metrics import oracle_ratios
 from msbs.params import ParamError, parse_assignment
 from msbs.sixdof.controller import AXES
@@ -128,6 +130,8 @@ def result_json(args: argparse.Namespace, res: SixDofResult) -> dict[str, object
         **oracle_ratios(m, {}),  # no oracle in 6 DOF: the keys, with null ratios
         "stability_check": res.stability,
         "lost": res.lost(),
+        # The 6-DOF balance's readings of this run against its true loads, per axis.
+        "balance": sixdof_balance_accuracy.accuracy(res.settings, res),
     }
 
 
@@ -167,6 +171,31 @@ def _print_table(out: Mapping[str, object]) -> None:
     lift = out.get("liftoff")
     if isinstance(lift, Mapping):
         _print_liftoff(lift)
+    _print_balance(out["balance"])
+
+
+def _print_balance(bal: object) -> None:
+    """The balance's accuracy per axis (forces in mN, moments in uN m)."""
+    assert isinstance(bal, Mapping)
+    axes = bal["axes"]
+    assert isinstance(axes, Mapping)
+    print(
+        f"balance ({_fmt(bal['output_rate_hz'])} Hz, -3 dB {_fmt(bal['bandwidth_3db_hz'])} Hz; "
+        f"readings against the true load; roll: not measured)"
+    )
+    cols = ("load", "bias", "rms", "rms_band", "noise", "rms_%_load", "settling_ms")
+    print("axis:  unit  " + "  ".join(f"{c:>11}" for c in cols))
+    for name in AXES:
+        e = axes[name]
+        scale, unit = (1e6, "uNm") if name in ("pitch", "yaw") else (1e3, "mN")
+        row = (
+            e["load"],
+            *(None if e[k] is None else e[k] * scale for k in ("bias", "rms", "rms_band", "noise")),
+            e["rms_pct_amplitude"],
+            e["settling_ms"],
+        )
+        # "x:" etc.: the motion table above has the rows named by the bare axis.
+        print(f"{name + ':':<6} {unit:<5} " + "  ".join(f"{_fmt(v):>11}" for v in row))
 
 
 def _print_liftoff(lift: Mapping[str, object]) -> None:
