@@ -56,7 +56,7 @@ def test_run_dof6_lockstep_gives_the_offline_json() -> None:
 @pytest.mark.parametrize(
     ("argv", "says"),
     [
-        ((), "lockstep only"),
+        (("--late-limit", "101"), "--late-limit 101"),  # real time (run_dof6_realtime)
         (("--lockstep", "--respawn"), "--respawn is not offered with --dof 6"),
         (("--lockstep", "--set", "lateral_k_d=0"), "the z axis has an eigenvalue"),
         (("--lockstep", "--set", "no_such_thing=1"), "no_such_thing"),

@@ -1,6 +1,8 @@
 """`msbs run --dof 6 --lockstep`: the 6-DOF node graph (docs/model-6dof.md Section 16), one
 process per node as `ros2 run` starts them (node_registry.SIXDOF_NODES), judged as `msbs
-sim --dof 6` judges the offline loop.
+sim --dof 6` judges the offline loop. Without --lockstep the same graph runs in real time,
+paced by the plant's 2 kHz tick behind its coil guard, and is judged by what the plant side
+did (msbs_bringup.run_dof6_realtime; docs/model-6dof.md Section 17).
 
 The run's values are `msbs sim --dof 6`'s (settings_6dof of --preset, --scenario,
 --controller, --seed and --set; a --set name no model table has goes to the nodes that
@@ -22,7 +24,8 @@ the processes' start (`cpu_s` 0: the CPU is the nodes').
 
 Exit codes: 0 held; 1 a node failed, or the graph stalled (no step for the timeout); 2 a
 refused option or parameter (including a node's start-up refusal: its line is printed);
-3 the loop lost the rod (named on stderr). Real time, --rig, --respawn, --compose
+3 the loop lost the rod (named on stderr; in real time also the verdict's failures: the
+plant's e-stop, its safe policy, a lost node, late commands). --rig, --respawn, --compose
 (other than none), --params-file, --write-params and --live are refused with --dof 6 for now.
 `--bag DIR` records the run (msbs_bringup.record_dof6: the recorder node on the 6-DOF topics,
 the bag stamped with the run's settings, its counts checked against the steps; a loss is
@@ -77,11 +80,6 @@ EXIT_NODE_FAILED = 1
 
 def _refuse(args: argparse.Namespace) -> None:
     """ParamError naming an option the 6-DOF graph does not take (module docstring)."""
-    if not args.lockstep:
-        raise ParamError(
-            "--dof 6 runs in lockstep only so far (the ten-coil real-time plant side is not "
-            "built): add --lockstep"
-        )
     for dest, option in _NOT_YET.items():
         if getattr(args, dest, None):
             raise ParamError(
@@ -140,8 +138,12 @@ def _split(args: argparse.Namespace) -> tuple[dict[str, object], dict[str, objec
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the 6-DOF graph in lockstep (module docstring); the exit code."""
+    """Run the 6-DOF graph in lockstep, or in real time (module docstring); the exit code."""
     _refuse(args)
+    if not args.lockstep:
+        from msbs_bringup import run_dof6_realtime  # it builds on this module's pieces
+
+        return run_dof6_realtime.run(args)
     model, extra = _split(args)
     values = settings_6dof(args.preset, args.scenario, args.controller, model)
     wait_for = MONITOR + (f",{record_dof6.RECORDER}" if args.bag else "")

@@ -46,7 +46,7 @@ from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.safety import fqn
-from msbs_graph.sequencer import sequence_fields
+from msbs_graph.sequencer import REAL_TIME_PLANT_LEAD, sequence_fields
 from msbs_interfaces.msg import CoilCommands, CoilCurrents, PoseMeasurement, WrenchEstimate
 
 PACK_COMMANDS = wire.codec(CoilCommands).pack
@@ -96,6 +96,7 @@ class SixDofControllerNode(LoopNode):
                 "estimate": (WrenchEstimate, SIXDOF_ESTIMATE, 1),
             },
             self.out,
+            lead=REAL_TIME_PLANT_LEAD,  # a real-time plant does not wait for this node
         )
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)

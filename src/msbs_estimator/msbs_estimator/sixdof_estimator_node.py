@@ -49,7 +49,7 @@ from msbs_graph.loop_guard import WholeLoopGuard
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
-from msbs_graph.sequencer import sequence_fields
+from msbs_graph.sequencer import REAL_TIME_PLANT_LEAD, sequence_fields
 from msbs_interfaces.msg import CoilCurrents, PoseMeasurement, WrenchEstimate
 
 PACK_ESTIMATE = wire.codec(WrenchEstimate).pack
@@ -111,14 +111,15 @@ class SixDofEstimatorNode(LoopNode):
         self.invalid = 0
         self._invalid_before = 0
         self.out = self.outlet(WrenchEstimate, SIXDOF_ESTIMATE)
-        # lead 2: the controller needs f(k) only at step k+1 (msbs.loop.lockstep).
+        # A lead of at least 2: the controller needs f(k) only at step k+1 (msbs.loop.
+        # lockstep); REAL_TIME_PLANT_LEAD: a real-time plant does not wait for it.
         self.seq = self.sequenced(
             {
                 "position": (PoseMeasurement, SIXDOF_POSE, 0),
                 "current": (CoilCurrents, SIXDOF_CURRENT, 0),
             },
             self.out,
-            lead=2,
+            lead=REAL_TIME_PLANT_LEAD,
         )
 
     def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:

@@ -16,7 +16,16 @@ from typing import Any
 
 from msbs.loop import lockstep
 
-__all__ = ["StepHandler", "sequence", "sequence_fields"]
+__all__ = ["REAL_TIME_PLANT_LEAD", "StepHandler", "sequence", "sequence_fields"]
+
+# The lead (msbs.loop.lockstep.Sequencer) of a sequenced node whose plant may run in real
+# time (the 6-DOF graph's, docs/model-6dof.md Section 17): the plant's tick does not wait
+# for the node, so inputs of later steps arrive while a slower input of this step is still
+# on its way (C1's pose is a hop behind the plant's currents), and a lead of 1 or 2 skipped
+# nearly every step (a real-time run: 1138 of 4000 commands sent). A source this far ahead
+# (20 ms at 2 kHz, within MAX_AHEAD) has skipped steps: the node goes on from there. In
+# lockstep no source is more than 2 steps ahead: the same steps are computed.
+REAL_TIME_PLANT_LEAD = 40
 
 # A lockstep step's handler: (k, the inputs of step k by channel) -> the output it sent,
 # packed (the Sequencer caches it for a resend).

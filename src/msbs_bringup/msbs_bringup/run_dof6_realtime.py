@@ -1,0 +1,423 @@
+"""`msbs run --dof 6` without --lockstep: the 6-DOF graph in real time, the plant's 2 kHz tick
+pacing it (docs/model-6dof.md Section 17), judged by what the plant side did.
+
+The four processes are `msbs run --dof 6 --lockstep`'s (msbs_bringup.run_dof6: the same
+registry rows, values and monitor), with two differences: the plant runs in real time
+(`lockstep:=false`: its own tick at 1/T_s, every command polled and offered to its coil
+guard, msbs.runtime.coil_guard over the ten coils), while C1, the estimator and the
+controller stay data-driven (`lockstep:=true`: each computes step k once its inputs of
+step k are in, through its Sequencer, so the plant's tick paces them and a late step is
+skipped, never waited for); and the scheduling is a real-time run's (msbs_bringup.
+run_defaults: thread_priority 80 and cpu_dma_latency 0 where the machine permits them,
+the runner's monitor under SCHED_FIFO below the loop), one process per node.
+
+The run ends when the monitor has seen the plant's last state (`--duration`); when a node
+other than the plant exits first (killed, crashed), the run goes on while the plant lands
+the model (its watchdog holds the last command for `command_hold`, ramps every coil to
+0 V over `safe_ramp` and latches: the monitor sees the latch on /msbs/sixdof/safety) and
+ends LANDED_TAIL_S after the latch, or at its last step. The plant exiting first fails
+the run (exit 1), as a graph that makes no step for the timeout does.
+
+The JSON or table is `msbs sim --dof 6`'s of the recorded series (a step a topic missed at
+the monitor repeats the one before it; the coil voltages are the ones the plant applied,
+from its states), plus `graph`: the steps, the wall time and the rate (steps per second of
+wall time, the runner's and the plant's own), the late commands and their share, the loop
+latency (state k published -> command k at the plant), the plant's coil guard as its final
+report gives it (`plant_guard`: safe steps, watchdog trips, the latch and its reason, the
+refused writers by name), the CPU of each node process (and the runner) from step 0 to the
+end as a share of one CPU, the steps each topic missed at the monitor, the exit codes;
+and `verdict`, msbs_report.verdict.judge over the nodes' final diagnostics: exit 3 with the failures
+named when the plant latched its e-stop, applied its safe policy, the rod left the
+working volume (or the loop lost it, `lost`), a node was lost, or more than
+`--late-limit` % of the commands were late; 0 when held.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from msbs.params import ParamError, parse_assignment
+from msbs.runtime import realtime
+from msbs.sixdof.simulator import PINNED_S, settings_6dof
+from msbs.topics import SIXDOF_STATE
+from msbs_bringup import domain, run_defaults, sim_dof6
+from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, node_classes
+from msbs_bringup.processes import NodeProcess, RunError, stop_all
+from msbs_bringup.run_dof6 import (
+    EXIT_NODE_FAILED,
+    _failed,
+    _Monitor,
+    _num,
+    _pinned,
+    _result,
+    _split,
+    commands,
+    node_values,
+)
+from msbs_report.verdict import (
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_REFUSED,
+    VERDICT_PARAMS,
+    failure_text,
+    judge,
+    verdict_record,
+)
+
+__all__ = ["LANDED_TAIL_S", "run"]
+
+# After the plant latched with a node lost: this much longer [s], so the states show the
+# coils at 0 V and the plant's next report says what it did.
+LANDED_TAIL_S = 1.2
+CHECK_S = 0.02  # the runner checks the processes and the steps this often [s]
+FINAL_REPORTS_S = 3.0
+# The plant's coil guard as its final report gives it (msbs.runtime.coil_guard.fields).
+_GUARD_KEYS = (
+    "coil",
+    "estopped",
+    "estop_reason",
+    "degraded_steps",
+    "safe_steps",
+    "safe_output_steps",
+    "watchdog_trips",
+    "held_commands",
+    "refused_commands",
+    "refused_writers",
+    "bound_writer",
+)
+
+
+def _refuse(args: argparse.Namespace) -> None:
+    """ParamError naming what the real-time 6-DOF run does not take (beyond run_dof6's)."""
+    if getattr(args, "bag", None):
+        raise ParamError("--bag with --dof 6 records lockstep runs only so far: add --lockstep")
+    try:
+        VERDICT_PARAMS["late_commands_limit"].check(args.late_limit)
+    except ParamError:
+        raise ParamError(
+            f"--late-limit {args.late_limit:g}: must be a share of the commands, 0-100 %"
+        ) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the 6-DOF graph in real time (module docstring); the exit code."""
+    _refuse(args)
+    model, extra = _split(args)
+    values = settings_6dof(args.preset, args.scenario, args.controller, model)
+    choice = run_defaults.choose(
+        lockstep=False,
+        respawn=False,
+        compose="none",
+        given=dict(parse_assignment(text) for text in args.set),
+        cpus=run_defaults.cpu_count(),
+        fifo_refused=run_defaults.probe_fifo(),
+        latency_refused=run_defaults.probe_latency(),
+    )
+    extra.update(choice.settings)
+    extra.update(lockstep=True, duration=float(args.duration), wait_for=MONITOR)
+    tables = {n: c.TABLE for n, c in node_classes(rows=SIXDOF_NODES).items()}
+    params = node_values(values, extra, tables)
+    params["plant"]["lockstep"] = False  # the plant's tick paces the graph; the rest follow
+    try:
+        cmds = commands(params)
+    except RunError as exc:
+        print(f"msbs run: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
+    if args.dry_run:
+        for _name, argv in cmds:
+            print(" ".join(argv))
+        return EXIT_OK
+    print(choice.line, file=sys.stderr)
+    dds = domain.claim()
+    dds.apply()
+    print(f"msbs run: DDS domain {dds.describe()}", file=sys.stderr)
+    with dds:
+        return _run_graph(args, values, cmds, choice.support_priority)
+
+
+class _Watch:
+    """The runner's view of a real-time run: the plant's newest state, the latch on
+    /msbs/sixdof/safety, the processes lost, and the CPU each process spent."""
+
+    def __init__(self, monitor: _Monitor, procs: list[NodeProcess], n: int) -> None:
+        from msbs_graph.safety import SIXDOF_SAFETY, safety_qos
+        from msbs_interfaces.msg import SafetyState
+
+        self.monitor, self.procs, self.n = monitor, procs, n
+        self.states = monitor.got[SIXDOF_STATE]
+        self.step = -1  # the newest state seen
+        self.latched_wall: float | None = None
+        self.lost: list[dict[str, Any]] = []
+        # (wall clock, CPU seconds per process) when the first state was seen, and at the end
+        self.cpu0: tuple[float, dict[str, float | None]] = (0.0, {})
+        self.cpu: tuple[float, dict[str, float | None]] = (0.0, {})
+        self.sub = monitor.node.create_subscription(
+            SafetyState, SIXDOF_SAFETY, self._on_safety, safety_qos()
+        )
+
+    def _on_safety(self, msg: Any) -> None:
+        if msg.estopped and self.latched_wall is None:
+            self.latched_wall = time.monotonic()
+
+    def _new_states(self) -> bool:
+        top = max(self.states) if self.states else -1
+        if top <= self.step:
+            return False
+        if self.step < 0:
+            self.cpu0 = _cpu_seconds(self.procs)
+        self.step = top
+        return True
+
+    def _check_processes(self) -> NodeProcess | None:
+        """The plant if it ended, or any process that ended before step 0 (a start-up
+        refusal); any other process that ended is lost (the run goes on)."""
+        gone = {x["process"] for x in self.lost}
+        for p in self.procs:
+            if p.poll() is None or p.name in gone:
+                continue
+            if p is self.procs[0] or self.step < 0:
+                return p
+            self.lost.append(
+                {"process": p.name, "exit_code": p.returncode, "at_step": self.step, "restarts": 0}
+            )
+            print(
+                f"msbs run: {p.name} exited with {p.returncode} at step {self.step}; the plant "
+                "lands the model (its command watchdog), the run ends once it has",
+                file=sys.stderr,
+            )
+        return None
+
+    def run(self, stall_s: float, spin: Callable[[float], None]) -> NodeProcess | str | None:
+        """Spin until the plant's last state (None), the plant lands the model after a
+        loss (None), the plant ends first (it), or no new state for `stall_s` (why)."""
+        since = time.monotonic()
+        while self.step < self.n - 1:
+            spin(CHECK_S)
+            if self._new_states():
+                since = time.monotonic()
+            if (plant := self._check_processes()) is not None:
+                return plant
+            latched = self.latched_wall
+            if self.lost and latched is not None and time.monotonic() - latched > LANDED_TAIL_S:
+                return None
+            if time.monotonic() - since > stall_s:
+                return f"the 6-DOF graph stalled at step {self.step} of {self.n} for {stall_s:g} s"
+        spin(0.2)  # the last command and estimate
+        return None
+
+    def graph(self, wall: float) -> dict[str, object]:
+        """`graph` of the JSON: steps, wall time, the rate and the CPU (module docstring)."""
+        (t0, cpu0), (t1, cpu1) = self.cpu0, self.cpu
+        cpu: dict[str, float | None] = {}
+        for name, c in cpu1.items():  # from step 0 to the end: the share of one CPU
+            c0 = cpu0.get(name)
+            cpu[name] = None
+            if c is not None and c0 is not None and t1 > t0:
+                cpu[name] = round(100.0 * (c - c0) / (t1 - t0), 1)
+        # The rate from the states' own stamps (the plant's wall clock at each step).
+        first, last = self.states.get(0), self.states.get(self.step)
+        span = 0.0
+        if first is not None and last is not None:
+            span = (last.stamp_sec - first.stamp_sec) + (
+                last.stamp_nanosec - first.stamp_nanosec
+            ) * 1e-9
+        return {
+            "mode": "real time",
+            "steps": self.step + 1,
+            "wall_s": wall,
+            "steps_per_s": round(self.step / span, 1) if span > 0 else None,
+            "cpu_percent": cpu,
+            "lost_nodes": self.lost,
+        }
+
+
+def _cpu_seconds(procs: list[NodeProcess]) -> tuple[float, dict[str, float | None]]:
+    """(now, the CPU time [s] (user + system, every thread) each running process has spent,
+    and the runner's own (`runner`); None for a process that has ended)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    now = time.monotonic()
+    out: dict[str, float | None] = {"runner": time.process_time()}
+    for p in procs:
+        out[p.name] = None
+        if p.proc is None or p.poll() is not None:
+            continue
+        try:
+            fields = Path(f"/proc/{p.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            out[p.name] = (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+        except (OSError, IndexError, ValueError):
+            pass
+    return now, out
+
+
+def _run_graph(
+    args: argparse.Namespace,
+    values: dict[str, object],
+    cmds: list[tuple[str, list[str]]],
+    support: int,
+) -> int:
+    """Start the processes, watch the run, stop them, judge it (module docstring)."""
+    import rclpy
+    from rclpy.context import Context
+
+    from msbs_graph import make_executor, middleware
+
+    if support and (why := realtime.set_fifo_priority(support)):
+        print(f"msbs run: the runner keeps normal scheduling: {why}", file=sys.stderr)
+    middleware.use_profile()
+    context = Context()
+    rclpy.init(context=context)
+    logs = Path(tempfile.mkdtemp(prefix="msbs-run-dof6-"))
+    print(f"msbs run: node logs in {logs}", file=sys.stderr)
+    monitor = _Monitor(context)
+    executor: Any = make_executor("events", context)
+    executor.add_node(monitor.node)
+
+    def spin(seconds: float) -> None:
+        # Every callback due within `seconds` (8000 messages a second at 2 kHz).
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            executor.spin_once(timeout_sec=left)
+
+    procs = [NodeProcess(n, argv, (logs / f"{n}.log").open("w")) for n, argv in cmds]
+    n = round(float(args.duration) / _num(values["control_period"]))
+    watch = _Watch(monitor, procs, n)
+    try:
+        for p in procs:
+            p.start()
+        wall0 = time.monotonic()
+        failure = watch.run(args.timeout or 30.0 + 20.0 * args.duration, spin)
+        wall = time.monotonic() - wall0
+        watch.cpu = _cpu_seconds(procs)
+        stop_all(procs, idle=spin)
+        _await_final_reports(monitor, procs, watch, spin)
+    finally:
+        stop_all(procs)
+        executor.remove_node(monitor.node)
+        monitor.close()
+        executor.shutdown()
+        rclpy.shutdown(context=context)
+    if failure is not None:
+        return _failed(failure, procs, logs)
+    graph = watch.graph(wall)
+    graph["exit_codes"] = {p.name: p.returncode for p in procs}
+    return _judge(args, values, monitor, graph)
+
+
+def _await_final_reports(
+    monitor: _Monitor, procs: list[NodeProcess], watch: _Watch, spin: Callable[[float], None]
+) -> None:
+    """Spin until every node not lost has sent its final report, or FINAL_REPORTS_S."""
+    lost = {x["process"] for x in watch.lost}
+    names = [p.name for p in procs if p.name not in lost]
+    deadline = time.monotonic() + FINAL_REPORTS_S
+    while time.monotonic() < deadline and not all(
+        "final_report" in monitor.diagnostics.get(name, {}) for name in names
+    ):
+        spin(0.05)
+
+
+def _fill_gaps(monitor: _Monitor, n: int) -> dict[str, int]:
+    """Steps 0..n-1 of every judged topic, a step the monitor missed repeating the one
+    before it (the first one seen, before any): how many each topic missed."""
+    missed: dict[str, int] = {}
+    for topic in monitor.TOPICS:
+        got = monitor.got[topic]
+        if not got:
+            raise RunError(f"the monitor saw nothing on {topic}")
+        last = got[min(got)]
+        missed[topic] = 0
+        for k in range(n):
+            if k in got:
+                last = got[k]
+            else:
+                got[k] = last
+                missed[topic] += 1
+    return missed
+
+
+def _applied(values: dict[str, object], monitor: _Monitor, res: Any, n: int) -> None:
+    """The voltages the coils got (state k + 1's `voltage`, over period k) as the
+    result's, and whether the rod was held judged on them."""
+    v = monitor.series(SIXDOF_STATE, "voltage_0", 10, n)
+    res.voltages = np.vstack([v[1:], v[-1:]])
+    dt = _num(values["control_period"])
+    res.pinned_coils = _pinned(res.voltages, _num(values["u_max"]), round(PINNED_S / dt))
+    in_gap = monitor.series(SIXDOF_STATE, "in_gap", 1, n)[:, 0] > 0.5
+    finite = bool(np.isfinite(res.pose).all())
+    res.held_in_gap = bool(in_gap.all()) and not res.pinned_coils and finite
+
+
+def _judge(
+    args: argparse.Namespace, values: dict[str, object], monitor: _Monitor, graph: dict[str, Any]
+) -> int:
+    """The run's JSON or table (`msbs sim --dof 6`'s, plus `graph` and `verdict`) and its
+    exit code (module docstring)."""
+    n = int(graph["steps"])
+    try:
+        graph["monitor_missed"] = _fill_gaps(monitor, n)
+    except RunError as exc:
+        print(f"msbs run: {exc}", file=sys.stderr)
+        return EXIT_NODE_FAILED
+    res = _result(values, monitor, n)
+    _applied(values, monitor, res, n)
+    res.wall_s = float(graph["wall_s"])
+    plant = monitor.diagnostics.get("plant", {})
+    steps = int(float(plant.get("step", "0") or 0))
+    late = int(float(plant.get("late_commands", "0") or 0))
+    graph.update(
+        plant_rate_hz=_float(plant.get("mean_rate_hz")),
+        late_commands=late,
+        late_share_pct=round(100.0 * late / steps, 2) if steps else None,
+        loop_latency_us={q: _float(plant.get(f"loop_{q}_us")) for q in ("p50", "p99", "max")},
+        plant_guard={key: plant.get(key) for key in _GUARD_KEYS},
+    )
+    summary = {
+        "mode": "real time",
+        "held_in_gap": res.held_in_gap,
+        "dt": _num(values["control_period"]),
+        "nodes": monitor.diagnostics,
+        "lost_nodes": graph["lost_nodes"],
+    }
+    failures = judge(summary, float(args.late_limit))
+    out = sim_dof6.result_json(args, res)
+    out.update(graph=graph, verdict=verdict_record(failures, float(args.late_limit)))
+    out["failure"] = failure_text(failures)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        sim_dof6._print_table(out)
+        print(f"graph: {graph}")
+    return _exit_code(res.lost(), failures, graph)
+
+
+def _exit_code(lost: str | None, failures: list[Any], graph: dict[str, Any]) -> int:
+    """3 when the loop lost the rod or the verdict failed (named on stderr), 1 when a node
+    (not lost) exited with an error, else 0."""
+    if lost is not None:
+        print(f"msbs run: the 6-DOF loop lost the rod: {lost}", file=sys.stderr)
+    if failures:
+        print(f"msbs run: the run failed its verdict: {failure_text(failures)}", file=sys.stderr)
+    if lost is not None or failures:
+        return EXIT_FAILED
+    codes = graph["exit_codes"]
+    if any(c not in (0, None) for c in codes.values()):
+        print(f"msbs run: a node exited with an error: {codes}", file=sys.stderr)
+        return EXIT_NODE_FAILED
+    return EXIT_OK
+
+
+def _float(text: str | None) -> float | None:
+    try:
+        return float(text) if text is not None else None
+    except ValueError:
+        return None
