@@ -2,10 +2,14 @@
 uses it.
 
 A real-time figure means something only next to the floor measured in the same run
-(BENCHMARKS.md). The project's machines are 2 vCPUs on a shared host, where a vCPU is at
-times taken away for tens of milliseconds (CI: a FIFO-80 controller process stalled 75 and
-150 ms in one suite, and the plant's command watchdog landed the model, as it must). Such a
-run says nothing about the software under test, but the same failure with a quiet host is a
+(BENCHMARKS.md). The project's machines are 2 vCPUs on a shared host. Two things stop a
+real-time loop there for tens of milliseconds: the host taking a vCPU away, and the kernel's
+RT throttling, which stops every SCHED_FIFO task for sched_rt_period_us - sched_rt_runtime_us
+(50 ms here) once they used more than 95 % of a CPU (one process per node at FIFO took ~1.8
+of the 2 CPUs; with the load of DEVELOPERS.md, another real-time `msbs run`, the witness saw
+50-54 ms stalls on both CPUs, several a minute). CI saw a FIFO-80 controller stall 75 and
+150 ms in one suite, and the plant's command watchdog landed the model, as it must. Such a
+run says nothing about the fault under test, but the same failure with a quiet host is a
 defect.
 
 `HostWitness` runs, on each CPU, a process of its own pinned there at SCHED_FIFO 90 (above
@@ -103,10 +107,20 @@ class HostWitness:
             return [s for s in self._stalls if s.late_ms >= at_least_ms]
 
     def describe(self) -> str:
-        worst = sorted(self.stalls(), key=lambda s: -s.late_ms)[:5]
+        """The witnesses' scheduling and the worst stalls, with what a stall of the
+        kernel's real-time throttle length most likely was."""
+        stalls = self.stalls()
+        worst = sorted(stalls, key=lambda s: -s.late_ms)[:5]
         sched = ", ".join(f"CPU {c}: {p}" for c, p in sorted(self.policy.items()))
         seen = "; ".join(map(str, worst)) if worst else f"none of {self.min_ms:g} ms or more"
-        return f"host witness ({sched}), worst stalls: {seen}"
+        gap = throttle_ms()
+        if gap is not None and any(abs(s.late_ms - gap) < 6.0 for s in stalls):
+            seen += (
+                f" (stalls of ~{gap:g} ms, sched_rt_period_us - sched_rt_runtime_us: most "
+                "likely the kernel's RT throttling, every SCHED_FIFO task stopped because "
+                "they used more than the real-time budget)"
+            )
+        return f"host witness ({sched}), {len(stalls)} stalls, worst: {seen}"
 
     def close(self) -> None:
         for proc in self._procs:
@@ -125,6 +139,18 @@ class HostWitness:
 
     def __exit__(self, *_exc: object) -> None:
         self.close()
+
+
+def throttle_ms() -> float | None:
+    """How long the kernel stops SCHED_FIFO tasks past their budget [ms] (None: no
+    throttle, or unknown)."""
+    try:
+        root = Path("/proc/sys/kernel")
+        period = int((root / "sched_rt_period_us").read_text())
+        runtime = int((root / "sched_rt_runtime_us").read_text())
+    except (OSError, ValueError):
+        return None
+    return None if runtime < 0 else (period - runtime) / 1e3
 
 
 def retried_on_host_stall(

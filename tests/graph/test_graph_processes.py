@@ -39,8 +39,11 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
     # SCHED_FIFO where the machine allows it (root or CAP_SYS_NICE; refused: a warning and
     # normal scheduling), as a rig runs: with other work keeping both cores busy, normal
     # scheduling does not hold 2 kHz across four processes (BENCHMARKS.md). Separate
-    # processes are asked for (the default composes the loop: msbs_bringup.run_defaults),
-    # and the late-command limit is off: how many came late is measured, not tested.
+    # processes are asked for (the default composes the loop: msbs_bringup.run_defaults):
+    # the rig split, plant side and control side; one process per node at SCHED_FIFO took
+    # ~1.8 of the 2 CPUs, past the kernel's real-time budget (95 %), which then stopped
+    # every FIFO task for ~50 ms at a time (tests/graph/test_realtime_faults.py). The
+    # late-command limit is off: how many came late is measured, not tested.
     code, s, err = msbs_run(
         "--scenario",
         "square",
@@ -51,12 +54,12 @@ def test_real_time_graph_keeps_the_rod_in_the_gap() -> None:
         "--set",
         "thread_priority=50",
         "--compose",
-        "none",
+        "pairs",
         "--late-limit",
         "100",
     )
     assert code == 0, err[-3000:]
-    assert s["compose"] == "none" and s["verdict"]["status"] == "ok", s["verdict"]
+    assert s["compose"] == "pairs" and s["verdict"]["status"] == "ok", s["verdict"]
     steps = round(duration / 0.0005)
     nodes = s["nodes"]
     print(

@@ -1,7 +1,16 @@
 """The real-time fault suite: each fault of issue 22's table, as it happens.
 
-Every case is a real-time `msbs run` (one process per node, so a node can be frozen or
-killed on its own) with a bag. The fault is made from outside the nodes, while the run
+Every case is a real-time `msbs run` with a bag, in the rig split (`--compose pairs`: the
+plant side, plant + CCD, and the control side, estimator + controller, in a process each, so
+the controller's process can be frozen or killed on its own); the frozen-CCD case runs one
+process per node. Why not one process per node throughout: on this project's 2-vCPU
+machines its SCHED_FIFO processes took about 1.8 CPUs, past the kernel's real-time budget
+(sched_rt_runtime_us 950000 of 1000000: 95 % of each CPU), and the kernel then stopped every
+SCHED_FIFO task for ~50 ms at a time ("sched: RT throttling activated"; the host witness saw
+50-54 ms stalls on both CPUs): the controller stalled past its hold in fault-free runs, and
+CI failed on runs that said nothing about the fault. The rig split takes about 1.2 CPUs. A
+run that fails during a stall the witness measures anyway is run again
+(tests/host_witness.py). The fault is made from outside the nodes, while the run
 runs: a node stopped with SIGSTOP or killed, a second writer or a forged input published
 from this test's own node on the run's domain, an e-stop through the plant's service.
 Each case is judged by what the coil got (the voltage the plant applied, from the bag's
@@ -30,6 +39,7 @@ from host_witness import retried_on_host_stall
 
 import msbs_bag as bag
 from msbs import topics
+from msbs_bringup.node_registry import NODES
 
 pytestmark = pytest.mark.slow
 
@@ -48,7 +58,9 @@ VERDICT_FAILED = 3  # msbs run: the run failed its verdict
 class Run:
     """A real-time `msbs run` in its own process group, with its bag and node logs."""
 
-    def __init__(self, tmp: Path, *args: str, duration: float = 3.0, compose: str = "none") -> None:
+    def __init__(
+        self, tmp: Path, *args: str, duration: float = 3.0, compose: str = "pairs"
+    ) -> None:
         self.tmp = tmp
         self.bag = tmp / "bag"
         self.proc = subprocess.Popen(
@@ -81,8 +93,11 @@ class Run:
         self.err = ""
 
     def log(self, node: str) -> str:
-        path = self.tmp / "log" / "msbs-run" / f"{node}.log"
-        return path.read_text() if path.exists() else ""
+        """The log of the process that runs `node` (`plant+ccd_sensor.log` in pairs)."""
+        for path in (self.tmp / "log" / "msbs-run").glob("*.log"):
+            if node in path.stem.split("+"):
+                return path.read_text()
+        return ""
 
     def wait_log(self, node: str, text: str, timeout: float = 180.0) -> None:
         _wait_for(lambda: text in self.log(node), timeout, f"{node}: {text!r}")
@@ -90,8 +105,18 @@ class Run:
     def started(self) -> None:
         self.wait_log("plant", "starting at step 0")
 
-    def pid_of(self, executable: str) -> int:
-        found = [p for p, cmd in _children(self.proc.pid).items() if f"/{executable} " in cmd]
+    def pid_of(self, node: str) -> int:
+        """The pid of the process that runs `node`: its own executable, or the
+        loop_container whose --nodes holds it."""
+        exe = {row[2]: row[1] for row in NODES}[node]
+
+        def runs(cmd: str) -> bool:
+            words = cmd.split()
+            if "--nodes" in words:
+                return node in words[words.index("--nodes") + 1].split(",")
+            return f"/{exe} " in cmd
+
+        found = [p for p, cmd in _children(self.proc.pid).items() if runs(cmd)]
         assert len(found) == 1, _children(self.proc.pid)
         return found[0]
 
@@ -357,7 +382,7 @@ def test_a_frozen_controller_is_held_then_ramped_and_latched(
     try:
         run.started()
         probe.at_step(2000)
-        pid = run.pid_of("dfcf_controller")
+        pid = run.pid_of("controller")
         os.kill(pid, signal.SIGSTOP)
         stopped_at = probe.step
         t0 = time.monotonic()
@@ -396,7 +421,7 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
         run.started()
         probe.at_step(2000)
         killed_at = probe.step
-        os.kill(run.pid_of("dfcf_controller"), signal.SIGKILL)
+        os.kill(run.pid_of("controller"), signal.SIGKILL)
     finally:
         run.finish()
     # Failed its verdict (3); a loaded machine can also leave the recorder behind (exit 1,
@@ -413,7 +438,7 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
 
 @pytest.mark.parametrize(
     ("identity", "compose"),
-    [("", "none"), ("/controller#1-forged", "none"), ("/intruder#2-x", "none"), ("/x#3-y", "")],
+    [("", "pairs"), ("/controller#1-forged", "pairs"), ("/intruder#2-x", "pairs"), ("/x#3-y", "")],
 )
 @retried_on_host_stall()
 def test_a_second_writer_never_reaches_the_coil(
@@ -422,16 +447,23 @@ def test_a_second_writer_never_reaches_the_coil(
     from msbs_interfaces.msg import CoilCommand
 
     # compose "": the default layout, the loop in one process, whose plant reads commands
-    # from DDS only once the graph shows a writer elsewhere (msbs_graph.local_bus).
-    run = Run(tmp_path, "--late-limit", "100", *HOLD, compose=compose)
+    # from DDS only once the graph shows a writer elsewhere (msbs_graph.local_bus); pairs:
+    # the plant's reader is DDS's from the start, and the rogue's first commands still go
+    # out before discovery has matched it.
+    # 6 s, the flood 1 s of wall time from the probe's step 1000: on a loaded machine the
+    # probe (normal scheduling) saw the plant's steps late and in jumps (a flood until its
+    # step 3000 sent 0-3 commands), and the plant must still be taking commands when the
+    # flood ends, so that every one sent is accounted for.
+    run = Run(tmp_path, "--late-limit", "100", *HOLD, compose=compose, duration=6.0)
     try:
         run.started()
         probe.at_step(1000)
+        t0 = time.monotonic()
         sent = probe.flood(
             topics.COMMAND,
             _rogue_command(U_MAX, identity),
             CoilCommand,
-            until=lambda: probe.step >= 3000,
+            until=lambda: time.monotonic() - t0 >= 1.0,
         )
     finally:
         run.finish()
@@ -478,12 +510,13 @@ def test_an_estop_holds_zero_volts_against_a_rogue_writer(tmp_path: Path, probe:
         probe.at_step(1000)
         answer = probe.call("/plant/estop")
         assert answer.success, answer.message
-        latched_at = probe.step
+        latched_at, t0 = probe.step, time.monotonic()
         probe.flood(
             topics.COMMAND,
             _rogue_command(30.0, "/controller#3-rogue"),
             CoilCommand,
-            until=lambda: probe.step >= latched_at + 1500,
+            # Both: the probe's steps come late and in jumps on a loaded machine.
+            until=lambda: probe.step >= latched_at + 1500 and time.monotonic() - t0 >= 0.75,
         )
     finally:
         run.finish()
@@ -503,7 +536,7 @@ def test_an_estop_survives_a_respawned_controller(tmp_path: Path, probe: Probe) 
         probe.at_step(1000)
         assert probe.call("/controller/estop").success
         probe.at_step(probe.step + 20)
-        os.kill(run.pid_of("dfcf_controller"), signal.SIGKILL)
+        os.kill(run.pid_of("controller"), signal.SIGKILL)
         # The new controller is up when it logs its identity a second time.
         _wait_for(
             lambda: run.log("controller").count("commands carry the writer identity") >= 2,
@@ -520,7 +553,9 @@ def test_an_estop_survives_a_respawned_controller(tmp_path: Path, probe: Probe) 
     # did record still show what the coil got).
     assert "e-stop" in run.failures(), run.failures()
     assert run.code == 130 or (run.code == 1 and "the bag lost messages" in run.err), run.err
-    assert run.summary["restarts"] == {"controller": 1}
+    # The controller's process restarted once (in pairs it holds the estimator too).
+    restarts = run.summary["restarts"]
+    assert [n for n in restarts if "controller" in n.split("+")] and set(restarts.values()) == {1}
     st = run.states()
     assert np.all(st["voltage"][st["step"] > run.latched_at()] == 0.0)
     assert run.plant()["estopped"] == "true"
@@ -530,7 +565,8 @@ def test_an_estop_survives_a_respawned_controller(tmp_path: Path, probe: Probe) 
 def test_a_frozen_ccd_gives_the_safe_output_and_a_fresh_estimator(
     tmp_path: Path, probe: Probe
 ) -> None:
-    run = Run(tmp_path, "--late-limit", "100", *HOLD)
+    # One process per node: the CCD frozen alone (in pairs it shares the plant's process).
+    run = Run(tmp_path, "--late-limit", "100", *HOLD, compose="none")
     try:
         run.started()
         probe.at_step(2000)

@@ -57,7 +57,9 @@ def test_operator_commands_drive_a_running_graph(tmp_path: Path) -> None:
             "run",
             "--quiet",
             "--compose",
-            "none",  # so that plant.log is the plant's own log
+            # The rig split: one process per node at SCHED_FIFO passed the kernel's
+            # real-time budget on 2 vCPUs (tests/graph/test_realtime_faults.py).
+            "pairs",
             "--late-limit",
             "100",
             # A stall of a loaded machine's separate processes (a full suite: 75 ms) must
@@ -74,7 +76,7 @@ def test_operator_commands_drive_a_running_graph(tmp_path: Path) -> None:
         start_new_session=True,
     )
     try:
-        log = tmp_path / "log" / "msbs-run" / "plant.log"
+        log = tmp_path / "log" / "msbs-run" / "plant+ccd_sensor.log"
         deadline = time.monotonic() + 180
         while not (log.exists() and "starting at step 0" in log.read_text()):
             assert time.monotonic() < deadline and run.poll() is None, "the graph did not start"
