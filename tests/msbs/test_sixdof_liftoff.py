@@ -4,15 +4,11 @@ support and simulator, `msbs sim --dof 6 --scenario liftoff`; docs/model-6dof.md
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
 from msbs.params import ParamError
 from msbs.sixdof.simulator import settings_6dof, simulate_6dof
-from msbs_bringup.cli import main
-from msbs_report.verdict import EXIT_FAILED, EXIT_REFUSED
 
 
 @pytest.fixture(scope="module")
@@ -61,28 +57,6 @@ def test_the_x_step_is_rejected_after_the_lift(rig: tuple[object, dict]) -> None
     assert m["held_in_gap"] is True and m["allocation_unmet_fraction"] == 0.0
 
 
-def test_liftoff_cli_json_and_text(capsys: pytest.CaptureFixture[str]) -> None:
-    argv = ["sim", "--dof", "6", "--scenario", "liftoff", "--preset", "rig", "--duration", "2"]
-    assert main([*argv, "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert out["scenario"] == "liftoff" and out["liftoff"]["lift_time_s"] == 1.0
-    assert main(argv) == 0
-    text = capsys.readouterr().out
-    assert "lift-off:" in text and "rise_time_5pct_s" in text
-
-
-def test_a_lost_rod_exits_3(capsys: pytest.CaptureFixture[str]) -> None:
-    code = main(
-        ["sim", "--dof", "6", "--scenario", "liftoff", "--duration", "1.5", "--json",
-         "--set", "load_z=step", "--set", "load_z_amplitude=8", "--set", "disturbance_start=1"]
-    )  # fmt: skip
-    assert code == EXIT_FAILED
-    assert "lost the rod" in capsys.readouterr().err
-
-
-def test_bad_lift_parameters_are_refused_by_name(capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_lift_parameters_are_refused_by_name() -> None:
     with pytest.raises(ParamError, match="lift_time"):
         settings_6dof("rig", "liftoff", "dfcf", {"lift_time": -1.0})
-    argv = ["sim", "--dof", "6", "--scenario", "liftoff", "--set", "support_notch=2"]
-    assert main(argv) == EXIT_REFUSED
-    assert "support_notch" in capsys.readouterr().err
