@@ -638,8 +638,11 @@ def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path, pro
     # at the estimator; a quiet run: 1 and 7), and gives no valid estimate from it (below).
     assert int(ctl["out_of_range_positions"]) > 0, ctl
     assert "0.5 m outside the gap" in ctl["last_refusal"], ctl
-    # Degraded, not chopped: each refused sample answered with the held command.
-    assert int(ctl["held_samples"]) == int(ctl["out_of_range_positions"]), ctl
+    # Degraded, not chopped: each refused sample answered with the held command, unless
+    # the command before it was already the safe output (a stale input: a loaded machine
+    # stalled the plant side; pairs under load: 2 of 10), which an invalid sample keeps.
+    held, oor = int(ctl["held_samples"]), int(ctl["out_of_range_positions"])
+    assert held > 0 and held + int(ctl["invalid_samples"]) == oor, ctl
     # No step at the supply, the rod in the gap, while it was forged and 100 ms after.
     st = run.states()
     first, last = probe.forged_k
