@@ -9,7 +9,8 @@ controller stay data-driven (`lockstep:=true`: each computes step k once its inp
 step k are in, through its Sequencer, so the plant's tick paces them and a late step is
 skipped, never waited for); and the scheduling is a real-time run's (msbs_bringup.
 run_defaults: thread_priority 80 and cpu_dma_latency 0 where the machine permits them,
-the runner's monitor under SCHED_FIFO below the loop), one process per node.
+the runner's monitor under SCHED_FIFO below the loop; C1, the estimator and the
+controller each a step below the node that feeds them), one process per node.
 
 The run ends when the monitor has seen the plant's last state (`--duration`); when a node
 other than the plant exits first (killed, crashed), the run goes on while the plant lands
@@ -46,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from msbs.params import ParamError, parse_assignment
+from msbs.params import ParamError, Value, parse_assignment
 from msbs.runtime import realtime
 from msbs.sixdof.simulator import PINNED_S, settings_6dof
 from msbs.topics import SIXDOF_STATE
@@ -128,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
     tables = {n: c.TABLE for n, c in node_classes(rows=SIXDOF_NODES).items()}
     params = node_values(values, extra, tables)
     params["plant"]["lockstep"] = False  # the plant's tick paces the graph; the rest follow
+    _below_the_plant(params, choice.settings)
     try:
         cmds = commands(params)
     except RunError as exc:
@@ -143,6 +145,19 @@ def run(args: argparse.Namespace) -> int:
     print(f"msbs run: DDS domain {dds.describe()}", file=sys.stderr)
     with dds:
         return _run_graph(args, values, cmds, choice.support_priority)
+
+
+def _below_the_plant(params: dict[str, dict[str, Value]], chosen: dict[str, int]) -> None:
+    """A chosen SCHED_FIFO priority P, down the chain the plant's tick starts: the plant P,
+    C1 P - 1, the estimator and the controller P - 2, so that a node never delays the one
+    that feeds it (SCHED_FIFO does not preempt among equals). All at P, 1 kHz: the
+    controller took 2905 of its inputs stale and the watchdog landed the model at step
+    570; ordered: none stale, 4.8 % of the commands late, held."""
+    priority = chosen.get("thread_priority", 0)
+    below = {"pose_sensor": 1, "disturbance_estimator": 2, "controller": 2}
+    if priority > max(below.values()):
+        for name, drop in below.items():
+            params[name]["thread_priority"] = priority - drop
 
 
 class _Watch:

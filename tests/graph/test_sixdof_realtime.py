@@ -1,0 +1,243 @@
+"""`msbs run --dof 6` in real time (msbs_bringup.run_dof6_realtime; docs/model-6dof.md
+Section 17): the plant's 2 kHz tick behind its coil guard over the ten coils.
+
+A fault-free run holds the rod and never enters the safe state; a SIGKILLed controller
+lands the model, judged from the plant's published states as this test's probe node
+recorded them (every coil held at most `command_hold`, then one linear ramp of all ten to
+0 V, then 0 V to the end) and from the plant's final report in the run's JSON, and the run
+exits 3 naming the e-stop and the watchdog.
+
+Each run is a `msbs run` process of its own on this session's domain (tests/conftest.py),
+one process per node, with a generous `command_hold` of 0.1 s: a loaded 2-core machine
+stalls separate processes tens of ms, which is not the fault under test. The loop runs at
+1 kHz (`control_period` 1 ms; the 6-DOF loop holds with up to two periods' delay there):
+at 2 kHz the four processes need about 1.3 ms of CPU per step between them, 2.7 of this
+machine's 2 CPUs, and the plant's watchdog lands the model within 0.1 s (docs/model-6dof.md
+Section 17).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import child_processes
+from host_witness import retried_on_host_stall
+
+from msbs.topics import SIXDOF_STATE
+
+pytestmark = pytest.mark.slow
+
+RATE = ("--set", "control_period=0.001")  # 1 kHz (module docstring)
+HOLD = ("--set", "command_hold=0.1")
+HOLD_STEPS = 100  # command_hold 0.1 s at 1 kHz
+RAMP_STEPS = 50  # safe_ramp 50 ms (its default)
+COILS = 10
+VERDICT_FAILED = 3
+
+
+class Run:
+    """A real-time `msbs run --dof 6` in its own process group, its JSON read at the end."""
+
+    def __init__(self, tmp: Path, *args: str, duration: float) -> None:
+        exe = shutil.which("msbs")
+        assert exe, "msbs is not on PATH (run the tests through scripts/in-env)"
+        argv = [exe, "run", "--dof", "6", "--json", "--duration", str(duration)]
+        self.proc = subprocess.Popen(
+            [*argv, "--late-limit", "100", *RATE, *HOLD, *args],
+            cwd=tmp,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        self.out: dict[str, Any] = {}
+        self.err = ""
+        self.code = -1
+
+    def pid_of(self, executable: str) -> int:
+        found = [p for p, cmd in child_processes(self.proc.pid).items() if f"/{executable} " in cmd]
+        assert len(found) == 1, child_processes(self.proc.pid)
+        return found[0]
+
+    def finish(self, timeout: float = 600.0) -> Run:
+        try:
+            out, self.err = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            out, self.err = self.proc.communicate()
+            raise AssertionError(f"msbs run did not finish: {self.err[-3000:]}") from None
+        self.code = self.proc.returncode
+        self.out = json.loads(out) if out.strip() else {}
+        return self
+
+    @property
+    def graph(self) -> dict[str, Any]:
+        assert "graph" in self.out, self.err[-4000:]
+        return dict(self.out["graph"])
+
+    @property
+    def guard(self) -> dict[str, str]:
+        return dict(self.graph["plant_guard"])
+
+    def failures(self) -> str:
+        return json.dumps(self.out.get("verdict", {}).get("failures", []))
+
+
+class Probe:
+    """This test's node on the run's domain: every plant state's step, coil voltages and
+    in_gap, taken by a thread of its own from a reliable reader that no executor spins
+    (nothing dispatched per message, so it keeps up with 2 kHz)."""
+
+    def __init__(self, ros_context: Any) -> None:
+        from rclpy.node import Node
+
+        from msbs_graph import qos, wire
+        from msbs_graph.endpoints import Polled
+        from msbs_interfaces.msg import SixDofPlantState
+
+        self.node = Node(
+            "sixdof_rt_probe",
+            context=ros_context,
+            start_parameter_services=False,
+            enable_rosout=False,
+        )
+        fields = wire.codec(SixDofPlantState).fields
+        self.v0, self.gap = fields.index("voltage_0"), fields.index("in_gap")
+        self.reader = Polled(self.node, SixDofPlantState, SIXDOF_STATE, qos.input_qos(True))
+        self.voltage: dict[int, tuple[float, ...]] = {}
+        self.in_gap: dict[int, bool] = {}
+        self.step = -1
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._take, daemon=True)
+        self._thread.start()
+
+    def reset(self) -> None:
+        """Forget the last attempt (retried_on_host_stall)."""
+        self.voltage.clear()
+        self.in_gap.clear()
+        self.step = -1
+
+    def _take(self) -> None:
+        while not self._stop.is_set():
+            while (rec := self.reader.take()) is not None:
+                self.voltage[rec.step] = tuple(rec[self.v0 : self.v0 + COILS])
+                self.in_gap[rec.step] = bool(rec[self.gap])
+                self.step = max(self.step, rec.step)
+            self._stop.wait(0.005)  # the reader's queue holds what arrives meanwhile
+
+    def at_step(self, k: int, timeout: float = 300.0) -> None:
+        _wait_for(lambda: self.step >= k, timeout, f"the plant's step {k}")
+
+    def voltages(self) -> tuple[int, np.ndarray]:
+        """(the first step seen, the coil voltages of every state from it, by step): the
+        reader is reliable, so no state after the first is missing."""
+        steps = sorted(self.voltage)
+        assert steps, "the probe saw no state"
+        first = steps[0]
+        assert steps == list(range(first, first + len(steps))), "the probe missed states"
+        return first, np.array([self.voltage[k] for k in steps])
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def probe(ros_context: Any) -> Iterator[Probe]:
+    p = Probe(ros_context)
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def _wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+def landing(u: np.ndarray, after: int) -> tuple[int, int, int]:
+    """The landing of ten coils after step `after` (the controller gone): (first held step,
+    first ramp step, first step of the 0 V tail), checked: one vector held at most
+    HOLD_STEPS (+ the fresh step it answered), every coil then ramped by the same linear
+    factor 1 - i / (RAMP_STEPS + 1) towards 0 V, then every coil at 0 V to the end."""
+    energised = np.nonzero(np.abs(u).sum(axis=1) > 0.0)[0]
+    zero = int(energised[-1]) + 1 if len(energised) else 0
+    assert zero > after, f"every coil was at 0 V from step {zero}, before the fault at {after}"
+    assert zero < len(u), f"the coils were not at 0 V by the last state {len(u) - 1}"
+    norm = np.linalg.norm(u, axis=1)
+    j = zero - 1  # walk back over the ramp: each step larger than the next, same direction
+    while j > after and norm[j - 1] > norm[j] and float(u[j - 1] @ u[j]) > 0.0:
+        j -= 1
+    held = u[j]
+    h = j  # walk back over the hold: the same ten voltages repeated
+    while h > after and np.array_equal(u[h - 1], held):
+        h -= 1
+    ramp = u[j + 1 : zero]
+    assert j - h + 1 <= HOLD_STEPS + 2, f"held {j - h + 1} steps (bound {HOLD_STEPS})"
+    assert len(ramp) == RAMP_STEPS, f"a ramp of {len(ramp)} steps (safe_ramp: {RAMP_STEPS})"
+    factor = 1.0 - np.arange(1, RAMP_STEPS + 1) / (RAMP_STEPS + 1)
+    np.testing.assert_allclose(ramp, np.outer(factor, held), rtol=1e-9, atol=1e-12)
+    return h, j + 1, zero
+
+
+@retried_on_host_stall()
+def test_a_fault_free_real_time_run_holds_the_rod(tmp_path: Path) -> None:
+    run = Run(tmp_path, "--scenario", "square", duration=3.0).finish()
+    assert run.code == 0, run.err[-4000:]
+    graph, guard = run.graph, run.guard
+    assert graph["mode"] == "real time" and graph["steps"] == 3000, graph
+    assert guard["safe_steps"] == "0" and guard["watchdog_trips"] == "0", guard
+    assert guard["estopped"] == "false" and guard["refused_commands"] == "0", guard
+    assert guard["bound_writer"].startswith("/controller#"), guard
+    assert run.out["held_in_gap"] is True and run.out["lost"] is None
+    assert not graph["lost_nodes"] and set(graph["exit_codes"].values()) == {0}, graph
+    print(
+        f"6-DOF real time: {graph['steps_per_s']} steps/s (plant {graph['plant_rate_hz']} Hz), "
+        f"{graph['late_share_pct']} % late, loop {graph['loop_latency_us']} us, "
+        f"CPU % {graph['cpu_percent']}"
+    )
+
+
+@retried_on_host_stall()
+def test_a_killed_controller_lands_the_model_and_the_run_names_it(
+    tmp_path: Path, probe: Probe
+) -> None:
+    # 6 s: on a loaded host the probe lags the plant; the runner ends the run about a
+    # second after the plant latched anyway.
+    run = Run(tmp_path, "--scenario", "square", duration=6.0)
+    try:
+        probe.at_step(1000)
+        killed_at = probe.step
+        os.kill(run.pid_of("sixdof_controller"), signal.SIGKILL)
+    finally:
+        run.finish()
+    assert run.code == VERDICT_FAILED, run.err[-4000:]
+    failures = run.failures()
+    assert "e-stop" in failures and "watchdog" in failures, failures
+    assert "controller exited with -9" in failures, failures
+    guard = run.guard
+    assert guard["estopped"] == "true" and guard["watchdog_trips"] == "1", guard
+    assert "command watchdog" in guard["estop_reason"], guard
+    assert [x["process"] for x in run.graph["lost_nodes"]] == ["controller"]
+    # State k + 1 carries the voltages applied over period k (the guard's, per step).
+    first, u = probe.voltages()
+    assert first + len(u) >= run.graph["steps"] - 1, (first, len(u), run.graph["steps"])
+    held, ramp, zero = landing(u, killed_at - HOLD_STEPS - first)
+    assert zero - held <= HOLD_STEPS + RAMP_STEPS + 4
+    print(f"killed at the probe's step {killed_at}: held from {held}, ramp {ramp}, 0 V {zero}")
