@@ -60,6 +60,9 @@ def test_run_dof6_lockstep_gives_the_offline_json() -> None:
         (("--lockstep", "--respawn"), "--respawn is not offered with --dof 6"),
         (("--lockstep", "--set", "lateral_k_d=0"), "the z axis has an eigenvalue"),
         (("--lockstep", "--set", "no_such_thing=1"), "no_such_thing"),
+        # Modelled offline, not by the graph's nodes: refused, never silently left out.
+        (("--lockstep", "--set", "support=edges"), "support: `msbs sim --dof 6` models it"),
+        (("--set", "lift_time=1"), "lift_time: `msbs sim --dof 6` models it"),
     ],
 )
 def test_run_dof6_refusals_name_why(argv: tuple[str, ...], says: str) -> None:

@@ -40,7 +40,7 @@ import math
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -94,14 +94,25 @@ def _refuse(args: argparse.Namespace) -> None:
 
 
 def node_values(
-    values: dict[str, object], extra: dict[str, object], tables: dict[str, ParamTable]
+    values: dict[str, object],
+    extra: dict[str, object],
+    tables: dict[str, ParamTable],
+    given: Iterable[str] = (),
 ) -> dict[str, dict[str, Value]]:
     """Per node, the run's values its table declares that differ from the preset's
-    defaults, then `extra` (node-only names, each refused unless some node declares it)."""
+    defaults, then `extra` (node-only names, each refused unless some node declares it).
+    `given`: the model names the user set; one that no node declares is refused (`msbs
+    sim --dof 6` models it, the graph would silently run without it: the support and the
+    lift-off reference, say)."""
     preset = str(values["preset"])
     for name in extra:
         if not any(name in t for t in tables.values()):
             raise ParamError(f"unknown parameter {name!r} for the 6-DOF graph")
+    for name in given:
+        if not any(name in t for t in tables.values()):
+            raise ParamError(
+                f"{name}: `msbs sim --dof 6` models it, the 6-DOF graph's nodes do not (yet)"
+            )
     out: dict[str, dict[str, Value]] = {}
     for node, table in tables.items():
         params: dict[str, Value] = {"preset": preset}
@@ -151,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
     tables = {n: c.TABLE for n, c in node_classes(rows=SIXDOF_NODES).items()}
     recording = None
     try:
-        cmds = commands(node_values(values, extra, tables))
+        cmds = commands(node_values(values, extra, tables, model))
         if args.bag:
             full = record_dof6.full_parameters(values, extra, tables)
             recording = record_dof6.Recording(args, values, full)

@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     extra.update(choice.settings)
     extra.update(lockstep=True, duration=float(args.duration), wait_for=MONITOR)
     tables = {n: c.TABLE for n, c in node_classes(rows=SIXDOF_NODES).items()}
-    params = node_values(values, extra, tables)
+    params = node_values(values, extra, tables, model)
     params["plant"]["lockstep"] = False  # the plant's tick paces the graph; the rest follow
     _below_the_plant(params, choice.settings)
     try:
