@@ -148,7 +148,7 @@ def shake(a: rs.Endpoint, b: rs.Endpoint, rounds: int = 4) -> list[str]:
         src, dst = (a, b) if r % 2 == 0 else (b, a)
         _, data = src.encode_next(hello(src, r))  # type: ignore[arg-type]
         try:
-            out.append(dst.receive(dst.decode(data), r))  # type: ignore[arg-type]
+            out.append(dst.receive(dst.decode(data), r))
         except rp.ProtocolError as e:
             out.append(type(e).__name__ + ": " + str(e))
     return out
@@ -227,7 +227,7 @@ def handshake(host: RigLink6, rig: FakeRig6) -> None:
         while select.select([rig.sock], [], [], 0.001)[0]:
             data, _ = rig.sock.recvfrom(2048)
             rig.ep.receive(rig.ep.decode(data), 0)
-        _, h = rig.ep.encode_next(hello(rig.ep))
+        _, h = rig.ep.encode_next(hello(rig.ep))  # type: ignore[arg-type]
         rig.sock.sendto(h, host.address)
         host.poll()
         return rig.ep.bound and host.endpoint.bound
