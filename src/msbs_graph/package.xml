@@ -10,6 +10,7 @@
   <depend>rclpy</depend>
   <depend>std_msgs</depend>
   <depend>diagnostic_msgs</depend>
+  <depend>std_srvs</depend>
   <depend>rcl_interfaces</depend>
   <depend>msbs_interfaces</depend>
   <depend>msbs</depend>

@@ -20,6 +20,8 @@ One piece of code per idea, so the plant, sensor, estimator, controller and bala
 - `loop_values`: every loop node's parameter values, latched for the whole-loop check;
 - `loop_guard`: the whole-loop check's wiring the estimator and controller share;
 - `safety`: the e-stop topic and its QoS;
+- `coil_intake`: the simulated plants' command intake around the coil guard (offer,
+  the latch notes and its publication, ~/estop and ~/rearm);
 - `wire`: the CDR codec of the loop messages (serialized take and publish);
 - `process`: the one process main of every node executable (executor choice, real-time
   set-up, the spin loop);

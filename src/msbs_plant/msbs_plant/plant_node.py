@@ -14,19 +14,18 @@ command is applied only if it comes from the bound controller (its identity in
 header.frame_id); in real time a late command is held for at most `command_hold`
 (degraded, counted), then the watchdog ramps the coil to 0 V over `safe_ramp` and
 latches. The latch (`~/estop`, the controller's e-stop, the watchdog) is published on
-/msbs/safety (TRANSIENT_LOCAL) and kept until `~/rearm` here (std_srvs/Trigger).
+/msbs/safety (TRANSIENT_LOCAL) and kept until `~/rearm` here (std_srvs/Trigger): the
+intake, the latch's notes and both services are msbs_graph.coil_intake, as the 6-DOF plant's.
 docs/graph.md's fault table says what the coil gets for each fault.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any, cast
 
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from std_srvs.srv import Trigger
 
 from msbs import topics
 from msbs.loop import lockstep
@@ -38,6 +37,7 @@ from msbs.runtime.coil_guard import GUARD_PARAMS, CoilGuard, GuardSettings
 from msbs.runtime.timing import Latency, LoopStats
 from msbs.topics import CLOCK, COMMAND, CURRENT, STATE
 from msbs_graph import wire
+from msbs_graph.coil_intake import CoilIntake
 from msbs_graph.endpoints import Polled
 from msbs_graph.lockstep_watch import LockstepWatch
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
@@ -45,7 +45,6 @@ from msbs_graph.loop_values import LoopValues
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.readiness import StartGate
-from msbs_graph.safety import SafetyOutlet
 from msbs_interfaces.msg import CoilCommand, CoilCurrent, PlantState
 
 NODE_PARAMS = ParamTable(
@@ -120,9 +119,7 @@ class PlantNode(LoopNode):
         self.f_d = 0.0
         # The plant side's hold on the coil: bound writer, watchdog, latch.
         self.guard = CoilGuard(GuardSettings.from_values(v))
-        self.safety = SafetyOutlet(self)
         self.late = 0
-        self.bad_commands = 0
         self.running = False
         self.complete = False
         self._set_last_step()
@@ -166,9 +163,8 @@ class PlantNode(LoopNode):
                 ),
             )
         )
-        self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
-        self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
-        self._publish_safety()
+        # The guard's intake: commands, the latch on /msbs/safety, ~/estop and ~/rearm.
+        self.intake = CoilIntake(self, self.guard, lambda: self.plant.k, self._stamp)
         self._tick_timer: Any = None  # a Ticker or a ROS timer (LoopNode.periodic)
         self._start_timer = self.create_timer(0.02, self._wait_for_loop, clock=self.steady)
 
@@ -242,11 +238,7 @@ class PlantNode(LoopNode):
 
     def _step(self, u: float) -> None:
         self.stats.cycle()
-        guard = self.guard
-        was = guard.estopped
-        u = guard.voltage(self.plant.k)  # what reaches the coil over this step
-        if guard.estopped != was:
-            self._latched()
+        u = self.intake.voltage(self.plant.k)  # what reaches the coil over this step
         self.plant.step(u, self.f_d)
         self.stepper.advance()
         self._publish()
@@ -325,87 +317,17 @@ class PlantNode(LoopNode):
     def _on_command(self, msg: Any, seq: int | None = None) -> bool:
         """Offer a command to the guard (`seq`: its DDS publication sequence number, if
         known); True if it came from the bound controller."""
-        u = msg.voltage
-        if not math.isfinite(u):
-            self.bad_commands += 1
-            self.note(
-                "bad_command",
-                True,
-                f"non-finite coil voltage {u!r} commanded; applying 0 V instead",
-                WARN,
-            )
-            u = 0.0
-        guard = self.guard
-        was = guard.estopped
-        why = guard.offer(
-            msg.frame_id,
-            msg.sample_index,
-            u,
-            msg.status,
-            time.monotonic_ns(),
-            msg.safe_output,
-            seq,
-        )
-        if guard.estopped != was:
-            self._latched()
-        if why:
-            self.note(
-                "refused",
-                msg.frame_id,
-                f"refused a command for step {msg.sample_index}: {why}; it never reaches the coil",
-                ERROR,
-            )  # logged once per writer
+        if not self.intake.offer(msg, msg.voltage, seq):
             return False
-        self.note("bound", guard.bound, f"the coil takes commands from {guard.bound} only")
         if self.lockstep and (
             self.running and self._held is None and self.stepper.answers(msg.sample_index)
         ):
-            self._advance(u)
+            self._advance(0.0)  # the guard decides the voltage (_step)
         return True
 
-    # ---------------------------------------------------------------- the latch
-    def _latched(self) -> None:
-        """The guard latched (or cleared): say so and publish it on /msbs/safety."""
-        g = self.guard
-        if g.estopped:
-            self.note(
-                "estop",
-                "latched",
-                f"e-stop latched at step {self.plant.k} ({g.estop_reason}): 0 V until /plant/rearm",
-                ERROR,
-            )
-        else:
-            self.note("estop", "clear", f"re-armed at step {self.plant.k}: commands pass again")
-        self._publish_safety()
-
-    def _publish_safety(self) -> None:
-        stamp = divmod(self.tick_ns[self.plant.k % TICK_RING], 1_000_000_000)
-        self.safety.update(self.guard.estopped, self.guard.estop_reason, stamp)
-
-    def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        was = self.guard.estopped
-        self.guard.estop("~/estop service")
-        if not was:
-            self._latched()
-        response.success = True
-        response.message = f"e-stop latched ({self.guard.estop_reason}): 0 V until ~/rearm"
-        return response
-
-    def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        if not self.guard.estopped:
-            response.success = True
-            response.message = "not e-stopped; nothing to re-arm"
-            return response
-        reason = self.guard.estop_reason
-        why = self.guard.rearm(time.monotonic_ns())
-        response.success = not why
-        if why:
-            response.message = f"re-arm refused: {why}; still e-stopped ({reason})"
-            self.note("rearm_refused", why, response.message, WARN)
-        else:
-            response.message = f"re-armed (was: {reason}): the next command drives the coil"
-            self._latched()
-        return response
+    def _stamp(self) -> tuple[int, int]:
+        """The stamp of the latest step published (sec, nanosec), for /msbs/safety."""
+        return divmod(self.tick_ns[self.plant.k % TICK_RING], 1_000_000_000)
 
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
@@ -449,7 +371,7 @@ class PlantNode(LoopNode):
         g = self.guard
         new_refused = g.refused_commands - refused
         self._window = (self.stats.misses, self.late, self.watch.timeouts, p.k, g.refused_commands)
-        self._publish_safety()  # the repeat (SAFETY_REPEAT_S) while nothing changes
+        self.intake.publish()  # the repeat (SAFETY_REPEAT_S) while nothing changes
         fields: dict[str, object] = {
             "mode": "lockstep" if self.lockstep else "real time",
             "running": self.running,
@@ -462,7 +384,7 @@ class PlantNode(LoopNode):
             "lockstep_timeouts": self.watch.timeouts,
             "lockstep_resends": self.stepper.resends,
             "monitor_waits": self.monitor_waits,
-            "bad_commands": self.bad_commands,
+            "bad_commands": self.intake.bad_commands,
             "in_gap": p.in_gap,
             "current_limited": p.current_limited,
             "voltage": p.u,

@@ -16,7 +16,8 @@ the bound controller (its identity in header.frame_id, msbs.runtime.coil_guard.
 writer_identity, which sixdof_controller sets); any other writer is refused, counted and
 named in the diagnostics. The latch (`~/estop`, the controller's e-stop status, the
 watchdog) gives 0 V on every coil until `~/rearm` here (std_srvs/Trigger), and is
-published on /msbs/sixdof/safety (TRANSIENT_LOCAL, SafetyState).
+published on /msbs/sixdof/safety (TRANSIENT_LOCAL, SafetyState); the intake, the latch's
+notes and both services are msbs_graph.coil_intake, as plant_sim's.
 
 - **Lockstep** (`lockstep:=true`): the plant publishes /clock and advances one period per
   command of the step it waits on (the guard then always gives that command, so a run
@@ -39,14 +40,12 @@ evaluated per step).
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any, cast
 
 import numpy as np
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from std_srvs.srv import Trigger
 
 from msbs.loop import lockstep
 from msbs.params import DISTURBANCE_PARAMS, GATE_PARAMS, ParamTable
@@ -69,13 +68,14 @@ from msbs.sixdof.step import SixDofPlantSide
 from msbs.sixdof.table import WRENCH_TABLE_PARAMS, WrenchTableSettings
 from msbs.topics import CLOCK, SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_LOOP_LINKS, SIXDOF_STATE
 from msbs_graph import wire
+from msbs_graph.coil_intake import CoilIntake
 from msbs_graph.endpoints import Polled
 from msbs_graph.lockstep_watch import LockstepWatch
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.readiness import StartGate
-from msbs_graph.safety import SIXDOF_SAFETY, SafetyOutlet
+from msbs_graph.safety import SIXDOF_SAFETY
 from msbs_interfaces.msg import CoilCommands, CoilCurrents, SixDofPlantState
 from msbs_plant.plant_node import COMMAND_QUEUE, LATE_WARN_SHARE, NODE_PARAMS, TICK_RING
 
@@ -131,11 +131,9 @@ class SixDofPlantNode(LoopNode):
         self.period_ns = round(self.dt * 1e9)
         # The plant side's hold on the ten coils: bound writer, watchdog, latch.
         self.guard = CoilGuard(GuardSettings.from_values(v), np.zeros(COILS))
-        self.safety = SafetyOutlet(self, topic=SIXDOF_SAFETY)
         self.stepper = lockstep.Stepper()
         self.running = False
         self.complete = False
-        self.bad_commands = 0
         self.late = 0  # real time: steps whose own command had not arrived at the tick
         self.stats = LoopStats(self.dt, deadlines=not self.lockstep)
         # Real time: the tick that published state k -> the command answering k received
@@ -179,9 +177,10 @@ class SixDofPlantNode(LoopNode):
                 ),
             )
         )
-        self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
-        self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
-        self._publish_safety()
+        # The guard's intake: commands, the latch on /msbs/sixdof/safety, ~/estop, ~/rearm.
+        self.intake = CoilIntake(
+            self, self.guard, lambda: self.plant.k, self._stamp, topic=SIXDOF_SAFETY
+        )
 
     # ---------------------------------------------------------------- start-up
     def _wait_for_loop(self) -> None:
@@ -280,51 +279,14 @@ class SixDofPlantNode(LoopNode):
     def _offer(self, msg: Any, seq: int | None = None) -> bool:
         """Offer a command's ten voltages to the guard (`seq`: its DDS publication sequence
         number, if known); True if it came from the bound controller."""
-        u = np.array(msg[VOLTAGE : VOLTAGE + COILS])
-        if not math.isfinite(u.sum()):
-            self.bad_commands += 1
-            self.note(
-                "bad_command",
-                True,
-                f"non-finite coil voltage commanded at step {msg.sample_index}: 0 V on "
-                "those coils instead",
-                WARN,
-            )
-            u[~np.isfinite(u)] = 0.0
-        guard = self.guard
-        was = guard.estopped
-        why = guard.offer(
-            msg.frame_id,
-            msg.sample_index,
-            u,
-            msg.status,
-            time.monotonic_ns(),
-            msg.safe_output,
-            seq,
-        )
-        if guard.estopped != was:
-            self._latched()
-        if why:
-            self.note(
-                "refused",
-                msg.frame_id,
-                f"refused a command for step {msg.sample_index}: {why}; it never reaches the coils",
-                ERROR,
-            )  # logged once per writer
-            return False
-        self.note("bound", guard.bound, f"the coils take commands from {guard.bound} only")
-        return True
+        return self.intake.offer(msg, np.array(msg[VOLTAGE : VOLTAGE + COILS]), seq)
 
     def _step(self) -> None:
         """One period with the guard's voltages for it (what reaches the ten coils)."""
         if self.complete:
             return
         self.stats.cycle()
-        guard = self.guard
-        was = guard.estopped
-        u = guard.voltage(self.plant.k)
-        if guard.estopped != was:
-            self._latched()
+        u = self.intake.voltage(self.plant.k)
         self.side.hold(u.tolist(), self.load)
         self.stepper.advance()
         self._publish()
@@ -352,52 +314,9 @@ class SixDofPlantNode(LoopNode):
             k = self.plant.k
             self.note("complete", True, f"run complete: {k + 1} steps ({(k + 1) * self.dt:g} s)")
 
-    # ---------------------------------------------------------------- the latch
-    def _latched(self) -> None:
-        """The guard latched (or cleared): say so and publish it on /msbs/sixdof/safety."""
-        g = self.guard
-        if g.estopped:
-            self.note(
-                "estop",
-                "latched",
-                f"e-stop latched at step {self.plant.k} ({g.estop_reason}): 0 V on every coil "
-                "until /plant/rearm",
-                ERROR,
-            )
-        else:
-            self.note("estop", "clear", f"re-armed at step {self.plant.k}: commands pass again")
-        self._publish_safety()
-
-    def _publish_safety(self) -> None:
-        stamp = divmod(self.tick_ns[self.plant.k % TICK_RING], 1_000_000_000)
-        self.safety.update(self.guard.estopped, self.guard.estop_reason, stamp)
-
-    def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        was = self.guard.estopped
-        self.guard.estop("~/estop service")
-        if not was:
-            self._latched()
-        response.success = True
-        response.message = (
-            f"e-stop latched ({self.guard.estop_reason}): 0 V on every coil until ~/rearm"
-        )
-        return response
-
-    def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        if not self.guard.estopped:
-            response.success = True
-            response.message = "not e-stopped; nothing to re-arm"
-            return response
-        reason = self.guard.estop_reason
-        why = self.guard.rearm(time.monotonic_ns())
-        response.success = not why
-        if why:
-            response.message = f"re-arm refused: {why}; still e-stopped ({reason})"
-            self.note("rearm_refused", why, response.message, WARN)
-        else:
-            response.message = f"re-armed (was: {reason}): the next command drives the coils"
-            self._latched()
-        return response
+    def _stamp(self) -> tuple[int, int]:
+        """The stamp of the latest step published (sec, nanosec), for the safety topic."""
+        return divmod(self.tick_ns[self.plant.k % TICK_RING], 1_000_000_000)
 
     # ---------------------------------------------------------------- parameters
     def apply_params(self, changed: set[str]) -> None:
@@ -435,7 +354,7 @@ class SixDofPlantNode(LoopNode):
             "late_commands": self.late,
             "lockstep_timeouts": self.watch.timeouts,
             "lockstep_resends": self.stepper.resends,
-            "bad_commands": self.bad_commands,
+            "bad_commands": self.intake.bad_commands,
             "in_gap": p.in_gap,
             "pose": ", ".join(f"{c:.6g}" for c in p.pose),
             "voltage": ", ".join(f"{u:.6g}" for u in p.u.tolist()),
@@ -443,7 +362,7 @@ class SixDofPlantNode(LoopNode):
             "table_nodes": p.table.nodes,
             **g.fields(),
         }
-        self._publish_safety()  # the repeat (SAFETY_REPEAT_S) while nothing changes
+        self.intake.publish()  # the repeat (SAFETY_REPEAT_S) while nothing changes
         return (*self._level(), fields)
 
     def _level(self) -> tuple[bytes, str]:
