@@ -35,34 +35,31 @@ named and exits 1).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
-import math
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import msbs_bag as bag
-from msbs.estimation.estimators import EstimatorSettings
 from msbs.params import ParamError, ParamTable, Value, parse_assignment
-from msbs.sixdof.controller import SixDofControllerSettings
 from msbs.sixdof.simulator import (
-    PINNED_S,
     SIXDOF_PARAMS_ALL,
     SIXDOF_SCENARIOS,
     SixDofResult,
     settings_6dof,
 )
-from msbs.sixdof.stability import SixDofClosedLoop
 from msbs.topics import DIAGNOSTICS, SIXDOF_COMMAND, SIXDOF_ESTIMATE, SIXDOF_POSE, SIXDOF_STATE
 from msbs_bringup import domain, record_dof6, sim_dof6
 from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, node_classes
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
 from msbs_graph.parameters import ros_value
+from msbs_report import report_dof6
 from msbs_report.verdict import EXIT_FAILED, EXIT_OK, EXIT_REFUSED
 
 __all__ = ["commands", "node_values", "run"]
@@ -256,14 +253,12 @@ class _Monitor:
         self.node.destroy_node()
 
 
-def _run_graph(
-    args: argparse.Namespace,
-    values: dict[str, object],
-    cmds: list[tuple[str, list[str]]],
-    recording: record_dof6.Recording | None = None,
-) -> int:
-    """Start the processes (the recorder first), watch the run, stop them (the recorder
-    last), judge it (module docstring)."""
+@contextlib.contextmanager
+def _session() -> Iterator[tuple[_Monitor, Any, Path]]:
+    """A run's ROS side (lockstep and real time alike): rclpy in a context of its own
+    (with the Fast DDS profile of every msbs process), the runner's monitor on an events
+    executor, and a new folder for the node logs (named on stderr); (monitor, executor,
+    logs folder), all shut down on exit (the monitor's series stay readable)."""
     import rclpy
     from rclpy.context import Context
 
@@ -277,34 +272,49 @@ def _run_graph(
     monitor = _Monitor(context)
     executor: Any = make_executor("events", context)
     executor.add_node(monitor.node)
-
-    def spin(seconds: float) -> None:
-        executor.spin_once(timeout_sec=seconds)
-
-    procs = [NodeProcess(n, argv, (logs / f"{n}.log").open("w")) for n, argv in cmds]
-    watched = list(procs)
     try:
-        if recording is not None:
-            log = (logs / f"{record_dof6.RECORDER}.log").open("w")
-            watched.append(recording.start(log))
-        for p in procs:
-            p.start()
-        n = round(float(args.duration) / _num(values["control_period"]))
-        wall0 = time.monotonic()
-        failure = _watch(monitor, watched, n, args.timeout or 30.0 + 20.0 * args.duration, spin)
-        wall = time.monotonic() - wall0
-        stop_all(procs, idle=spin)
-        deadline = time.monotonic() + 3.0  # the final reports, sent as the nodes stop
-        while time.monotonic() < deadline and not _reported(monitor):
-            spin(0.05)
+        yield monitor, executor, logs
     finally:
-        stop_all(procs)
-        if recording is not None:
-            recording.stop(spin)
         executor.remove_node(monitor.node)
         monitor.close()
         executor.shutdown()
         rclpy.shutdown(context=context)
+
+
+def _run_graph(
+    args: argparse.Namespace,
+    values: dict[str, object],
+    cmds: list[tuple[str, list[str]]],
+    recording: record_dof6.Recording | None = None,
+) -> int:
+    """Start the processes (the recorder first), watch the run, stop them (the recorder
+    last), judge it (module docstring)."""
+    with _session() as (monitor, executor, logs):
+
+        def spin(seconds: float) -> None:
+            executor.spin_once(timeout_sec=seconds)
+
+        procs = [NodeProcess(n, argv, (logs / f"{n}.log").open("w")) for n, argv in cmds]
+        watched = list(procs)
+        try:
+            if recording is not None:
+                log = (logs / f"{record_dof6.RECORDER}.log").open("w")
+                watched.append(recording.start(log))
+            for p in procs:
+                p.start()
+            n = round(float(args.duration) / _num(values["control_period"]))
+            wall0 = time.monotonic()
+            stall_s = args.timeout or 30.0 + 20.0 * args.duration
+            failure = _watch(monitor, watched, n, stall_s, spin)
+            wall = time.monotonic() - wall0
+            stop_all(procs, idle=spin)
+            deadline = time.monotonic() + 3.0  # the final reports, sent as the nodes stop
+            while time.monotonic() < deadline and not _reported(monitor):
+                spin(0.05)
+        finally:
+            stop_all(procs)
+            if recording is not None:
+                recording.stop(spin)
     codes = {p.name: p.returncode for p in procs}
     if failure is not None:
         return _failed(failure, watched, logs)
@@ -408,39 +418,35 @@ def _judge(
     return EXIT_OK
 
 
-def _result(values: dict[str, object], m: _Monitor, n: int) -> SixDofResult:
-    """The recorded series as `simulate_6dof` returns them, with the whole-loop verdicts
-    of the run's values (SixDofClosedLoop) and the nodes' reported figures."""
-    dt = _num(values["control_period"])
-    res = SixDofResult(dict(values))
-    res.t = np.arange(n) * dt
-    pose = np.hstack(
-        [m.series(SIXDOF_STATE, "pose_position_x", 3, n), m.series(SIXDOF_STATE, "pitch", 2, n)]
-    )
-    res.pose = pose
-    res.measured = m.series(SIXDOF_POSE, "position_x", 5, n)
-    res.roll = m.series(SIXDOF_STATE, "roll", 1, n)[:, 0]
-    w = m.series(SIXDOF_STATE, "twist_angular_x", 3, n)
-    p, y = pose[:, 3], pose[:, 4]
-    axis = np.stack([np.cos(y) * np.cos(p), np.sin(y) * np.cos(p), -np.sin(p)], 1)
-    res.roll_rate = np.einsum("ij,ij->i", axis, w)  # the spin about the rod's axis
-    res.currents = m.series(SIXDOF_STATE, "current_0", 10, n)
-    res.voltages = m.series(SIXDOF_COMMAND, "voltage_0", 10, n)
-    res.loads = m.series(SIXDOF_STATE, "load_axes_0", 5, n)
-    res.estimates = m.series(SIXDOF_ESTIMATE, "estimate_0", 5, n)
-    res.demand = m.series(SIXDOF_COMMAND, "demand_0", 5, n)
-    res.achieved = m.series(SIXDOF_COMMAND, "achieved_0", 5, n)
-    res.unmet = m.series(SIXDOF_COMMAND, "unmet", 1, n)[:, 0] > 0.5
-    res.pinned_coils = _pinned(res.voltages, _num(values["u_max"]), round(PINNED_S / dt))
-    in_gap = m.series(SIXDOF_STATE, "in_gap", 1, n)[:, 0] > 0.5
-    res.held_in_gap = bool(in_gap.all()) and not res.pinned_coils and bool(np.isfinite(pose).all())
-    res.final_pose = tuple(float(v) for v in pose[-1])
-    _reported_figures(res, m)
-    ctl = SixDofControllerSettings.from_values(values)
-    cl = SixDofClosedLoop(ctl.model, EstimatorSettings.from_values(values), ctl)
-    res.spectral_radius = cl.spectral_radius()
-    res.axis_spectral_radius = cl.axis_spectral_radius()
-    res.stability = cl.check()
+def _series(m: _Monitor, n: int) -> dict[str, np.ndarray]:
+    """The monitor's series of steps 0..n-1 by msbs_report.report_dof6.series_result's
+    names."""
+    return {
+        "pose": np.hstack(
+            [m.series(SIXDOF_STATE, "pose_position_x", 3, n), m.series(SIXDOF_STATE, "pitch", 2, n)]
+        ),
+        "measured": m.series(SIXDOF_POSE, "position_x", 5, n),
+        "roll": m.series(SIXDOF_STATE, "roll", 1, n)[:, 0],
+        "angular_velocity": m.series(SIXDOF_STATE, "twist_angular_x", 3, n),
+        "currents": m.series(SIXDOF_STATE, "current_0", 10, n),
+        "voltages": m.series(SIXDOF_COMMAND, "voltage_0", 10, n),
+        "loads": m.series(SIXDOF_STATE, "load_axes_0", 5, n),
+        "estimates": m.series(SIXDOF_ESTIMATE, "estimate_0", 5, n),
+        "demand": m.series(SIXDOF_COMMAND, "demand_0", 5, n),
+        "achieved": m.series(SIXDOF_COMMAND, "achieved_0", 5, n),
+        "unmet": m.series(SIXDOF_COMMAND, "unmet", 1, n)[:, 0] > 0.5,
+        "in_gap": m.series(SIXDOF_STATE, "in_gap", 1, n)[:, 0] > 0.5,
+    }
+
+
+def _result(
+    values: dict[str, object], m: _Monitor, n: int, series: dict[str, np.ndarray] | None = None
+) -> SixDofResult:
+    """The recorded series (`series`, else the monitor's: `_series`) as `simulate_6dof`
+    returns them, with the whole-loop verdicts of the run's values and the nodes'
+    reported figures (msbs_report.report_dof6, which reads a bag's the same way)."""
+    res = report_dof6.series_result(values, _series(m, n) if series is None else series, n)
+    report_dof6.reported_figures(res, m.diagnostics)
     return res
 
 
@@ -449,38 +455,3 @@ def _num(value: object) -> float:
     if not isinstance(value, int | float):
         raise ParamError(f"expected a number, got {value!r}")
     return float(value)
-
-
-def _pinned(voltages: np.ndarray, u_max: float, limit: int) -> tuple[int, ...]:
-    """The coils that sat at the chopper limit for `limit` periods in a row."""
-    out = []
-    for c in range(voltages.shape[1]):
-        run = best = 0
-        for at in np.abs(voltages[:, c]) >= u_max:
-            run = run + 1 if at else 0
-            best = max(best, run)
-        if best >= limit:
-            out.append(c)
-    return tuple(out)
-
-
-def _reported_figures(res: SixDofResult, m: _Monitor) -> None:
-    """condition_number_max (the largest of the three K tables' reports), the table's
-    nodes (the plant's) and the controller's safe outputs, from the final diagnostics."""
-    d = m.diagnostics
-
-    def number(node: str, key: str) -> float:
-        try:
-            return float(d.get(node, {}).get(key, "nan"))
-        except ValueError:
-            return math.nan
-
-    conds = [
-        number(n, "condition_number_max") for n in ("plant", "controller", "disturbance_estimator")
-    ]
-    known = [c for c in conds if math.isfinite(c)]
-    res.condition_number_max = max(known) if known else math.nan
-    nodes = number("plant", "table_nodes")
-    res.table_nodes = int(nodes) if math.isfinite(nodes) else 0
-    safe = number("controller", "safe_outputs")
-    res.safe_outputs = int(safe) if math.isfinite(safe) else 0

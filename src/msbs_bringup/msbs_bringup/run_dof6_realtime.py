@@ -39,7 +39,6 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -49,7 +48,7 @@ import numpy as np
 
 from msbs.params import ParamError, Value, parse_assignment
 from msbs.runtime import realtime
-from msbs.sixdof.simulator import PINNED_S, settings_6dof
+from msbs.sixdof.simulator import settings_6dof
 from msbs.topics import SIXDOF_STATE
 from msbs_bringup import domain, run_defaults, sim_dof6
 from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, node_classes
@@ -59,8 +58,9 @@ from msbs_bringup.run_dof6 import (
     _failed,
     _Monitor,
     _num,
-    _pinned,
     _result,
+    _series,
+    _session,
     _split,
     commands,
     node_values,
@@ -281,46 +281,30 @@ def _run_graph(
     support: int,
 ) -> int:
     """Start the processes, watch the run, stop them, judge it (module docstring)."""
-    import rclpy
-    from rclpy.context import Context
-
-    from msbs_graph import make_executor, middleware
-
     if support and (why := realtime.set_fifo_priority(support)):
         print(f"msbs run: the runner keeps normal scheduling: {why}", file=sys.stderr)
-    middleware.use_profile()
-    context = Context()
-    rclpy.init(context=context)
-    logs = Path(tempfile.mkdtemp(prefix="msbs-run-dof6-"))
-    print(f"msbs run: node logs in {logs}", file=sys.stderr)
-    monitor = _Monitor(context)
-    executor: Any = make_executor("events", context)
-    executor.add_node(monitor.node)
+    with _session() as (monitor, executor, logs):
 
-    def spin(seconds: float) -> None:
-        # Every callback due within `seconds` (8000 messages a second at 2 kHz).
-        deadline = time.monotonic() + seconds
-        while (left := deadline - time.monotonic()) > 0:
-            executor.spin_once(timeout_sec=left)
+        def spin(seconds: float) -> None:
+            # Every callback due within `seconds` (8000 messages a second at 2 kHz).
+            deadline = time.monotonic() + seconds
+            while (left := deadline - time.monotonic()) > 0:
+                executor.spin_once(timeout_sec=left)
 
-    procs = [NodeProcess(n, argv, (logs / f"{n}.log").open("w")) for n, argv in cmds]
-    n = round(float(args.duration) / _num(values["control_period"]))
-    watch = _Watch(monitor, procs, n)
-    try:
-        for p in procs:
-            p.start()
-        wall0 = time.monotonic()
-        failure = watch.run(args.timeout or 30.0 + 20.0 * args.duration, spin)
-        wall = time.monotonic() - wall0
-        watch.cpu = _cpu_seconds(procs)
-        stop_all(procs, idle=spin)
-        _await_final_reports(monitor, procs, watch, spin)
-    finally:
-        stop_all(procs)
-        executor.remove_node(monitor.node)
-        monitor.close()
-        executor.shutdown()
-        rclpy.shutdown(context=context)
+        procs = [NodeProcess(n, argv, (logs / f"{n}.log").open("w")) for n, argv in cmds]
+        n = round(float(args.duration) / _num(values["control_period"]))
+        watch = _Watch(monitor, procs, n)
+        try:
+            for p in procs:
+                p.start()
+            wall0 = time.monotonic()
+            failure = watch.run(args.timeout or 30.0 + 20.0 * args.duration, spin)
+            wall = time.monotonic() - wall0
+            watch.cpu = _cpu_seconds(procs)
+            stop_all(procs, idle=spin)
+            _await_final_reports(monitor, procs, watch, spin)
+        finally:
+            stop_all(procs)
     if failure is not None:
         return _failed(failure, procs, logs)
     graph = watch.graph(wall)
@@ -360,16 +344,12 @@ def _fill_gaps(monitor: _Monitor, n: int) -> dict[str, int]:
     return missed
 
 
-def _applied(values: dict[str, object], monitor: _Monitor, res: Any, n: int) -> None:
-    """The voltages the coils got (state k + 1's `voltage`, over period k) as the
-    result's, and whether the rod was held judged on them."""
+def _applied(monitor: _Monitor, n: int) -> np.ndarray:
+    """The voltages the coils got over periods 0..n-1 (state k + 1's `voltage`, over
+    period k; the last period repeats the one before): the result's voltages, so that
+    whether the rod was held is judged on them."""
     v = monitor.series(SIXDOF_STATE, "voltage_0", 10, n)
-    res.voltages = np.vstack([v[1:], v[-1:]])
-    dt = _num(values["control_period"])
-    res.pinned_coils = _pinned(res.voltages, _num(values["u_max"]), round(PINNED_S / dt))
-    in_gap = monitor.series(SIXDOF_STATE, "in_gap", 1, n)[:, 0] > 0.5
-    finite = bool(np.isfinite(res.pose).all())
-    res.held_in_gap = bool(in_gap.all()) and not res.pinned_coils and finite
+    return np.vstack([v[1:], v[-1:]])
 
 
 def _judge(
@@ -383,8 +363,9 @@ def _judge(
     except RunError as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
         return EXIT_NODE_FAILED
-    res = _result(values, monitor, n)
-    _applied(values, monitor, res, n)
+    series = _series(monitor, n)
+    series["voltages"] = _applied(monitor, n)  # the plant's, not the controller's commands
+    res = _result(values, monitor, n, series)
     res.wall_s = float(graph["wall_s"])
     plant = monitor.diagnostics.get("plant", {})
     steps = int(float(plant.get("step", "0") or 0))

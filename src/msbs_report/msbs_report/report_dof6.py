@@ -53,8 +53,10 @@ __all__ = [
     "pinned_coils",
     "read_steps",
     "report_metrics",
+    "reported_figures",
     "roll_row",
     "run_record",
+    "series_result",
     "wrench_table",
 ]
 
@@ -211,27 +213,56 @@ def pinned_coils(voltages: np.ndarray, u_max: float, limit: int) -> tuple[int, .
 def _result(
     values: dict[str, object], s: Mapping[str, Mapping[str, np.ndarray]], n: int
 ) -> SixDofResult:
-    """The series by step as `simulate_6dof` returns them (its verdicts included)."""
-    dt, u_max = _num(values["control_period"]), _num(values["u_max"])
+    """The bag's series by step as `simulate_6dof` returns them (its verdicts included)."""
     st, cmd = s[SIXDOF_STATE], s[SIXDOF_COMMAND]
+    series = {
+        "pose": np.stack([st[f] for f in FIELDS[SIXDOF_STATE][1:6]], 1).astype(float),
+        "measured": np.stack([s[SIXDOF_POSE][f] for f in FIELDS[SIXDOF_POSE][1:6]], 1),
+        "roll": np.asarray(st["roll"], dtype=float),
+        "angular_velocity": np.stack([st[f"twist.angular.{a}"] for a in "xyz"], 1),
+        "currents": np.asarray(st["current"], dtype=float),
+        "voltages": np.asarray(cmd["voltage"], dtype=float),
+        "loads": np.asarray(st["load_axes"], dtype=float),
+        "estimates": np.asarray(s[SIXDOF_ESTIMATE]["estimate"], dtype=float),
+        "demand": np.asarray(cmd["demand"], dtype=float),
+        "achieved": np.asarray(cmd["achieved"], dtype=float),
+        "unmet": np.asarray(cmd["unmet"], dtype=bool),
+        "in_gap": np.asarray(st["in_gap"], dtype=bool),
+    }
+    return series_result(values, series, n)
+
+
+def series_result(
+    values: Mapping[str, object], series: Mapping[str, np.ndarray], n: int
+) -> SixDofResult:
+    """A 6-DOF graph run's series of steps 0..n-1 (a bag's, or msbs_bringup.run_dof6's
+    monitor's) as `simulate_6dof` returns them, with its verdicts: the coils pinned at the
+    chopper limit (PINNED_S), whether the rod was held in the gap, and the whole-loop
+    verdicts of the run's values (SixDofClosedLoop).
+
+    `series` by name, one row a step: `pose` (x, y, z, pitch, yaw), `measured` (C1's five),
+    `roll`, `angular_velocity` (the world frame's three), `currents` and `voltages` (ten
+    each), `loads` and `estimates` (five each), `demand` and `achieved` (five each),
+    `unmet` and `in_gap` (truth values)."""
+    dt, u_max = _num(values["control_period"]), _num(values["u_max"])
     res = SixDofResult(dict(values))
     res.t = np.arange(n) * dt
-    res.pose = np.stack([st[f] for f in FIELDS[SIXDOF_STATE][1:6]], 1).astype(float)
-    res.measured = np.stack([s[SIXDOF_POSE][f] for f in FIELDS[SIXDOF_POSE][1:6]], 1)
-    res.roll = np.asarray(st["roll"], dtype=float)
-    w = np.stack([st[f"twist.angular.{a}"] for a in "xyz"], 1)
+    res.pose = series["pose"]
+    res.measured = series["measured"]
+    res.roll = series["roll"]
     p, y = res.pose[:, 3], res.pose[:, 4]
     axis = np.stack([np.cos(y) * np.cos(p), np.sin(y) * np.cos(p), -np.sin(p)], 1)
-    res.roll_rate = np.einsum("ij,ij->i", axis, w)  # the spin about the rod's axis
-    res.currents = np.asarray(st["current"], dtype=float)
-    res.voltages = np.asarray(cmd["voltage"], dtype=float)
-    res.loads = np.asarray(st["load_axes"], dtype=float)
-    res.estimates = np.asarray(s[SIXDOF_ESTIMATE]["estimate"], dtype=float)
-    res.demand = np.asarray(cmd["demand"], dtype=float)
-    res.achieved = np.asarray(cmd["achieved"], dtype=float)
-    res.unmet = np.asarray(cmd["unmet"], dtype=bool)
+    # The spin about the rod's axis: e . omega (the offline e . L / J_xx, equal to rounding).
+    res.roll_rate = np.einsum("ij,ij->i", axis, series["angular_velocity"])
+    res.currents = series["currents"]
+    res.voltages = series["voltages"]
+    res.loads = series["loads"]
+    res.estimates = series["estimates"]
+    res.demand = series["demand"]
+    res.achieved = series["achieved"]
+    res.unmet = series["unmet"]
     res.pinned_coils = pinned_coils(res.voltages, u_max, round(PINNED_S / dt))
-    in_gap = bool(np.asarray(st["in_gap"], dtype=bool).all())
+    in_gap = bool(series["in_gap"].all())
     finite = bool(np.isfinite(res.pose).all())
     res.held_in_gap = in_gap and not res.pinned_coils and finite
     res.final_pose = tuple(float(v) for v in res.pose[-1])
@@ -243,8 +274,10 @@ def _result(
     return res
 
 
-def _reported(res: SixDofResult, diagnostics: Mapping[str, Mapping[str, str]]) -> None:
-    """condition_number_max, table_nodes and safe_outputs from the nodes' last reports."""
+def reported_figures(res: SixDofResult, diagnostics: Mapping[str, Mapping[str, str]]) -> None:
+    """The figures the graph's nodes report in their last /diagnostics, into `res`:
+    condition_number_max (the largest of the plant's, the controller's and the
+    estimator's: REPORTING), table_nodes (the plant's) and the controller's safe outputs."""
 
     def number(node: str, key: str) -> float:
         try:
@@ -281,7 +314,7 @@ def load_dof6(
     s = read_steps(path, n)
     res = _result(values, s, n)
     diag = node_diagnostics(path)
-    _reported(res, diag)
+    reported_figures(res, diag)
     estimated = np.asarray(s[SIXDOF_ESTIMATE]["estimated"], dtype=bool)
     estimated = estimated[0] if len(estimated) else np.zeros(5, dtype=bool)
     return SixDofRun(path, name or path.name, record, res, estimated, diag)
