@@ -179,6 +179,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="cases run at once, each on a DDS domain of its own (1 with "
         "ROS_DOMAIN_ID set: every case would share that domain)",
     )
+    p.add_argument(
+        "--no-6dof",
+        dest="dof6",
+        action="store_false",
+        help="skip the 6-DOF table (msbs_bringup.demo_dof6: its cases offline, one short "
+        "case on the 6-DOF lockstep graph), written after the one-axis one",
+    )
 
 
 def timeout_s(case: Case) -> float:
@@ -654,12 +661,32 @@ def run(args: argparse.Namespace) -> int:
     for p in made:
         print(f"figure: {p}")
     print(f"table:  {out / 'summary.md'} (and summary.json)")
+    if getattr(args, "dof6", True) and not _dof6(out, session):
+        return 1
     end = time.monotonic()
     print(
         f"msbs demo: done in {end - t0:.0f} s (the runs {recorded - t0:.0f} s, "
         f"figures and table {end - recorded:.0f} s)"
     )
     return 0
+
+
+def _dof6(out: Path, session: Path) -> bool:
+    """The 6-DOF table after the one-axis one (msbs_bringup.demo_dof6), printed and
+    written to `out`; False after saying on stderr why it failed."""
+    from msbs_bringup import demo_dof6
+
+    print("\nmsbs demo: the 6-DOF table (offline cases, one lockstep graph case)")
+    try:
+        text = demo_dof6.run_6dof(out, session)
+    except (RuntimeError, BagError) as exc:
+        print(f"msbs demo: {exc}", file=sys.stderr)
+        return False
+    print()
+    print(text)
+    print()
+    print(demo_dof6.CAPTION_6DOF)
+    return True
 
 
 def _chosen(args: argparse.Namespace, session: Path) -> tuple[list[Case], int, str] | None:

@@ -16,11 +16,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from msbs.analysis.metrics import SETTLE_S
+from msbs.sixdof.control_params import SIXDOF_ESTIMATE_AXES
 from msbs.sixdof.controller import AXES
 from msbs.sixdof.simulator import SixDofResult
 from msbs_report.plots import TRUTH_STYLE
 
-__all__ = ["figure_dof6", "replay_figure_dof6"]
+__all__ = ["figure_dof6", "replay_figure_dof6", "result_figure_dof6"]
 
 _UNITS = ("mm", "mm", "mm", "mrad", "mrad")
 _LOAD_UNITS = ("N", "N", "N", "N m", "N m")
@@ -94,3 +95,12 @@ def replay_figure_dof6(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def result_figure_dof6(res: SixDofResult, path: Path, title: str) -> Path:
+    """figure_dof6 of an offline run (simulate_6dof's SixDofResult, no bag): the axes
+    estimated are the ones the run's estimate_axes gives the estimator (SixDofEstimator's
+    chains, what the graph's estimator records as `estimated`)."""
+    axes = SIXDOF_ESTIMATE_AXES[str(res.settings["estimate_axes"])]
+    estimated = np.array([a in axes for a in range(len(AXES))], dtype=bool)
+    return figure_dof6(res, estimated, path, title)
