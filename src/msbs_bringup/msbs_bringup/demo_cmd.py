@@ -18,6 +18,10 @@ bit-identical in lockstep (tests/graph/test_compose.py), for about two thirds of
 itself: much of a case's wall time is start-up, discovery and the drain at the end, when
 its processes wait more than they compute, so the next case's start-up overlaps them.
 Lockstep makes each case's result the same however many run beside it.
+
+After the one-axis table, the 6-DOF one (msbs_bringup.demo_dof6; --no-6dof skips it): the
+rod held in five axes by the ten coils, its cases offline through the pure library, one
+short case on the 6-DOF lockstep graph checked against its offline run.
 """
 
 from __future__ import annotations
@@ -661,12 +665,13 @@ def run(args: argparse.Namespace) -> int:
     for p in made:
         print(f"figure: {p}")
     print(f"table:  {out / 'summary.md'} (and summary.json)")
+    drawn = time.monotonic()
     if getattr(args, "dof6", True) and not _dof6(out, session):
         return 1
     end = time.monotonic()
     print(
         f"msbs demo: done in {end - t0:.0f} s (the runs {recorded - t0:.0f} s, "
-        f"figures and table {end - recorded:.0f} s)"
+        f"figures and table {drawn - recorded:.0f} s, the 6-DOF table {end - drawn:.0f} s)"
     )
     return 0
 

@@ -27,6 +27,7 @@ import math
 import subprocess
 import sys
 import tempfile
+import textwrap
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -360,11 +361,11 @@ def figures_6dof(outcomes: list[Outcome], out: Path) -> list[Path]:
     made = []
     for o in outcomes:
         c = o.case
-        sets = "".join(f", {s}" for s in c.sets)
         title = (
-            f"{c.name}: 6 DOF offline, {c.preset}, {c.scenario}, {c.controller}{sets}, "
-            f"{c.duration:g} s"
+            f"{c.name}: 6 DOF offline, {c.preset}, {c.scenario}, {c.controller}, {c.duration:g} s"
         )
+        if c.sets:  # wrapped: the aero case's eight values overran the figure's width
+            title += "\n" + textwrap.fill(", ".join(c.sets), 100)
         made.append(result_figure_dof6(o.result, out / f"{c.name}.png", title))
     return made
 
