@@ -52,6 +52,20 @@ HOLD = ("--set", "command_hold=0.1")
 HOLD_STEPS = 200
 RAMP_STEPS = 100  # safe_ramp 50 ms
 VERDICT_FAILED = 3  # msbs run: the run failed its verdict
+# Set to a path, every run of the suite appends its row of the fault table there (JSON
+# lines: Run._record), so that the table of docs/graph.md is re-measured by running it.
+TABLE_ENV = "MSBS_FAULT_TABLE"
+TABLE_KEYS = (
+    "watchdog_trips",
+    "safe_steps",
+    "safe_output_steps",
+    "degraded_steps",
+    "held_commands",
+    "refused_commands",
+    "refused_unseen",
+    "estopped",
+    "estop_reason",
+)
 
 
 # ------------------------------------------------------------------------ the run
@@ -129,7 +143,32 @@ class Run:
             raise AssertionError(f"msbs run did not finish: {self.err[-3000:]}") from None
         self.code = self.proc.returncode
         self.summary = json.loads(out) if out.strip() else {}
+        if os.environ.get(TABLE_ENV):
+            self._record(Path(os.environ[TABLE_ENV]))
         return self
+
+    def _record(self, path: Path) -> None:
+        """One line of the fault table (docs/graph.md) for this run, appended to `path`:
+        the case, the exit code and failures, the plant's guard counters and what the
+        coil got (from the bag)."""
+        verdict = self.summary.get("verdict") or {}
+        row: dict[str, Any] = {
+            "case": os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0],
+            "code": self.code,
+            "failures": [f["kind"] for f in verdict.get("failures", [])],
+        }
+        try:
+            plant = self.plant()
+            row.update({k: plant.get(k) for k in TABLE_KEYS})
+            u = self.states()["voltage"]
+            row.update(steps=len(u), max_abs_u=float(np.abs(u).max()))
+            row["at_110V"] = int(np.sum(np.abs(u) >= U_MAX))
+            nonzero = np.nonzero(u)[0]
+            row["zero_from"] = int(nonzero[-1]) + 1 if len(nonzero) else 0
+        except (AssertionError, KeyError, OSError, ValueError) as exc:
+            row["unread"] = str(exc)[:200]
+        with path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
 
     def latched_at(self) -> int:
         """The step at which the plant logged its e-stop latch."""
