@@ -55,6 +55,7 @@ VERDICT_FAILED = 3  # msbs run: the run failed its verdict
 # Set to a path, every run of the suite appends its row of the fault table there (JSON
 # lines: Run._record), so that the table of docs/graph.md is re-measured by running it.
 TABLE_ENV = "MSBS_FAULT_TABLE"
+STOPPED_S = 3.0  # no new step or sample this long: the run ended (Probe.flood, forge)
 TABLE_KEYS = (
     "watchdog_trips",
     "safe_steps",
@@ -233,6 +234,7 @@ class Probe:
         self.executor: Any = make_executor("events", ros_context)
         self.executor.add_node(self.node)
         self.step = -1
+        self.step_at = time.monotonic()  # when the step last advanced
         self.node.create_subscription(
             PlantState, topics.STATE, self._on_state, qos.input_qos(lockstep=False)
         )
@@ -256,13 +258,14 @@ class Probe:
 
     def reset(self) -> None:
         """Forget the last run (a new attempt: retried_on_host_stall)."""
-        self.step = -1
+        self.step, self.step_at = -1, time.monotonic()
         self.forged = 0
         while self.positions.take() is not None:
             pass
 
     def _on_state(self, msg: Any) -> None:
-        self.step = max(self.step, msg.step)
+        if msg.step > self.step:
+            self.step, self.step_at = msg.step, time.monotonic()
 
     def forge(
         self,
@@ -284,19 +287,25 @@ class Probe:
         The loop runs at SCHED_FIFO 80 and this test process at normal scheduling, which
         then saw 1-7 % of the CCD's 2 kHz samples, late: forging on the arrival of each
         sample gave indices the nodes had passed already, and a probe lifted to FIFO 75
-        slowed the loop itself. Following the clock gives indices that land."""
+        slowed the loop itself (and at FIFO 60, one run's forgeries found no fresh sample
+        at all). Following the clock gives indices that land. No new sample for STOPPED_S
+        (the run ended or stalled): an AssertionError saying how many were forged."""
         period_ns = round(DT * 1e9)
         anchor: tuple[int, int] | None = None  # (k, its stamp in ns) of the newest sample
-        deadline = time.monotonic() + 300.0
+        fresh_at = time.monotonic()  # when the newest sample was taken
         self.forged = 0
         self.forged_k = (-1, -1)  # the first and the last sample forged
         first_at = math.inf
         while self.forged < count and time.monotonic() - first_at < within:
-            assert time.monotonic() < deadline, f"{self.forged} of {count} forgeries"
+            stopped = time.monotonic() - fresh_at
+            assert stopped < STOPPED_S, (
+                f"{self.forged} of {count} forgeries: no new CCD sample for {stopped:.1f} s"
+            )
             while (sample := self.positions.take()) is not None:
                 if anchor is None or sample.sample_index > anchor[0]:
                     stamp = sample.stamp_sec * 1_000_000_000 + sample.stamp_nanosec
                     anchor = (sample.sample_index, stamp)
+                    fresh_at = time.monotonic()
             now = time.time_ns()
             if anchor is not None and now - anchor[1] <= max_age * 1e9:
                 k = anchor[0] + (now - anchor[1]) // period_ns
@@ -329,11 +338,11 @@ class Probe:
     def flood(
         self, topic: str, make: Callable[[int], Any], msg_type: type, until: Callable[[], bool]
     ) -> int:
-        """Publish make(i) on topic at about 1 kHz until until(); the count sent."""
+        """Publish make(i) on topic at about 1 kHz until until(), or until the plant's
+        steps stopped for STOPPED_S (the run ended); the count sent."""
         pub = self.node.create_publisher(msg_type, topic, 10)
         n = 0
-        deadline = time.monotonic() + 300.0
-        while not until() and time.monotonic() < deadline:
+        while not until() and time.monotonic() - self.step_at < STOPPED_S:
             pub.publish(make(n))
             n += 1
             time.sleep(0.001)  # pacing of the injected stream, not a wait for a condition
@@ -506,7 +515,11 @@ def test_a_second_writer_never_reaches_the_coil(
         )
     finally:
         run.finish()
-    assert sent > 10
+    # How many the probe sends depends on the CPU its process gets: in a 1 s flood at
+    # normal scheduling beside the FIFO loop, 4 to 462 here; lifted to FIFO 60 it starved the
+    # loop (the controller's safe output reached the coil in every such run). Any number
+    # tests the guard: every one is accounted for below, none reaches the coil.
+    assert sent > 0
     st = run.states()
     plant = run.plant()
     # The coil never got the rogue's 110 V unless the bound controller commanded exactly
@@ -605,7 +618,9 @@ def test_a_frozen_ccd_gives_the_safe_output_and_a_fresh_estimator(
     tmp_path: Path, probe: Probe
 ) -> None:
     # One process per node: the CCD frozen alone (in pairs it shares the plant's process).
-    run = Run(tmp_path, "--late-limit", "100", *HOLD, compose="none")
+    # 6 s: the freeze comes at the probe's step 2000, which lags the plant's on a loaded
+    # machine (a 3 s run once ended before the freeze: exit 0).
+    run = Run(tmp_path, "--late-limit", "100", *HOLD, compose="none", duration=6.0)
     try:
         run.started()
         probe.at_step(2000)
@@ -618,7 +633,12 @@ def test_a_frozen_ccd_gives_the_safe_output_and_a_fresh_estimator(
         thawed_at = probe.step
     finally:
         run.finish()
-    assert run.code == VERDICT_FAILED and "safe" in run.failures(), run.failures()
+    # Failed its verdict (3); one process per node can also leave the recorder behind
+    # (exit 1, "the bag lost messages": two of three runs beside the kernel's RT
+    # throttling), the verdict's failures the same.
+    lost = run.code == 1 and "the bag lost messages" in run.err
+    assert run.code == VERDICT_FAILED or lost, run.err[-3000:]
+    assert "safe" in run.failures(), run.failures()
     st = run.states()
     during = (st["step"] > frozen_at + 100) & (st["step"] < thawed_at - 10)
     assert during.sum() > 100
