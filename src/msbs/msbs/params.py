@@ -217,6 +217,16 @@ def parse_assignment(text: str) -> tuple[str, str]:
     return name.strip(), value.strip()
 
 
+def number(value: object, name: str = "") -> float:
+    """A resolved numeric value as a float. Values held as `object` (a resolved settings
+    dict, a metrics row) are checked once here; anything that is not an int or a float
+    (a flag's text, None for a metric with no data) is a ParamError naming `name`."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        what = f"{name}: " if name else ""
+        raise ParamError(f"{what}expected a number, got {value!r}")
+    return float(value)
+
+
 def spec(
     name: str,
     unit: str,

@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from msbs.params import ParamError, ParamTable, Settings, spec
+from msbs.params import ParamError, ParamTable, Settings, number, spec
 
 if TYPE_CHECKING:  # the controller imports nothing from here at run time
     from msbs.sixdof.controller import SixDofController
@@ -462,9 +462,9 @@ def liftoff_metrics(
     target after the x step, and each coil's voltage peak against u_max. Contact is read
     from the true pose (a penetration at either edge)."""
     lift = LiftSettings.from_values(values)
-    targets = np.array([float(values[k]) for k in _TARGETS])  # type: ignore[arg-type]
-    step_t = float(values["disturbance_start"])  # type: ignore[arg-type]
-    u_max = float(values["u_max"])  # type: ignore[arg-type]
+    targets = np.array([number(values[k], k) for k in _TARGETS])
+    step_t = number(values["disturbance_start"], "disturbance_start")
+    u_max = number(values["u_max"], "u_max")
     before = t < lift.lift_start
     rest = pose[before].mean(axis=0) if before.any() else pose[0]
     touching = np.array([max(support.penetrations(p[:3], _axis(p[3], p[4]))) > 0.0 for p in pose])
