@@ -43,6 +43,7 @@ class Outlet:
     def publish(self, msg: object) -> None:
         """Publish `msg` (a message or its serialized bytes) and count it."""
         if self._channel is not None:
+            # _bus is set whenever _channel is; one test, not two, on the 2 kHz path.
             self._bus.publish(self._channel, msg)  # type: ignore[union-attr]
         if type(msg) is bytes:
             self._raw(msg)
@@ -66,6 +67,7 @@ class Outlet:
 def _without_dds(reader: object) -> bool:
     if isinstance(reader, local_bus.ExecutedReader):
         return reader.sub is None
+    # The channel's other readers are polled ones (local_bus), which hold their owner.
     return reader.owner.sub is None  # type: ignore[attr-defined]
 
 
