@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import numbers
 import typing
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -219,9 +220,10 @@ def parse_assignment(text: str) -> tuple[str, str]:
 
 def number(value: object, name: str = "") -> float:
     """A resolved numeric value as a float. Values held as `object` (a resolved settings
-    dict, a metrics row) are checked once here; anything that is not an int or a float
-    (a flag's text, None for a metric with no data) is a ParamError naming `name`."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    dict, a metrics row) are checked once here; anything that is not a real number (numpy's
+    included; a flag, a text, None for a metric with no data) is a ParamError naming
+    `name`."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         what = f"{name}: " if name else ""
         raise ParamError(f"{what}expected a number, got {value!r}")
     return float(value)

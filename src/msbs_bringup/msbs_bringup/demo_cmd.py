@@ -36,13 +36,13 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import SupportsFloat, cast
+from typing import cast
 
 from msbs.analysis import metrics
 from msbs.analysis.metrics import reduction
 from msbs.loop.simulator import ALL_PARAMS, settings, simulate
 from msbs.loop.stability import spectral_radius
-from msbs.params import parse_assignment
+from msbs.params import number, parse_assignment
 from msbs_bag import BagError
 from msbs_bringup import domain
 from msbs_bringup.node_registry import LAYOUTS
@@ -554,10 +554,10 @@ def _rows_against_pid(
                 "oracle_mm": oracle_mm,
                 "ours_vs_oracle": None
                 if not oracle_mm or ours is None
-                else _number(ours) / _number(oracle_mm),
+                else number(ours) / number(oracle_mm),
                 "voltage_vs_oracle": None
                 if not oracle_v or m["voltage_rms_V"] is None
-                else _number(m["voltage_rms_V"]) / _number(oracle_v),
+                else number(m["voltage_rms_V"]) / number(oracle_v),
             }
         )
     return rows
@@ -578,33 +578,25 @@ def _stability_row(case: Case, m: dict[str, object]) -> dict[str, object]:
     }
 
 
-def _number(v: object) -> float:
-    """A row's number as a float (rows hold their values as object: numbers, flags, text,
-    None); TypeError for anything that is not a number."""
-    if isinstance(v, SupportsFloat):
-        return float(v)
-    raise TypeError(f"not a number: {v!r}")
-
-
 def _pct(v: object) -> str:
-    return "" if v is None else f"{100 * _number(v):.0f} %"
+    return "" if v is None else f"{100 * number(v):.0f} %"
 
 
 def _times(v: object) -> str:
-    return "" if v is None else f"{_number(v):.2f}x"
+    return "" if v is None else f"{number(v):.2f}x"
 
 
 def _pct1(v: object) -> str:
-    return "" if v is None else f"{100 * _number(v):.1f} %"
+    return "" if v is None else f"{100 * number(v):.1f} %"
 
 
 def _mm(v: object) -> str:
-    return "" if v is None else f"{_number(v):.2f}"
+    return "" if v is None else f"{number(v):.2f}"
 
 
 def _note(r: dict[str, object]) -> str:
     err = r.get("estimate_error_rms_N")
-    said = "" if err is None else f"estimate error {_number(err):.2f} N rms"
+    said = "" if err is None else f"estimate error {number(err):.2f} N rms"
     stable = r.get("paper_stable")
     if isinstance(stable, bool):
         said += "; paper: " + ("converges" if stable else "diverges")
@@ -621,7 +613,7 @@ def _table_text(rows: list[dict[str, object]]) -> str:
     ]
     for r in rows:
         lines.append(
-            f"| {r['case']} | {_number(r['duration_s']):g} s | {r['metric']} "
+            f"| {r['case']} | {number(r['duration_s']):g} s | {r['metric']} "
             f"| {_mm(r['ours_mm'])} | {_mm(r['paper_mm'])}"
             f" | {_pct(r['ours_vs_pid'])} | {_pct(r['paper_vs_pid'])} | {r['vs_paper']} "
             f"| {_times(r.get('ours_vs_oracle'))} | {_mm(r['voltage_rms_V'])} "

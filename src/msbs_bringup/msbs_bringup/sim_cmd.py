@@ -15,13 +15,12 @@ import csv
 import json
 import sys
 from pathlib import Path
-from typing import SupportsFloat
 
 from msbs.analysis import metrics
 from msbs.analysis.metrics import oracle_ratios
 from msbs.control.oracle import ORACLE
 from msbs.loop.simulator import SIM_CONTROLLERS, SimResult, settings, simulate
-from msbs.params import ParamError, parse_assignment
+from msbs.params import ParamError, number, parse_assignment
 from msbs.plant.disturbance import SCENARIOS
 from msbs_bringup import case_options, params_file, sim_dof6
 from msbs_report import choices
@@ -268,14 +267,6 @@ def _write_csv(path: Path, results: list[tuple[str, SimResult]], swept: str | No
                 w.writerow(lead + [repr(float(v)) for v in row])
 
 
-def _number(v: object) -> float:
-    """A metric as a float (metrics() holds its values as object); TypeError for one that
-    is not a number (None: no data for it)."""
-    if isinstance(v, SupportsFloat):
-        return float(v)
-    raise TypeError(f"not a number: {v!r}")
-
-
 def _plot(args: argparse.Namespace, results: list[tuple[str, SimResult]]) -> None:
     from msbs_report import plots
     from msbs_report.report import from_sim
@@ -286,11 +277,11 @@ def _plot(args: argparse.Namespace, results: list[tuple[str, SimResult]]) -> Non
         # The effort floor (the PID) and the bound (the oracle) on the same load.
         for ref in ("pid", ORACLE):
             m = run_one(args, {}, controller=ref).metrics()
-            trade.append((ref, _number(m["voltage_rms_V"]), _number(m["swing_mm"])))
+            trade.append((ref, number(m["voltage_rms_V"]), number(m["swing_mm"])))
         for label, res in results:
             m = res.metrics()
             if m["swing_mm"] is not None:
-                trade.append((label, _number(m["voltage_rms_V"]), _number(m["swing_mm"])))
+                trade.append((label, number(m["voltage_rms_V"]), number(m["swing_mm"])))
     title = (
         f"msbs sim --preset {args.preset} --scenario {args.scenario} --controller "
         f"{args.controller} --duration {args.duration:g}"

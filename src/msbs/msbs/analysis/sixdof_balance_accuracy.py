@@ -36,7 +36,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from msbs.params import Value
+from msbs.params import Value, number
 from msbs.plant.disturbance import SCENARIOS
 from msbs.sixdof import balance as sixdof_balance
 from msbs.sixdof.coils import COILS
@@ -140,14 +140,14 @@ def _axis(
     sample, that load through the FIR at the readings (`band`) and the settling time
     `settle` [s] (module docstring)."""
     kind = str(values[_KIND_KEYS[j]])
-    amp = abs(_num(values[_AMP_KEYS[j]])) if kind != "none" else 0.0
-    t0 = _num(values["disturbance_start"])
+    amp = abs(number(values[_AMP_KEYS[j]])) if kind != "none" else 0.0
+    t0 = number(values["disturbance_start"])
     idx = np.rint(t_ref / dt).astype(int)
     truth = load[idx]
     keep = t_ref >= PULL_IN_S
     e_raw, e_band = (reading - truth)[keep], (reading - band)[keep]
     if kind in ("random", "aero", "sine"):
-        quiet = t_ref[keep] >= t0 + _num(values["aero_ramp"]) + 1.0
+        quiet = t_ref[keep] >= t0 + number(values["aero_ramp"]) + 1.0
         bias = float(np.mean(e_band[quiet])) if quiet.any() else math.nan
     else:
         hold = round(HOLD_S / dt)
@@ -170,13 +170,6 @@ def _axis(
     # A figure that cannot be had (no load on the axis, no quiet readings) is null.
     out.update({k: v if math.isfinite(v) else None for k, v in figures.items()})
     return out
-
-
-def _num(v: object) -> float:
-    """A resolved numeric value as a float."""
-    if not isinstance(v, int | float):
-        raise TypeError(f"expected a number, got {v!r}")
-    return float(v)
 
 
 def _rms(e: np.ndarray) -> float:
