@@ -22,6 +22,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from msbs import topics
 from msbs.analysis import metrics
 from msbs.loop.stability import spectral_radius
+from msbs.params import number
 from msbs_bringup.node_registry import MONITOR, NODES
 from msbs_graph import wire
 from msbs_graph.endpoints import Polled
@@ -217,7 +218,7 @@ class Monitor:
             f_d,
             f_hat,
             voltage=voltage,
-            u_max=_number(values, "u_max"),
+            u_max=number(values["u_max"], "u_max"),
             dt=self.dt,
         )
         out["small_signal_stable"] = spectral_radius(values) < 1.0
@@ -283,15 +284,6 @@ class Monitor:
             if name.rsplit("/", 1)[-1] == node:
                 return kv
         return {}
-
-
-def _number(values: dict[str, object], name: str) -> float:
-    """The run's value `name` as a float (a resolved number; anything else is refused by
-    name)."""
-    value = values[name]
-    if not isinstance(value, int | float | str):
-        raise TypeError(f"{name} must be a number, not {value!r}")
-    return float(value)
 
 
 def _num(text: str | None) -> float | int | None:
