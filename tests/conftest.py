@@ -152,27 +152,41 @@ def make_node(ros_context: Any, ros_executor: Any) -> Iterator[Callable[..., Any
 
 
 def wait_for_line(proc: Any, text: str, timeout_s: float = 120.0) -> str:
-    """Read `proc`'s stdout (text mode) until a line contains `text`; returns what was
-    read. A process that ends first, or a timeout, fails with the output so far."""
+    """Read `proc`'s stdout (text mode) until a line contains `text`; returns everything
+    read (up to the end of the chunk that held the line). A process that ends first, or a
+    timeout, fails with the output so far.
+
+    Reads the pipe's descriptor itself (os.read), never through the text wrapper: a
+    readline() there buffers every line of the chunk it reads, and select() then waits on
+    an empty pipe while the awaited line sits in the buffer (a node that prints its
+    warning and its "started" line in one write hung here until the timeout). The caller
+    may go on with proc.communicate(): nothing read is left in the wrapper."""
+    import codecs
     import selectors
 
-    out: list[str] = []
+    fd = proc.stdout.fileno()
+    decoder = codecs.getincrementaldecoder("utf-8")(errors="replace")
+    out = ""
     sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
+    sel.register(fd, selectors.EVENT_READ)
     deadline = time.monotonic() + timeout_s
     try:
         while time.monotonic() < deadline:
             if not sel.select(timeout=0.2):
                 continue
-            line = proc.stdout.readline()
-            if not line:
+            chunk = os.read(fd, 65536)
+            # From the start of the line the last read ended in: a line split across reads
+            # counts once it is whole (or the pipe ended).
+            start = out.rfind("\n") + 1
+            out += decoder.decode(chunk, final=not chunk)
+            whole = out[start:] if not chunk else out[start : out.rfind("\n") + 1]
+            if text in whole:
+                return out
+            if not chunk:
                 break
-            out.append(line)
-            if text in line:
-                return "".join(out)
     finally:
         sel.close()
-    raise AssertionError(f"no line with {text!r} within {timeout_s} s: {''.join(out)[-3000:]}")
+    raise AssertionError(f"no line with {text!r} within {timeout_s} s: {out[-3000:]}")
 
 
 def unclean_exits(summary: dict[str, Any]) -> dict[str, int]:
