@@ -16,7 +16,16 @@ of the process that declares them (the msbs nodes agree on every shared name); a
 A member is named by its node name (the loop's NODES), except the rig's hardware bridge:
 its node is `plant` like plant_sim's, which it replaces together with ccd_sensor, so it is
 named by its executable, `hardware_bridge` (node_registry.member; docs/bridge.md,
-"Composed with the loop").
+"Composed with the loop"), and the 6-DOF loop's nodes: their node names (`plant`,
+`pose_sensor`, `disturbance_estimator`, `controller`) are the one-axis loop's, so they are
+named by their executables, `sixdof_plant_sim`, `sixdof_pose_sensor`, `sixdof_estimator`,
+`sixdof_controller` (`msbs run --dof 6 --compose all|pairs`, msbs_bringup.
+run_dof6_realtime). Two members of one node name (the one-axis and the 6-DOF plant, say)
+are refused.
+
+    ros2 run msbs_bringup loop_container \
+        --nodes sixdof_plant_sim,sixdof_pose_sensor,sixdof_estimator,sixdof_controller \
+        --ros-args -p plant:lockstep:=false -p ...
 """
 
 from __future__ import annotations
@@ -29,7 +38,7 @@ from typing import Any
 
 from rclpy.utilities import remove_ros_args
 
-from msbs_bringup.node_registry import BRIDGE, NODES, member
+from msbs_bringup.node_registry import BRIDGE, NODES, SIXDOF_NODES, member
 
 __all__ = [
     "BRIDGE_MEMBER",
@@ -44,9 +53,9 @@ __all__ = [
     "member_classes",
 ]
 
-# --nodes name -> its registry row: the loop's nodes by node name, the bridge by its
-# executable.
-MEMBERS = {member(row): row for row in (*NODES, BRIDGE)}
+# --nodes name -> its registry row: the loop's nodes by node name, the bridge and the
+# 6-DOF nodes by their executables.
+MEMBERS = {member(row): row for row in (*NODES, BRIDGE, *SIXDOF_NODES)}
 BRIDGE_MEMBER = member(BRIDGE)
 # "0": no in-process delivery (local_delivery).
 LOCAL_DELIVERY_ENV = "MSBS_LOCAL_DELIVERY"

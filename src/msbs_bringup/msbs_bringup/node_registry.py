@@ -11,13 +11,14 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from msbs.params import ParamTable
+from msbs.params import ParamError, ParamTable
 
 __all__ = [
     "BRIDGE",
     "LAYOUTS",
     "MONITOR",
     "NODES",
+    "SIXDOF_LAYOUTS",
     "SIXDOF_NODES",
     "Row",
     "graph_layout",
@@ -25,6 +26,7 @@ __all__ = [
     "member",
     "node_classes",
     "node_tables",
+    "sixdof_layout",
 ]
 
 Row = tuple[str, str, str, str]  # (package, executable, node name, module:class)
@@ -48,8 +50,8 @@ NODES: tuple[Row, ...] = (
     # Not in the loop: reads the estimates, the plant never waits for it.
     ("msbs_balance", "balance", "balance", "msbs_balance.balance_node:BalanceNode"),
 )
-# The 6-DOF loop (docs/model-6dof.md Section 16), in start order: lockstep only so far,
-# one process per node (msbs_bringup.run_dof6 starts them).
+# The 6-DOF loop (docs/model-6dof.md Section 16), in start order: lockstep one process per
+# node (msbs_bringup.run_dof6), real time in SIXDOF_LAYOUTS (msbs_bringup.run_dof6_realtime).
 SIXDOF_NODES: tuple[Row, ...] = (
     ("msbs_plant", "sixdof_plant_sim", "plant", "msbs_plant.sixdof_plant_node:SixDofPlantNode"),
     (
@@ -89,6 +91,13 @@ LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
     "all": (("plant", "ccd_sensor", "disturbance_estimator", "controller"), ("balance",)),
 }
 # The balance has a process of its own in every layout: it never takes the loop's time.
+# --compose of the 6-DOF graph in real time, with the one-axis meaning (node names): pairs
+# is the plant side (plant + C1) and the control side (estimator + controller).
+SIXDOF_LAYOUTS: dict[str, tuple[tuple[str, ...], ...]] = {
+    "none": (("plant",), ("pose_sensor",), ("disturbance_estimator",), ("controller",)),
+    "pairs": (("plant", "pose_sensor"), ("disturbance_estimator", "controller")),
+    "all": (("plant", "pose_sensor", "disturbance_estimator", "controller"),),
+}
 MONITOR = "msbs_run_monitor"  # the runner's own node: step 0 waits for it (wait_for)
 
 
@@ -111,10 +120,19 @@ def graph_layout(compose: str, rig: bool = False) -> tuple[tuple[str, ...], ...]
     return tuple(g for g in kept if g)
 
 
+def sixdof_layout(compose: str) -> tuple[tuple[str, ...], ...]:
+    """The node names of each process of the 6-DOF graph's layout `compose` (the plant's
+    process first); a ParamError naming the layouts for any other."""
+    if compose not in SIXDOF_LAYOUTS:
+        raise ParamError(f"--compose {compose!r} with --dof 6: allowed {', '.join(SIXDOF_LAYOUTS)}")
+    return SIXDOF_LAYOUTS[compose]
+
+
 def member(row: Row) -> str:
-    """The row's name in `loop_container --nodes`: its node name; the bridge's executable
-    (its node name, `plant`, is plant_sim's too)."""
-    return row[1] if row == BRIDGE else row[2]
+    """The row's name in `loop_container --nodes`: its node name; the bridge's and the
+    6-DOF nodes' executable (their node names, `plant`, `controller`, ..., are the
+    one-axis loop's too)."""
+    return row[1] if row == BRIDGE or row in SIXDOF_NODES else row[2]
 
 
 def node_classes(rig: bool = False, rows: tuple[Row, ...] | None = None) -> dict[str, Any]:

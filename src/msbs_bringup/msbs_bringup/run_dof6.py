@@ -25,8 +25,9 @@ the processes' start (`cpu_s` 0: the CPU is the nodes').
 Exit codes: 0 held; 1 a node failed, or the graph stalled (no step for the timeout); 2 a
 refused option or parameter (including a node's start-up refusal: its line is printed);
 3 the loop lost the rod (named on stderr; in real time also the verdict's failures: the
-plant's e-stop, its safe policy, a lost node, late commands). --rig, --respawn, --compose
-(other than none), --params-file, --write-params and --live are refused with --dof 6 for now.
+plant's e-stop, its safe policy, a lost node, late commands). --rig, --respawn,
+--params-file, --write-params and --live are refused with --dof 6 for now, and --compose
+other than none with --lockstep (real time takes all, pairs and none).
 `--bag DIR` records the run (msbs_bringup.record_dof6: the recorder node on the 6-DOF topics,
 the bag stamped with the run's settings, its counts checked against the steps; a loss is
 named and exits 1).
@@ -82,8 +83,11 @@ def _refuse(args: argparse.Namespace) -> None:
             raise ParamError(
                 f"{option} is not offered with --dof 6 yet (the one-axis graph has it)"
             )
-    if getattr(args, "compose", None) not in (None, "none"):
-        raise ParamError("--compose: the 6-DOF graph runs one process per node (none) so far")
+    if args.lockstep and getattr(args, "compose", None) not in (None, "none"):
+        raise ParamError(
+            "--compose with --dof 6 --lockstep: one process per node (none) only; in real "
+            "time all, pairs or none"
+        )
     if args.scenario not in SIXDOF_SCENARIOS:
         raise ParamError(
             f"--scenario {args.scenario}: with --dof 6 allowed {', '.join(SIXDOF_SCENARIOS)}"
@@ -183,7 +187,9 @@ class _Monitor:
 
     TOPICS = (SIXDOF_STATE, SIXDOF_POSE, SIXDOF_ESTIMATE, SIXDOF_COMMAND)
 
-    def __init__(self, context: Any) -> None:
+    def __init__(self, context: Any, direct: tuple[str, ...] = TOPICS) -> None:
+        """The monitor's node in `context`, reading the topics `direct` (of TOPICS) over
+        DDS (the others are a subclass's: run_dof6_realtime reads them in the loop trace)."""
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.node import Node
 
@@ -200,13 +206,15 @@ class _Monitor:
         self.node = Node(MONITOR, context=context)
         types = (SixDofPlantState, PoseMeasurement, WrenchEstimate, CoilCommands)
         self.fields = {t: wire.codec(m).fields for t, m in zip(self.TOPICS, types, strict=True)}
+        self.unpack = {t: wire.codec(m).unpack for t, m in zip(self.TOPICS, types, strict=True)}
         self.got: dict[str, dict[int, Any]] = {t: {} for t in self.TOPICS}
-        self.subs = [
-            self.node.create_subscription(
-                m, t, self._taker(t, wire.codec(m).unpack), input_qos(True), raw=True
+        self.subs = {
+            t: self.node.create_subscription(
+                m, t, self._taker(t, self.unpack[t]), input_qos(True), raw=True
             )
             for t, m in zip(self.TOPICS, types, strict=True)
-        ]
+            if t in direct
+        }
         self.diagnostics: dict[str, dict[str, str]] = {}
         self.diag_sub = self.node.create_subscription(
             DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, diagnostics_qos()
@@ -215,11 +223,15 @@ class _Monitor:
         self._steps = 0
 
     def _taker(self, topic: str, unpack: Callable[[bytes], Any]) -> Callable[[bytes], None]:
+        take = self._keeper(topic)
+        return lambda raw: take(unpack(raw))
+
+    def _keeper(self, topic: str) -> Callable[[Any], None]:
+        """Keep a record of `topic` by its step (the first copy of a step)."""
         got = self.got[topic]
         state = topic == SIXDOF_STATE
 
-        def take(raw: bytes) -> None:
-            rec = unpack(raw)
+        def take(rec: Any) -> None:
             got.setdefault(rec.step if state else rec.sample_index, rec)
 
         return take
@@ -230,9 +242,7 @@ class _Monitor:
             self.diagnostics[name] = {kv.key: kv.value for kv in status.values}
 
     def _counts(self) -> dict[str, int]:
-        return {
-            "in:" + t: s.get_publisher_count() for t, s in zip(self.TOPICS, self.subs, strict=True)
-        }
+        return {"in:" + t: s.get_publisher_count() for t, s in self.subs.items()}
 
     def series(self, topic: str, first: str, width: int, n: int) -> np.ndarray:
         """Fields `first` ... (`width` of them) of steps 0..n-1 of `topic`, as rows."""
@@ -254,11 +264,14 @@ class _Monitor:
 
 
 @contextlib.contextmanager
-def _session() -> Iterator[tuple[_Monitor, Any, Path]]:
+def _session(
+    make: Callable[[Any], _Monitor] = _Monitor,
+) -> Iterator[tuple[_Monitor, Any, Path]]:
     """A run's ROS side (lockstep and real time alike): rclpy in a context of its own
     (with the Fast DDS profile of every msbs process), the runner's monitor on an events
     executor, and a new folder for the node logs (named on stderr); (monitor, executor,
-    logs folder), all shut down on exit (the monitor's series stay readable)."""
+    logs folder), all shut down on exit (the monitor's series stay readable). `make`
+    builds the monitor in the context (the real-time run's reads the loop trace)."""
     import rclpy
     from rclpy.context import Context
 
@@ -269,7 +282,7 @@ def _session() -> Iterator[tuple[_Monitor, Any, Path]]:
     rclpy.init(context=context)
     logs = Path(tempfile.mkdtemp(prefix="msbs-run-dof6-"))
     print(f"msbs run: node logs in {logs}", file=sys.stderr)
-    monitor = _Monitor(context)
+    monitor = make(context)
     executor: Any = make_executor("events", context)
     executor.add_node(monitor.node)
     try:

@@ -40,7 +40,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -49,10 +49,10 @@ import numpy as np
 from msbs.params import ParamError, Value, parse_assignment
 from msbs.runtime import realtime
 from msbs.sixdof.simulator import settings_6dof
-from msbs.topics import SIXDOF_STATE
-from msbs_bringup import domain, run_defaults, sim_dof6
-from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, node_classes
-from msbs_bringup.processes import NodeProcess, RunError, stop_all
+from msbs.topics import SIXDOF_LOOP_LINKS, SIXDOF_STATE
+from msbs_bringup import container, domain, run_defaults, sim_dof6
+from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, member, node_classes, sixdof_layout
+from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
 from msbs_bringup.run_dof6 import (
     EXIT_NODE_FAILED,
     _failed,
@@ -65,6 +65,7 @@ from msbs_bringup.run_dof6 import (
     commands,
     node_values,
 )
+from msbs_graph.parameters import ros_value
 from msbs_report.verdict import (
     EXIT_FAILED,
     EXIT_OK,
@@ -118,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     choice = run_defaults.choose(
         lockstep=False,
         respawn=False,
-        compose="none",
+        compose=getattr(args, "compose", None),
         given=dict(parse_assignment(text) for text in args.set),
         cpus=run_defaults.cpu_count(),
         fifo_refused=run_defaults.probe_fifo(),
@@ -130,8 +131,9 @@ def run(args: argparse.Namespace) -> int:
     params = node_values(values, extra, tables, model)
     params["plant"]["lockstep"] = False  # the plant's tick paces the graph; the rest follow
     _below_the_plant(params, choice.settings)
+    groups = sixdof_layout(choice.compose)
     try:
-        cmds = commands(params)
+        cmds = process_commands(params, groups)
     except RunError as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
         return EXIT_REFUSED
@@ -144,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     dds.apply()
     print(f"msbs run: DDS domain {dds.describe()}", file=sys.stderr)
     with dds:
-        return _run_graph(args, values, cmds, choice.support_priority)
+        return _run_graph(args, values, cmds, choice, _traced(groups, os.environ))
 
 
 def _below_the_plant(params: dict[str, dict[str, Value]], chosen: dict[str, int]) -> None:
@@ -158,6 +160,101 @@ def _below_the_plant(params: dict[str, dict[str, Value]], chosen: dict[str, int]
     if priority > max(below.values()):
         for name, drop in below.items():
             params[name]["thread_priority"] = priority - drop
+
+
+def process_commands(
+    params: dict[str, dict[str, Value]], groups: tuple[tuple[str, ...], ...]
+) -> list[tuple[str, list[str]]]:
+    """(process, argv) of each process of the layout `groups` (node names): a node alone
+    as `ros2 run` starts it (run_dof6.commands), several as `loop_container --nodes`
+    (msbs_bringup.container; the process named `a+b`). A value every member of a group
+    has alike is `-p name:=value`; one they differ in (the plant's `lockstep`, the
+    priorities of _below_the_plant) goes to each node by name, `-p node:name:=value`."""
+    alone = dict(commands(params))
+    rows = {row[2]: row for row in SIXDOF_NODES}
+    out = []
+    for group in groups:
+        if len(group) == 1:
+            out.append((group[0], alone[group[0]]))
+            continue
+        argv = [
+            str(executable("msbs_bringup", "loop_container")),
+            "--nodes",
+            ",".join(member(rows[n]) for n in group),
+            "--ros-args",
+        ]
+        keys = dict.fromkeys(k for n in group for k in params[n])
+        for k in keys:
+            got = [params[n].get(k) for n in group]
+            if all(k in params[n] for n in group) and all(v == got[0] for v in got):
+                argv += ["-p", f"{k}:={ros_value(params[group[0]][k])}"]
+                continue
+            argv += [
+                a
+                for n in group
+                if k in params[n]
+                for a in ("-p", f"{n}:{k}:={ros_value(params[n][k])}")
+            ]
+        out.append(("+".join(group), argv))
+    return out
+
+
+def _traced(groups: tuple[tuple[str, ...], ...], environ: Mapping[str, str]) -> tuple[str, ...]:
+    """The monitor's topics that come in a loop trace (msbs_graph.trace): those whose
+    writer is composed with other nodes in a process that hands its messages over
+    in-process and traces them (container.local_delivery, container.loop_trace)."""
+    writer = {topic: node for topic, node, _reader in SIXDOF_LOOP_LINKS}
+    composed = {
+        n
+        for g in groups
+        if container.local_delivery(list(g), environ) and container.loop_trace(environ)
+        for n in g
+    }
+    return tuple(t for t in _Monitor.TOPICS if writer[t] in composed)
+
+
+class _TracedMonitor(_Monitor):
+    """run_dof6's monitor, reading the topics `traced` in the loop trace's batches (one
+    wake-up per 20 ms per composed process, not 2 kHz per topic: the loop process's DDS
+    sends nothing to it per step) and the rest over DDS; `poll` takes the batches."""
+
+    def __init__(self, context: Any, traced: tuple[str, ...]) -> None:
+        from rclpy.node import Node
+
+        from msbs_graph.trace import TraceReader
+
+        super().__init__(context, tuple(t for t in self.TOPICS if t not in traced))
+        # On a node no executor spins: the trace is taken by poll, never dispatched.
+        self.passive = Node(
+            "_msbs_run_monitor_inputs",
+            context=context,
+            enable_rosout=False,
+            start_parameter_services=False,
+        )
+        self.trace = TraceReader(self.passive)
+        self.traced = {t: (self.unpack[t], self._keeper(t)) for t in traced}
+
+    def _counts(self) -> dict[str, int]:
+        counts = super()._counts()
+        writers = self.trace.writers()
+        counts.update(("in:" + t, writers) for t in self.traced)
+        return counts
+
+    def poll(self) -> None:
+        """Keep every traced message of the batches that arrived."""
+        traced = self.traced
+        for batch in self.trace.batches():
+            names = batch.topics
+            for i, _stamp_ns, raw in batch.entries:
+                got = traced.get(names[i])
+                if got is not None:
+                    got[1](got[0](raw))
+
+    def close(self) -> None:
+        """Destroy the trace reader and the monitor's nodes."""
+        self.trace.close()
+        self.passive.destroy_node()
+        super().close()
 
 
 class _Watch:
@@ -278,18 +375,24 @@ def _run_graph(
     args: argparse.Namespace,
     values: dict[str, object],
     cmds: list[tuple[str, list[str]]],
-    support: int,
+    choice: run_defaults.Choice,
+    traced: tuple[str, ...],
 ) -> int:
-    """Start the processes, watch the run, stop them, judge it (module docstring)."""
+    """Start the processes, watch the run, stop them, judge it (module docstring); the
+    monitor reads the topics `traced` in the loop trace."""
+    support = choice.support_priority
     if support and (why := realtime.set_fifo_priority(support)):
         print(f"msbs run: the runner keeps normal scheduling: {why}", file=sys.stderr)
-    with _session() as (monitor, executor, logs):
+    with _session(lambda context: _TracedMonitor(context, traced)) as (monitor, executor, logs):
+        assert isinstance(monitor, _TracedMonitor)
 
         def spin(seconds: float) -> None:
-            # Every callback due within `seconds` (8000 messages a second at 2 kHz).
+            # Every callback due within `seconds` (the loop trace's batches, and the
+            # topics read directly: 8000 messages a second at 2 kHz in separate processes).
             deadline = time.monotonic() + seconds
             while (left := deadline - time.monotonic()) > 0:
-                executor.spin_once(timeout_sec=left)
+                executor.spin_once(timeout_sec=min(left, CHECK_S))
+                monitor.poll()
 
         procs = [NodeProcess(n, argv, (logs / f"{n}.log").open("w")) for n, argv in cmds]
         n = round(float(args.duration) / _num(values["control_period"]))
@@ -308,7 +411,13 @@ def _run_graph(
     if failure is not None:
         return _failed(failure, procs, logs)
     graph = watch.graph(wall)
-    graph["exit_codes"] = {p.name: p.returncode for p in procs}
+    graph.update(
+        compose=choice.compose,
+        processes=[p.name for p in procs],
+        monitor_traced=list(traced),
+        monitor_trace_lost=monitor.trace.lost_text() or None,
+        exit_codes={p.name: p.returncode for p in procs},
+    )
     return _judge(args, values, monitor, graph)
 
 
@@ -317,7 +426,7 @@ def _await_final_reports(
 ) -> None:
     """Spin until every node not lost has sent its final report, or FINAL_REPORTS_S."""
     lost = {x["process"] for x in watch.lost}
-    names = [p.name for p in procs if p.name not in lost]
+    names = [n for p in procs if p.name not in lost for n in p.name.split("+")]
     deadline = time.monotonic() + FINAL_REPORTS_S
     while time.monotonic() < deadline and not all(
         "final_report" in monitor.diagnostics.get(name, {}) for name in names
@@ -372,6 +481,12 @@ def _judge(
     late = int(float(plant.get("late_commands", "0") or 0))
     graph.update(
         plant_rate_hz=_float(plant.get("mean_rate_hz")),
+        # Ticks later than 1.5 periods (the ticker skips the periods overrun, keeping
+        # its phase: a rate below 1/T_s), the tick's jitter and the plant process's CPU
+        # per step (every node of a composed process, its middleware threads too).
+        deadline_misses=_float(plant.get("deadline_misses")),
+        jitter_p99_us=_float(plant.get("jitter_p99_us")),
+        process_cpu_per_step_us=_float(plant.get("process_cpu_per_cycle_us")),
         late_commands=late,
         late_share_pct=round(100.0 * late / steps, 2) if steps else None,
         loop_latency_us={q: _float(plant.get(f"loop_{q}_us")) for q in ("p50", "p99", "max")},

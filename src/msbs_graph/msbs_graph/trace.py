@@ -8,12 +8,12 @@ in the loop process (~100 us per 500 us period, BENCHMARKS.md) and the recorder'
 receive thread: ~1.6 of this machine's 2 CPUs went to the loop, its bag and its monitor.
 
 How: a `Tap` in the loop process keeps the CDR bytes of every message an Outlet
-publishes on a loop topic (msbs.topics.LOOP_TOPICS), with its topic and publish time
-(system clock), and every PERIOD_S (or at MAX_ENTRIES) publishes them as one LoopTrace
-batch: RELIABLE, KEEP_LAST DEPTH. A batch goes out every PERIOD_S even when empty, so a
-reader learns which topics the trace carries (`topics`) before the loop starts. The
-loop's topics are still published on DDS as before (`ros2 topic echo` sees them); only
-the recorder and the monitor read the trace instead.
+publishes on a loop topic (msbs.topics.LOOP_TOPICS; the 6-DOF loop's SIXDOF_LOOP_TOPICS),
+with its topic and publish time (system clock), and every PERIOD_S (or at MAX_ENTRIES)
+publishes them as one LoopTrace batch: RELIABLE, KEEP_LAST DEPTH. A batch goes out every
+PERIOD_S even when empty, so a reader learns which topics the trace carries (`topics`)
+before the loop starts. The loop's topics are still published on DDS as before (`ros2
+topic echo` sees them); only the recorder and the monitor read the trace instead.
 
 Nothing is lost silently: batches carry the source's sequence number (a gap is a lost
 batch, named by its number) and per topic the total published so far (`totals`), so a
@@ -41,7 +41,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from msbs.topics import LOOP_TOPICS
+from msbs.topics import LOOP_TOPICS, SIXDOF_LOOP_TOPICS
 from msbs_graph.rclpy_typed import destroy, qos_profile
 from msbs_graph.wire import WireError
 from msbs_interfaces.msg import LoopTrace
@@ -74,6 +74,7 @@ DEPTH = 500
 # How long Tap.close waits for the readers to acknowledge the final batch [s].
 ACK_WAIT_S = 3.0
 
+_TAPPED = frozenset((*LOOP_TOPICS, *SIXDOF_LOOP_TOPICS))  # the topics a Tap carries
 _LE = b"\x00\x01\x00\x00"  # CDR_LE encapsulation, options 0 (as msbs_graph.wire)
 _U32 = struct.Struct("<I")
 
@@ -245,7 +246,7 @@ class Tap:
         """The trace's index of `topic` (added on first use), None if not a loop topic.
         The first makes the trace's writer: on a node of its own, as the loop's nodes are
         being built (rclpy is up), so the trace is in the graph with the loop's topics."""
-        if topic not in LOOP_TOPICS:
+        if topic not in _TAPPED:
             return None
         if topic in self.topics:
             return self.topics.index(topic)
