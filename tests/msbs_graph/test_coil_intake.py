@@ -1,7 +1,8 @@
 """msbs_graph.coil_intake: the plant side's command intake around a CoilGuard (one coil
 and ten): the bound writer's commands pass, others are refused and noted once per writer,
 a non-finite voltage becomes 0 V (counted), every latch change is noted and published on
-the safety topic, and ~/estop and ~/rearm latch and clear it as the guard allows."""
+the safety topic, and ~/estop and ~/rearm latch and clear it as the guard allows; `drain`
+offers every polled command and times the bound writer's answers into the loop latency."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import numpy as np
 from std_srvs.srv import Trigger
 
 from msbs.runtime.coil_guard import STATUS_ESTOP, CoilGuard, GuardSettings
+from msbs.runtime.timing import Latency
 from msbs_graph.coil_intake import CoilIntake
 from msbs_graph.safety import safety_qos
 from msbs_interfaces.msg import SafetyState
@@ -29,6 +31,7 @@ class Command:
     frame_id: str = CTL
     status: int = 0
     safe_output: bool = False
+    voltage: float = 0.0
 
 
 class _Node:
@@ -139,3 +142,74 @@ def test_the_estop_service_latches_and_rearm_needs_an_answering_controller(
     # A command of the bound writer while latched is held, never applied.
     assert intake.offer(Command(5), 4.0) and intake.voltage(5) == 0.0
     assert intake.guard.held_commands == 1
+
+
+class _Polled:
+    """What `drain` uses of a Polled input: take() the oldest message not taken, with its
+    reception time and DDS sequence number."""
+
+    def __init__(self, messages: list[tuple[Any, int, int | None]]) -> None:
+        self.messages = messages
+        self.received_ns = 0
+        self.received_seq: int | None = None
+
+    def take(self) -> Any:
+        if not self.messages:
+            return None
+        m, self.received_ns, self.received_seq = self.messages.pop(0)
+        return m
+
+
+@dataclass
+class _Command6(Command):
+    """A record whose voltages sit elsewhere (the 6-DOF plant's `voltage_of`)."""
+
+    volts: tuple[float, ...] = (0.0,) * 10
+
+
+def test_drain_offers_every_command_and_times_those_of_the_bound_writer(
+    make_node: Callable[..., Any],
+) -> None:
+    intake, node = _intake(
+        make_node, "coil_intake_drain", CoilGuard(_settings()), "/test/coil_intake/drain"
+    )
+    sent_ns = [0] * 4  # a ring of 4: step j published at 1000 j ns
+    for j in range(4, 8):
+        sent_ns[j % 4] = 1000 * j
+    latency = Latency()
+    # The bound writer's command for step 6, a second writer's newer one, then the bound
+    # writer's for step 7 and one for step 2 (beyond the ring: offered, not timed).
+    polled = _Polled(
+        [
+            (Command(6), 6400, 1),
+            (Command(7, frame_id=OTHER), 7100, 1),
+            (Command(2), 7200, 2),
+            (Command(7), 7300, 3),
+        ]
+    )
+    assert intake.drain(polled, 7, sent_ns, latency)
+    assert not polled.messages  # every command was taken
+    g = intake.guard
+    assert g.refused_commands == 1 and g.cmd_k == 7  # the second writer never hides it
+    assert latency.n == 2 and latency.max_ns == 400  # 6400 - 6000 and 7300 - 7000
+    # The next tick with nothing new: the command of step 8 has not arrived (late).
+    notes = len(node.notes)
+    assert not intake.drain(polled, 8, sent_ns, latency)
+    assert latency.n == 2 and len(node.notes) == notes  # nothing timed, nothing logged
+
+
+def test_drain_takes_the_voltage_where_voltage_of_says(make_node: Callable[..., Any]) -> None:
+    node = _Node(make_node("coil_intake_drain10"))
+    guard = CoilGuard(_settings(), np.zeros(10))
+    intake = CoilIntake(
+        node,
+        guard,
+        lambda: 3,
+        lambda: (0, 0),
+        topic="/test/coil_intake/drain10",
+        voltage_of=lambda m: np.array(m.volts),
+    )
+    volts = tuple(float(c) for c in range(10))
+    polled = _Polled([(_Command6(3, volts=volts), 10, None)])
+    assert intake.drain(polled, 3, [0] * 16, Latency())
+    assert intake.voltage(3).tolist() == list(volts)

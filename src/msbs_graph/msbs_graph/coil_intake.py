@@ -9,6 +9,11 @@ both plant nodes do with a command and with the latch:
   the numbers skipped as unseen); a non-finite voltage is replaced by 0 V first (each
   non-finite one of the ten), counted in `bad_commands` and noted; a refusal is noted once
   per writer, the bound writer once per binding;
+- `drain` (real time, once per tick): every command a polled input holds since the last
+  tick offered in arrival order (a second writer's newest must not hide the bound
+  controller's), each of the bound writer's answering one of the last steps timed into
+  the loop latency (the step's publication -> the command's reception); no allocation of
+  its own, nothing logged per cycle;
 - `voltage`: the guard's voltage for step k (the watchdog may latch there);
 - every change of the latch is noted and published on the safety topic (SafetyOutlet,
   TRANSIENT_LOCAL), and `publish` repeats it (the 1 Hz report calls it);
@@ -22,13 +27,16 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from operator import attrgetter
 from typing import Any, Generic, cast
 
 import numpy as np
 from std_srvs.srv import Trigger
 
 from msbs.runtime.coil_guard import CoilGuard, Volts
+from msbs.runtime.timing import Latency
+from msbs_graph.endpoints import Polled
 from msbs_graph.loop_node import ERROR, WARN, LoopNode
 from msbs_graph.safety import SAFETY, SafetyOutlet
 
@@ -38,8 +46,10 @@ __all__ = ["CoilIntake"]
 class CoilIntake(Generic[Volts]):
     """`node`'s command intake around `guard` (module docstring). `step()`: the plant's
     current step (for the notes); `stamp()`: its (sec, nanosec) for the safety message;
-    `topic`: the safety topic (SAFETY; the 6-DOF plant's SIXDOF_SAFETY). The services
-    are created and the latch's first state published here."""
+    `topic`: the safety topic (SAFETY; the 6-DOF plant's SIXDOF_SAFETY); `voltage_of`:
+    a command record's voltage (each coil's), for `drain` (default: its `voltage`
+    field, the one-coil CoilCommand's). The services are created and the latch's first
+    state published here."""
 
     def __init__(
         self,
@@ -48,11 +58,13 @@ class CoilIntake(Generic[Volts]):
         step: Callable[[], int],
         stamp: Callable[[], tuple[int, int]],
         topic: str = SAFETY,
+        voltage_of: Callable[[Any], Volts] = attrgetter("voltage"),
     ) -> None:
         self.node = node
         self.guard: CoilGuard[Volts] = guard
         self.step = step
         self.stamp = stamp
+        self.voltage_of: Callable[[Any], Volts] = voltage_of
         # The one word the notes of one coil and of several differ in.
         self.coil = "coils" if isinstance(guard.off, np.ndarray) else "coil"
         self.safety = SafetyOutlet(node, topic=topic)
@@ -91,6 +103,25 @@ class CoilIntake(Generic[Volts]):
             return False
         self.node.note("bound", guard.bound, f"only {guard.bound} drives the {self.coil}")
         return True
+
+    def drain(self, polled: Polled, k: int, sent_ns: Sequence[int], latency: Latency) -> bool:
+        """Real time, at the tick of step `k`: offer every command `polled` holds, oldest
+        first, with its DDS sequence number; for each of the bound writer's that answers
+        one of the last len(`sent_ns`) steps, add (its reception - its step's publication)
+        to `latency` (`sent_ns[j % len(sent_ns)]`: when step j was published, ns, the
+        clock of `Polled.received_ns`). True if the command answering step k has arrived
+        (else the tick is late: the guard holds the last one or ramps).
+
+        The 2 kHz path: nothing allocated here beyond what `offer` does, nothing logged
+        (the notes say a change once)."""
+        voltage_of = self.voltage_of
+        ring = len(sent_ns)
+        while (m := polled.take()) is not None:
+            if self.offer(m, voltage_of(m), polled.received_seq):
+                j = m.sample_index
+                if 0 <= k - j < ring:
+                    latency.add(polled.received_ns - sent_ns[j % ring])
+        return self.guard.cmd_k == k
 
     def _finite(self, u: Volts, k: int) -> Volts:
         """`u` with 0 V for each non-finite voltage (counted and noted)."""

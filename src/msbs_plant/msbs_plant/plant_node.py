@@ -296,34 +296,23 @@ class PlantNode(LoopNode):
             )
 
     def _tick(self) -> None:
-        polled = cast(Polled, self.command_in)  # real time: the command is polled
-        # Every command since the last tick goes to the guard (a second writer's must not
-        # hide the bound controller's); the bound writer's newest is the one applied.
-        while (m := polled.take()) is not None:
-            if self._on_command(m, polled.received_seq):
-                age = self.plant.k - m.sample_index
-                if 0 <= age < TICK_RING:
-                    self.loop_latency.add(
-                        polled.received_ns - self.tick_ns[m.sample_index % TICK_RING]
-                    )
-        if self.guard.cmd_k != self.plant.k:
+        # Real time: every command since the last tick to the guard (the bound writer's
+        # newest is the one applied), the loop latency of those answering recent steps.
+        polled = cast(Polled, self.command_in)
+        if not self.intake.drain(polled, self.plant.k, self.tick_ns, self.loop_latency):
             self.late += 1  # the command answering this step did not arrive within T_s
         self._advance(0.0)  # the guard decides the voltage (_step)
 
     def _take_command(self, msg: Any) -> None:
-        """Lockstep: a command, executed as it arrives."""
-        self._on_command(msg)
-
-    def _on_command(self, msg: Any, seq: int | None = None) -> bool:
-        """Offer a command to the guard (`seq`: its DDS publication sequence number, if
-        known); True if it came from the bound controller."""
-        if not self.intake.offer(msg, msg.voltage, seq):
-            return False
-        if self.lockstep and (
-            self.running and self._held is None and self.stepper.answers(msg.sample_index)
+        """Lockstep: a command to the guard, executed as it arrives (the plant steps when
+        it answers the step it waits on)."""
+        if (
+            self.intake.offer(msg, msg.voltage)
+            and self.running
+            and self._held is None
+            and self.stepper.answers(msg.sample_index)
         ):
             self._advance(0.0)  # the guard decides the voltage (_step)
-        return True
 
     def _stamp(self) -> tuple[int, int]:
         """The stamp of the latest step published (sec, nanosec), for /msbs/safety."""

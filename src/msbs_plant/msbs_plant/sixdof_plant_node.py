@@ -86,6 +86,11 @@ VOLTAGE = wire.codec(CoilCommands).fields.index("voltage_0")
 _ZERO3 = (0.0, 0.0, 0.0)
 
 
+def _voltages(msg: Any) -> np.ndarray:
+    """A CoilCommands record's ten voltages (V), as the guard takes them."""
+    return np.array(msg[VOLTAGE : VOLTAGE + COILS])
+
+
 class SixDofPlantNode(LoopNode):
     """The 6-DOF `plant` node (module docstring): LoopPlant under the loads, ten coil
     current sensors and the coil guard; publishes /msbs/sixdof/plant/state and
@@ -179,7 +184,12 @@ class SixDofPlantNode(LoopNode):
         )
         # The guard's intake: commands, the latch on /msbs/sixdof/safety, ~/estop, ~/rearm.
         self.intake = CoilIntake(
-            self, self.guard, lambda: self.plant.k, self._stamp, topic=SIXDOF_SAFETY
+            self,
+            self.guard,
+            lambda: self.plant.k,
+            self._stamp,
+            topic=SIXDOF_SAFETY,
+            voltage_of=_voltages,
         )
 
     # ---------------------------------------------------------------- start-up
@@ -258,14 +268,7 @@ class SixDofPlantNode(LoopNode):
     def _tick(self) -> None:
         """Real time: every command since the last tick to the guard, then one step."""
         polled = cast(Polled, self.command_in)
-        while (m := polled.take()) is not None:
-            if self._offer(m, polled.received_seq):
-                age = self.plant.k - m.sample_index
-                if 0 <= age < TICK_RING:
-                    self.loop_latency.add(
-                        polled.received_ns - self.tick_ns[m.sample_index % TICK_RING]
-                    )
-        if self.guard.cmd_k != self.plant.k:
+        if not self.intake.drain(polled, self.plant.k, self.tick_ns, self.loop_latency):
             self.late += 1  # the command answering this step did not arrive within T_s
         self._step()
 
@@ -276,10 +279,10 @@ class SixDofPlantNode(LoopNode):
             if self.stepper.answers(msg.sample_index):
                 self._step()
 
-    def _offer(self, msg: Any, seq: int | None = None) -> bool:
-        """Offer a command's ten voltages to the guard (`seq`: its DDS publication sequence
-        number, if known); True if it came from the bound controller."""
-        return self.intake.offer(msg, np.array(msg[VOLTAGE : VOLTAGE + COILS]), seq)
+    def _offer(self, msg: Any) -> bool:
+        """Lockstep: offer a command's ten voltages to the guard; True if it came from
+        the bound controller."""
+        return self.intake.offer(msg, _voltages(msg))
 
     def _step(self) -> None:
         """One period with the guard's voltages for it (what reaches the ten coils)."""
