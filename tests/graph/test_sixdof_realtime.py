@@ -1,20 +1,27 @@
 """`msbs run --dof 6` in real time (msbs_bringup.run_dof6_realtime; docs/model-6dof.md
-Section 17): the plant's 2 kHz tick behind its coil guard over the ten coils.
+Section 17): the plant's tick behind its coil guard over the ten coils, in the process
+layouts of `--compose`.
+
+The default, the four nodes composed in one process (`--compose all`), at the default 2 kHz
+holds the rod, passes its verdict and says its layout in the JSON's `graph` (one process,
+the monitor reading the loop trace, nothing missed). How close its plant rate comes to 2
+kHz is measured beside the floor, not tested (bench/bench_sixdof_realtime.py): the step's
+work in one thread fills most of the 500 us period on this 2-vCPU machine.
 
 A SIGKILLed controller lands the model, judged from the plant's published states as this
 test's probe node recorded them (every coil held at most `command_hold`, then one linear
 ramp of all ten to 0 V, then 0 V to the end) and from the plant's final report in the
-run's JSON, and the run exits 3 naming the e-stop and the watchdog.
+run's JSON, and the run exits 3 naming the e-stop and the watchdog. It runs `--compose
+pairs`, the control side (estimator + controller) a process apart from the plant side's,
+so that killing the controller leaves the plant running to land the model (composed in one
+process, the plant would die with it), at 1 kHz (`control_period` 1 ms; the 6-DOF loop
+holds with up to two periods' delay there): at 2 kHz the control process needs a whole CPU
+beside its process hop and the rod is lost before the fault (bench_sixdof_realtime.py
+--compose pairs), which is not the fault under test.
 
 Each run is a `msbs run` process of its own on this session's domain (tests/conftest.py),
-one process per node, with a generous `command_hold` of 0.1 s: a loaded 2-core machine
-stalls separate processes tens of ms, which is not the fault under test. The loop runs at
-1 kHz (`control_period` 1 ms; the 6-DOF loop holds with up to two periods' delay there):
-at 2 kHz the four processes need about 1.3 ms of CPU per step between them, 2.7 of this
-machine's 2 CPUs, and the plant's watchdog lands the model within 0.1 s (docs/model-6dof.md
-Section 17). Whether a fault-free run holds is measured, not tested
-(bench/bench_sixdof_realtime.py): beside the kernel's real-time throttling the rod reached a
-lateral stop in all three attempts of one full suite.
+with a generous `command_hold` of 0.1 s: a loaded 2-core machine stalls separate
+processes tens of ms, which is not the fault under test either.
 """
 
 from __future__ import annotations
@@ -39,7 +46,7 @@ from msbs.topics import SIXDOF_STATE
 
 pytestmark = pytest.mark.slow
 
-RATE = ("--set", "control_period=0.001")  # 1 kHz (module docstring)
+RATE_1KHZ = ("--set", "control_period=0.001")  # the killed-controller run (module docstring)
 HOLD = ("--set", "command_hold=0.1")
 HOLD_STEPS = 100  # command_hold 0.1 s at 1 kHz
 RAMP_STEPS = 50  # safe_ramp 50 ms (its default)
@@ -55,7 +62,7 @@ class Run:
         assert exe, "msbs is not on PATH (run the tests through scripts/in-env)"
         argv = [exe, "run", "--dof", "6", "--json", "--duration", str(duration)]
         self.proc = subprocess.Popen(
-            [*argv, "--late-limit", "100", *RATE, *HOLD, *args],
+            [*argv, *HOLD, *args],
             cwd=tmp,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -67,7 +74,16 @@ class Run:
         self.code = -1
 
     def pid_of(self, executable: str) -> int:
-        found = [p for p, cmd in child_processes(self.proc.pid).items() if f"/{executable} " in cmd]
+        """The pid of the process that runs `executable`'s node: its own, or the
+        loop_container whose --nodes names it."""
+
+        def runs(cmd: str) -> bool:
+            words = cmd.split()
+            if "--nodes" in words:
+                return executable in words[words.index("--nodes") + 1].split(",")
+            return f"/{executable} " in cmd
+
+        found = [p for p, cmd in child_processes(self.proc.pid).items() if runs(cmd)]
         assert len(found) == 1, child_processes(self.proc.pid)
         return found[0]
 
@@ -203,7 +219,11 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
 ) -> None:
     # 6 s: on a loaded host the probe lags the plant; the runner ends the run about a
     # second after the plant latched anyway.
-    run = Run(tmp_path, "--scenario", "square", duration=6.0)
+    run = Run(
+        tmp_path,
+        *("--scenario", "square", "--compose", "pairs", "--late-limit", "100", *RATE_1KHZ),
+        duration=6.0,
+    )
     try:
         probe.at_step(1000)
         killed_at = probe.step
@@ -213,14 +233,77 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
     assert run.code == VERDICT_FAILED, run.err[-4000:]
     failures = run.failures()
     assert "e-stop" in failures and "watchdog" in failures, failures
-    assert "controller exited with -9" in failures, failures
+    assert "disturbance_estimator+controller exited with -9" in failures, failures
     guard = run.guard
     assert guard["estopped"] == "true" and guard["watchdog_trips"] == "1", guard
     assert "command watchdog" in guard["estop_reason"], guard
-    assert [x["process"] for x in run.graph["lost_nodes"]] == ["controller"]
+    graph = run.graph
+    assert graph["compose"] == "pairs", graph
+    assert [x["process"] for x in graph["lost_nodes"]] == ["disturbance_estimator+controller"]
     # State k + 1 carries the voltages applied over period k (the guard's, per step).
     first, u = probe.voltages()
-    assert first + len(u) >= run.graph["steps"] - 1, (first, len(u), run.graph["steps"])
+    assert first + len(u) >= graph["steps"] - 1, (first, len(u), graph["steps"])
     held, ramp, zero = landing(u, killed_at - HOLD_STEPS - first)
     assert zero - held <= HOLD_STEPS + RAMP_STEPS + 4
     print(f"killed at the probe's step {killed_at}: held from {held}, ramp {ramp}, 0 V {zero}")
+
+
+@retried_on_host_stall()
+def test_the_composed_default_holds_the_rod_at_2_khz_and_names_its_layout(
+    tmp_path: Path,
+) -> None:
+    # No --compose, no --set control_period: msbs run's default, the loop in one process at
+    # 2 kHz, judged with the default late limit.
+    run = Run(tmp_path, "--scenario", "square", duration=3.0).finish()
+    assert run.code == 0, run.err[-4000:]
+    out, graph = run.out, run.graph
+    assert out["held_in_gap"] is True and out["lost"] is None, out
+    assert out["verdict"]["failures"] == [], run.failures()
+    assert graph["compose"] == "all", graph
+    assert graph["processes"] == ["plant+pose_sensor+disturbance_estimator+controller"], graph
+    assert graph["steps"] == round(3.0 / 0.0005), graph  # 2 kHz: 6000 steps of 0.5 ms
+    assert graph["plant_guard"]["estopped"] == "false", graph["plant_guard"]
+    assert graph["plant_guard"]["watchdog_trips"] == "0", graph["plant_guard"]
+    # The monitor took every judged topic from the loop trace, nothing missed or lost.
+    assert len(graph["monitor_traced"]) == 4, graph
+    assert set(graph["monitor_missed"].values()) == {0}, graph["monitor_missed"]
+    assert graph["monitor_trace_lost"] is None, graph
+    # One process: the nodes' in-process chain answers every step before the next tick.
+    assert graph["late_share_pct"] is not None and graph["late_share_pct"] <= 1.0, graph
+    assert set(graph["cpu_percent"]) == {"runner", graph["processes"][0]}, graph
+
+
+def _dry_run(*args: str) -> subprocess.CompletedProcess[str]:
+    exe = shutil.which("msbs")
+    assert exe, "msbs is not on PATH (run the tests through scripts/in-env)"
+    argv = [exe, "run", "--dof", "6", "--dry-run", "--scenario", "square", *args]
+    return subprocess.run(argv, capture_output=True, text=True, timeout=120)
+
+
+def test_compose_layouts_start_loop_containers_of_the_6dof_members() -> None:
+    lines = {
+        compose: _dry_run(*(("--compose", compose) if compose else ())).stdout.splitlines()
+        for compose in (None, "all", "pairs", "none")
+    }
+    assert lines[None] == lines["all"] and len(lines["all"]) == 1, lines
+    members = "sixdof_plant_sim,sixdof_pose_sensor,sixdof_estimator,sixdof_controller"
+    assert f"/loop_container --nodes {members} " in lines["all"][0], lines["all"]
+    # What the nodes of one process differ in goes to each by name.
+    assert "-p plant:lockstep:=false" in lines["all"][0], lines["all"]
+    assert "-p controller:lockstep:=true" in lines["all"][0], lines["all"]
+    assert [line.split(" --ros-args")[0].rsplit("/", 1)[-1] for line in lines["pairs"]] == [
+        "loop_container --nodes sixdof_plant_sim,sixdof_pose_sensor",
+        "loop_container --nodes sixdof_estimator,sixdof_controller",
+    ], lines["pairs"]
+    assert len(lines["none"]) == 4 and "loop_container" not in " ".join(lines["none"])
+
+
+def test_compose_values_the_6dof_graph_does_not_take_are_refused_by_name() -> None:
+    bad = _dry_run("--compose", "everything")
+    assert bad.returncode == 2 and not bad.stdout, bad
+    assert "invalid choice: 'everything'" in bad.stderr, bad.stderr
+    assert "'none', 'pairs', 'all'" in bad.stderr, bad.stderr
+    lockstep = _dry_run("--lockstep", "--compose", "pairs")
+    assert lockstep.returncode == 2 and not lockstep.stdout, lockstep
+    assert "--compose with --dof 6 --lockstep" in lockstep.stderr, lockstep.stderr
+    assert "one process per node (none) only" in lockstep.stderr, lockstep.stderr
