@@ -1,6 +1,7 @@
 """The 6-DOF graph in one process (launch-free): its four nodes in lockstep equal the
-offline 6-DOF simulator (msbs.sixdof.simulator.simulate_6dof) sample for sample, and a bad
-parameter is refused by name (issue 24 stage 3b; docs/model-6dof.md, Section 15).
+offline 6-DOF simulator (msbs.sixdof.simulator.simulate_6dof) sample for sample, a bad
+parameter is refused by name (issue 24 stage 3b; docs/model-6dof.md, Section 15), and the
+controller follows the plant's e-stop latch (/msbs/sixdof/safety).
 
 The nodes are built in the test's own Context (tests/conftest.py: isolated domain) from
 the same values as `msbs sim --dof 6` (settings_6dof), each given the values its table
@@ -19,8 +20,10 @@ import pytest
 import rclpy  # noqa: F401 - the node graph needs it; a missing rclpy fails, never skips
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_srvs.srv import Trigger
 
 import msbs_graph as graph
+from msbs.control.dfcf import STATUS_ESTOP, STATUS_OK
 from msbs.params import ParamError
 from msbs.sixdof.simulator import settings_6dof, simulate_6dof
 from msbs.topics import SIXDOF_LOOP_TOPICS
@@ -29,6 +32,7 @@ from msbs_estimator.sixdof_estimator_node import SixDofEstimatorNode
 from msbs_graph import wire
 from msbs_graph.qos import input_qos
 from msbs_graph.readiness import Readiness
+from msbs_graph.safety import REARM_REFUSED
 from msbs_interfaces.msg import (
     CoilCommands,
     CoilCurrents,
@@ -224,6 +228,63 @@ def test_bad_parameters_are_refused_by_name(
         SixDofPoseNode(
             node_name="pose_rt", context=ros_context, parameter_overrides=graph.overrides(plain)
         )
+
+
+def _call(node: Node, executor: Any, service: str) -> Any:
+    """Call std_srvs/Trigger `service` from `node`, spinning `executor` until it answers."""
+    client = node.create_client(Trigger, service)
+    try:
+        assert client.wait_for_service(timeout_sec=30.0), f"no {service}"
+        future = client.call_async(Trigger.Request())
+        end = time.monotonic() + 30.0
+        while not future.done():
+            assert time.monotonic() < end, f"{service} did not answer"
+            executor.spin_once(timeout_sec=0.02)
+        return future.result()
+    finally:
+        node.destroy_client(client)
+
+
+def test_the_controller_follows_the_plants_latch(
+    ros_context: Any, executor: Any, build: Callable[..., dict[str, Any]]
+) -> None:
+    values = settings_6dof("paper-sim", "hover", "dfcf")
+    rec = Recorder(ros_context)
+    executor.add_node(rec.node)
+    commands = rec.got[SIXDOF_LOOP_TOPICS[4]]
+    fields = wire.codec(CoilCommands).fields
+    status, volts = fields.index("status"), fields.index("voltage_0")
+
+    def command(k: int) -> tuple[int, list[float]]:
+        spin_until(executor, lambda: len(commands), k + 1)
+        c = commands[k]
+        return c[status], list(c[volts : volts + 10])
+
+    try:
+        nodes = build(values, duration=60.0, wait_for=RECORDER, lockstep_timeout=60.0)
+        plant, ctl = nodes["plant"], nodes["controller"]
+        assert command(100)[0] == STATUS_OK
+        assert _call(rec.node, executor, "/plant/estop").success
+        spin_until(executor, lambda: int(ctl.plant_latch.estopped), 1)
+        # The controller latched with the plant: its commands say e-stop, 0 V on each coil.
+        k = ctl.answered_k + 1
+        assert command(k) == (STATUS_ESTOP, [0.0] * 10)
+        assert plant.guard.estopped and ctl.ctl.estopped
+        r = _call(rec.node, executor, "/controller/rearm")
+        assert not r.success and r.message == REARM_REFUSED
+        assert ctl.ctl.estopped
+        # The plant's re-arm clears both: control resumes with the next sample.
+        r = _call(rec.node, executor, "/plant/rearm")
+        assert r.success, r.message
+        spin_until(executor, lambda: int(not ctl.plant_latch.estopped), 1)
+        k = ctl.answered_k + 1
+        s, u = command(k)
+        assert s == STATUS_OK and any(v != 0.0 for v in u)
+        assert not plant.guard.estopped and not ctl.ctl.estopped
+        assert plant.guard.estop_reason == "" and plant.watch.timeouts == 0
+    finally:
+        executor.remove_node(rec.node)
+        rec.node.destroy_node()
 
 
 @pytest.mark.parametrize("msg_type", TYPES, ids=lambda t: t.__name__)

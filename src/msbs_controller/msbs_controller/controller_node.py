@@ -76,14 +76,13 @@ from msbs_graph.loop_guard import WholeLoopGuard
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
-from msbs_graph.safety import SAFETY, fqn, safety_qos
+from msbs_graph.safety import SAFETY, PlantLatch, fqn
 from msbs_graph.sequencer import sequence_fields
 from msbs_interfaces.msg import (
     CoilCommand,
     CoilCurrent,
     DisturbanceEstimate,
     PositionMeasurement,
-    SafetyState,
 )
 
 PACK_COMMAND = wire.codec(CoilCommand).pack
@@ -195,9 +194,9 @@ class ControllerNode(LoopNode):
             self.position_in = self.inlet(PositionMeasurement, POSITION, self._on_position)
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
-        self.bridge_estopped = False  # the hardware bridge's latch (e-stop chain)
-        self.safety_in = self.create_subscription(
-            SafetyState, SAFETY, self._on_safety, safety_qos()
+        # The plant side's latch (plant_sim or the hardware bridge: the e-stop chain).
+        self.plant_latch = PlantLatch(
+            self, lambda: self.ctl.estop(), lambda: self.ctl.rearm(), SAFETY
         )
         self.watchdog: Any = None  # a Ticker or a ROS timer (LoopNode.periodic), real time
         self._arm_watchdog()
@@ -400,28 +399,16 @@ class ControllerNode(LoopNode):
         response.message = STATUS_TEXT[STATUS_ESTOP]
         return response
 
-    def _on_safety(self, msg: SafetyState) -> None:
-        """Follow the plant's latch: latch with it, clear with its re-arm."""
-        if msg.estopped and not self.bridge_estopped:
-            self.bridge_estopped = True
-            self.ctl.estop()
-            self.note(
-                "bridge_estop",
-                True,
-                f"the plant is e-stopped ({msg.reason}): 0 V until /plant/rearm",
-                ERROR,
-            )
-        elif not msg.estopped and self.bridge_estopped:
-            self.bridge_estopped = False
-            self.ctl.rearm()
-            self.note("bridge_estop", False, "the plant re-armed: control resumes")
+    @property
+    def bridge_estopped(self) -> bool:
+        """The plant side holds the e-stop latch (msbs_graph.safety.PlantLatch)."""
+        return self.plant_latch.estopped
 
     def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        if self.bridge_estopped:
+        refusal = self.plant_latch.rearm_refusal()
+        if refusal:
             response.success = False
-            response.message = (
-                "re-arm refused: the plant holds the e-stop; re-arm with /plant/rearm"
-            )
+            response.message = refusal
             return response
         was = self.ctl.estopped
         self.ctl.rearm()

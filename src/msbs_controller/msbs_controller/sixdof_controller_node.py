@@ -19,7 +19,10 @@ change is refused with the reason naming the axis, and an estimator whose report
 loop fail is noted at ERROR; `allow_unstable` runs anyway with a warning. A value the
 controller cannot run is refused naming it. Accepted changes rebuild the controller
 between two steps (its integrators start again). `~/estop` latches 0 V on every coil
-until `~/rearm` (std_srvs/Trigger). Every command carries the controller's identity
+until `~/rearm` (std_srvs/Trigger). The plant's latch (sixdof_plant_sim: /msbs/sixdof/safety,
+TRANSIENT_LOCAL; msbs_graph.safety.PlantLatch, as the one-axis controller's) is followed: a
+controller started while it is set comes up e-stopped, the plant's re-arm (/plant/rearm)
+clears it, and `~/rearm` is refused meanwhile. Every command carries the controller's identity
 (msbs.runtime.coil_guard.writer_identity) in header.frame_id, as the one-axis controller's.
 """
 
@@ -45,7 +48,7 @@ from msbs_graph.loop_guard import WholeLoopGuard
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
-from msbs_graph.safety import fqn
+from msbs_graph.safety import SIXDOF_SAFETY, PlantLatch, fqn
 from msbs_graph.sequencer import REAL_TIME_PLANT_LEAD, sequence_fields
 from msbs_interfaces.msg import CoilCommands, CoilCurrents, PoseMeasurement, WrenchEstimate
 
@@ -100,6 +103,10 @@ class SixDofControllerNode(LoopNode):
         )
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
+        # The 6-DOF plant's latch (/msbs/sixdof/safety), as the one-axis controller's.
+        self.plant_latch = PlantLatch(
+            self, lambda: self.ctl.estop(), lambda: self.ctl.rearm(), SIXDOF_SAFETY
+        )
 
     def lockstep_step(self, k: int, inputs: dict[str, Any]) -> bytes:
         """Command k from pose k, currents k and the estimates of sample k-1."""
@@ -166,6 +173,11 @@ class SixDofControllerNode(LoopNode):
         return response
 
     def _rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        refusal = self.plant_latch.rearm_refusal()
+        if refusal:
+            response.success = False
+            response.message = refusal
+            return response
         self.ctl.rearm()
         response.success = True
         response.message = "re-armed: the next sample is controlled"
@@ -191,6 +203,8 @@ class SixDofControllerNode(LoopNode):
         fields: dict[str, object] = {
             "dof": 6,
             "cycles": self.answered_k + 1,
+            "estopped": self.ctl.estopped,
+            "plant_estopped": self.plant_latch.estopped,
             "sample": self.answered_k,
             **self.loop_guard.fields(),
             "table_nodes": self.ctl.table.nodes,
@@ -199,6 +213,8 @@ class SixDofControllerNode(LoopNode):
             **self.ctl.counts,
             **sequence_fields(self.seq),
         }
+        if self.plant_latch.estopped:
+            return ERROR, "the plant is e-stopped: 0 V until /plant/rearm", fields
         if self.ctl.estopped:
             return ERROR, "e-stop latched: 0 V until ~/rearm", fields
         if (failure := self.loop_guard.failure()) is not None:

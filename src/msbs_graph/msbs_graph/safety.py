@@ -3,19 +3,22 @@ publisher check.
 
 The plant side holds the e-stop latch that reaches the coil (msbs.runtime.coil_guard):
 plant_sim in simulation, the hardware bridge on a rig (which also sends the rig ESTOP
-until a re-arm). It publishes the latch on SAFETY with TRANSIENT_LOCAL durability
-(SafetyOutlet), so a controller that (re)starts while the plant is latched comes up
-stopped. The rules are in docs/bridge.md, "E-stop chain", and docs/graph.md's fault table.
+until a re-arm); sixdof_plant_sim for the 6-DOF graph, on SIXDOF_SAFETY. It publishes the
+latch with TRANSIENT_LOCAL durability (SafetyOutlet), so a controller that (re)starts while
+the plant is latched comes up stopped: a controller follows it with PlantLatch (the
+one-axis and the 6-DOF controller alike). The rules are in docs/bridge.md, "E-stop chain",
+and docs/graph.md's fault table.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from msbs_graph.notes import ERROR
 from msbs_graph.rclpy_typed import qos_profile
 from msbs_interfaces.msg import SafetyState
 
@@ -117,3 +120,52 @@ class SafetyOutlet:
         self.pub.publish(msg)
         self.published += 1
         return True
+
+
+# What a controller's ~/rearm answers while the plant holds the latch.
+REARM_REFUSED = "re-arm refused: the plant holds the e-stop; re-arm with /plant/rearm"
+
+
+class PlantLatch:
+    """A controller's following of the plant side's latch on `topic` (SAFETY; the 6-DOF
+    controller's SIXDOF_SAFETY), TRANSIENT_LOCAL: when the plant latches, `estop()` is
+    called (the controller's law gives 0 V) and `estopped` is True; when the plant
+    re-arms (/plant/rearm), `rearm()` is called and control resumes. A controller that
+    starts while the plant is latched gets the latched state first and comes up
+    e-stopped. Meanwhile the controller's own ~/rearm is refused: `rearm_refusal()`.
+    Each change is noted once (note key "bridge_estop", the plant's reason in the text).
+    `node`: a LoopNode (create_subscription, note)."""
+
+    def __init__(
+        self,
+        node: Any,
+        estop: Callable[[], None],
+        rearm: Callable[[], None],
+        topic: str = SAFETY,
+    ) -> None:
+        self.node = node
+        self._estop = estop
+        self._rearm = rearm
+        self.estopped = False  # the plant holds the latch
+        self.sub = node.create_subscription(SafetyState, topic, self.on_safety, safety_qos())
+
+    def on_safety(self, msg: Any) -> None:
+        """Follow the plant's latch: latch with it, clear with its re-arm."""
+        if msg.estopped and not self.estopped:
+            self.estopped = True
+            self._estop()
+            self.node.note(
+                "bridge_estop",
+                True,
+                f"the plant is e-stopped ({msg.reason}): 0 V until /plant/rearm",
+                ERROR,
+            )
+        elif not msg.estopped and self.estopped:
+            self.estopped = False
+            self._rearm()
+            self.node.note("bridge_estop", False, "the plant re-armed: control resumes")
+
+    def rearm_refusal(self) -> str:
+        """Why the controller's own ~/rearm is refused now ("" when it is not): the
+        plant holds the latch, which only its re-arm clears."""
+        return REARM_REFUSED if self.estopped else ""
