@@ -60,11 +60,9 @@ from __future__ import annotations
 import heapq
 import ipaddress
 import math
-import select
-import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 
 from msbs.loop.step import PlantSide
 from msbs.params import DEFAULT_PRESET, ParamError, Value, check_preset
@@ -77,17 +75,13 @@ from msbs.runtime.coil_guard import (
     FRESH,
     GUARD_PARAMS,
     HELD,
-    IDLE,
     RAMP,
-    CoilGuard,
-    GuardSettings,
-    writer_node,
 )
 from msbs.runtime.timing import Latency
 from msbs.settings import PLANT_SIDE_TABLE, PlantSideSettings
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
-from msbs_rig import udp
+from msbs_rig.emulator_base import HOST_WRITER, EmulatorBase, RigCounters
 from msbs_rig.faults import FAULT_MAX_AGE_NS, FaultConfig, FaultInjector
 from msbs_rig.params import EMULATOR_PARAMS, check_fields, default
 
@@ -105,52 +99,12 @@ __all__ = [
 # sensors and disturbance), the one table of msbs.settings.
 TABLE = PLANT_SIDE_TABLE
 MODES = EMULATOR_PARAMS["mode"].choices
-# The most datagrams per control period a host sends (command, stale 0 V, e-stop, hello).
-HOST_DATAGRAMS_PER_PERIOD = 4
 # Samples whose send time is kept for the round trip: an answer more than this many
 # periods late is not timed (it is late by any measure).
 ROUND_TRIP_RING = 64
-# The writer identity the coil guard binds. Every command the emulator offers it is the
-# session's authenticated host (session.py: one peer per handshake, from `host` only),
-# so one fixed identity: the guard's own writer check has nothing left to refuse, and
-# a host restart (a new session) is the same writer, its latch kept.
-HOST_WRITER = "/rig_host#session"
 # The range of EmulatorConfig.host_gone [s] (the CLI's help): its spec's.
 _HOST_GONE = EMULATOR_PARAMS["host_gone"]
 HOST_GONE_RANGE = (float(_HOST_GONE.lo or 0.0), float(_HOST_GONE.hi or 0.0))
-
-
-@dataclass
-class RigCounters:
-    """What the emulated rig counted in one run (`run()` returns them)."""
-
-    samples_sent: int = 0
-    datagrams_sent: int = 0  # after fault injection
-    commands_accepted: int = 0
-    commands_rejected: int = 0  # bad datagram or tag, wrong address or type, future step
-    duplicates: int = 0
-    out_of_order: int = 0
-    out_of_window: int = 0  # sequence number further ahead than the host can have sent
-    hellos: int = 0
-    unbound_hellos: int = 0  # a host HELLO not echoing this rig's nonce: nothing bound
-    old_sessions: int = 0  # a HELLO binding a session of this run that is over: refused
-    faults_refused: int = 0  # FAULT from off the machine, badly tagged, stale or replayed
-    unsent: int = 0  # samples or statuses not sent: no session yet
-    late_commands: int = 0  # lockstep: valid command answering an older step
-    held_periods: int = 0  # realtime: a late command held (within command_hold): degraded
-    watchdog_trips: int = 0  # realtime: the guard's ramps started; lockstep: into timeouts
-    watchdog_periods: int = 0  # periods no command answered in time: the ramp's, or 0 V
-    lockstep_timeouts: int = 0
-    clamped: int = 0
-    overruns: int = 0
-    fault_messages: int = 0
-    resyncs: int = 0
-    send_errors: int = 0
-    host_gone: int = 0  # times the host fell silent past host_gone: the rig idled
-
-    def as_dict(self) -> dict[str, int]:
-        """Counter name -> value."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 @dataclass
@@ -209,8 +163,10 @@ class EmulatorConfig:
         check_fields(self, EMULATOR_PARAMS, GUARD_PARAMS)
 
 
-class RigEmulator:
-    """The emulated rig. `run()` blocks (run it in a thread in tests); `stop()` ends it."""
+class RigEmulator(EmulatorBase):
+    """The emulated rig. `run()` blocks (run it in a thread in tests); `stop()` ends it.
+    The socket, the host, the latch and the period loops are EmulatorBase's (one coil,
+    protocol version 3)."""
 
     def __init__(
         self, config: EmulatorConfig | None = None, log: Callable[[str], None] | None = None
@@ -219,62 +175,28 @@ class RigEmulator:
         cfg.check()
         self.p = cfg.params()  # the model's values, flat (as a node reports them)
         self.model = model = PlantSideSettings.from_values(self.p)  # typed
-        self.log = log or (lambda line: print(line, flush=True))
         # The plant half of the loop's period (msbs.loop.step): sample, then hold; the
         # plant and its sensors are the side's (`plant`, `ccd`, `current_sensor`).
         self.side = PlantSide(
             Plant(model.plant), CcdSensor(model.ccd), CurrentSensor(model.current_sensor)
         )
         self.profile = make_profile(model.disturbance)
-        self.period_ns = round(model.plant.control_period * 1e9)
-        # The coil: the plant side's core (module docstring). Its latch is the rig's
-        # e-stop latch (`estop`): the host's ESTOP, the rig's own e-stop, the watchdog.
-        self.guard = CoilGuard(
-            GuardSettings(
-                command_hold=float(cfg.command_hold),
-                safe_ramp=float(cfg.safe_ramp),
-                command_publisher=writer_node(HOST_WRITER),
-                control_period=model.plant.control_period,
-            )
-        )
-        self._guard_cmd: rp.Command | None = None  # the command the guard holds
-        self.lockstep = cfg.mode == "lockstep"
-        self.keys = rp.Keys(cfg.key if cfg.key is not None else rp.load_key(cfg.key_file))
-        self.endpoint = rs.Endpoint(
-            self.keys,
-            rp.ROLE_RIG,
-            (rp.Command,),
-            HOST_DATAGRAMS_PER_PERIOD * 1e9 / self.period_ns,
-            cfg.nonce,
-            round(cfg.hello_interval * 1e9),
-        )
-        self.counters = RigCounters()
-        self.host = udp.resolve(cfg.host_address, cfg.host_port)
-        self._stop = threading.Event()
         # Wall-clock stamp a FAULT must beat: the last accepted one's, and at first this
         # run's start (taken before the socket exists, so every FAULT that can reach
         # this run was stamped after it). Issue 22: from 0, a FAULT recorded up to
         # FAULT_MAX_AGE_NS before a restart was accepted once after it.
         self._fault_stamp = time.time_ns()
+        super().__init__(cfg, log, model.plant.control_period, 1, rs.Endpoint, rp.Command)
         self._tx_pending: list[tuple[int, int, bytes]] = []
         self._rx_pending: list[tuple[int, int, bytes, tuple[str, int]]] = []
         self._order = 0
-        self._buf = bytearray(rp.RECV_BUFFER)
-        self._t0 = time.monotonic_ns()
         now = self._t0
         self.tx_faults = FaultInjector(FaultConfig(), now)
         self.rx_faults = FaultInjector(FaultConfig(), now)
         self._set_faults(cfg.faults, now, now + round(cfg.silence_at * 1e9), announce=False)
-        self.cmd: rp.Command | None = None  # newest accepted command
         self.cmd_rx_ns = 0
-        self.step_cmd: rp.Command | None = None  # lockstep: the command answering step k
-        self.local_estop = False  # the rig's own e-stop: cleared only at the rig
         self.last_voltage = 0.0
-        self.last_cmd_step = rp.NO_STEP
-        self._app_bits = rp.ST_WATCHDOG  # application bits of the previous period
-        self._states: dict[str, str] = {"command": "waiting"}
         self._burst: BurstLimiter[None] = BurstLimiter()  # the state lines' burst limit
-        self.status_word = 0
         self._measured: tuple[int, float, bool, float, bool] = (-1, 0.0, False, 0.0, False)
         self.round_trip = Latency()  # SAMPLE k sent -> first COMMAND answering k accepted
         self._sent_step = [-1] * ROUND_TRIP_RING  # the step sent in each slot, -1: answered
@@ -282,10 +204,7 @@ class RigEmulator:
         self._timed_from = round(cfg.round_trip_from * 1e9 / self.period_ns)  # first step
         self.timed = 0  # samples whose answer is timed (from _timed_from, resends not)
         self.answered_in_period = 0  # of those, answered within one control period
-        self._next_status = now
-        self.host_rx_ns = now  # the last datagram the session's host got through
         self._host_gone_ns = round(cfg.host_gone * 1e9)
-        self.sock = udp.bind(cfg.bind, cfg.port)
 
     # -- public -----------------------------------------------------------------------
     @property
@@ -316,43 +235,6 @@ class RigEmulator:
         self.side.current_sensor = sensor
 
     @property
-    def address(self) -> tuple[str, int]:
-        """The bound (address, port); the real port when `port` was 0."""
-        return self.sock.getsockname()
-
-    def set_host(self, address: str, port: int) -> None:
-        """Where samples go and the only source commands are accepted from."""
-        self.host = udp.resolve(address, port)
-
-    def stop(self) -> None:
-        """Ask `run()` to return at the next period (safe from a signal handler or thread)."""
-        self._stop.set()
-
-    @property
-    def nonce(self) -> int:
-        """This rig run's handshake nonce."""
-        return self.endpoint.nonce
-
-    @property
-    def estop(self) -> bool:
-        """The rig's e-stop latch (status `estop`, 0 V): set by the host's ESTOP, the
-        rig's own e-stop or the command watchdog; cleared by the host's REARM only."""
-        return self.guard.estopped
-
-    def press_estop(self) -> None:
-        """The rig's own e-stop (button): 0 V, `local_estop` and `estop` in the status,
-        until `release_estop()` here and then a REARM from the host. Signal-safe."""
-        self.local_estop = True
-
-    def release_estop(self) -> None:
-        """Release the rig's own e-stop; the host latch (`estop`) stays until a REARM."""
-        self.local_estop = False
-
-    def close(self) -> None:
-        """Close the socket (after `run()` returned)."""
-        self.sock.close()
-
-    @property
     def faults_active(self) -> bool:
         """True while any fault injection (or a silence) is in force."""
         now = time.monotonic_ns()
@@ -363,12 +245,10 @@ class RigEmulator:
             or self.rx_faults.silent(now)
         )
 
-    def run(self, duration: float | None = None) -> RigCounters:
-        """Run until stop() or for `duration` seconds of plant time; returns the counters."""
-        steps = None if duration is None else self.plant.k + round(duration * 1e9 / self.period_ns)
+    def _banner(self) -> str:
         cfg = self.config
         me, host = self.address, self.host
-        self.log(
+        return (
             f"[rig] {cfg.mode} mode, preset {cfg.preset}, scenario {cfg.scenario or 'none'},"
             f" listening on {me[0]}:{me[1]}, host {host[0]}:{host[1]},"
             + (
@@ -378,36 +258,32 @@ class RigEmulator:
                 f" 0 V over {cfg.safe_ramp * 1e3:g} ms and the latch"
             )
         )
+
+    def _on_start(self, now: int) -> None:
+        cfg = self.config
         if self.tx_faults.cfg.active or self.rx_faults.cfg.active:
             self.log(f"[rig] faults: {self._faults_text()}")
-        now = time.monotonic_ns()
         if cfg.faults.silence_s:  # the configured silence counts from the start of the run
             self._set_faults(cfg.faults, now, now + round(cfg.silence_at * 1e9), announce=False)
-        self._drain(now)  # a host that is up already: answer its HELLO (binds it at once)
-        if self.endpoint.last_hello_ns < self._t0:
-            self._send_hello(now)
-        try:
-            if self.lockstep:
-                self._run_lockstep(steps)
-            else:
-                self._run_realtime(steps)
-        finally:
-            self._flush_tx(time.monotonic_ns() + 10 * self.FLUSH_NS)
-            self._write_log(self._burst.drain())
-            c = self.counters
-            rt = self.round_trip
-            self.log(
-                f"[rig] stopped at step {self.plant.k} (t={self.plant.t:.4f} s): "
-                + " ".join(f"{k}={v}" for k, v in c.as_dict().items() if v)
-                + (
-                    " round_trip p50/p99/max {:.0f}/{:.0f}/{:.0f} us".format(
-                        *rt.percentiles_us(50.0, 99.0), rt.max_ns / 1e3
-                    )
-                    if rt.n
-                    else ""
+
+    def _on_stop(self) -> None:
+        self._flush_tx(time.monotonic_ns() + 10 * self.FLUSH_NS)
+        self._write_log(self._burst.drain())
+
+    def _summary(self) -> str:
+        c = self.counters
+        rt = self.round_trip
+        return (
+            f"[rig] stopped at step {self.plant.k} (t={self.plant.t:.4f} s): "
+            + " ".join(f"{k}={v}" for k, v in c.as_dict().items() if v)
+            + (
+                " round_trip p50/p99/max {:.0f}/{:.0f}/{:.0f} us".format(
+                    *rt.percentiles_us(50.0, 99.0), rt.max_ns / 1e3
                 )
+                if rt.n
+                else ""
             )
-        return self.counters
+        )
 
     def stats(self) -> dict[str, object]:
         """The counters and the round trip, a flat dict for JSON: p50, p99, p99.9, max
@@ -428,99 +304,20 @@ class RigEmulator:
             "control_period_us": self.period_ns / 1e3,
         }
 
-    FLUSH_NS = 1_000_000
+    # -- the base's hooks: fault injection, the host-gone idle ------------------------
+    def _flush(self, now: int) -> None:
+        self._flush_rx(now)
+        self._flush_tx(now)
 
-    # -- loops ------------------------------------------------------------------------
-    def _run_realtime(self, steps: int | None) -> None:
-        period = self.period_ns
-        next_t = time.monotonic_ns()
-        while not self._stop.is_set() and (steps is None or self.plant.k < steps):
-            self._pump(next_t)
-            if self._stop.is_set():
-                break
-            now = time.monotonic_ns()
-            if self._host_gone(now, self.guard.state in (ESTOP, IDLE)):
-                self._idle(now)
-                next_t = time.monotonic_ns()  # the clock starts again: no overrun
-                continue
-            if now - next_t > 5 * period:
-                self.counters.overruns += 1
-                self._state(
-                    "timing",
-                    "overrun",
-                    f"overrun: {(now - next_t) / 1e6:.2f} ms late, clock re-synced",
-                )
-                next_t = now
-            else:
-                self._state("timing", "ok", "")
-            self._send_sample(now - self._t0, now)
-            self._advance()  # the guard's voltage: the commands were offered on arrival
-            self._periodic(now)
-            next_t += period
-
-    def _run_lockstep(self, steps: int | None) -> None:
-        timeout = round(self.config.lockstep_timeout * 1e9)
-        while not self._stop.is_set() and (steps is None or self.plant.k < steps):
-            k = self.plant.k
-            self.step_cmd = None
-            now = time.monotonic_ns()
-            if self._host_gone(now, self._states.get("lockstep") == "timeout"):
-                self._idle(now)  # then SAMPLE k again, to the host that came
-                continue
-            self._send_sample(k * self.period_ns, now)
-            got = self._pump(now + timeout, lockstep=True)
-            if self._stop.is_set():
-                break
-            if not got and self.cmd is None:
-                # No host yet: hold the plant and offer the sample again, so the run does
-                # not depend on which process started first.
-                self._state(
-                    "lockstep",
-                    "waiting",
-                    f"lockstep: waiting for the host at {self.host[0]}:{self.host[1]}",
-                )
-                self._periodic(time.monotonic_ns())
-                continue
-            if got:
-                self._state("lockstep", "ok", f"lockstep: command for step {k} arrived, running")
-            else:
-                self.counters.lockstep_timeouts += 1
-                self._state(
-                    "lockstep",
-                    "timeout",
-                    f"lockstep: no command for step {k} within"
-                    f" {self.config.lockstep_timeout:g} s, stepping with 0 V",
-                )
-            cmd = self.step_cmd
-            if got and cmd is not None:
-                self._offer(cmd, k, time.monotonic_ns())  # fresh: applied over step k
-            self._advance(timed_out=not got)
-            self._periodic(time.monotonic_ns())
-
-    def _pump(self, deadline: int, lockstep: bool = False, heard: int | None = None) -> bool:
-        """Receive, apply and send due datagrams until `deadline` (or the lockstep command,
-        or, with `heard`, a datagram of the host after the one it got through at `heard`)."""
-        sock = self.sock
-        while True:
-            now = time.monotonic_ns()
-            self._drain(now)
-            self._flush_rx(now)
-            self._flush_tx(now)
-            if lockstep and self.step_cmd is not None:
-                return True
-            if heard is not None and self.host_rx_ns != heard:
-                return True
-            if self._stop.is_set() or now >= deadline:
-                return False
-            wake = deadline
-            if self._tx_pending:
-                wake = min(wake, self._tx_pending[0][0])
-            if self._rx_pending:
-                wake = min(wake, self._rx_pending[0][0])
-            if self.tx_faults.held is not None or self.rx_faults.held is not None:
-                wake = min(wake, now + self.FLUSH_NS)
-            wait = min(max(wake - now, 0), 50_000_000) / 1e9
-            select.select([sock], [], [], wait)
+    def _wake(self, now: int, deadline: int) -> int:
+        wake = deadline
+        if self._tx_pending:
+            wake = min(wake, self._tx_pending[0][0])
+        if self._rx_pending:
+            wake = min(wake, self._rx_pending[0][0])
+        if self.tx_faults.held is not None or self.rx_faults.held is not None:
+            wake = min(wake, now + self.FLUSH_NS)
+        return wake
 
     def _host_gone(self, now: int, at_zero: bool) -> bool:
         """The session's host has left: bound once, silent for host_gone, and the coil at
@@ -554,25 +351,15 @@ class RigEmulator:
         )
 
     # -- receive ----------------------------------------------------------------------
-    def _drain(self, now: int) -> None:
-        buf = self._buf
-        for _ in range(1024):
-            try:
-                n, src = self.sock.recvfrom_into(buf)
-            except BlockingIOError:
-                return
-            except OSError:
-                self.counters.commands_rejected += 1
-                return
-            data = bytes(buf[:n])
-            if n >= rp.MIN_SIZE and data[5] == rp.FAULT:
-                self._on_fault_datagram(data, src, now)
-            elif self._injecting(self.rx_faults, now):
-                for due, d in self.rx_faults.process(data, now):
-                    self._order += 1
-                    heapq.heappush(self._rx_pending, (due, self._order, d, src))
-            else:
-                self._on_datagram(data, src, now)
+    def _on_raw(self, data: bytes, src: tuple[str, int], now: int) -> None:
+        if len(data) >= rp.MIN_SIZE and data[5] == rp.FAULT:
+            self._on_fault_datagram(data, src, now)
+        elif self._injecting(self.rx_faults, now):
+            for due, d in self.rx_faults.process(data, now):
+                self._order += 1
+                heapq.heappush(self._rx_pending, (due, self._order, d, src))
+        else:
+            self._on_datagram(data, src, now)
 
     def _flush_rx(self, now: int) -> None:
         for due, d in self.rx_faults.flush(now):
@@ -618,76 +405,9 @@ class RigEmulator:
         self.counters.fault_messages += 1
         self._set_faults(FaultConfig.from_message(msg), now, None, announce=True)
 
-    def _on_datagram(self, data: bytes, src: tuple[str, int], now: int) -> None:
-        c = self.counters
-        if src != self.host:
-            c.commands_rejected += 1
-            return
-        ep = self.endpoint
-        try:
-            msg = ep.decode(data)
-        except rp.ProtocolError:
-            c.commands_rejected += 1
-            return
-        verdict = ep.receive(msg, now)
-        if verdict is rs.ACCEPTED or verdict is rs.BOUND:
-            self.host_rx_ns = now  # the host is there (the host-gone idle, `_idle`)
-        if ep.hello_due(now):
-            self._send_hello(now)
-        if verdict is rs.BOUND:
-            c.hellos += 1
-            if ep.sessions > 1:
-                c.resyncs += 1
-                self._state(
-                    "host",
-                    str(ep.peer),
-                    f"host restarted (nonce {ep.peer:#x}): new session, sequence check reset",
-                )
-            return
-        if verdict is not rs.ACCEPTED:
-            counter = {
-                rs.DUPLICATE: "duplicates",
-                rs.OUT_OF_ORDER: "out_of_order",
-                rs.OUT_OF_WINDOW: "out_of_window",
-                rs.UNBOUND_HELLO: "unbound_hellos",
-                rs.OLD_SESSION: "old_sessions",
-            }.get(verdict, "commands_rejected")
-            setattr(c, counter, getattr(c, counter) + 1)
-            return
-        if not isinstance(msg, rp.Command):
-            c.hellos += 1
-            return
-        cmd = msg
-        k = self.plant.k
-        if cmd.step > k:
-            c.commands_rejected += 1
-            return
-        c.commands_accepted += 1
-        guard = self.guard
-        if cmd.flags & rp.CMD_ESTOP:
-            if not guard.estopped:
-                guard.estop("the host's ESTOP")
-                self._state(
-                    "estop", "latched", f"e-stop latched by host at step {k}: 0 V until re-armed"
-                )
-        elif cmd.flags & rp.CMD_REARM and guard.estopped:
-            if self.local_estop:
-                self._state(
-                    "estop",
-                    "local",
-                    f"REARM from the host ignored at step {k}: the rig's own e-stop is pressed",
-                )
-            else:
-                # The host checked its re-arm (RigLink.rearm_refusal) and is answering:
-                # no second check here, as before the guard.
-                guard.release()
-                self._state("estop", "clear", f"e-stop cleared by host at step {k}")
-        self.cmd = cmd
+    def _answered(self, cmd: rp.Command, now: int) -> None:
+        """The round trip of the first accepted command answering `cmd.step`."""
         self.cmd_rx_ns = now
-        if not self.lockstep:
-            # Due over the period after its sample's (one period of transport delay):
-            # the answer to k-1 is fresh at period k, one answering older steps is late.
-            self._offer(cmd, cmd.step + 1, now)
         slot = cmd.step % ROUND_TRIP_RING
         if self._sent_step[slot] == cmd.step:
             rt = now - self._sent_ns[slot]
@@ -695,34 +415,20 @@ class RigEmulator:
             if rt <= self.period_ns:
                 self.answered_in_period += 1
             self._sent_step[slot] = -1
-        if cmd.step == k:
-            # Lockstep applies the first answer: a later one for the same step (a
-            # stale host's 0 V) must not make the run depend on timing. Its e-stop
-            # flag still latched above.
-            if self.step_cmd is None:
-                self.step_cmd = cmd
-        elif self.lockstep:
-            c.late_commands += 1
 
     # -- send -------------------------------------------------------------------------
-    def _tx(self, msg: rp.Message, now: int) -> bool:
-        """Tag and send `msg` (through the fault injector); False if it needs a session
-        key and the handshake has not given one yet."""
-        if not isinstance(msg, rp.Hello) and not self.endpoint.bound:
-            self.counters.unsent += 1
-            return False
-        _, data = self.endpoint.encode_next(msg)
+    def _emit(self, data: bytes, now: int) -> None:
+        """Send through the fault injector (held or delayed datagrams go out later)."""
         inj = self.tx_faults
         if not self._injecting(inj, now):
             self._sendto(data)
-            return True
+            return
         for due, d in inj.process(data, now):
             if due <= now:
                 self._sendto(d)
             else:
                 self._order += 1
                 heapq.heappush(self._tx_pending, (due, self._order, d))
-        return True
 
     @staticmethod
     def _injecting(inj: FaultInjector, now: int) -> bool:
@@ -735,13 +441,6 @@ class RigEmulator:
         pending = self._tx_pending
         while pending and pending[0][0] <= now:
             self._sendto(heapq.heappop(pending)[2])
-
-    def _sendto(self, data: bytes) -> None:
-        try:
-            self.sock.sendto(data, self.host)
-            self.counters.datagrams_sent += 1
-        except OSError:
-            self.counters.send_errors += 1
 
     def _send_sample(self, stamp_ns: int, now: int) -> None:
         plant = self.plant
@@ -795,51 +494,17 @@ class RigEmulator:
                 self._sent_step[slot] = plant.k
                 self._sent_ns[slot] = time.monotonic_ns()
 
-    def _send_hello(self, now: int) -> None:
+    def _hello_limits(self) -> tuple[float, float, float, float]:
         p = self.plant
-        if self.lockstep:
-            wd = round(self.config.lockstep_timeout * 1e6)
-        else:  # the hold the guard keeps (whole periods); the wire's range starts at 1 us
-            wd = max(1, round(self.guard.hold_steps * self.period_ns / 1e3))
-        self._tx(
-            self.endpoint.hello(
-                int(self.lockstep),
-                self.period_ns,
-                wd,
-                p.u_max,
-                p.i_max,
-                p.x_lo,
-                p.x_hi,
-                stamp_ns=now - self._t0,
-                now_ns=now,
-            ),
-            now,
-        )
+        return p.u_max, p.i_max, p.x_lo, p.x_hi
+
+    def _faulted(self) -> int:
+        return self.tx_faults.faulted + self.rx_faults.faulted
 
     def _periodic(self, now: int) -> None:
         if self._burst.held:
             self._write_log(self._burst.due(now))
-        if self.endpoint.hello_due(now):
-            self._send_hello(now)
-        if now >= self._next_status:
-            self._next_status = now + round(self.config.status_interval * 1e9)
-            c = self.counters
-            w = rp.U32
-            self._tx(
-                rp.Status(
-                    self.status_word,
-                    c.commands_accepted & w,
-                    c.commands_rejected & w,
-                    c.duplicates & w,
-                    c.out_of_order & w,
-                    c.watchdog_trips & w,
-                    c.lockstep_timeouts & w,
-                    (self.tx_faults.faulted + self.rx_faults.faulted) & w,
-                    0,
-                    now - self._t0,
-                ),
-                now,
-            )
+        super()._periodic(now)
         for name, inj in (("tx", self.tx_faults), ("rx", self.rx_faults)):
             if inj.silent(now):
                 self._state(

@@ -24,15 +24,14 @@ and latched as one), fed with every command of the session's authenticated host.
 E-stop: the host's ESTOP latches, its REARM clears (ignored while the rig's own e-stop,
 `press_estop()`, is pressed); while latched all ten coils get 0 V and `estop` is set.
 
-Not here yet (the one-axis emulator has them): fault injection and the FAULT datagram, the
-host-gone idle, the round-trip statistics and a command line.
+The socket, the host, the session, the latch and both period loops are EmulatorBase's
+(emulator_base.py), shared with the one-axis emulator: the coil count and the codec are
+the differences. Not here yet (the one-axis emulator has them): fault injection and the
+FAULT datagram, the host-gone idle, the round-trip statistics and a command line.
 """
 
 from __future__ import annotations
 
-import select
-import threading
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -44,18 +43,13 @@ from msbs.runtime.coil_guard import (
     GUARD_PARAMS,
     HELD,
     RAMP,
-    CoilGuard,
-    GuardSettings,
-    writer_node,
 )
 from msbs.sixdof.loop_plant import LoopPlant
 from msbs.sixdof.simulator import settings_6dof
 from msbs.sixdof.step import SixDofLoop
 from msbs_rig import protocol as rp
 from msbs_rig import protocol_dof6 as p6
-from msbs_rig import session as rs
-from msbs_rig import udp
-from msbs_rig.emulator import HOST_DATAGRAMS_PER_PERIOD, HOST_WRITER, RigCounters
+from msbs_rig.emulator_base import HOST_WRITER, EmulatorBase
 from msbs_rig.params import EMULATOR_PARAMS, check_fields, default
 
 __all__ = ["Emulator6Config", "RigEmulator6"]
@@ -95,10 +89,13 @@ class Emulator6Config:
         check_fields(self, EMULATOR_PARAMS, GUARD_PARAMS)
 
 
-class RigEmulator6:
-    """The emulated 6-DOF rig. `run()` blocks (a thread in tests); `stop()` ends it."""
+class RigEmulator6(EmulatorBase):
+    """The emulated 6-DOF rig. `run()` blocks (a thread in tests); `stop()` ends it. The
+    socket, the host, the latch and the period loops are EmulatorBase's (ten coils,
+    protocol version 4)."""
 
-    FLUSH_NS = 1_000_000
+    TAG = "rig6"
+    ZERO_TEXT = "0 V on all coils"
 
     def __init__(
         self, config: Emulator6Config | None = None, log: Callable[[str], None] | None = None
@@ -110,45 +107,11 @@ class RigEmulator6:
         self.side = loop.plant_side
         assert loop.loads is not None
         self.loads = loop.loads
-        self.log = log or (lambda line: print(line, flush=True))
         plant = self.plant
-        self.period_ns = round(plant.dt * 1e9)
-        self.coils = p6.COILS
+        super().__init__(cfg, log, plant.dt, p6.COILS, p6.Endpoint6, p6.Command6)
         self.u_max = float(plant.coils.u_max[0])
         self._zero = np.zeros(self.coils)
-        self.guard = CoilGuard(
-            GuardSettings(
-                command_hold=float(cfg.command_hold),
-                safe_ramp=float(cfg.safe_ramp),
-                command_publisher=writer_node(HOST_WRITER),
-                control_period=plant.dt,
-            ),
-            self._zero,
-        )
-        self._guard_cmd: p6.Command6 | None = None
-        self.lockstep = cfg.mode == "lockstep"
-        self.keys = rp.Keys(cfg.key if cfg.key is not None else rp.load_key(cfg.key_file))
-        self.endpoint = p6.Endpoint6(
-            self.keys,
-            rp.ROLE_RIG,
-            (p6.Command6,),
-            HOST_DATAGRAMS_PER_PERIOD * 1e9 / self.period_ns,
-            cfg.nonce,
-            round(cfg.hello_interval * 1e9),
-        )
-        self.counters = RigCounters()
-        self.refused: dict[str, int] = {}  # decode errors and WRONG_COILS, by reason
-        self.host = udp.resolve(cfg.host_address, cfg.host_port)
-        self._stop = threading.Event()
-        self._buf = bytearray(rp.RECV_BUFFER)
-        self._t0 = time.monotonic_ns()
-        self.cmd: p6.Command6 | None = None  # newest accepted command
-        self.step_cmd: p6.Command6 | None = None  # lockstep: the one answering step k
-        self.local_estop = False
         self.last_voltages: tuple[float, ...] = (0.0,) * self.coils
-        self.last_cmd_step = rp.NO_STEP
-        self._app_bits = rp.ST_WATCHDOG
-        self._states: dict[str, str] = {"command": "waiting"}
         self._measured: tuple[int, list[float], list[bool], list[float], bool] = (
             -1,
             [],
@@ -156,9 +119,6 @@ class RigEmulator6:
             [],
             False,
         )
-        self.status_word = 0
-        self._next_status = self._t0
-        self.sock = udp.bind(cfg.bind, cfg.port)
 
     # -- public -----------------------------------------------------------------------
     @property
@@ -166,198 +126,18 @@ class RigEmulator6:
         """The 6-DOF plant the rig steps (the loop's LoopPlant)."""
         return self.side.plant
 
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound (address, port)."""
-        return self.sock.getsockname()
-
-    def set_host(self, address: str, port: int) -> None:
-        """Where samples go and the only source commands are accepted from."""
-        self.host = udp.resolve(address, port)
-
-    def stop(self) -> None:
-        """Ask `run()` to return at the next period."""
-        self._stop.set()
-
-    @property
-    def estop(self) -> bool:
-        """The rig's e-stop latch (all ten coils at 0 V)."""
-        return self.guard.estopped
-
-    def press_estop(self) -> None:
-        """The rig's own e-stop: 0 V until released here and re-armed by the host."""
-        self.local_estop = True
-
-    def release_estop(self) -> None:
-        """Release the rig's own e-stop; the latch stays until the host's REARM."""
-        self.local_estop = False
-
-    def close(self) -> None:
-        """Close the socket (after `run()` returned)."""
-        self.sock.close()
-
-    def run(self, duration: float | None = None) -> RigCounters:
-        """Run until stop() or for `duration` s of plant time; returns the counters."""
-        plant = self.plant
-        steps = None if duration is None else plant.k + round(duration * 1e9 / self.period_ns)
+    def _banner(self) -> str:
         me, host = self.address, self.host
-        self.log(
+        return (
             f"[rig6] {self.config.mode} mode, {self.coils} coils, protocol version"
             f" {p6.VERSION}, listening on {me[0]}:{me[1]}, host {host[0]}:{host[1]}"
         )
-        now = time.monotonic_ns()
-        self._drain(now)
-        if self.endpoint.last_hello_ns < self._t0:
-            self._send_hello(now)
-        try:
-            (self._run_lockstep if self.lockstep else self._run_realtime)(steps)
-        finally:
-            c = self.counters.as_dict()
-            self.log(
-                f"[rig6] stopped at step {plant.k}: "
-                + " ".join(f"{k}={v}" for k, v in {**c, **self.refused}.items() if v)
-            )
-        return self.counters
 
-    # -- loops ------------------------------------------------------------------------
-    def _run_realtime(self, steps: int | None) -> None:
-        period = self.period_ns
-        next_t = time.monotonic_ns()
-        while not self._stop.is_set() and (steps is None or self.plant.k < steps):
-            self._pump(next_t)
-            now = time.monotonic_ns()
-            if now - next_t > 5 * period:
-                self.counters.overruns += 1
-                next_t = now
-            self._send_sample(now - self._t0, now)
-            self._advance()
-            self._periodic(now)
-            next_t += period
-
-    def _run_lockstep(self, steps: int | None) -> None:
-        timeout = round(self.config.lockstep_timeout * 1e9)
-        while not self._stop.is_set() and (steps is None or self.plant.k < steps):
-            k = self.plant.k
-            self.step_cmd = None
-            now = time.monotonic_ns()
-            self._send_sample(k * self.period_ns, now)
-            got = self._pump(now + timeout, lockstep=True)
-            if self._stop.is_set():
-                break
-            if not got and self.cmd is None:
-                self._state("lockstep", "waiting", "lockstep: waiting for the host")
-                self._periodic(time.monotonic_ns())
-                continue
-            if not got:
-                self.counters.lockstep_timeouts += 1
-                self._state(
-                    "lockstep",
-                    "timeout",
-                    f"lockstep: no command for step {k} within "
-                    f"{self.config.lockstep_timeout:g} s, stepping with 0 V on all coils",
-                )
-            else:
-                self._state("lockstep", "ok", f"lockstep: command for step {k} arrived")
-                cmd = self.step_cmd
-                assert cmd is not None
-                self._offer(cmd, k, time.monotonic_ns())
-            self._advance(timed_out=not got)
-            self._periodic(time.monotonic_ns())
-
-    def _pump(self, deadline: int, lockstep: bool = False) -> bool:
-        """Receive and handle datagrams until `deadline` (or the lockstep command)."""
-        while True:
-            now = time.monotonic_ns()
-            self._drain(now)
-            if lockstep and self.step_cmd is not None:
-                return True
-            if self._stop.is_set() or now >= deadline:
-                return False
-            wait = min(max(deadline - now, 0), 50_000_000) / 1e9
-            select.select([self.sock], [], [], wait)
-
-    # -- receive ----------------------------------------------------------------------
-    def _drain(self, now: int) -> None:
-        for _ in range(1024):
-            try:
-                n, src = self.sock.recvfrom_into(self._buf)
-            except BlockingIOError:
-                return
-            except OSError:
-                self.counters.commands_rejected += 1
-                return
-            self._on_datagram(bytes(self._buf[:n]), src, now)
-
-    def _refuse(self, reason: str, text: str) -> None:
-        self.counters.commands_rejected += 1
-        self.refused[reason] = self.refused.get(reason, 0) + 1
-        if reason in ("peer_version", p6.WRONG_COILS):  # a peer this rig cannot serve
-            self._state("peer", reason, f"refused the host: {text}")
-
-    def _on_datagram(self, data: bytes, src: tuple[str, int], now: int) -> None:
-        c = self.counters
-        if src != self.host:
-            self._refuse("wrong_source", "")
-            return
-        ep = self.endpoint
-        try:
-            msg = ep.decode(data)
-        except rp.ProtocolError as e:
-            self._refuse(p6.DECODE_REASON.get(type(e), "bad_value"), str(e))
-            return
-        verdict = ep.receive(msg, now)
-        if verdict == p6.WRONG_COILS:
-            self._refuse(p6.WRONG_COILS, ep.refusal)
-            return
-        if ep.hello_due(now):
-            self._send_hello(now)
-        if verdict is rs.BOUND:
-            c.hellos += 1
-            if ep.sessions > 1:
-                c.resyncs += 1
-                self._state("host", str(ep.peer), f"host restarted (nonce {ep.peer:#x})")
-            return
-        if verdict is not rs.ACCEPTED:
-            name = {
-                rs.DUPLICATE: "duplicates",
-                rs.OUT_OF_ORDER: "out_of_order",
-                rs.OUT_OF_WINDOW: "out_of_window",
-                rs.UNBOUND_HELLO: "unbound_hellos",
-                rs.OLD_SESSION: "old_sessions",
-            }.get(verdict, "commands_rejected")
-            setattr(c, name, getattr(c, name) + 1)
-            return
-        if isinstance(msg, p6.Command6):
-            self._on_command(msg, now)
-        else:
-            c.hellos += 1
-
-    def _on_command(self, cmd: p6.Command6, now: int) -> None:
-        c = self.counters
-        k = self.plant.k
-        if cmd.step > k:
-            c.commands_rejected += 1
-            return
-        c.commands_accepted += 1
-        guard = self.guard
-        if cmd.flags & rp.CMD_ESTOP:
-            if not guard.estopped:
-                guard.estop("the host's ESTOP")
-                self._state("estop", "latched", f"e-stop latched by host at step {k}")
-        elif cmd.flags & rp.CMD_REARM and guard.estopped:
-            if self.local_estop:
-                self._state("estop", "local", "REARM ignored: the rig's own e-stop is pressed")
-            else:
-                guard.release()
-                self._state("estop", "clear", f"e-stop cleared by host at step {k}")
-        self.cmd = cmd
-        if not self.lockstep:
-            self._offer(cmd, cmd.step + 1, now)  # due over the period after its sample's
-        if cmd.step == k:
-            if self.step_cmd is None:
-                self.step_cmd = cmd
-        elif self.lockstep:
-            c.late_commands += 1
+    def _summary(self) -> str:
+        c = self.counters.as_dict()
+        return f"[rig6] stopped at step {self.plant.k}: " + " ".join(
+            f"{k}={v}" for k, v in {**c, **self.refused}.items() if v
+        )
 
     # -- the coils --------------------------------------------------------------------
     def _offer(self, cmd: p6.Command6, step: int, now: int) -> None:
@@ -421,18 +201,6 @@ class RigEmulator6:
         self.last_cmd_step = shown.step if shown is not None else rp.NO_STEP
 
     # -- send -------------------------------------------------------------------------
-    def _tx(self, msg: p6.Message6) -> bool:
-        if not isinstance(msg, p6.Hello6) and not self.endpoint.bound:
-            self.counters.unsent += 1
-            return False
-        _, data = self.endpoint.encode_next(msg)
-        try:
-            self.sock.sendto(data, self.host)
-            self.counters.datagrams_sent += 1
-        except OSError:
-            self.counters.send_errors += 1
-        return True
-
     def _send_sample(self, stamp_ns: int, now: int) -> None:
         plant = self.plant
         if self._measured[0] != plant.k:  # one measurement per step (a lockstep resend)
@@ -458,54 +226,8 @@ class RigEmulator6:
         sample = p6.Sample6(
             plant.k, pose, mask, currents, self.last_voltages, self.last_cmd_step, status
         )
-        if self._tx(sample._replace(stamp_ns=stamp_ns)):
+        if self._tx(sample._replace(stamp_ns=stamp_ns), now):
             self.counters.samples_sent += 1
 
-    def _send_hello(self, now: int) -> None:
-        p = self.plant
-        if self.lockstep:
-            wd = round(self.config.lockstep_timeout * 1e6)
-        else:
-            wd = max(1, round(self.guard.hold_steps * self.period_ns / 1e3))
-        hello = self.endpoint.hello(
-            int(self.lockstep),
-            self.period_ns,
-            wd,
-            self.u_max,
-            float(p.coils.i_max.min()),
-            0.0,
-            float(p.x_hi),
-            stamp_ns=now - self._t0,
-            now_ns=now,
-        )
-        self._tx(hello)
-
-    def _periodic(self, now: int) -> None:
-        if self.endpoint.hello_due(now):
-            self._send_hello(now)
-        if now >= self._next_status:
-            self._next_status = now + round(self.config.status_interval * 1e9)
-            c, w = self.counters, rp.U32
-            self._tx(
-                rp.Status(
-                    self.status_word,
-                    c.commands_accepted & w,
-                    c.commands_rejected & w,
-                    c.duplicates & w,
-                    c.out_of_order & w,
-                    c.watchdog_trips & w,
-                    c.lockstep_timeouts & w,
-                    0,
-                    0,
-                    now - self._t0,
-                )
-            )
-
-    def _state(self, key: str, value: str, text: str) -> None:
-        """Record a state and log `text` when it changed (the first "ok" quietly)."""
-        if self._states.get(key) == value:
-            return
-        first = key not in self._states
-        self._states[key] = value
-        if text and not (first and value in ("ok", "clear")):
-            self.log(f"[rig6 {self.plant.t:9.4f} s] {text}")
+    def _hello_limits(self) -> tuple[float, float, float, float]:
+        return self.u_max, float(self.plant.coils.i_max.min()), 0.0, float(self.plant.x_hi)

@@ -30,12 +30,12 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from msbs.params import PLANT_PARAMS
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
-from msbs_rig import udp
+from msbs_rig.link_base import LinkBase, drop_reasons
 from msbs_rig.params import BRIDGE_PARAMS, check_fields, default, pick
 from msbs_rig.protocol import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
 
@@ -125,16 +125,7 @@ DECODE_REASON: dict[type, str] = {
     rp.BadTag: "bad_tag",
     rp.BadValue: "bad_value",
 }
-DROP_REASONS: tuple[str, ...] = (
-    "wrong_source",
-    *DECODE_REASON.values(),
-    rs.UNBOUND_HELLO,
-    rs.OLD_SESSION,
-    rs.DUPLICATE,
-    rs.OUT_OF_ORDER,
-    rs.OUT_OF_WINDOW,
-    rs.UNEXPECTED_TYPE,
-)
+DROP_REASONS: tuple[str, ...] = drop_reasons(DECODE_REASON)
 # The most datagrams per control period a rig sends (sample, status, hello, a duplicate):
 # the sequence window's pace.
 RIG_DATAGRAMS_PER_PERIOD = 4
@@ -200,8 +191,10 @@ class Sent(NamedTuple):
     seq: int  # -1: not sent (no session yet)
 
 
-class RigLink:
-    """One UDP socket to one rig. Not thread-safe: call it from one executor thread."""
+class RigLink(LinkBase):
+    """One UDP socket to one rig. Not thread-safe: call it from one executor thread. The
+    socket, the session, the receive loop and the latch are LinkBase's (one coil,
+    protocol version 3)."""
 
     def __init__(
         self,
@@ -215,9 +208,15 @@ class RigLink:
         if keys is None:
             raise ValueError("RigLink needs the rig key: keys=rp.Keys(rp.load_key(path))")
         self.config = cfg = config or LinkConfig()
-        self.clock = clock
         self.on_state = on_state
-        self.endpoint = rs.Endpoint(
+        self.counters = LinkCounters()
+        self.timeout_ns = round(cfg.sample_timeout * 1e9)
+        self.state = LinkState.WAITING
+        self.last_sample: rp.Sample | None = None
+        self.last_sample_ns = 0  # host clock at its arrival
+        self.rig_hello: rp.Hello | None = None
+        self.rig_status: rp.Status | None = None
+        endpoint = rs.Endpoint(
             keys,
             rp.ROLE_HOST,
             (rp.Sample, rp.Status),
@@ -225,21 +224,13 @@ class RigLink:
             nonce,
             round(cfg.hello_interval * 1e9),
         )
-        self.counters = LinkCounters()
-        self.rig = udp.resolve(cfg.rig_address, cfg.rig_port)
-        self.timeout_ns = round(cfg.sample_timeout * 1e9)
-        self.state = LinkState.WAITING
-        self.estopped = False
-        self.estop_reason = ""
-        self.rearm_pending = False
-        self._rearm_step = -1
-        self.last_sample: rp.Sample | None = None
-        self.last_sample_ns = 0  # host clock at its arrival
-        self.rig_hello: rp.Hello | None = None
-        self.rig_status: rp.Status | None = None
-        self._buf = bytearray(rp.RECV_BUFFER)
-        self._view = memoryview(self._buf)
-        self.sock = udp.bind(cfg.bind_address, cfg.bind_port)
+        super().__init__(
+            (cfg.bind_address, cfg.bind_port),
+            (cfg.rig_address, cfg.rig_port),
+            endpoint,
+            DECODE_REASON,
+            clock,
+        )
         self._send_hello(self.clock())
 
     def reconfigure(
@@ -256,36 +247,6 @@ class RigLink:
         )
         self.timeout_ns = round(cfg.sample_timeout * 1e9)
         self.endpoint.hello_interval_ns = round(cfg.hello_interval * 1e9)
-
-    @property
-    def nonce(self) -> int:
-        """This host run's handshake nonce."""
-        return self.endpoint.nonce
-
-    @property
-    def bound(self) -> bool:
-        """True once the handshake with the rig gave a session key."""
-        return self.endpoint.bound
-
-    # -- socket ---------------------------------------------------------------------
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound (address, port); port is the real one when bind_port was 0."""
-        return self.sock.getsockname()
-
-    def fileno(self) -> int:
-        """The socket's descriptor, for select()."""
-        return self.sock.fileno()
-
-    def close(self) -> None:
-        """Close the socket (nothing is sent: `send_command(step, 0.0)` first for that)."""
-        self.sock.close()
-
-    def __enter__(self) -> RigLink:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     @property
     def u_max(self) -> float:
@@ -309,85 +270,36 @@ class RigLink:
     # -- receive --------------------------------------------------------------------
     def poll(self) -> list[rp.Sample]:
         """Read every pending datagram (up to max_batch); return accepted samples in order."""
-        out: list[rp.Sample] = []
-        c = self.counters
-        sock, buf, view, rig, ep = self.sock, self._buf, self._view, self.rig, self.endpoint
-        now = self.clock()
-        for _ in range(self.config.max_batch):
-            try:
-                n, src = sock.recvfrom_into(buf)
-            except BlockingIOError:
-                break
-            except OSError:
-                c.recv_errors += 1
-                break
-            c.received += 1
-            if src != rig:
-                c.wrong_source += 1
-                continue
-            try:
-                msg = ep.decode(view[:n])
-            except rp.ProtocolError as e:
-                reason = DECODE_REASON[type(e)]
-                setattr(c, reason, getattr(c, reason) + 1)
-                continue
-            verdict = ep.receive(msg, now)
-            if verdict is rs.ACCEPTED or verdict is rs.BOUND:
-                c.accepted += 1
-                if isinstance(msg, rp.Sample):
-                    c.samples += 1
-                    self._on_sample(msg)
-                    out.append(msg)
-                elif isinstance(msg, rp.Hello):
-                    c.hellos += 1
-                    self.rig_hello = msg
-                    if verdict is rs.BOUND and ep.sessions > 1:
-                        self._on_resync()
-                elif isinstance(msg, rp.Status):
-                    c.statuses += 1
-                    self.rig_status = msg
-            else:
-                setattr(c, verdict, getattr(c, verdict) + 1)
+        out: list[rp.Sample] = self._receive(self.config.max_batch, self.clock())
         now = self.clock()
         if out:
             self.last_sample_ns = now
         self.update(now)
         return out
 
-    def _on_resync(self) -> None:
-        """The rig restarted (a new session): its step counter and its latch are new, so
-        a re-arm under way cannot be confirmed by it; the host latches again."""
-        self.counters.resyncs += 1
-        if self.rearm_pending:
-            self.rearm_pending = False
-            self._rearm_step = -1
-            self.estopped = True
-            self.estop_reason = "rig restarted during a re-arm: re-arm again"
+    def _count(self, name: str) -> None:
+        c = self.counters
+        setattr(c, name, getattr(c, name) + 1)
 
-    def _on_sample(self, s: rp.Sample) -> None:
-        self.last_sample = s
-        st = s.status
-        if st & rp.ST_LOCAL_ESTOP:
-            # The rig's own stop: never re-armed from here, and never answered with REARM.
-            if not self.estopped or self.rearm_pending:
-                self._latch("rig reports its own e-stop (local_estop)")
-        elif self.rearm_pending:
-            # Cleared only once the rig has applied a command sent after rearm().
-            applied = s.command_step != rp.NO_STEP and s.command_step >= self._rearm_step >= 0
-            if applied:
-                if st & rp.ST_ESTOP:
-                    self._latch("rig kept its e-stop after REARM")
-                else:
-                    self.rearm_pending = False
-        elif st & rp.ST_ESTOP and not self.estopped:
-            self._latch("rig reported e-stop")
+    def _on_message(self, msg: Any, verdict: str, now: int) -> rp.Sample | None:
+        c = self.counters
+        if isinstance(msg, rp.Sample):
+            c.samples += 1
+            self.last_sample = msg
+            self._on_status(msg.status, msg.command_step)
+            return msg
+        if isinstance(msg, rp.Hello):
+            c.hellos += 1
+            self.rig_hello = msg
+            if verdict is rs.BOUND and self.endpoint.sessions > 1:
+                c.resyncs += 1
+                self._on_resync()
+        elif isinstance(msg, rp.Status):
+            c.statuses += 1
+            self.rig_status = msg
+        return None
 
-    def _latch(self, reason: str) -> None:
-        """An e-stop the rig reported without the host asking."""
-        self.estopped = True
-        self.estop_reason = reason
-        self.rearm_pending = False
-        self._rearm_step = -1
+    def _on_rig_latch(self) -> None:
         self.counters.rig_estops += 1
 
     def update(self, now: int | None = None) -> LinkState:
@@ -441,10 +353,7 @@ class RigLink:
             flags = rp.CMD_ENABLE
         if reason in ("estop", "waiting", "stale"):
             c.commands_zeroed += 1
-        if self.rearm_pending and not self.estopped:
-            flags |= rp.CMD_REARM
-            if self._rearm_step < 0:
-                self._rearm_step = step
+        flags |= self._rearm_flags(step)
         if not self.endpoint.bound:
             c.commands_unsent += 1
             return Sent(v, flags, reason, -1)
@@ -456,10 +365,7 @@ class RigLink:
         """Latch 0 V here and in the rig until `rearm()`; sends the e-stop at once."""
         if not self.estopped:
             self.counters.estops += 1
-        self.estopped = True
-        self.estop_reason = reason
-        self.rearm_pending = False
-        self._rearm_step = -1
+        self._host_latch(reason)
         self.send_command(self.last_step, 0.0)
 
     def rearm_refusal(self) -> str | None:
@@ -491,26 +397,9 @@ class RigLink:
         self._rearm_step = -1
         return True
 
-    def _send(self, msg: rp.Command | rp.Hello) -> int:
-        seq, data = self.endpoint.encode_next(msg)
-        try:
-            self.sock.sendto(data, self.rig)
-        except OSError:
-            self.counters.send_errors += 1
-        return seq
-
     def _send_hello(self, now: int) -> None:
         cfg = self.config
-        self._send(
-            self.endpoint.hello(
-                0,
-                round(cfg.control_period * 1e9),
-                max(1, self.timeout_ns // 1000),
-                cfg.u_max,
-                stamp_ns=now,
-                now_ns=now,
-            )
-        )
+        self._hello(now, round(cfg.control_period * 1e9), self.timeout_ns, cfg.u_max)
 
     # -- reporting ------------------------------------------------------------------
     def diagnostics(self) -> dict[str, str]:

@@ -19,26 +19,17 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from msbs_rig import protocol as rp
 from msbs_rig import protocol_dof6 as p6
 from msbs_rig import session as rs
-from msbs_rig import udp
 from msbs_rig.link import RIG_DATAGRAMS_PER_PERIOD, LinkConfig, LinkState
+from msbs_rig.link_base import LinkBase, drop_reasons
 
 __all__ = ["DROP_REASONS", "RigLink6", "Sent6"]
 
-DROP_REASONS: tuple[str, ...] = (
-    "wrong_source",
-    *dict.fromkeys(p6.DECODE_REASON.values()),
-    rs.UNBOUND_HELLO,
-    rs.OLD_SESSION,
-    rs.DUPLICATE,
-    rs.OUT_OF_ORDER,
-    rs.OUT_OF_WINDOW,
-    rs.UNEXPECTED_TYPE,
-)
+DROP_REASONS: tuple[str, ...] = drop_reasons(p6.DECODE_REASON)
 
 
 class Sent6(NamedTuple):
@@ -50,8 +41,9 @@ class Sent6(NamedTuple):
     seq: int  # -1: not sent (no session yet)
 
 
-class RigLink6:
-    """The host end of a version 4 link: poll() for samples, send_command() per sample."""
+class RigLink6(LinkBase):
+    """The host end of a version 4 link: poll() for samples, send_command() per sample.
+    The socket, the session, the receive loop and the latch are LinkBase's (ten coils)."""
 
     def __init__(
         self, config: LinkConfig, keys: rp.Keys, coils: int = p6.COILS, nonce: int | None = None
@@ -59,7 +51,24 @@ class RigLink6:
         self.config = config
         self.coils = coils
         period_ns = round(config.control_period * 1e9)
-        self.endpoint = p6.Endpoint6(
+        self.period_ns = period_ns
+        self.counters: dict[str, int] = dict.fromkeys(
+            ("received", "accepted", "samples", "statuses", *DROP_REASONS), 0
+        )
+        self.counters.update(
+            commands_sent=0,
+            commands_unsent=0,
+            nonfinite=0,
+            clamped=0,
+            zeroed=0,
+            send_errors=0,
+            recv_errors=0,
+        )
+        self.rig_u_max = config.u_max
+        self.rig_hello: p6.Hello6 | None = None
+        self.last_sample: p6.Sample6 | None = None
+        self.last_rx_ns = 0
+        endpoint = p6.Endpoint6(
             keys,
             rp.ROLE_HOST,
             (p6.Sample6, rp.Status),
@@ -68,36 +77,12 @@ class RigLink6:
             round(config.hello_interval * 1e9),
             coils,
         )
-        self.period_ns = period_ns
-        self.counters: dict[str, int] = dict.fromkeys(
-            ("received", "accepted", "samples", "statuses", *DROP_REASONS), 0
+        super().__init__(
+            (config.bind_address, config.bind_port),
+            (config.rig_address, config.rig_port),
+            endpoint,
+            p6.DECODE_REASON,
         )
-        self.counters.update(
-            commands_sent=0, commands_unsent=0, nonfinite=0, clamped=0, zeroed=0, send_errors=0
-        )
-        self.refusal = ""  # why the last peer was refused (version or coil count)
-        self.rig_u_max = config.u_max
-        self.last_sample: p6.Sample6 | None = None
-        self.last_rx_ns = 0
-        self.estopped = False
-        self.estop_reason = ""
-        self.rearm_step = -1  # >= 0: re-arming, from the command of this step on
-        self.sock = udp.bind(config.bind_address, config.bind_port)
-        self.rig = udp.resolve(config.rig_address, config.rig_port)
-        self._buf = bytearray(rp.RECV_BUFFER)
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound (address, port)."""
-        return self.sock.getsockname()
-
-    def fileno(self) -> int:
-        """The socket's, for select()."""
-        return self.sock.fileno()
-
-    def close(self) -> None:
-        """Close the socket."""
-        self.sock.close()
 
     def consistent(self) -> bool:
         """Every datagram received is counted as accepted or by its drop reason."""
@@ -115,92 +100,40 @@ class RigLink6:
     # -- receive ----------------------------------------------------------------------
     def poll(self) -> list[p6.Sample6]:
         """Read what has arrived (at most max_batch datagrams); the accepted samples."""
-        out: list[p6.Sample6] = []
         now = time.monotonic_ns()
-        for _ in range(self.config.max_batch):
-            try:
-                n, src = self.sock.recvfrom_into(self._buf)
-            except BlockingIOError:
-                break
-            self.counters["received"] += 1
-            s = self._on_datagram(bytes(self._buf[:n]), src, now)
-            if s is not None:
-                out.append(s)
+        out: list[p6.Sample6] = self._receive(self.config.max_batch, now)
         if self.endpoint.hello_due(now):
             self._send_hello(now)
         return out
 
-    def _drop(self, reason: str) -> None:
-        self.counters[reason] += 1
+    def _count(self, name: str) -> None:
+        self.counters[name] += 1
 
-    def _on_datagram(self, data: bytes, src: tuple[str, int], now: int) -> p6.Sample6 | None:
-        if src != self.rig:
-            self._drop("wrong_source")
-            return None
-        ep = self.endpoint
-        try:
-            msg = ep.decode(data)
-        except rp.ProtocolError as e:
-            reason = p6.DECODE_REASON[type(e)]
-            if reason == "peer_version":
-                self.refusal = str(e)
-            self._drop(reason)
-            return None
-        verdict = ep.receive(msg, now)
-        if verdict == p6.WRONG_COILS:
-            self.refusal = ep.refusal
-            self._drop(p6.WRONG_COILS)
-            return None
-        if verdict not in (rs.ACCEPTED, rs.BOUND):
-            self._drop(verdict)
-            return None
-        self.counters["accepted"] += 1
+    def _on_message(self, msg: Any, verdict: str, now: int) -> p6.Sample6 | None:
         if isinstance(msg, p6.Hello6):
+            self.rig_hello = msg
             self.rig_u_max = min(self.config.u_max, msg.u_max)
-            if verdict is rs.BOUND and self.rearm_step >= 0:
-                self._latch("rig restarted during a re-arm: re-arm again")
+            if verdict is rs.BOUND:
+                self._on_resync()
             return None
         if isinstance(msg, rp.Status):
             self.counters["statuses"] += 1
             return None
         assert isinstance(msg, p6.Sample6)
-        return self._on_sample(msg, now)
-
-    def _on_sample(self, s: p6.Sample6, now: int) -> p6.Sample6:
         self.counters["samples"] += 1
-        self.last_sample, self.last_rx_ns = s, now
-        if self.rearm_step >= 0:
-            if s.status & rp.ST_LOCAL_ESTOP:
-                self._latch("rig reports its own e-stop (local_estop)")
-            elif s.command_step != rp.NO_STEP and s.command_step >= self.rearm_step:
-                if s.status & rp.ST_ESTOP:
-                    self._latch("rig kept its e-stop after REARM")
-                else:
-                    self.rearm_step = -1  # confirmed
-        elif s.status & rp.ST_ESTOP and not self.estopped:
-            self._latch("rig reported e-stop")
-        return s
-
-    def _latch(self, reason: str) -> None:
-        self.estopped, self.estop_reason, self.rearm_step = True, reason, -1
+        self.last_sample, self.last_rx_ns = msg, now
+        self._on_status(msg.status, msg.command_step)
+        return msg
 
     # -- send -------------------------------------------------------------------------
     def _send_hello(self, now: int) -> None:
-        timeout_us = max(1, round(self.config.sample_timeout * 1e6))
-        h = self.endpoint.hello(0, self.period_ns, timeout_us, self.config.u_max, now_ns=now)
-        _, data = self.endpoint.encode_next(h)
-        self._sendto(data)
-
-    def _sendto(self, data: bytes) -> None:
-        try:
-            self.sock.sendto(data, self.rig)
-        except OSError:
-            self.counters["send_errors"] += 1
+        timeout_ns = max(1000, round(self.config.sample_timeout * 1e9))
+        self._hello(now, self.period_ns, timeout_ns, self.config.u_max)
 
     def estop(self) -> None:
         """Latch 0 V on every coil and tell the rig at once (ESTOP) until `rearm()`."""
         if not self.estopped:
-            self._latch("host e-stop")
+            self._host_latch("host e-stop")
         if self.last_sample is not None:
             self.send_command(self.last_sample.step, (0.0,) * self.coils)
 
@@ -213,7 +146,8 @@ class RigLink6:
             return "the last sample is invalid or out of the gap"
         if s.status & rp.ST_LOCAL_ESTOP:
             return "the rig reports its own e-stop (local_estop)"
-        self.estopped, self.estop_reason, self.rearm_step = False, "", s.step
+        self.estopped, self.estop_reason = False, ""
+        self.rearm_pending, self._rearm_step = True, -1  # confirmed by a REARM's sample
         return ""
 
     def send_command(self, step: int, voltages: Sequence[float]) -> Sent6:
@@ -237,13 +171,12 @@ class RigLink6:
             flags = rp.CMD_ESTOP if self.estopped else 0
             reason = "estop" if self.estopped else state.value
             c["zeroed"] += 1
-        elif self.rearm_step >= 0:
-            flags |= rp.CMD_REARM
+        else:
+            flags |= self._rearm_flags(step)
         cmd = p6.Command6(step, tuple(out), 0, time.monotonic_ns(), flags)
         if not self.endpoint.bound:
             c["commands_unsent"] += 1
             return Sent6(cmd.voltages, flags, reason, -1)
-        seq, data = self.endpoint.encode_next(cmd)
-        self._sendto(data)
+        seq = self._send(cmd)
         c["commands_sent"] += 1
         return Sent6(cmd.voltages, flags, reason, seq)
