@@ -1,16 +1,33 @@
 """`msbs run --dof 6` without --lockstep: the 6-DOF graph in real time, the plant's 2 kHz tick
 pacing it (docs/model-6dof.md Section 17), judged by what the plant side did.
 
-The four processes are `msbs run --dof 6 --lockstep`'s (msbs_bringup.run_dof6: the same
-registry rows, values and monitor), with two differences: the plant runs in real time
-(`lockstep:=false`: its own tick at 1/T_s, every command polled and offered to its coil
-guard, msbs.runtime.coil_guard over the ten coils), while C1, the estimator and the
-controller stay data-driven (`lockstep:=true`: each computes step k once its inputs of
-step k are in, through its Sequencer, so the plant's tick paces them and a late step is
-skipped, never waited for); and the scheduling is a real-time run's (msbs_bringup.
-run_defaults: thread_priority 80 and cpu_dma_latency 0 where the machine permits them,
-the runner's monitor under SCHED_FIFO below the loop; C1, the estimator and the
-controller each a step below the node that feeds them), one process per node.
+The four nodes are `msbs run --dof 6 --lockstep`'s (msbs_bringup.run_dof6: the same
+registry rows, values and monitor), with three differences. The processes are those of
+`--compose` (node_registry.SIXDOF_LAYOUTS, the one-axis meaning): `all`, the default, the
+four nodes in one `loop_container` (members sixdof_plant_sim, sixdof_pose_sensor,
+sixdof_estimator, sixdof_controller: msbs_bringup.container), handing their messages over
+in-process (msbs_graph.local_bus) and their loop topics to the runner's monitor in the
+loop trace's 20 ms batches (msbs_graph.trace), so nothing goes to another process per step;
+`pairs` the plant side (plant + C1) and the control side (estimator + controller), one
+process hop per direction; `none` one process per node. A value the nodes of one process
+differ in goes to each by name (`-p plant:lockstep:=false`: process_commands). The plant
+runs in real time (`lockstep:=false`: its own tick at 1/T_s, every command polled and
+offered to its coil guard, msbs.runtime.coil_guard over the ten coils), while C1, the
+estimator and the controller stay data-driven (`lockstep:=true`: each computes step k
+once its inputs of step k are in, through its Sequencer, so the plant's tick paces them
+and a late step is skipped, never waited for); and the scheduling is a real-time run's
+(msbs_bringup.run_defaults: thread_priority 80 and cpu_dma_latency 0 where the machine
+permits them, the runner's monitor under SCHED_FIFO below the loop; C1, the estimator and
+the controller each a step below the node that feeds them; a composed process takes the
+highest of its nodes').
+
+Measured (bench/bench_sixdof_realtime.py, 2026-12-24 04:00 UTC, 2 vCPUs shared, load 4-5):
+the default at 2 kHz held the rod in 3 of 3 8 s runs with no late command (loop latency
+p50 260-320 us, p99 450-500 us), but the plant ran at 1821-1926 Hz, skipping 6.8 % of its
+periods: the step's work in the one thread is 414-477 us of CPU per 500 us period (the
+floor of the same minutes: 0.050 % of wakes > 250 us late, p99 44 us). `pairs` at 2 kHz
+put the control process at 98 % of a CPU and lost the rod; `none` needs ~2.7 CPUs and holds
+1 kHz only (docs/model-6dof.md Section 17).
 
 The run ends when the monitor has seen the plant's last state (`--duration`); when a node
 other than the plant exits first (killed, crashed), the run goes on while the plant lands
@@ -23,12 +40,14 @@ The JSON or table is `msbs sim --dof 6`'s of the recorded series (a step a topic
 the monitor repeats the one before it; the coil voltages are the ones the plant applied,
 from its states), plus `graph`: the steps, the wall time and the rate (steps per second of
 wall time, the runner's and the plant's own), the late commands and their share, the loop
-latency (state k published -> command k at the plant), the plant's coil guard as its final
+latency (state k published -> command k at the plant), the plant's deadline misses, tick
+jitter and process CPU per step, the layout (`compose`, `processes`), the topics the
+monitor read in the loop trace and what it lost, the plant's coil guard as its final
 report gives it (`plant_guard`: safe steps, watchdog trips, the latch and its reason, the
 refused writers by name), the CPU of each node process (and the runner) from step 0 to the
 end as a share of one CPU, the steps each topic missed at the monitor, the exit codes;
-and `verdict`, msbs_report.verdict.judge over the nodes' final diagnostics: exit 3 with the failures
-named when the plant latched its e-stop, applied its safe policy, the rod left the
+and `verdict`, msbs_report.verdict.judge over the nodes' final diagnostics: exit 3 with
+the failures named when the plant latched its e-stop, applied its safe policy, the rod left the
 working volume (or the loop lost it, `lost`), a node was lost, or more than
 `--late-limit` % of the commands were late; 0 when held.
 """
