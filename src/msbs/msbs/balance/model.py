@@ -37,6 +37,7 @@ from functools import cached_property
 
 import numpy as np
 
+from msbs.balance.span import Span
 from msbs.params import ParamError, Value
 from msbs.plant.calibration import Calibration, load
 
@@ -114,9 +115,14 @@ class Output:
 # default 200 Hz) that its line takes out only the load, below ~5 Hz.
 NOISE_SEGMENTS = 5
 
+# A sample's marks in the span (bits): the coil voltage saturated; the model outside the
+# calibrated positions.
+SATURATED, OUTSIDE = 1, 2
 
-class Balance:
-    """Streaming anti-alias filter, decimator and quality counts (no rclpy)."""
+
+class Balance(Span[Output]):
+    """Streaming anti-alias filter, decimator and quality counts (no rclpy); the span's
+    sequencing, bridging and counts are msbs.balance.span's."""
 
     def __init__(self, p: Mapping[str, Value]) -> None:
         self.dt = dt = float(p["control_period"])
@@ -135,28 +141,11 @@ class Balance:
         self.delay_samples = (len(h) + 1) / 2.0
         self._h = np.concatenate(([0.0], h, [0.0]))[::-1].copy()  # oldest sample first
         self._d2 = (np.convolve(h, [1.0, -2.0, 1.0]) / (dt * dt))[::-1].copy()
-        n = self.n = len(self._h)
-        # Each sample is written twice, at i and i + n, so the span is one slice.
-        self._f = np.zeros(2 * n)  # f_d_hat or F_em_hat, by method
-        self._x = np.zeros(2 * n)  # estimator position
-        self._bad = np.zeros(2 * n, dtype=bool)
-        self._sat = np.zeros(2 * n, dtype=bool)
-        self._out = np.zeros(2 * n, dtype=bool)  # outside the calibrated range
-        self._i = 0
-        self.filled = 0  # samples in the buffer since the start
-        self.last_k = -1  # the newest sample written to the span
-        self.seen_k = -1  # the newest sample received (written, or held invalid)
-        self._bad_run = False  # the newest written sample was bad (a run is counted once)
-        self.last = (0.0, 0.0)
-        self.received = 0
-        self.dropped = 0  # repeated or out-of-order sample indices
-        self.gap_samples = 0  # samples never received (bridged or not)
-        self.long_gaps = 0  # gaps too long to bridge
-        self.max_bridge = round(float(p["max_bridge"]) / dt)
-        self.bad_samples = 0  # invalid (held or bridged) or out-of-gap estimates
+        # Columns f_d_hat or F_em_hat (by method) and the estimator position, each one
+        # contiguous vector per span ("F"), as the two dot products read them.
+        max_bridge = round(float(p["max_bridge"]) / dt)
+        super().__init__(len(self._h), self.filter.factor, max_bridge, 2, order="F")
         self.saturated_samples = 0
-        self.outputs = 0
-        self.withheld = 0
         self.in_gap = False  # of the newest sample
         self.valid = False
         self.calibration_ok = True  # the newest reading's span stayed in the calibrated range
@@ -167,67 +156,23 @@ class Balance:
         """Age of the instant a reading refers to when it is computed [s]."""
         return self.delay_samples * self.dt
 
-    def _put(
-        self, k: int, f: float, x: float, bad: bool, sat: bool, outside: bool, outs: list[Output]
-    ) -> None:
-        """Write sample k to the span; append the reading when k is an output instant."""
-        i, n = self._i, self.n
-        self._f[i] = self._f[i + n] = f
-        self._x[i] = self._x[i + n] = x
-        self._bad[i] = self._bad[i + n] = bad
-        self._sat[i] = self._sat[i + n] = sat
-        self._out[i] = self._out[i + n] = outside
-        self._i = (i + 1) % n
-        self.filled += 1
-        if k % self.filter.factor == 0 and self.filled >= n:
-            outs.append(self._read(k))
-
-    def _read(self, k: int) -> Output:
-        """The reading at output instant k (the span ends at sample k), counted."""
-        s = slice(self._i, self._i + self.n)
-        force = float(self._h @ self._f[s])
+    def _reading(self, k: int, s: slice, ok: bool) -> Output:
+        """The reading at output instant k (the span `s` ends at sample k)."""
+        force = float(self._h @ self._values[s, 0])
         if self.method == "inverse":
-            force -= self.mass * float(self._d2 @ self._x[s])  # f_d = F_em - m x'' (Eq. 11)
-        ok = not self._bad[s].any()
+            force -= self.mass * float(self._d2 @ self._values[s, 1])  # f_d = F_em - m x'' (Eq. 11)
         out = Output(
             k,
             (k - self.delay_samples) * self.dt,
             force,
             ok,
-            bool(self._sat[s].any()),
-            not self._out[s].any(),
+            self._marked(s, SATURATED),
+            not self._marked(s, OUTSIDE),
         )
         self.calibration_ok = out.in_calibrated_range
         if ok:
-            self.outputs += 1
             self.recent.append(force)
-        else:
-            self.withheld += 1
         return out
-
-    def _fill(self, k: int, f: float, x: float, usable: bool, outs: list[Output]) -> None:
-        """Samples last_k+1 .. k-1, not received or held invalid: a straight line from the
-        last sample to (f, x) when `usable`, else bad. A gap longer than the span writes only
-        its last n samples; the readings before those are withheld (counted, not returned)."""
-        missing = k - self.last_k - 1
-        if self.last_k < 0 or missing <= 0:  # nothing before the first sample to bridge
-            return
-        (f0, x0), n = self.last, missing + 1
-        first = max(missing - self.n, 0) + 1  # the first of the gap's samples written
-        if first > 1:  # the unwritten head of the gap: only its readings' count
-            k0, k1, f0_filled = self.last_k + 1, self.last_k + first - 1, self.filled
-            self.filled += k1 - k0 + 1
-            lo = max(k0, k0 - 1 + self.n - f0_filled)  # instants with a full span
-            if lo <= k1:
-                factor = self.filter.factor
-                self.withheld += k1 // factor - (lo - 1) // factor
-        for j in range(first, missing + 1):
-            a = j / n
-            kj = self.last_k + j
-            if usable:
-                self._put(kj, f0 + a * (f - f0), x0 + a * (x - x0), False, False, False, outs)
-            else:
-                self._put(kj, f0, x0, True, False, False, outs)
 
     def push(
         self,
@@ -248,47 +193,26 @@ class Balance:
         model out of the coil gap is a bad sample. Every output instant after the first
         full span yields one reading, published (`valid`) or withheld, and is counted in
         `outputs` or `withheld`: none is ever skipped silently."""
-        if k <= self.seen_k:
-            self.dropped += 1
+        if not self._sequenced(k):
             return []
-        self.received += 1
-        if self.seen_k >= 0 and k > self.seen_k + 1:
-            self.gap_samples += k - self.seen_k - 1  # never received
-        self.seen_k = k
         f = em_force if self.method == "inverse" else f_hat
         finite = math.isfinite(f) and math.isfinite(position)
         self.in_gap = in_gap = 0.0 < position < self.x_hi
         self.valid = valid
-        outs: list[Output] = []
         if not (valid and finite):
-            self.bad_samples += 1
-            if self.last_k >= 0 and not self._bad_run and k - self.last_k <= self.max_bridge:
-                return outs  # held: the next valid sample bridges it
-            # Too long a run to bridge (or nothing to bridge from yet): bad from here on.
-            if self.last_k >= 0 and not self._bad_run:
-                self.long_gaps += 1
-            self._bad_run = True
-            self._fill(k, *self.last, False, outs)
-            self._put(k, *self.last, True, saturated, False, outs)
+            if self._holds(k):
+                return []  # held: the next valid sample bridges it
             self.saturated_samples += saturated
-            self.last_k = k
-            return outs
-        long_gap = self.last_k >= 0 and k - self.last_k - 1 > self.max_bridge
-        if long_gap and not self._bad_run:
-            self.long_gaps += 1
+            return self._mark_bad(k, SATURATED if saturated else 0)
         bad = not in_gap
         if bad:
             self.bad_samples += 1
             f, position = self.last  # a model out of the gap is not measured
-        self._fill(k, f, position, not (long_gap or bad), outs)
         cal = self.calibration
         outside = cal is not None and not (cal.x_range[0] <= position <= cal.x_range[1])
         self.saturated_samples += saturated
-        self._put(k, f, position, bad, saturated, outside, outs)
-        self._bad_run = bad
-        self.last_k = k
-        self.last = (f, position)
-        return outs
+        marks = (SATURATED if saturated else 0) | (OUTSIDE if outside else 0)
+        return self._measured(k, (f, position), bad, marks)
 
     def noise_std(self) -> float:
         """The measurement noise of the last second of readings [N], on the residual

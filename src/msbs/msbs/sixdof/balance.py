@@ -52,6 +52,7 @@ from numpy.typing import NDArray
 
 from msbs.balance.model import AntiAlias, design, residual_noise
 from msbs.balance.params import BALANCE_PARAMS
+from msbs.balance.span import Span
 from msbs.params import ParamError, ParamTable, Value, spec
 from msbs.sixdof.coils import COILS, coil_set
 from msbs.sixdof.params import SIXDOF_TABLE, SixDofSettings
@@ -135,9 +136,10 @@ def _checked(values: Mapping[str, object]) -> dict[str, Value]:
     return out
 
 
-class SixDofBalance:
+class SixDofBalance(Span[WrenchReading]):
     """Streaming 6-DOF balance (module docstring; no rclpy): ``push(k, pose, pose_valid,
-    currents, currents_valid)`` takes sample k and returns the readings it completes."""
+    currents, currents_valid)`` takes sample k and returns the readings it completes; the
+    span's sequencing, bridging and counts are msbs.balance.span's."""
 
     def __init__(self, values: Mapping[str, object]) -> None:
         p = _checked(values)
@@ -169,19 +171,9 @@ class SixDofBalance:
                 np.convolve(h, [1.0, -2.0, 1.0]) / (dt * dt),
             )
         )[:, ::-1].copy()
-        n = self.n = self._taps.shape[1]
-        # Each sample is written twice, at i and i + n, so the span is one slice.
-        self._x = np.zeros((2 * n, _WIDTH))
-        self._bad = np.zeros(2 * n, dtype=bool)
-        self._i = 0
-        self.filled = 0
-        self.last_k = -1  # the newest sample written
-        self.seen_k = -1  # the newest sample received
-        self._bad_run = False
-        self._last: list[float] = [0.0] * _WIDTH
-        self.max_bridge = round(float(p["max_bridge"]) / dt)
-        self.received = self.dropped = self.gap_samples = self.long_gaps = 0
-        self.bad_samples = self.outputs = self.withheld = 0
+        # The columns of a span are one (n, 12) block, the product's right-hand side ("C").
+        max_bridge = round(float(p["max_bridge"]) / dt)
+        super().__init__(self._taps.shape[1], self.filter.factor, max_bridge, _WIDTH)
         self.in_gap = self.valid = False
         self.recent: deque[tuple[float, ...]] = deque(maxlen=max(round(float(p["output_rate"])), 2))
 
@@ -199,19 +191,9 @@ class SixDofBalance:
         e = [math.cos(pose[4]) * cp, math.sin(pose[4]) * cp, -math.sin(pose[3])]
         return [*w, pose[0], pose[1], pose[2], *e]
 
-    def _put(self, k: int, x: Sequence[float], bad: bool, outs: list[WrenchReading]) -> None:
-        i, n = self._i, self.n
-        self._x[i] = self._x[i + n] = x
-        self._bad[i] = self._bad[i + n] = bad
-        self._i = (i + 1) % n
-        self.filled += 1
-        if k % self.filter.factor == 0 and self.filled >= n:
-            outs.append(self._read(k))
-
-    def _read(self, k: int) -> WrenchReading:
-        """The reading at output instant k (module docstring, Eqs. B1-B2), counted."""
-        s = slice(self._i, self._i + self.n)
-        f, d1, d2 = self._taps.dot(self._x[s]).tolist()  # each 12: filtered, e', r'' and e''
+    def _reading(self, k: int, s: slice, ok: bool) -> WrenchReading:
+        """The reading at output instant k of the span `s` (module docstring, Eqs. B1-B2)."""
+        f, d1, d2 = self._taps.dot(self._values[s]).tolist()  # each 12: filtered, e', r'' and e''
         m = self.mass
         fx, fy, fz = m * d2[6] - f[0], m * d2[7] - f[1], m * d2[8] - f[2] + self.weight
         norm = math.sqrt(f[9] * f[9] + f[10] * f[10] + f[11] * f[11])
@@ -229,37 +211,11 @@ class SixDofBalance:
         px, py = -ey / h, ex / h
         yx, yy, yz = -ez * py, ez * px, ex * py - ey * px
         named = (-fx, fy, fz, tx * px + ty * py, tx * yx + ty * yy + tz * yz)
-        ok = not self._bad[s].any()
-        out = WrenchReading(
+        if ok:
+            self.recent.append(named)
+        return WrenchReading(
             k, (k - self.delay_samples) * self.dt, (fx, fy, fz), (tx, ty, tz), named, ok
         )
-        if ok:
-            self.outputs += 1
-            self.recent.append(named)
-        else:
-            self.withheld += 1
-        return out
-
-    def _fill(self, k: int, x: list[float], usable: bool, outs: list[WrenchReading]) -> None:
-        """Samples last_k+1 .. k-1 (lost or held invalid): a straight line from the last
-        sample to `x` when `usable`, else bad. Of a gap longer than the span only its last
-        n samples are written; the readings before those are counted withheld."""
-        missing = k - self.last_k - 1
-        if self.last_k < 0 or missing <= 0:
-            return
-        first = max(missing - self.n, 0) + 1
-        if first > 1:  # the unwritten head of the gap: only its readings' count
-            k0, k1 = self.last_k + 1, self.last_k + first - 1
-            lo = max(k0, k0 - 1 + self.n - self.filled)  # instants with a full span
-            self.filled += k1 - k0 + 1
-            if lo <= k1:
-                factor = self.filter.factor
-                self.withheld += k1 // factor - (lo - 1) // factor
-        x0 = self._last
-        for j in range(first, missing + 1):
-            a = j / (missing + 1)
-            row = [u + a * (v - u) for u, v in zip(x0, x, strict=True)] if usable else x0
-            self._put(self.last_k + j, row, not usable, outs)
 
     def push(
         self,
@@ -272,38 +228,14 @@ class SixDofBalance:
         """Take sample k: C1's pose (x, y, z [m], pitch, yaw [rad]) with its per-axis flags
         and the ten coil currents [A] with theirs; returns the readings this sample
         completes, oldest first (none while an invalid run is held for bridging)."""
-        if k <= self.seen_k:
-            self.dropped += 1
+        if not self._sequenced(k):
             return []
-        self.received += 1
-        if self.seen_k >= 0 and k > self.seen_k + 1:
-            self.gap_samples += k - self.seen_k - 1
-        self.seen_k = k
         finite = math.isfinite(sum(pose)) and math.isfinite(sum(currents))
         self.in_gap = finite and 0.0 < pose[0] < self.x_hi
         self.valid = usable = bool(all(pose_valid) and currents_valid and finite and self.in_gap)
-        outs: list[WrenchReading] = []
         if not usable:
-            self.bad_samples += 1
-            if self.last_k >= 0 and not self._bad_run and k - self.last_k <= self.max_bridge:
-                return outs  # held: the next valid sample bridges it
-            if self.last_k >= 0 and not self._bad_run:
-                self.long_gaps += 1
-            self._bad_run = True
-            self._fill(k, self._last, False, outs)
-            self._put(k, self._last, True, outs)
-            self.last_k = k
-            return outs
-        x = self.sample_vector(pose, currents)
-        long_gap = self.last_k >= 0 and k - self.last_k - 1 > self.max_bridge
-        if long_gap and not self._bad_run:
-            self.long_gaps += 1
-        self._fill(k, x, not long_gap, outs)
-        self._put(k, x, False, outs)
-        self._bad_run = False
-        self.last_k = k
-        self._last = x
-        return outs
+            return [] if self._holds(k) else self._mark_bad(k)  # held: the next bridges it
+        return self._measured(k, self.sample_vector(pose, currents))
 
     def noise_std(self) -> list[float]:
         """Per named axis, the noise of the last second of readings [N or N m] on the
