@@ -198,7 +198,9 @@ class Allocator:
         out: list[float] = pp.dot(np.frombuffer(z)).tolist()
         i_ref, u = out[:n], out[n:]
         if self.uniform:
-            if max(map(abs, u)) <= self.u_lim and max(map(abs, i_ref)) <= self.i_lim:
+            # |v| <= lim for every v, without a call of abs() per element.
+            ul, il = self.u_lim, self.i_lim
+            if max(u) <= ul and min(u) >= -ul and max(i_ref) <= il and min(i_ref) >= -il:
                 return i_ref, u
             return None
         for uk, ik, um, im in zip(u, i_ref, self.um_list, self.im_list, strict=True):

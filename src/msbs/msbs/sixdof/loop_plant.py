@@ -66,6 +66,9 @@ class LoopPlant(SixDofPlant):
         "_dj",
         "_ed",
         "_gz",
+        "_h",
+        "_h_i1",
+        "_h_kw",
         "_half_dt",
         "_hd2",
         "_i1",
@@ -76,6 +79,7 @@ class LoopPlant(SixDofPlant):
         "_jx",
         "_l",
         "_n",
+        "_pack_d",
         "_pack_ui",
         "_pose",
         "_q",
@@ -152,6 +156,13 @@ class LoopPlant(SixDofPlant):
                 ui[n + 3 * k + c, k] = self._a3[k, c]
                 ui[n + 3 * k + c, n + k] = c3[k, c]
         self._coil = ui
+        # The product of `_wrench_impulses` goes into one buffer, read through two views
+        # made once (a new array and two slices a period cost ~1 us): the 6 x 18 rows
+        # composed with the pose offset, and I(T).
+        self._h = np.zeros(6 * 18 + n)
+        self._h_kw = self._h[: 6 * 18].reshape(6, 18)
+        self._h_i1 = self._h[6 * 18 :]
+        self._pack_d = struct.Struct("=6d").pack
         self._q_cache: dict[tuple[int, int, int, int, int], FloatArray] = {}
         self._q_node: Node | None = None
         self._q_mat = np.zeros((0, 0))
@@ -430,10 +441,11 @@ class LoopPlant(SixDofPlant):
                 q = self._q_cache[node.key] = self._compose(node)
             self._q_node = node
             self._q_mat = q
-        h = self._q_mat.dot(ui)
+        np.dot(self._q_mat, ui, out=self._h)  # the same product as .dot(), into the buffer
         n = self._n
-        i1: list[float] = h[-n:].tolist()
-        if max(map(abs, i1)) > self._imin:  # a coil reaches its limit: the slow path
+        i1: list[float] = self._h_i1.tolist()
+        lim = self._imin
+        if max(i1) > lim or min(i1) < -lim:  # a coil reaches its limit: the slow path
             out = self._coil.dot(ui)
             w = out[n:].reshape(n, 3)
             u = ui[:n]
@@ -443,10 +455,12 @@ class LoopPlant(SixDofPlant):
             return kw
         self._i1 = i1
         g = node.pose
-        d = np.array(
-            (1.0, pose[0] - g[0], pose[1] - g[1], pose[2] - g[2], pose[3] - g[3], pose[4] - g[4])
+        d = np.frombuffer(
+            self._pack_d(
+                1.0, pose[0] - g[0], pose[1] - g[1], pose[2] - g[2], pose[3] - g[3], pose[4] - g[4]
+            )
         )
-        out_kw: list[float] = d.dot(h[:-n].reshape(6, 18)).tolist()
+        out_kw: list[float] = d.dot(self._h_kw).tolist()
         return out_kw
 
     def _support_impulses(

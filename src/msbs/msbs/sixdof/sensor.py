@@ -146,7 +146,19 @@ class PoseSensor:
     true pose (x, y, z [m], pitch, yaw [rad]) and returns (values, valid): five floats
     (NaN where dropped) and five flags. ``x`` is the x channel's CcdSensor."""
 
-    __slots__ = ("block", "drop", "k", "latency", "lines", "plain", "rng", "sigma", "steps", "x")
+    __slots__ = (
+        "block",
+        "drop",
+        "dropped",
+        "k",
+        "latency",
+        "lines",
+        "plain",
+        "rng",
+        "sigma",
+        "steps",
+        "x",
+    )
 
     BLOCK = 4096
 
@@ -162,18 +174,20 @@ class PoseSensor:
         self.latency = [c.ccd_latency for c in chans]
         self.lines: list[deque[float]] = [deque() for _ in chans]
         # One generator for the four (seeded as channel 1): their draws come BLOCK
-        # samples at a time, noise first, then the dropout uniforms when any is set.
+        # samples at a time, noise first, then the dropout uniforms when any is set. Both
+        # are kept flat (4 per sample): a list per sample made the cyclic GC run ~100
+        # times in a 10 s loop, and once over every object of the process (16-27 ms).
         self.rng = np.random.default_rng(chans[0].sensor_seed)
-        self.block: list[tuple[list[float], list[float]]] = []
+        self.block: list[float] = []
+        self.dropped: list[bool] = []
         self.k = 0
 
     def _refill(self) -> None:
-        noise = (self.rng.standard_normal((self.BLOCK, 4)) * self.sigma).tolist()
+        self.block = (self.rng.standard_normal((self.BLOCK, 4)) * self.sigma).ravel().tolist()
         if np.any(self.drop > 0.0):
-            dropped = (self.rng.random((self.BLOCK, 4)) < self.drop).tolist()
+            self.dropped = (self.rng.random((self.BLOCK, 4)) < self.drop).ravel().tolist()
         else:
-            dropped = [[False] * 4] * self.BLOCK
-        self.block = list(zip(noise, dropped, strict=True))
+            self.dropped = [False] * (4 * self.BLOCK)
         self.k = 0
 
     def sample(self, pose: Sequence[float]) -> tuple[list[float], list[bool]]:
@@ -183,12 +197,13 @@ class PoseSensor:
                 f"a pose is {len(POSE_AXES)} values (x, y, z, pitch, yaw), got {pose!r}"
             )
         y, ok = self.x.sample(pose[0])
-        if self.k == len(self.block):
+        b = 4 * self.k  # this sample's four draws in the flat block
+        if b == len(self.block):
             self._refill()
-        noise, dropped = self.block[self.k]
+            b = 0
         self.k += 1
         if self.plain:  # steps, no latency, no dropouts (the defaults): written out
-            n1, n2, n3, n4 = noise
+            n1, n2, n3, n4 = self.block[b : b + 4]
             s1, s2, s3, s4 = self.steps
             values = [
                 y,
@@ -200,6 +215,7 @@ class PoseSensor:
             if math.isfinite(values[1] + values[2] + values[3] + values[4]):
                 return values, [ok, True, True, True, True]
             return values, [ok] + [math.isfinite(v) for v in values[1:]]
+        noise, dropped = self.block[b : b + 4], self.dropped[b : b + 4]
         values = [y]
         valid = [ok]
         for j in range(4):
@@ -234,7 +250,9 @@ class CoilCurrentSettings(Settings):
 class CoilCurrentSensor:
     """Gaussian noise of `current_noise` rms on each coil's current, independent per coil
     (one numpy generator seeded with sensor_seed + 1, as the x-axis current sensor's; drawn
-    BLOCK samples at a time, the same numbers as one draw per sample)."""
+    BLOCK samples at a time, the same numbers as one draw per sample). `block` holds them
+    flat (`count` per sample; no list per sample for the cyclic GC to count), `k` is the
+    next sample's index in it."""
 
     __slots__ = ("block", "count", "k", "noise", "rng")
 
@@ -244,7 +262,7 @@ class CoilCurrentSensor:
         self.noise = settings.current_noise
         self.count = coils
         self.rng = np.random.default_rng(settings.sensor_seed + 1)
-        self.block: list[list[float]] = []
+        self.block: list[float] = []
         self.k = 0
 
     def sample(self, currents: Sequence[float]) -> tuple[list[float], bool]:
@@ -253,11 +271,13 @@ class CoilCurrentSensor:
         if len(currents) != self.count:
             raise ValueError(f"{self.count} coil currents expected, got {len(currents)}")
         if self.noise > 0.0:
-            if self.k == len(self.block):
-                draw = self.noise * self.rng.standard_normal((self.BLOCK, self.count))
-                self.block = draw.tolist()
-                self.k = 0
-            out = list(map(add, currents, self.block[self.k]))
+            n = self.count
+            b = n * self.k
+            if b == len(self.block):
+                draw = self.noise * self.rng.standard_normal((self.BLOCK, n))
+                self.block = draw.ravel().tolist()
+                self.k = b = 0
+            out = list(map(add, currents, self.block[b : b + n]))
             self.k += 1
         else:
             out = [float(c) for c in currents]
