@@ -1,7 +1,7 @@
 """`msbs run --dof 6 --lockstep` (msbs_bringup.run_dof6): the four 6-DOF node processes
 started from the registry give `msbs sim --dof 6`'s JSON for the same settings (the
-lockstep graph is the offline loop), and what the 6-DOF graph does not take is refused
-(exit 2), a node's start-up refusal included, naming why.
+lockstep graph is the offline loop; the lift-off from the support too), and what the 6-DOF
+graph does not take is refused (exit 2), a node's start-up refusal included, naming why.
 
 Each run is a `msbs` process of its own: the runner claims its own DDS domain and exports
 it, which must not leak into this test process.
@@ -31,8 +31,10 @@ def _msbs(*argv: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str
     )
 
 
-def test_run_dof6_lockstep_gives_the_offline_json() -> None:
-    case = ["--dof", "6", "--scenario", "y-step", "--duration", "1.2", "--json"]
+def _graph_and_offline(*case: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The JSON of `msbs run --lockstep` and of `msbs sim` for the same `case`, the
+    graph's checked equal to the offline one but for its own figures (OWN, and the two
+    reported to 6 digits or from the states' omega: compared here to rounding)."""
     ran = _msbs("run", "--lockstep", *case)
     assert ran.returncode == EXIT_OK, ran.stderr[-2000:]
     graph: dict[str, Any] = json.loads(ran.stdout)
@@ -40,8 +42,8 @@ def test_run_dof6_lockstep_gives_the_offline_json() -> None:
     assert sim.returncode == EXIT_OK, sim.stderr[-2000:]
     offline: dict[str, Any] = json.loads(sim.stdout)
     info = graph["graph"]
-    assert info["steps"] == 2400 and set(info["exit_codes"].values()) == {0}, info
-    print(f"msbs run --dof 6 --lockstep: 2400 steps in {info['wall_s']:.1f} s")
+    assert set(info["exit_codes"].values()) == {0}, info
+    print(f"msbs run {' '.join(case)} --lockstep: {info['steps']} steps in {info['wall_s']:.1f} s")
     keys = (set(graph) | set(offline)) - OWN
     differ = {k: (graph.get(k), offline.get(k)) for k in keys if graph.get(k) != offline.get(k)}
     # Reported to 6 digits, and roll's rate from the states' omega (to rounding): below.
@@ -50,7 +52,28 @@ def test_run_dof6_lockstep_gives_the_offline_json() -> None:
     assert graph["condition_number_max"] == pytest.approx(offline["condition_number_max"], 1e-5)
     assert graph["roll"]["final_rad"] == offline["roll"]["final_rad"]
     assert graph["roll"]["rate_max_rad_s"] == pytest.approx(offline["roll"]["rate_max_rad_s"])
+    return graph, offline
+
+
+def test_run_dof6_lockstep_gives_the_offline_json() -> None:
+    graph, _ = _graph_and_offline(
+        "--dof", "6", "--scenario", "y-step", "--duration", "1.2", "--json"
+    )
+    assert graph["graph"]["steps"] == 2400
     assert graph["axes"]["y"]["swing_mm"] > 0.3  # the 0.05 N step moved the rod
+
+
+def test_run_dof6_lockstep_lift_off_gives_the_offline_json() -> None:
+    # The rod on its support, lifted from 0.5 s along the 1 s ramp: 1.6 s hold the lift-off
+    # and the rise to within 5 % of the lift (docs/model-6dof.md Section 18).
+    graph, offline = _graph_and_offline(
+        "--dof", "6", "--scenario", "liftoff", "--duration", "1.6", "--json"
+    )
+    assert graph["graph"]["steps"] == 3200
+    lift = graph["liftoff"]
+    assert lift == offline["liftoff"]  # lift-off time, contacts, rise, deviations, voltages
+    assert 0.0 < lift["liftoff_s"] < 1.0 and lift["touchdowns"] >= 1, lift
+    assert lift["lift_height_mm"] == pytest.approx(5.0, abs=0.01)
 
 
 @pytest.mark.parametrize(
@@ -60,12 +83,23 @@ def test_run_dof6_lockstep_gives_the_offline_json() -> None:
         (("--lockstep", "--respawn"), "--respawn is not offered with --dof 6"),
         (("--lockstep", "--set", "lateral_k_d=0"), "the z axis has an eigenvalue"),
         (("--lockstep", "--set", "no_such_thing=1"), "no_such_thing"),
-        # Modelled offline, not by the graph's nodes: refused, never silently left out.
-        (("--lockstep", "--set", "support=edges"), "support: `msbs sim --dof 6` models it"),
-        (("--set", "lift_time=1"), "lift_time: `msbs sim --dof 6` models it"),
+        # The support and the lift-off reference are the nodes' (below); a bad value is
+        # refused by the node that declares it.
+        (("--lockstep", "--set", "support_notch=2"), "support_notch"),
     ],
 )
 def test_run_dof6_refusals_name_why(argv: tuple[str, ...], says: str) -> None:
     ran = _msbs("run", "--dof", "6", "--duration", "0.2", *argv, timeout=120.0)
     assert ran.returncode == EXIT_REFUSED, (ran.returncode, ran.stderr[-2000:])
     assert says in ran.stderr, ran.stderr[-2000:]
+
+
+def test_run_dof6_gives_the_support_to_the_plant_and_the_lift_to_the_controller() -> None:
+    ran = _msbs(
+        "run", "--dof", "6", "--lockstep", "--set", "support=edges", "--set", "lift_time=0.8",
+        "--duration", "0.2", "--dry-run", timeout=120.0,
+    )  # fmt: skip
+    assert ran.returncode == EXIT_OK, ran.stderr[-2000:]
+    lines = {line.split()[0].rsplit("/", 1)[-1]: line for line in ran.stdout.splitlines()}
+    assert "-p support:=edges" in lines["sixdof_plant_sim"], lines
+    assert "-p lift_time:=0.8" in lines["sixdof_controller"], lines

@@ -146,11 +146,16 @@ def _same(name: str, graph_rows: np.ndarray, sim_rows: np.ndarray) -> None:
         )
 
 
-def test_sixdof_lockstep_equals_the_offline_simulator(
-    ros_context: Any, executor: Any, build: Callable[..., dict[str, Any]]
-) -> None:
-    values = settings_6dof("paper-sim", "square", "dfcf", OVERRIDES)
-    duration = 0.6
+def _lockstep_equals_sim(
+    ros_context: Any,
+    executor: Any,
+    build: Callable[..., dict[str, Any]],
+    values: dict[str, object],
+    duration: float,
+) -> tuple[Any, dict[str, Any]]:
+    """Run the four nodes in lockstep for `duration` and check every sample of the loop's
+    series bit for bit against `simulate_6dof` of the same values; (the offline result,
+    the nodes)."""
     n = round(duration / 0.0005)
     rec = Recorder(ros_context)
     executor.add_node(rec.node)
@@ -177,19 +182,44 @@ def test_sixdof_lockstep_equals_the_offline_simulator(
         _same("demand", rec.series(command, "demand_0", 5, n), sim.demand)
         _same("achieved", rec.series(command, "achieved_0", 5, n), sim.achieved)
         _same("estimates", rec.series(estimate, "estimate_0", 5, n), sim.estimates)
-        # The run did something: the x load moved the rod and the y step pushed it.
-        assert np.ptp(sim.pose[200:, 0]) > 1e-4 and np.ptp(sim.pose[200:, 1]) > 1e-5
-        # The whole-loop check ran with each peer's reported values, and passed.
-        for name in ("controller", "disturbance_estimator"):
-            guard = nodes[name].loop_guard
-            assert guard.passed and guard.guard.peers(), (name, guard.guard.reason)
         plant = nodes["plant"]
         assert plant.complete and plant.watch.timeouts == 0 and plant.stepper.resends == 0
         assert nodes["controller"].out.sent == n and nodes["pose_sensor"].out.sent == n
         assert len(rec.got[state]) == n and len(rec.got[current]) == n
+        return sim, nodes
     finally:
         executor.remove_node(rec.node)
         rec.node.destroy_node()
+
+
+def test_sixdof_lockstep_equals_the_offline_simulator(
+    ros_context: Any, executor: Any, build: Callable[..., dict[str, Any]]
+) -> None:
+    values = settings_6dof("paper-sim", "square", "dfcf", OVERRIDES)
+    sim, nodes = _lockstep_equals_sim(ros_context, executor, build, values, 0.6)
+    # The run did something: the x load moved the rod and the y step pushed it.
+    assert np.ptp(sim.pose[200:, 0]) > 1e-4 and np.ptp(sim.pose[200:, 1]) > 1e-5
+    # The whole-loop check ran with each peer's reported values, and passed.
+    for name in ("controller", "disturbance_estimator"):
+        guard = nodes[name].loop_guard
+        assert guard.passed and guard.guard.peers(), (name, guard.guard.reason)
+
+
+def test_sixdof_lockstep_lift_off_equals_the_offline_simulator(
+    ros_context: Any, executor: Any, build: Callable[..., dict[str, Any]]
+) -> None:
+    # The rod rests on the support 5 mm below hover and is lifted along the 1 s ramp;
+    # 0.55 s holds the rest on the support, the lift-off (0.358 s at paper-sim) and the
+    # ramp's start from 0.5 s.
+    values = settings_6dof("paper-sim", "liftoff", "dfcf")
+    assert values["support"] == "edges" and values["lift_time"] == 1.0
+    sim, nodes = _lockstep_equals_sim(ros_context, executor, build, values, 0.55)
+    assert nodes["plant"].plant.support is not None
+    assert nodes["controller"].ctl.reference is not None
+    # The run did something: the support held the rod 5 mm down at first (its centre at
+    # support_z), then the ramp moved z up.
+    z = sim.pose[:, 2]
+    assert abs(z[0] - values["z0"]) < 1e-4 and z[-1] > z[900] + 1e-6
 
 
 def test_bad_parameters_are_refused_by_name(

@@ -50,6 +50,7 @@ import numpy as np
 import msbs_bag as bag
 from msbs.params import ParamError, ParamTable, Value, parse_assignment
 from msbs.sixdof.simulator import (
+    SIXDOF_OFFLINE_SCENARIOS,
     SIXDOF_PARAMS_ALL,
     SIXDOF_SCENARIOS,
     SixDofResult,
@@ -88,10 +89,9 @@ def _refuse(args: argparse.Namespace) -> None:
             "--compose with --dof 6 --lockstep: one process per node (none) only; in real "
             "time all, pairs or none"
         )
-    if args.scenario not in SIXDOF_SCENARIOS:
-        raise ParamError(
-            f"--scenario {args.scenario}: with --dof 6 allowed {', '.join(SIXDOF_SCENARIOS)}"
-        )
+    scenarios = {**SIXDOF_SCENARIOS, **SIXDOF_OFFLINE_SCENARIOS}  # liftoff: the nodes model it
+    if args.scenario not in scenarios:
+        raise ParamError(f"--scenario {args.scenario}: with --dof 6 allowed {', '.join(scenarios)}")
 
 
 def node_values(
@@ -103,8 +103,8 @@ def node_values(
     """Per node, the run's values its table declares that differ from the preset's
     defaults, then `extra` (node-only names, each refused unless some node declares it).
     `given`: the model names the user set; one that no node declares is refused (`msbs
-    sim --dof 6` models it, the graph would silently run without it: the support and the
-    lift-off reference, say)."""
+    sim --dof 6` models it, the graph would silently run without it). The support
+    (sixdof_plant_sim) and the lift-off reference (sixdof_controller) are the nodes'."""
     preset = str(values["preset"])
     for name in extra:
         if not any(name in t for t in tables.values()):

@@ -17,7 +17,11 @@ with the estimator node's reported values): the 6-DOF loop linearised about hove
 (SixDofClosedLoop.check) must hold every axis, else the start-up ends the node (exit 2), a
 change is refused with the reason naming the axis, and an estimator whose report makes the
 loop fail is noted at ERROR; `allow_unstable` runs anyway with a warning. A value the
-controller cannot run is refused naming it. Accepted changes rebuild the controller
+controller cannot run is refused naming it. With `lift_time` > 0 (LIFT_PARAMS, the lift-off
+scenario's; docs/model-6dof.md Section 18) the controller runs the offline loop's lift-off
+reference (msbs.sixdof.support.LiftReference): the y, z, pitch and yaw targets follow the
+measured rest pose until `lift_start`, then the minimum-jerk ramp to hover with its
+feed-forward. Accepted changes rebuild the controller
 between two steps (its integrators start again). `~/estop` latches 0 V on every coil
 until `~/rearm` (std_srvs/Trigger). The plant's latch (sixdof_plant_sim: /msbs/sixdof/safety,
 TRANSIENT_LOCAL; msbs_graph.safety.PlantLatch, as the one-axis controller's) is followed: a
@@ -42,6 +46,8 @@ from msbs.sixdof.controller import (
     SixDofControllerSettings,
 )
 from msbs.sixdof.loop_check import CONTROLLER, SixDofLoopGuard
+from msbs.sixdof.step import lift_reference_of
+from msbs.sixdof.support import LIFT_PARAMS, LiftReference
 from msbs.topics import SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_ESTIMATE, SIXDOF_POSE
 from msbs_graph import wire
 from msbs_graph.loop_guard import WholeLoopGuard
@@ -67,16 +73,28 @@ _NO_ESTIMATE = (0.0,) * 5  # f(-1): none before sample 0
 
 
 def build_controller(values: dict[str, Value]) -> SixDofController:
-    """The controller of `values`; ParamError for values it cannot run."""
-    return SixDofController(SixDofControllerSettings.from_values(values))
+    """The controller of `values` with its lift-off reference when `lift_time` > 0 (as
+    the offline loop's: msbs.sixdof.step.lift_reference_of); ParamError for values it
+    cannot run."""
+    ctl = SixDofController(SixDofControllerSettings.from_values(values))
+    ctl.reference = lift_reference_of(values, ctl)
+    return ctl
+
+
+def _carry(old: LiftReference | None, new: LiftReference | None, k: int) -> None:
+    """A rebuilt controller's lift reference goes on from sample `k` with the rest pose
+    the old one measured (its ramp starts from there, not from zero)."""
+    if old is not None and new is not None:
+        new.k, new.rest, new.n_rest = k, list(old.rest), old.n_rest
 
 
 class SixDofControllerNode(LoopNode):
     """The 6-DOF `controller` node (module docstring): publishes
     /msbs/sixdof/controller/commands from the pose, the currents and the estimates."""
 
-    TABLE = ParamTable.union(GRAPH_PARAMS, LOOP_PARAMS, SIXDOF_CONTROLLER_TABLE)
-    FIXED = ("control_period",)
+    TABLE = ParamTable.union(GRAPH_PARAMS, LOOP_PARAMS, SIXDOF_CONTROLLER_TABLE, LIFT_PARAMS)
+    # The lift-off schedule is the run's, as the period is.
+    FIXED = ("control_period", *LIFT_PARAMS.names())
 
     def __init__(self, node_name: str = "controller", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
@@ -159,10 +177,11 @@ class SixDofControllerNode(LoopNode):
 
     def lockstep_restart(self, k: int) -> None:
         """Start the controller afresh at step k (a late joiner going back); an e-stop
-        is kept."""
-        estopped = self.ctl.estopped
+        and the lift-off schedule's progress are kept."""
+        old = self.ctl
         self.ctl = build_controller(self.values)
-        if estopped:
+        _carry(old.reference, self.ctl.reference, k)
+        if old.estopped:
             self.ctl.estop()
 
     def _estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

@@ -8,7 +8,10 @@ the C1 node `pose_sensor` samples) and the ten coils' measured currents (CoilCur
 msbs.sixdof.sensor.CoilCurrentSensor, seeded sensor_seed + 1); then it holds the ten
 voltages the coil guard gives for step k over the period under the five loads of
 t = k T_s (msbs.sixdof.loads, the moments about the rod's axes at its attitude of the
-period's start): `SixDofPlantSide.hold`, the offline loop's own step.
+period's start): `SixDofPlantSide.hold`, the offline loop's own step. With `support=edges`
+(SUPPORT_PARAMS; the lift-off scenario, docs/model-6dof.md Section 18) the rod rests on the
+support's two V-notched edges and `hold` integrates their contact wherever the rod can
+reach them, as offline: msbs.sixdof.step.support_of builds the same Support into LoopPlant.
 
 The coils are the plant side's, as plant_sim's coil is (msbs.runtime.coil_guard, one
 CoilGuard over the vector of ten voltages): a command is applied only if it comes from
@@ -64,7 +67,8 @@ from msbs.sixdof.loop_plant import LoopPlant
 from msbs.sixdof.params import SIXDOF_TABLE, SixDofSettings
 from msbs.sixdof.pose import quat_from_angles, rotation_matrix
 from msbs.sixdof.sensor import CoilCurrentSensor, CoilCurrentSettings
-from msbs.sixdof.step import SixDofPlantSide
+from msbs.sixdof.step import SixDofPlantSide, support_of
+from msbs.sixdof.support import SUPPORT_PARAMS
 from msbs.sixdof.table import WRENCH_TABLE_PARAMS, WrenchTableSettings
 from msbs.topics import CLOCK, SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_LOOP_LINKS, SIXDOF_STATE
 from msbs_graph import wire
@@ -107,14 +111,16 @@ class SixDofPlantNode(LoopNode):
         DISTURBANCE_PARAMS,
         LOAD_PARAMS,
         START_PARAMS,
+        SUPPORT_PARAMS,
         GUARD_PARAMS,
     )
-    # The rod, coils, K table, start pose and bound writer are the run's; loads, sensor
-    # noise and the guard's bounds may change between two steps.
+    # The rod, coils, K table, start pose, support and bound writer are the run's; loads,
+    # sensor noise and the guard's bounds may change between two steps.
     FIXED = (
         *SIXDOF_TABLE.names(),
         *WRENCH_TABLE_PARAMS.names(),
         *START_PARAMS.names(),
+        *SUPPORT_PARAMS.names(),
         "command_publisher",
     )
 
@@ -127,6 +133,9 @@ class SixDofPlantNode(LoopNode):
         self.plant.reset(
             np.array([settings.x0, start.y0, start.z0]), quat_from_angles(start.pitch0, start.yaw0)
         )
+        # The support under the rod (`support`, the lift-off scenario's), as the offline
+        # loop builds it; None: none.
+        self.plant.support = support_of(v, self.plant)
         # The offline loop's plant half: hold() is step 4; C1 is the pose_sensor node.
         self.side = SixDofPlantSide(self.plant)
         self.amps = CoilCurrentSensor(CoilCurrentSettings.from_values(v), COILS)

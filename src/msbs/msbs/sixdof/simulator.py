@@ -83,8 +83,8 @@ SIXDOF_SCENARIOS: dict[str, dict[str, object]] = {
     # 1 mN m: the 0.098 N of the paper's x step at a 10 mm arm.
     "pitch-step": {"load_pitch": "step", "load_pitch_amplitude": 0.001},
 }
-# The scenarios of the offline loop alone (the 6-DOF graph's nodes have no support or lift
-# reference yet, so `msbs run --dof 6` does not list them).
+# The scenarios with the support and the lift reference (the 6-DOF graph's nodes model
+# them too: `msbs run --dof 6` takes them, msbs_bringup.run_dof6).
 SIXDOF_OFFLINE_SCENARIOS: dict[str, dict[str, object]] = {
     # The seed's Figure 10 (docs Section 18): the rod rests on its support under the x
     # target, is lifted to hover along a 1 s minimum-jerk ramp from 0.5 s, and the paper's

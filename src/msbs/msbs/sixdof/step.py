@@ -47,7 +47,14 @@ from msbs.sixdof.sensor import (
 from msbs.sixdof.support import LiftReference, LiftSettings, Support, SupportSettings
 from msbs.sixdof.table import WrenchTableSettings, hover_pose
 
-__all__ = ["SixDofControls", "SixDofLoop", "SixDofPeriod", "SixDofPlantSide"]
+__all__ = [
+    "SixDofControls",
+    "SixDofLoop",
+    "SixDofPeriod",
+    "SixDofPlantSide",
+    "lift_reference_of",
+    "support_of",
+]
 
 _ALL_VALID = (True,) * 5
 
@@ -132,24 +139,39 @@ class SixDofPeriod(NamedTuple):
     f_hat: list[float]
 
 
+def support_of(values: Mapping[str, object], plant: LoopPlant) -> Support | None:
+    """The support under `plant` when the run's values ask for one, else None
+    (msbs.sixdof.support; absent in every scenario but the lift-off). The offline loop
+    and the graph's plant node both build it here."""
+    sup = SupportSettings.from_values(values) if "support" in values else None
+    if sup is None or sup.support == "none":
+        return None
+    m = plant.settings.model
+    return Support(
+        sup,
+        m.rod_radius,
+        m.rod_length,
+        m.mass,
+        float(plant.J[1]),
+        float(hover_pose(plant.settings)[0]),
+        plant.dt,
+    )
+
+
+def lift_reference_of(values: Mapping[str, object], ctl: SixDofController) -> LiftReference | None:
+    """`ctl`'s lift-off reference when the run's values ask for one (lift_time > 0),
+    else None (the offline loop and the graph's controller node both build it here)."""
+    lift = LiftSettings.from_values(values) if "lift_time" in values else None
+    if lift is None or lift.lift_time <= 0.0:
+        return None
+    return LiftReference(lift, ctl)
+
+
 def _lift_off(values: Mapping[str, object], plant: LoopPlant, ctl: SixDofController) -> None:
     """The support under `plant` and the lift-off reference of `ctl` when the run's values
     ask for them (msbs.sixdof.support; both absent in every scenario but the lift-off)."""
-    sup = SupportSettings.from_values(values) if "support" in values else None
-    if sup is not None and sup.support != "none":
-        m = plant.settings.model
-        plant.support = Support(
-            sup,
-            m.rod_radius,
-            m.rod_length,
-            m.mass,
-            float(plant.J[1]),
-            float(hover_pose(plant.settings)[0]),
-            plant.dt,
-        )
-    lift = LiftSettings.from_values(values) if "lift_time" in values else None
-    if lift is not None and lift.lift_time > 0.0:
-        ctl.reference = LiftReference(lift, ctl)
+    plant.support = support_of(values, plant)
+    ctl.reference = lift_reference_of(values, ctl)
 
 
 class SixDofLoop:
