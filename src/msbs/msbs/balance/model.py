@@ -21,6 +21,9 @@ gap) is withheld and counted, never published as a measurement; one whose span s
 coil voltage saturated is published and flagged, since the estimate then relies on the
 model beyond its authority.
 
+The span, its sequencing, bridging and counts are the ones the 6-DOF balance uses too
+(msbs.balance.span); this module holds the columns and the reading (Eq. 11).
+
 The noise figure (`noise_std`, the node's `noise_std_N` and `noise_pct_fs`) is taken on
 the residual of the last second of readings after the load: a straight line per fifth of
 the second taken out, the median of the five residual variances; a step of the load is

@@ -37,7 +37,9 @@ the rod's pitch and third axes at the measured attitude.
 Lost samples and invalid ones (a C1 axis dropped, a current not valid, the rod's centre
 out of the coil gap) are bridged by a straight line up to `max_bridge`; a longer gap
 withholds every reading whose filter span holds it (counted, never published). Every
-output instant after the first full span gives one reading, published or withheld.
+output instant after the first full span gives one reading, published or withheld. That
+span, its sequencing, bridging and counts are the one-axis balance's (msbs.balance.span);
+this module holds the columns and the reading (Eqs. B1-B2).
 """
 
 from __future__ import annotations
