@@ -24,9 +24,7 @@ import json
 import math
 import os
 import signal
-import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -34,8 +32,9 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import child_processes
 from host_witness import retried_on_host_stall
+from realtime_run import MsbsRun, ProbeThread
+from realtime_run import wait_for as _wait_for
 
 import msbs_bag as bag
 from msbs import topics
@@ -70,7 +69,7 @@ TABLE_KEYS = (
 
 
 # ------------------------------------------------------------------------ the run
-class Run:
+class Run(MsbsRun):
     """A real-time `msbs run` in its own process group, with its bag and node logs."""
 
     def __init__(
@@ -78,7 +77,7 @@ class Run:
     ) -> None:
         self.tmp = tmp
         self.bag = tmp / "bag"
-        self.proc = subprocess.Popen(
+        super().__init__(
             [
                 sys.executable,
                 "-m",
@@ -97,15 +96,13 @@ class Run:
                 str(self.bag),
                 *args,
             ],
-            cwd=tmp,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            start_new_session=True,
+            tmp,
         )
-        self.code = -1
-        self.summary: dict[str, Any] = {}
-        self.err = ""
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        """The run's JSON summary (empty until `finish`)."""
+        return self.out
 
     def log(self, node: str) -> str:
         """The log of the process that runs `node` (`plant+ccd_sensor.log` in pairs)."""
@@ -123,27 +120,10 @@ class Run:
     def pid_of(self, node: str) -> int:
         """The pid of the process that runs `node`: its own executable, or the
         loop_container whose --nodes holds it."""
-        exe = {row[2]: row[1] for row in NODES}[node]
-
-        def runs(cmd: str) -> bool:
-            words = cmd.split()
-            if "--nodes" in words:
-                return node in words[words.index("--nodes") + 1].split(",")
-            return f"/{exe} " in cmd
-
-        found = [p for p, cmd in _children(self.proc.pid).items() if runs(cmd)]
-        assert len(found) == 1, _children(self.proc.pid)
-        return found[0]
+        return self.pid_of_member(node, {row[2]: row[1] for row in NODES}[node])
 
     def finish(self, timeout: float = 600.0) -> Run:
-        try:
-            out, self.err = self.proc.communicate(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            out, self.err = self.proc.communicate()
-            raise AssertionError(f"msbs run did not finish: {self.err[-3000:]}") from None
-        self.code = self.proc.returncode
-        self.summary = json.loads(out) if out.strip() else {}
+        super().finish(timeout)
         if os.environ.get(TABLE_ENV):
             self._record(Path(os.environ[TABLE_ENV]))
         return self
@@ -187,8 +167,7 @@ class Run:
         return {k: v[order] for k, v in st.items()}
 
     def failures(self) -> str:
-        verdict = self.summary.get("verdict") or {}
-        return json.dumps(verdict.get("failures", [])) + " " + str(self.summary.get("failure"))
+        return self.verdict_failures() + " " + str(self.summary.get("failure"))
 
 
 def _node(summary: dict[str, Any], name: str) -> dict[str, str]:
@@ -200,20 +179,8 @@ def _node(summary: dict[str, Any], name: str) -> dict[str, str]:
     )
 
 
-def _children(pid: int) -> dict[int, str]:
-    return child_processes(pid)
-
-
-def _wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)
-
-
 # ------------------------------------------------------------------------ the probe
-class Probe:
+class Probe(ProbeThread):
     """This test's own node on the run's domain: it watches the plant's steps, injects
     messages and calls services, spun by a thread of its own."""
 
@@ -225,6 +192,7 @@ class Probe:
         from msbs_graph.process import make_executor
         from msbs_interfaces.msg import PlantState, PositionMeasurement
 
+        super().__init__()  # spin_once waits up to 10 ms itself: no pause between
         # Light, as the loop's nodes are (no parameter services, the EventsExecutor): it
         # takes two 2 kHz streams, and a SingleThreadedExecutor on a loaded machine took
         # one sample in ten to twenty of them (best effort, depth 1: the rest replaced).
@@ -233,7 +201,6 @@ class Probe:
         )
         self.executor: Any = make_executor("events", ros_context)
         self.executor.add_node(self.node)
-        self.step = -1
         self.step_at = time.monotonic()  # when the step last advanced
         self.node.create_subscription(
             PlantState, topics.STATE, self._on_state, qos.input_qos(lockstep=False)
@@ -251,10 +218,7 @@ class Probe:
         self.positions = Polled(
             self.passive, PositionMeasurement, topics.POSITION, qos.input_qos(lockstep=False)
         )
-        self.error: Exception | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
+        self.start()
 
     def reset(self) -> None:
         """Forget the last run (a new attempt: retried_on_host_stall)."""
@@ -315,16 +279,8 @@ class Probe:
                 self.forged_k = (self.forged_k[0] if self.forged > 1 else k, k)
             time.sleep(0.001)  # the forgeries' pacing, not a wait for a condition
 
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            try:
-                self.executor.spin_once(timeout_sec=0.01)
-            except Exception as exc:  # a callback's error: kept for the test to raise
-                self.error = exc
-                return
-
-    def at_step(self, k: int, timeout: float = 300.0) -> None:
-        _wait_for(lambda: self.step >= k, timeout, f"the plant's step {k}")
+    def once(self) -> None:
+        self.executor.spin_once(timeout_sec=0.01)
 
     def call(self, service: str, timeout: float = 30.0) -> Any:
         from std_srvs.srv import Trigger
@@ -349,13 +305,11 @@ class Probe:
         return n
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5.0)
+        self.stop()
         self.executor.shutdown()
         self.node.destroy_node()
         self.passive.destroy_node()
-        if self.error is not None:  # a callback's error ended the spin: the test fails
-            raise self.error
+        self.raise_error()  # a callback's error ended the spin: the test fails
 
 
 @pytest.fixture

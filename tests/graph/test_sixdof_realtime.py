@@ -26,21 +26,18 @@ processes tens of ms, which is not the fault under test either.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
 import subprocess
-import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from conftest import child_processes
 from host_witness import retried_on_host_stall
+from realtime_run import MsbsRun, ProbeThread
 
 from msbs.topics import SIXDOF_STATE
 
@@ -54,49 +51,19 @@ COILS = 10
 VERDICT_FAILED = 3
 
 
-class Run:
+class Run(MsbsRun):
     """A real-time `msbs run --dof 6` in its own process group, its JSON read at the end."""
 
     def __init__(self, tmp: Path, *args: str, duration: float) -> None:
         exe = shutil.which("msbs")
         assert exe, "msbs is not on PATH (run the tests through scripts/in-env)"
         argv = [exe, "run", "--dof", "6", "--json", "--duration", str(duration)]
-        self.proc = subprocess.Popen(
-            [*argv, *HOLD, *args],
-            cwd=tmp,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            start_new_session=True,
-        )
-        self.out: dict[str, Any] = {}
-        self.err = ""
-        self.code = -1
+        super().__init__([*argv, *HOLD, *args], tmp)
 
     def pid_of(self, executable: str) -> int:
-        """The pid of the process that runs `executable`'s node: its own, or the
-        loop_container whose --nodes names it."""
-
-        def runs(cmd: str) -> bool:
-            words = cmd.split()
-            if "--nodes" in words:
-                return executable in words[words.index("--nodes") + 1].split(",")
-            return f"/{executable} " in cmd
-
-        found = [p for p, cmd in child_processes(self.proc.pid).items() if runs(cmd)]
-        assert len(found) == 1, child_processes(self.proc.pid)
-        return found[0]
-
-    def finish(self, timeout: float = 600.0) -> Run:
-        try:
-            out, self.err = self.proc.communicate(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            out, self.err = self.proc.communicate()
-            raise AssertionError(f"msbs run did not finish: {self.err[-3000:]}") from None
-        self.code = self.proc.returncode
-        self.out = json.loads(out) if out.strip() else {}
-        return self
+        """The pid of the process that runs `executable`'s node (a 6-DOF member is named by
+        its executable: msbs_bringup.container)."""
+        return self.pid_of_member(executable, executable)
 
     @property
     def graph(self) -> dict[str, Any]:
@@ -108,10 +75,10 @@ class Run:
         return dict(self.graph["plant_guard"])
 
     def failures(self) -> str:
-        return json.dumps(self.out.get("verdict", {}).get("failures", []))
+        return self.verdict_failures()
 
 
-class Probe:
+class Probe(ProbeThread):
     """This test's node on the run's domain: every plant state's step, coil voltages and
     in_gap, taken by a thread of its own from a reliable reader that no executor spins
     (nothing dispatched per message, so it keeps up with 2 kHz)."""
@@ -123,6 +90,7 @@ class Probe:
         from msbs_graph.endpoints import Polled
         from msbs_interfaces.msg import SixDofPlantState
 
+        super().__init__(pause_s=0.005)  # the reader's queue holds what arrives meanwhile
         self.node = Node(
             "sixdof_rt_probe",
             context=ros_context,
@@ -134,10 +102,7 @@ class Probe:
         self.reader = Polled(self.node, SixDofPlantState, SIXDOF_STATE, qos.input_qos(True))
         self.voltage: dict[int, tuple[float, ...]] = {}
         self.in_gap: dict[int, bool] = {}
-        self.step = -1
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._take, daemon=True)
-        self._thread.start()
+        self.start()
 
     def reset(self) -> None:
         """Forget the last attempt (retried_on_host_stall)."""
@@ -145,16 +110,11 @@ class Probe:
         self.in_gap.clear()
         self.step = -1
 
-    def _take(self) -> None:
-        while not self._stop.is_set():
-            while (rec := self.reader.take()) is not None:
-                self.voltage[rec.step] = tuple(rec[self.v0 : self.v0 + COILS])
-                self.in_gap[rec.step] = bool(rec[self.gap])
-                self.step = max(self.step, rec.step)
-            self._stop.wait(0.005)  # the reader's queue holds what arrives meanwhile
-
-    def at_step(self, k: int, timeout: float = 300.0) -> None:
-        _wait_for(lambda: self.step >= k, timeout, f"the plant's step {k}")
+    def once(self) -> None:
+        while (rec := self.reader.take()) is not None:
+            self.voltage[rec.step] = tuple(rec[self.v0 : self.v0 + COILS])
+            self.in_gap[rec.step] = bool(rec[self.gap])
+            self.step = max(self.step, rec.step)
 
     def voltages(self) -> tuple[int, np.ndarray]:
         """(the first step seen, the coil voltages of every state from it, by step): the
@@ -166,9 +126,9 @@ class Probe:
         return first, np.array([self.voltage[k] for k in steps])
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5.0)
+        self.stop()
         self.node.destroy_node()
+        self.raise_error()
 
 
 @pytest.fixture
@@ -178,14 +138,6 @@ def probe(ros_context: Any) -> Iterator[Probe]:
         yield p
     finally:
         p.close()
-
-
-def _wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)
 
 
 def landing(u: np.ndarray, after: int) -> tuple[int, int, int]:

@@ -1,0 +1,128 @@
+"""What the real-time graph tests share (tests/graph/test_realtime_faults.py, the one-axis
+fault suite, and tests/graph/test_sixdof_realtime.py): a real-time `msbs run` in a process
+group of its own, finished with its JSON (killed, and the test failed, if it does not end);
+the pid of the process that runs a node, alone or composed in a loop_container; a probe
+node's thread that takes what it watches until closed; waiting on a condition with a bound.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Self
+
+from conftest import child_processes
+
+__all__ = ["MsbsRun", "ProbeThread", "wait_for"]
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
+    """Poll `predicate` every 20 ms until it holds; an AssertionError naming `what` after
+    `timeout` [s]."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+class MsbsRun:
+    """`argv` (an `msbs run ... --json`) started in `cwd` in a session of its own, so that
+    a test's end can kill everything it started; `finish` reads its JSON into `out`."""
+
+    def __init__(self, argv: list[str], cwd: Path) -> None:
+        self.proc = subprocess.Popen(
+            argv,
+            cwd=cwd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        self.out: dict[str, Any] = {}
+        self.err = ""
+        self.code = -1
+
+    def finish(self, timeout: float = 600.0) -> Self:
+        """Wait for the run's end (its whole process group killed after `timeout`, and an
+        AssertionError with the end of its stderr); its exit code, stderr and JSON."""
+        try:
+            out, self.err = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            out, self.err = self.proc.communicate()
+            raise AssertionError(f"msbs run did not finish: {self.err[-3000:]}") from None
+        self.code = self.proc.returncode
+        self.out = json.loads(out) if out.strip() else {}
+        return self
+
+    def pid_of_member(self, member: str, executable: str) -> int:
+        """The pid of the run's process that runs `member` (a loop_container --nodes name):
+        its own `executable`, or the loop_container whose --nodes names it."""
+
+        def runs(cmd: str) -> bool:
+            words = cmd.split()
+            if "--nodes" in words:
+                return member in words[words.index("--nodes") + 1].split(",")
+            return f"/{executable} " in cmd
+
+        found = [p for p, cmd in child_processes(self.proc.pid).items() if runs(cmd)]
+        assert len(found) == 1, child_processes(self.proc.pid)
+        return found[0]
+
+    def verdict_failures(self) -> str:
+        """The verdict's failures of the JSON, as JSON text (to search and to print)."""
+        verdict = self.out.get("verdict") or {}
+        return json.dumps(verdict.get("failures", []))
+
+
+class ProbeThread:
+    """A probe node's thread: `once()` (a subclass's: take or spin what the probe watches)
+    again and again, `pause_s` apart, until `close`; an error `once` raised ends the thread
+    and is raised by `close`, so the test fails with it. `step` is the newest plant step the
+    probe saw (the subclass keeps it), `at_step` waits for one."""
+
+    def __init__(self, pause_s: float = 0.0) -> None:
+        self.step = -1
+        self.error: Exception | None = None
+        self._pause_s = pause_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> None:
+        """Start the thread (once the subclass's node and readers exist)."""
+        self._thread.start()
+
+    def once(self) -> None:
+        """One round of taking what the probe watches (a subclass's)."""
+        raise NotImplementedError
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.once()
+            except Exception as exc:  # a callback's error: kept for close to raise
+                self.error = exc
+                return
+            if self._pause_s:
+                self._stop.wait(self._pause_s)  # the reader's queue holds what arrives
+
+    def at_step(self, k: int, timeout: float = 300.0) -> None:
+        """Wait until the probe has seen the plant's step `k`."""
+        wait_for(lambda: self.step >= k, timeout, f"the plant's step {k}")
+
+    def stop(self) -> None:
+        """End the thread (before the subclass destroys its node)."""
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def raise_error(self) -> None:
+        """Raise the error `once` raised, if any (after the node is destroyed)."""
+        if self.error is not None:
+            raise self.error
