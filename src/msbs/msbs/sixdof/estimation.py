@@ -20,6 +20,7 @@ lever l1/2 for a torque). Whether they help is measured in docs Section 13.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 
 import numpy as np
@@ -91,7 +92,7 @@ class SixDofEstimator:
     five estimates f (0 on an axis without one): each the last valid one while its chain's
     estimate is invalid (Estimator semantics). ``chains`` maps axis -> AxisTd."""
 
-    __slots__ = ("_node", "_rows", "axes", "chains", "estimates", "single", "table")
+    __slots__ = ("_node", "_pack", "_rows", "axes", "chains", "estimates", "single", "table")
 
     def __init__(
         self,
@@ -128,6 +129,8 @@ class SixDofEstimator:
         self.single = self.axes[0] if len(self.axes) == 1 else None
         self._node: Node | None = None
         self._rows = np.zeros((0, 0))
+        # The currents to numpy through struct: 0.5 us, where np.array of the list costs 0.8.
+        self._pack = struct.Struct(f"={table.coils}d").pack
 
     def update(
         self,
@@ -150,8 +153,15 @@ class SixDofEstimator:
             a = self.single
             if node is not self._node:  # the node's rows of this axis, kept while it lasts
                 self._node = node
-                self._rows = node.rows[6 * a : 6 * a + 6]
-            rows = self._rows.dot(np.array(currents)).tolist()
+                # Contiguous: a strided slice of the (F-ordered) rows is copied by every
+                # product (~0.6 us); the product of the copy is the same, bit for bit.
+                self._rows = np.ascontiguousarray(node.rows[6 * a : 6 * a + 6])
+            try:
+                i = np.frombuffer(self._pack(*currents))
+            except struct.error as exc:  # not the coils' count of numbers
+                n = self.table.coils
+                raise ValueError(f"{n} coil currents expected, got {currents!r}") from exc
+            rows = self._rows.dot(i).tolist()
             f = rows[0] + d0 * rows[1] + d1 * rows[2] + d2 * rows[3] + d3 * rows[4] + d4 * rows[5]
             est[a] = self.chains[a].update(pose[a], f, True, True)
             return est
