@@ -19,12 +19,13 @@ setup(
     maintainer_email="msbs@example.com",
     description=(
         "The rig stack of msbs: UDP protocol, session, link, fault injection, the rig "
-        "emulator and its command line, and the hardware bridge node."
+        "emulator and its command line, and the hardware bridge nodes (one-axis and 6-DOF)."
     ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "hardware_bridge = msbs_rig.bridge_node:main",
+            "sixdof_hardware_bridge = msbs_rig.sixdof_bridge_node:main",
             "rig_emulator = msbs_rig.emulator_cli:main",
         ],
     },

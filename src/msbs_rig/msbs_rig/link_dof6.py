@@ -130,15 +130,33 @@ class RigLink6(LinkBase):
         timeout_ns = max(1000, round(self.config.sample_timeout * 1e9))
         self._hello(now, self.period_ns, timeout_ns, self.config.u_max)
 
-    def estop(self) -> None:
-        """Latch 0 V on every coil and tell the rig at once (ESTOP) until `rearm()`."""
-        if not self.estopped:
-            self._host_latch("host e-stop")
-        if self.last_sample is not None:
-            self.send_command(self.last_sample.step, (0.0,) * self.coils)
+    @property
+    def last_step(self) -> int:
+        """Step of the newest sample, as a step a command can answer (0 before any)."""
+        if self.last_sample is None:
+            return 0
+        return min(self.last_sample.step, rp.NO_STEP - 1)
 
-    def rearm(self) -> str:
-        """Clear the host latch and send REARM until the rig confirms; why refused, or ""."""
+    @property
+    def last_sample_ns(self) -> int:
+        """Host clock [ns] at the newest sample's arrival (0 before any)."""
+        return self.last_rx_ns
+
+    @property
+    def u_max(self) -> float:
+        """Each coil's limit: the configured one, lowered by the rig's HELLO (never < 0)."""
+        return max(0.0, self.rig_u_max)
+
+    def estop(self, reason: str = "host e-stop") -> None:
+        """Latch 0 V on every coil and tell the rig at once (ESTOP) until `rearm()`; the
+        first reason is kept."""
+        if not self.estopped:
+            self._host_latch(reason)
+        if self.last_sample is not None:
+            self.send_command(self.last_step, (0.0,) * self.coils)
+
+    def _rearm_check(self) -> str:
+        """Why the rig's inputs do not allow a re-arm now, or ""."""
         s = self.last_sample
         if self.state() is not LinkState.OK or s is None:
             return "the link is not OK"
@@ -146,6 +164,19 @@ class RigLink6(LinkBase):
             return "the last sample is invalid or out of the gap"
         if s.status & rp.ST_LOCAL_ESTOP:
             return "the rig reports its own e-stop (local_estop)"
+        return ""
+
+    def rearm_refusal(self) -> str | None:
+        """Why a re-arm is refused now, or None (RigLink.rearm_refusal's rules)."""
+        if not self.estopped:
+            return "not e-stopped; nothing to re-arm"
+        return self._rearm_check() or None
+
+    def rearm(self) -> str:
+        """Clear the host latch and send REARM until the rig confirms; why refused, or ""."""
+        why = self._rearm_check()
+        if why:
+            return why
         self.estopped, self.estop_reason = False, ""
         self.rearm_pending, self._rearm_step = True, -1  # confirmed by a REARM's sample
         return ""
