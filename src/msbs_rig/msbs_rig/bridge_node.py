@@ -72,14 +72,13 @@ import threading
 import time
 
 from rclpy.lifecycle import TransitionCallbackReturn
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from msbs.params import GATE_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamTable
 from msbs.plant.force import ForceLaw, PlantModel
 from msbs.runtime.coil_guard import GUARD_PARAMS, RAMP, CoilGuard, GuardSettings
-from msbs.topics import BRIDGE_LINKS, CLOCK, COMMAND, CURRENT, POSITION, STATE
+from msbs.topics import BRIDGE_LINKS, CLOCK, CURRENT, POSITION, STATE
 from msbs_graph import wire
 from msbs_graph.loop_node import ERROR, OK, WARN
 from msbs_graph.parameters import GRAPH_PARAMS
@@ -91,7 +90,6 @@ from msbs_rig import protocol as rp
 from msbs_rig.link import DROP_REASONS, LinkConfig, LinkState, RigLink, Sent
 from msbs_rig.params import BRIDGE_PARAMS, AddressSpec, TextSpec
 from msbs_rig.rig_bridge_node import (
-    COMMAND_QUEUE,
     PARK_MARGIN_S,
     SUCCESS,
     Park,
@@ -143,22 +141,8 @@ class BridgeNode(RigBridge):
         # as the node, so no transition clears a latch: only ~/rearm does.
         self.guard = CoilGuard(GuardSettings.from_values(v))
         self.safety = SafetyOutlet(self)
-        self.foreign = ""  # publisher_problem() of the command topic
-        self._command_pubs = -1  # command publisher count at the last check (-1: look again)
-        self._pubs_checked = 0.0  # steady clock of the last look at the graph
         self._init_lifecycle()
-        self.command_in = self.inlet(
-            CoilCommand,
-            COMMAND,
-            self._on_command,
-            None  # lockstep: the graph's reliable, ordered input
-            if self.lockstep
-            else QoSProfile(
-                history=HistoryPolicy.KEEP_LAST,
-                depth=COMMAND_QUEUE,
-                reliability=ReliabilityPolicy.BEST_EFFORT,
-            ),
-        )
+        self.command_in = self._command_inlet(CoilCommand)
         self._publish_safety()
         self.estop_srv = self.create_service(Trigger, "~/estop", self._estop)
         self.rearm_srv = self.create_service(Trigger, "~/rearm", self._rearm)
@@ -269,38 +253,18 @@ class BridgeNode(RigBridge):
 
     # ---------------------------------------------------------------- start-up (lockstep)
     # ---------------------------------------------------------------- samples in
-    def _publish(self, s: rp.Sample) -> None:
-        """Sample k -> /clock (lockstep), current, position, then the state.
-
-        In real time the state (for recorders and monitors; nothing in the loop reads it)
-        waits until command k is sent (`_publish_state`, from `_on_command`), or until
-        the reader's next wake-up (the next datagram, at most one period) if no command
-        answers: published at once it held the GIL the controller needs, 20-30 us of
-        every round trip. Lockstep keeps the order."""
-        self._publish_state()  # the previous sample's, if no command answered it
-        self.stamp = sec, nsec = self._stamp(s.step)
-        if self.clock_out is not None:
-            c = self.clock_msg.clock
-            c.sec, c.nanosec = sec, nsec
-            self.clock_out.publish(self.clock_msg)
-        x = s.measured_position
-        i = s.measured_current
+    def _publish_sample(self, s: rp.Sample, sec: int, nsec: int) -> None:
+        """Sample k's current and position."""
         k = s.step
-        self.current_out.publish(PACK_CURRENT(sec, nsec, "", k, i, s.current_valid))
-        self.position_out.publish(PACK_POSITION(sec, nsec, "", k, x, s.position_valid))
-        self.forwarded += 1
-        self._due_step = k
-        self._state_due = (s, sec, nsec)
-        if self.lockstep:
-            self._publish_state()
+        self.current_out.publish(
+            PACK_CURRENT(sec, nsec, "", k, s.measured_current, s.current_valid)
+        )
+        self.position_out.publish(
+            PACK_POSITION(sec, nsec, "", k, s.measured_position, s.position_valid)
+        )
 
-    def _publish_state(self) -> None:
-        """The PlantState of the last published sample, once (called under the lock)."""
-        due = self._state_due
-        if due is None:
-            return
-        self._state_due = None
-        s, sec, nsec = due
+    def _publish_state_of(self, s: rp.Sample, sec: int, nsec: int) -> None:
+        """The PlantState of sample `s`."""
         x, i = s.measured_position, s.measured_current
         f_em = self.law.force(x, i) if math.isfinite(x) and math.isfinite(i) else math.nan
         # The rig measures no velocity (the estimator's x2_hat does) and no disturbance

@@ -27,6 +27,7 @@ from collections.abc import Callable
 from typing import Any
 
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from msbs.params import ParamError, Value
@@ -123,6 +124,9 @@ class RigBridge(LoopNode, LifecycleNode):
     _park: Any
     _thread: threading.Thread | None
     gate: Any  # the lockstep start's StartGate
+    clock_out: Any  # /clock's outlet (lockstep), else None
+    _state_due: tuple[Any, int, int] | None  # the sample whose state is still to go out
+    clock_msg: Any
 
     # ---------------------------------------------------------------- what a bridge provides
     @property
@@ -171,9 +175,35 @@ class RigBridge(LoopNode, LifecycleNode):
         """The link's state (WAITING, OK, STALE)."""
         raise NotImplementedError
 
-    def _publish(self, s: Any) -> None:
-        """Sample `s` on the loop's topics."""
+    def _publish_sample(self, s: Any, sec: int, nsec: int) -> None:
+        """Sample `s`'s measurements on the loop's topics, stamped (sec, nsec)."""
         raise NotImplementedError
+
+    def _publish_state_of(self, s: Any, sec: int, nsec: int) -> None:
+        """Sample `s` as the plant state message, stamped (sec, nsec)."""
+        raise NotImplementedError
+
+    def _publish(self, s: Any) -> None:
+        """Sample k -> /clock (lockstep), the measurements (`_publish_sample`), then the
+        state.
+
+        In real time the state (for recorders and monitors; nothing in the loop reads it)
+        waits until command k is sent (`_publish_state`, from `_on_command`), or until
+        the reader's next wake-up (the next datagram, at most one period) if no command
+        answers: published at once it held the GIL the controller needs, 20-30 us of
+        every round trip. Lockstep keeps the order."""
+        self._publish_state()  # the previous sample's, if no command answered it
+        self.stamp = sec, nsec = self._stamp(s.step)
+        if self.clock_out is not None:
+            c = self.clock_msg.clock
+            c.sec, c.nanosec = sec, nsec
+            self.clock_out.publish(self.clock_msg)
+        self._publish_sample(s, sec, nsec)
+        self.forwarded += 1
+        self._due_step = s.step
+        self._state_due = (s, sec, nsec)
+        if self.lockstep:
+            self._publish_state()
 
     def _publish_marker(self, step: int) -> None:
         """The sample that did not come: `step`'s, every value invalid."""
@@ -199,6 +229,26 @@ class RigBridge(LoopNode, LifecycleNode):
         self._loop_checked = 0.0
         self._stop = threading.Event()
         self._thread = None
+        self.foreign = ""  # publisher_problem() of the command topic
+        self._command_pubs = -1  # command publisher count at the last check (-1: look again)
+        self._pubs_checked = 0.0  # steady clock of the last look at the graph
+
+    def _command_inlet(self, msg_type: type) -> Any:
+        """The bound controller's commands on COMMAND_TOPIC, to `_on_command`: lockstep the
+        graph's reliable, ordered input; real time best effort keeping COMMAND_QUEUE, so a
+        second writer's newest command cannot hide the bound controller's from the guard."""
+        return self.inlet(
+            msg_type,
+            self.COMMAND_TOPIC,
+            self._on_command,
+            None
+            if self.lockstep
+            else QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=COMMAND_QUEUE,
+                reliability=ReliabilityPolicy.BEST_EFFORT,
+            ),
+        )
 
     def _reset_common(self) -> None:
         """The counts of one link both bridges keep (from its configure)."""
@@ -210,7 +260,7 @@ class RigBridge(LoopNode, LifecycleNode):
         self.last_reason = "none"
         self._stale_sent_ns = 0
         self._hello_checked: Any = None  # the rig HELLO _check_hello last saw
-        self._state_due: tuple[Any, int, int] | None = None  # see _publish
+        self._state_due = None  # see _publish
         self.bridge_answers = 0  # real time: COMMANDs sent for a late controller (_hold)
         self._due_step = -1  # real time: the newest sample published (its answer is due)
         self._sent_ns = 0  # steady clock of the last COMMAND sent through _sent
@@ -235,7 +285,12 @@ class RigBridge(LoopNode, LifecycleNode):
         }
 
     def _publish_state(self) -> None:
-        """The state of the last published sample, if not yet."""
+        """The state of the last published sample, once (called under the lock)."""
+        due = self._state_due
+        if due is None:
+            return
+        self._state_due = None
+        self._publish_state_of(*due)
 
     @property
     def lifecycle_state(self) -> str:
@@ -584,14 +639,20 @@ class RigBridge(LoopNode, LifecycleNode):
         self.foreign = problem
 
     def _publish_safety(self) -> None:
+        """/msbs/safety (the bridge's safety topic) on every change of the latch, and every
+        SAFETY_REPEAT_S while it stays (called under the lock; the reader calls it every
+        cycle)."""
+        self._publish_latch(self.safety)
+
+    def _publish_latch(self, outlet: SafetyOutlet) -> None:
         """/msbs/safety on every change of the latch, and every SAFETY_REPEAT_S while it
         stays (called under the lock; the reader calls it every cycle)."""
         link = self._link
         if link is None or not self.configured:  # no link: the guard's latch
-            self.safety.update(self.guard.estopped, self.guard.estop_reason, self.stamp)
+            outlet.update(self.guard.estopped, self.guard.estop_reason, self.stamp)
             return
         st = link.last_sample.status if link.last_sample is not None else 0
-        self.safety.update(
+        outlet.update(
             link.estopped,
             link.estop_reason,
             self.stamp,

@@ -38,7 +38,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from rclpy.lifecycle import TransitionCallbackReturn
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
@@ -66,7 +65,7 @@ from msbs_rig import protocol_dof6 as p6
 from msbs_rig.link import LinkConfig, LinkState
 from msbs_rig.link_dof6 import DROP_REASONS, RigLink6, Sent6
 from msbs_rig.params import BRIDGE_PARAMS
-from msbs_rig.rig_bridge_node import COMMAND_QUEUE, PARK_MARGIN_S, SUCCESS, Park, RigBridge
+from msbs_rig.rig_bridge_node import PARK_MARGIN_S, SUCCESS, Park, RigBridge
 
 __all__ = ["SIXDOF_BRIDGE_LINKS", "SixDofBridgeNode", "main"]
 
@@ -122,19 +121,7 @@ class RigIntake(CoilIntake[npt.NDArray[np.float64]]):
     def publish(self) -> None:
         """The link's latch (with the rig's view) on /msbs/sixdof/safety; unconfigured,
         the guard's."""
-        bridge, link = self.bridge, self.bridge._link
-        if link is None or not bridge.configured:
-            super().publish()
-            return
-        st = link.last_sample.status if link.last_sample is not None else 0
-        self.safety.update(
-            link.estopped,
-            link.estop_reason,
-            bridge.stamp,
-            link.rearm_pending,
-            bool(st & rp.ST_ESTOP),
-            bool(st & rp.ST_LOCAL_ESTOP),
-        )
+        self.bridge._publish_latch(self.safety)
 
     def on_estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """`~/estop`: the bridge's (the link's latch, then the guard's)."""
@@ -175,22 +162,8 @@ class SixDofBridgeNode(RigBridge):
         self.pose_out = self.outlet(PoseMeasurement, SIXDOF_POSE)
         self.state_out = self.outlet(SixDofPlantState, SIXDOF_STATE)
         self.guard = CoilGuard(GuardSettings.from_values(v), np.zeros(COILS))
-        self.foreign = ""
-        self._command_pubs = -1
-        self._pubs_checked = 0.0
         self._init_lifecycle()
-        self.command_in = self.inlet(
-            CoilCommands,
-            SIXDOF_COMMAND,
-            self._on_command,
-            None  # lockstep: the graph's reliable, ordered input
-            if self.lockstep
-            else QoSProfile(
-                history=HistoryPolicy.KEEP_LAST,
-                depth=COMMAND_QUEUE,
-                reliability=ReliabilityPolicy.BEST_EFFORT,
-            ),
-        )
+        self.command_in = self._command_inlet(CoilCommands)
         # The guard's intake: commands, the latch on /msbs/sixdof/safety, ~/estop, ~/rearm.
         self.intake = RigIntake(self, self.guard)
         self.safety = self.intake.safety
@@ -256,33 +229,17 @@ class SixDofBridgeNode(RigBridge):
         self._sent_step = step
 
     # ---------------------------------------------------------------- samples out
-    def _publish(self, s: p6.Sample6) -> None:
-        """Sample k -> /clock (lockstep), the currents, the pose, then the state (real
-        time: after command k went out, as the one-axis bridge)."""
-        self._publish_state()
-        self.stamp = sec, nsec = self._stamp(s.step)
-        if self.clock_out is not None:
-            c = self.clock_msg.clock
-            c.sec, c.nanosec = sec, nsec
-            self.clock_out.publish(self.clock_msg)
+    def _publish_sample(self, s: p6.Sample6, sec: int, nsec: int) -> None:
+        """Sample k's ten currents and C1's pose (as sixdof_plant_sim and
+        sixdof_pose_sensor publish them)."""
         k = s.step
         self.current_out.publish(
             PACK_CURRENTS(sec, nsec, "", k, *s.measured_currents, s.current_valid)
         )
         self.pose_out.publish(PACK_POSE(sec, nsec, "", k, *s.measured_pose, *s.valid))
-        self.forwarded += 1
-        self._due_step = k
-        self._state_due = (s, sec, nsec)
-        if self.lockstep:
-            self._publish_state()
 
-    def _publish_state(self) -> None:
-        """The SixDofPlantState of the last published sample, once (under the lock)."""
-        due = self._state_due
-        if due is None:
-            return
-        self._state_due = None
-        s, sec, nsec = due
+    def _publish_state_of(self, s: p6.Sample6, sec: int, nsec: int) -> None:
+        """The SixDofPlantState of sample `s` (module docstring: what is NaN)."""
         pose = s.measured_pose
         q = (
             quat_from_angles(pose[3], pose[4])
