@@ -71,7 +71,6 @@ import math
 import threading
 import time
 
-from rclpy.lifecycle import TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
@@ -90,8 +89,6 @@ from msbs_rig import protocol as rp
 from msbs_rig.link import DROP_REASONS, LinkConfig, LinkState, RigLink, Sent
 from msbs_rig.params import BRIDGE_PARAMS, AddressSpec, TextSpec
 from msbs_rig.rig_bridge_node import (
-    PARK_MARGIN_S,
-    SUCCESS,
     Park,
     RigBridge,
 )
@@ -215,41 +212,11 @@ class BridgeNode(RigBridge):
             return f"the rig at {rig} answered but bound no session (dropped: {drops or 'none'})"
         return f"the session with {rig} bound, but no sample or status came in it"
 
-    def _land(self) -> TransitionCallbackReturn:
-        """Stop forwarding and ramp the coil from the last voltage sent to 0 V over
-        `safe_ramp`, each sample answered by the bridge; wait (bounded) until 0 V went out."""
-        link = self.link
-        with self.lock:
-            if not self.active:
-                return SUCCESS
-            self.active = False
-            self._publish_state()
-            u0 = 0.0 if link.estopped else self._sent_u
-            self._park = park = Park(u0, self.guard.ramp_steps if u0 else 0)
-            self._parked.clear()
-            last = link.last_sample
-            if not u0:  # nothing to ramp: 0 V from here on
-                park.done = True
-                self._parked.set()
-            elif last is not None and self._sent_step < last.step:
-                # Lockstep: the rig waits for the answer to its newest sample; the
-                # controller's is not taken any more, so the ramp's first value answers it.
-                self._park_answer(min(last.step, rp.NO_STEP - 1))
-        bound = (self.guard.ramp_steps + 2) * self.dt + PARK_MARGIN_S
-        landed = self._parked.wait(bound)
-        with self.lock:
-            if not landed:  # the rig stopped sending: 0 V for its last step now
-                self._sent(link.send_command(link.last_step, 0.0), link.last_step)
-            text = (
-                f"inactive: ramped the coil from {u0:.4g} V to 0 V at rig step "
-                f"{link.last_step}; no command is taken"
-                if landed
-                else f"inactive: no rig sample within {bound:g} s to ramp on: sent 0 V "
-                "(the rig's own watchdog lands the model)"
-            )
-        self.note("lifecycle", "inactive", text, OK if landed else WARN)
-        self._diagnose()
-        return SUCCESS
+    def _park_start(self) -> float:
+        return self._sent_u
+
+    def _coils_text(self, u0: float) -> str:
+        return f"the coil from {u0:.4g} V"
 
     # ---------------------------------------------------------------- start-up (lockstep)
     # ---------------------------------------------------------------- samples in

@@ -26,6 +26,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -126,6 +127,9 @@ class RigBridge(LoopNode, LifecycleNode):
     gate: Any  # the lockstep start's StartGate
     clock_out: Any  # /clock's outlet (lockstep), else None
     _state_due: tuple[Any, int, int] | None  # the sample whose state is still to go out
+    _parked: threading.Event  # the deactivate ramp reached 0 V
+    _sent_step: int  # the step the last COMMAND sent answered
+    active: bool
     clock_msg: Any
 
     # ---------------------------------------------------------------- what a bridge provides
@@ -164,8 +168,51 @@ class RigBridge(LoopNode, LifecycleNode):
     def _reset_counts(self) -> None:
         raise NotImplementedError
 
-    def _land(self) -> TransitionCallbackReturn:
+    def _park_start(self) -> Any:
+        """The voltage(s) the deactivate ramp starts from: the last sent."""
         raise NotImplementedError
+
+    def _coils_text(self, u0: Any) -> str:
+        """The coil(s) ramped from `u0`, said."""
+        raise NotImplementedError
+
+    def _land(self) -> TransitionCallbackReturn:
+        """Stop forwarding and ramp the coil(s) from the last voltage(s) sent to 0 V over
+        `safe_ramp` (one factor on every coil, as the guard's ramp), each sample answered
+        by the bridge; wait (bounded) until 0 V went out."""
+        link = self.link
+        with self.lock:
+            if not self.active:
+                return SUCCESS
+            self.active = False
+            self._publish_state()
+            u0 = self.guard.off if link.estopped else self._park_start()
+            driven = bool(np.any(u0))
+            self._park = park = Park(u0, self.guard.ramp_steps if driven else 0)
+            self._parked.clear()
+            last = link.last_sample
+            if not driven:  # nothing to ramp: 0 V from here on
+                park.done = True
+                self._parked.set()
+            elif last is not None and self._sent_step < last.step:
+                # Lockstep: the rig waits for the answer to its newest sample; the
+                # controller's is not taken any more, so the ramp's first value answers it.
+                self._park_answer(min(last.step, rp.NO_STEP - 1))
+        bound = (self.guard.ramp_steps + 2) * self.dt + PARK_MARGIN_S
+        landed = self._parked.wait(bound)
+        with self.lock:
+            if not landed:  # the rig stopped sending: 0 V for its last step now
+                self._send(link.last_step, self.guard.off)
+            text = (
+                f"inactive: ramped {self._coils_text(u0)} to 0 V at rig step "
+                f"{link.last_step}; no command is taken"
+                if landed
+                else f"inactive: no rig sample within {bound:g} s to ramp on: sent 0 V "
+                "(the rig's own watchdog lands the model)"
+            )
+        self.note("lifecycle", "inactive", text, OK if landed else WARN)
+        self._diagnose()
+        return SUCCESS
 
     def _send(self, step: int, u: Any) -> None:
         """Send voltage(s) `u` answering `step` through the link, noted (`_sent`)."""

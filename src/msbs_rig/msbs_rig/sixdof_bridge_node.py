@@ -37,7 +37,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from rclpy.lifecycle import TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
@@ -65,7 +64,7 @@ from msbs_rig import protocol_dof6 as p6
 from msbs_rig.link import LinkConfig, LinkState
 from msbs_rig.link_dof6 import DROP_REASONS, RigLink6, Sent6
 from msbs_rig.params import BRIDGE_PARAMS
-from msbs_rig.rig_bridge_node import PARK_MARGIN_S, SUCCESS, Park, RigBridge
+from msbs_rig.rig_bridge_node import RigBridge
 
 __all__ = ["SIXDOF_BRIDGE_LINKS", "SixDofBridgeNode", "main"]
 
@@ -304,41 +303,11 @@ class SixDofBridgeNode(RigBridge):
         self._send(step, u)
 
     # ---------------------------------------------------------------- lifecycle
-    def _land(self) -> TransitionCallbackReturn:
-        """Stop forwarding and ramp all ten coils from the last voltages sent to 0 V over
-        `safe_ramp` (one factor, as the guard's ramp), each sample answered by the bridge;
-        wait (bounded) until 0 V went out."""
-        link = self.link
-        with self.lock:
-            if not self.active:
-                return SUCCESS
-            self.active = False
-            self._publish_state()
-            u0 = np.zeros(COILS) if link.estopped else np.array(self._sent_u)
-            driven = bool(np.any(u0))
-            self._park = park = Park(u0, self.guard.ramp_steps if driven else 0)
-            self._parked.clear()
-            last = link.last_sample
-            if not driven:
-                park.done = True
-                self._parked.set()
-            elif last is not None and self._sent_step < last.step:
-                self._park_answer(min(last.step, rp.NO_STEP - 1))
-        bound = (self.guard.ramp_steps + 2) * self.dt + PARK_MARGIN_S
-        landed = self._parked.wait(bound)
-        with self.lock:
-            if not landed:
-                self._send(link.last_step, self.guard.off)
-        self.note(
-            "lifecycle",
-            "inactive",
-            f"inactive: ramped the {COILS} coils to 0 V at rig step {link.last_step}"
-            if landed
-            else f"inactive: no rig sample within {bound:g} s to ramp on: sent 0 V",
-            OK if landed else WARN,
-        )
-        self._diagnose()
-        return SUCCESS
+    def _park_start(self) -> npt.NDArray[np.float64]:
+        return np.array(self._sent_u)
+
+    def _coils_text(self, u0: Any) -> str:
+        return f"the {COILS} coils (at most {float(np.max(np.abs(u0))):.4g} V)"
 
     def apply_params(self, changed: set[str]) -> None:
         """Run-time changes: the link's limits and the guard's hold and ramp."""
