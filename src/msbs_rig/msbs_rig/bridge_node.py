@@ -74,13 +74,12 @@ import time
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from msbs.params import GATE_PARAMS, MODEL_PARAMS, PLANT_PARAMS, ParamTable
+from msbs.params import MODEL_PARAMS, ParamTable
 from msbs.plant.force import ForceLaw, PlantModel
-from msbs.runtime.coil_guard import GUARD_PARAMS, RAMP, CoilGuard, GuardSettings
+from msbs.runtime.coil_guard import RAMP, CoilGuard, GuardSettings
 from msbs.topics import BRIDGE_LINKS, CLOCK, CURRENT, POSITION, STATE
 from msbs_graph import wire
 from msbs_graph.loop_node import ERROR, OK, WARN
-from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.readiness import StartGate
 from msbs_graph.safety import SafetyOutlet
@@ -107,16 +106,7 @@ class BridgeNode(RigBridge):
     """The `hardware_bridge` node (`plant`): RigLink on the graph's topics, a managed
     (lifecycle) node (module doc; its lifecycle, reader and e-stop chain: RigBridge)."""
 
-    TABLE = ParamTable.union(
-        GRAPH_PARAMS,
-        BRIDGE_PARAMS,
-        GUARD_PARAMS,
-        GATE_PARAMS,
-        PLANT_PARAMS.subset(("control_period", "u_max")),
-        MODEL_PARAMS,
-    )
-    # The link's own (CONFIGURE_PARAMS) are not here: they change while unconfigured.
-    FIXED = ("control_period", "command_publisher", "autostart")
+    TABLE = ParamTable.union(RigBridge.TABLE, MODEL_PARAMS)  # and the force law's model
 
     def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)

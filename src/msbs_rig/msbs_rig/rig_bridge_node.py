@@ -31,13 +31,15 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from msbs.params import ParamError, Value
-from msbs.runtime.coil_guard import ESTOP, FRESH, HELD, RAMP, CoilGuard
+from msbs.params import GATE_PARAMS, PLANT_PARAMS, ParamError, ParamTable, Value
+from msbs.runtime.coil_guard import ESTOP, FRESH, GUARD_PARAMS, HELD, RAMP, CoilGuard
 from msbs.topics import COMMAND
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
+from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.safety import SafetyOutlet, fqn, publisher_problem, unknown_publisher
 from msbs_rig import protocol as rp
 from msbs_rig.link import LinkConfig, LinkState
+from msbs_rig.params import BRIDGE_PARAMS
 
 __all__ = [
     "ACTIVATE_SAMPLE_AGE_S",
@@ -109,6 +111,17 @@ class RigBridge(LoopNode, LifecycleNode):
     subclass's constructor sets the attributes these read (guard, safety, lock, values'
     link parameters, the reader's state) before any transition."""
 
+    # Both bridges' parameters: the graph's, the link's (BRIDGE_PARAMS), the coil guard's,
+    # the start gate's and the rig's T_s and u_max. The link's own (CONFIGURE_PARAMS) are
+    # not FIXED: they change while unconfigured.
+    TABLE = ParamTable.union(
+        GRAPH_PARAMS,
+        BRIDGE_PARAMS,
+        GUARD_PARAMS,
+        GATE_PARAMS,
+        PLANT_PARAMS.subset(("control_period", "u_max")),
+    )
+    FIXED = ("control_period", "command_publisher", "autostart")
     COMMAND_TOPIC = COMMAND  # the topic the bound controller's commands come on
     guard: CoilGuard[Any]
     safety: SafetyOutlet

@@ -40,7 +40,6 @@ import numpy.typing as npt
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from msbs.params import GATE_PARAMS, PLANT_PARAMS, ParamTable, Value
 from msbs.runtime.coil_guard import GUARD_PARAMS, CoilGuard, GuardSettings
 from msbs.sixdof.pose import quat_from_angles
 from msbs.topics import (
@@ -54,7 +53,6 @@ from msbs.topics import (
 from msbs_graph import wire
 from msbs_graph.coil_intake import CoilIntake
 from msbs_graph.loop_node import ERROR, OK, WARN
-from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.readiness import StartGate
 from msbs_graph.safety import SIXDOF_SAFETY
@@ -63,7 +61,6 @@ from msbs_rig import protocol as rp
 from msbs_rig import protocol_dof6 as p6
 from msbs_rig.link import LinkConfig, LinkState
 from msbs_rig.link_dof6 import DROP_REASONS, RigLink6, Sent6
-from msbs_rig.params import BRIDGE_PARAMS
 from msbs_rig.rig_bridge_node import RigBridge
 
 __all__ = ["SIXDOF_BRIDGE_LINKS", "SixDofBridgeNode", "main"]
@@ -136,14 +133,6 @@ class SixDofBridgeNode(RigBridge):
     a managed (lifecycle) node (module doc; its lifecycle, reader and e-stop chain:
     RigBridge)."""
 
-    TABLE = ParamTable.union(
-        GRAPH_PARAMS,
-        BRIDGE_PARAMS,
-        GUARD_PARAMS,
-        GATE_PARAMS,
-        PLANT_PARAMS.subset(("control_period", "u_max")),
-    )
-    FIXED = ("control_period", "command_publisher", "autostart")
     COMMAND_TOPIC = SIXDOF_COMMAND
 
     def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
@@ -315,12 +304,11 @@ class SixDofBridgeNode(RigBridge):
             if changed & set(GUARD_PARAMS.names()):
                 self.guard.configure(GuardSettings.from_values(self.values))
             if changed & set(LINK_PARAMS) and self.configured:
-                cfg = self._link_config()
-                self.link.config = cfg
-
-    def check_params(self, new: dict[str, Value], changed: set[str]) -> str | None:
-        """The link's own parameters change only while unconfigured (RigBridge's rule)."""
-        return super().check_params(new, changed)
+                link = self.link
+                link.config = cfg = self._link_config()
+                link.endpoint.hello_interval_ns = round(cfg.hello_interval * 1e9)
+                hello = link.rig_hello
+                link.rig_u_max = min(cfg.u_max, hello.u_max) if hello else cfg.u_max
 
     # ---------------------------------------------------------------- report
     def report(self) -> tuple[bytes, str, dict[str, object]]:
