@@ -31,7 +31,12 @@ from common import write
 
 from msbs.loop.simulator import settings, simulate
 from msbs.params import PRESETS
-from msbs.sixdof.simulator import SIXDOF_SCENARIOS, settings_6dof, simulate_6dof
+from msbs.sixdof.simulator import (
+    SIXDOF_OFFLINE_SCENARIOS,
+    SIXDOF_SCENARIOS,
+    settings_6dof,
+    simulate_6dof,
+)
 from msbs.sixdof.step import SixDofLoop
 
 
@@ -118,7 +123,7 @@ def main() -> None:
             f"{'x swing mm':>10s} {'y swing um':>10s} {'pitch mrad':>10s} {'cond max':>8s} "
             f"{'rho':>9s}"
         )
-        for scenario in SIXDOF_SCENARIOS:
+        for scenario in {**SIXDOF_SCENARIOS, **SIXDOF_OFFLINE_SCENARIOS}:  # liftoff too
             values = settings_6dof(preset, scenario, "dfcf")
             w0, c0 = time.perf_counter(), time.process_time()
             res = simulate_6dof(values, args.duration)
