@@ -47,6 +47,14 @@ ENV = {
 }
 
 
+def write_key(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """KEY in a key file as an operator keeps it (hex, mode 0600); its path."""
+    path = tmp_path_factory.mktemp("key") / "rig.key"
+    path.write_text(KEY.hex() + "\n")
+    path.chmod(0o600)
+    return str(path)
+
+
 # -- the rig side, instrumented -------------------------------------------------------------
 class RecordingPlant(Plant):
     """The emulator's plant, keeping the true x(k) of every step (as simulate() does)."""
@@ -71,6 +79,28 @@ class RecordingCcd(CcdSensor):
         y, ok = super().sample(x)
         self.ys.append(y)
         return y, ok
+
+
+class Applied6:
+    """A 6-DOF emulator's plant side, recording the ten voltages its plant was held at each
+    step (the coils' truth: what the bridge got through). SixDofPlantSide has slots, so it
+    is wrapped: `Applied6(emu)` puts itself in `emu.side`."""
+
+    def __init__(self, emu: Any) -> None:
+        self.by_step: dict[int, tuple[float, ...]] = {}
+        self.side = emu.side
+        emu.side = self
+
+    @property
+    def plant(self) -> Any:
+        return self.side.plant
+
+    def sample(self) -> Any:
+        return self.side.sample()
+
+    def hold(self, u: list[float], load: Any) -> None:
+        self.by_step[self.side.plant.k] = tuple(u)
+        self.side.hold(u, load)
 
 
 def rig(values: dict, **kw: Any) -> tuple[RigEmulator, list[str]]:

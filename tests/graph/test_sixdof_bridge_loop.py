@@ -17,10 +17,12 @@ from typing import Any
 
 import pytest
 from bridge_harness import (
+    Applied6,
     add_node_fixture,  # noqa: F401 - the fixtures add_node, executor, spin_until
     executor_fixture,  # noqa: F401
     params_for,
     spin_until_fixture,  # noqa: F401
+    write_key,
 )
 from rig_doubles import KEY
 
@@ -37,31 +39,8 @@ KEY_FILE = ""
 @pytest.fixture(autouse=True, scope="module")
 def key_file(tmp_path_factory: pytest.TempPathFactory) -> str:
     global KEY_FILE
-    path = tmp_path_factory.mktemp("key") / "rig.key"
-    path.write_text(KEY.hex() + "\n")
-    path.chmod(0o600)
-    KEY_FILE = str(path)
+    KEY_FILE = write_key(tmp_path_factory)
     return KEY_FILE
-
-
-class Applied:
-    """The emulator's plant side, recording the ten voltages it held each step at."""
-
-    def __init__(self, emu: RigEmulator6) -> None:
-        self.by_step: dict[int, list[float]] = {}
-        self.side = emu.side
-        emu.side = self  # type: ignore[assignment]
-
-    @property
-    def plant(self) -> Any:
-        return self.side.plant
-
-    def sample(self) -> Any:
-        return self.side.sample()
-
-    def hold(self, u: list[float], load: Any) -> None:
-        self.by_step[self.side.plant.k] = list(u)
-        self.side.hold(u, load)
 
 
 def test_lockstep_over_the_bridge_equals_the_offline_6dof_loop(
@@ -75,7 +54,7 @@ def test_lockstep_over_the_bridge_equals_the_offline_6dof_loop(
         ),
         log=lambda line: None,
     )
-    applied = Applied(emu)
+    applied = Applied6(emu)
     bridge = add_node(
         SixDofBridgeNode,
         key_file=KEY_FILE,
@@ -107,7 +86,7 @@ def test_lockstep_over_the_bridge_equals_the_offline_6dof_loop(
         p = offline.advance()
         um = emu.u_max
         expect = [min(max(v, -um), um) for v in p.command.voltages]
-        if applied.by_step.get(k) != expect:
+        if applied.by_step.get(k) != tuple(expect):
             mismatch.append(k)
     print(f"\n6-DOF bridge lockstep: {steps} steps in {wall:.1f} s wall, {mismatch[:5]}")
     assert emu.plant.k == steps and emu.counters.lockstep_timeouts == 0

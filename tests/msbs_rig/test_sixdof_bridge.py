@@ -23,9 +23,11 @@ from typing import Any
 
 import pytest
 from bridge_harness import (
+    Applied6,
     add_node_fixture,  # noqa: F401 - the fixtures add_node, executor, spin_until
     executor_fixture,  # noqa: F401
     spin_until_fixture,  # noqa: F401
+    write_key,
 )
 from host_witness import retried_on_host_stall
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -50,32 +52,8 @@ KEY_FILE = ""  # set by the key_file fixture
 @pytest.fixture(autouse=True, scope="module")
 def key_file(tmp_path_factory: pytest.TempPathFactory) -> str:
     global KEY_FILE
-    path = tmp_path_factory.mktemp("key") / "rig.key"
-    path.write_text(KEY.hex() + "\n")
-    path.chmod(0o600)
-    KEY_FILE = str(path)
+    KEY_FILE = write_key(tmp_path_factory)
     return KEY_FILE
-
-
-class Applied:
-    """The voltages the emulator's plant was held at, step by step (its coils' truth): the
-    emulator's plant side, recorded (SixDofPlantSide has slots: wrapped, not patched)."""
-
-    def __init__(self, emu: RigEmulator6) -> None:
-        self.by_step: dict[int, tuple[float, ...]] = {}
-        self.side = emu.side
-        emu.side = self  # type: ignore[assignment]
-
-    @property
-    def plant(self) -> Any:
-        return self.side.plant
-
-    def sample(self) -> Any:
-        return self.side.sample()
-
-    def hold(self, u: list[float], load: Any) -> None:
-        self.by_step[self.side.plant.k] = tuple(u)
-        self.side.hold(u, load)
 
 
 @contextmanager
@@ -193,7 +171,7 @@ def test_the_controllers_ten_voltages_reach_the_coils_as_sent(
     nodes.clear()  # type: ignore[attr-defined]
     add_node = nodes
     emu, lines = rig6(mode="realtime")
-    applied = Applied(emu)
+    applied = Applied6(emu)
     # A late command is held (up to 1 s: this process's stalls), never landed here.
     bridge = bridge_for(add_node, emu.address[1], command_hold=1.0)
     emu.set_host(*bridge.link.address)
@@ -229,7 +207,7 @@ def test_estop_latches_all_ten_coils_on_the_rig_and_rearm_is_refused_while_out_o
     says so; ~/rearm is refused naming why (the pattern's voltages do not hold the rod:
     it rests out of the gap), and the latch holds."""
     emu, lines = rig6(mode="realtime")
-    applied = Applied(emu)
+    applied = Applied6(emu)
     bridge = bridge_for(add_node, emu.address[1], command_hold=1.0)
     emu.set_host(*bridge.link.address)
     node = add_node("controller")
@@ -263,7 +241,7 @@ def test_the_guard_lands_all_ten_coils_when_the_controller_stops(
     add_node = nodes
     hold, ramp = 0.05, 0.1  # 10 and 20 periods
     emu, lines = rig6(mode="realtime")
-    applied = Applied(emu)
+    applied = Applied6(emu)
     bridge = bridge_for(add_node, emu.address[1], command_hold=hold, safe_ramp=ramp)
     emu.set_host(*bridge.link.address)
     stop_at = 200
