@@ -16,6 +16,15 @@ one field per element, `current_0` ... `current_9`). XCDR1 (plain CDR), as Fast 
 rclpy write it: a 4-byte encapsulation header (CDR little- or big-endian), each
 primitive aligned to its size (8 at most) from the end of that header, a string as a
 uint32 length including its NUL, the bytes and the NUL.
+
+Speed: a loop node packs five to seven messages of 14-68 fields per 500 us period in a
+composed process (the 6-DOF graph, docs/model-6dof.md Section 17), so the general path (a
+struct per segment between strings, looked up per call) cost 2.6-4.3 us per message each
+way. A message's layout depends only on its strings' lengths, so `pack` compiles one
+struct for the whole message per string values seen (a node's frame_id and the estimator
+name are the same in every message: one call of struct.pack) and `unpack` one per string
+length of a one-string little-endian message; the bytes are the general path's (its
+padding, its NULs), which still judges anything amiss and names it.
 """
 
 from __future__ import annotations
@@ -45,6 +54,10 @@ _PRIMITIVES = {
 }
 _LE = b"\x00\x01\x00\x00"  # CDR_LE encapsulation, options 0
 _STRING = "string"
+_U32 = struct.Struct("<I")
+# How many string values (packing) and string lengths (unpacking) a codec keeps a compiled
+# whole-message struct for; past that, the general path (a recorder of many writers).
+FAST_KEYS = 64
 _FIXED_ARRAY = re.compile(r"(\w+)\[(\d+)\]")  # e.g. double[10]; not sequence<> or [<=n]
 
 
@@ -113,6 +126,17 @@ class Codec:
         if run:
             self._segments.append(tuple(run))
         self._structs: dict[tuple[int, int, str], struct.Struct] = {}
+        # The fast paths (module docstring, "Speed"): one struct for the whole message,
+        # per string values packed (a node's frame_id is the same every message) and per
+        # string length unpacked (messages with one string, little-endian).
+        self._strings = tuple(i for i, code in enumerate(self._codes) if code is None)
+        self._packers: dict[tuple[str, ...], tuple[struct.Struct, tuple[bytes, ...]]] = {}
+        self._unpackers: dict[int, struct.Struct] = {}
+        # Where the one string's length sits in the bytes (after the encapsulation).
+        self._length_at = -1
+        if len(self._strings) == 1:
+            first = 0 if self._segments[0] is None else self._struct(0, 0, "<").size
+            self._length_at = 4 + first + (-first % 4)
 
     def _struct(self, seg: int, align: int, order: str) -> struct.Struct:
         key = (seg, align, order)
@@ -131,8 +155,59 @@ class Codec:
             st = self._structs[key] = struct.Struct("".join(fmt))
         return st
 
+    def _layout(self, lengths: tuple[int, ...], pack: bool) -> struct.Struct:
+        """The little-endian struct of the whole message (after the encapsulation) whose
+        strings are `lengths` bytes long with their NUL: to pack, each string (its length
+        and bytes) is one blob; to unpack, its bytes without the length and the NUL."""
+        fmt = ["<4s"] if pack else ["<"]
+        off = 0
+        strings = iter(lengths)
+        for code in self._codes:
+            if code is None:
+                n = next(strings)
+                pad = -off % 4
+                fmt.append("x" * pad + (f"{4 + n}s" if pack else f"4x{n - 1}sx"))
+                off += pad + 4 + n
+            else:
+                size = struct.calcsize("<" + code)
+                pad = -off % size
+                fmt.append("x" * pad + code)
+                off += pad + size
+        return struct.Struct("".join(fmt))
+
+    def _packer(self, texts: tuple[Any, ...]) -> tuple[struct.Struct, tuple[bytes, ...]] | None:
+        """The whole-message struct and string blobs for these string values (compiled
+        once; None for values the general path must judge, or past FAST_KEYS of them)."""
+        if len(self._packers) >= FAST_KEYS or not all(type(t) is str for t in texts):
+            return None
+        try:
+            encoded = [t.encode("utf-8") for t in texts]
+        except UnicodeError:
+            return None
+        blobs = tuple(struct.pack("<I", len(e) + 1) + e for e in encoded)
+        st = self._layout(tuple(len(e) + 1 for e in encoded), pack=True)
+        got = self._packers[texts] = (st, blobs)
+        return got
+
     def pack(self, *values: Any) -> bytes:
         """The CDR bytes (little-endian) of a message with these flat field values."""
+        strings = self._strings
+        if len(values) == len(self.fields):
+            key = tuple(map(values.__getitem__, strings))
+            fast = self._packers.get(key) or self._packer(key)
+            if fast is not None:
+                st, blobs = fast
+                args = list(values)
+                for i, blob in zip(strings, blobs, strict=True):
+                    args[i] = blob
+                try:
+                    return st.pack(_LE, *args)
+                except (struct.error, TypeError, OverflowError):
+                    raise WireError(self._misfit(values)) from None
+        return self._pack(values)
+
+    def _pack(self, values: tuple[Any, ...]) -> bytes:
+        """pack's general path: segment by segment (and every refusal's message)."""
         if len(values) != len(self.fields):
             raise WireError(
                 f"{self.name}: {len(values)} values for {len(self.fields)} "
@@ -172,6 +247,33 @@ class Codec:
 
     def unpack(self, raw: bytes) -> Any:
         """The record of serialized message `raw` (either CDR byte order)."""
+        at = self._length_at
+        if at > 0 and len(raw) >= at + 4 and raw[0] == 0 and raw[1] == 1:
+            (n,) = _U32.unpack_from(raw, at)
+            st = self._unpackers.get(n) or self._unpacker(n)
+            # Anything amiss (short, no NUL, not UTF-8) goes the general way, which names it.
+            if st is not None and st.size + 4 <= len(raw) and raw[at + 3 + n] == 0:
+                values = list(st.unpack_from(raw, 4))
+                i = self._strings[0]
+                try:
+                    values[i] = values[i].decode("utf-8")
+                except UnicodeDecodeError:
+                    pass
+                else:
+                    return self.record._make(values)
+        return self._unpack(raw)
+
+    def _unpacker(self, n: int) -> struct.Struct | None:
+        """The whole-message struct of a one-string message whose string is `n` bytes with
+        its NUL (compiled once; None for n < 1 or past FAST_KEYS lengths)."""
+        if n < 1 or len(self._unpackers) >= FAST_KEYS:
+            return None
+        st = self._unpackers[n] = self._layout((n,), pack=False)
+        return st
+
+    def _unpack(self, raw: bytes) -> Any:
+        """unpack's general path: segment by segment, either byte order (and every
+        refusal's message)."""
         if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
             raise WireError(
                 f"{self.name}: not a CDR message (encapsulation {raw[:4].hex() or 'missing'})"
