@@ -129,7 +129,7 @@ class EmulatorBase:
         log: Callable[[str], None] | None,
         control_period: float,
         coils: int,
-        endpoint: type[rs.Endpoint],
+        endpoint: type[rs.SessionEndpoint[Any, Any]],
         command: type,
     ) -> None:
         cfg = config

@@ -54,7 +54,7 @@ class LinkBase:
         self,
         bind: tuple[str, int],
         rig: tuple[str, int],
-        endpoint: rs.Endpoint,
+        endpoint: rs.SessionEndpoint[Any, Any],
         decode_reason: Mapping[type, str],
         clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:

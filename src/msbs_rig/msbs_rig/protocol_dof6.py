@@ -416,15 +416,17 @@ DECODE_REASON: dict[type, str] = {
 }
 
 
-class Endpoint6(rs.Endpoint):
-    """session.Endpoint speaking version 4 with `coils` coils: the same handshake, session
-    key and sequence window, this module's codec, and HELLOs that carry the coil count.
+class Endpoint6(rs.SessionEndpoint[Message6, Hello6]):
+    """The handshake's side (session.SessionEndpoint) speaking version 4 with `coils`
+    coils: the same handshake, session key and sequence window, this module's codec, and
+    HELLOs that carry the coil count.
 
     An authentic HELLO offering another coil count binds nothing and is not echoed: the
     verdict is WRONG_COILS and `refusal` says what was offered against what this side
     drives. A version 3 peer's HELLO does not decode here (PeerVersion)."""
 
     __slots__ = ("codec", "coils", "refusal")
+    hello_type = Hello6
 
     def __init__(
         self,
@@ -442,46 +444,20 @@ class Endpoint6(rs.Endpoint):
         self.coils = coils
         self.refusal = ""  # why the last refused HELLO was refused
 
-    def decode(self, data: bytes | bytearray | memoryview) -> Message6:  # type: ignore[override]
+    def decode(self, data: bytes | bytearray | memoryview) -> Message6:
         """Authenticate and parse a version 4 datagram (ProtocolError if not valid)."""
         return self.codec.decode(data, self.keys, self.mac)
 
-    def encode(self, msg: Message6) -> bytes:  # type: ignore[override]
+    def encode(self, msg: Message6) -> bytes:
         """Tag with this side's keys; a session type before the handshake: NoSession."""
         return self.codec.encode(msg, self.keys, self.mac)
 
-    def encode_next(self, msg: Message6) -> tuple[int, bytes]:  # type: ignore[override]
-        """`msg` numbered with this side's next sequence number and tagged: (seq, bytes)."""
-        seq = self.tx_seq
-        self.tx_seq = (seq + 1) & rp.U32
-        return seq, self.encode(msg._replace(seq=seq))
+    def _new_hello(self, fields: rs.HelloFields, seq: int, stamp_ns: int) -> Hello6:
+        return Hello6(*fields, self.coils, seq=seq, stamp_ns=stamp_ns)
 
-    def hello(  # type: ignore[override]
-        self,
-        mode: int,
-        control_period_ns: int,
-        timeout_us: int,
-        u_max: float,
-        i_max: float = 0.0,
-        x_lo: float = 0.0,
-        x_hi: float = 0.0,
-        seq: int = 0,
-        stamp_ns: int = 0,
-        now_ns: int | None = None,
-    ) -> Hello6:
-        """session.Endpoint.hello (its fields and scheduling) with the coil count."""
-        h = super().hello(
-            mode, control_period_ns, timeout_us, u_max, i_max, x_lo, x_hi, seq, stamp_ns, now_ns
-        )
-        return Hello6(*h[:12], self.coils, seq=h.seq, stamp_ns=h.stamp_ns)
-
-    def receive(self, msg: rp.Message | Message6, now_ns: int) -> str:
-        """session.Endpoint.receive, after the coil count of a HELLO (WRONG_COILS)."""
-        if isinstance(msg, Hello6):
-            if msg.coils != self.coils:
-                self.refusal = (
-                    f"the peer drives {msg.coils} coil(s), this side {self.coils}: refused"
-                )
-                return WRONG_COILS
-            return super().receive(msg.v3(), now_ns)
-        return super().receive(msg, now_ns)  # type: ignore[arg-type]
+    def receive(self, msg: Message6, now_ns: int) -> str:
+        """SessionEndpoint.receive, after the coil count of a HELLO (WRONG_COILS)."""
+        if isinstance(msg, Hello6) and msg.coils != self.coils:
+            self.refusal = f"the peer drives {msg.coils} coil(s), this side {self.coils}: refused"
+            return WRONG_COILS
+        return super().receive(msg, now_ns)

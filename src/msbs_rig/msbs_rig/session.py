@@ -32,12 +32,15 @@ challenge after a bind is an echo that changed for the peer: it answers at once,
 live peer that lost the session to a dead run's HELLO takes it back within a round trip.
 
 No sockets, no clock of its own: the callers pass the time, so both ends and the tests
-run the same code.
+run the same code. The rules are written once, in `SessionEndpoint`, generic in the
+version's message and HELLO types; a version provides its codec and its HELLO's
+constructor: `Endpoint` speaks version 3 (protocol.py), protocol_dof6.Endpoint6 version 4.
 """
 
 from __future__ import annotations
 
 import hashlib
+from typing import Generic, Protocol, Self, TypeVar
 
 from msbs_rig import protocol as rp
 
@@ -52,6 +55,8 @@ __all__ = [
     "UNBOUND_HELLO",
     "UNEXPECTED_TYPE",
     "Endpoint",
+    "HelloFields",
+    "SessionEndpoint",
 ]
 
 # Verdicts of `Endpoint.receive`; each but ACCEPTED and BOUND is a drop counter's name.
@@ -72,8 +77,50 @@ MAX_PAST_SESSIONS = 4096  # then the endpoint takes a new nonce (a fresh handsha
 HELLO_REPLY_MIN_NS = 5_000_000  # a flood of HELLOs gets at most one answer per 5 ms
 
 
-class Endpoint:
-    """One side of the link: nonce, handshake state, session key, sequence filter."""
+class _Numbered(Protocol):
+    """A message of any version: a NamedTuple with its sequence number."""
+
+    @property
+    def seq(self) -> int: ...
+
+    def _replace(self, *, seq: int) -> Self: ...
+
+
+class _Handshake(Protocol):
+    """The fields of a HELLO of any version that the handshake's rules read."""
+
+    @property
+    def nonce(self) -> int: ...
+
+    @property
+    def peer_nonce(self) -> int: ...
+
+    @property
+    def role(self) -> int: ...
+
+    @property
+    def challenge(self) -> int: ...
+
+    @property
+    def peer_challenge(self) -> int: ...
+
+    @property
+    def seq(self) -> int: ...
+
+
+M = TypeVar("M", bound=_Numbered)  # a version's message union
+# A HELLO's first twelve fields (protocol.Hello's order: nonces, role, mode, period,
+# timeout, the limits, challenges), shared by every version.
+HelloFields = tuple[int, int, int, int, int, int, float, float, float, float, int, int]
+H = TypeVar("H", bound=_Handshake)  # its HELLO
+
+
+class SessionEndpoint(Generic[M, H]):
+    """One side of the link: nonce, handshake state, session key, sequence filter; the
+    rules of the module docstring, for a version whose messages are M and HELLOs H. A
+    subclass provides `decode`, `encode`, `hello_type` and `_new_hello`."""
+
+    hello_type: type[H]
 
     __slots__ = (
         "challenge",
@@ -132,15 +179,19 @@ class Endpoint:
         """True once a handshake gave this side a session key."""
         return self.mac is not None
 
-    def decode(self, data: bytes | bytearray | memoryview) -> rp.Message:
+    def decode(self, data: bytes | bytearray | memoryview) -> M:
         """Authenticate and parse with this side's keys (ProtocolError if not valid)."""
-        return rp.decode(data, self.keys, self.mac)
+        raise NotImplementedError
 
-    def encode(self, msg: rp.Message) -> bytes:
+    def encode(self, msg: M) -> bytes:
         """Tag with this side's keys; a session type before the handshake: NoSession."""
-        return rp.encode(msg, self.keys, self.mac)
+        raise NotImplementedError
 
-    def encode_next(self, msg: rp.Message) -> tuple[int, bytes]:
+    def _new_hello(self, fields: HelloFields, seq: int, stamp_ns: int) -> H:
+        """The version's HELLO of version 3's twelve `fields` (protocol.Hello's order)."""
+        raise NotImplementedError
+
+    def encode_next(self, msg: M) -> tuple[int, bytes]:
         """`msg` numbered with this side's next sequence number and tagged: (seq, bytes).
         A session type before the handshake: NoSession (the number is used up)."""
         seq = self.tx_seq
@@ -166,14 +217,14 @@ class Endpoint:
         seq: int = 0,
         stamp_ns: int = 0,
         now_ns: int | None = None,
-    ) -> rp.Hello:
+    ) -> H:
         """This side's HELLO, echoing the last peer nonce and challenge heard; with
         `now_ns` (the time it is sent) the next one is scheduled from it (`hello_due`)."""
         self.reply_due = False
         if now_ns is not None:
             self.last_hello_ns = now_ns
             self.next_hello_ns = now_ns + self.hello_interval_ns
-        return rp.Hello(
+        fields: HelloFields = (
             self.nonce,
             self.heard,
             self.role,
@@ -186,13 +237,12 @@ class Endpoint:
             x_hi,
             self.challenge,
             self.heard_challenge,
-            seq=seq,
-            stamp_ns=stamp_ns,
         )
+        return self._new_hello(fields, seq, stamp_ns)
 
-    def receive(self, msg: rp.Message, now_ns: int) -> str:
+    def receive(self, msg: M, now_ns: int) -> str:
         """The verdict on an authentic message (one `decode` returned) arriving at now_ns."""
-        if isinstance(msg, rp.Hello):
+        if isinstance(msg, self.hello_type):
             if msg.role != self.peer_role:
                 return UNEXPECTED_TYPE
             if msg.nonce != self.heard or msg.challenge != self.heard_challenge:
@@ -239,3 +289,21 @@ class Endpoint:
         self.challenge = rp.new_nonce()
         self.reply_due = True  # the peer may not have bound yet: it needs our echo
         self.sessions += 1
+
+
+class Endpoint(SessionEndpoint[rp.Message, rp.Hello]):
+    """Version 3's side of the link (protocol.py's codec and HELLO)."""
+
+    __slots__ = ()
+    hello_type = rp.Hello
+
+    def decode(self, data: bytes | bytearray | memoryview) -> rp.Message:
+        """Authenticate and parse with this side's keys (ProtocolError if not valid)."""
+        return rp.decode(data, self.keys, self.mac)
+
+    def encode(self, msg: rp.Message) -> bytes:
+        """Tag with this side's keys; a session type before the handshake: NoSession."""
+        return rp.encode(msg, self.keys, self.mac)
+
+    def _new_hello(self, fields: HelloFields, seq: int, stamp_ns: int) -> rp.Hello:
+        return rp.Hello(*fields, seq=seq, stamp_ns=stamp_ns)
