@@ -21,7 +21,9 @@ named by its executable, `hardware_bridge` (node_registry.member; docs/bridge.md
 named by their executables, `sixdof_plant_sim`, `sixdof_pose_sensor`, `sixdof_estimator`,
 `sixdof_controller` (`msbs run --dof 6 --compose all|pairs`, msbs_bringup.
 run_dof6_realtime). Two members of one node name (the one-axis and the 6-DOF plant, say)
-are refused.
+are refused. On a 6-DOF rig the 6-DOF bridge is `sixdof_hardware_bridge`, composed with
+`sixdof_estimator,sixdof_controller` (`msbs run --dof 6 --rig`); as the one-axis bridge it
+hands nothing over in-process (local_delivery).
 
     ros2 run msbs_bringup loop_container \
         --nodes sixdof_plant_sim,sixdof_pose_sensor,sixdof_estimator,sixdof_controller \
@@ -38,10 +40,11 @@ from typing import Any
 
 from rclpy.utilities import remove_ros_args
 
-from msbs_bringup.node_registry import BRIDGE, NODES, SIXDOF_NODES, member
+from msbs_bringup.node_registry import BRIDGE, NODES, SIXDOF_BRIDGE, SIXDOF_NODES, member
 
 __all__ = [
     "BRIDGE_MEMBER",
+    "BRIDGE_MEMBERS",
     "LOCAL_DELIVERY_ENV",
     "LOOP_TRACE_ENV",
     "MEMBERS",
@@ -55,8 +58,10 @@ __all__ = [
 
 # --nodes name -> its registry row: the loop's nodes by node name, the bridge and the
 # 6-DOF nodes by their executables.
-MEMBERS = {member(row): row for row in (*NODES, BRIDGE, *SIXDOF_NODES)}
+MEMBERS = {member(row): row for row in (*NODES, BRIDGE, *SIXDOF_NODES, SIXDOF_BRIDGE)}
 BRIDGE_MEMBER = member(BRIDGE)
+# The bridges, which publish from their rig reader threads (local_delivery).
+BRIDGE_MEMBERS = (BRIDGE_MEMBER, member(SIXDOF_BRIDGE))
 # "0": no in-process delivery (local_delivery).
 LOCAL_DELIVERY_ENV = "MSBS_LOCAL_DELIVERY"
 # "0": no loop trace (loop_trace).
@@ -89,12 +94,12 @@ def member_classes(names: tuple[str, ...] | list[str] | None = None) -> dict[str
 def local_delivery(names: list[str], environ: Mapping[str, str]) -> bool:
     """Whether the members hand their messages over in-process (msbs_graph.local_bus; DDS
     still carries them to the other processes): with two members or more, unless one is
-    the bridge (it publishes from its rig reader thread, and in-process deliveries run on
+    a bridge (either publishes from its rig reader thread, and in-process deliveries run on
     the spin loop's thread only) or LOCAL_DELIVERY_ENV is "0" (every message through DDS,
     as before: the baseline of bench/)."""
     if environ.get(LOCAL_DELIVERY_ENV, "1") == "0":
         return False
-    return len(names) > 1 and BRIDGE_MEMBER not in names
+    return len(names) > 1 and not any(b in names for b in BRIDGE_MEMBERS)
 
 
 def loop_trace(environ: Mapping[str, str]) -> bool:

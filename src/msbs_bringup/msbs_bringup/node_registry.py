@@ -18,6 +18,7 @@ __all__ = [
     "LAYOUTS",
     "MONITOR",
     "NODES",
+    "SIXDOF_BRIDGE",
     "SIXDOF_LAYOUTS",
     "SIXDOF_NODES",
     "Row",
@@ -27,6 +28,7 @@ __all__ = [
     "node_classes",
     "node_tables",
     "sixdof_layout",
+    "sixdof_nodes",
 ]
 
 Row = tuple[str, str, str, str]  # (package, executable, node name, module:class)
@@ -76,6 +78,15 @@ SIXDOF_NODES: tuple[Row, ...] = (
 # On a rig the hardware bridge (node `plant`) stands in for plant_sim and ccd_sensor: the
 # rig measures x itself and the bridge publishes it (docs/bridge.md).
 BRIDGE: Row = ("msbs_rig", "hardware_bridge", "plant", "msbs_rig.bridge_node:BridgeNode")
+# On a 6-DOF rig (protocol version 4) the 6-DOF bridge (node `plant`) stands in for
+# sixdof_plant_sim and sixdof_pose_sensor: the rig samples C1's pose and the ten currents
+# (docs/bridge.md, "The 6-DOF bridge").
+SIXDOF_BRIDGE: Row = (
+    "msbs_rig",
+    "sixdof_hardware_bridge",
+    "plant",
+    "msbs_rig.sixdof_bridge_node:SixDofBridgeNode",
+)
 # --compose: the node names of each process. "pairs" is the rig split: the plant side
 # (plant + CCD; on a rig, the hardware bridge) and the control side (estimator +
 # controller), one process hop per direction; "all" is the whole loop in one process.
@@ -120,19 +131,37 @@ def graph_layout(compose: str, rig: bool = False) -> tuple[tuple[str, ...], ...]
     return tuple(g for g in kept if g)
 
 
-def sixdof_layout(compose: str) -> tuple[tuple[str, ...], ...]:
+def sixdof_nodes(rig: bool = False) -> tuple[Row, ...]:
+    """The 6-DOF graph's rows, in start order: the simulated loop, or the rig's (the
+    6-DOF bridge in place of sixdof_plant_sim and sixdof_pose_sensor)."""
+    if not rig:
+        return SIXDOF_NODES
+    return (SIXDOF_BRIDGE, *(r for r in SIXDOF_NODES if r[2] not in ("plant", "pose_sensor")))
+
+
+def sixdof_layout(compose: str, rig: bool = False) -> tuple[tuple[str, ...], ...]:
     """The node names of each process of the 6-DOF graph's layout `compose` (the plant's
-    process first); a ParamError naming the layouts for any other."""
+    process first); a ParamError naming the layouts for any other. On a rig the bridge's
+    node `plant` takes the plant's place and pose_sensor is left out (a process left
+    empty is dropped); in a composed process the bridge is its last member, so that the
+    estimator and the controller exist before its autostart's HELLO starts the rig."""
     if compose not in SIXDOF_LAYOUTS:
         raise ParamError(f"--compose {compose!r} with --dof 6: allowed {', '.join(SIXDOF_LAYOUTS)}")
-    return SIXDOF_LAYOUTS[compose]
+    groups = SIXDOF_LAYOUTS[compose]
+    if not rig:
+        return groups
+    kept = (
+        tuple(sorted((n for n in g if n != "pose_sensor"), key=lambda n: n == "plant"))
+        for g in groups
+    )
+    return tuple(g for g in kept if g)
 
 
 def member(row: Row) -> str:
     """The row's name in `loop_container --nodes`: its node name; the bridge's and the
     6-DOF nodes' executable (their node names, `plant`, `controller`, ..., are the
     one-axis loop's too)."""
-    return row[1] if row == BRIDGE or row in SIXDOF_NODES else row[2]
+    return row[1] if row in (BRIDGE, SIXDOF_BRIDGE) or row in SIXDOF_NODES else row[2]
 
 
 def node_classes(rig: bool = False, rows: tuple[Row, ...] | None = None) -> dict[str, Any]:

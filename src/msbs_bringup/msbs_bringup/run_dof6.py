@@ -25,9 +25,10 @@ the processes' start (`cpu_s` 0: the CPU is the nodes').
 Exit codes: 0 held; 1 a node failed, or the graph stalled (no step for the timeout); 2 a
 refused option or parameter (including a node's start-up refusal: its line is printed);
 3 the loop lost the rod (named on stderr; in real time also the verdict's failures: the
-plant's e-stop, its safe policy, a lost node, late commands). --rig, --respawn,
---params-file, --write-params and --live are refused with --dof 6 for now, and --compose
-other than none with --lockstep (real time takes all, pairs and none).
+plant's e-stop, its safe policy, a lost node, late commands). --respawn, --params-file,
+--write-params and --live are refused with --dof 6 for now, --rig with --lockstep (on a
+rig the run is real time: run_dof6_realtime), and --compose other than none with
+--lockstep (real time takes all, pairs and none).
 `--bag DIR` records the run (msbs_bringup.record_dof6: the recorder node on the 6-DOF topics,
 the bag stamped with the run's settings, its counts checked against the steps; a loss is
 named and exits 1).
@@ -58,7 +59,7 @@ from msbs.sixdof.simulator import (
 )
 from msbs.topics import DIAGNOSTICS, SIXDOF_COMMAND, SIXDOF_ESTIMATE, SIXDOF_POSE, SIXDOF_STATE
 from msbs_bringup import domain, record_dof6, sim_dof6
-from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, node_classes
+from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, Row, node_classes
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
 from msbs_graph.parameters import ros_value
 from msbs_report import report_dof6
@@ -68,7 +69,6 @@ __all__ = ["commands", "node_values", "run"]
 
 # Options of `msbs run` the 6-DOF graph does not take yet (dest -> option).
 _NOT_YET = {
-    "rig": "--rig",
     "respawn": "--respawn",
     "params_file": "--params-file",
     "write_params": "--write-params",
@@ -84,6 +84,11 @@ def _refuse(args: argparse.Namespace) -> None:
             raise ParamError(
                 f"{option} is not offered with --dof 6 yet (the one-axis graph has it)"
             )
+    if args.lockstep and getattr(args, "rig", None):
+        raise ParamError(
+            "--rig with --dof 6 runs in real time only so far (drop --lockstep): the rig "
+            "steps on its own clock"
+        )
     if args.lockstep and getattr(args, "compose", None) not in (None, "none"):
         raise ParamError(
             "--compose with --dof 6 --lockstep: one process per node (none) only; in real "
@@ -126,10 +131,13 @@ def node_values(
     return out
 
 
-def commands(params: dict[str, dict[str, Value]]) -> list[tuple[str, list[str]]]:
-    """(node name, argv) of each process, as `ros2 run` starts it."""
+def commands(
+    params: dict[str, dict[str, Value]], rows: tuple[Row, ...] = SIXDOF_NODES
+) -> list[tuple[str, list[str]]]:
+    """(node name, argv) of each process of `rows` (the rig's: node_registry.sixdof_nodes),
+    as `ros2 run` starts it."""
     out = []
-    for pkg, exe, name, _target in SIXDOF_NODES:
+    for pkg, exe, name, _target in rows:
         argv = [str(executable(pkg, exe)), "--ros-args"]
         for k, v in params[name].items():
             argv += ["-p", f"{k}:={ros_value(v)}"]

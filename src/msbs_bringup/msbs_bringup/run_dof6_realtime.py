@@ -69,9 +69,18 @@ from msbs.params import ParamError, Value, parse_assignment
 from msbs.runtime import realtime
 from msbs.sixdof.simulator import settings_6dof
 from msbs.topics import SIXDOF_LOOP_LINKS, SIXDOF_STATE
-from msbs_bringup import container, domain, run_defaults, sim_dof6
-from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, member, node_classes, sixdof_layout
+from msbs_bringup import container, domain, rig_dof6, run_defaults, sim_dof6
+from msbs_bringup.node_registry import (
+    MONITOR,
+    SIXDOF_NODES,
+    Row,
+    member,
+    node_classes,
+    sixdof_layout,
+    sixdof_nodes,
+)
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
+from msbs_bringup.run_cmd import rig_address
 from msbs_bringup.run_dof6 import (
     EXIT_NODE_FAILED,
     _failed,
@@ -145,14 +154,20 @@ def run(args: argparse.Namespace) -> int:
         latency_refused=run_defaults.probe_latency(),
     )
     extra.update(choice.settings)
-    extra.update(lockstep=True, duration=float(args.duration), wait_for=MONITOR)
-    tables = {n: c.TABLE for n, c in node_classes(rows=SIXDOF_NODES).items()}
+    rig = bool(getattr(args, "rig", None))
+    extra.update(lockstep=True, wait_for=MONITOR)
+    if rig:  # the rig steps for as long as it runs; the runner stops after --duration
+        extra["rig_address"], extra["rig_port"] = rig_address(args.rig)
+    else:
+        extra["duration"] = float(args.duration)
+    rows = sixdof_nodes(rig)
+    tables = {n: c.TABLE for n, c in node_classes(rows=rows).items()}
     params = node_values(values, extra, tables, model)
     params["plant"]["lockstep"] = False  # the plant's tick paces the graph; the rest follow
     _below_the_plant(params, choice.settings)
-    groups = sixdof_layout(choice.compose)
+    groups = sixdof_layout(choice.compose, rig)
     try:
-        cmds = process_commands(params, groups)
+        cmds = process_commands(params, groups, rows)
     except RunError as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
         return EXIT_REFUSED
@@ -165,7 +180,8 @@ def run(args: argparse.Namespace) -> int:
     dds.apply()
     print(f"msbs run: DDS domain {dds.describe()}", file=sys.stderr)
     with dds:
-        return _run_graph(args, values, cmds, choice, _traced(groups, os.environ))
+        traced = () if rig else _traced(groups, os.environ)  # a bridge traces nothing
+        return _run_graph(args, values, cmds, choice, traced)
 
 
 def _below_the_plant(params: dict[str, dict[str, Value]], chosen: dict[str, int]) -> None:
@@ -178,19 +194,22 @@ def _below_the_plant(params: dict[str, dict[str, Value]], chosen: dict[str, int]
     below = {"pose_sensor": 1, "disturbance_estimator": 2, "controller": 2}
     if priority > max(below.values()):
         for name, drop in below.items():
-            params[name]["thread_priority"] = priority - drop
+            if name in params:  # no pose_sensor on a rig
+                params[name]["thread_priority"] = priority - drop
 
 
 def process_commands(
-    params: dict[str, dict[str, Value]], groups: tuple[tuple[str, ...], ...]
+    params: dict[str, dict[str, Value]],
+    groups: tuple[tuple[str, ...], ...],
+    rows: tuple[Row, ...] = SIXDOF_NODES,
 ) -> list[tuple[str, list[str]]]:
     """(process, argv) of each process of the layout `groups` (node names): a node alone
     as `ros2 run` starts it (run_dof6.commands), several as `loop_container --nodes`
     (msbs_bringup.container; the process named `a+b`). A value every member of a group
     has alike is `-p name:=value`; one they differ in (the plant's `lockstep`, the
     priorities of _below_the_plant) goes to each node by name, `-p node:name:=value`."""
-    alone = dict(commands(params))
-    rows = {row[2]: row for row in SIXDOF_NODES}
+    alone = dict(commands(params, rows))
+    by_name = {row[2]: row for row in rows}
     out = []
     for group in groups:
         if len(group) == 1:
@@ -199,7 +218,7 @@ def process_commands(
         argv = [
             str(executable("msbs_bringup", "loop_container")),
             "--nodes",
-            ",".join(member(rows[n]) for n in group),
+            ",".join(member(by_name[n]) for n in group),
             "--ros-args",
         ]
         keys = dict.fromkeys(k for n in group for k in params[n])
@@ -280,13 +299,16 @@ class _Watch:
     """The runner's view of a real-time run: the plant's newest state, the latch on
     /msbs/sixdof/safety, the processes lost, and the CPU each process spent."""
 
-    def __init__(self, monitor: _Monitor, procs: list[NodeProcess], n: int) -> None:
+    def __init__(
+        self, monitor: _Monitor, procs: list[NodeProcess], n: int, rig: bool = False
+    ) -> None:
         from msbs_graph.safety import SIXDOF_SAFETY, safety_qos
         from msbs_interfaces.msg import SafetyState
 
-        self.monitor, self.procs, self.n = monitor, procs, n
+        self.monitor, self.procs, self.n, self.rig = monitor, procs, n, rig
         self.states = monitor.got[SIXDOF_STATE]
         self.step = -1  # the newest state seen
+        self.first = 0  # the run's first step: on a rig the first state seen (rig_dof6)
         self.latched_wall: float | None = None
         self.lost: list[dict[str, Any]] = []
         # (wall clock, CPU seconds per process) when the first state was seen, and at the end
@@ -306,6 +328,7 @@ class _Watch:
             return False
         if self.step < 0:
             self.cpu0 = _cpu_seconds(self.procs)
+            self.first = min(self.states) if self.rig else 0
         self.step = top
         return True
 
@@ -330,14 +353,17 @@ class _Watch:
 
     def run(self, stall_s: float, spin: Callable[[float], None]) -> NodeProcess | str | None:
         """Spin until the plant's last state (None), the plant lands the model after a
-        loss (None), the plant ends first (it), or no new state for `stall_s` (why)."""
+        loss (None), the plant ends first (it), the bridge refused the rig before step 0
+        (rig_dof6.Refused), or no new state for `stall_s` (why)."""
         since = time.monotonic()
-        while self.step < self.n - 1:
+        while self.step < self.first + self.n - 1:
             spin(CHECK_S)
             if self._new_states():
                 since = time.monotonic()
             if (plant := self._check_processes()) is not None:
                 return plant
+            if self.rig and self.step < 0 and (why := rig_dof6.refusal(self.monitor.diagnostics)):
+                return why
             latched = self.latched_wall
             if self.lost and latched is not None and time.monotonic() - latched > LANDED_TAIL_S:
                 return None
@@ -356,7 +382,7 @@ class _Watch:
             if c is not None and c0 is not None and t1 > t0:
                 cpu[name] = round(100.0 * (c - c0) / (t1 - t0), 1)
         # The rate from the states' own stamps (the plant's wall clock at each step).
-        first, last = self.states.get(0), self.states.get(self.step)
+        first, last = self.states.get(self.first), self.states.get(self.step)
         span = 0.0
         if first is not None and last is not None:
             span = (last.stamp_sec - first.stamp_sec) + (
@@ -364,7 +390,7 @@ class _Watch:
             ) * 1e-9
         return {
             "mode": "real time",
-            "steps": self.step + 1,
+            "steps": self.step + 1 - self.first,
             "wall_s": wall,
             "steps_per_s": round(self.step / span, 1) if span > 0 else None,
             "cpu_percent": cpu,
@@ -415,7 +441,7 @@ def _run_graph(
 
         procs = [NodeProcess(n, argv, (logs / f"{n}.log").open("w")) for n, argv in cmds]
         n = round(float(args.duration) / _num(values["control_period"]))
-        watch = _Watch(monitor, procs, n)
+        watch = _Watch(monitor, procs, n, bool(getattr(args, "rig", None)))
         try:
             for p in procs:
                 p.start()
@@ -427,9 +453,13 @@ def _run_graph(
             _await_final_reports(monitor, procs, watch, spin)
         finally:
             stop_all(procs)
+    if isinstance(failure, rig_dof6.Refused):
+        print(f"msbs run: {failure}", file=sys.stderr)
+        return EXIT_REFUSED
     if failure is not None:
         return _failed(failure, procs, logs)
     graph = watch.graph(wall)
+    rig_dof6.rebase(monitor, watch.first)
     graph.update(
         compose=choice.compose,
         processes=[p.name for p in procs],
@@ -491,11 +521,16 @@ def _judge(
     except RunError as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
         return EXIT_NODE_FAILED
-    series = _series(monitor, n)
+    rig = getattr(args, "rig", None)
+    series, invalid = rig_dof6.series(monitor, n) if rig else (_series(monitor, n), 0)
     series["voltages"] = _applied(monitor, n)  # the plant's, not the controller's commands
+    if rig:  # the bridge's report, with its samples and late answers as the verdict's
+        monitor.diagnostics["plant"] = rig_dof6.judged_report(monitor.diagnostics.get("plant", {}))
     res = _result(values, monitor, n, series)
     res.wall_s = float(graph["wall_s"])
     plant = monitor.diagnostics.get("plant", {})
+    if rig:
+        graph["rig"] = rig_dof6.rig_record(rig, plant, invalid)
     steps = int(float(plant.get("step", "0") or 0))
     late = int(float(plant.get("late_commands", "0") or 0))
     graph.update(
@@ -522,6 +557,8 @@ def _judge(
     out = sim_dof6.result_json(args, res)
     out.update(graph=graph, verdict=verdict_record(failures, float(args.late_limit)))
     out["failure"] = failure_text(failures)
+    if rig:
+        out = rig_dof6.strict({**out, "balance": None})  # not measured: null, never NaN
     if args.json:
         print(json.dumps(out))
     else:

@@ -15,6 +15,15 @@ next host), so `--duration` counts only the plant time it stepped and SIGINT sto
 `--thread-priority 80 --cpu-dma-latency 0` run it as a rig's I/O computer runs: SCHED_FIFO
 and shallow CPU idle states (msbs.runtime.realtime; a refusal is a warning), `--stats FILE`
 writes its counters and round trip as JSON when it stops.
+
+    rig_emulator --dof 6 --scenario hover --wait-for-host --port 0
+
+`--dof 6` runs the ten-coil rig of protocol version 4 (emulator_dof6.RigEmulator6, the
+offline 6-DOF loop's plant side from the same values as `msbs sim --dof 6`) with the same
+options, less what it does not have yet (fault injection, --stats, --round-trip-from,
+--host-gone: refused by name). `--wait-for-host` steps nothing until a host's first
+command is in: the 6-DOF rod has no support under it in hover and falls out of the gap at
+0 V in a few tens of ms, before a host could be up (`msbs run --dof 6 --rig` against it).
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import select
 import signal
 import socket
 import sys
@@ -33,24 +43,62 @@ from msbs.params import DEFAULT_PRESET, PRESETS, ParamError, parse_assignment
 from msbs.plant.disturbance import SCENARIOS
 from msbs.runtime import realtime
 from msbs.runtime.coil_guard import GUARD_PARAMS
+from msbs.sixdof.simulator import SIXDOF_PARAMS_ALL, SIXDOF_SCENARIOS
 from msbs_rig import protocol as rp
 from msbs_rig import udp
 from msbs_rig.emulator import HOST_GONE_RANGE, MODES, TABLE, EmulatorConfig, RigEmulator
+from msbs_rig.emulator_base import EmulatorBase
+from msbs_rig.emulator_dof6 import Emulator6Config, RigEmulator6
 from msbs_rig.faults import DIRECTIONS, FaultConfig
 from msbs_rig.protocol import DEFAULT_HOST_PORT, DEFAULT_RIG_PORT
 
-__all__ = ["build_parser", "config_from_args", "main", "send_fault"]
+__all__ = ["build_parser", "config6_from_args", "config_from_args", "main", "send_fault"]
+
+FAULT_PROBABILITIES = ("drop", "duplicate", "reorder", "corrupt", "truncate", "oversize")
+# What RigEmulator6 does not have yet (emulator_dof6's docstring): refused with --dof 6
+# when given, by option, rather than silently not done.
+_NOT_DOF6 = (
+    *FAULT_PROBABILITIES,
+    "delay",
+    "silence",
+    "silence_at",
+    "inject",
+    "stats",
+    "round_trip_from",
+    "host_gone",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The `rig_emulator` argument parser."""
+    """The `rig_emulator` argument parser (one-axis and, with --dof 6, the 6-DOF rig)."""
     ap = argparse.ArgumentParser(
         prog="rig_emulator",
         description="Emulated MSBS rig: the rig side of the UDP protocol (docs/rig-protocol.md) on "
         "the core plant model. Prints one line per state change.",
     )
+    _add_model(ap)
+    _add_timing(ap)
+    _add_faults(ap.add_argument_group("fault injection (also at run time with --inject)"))
+    _add_key(ap.add_argument_group('key (docs/rig-protocol.md, "The key")'))
+    return ap
+
+
+def _add_model(ap: argparse.ArgumentParser) -> None:
+    """--dof, --preset, --scenario, --set and the sockets."""
+    ap.add_argument(
+        "--dof",
+        type=int,
+        choices=(1, 6),
+        default=1,
+        help="1: the x-axis rig (protocol version 3); 6: the ten-coil 6-DOF rig (version 4, "
+        "RigEmulator6: no fault injection, --stats or --host-gone yet)",
+    )
     ap.add_argument("--preset", default=DEFAULT_PRESET, choices=PRESETS, help="parameter preset")
-    ap.add_argument("--scenario", choices=list(SCENARIOS), help="disturbance scenario")
+    ap.add_argument(
+        "--scenario",
+        choices=[*SCENARIOS, *(s for s in SIXDOF_SCENARIOS if s not in SCENARIOS)],
+        help=f"disturbance scenario (--dof 6: {', '.join(SIXDOF_SCENARIOS)}; default hover)",
+    )
     ap.add_argument(
         "--set",
         action="append",
@@ -62,6 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--port", type=int, default=DEFAULT_RIG_PORT, help="UDP port to listen on")
     ap.add_argument("--host-address", default="127.0.0.1", help="where the host (bridge) listens")
     ap.add_argument("--host-port", type=int, default=DEFAULT_HOST_PORT)
+
+
+def _add_timing(ap: argparse.ArgumentParser) -> None:
+    """--mode, the watchdog, --duration, --wait-for-host, --stats and the scheduling."""
     ap.add_argument("--mode", choices=MODES, default="realtime")
     hold, ramp = GUARD_PARAMS["command_hold"], GUARD_PARAMS["safe_ramp"]
     ap.add_argument(
@@ -93,6 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--duration", type=float, help="run for this much plant time [s], then exit")
     ap.add_argument(
+        "--wait-for-host",
+        action="store_true",
+        help="step the model only once a host's first command is in (a rod "
+        "with no support under it falls out of the gap at 0 V before a host is up)",
+    )
+    ap.add_argument(
         "--stats",
         metavar="PATH",
         help="write the counters and the round trip (JSON) here when it stops",
@@ -118,8 +176,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="US",
         help="hold /dev/cpu_dma_latency at US while running (-1: do not)",
     )
-    g = ap.add_argument_group("fault injection (also at run time with --inject)")
-    for name in ("drop", "duplicate", "reorder", "corrupt", "truncate", "oversize"):
+
+
+def _add_faults(g: argparse._ArgumentGroup) -> None:
+    """The fault injection's options (FaultConfig; --inject)."""
+    for name in FAULT_PROBABILITIES:
         g.add_argument(
             f"--{name}",
             type=float,
@@ -149,7 +210,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="send these fault settings to the emulator at --bind:--port and exit "
         "(it takes them from a loopback address only, tagged with the key)",
     )
-    k = ap.add_argument_group('key (docs/rig-protocol.md, "The key")')
+
+
+def _add_key(k: argparse._ArgumentGroup) -> None:
+    """--key-file and --make-key."""
     k.add_argument(
         "--key-file",
         default="",
@@ -165,12 +229,16 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"write a new random key to PATH (default {rp.DEFAULT_KEY_FILE}), "
         "mode 0600, and exit; never overwrites",
     )
-    return ap
 
 
 def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
     """The EmulatorConfig the parsed arguments ask for, checked (ParamError or ValueError
     naming what is wrong)."""
+    if args.scenario is not None and args.scenario not in SCENARIOS:
+        raise ParamError(
+            f"--scenario {args.scenario}: a 6-DOF scenario; the x-axis rig's are "
+            f"{', '.join(SCENARIOS)} (or give --dof 6)"
+        )
     overrides: dict[str, object] = {}
     for text in args.set:
         name, value = parse_assignment(text)
@@ -208,6 +276,52 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
     )
     cfg.check()
     cfg.params()
+    _check_run(args)
+    return cfg
+
+
+def config6_from_args(args: argparse.Namespace) -> Emulator6Config:
+    """The Emulator6Config of `rig_emulator --dof 6`, checked: a 6-DOF scenario, --set
+    names of the 6-DOF model's tables, and none of what RigEmulator6 lacks (_NOT_DOF6),
+    each refused by its option (ParamError or ValueError)."""
+    defaults = build_parser().parse_args([])
+    given = [n for n in _NOT_DOF6 if getattr(args, n) != getattr(defaults, n)]
+    if given:
+        options = ", ".join("--" + n.replace("_", "-") for n in given)
+        raise ParamError(f"{options}: not offered with --dof 6 yet (the x-axis rig has it)")
+    scenario = args.scenario or "hover"
+    if scenario not in SIXDOF_SCENARIOS:
+        raise ParamError(
+            f"--scenario {scenario}: with --dof 6 allowed {', '.join(SIXDOF_SCENARIOS)}"
+        )
+    overrides: dict[str, object] = {}
+    for text in args.set:
+        name, value = parse_assignment(text)
+        if name not in SIXDOF_PARAMS_ALL:
+            raise ParamError(f"--set {name}: not a parameter of the 6-DOF model")
+        overrides[name] = value
+    cfg = Emulator6Config(
+        preset=args.preset,
+        scenario=scenario,
+        overrides=overrides,
+        bind=args.bind,
+        port=args.port,
+        host_address=args.host_address,
+        host_port=args.host_port,
+        mode=args.mode,
+        command_hold=args.command_hold,
+        safe_ramp=args.safe_ramp,
+        lockstep_timeout=args.lockstep_timeout,
+        key_file=args.key_file,
+    )
+    cfg.check()
+    cfg.values()  # the model's values: a bad --set value fails here, naming it
+    _check_run(args)
+    return cfg
+
+
+def _check_run(args: argparse.Namespace) -> None:
+    """ValueError naming a --duration, --thread-priority or --cpu-dma-latency out of range."""
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ValueError(f"duration={args.duration!r} must be a positive number of seconds")
     if not 0 <= args.thread_priority <= realtime.PRIORITY_MAX:
@@ -220,7 +334,6 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
             f"cpu-dma-latency={args.cpu_dma_latency!r} is out of range: allowed "
             "-1 (do not hold) or >= 0 us"
         )
-    return cfg
 
 
 def send_fault(cfg: FaultConfig, address: str, port: int, keys: rp.Keys) -> bytes:
@@ -237,7 +350,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
-        cfg = config_from_args(args)
+        cfg: EmulatorConfig | Emulator6Config = (
+            config6_from_args(args) if args.dof == 6 else config_from_args(args)
+        )
     except (ParamError, ValueError) as e:
         ap.error(str(e))
     if args.make_key is not None:
@@ -256,13 +371,17 @@ def main(argv: list[str] | None = None) -> int:
     except rp.KeyFileError as e:
         print(f"rig_emulator: {e}", file=sys.stderr)
         return 2
-    keys = rp.Keys(key)
     cfg = replace(cfg, key=key)
-    if args.inject:
-        send_fault(cfg.faults, args.bind, args.port, keys)
+    if isinstance(cfg, EmulatorConfig) and args.inject:
+        send_fault(cfg.faults, args.bind, args.port, rp.Keys(key))
         print(f"sent FAULT to {args.bind}:{args.port}: {cfg.faults.describe()}")
         return 0
-    emu: RigEmulator | None = None
+    return _serve(args, cfg)
+
+
+def _serve(args: argparse.Namespace, cfg: EmulatorConfig | Emulator6Config) -> int:
+    """Run the emulated rig of `cfg` until --duration or a signal (module docstring)."""
+    emu: EmulatorBase | None = None
     stop_early = threading.Event()
 
     def on_signal(*_: object) -> None:
@@ -276,17 +395,19 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGUSR1, lambda *_: emu.press_estop() if emu else None)
     signal.signal(signal.SIGUSR2, lambda *_: emu.release_estop() if emu else None)
     try:
-        emu = RigEmulator(cfg)
+        emu = RigEmulator6(cfg) if isinstance(cfg, Emulator6Config) else RigEmulator(cfg)
     except OSError as e:
         print(f"rig_emulator: cannot bind {args.bind}:{args.port}: {e.strerror}", file=sys.stderr)
         return 1
     _realtime(args.thread_priority, args.cpu_dma_latency)
     try:
+        if args.wait_for_host:
+            _await_host(emu, stop_early)
         if not stop_early.is_set():
             emu.run(args.duration)
     finally:
         emu.close()
-        if args.stats:
+        if args.stats and isinstance(emu, RigEmulator):
             with open(args.stats, "w") as f:
                 json.dump(
                     {"scheduling": " ".join(map(str, realtime.scheduling())), **emu.stats()},
@@ -294,6 +415,28 @@ def main(argv: list[str] | None = None) -> int:
                     indent=1,
                 )
     return 0
+
+
+def _await_host(emu: EmulatorBase, stop: threading.Event) -> None:
+    """--wait-for-host: say where the rig listens, wait (stepping nothing) until a
+    datagram is in its socket, then hold the model at step 0 until the host's first
+    command answers it (the lockstep loop's start: SAMPLE 0 offered again until then,
+    emulator_base) and step that period; `run()` then goes on in the configured mode."""
+    me = emu.address
+    print(
+        f"[{emu.TAG}] listening on {me[0]}:{me[1]}, waiting for a host's first command "
+        "before the first period",
+        flush=True,
+    )
+    while not stop.is_set() and not select.select([emu.sock], [], [], 0.1)[0]:
+        pass
+    if stop.is_set() or emu.lockstep:
+        return
+    emu.lockstep = True
+    try:
+        emu.run(emu.period_ns * 1e-9)  # one period, once the first command is in
+    finally:
+        emu.lockstep = False
 
 
 def _realtime(priority: int, latency_us: int) -> None:
