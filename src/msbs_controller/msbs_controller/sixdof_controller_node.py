@@ -58,7 +58,6 @@ from msbs_graph.safety import SIXDOF_SAFETY, PlantLatch, fqn
 from msbs_graph.sequencer import REAL_TIME_PLANT_LEAD, sequence_fields
 from msbs_interfaces.msg import CoilCommands, CoilCurrents, PoseMeasurement, WrenchEstimate
 
-PACK_COMMANDS = wire.codec(CoilCommands).pack
 # Where the arrays sit in the input records (their flat fields, msbs_graph.wire).
 POSE = wire.codec(PoseMeasurement).fields.index("position_x")
 POSE_VALID = wire.codec(PoseMeasurement).fields.index("valid_0")
@@ -152,7 +151,7 @@ class SixDofControllerNode(LoopNode):
             self.note("status", c.status, f"{what}: status {c.status} (sample {k})", level)
             self.status = c.status
         s = self.ctl.settings
-        self.raw = raw = PACK_COMMANDS(
+        self.raw = raw = self.out.send(
             *self.stamp,
             self.identity,
             k,
@@ -172,7 +171,6 @@ class SixDofControllerNode(LoopNode):
             s.target_yaw,
             MODES[self.ctl.x.mode],
         )
-        self.out.publish(raw)
         return raw
 
     def lockstep_restart(self, k: int) -> None:

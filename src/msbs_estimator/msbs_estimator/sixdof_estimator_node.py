@@ -52,7 +52,6 @@ from msbs_graph.process import main_for
 from msbs_graph.sequencer import REAL_TIME_PLANT_LEAD, sequence_fields
 from msbs_interfaces.msg import CoilCurrents, PoseMeasurement, WrenchEstimate
 
-PACK_ESTIMATE = wire.codec(WrenchEstimate).pack
 # Where the arrays sit in the input records (their flat fields, msbs_graph.wire).
 POSE = wire.codec(PoseMeasurement).fields.index("position_x")
 POSE_VALID = wire.codec(PoseMeasurement).fields.index("valid_0")
@@ -136,7 +135,7 @@ class SixDofEstimatorNode(LoopNode):
         force, torque = self._load(f, y)
         self.done_k = k
         self.stamp = stamp = (pos.stamp_sec, pos.stamp_nanosec)
-        self.raw = raw = PACK_ESTIMATE(
+        self.raw = raw = self.out.send(
             *stamp,
             "",
             k,
@@ -148,7 +147,6 @@ class SixDofEstimatorNode(LoopNode):
             *(force or _ZERO3),
             *(torque or _ZERO3),
         )
-        self.out.publish(raw)
         return raw
 
     def _load(

@@ -126,7 +126,9 @@ class CoilIntake(Generic[Volts]):
     def _finite(self, u: Volts, k: int) -> Volts:
         """`u` with 0 V for each non-finite voltage (counted and noted)."""
         if isinstance(u, np.ndarray):
-            if math.isfinite(u.sum()):  # one sum: the cheap test of ten values
+            # One sum: the cheap test of ten values (of floats: ndarray.sum costs 1.7 us,
+            # this 0.4).
+            if math.isfinite(sum(u.tolist())):
                 return u
             fixed = cast(Volts, np.where(np.isfinite(u), u, 0.0))
         elif math.isfinite(u):

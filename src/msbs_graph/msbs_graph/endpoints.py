@@ -9,7 +9,7 @@ from typing import Any, cast
 
 from rclpy.node import Node
 from rclpy.publisher import Publisher
-from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
 
 from msbs_graph import local_bus, wire
 
@@ -26,9 +26,14 @@ class Outlet:
     from their one executor thread and destroy the publisher only after it stopped.
 
     With in-process delivery on (msbs_graph.local_bus), the readers of this process get
-    the message first, directly; DDS carries it to every other process as before."""
+    the message first, directly; DDS carries it to every other process as before, and
+    only while the publisher has a matched reader (VOLATILE: a write with none reaches
+    nobody, now or later; the composed loop's readers elsewhere read the loop trace, so
+    its five writes a period cost 2-6 us each for nothing: bench/bench_sixdof_realtime.py).
+    `send(*fields)` packs with the type's wire codec and hands the local readers the
+    record of those fields, not an unpacking of the bytes."""
 
-    __slots__ = ("_bus", "_channel", "_raw", "pub", "sent", "topic")
+    __slots__ = ("_bus", "_channel", "_make", "_matched", "_pack", "_raw", "pub", "sent", "topic")
 
     def __init__(self, pub: Publisher, topic: str) -> None:
         self.pub = pub
@@ -39,17 +44,43 @@ class Outlet:
         # rclpy annotates Publisher.msg_type with a bare TypeVar; it is the message class.
         msg_type = cast(type, pub.msg_type)
         self._channel = None if self._bus is None else self._bus.writer(topic, msg_type)
+        # The matched readers' count, asked before each write in a composed process (0.6
+        # us, a write 2-6 us); None: always write (a process of one node has its readers
+        # elsewhere; a durable topic keeps what it was sent for readers to come).
+        volatile = pub.qos_profile.durability == DurabilityPolicy.VOLATILE
+        self._matched = (
+            pub.handle.get_subscription_count if self._bus is not None and volatile else None
+        )
+        # send()'s codec, made at the first send (not every message type has one).
+        self._pack: Callable[..., bytes] | None = None
+        self._make: Callable[[Any], Any] = tuple
 
-    def publish(self, msg: object) -> None:
-        """Publish `msg` (a message or its serialized bytes) and count it."""
+    def publish(self, msg: object, rec: Any = None) -> None:
+        """Publish `msg` (a message or its serialized bytes) and count it; `rec`: its wire
+        record if the caller has it (the local readers get it instead of an unpacking)."""
         if self._channel is not None:
             # _bus is set whenever _channel is; one test, not two, on the 2 kHz path.
-            self._bus.publish(self._channel, msg)  # type: ignore[union-attr]
-        if type(msg) is bytes:
-            self._raw(msg)
-        else:
-            self.pub.publish(msg)
+            self._bus.publish(self._channel, msg, rec)  # type: ignore[union-attr]
+        matched = self._matched
+        if matched is None or matched():
+            if type(msg) is bytes:
+                self._raw(msg)
+            else:
+                self.pub.publish(msg)
         self.sent += 1
+
+    def send(self, *fields: Any) -> bytes:
+        """Publish the message of these flat field values (msbs_graph.wire) and count it;
+        its CDR bytes. The local readers get the record of `fields` (the values a reader
+        would unpack from the bytes: give Python floats, ints and bools)."""
+        pack = self._pack
+        if pack is None:
+            codec = wire.codec(cast(type, self.pub.msg_type))
+            pack, self._pack, self._make = codec.pack, codec.pack, codec.record._make
+        raw = pack(*fields)
+        ch = self._channel
+        self.publish(raw, self._make(fields) if ch is not None and ch.readers else None)
+        return raw
 
     def matched_readers(self) -> int:
         """The readers this outlet reaches: matched over DDS, in-process the local

@@ -258,9 +258,10 @@ class LocalBus:
         if reader.channel.remote:
             reader.open_dds()
 
-    def publish(self, ch: Channel, msg: object) -> None:
+    def publish(self, ch: Channel, msg: object, rec: Any = None) -> None:
         """Hand `msg` (CDR bytes or a message) to the local readers of `ch` (and to the
-        trace, if it carries the topic)."""
+        trace, if it carries the topic); `rec`: its wire record if the writer has it
+        (Outlet.send), else the bytes are unpacked once for every reader."""
         tap_index = ch.tap_index
         if not ch.readers and ch.recent is None and tap_index is None:
             return
@@ -271,7 +272,8 @@ class LocalBus:
         ch.remember(raw)
         if not ch.readers:
             return
-        rec = ch.unpack(raw)  # our own pack: well formed
+        if rec is None:
+            rec = ch.unpack(raw)  # our own pack: well formed
         for r in ch.readers:
             r.deliver(rec, now)
         self.delivered += len(ch.readers)

@@ -47,6 +47,7 @@ import time
 from typing import Any, cast
 
 import numpy as np
+from numpy.typing import NDArray
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
@@ -73,7 +74,7 @@ from msbs.sixdof.table import WRENCH_TABLE_PARAMS, WrenchTableSettings
 from msbs.topics import CLOCK, SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_LOOP_LINKS, SIXDOF_STATE
 from msbs_graph import wire
 from msbs_graph.coil_intake import CoilIntake
-from msbs_graph.endpoints import Polled
+from msbs_graph.endpoints import Outlet, Polled
 from msbs_graph.lockstep_watch import LockstepWatch
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
@@ -83,8 +84,6 @@ from msbs_graph.safety import SIXDOF_SAFETY
 from msbs_interfaces.msg import CoilCommands, CoilCurrents, SixDofPlantState
 from msbs_plant.plant_node import COMMAND_QUEUE, LATE_WARN_SHARE, NODE_PARAMS, TICK_RING
 
-PACK_CURRENTS = wire.codec(CoilCurrents).pack
-PACK_STATE = wire.codec(SixDofPlantState).pack
 # Where the ten voltages sit in a CoilCommands record (its flat fields, msbs_graph.wire).
 VOLTAGE = wire.codec(CoilCommands).fields.index("voltage_0")
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -229,9 +228,11 @@ class SixDofPlantNode(LoopNode):
         self.tick_ns[k % TICK_RING] = ns
         self.stamp = sec, nsec = divmod(ns, 1_000_000_000)
         i_m, i_ok = self.amps.sample(p.currents)
-        currents = PACK_CURRENTS(sec, nsec, "", k, *i_m, i_ok)
-        state = PACK_STATE(sec, nsec, "", k, *self._state_fields())
-        self._send(state, currents, (sec, nsec))
+        # The state first, then the currents (the order every reader sees; _send's).
+        state = self.state_out.send(sec, nsec, "", k, *self._state_fields())
+        currents = self.current_out.send(sec, nsec, "", k, *i_m, i_ok)
+        if self.clock_out is not None:
+            self._publish_clock(self.clock_out, (sec, nsec))
         if self.lockstep:
             self.sent[k] = (state, currents, (sec, nsec))
             self.sent.pop(k - 2, None)
@@ -241,7 +242,10 @@ class SixDofPlantNode(LoopNode):
         p = self.plant
         pose = p.pose
         q, _ang = p.attitude
-        omega = rotation_matrix(np.array(q)).dot(p.w).tolist()  # body -> world
+        # Body -> world. rotation_matrix unpacks the four numbers it is given: the
+        # plant's floats (their products are numpy's, bit for bit) cost 2.8 us here, a
+        # numpy array's elements 6.9 us.
+        omega = rotation_matrix(cast(NDArray[np.float64], q)).dot(p.w).tolist()
         currents = p.currents
         wrench = p.table.matrix(pose).dot(np.array(currents)).tolist()
         force, torque = world_loads(self.load, lambda: p.axis)
@@ -267,12 +271,16 @@ class SixDofPlantNode(LoopNode):
         ]
 
     def _send(self, state: bytes, currents: bytes, stamp: tuple[int, int]) -> None:
+        """A lockstep resend of a step as it was published."""
         self.state_out.publish(state)
         self.current_out.publish(currents)
         if self.clock_out is not None:
-            c = self.clock_msg.clock
-            c.sec, c.nanosec = stamp
-            self.clock_out.publish(self.clock_msg)
+            self._publish_clock(self.clock_out, stamp)
+
+    def _publish_clock(self, out: Outlet, stamp: tuple[int, int]) -> None:
+        c = self.clock_msg.clock
+        c.sec, c.nanosec = stamp
+        out.publish(self.clock_msg)
 
     def _tick(self) -> None:
         """Real time: every command since the last tick to the guard, then one step."""

@@ -23,7 +23,6 @@ from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_interfaces.msg import PoseMeasurement, SixDofPlantState
 
-PACK_POSE = wire.codec(PoseMeasurement).pack
 _STATE_FIELDS = wire.codec(SixDofPlantState).fields
 POSITION = _STATE_FIELDS.index("pose_position_x")
 PITCH = _STATE_FIELDS.index("pitch")
@@ -60,8 +59,7 @@ class SixDofPoseNode(LoopNode):
         self.last_k = k
         # Stamped with the plant's step: the instant the pose held, which the sample measures.
         self.stamp = stamp = (s.stamp_sec, s.stamp_nanosec)
-        self.raw = raw = PACK_POSE(*stamp, "", k, *y, *ok)
-        self.out.publish(raw)
+        self.raw = raw = self.out.send(*stamp, "", k, *y, *ok)
         return raw
 
     def lockstep_restart(self, k: int) -> None:
