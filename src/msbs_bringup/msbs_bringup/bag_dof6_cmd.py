@@ -81,6 +81,11 @@ def format_report(name: str, m: Mapping[str, Any]) -> str:
             f"{_fmt(w[k]):>11}" for k in ("final", "peak_abs", "load_peak_abs", "error_rms")
         )
         lines.append(f"{axis:<6}  {_fmt(w['estimated']):>9}{row} [{w['unit']}]")
+    for topic, r in (m.get("recording") or {}).items():  # the bag against what was sent
+        lines.append(
+            f"recorded {topic}: {r['recorded']} of {_fmt(r['sent'])} sent, "
+            f"{_fmt(r['lacking'])} lacking"
+        )
     lost = m.get("lost")
     lines.append(f"verdict: {name}: " + ("held" if lost is None else f"LOST: {lost}"))
     return "\n".join(lines)

@@ -318,7 +318,8 @@ class Recorder(ProcessMember):
             self._from_trace(topic, trace.carried[topic])
             return True
         waiting = time.monotonic() - trace.since < TRACE_WAIT_S
-        return topic in LOOP_TOPICS and not trace.heard() and waiting
+        loop = topic in LOOP_TOPICS or topic in SIXDOF_LOOP_TOPICS
+        return loop and not trace.heard() and waiting
 
     def _from_trace(self, topic: str, msgtype: str) -> None:
         """Record `topic` from the trace from now on, unless a direct reader of it has

@@ -356,7 +356,7 @@ def _judge_recorded(
     """`_judge` of a run recorded with --bag: the bag stamped and counted first (its
     summary in `graph`); a bag that lost messages names them and exits 1 (a held rod)."""
     try:
-        losses = recording.finish(n)
+        losses = recording.finish(n, monitor.diagnostics)
     except (bag.BagError, OSError) as exc:
         losses = [f"the bag {recording.path} could not be checked: {exc}"]
     graph["bag"] = recording.summary

@@ -65,6 +65,7 @@ from typing import Any
 
 import numpy as np
 
+import msbs_bag as bag
 from msbs.params import ParamError, Value, parse_assignment
 from msbs.runtime import realtime
 from msbs.sixdof.simulator import settings_6dof
@@ -80,6 +81,7 @@ from msbs_bringup.node_registry import (
     sixdof_nodes,
 )
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
+from msbs_bringup.record_dof6 import RECORDER, Recording, full_parameters
 from msbs_bringup.run_cmd import rig_address
 from msbs_bringup.run_dof6 import (
     EXIT_NODE_FAILED,
@@ -129,8 +131,10 @@ _GUARD_KEYS = (
 
 def _refuse(args: argparse.Namespace) -> None:
     """ParamError naming what the real-time 6-DOF run does not take (beyond run_dof6's)."""
-    if getattr(args, "bag", None):
-        raise ParamError("--bag with --dof 6 records lockstep runs only so far: add --lockstep")
+    if getattr(args, "bag", None) and getattr(args, "rig", None):
+        raise ParamError(
+            "--bag with --dof 6 --rig is not offered yet (simulated real-time runs are recorded)"
+        )
     try:
         VERDICT_PARAMS["late_commands_limit"].check(args.late_limit)
     except ParamError:
@@ -155,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
     )
     extra.update(choice.settings)
     rig = bool(getattr(args, "rig", None))
-    extra.update(lockstep=True, wait_for=MONITOR)
+    bag_wanted = bool(getattr(args, "bag", None))
+    extra.update(lockstep=True, wait_for=MONITOR + (f",{RECORDER}" if bag_wanted else ""))
     if rig:  # the rig steps for as long as it runs; the runner stops after --duration
         extra["rig_address"], extra["rig_port"] = rig_address(args.rig)
     else:
@@ -166,13 +171,19 @@ def run(args: argparse.Namespace) -> int:
     params["plant"]["lockstep"] = False  # the plant's tick paces the graph; the rest follow
     _below_the_plant(params, choice.settings)
     groups = sixdof_layout(choice.compose, rig)
+    recording = None
     try:
         cmds = process_commands(params, groups, rows)
+        if bag_wanted:  # the nodes' every parameter, as they ran (the bag says them)
+            full = full_parameters(values, extra, tables)
+            for name, p in params.items():
+                full[name].update(p)
+            recording = Recording(args, values, full)
     except RunError as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
         return EXIT_REFUSED
     if args.dry_run:
-        for _name, argv in cmds:
+        for _name, argv in ([("recorder", recording.argv)] if recording else []) + cmds:
             print(" ".join(argv))
         return EXIT_OK
     print(choice.line, file=sys.stderr)
@@ -181,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"msbs run: DDS domain {dds.describe()}", file=sys.stderr)
     with dds:
         traced = () if rig else _traced(groups, os.environ)  # a bridge traces nothing
-        return _run_graph(args, values, cmds, choice, traced)
+        return _run_graph(args, values, cmds, choice, traced, recording)
 
 
 def _below_the_plant(params: dict[str, dict[str, Value]], chosen: dict[str, int]) -> None:
@@ -422,9 +433,11 @@ def _run_graph(
     cmds: list[tuple[str, list[str]]],
     choice: run_defaults.Choice,
     traced: tuple[str, ...],
+    recording: Recording | None = None,
 ) -> int:
-    """Start the processes, watch the run, stop them, judge it (module docstring); the
-    monitor reads the topics `traced` in the loop trace."""
+    """Start the processes (the recorder first), watch the run, stop them (the recorder
+    last, once the nodes' final reports are in), judge it (module docstring); the monitor
+    reads the topics `traced` in the loop trace."""
     support = choice.support_priority
     if support and (why := realtime.set_fifo_priority(support)):
         print(f"msbs run: the runner keeps normal scheduling: {why}", file=sys.stderr)
@@ -443,6 +456,8 @@ def _run_graph(
         n = round(float(args.duration) / _num(values["control_period"]))
         watch = _Watch(monitor, procs, n, bool(getattr(args, "rig", None)))
         try:
+            if recording is not None:  # its readiness holds the plant's step 0 until it matched
+                recording.start((logs / f"{RECORDER}.log").open("w"), support)
             for p in procs:
                 p.start()
             wall0 = time.monotonic()
@@ -453,6 +468,8 @@ def _run_graph(
             _await_final_reports(monitor, procs, watch, spin)
         finally:
             stop_all(procs)
+            if recording is not None:
+                recording.stop(spin)
     if isinstance(failure, rig_dof6.Refused):
         print(f"msbs run: {failure}", file=sys.stderr)
         return EXIT_REFUSED
@@ -467,7 +484,31 @@ def _run_graph(
         monitor_trace_lost=monitor.trace.lost_text() or None,
         exit_codes={p.name: p.returncode for p in procs},
     )
-    return _judge(args, values, monitor, graph)
+    if recording is None:
+        return _judge(args, values, monitor, graph)
+    return _judge_recorded(args, values, monitor, graph, recording)
+
+
+def _judge_recorded(
+    args: argparse.Namespace,
+    values: dict[str, object],
+    monitor: _Monitor,
+    graph: dict[str, Any],
+    recording: Recording,
+) -> int:
+    """`_judge` of a run recorded with --bag: the bag stamped and counted against what
+    the nodes sent first (its summary in `graph["bag"]`, record_dof6.Recording.finish);
+    a bag that lacks messages names them and exits 1 (a held rod) or the verdict's code."""
+    try:
+        losses = recording.finish(int(graph["steps"]), monitor.diagnostics)
+    except (bag.BagError, OSError) as exc:
+        losses = [f"the bag {recording.path} could not be checked: {exc}"]
+    graph["bag"] = recording.summary
+    code = _judge(args, values, monitor, graph)
+    if losses:
+        print("msbs run: the bag lost messages: " + "; ".join(losses), file=sys.stderr)
+        return EXIT_NODE_FAILED if code == EXIT_OK else code
+    return code
 
 
 def _await_final_reports(

@@ -28,7 +28,7 @@ from msbs.sixdof.estimation import SixDofEstimator
 from msbs.sixdof.simulator import SIXDOF_PARAMS_ALL
 from msbs.sixdof.step import SixDofControls
 from msbs.topics import SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_ESTIMATE, SIXDOF_POSE
-from msbs_report.report_dof6 import FIELDS, read_steps, run_record
+from msbs_report.report_dof6 import FIELDS, is_real_time, read_steps, run_record
 
 __all__ = ["COMPARED", "controls_of", "replay_dof6", "replay_values"]
 
@@ -113,7 +113,7 @@ def replay_dof6(
     over = dict(overrides or {})
     record, n = run_record(path)
     values = replay_values(record, over)
-    s = read_steps(path, n)
+    s = read_steps(path, n, fill=is_real_time(record))  # real time: a skipped step repeats
     t0 = time.perf_counter()
     replayed = _run(controls_of(values), s, n)
     wall = time.perf_counter() - t0

@@ -1,4 +1,4 @@
-"""A 6-DOF run read back from its bag (`msbs run --dof 6 --lockstep --bag DIR`,
+"""A 6-DOF run read back from its bag (`msbs run --dof 6 [--lockstep] --bag DIR`,
 docs/model-6dof.md Section 19): the recorded series as the offline loop's `SixDofResult`,
 so its metrics are `msbs sim --dof 6`'s own (msbs.sixdof.simulator.SixDofResult.metrics:
 the x axis's one-axis metrics, per axis x, y, z, pitch and yaw the swing, the largest and
@@ -11,6 +11,15 @@ resolved), time is k T_s by the plant's step, and a step's first message is its 
 the graph reports (msbs_bringup.run_dof6): condition_number_max is the largest the plant,
 estimator and controller report in the bag's /diagnostics (6 digits), table_nodes the
 plant's, roll's rate e . omega of the states (the offline e . L / J_xx: equal to rounding).
+
+A real-time run's bag (its record's mode "real time") is read as msbs_bringup.
+run_dof6_realtime judges the run: a step a topic lacks (a late step its node skipped)
+repeats the one before it (the first one held, before any), counted per topic in
+`step_gaps`, and the coil voltages are the ones the plant applied (state k + 1's `voltage`
+over period k), so the report's figures are the run's JSON's. Either mode's report says
+what the bag lacks against what the nodes sent (`recording`: per loop topic the count of
+`sent:<topic>` in the nodes' last /diagnostics, the messages the bag holds, and `lacking`,
+0 or how many), so nothing is lost silently.
 """
 
 from __future__ import annotations
@@ -46,8 +55,10 @@ __all__ = [
     "RECORDED",
     "STEP_FIELDS",
     "SixDofRun",
+    "applied_voltages",
     "coil_table",
     "is_dof6",
+    "is_real_time",
     "load_dof6",
     "node_diagnostics",
     "pinned_coils",
@@ -56,7 +67,10 @@ __all__ = [
     "reported_figures",
     "roll_row",
     "run_record",
+    "sent_and_recorded",
+    "sent_counts",
     "series_result",
+    "steps_and_gaps",
     "wrench_table",
 ]
 
@@ -74,6 +88,7 @@ FIELDS: dict[str, list[str]] = {
         "twist.angular.y",
         "twist.angular.z",
         "current",
+        "voltage",
         "load_axes",
         "in_gap",
     ],
@@ -110,6 +125,7 @@ STEP_FIELDS = {
 RECORDED = (*SIXDOF_LOOP_TOPICS, DIAGNOSTICS)
 # The nodes whose final /diagnostics give the graph's own figures (run_dof6's names).
 REPORTING = ("plant", "controller", "disturbance_estimator")
+REAL_TIME = "real time"  # a real-time run's record mode (msbs_bringup.record_dof6)
 
 
 class SixDofRun:
@@ -128,6 +144,8 @@ class SixDofRun:
     ) -> None:
         self.path, self.name, self.record = path, name, record
         self.result, self.estimated, self.diagnostics = result, estimated, diagnostics
+        self.step_gaps: dict[str, int] = {}  # real time: steps each topic lacked (filled)
+        self.recording: dict[str, dict[str, int | None]] = {}  # sent_and_recorded
 
 
 def is_dof6(path: str | Path) -> bool:
@@ -143,20 +161,52 @@ def _by_step(series: Mapping[str, np.ndarray], key: str, n: int) -> dict[str, np
     return {f: np.asarray(v)[first] for f, v in series.items()}
 
 
-def read_steps(path: str | Path, n: int) -> dict[str, dict[str, np.ndarray]]:
-    """Every FIELDS column of steps 0..n-1, by step (the report's and the replay's
-    input); IncompleteBagError naming each loop topic that misses steps
-    (msbs_bag.sixdof.count_problems)."""
+def _filled(series: Mapping[str, np.ndarray], key: str, n: int) -> dict[str, np.ndarray]:
+    """Rows of steps 0..n-1, a step not held repeating the newest held before it (the
+    first held, before any): the real-time runner's rule (run_dof6_realtime._fill_gaps)."""
+    k = np.asarray(series[key], dtype=np.int64)
+    held, first = np.unique(k, return_index=True)
+    at = np.maximum(np.searchsorted(held, np.arange(n), side="right") - 1, 0)
+    return {f: np.asarray(v)[first[at]] for f, v in series.items()}
+
+
+def steps_and_gaps(
+    path: str | Path, n: int, fill: bool = False
+) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, int]]:
+    """(every FIELDS column of steps 0..n-1 by step, the steps each loop topic lacked).
+    A lockstep bag must hold every step: IncompleteBagError naming each loop topic that
+    misses some (msbs_bag.sixdof.count_problems); with `fill` (a real-time bag) the
+    lacking steps are filled (`_filled`) and counted, and only a topic with no message
+    at all is refused."""
     got = read_fields(path, FIELDS)
     counts = {t: len(s[STEP_FIELDS[t]]) for t, s in got.items()}
     steps = {t: s[STEP_FIELDS[t]] for t, s in got.items()}
     losses, _repeats = bag6.count_problems(SIXDOF_LOOP_TOPICS, counts, steps, n)
+    if fill:
+        losses = [f"{t}: no message" for t in SIXDOF_LOOP_TOPICS if not counts.get(t)]
     if losses:
         raise IncompleteBagError(
             f"bag {path}: incomplete, its figures would cover part of the run only:\n  "
             + "\n  ".join(losses)
         )
-    return {t: _by_step(s, STEP_FIELDS[t], n) for t, s in got.items()}
+    if not fill:
+        return {t: _by_step(s, STEP_FIELDS[t], n) for t, s in got.items()}, {}
+    gaps = {
+        t: n - int(np.unique(k[(k >= 0) & (k < n)]).size)
+        for t, k in ((t, np.asarray(v, dtype=np.int64)) for t, v in steps.items())
+    }
+    return {t: _filled(s, STEP_FIELDS[t], n) for t, s in got.items()}, gaps
+
+
+def read_steps(path: str | Path, n: int, fill: bool = False) -> dict[str, dict[str, np.ndarray]]:
+    """Every FIELDS column of steps 0..n-1, by step (the report's and the replay's
+    input; `steps_and_gaps`)."""
+    return steps_and_gaps(path, n, fill)[0]
+
+
+def is_real_time(record: Mapping[str, object]) -> bool:
+    """Whether the run record is a real-time run's (its steps are filled, not required)."""
+    return record.get("mode") == REAL_TIME
 
 
 def run_record(path: str | Path, duration_s: float | None = None) -> tuple[dict[str, object], int]:
@@ -210,10 +260,22 @@ def pinned_coils(voltages: np.ndarray, u_max: float, limit: int) -> tuple[int, .
     return tuple(out)
 
 
+def applied_voltages(state_voltages: np.ndarray) -> np.ndarray:
+    """The voltages the coils got over periods 0..n-1 from the states' `voltage` (state
+    k + 1's over period k; the last period repeats the one before): a real-time run's
+    voltages, judged on what the plant applied, not on the commands."""
+    v = np.asarray(state_voltages, dtype=float)
+    return np.vstack([v[1:], v[-1:]])
+
+
 def _result(
-    values: dict[str, object], s: Mapping[str, Mapping[str, np.ndarray]], n: int
+    values: dict[str, object],
+    s: Mapping[str, Mapping[str, np.ndarray]],
+    n: int,
+    real_time: bool = False,
 ) -> SixDofResult:
-    """The bag's series by step as `simulate_6dof` returns them (its verdicts included)."""
+    """The bag's series by step as `simulate_6dof` returns them (its verdicts included);
+    a `real_time` run's voltages the applied ones (applied_voltages)."""
     st, cmd = s[SIXDOF_STATE], s[SIXDOF_COMMAND]
     series = {
         "pose": np.stack([st[f] for f in FIELDS[SIXDOF_STATE][1:6]], 1).astype(float),
@@ -221,7 +283,9 @@ def _result(
         "roll": np.asarray(st["roll"], dtype=float),
         "angular_velocity": np.stack([st[f"twist.angular.{a}"] for a in "xyz"], 1),
         "currents": np.asarray(st["current"], dtype=float),
-        "voltages": np.asarray(cmd["voltage"], dtype=float),
+        "voltages": applied_voltages(st["voltage"])
+        if real_time
+        else np.asarray(cmd["voltage"], dtype=float),
         "loads": np.asarray(st["load_axes"], dtype=float),
         "estimates": np.asarray(s[SIXDOF_ESTIMATE]["estimate"], dtype=float),
         "demand": np.asarray(cmd["demand"], dtype=float),
@@ -311,13 +375,47 @@ def load_dof6(
     path = Path(path)
     record, n = run_record(path, duration_s)
     values = _values(record)
-    s = read_steps(path, n)
-    res = _result(values, s, n)
+    real_time = is_real_time(record)
+    s, gaps = steps_and_gaps(path, n, fill=real_time)
+    res = _result(values, s, n, real_time)
     diag = node_diagnostics(path)
     reported_figures(res, diag)
     estimated = np.asarray(s[SIXDOF_ESTIMATE]["estimated"], dtype=bool)
     estimated = estimated[0] if len(estimated) else np.zeros(5, dtype=bool)
-    return SixDofRun(path, name or path.name, record, res, estimated, diag)
+    run = SixDofRun(path, name or path.name, record, res, estimated, diag)
+    run.step_gaps = gaps
+    counts = {t: i.count for t, i in bag.bag_info(path).topics.items()}
+    run.recording = sent_and_recorded(diag, counts)
+    return run
+
+
+def sent_counts(diagnostics: Mapping[str, Mapping[str, str]]) -> dict[str, int]:
+    """Per loop topic the messages its node sent: `sent:<topic>` of the nodes' last
+    /diagnostics (msbs_graph.loop_node; a node's final report counts all it sent)."""
+    out: dict[str, int] = {}
+    for kv in diagnostics.values():
+        for key, value in kv.items():
+            topic = key[len("sent:") :]
+            if key.startswith("sent:") and topic in SIXDOF_LOOP_TOPICS:
+                try:
+                    out[topic] = out.get(topic, 0) + int(value)
+                except ValueError:
+                    continue
+    return out
+
+
+def sent_and_recorded(
+    diagnostics: Mapping[str, Mapping[str, str]], counts: Mapping[str, int]
+) -> dict[str, dict[str, int | None]]:
+    """Per loop topic: `sent` (sent_counts; None when no node reported it), `recorded`
+    (the bag's messages, `counts`) and `lacking` (sent - recorded when more were sent,
+    else 0; None when not known): what the bag lacks against what the nodes sent."""
+    sent = sent_counts(diagnostics)
+    out: dict[str, dict[str, int | None]] = {}
+    for t in SIXDOF_LOOP_TOPICS:
+        got, s = int(counts.get(t, 0)), sent.get(t)
+        out[t] = {"sent": s, "recorded": got, "lacking": None if s is None else max(s - got, 0)}
+    return out
 
 
 def coil_table(res: SixDofResult) -> list[dict[str, object]]:
@@ -371,8 +469,8 @@ def roll_row(res: SixDofResult) -> dict[str, object]:
 
 def report_metrics(run: SixDofRun) -> dict[str, object]:
     """The bag's figures: `msbs sim --dof 6 --json`'s keys (SixDofResult.metrics, the
-    check and why the rod was lost) and the case, plus `coils`, `wrench`, `roll_axis`
-    and the bag's steps."""
+    check and why the rod was lost) and the case, plus `coils`, `wrench`, `roll_axis`,
+    the bag's steps, `recording` (sent_and_recorded) and, in real time, `step_gaps`."""
     res, rec = run.result, run.record
     out: dict[str, object] = {k: rec.get(k) for k in ("preset", "scenario", "controller")}
     out.update(duration_s=rec.get("duration_s"), dof=6, mode=rec.get("mode"))
@@ -381,4 +479,7 @@ def report_metrics(run: SixDofRun) -> dict[str, object]:
     out["coils"] = coil_table(res)
     out["wrench"] = wrench_table(res, run.estimated)
     out["roll_axis"] = roll_row(res)
+    out["recording"] = run.recording
+    if is_real_time(rec):
+        out["step_gaps"] = run.step_gaps
     return out
