@@ -1,11 +1,12 @@
 """`msbs report DIR` and `msbs replay DIR` on the bag of a 6-DOF run (`msbs run --dof 6
---lockstep --bag DIR`; docs/model-6dof.md Section 19). report_cmd and replay_cmd hand a
+[--lockstep] --bag DIR`; docs/model-6dof.md Section 19). report_cmd and replay_cmd hand a
 bag that holds the 6-DOF plant's states here (`holds_dof6`).
 
 - report: per bag the per-axis table (x, y, z, roll, pitch, yaw: swing, largest and rms
   deviation after the first second, `msbs sim --dof 6`'s figures), each coil's voltage
-  rms and peak, the estimated wrench per axis, the run's verdict (held or how the rod was
-  lost); <out>/metrics.json (name -> figures: `msbs sim --dof 6 --json`'s keys plus
+  rms and peak, the estimated wrench per axis, per loop topic the messages the bag holds
+  of those the nodes sent and how many it lacks, the run's verdict (held or how the rod
+  was lost); <out>/metrics.json (name -> figures: `msbs sim --dof 6 --json`'s keys plus
   `coils`, `wrench`, `roll_axis`) and <out>/<name>.png (msbs_report.plots_dof6);
 - replay: the recorded C1 poses and coil currents through the 6-DOF estimator and
   controller of the bag's values (and --set), compared output by output with the

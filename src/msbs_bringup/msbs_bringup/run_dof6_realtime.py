@@ -36,6 +36,17 @@ the model (its watchdog holds the last command for `command_hold`, ramps every c
 ends LANDED_TAIL_S after the latch, or at its last step. The plant exiting first fails
 the run (exit 1), as a graph that makes no step for the timeout does.
 
+`--bag DIR` records the run as the lockstep run is recorded (msbs_bringup.record_dof6: the
+`recorder` node on the five loop topics and /diagnostics, started first, named in the
+plant's `wait_for`, stopped last, the bag stamped with the run's settings, mode "real
+time"), on the system clock; composed, the recorder reads the loop topics in the same loop
+trace as the monitor (msbs_bringup.recorder_node). The bag is counted against what the
+nodes sent (their final `sent:<topic>`): a topic it lacks messages of is named, with how
+many, and the run exits 1 (or the verdict's 3); the counts are in `graph.bag` (`sent`:
+per topic sent, recorded, lacking) and the recorder's CPU in `cpu_percent`. `msbs report`
+and `msbs replay` read it as the runner judged the run (msbs_report.report_dof6). Not with
+--rig (refused: the bridge traces nothing yet).
+
 The JSON or table is `msbs sim --dof 6`'s of the recorded series (a step a topic missed at
 the monitor repeats the one before it; the coil voltages are the ones the plant applied,
 from its states), plus `graph`: the steps, the wall time and the rate (steps per second of
@@ -317,6 +328,7 @@ class _Watch:
         from msbs_interfaces.msg import SafetyState
 
         self.monitor, self.procs, self.n, self.rig = monitor, procs, n, rig
+        self.measured = list(procs)  # whose CPU `graph` gives (the recorder's too)
         self.states = monitor.got[SIXDOF_STATE]
         self.step = -1  # the newest state seen
         self.first = 0  # the run's first step: on a rig the first state seen (rig_dof6)
@@ -338,7 +350,7 @@ class _Watch:
         if top <= self.step:
             return False
         if self.step < 0:
-            self.cpu0 = _cpu_seconds(self.procs)
+            self.cpu0 = _cpu_seconds(self.measured)
             self.first = min(self.states) if self.rig else 0
         self.step = top
         return True
@@ -457,13 +469,15 @@ def _run_graph(
         watch = _Watch(monitor, procs, n, bool(getattr(args, "rig", None)))
         try:
             if recording is not None:  # its readiness holds the plant's step 0 until it matched
-                recording.start((logs / f"{RECORDER}.log").open("w"), support)
+                watch.measured.append(
+                    recording.start((logs / f"{RECORDER}.log").open("w"), support)
+                )
             for p in procs:
                 p.start()
             wall0 = time.monotonic()
             failure = watch.run(args.timeout or 30.0 + 20.0 * args.duration, spin)
             wall = time.monotonic() - wall0
-            watch.cpu = _cpu_seconds(procs)
+            watch.cpu = _cpu_seconds(watch.measured)
             stop_all(procs, idle=spin)
             _await_final_reports(monitor, procs, watch, spin)
         finally:

@@ -161,7 +161,7 @@ def _by_step(series: Mapping[str, np.ndarray], key: str, n: int) -> dict[str, np
     return {f: np.asarray(v)[first] for f, v in series.items()}
 
 
-def _filled(series: Mapping[str, np.ndarray], key: str, n: int) -> dict[str, np.ndarray]:
+def fill_steps(series: Mapping[str, np.ndarray], key: str, n: int) -> dict[str, np.ndarray]:
     """Rows of steps 0..n-1, a step not held repeating the newest held before it (the
     first held, before any): the real-time runner's rule (run_dof6_realtime._fill_gaps)."""
     k = np.asarray(series[key], dtype=np.int64)
@@ -176,7 +176,7 @@ def steps_and_gaps(
     """(every FIELDS column of steps 0..n-1 by step, the steps each loop topic lacked).
     A lockstep bag must hold every step: IncompleteBagError naming each loop topic that
     misses some (msbs_bag.sixdof.count_problems); with `fill` (a real-time bag) the
-    lacking steps are filled (`_filled`) and counted, and only a topic with no message
+    lacking steps are filled (`fill_steps`) and counted, and only a topic with no message
     at all is refused."""
     got = read_fields(path, FIELDS)
     counts = {t: len(s[STEP_FIELDS[t]]) for t, s in got.items()}
@@ -195,7 +195,7 @@ def steps_and_gaps(
         t: n - int(np.unique(k[(k >= 0) & (k < n)]).size)
         for t, k in ((t, np.asarray(v, dtype=np.int64)) for t, v in steps.items())
     }
-    return {t: _filled(s, STEP_FIELDS[t], n) for t, s in got.items()}, gaps
+    return {t: fill_steps(s, STEP_FIELDS[t], n) for t, s in got.items()}, gaps
 
 
 def read_steps(path: str | Path, n: int, fill: bool = False) -> dict[str, dict[str, np.ndarray]]:
