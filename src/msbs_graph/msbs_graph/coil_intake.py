@@ -69,6 +69,7 @@ class CoilIntake(Generic[Volts]):
         self.coil = "coils" if isinstance(guard.off, np.ndarray) else "coil"
         self.safety = SafetyOutlet(node, topic=topic)
         self.bad_commands = 0  # commands with a non-finite voltage (0 V applied instead)
+        self._bound: str | None = None  # the bound writer last noted
         self.estop_srv = node.create_service(Trigger, "~/estop", self.on_estop)
         self.rearm_srv = node.create_service(Trigger, "~/rearm", self.on_rearm)
         self.publish()
@@ -101,7 +102,9 @@ class CoilIntake(Generic[Volts]):
                 ERROR,
             )  # logged once per writer
             return False
-        self.node.note("bound", guard.bound, f"only {guard.bound} drives the {self.coil}")
+        if guard.bound != self._bound:  # the note's text is built once per binding only
+            self._bound = guard.bound
+            self.node.note("bound", guard.bound, f"only {guard.bound} drives the {self.coil}")
         return True
 
     def drain(self, polled: Polled, k: int, sent_ns: Sequence[int], latency: Latency) -> bool:
