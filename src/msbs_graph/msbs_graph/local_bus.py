@@ -16,9 +16,10 @@ How:
 - Every `Outlet` (msbs_graph.endpoints) is a local writer of its topic's `Channel`, every
   executed input (`endpoints.subscribe`) and every decoding `Polled` input a local
   reader. `Outlet.publish` hands the message to the local readers first, unpacked once and
-  shared (a wire record is an immutable named tuple), then publishes it on DDS exactly as
-  before, for the readers in other processes (the recorder, the runner's monitor, `ros2
-  topic echo`).
+  shared (a wire record is an immutable named tuple; `Outlet.send` hands the record of the
+  fields it packed, no unpacking), then publishes it on DDS as before, for the readers in
+  other processes (the recorder, the runner's monitor, `ros2 topic echo`), whenever the
+  publisher has a matched reader (VOLATILE: a write with none reaches nobody).
 - An executed reader's message is queued and run by `drain()`, which the process's spin
   loop calls after its tickers and after each `spin_once` (msbs_graph.process), in the
   order the readers were made (the order Fast DDS delivers in within a participant). So a
