@@ -1,8 +1,8 @@
 """msbs_graph.endpoints.Outlet in a composed process (in-process delivery on): `send` hands
 the local readers the record of the fields it packed (equal, field for field and type for
-type, to an unpacking of its bytes), and the outlet writes to DDS only while its publisher
-has a matched reader; a reader in another participant that matches gets what is sent from
-then on. With in-process delivery off every message is written.
+type, to an unpacking of its bytes), and the outlet writes to DDS only from the first time
+its publisher has a matched reader (then always); a reader in another participant that
+matches gets what is sent from then on. With in-process delivery off every message is written.
 """
 
 from __future__ import annotations
@@ -101,6 +101,12 @@ def test_a_composed_outlet_writes_to_dds_once_a_reader_matched(
 
         assert spin_until(received, timeout_sec=30.0), "the matched reader got nothing"
         assert seen == [1]  # the message sent before the match was written to nobody
+        # Once a reader has matched, every message is written, whoever reads.
+        executor.remove_node(node)
+        node.destroy_node()
+        assert spin_until(lambda: w.out.pub.get_subscription_count() == 0, timeout_sec=30.0)
+        w.out.send(0, 0, "", 2, 0.5, True)
+        assert w.writes == 2 and w.out.sent == 3
     finally:
         rclpy.try_shutdown(context=other)
 

@@ -27,9 +27,10 @@ class Outlet:
 
     With in-process delivery on (msbs_graph.local_bus), the readers of this process get
     the message first, directly; DDS carries it to every other process as before, and
-    only while the publisher has a matched reader (VOLATILE: a write with none reaches
-    nobody, now or later; the composed loop's readers elsewhere read the loop trace, so
-    its five writes a period cost 2-6 us each for nothing: bench/bench_sixdof_realtime.py).
+    from the first time its publisher has a matched reader (VOLATILE: a write with none
+    reaches nobody, now or later; the composed loop's readers elsewhere read the loop
+    trace, so its five writes a period cost 2-6 us each for nothing: docs/model-6dof.md
+    Section 17).
     `send(*fields)` packs with the type's wire codec and hands the local readers the
     record of those fields, not an unpacking of the bytes."""
 
@@ -44,9 +45,10 @@ class Outlet:
         # rclpy annotates Publisher.msg_type with a bare TypeVar; it is the message class.
         msg_type = cast(type, pub.msg_type)
         self._channel = None if self._bus is None else self._bus.writer(topic, msg_type)
-        # The matched readers' count, asked before each write in a composed process (0.6
-        # us, a write 2-6 us); None: always write (a process of one node has its readers
-        # elsewhere; a durable topic keeps what it was sent for readers to come).
+        # The matched readers' count, asked before each write in a composed process until
+        # a reader has matched (0.6 us, a write 2-6 us); None: always write (a process of
+        # one node has its readers elsewhere; a durable topic keeps what it was sent for
+        # readers to come).
         volatile = pub.qos_profile.durability == DurabilityPolicy.VOLATILE
         self._matched = (
             pub.handle.get_subscription_count if self._bus is not None and volatile else None
@@ -63,6 +65,10 @@ class Outlet:
             self._bus.publish(self._channel, msg, rec)  # type: ignore[union-attr]
         matched = self._matched
         if matched is None or matched():
+            # Once a reader has matched, every message is written (as in a process of one
+            # node): a reader that comes and goes (the other process of `--compose pairs`,
+            # `ros2 topic echo`) is never left to the count's timing.
+            self._matched = None
             if type(msg) is bytes:
                 self._raw(msg)
             else:
