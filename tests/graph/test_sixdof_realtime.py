@@ -47,6 +47,7 @@ RATE_1KHZ = ("--set", "control_period=0.001")  # the killed-controller run (modu
 HOLD = ("--set", "command_hold=0.1")
 HOLD_STEPS = 100  # command_hold 0.1 s at 1 kHz
 RAMP_STEPS = 50  # safe_ramp 50 ms (its default)
+KILL_STEP = 100  # the killed-controller case kills it at the probe's step 100
 COILS = 10
 VERDICT_FAILED = 3
 
@@ -177,7 +178,10 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
         duration=6.0,
     )
     try:
-        probe.at_step(1000)
+        # Early (0.1 s in): the separate control process on this 2-vCPU machine may lose
+        # the rod later on its own (late commands), and what is judged here is the
+        # plant's landing once its controller is gone, not the hold before.
+        probe.at_step(KILL_STEP)
         killed_at = probe.step
         os.kill(run.pid_of("sixdof_controller"), signal.SIGKILL)
     finally:
@@ -195,7 +199,13 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
     # State k + 1 carries the voltages applied over period k (the guard's, per step).
     first, u = probe.voltages()
     assert first + len(u) >= graph["steps"] - 1, (first, len(u), graph["steps"])
-    held, ramp, zero = landing(u, killed_at - HOLD_STEPS - first)
+    try:
+        held, ramp, zero = landing(u, killed_at - HOLD_STEPS - first)
+    except AssertionError as e:  # say when the plant latched, against the kill
+        raise AssertionError(
+            f"{e} (the probe's steps from {first}; killed at step {killed_at}; "
+            f"the plant: {guard['estop_reason']!r})"
+        ) from e
     assert zero - held <= HOLD_STEPS + RAMP_STEPS + 4
     print(f"killed at the probe's step {killed_at}: held from {held}, ramp {ramp}, 0 V {zero}")
 
