@@ -42,6 +42,10 @@ PRIORITY = 90
 ALIVE_EVERY = 50  # periods: a report every 0.1 s
 
 
+# The fields after the kind of each line a witness prints (_witness).
+_FIELDS = {"ready": 1, "alive": 1, "stall": 2}
+
+
 @dataclass(frozen=True)
 class Stall:
     """One late wake-up of the witness: its CPU, when it was due, how late it came [ms]."""
@@ -82,9 +86,12 @@ class HostWitness:
         assert len(self.policy) == len(self._procs), f"host witness did not start: {self.policy}"
 
     def _read(self, cpu: int, proc: subprocess.Popen[str]) -> None:
+        # A witness's lines: "ready POLICY", "alive NOW_NS", "stall DUE_NS LATE_NS".
         assert proc.stdout is not None
         for line in proc.stdout:
-            kind, *rest = line.split()
+            kind, *rest = line.split() or [""]
+            if len(rest) < _FIELDS.get(kind, 99):
+                continue  # a line cut short as the witness is stopped: nothing to read
             with self._lock:
                 if kind == "ready":
                     self.policy[cpu] = rest[0]

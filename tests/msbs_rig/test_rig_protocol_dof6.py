@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import pytest
 from conftest import wait_until
+from host_witness import retried_on_host_stall
 from rig_doubles import KEY, KEYS, OTHER_KEYS, RATE, SESSION
 
 from msbs.sixdof.step import SixDofLoop
@@ -324,6 +325,7 @@ def test_lockstep_with_the_6dof_controller_equals_the_offline_loop() -> None:
     assert emu.plant.in_gap and abs(emu.plant.pose[1]) < 1e-3  # held
 
 
+@retried_on_host_stall()
 def test_the_watchdog_lands_all_ten_coils_when_commands_stop() -> None:
     hold, ramp = 0.01, 0.02
     with rig6(mode="realtime", command_hold=hold, safe_ramp=ramp) as (emu, link, lines):
@@ -344,11 +346,20 @@ def test_the_watchdog_lands_all_ten_coils_when_commands_stop() -> None:
     assert ramping and latched, lines
     assert emu.counters.watchdog_trips == 1 and emu.estop
     assert "command watchdog" in emu.guard.estop_reason
-    # The ramp scales all ten together (one factor), down to 0 V on every coil.
-    first = next(s for s in samples if s.status & rp.ST_WATCHDOG and s.step > stop_at[0])
-    held = next(s for s in reversed(samples) if s.step < first.step and any(s.voltages))
-    ratios = {round(a / b, 9) for a, b in zip(first.voltages, held.voltages, strict=True) if b}
-    assert len(ratios) == 1 and 0.0 < ratios.pop() < 1.0
+    # The ramp scales all ten together (one factor), down to 0 V on every coil. Judged on
+    # every ramp sample the host received with a voltage left (a host stall can cost it
+    # samples: the count of those received is in the message).
+    start = ramping[0].step  # the held vector: the last one applied before the ramp
+    held = next(
+        s
+        for s in reversed(samples)
+        if s.step < start and not s.status & rp.ST_WATCHDOG and any(s.voltages)
+    )
+    energised = [s for s in ramping if any(s.voltages)]
+    assert energised, f"no ramp sample with a voltage received ({len(ramping)} ramp samples)"
+    for s in energised:
+        ratios = {round(a / b, 9) for a, b in zip(s.voltages, held.voltages, strict=True) if b}
+        assert len(ratios) == 1 and 0.0 < ratios.pop() < 1.0, (s.step, s.voltages)
     assert all(s.voltages == (0.0,) * 10 for s in latched[1:])
     assert all(s.command_step == rp.NO_STEP for s in latched[1:])
     assert any("ramping all 10 coils to 0 V" in line for line in lines)
