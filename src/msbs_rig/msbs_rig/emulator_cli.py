@@ -38,6 +38,7 @@ import sys
 import threading
 import time
 from dataclasses import replace
+from typing import Any
 
 from msbs.params import DEFAULT_PRESET, PRESETS, ParamError, parse_assignment
 from msbs.plant.disturbance import SCENARIOS
@@ -260,24 +261,32 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         preset=args.preset,
         scenario=args.scenario,
         overrides=overrides,
-        bind=args.bind,
-        port=args.port,
-        host_address=args.host_address,
-        host_port=args.host_port,
-        mode=args.mode,
-        command_hold=args.command_hold,
-        safe_ramp=args.safe_ramp,
-        lockstep_timeout=args.lockstep_timeout,
+        **_link_fields(args),
         host_gone=args.host_gone,
         faults=faults,
         silence_at=args.silence_at,
-        key_file=args.key_file,
         round_trip_from=args.round_trip_from,
     )
     cfg.check()
     cfg.params()
     _check_run(args)
     return cfg
+
+
+def _link_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """What both rigs' configs take from the command line alike: the socket, the host's
+    address, the timing mode, the coil guard's hold and ramp, and the key."""
+    return {
+        "bind": args.bind,
+        "port": args.port,
+        "host_address": args.host_address,
+        "host_port": args.host_port,
+        "mode": args.mode,
+        "command_hold": args.command_hold,
+        "safe_ramp": args.safe_ramp,
+        "lockstep_timeout": args.lockstep_timeout,
+        "key_file": args.key_file,
+    }
 
 
 def config6_from_args(args: argparse.Namespace) -> Emulator6Config:
@@ -304,15 +313,7 @@ def config6_from_args(args: argparse.Namespace) -> Emulator6Config:
         preset=args.preset,
         scenario=scenario,
         overrides=overrides,
-        bind=args.bind,
-        port=args.port,
-        host_address=args.host_address,
-        host_port=args.host_port,
-        mode=args.mode,
-        command_hold=args.command_hold,
-        safe_ramp=args.safe_ramp,
-        lockstep_timeout=args.lockstep_timeout,
-        key_file=args.key_file,
+        **_link_fields(args),
     )
     cfg.check()
     cfg.values()  # the model's values: a bad --set value fails here, naming it
