@@ -24,10 +24,11 @@ from msbs.params import Value
 from msbs.plant.model import PlantSettings
 from msbs.runtime import realtime
 from msbs.runtime.coil_guard import GUARD_PARAMS
+from msbs.runtime.stacks import STACKS_SIGNAL
 from msbs_bag import meta as bag_meta
 from msbs_bringup import lifecycle_client
 from msbs_bringup.node_registry import graph_nodes
-from msbs_bringup.processes import NodeProcess, RunError, stop_all
+from msbs_bringup.processes import STACKS_WAIT_S, NodeProcess, RunError, stop_all
 from msbs_bringup.progress import Progress
 from msbs_bringup.run_monitor import Monitor
 from msbs_graph import middleware
@@ -41,6 +42,7 @@ __all__ = [
     "FINAL_REPORTS_TIMEOUT_S",
     "GRACE_S",
     "RECORDING_FILE",
+    "REJOIN_TIMEOUT_S",
     "RUN_FILE",
     "START_TIMEOUT_S",
     "run_graph",
@@ -59,6 +61,12 @@ RUN_FILE = "msbs-run.json"
 # FINAL_ACK_WAIT_S + FINAL_REPORT_WAIT_S (4 s) for a loaded recorder and runner to
 # acknowledge its last messages and report (up to 3 s is Fast DDS's heartbeat period).
 GRACE_S = 10.0
+# --respawn: a process started again that has not brought the loop back within this long
+# (the plant's step has not moved since) is stopped, its thread stacks in its log, and
+# started once more. A full suite's run once stayed at the restart's step for 110 s (the
+# new estimator never answered: CI of 7fe4c5d); the stacks say where such a process was.
+# A restart takes 2-9 s here (a lockstep estimator SIGKILLed 25 times mid-run).
+REJOIN_TIMEOUT_S = 30.0
 
 
 @dataclass
@@ -83,6 +91,9 @@ class _Graph:
     failure: str = ""
     restarts: dict[str, int] = field(default_factory=dict)
     lost: list[dict[str, Any]] = field(default_factory=list)  # exited, not started again
+    # --respawn: process -> (monotonic time, the plant's step) when it was started again,
+    # until the loop moves on from that step (_check_rejoin).
+    rejoining: dict[str, tuple[float, int]] = field(default_factory=dict)
     refused: lifecycle_client.Refused | None = None  # the bridge's transition, on a rig
     active: bool = False  # the bridge reached ACTIVE (on a rig)
 
@@ -234,7 +245,10 @@ def _watch(g: _Graph, progress: Progress) -> None:
     while not g.stop and g.refused is None:
         g.spin(0.05)
         progress.update(monitor.last_step)
-        g.failure = _respawn(g.nodes, g.rec, g.args.respawn, g.restarts, g.lost, monitor.last_step)
+        g.failure = _respawn(
+            g.nodes, g.rec, g.args.respawn, g.restarts, g.lost, monitor.last_step, g.rejoining
+        )
+        _check_rejoin(g)
         if g.lost and not g.failure and g.nodes[0].poll() is None:
             # A loop node is gone: the plant side lands the model (its watchdog holds,
             # ramps to 0 V and latches, msbs.runtime.coil_guard) before the run stops, so
@@ -250,8 +264,53 @@ def _watch(g: _Graph, progress: Progress) -> None:
                 g.failure = f"the plant did not start within {START_TIMEOUT_S:g} s"
                 return
         elif time.monotonic() - monitor.first_wall > limit:
-            g.failure = f"step {last_step} not reached within {limit:g} s"
+            g.failure = f"step {last_step} not reached within {limit:g} s ({_where(g)})"
             return
+
+
+def _check_rejoin(g: _Graph) -> None:
+    """--respawn: a process started again whose loop has not moved on from the step it was
+    restarted at within REJOIN_TIMEOUT_S is said on stderr, made to print its thread stacks
+    to its log (STACKS_SIGNAL) and killed; `_respawn` then starts it once more."""
+    now = time.monotonic()
+    for p in g.nodes:
+        if p.name not in g.rejoining or p.poll() is not None:
+            continue
+        since, step = g.rejoining[p.name]
+        if g.monitor.last_step > step:
+            del g.rejoining[p.name]  # the loop moves again: it rejoined
+        elif now - since > REJOIN_TIMEOUT_S:
+            del g.rejoining[p.name]
+            print(
+                f"msbs run: {p.name} (restart {g.restarts.get(p.name, 0)}) has not brought "
+                f"the loop back within {REJOIN_TIMEOUT_S:g} s ({_where(g)}); its thread "
+                "stacks go to its log, and it is stopped and started again",
+                file=sys.stderr,
+            )
+            p.signal(STACKS_SIGNAL)
+            g.spin(STACKS_WAIT_S)  # faulthandler writes from a thread of its own, at once
+            p.signal(signal.SIGKILL)
+
+
+def _where(g: _Graph) -> str:
+    """Where the loop stands by the nodes' last /diagnostics: the plant's step and resends,
+    every other node's last sample (restarted ones said), for a run that stopped moving."""
+    parts = []
+    for name, kv in sorted(g.monitor.diagnostics.items()):
+        node = name.rsplit("/", 1)[-1]
+        if "step" in kv:
+            parts.append(f"{node} at step {kv['step']}, {kv.get('lockstep_timeouts', '?')} resends")
+        elif "sample" in kv:
+            again = g.restarts.get(node) or g.restarts.get(_process_of(g, node), 0)
+            parts.append(
+                f"{node} at sample {kv['sample']}" + (f" (restarted {again})" if again else "")
+            )
+    return "last reports: " + ("; ".join(parts) if parts else "none")
+
+
+def _process_of(g: _Graph, node: str) -> str:
+    """The process (a name, or names joined by '+') that runs `node`."""
+    return next((p.name for p in g.nodes if node in p.name.split("+")), node)
 
 
 def _stop(g: _Graph, old_handlers: dict[Any, Any]) -> _Ending:
@@ -310,11 +369,7 @@ def _describe(
     last reports, exit codes, restarts, lost processes, the rig's bridge, the nodes
     without a final report (said on stderr too) and those that rejoined."""
     args = g.args
-    rejoined = {
-        name.rsplit("/", 1)[-1]: int(kv["joined_at_step"])
-        for name, kv in g.monitor.diagnostics.items()
-        if kv.get("joined_late", "0") != "0"
-    }
+    rejoined = _rejoined(g.monitor.diagnostics)
     summary.update(
         mode="lockstep" if args.lockstep else "real time",
         compose=args.compose,
@@ -496,11 +551,13 @@ def _respawn(
     restarts: dict[str, int],
     lost: list[dict[str, Any]],
     step: int,
+    rejoining: dict[str, tuple[float, int]] | None = None,
 ) -> str:
     """A process that exited: with --respawn a loop process other than the plant's is
-    started again (as launch's respawn does) and rejoins; otherwise it is lost (appended
-    to `lost`, at the plant's `step`: the run ends and fails its verdict). The recorder
-    exiting is the runner's failure (the text returned)."""
+    started again (as launch's respawn does) and rejoins (when and at which `step` it was
+    started again go into `rejoining`); otherwise it is lost (appended to `lost`, at the
+    plant's `step`: the run ends and fails its verdict). The recorder exiting is the
+    runner's failure (the text returned)."""
     for i, p in enumerate(nodes):
         if p.poll() is None:
             continue
@@ -519,9 +576,21 @@ def _respawn(
             file=sys.stderr,
         )
         p.start()
+        if rejoining is not None:
+            rejoining[p.name] = (time.monotonic(), step)
     if rec is not None and rec.poll() is not None:
         return f"recorder exited with {rec.returncode}"
     return ""
+
+
+def _rejoined(diagnostics: Mapping[str, Mapping[str, str]]) -> dict[str, int]:
+    """Node -> the step it joined the run at, of the nodes whose last /diagnostics say
+    they joined late (restarted: msbs_graph.sequencer's `joined_late`, `joined_at_step`)."""
+    return {
+        name.rsplit("/", 1)[-1]: int(kv["joined_at_step"])
+        for name, kv in diagnostics.items()
+        if kv.get("joined_late", "0") != "0"
+    }
 
 
 def _await_final_reports(monitor: Monitor, names: list[str], spin: Any) -> list[str]:

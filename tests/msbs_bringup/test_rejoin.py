@@ -1,0 +1,96 @@
+"""--respawn's rejoin watch (msbs_bringup.run_graph._check_rejoin): a process started again
+whose loop does not move on from the step it was restarted at is killed (after printing
+its stacks) so that the runner starts it once more; one whose loop moves is left alone."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import pytest
+
+from msbs_bringup import run_graph
+from msbs_bringup.processes import NodeProcess
+
+
+def _graph(proc: NodeProcess, last_step: int) -> Any:
+    monitor = SimpleNamespace(
+        last_step=last_step,
+        diagnostics={
+            "plant": {"step": "1111", "lockstep_timeouts": "9"},
+            "disturbance_estimator": {"sample": "1109"},
+            "controller": {"sample": "1110"},
+        },
+    )
+    return SimpleNamespace(
+        nodes=[proc],
+        rejoining={proc.name: (time.monotonic(), 1111)},
+        restarts={proc.name: 1},
+        monitor=monitor,
+        spin=time.sleep,
+    )
+
+
+# A process that runs but never answers, printing its stacks on STACKS_SIGNAL as every
+# msbs node does (msbs.runtime.stacks).
+HUNG = (
+    "import sys, time; from msbs.runtime.stacks import report_stacks_on_signal; "
+    "report_stacks_on_signal(); print('up', flush=True); time.sleep(600)"
+)
+
+
+@pytest.fixture
+def sleeper(tmp_path: Path) -> Any:
+    log = open(tmp_path / "node.log", "w")  # closed after the process ends
+    proc = NodeProcess("disturbance_estimator", [sys.executable, "-c", HUNG], log)
+    proc.start()
+    deadline = time.monotonic() + 60.0
+    while "up" not in (tmp_path / "node.log").read_text() and time.monotonic() < deadline:
+        time.sleep(0.05)  # its stacks handler is in place
+    yield proc
+    proc.signal(9)
+    assert proc.proc is not None
+    proc.proc.wait(timeout=30)
+    log.close()
+
+
+def test_a_restarted_process_whose_loop_stays_put_is_killed_and_said(
+    sleeper: NodeProcess,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+) -> None:
+    monkeypatch.setattr(run_graph, "REJOIN_TIMEOUT_S", 0.2)
+    g = _graph(sleeper, last_step=1111)
+    run_graph._check_rejoin(g)
+    assert sleeper.poll() is None and "disturbance_estimator" in g.rejoining  # not yet
+    deadline = time.monotonic() + 30.0
+    while sleeper.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+        run_graph._check_rejoin(g)
+    assert sleeper.poll() is not None, "the process that did not rejoin still runs"
+    assert sleeper.returncode == -9
+    stacks = (tmp_path / "node.log").read_text()
+    assert "time.sleep" in stacks or "File " in stacks, stacks  # where it was, for the log
+    assert g.rejoining == {}  # _respawn starts it again and watches it anew
+    err = capsys.readouterr().err
+    assert "disturbance_estimator (restart 1) has not brought the loop back" in err
+    # Where the loop stood, from the nodes' last reports.
+    assert "plant at step 1111, 9 resends" in err
+    assert "disturbance_estimator at sample 1109 (restarted 1)" in err
+
+
+def test_a_restarted_process_whose_loop_moves_on_is_left_running(
+    sleeper: NodeProcess, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(run_graph, "REJOIN_TIMEOUT_S", 0.2)
+    g = _graph(sleeper, last_step=1112)  # the plant has stepped past the restart's step
+    run_graph._check_rejoin(g)
+    assert g.rejoining == {}
+    g.rejoining[sleeper.name] = (time.monotonic() - 10.0, 1112)
+    g.monitor.last_step = 1113
+    run_graph._check_rejoin(g)  # past the timeout, but the loop moved: it rejoined
+    assert sleeper.poll() is None and g.rejoining == {}
