@@ -357,11 +357,22 @@ def test_a_killed_node_restarts_rejoins_and_the_run_completes(tmp_path: Path, no
         os.kill(victim[0], signal.SIGKILL)
     finally:
         code, s, err = _finish(proc)
-    assert code == 0, err[-6000:]  # a node killed on the way out: its stacks are in err
-    assert s["restarts"] == {node: 1}
+    assert code == 0, err[-6000:] + _log_tails(tmp_path)  # where each node was
+    # One restart; a second only if the first one did not bring the loop back within
+    # run_graph.REJOIN_TIMEOUT_S (said on stderr, its stacks in its log).
+    again = "has not brought the loop back" in err
+    assert s["restarts"] == {node: 2 if again else 1}, err[-6000:]
     assert node in s["rejoined_at_step"] and s["rejoined_at_step"][node] > 0
     assert "rejoined" in s["note"]
     assert s["steps"] == 8000 and s["complete"] and s["held_in_gap"]
+
+
+def _log_tails(cwd: Path, lines: int = 15) -> str:
+    """The last lines of every node's log of a run in `cwd`, for a failure's message."""
+    out = []
+    for log in sorted((cwd / "log" / "msbs-run").glob("*.log")):
+        out.append(f"\n== {log.name}:\n" + "\n".join(log.read_text().splitlines()[-lines:]))
+    return "".join(out)
 
 
 def _plant_done(cwd: Path) -> bool:
