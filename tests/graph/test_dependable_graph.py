@@ -63,16 +63,23 @@ def test_the_start_gate_needs_every_link_and_every_monitor_input() -> None:
     assert topics.missing_links(both, ["recorder"]) == []
 
 
-def test_recorder_lag_is_the_slowest_monitor_topic() -> None:
+def test_recorder_lag_is_the_slowest_monitor_on_the_plant_state() -> None:
     reports = {
         "recorder": {
             "in:" + topics.STATE: 1,
             "taken:" + topics.STATE: 900,
             "in:" + topics.COMMAND: 1,
             "taken:" + topics.COMMAND: 400,
-        }
+        },
+        "msbs_run_monitor": {"in:" + topics.STATE: 1, "taken:" + topics.STATE: 700},
     }
-    assert topics.recorder_lag(1000, reports, ["recorder"]) == 600
+    # The state count is what `sent` counts; the command count drifts from it (a
+    # restarted controller's lost outputs) and must not make the plant wait for ever.
+    assert topics.recorder_lag(1000, reports, ["recorder"]) == 100
+    assert topics.recorder_lag(1000, reports, ["recorder", "msbs_run_monitor"]) == 300
+    # A monitor that does not read the state: its slowest loop topic.
+    no_state = {"rec": {"in:" + topics.COMMAND: 1, "taken:" + topics.COMMAND: 400}}
+    assert topics.recorder_lag(1000, no_state, ["rec"]) == 600
     assert topics.recorder_lag(1000, {}, ["recorder"]) == 0
 
 

@@ -174,13 +174,22 @@ def missing_links(
 
 
 def recorder_lag(sent: int, reports: Mapping[str, Report], monitors: Iterable[str]) -> int:
-    """How many messages per loop topic the slowest monitor is behind `sent` (the plant's
-    state count; every loop topic carries about one message per step)."""
+    """How many messages the slowest monitor is behind `sent` (the plant's state count).
+
+    Judged on the state, the topic `sent` counts, when a monitor reads it: it takes every
+    topic in the same loop, so its state reader says how far behind it is. The other loop
+    topics carry about one message per step but drift from the state's count: a resend
+    makes the nodes republish more than the plant resent, and a restarted node's lost
+    outputs are never sent again (after 44 SIGKILLs of a lockstep estimator with --respawn
+    the runner's estimate count stayed 1005 behind the state's, and the plant, waiting for
+    that lag to halve, never stepped again). A monitor without the state: its slowest loop
+    topic."""
     lag = 0
     for name in monitors:
         report = reports.get(name, {})
-        taken = [report.get("taken:" + t) for t in LOOP_TOPICS if "in:" + t in report]
-        counts = [n for n in taken if n is not None]
+        read = [t for t in LOOP_TOPICS if "in:" + t in report]
+        gauge = [STATE] if STATE in read else read
+        counts = [n for n in (report.get("taken:" + t) for t in gauge) if n is not None]
         if counts:
             lag = max(lag, sent - min(counts))
     return lag
