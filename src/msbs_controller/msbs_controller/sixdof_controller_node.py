@@ -129,6 +129,10 @@ class SixDofControllerNode(LoopNode):
         """Command k from pose k, currents k and the estimates of sample k-1."""
         pos, cur, est = inputs["position"], inputs["current"], inputs["estimate"]
         f = _NO_ESTIMATE if est is None else est[ESTIMATE : ESTIMATE + 5]
+        if self.ctl.reference is not None:
+            # The lift ramp at sample k's time, not at this node's count of updates: they
+            # differ after a skip (a real-time source 40 steps ahead) or a late join.
+            self.ctl.reference.k = k
         c = self.ctl.update(
             list(pos[POSE : POSE + 5]),
             list(cur[CURRENT : CURRENT + 10]),
