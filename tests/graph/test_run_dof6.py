@@ -80,7 +80,7 @@ def test_run_dof6_lockstep_lift_off_gives_the_offline_json() -> None:
     ("argv", "says"),
     [
         (("--late-limit", "101"), "--late-limit 101"),  # real time (run_dof6_realtime)
-        (("--lockstep", "--respawn"), "--respawn is not offered with --dof 6"),
+        (("--respawn",), "--respawn with --dof 6 is lockstep's only so far"),
         (("--lockstep", "--set", "lateral_k_d=0"), "the z axis has an eigenvalue"),
         (("--lockstep", "--set", "no_such_thing=1"), "no_such_thing"),
         # The support and the lift-off reference are the nodes' (below); a bad value is

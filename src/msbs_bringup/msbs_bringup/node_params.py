@@ -24,6 +24,7 @@ def node_parameters(
     rig: bool = False,
     keep: Iterable[str] = (),
     per_node: Mapping[str, Mapping[str, Value]] | None = None,
+    tables: Mapping[str, ParamTable] | None = None,
 ) -> dict[str, dict[str, Value]]:
     """Per node, the parameters that differ from the node's preset defaults (plus the
     preset, and the names in `keep` even at their default, such as what the user --set:
@@ -33,8 +34,9 @@ def node_parameters(
     `values` is a `simulator.settings()` dict; `extra` holds node-only parameters
     (lockstep, executor, stale_timeout, ...), each validated by the spec of a node that
     declares it. `rig`: the rig's graph (the hardware bridge for plant_sim and ccd_sensor).
-    `per_node`: values for one node alone (a params file's own sections), over the rest."""
-    tables = node_tables(rig)
+    `per_node`: values for one node alone (a params file's own sections), over the rest.
+    `tables`: the nodes' tables (node name -> table; the 6-DOF graph's), else `rig`'s."""
+    tables = node_tables(rig) if tables is None else tables
     preset = str(values["preset"])
     extra = dict(extra or {})
     per_node = per_node or {}

@@ -13,8 +13,11 @@ ParamSpec tables before anything starts (docs/params-file.md).
 
 Sections are `/**` and the graph's node names (msbs_bringup.node_registry: plant,
 ccd_sensor, disturbance_estimator, controller, balance; on a rig `plant` is the hardware
-bridge and there is no ccd_sensor). A node's own section wins over `/**` wherever it
-stands in the file, as rclpy and rclcpp apply them. A file is refused, with one line
+bridge and there is no ccd_sensor; with `msbs run --dof 6 --lockstep` the 6-DOF graph's,
+node_registry.SIXDOF_NODES: plant, pose_sensor, disturbance_estimator, controller). Each
+graph is a `Graph` (`one_axis_graph`, `sixdof_graph`): its nodes' tables, its model's
+table, its scenarios and controllers; `apply` reads a file for a run of it by the rules
+below. A node's own section wins over `/**` wherever it stands in the file, as rclpy and rclcpp apply them. A file is refused, with one line
 naming the file, the section or node and the parameter, for: a name no node of the
 section declares (with the close names, as `--set` says them), a value of the wrong type
 (a quoted number, a whole number for a float is fine, a float for a whole number is not,
@@ -26,8 +29,8 @@ Precedence, lowest first: the preset's defaults; --scenario and --controller; th
 --seed; --set. An option given on the command line wins over the file: an explicit
 --scenario or --controller sets its parameters over the file's, an explicit --preset must
 agree with the file's `preset`. Without them the file's values stand and the run's
-scenario and controller are named after them (`disturbance`; `estimator` with
-`compensation`). `lockstep`, `executor`, `duration`, `wait_for` and, with --rig,
+scenario and controller are named after them (the one-axis scenario its `disturbance`,
+the 6-DOF one whose every value is in force; `estimator` with `compensation`). `lockstep`, `executor`, `duration`, `wait_for` and, with --rig,
 `rig_address` and `rig_port` are set by msbs run's own options: the file may repeat
 them (as --write-params writes them) but not contradict them (`duration` and
 `wait_for`, the plant's for ros2 launch, at their defaults only).
@@ -50,8 +53,10 @@ __all__ = [
     "RUNNER_OWNED",
     "SECTION",
     "WILDCARD",
+    "Graph",
     "ParamsFile",
     "Unset",
+    "apply",
     "apply_to_run",
     "apply_to_sim",
     "check_value",
@@ -59,9 +64,12 @@ __all__ = [
     "launch_parameters",
     "load",
     "name_case",
+    "one_axis_graph",
     "settle",
+    "sixdof_graph",
     "split",
     "unset_defaults",
+    "write",
 ]
 
 SECTION = "ros__parameters"
@@ -369,30 +377,29 @@ def _preset(args: argparse.Namespace, pf: ParamsFile) -> None:
     args.preset = pf.preset
 
 
-def _case_names(args: argparse.Namespace) -> set[str]:
-    """The parameters an explicit --scenario or --controller sets (they win over the
-    file's)."""
-    from msbs.loop.simulator import SIM_CONTROLLERS
+@dataclass(frozen=True)
+class Graph:
+    """What a parameter file of one graph is checked and applied against: its nodes'
+    tables (node name -> table), the model's table (its names go to the model, the rest
+    to the nodes alone), what --scenario and --controller set (name -> values) and, for
+    the refusals' hints, executables (executable -> node name) and `elsewhere`
+    (parameter -> where it is declared instead). `scenario_keys`: the values that name
+    a scenario after a file (`name_case`; None: all of the scenario's)."""
+
+    tables: Mapping[str, ParamTable]
+    model: ParamTable
+    scenarios: Mapping[str, Mapping[str, object]]
+    controllers: Mapping[str, Mapping[str, object]]
+    executables: Mapping[str, str] = field(default_factory=dict)
+    elsewhere: Mapping[str, str] = field(default_factory=dict)
+    scenario_keys: tuple[str, ...] | None = None
+
+
+def one_axis_graph(rig: bool = False) -> Graph:
+    """The one-axis graph's (the rig's with `rig`: the hardware bridge for plant_sim and
+    ccd_sensor), msbs_bringup.node_registry.graph_nodes."""
+    from msbs.loop.simulator import ALL_PARAMS, SIM_CONTROLLERS
     from msbs.plant.disturbance import SCENARIOS
-
-    names: set[str] = set()
-    if explicit(args, "scenario"):
-        names |= set(SCENARIOS[args.scenario])
-    if explicit(args, "controller"):
-        names |= set(SIM_CONTROLLERS[args.controller])
-    return names
-
-
-def apply_to_run(
-    args: argparse.Namespace, model: dict[str, object], extra: dict[str, object], rig: bool
-) -> tuple[dict[str, dict[str, Value]], dict[str, Value]]:
-    """Load `args.params_file` for msbs run's graph (the rig's with `rig`), set the
-    preset from it, add its common values to `model` (the model's parameters) and
-    `extra` (node-only ones) where the command line left them (`--set`, `--seed`, the
-    runner's own options already there), and return (per node, the values for that node
-    alone; every name the file gives the run, with one of its values). ParamError for
-    anything refused (module doc)."""
-    from msbs.loop.simulator import ALL_PARAMS
     from msbs_bringup.node_registry import BRIDGE, graph_nodes, node_tables
 
     tables = node_tables(rig)
@@ -406,8 +413,58 @@ def apply_to_run(
     }
     if not rig:
         executables[BRIDGE[1]] = BRIDGE[2]
-    pf = load(args.params_file, tables, executables, elsewhere)
-    _preset(args, pf)
+    return Graph(
+        tables, ALL_PARAMS, SCENARIOS, SIM_CONTROLLERS, executables, elsewhere, ("disturbance",)
+    )
+
+
+def sixdof_graph() -> Graph:
+    """The 6-DOF graph's (msbs_bringup.node_registry.SIXDOF_NODES: `msbs run --dof 6`);
+    a name only the one-axis nodes declare is refused saying so."""
+    from msbs.sixdof.simulator import (
+        SIXDOF_CONTROLLERS,
+        SIXDOF_OFFLINE_SCENARIOS,
+        SIXDOF_PARAMS_ALL,
+        SIXDOF_SCENARIOS,
+    )
+    from msbs_bringup.node_registry import SIXDOF_NODES, node_classes, node_tables
+
+    tables = {n: c.TABLE for n, c in node_classes(rows=SIXDOF_NODES).items()}
+    elsewhere = {
+        p: "a one-axis node's parameter, none of the 6-DOF graph's: drop --dof 6"
+        for t in node_tables(False).values()
+        for p in t.names()
+        if not any(p in t2 for t2 in tables.values())
+    }
+    return Graph(
+        tables,
+        SIXDOF_PARAMS_ALL,
+        {**SIXDOF_SCENARIOS, **SIXDOF_OFFLINE_SCENARIOS},
+        SIXDOF_CONTROLLERS,
+        {row[1]: row[2] for row in SIXDOF_NODES},
+        elsewhere,
+    )
+
+
+def _case_names(args: argparse.Namespace, graph: Graph) -> set[str]:
+    """The parameters an explicit --scenario or --controller sets (they win over the
+    file's)."""
+    names: set[str] = set()
+    if explicit(args, "scenario"):
+        names |= set(graph.scenarios[args.scenario])
+    if explicit(args, "controller"):
+        names |= set(graph.controllers[args.controller])
+    return names
+
+
+def _check_runner_owned(
+    args: argparse.Namespace,
+    pf: ParamsFile,
+    tables: Mapping[str, ParamTable],
+    extra: dict[str, object],
+) -> None:
+    """Refuse a value of RUNNER_OWNED that contradicts msbs run's own option (`extra`);
+    the plant's duration and wait_for may stand at their defaults only."""
     for name, option in RUNNER_OWNED.items():
         for node, values in pf.nodes.items():
             if name not in values:
@@ -425,12 +482,26 @@ def apply_to_run(
                     + ": remove it from the file"
                     + (" or give the option" if not at_default else "")
                 )
+
+
+def apply(
+    args: argparse.Namespace, model: dict[str, object], extra: dict[str, object], graph: Graph
+) -> tuple[dict[str, dict[str, Value]], dict[str, Value]]:
+    """Load `args.params_file` for `graph`, set the preset from it, add its common values
+    to `model` (the model's parameters) and `extra` (node-only ones) where the command
+    line left them (`--set`, `--seed`, the runner's own options already there), and
+    return (per node, the values for that node alone; every name the file gives the run,
+    with one of its values). ParamError for anything refused (module doc)."""
+    tables = graph.tables
+    pf = load(args.params_file, tables, graph.executables, graph.elsewhere)
+    _preset(args, pf)
+    _check_runner_owned(args, pf, tables, extra)
     common, per_node = split(pf, tables)
-    skip = set(RUNNER_OWNED) | _case_names(args) | set(model) | set(extra)
+    skip = set(RUNNER_OWNED) | _case_names(args, graph) | set(model) | set(extra)
     given: dict[str, Value] = {}
     for name, value in common.items():
         if name not in skip:
-            (model if name in ALL_PARAMS else extra)[name] = given[name] = value
+            (model if name in graph.model else extra)[name] = given[name] = value
     alone: dict[str, dict[str, Value]] = {}
     for node, values in per_node.items():
         for name, value in values.items():
@@ -438,6 +509,13 @@ def apply_to_run(
                 alone.setdefault(node, {})[name] = value
                 given.setdefault(name, value)
     return alone, given
+
+
+def apply_to_run(
+    args: argparse.Namespace, model: dict[str, object], extra: dict[str, object], rig: bool
+) -> tuple[dict[str, dict[str, Value]], dict[str, Value]]:
+    """`apply` for msbs run's one-axis graph (the rig's with `rig`)."""
+    return apply(args, model, extra, one_axis_graph(rig))
 
 
 def apply_to_sim(args: argparse.Namespace) -> dict[str, Value]:
@@ -481,21 +559,56 @@ def apply_to_sim(args: argparse.Namespace) -> dict[str, Value]:
     return {n: v for n, v in common.items() if n in ALL_PARAMS}
 
 
-def name_case(args: argparse.Namespace, values: Mapping[str, object]) -> None:
+def name_case(
+    args: argparse.Namespace, values: Mapping[str, object], graph: Graph | None = None
+) -> None:
     """Name the run's scenario and controller after the values a params file left in
-    force, where --scenario or --controller was not given: the scenario its `disturbance`
-    is, the first controller mode with the same `estimator` and `compensation` (else the
-    default's name stays)."""
-    from msbs.loop.simulator import SIM_CONTROLLERS
-    from msbs.plant.disturbance import SCENARIOS
-
-    if not explicit(args, "scenario") and values.get("disturbance") in SCENARIOS:
-        args.scenario = str(values["disturbance"])
+    force, where --scenario or --controller was not given: the first of `graph`'s
+    scenarios whose `scenario_keys` values (the one-axis graph's, by default: its
+    `disturbance`; all of them without keys) are in force, the first controller mode with
+    the same `estimator` and `compensation` (else the default's name stays)."""
+    graph = graph or one_axis_graph()
+    if not explicit(args, "scenario"):
+        keys = graph.scenario_keys
+        args.scenario = _first(graph.scenarios, values, keys) or args.scenario
     if not explicit(args, "controller"):
-        for mode, chosen in SIM_CONTROLLERS.items():
-            if all(values.get(k) == chosen.get(k) for k in ("estimator", "compensation")):
-                args.controller = mode
-                break
+        keys = ("estimator", "compensation")
+        args.controller = _first(graph.controllers, values, keys) or args.controller
+
+
+def _first(
+    cases: Mapping[str, Mapping[str, object]],
+    values: Mapping[str, object],
+    keys: tuple[str, ...] | None,
+) -> str | None:
+    """The first of `cases` whose values of `keys` (all its own without keys) are those
+    of `values`; None if none."""
+    for name, case in cases.items():
+        if all(values.get(k) == case.get(k) for k in (case if keys is None else keys)):
+            return name
+    return None
+
+
+def write(
+    path: str,
+    params: dict[str, dict[str, Value]],
+    title: str,
+    tables: Mapping[str, ParamTable],
+    unset: Mapping[str, str],
+) -> None:
+    """--write-params: `params` (node -> every parameter) as a parameter file at `path`
+    (msbs_bringup.node_params.params_yaml: `unset` names as comments), said in one line;
+    ParamError naming the file if it cannot be written."""
+    from msbs_bringup.node_params import params_yaml
+
+    try:
+        Path(path).write_text(params_yaml(params, title, tables, unset))
+    except OSError as exc:
+        raise ParamError(f"--write-params {path}: {exc.strerror}") from None
+    print(
+        f"msbs run: wrote {path}: {title}; "
+        + ", ".join(f"{n} ({len(p)} parameters)" for n, p in params.items())
+    )
 
 
 def launch_parameters(

@@ -315,7 +315,7 @@ def _write_params(
     """--write-params: every node's parameters as given, as a ros2 parameter file; the
     runner's choice of layout and scheduling is the runner's, not a node's default, so
     those left to it are comments saying what it picks."""
-    from msbs_bringup.node_params import node_parameters, params_yaml
+    from msbs_bringup.node_params import node_parameters
     from msbs_bringup.node_registry import node_tables
 
     rig = bool(args.rig)
@@ -333,14 +333,7 @@ def _write_params(
         + (", lockstep" if args.lockstep else "")
         + (f", rig {args.rig}" if rig else "")
     )
-    try:
-        Path(args.write_params).write_text(params_yaml(full, title, node_tables(rig), unset))
-    except OSError as exc:
-        raise ParamError(f"--write-params {args.write_params}: {exc.strerror}") from None
-    print(
-        f"msbs run: wrote {args.write_params}: {title}; "
-        + ", ".join(f"{n} ({len(p)} parameters)" for n, p in full.items())
-    )
+    params_file.write(args.write_params, full, title, node_tables(rig), unset)
     return 0
 
 

@@ -25,10 +25,29 @@ the processes' start (`cpu_s` 0: the CPU is the nodes').
 Exit codes: 0 held; 1 a node failed, or the graph stalled (no step for the timeout); 2 a
 refused option or parameter (including a node's start-up refusal: its line is printed);
 3 the loop lost the rod (named on stderr; in real time also the verdict's failures: the
-plant's e-stop, its safe policy, a lost node, late commands). --respawn, --params-file,
---write-params and --live are refused with --dof 6 for now, --rig with --lockstep (on a
-rig the run is real time: run_dof6_realtime), and --compose other than none with
---lockstep (real time takes all, pairs and none).
+plant's e-stop, its safe policy, a lost node, late commands). --live is refused with --dof 6
+for now; --respawn, --params-file and --write-params in real time (they are lockstep's
+only so far), --respawn with --compose all (the loop is one process there: the plant's,
+never started again), --rig with --lockstep (on a rig the run is real time:
+run_dof6_realtime), and --compose other than none with --lockstep (real time takes all,
+pairs and none).
+
+`--write-params FILE` writes the four nodes' every parameter for these settings as a ros2
+parameter file (one section per node, each value with its unit and range: the one-axis
+run's, msbs_bringup.node_params.params_yaml) and exits; `--params-file FILE` reads one back,
+checked against the 6-DOF nodes' tables before anything starts (msbs_bringup.params_file,
+with the one-axis rules: a name no node of its section declares, a value of the wrong type
+or out of range, a section naming no node of the 6-DOF graph are refused naming them;
+--set, --seed and the options given win over it). A file written and read back runs what
+the same --set values run (tests/graph/test_run_dof6_params.py).
+
+`--respawn` starts a loop node other than the plant that exits mid-run (killed, crashed;
+not one refusing its parameters) again, as the one-axis run does
+(msbs_bringup.run_graph._respawn); it rejoins through its Sequencer's late-join rules
+(msbs.loop.lockstep: at the first step whose inputs are all there, back to an earlier one
+when those come), so the run completes, but with that node's state lost it no longer
+equals `msbs sim --dof 6`. `graph` says `restarts` (process -> how many) and
+`rejoined_at_step` (node -> the step it joined at, from its diagnostics), and `note`.
 `--bag DIR` records the run (msbs_bringup.record_dof6: the recorder node on the 6-DOF topics,
 the bag stamped with the run's settings, its counts checked against the steps; a loss is
 named and exits 1).
@@ -42,7 +61,7 @@ import json
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -58,9 +77,11 @@ from msbs.sixdof.simulator import (
     settings_6dof,
 )
 from msbs.topics import DIAGNOSTICS, SIXDOF_COMMAND, SIXDOF_ESTIMATE, SIXDOF_POSE, SIXDOF_STATE
-from msbs_bringup import domain, record_dof6, sim_dof6
-from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, Row, node_classes
+from msbs_bringup import domain, params_file, record_dof6, run_defaults, sim_dof6
+from msbs_bringup.node_params import node_parameters
+from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, Row
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
+from msbs_bringup.run_graph import _rejoined, _respawn
 from msbs_graph.parameters import ros_value
 from msbs_report import report_dof6
 from msbs_report.verdict import EXIT_FAILED, EXIT_OK, EXIT_REFUSED
@@ -68,11 +89,12 @@ from msbs_report.verdict import EXIT_FAILED, EXIT_OK, EXIT_REFUSED
 __all__ = ["commands", "node_values", "run"]
 
 # Options of `msbs run` the 6-DOF graph does not take yet (dest -> option).
-_NOT_YET = {
+_NOT_YET = {"live": "--live"}
+# Those it takes in lockstep only so far.
+_LOCKSTEP_ONLY = {
     "respawn": "--respawn",
     "params_file": "--params-file",
     "write_params": "--write-params",
-    "live": "--live",
 }
 EXIT_NODE_FAILED = 1
 
@@ -84,6 +106,14 @@ def _refuse(args: argparse.Namespace) -> None:
             raise ParamError(
                 f"{option} is not offered with --dof 6 yet (the one-axis graph has it)"
             )
+    if getattr(args, "respawn", False) and getattr(args, "compose", None) == "all":
+        raise ParamError(
+            "--respawn with --compose all: the four nodes are one process there, the "
+            "plant's, which is never started again; give --lockstep --compose none"
+        )
+    for dest, option in _LOCKSTEP_ONLY.items():
+        if getattr(args, dest, None) and not args.lockstep:
+            raise ParamError(f"{option} with --dof 6 is lockstep's only so far: add --lockstep")
     if args.lockstep and getattr(args, "rig", None):
         raise ParamError(
             "--rig with --dof 6 runs in real time only so far (drop --lockstep): the rig "
@@ -104,13 +134,17 @@ def node_values(
     extra: dict[str, object],
     tables: dict[str, ParamTable],
     given: Iterable[str] = (),
+    per_node: Mapping[str, Mapping[str, Value]] | None = None,
+    keep: Iterable[str] = (),
+    full: bool = False,
 ) -> dict[str, dict[str, Value]]:
     """Per node, the run's values its table declares that differ from the preset's
-    defaults, then `extra` (node-only names, each refused unless some node declares it).
+    defaults, then `extra` (node-only names, each refused unless some node declares it),
+    then `per_node` (a params file's values for one node alone); the names in `keep`
+    even at their default, every parameter if `full` (node_params.node_parameters).
     `given`: the model names the user set; one that no node declares is refused (`msbs
     sim --dof 6` models it, the graph would silently run without it). The support
     (sixdof_plant_sim) and the lift-off reference (sixdof_controller) are the nodes'."""
-    preset = str(values["preset"])
     for name in extra:
         if not any(name in t for t in tables.values()):
             raise ParamError(f"unknown parameter {name!r} for the 6-DOF graph")
@@ -119,16 +153,7 @@ def node_values(
             raise ParamError(
                 f"{name}: `msbs sim --dof 6` models it, the 6-DOF graph's nodes do not (yet)"
             )
-    out: dict[str, dict[str, Value]] = {}
-    for node, table in tables.items():
-        params: dict[str, Value] = {"preset": preset}
-        for s in table:
-            if s.name in extra:
-                params[s.name] = s.check(extra[s.name])
-            elif s.name in values and (v := s.check(values[s.name])) != s.default_for(preset):
-                params[s.name] = v
-        out[node] = params
-    return out
+    return node_parameters(values, extra, full, keep=keep, per_node=per_node, tables=tables)
 
 
 def commands(
@@ -165,13 +190,28 @@ def run(args: argparse.Namespace) -> int:
 
         return run_dof6_realtime.run(args)
     model, extra = _split(args)
+    extra.update(lockstep=True, executor=args.executor, duration=float(args.duration))
+    graph = params_file.sixdof_graph()
+    tables = dict(graph.tables)
+    # The file's values where the command line left them; per_node: one node's alone.
+    per_node, from_file = (
+        params_file.apply(args, model, extra, graph) if args.params_file else ({}, {})
+    )
     values = settings_6dof(args.preset, args.scenario, args.controller, model)
-    wait_for = MONITOR + (f",{record_dof6.RECORDER}" if args.bag else "")
-    extra.update(lockstep=True, duration=float(args.duration), wait_for=wait_for)
-    tables = {n: c.TABLE for n, c in node_classes(rows=SIXDOF_NODES).items()}
+    if args.params_file:
+        params_file.name_case(args, values, graph)
+    # Passed even at their defaults: what --set gives, and the scheduling the file gives
+    # (a lockstep node takes it only when given). The file's other values at their
+    # defaults are left out: a written file holds every parameter, and rcl cannot parse
+    # an empty text's `-p calibration_file:=` (msbs_graph.parameters.ros_value).
+    keep = {parse_assignment(text)[0] for text in args.set}
+    keep |= set(from_file) & set(run_defaults.SCHEDULING)
+    if args.write_params:
+        return _write_params(args, values, extra, tables, per_node, keep)
+    extra["wait_for"] = MONITOR + (f",{record_dof6.RECORDER}" if args.bag else "")
     recording = None
     try:
-        cmds = commands(node_values(values, extra, tables, model))
+        cmds = commands(node_values(values, extra, tables, model, per_node, keep))
         if args.bag:
             full = record_dof6.full_parameters(values, extra, tables)
             recording = record_dof6.Recording(args, values, full)
@@ -187,6 +227,29 @@ def run(args: argparse.Namespace) -> int:
     print(f"msbs run: DDS domain {dds.describe()}", file=sys.stderr)
     with dds:
         return _run_graph(args, values, cmds, recording)
+
+
+def _write_params(
+    args: argparse.Namespace,
+    values: dict[str, object],
+    extra: dict[str, object],
+    tables: dict[str, ParamTable],
+    per_node: Mapping[str, Mapping[str, Value]],
+    keep: set[str],
+) -> int:
+    """--write-params: every parameter of the four nodes, as the one-axis run writes its
+    nodes' (the plant's duration and wait_for at their defaults: msbs run sets them; the
+    scheduling left to the reader, as comments)."""
+    from msbs_bringup.run_cmd import _scheduling_notes
+
+    owned = {k: v for k, v in extra.items() if k not in ("wait_for", "duration")}
+    full = node_values(values, owned, tables, per_node=per_node, full=True)
+    title = (
+        f"msbs parameters: --dof 6, preset {args.preset}, scenario {args.scenario}, "
+        f"controller {args.controller}, lockstep"
+    )
+    params_file.write(args.write_params, full, title, tables, _scheduling_notes(args, keep, {}))
+    return EXIT_OK
 
 
 class _Monitor:
@@ -326,7 +389,8 @@ def _run_graph(
             n = round(float(args.duration) / _num(values["control_period"]))
             wall0 = time.monotonic()
             stall_s = args.timeout or 30.0 + 20.0 * args.duration
-            failure = _watch(monitor, watched, n, stall_s, spin)
+            restarts: dict[str, int] | None = {} if args.respawn else None
+            failure = _watch(monitor, watched, n, stall_s, spin, restarts)
             wall = time.monotonic() - wall0
             stop_all(procs, idle=spin)
             deadline = time.monotonic() + 3.0  # the final reports, sent as the nodes stop
@@ -340,6 +404,7 @@ def _run_graph(
     if failure is not None:
         return _failed(failure, watched, logs)
     graph: dict[str, object] = {"steps": n, "wall_s": wall, "exit_codes": codes}
+    graph.update(_restarted(restarts or {}, monitor.diagnostics))
     if recording is None:
         return _judge(args, values, monitor, n, graph)
     return _judge_recorded(args, values, monitor, n, graph, recording)
@@ -373,20 +438,52 @@ def _watch(
     n: int,
     stall_s: float,
     spin: Callable[[float], None],
+    restarts: dict[str, int] | None = None,
 ) -> NodeProcess | str | None:
-    """Spin until the monitor has `n` steps: None; a process that ended first; or why
-    the graph stalled (no new step for `stall_s` wall seconds)."""
+    """Spin until the monitor has `n` steps: None; a process that ended first (with
+    --respawn, `restarts` given, one that `_ended` does not start again); or why the
+    graph stalled (no new step for `stall_s` wall seconds)."""
     last, since = -1, time.monotonic()
     while (k := monitor.steps()) < n:
-        for p in procs:
-            if p.poll() is not None:
-                return p
+        if (ended := _ended(procs, restarts, k)) is not None:
+            return ended
         if k != last:
             last, since = k, time.monotonic()
         elif time.monotonic() - since > stall_s:
             return f"the 6-DOF graph stalled at step {k} of {n} for {stall_s:g} s"
         spin(0.02)
     return None
+
+
+def _ended(
+    procs: list[NodeProcess], restarts: dict[str, int] | None, step: int
+) -> NodeProcess | None:
+    """The process whose exit ends the run, or None. With --respawn (`restarts`: process
+    -> restarts so far) a loop node other than the plant (`procs` holds the loop's nodes
+    in SIXDOF_NODES order, then the recorder) that exited otherwise than refusing its
+    parameters is started again, as the one-axis run does (run_graph._respawn)."""
+    loop = len(SIXDOF_NODES)
+    for i, p in enumerate(procs):
+        again = restarts is not None and 0 < i < loop and p.returncode != EXIT_REFUSED
+        if p.poll() is not None and not again:
+            return p
+    if restarts is not None:
+        _respawn(procs[:loop], None, True, restarts, [], step)
+    return None
+
+
+def _restarted(restarts: dict[str, int], diagnostics: dict[str, dict[str, str]]) -> dict[str, Any]:
+    """`graph`'s `restarts` and `rejoined_at_step` (node -> the step it joined at), as the
+    one-axis summary's (run_graph), and a `note` if a node rejoined (said on stderr too)."""
+    rejoined = _rejoined(diagnostics)
+    out: dict[str, Any] = {"restarts": restarts, "rejoined_at_step": rejoined}
+    if rejoined:
+        # The node's state was lost: the run completed, but is not `msbs sim --dof 6`'s.
+        out["note"] = "restarted: " + ", ".join(
+            f"{name} rejoined at step {k}" for name, k in rejoined.items()
+        )
+        print(f"msbs run: {out['note']} (the run no longer equals msbs sim)", file=sys.stderr)
+    return out
 
 
 def _reported(monitor: _Monitor) -> bool:
