@@ -60,7 +60,8 @@ __all__ = [
 # 6-DOF nodes by their executables.
 MEMBERS = {member(row): row for row in (*NODES, BRIDGE, *SIXDOF_NODES, SIXDOF_BRIDGE)}
 BRIDGE_MEMBER = member(BRIDGE)
-# The bridges, which publish from their rig reader threads (local_delivery).
+# The bridges. The one-axis one publishes from its rig reader thread (local_delivery);
+# the 6-DOF one from the executor (rig_bridge_node.RigBridge.HANDOFF).
 BRIDGE_MEMBERS = (BRIDGE_MEMBER, member(SIXDOF_BRIDGE))
 # "0": no in-process delivery (local_delivery).
 LOCAL_DELIVERY_ENV = "MSBS_LOCAL_DELIVERY"
@@ -94,12 +95,13 @@ def member_classes(names: tuple[str, ...] | list[str] | None = None) -> dict[str
 def local_delivery(names: list[str], environ: Mapping[str, str]) -> bool:
     """Whether the members hand their messages over in-process (msbs_graph.local_bus; DDS
     still carries them to the other processes): with two members or more, unless one is
-    a bridge (either publishes from its rig reader thread, and in-process deliveries run on
-    the spin loop's thread only) or LOCAL_DELIVERY_ENV is "0" (every message through DDS,
-    as before: the baseline of bench/)."""
+    the one-axis bridge (it publishes from its rig reader thread, and in-process deliveries
+    run on the spin loop's thread only; the 6-DOF bridge hands its cycle to the executor)
+    or LOCAL_DELIVERY_ENV is "0" (every message through DDS, as before: the baseline of
+    bench/)."""
     if environ.get(LOCAL_DELIVERY_ENV, "1") == "0":
         return False
-    return len(names) > 1 and not any(b in names for b in BRIDGE_MEMBERS)
+    return len(names) > 1 and BRIDGE_MEMBER not in names
 
 
 def loop_trace(environ: Mapping[str, str]) -> bool:

@@ -240,8 +240,10 @@ class EmulatorBase:
         """Close the socket (after `run()` returned)."""
         self.sock.close()
 
-    def run(self, duration: float | None = None) -> RigCounters:
-        """Run until stop() or for `duration` seconds of plant time; returns the counters."""
+    def run(self, duration: float | None = None, wait_for_host: bool = False) -> RigCounters:
+        """Run until stop() or for `duration` seconds of plant time; returns the counters.
+        `wait_for_host` (real time): the model is held at its step until the host's first
+        command answers it (`_first_period`); lockstep always waits so."""
         steps = None if duration is None else self.plant.k + round(duration * 1e9 / self.period_ns)
         self.log(self._banner())
         now = time.monotonic_ns()
@@ -250,6 +252,8 @@ class EmulatorBase:
         if self.endpoint.last_hello_ns < self._t0:
             self._send_hello(now)
         try:
+            if wait_for_host and not self.lockstep and not self._first_period():
+                return self.counters
             (self._run_lockstep if self.lockstep else self._run_realtime)(steps)
         finally:
             self._on_stop()
@@ -293,6 +297,23 @@ class EmulatorBase:
         return 0
 
     # -- loops ------------------------------------------------------------------------
+    def _first_period(self) -> bool:
+        """Real time, waiting for the host: SAMPLE k offered again every period (HELLO and
+        STATUS on their schedules, nothing stepped) until the host's first command
+        answers it, then that period stepped with it (the HELLO says real time
+        throughout); the period clock starts after it. False if stopped first."""
+        k = self.plant.k
+        self.step_cmd = None
+        while not self._stop.is_set():
+            now = time.monotonic_ns()
+            self._send_sample(now - self._t0, now)
+            self._periodic(now)
+            if self._pump(now + self.period_ns, lockstep=True):
+                self._state("first_command", "in", f"the host's first command answered step {k}")
+                self._advance()  # fresh: offered for the period after step k's sample
+                return True
+        return False
+
     def _run_realtime(self, steps: int | None) -> None:
         period = self.period_ns
         next_t = time.monotonic_ns()

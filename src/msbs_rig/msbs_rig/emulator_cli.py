@@ -16,14 +16,16 @@ next host), so `--duration` counts only the plant time it stepped and SIGINT sto
 and shallow CPU idle states (msbs.runtime.realtime; a refusal is a warning), `--stats FILE`
 writes its counters and round trip as JSON when it stops.
 
-    rig_emulator --dof 6 --scenario hover --wait-for-host --port 0
+    rig_emulator --dof 6 --scenario liftoff --wait-for-host --port 0 --stats s.json
 
 `--dof 6` runs the ten-coil rig of protocol version 4 (emulator_dof6.RigEmulator6, the
 offline 6-DOF loop's plant side from the same values as `msbs sim --dof 6`) with the same
-options, less what it does not have yet (fault injection, --stats, --round-trip-from,
---host-gone: refused by name). `--wait-for-host` steps nothing until a host's first
-command is in: the 6-DOF rod has no support under it in hover and falls out of the gap at
-0 V in a few tens of ms, before a host could be up (`msbs run --dof 6 --rig` against it).
+options, less what it does not have yet (fault injection, --round-trip-from, --host-gone:
+refused by name); its `--stats` has the rate, the CPU per step and whether the rod was
+held. `--wait-for-host` steps nothing until a host's first command is in: SAMPLE 0 is
+offered every period meanwhile, in the configured mode (emulator_base `run`). In hover
+the 6-DOF rod has no support under it and falls out of the gap at 0 V in a few tens of
+ms; `--scenario liftoff` starts it on its support, as a rig starts.
 """
 
 from __future__ import annotations
@@ -31,7 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import select
 import signal
 import socket
 import sys
@@ -44,7 +45,7 @@ from msbs.params import DEFAULT_PRESET, PRESETS, ParamError, parse_assignment
 from msbs.plant.disturbance import SCENARIOS
 from msbs.runtime import realtime
 from msbs.runtime.coil_guard import GUARD_PARAMS
-from msbs.sixdof.simulator import SIXDOF_PARAMS_ALL, SIXDOF_SCENARIOS
+from msbs.sixdof.simulator import SIXDOF_OFFLINE_SCENARIOS, SIXDOF_PARAMS_ALL, SIXDOF_SCENARIOS
 from msbs_rig import protocol as rp
 from msbs_rig import udp
 from msbs_rig.emulator import HOST_GONE_RANGE, MODES, TABLE, EmulatorConfig, RigEmulator
@@ -58,13 +59,15 @@ __all__ = ["build_parser", "config6_from_args", "config_from_args", "main", "sen
 FAULT_PROBABILITIES = ("drop", "duplicate", "reorder", "corrupt", "truncate", "oversize")
 # What RigEmulator6 does not have yet (emulator_dof6's docstring): refused with --dof 6
 # when given, by option, rather than silently not done.
+# The 6-DOF rig's scenarios: the hover ones and the lift-off from the support (the rod
+# rests on it at 0 V, so a host's start-up costs it nothing: what a rig does).
+SCENARIOS6 = (*SIXDOF_SCENARIOS, *SIXDOF_OFFLINE_SCENARIOS)
 _NOT_DOF6 = (
     *FAULT_PROBABILITIES,
     "delay",
     "silence",
     "silence_at",
     "inject",
-    "stats",
     "round_trip_from",
     "host_gone",
 )
@@ -92,13 +95,13 @@ def _add_model(ap: argparse.ArgumentParser) -> None:
         choices=(1, 6),
         default=1,
         help="1: the x-axis rig (protocol version 3); 6: the ten-coil 6-DOF rig (version 4, "
-        "RigEmulator6: no fault injection, --stats or --host-gone yet)",
+        "RigEmulator6: no fault injection or --host-gone yet)",
     )
     ap.add_argument("--preset", default=DEFAULT_PRESET, choices=PRESETS, help="parameter preset")
     ap.add_argument(
         "--scenario",
-        choices=[*SCENARIOS, *(s for s in SIXDOF_SCENARIOS if s not in SCENARIOS)],
-        help=f"disturbance scenario (--dof 6: {', '.join(SIXDOF_SCENARIOS)}; default hover)",
+        choices=[*SCENARIOS, *(s for s in SCENARIOS6 if s not in SCENARIOS)],
+        help=f"disturbance scenario (--dof 6: {', '.join(SCENARIOS6)}; default hover)",
     )
     ap.add_argument(
         "--set",
@@ -299,10 +302,8 @@ def config6_from_args(args: argparse.Namespace) -> Emulator6Config:
         options = ", ".join("--" + n.replace("_", "-") for n in given)
         raise ParamError(f"{options}: not offered with --dof 6 yet (the x-axis rig has it)")
     scenario = args.scenario or "hover"
-    if scenario not in SIXDOF_SCENARIOS:
-        raise ParamError(
-            f"--scenario {scenario}: with --dof 6 allowed {', '.join(SIXDOF_SCENARIOS)}"
-        )
+    if scenario not in SCENARIOS6:
+        raise ParamError(f"--scenario {scenario}: with --dof 6 allowed {', '.join(SCENARIOS6)}")
     overrides: dict[str, object] = {}
     for text in args.set:
         name, value = parse_assignment(text)
@@ -403,12 +404,12 @@ def _serve(args: argparse.Namespace, cfg: EmulatorConfig | Emulator6Config) -> i
     _realtime(args.thread_priority, args.cpu_dma_latency)
     try:
         if args.wait_for_host:
-            _await_host(emu, stop_early)
+            _say_waiting(emu)
         if not stop_early.is_set():
-            emu.run(args.duration)
+            emu.run(args.duration, wait_for_host=args.wait_for_host)
     finally:
         emu.close()
-        if args.stats and isinstance(emu, RigEmulator):
+        if args.stats and isinstance(emu, (RigEmulator, RigEmulator6)):
             with open(args.stats, "w") as f:
                 json.dump(
                     {"scheduling": " ".join(map(str, realtime.scheduling())), **emu.stats()},
@@ -418,26 +419,16 @@ def _serve(args: argparse.Namespace, cfg: EmulatorConfig | Emulator6Config) -> i
     return 0
 
 
-def _await_host(emu: EmulatorBase, stop: threading.Event) -> None:
-    """--wait-for-host: say where the rig listens, wait (stepping nothing) until a
-    datagram is in its socket, then hold the model at step 0 until the host's first
-    command answers it (the lockstep loop's start: SAMPLE 0 offered again until then,
-    emulator_base) and step that period; `run()` then goes on in the configured mode."""
+def _say_waiting(emu: EmulatorBase) -> None:
+    """--wait-for-host: say where the rig listens; `run(wait_for_host=True)` then holds the
+    model at step 0, SAMPLE 0 offered every period in the configured mode (the HELLO
+    says that mode), until the host's first command answers it (emulator_base)."""
     me = emu.address
     print(
         f"[{emu.TAG}] listening on {me[0]}:{me[1]}, waiting for a host's first command "
         "before the first period",
         flush=True,
     )
-    while not stop.is_set() and not select.select([emu.sock], [], [], 0.1)[0]:
-        pass
-    if stop.is_set() or emu.lockstep:
-        return
-    emu.lockstep = True
-    try:
-        emu.run(emu.period_ns * 1e-9)  # one period, once the first command is in
-    finally:
-        emu.lockstep = False
 
 
 def _realtime(priority: int, latency_us: int) -> None:

@@ -26,12 +26,16 @@ E-stop: the host's ESTOP latches, its REARM clears (ignored while the rig's own 
 
 The socket, the host, the session, the latch and both period loops are EmulatorBase's
 (emulator_base.py), shared with the one-axis emulator: the coil count and the codec are
-the differences. Not here yet (the one-axis emulator has them): fault injection and the
-FAULT datagram, the host-gone idle, the round-trip statistics and a command line.
+the differences. `stats()` (`rig_emulator --dof 6 --stats`): the counters, the rate and
+the process's CPU per step, and whether the rod was held (its gap, its pose's range). Not
+here yet (the one-axis emulator has them): fault injection and the FAULT datagram, the
+host-gone idle and the round-trip statistics.
 """
 
 from __future__ import annotations
 
+import math
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -119,6 +123,19 @@ class RigEmulator6(EmulatorBase):
             [],
             False,
         )
+        # What the run did, as the stats say it: its steps' wall and CPU time (from the
+        # first period), the step the rod left the gap at, the largest |y|, |z| [m] of the
+        # true pose and its x range over the steps in the gap once lifted (lift_start +
+        # lift_time).
+        self._run_from: tuple[int, int, float] | None = None  # (step, wall ns, CPU s)
+        self._run_to: tuple[int, int, float] | None = None
+        self.left_gap_at = -1
+        v = self.values
+        lifted = float(str(v.get("lift_start", 0.0))) + float(str(v.get("lift_time", 0.0)))
+        on_support = v.get("support", "none") != "none"
+        self._held_from = round(lifted / plant.dt) if on_support else 0
+        self.extremes = [math.inf, -math.inf, 0.0, 0.0]  # x min, x max, |y| max, |z| max
+        self.cpu_ns = [0, 0]  # thread CPU [ns] in _send_sample (with its send), _advance
 
     # -- public -----------------------------------------------------------------------
     @property
@@ -135,9 +152,72 @@ class RigEmulator6(EmulatorBase):
 
     def _summary(self) -> str:
         c = self.counters.as_dict()
-        return f"[rig6] stopped at step {self.plant.k}: " + " ".join(
-            f"{k}={v}" for k, v in {**c, **self.refused}.items() if v
+        st = self.stats()
+        return (
+            f"[rig6] stopped at step {self.plant.k}: "
+            + " ".join(f"{k}={v}" for k, v in {**c, **self.refused}.items() if v)
+            + f" rate={st['rate_hz']:.1f}Hz cpu_per_step={st['cpu_per_step_us']:.1f}us"
+            + f" (sample {st['cpu_sample_us']:.1f}, model {st['cpu_step_us']:.1f})"
         )
+
+    def _on_start(self, now: int) -> None:
+        self._run_from = None  # the first period sets it (after any wait for the host)
+
+    def _on_stop(self) -> None:
+        self._run_to = (self.plant.k, time.monotonic_ns(), time.process_time())
+
+    def stats(self) -> dict[str, object]:
+        """The counters and what the run did, a flat dict for JSON (`--stats`): the steps
+        and their rate [Hz] of wall time, the emulator process's CPU per step [us] (its
+        socket, codec, guard, sensors and model alike), whether the rod stayed in the gap
+        (`left_gap_at`: the step it left, -1 never), the true pose's x range and largest
+        |y|, |z| [mm] over the steps once lifted (`lift_start` + `lift_time`;
+        hover: every step)."""
+        a, b = self._run_from, self._run_to
+        if a is None:
+            steps, rate, cpu = 0, math.nan, math.nan
+        else:
+            b = b or (self.plant.k, time.monotonic_ns(), time.process_time())
+            steps = b[0] - a[0]
+            rate = steps / ((b[1] - a[1]) * 1e-9) if b[1] > a[1] else math.nan
+            cpu = (b[2] - a[2]) / steps * 1e6 if steps else math.nan
+        x_lo, x_hi, y, z = self.extremes
+        return {
+            **self.counters.as_dict(),
+            **{f"refused_{k}": v for k, v in self.refused.items()},
+            "mode": self.config.mode,
+            "steps": steps,
+            "control_period_us": self.period_ns / 1e3,
+            "rate_hz": rate,
+            "cpu_per_step_us": cpu,
+            # Of it: sampling and sending SAMPLE k, and stepping the model (the rest is
+            # receiving, HELLO and STATUS, and waiting in select()).
+            "cpu_sample_us": self.cpu_ns[0] / steps / 1e3 if steps else math.nan,
+            "cpu_step_us": self.cpu_ns[1] / steps / 1e3 if steps else math.nan,
+            "estop_reason": self.guard.estop_reason,
+            "in_gap": bool(self.plant.in_gap),
+            "left_gap_at": self.left_gap_at,
+            "x_range_mm": [x_lo * 1e3, x_hi * 1e3] if x_lo <= x_hi else None,
+            "y_max_mm": y * 1e3,
+            "z_max_mm": z * 1e3,
+        }
+
+    def _track(self) -> None:
+        """After a step: the rod's gap and pose figures (stats)."""
+        plant = self.plant
+        if self._run_from is None:
+            self._run_from = (plant.k - 1, time.monotonic_ns(), time.process_time())
+            self.cpu_ns = [0, self.cpu_ns[1]]  # the waiting's samples left out
+        if not plant.in_gap:
+            if self.left_gap_at < 0:
+                self.left_gap_at = plant.k
+            return
+        if plant.k <= self._held_from:
+            return
+        x, y, z = plant.pose[:3]
+        e = self.extremes
+        e[0], e[1] = min(e[0], x), max(e[1], x)
+        e[2], e[3] = max(e[2], abs(y)), max(e[3], abs(z))
 
     # -- the coils --------------------------------------------------------------------
     def _offer(self, cmd: p6.Command6, step: int, now: int) -> None:
@@ -155,6 +235,13 @@ class RigEmulator6(EmulatorBase):
     def _advance(self, timed_out: bool = False) -> None:
         """Step the plant over one period with the guard's ten voltages (lockstep timeout:
         0 V on all ten outside the guard, as the one-axis emulator)."""
+        t0 = time.thread_time_ns()
+        self._step(timed_out)
+        self.cpu_ns[1] += time.thread_time_ns() - t0
+        self._track()
+
+    def _step(self, timed_out: bool) -> None:
+        """_advance's period: the guard's voltages applied, the model stepped."""
         plant = self.plant
         c = self.counters
         bits = 0
@@ -202,6 +289,12 @@ class RigEmulator6(EmulatorBase):
 
     # -- send -------------------------------------------------------------------------
     def _send_sample(self, stamp_ns: int, now: int) -> None:
+        t0 = time.thread_time_ns()
+        self._sample(stamp_ns, now)
+        self.cpu_ns[0] += time.thread_time_ns() - t0
+
+    def _sample(self, stamp_ns: int, now: int) -> None:
+        """_send_sample's work: C1 and the current sensors sampled, SAMPLE k sent."""
         plant = self.plant
         if self._measured[0] != plant.k:  # one measurement per step (a lockstep resend)
             self._measured = (plant.k, *self.side.sample())

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as Ring  # the ring carries nothing; a small type
 from std_srvs.srv import Trigger
 
 from msbs.params import GATE_PARAMS, PLANT_PARAMS, ParamError, ParamTable, Value
@@ -46,6 +47,8 @@ __all__ = [
     "COMMAND_QUEUE",
     "CONFIGURE_PARAMS",
     "FAILURE",
+    "HANDOFF_TOPIC",
+    "HANDOFF_WAIT_S",
     "HANDSHAKE_TICK",
     "LOCKSTEP_TICK",
     "LOOP_CHECK_S",
@@ -79,6 +82,11 @@ LOOP_CHECK_S = 0.02
 # keeps 1, and DDS keeps that one across all writers), so a second writer's newest command
 # cannot hide the bound controller's from the guard (as plant_sim's COMMAND_QUEUE).
 COMMAND_QUEUE = 16
+# The executor hand-off (RigBridge.HANDOFF): the reader thread rings the executor on this
+# private topic of the node and waits at most this long [s] for it to have run the cycle
+# (a lost ring is rung again then; the cycle drains the socket either way).
+HANDOFF_TOPIC = "~/_rig_datagram"
+HANDOFF_WAIT_S = 0.05
 # deactivate and shutdown wait for the ramp to 0 V at most its length and this [s]: a rig
 # that stops sending samples stops the ramp (it is answered per sample), and its own
 # watchdog lands the model then.
@@ -123,6 +131,12 @@ class RigBridge(LoopNode, LifecycleNode):
     )
     FIXED = ("control_period", "command_publisher", "autostart")
     COMMAND_TOPIC = COMMAND  # the topic the bound controller's commands come on
+    # False: the reader thread runs the cycle and publishes (the one-axis bridge, as
+    # measured in docs/bridge.md). True: the reader thread only waits for a datagram and
+    # rings the executor (HANDOFF_TOPIC), whose callback runs the cycle, so every message
+    # the bridge publishes leaves from the spin loop's thread, as msbs_graph.local_bus's
+    # in-process hand-off requires (a composed 6-DOF rig run: container.local_delivery).
+    HANDOFF = False
     guard: CoilGuard[Any]
     safety: SafetyOutlet
     lock: threading.RLock
@@ -292,6 +306,15 @@ class RigBridge(LoopNode, LifecycleNode):
         self.foreign = ""  # publisher_problem() of the command topic
         self._command_pubs = -1  # command publisher count at the last check (-1: look again)
         self._pubs_checked = 0.0  # steady clock of the last look at the graph
+        self._served = threading.Event()  # HANDOFF: the executor ran the cycle rung for
+        self._bell: Any = None
+        if self.HANDOFF:
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE
+            )
+            self._bell = self.create_publisher(Ring, HANDOFF_TOPIC, qos)
+            self._bell_msg = Ring()
+            self.create_subscription(Ring, HANDOFF_TOPIC, self._on_bell, qos)
 
     def _command_inlet(self, msg_type: type) -> Any:
         """The bound controller's commands on COMMAND_TOPIC, to `_on_command`: lockstep the
@@ -530,12 +553,18 @@ class RigBridge(LoopNode, LifecycleNode):
         return LinkConfig.from_values(self.values, lockstep=self.lockstep)
 
     def _read(self) -> None:
+        """The reader thread: per wake-up (a datagram, or the tick without one) the cycle,
+        here or (HANDOFF) rung over to the executor."""
         tick = LOCKSTEP_TICK if self.lockstep else self.dt
         link = self.link
         stop = self._stop  # this link's: a later configure makes a new one
         while not stop.is_set():
             try:
                 select.select([link], [], [], tick)
+                if self._bell is not None:
+                    if not stop.is_set():
+                        self._ring(stop)
+                    continue
                 with self.lock:
                     if stop.is_set():
                         break
@@ -543,10 +572,31 @@ class RigBridge(LoopNode, LifecycleNode):
             except Exception as exc:
                 if stop.is_set() or not self.context.ok():
                     break
-                self.loop_errors += 1
-                self.note(
-                    "reader_error", type(exc).__name__, f"reader error, continuing: {exc!r}", ERROR
-                )
+                self._reader_error(exc)
+
+    def _ring(self, stop: threading.Event) -> None:
+        """HANDOFF: ring the executor and wait (bounded) until its callback ran the cycle,
+        so the datagram select() saw is read there, not rung for twice."""
+        self._served.clear()
+        self._bell.publish(self._bell_msg)
+        while not self._served.wait(HANDOFF_WAIT_S) and not stop.is_set():
+            self._bell.publish(self._bell_msg)  # lost, or the executor was busy: again
+
+    def _on_bell(self, _msg: Ring) -> None:
+        """HANDOFF, on the executor: the cycle the reader rang for."""
+        try:
+            with self.lock:
+                if self.configured and not self._stop.is_set():
+                    self._cycle()
+        except Exception as exc:
+            if self.context.ok():
+                self._reader_error(exc)
+        finally:
+            self._served.set()
+
+    def _reader_error(self, exc: Exception) -> None:
+        self.loop_errors += 1
+        self.note("reader_error", type(exc).__name__, f"reader error, continuing: {exc!r}", ERROR)
 
     def _hello_problems(self, h: rp.Hello | None) -> list[str]:
         """Where the rig's HELLO disagrees with this bridge (its mode, its period)."""

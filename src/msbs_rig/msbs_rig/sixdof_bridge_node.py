@@ -134,6 +134,9 @@ class SixDofBridgeNode(RigBridge):
     RigBridge)."""
 
     COMMAND_TOPIC = SIXDOF_COMMAND
+    # The cycle runs on the executor (RigBridge.HANDOFF): composed with the estimator and
+    # the controller, every message goes in-process (msbs_graph.local_bus).
+    HANDOFF = True
 
     def __init__(self, node_name: str = "plant", **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
