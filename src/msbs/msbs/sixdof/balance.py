@@ -52,7 +52,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from msbs.balance.model import AntiAlias, design, residual_noise
+from msbs.balance.fir import design
+from msbs.balance.model import AntiAlias, residual_noise
 from msbs.balance.params import BALANCE_PARAMS
 from msbs.balance.span import Span
 from msbs.params import ParamError, ParamTable, Value, spec
@@ -147,6 +148,8 @@ class SixDofBalance(Span[WrenchReading]):
         p = _checked(values)
         model = SixDofSettings.from_values(p)
         self.dt = dt = model.control_period
+        # The one-axis design's taps, bit for bit, without importing scipy.signal (1.4 s of
+        # CPU, more than the loop's 10 s run: msbs.balance.fir).
         self.filter: AntiAlias = design(
             dt, float(p["output_rate"]), float(p["bandwidth"]), float(p["stopband_db"])
         )
