@@ -7,9 +7,10 @@ did (msbs_bringup.run_dof6_realtime; docs/model-6dof.md Section 17).
 The run's values are `msbs sim --dof 6`'s (settings_6dof of --preset, --scenario,
 --controller, --seed and --set; a --set name no model table has goes to the nodes that
 declare it, lockstep_timeout say). Each node gets the values its table declares that
-differ from the preset's defaults, `lockstep:=true`, the plant `duration` and `wait_for`
-this runner's monitor, which reads the loop's topics (the state, C1's pose, the estimates
-and the commands) and /diagnostics in the runner's own DDS domain (msbs_bringup.domain).
+differ from the preset's defaults, `lockstep:=true`, `executor` (--executor), the plant
+`duration` and `wait_for` this runner's monitor, which reads the loop's topics (the
+state, C1's pose, the estimates and the commands) and /diagnostics in the runner's own
+DDS domain (msbs_bringup.domain).
 Once the plant has run `--duration`, the nodes are stopped (SIGINT, msbs_bringup.processes)
 and the recorded series become a SixDofResult: the JSON or table is `msbs sim --dof 6`'s,
 with the same numbers for the same settings (the lockstep graph is the offline loop, bit
@@ -135,13 +136,14 @@ def node_values(
     tables: dict[str, ParamTable],
     given: Iterable[str] = (),
     per_node: Mapping[str, Mapping[str, Value]] | None = None,
-    keep: Iterable[str] = (),
+    keep: Iterable[str] | None = None,
     full: bool = False,
 ) -> dict[str, dict[str, Value]]:
     """Per node, the run's values its table declares that differ from the preset's
     defaults, then `extra` (node-only names, each refused unless some node declares it),
     then `per_node` (a params file's values for one node alone); the names in `keep`
-    even at their default, every parameter if `full` (node_params.node_parameters).
+    (by default every name of `extra`) even at their default, every parameter if `full`
+    (node_params.node_parameters).
     `given`: the model names the user set; one that no node declares is refused (`msbs
     sim --dof 6` models it, the graph would silently run without it). The support
     (sixdof_plant_sim) and the lift-off reference (sixdof_controller) are the nodes'."""
@@ -153,6 +155,7 @@ def node_values(
             raise ParamError(
                 f"{name}: `msbs sim --dof 6` models it, the 6-DOF graph's nodes do not (yet)"
             )
+    keep = set(extra) if keep is None else keep
     return node_parameters(values, extra, full, keep=keep, per_node=per_node, tables=tables)
 
 
@@ -200,15 +203,16 @@ def run(args: argparse.Namespace) -> int:
     values = settings_6dof(args.preset, args.scenario, args.controller, model)
     if args.params_file:
         params_file.name_case(args, values, graph)
-    # Passed even at their defaults: what --set gives, and the scheduling the file gives
-    # (a lockstep node takes it only when given). The file's other values at their
-    # defaults are left out: a written file holds every parameter, and rcl cannot parse
-    # an empty text's `-p calibration_file:=` (msbs_graph.parameters.ros_value).
-    keep = {parse_assignment(text)[0] for text in args.set}
-    keep |= set(from_file) & set(run_defaults.SCHEDULING)
+    # Passed even at their defaults: the runner's own and the --set node-only values,
+    # and the scheduling the file gives (a lockstep node takes it only when given). The
+    # file's other values at their defaults are left out: a written file holds every
+    # parameter, and rcl cannot parse an empty text's `-p calibration_file:=`
+    # (msbs_graph.parameters.ros_value).
+    keep = (set(extra) - set(from_file)) | (set(from_file) & set(run_defaults.SCHEDULING))
     if args.write_params:
         return _write_params(args, values, extra, tables, per_node, keep)
     extra["wait_for"] = MONITOR + (f",{record_dof6.RECORDER}" if args.bag else "")
+    keep.add("wait_for")
     recording = None
     try:
         cmds = commands(node_values(values, extra, tables, model, per_node, keep))
