@@ -39,6 +39,9 @@ from msbs.sixdof.simulator import (
 )
 from msbs.sixdof.step import SixDofLoop
 
+# Issue 24's target: `msbs sim --dof 6` at least 10x real time (the whole command).
+TARGET = 10.0
+
 
 def blocks_cpu_us(values: dict[str, object], steps: int) -> dict[str, float]:
     """Each block's CPU per cycle [us] in the loop's own order (msbs.sixdof.step: C1 and the
@@ -80,7 +83,8 @@ def blocks_cpu_us(values: dict[str, object], steps: int) -> dict[str, float]:
 def command_real_time(preset: str, duration: float, runs: int) -> dict[str, object]:
     """`msbs sim --dof 6 --scenario square --json` in a process of its own, `runs` times:
     the best whole-command real-time factor on CPU (user + system of the child) and wall
-    time, and the loop's own (the JSON's real_time_factor, wall) of that run."""
+    time, and the loop's own (the JSON's real_time_factor and real_time_factor_cpu) of that
+    run, each as a fraction of the 10x target (TARGET)."""
     argv = [sys.executable, "-m", "msbs_bringup.cli", "sim", "--dof", "6", "--preset", preset]
     argv += ["--scenario", "square", "--duration", f"{duration:g}", "--json"]
     best: dict[str, object] = {}
@@ -96,12 +100,30 @@ def command_real_time(preset: str, duration: float, runs: int) -> dict[str, obje
             "command_real_time_cpu": duration / cpu,
             "command_real_time_wall": duration / wall,
             "loop_real_time_wall": out["real_time_factor"],
+            "loop_real_time_cpu": out["real_time_factor_cpu"],
+            "command_of_target": duration / cpu / TARGET,
+            "loop_of_target": out["real_time_factor_cpu"] / TARGET,
+            "verdict": "meets" if duration / cpu >= TARGET else "MISSES",
             "swing_mm": out["swing_mm"],
             "load": os.getloadavg()[0],
         }
         if not best or row["command_real_time_cpu"] > best["command_real_time_cpu"]:  # type: ignore[operator]
             best = row
     return best
+
+
+def _print_command(duration: float, runs: int, cmd: dict[str, object]) -> None:
+    """The whole command's real-time factor beside its loop's, each against the target."""
+    print(
+        f"  msbs sim --dof 6 --scenario square ({duration:g} s, best of {runs}, CPU): "
+        f"the command {cmd['command_real_time_cpu']:.1f} x real time "
+        f"({cmd['command_of_target']:.2f} of the {TARGET:g}x target: {cmd['verdict']} it), "
+        f"its loop {cmd['loop_real_time_cpu']:.1f} x ({cmd['loop_of_target']:.2f}); "
+        f"wall time: command {cmd['command_real_time_wall']:.1f} x, "
+        f"loop {cmd['loop_real_time_wall']:.1f} x "
+        f"(the command: interpreter, imports, K nodes, loop, check, balance); load "
+        f"{cmd['load']:.1f}"
+    )
 
 
 def main() -> None:
@@ -167,13 +189,7 @@ def main() -> None:
         )
         cmd = command_real_time(preset, args.duration, args.command_runs)
         rows["msbs_sim_dof6"] = cmd
-        print(
-            f"  msbs sim --dof 6 --scenario square ({args.duration:g} s, best of "
-            f"{args.command_runs}): {cmd['command_real_time_cpu']:.1f} x real time on CPU, "
-            f"{cmd['command_real_time_wall']:.1f} x on wall time (the whole command: "
-            f"interpreter, imports, K nodes, check); its loop {cmd['loop_real_time_wall']:.1f} x "
-            f"(wall); load {cmd['load']:.1f}"
-        )
+        _print_command(args.duration, args.command_runs, cmd)
         out[preset] = rows
     write("sixdof_loop", out)
 
