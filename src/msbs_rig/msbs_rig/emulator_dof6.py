@@ -114,6 +114,7 @@ class RigEmulator6(EmulatorBase):
         plant = self.plant
         super().__init__(cfg, log, plant.dt, p6.COILS, p6.Endpoint6, p6.Command6)
         self.u_max = float(plant.coils.u_max[0])
+        self._i_limit = plant.coils.i_max * (1.0 - 1e-9)  # plant.current_limited's
         self._zero = np.zeros(self.coils)
         self.last_voltages: tuple[float, ...] = (0.0,) * self.coils
         self._measured: tuple[int, list[float], list[bool], list[float], bool] = (
@@ -277,7 +278,9 @@ class RigEmulator6(EmulatorBase):
             self._state("command", "ok", "commands arriving")
             if not shown.flags & rp.CMD_ENABLE:
                 bits |= rp.ST_DISARMED
-            elif applied and max(abs(x) for x in shown.voltages) > self.u_max:
+            elif applied and (
+                max(shown.voltages) > self.u_max or min(shown.voltages) < -self.u_max
+            ):
                 bits |= rp.ST_VOLTAGE_LIMITED
                 c.clamped += 1
         self.side.hold(v.tolist(), self.loads.axes(plant.t))
@@ -299,9 +302,14 @@ class RigEmulator6(EmulatorBase):
         if self._measured[0] != plant.k:  # one measurement per step (a lockstep resend)
             self._measured = (plant.k, *self.side.sample())
         _, y, y_ok, i, i_ok = self._measured
-        mask = sum(1 << j for j, ok in enumerate(y_ok) if ok)
         status = self._app_bits
-        if mask != p6.POSE_ALL_VALID:
+        # Per period on the rig's clock: the common case (every axis valid) without the
+        # per-axis loops (the sample's whole cost here was 44 us of which these ~6).
+        if all(y_ok):
+            mask, pose = p6.POSE_ALL_VALID, tuple(y)
+        else:
+            mask = sum(1 << j for j, ok in enumerate(y_ok) if ok)
+            pose = tuple(v if ok else 0.0 for v, ok in zip(y, y_ok, strict=True))
             status |= rp.ST_CCD_INVALID
         if not i_ok:
             status |= rp.ST_CURRENT_INVALID
@@ -309,17 +317,24 @@ class RigEmulator6(EmulatorBase):
             status |= rp.ST_LOCAL_ESTOP | rp.ST_ESTOP
         if self.guard.estopped:
             status |= rp.ST_ESTOP
-        if plant.current_limited.any():
+        if (np.abs(plant.i) >= self._i_limit).any():  # plant.current_limited, its limit kept
             status |= rp.ST_CURRENT_LIMITED
         if not plant.in_gap:
             status |= rp.ST_OUT_OF_GAP
         self.status_word = status
-        pose = tuple(v if ok else 0.0 for v, ok in zip(y, y_ok, strict=True))
         currents = tuple(i) if i_ok else (0.0,) * self.coils
         sample = p6.Sample6(
-            plant.k, pose, mask, currents, self.last_voltages, self.last_cmd_step, status
+            plant.k,
+            pose,
+            mask,
+            currents,
+            self.last_voltages,
+            self.last_cmd_step,
+            status,
+            0,
+            stamp_ns,
         )
-        if self._tx(sample._replace(stamp_ns=stamp_ns), now):
+        if self._tx(sample, now):
             self.counters.samples_sent += 1
 
     def _hello_limits(self) -> tuple[float, float, float, float]:

@@ -29,11 +29,11 @@ from typing import Any
 import numpy as np
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rosgraph_msgs.msg import Clock as Ring  # the ring carries nothing; a small type
 from std_srvs.srv import Trigger
 
 from msbs.params import GATE_PARAMS, PLANT_PARAMS, ParamError, ParamTable, Value
 from msbs.runtime.coil_guard import ESTOP, FRESH, GUARD_PARAMS, HELD, RAMP, CoilGuard
+from msbs.runtime.timing import Ticker
 from msbs.topics import COMMAND
 from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
@@ -47,8 +47,6 @@ __all__ = [
     "COMMAND_QUEUE",
     "CONFIGURE_PARAMS",
     "FAILURE",
-    "HANDOFF_TOPIC",
-    "HANDOFF_WAIT_S",
     "HANDSHAKE_TICK",
     "LOCKSTEP_TICK",
     "LOOP_CHECK_S",
@@ -56,6 +54,7 @@ __all__ = [
     "PUBLISHER_RECHECK_S",
     "SUCCESS",
     "Park",
+    "ReaderTicker",
     "RigBridge",
 ]
 
@@ -82,11 +81,6 @@ LOOP_CHECK_S = 0.02
 # keeps 1, and DDS keeps that one across all writers), so a second writer's newest command
 # cannot hide the bound controller's from the guard (as plant_sim's COMMAND_QUEUE).
 COMMAND_QUEUE = 16
-# The executor hand-off (RigBridge.HANDOFF): the reader thread rings the executor on this
-# private topic of the node and waits at most this long [s] for it to have run the cycle
-# (a lost ring is rung again then; the cycle drains the socket either way).
-HANDOFF_TOPIC = "~/_rig_datagram"
-HANDOFF_WAIT_S = 0.05
 # deactivate and shutdown wait for the ramp to 0 V at most its length and this [s]: a rig
 # that stops sending samples stops the ramp (it is answered per sample), and its own
 # watchdog lands the model then.
@@ -132,10 +126,11 @@ class RigBridge(LoopNode, LifecycleNode):
     FIXED = ("control_period", "command_publisher", "autostart")
     COMMAND_TOPIC = COMMAND  # the topic the bound controller's commands come on
     # False: the reader thread runs the cycle and publishes (the one-axis bridge, as
-    # measured in docs/bridge.md). True: the reader thread only waits for a datagram and
-    # rings the executor (HANDOFF_TOPIC), whose callback runs the cycle, so every message
-    # the bridge publishes leaves from the spin loop's thread, as msbs_graph.local_bus's
-    # in-process hand-off requires (a composed 6-DOF rig run: container.local_delivery).
+    # measured in docs/bridge.md). True: under spin_nodes (msbs_graph.process) the reader
+    # is a ReaderTicker of the spin loop, so every message the bridge publishes leaves
+    # from the spin loop's thread, as msbs_graph.local_bus's in-process hand-off requires
+    # (a composed 6-DOF rig run: container.local_delivery); built into another executor
+    # (the tests), the reader thread as before.
     HANDOFF = False
     guard: CoilGuard[Any]
     safety: SafetyOutlet
@@ -306,15 +301,7 @@ class RigBridge(LoopNode, LifecycleNode):
         self.foreign = ""  # publisher_problem() of the command topic
         self._command_pubs = -1  # command publisher count at the last check (-1: look again)
         self._pubs_checked = 0.0  # steady clock of the last look at the graph
-        self._served = threading.Event()  # HANDOFF: the executor ran the cycle rung for
-        self._bell: Any = None
-        if self.HANDOFF:
-            qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE
-            )
-            self._bell = self.create_publisher(Ring, HANDOFF_TOPIC, qos)
-            self._bell_msg = Ring()
-            self.create_subscription(Ring, HANDOFF_TOPIC, self._on_bell, qos)
+        self._reader: ReaderTicker | None = None  # HANDOFF under spin_nodes
 
     def _command_inlet(self, msg_type: type) -> Any:
         """The bound controller's commands on COMMAND_TOPIC, to `_on_command`: lockstep the
@@ -462,8 +449,13 @@ class RigBridge(LoopNode, LifecycleNode):
         self.configured = True
         self.last_transition_error = ""
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read, name="rig-reader", daemon=True)
-        self._thread.start()
+        if self.HANDOFF and self.tickers is not None:
+            self._reader = ReaderTicker(self, link, LOCKSTEP_TICK if self.lockstep else self.dt)
+            self.tickers.append(self._reader)
+            self._thread = None
+        else:
+            self._thread = threading.Thread(target=self._read, name="rig-reader", daemon=True)
+            self._thread.start()
         return SUCCESS
 
     def _handshake(self, link: Any, timeout: float) -> str:
@@ -553,18 +545,13 @@ class RigBridge(LoopNode, LifecycleNode):
         return LinkConfig.from_values(self.values, lockstep=self.lockstep)
 
     def _read(self) -> None:
-        """The reader thread: per wake-up (a datagram, or the tick without one) the cycle,
-        here or (HANDOFF) rung over to the executor."""
+        """The reader thread: the cycle per wake-up (a datagram, or the tick without one)."""
         tick = LOCKSTEP_TICK if self.lockstep else self.dt
         link = self.link
         stop = self._stop  # this link's: a later configure makes a new one
         while not stop.is_set():
             try:
                 select.select([link], [], [], tick)
-                if self._bell is not None:
-                    if not stop.is_set():
-                        self._ring(stop)
-                    continue
                 with self.lock:
                     if stop.is_set():
                         break
@@ -574,25 +561,15 @@ class RigBridge(LoopNode, LifecycleNode):
                     break
                 self._reader_error(exc)
 
-    def _ring(self, stop: threading.Event) -> None:
-        """HANDOFF: ring the executor and wait (bounded) until its callback ran the cycle,
-        so the datagram select() saw is read there, not rung for twice."""
-        self._served.clear()
-        self._bell.publish(self._bell_msg)
-        while not self._served.wait(HANDOFF_WAIT_S) and not stop.is_set():
-            self._bell.publish(self._bell_msg)  # lost, or the executor was busy: again
-
-    def _on_bell(self, _msg: Ring) -> None:
-        """HANDOFF, on the executor: the cycle the reader rang for."""
+    def _ticked(self, stop: threading.Event) -> None:
+        """ReaderTicker's wake-up, on the spin loop: the cycle (errors counted)."""
         try:
             with self.lock:
-                if self.configured and not self._stop.is_set():
+                if not stop.is_set():
                     self._cycle()
         except Exception as exc:
-            if self.context.ok():
+            if not stop.is_set() and self.context.ok():
                 self._reader_error(exc)
-        finally:
-            self._served.set()
 
     def _reader_error(self, exc: Exception) -> None:
         self.loop_errors += 1
@@ -786,6 +763,9 @@ class RigBridge(LoopNode, LifecycleNode):
         """Stop the reader, send 0 V for the last step if the coil was driven on this
         link (activated: never after a configure alone), close the socket (idempotent)."""
         self._stop.set()
+        if self._reader is not None:
+            self._reader.cancel()  # spin_nodes drops it
+            self._reader = None
         thread = self._thread
         if thread is not None and thread.is_alive() and threading.current_thread() is not thread:
             thread.join(2.0)
@@ -1004,3 +984,43 @@ class RigBridge(LoopNode, LifecycleNode):
                 self._forward(msg)
             finally:
                 self._publish_state()  # off the round trip: after the command went out
+
+
+class ReaderTicker(Ticker):
+    """The rig reader as a Ticker of spin_nodes' loop (RigBridge.HANDOFF): `run_due` waits
+    in select() on the link's socket until a datagram comes or the reader's tick is up,
+    runs the bridge's cycle then, and asks the loop to go on at once (0 ns left), so the
+    loop takes its in-process deliveries (msbs_graph.local_bus.drain: the estimator, the
+    controller and the command back to the bridge) and the executor's events (spin_once
+    with no wait) between two waits. The loop's one thread is then always in select() on
+    the socket, in the cycle, or in those: a datagram is read as it comes, with no thread
+    hop (a reader thread ringing the executor over an in-process topic measured 223 us
+    p50 from arrival to the callback here, and 35 % of a CPU at 1 kHz). The other
+    tickers and services of the process wait at most one tick."""
+
+    __slots__ = ("bridge", "last_ns", "link", "stop", "tick_ns")
+
+    def __init__(self, bridge: RigBridge, link: Any, tick_s: float) -> None:
+        super().__init__(tick_s, lambda: None)  # its own run_due: no periodic callback
+        self.bridge = bridge
+        self.link = link
+        self.stop = bridge._stop  # this link's: a later configure makes a new one
+        self.tick_ns = self.period_ns
+        self.last_ns = time.monotonic_ns()
+
+    def run_due(self, now: int) -> int:
+        """Wait for a datagram (at most until the tick), run the cycle; 0: go on now."""
+        if not self.active or self.stop.is_set():
+            self.active = False
+            return self.tick_ns
+        wait = max(self.last_ns + self.tick_ns - now, 0)
+        try:
+            ready = select.select([self.link], [], [], wait * 1e-9)[0]
+        except (OSError, ValueError):  # closed under us: the link is going
+            self.active = False
+            return self.tick_ns
+        now = time.monotonic_ns()
+        if ready or now - self.last_ns >= self.tick_ns:
+            self.last_ns = now
+            self.bridge._ticked(self.stop)
+        return 0

@@ -1,0 +1,119 @@
+"""The composed 6-DOF rig run holds the rod in real time against the rig emulator, judged
+from outside the nodes by what the emulator did (its --stats: the steps it stepped, the
+commands it accepted, its watchdog and latch, the true pose of its model).
+
+`msbs run --dof 6 --rig`'s own process (its --dry-run argv: one loop_container of the
+estimator, the controller and sixdof_hardware_bridge, handing over in-process through the
+bridge's executor hand-off, rig_bridge_node.RigBridge.HANDOFF) against `rig_emulator --dof
+6 --scenario liftoff --wait-for-host` (the rod on its support until the loop lifts it:
+lift_start 0.5 s, over 1 s), both at 1 kHz, the Python emulator's limit here
+(docs/bridge.md, "The 6-DOF bridge"). The emulator runs --duration of plant time and
+exits; a kernel RT-throttle stall (50 ms) trips the watchdog by design, so an attempt
+failing beside a measured host stall is retried (tests/host_witness.py).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+from conftest import wait_for_line
+from host_witness import retried_on_host_stall
+from test_run_rig import free_udp_port
+
+from msbs_bringup import cli
+from msbs_bringup.processes import executable
+from msbs_rig import protocol as rp
+
+PERIOD = 0.001  # [s]: 1 kHz (the Python emulator's 2 kHz period overruns here)
+DURATION = 2.5  # [s] of plant time: the lift ends at 1.5 s, then 1 s of hover
+RIG_ARGS = ("--scenario", "liftoff", "--set", f"control_period={PERIOD}")
+
+
+def _host_argv(
+    capsys: pytest.CaptureFixture[str], rig_port: int, key: Path, host_port: int
+) -> list[str]:
+    """The composed run's one process, as `msbs run --dof 6 --rig` starts it."""
+    assert (
+        cli.main(
+            [
+                *("run", "--dof", "6", "--dry-run", "--rig", f"127.0.0.1:{rig_port}"),
+                *RIG_ARGS,
+                *("--set", f"key_file={key}", "--set", f"bind_port={host_port}"),
+                *("--set", "sample_timeout=0.005"),
+            ]
+        )
+        == 0
+    )
+    (line,) = capsys.readouterr().out.splitlines()
+    argv = line.split()
+    assert Path(argv[0]).name == "loop_container", argv
+    return argv
+
+
+def _start(argv: list[str]) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        argv,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+
+
+def _stop(proc: subprocess.Popen[str]) -> str:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    return out
+
+
+@pytest.mark.slow
+@retried_on_host_stall()
+def test_the_composed_rig_run_holds_the_rod_at_1khz(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    key, stats = tmp_path / "rig.key", tmp_path / "stats.json"
+    rp.make_key(str(key))
+    host_port = free_udp_port()
+    emu = _start(
+        [
+            str(executable("msbs_rig", "rig_emulator")),
+            *("--dof", "6", "--wait-for-host", "--port", "0", "--host-port", str(host_port)),
+            *RIG_ARGS,
+            *("--key-file", str(key), "--duration", str(DURATION), "--stats", str(stats)),
+            *("--thread-priority", "80", "--cpu-dma-latency", "0"),
+        ]
+    )
+    host = None
+    try:
+        line = wait_for_line(emu, "listening on", 60.0)
+        port = int(re.search(r"listening on [\d.]+:(\d+)", line).group(1))  # type: ignore[union-attr]
+        host = _start(_host_argv(capsys, port, key, host_port))
+        emu_out, _ = emu.communicate(timeout=120)  # it ends after DURATION of plant time
+    finally:
+        host_out = _stop(host) if host is not None else ""
+        if emu.poll() is None:
+            emu_out = _stop(emu)
+    s = json.loads(stats.read_text())
+    said = f"emulator: {emu_out[-1500:]}\nhost: {host_out[-1500:]}\nstats: {s}"
+    steps = round(DURATION / PERIOD)
+    assert s["steps"] == steps, said
+    # Held: never out of the gap, nothing latched, no watchdog, every period answered
+    # but a few (generous: a late answer is held by the rig's guard).
+    assert s["in_gap"] and s["left_gap_at"] == -1, said
+    assert s["estop_reason"] == "" and s["watchdog_trips"] == 0, said
+    assert s["commands_accepted"] >= 0.9 * steps, said
+    assert s["held_periods"] <= 0.1 * steps, said
+    # Lifted to the 120 mm target and kept there (after the lift: within 3 mm in x, 1 mm
+    # off the axis; a held run here: x 118.7-121.3 mm, |y|, |z| under 0.03 mm).
+    x_lo, x_hi = s["x_range_mm"]
+    assert 117.0 < x_lo <= x_hi < 123.0, said
+    assert s["y_max_mm"] < 1.0 and s["z_max_mm"] < 1.0, said
+    assert s["rate_hz"] > 0.9 / PERIOD, said
