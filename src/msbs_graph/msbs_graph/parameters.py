@@ -254,13 +254,33 @@ def check_overrides(node: Node) -> None:
         )
 
 
+# Texts that rcl's YAML reading of `-p name:=value` takes for another type (or none).
+_NOT_TEXT = frozenset(
+    ("", "~", "null", "true", "false", "yes", "no", "on", "off", "y", "n", ".nan", ".inf")
+)
+
+
 def ros_value(value: Value) -> str:
-    """`value` as a `-p name:=value` literal rcl parses back to the same type."""
+    """`value` as a `-p name:=value` literal rcl parses back to the same type.
+
+    A text rcl would read as another type is quoted: an empty one (`-p calibration_file:=`
+    is a parse error: a file from `msbs run --write-params` failed to run back), one that
+    reads as a bool, a null or a number."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
         return repr(value)  # always has '.' or 'e': parsed as a double, never an integer
+    if isinstance(value, str) and (value.lower() in _NOT_TEXT or _is_number(value)):
+        return "'" + value.replace("'", "''") + "'"
     return str(value)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def overrides(values: Mapping[str, Value]) -> list[Parameter]:
