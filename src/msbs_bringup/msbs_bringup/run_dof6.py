@@ -82,7 +82,7 @@ from msbs_bringup import domain, params_file, record_dof6, run_defaults, sim_dof
 from msbs_bringup.node_params import node_parameters
 from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, Row
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
-from msbs_bringup.run_graph import _rejoined, _respawn
+from msbs_bringup.run_graph import _rejoined, _respawn, check_rejoin
 from msbs_graph.parameters import ros_value
 from msbs_report import report_dof6
 from msbs_report.verdict import EXIT_FAILED, EXIT_OK, EXIT_REFUSED
@@ -448,9 +448,14 @@ def _watch(
     --respawn, `restarts` given, one that `_ended` does not start again); or why the
     graph stalled (no new step for `stall_s` wall seconds)."""
     last, since = -1, time.monotonic()
+    rejoining: dict[str, tuple[float, int]] = {}  # --respawn: run_graph.check_rejoin
     while (k := monitor.steps()) < n:
-        if (ended := _ended(procs, restarts, k)) is not None:
+        if (ended := _ended(procs, restarts, k, rejoining)) is not None:
             return ended
+        if restarts is not None:
+            check_rejoin(
+                procs, rejoining, restarts, k, spin, lambda: f"the monitor has {k} steps of {n}"
+            )
         if k != last:
             last, since = k, time.monotonic()
         elif time.monotonic() - since > stall_s:
@@ -460,7 +465,10 @@ def _watch(
 
 
 def _ended(
-    procs: list[NodeProcess], restarts: dict[str, int] | None, step: int
+    procs: list[NodeProcess],
+    restarts: dict[str, int] | None,
+    step: int,
+    rejoining: dict[str, tuple[float, int]] | None = None,
 ) -> NodeProcess | None:
     """The process whose exit ends the run, or None. With --respawn (`restarts`: process
     -> restarts so far) a loop node other than the plant (`procs` holds the loop's nodes
@@ -472,7 +480,7 @@ def _ended(
         if p.poll() is not None and not again:
             return p
     if restarts is not None:
-        _respawn(procs[:loop], None, True, restarts, [], step)
+        _respawn(procs[:loop], None, True, restarts, [], step, rejoining)
     return None
 
 

@@ -10,7 +10,7 @@ import json
 import signal
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,6 +45,7 @@ __all__ = [
     "REJOIN_TIMEOUT_S",
     "RUN_FILE",
     "START_TIMEOUT_S",
+    "check_rejoin",
     "run_graph",
 ]
 
@@ -269,26 +270,40 @@ def _watch(g: _Graph, progress: Progress) -> None:
 
 
 def _check_rejoin(g: _Graph) -> None:
-    """--respawn: a process started again whose loop has not moved on from the step it was
-    restarted at within REJOIN_TIMEOUT_S is said on stderr, made to print its thread stacks
-    to its log (STACKS_SIGNAL) and killed; `_respawn` then starts it once more."""
+    """--respawn's rejoin watch of the one-axis run (check_rejoin)."""
+    check_rejoin(g.nodes, g.rejoining, g.restarts, g.monitor.last_step, g.spin, lambda: _where(g))
+
+
+def check_rejoin(
+    nodes: list[NodeProcess],
+    rejoining: dict[str, tuple[float, int]],
+    restarts: Mapping[str, int],
+    step: int,
+    spin: Callable[[float], None],
+    where: Callable[[], str],
+) -> None:
+    """--respawn: a process of `nodes` started again (in `rejoining`, by `_respawn`) whose
+    loop has not moved on from the step it was restarted at (the plant's newest `step`)
+    within REJOIN_TIMEOUT_S is said on stderr with `where()` the loop stands, made to
+    print its thread stacks to its log (STACKS_SIGNAL) and killed; `_respawn` then starts
+    it once more. `spin(seconds)` keeps the runner's callbacks going while it waits."""
     now = time.monotonic()
-    for p in g.nodes:
-        if p.name not in g.rejoining or p.poll() is not None:
+    for p in nodes:
+        if p.name not in rejoining or p.poll() is not None:
             continue
-        since, step = g.rejoining[p.name]
-        if g.monitor.last_step > step:
-            del g.rejoining[p.name]  # the loop moves again: it rejoined
+        since, at = rejoining[p.name]
+        if step > at:
+            del rejoining[p.name]  # the loop moves again: it rejoined
         elif now - since > REJOIN_TIMEOUT_S:
-            del g.rejoining[p.name]
+            del rejoining[p.name]
             print(
-                f"msbs run: {p.name} (restart {g.restarts.get(p.name, 0)}) has not brought "
-                f"the loop back within {REJOIN_TIMEOUT_S:g} s ({_where(g)}); its thread "
+                f"msbs run: {p.name} (restart {restarts.get(p.name, 0)}) has not brought "
+                f"the loop back within {REJOIN_TIMEOUT_S:g} s ({where()}); its thread "
                 "stacks go to its log, and it is stopped and started again",
                 file=sys.stderr,
             )
             p.signal(STACKS_SIGNAL)
-            g.spin(STACKS_WAIT_S)  # faulthandler writes from a thread of its own, at once
+            spin(STACKS_WAIT_S)  # faulthandler writes from a thread of its own, at once
             p.signal(signal.SIGKILL)
 
 
