@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 from conftest import wait_until
+from host_witness import retried_on_host_stall
 from rig_doubles import KEY, KEYS, OTHER_KEYS, RATE
 
 import msbs_rig
@@ -27,6 +28,7 @@ from msbs.plant.disturbance import DisturbanceSettings, make_profile
 from msbs.plant.force import ForceLaw, PlantModel
 from msbs.plant.model import Plant, PlantSettings
 from msbs.plant.sensors import CcdSensor, CcdSettings, CurrentSensor, CurrentSensorSettings
+from msbs.runtime.coil_guard import ESTOP, IDLE, RAMP, CoilGuard
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
 from msbs_rig.emulator import EmulatorConfig, RigEmulator
@@ -349,17 +351,29 @@ def test_silence_makes_the_host_stale_then_it_recovers(fast_thread_switch: None)
 
 
 class RecordingPlant(Plant):
-    """The emulator's plant, keeping the voltage applied over every step (index = step)."""
+    """The emulator's plant, keeping the voltage applied over every step (index = step)
+    and, given the emulator's guard, its state over that step (`states`: fresh, degraded,
+    ramp, estop, idle; the guard decides the voltage just before the plant steps)."""
 
-    def __init__(self, p: dict) -> None:
+    def __init__(self, p: dict, guard: CoilGuard[float] | None = None) -> None:
         super().__init__(PlantSettings.from_values(p))
         self.us: list[float] = []
+        self.states: list[str] = []
+        self._guard = guard
 
     def step(self, u: float, f_d: float) -> None:
         self.us.append(u)
+        if self._guard is not None:
+            self.states.append(self._guard.state)
         super().step(u, f_d)
 
 
+def entered(states: list[str], state: str) -> list[int]:
+    """The periods at which the guard went into `state` (from another one)."""
+    return [k for k in range(1, len(states)) if states[k] == state != states[k - 1]]
+
+
+@retried_on_host_stall()
 def test_a_silent_host_gets_hold_then_ramp_then_zero_volt_latched_until_rearmed(
     fast_thread_switch: None,
 ) -> None:
@@ -367,59 +381,152 @@ def test_a_silent_host_gets_hold_then_ramp_then_zero_volt_latched_until_rearmed(
     silent at sample 300: its last command is held for command_hold, ramped linearly to
     0 V over safe_ramp, then 0 V is latched (`estop`); the host's commands when it comes
     back do not lift the model (it latches on the rig's `estop`), its REARM clears the
-    latch. Before: 0 V two periods after the last command, then that command's
-    successor applied as if nothing had happened."""
-    hold, ramp = 20, 20  # periods at 2 kHz
-    rearmed: list[int] = []
+    latch and the host's commands drive the coil again. Before: 0 V two periods after the
+    last command, then that command's successor applied as if nothing had happened.
+
+    Judged in the rig's periods on what it applied and reported, never on when: a loaded
+    suite's host answered up to 24 periods late (12 ms; the test ran in one process with
+    the rig, and its thread was descheduled), past the 10 ms hold this test had, so the
+    rig landed it again after the re-arm (as it must) and the samples from 10 periods
+    after the re-arm were still `estop` (2 of 13 runs under scripts/with-load; a third
+    took a held, clamped voltage equal to u_j for command j). Now the hold is 30 ms, the
+    REARM is judged from the period the rig took it, and a later landing must follow an
+    answer of the host late past the hold (measured here); the host re-arms again."""
+    hold, ramp = 60, 20  # periods at 2 kHz
+    quiet = range(300, 300 + hold + ramp + 40)  # the host's silence: past hold and ramp
+    rearms: list[int] = []
+    lags: list[tuple[int, int]] = []  # (sample answered, periods the rig was ahead by then)
 
     def host(run: Run, s: rp.Sample) -> bool:
-        if 300 <= s.step < 400:
-            return False  # silent for 50 ms: no command at all
-        if run.link.estopped and not rearmed and s.step >= 420:
-            assert run.link.rearm(), run.link.rearm_refusal()
-            rearmed.append(s.step)
+        if s.step in quiet:
+            return False  # silent: no command at all
+        lags.append((s.step, run.emu.plant.k - s.step))
+        if run.link.estopped and s.step >= quiet.stop + 20 and run.link.rearm():
+            rearms.append(s.step)  # refused (the link stale): at the next sample
         return True
 
     with rig_and_host(
-        mode="realtime", scenario="none", command_hold=hold * 0.0005, safe_ramp=ramp * 0.0005
+        {"sample_timeout": 0.5},  # late polls here do not make the host send 0 V (stale)
+        mode="realtime",
+        scenario="none",
+        command_hold=hold * 0.0005,
+        safe_ramp=ramp * 0.0005,
     ) as run:
-        plant = RecordingPlant(run.emu.p)
+        plant = RecordingPlant(run.emu.p, run.emu.guard)
         run.emu.plant = plant
         drive(run, 0.4, hook=host, idle_zero=False)
-    emu, us = run.emu, plant.us
+    emu, us, states = run.emu, plant.us, plant.states
+    by = {s.step: s for s in run.samples}
+    trips = entered(states, RAMP)
+    late = [(st, lag) for st, lag in lags if lag >= hold - 2]  # the host's answers that late
     # The host's last command before the silence answers sample j, due over period j + 1.
-    j, u_j, _ = max((s for s in run.sent if s[0] < 300), key=lambda s: s[0])
-    assert j >= 290 and u_j != 0.0
+    j, u_j, _ = max((s for s in run.sent if s[0] < quiet.start), key=lambda s: s[0])
+    assert u_j != 0.0, "the host's last command before the silence was 0 V: nothing held"
     trip = j + 1 + hold + 1  # the first period past the hold
-    first = next(k for k in range(j + 1, trip) if us[k] == u_j)  # when command j arrived
+    assert trips and trips[0] == trip, f"landed at {trips}, not after {j}: host late {late}"
+    first = next(k for k in range(j + 1, trip) if by[k + 1].command_step == j)  # j arrived
     assert us[first:trip] == [u_j] * (trip - first)  # held (counted held_periods)
     assert us[trip : trip + ramp] == pytest.approx(
         [u_j * (1 - i / (ramp + 1)) for i in range(1, ramp + 1)]
     )  # ramped linearly, never a step to 0 V
-    assert rearmed, "the host never saw the rig's latch"
+    assert rearms, "the host never saw the rig's latch"
+    # The period the rig took the first REARM (it arrives after the sample it answers).
+    k0 = next((k for k in range(trip + ramp, len(states)) if states[k] != ESTOP), None)
+    assert k0 is not None, f"the REARM at sample {rearms[0]} never cleared the latch"
+    assert k0 > rearms[0] and states[trip + ramp : k0] == [ESTOP] * (k0 - trip - ramp)
     print(
         f"silent host: command {j} ({u_j:.3f} V) held over periods {first}-{trip - 1},"
-        f" ramped over {trip}-{trip + ramp - 1}, 0 V latched from {trip + ramp},"
-        f" re-armed at sample {rearmed[0]}"
+        f" ramped over {trip}-{trip + ramp - 1}, 0 V latched from {trip + ramp}, re-armed"
+        f" at sample {rearms[0]}, taken at period {k0}; landings {trips}, host late {late}"
     )
-    assert all(u == 0.0 for u in us[trip + ramp : rearmed[0] + 1])  # latched: 0 V
-    assert any(u != 0.0 for u in us[rearmed[0] + 1 :])  # re-armed: the host drives again
+    assert all(u == 0.0 for u in us[trip + ramp : k0])  # latched: 0 V
     # What the rig reported: each sample k + 1 describes period k.
-    by = {s.step: s for s in run.samples}
     for k in range(first, trip):
         assert by[k + 1].command_step == j and not by[k + 1].status & rp.ST_WATCHDOG
     for k in range(trip, trip + ramp):
         assert by[k + 1].status & rp.ST_WATCHDOG and by[k + 1].command_step == rp.NO_STEP
         assert by[k + 1].voltage == pytest.approx(us[k]) and not by[k + 1].status & rp.ST_ESTOP
-    assert all(by[k].status & rp.ST_ESTOP for k in range(trip + ramp + 1, rearmed[0] + 1))
-    assert not any(by[k].status & rp.ST_ESTOP for k in range(rearmed[0] + 10, max(by) + 1))
+    assert all(by[k].status & rp.ST_ESTOP for k in range(trip + ramp + 1, k0))
+    # Re-armed: no latch, and the coil follows the host's commands (each period the one
+    # the sample names, the host's voltage for it) until the end or a later landing.
+    end = next((t for t in trips if t > k0), len(us))
+    assert not any(by[k].status & rp.ST_ESTOP for k in range(k0, end + 1) if k in by)
+    sent = {step: v for step, v, _ in run.sent}
+    driven = [k for k in range(k0, end) if k + 1 in by and by[k + 1].command_step != rp.NO_STEP]
+    assert [us[k] for k in driven] == [sent[by[k + 1].command_step] for k in driven]
+    assert any(us[k] != 0.0 for k in driven), "the host's commands never drove the coil again"
+    # A later landing is the rig's answer to a host late past the hold, never its own.
+    for t in trips[1:]:
+        assert any(t - hold - 4 <= st <= t for st, _ in late), f"landed at {t}, host {late}"
     c = emu.counters
-    assert c.watchdog_trips == 1 and c.held_periods >= hold and c.watchdog_periods >= ramp
+    assert c.watchdog_trips == len(trips) and c.held_periods >= hold and c.watchdog_periods >= ramp
     assert emu.guard.held_commands > 0  # the host's commands after the silence: not applied
+    assert any("command watchdog: no new command for 30 ms" in line for line in run.lines)
+    assert any("command watchdog: no command for 40 ms" in line for line in run.lines)
+    assert any("e-stop cleared by host" in line for line in run.lines)
+    if len(trips) == 1:  # not landed again: re-armed to the end, the rod suspended
+        assert not emu.estop and not run.link.estopped and not run.link.rearm_pending
+        assert run.link.counters.rig_estops == 1
+        assert in_gap(run)
+
+
+@retried_on_host_stall()
+def test_a_rearm_in_a_command_older_than_the_hold_clears_the_latch_but_never_applies_it(
+    fast_thread_switch: None,
+) -> None:
+    """A REARM carried by a command answering a sample older than the hold (a host late at
+    its re-arm) clears the latch, but that stale command never reaches the coil: 0 V until
+    the host's next command in time, which drives the coil. Before: the guard took it,
+    ramped the landed coil from its voltage (energised again with a voltage of 0.1 s
+    before), refused the host's fresh commands during the ramp and latched again, so the
+    host latched too (`rig kept its e-stop after REARM`): the re-arm lost."""
+    hold, ramp = 100, 20  # periods at 2 kHz: the punctual host is never held past it
+    stale_v = 7.5  # [V] the stale command's: no answer of the PD is a ramp of it
+    rearmed: list[int] = []
+
+    def host(run: Run, s: rp.Sample) -> bool:
+        link = run.link
+        if s.step >= 200 and not link.estopped and not rearmed:
+            link.estop("the test's e-stop")
+        elif link.estopped and s.step >= 240 and not rearmed and link.rearm():
+            rearmed.append(s.step)
+            link.send_command(s.step - 2 * hold, stale_v)  # the REARM, 2 holds late
+        if rearmed and run.emu.estop:
+            return False  # nothing else until the rig took it: the stale command alone
+        return True
+
+    with rig_and_host(
+        {"sample_timeout": 0.5},  # late polls here do not make the host send 0 V (stale)
+        mode="realtime",
+        scenario="none",
+        command_hold=hold * 0.0005,
+        safe_ramp=ramp * 0.0005,
+    ) as run:
+        plant = RecordingPlant(run.emu.p, run.emu.guard)
+        run.emu.plant = plant
+        drive(run, 0.4, hook=host, idle_zero=False)
+    emu, us, states = run.emu, plant.us, plant.states
+    assert rearmed, "the host never re-armed"
+    k0 = next((k for k in range(rearmed[0], len(states)) if states[k] != ESTOP), None)
+    assert k0 is not None, "the stale REARM never cleared the latch"
+    assert RAMP not in states, (
+        f"ramped from the stale {stale_v} V at {entered(states, RAMP)}; latched again:"
+        f" {emu.estop}, the host: {run.link.estop_reason!r}"
+    )
+    assert emu.stale_commands >= 1 and emu.guard.watchdog_trips == 0, run.lines
+    # Released: from then on each period the host's command the sample names (one
+    # answering a sample after the re-arm), or none and 0 V (idle), never the stale one.
+    by = {s.step: s for s in run.samples}
+    sent = {step: v for step, v, _ in run.sent}
+    shown = {k: by[k + 1].command_step for k in range(k0, len(us)) if k + 1 in by}
+    driven = [k for k, step in shown.items() if step != rp.NO_STEP]
+    assert driven and all(shown[k] >= rearmed[0] for k in driven), (rearmed, shown)
+    assert [us[k] for k in driven] == [sent[shown[k]] for k in driven]
+    assert all(us[k] == 0.0 and states[k] == IDLE for k in shown if k not in driven)
+    assert any(u != 0.0 for u in us[k0:]) and not any(u == stale_v for u in us)
+    assert not any(by[k].status & rp.ST_ESTOP for k in range(k0, max(by) + 1))
     assert not emu.estop and not run.link.estopped and not run.link.rearm_pending
-    assert run.link.counters.rig_estops == 1
-    assert any("command watchdog: no new command for 10 ms" in line for line in run.lines)
-    assert any("command watchdog: no command for 20 ms" in line for line in run.lines)
+    assert emu.counters.watchdog_trips == 0 and run.link.counters.rig_estops == 0
     assert any("e-stop cleared by host" in line for line in run.lines)
     assert in_gap(run)
 

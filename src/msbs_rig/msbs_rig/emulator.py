@@ -205,6 +205,8 @@ class RigEmulator(EmulatorBase):
         self.timed = 0  # samples whose answer is timed (from _timed_from, resends not)
         self.answered_in_period = 0  # of those, answered within one control period
         self._host_gone_ns = round(cfg.host_gone * 1e9)
+        # Real time: commands past the hold on arrival, never offered to the coil (`_offer`).
+        self.stale_commands = 0
 
     # -- public -----------------------------------------------------------------------
     @property
@@ -276,6 +278,7 @@ class RigEmulator(EmulatorBase):
         return (
             f"[rig] stopped at step {self.plant.k} (t={self.plant.t:.4f} s): "
             + " ".join(f"{k}={v}" for k, v in c.as_dict().items() if v)
+            + (f" stale_commands={self.stale_commands}" if self.stale_commands else "")
             + (
                 " round_trip p50/p99/max {:.0f}/{:.0f}/{:.0f} us".format(
                     *rt.percentiles_us(50.0, 99.0), rt.max_ns / 1e3
@@ -298,6 +301,7 @@ class RigEmulator(EmulatorBase):
             "round_trip_timed": self.timed,
             "round_trip_in_period": self.answered_in_period,
             "round_trip_late_pct": late,
+            "stale_commands": self.stale_commands,
             "mode": self.config.mode,
             "estop_reason": self.guard.estop_reason,
             "steps": self.plant.k,
@@ -516,7 +520,18 @@ class RigEmulator(EmulatorBase):
     # -- plant ------------------------------------------------------------------------
     def _offer(self, cmd: rp.Command, step: int, now: int) -> None:
         """Offer `cmd` to the guard as the command for period `step`, at the voltage the
-        rig applies for it: 0 V without ENABLE (`disarmed`), else clamped to ±u_max."""
+        rig applies for it: 0 V without ENABLE (`disarmed`), else clamped to ±u_max.
+
+        Real time: a command already older than the hold when it arrives (due over a period
+        more than `command_hold` before the one to come) never reaches the coil, counted
+        `stale_commands`. Taken, the guard would ramp from a voltage the coil never had:
+        after a REARM carried by a late command it energised the landed coil with that
+        stale voltage, refused the fresh commands behind it during the ramp and latched
+        again (the re-arm lost: a host late past the hold as it re-armed). Lockstep: always
+        fresh."""
+        if step < self.plant.k - self.guard.hold_steps:
+            self.stale_commands += 1
+            return
         v = 0.0
         if cmd.flags & rp.CMD_ENABLE:
             um = self.plant.u_max
