@@ -68,7 +68,8 @@ def test_the_6dof_emulator_command_line_refuses_what_it_lacks() -> None:
     cfg = emulator_cli.config6_from_args(ap.parse_args(["--dof", "6", "--scenario", "y-step"]))
     assert cfg.scenario == "y-step"
     for argv, said in (
-        (["--dof", "6", "--drop", "0.1", "--host-gone", "5"], "--drop, --host-gone: not offered"),
+        (["--dof", "6", "--inject", "--host-gone", "5"], "--inject, --host-gone: not offered"),
+        (["--dof", "6", "--drop", "0.1", "--fault-direction", "rx"], "(tx) so far"),
         (["--dof", "6", "--scenario", "square", "--set", "nope=1"], "--set nope"),
         (["--dof", "6", "--scenario", "aero"], "--scenario aero: with --dof 6"),
     ):

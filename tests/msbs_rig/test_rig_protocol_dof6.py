@@ -23,8 +23,9 @@ from msbs_rig import protocol as rp
 from msbs_rig import protocol_dof6 as p6
 from msbs_rig import session as rs
 from msbs_rig.emulator_dof6 import Emulator6Config, RigEmulator6
+from msbs_rig.faults import FaultConfig
 from msbs_rig.link import LinkConfig, LinkState
-from msbs_rig.link_dof6 import RigLink6
+from msbs_rig.link_dof6 import DROP_REASONS, RigLink6
 
 C10 = p6.codec(10)
 SAMPLE = p6.Sample6(
@@ -388,3 +389,61 @@ def test_the_host_estop_latches_ten_coils_and_rearm_clears_it() -> None:
     assert all(by[k].voltages == (0.0,) * 10 for k in range(42, 81))
     assert not by[100].status & rp.ST_ESTOP and any(by[100].voltages)
     assert not emu.estop and not link.estopped
+
+
+# -- fault injection on what the 6-DOF rig sends --------------------------------------------
+def faulted_run(faults: FaultConfig) -> tuple[RigEmulator6, RigLink6, list[p6.Sample6]]:
+    """1.5 s of the real-time rig at 200 Hz with `faults` on what it sends, the link
+    answering every sample with 0 V (what the rod does is not the question here)."""
+    with rig6(faults=faults, hello_interval=0.05, overrides={"control_period": 0.005}) as (
+        emu,
+        link,
+        _lines,
+    ):
+        samples = drive(emu, link, 1.5, lambda s: (0.0,) * p6.COILS)
+        return emu, link, samples
+
+
+def refused(link: RigLink6) -> dict[str, int]:
+    """The link's drops by reason, but the handshake's own: the rig's first HELLO, sent
+    before it heard the host's, echoes no nonce (UNBOUND_HELLO, faults or not)."""
+    c = link.counters
+    return {r: c[r] for r in DROP_REASONS if c[r] and r != rs.UNBOUND_HELLO}
+
+
+def test_corrupted_truncated_and_oversized_samples_are_each_refused_by_the_link() -> None:
+    emu, link, samples = faulted_run(FaultConfig(corrupt=0.2, truncate=0.05, oversize=0.05))
+    c = link.counters
+    dropped = refused(link)
+    # Every datagram the rig sent arrived; every one its faults changed was refused, by
+    # its reason (the tag, the size, the header), none accepted. (An intact one refused:
+    # no_session, a SAMPLE that came before the HELLO binding it, when that was refused.)
+    faulted = emu.tx_faults.faulted
+    assert c["received"] == emu.counters.datagrams_sent
+    assert faulted > 10
+    assert sum(dropped.values()) >= faulted, dropped
+    assert c["accepted"] <= c["received"] - faulted
+    assert set(dropped) <= set(p6.DECODE_REASON.values()), dropped  # no session verdict
+    assert link.consistent()
+    # The samples refused are the steps missing between the ones accepted: counted.
+    steps = [s.step for s in samples]
+    assert c["missed_steps"] > 0
+    assert len(set(steps)) + c["missed_steps"] == steps[-1] - steps[0] + 1
+
+
+def test_dropped_samples_are_counted_as_missed_steps() -> None:
+    emu, link, samples = faulted_run(FaultConfig(drop=0.1, seed=7))
+    c = link.counters
+    steps = [s.step for s in samples]
+    # Nothing arrived altered (no_session: a SAMPLE before the HELLO that binds its
+    # session, when a HELLO was dropped, is the only refusal).
+    assert set(refused(link)) <= {"no_session"}, refused(link)
+    assert c["received"] == emu.counters.datagrams_sent  # what was not dropped arrived
+    assert 0 < c["missed_steps"] <= emu.tx_faults.faulted
+    assert len(set(steps)) + c["missed_steps"] == steps[-1] - steps[0] + 1
+    assert emu.stats()["faulted"] == emu.tx_faults.faulted
+
+
+def test_the_6dof_rig_refuses_faults_on_what_it_receives() -> None:
+    with pytest.raises(ValueError, match=r"fault direction rx or both: .* \(tx\) so far"):
+        Emulator6Config(port=0, key=KEY, faults=FaultConfig(drop=0.1, direction=rp.DIR_RX)).check()

@@ -20,11 +20,12 @@ writes its counters and round trip as JSON when it stops.
 
 `--dof 6` runs the ten-coil rig of protocol version 4 (emulator_dof6.RigEmulator6, the
 offline 6-DOF loop's plant side from the same values as `msbs sim --dof 6`) with the same
-options, less what it does not have yet (fault injection, --round-trip-from, --host-gone:
-refused by name); its `--stats` has the rate, the CPU per step and whether the rod was
-held. `--wait-for-host` steps nothing until a host's first command is in: SAMPLE 0 is
-offered every period meanwhile, in the configured mode (emulator_base `run`). In hover
-the 6-DOF rod has no support under it and falls out of the gap at 0 V in a few tens of
+options, less what it does not have yet (--inject, faults on what it receives,
+--round-trip-from, --host-gone: refused by name); its faults apply to what it sends, and
+its `--stats` has the rate, the CPU per step, the faults and whether the rod was held.
+`--wait-for-host` steps nothing until a host's first command is in: SAMPLE 0 is offered
+every period meanwhile, in the configured mode (emulator_base `run`). In hover the 6-DOF
+rod has no support under it and falls out of the gap at 0 V in a few tens of
 ms; `--scenario liftoff` starts it on its support, as a rig starts.
 """
 
@@ -63,10 +64,6 @@ FAULT_PROBABILITIES = ("drop", "duplicate", "reorder", "corrupt", "truncate", "o
 # rests on it at 0 V, so a host's start-up costs it nothing: what a rig does).
 SCENARIOS6 = (*SIXDOF_SCENARIOS, *SIXDOF_OFFLINE_SCENARIOS)
 _NOT_DOF6 = (
-    *FAULT_PROBABILITIES,
-    "delay",
-    "silence",
-    "silence_at",
     "inject",
     "round_trip_from",
     "host_gone",
@@ -95,7 +92,7 @@ def _add_model(ap: argparse.ArgumentParser) -> None:
         choices=(1, 6),
         default=1,
         help="1: the x-axis rig (protocol version 3); 6: the ten-coil 6-DOF rig (version 4, "
-        "RigEmulator6: no fault injection or --host-gone yet)",
+        "RigEmulator6: faults on what it sends only, no --inject or --host-gone yet)",
     )
     ap.add_argument("--preset", default=DEFAULT_PRESET, choices=PRESETS, help="parameter preset")
     ap.add_argument(
@@ -248,7 +245,25 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         name, value = parse_assignment(text)
         TABLE[name]  # unknown names fail here with the list of known ones
         overrides[name] = value
-    faults = FaultConfig(
+    cfg = EmulatorConfig(
+        preset=args.preset,
+        scenario=args.scenario,
+        overrides=overrides,
+        **_link_fields(args),
+        host_gone=args.host_gone,
+        faults=_faults(args),
+        silence_at=args.silence_at,
+        round_trip_from=args.round_trip_from,
+    )
+    cfg.check()
+    cfg.params()
+    _check_run(args)
+    return cfg
+
+
+def _faults(args: argparse.Namespace) -> FaultConfig:
+    """The fault injection's settings of the command line (ValueError naming a bad one)."""
+    return FaultConfig(
         args.drop,
         args.duplicate,
         args.reorder,
@@ -260,20 +275,6 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         args.fault_seed,
         DIRECTIONS[args.fault_direction],
     )
-    cfg = EmulatorConfig(
-        preset=args.preset,
-        scenario=args.scenario,
-        overrides=overrides,
-        **_link_fields(args),
-        host_gone=args.host_gone,
-        faults=faults,
-        silence_at=args.silence_at,
-        round_trip_from=args.round_trip_from,
-    )
-    cfg.check()
-    cfg.params()
-    _check_run(args)
-    return cfg
 
 
 def _link_fields(args: argparse.Namespace) -> dict[str, Any]:
@@ -315,6 +316,8 @@ def config6_from_args(args: argparse.Namespace) -> Emulator6Config:
         scenario=scenario,
         overrides=overrides,
         **_link_fields(args),
+        faults=_faults(args),
+        silence_at=args.silence_at,
     )
     cfg.check()
     cfg.values()  # the model's values: a bad --set value fails here, naming it

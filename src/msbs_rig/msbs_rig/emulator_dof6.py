@@ -27,13 +27,16 @@ E-stop: the host's ESTOP latches, its REARM clears (ignored while the rig's own 
 The socket, the host, the session, the latch and both period loops are EmulatorBase's
 (emulator_base.py), shared with the one-axis emulator: the coil count and the codec are
 the differences. `stats()` (`rig_emulator --dof 6 --stats`): the counters, the rate and
-the process's CPU per step, and whether the rod was held (its gap, its pose's range). Not
-here yet (the one-axis emulator has them): fault injection and the FAULT datagram, the
-host-gone idle and the round-trip statistics.
+the process's CPU per step, and whether the rod was held (its gap, its pose's range).
+Fault injection (faults.py, `Emulator6Config.faults`) on what the rig sends: drop,
+duplicate, reorder, corrupt, truncate, oversize, delay and silence, seeded, the one-axis
+emulator's FaultInjector. Not here yet (the one-axis emulator has them): faults on what
+it receives, the FAULT datagram (`--inject`), the host-gone idle and the round trip.
 """
 
 from __future__ import annotations
 
+import heapq
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -41,6 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from msbs.params import ParamError
 from msbs.runtime.coil_guard import (
     ESTOP,
     FRESH,
@@ -54,6 +58,7 @@ from msbs.sixdof.step import SixDofLoop
 from msbs_rig import protocol as rp
 from msbs_rig import protocol_dof6 as p6
 from msbs_rig.emulator_base import HOST_WRITER, EmulatorBase
+from msbs_rig.faults import FaultConfig, FaultInjector
 from msbs_rig.params import EMULATOR_PARAMS, check_fields, default
 
 __all__ = ["Emulator6Config", "RigEmulator6"]
@@ -82,6 +87,10 @@ class Emulator6Config:
     nonce: int | None = None
     key: bytes | None = field(default=None, repr=False)  # else read from key_file
     key_file: str | None = None
+    # What the rig sends (tx only so far: FaultConfig.direction must be DIR_TX), the
+    # silence from silence_at [s] after the start.
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    silence_at: float = default(EMULATOR_PARAMS, "silence_at")
 
     def values(self) -> dict[str, object]:
         """The model's values: what `msbs sim --dof 6` runs for the same preset, scenario
@@ -89,8 +98,14 @@ class Emulator6Config:
         return settings_6dof(self.preset, self.scenario, "dfcf", self.overrides)
 
     def check(self) -> None:
-        """ParamError naming the first setting out of its spec's range."""
+        """ParamError naming the first setting out of its spec's range, or faults on what
+        the 6-DOF rig receives (not offered yet)."""
         check_fields(self, EMULATOR_PARAMS, GUARD_PARAMS)
+        if self.faults.active and self.faults.direction != rp.DIR_TX:
+            raise ParamError(
+                "fault direction rx or both: the 6-DOF rig injects faults into what it "
+                "sends only (tx) so far"
+            )
 
 
 class RigEmulator6(EmulatorBase):
@@ -137,6 +152,10 @@ class RigEmulator6(EmulatorBase):
         self._held_from = round(lifted / plant.dt) if on_support else 0
         self.extremes = [math.inf, -math.inf, 0.0, 0.0]  # x min, x max, |y| max, |z| max
         self.cpu_ns = [0, 0]  # thread CPU [ns] in _send_sample (with its send), _advance
+        now = time.monotonic_ns()
+        self.tx_faults = FaultInjector(cfg.faults, now, now + round(cfg.silence_at * 1e9))
+        self._tx_pending: list[tuple[int, int, bytes]] = []  # (due ns, order, datagram)
+        self._order = 0
 
     # -- public -----------------------------------------------------------------------
     @property
@@ -196,12 +215,46 @@ class RigEmulator6(EmulatorBase):
             "cpu_sample_us": self.cpu_ns[0] / steps / 1e3 if steps else math.nan,
             "cpu_step_us": self.cpu_ns[1] / steps / 1e3 if steps else math.nan,
             "estop_reason": self.guard.estop_reason,
+            "faults": self.tx_faults.cfg.describe(),
+            "faulted": self.tx_faults.faulted,
             "in_gap": bool(self.plant.in_gap),
             "left_gap_at": self.left_gap_at,
             "x_range_mm": [x_lo * 1e3, x_hi * 1e3] if x_lo <= x_hi else None,
             "y_max_mm": y * 1e3,
             "z_max_mm": z * 1e3,
         }
+
+    # -- fault injection (what the rig sends) ---------------------------------------------
+    def _emit(self, data: bytes, now: int) -> None:
+        """A tagged datagram to the host through the send-side faults (faults.py): dropped,
+        altered, duplicated, held back for reordering or delayed, as configured."""
+        faults = self.tx_faults
+        if not (faults.cfg.active or faults.silent(now)):
+            self._sendto(data)
+            return
+        for due, d in faults.process(data, now):
+            self._order += 1
+            heapq.heappush(self._tx_pending, (due, self._order, d))
+        self._flush(now)
+
+    def _flush(self, now: int) -> None:
+        """Send what the faults held back and is due by `now`."""
+        for due, d in self.tx_faults.flush(now):
+            self._order += 1
+            heapq.heappush(self._tx_pending, (due, self._order, d))
+        pending = self._tx_pending
+        while pending and pending[0][0] <= now:
+            self._sendto(heapq.heappop(pending)[2])
+
+    def _wake(self, now: int, deadline: int) -> int:
+        wake = min(deadline, self._tx_pending[0][0]) if self._tx_pending else deadline
+        if self.tx_faults.held is not None:
+            wake = min(wake, now + self.FLUSH_NS)
+        return wake
+
+    def _faulted(self) -> int:
+        """Datagrams the faults dropped or changed (the STATUS field, `stats`)."""
+        return self.tx_faults.faulted
 
     def _track(self) -> None:
         """After a step: the rod's gap and pose figures (stats)."""

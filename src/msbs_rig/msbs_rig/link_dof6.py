@@ -8,7 +8,9 @@ STALE, and every command sent while not OK is ten 0 V with ENABLE cleared; `esto
 latches 0 V with ESTOP until `rearm()`, which sends REARM until a sample shows the rig
 applied a command sent after it with its `estop` clear; a rig reporting an e-stop it was
 not asked for latches the host too; a non-finite voltage goes out as 0 V on that coil
-(counted), each coil is clamped to the smaller of the host's and the rig's u_max.
+(counted), each coil is clamped to the smaller of the host's and the rig's u_max. A
+sample that never came is counted too (`missed_steps`: the steps skipped between two
+accepted samples), so a datagram lost or dropped on the way is never silent.
 
 For the 6-DOF hardware bridge still to come (docs/rig-protocol.md, "Version 4"); here it
 is what the tests and the bench drive the 6-DOF emulator with.
@@ -63,6 +65,7 @@ class RigLink6(LinkBase):
             zeroed=0,
             send_errors=0,
             recv_errors=0,
+            missed_steps=0,  # samples that never came: steps skipped between two accepted
         )
         self.rig_u_max = config.u_max
         self.rig_hello: p6.Hello6 | None = None
@@ -121,6 +124,12 @@ class RigLink6(LinkBase):
             return None
         assert isinstance(msg, p6.Sample6)
         self.counters["samples"] += 1
+        last = self.last_sample
+        if last is not None and msg.step > last.step + 1:
+            # Lost on the way (or dropped by the rig's own faults): counted, not silent.
+            # A step repeated (the rig waiting for a first command) or behind (a new rig
+            # session) is no gap.
+            self.counters["missed_steps"] += msg.step - last.step - 1
         self.last_sample, self.last_rx_ns = msg, now
         self._on_status(msg.status, msg.command_step)
         return msg
