@@ -45,7 +45,6 @@ def _host_argv(
                 *("run", "--dof", "6", "--dry-run", "--rig", f"127.0.0.1:{rig_port}"),
                 *RIG_ARGS,
                 *("--set", f"key_file={key}", "--set", f"bind_port={host_port}"),
-                *("--set", "sample_timeout=0.005"),
             ]
         )
         == 0
