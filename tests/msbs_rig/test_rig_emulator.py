@@ -474,25 +474,31 @@ def test_a_silent_host_gets_hold_then_ramp_then_zero_volt_latched_until_rearmed(
 def test_a_rearm_in_a_command_older_than_the_hold_clears_the_latch_but_never_applies_it(
     fast_thread_switch: None,
 ) -> None:
-    """A REARM carried by a command answering a sample older than the hold (a host late at
-    its re-arm) clears the latch, but that stale command never reaches the coil: 0 V until
-    the host's next command in time, which drives the coil. Before: the guard took it,
-    ramped the landed coil from its voltage (energised again with a voltage of 0.1 s
-    before), refused the host's fresh commands during the ramp and latched again, so the
-    host latched too (`rig kept its e-stop after REARM`): the re-arm lost."""
+    """A REARM carried by a command that is older than the hold when it arrives (a host
+    late at its re-arm) clears the latch, but that stale command never reaches the coil:
+    0 V until the host's next command in time, which drives the coil. Before: the guard
+    took it, ramped the landed coil from its voltage (energised again, from a command of
+    0.1 s before), refused the host's fresh commands during the ramp and latched again
+    (the host latched on it too: `rig reported e-stop`), the re-arm lost."""
     hold, ramp = 100, 20  # periods at 2 kHz: the punctual host is never held past it
-    stale_v = 7.5  # [V] the stale command's: no answer of the PD is a ramp of it
+    stale_v = 7.5  # [V] the late REARM command's: no answer of the PD is this
     rearmed: list[int] = []
 
     def host(run: Run, s: rp.Sample) -> bool:
         link = run.link
         if s.step >= 200 and not link.estopped and not rearmed:
             link.estop("the test's e-stop")
-        elif link.estopped and s.step >= 240 and not rearmed and link.rearm():
-            rearmed.append(s.step)
-            link.send_command(s.step - 2 * hold, stale_v)  # the REARM, 2 holds late
-        if rearmed and run.emu.estop:
-            return False  # nothing else until the rig took it: the stale command alone
+        elif link.estopped and s.step >= 240 and not rearmed:
+            # Late at its re-arm: the rig has run on two holds when the REARM answers s.
+            assert wait_until(lambda: run.emu.plant.k > s.step + 2 * hold + 1, 30.0)
+            if link.rearm():
+                rearmed.append(s.step)
+                link.send_command(s.step, stale_v)
+                # Nothing more until the rig has stepped on after taking it: the REARM alone.
+                assert wait_until(lambda: not run.emu.estop, 30.0), "the REARM was not taken"
+                k = run.emu.plant.k
+                assert wait_until(lambda: run.emu.plant.k > k + 1, 30.0)
+            return False
         return True
 
     with rig_and_host(
@@ -510,7 +516,7 @@ def test_a_rearm_in_a_command_older_than_the_hold_clears_the_latch_but_never_app
     k0 = next((k for k in range(rearmed[0], len(states)) if states[k] != ESTOP), None)
     assert k0 is not None, "the stale REARM never cleared the latch"
     assert RAMP not in states, (
-        f"ramped from the stale {stale_v} V at {entered(states, RAMP)}; latched again:"
+        f"ramped from a stale command at {entered(states, RAMP)}; latched again:"
         f" {emu.estop}, the host: {run.link.estop_reason!r}"
     )
     assert emu.stale_commands >= 1 and emu.guard.watchdog_trips == 0, run.lines
