@@ -19,6 +19,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -116,3 +117,66 @@ def test_the_composed_rig_run_holds_the_rod_at_1khz(
     assert 117.0 < x_lo <= x_hi < 123.0, said
     assert s["y_max_mm"] < 1.0 and s["z_max_mm"] < 1.0, said
     assert s["rate_hz"] > 0.9 / PERIOD, said
+
+
+def _emulator(tmp_path: Path, key: Path, host_port: int, duration: float) -> subprocess.Popen[str]:
+    return _start(
+        [
+            str(executable("msbs_rig", "rig_emulator")),
+            *("--dof", "6", "--wait-for-host", "--port", "0", "--host-port", str(host_port)),
+            *RIG_ARGS,
+            *("--key-file", str(key), "--duration", str(duration)),
+            *("--stats", str(tmp_path / "stats.json")),
+            *("--thread-priority", "80", "--cpu-dma-latency", "0"),
+        ]
+    )
+
+
+@pytest.mark.slow
+@retried_on_host_stall()
+def test_the_whole_rig_run_holds_the_rod_at_1khz_and_judges_what_the_rig_did(
+    tmp_path: Path,
+) -> None:
+    """`msbs run --dof 6 --rig` itself, its runner and monitor included (the monitor reads
+    the composed process's loop trace: over DDS it took 41 % of a CPU and the rod was
+    lost): the run's verdict and figures come from what the rig sent back (its pose, gap
+    bit and applied voltages), and the emulator's own count agrees."""
+    key = tmp_path / "rig.key"
+    rp.make_key(str(key))
+    host_port = free_udp_port()
+    # The rig outlives the run by a second: the run ends at its own last step.
+    emu = _emulator(tmp_path, key, host_port, DURATION + 1.0)
+    try:
+        line = wait_for_line(emu, "listening on", 60.0)
+        port = int(re.search(r"listening on [\d.]+:(\d+)", line).group(1))  # type: ignore[union-attr]
+        run = subprocess.run(
+            [
+                *(sys.executable, "-m", "msbs_bringup.cli"),
+                *("run", "--dof", "6", "--json", "--duration", str(DURATION)),
+                *("--rig", f"127.0.0.1:{port}", *RIG_ARGS),
+                *("--set", f"key_file={key}", "--set", f"bind_port={host_port}"),
+            ],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        emu_out, _ = emu.communicate(timeout=120)
+    finally:
+        if emu.poll() is None:
+            emu_out = _stop(emu)
+    s = json.loads(run.stdout) if run.stdout.strip() else {}
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    said = f"run: {run.stderr[-2500:]}\nemulator: {emu_out[-1000:]}\nstats: {stats}"
+    steps = round(DURATION / PERIOD)
+    assert run.returncode == 0 and s["verdict"]["status"] == "ok", said
+    assert s["held_in_gap"] and s["graph"]["steps"] == steps, said
+    # The monitor took the composed process's loop trace, not four DDS readers.
+    assert set(s["graph"]["monitor_traced"]) >= {
+        "/msbs/sixdof/plant/state",
+        "/msbs/sixdof/c1/pose",
+    }, said
+    # The rig stepped the whole run and more (it outlives it), on the host's commands.
+    assert stats["steps"] >= steps and stats["commands_accepted"] >= 0.9 * steps, said
+    # Lifted to the 120 mm target (the rig's true pose: it falls after the host has gone).
+    assert stats["x_range_mm"][1] > 117.0, said

@@ -64,6 +64,7 @@ _RIG_KEYS = (
     "received",
     "commands_sent",
     "bad_tag",
+    "missed_steps",  # samples that never came (RigLink6): a loss is never silent
 )
 
 

@@ -80,7 +80,7 @@ import msbs_bag as bag
 from msbs.params import ParamError, Value, parse_assignment
 from msbs.runtime import realtime
 from msbs.sixdof.simulator import settings_6dof
-from msbs.topics import SIXDOF_LOOP_LINKS, SIXDOF_STATE
+from msbs.topics import SIXDOF_LOOP_LINKS, SIXDOF_POSE, SIXDOF_STATE
 from msbs_bringup import container, domain, rig_dof6, run_defaults, sim_dof6
 from msbs_bringup.node_registry import (
     MONITOR,
@@ -202,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
     dds.apply()
     print(f"msbs run: DDS domain {dds.describe()}", file=sys.stderr)
     with dds:
-        traced = () if rig else _traced(groups, os.environ)  # a bridge traces nothing
+        traced = _traced(groups, os.environ, rig)
         return _run_graph(args, values, cmds, choice, traced, recording)
 
 
@@ -259,11 +259,18 @@ def process_commands(
     return out
 
 
-def _traced(groups: tuple[tuple[str, ...], ...], environ: Mapping[str, str]) -> tuple[str, ...]:
+def _traced(
+    groups: tuple[tuple[str, ...], ...], environ: Mapping[str, str], rig: bool = False
+) -> tuple[str, ...]:
     """The monitor's topics that come in a loop trace (msbs_graph.trace): those whose
     writer is composed with other nodes in a process that hands its messages over
-    in-process and traces them (container.local_delivery, container.loop_trace)."""
+    in-process and traces them (container.local_delivery, container.loop_trace). On a
+    `rig` the 6-DOF bridge, node `plant`, writes C1's pose too; it publishes from the spin
+    loop (rig_bridge_node.RigBridge.HANDOFF), so its process traces like the plant's.
+    Read over DDS instead, the runner took 41 % of a CPU at 1 kHz and the rod was lost."""
     writer = {topic: node for topic, node, _reader in SIXDOF_LOOP_LINKS}
+    if rig:
+        writer[SIXDOF_POSE] = "plant"
     composed = {
         n
         for g in groups
