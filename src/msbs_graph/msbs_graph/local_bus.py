@@ -45,9 +45,10 @@ How:
   goes out in a batch every trace.PERIOD_S (from drain()): the recorder and the runner's
   monitor read that batch instead of each loop topic at 2 kHz, so no sample wakes DDS
   for a reliable reader in another process. `close()` sends the final batch.
-- A process whose writers publish from a thread of their own (the hardware bridge's rig
-  reader) does not enable the bus (loop_container leaves it off then): `drain()` runs on
-  the spin loop's thread only.
+- A process whose writers publish from a thread of their own (the one-axis hardware
+  bridge's rig reader) does not enable the bus (loop_container leaves it off then):
+  `drain()` runs on the spin loop's thread only. The 6-DOF bridge's reader is a ticker of
+  the spin loop (rig_bridge_node.RigBridge.HANDOFF), so its process enables the bus.
 
 Lockstep is unchanged in what it computes: its inputs go through the Sequencer
 (msbs.loop.lockstep), which orders them by sample index whatever the delivery, and every
