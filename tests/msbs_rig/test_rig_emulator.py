@@ -510,7 +510,8 @@ def test_a_rearm_in_a_command_older_than_the_hold_clears_the_latch_but_never_app
     ) as run:
         plant = RecordingPlant(run.emu.p, run.emu.guard)
         run.emu.plant = plant
-        drive(run, 0.4, hook=host, idle_zero=False)
+        # 1 s: the rig still runs when a starved host (nice 19 beside busy loops) re-arms.
+        drive(run, 1.0, hook=host, idle_zero=False)
     emu, us, states = run.emu, plant.us, plant.states
     assert rearmed, "the host never re-armed"
     k0 = next((k for k in range(rearmed[0], len(states)) if states[k] != ESTOP), None)
