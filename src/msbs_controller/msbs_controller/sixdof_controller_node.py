@@ -48,6 +48,8 @@ from msbs.sixdof.controller import (
 from msbs.sixdof.loop_check import CONTROLLER, SixDofLoopGuard
 from msbs.sixdof.step import lift_reference_of
 from msbs.sixdof.support import LIFT_PARAMS, LiftReference
+from msbs.sixdof.table import WrenchTable
+from msbs.sixdof.warmup import WarmTable, start_poses, warm_controller, warm_table
 from msbs.topics import SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_ESTIMATE, SIXDOF_POSE
 from msbs_graph import wire
 from msbs_graph.loop_guard import WholeLoopGuard
@@ -56,6 +58,7 @@ from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.safety import SIXDOF_SAFETY, PlantLatch, fqn
 from msbs_graph.sequencer import REAL_TIME_PLANT_LEAD, sequence_fields
+from msbs_graph.warm import warm_codecs
 from msbs_interfaces.msg import CoilCommands, CoilCurrents, PoseMeasurement, WrenchEstimate
 
 # Where the arrays sit in the input records (their flat fields, msbs_graph.wire).
@@ -71,13 +74,29 @@ MODES = {
 _NO_ESTIMATE = (0.0,) * 5  # f(-1): none before sample 0
 
 
-def build_controller(values: dict[str, Value]) -> SixDofController:
+def build_controller(
+    values: dict[str, Value], table: WrenchTable | None = None
+) -> SixDofController:
     """The controller of `values` with its lift-off reference when `lift_time` > 0 (as
-    the offline loop's: msbs.sixdof.step.lift_reference_of); ParamError for values it
-    cannot run."""
-    ctl = SixDofController(SixDofControllerSettings.from_values(values))
+    the offline loop's: msbs.sixdof.step.lift_reference_of), on `table` when given (its
+    own otherwise); ParamError for values it cannot run."""
+    ctl = SixDofController(SixDofControllerSettings.from_values(values), table)
     ctl.reference = lift_reference_of(values, ctl)
     return ctl
+
+
+def warmed_controller(values: dict[str, Value]) -> SixDofController:
+    """`build_controller(values)` with its start-up warmed (msbs.sixdof.warmup): the K
+    table's nodes where the rod starts or rests and the allocation's computed, every path
+    of the update run once on a throwaway; the controller returned is fresh (no state of
+    the warm-up) on a WarmTable of them, its numbers the offline loop's bit for bit."""
+    throwaway = build_controller(values)
+    s = throwaway.settings
+    poses = start_poses(throwaway.table, (s.model.x0, s.x.gains.target), s.target_z)
+    warm_table(throwaway.table, poses)
+    fresh = build_controller(values, WarmTable(throwaway.table, s.table))
+    warm_controller(throwaway, fresh, poses)
+    return fresh
 
 
 def _carry(old: LiftReference | None, new: LiftReference | None, k: int) -> None:
@@ -99,7 +118,11 @@ class SixDofControllerNode(LoopNode):
         super().__init__(node_name, **kwargs)
         if not self.lockstep:
             raise ParamError("lockstep=false: the 6-DOF graph runs in lockstep only so far")
-        self.ctl = build_controller(self.values)
+        # Warmed before the endpoints exist (so before the plant can start): a real-time
+        # plant does not wait, and cold first samples answered 2.5-3.1 ms late kicked the
+        # rod off its support (msbs.sixdof.warmup).
+        self.ctl = warmed_controller(self.values)
+        warm_codecs(PoseMeasurement, CoilCurrents, WrenchEstimate, CoilCommands)
         self.loop_guard = WholeLoopGuard(
             self, CONTROLLER, unsafe="it keeps controlling", make_guard=SixDofLoopGuard
         )
@@ -149,11 +172,6 @@ class SixDofControllerNode(LoopNode):
         counts["safe_cycles"] += c.safe_output
         counts["unmet_cycles"] += c.unmet
         counts["saturated_cycles"] += c.saturated
-        if c.status != self.status:
-            level = OK if c.status == STATUS_OK else ERROR if c.status == STATUS_ESTOP else WARN
-            what = "controlling" if c.status == STATUS_OK else "safe output (0 V on every coil)"
-            self.note("status", c.status, f"{what}: status {c.status} (sample {k})", level)
-            self.status = c.status
         s = self.ctl.settings
         self.raw = raw = self.out.send(
             *self.stamp,
@@ -175,6 +193,11 @@ class SixDofControllerNode(LoopNode):
             s.target_yaw,
             MODES[self.ctl.x.mode],
         )
+        if c.status != self.status:  # noted after the send: the log is not on its path
+            level = OK if c.status == STATUS_OK else ERROR if c.status == STATUS_ESTOP else WARN
+            what = "controlling" if c.status == STATUS_OK else "safe output (0 V on every coil)"
+            self.note("status", c.status, f"{what}: status {c.status} (sample {k})", level)
+            self.status = c.status
         return raw
 
     def lockstep_restart(self, k: int) -> None:

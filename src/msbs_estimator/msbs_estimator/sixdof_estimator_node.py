@@ -42,6 +42,7 @@ from msbs.sixdof.loop_check import ESTIMATOR, SixDofLoopGuard
 from msbs.sixdof.params import SIXDOF_TABLE, SixDofSettings
 from msbs.sixdof.pose import axis_from_angles
 from msbs.sixdof.table import WRENCH_TABLE_PARAMS, WrenchTable, WrenchTableSettings, hover_pose
+from msbs.sixdof.warmup import WarmTable, start_poses, warm_estimator, warm_table
 from msbs.sixdof.wrench import WrenchModel
 from msbs.topics import SIXDOF_CURRENT, SIXDOF_ESTIMATE, SIXDOF_POSE
 from msbs_graph import wire
@@ -50,6 +51,7 @@ from msbs_graph.loop_node import ERROR, OK, WARN, LoopNode
 from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.sequencer import REAL_TIME_PLANT_LEAD, sequence_fields
+from msbs_graph.warm import warm_codecs
 from msbs_interfaces.msg import CoilCurrents, PoseMeasurement, WrenchEstimate
 
 # Where the arrays sit in the input records (their flat fields, msbs_graph.wire).
@@ -59,11 +61,11 @@ CURRENT = wire.codec(CoilCurrents).fields.index("current_0")
 _ZERO3 = (0.0, 0.0, 0.0)
 
 
-def build_estimator(values: dict[str, Value]) -> SixDofEstimator:
-    """The 6-DOF estimator of a node's `values` with its own K table; ParamError says
-    what is refused (the 6-DOF loop has the TD chain only)."""
+def build_estimator(values: dict[str, Value], table: WrenchTable | None = None) -> SixDofEstimator:
+    """The 6-DOF estimator of a node's `values` with `table` when given, else its own K
+    table; ParamError says what is refused (the 6-DOF loop has the TD chain only)."""
     model = SixDofSettings.from_values(values)
-    table = WrenchTable(
+    table = table or WrenchTable(
         WrenchModel(coil_set(model), model.model),
         hover_pose(model),
         WrenchTableSettings.from_values(values),
@@ -73,6 +75,20 @@ def build_estimator(values: dict[str, Value]) -> SixDofEstimator:
         return SixDofEstimator(EstimatorSettings.from_values(values), model, table, axes)
     except ValueError as exc:
         raise ParamError(str(exc)) from None
+
+
+def warmed_estimator(values: dict[str, Value]) -> SixDofEstimator:
+    """`build_estimator(values)` with its start-up warmed (msbs.sixdof.warmup): the K
+    table's nodes where the rod starts or rests computed, every path of the update run
+    once on a throwaway; the estimator returned is fresh (no state of the warm-up) on a
+    WarmTable of those nodes, its estimates the offline loop's bit for bit."""
+    throwaway = build_estimator(values)
+    table = throwaway.table
+    model = SixDofSettings.from_values(values)
+    poses = start_poses(table, (model.x0, float(hover_pose(model)[0])))
+    warm_table(table, poses)
+    warm_estimator(throwaway, poses)
+    return build_estimator(values, WarmTable(table, WrenchTableSettings.from_values(values)))
 
 
 def sample_of(pose: Any, current: Any) -> tuple[list[float], list[bool], list[float], bool]:
@@ -103,7 +119,10 @@ class SixDofEstimatorNode(LoopNode):
         super().__init__(node_name, **kwargs)
         if not self.lockstep:
             raise ParamError("lockstep=false: the 6-DOF graph runs in lockstep only so far")
-        self.est = build_estimator(self.values)
+        # Warmed before the endpoints exist (so before the plant can start): a real-time
+        # plant does not wait for cold first samples (msbs.sixdof.warmup).
+        self.est = warmed_estimator(self.values)
+        warm_codecs(PoseMeasurement, CoilCurrents, WrenchEstimate)
         self.loop_guard = WholeLoopGuard(self, ESTIMATOR, make_guard=SixDofLoopGuard)
         self.raw = b""  # the last estimate as published
         self.done_k = -1

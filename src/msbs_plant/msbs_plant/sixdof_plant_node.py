@@ -71,6 +71,7 @@ from msbs.sixdof.sensor import CoilCurrentSensor, CoilCurrentSettings
 from msbs.sixdof.step import SixDofPlantSide, support_of
 from msbs.sixdof.support import SUPPORT_PARAMS
 from msbs.sixdof.table import WRENCH_TABLE_PARAMS, WrenchTableSettings
+from msbs.sixdof.warmup import WarmTable
 from msbs.topics import CLOCK, SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_LOOP_LINKS, SIXDOF_STATE
 from msbs_graph import wire
 from msbs_graph.coil_intake import CoilIntake
@@ -81,6 +82,7 @@ from msbs_graph.parameters import GRAPH_PARAMS
 from msbs_graph.process import main_for
 from msbs_graph.readiness import StartGate
 from msbs_graph.safety import SIXDOF_SAFETY
+from msbs_graph.warm import warm_codecs
 from msbs_interfaces.msg import CoilCommands, CoilCurrents, SixDofPlantState
 from msbs_plant.plant_node import COMMAND_QUEUE, LATE_WARN_SHARE, NODE_PARAMS, TICK_RING
 
@@ -127,11 +129,12 @@ class SixDofPlantNode(LoopNode):
         super().__init__(node_name, **kwargs)
         v = self.values
         settings = SixDofSettings.from_values(v)
-        self.plant = LoopPlant(settings, table_settings=WrenchTableSettings.from_values(v))
+        table_settings = WrenchTableSettings.from_values(v)
         start = StartSettings.from_values(v)
-        self.plant.reset(
-            np.array([settings.x0, start.y0, start.z0]), quat_from_angles(start.pitch0, start.yaw0)
-        )
+        at = np.array([settings.x0, start.y0, start.z0]), quat_from_angles(start.pitch0, start.yaw0)
+        table = None if self.lockstep else self._warmed_table(settings, table_settings, at)
+        self.plant = LoopPlant(settings, table, table_settings)
+        self.plant.reset(*at)
         # The support under the rod (`support`, the lift-off scenario's), as the offline
         # loop builds it; None: none.
         self.plant.support = support_of(v, self.plant)
@@ -168,6 +171,31 @@ class SixDofPlantNode(LoopNode):
         self.gate = StartGate(self, str(v["wait_for"]), SIXDOF_LOOP_LINKS)
         self._tick_timer: Any = None  # a Ticker or a ROS timer (LoopNode.periodic)
         self._start_timer = self.create_timer(0.02, self._wait_for_loop, clock=self.steady)
+
+    def _warmed_table(
+        self,
+        settings: SixDofSettings,
+        table_settings: WrenchTableSettings,
+        at: tuple[NDArray[np.float64], NDArray[np.float64]],
+    ) -> WarmTable:
+        """Real time: the plant's K table warmed by a throwaway rod's first periods from
+        the start pose `at` (the table's nodes there, the support's contact, numpy's and
+        the interpreter's first runs), before the endpoints exist. Cold, the first ticks
+        came 1.2 ms late and the ticker's catch-up squeezed the next periods, so the
+        controller's first answers missed them (msbs.sixdof.warmup has why that matters).
+        A node is a pure function of its key: the plant's numbers are kept."""
+        rod = LoopPlant(settings, table_settings=table_settings)
+        rod.reset(*at)
+        rod.support = support_of(self.values, rod)
+        side = SixDofPlantSide(rod)
+        for u in (0.0, 0.0, 2.0, 2.0, -2.0):
+            side.hold([u] * COILS, [0.0] * 5)
+            q, _ang = rod.attitude
+            rotation_matrix(cast(NDArray[np.float64], q)).dot(rod.w)
+            rod.table.matrix(rod.pose).dot(np.array(rod.currents))
+            world_loads([1e-3] * 5, lambda: rod.axis)
+        warm_codecs(SixDofPlantState, CoilCurrents, CoilCommands)
+        return WarmTable(rod.table, table_settings)
 
     def _make_endpoints(self) -> None:
         """The outlets, the command input (lockstep: executed; real time: polled at the

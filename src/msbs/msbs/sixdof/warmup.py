@@ -1,0 +1,108 @@
+"""Start-up warm-up of the 6-DOF control side (docs/model-6dof.md, Sections 9 and 17).
+
+A real-time plant does not wait for the control side: it steps at 1/T_s from the moment
+the loop's links match, and holds 0 V, then the newest command, until the answer of its
+own step comes. The control side's first samples are its cold ones: every node of the K
+table (Eq. 21: eleven exact wrench evaluations, 0.7-2.7 ms) and of the allocation table
+(an inverse per node) is computed on first use, and Python's adaptive interpreter and
+numpy run each path of the controller's and the estimator's update slowly once (1.0 and
+0.6 ms, against 20 and 10 us warm). A composed estimator+controller at 1 kHz answered its
+first three samples 2.5-3.1 ms late: the plant applied 0 V over periods 0-1, then the
+command of sample 0 (computed from zero currents: k_c I* on every coil) over periods 2-3
+and sample 2's over period 4; the coils' current loops (k_c T_s / L ~ 0.5 per period) got
+three periods of their first step and overshot (coil 3: 8.2 A against 5.7 A), and the
+lateral force pulse lifted the rod off its support at 6-8 ms of the lift-off's rest.
+
+So the nodes warm up before they make their endpoints (before the plant can start): the
+table nodes where the rod starts or may rest (`start_poses`: the z column from the
+support's lowest rest height up to the hover height, at the start x and the targets' x),
+then every path of the update (hover, the rod resting, an invalid sample, the lift ramp)
+on a throwaway instance; the node's own instance gets the throwaway's nodes through a
+WarmTable (each taken on first use: its `nodes` and `condition_max` are the run's) and
+its allocation entries. Both are pure functions of their node (computed in any order,
+they are the same numbers), so the loop stays bit for bit the offline one's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from msbs.sixdof.controller import SixDofController
+from msbs.sixdof.estimation import SixDofEstimator
+from msbs.sixdof.support import SUPPORT_PARAMS
+from msbs.sixdof.table import Node, WrenchTable, WrenchTableSettings
+
+__all__ = ["WarmTable", "start_poses", "warm_controller", "warm_estimator", "warm_table"]
+
+# The lowest rest height a support may hold the rod at (SUPPORT_PARAMS' support_z range).
+_REST_Z_MIN = float(SUPPORT_PARAMS["support_z"].lo or 0.0)
+
+
+class WarmTable(WrenchTable):
+    """The K table of `warmed` (a WrenchTable of the same model, origin and spacing) handed
+    the nodes its warm-up computed: each is taken on its first use, so `nodes` and
+    `condition_max` count the nodes this loop used, as a cold table's do (a node is a pure
+    function of its key: the same numbers either way)."""
+
+    __slots__ = ("_spare",)
+
+    def __init__(self, warmed: WrenchTable, settings: WrenchTableSettings) -> None:
+        super().__init__(warmed.model, np.array(warmed.origin), settings)
+        if self.inv != warmed.inv:
+            raise ValueError("WarmTable: the warmed table has another node spacing")
+        self._spare: dict[tuple[int, int, int, int, int], Node] = dict(warmed.nodes_map)
+
+    def _make(self, key: tuple[int, int, int, int, int]) -> Node:
+        node = self._spare.pop(key, None)
+        return super()._make(key) if node is None else node
+
+
+def start_poses(table: WrenchTable, xs: Iterable[float], z_top: float = 0.0) -> list[list[float]]:
+    """Poses (x, 0, z, 0, 0), one per table node, for each x of `xs` and z from the
+    support's lowest rest height to `z_top` (where a rod starts, rests or lifts through)."""
+    h = 1.0 / table.inv[2]
+    n = round((z_top - _REST_Z_MIN) / h)
+    return [[x, 0.0, z_top - j * h, 0.0, 0.0] for x in dict.fromkeys(xs) for j in range(n + 1)]
+
+
+def warm_table(table: WrenchTable, poses: Iterable[Sequence[float]]) -> None:
+    """Compute the table's node of each pose now (the cache its loop reads)."""
+    for pose in poses:
+        table.node(pose)
+
+
+def warm_controller(
+    ctl: SixDofController, fresh: SixDofController, poses: Sequence[Sequence[float]]
+) -> None:
+    """Run every path of `ctl.update` (a throwaway, `fresh` on its WarmTable): hover from
+    zero currents and settled, the rod resting at each of `poses`, an invalid sample and
+    back, the lift ramp; then give `fresh` the allocation entries of every node computed."""
+    s = ctl.settings
+    hover = [s.x.gains.target, s.target_y, s.target_z, s.target_pitch, s.target_yaw]
+    zeros = [0.0] * len(ctl.allocator.k_c)
+    cmd = ctl.update(hover, zeros)
+    for _ in range(3):
+        cmd = ctl.update(hover, list(cmd.current_refs))
+    for pose in poses:
+        ctl.update(pose, zeros)
+    ctl.update(hover, zeros, pose_valid=(False,) * 5)  # the safe output, then its restart
+    ctl.update(hover, zeros)
+    ref = ctl.reference
+    if ref is not None:  # the ramp's branch: a sample past lift_start
+        ref.k = round(ref.settings.lift_start / ref.dt) + 1
+        ctl.update(hover, zeros)
+    for node in list(ctl.table.nodes_map.values()):
+        fresh.alloc_table.entry(node)
+
+
+def warm_estimator(est: SixDofEstimator, poses: Sequence[Sequence[float]]) -> None:
+    """Run every path of `est.update` (a throwaway; the node's on its WarmTable): each of
+    `poses` with zero currents, twice (a new node, then the same), and an invalid one."""
+    zeros = [0.0] * est.table.coils
+    for pose in poses:
+        est.update(pose, zeros)
+        est.update(pose, zeros)
+    est.update(poses[0], zeros, pose_valid=(False,) * 5)
+    est.update(poses[0], zeros)
