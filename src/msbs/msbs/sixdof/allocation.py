@@ -57,8 +57,10 @@ UNMET: Final = "unmet_demands"  # Allocator.counts: cycles whose demand the box 
 REDISTRIBUTED: Final = "redistributed"  # ... met with some coils fixed at a bound
 _NO_MISS = np.zeros(5)
 _NO_MISS.flags.writeable = False
-# The fast path's z = (w, d_0 w, ..., d_4 w, I) as 40 native doubles (Allocator.fast).
-_pack40 = struct.Struct("=40d").pack
+# The fast path's z = (w, d_0 w, ..., d_4 w, I) as 40 native doubles (Allocator.fast),
+# packed into the buffer of a view made once.
+_Z40 = struct.Struct("=40d")
+_pack40 = _Z40.pack_into
 # Below this reciprocal condition number the free coils cannot push some axis: the
 # redistribution stops and the bounded least squares decides.
 _RCOND = 1e-10
@@ -88,6 +90,9 @@ class Allocator:
 
     __slots__ = (
         "_open",
+        "_out",
+        "_z",
+        "_z_buf",
         "counts",
         "i_lim",
         "i_max",
@@ -143,6 +148,10 @@ class Allocator:
         self.lever_scale = np.array([1.0, 1.0, 1.0, 1.0 / lever, 1.0 / lever])
         self.tol = tolerance
         self.counts = {UNMET: 0, REDISTRIBUTED: 0}
+        # `fast`'s z and its product (I*, u), reused every cycle: no new array per cycle.
+        self._z_buf = bytearray(_Z40.size)
+        self._z = np.frombuffer(self._z_buf)
+        self._out = np.zeros(20)
 
     def bounds(self, currents: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(lo, hi) [A] of each coil's reference from its present `currents` (Eq. 24)."""
@@ -185,8 +194,10 @@ class Allocator:
         # Written out: a comprehension over 25 products costs twice the list display.
         w0, w1, w2, w3, w4 = w
         d0, d1, d2, d3, d4 = d
-        # The doubles go to numpy through struct (0.7 us for 40, np.array of a list 1.5-1.9).
-        z = _pack40(
+        # The doubles go to numpy through struct, into z's buffer (0.7 us for 40, np.array
+        # of a list 1.5-1.9; into the buffer, 0.35 us less than a new array of bytes).
+        _pack40(
+            self._z_buf, 0,
             w0, w1, w2, w3, w4,
             d0 * w0, d0 * w1, d0 * w2, d0 * w3, d0 * w4,
             d1 * w0, d1 * w1, d1 * w2, d1 * w3, d1 * w4,
@@ -195,7 +206,7 @@ class Allocator:
             d4 * w0, d4 * w1, d4 * w2, d4 * w3, d4 * w4,
             *currents,
         )  # fmt: skip
-        out: list[float] = pp.dot(np.frombuffer(z)).tolist()
+        out: list[float] = pp.dot(self._z, out=self._out).tolist()
         i_ref, u = out[:n], out[n:]
         if self.uniform:
             # |v| <= lim for every v, without a call of abs() per element.

@@ -92,7 +92,20 @@ class SixDofEstimator:
     five estimates f (0 on an axis without one): each the last valid one while its chain's
     estimate is invalid (Estimator semantics). ``chains`` maps axis -> AxisTd."""
 
-    __slots__ = ("_node", "_pack", "_rows", "axes", "chains", "estimates", "single", "table")
+    __slots__ = (
+        "_f",
+        "_i",
+        "_i_buf",
+        "_node",
+        "_one",
+        "_pack",
+        "_rows",
+        "axes",
+        "chains",
+        "estimates",
+        "single",
+        "table",
+    )
 
     def __init__(
         self,
@@ -127,10 +140,17 @@ class SixDofEstimator:
             )
         self.estimates = [0.0] * 5
         self.single = self.axes[0] if len(self.axes) == 1 else None
+        # (axis, chain) of the single axis, None with more (one lookup less per sample).
+        self._one = (self.axes[0], self.chains[self.axes[0]]) if len(self.axes) == 1 else None
         self._node: Node | None = None
         self._rows = np.zeros((0, 0))
-        # The currents to numpy through struct: 0.5 us, where np.array of the list costs 0.8.
-        self._pack = struct.Struct(f"={table.coils}d").pack
+        # The currents to numpy through struct: 0.5 us, where np.array of the list costs 0.8;
+        # packed into the buffer of a view made once, and the product into its own (0.4 us
+        # less than a new array of bytes and a new product each sample).
+        self._i_buf = bytearray(8 * table.coils)
+        self._i = np.frombuffer(self._i_buf)
+        self._pack = struct.Struct(f"={table.coils}d").pack_into
+        self._f = np.zeros(6)
 
     def update(
         self,
@@ -149,21 +169,22 @@ class SixDofEstimator:
             return est
         node, d = self.table.locate(pose)
         d0, d1, d2, d3, d4 = d
-        if self.single is not None:  # x alone (the default): its six rows only
-            a = self.single
+        one = self._one
+        if one is not None:  # x alone (the default): its six rows only
+            a, chain = one
             if node is not self._node:  # the node's rows of this axis, kept while it lasts
                 self._node = node
                 # Contiguous: a strided slice of the (F-ordered) rows is copied by every
                 # product (~0.6 us); the product of the copy is the same, bit for bit.
                 self._rows = np.ascontiguousarray(node.rows[6 * a : 6 * a + 6])
             try:
-                i = np.frombuffer(self._pack(*currents))
+                self._pack(self._i_buf, 0, *currents)
             except struct.error as exc:  # not the coils' count of numbers
                 n = self.table.coils
                 raise ValueError(f"{n} coil currents expected, got {currents!r}") from exc
-            rows = self._rows.dot(i).tolist()
+            rows = self._rows.dot(self._i, out=self._f).tolist()
             f = rows[0] + d0 * rows[1] + d1 * rows[2] + d2 * rows[3] + d3 * rows[4] + d4 * rows[5]
-            est[a] = self.chains[a].update(pose[a], f, True, True)
+            est[a] = chain.update(pose[a], f, True, True)
             return est
         rows = node.rows.dot(np.array(currents)).tolist()
         for a, chain in self.chains.items():

@@ -63,9 +63,14 @@ class LoopPlant(SixDofPlant):
         "_a3",
         "_c3",
         "_coil",
+        "_d",
+        "_d_buf",
         "_dj",
+        "_e",
         "_ed",
         "_gz",
+        "_gz_dt",
+        "_gz_hd2",
         "_h",
         "_h_i1",
         "_h_kw",
@@ -77,6 +82,7 @@ class LoopPlant(SixDofPlant):
         "_inv_r",
         "_jt",
         "_jx",
+        "_kw",
         "_l",
         "_n",
         "_pack_d",
@@ -88,7 +94,10 @@ class LoopPlant(SixDofPlant):
         "_q_node",
         "_r",
         "_roll_decay",
+        "_roll_loss",
         "_u",
+        "_ui",
+        "_ui_buf",
         "_umax",
         "_v",
         "currents",
@@ -105,6 +114,9 @@ class LoopPlant(SixDofPlant):
         self._r = [0.0, 0.0, 0.0]
         self._v = [0.0, 0.0, 0.0]
         self._q = [1.0, 0.0, 0.0, 0.0]
+        # The rod's axis of q, kept with it: the period's update computes it for the roll
+        # damping at its end, and reads it at the next start, the pose and the moments.
+        self._e = _axis(*self._q)
         # The pose of (r, q), computed once per state: the loop reads it twice a period
         # (its record and C1); every assignment of r or q forgets it.
         self._pose: tuple[float, float, float, float, float] | None = None
@@ -138,7 +150,11 @@ class LoopPlant(SixDofPlant):
         self._im = 1.0 / self.m
         self._inv_r = 1.0 / self.coils.resistance
         self._gz = float(self.gvec[2])
+        # Per-run products of the period's update, made once (the same doubles every step).
+        self._gz_dt = self._gz * dt
+        self._gz_hd2 = self._gz * self._hd2
         self._roll_decay = math.exp(-self.c_roll * dt / self._jx)
+        self._roll_loss = 1.0 - self._roll_decay
         self._dj = 1.0 / self._jx - 1.0 / self._jt
         if not np.all(self.coils.u_max == self.coils.u_max[0]):
             raise ValueError("LoopPlant: every coil's chopper must share one u_max")
@@ -147,7 +163,12 @@ class LoopPlant(SixDofPlant):
         # One matrix maps (u, I_0) (20) to I(T) (10) and the three integrals per coil (30):
         # I(T)_k = a1_k u_k + ed_k I_0k, w_kc = a3_kc u_k + c3_kc I_0k (block diagonal).
         n = self._n = self.coils.count
-        self._pack_ui = struct.Struct(f"={2 * n}d").pack
+        # (u, I_0) goes to numpy through struct, packed into one buffer that a view made
+        # once reads (packing into it and no new array: 0.35 us less than np.frombuffer of a
+        # packed bytes; half np.array of the list). Likewise (1, p - g) and its product.
+        self._ui_buf = bytearray(16 * n)
+        self._ui = np.frombuffer(self._ui_buf)
+        self._pack_ui = struct.Struct(f"={2 * n}d").pack_into
         ui = np.zeros((n + 3 * n, 2 * n))
         for k in range(n):
             ui[k, k] = self._a1[k]
@@ -162,7 +183,10 @@ class LoopPlant(SixDofPlant):
         self._h = np.zeros(6 * 18 + n)
         self._h_kw = self._h[: 6 * 18].reshape(6, 18)
         self._h_i1 = self._h[6 * 18 :]
-        self._pack_d = struct.Struct("=6d").pack
+        self._d_buf = bytearray(6 * 8)
+        self._d = np.frombuffer(self._d_buf)
+        self._pack_d = struct.Struct("=6d").pack_into
+        self._kw = np.zeros(6 * 3)
         self._q_cache: dict[tuple[int, int, int, int, int], FloatArray] = {}
         self._q_node: Node | None = None
         self._q_mat = np.zeros((0, 0))
@@ -199,6 +223,7 @@ class LoopPlant(SixDofPlant):
     @q.setter
     def q(self, value: FloatArray) -> None:
         self._q = [float(c) for c in value]
+        self._e = _axis(*self._q)
         self._pose = None
 
     @property
@@ -250,19 +275,19 @@ class LoopPlant(SixDofPlant):
     @property
     def axis(self) -> tuple[float, float, float]:
         """The rod's axis e as floats."""
-        return _axis(*self._q)
+        return self._e
 
     @property
     def e(self) -> FloatArray:
         """The rod's axis (tail to head), world frame."""
-        return np.array(_axis(*self._q))
+        return np.array(self._e)
 
     @property
     def pose(self) -> tuple[float, float, float, float, float]:
         """(x, y, z, pitch, yaw) [m, rad] of the rod now."""
         pose = self._pose
         if pose is None:
-            ex, ey, ez = _axis(*self._q)
+            ex, ey, ez = self._e
             x, y, z = self._r
             pose = self._pose = (x, y, z, math.atan2(-ez, math.hypot(ex, ey)), math.atan2(ey, ex))
         return pose
@@ -293,7 +318,7 @@ class LoopPlant(SixDofPlant):
     @property
     def roll_rate(self) -> float:
         """The roll rate [rad/s] (body x): e . L / J_xx."""
-        ex, ey, ez = _axis(*self._q)
+        ex, ey, ez = self._e
         lx, ly, lz = self._l
         return (ex * lx + ey * ly + ez * lz) / self._jx
 
@@ -336,14 +361,13 @@ class LoopPlant(SixDofPlant):
             return
         dt = self.dt
         h = self._half_dt
-        # (u, I_0) as 20 doubles through struct: half the cost of np.array of the list.
-        ui = np.frombuffer(self._pack_ui(*self._u, *self.currents))
+        # (u, I_0) as 20 doubles through struct, into the buffer of the view `ui`.
+        self._pack_ui(self._ui_buf, 0, *self._u, *self.currents)
+        ui = self._ui
         # The pose at mid-period, predicted: K is read there (docs Section 9).
         qw, qx, qy, qz = self._q
-        ex = 1.0 - 2.0 * (qy * qy + qz * qz)  # _axis and omega(L), inlined (every period)
-        ey = 2.0 * (qx * qy + qw * qz)
-        ez = 2.0 * (qx * qz - qw * qy)
-        lx, ly, lz = self._l
+        ex, ey, ez = self._e
+        lx, ly, lz = self._l  # omega(L), inlined (every period)
         jt = self._jt
         sp = self._dj * (lx * ex + ly * ey + lz * ez)
         ox, oy, oz = lx / jt + sp * ex, ly / jt + sp * ey, lz / jt + sp * ez
@@ -368,17 +392,16 @@ class LoopPlant(SixDofPlant):
             (0.0, 0.0, 0.0) if tau_ext is None else self._vector("external torque", tau_ext)
         )
         im = self._im
-        gz = self._gz
         hd2 = self._hd2
         v1 = [
             vx + (kf[0] + fx * dt) * im,
             vy + (kf[3] + fy * dt) * im,
-            vz + (kf[6] + fz * dt) * im + gz * dt,
+            vz + (kf[6] + fz * dt) * im + self._gz_dt,
         ]
         r1 = [
             rx + vx * dt + (kf[1] + fx * hd2) * im,
             ry + vy * dt + (kf[4] + fy * hd2) * im,
-            rz + vz * dt + (kf[7] + fz * hd2) * im + gz * hd2,
+            rz + vz * dt + (kf[7] + fz * hd2) * im + self._gz_hd2,
         ]
         sup = (
             None if self.support is None else self._support_impulses(kf, (fx, fy, fz), (tx, ty, tz))
@@ -406,9 +429,10 @@ class LoopPlant(SixDofPlant):
         ex = 1.0 - 2.0 * (y1 * y1 + z1 * z1)
         ey = 2.0 * (x1 * y1 + w1 * z1)
         ez = 2.0 * (x1 * z1 - w1 * y1)
-        spin = (1.0 - self._roll_decay) * (ex * lx + ey * ly + ez * lz)
+        spin = self._roll_loss * (ex * lx + ey * ly + ez * lz)
         self._l = [lx - spin * ex, ly - spin * ey, lz - spin * ez]
         self._q = list(q1)
+        self._e = (ex, ey, ez)
         self._pose = None
         self.currents = i1
         if 0.0 < r1[0] < self.x_hi and math.hypot(r1[1], r1[2]) <= self.lateral_stop:
@@ -441,7 +465,9 @@ class LoopPlant(SixDofPlant):
                 q = self._q_cache[node.key] = self._compose(node)
             self._q_node = node
             self._q_mat = q
-        np.dot(self._q_mat, ui, out=self._h)  # the same product as .dot(), into the buffer
+        # The same product as .dot(), into the buffer (the method: np.dot's dispatch costs
+        # 0.2 us more).
+        self._q_mat.dot(ui, out=self._h)
         n = self._n
         i1: list[float] = self._h_i1.tolist()
         lim = self._imin
@@ -455,12 +481,9 @@ class LoopPlant(SixDofPlant):
             return kw
         self._i1 = i1
         g = node.pose
-        d = np.frombuffer(
-            self._pack_d(
-                1.0, pose[0] - g[0], pose[1] - g[1], pose[2] - g[2], pose[3] - g[3], pose[4] - g[4]
-            )
-        )
-        out_kw: list[float] = d.dot(self._h_kw).tolist()
+        x0, x1, x2, x3, x4 = pose
+        self._pack_d(self._d_buf, 0, 1.0, x0 - g[0], x1 - g[1], x2 - g[2], x3 - g[3], x4 - g[4])
+        out_kw: list[float] = self._d.dot(self._h_kw, out=self._kw).tolist()
         return out_kw
 
     def _support_impulses(
@@ -479,7 +502,7 @@ class LoopPlant(SixDofPlant):
             (kf[6] / dt + f[2]) * im + self._gz,
         ]
         torque = [kf[9] / dt + tq[0], kf[12] / dt + tq[1], kf[15] / dt + tq[2]]
-        state = (self._r, self._v, list(self.axis), self._l)
+        state = (self._r, self._v, list(self._e), self._l)
         return support.impulses(state, acc, torque, (self._jx, self._jt), dt)
 
     def _compose(self, node: Node) -> FloatArray:
