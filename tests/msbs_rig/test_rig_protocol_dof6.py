@@ -447,3 +447,20 @@ def test_dropped_samples_are_counted_as_missed_steps() -> None:
 def test_the_6dof_rig_refuses_faults_on_what_it_receives() -> None:
     with pytest.raises(ValueError, match=r"fault direction rx or both: .* \(tx\) so far"):
         Emulator6Config(port=0, key=KEY, faults=FaultConfig(drop=0.1, direction=rp.DIR_RX)).check()
+
+
+def test_a_command_older_than_the_hold_never_reaches_the_ten_coils() -> None:
+    # The one-axis rig's rule (emulator.RigEmulator._offer): a late REARM's stale voltage
+    # was ramped on the landed coil and the rig latched again. Offered directly to the
+    # guard's intake, so the test judges the rule, not a loaded machine's timing.
+    with rig6() as (emu, _link, _lines):
+        hold = emu.guard.hold_steps
+        emu.plant.k = hold + 10  # the rig is past the hold of a command for period 0
+        stale = p6.Command6(step=0, voltages=(5.0,) * 10, flags=rp.CMD_ENABLE)
+        taken_before = emu.guard.cmd_k
+        emu._offer(stale, 0, 0)
+        assert emu.stale_commands == 1 and emu.guard.cmd_k == taken_before
+        fresh = p6.Command6(step=hold + 10, voltages=(5.0,) * 10, flags=rp.CMD_ENABLE)
+        emu._offer(fresh, hold + 10, 0)
+        assert emu.stale_commands == 1 and emu.guard.cmd_k == hold + 10
+        assert emu.stats()["stale_commands"] == 1

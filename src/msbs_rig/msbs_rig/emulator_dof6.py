@@ -131,6 +131,7 @@ class RigEmulator6(EmulatorBase):
         self.u_max = float(plant.coils.u_max[0])
         self._i_limit = plant.coils.i_max * (1.0 - 1e-9)  # plant.current_limited's
         self._zero = np.zeros(self.coils)
+        self.stale_commands = 0  # real time: commands older than the hold on arrival (_offer)
         self.last_voltages: tuple[float, ...] = (0.0,) * self.coils
         self._measured: tuple[int, list[float], list[bool], list[float], bool] = (
             -1,
@@ -176,6 +177,7 @@ class RigEmulator6(EmulatorBase):
         return (
             f"[rig6] stopped at step {self.plant.k}: "
             + " ".join(f"{k}={v}" for k, v in {**c, **self.refused}.items() if v)
+            + (f" stale_commands={self.stale_commands}" if self.stale_commands else "")
             + f" rate={st['rate_hz']:.1f}Hz cpu_per_step={st['cpu_per_step_us']:.1f}us"
             + f" (sample {st['cpu_sample_us']:.1f}, model {st['cpu_step_us']:.1f})"
         )
@@ -215,6 +217,7 @@ class RigEmulator6(EmulatorBase):
             "cpu_sample_us": self.cpu_ns[0] / steps / 1e3 if steps else math.nan,
             "cpu_step_us": self.cpu_ns[1] / steps / 1e3 if steps else math.nan,
             "estop_reason": self.guard.estop_reason,
+            "stale_commands": self.stale_commands,
             "faults": self.tx_faults.cfg.describe(),
             "faulted": self.tx_faults.faulted,
             "in_gap": bool(self.plant.in_gap),
@@ -276,7 +279,15 @@ class RigEmulator6(EmulatorBase):
     # -- the coils --------------------------------------------------------------------
     def _offer(self, cmd: p6.Command6, step: int, now: int) -> None:
         """Offer `cmd` to the guard for period `step` at what the rig applies: 0 V without
-        ENABLE, else each coil clamped to ±u_max as the plant clamps (the same floats)."""
+        ENABLE, else each coil clamped to ±u_max as the plant clamps (the same floats).
+
+        A command already older than the hold when it arrives never reaches the coils,
+        counted `stale_commands`: the one-axis rig's rule (emulator.RigEmulator._offer),
+        where a late REARM's stale voltage was ramped on the landed coil and the rig
+        latched again. Lockstep: always fresh."""
+        if step < self.plant.k - self.guard.hold_steps:
+            self.stale_commands += 1
+            return
         if cmd.flags & rp.CMD_ENABLE:
             um = self.u_max
             v = np.array([um if x > um else -um if x < -um else x for x in cmd.voltages])
