@@ -22,7 +22,7 @@ from functools import cached_property
 import numpy as np
 from scipy.special import i0
 
-from msbs.balance.model import AntiAlias
+from msbs.balance.model import AntiAlias, rates
 from msbs.params import ParamError
 
 __all__ = ["NumpyAntiAlias", "design", "firwin_lowpass", "freqz_gain", "kaiserord"]
@@ -116,20 +116,7 @@ def design(
     control_period: float, output_rate: float, bandwidth: float, stopband_db: float
 ) -> NumpyAntiAlias:
     """msbs.balance.model.design (the same checks, messages and taps) without scipy.signal."""
-    fs = 1.0 / control_period
-    ratio = fs / output_rate
-    factor = round(ratio)
-    if factor < 1 or abs(ratio - factor) > 1e-6 * ratio:
-        raise ParamError(
-            f"output_rate={output_rate:g} Hz must divide the control rate "
-            f"{fs:g} Hz by a whole number (e.g. {fs / max(factor, 1):g} Hz)"
-        )
-    stop = min(output_rate, fs) / 2.0
-    if not bandwidth < stop:
-        raise ParamError(
-            f"bandwidth={bandwidth:g} Hz must lie below half the output rate "
-            f"({stop:g} Hz), or the decimation aliases"
-        )
+    fs, factor, stop = rates(control_period, output_rate, bandwidth)
     numtaps, beta = kaiserord(stopband_db, (stop - bandwidth) / (fs / 2.0))
     numtaps |= 1  # odd: a whole-sample delay, so each output refers to one sample's time
     taps = firwin_lowpass(numtaps, (bandwidth + stop) / 2.0, beta, fs)

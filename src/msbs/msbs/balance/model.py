@@ -74,12 +74,10 @@ class AntiAlias:
         return float(f[below[0]]) if below.size else self.fs / 2.0
 
 
-def design(
-    control_period: float, output_rate: float, bandwidth: float, stopband_db: float
-) -> AntiAlias:
-    """Kaiser-window FIR: pass band to `bandwidth`, stop band from output_rate / 2."""
-    from scipy.signal import firwin, kaiserord
-
+def rates(control_period: float, output_rate: float, bandwidth: float) -> tuple[float, int, float]:
+    """(fs [Hz], the decimation factor, the stop band's edge [Hz]) of an anti-alias FIR,
+    with a ParamError naming what is wrong: an output rate that does not divide the
+    control rate by a whole number, or a bandwidth not below half the output rate."""
     fs = 1.0 / control_period
     ratio = fs / output_rate
     factor = round(ratio)
@@ -94,6 +92,16 @@ def design(
             f"bandwidth={bandwidth:g} Hz must lie below half the output rate "
             f"({stop:g} Hz), or the decimation aliases"
         )
+    return fs, factor, stop
+
+
+def design(
+    control_period: float, output_rate: float, bandwidth: float, stopband_db: float
+) -> AntiAlias:
+    """Kaiser-window FIR: pass band to `bandwidth`, stop band from output_rate / 2."""
+    from scipy.signal import firwin, kaiserord
+
+    fs, factor, stop = rates(control_period, output_rate, bandwidth)
     numtaps, beta = kaiserord(stopband_db, (stop - bandwidth) / (fs / 2.0))
     numtaps |= 1  # odd: a whole-sample delay, so each output refers to one sample's time
     taps = firwin(numtaps, (bandwidth + stop) / 2.0, window=("kaiser", beta), fs=fs)
