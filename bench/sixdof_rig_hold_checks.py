@@ -1,6 +1,13 @@
-"""The composed 6-DOF rig run holds the rod in real time against the rig emulator, judged
-from outside the nodes by what the emulator did (its --stats: the steps it stepped, the
-commands it accepted, its watchdog and latch, the true pose of its model).
+"""The checks bench/bench_sixdof_rig_hold.py runs (pytest, from the bench): whether the
+6-DOF rig run holds the rod in real time against the rig emulator, judged from outside the
+nodes by what the emulator did (its --stats: the steps it stepped, the commands it
+accepted, its watchdog and latch, the true pose of its model) and, for the whole `msbs run`,
+by the run's verdict on what the rig sent back.
+
+They are a measurement, not part of `make test`: on this 2-vCPU machine they pass in most
+runs, not all (2026-12-24, load 1-2: 2-4 of 6 rounds had a failure: the rig's watchdog at
+period 9, a cold host start, or the rod leaving the gap during the lift-off's rest), which
+would make the suite fail at random. The bench says how often they pass.
 
 `msbs run --dof 6 --rig`'s own process (its --dry-run argv: one loop_container of the
 estimator, the controller and sixdof_hardware_bridge, handing over in-process through the
