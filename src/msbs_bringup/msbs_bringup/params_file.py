@@ -15,25 +15,26 @@ Sections are `/**` and the graph's node names (msbs_bringup.node_registry: plant
 ccd_sensor, disturbance_estimator, controller, balance; on a rig `plant` is the hardware
 bridge and there is no ccd_sensor; with `msbs run --dof 6 --lockstep` the 6-DOF graph's,
 node_registry.SIXDOF_NODES: plant, pose_sensor, disturbance_estimator, controller). Each
-graph is a `Graph` (`one_axis_graph`, `sixdof_graph`): its nodes' tables, its model's
-table, its scenarios and controllers; `apply` reads a file for a run of it by the rules
-below. A node's own section wins over `/**` wherever it stands in the file, as rclpy and rclcpp apply them. A file is refused, with one line
-naming the file, the section or node and the parameter, for: a name no node of the
-section declares (with the close names, as `--set` says them), a value of the wrong type
-(a quoted number, a whole number for a float is fine, a float for a whole number is not,
-as rcl types them), a value out of its spec's range, a section that names no node of the
-graph, a second section of one node, other wildcards or namespaces, two presets, a
-duplicated key and malformed YAML.
+graph is a `Graph` (`one_axis_graph`, `sixdof_graph`): its nodes' tables, its model's table,
+its scenarios and controllers; `apply` reads a file for a run of it by the rules below. A
+node's own section wins over `/**` wherever it stands in the file, as rclpy and rclcpp apply
+them. A file is refused, with one line naming the file, the section or node and the
+parameter, for: a name no node of the section declares (with the close names, as `--set`
+says them), a value of the wrong type (a quoted number, a whole number for a float is fine,
+a float for a whole number is not, as rcl types them), a value out of its spec's range, a
+section that names no node of the graph, a second section of one node, other wildcards or
+namespaces, two presets, a duplicated key and malformed YAML.
 
 Precedence, lowest first: the preset's defaults; --scenario and --controller; the file;
 --seed; --set. An option given on the command line wins over the file: an explicit
 --scenario or --controller sets its parameters over the file's, an explicit --preset must
 agree with the file's `preset`. Without them the file's values stand and the run's
 scenario and controller are named after them (the one-axis scenario its `disturbance`,
-the 6-DOF one whose every value is in force; `estimator` with `compensation`). `lockstep`, `executor`, `duration`, `wait_for` and, with --rig,
-`rig_address` and `rig_port` are set by msbs run's own options: the file may repeat
-them (as --write-params writes them) but not contradict them (`duration` and
-`wait_for`, the plant's for ros2 launch, at their defaults only).
+the 6-DOF one whose every value is in force; `estimator` with `compensation`). `lockstep`,
+`executor`, `duration`, `wait_for` and, with --rig, `rig_address` and `rig_port` are set
+by msbs run's own options: the file may repeat them (as --write-params writes them) but
+not contradict them (`duration` and `wait_for`, the plant's for ros2 launch, at their
+defaults only).
 """
 
 from __future__ import annotations
