@@ -129,7 +129,10 @@ class RigEmulator6(EmulatorBase):
         plant = self.plant
         super().__init__(cfg, log, plant.dt, p6.COILS, p6.Endpoint6, p6.Command6)
         self.u_max = float(plant.coils.u_max[0])
-        self._i_limit = plant.coils.i_max * (1.0 - 1e-9)  # plant.current_limited's
+        # plant.current_limited's limit, as floats (the sample's check reads the plant's
+        # currents as floats: no array per period); one float when every coil's is the same.
+        limits = (plant.coils.i_max * (1.0 - 1e-9)).tolist()
+        self._i_limit: float | list[float] = limits[0] if len(set(limits)) == 1 else limits
         self._zero = np.zeros(self.coils)
         self.stale_commands = 0  # real time: commands older than the hold on arrival (_offer)
         self.last_voltages: tuple[float, ...] = (0.0,) * self.coils
@@ -155,6 +158,10 @@ class RigEmulator6(EmulatorBase):
         self.cpu_ns = [0, 0]  # thread CPU [ns] in _send_sample (with its send), _advance
         now = time.monotonic_ns()
         self.tx_faults = FaultInjector(cfg.faults, now, now + round(cfg.silence_at * 1e9))
+        # No fault configured (the 6-DOF rig takes no FAULT at run time: its faults are the
+        # config's): every datagram goes straight out, and a real-time period wakes once
+        # (_pump): nothing is held back to send between two periods.
+        self._faults_on = cfg.faults.active
         self._tx_pending: list[tuple[int, int, bytes]] = []  # (due ns, order, datagram)
         self._order = 0
 
@@ -231,11 +238,10 @@ class RigEmulator6(EmulatorBase):
     def _emit(self, data: bytes, now: int) -> None:
         """A tagged datagram to the host through the send-side faults (faults.py): dropped,
         altered, duplicated, held back for reordering or delayed, as configured."""
-        faults = self.tx_faults
-        if not (faults.cfg.active or faults.silent(now)):
+        if not self._faults_on:  # (no silence either: silence_s is one of the faults)
             self._sendto(data)
             return
-        for due, d in faults.process(data, now):
+        for due, d in self.tx_faults.process(data, now):
             self._order += 1
             heapq.heappush(self._tx_pending, (due, self._order, d))
         self._flush(now)
@@ -248,6 +254,26 @@ class RigEmulator6(EmulatorBase):
         pending = self._tx_pending
         while pending and pending[0][0] <= now:
             self._sendto(heapq.heappop(pending)[2])
+
+    def _pump(self, deadline: int, lockstep: bool = False, heard: int | None = None) -> bool:
+        """EmulatorBase._pump; in real time without faults, one wake per period: sleep to
+        `deadline`, then take every datagram that came (the period's command among them).
+
+        Why: waking on each arrival cost the period a second wake-up (a select() and an
+        empty receive: ~90 of the step's ~350 us of CPU at 2 kHz here), and changed
+        nothing: a command is applied from the next period on, and `plant.k` is the same
+        all through the wait, so the guard gets the same offers in the same order before
+        the period's `voltage()`. The lockstep wait and the first period's wait for the
+        host (`lockstep=True`) and a run with faults (datagrams due between periods) keep
+        the base's select() loop."""
+        if lockstep or heard is not None or self._faults_on:
+            return super()._pump(deadline, lockstep, heard)
+        now = time.monotonic_ns()
+        while now < deadline and not self._stop.is_set():
+            time.sleep(min(deadline - now, 50_000_000) / 1e9)  # 50 ms: stop() heard soon
+            now = time.monotonic_ns()
+        self._drain(now)
+        return False
 
     def _wake(self, now: int, deadline: int) -> int:
         wake = min(deadline, self._tx_pending[0][0]) if self._tx_pending else deadline
@@ -347,11 +373,15 @@ class RigEmulator6(EmulatorBase):
             ):
                 bits |= rp.ST_VOLTAGE_LIMITED
                 c.clamped += 1
-        self.side.hold(v.tolist(), self.loads.axes(plant.t))
+        u = v.tolist()
+        self.side.hold(u, self.loads.axes(plant.t))
         if not plant.in_gap:
             self._state("gap", "out", f"rod left the gap at step {plant.k}")
         self._app_bits = bits
-        self.last_voltages = tuple(plant.u.tolist())
+        # What the plant applied (plant.u, without its array): `u` is within +-u_max (the
+        # offer clamps as the plant does, the ramp only scales down, the rest is 0 V), so
+        # the plant's own clamp left it as it is.
+        self.last_voltages = tuple(u)
         self.last_cmd_step = shown.step if shown is not None else rp.NO_STEP
 
     # -- send -------------------------------------------------------------------------
@@ -381,7 +411,7 @@ class RigEmulator6(EmulatorBase):
             status |= rp.ST_LOCAL_ESTOP | rp.ST_ESTOP
         if self.guard.estopped:
             status |= rp.ST_ESTOP
-        if (np.abs(plant.i) >= self._i_limit).any():  # plant.current_limited, its limit kept
+        if self._current_limited(plant.currents):
             status |= rp.ST_CURRENT_LIMITED
         if not plant.in_gap:
             status |= rp.ST_OUT_OF_GAP
@@ -400,6 +430,13 @@ class RigEmulator6(EmulatorBase):
         )
         if self._tx(sample, now):
             self.counters.samples_sent += 1
+
+    def _current_limited(self, currents: list[float]) -> bool:
+        """plant.current_limited on the plant's currents as floats (the same comparisons)."""
+        lim = self._i_limit
+        if isinstance(lim, float):
+            return max(map(abs, currents)) >= lim
+        return any(abs(i) >= c for i, c in zip(currents, lim, strict=True))
 
     def _hello_limits(self) -> tuple[float, float, float, float]:
         return self.u_max, float(self.plant.coils.i_max.min()), 0.0, float(self.plant.x_hi)
