@@ -49,3 +49,13 @@ def test_refusals_name_the_value() -> None:
         fir.design(5e-4, 200.0, 120.0, 60.0)
     with pytest.raises(ParamError, match="stopband_db=5"):
         fir.kaiserord(5.0, 0.1)
+
+
+def test_numpys_i0_is_scipys_bit_for_bit() -> None:
+    # The Kaiser window takes numpy's I0 in place of scipy.special's (module docstring of
+    # msbs.balance.fir): over the window's whole range of arguments, and past it.
+    from scipy.special import i0
+
+    wide = np.random.default_rng(7).random(10**5) * 700.0
+    x = np.concatenate((np.linspace(0.0, 30.0, 300_001), wide))
+    assert np.i0(x).tobytes() == i0(x).tobytes()

@@ -1,5 +1,5 @@
 """The balance's anti-alias FIR (msbs.balance.model.design: Kaiser window, Kaiser's order
-formula) designed with numpy and scipy.special alone, bit for bit scipy.signal's.
+formula) designed with numpy alone, bit for bit scipy.signal's.
 
 Why: importing scipy.signal costs about 1.4 s of CPU here (its array-API decorators parse
 every docstring at import), more than the whole 10 s run of the 6-DOF loop, and the 6-DOF
@@ -9,8 +9,10 @@ sinc (`firwin` for one low-pass band, scaled to unit gain at DC) and the respons
 frequency grid (`freqz` with an array of frequencies: Horner's rule in z^-1). Each step
 below is scipy 1.17's arithmetic in scipy's order on the same numpy operations, so the
 taps and the response are the same doubles (tests/msbs/test_balance_fir.py compares them
-with scipy.signal's over a grid of designs). scipy.special (the Bessel I0 of the Kaiser
-window) is imported by the 6-DOF field model already (msbs.sixdof.field).
+with scipy.signal's over a grid of designs). The Kaiser window's Bessel I0 is numpy's
+``np.i0``: the same Cephes Chebyshev series as ``scipy.special.i0``, bit for bit on 1.1
+million points here (tests/msbs/test_balance_fir.py), and importing scipy.special would
+cost 0.45 s of every `msbs sim --dof 6` (its array-API layer imports numpy.f2py).
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy.special import i0
 
 from msbs.balance.model import AntiAlias, rates
 from msbs.params import ParamError
@@ -75,7 +76,7 @@ def _kaiser(n_taps: int, beta: float) -> np.ndarray:
         return np.ones(n_taps, dtype=np.float64)
     n = np.arange(0, n_taps, dtype=np.float64)
     alpha = (n_taps - 1) / 2.0
-    w: np.ndarray = i0(beta * np.sqrt(1 - ((n - alpha) / alpha) ** 2.0)) / i0(
+    w: np.ndarray = np.i0(beta * np.sqrt(1 - ((n - alpha) / alpha) ** 2.0)) / np.i0(
         np.asarray(beta, dtype=np.float64)
     )
     return w

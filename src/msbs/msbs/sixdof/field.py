@@ -5,7 +5,8 @@ ampere-turns (the x-axis model's "equivalent radius", paper Eq. 3). In the coil'
 cylindrical frame (axial coordinate z from its centre along its axis, distance rho from
 the axis), with alpha^2 = (a + rho)^2 + z^2, beta^2 = (a - rho)^2 + z^2 and the
 parameter m = 1 - beta^2 / alpha^2 = 4 a rho / alpha^2 of the complete elliptic integrals
-K(m), E(m) (``scipy.special.ellipk`` and ``ellipe`` take m), the field intensity is
+K(m), E(m) (msbs.sixdof.elliptic, bit for bit ``scipy.special.ellipk`` and ``ellipe``,
+which take m), the field intensity is
 (Eqs. 6-7 of the docs page):
 
     H_z   = N I / (2 pi alpha) * [K + (a^2 - rho^2 - z^2) / beta^2 * E]
@@ -30,7 +31,8 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import ellipe, ellipk
+
+from msbs.sixdof.elliptic import ellipe, ellipk
 
 __all__ = [
     "AXIS_SERIES",
