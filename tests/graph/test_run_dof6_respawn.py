@@ -93,7 +93,7 @@ def test_killed_sixdof_estimator_and_controller_restart_rejoin_and_the_run_holds
     [
         (("--respawn", "--compose", "all"), "--respawn with --compose all: the four nodes"),
         (("--respawn",), "--respawn with --dof 6 is lockstep's only so far"),
-        (("--lockstep", "--live"), "--live is not offered with --dof 6 yet"),
+        (("--lockstep", "--live", "0"), "--live 0: expected a TCP port 1-65535"),
     ],
 )
 def test_sixdof_respawn_refusals_name_why(argv: tuple[str, ...], says: str) -> None:

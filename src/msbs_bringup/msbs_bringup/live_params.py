@@ -37,5 +37,14 @@ LIVE_PARAMS = ParamTable(
             "address the server listens on (127.0.0.1: this machine only; 0.0.0.0 lets "
             "other machines connect, with no authentication); fixed after start-up",
         ),
+        spec(
+            "dof",
+            "",
+            1,
+            1,
+            6,
+            "which loop's topics are served: 1 the one-axis loop's, 6 the 6-DOF loop's "
+            "(/msbs/sixdof/*; `msbs run --dof 6 --live` sets it); fixed after start-up",
+        ),
     )
 )

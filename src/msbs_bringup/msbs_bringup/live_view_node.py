@@ -1,5 +1,7 @@
 """`live_view` node: the loop's topics as live plots in Foxglove, over the Foxglove
-WebSocket protocol (`foxglove-sdk`'s server, ws://127.0.0.1:8765 by default).
+WebSocket protocol (`foxglove-sdk`'s server, ws://127.0.0.1:8765 by default). With
+`dof:=6` it serves the 6-DOF loop's topics instead (msbs_bringup.live_dof6: /msbs/sixdof/*,
+every axis's deviation); what follows holds for both.
 
 It can join any msbs graph (`msbs run --live` starts it; `ros2 run msbs_bringup live_view`
 next to a running graph works as well) and serves, as JSON channels with a JSON schema
@@ -23,7 +25,10 @@ when a client subscribes to its channel and destroyed when none does any more. T
 readers are `msbs_graph.endpoints.Polled` inputs of KEEP_LAST(1) on a hidden node no
 executor spins (as the recorder's), so the middleware keeps only the newest sample and
 nothing is dispatched or decoded per loop message; a best-effort reader never makes a
-writer wait or resend. The node runs at normal scheduling, below a real-time loop.
+writer wait or resend. A loop topic that a composed loop process traces (msbs_graph.trace)
+is taken from the trace's 20 ms batches instead (msbs_bringup.live_feed), so watching never
+makes the 2 kHz loop write a message to DDS it would not have written. The node runs at
+normal scheduling, in a process of its own, below a real-time loop.
 bench/bench_live_view.py measures the loop with and without it (a client watching every
 channel).
 
@@ -34,11 +39,8 @@ Non-finite values (an invalid CCD sample's NaN) are sent as null: JSON has no Na
 
 from __future__ import annotations
 
-import importlib
-import json
-import math
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Mapping
 from typing import Any
 
 import foxglove
@@ -51,7 +53,20 @@ from rclpy.serialization import deserialize_message
 
 from msbs import topics
 from msbs.params import ParamError
+from msbs_bringup import live_dof6
+from msbs_bringup.live_feed import TraceFeed
+from msbs_bringup.live_json import (
+    Derived,
+    JsonMsg,
+    View,
+    dumps,
+    header_schema,
+    json_schema,
+    stamp_ns,
+    to_json,
+)
 from msbs_bringup.live_params import LIVE_PARAMS
+from msbs_graph import wire
 from msbs_graph.endpoints import Polled
 from msbs_graph.parameters import NodeParameters
 from msbs_graph.process import main_for
@@ -71,8 +86,10 @@ __all__ = [
     "DIAGNOSTICS_DEPTH",
     "DIAGNOSTICS_SCHEMA",
     "LIVE_PARAMS",
+    "ONE_AXIS",
     "SOURCES",
     "SUBPROTOCOL",
+    "VIEWS",
     "LiveView",
     "json_schema",
     "main",
@@ -85,8 +102,6 @@ __all__ = [
 SUBPROTOCOL = "foxglove.sdk.v1"
 DEVIATION = "/msbs/live/deviation"
 BALANCE_WRENCH = "/msbs/balance/wrench"
-# What the deviation is made of: the position (true, else the CCD's) and the target.
-_DEVIATION_INPUTS = frozenset((topics.STATE, topics.POSITION, topics.COMMAND))
 # Diagnostics come at 1 Hz from each node, several between two ticks: a queue that holds
 # every node's latest (the graph has at most a dozen nodes).
 DIAGNOSTICS_DEPTH = 32
@@ -101,82 +116,13 @@ SOURCES: tuple[tuple[str, type], ...] = (
     (BALANCE_WRENCH, WrenchStamped),
 )
 
-_INTEGERS = frozenset(
-    {"byte", "octet", "char", "uint8", "int8", "uint16", "int16"}
-    | {"uint32", "int32", "uint64", "int64"}
-)
-_FLOATS = frozenset(("float", "double"))
-
-
-def _fields(type_name: str) -> list[tuple[str, Any]]:
-    """[(field, primitive name | nested fields)] of 'pkg/Type', in wire order."""
-    pkg, name = type_name.split("/")
-    cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
-    out: list[tuple[str, Any]] = []
-    for field, kind in cls.get_fields_and_field_types().items():
-        if kind in _INTEGERS or kind in _FLOATS or kind in ("boolean", "string"):
-            out.append((field, kind))
-        else:
-            out.append((field, _fields(kind)))
-    return out
-
-
-def _type_name(msg_type: type) -> str:
-    return f"{msg_type.__module__.split('.')[0]}/{msg_type.__name__}"
-
-
-def _leaf_schema(kind: str) -> dict[str, Any]:
-    if kind == "boolean":
-        return {"type": "boolean"}
-    if kind == "string":
-        return {"type": "string"}
-    if kind in _INTEGERS:
-        return {"type": "integer"}
-    # null: a NaN or infinity (an invalid sample), which JSON cannot carry.
-    return {"type": ["number", "null"]}
-
-
-def _object_schema(fields: list[tuple[str, Any]]) -> dict[str, Any]:
-    props = {f: _leaf_schema(k) if isinstance(k, str) else _object_schema(k) for f, k in fields}
-    return {"type": "object", "properties": props, "required": [f for f, _ in fields]}
-
-
-def json_schema(msg_type: type) -> dict[str, Any]:
-    """The JSON schema of a flat-codec message type (msbs_graph.wire) as the live view
-    sends it: the ROS message's own fields and nesting, titled with its ROS type name
-    (`msbs_interfaces/msg/PlantState`)."""
-    name = _type_name(msg_type)
-    pkg, base = name.split("/")
-    return {"title": f"{pkg}/msg/{base}", **_object_schema(_fields(name))}
-
-
-def _clean(v: Any) -> Any:
-    if type(v) is float and not math.isfinite(v):
-        return None
-    return v
-
-
-def _nest(values: Iterator[Any], fields: list[tuple[str, Any]]) -> dict[str, Any]:
-    return {f: _clean(next(values)) if isinstance(k, str) else _nest(values, k) for f, k in fields}
-
-
-def to_json(msg_type: type) -> Callable[[tuple[Any, ...]], dict[str, Any]]:
-    """A function from a wire record of `msg_type` (its flat fields, msbs_graph.wire) to
-    the message as a JSON object, nested as the ROS message is; non-finite floats -> None."""
-    fields = _fields(_type_name(msg_type))
-
-    def convert(record: tuple[Any, ...]) -> dict[str, Any]:
-        return _nest(iter(record), fields)
-
-    return convert
-
 
 # /diagnostics as diagnostic_msgs/DiagnosticArray is, under its name (Foxglove panels take it).
 DIAGNOSTICS_SCHEMA: dict[str, Any] = {
     "title": "diagnostic_msgs/msg/DiagnosticArray",
     "type": "object",
     "properties": {
-        "header": _object_schema(_fields("std_msgs/Header")),
+        "header": header_schema(),
         "status": {
             "type": "array",
             "items": {
@@ -210,7 +156,7 @@ DEVIATION_SCHEMA: dict[str, Any] = {
     "title": "msbs/live/Deviation",
     "type": "object",
     "properties": {
-        "header": _object_schema(_fields("std_msgs/Header")),
+        "header": header_schema(),
         "deviation": {"type": ["number", "null"], "description": "x - r [m]"},
         "position": {"type": ["number", "null"], "description": "x [m]"},
         "target": {"type": ["number", "null"], "description": "r [m]"},
@@ -240,10 +186,39 @@ def _diagnostics_json(msg: Any) -> dict[str, Any]:
     }
 
 
-def _stamp_ns(obj: dict[str, Any]) -> int:
-    """The header stamp of a JSON message [ns] (lockstep's step 0 is at 0)."""
-    st = obj["header"]["stamp"]
-    return int(st["sec"]) * 1_000_000_000 + int(st["nanosec"])
+def _deviation(last: Mapping[str, JsonMsg | None]) -> JsonMsg | None:
+    """x - r from the newest position (the plant's true state, else the CCD sample, as
+    on a rig) and the newest command's target."""
+    pos, source = last[topics.STATE], "plant state"
+    if pos is None:
+        pos, source = last[topics.POSITION], "CCD sample"
+    cmd = last[topics.COMMAND]
+    if pos is None or cmd is None:
+        return None
+    x, r = pos["position"], cmd["target"]
+    return {
+        "header": pos["header"],
+        "deviation": None if x is None or r is None else x - r,
+        "position": x,
+        "target": r,
+        "position_source": source,
+    }
+
+
+# The one-axis loop's view (dof 1) and the 6-DOF loop's (dof 6).
+ONE_AXIS = View(
+    "one-axis",
+    SOURCES,
+    (
+        Derived(
+            DEVIATION,
+            DEVIATION_SCHEMA,
+            frozenset((topics.STATE, topics.POSITION, topics.COMMAND)),
+            _deviation,
+        ),
+    ),
+)
+VIEWS: dict[int, View] = {1: ONE_AXIS, 6: live_dof6.VIEW}
 
 
 def _latest_qos() -> QoSProfile:
@@ -257,11 +232,26 @@ def _latest_qos() -> QoSProfile:
     )
 
 
-class _Source:
-    """One served topic: its channel, its JSON conversion and, while anyone watches it,
-    its polled input (`watch`)."""
+# The topics a composed loop process may trace (msbs_graph.trace): taken from its batches.
+_TRACEABLE = frozenset((*topics.LOOP_TOPICS, *topics.SIXDOF_LOOP_TOPICS))
 
-    __slots__ = ("channel", "convert", "input", "last", "msg_type", "nodes", "sent", "topic")
+
+class _Source:
+    """One served topic: its channel, its JSON conversion and, while anyone watches it and
+    the loop trace does not carry it, its polled input (`watch`)."""
+
+    __slots__ = (
+        "channel",
+        "convert",
+        "input",
+        "last",
+        "msg_type",
+        "nodes",
+        "sent",
+        "topic",
+        "traced",
+        "unpack",
+    )
 
     def __init__(self, inputs: Node, topic: str, msg_type: type, context: Any) -> None:
         self.nodes = inputs
@@ -270,8 +260,10 @@ class _Source:
         self.input: Polled | None = None
         self.channel = foxglove.Channel(topic, schema=json_schema(msg_type), context=context)
         self.convert = to_json(msg_type)
-        self.last: dict[str, Any] | None = None  # the newest message taken
+        self.unpack = wire.codec(msg_type).unpack
+        self.last: JsonMsg | None = None  # the newest message taken
         self.sent = 0
+        self.traced = 0  # messages taken from the loop trace
 
     def watch(self, on: bool) -> None:
         """Have a reader of the topic (on) or none: a topic nobody watches costs its
@@ -280,11 +272,21 @@ class _Source:
             self.input = Polled(self.nodes, self.msg_type, self.topic, _latest_qos())
         elif not on and self.input is not None:
             self.nodes.destroy_subscription(self.input.sub)
-            self.input, self.last = None, None
+            self.input = None
 
-    def take(self) -> dict[str, Any] | None:
-        """The newest message since the last take, as JSON (also kept as `last`), or None."""
-        rec = None if self.input is None else self.input.latest()
+    def take(self, feed: TraceFeed) -> JsonMsg | None:
+        """The newest message since the last take (from the loop trace, else the topic's
+        reader), as JSON (also kept as `last`), or None."""
+        raw = feed.take(self.topic)
+        rec = None
+        if raw is not None:
+            try:
+                rec = self.unpack(raw)
+                self.traced += 1
+            except wire.WireError:
+                rec = None  # a screen skips it
+        elif self.input is not None:
+            rec = self.input.latest()
         if rec is None:
             return None
         self.last = self.convert(rec)
@@ -293,7 +295,8 @@ class _Source:
 
 class LiveView(ProcessMember):
     """The `live_view` node: a Foxglove WebSocket server fed with the newest message of
-    each loop topic every 1/rate_hz s (the module docstring has the details)."""
+    each loop topic every 1/rate_hz s (the module docstring has the details); `dof`
+    chooses the loop (VIEWS)."""
 
     TABLE = LIVE_PARAMS
 
@@ -301,21 +304,13 @@ class LiveView(ProcessMember):
         super().__init__("live_view", **node_kwargs)
         try:
             self.params = NodeParameters(
-                self, LIVE_PARAMS, fixed=("port", "host"), apply=self._apply
+                self, LIVE_PARAMS, fixed=("port", "host", "dof"), apply=self._apply
             )
-            host, port = str(self.params["host"]), int(self.params["port"])
-            # Its own Foxglove context: the channels reach this server only, so two live
-            # views in one process (tests) never mix.
-            self.fox = foxglove.Context()
-            try:
-                self.server = foxglove.start_server(
-                    name="msbs live view", host=host, port=port, context=self.fox
-                )
-            except Exception as exc:  # the SDK raises a bare RuntimeError (port in use)
-                raise ParamError(
-                    f"live_view: cannot serve on {host}:{port}: {exc} (another live view "
-                    "or Foxglove bridge on that port? choose one with -p port:=N, 0 for any)"
-                ) from None
+            dof = int(self.params["dof"])
+            if dof not in VIEWS:
+                raise ParamError(f"live_view: dof {dof}: 1 (the one-axis loop) or 6 (6-DOF)")
+            self.view = VIEWS[dof]
+            self.fox, self.server = self._serve()
         except ParamError:
             super().destroy_node()  # no half-made node left in the graph
             raise
@@ -328,9 +323,38 @@ class LiveView(ProcessMember):
             enable_rosout=False,
             start_parameter_services=False,
         )
-        self.sources = {t: _Source(self._inputs, t, cls, self.fox) for t, cls in SOURCES}
-        self.deviation = foxglove.Channel(DEVIATION, schema=DEVIATION_SCHEMA, context=self.fox)
-        self.deviation_sent = 0
+        self.sources = {t: _Source(self._inputs, t, cls, self.fox) for t, cls in self.view.sources}
+        self.feed = TraceFeed(self._inputs)
+        self.derived = {
+            d.topic: (d, foxglove.Channel(d.topic, schema=d.schema, context=self.fox))
+            for d in self.view.derived
+        }
+        self.derived_sent = dict.fromkeys(self.derived, 0)
+        self._make_diagnostics()
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = self._make_timer()
+        self.get_logger().info(
+            f"serving the {self.view.name} loop: "
+            f"{len(self.sources) + len(self.derived) + 1} channels on "
+            f"ws://{self.params['host']}:{self.server.port} ({SUBPROTOCOL}) at "
+            f"{self.params['rate_hz']:g} Hz each"
+        )
+
+    def _serve(self) -> tuple[Any, Any]:
+        """The view's own Foxglove context (its channels reach this server only, so two
+        live views in one process, as in tests, never mix) and its server."""
+        host, port = str(self.params["host"]), int(self.params["port"])
+        fox = foxglove.Context()
+        try:
+            server = foxglove.start_server(name="msbs live view", host=host, port=port, context=fox)
+        except Exception as exc:  # the SDK raises a bare RuntimeError (port in use)
+            raise ParamError(
+                f"live_view: cannot serve on {host}:{port}: {exc} (another live view "
+                "or Foxglove bridge on that port? choose one with -p port:=N, 0 for any)"
+            ) from None
+        return fox, server
+
+    def _make_diagnostics(self) -> None:
         diag_qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
             depth=DIAGNOSTICS_DEPTH,
@@ -344,17 +368,16 @@ class LiveView(ProcessMember):
             topics.DIAGNOSTICS, schema=DIAGNOSTICS_SCHEMA, context=self.fox
         )
         self.diagnostics_sent = 0
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._timer = self._make_timer()
-        self.get_logger().info(
-            f"serving {len(self.sources) + 2} channels on ws://{host}:{self.server.port} "
-            f"({SUBPROTOCOL}) at {self.params['rate_hz']:g} Hz each"
-        )
 
     @property
     def port(self) -> int:
         """The TCP port the server listens on (the one chosen when `port` is 0)."""
         return int(self.server.port)
+
+    @property
+    def deviation_sent(self) -> int:
+        """Messages sent on the one-axis view's deviation channel."""
+        return self.derived_sent.get(DEVIATION, 0)
 
     def _make_timer(self) -> Any:
         # Steady clock: with use_sim_time a ROS-time timer would stall while /clock does.
@@ -367,81 +390,90 @@ class LiveView(ProcessMember):
             self.destroy_timer(self._timer)
             self._timer = self._make_timer()
 
+    def _wanted(self) -> dict[str, bool]:
+        """topic -> whether the view needs it now: a client subscribes to its channel, or
+        to a derived channel made of it."""
+        needed = {t for d, ch in self.derived.values() if ch.has_sinks() for t in d.inputs}
+        return {t: s.channel.has_sinks() or t in needed for t, s in self.sources.items()}
+
     def tick(self) -> int:
-        """Send the newest message of each watched topic that has a new one, the
-        deviation and any diagnostics that came; returns how many messages were sent.
-        A topic's reader exists while a client subscribes to its channel (or to the
-        deviation, which is made of the position and the command)."""
+        """Send the newest message of each watched topic that has a new one, the derived
+        channels and any diagnostics that came; returns how many messages were sent. A
+        topic is read while a client subscribes to its channel (or to a derived one made
+        of it): from the loop trace where a composed loop process traces it, else by a
+        reader of its own (module docstring)."""
+        wanted = self._wanted()
+        self.feed.update(any(w for t, w in wanted.items() if t in _TRACEABLE))
         sent = 0
-        deviation = self.deviation.has_sinks()
         for topic, src in self.sources.items():
-            shown = src.channel.has_sinks()
-            src.watch(shown or (deviation and topic in _DEVIATION_INPUTS))
-            msg = src.take()
-            if msg is None or not shown:
+            traced = topic in _TRACEABLE and (self.feed.carries(topic) or self.feed.pending())
+            src.watch(wanted[topic] and not traced)
+            if not wanted[topic]:
+                src.last = None
+            msg = src.take(self.feed)
+            if msg is None or not src.channel.has_sinks():
                 continue
-            src.channel.log(_dumps(msg), log_time=_stamp_ns(msg))
+            src.channel.log(dumps(msg), log_time=stamp_ns(msg))
             src.sent += 1
             sent += 1
-        if deviation:
-            sent += self._send_deviation()
+        return sent + self._send_derived() + self._send_diagnostics()
+
+    def _send_derived(self) -> int:
+        """Each watched derived channel's message of the newest inputs."""
+        sent = 0
+        for topic, (d, channel) in self.derived.items():
+            if not channel.has_sinks():
+                continue
+            msg = d.make({t: self.sources[t].last for t in d.inputs})
+            if msg is None:
+                continue
+            channel.log(dumps(msg), log_time=stamp_ns(msg))
+            self.derived_sent[topic] += 1
+            sent += 1
+        return sent
+
+    def _send_diagnostics(self) -> int:
+        """Every /diagnostics report that came, while a client watches them (drained
+        either way, so a client that subscribes later gets fresh reports)."""
+        sent = 0
         while (got := self._diag_in.take_serialized()) is not None:
             if not self.diagnostics.has_sinks():
-                continue  # drained, so a client that subscribes later gets fresh reports
+                continue
             try:
                 msg = _diagnostics_json(deserialize_message(got[0], DiagnosticArray))
             except Exception as exc:  # a malformed report must not stop the view
                 self.get_logger().warning(f"skipped a malformed /diagnostics message: {exc}")
                 continue
-            self.diagnostics.log(_dumps(msg), log_time=_stamp_ns(msg))
+            self.diagnostics.log(dumps(msg), log_time=stamp_ns(msg))
             self.diagnostics_sent += 1
             sent += 1
         return sent
 
-    def _send_deviation(self) -> int:
-        """x - r from the newest position (the plant's true state, else the CCD sample,
-        as on a rig) and the newest command's target."""
-        pos, source = self.sources[topics.STATE].last, "plant state"
-        if pos is None:
-            pos, source = self.sources[topics.POSITION].last, "CCD sample"
-        cmd = self.sources[topics.COMMAND].last
-        if pos is None or cmd is None:
-            return 0
-        x, r = pos["position"], cmd["target"]
-        msg = {
-            "header": pos["header"],
-            "deviation": None if x is None or r is None else x - r,
-            "position": x,
-            "target": r,
-            "position_source": source,
-        }
-        self.deviation.log(_dumps(msg), log_time=_stamp_ns(msg))
-        self.deviation_sent += 1
-        return 1
-
     def counts(self) -> dict[str, int]:
         """Messages sent so far, by channel."""
         out = {t: s.sent for t, s in self.sources.items()}
-        out[DEVIATION] = self.deviation_sent
+        out.update(self.derived_sent)
         out[topics.DIAGNOSTICS] = self.diagnostics_sent
         return out
+
+    def traced_counts(self) -> dict[str, int]:
+        """Messages taken from the loop trace so far, by topic (msbs_bringup.live_feed)."""
+        return {t: s.traced for t, s in self.sources.items()}
 
     def close(self) -> None:
         """Stop the server (its clients are disconnected) and log what was sent."""
         self._timer.cancel()
         self.server.stop()
         text = ", ".join(f"{t}={n}" for t, n in self.counts().items())
-        self.get_logger().info(f"live view stopped; sent {text}")
+        traced = ", ".join(f"{t}={n}" for t, n in self.traced_counts().items() if n)
+        self.get_logger().info(
+            f"live view stopped; sent {text}; from the loop trace {traced or 'none'}"
+        )
 
     def destroy_node(self) -> None:
         """Destroy the hidden input node too."""
         self._inputs.destroy_node()
         super().destroy_node()
-
-
-def _dumps(obj: dict[str, Any]) -> bytes:
-    # allow_nan=False: a NaN that slipped past _clean fails here, not in the client.
-    return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -396,9 +396,10 @@ def _recorder_argv(args: argparse.Namespace) -> list[str]:
     return argv
 
 
-def _live_argv(args: argparse.Namespace) -> list[str]:
-    """The live view's command (msbs_bringup.live_view_node) on port --live; a port that
-    is not free is refused (RunError) before anything starts, unless --dry-run."""
+def _live_argv(args: argparse.Namespace, dof: int = 1) -> list[str]:
+    """The live view's command (msbs_bringup.live_view_node) on port --live, serving the
+    loop of `dof` (6: the 6-DOF graph's, run_dof6); a port that is not free is refused
+    (RunError) before anything starts, unless --dry-run."""
     port = int(args.live)
     if not 1 <= port <= 65535:
         raise RunError(f"--live {port}: expected a TCP port 1-65535")
@@ -414,7 +415,13 @@ def _live_argv(args: argparse.Namespace) -> list[str]:
                 ) from None
         print(
             f"msbs run: live view on ws://127.0.0.1:{port} (Foxglove: Open connection, "
-            "Foxglove WebSocket; layout docs/foxglove/msbs-live-layout.json)",
+            "Foxglove WebSocket; "
+            + (
+                "layout docs/foxglove/msbs-live-layout.json)"
+                if dof == 1
+                else "the 6-DOF channels: docs/live-view.md)"
+            ),
             file=sys.stderr,
         )
-    return [str(executable("msbs_bringup", "live_view")), "--ros-args", "-p", f"port:={port}"]
+    argv = [str(executable("msbs_bringup", "live_view")), "--ros-args", "-p", f"port:={port}"]
+    return argv + (["-p", f"dof:={dof}"] if dof != 1 else [])

@@ -24,14 +24,13 @@ e . L / J_xx: equal to rounding); `wall_s` and the real-time factor are the grap
 the processes' start (`cpu_s` 0: the CPU is the nodes').
 
 Exit codes: 0 held; 1 a node failed, or the graph stalled (no step for the timeout); 2 a
-refused option or parameter (including a node's start-up refusal: its line is printed);
-3 the loop lost the rod (named on stderr; in real time also the verdict's failures: the
-plant's e-stop, its safe policy, a lost node, late commands). --live is refused with --dof 6
-for now; --respawn, --params-file and --write-params in real time (they are lockstep's
-only so far), --respawn with --compose all (the loop is one process there: the plant's,
-never started again), --rig with --lockstep (on a rig the run is real time:
-run_dof6_realtime), and --compose other than none with --lockstep (real time takes all,
-pairs and none).
+refused option or parameter (including a node's start-up refusal: its line is printed); 3
+the loop lost the rod (named on stderr; in real time also the verdict's failures: the
+plant's e-stop, its safe policy, a lost node, late commands). Refused: --respawn,
+--params-file and --write-params in real time (they are lockstep's only so far), --respawn
+with --compose all (the loop is one process there: the plant's, never started again), --rig
+with --lockstep (on a rig the run is real time: run_dof6_realtime), and --compose other than
+none with --lockstep (real time takes all, pairs and none).
 
 `--write-params FILE` writes the four nodes' every parameter for these settings as a ros2
 parameter file (one section per node, each value with its unit and range: the one-axis
@@ -49,6 +48,11 @@ not one refusing its parameters) again, as the one-axis run does
 when those come), so the run completes, but with that node's state lost it no longer
 equals `msbs sim --dof 6`. `graph` says `restarts` (process -> how many) and
 `rejoined_at_step` (node -> the step it joined at, from its diagnostics), and `note`.
+`--live [PORT]` adds the live view in a process of its own (`live_view` with `dof:=6`:
+every axis, the references and deviations, the estimates, the ten coil voltages, served to
+Foxglove decimated to its rate_hz; msbs_bringup.live_dof6, docs/live-view.md), in lockstep
+and in real time; it only reads (never a loop topic's writer), the plant's step 0 does not
+wait for it, and it is stopped with the nodes (`_live`).
 `--bag DIR` records the run (msbs_bringup.record_dof6: the recorder node on the 6-DOF topics,
 the bag stamped with the run's settings, its counts checked against the steps; a loss is
 named and exits 1).
@@ -89,8 +93,8 @@ from msbs_report.verdict import EXIT_FAILED, EXIT_OK, EXIT_REFUSED
 
 __all__ = ["commands", "node_values", "run"]
 
-# Options of `msbs run` the 6-DOF graph does not take yet (dest -> option).
-_NOT_YET = {"live": "--live"}
+# Options of `msbs run` the 6-DOF graph does not take yet (dest -> option): none today.
+_NOT_YET: dict[str, str] = {}
 # Those it takes in lockstep only so far.
 _LOCKSTEP_ONLY = {
     "respawn": "--respawn",
@@ -215,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
     keep.add("wait_for")
     recording = None
     try:
-        cmds = commands(node_values(values, extra, tables, model, per_node, keep))
+        cmds = commands(node_values(values, extra, tables, model, per_node, keep)) + _live(args)
         if args.bag:
             full = record_dof6.full_parameters(values, extra, tables)
             recording = record_dof6.Recording(args, values, full)
@@ -231,6 +235,19 @@ def run(args: argparse.Namespace) -> int:
     print(f"msbs run: DDS domain {dds.describe()}", file=sys.stderr)
     with dds:
         return _run_graph(args, values, cmds, recording)
+
+
+def _live(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
+    """--live: the live view's process, the one-axis run's command serving the 6-DOF
+    topics (run_cmd._live_argv, RunError for a port that is taken). A process of its own
+    at normal scheduling: its Foxglove server and JSON encoding never share the loop's
+    interpreter or CPU priority; not in `wait_for` (step 0 never waits for it); after the
+    loop's processes in the list (started after them, stopped with them)."""
+    if getattr(args, "live", None) is None:
+        return []
+    from msbs_bringup.run_cmd import _live_argv  # run_cmd imports this module
+
+    return [("live_view", _live_argv(args, dof=6))]
 
 
 def _write_params(

@@ -47,6 +47,11 @@ per topic sent, recorded, lacking) and the recorder's CPU in `cpu_percent`. `msb
 and `msbs replay` read it as the runner judged the run (msbs_report.report_dof6). Not with
 --rig (refused: the bridge traces nothing yet).
 
+`--live [PORT]` adds the live view (run_dof6._live: its own process at normal scheduling,
+never in `wait_for`); composed, it takes the loop topics from the same loop trace's
+batches (msbs_bringup.live_feed), so a Foxglove client watching every channel makes the
+loop process send nothing more per step; its CPU is in `graph.cpu_percent.live_view`.
+
 The JSON or table is `msbs sim --dof 6`'s of the recorded series (a step a topic missed at
 the monitor repeats the one before it; the coil voltages are the ones the plant applied,
 from its states), plus `graph`: the steps, the wall time and the rate (steps per second of
@@ -97,6 +102,7 @@ from msbs_bringup.run_cmd import rig_address
 from msbs_bringup.run_dof6 import (
     EXIT_NODE_FAILED,
     _failed,
+    _live,
     _Monitor,
     _num,
     _result,
@@ -184,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
     groups = sixdof_layout(choice.compose, rig)
     recording = None
     try:
-        cmds = process_commands(params, groups, rows)
+        cmds = process_commands(params, groups, rows) + _live(args)
         if bag_wanted:  # the nodes' every parameter, as they ran (the bag says them)
             full = full_parameters(values, extra, tables)
             for name, p in params.items():

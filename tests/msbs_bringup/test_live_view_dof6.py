@@ -1,0 +1,254 @@
+"""The 6-DOF live view (`live_view` with dof:=6, msbs_bringup.live_dof6) as a Foxglove client
+sees it: `msbs run --dof 6 --lockstep --live` serves every axis, the references and
+deviations, the estimates and the ten coil voltages, each value the one the loop recorded
+for that step (the run's bag); a composed loop process's topics are taken from its loop
+trace, never by a reader of the loop topic; the view writes no loop topic."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import wait_until
+from test_live_view import WAIT_S, _advertised, _connect, _free_port, _message_data, _recv_json
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import ClientConnection, connect
+
+from msbs import topics
+from msbs_bag.fields import read_fields
+from msbs_bringup.live_dof6 import SOURCES
+
+STATE, POSE, CURRENT = topics.SIXDOF_STATE, topics.SIXDOF_POSE, topics.SIXDOF_CURRENT
+ESTIMATE, COMMAND = topics.SIXDOF_ESTIMATE, topics.SIXDOF_COMMAND
+DEVIATION = "/msbs/live/sixdof/deviation"
+# What each loop channel is checked in, against the bag: (step field, fields).
+CHECKED = {
+    STATE: (
+        "step",
+        (
+            *("pose.position.x", "pose.position.y", "pose.position.z", "pitch", "yaw"),
+            *("voltage", "current", "load_axes"),
+        ),
+    ),
+    POSE: ("sample_index", ("position.x", "position.y", "position.z", "pitch", "yaw")),
+    CURRENT: ("sample_index", ("current",)),
+    ESTIMATE: ("sample_index", ("estimate", "em_force")),
+    COMMAND: ("sample_index", ("voltage", "target", "demand", "achieved")),
+}
+
+
+def _subscribe_all(ws: ClientConnection, channels: dict[str, dict[str, Any]]) -> dict[int, str]:
+    """Subscribe to every advertised channel; subscription id -> topic."""
+    by_sub = {i: t for i, t in enumerate(channels, start=1)}
+    subs = [{"id": i, "channelId": channels[t]["id"]} for i, t in by_sub.items()]
+    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+    return by_sub
+
+
+def _get(msg: dict[str, Any], path: str) -> Any:
+    for name in path.split("."):
+        msg = msg[name]
+    return msg
+
+
+def _same(sent: Any, recorded: Any) -> bool:
+    """A sent JSON value equals the recorded one exactly (null for a NaN)."""
+    rec = np.atleast_1d(np.asarray(recorded, dtype=float))
+    got = np.atleast_1d(np.asarray([math.nan if v is None else v for v in np.atleast_1d(sent)]))
+    return bool(np.array_equal(got.astype(float), rec, equal_nan=True))
+
+
+def _run_live(argv: list[str], port: int) -> tuple[int, str, str, dict[str, list[Any]]]:
+    """Start `msbs run ... --live port`, subscribe to every channel, collect every message
+    until the run stops its nodes; (exit code, stdout, stderr, topic -> [(log ns, msg)])."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "msbs_bringup.cli", "run", *argv, "--live", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    got: dict[str, list[Any]] = {}
+    stdout = stderr = ""
+    try:
+        with _connect(f"ws://127.0.0.1:{port}", proc, 120.0) as ws:
+            _recv_json(ws, WAIT_S)  # serverInfo
+            channels = _advertised(ws, len(SOURCES) + 2)  # + deviation, diagnostics
+            by_sub = _subscribe_all(ws, channels)
+            got = {t: [] for t in channels}
+            deadline = time.monotonic() + 300
+            while time.monotonic() < deadline:
+                try:
+                    raw = ws.recv(timeout=1.0)
+                except TimeoutError:
+                    continue
+                except ConnectionClosed:
+                    break  # the live view stopped with the run
+                if isinstance(raw, bytes):
+                    sub, log_ns, msg = _message_data(raw)
+                    got[by_sub[sub]].append((log_ns, msg))
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return proc.returncode, stdout, stderr, got
+
+
+def _check_against_bag(got: dict[str, list[Any]], bag_dir: Path) -> dict[str, int]:
+    """Every message of each loop channel and of the deviation equals the bag's message
+    of its step, field for field; how many were checked per channel."""
+    wanted = {t: [key, *fields] for t, (key, fields) in CHECKED.items()}
+    recorded = read_fields(bag_dir, wanted)
+    checked: dict[str, int] = {}
+    for topic, (key, fields) in CHECKED.items():
+        rec = recorded[topic]
+        at = {int(k): i for i, k in enumerate(rec[key])}
+        for _log_ns, msg in got[topic]:
+            i = at[msg[key]]
+            for f in fields:
+                assert _same(_get(msg, f), rec[f][i]), (topic, f, msg[key])
+        checked[topic] = len(got[topic])
+    state, cmd = recorded[STATE], recorded[COMMAND]
+    s_at = {int(k): i for i, k in enumerate(state["step"])}
+    c_at = {int(k): i for i, k in enumerate(cmd["sample_index"])}
+    paths = ("pose.position.x", "pose.position.y", "pose.position.z", "pitch", "yaw")
+    for _log_ns, msg in got[DEVIATION]:
+        i, j = s_at[msg["step"]], c_at[msg["target_step"]]
+        assert msg["position_source"] == "plant state"
+        for a, (axis, path) in enumerate(zip(("x", "y", "z", "pitch", "yaw"), paths, strict=True)):
+            x, r = float(state[path][i]), float(cmd["target"][j][a])
+            assert msg[axis] == {"position": x, "target": r, "deviation": x - r}, (axis, msg)
+    checked[DEVIATION] = len(got[DEVIATION])
+    return checked
+
+
+def test_msbs_run_dof6_live_serves_every_axis_as_recorded(tmp_path: Path) -> None:
+    """A short lockstep 6-DOF run with --live and --bag: every loop channel and the
+    deviation arrived, each message equal to the bag's of its step; decimated (fewer than
+    the steps, in step order, logged at the step's sim time); the run and the live view
+    exited 0."""
+    port = _free_port()
+    out = tmp_path / "run"
+    argv = ["--dof", "6", "--lockstep", "--duration", "0.6", "--json", "--bag", str(out)]
+    argv += ["--set", "lockstep_timeout=60"]
+    code, stdout, stderr, got = _run_live(argv, port)
+    assert code == 0, stderr[-3000:]
+    assert json.loads(stdout)["graph"]["exit_codes"]["live_view"] == 0
+    missing = [t for t in (*CHECKED, DEVIATION) if not got.get(t)]
+    assert not missing, {t: len(v) for t, v in got.items()}
+    checked = _check_against_bag(got, out)
+    steps = round(0.6 / 0.5e-3)
+    for topic, (key, _fields) in CHECKED.items():
+        ks = [m[key] for _, m in got[topic]]
+        assert ks == sorted(ks) and len(ks) < steps, (topic, len(ks))
+        for log_ns, m in got[topic]:
+            st = m["header"]["stamp"]
+            assert log_ns == st["sec"] * 1_000_000_000 + st["nanosec"]
+    assert all(n > 0 for n in checked.values()), checked
+
+
+@pytest.fixture
+def live6(ros_context: Any) -> Iterator[Any]:
+    """A 6-DOF LiveView on a free port, spun in a thread of its own."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from msbs_bringup.live_view_node import LiveView
+
+    node = LiveView(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("port", value=0),
+            Parameter("rate_hz", value=50.0),
+            Parameter("dof", value=6),
+        ],
+    )
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    done = threading.Event()
+
+    def spin() -> None:
+        while not done.is_set():
+            executor.spin_once(timeout_sec=0.02)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        yield node
+    finally:
+        done.set()
+        thread.join(timeout=10)
+        node.close()
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+
+
+def test_traced_loop_topics_come_from_the_trace_and_the_view_writes_nothing(
+    live6: Any, make_node: Any, ros_context: Any
+) -> None:
+    """A loop trace in the graph (as a composed loop process sends it) carrying the plant
+    state: the view serves the traced state's values, has no reader of the state topic
+    (the loop's writer would publish every state to it) and no writer of any topic."""
+    from rclpy.serialization import serialize_message
+
+    from msbs_graph.qos import publisher_qos
+    from msbs_graph.trace import Tap
+    from msbs_interfaces.msg import SixDofPlantState
+
+    writer = make_node("fake_loop").create_publisher(SixDofPlantState, STATE, publisher_qos())
+    tap = Tap(ros_context)
+    index = tap.index(STATE, SixDofPlantState)
+    assert index is not None
+    k = 0
+
+    def publish_batch() -> None:
+        nonlocal k
+        for _ in range(40):  # 20 ms of 2 kHz states in one batch
+            m = SixDofPlantState()
+            m.step, m.pose.position.x, m.pitch = k, 1e-3 * k, -0.25
+            m.voltage = [float(c) + 0.5 for c in range(10)]
+            tap.add(index, k, serialize_message(m))
+            k += 1
+        tap.flush(time.monotonic_ns())
+
+    with connect(f"ws://127.0.0.1:{live6.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+        _recv_json(ws, WAIT_S)
+        channels = _advertised(ws, len(SOURCES) + 2)
+        by_sub = _subscribe_all(ws, {STATE: channels[STATE]})
+        got: list[dict[str, Any]] = []
+        deadline = time.monotonic() + WAIT_S
+        while len(got) < 3 and time.monotonic() < deadline:
+            publish_batch()
+            try:
+                raw = ws.recv(timeout=0.02)
+            except TimeoutError:
+                continue
+            if isinstance(raw, bytes):
+                sub, _log_ns, msg = _message_data(raw)
+                assert by_sub[sub] == STATE
+                got.append(msg)
+        assert len(got) >= 3, got
+        for msg in got:
+            assert msg["pose"]["position"]["x"] == 1e-3 * msg["step"]
+            assert msg["pitch"] == -0.25 and msg["voltage"] == [c + 0.5 for c in range(10)]
+        assert live6.traced_counts()[STATE] >= 3
+        assert live6.sources[STATE].input is None  # no reader of the loop topic itself
+        assert writer.get_subscription_count() == 0
+    view_nodes = [("live_view", "/"), ("_live_view_inputs", "/")]
+    for name, ns in view_nodes:
+        written = {t for t, _ in live6.get_publisher_names_and_types_by_node(name, ns)}
+        assert not written & {t for t, _ in SOURCES}, written
+    assert wait_until(lambda: live6.feed.input is None, WAIT_S)  # client gone: no reader
