@@ -269,10 +269,17 @@ def test_live_view_serves_the_loop_topics_decoded_and_decimated(live: Any, make_
 
         # Decimated: over a window of publishing as fast as this thread can, each channel
         # carries at most rate_hz a second (one per tick), far fewer than were published.
+        # Judged on the node's own count of what it sent over the window (on its steady
+        # clock it cannot tick faster than rate_hz), not on when messages reached this
+        # client: on a loaded machine the client reads a backlog late, in a burst. The
+        # window lasts 1 s and until a few ticks sent (the spin thread may be starved).
         first_k = loop.k
-        before = len(got[topics.STATE])
+        sent0 = live.counts()[topics.STATE]
         start = time.monotonic()
-        while time.monotonic() - start < 1.0:
+        deadline = start + WAIT_S
+        while time.monotonic() - start < 1.0 or (
+            live.counts()[topics.STATE] - sent0 < 3 and time.monotonic() < deadline
+        ):
             loop.publish()
             try:
                 raw = ws.recv(timeout=0.0005)
@@ -281,21 +288,25 @@ def test_live_view_serves_the_loop_topics_decoded_and_decimated(live: Any, make_
             if isinstance(raw, bytes):
                 sub, log_ns, msg = _message_data(raw)
                 got[by_sub[sub]].append((log_ns, msg))
+        sent = live.counts()[topics.STATE] - sent0
         window = time.monotonic() - start
         published = loop.k - first_k
-        # Drain what the ticks of the window sent.
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
+        assert 3 <= sent <= RATE_HZ * window + 2, (sent, window)
+        assert sent < published / 5, (sent, published)
+        # Drain what the ticks sent: every message the client got for a channel is one
+        # the node sent (the node's count bounds the client's).
+        end = time.monotonic() + WAIT_S
+        while len(got[topics.STATE]) < live.counts()[topics.STATE] and time.monotonic() < end:
             try:
                 raw = ws.recv(timeout=0.05)
             except TimeoutError:
-                break
+                continue
             if isinstance(raw, bytes):
                 sub, log_ns, msg = _message_data(raw)
                 got[by_sub[sub]].append((log_ns, msg))
-        sent = len(got[topics.STATE]) - before
-        assert 0 < sent <= RATE_HZ * (window + 0.5) + 2, (sent, window)
-        assert sent < published / 5, (sent, published)
+        assert len(got[topics.STATE]) <= live.counts()[topics.STATE]
+        # In tick order, the newest each tick: one writer's samples reach a best-effort
+        # reader in its publication order (an older one is dropped), so never an older one.
         steps = [m["step"] for _, m in got[topics.STATE]]
         assert steps == sorted(steps)  # the newest each tick, never an older one
         assert loop.pubs[topics.STATE].get_subscription_count() == 1
@@ -351,7 +362,7 @@ def test_msbs_run_live_serves_the_running_loops_values(tmp_path: Path) -> None:
         argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
     )
     got: dict[str, list[tuple[int, dict[str, Any]]]] = {topics.STATE: [], topics.ESTIMATE: []}
-    arrived: list[float] = []  # when each state message came [monotonic s]
+    subscribed = closed = 0.0
     try:
         with _connect(f"ws://127.0.0.1:{port}", proc, 120.0) as ws:
             _recv_json(ws, WAIT_S)  # serverInfo
@@ -367,6 +378,8 @@ def test_msbs_run_live_serves_the_running_loops_values(tmp_path: Path) -> None:
                     }
                 )
             )
+            subscribed = time.monotonic()
+            closed = subscribed
             # Until the run stops its nodes (the live view closes the connection).
             deadline = time.monotonic() + 300
             while time.monotonic() < deadline:
@@ -375,12 +388,11 @@ def test_msbs_run_live_serves_the_running_loops_values(tmp_path: Path) -> None:
                 except TimeoutError:
                     continue
                 except ConnectionClosed:
+                    closed = time.monotonic()
                     break
                 if isinstance(raw, bytes):
                     sub, log_ns, msg = _message_data(raw)
                     got[subs[sub]].append((log_ns, msg))
-                    if subs[sub] == topics.STATE:
-                        arrived.append(time.monotonic())
         stdout, stderr = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
@@ -404,8 +416,10 @@ def test_msbs_run_live_serves_the_running_loops_values(tmp_path: Path) -> None:
         i = at[msg["sample_index"]]
         assert msg["disturbance_estimate"] == float(est["disturbance_estimate"][i])
     # The newest state each tick, never an older one; decimated to the default 50 Hz
-    # (however fast the loaded machine ran the lockstep loop).
+    # (however fast the loaded machine ran the lockstep loop): every state that came was
+    # sent between the subscription and the connection's close, at most one per tick.
+    # Not judged on when they reached this client (a loaded client reads in bursts).
     steps = [m["step"] for _, m in got[topics.STATE]]
     assert steps == sorted(steps) and len(steps) < len(state["step"])
     rate = LIVE_PARAMS["rate_hz"].default
-    assert len(arrived) <= rate * (arrived[-1] - arrived[0]) + 5, (len(arrived), arrived[-1])
+    assert len(steps) <= rate * (closed - subscribed) + 2, (len(steps), closed - subscribed)
