@@ -187,27 +187,30 @@ class Allocator:
         """Eq. 23 from the tabulated `pp` (AllocationTable.entry) for the demand `w` (5) at
         the offset `d` (5) from its node, with the coils' `currents` (10): (references,
         voltages) as floats when inside the box of Eq. 24, else None (then `solve`)."""
-        n = len(currents)
-        if n != 10:
-            raise ValueError(f"the fast allocation takes 10 coil currents, got {n}")
         # z = (w, d_0 w, ..., d_4 w, I): one product gives I* and u = k_c I* + (r_hat - k_c) I.
         # Written out: a comprehension over 25 products costs twice the list display.
         w0, w1, w2, w3, w4 = w
         d0, d1, d2, d3, d4 = d
         # The doubles go to numpy through struct, into z's buffer (0.7 us for 40, np.array
-        # of a list 1.5-1.9; into the buffer, 0.35 us less than a new array of bytes).
-        _pack40(
-            self._z_buf, 0,
-            w0, w1, w2, w3, w4,
-            d0 * w0, d0 * w1, d0 * w2, d0 * w3, d0 * w4,
-            d1 * w0, d1 * w1, d1 * w2, d1 * w3, d1 * w4,
-            d2 * w0, d2 * w1, d2 * w2, d2 * w3, d2 * w4,
-            d3 * w0, d3 * w1, d3 * w2, d3 * w3, d3 * w4,
-            d4 * w0, d4 * w1, d4 * w2, d4 * w3, d4 * w4,
-            *currents,
-        )  # fmt: skip
+        # of a list 1.5-1.9; into the buffer, 0.35 us less than a new array of bytes). The
+        # count of currents is checked by the packing itself (no len() per cycle).
+        try:
+            _pack40(
+                self._z_buf, 0,
+                w0, w1, w2, w3, w4,
+                d0 * w0, d0 * w1, d0 * w2, d0 * w3, d0 * w4,
+                d1 * w0, d1 * w1, d1 * w2, d1 * w3, d1 * w4,
+                d2 * w0, d2 * w1, d2 * w2, d2 * w3, d2 * w4,
+                d3 * w0, d3 * w1, d3 * w2, d3 * w3, d3 * w4,
+                d4 * w0, d4 * w1, d4 * w2, d4 * w3, d4 * w4,
+                *currents,
+            )  # fmt: skip
+        except struct.error as exc:
+            raise ValueError(
+                f"the fast allocation takes 10 coil currents, got {len(currents)}"
+            ) from exc
         out: list[float] = pp.dot(self._z, out=self._out).tolist()
-        i_ref, u = out[:n], out[n:]
+        i_ref, u = out[:10], out[10:]
         if self.uniform:
             # |v| <= lim for every v, without a call of abs() per element.
             ul, il = self.u_lim, self.i_lim

@@ -243,6 +243,7 @@ class SixDofController:
         )
         est = SIXDOF_ESTIMATE_AXES[s.estimate_axes]
         self.est_gain = [s.estimate_gain if (a in est and a > 0) else 0.0 for a in range(5)]
+        self._lateral_gain = any(self.est_gain[1:])  # else the lateral extras are all 0.0
         self.cmd = SixDofCommand()
         self.estopped = False
         self._was_safe = True
@@ -309,13 +310,25 @@ class SixDofController:
         comp[0] = xc.compensation
         # The x pair's force per ampere at the measured pose (Eq. 21 on its two columns).
         g = gx[0] + d[0] * gx[1] + d[1] * gx[2] + d[2] * gx[3] + d[3] * gx[4] + d[4] * gx[5]
-        demand = [g * i_total]
-        gain = self.est_gain
-        for j, lp in enumerate(self.loops, start=1):
-            extra = gain[j] * estimates[j] if gain[j] else 0.0
-            comp[j] = extra
-            demand.append(lp.update(pose[j], hold[j]) + extra)
-        demand[2] += self.weight
+        # The four lateral loops written out, in their order (a loop with enumerate and the
+        # gains' lists cost ~0.7 us a cycle); an axis without an estimate gain adds 0.0.
+        if self._lateral_gain:
+            gain = self.est_gain
+            e1, e2, e3, e4 = (gain[j] * estimates[j] if gain[j] else 0.0 for j in range(1, 5))
+        else:
+            e1 = e2 = e3 = e4 = 0.0
+        comp[1] = e1
+        comp[2] = e2
+        comp[3] = e3
+        comp[4] = e4
+        ly, lz, lp, lw = self.loops
+        demand = [
+            g * i_total,
+            ly.update(pose[1], hold[1]) + e1,
+            lz.update(pose[2], hold[2]) + e2 + self.weight,
+            lp.update(pose[3], hold[3]) + e3,
+            lw.update(pose[4], hold[4]) + e4,
+        ]
         if ff is not None:  # the lift reference's feed-forward (y, z, pitch, yaw)
             for j in range(4):
                 demand[j + 1] += ff[j]
