@@ -5,6 +5,8 @@ topics were given; decimated to rate_hz, nothing taken for a channel nobody watc
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -32,18 +34,17 @@ RATE_HZ = 20.0
 WAIT_S = 30.0  # generous: discovery on a loaded 2-core machine takes seconds
 
 
-@pytest.fixture
-def live(ros_context: Any) -> Iterator[Any]:
-    """A LiveView on a free port (port 0), spun in a thread of its own."""
+@contextlib.contextmanager
+def spun_live_view(ros_context: Any, **params: object) -> Iterator[Any]:
+    """A LiveView with these parameters (port 0: a free port), spun in a thread of its
+    own; closed and destroyed on exit."""
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
     from msbs_bringup.live_view_node import LiveView
 
-    node = LiveView(
-        context=ros_context,
-        parameter_overrides=[Parameter("port", value=0), Parameter("rate_hz", value=RATE_HZ)],
-    )
+    overrides = [Parameter(name, value=value) for name, value in {"port": 0, **params}.items()]
+    node = LiveView(context=ros_context, parameter_overrides=overrides)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     done = threading.Event()
@@ -63,6 +64,13 @@ def live(ros_context: Any) -> Iterator[Any]:
         executor.remove_node(node)
         node.destroy_node()
         executor.shutdown()
+
+
+@pytest.fixture
+def live(ros_context: Any) -> Iterator[Any]:
+    """A LiveView on a free port (port 0), spun in a thread of its own."""
+    with spun_live_view(ros_context, rate_hz=RATE_HZ) as node:
+        yield node
 
 
 class Loop:
@@ -216,17 +224,7 @@ def test_live_view_serves_the_loop_topics_decoded_and_decimated(live: Any, make_
         assert sum(live.counts().values()) == 0
         assert all(s.input is None for s in live.sources.values())
 
-        by_sub = {i: c["topic"] for i, c in enumerate(channels.values(), start=1)}
-        ws.send(
-            json.dumps(
-                {
-                    "op": "subscribe",
-                    "subscriptions": [
-                        {"id": i, "channelId": channels[t]["id"]} for i, t in by_sub.items()
-                    ],
-                }
-            )
-        )
+        by_sub = _subscribe(ws, channels)
         got: dict[str, list[tuple[int, dict[str, Any]]]] = {t: [] for t in want}
         deadline = time.monotonic() + WAIT_S
         while not all(got.values()) and time.monotonic() < deadline:
@@ -348,40 +346,49 @@ def _connect(url: str, proc: subprocess.Popen[str], timeout_s: float) -> ClientC
             time.sleep(0.1)  # not yet listening: poll again (bounded above)
 
 
-def test_msbs_run_live_serves_the_running_loops_values(tmp_path: Path) -> None:
-    """`msbs run --live` (lockstep, with a bag): every plant state and estimate the live
-    view sent is the one the loop published for that step, field for field (the bag)."""
-    import msbs_bag as bag
+@dataclasses.dataclass
+class LiveRun:
+    """What `run_with_live` saw: the run's exit code and output, every message of the
+    channels subscribed (topic -> [(log time ns, message)]), and when the subscription
+    went out and the connection closed [monotonic s]."""
 
+    code: int
+    stdout: str
+    stderr: str
+    got: dict[str, list[tuple[int, dict[str, Any]]]]
+    subscribed: float
+    closed: float
+
+
+def _subscribe(ws: ClientConnection, channels: dict[str, dict[str, Any]]) -> dict[int, str]:
+    """Subscribe to `channels` (topic -> advertised channel); subscription id -> topic."""
+    by_sub = dict(enumerate(channels, start=1))
+    subs = [{"id": i, "channelId": channels[t]["id"]} for i, t in by_sub.items()]
+    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+    return by_sub
+
+
+def run_with_live(argv: list[str], channels: int, watch: tuple[str, ...] | None) -> LiveRun:
+    """`msbs run *argv --live PORT` (a free port): once its `channels` channels are
+    advertised, subscribe to those of `watch` (None: every one) and take every message
+    until the run stops its nodes (the live view closes the connection)."""
     port = _free_port()
-    out = tmp_path / "run"
-    argv = [sys.executable, "-m", "msbs_bringup.cli", "run", "--json", "--quiet"]
-    argv += ["--lockstep", "--set", "lockstep_timeout=60", "--duration", "2"]
-    argv += ["--live", str(port), "--bag", str(out)]
+    cmd = [sys.executable, "-m", "msbs_bringup.cli", "run", *argv, "--live", str(port)]
     proc = subprocess.Popen(
-        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
     )
-    got: dict[str, list[tuple[int, dict[str, Any]]]] = {topics.STATE: [], topics.ESTIMATE: []}
+    got: dict[str, list[tuple[int, dict[str, Any]]]] = {}
     subscribed = closed = 0.0
+    stdout = stderr = ""
     try:
         with _connect(f"ws://127.0.0.1:{port}", proc, 120.0) as ws:
             _recv_json(ws, WAIT_S)  # serverInfo
-            channels = _advertised(ws, 8)
-            subs = {1: topics.STATE, 2: topics.ESTIMATE}
-            ws.send(
-                json.dumps(
-                    {
-                        "op": "subscribe",
-                        "subscriptions": [
-                            {"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()
-                        ],
-                    }
-                )
-            )
-            subscribed = time.monotonic()
-            closed = subscribed
-            # Until the run stops its nodes (the live view closes the connection).
-            deadline = time.monotonic() + 300
+            advertised = _advertised(ws, channels)
+            chosen = {t: c for t, c in advertised.items() if watch is None or t in watch}
+            by_sub = _subscribe(ws, chosen)
+            got = {t: [] for t in chosen}
+            subscribed = closed = time.monotonic()
+            deadline = subscribed + 300
             while time.monotonic() < deadline:
                 try:
                     raw = ws.recv(timeout=1.0)
@@ -392,13 +399,27 @@ def test_msbs_run_live_serves_the_running_loops_values(tmp_path: Path) -> None:
                     break
                 if isinstance(raw, bytes):
                     sub, log_ns, msg = _message_data(raw)
-                    got[subs[sub]].append((log_ns, msg))
+                    got[by_sub[sub]].append((log_ns, msg))
         stdout, stderr = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == 0, stderr[-3000:]
+    return LiveRun(proc.returncode, stdout, stderr, got, subscribed, closed)
+
+
+def test_msbs_run_live_serves_the_running_loops_values(tmp_path: Path) -> None:
+    """`msbs run --live` (lockstep, with a bag): every plant state and estimate the live
+    view sent is the one the loop published for that step, field for field (the bag)."""
+    import msbs_bag as bag
+
+    out = tmp_path / "run"
+    argv = ["--json", "--quiet", "--lockstep", "--set", "lockstep_timeout=60"]
+    argv += ["--duration", "2", "--bag", str(out)]
+    ran = run_with_live(argv, 8, (topics.STATE, topics.ESTIMATE))
+    got, stdout, stderr = ran.got, ran.stdout, ran.stderr
+    subscribed, closed = ran.subscribed, ran.closed
+    assert ran.code == 0, stderr[-3000:]
     summary = json.loads(stdout)
     assert summary["exit_codes"]["live_view"] == 0
     assert all(got.values()), {t: len(v) for t, v in got.items()}

@@ -8,11 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
-import subprocess
-import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,9 +16,16 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest import wait_until
-from test_live_view import WAIT_S, _advertised, _connect, _free_port, _message_data, _recv_json
-from websockets.exceptions import ConnectionClosed
-from websockets.sync.client import ClientConnection, connect
+from test_live_view import (
+    WAIT_S,
+    _advertised,
+    _message_data,
+    _recv_json,
+    _subscribe,
+    run_with_live,
+    spun_live_view,
+)
+from websockets.sync.client import connect
 
 from msbs import topics
 from msbs_bag.fields import read_fields
@@ -48,14 +50,6 @@ CHECKED = {
 }
 
 
-def _subscribe_all(ws: ClientConnection, channels: dict[str, dict[str, Any]]) -> dict[int, str]:
-    """Subscribe to every advertised channel; subscription id -> topic."""
-    by_sub = {i: t for i, t in enumerate(channels, start=1)}
-    subs = [{"id": i, "channelId": channels[t]["id"]} for i, t in by_sub.items()]
-    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-    return by_sub
-
-
 def _get(msg: dict[str, Any], path: str) -> Any:
     for name in path.split("."):
         msg = msg[name]
@@ -67,43 +61,6 @@ def _same(sent: Any, recorded: Any) -> bool:
     rec = np.atleast_1d(np.asarray(recorded, dtype=float))
     got = np.atleast_1d(np.asarray([math.nan if v is None else v for v in np.atleast_1d(sent)]))
     return bool(np.array_equal(got.astype(float), rec, equal_nan=True))
-
-
-def _run_live(argv: list[str], port: int) -> tuple[int, str, str, dict[str, list[Any]]]:
-    """Start `msbs run ... --live port`, subscribe to every channel, collect every message
-    until the run stops its nodes; (exit code, stdout, stderr, topic -> [(log ns, msg)])."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "msbs_bringup.cli", "run", *argv, "--live", str(port)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
-    got: dict[str, list[Any]] = {}
-    stdout = stderr = ""
-    try:
-        with _connect(f"ws://127.0.0.1:{port}", proc, 120.0) as ws:
-            _recv_json(ws, WAIT_S)  # serverInfo
-            channels = _advertised(ws, len(SOURCES) + 2)  # + deviation, diagnostics
-            by_sub = _subscribe_all(ws, channels)
-            got = {t: [] for t in channels}
-            deadline = time.monotonic() + 300
-            while time.monotonic() < deadline:
-                try:
-                    raw = ws.recv(timeout=1.0)
-                except TimeoutError:
-                    continue
-                except ConnectionClosed:
-                    break  # the live view stopped with the run
-                if isinstance(raw, bytes):
-                    sub, log_ns, msg = _message_data(raw)
-                    got[by_sub[sub]].append((log_ns, msg))
-        stdout, stderr = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    return proc.returncode, stdout, stderr, got
 
 
 def _check_against_bag(got: dict[str, list[Any]], bag_dir: Path) -> dict[str, int]:
@@ -139,13 +96,13 @@ def test_msbs_run_dof6_live_serves_every_axis_as_recorded(tmp_path: Path) -> Non
     deviation arrived, each message equal to the bag's of its step; decimated (fewer than
     the steps, in step order, logged at the step's sim time); the run and the live view
     exited 0."""
-    port = _free_port()
     out = tmp_path / "run"
     argv = ["--dof", "6", "--lockstep", "--duration", "0.6", "--json", "--bag", str(out)]
     argv += ["--set", "lockstep_timeout=60"]
-    code, stdout, stderr, got = _run_live(argv, port)
-    assert code == 0, stderr[-3000:]
-    assert json.loads(stdout)["graph"]["exit_codes"]["live_view"] == 0
+    ran = run_with_live(argv, len(SOURCES) + 2, None)  # + the deviation, /diagnostics
+    got = ran.got
+    assert ran.code == 0, ran.stderr[-3000:]
+    assert json.loads(ran.stdout)["graph"]["exit_codes"]["live_view"] == 0
     missing = [t for t in (*CHECKED, DEVIATION) if not got.get(t)]
     assert not missing, {t: len(v) for t, v in got.items()}
     checked = _check_against_bag(got, out)
@@ -162,38 +119,8 @@ def test_msbs_run_dof6_live_serves_every_axis_as_recorded(tmp_path: Path) -> Non
 @pytest.fixture
 def live6(ros_context: Any) -> Iterator[Any]:
     """A 6-DOF LiveView on a free port, spun in a thread of its own."""
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.parameter import Parameter
-
-    from msbs_bringup.live_view_node import LiveView
-
-    node = LiveView(
-        context=ros_context,
-        parameter_overrides=[
-            Parameter("port", value=0),
-            Parameter("rate_hz", value=50.0),
-            Parameter("dof", value=6),
-        ],
-    )
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    done = threading.Event()
-
-    def spin() -> None:
-        while not done.is_set():
-            executor.spin_once(timeout_sec=0.02)
-
-    thread = threading.Thread(target=spin, daemon=True)
-    thread.start()
-    try:
+    with spun_live_view(ros_context, rate_hz=50.0, dof=6) as node:
         yield node
-    finally:
-        done.set()
-        thread.join(timeout=10)
-        node.close()
-        executor.remove_node(node)
-        node.destroy_node()
-        executor.shutdown()
 
 
 def test_traced_loop_topics_come_from_the_trace_and_the_view_writes_nothing(
@@ -227,7 +154,7 @@ def test_traced_loop_topics_come_from_the_trace_and_the_view_writes_nothing(
     with connect(f"ws://127.0.0.1:{live6.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
         _recv_json(ws, WAIT_S)
         channels = _advertised(ws, len(SOURCES) + 2)
-        by_sub = _subscribe_all(ws, {STATE: channels[STATE]})
+        by_sub = _subscribe(ws, {STATE: channels[STATE]})
         got: list[dict[str, Any]] = []
         deadline = time.monotonic() + WAIT_S
         while len(got) < 3 and time.monotonic() < deadline:
