@@ -49,7 +49,13 @@ from msbs.sixdof.loop_check import CONTROLLER, SixDofLoopGuard
 from msbs.sixdof.step import lift_reference_of
 from msbs.sixdof.support import LIFT_PARAMS, LiftReference
 from msbs.sixdof.table import WrenchTable
-from msbs.sixdof.warmup import WarmTable, start_poses, warm_controller, warm_table
+from msbs.sixdof.warmup import (
+    WarmTable,
+    start_poses,
+    warm_controller,
+    warm_table,
+    working_poses,
+)
 from msbs.topics import SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_ESTIMATE, SIXDOF_POSE
 from msbs_graph import wire
 from msbs_graph.loop_guard import WholeLoopGuard
@@ -87,13 +93,16 @@ def build_controller(
 
 def warmed_controller(values: dict[str, Value]) -> SixDofController:
     """`build_controller(values)` with its start-up warmed (msbs.sixdof.warmup): the K
-    table's nodes where the rod starts or rests and the allocation's computed, every path
-    of the update run once on a throwaway; the controller returned is fresh (no state of
-    the warm-up) on a WarmTable of them, its numbers the offline loop's bit for bit."""
+    table's nodes where the rod starts, rests and works (about its target) and the
+    allocation's computed, every path of the update run once on a throwaway; the
+    controller returned is fresh (no state of the warm-up) on a WarmTable of them, its
+    numbers the offline loop's bit for bit."""
     throwaway = build_controller(values)
     s = throwaway.settings
     poses = start_poses(throwaway.table, (s.model.x0, s.x.gains.target), s.target_z)
-    warm_table(throwaway.table, poses)
+    target = [s.x.gains.target, s.target_y, s.target_z, s.target_pitch, s.target_yaw]
+    work = working_poses(throwaway.table, [s.model.x0, *target[1:]], target)
+    warm_table(throwaway.table, poses + work)
     fresh = build_controller(values, WarmTable(throwaway.table, s.table))
     warm_controller(throwaway, fresh, poses)
     return fresh

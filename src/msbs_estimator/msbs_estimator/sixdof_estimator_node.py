@@ -42,7 +42,13 @@ from msbs.sixdof.loop_check import ESTIMATOR, SixDofLoopGuard
 from msbs.sixdof.params import SIXDOF_TABLE, SixDofSettings
 from msbs.sixdof.pose import axis_from_angles
 from msbs.sixdof.table import WRENCH_TABLE_PARAMS, WrenchTable, WrenchTableSettings, hover_pose
-from msbs.sixdof.warmup import WarmTable, start_poses, warm_estimator, warm_table
+from msbs.sixdof.warmup import (
+    WarmTable,
+    start_poses,
+    warm_estimator,
+    warm_table,
+    working_poses,
+)
 from msbs.sixdof.wrench import WrenchModel
 from msbs.topics import SIXDOF_CURRENT, SIXDOF_ESTIMATE, SIXDOF_POSE
 from msbs_graph import wire
@@ -79,14 +85,16 @@ def build_estimator(values: dict[str, Value], table: WrenchTable | None = None) 
 
 def warmed_estimator(values: dict[str, Value]) -> SixDofEstimator:
     """`build_estimator(values)` with its start-up warmed (msbs.sixdof.warmup): the K
-    table's nodes where the rod starts or rests computed, every path of the update run
-    once on a throwaway; the estimator returned is fresh (no state of the warm-up) on a
-    WarmTable of those nodes, its estimates the offline loop's bit for bit."""
+    table's nodes where the rod starts, rests and works (about the hover pose) computed,
+    every path of the update run once on a throwaway; the estimator returned is fresh (no
+    state of the warm-up) on a WarmTable of those nodes, its estimates the offline loop's
+    bit for bit."""
     throwaway = build_estimator(values)
     table = throwaway.table
     model = SixDofSettings.from_values(values)
-    poses = start_poses(table, (model.x0, float(hover_pose(model)[0])))
-    warm_table(table, poses)
+    hover = [float(v) for v in hover_pose(model)]
+    poses = start_poses(table, (model.x0, hover[0]))
+    warm_table(table, poses + working_poses(table, [model.x0, *hover[1:]], hover))
     warm_estimator(throwaway, poses)
     return build_estimator(values, WarmTable(table, WrenchTableSettings.from_values(values)))
 

@@ -70,8 +70,8 @@ from msbs.sixdof.pose import quat_from_angles, rotation_matrix
 from msbs.sixdof.sensor import CoilCurrentSensor, CoilCurrentSettings
 from msbs.sixdof.step import SixDofPlantSide, support_of
 from msbs.sixdof.support import SUPPORT_PARAMS
-from msbs.sixdof.table import WRENCH_TABLE_PARAMS, WrenchTableSettings
-from msbs.sixdof.warmup import WarmTable
+from msbs.sixdof.table import WRENCH_TABLE_PARAMS, WrenchTableSettings, hover_pose
+from msbs.sixdof.warmup import WarmTable, warm_table, working_poses
 from msbs.topics import CLOCK, SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_LOOP_LINKS, SIXDOF_STATE
 from msbs_graph import wire
 from msbs_graph.coil_intake import CoilIntake
@@ -194,6 +194,11 @@ class SixDofPlantNode(LoopNode):
             rotation_matrix(cast(NDArray[np.float64], q)).dot(rod.w)
             rod.table.matrix(rod.pose).dot(np.array(rod.currents))
             world_loads([1e-3] * 5, lambda: rod.axis)
+        # The nodes of the rod's way from its start to hover and of its swings there
+        # (msbs.sixdof.warmup.working_poses: a node first met in a period costs 1-2 ms).
+        hover = [float(v) for v in hover_pose(settings)]
+        start = [float(at[0][0]), float(at[0][1]), float(at[0][2]), *hover[3:]]
+        warm_table(rod.table, working_poses(rod.table, start, hover))
         warm_codecs(SixDofPlantState, CoilCurrents, CoilCommands)
         return WarmTable(rod.table, table_settings)
 

@@ -34,7 +34,15 @@ from msbs.sixdof.estimation import SixDofEstimator
 from msbs.sixdof.support import SUPPORT_PARAMS
 from msbs.sixdof.table import Node, WrenchTable, WrenchTableSettings
 
-__all__ = ["WarmTable", "start_poses", "warm_controller", "warm_estimator", "warm_table"]
+__all__ = [
+    "WarmTable",
+    "node_pool",
+    "start_poses",
+    "warm_controller",
+    "warm_estimator",
+    "warm_table",
+    "working_poses",
+]
 
 # The lowest rest height a support may hold the rod at (SUPPORT_PARAMS' support_z range).
 _REST_Z_MIN = float(SUPPORT_PARAMS["support_z"].lo or 0.0)
@@ -42,9 +50,12 @@ _REST_Z_MIN = float(SUPPORT_PARAMS["support_z"].lo or 0.0)
 
 class WarmTable(WrenchTable):
     """The K table of `warmed` (a WrenchTable of the same model, origin and spacing) handed
-    the nodes its warm-up computed: each is taken on its first use, so `nodes` and
+    the nodes its warm-up computed, and those of every other table of the process on the
+    same grid (`node_pool`): each is taken on its first use, so `nodes` and
     `condition_max` count the nodes this loop used, as a cold table's do (a node is a pure
-    function of its key: the same numbers either way)."""
+    function of its key: the same numbers either way). A node it computes itself goes to
+    the pool: in one process (`--compose all`) the plant, the estimator and the
+    controller compute each node once, not three times."""
 
     __slots__ = ("_spare",)
 
@@ -52,11 +63,32 @@ class WarmTable(WrenchTable):
         super().__init__(warmed.model, np.array(warmed.origin), settings)
         if self.inv != warmed.inv:
             raise ValueError("WarmTable: the warmed table has another node spacing")
-        self._spare: dict[tuple[int, int, int, int, int], Node] = dict(warmed.nodes_map)
+        self._spare = node_pool(self)
+        self._spare.update(warmed.nodes_map)
 
     def _make(self, key: tuple[int, int, int, int, int]) -> Node:
-        node = self._spare.pop(key, None)
-        return super()._make(key) if node is None else node
+        node = self._spare.get(key)
+        if node is None:
+            node = self._spare[key] = super()._make(key)
+        return node
+
+
+# The process's K-table nodes, one dict per grid (`_grid`): a node is a pure function of
+# the model, the origin, the spacing and its key.
+_POOL: dict[tuple[object, ...], dict[tuple[int, int, int, int, int], Node]] = {}
+
+
+def _grid(table: WrenchTable) -> tuple[object, ...]:
+    """What a table's nodes are a function of, besides their keys (the pool's key)."""
+    m, c = table.model, table.model.coils
+    arrays = (c.centres, c.axes, c.radii, c.turns)
+    return (m.q_m, m.half, tuple(table.origin), table.inv, *(a.tobytes() for a in arrays))
+
+
+def node_pool(table: WrenchTable) -> dict[tuple[int, int, int, int, int], Node]:
+    """The nodes computed in this process on `table`'s grid (its model, origin and
+    spacing), by key; tables on the same grid share them (WarmTable, warm_table)."""
+    return _POOL.setdefault(_grid(table), {})
 
 
 def start_poses(table: WrenchTable, xs: Iterable[float], z_top: float = 0.0) -> list[list[float]]:
@@ -67,10 +99,48 @@ def start_poses(table: WrenchTable, xs: Iterable[float], z_top: float = 0.0) -> 
     return [[x, 0.0, z_top - j * h, 0.0, 0.0] for x in dict.fromkeys(xs) for j in range(n + 1)]
 
 
+# How far the loop's pose strays about its target, in table cells of each axis (x, y, z,
+# pitch, yaw), with room to spare: the demo's largest swings are 4.7 mm peak to peak in x
+# (random x-load, DFCF: +-10 cells of 0.25 mm), 0.72 mm in z and 0.65 in y (the aero load:
+# 3 cells) and 10 mrad in pitch (the pitch step: 4 cells of 2.5 mrad).
+WORK_MARGIN_CELLS = (12, 4, 4, 5, 5)
+
+
+def working_poses(
+    table: WrenchTable, start: Sequence[float], target: Sequence[float]
+) -> list[list[float]]:
+    """Poses, one per table node, along each axis through `target` (x, y, z, pitch, yaw):
+    from `start`'s coordinate to the target's and WORK_MARGIN_CELLS beyond both; the x
+    line also a cell above and below the target's z (the rod hangs a little under it).
+
+    Why: a node the loop meets first in real time costs 1-2 ms (eleven exact wrench
+    evaluations) inside a 0.5 ms period. In a 4 s square-load run at 2 kHz the composed
+    graph computed about 30 nodes on each of its three tables and skipped 235 periods;
+    the rod's path from its start to the target and its swings about it are where they
+    lie, so they are computed before the start. About 170 nodes, 0.2 s, once a process."""
+    steps = [1.0 / i for i in table.inv]
+    poses: list[list[float]] = []
+    for axis, margin in enumerate(WORK_MARGIN_CELLS):
+        h = steps[axis]
+        lo = min(start[axis], target[axis]) - margin * h
+        n = round((max(start[axis], target[axis]) + margin * h - lo) / h)
+        for dz in (-1, 0, 1) if axis == 0 else (0,):
+            for j in range(n + 1):
+                pose = [float(v) for v in target]
+                pose[axis] = lo + j * h
+                pose[2] += dz * steps[2]
+                poses.append(pose)
+    return poses
+
+
 def warm_table(table: WrenchTable, poses: Iterable[Sequence[float]]) -> None:
-    """Compute the table's node of each pose now (the cache its loop reads)."""
+    """Compute the table's node of each pose now (the cache its loop reads), taking those
+    another table of the process has computed (`node_pool`), and pool its own."""
+    pool = node_pool(table)
+    table.nodes_map.update(pool)
     for pose in poses:
         table.node(pose)
+    pool.update(table.nodes_map)
 
 
 def warm_controller(
