@@ -163,7 +163,6 @@ class EmulatorBase:
         self.refused: dict[str, int] = {}  # datagrams refused, by reason
         self.host = udp.resolve(cfg.host_address, cfg.host_port)
         self._stop = threading.Event()
-        self._buf = bytearray(rp.RECV_BUFFER)
         self._t0 = time.monotonic_ns()
         self.cmd: Any = None  # newest accepted command
         self.step_cmd: Any = None  # lockstep: the command answering step k
@@ -396,16 +395,17 @@ class EmulatorBase:
 
     # -- receive ----------------------------------------------------------------------
     def _drain(self, now: int) -> None:
-        buf = self._buf
+        recv = self.sock.recvfrom
         for _ in range(1024):
             try:
-                n, src = self.sock.recvfrom_into(buf)
+                # Into new bytes at once (recvfrom_into a buffer, then a copy, cost more).
+                data, src = recv(rp.RECV_BUFFER)
             except BlockingIOError:
                 return
             except OSError:
                 self.counters.commands_rejected += 1
                 return
-            self._on_raw(bytes(buf[:n]), src, now)
+            self._on_raw(data, src, now)
 
     def _refuse(self, reason: str, text: str) -> None:
         """A datagram refused for `reason` (counted); a peer this rig cannot serve (another

@@ -63,6 +63,9 @@ from msbs_rig.params import EMULATOR_PARAMS, check_fields, default
 
 __all__ = ["Emulator6Config", "RigEmulator6"]
 
+# The stats' split of the CPU per step (sampling, the model) times one period in this many.
+_SPLIT_EVERY = 8
+
 
 @dataclass
 class Emulator6Config:
@@ -155,7 +158,10 @@ class RigEmulator6(EmulatorBase):
         on_support = v.get("support", "none") != "none"
         self._held_from = round(lifted / plant.dt) if on_support else 0
         self.extremes = [math.inf, -math.inf, 0.0, 0.0]  # x min, x max, |y| max, |z| max
-        self.cpu_ns = [0, 0]  # thread CPU [ns] in _send_sample (with its send), _advance
+        # Thread CPU [ns] in _send_sample (with its send) and _advance, and the calls timed:
+        # one period in _SPLIT_EVERY (a thread clock read is a system call, ~1.2 us each).
+        self.cpu_ns = [0, 0]
+        self.cpu_timed = [0, 0]
         now = time.monotonic_ns()
         self.tx_faults = FaultInjector(cfg.faults, now, now + round(cfg.silence_at * 1e9))
         # No fault configured (the 6-DOF rig takes no FAULT at run time: its faults are the
@@ -220,9 +226,10 @@ class RigEmulator6(EmulatorBase):
             "rate_hz": rate,
             "cpu_per_step_us": cpu,
             # Of it: sampling and sending SAMPLE k, and stepping the model (the rest is
-            # receiving, HELLO and STATUS, and waiting in select()).
-            "cpu_sample_us": self.cpu_ns[0] / steps / 1e3 if steps else math.nan,
-            "cpu_step_us": self.cpu_ns[1] / steps / 1e3 if steps else math.nan,
+            # receiving, HELLO and STATUS, and waiting); each the mean over the periods
+            # timed (one in _SPLIT_EVERY).
+            "cpu_sample_us": self._cpu_us(0) if steps else math.nan,
+            "cpu_step_us": self._cpu_us(1) if steps else math.nan,
             "estop_reason": self.guard.estop_reason,
             "stale_commands": self.stale_commands,
             "faults": self.tx_faults.cfg.describe(),
@@ -290,7 +297,7 @@ class RigEmulator6(EmulatorBase):
         plant = self.plant
         if self._run_from is None:
             self._run_from = (plant.k - 1, time.monotonic_ns(), time.process_time())
-            self.cpu_ns = [0, self.cpu_ns[1]]  # the waiting's samples left out
+            self.cpu_ns[0] = self.cpu_timed[0] = 0  # the waiting's samples left out
         if not plant.in_gap:
             if self.left_gap_at < 0:
                 self.left_gap_at = plant.k
@@ -326,9 +333,13 @@ class RigEmulator6(EmulatorBase):
     def _advance(self, timed_out: bool = False) -> None:
         """Step the plant over one period with the guard's ten voltages (lockstep timeout:
         0 V on all ten outside the guard, as the one-axis emulator)."""
-        t0 = time.thread_time_ns()
-        self._step(timed_out)
-        self.cpu_ns[1] += time.thread_time_ns() - t0
+        if self.plant.k % _SPLIT_EVERY:
+            self._step(timed_out)
+        else:
+            t0 = time.thread_time_ns()
+            self._step(timed_out)
+            self.cpu_ns[1] += time.thread_time_ns() - t0
+            self.cpu_timed[1] += 1
         self._track()
 
     def _step(self, timed_out: bool) -> None:
@@ -386,9 +397,13 @@ class RigEmulator6(EmulatorBase):
 
     # -- send -------------------------------------------------------------------------
     def _send_sample(self, stamp_ns: int, now: int) -> None:
+        if self.plant.k % _SPLIT_EVERY:
+            self._sample(stamp_ns, now)
+            return
         t0 = time.thread_time_ns()
         self._sample(stamp_ns, now)
         self.cpu_ns[0] += time.thread_time_ns() - t0
+        self.cpu_timed[0] += 1
 
     def _sample(self, stamp_ns: int, now: int) -> None:
         """_send_sample's work: C1 and the current sensors sampled, SAMPLE k sent."""
@@ -430,6 +445,11 @@ class RigEmulator6(EmulatorBase):
         )
         if self._tx(sample, now):
             self.counters.samples_sent += 1
+
+    def _cpu_us(self, which: int) -> float:
+        """The mean thread CPU [us] of _send_sample (0) or _advance (1) over the calls timed."""
+        n = self.cpu_timed[which]
+        return self.cpu_ns[which] / n / 1e3 if n else math.nan
 
     def _current_limited(self, currents: list[float]) -> bool:
         """plant.current_limited on the plant's currents as floats (the same comparisons)."""
