@@ -32,6 +32,7 @@ ms; `--scenario liftoff` starts it on its support, as a rig starts.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import signal
@@ -405,6 +406,10 @@ def _serve(args: argparse.Namespace, cfg: EmulatorConfig | Emulator6Config) -> i
         print(f"rig_emulator: cannot bind {args.bind}:{args.port}: {e.strerror}", file=sys.stderr)
         return 1
     _realtime(args.thread_priority, args.cpu_dma_latency)
+    # Everything built so far (the model's tables, numpy, the codec) lives as long as the
+    # process: out of the collector's sight, as in the loop nodes' process
+    # (msbs_graph.process). A full collection walked it all: 5 ms, ten 2 kHz periods.
+    gc.freeze()
     try:
         if args.wait_for_host:
             _say_waiting(emu)
