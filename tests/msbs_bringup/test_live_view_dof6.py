@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -114,6 +115,36 @@ def test_msbs_run_dof6_live_serves_every_axis_as_recorded(tmp_path: Path) -> Non
             st = m["header"]["stamp"]
             assert log_ns == st["sec"] * 1_000_000_000 + st["nanosec"]
     assert all(n > 0 for n in checked.values()), checked
+
+
+def test_msbs_run_dof6_live_in_real_time_reads_the_loop_trace(tmp_path: Path) -> None:
+    """A short real-time 6-DOF run (the default layout: the four nodes composed in one
+    process) with --live and --bag: every loop channel and the deviation arrived equal to
+    the bag's messages of their steps, the live view took each loop topic from the loop
+    trace (its own count, logged as it stops: no reader of a loop topic, so the loop wrote
+    nothing more to DDS), its CPU is in the run's JSON, and the nodes' diagnostics came
+    with the K table's condition number. The run's verdict under load is not judged here
+    (tests/graph); the live view's exit code is."""
+    out = tmp_path / "run"
+    argv = ["--dof", "6", "--duration", "2", "--json", "--bag", str(out)]
+    ran = run_with_live(argv, len(SOURCES) + 2, None)
+    assert ran.code in (0, 3), ran.stderr[-3000:]
+    graph = json.loads(ran.stdout)["graph"]
+    assert graph["exit_codes"]["live_view"] == 0, graph["exit_codes"]
+    assert graph["compose"] == "all" and graph["cpu_percent"]["live_view"] is not None
+    got = ran.got
+    missing = [t for t in (*CHECKED, DEVIATION, topics.DIAGNOSTICS) if not got.get(t)]
+    assert not missing, {t: len(v) for t, v in got.items()}
+    _check_against_bag(got, out)
+    logs = Path(re.search(r"node logs in (\S+)", ran.stderr).group(1))  # type: ignore[union-attr]
+    stopped = (logs / "live_view.log").read_text().split("from the loop trace", 1)[1]
+    traced = {t: int(n) for t, n in re.findall(r"(/[\w/]+)=(\d+)", stopped)}
+    for topic in CHECKED:  # every message the client got of it came from the trace
+        assert traced.get(topic, 0) >= len(got[topic]) > 0, (topic, stopped)
+    reported = {
+        kv["key"] for _, d in got[topics.DIAGNOSTICS] for st in d["status"] for kv in st["values"]
+    }
+    assert "condition_number_max" in reported, reported
 
 
 @pytest.fixture

@@ -310,7 +310,6 @@ class LiveView(ProcessMember):
             if dof not in VIEWS:
                 raise ParamError(f"live_view: dof {dof}: 1 (the one-axis loop) or 6 (6-DOF)")
             self.view = VIEWS[dof]
-            self.fox, self.server = self._serve()
         except ParamError:
             super().destroy_node()  # no half-made node left in the graph
             raise
@@ -323,6 +322,12 @@ class LiveView(ProcessMember):
             enable_rosout=False,
             start_parameter_services=False,
         )
+        # The view's own Foxglove context (its channels reach this server only, so two
+        # live views in one process, as in tests, never mix), every channel made before
+        # the server starts: a client that connects at once is advertised all of them in
+        # one message (a channel added after a client connected was once refused as
+        # unknown when it subscribed at once: /diagnostics, seen in a 6-DOF run's log).
+        self.fox = foxglove.Context()
         self.sources = {t: _Source(self._inputs, t, cls, self.fox) for t, cls in self.view.sources}
         self.feed = TraceFeed(self._inputs)
         self.derived = {
@@ -331,6 +336,12 @@ class LiveView(ProcessMember):
         }
         self.derived_sent = dict.fromkeys(self.derived, 0)
         self._make_diagnostics()
+        try:
+            self.server = self._serve()
+        except ParamError:
+            self._inputs.destroy_node()
+            super().destroy_node()
+            raise
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self._make_timer()
         self.get_logger().info(
@@ -340,19 +351,18 @@ class LiveView(ProcessMember):
             f"{self.params['rate_hz']:g} Hz each"
         )
 
-    def _serve(self) -> tuple[Any, Any]:
-        """The view's own Foxglove context (its channels reach this server only, so two
-        live views in one process, as in tests, never mix) and its server."""
+    def _serve(self) -> Any:
+        """The view's Foxglove server, on `host`:`port` (ParamError if refused)."""
         host, port = str(self.params["host"]), int(self.params["port"])
-        fox = foxglove.Context()
         try:
-            server = foxglove.start_server(name="msbs live view", host=host, port=port, context=fox)
+            return foxglove.start_server(
+                name="msbs live view", host=host, port=port, context=self.fox
+            )
         except Exception as exc:  # the SDK raises a bare RuntimeError (port in use)
             raise ParamError(
                 f"live_view: cannot serve on {host}:{port}: {exc} (another live view "
                 "or Foxglove bridge on that port? choose one with -p port:=N, 0 for any)"
             ) from None
-        return fox, server
 
     def _make_diagnostics(self) -> None:
         diag_qos = QoSProfile(
