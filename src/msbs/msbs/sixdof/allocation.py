@@ -104,6 +104,7 @@ class Allocator:
         "k_c",
         "kc_list",
         "lever_scale",
+        "lim_min",
         "r_hat",
         "r_k",
         "rk_list",
@@ -141,6 +142,7 @@ class Allocator:
         )
         self.u_lim = float(self.u_max[0])
         self.i_lim = float(self.i_max[0])
+        self.lim_min = min(self.u_lim, self.i_lim)
         self.inv_umax = 1.0 / self.u_max
         self.inv_imax = 1.0 / self.i_max
         self._open = not bool(np.all(self.k_c > 0.0))
@@ -212,7 +214,11 @@ class Allocator:
         out: list[float] = pp.dot(self._z, out=self._out).tolist()
         i_ref, u = out[:10], out[10:]
         if self.uniform:
-            # |v| <= lim for every v, without a call of abs() per element.
+            # |v| <= lim for every v, without a call of abs() per element: first all twenty
+            # against the smaller limit (two calls where four, and inside it most cycles).
+            top, low, lim = max(out), min(out), self.lim_min
+            if top <= lim and low >= -lim:
+                return i_ref, u
             ul, il = self.u_lim, self.i_lim
             if max(u) <= ul and min(u) >= -ul and max(i_ref) <= il and min(i_ref) >= -il:
                 return i_ref, u
