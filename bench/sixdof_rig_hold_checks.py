@@ -13,8 +13,9 @@ would make the suite fail at random. The bench says how often they pass.
 estimator, the controller and sixdof_hardware_bridge, handing over in-process through the
 bridge's executor hand-off, rig_bridge_node.RigBridge.HANDOFF) against `rig_emulator --dof
 6 --scenario liftoff --wait-for-host` (the rod on its support until the loop lifts it:
-lift_start 0.5 s, over 1 s), both at 1 kHz, the Python emulator's limit here
-(docs/bridge.md, "The 6-DOF bridge"). The emulator runs --duration of plant time and
+lift_start 0.5 s, over 1 s), both at 1 kHz, or at the control period the bench gives
+(MSBS_RIG_HOLD_PERIOD [s]: bench_sixdof_rig_hold.py --period; docs/bridge.md, "The 6-DOF
+bridge"). The emulator runs --duration of plant time and
 exits; a kernel RT-throttle stall (50 ms) trips the watchdog by design, so an attempt
 failing beside a measured host stall is retried (tests/host_witness.py).
 """
@@ -38,7 +39,9 @@ from msbs_bringup import cli
 from msbs_bringup.processes import executable
 from msbs_rig import protocol as rp
 
-PERIOD = 0.001  # [s]: 1 kHz (the Python emulator's 2 kHz period overruns here)
+# [s]: 1 kHz unless the bench says (its --period); 2 kHz since the emulator's step costs
+# 180-220 us of CPU here (434 us before: it overran).
+PERIOD = float(os.environ.get("MSBS_RIG_HOLD_PERIOD", "0.001"))
 DURATION = 2.5  # [s] of plant time: the lift ends at 1.5 s, then 1 s of hover
 RIG_ARGS = ("--scenario", "liftoff", "--set", f"control_period={PERIOD}")
 
