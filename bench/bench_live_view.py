@@ -100,6 +100,34 @@ class Client(threading.Thread):
                     self.counts[topic] = self.counts.get(topic, 0) + 1
 
 
+def run_watched(argv: list[str], live: bool, duration: float) -> tuple[Any, Any, Client | None]:
+    """Run `argv` (an `msbs run`) sampled (common.run_sampled): (process, samples, the
+    client); with `live`, on a free port given as `--live PORT` and with a Client
+    subscribed to every channel meanwhile."""
+    client = None
+    if live:
+        port = _free_port()
+        argv = [*argv, "--live", str(port)]
+        client = Client(port, give_up_s=120.0)
+        client.start()
+    try:
+        proc, per = run_sampled(argv, timeout=120 + 20 * duration)
+    finally:
+        if client is not None:
+            client.stop.set()
+            client.join(timeout=10)
+    return proc, per, client
+
+
+def with_client_counts(row: dict[str, Any], client: Client | None) -> dict[str, Any]:
+    """`row` with the messages the client got per channel (SystemExit if it got none)."""
+    if client is not None:
+        if client.error or not client.counts:
+            raise SystemExit(f"the live view's client got nothing: {client.error or 'no data'}")
+        row["client_messages"] = dict(sorted(client.counts.items()))
+    return row
+
+
 def one_run(mode: str, duration: float, live: bool) -> dict[str, Any]:
     """One `msbs run` (square, PID), with or without --live and a client."""
     argv = msbs(
@@ -117,18 +145,7 @@ def one_run(mode: str, duration: float, live: bool) -> dict[str, Any]:
         "100",
         *(["--lockstep"] if mode == "lockstep" else []),
     )
-    client = None
-    if live:
-        port = _free_port()
-        argv += ["--live", str(port)]
-        client = Client(port, give_up_s=120.0)
-        client.start()
-    try:
-        proc, per = run_sampled(argv, timeout=120 + 20 * duration)
-    finally:
-        if client is not None:
-            client.stop.set()
-            client.join(timeout=10)
+    proc, per, client = run_watched(argv, live, duration)
     if proc.returncode != 0:
         raise SystemExit(f"msbs run failed ({' '.join(argv)}):\n{proc.stderr[-3000:]}")
     s = json.loads(proc.stdout)
@@ -153,11 +170,7 @@ def one_run(mode: str, duration: float, live: bool) -> dict[str, Any]:
         "live_view_process": view,
         "live_view_cpu_us_per_step": 1e6 * view["cpu_s"] / steps if view else None,
     }
-    if client is not None:
-        if client.error or not client.counts:
-            raise SystemExit(f"the live view's client got nothing: {client.error or 'no data'}")
-        row["client_messages"] = dict(sorted(client.counts.items()))
-    return row
+    return with_client_counts(row, client)
 
 
 def _median(rows: list[dict[str, Any]], key: str) -> float:

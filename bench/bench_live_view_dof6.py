@@ -24,8 +24,8 @@ import statistics
 from pathlib import Path
 from typing import Any
 
-from bench_live_view import Client, _free_port
-from common import msbs, run_sampled, write
+from bench_live_view import run_watched, with_client_counts
+from common import msbs, write
 
 
 def one_run(duration: float, compose: str, live: bool) -> dict[str, Any]:
@@ -33,18 +33,7 @@ def one_run(duration: float, compose: str, live: bool) -> dict[str, Any]:
     client on every channel; the figures of its `graph`."""
     argv = msbs("run", "--dof", "6", "--json", "--quiet", "--duration", str(duration))
     argv += ["--compose", compose, "--late-limit", "100"]  # lateness measured, not failed
-    client = None
-    if live:
-        port = _free_port()
-        argv += ["--live", str(port)]
-        client = Client(port, give_up_s=120.0)
-        client.start()
-    try:
-        proc, _per = run_sampled(argv, timeout=120 + 20 * duration)
-    finally:
-        if client is not None:
-            client.stop.set()
-            client.join(timeout=10)
+    proc, _per, client = run_watched(argv, live, duration)
     try:
         graph = json.loads(proc.stdout)["graph"]
     except (ValueError, KeyError):
@@ -63,11 +52,7 @@ def one_run(duration: float, compose: str, live: bool) -> dict[str, Any]:
         "loop_cpu_percent": sum(loop),
         "live_view_cpu_percent": cpu.get("live_view"),
     }
-    if client is not None:
-        if client.error or not client.counts:
-            raise SystemExit(f"the live view's client got nothing: {client.error or 'no data'}")
-        row["client_messages"] = dict(sorted(client.counts.items()))
-    return row
+    return with_client_counts(row, client)
 
 
 def _median(rows: list[dict[str, Any]], key: str) -> float | None:
