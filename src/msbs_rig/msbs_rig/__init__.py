@@ -4,7 +4,7 @@
 - `session`: the handshake's session and the sequence window of each endpoint;
 - `udp`: the socket both ends open (address resolution, non-blocking bind);
 - `link`: the host side (RigLink), as the hardware bridge drives it;
-- `faults`: the emulator's fault injection (FaultConfig, FaultInjector);
+- `faults`: the emulator's fault injection (FaultConfig, FaultInjector, TxQueue);
 - `emulator`: the rig side on the plant model (RigEmulator);
 - `emulator_cli`: its command line, `rig_emulator`;
 - `bridge_node`: the `hardware_bridge` node (rclpy), standing in for plant_sim + ccd_sensor.

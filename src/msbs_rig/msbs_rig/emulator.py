@@ -82,7 +82,7 @@ from msbs.settings import PLANT_SIDE_TABLE, PlantSideSettings
 from msbs_rig import protocol as rp
 from msbs_rig import session as rs
 from msbs_rig.emulator_base import HOST_WRITER, EmulatorBase, RigCounters
-from msbs_rig.faults import FAULT_MAX_AGE_NS, FaultConfig, FaultInjector
+from msbs_rig.faults import FAULT_MAX_AGE_NS, FaultConfig, FaultInjector, TxQueue
 from msbs_rig.params import EMULATOR_PARAMS, check_fields, default
 
 __all__ = [
@@ -187,11 +187,11 @@ class RigEmulator(EmulatorBase):
         # FAULT_MAX_AGE_NS before a restart was accepted once after it.
         self._fault_stamp = time.time_ns()
         super().__init__(cfg, log, model.plant.control_period, 1, rs.Endpoint, rp.Command)
-        self._tx_pending: list[tuple[int, int, bytes]] = []
         self._rx_pending: list[tuple[int, int, bytes, tuple[str, int]]] = []
-        self._order = 0
+        self._order = 0  # of the received datagrams the faults hold back (_rx_pending)
         now = self._t0
         self.tx_faults = FaultInjector(FaultConfig(), now)
+        self.tx_queue = TxQueue(self.tx_faults, self.FLUSH_NS)  # what tx_faults delayed
         self.rx_faults = FaultInjector(FaultConfig(), now)
         self._set_faults(cfg.faults, now, now + round(cfg.silence_at * 1e9), announce=False)
         self.cmd_rx_ns = 0
@@ -314,12 +314,10 @@ class RigEmulator(EmulatorBase):
         self._flush_tx(now)
 
     def _wake(self, now: int, deadline: int) -> int:
-        wake = deadline
-        if self._tx_pending:
-            wake = min(wake, self._tx_pending[0][0])
+        wake = self.tx_queue.wake(now, deadline)
         if self._rx_pending:
             wake = min(wake, self._rx_pending[0][0])
-        if self.tx_faults.held is not None or self.rx_faults.held is not None:
+        if self.rx_faults.held is not None:
             wake = min(wake, now + self.FLUSH_NS)
         return wake
 
@@ -431,20 +429,15 @@ class RigEmulator(EmulatorBase):
             if due <= now:
                 self._sendto(d)
             else:
-                self._order += 1
-                heapq.heappush(self._tx_pending, (due, self._order, d))
+                self.tx_queue.push(due, d)
 
     @staticmethod
     def _injecting(inj: FaultInjector, now: int) -> bool:
         return inj.cfg.active or inj.held is not None or inj.silent(now)
 
     def _flush_tx(self, now: int) -> None:
-        for due, d in self.tx_faults.flush(now):
-            self._order += 1
-            heapq.heappush(self._tx_pending, (due, self._order, d))
-        pending = self._tx_pending
-        while pending and pending[0][0] <= now:
-            self._sendto(heapq.heappop(pending)[2])
+        for d in self.tx_queue.release(now):
+            self._sendto(d)
 
     def _send_sample(self, stamp_ns: int, now: int) -> None:
         plant = self.plant

@@ -36,7 +36,6 @@ it receives, the FAULT datagram (`--inject`), the host-gone idle and the round t
 
 from __future__ import annotations
 
-import heapq
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -58,7 +57,7 @@ from msbs.sixdof.step import SixDofLoop
 from msbs_rig import protocol as rp
 from msbs_rig import protocol_dof6 as p6
 from msbs_rig.emulator_base import HOST_WRITER, EmulatorBase
-from msbs_rig.faults import FaultConfig, FaultInjector
+from msbs_rig.faults import FaultConfig, FaultInjector, TxQueue
 from msbs_rig.params import EMULATOR_PARAMS, check_fields, default
 
 __all__ = ["Emulator6Config", "RigEmulator6"]
@@ -164,12 +163,11 @@ class RigEmulator6(EmulatorBase):
         self.cpu_timed = [0, 0]
         now = time.monotonic_ns()
         self.tx_faults = FaultInjector(cfg.faults, now, now + round(cfg.silence_at * 1e9))
+        self.tx_queue = TxQueue(self.tx_faults, self.FLUSH_NS)  # what tx_faults delayed
         # No fault configured (the 6-DOF rig takes no FAULT at run time: its faults are the
         # config's): every datagram goes straight out, and a real-time period wakes once
         # (_pump): nothing is held back to send between two periods.
         self._faults_on = cfg.faults.active
-        self._tx_pending: list[tuple[int, int, bytes]] = []  # (due ns, order, datagram)
-        self._order = 0
 
     # -- public -----------------------------------------------------------------------
     @property
@@ -249,18 +247,13 @@ class RigEmulator6(EmulatorBase):
             self._sendto(data)
             return
         for due, d in self.tx_faults.process(data, now):
-            self._order += 1
-            heapq.heappush(self._tx_pending, (due, self._order, d))
+            self.tx_queue.push(due, d)
         self._flush(now)
 
     def _flush(self, now: int) -> None:
         """Send what the faults held back and is due by `now`."""
-        for due, d in self.tx_faults.flush(now):
-            self._order += 1
-            heapq.heappush(self._tx_pending, (due, self._order, d))
-        pending = self._tx_pending
-        while pending and pending[0][0] <= now:
-            self._sendto(heapq.heappop(pending)[2])
+        for d in self.tx_queue.release(now):
+            self._sendto(d)
 
     def _pump(self, deadline: int, lockstep: bool = False, heard: int | None = None) -> bool:
         """EmulatorBase._pump; in real time without faults, one wake per period: sleep to
@@ -283,10 +276,7 @@ class RigEmulator6(EmulatorBase):
         return False
 
     def _wake(self, now: int, deadline: int) -> int:
-        wake = min(deadline, self._tx_pending[0][0]) if self._tx_pending else deadline
-        if self.tx_faults.held is not None:
-            wake = min(wake, now + self.FLUSH_NS)
-        return wake
+        return self.tx_queue.wake(now, deadline)
 
     def _faulted(self) -> int:
         """Datagrams the faults dropped or changed (the STATUS field, `stats`)."""

@@ -3,19 +3,22 @@
 `FaultConfig` holds the settings (the same fields as the FAULT message of
 docs/rig-protocol.md, "Fault injection": drop, duplicate, reorder, corrupt, truncate,
 oversize, delay, silence; seeded, and the direction they apply to); `FaultInjector`
-applies them to one direction's traffic. The same seed on the same traffic gives the
-same faults, so a failing run can be repeated. No sockets, no clock of its own: the
-emulator passes the time.
+applies them to one direction's traffic; `TxQueue` holds what the injector of the
+traffic a rig sends delays or holds back until it is due (both emulators' transmit
+queue: emulator.RigEmulator, emulator_dof6.RigEmulator6). The same seed on the same
+traffic gives the same faults, so a failing run can be repeated. No sockets, no clock of
+its own: the emulator passes the time and sends what is handed back.
 """
 
 from __future__ import annotations
 
+import heapq
 import random
 from dataclasses import dataclass, fields
 
 from msbs_rig import protocol as rp
 
-__all__ = ["DIRECTIONS", "FAULT_MAX_AGE_NS", "FaultConfig", "FaultInjector"]
+__all__ = ["DIRECTIONS", "FAULT_MAX_AGE_NS", "FaultConfig", "FaultInjector", "TxQueue"]
 
 # --fault-direction names -> the FAULT message's direction bits.
 DIRECTIONS = {"tx": rp.DIR_TX, "rx": rp.DIR_RX, "both": rp.DIR_TX | rp.DIR_RX}
@@ -158,3 +161,49 @@ class FaultInjector:
             self.flushed += 1
             return out
         return []
+
+
+class TxQueue:
+    """The datagrams a rig's send-side `faults` (a FaultInjector) delayed or held back,
+    each sent when due: a heap of (due ns, order, datagram), `order` the push count, so
+    datagrams due at the same time leave in the order they were queued.
+
+    `push` queues one; `release(now)` first queues the reordered datagram the injector
+    let go after waiting MAX_HOLD_NS (FaultInjector.flush), then hands back, due time
+    first, every queued datagram due by `now`; `wake(now, deadline)` is when its owner
+    must look again at the latest. What goes through the injector and what is sent at
+    once is the owner's (its `_emit`)."""
+
+    __slots__ = ("_heap", "_order", "faults", "flush_ns")
+
+    def __init__(self, faults: FaultInjector, flush_ns: int) -> None:
+        self.faults = faults
+        self.flush_ns = flush_ns  # how soon to look again while the injector holds one back
+        self._heap: list[tuple[int, int, bytes]] = []
+        self._order = 0
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+    def push(self, due_ns: int, data: bytes) -> None:
+        """Queue `data` to be sent at `due_ns`."""
+        self._order += 1
+        heapq.heappush(self._heap, (due_ns, self._order, data))
+
+    def release(self, now_ns: int) -> list[bytes]:
+        """The datagrams due by `now_ns`, in due order (a held one let go queued first)."""
+        for due, d in self.faults.flush(now_ns):
+            self.push(due, d)
+        heap = self._heap
+        out = []
+        while heap and heap[0][0] <= now_ns:
+            out.append(heapq.heappop(heap)[2])
+        return out
+
+    def wake(self, now_ns: int, deadline_ns: int) -> int:
+        """The earlier of `deadline_ns`, the next due time and, while the injector holds
+        a datagram back, `now_ns` + flush_ns."""
+        wake = min(deadline_ns, self._heap[0][0]) if self._heap else deadline_ns
+        if self.faults.held is not None:
+            wake = min(wake, now_ns + self.flush_ns)
+        return wake
