@@ -46,6 +46,7 @@ from msbs.sixdof.table import Node, WrenchTable, WrenchTableSettings, hover_pose
 __all__ = ["LoopPlant"]
 
 FloatArray = NDArray[np.float64]
+_ZERO3 = (0.0, 0.0, 0.0)  # no external force or torque
 
 
 class LoopPlant(SixDofPlant):
@@ -387,10 +388,8 @@ class LoopPlant(SixDofPlant):
         )
         kf = self._wrench_impulses(pose, ui)  # (6 x 3, flat): K (int I, int (T-t) I, int^T/2 I)
         i1 = self._i1
-        fx, fy, fz = (0.0, 0.0, 0.0) if f_ext is None else self._vector("external force", f_ext)
-        tx, ty, tz = (
-            (0.0, 0.0, 0.0) if tau_ext is None else self._vector("external torque", tau_ext)
-        )
+        fx, fy, fz = _ZERO3 if f_ext is None else self._vector("external force", f_ext)
+        tx, ty, tz = _ZERO3 if tau_ext is None else self._vector("external torque", tau_ext)
         im = self._im
         hd2 = self._hd2
         v1 = [
@@ -418,20 +417,34 @@ class LoopPlant(SixDofPlant):
             hx, hy, hz = hx + sup[3][0], hy + sup[3][1], hz + sup[3][2]
         sp = self._dj * (hx * mx + hy * my + hz * mz)
         px, py, pz = hx / jt + sp * mx, hy / jt + sp * my, hz / jt + sp * mz
-        q1 = _rotate(qw, qx, qy, qz, px * dt, py * dt, pz * dt)
+        # _rotate(q, p dt) written out (a call and its tuple cost ~0.2 us a period).
+        px, py, pz = px * dt, py * dt, pz * dt
+        a2 = px * px + py * py + pz * pz
+        if a2 < 1e-6:  # _rotate's series of cos(a/2) and sin(a/2)/a
+            s = 0.5 - a2 * (1.0 / 48.0 - a2 / 3840.0)
+            dw = 1.0 - a2 * (0.125 - a2 / 384.0)
+            dx, dy, dz = s * px, s * py, s * pz
+            w1 = dw * qw - dx * qx - dy * qy - dz * qz
+            x1 = dw * qx + dx * qw + dy * qz - dz * qy
+            y1 = dw * qy - dx * qz + dy * qw + dz * qx
+            z1 = dw * qz + dx * qy - dy * qx + dz * qw
+            n = 1.0 / math.sqrt(w1 * w1 + x1 * x1 + y1 * y1 + z1 * z1)
+            w1, x1, y1, z1 = w1 * n, x1 * n, y1 * n, z1 * n
+        else:
+            w1, x1, y1, z1 = _rotate(qw, qx, qy, qz, px, py, pz)
         lx += kf[9] + tx * dt
         ly += kf[12] + ty * dt
         lz += kf[15] + tz * dt
         if sup is not None:
             lx, ly, lz = lx + sup[2][0], ly + sup[2][1], lz + sup[2][2]
         # Roll's passive damping: the spin part of L, (e . L) e, decays (docs Eq. 15).
-        w1, x1, y1, z1 = q1  # _axis(*q1), inlined
+        # _axis(q1), inlined.
         ex = 1.0 - 2.0 * (y1 * y1 + z1 * z1)
         ey = 2.0 * (x1 * y1 + w1 * z1)
         ez = 2.0 * (x1 * z1 - w1 * y1)
         spin = self._roll_loss * (ex * lx + ey * ly + ez * lz)
         self._l = [lx - spin * ex, ly - spin * ey, lz - spin * ez]
-        self._q = list(q1)
+        self._q = [w1, x1, y1, z1]
         self._e = (ex, ey, ez)
         self._pose = None
         self.currents = i1
@@ -439,7 +452,11 @@ class LoopPlant(SixDofPlant):
             self._r = r1
             self._v = v1
             return
-        # Left the gap: rest on the stop it reached, for good (as SixDofPlant).
+        self._leave_gap(r1)
+
+    def _leave_gap(self, r1: list[float]) -> None:
+        """The rod left the gap at `r1`: it rests on the stop it reached, for good (as
+        SixDofPlant)."""
         self.in_gap = False
         r1[0] = min(max(r1[0], 0.0), self.x_hi)
         lateral = math.hypot(r1[1], r1[2])

@@ -192,17 +192,20 @@ class WrenchTable:
 
     def node(self, pose: Sequence[float]) -> Node:
         """The node nearest to `pose` (computed on first use)."""
-        b = self._box  # the last node's cell: most poses asked fall in it again
         last = self._box_node  # None until the first node sets the box
-        if (
-            last is not None
-            and b[0] <= pose[0] < b[1]
-            and b[2] <= pose[1] < b[3]
-            and b[4] <= pose[2] < b[5]
-            and b[6] <= pose[3] < b[7]
-            and b[8] <= pose[4] < b[9]
-        ):
-            return last
+        if last is not None:
+            # The last node's cell: most poses asked fall in it again. Unpacked once (an
+            # index per bound cost ~25 bytecodes more per call, two calls a period).
+            b0, b1, b2, b3, b4, b5, b6, b7, b8, b9 = self._box
+            p0, p1, p2, p3, p4 = pose
+            if (
+                b0 <= p0 < b1
+                and b2 <= p1 < b3
+                and b4 <= p2 < b5
+                and b6 <= p3 < b7
+                and b8 <= p4 < b9
+            ):
+                return last
         o, inv = self.origin, self.inv
         key = (
             round((pose[0] - o[0]) * inv[0]),
