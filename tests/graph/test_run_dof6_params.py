@@ -2,7 +2,8 @@
 (msbs_bringup.run_dof6, msbs_bringup.params_file): the file written for some --set values
 and read back runs what those --set values run, which is `msbs sim --dof 6`'s for them;
 a file the 6-DOF graph cannot take is refused (exit 2) naming the node, the parameter or
-the range, before anything starts.
+the range, before anything starts. The real-time round trip:
+tests/graph/test_run_dof6_realtime_params.py.
 
 Each run is a `msbs` process of its own: the runner claims its own DDS domain.
 """
@@ -108,8 +109,10 @@ def test_a_sixdof_params_file_is_refused_naming_what(
     assert says in ran.stderr and str(bad) in ran.stderr, ran.stderr[-2000:]
 
 
-@pytest.mark.parametrize("option", ["--params-file", "--write-params"])
-def test_sixdof_params_files_are_lockstep_only_so_far(tmp_path: Path, option: str) -> None:
-    ran = _msbs("run", "--dof", "6", option, str(tmp_path / "f.yaml"), timeout=120.0)
+def test_sixdof_params_files_are_real_times_too(tmp_path: Path) -> None:
+    # No longer lockstep's only: tests/graph/test_run_dof6_realtime_params.py has the
+    # real-time round trip; here the lockstep file in real time is refused by name (its
+    # plant's lockstep is msbs run's to set).
+    ran = _msbs("run", "--dof", "6", "--params-file", str(_written(tmp_path)), timeout=120.0)
     assert ran.returncode == EXIT_REFUSED, (ran.returncode, ran.stderr[-2000:])
-    assert f"{option} with --dof 6 is lockstep's only so far" in ran.stderr, ran.stderr
+    assert "node plant: lockstep: true, but msbs run sets it from --lockstep" in ran.stderr

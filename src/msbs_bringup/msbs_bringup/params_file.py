@@ -13,8 +13,9 @@ ParamSpec tables before anything starts (docs/params-file.md).
 
 Sections are `/**` and the graph's node names (msbs_bringup.node_registry: plant,
 ccd_sensor, disturbance_estimator, controller, balance; on a rig `plant` is the hardware
-bridge and there is no ccd_sensor; with `msbs run --dof 6 --lockstep` the 6-DOF graph's,
-node_registry.SIXDOF_NODES: plant, pose_sensor, disturbance_estimator, controller). Each
+bridge and there is no ccd_sensor; with `msbs run --dof 6` the 6-DOF graph's,
+node_registry.sixdof_nodes: plant, pose_sensor, disturbance_estimator, controller, on a
+rig the 6-DOF bridge as plant and no pose_sensor). Each
 graph is a `Graph` (`one_axis_graph`, `sixdof_graph`): its nodes' tables, its model's table,
 its scenarios and controllers; `apply` reads a file for a run of it by the rules below. A
 node's own section wins over `/**` wherever it stands in the file, as rclpy and rclcpp apply
@@ -419,21 +420,32 @@ def one_axis_graph(rig: bool = False) -> Graph:
     )
 
 
-def sixdof_graph() -> Graph:
-    """The 6-DOF graph's (msbs_bringup.node_registry.SIXDOF_NODES: `msbs run --dof 6`);
-    a name only the one-axis nodes declare is refused saying so."""
+def sixdof_graph(rig: bool = False) -> Graph:
+    """The 6-DOF graph's (msbs_bringup.node_registry.sixdof_nodes: `msbs run --dof 6`; the
+    rig's with `rig`: the 6-DOF bridge, node plant, for the plant and the pose sensor, so
+    a pose_sensor section is refused as the one-axis rig run refuses ccd_sensor's); a name
+    only the one-axis nodes, or only the other of the simulated and the rig graph,
+    declares is refused saying so."""
     from msbs.sixdof.simulator import (
         SIXDOF_CONTROLLERS,
         SIXDOF_OFFLINE_SCENARIOS,
         SIXDOF_PARAMS_ALL,
         SIXDOF_SCENARIOS,
     )
-    from msbs_bringup.node_registry import SIXDOF_NODES, node_classes, node_tables
+    from msbs_bringup.node_registry import node_classes, node_tables, sixdof_nodes
 
-    tables = {n: c.TABLE for n, c in node_classes(rows=SIXDOF_NODES).items()}
+    def tables_of(rig: bool) -> dict[str, ParamTable]:
+        return {n: c.TABLE for n, c in node_classes(rows=sixdof_nodes(rig)).items()}
+
+    tables = tables_of(rig)
+    other = "not the 6-DOF bridge's" if rig else "a sixdof_hardware_bridge parameter: give --rig"
     elsewhere = {
-        p: "a one-axis node's parameter, none of the 6-DOF graph's: drop --dof 6"
-        for t in node_tables(False).values()
+        p: hint
+        for hint, others in (
+            ("a one-axis node's parameter, none of the 6-DOF graph's: drop --dof 6", node_tables()),
+            (other, tables_of(not rig)),
+        )
+        for t in others.values()
         for p in t.names()
         if not any(p in t2 for t2 in tables.values())
     }
@@ -442,7 +454,7 @@ def sixdof_graph() -> Graph:
         SIXDOF_PARAMS_ALL,
         {**SIXDOF_SCENARIOS, **SIXDOF_OFFLINE_SCENARIOS},
         SIXDOF_CONTROLLERS,
-        {row[1]: row[2] for row in SIXDOF_NODES},
+        {row[1]: row[2] for row in sixdof_nodes(rig)},
         elsewhere,
     )
 
@@ -463,8 +475,10 @@ def _check_runner_owned(
     pf: ParamsFile,
     tables: Mapping[str, ParamTable],
     extra: dict[str, object],
+    node_owned: Mapping[str, Mapping[str, object]] | None = None,
 ) -> None:
-    """Refuse a value of RUNNER_OWNED that contradicts msbs run's own option (`extra`);
+    """Refuse a value of RUNNER_OWNED that contradicts msbs run's own option (`extra`, or
+    `node_owned`'s value for that node: the real-time 6-DOF plant's `lockstep` false);
     the plant's duration and wait_for may stand at their defaults only."""
     for name, option in RUNNER_OWNED.items():
         for node, values in pf.nodes.items():
@@ -474,7 +488,9 @@ def _check_runner_owned(
             # The plant's duration and wait_for as a file for ros2 launch has them (and
             # --write-params writes them): their defaults, which msbs run replaces.
             at_default = name in ("duration", "wait_for")
-            have = s.default_for(args.preset) if at_default else s.check(extra[name])
+            owned = (node_owned or {}).get(node, {})
+            ran = owned[name] if name in owned else extra.get(name)
+            have = s.default_for(args.preset) if at_default else s.check(ran)
             if values[name] != have:
                 raise ParamError(
                     f"{pf.path}: node {node}: {name}: {_yaml_text(values[name])}, but msbs "
@@ -486,17 +502,23 @@ def _check_runner_owned(
 
 
 def apply(
-    args: argparse.Namespace, model: dict[str, object], extra: dict[str, object], graph: Graph
+    args: argparse.Namespace,
+    model: dict[str, object],
+    extra: dict[str, object],
+    graph: Graph,
+    node_owned: Mapping[str, Mapping[str, object]] | None = None,
 ) -> tuple[dict[str, dict[str, Value]], dict[str, Value]]:
     """Load `args.params_file` for `graph`, set the preset from it, add its common values
     to `model` (the model's parameters) and `extra` (node-only ones) where the command
     line left them (`--set`, `--seed`, the runner's own options already there), and
     return (per node, the values for that node alone; every name the file gives the run,
-    with one of its values). ParamError for anything refused (module doc)."""
+    with one of its values). `node_owned`: the runner's own values of one node that
+    differ from `extra`'s (node -> name -> value), which the file may repeat only.
+    ParamError for anything refused (module doc)."""
     tables = graph.tables
     pf = load(args.params_file, tables, graph.executables, graph.elsewhere)
     _preset(args, pf)
-    _check_runner_owned(args, pf, tables, extra)
+    _check_runner_owned(args, pf, tables, extra, node_owned)
     common, per_node = split(pf, tables)
     skip = set(RUNNER_OWNED) | _case_names(args, graph) | set(model) | set(extra)
     given: dict[str, Value] = {}

@@ -26,20 +26,27 @@ the processes' start (`cpu_s` 0: the CPU is the nodes').
 Exit codes: 0 held; 1 a node failed, or the graph stalled (no step for the timeout); 2 a
 refused option or parameter (including a node's start-up refusal: its line is printed); 3
 the loop lost the rod (named on stderr; in real time also the verdict's failures: the
-plant's e-stop, its safe policy, a lost node, late commands). Refused: --respawn,
---params-file and --write-params in real time (they are lockstep's only so far), --respawn
-with --compose all (the loop is one process there: the plant's, never started again), --rig
-with --lockstep (on a rig the run is real time: run_dof6_realtime), and --compose other than
-none with --lockstep (real time takes all, pairs and none).
+plant's e-stop, its safe policy, a lost node, late commands). Refused: --respawn in real
+time (lockstep's only so far: the real-time runner lands the model when a node is lost,
+it starts none again), --respawn with --compose all (the loop is one process there: the
+plant's, never started again), --rig with --lockstep (on a rig the run is real time:
+run_dof6_realtime), and --compose other than none with --lockstep (real time takes all,
+pairs and none).
 
-`--write-params FILE` writes the four nodes' every parameter for these settings as a ros2
+`--write-params FILE` writes the run's nodes' every parameter for these settings as a ros2
 parameter file (one section per node, each value with its unit and range: the one-axis
 run's, msbs_bringup.node_params.params_yaml) and exits; `--params-file FILE` reads one back,
 checked against the 6-DOF nodes' tables before anything starts (msbs_bringup.params_file,
 with the one-axis rules: a name no node of its section declares, a value of the wrong type
 or out of range, a section naming no node of the 6-DOF graph are refused naming them;
---set, --seed and the options given win over it). A file written and read back runs what
-the same --set values run (tests/graph/test_run_dof6_params.py).
+--set, --seed and the options given win over it). Lockstep and real time alike (`case`,
+`write_params`: one reading of the options and the file for both); a real-time file holds
+the plant's `lockstep: false` (the others' true) and the scheduling the runner picks as
+comments, and on --rig it is the rig graph's (the 6-DOF bridge as node plant, no
+pose_sensor: a pose_sensor section is refused naming it, as the one-axis rig run refuses
+ccd_sensor's). A file written and read back runs what the same --set values run
+(tests/graph/test_run_dof6_params.py, lockstep; tests/graph/test_run_dof6_realtime_params.py,
+real time: the same processes' argv in every --compose layout and on --rig).
 
 `--respawn` starts a loop node other than the plant that exits mid-run (killed, crashed;
 not one refusing its parameters) again, as the one-axis run does
@@ -62,6 +69,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import sys
 import tempfile
@@ -91,16 +99,12 @@ from msbs_graph.parameters import ros_value
 from msbs_report import report_dof6
 from msbs_report.verdict import EXIT_FAILED, EXIT_OK, EXIT_REFUSED
 
-__all__ = ["commands", "node_values", "run"]
+__all__ = ["Case", "case", "commands", "node_values", "run", "write_params"]
 
 # Options of `msbs run` the 6-DOF graph does not take yet (dest -> option): none today.
 _NOT_YET: dict[str, str] = {}
-# Those it takes in lockstep only so far.
-_LOCKSTEP_ONLY = {
-    "respawn": "--respawn",
-    "params_file": "--params-file",
-    "write_params": "--write-params",
-}
+# Those it takes in lockstep only so far (the real-time runner restarts no node).
+_LOCKSTEP_ONLY = {"respawn": "--respawn"}
 EXIT_NODE_FAILED = 1
 
 
@@ -189,6 +193,56 @@ def _split(args: argparse.Namespace) -> tuple[dict[str, object], dict[str, objec
     return model, extra
 
 
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """A 6-DOF run's values, lockstep and real time alike (`case`): `model` (settings_6dof's
+    overrides: --seed, --set, the file's), `extra` (node-only values: the runner's own, the
+    --set and the file's), `values` (settings_6dof's), `tables` (node -> table), `per_node`
+    (values for one node alone: the file's own sections, the runner's `node_owned`),
+    `from_file` (every name the file gives the run) and `keep` (names passed even at their
+    defaults)."""
+
+    model: dict[str, object]
+    extra: dict[str, object]
+    values: dict[str, object]
+    tables: dict[str, ParamTable]
+    per_node: dict[str, dict[str, Value]]
+    from_file: dict[str, Value]
+    keep: set[str]
+
+
+def case(
+    args: argparse.Namespace,
+    owned: Mapping[str, object],
+    rig: bool = False,
+    node_owned: Mapping[str, Mapping[str, Value]] | None = None,
+) -> Case:
+    """The run's values from --seed, --set, the runner's own node values `owned` (and
+    `node_owned`: node -> those it sets on that node alone, the real-time plant's
+    `lockstep` false) and --params-file (params_file.apply over the 6-DOF graph, the rig's
+    with `rig`, and the case named after it: params_file.name_case); ParamError for a
+    refused file, before anything starts."""
+    model, extra = _split(args)
+    extra.update(owned)
+    graph = params_file.sixdof_graph(rig)
+    # The file's values where the command line left them; per_node: one node's alone.
+    per_node, from_file = (
+        params_file.apply(args, model, extra, graph, node_owned) if args.params_file else ({}, {})
+    )
+    for node, own in (node_owned or {}).items():
+        per_node.setdefault(node, {}).update(own)
+    values = settings_6dof(args.preset, args.scenario, args.controller, model)
+    if args.params_file:
+        params_file.name_case(args, values, graph)
+    # Passed even at their defaults: the runner's own and the --set node-only values,
+    # and the scheduling the file gives (a lockstep node takes it only when given; in
+    # real time a given value is not the runner's to choose). The file's other values at
+    # their defaults are left out: a written file holds every parameter, and rcl cannot
+    # parse an empty text's `-p calibration_file:=` (msbs_graph.parameters.ros_value).
+    keep = (set(extra) - set(from_file)) | (set(from_file) & set(run_defaults.SCHEDULING))
+    return Case(model, extra, values, dict(graph.tables), per_node, from_file, keep)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the 6-DOF graph in lockstep, or in real time (module docstring); the exit code."""
     _refuse(args)
@@ -196,32 +250,19 @@ def run(args: argparse.Namespace) -> int:
         from msbs_bringup import run_dof6_realtime  # it builds on this module's pieces
 
         return run_dof6_realtime.run(args)
-    model, extra = _split(args)
-    extra.update(lockstep=True, executor=args.executor, duration=float(args.duration))
-    graph = params_file.sixdof_graph()
-    tables = dict(graph.tables)
-    # The file's values where the command line left them; per_node: one node's alone.
-    per_node, from_file = (
-        params_file.apply(args, model, extra, graph) if args.params_file else ({}, {})
-    )
-    values = settings_6dof(args.preset, args.scenario, args.controller, model)
-    if args.params_file:
-        params_file.name_case(args, values, graph)
-    # Passed even at their defaults: the runner's own and the --set node-only values,
-    # and the scheduling the file gives (a lockstep node takes it only when given). The
-    # file's other values at their defaults are left out: a written file holds every
-    # parameter, and rcl cannot parse an empty text's `-p calibration_file:=`
-    # (msbs_graph.parameters.ros_value).
-    keep = (set(extra) - set(from_file)) | (set(from_file) & set(run_defaults.SCHEDULING))
+    owned = {"lockstep": True, "executor": args.executor, "duration": float(args.duration)}
+    c = case(args, owned)
     if args.write_params:
-        return _write_params(args, values, extra, tables, per_node, keep)
+        return write_params(args, c, "lockstep")
+    values, extra = c.values, c.extra
     extra["wait_for"] = MONITOR + (f",{record_dof6.RECORDER}" if args.bag else "")
-    keep.add("wait_for")
+    c.keep.add("wait_for")
     recording = None
     try:
-        cmds = commands(node_values(values, extra, tables, model, per_node, keep)) + _live(args)
+        params = node_values(values, extra, c.tables, c.model, c.per_node, c.keep)
+        cmds = commands(params) + _live(args)
         if args.bag:
-            full = record_dof6.full_parameters(values, extra, tables)
+            full = record_dof6.full_parameters(values, extra, c.tables)
             recording = record_dof6.Recording(args, values, full)
     except RunError as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
@@ -250,26 +291,27 @@ def _live(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     return [("live_view", _live_argv(args, dof=6))]
 
 
-def _write_params(
-    args: argparse.Namespace,
-    values: dict[str, object],
-    extra: dict[str, object],
-    tables: dict[str, ParamTable],
-    per_node: Mapping[str, Mapping[str, Value]],
-    keep: set[str],
+def write_params(
+    args: argparse.Namespace, c: Case, mode: str, picked: Mapping[str, str] | None = None
 ) -> int:
-    """--write-params: every parameter of the four nodes, as the one-axis run writes its
-    nodes' (the plant's duration and wait_for at their defaults: msbs run sets them; the
-    scheduling left to the reader, as comments)."""
+    """--write-params: every parameter of the run's nodes (`c`, of `mode`: lockstep, real
+    time, a rig), as the one-axis run writes its nodes' (the plant's duration and wait_for
+    at their defaults: msbs run sets them; the scheduling not given left to the reader's
+    run, as comments saying what it picks: run_cmd._scheduling_notes, each followed by
+    `picked`'s word on how, by name)."""
     from msbs_bringup.run_cmd import _scheduling_notes
 
-    owned = {k: v for k, v in extra.items() if k not in ("wait_for", "duration")}
-    full = node_values(values, owned, tables, per_node=per_node, full=True)
+    owned = {k: v for k, v in c.extra.items() if k not in ("wait_for", "duration")}
+    full = node_values(c.values, owned, c.tables, c.model, c.per_node, full=True)
     title = (
         f"msbs parameters: --dof 6, preset {args.preset}, scenario {args.scenario}, "
-        f"controller {args.controller}, lockstep"
+        f"controller {args.controller}, {mode}"
     )
-    params_file.write(args.write_params, full, title, tables, _scheduling_notes(args, keep, {}))
+    notes = _scheduling_notes(args, c.keep, c.from_file)
+    for name, how in (picked or {}).items():
+        if " picks " in notes.get(name, ""):
+            notes[name] += how
+    params_file.write(args.write_params, full, title, c.tables, notes)
     return EXIT_OK
 
 

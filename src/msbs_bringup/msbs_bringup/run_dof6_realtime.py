@@ -47,6 +47,22 @@ per topic sent, recorded, lacking) and the recorder's CPU in `cpu_percent`. `msb
 and `msbs replay` read it as the runner judged the run (msbs_report.report_dof6). Not with
 --rig (refused: the bridge traces nothing yet).
 
+`--write-params FILE` and `--params-file FILE` are the lockstep run's (run_dof6.case and
+run_dof6.write_params, msbs_bringup.params_file), with the real-time run's own values: the
+plant's `lockstep` false (node_owned: a file may repeat it, not contradict it, and the
+others' true), `executor` from --executor, `duration` (or, with --rig, `rig_address` and
+`rig_port`, against the rig graph's tables: the bridge as node plant, no pose_sensor, whose
+section is refused naming it). The layout and scheduling are chosen after the file
+(run_cmd.choose_defaults, as the one-axis real-time run chooses them): a `thread_priority`
+or `cpu_dma_latency` the file gives is given, as with --set (every node takes the file's
+value, per node where its sections differ, `-p node:name:=value` in a composed process),
+the runner picks only what neither gives (the priority then down the chain:
+_below_the_plant); a written file has those left to the runner as comments saying what it
+picks. A file read back starts the processes its --set values start, argument for argument
+(tests/graph/test_run_dof6_realtime_params.py). `--respawn` stays refused in real time
+(run_dof6._refuse): a lost node lands the model; restarting one is not offered yet, with
+--compose none either.
+
 `--live [PORT]` adds the live view (run_dof6._live: its own process at normal scheduling,
 never in `wait_for`); composed, it takes the loop topics from the same loop trace's
 batches (msbs_bringup.live_feed), so a Foxglove client watching every channel makes the
@@ -82,9 +98,8 @@ from typing import Any
 import numpy as np
 
 import msbs_bag as bag
-from msbs.params import ParamError, Value, parse_assignment
+from msbs.params import ParamError, Value
 from msbs.runtime import realtime
-from msbs.sixdof.simulator import settings_6dof
 from msbs.topics import SIXDOF_LOOP_LINKS, SIXDOF_POSE, SIXDOF_STATE
 from msbs_bringup import container, domain, rig_dof6, run_defaults, sim_dof6
 from msbs_bringup.node_registry import (
@@ -92,13 +107,12 @@ from msbs_bringup.node_registry import (
     SIXDOF_NODES,
     Row,
     member,
-    node_classes,
     sixdof_layout,
     sixdof_nodes,
 )
 from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
 from msbs_bringup.record_dof6 import RECORDER, Recording, full_parameters
-from msbs_bringup.run_cmd import rig_address
+from msbs_bringup.run_cmd import choose_defaults, rig_address
 from msbs_bringup.run_dof6 import (
     EXIT_NODE_FAILED,
     _failed,
@@ -108,9 +122,10 @@ from msbs_bringup.run_dof6 import (
     _result,
     _series,
     _session,
-    _split,
+    case,
     commands,
     node_values,
+    write_params,
 )
 from msbs_graph.parameters import ros_value
 from msbs_report.verdict import (
@@ -128,6 +143,8 @@ __all__ = ["LANDED_TAIL_S", "run"]
 # After the plant latched with a node lost: this much longer [s], so the states show the
 # coils at 0 V and the plant's next report says what it did.
 LANDED_TAIL_S = 1.2
+# --write-params: how the priority the runner picks is given out (_below_the_plant).
+_BELOW_NOTE = " for the plant, 1 below for C1, 2 for the estimator and the controller"
 CHECK_S = 0.02  # the runner checks the processes and the steps this often [s]
 FINAL_REPORTS_S = 3.0
 # The plant's coil guard as its final report gives it (msbs.runtime.coil_guard.fields).
@@ -163,36 +180,31 @@ def _refuse(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the 6-DOF graph in real time (module docstring); the exit code."""
     _refuse(args)
-    model, extra = _split(args)
-    values = settings_6dof(args.preset, args.scenario, args.controller, model)
-    choice = run_defaults.choose(
-        lockstep=False,
-        respawn=False,
-        compose=getattr(args, "compose", None),
-        given=dict(parse_assignment(text) for text in args.set),
-        cpus=run_defaults.cpu_count(),
-        fifo_refused=run_defaults.probe_fifo(),
-        latency_refused=run_defaults.probe_latency(),
-    )
-    extra.update(choice.settings)
     rig = bool(getattr(args, "rig", None))
     bag_wanted = bool(getattr(args, "bag", None))
-    extra.update(lockstep=True, wait_for=MONITOR + (f",{RECORDER}" if bag_wanted else ""))
+    owned: dict[str, object] = {"lockstep": True, "executor": args.executor}
     if rig:  # the rig steps for as long as it runs; the runner stops after --duration
-        extra["rig_address"], extra["rig_port"] = rig_address(args.rig)
+        owned["rig_address"], owned["rig_port"] = rig_address(args.rig)
     else:
-        extra["duration"] = float(args.duration)
-    rows = sixdof_nodes(rig)
-    tables = {n: c.TABLE for n, c in node_classes(rows=rows).items()}
-    params = node_values(values, extra, tables, model)
-    params["plant"]["lockstep"] = False  # the plant's tick paces the graph; the rest follow
+        owned["duration"] = float(args.duration)
+    # The plant's tick paces the graph; the rest follow (lockstep: data-driven).
+    c = case(args, owned, rig, node_owned={"plant": {"lockstep": False}})
+    if args.write_params:
+        mode = f"real time, rig {args.rig}" if rig else "real time"
+        return write_params(args, c, mode, {"thread_priority": _BELOW_NOTE})
+    values, extra = c.values, c.extra
+    # The layout and scheduling: what --set or the file gives, the rest the runner's.
+    choice = choose_defaults(args, c.from_file)
+    extra.update(choice.settings, wait_for=MONITOR + (f",{RECORDER}" if bag_wanted else ""))
+    keep = c.keep | set(choice.settings) | {"wait_for"}
+    params = node_values(values, extra, c.tables, c.model, c.per_node, keep)
     _below_the_plant(params, choice.settings)
     groups = sixdof_layout(choice.compose, rig)
     recording = None
     try:
-        cmds = process_commands(params, groups, rows) + _live(args)
+        cmds = process_commands(params, groups, sixdof_nodes(rig)) + _live(args)
         if bag_wanted:  # the nodes' every parameter, as they ran (the bag says them)
-            full = full_parameters(values, extra, tables)
+            full = full_parameters(values, extra, c.tables)
             for name, p in params.items():
                 full[name].update(p)
             recording = Recording(args, values, full)
