@@ -22,7 +22,7 @@ CURRENTS = [0.25 * k - 1.0 for k in range(10)]
 
 
 def test_current_noise_is_one_draw_per_sample_across_a_block() -> None:
-    n = CoilCurrentSensor.BLOCK + 7  # into the second block
+    n = 4 * CoilCurrentSensor.BLOCK + 7  # across four blocks into a fifth
     sensor = CoilCurrentSensor(CoilCurrentSettings(current_noise=0.01, sensor_seed=3), 10)
     draws = 0.01 * np.random.default_rng(3 + 1).standard_normal((n, 10))
     for k in range(n):

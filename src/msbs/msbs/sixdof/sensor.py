@@ -256,7 +256,10 @@ class CoilCurrentSensor:
 
     __slots__ = ("block", "count", "k", "noise", "rng")
 
-    BLOCK = 4096
+    # 512 samples (a quarter second at 2 kHz): a draw of 4096 x 10 and its list took 1.2 ms
+    # (3 ms at worst), inside one real-time period of the plant, every 2 s; 512 x 10 takes
+    # 0.15 ms. The numbers are the same: the draws are one stream of the generator.
+    BLOCK = 512
 
     def __init__(self, settings: CoilCurrentSettings, coils: int = 10) -> None:
         self.noise = settings.current_noise
