@@ -73,6 +73,8 @@ SUPPORT_KINDS = ("none", "edges")
 # The resolution bounds of the inner step (module docstring): omega h and c h / M.
 _OMEGA_H_MAX = 0.5
 _RATE_H_MAX = 0.5
+# Support.reachable's bound keeps this much [m] to spare for the flanks' rounding.
+_BOUND_SPARE = 1e-6
 
 SUPPORT_PARAMS = ParamTable(
     (
@@ -193,7 +195,23 @@ class Support:
     for the loop's plant. Refuses (ParamError, by name) values the inner step cannot
     resolve."""
 
-    __slots__ = ("a1", "beta", "c", "ct", "edges", "h", "half", "k", "lines", "m", "mu", "n", "ze")
+    __slots__ = (
+        "a1",
+        "beta",
+        "c",
+        "cb",
+        "ct",
+        "edges",
+        "h",
+        "half",
+        "k",
+        "lines",
+        "m",
+        "mu",
+        "n",
+        "sb",
+        "ze",
+    )
 
     def __init__(
         self,
@@ -214,6 +232,7 @@ class Support:
         self.n = s.support_substeps
         self.h = dt / s.support_substeps
         self.beta = s.support_notch
+        self.cb, self.sb = math.cos(self.beta), math.sin(self.beta)  # reachable()'s bound
         # The notches' bottom: the rod's centre rests at support_z touching both flanks.
         self.ze = s.support_z - a1 / math.cos(self.beta)
         half = 0.5 * s.support_spacing
@@ -321,7 +340,20 @@ class Support:
         self, r: Sequence[float], v: Sequence[float], e: Sequence[float], reach: float
     ) -> bool:
         """Whether an edge lies within `reach` [m] plus the rod's motion of one period's
-        worth `reach` of the rod's underside: False means the period needs no contact."""
+        worth `reach` of the rod's underside: False means the period needs no contact.
+
+        First a bound that needs no flank's geometry (~30 bytecodes where the four flanks
+        take ~700, every period of a lift-off run after the lift): every point of the
+        rod's axis lies in the box |y| <= |r_y| + half |e_y|, z >= r_z - half |e_z|, so its
+        distance from each flank's line is at least that box's distance from the flank's
+        trace in the y-z plane, B (the common normal's y-z part is along the flank's
+        inward normal; cos and sin of the notch, in [0, 1.2] rad, are >= 0). B above
+        a1 + reach, with 1 um to spare for rounding, leaves every penetration below
+        -reach: the same False the flanks would give."""
+        half, cb, sb = self.half, self.cb, self.sb
+        low = r[2] - self.ze - half * abs(e[2])
+        if low * cb - (abs(r[1]) + half * abs(e[1])) * sb >= self.a1 + reach + _BOUND_SPARE:
+            return False
         return max(self.penetrations(r, e)) > -reach
 
     def impulses(
