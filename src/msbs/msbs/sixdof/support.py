@@ -373,13 +373,16 @@ class Support:
         the contact wrench of each step; returns the contact's force impulse int F dt, its
         double integral int (T - t) F dt, the torque impulse int tau dt and that over the
         period's first half int_0^{T/2} tau dt, which the plant adds to its exact update."""
-        r, v, e, ang = (list(x) for x in state)
-        speed = math.sqrt(sum(c * c for c in v))
-        lt = math.sqrt(sum(c * c for c in ang)) / inertia[1]
-        a = math.sqrt(sum(c * c for c in acc))
+        r, v, e, ang = state
+        # The squared norms written out: sum() of a generator's squares adds the same
+        # doubles in the same order, with a generator per norm (three a period).
+        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        lt = math.sqrt(ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2]) / inertia[1]
+        a = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
         reach = (speed + lt * self.half) * dt + 0.5 * a * dt * dt + 1e-6
         if not self.reachable(r, v, e, reach):
             return None
+        r, v, e, ang = list(r), list(v), list(e), list(ang)  # stepped below: copies
         jx, jt = inertia
         dj = 1.0 / jx - 1.0 / jt
         h, m = self.h, self.m
