@@ -126,7 +126,7 @@ def test_a_lost_batch_is_counted_and_named(
         for k in range(10, 17):  # a batch that never arrives
             tap.add(state, time.time_ns(), msgs[topics.STATE][k])
         tap.add(command, time.time_ns(), msgs[topics.COMMAND][0])
-        tap.entries = []
+        tap.entries = type(tap.entries)()  # the batch dropped
         tap.sequence += 1
         for k in range(17, 30):
             tap.add(state, time.time_ns(), msgs[topics.STATE][k])

@@ -130,3 +130,13 @@ def test_tap_batches_what_was_published_in_order() -> None:
     for b in got:
         ledger.account(b)
     assert ledger.lost_text() == "" and ledger.finished()
+
+
+def test_pending_entries_are_kept_as_given() -> None:
+    # The tap keeps its entries in their CDR arrays as they come (trace.Pending): what it
+    # packs is what was added, in order, and the batch unpacks to the same.
+    kept = trace.Pending(ENTRIES)
+    assert len(kept) == len(ENTRIES) and kept.entries() == ENTRIES
+    raw = trace.pack_pending("host:1", 4, False, ((STATE, COMMAND), TYPES, (2, 1)), kept)
+    assert raw == trace.pack(batch(4, ENTRIES, (2, 1)))
+    assert trace.unpack(raw).entries == ENTRIES

@@ -31,8 +31,10 @@ from __future__ import annotations
 import os
 import socket
 import struct
+import sys
 import time
-from collections.abc import Iterator
+from array import array
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -54,9 +56,11 @@ __all__ = [
     "TRACE",
     "Batch",
     "Ledger",
+    "Pending",
     "Tap",
     "TraceReader",
     "pack",
+    "pack_pending",
     "trace_qos",
     "unpack",
 ]
@@ -74,6 +78,7 @@ DEPTH = 500
 # How long Tap.close waits for the readers to acknowledge the final batch [s].
 ACK_WAIT_S = 3.0
 
+_PERIOD_NS = int(PERIOD_S * 1e9)
 _TAPPED = frozenset((*LOOP_TOPICS, *SIXDOF_LOOP_TOPICS))  # the topics a Tap carries
 _LE = b"\x00\x01\x00\x00"  # CDR_LE encapsulation, options 0 (as msbs_graph.wire)
 _U32 = struct.Struct("<I")
@@ -110,10 +115,10 @@ class _Out:
     the encapsulation header."""
 
     def __init__(self) -> None:
-        self.parts: list[bytes] = [_LE]
+        self.parts: list[bytes | bytearray] = [_LE]
         self.off = 0
 
-    def put(self, data: bytes, align: int) -> None:
+    def put(self, data: bytes | bytearray, align: int) -> None:
         pad = -self.off % align
         if pad:
             self.parts.append(b"\x00" * pad)
@@ -132,26 +137,92 @@ class _Out:
             self.put(struct.pack(f"<{n}{code}", *values), size)
 
 
+class Pending:
+    """A batch's entries as they are kept, already in their CDR arrays: the topic indices,
+    the stamps, the payloads' end offsets and the payloads. Why: packed at the flush, 200
+    entries (a 20 ms batch of the 6-DOF loop) took 145 us of a 500 us period, and the
+    period's tick was late; kept this way, an entry costs about a microsecond as it comes
+    and the flush joins four buffers."""
+
+    __slots__ = ("ends", "index", "payload", "stamps")
+
+    def __init__(self, entries: Iterable[tuple[int, int, bytes]] = ()) -> None:
+        self.index = bytearray()
+        self.stamps = array("q")
+        self.ends = array("I")
+        self.payload = bytearray()
+        for i, stamp_ns, raw in entries:
+            self.add(i, stamp_ns, raw)
+
+    def add(self, index: int, stamp_ns: int, raw: bytes) -> None:
+        """Keep one entry: topic `index`, publish time [ns], its CDR bytes."""
+        self.index.append(index)
+        self.stamps.append(stamp_ns)
+        self.payload += raw
+        self.ends.append(len(self.payload))
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def entries(self) -> list[tuple[int, int, bytes]]:
+        """The entries as (topic index, publish time [ns], CDR bytes)."""
+        out, start = [], 0
+        for i, stamp, end in zip(self.index, self.stamps, self.ends, strict=True):
+            out.append((i, stamp, bytes(self.payload[start:end])))
+            start = end
+        return out
+
+
+def _little(a: array[int]) -> bytes:
+    """An array's bytes little-endian (CDR_LE), whatever the machine's order."""
+    if sys.byteorder == "little":
+        return a.tobytes()
+    swapped = array(a.typecode, a)
+    swapped.byteswap()
+    return swapped.tobytes()
+
+
 def pack(batch: Batch) -> bytes:
     """The CDR bytes of a LoopTrace with `batch`'s contents (as rclpy serializes it)."""
+    return pack_pending(
+        batch.source,
+        batch.sequence,
+        batch.final,
+        (batch.topics, batch.types, batch.totals),
+        Pending(batch.entries),
+    )
+
+
+def pack_pending(
+    source: str,
+    sequence: int,
+    final: bool,
+    table: tuple[tuple[str, ...], tuple[str, ...], tuple[int, ...]],
+    pending: Pending,
+) -> bytes:
+    """The CDR bytes of a LoopTrace: `source`, `sequence`, `final`, the topic `table`
+    (names, types, totals) and the `pending` entries (`pack`, and the Tap's flush)."""
+    topics, types, totals = table
     out = _Out()
-    out.string(batch.source)
-    out.put(struct.pack("<Q", batch.sequence), 8)
-    out.put(b"\x01" if batch.final else b"\x00", 1)
-    for names in (batch.topics, batch.types):
+    out.string(source)
+    out.put(struct.pack("<Q", sequence), 8)
+    out.put(b"\x01" if final else b"\x00", 1)
+    for names in (topics, types):
         out.put(_U32.pack(len(names)), 4)
         for name in names:
             out.string(name)
-    out.array("Q", 8, batch.totals)
-    entries = batch.entries
-    out.put(_U32.pack(len(entries)) + bytes(e[0] for e in entries), 4)
-    out.array("q", 8, [e[1] for e in entries])
-    ends, end = [], 0
-    for e in entries:
-        end += len(e[2])
-        ends.append(end)
-    out.array("I", 4, ends)
-    out.put(_U32.pack(end) + b"".join(e[2] for e in entries), 4)
+    out.array("Q", 8, totals)
+    n = len(pending)
+    out.put(_U32.pack(n), 4)
+    out.put(pending.index, 1)  # a bytearray: joined once, not copied first
+    out.put(_U32.pack(n), 4)
+    if n:
+        out.put(_little(pending.stamps), 8)
+    out.put(_U32.pack(n), 4)
+    if n:
+        out.put(_little(pending.ends), 4)
+    out.put(_U32.pack(len(pending.payload)), 4)
+    out.put(pending.payload, 1)
     return b"".join(out.parts)
 
 
@@ -236,7 +307,7 @@ class Tap:
         self.topics: list[str] = []
         self.types: list[str] = []
         self.totals: list[int] = []
-        self.entries: list[tuple[int, int, bytes]] = []
+        self.entries = Pending()  # what the next batch carries
         self.sequence = 0
         self.next_ns = 0
         self.node: Node | None = None
@@ -265,7 +336,7 @@ class Tap:
 
     def add(self, index: int, stamp_ns: int, raw: bytes) -> None:
         """Keep one published message for the next batch."""
-        self.entries.append((index, stamp_ns, raw))
+        self.entries.add(index, stamp_ns, raw)
         self.totals[index] += 1
 
     def due(self, now_ns: int) -> bool:
@@ -276,19 +347,12 @@ class Tap:
         """Publish what is kept as one batch (also when empty: the readers' heartbeat)."""
         if self.pub is None:
             return
-        self.next_ns = now_ns + int(PERIOD_S * 1e9)
-        batch = Batch(
-            self.source,
-            self.sequence,
-            final,
-            tuple(self.topics),
-            tuple(self.types),
-            tuple(self.totals),
-            self.entries,
-        )
-        self.entries = []
+        self.next_ns = now_ns + _PERIOD_NS
+        table = (tuple(self.topics), tuple(self.types), tuple(self.totals))
+        raw = pack_pending(self.source, self.sequence, final, table, self.entries)
+        self.entries = Pending()
         self.sequence += 1
-        self.pub.publish(pack(batch))
+        self.pub.publish(raw)
 
     def matched(self) -> int:
         """The trace's matched readers (counted as readers of every topic it carries)."""
