@@ -160,7 +160,13 @@ class PoseSensor:
         "x",
     )
 
+    # With a dropout set the noise and the dropout uniforms come BLOCK samples at a time,
+    # so the block's size fixes how the two interleave in the generator's stream: it stays.
+    # Noise alone is one stream in any block size, so it comes NOISE_BLOCK at a time: a
+    # 4096-sample draw took 0.5 ms inside one real-time period every 2 s (a rig
+    # emulator's sample came late and the host's link went stale for a period).
     BLOCK = 4096
+    NOISE_BLOCK = 512
 
     def __init__(self, settings: PoseSensorSettings) -> None:
         self.x = CcdSensor(settings.channel("x"))
@@ -183,11 +189,13 @@ class PoseSensor:
         self.k = 0
 
     def _refill(self) -> None:
-        self.block = (self.rng.standard_normal((self.BLOCK, 4)) * self.sigma).ravel().tolist()
-        if np.any(self.drop > 0.0):
-            self.dropped = (self.rng.random((self.BLOCK, 4)) < self.drop).ravel().tolist()
+        dropouts = bool(np.any(self.drop > 0.0))
+        n = self.BLOCK if dropouts else self.NOISE_BLOCK
+        self.block = (self.rng.standard_normal((n, 4)) * self.sigma).ravel().tolist()
+        if dropouts:
+            self.dropped = (self.rng.random((n, 4)) < self.drop).ravel().tolist()
         else:
-            self.dropped = [False] * (4 * self.BLOCK)
+            self.dropped = [False] * (4 * n)
         self.k = 0
 
     def sample(self, pose: Sequence[float]) -> tuple[list[float], list[bool]]:
