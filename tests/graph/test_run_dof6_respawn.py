@@ -59,8 +59,10 @@ def test_killed_sixdof_estimator_and_controller_restart_rejoin_and_the_run_holds
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("TMPDIR", str(tmp_path))  # the node logs' folder: _log reads it
-    # 2000 steps: 9-50 s of wall time here in lockstep, each restart a few seconds more.
-    argv = ["--lockstep", "--respawn", "--compose", "none", "--duration", "1.0", "--json"]
+    # 4000 steps: 8-100 s of wall time here in lockstep, each restart a few seconds more. At
+    # 2000 a quiet machine (500 steps/s) finished the run 0.5 s after the estimator's rejoin,
+    # before the controller's kill.
+    argv = ["--lockstep", "--respawn", "--compose", "none", "--duration", "2.0", "--json"]
     run = MsbsRun([_msbs(), "run", "--dof", "6", *argv], tmp_path)
     try:
         wait_for(lambda: "starting at step 0" in _log(tmp_path, "plant"), 180.0, "step 0")
@@ -68,8 +70,9 @@ def test_killed_sixdof_estimator_and_controller_restart_rejoin_and_the_run_holds
         started = time.monotonic()
         wait_for(lambda: time.monotonic() - started > 1.5, 5.0, "1.5 s into the run")
         _kill_mid_run(run, tmp_path, "disturbance_estimator", "sixdof_estimator")
-        rejoined = time.monotonic()
-        wait_for(lambda: time.monotonic() - rejoined > 1.5, 5.0, "1.5 s after the rejoin")
+        # The loop moves again without the old estimator (the plant says so), then the
+        # controller goes.
+        wait_for(lambda: "running again at step" in _log(tmp_path, "plant"), 120.0, "rejoin")
         assert run.proc.poll() is None, "the run ended before the controller's kill"
         _kill_mid_run(run, tmp_path, "controller", "sixdof_controller")
     finally:
@@ -82,9 +85,9 @@ def test_killed_sixdof_estimator_and_controller_restart_rejoin_and_the_run_holds
     assert graph["restarts"] == {"disturbance_estimator": 1, "controller": 1}
     at = graph["rejoined_at_step"]
     assert set(at) == {"disturbance_estimator", "controller"}, at
-    assert 0 < at["disturbance_estimator"] < at["controller"] < 2000, at
+    assert 0 < at["disturbance_estimator"] < at["controller"] < 4000, at
     assert "rejoined" in graph["note"] and "no longer equals msbs sim" in err
-    assert graph["steps"] == 2000 and out["lost"] is None and out["held_in_gap"], out
+    assert graph["steps"] == 4000 and out["lost"] is None and out["held_in_gap"], out
     assert set(graph["exit_codes"].values()) == {0}, graph
 
 
