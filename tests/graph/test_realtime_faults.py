@@ -687,7 +687,8 @@ def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Pro
         run.started()
         probe.at_step(2000)
         # Any index of the last 40 samples is fresh at the controller: 20 ms of anchor age.
-        probe.forge(forge, pub, 40, max_age=0.02)
+        # 100 forgeries (about 0.1 s): of 40, none landed fresh in one quiet full-suite run.
+        probe.forge(forge, pub, 100, max_age=0.02)
     finally:
         run.finish()
     ctl = _node(run.summary, "controller")
