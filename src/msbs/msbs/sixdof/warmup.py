@@ -114,10 +114,11 @@ def working_poses(
     line also a cell above and below the target's z (the rod hangs a little under it).
 
     Why: a node the loop meets first in real time costs 1-2 ms (eleven exact wrench
-    evaluations) inside a 0.5 ms period. In a 4 s square-load run at 2 kHz the composed
-    graph computed about 30 nodes on each of its three tables and skipped 235 periods;
-    the rod's path from its start to the target and its swings about it are where they
-    lie, so they are computed before the start. About 170 nodes, 0.2 s, once a process."""
+    evaluations) inside a 0.5 ms period, and a 4 s square-load run at 2 kHz computed about
+    30 nodes inside periods on each of the composed graph's three tables. The rod's path
+    from its start to the target and its swings about it are where they lie, so they are
+    computed before the start: about 220 nodes (280 with start_poses' rest column), 0.3-0.9
+    s of start-up, once a process with the pool."""
     steps = [1.0 / i for i in table.inv]
     poses: list[list[float]] = []
     for axis, margin in enumerate(WORK_MARGIN_CELLS):
