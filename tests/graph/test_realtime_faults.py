@@ -231,6 +231,22 @@ class Probe(ProbeThread):
         if msg.step > self.step:
             self.step, self.step_at = msg.step, time.monotonic()
 
+    def matched(self, pub: Any, readers: tuple[str, ...], timeout: float = 60.0) -> None:
+        """Wait until the nodes `readers` read `pub`'s topic and `pub` has matched every
+        reader of it. A run's processes see this test's session-long participant later
+        than each other (0.3 s later in a test alone), and a composed node reads a topic
+        over DDS only once it sees a writer elsewhere (local_bus.WATCH_PERIOD_S): a
+        forgery sent before then reaches no node (two full-suite runs: none of 40, none
+        of 100 forged estimates refused)."""
+        topic = pub.topic_name
+
+        def ready() -> bool:
+            infos = self.node.get_subscriptions_info_by_topic(topic)
+            names = {i.node_name for i in infos}
+            return set(readers) <= names and pub.get_subscription_count() >= len(infos)
+
+        _wait_for(ready, timeout, f"{', '.join(readers)} matched as readers of {topic}")
+
     def forge(
         self,
         make: Callable[[int, tuple[int, int]], Any],
@@ -641,6 +657,7 @@ def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path, pro
     try:
         run.started()
         probe.at_step(2000)
+        probe.matched(pub, ("controller", "disturbance_estimator"))
         probe.forge(forge, pub, 20)
     finally:
         run.finish()
@@ -674,10 +691,12 @@ def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Pro
     pub = probe.node.create_publisher(DisturbanceEstimate, topics.ESTIMATE, 10)
 
     def forge(k: int, stamp: tuple[int, int]) -> Any:
-        # A valid-flagged 1e6 N estimate of the sample the loop is at: the one the
-        # controller compensates with at its next sample, if it is the newest there.
+        # A valid-flagged 1e6 N estimate of 20 samples before the one the loop is at: the
+        # controller compensates with it at its next sample if it is the newest there, and
+        # it is fresh there (stale_timeout: 40 samples) if this process's idea of the
+        # loop's sample is within 20 of the controller's (a loaded plant lags its clock).
         m = DisturbanceEstimate(
-            sample_index=k, estimator="td", disturbance_estimate=1e6, valid=True
+            sample_index=k - 20, estimator="td", disturbance_estimate=1e6, valid=True
         )
         m.header.stamp.sec, m.header.stamp.nanosec = stamp
         return m
@@ -686,8 +705,10 @@ def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Pro
     try:
         run.started()
         probe.at_step(2000)
-        # Any index of the last 40 samples is fresh at the controller: 20 ms of anchor age.
-        # 100 forgeries (about 0.1 s): of 40, none landed fresh in one quiet full-suite run.
+        probe.matched(pub, ("_controller_inputs",))
+        # 20 ms of anchor age (within the 20 samples of slack above); 100 forgeries
+        # (0.2-0.3 s): about a third to a half are the newest at the controller when it
+        # takes its estimate (alone: 43-56 refused in 5 runs; after its file's 12 tests: 28).
         probe.forge(forge, pub, 100, max_age=0.02)
     finally:
         run.finish()
