@@ -233,11 +233,12 @@ class Probe(ProbeThread):
 
     def matched(self, pub: Any, readers: tuple[str, ...], timeout: float = 60.0) -> None:
         """Wait until the nodes `readers` read `pub`'s topic and `pub` has matched every
-        reader of it. A run's processes see this test's session-long participant later
-        than each other (0.3 s later in a test alone), and a composed node reads a topic
-        over DDS only once it sees a writer elsewhere (local_bus.WATCH_PERIOD_S): a
-        forgery sent before then reaches no node (two full-suite runs: none of 40, none
-        of 100 forged estimates refused)."""
+        reader of it. A run's processes discover this test's participant later than each
+        other (0.3 s later in a test alone), and a composed node reads a topic over DDS
+        only once it sees a writer elsewhere (local_bus.WATCH_PERIOD_S): a forgery sent
+        before then reaches no node. (Two full-suite runs refused none of 40 and none of
+        100 forged estimates, with no host stall; late matching is the suspected cause,
+        not a proven one.)"""
         topic = pub.topic_name
 
         def ready() -> bool:
@@ -715,7 +716,7 @@ def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Pro
     ctl = _node(run.summary, "controller")
     # Refused by the compensation's own bound and named (before: clamped, 55-114 steps at
     # -110 V, a 17-44 mm swing, no diagnostic).
-    assert int(ctl["compensation_refusals"]) > 0, ctl
+    assert int(ctl["compensation_refusals"]) > 0, (probe.forged, probe.forged_k, ctl)
     assert "beyond its 500 V bound" in ctl["last_refusal"], ctl
     cmd = bag.read_series(run.bag, topics=[topics.COMMAND])[topics.COMMAND]
     assert np.all(np.abs(cmd["compensation"]) <= 500.0)  # a refused one is 0 V
