@@ -597,11 +597,9 @@ def test_a_frozen_ccd_gives_the_safe_output_and_a_fresh_estimator(
         probe.at_step(2000)
         pid = run.pid_of("ccd_sensor")
         os.kill(pid, signal.SIGSTOP)
-        frozen_at = probe.step
         t0 = time.monotonic()
         _wait_for(lambda: time.monotonic() - t0 >= 0.3, 5.0, "the freeze")
         os.kill(pid, signal.SIGCONT)
-        thawed_at = probe.step
     finally:
         run.finish()
     # Failed its verdict (3); one process per node can also leave the recorder behind
@@ -610,6 +608,7 @@ def test_a_frozen_ccd_gives_the_safe_output_and_a_fresh_estimator(
     lost = run.code == 1 and "the bag lost messages" in run.err
     assert run.code == VERDICT_FAILED or lost, run.err[-3000:]
     assert "safe" in run.failures(), run.failures()
+    frozen_at, thawed_at = _freeze_of_the_ccd(run)
     st = run.states()
     during = (st["step"] > frozen_at + 100) & (st["step"] < thawed_at - 10)
     assert during.sum() > 100
@@ -621,6 +620,19 @@ def test_a_frozen_ccd_gives_the_safe_output_and_a_fresh_estimator(
     after = (series["sample_index"] > thawed_at - 50) & series["valid"]
     # Before the fix: valid estimates of -10 and -24.8 N against a 0.3 N load.
     assert np.all(np.abs(series["disturbance_estimate"][after]) < 4.6)
+
+
+def _freeze_of_the_ccd(run: Run) -> tuple[int, int]:
+    """The freeze as the CCD's own samples in the bag show it: (the last sample before
+    it, the first after), the longest gap of their sample indices. (The probe's step when
+    it sent SIGSTOP lags the plant's on a loaded machine: judged from it, steps before
+    the freeze were counted in it, and one run under DEVELOPERS.md's load failed so.)"""
+    k = np.sort(bag.read_series(run.bag, topics=[topics.POSITION])[topics.POSITION]["sample_index"])
+    assert len(k) > 1, "no CCD samples in the bag"
+    i = int(np.argmax(np.diff(k)))
+    # 0.3 s frozen: 600 samples at 2 kHz; a plant behind its clock steps fewer.
+    assert k[i + 1] - k[i] > 200, f"no freeze in the CCD's samples: longest gap {k[i + 1] - k[i]}"
+    return int(k[i]), int(k[i + 1])
 
 
 def _no_failure_of_the_forgery(run: Run, near: np.ndarray) -> None:
