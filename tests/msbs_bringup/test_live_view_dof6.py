@@ -28,6 +28,7 @@ from test_live_view import (
 )
 from websockets.sync.client import connect
 
+import msbs_bag as bag
 from msbs import topics
 from msbs_bag.fields import read_fields
 from msbs_bringup.live_dof6 import SOURCES
@@ -92,21 +93,57 @@ def _check_against_bag(got: dict[str, list[Any]], bag_dir: Path) -> dict[str, in
     return checked
 
 
+def _status_key(stamp_ns: int, st: Any) -> tuple[Any, ...]:
+    """A /diagnostics status as comparable values (a bag's message or a sent JSON one)."""
+    if isinstance(st, dict):
+        kv = tuple((v["key"], v["value"]) for v in st["values"])
+        return (stamp_ns, st["name"], st["level"], st["message"], st["hardware_id"], kv)
+    level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+    kv = tuple((v.key, v.value) for v in st.values)
+    return (stamp_ns, st.name, level, st.message, st.hardware_id, kv)
+
+
+def _check_diagnostics(got: list[tuple[int, dict[str, Any]]], bag_dir: Path) -> set[str]:
+    """Every forwarded /diagnostics report is one the bag holds (stamp, node, level,
+    message, every key value), logged at its stamp, and every node's final report
+    (`final_report: true`, sent as the nodes stop) was forwarded; the nodes."""
+    store = bag.typestore()
+    recorded = []
+    for _t, msgtype, _ns, raw in bag.read_messages(bag_dir, {topics.DIAGNOSTICS}):
+        m = store.deserialize_cdr(raw, msgtype)
+        stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+        recorded += [_status_key(stamp, st) for st in m.status]
+    sent = []
+    for log_ns, msg in got:
+        st = msg["header"]["stamp"]
+        assert log_ns == st["sec"] * 1_000_000_000 + st["nanosec"]
+        sent += [_status_key(log_ns, s) for s in msg["status"]]
+    assert sent and not set(sent) - set(recorded), set(sent) - set(recorded)
+    finals = [r for r in recorded if ("final_report", "true") in r[5]]
+    assert {r[1] for r in finals} == {r[1] for r in recorded}, finals  # every node's
+    assert not set(finals) - set(sent), [r[:2] for r in set(finals) - set(sent)]
+    return {r[1] for r in finals}
+
+
 def test_msbs_run_dof6_live_serves_every_axis_as_recorded(tmp_path: Path) -> None:
     """A short lockstep 6-DOF run with --live and --bag: every loop channel and the
     deviation arrived, each message equal to the bag's of its step; decimated (fewer than
-    the steps, in step order, logged at the step's sim time); the run and the live view
-    exited 0."""
+    the steps, in step order, logged at the step's sim time); the nodes' /diagnostics
+    forwarded as the bag holds them, their final reports (sent as the nodes stop, with the
+    live view) among them; the run and the live view exited 0."""
     out = tmp_path / "run"
     argv = ["--dof", "6", "--lockstep", "--duration", "0.6", "--json", "--bag", str(out)]
     argv += ["--set", "lockstep_timeout=60"]
     ran = run_with_live(argv, len(SOURCES) + 2, None)  # + the deviation, /diagnostics
     got = ran.got
     assert ran.code == 0, ran.stderr[-3000:]
-    assert json.loads(ran.stdout)["graph"]["exit_codes"]["live_view"] == 0
-    missing = [t for t in (*CHECKED, DEVIATION) if not got.get(t)]
+    codes = json.loads(ran.stdout)["graph"]["exit_codes"]
+    assert codes["live_view"] == 0, codes
+    missing = [t for t in (*CHECKED, DEVIATION, topics.DIAGNOSTICS) if not got.get(t)]
     assert not missing, {t: len(v) for t, v in got.items()}
     checked = _check_against_bag(got, out)
+    nodes = _check_diagnostics(got[topics.DIAGNOSTICS], out)
+    assert nodes == set(codes) - {"live_view"}, (nodes, codes)  # every loop node's
     steps = round(0.6 / 0.5e-3)
     for topic, (key, _fields) in CHECKED.items():
         ks = [m[key] for _, m in got[topic]]

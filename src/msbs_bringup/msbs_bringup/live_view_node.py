@@ -19,7 +19,11 @@ each (docs/live-view.md):
 
 Decimated to a screen's rate (`rate_hz`): a timer takes the newest message of each topic
 and sends it, so each channel carries at most `rate_hz` messages a second; diagnostics
-(1 Hz per node) are passed on whole. What the loop pays is one more best-effort reader
+(1 Hz per node) are passed on whole. As it stops, while a client watches /diagnostics, the
+view waits (at most FINAL_REPORTS_WAIT_S) for the final report (`final_report: true`,
+msbs_graph.shutdown) of every node it heard from and forwards it: the runner stops the
+live view with the nodes, and those reports (the counts of the whole run) come as the
+nodes close, after their last periodic one. What the loop pays is one more best-effort reader
 per watched topic, and only while a client subscribes to it: a topic's reader is made
 when a client subscribes to its channel and destroyed when none does any more. The
 readers are `msbs_graph.endpoints.Polled` inputs of KEEP_LAST(1) on a hidden node no
@@ -40,6 +44,7 @@ Non-finite values (an invalid CCD sample's NaN) are sent as null: JSON has no Na
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -70,7 +75,7 @@ from msbs_graph import wire
 from msbs_graph.endpoints import Polled
 from msbs_graph.parameters import NodeParameters
 from msbs_graph.process import main_for
-from msbs_graph.shutdown import ProcessMember
+from msbs_graph.shutdown import FINAL_ACK_WAIT_S, FINAL_REPORT_WAIT_S, ProcessMember
 from msbs_interfaces.msg import (
     CoilCommand,
     CoilCurrent,
@@ -85,6 +90,7 @@ __all__ = [
     "DEVIATION_SCHEMA",
     "DIAGNOSTICS_DEPTH",
     "DIAGNOSTICS_SCHEMA",
+    "FINAL_REPORTS_WAIT_S",
     "LIVE_PARAMS",
     "ONE_AXIS",
     "SOURCES",
@@ -105,6 +111,17 @@ BALANCE_WRENCH = "/msbs/balance/wrench"
 # Diagnostics come at 1 Hz from each node, several between two ticks: a queue that holds
 # every node's latest (the graph has at most a dozen nodes).
 DIAGNOSTICS_DEPTH = 32
+# As it stops, how long the view waits at most for the final reports of the nodes it heard
+# from: a node sends its final report once the readers of its outlets acknowledged all it
+# sent (FINAL_ACK_WAIT_S at most) and waits FINAL_REPORT_WAIT_S more for it to be taken;
+# 4 s in all, below the runners' SIGINT grace (5 s in run_dof6, run_graph's GRACE_S 10 s).
+FINAL_REPORTS_WAIT_S = FINAL_ACK_WAIT_S + FINAL_REPORT_WAIT_S
+# How often the view polls /diagnostics while it waits for them [s].
+_FINAL_POLL_S = 0.02
+# How long the server is given to write what was sent before it stops [s] (close).
+_SEND_GRACE_S = 0.3
+# The key value a node's last report carries (msbs_graph.diagnostics).
+_FINAL_REPORT = {"key": "final_report", "value": "true"}
 
 # The topics served, in the order of the layout: (topic, message type).
 SOURCES: tuple[tuple[str, type], ...] = (
@@ -378,6 +395,9 @@ class LiveView(ProcessMember):
             topics.DIAGNOSTICS, schema=DIAGNOSTICS_SCHEMA, context=self.fox
         )
         self.diagnostics_sent = 0
+        # Status name -> whether its final report was forwarded (nodes heard from
+        # while a client watched /diagnostics).
+        self.reporters: dict[str, bool] = {}
 
     @property
     def port(self) -> int:
@@ -399,6 +419,12 @@ class LiveView(ProcessMember):
             self._timer.cancel()
             self.destroy_timer(self._timer)
             self._timer = self._make_timer()
+
+    def _watched(self) -> bool:
+        """Whether a client subscribes to any channel."""
+        channels = [s.channel for s in self.sources.values()]
+        channels += [ch for _, ch in self.derived.values()] + [self.diagnostics]
+        return any(ch.has_sinks() for ch in channels)
 
     def _wanted(self) -> dict[str, bool]:
         """topic -> whether the view needs it now: a client subscribes to its channel, or
@@ -457,7 +483,21 @@ class LiveView(ProcessMember):
             self.diagnostics.log(dumps(msg), log_time=stamp_ns(msg))
             self.diagnostics_sent += 1
             sent += 1
+            for st in msg["status"]:
+                final = any(kv == _FINAL_REPORT for kv in st["values"])
+                self.reporters[st["name"]] = self.reporters.get(st["name"], False) or final
         return sent
+
+    def _await_final_reports(self) -> None:
+        """While a client watches /diagnostics: forward what comes until every node heard
+        from has sent its final report, or FINAL_REPORTS_WAIT_S passed (a node that was
+        lost never sends one; a graph that goes on running sends periodic ones only)."""
+        deadline = time.monotonic() + FINAL_REPORTS_WAIT_S
+        while self.diagnostics.has_sinks() and time.monotonic() < deadline:
+            self._send_diagnostics()
+            if all(self.reporters.values()):
+                return
+            time.sleep(_FINAL_POLL_S)  # polled: the reader is on a node nobody spins
 
     def counts(self) -> dict[str, int]:
         """Messages sent so far, by channel."""
@@ -471,13 +511,22 @@ class LiveView(ProcessMember):
         return {t: s.traced for t, s in self.sources.items()}
 
     def close(self) -> None:
-        """Stop the server (its clients are disconnected) and log what was sent."""
+        """Forward the nodes' final reports (FINAL_REPORTS_WAIT_S), stop the server (its
+        clients are disconnected) and log what was sent."""
         self._timer.cancel()
+        self._await_final_reports()
+        if self._watched():
+            # The SDK's server has no flush: stop() drops what its sender task has not
+            # written to the socket yet (the last two final reports of a 6-DOF run were
+            # lost so); a moment lets it write them.
+            time.sleep(_SEND_GRACE_S)
         self.server.stop()
         text = ", ".join(f"{t}={n}" for t, n in self.counts().items())
         traced = ", ".join(f"{t}={n}" for t, n in self.traced_counts().items() if n)
+        finals = sum(self.reporters.values())
         self.get_logger().info(
-            f"live view stopped; sent {text}; from the loop trace {traced or 'none'}"
+            f"live view stopped; sent {text}; from the loop trace {traced or 'none'}; "
+            f"final reports forwarded of {finals} of {len(self.reporters)} nodes"
         )
 
     def destroy_node(self) -> None:
