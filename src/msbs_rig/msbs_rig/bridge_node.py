@@ -220,36 +220,21 @@ class BridgeNode(RigBridge):
             PACK_POSITION(sec, nsec, "", k, s.measured_position, s.position_valid)
         )
 
-    def _publish_state_of(self, s: rp.Sample, sec: int, nsec: int) -> None:
-        """The PlantState of sample `s`."""
+    def _state_of(self, s: rp.Sample, sec: int, nsec: int, in_gap: bool, limited: bool) -> bytes:
+        """The PlantState of sample `s`: the measured position and current, the voltage
+        the rig applied and the force law's F_em of the two. The rig measures no velocity
+        (the estimator's x2_hat does) and no disturbance (that is what the estimator is
+        for): NaN."""
         x, i = s.measured_position, s.measured_current
         f_em = self.law.force(x, i) if math.isfinite(x) and math.isfinite(i) else math.nan
-        # The rig measures no velocity (the estimator's x2_hat does) and no disturbance
-        # (that is what the estimator is for): NaN.
-        self.state_out.publish(
-            PACK_STATE(
-                sec,
-                nsec,
-                "",
-                s.step,
-                x,
-                math.nan,
-                i,
-                s.voltage,
-                f_em,
-                math.nan,
-                not s.status & rp.ST_OUT_OF_GAP,
-                bool(s.status & rp.ST_CURRENT_LIMITED),
-            )
+        return PACK_STATE(
+            sec, nsec, "", s.step, x, math.nan, i, s.voltage, f_em, math.nan, in_gap, limited
         )
 
-    def _publish_marker(self, step: int) -> None:
-        """The sample that did not come: current and position of `step`, valid=false."""
-        sec, nsec = self._stamp(step)
+    def _publish_invalid(self, step: int, sec: int, nsec: int) -> None:
+        """Current and position of `step`, NaN and valid=false."""
         self.current_out.publish(PACK_CURRENT(sec, nsec, "", step, math.nan, False))
         self.position_out.publish(PACK_POSITION(sec, nsec, "", step, math.nan, False))
-        self._due_step = step  # the controller answers it too (its safe output)
-        self.markers += 1
 
     # ---------------------------------------------------------------- commands out
     def _forward(self, msg: CoilCommand) -> None:

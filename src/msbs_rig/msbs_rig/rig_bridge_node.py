@@ -14,8 +14,12 @@ command topic is checked from discovery (`_check_publishers`).
 
 What a bridge provides: its link (`_open_link`, `_session_up`, `_link_rearm`,
 `_link_counts`, `_zero_out`), its reader cycle (`_cycle`), its landing (`_land`), its
-counters (`_reset_counts`) and its topics (COMMAND_TOPIC, the outlets). The one-axis
-bridge's module docstring has the whole behaviour; the 6-DOF bridge's the differences.
+counters (`_reset_counts`), its topics (COMMAND_TOPIC, the outlets) and its messages: a
+sample's measurements (`_publish_sample`), a missing sample's (`_publish_invalid`) and
+a sample's plant state (`_state_of`, the bytes only: RigBridge stamps the sample, reads
+the rig's status bits for it and publishes it, `_publish`, `_publish_state`,
+`_publish_marker`). The one-axis bridge's module docstring has the whole behaviour; the
+6-DOF bridge's the differences.
 """
 
 from __future__ import annotations
@@ -149,6 +153,7 @@ class RigBridge(LoopNode, LifecycleNode):
     gate: Any  # the lockstep start's StartGate
     clock_out: Any  # /clock's outlet (lockstep), else None
     _state_due: tuple[Any, int, int] | None  # the sample whose state is still to go out
+    state_out: Any  # the plant state's outlet (each bridge's message type)
     _parked: threading.Event  # the deactivate ramp reached 0 V
     _sent_step: int  # the step the last COMMAND sent answered
     active: bool
@@ -248,8 +253,10 @@ class RigBridge(LoopNode, LifecycleNode):
         """Sample `s`'s measurements on the loop's topics, stamped (sec, nsec)."""
         raise NotImplementedError
 
-    def _publish_state_of(self, s: Any, sec: int, nsec: int) -> None:
-        """Sample `s` as the plant state message, stamped (sec, nsec)."""
+    def _state_of(self, s: Any, sec: int, nsec: int, in_gap: bool, limited: bool) -> bytes:
+        """Sample `s` as the plant state message (its CDR bytes, msbs_graph.wire), stamped
+        (sec, nsec); `in_gap` and `limited` are what the rig's status says of the rod and
+        the coil current(s) (`_publish_state`)."""
         raise NotImplementedError
 
     def _publish(self, s: Any) -> None:
@@ -274,9 +281,19 @@ class RigBridge(LoopNode, LifecycleNode):
         if self.lockstep:
             self._publish_state()
 
-    def _publish_marker(self, step: int) -> None:
-        """The sample that did not come: `step`'s, every value invalid."""
+    def _publish_invalid(self, step: int, sec: int, nsec: int) -> None:
+        """`step`'s measurements on the loop's topics, every value invalid (NaN,
+        valid=false), stamped (sec, nsec)."""
         raise NotImplementedError
+
+    def _publish_marker(self, step: int) -> None:
+        """The sample that did not come (the link went stale): `step`'s measurements,
+        every value invalid (`_publish_invalid`). The controller answers it too (its safe
+        output), so it is the sample whose answer is due."""
+        sec, nsec = self._stamp(step)
+        self._publish_invalid(step, sec, nsec)
+        self._due_step = step
+        self.markers += 1
 
     def _forward(self, msg: Any) -> None:
         """A command to the guard and the rig (under the lock)."""
@@ -355,12 +372,21 @@ class RigBridge(LoopNode, LifecycleNode):
         }
 
     def _publish_state(self) -> None:
-        """The state of the last published sample, once (called under the lock)."""
+        """The state of the last published sample, once (called under the lock): the
+        bridge's message (`_state_of`) on `state_out`. The rig's status bits say whether
+        the rod is in the gap and the current limited, for either bridge's message (the
+        6-DOF rig has one current-limited bit for its ten coils)."""
         due = self._state_due
         if due is None:
             return
         self._state_due = None
-        self._publish_state_of(*due)
+        s, sec, nsec = due
+        st = s.status
+        self.state_out.publish(
+            self._state_of(
+                s, sec, nsec, not st & rp.ST_OUT_OF_GAP, bool(st & rp.ST_CURRENT_LIMITED)
+            )
+        )
 
     @property
     def lifecycle_state(self) -> str:

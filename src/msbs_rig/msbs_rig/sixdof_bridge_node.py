@@ -229,49 +229,44 @@ class SixDofBridgeNode(RigBridge):
         )
         self.pose_out.publish(PACK_POSE(sec, nsec, "", k, *s.measured_pose, *s.valid))
 
-    def _publish_state_of(self, s: p6.Sample6, sec: int, nsec: int) -> None:
-        """The SixDofPlantState of sample `s` (module docstring: what is NaN)."""
+    def _state_of(self, s: p6.Sample6, sec: int, nsec: int, in_gap: bool, limited: bool) -> bytes:
+        """The SixDofPlantState of sample `s` (module docstring: what is NaN); the rig's
+        one current-limited bit stands for each of the ten coils."""
         pose = s.measured_pose
         q = (
             quat_from_angles(pose[3], pose[4])
             if all(map(math.isfinite, pose[3:]))
             else [math.nan] * 4
         )
-        limited = bool(s.status & rp.ST_CURRENT_LIMITED)
-        self.state_out.publish(
-            PACK_STATE(
-                sec,
-                nsec,
-                "",
-                s.step,
-                *pose[:3],
-                q[1],
-                q[2],
-                q[3],
-                q[0],  # geometry_msgs/Quaternion is (x, y, z, w)
-                *(math.nan,) * 6,  # the twist: not measured
-                pose[3],
-                pose[4],
-                math.nan,  # roll: not measured
-                *s.measured_currents,
-                *s.voltages,
-                *_NAN3,  # the coils' wrench and the loads: not measured
-                *_NAN3,
-                *_NAN3,
-                *_NAN3,
-                *(math.nan,) * 5,
-                not s.status & rp.ST_OUT_OF_GAP,
-                *(limited,) * COILS,
-            )
+        return PACK_STATE(
+            sec,
+            nsec,
+            "",
+            s.step,
+            *pose[:3],
+            q[1],
+            q[2],
+            q[3],
+            q[0],  # geometry_msgs/Quaternion is (x, y, z, w)
+            *(math.nan,) * 6,  # the twist: not measured
+            pose[3],
+            pose[4],
+            math.nan,  # roll: not measured
+            *s.measured_currents,
+            *s.voltages,
+            *_NAN3,  # the coils' wrench and the loads: not measured
+            *_NAN3,
+            *_NAN3,
+            *_NAN3,
+            *(math.nan,) * 5,
+            in_gap,
+            *(limited,) * COILS,
         )
 
-    def _publish_marker(self, step: int) -> None:
-        """The sample that did not come: currents and pose of `step`, every one invalid."""
-        sec, nsec = self._stamp(step)
+    def _publish_invalid(self, step: int, sec: int, nsec: int) -> None:
+        """The ten currents and the pose of `step`, NaN and every one invalid."""
         self.current_out.publish(PACK_CURRENTS(sec, nsec, "", step, *(math.nan,) * COILS, False))
         self.pose_out.publish(PACK_POSE(sec, nsec, "", step, *(math.nan,) * 5, *(False,) * 5))
-        self._due_step = step
-        self.markers += 1
 
     # ---------------------------------------------------------------- commands in
     def _forward(self, msg: Any) -> None:
