@@ -27,6 +27,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Iterator
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -185,6 +186,7 @@ class Probe(ProbeThread):
     messages and calls services, spun by a thread of its own."""
 
     def __init__(self, ros_context: Any) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.node import Node
 
         from msbs_graph import qos
@@ -205,6 +207,11 @@ class Probe(ProbeThread):
         self.node.create_subscription(
             PlantState, topics.STATE, self._on_state, qos.input_qos(lockstep=False)
         )
+        # The nodes' latest 1 Hz reports (name: key -> value), for conditions on them.
+        self.reports: dict[str, dict[str, str]] = {}
+        self.node.create_subscription(
+            DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, qos.diagnostics_qos()
+        )
         # Injections that follow the CCD's sample index (Probe.forge): the CCD's
         # samples polled, not executed (an executor in this process dispatched ~2000
         # events/s, so a best-effort reader of 2 kHz lost all but 1-2 % of them).
@@ -224,12 +231,22 @@ class Probe(ProbeThread):
         """Forget the last run (a new attempt: retried_on_host_stall)."""
         self.step, self.step_at = -1, time.monotonic()
         self.forged = 0
+        self.reports = {}
         while self.positions.take() is not None:
             pass
 
     def _on_state(self, msg: Any) -> None:
         if msg.step > self.step:
             self.step, self.step_at = msg.step, time.monotonic()
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for status in msg.status:
+            name = status.name.rsplit("/", 1)[-1]
+            self.reports[name] = {kv.key: kv.value for kv in status.values}
+
+    def reported(self, node: str, key: str, text: str) -> bool:
+        """Whether `node`'s latest report has `text` in its `key`."""
+        return text in self.reports.get(node, {}).get(key, "")
 
     def matched(self, pub: Any, readers: tuple[str, ...], timeout: float = 60.0) -> None:
         """Wait until the nodes `readers` read `pub`'s topic and `pub` has matched every
@@ -255,11 +272,13 @@ class Probe(ProbeThread):
         count: int,
         max_age: float = 0.005,
         within: float = 0.5,
+        until: Callable[[], bool] | None = None,
     ) -> None:
-        """Publish `count` forgeries, about one a millisecond, or as many as `within` [s] of
-        the first allows (so the forged window stays short however few samples this
-        process sees, and a host stall elsewhere in the run is not judged as the
-        forgery's): make(k, stamp) builds the
+        """Publish `count` forgeries, about one a millisecond, and then on until `until()`
+        holds if it is given, or as many as `within` [s] of the first allows (so the
+        forged window stays short however few samples this process sees, and a host
+        stall elsewhere in the run is not judged as the forgery's): make(k, stamp) builds
+        the
         forgery of the sample the loop is at now, k, whose stamp [s, ns] is when the CCD
         took it (the plant steps on absolute deadlines of its period, so k follows the
         clock from a sample at most `max_age` [s] old, the newest polled; a loaded plant
@@ -277,7 +296,9 @@ class Probe(ProbeThread):
         self.forged = 0
         self.forged_k = (-1, -1)  # the first and the last sample forged
         first_at = math.inf
-        while self.forged < count and time.monotonic() - first_at < within:
+        while (self.forged < count or (until is not None and not until())) and (
+            time.monotonic() - first_at < within
+        ):
             stopped = time.monotonic() - fresh_at
             assert stopped < STOPPED_S, (
                 f"{self.forged} of {count} forgeries: no new CCD sample for {stopped:.1f} s"
@@ -403,7 +424,6 @@ def test_a_frozen_controller_is_held_then_ramped_and_latched(
         probe.at_step(2000)
         pid = run.pid_of("controller")
         os.kill(pid, signal.SIGSTOP)
-        stopped_at = probe.step
         t0 = time.monotonic()
         _wait_for(lambda: time.monotonic() - t0 >= freeze_s, freeze_s + 5, "the freeze")
         os.kill(pid, signal.SIGCONT)
@@ -419,10 +439,12 @@ def test_a_frozen_controller_is_held_then_ramped_and_latched(
     plant = run.plant()
     assert plant["watchdog_trips"] == "1" and plant["estopped"] == "true", plant
     assert "command watchdog" in plant["estop_reason"]
+    stopped_at, _ = _silence_in(run, topics.COMMAND)  # the last command before the freeze
     u = run.states()["voltage"]
-    _, _, zero = landing(u, stopped_at - 200)
-    # The probe's step lags the plant's on a loaded machine (up to about a second here).
-    assert zero - stopped_at < HOLD_STEPS + RAMP_STEPS + 2000
+    hold, _, zero = landing(u, stopped_at - 200)
+    assert zero - hold <= HOLD_STEPS + RAMP_STEPS + 4
+    # Landed from the freeze on: 25 ms of slack for the last command's way to the coil.
+    assert zero - stopped_at < HOLD_STEPS + RAMP_STEPS + 50
     # The controller came back: it follows the plant's latch, and its commands are held
     # at the plant, never applied.
     assert int(plant["held_commands"]) > 0
@@ -608,7 +630,7 @@ def test_a_frozen_ccd_gives_the_safe_output_and_a_fresh_estimator(
     lost = run.code == 1 and "the bag lost messages" in run.err
     assert run.code == VERDICT_FAILED or lost, run.err[-3000:]
     assert "safe" in run.failures(), run.failures()
-    frozen_at, thawed_at = _freeze_of_the_ccd(run)
+    frozen_at, thawed_at = _silence_in(run, topics.POSITION)
     st = run.states()
     during = (st["step"] > frozen_at + 100) & (st["step"] < thawed_at - 10)
     assert during.sum() > 100
@@ -622,16 +644,17 @@ def test_a_frozen_ccd_gives_the_safe_output_and_a_fresh_estimator(
     assert np.all(np.abs(series["disturbance_estimate"][after]) < 4.6)
 
 
-def _freeze_of_the_ccd(run: Run) -> tuple[int, int]:
-    """The freeze as the CCD's own samples in the bag show it: (the last sample before
-    it, the first after), the longest gap of their sample indices. (The probe's step when
-    it sent SIGSTOP lags the plant's on a loaded machine: judged from it, steps before
-    the freeze were counted in it, and one run under DEVELOPERS.md's load failed so.)"""
-    k = np.sort(bag.read_series(run.bag, topics=[topics.POSITION])[topics.POSITION]["sample_index"])
-    assert len(k) > 1, "no CCD samples in the bag"
+def _silence_in(run: Run, topic: str) -> tuple[int, int]:
+    """A frozen node's silence as its own messages in the bag show it: (the last sample
+    index before it, the first after), the longest gap of the topic's sample indices.
+    (The probe's step when it sent SIGSTOP lags the plant's on a loaded machine, by up
+    to 2.4 s under DEVELOPERS.md's load: judged from it, steps before the freeze were
+    counted in it, and runs under that load failed so.)"""
+    k = np.sort(bag.read_series(run.bag, topics=[topic])[topic]["sample_index"])
+    assert len(k) > 1, f"no {topic} messages in the bag"
     i = int(np.argmax(np.diff(k)))
     # 0.3 s frozen: 600 samples at 2 kHz; a plant behind its clock steps fewer.
-    assert k[i + 1] - k[i] > 200, f"no freeze in the CCD's samples: longest gap {k[i + 1] - k[i]}"
+    assert k[i + 1] - k[i] > 200, f"no silence in {topic}: its longest gap {k[i + 1] - k[i]}"
     return int(k[i]), int(k[i + 1])
 
 
@@ -714,15 +737,19 @@ def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Pro
         m.header.stamp.sec, m.header.stamp.nanosec = stamp
         return m
 
-    run = Run(tmp_path, "--late-limit", "100", *HOLD, duration=6.0)
+    # 10 s: under DEVELOPERS.md's load the probe's step 2000 lagged the plant's by 2.4 s.
+    run = Run(tmp_path, "--late-limit", "100", *HOLD, duration=10.0)
     try:
         run.started()
         probe.at_step(2000)
         probe.matched(pub, ("_controller_inputs",))
-        # 20 ms of anchor age (within the 20 samples of slack above); 100 forgeries
-        # (0.2-0.3 s): about a third to a half are the newest at the controller when it
-        # takes its estimate (alone: 43-56 refused in 5 runs; after its file's 12 tests: 28).
-        probe.forge(forge, pub, 100, max_age=0.02)
+        # At least 100 forgeries (0.2-0.3 s quiet), and on until the controller's 1 Hz
+        # report names a refusal, for at most 4 s: quiet, about a third to a half are the
+        # newest at the controller when it takes its estimate (alone: 43-56 refused in 5
+        # runs; after its file's 12 tests: 28); under load this process sent 5 in 0.5 s.
+        # 50 ms of anchor age: within the 20 samples of slack above at a plant 7 % slow.
+        refused = partial(probe.reported, "controller", "last_refusal", "500 V bound")
+        probe.forge(forge, pub, 100, max_age=0.05, within=4.0, until=refused)
     finally:
         run.finish()
     ctl = _node(run.summary, "controller")
