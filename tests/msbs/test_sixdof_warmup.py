@@ -1,24 +1,32 @@
 """msbs.sixdof.warmup's node pool and working poses: tables on one grid in one process share
 their K nodes (each computed once, the same numbers as a cold table's), tables on another
-grid do not, and the warm-up's poses hold every node a square-load run meets, so a
-real-time loop computes none inside its periods."""
+grid do not, and the warm-up's poses (its lines and the offline loop's own path) hold every
+node a run of each scenario meets, so a real-time loop computes none inside its periods."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from msbs.sixdof import loop_plant, warmup
 from msbs.sixdof import table as table_module
-from msbs.sixdof import warmup
 from msbs.sixdof.coils import coil_set
 from msbs.sixdof.params import SixDofSettings
-from msbs.sixdof.simulator import settings_6dof, simulate_6dof
+from msbs.sixdof.simulator import (
+    SIXDOF_OFFLINE_SCENARIOS,
+    SIXDOF_SCENARIOS,
+    settings_6dof,
+    simulate_6dof,
+)
 from msbs.sixdof.table import WrenchTable, WrenchTableSettings, hover_pose
 from msbs.sixdof.wrench import WrenchModel
 
 
-def _table(step: float = 0.00025) -> tuple[WrenchTable, WrenchTableSettings, SixDofSettings]:
-    values = settings_6dof("paper-sim", "square", "dfcf", {"table_step_position": step})
+def _table(
+    step: float = 0.00025, values: dict[str, object] | None = None
+) -> tuple[WrenchTable, WrenchTableSettings, SixDofSettings]:
+    if values is None:
+        values = settings_6dof("paper-sim", "square", "dfcf", {"table_step_position": step})
     s = SixDofSettings.from_values(values)
     ts = WrenchTableSettings.from_values(values)
     return WrenchTable(WrenchModel(coil_set(s), s.model), hover_pose(s), ts), ts, s
@@ -27,6 +35,7 @@ def _table(step: float = 0.00025) -> tuple[WrenchTable, WrenchTableSettings, Six
 @pytest.fixture(autouse=True)
 def _empty_pool() -> None:
     warmup._POOL.clear()
+    warmup._PROBED.clear()
 
 
 def test_tables_on_one_grid_compute_each_node_once(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -98,3 +107,30 @@ def test_the_warm_up_holds_every_node_of_a_square_load_run(
     assert res.lost() is None
     assert res.table_nodes > 20  # the run met many nodes ...
     assert cold == []  # ... every one of them warmed
+
+
+@pytest.mark.parametrize("controller", ["dfcf", "pid"])
+@pytest.mark.parametrize("scenario", [*SIXDOF_SCENARIOS, *SIXDOF_OFFLINE_SCENARIOS])
+def test_a_run_of_each_scenario_computes_no_node_after_the_warm_up(
+    monkeypatch: pytest.MonkeyPatch, scenario: str, controller: str
+) -> None:
+    # The hover's five-axis start and the PID's load swings lie off working_poses' lines:
+    # warm_loop's probe of the offline loop holds them (36-56 nodes cold without it).
+    values = settings_6dof("paper-sim", scenario, controller, {})
+    t, _, s = _table(values=values)
+    hover = [float(v) for v in hover_pose(s)]
+    assert warmup.warm_loop(values) > 0
+    assert warmup.warm_loop(values) == 0  # once a process
+    rest = warmup.start_poses(t, (s.x0, hover[0]))
+    warmup.warm_table(t, rest + warmup.working_poses(t, [s.x0, *hover[1:]], hover))
+    tables: list[warmup.WarmTable] = []
+
+    def warm(_model: object, _origin: object, settings: WrenchTableSettings) -> WrenchTable:
+        tables.append(warmup.WarmTable(t, settings))  # the loop's table, as a node's
+        return tables[-1]
+
+    monkeypatch.setattr(loop_plant, "WrenchTable", warm)
+    res = simulate_6dof(values, 4.0, check=False)
+    assert res.lost() is None and len(tables) == 1
+    assert tables[0].nodes == res.table_nodes > 20  # the run met many nodes ...
+    assert tables[0].computed == 0  # ... every one of them warmed
