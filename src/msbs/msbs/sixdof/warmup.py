@@ -25,14 +25,13 @@ they are the same numbers), so the loop stays bit for bit the offline one's.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
 from msbs.sixdof.controller import SixDofController
 from msbs.sixdof.estimation import SixDofEstimator
-from msbs.sixdof.step import SixDofLoop
-from msbs.sixdof.support import LIFT_PARAMS, SUPPORT_PARAMS
+from msbs.sixdof.support import SUPPORT_PARAMS
 from msbs.sixdof.table import Node, WrenchTable, WrenchTableSettings
 
 __all__ = [
@@ -41,7 +40,6 @@ __all__ = [
     "start_poses",
     "warm_controller",
     "warm_estimator",
-    "warm_loop",
     "warm_table",
     "working_poses",
 ]
@@ -125,10 +123,10 @@ def working_poses(
     from its start to the target and its swings about it are where they lie, so they are
     computed before the start: about 220 nodes (280 with start_poses' rest column), 0.3-0.9
     s of start-up, once a process with the pool. The lines miss a start off in several axes
-    at once and the PID's load swings (a 10 s hover run met 36-43 nodes cold, a PID square
-    run 39-56, a PID lift-off 5-11): warm_loop adds those from a whole run's values (367-375
-    nodes in all for the hover, 328-345 for the PID square; 0 cold in each 10 s run of the 5
-    scenarios x 3 controllers x 2 presets), which the control nodes' tables do not hold."""
+    at once and the PID's load swings: 10 s offline runs met 36-43 nodes cold in the hover
+    scenario, 39-56 in a PID square run and 5-11 in a PID lift-off (each 1-2 ms inside a
+    real-time period); none in the other scenarios under the DFCF. The hover's path needs
+    its start pose in every axis, which the control nodes' parameters do not hold."""
     steps = [1.0 / i for i in table.inv]
     poses: list[list[float]] = []
     for axis, margin in enumerate(WORK_MARGIN_CELLS):
@@ -152,75 +150,6 @@ def warm_table(table: WrenchTable, poses: Iterable[Sequence[float]]) -> None:
     for pose in poses:
         table.node(pose)
     pool.update(table.nodes_map)
-
-
-# How long warm_loop runs the offline loop: from the run's start (the hover scenario's
-# five-axis start settles in 0.1-0.3 s), then from the targets with the loads on at t = 0
-# (the x loop's largest swing under the PID came 0.16-0.21 s after a load's onset, the
-# square's release 1 s after it: the default 2 s period at half duty).
-START_PROBE_S = 0.5
-LOAD_PROBE_S = 1.5
-# What warm_loop has run in this process (a run's values, as text): the composed graph's
-# three nodes probe once.
-_PROBED: set[str] = set()
-
-
-def warm_loop(values: Mapping[str, object]) -> int:
-    """Step a throwaway offline loop of `values` (msbs.sixdof.step.SixDofLoop, its own
-    loads) over its first START_PROBE_S, then from the targets with the loads from t = 0
-    over LOAD_PROBE_S, and pool the nodes its tables compute (`node_pool`); the count.
-
-    Why: the rod's way from a start off in several axes at once (the hover scenario: 5, 1,
-    1 mm and 10, 10 mrad) crosses nodes off every axis line of working_poses (x still
-    3 mm out while y, z, pitch and yaw already overshoot a cell), and a load's swing under
-    the PID is 3-6 mm, past the lines' margins: a 10 s hover run computed 36-43 nodes
-    after the warm-up, a PID square run 39-56. The loop's own path finds exactly those (a
-    node is a pure function of its key: the run's numbers are kept), once a process.
-    `values`: a whole run's (settings_6dof; the start, the loads and both control sides)."""
-    text = repr(sorted(values.items()))
-    if text in _PROBED:
-        return 0
-    _PROBED.add(text)
-    at_target: dict[str, object] = {
-        "x0": values.get("target"),
-        "y0": values.get("target_y"),
-        "z0": values.get("target_z"),
-        "pitch0": values.get("target_pitch"),
-        "yaw0": values.get("target_yaw"),
-        "support": SUPPORT_PARAMS["support"].default,
-        "lift_time": LIFT_PARAMS["lift_time"].default,
-        "disturbance_start": 0.0,
-    }
-    loaded = {**values, **{k: v for k, v in at_target.items() if k in values and v is not None}}
-    return _probe(values, START_PROBE_S) + _probe(loaded, LOAD_PROBE_S, loads_only=True)
-
-
-def _probe(values: Mapping[str, object], seconds: float, loads_only: bool = False) -> int:
-    """Run the offline loop of `values` for `seconds` (until the rod leaves the gap) on
-    tables holding the pool's nodes; pool the nodes it computed, and count them.
-    `loads_only`: none without a load (a rod at its targets stays there)."""
-    loop = SixDofLoop.from_values(values)
-    plant, loads = loop.plant, loop.loads
-    if loads_only and (loads is None or all(loads.quiet)):
-        return 0
-    tables = {id(t): t for t in (plant.table, loop.controls.controller.table)}.values()
-    for t in tables:
-        t.nodes_map.update(node_pool(t))
-    before = sum(t.nodes for t in tables)
-    for k in range(round(seconds / plant.dt)):
-        loop.step(loads.axes(k * plant.dt) if loads is not None else [0.0] * 5)
-        if not plant.in_gap:
-            break
-    for t in tables:
-        pool = node_pool(t)
-        # A cell either side in x of each new node: a swing a little deeper than the
-        # probe's (a PID square run's later cycles, 10 s: one cell) or a real-time path.
-        h = 1.0 / t.inv[0]
-        for node in [n for key, n in t.nodes_map.items() if key not in pool]:
-            for dx in (-h, h):
-                t.node([node.pose[0] + dx, *node.pose[1:]])
-        pool.update(t.nodes_map)
-    return sum(t.nodes for t in tables) - before
 
 
 def warm_controller(
