@@ -419,7 +419,7 @@ def _live_argv(args: argparse.Namespace, dof: int = 1) -> list[str]:
             + (
                 "layout docs/foxglove/msbs-live-layout.json)"
                 if dof == 1
-                else "the 6-DOF channels: docs/live-view.md)"
+                else "layout docs/foxglove/msbs-live-6dof-layout.json)"
             ),
             file=sys.stderr,
         )
