@@ -109,9 +109,32 @@ def test_the_warm_up_holds_every_node_of_a_square_load_run(
 
 
 # What working_poses' lines miss (its docstring, measured: 36-43 nodes cold in a 10 s
-# run): the hover's start off in five axes at once. (The PID's load swings too: this runs
+# run): the hover's start off in five axes at once. (The PID's load swings too: these run
 # the DFCF.)
 _MISSED = {"hover"}
+
+
+def _cold_nodes(monkeypatch: pytest.MonkeyPatch, scenario: str) -> tuple[int, int]:
+    """The nodes' warm-up (the plant's and the controller's poses), then a 4 s DFCF run of
+    `scenario` on a WarmTable of it: (the nodes the run met, those computed cold)."""
+    values = settings_6dof("paper-sim", scenario, "dfcf", {})
+    t, _, s = _table(values=values)
+    hover = [float(v) for v in hover_pose(s)]
+    rest = warmup.start_poses(t, (s.x0, hover[0]))
+    warmup.warm_table(t, rest + warmup.working_poses(t, [s.x0, *hover[1:]], hover))
+    tables: list[warmup.WarmTable] = []
+
+    def warm(_model: object, origin: object, settings: WrenchTableSettings) -> WrenchTable:
+        # The loop's table, as a node's: on the grid the warm-up used.
+        assert np.array_equal(np.asarray(origin), np.asarray(t.origin))
+        tables.append(warmup.WarmTable(t, settings))
+        return tables[-1]
+
+    monkeypatch.setattr(loop_plant, "WrenchTable", warm)
+    res = simulate_6dof(values, 4.0, check=False)
+    assert res.lost() is None and len(tables) == 1
+    assert tables[0].nodes == res.table_nodes
+    return tables[0].nodes, tables[0].computed
 
 
 @pytest.mark.parametrize(
@@ -120,22 +143,13 @@ _MISSED = {"hover"}
 def test_a_run_of_each_scenario_computes_no_node_after_the_warm_up(
     monkeypatch: pytest.MonkeyPatch, scenario: str
 ) -> None:
-    # The nodes' warm-up (the plant's and the controller's poses), then the loop on a
-    # WarmTable of it: every node the run meets was warmed (WarmTable.computed counts
-    # the ones it had to compute).
-    values = settings_6dof("paper-sim", scenario, "dfcf", {})
-    t, _, s = _table(values=values)
-    hover = [float(v) for v in hover_pose(s)]
-    rest = warmup.start_poses(t, (s.x0, hover[0]))
-    warmup.warm_table(t, rest + warmup.working_poses(t, [s.x0, *hover[1:]], hover))
-    tables: list[warmup.WarmTable] = []
+    met, cold = _cold_nodes(monkeypatch, scenario)
+    assert met > 20  # the run met many nodes ...
+    assert cold == 0  # ... every one of them warmed
 
-    def warm(_model: object, _origin: object, settings: WrenchTableSettings) -> WrenchTable:
-        tables.append(warmup.WarmTable(t, settings))  # the loop's table, as a node's
-        return tables[-1]
 
-    monkeypatch.setattr(loop_plant, "WrenchTable", warm)
-    res = simulate_6dof(values, 4.0, check=False)
-    assert res.lost() is None and len(tables) == 1
-    assert tables[0].nodes == res.table_nodes > 20  # the run met many nodes ...
-    assert tables[0].computed == 0  # ... every one of them warmed
+def test_the_hover_start_still_meets_nodes_cold(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The gap working_poses' docstring names, held to its measured size (so a change that
+    # widens it, or mends it, shows here).
+    met, cold = _cold_nodes(monkeypatch, "hover")
+    assert met > 20 and 0 < cold <= 80, (met, cold)
