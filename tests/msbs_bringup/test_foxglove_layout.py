@@ -99,7 +99,8 @@ def test_6dof_layout_plots_recorded_fields_in_placed_panels() -> None:
     plotted = set()
     for pid, cfg in panels.items():
         if pid.startswith("DiagnosticSummary!"):
-            assert cfg["topicToRender"] == topics.DIAGNOSTICS in SIXDOF_RECORDED, pid
+            assert cfg["topicToRender"] == topics.DIAGNOSTICS, pid
+            assert topics.DIAGNOSTICS in SIXDOF_RECORDED, pid
             continue
         assert pid.startswith("Plot!") and cfg["paths"], pid
         for path in cfg["paths"]:

@@ -54,7 +54,8 @@ def _is_number(schema: dict[str, Any], field: str) -> bool:
             return False
         node = props[name]
         if indexed:
-            if node.get("type") != "array" or int(indexed.group(2)) >= node["maxItems"]:
+            size = node.get("maxItems")  # None: an unbounded array, no fixed element
+            if node.get("type") != "array" or size is None or int(indexed.group(2)) >= size:
                 return False
             node = node["items"]
     kinds = node.get("type")
@@ -64,24 +65,9 @@ def _is_number(schema: dict[str, Any], field: str) -> bool:
 
 def test_live_layout_plots_served_fields_in_placed_panels() -> None:
     doc = json.loads(LAYOUT.read_text())
-    panels = doc["configById"]
-    assert sorted(_leaves(doc["layout"])) == sorted(panels)
-    schemas = _schemas()
-    plotted = set()
-    for pid, cfg in panels.items():
-        if pid.startswith("DiagnosticSummary!"):
-            # Foxglove's diagnostics panel takes this schema name (the ROS type's).
-            assert cfg["topicToRender"] == topics.DIAGNOSTICS, pid
-            assert schemas[topics.DIAGNOSTICS]["title"] == "diagnostic_msgs/msg/DiagnosticArray"
-            continue
-        assert pid.startswith("Plot!") and cfg["paths"], pid
-        for path in cfg["paths"]:
-            topic, _, field = path["value"].partition(".")
-            assert topic in schemas, path
-            assert _is_number(schemas[topic], field), path
-            plotted.add(path["value"])
+    plotted = _plotted(doc, _schemas())
     # What issue 25 asks to see live: position, deviation, estimate against truth, the
-    # coil voltage, the balance's wrench (and the diagnostics, above).
+    # coil voltage, the balance's wrench (and the diagnostics, below).
     for need in (
         f"{topics.STATE}.position",
         f"{topics.COMMAND}.target",
@@ -92,7 +78,7 @@ def test_live_layout_plots_served_fields_in_placed_panels() -> None:
         f"{lv.BALANCE_WRENCH}.wrench.force.x",
     ):
         assert need in plotted, need
-    assert any(p.startswith("DiagnosticSummary!") for p in panels)
+    assert any(p.startswith("DiagnosticSummary!") for p in doc["configById"])
 
 
 def _plotted(doc: dict[str, Any], schemas: dict[str, dict[str, Any]]) -> set[str]:
@@ -103,7 +89,9 @@ def _plotted(doc: dict[str, Any], schemas: dict[str, dict[str, Any]]) -> set[str
     plotted = set()
     for pid, cfg in panels.items():
         if pid.startswith("DiagnosticSummary!"):
+            # Foxglove's diagnostics panel takes this schema name (the ROS type's).
             assert cfg["topicToRender"] == topics.DIAGNOSTICS, pid
+            assert schemas[topics.DIAGNOSTICS]["title"] == "diagnostic_msgs/msg/DiagnosticArray"
             continue
         if pid.startswith("RawMessages!"):
             assert cfg["topicPath"] in schemas, pid
