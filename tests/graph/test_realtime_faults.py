@@ -248,17 +248,21 @@ class Probe(ProbeThread):
         """Whether `node`'s latest report has `text` in its `key`."""
         return text in self.reports.get(node, {}).get(key, "")
 
-    def matched(self, pub: Any, readers: tuple[str, ...], timeout: float = 60.0) -> None:
+    def matched(self, pub: Any, readers: tuple[str, ...], run: Run, timeout: float = 60.0) -> None:
         """Wait until the nodes `readers` read `pub`'s topic and `pub` has matched every
-        reader of it. A run's processes discover this test's participant later than each
-        other (0.3 s later in a test alone), and a composed node reads a topic over DDS
-        only once it sees a writer elsewhere (local_bus.WATCH_PERIOD_S): a forgery sent
-        before then reaches no node. (Two full-suite runs refused none of 40 and none of
-        100 forged estimates, with no host stall; late matching is the suspected cause,
-        not a proven one.)"""
+        reader of it, while `run` runs. A run's processes discover this test's participant
+        later than each other (0.3 s later in a test alone), and a composed node reads a
+        topic over DDS only once it sees a writer elsewhere (local_bus.WATCH_PERIOD_S): a
+        forgery sent before then reaches no node. (Two full-suite runs refused none of 40
+        and none of 100 forged estimates, with no host stall; late matching is the
+        suspected cause, not a proven one.)"""
         topic = pub.topic_name
 
         def ready() -> bool:
+            assert run.proc.poll() is None, (
+                f"the run ended before {', '.join(readers)} matched as readers of {topic}: "
+                f"{self.node.get_subscriptions_info_by_topic(topic)}"
+            )
             infos = self.node.get_subscriptions_info_by_topic(topic)
             names = {i.node_name for i in infos}
             return set(readers) <= names and pub.get_subscription_count() >= len(infos)
@@ -278,8 +282,7 @@ class Probe(ProbeThread):
         holds if it is given, or as many as `within` [s] of the first allows (so the
         forged window stays short however few samples this process sees, and a host
         stall elsewhere in the run is not judged as the forgery's): make(k, stamp) builds
-        the
-        forgery of the sample the loop is at now, k, whose stamp [s, ns] is when the CCD
+        the forgery of the sample the loop is at now, k, whose stamp [s, ns] is when the CCD
         took it (the plant steps on absolute deadlines of its period, so k follows the
         clock from a sample at most `max_age` [s] old, the newest polled; a loaded plant
         falls behind its clock).
@@ -441,8 +444,7 @@ def test_a_frozen_controller_is_held_then_ramped_and_latched(
     assert "command watchdog" in plant["estop_reason"]
     stopped_at, _ = _silence_in(run, topics.COMMAND)  # the last command before the freeze
     u = run.states()["voltage"]
-    hold, _, zero = landing(u, stopped_at - 200)
-    assert zero - hold <= HOLD_STEPS + RAMP_STEPS + 4
+    _, _, zero = landing(u, stopped_at - 200)  # it bounds the hold and the ramp
     # Landed from the freeze on: 25 ms of slack for the last command's way to the coil.
     assert zero - stopped_at < HOLD_STEPS + RAMP_STEPS + 50
     # The controller came back: it follows the plant's latch, and its commands are held
@@ -472,8 +474,7 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
     )
     assert "controller" in run.failures(), run.failures()
     u = run.states()["voltage"]
-    hold, _, zero = landing(u, killed_at - 200)
-    assert zero - hold <= HOLD_STEPS + RAMP_STEPS + 4
+    landing(u, killed_at - 200)  # held, ramped, then 0 V (its bounds)
     assert run.plant()["estopped"] == "true"
 
 
@@ -693,7 +694,7 @@ def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path, pro
     try:
         run.started()
         probe.at_step(2000)
-        probe.matched(pub, ("controller", "disturbance_estimator"))
+        probe.matched(pub, ("controller", "disturbance_estimator"), run)
         probe.forge(forge, pub, 20)
     finally:
         run.finish()
@@ -742,12 +743,13 @@ def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Pro
     try:
         run.started()
         probe.at_step(2000)
-        probe.matched(pub, ("_controller_inputs",))
+        probe.matched(pub, ("_controller_inputs",), run)
         # At least 100 forgeries (0.2-0.3 s quiet), and on until the controller's 1 Hz
         # report names a refusal, for at most 4 s: quiet, about a third to a half are the
         # newest at the controller when it takes its estimate (alone: 43-56 refused in 5
         # runs; after its file's 12 tests: 28); under load this process sent 5 in 0.5 s.
-        # 50 ms of anchor age: within the 20 samples of slack above at a plant 7 % slow.
+        # Anchors up to 50 ms (100 samples) old: the clock's extrapolation from one is off
+        # by 7 samples at a plant 7 % slow (1857 Hz under load), within the 20 of slack.
         refused = partial(probe.reported, "controller", "last_refusal", "500 V bound")
         probe.forge(forge, pub, 100, max_age=0.05, within=4.0, until=refused)
     finally:

@@ -104,9 +104,9 @@ def _status_key(stamp_ns: int, st: Any) -> tuple[Any, ...]:
 
 
 def _check_diagnostics(got: list[tuple[int, dict[str, Any]]], bag_dir: Path) -> set[str]:
-    """Every forwarded /diagnostics report is one the bag holds (stamp, node, level,
-    message, every key value), logged at its stamp, and every node's final report
-    (`final_report: true`, sent as the nodes stop) was forwarded; the nodes."""
+    """Every forwarded /diagnostics report after the loop's start is one the bag holds
+    (stamp, node, level, message, every key value), logged at its stamp, and every node's
+    final report (`final_report: true`, sent as the nodes stop) was forwarded; the nodes."""
     store = bag.typestore()
     recorded = []
     for _t, msgtype, _ns, raw in bag.read_messages(bag_dir, {topics.DIAGNOSTICS}):
@@ -118,7 +118,11 @@ def _check_diagnostics(got: list[tuple[int, dict[str, Any]]], bag_dir: Path) -> 
         st = msg["header"]["stamp"]
         assert log_ns == st["sec"] * 1_000_000_000 + st["nanosec"]
         sent += [_status_key(log_ns, s) for s in msg["status"]]
-    assert sent and not set(sent) - set(recorded), set(sent) - set(recorded)
+    # A report the bag lacks may only be one from before the loop's start (stamp 0, the
+    # sim time: "waiting for ..."), sent before the recorder's reader matched that node
+    # (2 of 2 runs at 14:50 forwarded such a report the bag did not hold).
+    unrecorded = set(sent) - set(recorded)
+    assert sent and all(r[0] == 0 for r in unrecorded), unrecorded
     finals = [r for r in recorded if ("final_report", "true") in r[5]]
     assert {r[1] for r in finals} == {r[1] for r in recorded}, finals  # every node's
     assert not set(finals) - set(sent), [r[:2] for r in set(finals) - set(sent)]

@@ -75,7 +75,7 @@ from msbs_graph import wire
 from msbs_graph.endpoints import Polled
 from msbs_graph.parameters import NodeParameters
 from msbs_graph.process import main_for
-from msbs_graph.shutdown import FINAL_ACK_WAIT_S, FINAL_REPORT_WAIT_S, ProcessMember
+from msbs_graph.shutdown import ProcessMember
 from msbs_interfaces.msg import (
     CoilCommand,
     CoilCurrent,
@@ -112,10 +112,13 @@ BALANCE_WRENCH = "/msbs/balance/wrench"
 # every node's latest (the graph has at most a dozen nodes).
 DIAGNOSTICS_DEPTH = 32
 # As it stops, how long the view waits at most for the final reports of the nodes it heard
-# from: a node sends its final report once the readers of its outlets acknowledged all it
-# sent (FINAL_ACK_WAIT_S at most) and waits FINAL_REPORT_WAIT_S more for it to be taken;
-# 4 s in all, below the runners' SIGINT grace (5 s in run_dof6, run_graph's GRACE_S 10 s).
-FINAL_REPORTS_WAIT_S = FINAL_ACK_WAIT_S + FINAL_REPORT_WAIT_S
+# from. A node sends its final report once the readers of its outlets acknowledged all it
+# sent (up to FINAL_ACK_WAIT_S per outlet, and a composed process closes its nodes one
+# after another), so a late one can come after this and is not forwarded (the bag and the
+# runner still get it). 3 s leaves the server's stop and rclpy's teardown 2 s of the
+# runners' SIGINT grace (5 s in run_dof6 and run_dof6_realtime, run_graph's GRACE_S 10 s):
+# a view that overran it would be stopped with SIGTERM and fail its run.
+FINAL_REPORTS_WAIT_S = 3.0
 # How often the view polls /diagnostics while it waits for them [s].
 _FINAL_POLL_S = 0.02
 # How long the server is given to write what was sent before it stops [s] (close).
