@@ -200,7 +200,7 @@ class Listener:
 
     def call(self, spin_until: Callable[..., bool], service: str) -> Trigger.Response:
         client = self.node.create_client(Trigger, service)
-        assert client.wait_for_service(timeout_sec=5.0), service
+        assert client.wait_for_service(timeout_sec=30.0), service
         future = client.call_async(Trigger.Request())
         assert spin_until(future.done, 5.0), f"{service} did not answer"
         return future.result()

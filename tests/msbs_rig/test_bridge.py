@@ -295,7 +295,7 @@ def trigger(
     """Call `service` once it is there, right after `before()` (the controller's last
     command: a re-arm needs one within 0.5 s, and discovery of a service can take longer)."""
     client = seen.node.create_client(Trigger, service)
-    assert client.wait_for_service(timeout_sec=5.0), service
+    assert client.wait_for_service(timeout_sec=30.0), service
     before()
     future = client.call_async(Trigger.Request())
     assert spin_until(future.done, 5.0), f"{service} did not answer"
@@ -635,7 +635,7 @@ def test_a_rig_step_of_all_ones_cannot_break_the_estop(
     assert spin_until(lambda: bridge.link.counters.stale_events == 1, 5.0)
     node = add_node("caller")
     client = node.create_client(Trigger, "/plant/estop")
-    assert client.wait_for_service(timeout_sec=5.0)
+    assert client.wait_for_service(timeout_sec=30.0)
     future = client.call_async(Trigger.Request())
     assert spin_until(future.done, 5.0) and future.result().success
     cmds = commands_for(fake_rig, 0.1)

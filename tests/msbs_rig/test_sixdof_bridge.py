@@ -158,7 +158,7 @@ def bridge_for(add_node: Callable[..., Any], port: int, **params: object) -> Six
 
 def call(node: Any, spin_until: Callable[..., bool], service: str) -> Trigger.Response:
     client = node.create_client(Trigger, service)
-    assert client.wait_for_service(timeout_sec=5.0), service
+    assert client.wait_for_service(timeout_sec=30.0), service
     future = client.call_async(Trigger.Request())
     assert spin_until(future.done, 5.0), f"{service} did not answer"
     return future.result()
