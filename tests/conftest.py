@@ -222,6 +222,26 @@ def spin_until(ros_executor: Any) -> Callable[..., bool]:
     return spin
 
 
+def udp_ports(pid: int) -> set[int]:
+    """The local ports of the UDP sockets process `pid` holds (from /proc), as `ss -ulp`
+    shows them; empty once it has ended."""
+    inodes = set()
+    try:
+        for fd in Path(f"/proc/{pid}/fd").iterdir():
+            link = os.readlink(fd)
+            if link.startswith("socket:["):
+                inodes.add(link[8:-1])
+    except OSError:
+        return set()
+    ports = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[9] in inodes:
+                ports.add(int(fields[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
 def child_processes(pid: int) -> dict[int, str]:
     """The processes whose parent is `pid`: pid -> command line (from /proc)."""
     out = {}

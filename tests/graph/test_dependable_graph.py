@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import child_processes
+from conftest import child_processes, udp_ports
 from test_nodes import Graph, executor, make_graph  # noqa: F401 - fixtures
 
 import msbs_graph as graph
@@ -29,6 +29,7 @@ from msbs.estimation.estimators import EstimatorSettings, make_estimator
 from msbs.loop.simulator import settings, simulate
 from msbs_controller.controller_node import ControllerNode
 from msbs_estimator.estimator_node import EstimatorNode
+from msbs_graph import middleware
 from msbs_interfaces.msg import CoilCurrent, DisturbanceEstimate, PositionMeasurement
 from msbs_plant.plant_node import PlantNode
 
@@ -355,16 +356,27 @@ def test_a_killed_node_restarts_rejoins_and_the_run_completes(tmp_path: Path, no
         # takes 4 s of sim time, 3-15 s of wall time here.
         started = time.monotonic()
         _wait_for(lambda: time.monotonic() - started > 1.0, 5.0, "1 s into the run")
-        victim = [
-            pid
-            for pid, cmd in _children(proc.pid).items()
-            if f"/{node if node != 'controller' else 'dfcf_controller'} " in cmd
-        ]
+        name = node if node != "controller" else "dfcf_controller"
+        victim = [pid for pid, cmd in _children(proc.pid).items() if f"/{name} " in cmd]
         assert len(victim) == 1, _children(proc.pid)
         os.kill(victim[0], signal.SIGKILL)
+        # Seen from outside: the process started again holds the ports of participant id
+        # FIRST_RESPAWN_ID (RTPS metatraffic unicast 7400 + 250 x domain + 10 + 2 x id), not
+        # the dead one's, whose shared-memory port other writers may keep (middleware).
+        port = 7400 + 250 * int(os.environ["ROS_DOMAIN_ID"]) + 10 + 2 * middleware.FIRST_RESPAWN_ID
+        _wait_for(
+            lambda: any(
+                port in udp_ports(pid)
+                for pid, cmd in _children(proc.pid).items()
+                if pid != victim[0] and f"/{name} " in cmd
+            ),
+            120.0,
+            f"the restarted {name} on UDP port {port}",
+        )
     finally:
         code, s, err = _finish(proc)
     assert code == 0, err[-6000:] + _log_tails(tmp_path)  # where each node was
+    assert f"(restart 1, DDS participant id {middleware.FIRST_RESPAWN_ID})" in err, err[-3000:]
     # One restart; a second only if the first one did not bring the loop back within
     # run_graph.REJOIN_TIMEOUT_S (said on stderr, its stacks in its log).
     again = "has not brought the loop back" in err

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 from realtime_run import MsbsRun, wait_for
 
+from msbs_graph import middleware
 from msbs_report.verdict import EXIT_OK, EXIT_REFUSED
 
 
@@ -52,6 +53,9 @@ def _kill_mid_run(run: MsbsRun, tmp_path: Path, node: str, executable: str) -> N
     os.kill(pid, signal.SIGKILL)
     wait_for(lambda: _pid(run, node, executable) not in (None, pid), 120.0, f"{node} again")
     wait_for(lambda: _log(tmp_path, node).count("]: started (") >= 2, 120.0, f"{node} up")
+
+
+_ID = "DDS participant id "
 
 
 @pytest.mark.slow
@@ -87,6 +91,11 @@ def test_killed_sixdof_estimator_and_controller_restart_rejoin_and_the_run_holds
     assert set(at) == {"disturbance_estimator", "controller"}, at
     assert 0 < at["disturbance_estimator"] < at["controller"] < 4000, at
     assert "rejoined" in graph["note"] and "no longer equals msbs sim" in err
+    # Each process started again has a participant id of its own (msbs_graph.middleware).
+    first = middleware.FIRST_RESPAWN_ID
+    again = "exited with -9; starting it again (restart 1, " + _ID
+    assert f"disturbance_estimator {again}{first})" in err
+    assert f"controller {again}{first + 1})" in err
     assert graph["steps"] == 4000 and out["lost"] is None and out["held_in_gap"], out
     assert set(graph["exit_codes"].values()) == {0}, graph
 

@@ -4,8 +4,11 @@ its stacks) so that the runner starts it once more; one whose loop moves is left
 
 from __future__ import annotations
 
+import os
 import sys
+import tempfile
 import time
+import xml.etree.ElementTree as ET
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -14,6 +17,9 @@ import pytest
 
 from msbs_bringup import run_graph
 from msbs_bringup.processes import NodeProcess
+from msbs_graph import middleware
+
+NS = "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"
 
 
 def _graph(proc: NodeProcess, last_step: int) -> Any:
@@ -94,3 +100,46 @@ def test_a_restarted_process_whose_loop_moves_on_is_left_running(
     g.monitor.last_step = 1113
     run_graph._check_rejoin(g)  # past the timeout, but the loop moved: it rejoined
     assert sleeper.poll() is None and g.rejoining == {}
+
+
+SAYS_PROFILE = "import os; print(os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE'), flush=True)"
+
+
+def _respawned_profile(
+    tmp_path: Path, restarts: dict[str, int], capsys: pytest.CaptureFixture[str]
+) -> tuple[str, str]:
+    """Run `_respawn` on an exited process that prints its Fast DDS profile file: that
+    file, and what the runner said."""
+    out = tmp_path / f"node{sum(restarts.values())}.log"
+    with open(out, "w") as log:
+        proc = NodeProcess("controller", [sys.executable, "-c", SAYS_PROFILE])
+        plant = NodeProcess("plant", [sys.executable, "-c", "import time; time.sleep(600)"])
+        plant.start()
+        proc.start()
+        assert proc.proc is not None and proc.proc.wait(timeout=60) == 0
+        proc.output = log  # what the process started again prints
+        try:
+            run_graph._respawn([plant, proc], None, True, restarts, [], 7, {})
+            assert proc.proc.wait(timeout=60) == 0
+        finally:
+            plant.signal(9)
+    return out.read_text().strip(), capsys.readouterr().err
+
+
+def test_a_process_started_again_gets_a_participant_id_no_process_of_the_run_had(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.delenv(middleware.PROFILE_ENV, raising=False)
+    monkeypatch.delenv("RMW_IMPLEMENTATION", raising=False)
+    middleware.use_profile()
+    # The run's third restart (two of another node before it): participant id 18.
+    profile, said = _respawned_profile(tmp_path, {"disturbance_estimator": 2}, capsys)
+    assert Path(profile).parent == tmp_path / f"msbs-fastdds-{os.getuid()}"
+    pid = ET.parse(profile).getroot().find(f".//{{{NS}}}participantID")
+    assert pid is not None and pid.text == str(middleware.FIRST_RESPAWN_ID + 2)
+    assert "controller exited with 0; starting it again (restart 1, DDS participant id 18)" in said
+    # The 17th restart of a run: the ids are used up, Fast DDS picks (and the runner says so).
+    profile, said = _respawned_profile(tmp_path, {"disturbance_estimator": 16}, capsys)
+    assert profile == str(middleware.PROFILE)
+    assert "(restart 1; the 16 fresh DDS participant ids are used up" in said

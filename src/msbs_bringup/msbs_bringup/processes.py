@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import IO
 
@@ -80,14 +81,16 @@ class NodeProcess:
         _die_with_parent()
         _scheduling(self.priority)
 
-    def start(self) -> None:
-        """Start the executable; RunError naming it if it cannot be started."""
+    def start(self, env: Mapping[str, str] | None = None) -> None:
+        """Start the executable, in `env` (default: the runner's environment); RunError
+        naming it if it cannot be started."""
         try:
             self.proc = subprocess.Popen(
                 self.argv,
                 stdout=self.output,
                 stderr=self.output,
                 stdin=subprocess.DEVNULL,
+                env=env,
                 start_new_session=True,
                 preexec_fn=self._child_setup,
             )

@@ -585,12 +585,27 @@ def _respawn(
             )
             return ""
         restarts[p.name] = restarts.get(p.name, 0) + 1
+        # A participant id no process of the run has had: Fast DDS would give it the dead
+        # process's, whose shared-memory port the others' writers may keep (middleware).
+        respawn = sum(restarts.values())
+        env = middleware.respawn_environment(respawn)
+        participant_id = middleware.respawn_participant_id(respawn)
+        if env is not None:
+            how = f", DDS participant id {participant_id}"
+        elif participant_id is None:
+            how = (
+                f"; the {middleware.LOCALHOST_PEER_IDS - middleware.FIRST_RESPAWN_ID} fresh "
+                "DDS participant ids are used up, so Fast DDS picks one, perhaps a dead "
+                "process's (docs/graph.md, 'The middleware profile')"
+            )
+        else:
+            how = ""  # another RMW
         print(
             f"msbs run: {p.name} exited with {p.returncode}; starting it again "
-            f"(restart {restarts[p.name]})",
+            f"(restart {restarts[p.name]}{how})",
             file=sys.stderr,
         )
-        p.start()
+        p.start(env)
         if rejoining is not None:
             rejoining[p.name] = (time.monotonic(), step)
     if rec is not None and rec.poll() is not None:

@@ -17,21 +17,54 @@ shutdown"):
 ROS QoS of every endpoint, its transports and the discovery range over it. A profile of
 the user's own (FASTRTPS_DEFAULT_PROFILES_FILE set) is left alone, and so is any other
 RMW implementation.
+
+**A process started again** (`msbs run --respawn`) gets a Fast DDS participant id that no
+process of the run has had (`respawn_environment`). Fast DDS picks the lowest free id by
+itself, so a process restarted after a SIGKILL took the dead one's id, and with it the
+dead one's shared-memory port (/dev/shm/fastrtps_port<N>), which Fast DDS 2.14 reopens as
+a "zombie". The other processes' writers can keep the old port cached, and then the new
+reader matches every topic and receives nothing: a full `make test` (2026-12-23) saw a
+restarted estimator get no input through four restarts in 110 s while the plant resent
+its step 216 times (eProsima/Fast-DDS issues 5053, 5469 and 2811, pull request 4728). A
+port number never opened before in the run has no cached state anywhere. The ids start at
+FIRST_RESPAWN_ID, above any graph's processes, and stay below LOCALHOST_PEER_IDS: with
+discovery LOCALHOST rmw_fastrtps announces a participant to ids 0-31 only
+(`maxInitialPeersRange` 32), so two restarted processes must both lie there to find each
+other. A run that has used them all starts further processes with Fast DDS's own choice.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
-from collections.abc import MutableMapping
+import tempfile
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping, MutableMapping
 from pathlib import Path
 
-__all__ = ["PROFILE", "PROFILE_ENV", "use_profile"]
+__all__ = [
+    "FIRST_RESPAWN_ID",
+    "LOCALHOST_PEER_IDS",
+    "PROFILE",
+    "PROFILE_ENV",
+    "profile_with_participant_id",
+    "respawn_environment",
+    "respawn_participant_id",
+    "use_profile",
+]
 
 PROFILE = Path(__file__).with_name("fastdds_profile.xml")
 PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 # The RMW implementations that read Fast DDS profiles (no RMW_IMPLEMENTATION: Jazzy's
 # default, rmw_fastrtps_cpp).
 FASTDDS_RMWS = ("", "rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp")
+# The first participant id of a process started again in a run: a run has at most a
+# runner, a recorder and ten node processes (ids 0-11 by Fast DDS's lowest-free rule).
+FIRST_RESPAWN_ID = 16
+# rmw_fastrtps (jazzy) under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: its UDP transport's
+# maxInitialPeersRange, the participant ids a participant announces itself to.
+LOCALHOST_PEER_IDS = 32
+_NS = "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"
 
 
 def use_profile(environ: MutableMapping[str, str] | None = None) -> str | None:
@@ -46,3 +79,80 @@ def use_profile(environ: MutableMapping[str, str] | None = None) -> str | None:
     if not env.get(PROFILE_ENV):
         env[PROFILE_ENV] = str(PROFILE)
     return env[PROFILE_ENV]
+
+
+def profile_with_participant_id(
+    participant_id: int, profile: Path, directory: Path | None = None
+) -> Path:
+    """A copy of the Fast DDS profile file `profile` whose default participant profile
+    (added if it has none) has `<rtps><participantID>` = `participant_id`, written to
+    `directory` (default: a per-user folder under the temporary directory) under a name
+    given by both, so concurrent runs share it; its path. ValueError naming the file if
+    `profile` cannot be read as a Fast DDS profile."""
+    if not 0 <= participant_id < 120:
+        # Port 7400 + 250 x domain + 11 + 2 x id must stay inside the domain's block.
+        raise ValueError(f"participant id {participant_id}: must be 0-119")
+    try:
+        tree = ET.parse(profile)
+    except (OSError, ET.ParseError) as exc:
+        raise ValueError(f"Fast DDS profile {profile}: cannot be read ({exc})") from None
+    root = tree.getroot()
+    # <profiles> is the root or a child of <dds>, in the Fast DDS namespace or none.
+    profiles = next((e for e in [root, *root] if e.tag.rsplit("}", 1)[-1] == "profiles"), None)
+    if profiles is None:
+        raise ValueError(f"Fast DDS profile {profile}: no <profiles> element")
+    ns = profiles.tag[: profiles.tag.index("}") + 1] if profiles.tag.startswith("{") else ""
+    participant = next(
+        (
+            p
+            for p in profiles.findall(f"{ns}participant")
+            if p.get("is_default_profile", "").lower() == "true"
+        ),
+        None,
+    )
+    if participant is None:
+        participant = ET.SubElement(
+            profiles,
+            f"{ns}participant",
+            {"profile_name": "msbs_respawned", "is_default_profile": "true"},
+        )
+    rtps = participant.find(f"{ns}rtps")
+    if rtps is None:
+        rtps = ET.SubElement(participant, f"{ns}rtps")
+    pid = rtps.find(f"{ns}participantID")
+    if pid is None:
+        pid = ET.SubElement(rtps, f"{ns}participantID")
+    pid.text = str(participant_id)
+    ET.register_namespace("", ns.strip("{}") or _NS)
+    folder = directory or Path(tempfile.gettempdir()) / f"msbs-fastdds-{os.getuid()}"
+    folder.mkdir(parents=True, exist_ok=True)
+    digest = hashlib.sha256(str(profile.resolve()).encode()).hexdigest()[:8]
+    out = folder / f"participant{participant_id}-{digest}.xml"
+    partial = out.with_suffix(f".{os.getpid()}.part")
+    tree.write(partial, encoding="UTF-8", xml_declaration=True)
+    os.replace(partial, out)  # whole or not at all, for a run starting beside this one
+    return out
+
+
+def respawn_participant_id(respawn: int) -> int | None:
+    """The participant id of the run's `respawn`-th process started again (1-based):
+    FIRST_RESPAWN_ID + `respawn` - 1, or None from LOCALHOST_PEER_IDS on."""
+    participant_id = FIRST_RESPAWN_ID + respawn - 1
+    return participant_id if FIRST_RESPAWN_ID <= participant_id < LOCALHOST_PEER_IDS else None
+
+
+def respawn_environment(
+    respawn: int, environ: Mapping[str, str] | None = None, directory: Path | None = None
+) -> dict[str, str] | None:
+    """The environment for the run's `respawn`-th process started again (1-based, over
+    the whole run): `environ` (default this process's) with PROFILE_ENV naming a copy of
+    the profile in effect whose participant id is FIRST_RESPAWN_ID + `respawn` - 1 (the
+    module docstring says why). None, to start it as before, for another RMW or once the
+    ids below LOCALHOST_PEER_IDS are used up."""
+    env = dict(os.environ if environ is None else environ)
+    participant_id = respawn_participant_id(respawn)
+    profile = use_profile(env)
+    if profile is None or participant_id is None:
+        return None
+    env[PROFILE_ENV] = str(profile_with_participant_id(participant_id, Path(profile), directory))
+    return env
