@@ -51,11 +51,13 @@ def test_refusals_name_the_value() -> None:
         fir.kaiserord(5.0, 0.1)
 
 
-def test_numpys_i0_is_scipys_bit_for_bit() -> None:
-    # The Kaiser window takes numpy's I0 in place of scipy.special's (module docstring of
-    # msbs.balance.fir): over the window's whole range of arguments, and past it.
+def test_the_windows_i0_is_scipys_bit_for_bit() -> None:
+    # The Kaiser window takes fir.i0 in place of scipy.special's (module docstring of
+    # msbs.balance.fir): over the window's whole range of arguments, and past it, on every
+    # machine (np.i0 is not, where the CPU has AVX-512: numpy's own exp).
     from scipy.special import i0
 
     wide = np.random.default_rng(7).random(10**5) * 700.0
-    x = np.concatenate((np.linspace(0.0, 30.0, 300_001), wide))
-    assert np.i0(x).tobytes() == i0(x).tobytes()
+    x = np.concatenate((np.linspace(0.0, 30.0, 300_001), wide, -wide[:100]))
+    assert fir.i0(x).tobytes() == i0(x).tobytes()
+    assert fir.i0(x[:-1].reshape(-1, 2)).shape == (x.size // 2, 2)

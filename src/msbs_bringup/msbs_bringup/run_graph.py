@@ -587,9 +587,9 @@ def _respawn(
         restarts[p.name] = restarts.get(p.name, 0) + 1
         # A participant id no process of the run has had: Fast DDS would give it the dead
         # process's, whose shared-memory port the others' writers may keep (middleware).
-        respawn = sum(restarts.values())
-        env = middleware.respawn_environment(respawn)
-        participant_id = middleware.respawn_participant_id(respawn)
+        nth = sum(restarts.values())  # of the run's restarts
+        env = middleware.respawn_environment(nth)
+        participant_id = middleware.respawn_participant_id(nth)
         if env is not None:
             how = f", DDS participant id {participant_id}"
         elif participant_id is None:

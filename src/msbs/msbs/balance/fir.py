@@ -9,10 +9,12 @@ sinc (`firwin` for one low-pass band, scaled to unit gain at DC) and the respons
 frequency grid (`freqz` with an array of frequencies: Horner's rule in z^-1). Each step
 below is scipy 1.17's arithmetic in scipy's order on the same numpy operations, so the
 taps and the response are the same doubles (tests/msbs/test_balance_fir.py compares them
-with scipy.signal's over a grid of designs). The Kaiser window's Bessel I0 is numpy's
-``np.i0``: the same Cephes Chebyshev series as ``scipy.special.i0``, bit for bit on 1.1
-million points here (tests/msbs/test_balance_fir.py), and importing scipy.special would
-cost 0.45 s of every `msbs sim --dof 6` (its array-API layer imports numpy.f2py).
+with scipy.signal's over a grid of designs). The Kaiser window's Bessel I0 is `i0` below:
+Cephes' Chebyshev series, as ``scipy.special.i0`` (and ``np.i0``) evaluate it, on the C
+library's exp (msbs.libm), so bit for bit scipy's on every machine (1.1 million points in
+tests/msbs/test_balance_fir.py; ``np.i0`` on numpy's exp differed in the last bit on a
+machine with AVX-512); importing scipy.special would cost 0.45 s of every `msbs sim --dof
+6` (its array-API layer imports numpy.f2py).
 """
 
 from __future__ import annotations
@@ -23,10 +25,11 @@ from functools import cached_property
 
 import numpy as np
 
+from msbs import libm
 from msbs.balance.model import AntiAlias, rates
 from msbs.params import ParamError
 
-__all__ = ["NumpyAntiAlias", "design", "firwin_lowpass", "freqz_gain", "kaiserord"]
+__all__ = ["NumpyAntiAlias", "design", "firwin_lowpass", "freqz_gain", "i0", "kaiserord"]
 
 
 def kaiserord(ripple: float, width: float) -> tuple[int, float]:
@@ -76,10 +79,100 @@ def _kaiser(n_taps: int, beta: float) -> np.ndarray:
         return np.ones(n_taps, dtype=np.float64)
     n = np.arange(0, n_taps, dtype=np.float64)
     alpha = (n_taps - 1) / 2.0
-    w: np.ndarray = np.i0(beta * np.sqrt(1 - ((n - alpha) / alpha) ** 2.0)) / np.i0(
+    w: np.ndarray = i0(beta * np.sqrt(1 - ((n - alpha) / alpha) ** 2.0)) / i0(
         np.asarray(beta, dtype=np.float64)
     )
     return w
+
+
+# Cephes' Chebyshev coefficients of exp(-x) I0(x) on [0, 8] and of exp(-x) sqrt(x) I0(x)
+# on (8, inf) in 32/x - 2 (S. L. Moshier, public domain; numpy's np.i0 has the same).
+_I0A = (
+    -4.4153416464793395e-18,
+    3.3307945188222384e-17,
+    -2.431279846547955e-16,
+    1.715391285555133e-15,
+    -1.1685332877993451e-14,
+    7.676185498604936e-14,
+    -4.856446783111929e-13,
+    2.95505266312964e-12,
+    -1.726826291441556e-11,
+    9.675809035373237e-11,
+    -5.189795601635263e-10,
+    2.6598237246823866e-09,
+    -1.300025009986248e-08,
+    6.046995022541919e-08,
+    -2.670793853940612e-07,
+    1.1173875391201037e-06,
+    -4.4167383584587505e-06,
+    1.6448448070728896e-05,
+    -5.754195010082104e-05,
+    0.00018850288509584165,
+    -0.0005763755745385824,
+    0.0016394756169413357,
+    -0.004324309995050576,
+    0.010546460394594998,
+    -0.02373741480589947,
+    0.04930528423967071,
+    -0.09490109704804764,
+    0.17162090152220877,
+    -0.3046826723431984,
+    0.6767952744094761,
+)
+_I0B = (
+    -7.233180487874754e-18,
+    -4.830504485944182e-18,
+    4.46562142029676e-17,
+    3.461222867697461e-17,
+    -2.8276239805165836e-16,
+    -3.425485619677219e-16,
+    1.7725601330565263e-15,
+    3.8116806693526224e-15,
+    -9.554846698828307e-15,
+    -4.150569347287222e-14,
+    1.54008621752141e-14,
+    3.8527783827421426e-13,
+    7.180124451383666e-13,
+    -1.7941785315068062e-12,
+    -1.3215811840447713e-11,
+    -3.1499165279632416e-11,
+    1.1889147107846439e-11,
+    4.94060238822497e-10,
+    3.3962320257083865e-09,
+    2.266668990498178e-08,
+    2.0489185894690638e-07,
+    2.8913705208347567e-06,
+    6.889758346916825e-05,
+    0.0033691164782556943,
+    0.8044904110141088,
+)
+
+
+def _chbevl(x: np.ndarray, coef: tuple[float, ...]) -> np.ndarray:
+    """Cephes' chbevl: the Chebyshev series `coef` at `x` (same operations, same order)."""
+    b0: np.ndarray = np.full_like(x, coef[0])
+    b1: np.ndarray = np.zeros_like(x)
+    b2 = b1
+    for c in coef[1:]:
+        b2 = b1
+        b1 = b0
+        b0 = x * b1 - b2 + c
+    out: np.ndarray = 0.5 * (b0 - b2)
+    return out
+
+
+def i0(x: np.ndarray) -> np.ndarray:
+    """The modified Bessel function I0 of every element of `x`: Cephes' i0, so
+    scipy.special.i0's doubles on every machine (its exp is the C library's,
+    msbs.libm; numpy's np.i0 has the same series on np.exp, which differs in the last
+    bit where the CPU has AVX-512)."""
+    a = np.abs(np.asarray(x, dtype=np.float64))
+    out = np.empty_like(a)
+    low = a <= 8.0
+    lo, hi = a[low], a[~low]
+    out[low] = libm.exp(lo) * _chbevl(lo / 2.0 - 2, _I0A)
+    out[~low] = libm.exp(hi) * _chbevl(32.0 / hi - 2.0, _I0B) / np.sqrt(hi)
+    return out
 
 
 def freqz_gain(taps: np.ndarray, f_hz: np.ndarray, fs: float) -> np.ndarray:

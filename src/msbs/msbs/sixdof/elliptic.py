@@ -12,11 +12,13 @@ singularity of K at m = 1 to x = 0:
 
 with the polynomials of degree 10 (and 9 for Q_E) below: Cephes' published coefficients
 (relative error below 2.5e-16 on [0, 1]), evaluated by Horner's rule in the same order.
-``scipy.special.ellipk`` and ``ellipe`` evaluate these same expressions, so on this
-machine the two agree bit for bit (tests/msbs/test_sixdof_elliptic.py checks 10^6 points
-of each branch). Why not import them from scipy: ``import scipy.special`` costs 0.26 s of
-every `msbs sim --dof 6` (its array-API layer imports numpy.f2py), a quarter of the
-10x-real-time budget of a 10 s run, for two polynomials.
+``scipy.special.ellipk`` and ``ellipe`` evaluate these same expressions, with the C
+library's log, so with msbs.libm's log the two agree bit for bit on every machine
+(tests/msbs/test_sixdof_elliptic.py checks 10^6 points of each branch; numpy's own np.log
+differs in the last bit at some points where the CPU has AVX-512). Why not import them
+from scipy: ``import scipy.special`` costs 0.26 s of every `msbs sim --dof 6` (its
+array-API layer imports numpy.f2py), a quarter of the 10x-real-time budget of a 10 s run,
+for two polynomials.
 
 Edges, as Cephes gives them: for x below the machine epsilon K takes its asymptote
 log(4) - log(x) / 2 (K(1) = inf); E(1) = 1. Outside 0 <= m <= 1 both are NaN (scipy
@@ -27,6 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from msbs import libm
 
 __all__ = ["ellipe", "ellipk"]
 
@@ -110,12 +114,12 @@ def ellipk(m: ArrayLike) -> FloatArray:
     """K(m), the complete elliptic integral of the first kind of parameter `m` (module
     docstring); on 0 <= m <= 1 the same values, bit for bit, as ``scipy.special.ellipk``."""
     x, xs = _complement(m)
-    out: FloatArray = _horner(xs, _PK) - np.log(xs) * _horner(xs, _QK)
+    out: FloatArray = _horner(xs, _PK) - libm.log(xs) * _horner(xs, _QK)
     if bool((x > _MACHEP).all()) and bool((x <= 1.0).all()):
         return out
     tiny = (x > 0.0) & (x <= _MACHEP)
     if tiny.any():
-        out = np.where(tiny, _LOG4 - 0.5 * np.log(np.where(tiny, x, 1.0)), out)
+        out = np.where(tiny, _LOG4 - 0.5 * libm.log(np.where(tiny, x, 1.0)), out)
     out = np.where(x == 0.0, np.inf, out)
     return np.where((x < 0.0) | (x > 1.0) | np.isnan(x), np.nan, out)
 
@@ -124,7 +128,7 @@ def ellipe(m: ArrayLike) -> FloatArray:
     """E(m), the complete elliptic integral of the second kind of parameter `m` (module
     docstring); on 0 <= m <= 1 the same values, bit for bit, as ``scipy.special.ellipe``."""
     x, xs = _complement(m)
-    out: FloatArray = _horner(xs, _PE) - np.log(xs) * (xs * _horner(xs, _QE))
+    out: FloatArray = _horner(xs, _PE) - libm.log(xs) * (xs * _horner(xs, _QE))
     if bool((x > 0.0).all()) and bool((x <= 1.0).all()):
         return out
     out = np.where(x == 0.0, 1.0, out)
