@@ -19,6 +19,7 @@ most a few thousand), never inside a control period.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -41,9 +42,9 @@ def _log1(v: float) -> float:
     return -math.inf if v == 0.0 else math.nan  # C's log: -inf at 0, NaN below and at NaN
 
 
-def _each(f: object, x: ArrayLike) -> FloatArray:
+def _each(f: Callable[[float], float], x: ArrayLike) -> FloatArray:
     a = np.asarray(x, dtype=np.float64)
-    flat = np.fromiter(map(f, a.ravel().tolist()), dtype=np.float64, count=a.size)  # type: ignore[call-overload]
+    flat = np.fromiter(map(f, a.ravel().tolist()), dtype=np.float64, count=a.size)
     return flat.reshape(a.shape)
 
 
