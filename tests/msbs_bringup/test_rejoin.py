@@ -143,3 +143,16 @@ def test_a_process_started_again_gets_a_participant_id_no_process_of_the_run_had
     profile, said = _respawned_profile(tmp_path, {"disturbance_estimator": 16}, capsys)
     assert profile == str(middleware.PROFILE)
     assert "(restart 1; the 16 fresh DDS participant ids are used up" in said
+
+
+def test_a_bad_profile_leaves_the_restart_to_fast_dds_and_says_why(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "mine.xml"
+    bad.write_text("<profiles>")  # the user's own profile, broken
+    monkeypatch.setenv(middleware.PROFILE_ENV, str(bad))
+    monkeypatch.delenv("RMW_IMPLEMENTATION", raising=False)
+    profile, said = _respawned_profile(tmp_path, {}, capsys)
+    assert profile == str(bad)  # started as before, in the runner's environment
+    assert "(restart 1; no fresh DDS participant id for it: Fast DDS profile" in said
+    assert "mine.xml: cannot be read" in said

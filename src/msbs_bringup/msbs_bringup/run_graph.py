@@ -588,10 +588,17 @@ def _respawn(
         # A participant id no process of the run has had: Fast DDS would give it the dead
         # process's, whose shared-memory port the others' writers may keep (middleware).
         nth = sum(restarts.values())  # of the run's restarts
-        env = middleware.respawn_environment(nth)
         participant_id = middleware.respawn_participant_id(nth)
+        try:
+            env = middleware.respawn_environment(nth)
+        except ValueError as exc:  # a bad profile of the user's must not end the run here
+            env, why = None, str(exc)
+        else:
+            why = ""
         if env is not None:
             how = f", DDS participant id {participant_id}"
+        elif why:
+            how = f"; no fresh DDS participant id for it: {why}"
         elif participant_id is None:
             how = (
                 f"; the {middleware.LOCALHOST_PEER_IDS - middleware.FIRST_RESPAWN_ID} fresh "

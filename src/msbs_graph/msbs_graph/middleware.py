@@ -88,7 +88,7 @@ def profile_with_participant_id(
     (added if it has none) has `<rtps><participantID>` = `participant_id`, written to
     `directory` (default: a per-user folder under the temporary directory) under a name
     given by both, so concurrent runs share it; its path. ValueError naming the file if
-    `profile` cannot be read as a Fast DDS profile."""
+    `profile` cannot be read as a Fast DDS profile or the copy cannot be written."""
     if not 0 <= participant_id < 120:
         # Port 7400 + 250 x domain + 11 + 2 x id must stay inside the domain's block.
         raise ValueError(f"participant id {participant_id}: must be 0-119")
@@ -125,12 +125,15 @@ def profile_with_participant_id(
     pid.text = str(participant_id)
     ET.register_namespace("", ns.strip("{}") or _NS)
     folder = directory or Path(tempfile.gettempdir()) / f"msbs-fastdds-{os.getuid()}"
-    folder.mkdir(parents=True, exist_ok=True)
     digest = hashlib.sha256(str(profile.resolve()).encode()).hexdigest()[:8]
     out = folder / f"participant{participant_id}-{digest}.xml"
     partial = out.with_suffix(f".{os.getpid()}.part")
-    tree.write(partial, encoding="UTF-8", xml_declaration=True)
-    os.replace(partial, out)  # whole or not at all, for a run starting beside this one
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        tree.write(partial, encoding="UTF-8", xml_declaration=True)
+        os.replace(partial, out)  # whole or not at all, for a run starting beside this one
+    except OSError as exc:
+        raise ValueError(f"Fast DDS profile {out}: cannot be written ({exc})") from None
     return out
 
 
@@ -148,7 +151,8 @@ def respawn_environment(
     the whole run): `environ` (default this process's) with PROFILE_ENV naming a copy of
     the profile in effect whose participant id is FIRST_RESPAWN_ID + `respawn` - 1 (the
     module docstring says why). None, to start it as before, for another RMW or once the
-    ids below LOCALHOST_PEER_IDS are used up."""
+    ids below LOCALHOST_PEER_IDS are used up; ValueError (profile_with_participant_id's)
+    if the copy cannot be made."""
     env = dict(os.environ if environ is None else environ)
     participant_id = respawn_participant_id(respawn)
     profile = use_profile(env)
