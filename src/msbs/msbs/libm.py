@@ -9,7 +9,12 @@ give libm's doubles. Measured 2026-12-24 on an AVX-512 machine (numpy 2.4.6, sci
 at 241 of 10^6 uniform points, and ``np.i0`` from scipy.special.i0 at 14 788 of 400 001
 points, where on the machine of the day before every point was equal. Through this module
 both are equal again on both kinds of machine (tests/msbs/test_sixdof_elliptic.py and
-tests/msbs/test_balance_fir.py), so `msbs sim --dof 6` gives the same numbers on both.
+tests/msbs/test_balance_fir.py). The rest of the loop still takes numpy's sin, cos and exp,
+so `msbs sim --dof 6` is not the same double for double on both: its 10 s square run's
+peak coil voltage was 27.08 V on the machine without AVX-512, 26.84 V here with numpy's
+log and 27.47 V with this module's (here, between those two: the x swing equal to 12
+digits, the yaw swing to 3). A peak of a noisy voltage moves with the last bits more than
+the swings do.
 
 The cost is Python's per-element call, about 0.1 us a point: the coil field evaluates its
 elliptic integrals on tens of points per K node and the Kaiser window on its taps (at
