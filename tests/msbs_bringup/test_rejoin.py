@@ -112,17 +112,20 @@ def _respawned_profile(
     file, and what the runner said."""
     out = tmp_path / f"node{sum(restarts.values())}.log"
     with open(out, "w") as log:
-        proc = NodeProcess("controller", [sys.executable, "-c", SAYS_PROFILE])
+        proc = NodeProcess("controller", [sys.executable, "-c", SAYS_PROFILE], log)
         plant = NodeProcess("plant", [sys.executable, "-c", "import time; time.sleep(600)"])
         plant.start()
         proc.start()
         assert proc.proc is not None and proc.proc.wait(timeout=60) == 0
-        proc.output = log  # what the process started again prints
+        log.truncate(0)  # keep what the process started again prints
+        log.seek(0)
         try:
             run_graph._respawn([plant, proc], None, True, restarts, [], 7, {})
             assert proc.proc.wait(timeout=60) == 0
         finally:
             plant.signal(9)
+            assert plant.proc is not None
+            plant.proc.wait(timeout=30)
     return out.read_text().strip(), capsys.readouterr().err
 
 

@@ -64,7 +64,6 @@ FIRST_RESPAWN_ID = 16
 # rmw_fastrtps (jazzy) under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: its UDP transport's
 # maxInitialPeersRange, the participant ids a participant announces itself to.
 LOCALHOST_PEER_IDS = 32
-_NS = "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"
 
 
 def use_profile(environ: MutableMapping[str, str] | None = None) -> str | None:
@@ -123,7 +122,8 @@ def profile_with_participant_id(
     if pid is None:
         pid = ET.SubElement(rtps, f"{ns}participantID")
     pid.text = str(participant_id)
-    ET.register_namespace("", ns.strip("{}") or _NS)
+    if ns:  # written back as the default namespace, not as "ns0:" (Fast DDS reads names)
+        ET.register_namespace("", ns[1:-1])
     folder = directory or Path(tempfile.gettempdir()) / f"msbs-fastdds-{os.getuid()}"
     digest = hashlib.sha256(str(profile.resolve()).encode()).hexdigest()[:8]
     out = folder / f"participant{participant_id}-{digest}.xml"
