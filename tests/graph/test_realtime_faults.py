@@ -453,6 +453,55 @@ def test_a_frozen_controller_is_held_then_ramped_and_latched(
     assert _node(run.summary, "controller")["estopped"] == "true"
 
 
+def _passed(t: float) -> bool:
+    """Whether the monotonic clock has passed `t`."""
+    return time.monotonic() >= t
+
+
+def _fastdds_segments(pid: int) -> set[str]:
+    """The Fast DDS shared-memory segments process `pid` maps (from /proc)."""
+    maps = Path(f"/proc/{pid}/maps").read_text().splitlines()
+    return {line.split()[-1] for line in maps if "/dev/shm/fastrtps_" in line}
+
+
+@retried_on_host_stall()
+def test_a_stopped_reader_cannot_block_the_plants_process(tmp_path: Path) -> None:
+    # Fast DDS's shared-memory port is a queue behind an interprocess mutex that the
+    # reading process takes too: a reader stopped while its listener holds it blocked
+    # its writer's publish for the whole stop (bench/bench_frozen_reader.py: 1-2 stops
+    # in 50 blocked 301 ms; a stopped balance once starved the plant of commands). So the
+    # loop's processes have no shared memory at all (msbs_graph.middleware.
+    # without_shared_memory), judged from outside by what they map, while the runner
+    # keeps it; and a reader of the loop, the balance's process, is stopped 20 times.
+    run = Run(tmp_path, "--late-limit", "100", duration=14.0)
+    stops = []
+    try:
+        run.started()
+        balance = run.pid_of("balance")
+        for node in ("plant", "controller", "balance"):
+            assert _fastdds_segments(run.pid_of(node)) == set(), node
+        assert _fastdds_segments(run.proc.pid), "the runner keeps its shared memory"
+        for _ in range(20):
+            os.kill(balance, signal.SIGSTOP)
+            t0 = time.monotonic()
+            _wait_for(partial(_passed, t0 + 0.25), 5.0, "the stop")
+            os.kill(balance, signal.SIGCONT)
+            stops.append(time.monotonic() - t0)
+            _wait_for(partial(_passed, time.monotonic() + 0.2), 5.0, "the run between stops")
+    finally:
+        run.finish()
+    assert len(stops) == 20 and min(stops) >= 0.25
+    assert run.code == 0, run.err[-4000:]
+    plant_report = run.plant()
+    assert plant_report["watchdog_trips"] == "0" and plant_report["safe_steps"] == "0"
+    # The plant never stood still for a stop: the recorder (a process of its own) wrote
+    # its states without a gap the length of one (0.25 s).
+    st = bag.read_series(tmp_path / "bag", topics=[topics.STATE])[topics.STATE]
+    gaps = np.diff(np.sort(st["log_time_ns"])) * 1e-9
+    assert gaps.max() < 0.2, f"the plant's states stopped for {gaps.max():.3f} s"
+    assert np.all(st["in_gap"])
+
+
 @retried_on_host_stall()
 def test_a_killed_controller_lands_the_model_and_the_run_names_it(
     tmp_path: Path, probe: Probe

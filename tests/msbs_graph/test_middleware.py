@@ -118,7 +118,7 @@ def test_the_respawn_profile_derives_from_the_users_profile(tmp_path: Path) -> N
     assert _participant_id(copy) == str(middleware.FIRST_RESPAWN_ID)
     root = ET.parse(copy).getroot()
     names = [p.get("profile_name") for p in root.iter(f"{{{NS['f']}}}participant")]
-    assert names == ["other", "msbs_respawned"]  # the user's own profile is kept
+    assert names == ["other", "msbs_default"]  # the user's own profile is kept
     assert "<participantID>" not in mine.read_text()
 
 
@@ -141,3 +141,101 @@ def test_no_respawn_profile_for_another_rmw(tmp_path: Path) -> None:
     env = {"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}
     assert middleware.respawn_environment(1, env, tmp_path) is None
     assert list(tmp_path.iterdir()) == []
+
+
+def _transport_setup(path: str) -> tuple[list[str | None], list[str | None], str | None]:
+    """(the default participant's user transport ids, its initial peers' addresses, its
+    useBuiltinTransports) of the profile file `path`."""
+    root = ET.parse(path).getroot()
+    participant = next(
+        p for p in root.iter(f"{{{NS['f']}}}participant") if p.get("is_default_profile") == "true"
+    )
+    ids = [t.text for t in participant.iterfind("f:rtps/f:userTransports/f:transport_id", NS)]
+    peers = [
+        a.text
+        for a in participant.iterfind(
+            "f:rtps/f:builtin/f:initialPeersList/f:locator/f:udpv4/f:address", NS
+        )
+    ]
+    builtin = participant.find("f:rtps/f:useBuiltinTransports", NS)
+    return ids, peers, None if builtin is None else builtin.text
+
+
+def test_the_coils_process_profile_has_udp_on_the_loopback_only(tmp_path: Path) -> None:
+    copy = middleware.profile_without_shared_memory(middleware.PROFILE, tmp_path)
+    assert copy.parent == tmp_path
+    assert _transport_setup(str(copy)) == (
+        [middleware.LOOPBACK_TRANSPORT],
+        ["127.0.0.1"],
+        "false",
+    )
+    root = ET.parse(copy).getroot()
+    # The descriptor comes first: Fast DDS looks a transport up as it reads its user
+    # (placed after, the whole profile was refused and the process kept shared memory).
+    assert root[0].tag == f"{{{NS['f']}}}transport_descriptors"
+    descriptor = root[0][0]
+    assert descriptor.findtext("f:type", namespaces=NS) == "UDPv4"
+    assert descriptor.findtext("f:maxInitialPeersRange", namespaces=NS) == str(
+        middleware.LOCALHOST_PEER_IDS
+    )
+    assert descriptor.findtext("f:interfaceWhiteList/f:address", namespaces=NS) == "127.0.0.1"
+    # Unicast discovery only (no multicast locator made), msbs's timings kept.
+    builtin = root.find("f:participant/f:rtps/f:builtin", NS)
+    assert builtin is not None
+    assert builtin.find("f:metatrafficUnicastLocatorList/f:locator", NS) is not None
+    assert builtin.find("f:metatrafficMulticastLocatorList", NS) is None
+    assert _seconds(builtin.find("f:discovery_config/f:leaseAnnouncement", NS)) == 0.5
+    # A copy of a copy is the copy: a respawned coils' process edits its id's copy once.
+    assert middleware.profile_without_shared_memory(copy, tmp_path) == copy
+    respawned = middleware.profile_with_participant_id(16, copy, tmp_path)
+    assert _participant_id(str(respawned)) == "16"
+    assert _transport_setup(str(respawned))[0] == [middleware.LOOPBACK_TRANSPORT]
+
+
+def test_the_coils_process_leaves_its_shared_memory_only_by_the_discovery_range(
+    tmp_path: Path,
+) -> None:
+    # LOCALHOST, as msbs run sets it: the copy, and SYSTEM_DEFAULT so that rmw_fastrtps
+    # takes the copy's transports (under LOCALHOST it adds its own shared memory).
+    env = {middleware.RANGE_ENV: "LOCALHOST"}
+    assert middleware.without_shared_memory(env, tmp_path) is None
+    assert env[middleware.RANGE_ENV] == "SYSTEM_DEFAULT"
+    assert Path(env[middleware.PROFILE_ENV]).parent == tmp_path
+    assert _transport_setup(env[middleware.PROFILE_ENV])[0] == [middleware.LOOPBACK_TRANSPORT]
+    # SUBNET or unset: Fast DDS's own transports, UDP only.
+    for scope in ("SUBNET", "SYSTEM_DEFAULT", ""):
+        env = {middleware.RANGE_ENV: scope} if scope else {}
+        assert middleware.without_shared_memory(env, tmp_path) is None
+        assert env[middleware.BUILTIN_TRANSPORTS_ENV] == "UDPv4"
+        assert env.get(middleware.RANGE_ENV, "") == scope
+        assert env[middleware.PROFILE_ENV] == str(middleware.PROFILE)
+    off = {middleware.RANGE_ENV: "OFF"}
+    assert middleware.without_shared_memory(off, tmp_path) is None
+    assert off == {middleware.RANGE_ENV: "OFF", middleware.PROFILE_ENV: str(middleware.PROFILE)}
+
+
+def test_the_coils_process_says_why_it_keeps_shared_memory(tmp_path: Path) -> None:
+    other = {"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}
+    assert "is not Fast DDS" in str(middleware.without_shared_memory(other, tmp_path))
+    peers = {middleware.RANGE_ENV: "LOCALHOST", "ROS_STATIC_PEERS": "10.0.0.2"}
+    assert "ROS_STATIC_PEERS" in str(middleware.without_shared_memory(peers, tmp_path))
+    assert peers[middleware.RANGE_ENV] == "LOCALHOST"
+    chosen = {middleware.RANGE_ENV: "SUBNET", middleware.BUILTIN_TRANSPORTS_ENV: "SHM"}
+    assert "FASTDDS_BUILTIN_TRANSPORTS=SHM" in str(middleware.without_shared_memory(chosen))
+    assert chosen[middleware.BUILTIN_TRANSPORTS_ENV] == "SHM"
+    # A user's profile that sets transports of its own is left as it is, and said so.
+    mine = tmp_path / "mine.xml"
+    mine.write_text(
+        '<?xml version="1.0"?><profiles xmlns="' + NS["f"] + '">'
+        '<participant profile_name="p" is_default_profile="true"><rtps>'
+        "<userTransports><transport_id>t</transport_id></userTransports>"
+        "</rtps></participant></profiles>"
+    )
+    env = {middleware.RANGE_ENV: "LOCALHOST", middleware.PROFILE_ENV: str(mine)}
+    why = middleware.without_shared_memory(env, tmp_path)
+    assert why is not None and "mine.xml" in why and "<userTransports>" in why
+    assert env == {middleware.RANGE_ENV: "LOCALHOST", middleware.PROFILE_ENV: str(mine)}
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<profiles>")
+    env = {middleware.RANGE_ENV: "LOCALHOST", middleware.PROFILE_ENV: str(bad)}
+    assert "cannot be read" in str(middleware.without_shared_memory(env, tmp_path))

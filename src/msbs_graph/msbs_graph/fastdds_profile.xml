@@ -2,7 +2,9 @@
 <!-- The Fast DDS profile every msbs process loads unless FASTRTPS_DEFAULT_PROFILES_FILE
      names another (msbs_graph/middleware.py says why, BENCHMARKS.md "Start-up and
      shutdown" what it saves). Only two timings differ from Fast DDS 2.14's defaults;
-     rmw_fastrtps still sets the ROS QoS, the transports and the discovery range. -->
+     rmw_fastrtps still sets the ROS QoS, the transports and the discovery range. The
+     loop's processes load a copy with UDP on the loopback only, no shared memory
+     (middleware.without_shared_memory). -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="msbs_participant" is_default_profile="true">
     <rtps>

@@ -50,6 +50,9 @@ class LoopNode(ProcessMember):
     TABLE: ParamTable
     FIXED: tuple[str, ...] = ()
     DIAGNOSTICS_PERIOD = 1.0
+    # Whether the node's process may use Fast DDS shared memory: not a loop node's, where
+    # a stopped reader could block its publish (msbs_graph.middleware, "Shared memory").
+    SHARED_MEMORY = False
     # Set by spin_nodes while it builds and runs its nodes: the Tickers of its loop.
     process_tickers: list[Ticker] | None = None
     refused = False  # some node of this process called refuse()

@@ -31,6 +31,25 @@ FIRST_RESPAWN_ID, above any graph's processes, and stay below LOCALHOST_PEER_IDS
 discovery LOCALHOST rmw_fastrtps announces a participant to ids 0-31 only
 (`maxInitialPeersRange` 32), so two restarted processes must both lie there to find each
 other. A run that has used them all starts further processes with Fast DDS's own choice.
+
+**Shared memory.** The loop nodes' processes (every process spin_nodes runs with a
+LoopNode: plant_sim, the hardware bridges, the sensors, estimators, controllers and the
+balance) have no Fast DDS shared-memory transport (`without_shared_memory`); they reach
+every participant over UDP on the loopback interface. Fast DDS 2.14's shared-memory port
+is a queue in shared memory behind an interprocess mutex that the writer and the reading
+process both take. A reading process that is stopped (SIGSTOP, a debugger, Ctrl-Z on an
+operator's `ros2 topic echo`) while its listener holds that mutex blocks every writer to
+it for as long as it stays stopped, and the port watchdog that would declare it dead waits
+on the same mutex. Measured here (2 vCPUs, 2026-12-24; bench/bench_frozen_reader.py): a
+2 kHz publisher to a reader stopped 50 times for 0.3 s had a publish() block for the whole
+stop, 301 ms, in 1 and in 2 of the 50; the same publisher without shared memory never
+blocked (longest 33 ms, host noise), the stopped reader only losing what overflowed its
+socket. A plant blocked in publish() steps no physics and trips no watchdog; a controller
+blocked by a stopped balance sent nothing for 75 ms and the plant's watchdog landed the
+model (tests/graph/test_realtime_faults.py, before the balance's and the controller's
+processes left shared memory too). The recorder, the live view and the runner keep shared
+memory: none of them writes what the loop waits on, and a reader's transport does not
+matter once its writer has none.
 """
 
 from __future__ import annotations
@@ -39,7 +58,7 @@ import hashlib
 import os
 import tempfile
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping, MutableMapping
+from collections.abc import Callable, Mapping, MutableMapping
 from pathlib import Path
 
 __all__ = [
@@ -48,9 +67,11 @@ __all__ = [
     "PROFILE",
     "PROFILE_ENV",
     "profile_with_participant_id",
+    "profile_without_shared_memory",
     "respawn_environment",
     "respawn_participant_id",
     "use_profile",
+    "without_shared_memory",
 ]
 
 PROFILE = Path(__file__).with_name("fastdds_profile.xml")
@@ -64,6 +85,11 @@ FIRST_RESPAWN_ID = 16
 # rmw_fastrtps (jazzy) under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: its UDP transport's
 # maxInitialPeersRange, the participant ids a participant announces itself to.
 LOCALHOST_PEER_IDS = 32
+RANGE_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+BUILTIN_TRANSPORTS_ENV = "FASTDDS_BUILTIN_TRANSPORTS"
+# The transport of a process kept off shared memory (without_shared_memory).
+LOOPBACK_TRANSPORT = "msbs_udp_loopback"
+LOOPBACK = "127.0.0.1"
 
 
 def use_profile(environ: MutableMapping[str, str] | None = None) -> str | None:
@@ -80,17 +106,18 @@ def use_profile(environ: MutableMapping[str, str] | None = None) -> str | None:
     return env[PROFILE_ENV]
 
 
-def profile_with_participant_id(
-    participant_id: int, profile: Path, directory: Path | None = None
+def _edited_copy(
+    profile: Path,
+    name: str,
+    edit: Callable[[str, ET.Element, ET.Element], None],
+    directory: Path | None = None,
 ) -> Path:
-    """A copy of the Fast DDS profile file `profile` whose default participant profile
-    (added if it has none) has `<rtps><participantID>` = `participant_id`, written to
-    `directory` (default: a per-user folder under the temporary directory) under a name
-    given by both, so concurrent runs share it; its path. ValueError naming the file if
-    `profile` cannot be read as a Fast DDS profile or the copy cannot be written."""
-    if not 0 <= participant_id < 120:
-        # Port 7400 + 250 x domain + 11 + 2 x id must stay inside the domain's block.
-        raise ValueError(f"participant id {participant_id}: must be 0-119")
+    """A copy of the Fast DDS profile file `profile` changed by `edit(ns, profiles, rtps)`
+    (the namespace prefix, <profiles> and the default participant profile's <rtps>, both
+    made if missing), written to `directory` (default: a per-user folder under the
+    temporary directory) as `name`-<digest of the source's path>.xml, so concurrent runs
+    share it; its path. ValueError naming the file if `profile` cannot be read as a Fast
+    DDS profile, `edit` refuses it, or the copy cannot be written."""
     try:
         tree = ET.parse(profile)
     except (OSError, ET.ParseError) as exc:
@@ -113,20 +140,18 @@ def profile_with_participant_id(
         participant = ET.SubElement(
             profiles,
             f"{ns}participant",
-            {"profile_name": "msbs_respawned", "is_default_profile": "true"},
+            {"profile_name": "msbs_default", "is_default_profile": "true"},
         )
-    rtps = participant.find(f"{ns}rtps")
-    if rtps is None:
-        rtps = ET.SubElement(participant, f"{ns}rtps")
-    pid = rtps.find(f"{ns}participantID")
-    if pid is None:
-        pid = ET.SubElement(rtps, f"{ns}participantID")
-    pid.text = str(participant_id)
+    rtps = _child(participant, f"{ns}rtps")
+    try:
+        edit(ns, profiles, rtps)
+    except ValueError as exc:
+        raise ValueError(f"Fast DDS profile {profile}: {exc}") from None
     if ns:  # written back as the default namespace, not as "ns0:" (Fast DDS reads names)
         ET.register_namespace("", ns[1:-1])
     folder = directory or Path(tempfile.gettempdir()) / f"msbs-fastdds-{os.getuid()}"
     digest = hashlib.sha256(str(profile.resolve()).encode()).hexdigest()[:8]
-    out = folder / f"participant{participant_id}-{digest}.xml"
+    out = folder / f"{name}-{digest}.xml"
     partial = out.with_suffix(f".{os.getpid()}.part")
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -135,6 +160,122 @@ def profile_with_participant_id(
     except OSError as exc:
         raise ValueError(f"Fast DDS profile {out}: cannot be written ({exc})") from None
     return out
+
+
+def _child(parent: ET.Element, tag: str) -> ET.Element:
+    """`parent`'s first `tag` child, added if it has none."""
+    found = parent.find(tag)
+    return found if found is not None else ET.SubElement(parent, tag)
+
+
+def profile_with_participant_id(
+    participant_id: int, profile: Path, directory: Path | None = None
+) -> Path:
+    """A copy of the Fast DDS profile file `profile` whose default participant profile
+    (added if it has none) has `<rtps><participantID>` = `participant_id` (_edited_copy's
+    folder, name and errors); its path."""
+    if not 0 <= participant_id < 120:
+        # Port 7400 + 250 x domain + 11 + 2 x id must stay inside the domain's block.
+        raise ValueError(f"participant id {participant_id}: must be 0-119")
+
+    def edit(ns: str, _profiles: ET.Element, rtps: ET.Element) -> None:
+        _child(rtps, f"{ns}participantID").text = str(participant_id)
+
+    return _edited_copy(profile, f"participant{participant_id}", edit, directory)
+
+
+def profile_without_shared_memory(profile: Path, directory: Path | None = None) -> Path:
+    """A copy of the Fast DDS profile file `profile` whose default participant has one
+    transport, UDPv4 on the loopback interface only, and discovers as rmw_fastrtps does
+    under LOCALHOST: unicast only, announced to 127.0.0.1 for participant ids below
+    LOCALHOST_PEER_IDS (the module docstring says why; _edited_copy's folder and errors).
+    `profile` itself if it is such a copy already; ValueError if its default participant
+    sets transports or discovery locators of its own (they would be overridden)."""
+
+    def edit(ns: str, profiles: ET.Element, rtps: ET.Element) -> None:
+        own = [t.text for t in rtps.iterfind(f"{ns}userTransports/{ns}transport_id")]
+        if own == [LOOPBACK_TRANSPORT]:
+            raise _AlreadyDone
+        builtin = _child(rtps, f"{ns}builtin")
+        for tag in ("userTransports", "useBuiltinTransports"):
+            if rtps.find(f"{ns}{tag}") is not None:
+                raise ValueError(f"its default participant sets <{tag}>: left as it is")
+        for tag in ("metatrafficUnicastLocatorList", "initialPeersList"):
+            if builtin.find(f"{ns}{tag}") is not None:
+                raise ValueError(f"its default participant sets <{tag}>: left as it is")
+        descriptors = profiles.find(f"{ns}transport_descriptors")
+        if descriptors is None:  # first: Fast DDS looks a transport up as it reads its user
+            descriptors = ET.Element(f"{ns}transport_descriptors")
+            profiles.insert(0, descriptors)
+        descriptor = ET.SubElement(descriptors, f"{ns}transport_descriptor")
+        ET.SubElement(descriptor, f"{ns}transport_id").text = LOOPBACK_TRANSPORT
+        ET.SubElement(descriptor, f"{ns}type").text = "UDPv4"
+        ET.SubElement(descriptor, f"{ns}maxInitialPeersRange").text = str(LOCALHOST_PEER_IDS)
+        allow = ET.SubElement(descriptor, f"{ns}interfaceWhiteList")
+        ET.SubElement(allow, f"{ns}address").text = LOOPBACK
+        # A unicast metatraffic locator of the default port keeps Fast DDS from making its
+        # multicast one (rmw_fastrtps does the same under LOCALHOST).
+        locators = ET.SubElement(builtin, f"{ns}metatrafficUnicastLocatorList")
+        ET.SubElement(locators, f"{ns}locator")
+        peers = ET.SubElement(builtin, f"{ns}initialPeersList")
+        udp = ET.SubElement(ET.SubElement(peers, f"{ns}locator"), f"{ns}udpv4")
+        ET.SubElement(udp, f"{ns}address").text = LOOPBACK
+        user = ET.SubElement(rtps, f"{ns}userTransports")
+        ET.SubElement(user, f"{ns}transport_id").text = LOOPBACK_TRANSPORT
+        ET.SubElement(rtps, f"{ns}useBuiltinTransports").text = "false"
+
+    try:
+        return _edited_copy(profile, "udp-loopback", edit, directory)
+    except _AlreadyDone:
+        return profile
+
+
+class _AlreadyDone(Exception):
+    """profile_without_shared_memory's edit: the profile is one of its copies already."""
+
+
+def without_shared_memory(
+    environ: MutableMapping[str, str] | None = None, directory: Path | None = None
+) -> str | None:
+    """Set this process up to run without Fast DDS shared memory (call before rclpy.init).
+
+    For a loop node's process (the module docstring says why). In `environ` (default:
+    this process's environment; a copy of the profile goes to `directory`, default as
+    _edited_copy's), by the discovery range in effect:
+
+    - LOCALHOST (what `msbs run` sets): PROFILE_ENV names profile_without_shared_memory's
+      copy of the profile in effect, and ROS_AUTOMATIC_DISCOVERY_RANGE becomes
+      SYSTEM_DEFAULT so that rmw_fastrtps takes that profile's transport and discovery
+      (under LOCALHOST it adds a shared-memory transport of its own to every participant);
+    - SUBNET, SYSTEM_DEFAULT or unset: FASTDDS_BUILTIN_TRANSPORTS=UDPv4 (Fast DDS's own
+      transports, UDP only), unless the user set that variable;
+    - OFF: nothing (no other participant is reached).
+
+    Returns None when done (or not needed), else why the shared-memory transport stays
+    (another RMW, ROS_STATIC_PEERS under LOCALHOST, a profile of the user's that sets
+    transports or locators, the user's FASTDDS_BUILTIN_TRANSPORTS), for the caller to say."""
+    env = os.environ if environ is None else environ
+    profile = use_profile(env)
+    if profile is None:
+        return f"RMW_IMPLEMENTATION {env.get('RMW_IMPLEMENTATION')!r} is not Fast DDS"
+    scope = env.get(RANGE_ENV, "").strip().upper()
+    if scope == "OFF":
+        return None
+    if scope != "LOCALHOST":
+        chosen = env.get(BUILTIN_TRANSPORTS_ENV, "").strip()
+        if chosen and chosen.upper() != "UDPV4":
+            return f"{BUILTIN_TRANSPORTS_ENV}={chosen} is the user's"
+        env[BUILTIN_TRANSPORTS_ENV] = "UDPv4"
+        return None
+    if env.get("ROS_STATIC_PEERS", "").strip():
+        return "ROS_STATIC_PEERS is set (peers on other hosts need LOCALHOST's transports)"
+    try:
+        copy = profile_without_shared_memory(Path(profile), directory)
+    except ValueError as exc:
+        return str(exc)
+    env[PROFILE_ENV] = str(copy)
+    env[RANGE_ENV] = "SYSTEM_DEFAULT"
+    return None
 
 
 def respawn_participant_id(respawn: int) -> int | None:

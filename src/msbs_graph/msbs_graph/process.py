@@ -149,6 +149,16 @@ def spin_nodes(
     a node that is not a loop node (the recorder, the live view) runs on a
     SingleThreadedExecutor at whatever scheduling the loop nodes ask for, if any.
     """
+    classes = tuple(node_classes)
+    if not all(getattr(c, "SHARED_MEMORY", True) for c in classes):
+        # A stopped reader must not block a loop node's publish (middleware's docstring).
+        kept = middleware.without_shared_memory()
+        if kept is not None:
+            print(
+                f"{os.path.basename(sys.argv[0])}: Fast DDS shared memory kept ({kept}): "
+                "a stopped reader can block this process's publishing",
+                file=sys.stderr,
+            )
     middleware.use_profile()
     rclpy.init(
         args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO
@@ -171,7 +181,7 @@ def spin_nodes(
         # from their constructors on (LoopNode.periodic).
         LoopNode.process_tickers = tickers
         LoopNode.refused = False
-        for cls in node_classes:
+        for cls in classes:
             nodes.append(cls())
         executor = _start(nodes, tickers)
         code = _spin(nodes, executor, tickers, stop)
