@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -239,3 +241,43 @@ def test_the_coils_process_says_why_it_keeps_shared_memory(tmp_path: Path) -> No
     bad.write_text("<profiles>")
     env = {middleware.RANGE_ENV: "LOCALHOST", middleware.PROFILE_ENV: str(bad)}
     assert "cannot be read" in str(middleware.without_shared_memory(env, tmp_path))
+
+
+_MAPS_PROBE = """
+import os, sys
+from msbs_graph import middleware
+kept = middleware.without_shared_memory() if sys.argv[1] == "loop" else None
+import rclpy
+from std_msgs.msg import Float64
+rclpy.init()
+node = rclpy.create_node("maps_probe")
+node.create_publisher(Float64, "/maps_probe", 10)
+node.create_subscription(Float64, "/maps_probe", lambda m: None, 10)
+maps = open(f"/proc/{os.getpid()}/maps").read().splitlines()
+print(kept, sum("/dev/shm/fastrtps_" in line for line in maps))
+"""
+
+
+@pytest.mark.parametrize("scope", ["LOCALHOST", "SUBNET", ""])
+def test_a_loop_process_maps_no_shared_memory_under_any_range(scope: str) -> None:
+    # Fast DDS itself, judged from outside the environment variables: a participant with
+    # a shared-memory transport maps its own segment (/dev/shm/fastrtps_<id>) as it starts.
+    env = {k: v for k, v in os.environ.items() if k != middleware.RANGE_ENV}
+    env.pop(middleware.PROFILE_ENV, None)
+    env.pop(middleware.BUILTIN_TRANSPORTS_ENV, None)
+    if scope:
+        env[middleware.RANGE_ENV] = scope
+    env["ROS_DOMAIN_ID"] = "201"  # no graph of the suite's: this is one participant alone
+    seen = {}
+    for role in ("loop", "other"):
+        out = subprocess.run(
+            [sys.executable, "-c", _MAPS_PROBE, role],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=True,
+        ).stdout.split()
+        seen[role] = (out[0], int(out[1]))
+    assert seen["loop"] == ("None", 0), seen  # done, and no segment mapped
+    assert seen["other"][1] > 0, seen  # the same process without it maps its segment
