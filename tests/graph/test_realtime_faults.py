@@ -473,7 +473,10 @@ def test_a_stopped_reader_cannot_block_the_plants_process(tmp_path: Path) -> Non
     # loop's processes have no shared memory at all (msbs_graph.middleware.
     # without_shared_memory), judged from outside by what they map, while the runner
     # keeps it; and a reader of the loop, the balance's process, is stopped 20 times.
-    run = Run(tmp_path, "--late-limit", "100", duration=14.0)
+    # 30 s: the stops take 9 s quiet, and over 20 s under DEVELOPERS.md's load (this
+    # process starved); HOLD: a loaded machine's stall of the healthy controller is not
+    # this fault.
+    run = Run(tmp_path, "--late-limit", "100", *HOLD, duration=30.0)
     stops = []
     try:
         run.started()
@@ -481,7 +484,12 @@ def test_a_stopped_reader_cannot_block_the_plants_process(tmp_path: Path) -> Non
         for node in ("plant", "controller", "balance"):
             assert _fastdds_segments(run.pid_of(node)) == set(), node
         assert _fastdds_segments(run.proc.pid), "the runner keeps its shared memory"
+        began = time.monotonic()
         for _ in range(20):
+            alive = run.proc.poll() is None and Path(f"/proc/{balance}").exists()
+            assert alive, (
+                f"the run ended after {len(stops)} stops in {time.monotonic() - began:.1f} s"
+            )
             os.kill(balance, signal.SIGSTOP)
             t0 = time.monotonic()
             _wait_for(partial(_passed, t0 + 0.25), 5.0, "the stop")
