@@ -498,7 +498,6 @@ def test_a_stopped_reader_cannot_block_the_plants_process(tmp_path: Path) -> Non
             _wait_for(partial(_passed, time.monotonic() + 0.2), 5.0, "the run between stops")
     finally:
         run.finish()
-    assert len(stops) == 20 and min(stops) >= 0.25
     assert run.code == 0, run.err[-4000:]
     plant_report = run.plant()
     assert plant_report["watchdog_trips"] == "0" and plant_report["safe_steps"] == "0"

@@ -258,16 +258,37 @@ print(kept, sum("/dev/shm/fastrtps_" in line for line in maps))
 """
 
 
-@pytest.mark.parametrize("scope", ["LOCALHOST", "SUBNET", ""])
-def test_a_loop_process_maps_no_shared_memory_under_any_range(scope: str) -> None:
+# A user's profile whose <transport_descriptors> come after its default participant
+# (valid for Fast DDS: that participant uses none of them).
+_DESCRIPTORS_AFTER = (
+    '<?xml version="1.0"?><profiles xmlns="' + NS["f"] + '">'
+    '<participant profile_name="p" is_default_profile="true"><rtps><name>x</name></rtps>'
+    "</participant><transport_descriptors><transport_descriptor>"
+    "<transport_id>other</transport_id><type>UDPv4</type>"
+    "</transport_descriptor></transport_descriptors></profiles>"
+)
+
+
+@pytest.mark.parametrize(
+    "scope", ["LOCALHOST", "SUBNET", "", "ROS_LOCALHOST_ONLY", "LOCALHOST, descriptors after"]
+)
+def test_a_loop_process_maps_no_shared_memory_under_any_range(
+    scope: str, tmp_path: Path, ros_domain_id: int
+) -> None:
     # Fast DDS itself, judged from outside the environment variables: a participant with
     # a shared-memory transport maps its own segment (/dev/shm/fastrtps_<id>) as it starts.
-    env = {k: v for k, v in os.environ.items() if k != middleware.RANGE_ENV}
-    env.pop(middleware.PROFILE_ENV, None)
-    env.pop(middleware.BUILTIN_TRANSPORTS_ENV, None)
-    if scope:
+    drop = (middleware.RANGE_ENV, middleware.PROFILE_ENV, middleware.BUILTIN_TRANSPORTS_ENV)
+    env = {k: v for k, v in os.environ.items() if k not in drop}
+    env.pop(middleware.LOCALHOST_ONLY_ENV, None)
+    env.update(ROS_DOMAIN_ID=str(ros_domain_id), TMPDIR=str(tmp_path))  # copies go there
+    if scope == "ROS_LOCALHOST_ONLY":  # rcl (jazzy) still takes it as LOCALHOST
+        env[middleware.LOCALHOST_ONLY_ENV] = "1"
+    elif scope.startswith("LOCALHOST, "):
+        mine = tmp_path / "mine.xml"
+        mine.write_text(_DESCRIPTORS_AFTER)
+        env.update({middleware.RANGE_ENV: "LOCALHOST", middleware.PROFILE_ENV: str(mine)})
+    elif scope:
         env[middleware.RANGE_ENV] = scope
-    env["ROS_DOMAIN_ID"] = "201"  # no graph of the suite's: this is one participant alone
     seen = {}
     for role in ("loop", "other"):
         out = subprocess.run(
@@ -281,3 +302,69 @@ def test_a_loop_process_maps_no_shared_memory_under_any_range(scope: str) -> Non
         seen[role] = (out[0], int(out[1]))
     assert seen["loop"] == ("None", 0), seen  # done, and no segment mapped
     assert seen["other"][1] > 0, seen  # the same process without it maps its segment
+    assert middleware.maps_shared_memory(os.getpid()) is not None  # /proc can tell here
+
+
+def test_the_setup_is_refused_where_a_profile_sets_its_own_transports(tmp_path: Path) -> None:
+    # Under SUBNET too: FASTDDS_BUILTIN_TRANSPORTS does nothing for a profile whose default
+    # participant chose its transports (or asked for the built-in ones itself).
+    for rtps in (
+        "<useBuiltinTransports>true</useBuiltinTransports>",
+        "<userTransports><transport_id>t</transport_id></userTransports>",
+        "<defaultUnicastLocatorList><locator/></defaultUnicastLocatorList>",
+        "<builtin><metatrafficMulticastLocatorList><locator/></metatrafficMulticastLocatorList>"
+        "</builtin>",
+    ):
+        mine = tmp_path / "mine.xml"
+        mine.write_text(
+            '<?xml version="1.0"?><profiles xmlns="' + NS["f"] + '">'
+            f'<participant profile_name="p" is_default_profile="true"><rtps>{rtps}</rtps>'
+            "</participant></profiles>"
+        )
+        tag = rtps.split(">", 1)[0].lstrip("<")
+        if tag == "builtin":
+            tag = "metatrafficMulticastLocatorList"
+        for scope in ("SUBNET", "LOCALHOST"):
+            env = {middleware.RANGE_ENV: scope, middleware.PROFILE_ENV: str(mine)}
+            why = middleware.without_shared_memory(env, tmp_path)
+            assert why is not None and f"<{tag}>" in why and "mine.xml" in why, (scope, why)
+            assert middleware.BUILTIN_TRANSPORTS_ENV not in env
+            assert env[middleware.RANGE_ENV] == scope
+
+
+def test_the_copy_is_put_at_the_front_and_localhost_only_is_localhost(tmp_path: Path) -> None:
+    mine = tmp_path / "mine.xml"
+    mine.write_text(_DESCRIPTORS_AFTER)
+    copy = middleware.profile_without_shared_memory(mine, tmp_path)
+    root = ET.parse(copy).getroot()
+    ids = [
+        e.findtext("f:transport_id", namespaces=NS)
+        for e in root.iter(f"{{{NS['f']}}}transport_descriptor")
+    ]
+    assert root[0].tag == f"{{{NS['f']}}}transport_descriptors"
+    assert ids == [middleware.LOOPBACK_TRANSPORT, "other"]  # ours first, the user's kept
+    env = {middleware.LOCALHOST_ONLY_ENV: "1", middleware.RANGE_ENV: "SUBNET"}
+    assert middleware.without_shared_memory(env, tmp_path) is None
+    assert env[middleware.RANGE_ENV] == "SYSTEM_DEFAULT"
+    assert middleware.LOCALHOST_ONLY_ENV not in env  # or rcl would make it LOCALHOST again
+
+
+def test_a_profile_folder_others_may_write_is_refused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The copies' default folder is a fixed name under the temporary directory: another
+    # user could make it first and put a profile of theirs where Fast DDS reads it.
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
+    folder = tmp_path / f"msbs-fastdds-{os.getuid()}"
+    folder.mkdir(mode=0o777)
+    folder.chmod(0o777)
+    with pytest.raises(ValueError, match="writable by no other"):
+        middleware.profile_without_shared_memory(middleware.PROFILE)
+    env = {middleware.RANGE_ENV: "LOCALHOST"}
+    assert "writable by no other" in str(middleware.without_shared_memory(env))
+    assert env == {
+        middleware.RANGE_ENV: "LOCALHOST",
+        middleware.PROFILE_ENV: str(middleware.PROFILE),
+    }
+    folder.chmod(0o700)
+    assert middleware.profile_without_shared_memory(middleware.PROFILE).parent == folder

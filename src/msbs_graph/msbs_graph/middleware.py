@@ -47,9 +47,9 @@ blocked (longest 33 ms, host noise), the stopped reader only losing what overflo
 socket. A plant blocked in publish() steps no physics and trips no watchdog; a controller
 blocked by a stopped balance sent nothing for 75 ms and the plant's watchdog landed the
 model (tests/graph/test_realtime_faults.py, before the balance's and the controller's
-processes left shared memory too). The recorder, the live view and the runner keep shared
-memory: none of them writes what the loop waits on, and a reader's transport does not
-matter once its writer has none.
+processes left shared memory too). The recorder, the live view, the runner and the replay
+player keep shared memory: Fast DDS uses it only where both ends have it, so every link
+with a loop process at either end is UDP.
 """
 
 from __future__ import annotations
@@ -66,6 +66,7 @@ __all__ = [
     "LOCALHOST_PEER_IDS",
     "PROFILE",
     "PROFILE_ENV",
+    "maps_shared_memory",
     "profile_with_participant_id",
     "profile_without_shared_memory",
     "respawn_environment",
@@ -86,6 +87,7 @@ FIRST_RESPAWN_ID = 16
 # maxInitialPeersRange, the participant ids a participant announces itself to.
 LOCALHOST_PEER_IDS = 32
 RANGE_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+LOCALHOST_ONLY_ENV = "ROS_LOCALHOST_ONLY"
 BUILTIN_TRANSPORTS_ENV = "FASTDDS_BUILTIN_TRANSPORTS"
 # The transport of a process kept off shared memory (without_shared_memory).
 LOOPBACK_TRANSPORT = "msbs_udp_loopback"
@@ -106,18 +108,10 @@ def use_profile(environ: MutableMapping[str, str] | None = None) -> str | None:
     return env[PROFILE_ENV]
 
 
-def _edited_copy(
-    profile: Path,
-    name: str,
-    edit: Callable[[str, ET.Element, ET.Element], None],
-    directory: Path | None = None,
-) -> Path:
-    """A copy of the Fast DDS profile file `profile` changed by `edit(ns, profiles, rtps)`
-    (the namespace prefix, <profiles> and the default participant profile's <rtps>, both
-    made if missing), written to `directory` (default: a per-user folder under the
-    temporary directory) as `name`-<digest of the source's path>.xml, so concurrent runs
-    share it; its path. ValueError naming the file if `profile` cannot be read as a Fast
-    DDS profile, `edit` refuses it, or the copy cannot be written."""
+def _default_participant(profile: Path) -> tuple[ET.ElementTree, str, ET.Element, ET.Element]:
+    """(tree, namespace prefix, <profiles>, the default participant profile's <rtps>) of
+    the Fast DDS profile file `profile`, the participant and <rtps> made if missing;
+    ValueError naming the file if it cannot be read as a Fast DDS profile."""
     try:
         tree = ET.parse(profile)
     except (OSError, ET.ParseError) as exc:
@@ -142,7 +136,23 @@ def _edited_copy(
             f"{ns}participant",
             {"profile_name": "msbs_default", "is_default_profile": "true"},
         )
-    rtps = _child(participant, f"{ns}rtps")
+    return tree, ns, profiles, _child(participant, f"{ns}rtps")
+
+
+def _edited_copy(
+    profile: Path,
+    name: str,
+    edit: Callable[[str, ET.Element, ET.Element], None],
+    directory: Path | None = None,
+) -> Path:
+    """A copy of the Fast DDS profile file `profile` changed by `edit(ns, profiles, rtps)`
+    (_default_participant's), written to `directory` (default: a folder of this user's
+    alone under the temporary directory, refused if another user owns it or may write to
+    it: Fast DDS would load what they put there) as `name`-<digest of the source's
+    path>.xml, so concurrent runs share it; its path. ValueError naming the file if
+    `profile` cannot be read as a Fast DDS profile, `edit` refuses it, or the copy cannot
+    be written."""
+    tree, ns, profiles, rtps = _default_participant(profile)
     try:
         edit(ns, profiles, rtps)
     except ValueError as exc:
@@ -154,7 +164,14 @@ def _edited_copy(
     out = folder / f"{name}-{digest}.xml"
     partial = out.with_suffix(f".{os.getpid()}.part")
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        if directory is None:
+            st = folder.stat()
+            if st.st_uid != os.getuid() or st.st_mode & 0o022:
+                raise ValueError(
+                    f"Fast DDS profile folder {folder}: owned by uid {st.st_uid} with mode "
+                    f"{st.st_mode & 0o777:o}; it must be this user's and writable by no other"
+                )
         tree.write(partial, encoding="UTF-8", xml_declaration=True)
         os.replace(partial, out)  # whole or not at all, for a run starting beside this one
     except OSError as exc:
@@ -196,17 +213,15 @@ def profile_without_shared_memory(profile: Path, directory: Path | None = None) 
         own = [t.text for t in rtps.iterfind(f"{ns}userTransports/{ns}transport_id")]
         if own == [LOOPBACK_TRANSPORT]:
             raise _AlreadyDone
+        refused = _own_transport_setup(ns, rtps)
+        if refused is not None:
+            raise ValueError(refused)
         builtin = _child(rtps, f"{ns}builtin")
-        for tag in ("userTransports", "useBuiltinTransports"):
-            if rtps.find(f"{ns}{tag}") is not None:
-                raise ValueError(f"its default participant sets <{tag}>: left as it is")
-        for tag in ("metatrafficUnicastLocatorList", "initialPeersList"):
-            if builtin.find(f"{ns}{tag}") is not None:
-                raise ValueError(f"its default participant sets <{tag}>: left as it is")
-        descriptors = profiles.find(f"{ns}transport_descriptors")
-        if descriptors is None:  # first: Fast DDS looks a transport up as it reads its user
-            descriptors = ET.Element(f"{ns}transport_descriptors")
-            profiles.insert(0, descriptors)
+        # A <transport_descriptors> of its own, first: Fast DDS looks a transport up as it
+        # reads the participant that uses it, and drops the whole file if it is not there
+        # yet (the process would then run on its built-in transports, shared memory too).
+        descriptors = ET.Element(f"{ns}transport_descriptors")
+        profiles.insert(0, descriptors)
         descriptor = ET.SubElement(descriptors, f"{ns}transport_descriptor")
         ET.SubElement(descriptor, f"{ns}transport_id").text = LOOPBACK_TRANSPORT
         ET.SubElement(descriptor, f"{ns}type").text = "UDPv4"
@@ -228,6 +243,28 @@ def profile_without_shared_memory(profile: Path, directory: Path | None = None) 
         return _edited_copy(profile, "udp-loopback", edit, directory)
     except _AlreadyDone:
         return profile
+
+
+# What a profile's default participant may set that without_shared_memory would override
+# or clash with: its transports, and locators (under <rtps> or its <builtin>).
+_TRANSPORT_TAGS = ("userTransports", "useBuiltinTransports")
+_LOCATOR_TAGS = ("defaultUnicastLocatorList", "defaultMulticastLocatorList")
+_BUILTIN_LOCATOR_TAGS = (
+    "metatrafficUnicastLocatorList",
+    "metatrafficMulticastLocatorList",
+    "initialPeersList",
+)
+
+
+def _own_transport_setup(ns: str, rtps: ET.Element) -> str | None:
+    """Why the default participant's <rtps> cannot be kept off shared memory by msbs (it
+    sets transports or locators of its own), or None."""
+    wanted = [(t, t) for t in (*_TRANSPORT_TAGS, *_LOCATOR_TAGS)]
+    wanted += [(f"builtin/{ns}{t}", t) for t in _BUILTIN_LOCATOR_TAGS]
+    for path, tag in wanted:
+        if rtps.find(f"{ns}{path}") is not None:
+            return f"its default participant sets <{tag}>: left as it is"
+    return None
 
 
 class _AlreadyDone(Exception):
@@ -258,12 +295,23 @@ def without_shared_memory(
     profile = use_profile(env)
     if profile is None:
         return f"RMW_IMPLEMENTATION {env.get('RMW_IMPLEMENTATION')!r} is not Fast DDS"
-    scope = env.get(RANGE_ENV, "").strip().upper()
+    # rcl (jazzy) still takes the deprecated ROS_LOCALHOST_ONLY=1 as LOCALHOST, over
+    # ROS_AUTOMATIC_DISCOVERY_RANGE.
+    localhost_only = env.get(LOCALHOST_ONLY_ENV, "").strip() == "1"
+    scope = "LOCALHOST" if localhost_only else env.get(RANGE_ENV, "").strip()
     if scope == "OFF":
         return None
     if scope != "LOCALHOST":
+        # Fast DDS's built-in transports, unless the profile sets its own.
+        try:
+            _, ns, _, rtps = _default_participant(Path(profile))
+        except ValueError as exc:
+            return str(exc)
+        refused = _own_transport_setup(ns, rtps)
+        if refused is not None:
+            return f"Fast DDS profile {profile}: {refused}"
         chosen = env.get(BUILTIN_TRANSPORTS_ENV, "").strip()
-        if chosen and chosen.upper() != "UDPV4":
+        if chosen and chosen != "UDPv4":
             return f"{BUILTIN_TRANSPORTS_ENV}={chosen} is the user's"
         env[BUILTIN_TRANSPORTS_ENV] = "UDPv4"
         return None
@@ -275,7 +323,21 @@ def without_shared_memory(
         return str(exc)
     env[PROFILE_ENV] = str(copy)
     env[RANGE_ENV] = "SYSTEM_DEFAULT"
+    env.pop(LOCALHOST_ONLY_ENV, None)  # the copy itself stays on the loopback
     return None
+
+
+def maps_shared_memory(pid: int | None = None) -> bool | None:
+    """Whether process `pid` (default: this one) maps a Fast DDS shared-memory segment
+    (/dev/shm/fastrtps_*: a participant with that transport maps its own as it starts);
+    None where /proc cannot tell. spin_nodes checks its process with it after rclpy.init:
+    it catches every way the setup above can fail to take (Fast DDS refusing a profile,
+    a variable it did not foresee)."""
+    try:
+        maps = Path(f"/proc/{pid or os.getpid()}/maps").read_text()
+    except OSError:
+        return None
+    return "/dev/shm/fastrtps_" in maps
 
 
 def respawn_participant_id(respawn: int) -> int | None:

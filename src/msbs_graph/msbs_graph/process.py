@@ -150,15 +150,11 @@ def spin_nodes(
     SingleThreadedExecutor at whatever scheduling the loop nodes ask for, if any.
     """
     classes = tuple(node_classes)
-    if not all(getattr(c, "SHARED_MEMORY", True) for c in classes):
-        # A stopped reader must not block a loop node's publish (middleware's docstring).
-        kept = middleware.without_shared_memory()
-        if kept is not None:
-            print(
-                f"{os.path.basename(sys.argv[0])}: Fast DDS shared memory kept ({kept}): "
-                "a stopped reader can block this process's publishing",
-                file=sys.stderr,
-            )
+    # A stopped reader must not block a loop node's publish (middleware's docstring).
+    off_shared_memory = not all(getattr(c, "SHARED_MEMORY", True) for c in classes)
+    kept = middleware.without_shared_memory() if off_shared_memory else None
+    if kept is not None:
+        _shared_memory_kept(kept)
     middleware.use_profile()
     rclpy.init(
         args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO
@@ -183,6 +179,8 @@ def spin_nodes(
         LoopNode.refused = False
         for cls in classes:
             nodes.append(cls())
+        if off_shared_memory and kept is None and middleware.maps_shared_memory():
+            _shared_memory_kept("Fast DDS did not take the setup: its profile refused?")
         executor = _start(nodes, tickers)
         code = _spin(nodes, executor, tickers, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -194,6 +192,16 @@ def spin_nodes(
         LoopNode.process_tickers = None
         code = _finish(nodes, executor, code)
     return code
+
+
+def _shared_memory_kept(why: str) -> None:
+    """Say on stderr that this loop process kept Fast DDS shared memory, and why."""
+    print(
+        f"{os.path.basename(sys.argv[0])}: Fast DDS shared memory kept ({why}): a stopped "
+        "reader can block this process's publishing (docs/graph.md, \"No shared memory in "
+        "the loop's processes\")",
+        file=sys.stderr,
+    )
 
 
 def _start(nodes: list[ProcessMember], tickers: list[Ticker]) -> Any:
