@@ -108,7 +108,9 @@ def use_profile(environ: MutableMapping[str, str] | None = None) -> str | None:
     return env[PROFILE_ENV]
 
 
-def _default_participant(profile: Path) -> tuple[ET.ElementTree, str, ET.Element, ET.Element]:
+def _default_participant(
+    profile: Path,
+) -> tuple[ET.ElementTree[ET.Element], str, ET.Element, ET.Element]:
     """(tree, namespace prefix, <profiles>, the default participant profile's <rtps>) of
     the Fast DDS profile file `profile`, the participant and <rtps> made if missing;
     ValueError naming the file if it cannot be read as a Fast DDS profile."""
