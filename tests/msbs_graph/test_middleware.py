@@ -219,8 +219,9 @@ def test_the_coils_process_leaves_its_shared_memory_only_by_the_discovery_range(
 def test_the_coils_process_says_why_it_keeps_shared_memory(tmp_path: Path) -> None:
     other = {"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}
     assert "is not Fast DDS" in str(middleware.without_shared_memory(other, tmp_path))
-    peers = {middleware.RANGE_ENV: "LOCALHOST", "ROS_STATIC_PEERS": "10.0.0.2"}
-    assert "ROS_STATIC_PEERS" in str(middleware.without_shared_memory(peers, tmp_path))
+    peers = {middleware.RANGE_ENV: "LOCALHOST", "ROS_STATIC_PEERS": "10.0.0.2;no.such.host."}
+    why = middleware.without_shared_memory(peers, tmp_path)
+    assert why is not None and "'no.such.host.' does not resolve" in why, why
     assert peers[middleware.RANGE_ENV] == "LOCALHOST"
     chosen = {middleware.RANGE_ENV: "SUBNET", middleware.BUILTIN_TRANSPORTS_ENV: "SHM"}
     assert "FASTDDS_BUILTIN_TRANSPORTS=SHM" in str(middleware.without_shared_memory(chosen))
@@ -368,3 +369,26 @@ def test_a_profile_folder_others_may_write_is_refused(
     }
     folder.chmod(0o700)
     assert middleware.profile_without_shared_memory(middleware.PROFILE).parent == folder
+
+
+def test_static_peers_are_carried_into_the_copy(tmp_path: Path) -> None:
+    # Under LOCALHOST, rmw_fastrtps announces to ROS_STATIC_PEERS (other hosts) as well as
+    # to 127.0.0.1, on every interface: the copy does the same, without shared memory.
+    env = {middleware.RANGE_ENV: "LOCALHOST", "ROS_STATIC_PEERS": " 169.254.211.2 ; localhost"}
+    assert middleware.without_shared_memory(env, tmp_path) is None
+    assert env[middleware.RANGE_ENV] == "SYSTEM_DEFAULT"
+    copy = env[middleware.PROFILE_ENV]
+    assert _transport_setup(copy) == (
+        [middleware.PEERS_TRANSPORT],
+        ["169.254.211.2", "127.0.0.1", "127.0.0.1"],
+        "false",
+    )
+    root = ET.parse(copy).getroot()
+    assert (
+        root.find("f:transport_descriptors/f:transport_descriptor/f:interfaceWhiteList", NS) is None
+    )
+    assert middleware.static_peers("") == ()
+    # Different peers, a different copy; the loopback-only copy is not reused for them.
+    loopback = middleware.profile_without_shared_memory(middleware.PROFILE, tmp_path)
+    assert Path(copy) != loopback
+    assert _transport_setup(str(loopback))[0] == [middleware.LOOPBACK_TRANSPORT]

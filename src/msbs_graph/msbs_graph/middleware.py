@@ -56,9 +56,10 @@ from __future__ import annotations
 
 import hashlib
 import os
+import socket
 import tempfile
 import xml.etree.ElementTree as ET
-from collections.abc import Callable, Mapping, MutableMapping
+from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from pathlib import Path
 
 __all__ = [
@@ -71,6 +72,7 @@ __all__ = [
     "profile_without_shared_memory",
     "respawn_environment",
     "respawn_participant_id",
+    "static_peers",
     "use_profile",
     "without_shared_memory",
 ]
@@ -91,6 +93,8 @@ LOCALHOST_ONLY_ENV = "ROS_LOCALHOST_ONLY"
 BUILTIN_TRANSPORTS_ENV = "FASTDDS_BUILTIN_TRANSPORTS"
 # The transport of a process kept off shared memory (without_shared_memory).
 LOOPBACK_TRANSPORT = "msbs_udp_loopback"
+PEERS_TRANSPORT = "msbs_udp_static_peers"  # ROS_STATIC_PEERS given: every interface
+STATIC_PEERS_ENV = "ROS_STATIC_PEERS"
 LOOPBACK = "127.0.0.1"
 
 
@@ -203,17 +207,21 @@ def profile_with_participant_id(
     return _edited_copy(profile, f"participant{participant_id}", edit, directory)
 
 
-def profile_without_shared_memory(profile: Path, directory: Path | None = None) -> Path:
+def profile_without_shared_memory(
+    profile: Path, directory: Path | None = None, peers: Sequence[str] = ()
+) -> Path:
     """A copy of the Fast DDS profile file `profile` whose default participant has one
-    transport, UDPv4 on the loopback interface only, and discovers as rmw_fastrtps does
-    under LOCALHOST: unicast only, announced to 127.0.0.1 for participant ids below
-    LOCALHOST_PEER_IDS (the module docstring says why; _edited_copy's folder and errors).
+    transport, UDPv4, and discovers as rmw_fastrtps does under LOCALHOST: unicast only,
+    announced to 127.0.0.1 (and to the IPv4 addresses `peers`, ROS_STATIC_PEERS resolved)
+    for participant ids below LOCALHOST_PEER_IDS; on the loopback interface only unless
+    `peers` are given (the module docstring says why; _edited_copy's folder and errors).
     `profile` itself if it is such a copy already; ValueError if its default participant
     sets transports or discovery locators of its own (they would be overridden)."""
+    transport = PEERS_TRANSPORT if peers else LOOPBACK_TRANSPORT
 
     def edit(ns: str, profiles: ET.Element, rtps: ET.Element) -> None:
         own = [t.text for t in rtps.iterfind(f"{ns}userTransports/{ns}transport_id")]
-        if own == [LOOPBACK_TRANSPORT]:
+        if own == [transport]:
             raise _AlreadyDone
         refused = _own_transport_setup(ns, rtps)
         if refused is not None:
@@ -225,24 +233,29 @@ def profile_without_shared_memory(profile: Path, directory: Path | None = None) 
         descriptors = ET.Element(f"{ns}transport_descriptors")
         profiles.insert(0, descriptors)
         descriptor = ET.SubElement(descriptors, f"{ns}transport_descriptor")
-        ET.SubElement(descriptor, f"{ns}transport_id").text = LOOPBACK_TRANSPORT
+        ET.SubElement(descriptor, f"{ns}transport_id").text = transport
         ET.SubElement(descriptor, f"{ns}type").text = "UDPv4"
         ET.SubElement(descriptor, f"{ns}maxInitialPeersRange").text = str(LOCALHOST_PEER_IDS)
-        allow = ET.SubElement(descriptor, f"{ns}interfaceWhiteList")
-        ET.SubElement(allow, f"{ns}address").text = LOOPBACK
+        if not peers:  # else every interface, as rmw_fastrtps's UDP under LOCALHOST
+            allow = ET.SubElement(descriptor, f"{ns}interfaceWhiteList")
+            ET.SubElement(allow, f"{ns}address").text = LOOPBACK
         # A unicast metatraffic locator of the default port keeps Fast DDS from making its
         # multicast one (rmw_fastrtps does the same under LOCALHOST).
         locators = ET.SubElement(builtin, f"{ns}metatrafficUnicastLocatorList")
         ET.SubElement(locators, f"{ns}locator")
-        peers = ET.SubElement(builtin, f"{ns}initialPeersList")
-        udp = ET.SubElement(ET.SubElement(peers, f"{ns}locator"), f"{ns}udpv4")
-        ET.SubElement(udp, f"{ns}address").text = LOOPBACK
+        initial = ET.SubElement(builtin, f"{ns}initialPeersList")
+        for address in (*peers, LOOPBACK):
+            udp = ET.SubElement(ET.SubElement(initial, f"{ns}locator"), f"{ns}udpv4")
+            ET.SubElement(udp, f"{ns}address").text = address
         user = ET.SubElement(rtps, f"{ns}userTransports")
-        ET.SubElement(user, f"{ns}transport_id").text = LOOPBACK_TRANSPORT
+        ET.SubElement(user, f"{ns}transport_id").text = transport
         ET.SubElement(rtps, f"{ns}useBuiltinTransports").text = "false"
 
     try:
-        return _edited_copy(profile, "udp-loopback", edit, directory)
+        name = "udp-loopback"
+        if peers:
+            name = "udp-peers-" + hashlib.sha256(" ".join(peers).encode()).hexdigest()[:8]
+        return _edited_copy(profile, name, edit, directory)
     except _AlreadyDone:
         return profile
 
@@ -283,15 +296,16 @@ def without_shared_memory(
     _edited_copy's), by the discovery range in effect:
 
     - LOCALHOST (what `msbs run` sets): PROFILE_ENV names profile_without_shared_memory's
-      copy of the profile in effect, and ROS_AUTOMATIC_DISCOVERY_RANGE becomes
-      SYSTEM_DEFAULT so that rmw_fastrtps takes that profile's transport and discovery
-      (under LOCALHOST it adds a shared-memory transport of its own to every participant);
+      copy of the profile in effect (with ROS_STATIC_PEERS's addresses as peers, if set),
+      and ROS_AUTOMATIC_DISCOVERY_RANGE becomes SYSTEM_DEFAULT so that rmw_fastrtps takes
+      that profile's transport and discovery (under LOCALHOST it adds a shared-memory
+      transport of its own to every participant, and the static peers itself);
     - SUBNET, SYSTEM_DEFAULT or unset: FASTDDS_BUILTIN_TRANSPORTS=UDPv4 (Fast DDS's own
       transports, UDP only), unless the user set that variable;
     - OFF: nothing (no other participant is reached).
 
     Returns None when done (or not needed), else why the shared-memory transport stays
-    (another RMW, ROS_STATIC_PEERS under LOCALHOST, a profile of the user's that sets
+    (another RMW, a static peer that does not resolve, a profile of the user's that sets
     transports or locators, the user's FASTDDS_BUILTIN_TRANSPORTS), for the caller to say."""
     env = os.environ if environ is None else environ
     profile = use_profile(env)
@@ -317,16 +331,30 @@ def without_shared_memory(
             return f"{BUILTIN_TRANSPORTS_ENV}={chosen} is the user's"
         env[BUILTIN_TRANSPORTS_ENV] = "UDPv4"
         return None
-    if env.get("ROS_STATIC_PEERS", "").strip():
-        return "ROS_STATIC_PEERS is set (peers on other hosts need LOCALHOST's transports)"
     try:
-        copy = profile_without_shared_memory(Path(profile), directory)
+        peers = static_peers(env.get(STATIC_PEERS_ENV, ""))
+        copy = profile_without_shared_memory(Path(profile), directory, peers)
     except ValueError as exc:
         return str(exc)
     env[PROFILE_ENV] = str(copy)
     env[RANGE_ENV] = "SYSTEM_DEFAULT"
     env.pop(LOCALHOST_ONLY_ENV, None)  # the copy itself stays on the loopback
     return None
+
+
+def static_peers(value: str) -> tuple[str, ...]:
+    """The IPv4 addresses of ROS_STATIC_PEERS `value` (';'-separated names or addresses),
+    each resolved to its first IPv4 address as rmw_fastrtps does; ValueError naming one
+    that does not resolve."""
+    out = []
+    for name in (n.strip() for n in value.split(";")):
+        if not name:
+            continue
+        try:
+            out.append(str(socket.getaddrinfo(name, None, socket.AF_INET)[0][4][0]))
+        except (OSError, IndexError):
+            raise ValueError(f"{STATIC_PEERS_ENV}: {name!r} does not resolve to IPv4") from None
+    return tuple(out)
 
 
 def maps_shared_memory(pid: int | None = None) -> bool | None:
