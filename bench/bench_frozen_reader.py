@@ -113,6 +113,7 @@ def row(loop_process: bool, stops: int, stop_s: float, tmp: Path) -> dict[str, o
         env=env,
         start_new_session=True,
     )
+    procs = [sub]
     try:
         time.sleep(2.0)  # the reader has joined
         pub = subprocess.Popen(
@@ -120,6 +121,7 @@ def row(loop_process: bool, stops: int, stop_s: float, tmp: Path) -> dict[str, o
             env=env,
             start_new_session=True,
         )
+        procs.append(pub)
         time.sleep(2.0)  # matched and publishing
         for _ in range(stops):
             os.kill(sub.pid, signal.SIGSTOP)
@@ -130,7 +132,7 @@ def row(loop_process: bool, stops: int, stop_s: float, tmp: Path) -> dict[str, o
             codes = (pub.returncode, sub.returncode)
             raise SystemExit(f"bench_frozen_reader: a role failed (exit codes {codes})")
     finally:
-        for p in (sub,):
+        for p in procs:  # on an error: nothing of the bench's left running
             if p.poll() is None:
                 os.killpg(p.pid, signal.SIGCONT)
                 os.killpg(p.pid, signal.SIGKILL)

@@ -40,6 +40,7 @@ from realtime_run import wait_for as _wait_for
 import msbs_bag as bag
 from msbs import topics
 from msbs_bringup.node_registry import NODES
+from msbs_graph import middleware
 
 pytestmark = pytest.mark.slow
 
@@ -458,12 +459,6 @@ def _passed(t: float) -> bool:
     return time.monotonic() >= t
 
 
-def _fastdds_segments(pid: int) -> set[str]:
-    """The Fast DDS shared-memory segments process `pid` maps (from /proc)."""
-    maps = Path(f"/proc/{pid}/maps").read_text().splitlines()
-    return {line.split()[-1] for line in maps if "/dev/shm/fastrtps_" in line}
-
-
 @retried_on_host_stall()
 def test_a_stopped_reader_cannot_block_the_plants_process(tmp_path: Path) -> None:
     # Fast DDS's shared-memory port is a queue behind an interprocess mutex that the
@@ -482,8 +477,8 @@ def test_a_stopped_reader_cannot_block_the_plants_process(tmp_path: Path) -> Non
         run.started()
         balance = run.pid_of("balance")
         for node in ("plant", "controller", "balance"):
-            assert _fastdds_segments(run.pid_of(node)) == set(), node
-        assert _fastdds_segments(run.proc.pid), "the runner keeps its shared memory"
+            assert middleware.maps_shared_memory(run.pid_of(node)) is False, node
+        assert middleware.maps_shared_memory(run.proc.pid), "the runner keeps shared memory"
         began = time.monotonic()
         for _ in range(20):
             alive = run.proc.poll() is None and Path(f"/proc/{balance}").exists()

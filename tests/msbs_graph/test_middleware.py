@@ -245,7 +245,7 @@ def test_the_coils_process_says_why_it_keeps_shared_memory(tmp_path: Path) -> No
 
 
 _MAPS_PROBE = """
-import os, sys
+import sys
 from msbs_graph import middleware
 kept = middleware.without_shared_memory() if sys.argv[1] == "loop" else None
 import rclpy
@@ -254,8 +254,7 @@ rclpy.init()
 node = rclpy.create_node("maps_probe")
 node.create_publisher(Float64, "/maps_probe", 10)
 node.create_subscription(Float64, "/maps_probe", lambda m: None, 10)
-maps = open(f"/proc/{os.getpid()}/maps").read().splitlines()
-print(kept, sum("/dev/shm/fastrtps_" in line for line in maps))
+print(kept, middleware.maps_shared_memory())
 """
 
 
@@ -300,9 +299,9 @@ def test_a_loop_process_maps_no_shared_memory_under_any_range(
             timeout=120,
             check=True,
         ).stdout.split()
-        seen[role] = (out[0], int(out[1]))
-    assert seen["loop"] == ("None", 0), seen  # done, and no segment mapped
-    assert seen["other"][1] > 0, seen  # the same process without it maps its segment
+        seen[role] = (out[0], out[1])
+    assert seen["loop"] == ("None", "False"), seen  # done, and no segment mapped
+    assert seen["other"][1] == "True", seen  # the same process without it maps its segment
     assert middleware.maps_shared_memory(os.getpid()) is not None  # /proc can tell here
 
 

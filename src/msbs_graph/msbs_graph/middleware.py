@@ -338,7 +338,7 @@ def without_shared_memory(
         return str(exc)
     env[PROFILE_ENV] = str(copy)
     env[RANGE_ENV] = "SYSTEM_DEFAULT"
-    env.pop(LOCALHOST_ONLY_ENV, None)  # the copy itself stays on the loopback
+    env.pop(LOCALHOST_ONLY_ENV, None)  # else rcl takes it as LOCALHOST again: the copy does its job
     return None
 
 
