@@ -120,6 +120,23 @@ def graph(add_node: Callable[..., Any]) -> Iterator[Callable[..., Graph]]:
         g.stop()
 
 
+# The e-stop cases re-arm, and a re-arm is refused while the rod is out of the gap. At 0 V
+# nothing holds the rod, so they stop a settled hover with no load: stopped at sample 1000,
+# it coasted at 13 mm/s and reached the wall 18 500 samples later (measured). Stopped at
+# sample 100 under the square load, the rod left the gap 2 370 samples later, when the load
+# came on, and a CI run slow enough to re-arm after that was refused (rightly): the test
+# raced the physics.
+HOVER = sim_settings("paper-sim", "none", "dfcf")
+SETTLED = 1000  # samples before the e-stop
+
+
+def hovering(graph: Callable[..., Graph], seen: Listener, spin_until: Callable[..., bool]) -> Graph:
+    """The lockstep graph holding the unloaded rod, settled, with `seen` listening."""
+    g = graph(HOVER)
+    assert spin_until(lambda: len(seen.state) >= SETTLED, 60.0)
+    return g
+
+
 # -- closed loop ----------------------------------------------------------------------------
 def test_graph_against_the_emulator_holds_the_rod_and_matches_the_simulator(
     graph: Callable[..., Graph], spin_until: Callable[..., bool]
@@ -205,11 +222,9 @@ def test_silence_commands_zero_flags_stale_then_recovers(
 def test_estop_service_holds_zero_volt_until_rearm(
     graph: Callable[..., Graph], listen: Callable[..., Listener], spin_until: Callable[..., bool]
 ) -> None:
-    values = sim_settings("paper-sim", "square", "dfcf")
     seen = listen(STATE)
-    g = graph(values)
+    g = hovering(graph, seen, spin_until)
     emu = g.emu
-    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
     assert any(s.voltage != 0.0 for s in seen.state)
     r = seen.call(spin_until, "/plant/estop")
     assert r.success and "0 V until ~/rearm" in r.message
@@ -246,17 +261,15 @@ def test_a_restarted_controller_comes_up_stopped_while_the_bridge_is_stopped(
     """Issue 12: the latch lived only in the controller process and was lost when it
     restarted. Now the bridge holds it, the rig holds the stop, and a controller started
     while the bridge is latched comes up e-stopped; only /plant/rearm clears the chain."""
-    values = sim_settings("paper-sim", "square", "dfcf")
     seen = listen(STATE, COMMAND)
-    g = graph(values)
-    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
+    g = hovering(graph, seen, spin_until)
     assert seen.call(spin_until, "/plant/estop").success
     add_node.remove(node_named(executor, "controller"))  # the controller process dies
     k_gone = g.bridge.link.last_step
     # No controller: the rig times out each lockstep step with 0 V; it holds its latch.
     assert spin_until(lambda: g.bridge.link.last_step >= k_gone + 3, 30.0)
     assert g.emu.estop and g.emu.cmd is not None and g.emu.cmd.flags & rp.CMD_ESTOP
-    ctl = add_node(ControllerNode, **params_for(ControllerNode, values, lockstep=True))
+    ctl = add_node(ControllerNode, **params_for(ControllerNode, HOVER, lockstep=True))
     # From the TRANSIENT_LOCAL sample, or the once-a-second repeat if that one did not
     # reach it (a full suite under load once waited 5 s for it in vain).
     assert spin_until(lambda: ctl.bridge_estopped and ctl.ctl.estopped, 30.0)
@@ -312,10 +325,8 @@ def test_the_bridge_repeats_its_latch_for_a_node_that_missed_it(
 def test_the_controllers_estop_reaches_the_rig_and_rearm_is_at_the_bridge(
     graph: Callable[..., Graph], listen: Callable[..., Listener], spin_until: Callable[..., bool]
 ) -> None:
-    values = sim_settings("paper-sim", "square", "dfcf")
     seen = listen(STATE)
-    g = graph(values)
-    assert spin_until(lambda: len(seen.state) >= 100, 30.0)
+    g = hovering(graph, seen, spin_until)
     assert seen.call(spin_until, "/controller/estop").success
     assert spin_until(lambda: g.bridge.link.estopped and g.emu.estop, 5.0)
     assert g.bridge.link.estop_reason == "the controller's e-stop"
