@@ -11,8 +11,9 @@ SCHED_FIFO task for ~50 ms at a time ("sched: RT throttling activated"; the host
 CI failed on runs that said nothing about the fault. The rig split takes about 1.2 CPUs. A
 run that fails during a stall the witness measures anyway is run again
 (tests/host_witness.py). The fault is made from outside the nodes, while the run
-runs: a node stopped with SIGSTOP or killed, a second writer or a forged input published
-from this test's own node on the run's domain, an e-stop through the plant's service.
+runs: a node stopped with SIGSTOP or killed, a second writer published from this test's
+own node on the run's domain, a forged input from a forger process beside the run
+(tests/forger.py), an e-stop through the plant's service.
 Each case is judged by what the coil got (the voltage the plant applied, from the bag's
 /msbs/plant/state), the rod (in_gap), the nodes' final diagnostics and the run's exit
 code and named failure (docs/graph.md, "Fault table").
@@ -21,9 +22,9 @@ code and named failure (docs/graph.md, "Fault table").
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -56,7 +57,8 @@ VERDICT_FAILED = 3  # msbs run: the run failed its verdict
 # Set to a path, every run of the suite appends its row of the fault table there (JSON
 # lines: Run._record), so that the table of docs/graph.md is re-measured by running it.
 TABLE_ENV = "MSBS_FAULT_TABLE"
-STOPPED_S = 3.0  # no new step or sample this long: the run ended (Probe.flood, forge)
+STOPPED_S = 3.0  # no new step this long: the run ended (Probe.flood)
+FORGER = Path(__file__).parent.parent / "forger.py"
 TABLE_KEYS = (
     "watchdog_trips",
     "safe_steps",
@@ -191,9 +193,8 @@ class Probe(ProbeThread):
         from rclpy.node import Node
 
         from msbs_graph import qos
-        from msbs_graph.endpoints import Polled
         from msbs_graph.process import make_executor
-        from msbs_interfaces.msg import PlantState, PositionMeasurement
+        from msbs_interfaces.msg import PlantState
 
         super().__init__()  # spin_once waits up to 10 ms itself: no pause between
         # Light, as the loop's nodes are (no parameter services, the EventsExecutor): it
@@ -213,28 +214,12 @@ class Probe(ProbeThread):
         self.node.create_subscription(
             DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, qos.diagnostics_qos()
         )
-        # Injections that follow the CCD's sample index (Probe.forge): the CCD's
-        # samples polled, not executed (an executor in this process dispatched ~2000
-        # events/s, so a best-effort reader of 2 kHz lost all but 1-2 % of them).
-        self.forged = 0
-        self.passive = Node(  # no executor spins it: its reader is taken, never executed
-            "_fault_probe_inputs",
-            context=ros_context,
-            start_parameter_services=False,
-            enable_rosout=False,
-        )
-        self.positions = Polled(
-            self.passive, PositionMeasurement, topics.POSITION, qos.input_qos(lockstep=False)
-        )
         self.start()
 
     def reset(self) -> None:
         """Forget the last run (a new attempt: retried_on_host_stall)."""
         self.step, self.step_at = -1, time.monotonic()
-        self.forged = 0
         self.reports = {}
-        while self.positions.take() is not None:
-            pass
 
     def _on_state(self, msg: Any) -> None:
         if msg.step > self.step:
@@ -248,78 +233,6 @@ class Probe(ProbeThread):
     def reported(self, node: str, key: str, text: str) -> bool:
         """Whether `node`'s latest report has `text` in its `key`."""
         return text in self.reports.get(node, {}).get(key, "")
-
-    def matched(self, pub: Any, readers: tuple[str, ...], run: Run, timeout: float = 60.0) -> None:
-        """Wait until the nodes `readers` read `pub`'s topic and `pub` has matched every
-        reader of it, while `run` runs. A run's processes discover this test's participant
-        later than each other (0.3 s later in a test alone), and a composed node reads a
-        topic over DDS only once it sees a writer elsewhere (local_bus.WATCH_PERIOD_S): a
-        forgery sent before then reaches no node. (Two full-suite runs refused none of 40
-        and none of 100 forged estimates, with no host stall; late matching is the
-        suspected cause, not a proven one.)"""
-        topic = pub.topic_name
-
-        def ready() -> bool:
-            assert run.proc.poll() is None, (
-                f"the run ended before {', '.join(readers)} matched as readers of {topic}: "
-                f"{self.node.get_subscriptions_info_by_topic(topic)}"
-            )
-            infos = self.node.get_subscriptions_info_by_topic(topic)
-            names = {i.node_name for i in infos}
-            return set(readers) <= names and pub.get_subscription_count() >= len(infos)
-
-        _wait_for(ready, timeout, f"{', '.join(readers)} matched as readers of {topic}")
-
-    def forge(
-        self,
-        make: Callable[[int, tuple[int, int]], Any],
-        pub: Any,
-        count: int,
-        max_age: float = 0.005,
-        within: float = 0.5,
-        until: Callable[[], bool] | None = None,
-    ) -> None:
-        """Publish `count` forgeries, about one a millisecond, and then on until `until()`
-        holds if it is given, or as many as `within` [s] of the first allows (so the
-        forged window stays short however few samples this process sees, and a host
-        stall elsewhere in the run is not judged as the forgery's): make(k, stamp) builds
-        the forgery of the sample the loop is at now, k, whose stamp [s, ns] is when the CCD
-        took it (the plant steps on absolute deadlines of its period, so k follows the
-        clock from a sample at most `max_age` [s] old, the newest polled; a loaded plant
-        falls behind its clock).
-
-        The loop runs at SCHED_FIFO 80 and this test process at normal scheduling, which
-        then saw 1-7 % of the CCD's 2 kHz samples, late: forging on the arrival of each
-        sample gave indices the nodes had passed already, and a probe lifted to FIFO 75
-        slowed the loop itself (and at FIFO 60, one run's forgeries found no fresh sample
-        at all). Following the clock gives indices that land. No new sample for STOPPED_S
-        (the run ended or stalled): an AssertionError saying how many were forged."""
-        period_ns = round(DT * 1e9)
-        anchor: tuple[int, int] | None = None  # (k, its stamp in ns) of the newest sample
-        fresh_at = time.monotonic()  # when the newest sample was taken
-        self.forged = 0
-        self.forged_k = (-1, -1)  # the first and the last sample forged
-        first_at = math.inf
-        while (self.forged < count or (until is not None and not until())) and (
-            time.monotonic() - first_at < within
-        ):
-            stopped = time.monotonic() - fresh_at
-            assert stopped < STOPPED_S, (
-                f"{self.forged} of {count} forgeries: no new CCD sample for {stopped:.1f} s"
-            )
-            while (sample := self.positions.take()) is not None:
-                if anchor is None or sample.sample_index > anchor[0]:
-                    stamp = sample.stamp_sec * 1_000_000_000 + sample.stamp_nanosec
-                    anchor = (sample.sample_index, stamp)
-                    fresh_at = time.monotonic()
-            now = time.time_ns()
-            if anchor is not None and now - anchor[1] <= max_age * 1e9:
-                k = anchor[0] + (now - anchor[1]) // period_ns
-                pub.publish(make(k, divmod(now, 1_000_000_000)))
-                first_at = min(first_at, time.monotonic())
-                self.forged += 1
-                self.forged_k = (self.forged_k[0] if self.forged > 1 else k, k)
-            time.sleep(0.001)  # the forgeries' pacing, not a wait for a condition
 
     def once(self) -> None:
         self.executor.spin_once(timeout_sec=0.01)
@@ -350,7 +263,6 @@ class Probe(ProbeThread):
         self.stop()
         self.executor.shutdown()
         self.node.destroy_node()
-        self.passive.destroy_node()
         self.raise_error()  # a callback's error ended the spin: the test fails
 
 
@@ -728,43 +640,86 @@ def _no_failure_of_the_forgery(run: Run, near: np.ndarray) -> None:
     assert run.code == 3 or "the bag lost messages" in run.err, run.err[-3000:]
 
 
+# What a forged position's failure prints of the controller's report (pytest cuts a dict).
+POSITION_KEYS = (
+    "out_of_range_positions",
+    "held_samples",
+    "invalid_samples",
+    "duplicate_samples",
+    "invalid_indices",
+    "last_refusal",
+    "mean_rate_hz",
+)
+
+
+def _counters(report: dict[str, str], *keys: str) -> str:
+    """`keys` of a node's report as one line."""
+    return ", ".join(f"{k}={report.get(k, '-')}" for k in keys)
+
+
+class Forgery:
+    """tests/forger.py in a session of its own (killed if the test ends first), started
+    before the run so that it is matched by the time the run's sample 2000 comes."""
+
+    def __init__(self, kind: str, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, str(FORGER), kind, *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        self.first = self.last = -1
+        self.forged = 0
+
+    def result(self, timeout: float = 300.0) -> None:
+        """Wait for the forger's end (its own bounds end it: the readers not matched, the
+        CCD's samples stopped) and keep its first and last forged sample and its count; an
+        AssertionError with what it said if it stopped short."""
+        deadline = time.monotonic() + timeout
+        while self.proc.poll() is None:
+            assert time.monotonic() < deadline, "the forger did not finish"
+            time.sleep(0.05)  # polled: the forger's own bounds end it
+        out, err = self.proc.communicate()
+        got = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
+        assert self.proc.returncode == 0 and "error" not in got, (
+            f"the forger stopped short: {got.get('error', 'no report')}: {got} {err[-2000:]}"
+        )
+        self.first, self.last, self.forged = int(got["first"]), int(got["last"]), got["forged"]
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.communicate()
+
+
 @retried_on_host_stall()
-def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path, probe: Probe) -> None:
-    from msbs_interfaces.msg import PositionMeasurement
-
-    pub = probe.node.create_publisher(PositionMeasurement, topics.POSITION, 10)
-
-    def forge(k: int, stamp: tuple[int, int]) -> Any:
-        # Sample k+2 at 0.5 m (the gap is 0.24 m), flagged valid: ahead of the CCD's own,
-        # which the nodes' index gates then drop as seen.
-        m = PositionMeasurement(sample_index=k + 2, position=0.5, valid=True)
-        m.header.stamp.sec, m.header.stamp.nanosec = stamp
-        return m
-
+def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path) -> None:
+    # 20 forged samples at 0.5 m (the gap is 0.24 m), every other sample from 2000 on.
+    forgery = Forgery("position", "--count", "20", "--readers", "controller,disturbance_estimator")
     run = Run(tmp_path, "--late-limit", "100", *HOLD)
     try:
         run.started()
-        probe.at_step(2000)
-        probe.matched(pub, ("controller", "disturbance_estimator"), run)
-        probe.forge(forge, pub, 20)
+        forgery.result()
     finally:
+        forgery.stop()
         run.finish()
     ctl = _node(run.summary, "controller")
     # The controller refused it by its range and named it (before: the estimator took it,
     # a valid estimate of 10.7 N, and 20 commands at 110 V); the estimator, a process of
     # its own, refuses what reaches it first (a full suite's run: 2 at the controller, 0
     # at the estimator; a quiet run: 1 and 7), and gives no valid estimate from it (below).
-    assert int(ctl["out_of_range_positions"]) > 0, ctl
-    assert "0.5 m outside the gap" in ctl["last_refusal"], ctl
+    said = (forgery.forged, forgery.first, forgery.last, _counters(ctl, *POSITION_KEYS))
+    assert int(ctl["out_of_range_positions"]) > 0, said
+    assert "0.5 m outside the gap" in ctl["last_refusal"], said
     # Degraded, not chopped: each refused sample answered with the held command, unless
     # the command before it was already the safe output (a stale input: a loaded machine
     # stalled the plant side; pairs under load: 2 of 10), which an invalid sample keeps.
     held, oor = int(ctl["held_samples"]), int(ctl["out_of_range_positions"])
-    assert held > 0 and held + int(ctl["invalid_samples"]) == oor, ctl
+    assert held > 0 and held + int(ctl["invalid_samples"]) == oor, said
     # No step at the supply, the rod in the gap, while it was forged and 100 ms after.
     st = run.states()
-    first, last = probe.forged_k
-    near = (st["step"] >= first) & (st["step"] <= last + 200)
+    near = (st["step"] >= forgery.first) & (st["step"] <= forgery.last + 200)
     assert near.sum() > 100 and np.all(st["in_gap"][near])
     assert not np.any(np.abs(st["voltage"][near]) >= U_MAX)
     series = bag.read_series(run.bag, topics=[topics.ESTIMATE])[topics.ESTIMATE]
@@ -773,49 +728,38 @@ def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path, pro
 
 
 @retried_on_host_stall()
-def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Probe) -> None:
-    from msbs_interfaces.msg import DisturbanceEstimate
-
-    pub = probe.node.create_publisher(DisturbanceEstimate, topics.ESTIMATE, 10)
-
-    def forge(k: int, stamp: tuple[int, int]) -> Any:
-        # A valid-flagged 1e6 N estimate of 20 samples before the one the loop is at: the
-        # controller compensates with it at its next sample if it is the newest there, and
-        # it is fresh there (stale_timeout: 40 samples) if this process's idea of the
-        # loop's sample is within 20 of the controller's (a loaded plant lags its clock).
-        m = DisturbanceEstimate(
-            sample_index=k - 20, estimator="td", disturbance_estimate=1e6, valid=True
-        )
-        m.header.stamp.sec, m.header.stamp.nanosec = stamp
-        return m
-
-    # 10 s: under DEVELOPERS.md's load the probe's step 2000 lagged the plant's by 2.4 s.
+def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path) -> None:
+    # A valid-flagged 1e6 N estimate answering each sample from 2000 on: at least 100 (50
+    # ms), and on until the controller's 1 Hz report names a refusal, for at most 4 s. The
+    # controller reads it through its DDS reader (_controller_inputs): its estimator's
+    # own come in-process.
+    forgery = Forgery(
+        "estimate",
+        "--count",
+        "100",
+        "--readers",
+        "_controller_inputs",
+        "--until-refusal",
+        "500 V bound",
+    )
+    # 10 s: under DEVELOPERS.md's load the plant's sample 2000 came 2.4 s late.
     run = Run(tmp_path, "--late-limit", "100", *HOLD, duration=10.0)
     try:
         run.started()
-        probe.at_step(2000)
-        probe.matched(pub, ("_controller_inputs",), run)
-        # At least 100 forgeries (0.2-0.3 s quiet), and on until the controller's 1 Hz
-        # report names a refusal, for at most 4 s: quiet, about a third to a half are the
-        # newest at the controller when it takes its estimate (alone: 43-56 refused in 5
-        # runs; after its file's 12 tests: 28); under load this process sent 5 in 0.5 s.
-        # Anchors up to 50 ms (100 samples) old: the clock's extrapolation from one is off
-        # by 7 samples at a plant 7 % slow (1857 Hz under load), within the 20 of slack.
-        refused = partial(probe.reported, "controller", "last_refusal", "500 V bound")
-        probe.forge(forge, pub, 100, max_age=0.05, within=4.0, until=refused)
+        forgery.result()
     finally:
+        forgery.stop()
         run.finish()
     ctl = _node(run.summary, "controller")
     # Refused by the compensation's own bound and named (before: clamped, 55-114 steps at
     # -110 V, a 17-44 mm swing, no diagnostic).
-    assert int(ctl["compensation_refusals"]) > 0, (probe.forged, probe.forged_k, ctl)
+    assert int(ctl["compensation_refusals"]) > 0, (forgery.forged, forgery.first, ctl)
     assert "beyond its 500 V bound" in ctl["last_refusal"], ctl
     cmd = bag.read_series(run.bag, topics=[topics.COMMAND])[topics.COMMAND]
     assert np.all(np.abs(cmd["compensation"]) <= 500.0)  # a refused one is 0 V
     # Nothing of it reached the coil: no step pinned at the supply while it was forged and
     # 100 ms after. (A loaded machine may stall the separate processes' loop elsewhere.)
     st = run.states()
-    first, last = probe.forged_k
-    near = (st["step"] >= first) & (st["step"] <= last + 200)
+    near = (st["step"] >= forgery.first) & (st["step"] <= forgery.last + 200)
     assert near.sum() > 100 and not np.any(np.abs(st["voltage"][near]) >= U_MAX)
     _no_failure_of_the_forgery(run, near)

@@ -1,0 +1,212 @@
+"""A forger of the loop's inputs, for tests/graph/test_realtime_faults.py's forgery cases:
+a process of its own on the run's domain (ROS_DOMAIN_ID of its environment), under
+SCHED_FIFO where the machine permits it, that answers the CCD's samples with forgeries:
+
+    python tests/forger.py position --count 20 --readers controller,disturbance_estimator
+    python tests/forger.py estimate --count 100 --readers _controller_inputs \
+        --until-refusal "500 V bound"
+
+- `position`: on each even sample k of /msbs/ccd/position, sample k+2 at 0.5 m (the gap is
+  0.24 m), flagged valid. It lands if it is ahead of the CCD's own k+2, which the nodes'
+  index gates then drop as seen; the odd samples stay the CCD's. To be ahead within a
+  millisecond also when the loop catches up after a stall (samples a few microseconds
+  apart), it runs above the loop: RT_PRIORITY + 5 (its callback, ~50 us a sample).
+- `estimate`: on each sample k, a valid-flagged 1e6 N estimate of sample k. The controller
+  takes the newest estimate by reception when its sample k+1 comes, and this one lands if
+  it comes after the estimator's own of k (and is then fresh: one sample old). So it runs
+  below the loop, at the runner's support priority (RT_PRIORITY - SUPPORT_BELOW).
+
+Why a process of its own at that priority: the test process (normal scheduling) forged
+from the clock, and under DEVELOPERS.md's load (two busy loops and another real-time run)
+the kernel's RT throttling stopped the loop for ~50 ms at a time while the test process
+ran on: its clock then ran ahead of the loop's samples, and 0 of 20 forged positions and
+0 of 39-107 forged estimates reached a node (3 attempts each, 2026-12-24). Answering each
+sample as it comes, as the loop's own nodes do, needs no clock; under SCHED_FIFO it is
+stopped and resumed with the loop. At the support priority the estimates landed under that
+load (2 runs of 2) but the positions did not always (1 of 2: none counted): the forger ran
+only after the loop's catch-up burst, behind the CCD's own k+2.
+
+It forges once every name in --readers reads the topic and its writer has matched every
+reader there, and the CCD's sample --from-sample has come; then at least --count, and on
+until the controller's report names --until-refusal if that is given, for at most
+--within seconds. It prints one JSON line, {"forged", "first", "last", "scheduling"},
+with "error" added when it stopped short (exit 1): the readers not matched or no CCD
+sample in 120 s, or no new CCD sample for 3 s once they came.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any
+
+MATCH_TIMEOUT_S = 120.0
+STOPPED_S = 3.0  # no new CCD sample this long: the run ended or stalled
+
+
+class Forger:
+    """The forging node: a reader of the CCD's samples, a writer of the forged topic, and
+    a reader of /diagnostics for the controller's refusal."""
+
+    def __init__(self, context: Any, args: argparse.Namespace) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.node import Node
+
+        from msbs import topics
+        from msbs_graph import qos
+        from msbs_interfaces.msg import DisturbanceEstimate, PositionMeasurement
+
+        self.kind = args.kind
+        self.count = args.count
+        self.from_sample = args.from_sample
+        self.readers = tuple(r for r in args.readers.split(",") if r)
+        self.until = args.until_refusal
+        self.within = args.within
+        self.node = Node(
+            "fault_forger", context=context, start_parameter_services=False, enable_rosout=False
+        )
+        msg_type, topic = (
+            (PositionMeasurement, topics.POSITION)
+            if self.kind == "position"
+            else (DisturbanceEstimate, topics.ESTIMATE)
+        )
+        self.msg_type = msg_type
+        self.pub = self.node.create_publisher(msg_type, topic, 10)
+        self.node.create_subscription(
+            PositionMeasurement, topics.POSITION, self._on_sample, qos.input_qos(lockstep=False)
+        )
+        self.node.create_subscription(
+            DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, qos.diagnostics_qos()
+        )
+        self.refusal = ""  # the controller's latest last_refusal
+        self.matched = False
+        self.newest = -1  # the newest CCD sample index seen
+        self.sample_at = time.monotonic()
+        self.forged = 0
+        self.first = self.last = -1
+        self.first_at = 0.0
+        self.error = ""
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for status in msg.status:
+            if status.name.rsplit("/", 1)[-1] == "controller":
+                for kv in status.values:
+                    if kv.key == "last_refusal":
+                        self.refusal = kv.value
+
+    def check_matched(self) -> bool:
+        """Every node of --readers reads the topic, and the writer matched every reader."""
+        if not self.matched:
+            infos = self.node.get_subscriptions_info_by_topic(self.pub.topic_name)
+            names = {i.node_name for i in infos}
+            self.matched = set(self.readers) <= names and (
+                self.pub.get_subscription_count() >= len(infos)
+            )
+        return self.matched
+
+    def done(self) -> bool:
+        """Enough forged (and the refusal named, if asked), or --within used up."""
+        if self.forged == 0:
+            return False
+        if time.monotonic() - self.first_at >= self.within:
+            return True
+        return self.forged >= self.count and (not self.until or self.until in self.refusal)
+
+    def _on_sample(self, msg: Any) -> None:
+        k = msg.sample_index
+        if k <= self.newest:
+            return
+        self.newest, self.sample_at = k, time.monotonic()
+        if k < self.from_sample or not self.matched or self.done():
+            return
+        if self.kind == "position":
+            if k % 2:
+                return
+            forged = self.msg_type(sample_index=k + 2, position=0.5, valid=True)
+        else:
+            forged = self.msg_type(
+                sample_index=k, estimator="td", disturbance_estimate=1e6, valid=True
+            )
+        forged.header.stamp.sec, forged.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
+        self.pub.publish(forged)
+        if self.forged == 0:
+            self.first, self.first_at = forged.sample_index, time.monotonic()
+        self.forged += 1
+        self.last = forged.sample_index
+
+    def run(self, executor: Any) -> None:
+        """Spin until done, or until a bound ran out (`error` says which)."""
+        start = time.monotonic()
+        while not self.done():
+            executor.spin_once(timeout_sec=0.01)
+            now = time.monotonic()
+            if not self.check_matched() and now - start > MATCH_TIMEOUT_S:
+                infos = self.node.get_subscriptions_info_by_topic(self.pub.topic_name)
+                self.error = (
+                    f"{', '.join(self.readers)} not matched as readers of "
+                    f"{self.pub.topic_name} in {MATCH_TIMEOUT_S:.0f} s: "
+                    f"{sorted(i.node_name for i in infos)}"
+                )
+                return
+            if self.newest < 0 and now - start > MATCH_TIMEOUT_S:
+                self.error = f"no CCD sample in {MATCH_TIMEOUT_S:.0f} s"
+                return
+            if self.newest >= 0 and now - self.sample_at > STOPPED_S:
+                self.error = (
+                    f"{self.forged} of {self.count} forgeries: no new CCD sample for "
+                    f"{now - self.sample_at:.1f} s (newest {self.newest})"
+                )
+                return
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("kind", choices=("position", "estimate"))
+    parser.add_argument("--count", type=int, required=True)
+    parser.add_argument("--readers", required=True, help="node names, comma-separated")
+    parser.add_argument("--from-sample", type=int, default=2000)
+    parser.add_argument("--until-refusal", default="")
+    parser.add_argument("--within", type=float, default=4.0)
+    args = parser.parse_args(argv)
+
+    import rclpy
+    from rclpy.context import Context
+
+    from msbs.runtime import realtime
+    from msbs_bringup.run_defaults import RT_PRIORITY, SUPPORT_BELOW
+    from msbs_graph import middleware
+    from msbs_graph.process import make_executor
+
+    # Before rclpy starts the middleware's threads, so they inherit it (as the runner's
+    # monitor does); refused, it forges at normal scheduling and says so.
+    priority = RT_PRIORITY + 5 if args.kind == "position" else RT_PRIORITY - SUPPORT_BELOW
+    why = realtime.set_fifo_priority(priority)
+    scheduling = "normal: " + why if why else f"fifo {priority}"
+    middleware.use_profile()
+    context = Context()
+    rclpy.init(context=context)
+    forger = Forger(context, args)
+    executor: Any = make_executor("events", context)
+    executor.add_node(forger.node)
+    try:
+        forger.run(executor)
+    finally:
+        executor.shutdown()
+        forger.node.destroy_node()
+        rclpy.shutdown(context=context)
+    out: dict[str, object] = {
+        "forged": forger.forged,
+        "first": forger.first,
+        "last": forger.last,
+        "scheduling": scheduling,
+    }
+    if forger.error:
+        out["error"] = forger.error
+    print(json.dumps(out), flush=True)
+    return 1 if forger.error else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
