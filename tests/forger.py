@@ -6,15 +6,20 @@ SCHED_FIFO where the machine permits it, that answers the CCD's samples with for
     python tests/forger.py estimate --count 100 --readers _controller_inputs \
         --until-refusal "500 V bound"
 
-- `position`: on each even sample k of /msbs/ccd/position, sample k+2 at 0.5 m (the gap is
-  0.24 m), flagged valid. It lands if it is ahead of the CCD's own k+2, which the nodes'
-  index gates then drop as seen; the odd samples stay the CCD's. To be ahead within a
-  millisecond also when the loop catches up after a stall (samples a few microseconds
-  apart), it runs above the loop: RT_PRIORITY + 5 (its callback, ~50 us a sample).
+- `position`: on each even sample k of /msbs/ccd/position, sample k+1 at 0.5 m (the gap is
+  0.24 m), flagged valid. It lands if it comes before the CCD's own k+1, which the nodes'
+  index gates then drop as a duplicate; the even samples stay the CCD's. (Not k+2: one
+  landing before the CCD's k+1 makes that one a backward jump, which the gate takes for a
+  plant restart, and the node starts afresh.) One that comes late is itself the
+  duplicate, dropped (after the CCD's k+2 too, under a catch-up burst: a resync).
 - `estimate`: on each sample k, a valid-flagged 1e6 N estimate of sample k. The controller
   takes the newest estimate by reception when its sample k+1 comes, and this one lands if
-  it comes after the estimator's own of k (and is then fresh: one sample old). So it runs
-  below the loop, at the runner's support priority (RT_PRIORITY - SUPPORT_BELOW).
+  it comes after the estimator's own of k (delivered in-process at once) and before the
+  CCD's k+1; it is then fresh (one sample old).
+
+Both run above the loop, at RT_PRIORITY + 5 (the loop's own if that is refused): the
+callback costs ~50 us a sample, and it answers within the half period also when the loop
+catches up after a stall.
 
 Why a process of its own at that priority: the test process (normal scheduling) forged
 from the clock, and under DEVELOPERS.md's load (two busy loops and another real-time run)
@@ -22,16 +27,23 @@ the kernel's RT throttling stopped the loop for ~50 ms at a time while the test 
 ran on: its clock then ran ahead of the loop's samples, and 0 of 20 forged positions and
 0 of 39-107 forged estimates reached a node (3 attempts each, 2026-12-24). Answering each
 sample as it comes, as the loop's own nodes do, needs no clock; under SCHED_FIFO it is
-stopped and resumed with the loop. At the support priority the estimates landed under that
-load (2 runs of 2) but the positions did not always (1 of 2: none counted): the forger ran
-only after the loop's catch-up burst, behind the CCD's own k+2.
+stopped and resumed with the loop. Measured (2026-12-24): quiet, 7 of 20 positions (1 run)
+and 62-112 of ~720 estimates (2 runs) landed; under that load 10-12 of 20 and 14-20 of
+940-1380 (3 runs each). Below the loop (the runner's support priority, 70) it was starved
+under that load: 52-144 estimates in up to 4 s, 1-9 landed, and one attempt of three
+failed (on a host stall, and retried).
+
+Its forged positions come back to its own reader of the CCD's topic (DDS delivers a
+process's own messages): every forgery carries FORGED in header.frame_id, and it answers
+only the CCD's samples.
 
 It forges once every name in --readers reads the topic and its writer has matched every
-reader there, and the CCD's sample --from-sample has come; then at least --count, and on
-until the controller's report names --until-refusal if that is given, for at most
---within seconds. It prints one JSON line, {"forged", "first", "last", "scheduling"},
-with "error" added when it stopped short (exit 1): the readers not matched or no CCD
-sample in 120 s, or no new CCD sample for 3 s once they came.
+reader there, and the CCD's sample --from-sample has come; then until it has sent
+--count and the controller's report names --until-refusal (if that is given), or until
+--within seconds have passed since the first, whichever comes first. It prints one JSON
+line, {"forged", "first", "last", "scheduling"} ("forged" may then be short of --count),
+with "error" added when it stopped short of forging (exit 1): the readers not matched
+or no CCD sample in 120 s, or no new CCD sample for 3 s once they came.
 """
 
 from __future__ import annotations
@@ -43,6 +55,7 @@ import time
 from typing import Any
 
 MATCH_TIMEOUT_S = 120.0
+FORGED = "fault_forger"  # header.frame_id of every forgery
 STOPPED_S = 3.0  # no new CCD sample this long: the run ended or stalled
 
 
@@ -115,6 +128,8 @@ class Forger:
         return self.forged >= self.count and (not self.until or self.until in self.refusal)
 
     def _on_sample(self, msg: Any) -> None:
+        if msg.header.frame_id == FORGED:
+            return  # its own, back (module docstring)
         k = msg.sample_index
         if k <= self.newest:
             return
@@ -124,11 +139,12 @@ class Forger:
         if self.kind == "position":
             if k % 2:
                 return
-            forged = self.msg_type(sample_index=k + 2, position=0.5, valid=True)
+            forged = self.msg_type(sample_index=k + 1, position=0.5, valid=True)
         else:
             forged = self.msg_type(
                 sample_index=k, estimator="td", disturbance_estimate=1e6, valid=True
             )
+        forged.header.frame_id = FORGED
         forged.header.stamp.sec, forged.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
         self.pub.publish(forged)
         if self.forged == 0:
@@ -175,15 +191,20 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.context import Context
 
     from msbs.runtime import realtime
-    from msbs_bringup.run_defaults import RT_PRIORITY, SUPPORT_BELOW
+    from msbs_bringup.run_defaults import RT_PRIORITY
     from msbs_graph import middleware
     from msbs_graph.process import make_executor
 
     # Before rclpy starts the middleware's threads, so they inherit it (as the runner's
     # monitor does); refused, it forges at normal scheduling and says so.
-    priority = RT_PRIORITY + 5 if args.kind == "position" else RT_PRIORITY - SUPPORT_BELOW
-    why = realtime.set_fifo_priority(priority)
-    scheduling = "normal: " + why if why else f"fifo {priority}"
+    wanted = (RT_PRIORITY + 5, RT_PRIORITY)
+    scheduling = ""
+    for priority in wanted:
+        why = realtime.set_fifo_priority(priority)
+        if why is None:
+            scheduling = f"fifo {priority}"
+            break
+        scheduling = "normal: " + why
     middleware.use_profile()
     context = Context()
     rclpy.init(context=context)

@@ -130,6 +130,11 @@ HOVER = sim_settings("paper-sim", "none", "dfcf")
 SETTLED = 1000  # samples before the e-stop
 
 
+def stopped(g: Graph) -> str:
+    """How far the rig stepped the rod at 0 V, for a refused re-arm's message."""
+    return f"rig at step {g.bridge.link.last_step}, rod at x = {g.emu.plant.x:.4f} m"
+
+
 def hovering(graph: Callable[..., Graph], seen: Listener, spin_until: Callable[..., bool]) -> Graph:
     """The lockstep graph holding the unloaded rod, settled, with `seen` listening."""
     g = graph(HOVER)
@@ -238,7 +243,7 @@ def test_estop_service_holds_zero_volt_until_rearm(
     assert seen.diagnostics[-1][0] == 2 and "e-stopped" in seen.diagnostics[-1][1]
 
     r = seen.call(spin_until, "/plant/rearm")
-    assert r.success and r.message.startswith("re-armed")
+    assert r.success and r.message.startswith("re-armed"), (r.message, stopped(g))
     k_rearm = g.bridge.link.last_step
     assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k_rearm), 10.0)
     assert not emu.estop and not g.bridge.link.estopped
@@ -284,7 +289,7 @@ def test_a_restarted_controller_comes_up_stopped_while_the_bridge_is_stopped(
     r = seen.call(spin_until, "/controller/rearm")
     assert not r.success and "/plant/rearm" in r.message and ctl.ctl.estopped
     r = seen.call(spin_until, "/plant/rearm")
-    assert r.success, r.message
+    assert r.success, (r.message, stopped(g))
     k = g.bridge.link.last_step
     assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k), 10.0)
     assert not ctl.ctl.estopped and not g.emu.estop and not g.bridge.link.estopped
@@ -337,7 +342,7 @@ def test_the_controllers_estop_reaches_the_rig_and_rearm_is_at_the_bridge(
     r = seen.call(spin_until, "/controller/rearm")
     assert not r.success and "plant holds the e-stop" in r.message
     r = seen.call(spin_until, "/plant/rearm")
-    assert r.success, r.message
+    assert r.success, (r.message, stopped(g))
     assert spin_until(lambda: not safety[-1].estopped, 5.0)
     k = g.bridge.link.last_step
     assert spin_until(lambda: any(s.voltage != 0.0 for s in seen.state if s.step > k), 10.0)

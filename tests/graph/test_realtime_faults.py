@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable, Iterator
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import pytest
@@ -46,7 +46,6 @@ from msbs_graph import middleware
 pytestmark = pytest.mark.slow
 
 U_MAX = 110.0
-DT = 0.0005
 # The plant side's hold in these runs: 0.1 s, not the default 25 ms, so that a loaded
 # machine's stall of a healthy controller (separate processes: tens of ms) is not taken
 # for the fault; the 0.3 s freeze still outlasts hold and ramp.
@@ -647,6 +646,7 @@ POSITION_KEYS = (
     "invalid_samples",
     "duplicate_samples",
     "invalid_indices",
+    "index_resyncs",
     "last_refusal",
     "mean_rate_hz",
 )
@@ -658,8 +658,9 @@ def _counters(report: dict[str, str], *keys: str) -> str:
 
 
 class Forgery:
-    """tests/forger.py in a session of its own (killed if the test ends first), started
-    before the run so that it is matched by the time the run's sample 2000 comes."""
+    """tests/forger.py in a session of its own, started before the run so that it is
+    matched by the time the run's sample 2000 comes; a context manager that kills it if
+    the test ends first (it must not forge into the next attempt's run)."""
 
     def __init__(self, kind: str, *args: str) -> None:
         self.proc = subprocess.Popen(
@@ -671,45 +672,55 @@ class Forgery:
         )
         self.first = self.last = -1
         self.forged = 0
+        self.scheduling = ""
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.communicate()
 
     def result(self, timeout: float = 300.0) -> None:
         """Wait for the forger's end (its own bounds end it: the readers not matched, the
-        CCD's samples stopped) and keep its first and last forged sample and its count; an
-        AssertionError with what it said if it stopped short."""
-        deadline = time.monotonic() + timeout
-        while self.proc.poll() is None:
-            assert time.monotonic() < deadline, "the forger did not finish"
-            time.sleep(0.05)  # polled: the forger's own bounds end it
-        out, err = self.proc.communicate()
+        CCD's samples stopped) and keep its first and last forged sample, its count and
+        its scheduling; an AssertionError with what it said if it stopped short."""
+        try:
+            out, err = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"the forger did not finish in {timeout:.0f} s") from None
         got = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
         assert self.proc.returncode == 0 and "error" not in got, (
             f"the forger stopped short: {got.get('error', 'no report')}: {got} {err[-2000:]}"
         )
         self.first, self.last, self.forged = int(got["first"]), int(got["last"]), got["forged"]
+        self.scheduling = str(got["scheduling"])
 
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        self.proc.communicate()
+    def said(self) -> str:
+        """What it did, for a failing assertion's message."""
+        return f"forged {self.forged} (samples {self.first}-{self.last}, {self.scheduling})"
 
 
 @retried_on_host_stall()
 def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path) -> None:
-    # 20 forged samples at 0.5 m (the gap is 0.24 m), every other sample from 2000 on.
-    forgery = Forgery("position", "--count", "20", "--readers", "controller,disturbance_estimator")
-    run = Run(tmp_path, "--late-limit", "100", *HOLD)
-    try:
-        run.started()
-        forgery.result()
-    finally:
-        forgery.stop()
-        run.finish()
+    # 20 forged samples at 0.5 m (the gap is 0.24 m), every other sample from 2000 on, each
+    # the CCD's next index, sent before the CCD's own.
+    with Forgery("position", "--count", "20", "--readers", "controller,disturbance_estimator") as (
+        forgery
+    ):
+        run = Run(tmp_path, "--late-limit", "100", *HOLD)
+        try:
+            run.started()
+            forgery.result()
+        finally:
+            run.finish()
     ctl = _node(run.summary, "controller")
     # The controller refused it by its range and named it (before: the estimator took it,
-    # a valid estimate of 10.7 N, and 20 commands at 110 V); the estimator, a process of
-    # its own, refuses what reaches it first (a full suite's run: 2 at the controller, 0
-    # at the estimator; a quiet run: 1 and 7), and gives no valid estimate from it (below).
-    said = (forgery.forged, forgery.first, forgery.last, _counters(ctl, *POSITION_KEYS))
+    # a valid estimate of 10.7 N, and 20 commands at 110 V); the estimator (in the same
+    # process, with its own reader of the CCD) refuses what reaches it, and gives no valid
+    # estimate from it (below).
+    said = f"{forgery.said()}; controller: {_counters(ctl, *POSITION_KEYS)}"
     assert int(ctl["out_of_range_positions"]) > 0, said
     assert "0.5 m outside the gap" in ctl["last_refusal"], said
     # Degraded, not chopped: each refused sample answered with the held command, unless
@@ -733,27 +744,22 @@ def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path) -> None:
     # ms), and on until the controller's 1 Hz report names a refusal, for at most 4 s. The
     # controller reads it through its DDS reader (_controller_inputs): its estimator's
     # own come in-process.
-    forgery = Forgery(
-        "estimate",
-        "--count",
-        "100",
-        "--readers",
-        "_controller_inputs",
-        "--until-refusal",
-        "500 V bound",
-    )
-    # 10 s: under DEVELOPERS.md's load the plant's sample 2000 came 2.4 s late.
-    run = Run(tmp_path, "--late-limit", "100", *HOLD, duration=10.0)
-    try:
-        run.started()
-        forgery.result()
-    finally:
-        forgery.stop()
-        run.finish()
+    forging = ("--count", "100", "--readers", "_controller_inputs", "--until-refusal", "500 V")
+    with Forgery("estimate", *forging) as forgery:
+        # 10 s: under DEVELOPERS.md's load the plant's sample 2000 came 2.4 s late.
+        run = Run(tmp_path, "--late-limit", "100", *HOLD, duration=10.0)
+        try:
+            run.started()
+            forgery.result()
+        finally:
+            run.finish()
     ctl = _node(run.summary, "controller")
     # Refused by the compensation's own bound and named (before: clamped, 55-114 steps at
     # -110 V, a 17-44 mm swing, no diagnostic).
-    assert int(ctl["compensation_refusals"]) > 0, (forgery.forged, forgery.first, ctl)
+    said = (
+        f"{forgery.said()}; controller: {_counters(ctl, 'compensation_refusals', 'last_refusal')}"
+    )
+    assert int(ctl["compensation_refusals"]) > 0, said
     assert "beyond its 500 V bound" in ctl["last_refusal"], ctl
     cmd = bag.read_series(run.bag, topics=[topics.COMMAND])[topics.COMMAND]
     assert np.all(np.abs(cmd["compensation"]) <= 500.0)  # a refused one is 0 V
