@@ -8,10 +8,10 @@ SCHED_FIFO where the machine permits it, that answers the CCD's samples with for
 
 - `position`: on each even sample k of /msbs/ccd/position, sample k+1 at 0.5 m (the gap is
   0.24 m), flagged valid. It lands if it comes before the CCD's own k+1, which the nodes'
-  index gates then drop as a duplicate; the even samples stay the CCD's. (Not k+2: one
-  landing before the CCD's k+1 makes that one a backward jump, which the gate takes for a
-  plant restart, and the node starts afresh.) One that comes late is itself the
-  duplicate, dropped (after the CCD's k+2 too, under a catch-up burst: a resync).
+  index gates then drop as a duplicate; the even samples stay the CCD's. One that comes
+  late is itself the duplicate, dropped, or (after the CCD's k+2 too, under a catch-up
+  burst) late: dropped too (msbs.runtime.sample_index, LATE; a forged k+2 first made the
+  CCD's k+1 a backward jump before that, taken for a restart: the nodes started afresh).
 - `estimate`: on each sample k, a valid-flagged 1e6 N estimate of sample k. The controller
   takes the newest estimate by reception when its sample k+1 comes, and this one lands if
   it comes after the estimator's own of k (delivered in-process at once) and before the

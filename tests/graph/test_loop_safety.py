@@ -155,6 +155,17 @@ def test_the_estimator_does_not_pair_a_position_with_a_stale_current(nodes: Any)
         assert est.gate.counts["rejected"] == 1
         assert position(1).valid  # not muted
         assert math.isfinite(est.est.disturbance)
+        # The CCD's 30 after a second writer's 31: late (within 10 ms behind), no estimate
+        # of it, and no restart (before: a backward jump, a resync).
+        for k in range(2, 30):
+            position(k)
+        position(31)
+        n = len(got)
+        pos_pub.publish(PositionMeasurement(sample_index=30, position=0.12, valid=True))
+        _spin_until(executor, lambda: False, 0.2)
+        assert not [e for e in got[n:] if e.sample_index == 30]
+        assert est.gate.counts["late"] == 1 and est.gate.counts["resyncs"] == 1
+        assert est.report()[2]["late_samples"] == 1
     finally:
         executor.remove_node(feeder)
         feeder.destroy_node()

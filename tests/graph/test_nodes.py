@@ -510,6 +510,26 @@ def test_a_restart_of_the_sample_index_is_a_resync_that_is_answered(
     assert h.ctl.report()[2]["index_resyncs"] == 1  # in the diagnostics
 
 
+def test_a_sample_ahead_of_the_ccds_next_leaves_that_one_late_not_a_restart(
+    harness: Callable[..., Harness],
+) -> None:
+    """A second writer's sample two ahead (a forgery, another run's), then the CCD's own
+    next one: that one came after a newer sample, so it is late, dropped and counted, and
+    the loop goes on; before, it was a backward jump, a resync, and the loop started
+    afresh (the harness runs at 100 Hz: the late window is one sample)."""
+    h = harness()
+    for _ in range(10):
+        assert _ok(h.sample())
+    ahead = h.position(h.k + 1)  # sample 11 while the CCD's next is 10
+    assert [c.sample_index for c in ahead] == [11] and _ok(ahead[0]), ahead
+    assert h.position(10) == []  # the CCD's own 10, late: no answer
+    h.k = 12
+    for _ in range(3):
+        assert _ok(h.sample())
+    assert h.ctl.counts["late_samples"] == 1 and h.ctl.counts["index_resyncs"] == 0
+    assert h.ctl.report()[2]["late_samples"] == 1  # in the diagnostics
+
+
 def test_a_far_future_index_is_rejected_and_does_not_mute_the_controller(
     harness: Callable[..., Harness],
 ) -> None:

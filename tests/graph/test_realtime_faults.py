@@ -647,6 +647,7 @@ POSITION_KEYS = (
     "duplicate_samples",
     "invalid_indices",
     "index_resyncs",
+    "late_samples",
     "last_refusal",
     "mean_rate_hz",
 )
@@ -728,6 +729,8 @@ def test_a_position_outside_the_gap_is_refused_and_held_over(tmp_path: Path) -> 
     # stalled the plant side; pairs under load: 2 of 10), which an invalid sample keeps.
     held, oor = int(ctl["held_samples"]), int(ctl["out_of_range_positions"])
     assert held > 0 and held + int(ctl["invalid_samples"]) == oor, said
+    # A forgery that came late is dropped, never taken for a restart of the plant.
+    assert int(ctl["index_resyncs"]) == 0, said
     # No step at the supply, the rod in the gap, while it was forged and 100 ms after.
     st = run.states()
     near = (st["step"] >= forgery.first) & (st["step"] <= forgery.last + 200)

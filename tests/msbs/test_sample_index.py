@@ -5,11 +5,13 @@ from __future__ import annotations
 from msbs.runtime.sample_index import (
     ACCEPT,
     DUPLICATE,
+    LATE,
     MAX_INDEX,
     REJECT,
     RESYNC,
     IndexGate,
     jump_bound,
+    late_bound,
 )
 
 
@@ -28,6 +30,28 @@ def test_a_backward_jump_is_a_resync_and_the_new_run_is_followed() -> None:
     offer_all(g, list(range(100)))
     assert offer_all(g, [0, 1, 2]) == [RESYNC, ACCEPT, ACCEPT]
     assert g.last == 2 and g.counts["resyncs"] == 1
+
+
+def test_a_sample_just_behind_the_last_is_late_and_a_restart_is_still_a_resync() -> None:
+    g = IndexGate(2000, late_window=20)
+    offer_all(g, list(range(100)))
+    # A second writer's 101 came first: the CCD's 100 is late, dropped; the stream goes on.
+    assert offer_all(g, [101, 100, 101, 102]) == [ACCEPT, LATE, DUPLICATE, ACCEPT]
+    assert g.last == 102 and g.counts["late"] == 1 and g.counts["resyncs"] == 0
+    # Up to the window behind is late; one more is a backward jump: a resync.
+    assert offer_all(g, [82, 81]) == [LATE, RESYNC]
+    # A restart starts again at 0, below the window: a resync however close it is.
+    g2 = IndexGate(2000, late_window=20)
+    offer_all(g2, list(range(25)))
+    assert offer_all(g2, [0, 1]) == [RESYNC, ACCEPT]
+    # Without a window (the default), every backward jump is a resync.
+    g3 = IndexGate(2000)
+    offer_all(g3, [10, 11, 12])
+    assert g3.offer(11) == RESYNC
+
+
+def test_late_bound_is_10_ms_of_samples() -> None:
+    assert late_bound(0.0005) == 20 and late_bound(0.01) == 1 and late_bound(0.1) == 1
 
 
 def test_a_far_future_index_is_rejected_and_does_not_silence_later_samples() -> None:

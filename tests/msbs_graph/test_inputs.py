@@ -94,7 +94,18 @@ def test_the_sample_gate_notes_a_rejection_and_a_resync_and_returns_the_verdict(
     assert text == (
         "sample index went from 2 to 0 (a plant or rig restart): resync, the loop starts afresh"
     )
-    assert gate.counts == {"resyncs": 1, "rejected": 1, "duplicates": 1, "skipped": 0}
+    assert gate.counts == {"resyncs": 1, "rejected": 1, "duplicates": 1, "late": 0, "skipped": 0}
+    # A late sample (one behind a newer one, within 10 ms): dropped and noted, no resync.
+    assert [gate.offer(k, k - 1) for k in (1, 2, 3, 4, 5)] == [sample_index.ACCEPT] * 5
+    assert gate.gate.late_window == 20
+    assert gate.offer(25, 5) is sample_index.ACCEPT and gate.offer(24, 25) is sample_index.LATE
+    key, value, text, level = noted[-1]
+    assert (key, value, level) == ("index", ("late", 1), WARN)
+    assert (
+        text
+        == "dropped sample index 24: it came after 25 (a second writer's or a reordered sample)"
+    )
+    assert gate.counts["late"] == 1 and gate.counts["resyncs"] == 1
 
 
 def test_a_gate_without_a_rejection_consequence_says_none() -> None:

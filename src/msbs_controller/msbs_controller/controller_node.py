@@ -30,10 +30,12 @@ Real time, the sample index (msbs.runtime.sample_index): a backward jump (a plan
 restart) is a resync: logged, counted, the loop starts afresh and the sample is
 answered; an index more than one second of samples ahead is invalid (the safe output,
 counted; it never mutes later samples) unless the next sample confirms the jump; a
-duplicate is dropped. The disturbance estimate is used only when it is fresh: valid, of
-sample k-1 or at most `stale_timeout` periods older (the one-sample delay of the
-offline simulator is the newest it can be), and from an estimator whose parameters the
-whole-loop check has passed; otherwise the compensation is 0 and the diagnostics say why.
+duplicate is dropped, and so is a late sample (up to 10 ms behind the last, after it:
+a second writer's or a reordered one, counted `late_samples`), which a restart is not.
+The disturbance estimate is used only when it is fresh: valid, of sample k-1 or at most
+`stale_timeout` periods older (the one-sample delay of the offline simulator is the
+newest it can be), and from an estimator whose parameters the whole-loop check has
+passed; otherwise the compensation is 0 and the diagnostics say why.
 
 `~/estop` latches 0 V until `~/rearm` (std_srvs/Trigger), and its ESTOP status latches the
 plant too. The plant's latch (plant_sim or the hardware bridge: /msbs/safety,
@@ -156,6 +158,7 @@ class ControllerNode(LoopNode):
             "index_resyncs": 0,
             "invalid_indices": 0,
             "duplicate_samples": 0,
+            "late_samples": 0,
             "estimate_unused_cycles": 0,
             "degraded_cycles": 0,
             "held_samples": 0,
@@ -257,6 +260,9 @@ class ControllerNode(LoopNode):
         counts = self.counts
         if verdict is sample_index.DUPLICATE:  # answered already: no answer, no re-arm
             counts["duplicate_samples"] += 1
+            return
+        if verdict is sample_index.LATE:  # after a newer one: no answer, no re-arm
+            counts["late_samples"] += 1
             return
         if verdict is sample_index.REJECT:
             counts["invalid_indices"] += 1

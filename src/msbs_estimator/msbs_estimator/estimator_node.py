@@ -169,8 +169,8 @@ class EstimatorNode(LoopNode):
         if verdict is sample_index.DUPLICATE:  # the same sample again: repeat its estimate
             self.out.publish(self.raw)
             return
-        if verdict is sample_index.REJECT:  # not trusted: no estimate of it
-            return
+        if verdict is sample_index.REJECT or verdict is sample_index.LATE:
+            return  # not trusted, or after a newer one: no estimate of it
         if verdict is sample_index.RESYNC:
             self._restart()
         self.pos.take(msg)
@@ -279,6 +279,7 @@ class EstimatorNode(LoopNode):
             "index_resyncs": self.gate.counts["resyncs"],
             "invalid_indices": self.gate.counts["rejected"],
             "duplicate_samples": self.gate.counts["duplicates"],
+            "late_samples": self.gate.counts["late"],
             **self.loop_guard.fields(),
             **plaus,
             "last_refusal": self.last_refusal,

@@ -114,9 +114,10 @@ class Inputs:
 
 class SampleGate:
     """The real-time sample-index gate of a node's triggering input (msbs.runtime.
-    sample_index, one second of samples of `control_period` as its bound), with its notes:
-    a rejected index (what `rejected` then says happens) and a resync (`resync`: what
-    starts afresh) are each noted under the key `index` through `note`."""
+    sample_index, one second of samples of `control_period` as its forward bound, 10 ms as
+    its late window), with its notes: a rejected index (what `rejected` then says
+    happens), a late one (dropped) and a resync (`resync`: what starts afresh) are each
+    noted under the key `index` through `note`."""
 
     __slots__ = ("counts", "gate", "note", "rejected", "resync")
 
@@ -127,15 +128,17 @@ class SampleGate:
         resync: str,
         rejected: str = "",
     ) -> None:
-        self.gate = sample_index.IndexGate(sample_index.jump_bound(control_period))
-        self.counts = self.gate.counts  # resyncs, rejected, duplicates, skipped
+        self.gate = sample_index.IndexGate(
+            sample_index.jump_bound(control_period), sample_index.late_bound(control_period)
+        )
+        self.counts = self.gate.counts  # resyncs, rejected, duplicates, late, skipped
         self.note = note
         self.resync = resync
         self.rejected = rejected
 
     def offer(self, k: int, answered: int) -> str:
-        """The verdict on sample index `k` (sample_index.ACCEPT, RESYNC, DUPLICATE or
-        REJECT); `answered` is the last index the node answered (for the resync's note)."""
+        """The verdict on sample index `k` (sample_index.ACCEPT, RESYNC, LATE, DUPLICATE
+        or REJECT); `answered` is the last index the node answered (for the notes)."""
         gate = self.gate
         verdict = gate.offer(k)
         if verdict is sample_index.REJECT:
@@ -145,6 +148,14 @@ class SampleGate:
                 f"rejected sample index {k}: more than {gate.max_jump} samples ahead of "
                 f"{gate.last} (or beyond {sample_index.MAX_INDEX})"
                 + (f"; {self.rejected}" if self.rejected else ""),
+                WARN,
+            )
+        elif verdict is sample_index.LATE:
+            self.note(
+                "index",
+                ("late", self.counts["late"]),
+                f"dropped sample index {k}: it came after {gate.last} (a second writer's "
+                "or a reordered sample)",
                 WARN,
             )
         elif verdict is sample_index.RESYNC:

@@ -70,6 +70,10 @@ KEEP = (
     "held_commands",
     "bound_writer",
     "coil",
+    # the sample index (estimator and controller): a second writer's samples show here
+    "index_resyncs",
+    "invalid_indices",
+    "late_samples",
     # the plausibility refusals (estimator and controller)
     "out_of_range_positions",
     "compensation_refusals",

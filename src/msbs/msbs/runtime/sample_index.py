@@ -8,6 +8,12 @@ classifies each index against the last accepted one:
 - ACCEPT: the next index, or a forward gap of at most `max_jump` (lost samples);
 - RESYNC: a backward jump (a restart): accepted; the caller logs it, counts it and
   starts its loop afresh;
+- LATE: an index at most `late_window` behind the last accepted one, itself not near a
+  fresh start (at least `late_window`): a sample that came after a newer one, which only
+  a second writer (a forged or another run's sample) or a reordering makes, since one
+  best-effort writer's samples come in order. Not acted on, counted: a late sample is
+  worth nothing, and taking it for a restart would start the loop afresh each time (a
+  forged k+2 ahead of the CCD's k+1 did so, before LATE);
 - DUPLICATE: the index just accepted, again: not acted on (no answer, no watchdog);
 - REJECT: an index more than `max_jump` ahead, or beyond MAX_INDEX: invalid. It never
   moves the last accepted index, so later samples are not silenced. A genuine forward
@@ -15,13 +21,17 @@ classifies each index against the last accepted one:
   make the second a RESYNC.
 
 The nodes use `max_jump` = one second of samples (`jump_bound`): more than the graph
-ever loses in a row while it is alive, far less than a restart's distance.
+ever loses in a row while it is alive, far less than a restart's distance; and
+`late_window` = 10 ms of samples (`late_bound`). A restart starts again at 0, below the
+window, so it is a RESYNC whatever the distance; a backward jump of more than the window
+is one too.
 """
 
 from __future__ import annotations
 
 ACCEPT = "accept"
 RESYNC = "resync"
+LATE = "late"
 DUPLICATE = "duplicate"
 REJECT = "reject"
 
@@ -34,19 +44,25 @@ def jump_bound(control_period: float) -> int:
     return max(1, round(1.0 / control_period))
 
 
+def late_bound(control_period: float) -> int:
+    """The largest backward step taken for a late sample, not a restart: 10 ms of samples."""
+    return max(1, round(0.01 / control_period))
+
+
 class IndexGate:
     """Classifies sample indices (see the module docstring); `last` is the last accepted."""
 
-    __slots__ = ("counts", "last", "max_jump", "pending")
+    __slots__ = ("counts", "last", "late_window", "max_jump", "pending")
 
-    def __init__(self, max_jump: int) -> None:
+    def __init__(self, max_jump: int, late_window: int = 0) -> None:
         self.max_jump = max_jump
+        self.late_window = late_window  # 0: every backward jump is a resync
         self.last = -1
         self.pending = -1  # a far-future index waiting for its successor to confirm it
-        self.counts = {"resyncs": 0, "rejected": 0, "duplicates": 0, "skipped": 0}
+        self.counts = {"resyncs": 0, "rejected": 0, "duplicates": 0, "late": 0, "skipped": 0}
 
     def offer(self, k: int) -> str:
-        """ACCEPT, RESYNC, DUPLICATE or REJECT for sample index `k`."""
+        """ACCEPT, RESYNC, LATE, DUPLICATE or REJECT for sample index `k`."""
         last = self.last
         if not 0 <= k <= MAX_INDEX:
             return self._reject(-1)  # never confirmable
@@ -57,6 +73,10 @@ class IndexGate:
         if k == last:
             self.counts["duplicates"] += 1
             return DUPLICATE
+        window = self.late_window
+        if window <= k < last <= k + window:
+            self.counts["late"] += 1
+            return LATE
         if k < last or (self.pending >= 0 and k == self.pending + 1):
             self.counts["resyncs"] += 1
             return self._accept(k, RESYNC)
