@@ -564,6 +564,25 @@ def test_only_accepted_samples_re_arm_the_watchdog(harness: Callable[..., Harnes
     assert h.ctl.counts["duplicate_samples"] > 0
 
 
+def test_late_samples_do_not_re_arm_the_watchdog(harness: Callable[..., Harness]) -> None:
+    """As a duplicate: the sample before the last, again and again (late at 100 Hz, whose
+    window is one sample), and the watchdog gives the safe output all the same."""
+    h = harness()
+    for _ in range(3):
+        assert _ok(h.sample())
+    n = len(h.commands)
+    h.current_after(10)
+    deadline = time.monotonic() + 1.0
+    while time.monotonic() < deadline and not any(
+        _safe(c, STATUS_STALE_INPUT) for c in h.commands[n:]
+    ):
+        h.pos.sample_index = 1
+        h.pos_pub.publish(h.pos)
+        h.spin_until(lambda: False, 0.01)
+    assert any(_safe(c, STATUS_STALE_INPUT) for c in h.commands[n:]), h.commands[n:]
+    assert h.ctl.counts["late_samples"] > 0 and h.ctl.counts["index_resyncs"] == 0
+
+
 # ------------------------------------------------------------- estimate freshness
 
 

@@ -42,12 +42,24 @@ def test_a_sample_just_behind_the_last_is_late_and_a_restart_is_still_a_resync()
     assert offer_all(g, [82, 81]) == [LATE, RESYNC]
     # A restart starts again at 0, below the window: a resync however close it is.
     g2 = IndexGate(2000, late_window=20)
-    offer_all(g2, list(range(25)))
+    offer_all(g2, list(range(15)))
     assert offer_all(g2, [0, 1]) == [RESYNC, ACCEPT]
+    # The window's low edge: an index equal to the window can be late, one below cannot.
+    g4 = IndexGate(2000, late_window=20)
+    offer_all(g4, list(range(41)))
+    assert offer_all(g4, [20, 19]) == [LATE, RESYNC]
     # Without a window (the default), every backward jump is a resync.
     g3 = IndexGate(2000)
     offer_all(g3, [10, 11, 12])
     assert g3.offer(11) == RESYNC
+
+
+def test_a_late_sample_between_two_far_indices_confirms_nothing() -> None:
+    # A far-future index then a late one: the pair F, F+1 is no longer consecutive.
+    g = IndexGate(2000, late_window=20)
+    offer_all(g, list(range(100)))
+    assert offer_all(g, [10**6, 98, 10**6 + 1]) == [REJECT, LATE, REJECT]
+    assert g.last == 99 and g.counts["resyncs"] == 0
 
 
 def test_late_bound_is_10_ms_of_samples() -> None:

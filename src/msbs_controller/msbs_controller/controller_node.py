@@ -492,12 +492,12 @@ class ControllerNode(LoopNode):
                 f"{new['out_of_range_positions']} positions: {self.last_refusal}",
                 fields,
             )
-        if new["invalid_indices"] or new["index_resyncs"]:
+        if new["invalid_indices"] or new["index_resyncs"] or new["late_samples"]:
             return (
                 WARN,
                 (
                     f"{new['index_resyncs']} resyncs, {new['invalid_indices']} invalid "
-                    "sample indices"
+                    f"sample indices, {new['late_samples']} late samples"
                 ),
                 fields,
             )

@@ -11,8 +11,10 @@ A change of any estimator parameter rebuilds the estimator, which re-primes on t
 sample (a short transient of f_d_hat).
 
 Real time, the inputs are checked as in the controller: the sample index goes through
-msbs.runtime.sample_index (a backward jump is a resync: the estimator starts afresh; an
-index far ahead is dropped, counted; a duplicate repeats its estimate), and a position
+msbs.runtime.sample_index (a restart's backward jump is a resync: the estimator starts
+afresh; a sample that came after a newer one, up to 10 ms behind it, is late: dropped,
+counted; an index far ahead is dropped, counted; a duplicate repeats its estimate), and a
+position
 whose freshest current is `stale_timeout` periods behind it (or ahead: another run's)
 gives an invalid estimate (the estimator holds its state) instead of pairing the two.
 

@@ -7,8 +7,9 @@ sample the estimator and the controller act on (lockstep inputs: msbs_graph.sequ
   msbs_graph.wire) and `polled` (taken when the node needs it, on a hidden node no
   executor spins: msbs_graph.endpoints.Polled).
 - `SampleGate`: real time, the index of the sample a node is triggered by goes through
-  msbs.runtime.sample_index (a backward jump is a resync, an index far ahead is
-  rejected, a duplicate dropped), each resync and rejection noted once.
+  msbs.runtime.sample_index (a restart's backward jump is a resync, a sample that came
+  after a newer one is late and dropped, an index far ahead is rejected, a duplicate
+  dropped), each resync, late sample and rejection noted once (burst-limited).
 - `PositionSample`: the CCD sample (y [m], its valid flag, its index k) the node
   handles, and its stamp, which becomes the node's (what it publishes carries it).
 """

@@ -74,6 +74,7 @@ KEEP = (
     "index_resyncs",
     "invalid_indices",
     "late_samples",
+    "duplicate_samples",
     # the plausibility refusals (estimator and controller)
     "out_of_range_positions",
     "compensation_refusals",

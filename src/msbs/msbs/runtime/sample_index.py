@@ -6,14 +6,15 @@ restarts, and one forged or corrupted index must not mute the node. `IndexGate.o
 classifies each index against the last accepted one:
 
 - ACCEPT: the next index, or a forward gap of at most `max_jump` (lost samples);
-- RESYNC: a backward jump (a restart): accepted; the caller logs it, counts it and
-  starts its loop afresh;
+- RESYNC: a backward jump that is not LATE (a restart): accepted; the caller logs it,
+  counts it and starts its loop afresh;
 - LATE: an index at most `late_window` behind the last accepted one, itself not near a
   fresh start (at least `late_window`): a sample that came after a newer one, which only
   a second writer (a forged or another run's sample) or a reordering makes, since one
   best-effort writer's samples come in order. Not acted on, counted: a late sample is
   worth nothing, and taking it for a restart would start the loop afresh each time (a
-  forged k+2 ahead of the CCD's k+1 did so, before LATE);
+  forged k+2 ahead of the CCD's k+1 did so, before LATE). It also forgets a far-future
+  index waiting for confirmation (below), as a consecutive pair must be consecutive;
 - DUPLICATE: the index just accepted, again: not acted on (no answer, no watchdog);
 - REJECT: an index more than `max_jump` ahead, or beyond MAX_INDEX: invalid. It never
   moves the last accepted index, so later samples are not silenced. A genuine forward
@@ -22,9 +23,12 @@ classifies each index against the last accepted one:
 
 The nodes use `max_jump` = one second of samples (`jump_bound`): more than the graph
 ever loses in a row while it is alive, far less than a restart's distance; and
-`late_window` = 10 ms of samples (`late_bound`). A restart starts again at 0, below the
-window, so it is a RESYNC whatever the distance; a backward jump of more than the window
-is one too.
+`late_window` = 10 ms of samples (`late_bound`). So a backward jump is a RESYNC if it
+lands below the window (a restart starts again at 0) or goes back more than the window.
+A restart is taken for late samples only if its first `late_window` samples never reach
+the node and the old run's last index is at most `late_window` beyond the first that
+does: up to `late_window` samples are then dropped before the new run is followed as a
+forward gap, as a restart whose first seen index is above the old last always was.
 """
 
 from __future__ import annotations
@@ -76,6 +80,7 @@ class IndexGate:
         window = self.late_window
         if window <= k < last <= k + window:
             self.counts["late"] += 1
+            self.pending = -1
             return LATE
         if k < last or (self.pending >= 0 and k == self.pending + 1):
             self.counts["resyncs"] += 1
