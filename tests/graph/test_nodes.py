@@ -545,11 +545,17 @@ def test_a_far_future_index_is_rejected_and_does_not_mute_the_controller(
         assert _ok(h.sample())
 
 
-def test_only_accepted_samples_re_arm_the_watchdog(harness: Callable[..., Harness]) -> None:
+@pytest.mark.parametrize(
+    ("index", "counter"), [(2, "duplicate_samples"), (1, "late_samples")], ids=["duplicate", "late"]
+)
+def test_only_accepted_samples_re_arm_the_watchdog(
+    harness: Callable[..., Harness], index: int, counter: str
+) -> None:
     h = harness()
     for _ in range(3):
         assert _ok(h.sample())
-    # The same sample again and again (answered already): dropped, and no re-arm, so the
+    # The same sample again and again (answered already), or the one before it (late: the
+    # window is one sample at the harness's 100 Hz): dropped, and no re-arm, so the
     # watchdog gives the safe output after 10 periods (0.1 s) all the same.
     n = len(h.commands)
     h.current_after(10)  # the plant has moved on
@@ -557,30 +563,11 @@ def test_only_accepted_samples_re_arm_the_watchdog(harness: Callable[..., Harnes
     while time.monotonic() < deadline and not any(
         _safe(c, STATUS_STALE_INPUT) for c in h.commands[n:]
     ):
-        h.pos.sample_index = 2
+        h.pos.sample_index = index
         h.pos_pub.publish(h.pos)
         h.spin_until(lambda: False, 0.01)
     assert any(_safe(c, STATUS_STALE_INPUT) for c in h.commands[n:]), h.commands[n:]
-    assert h.ctl.counts["duplicate_samples"] > 0
-
-
-def test_late_samples_do_not_re_arm_the_watchdog(harness: Callable[..., Harness]) -> None:
-    """As a duplicate: the sample before the last, again and again (late at 100 Hz, whose
-    window is one sample), and the watchdog gives the safe output all the same."""
-    h = harness()
-    for _ in range(3):
-        assert _ok(h.sample())
-    n = len(h.commands)
-    h.current_after(10)
-    deadline = time.monotonic() + 1.0
-    while time.monotonic() < deadline and not any(
-        _safe(c, STATUS_STALE_INPUT) for c in h.commands[n:]
-    ):
-        h.pos.sample_index = 1
-        h.pos_pub.publish(h.pos)
-        h.spin_until(lambda: False, 0.01)
-    assert any(_safe(c, STATUS_STALE_INPUT) for c in h.commands[n:]), h.commands[n:]
-    assert h.ctl.counts["late_samples"] > 0 and h.ctl.counts["index_resyncs"] == 0
+    assert h.ctl.counts[counter] > 0 and h.ctl.counts["index_resyncs"] == 0
 
 
 # ------------------------------------------------------------- estimate freshness
