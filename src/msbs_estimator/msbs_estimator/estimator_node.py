@@ -14,9 +14,9 @@ Real time, the inputs are checked as in the controller: the sample index goes th
 msbs.runtime.sample_index (a restart's backward jump is a resync: the estimator starts
 afresh; a sample that came after a newer one, up to 10 ms behind it, is late: dropped,
 counted; an index far ahead is dropped, counted; a duplicate repeats its estimate), and a
-position
-whose freshest current is `stale_timeout` periods behind it (or ahead: another run's)
-gives an invalid estimate (the estimator holds its state) instead of pairing the two.
+position whose freshest current is `stale_timeout` periods behind it (or ahead: another
+run's) gives an invalid estimate (the estimator holds its state) instead of pairing the
+two.
 
 Plausibility (the core's checks, msbs.estimation.estimators): a position outside the gap
 is an invalid input; an estimate beyond the force the coils can exert or changing
