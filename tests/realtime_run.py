@@ -2,7 +2,8 @@
 fault suite, and tests/graph/test_sixdof_realtime.py): a real-time `msbs run` in a process
 group of its own, finished with its JSON (killed, and the test failed, if it does not end);
 the pid of the process that runs a node, alone or composed in a loop_container; a probe
-node's thread that takes what it watches until closed; waiting on a condition with a bound.
+node's thread that takes what it watches until closed, and its flood of a second writer's
+messages; waiting on a condition with a bound.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ from typing import Any, Self
 
 from conftest import child_processes
 
-__all__ = ["MsbsRun", "ProbeThread", "wait_for"]
+__all__ = ["STOPPED_S", "MsbsRun", "ProbeThread", "wait_for"]
+
+STOPPED_S = 3.0  # no new step this long: the run ended (ProbeThread.flood)
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
@@ -45,6 +48,7 @@ class MsbsRun:
             text=True,
             start_new_session=True,
         )
+        self.cwd = cwd
         self.out: dict[str, Any] = {}
         self.err = ""
         self.code = -1
@@ -61,6 +65,27 @@ class MsbsRun:
         self.code = self.proc.returncode
         self.out = json.loads(out) if out.strip() else {}
         return self
+
+    def log(self, node: str) -> str:
+        """The log of the process that runs `node` (`plant+ccd_sensor.log` composed), in the
+        directory the run named on stderr ("node logs in DIR", read at `finish`), else in
+        its `log/msbs-run` (the one-axis run's, readable while it runs); "" if none yet."""
+        mark = "node logs in "
+        named = [ln.split(mark, 1)[1] for ln in self.err.splitlines() if mark in ln]
+        logs = (
+            Path(named[0].removesuffix("/<node>.log")) if named else self.cwd / "log" / "msbs-run"
+        )
+        for path in logs.glob("*.log"):
+            if node in path.stem.split("+"):
+                return path.read_text()
+        return ""
+
+    def latched_at(self) -> int:
+        """The step at which the plant logged its e-stop latch."""
+        text = self.log("plant")
+        mark = "e-stop latched at step "
+        assert mark in text, text[-2000:]
+        return int(text.split(mark, 1)[1].split()[0])
 
     def pid_of_member(self, member: str, executable: str) -> int:
         """The pid of the run's process that runs `member` (a loop_container --nodes name):
@@ -86,10 +111,12 @@ class ProbeThread:
     """A probe node's thread: `once()` (a subclass's: take or spin what the probe watches)
     again and again, `pause_s` apart, until `close`; an error `once` raised ends the thread
     and is raised by `close`, so the test fails with it. `step` is the newest plant step the
-    probe saw (the subclass keeps it), `at_step` waits for one."""
+    probe saw and `step_at` when it last advanced (the subclass keeps both), `at_step`
+    waits for one."""
 
     def __init__(self, pause_s: float = 0.0) -> None:
         self.step = -1
+        self.step_at = time.monotonic()
         self.error: Exception | None = None
         self._pause_s = pause_s
         self._stop = threading.Event()
@@ -116,6 +143,18 @@ class ProbeThread:
     def at_step(self, k: int, timeout: float = 300.0) -> None:
         """Wait until the probe has seen the plant's step `k`."""
         wait_for(lambda: self.step >= k, timeout, f"the plant's step {k}")
+
+    def flood(
+        self, publish: Callable[[Any], None], make: Callable[[int], Any], until: Callable[[], bool]
+    ) -> int:
+        """Publish make(i) with `publish` at about 1 kHz until until(), or until the plant's
+        steps stopped for STOPPED_S (the run ended); the count sent."""
+        n = 0
+        while not until() and time.monotonic() - self.step_at < STOPPED_S:
+            publish(make(n))
+            n += 1
+            time.sleep(0.001)  # pacing of the injected stream, not a wait for a condition
+        return n
 
     def stop(self) -> None:
         """End the thread (before the subclass destroys its node)."""

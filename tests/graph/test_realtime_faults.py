@@ -56,7 +56,6 @@ VERDICT_FAILED = 3  # msbs run: the run failed its verdict
 # Set to a path, every run of the suite appends its row of the fault table there (JSON
 # lines: Run._record), so that the table of docs/graph.md is re-measured by running it.
 TABLE_ENV = "MSBS_FAULT_TABLE"
-STOPPED_S = 3.0  # no new step this long: the run ended (Probe.flood)
 FORGER = Path(__file__).parent.parent / "forger.py"
 TABLE_KEYS = (
     "watchdog_trips",
@@ -107,13 +106,6 @@ class Run(MsbsRun):
         """The run's JSON summary (empty until `finish`)."""
         return self.out
 
-    def log(self, node: str) -> str:
-        """The log of the process that runs `node` (`plant+ccd_sensor.log` in pairs)."""
-        for path in (self.tmp / "log" / "msbs-run").glob("*.log"):
-            if node in path.stem.split("+"):
-                return path.read_text()
-        return ""
-
     def wait_log(self, node: str, text: str, timeout: float = 180.0) -> None:
         _wait_for(lambda: text in self.log(node), timeout, f"{node}: {text!r}")
 
@@ -153,13 +145,6 @@ class Run(MsbsRun):
             row["unread"] = str(exc)[:200]
         with path.open("a") as f:
             f.write(json.dumps(row) + "\n")
-
-    def latched_at(self) -> int:
-        """The step at which the plant logged its e-stop latch."""
-        text = self.log("plant")
-        mark = "e-stop latched at step "
-        assert mark in text, text[-2000:]
-        return int(text.split(mark, 1)[1].split()[0])
 
     def plant(self) -> dict[str, str]:
         return _node(self.summary, "plant")
@@ -204,7 +189,6 @@ class Probe(ProbeThread):
         )
         self.executor: Any = make_executor("events", ros_context)
         self.executor.add_node(self.node)
-        self.step_at = time.monotonic()  # when the step last advanced
         self.node.create_subscription(
             PlantState, topics.STATE, self._on_state, qos.input_qos(lockstep=False)
         )
@@ -249,14 +233,9 @@ class Probe(ProbeThread):
         self, topic: str, make: Callable[[int], Any], msg_type: type, until: Callable[[], bool]
     ) -> int:
         """Publish make(i) on topic at about 1 kHz until until(), or until the plant's
-        steps stopped for STOPPED_S (the run ended); the count sent."""
+        steps stopped (ProbeThread.flood); the count sent."""
         pub = self.node.create_publisher(msg_type, topic, 10)
-        n = 0
-        while not until() and time.monotonic() - self.step_at < STOPPED_S:
-            pub.publish(make(n))
-            n += 1
-            time.sleep(0.001)  # pacing of the injected stream, not a wait for a condition
-        return n
+        return super().flood(pub.publish, make, until)
 
     def close(self) -> None:
         self.stop()

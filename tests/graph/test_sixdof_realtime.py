@@ -8,16 +8,25 @@ the monitor reading the loop trace, nothing missed). How close its plant rate co
 kHz is measured beside the floor, not tested (bench/bench_sixdof_realtime.py): the step's
 work in one thread fills most of the 500 us period on this 2-vCPU machine.
 
-A SIGKILLed controller lands the model, judged from the plant's published states as this
-test's probe node recorded them (every coil held at most `command_hold`, then one linear
-ramp of all ten to 0 V, then 0 V to the end) and from the plant's final report in the
-run's JSON, and the run exits 3 naming the e-stop and the watchdog. It runs `--compose
-pairs`, the control side (estimator + controller) a process apart from the plant side's,
-so that killing the controller leaves the plant running to land the model (composed in one
-process, the plant would die with it), at 1 kHz (`control_period` 1 ms; the 6-DOF loop
-holds with up to two periods' delay there): at 2 kHz the control process needs a whole CPU
-beside its process hop and the rod is lost before the fault (bench_sixdof_realtime.py
---compose pairs), which is not the fault under test.
+The faults of the one-axis fault table (docs/graph.md, "Real-time faults") that concern the
+ten coils, made from outside the nodes while the run runs and judged by the voltages the
+plant applied, as this test's probe node recorded its published states, and by the plant's
+final report in the run's JSON:
+
+- a SIGKILLed controller, and one stopped (SIGSTOP) for 0.3 s then let go, land the model:
+  every coil held at most `command_hold`, then one linear ramp of all ten to 0 V, then 0 V
+  to the end; the run exits 3 naming the e-stop and the watchdog (and, killed, the lost
+  node). Both run `--compose pairs`, the control side (estimator + controller) a process
+  apart from the plant side's, so that the fault leaves the plant running to land the model
+  (composed in one process, the plant would die with it), at 1 kHz (`control_period` 1 ms;
+  the 6-DOF loop holds with up to two periods' delay there): at 2 kHz the control process
+  needs a whole CPU beside its process hop and the rod is lost before the fault
+  (bench_sixdof_realtime.py --compose pairs), which is not the fault under test.
+- a second writer of coil commands (110 V on every coil, with a forged identity or none)
+  never reaches a coil: every one it sent is refused or never received (counted), and the
+  run's verdict has nothing from it; in the default layout at 2 kHz and in pairs.
+- `msbs estop` (the operator's command) holds 0 V on all ten coils against a second writer
+  until the run ends.
 
 Each run is a `msbs run` process of its own on this session's domain (tests/conftest.py),
 with a generous `command_hold` of 0.1 s: a loaded 2-core machine stalls separate
@@ -30,16 +39,17 @@ import os
 import shutil
 import signal
 import subprocess
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from host_witness import retried_on_host_stall
-from realtime_run import MsbsRun, ProbeThread
+from realtime_run import MsbsRun, ProbeThread, wait_for
 
-from msbs.topics import SIXDOF_STATE
+from msbs.topics import SIXDOF_COMMAND, SIXDOF_STATE
 
 pytestmark = pytest.mark.slow
 
@@ -47,8 +57,11 @@ RATE_1KHZ = ("--set", "control_period=0.001")  # the killed-controller run (modu
 HOLD = ("--set", "command_hold=0.1")
 HOLD_STEPS = 100  # command_hold 0.1 s at 1 kHz
 RAMP_STEPS = 50  # safe_ramp 50 ms (its default)
-KILL_STEP = 100  # the killed-controller case kills it at the probe's step 100
+KILL_STEP = 100  # the killed and frozen controller cases make their fault at the probe's step 100
+FREEZE_S = 0.3  # the frozen controller's stop: longer than command_hold and the ramp
 COILS = 10
+U_MAX = 110.0  # every coil's chopper limit (the presets'): the second writer's voltage
+AHEAD = 50  # the second writer's step index, ahead of the probe's newest (Probe.flood_coils)
 VERDICT_FAILED = 3
 
 
@@ -78,6 +91,9 @@ class Run(MsbsRun):
     def failures(self) -> str:
         return self.verdict_failures()
 
+    def failure_kinds(self) -> set[str]:
+        return {f["kind"] for f in (self.out.get("verdict") or {}).get("failures", [])}
+
 
 class Probe(ProbeThread):
     """This test's node on the run's domain: every plant state's step, coil voltages and
@@ -101,6 +117,7 @@ class Probe(ProbeThread):
         fields = wire.codec(SixDofPlantState).fields
         self.v0, self.gap = fields.index("voltage_0"), fields.index("in_gap")
         self.reader = Polled(self.node, SixDofPlantState, SIXDOF_STATE, qos.input_qos(True))
+        self.rogue: Any = None  # a second writer of coil commands (`flood_coils`), made once
         self.voltage: dict[int, tuple[float, ...]] = {}
         self.in_gap: dict[int, bool] = {}
         self.start()
@@ -115,7 +132,29 @@ class Probe(ProbeThread):
         while (rec := self.reader.take()) is not None:
             self.voltage[rec.step] = tuple(rec[self.v0 : self.v0 + COILS])
             self.in_gap[rec.step] = bool(rec[self.gap])
-            self.step = max(self.step, rec.step)
+            if rec.step > self.step:
+                self.step, self.step_at = rec.step, time.monotonic()
+
+    def flood_coils(self, volts: float, identity: str, until: Callable[[], bool]) -> int:
+        """As a second writer, command `volts` on every coil (header.frame_id `identity`)
+        at about 1 kHz until until() or the plant stopped (ProbeThread.flood); the count.
+        Each for a step AHEAD steps past the newest the probe saw: a command the guard took
+        would then be applied (an older step's never replaces a newer one's)."""
+        from msbs_interfaces.msg import CoilCommands
+
+        if self.rogue is None:
+            self.rogue = self.node.create_publisher(CoilCommands, SIXDOF_COMMAND, 10)
+
+        def make(i: int) -> Any:
+            m = CoilCommands(sample_index=self.step + AHEAD, voltage=[volts] * COILS)
+            m.header.frame_id = identity
+            return m
+
+        return self.flood(self.rogue.publish, make, until)
+
+    def steps_at(self, volts: float) -> list[int]:
+        """The steps whose every coil had `volts` applied."""
+        return [k for k, u in self.voltage.items() if all(v == volts for v in u)]
 
     def voltages(self) -> tuple[int, np.ndarray]:
         """(the first step seen, the coil voltages of every state from it, by step): the
@@ -128,6 +167,8 @@ class Probe(ProbeThread):
 
     def close(self) -> None:
         self.stop()
+        if self.rogue is not None:
+            self.node.destroy_publisher(self.rogue)
         self.node.destroy_node()
         self.raise_error()
 
@@ -208,6 +249,123 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
         ) from e
     assert zero - held <= HOLD_STEPS + RAMP_STEPS + 4
     print(f"killed at the probe's step {killed_at}: held from {held}, ramp {ramp}, 0 V {zero}")
+
+
+@retried_on_host_stall()
+def test_a_frozen_controller_is_held_then_ramped_and_latched(tmp_path: Path, probe: Probe) -> None:
+    run = Run(
+        tmp_path,
+        *("--scenario", "square", "--compose", "pairs", "--late-limit", "100", *RATE_1KHZ),
+        duration=6.0,
+    )
+    try:
+        probe.at_step(KILL_STEP)  # early, as the killed case's (its comment)
+        pid = run.pid_of("sixdof_controller")
+        os.kill(pid, signal.SIGSTOP)
+        frozen_at, t0 = probe.step, time.monotonic()
+        try:
+            wait_for(lambda: time.monotonic() - t0 >= FREEZE_S, FREEZE_S + 5, "the freeze")
+        finally:
+            os.kill(pid, signal.SIGCONT)
+    finally:
+        run.finish()
+    assert run.code == VERDICT_FAILED, run.err[-4000:]
+    failures = run.failures()
+    assert "e-stop" in failures and "watchdog" in failures, failures
+    # Stopped, not lost: the control process came back and ran to the end.
+    assert "node_lost" not in run.failure_kinds(), failures
+    assert run.graph["lost_nodes"] == [], run.graph
+    guard = run.guard
+    assert guard["estopped"] == "true" and guard["watchdog_trips"] == "1", guard
+    assert "command watchdog" in guard["estop_reason"], guard
+    # The controller's commands after the thaw reach the plant and are held there, never
+    # applied: the latch holds every coil at 0 V to the end (`landing` checks the tail).
+    assert int(guard["held_commands"]) > 0, guard
+    first, u = probe.voltages()
+    try:
+        held, ramp, zero = landing(u, frozen_at - HOLD_STEPS - first)
+    except AssertionError as e:
+        raise AssertionError(
+            f"{e} (the probe's steps from {first}; stopped at step {frozen_at}; "
+            f"the plant: {guard['estop_reason']!r})"
+        ) from e
+    assert zero - held <= HOLD_STEPS + RAMP_STEPS + 4
+    latched = run.latched_at()
+    assert abs(latched - (first + zero)) <= 2, (latched, first + zero)
+    print(f"stopped at the probe's step {frozen_at}: held from {held}, ramp {ramp}, 0 V {zero}")
+
+
+@pytest.mark.parametrize(
+    ("identity", "layout"),
+    [("/controller#1-forged", ()), ("", ("--compose", "pairs", *RATE_1KHZ))],
+    ids=["forged-default", "none-pairs"],
+)
+@retried_on_host_stall()
+def test_a_second_writer_never_reaches_a_coil(
+    tmp_path: Path, probe: Probe, identity: str, layout: tuple[str, ...]
+) -> None:
+    # The default layout (one process at 2 kHz, whose plant reads commands from DDS once
+    # a writer elsewhere shows) and pairs (the plant's reader is DDS's from the start).
+    run = Run(tmp_path, "--scenario", "square", "--late-limit", "100", *layout, duration=6.0)
+    try:
+        probe.at_step(1000)
+        t0 = time.monotonic()
+        sent = probe.flood_coils(U_MAX, identity, until=lambda: time.monotonic() - t0 >= 1.0)
+    finally:
+        run.finish()
+    assert sent > 0
+    guard = run.guard
+    # No step had the writer's 110 V on its ten coils (the bound controller's allocation
+    # never puts every coil on its limit at once).
+    assert probe.steps_at(U_MAX) == [], f"{len(probe.steps_at(U_MAX))} steps at its {U_MAX} V"
+    assert int(guard["refused_commands"]) > 0, guard
+    assert (identity or "<no identity>") in guard["refused_writers"], guard
+    # Every command it sent is accounted for: refused, or never received (sent before the
+    # plant's reader matched it: DDS's sequence numbers skipped).
+    accounted = int(guard["refused_commands"]) + int(guard["refused_unseen"])
+    assert accounted == sent, (sent, guard)
+    # Nothing in the verdict comes from the writer (a loaded machine may still stall the
+    # healthy controller past the hold: then the plant's own watchdog lands the model).
+    assert "node_lost" not in run.failure_kinds(), run.failures()
+    if guard["estopped"] == "true":
+        assert "command watchdog" in guard["estop_reason"], guard
+    else:
+        assert run.code == 0, run.failures()
+
+
+@retried_on_host_stall()
+def test_an_estop_holds_every_coil_at_zero_volts_against_a_second_writer(
+    tmp_path: Path, probe: Probe
+) -> None:
+    exe = shutil.which("msbs")
+    assert exe, "msbs is not on PATH (run the tests through scripts/in-env)"
+    run = Run(tmp_path, "--scenario", "square", "--late-limit", "100", duration=6.0)
+    try:
+        probe.at_step(1000)
+        # The operator's e-stop, from outside (it joins the run's domain: the session's).
+        estop = subprocess.run([exe, "estop"], capture_output=True, text=True, timeout=120)
+        assert estop.returncode == 0, estop.stdout + estop.stderr
+        latched_seen, t0 = probe.step, time.monotonic()
+        sent = probe.flood_coils(
+            30.0,
+            "/controller#3-rogue",
+            # Both: the probe's steps come late and in jumps on a loaded machine.
+            until=lambda: probe.step >= latched_seen + 1500 and time.monotonic() - t0 >= 0.75,
+        )
+    finally:
+        run.finish()
+    assert run.code == VERDICT_FAILED and "e-stop" in run.failures(), run.failures()
+    guard = run.guard
+    assert guard["estopped"] == "true" and "~/estop" in guard["estop_reason"], guard
+    assert sent > 0 and int(guard["refused_commands"]) > 0, (sent, guard)
+    assert "/controller#3-rogue" in guard["refused_writers"], guard
+    # State k + 1 carries the voltages applied over period k: from the latch on, 0 V on
+    # every coil, the second writer's 1500 steps and more among them.
+    latched = run.latched_at()
+    after = {k: u for k, u in probe.voltage.items() if k > latched}
+    assert len(after) > 1000, (latched, len(after))
+    live = {k: u for k, u in after.items() if any(u)}
+    assert not live, f"{len(live)} steps after the latch at {latched} had a coil energised"
 
 
 @retried_on_host_stall()

@@ -76,8 +76,9 @@ latency (state k published -> command k at the plant), the plant's deadline miss
 jitter and process CPU per step, the layout (`compose`, `processes`), the topics the
 monitor read in the loop trace and what it lost, the plant's coil guard as its final
 report gives it (`plant_guard`: safe steps, watchdog trips, the latch and its reason, the
-refused writers by name), the CPU of each node process (and the runner) from step 0 to the
-end as a share of one CPU, the steps each topic missed at the monitor, the exit codes;
+refused writers by name and `refused_unseen`, their commands that never arrived), the CPU
+of each node process (and the runner) from step 0 to the end as a share of one CPU, the
+steps each topic missed at the monitor, the exit codes;
 and `verdict`, msbs_report.verdict.judge over the nodes' final diagnostics: exit 3 with
 the failures named when the plant latched its e-stop, applied its safe policy, the rod left the
 working volume (or the loop lost it, `lost`), a node was lost, or more than
@@ -159,6 +160,7 @@ _GUARD_KEYS = (
     "held_commands",
     "refused_commands",
     "refused_writers",
+    "refused_unseen",
     "bound_writer",
 )
 
