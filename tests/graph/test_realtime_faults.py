@@ -46,6 +46,7 @@ from msbs_graph import middleware
 pytestmark = pytest.mark.slow
 
 U_MAX = 110.0
+AHEAD = 50  # a second writer's step index, ahead of the probe's newest (_rogue_command)
 # The plant side's hold in these runs: 0.1 s, not the default 25 ms, so that a loaded
 # machine's stall of a healthy controller (separate processes: tens of ms) is not taken
 # for the fault; the 0.3 s freeze still outlasts hold and ramp.
@@ -253,11 +254,13 @@ def probe(ros_context: Any) -> Iterator[Probe]:
         p.close()
 
 
-def _rogue_command(voltage: float, identity: str) -> Callable[[int], Any]:
+def _rogue_command(voltage: float, identity: str, probe: Probe) -> Callable[[int], Any]:
+    """A second writer's command: `voltage` for a step AHEAD past the newest the probe saw,
+    so that one the guard took would be applied (an older step's never replaces a newer)."""
     from msbs_interfaces.msg import CoilCommand
 
     def make(i: int) -> Any:
-        m = CoilCommand(sample_index=i, voltage=voltage)
+        m = CoilCommand(sample_index=probe.step + AHEAD, voltage=voltage)
         m.header.frame_id = identity
         return m
 
@@ -444,7 +447,7 @@ def test_a_second_writer_never_reaches_the_coil(
         t0 = time.monotonic()
         sent = probe.flood(
             topics.COMMAND,
-            _rogue_command(U_MAX, identity),
+            _rogue_command(U_MAX, identity, probe),
             CoilCommand,
             until=lambda: time.monotonic() - t0 >= 1.0,
         )
@@ -500,7 +503,7 @@ def test_an_estop_holds_zero_volts_against_a_rogue_writer(tmp_path: Path, probe:
         latched_at, t0 = probe.step, time.monotonic()
         probe.flood(
             topics.COMMAND,
-            _rogue_command(30.0, "/controller#3-rogue"),
+            _rogue_command(30.0, "/controller#3-rogue", probe),
             CoilCommand,
             # Both: the probe's steps come late and in jumps on a loaded machine.
             until=lambda: probe.step >= latched_at + 1500 and time.monotonic() - t0 >= 0.75,
