@@ -44,7 +44,8 @@ def test_the_warmed_controller_answers_bit_for_bit_as_a_cold_one(
 ) -> None:
     v = _values(preset, lift_time)
     cold, warm = build_controller(v), warmed_controller(v)
-    assert warm.counts == {"unmet_demands": 0, "safe_outputs": 0}
+    # Nothing of the warm-up counts (unmet demands, safe outputs, refusals) is kept.
+    assert warm.counts == dict.fromkeys(cold.counts, 0) and warm.refusal == ""
     for j, (pose, cur) in enumerate(_samples(v, 200)):
         est = [1e-3 * j, 0.0, 0.0, 0.0, 0.0]
         a = cold.update(pose, cur, est)

@@ -175,3 +175,38 @@ def test_an_invalid_sample_gives_the_safe_output_and_freezes_the_loops() -> None
     assert ctl.update(HOVER, cur).safe_output
     ctl.rearm()
     assert not ctl.update(HOVER, cur).safe_output
+
+
+def test_an_estimate_no_coil_can_answer_is_refused_on_its_axis_alone() -> None:
+    # estimate_axes=all: each lateral estimate enters its axis's demand with estimate_gain.
+    ctl = SixDofController(SixDofControllerSettings.from_values(values(estimate_axes="all")))
+    twin = SixDofController(SixDofControllerSettings.from_values(values(estimate_axes="all")))
+    cur = hover_currents(ctl)
+    pose = [0.1205, 1e-4, 0.0, 0.0, 0.0]
+    bound = ctl.comp_bound
+    assert 1.0 < bound[1] < 20.0 and 0.05 < bound[3] < 2.0  # N on y, N m on pitch
+    # A plausible 10 mN load on y is followed; a meganewton, and a NaN on pitch, are not:
+    # that cycle runs the axis on its PID alone (its twin fed 0 there), the others as fed.
+    for est, twin_est in (
+        ([0.0, 0.01, 0.0, 0.0, 0.0], [0.0, 0.01, 0.0, 0.0, 0.0]),
+        ([0.0, 1e6, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0]),
+        ([0.0, 0.01, 0.0, math.nan, 0.0], [0.0, 0.01, 0.0, 0.0, 0.0]),
+    ):
+        got = ctl.update(pose, cur, est)
+        want = twin.update(pose, cur, twin_est)
+        assert got.voltages == want.voltages and got.compensation == want.compensation
+    assert ctl.counts["compensation_refusals"] == 2 and twin.counts["compensation_refusals"] == 0
+    assert ctl.refusal == "non-finite pitch estimate nan: no compensation", ctl.refusal
+    ctl.update(pose, cur, [0.0, 0.0, -2.0 * bound[2] / 0.5, 0.0, 0.0])
+    assert ctl.refusal.startswith("z compensation -") and "authority on z" in ctl.refusal
+
+
+def test_the_x_refusals_are_counted_and_named_by_the_whole() -> None:
+    ctl = SixDofController(SixDofControllerSettings.from_values(values()))
+    cur = hover_currents(ctl)
+    ctl.update([0.1205, 0.0, 0.0, 0.0, 0.0], cur, [1e6, 0.0, 0.0, 0.0, 0.0])
+    assert ctl.counts["compensation_refusals"] == 1
+    assert ctl.refusal.startswith("compensation ") and "bound: not applied" in ctl.refusal
+    assert ctl.update([0.3, 0.0, 0.0, 0.0, 0.0], cur).safe_output
+    assert ctl.counts["out_of_range_positions"] == 1
+    assert ctl.refusal.startswith("position 0.3 m outside the gap"), ctl.refusal

@@ -28,6 +28,10 @@ TRANSIENT_LOCAL; msbs_graph.safety.PlantLatch, as the one-axis controller's) is 
 controller started while it is set comes up e-stopped, the plant's re-arm (/plant/rearm)
 clears it, and `~/rearm` is refused meanwhile. Every command carries the controller's identity
 (msbs.runtime.coil_guard.writer_identity) in header.frame_id, as the one-axis controller's.
+A refused compensation (x's beyond its bound, a lateral one beyond the coils' authority, a
+non-finite estimate) or an x position outside the gap is counted in the diagnostics
+(`compensation_refusals`, `out_of_range_positions`, `last_refusal` in words), and the
+report of a window that had any is WARN, as the one-axis controller's.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ from typing import Any
 
 from std_srvs.srv import Trigger
 
-from msbs.control.dfcf import STATUS_ESTOP, STATUS_OK
+from msbs.control.dfcf import COMPENSATION_REFUSED, OUT_OF_RANGE, STATUS_ESTOP, STATUS_OK
 from msbs.params import LOOP_PARAMS, ParamError, ParamTable, Value
 from msbs.runtime.coil_guard import writer_identity
 from msbs.sixdof.controller import (
@@ -139,6 +143,7 @@ class SixDofControllerNode(LoopNode):
         self.answered_k = -1
         self.counts = {"safe_cycles": 0, "unmet_cycles": 0, "saturated_cycles": 0}
         self.status = -1  # of the last command sent; a change is logged once
+        self._refusals_seen = (0, 0)  # the controller's refusal counts at the last report
         self.identity = writer_identity(fqn(self.get_namespace(), self.get_name()))
         self.out = self.outlet(CoilCommands, SIXDOF_COMMAND)
         self.seq = self.sequenced(
@@ -264,14 +269,25 @@ class SixDofControllerNode(LoopNode):
             "condition_number_max": self.ctl.table.condition_max,
             **self.counts,
             **self.ctl.counts,
+            "last_refusal": self.ctl.refusal,
             **sequence_fields(self.seq),
         }
+        # Refusals since the last report (a rebuilt controller counts from 0 again).
+        seen = (self.ctl.counts[COMPENSATION_REFUSED], self.ctl.counts[OUT_OF_RANGE])
+        new = [n - w if n >= w else n for n, w in zip(seen, self._refusals_seen, strict=True)]
+        self._refusals_seen = seen
         if self.plant_latch.estopped:
             return ERROR, "the plant is e-stopped: 0 V until /plant/rearm", fields
         if self.ctl.estopped:
             return ERROR, "e-stop latched: 0 V until ~/rearm", fields
         if (failure := self.loop_guard.failure()) is not None:
             return ERROR, failure, fields
+        if any(new):
+            return (
+                WARN,
+                f"refused {new[0]} compensations, {new[1]} positions: {self.ctl.refusal}",
+                fields,
+            )
         if self.answered_k < 0:
             return OK, "waiting for samples", fields
         return OK, "controlling", fields

@@ -18,7 +18,12 @@ and the estimates of sample k-1:
 2. **y, z, pitch, yaw**: a PID each (AxisLoop: the DoubleLoop's position law in force or
    torque units, the derivative on the low-passed measured velocity, conditional
    integration), z with the weight m g fed forward, plus estimate_gain times the load
-   estimate where estimate_axes has one.
+   estimate where estimate_axes has one. That term is refused (this cycle runs that axis
+   on its PID alone) when it is not finite or beyond the coils' authority on its axis at
+   hover (msbs.sixdof.wrench.WrenchModel.authority: the largest force or torque on that
+   axis alone the minimum-norm currents give within the current limits), as x refuses a
+   compensation beyond its bound: an estimate no coil current can answer is a broken or
+   forged one, and following it would only drive the coils to their limits.
 3. **allocation** (msbs.sixdof.allocation): K5 at the measured pose, the
    currents within each coil's current limit and voltage headroom, and the flag when the
    demand cannot be met (the axes it misses then hold their integrators).
@@ -28,6 +33,10 @@ and the estimates of sample k-1:
 An invalid sample on any axis or coil, an x outside the gap or the e-stop give the safe
 output: 0 V on every coil and the state frozen, as the one-axis loop (a dropout of a few
 periods costs the coils a few % of their current: L/R is 36-96 ms).
+
+``counts`` counts the cycles with a refused compensation (x's, by its DfcfController, or
+a lateral one) and the x positions refused outside the gap; ``refusal`` names the last
+refusal in words.
 
 ``SixDofController(SixDofControllerSettings.from_table("paper-sim"))``;
 ``update(pose, currents, estimates, pose_valid, currents_valid)`` answers sample k.
@@ -45,6 +54,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from msbs.control.dfcf import (
+    COMPENSATION_REFUSED,
+    OUT_OF_RANGE,
     STATUS_ESTOP,
     STATUS_OK,
     ControllerSettings,
@@ -58,6 +69,7 @@ from msbs.sixdof.allocation import Allocation, AllocationTable, Allocator
 from msbs.sixdof.coils import COILS, coil_set
 from msbs.sixdof.control_params import SIXDOF_CONTROL_PARAMS, SIXDOF_ESTIMATE_AXES
 from msbs.sixdof.params import SIXDOF_TABLE, SixDofSettings
+from msbs.sixdof.pose import axis_from_angles
 from msbs.sixdof.sensor import POSE_AXES
 from msbs.sixdof.table import (
     WRENCH_TABLE_PARAMS,
@@ -192,8 +204,8 @@ class SixDofController:
     (built from its model when not given; a simulator may share the plant's when the
     models are equal).
 
-    ``counts`` counts the unmet demands and the safe outputs; ``x`` is the x axis's
-    DfcfController (its own ``counts`` of refusals)."""
+    ``counts`` counts the unmet demands, the safe outputs and the refusals (module
+    docstring), ``refusal`` names the last; ``x`` is the x axis's DfcfController."""
 
     def __init__(
         self, settings: SixDofControllerSettings, table: WrenchTable | None = None
@@ -244,15 +256,48 @@ class SixDofController:
         est = SIXDOF_ESTIMATE_AXES[s.estimate_axes]
         self.est_gain = [s.estimate_gain if (a in est and a > 0) else 0.0 for a in range(5)]
         self._lateral_gain = any(self.est_gain[1:])  # else the lateral extras are all 0.0
+        # A lateral estimate term beyond the coils' authority on its axis is refused.
+        hover = hover_pose(settings.model)
+        self.comp_bound: list[float] = wm.authority(
+            hover[:3], axis_from_angles(float(hover[3]), float(hover[4]))
+        ).tolist()
         self.cmd = SixDofCommand()
         self.estopped = False
         self._was_safe = True
         self._hold = [False] * 5
         self._held = False
-        self.counts = {"unmet_demands": 0, "safe_outputs": 0}
+        self.counts = {
+            "unmet_demands": 0,
+            "safe_outputs": 0,
+            COMPENSATION_REFUSED: 0,
+            OUT_OF_RANGE: 0,
+        }
+        self.refusal = ""
         self.last: Allocation | None = None
         # The lift-off reference (msbs.sixdof.support), None when the rod starts held.
         self.reference: LiftReference | None = None
+
+    def _refuse_lateral(
+        self, terms: list[float], estimates: Sequence[float], counted: bool
+    ) -> list[float]:
+        """The lateral estimate terms with those beyond the axis's bound (or not finite)
+        set to 0.0, counted (once a cycle: not again if x's refusal was, `counted`) and
+        named in ``refusal``."""
+        for j, term in enumerate(terms, start=1):
+            bound = self.comp_bound[j]
+            if not -bound <= term <= bound:
+                terms[j - 1] = 0.0
+                unit = "N" if j < 3 else "N m"
+                self.refusal = (
+                    f"{AXES[j]} compensation {term:.4g} {unit} (estimate {estimates[j]:.4g} "
+                    f"{unit}) beyond the coils' {bound:.3g} {unit} authority on {AXES[j]}: "
+                    "not applied"
+                    if math.isfinite(term)
+                    else f"non-finite {AXES[j]} estimate {estimates[j]!r}: no compensation"
+                )
+        if not counted:
+            self.counts[COMPENSATION_REFUSED] += 1
+        return terms
 
     def estop(self) -> None:
         """Latch the e-stop: 0 V from the next update until `rearm`."""
@@ -294,7 +339,13 @@ class SixDofController:
         ok = currents_valid and all(pose_valid)
         i_x = 0.5 * (float(currents[0]) + float(currents[COILS - 1]))
         xc = self.x.update(pose[0], i_x, estimates[0], ok, ok)
+        if xc.compensation_refused:
+            self.counts[COMPENSATION_REFUSED] += 1
+            self.refusal = self.x.refusal
         if xc.safe_output:  # an invalid sample (ok is False) is always refused here
+            if self.x.counts[OUT_OF_RANGE] != self.counts[OUT_OF_RANGE]:
+                self.counts[OUT_OF_RANGE] = self.x.counts[OUT_OF_RANGE]
+                self.refusal = self.x.refusal
             return self.safe(xc.status)
         if self._was_safe:
             for lp in self.loops:
@@ -315,6 +366,14 @@ class SixDofController:
         if self._lateral_gain:
             gain = self.est_gain
             e1, e2, e3, e4 = (gain[j] * estimates[j] if gain[j] else 0.0 for j in range(1, 5))
+            b = self.comp_bound  # a NaN fails every comparison, so it is refused too
+            if (
+                not (-b[1] <= e1 <= b[1] and -b[2] <= e2 <= b[2] and -b[3] <= e3 <= b[3])
+                or not -b[4] <= e4 <= b[4]
+            ):
+                e1, e2, e3, e4 = self._refuse_lateral(
+                    [e1, e2, e3, e4], estimates, xc.compensation_refused
+                )
         else:
             e1 = e2 = e3 = e4 = 0.0
         comp[1] = e1

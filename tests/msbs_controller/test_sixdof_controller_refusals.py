@@ -1,0 +1,47 @@
+"""sixdof_controller's report of refused inputs (msbs.sixdof.controller: a compensation
+beyond its bound, x's or a lateral axis's; an x position outside the gap): counted in its
+diagnostics with the last refusal in words, and WARN for the window that had one, as the
+one-axis controller's."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import rclpy  # noqa: F401 - the node tests need it; a missing rclpy fails, never skips
+
+import msbs_graph as graph
+from msbs_controller.sixdof_controller_node import SixDofControllerNode
+from msbs_graph.loop_node import OK, WARN
+
+POSE = [0.1205, 1e-4, 0.0, 0.0, 0.0]
+
+
+def test_a_refused_estimate_makes_the_window_warn_and_is_named(ros_context: Any) -> None:
+    params = {"preset": "paper-sim", "lockstep": True, "estimate_axes": "all"}
+    node = SixDofControllerNode(
+        node_name="controller_refusals",
+        context=ros_context,
+        parameter_overrides=graph.overrides(params),
+    )
+    try:
+        cur = [0.0] * 10
+        node.ctl.update(POSE, cur, [0.0, 0.01, 0.0, 0.0, 0.0])
+        node.answered_k = 0
+        level, text, fields = node.report()
+        assert level == OK and fields["compensation_refusals"] == 0, (level, text)
+        node.ctl.update(POSE, cur, [0.0, 1e6, 0.0, 0.0, 0.0])  # a forged meganewton on y
+        node.ctl.update(POSE, cur, [1e6, 0.0, 0.0, 0.0, 0.0])  # and on x
+        level, text, fields = node.report()
+        assert level == WARN, (level, text)
+        assert text.startswith("refused 2 compensations, 0 positions: compensation "), text
+        assert fields["compensation_refusals"] == 2
+        assert "beyond its" in str(fields["last_refusal"])
+        node.ctl.update([0.3, *POSE[1:]], cur)  # x outside the gap
+        level, text, fields = node.report()
+        assert level == WARN and "refused 0 compensations, 1 positions: position 0.3 m" in text
+        assert fields["out_of_range_positions"] == 1
+        node.ctl.update(POSE, cur)
+        level, text, _ = node.report()  # a window with none: OK again
+        assert level == OK, (level, text)
+    finally:
+        node.destroy_node()
