@@ -5,6 +5,8 @@ SCHED_FIFO where the machine permits it, that answers the CCD's samples with for
     python tests/forger.py position --count 20 --readers controller,disturbance_estimator
     python tests/forger.py estimate --count 100 --readers _controller_inputs \
         --until-refusal "500 V bound"
+    python tests/forger.py estimate6 --count 100 --readers controller \
+        --until-refusal "authority on y"
 
 - `position`: on each even sample k of /msbs/ccd/position, sample k+1 at 0.5 m (the gap is
   0.24 m), flagged valid. It lands if it comes before the CCD's own k+1, which the nodes'
@@ -16,6 +18,14 @@ SCHED_FIFO where the machine permits it, that answers the CCD's samples with for
   takes the newest estimate by reception when its sample k+1 comes, and this one lands if
   it comes after the estimator's own of k (delivered in-process at once) and before the
   CCD's k+1; it is then fresh (one sample old).
+- `estimate6` (the 6-DOF graph, tests/graph/test_sixdof_realtime.py): on each sample k of
+  C1's /msbs/sixdof/pose, a WrenchEstimate of sample k+AHEAD6 of 1e6 N on x and on y,
+  flagged valid. The 6-DOF controller takes the first estimate of each sample (its
+  Sequencer: a repeat is a duplicate), and the estimator's own of k+AHEAD6 comes only after
+  C1's k+AHEAD6, so this one lands when it comes before that (it is then command
+  k+AHEAD6+1's). A composed loop's process, busy most of each period, takes a message from
+  another process late: forged for sample k+1, 0 of 6789 landed in one run (363 of 1687 and
+  733 of 1243 in others); for k+2, 99-723 of 1288-3092 in three.
 
 Both run above the loop, at RT_PRIORITY + 5 (the loop's own if that is refused): the
 callback costs ~50 us a sample, and it answers within the half period also when the loop
@@ -57,6 +67,7 @@ from typing import Any
 MATCH_TIMEOUT_S = 120.0
 FORGED = "fault_forger"  # header.frame_id of every forgery
 STOPPED_S = 3.0  # no new CCD sample this long: the run ended or stalled
+AHEAD6 = 10  # estimate6: forged for the sample this far ahead, 5 ms at 2 kHz (docstring)
 
 
 class Forger:
@@ -69,7 +80,12 @@ class Forger:
 
         from msbs import topics
         from msbs_graph import qos
-        from msbs_interfaces.msg import DisturbanceEstimate, PositionMeasurement
+        from msbs_interfaces.msg import (
+            DisturbanceEstimate,
+            PoseMeasurement,
+            PositionMeasurement,
+            WrenchEstimate,
+        )
 
         self.kind = args.kind
         self.count = args.count
@@ -80,15 +96,31 @@ class Forger:
         self.node = Node(
             "fault_forger", context=context, start_parameter_services=False, enable_rosout=False
         )
-        msg_type, topic = (
-            (PositionMeasurement, topics.POSITION)
-            if self.kind == "position"
-            else (DisturbanceEstimate, topics.ESTIMATE)
-        )
+        # kind -> (the forged type and topic, the sampled type and topic)
+        msg_type, topic, sample_type, samples = {
+            "position": (
+                PositionMeasurement,
+                topics.POSITION,
+                PositionMeasurement,
+                topics.POSITION,
+            ),
+            "estimate": (
+                DisturbanceEstimate,
+                topics.ESTIMATE,
+                PositionMeasurement,
+                topics.POSITION,
+            ),
+            "estimate6": (
+                WrenchEstimate,
+                topics.SIXDOF_ESTIMATE,
+                PoseMeasurement,
+                topics.SIXDOF_POSE,
+            ),
+        }[self.kind]
         self.msg_type = msg_type
         self.pub = self.node.create_publisher(msg_type, topic, 10)
         self.node.create_subscription(
-            PositionMeasurement, topics.POSITION, self._on_sample, qos.input_qos(lockstep=False)
+            sample_type, samples, self._on_sample, qos.input_qos(lockstep=False)
         )
         self.node.create_subscription(
             DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, qos.diagnostics_qos()
@@ -140,6 +172,14 @@ class Forger:
             if k % 2:
                 return
             forged = self.msg_type(sample_index=k + 1, position=0.5, valid=True)
+        elif self.kind == "estimate6":
+            forged = self.msg_type(
+                sample_index=k + AHEAD6,
+                estimator="td",
+                estimate=[1e6, 1e6, 0.0, 0.0, 0.0],
+                estimated=[True] * 5,
+                valid=[True] * 5,
+            )
         else:
             forged = self.msg_type(
                 sample_index=k, estimator="td", disturbance_estimate=1e6, valid=True
@@ -179,7 +219,7 @@ class Forger:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("kind", choices=("position", "estimate"))
+    parser.add_argument("kind", choices=("position", "estimate", "estimate6"))
     parser.add_argument("--count", type=int, required=True)
     parser.add_argument("--readers", required=True, help="node names, comma-separated")
     parser.add_argument("--from-sample", type=int, default=2000)

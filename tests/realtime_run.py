@@ -3,7 +3,8 @@ fault suite, and tests/graph/test_sixdof_realtime.py): a real-time `msbs run` in
 group of its own, finished with its JSON (killed, and the test failed, if it does not end);
 the pid of the process that runs a node, alone or composed in a loop_container; a probe
 node's thread that takes what it watches until closed, and its flood of a second writer's
-messages; waiting on a condition with a bound.
+messages; tests/forger.py as a process beside the run (`Forgery`); waiting on a condition
+with a bound.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -20,9 +22,10 @@ from typing import Any, Self
 
 from conftest import child_processes
 
-__all__ = ["STOPPED_S", "MsbsRun", "ProbeThread", "wait_for"]
+__all__ = ["FORGER", "STOPPED_S", "Forgery", "MsbsRun", "ProbeThread", "wait_for"]
 
 STOPPED_S = 3.0  # no new step this long: the run ended (ProbeThread.flood)
+FORGER = Path(__file__).with_name("forger.py")
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
@@ -165,3 +168,48 @@ class ProbeThread:
         """Raise the error `once` raised, if any (after the node is destroyed)."""
         if self.error is not None:
             raise self.error
+
+
+class Forgery:
+    """tests/forger.py in a session of its own, started before the run so that it is
+    matched by the time the run's sample 2000 comes; a context manager that kills it if
+    the test ends first (it must not forge into the next attempt's run)."""
+
+    def __init__(self, kind: str, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, str(FORGER), kind, *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        self.first = self.last = -1
+        self.forged = 0
+        self.scheduling = ""
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.communicate()
+
+    def result(self, timeout: float = 300.0) -> None:
+        """Wait for the forger's end (its own bounds end it: the readers not matched, the
+        CCD's samples stopped) and keep its first and last forged sample, its count and
+        its scheduling; an AssertionError with what it said if it stopped short."""
+        try:
+            out, err = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"the forger did not finish in {timeout:.0f} s") from None
+        got = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
+        assert self.proc.returncode == 0 and "error" not in got, (
+            f"the forger stopped short: {got.get('error', 'no report')}: {got} {err[-2000:]}"
+        )
+        self.first, self.last, self.forged = int(got["first"]), int(got["last"]), got["forged"]
+        self.scheduling = str(got["scheduling"])
+
+    def said(self) -> str:
+        """What it did, for a failing assertion's message."""
+        return f"forged {self.forged} (samples {self.first}-{self.last}, {self.scheduling})"

@@ -24,18 +24,17 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
 from functools import partial
 from pathlib import Path
-from typing import Any, Self
+from typing import Any
 
 import numpy as np
 import pytest
 from host_witness import retried_on_host_stall
-from realtime_run import MsbsRun, ProbeThread
+from realtime_run import Forgery, MsbsRun, ProbeThread
 from realtime_run import wait_for as _wait_for
 
 import msbs_bag as bag
@@ -57,7 +56,6 @@ VERDICT_FAILED = 3  # msbs run: the run failed its verdict
 # Set to a path, every run of the suite appends its row of the fault table there (JSON
 # lines: Run._record), so that the table of docs/graph.md is re-measured by running it.
 TABLE_ENV = "MSBS_FAULT_TABLE"
-FORGER = Path(__file__).parent.parent / "forger.py"
 TABLE_KEYS = (
     "watchdog_trips",
     "safe_steps",
@@ -638,51 +636,6 @@ POSITION_KEYS = (
 def _counters(report: dict[str, str], *keys: str) -> str:
     """`keys` of a node's report as one line."""
     return ", ".join(f"{k}={report.get(k, '-')}" for k in keys)
-
-
-class Forgery:
-    """tests/forger.py in a session of its own, started before the run so that it is
-    matched by the time the run's sample 2000 comes; a context manager that kills it if
-    the test ends first (it must not forge into the next attempt's run)."""
-
-    def __init__(self, kind: str, *args: str) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, str(FORGER), kind, *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            start_new_session=True,
-        )
-        self.first = self.last = -1
-        self.forged = 0
-        self.scheduling = ""
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        self.proc.communicate()
-
-    def result(self, timeout: float = 300.0) -> None:
-        """Wait for the forger's end (its own bounds end it: the readers not matched, the
-        CCD's samples stopped) and keep its first and last forged sample, its count and
-        its scheduling; an AssertionError with what it said if it stopped short."""
-        try:
-            out, err = self.proc.communicate(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"the forger did not finish in {timeout:.0f} s") from None
-        got = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
-        assert self.proc.returncode == 0 and "error" not in got, (
-            f"the forger stopped short: {got.get('error', 'no report')}: {got} {err[-2000:]}"
-        )
-        self.first, self.last, self.forged = int(got["first"]), int(got["last"]), got["forged"]
-        self.scheduling = str(got["scheduling"])
-
-    def said(self) -> str:
-        """What it did, for a failing assertion's message."""
-        return f"forged {self.forged} (samples {self.first}-{self.last}, {self.scheduling})"
 
 
 @retried_on_host_stall()

@@ -27,6 +27,9 @@ final report in the run's JSON:
   run's verdict has nothing from it; in the default layout at 2 kHz and in pairs.
 - `msbs estop` (the operator's command) holds 0 V on all ten coils against a second writer
   until the run ends.
+- a forged estimate of 1e6 N on x and on y (tests/forger.py estimate6, a process of its own
+  above the loop, for C1's next sample before the estimator's own; estimate_axes=all) is
+  refused: counted in the controller's report, never a coil at its 110 V, the run held.
 
 Each run is a `msbs run` process of its own on this session's domain (tests/conftest.py),
 with a generous `command_hold` of 0.1 s: a loaded 2-core machine stalls separate
@@ -47,7 +50,7 @@ from typing import Any
 import numpy as np
 import pytest
 from host_witness import retried_on_host_stall
-from realtime_run import MsbsRun, ProbeThread, wait_for
+from realtime_run import Forgery, MsbsRun, ProbeThread, wait_for
 
 from msbs.topics import SIXDOF_COMMAND, SIXDOF_STATE
 
@@ -366,6 +369,34 @@ def test_an_estop_holds_every_coil_at_zero_volts_against_a_second_writer(
     assert len(after) > 1000, (latched, len(after))
     live = {k: u for k, u in after.items() if any(u)}
     assert not live, f"{len(live)} steps after the latch at {latched} had a coil energised"
+
+
+@retried_on_host_stall()
+def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Probe) -> None:
+    # Both axes take the estimate (estimate_axes=all); the forger forges from C1's sample
+    # 2000 until it has sent 100 and the controller's report names a refusal on y.
+    forging = ("--count", "100", "--readers", "controller", "--until-refusal", "authority on y")
+    with Forgery("estimate6", *forging) as forgery:
+        run = Run(tmp_path, "--scenario", "square", "--set", "estimate_axes=all", duration=6.0)
+        try:
+            forgery.result()
+        finally:
+            run.finish()
+    ctl = run.graph["controller"]
+    assert int(ctl["compensation_refusals"]) > 0, (forgery.said(), ctl)
+    assert "authority on y" in ctl["last_refusal"], ctl
+    # Nothing of it reached a coil: none at its 110 V while it was forged and 100 ms after
+    # (before the refusal of lateral terms, the first forged y estimate put -110 V on
+    # coil 0), and the rod held there.
+    first, u = probe.voltages()
+    near = u[max(forgery.first - first, 0) : forgery.last - first + 200]
+    assert len(near) > 100, (first, len(u), forgery.said())
+    assert float(np.abs(near).max()) < U_MAX, (float(np.abs(near).max()), forgery.said())
+    gap = [probe.in_gap[k] for k in range(max(forgery.first, first), forgery.last + 200)]
+    assert all(gap), "the rod left the gap while it was forged"
+    assert "node_lost" not in run.failure_kinds(), run.failures()
+    peak = float(np.abs(near).max())
+    print(f"{forgery.said()}: {ctl['compensation_refusals']} refused, |u| <= {peak:.1f} V")
 
 
 @retried_on_host_stall()

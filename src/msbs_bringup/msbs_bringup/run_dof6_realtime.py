@@ -76,7 +76,9 @@ latency (state k published -> command k at the plant), the plant's deadline miss
 jitter and process CPU per step, the layout (`compose`, `processes`), the topics the
 monitor read in the loop trace and what it lost, the plant's coil guard as its final
 report gives it (`plant_guard`: safe steps, watchdog trips, the latch and its reason, the
-refused writers by name and `refused_unseen`, their commands that never arrived), the CPU
+refused writers by name and `refused_unseen`, their commands that never arrived), the
+controller's refusals as its final report gives them (`controller`: its safe outputs, unmet
+demands, `compensation_refusals`, `out_of_range_positions` and `last_refusal`), the CPU
 of each node process (and the runner) from step 0 to the end as a share of one CPU, the
 steps each topic missed at the monitor, the exit codes;
 and `verdict`, msbs_report.verdict.judge over the nodes' final diagnostics: exit 3 with
@@ -162,6 +164,16 @@ _GUARD_KEYS = (
     "refused_writers",
     "refused_unseen",
     "bound_writer",
+)
+# What the controller refused or could not do, as its final report gives it
+# (msbs.sixdof.controller's counts and sixdof_controller's).
+_CONTROLLER_KEYS = (
+    "estopped",
+    "safe_outputs",
+    "unmet_demands",
+    "compensation_refusals",
+    "out_of_range_positions",
+    "last_refusal",
 )
 
 
@@ -611,6 +623,7 @@ def _judge(
     res = _result(values, monitor, n, series)
     res.wall_s = float(graph["wall_s"])
     plant = monitor.diagnostics.get("plant", {})
+    controller = monitor.diagnostics.get("controller", {})
     if rig:
         graph["rig"] = rig_dof6.rig_record(rig, plant, invalid)
     steps = int(float(plant.get("step", "0") or 0))
@@ -627,6 +640,7 @@ def _judge(
         late_share_pct=round(100.0 * late / steps, 2) if steps else None,
         loop_latency_us={q: _float(plant.get(f"loop_{q}_us")) for q in ("p50", "p99", "max")},
         plant_guard={key: plant.get(key) for key in _GUARD_KEYS},
+        controller={key: controller.get(key) for key in _CONTROLLER_KEYS},
     )
     summary = {
         "mode": "real time",
