@@ -80,7 +80,6 @@ def test_run_dof6_lockstep_lift_off_gives_the_offline_json() -> None:
     ("argv", "says"),
     [
         (("--late-limit", "101"), "--late-limit 101"),  # real time (run_dof6_realtime)
-        (("--respawn",), "--respawn with --dof 6 is lockstep's only so far"),
         (("--lockstep", "--set", "lateral_k_d=0"), "the z axis has an eigenvalue"),
         (("--lockstep", "--set", "no_such_thing=1"), "no_such_thing"),
         # The support and the lift-off reference are the nodes' (below); a bad value is

@@ -104,7 +104,6 @@ def test_killed_sixdof_estimator_and_controller_restart_rejoin_and_the_run_holds
     ("argv", "says"),
     [
         (("--respawn", "--compose", "all"), "--respawn with --compose all: the four nodes"),
-        (("--respawn",), "--respawn with --dof 6 is lockstep's only so far"),
         (("--lockstep", "--live", "0"), "--live 0: expected a TCP port 1-65535"),
     ],
 )

@@ -25,6 +25,8 @@ final report in the run's JSON:
 - a second writer of coil commands (110 V on every coil, with a forged identity or none)
   never reaches a coil: every one it sent is refused or never received (counted), and the
   run's verdict has nothing from it; in the default layout at 2 kHz and in pairs.
+- with `--respawn`, the killed controller's process is started again, joins late and
+  follows the plant's latch: the coils stay at 0 V to the end, its commands held.
 - `msbs estop` (the operator's command) holds 0 V on all ten coils against a second writer
   until the run ends.
 - a forged estimate of 1e6 N on x and on y (tests/forger.py estimate6, a process of its own
@@ -255,6 +257,43 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
 
 
 @retried_on_host_stall()
+def test_a_killed_controller_is_started_again_and_follows_the_latch(
+    tmp_path: Path, probe: Probe
+) -> None:
+    # --respawn (pairs): the plant lands the model while the control process starts again
+    # (its imports and warm-up take seconds); 10 s, so that it runs a while after.
+    run = Run(
+        tmp_path,
+        *("--scenario", "square", "--respawn", "--late-limit", "100", *RATE_1KHZ),
+        duration=10.0,
+    )
+    try:
+        probe.at_step(KILL_STEP)
+        killed_at = probe.step
+        os.kill(run.pid_of("sixdof_controller"), signal.SIGKILL)
+    finally:
+        run.finish()
+    assert run.code == VERDICT_FAILED, run.err[-4000:]
+    failures = run.failures()
+    assert "e-stop" in failures and "watchdog" in failures, failures
+    graph = run.graph
+    assert graph["compose"] == "pairs", graph
+    assert graph["restarts"] == {"disturbance_estimator+controller": 1}, graph
+    assert graph["lost_nodes"] == [] and "node_lost" not in run.failure_kinds(), failures
+    assert graph["exit_codes"]["disturbance_estimator+controller"] == 0, graph["exit_codes"]
+    assert "starting it again (restart 1" in run.err, run.err[-3000:]
+    # Started again, it joined the run late and came up following the plant's latch.
+    assert "controller" in graph["rejoined_at_step"], graph
+    assert graph["controller"]["estopped"] == "true", graph["controller"]
+    # So the coils: the landing, then 0 V to the end, the new controller's commands held.
+    first, u = probe.voltages()
+    held, _, zero = landing(u, killed_at - HOLD_STEPS - first)
+    assert zero - held <= HOLD_STEPS + RAMP_STEPS + 4
+    assert int(run.guard["held_commands"]) > 0, run.guard
+    print(f"killed at {killed_at}, 0 V from {first + zero}, rejoined {graph['rejoined_at_step']}")
+
+
+@retried_on_host_stall()
 def test_a_frozen_controller_is_held_then_ramped_and_latched(tmp_path: Path, probe: Probe) -> None:
     run = Run(
         tmp_path,
@@ -447,6 +486,8 @@ def test_compose_layouts_start_loop_containers_of_the_6dof_members() -> None:
         "loop_container --nodes sixdof_estimator,sixdof_controller",
     ], lines["pairs"]
     assert len(lines["none"]) == 4 and "loop_container" not in " ".join(lines["none"])
+    # --respawn: the control side a process apart (pairs), so it can be started again.
+    assert _dry_run("--respawn").stdout.splitlines() == lines["pairs"]
 
 
 def test_compose_values_the_6dof_graph_does_not_take_are_refused_by_name() -> None:

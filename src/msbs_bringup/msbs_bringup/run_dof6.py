@@ -26,10 +26,9 @@ the processes' start (`cpu_s` 0: the CPU is the nodes').
 Exit codes: 0 held; 1 a node failed, or the graph stalled (no step for the timeout); 2 a
 refused option or parameter (including a node's start-up refusal: its line is printed); 3
 the loop lost the rod (named on stderr; in real time also the verdict's failures: the
-plant's e-stop, its safe policy, a lost node, late commands). Refused: --respawn in real
-time (lockstep's only so far: the real-time runner lands the model when a node is lost,
-it starts none again), --respawn with --compose all (the loop is one process there: the
-plant's, never started again), --rig with --lockstep (on a rig the run is real time:
+plant's e-stop, its safe policy, a lost node, late commands). Refused: --respawn with
+--compose all (the loop is one process there: the plant's, never started again; real time
+restarts as lockstep does, run_dof6_realtime), --rig with --lockstep (on a rig the run is real time:
 run_dof6_realtime), and --compose other than none with --lockstep (real time takes all,
 pairs and none).
 
@@ -103,8 +102,6 @@ __all__ = ["Case", "case", "commands", "node_values", "run", "write_params"]
 
 # Options of `msbs run` the 6-DOF graph does not take yet (dest -> option): none today.
 _NOT_YET: dict[str, str] = {}
-# Those it takes in lockstep only so far (the real-time runner restarts no node).
-_LOCKSTEP_ONLY = {"respawn": "--respawn"}
 EXIT_NODE_FAILED = 1
 
 
@@ -118,11 +115,8 @@ def _refuse(args: argparse.Namespace) -> None:
     if getattr(args, "respawn", False) and getattr(args, "compose", None) == "all":
         raise ParamError(
             "--respawn with --compose all: the four nodes are one process there, the "
-            "plant's, which is never started again; give --lockstep --compose none"
+            "plant's, which is never started again; give --compose pairs or none"
         )
-    for dest, option in _LOCKSTEP_ONLY.items():
-        if getattr(args, dest, None) and not args.lockstep:
-            raise ParamError(f"{option} with --dof 6 is lockstep's only so far: add --lockstep")
     if args.lockstep and getattr(args, "rig", None):
         raise ParamError(
             "--rig with --dof 6 runs in real time only so far (drop --lockstep): the rig "

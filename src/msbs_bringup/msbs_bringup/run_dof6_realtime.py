@@ -59,9 +59,17 @@ value, per node where its sections differ, `-p node:name:=value` in a composed p
 the runner picks only what neither gives (the priority then down the chain:
 _below_the_plant); a written file has those left to the runner as comments saying what it
 picks. A file read back starts the processes its --set values start, argument for argument
-(tests/graph/test_run_dof6_realtime_params.py). `--respawn` stays refused in real time
-(run_dof6._refuse): a lost node lands the model; restarting one is not offered yet, with
---compose none either.
+(tests/graph/test_run_dof6_realtime_params.py).
+
+`--respawn` starts a node process other than the plant's that exits mid-run (killed,
+crashed; not one refusing its parameters) again, as the lockstep run does
+(run_graph._respawn, a fresh DDS participant id each time); the layout is then `pairs`
+unless --compose says `none` (`all` is refused: the one process is the plant's). The plant
+does not wait for it: its command watchdog lands the model meanwhile (held, ramped, 0 V
+latched), and the restarted controller comes up following that latch (e-stopped until
+/plant/rearm), so the run goes on to its end and exits 3 naming the e-stop; `graph` says
+`restarts` and `rejoined_at_step` (where each restarted node's Sequencer joined). On this
+2-vCPU machine pairs holds the rod at 1 kHz, not at 2 (docs/model-6dof.md Section 17).
 
 `--live [PORT]` adds the live view (run_dof6._live: its own process at normal scheduling,
 never in `wait_for`); composed, it takes the loop topics from the same loop trace's
@@ -122,6 +130,7 @@ from msbs_bringup.run_dof6 import (
     _live,
     _Monitor,
     _num,
+    _restarted,
     _result,
     _series,
     _session,
@@ -130,6 +139,7 @@ from msbs_bringup.run_dof6 import (
     node_values,
     write_params,
 )
+from msbs_bringup.run_graph import _respawn
 from msbs_graph.parameters import ros_value
 from msbs_report.verdict import (
     EXIT_FAILED,
@@ -361,12 +371,19 @@ class _Watch:
     /msbs/sixdof/safety, the processes lost, and the CPU each process spent."""
 
     def __init__(
-        self, monitor: _Monitor, procs: list[NodeProcess], n: int, rig: bool = False
+        self,
+        monitor: _Monitor,
+        procs: list[NodeProcess],
+        n: int,
+        rig: bool = False,
+        respawn: bool = False,
     ) -> None:
         from msbs_graph.safety import SIXDOF_SAFETY, safety_qos
         from msbs_interfaces.msg import SafetyState
 
         self.monitor, self.procs, self.n, self.rig = monitor, procs, n, rig
+        # --respawn: process -> how many times it was started again (None: not asked).
+        self.restarts: dict[str, int] | None = {} if respawn else None
         self.measured = list(procs)  # whose CPU `graph` gives (the recorder's too)
         self.states = monitor.got[SIXDOF_STATE]
         self.step = -1  # the newest state seen
@@ -395,14 +412,20 @@ class _Watch:
         return True
 
     def _check_processes(self) -> NodeProcess | None:
-        """The plant if it ended, or any process that ended before step 0 (a start-up
-        refusal); any other process that ended is lost (the run goes on)."""
+        """The plant if it ended, or any process that ended before step 0 or refusing its
+        parameters (a start-up refusal); any other process that ended is started again
+        with --respawn (run_graph._respawn, as the one-axis run does), else lost (the run
+        goes on while the plant lands the model)."""
         gone = {x["process"] for x in self.lost}
+        again = False
         for p in self.procs:
             if p.poll() is None or p.name in gone:
                 continue
-            if p is self.procs[0] or self.step < 0:
+            if p is self.procs[0] or self.step < 0 or p.returncode == EXIT_REFUSED:
                 return p
+            if self.restarts is not None:
+                again = True
+                continue
             self.lost.append(
                 {"process": p.name, "exit_code": p.returncode, "at_step": self.step, "restarts": 0}
             )
@@ -411,6 +434,8 @@ class _Watch:
                 "lands the model (its command watchdog), the run ends once it has",
                 file=sys.stderr,
             )
+        if again and self.restarts is not None:
+            _respawn(self.procs, None, True, self.restarts, self.lost, self.step)
         return None
 
     def run(self, stall_s: float, spin: Callable[[float], None]) -> NodeProcess | str | None:
@@ -438,10 +463,11 @@ class _Watch:
         """`graph` of the JSON: steps, wall time, the rate and the CPU (module docstring)."""
         (t0, cpu0), (t1, cpu1) = self.cpu0, self.cpu
         cpu: dict[str, float | None] = {}
+        again = self.restarts or {}
         for name, c in cpu1.items():  # from step 0 to the end: the share of one CPU
             c0 = cpu0.get(name)
-            cpu[name] = None
-            if c is not None and c0 is not None and t1 > t0:
+            cpu[name] = None  # also for a process started again: not the same process
+            if c is not None and c0 is not None and t1 > t0 and not again.get(name):
                 cpu[name] = round(100.0 * (c - c0) / (t1 - t0), 1)
         # The rate from the states' own stamps (the plant's wall clock at each step).
         first, last = self.states.get(self.first), self.states.get(self.step)
@@ -505,7 +531,7 @@ def _run_graph(
 
         procs = [NodeProcess(n, argv, (logs / f"{n}.log").open("w")) for n, argv in cmds]
         n = round(float(args.duration) / _num(values["control_period"]))
-        watch = _Watch(monitor, procs, n, bool(getattr(args, "rig", None)))
+        watch = _Watch(monitor, procs, n, bool(getattr(args, "rig", None)), bool(args.respawn))
         try:
             if recording is not None:  # its readiness holds the plant's step 0 until it matched
                 watch.measured.append(
@@ -537,6 +563,8 @@ def _run_graph(
         monitor_trace_lost=monitor.trace.lost_text() or None,
         exit_codes={p.name: p.returncode for p in procs},
     )
+    if watch.restarts is not None:  # --respawn: who was started again, where it rejoined
+        graph.update(_restarted(watch.restarts, monitor.diagnostics))
     if recording is None:
         return _judge(args, values, monitor, graph)
     return _judge_recorded(args, values, monitor, graph, recording)
