@@ -25,6 +25,7 @@ from conftest import child_processes
 __all__ = ["FORGER", "STOPPED_S", "Forgery", "MsbsRun", "ProbeThread", "wait_for"]
 
 STOPPED_S = 3.0  # no new step this long: the run ended (ProbeThread.flood)
+TAIL = 3  # ProbeThread.flood's last messages, 20 ms apart
 FORGER = Path(__file__).with_name("forger.py")
 
 
@@ -109,6 +110,10 @@ class MsbsRun:
         verdict = self.out.get("verdict") or {}
         return json.dumps(verdict.get("failures", []))
 
+    def failure_kinds(self) -> set[str]:
+        """The kinds of the verdict's failures of the JSON."""
+        return {f["kind"] for f in (self.out.get("verdict") or {}).get("failures", [])}
+
 
 class ProbeThread:
     """A probe node's thread: `once()` (a subclass's: take or spin what the probe watches)
@@ -151,12 +156,19 @@ class ProbeThread:
         self, publish: Callable[[Any], None], make: Callable[[int], Any], until: Callable[[], bool]
     ) -> int:
         """Publish make(i) with `publish` at about 1 kHz until until(), or until the plant's
-        steps stopped for STOPPED_S (the run ended); the count sent."""
+        steps stopped for STOPPED_S (the run ended); after until(), TAIL more 20 ms apart:
+        a reader counts a lost message only when a later one shows the gap in the sequence
+        numbers, and a stall of the plant's process just as the flood ends could otherwise
+        lose the last ones uncounted. The count sent."""
         n = 0
         while not until() and time.monotonic() - self.step_at < STOPPED_S:
             publish(make(n))
             n += 1
             time.sleep(0.001)  # pacing of the injected stream, not a wait for a condition
+        for _ in range(TAIL if until() else 0):
+            time.sleep(0.02)  # pacing, as above
+            publish(make(n))
+            n += 1
         return n
 
     def stop(self) -> None:

@@ -45,7 +45,9 @@ from msbs_graph import middleware
 pytestmark = pytest.mark.slow
 
 U_MAX = 110.0
-AHEAD = 50  # a second writer's step index, ahead of the probe's newest (_rogue_command)
+# A second writer's step index, ahead of the probe's newest (_rogue_command): more than a
+# loaded machine's probe lags the plant, so that one the guard took would be applied.
+AHEAD = 500
 # The plant side's hold in these runs: 0.1 s, not the default 25 ms, so that a loaded
 # machine's stall of a healthy controller (separate processes: tens of ms) is not taken
 # for the fault; the 0.3 s freeze still outlasts hold and ramp.
@@ -482,8 +484,7 @@ def test_a_second_writer_never_reaches_the_coil(
     # loaded machine may still stall the healthy controller of separate processes past
     # the hold: then the plant's own watchdog lands the model, never anything the rogue
     # sent; a full loaded suite saw that once.)
-    kinds = {f["kind"] for f in run.summary["verdict"]["failures"]}
-    assert "node_lost" not in kinds, run.failures()
+    assert "node_lost" not in run.failure_kinds(), run.failures()
     if plant["estopped"] == "true":
         assert "command watchdog" in plant["estop_reason"], plant["estop_reason"]
 
@@ -613,7 +614,7 @@ def _no_failure_of_the_forgery(run: Run, near: np.ndarray) -> None:
         return
     st = run.states()
     assert np.all(st["in_gap"][near]), "the rod left the gap while it was forged"
-    kinds = {f["kind"] for f in run.summary.get("verdict", {}).get("failures", [])}
+    kinds = run.failure_kinds()
     allowed = {"late_commands", "safe_state", "estop", "left_gap"}
     assert run.code in (1, 3) and kinds <= allowed, run.failures()
     assert run.code == 3 or "the bag lost messages" in run.err, run.err[-3000:]

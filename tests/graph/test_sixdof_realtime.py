@@ -30,7 +30,8 @@ final report in the run's JSON:
 - `msbs estop` (the operator's command) holds 0 V on all ten coils against a second writer
   until the run ends.
 - a forged estimate of 1e6 N on x and on y (tests/forger.py estimate6, a process of its own
-  above the loop, for C1's next sample before the estimator's own; estimate_axes=all) is
+  above the loop, for the sample 10 ahead of C1's newest, before the estimator's own;
+  estimate_axes=all) is
   refused: counted in the controller's report, never a coil at its 110 V, the run held.
 
 Each run is a `msbs run` process of its own on this session's domain (tests/conftest.py),
@@ -66,7 +67,9 @@ KILL_STEP = 100  # the killed and frozen controller cases make their fault at th
 FREEZE_S = 0.3  # the frozen controller's stop: longer than command_hold and the ramp
 COILS = 10
 U_MAX = 110.0  # every coil's chopper limit (the presets'): the second writer's voltage
-AHEAD = 50  # the second writer's step index, ahead of the probe's newest (Probe.flood_coils)
+# The second writer's step index, ahead of the probe's newest (Probe.flood_coils): more than
+# a loaded machine's probe lags the plant, so that one the guard took would be applied.
+AHEAD = 500
 VERDICT_FAILED = 3
 
 
@@ -95,9 +98,6 @@ class Run(MsbsRun):
 
     def failures(self) -> str:
         return self.verdict_failures()
-
-    def failure_kinds(self) -> set[str]:
-        return {f["kind"] for f in (self.out.get("verdict") or {}).get("failures", [])}
 
 
 class Probe(ProbeThread):
@@ -431,7 +431,7 @@ def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Pro
     near = u[max(forgery.first - first, 0) : forgery.last - first + 200]
     assert len(near) > 100, (first, len(u), forgery.said())
     assert float(np.abs(near).max()) < U_MAX, (float(np.abs(near).max()), forgery.said())
-    gap = [probe.in_gap[k] for k in range(max(forgery.first, first), forgery.last + 200)]
+    gap = [probe.in_gap.get(k, False) for k in range(max(forgery.first, first), forgery.last + 200)]
     assert all(gap), "the rod left the gap while it was forged"
     assert "node_lost" not in run.failure_kinds(), run.failures()
     peak = float(np.abs(near).max())

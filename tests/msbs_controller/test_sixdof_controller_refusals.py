@@ -45,3 +45,37 @@ def test_a_refused_estimate_makes_the_window_warn_and_is_named(ros_context: Any)
         assert level == OK, (level, text)
     finally:
         node.destroy_node()
+
+
+def test_the_counts_go_on_across_a_rebuild(ros_context: Any) -> None:
+    # A parameter change or a late joiner rebuilds the controller: the run's refusals,
+    # the report's per-window count and the last refusal in words carry on.
+    params = {"preset": "paper-sim", "lockstep": True, "estimate_axes": "all"}
+    node = SixDofControllerNode(
+        node_name="controller_rebuilt",
+        context=ros_context,
+        parameter_overrides=graph.overrides(params),
+    )
+    try:
+        cur = [0.0] * 10
+        node.answered_k = 0
+        for _ in range(2):
+            node.ctl.update(POSE, cur, [0.0, 1e6, 0.0, 0.0, 0.0])
+        assert node.report()[0] == WARN
+        node.lockstep_restart(5)
+        assert node.report()[:2] == (OK, "controlling")  # none since the last report
+        # x and y refused in one cycle count once; then an x outside the gap.
+        node.ctl.update(POSE, cur, [1e6, 1e6, 0.0, 0.0, 0.0])
+        node.ctl.update([0.3, *POSE[1:]], cur)
+        level, text, fields = node.report()
+        assert level == WARN and text.startswith("refused 1 compensations, 1 positions"), text
+        assert fields["compensation_refusals"] == 3 and fields["out_of_range_positions"] == 1
+        node.lockstep_restart(9)
+        node.ctl.update([0.3, *POSE[1:]], cur)
+        level, text, fields = node.report()
+        assert level == WARN and "1 positions: position 0.3 m" in text, text
+        assert fields["out_of_range_positions"] == 2 and fields["last_refusal"].startswith(
+            "position 0.3 m"
+        )
+    finally:
+        node.destroy_node()

@@ -220,6 +220,10 @@ class SixDofControllerNode(LoopNode):
         old = self.ctl
         self.ctl = build_controller(self.values)
         _carry(old.reference, self.ctl.reference, k)
+        # The run's counts go on (the report's per-window refusals and the final counts).
+        for key, n in old.counts.items():
+            self.ctl.counts[key] += n
+        self.ctl.refusal = old.refusal
         if old.estopped:
             self.ctl.estop()
 
@@ -272,10 +276,12 @@ class SixDofControllerNode(LoopNode):
             "last_refusal": self.ctl.refusal,
             **sequence_fields(self.seq),
         }
-        # Refusals since the last report (a rebuilt controller counts from 0 again).
+        # Refusals since the last report (a rebuilt controller carries the counts on).
         seen = (self.ctl.counts[COMPENSATION_REFUSED], self.ctl.counts[OUT_OF_RANGE])
-        new = [n - w if n >= w else n for n, w in zip(seen, self._refusals_seen, strict=True)]
+        new = [n - w for n, w in zip(seen, self._refusals_seen, strict=True)]
         self._refusals_seen = seen
+        if any(new):  # logged when what it refuses changes, as the one-axis node's
+            self.note("refused", self.ctl.refusal, f"refused: {self.ctl.refusal}", WARN)
         if self.plant_latch.estopped:
             return ERROR, "the plant is e-stopped: 0 V until /plant/rearm", fields
         if self.ctl.estopped:

@@ -273,6 +273,7 @@ class SixDofController:
             OUT_OF_RANGE: 0,
         }
         self.refusal = ""
+        self._x_out_of_range = 0  # the x controller's count at the last look
         self.last: Allocation | None = None
         # The lift-off reference (msbs.sixdof.support), None when the rod starts held.
         self.reference: LiftReference | None = None
@@ -343,8 +344,10 @@ class SixDofController:
             self.counts[COMPENSATION_REFUSED] += 1
             self.refusal = self.x.refusal
         if xc.safe_output:  # an invalid sample (ok is False) is always refused here
-            if self.x.counts[OUT_OF_RANGE] != self.counts[OUT_OF_RANGE]:
-                self.counts[OUT_OF_RANGE] = self.x.counts[OUT_OF_RANGE]
+            oor = self.x.counts[OUT_OF_RANGE]
+            if oor != self._x_out_of_range:  # x refused a position outside the gap
+                self.counts[OUT_OF_RANGE] += oor - self._x_out_of_range
+                self._x_out_of_range = oor
                 self.refusal = self.x.refusal
             return self.safe(xc.status)
         if self._was_safe:
