@@ -212,129 +212,115 @@ def landing(u: np.ndarray, after: int) -> tuple[int, int, int]:
     return h, j + 1, zero
 
 
+def _faulted_run(
+    tmp_path: Path, probe: Probe, fault: Callable[[int], None], *args: str, duration: float
+) -> tuple[Run, int]:
+    """A 1 kHz `--compose pairs` run (module docstring) whose control process gets
+    `fault(pid)` at the probe's step KILL_STEP: early (0.1 s in), since the separate control
+    process on this 2-vCPU machine may lose the rod later on its own (late commands), and
+    what is judged is the plant's landing once its controller is gone, not the hold before.
+    The run finished, checked to have failed its verdict on the e-stop and the watchdog;
+    and the probe's step at the fault."""
+    run = Run(
+        tmp_path,
+        *("--scenario", "square", "--compose", "pairs", "--late-limit", "100", *RATE_1KHZ),
+        *args,
+        duration=duration,
+    )
+    try:
+        probe.at_step(KILL_STEP)
+        at = probe.step
+        fault(run.pid_of("sixdof_controller"))
+    finally:
+        run.finish()
+    assert run.code == VERDICT_FAILED, run.err[-4000:]
+    failures = run.failures()
+    assert "e-stop" in failures and "watchdog" in failures, failures
+    guard = run.guard
+    assert guard["estopped"] == "true" and guard["watchdog_trips"] == "1", guard
+    assert "command watchdog" in guard["estop_reason"], guard
+    assert run.graph["compose"] == "pairs", run.graph
+    return run, at
+
+
+def _landed(run: Run, probe: Probe, at: int) -> tuple[int, int, int]:
+    """The plant's landing after the fault at the probe's step `at` (`landing`, bounded:
+    held at most `command_hold`, the ramp, 0 V to the end), as the plant's steps: (first
+    held, first of the ramp, first at 0 V). State k + 1 carries the voltages applied over
+    period k (the guard's, per step)."""
+    first, u = probe.voltages()
+    assert first + len(u) >= run.graph["steps"] - 1, (first, len(u), run.graph["steps"])
+    try:
+        held, ramp, zero = landing(u, at - HOLD_STEPS - first)
+    except AssertionError as e:  # say when the plant latched, against the fault
+        raise AssertionError(
+            f"{e} (the probe's steps from {first}; the fault at step {at}; "
+            f"the plant: {run.guard['estop_reason']!r})"
+        ) from e
+    assert zero - held <= HOLD_STEPS + RAMP_STEPS + 4
+    print(f"the fault at the probe's step {at}: held from {first + held}, ramp "
+          f"{first + ramp}, 0 V {first + zero}")  # fmt: skip
+    return first + held, first + ramp, first + zero
+
+
+def _kill(pid: int) -> None:
+    os.kill(pid, signal.SIGKILL)
+
+
+def _freeze(pid: int) -> None:
+    """Stop the process for FREEZE_S, then let it go on."""
+    os.kill(pid, signal.SIGSTOP)
+    t0 = time.monotonic()
+    try:
+        wait_for(lambda: time.monotonic() - t0 >= FREEZE_S, FREEZE_S + 5, "the freeze")
+    finally:
+        os.kill(pid, signal.SIGCONT)
+
+
 @retried_on_host_stall()
 def test_a_killed_controller_lands_the_model_and_the_run_names_it(
     tmp_path: Path, probe: Probe
 ) -> None:
     # 6 s: on a loaded host the probe lags the plant; the runner ends the run about a
     # second after the plant latched anyway.
-    run = Run(
-        tmp_path,
-        *("--scenario", "square", "--compose", "pairs", "--late-limit", "100", *RATE_1KHZ),
-        duration=6.0,
-    )
-    try:
-        # Early (0.1 s in): the separate control process on this 2-vCPU machine may lose
-        # the rod later on its own (late commands), and what is judged here is the
-        # plant's landing once its controller is gone, not the hold before.
-        probe.at_step(KILL_STEP)
-        killed_at = probe.step
-        os.kill(run.pid_of("sixdof_controller"), signal.SIGKILL)
-    finally:
-        run.finish()
-    assert run.code == VERDICT_FAILED, run.err[-4000:]
-    failures = run.failures()
-    assert "e-stop" in failures and "watchdog" in failures, failures
-    assert "disturbance_estimator+controller exited with -9" in failures, failures
-    guard = run.guard
-    assert guard["estopped"] == "true" and guard["watchdog_trips"] == "1", guard
-    assert "command watchdog" in guard["estop_reason"], guard
-    graph = run.graph
-    assert graph["compose"] == "pairs", graph
-    assert [x["process"] for x in graph["lost_nodes"]] == ["disturbance_estimator+controller"]
-    # State k + 1 carries the voltages applied over period k (the guard's, per step).
-    first, u = probe.voltages()
-    assert first + len(u) >= graph["steps"] - 1, (first, len(u), graph["steps"])
-    try:
-        held, ramp, zero = landing(u, killed_at - HOLD_STEPS - first)
-    except AssertionError as e:  # say when the plant latched, against the kill
-        raise AssertionError(
-            f"{e} (the probe's steps from {first}; killed at step {killed_at}; "
-            f"the plant: {guard['estop_reason']!r})"
-        ) from e
-    assert zero - held <= HOLD_STEPS + RAMP_STEPS + 4
-    print(f"killed at the probe's step {killed_at}: held from {held}, ramp {ramp}, 0 V {zero}")
+    run, killed_at = _faulted_run(tmp_path, probe, _kill, duration=6.0)
+    assert "disturbance_estimator+controller exited with -9" in run.failures()
+    assert [x["process"] for x in run.graph["lost_nodes"]] == ["disturbance_estimator+controller"]
+    _landed(run, probe, killed_at)
 
 
 @retried_on_host_stall()
 def test_a_killed_controller_is_started_again_and_follows_the_latch(
     tmp_path: Path, probe: Probe
 ) -> None:
-    # --respawn (pairs): the plant lands the model while the control process starts again
-    # (its imports and warm-up take seconds); 10 s, so that it runs a while after.
-    run = Run(
-        tmp_path,
-        *("--scenario", "square", "--respawn", "--late-limit", "100", *RATE_1KHZ),
-        duration=10.0,
-    )
-    try:
-        probe.at_step(KILL_STEP)
-        killed_at = probe.step
-        os.kill(run.pid_of("sixdof_controller"), signal.SIGKILL)
-    finally:
-        run.finish()
-    assert run.code == VERDICT_FAILED, run.err[-4000:]
-    failures = run.failures()
-    assert "e-stop" in failures and "watchdog" in failures, failures
+    # --respawn: the plant lands the model while the control process starts again (its
+    # imports and warm-up take seconds); 10 s, so that it runs a while after.
+    run, killed_at = _faulted_run(tmp_path, probe, _kill, "--respawn", duration=10.0)
     graph = run.graph
-    assert graph["compose"] == "pairs", graph
     assert graph["restarts"] == {"disturbance_estimator+controller": 1}, graph
-    assert graph["lost_nodes"] == [] and "node_lost" not in run.failure_kinds(), failures
+    assert graph["lost_nodes"] == [] and "node_lost" not in run.failure_kinds(), run.failures()
     assert graph["exit_codes"]["disturbance_estimator+controller"] == 0, graph["exit_codes"]
     assert "starting it again (restart 1" in run.err, run.err[-3000:]
     # Started again, it joined the run late and came up following the plant's latch.
     assert "controller" in graph["rejoined_at_step"], graph
     assert graph["controller"]["estopped"] == "true", graph["controller"]
     # So the coils: the landing, then 0 V to the end, the new controller's commands held.
-    first, u = probe.voltages()
-    held, _, zero = landing(u, killed_at - HOLD_STEPS - first)
-    assert zero - held <= HOLD_STEPS + RAMP_STEPS + 4
+    _landed(run, probe, killed_at)
     assert int(run.guard["held_commands"]) > 0, run.guard
-    print(f"killed at {killed_at}, 0 V from {first + zero}, rejoined {graph['rejoined_at_step']}")
 
 
 @retried_on_host_stall()
 def test_a_frozen_controller_is_held_then_ramped_and_latched(tmp_path: Path, probe: Probe) -> None:
-    run = Run(
-        tmp_path,
-        *("--scenario", "square", "--compose", "pairs", "--late-limit", "100", *RATE_1KHZ),
-        duration=6.0,
-    )
-    try:
-        probe.at_step(KILL_STEP)  # early, as the killed case's (its comment)
-        pid = run.pid_of("sixdof_controller")
-        os.kill(pid, signal.SIGSTOP)
-        frozen_at, t0 = probe.step, time.monotonic()
-        try:
-            wait_for(lambda: time.monotonic() - t0 >= FREEZE_S, FREEZE_S + 5, "the freeze")
-        finally:
-            os.kill(pid, signal.SIGCONT)
-    finally:
-        run.finish()
-    assert run.code == VERDICT_FAILED, run.err[-4000:]
-    failures = run.failures()
-    assert "e-stop" in failures and "watchdog" in failures, failures
+    run, frozen_at = _faulted_run(tmp_path, probe, _freeze, duration=6.0)
     # Stopped, not lost: the control process came back and ran to the end.
-    assert "node_lost" not in run.failure_kinds(), failures
+    assert "node_lost" not in run.failure_kinds(), run.failures()
     assert run.graph["lost_nodes"] == [], run.graph
-    guard = run.guard
-    assert guard["estopped"] == "true" and guard["watchdog_trips"] == "1", guard
-    assert "command watchdog" in guard["estop_reason"], guard
     # The controller's commands after the thaw reach the plant and are held there, never
     # applied: the latch holds every coil at 0 V to the end (`landing` checks the tail).
-    assert int(guard["held_commands"]) > 0, guard
-    first, u = probe.voltages()
-    try:
-        held, ramp, zero = landing(u, frozen_at - HOLD_STEPS - first)
-    except AssertionError as e:
-        raise AssertionError(
-            f"{e} (the probe's steps from {first}; stopped at step {frozen_at}; "
-            f"the plant: {guard['estop_reason']!r})"
-        ) from e
-    assert zero - held <= HOLD_STEPS + RAMP_STEPS + 4
+    assert int(run.guard["held_commands"]) > 0, run.guard
+    _, _, zero = _landed(run, probe, frozen_at)
     latched = run.latched_at()
-    assert abs(latched - (first + zero)) <= 2, (latched, first + zero)
-    print(f"stopped at the probe's step {frozen_at}: held from {held}, ramp {ramp}, 0 V {zero}")
+    assert abs(latched - zero) <= 2, (latched, zero)
 
 
 @pytest.mark.parametrize(

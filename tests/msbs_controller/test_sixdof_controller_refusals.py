@@ -16,13 +16,16 @@ from msbs_graph.loop_node import OK, WARN
 POSE = [0.1205, 1e-4, 0.0, 0.0, 0.0]
 
 
-def test_a_refused_estimate_makes_the_window_warn_and_is_named(ros_context: Any) -> None:
+def _node(ros_context: Any, name: str) -> SixDofControllerNode:
+    """A 6-DOF controller node with an estimate on every axis (estimate_axes=all)."""
     params = {"preset": "paper-sim", "lockstep": True, "estimate_axes": "all"}
-    node = SixDofControllerNode(
-        node_name="controller_refusals",
-        context=ros_context,
-        parameter_overrides=graph.overrides(params),
+    return SixDofControllerNode(
+        node_name=name, context=ros_context, parameter_overrides=graph.overrides(params)
     )
+
+
+def test_a_refused_estimate_makes_the_window_warn_and_is_named(ros_context: Any) -> None:
+    node = _node(ros_context, "controller_refusals")
     try:
         cur = [0.0] * 10
         node.ctl.update(POSE, cur, [0.0, 0.01, 0.0, 0.0, 0.0])
@@ -50,12 +53,7 @@ def test_a_refused_estimate_makes_the_window_warn_and_is_named(ros_context: Any)
 def test_the_counts_go_on_across_a_rebuild(ros_context: Any) -> None:
     # A parameter change or a late joiner rebuilds the controller: the run's refusals,
     # the report's per-window count and the last refusal in words carry on.
-    params = {"preset": "paper-sim", "lockstep": True, "estimate_axes": "all"}
-    node = SixDofControllerNode(
-        node_name="controller_rebuilt",
-        context=ros_context,
-        parameter_overrides=graph.overrides(params),
-    )
+    node = _node(ros_context, "controller_rebuilt")
     try:
         cur = [0.0] * 10
         node.answered_k = 0
