@@ -293,9 +293,11 @@ def test_a_killed_controller_lands_the_model_and_the_run_names_it(
 def test_a_killed_controller_is_started_again_and_follows_the_latch(
     tmp_path: Path, probe: Probe
 ) -> None:
-    # --respawn: the plant lands the model while the control process starts again (its
-    # imports and warm-up take seconds); 10 s, so that it runs a while after.
-    run, killed_at = _faulted_run(tmp_path, probe, _kill, "--respawn", duration=10.0)
+    # --respawn: the plant lands the model while the control process starts again. Its
+    # imports and warm-up took 2.75 s here quiet, 12.7-14 s under DEVELOPERS.md's load
+    # (where the plant ran at 788 Hz: 10 s of steps ended just as it came up); 25 s, so
+    # that it runs a while after either way.
+    run, killed_at = _faulted_run(tmp_path, probe, _kill, "--respawn", duration=25.0)
     graph = run.graph
     assert graph["restarts"] == {"disturbance_estimator+controller": 1}, graph
     assert graph["lost_nodes"] == [] and "node_lost" not in run.failure_kinds(), run.failures()
@@ -367,11 +369,16 @@ def test_an_estop_holds_every_coil_at_zero_volts_against_a_second_writer(
 ) -> None:
     exe = shutil.which("msbs")
     assert exe, "msbs is not on PATH (run the tests through scripts/in-env)"
-    run = Run(tmp_path, "--scenario", "square", "--late-limit", "100", duration=6.0)
+    # 20 s: under DEVELOPERS.md's load `msbs estop` took 7.4 s to start (rclpy's import
+    # and init) before it asked, and a 6 s run had ended by then.
+    run = Run(tmp_path, "--scenario", "square", "--late-limit", "100", duration=20.0)
     try:
         probe.at_step(1000)
-        # The operator's e-stop, from outside (it joins the run's domain: the session's).
-        estop = subprocess.run([exe, "estop"], capture_output=True, text=True, timeout=120)
+        # The operator's e-stop, from outside (it joins the run's domain: the session's);
+        # --wait is a bound, not a pause.
+        estop = subprocess.run(
+            [exe, "estop", "--wait", "60"], capture_output=True, text=True, timeout=120
+        )
         assert estop.returncode == 0, estop.stdout + estop.stderr
         latched_seen, t0 = probe.step, time.monotonic()
         sent = probe.flood_coils(
