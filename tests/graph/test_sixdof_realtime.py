@@ -376,10 +376,15 @@ def test_an_estop_holds_every_coil_at_zero_volts_against_a_second_writer(
         probe.at_step(1000)
         # The operator's e-stop, from outside (it joins the run's domain: the session's);
         # --wait is a bound, not a pause.
+        asked = probe.step
         estop = subprocess.run(
             [exe, "estop", "--wait", "60"], capture_output=True, text=True, timeout=120
         )
-        assert estop.returncode == 0, estop.stdout + estop.stderr
+        # Said on failure: whether the run was still stepping when it gave up.
+        assert estop.returncode == 0, (
+            f"{estop.stdout}{estop.stderr} (asked at the probe's step {asked}; its newest "
+            f"{probe.step}, {time.monotonic() - probe.step_at:.1f} s before the answer)"
+        )
         latched_seen, t0 = probe.step, time.monotonic()
         sent = probe.flood_coils(
             30.0,
