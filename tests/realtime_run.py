@@ -105,14 +105,16 @@ class MsbsRun:
         assert len(found) == 1, child_processes(self.proc.pid)
         return found[0]
 
+    def _failures(self) -> list[dict[str, Any]]:
+        return list((self.out.get("verdict") or {}).get("failures", []))
+
     def verdict_failures(self) -> str:
         """The verdict's failures of the JSON, as JSON text (to search and to print)."""
-        verdict = self.out.get("verdict") or {}
-        return json.dumps(verdict.get("failures", []))
+        return json.dumps(self._failures())
 
     def failure_kinds(self) -> set[str]:
         """The kinds of the verdict's failures of the JSON."""
-        return {f["kind"] for f in (self.out.get("verdict") or {}).get("failures", [])}
+        return {f["kind"] for f in self._failures()}
 
 
 class ProbeThread:

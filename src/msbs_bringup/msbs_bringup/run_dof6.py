@@ -28,9 +28,9 @@ refused option or parameter (including a node's start-up refusal: its line is pr
 the loop lost the rod (named on stderr; in real time also the verdict's failures: the
 plant's e-stop, its safe policy, a lost node, late commands). Refused: --respawn with
 --compose all (the loop is one process there: the plant's, never started again; real time
-restarts as lockstep does, run_dof6_realtime), --rig with --lockstep (on a rig the run is real time:
-run_dof6_realtime), and --compose other than none with --lockstep (real time takes all,
-pairs and none).
+restarts as lockstep does, run_dof6_realtime), --rig with --lockstep (on a rig the run is
+real time: run_dof6_realtime), and --compose other than none with --lockstep (real time
+takes all, pairs and none).
 
 `--write-params FILE` writes the run's nodes' every parameter for these settings as a ros2
 parameter file (one section per node, each value with its unit and range: the one-axis
