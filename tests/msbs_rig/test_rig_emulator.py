@@ -499,7 +499,12 @@ def test_a_rearm_in_a_command_older_than_the_hold_clears_the_latch_but_never_app
                 k = run.emu.plant.k
                 assert wait_until(lambda: run.emu.plant.k > k + 1, 30.0)
             return False
-        return True
+        # Re-armed, it drops the samples it is late for, as a host catching up must: it
+        # answers none more than half the hold old. It answered its backlog in order, and
+        # its first command in time came exactly at the hold's edge (100 periods late,
+        # measured in 3 of 3 runs, at period 475-483), so one period more of delay landed
+        # the rod: CI's "ramped at [485]", with 0 stalls of 5 ms.
+        return not rearmed or run.emu.plant.k - s.step <= hold // 2
 
     with rig_and_host(
         {"sample_timeout": 0.5},  # late polls here do not make the host send 0 V (stale)
