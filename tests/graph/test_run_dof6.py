@@ -10,11 +10,16 @@ it, which must not leak into this test process.
 from __future__ import annotations
 
 import json
+import os
+import re
 import shutil
+import signal
 import subprocess
+from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import child_processes, unclean_exits, wait_until
 
 from msbs_report.verdict import EXIT_OK, EXIT_REFUSED
 
@@ -42,7 +47,7 @@ def _graph_and_offline(*case: str) -> tuple[dict[str, Any], dict[str, Any]]:
     assert sim.returncode == EXIT_OK, sim.stderr[-2000:]
     offline: dict[str, Any] = json.loads(sim.stdout)
     info = graph["graph"]
-    assert set(info["exit_codes"].values()) == {0}, info
+    assert unclean_exits(info) == {}, info
     print(f"msbs run {' '.join(case)} --lockstep: {info['steps']} steps in {info['wall_s']:.1f} s")
     keys = (set(graph) | set(offline)) - OWN
     differ = {k: (graph.get(k), offline.get(k)) for k in keys if graph.get(k) != offline.get(k)}
@@ -102,3 +107,75 @@ def test_run_dof6_gives_the_support_to_the_plant_and_the_lift_to_the_controller(
     lines = {line.split()[0].rsplit("/", 1)[-1]: line for line in ran.stdout.splitlines()}
     assert "-p support:=edges" in lines["sixdof_plant_sim"], lines
     assert "-p lift_time:=0.8" in lines["sixdof_controller"], lines
+
+
+def _stopped_in_teardown(tmp_path: Path) -> tuple[int, str, str, bool]:
+    """One lockstep run whose plant is stopped (SIGSTOP) the moment its log says its final
+    report was acknowledged (msbs_graph.shutdown.final_report's last line): a teardown
+    that hangs, as the CI run's did. The exit code, stdout, stderr, and whether the stop
+    came in time (the plant was still running when it came)."""
+    exe = shutil.which("msbs")
+    assert exe, "msbs is not on PATH (run the tests through scripts/in-env)"
+    tmp_path.mkdir()
+    out, err = tmp_path / "out.json", tmp_path / "err.txt"
+    argv = [exe, "run", "--dof", "6", "--lockstep", "--duration", "0.3", "--json"]
+    with out.open("w") as o, err.open("w") as e:
+        run = subprocess.Popen(argv, stdout=o, stderr=e, start_new_session=True)
+    try:
+        said = re.compile(r"node logs in (\S+)")
+        assert wait_until(lambda: said.search(err.read_text()) is not None, 120.0), err.read_text()[
+            -2000:
+        ]
+        match = said.search(err.read_text())
+        assert match is not None
+        log = Path(match.group(1)) / "plant.log"
+
+        def plant() -> int | None:
+            pids = [p for p, cmd in child_processes(run.pid).items() if "sixdof_plant_sim" in cmd]
+            return pids[0] if pids else None
+
+        assert wait_until(lambda: plant() is not None, 120.0), "no plant process"
+        pid = plant()
+        assert pid is not None
+        done = "shutting down; sent:"
+        assert wait_until(lambda: log.exists() and done in log.read_text(), 120.0, 0.001), (
+            log.read_text()[-2000:] if log.exists() else "no plant log"
+        )
+        try:
+            os.kill(pid, signal.SIGSTOP)
+            in_time = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except (ProcessLookupError, FileNotFoundError):
+            in_time = False
+        code = run.wait(timeout=120)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.wait()
+    return code, out.read_text(), err.read_text(), in_time
+
+
+def test_a_plant_stuck_in_its_teardown_after_its_final_report_does_not_fail_the_run(
+    tmp_path: Path,
+) -> None:
+    """A CI run saw the 6-DOF plant hang in rclpy's destroy_node (the middleware's teardown)
+    after its final report; its faulthandler ended it with exit code 1 (msbs.runtime.stacks)
+    and the run exited 1 with every result in, where the one-axis runner says so and does
+    not fail the run. Now the 6-DOF runner applies the same rule: the plant, stopped where
+    that hang was and killed by the runner, is named on stderr and in the graph's
+    `teardown_exit_codes`, and the run exits 0 with its JSON whole. The stop must land in
+    the 0.35 s teardown: a plant already gone when it came is tried again, and said."""
+    missed = 0
+    for attempt in range(3):
+        code, out, err, in_time = _stopped_in_teardown(tmp_path / f"attempt-{attempt}")
+        if in_time:
+            break
+        missed += 1
+    assert missed < 3, f"the plant had finished its teardown before the stop, 3 times: {err}"
+    assert code == EXIT_OK, err[-3000:]
+    graph = json.loads(out)
+    info = graph["graph"]
+    assert info["teardown_exit_codes"] == {"plant": -signal.SIGKILL}, info
+    assert info["exit_codes"]["plant"] == -signal.SIGKILL and unclean_exits(info) == {}, info
+    assert "plant exited with -9 after its final report: its teardown failed or hung" in err
+    assert "did not stop on SIGINT or SIGTERM and was killed" in err  # where it was, too
+    assert info["steps"] == 600 and graph["axes"]["x"]["held_in_gap"], graph

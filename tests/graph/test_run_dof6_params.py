@@ -18,6 +18,7 @@ from typing import Any
 
 import pytest
 import yaml
+from conftest import unclean_exits
 
 from msbs_report.verdict import EXIT_OK, EXIT_REFUSED
 
@@ -67,7 +68,7 @@ def test_a_written_sixdof_params_file_runs_what_its_set_values_run(tmp_path: Pat
     offline = _json("sim", "--dof", "6", *CASE, *DURATION)
     info = from_file["graph"]
     print(f"--params-file: {info['steps']} steps in {info['wall_s']:.1f} s")
-    assert info["steps"] == 2400 and set(info["exit_codes"].values()) == {0}, info
+    assert info["steps"] == 2400 and unclean_exits(info) == {}, info
     # The file names its case (scenario y-step, controller dfcf) as the options did.
     mine = {k: v for k, v in from_file.items() if k not in OWN}
     assert mine == {k: v for k, v in from_set.items() if k not in OWN}

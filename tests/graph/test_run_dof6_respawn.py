@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import unclean_exits
 from realtime_run import MsbsRun, wait_for
 
 from msbs_graph import middleware
@@ -97,7 +98,7 @@ def test_killed_sixdof_estimator_and_controller_restart_rejoin_and_the_run_holds
     assert f"disturbance_estimator {again}{first})" in err
     assert f"controller {again}{first + 1})" in err
     assert graph["steps"] == 4000 and out["lost"] is None and out["held_in_gap"], out
-    assert set(graph["exit_codes"].values()) == {0}, graph
+    assert unclean_exits(graph) == {}, graph
 
 
 @pytest.mark.parametrize(

@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import unclean_exits
 from host_witness import retried_on_host_stall
 from realtime_run import Forgery, MsbsRun, ProbeThread, wait_for
 
@@ -301,7 +302,7 @@ def test_a_killed_controller_is_started_again_and_follows_the_latch(
     graph = run.graph
     assert graph["restarts"] == {"disturbance_estimator+controller": 1}, graph
     assert graph["lost_nodes"] == [] and "node_lost" not in run.failure_kinds(), run.failures()
-    assert graph["exit_codes"]["disturbance_estimator+controller"] == 0, graph["exit_codes"]
+    assert "disturbance_estimator+controller" not in unclean_exits(graph), graph["exit_codes"]
     assert "starting it again (restart 1" in run.err, run.err[-3000:]
     # Started again, it joined the run late and came up following the plant's latch.
     assert "controller" in graph["rejoined_at_step"], graph

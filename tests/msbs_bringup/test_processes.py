@@ -9,6 +9,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from conftest import wait_until
@@ -93,17 +94,45 @@ def _ended(name: str, code: int) -> NodeProcess:
 def test_only_a_process_that_failed_after_giving_the_run_everything_is_a_teardown_failure(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    from msbs_bringup.run_graph import _failed_teardowns
+    from msbs_bringup.processes import failed_teardowns
 
     balance = _ended("balance", 1)  # stopped, final report in: its teardown hung
     loop = _ended("disturbance_estimator+controller", -9)  # one member's report missing
     crashed = _ended("ccd_sensor", 1)  # exited before the stop: a failure of the run
     stopped = [balance, loop]
     monitor = _Monitor({"balance", "disturbance_estimator", "ccd_sensor"})
-    out = _failed_teardowns([balance, loop, crashed], stopped, monitor, None)  # type: ignore[arg-type]
+    out = failed_teardowns([balance, loop, crashed], stopped, monitor.has_final_report, None)
     assert out == [balance]
     err = capsys.readouterr().err
     assert "balance exited with 1 after its final report" in err and "ccd_sensor" not in err
+
+
+def test_the_6dof_runners_fail_a_run_on_a_node_error_not_on_a_failed_teardown(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Both 6-DOF runners (lockstep and real time) take the one-axis runner's rule: a
+    process that exited non-zero after it was stopped and after its nodes' final reports
+    is listed in `teardown_exit_codes` and said, and does not fail the run; any other
+    non-zero exit does (tests/graph/test_run_dof6.py makes the hang itself)."""
+    from msbs_bringup.run_dof6 import EXIT_NODE_FAILED, _teardown_exit_codes
+    from msbs_bringup.run_dof6_realtime import _exit_code
+    from msbs_report.verdict import EXIT_OK
+
+    class Diagnostics:
+        def __init__(self) -> None:
+            self.diagnostics = {"plant": {"final_report": "true"}, "pose_sensor": {}}
+
+    plant, c1 = _ended("plant", 1), _ended("pose_sensor", -9)
+    stopped = [plant, c1]
+    monitor: Any = Diagnostics()  # the runner's _Monitor, as far as this reads it
+    teardown = _teardown_exit_codes([plant, c1], stopped, monitor, Path("/nonexistent"))
+    assert teardown == {"plant": 1}
+    assert "plant exited with 1 after its final report" in capsys.readouterr().err
+    graph = {"exit_codes": {"plant": 1, "pose_sensor": 0}, "teardown_exit_codes": teardown}
+    assert _exit_code(None, [], graph) == EXIT_OK
+    graph["exit_codes"]["pose_sensor"] = -9  # no final report: a failure of the run
+    assert _exit_code(None, [], graph) == EXIT_NODE_FAILED
+    assert "a node exited with an error: {'pose_sensor': -9}" in capsys.readouterr().err
 
 
 def test_a_node_process_takes_the_scheduling_it_is_given_not_the_runners() -> None:

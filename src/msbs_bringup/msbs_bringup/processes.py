@@ -1,4 +1,5 @@
-"""Start ROS executables as separate processes, as `ros2 run` does, and stop them cleanly."""
+"""Start ROS executables as separate processes, as `ros2 run` does, stop them cleanly, and
+say how those that did not stop cleanly ended (killed, or failed in their teardown)."""
 
 from __future__ import annotations
 
@@ -6,8 +7,9 @@ import ctypes
 import os
 import signal
 import subprocess
+import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO
 
@@ -145,3 +147,48 @@ def stop_all(
             p.signal(signal.SIGKILL)
         wait_for(hung, 5.0)
     return hung
+
+
+def failed_teardowns(
+    bad: list[NodeProcess],
+    stopped: list[NodeProcess],
+    reported: Callable[[str], bool],
+    logs: Path | None,
+) -> list[NodeProcess]:
+    """The loop processes of `bad` (a nonzero exit) that ran until they were stopped and
+    whose every node sent its final report (`reported(node name)`; a process's name is its
+    nodes' names joined by '+'): they failed after they had given the run everything (a
+    middleware teardown that hung, msbs.runtime.stacks), so the run's results are
+    complete. Each is said on stderr; the runner lists them and does not fail the run."""
+    out = []
+    for p in bad:
+        if p not in stopped or not all(reported(n) for n in p.name.split("+")):
+            continue
+        out.append(p)
+        log = "" if logs is None else f" (its log: {(logs / f'{p.name}.log').resolve()})"
+        print(
+            f"msbs run: {p.name} exited with {p.returncode} after its final report: its "
+            f"teardown failed or hung{log}; the run's results are complete",
+            file=sys.stderr,
+        )
+    return out
+
+
+def report_hung(hung: list[NodeProcess], logs: Path | None, lines: int = 40) -> None:
+    """Say which processes ignored SIGINT and SIGTERM and were killed, with the end of
+    each one's log: the thread stacks it printed on STACKS_SIGNAL (msbs.runtime.stacks)."""
+    for p in hung:
+        where = "its stacks are above"
+        tail = ""
+        if logs is not None:
+            path = logs / f"{p.name}.log"
+            where = f"the end of {path.resolve()}"
+            try:
+                tail = "".join(path.read_text(errors="replace").splitlines(True)[-lines:])
+            except OSError as exc:
+                tail = f"(cannot read it: {exc})\n"
+        print(
+            f"msbs run: {p.name} did not stop on SIGINT or SIGTERM and was killed; "
+            f"where its threads were, {where}:\n{tail}",
+            file=sys.stderr,
+        )

@@ -92,7 +92,14 @@ from msbs.topics import DIAGNOSTICS, SIXDOF_COMMAND, SIXDOF_ESTIMATE, SIXDOF_POS
 from msbs_bringup import domain, params_file, record_dof6, run_defaults, sim_dof6
 from msbs_bringup.node_params import node_parameters
 from msbs_bringup.node_registry import MONITOR, SIXDOF_NODES, Row
-from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
+from msbs_bringup.processes import (
+    NodeProcess,
+    RunError,
+    executable,
+    failed_teardowns,
+    report_hung,
+    stop_all,
+)
 from msbs_bringup.run_graph import _rejoined, _respawn, check_rejoin
 from msbs_graph.parameters import ros_value
 from msbs_report import report_dof6
@@ -449,7 +456,8 @@ def _run_graph(
             restarts: dict[str, int] | None = {} if args.respawn else None
             failure = _watch(monitor, watched, n, stall_s, spin, restarts)
             wall = time.monotonic() - wall0
-            stop_all(procs, idle=spin)
+            stopped = [p for p in procs if p.poll() is None]
+            report_hung(stop_all(procs, idle=spin), logs)
             deadline = time.monotonic() + 3.0  # the final reports, sent as the nodes stop
             while time.monotonic() < deadline and not _reported(monitor):
                 spin(0.05)
@@ -460,7 +468,12 @@ def _run_graph(
     codes = {p.name: p.returncode for p in procs}
     if failure is not None:
         return _failed(failure, watched, logs)
-    graph: dict[str, object] = {"steps": n, "wall_s": wall, "exit_codes": codes}
+    graph: dict[str, object] = {
+        "steps": n,
+        "wall_s": wall,
+        "exit_codes": codes,
+        "teardown_exit_codes": _teardown_exit_codes(procs, stopped, monitor, logs),
+    }
     graph.update(_restarted(restarts or {}, monitor.diagnostics))
     if recording is None:
         return _judge(args, values, monitor, n, graph)
@@ -551,6 +564,30 @@ def _restarted(restarts: dict[str, int], diagnostics: dict[str, dict[str, str]])
     return out
 
 
+def _teardown_exit_codes(
+    procs: list[NodeProcess], stopped: list[NodeProcess], monitor: _Monitor, logs: Path
+) -> dict[str, int | None]:
+    """The processes of `procs` (`stopped`: those still running when the run was stopped)
+    that exited non-zero only in their teardown, after all their nodes' final reports
+    (processes.failed_teardowns, said on stderr), by name: their exit codes, which do not
+    fail the run (the one-axis runner's rule, docs/graph.md)."""
+    bad = [p for p in procs if p.returncode not in (0, None)]
+    diagnostics = monitor.diagnostics
+    done = failed_teardowns(bad, stopped, lambda n: "final_report" in diagnostics.get(n, {}), logs)
+    return {p.name: p.returncode for p in done}
+
+
+def _node_errors(graph: dict[str, Any]) -> dict[str, int]:
+    """The exit codes of `graph` that fail the run: non-zero, other than a failed
+    teardown's (`teardown_exit_codes`)."""
+    teardown = graph.get("teardown_exit_codes") or {}
+    return {
+        name: code
+        for name, code in graph["exit_codes"].items()
+        if code not in (0, None) and name not in teardown
+    }
+
+
 def _reported(monitor: _Monitor) -> bool:
     # Every node's final report is in (msbs_graph.shutdown marks it `final_report`).
     names = [row[2] for row in SIXDOF_NODES]
@@ -593,10 +630,9 @@ def _judge(
     if reason is not None:
         print(f"msbs run: the 6-DOF loop lost the rod: {reason}", file=sys.stderr)
         return EXIT_FAILED
-    codes = graph["exit_codes"]
-    assert isinstance(codes, dict)
-    if any(c not in (0, None) for c in codes.values()):
-        print(f"msbs run: a node exited with an error: {codes}", file=sys.stderr)
+    errors = _node_errors(graph)
+    if errors:
+        print(f"msbs run: a node exited with an error: {errors}", file=sys.stderr)
         return EXIT_NODE_FAILED
     return EXIT_OK
 

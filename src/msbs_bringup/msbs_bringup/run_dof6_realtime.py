@@ -121,7 +121,7 @@ from msbs_bringup.node_registry import (
     sixdof_layout,
     sixdof_nodes,
 )
-from msbs_bringup.processes import NodeProcess, RunError, executable, stop_all
+from msbs_bringup.processes import NodeProcess, RunError, executable, report_hung, stop_all
 from msbs_bringup.record_dof6 import RECORDER, Recording, full_parameters
 from msbs_bringup.run_cmd import choose_defaults, rig_address
 from msbs_bringup.run_dof6 import (
@@ -129,11 +129,13 @@ from msbs_bringup.run_dof6 import (
     _failed,
     _live,
     _Monitor,
+    _node_errors,
     _num,
     _restarted,
     _result,
     _series,
     _session,
+    _teardown_exit_codes,
     case,
     commands,
     node_values,
@@ -543,7 +545,8 @@ def _run_graph(
             failure = watch.run(args.timeout or 30.0 + 20.0 * args.duration, spin)
             wall = time.monotonic() - wall0
             watch.cpu = _cpu_seconds(watch.measured)
-            stop_all(procs, idle=spin)
+            stopped = [p for p in procs if p.poll() is None]
+            report_hung(stop_all(procs, idle=spin), logs)
             _await_final_reports(monitor, procs, watch, spin)
         finally:
             stop_all(procs)
@@ -562,6 +565,7 @@ def _run_graph(
         monitor_traced=list(traced),
         monitor_trace_lost=monitor.trace.lost_text() or None,
         exit_codes={p.name: p.returncode for p in procs},
+        teardown_exit_codes=_teardown_exit_codes(procs, stopped, monitor, logs),
     )
     if watch.restarts is not None:  # --respawn: who was started again, where it rejoined
         graph.update(_restarted(watch.restarts, monitor.diagnostics))
@@ -700,9 +704,9 @@ def _exit_code(lost: str | None, failures: list[Any], graph: dict[str, Any]) -> 
         print(f"msbs run: the run failed its verdict: {failure_text(failures)}", file=sys.stderr)
     if lost is not None or failures:
         return EXIT_FAILED
-    codes = graph["exit_codes"]
-    if any(c not in (0, None) for c in codes.values()):
-        print(f"msbs run: a node exited with an error: {codes}", file=sys.stderr)
+    errors = _node_errors(graph)
+    if errors:
+        print(f"msbs run: a node exited with an error: {errors}", file=sys.stderr)
         return EXIT_NODE_FAILED
     return EXIT_OK
 

@@ -28,7 +28,14 @@ from msbs.runtime.stacks import STACKS_SIGNAL
 from msbs_bag import meta as bag_meta
 from msbs_bringup import lifecycle_client
 from msbs_bringup.node_registry import graph_nodes
-from msbs_bringup.processes import STACKS_WAIT_S, NodeProcess, RunError, stop_all
+from msbs_bringup.processes import (
+    STACKS_WAIT_S,
+    NodeProcess,
+    RunError,
+    failed_teardowns,
+    report_hung,
+    stop_all,
+)
 from msbs_bringup.progress import Progress
 from msbs_bringup.run_monitor import Monitor
 from msbs_graph import middleware
@@ -156,7 +163,7 @@ def run_graph(
     finally:
         progress.done()
         end = _stop(g, old)
-    _report_hung(end.hung, g.logs)
+    report_hung(end.hung, g.logs)
     _count_lost(g, end.stopped)
     teardown = _runner_failure(g, end.stopped)
     summary = end.summary
@@ -370,7 +377,7 @@ def _runner_failure(g: _Graph, stopped: list[NodeProcess]) -> list[NodeProcess]:
     (in `g.failure`, if it has none yet)."""
     lost_names = {x["process"] for x in g.lost}
     bad = [p for p in g.every_process() if p.returncode not in (0, None)]
-    teardown = _failed_teardowns(bad, stopped, g.monitor, g.logs)
+    teardown = failed_teardowns(bad, stopped, g.monitor.has_final_report, g.logs)
     bad = [p for p in bad if p not in teardown and p.name not in lost_names]
     if bad and not g.failure:
         g.failure = ", ".join(f"{p.name} exited with {p.returncode}" for p in bad)
@@ -496,47 +503,6 @@ def _stamp_bag(args: argparse.Namespace, params: dict[str, dict[str, Value]]) ->
         )
     except (bag.BagError, OSError) as exc:
         print(f"msbs run: {exc}", file=sys.stderr)
-
-
-def _report_hung(hung: list[NodeProcess], logs: Path | None, lines: int = 40) -> None:
-    """Say which processes ignored SIGINT and SIGTERM and were killed, with the end of
-    each one's log: the thread stacks it printed on STACKS_SIGNAL (msbs.runtime.stacks)."""
-    for p in hung:
-        where = "its stacks are above"
-        tail = ""
-        if logs is not None:
-            path = logs / f"{p.name}.log"
-            where = f"the end of {path.resolve()}"
-            try:
-                tail = "".join(path.read_text(errors="replace").splitlines(True)[-lines:])
-            except OSError as exc:
-                tail = f"(cannot read it: {exc})\n"
-        print(
-            f"msbs run: {p.name} did not stop on SIGINT or SIGTERM and was killed; "
-            f"where its threads were, {where}:\n{tail}",
-            file=sys.stderr,
-        )
-
-
-def _failed_teardowns(
-    bad: list[NodeProcess], stopped: list[NodeProcess], monitor: Monitor, logs: Path | None
-) -> list[NodeProcess]:
-    """The loop processes of `bad` (a nonzero exit) that ran until they were stopped and
-    whose every node sent its final report: they failed after they had given the run
-    everything (a middleware teardown that hung, msbs.runtime.stacks), so the run's results
-    are complete. Each is said on stderr and in the summary, and does not fail the run."""
-    out = []
-    for p in bad:
-        if p not in stopped or not all(monitor.has_final_report(n) for n in p.name.split("+")):
-            continue
-        out.append(p)
-        log = "" if logs is None else f" (its log: {(logs / f'{p.name}.log').resolve()})"
-        print(
-            f"msbs run: {p.name} exited with {p.returncode} after its final report: its "
-            f"teardown failed or hung{log}; the run's results are complete",
-            file=sys.stderr,
-        )
-    return out
 
 
 def _lost(p: NodeProcess, restarts: dict[str, int], step: int) -> dict[str, Any]:
