@@ -6,8 +6,10 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from host_witness import retried_on_host_stall
@@ -43,7 +45,50 @@ def test_bad_arguments_exit_2_before_joining_any_graph() -> None:
 
 def test_nothing_running_is_said_and_exits_1() -> None:
     r = msbs("rearm", "--domain", "231", "--wait", "1")
-    assert r.returncode == 1 and "did not answer" in r.stderr
+    assert r.returncode == 1 and "/plant/rearm was not found within 1 s" in r.stderr, r.stderr
+
+
+def test_a_request_whose_answer_is_lost_is_sent_again(ros_context: Any, ros_domain_id: int) -> None:
+    """Fast DDS drops a service's answer when the service has not matched the client's
+    reply reader 100 ms after it took the request (rmw_fastrtps issue 842): the e-stop is
+    latched and the operator is told nothing answered. Made here by a service that takes
+    its first request and never answers it: the command sends its request again after
+    RESEND_S and takes the answer to the second."""
+    from rclpy.node import Node
+    from std_srvs.srv import Trigger
+
+    node = Node("plant", context=ros_context)
+    srv = node.create_service(Trigger, "/plant/estop", lambda req, res: res)
+    taken: list[float] = []
+    stop = threading.Event()
+
+    def serve() -> None:  # by hand, not by an executor: the first answer is never sent
+        while not stop.is_set():
+            with srv.handle:
+                got = srv.handle.service_take_request(Trigger.Request)
+            if got is None or got[1] is None:
+                time.sleep(0.001)  # nothing came: poll again
+                continue
+            taken.append(time.monotonic())
+            if len(taken) > 1:
+                answer = Trigger.Response(success=True, message=f"answer to {len(taken)}")
+                srv.send_response(answer, got[1])
+
+    server = threading.Thread(target=serve, daemon=True)
+    server.start()
+    try:
+        session = operator_cmd._Session(ros_domain_id)
+        try:
+            answer = session.call(Trigger, "/plant/estop", Trigger.Request(), 60.0)
+        finally:
+            session.close()
+    finally:
+        stop.set()
+        server.join(10.0)
+        node.destroy_node()
+    assert answer is not None and answer.message == "answer to 2", (answer, taken)
+    assert session.found and session.sent == 2 and len(taken) == 2, (session.sent, taken)
+    assert taken[1] - taken[0] >= operator_cmd.RESEND_S * 0.9, taken
 
 
 @pytest.mark.slow

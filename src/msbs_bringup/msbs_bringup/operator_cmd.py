@@ -30,6 +30,9 @@ from typing import Any
 from msbs.params import ParamError, ParamTable, Value, did_you_mean
 
 WAIT_S = 10.0  # how long to wait for a service or for the nodes' reports [s]
+# A request unanswered this long is sent again [s]: its answer may have been dropped
+# (_Session.call). Far above a served request's round trip (milliseconds, loaded or not).
+RESEND_S = 1.0
 
 __all__ = ["ESTOP", "PARAM", "REARM", "STATUS", "Command", "parse_value", "run"]
 
@@ -124,6 +127,8 @@ class _Session:
         self.node = Node("msbs_operator", context=self.context, start_parameter_services=False)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self.sent = 0  # requests sent by the last call (more than one: resent)
+        self.found = False  # whether the last call's service was discovered at all
 
     def spin_until(self, done: Callable[[], bool], timeout: float) -> bool:
         end = time.monotonic() + timeout
@@ -135,14 +140,48 @@ class _Session:
         return True
 
     def call(self, srv_type: type, name: str, request: Any, timeout: float) -> Any:
-        """The service's response, or None if it did not answer within `timeout`."""
+        """The service's response, or None if it did not answer within `timeout`
+        (`found`: whether the service was discovered; `sent`: the requests sent).
+
+        A request unanswered for RESEND_S is sent again, and the first answer to any of
+        them is taken: Fast DDS drops a service's answer when, 100 ms after it took the
+        request, it has not yet matched this client's reply reader (discovery is
+        asymmetric, and slow under load: rmw_fastrtps issue 842, open for Jazzy), so a
+        request can be served and its answer lost. Every operator request may be sent
+        twice: an e-stop latches once, a re-arm of an armed plant answers that there is
+        nothing to re-arm, and a parameter read or set to the same value is the same."""
         client = self.node.create_client(srv_type, name)
         end = time.monotonic() + timeout
+        self.sent, self.found = 0, False
         if not self.spin_until(client.service_is_ready, timeout):
             return None
-        future = client.call_async(request)
-        self.spin_until(future.done, max(end - time.monotonic(), 0.5))
-        return future.result() if future.done() else None
+        self.found = True
+        futures: list[Any] = []
+
+        def answered() -> bool:
+            return any(f.done() for f in futures)
+
+        while True:
+            futures.append(client.call_async(request))
+            self.sent += 1
+            left = end - time.monotonic()
+            if self.spin_until(answered, max(min(left, RESEND_S), 0.05)) or left <= RESEND_S:
+                break
+        self.spin_until(answered, max(end - time.monotonic(), 0.5))
+        done = [f for f in futures if f.done()]
+        return done[0].result() if done else None
+
+    def unanswered(self, what: str, wait: float) -> str:
+        """Why the last call got no answer, in words, for `what` (a service or a node)."""
+        if not self.found:
+            return (
+                f"{what} was not found within {wait:g} s on DDS domain {self.domain}: "
+                "is a graph running there (msbs run prints its domain)?"
+            )
+        return (
+            f"{what} did not answer within {wait:g} s on DDS domain {self.domain} "
+            f"({self.sent} request{'s' if self.sent != 1 else ''} sent)"
+        )
 
     def close(self) -> None:
         import rclpy
@@ -181,12 +220,10 @@ def _trigger(session: _Session, service: str, wait: float) -> int:
 
     answer = session.call(Trigger, service, Trigger.Request(), wait)
     if answer is None:
-        print(
-            f"msbs: {service} did not answer within {wait:g} s on DDS domain "
-            f"{session.domain}: is a graph running there (msbs run prints its domain)?",
-            file=sys.stderr,
-        )
+        print(f"msbs: {session.unanswered(service, wait)}", file=sys.stderr)
         return 1
+    if session.sent > 1:
+        print(f"msbs: {service} answered after {session.sent} requests", file=sys.stderr)
     print(f"{service}: {answer.message}")
     return 0 if answer.success else 1
 
@@ -258,10 +295,7 @@ def _param(session: _Session, words: list[str], value: Value | None, wait: float
 
 
 def _silent(session: _Session, node: str, wait: float) -> int:
-    print(
-        f"msbs param: node /{node} did not answer within {wait:g} s on DDS domain {session.domain}",
-        file=sys.stderr,
-    )
+    print(f"msbs param: {session.unanswered(f'node /{node}', wait)}", file=sys.stderr)
     return 1
 
 
