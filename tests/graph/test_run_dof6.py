@@ -138,7 +138,7 @@ def _stopped_in_teardown(tmp_path: Path) -> tuple[int, str, str, bool]:
         pid = plant()
         assert pid is not None
         done = "shutting down; sent:"
-        assert wait_until(lambda: log.exists() and done in log.read_text(), 120.0, 0.001), (
+        assert wait_until(lambda: log.exists() and done in log.read_text(), 120.0, 0.005), (
             log.read_text()[-2000:] if log.exists() else "no plant log"
         )
         try:

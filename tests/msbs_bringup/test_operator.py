@@ -48,47 +48,62 @@ def test_nothing_running_is_said_and_exits_1() -> None:
     assert r.returncode == 1 and "/plant/rearm was not found within 1 s" in r.stderr, r.stderr
 
 
-def test_a_request_whose_answer_is_lost_is_sent_again(ros_context: Any, ros_domain_id: int) -> None:
+def test_an_estop_whose_answer_is_lost_is_sent_again_a_rearm_never(
+    ros_context: Any, ros_domain_id: int
+) -> None:
     """Fast DDS drops a service's answer when the service has not matched the client's
     reply reader 100 ms after it took the request (rmw_fastrtps issue 842): the e-stop is
-    latched and the operator is told nothing answered. Made here by a service that takes
-    its first request and never answers it: the command sends its request again after
-    RESEND_S and takes the answer to the second."""
+    latched and the operator is told nothing answered. Made here by services that take
+    their first request and never answer it: the e-stop is sent again after RESEND_S and
+    the answer to a copy taken; the re-arm is sent once (a late copy could clear a latch
+    set since), and the operator told that it may have been served."""
     from rclpy.node import Node
     from std_srvs.srv import Trigger
 
     node = Node("plant", context=ros_context)
-    srv = node.create_service(Trigger, "/plant/estop", lambda req, res: res)
-    taken: list[float] = []
+    services = {
+        name: node.create_service(Trigger, f"/plant/{name}", lambda req, res: res)
+        for name in ("estop", "rearm")
+    }
+    taken: dict[str, list[float]] = {name: [] for name in services}
     stop = threading.Event()
 
-    def serve() -> None:  # by hand, not by an executor: the first answer is never sent
+    def serve() -> None:  # by hand, not by an executor: each first answer is never sent
         while not stop.is_set():
-            with srv.handle:
-                got = srv.handle.service_take_request(Trigger.Request)
-            if got is None or got[1] is None:
+            idle = True
+            for name, srv in services.items():
+                with srv.handle:
+                    got = srv.handle.service_take_request(Trigger.Request)
+                if got is None or got[1] is None:
+                    continue
+                idle = False
+                taken[name].append(time.monotonic())
+                if len(taken[name]) > 1:
+                    answer = Trigger.Response(success=True, message=f"{name} answered")
+                    srv.send_response(answer, got[1])
+            if idle:
                 time.sleep(0.001)  # nothing came: poll again
-                continue
-            taken.append(time.monotonic())
-            if len(taken) > 1:
-                answer = Trigger.Response(success=True, message=f"answer to {len(taken)}")
-                srv.send_response(answer, got[1])
 
     server = threading.Thread(target=serve, daemon=True)
     server.start()
     try:
         session = operator_cmd._Session(ros_domain_id)
         try:
-            answer = session.call(Trigger, "/plant/estop", Trigger.Request(), 60.0)
+            estop = session.call(Trigger, "/plant/estop", Trigger.Request(), 60.0, resend=True)
+            estop_sent = session.sent
+            rearm = session.call(Trigger, "/plant/rearm", Trigger.Request(), 3.0)
+            said = session.unanswered("/plant/rearm", 3.0)
         finally:
             session.close()
     finally:
         stop.set()
         server.join(10.0)
         node.destroy_node()
-    assert answer is not None and answer.message == "answer to 2", (answer, taken)
-    assert session.found and session.sent == 2 and len(taken) == 2, (session.sent, taken)
-    assert taken[1] - taken[0] >= operator_cmd.RESEND_S * 0.9, taken
+    assert estop is not None and estop.message == "estop answered", (estop, taken)
+    assert estop_sent >= 2 and len(taken["estop"]) >= 2, (estop_sent, taken)
+    assert rearm is None and session.found and session.sent == 1, (rearm, session.sent)
+    assert len(taken["rearm"]) == 1, taken  # taken, served: only its answer was lost
+    assert "may have been served with its answer lost" in said, said
 
 
 @pytest.mark.slow

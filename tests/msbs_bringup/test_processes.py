@@ -118,13 +118,9 @@ def test_the_6dof_runners_fail_a_run_on_a_node_error_not_on_a_failed_teardown(
     from msbs_bringup.run_dof6_realtime import _exit_code
     from msbs_report.verdict import EXIT_OK
 
-    class Diagnostics:
-        def __init__(self) -> None:
-            self.diagnostics = {"plant": {"final_report": "true"}, "pose_sensor": {}}
-
     plant, c1 = _ended("plant", 1), _ended("pose_sensor", -9)
     stopped = [plant, c1]
-    monitor: Any = Diagnostics()  # the runner's _Monitor, as far as this reads it
+    monitor: Any = _Monitor({"plant"})  # the runner's _Monitor, as far as this reads it
     teardown = _teardown_exit_codes([plant, c1], stopped, monitor, Path("/nonexistent"))
     assert teardown == {"plant": 1}
     assert "plant exited with 1 after its final report" in capsys.readouterr().err

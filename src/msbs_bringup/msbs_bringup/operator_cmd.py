@@ -139,17 +139,20 @@ class _Session:
             self.executor.spin_once(timeout_sec=min(left, 0.05))
         return True
 
-    def call(self, srv_type: type, name: str, request: Any, timeout: float) -> Any:
+    def call(
+        self, srv_type: type, name: str, request: Any, timeout: float, resend: bool = False
+    ) -> Any:
         """The service's response, or None if it did not answer within `timeout`
         (`found`: whether the service was discovered; `sent`: the requests sent).
 
-        A request unanswered for RESEND_S is sent again, and the first answer to any of
-        them is taken: Fast DDS drops a service's answer when, 100 ms after it took the
-        request, it has not yet matched this client's reply reader (discovery is
-        asymmetric, and slow under load: rmw_fastrtps issue 842, open for Jazzy), so a
-        request can be served and its answer lost. Every operator request may be sent
-        twice: an e-stop latches once, a re-arm of an armed plant answers that there is
-        nothing to re-arm, and a parameter read or set to the same value is the same."""
+        Fast DDS drops a service's answer when, 100 ms after it took the request, it has
+        not yet matched this client's reply reader (discovery is asymmetric, and slow
+        under load: rmw_fastrtps issue 842, open for Jazzy), so a request can be served
+        and its answer lost. With `resend`, a request unanswered for RESEND_S is sent
+        again until the timeout, and the first answer to any of them is taken: only for
+        requests that are safe to repeat however late a copy lands (an e-stop: at worst
+        it latches again; a parameter read). Never a re-arm or a parameter set: a late
+        copy would clear a latch set since, or undo a change made since."""
         client = self.node.create_client(srv_type, name)
         end = time.monotonic() + timeout
         self.sent, self.found = 0, False
@@ -165,7 +168,9 @@ class _Session:
             futures.append(client.call_async(request))
             self.sent += 1
             left = end - time.monotonic()
-            if self.spin_until(answered, max(min(left, RESEND_S), 0.05)) or left <= RESEND_S:
+            if not resend or left <= RESEND_S:
+                break
+            if self.spin_until(answered, RESEND_S):
                 break
         self.spin_until(answered, max(end - time.monotonic(), 0.5))
         done = [f for f in futures if f.done()]
@@ -178,9 +183,12 @@ class _Session:
                 f"{what} was not found within {wait:g} s on DDS domain {self.domain}: "
                 "is a graph running there (msbs run prints its domain)?"
             )
+        said = f"{what} did not answer within {wait:g} s on DDS domain {self.domain}"
+        if self.sent > 1:
+            return f"{said} ({self.sent} requests sent)"
         return (
-            f"{what} did not answer within {wait:g} s on DDS domain {self.domain} "
-            f"({self.sent} request{'s' if self.sent != 1 else ''} sent)"
+            f"{said}; it may have been served with its answer lost (Fast DDS, under load): "
+            "msbs status shows the latch and msbs param get the value"
         )
 
     def close(self) -> None:
@@ -207,7 +215,9 @@ def run(args: argparse.Namespace) -> int:
     session = _Session(args.domain)
     try:
         if args.action in ("estop", "rearm"):
-            return _trigger(session, f"/plant/{args.action}", args.wait)
+            # An e-stop is sent again until answered, a re-arm never (_Session.call).
+            resend = args.action == "estop"
+            return _trigger(session, f"/plant/{args.action}", args.wait, resend)
         if args.action == "status":
             return _status(session, args.wait)
         return _param(session, words, value, args.wait)
@@ -215,10 +225,10 @@ def run(args: argparse.Namespace) -> int:
         session.close()
 
 
-def _trigger(session: _Session, service: str, wait: float) -> int:
+def _trigger(session: _Session, service: str, wait: float, resend: bool) -> int:
     from std_srvs.srv import Trigger
 
-    answer = session.call(Trigger, service, Trigger.Request(), wait)
+    answer = session.call(Trigger, service, Trigger.Request(), wait, resend)
     if answer is None:
         print(f"msbs: {session.unanswered(service, wait)}", file=sys.stderr)
         return 1
@@ -277,7 +287,7 @@ def _param(session: _Session, words: list[str], value: Value | None, wait: float
     verb, node, name = words[0], words[1], words[2]
     if verb == "get":
         req = GetParameters.Request(names=[name])
-        answer = session.call(GetParameters, f"/{node}/get_parameters", req, wait)
+        answer = session.call(GetParameters, f"/{node}/get_parameters", req, wait, resend=True)
         if answer is None:
             return _silent(session, node, wait)
         print(f"{node} {name} = {parameter_value_to_python(answer.values[0])!r}")

@@ -23,7 +23,10 @@ plant's table alone, and roll's `rate_max_rad_s` is e . omega of the states (the
 e . L / J_xx: equal to rounding); `wall_s` and the real-time factor are the graph's, from
 the processes' start (`cpu_s` 0: the CPU is the nodes').
 
-Exit codes: 0 held; 1 a node failed, or the graph stalled (no step for the timeout); 2 a
+Exit codes: 0 held; 1 a node failed (a process that exited non-zero only in its teardown,
+after it was stopped and its nodes' final reports came, does not: it is named on stderr and
+in `graph.teardown_exit_codes`, processes.failed_teardowns), or the graph stalled (no step
+for the timeout); 2 a
 refused option or parameter (including a node's start-up refusal: its line is printed); 3
 the loop lost the rod (named on stderr; in real time also the verdict's failures: the
 plant's e-stop, its safe policy, a lost node, late commands). Refused: --respawn with
@@ -393,6 +396,11 @@ class _Monitor:
         self._steps = n
         return n
 
+    def has_final_report(self, node: str) -> bool:
+        """Whether `node`'s final report has come (msbs_graph.shutdown marks it
+        `final_report`), as the one-axis run's Monitor.has_final_report."""
+        return self.diagnostics.get(node, {}).get("final_report") == "true"
+
     def close(self) -> None:
         """Destroy the monitor's node."""
         self.node.destroy_node()
@@ -572,8 +580,7 @@ def _teardown_exit_codes(
     (processes.failed_teardowns, said on stderr), by name: their exit codes, which do not
     fail the run (the one-axis runner's rule, docs/graph.md)."""
     bad = [p for p in procs if p.returncode not in (0, None)]
-    diagnostics = monitor.diagnostics
-    done = failed_teardowns(bad, stopped, lambda n: "final_report" in diagnostics.get(n, {}), logs)
+    done = failed_teardowns(bad, stopped, monitor.has_final_report, logs)
     return {p.name: p.returncode for p in done}
 
 
@@ -590,8 +597,7 @@ def _node_errors(graph: dict[str, Any]) -> dict[str, int]:
 
 def _reported(monitor: _Monitor) -> bool:
     # Every node's final report is in (msbs_graph.shutdown marks it `final_report`).
-    names = [row[2] for row in SIXDOF_NODES]
-    return all("final_report" in monitor.diagnostics.get(n, {}) for n in names)
+    return all(monitor.has_final_report(row[2]) for row in SIXDOF_NODES)
 
 
 def _failed(failure: NodeProcess | str, procs: list[NodeProcess], logs: Path) -> int:

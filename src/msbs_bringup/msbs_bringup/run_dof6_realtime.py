@@ -603,9 +603,7 @@ def _await_final_reports(
     lost = {x["process"] for x in watch.lost}
     names = [n for p in procs if p.name not in lost for n in p.name.split("+")]
     deadline = time.monotonic() + FINAL_REPORTS_S
-    while time.monotonic() < deadline and not all(
-        "final_report" in monitor.diagnostics.get(name, {}) for name in names
-    ):
+    while time.monotonic() < deadline and not all(monitor.has_final_report(n) for n in names):
         spin(0.05)
 
 
@@ -697,7 +695,8 @@ def _judge(
 
 def _exit_code(lost: str | None, failures: list[Any], graph: dict[str, Any]) -> int:
     """3 when the loop lost the rod or the verdict failed (named on stderr), 1 when a node
-    (not lost) exited with an error, else 0."""
+    (not lost) exited with an error other than a failed teardown's (run_dof6._node_errors),
+    else 0."""
     if lost is not None:
         print(f"msbs run: the 6-DOF loop lost the rod: {lost}", file=sys.stderr)
     if failures:
