@@ -49,18 +49,24 @@ def test_nothing_running_is_said_and_exits_1() -> None:
 
 
 def test_an_estop_whose_answer_is_lost_is_sent_again_a_rearm_never(
-    ros_context: Any, ros_domain_id: int
+    ros_context: Any, ros_domain_id: int, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """Fast DDS drops a service's answer when the service has not matched the client's
     reply reader 100 ms after it took the request (rmw_fastrtps issue 842): the e-stop is
     latched and the operator is told nothing answered. Made here by services that take
     their first request and never answer it: the e-stop is sent again after RESEND_S and
     the answer to a copy taken; the re-arm is sent once (a late copy could clear a latch
-    set since), and the operator told that it may have been served."""
+    set since), and the operator told that it may have been served, or, once the plant's
+    latch (here the 6-DOF graph's topic) says armed after it, that it was done."""
     from rclpy.node import Node
     from std_srvs.srv import Trigger
 
+    from msbs_graph.safety import SIXDOF_SAFETY, safety_qos
+    from msbs_interfaces.msg import SafetyState
+
     node = Node("plant", context=ros_context)
+    latch = node.create_publisher(SafetyState, SIXDOF_SAFETY, safety_qos())
+    says_armed = threading.Event()  # the plant publishes its latch once it re-armed
     services = {
         name: node.create_service(Trigger, f"/plant/{name}", lambda req, res: res)
         for name in ("estop", "rearm")
@@ -78,7 +84,9 @@ def test_an_estop_whose_answer_is_lost_is_sent_again_a_rearm_never(
                     continue
                 idle = False
                 taken[name].append(time.monotonic())
-                if len(taken[name]) > 1:
+                if name == "rearm" and says_armed.is_set():
+                    latch.publish(SafetyState(estopped=False))  # served; the answer lost
+                elif name == "estop" and len(taken[name]) > 1:
                     answer = Trigger.Response(success=True, message=f"{name} answered")
                     srv.send_response(answer, got[1])
             if idle:
@@ -93,6 +101,9 @@ def test_an_estop_whose_answer_is_lost_is_sent_again_a_rearm_never(
             estop_sent = session.sent
             rearm = session.call(Trigger, "/plant/rearm", Trigger.Request(), 3.0)
             said = session.unanswered("/plant/rearm", 3.0)
+            rearm_sent = session.sent
+            says_armed.set()
+            by_latch = operator_cmd._trigger(session, "/plant/rearm", 3.0, False)
         finally:
             session.close()
     finally:
@@ -101,9 +112,12 @@ def test_an_estop_whose_answer_is_lost_is_sent_again_a_rearm_never(
         node.destroy_node()
     assert estop is not None and estop.message == "estop answered", (estop, taken)
     assert estop_sent >= 2 and len(taken["estop"]) >= 2, (estop_sent, taken)
-    assert rearm is None and session.found and session.sent == 1, (rearm, session.sent)
-    assert len(taken["rearm"]) == 1, taken  # taken, served: only its answer was lost
+    assert rearm is None and session.found and rearm_sent == 1, (rearm, rearm_sent)
     assert "may have been served with its answer lost" in said, said
+    assert by_latch == 0 and len(taken["rearm"]) == 2, (by_latch, taken)  # one request each
+    out = capsys.readouterr()
+    assert "/plant/rearm: done: the plant is armed" in out.out, out
+    assert f"{SIXDOF_SAFETY} says the plant is armed" in out.err, out
 
 
 @pytest.mark.slow

@@ -9,11 +9,17 @@ user's DDS domain (ROS_DOMAIN_ID, as `msbs run` prints it, or `--domain N`):
 - `msbs rearm`: ask the plant to re-arm (/plant/rearm); refused, with the plant's reason,
   while the bound controller is not answering or reports a bad input (exit 1);
 - `msbs status`: one line per node: its diagnostics level and message (the latest report
-  of each node, kept by /diagnostics' TRANSIENT_LOCAL history), then the plant's latch;
+  of each node, kept by /diagnostics' TRANSIENT_LOCAL history), then the plant's latch
+  (the one-axis graph's /msbs/safety, the 6-DOF graph's /msbs/sixdof/safety);
 - `msbs param get NODE NAME` / `msbs param set NODE NAME VALUE`: a node's parameter
   through its parameter services. The value is checked against the parameter's spec
   first (type, range, did-you-mean: the same refusal as `--set`), and the node's own
   answer is printed (a refused change gives its reason and exit 1).
+
+A service's answer can be lost (Fast DDS, while discovery is incomplete: `_Session.call`):
+an e-stop and a parameter read are sent again until answered; a re-arm or a parameter set
+never (a late copy could clear a newer latch, or undo a newer change), and an unanswered
+e-stop or re-arm is judged by the plant's latch published after the request.
 
 Exit codes: 0 done, 1 refused by the node or nothing answered, 2 bad arguments.
 """
@@ -33,6 +39,9 @@ WAIT_S = 10.0  # how long to wait for a service or for the nodes' reports [s]
 # A request unanswered this long is sent again [s]: its answer may have been dropped
 # (_Session.call). Far above a served request's round trip (milliseconds, loaded or not).
 RESEND_S = 1.0
+# After a request with no answer: how long to read the plant's latch for a message that
+# came after the request [s] (the latch is published at each change and every 1 s).
+LATCH_WAIT_S = 3.0
 
 __all__ = ["ESTOP", "PARAM", "REARM", "STATUS", "Command", "parse_value", "run"]
 
@@ -128,6 +137,7 @@ class _Session:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.sent = 0  # requests sent by the last call (more than one: resent)
+        self.sent_at = 0.0  # steady clock of the last call's first request
         self.found = False  # whether the last call's service was discovered at all
 
     def spin_until(self, done: Callable[[], bool], timeout: float) -> bool:
@@ -164,6 +174,7 @@ class _Session:
         def answered() -> bool:
             return any(f.done() for f in futures)
 
+        self.sent_at = time.monotonic()
         while True:
             futures.append(client.call_async(request))
             self.sent += 1
@@ -225,11 +236,42 @@ def run(args: argparse.Namespace) -> int:
         session.close()
 
 
+class _Latches:
+    """The plant side's latch as its safety topics carry it (the one-axis graph's
+    /msbs/safety and the 6-DOF graph's /msbs/sixdof/safety): each topic's latest
+    SafetyState and the steady clock when it came. TRANSIENT_LOCAL: the state at once."""
+
+    def __init__(self, session: _Session) -> None:
+        from msbs_graph.safety import SAFETY, SIXDOF_SAFETY, safety_qos
+        from msbs_interfaces.msg import SafetyState
+
+        self.latest: dict[str, tuple[float, Any]] = {}
+        for topic in (SAFETY, SIXDOF_SAFETY):
+            session.node.create_subscription(SafetyState, topic, self._taker(topic), safety_qos())
+
+    def _taker(self, topic: str) -> Callable[[Any], None]:
+        def take(msg: Any) -> None:
+            self.latest[topic] = (time.monotonic(), msg)
+
+        return take
+
+    def since(self, t0: float) -> tuple[str, Any] | None:
+        """The newest latch message (its topic, itself) that came after `t0`, or None."""
+        fresh = [(t, topic, m) for topic, (t, m) in self.latest.items() if t > t0]
+        return max(fresh, key=lambda x: x[0])[1:] if fresh else None
+
+
 def _trigger(session: _Session, service: str, wait: float, resend: bool) -> int:
     from std_srvs.srv import Trigger
 
+    latches = _Latches(session)
     answer = session.call(Trigger, service, Trigger.Request(), wait, resend)
     if answer is None:
+        if session.found:  # taken, perhaps, and its answer lost: the latch says
+            session.spin_until(lambda: latches.since(session.sent_at) is not None, LATCH_WAIT_S)
+            seen = latches.since(session.sent_at)
+            if seen is not None:
+                return _by_latch(service, session, seen)
         print(f"msbs: {session.unanswered(service, wait)}", file=sys.stderr)
         return 1
     if session.sent > 1:
@@ -238,15 +280,29 @@ def _trigger(session: _Session, service: str, wait: float, resend: bool) -> int:
     return 0 if answer.success else 1
 
 
+def _by_latch(service: str, session: _Session, seen: tuple[str, Any]) -> int:
+    """The exit code of an unanswered e-stop or re-arm by the plant's latch after it."""
+    topic, m = seen
+    done = m.estopped if service.endswith("estop") else not m.estopped
+    state = f"e-stopped ({m.reason})" if m.estopped else "armed"
+    print(
+        f"msbs: {service} did not answer ({session.sent} request"
+        f"{'s' if session.sent != 1 else ''}, its answer lost?); {topic} says the plant is "
+        f"{state} since",
+        file=sys.stderr,
+    )
+    print(f"{service}: {'done' if done else 'not done'}: the plant is {state}")
+    return 0 if done else 1
+
+
 def _status(session: _Session, wait: float) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
 
     from msbs_graph.qos import diagnostics_qos
-    from msbs_graph.safety import SAFETY, safety_qos
-    from msbs_interfaces.msg import SafetyState
+    from msbs_graph.safety import SAFETY
 
     reports: dict[str, Any] = {}
-    latch: list[Any] = []
+    latches = _Latches(session)
 
     def on_diag(msg: DiagnosticArray) -> None:
         for st in msg.status:
@@ -254,7 +310,6 @@ def _status(session: _Session, wait: float) -> int:
                 reports[st.name] = st
 
     session.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, diagnostics_qos())
-    session.node.create_subscription(SafetyState, SAFETY, latch.append, safety_qos())
     # Every node reports once a second: two seconds without a new node is the whole graph.
     seen = [0, time.monotonic()]
 
@@ -274,9 +329,9 @@ def _status(session: _Session, wait: float) -> int:
     for name, st in sorted(reports.items()):
         level = levels.get(st.level if isinstance(st.level, int) else st.level[0], "?")
         print(f"{name:>24}: {level:<5} {st.message}")
-    if latch:
-        m = latch[-1]
-        print(f"{'plant latch':>24}: " + (f"e-stopped ({m.reason})" if m.estopped else "armed"))
+    for topic, (_, m) in sorted(latches.latest.items()):
+        label = "plant latch" if topic == SAFETY else "6-DOF plant latch"
+        print(f"{label:>24}: " + (f"e-stopped ({m.reason})" if m.estopped else "armed"))
     return 0
 
 
