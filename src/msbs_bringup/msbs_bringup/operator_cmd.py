@@ -268,7 +268,13 @@ def _trigger(session: _Session, service: str, wait: float, resend: bool) -> int:
     answer = session.call(Trigger, service, Trigger.Request(), wait, resend)
     if answer is None:
         if session.found:  # taken, perhaps, and its answer lost: the latch says
-            session.spin_until(lambda: latches.since(session.sent_at) is not None, LATCH_WAIT_S)
+            estop = service.endswith("estop")
+
+            def done() -> bool:  # a repeat sent just before the request was served is not
+                seen = latches.since(session.sent_at)
+                return seen is not None and seen[1].estopped == estop
+
+            session.spin_until(done, LATCH_WAIT_S)
             seen = latches.since(session.sent_at)
             if seen is not None:
                 return _by_latch(service, session, seen)
