@@ -109,16 +109,31 @@ def test_run_dof6_gives_the_support_to_the_plant_and_the_lift_to_the_controller(
     assert "-p lift_time:=0.8" in lines["sixdof_controller"], lines
 
 
-def _stopped_in_teardown(tmp_path: Path) -> tuple[int, str, str, bool]:
-    """One lockstep run whose plant is stopped (SIGSTOP) the moment its log says its final
-    report was acknowledged (msbs_graph.shutdown.final_report's last line): a teardown
-    that hangs, as the CI run's did. The exit code, stdout, stderr, and whether the stop
-    came in time (the plant was still running when it came)."""
+# (the run's options, the plant's process, a word of its command line): the lockstep run,
+# one process per node; the real-time run in pairs at 1 kHz, the layout that holds the rod
+# on this 2-vCPU machine with a process per side (docs/model-6dof.md Section 17).
+TEARDOWN_CASES = {
+    "lockstep": (("--lockstep", "--duration", "0.3"), "plant", "sixdof_plant_sim"),
+    "real time": (
+        ("--compose", "pairs", "--late-limit", "100", "--set", "control_period=0.001"),
+        "plant+pose_sensor",
+        "sixdof_plant_sim",  # loop_container --nodes sixdof_plant_sim,sixdof_pose_sensor
+    ),
+}
+
+
+def _stopped_in_teardown(tmp_path: Path, case: str) -> tuple[int, str, str, bool]:
+    """One run of `case` (TEARDOWN_CASES) whose plant process is stopped (SIGSTOP) the
+    moment its log says each of its nodes' final reports was acknowledged
+    (msbs_graph.shutdown.final_report's last line): a teardown that hangs, as the CI run's
+    did. The exit code, stdout, stderr, and whether the stop came in time (the process was
+    still running when it came)."""
+    options, process, mark = TEARDOWN_CASES[case]
     exe = shutil.which("msbs")
     assert exe, "msbs is not on PATH (run the tests through scripts/in-env)"
     tmp_path.mkdir()
     out, err = tmp_path / "out.json", tmp_path / "err.txt"
-    argv = [exe, "run", "--dof", "6", "--lockstep", "--duration", "0.3", "--json"]
+    argv = [exe, "run", "--dof", "6", "--duration", "1.0", *options, "--json"]
     with out.open("w") as o, err.open("w") as e:
         run = subprocess.Popen(argv, stdout=o, stderr=e, start_new_session=True)
     try:
@@ -128,17 +143,21 @@ def _stopped_in_teardown(tmp_path: Path) -> tuple[int, str, str, bool]:
         ]
         match = said.search(err.read_text())
         assert match is not None
-        log = Path(match.group(1)) / "plant.log"
+        log = Path(match.group(1)) / f"{process}.log"
 
         def plant() -> int | None:
-            pids = [p for p, cmd in child_processes(run.pid).items() if "sixdof_plant_sim" in cmd]
+            pids = [p for p, cmd in child_processes(run.pid).items() if mark in cmd]
             return pids[0] if pids else None
 
         assert wait_until(lambda: plant() is not None, 120.0), "no plant process"
         pid = plant()
         assert pid is not None
-        done = "shutting down; sent:"
-        assert wait_until(lambda: log.exists() and done in log.read_text(), 120.0, 0.005), (
+        nodes = len(process.split("+"))
+
+        def reported() -> bool:
+            return log.exists() and log.read_text().count("shutting down; sent:") >= nodes
+
+        assert wait_until(reported, 120.0, 0.005), (
             log.read_text()[-2000:] if log.exists() else "no plant log"
         )
         try:
@@ -154,19 +173,21 @@ def _stopped_in_teardown(tmp_path: Path) -> tuple[int, str, str, bool]:
     return code, out.read_text(), err.read_text(), in_time
 
 
+@pytest.mark.parametrize("case", TEARDOWN_CASES)
 def test_a_plant_stuck_in_its_teardown_after_its_final_report_does_not_fail_the_run(
-    tmp_path: Path,
+    tmp_path: Path, case: str
 ) -> None:
     """A CI run saw the 6-DOF plant hang in rclpy's destroy_node (the middleware's teardown)
     after its final report; its faulthandler ended it with exit code 1 (msbs.runtime.stacks)
     and the run exited 1 with every result in, where the one-axis runner says so and does
-    not fail the run. Now the 6-DOF runner applies the same rule: the plant, stopped where
-    that hang was and killed by the runner, is named on stderr and in the graph's
-    `teardown_exit_codes`, and the run exits 0 with its JSON whole. The stop must land in
-    the 0.35 s teardown: a plant already gone when it came is tried again, and said."""
+    not fail the run. Now both 6-DOF runners apply the same rule: the plant's process,
+    stopped where that hang was and killed by the runner, is named on stderr and in the
+    graph's `teardown_exit_codes`, and the run exits 0 with its JSON whole. The stop must
+    land in the 0.35 s teardown: a process already gone when it came is tried again."""
+    _, process, _ = TEARDOWN_CASES[case]
     missed = 0
     for attempt in range(3):
-        code, out, err, in_time = _stopped_in_teardown(tmp_path / f"attempt-{attempt}")
+        code, out, err, in_time = _stopped_in_teardown(tmp_path / f"attempt-{attempt}", case)
         if in_time:
             break
         missed += 1
@@ -174,8 +195,8 @@ def test_a_plant_stuck_in_its_teardown_after_its_final_report_does_not_fail_the_
     assert code == EXIT_OK, err[-3000:]
     graph = json.loads(out)
     info = graph["graph"]
-    assert info["teardown_exit_codes"] == {"plant": -signal.SIGKILL}, info
-    assert info["exit_codes"]["plant"] == -signal.SIGKILL and unclean_exits(info) == {}, info
-    assert "plant exited with -9 after its final report: its teardown failed or hung" in err
-    assert "did not stop on SIGINT or SIGTERM and was killed" in err  # where it was, too
-    assert info["steps"] == 600 and graph["axes"]["x"]["held_in_gap"], graph
+    assert info["teardown_exit_codes"] == {process: -signal.SIGKILL}, info
+    assert info["exit_codes"][process] == -signal.SIGKILL and unclean_exits(info) == {}, info
+    assert f"{process} exited with -9 after its final report: its teardown failed" in err
+    assert f"{process} did not stop on SIGINT or SIGTERM and was killed" in err  # and where
+    assert graph["axes"]["x"]["held_in_gap"], graph
