@@ -2,6 +2,8 @@
 started from the registry give `msbs sim --dof 6`'s JSON for the same settings (the
 lockstep graph is the offline loop; the lift-off from the support too), and what the 6-DOF
 graph does not take is refused (exit 2), a node's start-up refusal included, naming why.
+A process stuck in its teardown after its final reports does not fail a run (lockstep or
+real time), as in the one-axis run.
 
 Each run is a `msbs` process of its own: the runner claims its own DDS domain and exports
 it, which must not leak into this test process.
