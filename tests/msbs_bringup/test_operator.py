@@ -120,6 +120,37 @@ def test_an_estop_whose_answer_is_lost_is_sent_again_a_rearm_never(
     assert f"{SIXDOF_SAFETY} says the plant is armed" in out.err, out
 
 
+def test_status_prints_the_6dof_plants_latch(
+    ros_context: Any, ros_domain_id: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`msbs status` against a 6-DOF graph: its plant's latch is on /msbs/sixdof/safety
+    (the one-axis graph's on /msbs/safety, which status read alone): both are printed."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.node import Node
+
+    from msbs_graph.qos import diagnostics_qos
+    from msbs_graph.safety import SIXDOF_SAFETY, safety_qos
+    from msbs_interfaces.msg import SafetyState
+
+    node = Node("plant", context=ros_context)
+    diag = node.create_publisher(DiagnosticArray, "/diagnostics", diagnostics_qos())
+    latch = node.create_publisher(SafetyState, SIXDOF_SAFETY, safety_qos())
+    report = DiagnosticStatus(name="plant", hardware_id="msbs", message="6-DOF, stepping")
+    diag.publish(DiagnosticArray(status=[report]))  # TRANSIENT_LOCAL: kept for a late reader
+    latch.publish(SafetyState(estopped=True, reason="~/estop service"))
+    try:
+        session = operator_cmd._Session(ros_domain_id)
+        try:
+            code = operator_cmd._status(session, 30.0)
+        finally:
+            session.close()
+    finally:
+        node.destroy_node()
+    out = capsys.readouterr().out
+    assert code == 0 and "plant: OK    6-DOF, stepping" in out, out
+    assert "6-DOF plant latch: e-stopped (~/estop service)" in out, out
+
+
 @pytest.mark.slow
 @retried_on_host_stall()
 def test_operator_commands_drive_a_running_graph(tmp_path: Path) -> None:
