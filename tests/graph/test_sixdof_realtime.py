@@ -370,9 +370,11 @@ def test_an_estop_holds_every_coil_at_zero_volts_against_a_second_writer(
 ) -> None:
     exe = shutil.which("msbs")
     assert exe, "msbs is not on PATH (run the tests through scripts/in-env)"
-    # 20 s: under DEVELOPERS.md's load `msbs estop` took 7.4 s to start (rclpy's import
-    # and init) before it asked, and a 6 s run had ended by then.
-    run = Run(tmp_path, "--scenario", "square", "--late-limit", "100", duration=20.0)
+    # 40 s: under DEVELOPERS.md's load `msbs estop` took 7.4 s to start (rclpy's import
+    # and init) before it asked, and a 6 s run had ended by then; in a loaded full suite
+    # its start and the service's discovery took as long as a 20 s run (its first request
+    # went out as the run's last step came, and none was answered).
+    run = Run(tmp_path, "--scenario", "square", "--late-limit", "100", duration=40.0)
     try:
         probe.at_step(1000)
         # The operator's e-stop, from outside (it joins the run's domain: the session's);

@@ -67,6 +67,8 @@ def test_an_estop_whose_answer_is_lost_is_sent_again_a_rearm_never(
     node = Node("plant", context=ros_context)
     latch = node.create_publisher(SafetyState, SIXDOF_SAFETY, safety_qos())
     says_armed = threading.Event()  # the plant publishes its latch once it re-armed
+    armed: list[float] = []  # when the fake plant's latch said armed
+    published = [0]
     services = {
         name: node.create_service(Trigger, f"/plant/{name}", lambda req, res: res)
         for name in ("estop", "rearm")
@@ -85,10 +87,17 @@ def test_an_estop_whose_answer_is_lost_is_sent_again_a_rearm_never(
                 idle = False
                 taken[name].append(time.monotonic())
                 if name == "rearm" and says_armed.is_set():
-                    latch.publish(SafetyState(estopped=False))  # served; the answer lost
+                    # Served, the answer lost: the plant's latch says armed from now on,
+                    # and repeats (one message alone could be stored history).
+                    armed.append(time.monotonic())
                 elif name == "estop" and len(taken[name]) > 1:
                     answer = Trigger.Response(success=True, message=f"{name} answered")
                     srv.send_response(answer, got[1])
+            if armed and time.monotonic() - armed[-1] >= 0.2:  # a running plant's repeat
+                armed.append(time.monotonic())
+            if armed and len(armed) > published[0]:
+                latch.publish(SafetyState(estopped=False))
+                published[0] = len(armed)
             if idle:
                 time.sleep(0.001)  # nothing came: poll again
 
@@ -99,9 +108,12 @@ def test_an_estop_whose_answer_is_lost_is_sent_again_a_rearm_never(
         try:
             estop = session.call(Trigger, "/plant/estop", Trigger.Request(), 60.0, resend=True)
             estop_sent = session.sent
-            rearm = session.call(Trigger, "/plant/rearm", Trigger.Request(), 3.0)
-            said = session.unanswered("/plant/rearm", 3.0)
+            # One latch message, stored (TRANSIENT_LOCAL) and never repeated: a plant's last
+            # word, not a running plant's, so it does not judge the re-arm.
+            latch.publish(SafetyState(estopped=False))
+            unjudged = operator_cmd._trigger(session, "/plant/rearm", 3.0, False)
             rearm_sent = session.sent
+            said = capsys.readouterr().err
             says_armed.set()
             by_latch = operator_cmd._trigger(session, "/plant/rearm", 3.0, False)
         finally:
@@ -112,7 +124,7 @@ def test_an_estop_whose_answer_is_lost_is_sent_again_a_rearm_never(
         node.destroy_node()
     assert estop is not None and estop.message == "estop answered", (estop, taken)
     assert estop_sent >= 2 and len(taken["estop"]) >= 2, (estop_sent, taken)
-    assert rearm is None and session.found and rearm_sent == 1, (rearm, rearm_sent)
+    assert unjudged == 1 and session.found and rearm_sent == 1, (unjudged, rearm_sent)
     assert "may have been served with its answer lost" in said, said
     assert by_latch == 0 and len(taken["rearm"]) == 2, (by_latch, taken)  # one request each
     out = capsys.readouterr()

@@ -39,8 +39,8 @@ WAIT_S = 10.0  # how long to wait for a service or for the nodes' reports [s]
 # A request unanswered this long is sent again [s]: its answer may have been dropped
 # (_Session.call). Far above a served request's round trip (milliseconds, loaded or not).
 RESEND_S = 1.0
-# After a request with no answer: how long to read the plant's latch for a message that
-# came after the request [s] (the latch is published at each change and every 1 s).
+# After a request with no answer: how long to read the plant's latch for messages that
+# came after the request [s] (the latch is published at each change and every 1 s: two).
 LATCH_WAIT_S = 3.0
 
 __all__ = ["ESTOP", "PARAM", "REARM", "STATUS", "Command", "parse_value", "run"]
@@ -239,25 +239,35 @@ def run(args: argparse.Namespace) -> int:
 class _Latches:
     """The plant side's latch as its safety topics carry it (the one-axis graph's
     /msbs/safety and the 6-DOF graph's /msbs/sixdof/safety): each topic's latest
-    SafetyState and the steady clock when it came. TRANSIENT_LOCAL: the state at once."""
+    SafetyState and the steady clock of every message. TRANSIENT_LOCAL: the state at once."""
 
     def __init__(self, session: _Session) -> None:
         from msbs_graph.safety import SAFETY, SIXDOF_SAFETY, safety_qos
         from msbs_interfaces.msg import SafetyState
 
         self.latest: dict[str, tuple[float, Any]] = {}
+        self.came: dict[str, list[float]] = {}
         for topic in (SAFETY, SIXDOF_SAFETY):
             session.node.create_subscription(SafetyState, topic, self._taker(topic), safety_qos())
 
     def _taker(self, topic: str) -> Callable[[Any], None]:
         def take(msg: Any) -> None:
-            self.latest[topic] = (time.monotonic(), msg)
+            now = time.monotonic()
+            self.latest[topic] = (now, msg)
+            self.came.setdefault(topic, []).append(now)
 
         return take
 
     def since(self, t0: float) -> tuple[str, Any] | None:
-        """The newest latch message (its topic, itself) that came after `t0`, or None."""
-        fresh = [(t, topic, m) for topic, (t, m) in self.latest.items() if t > t0]
+        """The newest latch message (its topic, itself) of a plant still publishing after
+        `t0`, or None. Two messages after `t0` on its topic: one alone can be the stored
+        history of a plant already gone (TRANSIENT_LOCAL, from a graph cache that has not
+        dropped it yet); a running plant publishes at each change and every second."""
+        fresh = [
+            (t, topic, m)
+            for topic, (t, m) in self.latest.items()
+            if sum(c > t0 for c in self.came[topic]) >= 2
+        ]
         return max(fresh, key=lambda x: x[0])[1:] if fresh else None
 
 
