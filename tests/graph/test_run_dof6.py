@@ -136,8 +136,12 @@ def _stopped_in_teardown(tmp_path: Path, case: str) -> tuple[int, str, str, bool
     tmp_path.mkdir()
     out, err = tmp_path / "out.json", tmp_path / "err.txt"
     argv = [exe, "run", "--dof", "6", "--duration", "1.0", *options, "--json"]
+    # A domain of the run's own (it claims one when ROS_DOMAIN_ID is unset): the process
+    # killed here vanishes unannounced, and its endpoints stay listed in its domain for
+    # Fast DDS's 20 s lease, where the session's next runs would meet them.
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
     with out.open("w") as o, err.open("w") as e:
-        run = subprocess.Popen(argv, stdout=o, stderr=e, start_new_session=True)
+        run = subprocess.Popen(argv, stdout=o, stderr=e, start_new_session=True, env=env)
     try:
         said = re.compile(r"node logs in (\S+)")
         assert wait_until(lambda: said.search(err.read_text()) is not None, 120.0), err.read_text()[
