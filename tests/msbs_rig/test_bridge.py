@@ -45,6 +45,7 @@ from msbs.loop.simulator import settings as sim_settings
 from msbs.params import ParamError
 from msbs.runtime.coil_guard import writer_identity
 from msbs.topics import COMMAND, CURRENT, POSITION, STATE
+from msbs_graph.parameters import overrides
 from msbs_graph.safety import SAFETY, safety_qos
 from msbs_interfaces.msg import CoilCommand, PositionMeasurement, SafetyState
 from msbs_rig import protocol as rp
@@ -620,6 +621,55 @@ def test_bad_start_up_parameters_are_refused_naming_them(add_node: Callable[...,
         busy.bind(("127.0.0.1", 0))
         with pytest.raises(ParamError, match="cannot be bound"):
             add_node(BridgeNode, key_file=KEY_FILE, bind_port=busy.getsockname()[1])
+
+
+def test_a_refused_or_destroyed_node_leaves_nothing_in_the_graph(
+    add_node: Callable[..., Any], spin_until: Callable[..., bool]
+) -> None:
+    """A node whose constructor raises is destroyed before the error goes on
+    (msbs_graph.shutdown), and a destroyed lifecycle node takes its state machine with it
+    (rclpy_typed.destroy). Before, both stayed in the graph as a live `plant` with its
+    lifecycle services (a refused one also with its e-stop) for as long as the object lived:
+    a refused one until the garbage collector found it, so every later test in the process
+    saw it. The collector is held off here, so only the node's own destruction can clear it."""
+    import gc
+
+    from msbs_plant.plant_node import PlantNode
+
+    look = add_node("look")
+
+    def plant_listed() -> list[str]:
+        """The node `plant` and its services in the graph; not ~/get_type_description, which
+        rclpy (Jazzy) itself keeps listed while a destroyed node's object lives, a plain
+        Node's too."""
+        nodes = [name for name, _ in look.get_node_names_and_namespaces() if name == "plant"]
+        services = [
+            name
+            for name, _ in look.get_service_names_and_types()
+            if name.startswith("/plant/") and name != "/plant/get_type_description"
+        ]
+        return nodes + services
+
+    gc.disable()
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+            busy.bind(("127.0.0.1", 0))
+            with pytest.raises(ParamError, match="configure failed: .* cannot be bound"):
+                add_node(BridgeNode, key_file=KEY_FILE, bind_port=busy.getsockname()[1])
+        with pytest.raises(ParamError, match="rig_port"):
+            add_node(BridgeNode, key_file=KEY_FILE, rig_port=0, bind_port=0)
+        with pytest.raises(ParamError, match="u_max: value is out of range"):
+            add_node(PlantNode, u_max=-1.0)
+        assert spin_until(lambda: "look" in look.get_node_names(), 10.0)
+        assert plant_listed() == [], plant_listed()
+        values = {"key_file": KEY_FILE, "bind_port": 0, "rig_port": 9}  # 9: discard
+        # Not the fixture's: destroyed here, and still referenced after.
+        kept = BridgeNode(context=look.context, parameter_overrides=overrides(values))
+        assert spin_until(lambda: "/plant/estop" in plant_listed(), 10.0)
+        kept.destroy_node()
+        assert plant_listed() == [], plant_listed()
+    finally:
+        gc.enable()
 
 
 def test_a_rig_step_of_all_ones_cannot_break_the_estop(

@@ -70,6 +70,12 @@ def destroy(node: Node) -> None:
     destroyed by its own `destroy_node()`, which is typed)."""
     # rclpy: Node.destroy_node(self) is unannotated.
     Node.destroy_node(node)  # type: ignore[no-untyped-call]
+    # A lifecycle node's state machine holds its lifecycle services and a reference to the
+    # rcl node, and rclpy (Jazzy) destroys it only when the object is freed: until then
+    # the node and those services stay in the graph (seen from a fresh participant).
+    machine = getattr(node, "_state_machine", None)
+    if machine is not None:
+        machine.destroy_when_not_in_use()
 
 
 def parameter(name: str, value: Value) -> Parameter:

@@ -6,6 +6,13 @@ the context is still valid (the node's last words: a final report, a drained que
 closed bag), `stop_requested` (the node ends the process itself, as a recorder whose bag
 failed does) and `exit_code()` (what the process exits with on a normal stop).
 
+A process member whose constructor raises (a parameter out of range, a port in use)
+destroys what it had made before the error goes on (`_DestroyedIfUnbuilt`): its
+publishers, services and rcl node. Else the half-built node stays in the graph, a live
+`plant` with its services, until the garbage collector finds it, and every later node
+in that process's domain sees it: one test process saw two such `plant`s beside the
+next test's plant.
+
 `final_report` is a loop node's close: every reader of its outlets (a recorder) has
 acknowledged what it sent, then a last /diagnostics message marked `final_report` (the
 counts of the whole run, which the runner sums up) is out and acknowledged, then one log
@@ -14,8 +21,10 @@ line with what each outlet sent.
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Sequence
+from typing import Any
 
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -39,9 +48,37 @@ FINAL_REPORT_WAIT_S = 1.0
 FINAL_ACK_WAIT_S = 3.0
 
 
-class ProcessMember(Node):
+class _DestroyedIfUnbuilt(type):
+    """The metaclass of ProcessMember: a node whose constructor raises is destroyed
+    (rclpy's Node.destroy_node: its entities and its rcl node) before the error goes on
+    (module docstring). type.__call__ written out, so the half-built object is in hand."""
+
+    def __call__(cls, *args: Any, **kwargs: Any) -> Any:
+        made: type[Any] = cls  # the class being called (this metaclass's instance)
+        node = object.__new__(made)  # no msbs node (nor rclpy's) defines __new__
+        try:
+            node.__init__(*args, **kwargs)
+        except BaseException:
+            _destroy_unbuilt(node)
+            raise
+        return node
+
+
+def _destroy_unbuilt(node: Node) -> None:
+    """Destroy a node whose constructor raised, if rclpy's part of it was made; never
+    raises itself (the constructor's error is the one to see)."""
+    if getattr(node, "_Node__node", None) is None:  # rclpy's Node.__init__ did not finish
+        return
+    try:
+        destroy(node)
+    except Exception as exc:  # the constructor's error goes on, not this one
+        print(f"msbs: a node whose constructor failed was not destroyed: {exc!r}", file=sys.stderr)
+
+
+class ProcessMember(Node, metaclass=_DestroyedIfUnbuilt):
     """A node the process main runs (the module docstring has the contract); the
-    defaults: nothing to close, never ends the process itself, exit code 0."""
+    defaults: nothing to close, never ends the process itself, exit code 0. If its
+    constructor raises, the node is destroyed first (module docstring)."""
 
     stop_requested = False
 
