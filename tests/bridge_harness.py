@@ -27,6 +27,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rig_doubles import KEY
 from std_srvs.srv import Trigger
+from trigger_call import call_trigger, spun
 
 import msbs_rig
 from msbs.plant.model import Plant, PlantSettings
@@ -172,16 +173,7 @@ def add_node_fixture(ros_context: Any, executor: Any) -> Iterator[Callable[..., 
 @pytest.fixture(name="spin_until")
 def spin_until_fixture(executor: Any) -> Callable[..., bool]:
     """spin_until(predicate, timeout_sec): spin the test's executor until it holds."""
-
-    def spin(predicate: Callable[[], bool], timeout_sec: float = 10.0) -> bool:
-        deadline = time.monotonic() + timeout_sec
-        while not predicate():
-            if time.monotonic() >= deadline:
-                return False
-            executor.spin_once(timeout_sec=0.02)
-        return True
-
-    return spin
+    return spun(executor)
 
 
 @dataclass
@@ -199,11 +191,7 @@ class Listener:
         return self.diagnostics[-1][2] if self.diagnostics else {}
 
     def call(self, spin_until: Callable[..., bool], service: str) -> Trigger.Response:
-        client = self.node.create_client(Trigger, service)
-        assert client.wait_for_service(timeout_sec=30.0), service
-        future = client.call_async(Trigger.Request())
-        assert spin_until(future.done, 5.0), f"{service} did not answer"
-        return future.result()
+        return call_trigger(self.node, spin_until, service)
 
 
 @pytest.fixture(name="listen")

@@ -209,17 +209,9 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 
 
 @pytest.fixture
 def spin_until(ros_executor: Any) -> Callable[..., bool]:
-    def spin(predicate: Callable[[], bool], timeout_sec: float = 10.0) -> bool:
-        if timeout_sec <= 0:
-            raise ValueError(f"timeout_sec must be positive, got {timeout_sec}")
-        deadline = time.monotonic() + timeout_sec
-        while not predicate():
-            if time.monotonic() >= deadline:
-                return False
-            ros_executor.spin_once(timeout_sec=0.02)
-        return True
+    from trigger_call import spun
 
-    return spin
+    return spun(ros_executor)
 
 
 def udp_ports(pid: int) -> set[int]:

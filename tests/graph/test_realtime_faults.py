@@ -36,6 +36,7 @@ import pytest
 from host_witness import retried_on_host_stall
 from realtime_run import Forgery, MsbsRun, ProbeThread
 from realtime_run import wait_for as _wait_for
+from trigger_call import call_trigger, polled
 
 import msbs_bag as bag
 from msbs import topics
@@ -222,13 +223,7 @@ class Probe(ProbeThread):
         self.executor.spin_once(timeout_sec=0.01)
 
     def call(self, service: str, timeout: float = 30.0) -> Any:
-        from std_srvs.srv import Trigger
-
-        client = self.node.create_client(Trigger, service)
-        assert client.wait_for_service(timeout_sec=timeout), f"no {service}"
-        future = client.call_async(Trigger.Request())
-        _wait_for(future.done, timeout, f"{service} to answer")
-        return future.result()
+        return call_trigger(self.node, polled, service, wait=timeout, answer=timeout)
 
     def flood(
         self, topic: str, make: Callable[[int], Any], msg_type: type, until: Callable[[], bool]

@@ -20,7 +20,7 @@ import pytest
 import rclpy  # noqa: F401 - the node graph needs it; a missing rclpy fails, never skips
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_srvs.srv import Trigger
+from trigger_call import call_trigger, spun
 
 import msbs_graph as graph
 from msbs.control.dfcf import STATUS_ESTOP, STATUS_OK
@@ -262,17 +262,7 @@ def test_bad_parameters_are_refused_by_name(
 
 def _call(node: Node, executor: Any, service: str) -> Any:
     """Call std_srvs/Trigger `service` from `node`, spinning `executor` until it answers."""
-    client = node.create_client(Trigger, service)
-    try:
-        assert client.wait_for_service(timeout_sec=30.0), f"no {service}"
-        future = client.call_async(Trigger.Request())
-        end = time.monotonic() + 30.0
-        while not future.done():
-            assert time.monotonic() < end, f"{service} did not answer"
-            executor.spin_once(timeout_sec=0.02)
-        return future.result()
-    finally:
-        node.destroy_client(client)
+    return call_trigger(node, spun(executor), service, answer=30.0)
 
 
 def test_the_controller_follows_the_plants_latch(

@@ -39,7 +39,7 @@ from bridge_harness import (
 from hypothesis import given, settings
 from rclpy.parameter import Parameter
 from rig_doubles import KEY, KEYS, FakeRig, Mutations, ReferenceModel, mutants, mutations
-from std_srvs.srv import Trigger
+from trigger_call import call_trigger
 
 from msbs.loop.simulator import settings as sim_settings
 from msbs.params import ParamError
@@ -287,22 +287,6 @@ def next_commands(
     return out
 
 
-def trigger(
-    seen: Listener,
-    spin_until: Callable[..., bool],
-    service: str,
-    before: Callable[[], None],
-) -> Trigger.Response:
-    """Call `service` once it is there, right after `before()` (the controller's last
-    command: a re-arm needs one within 0.5 s, and discovery of a service can take longer)."""
-    client = seen.node.create_client(Trigger, service)
-    assert client.wait_for_service(timeout_sec=30.0), service
-    before()
-    future = client.call_async(Trigger.Request())
-    assert spin_until(future.done, 5.0), f"{service} did not answer"
-    return future.result()
-
-
 def rig_bridge(
     add_node: Callable[..., Any],
     fake_rig: FakeRig,
@@ -387,7 +371,9 @@ def test_a_second_writer_is_refused_and_never_reaches_the_rig_estopped_or_not(
     assert second in diag["refused_writers"] and diag["bound_writer"] == me
 
     # E-stopped: still refused, and the rig gets 0 V with ESTOP only.
-    assert trigger(seen, spin_until, "/plant/estop", lambda: ctl.publish(command(me, 7, 5.0)))
+    assert call_trigger(
+        seen.node, spin_until, "/plant/estop", lambda: ctl.publish(command(me, 7, 5.0))
+    )
     # What went out before: the last one is the e-stop's own (0 V, ESTOP, at once).
     assert spin_until(
         lambda: bool(gather(cmds, fake_rig, 0.01)) and cmds[-1].flags == rp.CMD_ESTOP, 5.0
@@ -400,7 +386,9 @@ def test_a_second_writer_is_refused_and_never_reaches_the_rig_estopped_or_not(
     assert all(c.voltage == 0.0 and c.flags == rp.CMD_ESTOP for c in cmds), cmds
     assert bridge.link.estop_reason == "~/estop service" and g.held_commands > 0
     # The stray writer does not block the re-arm: the bound controller answers.
-    r = trigger(seen, spin_until, "/plant/rearm", lambda: ctl.publish(command(me, 7, 5.0)))
+    r = call_trigger(
+        seen.node, spin_until, "/plant/rearm", lambda: ctl.publish(command(me, 7, 5.0))
+    )
     assert r.success, r.message
     assert g.bound == me
 
@@ -530,7 +518,9 @@ def test_a_late_controller_is_held_and_a_silent_one_ramps_and_latches(
     assert g.safe_steps >= 4 + 2 and bridge.link.counters.estops == 1
     assert spin_until(lambda: seen.diag().get("watchdog_trips") == "1", 5.0)
     # Re-armed at the bridge only, with the controller answering: commands pass again.
-    r = trigger(seen, spin_until, "/plant/rearm", lambda: ctl.publish(command(me, 24, 2.0)))
+    r = call_trigger(
+        seen.node, spin_until, "/plant/rearm", lambda: ctl.publish(command(me, 24, 2.0))
+    )
     assert r.success, r.message
     ctl.publish(command(me, 24, 2.0))
     (back,) = next_commands(fake_rig, spin_until, 1)
@@ -555,7 +545,9 @@ def test_a_respawned_controller_binds_only_after_silence_and_keeps_the_latch(
     old, new = writer_identity("/controller"), writer_identity("/controller")
     ctl.publish(command(old, 7, 5.0))
     assert next_commands(fake_rig, spin_until, 1)[0].voltage == 5.0
-    assert trigger(seen, spin_until, "/plant/estop", lambda: ctl.publish(command(old, 7, 5.0)))
+    assert call_trigger(
+        seen.node, spin_until, "/plant/estop", lambda: ctl.publish(command(old, 7, 5.0))
+    )
     g = bridge.guard
     cmds: list[rp.Command] = []
     # What went out before: the last one is the e-stop's own (0 V, ESTOP, at once).
@@ -593,7 +585,9 @@ def test_a_respawned_controller_binds_only_after_silence_and_keeps_the_latch(
     assert spin_until(lambda: seen.diag().get("bound_writer") == new, 5.0)
     assert seen.diag()["rebinds"] == "1" and seen.diag()["estopped"] == "true"
     # Only /plant/rearm clears it; the new controller then drives the coil.
-    r = trigger(seen, spin_until, "/plant/rearm", lambda: ctl.publish(command(new, 7, 6.0)))
+    r = call_trigger(
+        seen.node, spin_until, "/plant/rearm", lambda: ctl.publish(command(new, 7, 6.0))
+    )
     assert r.success, r.message
     ctl.publish(command(new, 7, 6.0))
     (got,) = next_commands(fake_rig, spin_until, 1)
@@ -683,11 +677,7 @@ def test_a_rig_step_of_all_ones_cannot_break_the_estop(
     shake_hands(fake_rig, bridge, spin_until)
     fake_rig.sample(rp.NO_STEP)
     assert spin_until(lambda: bridge.link.counters.stale_events == 1, 5.0)
-    node = add_node("caller")
-    client = node.create_client(Trigger, "/plant/estop")
-    assert client.wait_for_service(timeout_sec=30.0)
-    future = client.call_async(Trigger.Request())
-    assert spin_until(future.done, 5.0) and future.result().success
+    assert call_trigger(add_node("caller"), spin_until, "/plant/estop").success
     cmds = commands_for(fake_rig, 0.1)
     assert cmds and all(c.voltage == 0.0 and c.step == rp.NO_STEP - 1 for c in cmds)
     assert cmds[-1].flags & rp.CMD_ESTOP and bridge.loop_errors == 0

@@ -32,7 +32,7 @@ from bridge_harness import (
 from host_witness import retried_on_host_stall
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rig_doubles import KEY
-from std_srvs.srv import Trigger
+from trigger_call import call_trigger
 
 from msbs.runtime.coil_guard import writer_identity
 from msbs.topics import SIXDOF_COMMAND, SIXDOF_CURRENT, SIXDOF_POSE
@@ -156,14 +156,6 @@ def bridge_for(add_node: Callable[..., Any], port: int, **params: object) -> Six
     return node
 
 
-def call(node: Any, spin_until: Callable[..., bool], service: str) -> Trigger.Response:
-    client = node.create_client(Trigger, service)
-    assert client.wait_for_service(timeout_sec=30.0), service
-    future = client.call_async(Trigger.Request())
-    assert spin_until(future.done, 5.0), f"{service} did not answer"
-    return future.result()
-
-
 @retried_on_host_stall()
 def test_the_controllers_ten_voltages_reach_the_coils_as_sent(
     nodes: Callable[..., Any], spin_until: Callable[..., bool]
@@ -218,12 +210,12 @@ def test_estop_latches_all_ten_coils_on_the_rig_and_rearm_is_refused_while_out_o
     with running(emu, 30.0):
         assert spin_until(lambda: len(ctl.sent) > 100, 20.0), lines
         assert any(any(u) for u in applied.by_step.values())  # driven before
-        r = call(node, spin_until, "/plant/estop")
+        r = call_trigger(node, spin_until, "/plant/estop")
         assert r.success and "e-stop latched" in r.message
         assert spin_until(lambda: emu.estop, 5.0), lines
         k_latched = emu.plant.k
         assert spin_until(lambda: any(s.estopped for s in latches), 5.0)
-        r = call(node, spin_until, "/plant/rearm")
+        r = call_trigger(node, spin_until, "/plant/rearm")
         assert not r.success and "out of the gap" in r.message, r.message
         assert spin_until(lambda: emu.plant.k > k_latched + 50, 10.0)
         assert emu.estop and bridge.link.estopped and bridge.guard.estopped
