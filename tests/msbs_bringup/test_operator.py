@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -130,6 +131,74 @@ def test_an_estop_whose_answer_is_lost_is_sent_again_a_rearm_never(
     out = capsys.readouterr()
     assert "/plant/rearm: done: the plant is armed" in out.out, out
     assert f"{SIXDOF_SAFETY} says the plant is armed" in out.err, out
+
+
+def test_an_estop_reaches_a_plant_that_the_graph_never_calls_ready(
+    ros_context: Any, ros_domain_id: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """rmw_fastrtps calls a service ready only when the graph lists as many request readers
+    as reply writers under its name and the client matched as many of each. Any half-listed
+    server in the domain (a process killed in its teardown, listed until its lease ends)
+    keeps a live plant "not ready". Made here by a second server of /plant/estop and
+    /plant/rearm with a best-effort reply writer, which no client can match: the plant's own
+    services answer every request all along. The e-stop is sent anyway and answered; the
+    re-arm is never sent (it must not go twice), and the operator is told why."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_srvs.srv import Trigger
+
+    plant = Node("plant", context=ros_context)
+    served: dict[str, int] = {"estop": 0, "rearm": 0}
+
+    def server(name: str) -> Callable[[Any, Any], Any]:
+        def serve(request: Any, response: Any) -> Any:
+            served[name] += 1
+            return Trigger.Response(success=True, message=f"{name}: the plant's answer")
+
+        return serve
+
+    for name in served:
+        plant.create_service(Trigger, f"/plant/{name}", server(name))
+    other = Node("other_server", context=ros_context)
+    best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+    for name in served:
+        other.create_service(Trigger, f"/plant/{name}", lambda q, r: r, qos_profile=best_effort)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(plant)  # the other server is never spun: listed, and silent
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.02)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
+    try:
+        session = operator_cmd._Session(ros_domain_id)
+        try:
+            probe = session.node.create_client(Trigger, "/plant/estop")
+            both = session.spin_until(lambda: session._servers("/plant/estop") == (2, 2), 30.0)
+            assert both, session._servers("/plant/estop")
+            session.spin_until(probe.service_is_ready, 3.0)
+            assert not probe.service_is_ready()  # what this test makes: never ready
+            estop = session.call(Trigger, "/plant/estop", Trigger.Request(), 30.0, resend=True)
+            estop_found = session.found
+            rearm = operator_cmd._trigger(session, "/plant/rearm", 3.0, False)
+        finally:
+            session.close()
+    finally:
+        stop.set()
+        spinner.join(10.0)
+        executor.shutdown()
+        other.destroy_node()
+        plant.destroy_node()
+    assert estop is not None and estop.message == "estop: the plant's answer", (estop, served)
+    assert estop_found and served["estop"] >= 1, served
+    said = capsys.readouterr().err
+    assert rearm == 1 and served["rearm"] == 0, (rearm, served)
+    assert "/plant/rearm is listed" in said and "so nothing was sent" in said, said
+    assert "2 request reader(s) and 2 reply writer(s)" in said, said
 
 
 def test_status_prints_the_6dof_plants_latch(

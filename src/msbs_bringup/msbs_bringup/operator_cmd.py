@@ -17,9 +17,11 @@ user's DDS domain (ROS_DOMAIN_ID, as `msbs run` prints it, or `--domain N`):
   answer is printed (a refused change gives its reason and exit 1).
 
 A service's answer can be lost (Fast DDS, while discovery is incomplete: `_Session.call`):
-an e-stop and a parameter read are sent again until answered; a re-arm or a parameter set
-never (a late copy could clear a newer latch, or undo a newer change), and an unanswered
-e-stop or re-arm is judged by the plant's latch published after the request.
+an e-stop and a parameter read are sent again until answered, and sent even when the graph
+never calls the service ready (a half-listed server of the same name); a re-arm or a
+parameter set is sent once, when ready (a late copy could clear a newer latch, or undo a
+newer change), and an unanswered e-stop or re-arm is judged by the plant's latch published
+after the request.
 
 Exit codes: 0 done, 1 refused by the node or nothing answered, 2 bad arguments.
 """
@@ -139,6 +141,7 @@ class _Session:
         self.sent = 0  # requests sent by the last call (more than one: resent)
         self.sent_at = 0.0  # steady clock of the last call's first request
         self.found = False  # whether the last call's service was discovered at all
+        self.halves = (0, 0)  # its request readers and reply writers, when last counted
 
     def spin_until(self, done: Callable[[], bool], timeout: float) -> bool:
         end = time.monotonic() + timeout
@@ -153,7 +156,7 @@ class _Session:
         self, srv_type: type, name: str, request: Any, timeout: float, resend: bool = False
     ) -> Any:
         """The service's response, or None if it did not answer within `timeout`
-        (`found`: whether the service was discovered; `sent`: the requests sent).
+        (`found`: whether the service was ready or listed; `sent`: the requests sent).
 
         Fast DDS drops a service's answer when, 100 ms after it took the request, it has
         not yet matched this client's reply reader (discovery is asymmetric, and slow
@@ -162,37 +165,81 @@ class _Session:
         again until the timeout, and the first answer to any of them is taken: only for
         requests that are safe to repeat however late a copy lands (an e-stop: at worst
         it latches again; a parameter read). Never a re-arm or a parameter set: a late
-        copy would clear a latch set since, or undo a change made since."""
+        copy would clear a latch set since, or undo a change made since.
+
+        A request that is safe to repeat is also sent whether or not the service is
+        ready. rmw_fastrtps calls a service ready only when the graph lists as many
+        request readers as reply writers under its name, and this client matched as many
+        of each: one half-listed server anywhere in the domain (a process killed in its
+        teardown stays listed until its 20 s lease ends; a server of other QoS) keeps a
+        live plant "not ready". The request still reaches every reader it matched. A
+        re-arm or a parameter set waits for ready, as it must not be sent twice."""
         client = self.node.create_client(srv_type, name)
         end = time.monotonic() + timeout
         self.sent, self.found = 0, False
-        if not self.spin_until(client.service_is_ready, timeout):
-            return None
-        self.found = True
         futures: list[Any] = []
 
         def answered() -> bool:
             return any(f.done() for f in futures)
 
-        self.sent_at = time.monotonic()
-        while True:
+        def send() -> None:
+            if not self.sent:
+                self.sent_at = time.monotonic()
             futures.append(client.call_async(request))
             self.sent += 1
-            left = end - time.monotonic()
-            if not resend or left <= RESEND_S:
-                break
-            if self.spin_until(answered, RESEND_S):
-                break
+
+        if not resend:
+            if not self.spin_until(client.service_is_ready, timeout):
+                self.found = self._listed(name)
+                return None
+            self.found = True
+            send()
+        else:
+            # Not ready after RESEND_S: sent anyway (the service may never be "ready").
+            last = time.monotonic()
+            while not answered() and time.monotonic() < end:
+                now = time.monotonic()
+                if not self.found and client.service_is_ready():
+                    self.found = True  # ready now: sent at once, not at the next resend
+                    send()
+                    last = now
+                elif now - last >= RESEND_S:
+                    send()
+                    last = now
+                self.spin_until(answered, min(0.05, max(end - now, 0.001)))
+            self.found = self.found or self._listed(name)
         self.spin_until(answered, max(end - time.monotonic(), 0.5))
         done = [f for f in futures if f.done()]
         return done[0].result() if done else None
 
+    def _servers(self, name: str) -> tuple[int, int]:
+        """The request readers and reply writers the graph lists for service `name`: its
+        servers' halves (a client's own endpoints are the other two kinds)."""
+        readers = self.node.get_subscriptions_info_by_topic(f"rq{name}Request", no_mangle=True)
+        writers = self.node.get_publishers_info_by_topic(f"rr{name}Reply", no_mangle=True)
+        return len(readers), len(writers)
+
+    def _listed(self, name: str) -> bool:
+        """Whether the graph lists a server of `name` at all (ready or not)."""
+        self.halves = self._servers(name)
+        return any(self.halves)
+
     def unanswered(self, what: str, wait: float) -> str:
         """Why the last call got no answer, in words, for `what` (a service or a node)."""
         if not self.found:
+            sent = f" ({self.sent} requests sent)" if self.sent else ""
             return (
-                f"{what} was not found within {wait:g} s on DDS domain {self.domain}: "
+                f"{what} was not found within {wait:g} s on DDS domain {self.domain}{sent}: "
                 "is a graph running there (msbs run prints its domain)?"
+            )
+        if not self.sent:
+            readers, writers = self.halves
+            return (
+                f"{what} is listed on DDS domain {self.domain} but was not ready within "
+                f"{wait:g} s, so nothing was sent: the graph lists {readers} request "
+                f"reader(s) and {writers} reply writer(s) for it, and it is ready only when "
+                "every one is matched and they are as many (a process killed in its "
+                "teardown stays listed until its 20 s lease ends); try again"
             )
         said = f"{what} did not answer within {wait:g} s on DDS domain {self.domain}"
         if self.sent > 1:
@@ -277,7 +324,7 @@ def _trigger(session: _Session, service: str, wait: float, resend: bool) -> int:
     latches = _Latches(session)
     answer = session.call(Trigger, service, Trigger.Request(), wait, resend)
     if answer is None:
-        if session.found:  # taken, perhaps, and its answer lost: the latch says
+        if session.sent:  # taken, perhaps, and its answer lost: the latch says
             estop = service.endswith("estop")
 
             def done() -> bool:  # a repeat sent just before the request was served is not
