@@ -21,6 +21,11 @@ than `min_ms`. No ROS and no work in its loop: a late wake is the host's.
 at least `stall_ms` is discarded (a warning names it, its stall and its failure) and the
 test runs again with a fresh `tmp_path`, at most `tries` times in all. A failure with no
 such stall fails at once, and so does the last attempt, its message naming every stall.
+
+An attempt that raises `Unmade` is discarded too, stall or not: it could not make the
+condition it tests (no forged estimate reached the controller in time, so nothing was
+there to refuse). It judged nothing, neither pass nor fail; if every attempt is unmade,
+the test fails.
 """
 
 from __future__ import annotations
@@ -160,6 +165,10 @@ def throttle_ms() -> float | None:
     return None if runtime < 0 else (period - runtime) / 1e3
 
 
+class Unmade(AssertionError):
+    """An attempt that could not make the condition its test judges (module docstring)."""
+
+
 def retried_on_host_stall(
     tries: int = 3, stall_ms: float = 20.0
 ) -> Callable[[Callable[..., None]], Callable[..., None]]:
@@ -184,14 +193,15 @@ def retried_on_host_stall(
                         test(**args)
                         return
                     except AssertionError as exc:
-                        stalled = witness.stalls(stall_ms)
+                        stalled = witness.stalls(stall_ms) or isinstance(exc, Unmade)
                         said = witness.describe()
                         if not stalled or attempt == tries:
                             before = "".join(f"\n  discarded: {d}" for d in discarded)
                             raise AssertionError(
                                 f"{exc}\n(attempt {attempt} of {tries}; {said}){before}"
                             ) from exc
-                        why = f"attempt {attempt} failed during a host stall ({said}): {exc}"
+                        during = "unmade" if isinstance(exc, Unmade) else "during a host stall"
+                        why = f"attempt {attempt} failed {during} ({said}): {exc}"
                         discarded.append(why[:600])
                         warnings.warn(why[:2000], stacklevel=1)
 

@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest import unclean_exits
-from host_witness import retried_on_host_stall
+from host_witness import Unmade, retried_on_host_stall
 from realtime_run import Forgery, MsbsRun, ProbeThread, wait_for
 
 from msbs.topics import SIXDOF_COMMAND, SIXDOF_STATE
@@ -423,7 +423,10 @@ def test_a_forged_estimate_of_a_meganewton_is_refused(tmp_path: Path, probe: Pro
         finally:
             run.finish()
     ctl = run.graph["controller"]
-    assert int(ctl["compensation_refusals"]) > 0, (forgery.said(), ctl)
+    if int(ctl["compensation_refusals"]) == 0:
+        # None came before the estimator's own (a CI run: 0 of 4783, no host stall seen;
+        # others 140-568 of 1151-1393): nothing to judge, so the attempt is run again.
+        raise Unmade(f"no forged estimate reached the controller in time: {forgery.said()}")
     assert "authority on y" in ctl["last_refusal"], ctl
     # Nothing of it reached a coil: none at its 110 V while it was forged and 100 ms after
     # (before the refusal of lateral terms, the first forged y estimate put -110 V on

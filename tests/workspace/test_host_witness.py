@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 from conftest import child_processes
-from host_witness import HostWitness, retried_on_host_stall
+from host_witness import HostWitness, Unmade, retried_on_host_stall
 
 STALL_S = 0.08
 
@@ -80,3 +80,31 @@ def test_the_last_attempt_fails_naming_the_discarded_ones(tmp_path: Path) -> Non
         pytest.raises(AssertionError, match=r"(?s)attempt 2 of 2.*discarded: attempt 1 failed"),
     ):
         case(tmp_path=tmp_path)
+
+
+def test_an_unmade_attempt_is_retried_on_a_quiet_host_and_fails_if_all_are(
+    tmp_path: Path,
+) -> None:
+    calls: list[Path] = []
+
+    @retried_on_host_stall(tries=3)
+    def case(tmp_path: Path) -> None:
+        calls.append(tmp_path)
+        if len(calls) == 1:
+            raise Unmade("nothing forged landed")
+
+    (tmp_path / "once").mkdir()
+    (tmp_path / "never").mkdir()
+    with pytest.warns(UserWarning, match="attempt 1 failed unmade.*nothing forged landed"):
+        case(tmp_path=tmp_path / "once")
+    assert len(calls) == 2
+
+    @retried_on_host_stall(tries=2)
+    def never(tmp_path: Path) -> None:
+        raise Unmade("nothing forged landed")
+
+    with (
+        pytest.warns(UserWarning),
+        pytest.raises(AssertionError, match=r"(?s)attempt 2 of 2.*discarded: attempt 1 failed unm"),
+    ):
+        never(tmp_path=tmp_path / "never")
