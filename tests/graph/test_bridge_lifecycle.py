@@ -26,7 +26,6 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rig_doubles import KEY
+from trigger_call import spun
 
 from msbs.loop.simulator import settings as sim_settings
 from msbs.plant.model import Plant, PlantSettings
@@ -93,15 +93,7 @@ def executor(ros_context: Any) -> Iterator[Any]:
 
 @pytest.fixture
 def spin_until(executor: Any) -> Callable[..., bool]:
-    def spin(predicate: Callable[[], bool], timeout_sec: float = 10.0) -> bool:
-        deadline = time.monotonic() + timeout_sec
-        while not predicate():
-            if time.monotonic() >= deadline:
-                return False
-            executor.spin_once(timeout_sec=0.01)
-        return True
-
-    return spin
+    return spun(executor)
 
 
 @pytest.fixture
