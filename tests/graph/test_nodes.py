@@ -493,6 +493,56 @@ def test_unstable_start_up_parameters_are_refused(ros_context: Any) -> None:
         )
 
 
+def test_a_refused_plant_or_controller_leaves_nothing_in_the_graph(ros_context: Any) -> None:
+    """A node whose constructor refuses its parameters is destroyed before the error goes
+    on (msbs_graph.shutdown). Before, it stayed in the graph, its services listed, until
+    the garbage collector found the object, beside the next plant or controller of the
+    process. The collector is held off here, so only the node's own destruction clears it.
+    (A refused hardware bridge: tests/msbs_rig/test_bridge.py.)"""
+    import gc
+
+    from rclpy.node import Node
+    from trigger_call import polled
+
+    from msbs.params import ParamError
+    from msbs_controller.controller_node import ControllerNode
+    from msbs_plant.plant_node import PlantNode
+
+    look = Node("look", context=ros_context)
+
+    def listed() -> list[str]:
+        """The nodes plant and controller and their services; not ~/get_type_description,
+        which rclpy (Jazzy) keeps listed while a destroyed node's object lives."""
+        names = ("plant", "controller")
+        nodes = [n for n, _ in look.get_node_names_and_namespaces() if n in names]
+        services = [
+            s
+            for s, _ in look.get_service_names_and_types()
+            if s.split("/")[1] in names and not s.endswith("/get_type_description")
+        ]
+        return nodes + services
+
+    gc.disable()
+    try:
+        with pytest.raises(ParamError, match="u_max: value is out of range"):
+            PlantNode(context=ros_context, parameter_overrides=graph.overrides({"u_max": -1.0}))
+        with pytest.raises(ParamError, match="unstable"):
+            ControllerNode(
+                context=ros_context,
+                parameter_overrides=graph.overrides({"preset": "paper-sim", "k_d": 0.0}),
+            )
+        assert polled(lambda: "look" in look.get_node_names(), 10.0)
+        assert listed() == [], listed()
+        # The check can fail: a plant that was built is listed, with its services.
+        kept = PlantNode(context=ros_context)
+        assert polled(lambda: "plant" in listed() and "/plant/estop" in listed(), 10.0)
+        kept.destroy_node()
+        assert listed() == [], listed()
+    finally:
+        gc.enable()
+        look.destroy_node()
+
+
 # ------------------------------------------------------------- sample index (real time)
 
 

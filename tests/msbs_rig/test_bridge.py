@@ -625,10 +625,9 @@ def test_a_refused_or_destroyed_node_leaves_nothing_in_the_graph(
     (rclpy_typed.destroy). Before, both stayed in the graph as a live `plant` with its
     lifecycle services (a refused one also with its e-stop) for as long as the object lived:
     a refused one until the garbage collector found it, so every later test in the process
-    saw it. The collector is held off here, so only the node's own destruction can clear it."""
+    saw it. The collector is held off here, so only the node's own destruction can clear it.
+    (A refused plant_sim and controller: tests/graph/test_nodes.py.)"""
     import gc
-
-    from msbs_plant.plant_node import PlantNode
 
     look = add_node("look")
 
@@ -652,8 +651,6 @@ def test_a_refused_or_destroyed_node_leaves_nothing_in_the_graph(
                 add_node(BridgeNode, key_file=KEY_FILE, bind_port=busy.getsockname()[1])
         with pytest.raises(ParamError, match="rig_port"):
             add_node(BridgeNode, key_file=KEY_FILE, rig_port=0, bind_port=0)
-        with pytest.raises(ParamError, match="u_max: value is out of range"):
-            add_node(PlantNode, u_max=-1.0)
         assert spin_until(lambda: "look" in look.get_node_names(), 10.0)
         assert plant_listed() == [], plant_listed()
         values = {"key_file": KEY_FILE, "bind_port": 0, "rig_port": 9}  # 9: discard
