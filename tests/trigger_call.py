@@ -63,8 +63,9 @@ def servers_of(node: Any, service: str) -> str:
     def who(infos: list[Any]) -> str:
         return ", ".join(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos) or "none"
 
-    readers = node.get_subscriptions_info_by_topic(f"rq{service}Request", no_mangle=True)
-    writers = node.get_publishers_info_by_topic(f"rr{service}Reply", no_mangle=True)
+    from msbs_graph.readiness import service_servers
+
+    readers, writers = service_servers(node, service)
     return (
         f"{len(readers)} request reader(s) ({who(readers)}), "
         f"{len(writers)} reply writer(s) ({who(writers)})"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import subprocess
@@ -17,6 +18,7 @@ from host_witness import retried_on_host_stall
 
 from msbs.params import ParamError
 from msbs_bringup import operator_cmd
+from msbs_graph.readiness import service_servers
 
 
 def msbs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
@@ -178,8 +180,9 @@ def test_an_estop_reaches_a_plant_that_the_graph_never_calls_ready(
         session = operator_cmd._Session(ros_domain_id)
         try:
             probe = session.node.create_client(Trigger, "/plant/estop")
-            both = session.spin_until(lambda: session._servers("/plant/estop") == (2, 2), 30.0)
-            assert both, session._servers("/plant/estop")
+            halves = functools.partial(service_servers, session.node, "/plant/estop")
+            both = session.spin_until(lambda: [len(h) for h in halves()] == [2, 2], 30.0)
+            assert both, halves()
             session.spin_until(probe.service_is_ready, 3.0)
             assert not probe.service_is_ready()  # what this test makes: never ready
             estop = session.call(Trigger, "/plant/estop", Trigger.Request(), 30.0, resend=True)

@@ -212,16 +212,13 @@ class _Session:
         done = [f for f in futures if f.done()]
         return done[0].result() if done else None
 
-    def _servers(self, name: str) -> tuple[int, int]:
-        """The request readers and reply writers the graph lists for service `name`: its
-        servers' halves (a client's own endpoints are the other two kinds)."""
-        readers = self.node.get_subscriptions_info_by_topic(f"rq{name}Request", no_mangle=True)
-        writers = self.node.get_publishers_info_by_topic(f"rr{name}Reply", no_mangle=True)
-        return len(readers), len(writers)
-
     def _listed(self, name: str) -> bool:
-        """Whether the graph lists a server of `name` at all (ready or not)."""
-        self.halves = self._servers(name)
+        """Whether the graph lists a server of `name` at all (ready or not); its request
+        readers and reply writers counted in `halves`."""
+        from msbs_graph.readiness import service_servers
+
+        readers, writers = service_servers(self.node, name)
+        self.halves = (len(readers), len(writers))
         return any(self.halves)
 
     def unanswered(self, what: str, wait: float) -> str:

@@ -5,6 +5,12 @@ change (RELIABLE, TRANSIENT_LOCAL, last 1 per writer: a node that looks late sti
 every writer's latest report); `ReadinessBoard` keeps the latest report of each node.
 The plant starts when the board shows every link matched (topics.missing_links); the
 runner waits on the recorder's `taken:` counts before it stops anything.
+
+`service_servers` says what the graph lists as the servers of a service: rmw_fastrtps
+calls a service ready only when it lists as many request readers as reply writers under
+the name and the client matched as many of each, so one half-listed server anywhere in
+the domain (a process killed in its teardown, a server of other QoS) keeps a live one
+"not ready" (rmw_service_server_is_available.cpp, Jazzy).
 """
 
 from __future__ import annotations
@@ -15,11 +21,19 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from msbs.topics import LOOP_LINKS, READINESS, missing_links, parse_report
 from msbs_graph.rclpy_typed import qos_profile
 
-__all__ = ["ANNOUNCE_PERIOD_S", "Readiness", "ReadinessBoard", "StartGate", "readiness_qos"]
+__all__ = [
+    "ANNOUNCE_PERIOD_S",
+    "Readiness",
+    "ReadinessBoard",
+    "StartGate",
+    "readiness_qos",
+    "service_servers",
+]
 
 ANNOUNCE_PERIOD_S = 0.05
 
@@ -87,3 +101,14 @@ class StartGate:
         (it stands as `plant` in the links, whatever its name)."""
         reports = {**self.board.reports, "plant": own}
         return missing_links(reports, self.monitors, self.links)
+
+
+def service_servers(
+    node: Node, name: str
+) -> tuple[list[TopicEndpointInfo], list[TopicEndpointInfo]]:
+    """The request readers and the reply writers the graph lists for service `name` (its
+    servers' halves, as rmw_fastrtps names their topics; a client's own endpoints are the
+    other two kinds), as `node` sees them (module docstring)."""
+    readers = node.get_subscriptions_info_by_topic(f"rq{name}Request", no_mangle=True)
+    writers = node.get_publishers_info_by_topic(f"rr{name}Reply", no_mangle=True)
+    return readers, writers
